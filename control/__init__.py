@@ -1,0 +1,1 @@
+"""comanip control process: lab backends, estimation, controllers, human models, runtime."""

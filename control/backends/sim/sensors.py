@@ -1,0 +1,99 @@
+"""Sensor models of the lab: F/T at 100 Hz, motion capture at 200 Hz, joints at 500 Hz.
+
+Each model decides from the one simulation clock whether a sample is due, adds its noise and bias,
+and stamps the sample with that clock. No wall clock is read anywhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from control.config import SensorConfig
+from control.types import FloatArray, PoseSample, WrenchSample
+
+
+class RateGate:
+    """True once per period of the simulation clock, first at ``t = first_s`` (one period by default)."""
+
+    def __init__(self, rate_hz: float, dt: float, first_s: float | None = None) -> None:
+        self.period = 1.0 / rate_hz
+        self.next_t = self.period if first_s is None else first_s
+        self.eps = dt * 1e-3
+
+    def due(self, t: float) -> bool:
+        if t + self.eps >= self.next_t:
+            self.next_t += self.period
+            return True
+        return False
+
+
+class ForceTorqueModel:
+    """A 6-axis F/T sensor: true wrench + constant bias + white noise, at its own rate."""
+
+    def __init__(self, config: SensorConfig, rng: np.random.Generator, dt: float) -> None:
+        self.config = config
+        self.rng = rng
+        self.gate = RateGate(config.ft_rate_hz, dt)
+        self.bias = np.concatenate([rng.normal(0.0, config.ft_force_bias_n, 3), rng.normal(0.0, config.ft_torque_bias_nm, 3)])
+        self.noise_std = np.array([config.ft_force_noise_n] * 3 + [config.ft_torque_noise_nm] * 3)
+        self.seq = 0
+
+    def sample(self, t: float, wrench: FloatArray) -> WrenchSample | None:
+        """``wrench`` (6,) is the true force and torque at the sensor in the board frame."""
+        if not self.gate.due(t):
+            return None
+        return self.measure(t, wrench)
+
+    def measure(self, t: float, wrench: FloatArray) -> WrenchSample:
+        """A sample now (the caller has checked ``gate``): true wrench + bias + noise."""
+        measured = wrench + self.bias + self.noise_std * self.rng.standard_normal(6)
+        self.seq += 1
+        return WrenchSample(t=t, force_n=measured[:3], torque_nm=measured[3:], seq=self.seq)
+
+
+class MocapModel:
+    """Board pose from motion capture: delayed by a latency, with position and angle noise."""
+
+    def __init__(self, config: SensorConfig, rng: np.random.Generator, dt: float) -> None:
+        self.config = config
+        self.rng = rng
+        self.gate = RateGate(config.mocap_rate_hz, dt)
+        self.dt = dt
+        size = round(config.mocap_latency_s / dt) + 2
+        self.buffer = np.zeros((size, 8))
+        self.count = 0
+        self.seq = 0
+
+    def push(self, t: float, position: FloatArray, quaternion: FloatArray | tuple[float, ...]) -> None:
+        row = self.buffer[self.count % self.buffer.shape[0]]
+        row[0] = t
+        row[1:4] = position
+        row[4:8] = quaternion
+        self.count += 1
+
+    def sample(self, t: float) -> PoseSample | None:
+        if not self.gate.due(t):
+            return None
+        back = min(round(self.config.mocap_latency_s / self.dt), self.count - 1)
+        row = self.buffer[(self.count - 1 - back) % self.buffer.shape[0]]
+        position = row[1:4] + self.rng.normal(0.0, self.config.mocap_position_noise_m, 3)
+        quat = row[4:8]
+        if self.config.mocap_angle_noise_rad > 0.0:
+            half = 0.5 * self.rng.normal(0.0, self.config.mocap_angle_noise_rad, 3)
+            dq = np.array([half[0], half[1], half[2], 1.0])
+            quat = _quat_mul(quat, dq / np.linalg.norm(dq))
+        self.seq += 1
+        return PoseSample(t=t, position_m=position, quaternion_xyzw=quat, seq=self.seq)
+
+
+def _quat_mul(a: FloatArray, b: FloatArray) -> FloatArray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )

@@ -1,0 +1,74 @@
+"""The control side's subcommands of ``comanip`` (``sim ...``, ``bench sim``)."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from control.tasks import TASK_DIRECTIONS
+
+
+def add_lab_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", help="lab config file (TOML); defaults reproduce the paper's set-up")
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override one lab setting, e.g. board.mass_kg=10.3 (repeatable)"
+    )
+
+
+def register(sub: Any) -> None:
+    """Add ``sim`` to the top-level subparsers (``bench`` registers its own entries)."""
+    sim = sub.add_parser("sim", help="the simulated lab")
+    sim_sub = sim.add_subparsers(dest="sim_command", required=True)
+    trial = sim_sub.add_parser("trial", help="run one simulated trial and report it")
+    trial.add_argument("--leader", default="human", help="who leads: human (the simulated participant)")
+    trial.add_argument("--follower", default="human", help="who follows: human or robot")
+    trial.add_argument("--sighted", action="store_true", help="a human follower who sees the task (default: blind)")
+    trial.add_argument("--controller", default=None, help="the robot follower's controller (with --follower robot)")
+    trial.add_argument("--task", required=True, help=f"one of: {', '.join(TASK_DIRECTIONS)}")
+    trial.add_argument("--direction", required=True, help="left|right (translation), cw|ccw (rotation), forward|backward (anterior)")
+    trial.add_argument("--seed", type=int, required=True, help="integer seed: participants, noise and biases derive from it")
+    trial.add_argument("--timeout", type=float, default=40.0, help="simulated seconds before the trial ends unfinished")
+    trial.add_argument("--json", action="store_true", help="print JSON")
+    add_lab_options(trial)
+    trial.set_defaults(handler=run_trial_command)
+
+
+def register_bench(bench_sub: Any) -> None:
+    sim = bench_sub.add_parser("sim", help="closed-loop lab speed (Baxter, base, board, human, 500 Hz)")
+    sim.add_argument("--seconds", type=float, default=20.0, help="simulated seconds to run")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--json", action="store_true", help="print JSON")
+    add_lab_options(sim)
+    sim.set_defaults(handler=bench_sim_command)
+
+
+def run_trial_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.labconfig_io import load_lab_config
+    from control.trial import run_sim_trial
+
+    config = load_lab_config(args.config, args.overrides)
+    follower = args.follower
+    controller = args.controller or "admittance"
+    if args.controller is not None and follower == "human":
+        follower = "robot"
+    result = run_sim_trial(
+        args.task,
+        args.direction,
+        seed=args.seed,
+        leader=args.leader,
+        follower=follower,
+        sighted=args.sighted,
+        controller=controller,
+        config=config,
+        timeout_s=args.timeout,
+    )
+    out = result.to_json()
+    out["seed"] = args.seed
+    return out
+
+
+def bench_sim_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.bench import bench_sim
+    from control.labconfig_io import load_lab_config
+
+    return bench_sim(args.seconds, seed=args.seed, config=load_lab_config(args.config, args.overrides))

@@ -1,0 +1,1 @@
+"""Parametric models of the human partners in the simulated lab (leader and follower)."""

@@ -1,0 +1,161 @@
+"""What both human models share: the board's state, a delayed view of it, and hand impedance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control.humans.params import ParticipantParams
+from control.types import FloatArray
+
+HISTORY_FIELDS = ("t", "x", "y", "yaw", "vx", "vy", "wz")
+
+
+class BoardState:
+    """The board's true state, updated in place by the lab each physics step (world frame)."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.position = np.zeros(3)
+        self.rotation = np.eye(3)
+        self.velocity = np.zeros(3)
+        self.angular_velocity = np.zeros(3)
+        self.yaw = 0.0
+
+    def points_world(self, points_b: FloatArray) -> FloatArray:
+        return self.position + points_b @ self.rotation.T
+
+    def point_velocities(self, points_w: FloatArray) -> FloatArray:
+        return self.velocity + (points_w - self.position) @ skew(self.angular_velocity).T
+
+
+class BoardHistory:
+    """Ring buffer of the planar board state at the physics rate, for delayed perception."""
+
+    def __init__(self, dt: float, horizon_s: float = 2.0) -> None:
+        self.dt = dt
+        self.size = math.ceil(horizon_s / dt) + 2
+        self.rows = np.zeros((self.size, len(HISTORY_FIELDS)))
+        self.count = 0
+
+    def push(self, board: BoardState) -> None:
+        row = self.rows[self.count % self.size]
+        row[0] = board.t
+        row[1] = board.position[0]
+        row[2] = board.position[1]
+        row[3] = board.yaw
+        row[4] = board.velocity[0]
+        row[5] = board.velocity[1]
+        row[6] = board.angular_velocity[2]
+        self.count += 1
+
+    def delayed(self, delay_s: float) -> FloatArray:
+        """The row recorded ``delay_s`` ago (the oldest one if the history is shorter)."""
+        back = min(round(delay_s / self.dt), self.count - 1, self.size - 1)
+        return self.rows[(self.count - 1 - back) % self.size]
+
+
+class OUNoise:
+    """Band-limited force noise (Ornstein-Uhlenbeck, stationary std ``sigma``)."""
+
+    def __init__(self, rng: np.random.Generator, sigma: float, tau_s: float, dt: float, shape: tuple[int, ...]) -> None:
+        self.rng = rng
+        self.a = math.exp(-dt / tau_s)
+        self.b = sigma * math.sqrt(1.0 - self.a * self.a)
+        self.value = np.zeros(shape)
+
+    def step(self) -> FloatArray:
+        self.value *= self.a
+        self.value += self.b * self.rng.standard_normal(self.value.shape)
+        return self.value
+
+
+class TwoHandedBody:
+    """The "muscle" side of a person holding one end of the board by two handles.
+
+    The person's "brain" (:meth:`think`, at ``think_hz``, 100 Hz by default: human motor control
+    is far slower than the physics) sets where the hands should be, how fast those targets move,
+    and what extra force to add (weight share, cues, noise). Every physics step the hands then
+    act as a spring-damper towards those moving targets, which is what keeps the coupling with
+    the board stable at any physics rate.
+    """
+
+    def __init__(self, params: ParticipantParams, points_b: FloatArray, dt: float, think_hz: float = 100.0) -> None:
+        self.params = params
+        self.points_b = points_b
+        self.dt = dt
+        self.every = max(1, round(1.0 / (think_hz * dt)))
+        self.think_dt = self.every * dt
+        self.tick = 0
+        self.k = np.array([params.hand_stiffness_npm, params.hand_stiffness_npm, params.vertical_stiffness_npm])
+        self.d = np.array([params.hand_damping_nspm, params.hand_damping_nspm, params.vertical_damping_nspm])
+        self.stiffness_scale = 1.0
+        self.targets = np.zeros((2, 3))
+        self.target_velocity = np.zeros((2, 3))
+        self.feedforward = np.zeros((2, 3))
+        self.last_spring = np.zeros((2, 3))
+        self.last_forces = np.zeros((2, 3))
+
+    def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
+        raise NotImplementedError
+
+    def step(self, t: float, board: BoardState, history: BoardHistory) -> tuple[FloatArray, FloatArray]:
+        """Hand forces (2x3, world) and their points of application (2x3, world)."""
+        if self.tick % self.every == 0:
+            self.think(t, board, history)
+        self.tick += 1
+        points = board.points_world(self.points_b)
+        velocities = board.point_velocities(points)
+        spring = (self.k * self.stiffness_scale) * (self.targets - points)
+        forces = spring + self.d * (self.target_velocity - velocities) + self.feedforward
+        self.last_spring = spring
+        self.last_forces = forces
+        self.targets += self.target_velocity * self.dt
+        return forces, points
+
+
+def hand_impedance(
+    params: ParticipantParams,
+    targets_w: FloatArray,
+    target_velocity_w: FloatArray,
+    points_w: FloatArray,
+    velocities_w: FloatArray,
+    stiffness_scale: float = 1.0,
+) -> FloatArray:
+    """Cartesian impedance of two hands towards their targets: K (x* - x) + D (v* - v)."""
+    k = np.array([params.hand_stiffness_npm, params.hand_stiffness_npm, params.vertical_stiffness_npm]) * stiffness_scale
+    d = np.array([params.hand_damping_nspm, params.hand_damping_nspm, params.vertical_damping_nspm])
+    return k * (targets_w - points_w) + d * (target_velocity_w - velocities_w)
+
+
+def skew(w: FloatArray) -> FloatArray:
+    """The cross-product matrix: ``skew(w) @ r == np.cross(w, r)`` (far cheaper for tiny arrays)."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def moment_sum(points: FloatArray, forces: FloatArray) -> FloatArray:
+    """Sum of ``r_i x F_i`` over rows (the torque of point forces about the origin)."""
+    rx, ry, rz = points[:, 0], points[:, 1], points[:, 2]
+    fx, fy, fz = forces[:, 0], forces[:, 1], forces[:, 2]
+    return np.array([float((ry * fz - rz * fy).sum()), float((rz * fx - rx * fz).sum()), float((rx * fy - ry * fx).sum())])
+
+
+def rot_z(theta: float) -> FloatArray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def smooth_window(t: float, on: float, off: float, ramp: float) -> float:
+    """1 inside [on, off], raised-cosine ramps of ``ramp`` seconds on either side, else 0."""
+    if t <= on or t >= off + ramp:
+        return 0.0
+    if t < on + ramp:
+        return 0.5 - 0.5 * math.cos(math.pi * (t - on) / ramp)
+    if t <= off:
+        return 1.0
+    return 0.5 + 0.5 * math.cos(math.pi * (t - off) / ramp)
+
+
+def wrap_angle(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi

@@ -1,0 +1,177 @@
+"""One simulated trial: a human leader with a human or robot follower, start to "done".
+
+Run one from the shell::
+
+    comanip sim trial --leader human --follower human --task translation --direction left --seed 1 --json
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from control.backends.sim.backend import SimBackend
+from control.backends.sim.lab import SimLab
+from control.config import LabConfig
+from control.controllers import make_controller
+from control.humans.follower import HumanFollower
+from control.humans.leader import HumanLeader
+from control.humans.params import ParticipantParams
+from control.tasks import Task, make_task
+from control.types import FloatArray
+from control.validate import choice, integer
+from server.analysis.metrics import average_speeds, completion_window
+
+FOLLOWERS = ("human", "robot")
+
+
+@dataclass
+class TrialResult:
+    """What one trial produced. ``trajectory`` columns: t, x, y, theta_z (motion capture)."""
+
+    task: Task
+    status: str
+    sim_time_s: float
+    done_time_s: float | None
+    completion_time_s: float | None
+    final_position_error_m: float
+    final_angle_error_rad: float
+    avg_lateral_velocity_mps: float
+    avg_angular_velocity_radps: float
+    samples: dict[str, int]
+    leader_corrections: int
+    follower_modes: list[tuple[float, str]]
+    trajectory: FloatArray = field(repr=False)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "task": self.task.kind,
+            "direction": self.task.direction,
+            "status": self.status,
+            "completion_time_s": self.completion_time_s,
+            "done_time_s": self.done_time_s,
+            "sim_time_s": self.sim_time_s,
+            "final_position_error_m": self.final_position_error_m,
+            "final_angle_error_rad": self.final_angle_error_rad,
+            "avg_lateral_velocity_mps": self.avg_lateral_velocity_mps,
+            "avg_angular_velocity_radps": self.avg_angular_velocity_radps,
+            "leader_corrections": self.leader_corrections,
+            "follower_mode_changes": [{"t": round(t, 3), "mode": m} for t, m in self.follower_modes],
+            "samples": self.samples,
+            **self.extra,
+        }
+
+
+def _streams(seed: int) -> list[np.random.Generator]:
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5)]
+
+
+def run_sim_trial(
+    task: str,
+    direction: str,
+    *,
+    seed: int,
+    leader: str = "human",
+    follower: str = "human",
+    sighted: bool = False,
+    controller: str = "admittance",
+    config: LabConfig | None = None,
+    leader_params: ParticipantParams | None = None,
+    follower_params: ParticipantParams | None = None,
+    timeout_s: float = 40.0,
+) -> TrialResult:
+    """Run one trial in the lab and return its result.
+
+    Args:
+        task: ``translation``, ``rotation`` or ``anterior``.
+        direction: ``left|right`` (translation), ``cw|ccw`` (rotation), ``forward|backward``.
+        seed: everything random (participants, noise, biases) derives from it.
+        leader: only ``human`` (the simulated participant leads).
+        follower: ``human`` (a simulated person, blind unless ``sighted``) or ``robot``.
+        controller: the robot's controller when ``follower == "robot"``.
+        config: the lab; the paper's set-up by default.
+        leader_params, follower_params: override the participants drawn from the seed.
+        timeout_s: the trial ends unfinished after this much simulated time.
+
+    Raises:
+        ConfigError: an unknown task, direction, role or controller, or a bad seed.
+    """
+    integer("seed", seed)
+    choice("leader", leader, ("human",))
+    choice("follower", follower, FOLLOWERS)
+    the_task = make_task(task, direction, timeout_s=timeout_s)
+    cfg = config or LabConfig()
+    rng_leader, rng_follower, rng_noise_l, rng_noise_f, rng_sensors = _streams(seed)
+    lp = leader_params or ParticipantParams.sample(rng_leader)
+    fp = follower_params or ParticipantParams.sample(rng_follower)
+    sensor_seed = int(rng_sensors.integers(2**31))
+    dt = cfg.physics.dt_s
+    extra: dict[str, Any] = {"leader": "human", "follower": follower if follower == "robot" else ("sighted" if sighted else "blind")}
+
+    if follower == "robot":
+        ctrl = make_controller(controller)
+        backend = SimBackend(cfg, seed=sensor_seed, start_pose=the_task.start)
+        backend.connect()
+        lab = backend.lab
+        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt)
+        backend.leader = human
+        ctrl.reset()
+        modes: list[tuple[float, str]] = []
+        try:
+            while lab.t < the_task.timeout_s and not human.done:
+                command = ctrl.step(backend.read(), dt)
+                if not modes or modes[-1][1] != command.mode:
+                    modes.append((lab.t, command.mode))
+                backend.send(command)
+        finally:
+            backend.disconnect()
+        extra["controller"] = controller
+        follower_modes = modes
+    else:
+        lab = SimLab(cfg, robot=False, seed=sensor_seed)
+        lab.connect(the_task.start)
+        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, partner_sighted=sighted)
+        partner = HumanFollower(fp, cfg.board, lab.height, rng_noise_f, dt, sighted=sighted, task=the_task)
+        try:
+            while lab.t < the_task.timeout_s and not human.done:
+                hands = [human.step(lab.t, lab.board_state, lab.history), partner.step(lab.t, lab.board_state, lab.history)]
+                lab.step(hands)
+        finally:
+            lab.disconnect()
+        follower_modes = partner.mode_changes
+    return _result(the_task, lab, human, follower_modes, extra)
+
+
+def _result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[float, str]], extra: dict[str, Any]) -> TrialResult:
+    poses = lab.channels.mocap
+    t = np.array([p.t for p in poses])
+    xyz = np.array([p.position_m for p in poses])
+    quats = np.array([p.quaternion_xyzw for p in poses])
+    yaw = np.unwrap(np.arctan2(2 * (quats[:, 3] * quats[:, 2] + quats[:, 0] * quats[:, 1]), 1 - 2 * (quats[:, 1] ** 2 + quats[:, 2] ** 2)))
+    main = xyz[:, 1] if task.kind == "translation" else yaw if task.kind == "rotation" else xyz[:, 0]
+    window = completion_window(t, main)
+    v_lat, w_avg = average_speeds(t, xyz[:, 1], yaw, window)
+    board = lab.board_state
+    goal = task.goal
+    pos_err = math.hypot(board.position[0] - goal[0], board.position[1] - goal[1])
+    ang_err = abs((board.yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi)
+    return TrialResult(
+        task=task,
+        status="completed" if leader.done else "timeout",
+        sim_time_s=lab.t,
+        done_time_s=leader.done_t,
+        completion_time_s=None if window is None else window.completion_time_s,
+        final_position_error_m=pos_err,
+        final_angle_error_rad=ang_err,
+        avg_lateral_velocity_mps=v_lat,
+        avg_angular_velocity_radps=w_avg,
+        samples=lab.channels.counts(),
+        leader_corrections=leader.corrections,
+        follower_modes=modes,
+        trajectory=np.column_stack([t, xyz[:, 0], xyz[:, 1], yaw]),
+        extra=extra,
+    )

@@ -1,0 +1,1 @@
+"""The paper's studies as configs, trained model artifacts and reproducible analysis."""

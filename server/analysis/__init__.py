@@ -1,0 +1,1 @@
+"""The paper's metrics and statistics (pure numpy/scipy: no pybullet, no torch)."""

@@ -1,0 +1,63 @@
+"""The ``comanip`` console script: JSON contracts and user errors without tracebacks."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from server.cli import main
+
+REQUIRED = {"completion_time_s", "final_position_error_m", "final_angle_error_rad", "status", "samples"}
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "server.cli", *args], capture_output=True, text=True, timeout=300, check=False)
+
+
+def test_sim_trial_prints_the_contracted_json():
+    proc = run_cli("sim", "trial", "--leader", "human", "--follower", "human", "--task", "translation", "--direction", "left", "--seed", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data.keys() >= REQUIRED
+    assert data["status"] == "completed"
+    assert data["samples"]["mocap"] > 0
+    assert data["samples"]["ft_left"] > 0
+
+
+def test_bench_sim_reports_real_time_factor_and_cost_split():
+    proc = run_cli("bench", "sim", "--seconds", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["real_time_factor"] > 0
+    assert {"physics", "human_model", "sensors", "other"} <= data["tick_cost_split_us"].keys()
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["--task", "jump", "--direction", "left", "--seed", "1"], "'jump'"),
+        (["--task", "rotation", "--direction", "up", "--seed", "1"], "'up'"),
+        (["--task", "translation", "--direction", "left", "--seed", "x1"], "invalid int value: 'x1'"),
+        (["--task", "translation", "--direction", "left", "--seed", "1", "--set", "board.mass_kg=-2"], "board.mass_kg"),
+        (["--task", "translation", "--direction", "left", "--seed", "1", "--set", "board.length_m=0"], "board.length_m"),
+    ],
+)
+def test_user_errors_are_one_clear_line_without_traceback(args, fragment):
+    proc = run_cli("sim", "trial", *args)
+    assert proc.returncode == 2
+    assert fragment in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_unreadable_robot_model_is_reported_by_path(tmp_path: Path, capsys):
+    bad = tmp_path / "baxter.urdf"
+    bad.write_text("<robot><link name='x'>")
+    code = main(["sim", "trial", "--follower", "robot", "--task", "translation", "--direction", "left", "--seed", "1", "--set", f"robot_urdf={bad}"])
+    assert code == 2
+    assert str(bad) in capsys.readouterr().err
+    missing = tmp_path / "nothing.urdf"
+    code = main(["sim", "trial", "--follower", "robot", "--task", "translation", "--direction", "left", "--seed", "1", "--set", f"robot_urdf={missing}"])
+    assert code == 2
+    assert "not found" in capsys.readouterr().err

@@ -1,0 +1,1 @@
+"""Static assets of the browser console (served by the FastAPI app)."""
