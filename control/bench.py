@@ -89,3 +89,68 @@ def bench_sim(seconds: float = 20.0, *, seed: int = 0, controller: str = "admitt
         "leader_done": leader.done,
         "machine": machine(),
     }
+
+
+def record_observations(seconds: float, seed: int = 0, config: LabConfig | None = None) -> list[Any]:
+    """Observations of a real closed-loop trial (the admittance stand-in following a leader)."""
+    cfg = config or LabConfig()
+    dt = cfg.physics.dt_s
+    rng = np.random.default_rng(seed)
+    task = make_task("translation", "left", timeout_s=seconds + 1.0)
+    ctrl = make_controller("admittance")
+    backend = SimBackend(cfg, seed=seed, start_pose=task.start)
+    backend.connect()
+    backend.leader = HumanLeader(task, ParticipantParams.sample(rng), cfg.board, backend.lab.height, rng, dt)
+    out = []
+    try:
+        for _ in range(round(seconds / dt)):
+            obs = backend.read()
+            out.append(obs)
+            backend.send(ctrl.step(obs, dt))
+    finally:
+        backend.disconnect()
+    return out
+
+
+def bench_controllers(seconds: float = 10.0, *, seed: int = 0, repeats: int = 3) -> dict[str, Any]:
+    """Per-tick cost of every registered controller, estimation and safety layer included.
+
+    The controllers replay the same recorded observations (so only their own cost is measured,
+    not the physics); each tick is timed on its own. Reported in microseconds.
+    """
+    from control.controllers import CONTROLLERS
+    from control.controllers.base import ControllerContext
+    from control.pipeline import FollowerPipeline
+    from control.safety import SafetyLayer
+
+    positive("seconds", seconds)
+    cfg = LabConfig()
+    dt = cfg.physics.dt_s
+    observations = record_observations(seconds, seed, cfg)
+    context = ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)
+    results: dict[str, Any] = {}
+    for name, factory in CONTROLLERS.items():
+        samples = []
+        for _ in range(repeats):
+            pipeline = FollowerPipeline(factory(context), SafetyLayer())
+            pipeline.reset()
+            for obs in observations:
+                t0 = perf_counter()
+                pipeline.tick(obs, dt)
+                samples.append(perf_counter() - t0)
+        us = np.array(samples) * 1e6
+        results[name] = {
+            "median_us": float(np.median(us)),
+            "p99_us": float(np.percentile(us, 99)),
+            "mean_us": float(us.mean()),
+            "max_us": float(us.max()),
+            "share_of_tick_p99": float(np.percentile(us, 99) / (dt * 1e6)),
+        }
+    return {
+        "benchmark": "controllers",
+        "includes": ["estimation", "controller", "safety"],
+        "tick_budget_us": dt * 1e6,
+        "ticks_per_controller": len(observations) * repeats,
+        "controllers": results,
+        "machine": machine(),
+    }

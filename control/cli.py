@@ -23,7 +23,7 @@ def register(sub: Any) -> None:
     trial.add_argument("--leader", default="human", help="who leads: human (the simulated participant)")
     trial.add_argument("--follower", default="human", help="who follows: human or robot")
     trial.add_argument("--sighted", action="store_true", help="a human follower who sees the task (default: blind)")
-    trial.add_argument("--controller", default=None, help="the robot follower's controller (with --follower robot)")
+    trial.add_argument("--controller", default=None, help="the robot follower's controller: evic, bmvic, nnpc, passive, admittance (implies --follower robot)")
     trial.add_argument("--task", required=True, help=f"one of: {', '.join(TASK_DIRECTIONS)}")
     trial.add_argument("--direction", required=True, help="left|right (translation), cw|ccw (rotation), forward|backward (anterior)")
     trial.add_argument("--seed", type=int, required=True, help="integer seed: participants, noise and biases derive from it")
@@ -40,6 +40,11 @@ def register_bench(bench_sub: Any) -> None:
     sim.add_argument("--json", action="store_true", help="print JSON")
     add_lab_options(sim)
     sim.set_defaults(handler=bench_sim_command)
+    ctrl = bench_sub.add_parser("controllers", help="per-tick cost of each controller with estimation and safety")
+    ctrl.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of recorded observations to replay")
+    ctrl.add_argument("--seed", type=int, default=0)
+    ctrl.add_argument("--json", action="store_true", help="print JSON")
+    ctrl.set_defaults(handler=bench_controllers_command)
 
 
 def run_trial_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -65,6 +70,12 @@ def run_trial_command(args: argparse.Namespace) -> dict[str, Any]:
     out = result.to_json()
     out["seed"] = args.seed
     return out
+
+
+def bench_controllers_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.bench import bench_controllers
+
+    return bench_controllers(args.seconds, seed=args.seed)
 
 
 def bench_sim_command(args: argparse.Namespace) -> dict[str, Any]:

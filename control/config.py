@@ -100,6 +100,24 @@ class ArmConfig:
 
 
 @dataclass(frozen=True)
+class GripConfig:
+    """Stiffness of each wrist's hold on its handle (F/T sensor plus adapter), as a spring-damper.
+
+    Stiff enough that the grip deflects about a millimetre under the board's weight, soft enough to
+    stay stable when coupled explicitly to the 0.9 kg wrist at 500 Hz.
+    """
+
+    stiffness_npm: float = 20000.0
+    damping_nspm: float = 130.0
+    rotational_stiffness_nmprad: float = 1000.0
+    rotational_damping_nmsprad: float = 6.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            positive(f"grip.{f.name}", getattr(self, f.name))
+
+
+@dataclass(frozen=True)
 class SensorConfig:
     """Sensor rates, noise (1 sigma) and bias; every sample is stamped by the simulation clock.
 
@@ -151,6 +169,7 @@ class LabConfig:
     mecanum: MecanumConfig = field(default_factory=MecanumConfig)
     arm: ArmConfig = field(default_factory=ArmConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    grip: GripConfig = field(default_factory=GripConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     board_height_m: float = 0.85
     robot_urdf: str | None = None

@@ -17,15 +17,22 @@ from control.backends.sim.backend import SimBackend
 from control.backends.sim.lab import SimLab
 from control.config import LabConfig
 from control.controllers import make_controller
+from control.controllers.base import ControllerContext
 from control.humans.follower import HumanFollower
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
+from control.pipeline import FollowerPipeline
+from control.safety import SafetyConfig, SafetyLayer
 from control.tasks import Task, make_task
 from control.types import FloatArray
 from control.validate import choice, integer
 from server.analysis.metrics import average_speeds, completion_window
 
 FOLLOWERS = ("human", "robot")
+SAFETY_STOP_GRACE_S = 1.0
+# Participants are trained on each controller before their trials (competency training): with
+# a trigger-based controller they learn to hold the cue while they want motion.
+LEADER_STRATEGY = {"evic": "trigger"}
 
 
 @dataclass
@@ -80,6 +87,7 @@ def run_sim_trial(
     sighted: bool = False,
     controller: str = "admittance",
     config: LabConfig | None = None,
+    safety: SafetyConfig | None = None,
     leader_params: ParticipantParams | None = None,
     follower_params: ParticipantParams | None = None,
     timeout_s: float = 40.0,
@@ -113,24 +121,32 @@ def run_sim_trial(
     extra: dict[str, Any] = {"leader": "human", "follower": follower if follower == "robot" else ("sighted" if sighted else "blind")}
 
     if follower == "robot":
-        ctrl = make_controller(controller)
+        context = ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)
+        pipeline = FollowerPipeline(make_controller(controller, context), SafetyLayer(safety))
         backend = SimBackend(cfg, seed=sensor_seed, start_pose=the_task.start)
         backend.connect()
         lab = backend.lab
-        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt)
+        strategy = LEADER_STRATEGY.get(controller, "natural")
+        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, strategy=strategy)
         backend.leader = human
-        ctrl.reset()
-        modes: list[tuple[float, str]] = []
+        extra["leader_strategy"] = strategy
+        pipeline.reset()
+        stopped_at: float | None = None
         try:
             while lab.t < the_task.timeout_s and not human.done:
-                command = ctrl.step(backend.read(), dt)
-                if not modes or modes[-1][1] != command.mode:
-                    modes.append((lab.t, command.mode))
-                backend.send(command)
+                backend.send(pipeline.tick(backend.read(), dt))
+                if pipeline.safety.stopped and stopped_at is None:
+                    stopped_at = lab.t
+                if stopped_at is not None and lab.t - stopped_at >= SAFETY_STOP_GRACE_S:
+                    break
         finally:
             backend.disconnect()
         extra["controller"] = controller
-        follower_modes = modes
+        extra["mode_timeline"] = [{"t": round(t, 3), "mode": m} for t, m in pipeline.mode_timeline]
+        extra["safety_events"] = [e.to_json() for e in pipeline.safety.events]
+        follower_modes = pipeline.mode_timeline
+        if stopped_at is not None and not human.done:
+            extra["abort_reason"] = pipeline.safety.events[0].detail if pipeline.safety.events else "safety stop"
     else:
         lab = SimLab(cfg, robot=False, seed=sensor_seed)
         lab.connect(the_task.start)
@@ -161,7 +177,7 @@ def _result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[floa
     ang_err = abs((board.yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi)
     return TrialResult(
         task=task,
-        status="completed" if leader.done else "timeout",
+        status="completed" if leader.done else "aborted" if "abort_reason" in extra else "timeout",
         sim_time_s=lab.t,
         done_time_s=leader.done_t,
         completion_time_s=None if window is None else window.completion_time_s,

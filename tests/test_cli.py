@@ -61,3 +61,28 @@ def test_unreadable_robot_model_is_reported_by_path(tmp_path: Path, capsys):
     code = main(["sim", "trial", "--follower", "robot", "--task", "translation", "--direction", "left", "--seed", "1", "--set", f"robot_urdf={missing}"])
     assert code == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_sim_trial_with_a_controller_reports_modes_and_safety_events():
+    proc = run_cli("sim", "trial", "--controller", "evic", "--task", "translation", "--direction", "left", "--seed", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data.keys() >= REQUIRED
+    assert data["controller"] == "evic"
+    assert data["mode_timeline"][0]["t"] == 0.0
+    assert any(m["mode"] == "left_translation" for m in data["mode_timeline"])
+    assert data["safety_events"] == []
+
+
+def test_unknown_controller_is_a_clear_error():
+    proc = run_cli("sim", "trial", "--controller", "pid", "--task", "translation", "--direction", "left", "--seed", "1")
+    assert proc.returncode == 2
+    assert "'pid'" in proc.stderr
+
+
+def test_bench_controllers_reports_each_controllers_tick_cost():
+    proc = run_cli("bench", "controllers", "--seconds", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert {"evic", "bmvic", "nnpc", "passive"} <= data["controllers"].keys()
+    assert all(v["p99_us"] >= v["median_us"] > 0 for v in data["controllers"].values())

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.controllers.base import Controller
+from control.controllers.base import Controller, ControllerContext
 from control.types import BaseTwist, Command, Observation
 from control.validate import positive
 
@@ -35,7 +35,7 @@ class AdmittanceConfig:
 class AdmittanceController(Controller):
     name = "admittance"
 
-    def __init__(self, config: AdmittanceConfig | None = None) -> None:
+    def __init__(self, context: ControllerContext | None = None, config: AdmittanceConfig | None = None) -> None:
         self.config = config or AdmittanceConfig()
 
     def reset(self) -> None:

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from control.controllers.base import Controller
+from control.controllers.base import Controller, ControllerContext
 from control.types import Command, Observation
 
 
 class PassiveController(Controller):
     name = "passive"
+
+    def __init__(self, context: ControllerContext | None = None) -> None:
+        self.context = context
 
     def reset(self) -> None:
         return None

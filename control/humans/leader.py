@@ -15,8 +15,9 @@ Model (the "brain" runs at 100 Hz, the hands' impedance at the physics rate):
   otherwise). For a translation it also pushes sideways at once, so the z-torque grows quickly;
   for a rotation it holds still for about a second first, so the z-torque hovers near zero.
 * **Reaction.** It sees the board with a reaction delay. When the board goes the wrong way (yaw
-  during a translation, sideways drift during a rotation) it corrects: it flexes one arm (a
-  doubled roll cue, mostly from the dominant hand) and pushes harder (stiffer hands).
+  during a translation, sideways drift during a rotation) it corrects: it keeps the roll cue up,
+  pushes harder (stiffer hands) and flexes one arm, mostly the dominant one: a z-torque against
+  the wrong yaw of a translation, or driving the turn of a rotation.
 * **Sighted partner.** With a sighted follower the leader skips the rotation hold and moves
   more boldly (a 25 % faster plan).
 * **Done.** Once the plan is over and it has seen the board settled at the goal for a moment, it
@@ -35,11 +36,12 @@ from control.humans.minjerk import MJ_PEAK_RATE, min_jerk, min_jerk_rate
 from control.humans.params import ParticipantParams
 from control.tasks import Task
 from control.types import FloatArray
+from control.validate import choice
 
 # A move reaches the person's steady speed only when it is long enough (Fig. cvel: a 2+ m lateral
 # move reached 0.35 m/s); shorter moves peak lower, as sqrt(D / D_steady).
-STEADY_DISTANCE_M = 2.4
-STEADY_ANGLE_RAD = 1.9
+STEADY_DISTANCE_M = 2.7
+STEADY_ANGLE_RAD = 2.3
 # With a partner who sees the task there is nothing to signal first and no confusion to wait
 # out: no rotation hold, and a bolder plan (the paper treats sighted dyads as the upper bound).
 SIGHTED_SPEEDUP = 1.25
@@ -49,11 +51,18 @@ CUE_RAMP_S = 0.3
 CUE_HOLD_S = 1.75
 ROTATION_HOLD_S = 1.0
 CORRECTION_GAIN = 1.4
+FLEX_NM = 4.0
 GOAL_POSITION_TOL_M = 0.05
 GOAL_ANGLE_TOL_RAD = 0.06
 SETTLE_SPEED_MPS = 0.05
 SETTLE_RATE_RADPS = 0.08
 SETTLE_TIME_S = 0.4
+STRATEGIES = ("natural", "trigger")
+TRIGGER_PUSH_N = 10.0
+TRIGGER_ROLL_DELAY_S = 0.2
+TRIGGER_COMPLIANCE = 0.5
+TRIGGER_STOP_MARGIN = 0.07
+TRIGGER_PULSE_S = 0.35
 ROLL_SIGN = {"left_translation": 1.0, "right_rotation": 1.0, "left_rotation": -1.0, "right_translation": -1.0}
 
 
@@ -72,9 +81,14 @@ class HumanLeader(TwoHandedBody):
         dt: float,
         *,
         partner_sighted: bool = False,
+        strategy: str = "natural",
     ) -> None:
         super().__init__(params, board.handle_points_b(-1), dt)
         self.partner_sighted = partner_sighted
+        self.strategy = choice("strategy", strategy, STRATEGIES)
+        self.trigger_pulse_until = -1.0
+        self.pulse_label = task.algorithm1_label
+        self.settled_wrong_since: float | None = None
         self.task = task
         self.handle_y = board.handle_y_m
         self.height = height_m
@@ -92,7 +106,7 @@ class HumanLeader(TwoHandedBody):
             peak *= SIGHTED_SPEEDUP
         self.duration = MJ_PEAK_RATE * self.extent / peak
         self.t_cue = params.start_delay_s
-        hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted else 0.0
+        hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted and strategy == "natural" else 0.0
         self.t_plan = self.t_cue + hold
         self.roll_sign = ROLL_SIGN.get(task.algorithm1_label, 0.0)
         self.lateral_push = LATERAL_CUE_N * task.sign if task.kind == "translation" else 0.0
@@ -130,6 +144,9 @@ class HumanLeader(TwoHandedBody):
 
     # -- brain --------------------------------------------------------------------------------
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
+        if self.strategy == "trigger":
+            self._think_trigger(t, board, history)
+            return
         p = self.params
         _, x, y, yaw, vx, vy, wz = history.delayed(p.reaction_delay_s)
         if t >= self.t_plan and self.s < 1.0:
@@ -157,7 +174,7 @@ class HumanLeader(TwoHandedBody):
         level = max(window, 1.0 if self.correcting else 0.0)
         self.cue_level = level if not self.done else 0.0
         if self.cue_level > 0.0:
-            amplitude = ROLL_CUE_NM * p.cue_strength * level * (2.0 if self.correcting else 1.0) * self.roll_sign
+            amplitude = ROLL_CUE_NM * p.cue_strength * level * self.roll_sign
             # tau_x = h (F_left,z - F_right,z): each hand takes its share of the differential.
             dfz = amplitude / self.handle_y
             ff[0, 2] += dfz * self.flex_share[0]
@@ -165,7 +182,113 @@ class HumanLeader(TwoHandedBody):
             push = self.lateral_push * p.cue_strength * window / 2.0
             ff[:, 0] += -math.sin(pose[2]) * push
             ff[:, 1] += math.cos(pose[2]) * push
+            self._yield_in_roll(board)
+        if self.correcting and not self.done:
+            # "The leader would flex their arm on one side of the table": a z-torque from the
+            # anterior forces of the hands, against the wrong yaw of a translation, or driving the
+            # turn of a rotation. tau_z = h (F_right,x - F_left,x) in the board frame.
+            sign = float(np.sign(self.delta[2])) if self.task.kind == "rotation" else -float(np.sign(wrap_angle(yaw - self.start[2])))
+            dfx = sign * FLEX_NM * p.cue_strength / self.handle_y
+            fx_left, fx_right = -dfx * self.flex_share[0], dfx * self.flex_share[1]
+            c, s_ = math.cos(board.yaw), math.sin(board.yaw)
+            ff[0, 0] += c * fx_left
+            ff[0, 1] += s_ * fx_left
+            ff[1, 0] += c * fx_right
+            ff[1, 1] += s_ * fx_right
         self._update_done(t, x, y, yaw, vx, vy, wz)
+
+    def _yield_in_roll(self, board: BoardState) -> None:
+        """While flexing for a roll cue the hands follow the board's roll instead of resisting it,
+        so the cue torque reaches the partner whole (the hands keep the mean height)."""
+        z = board.points_world(self.points_b)[:, 2]
+        self.targets[:, 2] = self.targets[:, 2].mean() + (z - z.mean())
+
+    def _think_trigger(self, t: float, board: BoardState, history: BoardHistory) -> None:
+        """A leader trained on a trigger-based controller (EVIC's competency training).
+
+        It asks for motion with the cue the controller reads (a sideways push, then a roll, for a
+        translation; a roll alone for a rotation) and holds the cue while the board is short of
+        the goal. Meanwhile it walks with the board in the task's DOF (resisting there would itself
+        read as a cue) and holds it on the task's line in the others, with softer hands. It stops
+        cueing just before the goal (the base needs room to slow down), then holds the goal, and
+        if the board settles off it, gives a brief corrective cue the right way.
+        """
+        p = self.params
+        _, x, y, yaw, vx, vy, wz = history.delayed(p.reaction_delay_s)
+        progress = self.progress(x, y, yaw)
+        moving = math.hypot(vx, vy) > SETTLE_SPEED_MPS or abs(wz) > SETTLE_RATE_RADPS
+        level, label, since = 0.0, self.task.algorithm1_label, t - self.t_cue
+        cueing = t >= self.t_cue and not self.done and progress < 1.0 - TRIGGER_STOP_MARGIN and self.trigger_pulse_until < 0.0
+        self.stiffness_scale = TRIGGER_COMPLIANCE
+        if cueing:
+            # Walk with the board along the task (the hands yield in that DOF) and hold it on
+            # the task's line in the others.
+            pose = self.start.copy()
+            if self.task.kind == "rotation":
+                pose[2] = board.yaw
+            else:
+                along = self.delta[:2] / self.extent
+                pose[:2] += along * float(along @ (board.position[:2] - self.start[:2]))
+            self.s = min(max(self.s, progress), 1.0)
+        else:
+            if t >= self.t_cue:
+                self.s = 1.0
+            pose = np.array(self.task.goal) if self.s >= 1.0 else self.start.copy()
+        rot = rot_z(float(pose[2]))
+        self.targets = np.array([pose[0], pose[1], self.height]) + self.points_b @ rot.T
+        # Damp only the hands' motion relative to the board while walking with it.
+        self.target_velocity = board.point_velocities(board.points_world(self.points_b)) if cueing else np.zeros((2, 3))
+
+        if t >= self.t_cue and not self.done:
+            if cueing:
+                level = smooth_window(t, self.t_cue, math.inf, CUE_RAMP_S)
+            elif self.s >= 1.0:
+                self._maybe_pulse(t, np.array([x, y, yaw]), moving)
+                if t < self.trigger_pulse_until:
+                    level, label = 1.0, self.pulse_label
+                    since = t - (self.trigger_pulse_until - TRIGGER_PULSE_S)
+        self.cue_level = level
+        ff = self.feedforward
+        ff[:] = self.noise.step()
+        ff[:, 2] += self.weight_share
+        if level > 0.0:
+            push = {"left_translation": 1.0, "right_translation": -1.0}.get(label, 0.0) * TRIGGER_PUSH_N * p.cue_strength * level
+            # A trained user pushes first and rolls a moment later, so tau_z leads tau_x.
+            roll_level = level * (smooth_window(since, TRIGGER_ROLL_DELAY_S, math.inf, CUE_RAMP_S) if push else 1.0)
+            dfz = ROLL_SIGN.get(label, 0.0) * ROLL_CUE_NM * p.cue_strength * roll_level / self.handle_y
+            ff[0, 2] += dfz * self.flex_share[0]
+            ff[1, 2] -= dfz * self.flex_share[1]
+            if push:
+                heading = float(board.yaw)
+                ff[:, 0] += -math.sin(heading) * push / 2.0
+                ff[:, 1] += math.cos(heading) * push / 2.0
+            self._yield_in_roll(board)
+        self._update_done(t, x, y, yaw, vx, vy, wz)
+
+    def _maybe_pulse(self, t: float, seen: FloatArray, moving: bool) -> None:
+        """After stopping, correct a settled miss with a short cue towards the goal."""
+        if moving or t < self.trigger_pulse_until + 0.8:
+            self.settled_wrong_since = None
+            return
+        goal = self.task.goal
+        heading = float(goal[2])
+        lateral = -math.sin(heading) * (goal[0] - seen[0]) + math.cos(heading) * (goal[1] - seen[1])
+        turn = wrap_angle(goal[2] - seen[2])
+        lateral_miss = abs(lateral) / GOAL_POSITION_TOL_M
+        turn_miss = abs(turn) / GOAL_ANGLE_TOL_RAD
+        if max(lateral_miss, turn_miss) < 0.8:
+            self.settled_wrong_since = None
+            return
+        if self.settled_wrong_since is None:
+            self.settled_wrong_since = t
+        elif t - self.settled_wrong_since > 0.5:
+            if lateral_miss >= turn_miss:
+                self.pulse_label = "left_translation" if lateral > 0 else "right_translation"
+            else:
+                self.pulse_label = "right_rotation" if turn > 0 else "left_rotation"
+            self.trigger_pulse_until = t + TRIGGER_PULSE_S
+            self.corrections += 1
+            self.settled_wrong_since = None
 
     def _update_done(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         if self.done or self.s < 1.0:

@@ -10,8 +10,10 @@ One physics step is one 2 ms tick of the 500 Hz loop. Per tick the lab
    (Eq. torque_imp; pybullet's inverse dynamics stands in for Baxter's built-in compensation),
 4. steps the physics and samples the sensors on the one simulation clock.
 
-Baxter holds the board's +X end through two rigid grips, one per wrist; the reaction of each grip
-is the reading of that wrist's 6-axis F/T sensor.
+Baxter holds the board's +X end with both wrists. Each grip is a stiff 6-axis spring-damper
+between the gripper frame and its handle (the sensor and its adapter, 20 kN/m and 1 kN·m/rad by
+default); the wrench it applies to the board is exactly what that wrist's F/T sensor reads. (A rigid
+pybullet constraint was tried first: its reported reaction is biased while the robot moves.)
 """
 
 from __future__ import annotations
@@ -39,10 +41,25 @@ from control.backends.sim.mecanum import MecanumDrive
 from control.backends.sim.quiet import import_pybullet, quiet_native_output
 from control.backends.sim.sensors import ForceTorqueModel, MocapModel, RateGate
 from control.config import GRAVITY_MPS2, LabConfig
-from control.humans.body import BoardHistory, BoardState
+from control.humans.body import BoardHistory, BoardState, skew
 from control.types import BaseTwist, FloatArray, JointSample, PoseSample, WrenchSample
 
 SIDES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class Grip:
+    """One wrist's hold on its handle: the grip frame in the wrist's inertial frame and on the board."""
+
+    link: int
+    offset_com: FloatArray
+    rotation_com: FloatArray
+    point_b: FloatArray
+    rotation_b: FloatArray
+
+
+def _matrix(pb: Any, quat: Any) -> FloatArray:
+    return np.reshape(pb.getMatrixFromQuaternion(quat), (3, 3))
 
 
 @dataclass
@@ -202,32 +219,26 @@ class SimLab:
             self.robot_id, self.base_joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * 3, forces=self.base_force, physicsClientId=self.client
         )
 
-        # Rigid grips: parent frame is the wrist's inertial frame (pybullet's convention).
+        # Grips: each wrist holds its handle through a stiff 6-axis spring-damper (the sensor and
+        # its adapter); its wrench is exactly what the F/T sensor reads.
         board_pos, board_quat = pb.getBasePositionAndOrientation(self.board_id, physicsClientId=self.client)
         inv_board = pb.invertTransform(board_pos, board_quat)
-        self.grips: dict[str, int] = {}
+        self.grips: dict[str, Grip] = {}
         for side in SIDES if self.grip_board else ():
             grip_pos, grip_quat = self._gripper_pose(side)
             state = pb.getLinkState(self.robot_id, self.wrist_links[side], computeForwardKinematics=True, physicsClientId=self.client)
             inv_com = pb.invertTransform(state[0], state[1])
-            parent_pos, parent_quat = pb.multiplyTransforms(inv_com[0], inv_com[1], grip_pos, grip_quat)
+            off_pos, off_quat = pb.multiplyTransforms(inv_com[0], inv_com[1], grip_pos, grip_quat)
             child_pos, child_quat = pb.multiplyTransforms(inv_board[0], inv_board[1], grip_pos, grip_quat)
-            cid = pb.createConstraint(
-                self.robot_id,
-                self.wrist_links[side],
-                self.board_id,
-                -1,
-                pb.JOINT_FIXED,
-                [0, 0, 0],
-                parent_pos,
-                child_pos,
-                parent_quat,
-                child_quat,
-                physicsClientId=self.client,
+            self.grips[side] = Grip(
+                link=self.wrist_links[side],
+                offset_com=np.array(off_pos),
+                rotation_com=_matrix(pb, off_quat),
+                point_b=np.array(child_pos),
+                rotation_b=_matrix(pb, child_quat),
             )
-            pb.changeConstraint(cid, maxForce=1e5, physicsClientId=self.client)
-            self.grips[side] = cid
             self.sensor_points_b[side] = np.array(child_pos)
+        self.grip_wrench = {side: np.zeros(6) for side in self.grips}
 
     def _gripper_reach(self, text: str) -> FloatArray:
         """Midpoint of both grippers at q_cmd in Baxter's base frame (loaded once, then dropped)."""
@@ -335,22 +346,38 @@ class SimLab:
             self.last_joints = JointSample(t=self.t, q_rad=qa + noise, qd_radps=qda, tau_nm=tau)
             self.channels.joints += 1
 
+    def _apply_grips(self) -> None:
+        """Spring-damper grips: force and torque on the board at each handle, the opposite on the wrist."""
+        pb, client, g = self._pb, self.client, self.config.grip
+        board = self.board_state
+        for side, grip in self.grips.items():
+            state = pb.getLinkState(self.robot_id, grip.link, computeLinkVelocity=1, physicsClientId=client)
+            r_com = np.reshape(pb.getMatrixFromQuaternion(state[1]), (3, 3))
+            arm = r_com @ grip.offset_com
+            p_grip = np.asarray(state[0]) + arm
+            w_wrist = np.asarray(state[7])
+            v_grip = np.asarray(state[6]) + skew(w_wrist) @ arm
+            lever = board.rotation @ grip.point_b
+            p_handle = board.position + lever
+            v_handle = board.velocity + skew(board.angular_velocity) @ lever
+            force = g.stiffness_npm * (p_grip - p_handle) + g.damping_nspm * (v_grip - v_handle)
+            err = (r_com @ grip.rotation_com) @ (board.rotation @ grip.rotation_b).T
+            angle = 0.5 * np.array([err[2, 1] - err[1, 2], err[0, 2] - err[2, 0], err[1, 0] - err[0, 1]])
+            torque = g.rotational_stiffness_nmprad * angle + g.rotational_damping_nmsprad * (w_wrist - board.angular_velocity)
+            pb.applyExternalForce(self.board_id, -1, force.tolist(), p_handle.tolist(), pb.WORLD_FRAME, physicsClientId=client)
+            pb.applyExternalTorque(self.board_id, -1, torque.tolist(), pb.WORLD_FRAME, physicsClientId=client)
+            pb.applyExternalForce(self.robot_id, grip.link, (-force).tolist(), p_grip.tolist(), pb.WORLD_FRAME, physicsClientId=client)
+            pb.applyExternalTorque(self.robot_id, grip.link, (-torque).tolist(), pb.WORLD_FRAME, physicsClientId=client)
+            wrench = self.grip_wrench[side]
+            rt = board.rotation.T
+            wrench[:3] = rt @ force
+            wrench[3:] = rt @ torque
+
     def _robot_post_step(self) -> None:
-        pb = self._pb
-        rt: FloatArray | None = None
         for side in self.grips:
             model = self.ft_models[side]
-            if not model.gate.due(self.t):
-                continue
-            if rt is None:
-                rt = self.board_state.rotation.T
-            reaction = pb.getConstraintState(self.grips[side], physicsClientId=self.client)
-            # getConstraintState gives the grip's reaction on the wrist in the world frame; the
-            # sensor reports what the robot applies to the board, in the board frame.
-            wrench = np.empty(6)
-            wrench[:3] = rt @ reaction[:3]
-            wrench[3:] = rt @ reaction[3:6]
-            self._store_ft(side, model.measure(self.t, -wrench))
+            if model.gate.due(self.t):
+                self._store_ft(side, model.measure(self.t, self.grip_wrench[side]))
 
     def set_arm_q_cmd(self, q_cmd: FloatArray) -> None:
         self.q_cmd = np.array(q_cmd, dtype=float)
@@ -365,6 +392,7 @@ class SimLab:
             self.record_leader_wrenches(*hands[0])
         if self.with_robot:
             self._robot_pre_step(command if command is not None else BaseTwist())
+            self._apply_grips()
         t1 = perf_counter() if prof is not None else 0.0
         self._pb.stepSimulation(physicsClientId=self.client)
         t2 = perf_counter() if prof is not None else 0.0

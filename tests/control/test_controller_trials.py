@@ -1,0 +1,37 @@
+"""The paper's controllers as the robot follower in the lab, with the simulated leader."""
+
+import numpy as np
+import pytest
+
+from control.trial import run_sim_trial
+
+POSITION_TOL_M = 0.06
+ANGLE_TOL_RAD = 0.07
+
+
+@pytest.mark.parametrize(("task", "direction"), [("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")])
+def test_evic_completes_the_task_with_the_simulated_leader(task, direction):
+    result = run_sim_trial(task, direction, seed=1, follower="robot", controller="evic")
+    assert result.status == "completed", result.extra.get("abort_reason")
+    assert result.final_position_error_m < POSITION_TOL_M
+    assert result.final_angle_error_rad < ANGLE_TOL_RAD
+    modes = {m for _, m in result.follower_modes}
+    wanted = {"translation": {"left": "left_translation", "right": "right_translation"}, "rotation": {"cw": "left_rotation", "ccw": "right_rotation"}}
+    assert wanted[task][direction] in modes
+    assert result.extra["safety_events"] == []
+
+
+def test_bmvic_rotates_the_board_on_a_lateral_push_meant_as_translation():
+    bmvic = run_sim_trial("translation", "left", seed=2, follower="robot", controller="bmvic")
+    _t, _, y, yaw = bmvic.trajectory.T
+    early = np.abs(y) < 0.3
+    assert np.abs(yaw[early]).max() > 0.08
+    # ... and it does not complete: the confusion ends in a safety stop or a timeout.
+    assert bmvic.status in ("aborted", "timeout")
+
+
+def test_a_safety_stop_ends_the_trial_as_aborted_with_its_reason():
+    result = run_sim_trial("translation", "right", seed=1, follower="robot", controller="bmvic")
+    assert result.status == "aborted"
+    assert result.extra["safety_events"][0]["rule"] in ("wrench_limit", "stale_ft", "stale_pose")
+    assert result.extra["abort_reason"]
