@@ -5,8 +5,10 @@ comanip bench sim --seconds 20 --json
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
+from pathlib import Path
 from time import perf_counter, process_time
 from typing import Any
 
@@ -152,5 +154,77 @@ def bench_controllers(seconds: float = 10.0, *, seed: int = 0, repeats: int = 3)
         "tick_budget_us": dt * 1e6,
         "ticks_per_controller": len(observations) * repeats,
         "controllers": results,
+        "machine": machine(),
+    }
+
+
+def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int = 0) -> dict[str, Any]:
+    """The worker's loop in real-time mode (jitter of the tick period), and the recorder.
+
+    The real-time run is the worker's own loop over a socket pair (its events are read and
+    dropped by a thread), a simulated leader and the chosen controller, paced at 500 Hz.
+    """
+    import socket
+    import tempfile
+    import threading
+
+    from control.runtime import messages as msgs
+    from control.runtime.recorder import TrialRecorder
+    from control.runtime.worker import ControlWorker, LineChannel
+
+    positive("seconds", seconds)
+    ours, theirs = socket.socketpair()
+
+    def drain() -> None:
+        with contextlib.suppress(OSError), theirs.makefile("rb") as stream:
+            for _ in stream:
+                pass
+
+    threading.Thread(target=drain, daemon=True).start()
+    worker = ControlWorker(LineChannel(ours))
+    worker.record_tick_starts = True
+    with tempfile.TemporaryDirectory() as out:
+        worker.handle(msgs.Configure(controller=controller, realtime=True, out_dir=out, telemetry_hz=30.0), None)
+        worker.handle(msgs.StartTrial(trial_id="bench", task="translation", direction="left", seed=seed, timeout_s=seconds), None)
+        worker.serve_until_idle()
+        starts = np.array(worker.tick_starts)
+        periods_us = np.diff(starts) * 1e6
+        ticks = worker.ticks
+        record_us = worker.record_seconds / max(ticks, 1) * 1e6
+        misses = worker.deadline_misses
+        # Recorder throughput on its own: the trial's channel mix, as fast as it goes.
+        rec = TrialRecorder(Path(out) / "throughput.arrows", {"bench": True})
+        n = 20000
+        joint = np.zeros(42)
+        ft = np.zeros(6)
+        t0 = perf_counter()
+        samples = 0
+        for k in range(n):
+            rec.record("joints", k * 0.002, joint, k)
+            rec.record("base_cmd", k * 0.002, (0.0, 0.0, 0.0), k)
+            samples += 2
+            if k % 5 == 0:
+                rec.record("ft_left", k * 0.002, ft, k)
+                rec.record("ft_right", k * 0.002, ft, k)
+                samples += 2
+            if k % 2500 == 0:
+                rec.flush()
+        rec.close()
+        throughput = samples / (perf_counter() - t0)
+    ours.close()
+    theirs.close()
+    return {
+        "benchmark": "runtime",
+        "mode": "realtime",
+        "controller": controller,
+        "ticks": ticks,
+        "tick_period_target_us": 2000.0,
+        "tick_period_p50_us": float(np.percentile(periods_us, 50)),
+        "tick_period_p99_us": float(np.percentile(periods_us, 99)),
+        "tick_period_max_us": float(periods_us.max()),
+        "jitter_p99_us": float(np.percentile(np.abs(periods_us - 2000.0), 99)),
+        "deadline_misses": misses,
+        "recorder_cost_per_tick_us": record_us,
+        "recording_throughput_samples_per_s": throughput,
         "machine": machine(),
     }

@@ -10,9 +10,7 @@ from control.tasks import TASK_DIRECTIONS
 
 def add_lab_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="lab config file (TOML); defaults reproduce the paper's set-up")
-    parser.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override one lab setting, e.g. board.mass_kg=10.3 (repeatable)"
-    )
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override one lab setting, e.g. board.mass_kg=10.3 (repeatable)")
 
 
 def register(sub: Any) -> None:
@@ -45,6 +43,11 @@ def register_bench(bench_sub: Any) -> None:
     ctrl.add_argument("--seed", type=int, default=0)
     ctrl.add_argument("--json", action="store_true", help="print JSON")
     ctrl.set_defaults(handler=bench_controllers_command)
+    rt = bench_sub.add_parser("runtime", help="real-time loop jitter and the recorder's cost and throughput")
+    rt.add_argument("--seconds", type=float, default=5.0, help="wall seconds of real-time loop")
+    rt.add_argument("--controller", default="evic")
+    rt.add_argument("--json", action="store_true", help="print JSON")
+    rt.set_defaults(handler=bench_runtime_command)
 
 
 def run_trial_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -72,6 +75,12 @@ def run_trial_command(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def bench_runtime_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.bench import bench_runtime
+
+    return bench_runtime(args.seconds, controller=args.controller)
+
+
 def bench_controllers_command(args: argparse.Namespace) -> dict[str, Any]:
     from control.bench import bench_controllers
 
@@ -83,3 +92,54 @@ def bench_sim_command(args: argparse.Namespace) -> dict[str, Any]:
     from control.labconfig_io import load_lab_config
 
     return bench_sim(args.seconds, seed=args.seed, config=load_lab_config(args.config, args.overrides))
+
+
+def register_runtime(sub: Any) -> None:
+    """``run-trial``: one trial through a real control-worker process."""
+    run = sub.add_parser("run-trial", help="run one trial through a real control worker process and record it")
+    run.add_argument("--backend", default="sim", help="sim (hardware arrives with the hardware backend)")
+    run.add_argument("--controller", default="evic")
+    run.add_argument("--task", required=True)
+    run.add_argument("--direction", required=True)
+    run.add_argument("--seed", type=int, required=True)
+    run.add_argument("--out", default="data/trials", help="folder for the trial file and its checksum")
+    run.add_argument("--trial-id", default=None)
+    run.add_argument("--realtime", action="store_true", help="pace the loop at 500 Hz of wall time")
+    run.add_argument("--timeout", type=float, default=40.0)
+    run.add_argument("--json", action="store_true")
+    add_lab_options(run)
+    run.set_defaults(handler=run_trial_via_worker)
+
+
+def run_trial_via_worker(args: argparse.Namespace) -> dict[str, Any]:
+    from control.errors import ComanipError
+    from control.runtime import messages as m
+    from control.tasks import make_task
+    from server.supervisor import Supervisor
+
+    make_task(args.task, args.direction)  # fail fast on a bad task, before starting a process
+    if args.config:
+        raise ComanipError("run-trial takes --set overrides; --config files arrive with study configs")
+    trial_id = args.trial_id or f"{args.controller}-{args.task}-{args.direction}-s{args.seed}"
+    with Supervisor() as sup:
+        state = sup.configure(backend=args.backend, controller=args.controller, realtime=args.realtime, out_dir=args.out, lab_overrides=args.overrides)
+        if isinstance(state, m.Error):
+            raise ComanipError(state.message)
+        sup.start_trial(trial_id=trial_id, task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout)
+        ended = sup.wait_for(lambda e: isinstance(e, (m.TrialEnded, m.Error)), args.timeout * 20 + 60)
+        if isinstance(ended, m.Error):
+            raise ComanipError(ended.message)
+    return {
+        "trial_id": ended.trial_id,
+        "outcome": ended.outcome,
+        "reason": ended.reason,
+        "path": ended.path,
+        "checksum": ended.checksum,
+        "samples": ended.samples,
+        "deadline_misses": ended.deadline_misses,
+        "sim_time_s": ended.sim_time_s,
+        "completion_time_s": ended.result.get("completion_time_s"),
+        "final_position_error_m": ended.result.get("final_position_error_m"),
+        "final_angle_error_rad": ended.result.get("final_angle_error_rad"),
+        "mode_timeline": ended.result.get("follower_mode_changes", []),
+    }

@@ -79,6 +79,10 @@ class SafetyLayer:
             self.estopped = True
             self.events.append(SafetyEvent(t, "estop", reason, "immediate_stop"))
 
+    def trip(self, t: float, rule: str, detail: str) -> None:
+        """Latch a fault from outside the layer (e.g. the runtime's deadline budget)."""
+        self._trip(t, rule, detail)
+
     def _trip(self, t: float, rule: str, detail: str) -> None:
         if self.fault is None:
             self.fault = rule

@@ -24,11 +24,21 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks (JSON with --json)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     control_cli.register_bench(bench_sub)
+    worker = sub.add_parser("control-worker", help="the 500 Hz control process (started by the supervisor)")
+    worker.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
+    worker.set_defaults(handler=control_worker_command)
+    control_cli.register_runtime(sub)
     serve = sub.add_parser("serve", help="start the web server")
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
     serve.set_defaults(handler=serve_command)
     return parser
+
+
+def control_worker_command(args: argparse.Namespace) -> None:
+    from control.runtime.worker import main as worker_main
+
+    worker_main(args.fd)
 
 
 def serve_command(args: argparse.Namespace) -> None:

@@ -89,9 +89,7 @@ def quat_to_matrix(q: FloatArray, out: FloatArray) -> FloatArray:
 class Estimator:
     """Streaming estimator for one trial; :meth:`update` once per tick."""
 
-    def __init__(
-        self, board: BoardConfig, sensors: SensorConfig, config: EstimatorConfig | None = None, sensor_names: tuple[str, ...] = ("left", "right")
-    ) -> None:
+    def __init__(self, board: BoardConfig, sensors: SensorConfig, config: EstimatorConfig | None = None, sensor_names: tuple[str, ...] = ("left", "right")) -> None:
         self.config = cfg = config or EstimatorConfig()
         self.board = board
         self.sensors = sensors

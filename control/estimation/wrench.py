@@ -57,9 +57,7 @@ def paper_torque_on_board(f_left: FloatArray, f_right: FloatArray, length_m: flo
     return np.array([tau_x, tau_y, tau_z])
 
 
-def external_wrench(
-    mass_kg: float, inertia_diag: FloatArray, accel_b: FloatArray, gravity_b: FloatArray, omega_b: FloatArray, alpha_b: FloatArray, out: FloatArray
-) -> FloatArray:
+def external_wrench(mass_kg: float, inertia_diag: FloatArray, accel_b: FloatArray, gravity_b: FloatArray, omega_b: FloatArray, alpha_b: FloatArray, out: FloatArray) -> FloatArray:
     """The wrench that moves the board: Eq. fext ``F_e = m a`` (less gravity) and Eq. torque_eq.
 
     ``F_e = m (a - g)`` in the board frame (in Z, gravity "also caused a force"), and Euler's

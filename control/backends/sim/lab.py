@@ -215,9 +215,7 @@ class SimLab:
             pb.resetJointState(self.robot_id, j, float(v), physicsClientId=self.client)
         pb.setJointMotorControlArray(self.robot_id, self.arm_joints, pb.VELOCITY_CONTROL, forces=[0.0] * 14, physicsClientId=self.client)
         self.base_force = [1e6] * 3
-        pb.setJointMotorControlArray(
-            self.robot_id, self.base_joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * 3, forces=self.base_force, physicsClientId=self.client
-        )
+        pb.setJointMotorControlArray(self.robot_id, self.base_joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * 3, forces=self.base_force, physicsClientId=self.client)
 
         # Grips: each wrist holds its handle through a stiff 6-axis spring-damper (the sensor and
         # its adapter); its wrench is exactly what the F/T sensor reads.
@@ -326,9 +324,7 @@ class SimLab:
             yaw = self.base_pose[2]
             c, s = math.cos(yaw), math.sin(yaw)
             rates = [c * achieved.vx_mps - s * achieved.vy_mps, s * achieved.vx_mps + c * achieved.vy_mps, achieved.wz_radps]
-            pb.setJointMotorControlArray(
-                self.robot_id, self.base_joints, pb.VELOCITY_CONTROL, targetVelocities=rates, forces=self.base_force, physicsClientId=client
-            )
+            pb.setJointMotorControlArray(self.robot_id, self.base_joints, pb.VELOCITY_CONTROL, targetVelocities=rates, forces=self.base_force, physicsClientId=client)
         self.base_twist = achieved
         states = pb.getJointStates(self.robot_id, self.movable, physicsClientId=client)
         q = [st[0] for st in states]
@@ -413,3 +409,18 @@ class SimLab:
             prof.physics += t2 - t1
             prof.sensors += t3 - t2
             prof.steps += 1
+
+    def arm_polyline(self) -> FloatArray | None:
+        """World positions along both arms (left gripper ... shoulders ... right gripper), for the 3D view."""
+        if not self.with_robot:
+            return None
+        pb = self._pb
+        points: list[Any] = []
+        for side, order in (("left", -1), ("right", 1)):
+            joints = self.arm_joints[:7] if side == "left" else self.arm_joints[7:]
+            states = pb.getLinkStates(self.robot_id, joints, physicsClientId=self.client)
+            chain = [s[4] for s in states]
+            grip = self._gripper_pose(side)[0]
+            chain.append(grip)
+            points.extend(chain[::order])
+        return np.array(points)

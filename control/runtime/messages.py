@@ -1,0 +1,180 @@
+"""The one typed, versioned message protocol between the server and the control worker.
+
+Every message is a JSON object on one line with a ``type`` (the discriminator) and ``v`` (the
+protocol version). Commands go server -> worker, events worker -> server. This module imports
+nothing heavy (no pybullet, no torch): the server uses it too.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+PROTOCOL_VERSION = 1
+
+
+class ProtocolError(ValueError):
+    """A message that cannot be accepted: not JSON, wrong version, unknown type, bad fields."""
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    v: int = PROTOCOL_VERSION
+
+
+# -- commands (server -> worker) --------------------------------------------------------------
+class Configure(_Message):
+    type: Literal["configure"] = "configure"
+    backend: Literal["sim", "hardware"] = "sim"
+    controller: str = "evic"
+    realtime: bool = False
+    telemetry_hz: float = Field(default=30.0, gt=0.0, le=500.0)
+    out_dir: str = "data/trials"
+    lab_overrides: list[str] = Field(default_factory=list)
+    viser: bool = False
+    viser_port: int = Field(default=0, ge=0, le=65535)
+    enforce_deadlines: bool | None = None
+    miss_budget_per_s: int = Field(default=25, ge=0)
+    flush_interval_s: float = Field(default=0.5, gt=0.0, le=1.0)
+
+
+class StartTrial(_Message):
+    type: Literal["start_trial"] = "start_trial"
+    trial_id: str = Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9._-]+$")
+    task: str
+    direction: str
+    seed: int
+    participant: dict[str, Any] | None = None
+    leader: Literal["simulated", "interactive"] = "simulated"
+    leader_strategy: Literal["natural", "trigger"] | None = None
+    timeout_s: float = Field(default=40.0, gt=0.0, le=3600.0)
+    metadata: dict[str, Any] = Field(default_factory=dict)
+
+
+class StopTrial(_Message):
+    type: Literal["stop_trial"] = "stop_trial"
+    reason: str = "operator"
+
+
+class EStop(_Message):
+    type: Literal["estop"] = "estop"
+    reason: str = "operator"
+
+
+class Shutdown(_Message):
+    type: Literal["shutdown"] = "shutdown"
+
+
+class Ping(_Message):
+    type: Literal["ping"] = "ping"
+    nonce: int = 0
+
+
+# -- events (worker -> server) ----------------------------------------------------------------
+WorkerState = Literal["starting", "idle", "configured", "running", "stopping"]
+
+
+class State(_Message):
+    type: Literal["state"] = "state"
+    state: WorkerState
+    trial_id: str | None = None
+    sim_time_s: float = 0.0
+    ticks: int = 0
+    deadline_misses: int = 0
+    viser_port: int | None = None
+    pid: int | None = None
+
+
+class Pong(_Message):
+    type: Literal["pong"] = "pong"
+    nonce: int = 0
+
+
+class TrialStarted(_Message):
+    type: Literal["trial_started"] = "trial_started"
+    trial_id: str
+    path: str
+
+
+class TrialEnded(_Message):
+    type: Literal["trial_ended"] = "trial_ended"
+    trial_id: str
+    outcome: Literal["completed", "aborted", "timeout", "stopped"]
+    reason: str
+    path: str | None = None
+    checksum: str | None = None
+    samples: dict[str, int] = Field(default_factory=dict)
+    deadline_misses: int = 0
+    sim_time_s: float = 0.0
+    result: dict[str, Any] = Field(default_factory=dict)
+
+
+class SafetyEventMsg(_Message):
+    type: Literal["safety_event"] = "safety_event"
+    trial_id: str | None
+    t: float
+    rule: str
+    detail: str
+    action: str
+
+
+class Error(_Message):
+    type: Literal["error"] = "error"
+    message: str
+    received: str | None = None
+
+
+class Telemetry(_Message):
+    type: Literal["telemetry"] = "telemetry"
+    trial_id: str | None
+    t: float
+    board_pose: list[float]
+    board_twist: list[float]
+    wrench: list[float]
+    base_twist: list[float]
+    mode: str
+    leader_intent: dict[str, Any] | None = None
+
+
+Command = Annotated[Configure | StartTrial | StopTrial | EStop | Shutdown | Ping, Field(discriminator="type")]
+Event = Annotated[State | Pong | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
+COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, Shutdown, Ping)
+EVENT_TYPES = (State, Pong, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
+_commands: TypeAdapter[Any] = TypeAdapter(Command)
+_events: TypeAdapter[Any] = TypeAdapter(Event)
+
+
+def encode(message: BaseModel) -> bytes:
+    """One message as a JSON line."""
+    return message.model_dump_json().encode() + b"\n"
+
+
+def _decode(line: bytes | str, adapter: TypeAdapter[Any], kind: str) -> Any:
+    text = line.decode(errors="replace") if isinstance(line, bytes) else line
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ProtocolError(f"malformed message (not JSON: {exc.msg} at column {exc.colno})") from None
+    if not isinstance(data, dict):
+        raise ProtocolError(f"malformed message: expected a JSON object, got {type(data).__name__}")
+    version = data.get("v")
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError(f"unsupported protocol version {version!r}; this side speaks v{PROTOCOL_VERSION}")
+    try:
+        return adapter.validate_python(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "message"
+        raise ProtocolError(f"invalid {kind} ({where}): {first.get('msg')}") from None
+
+
+def decode_command(line: bytes | str) -> Any:
+    """Parse a command line. Raises :class:`ProtocolError` with a clear message."""
+    return _decode(line, _commands, "command")
+
+
+def decode_event(line: bytes | str) -> Any:
+    """Parse an event line. Raises :class:`ProtocolError` with a clear message."""
+    return _decode(line, _events, "event")

@@ -1,0 +1,205 @@
+"""Crash-safe trial recording in the Arrow IPC stream format, and loading it back.
+
+One file per trial (``<trial_id>.arrows``) holds every channel at its native rate as rows of
+``(channel, t, seq, values, text)``; the schema's metadata carries the trial's description and
+the channel layouts. Rows are buffered and written as one record batch per flush (every
+``flush_interval_s`` of wall time, at most 1 s), and the file is flushed to disk each time, so a
+worker killed with SIGKILL leaves a file readable up to its last batch. On a clean close the
+SHA-256 of the file is written beside it (``<trial_id>.arrows.sha256``, ``sha256sum`` format).
+
+    from control.runtime.recorder import load_trial
+    trial = load_trial("data/trials/P01-T03.arrows")
+    trial.channels["ft_left"]["fz"]          # numpy array at 100 Hz
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from time import monotonic
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from control.types import FloatArray
+
+JOINT_NAMES = tuple(f"{side}_{j}" for side in ("left", "right") for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2"))
+CHANNELS: dict[str, tuple[str, ...]] = {
+    "ft_left": ("fx", "fy", "fz", "tx", "ty", "tz"),
+    "ft_right": ("fx", "fy", "fz", "tx", "ty", "tz"),
+    "mocap": ("x", "y", "z", "qx", "qy", "qz", "qw"),
+    "joints": tuple(f"q_{n}" for n in JOINT_NAMES) + tuple(f"qd_{n}" for n in JOINT_NAMES) + tuple(f"tau_{n}" for n in JOINT_NAMES),
+    "controller_cmd": ("vx", "vy", "wz"),
+    "base_cmd": ("vx", "vy", "wz"),
+    "base_pose": ("x", "y", "yaw"),
+    "mode": (),
+    "safety": (),
+    "intent": ("phase", "cue_level", "correcting", "done"),
+}
+SCHEMA = pa.schema(
+    [
+        pa.field("channel", pa.string()),
+        pa.field("t", pa.float64()),
+        pa.field("seq", pa.int64()),
+        pa.field("values", pa.list_(pa.float64())),
+        pa.field("text", pa.string()),
+    ]
+)
+
+
+def sha256_of(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_checksum(path: str | Path) -> str:
+    """Write ``<path>.sha256`` for the file as it is now and return the hex digest."""
+    path = Path(path)
+    digest = sha256_of(path)
+    Path(f"{path}.sha256").write_text(f"{digest}  {path.name}\n")
+    return digest
+
+
+class TrialRecorder:
+    """Appends samples as they arrive; writes them out in batches; survives a crash."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, Any], flush_interval_s: float = 0.5) -> None:
+        if not 0.0 < flush_interval_s <= 1.0:
+            raise ValueError(f"flush_interval_s must be in (0, 1], got {flush_interval_s}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"comanip.trial": json.dumps(metadata, default=str), "comanip.channels": json.dumps(CHANNELS)}
+        self._file = open(self.path, "wb")  # noqa: SIM115 - kept open for the trial's life
+        options = pa.ipc.IpcWriteOptions(compression="zstd")
+        self._writer = pa.ipc.new_stream(self._file, SCHEMA.with_metadata(meta), options=options)
+        self.flush_interval_s = flush_interval_s
+        self._last_flush = monotonic()
+        self._reset_buffers()
+        self.counts: dict[str, int] = dict.fromkeys(CHANNELS, 0)
+        self.rows_written = 0
+        self.closed = False
+
+    def _reset_buffers(self) -> None:
+        self._channel: list[str] = []
+        self._t: list[float] = []
+        self._seq: list[int] = []
+        self._values: list[Any] = []
+        self._text: list[str | None] = []
+
+    def record(self, channel: str, t: float, values: FloatArray | list[float] | tuple[float, ...], seq: int = 0, text: str | None = None) -> None:
+        """Buffer one sample (cheap: a few list appends)."""
+        self._channel.append(channel)
+        self._t.append(t)
+        self._seq.append(seq)
+        self._values.append(values)
+        self._text.append(text)
+        self.counts[channel] = self.counts.get(channel, 0) + 1
+
+    def maybe_flush(self) -> bool:
+        """Flush if the interval has passed; returns whether it did."""
+        if monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+            return True
+        return False
+
+    def flush(self) -> None:
+        self._last_flush = monotonic()
+        if not self._t:
+            return
+        values = [v.tolist() if isinstance(v, np.ndarray) else list(v) for v in self._values]
+        batch = pa.record_batch(
+            [
+                pa.array(self._channel, pa.string()),
+                pa.array(self._t, pa.float64()),
+                pa.array(self._seq, pa.int64()),
+                pa.array(values, pa.list_(pa.float64())),
+                pa.array(self._text, pa.string()),
+            ],
+            schema=SCHEMA,
+        )
+        self._writer.write_batch(batch)
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self.rows_written += len(self._t)
+        self._reset_buffers()
+
+    def close(self) -> str:
+        """Write what is left, end the stream, and write the checksum; returns it."""
+        if self.closed:
+            return sha256_of(self.path)
+        self.flush()
+        self._writer.close()
+        self._file.close()
+        self.closed = True
+        return write_checksum(self.path)
+
+
+@dataclass
+class RecordedTrial:
+    """A trial file loaded into numpy: ``channels[name]`` maps ``t``, ``seq`` and each value column to arrays."""
+
+    path: Path
+    metadata: dict[str, Any]
+    channels: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    texts: dict[str, list[tuple[float, str]]] = field(default_factory=dict)
+    complete: bool = True
+    batches: int = 0
+
+    def counts(self) -> dict[str, int]:
+        out = {name: int(cols["t"].size) for name, cols in self.channels.items()}
+        out.update({name: len(rows) for name, rows in self.texts.items()})
+        return out
+
+    def to_pandas(self, channel: str) -> Any:
+        """One channel as a pandas DataFrame (needs pandas)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.channels[channel])
+
+
+def load_trial(path: str | Path) -> RecordedTrial:
+    """Load a trial file, complete or cut short by a crash (up to its last whole batch)."""
+    path = Path(path)
+    tables: list[pa.RecordBatch] = []
+    complete = True
+    with open(path, "rb") as handle:
+        reader = pa.ipc.open_stream(handle)
+        meta = reader.schema.metadata or {}
+        while True:
+            try:
+                tables.append(reader.read_next_batch())
+            except StopIteration:
+                break
+            except (pa.ArrowInvalid, OSError, EOFError):
+                complete = False
+                break
+    metadata = json.loads(meta.get(b"comanip.trial", b"{}"))
+    layouts: dict[str, list[str]] = json.loads(meta.get(b"comanip.channels", b"{}"))
+    out = RecordedTrial(path=path, metadata=metadata, complete=complete, batches=len(tables))
+    if not tables:
+        return out
+    table = pa.Table.from_batches(tables)
+    channel = np.array(table.column("channel").to_pylist())
+    t = table.column("t").to_numpy()
+    seq = table.column("seq").to_numpy()
+    values = table.column("values").to_pylist()
+    text = table.column("text").to_pylist()
+    for name in dict.fromkeys(channel.tolist()):
+        idx = np.nonzero(channel == name)[0]
+        columns = layouts.get(name, [])
+        if columns:
+            block = np.array([values[i] for i in idx], dtype=float).reshape(len(idx), len(columns))
+            cols: dict[str, np.ndarray] = {"t": t[idx], "seq": seq[idx]}
+            for j, col in enumerate(columns):
+                cols[col] = block[:, j]
+            out.channels[name] = cols
+        else:
+            out.texts[name] = [(float(t[i]), str(text[i])) for i in idx]
+    return out

@@ -1,0 +1,148 @@
+"""The live 3D view (viser): the arena, the task's floor marks, the board, Baxter, the hands.
+
+viser runs its own web server on its own thread and port; the console embeds it as an iframe.
+Updates come from the control loop at most ``max_hz`` times a second (viser keeps only the newest
+pose per node anyway).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from time import monotonic
+from typing import Any
+
+import numpy as np
+
+from control.config import BoardConfig
+from control.humans.interactive import LeaderInput
+from control.tasks import Task
+from control.types import FloatArray
+
+ARENA_M = (4.9, 5.1)
+WALL_COLOURS = {"green": (60, 170, 90), "orange": (240, 140, 40), "purple": (140, 80, 180)}
+
+
+def _wxyz_from_yaw(yaw: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+class LabView:
+    """A viser scene of the lab. ``port=0`` picks a free port; read it from :attr:`port`."""
+
+    def __init__(self, board: BoardConfig, *, host: str = "127.0.0.1", port: int = 0, max_hz: float = 30.0, leader_input: LeaderInput | None = None) -> None:
+        import viser
+
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.port = int(self.server.get_port())
+        self.board = board
+        self.period = 1.0 / max_hz
+        self._last = -math.inf
+        self.trail: deque[tuple[float, float, float]] = deque(maxlen=200)
+        self.leader_input = leader_input or LeaderInput()
+        scene = self.server.scene
+        scene.add_grid("/floor", width=ARENA_M[0], height=ARENA_M[1], cell_size=0.25, section_size=1.0)
+        half_x, half_y = ARENA_M[0] / 2, ARENA_M[1] / 2
+        walls = [("green", (half_x, 0.0), (0.05, ARENA_M[1])), ("orange", (0.0, half_y), (ARENA_M[0], 0.05)), ("purple", (-half_x, 0.0), (0.05, ARENA_M[1]))]
+        for colour, (x, y), (dx, dy) in walls:
+            scene.add_box(f"/arena/wall_{colour}", color=WALL_COLOURS[colour], dimensions=(dx, dy, 0.6), position=(x, y, 0.3))
+        self.board_node = scene.add_box("/board", color=(194, 153, 107), dimensions=(board.length_m, board.width_m, board.thickness_m), position=(0.0, 0.0, 0.85))
+        self.base_node = scene.add_box("/robot/base", color=(90, 90, 100), dimensions=(0.84, 0.62, 0.30), position=(1.5, 0.0, 0.15))
+        self.torso_node = scene.add_box("/robot/torso", color=(170, 30, 30), dimensions=(0.3, 0.45, 0.5), position=(1.5, 0.0, 0.55))
+        self.hand_nodes = [scene.add_icosphere(f"/human/hand_{i}", radius=0.05, color=(240, 200, 160), position=(0.0, 0.0, 0.8)) for i in range(2)]
+        self.arm_node: Any = None
+        self.trail_node: Any = None
+        self.task_nodes: list[Any] = []
+        self._add_gui()
+
+    def _add_gui(self) -> None:
+        gui = self.server.gui
+        with gui.add_folder("Drive the leader (real-time sim)"):
+            sliders = {
+                "lateral_push_n": gui.add_slider("Lateral push (N, + = left)", -40.0, 40.0, 0.5, 0.0),
+                "anterior_push_n": gui.add_slider("Anterior push (N)", -40.0, 40.0, 0.5, 0.0),
+                "roll_nm": gui.add_slider("Roll cue tau_x (N·m)", -6.0, 6.0, 0.1, 0.0),
+                "twist_nm": gui.add_slider("Twist tau_z (N·m)", -10.0, 10.0, 0.1, 0.0),
+            }
+            release = gui.add_button("Let go")
+        for key, slider in sliders.items():
+
+            def on_update(_: Any, key: str = key, slider: Any = slider) -> None:
+                self.leader_input.set(**{key: float(slider.value)})
+
+            slider.on_update(on_update)
+
+        def on_release(_: Any) -> None:
+            for key, slider in sliders.items():
+                slider.value = 0.0  # type: ignore[misc]  # viser handles accept assignment
+                self.leader_input.set(**{key: 0.0})
+
+        release.on_click(on_release)
+        self.sliders = sliders
+
+    def show_task(self, task: Task) -> None:
+        """Floor marks: arrows for a translation's start and end, crosses for a rotation's."""
+        for node in self.task_nodes:
+            node.remove()
+        self.task_nodes = []
+        self.trail.clear()
+        scene = self.server.scene
+        for name, pose, colour in (("start", task.start, (240, 140, 40)), ("goal", task.goal, (60, 170, 90))):
+            x, y, yaw = pose
+            c, s = math.cos(yaw), math.sin(yaw)
+            if task.kind == "rotation":
+                r = 0.3
+                segs = np.array([[[x - r * c, y - r * s, 0.005], [x + r * c, y + r * s, 0.005]], [[x + r * s, y - r * c, 0.005], [x - r * s, y + r * c, 0.005]]])
+            else:
+                half = self.board.width_m / 2
+                tip = (x - s * half, y + c * half)
+                tail = (x + s * half, y - c * half)
+                segs = np.array([[[tail[0], tail[1], 0.005], [tip[0], tip[1], 0.005]], [[x - c * 0.6, y - s * 0.6, 0.005], [x + c * 0.6, y + s * 0.6, 0.005]]])
+            self.task_nodes.append(scene.add_line_segments(f"/task/{name}", points=segs, colors=colour, thickness=0.03))
+
+    def update(
+        self,
+        board_position: FloatArray,
+        board_quat_xyzw: FloatArray,
+        base_pose: FloatArray | None,
+        hands: FloatArray | None,
+        arm_points: FloatArray | None = None,
+        *,
+        force: bool = False,
+    ) -> bool:
+        """Move the scene to the newest state; returns whether it was sent (rate-limited)."""
+        now = monotonic()
+        if not force and now - self._last < self.period:
+            return False
+        self._last = now
+        qx, qy, qz, qw = (float(v) for v in board_quat_xyzw)
+        with self.server.atomic():
+            self.board_node.position = np.asarray(board_position, dtype=float)
+            self.board_node.wxyz = (qw, qx, qy, qz)
+            if base_pose is not None:
+                x, y, yaw = (float(v) for v in base_pose)
+                self.base_node.position = (x, y, 0.15)
+                self.base_node.wxyz = _wxyz_from_yaw(yaw)
+                self.torso_node.position = (x + 0.1 * math.cos(yaw), y + 0.1 * math.sin(yaw), 0.55)
+                self.torso_node.wxyz = _wxyz_from_yaw(yaw)
+            if hands is not None:
+                for node, p in zip(self.hand_nodes, hands, strict=False):
+                    node.position = np.asarray(p, dtype=float)
+            if arm_points is not None and len(arm_points) >= 2:
+                segs = np.stack([arm_points[:-1], arm_points[1:]], axis=1)
+                if self.arm_node is None:
+                    self.arm_node = self.server.scene.add_line_segments("/robot/arms", points=segs, colors=(170, 30, 30), thickness=0.04)
+                else:
+                    self.arm_node.points = segs
+            self.trail.append((float(board_position[0]), float(board_position[1]), 0.01))
+            if len(self.trail) >= 2:
+                pts = np.array(self.trail)
+                segs = np.stack([pts[:-1], pts[1:]], axis=1)
+                if self.trail_node is None:
+                    self.trail_node = self.server.scene.add_line_segments("/board_trail", points=segs, colors=(40, 120, 220), thickness=0.015)
+                else:
+                    self.trail_node.points = segs
+        return True
+
+    def stop(self) -> None:
+        self.server.stop()

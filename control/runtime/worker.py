@@ -1,0 +1,473 @@
+"""The control worker: one process that owns the backend and runs the 500 Hz loop.
+
+    comanip control-worker --fd 3     # started by the supervisor with one end of a socket pair
+
+Commands arrive as JSON lines on the socket (see :mod:`control.runtime.messages`); a reader
+thread queues them and the loop drains the queue between ticks, so a bad message is answered with
+an ``error`` event and never disturbs the loop. In real-time mode each tick has a 2 ms deadline
+(misses are counted; with ``enforce_deadlines`` more than ``miss_budget_per_s`` misses in one
+second is a safe stop); otherwise the loop runs as fast as it can (simulated participants).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control.backends.sim.backend import SimBackend
+from control.config import LabConfig
+from control.controllers import make_controller
+from control.controllers.base import ControllerContext
+from control.errors import ComanipError
+from control.humans.interactive import InteractiveLeader, LeaderInput
+from control.humans.leader import HumanLeader
+from control.humans.params import ParticipantParams
+from control.labconfig_io import load_lab_config
+from control.pipeline import FollowerPipeline
+from control.runtime import messages as m
+from control.runtime.recorder import TrialRecorder
+from control.safety import SafetyLayer
+from control.tasks import make_task
+from control.trial import LEADER_STRATEGY, SAFETY_STOP_GRACE_S, _streams
+from control.types import Command, Observation
+
+
+class LineChannel:
+    """JSON lines over a stream socket: a reader thread queues parsed commands (or errors)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.inbox: queue.Queue[tuple[Any, str | None]] = queue.Queue()
+        self._lock = threading.Lock()
+        self.closed = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="worker-reader", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        with contextlib.suppress(OSError), self.sock.makefile("rb") as stream:
+            for line in stream:
+                if not line.strip():
+                    continue
+                try:
+                    self.inbox.put((m.decode_command(line), None))
+                except m.ProtocolError as exc:
+                    self.inbox.put((exc, line.decode(errors="replace").strip()[:200]))
+        self.closed.set()
+
+    def send(self, message: Any) -> None:
+        data = m.encode(message)
+        with self._lock, contextlib.suppress(OSError):
+            self.sock.sendall(data)
+
+
+@dataclass
+class TrialRun:
+    """One trial inside the worker."""
+
+    spec: m.StartTrial
+    backend: SimBackend
+    pipeline: FollowerPipeline
+    recorder: TrialRecorder
+    leader: Any
+    t_end: float
+    started_wall: float = field(default_factory=time.monotonic)
+    stopped_at: float | None = None
+    stop_reason: str | None = None
+    last_mode: str = ""
+    last_seq: dict[str, int] = field(default_factory=dict)
+    events_sent: int = 0
+
+
+class ControlWorker:
+    def __init__(self, channel: LineChannel) -> None:
+        self.channel = channel
+        self.config: m.Configure | None = None
+        self.lab: LabConfig | None = None
+        self.run: TrialRun | None = None
+        self.state: m.WorkerState = "idle"
+        self.ticks = 0
+        self.deadline_misses = 0
+        self.misses_window: list[float] = []
+        self.shutdown = False
+        self.view: Any = None
+        self.leader_input = LeaderInput()
+        self._last_state = 0.0
+        self._last_telemetry = 0.0
+        self.tick_starts: list[float] = []
+        self.record_tick_starts = False
+        self.record_seconds = 0.0
+
+    # -- messages -------------------------------------------------------------------------
+    def send_state(self) -> None:
+        self._last_state = time.monotonic()
+        run = self.run
+        self.channel.send(
+            m.State(
+                state=self.state,
+                trial_id=run.spec.trial_id if run else None,
+                sim_time_s=run.backend.lab.t if run else 0.0,
+                ticks=self.ticks,
+                deadline_misses=self.deadline_misses,
+                viser_port=self.view.port if self.view else None,
+                pid=os.getpid(),
+            )
+        )
+
+    def handle(self, item: Any, raw: str | None) -> None:
+        if isinstance(item, m.ProtocolError):
+            self.channel.send(m.Error(message=str(item), received=raw))
+            return
+        try:
+            self._dispatch(item)
+        except (ComanipError, ValueError, KeyError) as exc:
+            self.channel.send(m.Error(message=f"{item.type}: {exc}"))
+
+    def _dispatch(self, msg: Any) -> None:
+        if isinstance(msg, m.Ping):
+            self.channel.send(m.Pong(nonce=msg.nonce))
+        elif isinstance(msg, m.Configure):
+            if self.run is not None:
+                raise ValueError("cannot configure while a trial runs")
+            self._configure(msg)
+        elif isinstance(msg, m.StartTrial):
+            self._start(msg)
+        elif isinstance(msg, m.StopTrial):
+            if self.run is None:
+                raise ValueError("no trial is running")
+            self.run.stop_reason = msg.reason
+        elif isinstance(msg, m.EStop):
+            if self.run is not None:
+                self.run.pipeline.safety.estop(self.run.backend.lab.t, msg.reason)
+                self.run.stop_reason = f"e-stop: {msg.reason}"
+            self.send_state()
+        elif isinstance(msg, m.Shutdown):
+            self.shutdown = True
+            if self.run is not None:
+                self.run.stop_reason = "shutdown"
+
+    def _configure(self, msg: m.Configure) -> None:
+        if msg.backend != "sim":
+            raise ValueError(f"backend {msg.backend!r} is not available in this build (only 'sim')")
+        make_controller(msg.controller)  # validates the name
+        self.lab = load_lab_config(None, msg.lab_overrides)
+        self.config = msg
+        if msg.viser and self.view is None:
+            from control.runtime.view import LabView
+
+            self.view = LabView(self.lab.board, port=msg.viser_port, leader_input=self.leader_input)
+        self.state = "configured"
+        self.send_state()
+
+    def _start(self, spec: m.StartTrial) -> None:
+        if self.config is None or self.lab is None:
+            raise ValueError("configure the worker before starting a trial")
+        if self.run is not None:
+            raise ValueError(f"trial {self.run.spec.trial_id!r} is still running")
+        cfg, lab = self.config, self.lab
+        task = make_task(spec.task, spec.direction, timeout_s=spec.timeout_s)
+        rng_leader, _, rng_noise, _, rng_sensors = _streams(spec.seed)
+        params = ParticipantParams(**spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
+        backend = SimBackend(lab, seed=int(rng_sensors.integers(2**31)), start_pose=task.start)
+        backend.connect()
+        dt = lab.physics.dt_s
+        if spec.leader == "interactive":
+            leader: Any = InteractiveLeader(task, lab.board, backend.lab.height, dt, self.leader_input)
+        else:
+            strategy = spec.leader_strategy or LEADER_STRATEGY.get(cfg.controller, "natural")
+            leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, strategy=strategy)
+        backend.leader = leader
+        context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
+        pipeline = FollowerPipeline(make_controller(cfg.controller, context), SafetyLayer())
+        pipeline.reset()
+        path = Path(cfg.out_dir) / f"{spec.trial_id}.arrows"
+        metadata = {
+            "trial_id": spec.trial_id,
+            "task": spec.task,
+            "direction": spec.direction,
+            "seed": spec.seed,
+            "controller": cfg.controller,
+            "backend": cfg.backend,
+            "realtime": cfg.realtime,
+            "leader": spec.leader,
+            "participant": params.__dict__ if spec.leader == "simulated" else None,
+            "start_pose": task.start,
+            "goal_pose": task.goal,
+            "dt_s": dt,
+            **spec.metadata,
+        }
+        recorder = TrialRecorder(path, metadata, cfg.flush_interval_s)
+        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s)
+        self.deadline_misses = 0
+        self.misses_window.clear()
+        self.state = "running"
+        if self.view is not None:
+            self.view.show_task(task)
+        self.channel.send(m.TrialStarted(trial_id=spec.trial_id, path=str(path)))
+        self.send_state()
+
+    # -- the loop ---------------------------------------------------------------------------
+    def tick(self) -> None:
+        run = self.run
+        assert run is not None
+        backend, lab, rec = run.backend, run.backend.lab, run.recorder
+        dt = lab.dt
+        obs = backend.read()
+        command = run.pipeline.controller.step(obs, dt)
+        safe = run.pipeline.safety.filter(obs, command, dt)
+        sent = backend.send(safe)
+        t_rec = time.perf_counter()
+        self._record(run, obs, command, sent)
+        self.ticks += 1
+        for event in run.pipeline.safety.events[run.events_sent :]:
+            self.channel.send(m.SafetyEventMsg(trial_id=run.spec.trial_id, **event.to_json()))  # type: ignore[arg-type]
+            rec.record("safety", event.t, (), text=f"{event.rule}: {event.detail} ({event.action})")
+        run.events_sent = len(run.pipeline.safety.events)
+        if run.pipeline.safety.stopped and run.stopped_at is None:
+            run.stopped_at = lab.t
+        rec.maybe_flush()
+        self.record_seconds += time.perf_counter() - t_rec
+        self._telemetry(run, obs, sent)
+
+    def _record(self, run: TrialRun, obs: Observation, command: Command, sent: Command) -> None:
+        rec, lab = run.recorder, run.backend.lab
+        for name, sample in obs.ft.items():
+            if run.last_seq.get(name) != sample.seq:
+                run.last_seq[name] = sample.seq
+                rec.record(f"ft_{name}", sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq)
+        if obs.pose is not None and run.last_seq.get("mocap") != obs.pose.seq:
+            run.last_seq["mocap"] = obs.pose.seq
+            rec.record("mocap", obs.pose.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq)
+        if obs.joints is not None:
+            j = obs.joints
+            rec.record("joints", j.t, np.concatenate([j.q_rad, j.qd_radps, j.tau_nm]), self.ticks)
+        tw = command.twist
+        rec.record("controller_cmd", obs.t, (tw.vx_mps, tw.vy_mps, tw.wz_radps), self.ticks)
+        tw = sent.twist
+        rec.record("base_cmd", obs.t, (tw.vx_mps, tw.vy_mps, tw.wz_radps), self.ticks)
+        rec.record("base_pose", obs.t, obs.base_pose_world, self.ticks)
+        if sent.mode != run.last_mode:
+            run.last_mode = sent.mode
+            run.pipeline.mode_timeline.append((obs.t, sent.mode))
+            rec.record("mode", obs.t, (), text=sent.mode)
+        leader = run.leader
+        if self.ticks % leader.every == 0:  # the leader's "brain" rate (100 Hz)
+            intent = leader.intent()
+            rec.record(
+                "intent",
+                lab.t,
+                (
+                    float(intent.get("phase", 0.0)),
+                    float(intent.get("cue_level", 0.0)),
+                    float(bool(intent.get("correcting", False))),
+                    float(bool(intent.get("done", False))),
+                ),
+                text=str(intent.get("task", "")),
+            )
+
+    def _telemetry(self, run: TrialRun, obs: Observation, sent: Command) -> None:
+        assert self.config is not None
+        now = time.monotonic()
+        lab = run.backend.lab
+        if self.view is not None:
+            hands = lab.board_state.points_world(run.leader.points_b)
+            self.view.update(
+                lab.board_state.position,
+                np.asarray(lab.board_quat),
+                lab.base_pose,
+                hands,
+                lab.arm_polyline() if now - self.view._last >= self.view.period else None,
+            )
+        if now - self._last_telemetry < 1.0 / self.config.telemetry_hz:
+            return
+        self._last_telemetry = now
+        est = getattr(run.pipeline.controller, "estimator", None)
+        est_state = est.est if est is not None else None
+        pose = obs.pose
+        board_pose = [*pose.position_m.tolist(), *pose.quaternion_xyzw.tolist()] if pose is not None else []
+        intent = run.leader.intent()
+        self.channel.send(
+            m.Telemetry(
+                trial_id=run.spec.trial_id,
+                t=obs.t,
+                board_pose=board_pose,
+                board_twist=est_state.twist.tolist() if est_state is not None else [],
+                wrench=est_state.partner_wrench.tolist() if est_state is not None else [],
+                base_twist=[sent.twist.vx_mps, sent.twist.vy_mps, sent.twist.wz_radps],
+                mode=sent.mode,
+                leader_intent={k: v for k, v in intent.items() if isinstance(v, (int, float, str, bool))},
+            )
+        )
+
+    def _check_end(self) -> tuple[str, str] | None:
+        run = self.run
+        assert run is not None
+        lab = run.backend.lab
+        if run.stop_reason is not None:
+            return ("aborted" if run.stop_reason.startswith("e-stop") else "stopped"), run.stop_reason
+        if getattr(run.leader, "done", False):
+            return "completed", "leader said done"
+        if run.stopped_at is not None and lab.t - run.stopped_at >= SAFETY_STOP_GRACE_S:
+            first = run.pipeline.safety.events[0] if run.pipeline.safety.events else None
+            return "aborted", f"safety stop: {first.detail}" if first else "safety stop"
+        if lab.t >= run.t_end:
+            return "timeout", f"no 'done' within {run.t_end:.0f} s"
+        return None
+
+    def _finish(self, outcome: str, reason: str) -> None:
+        run = self.run
+        assert run is not None
+        lab = run.backend.lab
+        rec = run.recorder
+        rec.record("mode", lab.t, (), text=f"end:{outcome}")
+        checksum = rec.close()
+        run.backend.disconnect()
+        from control.trial import _result
+
+        extra: dict[str, Any] = {"controller": self.config.controller if self.config else None}
+        if outcome == "aborted":
+            extra["abort_reason"] = reason
+        result: dict[str, Any] = {}
+        with contextlib.suppress(Exception):
+            if isinstance(run.leader, HumanLeader):
+                result = _result(run.leader.task, lab, run.leader, run.pipeline.mode_timeline, extra).to_json()
+        self.channel.send(
+            m.TrialEnded(
+                trial_id=run.spec.trial_id,
+                outcome=outcome,  # type: ignore[arg-type]
+                reason=reason,
+                path=str(rec.path),
+                checksum=checksum,
+                samples=dict(rec.counts),
+                deadline_misses=self.deadline_misses,
+                sim_time_s=lab.t,
+                result=result,
+            )
+        )
+        self.run = None
+        self.state = "configured"
+        self.send_state()
+
+    def _count_deadline(self, late_by: float, now: float) -> None:
+        self.deadline_misses += 1
+        self.misses_window.append(now)
+        cutoff = now - 1.0
+        while self.misses_window and self.misses_window[0] < cutoff:
+            self.misses_window.pop(0)
+        cfg = self.config
+        enforce = cfg is not None and (cfg.enforce_deadlines if cfg.enforce_deadlines is not None else cfg.backend == "hardware")
+        if enforce and cfg is not None and len(self.misses_window) > cfg.miss_budget_per_s and self.run is not None:
+            self.run.pipeline.safety.trip(self.run.backend.lab.t, "deadline_budget", f"{len(self.misses_window)} deadline misses in 1 s (budget {cfg.miss_budget_per_s})")
+
+    def serve(self) -> None:
+        self.send_state()
+        next_deadline = time.perf_counter()
+        while not self.shutdown:
+            if self.channel.closed.is_set() and self.channel.inbox.empty():
+                if self.run is not None:
+                    self.run.stop_reason = "server connection lost"
+                else:
+                    break
+            self._drain()
+            if self.run is None:
+                self._idle_wait()
+                next_deadline = time.perf_counter()
+                continue
+            realtime = self.config is not None and self.config.realtime
+            start = time.perf_counter()
+            if self.record_tick_starts:
+                self.tick_starts.append(start)
+            self.tick()
+            ended = self._check_end()
+            if ended is not None:
+                self._finish(*ended)
+                continue
+            if time.monotonic() - self._last_state >= 1.0:
+                self.send_state()
+            if realtime:
+                next_deadline = self._pace(next_deadline)
+        if self.run is not None:
+            self._finish("stopped", "shutdown")
+        if self.view is not None:
+            self.view.stop()
+
+    def serve_until_idle(self) -> None:
+        """Run the loop until the current trial ends (benchmarks, in-process use)."""
+        next_deadline = time.perf_counter()
+        while self.run is not None:
+            self._drain()
+            if self.run is None:
+                break
+            if self.record_tick_starts:
+                self.tick_starts.append(time.perf_counter())
+            self.tick()
+            ended = self._check_end()
+            if ended is not None:
+                self._finish(*ended)
+                break
+            if self.config is not None and self.config.realtime:
+                next_deadline = self._pace(next_deadline)
+
+    def _pace(self, next_deadline: float) -> float:
+        """Sleep to the next 2 ms deadline; count a miss when already past it."""
+        assert self.run is not None
+        dt = self.run.backend.lab.dt
+        next_deadline += dt
+        now = time.perf_counter()
+        if now > next_deadline:
+            self._count_deadline(now - next_deadline, now)
+            if now - next_deadline > 10 * dt:
+                return now  # far behind: re-anchor instead of bursting
+            return next_deadline
+        _sleep_until(next_deadline)
+        return next_deadline
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                item, raw = self.channel.inbox.get_nowait()
+            except queue.Empty:
+                return
+            self.handle(item, raw)
+
+    def _idle_wait(self) -> None:
+        try:
+            item, raw = self.channel.inbox.get(timeout=0.05)
+        except queue.Empty:
+            pass
+        else:
+            self.handle(item, raw)
+        if time.monotonic() - self._last_state >= 1.0:
+            self.send_state()
+
+
+def _sleep_until(deadline: float) -> None:
+    remaining = deadline - time.perf_counter()
+    if remaining > 0.0003:
+        time.sleep(remaining - 0.0002)
+    while time.perf_counter() < deadline:
+        pass
+
+
+def main(fd: int) -> int:
+    sock = socket.socket(fileno=fd)
+    worker = ControlWorker(LineChannel(sock))
+    try:
+        worker.serve()
+    finally:
+        with contextlib.suppress(OSError):
+            sock.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(int(sys.argv[1])))

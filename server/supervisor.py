@@ -1,0 +1,225 @@
+"""The supervisor: starts the control worker, watches it, restarts it after a crash.
+
+The server talks to the control process only through :mod:`control.runtime.messages` over a
+socket pair; it never imports pybullet or torch. A crash during a trial (the process dies, or its
+heartbeat stops) is reported as that trial ending ``aborted`` with the reason, the partial data
+file is given its checksum, and a fresh worker is started and configured as before.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from control.runtime import messages as m
+from control.runtime.recorder import load_trial, write_checksum
+
+
+class SupervisorError(RuntimeError):
+    pass
+
+
+class Supervisor:
+    """One control worker process, supervised.
+
+    Args:
+        on_event: called (from the reader thread) with every event the worker sends, plus the
+            synthetic ``trial_ended`` of a crash.
+        heartbeat_timeout_s: no message for this long while alive counts as a hang.
+        restart: start a new worker after a crash.
+    """
+
+    def __init__(self, *, on_event: Callable[[Any], None] | None = None, heartbeat_timeout_s: float = 5.0, restart: bool = True, python: str = sys.executable) -> None:
+        self.on_event = on_event
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.restart = restart
+        self.python = python
+        self.events: queue.Queue[Any] = queue.Queue()
+        self.process: subprocess.Popen[bytes] | None = None
+        self.sock: socket.socket | None = None
+        self.last_seen = 0.0
+        self.last_state: m.State | None = None
+        self.last_telemetry: m.Telemetry | None = None
+        self.current_trial: m.TrialStarted | None = None
+        self.configuration: m.Configure | None = None
+        self.crashes: list[str] = []
+        self._lock = threading.Lock()
+        self._stopping = False
+        self._ready = threading.Event()
+        self._watchdog: threading.Thread | None = None
+
+    # -- process management -------------------------------------------------------------------
+    def start(self, timeout_s: float = 60.0) -> None:
+        parent, child = socket.socketpair()
+        self.sock = parent
+        self._ready.clear()
+        self.process = subprocess.Popen(
+            [self.python, "-m", "server.cli", "control-worker", "--fd", str(child.fileno())],
+            pass_fds=(child.fileno(),),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=None,
+        )
+        child.close()
+        self.last_seen = time.monotonic()
+        threading.Thread(target=self._read, args=(parent, self.process), name="supervisor-reader", daemon=True).start()
+        if self._watchdog is None:
+            self._watchdog = threading.Thread(target=self._watch, name="supervisor-watchdog", daemon=True)
+            self._watchdog.start()
+        if not self._ready.wait(timeout_s):
+            raise SupervisorError(f"control worker did not report ready within {timeout_s} s")
+        if self.configuration is not None:
+            self.send(self.configuration)
+
+    def _read(self, sock: socket.socket, process: subprocess.Popen[bytes]) -> None:
+        with contextlib.suppress(OSError), sock.makefile("rb") as stream:
+            for line in stream:
+                try:
+                    event = m.decode_event(line)
+                except m.ProtocolError as exc:
+                    event = m.Error(message=f"bad event from worker: {exc}")
+                self.last_seen = time.monotonic()
+                self._on(event)
+        if process.poll() is None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                process.wait(timeout=2.0)
+
+    def _on(self, event: Any) -> None:
+        if isinstance(event, m.State):
+            self.last_state = event
+            self._ready.set()
+        elif isinstance(event, m.TrialStarted):
+            self.current_trial = event
+        elif isinstance(event, m.TrialEnded):
+            self.current_trial = None
+        elif isinstance(event, m.Telemetry):
+            self.last_telemetry = event
+        self.events.put(event)
+        if self.on_event is not None:
+            self.on_event(event)
+
+    def _watch(self) -> None:
+        while not self._stopping:
+            time.sleep(0.1)
+            proc = self.process
+            if proc is None or self._stopping:
+                continue
+            code = proc.poll()
+            hung = code is None and time.monotonic() - self.last_seen > self.heartbeat_timeout_s
+            if code is None and not hung:
+                continue
+            if hung:
+                proc.kill()
+                proc.wait()
+                reason = f"control process stopped answering for {self.heartbeat_timeout_s:.0f} s and was killed"
+            else:
+                reason = f"control process exited unexpectedly (exit code {code})"
+            self._crashed(reason)
+
+    def _crashed(self, reason: str) -> None:
+        with self._lock:
+            self.crashes.append(reason)
+            trial = self.current_trial
+            self.current_trial = None
+            if trial is not None:
+                self._on(self._aborted(trial, reason))
+            self.process = None
+            if self.restart and not self._stopping:
+                self.start()
+
+    @staticmethod
+    def _aborted(trial: m.TrialStarted, reason: str) -> m.TrialEnded:
+        path = Path(trial.path)
+        checksum = None
+        samples: dict[str, int] = {}
+        if path.exists():
+            checksum = write_checksum(path)
+            with contextlib.suppress(Exception):
+                samples = load_trial(path).counts()
+        return m.TrialEnded(trial_id=trial.trial_id, outcome="aborted", reason=reason, path=str(path), checksum=checksum, samples=samples)
+
+    # -- commands ---------------------------------------------------------------------------------
+    def send(self, message: Any) -> None:
+        if isinstance(message, m.Configure):
+            self.configuration = message
+        sock = self.sock
+        if sock is None:
+            raise SupervisorError("the control worker is not running")
+        try:
+            sock.sendall(m.encode(message))
+        except OSError as exc:
+            raise SupervisorError(f"cannot reach the control worker: {exc}") from exc
+
+    def send_raw(self, data: bytes) -> None:
+        """Send bytes as they are (tests of the worker's input checks)."""
+        assert self.sock is not None
+        self.sock.sendall(data)
+
+    def wait_for(self, predicate: Callable[[Any], bool], timeout_s: float) -> Any:
+        """The first queued event that satisfies ``predicate`` (others are dropped)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError(f"no matching event within {timeout_s} s")
+            try:
+                event = self.events.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if predicate(event):
+                return event
+
+    def ping(self, timeout_s: float = 5.0) -> float:
+        nonce = int(time.monotonic_ns() % 1_000_000_007)
+        t0 = time.perf_counter()
+        self.send(m.Ping(nonce=nonce))
+        self.wait_for(lambda e: isinstance(e, m.Pong) and e.nonce == nonce, timeout_s)
+        return time.perf_counter() - t0
+
+    def configure(self, **fields: Any) -> m.State:
+        self.send(m.Configure(**fields))
+        return self.wait_for(lambda e: isinstance(e, (m.State, m.Error)) and (isinstance(e, m.Error) or e.state == "configured"), 60.0)
+
+    def start_trial(self, **fields: Any) -> None:
+        self.send(m.StartTrial(**fields))
+
+    def stop_trial(self, reason: str = "operator") -> None:
+        self.send(m.StopTrial(reason=reason))
+
+    def estop(self, reason: str = "operator") -> None:
+        self.send(m.EStop(reason=reason))
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        self._stopping = True
+        proc = self.process
+        with contextlib.suppress(SupervisorError):
+            self.send(m.Shutdown())
+        if proc is not None:
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+    def kill(self) -> None:
+        """SIGKILL the worker (tests of crash handling)."""
+        if self.process is not None:
+            self.process.kill()
+
+    def __enter__(self) -> Supervisor:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()

@@ -1,0 +1,107 @@
+"""The control worker through the supervisor: real processes, real sockets."""
+
+import time
+
+import pytest
+
+from control.runtime import messages as m
+from control.runtime.recorder import load_trial
+from server.supervisor import Supervisor
+
+
+@pytest.fixture
+def supervisor():
+    sup = Supervisor(heartbeat_timeout_s=10.0)
+    sup.start()
+    yield sup
+    sup.shutdown()
+
+
+def test_worker_answers_ping_and_rejects_bad_messages_without_stopping(supervisor):
+    assert supervisor.ping() < 1.0
+    supervisor.send_raw(b"this is not json\n")
+    error = supervisor.wait_for(lambda e: isinstance(e, m.Error), 5.0)
+    assert "not JSON" in error.message
+    supervisor.send_raw(b'{"type": "ping", "v": 99}\n')
+    error = supervisor.wait_for(lambda e: isinstance(e, m.Error), 5.0)
+    assert "unsupported protocol version 99" in error.message
+    supervisor.start_trial(trial_id="early", task="translation", direction="left", seed=1)
+    error = supervisor.wait_for(lambda e: isinstance(e, m.Error), 5.0)
+    assert "configure" in error.message
+    assert supervisor.ping() < 1.0
+
+
+def test_a_trial_runs_end_to_end_and_its_file_matches_the_report(supervisor, tmp_path):
+    state = supervisor.configure(controller="evic", out_dir=str(tmp_path))
+    assert state.state == "configured"
+    supervisor.start_trial(trial_id="T1", task="translation", direction="right", seed=1)
+    ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 120.0)
+    assert ended.outcome == "completed"
+    trial = load_trial(ended.path)
+    counts = trial.counts()
+    for channel in ("ft_left", "ft_right", "mocap", "joints", "base_cmd"):
+        assert counts[channel] == ended.samples[channel]
+    assert counts["mocap"] == pytest.approx(2 * counts["ft_left"], abs=2)
+    assert counts["base_cmd"] == pytest.approx(5 * counts["ft_left"], abs=6)
+
+
+def test_sigkill_mid_trial_leaves_a_readable_file_and_the_supervisor_reports_and_restarts(tmp_path):
+    sup = Supervisor(heartbeat_timeout_s=10.0)
+    sup.start()
+    try:
+        assert sup.last_state is not None
+        first_pid = sup.last_state.pid
+        sup.configure(controller="evic", out_dir=str(tmp_path), realtime=True, flush_interval_s=0.25)
+        sup.start_trial(trial_id="K1", task="rotation", direction="ccw", seed=2, timeout_s=30.0)
+        sup.wait_for(lambda e: isinstance(e, m.TrialStarted), 30.0)
+        time.sleep(2.0)
+        sup.kill()
+        ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 30.0)
+        assert ended.outcome == "aborted"
+        assert "exited unexpectedly" in ended.reason
+        assert ended.checksum is not None
+        trial = load_trial(ended.path)
+        counts = trial.counts()
+        last_t = trial.channels["base_cmd"]["t"][-1]
+        # Everything up to the last flush is there, and consistent with the simulated time.
+        assert 1.0 < last_t < 2.5
+        assert counts["ft_left"] == pytest.approx(100 * last_t, abs=3)
+        assert counts["mocap"] == pytest.approx(200 * last_t, abs=3)
+        assert counts["base_cmd"] == pytest.approx(500 * last_t, abs=3)
+        # A fresh worker took over and was configured as before.
+        sup.wait_for(lambda e: isinstance(e, m.State) and e.pid != first_pid and e.state == "configured", 60.0)
+        assert sup.ping() < 1.0
+        assert len(sup.crashes) == 1
+    finally:
+        sup.shutdown()
+
+
+def test_telemetry_arrives_at_the_configured_rate_in_real_time(supervisor, tmp_path):
+    supervisor.configure(controller="nnpc", out_dir=str(tmp_path), realtime=True, telemetry_hz=20.0)
+    supervisor.start_trial(trial_id="TEL", task="translation", direction="left", seed=5, timeout_s=3.0)
+    supervisor.wait_for(lambda e: isinstance(e, m.TrialStarted), 30.0)
+    stamps = []
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        event = supervisor.wait_for(lambda e: isinstance(e, (m.Telemetry, m.TrialEnded)), 5.0)
+        if isinstance(event, m.TrialEnded):
+            break
+        stamps.append(time.monotonic())
+    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    assert rate == pytest.approx(20.0, rel=0.25)
+    supervisor.stop_trial()
+    ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 30.0)
+    assert ended.outcome in ("stopped", "timeout")
+
+
+def test_estop_ends_a_running_trial_as_aborted(supervisor, tmp_path):
+    supervisor.configure(controller="evic", out_dir=str(tmp_path), realtime=True)
+    supervisor.start_trial(trial_id="ES", task="translation", direction="left", seed=1)
+    supervisor.wait_for(lambda e: isinstance(e, m.TrialStarted), 30.0)
+    time.sleep(0.5)
+    supervisor.estop("test")
+    event = supervisor.wait_for(lambda e: isinstance(e, m.SafetyEventMsg), 10.0)
+    assert event.rule == "estop"
+    ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 10.0)
+    assert ended.outcome == "aborted"
+    assert "e-stop" in ended.reason
