@@ -106,27 +106,49 @@ def register_runtime(sub: Any) -> None:
     run.add_argument("--trial-id", default=None)
     run.add_argument("--realtime", action="store_true", help="pace the loop at 500 Hz of wall time")
     run.add_argument("--timeout", type=float, default=40.0)
+    run.add_argument("--viser", action="store_true", help="serve the live 3D view (its address is printed on stderr)")
+    run.add_argument("--viser-port", type=int, default=0, help="port of the 3D view (0: any free port)")
+    run.add_argument("--leader", default="simulated", help="simulated (a participant model) or interactive (you drive the leader from the 3D view; implies --realtime --viser)")
     run.add_argument("--json", action="store_true")
     add_lab_options(run)
     run.set_defaults(handler=run_trial_via_worker)
 
 
 def run_trial_via_worker(args: argparse.Namespace) -> dict[str, Any]:
+    import sys
+
     from control.errors import ComanipError
     from control.runtime import messages as m
     from control.tasks import make_task
+    from control.validate import choice
     from server.supervisor import Supervisor
 
     make_task(args.task, args.direction)  # fail fast on a bad task, before starting a process
+    choice("leader", args.leader, ("simulated", "interactive"))
     if args.config:
         raise ComanipError("run-trial takes --set overrides; --config files arrive with study configs")
+    interactive = args.leader == "interactive"
     trial_id = args.trial_id or f"{args.controller}-{args.task}-{args.direction}-s{args.seed}"
     with Supervisor() as sup:
-        state = sup.configure(backend=args.backend, controller=args.controller, realtime=args.realtime, out_dir=args.out, lab_overrides=args.overrides)
+        state = sup.configure(
+            backend=args.backend,
+            controller=args.controller,
+            realtime=args.realtime or interactive,
+            out_dir=args.out,
+            lab_overrides=args.overrides,
+            viser=args.viser or interactive,
+            viser_port=args.viser_port,
+        )
         if isinstance(state, m.Error):
             raise ComanipError(state.message)
-        sup.start_trial(trial_id=trial_id, task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout)
-        ended = sup.wait_for(lambda e: isinstance(e, (m.TrialEnded, m.Error)), args.timeout * 20 + 60)
+        if state.viser_port:
+            print(f"3D view: http://127.0.0.1:{state.viser_port}", file=sys.stderr)
+        sup.start_trial(trial_id=trial_id, task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout, leader=args.leader)
+        try:
+            ended = sup.wait_for(lambda e: isinstance(e, (m.TrialEnded, m.Error)), args.timeout * 20 + 60)
+        except KeyboardInterrupt:
+            sup.stop_trial("operator pressed Ctrl-C")
+            ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 30.0)
         if isinstance(ended, m.Error):
             raise ComanipError(ended.message)
     return {

@@ -41,7 +41,7 @@ from control.backends.sim.mecanum import MecanumDrive
 from control.backends.sim.quiet import import_pybullet, quiet_native_output
 from control.backends.sim.sensors import ForceTorqueModel, MocapModel, RateGate
 from control.config import GRAVITY_MPS2, LabConfig
-from control.humans.body import BoardHistory, BoardState, skew
+from control.humans.body import BoardHistory, BoardState
 from control.types import BaseTwist, FloatArray, JointSample, PoseSample, WrenchSample
 
 SIDES = ("left", "right")
@@ -49,17 +49,31 @@ SIDES = ("left", "right")
 
 @dataclass(frozen=True)
 class Grip:
-    """One wrist's hold on its handle: the grip frame in the wrist's inertial frame and on the board."""
+    """One wrist's hold on its handle: the grip frame in the wrist's inertial frame and on the board.
+
+    Stored as plain tuples (row-major rotations) for the per-tick float arithmetic.
+    """
 
     link: int
-    offset_com: FloatArray
-    rotation_com: FloatArray
-    point_b: FloatArray
-    rotation_b: FloatArray
+    offset: tuple[float, ...]
+    rotation_com_flat: tuple[float, ...]
+    point: tuple[float, ...]
+    rotation_b_flat: tuple[float, ...]
 
 
-def _matrix(pb: Any, quat: Any) -> FloatArray:
-    return np.reshape(pb.getMatrixFromQuaternion(quat), (3, 3))
+def _add_cross(v: Any, w: Any, r: Any) -> tuple[float, float, float]:
+    """``v + w x r`` for 3-sequences."""
+    return (v[0] + w[1] * r[2] - w[2] * r[1], v[1] + w[2] * r[0] - w[0] * r[2], v[2] + w[0] * r[1] - w[1] * r[0])
+
+
+def _mat_mul(a: Any, b: Any) -> list[float]:
+    """Row-major 3x3 product of flat sequences."""
+    return [a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j] for i in range(3) for j in range(3)]
+
+
+def _mat_mul_t(a: Any, b: Any) -> list[float]:
+    """Row-major ``a @ b.T`` of flat 3x3 sequences."""
+    return [a[3 * i] * b[3 * j] + a[3 * i + 1] * b[3 * j + 1] + a[3 * i + 2] * b[3 * j + 2] for i in range(3) for j in range(3)]
 
 
 @dataclass
@@ -230,10 +244,10 @@ class SimLab:
             child_pos, child_quat = pb.multiplyTransforms(inv_board[0], inv_board[1], grip_pos, grip_quat)
             self.grips[side] = Grip(
                 link=self.wrist_links[side],
-                offset_com=np.array(off_pos),
-                rotation_com=_matrix(pb, off_quat),
-                point_b=np.array(child_pos),
-                rotation_b=_matrix(pb, child_quat),
+                offset=tuple(off_pos),
+                rotation_com_flat=tuple(pb.getMatrixFromQuaternion(off_quat)),
+                point=tuple(child_pos),
+                rotation_b_flat=tuple(pb.getMatrixFromQuaternion(child_quat)),
             )
             self.sensor_points_b[side] = np.array(child_pos)
         self.grip_wrench = {side: np.zeros(6) for side in self.grips}
@@ -343,31 +357,43 @@ class SimLab:
             self.channels.joints += 1
 
     def _apply_grips(self) -> None:
-        """Spring-damper grips: force and torque on the board at each handle, the opposite on the wrist."""
+        """Spring-damper grips: force and torque on the board at each handle, the opposite on the wrist.
+
+        Written with plain floats: this runs twice every tick and numpy's per-call cost on
+        3-vectors would dominate it.
+        """
         pb, client, g = self._pb, self.client, self.config.grip
         board = self.board_state
+        rb = board.rotation.tolist()
+        bp = board.position.tolist()
+        bv = board.velocity.tolist()
+        bw = board.angular_velocity.tolist()
+        k, c, kr, cr = g.stiffness_npm, g.damping_nspm, g.rotational_stiffness_nmprad, g.rotational_damping_nmsprad
         for side, grip in self.grips.items():
             state = pb.getLinkState(self.robot_id, grip.link, computeLinkVelocity=1, physicsClientId=client)
-            r_com = np.reshape(pb.getMatrixFromQuaternion(state[1]), (3, 3))
-            arm = r_com @ grip.offset_com
-            p_grip = np.asarray(state[0]) + arm
-            w_wrist = np.asarray(state[7])
-            v_grip = np.asarray(state[6]) + skew(w_wrist) @ arm
-            lever = board.rotation @ grip.point_b
-            p_handle = board.position + lever
-            v_handle = board.velocity + skew(board.angular_velocity) @ lever
-            force = g.stiffness_npm * (p_grip - p_handle) + g.damping_nspm * (v_grip - v_handle)
-            err = (r_com @ grip.rotation_com) @ (board.rotation @ grip.rotation_b).T
-            angle = 0.5 * np.array([err[2, 1] - err[1, 2], err[0, 2] - err[2, 0], err[1, 0] - err[0, 1]])
-            torque = g.rotational_stiffness_nmprad * angle + g.rotational_damping_nmsprad * (w_wrist - board.angular_velocity)
-            pb.applyExternalForce(self.board_id, -1, force.tolist(), p_handle.tolist(), pb.WORLD_FRAME, physicsClientId=client)
-            pb.applyExternalTorque(self.board_id, -1, torque.tolist(), pb.WORLD_FRAME, physicsClientId=client)
-            pb.applyExternalForce(self.robot_id, grip.link, (-force).tolist(), p_grip.tolist(), pb.WORLD_FRAME, physicsClientId=client)
-            pb.applyExternalTorque(self.robot_id, grip.link, (-torque).tolist(), pb.WORLD_FRAME, physicsClientId=client)
+            rc = pb.getMatrixFromQuaternion(state[1])
+            o = grip.offset
+            arm = (rc[0] * o[0] + rc[1] * o[1] + rc[2] * o[2], rc[3] * o[0] + rc[4] * o[1] + rc[5] * o[2], rc[6] * o[0] + rc[7] * o[1] + rc[8] * o[2])
+            cp, cv, cw = state[0], state[6], state[7]
+            p_grip = (cp[0] + arm[0], cp[1] + arm[1], cp[2] + arm[2])
+            v_grip = _add_cross(cv, cw, arm)
+            q = grip.point
+            lever = (rb[0][0] * q[0] + rb[0][1] * q[1] + rb[0][2] * q[2], rb[1][0] * q[0] + rb[1][1] * q[1] + rb[1][2] * q[2], rb[2][0] * q[0] + rb[2][1] * q[1] + rb[2][2] * q[2])
+            p_handle = (bp[0] + lever[0], bp[1] + lever[1], bp[2] + lever[2])
+            v_handle = _add_cross(bv, bw, lever)
+            force = [k * (p_grip[i] - p_handle[i]) + c * (v_grip[i] - v_handle[i]) for i in range(3)]
+            # Orientation error: R_grip R_handle^T, with R_grip = R_com R_off and R_handle = R_board R_b.
+            err = _mat_mul_t(_mat_mul(rc, grip.rotation_com_flat), _mat_mul(rb[0] + rb[1] + rb[2], grip.rotation_b_flat))
+            angle = (0.5 * (err[7] - err[5]), 0.5 * (err[2] - err[6]), 0.5 * (err[3] - err[1]))
+            torque = [kr * angle[i] + cr * (cw[i] - bw[i]) for i in range(3)]
+            pb.applyExternalForce(self.board_id, -1, force, p_handle, pb.WORLD_FRAME, physicsClientId=client)
+            pb.applyExternalTorque(self.board_id, -1, torque, pb.WORLD_FRAME, physicsClientId=client)
+            pb.applyExternalForce(self.robot_id, grip.link, [-f for f in force], p_grip, pb.WORLD_FRAME, physicsClientId=client)
+            pb.applyExternalTorque(self.robot_id, grip.link, [-t for t in torque], pb.WORLD_FRAME, physicsClientId=client)
             wrench = self.grip_wrench[side]
-            rt = board.rotation.T
-            wrench[:3] = rt @ force
-            wrench[3:] = rt @ torque
+            for i in range(3):  # into the board frame: R_board^T
+                wrench[i] = rb[0][i] * force[0] + rb[1][i] * force[1] + rb[2][i] * force[2]
+                wrench[3 + i] = rb[0][i] * torque[0] + rb[1][i] * torque[1] + rb[2][i] * torque[2]
 
     def _robot_post_step(self) -> None:
         for side in self.grips:
