@@ -165,3 +165,58 @@ def run_trial_via_worker(args: argparse.Namespace) -> dict[str, Any]:
         "final_angle_error_rad": ended.result.get("final_angle_error_rad"),
         "mode_timeline": ended.result.get("follower_mode_changes", []),
     }
+
+
+def register_nnpc(sub: Any, bench_sub: Any) -> None:
+    """``nnpc dataset|train|eval`` and ``bench nnpc``."""
+    nnpc = sub.add_parser("nnpc", help="NNPC's predictor: data, training, evaluation")
+    nsub = nnpc.add_subparsers(dest="nnpc_command", required=True)
+    ds = nsub.add_parser("dataset", help="generate human-human training data from simulated dyads")
+    ds.add_argument("--out", required=True)
+    ds.add_argument("--steps", type=int, required=True, help="about how many 200 Hz twist samples (the paper: 2.5 M)")
+    ds.add_argument("--seed", type=int, default=0)
+    ds.add_argument("--workers", type=int, default=2)
+    ds.add_argument("--json", action="store_true")
+    ds.set_defaults(handler=nnpc_dataset_command)
+    tr = nsub.add_parser("train", help="train the LSTM with the iterated-prediction curriculum")
+    tr.add_argument("--config", required=True, help="e.g. experiments/nnpc/train.toml")
+    tr.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
+    tr.add_argument("--json", action="store_true")
+    tr.set_defaults(handler=nnpc_train_command)
+    ev = nsub.add_parser("eval", help="RMSE per horizon on held-out dyads, with baselines, and a plot")
+    ev.add_argument("--model", required=True)
+    ev.add_argument("--data", default="data/nnpc")
+    ev.add_argument("--windows", type=int, default=256)
+    ev.add_argument("--plot", default="artifacts/nnpc_predictions.png")
+    ev.add_argument("--json", action="store_true")
+    ev.set_defaults(handler=nnpc_eval_command)
+    bn = bench_sub.add_parser("nnpc", help="per-tick cost of the exact sliding-window scheme and the streaming predictor")
+    bn.add_argument("--model", default=None, help="model file (default: the shipped one)")
+    bn.add_argument("--ticks", type=int, default=400)
+    bn.add_argument("--json", action="store_true")
+    bn.set_defaults(handler=bench_nnpc_command)
+
+
+def nnpc_dataset_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.nnpc.dataset import generate_dataset
+
+    return generate_dataset(args.out, args.steps, seed=args.seed, workers=args.workers)
+
+
+def nnpc_train_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.nnpc.train import load_train_config, train
+
+    return train(load_train_config(args.config), resume=args.resume, progress_bar=True)
+
+
+def nnpc_eval_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.nnpc.evaluate import evaluate
+
+    return evaluate(args.model, args.data, windows=args.windows, plot=args.plot)
+
+
+def bench_nnpc_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.nnpc.evaluate import bench_nnpc
+    from control.nnpc.model import shipped_model_path
+
+    return bench_nnpc(args.model or shipped_model_path(), ticks=args.ticks)

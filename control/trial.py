@@ -91,6 +91,7 @@ def run_sim_trial(
     leader_params: ParticipantParams | None = None,
     follower_params: ParticipantParams | None = None,
     timeout_s: float = 40.0,
+    capture: dict[str, Any] | None = None,
 ) -> TrialResult:
     """Run one trial in the lab and return its result.
 
@@ -104,6 +105,7 @@ def run_sim_trial(
         config: the lab; the paper's set-up by default.
         leader_params, follower_params: override the participants drawn from the seed.
         timeout_s: the trial ends unfinished after this much simulated time.
+        capture: if given, receives the raw samples (``mocap``, ``ft``) of the trial.
 
     Raises:
         ConfigError: an unknown task, direction, role or controller, or a bad seed.
@@ -159,6 +161,9 @@ def run_sim_trial(
         finally:
             lab.disconnect()
         follower_modes = partner.mode_changes
+    if capture is not None:
+        capture["mocap"] = list(lab.channels.mocap)
+        capture["ft"] = {k: list(v) for k, v in lab.channels.ft.items()}
     return _result(the_task, lab, human, follower_modes, extra)
 
 

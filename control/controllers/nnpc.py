@@ -17,7 +17,9 @@ from control.controllers.base import BoardFollower, ControllerContext
 from control.controllers.motion import saturate
 from control.estimation.estimator import Estimate
 from control.types import FloatArray
-from control.validate import integer, positive
+from control.validate import choice, in_range, integer, positive
+
+PREDICTION_STEPS = 50
 
 
 class TwistPredictor(ABC):
@@ -35,6 +37,10 @@ class TwistPredictor(ABC):
     @abstractmethod
     def predict(self, horizon_steps: int) -> FloatArray:
         """The twist ``horizon_steps`` ahead (6,)."""
+
+    def predict_all(self, horizon_steps: int) -> FloatArray:
+        """The next ``horizon_steps`` twists, (horizon_steps, 6)."""
+        return np.stack([self.predict(k) for k in range(1, horizon_steps + 1)])
 
 
 class ConstantVelocityPredictor(TwistPredictor):
@@ -54,20 +60,50 @@ class ConstantVelocityPredictor(TwistPredictor):
     def predict(self, horizon_steps: int) -> FloatArray:
         return self.last
 
+    def predict_all(self, horizon_steps: int) -> FloatArray:
+        return np.repeat(self.last[None], horizon_steps, axis=0)
+
 
 @dataclass(frozen=True)
 class NNPCConfig:
-    horizon_steps: int = 50
+    """NNPC's parameters.
+
+    ``horizon_steps``: which step of the 50-step prediction is commanded. The paper predicts 50
+    steps (0.25 s) and commands "the predicted velocity of the center of mass" without saying
+    which step; commanding the 50th makes the loop unstable in the lab (the prediction's lead
+    feeds back through the grip), while 5 steps (25 ms) keeps it stable. The predictor still
+    produces all 50 steps every motion-capture sample.
+    ``predictor``: ``auto`` (the trained LSTM when its model file is there, else the stand-in),
+    ``lstm`` or ``constant-velocity``; ``model_path`` defaults to the shipped model.
+    """
+
+    horizon_steps: int = 5
     max_vx_mps: float = 0.5
     max_vy_mps: float = 0.5
     max_wz_radps: float = 0.6
+    predictor: str = "auto"
+    model_path: str | None = None
 
     def __post_init__(self) -> None:
+        choice("predictor", self.predictor, ("auto", "lstm", "constant-velocity"))
         integer("horizon_steps", self.horizon_steps)
-        positive("horizon_steps", self.horizon_steps)
+        in_range("horizon_steps", self.horizon_steps, 1, PREDICTION_STEPS)
         positive("max_vx_mps", self.max_vx_mps)
         positive("max_vy_mps", self.max_vy_mps)
         positive("max_wz_radps", self.max_wz_radps)
+
+
+def make_predictor(config: NNPCConfig) -> TwistPredictor:
+    """The configured predictor; a model file is loaded and checked here, not at the first tick."""
+    if config.predictor == "constant-velocity":
+        return ConstantVelocityPredictor()
+    from control.nnpc.model import shipped_model_path
+    from control.nnpc.predictor import LSTMPredictor
+
+    path = config.model_path or shipped_model_path()
+    if config.predictor == "auto" and config.model_path is None and not shipped_model_path().exists():
+        return ConstantVelocityPredictor()
+    return LSTMPredictor.from_file(path)
 
 
 class NNPCController(BoardFollower):
@@ -76,9 +112,10 @@ class NNPCController(BoardFollower):
     def __init__(self, context: ControllerContext, config: NNPCConfig | None = None, predictor: TwistPredictor | None = None) -> None:
         super().__init__(context)
         self.config = config or NNPCConfig()
-        self.predictor = predictor or ConstantVelocityPredictor()
+        self.predictor = predictor or make_predictor(self.config)
         self._pose_time = float("-inf")
         self._predicted = np.zeros(6)
+        self.prediction = np.zeros((PREDICTION_STEPS, 6))
 
     def reset(self) -> None:
         super().reset()
@@ -91,7 +128,8 @@ class NNPCController(BoardFollower):
         if est.pose_time != self._pose_time:  # the predictor runs at the motion-capture rate
             self._pose_time = est.pose_time
             self.predictor.push(est.twist)
-            self._predicted[:] = self.predictor.predict(c.horizon_steps)
+            self.prediction = self.predictor.predict_all(PREDICTION_STEPS)
+            self._predicted[:] = self.prediction[c.horizon_steps - 1]
         predicted = self._predicted
         return (
             saturate(float(predicted[0]), c.max_vx_mps),

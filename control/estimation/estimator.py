@@ -90,24 +90,29 @@ class Estimator:
     """Streaming estimator for one trial; :meth:`update` once per tick."""
 
     def __init__(self, board: BoardConfig, sensors: SensorConfig, config: EstimatorConfig | None = None, sensor_names: tuple[str, ...] = ("left", "right")) -> None:
-        self.config = cfg = config or EstimatorConfig()
+        self.config = config or EstimatorConfig()
         self.board = board
         self.sensors = sensors
         self.names = sensor_names
         self.mass = board.mass_kg
         self.inertia = board.inertia_diag_kgm2()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample (start of a trial); buffers are allocated here, not in the loop."""
+        cfg, sensors = self.config, self.sensors
         self.ft_lp = LowPass2(cfg.force_cutoff_hz, sensors.ft_rate_hz, 6)
         self.twist_lp = LowPass2(cfg.twist_cutoff_hz, sensors.mocap_rate_hz, 6)
         self.accel_lp = LowPass2(cfg.accel_cutoff_hz, sensors.mocap_rate_hz, 6)
         self.est = Estimate()
-        n = len(sensor_names)
+        n = len(self.names)
         self._forces = np.zeros((n, 3))
         self._torques = np.zeros((n, 3))
         self._points = np.zeros((n, 3))
         self._raw_wrench = np.zeros(6)
         self._prev_wrench = np.zeros(6)
         self._prev_partner = np.zeros(6)
-        self._seq = dict.fromkeys(sensor_names, -1)
+        self._seq = dict.fromkeys(self.names, -1)
         self._pose_seq = -1
         self._prev_pos = np.zeros(3)
         self._prev_rot = np.eye(3)
@@ -121,9 +126,6 @@ class Estimator:
         self._ext = np.zeros(6)
         self._poses = 0
         self._prev_ft_t = -math.inf
-
-    def reset(self) -> None:
-        self.__init__(self.board, self.sensors, self.config, self.names)  # type: ignore[misc]
 
     def update(self, obs: Observation) -> Estimate:
         est = self.est

@@ -295,10 +295,7 @@ class HumanLeader(TwoHandedBody):
             return
         goal = self.task.goal
         settled = (
-            math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M
-            and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD
-            and math.hypot(vx, vy) < SETTLE_SPEED_MPS
-            and abs(wz) < SETTLE_RATE_RADPS
+            math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD and math.hypot(vx, vy) < SETTLE_SPEED_MPS and abs(wz) < SETTLE_RATE_RADPS
         )
         if not settled:
             self.settled_since = None

@@ -133,20 +133,23 @@ def test_ft_bias_is_constant_per_seed_and_noise_is_white():
         backend.disconnect()
 
 
-def test_motion_capture_reports_the_pose_after_its_latency():
-    cfg = LabConfig(sensors=SensorConfig(mocap_position_noise_m=0.0, mocap_angle_noise_rad=0.0, mocap_latency_s=0.01))
+def test_motion_capture_runs_on_its_own_200_hz_clock_and_reports_the_pose_after_its_latency():
+    latency = 0.01
+    cfg = LabConfig(sensors=SensorConfig(mocap_position_noise_m=0.0, mocap_angle_noise_rad=0.0, mocap_latency_s=latency))
     lab = SimLab(cfg, robot=False, seed=0)
     lab.connect()
     try:
         push = np.array([[0.0, 20.0, 0.0], [0.0, 20.0, 0.0]])
         weight = np.array([[0.0, 0.0, 25.26], [0.0, 0.0, 25.26]]) * 2
         points = lab.board_state.points_world(LabConfig().board.handle_points_b(-1))
-        ys = []
+        ts, ys = [0.0], [0.0]
         for _ in range(100):
             lab.step([(push + weight, points)])
+            ts.append(lab.t)
             ys.append(lab.board_state.position[1])
-        assert lab.last_pose is not None
-        lag_steps = int(0.01 / lab.dt)
-        assert lab.last_pose.position_m[1] == pytest.approx(ys[-1 - lag_steps], abs=1e-9)
+        stamps = np.array([p.t for p in lab.channels.mocap])
+        np.testing.assert_allclose(np.diff(stamps), 0.005, atol=1e-12)
+        for pose in lab.channels.mocap[2:]:
+            assert pose.position_m[1] == pytest.approx(np.interp(pose.t - latency, ts, ys), abs=1e-9)
     finally:
         lab.disconnect()

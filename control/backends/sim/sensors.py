@@ -18,10 +18,13 @@ class RateGate:
     def __init__(self, rate_hz: float, dt: float, first_s: float | None = None) -> None:
         self.period = 1.0 / rate_hz
         self.next_t = self.period if first_s is None else first_s
+        self.scheduled = self.next_t
         self.eps = dt * 1e-3
 
     def due(self, t: float) -> bool:
+        """Whether a sample is due at tick time ``t``; its scheduled time is then ``scheduled``."""
         if t + self.eps >= self.next_t:
+            self.scheduled = self.next_t
             self.next_t += self.period
             return True
         return False
@@ -72,18 +75,34 @@ class MocapModel:
         self.count += 1
 
     def sample(self, t: float) -> PoseSample | None:
+        """A pose sample if one is due at tick ``t``.
+
+        Motion capture runs on its own 200 Hz clock, which the 500 Hz ticks do not divide: the
+        sample is stamped with its capture time on that clock and shows the board as it was one
+        latency before, interpolated between the physics steps around that moment.
+        """
         if not self.gate.due(t):
             return None
-        back = min(round(self.config.mocap_latency_s / self.dt), self.count - 1)
-        row = self.buffer[(self.count - 1 - back) % self.buffer.shape[0]]
-        position = row[1:4] + self.rng.normal(0.0, self.config.mocap_position_noise_m, 3)
-        quat = row[4:8]
+        stamp = self.gate.scheduled
+        target = stamp - self.config.mocap_latency_s
+        newest = self.count - 1
+        oldest = max(0, self.count - self.buffer.shape[0])
+        back = int(np.ceil((self.buffer[newest % self.buffer.shape[0]][0] - target) / self.dt - 1e-9))
+        k = min(max(newest - back, oldest), newest)
+        a = self.buffer[k % self.buffer.shape[0]]
+        b = self.buffer[min(k + 1, newest) % self.buffer.shape[0]]
+        w = 0.0 if b[0] <= a[0] else min(max((target - a[0]) / (b[0] - a[0]), 0.0), 1.0)
+        position = a[1:4] + w * (b[1:4] - a[1:4])
+        qb = b[4:8] if float(np.dot(a[4:8], b[4:8])) >= 0.0 else -b[4:8]
+        quat = a[4:8] + w * (qb - a[4:8])
+        quat = quat / np.linalg.norm(quat)
+        position = position + self.rng.normal(0.0, self.config.mocap_position_noise_m, 3)
         if self.config.mocap_angle_noise_rad > 0.0:
             half = 0.5 * self.rng.normal(0.0, self.config.mocap_angle_noise_rad, 3)
             dq = np.array([half[0], half[1], half[2], 1.0])
             quat = _quat_mul(quat, dq / np.linalg.norm(dq))
         self.seq += 1
-        return PoseSample(t=t, position_m=position, quaternion_xyzw=quat, seq=self.seq)
+        return PoseSample(t=stamp, position_m=position, quaternion_xyzw=quat, seq=self.seq)
 
 
 def _quat_mul(a: FloatArray, b: FloatArray) -> FloatArray:
