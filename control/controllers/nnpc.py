@@ -71,8 +71,8 @@ class NNPCConfig:
     ``horizon_steps``: which step of the 50-step prediction is commanded. The paper predicts 50
     steps (0.25 s) and commands "the predicted velocity of the center of mass" without saying
     which step; commanding the 50th makes the loop unstable in the lab (the prediction's lead
-    feeds back through the grip), while 5 steps (25 ms) keeps it stable. The predictor still
-    produces all 50 steps every motion-capture sample.
+    feeds back through the grip), while 5 steps (25 ms) keeps it stable. The loop computes the
+    prediction only that far; the predictor gives all 50 steps on demand.
     ``predictor``: ``auto`` (the trained LSTM when its model file is there, else the stand-in),
     ``lstm`` or ``constant-velocity``; ``model_path`` defaults to the shipped model.
     """
@@ -115,7 +115,6 @@ class NNPCController(BoardFollower):
         self.predictor = predictor or make_predictor(self.config)
         self._pose_time = float("-inf")
         self._predicted = np.zeros(6)
-        self.prediction = np.zeros((PREDICTION_STEPS, 6))
 
     def reset(self) -> None:
         super().reset()
@@ -128,8 +127,9 @@ class NNPCController(BoardFollower):
         if est.pose_time != self._pose_time:  # the predictor runs at the motion-capture rate
             self._pose_time = est.pose_time
             self.predictor.push(est.twist)
-            self.prediction = self.predictor.predict_all(PREDICTION_STEPS)
-            self._predicted[:] = self.prediction[c.horizon_steps - 1]
+            # Only as far as the commanded step: the full 50-step rollout (1.9 ms) would take a
+            # whole 2 ms tick of the 500 Hz loop; ``predictor.predict_all(50)`` gives it on demand.
+            self._predicted[:] = self.predictor.predict_all(c.horizon_steps)[c.horizon_steps - 1]
         predicted = self._predicted
         return (
             saturate(float(predicted[0]), c.max_vx_mps),
