@@ -173,6 +173,10 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
     from control.runtime.worker import ControlWorker, LineChannel
 
     positive("seconds", seconds)
+    import sys
+
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)  # as the worker process does
     ours, theirs = socket.socketpair()
 
     def drain() -> None:
@@ -213,6 +217,7 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
         throughput = samples / (perf_counter() - t0)
     ours.close()
     theirs.close()
+    sys.setswitchinterval(switch)
     return {
         "benchmark": "runtime",
         "mode": "realtime",

@@ -4,7 +4,8 @@ One file per trial (``<trial_id>.arrows``) holds every channel at its native rat
 ``(channel, t, seq, values, text)``; the schema's metadata carries the trial's description and
 the channel layouts. Rows are buffered and written as one record batch per flush (every
 ``flush_interval_s`` of wall time, at most 1 s), and the file is flushed to disk each time, so a
-worker killed with SIGKILL leaves a file readable up to its last batch. On a clean close the
+worker killed with SIGKILL leaves a file readable up to its last batch. The batches are built and
+written by a writer thread, so the control loop only appends to lists and swaps them. On a clean close the
 SHA-256 of the file is written beside it (``<trial_id>.arrows.sha256``, ``sha256sum`` format).
 
     from control.runtime.recorder import load_trial
@@ -17,6 +18,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import queue
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from time import monotonic
@@ -85,6 +88,10 @@ class TrialRecorder:
         self.counts: dict[str, int] = dict.fromkeys(CHANNELS, 0)
         self.rows_written = 0
         self.closed = False
+        self.error: Exception | None = None
+        self._queue: queue.Queue[Any] = queue.Queue()
+        self._thread = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
+        self._thread.start()
 
     def _reset_buffers(self) -> None:
         self._channel: list[str] = []
@@ -110,34 +117,57 @@ class TrialRecorder:
         return False
 
     def flush(self) -> None:
+        """Hand the buffered rows to the writer thread (returns at once)."""
         self._last_flush = monotonic()
         if not self._t:
             return
-        values = [v.tolist() if isinstance(v, np.ndarray) else list(v) for v in self._values]
+        rows = (self._channel, self._t, self._seq, self._values, self._text)
+        self._reset_buffers()
+        self.rows_written += len(rows[1])
+        self._queue.put(rows)
+
+    def _write_loop(self) -> None:
+        while True:
+            rows = self._queue.get()
+            if rows is None:
+                return
+            if rows[0] == "__sync__":
+                rows[1].set()
+                continue
+            try:
+                self._write(rows)
+            except Exception as exc:
+                self.error = exc
+
+    def _write(self, rows: tuple[list[str], list[float], list[int], list[Any], list[str | None]]) -> None:
+        channel, t, seq, values, text = rows
+        listed = [v.tolist() if isinstance(v, np.ndarray) else list(v) for v in values]
         batch = pa.record_batch(
-            [
-                pa.array(self._channel, pa.string()),
-                pa.array(self._t, pa.float64()),
-                pa.array(self._seq, pa.int64()),
-                pa.array(values, pa.list_(pa.float64())),
-                pa.array(self._text, pa.string()),
-            ],
+            [pa.array(channel, pa.string()), pa.array(t, pa.float64()), pa.array(seq, pa.int64()), pa.array(listed, pa.list_(pa.float64())), pa.array(text, pa.string())],
             schema=SCHEMA,
         )
         self._writer.write_batch(batch)
         self._file.flush()
         os.fsync(self._file.fileno())
-        self.rows_written += len(self._t)
-        self._reset_buffers()
+
+    def wait(self) -> None:
+        """Block until everything handed over so far is on disk."""
+        done = threading.Event()
+        self._queue.put(("__sync__", done))  # type: ignore[arg-type]
+        done.wait()
 
     def close(self) -> str:
         """Write what is left, end the stream, and write the checksum; returns it."""
         if self.closed:
             return sha256_of(self.path)
         self.flush()
+        self._queue.put(None)
+        self._thread.join()
         self._writer.close()
         self._file.close()
         self.closed = True
+        if self.error is not None:
+            raise OSError(f"writing {self.path} failed: {self.error}") from self.error
         return write_checksum(self.path)
 
 

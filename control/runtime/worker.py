@@ -459,6 +459,8 @@ def _sleep_until(deadline: float) -> None:
 
 
 def main(fd: int) -> int:
+    # Hand the GIL back to the loop quickly when the recorder's writer thread or viser holds it.
+    sys.setswitchinterval(0.0005)
     sock = socket.socket(fileno=fd)
     worker = ControlWorker(LineChannel(sock))
     try:

@@ -37,9 +37,11 @@ def test_a_file_cut_mid_batch_is_readable_up_to_its_last_whole_batch(tmp_path):
     rec = TrialRecorder(path, {"trial_id": "crash"})
     _fill(rec, 1.0)
     rec.flush()
+    rec.wait()
     size_after_first = path.stat().st_size
     _fill(rec, 1.0, t0=1.0)
     rec.flush()
+    rec.wait()
     full = path.read_bytes()
     path.write_bytes(full[: size_after_first + (len(full) - size_after_first) // 2])  # cut in the second batch
     trial = load_trial(path)
