@@ -153,7 +153,7 @@ class TrialRecorder:
     def wait(self) -> None:
         """Block until everything handed over so far is on disk."""
         done = threading.Event()
-        self._queue.put(("__sync__", done))  # type: ignore[arg-type]
+        self._queue.put(("__sync__", done))
         done.wait()
 
     def close(self) -> str:
