@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
+from control.controllers.evic import algorithm1
 from control.humans.body import BoardHistory, BoardState, OUNoise, TwoHandedBody, moment_sum, rot_z, wrap_angle
 from control.humans.params import ParticipantParams
 from control.tasks import Task
@@ -29,19 +30,6 @@ from control.types import FloatArray
 MODE_SIGN = {"hold": 0.0, "translate": 1.0, "rotate": -1.0}
 SIGHTED_DELAY_FACTOR = 0.6
 RELEASE_AFTER_S = 0.8
-
-
-def algorithm1_intent(tau_z: float, tau_x: float, tz: float, tx: float) -> str:
-    """Algorithm 1's decision for the leader's torques about the board centre (N·m)."""
-    if tau_z <= -tz and tau_x >= tx:
-        return "left_translation"
-    if abs(tau_z) <= tz and tau_x >= tx:
-        return "right_rotation"
-    if abs(tau_z) <= tz and tau_x <= -tx:
-        return "left_rotation"
-    if tau_z >= tz and tau_x <= -tx:
-        return "right_translation"
-    return "stop"
 
 
 def interpret_torques(tau_z: float, tau_x: float, theta_off: float, omega_z: float, mode: str, tz: float, tx: float) -> str | None:
@@ -62,7 +50,7 @@ def interpret_torques(tau_z: float, tau_x: float, theta_off: float, omega_z: flo
     big_z = abs(tau_z) >= tz
     big_x = abs(tau_x) >= tx
     resisting = big_z and abs(omega_z) > 0.05 and tau_z * omega_z < 0.0
-    label = algorithm1_intent(tau_z, tau_x, tz, tx)
+    label = algorithm1(tau_z, tau_x, tz, tx)
     if mode == "translate":
         if big_z and big_x and tau_z * tau_x > 0.0 and tau_z * theta_off > 0.0 and abs(theta_off) > 0.08:
             return "rotate"

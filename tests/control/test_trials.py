@@ -6,7 +6,7 @@ import pytest
 from control.config import LabConfig
 from control.controllers import CONTROLLERS
 from control.errors import ConfigError
-from control.humans.follower import algorithm1_intent, interpret_torques
+from control.humans.follower import interpret_torques
 from control.trial import run_sim_trial
 
 
@@ -56,16 +56,6 @@ def test_every_registered_controller_runs_a_trial_as_the_robot_follower(name):
 def test_admittance_follower_completes_a_translation_with_the_simulated_leader():
     result = run_sim_trial("translation", "right", seed=4, follower="robot", controller="admittance")
     assert result.status == "completed"
-
-
-def test_algorithm1_truth_table():
-    th_z, th_x = 3.0, 1.5
-    assert algorithm1_intent(-3.5, 2.0, th_z, th_x) == "left_translation"
-    assert algorithm1_intent(0.5, 2.0, th_z, th_x) == "right_rotation"
-    assert algorithm1_intent(0.5, -2.0, th_z, th_x) == "left_rotation"
-    assert algorithm1_intent(3.5, -2.0, th_z, th_x) == "right_translation"
-    assert algorithm1_intent(3.5, 2.0, th_z, th_x) == "stop"
-    assert algorithm1_intent(0.0, 0.0, th_z, th_x) == "stop"
 
 
 def test_a_rotating_follower_switches_to_translation_when_the_leader_resists_early():
