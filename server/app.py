@@ -1,25 +1,130 @@
-"""The FastAPI application. At this stage it serves the console's landing page and health."""
+"""The FastAPI application: the study-protocol REST API and the console's pages.
+
+On start (the lifespan hook): migrations are applied, the study definitions registered, trials
+left running by a previous server marked aborted, an ``admin`` operator created if there is none,
+and the control process started under the supervisor (in the background; ``GET /api/control``
+says when it is up).
+"""
 
 from __future__ import annotations
 
+import logging
+import os
+import secrets
+import threading
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
 from importlib import resources
 from typing import Any
 
-from fastapi import FastAPI
-from fastapi.responses import HTMLResponse
+from fastapi import FastAPI, Request
+from fastapi.responses import HTMLResponse, JSONResponse
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 
+from control.errors import ConfigError
 from server import __version__
+from server.api.routes import auth, participant, protocol, studies
+from server.core.config import Settings, get_settings
+from server.core.db import Database
+from server.core.security import Signer, hash_password, load_secret_key
+from server.crud import audit
+from server.crud import studies as study_crud
+from server.crud.errors import ProtocolViolation
+from server.crud.trials import TrialService
+from server.models import Operator
+from server.runner import NoRobot, RunnerError, SupervisedRunner, TrialOutcome, TrialRunner
+
+log = logging.getLogger("comanip.server")
+RunnerFactory = Callable[[Settings, Callable[[TrialOutcome], None]], TrialRunner]
 
 
-def create_app() -> FastAPI:
-    app = FastAPI(title="comanip", version=__version__)
+def default_runner(settings: Settings, on_ended: Callable[[TrialOutcome], None]) -> TrialRunner:
+    if settings.control == "none":
+        return NoRobot()
+    return SupervisedRunner(on_ended, backend=settings.control, out_dir=settings.trials_dir.resolve(), realtime=settings.realtime, viser=settings.viser, viser_port=settings.viser_port)
 
-    @app.get("/api/health")
+
+def ensure_admin(database: Database, settings: Settings) -> str | None:
+    """Create the ``admin`` operator when there is no operator; returns a generated password."""
+    with database.session() as db:
+        if db.scalar(select(Operator).limit(1)) is not None:
+            return None
+        password = settings.admin_password or secrets.token_urlsafe(12)
+        op = Operator(username="admin", password_hash=hash_password(password))
+        db.add(op)
+        db.flush()
+        audit.record(db, "system", "operator.add", "operator", op.id, None, {"username": "admin"})
+    if settings.admin_password:
+        return None
+    path = settings.data_dir / "admin_password"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(password + "\n")
+    return password
+
+
+def create_app(settings: Settings | None = None, runner_factory: RunnerFactory = default_runner) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        database = Database(settings.resolved_database_url)
+        with database.session() as db:
+            study_crud.sync(db, settings.studies_dir)
+        password = ensure_admin(database, settings)
+        if password:
+            log.warning("created operator 'admin' with password %s (also in %s)", password, settings.data_dir / "admin_password")
+        service = TrialService(database, NoRobot())
+        recovered = service.recover()
+        if recovered:
+            log.warning("marked %d trial(s) left running by the previous server as aborted", recovered)
+        service.runner = runner_factory(settings, service.on_ended)
+        app.state.settings = settings
+        app.state.database = database
+        app.state.signer = Signer(load_secret_key(settings.secret_key, settings.data_dir))
+        app.state.trials = service
+        app.state.control_error = None
+
+        def start_control() -> None:
+            try:
+                service.runner.start()
+            except (RunnerError, Exception) as exc:
+                app.state.control_error = str(exc)
+                log.error("the control process did not start: %s", exc)
+
+        starter = threading.Thread(target=start_control, name="control-start", daemon=True)
+        starter.start()
+        try:
+            yield
+        finally:
+            starter.join(timeout=60.0)
+            service.runner.shutdown()
+            database.engine.dispose()
+
+    app = FastAPI(title="comanip", version=__version__, lifespan=lifespan, description="The study-protocol server of comanip: participants, schedules, sessions, trials, surveys, audit, export.")
+
+    @app.exception_handler(ProtocolViolation)
+    async def _protocol(request: Request, exc: ProtocolViolation) -> JSONResponse:
+        return JSONResponse({"detail": str(exc), **exc.detail}, status_code=exc.status)
+
+    @app.exception_handler(ConfigError)
+    async def _config(request: Request, exc: ConfigError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(IntegrityError)
+    async def _integrity(request: Request, exc: IntegrityError) -> JSONResponse:
+        return JSONResponse({"detail": "the request conflicts with what is stored (a concurrent change); retry"}, status_code=409)
+
+    @app.get("/api/health", tags=["meta"])
     def health() -> dict[str, Any]:
         return {"status": "ok", "version": __version__}
 
-    @app.get("/", response_class=HTMLResponse)
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def index() -> str:
         return resources.files("web").joinpath("static/index.html").read_text()
 
+    for module in (auth, studies, protocol, participant):
+        app.include_router(module.router)
     return app

@@ -3,6 +3,8 @@
 comanip sim trial --leader human --follower human --task translation --direction left --seed 1 --json
 comanip bench sim --seconds 20 --json
 comanip serve --host 127.0.0.1 --port 8000
+comanip export hri --format csv --out exports/
+comanip operator add alice --password-stdin
 """
 
 from __future__ import annotations
@@ -30,9 +32,22 @@ def build_parser() -> argparse.ArgumentParser:
     control_cli.register_runtime(sub)
     control_cli.register_nnpc(sub, bench_sub)
     serve = sub.add_parser("serve", help="start the web server")
-    serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--host", default=None, help="default: COMANIP_HOST or 127.0.0.1")
+    serve.add_argument("--port", type=int, default=None, help="default: COMANIP_PORT or 8000")
     serve.set_defaults(handler=serve_command)
+    export = sub.add_parser("export", help="export a study's participants, trials, metrics, surveys and audit log")
+    export.add_argument("study", help="study key (hri, hhi, ...)")
+    export.add_argument("--format", choices=("csv", "parquet"), default="csv")
+    export.add_argument("--out", required=True, help="directory to write into")
+    export.add_argument("--personal", action="store_true", help="include demographics and consent (personal data)")
+    export.add_argument("--json", action="store_true", help="print what was written as JSON")
+    export.set_defaults(handler=export_command)
+    operator = sub.add_parser("operator", help="operator accounts")
+    op_sub = operator.add_subparsers(dest="operator_command", required=True)
+    add = op_sub.add_parser("add", help="create an operator (password read from stdin)")
+    add.add_argument("username")
+    add.add_argument("--password-stdin", action="store_true", required=True, help="read the password from standard input")
+    add.set_defaults(handler=operator_add_command)
     return parser
 
 
@@ -46,8 +61,57 @@ def serve_command(args: argparse.Namespace) -> None:
     import uvicorn
 
     from server.app import create_app
+    from server.core.config import get_settings
 
-    uvicorn.run(create_app(), host=args.host, port=args.port, log_level="info")
+    settings = get_settings()
+    uvicorn.run(create_app(settings), host=args.host or settings.host, port=args.port or settings.port, log_level="info")
+
+
+def _database() -> Any:
+    from server.core.config import get_settings
+    from server.core.db import Database
+
+    settings = get_settings()
+    return settings, Database(settings.resolved_database_url)
+
+
+def export_command(args: argparse.Namespace) -> dict[str, Any]:
+    from pathlib import Path
+
+    from server.crud import audit, export, studies
+    from server.crud.errors import ProtocolViolation
+
+    _, database = _database()
+    try:
+        with database.session() as db:
+            study = studies.get(db, args.study)
+            written = export.write(db, study, Path(args.out), args.format, personal=args.personal)
+            if args.personal:
+                audit.record(db, "cli", "export.personal", "study", study.id, None, {"out": str(args.out)})
+    except ProtocolViolation as exc:
+        raise ComanipError(str(exc)) from None
+    return written
+
+
+def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:
+    from sqlalchemy import select
+
+    from server.core.security import hash_password
+    from server.crud import audit
+    from server.models import Operator
+
+    password = sys.stdin.readline().rstrip("\n")
+    if len(password) < 8:
+        raise ComanipError("the password must have at least 8 characters")
+    _, database = _database()
+    with database.session() as db:
+        if db.scalar(select(Operator).where(Operator.username == args.username)) is not None:
+            raise ComanipError(f"operator {args.username!r} exists")
+        op = Operator(username=args.username, password_hash=hash_password(password))
+        db.add(op)
+        db.flush()
+        audit.record(db, "cli", "operator.add", "operator", op.id, None, {"username": args.username})
+    return {"operator": args.username}
 
 
 def _print_human(data: dict[str, Any], indent: str = "") -> None:

@@ -37,12 +37,13 @@ class Supervisor:
         restart: start a new worker after a crash.
     """
 
-    def __init__(self, *, on_event: Callable[[Any], None] | None = None, heartbeat_timeout_s: float = 5.0, restart: bool = True, python: str = sys.executable) -> None:
+    def __init__(self, *, on_event: Callable[[Any], None] | None = None, heartbeat_timeout_s: float = 5.0, restart: bool = True, python: str = sys.executable, event_queue_size: int = 10_000) -> None:
         self.on_event = on_event
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.restart = restart
         self.python = python
-        self.events: queue.Queue[Any] = queue.Queue()
+        # Bounded: a long-running server that never waits on events must not grow without end.
+        self.events: queue.Queue[Any] = queue.Queue(maxsize=event_queue_size)
         self.process: subprocess.Popen[bytes] | None = None
         self.sock: socket.socket | None = None
         self.last_seen = 0.0
@@ -102,7 +103,13 @@ class Supervisor:
             self.current_trial = None
         elif isinstance(event, m.Telemetry):
             self.last_telemetry = event
-        self.events.put(event)
+        while True:
+            try:
+                self.events.put_nowait(event)
+                break
+            except queue.Full:
+                with contextlib.suppress(queue.Empty):
+                    self.events.get_nowait()
         if self.on_event is not None:
             self.on_event(event)
 

@@ -1,0 +1,56 @@
+"""What a participant's signed link reaches: their own survey and instruction pages, blinded."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+
+from server.api.deps import DB, LinkParticipant
+from server.crud import participants as parts
+from server.crud import sessions as sess
+from server.crud import surveys
+from server.crud.errors import Conflict
+from server.schemas import SurveyIn
+
+router = APIRouter(prefix="/api/participant/{token}", tags=["participant"])
+
+
+@router.get("")
+def me(participant: LinkParticipant, db: DB) -> dict[str, Any]:
+    s = parts.session_of(db, participant)
+    return {"participant": participant.code, "state": s.state, "survey_pending": surveys.pending(db, s)}
+
+
+@router.get("/survey")
+def survey(participant: LinkParticipant, db: DB) -> dict[str, Any]:
+    s = parts.session_of(db, participant)
+    index = surveys.pending(db, s)
+    instrument = surveys.instrument_for(db, s)
+    label = sess.block_trials(parts.schedule_of(db, s), index)[0].get("label") if index else None
+    return {"survey_index": index, "label": label, "instrument": instrument.public()}
+
+
+@router.post("/survey", status_code=201)
+def submit(body: SurveyIn, participant: LinkParticipant, db: DB) -> dict[str, Any]:
+    s = parts.session_of(db, participant)
+    if surveys.respondent(db, s).id != participant.id:
+        raise Conflict("in this dyad the leader answers the survey")
+    row, created = surveys.submit(db, s, body.survey_index, body.answers, f"participant:{participant.code}")
+    db.commit()
+    return {**surveys.view(row), "created": created}
+
+
+@router.get("/instructions")
+def instructions(participant: LinkParticipant, db: DB) -> dict[str, Any]:
+    """The leader's instruction: the trial running or up next, with its blinded label only."""
+    s = parts.session_of(db, participant)
+    view = sess.view(db, s, blinded=True)
+    current = next((t for t in view["trials"] if t["status"] == "running"), None)
+    block = view["block"]
+    if current is None and block is not None:
+        current = next((t for t in view["trials"] if t.get("block") == block and t["status"] != "completed"), None)
+    trial = None
+    if current is not None:
+        trial = {k: current[k] for k in ("index", "label", "task", "direction", "repetition", "status") if k in current}
+    return {"participant": participant.code, "state": s.state, "label": view["label"], "trial": trial}

@@ -1,0 +1,109 @@
+"""Participants, sessions and trials: the operator's side of the protocol."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request
+
+from server.api.deps import DB, CurrentOperator, Id, Trials
+from server.crud import participants as parts
+from server.crud import sessions as sess
+from server.crud import surveys, trials
+from server.schemas import ConsentIn, DemographicsIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
+
+router = APIRouter(prefix="/api", tags=["protocol"])
+
+
+@router.get("/participants/{participant_id}")
+def get_participant(participant_id: Id, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    return parts.view(db, parts.get(db, participant_id))
+
+
+@router.get("/participants/{participant_id}/link")
+def participant_link(participant_id: Id, request: Request, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """The signed link that opens this participant's own survey and instruction pages."""
+    p = parts.get(db, participant_id)
+    token = request.app.state.signer.participant_link(p.id)
+    return {"participant": p.code, "token": token, "path": f"/p/{token}"}
+
+
+@router.post("/participants/{participant_id}/consent", status_code=201)
+def consent(participant_id: Id, body: ConsentIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    p = parts.get(db, participant_id)
+    parts.record_consent(db, p, body.version, operator.username)
+    sess.advance_if_ready(db, parts.session_of(db, p), operator.username)
+    db.commit()
+    return parts.view(db, p)
+
+
+@router.post("/participants/{participant_id}/demographics", status_code=201)
+def demographics(participant_id: Id, body: DemographicsIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    p = parts.get(db, participant_id)
+    parts.record_demographics(db, p, body.model_dump(), operator.username)
+    sess.advance_if_ready(db, parts.session_of(db, p), operator.username)
+    db.commit()
+    return parts.view(db, p)
+
+
+@router.get("/sessions/{session_id}")
+def get_session(session_id: Id, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    return sess.view(db, sess.get(db, session_id))
+
+
+@router.post("/sessions/{session_id}/transition")
+def transition(session_id: Id, body: TransitionIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """Move the session to its next state; 409 says what is allowed next."""
+    s = sess.get(db, session_id, lock=True)
+    sess.advance(db, s, body.to, operator.username, body.note)
+    db.commit()
+    return sess.view(db, s)
+
+
+@router.post("/sessions/{session_id}/trials", status_code=201)
+def start_trial(session_id: Id, body: TrialStartIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    """Start the block's next trial (or ``schedule_index``), or a practice trial in competency training."""
+    return service.start(
+        session_id,
+        operator.username,
+        schedule_index=body.schedule_index,
+        task=body.task,
+        direction=body.direction,
+        leader=body.leader,
+        participant_model=body.participant_model,
+    )
+
+
+@router.post("/sessions/{session_id}/surveys", status_code=201)
+def submit_survey(session_id: Id, body: SurveyIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """Enter a survey for the participant (e.g. from paper); the participant's link does the same."""
+    s = sess.get(db, session_id, lock=True)
+    row, _ = surveys.submit(db, s, body.survey_index, body.answers, operator.username)
+    db.commit()
+    return surveys.view(row)
+
+
+@router.get("/trials/{attempt_id}")
+def get_trial(attempt_id: Id, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    return sess.attempt_view(trials.get(db, attempt_id))
+
+
+@router.post("/trials/{attempt_id}/stop")
+def stop_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    return service.stop(attempt_id, operator.username, body.reason)
+
+
+@router.post("/trials/{attempt_id}/invalidate")
+def invalidate_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    """Mark an attempt invalid (it stays on record); the trial is then run again."""
+    return service.invalidate(attempt_id, operator.username, body.reason)
+
+
+@router.get("/control")
+def control_status(operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    return service.runner.status()
+
+
+@router.post("/control/estop")
+def estop(body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    return service.estop(operator.username, body.reason)

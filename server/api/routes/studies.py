@@ -1,0 +1,77 @@
+"""Studies, enrolment, export and the audit log."""
+
+from __future__ import annotations
+
+import io
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Path, Query
+from fastapi.responses import Response
+from sqlalchemy import select
+
+from server.api.deps import DB, CurrentOperator
+from server.crud import audit, export, studies
+from server.crud import participants as parts
+from server.models import Participant, Study
+
+router = APIRouter(prefix="/api", tags=["studies"])
+StudyKey = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+@router.get("/studies")
+def list_studies(operator: CurrentOperator, db: DB) -> list[dict[str, Any]]:
+    return [studies.summary(db, row) for row in db.scalars(select(Study).order_by(Study.key))]
+
+
+@router.get("/studies/{key}")
+def get_study(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    return studies.summary(db, studies.get(db, key))
+
+
+@router.post("/studies/{key}/participants", status_code=201)
+def enrol(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    p = parts.enrol(db, studies.get(db, key), operator.username)
+    db.commit()
+    return parts.view(db, p)
+
+
+@router.get("/studies/{key}/participants")
+def list_participants(key: StudyKey, operator: CurrentOperator, db: DB) -> list[dict[str, Any]]:
+    study = studies.get(db, key)
+    rows = db.scalars(select(Participant).where(Participant.study_id == study.id, Participant.member <= 1).order_by(Participant.enrolment_index))
+    return [parts.view(db, p) for p in rows]
+
+
+@router.get("/studies/{key}/export/{table}", response_model=None)
+def export_table(
+    key: StudyKey,
+    table: Literal["participants", "trials", "metrics", "surveys", "audit"],
+    operator: CurrentOperator,
+    db: DB,
+    format: Literal["csv", "json"] = "json",
+    personal: Annotated[bool, Query(description="include demographics and consent (personal data)")] = False,
+) -> Response | list[dict[str, Any]]:
+    study = studies.get(db, key)
+    rows = export.table(db, study, table, personal=personal)
+    if personal:
+        audit.record(db, operator.username, "export.personal", "study", study.id, None, {"table": table})
+        db.commit()
+    if format == "json":
+        return rows
+    buffer = io.StringIO()
+    export.to_csv(rows, buffer)
+    return Response(buffer.getvalue(), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{key}_{table}.csv"'})
+
+
+@router.get("/audit")
+def audit_log(
+    operator: CurrentOperator,
+    db: DB,
+    after_id: Annotated[int, Query(ge=0, le=2_147_483_647)] = 0,
+    limit: Annotated[int, Query(ge=1, le=5000)] = 500,
+    entity: Annotated[str | None, Query(pattern=r"^[a-z_]{1,32}$")] = None,
+) -> list[dict[str, Any]]:
+    return [
+        {"id": e.id, "at": e.at.isoformat(), "actor": e.actor, "action": e.action, "entity": e.entity, "entity_id": e.entity_id, "before": e.before, "after": e.after}
+        for e in audit.entries(db, entity=entity, limit=limit, after_id=after_id)
+    ]

@@ -1,0 +1,150 @@
+"""Enrolment (pseudonymous codes, a schedule generated once), consent and demographics."""
+
+from __future__ import annotations
+
+import secrets
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session as DBSession
+
+from server.crud import audit, studies
+from server.crud.errors import Conflict, NotFound
+from server.models import Consent, Demographics, Dyad, Participant, Schedule, Session, Study
+from server.protocol.schedule import make_schedule
+
+CODE_ALPHABET = "ABCDEFGHJKMNPQRSTUVWXYZ23456789"  # no 0/O, 1/I/L
+
+
+def _code(prefix: str) -> str:
+    return prefix + "-" + "".join(secrets.choice(CODE_ALPHABET) for _ in range(6))
+
+
+def enrol(db: DBSession, study_row: Study, actor: str) -> Participant:
+    """Enrol the next participant (or dyad) of the study; returns the one whose session runs it.
+
+    The enrolment index is the next free one; concurrent enrolments retry on the unique
+    constraint, so each index is used once and schedules stay counterbalanced.
+    """
+    study = studies.definition(study_row)
+    for _ in range(20):
+        last = db.scalar(select(func.max(Participant.enrolment_index)).where(Participant.study_id == study_row.id))
+        index = 0 if last is None else last + 1
+        try:
+            with db.begin_nested():
+                lead = _enrol_at(db, study_row, study.kind, index)
+                schedule = make_schedule(study, index)
+                db.add(Schedule(participant_id=lead.id, version=schedule["version"], content=schedule))
+                session = Session(participant_id=lead.id, state="consent")
+                db.add(session)
+                db.flush()
+        except IntegrityError:
+            continue
+        audit.record(db, actor, "participant.enrol", "participant", lead.id, None, {"study": study_row.key, "code": lead.code, "enrolment_index": index, "session_id": session.id})
+        return lead
+    raise Conflict("could not allocate an enrolment index; retry")
+
+
+def _enrol_at(db: DBSession, study_row: Study, kind: str, index: int) -> Participant:
+    if kind == "hhi":
+        dyad = Dyad(study_id=study_row.id, code=_code("D"), enrolment_index=index)
+        db.add(dyad)
+        db.flush()
+        members = [Participant(study_id=study_row.id, code=_code("P"), enrolment_index=index, member=k, dyad_id=dyad.id) for k in (1, 2)]
+        db.add_all(members)
+        db.flush()
+        return members[0]
+    p = Participant(study_id=study_row.id, code=_code("P"), enrolment_index=index, member=0)
+    db.add(p)
+    db.flush()
+    return p
+
+
+def get(db: DBSession, participant_id: int) -> Participant:
+    p = db.get(Participant, participant_id)
+    if p is None:
+        raise NotFound(f"no participant {participant_id}")
+    return p
+
+
+def by_code(db: DBSession, study_row: Study, code: str) -> Participant:
+    p = db.scalar(select(Participant).where(Participant.study_id == study_row.id, Participant.code == code))
+    if p is None:
+        raise NotFound(f"no participant {code!r} in study {study_row.key}")
+    return p
+
+
+def members(db: DBSession, lead: Participant) -> list[Participant]:
+    if lead.dyad_id is None:
+        return [lead]
+    return list(db.scalars(select(Participant).where(Participant.dyad_id == lead.dyad_id).order_by(Participant.member)))
+
+
+def session_of(db: DBSession, p: Participant) -> Session:
+    """The session that runs this participant's protocol (a dyad's runs on its first member)."""
+    lead = p if p.dyad_id is None else members(db, p)[0]
+    s = db.scalar(select(Session).where(Session.participant_id == lead.id))
+    if s is None:
+        raise NotFound(f"participant {p.code} has no session")
+    return s
+
+
+def schedule_of(db: DBSession, session: Session) -> dict[str, Any]:
+    row = db.scalar(select(Schedule).where(Schedule.participant_id == session.participant_id))
+    assert row is not None
+    return dict(row.content)
+
+
+def record_consent(db: DBSession, p: Participant, version: str, actor: str) -> Consent:
+    if db.scalar(select(Consent).where(Consent.participant_id == p.id)) is not None:
+        raise Conflict(f"participant {p.code} has already consented")
+    session = session_of(db, p)
+    if session.state != "consent":
+        raise Conflict(f"consent is taken in the 'consent' state; the session is in {session.state!r}")
+    row = Consent(participant_id=p.id, version=version)
+    db.add(row)
+    db.flush()
+    audit.record(db, actor, "participant.consent", "participant", p.id, None, {"version": version})
+    return row
+
+
+def has_consent(db: DBSession, p: Participant) -> bool:
+    return db.scalar(select(Consent).where(Consent.participant_id == p.id)) is not None
+
+
+def has_demographics(db: DBSession, p: Participant) -> bool:
+    return db.get(Demographics, p.id) is not None
+
+
+def record_demographics(db: DBSession, p: Participant, values: dict[str, Any], actor: str) -> Demographics:
+    if has_demographics(db, p):
+        raise Conflict(f"participant {p.code} already has demographics on record")
+    session = session_of(db, p)
+    if session.state != "demographics":
+        raise Conflict(f"demographics are taken in the 'demographics' state; the session is in {session.state!r}")
+    row = Demographics(participant_id=p.id, **values)
+    db.add(row)
+    db.flush()
+    # The audit log says that demographics were taken, not what they are (they are personal data).
+    audit.record(db, actor, "participant.demographics", "participant", p.id, None, {"fields": sorted(values)})
+    return row
+
+
+def view(db: DBSession, p: Participant) -> dict[str, Any]:
+    study = db.get(Study, p.study_id)
+    assert study is not None
+    session = session_of(db, p)
+    return {
+        "id": p.id,
+        "code": p.code,
+        "study": study.key,
+        "enrolment_index": p.enrolment_index,
+        "member": p.member,
+        "dyad": [{"id": m.id, "code": m.code, "member": m.member} for m in members(db, p)] if p.dyad_id is not None else None,
+        "session_id": session.id,
+        "state": session.state,
+        "consent": has_consent(db, p),
+        "demographics": has_demographics(db, p),
+        "created_at": p.created_at.isoformat() if p.created_at else None,
+    }

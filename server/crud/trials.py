@@ -1,0 +1,233 @@
+"""Trial attempts: start through the control process, stop, invalidate, record the end.
+
+One robot, one running trial: starts are serialised by a lock in this process and, across
+processes, by the database's partial unique index on running attempts. An aborted or invalid
+attempt stays on record; the scheduled trial is run again as the next attempt. Competency
+training runs practice attempts, recorded with ``schedule_index`` -1 or -2 (the controller's
+position in the competency order).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+
+from server.core.db import Database
+from server.crud import audit
+from server.crud import participants as parts
+from server.crud import sessions as sess
+from server.crud.errors import Conflict, NotFound, Unavailable
+from server.models import Participant, Session, Study, TrialAttempt
+from server.protocol.session import IllegalTransition, block_of_state, check_trial_transition
+from server.protocol.studies import PLANAR_DIRECTIONS
+from server.runner import RunnerError, TrialOutcome, TrialRequest, TrialRunner
+
+log = logging.getLogger(__name__)
+
+
+def trial_seed(study_seed: int, enrolment_index: int, schedule_index: int, attempt: int) -> int:
+    return (study_seed * 1_000_003 + enrolment_index * 10_007 + (schedule_index + 3) * 101 + attempt) % (2**31 - 1)
+
+
+class TrialService:
+    def __init__(self, database: Database, runner: TrialRunner) -> None:
+        self.database = database
+        self.runner = runner
+        self._start_lock = threading.Lock()
+
+    # -- start ------------------------------------------------------------------------------------
+    def start(
+        self,
+        session_id: int,
+        actor: str,
+        *,
+        schedule_index: int | None = None,
+        task: str | None = None,
+        direction: str | None = None,
+        leader: str = "simulated",
+        participant_model: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        if not self._start_lock.acquire(timeout=60.0):
+            raise Conflict("another trial start is in progress")
+        try:
+            attempt_id, request = self._create(session_id, actor, schedule_index, task, direction, leader, participant_model)
+            try:
+                path = self.runner.run_trial(request)
+            except RunnerError as exc:
+                self._end(attempt_id, "aborted", f"the control process could not start it: {exc}", actor="system")
+                raise Unavailable(str(exc)) from None
+            with self.database.session() as db:
+                a = db.get(TrialAttempt, attempt_id)
+                assert a is not None
+                if a.trial_file is None:
+                    a.trial_file = path or None
+                return sess.attempt_view(a)
+        finally:
+            self._start_lock.release()
+
+    def _create(
+        self, session_id: int, actor: str, schedule_index: int | None, task: str | None, direction: str | None, leader: str, participant_model: dict[str, Any] | None
+    ) -> tuple[int, TrialRequest]:
+        with self.database.session() as db:
+            session = sess.get(db, session_id, lock=True)
+            running = db.scalar(select(TrialAttempt).where(TrialAttempt.state == "running"))
+            if running is not None:
+                raise Conflict(f"trial {running.trial_key} is running; stop it first", running=running.id)
+            study = sess.study_of(db, session)
+            lead = db.get(Participant, session.participant_id)
+            assert lead is not None
+            schedule = parts.schedule_of(db, session)
+            spec = self._choose(db, session, study, schedule, schedule_index, task, direction)
+            index = int(spec["index"])
+            attempt = (db.scalar(select(func.max(TrialAttempt.attempt)).where(TrialAttempt.session_id == session.id, TrialAttempt.schedule_index == index)) or 0) + 1
+            slot = f"t{index:02d}" if index >= 0 else f"practice{-index}"
+            key = f"{study.key}-{lead.code}-{slot}-a{attempt}"
+            spec = {**spec, "leader": leader}
+            row = TrialAttempt(session_id=session.id, schedule_index=index, attempt=attempt, trial_key=key, spec=spec, state="running", started_at=datetime.now(UTC))
+            try:
+                with db.begin_nested():
+                    db.add(row)
+                    db.flush()
+            except IntegrityError:
+                raise Conflict("another trial is running or was started at the same moment") from None
+            audit.record(db, actor, "trial.start", "trial", row.id, None, {"trial_key": key, "session_id": session.id, "schedule_index": index, "attempt": attempt, "spec": spec})
+            request = TrialRequest(
+                trial_key=key,
+                controller=spec["controller"],
+                task=spec["task"],
+                direction=spec["direction"],
+                seed=trial_seed(study.seed, lead.enrolment_index, index, attempt),
+                timeout_s=float(spec.get("timeout_s", 40.0)),
+                leader=leader,
+                participant_model=participant_model,
+                metadata={"study": study.key, "participant": lead.code, "label": spec.get("label"), "schedule_index": index, "attempt": attempt},
+            )
+            return row.id, request
+
+    def _choose(self, db: Any, session: Session, study: Study, schedule: dict[str, Any], schedule_index: int | None, task: str | None, direction: str | None) -> dict[str, Any]:
+        state = session.state
+        if state.startswith("competency_"):
+            n = int(state[-1])
+            label = schedule["competency_order"][n - 1]
+            kind = task or "translation"
+            if kind not in PLANAR_DIRECTIONS:
+                raise Conflict(f"practice task must be one of {', '.join(PLANAR_DIRECTIONS)}")
+            d = direction or PLANAR_DIRECTIONS[kind][0]
+            if d not in PLANAR_DIRECTIONS[kind]:
+                raise Conflict(f"direction {d!r} is not a direction of {kind} ({', '.join(PLANAR_DIRECTIONS[kind])})")
+            controllers = study.definition["controllers"]
+            return {"index": -n, "practice": True, "block": 0, "label": label, "controller": controllers[label], "task": kind, "direction": d, "timeout_s": 40.0, "analysed": False}
+        block = block_of_state(state)
+        if block is None:
+            raise Conflict(f"trials run in a block or in competency training; the session is in {state!r}", state=state)
+        if study.kind != "hri":
+            raise Conflict("the lab simulates the human-robot study; human-human runs are recorded with `comanip sim trial --follower human` or on hardware")
+        remaining = sess.remaining_in_block(db, session, block)
+        if not remaining:
+            raise Conflict(f"every trial of block {block} is completed; advance the session", state=state)
+        if schedule_index is None:
+            return dict(remaining[0])
+        chosen = [t for t in remaining if t["index"] == schedule_index]
+        if not chosen:
+            raise Conflict(f"trial {schedule_index} is not a trial still to run in block {block}; to run: {', '.join(str(t['index']) for t in remaining)}")
+        return dict(chosen[0])
+
+    # -- stop, invalidate, e-stop ---------------------------------------------------------------
+    def stop(self, attempt_id: int, actor: str, reason: str = "operator") -> dict[str, Any]:
+        with self.database.session() as db:
+            a = db.get(TrialAttempt, attempt_id)
+            if a is None:
+                raise NotFound(f"no trial attempt {attempt_id}")
+            if a.state != "running":
+                raise Conflict(f"trial {a.trial_key} is {a.state}, not running", state=a.state)
+            key = a.trial_key
+            audit.record(db, actor, "trial.stop_requested", "trial", a.id, {"state": "running"}, {"reason": reason})
+        if not self.runner.stop_trial(key, reason):
+            # The control process does not run it (it crashed or restarted): end it here.
+            self._end(attempt_id, "aborted", f"stopped ({reason}); the control process was not running it", actor=actor)
+        with self.database.session() as db:
+            a = db.get(TrialAttempt, attempt_id)
+            assert a is not None
+            return sess.attempt_view(a)
+
+    def estop(self, actor: str, reason: str) -> dict[str, Any]:
+        """Never blocked by the start lock or the database: the message goes out first."""
+        error = None
+        try:
+            self.runner.estop(reason)
+        except Exception as exc:
+            error = str(exc)
+        with self.database.session() as db:
+            audit.record(db, actor, "control.estop", "control", None, None, {"reason": reason, "error": error})
+        return {"sent": error is None, "error": error}
+
+    def invalidate(self, attempt_id: int, actor: str, reason: str) -> dict[str, Any]:
+        with self.database.session() as db:
+            a = db.get(TrialAttempt, attempt_id)
+            if a is None:
+                raise NotFound(f"no trial attempt {attempt_id}")
+            try:
+                check_trial_transition(a.state, "invalid")
+            except IllegalTransition as exc:
+                raise Conflict(str(exc), allowed=list(exc.allowed)) from None
+            session = sess.get(db, a.session_id)
+            if a.state == "completed" and a.schedule_index >= 0 and block_of_state(session.state) != a.spec.get("block"):
+                raise Conflict(f"trial {a.trial_key} belongs to block {a.spec.get('block')}, which the session has left")
+            before = a.state
+            a.state, a.outcome, a.reason = "invalid", a.outcome or "invalid", reason
+            a.ended_at = a.ended_at or datetime.now(UTC)
+            key, was_running = a.trial_key, before == "running"
+            audit.record(db, actor, "trial.invalidate", "trial", a.id, {"state": before}, {"state": "invalid", "reason": reason})
+            view = sess.attempt_view(a)
+        if was_running:
+            self.runner.stop_trial(key, f"invalidated: {reason}")
+        return view
+
+    # -- end --------------------------------------------------------------------------------------
+    def on_ended(self, outcome: TrialOutcome) -> None:
+        """The control process reports a trial's end (from the supervisor's reader thread)."""
+        with self.database.session() as db:
+            a = db.scalar(select(TrialAttempt).where(TrialAttempt.trial_key == outcome.trial_key))
+            if a is None:
+                log.warning("the control process ended trial %s, which the database does not know", outcome.trial_key)
+                return
+            a.trial_file = outcome.path or a.trial_file
+            a.checksum = outcome.checksum or a.checksum
+            a.metrics = {**outcome.result, "samples": outcome.samples} if outcome.result or outcome.samples else a.metrics
+            if a.state == "running":
+                state = "completed" if outcome.outcome == "completed" else "aborted"
+                before = a.state
+                a.state, a.outcome = state, outcome.outcome
+                a.reason = outcome.reason if state == "completed" else f"{outcome.outcome}: {outcome.reason}"
+                a.ended_at = datetime.now(UTC)
+                audit.record(db, "control", "trial.end", "trial", a.id, {"state": before}, {"state": state, "outcome": outcome.outcome, "reason": outcome.reason, "checksum": outcome.checksum})
+
+    def _end(self, attempt_id: int, state: str, reason: str, *, actor: str) -> None:
+        with self.database.session() as db:
+            a = db.get(TrialAttempt, attempt_id)
+            if a is None or a.state != "running":
+                return
+            a.state, a.outcome, a.reason, a.ended_at = state, state, reason, datetime.now(UTC)
+            audit.record(db, actor, "trial.end", "trial", a.id, {"state": "running"}, {"state": state, "reason": reason})
+
+    def recover(self) -> int:
+        """After a restart: every attempt still 'running' died with the old server; abort it."""
+        with self.database.session() as db:
+            stale = list(db.scalars(select(TrialAttempt).where(TrialAttempt.state == "running")))
+            for a in stale:
+                a.state, a.outcome, a.ended_at = "aborted", "aborted", datetime.now(UTC)
+                a.reason = "the server stopped while the trial was running"
+                audit.record(db, "system", "trial.recover", "trial", a.id, {"state": "running"}, {"state": "aborted", "reason": a.reason})
+            return len(stale)
+
+
+def get(db: Any, attempt_id: int) -> TrialAttempt:
+    a = db.get(TrialAttempt, attempt_id)
+    if a is None:
+        raise NotFound(f"no trial attempt {attempt_id}")
+    return a

@@ -1,0 +1,18 @@
+"""SQLAlchemy 2.0 typed models of the study protocol."""
+
+from server.models.tables import (
+    AuditEntry,
+    Base,
+    Consent,
+    Demographics,
+    Dyad,
+    Operator,
+    Participant,
+    Schedule,
+    Session,
+    Study,
+    SurveyResponse,
+    TrialAttempt,
+)
+
+__all__ = ["AuditEntry", "Base", "Consent", "Demographics", "Dyad", "Operator", "Participant", "Schedule", "Session", "Study", "SurveyResponse", "TrialAttempt"]

@@ -1,0 +1,189 @@
+"""What the protocol server needs from the control process, and its implementation on Order 3's
+supervisor. The server never imports pybullet or torch: it sends typed messages.
+
+A :class:`TrialRunner` starts one trial at a time and reports every trial's end through the
+``on_ended`` callback it was given (from another thread), including a crash of the control
+process mid-trial (reported by the supervisor as ``aborted`` with the reason).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from control.runtime import messages as m
+
+
+class RunnerError(RuntimeError):
+    """The control process could not run the request (not running, refused, timed out)."""
+
+
+@dataclass(frozen=True)
+class TrialRequest:
+    trial_key: str
+    controller: str
+    task: str
+    direction: str
+    seed: int
+    timeout_s: float
+    leader: str = "simulated"
+    participant_model: dict[str, Any] | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    trial_key: str
+    outcome: str
+    reason: str
+    path: str | None
+    checksum: str | None
+    result: dict[str, Any]
+    samples: dict[str, int]
+
+
+class TrialRunner(Protocol):
+    def start(self) -> None: ...
+
+    def run_trial(self, request: TrialRequest) -> str:
+        """Start the trial; return its data file's path once the control process has started it."""
+        ...
+
+    def stop_trial(self, trial_key: str, reason: str) -> bool:
+        """Ask the running trial to stop; False when that trial is not running there."""
+        ...
+
+    def estop(self, reason: str) -> None: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+    def shutdown(self) -> None: ...
+
+
+class SupervisedRunner:
+    """Runs trials in the supervised control worker (sim or hardware backend)."""
+
+    def __init__(
+        self,
+        on_ended: Callable[[TrialOutcome], None],
+        *,
+        backend: str = "sim",
+        out_dir: Path,
+        realtime: bool = False,
+        viser: bool = False,
+        viser_port: int = 0,
+        start_timeout_s: float = 60.0,
+    ) -> None:
+        from server.supervisor import Supervisor
+
+        self.on_ended = on_ended
+        self.backend = backend
+        self.out_dir = out_dir
+        self.realtime = realtime
+        self.viser = viser
+        self.viser_port = viser_port
+        self.start_timeout_s = start_timeout_s
+        self.supervisor = Supervisor(on_event=self._on_event)
+        self._controller: str | None = None
+        self._lock = threading.Lock()
+
+    def _on_event(self, event: Any) -> None:
+        if isinstance(event, m.TrialEnded):
+            self.on_ended(TrialOutcome(event.trial_id, event.outcome, event.reason, event.path, event.checksum, event.result, event.samples))
+
+    def start(self) -> None:
+        self.supervisor.start(self.start_timeout_s)
+        self._configure("passive")
+
+    def _configure(self, controller: str) -> None:
+        state = self.supervisor.configure(
+            backend=self.backend,
+            controller=controller,
+            realtime=self.realtime,
+            out_dir=str(self.out_dir),
+            viser=self.viser,
+            viser_port=self.viser_port,
+        )
+        if isinstance(state, m.Error):
+            raise RunnerError(f"the control process refused the configuration: {state.message}")
+        self._controller = controller
+
+    def run_trial(self, request: TrialRequest) -> str:
+        with self._lock:
+            if self.supervisor.process is None:
+                raise RunnerError("the control process is not running")
+            if self.supervisor.current_trial is not None:
+                raise RunnerError(f"the control process is running trial {self.supervisor.current_trial.trial_id}")
+            if self._controller != request.controller or self.supervisor.configuration is None or self.supervisor.configuration.controller != request.controller:
+                self._configure(request.controller)
+            self.supervisor.start_trial(
+                trial_id=request.trial_key,
+                task=request.task,
+                direction=request.direction,
+                seed=request.seed,
+                participant=request.participant_model,
+                leader=request.leader,
+                timeout_s=request.timeout_s,
+                metadata=request.metadata,
+            )
+            try:
+                event = self.supervisor.wait_for(
+                    lambda e: (isinstance(e, m.TrialStarted) and e.trial_id == request.trial_key) or isinstance(e, m.Error) or (isinstance(e, m.TrialEnded) and e.trial_id == request.trial_key),
+                    30.0,
+                )
+            except TimeoutError:
+                raise RunnerError("the control process did not start the trial within 30 s") from None
+            if isinstance(event, m.Error):
+                raise RunnerError(f"the control process refused the trial: {event.message}")
+            return event.path or ""
+
+    def stop_trial(self, trial_key: str, reason: str) -> bool:
+        current = self.supervisor.current_trial
+        if current is None or current.trial_id != trial_key:
+            return False
+        self.supervisor.stop_trial(reason)
+        return True
+
+    def estop(self, reason: str) -> None:
+        self.supervisor.estop(reason)
+
+    def status(self) -> dict[str, Any]:
+        s = self.supervisor
+        state = s.last_state
+        return {
+            "running": s.process is not None,
+            "state": state.state if state else None,
+            "controller": self._controller,
+            "trial": s.current_trial.trial_id if s.current_trial else None,
+            "viser_port": state.viser_port if state else None,
+            "deadline_misses": state.deadline_misses if state else 0,
+            "crashes": list(s.crashes),
+        }
+
+    def shutdown(self) -> None:
+        self.supervisor.shutdown()
+
+
+class NoRobot:
+    """``COMANIP_CONTROL=none``: the protocol runs, but no trial can start."""
+
+    def start(self) -> None:
+        return None
+
+    def run_trial(self, request: TrialRequest) -> str:
+        raise RunnerError("this server has no control process (COMANIP_CONTROL=none)")
+
+    def stop_trial(self, trial_key: str, reason: str) -> bool:
+        return False
+
+    def estop(self, reason: str) -> None:
+        return None
+
+    def status(self) -> dict[str, Any]:
+        return {"running": False, "state": None, "controller": None, "trial": None, "viser_port": None, "deadline_misses": 0, "crashes": []}
+
+    def shutdown(self) -> None:
+        return None

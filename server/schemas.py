@@ -1,0 +1,74 @@
+"""Request bodies of the REST API, validated on arrival (unknown fields are refused)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
+
+from control.errors import ConfigError
+
+# Every string the API takes: no NUL (PostgreSQL refuses it), bounded length.
+Text = Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", max_length=500)]
+ShortText = Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=100)]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class LoginIn(_In):
+    username: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=64)]
+    password: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=200)]
+
+
+class OperatorIn(_In):
+    username: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]+$", min_length=2, max_length=64)]
+    password: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=8, max_length=200)]
+
+
+class ConsentIn(_In):
+    version: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=32)]
+
+
+class DemographicsIn(_In):
+    age: Annotated[int, Field(ge=18, le=120, description="years; the protocol enrols adults")]
+    gender: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=32)]
+    handedness: Literal["left", "right", "ambidextrous"]
+    field_of_study: ShortText
+    robot_familiarity: Annotated[int, Field(ge=1, le=5, description="1 (none) to 5 (expert)")]
+
+
+class TransitionIn(_In):
+    to: Annotated[str, StringConstraints(pattern=r"^[a-z0-9_]+$", max_length=32)]
+    note: Text | None = None
+
+
+class TrialStartIn(_In):
+    schedule_index: Annotated[int, Field(ge=0, le=10_000)] | None = Field(default=None, description="default: the block's next trial to run")
+    task: Literal["translation", "rotation"] | None = Field(default=None, description="competency training only")
+    direction: Literal["left", "right", "cw", "ccw"] | None = Field(default=None, description="competency training only")
+    leader: Literal["simulated", "interactive"] = "simulated"
+    participant_model: dict[str, float | str] | None = Field(default=None, description="the simulated leader's parameters (control.humans.params.ParticipantParams)")
+
+    @field_validator("participant_model")
+    @classmethod
+    def _model(cls, value: dict[str, float | str] | None) -> dict[str, float | str] | None:
+        if value is None:
+            return None
+        from control.humans.params import ParticipantParams
+
+        try:
+            ParticipantParams(**value)  # type: ignore[arg-type]
+        except (ConfigError, TypeError, ValueError) as exc:
+            raise ValueError(f"participant_model: {exc}") from None
+        return value
+
+
+class ReasonIn(_In):
+    reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=500)] = "operator"
+
+
+class SurveyIn(_In):
+    survey_index: Annotated[int, Field(ge=1, le=2)]
+    answers: dict[Annotated[str, StringConstraints(max_length=64)], Any]

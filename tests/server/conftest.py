@@ -1,0 +1,169 @@
+"""Fixtures of the server's tests: a database URL per backend (SQLite, and a real PostgreSQL
+server started on loopback for the session), an app with a fake control process."""
+
+from __future__ import annotations
+
+import glob
+import itertools
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.client import ComanipClient
+from server.core.config import Settings
+from server.runner import RunnerError, TrialOutcome, TrialRequest
+
+ADMIN_PASSWORD = "test-admin-password"
+
+
+def _pg_bin(name: str) -> str | None:
+    found = shutil.which(name)
+    if found:
+        return found
+    candidates = sorted(glob.glob(f"/usr/lib/postgresql/*/bin/{name}"))
+    return candidates[-1] if candidates else None
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class PostgresServer:
+    """A throwaway PostgreSQL cluster in a temp dir, listening on 127.0.0.1 only."""
+
+    def __init__(self) -> None:
+        initdb, pg_ctl = _pg_bin("initdb"), _pg_bin("pg_ctl")
+        if not initdb or not pg_ctl:
+            pytest.fail("PostgreSQL is not installed (make test installs it: apt-get install postgresql)")
+        self.root = Path(tempfile.mkdtemp(prefix="comanip-pg-"))
+        self.data = self.root / "data"
+        self.port = _free_port()
+        self.as_user: list[str] = []
+        if os.geteuid() == 0:  # initdb refuses to run as root
+            shutil.chown(self.root, "postgres")
+            self.as_user = ["runuser", "-u", "postgres", "--"]
+        subprocess.run([*self.as_user, initdb, "-D", str(self.data), "-A", "trust", "-U", "comanip", "--no-sync", "-E", "UTF8"], check=True, capture_output=True)
+        opts = f"-k {self.root} -p {self.port} -c listen_addresses=127.0.0.1 -c fsync=off -c full_page_writes=off"
+        subprocess.run([*self.as_user, pg_ctl, "-D", str(self.data), "-o", opts, "-l", str(self.root / "log"), "-w", "start"], check=True, capture_output=True)
+        self.pg_ctl = pg_ctl
+        self._counter = itertools.count()
+
+    def url(self, database: str) -> str:
+        return f"postgresql+psycopg://comanip@127.0.0.1:{self.port}/{database}"
+
+    def new_database(self) -> str:
+        import psycopg
+
+        name = f"t{os.getpid()}_{next(self._counter)}"
+        with psycopg.connect(f"host=127.0.0.1 port={self.port} user=comanip dbname=postgres", autocommit=True) as conn:
+            conn.execute(f'CREATE DATABASE "{name}"')
+        return self.url(name)
+
+    def stop(self) -> None:
+        subprocess.run([*self.as_user, self.pg_ctl, "-D", str(self.data), "-m", "immediate", "stop"], capture_output=True)
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[PostgresServer]:
+    server = PostgresServer()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'comanip.sqlite3'}"
+    server: PostgresServer = request.getfixturevalue("postgres")
+    return server.new_database()
+
+
+class FakeControl:
+    """Stands in for the control process: accepts one trial at a time, ends it when told (as the
+    worker's TrialEnded would), or refuses when ``refuse`` is set."""
+
+    def __init__(self, on_ended: Callable[[TrialOutcome], None]) -> None:
+        self.on_ended = on_ended
+        self.requests: list[TrialRequest] = []
+        self.running: str | None = None
+        self.estops: list[str] = []
+        self.refuse: str | None = None
+        self.lock = threading.Lock()
+
+    def start(self) -> None:
+        return None
+
+    def run_trial(self, request: TrialRequest) -> str:
+        with self.lock:
+            if self.refuse:
+                raise RunnerError(self.refuse)
+            if self.running is not None:
+                raise RunnerError(f"already running {self.running}")
+            self.requests.append(request)
+            self.running = request.trial_key
+            return f"/data/{request.trial_key}.arrow"
+
+    def finish(self, outcome: str = "completed", reason: str = "leader said done", result: dict[str, Any] | None = None) -> None:
+        key = self.running
+        assert key is not None, "no trial is running"
+        self.running = None
+        self.on_ended(TrialOutcome(key, outcome, reason, f"/data/{key}.arrow", "ab" * 32, result or {"completion_time_s": 7.5}, {"ft_left": 100}))
+
+    def stop_trial(self, trial_key: str, reason: str) -> bool:
+        if self.running != trial_key:
+            return False
+        self.finish("stopped", reason)
+        return True
+
+    def estop(self, reason: str) -> None:
+        self.estops.append(reason)
+
+    def status(self) -> dict[str, Any]:
+        return {"running": True, "trial": self.running}
+
+    def shutdown(self) -> None:
+        return None
+
+
+class Lab:
+    """An app on a database, its fake control process and an operator client."""
+
+    def __init__(self, tmp_path: Path, url: str) -> None:
+        self.settings = Settings(data_dir=tmp_path / "data", database_url=url, admin_password=ADMIN_PASSWORD, secret_key="test-secret", control="none")
+        self.control: FakeControl | None = None
+
+        def factory(settings: Settings, on_ended: Callable[[TrialOutcome], None]) -> FakeControl:
+            self.control = FakeControl(on_ended)
+            return self.control
+
+        self.app = create_app(self.settings, runner_factory=factory)
+        self.http = TestClient(self.app)
+        self.http.__enter__()
+        self.api = ComanipClient.for_app(self.http)
+        self.api.login("admin", ADMIN_PASSWORD)
+
+    def anonymous(self) -> TestClient:
+        return self.http
+
+    def close(self) -> None:
+        self.http.__exit__(None, None, None)
+
+
+@pytest.fixture
+def lab(tmp_path: Path, db_url: str) -> Iterator[Lab]:
+    the_lab = Lab(tmp_path, db_url)
+    yield the_lab
+    the_lab.close()

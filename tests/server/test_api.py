@@ -1,0 +1,324 @@
+"""The study-protocol server through its REST API, on SQLite and on a real PostgreSQL server."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+
+from server.client import ApiError
+from server.models import AuditEntry, TrialAttempt
+from server.models.tables import ImmutableRowError
+from tests.server.conftest import Lab
+
+DEMOGRAPHICS = {"age": 27, "gender": "female", "handedness": "right", "field_of_study": "mechanical engineering", "robot_familiarity": 2}
+ANSWERS = {
+    k: 4
+    for k in ("helpful", "fast_enough", "too_slow", "confusing", "correct_task", "safe", "correct_speed", "correct_direction", "good_force_amount", "predictable", "better_than_alone", "equal_share")
+}
+
+
+def enrolled_in_competency(lab: Lab) -> dict[str, Any]:
+    p = lab.api.enrol("hri")
+    lab.api.consent(p["id"], "2024-01")
+    p = lab.api.demographics(p["id"], **DEMOGRAPHICS)
+    assert p["state"] == "competency_1"
+    return p
+
+
+def run_block(lab: Lab, session_id: int) -> None:
+    assert lab.control is not None
+    while True:
+        s = lab.api.session(session_id)
+        if s["can_advance"]:
+            return
+        t = lab.api.start_trial(session_id)
+        lab.control.finish()
+        assert lab.api.trial(t["id"])["state"] == "completed"
+
+
+def test_operator_routes_refuse_without_credentials(lab: Lab):
+    anonymous = TestClient(lab.app)
+    checked = 0
+    for path, operations in lab.app.openapi()["paths"].items():
+        if path.startswith(("/api/participant/{token}", "/api/health", "/api/auth/login")):
+            continue
+        for method in operations:
+            url = path.replace("{key}", "hri").replace("{table}", "trials")
+            url = url.replace("{participant_id}", "1").replace("{session_id}", "1").replace("{attempt_id}", "1")
+            response = anonymous.request(method, url, json={})
+            assert response.status_code == 401, (method, url, response.status_code)
+            checked += 1
+    assert checked >= 20
+    assert anonymous.get("/api/studies", headers={"Authorization": "Bearer forged.token"}).status_code == 401
+
+
+def test_wrong_password_is_refused_and_audited(lab: Lab):
+    anonymous = TestClient(lab.app)
+    assert anonymous.post("/api/auth/login", json={"username": "admin", "password": "nope"}).status_code == 401
+    with lab.app.state.database.session() as db:
+        assert db.scalar(select(AuditEntry).where(AuditEntry.action == "auth.login_failed")) is not None
+
+
+def test_a_whole_session_runs_the_protocol_in_order(lab: Lab):
+    assert lab.control is not None
+    p = enrolled_in_competency(lab)
+    sid = p["session_id"]
+    schedule = lab.api.session(sid)["schedule"]
+    # competency training: practice trials with the first controller of the order
+    practice = lab.api.start_trial(sid, task="rotation", direction="ccw")
+    assert practice["schedule_index"] == -1
+    assert practice["spec"]["label"] == schedule["competency_order"][0]
+    lab.control.finish()
+    lab.api.advance(sid, "competency_2")
+    lab.api.advance(sid, "block_1")
+    run_block(lab, sid)
+    first = [r for r in lab.control.requests if r.trial_key.endswith("a1") and "practice" not in r.trial_key]
+    assert len(first) == 12
+    assert {r.controller for r in first} == {"nnpc" if schedule["controller_order"][0] == "A" else "evic"}
+    kinds = [r.task for r in first]
+    assert kinds == [schedule["task_order"][0]] * 6 + [schedule["task_order"][1]] * 6
+    lab.api.advance(sid, "survey_1")
+    token = lab.api.link(p["id"])
+    form = lab.api.participant_survey(token)
+    assert form["survey_index"] == 1
+    assert len(form["instrument"]["items"]) == 12
+    assert form["label"] == schedule["controller_order"][0]
+    lab.api.participant_submit(token, 1, ANSWERS)
+    assert lab.api.session(sid)["state"] == "block_2"
+    run_block(lab, sid)
+    lab.api.advance(sid, "survey_2")
+    lab.api.submit_survey(sid, 2, ANSWERS)
+    assert lab.api.session(sid)["state"] == "debrief"
+    done = lab.api.advance(sid, "complete")
+    assert done["state"] == "complete"
+    assert done["next"] is None
+    trials = lab.api.export("hri", "trials")
+    assert sum(t["analysed"] for t in trials) == 2 * 2 * 2  # last 2 of each task type, per controller
+
+
+def test_every_illegal_transition_answers_409_with_what_is_allowed(lab: Lab):
+    p = lab.api.enrol("hri")
+    sid = p["session_id"]
+    states = lab.api.session(sid)["states"]
+    for target in [*states, "nonsense"]:
+        with pytest.raises(ApiError) as err:
+            lab.api.advance(sid, target)
+        assert err.value.status == 409
+        assert "consent" in str(err.value.detail)  # what is missing or allowed next
+    lab.api.consent(p["id"], "v1")
+    lab.api.demographics(p["id"], **DEMOGRAPHICS)
+    lab.api.advance(sid, "competency_2")
+    lab.api.advance(sid, "block_1")
+    with pytest.raises(ApiError) as err:
+        lab.api.advance(sid, "survey_1")
+    assert err.value.status == 409
+    assert "12 trial(s) of block 1 still to complete" in err.value.detail
+    with pytest.raises(ApiError) as err:
+        lab.api.advance(sid, "block_2")
+    assert err.value.status == 409
+    assert "allowed next: survey_1" in err.value.detail
+
+
+def test_an_aborted_or_invalid_trial_is_repeated_as_a_new_attempt(lab: Lab):
+    assert lab.control is not None
+    p = enrolled_in_competency(lab)
+    sid = p["session_id"]
+    lab.api.advance(sid, "competency_2")
+    lab.api.advance(sid, "block_1")
+    t1 = lab.api.start_trial(sid)
+    lab.control.finish("aborted", "safety stop: wrench limit")
+    t1 = lab.api.trial(t1["id"])
+    assert t1["state"] == "aborted"
+    assert "wrench limit" in t1["reason"]
+    t2 = lab.api.start_trial(sid)
+    assert (t2["schedule_index"], t2["attempt"]) == (t1["schedule_index"], 2)
+    lab.control.finish()
+    lab.api.invalidate(t2["id"], "leader let go of the handle")
+    t3 = lab.api.start_trial(sid)
+    assert (t3["schedule_index"], t3["attempt"]) == (t1["schedule_index"], 3)
+    lab.control.finish()
+    attempts = lab.api.session(sid)["trials"][0]["attempts"]
+    assert [a["state"] for a in attempts] == ["aborted", "invalid", "completed"]
+    with pytest.raises(ApiError) as err:
+        lab.api.invalidate(t1["id"], "again")
+    assert err.value.status == 409
+
+
+def test_concurrent_starts_and_stops_leave_exactly_one_running_trial(lab: Lab):
+    assert lab.control is not None
+    sessions = []
+    for _ in range(3):
+        p = enrolled_in_competency(lab)
+        lab.api.advance(p["session_id"], "competency_2")
+        lab.api.advance(p["session_id"], "block_1")
+        sessions.append(p["session_id"])
+    results: list[int] = []
+    barrier = threading.Barrier(9)
+
+    def start(sid: int) -> None:
+        barrier.wait()
+        response = lab.http.post(f"/api/sessions/{sid}/trials", json={}, headers={"Authorization": f"Bearer {lab.api.token}"})
+        results.append(response.status_code)
+
+    threads = [threading.Thread(target=start, args=(sid,)) for sid in sessions for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(results) == [201] + [409] * 8
+    with lab.app.state.database.session() as db:
+        running = list(db.scalars(select(TrialAttempt).where(TrialAttempt.state == "running")))
+    assert len(running) == 1
+    # concurrent stops of that trial: it ends once; the rest are told it is no longer running
+    codes: list[int] = []
+    stop_barrier = threading.Barrier(4)
+
+    def stop() -> None:
+        stop_barrier.wait()
+        codes.append(lab.http.post(f"/api/trials/{running[0].id}/stop", json={"reason": "test"}, headers={"Authorization": f"Bearer {lab.api.token}"}).status_code)
+
+    stoppers = [threading.Thread(target=stop) for _ in range(4)]
+    for t in stoppers:
+        t.start()
+    for t in stoppers:
+        t.join()
+    assert 200 in codes
+    assert set(codes) <= {200, 409}
+    assert lab.api.trial(running[0].id)["state"] == "aborted"
+
+
+def test_a_participant_link_reaches_only_that_participants_pages(lab: Lab):
+    a, b = lab.api.enrol("hri"), lab.api.enrol("hri")
+    token_a = lab.api.link(a["id"])
+    anonymous = TestClient(lab.app)
+    mine = anonymous.get(f"/api/participant/{token_a}").json()
+    assert mine["participant"] == a["code"]
+    assert b["code"] not in str(mine)
+    assert b["code"] not in anonymous.get(f"/api/participant/{token_a}/instructions").text
+    forged = token_a[:-3] + ("AAA" if not token_a.endswith("AAA") else "BBB")
+    assert anonymous.get(f"/api/participant/{forged}").status_code == 403
+    # a participant link is not an operator credential
+    assert anonymous.get(f"/api/participants/{b['id']}", headers={"Authorization": f"Bearer {token_a}"}).status_code == 401
+    assert anonymous.get("/api/studies", headers={"Authorization": f"Bearer {token_a}"}).status_code == 401
+    # and an operator token is not a participant link
+    assert anonymous.get(f"/api/participant/{lab.api.token}").status_code == 403
+
+
+def test_instructions_show_blinded_labels_not_controllers(lab: Lab):
+    p = enrolled_in_competency(lab)
+    lab.api.advance(p["session_id"], "competency_2")
+    lab.api.advance(p["session_id"], "block_1")
+    page = lab.api.participant_instructions(lab.api.link(p["id"]))
+    assert page["trial"]["label"] in ("A", "B")
+    assert page["trial"]["task"] in ("translation", "rotation")
+    assert "nnpc" not in str(page).lower()
+    assert "evic" not in str(page).lower()
+
+
+def test_survey_responses_are_validated_accepted_once_and_idempotent(lab: Lab):
+    assert lab.control is not None
+    p = enrolled_in_competency(lab)
+    sid = p["session_id"]
+    lab.api.advance(sid, "competency_2")
+    lab.api.advance(sid, "block_1")
+    token = lab.api.link(p["id"])
+    with pytest.raises(ApiError) as err:
+        lab.api.participant_submit(token, 1, ANSWERS)
+    assert err.value.status == 409
+    assert "not open" in err.value.detail
+    run_block(lab, sid)
+    lab.api.advance(sid, "survey_1")
+    bad: list[tuple[dict[str, Any], str]] = [
+        ({k: v for k, v in ANSWERS.items() if k != "safe"}, "unanswered items: safe"),
+        ({**ANSWERS, "safe": 6}, "safe: 6 is outside 1..5"),
+        ({**ANSWERS, "safe": 0}, "safe: 0 is outside 1..5"),
+        ({**ANSWERS, "safe": "4"}, "safe: must be an integer"),
+        ({**ANSWERS, "safe": 3.5}, "safe: must be an integer"),
+        ({**ANSWERS, "mood": 3}, "unknown items: mood"),
+    ]
+    for answers, message in bad:
+        with pytest.raises(ApiError) as err:
+            lab.api.participant_submit(token, 1, answers)
+        assert err.value.status == 422
+        assert message in err.value.detail
+    first = lab.api.participant_submit(token, 1, {**ANSWERS, "too_slow": 2})
+    assert first["created"] is True
+    assert first["scores"]["scored"]["too_slow"] == 4  # reverse-scored
+    assert first["scores"]["subscales"]["trust"] == 4.0
+    again = lab.api.participant_submit(token, 1, {**ANSWERS, "too_slow": 2})
+    assert again["created"] is False
+    assert again["id"] == first["id"]
+    with pytest.raises(ApiError) as err:
+        lab.api.participant_submit(token, 1, ANSWERS)
+    assert err.value.status == 409
+    assert "accepted once" in err.value.detail
+    rows = lab.api.export("hri", "surveys")
+    assert len(rows) == 12
+    assert {r["label"] for r in rows} == {lab.api.session(sid)["schedule"]["controller_order"][0]}
+
+
+def test_the_audit_log_records_who_did_what_with_before_and_after_and_is_append_only(lab: Lab):
+    p = lab.api.enrol("hri")
+    lab.api.consent(p["id"], "v1")
+    log = lab.api.request("GET", "/api/audit", params={"entity": "session"})
+    transition = next(e for e in log if e["action"] == "session.transition")
+    assert transition["before"] == {"state": "consent"}
+    assert transition["after"]["state"] == "demographics"
+    assert transition["actor"] == "admin"
+    with lab.app.state.database.factory() as db:
+        entry = db.scalar(select(AuditEntry).limit(1))
+        assert entry is not None
+        entry.actor = "someone else"
+        with pytest.raises(ImmutableRowError):
+            db.flush()
+    with lab.app.state.database.factory() as db:
+        entry = db.scalar(select(AuditEntry).limit(1))
+        db.delete(entry)
+        with pytest.raises(ImmutableRowError):
+            db.flush()
+
+
+def test_personal_data_stays_out_of_exports_unless_asked(lab: Lab):
+    enrolled_in_competency(lab)
+    rows = lab.api.export("hri", "participants")
+    assert rows
+    assert "age" not in rows[0]
+    assert "gender" not in rows[0]
+    personal = lab.api.export("hri", "participants", personal=True)
+    assert personal[0]["age"] == 27
+    assert personal[0]["consent_version"] == "2024-01"
+    csv = lab.api.export("hri", "participants", format="csv")
+    assert csv.splitlines()[0].startswith("participant,")
+
+
+def test_a_dyad_study_enrols_two_pseudonymous_participants_with_a_coin_flip_leader(lab: Lab):
+    d = lab.api.enrol("hhi")
+    assert len(d["dyad"]) == 2
+    assert d["dyad"][0]["code"] != d["dyad"][1]["code"]
+    schedule = lab.api.session(d["session_id"])["schedule"]
+    assert schedule["leader"] in ("participant_1", "participant_2")
+    assert len(lab.api.session(d["session_id"])["trials"]) == 36
+    for member in d["dyad"]:
+        lab.api.consent(member["id"], "v1")
+    assert lab.api.session(d["session_id"])["state"] == "demographics"
+
+
+def test_enrolment_codes_are_pseudonymous_and_indices_unique_under_concurrency(lab: Lab):
+    out: list[dict[str, Any]] = []
+    barrier = threading.Barrier(6)
+
+    def enrol() -> None:
+        barrier.wait()
+        out.append(lab.http.post("/api/studies/hri/participants", headers={"Authorization": f"Bearer {lab.api.token}"}).json())
+
+    threads = [threading.Thread(target=enrol) for _ in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(p["enrolment_index"] for p in out) == list(range(6))
+    assert all(p["code"].startswith("P-") and len(p["code"]) == 8 for p in out)

@@ -1,0 +1,97 @@
+"""Restart recovery, migrations from an empty database, the export command."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+from alembic import command
+from alembic.script import ScriptDirectory
+from sqlalchemy import inspect, text
+
+from server.core.db import Database, alembic_config, make_engine, migrate
+from server.models import Base
+from tests.server.conftest import Lab
+from tests.server.test_api import DEMOGRAPHICS, enrolled_in_competency
+
+
+def test_migrations_build_the_whole_schema_from_an_empty_database_and_back(db_url: str):
+    migrate(db_url)
+    engine = make_engine(db_url)
+    tables = set(inspect(engine).get_table_names())
+    assert set(Base.metadata.tables) <= tables
+    head = ScriptDirectory.from_config(alembic_config(db_url)).get_current_head()
+    with engine.connect() as conn:
+        assert conn.execute(text("select version_num from alembic_version")).scalar() == head
+    command.downgrade(alembic_config(db_url), "base")
+    assert set(inspect(engine).get_table_names()) <= {"alembic_version"}
+    migrate(db_url)
+    assert set(Base.metadata.tables) <= set(inspect(engine).get_table_names())
+    engine.dispose()
+
+
+def test_after_a_restart_sessions_resume_and_a_running_trial_is_marked_aborted(tmp_path: Path, db_url: str):
+    first = Lab(tmp_path, db_url)
+    p = enrolled_in_competency(first)
+    sid = p["session_id"]
+    first.api.advance(sid, "competency_2")
+    first.api.advance(sid, "block_1")
+    running = first.api.start_trial(sid)
+    assert running["state"] == "running"
+    first.close()  # the server goes away with the trial running
+
+    second = Lab(tmp_path, db_url)
+    try:
+        session = second.api.session(sid)
+        assert session["state"] == "block_1"
+        trial = second.api.trial(running["id"])
+        assert trial["state"] == "aborted"
+        assert "server stopped" in trial["reason"]
+        again = second.api.start_trial(sid)
+        assert (again["schedule_index"], again["attempt"]) == (running["schedule_index"], 2)
+        actions = [e["action"] for e in second.api.request("GET", "/api/audit", params={"entity": "trial"})]
+        assert "trial.recover" in actions
+    finally:
+        second.close()
+
+
+def test_export_command_writes_every_table_as_csv_or_parquet(tmp_path: Path):
+    url = f"sqlite:///{tmp_path / 'db.sqlite3'}"
+    lab = Lab(tmp_path, url)
+    assert lab.control is not None
+    p = enrolled_in_competency(lab)
+    lab.api.advance(p["session_id"], "competency_2")
+    lab.api.advance(p["session_id"], "block_1")
+    lab.api.start_trial(p["session_id"])
+    lab.control.finish(result={"completion_time_s": 6.25, "avg_lateral_velocity_mps": 0.2})
+    lab.close()
+    env = {"COMANIP_DATABASE_URL": url, "COMANIP_DATA_DIR": str(tmp_path / "data"), "PATH": "/usr/bin:/bin"}
+    for fmt in ("csv", "parquet"):
+        out = tmp_path / fmt
+        done = subprocess.run([sys.executable, "-m", "server.cli", "export", "hri", "--format", fmt, "--out", str(out), "--json"], env=env, capture_output=True, text=True, check=True)
+        report = json.loads(done.stdout)
+        assert set(report["tables"]) == {"participants", "trials", "metrics", "surveys", "audit"}
+        assert report["tables"]["trials"]["rows"] == 1
+        assert report["tables"]["metrics"]["rows"] == 1
+    with (tmp_path / "csv" / "hri_participants.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows[0]["participant"] == p["code"]
+    assert "age" not in rows[0]
+    metrics = pq.read_table(tmp_path / "parquet" / "hri_metrics.parquet").to_pylist()
+    assert metrics[0]["completion_time_s"] == 6.25
+    personal = subprocess.run([sys.executable, "-m", "server.cli", "export", "hri", "--out", str(tmp_path / "p"), "--personal"], env=env, capture_output=True, text=True, check=True)
+    assert personal.returncode == 0
+    with (tmp_path / "p" / "hri_participants.csv").open() as f:
+        assert next(csv.DictReader(f))["age"] == str(DEMOGRAPHICS["age"])
+    missing = subprocess.run([sys.executable, "-m", "server.cli", "export", "nope", "--out", str(tmp_path / "x")], env=env, capture_output=True, text=True)
+    assert missing.returncode == 2
+    assert "no study 'nope'" in missing.stderr
+
+
+def test_the_database_object_migrates_on_open(tmp_path: Path):
+    db = Database(f"sqlite:///{tmp_path / 'fresh.sqlite3'}")
+    assert "trial_attempts" in inspect(db.engine).get_table_names()

@@ -1,0 +1,74 @@
+"""Every endpoint answers malformed input with 4xx and a message, never 5xx: schemathesis
+generates requests from the app's own OpenAPI spec (signed in, and anonymous)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+
+from tests.server.conftest import Lab
+
+
+@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+def fuzz_lab(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
+    tmp = tmp_path_factory.mktemp("fuzz")
+    url = f"sqlite:///{tmp / 'fuzz.sqlite3'}" if request.param == "sqlite" else request.getfixturevalue("postgres").new_database()
+    lab = Lab(tmp, url)
+    # Something to find: participants in several states, a trial on record.
+    from tests.server.test_api import enrolled_in_competency
+
+    p = enrolled_in_competency(lab)
+    lab.api.advance(p["session_id"], "competency_2")
+    lab.api.advance(p["session_id"], "block_1")
+    lab.api.start_trial(p["session_id"])
+    assert lab.control is not None
+    lab.control.finish()
+    lab.api.enrol("hri")
+    lab.api.enrol("hhi")
+    yield lab
+    lab.close()
+
+
+def _fuzz(fuzz_lab: Lab, headers: dict[str, str]) -> list[str]:
+    schema = schemathesis.openapi.from_asgi("/openapi.json", fuzz_lab.app)
+    failures: list[str] = []
+    for result in schema.get_all_operations():
+        operation = result.ok()  # type: ignore[union-attr]
+
+        @given(case=operation.as_strategy())
+        @settings(max_examples=50, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True, database=None)
+        def run(case: schemathesis.Case) -> None:
+            response = case.call(headers=headers)
+            if response.status_code >= 500:
+                failures.append(f"{case.method} {case.formatted_path} body={case.body!r} -> {response.status_code} {response.text[:200]}")
+            elif response.status_code >= 400:
+                assert "detail" in response.json(), f"{case.method} {case.formatted_path}: a 4xx without a message"
+
+        run()
+    return failures
+
+
+def test_no_request_makes_the_server_fail_signed_in(fuzz_lab: Lab) -> None:
+    failures = _fuzz(fuzz_lab, {"Authorization": f"Bearer {fuzz_lab.api.token}"})
+    assert not failures, "\n".join(failures[:20])
+
+
+def test_no_request_makes_the_server_fail_anonymous(fuzz_lab: Lab) -> None:
+    failures = _fuzz(fuzz_lab, {})
+    assert not failures, "\n".join(failures[:20])
+
+
+def test_the_spec_covers_the_protocol(fuzz_lab: Lab, tmp_path: Path) -> None:
+    paths = fuzz_lab.app.openapi()["paths"]
+    for required in (
+        "/api/studies/{key}/participants",
+        "/api/sessions/{session_id}/transition",
+        "/api/sessions/{session_id}/trials",
+        "/api/trials/{attempt_id}/stop",
+        "/api/participant/{token}/survey",
+    ):
+        assert required in paths
