@@ -9,9 +9,7 @@ reverse-scored items), and the mean scored value of each subscale.
 
 from __future__ import annotations
 
-import tomllib
 from functools import lru_cache
-from importlib import resources
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -115,12 +113,9 @@ def parse_instrument(data: dict[str, Any], name: str = "instrument") -> Instrume
 @lru_cache(maxsize=32)
 def bundled_instrument(key: str) -> Instrument:
     """An instrument shipped in ``experiments/instruments``."""
-    root = resources.files("experiments").joinpath("instruments")
-    target = root.joinpath(f"{key}.toml")
-    if not target.is_file():
-        known = sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
-        raise ConfigError(f"unknown survey instrument {key!r}; bundled: {', '.join(known)}")
-    instrument = parse_instrument(tomllib.loads(target.read_text()), key)
+    from server.protocol.studies import bundled_toml
+
+    instrument = parse_instrument(bundled_toml("instruments", key, "survey instrument"), key)
     if instrument.key != key:
         raise ConfigError(f"instrument file {key}.toml declares key {instrument.key!r}")
     return instrument

@@ -9,7 +9,7 @@ from __future__ import annotations
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -170,11 +170,16 @@ def load_study(path: str | Path) -> Study:
     return parse_study(data, path.stem)
 
 
-def bundled_study(name: str) -> Study:
-    """A study shipped in ``experiments/studies`` (``hri``, ``hhi``)."""
-    root = resources.files("experiments").joinpath("studies")
+def bundled_toml(folder: str, name: str, what: str) -> dict[str, Any]:
+    """``experiments/<folder>/<name>.toml``, parsed; an unknown name lists the bundled ones."""
+    root = resources.files("experiments").joinpath(folder)
     target = root.joinpath(f"{name}.toml")
     if not target.is_file():
         known = sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
-        raise ConfigError(f"unknown study {name!r}; bundled: {', '.join(known)}")
-    return parse_study(tomllib.loads(target.read_text()), name)
+        raise ConfigError(f"unknown {what} {name!r}; bundled: {', '.join(known)}")
+    return tomllib.loads(target.read_text())
+
+
+def bundled_study(name: str) -> Study:
+    """A study shipped in ``experiments/studies`` (``hri``, ``hhi``)."""
+    return parse_study(bundled_toml("studies", name, "study"), name)

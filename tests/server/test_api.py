@@ -29,6 +29,13 @@ def enrolled_in_competency(lab: Lab) -> dict[str, Any]:
     return p
 
 
+def enrolled_in_block_1(lab: Lab) -> dict[str, Any]:
+    p = enrolled_in_competency(lab)
+    lab.api.advance(p["session_id"], "competency_2")
+    lab.api.advance(p["session_id"], "block_1")
+    return p
+
+
 def run_block(lab: Lab, session_id: int) -> None:
     assert lab.control is not None
     while True:
@@ -44,7 +51,7 @@ def test_operator_routes_refuse_without_credentials(lab: Lab):
     anonymous = TestClient(lab.app)
     checked = 0
     for path, operations in lab.app.openapi()["paths"].items():
-        if path.startswith(("/api/participant/{token}", "/api/health", "/api/auth/login")):
+        if path.startswith(("/api/participant/{token}", "/api/health", "/api/auth/login", "/api/control/estop")):
             continue
         for method in operations:
             url = path.replace("{key}", "hri").replace("{table}", "trials")
@@ -54,6 +61,17 @@ def test_operator_routes_refuse_without_credentials(lab: Lab):
             checked += 1
     assert checked >= 20
     assert anonymous.get("/api/studies", headers={"Authorization": "Bearer forged.token"}).status_code == 401
+
+
+def test_the_estop_works_without_signing_in_and_is_audited(lab: Lab):
+    assert lab.control is not None
+    response = TestClient(lab.app).post("/api/control/estop", json={"reason": "participant let go"})
+    assert response.status_code == 200
+    assert response.json()["sent"] is True
+    assert lab.control.estops == ["participant let go"]
+    log = lab.api.request("GET", "/api/audit", params={"entity": "control"})
+    assert log[-1]["action"] == "control.estop"
+    assert log[-1]["actor"].startswith("estop@")
 
 
 def test_wrong_password_is_refused_and_audited(lab: Lab):
@@ -125,10 +143,8 @@ def test_every_illegal_transition_answers_409_with_what_is_allowed(lab: Lab):
 
 def test_an_aborted_or_invalid_trial_is_repeated_as_a_new_attempt(lab: Lab):
     assert lab.control is not None
-    p = enrolled_in_competency(lab)
+    p = enrolled_in_block_1(lab)
     sid = p["session_id"]
-    lab.api.advance(sid, "competency_2")
-    lab.api.advance(sid, "block_1")
     t1 = lab.api.start_trial(sid)
     lab.control.finish("aborted", "safety stop: wrench limit")
     t1 = lab.api.trial(t1["id"])
@@ -152,9 +168,7 @@ def test_concurrent_starts_and_stops_leave_exactly_one_running_trial(lab: Lab):
     assert lab.control is not None
     sessions = []
     for _ in range(3):
-        p = enrolled_in_competency(lab)
-        lab.api.advance(p["session_id"], "competency_2")
-        lab.api.advance(p["session_id"], "block_1")
+        p = enrolled_in_block_1(lab)
         sessions.append(p["session_id"])
     results: list[int] = []
     barrier = threading.Barrier(9)
@@ -209,9 +223,7 @@ def test_a_participant_link_reaches_only_that_participants_pages(lab: Lab):
 
 
 def test_instructions_show_blinded_labels_not_controllers(lab: Lab):
-    p = enrolled_in_competency(lab)
-    lab.api.advance(p["session_id"], "competency_2")
-    lab.api.advance(p["session_id"], "block_1")
+    p = enrolled_in_block_1(lab)
     page = lab.api.participant_instructions(lab.api.link(p["id"]))
     assert page["trial"]["label"] in ("A", "B")
     assert page["trial"]["task"] in ("translation", "rotation")
@@ -221,10 +233,8 @@ def test_instructions_show_blinded_labels_not_controllers(lab: Lab):
 
 def test_survey_responses_are_validated_accepted_once_and_idempotent(lab: Lab):
     assert lab.control is not None
-    p = enrolled_in_competency(lab)
+    p = enrolled_in_block_1(lab)
     sid = p["session_id"]
-    lab.api.advance(sid, "competency_2")
-    lab.api.advance(sid, "block_1")
     token = lab.api.link(p["id"])
     with pytest.raises(ApiError) as err:
         lab.api.participant_submit(token, 1, ANSWERS)

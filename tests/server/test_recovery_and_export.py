@@ -16,7 +16,7 @@ from sqlalchemy import inspect, text
 from server.core.db import Database, alembic_config, make_engine, migrate
 from server.models import Base
 from tests.server.conftest import Lab
-from tests.server.test_api import DEMOGRAPHICS, enrolled_in_competency
+from tests.server.test_api import DEMOGRAPHICS, enrolled_in_block_1
 
 
 def test_migrations_build_the_whole_schema_from_an_empty_database_and_back(db_url: str):
@@ -36,10 +36,8 @@ def test_migrations_build_the_whole_schema_from_an_empty_database_and_back(db_ur
 
 def test_after_a_restart_sessions_resume_and_a_running_trial_is_marked_aborted(tmp_path: Path, db_url: str):
     first = Lab(tmp_path, db_url)
-    p = enrolled_in_competency(first)
+    p = enrolled_in_block_1(first)
     sid = p["session_id"]
-    first.api.advance(sid, "competency_2")
-    first.api.advance(sid, "block_1")
     running = first.api.start_trial(sid)
     assert running["state"] == "running"
     first.close()  # the server goes away with the trial running
@@ -63,9 +61,7 @@ def test_export_command_writes_every_table_as_csv_or_parquet(tmp_path: Path):
     url = f"sqlite:///{tmp_path / 'db.sqlite3'}"
     lab = Lab(tmp_path, url)
     assert lab.control is not None
-    p = enrolled_in_competency(lab)
-    lab.api.advance(p["session_id"], "competency_2")
-    lab.api.advance(p["session_id"], "block_1")
+    p = enrolled_in_block_1(lab)
     lab.api.start_trial(p["session_id"])
     lab.control.finish(result={"completion_time_s": 6.25, "avg_lateral_velocity_mps": 0.2})
     lab.close()

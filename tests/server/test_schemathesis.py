@@ -19,11 +19,9 @@ def fuzz_lab(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     url = f"sqlite:///{tmp / 'fuzz.sqlite3'}" if request.param == "sqlite" else request.getfixturevalue("postgres").new_database()
     lab = Lab(tmp, url)
     # Something to find: participants in several states, a trial on record.
-    from tests.server.test_api import enrolled_in_competency
+    from tests.server.test_api import enrolled_in_block_1
 
-    p = enrolled_in_competency(lab)
-    lab.api.advance(p["session_id"], "competency_2")
-    lab.api.advance(p["session_id"], "block_1")
+    p = enrolled_in_block_1(lab)
     lab.api.start_trial(p["session_id"])
     assert lab.control is not None
     lab.control.finish()

@@ -105,5 +105,8 @@ def control_status(operator: CurrentOperator, service: Trials) -> dict[str, Any]
 
 
 @router.post("/control/estop")
-def estop(body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
-    return service.estop(operator.username, body.reason)
+def estop(body: ReasonIn, request: Request, service: Trials) -> dict[str, Any]:
+    """Stop the robot now. The one route that needs no sign-in: stopping is always safe, and an
+    expired session must never keep the experimenter from it. The caller is audited."""
+    who = request.client.host if request.client else "unknown"
+    return service.estop(f"estop@{who}", body.reason)

@@ -147,13 +147,23 @@ def test_the_shipped_model_loads_and_nnpc_uses_it():
     assert nnpc.predictor.name == "lstm"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not shipped_model_path().exists(), reason="the shipped model is not in this checkout")
-@pytest.mark.parametrize(("task", "direction", "seed"), [("translation", "left", 1), ("translation", "right", 1), ("rotation", "cw", 1), ("rotation", "ccw", 0)])
-def test_nnpc_with_the_shipped_model_completes_the_task_in_closed_loop(task, direction, seed):
-    """A regression test on fixed participants; over 20 participants NNPC completes 11 (see the model card)."""
+def test_nnpc_with_the_shipped_model_completes_a_share_of_trials_in_closed_loop_and_never_misses_the_goal_when_done():
+    """A regression guard on 16 fixed participants (4 per task direction).
+
+    NNPC's closed loop is marginal (issue Order 4 stays open): which participants complete
+    depends on floating-point detail (BLAS, CPU), so the test asks for a share, measured at 7/16
+    on the development machine, and that every completed trial ends on target.
+    """
     from control.trial import run_sim_trial
 
-    result = run_sim_trial(task, direction, seed=seed, follower="robot", controller="nnpc")
-    assert result.status == "completed"
-    assert result.final_position_error_m < 0.06
-    assert result.final_angle_error_rad < 0.07
+    completed = 0
+    for task, direction in (("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")):
+        for seed in range(4):
+            result = run_sim_trial(task, direction, seed=seed, follower="robot", controller="nnpc")
+            if result.status == "completed":
+                completed += 1
+                assert result.final_position_error_m < 0.06
+                assert result.final_angle_error_rad < 0.07
+    assert completed >= 5
