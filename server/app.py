@@ -51,7 +51,7 @@ def ensure_admin(database: Database, settings: Settings) -> str | None:
         if db.scalar(select(Operator).limit(1)) is not None:
             return None
         password = settings.admin_password or secrets.token_urlsafe(12)
-        op = Operator(username="admin", password_hash=hash_password(password))
+        op = Operator(username="admin", password_hash=hash_password(password), token_version=0)
         db.add(op)
         db.flush()
         audit.record(db, "system", "operator.add", "operator", op.id, None, {"username": "admin"})

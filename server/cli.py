@@ -107,7 +107,7 @@ def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:
     with database.session() as db:
         if db.scalar(select(Operator).where(Operator.username == args.username)) is not None:
             raise ComanipError(f"operator {args.username!r} exists")
-        op = Operator(username=args.username, password_hash=hash_password(password))
+        op = Operator(username=args.username, password_hash=hash_password(password), token_version=0)
         db.add(op)
         db.flush()
         audit.record(db, "cli", "operator.add", "operator", op.id, None, {"username": args.username})

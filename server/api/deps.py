@@ -47,8 +47,8 @@ def get_operator(request: Request, db: DB) -> OperatorIdentity:
     if payload is None or payload.get("purpose") != "operator" or not isinstance(payload.get("sub"), int):
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "sign in as an operator (POST /api/auth/login)", headers={"WWW-Authenticate": "Bearer"})
     op = db.get(Operator, payload["sub"])
-    if op is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this operator no longer exists", headers={"WWW-Authenticate": "Bearer"})
+    if op is None or payload.get("ver") != op.token_version:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this sign-in has ended; sign in again", headers={"WWW-Authenticate": "Bearer"})
     return OperatorIdentity(op.id, op.username)
 
 

@@ -4,7 +4,7 @@ Passwords are stored as scrypt hashes with a per-password salt. Operator tokens 
 links are HMAC-SHA256 signed with the server's secret key (from ``COMANIP_SECRET_KEY``, or
 generated once and kept in ``<data_dir>/secret_key`` with mode 0600). A participant link carries
 only the participant's id and a purpose, so it reaches that participant's own pages and nothing
-else; operator tokens expire.
+else; operator tokens expire, and signing out revokes all of that operator's tokens.
 """
 
 from __future__ import annotations
@@ -92,8 +92,8 @@ class Signer:
             return None
         return payload
 
-    def operator_token(self, operator_id: int, username: str, lifetime_s: float) -> str:
-        return self.sign({"purpose": "operator", "sub": operator_id, "name": username, "exp": int(time.time() + lifetime_s)})
+    def operator_token(self, operator_id: int, username: str, version: int, lifetime_s: float) -> str:
+        return self.sign({"purpose": "operator", "sub": operator_id, "name": username, "ver": version, "exp": int(time.time() + lifetime_s)})
 
     def participant_link(self, participant_id: int) -> str:
         return self.sign({"purpose": "participant", "sub": participant_id})

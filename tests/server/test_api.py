@@ -74,6 +74,18 @@ def test_the_estop_works_without_signing_in_and_is_audited(lab: Lab):
     assert log[-1]["actor"].startswith("estop@")
 
 
+def test_signing_out_revokes_the_operators_tokens_and_new_operators_can_sign_in(lab: Lab):
+    created = lab.api.request("POST", "/api/auth/operators", json={"username": "alice", "password": "correct horse battery"})
+    assert created["username"] == "alice"
+    alice = TestClient(lab.app)
+    token = alice.post("/api/auth/login", json={"username": "alice", "password": "correct horse battery"}).json()["token"]
+    bearer = {"Authorization": f"Bearer {token}"}
+    assert alice.get("/api/auth/me", headers=bearer).json()["username"] == "alice"
+    assert alice.post("/api/auth/logout", headers=bearer).status_code == 200
+    assert TestClient(lab.app).get("/api/auth/me", headers=bearer).status_code == 401
+    assert lab.api.request("GET", "/api/auth/me")["username"] == "admin"  # other operators stay signed in
+
+
 def test_wrong_password_is_refused_and_audited(lab: Lab):
     anonymous = TestClient(lab.app)
     assert anonymous.post("/api/auth/login", json={"username": "admin", "password": "nope"}).status_code == 401

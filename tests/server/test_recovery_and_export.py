@@ -34,6 +34,11 @@ def test_migrations_build_the_whole_schema_from_an_empty_database_and_back(db_ur
     engine.dispose()
 
 
+def test_the_migrations_describe_exactly_the_models(db_url: str):
+    migrate(db_url)
+    command.check(alembic_config(db_url))  # raises when autogenerate would find a difference
+
+
 def test_after_a_restart_sessions_resume_and_a_running_trial_is_marked_aborted(tmp_path: Path, db_url: str):
     first = Lab(tmp_path, db_url)
     p = enrolled_in_block_1(first)

@@ -24,7 +24,7 @@ def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[s
         db.commit()
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password")
     lifetime = request.app.state.settings.token_lifetime_s
-    token = request.app.state.signer.operator_token(op.id, op.username, lifetime)
+    token = request.app.state.signer.operator_token(op.id, op.username, op.token_version, lifetime)
     response.set_cookie(COOKIE, token, max_age=int(lifetime), httponly=True, samesite="strict")
     audit.record(db, op.username, "auth.login", "operator", op.id)
     db.commit()
@@ -33,7 +33,11 @@ def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[s
 
 @router.post("/logout")
 def logout(response: Response, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """Sign out everywhere: every token this operator holds stops working."""
     response.delete_cookie(COOKIE)
+    op = db.get(Operator, operator.id)
+    assert op is not None
+    op.token_version += 1
     audit.record(db, operator.username, "auth.logout", "operator", operator.id)
     db.commit()
     return {"signed_out": operator.username}
@@ -48,7 +52,7 @@ def me(operator: CurrentOperator) -> dict[str, Any]:
 def add_operator(body: OperatorIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     if db.scalar(select(Operator).where(Operator.username == body.username)) is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"operator {body.username!r} exists")
-    op = Operator(username=body.username, password_hash=hash_password(body.password))
+    op = Operator(username=body.username, password_hash=hash_password(body.password), token_version=0)
     db.add(op)
     db.flush()
     audit.record(db, operator.username, "operator.add", "operator", op.id, None, {"username": op.username})
