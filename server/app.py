@@ -33,7 +33,7 @@ from server.crud import studies as study_crud
 from server.crud.errors import ProtocolViolation
 from server.crud.trials import TrialService
 from server.models import Operator
-from server.runner import NoRobot, RunnerError, SupervisedRunner, TrialOutcome, TrialRunner
+from server.runner import NoRobot, SupervisedRunner, TrialOutcome, TrialRunner
 
 log = logging.getLogger("comanip.server")
 RunnerFactory = Callable[[Settings, Callable[[TrialOutcome], None]], TrialRunner]
@@ -90,7 +90,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         def start_control() -> None:
             try:
                 service.runner.start()
-            except (RunnerError, Exception) as exc:
+            except Exception as exc:  # RunnerError, or the worker failing to start at all
                 app.state.control_error = str(exc)
                 log.error("the control process did not start: %s", exc)
 

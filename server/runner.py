@@ -87,7 +87,6 @@ class SupervisedRunner:
         self.viser_port = viser_port
         self.start_timeout_s = start_timeout_s
         self.supervisor = Supervisor(on_event=self._on_event)
-        self._controller: str | None = None
         self._lock = threading.Lock()
 
     def _on_event(self, event: Any) -> None:
@@ -108,8 +107,8 @@ class SupervisedRunner:
             viser_port=self.viser_port,
         )
         if isinstance(state, m.Error):
+            self.supervisor.configuration = None  # not applied: the next trial configures again
             raise RunnerError(f"the control process refused the configuration: {state.message}")
-        self._controller = controller
 
     def run_trial(self, request: TrialRequest) -> str:
         with self._lock:
@@ -117,7 +116,8 @@ class SupervisedRunner:
                 raise RunnerError("the control process is not running")
             if self.supervisor.current_trial is not None:
                 raise RunnerError(f"the control process is running trial {self.supervisor.current_trial.trial_id}")
-            if self._controller != request.controller or self.supervisor.configuration is None or self.supervisor.configuration.controller != request.controller:
+            configured = self.supervisor.configuration
+            if configured is None or configured.controller != request.controller:
                 self._configure(request.controller)
             self.supervisor.start_trial(
                 trial_id=request.trial_key,
@@ -156,7 +156,7 @@ class SupervisedRunner:
         return {
             "running": s.process is not None,
             "state": state.state if state else None,
-            "controller": self._controller,
+            "controller": s.configuration.controller if s.configuration else None,
             "trial": s.current_trial.trial_id if s.current_trial else None,
             "viser_port": state.viser_port if state else None,
             "deadline_misses": state.deadline_misses if state else 0,

@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from control.errors import ConfigError
+from server.protocol.bundled import bundled_toml
 
 
 class _Strict(BaseModel):
@@ -113,8 +114,6 @@ def parse_instrument(data: dict[str, Any], name: str = "instrument") -> Instrume
 @lru_cache(maxsize=32)
 def bundled_instrument(key: str) -> Instrument:
     """An instrument shipped in ``experiments/instruments``."""
-    from server.protocol.studies import bundled_toml
-
     instrument = parse_instrument(bundled_toml("instruments", key, "survey instrument"), key)
     if instrument.key != key:
         raise ConfigError(f"instrument file {key}.toml declares key {instrument.key!r}")

@@ -7,13 +7,14 @@ Unknown fields and impossible values are rejected with the field's dotted name, 
 from __future__ import annotations
 
 import tomllib
-from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from control.errors import ConfigError
+from server.protocol.bundled import bundled_toml
+from server.protocol.instruments import bundled_instrument
 
 KNOWN_CONTROLLERS = ("evic", "bmvic", "nnpc", "passive", "admittance")
 PLANAR_DIRECTIONS = {"translation": ("left", "right"), "rotation": ("cw", "ccw")}
@@ -50,8 +51,6 @@ class Survey(_Strict):
     @field_validator("instrument")
     @classmethod
     def _known(cls, value: str) -> str:
-        from server.protocol.instruments import bundled_instrument
-
         try:
             bundled_instrument(value)
         except ConfigError as exc:
@@ -168,16 +167,6 @@ def load_study(path: str | Path) -> Study:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"study definition {path} is not valid TOML: {exc}") from None
     return parse_study(data, path.stem)
-
-
-def bundled_toml(folder: str, name: str, what: str) -> dict[str, Any]:
-    """``experiments/<folder>/<name>.toml``, parsed; an unknown name lists the bundled ones."""
-    root = resources.files("experiments").joinpath(folder)
-    target = root.joinpath(f"{name}.toml")
-    if not target.is_file():
-        known = sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
-        raise ConfigError(f"unknown {what} {name!r}; bundled: {', '.join(known)}")
-    return tomllib.loads(target.read_text())
 
 
 def bundled_study(name: str) -> Study:

@@ -11,6 +11,7 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 
 from tests.server.conftest import Lab
+from tests.server.test_api import enrolled_in_block_1
 
 
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
@@ -19,8 +20,6 @@ def fuzz_lab(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     url = f"sqlite:///{tmp / 'fuzz.sqlite3'}" if request.param == "sqlite" else request.getfixturevalue("postgres").new_database()
     lab = Lab(tmp, url)
     # Something to find: participants in several states, a trial on record.
-    from tests.server.test_api import enrolled_in_block_1
-
     p = enrolled_in_block_1(lab)
     lab.api.start_trial(p["session_id"])
     assert lab.control is not None
