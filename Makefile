@@ -23,12 +23,16 @@ lint: install
 types: install
 	$(BIN)/mypy
 
-# System packages the tests need: a PostgreSQL server (the tests start their own on loopback).
+# System packages the tests need: a PostgreSQL server (the tests start their own on loopback)
+# and Debian's Chromium (the browser tests drive it with playwright; never `playwright install`).
 system:
-	@if ! command -v initdb >/dev/null 2>&1 && ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1; then \
-		echo "installing postgresql (apt)"; \
+	@PKGS=""; \
+	if ! command -v initdb >/dev/null 2>&1 && ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1; then PKGS="$$PKGS postgresql"; fi; \
+	if [ ! -x /usr/bin/chromium ]; then PKGS="$$PKGS chromium fonts-dejavu-core"; fi; \
+	if [ -n "$$PKGS" ]; then \
+		echo "installing$$PKGS (apt)"; \
 		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-		$$SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q --no-install-recommends postgresql; \
+		$$SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q --no-install-recommends $$PKGS; \
 	fi
 
 unit: install system

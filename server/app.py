@@ -18,13 +18,15 @@ from importlib import resources
 from typing import Any
 
 from fastapi import FastAPI, Request
-from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from control.errors import ConfigError
 from server import __version__
-from server.api.routes import auth, participant, protocol, studies
+from server.api.routes import auth, live, pages, participant, protocol, studies
 from server.core.config import Settings, get_settings
 from server.core.db import Database
 from server.core.security import Signer, hash_password, load_secret_key
@@ -32,6 +34,7 @@ from server.crud import audit
 from server.crud import studies as study_crud
 from server.crud.errors import ProtocolViolation
 from server.crud.trials import TrialService
+from server.live import LiveHub
 from server.models import Operator
 from server.runner import NoRobot, SupervisedRunner, TrialOutcome, TrialRunner
 
@@ -64,8 +67,33 @@ def ensure_admin(database: Database, settings: Settings) -> str | None:
     return password
 
 
+class AnnounceChanges:
+    """ASGI middleware: a write under ``/api`` that succeeded tells the live pages to re-read."""
+
+    def __init__(self, app: ASGIApp, hub: LiveHub) -> None:
+        self.app = app
+        self.hub = hub
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS") or not scope["path"].startswith("/api/"):
+            await self.app(scope, receive, send)
+            return
+        status = 500
+
+        async def capture(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+            await send(message)
+
+        await self.app(scope, receive, capture)
+        if status < 400:
+            self.hub.changed(path=scope["path"])
+
+
 def create_app(settings: Settings | None = None, runner_factory: RunnerFactory = default_runner) -> FastAPI:
     settings = settings or get_settings()
+    hub = LiveHub()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -80,7 +108,13 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         recovered = service.recover()
         if recovered:
             log.warning("marked %d trial(s) left running by the previous server as aborted", recovered)
-        service.runner = runner_factory(settings, service.on_ended)
+
+        def ended(outcome: TrialOutcome) -> None:
+            service.on_ended(outcome)
+            hub.changed(trial_key=outcome.trial_key)
+
+        service.runner = runner_factory(settings, ended)
+        service.runner.subscribe(hub.on_control_event)
         app.state.settings = settings
         app.state.database = database
         app.state.signer = Signer(load_secret_key(settings.secret_key, settings.data_dir))
@@ -104,6 +138,8 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
             database.engine.dispose()
 
     app = FastAPI(title="comanip", version=__version__, lifespan=lifespan, description="The study-protocol server of comanip: participants, schedules, sessions, trials, surveys, audit, export.")
+    app.state.hub = hub
+    app.add_middleware(AnnounceChanges, hub=hub)
 
     @app.exception_handler(ProtocolViolation)
     async def _protocol(request: Request, exc: ProtocolViolation) -> JSONResponse:
@@ -121,10 +157,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
     def health() -> dict[str, Any]:
         return {"status": "ok", "version": __version__}
 
-    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
-    def index() -> str:
-        return resources.files("web").joinpath("static/index.html").read_text()
-
-    for module in (auth, studies, protocol, participant):
+    for module in (auth, studies, protocol, participant, live, pages):
         app.include_router(module.router)
+    app.mount("/static", StaticFiles(directory=str(resources.files("web").joinpath("static"))), name="static")
     return app

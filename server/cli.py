@@ -2,6 +2,7 @@
 
 comanip sim trial --leader human --follower human --task translation --direction left --seed 1 --json
 comanip bench sim --seconds 20 --json
+comanip bench console --browsers 10 --json
 comanip serve --host 127.0.0.1 --port 8000
 comanip export hri --format csv --out exports/
 comanip operator add alice --password-stdin
@@ -26,6 +27,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks (JSON with --json)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     control_cli.register_bench(bench_sub)
+    console = bench_sub.add_parser("console", help="the console's responsiveness with many browsers on one session (needs Chromium)")
+    console.add_argument("--browsers", type=int, default=10)
+    console.add_argument("--samples", type=int, default=200, help="API requests timed with and without the browsers")
+    console.add_argument("--json", action="store_true")
+    console.set_defaults(handler=bench_console_command)
     worker = sub.add_parser("control-worker", help="the 500 Hz control process (started by the supervisor)")
     worker.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
     worker.set_defaults(handler=control_worker_command)
@@ -49,6 +55,14 @@ def build_parser() -> argparse.ArgumentParser:
     add.add_argument("--password-stdin", action="store_true", required=True, help="read the password from standard input")
     add.set_defaults(handler=operator_add_command)
     return parser
+
+
+def bench_console_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.bench_console import bench_console
+
+    if args.browsers < 1 or args.samples < 1:
+        raise ComanipError("--browsers and --samples must be at least 1")
+    return bench_console(args.browsers, args.samples)
 
 
 def control_worker_command(args: argparse.Namespace) -> None:

@@ -58,6 +58,10 @@ class TrialRunner(Protocol):
 
     def estop(self, reason: str) -> None: ...
 
+    def subscribe(self, listener: Callable[[Any], None]) -> None:
+        """Also give ``listener`` every event of the control process (telemetry, safety, ...)."""
+        ...
+
     def status(self) -> dict[str, Any]: ...
 
     def shutdown(self) -> None: ...
@@ -88,10 +92,16 @@ class SupervisedRunner:
         self.start_timeout_s = start_timeout_s
         self.supervisor = Supervisor(on_event=self._on_event)
         self._lock = threading.Lock()
+        self._listeners: list[Callable[[Any], None]] = []
 
     def _on_event(self, event: Any) -> None:
         if isinstance(event, m.TrialEnded):
             self.on_ended(TrialOutcome(event.trial_id, event.outcome, event.reason, event.path, event.checksum, event.result, event.samples))
+        for listener in self._listeners:
+            listener(event)
+
+    def subscribe(self, listener: Callable[[Any], None]) -> None:
+        self._listeners.append(listener)
 
     def start(self) -> None:
         self.supervisor.start(self.start_timeout_s)
@@ -180,6 +190,9 @@ class NoRobot:
         return False
 
     def estop(self, reason: str) -> None:
+        return None
+
+    def subscribe(self, listener: Callable[[Any], None]) -> None:
         return None
 
     def status(self) -> dict[str, Any]:

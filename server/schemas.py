@@ -69,6 +69,10 @@ class ReasonIn(_In):
     reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=500)] = "operator"
 
 
+class NoteIn(_In):
+    text: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=1, max_length=4000)]
+
+
 class SurveyIn(_In):
     survey_index: Annotated[int, Field(ge=1, le=2)]
     answers: dict[Annotated[str, StringConstraints(max_length=64)], Any]

@@ -29,6 +29,7 @@ from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
 from control.errors import ComanipError
+from control.estimation.estimator import Estimator
 from control.humans.interactive import InteractiveLeader, LeaderInput
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
@@ -86,6 +87,9 @@ class TrialRun:
     last_mode: str = ""
     last_seq: dict[str, int] = field(default_factory=dict)
     events_sent: int = 0
+    # The console plots the board's twist and the partner's wrench whatever the controller: a
+    # controller without an estimator of its own (the admittance stand-in) gets one for telemetry.
+    telemetry_estimator: Estimator | None = None
 
 
 class ControlWorker:
@@ -206,7 +210,9 @@ class ControlWorker:
             **spec.metadata,
         }
         recorder = TrialRecorder(path, metadata, cfg.flush_interval_s)
-        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s)
+        own = getattr(pipeline.controller, "estimator", None)
+        watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
+        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher)
         self.deadline_misses = 0
         self.misses_window.clear()
         self.state = "running"
@@ -223,6 +229,8 @@ class ControlWorker:
         dt = lab.dt
         obs = backend.read()
         command = run.pipeline.controller.step(obs, dt)
+        if run.telemetry_estimator is not None:
+            run.telemetry_estimator.update(obs)
         safe = run.pipeline.safety.filter(obs, command, dt)
         sent = backend.send(safe)
         t_rec = time.perf_counter()
@@ -290,7 +298,7 @@ class ControlWorker:
         if now - self._last_telemetry < 1.0 / self.config.telemetry_hz:
             return
         self._last_telemetry = now
-        est = getattr(run.pipeline.controller, "estimator", None)
+        est = run.telemetry_estimator or getattr(run.pipeline.controller, "estimator", None)
         est_state = est.est if est is not None else None
         pose = obs.pose
         board_pose = [*pose.position_m.tolist(), *pose.quaternion_xyzw.tolist()] if pose is not None else []

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session as DBSession
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud.errors import Conflict, NotFound
-from server.models import Participant, Session, Study, SurveyResponse, TrialAttempt
+from server.models import AuditEntry, Participant, Session, Study, SurveyResponse, TrialAttempt
 from server.protocol.session import STATES_BY_KIND, IllegalTransition, block_of_state, check_session_transition, next_session_state
 
 
@@ -106,8 +106,10 @@ def view(db: DBSession, session: Session, *, blinded: bool = False) -> dict[str,
     seq = states(db, session)
     schedule = parts.schedule_of(db, session)
     by_index: dict[int, list[TrialAttempt]] = {}
-    for a in attempts(db, session):
+    tried_all = attempts(db, session)
+    for a in tried_all:
         by_index.setdefault(a.schedule_index, []).append(a)
+    running = next((a for a in tried_all if a.state == "running"), None)
     trials = []
     for t in schedule["trials"]:
         tried = by_index.get(t["index"], [])
@@ -134,6 +136,8 @@ def view(db: DBSession, session: Session, *, blinded: bool = False) -> dict[str,
         "label": _block_label(schedule, block) if block else None,
         "schedule": {k: v for k, v in schedule.items() if k != "trials" and not (blinded and k in ("controller_order",))},
         "trials": trials,
+        "practice": [attempt_view(a, blinded=blinded) for a in tried_all if a.schedule_index < 0],
+        "running": attempt_view(running, blinded=blinded) if running is not None else None,
     }
 
 
@@ -160,3 +164,19 @@ def attempt_view(a: TrialAttempt, *, blinded: bool = False) -> dict[str, Any]:
         "started_at": a.started_at.isoformat() if a.started_at else None,
         "ended_at": a.ended_at.isoformat() if a.ended_at else None,
     }
+
+
+def add_note(db: DBSession, session: Session, text: str, actor: str) -> dict[str, Any]:
+    """An experimenter's note on the session, kept in the append-only log (who, when, during what)."""
+    running = db.scalar(select(TrialAttempt).where(TrialAttempt.session_id == session.id, TrialAttempt.state == "running"))
+    entry = audit.record(db, actor, "session.note", "session", session.id, None, {"text": text, "state": session.state, "trial_key": running.trial_key if running else None})
+    return note_view(entry)
+
+
+def notes(db: DBSession, session: Session) -> list[dict[str, Any]]:
+    return [note_view(e) for e in audit.entries(db, entity="session", entity_id=session.id, limit=5000) if e.action == "session.note"]
+
+
+def note_view(entry: AuditEntry) -> dict[str, Any]:
+    after = entry.after or {}
+    return {"id": entry.id, "at": entry.at.isoformat(), "by": entry.actor, "text": after.get("text"), "state": after.get("state"), "trial_key": after.get("trial_key")}

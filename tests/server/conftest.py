@@ -102,6 +102,7 @@ class FakeControl:
         self.estops: list[str] = []
         self.refuse: str | None = None
         self.lock = threading.Lock()
+        self.listeners: list[Callable[[Any], None]] = []
 
     def start(self) -> None:
         return None
@@ -130,6 +131,9 @@ class FakeControl:
 
     def estop(self, reason: str) -> None:
         self.estops.append(reason)
+
+    def subscribe(self, listener: Callable[[Any], None]) -> None:
+        self.listeners.append(listener)
 
     def status(self) -> dict[str, Any]:
         return {"running": True, "trial": self.running}

@@ -35,6 +35,8 @@ def _fuzz(fuzz_lab: Lab, headers: dict[str, str]) -> list[str]:
     failures: list[str] = []
     for result in schema.get_all_operations():
         operation = result.ok()  # type: ignore[union-attr]
+        if operation.path.endswith("/live"):
+            continue  # event streams never end; their refusals are tested in test_console_api
 
         @given(case=operation.as_strategy())
         @settings(max_examples=50, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True, database=None)

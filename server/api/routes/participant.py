@@ -6,6 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
+from control.tasks import make_task
 from server.api.deps import DB, LinkParticipant
 from server.crud import participants as parts
 from server.crud import sessions as sess
@@ -50,7 +51,13 @@ def instructions(participant: LinkParticipant, db: DB) -> dict[str, Any]:
     block = view["block"]
     if current is None and block is not None:
         current = next((t for t in view["trials"] if t.get("block") == block and t["status"] != "completed"), None)
+    if current is None:
+        practice = next((a for a in sess.attempts(db, s) if a.state == "running" and a.schedule_index < 0), None)
+        if practice is not None:
+            current = {**{k: practice.spec[k] for k in ("label", "task", "direction")}, "index": practice.schedule_index, "status": "running", "practice": True}
     trial = None
     if current is not None:
-        trial = {k: current[k] for k in ("index", "label", "task", "direction", "repetition", "status") if k in current}
+        trial = {k: current[k] for k in ("index", "label", "task", "direction", "repetition", "status", "practice") if k in current}
+        task = make_task(current["task"], current["direction"])
+        trial["start"], trial["goal"] = list(task.start), list(task.goal)
     return {"participant": participant.code, "state": s.state, "label": view["label"], "trial": trial}

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import io
 from typing import Any
 
+import segno
 from fastapi import APIRouter, Request
+from fastapi.responses import Response
 
 from server.api.deps import DB, CurrentOperator, Id, Trials
 from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud import surveys, trials
-from server.schemas import ConsentIn, DemographicsIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
+from server.schemas import ConsentIn, DemographicsIn, NoteIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
 
 router = APIRouter(prefix="/api", tags=["protocol"])
 
@@ -26,6 +29,19 @@ def participant_link(participant_id: Id, request: Request, operator: CurrentOper
     p = parts.get(db, participant_id)
     token = request.app.state.signer.participant_link(p.id)
     return {"participant": p.code, "token": token, "path": f"/p/{token}"}
+
+
+@router.get("/participants/{participant_id}/link/qr.svg", response_class=Response, responses={200: {"content": {"image/svg+xml": {}}}})
+def participant_link_qr(participant_id: Id, request: Request, operator: CurrentOperator, db: DB) -> Response:
+    """The participant's survey link as a QR code, for the participant's tablet to scan.
+
+    The address is the one this request came to: serve on an address the tablet can reach
+    (``COMANIP_HOST``) and open the console through it."""
+    p = parts.get(db, participant_id)
+    url = str(request.base_url).rstrip("/") + "/p/" + request.app.state.signer.participant_link(p.id)
+    svg = io.BytesIO()
+    segno.make(url, error="m").save(svg, kind="svg", scale=6, border=2, dark="#111", light="#fff", xmldecl=False, title=f"Survey link of {p.code}")
+    return Response(svg.getvalue(), media_type="image/svg+xml", headers={"Cache-Control": "no-store"})
 
 
 @router.post("/participants/{participant_id}/consent", status_code=201)
@@ -58,6 +74,19 @@ def transition(session_id: Id, body: TransitionIn, operator: CurrentOperator, db
     sess.advance(db, s, body.to, operator.username, body.note)
     db.commit()
     return sess.view(db, s)
+
+
+@router.get("/sessions/{session_id}/notes")
+def session_notes(session_id: Id, operator: CurrentOperator, db: DB) -> list[dict[str, Any]]:
+    return sess.notes(db, sess.get(db, session_id))
+
+
+@router.post("/sessions/{session_id}/notes", status_code=201)
+def add_session_note(session_id: Id, body: NoteIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """The experimenter's note, stamped with who, when, the session's state and the running trial."""
+    note = sess.add_note(db, sess.get(db, session_id), body.text, operator.username)
+    db.commit()
+    return note
 
 
 @router.post("/sessions/{session_id}/trials", status_code=201)

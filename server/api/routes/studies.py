@@ -10,7 +10,7 @@ from fastapi.responses import Response
 from sqlalchemy import select
 
 from server.api.deps import DB, CurrentOperator
-from server.crud import audit, export, studies
+from server.crud import audit, export, results, studies
 from server.crud import participants as parts
 from server.models import Participant, Study
 
@@ -40,6 +40,18 @@ def list_participants(key: StudyKey, operator: CurrentOperator, db: DB) -> list[
     study = studies.get(db, key)
     rows = db.scalars(select(Participant).where(Participant.study_id == study.id, Participant.member <= 1).order_by(Participant.enrolment_index))
     return [parts.view(db, p) for p in rows]
+
+
+@router.get("/studies/{key}/balance")
+def balance(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """Enrolled sessions per counterbalancing cell, and the spread between the fullest and emptiest."""
+    return results.balance(db, studies.get(db, key))
+
+
+@router.get("/studies/{key}/results")
+def study_results(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """Analysed trials' metrics, per participant and per controller and task type (mean, std, n)."""
+    return results.summary(db, studies.get(db, key))
 
 
 @router.get("/studies/{key}/export/{table}", response_model=None)

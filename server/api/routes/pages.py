@@ -1,0 +1,36 @@
+"""The browser pages: the operator's console, a participant's survey and the leader's
+instruction view. Everything they load comes from this server (no CDN): they work offline."""
+
+from __future__ import annotations
+
+from importlib import resources
+from typing import Annotated
+
+from fastapi import APIRouter, Path
+from fastapi.responses import HTMLResponse
+
+router = APIRouter(include_in_schema=False)
+Token = Annotated[str, Path(max_length=400)]
+# The pages load scripts and styles from this server only; the live 3D view is viser's own
+# server on another port of the same host, embedded as a frame.
+CSP = "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; connect-src 'self'; frame-src http: https:; frame-ancestors 'self'"
+HEADERS = {"Cache-Control": "no-store", "Content-Security-Policy": CSP, "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer"}
+
+
+def page(name: str) -> HTMLResponse:
+    return HTMLResponse(resources.files("web").joinpath(f"static/{name}").read_text(), headers=HEADERS)
+
+
+@router.get("/")
+def console() -> HTMLResponse:
+    return page("console.html")
+
+
+@router.get("/p/{token}")
+def survey(token: Token) -> HTMLResponse:
+    return page("survey.html")
+
+
+@router.get("/p/{token}/leader")
+def leader(token: Token) -> HTMLResponse:
+    return page("leader.html")

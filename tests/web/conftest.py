@@ -1,0 +1,105 @@
+"""Browser tests: a real `comanip serve` (with its supervised sim control process) driven by
+Debian's headless Chromium through playwright. Screenshots of every page go to
+``build/test-artifacts/screenshots`` (``COMANIP_TEST_ARTIFACTS`` to move them)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+import pytest
+
+from server.bench_console import CHROMIUM, CHROMIUM_ARGS
+from server.localserver import ROOT
+from server.localserver import LocalServer as ConsoleServer
+
+ADMIN_PASSWORD = "console-test-password"
+ARTIFACTS = Path(os.environ.get("COMANIP_TEST_ARTIFACTS", ROOT / "build" / "test-artifacts"))
+# A short version of the paper's HRI study: the same protocol (consent, demographics, competency
+# training on both controllers, two blocks, a survey after each), two trials a block. B is the
+# admittance baseline so that every simulated trial completes and the test is about the console.
+UI_STUDY = """
+kind = "hri"
+name = "Console test study"
+seed = 11
+competency_training = true
+analysed_last_trials_per_task_type = 1
+
+[controllers]
+A = "evic"
+B = "admittance"
+
+[[task_types]]
+name = "translation"
+first_direction = "left"
+trials_per_direction = 1
+
+[survey]
+instrument = "comanip-partner-12"
+after_each_controller = true
+"""
+
+
+def _server(tmp_path_factory: pytest.TempPathFactory, name: str, **kw: Any) -> Iterator[ConsoleServer]:
+    server = ConsoleServer(tmp_path_factory.mktemp(name), password=ADMIN_PASSWORD, studies={"uitest": UI_STUDY}, **kw)
+    server.start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def fast_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleServer]:
+    """Trials run as fast as the simulation goes; the live 3D view is on."""
+    yield from _server(tmp_path_factory, "console-fast", realtime=False, viser=True)
+
+
+@pytest.fixture(scope="module")
+def realtime_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleServer]:
+    """Trials run in real time (time to press E-STOP); no 3D view (ten browsers share 2 cores)."""
+    yield from _server(tmp_path_factory, "console-realtime", realtime=True, viser=False)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    if not Path(CHROMIUM).exists() or shutil.which("chromium") is None:
+        if os.environ.get("CI"):
+            pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium")
+        pytest.skip(f"{CHROMIUM} is missing (`make test` installs Debian's chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+class Offline:
+    """Records every request a page makes that leaves this machine (there must be none) and
+    blocks it, so the pages are checked to work with no network beyond the server."""
+
+    def __init__(self) -> None:
+        self.outside: list[str] = []
+
+    def attach(self, context: Any) -> Any:
+        # Only what leaves the machine is routed: intercepting the pages' own requests would
+        # buffer the live event stream.
+        def outside(url: str) -> bool:
+            return not url.startswith(("data:", "blob:", "about:")) and (urlparse(url).hostname or "") not in ("127.0.0.1", "localhost", "::1")
+
+        def block(route: Any) -> None:
+            self.outside.append(route.request.url)
+            route.abort()
+
+        context.route(outside, block)
+        return context
+
+
+def screenshot(page: Any, name: str) -> Path:
+    path = ARTIFACTS / "screenshots" / f"{name}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(path), full_page=True)
+    return path

@@ -1,0 +1,277 @@
+"""The console, the participant survey and the leader's view, in real headless Chromium."""
+
+from __future__ import annotations
+
+import csv
+import re
+import time
+from typing import Any
+
+import pytest
+
+from tests.web.conftest import ADMIN_PASSWORD, ARTIFACTS, ConsoleServer, Offline, screenshot
+
+pytestmark = pytest.mark.slow
+TRIAL_S = 90_000  # ms: a simulated trial, including a control process busy on 2 cores
+
+
+def expect(locator: Any) -> Any:
+    from playwright.sync_api import expect as _expect
+
+    return _expect(locator)
+
+
+def new_page(browser: Any, offline: Offline, *, tablet: bool = False, **kw: Any) -> tuple[Any, list[str]]:
+    viewport = {"width": 1024, "height": 1366} if tablet else {"width": 1400, "height": 1000}
+    context = offline.attach(browser.new_context(viewport=viewport, has_touch=tablet, accept_downloads=True, **kw))
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    return page, errors
+
+
+def sign_in(page: Any) -> None:
+    expect(page.locator("#login")).to_be_visible()
+    page.fill("#password", ADMIN_PASSWORD)
+    page.click("#login button[type=submit]")
+    expect(page.locator("#who")).to_have_text("admin")
+
+
+def run_trial(page: Any, index: int) -> None:
+    page.click("#start-trial")
+    expect(page.locator(f'#schedule tr[data-index="{index}"] td:nth-child(7) .pill')).to_have_text("completed", timeout=TRIAL_S)
+
+
+def answer_survey(tab: Any, value: int) -> None:
+    items = tab.locator("fieldset.item")
+    expect(items.first).to_be_visible()
+    for i in range(items.count()):
+        items.nth(i).locator("label").nth(value - 1).click()
+
+
+def test_a_full_session_runs_through_the_console_and_the_participant_link(browser: Any, fast_server: ConsoleServer) -> None:
+    offline = Offline()
+    page, errors = new_page(browser, offline)
+    page.goto(fast_server.url + "/")
+    screenshot(page, "01-sign-in")
+    sign_in(page)
+    expect(page.locator("#studies")).to_contain_text("Console test study")
+    screenshot(page, "02-studies")
+    page.click("text=Console test study")
+    expect(page.locator("#enrol")).to_be_visible()
+    page.click("#enrol")
+
+    # Consent (refused until the form is ticked), then demographics.
+    expect(page.locator("#consent-form")).to_be_visible()
+    screenshot(page, "03-session-consent")
+    page.click("#consent-form button[type=submit]")
+    expect(page.locator("#banner")).to_contain_text("Tick")
+    page.check("#consent-signed")
+    page.click("#consent-form button[type=submit]")
+    expect(page.locator("#demographics-form")).to_be_visible()
+    page.fill("#age", "29")
+    page.fill("#gender", "female")
+    page.select_option("#handedness", "left")
+    page.fill("#field", "mechanical engineering")
+    page.click("#demographics-form button[type=submit]")
+
+    # Competency training on both controllers, on the simulated lab; the live 3D view is embedded.
+    expect(page.locator("#practice-task")).to_be_visible()
+    expect(page.frame_locator("#viser").locator("canvas").first).to_be_attached(timeout=60_000)
+    for n in (1, 2):
+        page.select_option("#practice-task", "translation")
+        page.click("#start-trial")
+        expect(page.locator("#practice-summary")).to_contain_text("completed", timeout=TRIAL_S)
+        assert int(page.get_attribute("#plot-torque", "data-samples") or 0) > 0, "no live telemetry reached the torque plot"
+        assert int(page.get_attribute("#plot-twist", "data-samples") or 0) > 0
+        if n == 1:
+            screenshot(page, "04-session-competency")
+        page.click("#advance")
+    expect(page.locator("#action h2")).to_contain_text("Block 1")
+    session_url = page.url
+
+    # Block 1, with one trial marked invalid and repeated.
+    run_trial(page, 0)
+    page.click('[data-invalidate="0"]')
+    page.fill('#schedule tr[data-index="0"] input', "participant stumbled")
+    page.click('[data-confirm="0"]')
+    expect(page.locator('#schedule tr[data-index="0"]')).to_contain_text("a1 invalid")
+    run_trial(page, 0)
+    expect(page.locator('#schedule tr[data-index="0"]')).to_contain_text("a2 completed")
+    run_trial(page, 1)
+    screenshot(page, "05-session-block")
+    page.click("#advance")
+    expect(page.locator("#action h2")).to_contain_text("Survey 1")
+
+    # The participant's tablet: the survey from the link (validation first), then a thank-you.
+    link = page.get_attribute("#survey-link", "href")
+    assert link
+    assert "/p/" in link
+    expect(page.locator("#qr")).to_have_js_property("naturalWidth", 294)
+    tab, tab_errors = new_page(browser, offline, tablet=True)
+    tab.goto(link)
+    expect(tab.locator("#survey h1")).to_have_text("Your partner")
+    tab.click("#submit")
+    expect(tab.locator("#form-error")).to_contain_text("Please answer every statement (12 left)")
+    answer_survey(tab, 4)
+    screenshot(tab, "06-participant-survey")
+    tab.click("#submit")
+    expect(tab.locator("#message")).to_contain_text("Thank you")
+    screenshot(tab, "07-participant-thanks")
+    token = link.rsplit("/p/", 1)[1]
+    survey_api = f"{fast_server.url}/api/participant/{token}/survey"
+
+    # The console follows without a reload: the survey moved the session on to block 2.
+    expect(page.locator("#action h2")).to_contain_text("Block 2")
+
+    # The leader's tablet view shows the next task with the coloured walls.
+    tab.goto(link + "/leader")
+    expect(tab.locator("#instruction")).to_have_text("Move the table to your LEFT")
+    expect(tab.locator("#start .wall-green")).to_be_attached()
+    expect(tab.locator("#end .wall-purple")).to_be_attached()
+    screenshot(tab, "08-leader-instructions")
+
+    # The server restarts; the console reconnects by itself and keeps the operator's place.
+    fast_server.restart()
+    expect(page.locator("#connection")).to_have_text("live", timeout=60_000)
+    assert page.url == session_url
+    expect(page.locator("#action h2")).to_contain_text("Block 2")
+    expect(page.locator("#login")).to_have_count(0)
+
+    run_trial(page, 2)
+    run_trial(page, 3)
+    page.click("#advance")
+    tab.goto(link)
+    answer_survey(tab, 2)
+    tab.click("#submit")
+    expect(tab.locator("#message")).to_contain_text("Thank you")
+    # A survey cannot be submitted twice: a different second answer is refused.
+    second = tab.request.post(survey_api, data={"survey_index": 2, "answers": dict.fromkeys(_items(fast_server), 5)})
+    assert second.status == 409, second.text()
+    tab.reload()
+    expect(tab.locator("#message")).to_contain_text("Nothing to answer")
+
+    expect(page.locator("#action h2")).to_contain_text("debrief")
+    page.click("#advance")
+    expect(page.locator("#action h2")).to_have_text("Session complete")
+    page.fill("#note", "Participant asked for a break after block 1.")
+    page.click("#add-note")
+    expect(page.locator(".notes li")).to_contain_text("asked for a break")
+    screenshot(page, "09-session-complete")
+
+    # The study page: participants, progress, balance, results; an export downloaded.
+    page.goto(fast_server.url + "/#/study/uitest")
+    expect(page.locator("#participants")).to_contain_text("complete")
+    expect(page.locator("#results-study tbody tr")).to_have_count(2)
+    screenshot(page, "10-study-results")
+    with page.expect_download() as download:
+        page.click('[data-table="trials"]')
+    target = ARTIFACTS / "exports" / "uitest_trials.csv"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    download.value.save_as(str(target))
+    with target.open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 7  # 2 practice + 5 attempts (one invalid)
+    assert sorted(r["state"] for r in rows).count("invalid") == 1
+    assert not [r for r in rows if r["state"] not in ("completed", "invalid")]
+
+    assert errors == []
+    assert tab_errors == []
+    assert offline.outside == [], f"the pages reached outside this machine: {offline.outside[:5]}"
+
+
+def _items(server: ConsoleServer) -> list[str]:
+    from server.protocol.instruments import bundled_instrument
+
+    return [item.id for item in bundled_instrument("comanip-partner-12").items]
+
+
+def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(browser: Any, realtime_server: ConsoleServer) -> None:
+    offline = Offline()
+    p = realtime_server.session_in_competency("uitest")
+    url = f"{realtime_server.url}/#/session/{p['session_id']}"
+    first, errors = new_page(browser, offline)
+    first.goto(url)
+    sign_in(first)
+    expect(first.locator("#practice-task")).to_be_visible()
+    state = first.context.storage_state()
+    pages = [first]
+    for _ in range(9):
+        page, more = new_page(browser, offline, storage_state=state)
+        errors += more
+        page.goto(url)
+        pages.append(page)
+    for page in pages:
+        expect(page.locator("#practice-task")).to_be_visible()
+        expect(page.locator("#connection")).to_have_text("live")
+
+    t0 = time.monotonic()
+    first.click("#start-trial")
+    for page in pages:  # every console learns of the start and receives telemetry
+        expect(page.locator("#stop-trial")).to_be_enabled(timeout=30_000)
+        expect(page.locator("#plot-torque")).not_to_have_attribute("data-samples", "0", timeout=30_000)
+    all_live_s = time.monotonic() - t0
+    expect(pages[0].locator("#mode")).not_to_have_text("–")
+    screenshot(pages[0], "11-session-running-realtime")
+
+    pages[6].click("#estop")
+    expect(pages[6].locator("#banner")).to_contain_text("E-STOP sent")
+    for page in pages:
+        expect(page.locator("#practice-summary")).to_contain_text("aborted", timeout=30_000)
+        expect(page.locator("#start-trial")).to_be_enabled()
+    screenshot(pages[6], "12-session-after-estop")
+    session = realtime_server.api("GET", f"/api/sessions/{p['session_id']}", token=realtime_server.token())
+    (attempt,) = session["practice"]
+    assert attempt["state"] == "aborted"
+    assert "e-stop" in attempt["reason"]
+    assert attempt["metrics"]["samples"]["ft_left"] > 0  # what was recorded before the stop is kept
+    print(f"10 consoles showed the running trial with telemetry {all_live_s:.2f} s after Start")
+    assert errors == []
+    assert offline.outside == []
+
+
+def test_an_unauthenticated_visitor_is_sent_to_sign_in_and_then_back(browser: Any, fast_server: ConsoleServer) -> None:
+    offline = Offline()
+    page, errors = new_page(browser, offline)
+    page.goto(fast_server.url + "/#/study/uitest")
+    expect(page.locator("#login")).to_be_visible()
+    assert re.search(r"next=%23%2Fstudy%2Fuitest", page.url)
+    expect(page.locator("#estop")).to_be_visible()  # the E-STOP is there before signing in too
+    page.fill("#password", "wrong password")
+    page.click("#login button[type=submit]")
+    expect(page.locator("#login-error")).to_have_text("Wrong username or password.")
+    sign_in(page)
+    expect(page.locator("#enrol")).to_be_visible()
+    assert page.url.endswith("#/study/uitest")
+    assert errors == []
+
+
+def test_a_participant_link_cannot_open_the_console(browser: Any, fast_server: ConsoleServer) -> None:
+    offline = Offline()
+    p = fast_server.session_in_competency("uitest")
+    link = fast_server.api("GET", f"/api/participants/{p['id']}/link", token=fast_server.token())
+    tab, errors = new_page(browser, offline, tablet=True)
+    tab.goto(fast_server.url + link["path"])
+    expect(tab.locator("#message")).to_contain_text("Nothing to answer")
+    tab.goto(f"{fast_server.url}/#/session/{p['session_id']}")
+    expect(tab.locator("#login")).to_be_visible()
+    for path in ("/api/studies", f"/api/sessions/{p['session_id']}", "/api/live"):
+        assert tab.request.get(fast_server.url + path, headers={"Authorization": f"Bearer {link['token']}"}).status == 401
+    tab.goto(fast_server.url + "/p/not-a-real-token")
+    expect(tab.locator("#message")).to_contain_text("This link is not valid")
+    screenshot(tab, "13-participant-bad-link")
+    assert errors == []
+
+
+def test_bench_console_reports_latency_ratios_telemetry_and_estop_times() -> None:
+    from server.bench_console import bench_console
+    from server.cli import main
+
+    out = bench_console(browsers=2, samples=20, telemetry_window_s=1.0)
+    assert out["browsers"] == 2
+    api = out["api_session_view"]
+    assert api["no_browsers"]["samples"] == api["with_browsers"]["samples"] == 20
+    assert api["ratio_median"] > 0
+    assert out["telemetry_hz_per_console"]["min"] > 5  # every console receives the live stream
+    assert 0 < out["estop_to_all_consoles_aborted_s"] < 30
+    assert main(["bench", "console", "--browsers", "0"]) == 2

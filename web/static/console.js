@@ -1,0 +1,444 @@
+// The experimenter's console: sign-in, studies, a study's page, the session runner.
+// The operator's place lives in the address (#/session/3), so a reload or a server restart
+// brings them back where they were; live updates come over one Server-Sent-Event stream.
+"use strict";
+(() => {
+  const app = document.getElementById("app");
+  const banner = document.getElementById("banner");
+  const conn = document.getElementById("connection");
+  const state = { me: null, hello: null, stream: null, view: null, telemetry: null };
+
+  // -- E-STOP: always visible, needs no sign-in ---------------------------------------------
+  document.getElementById("estop").addEventListener("click", async () => {
+    try {
+      const r = await api("POST", "/api/control/estop", { reason: "operator pressed E-STOP in the console" });
+      show(r.sent ? "E-STOP sent: the robot is stopping." : `E-STOP could not reach the control process: ${r.error}`, r.sent ? "warn" : "bad");
+    } catch (err) {
+      show(`E-STOP failed: ${err.message}. Use the hardware stop.`, "bad");
+    }
+    if (state.view && state.view.refresh) state.view.refresh();
+  });
+  document.getElementById("signout").addEventListener("click", async () => {
+    try { await api("POST", "/api/auth/logout"); } catch (err) { /* signed out already */ }
+    state.me = null;
+    if (state.stream) { state.stream.close(); state.stream = null; }
+    location.hash = "#/login";
+  });
+
+  function show(text, kind = "warn") {
+    banner.textContent = text;
+    banner.className = `banner ${kind}`;
+    banner.id = "banner";
+  }
+  function hideBanner() { banner.className = "banner hidden"; }
+  function setConnection(s) {
+    conn.className = s;
+    conn.textContent = s === "live" ? "live" : "reconnecting…";
+  }
+
+  // -- auth ---------------------------------------------------------------------------------
+  async function whoami() {
+    try {
+      state.me = await api("GET", "/api/auth/me");
+    } catch (err) {
+      state.me = null;
+    }
+    document.getElementById("who").textContent = state.me ? state.me.username : "";
+    document.getElementById("signout").classList.toggle("hidden", !state.me);
+    return state.me;
+  }
+
+  function toLogin() {
+    const here = location.hash && !location.hash.startsWith("#/login") ? location.hash : "#/";
+    location.hash = `#/login?next=${encodeURIComponent(here)}`;
+  }
+
+  // Every API call of the console: a 401 sends the operator to sign in, and back afterwards.
+  async function call(method, path, body) {
+    try {
+      return await api(method, path, body);
+    } catch (err) {
+      if (err.status === 401) { toLogin(); }
+      throw err;
+    }
+  }
+
+  function openStream() {
+    if (state.stream) return;
+    state.stream = liveStream(
+      "/api/live",
+      {
+        hello: (d) => { state.hello = d; if (state.view && state.view.onHello) state.view.onHello(d); if (state.view && state.view.refresh) state.view.refresh(); },
+        telemetry: (d) => { state.telemetry = d; if (state.view && state.view.onTelemetry) state.view.onTelemetry(d); },
+        changed: debounce(() => { if (state.view && state.view.refresh) state.view.refresh(); }, 120),
+        safety: (d) => show(`Safety: ${d.rule}: ${d.detail} (${d.action})`, "bad"),
+      },
+      setConnection,
+    );
+  }
+
+  function loginView(params) {
+    const next = params.get("next") || "#/";
+    const error = h("p", { class: "error", role: "alert", id: "login-error" });
+    const user = h("input", { name: "username", id: "username", autocomplete: "username", required: true, value: "admin" });
+    const pass = h("input", { name: "password", id: "password", type: "password", autocomplete: "current-password", required: true });
+    const form = h("form", { class: "card login", id: "login" }, h("h2", {}, "Sign in"), h("label", {}, "Username", user), h("label", {}, "Password", pass), error, h("button", { class: "primary", type: "submit" }, "Sign in"));
+    form.addEventListener("submit", async (ev) => {
+      ev.preventDefault();
+      try {
+        await api("POST", "/api/auth/login", { username: user.value, password: pass.value });
+        await whoami();
+        openStream();
+        location.hash = next.startsWith("#/") && !next.startsWith("#/login") ? next : "#/";
+      } catch (err) {
+        error.textContent = err.status === 401 ? "Wrong username or password." : err.message;
+      }
+    });
+    app.replaceChildren(form);
+    pass.focus();
+    return {};
+  }
+
+  // -- studies ------------------------------------------------------------------------------
+  function studiesView() {
+    const list = h("div", { id: "studies" });
+    app.replaceChildren(h("h1", {}, "Studies"), list);
+    async function refresh() {
+      const studies = await call("GET", "/api/studies");
+      list.replaceChildren(...studies.map((st) => h("div", { class: "card" }, h("h2", {}, h("a", { href: `#/study/${st.key}` }, st.name)), h("p", { class: "muted" }, `${st.kind.toUpperCase()} study · key ${st.key} · ${st.enrolled} enrolled · seed ${st.seed}`))));
+    }
+    refresh().catch(() => {});
+    return { refresh: () => refresh().catch(() => {}) };
+  }
+
+  function progressOf(session) {
+    const total = session.trials.length;
+    const done = session.trials.filter((t) => t.status === "completed").length;
+    return { total, done };
+  }
+
+  function studyView(key) {
+    const head = h("div", {});
+    const people = h("tbody", {});
+    const balance = h("div", {});
+    const results = h("div", {});
+    const enrol = h("button", { class: "primary", id: "enrol", type: "button" }, "Enrol a participant");
+    const personal = h("input", { type: "checkbox", id: "personal" });
+    const exports = h("div", { class: "inline", id: "exports" });
+    const tables = ["participants", "trials", "metrics", "surveys", "audit"];
+    function exportLinks() {
+      exports.replaceChildren(...tables.map((t) => h("a", { class: "button", href: `/api/studies/${key}/export/${t}?format=csv${personal.checked ? "&personal=true" : ""}`, download: `${key}_${t}.csv`, dataset: { table: t } }, `${t}.csv`)));
+    }
+    personal.addEventListener("change", exportLinks);
+    exportLinks();
+    enrol.addEventListener("click", async () => {
+      enrol.disabled = true;
+      try {
+        const p = await call("POST", `/api/studies/${key}/participants`);
+        location.hash = `#/session/${p.session_id}`;
+      } catch (err) { show(`Enrolment failed: ${err.message}`, "bad"); }
+      enrol.disabled = false;
+    });
+    const chart = h("canvas", { class: "plot", id: "results-plot" });
+    app.replaceChildren(
+      head,
+      h("div", { class: "grid2" },
+        h("div", { class: "card" }, h("h2", {}, "Participants"), h("p", {}, enrol), h("table", { id: "participants" }, h("thead", {}, h("tr", {}, h("th", {}, "Code"), h("th", {}, "#"), h("th", {}, "State"), h("th", {}, "Progress"), h("th", {}, ""))), people)),
+        h("div", {},
+          h("div", { class: "card" }, h("h2", {}, "Counterbalancing"), balance),
+          h("div", { class: "card" }, h("h2", {}, "Export"), exports, h("label", {}, personal, " include personal data (demographics, consent; audited)")))),
+      h("div", { class: "card" }, h("h2", {}, "Results"), h("p", { class: "muted" }, "Analysed trials only (the last trials of each task type per controller), completed attempts. Mean ± std over trials."), h("h3", {}, "Completion time (s) per controller and task"), chart, results),
+    );
+
+    async function refresh() {
+      const [study, list, bal, res] = await Promise.all([call("GET", `/api/studies/${key}`), call("GET", `/api/studies/${key}/participants`), call("GET", `/api/studies/${key}/balance`), call("GET", `/api/studies/${key}/results`)]);
+      head.replaceChildren(h("p", {}, h("a", { href: "#/" }, "Studies"), " / ", study.key), h("h1", {}, study.name), h("p", { class: "muted" }, `${study.kind.toUpperCase()} · ${study.enrolled} enrolled · seed ${study.seed}`));
+      const sessions = await Promise.all(list.map((p) => call("GET", `/api/sessions/${p.session_id}`)));
+      people.replaceChildren(...list.map((p, i) => {
+        const { total, done } = progressOf(sessions[i]);
+        const bar = h("div", {});
+        bar.style.width = `${total ? (100 * done) / total : 0}%`;
+        return h("tr", { dataset: { code: p.code } }, h("td", {}, p.code), h("td", {}, String(p.enrolment_index)), h("td", {}, h("span", { class: "pill" }, p.state)), h("td", {}, h("div", { class: "bar", title: `${done}/${total}` }, bar), h("span", { class: "muted" }, `${done}/${total} trials`)), h("td", {}, h("a", { href: `#/session/${p.session_id}` }, "open session")));
+      }));
+      balance.replaceChildren(
+        h("table", { id: "balance" }, h("thead", {}, h("tr", {}, h("th", {}, study.kind === "hri" ? "Controller order / task order" : "Cell"), h("th", {}, "Sessions"))), h("tbody", {}, Object.entries(bal.cells).map(([cell, n]) => h("tr", {}, h("td", {}, cell), h("td", {}, String(n)))))),
+        h("p", { class: bal.spread > 1 ? "error" : "muted" }, `Spread between the fullest and emptiest cell: ${bal.spread}`),
+      );
+      const LABELS = { completion_time_s: "Completion time (s)", avg_lateral_velocity_mps: "Lateral speed (m/s)", avg_angular_velocity_radps: "Angular speed (rad/s)", final_position_error_m: "Final position error (m)", final_angle_error_rad: "Final angle error (rad)" };
+      const cell = (x) => (x.n ? (x.n > 1 ? `${fmt(x.mean, 3)} ± ${fmt(x.std, 3)}` : fmt(x.mean, 3)) : "–");
+      const row = (r, withCode) => h("tr", {}, withCode ? h("td", {}, r.participant) : null, h("td", {}, `${r.label} (${r.controller})`), h("td", {}, r.task), h("td", {}, String(r.trials)), ...res.metrics.map((m) => h("td", {}, cell(r[m]))));
+      const headRow = (withCode) => h("thead", {}, h("tr", {}, withCode ? h("th", {}, "Participant") : null, h("th", {}, "Controller"), h("th", {}, "Task"), h("th", {}, "n"), ...res.metrics.map((m) => h("th", {}, LABELS[m] || m))));
+      results.replaceChildren(h("h3", {}, "Study"), h("table", { id: "results-study" }, headRow(false), h("tbody", {}, res.study.map((r) => row(r, false)))), h("h3", {}, "Per participant"), h("table", { id: "results-participants" }, headRow(true), h("tbody", {}, res.per_participant.map((r) => row(r, true)))));
+      const colours = { A: "#1f5fa8", B: "#f08c28" };
+      barChart(chart, res.study.map((r) => ({ name: `${r.label} ${r.task}`, mean: r.completion_time_s.mean, std: r.completion_time_s.std, n: r.completion_time_s.n, color: colours[r.label] })));
+    }
+    refresh().catch((err) => show(err.message, "bad"));
+    return { refresh: () => refresh().catch(() => {}) };
+  }
+
+  // -- the session runner -------------------------------------------------------------------
+  function sessionView(id) {
+    const head = h("div", { id: "session-head" });
+    const steps = h("div", { class: "steps", id: "steps" });
+    const action = h("div", { class: "card", id: "action" });
+    const scheduleBody = h("tbody", {});
+    const practiceList = h("div", { id: "practice" });
+    const tabletCard = h("div", { class: "card", id: "tablet" });
+    const notesList = h("ul", {});
+    const noteText = h("textarea", { id: "note", placeholder: "What happened (kept with who and when, and the trial running)" });
+    const noteButton = h("button", { type: "button", id: "add-note" }, "Add note");
+    const modeEl = h("span", { class: "mode", id: "mode" }, "–");
+    const timerEl = h("span", { class: "timer", id: "timer" }, "0.0 s");
+    const controlEl = h("span", { class: "muted", id: "control" }, "");
+    const viserFrame = h("iframe", { class: "viser", id: "viser", title: "Live 3D view of the lab" });
+    const viserNote = h("p", { class: "muted" }, "The 3D view appears when the control process serves it.");
+    const tauCanvas = h("canvas", { class: "plot", id: "plot-torque" });
+    const twistCanvas = h("canvas", { class: "plot", id: "plot-twist" });
+    const th = (state.hello && state.hello.thresholds) || { tau_z_nm: 3, tau_x_nm: 1.5 };
+    const tauChart = new StripChart(tauCanvas, { series: [{ color: "#b42318" }, { color: "#1f5fa8" }], unit: "N·m", thresholds: [{ value: th.tau_z_nm, color: "#b42318" }, { value: th.tau_x_nm, color: "#1f5fa8" }] });
+    const twistChart = new StripChart(twistCanvas, { series: [{ color: "#1a7f37" }, { color: "#f08c28" }, { color: "#8c50b4" }], unit: "m/s, rad/s" });
+    let data = null, lastSignature = null, link = null, telemetryTrial = null, viserPort = null;
+
+    noteButton.addEventListener("click", async () => {
+      if (!noteText.value.trim()) return;
+      try { await call("POST", `/api/sessions/${id}/notes`, { text: noteText.value }); noteText.value = ""; } catch (err) { show(`Note not saved: ${err.message}`, "bad"); }
+    });
+
+    app.replaceChildren(
+      head,
+      steps,
+      h("div", { class: "runner" },
+        h("div", {},
+          action,
+          h("div", { class: "card" }, h("h2", {}, "Schedule"), h("div", { class: "scroll" }, h("table", { class: "schedule", id: "schedule" }, h("thead", {}, h("tr", {}, ["#", "Block", "Label", "Task", "Direction", "Rep", "Status", "Attempts", ""].map((x) => h("th", {}, x)))), scheduleBody)), practiceList),
+          tabletCard,
+          h("div", { class: "card notes" }, h("h2", {}, "Notes"), noteText, h("p", {}, noteButton), notesList)),
+        h("div", {},
+          h("div", { class: "card" }, h("div", { class: "now" }, h("span", {}, "Mode ", modeEl), h("span", {}, "Trial time ", timerEl), controlEl), viserFrame, viserNote),
+          h("div", { class: "card" },
+            h("h3", {}, "Partner torques at the board centre"), tauCanvas,
+            h("div", { class: "legend" }, h("i", { class: "l-tz" }), "τz", h("i", { class: "l-tx" }), "τx", " · dashed: EVIC's thresholds ±", String(th.tau_z_nm), " and ±", String(th.tau_x_nm), " N·m"),
+            h("h3", {}, "Board twist"), twistCanvas,
+            h("div", { class: "legend" }, h("i", { class: "l-vx" }), "vx", h("i", { class: "l-vy" }), "vy", h("i", { class: "l-wz" }), "ωz")))),
+    );
+    for (const [cls, colour] of [["l-tz", "#b42318"], ["l-tx", "#1f5fa8"], ["l-vx", "#1a7f37"], ["l-vy", "#f08c28"], ["l-wz", "#8c50b4"]]) for (const el of app.querySelectorAll(`i.${cls}`)) el.style.background = colour;
+
+    function setViser(port) {
+      if (!port || port === viserPort) return;
+      viserPort = port;
+      viserFrame.src = `${location.protocol}//${location.hostname}:${port}/`;
+      viserNote.textContent = `viser on port ${port}`;
+    }
+
+    async function act(method, path, body, what) {
+      try {
+        return await call(method, path, body);
+      } catch (err) {
+        show(`${what}: ${err.message}`, "bad");
+        return null;
+      } finally {
+        refresh();
+      }
+    }
+
+    function trialLine(t) {
+      return `#${t.index} · ${t.task} ${t.direction} · repetition ${t.repetition}`;
+    }
+
+    function startStop(startLabel, startBody, nothingToStart = false) {
+      const running = data.running;
+      const start = h("button", { class: "start", id: "start-trial", type: "button", disabled: !!running || nothingToStart }, startLabel);
+      const stop = h("button", { class: "stop", id: "stop-trial", type: "button", disabled: !running }, "Stop trial");
+      start.addEventListener("click", async () => {
+        start.disabled = true;
+        hideBanner();
+        tauChart.clear(); twistChart.clear();
+        await act("POST", `/api/sessions/${id}/trials`, startBody(), "The trial did not start");
+      });
+      stop.addEventListener("click", async () => { stop.disabled = true; await act("POST", `/api/trials/${running.id}/stop`, { reason: "operator pressed Stop" }, "Stop failed"); });
+      return h("div", { class: "bigbuttons" }, start, stop);
+    }
+
+    function advanceButton(label) {
+      const b = h("button", { class: "primary", id: "advance", type: "button", disabled: !data.can_advance }, label || `Continue to ${data.next}`);
+      b.addEventListener("click", async () => { b.disabled = true; await act("POST", `/api/sessions/${id}/transition`, { to: data.next }, "Cannot continue"); });
+      return b;
+    }
+
+    function consentForm() {
+      const version = h("input", { id: "consent-version", value: "2024-01", required: true });
+      const signed = h("input", { type: "checkbox", id: "consent-signed" });
+      const f = h("form", { id: "consent-form" }, h("h2", {}, "Consent"), h("p", {}, "Record the participant's written informed consent."), h("label", {}, h("span", {}, "Form version"), version), h("label", {}, signed, " The participant signed the consent form"), h("button", { class: "primary", type: "submit" }, "Record consent"));
+      f.addEventListener("submit", async (ev) => {
+        ev.preventDefault();
+        if (!signed.checked) { show("Tick that the participant signed the form.", "warn"); return; }
+        await act("POST", `/api/participants/${data.participant_id}/consent`, { version: version.value }, "Consent not recorded");
+      });
+      return f;
+    }
+
+    function demographicsForm() {
+      const age = h("input", { id: "age", type: "number", min: 18, max: 120, required: true });
+      const gender = h("input", { id: "gender", required: true });
+      const hand = h("select", { id: "handedness" }, ["right", "left", "ambidextrous"].map((x) => h("option", { value: x }, x)));
+      const field = h("input", { id: "field", required: true });
+      const fam = h("select", { id: "familiarity" }, [1, 2, 3, 4, 5].map((x) => h("option", { value: x }, String(x))));
+      const f = h("form", { id: "demographics-form" }, h("h2", {}, "Demographics"), h("p", { class: "muted" }, "Stored apart from the pseudonymous data; exported only when personal data is asked for."),
+        h("label", {}, h("span", {}, "Age (years)"), age), h("label", {}, h("span", {}, "Gender"), gender), h("label", {}, h("span", {}, "Handedness"), hand), h("label", {}, h("span", {}, "Field of study"), field), h("label", {}, h("span", {}, "Familiarity with robots (1-5)"), fam),
+        h("button", { class: "primary", type: "submit" }, "Save demographics"));
+      f.addEventListener("submit", async (ev) => {
+        ev.preventDefault();
+        await act("POST", `/api/participants/${data.participant_id}/demographics`, { age: Number(age.value), gender: gender.value, handedness: hand.value, field_of_study: field.value, robot_familiarity: Number(fam.value) }, "Demographics not saved");
+      });
+      return f;
+    }
+
+    function competencyPanel() {
+      const n = Number(data.state.slice(-1));
+      const label = data.schedule.competency_order[n - 1];
+      const task = h("select", { id: "practice-task" }, ["translation", "rotation"].map((x) => h("option", { value: x }, x)));
+      const dirs = { translation: ["left", "right"], rotation: ["cw", "ccw"] };
+      const dir = h("select", { id: "practice-direction" });
+      const fill = () => dir.replaceChildren(...dirs[task.value].map((x) => h("option", { value: x }, x)));
+      task.addEventListener("change", fill);
+      fill();
+      const done = data.practice.filter((a) => a.schedule_index === -n);
+      return h("div", {},
+        h("h2", {}, `Competency training ${n} of 2: partner ${label}`),
+        h("p", {}, "Practice until the participant can align the board with the tape from a translated and rotated position."),
+        h("p", { class: "inline" }, "Practice task ", task, " ", dir),
+        startStop("Start practice", () => ({ task: task.value, direction: dir.value })),
+        h("p", { class: "muted", id: "practice-summary" }, `${done.length} practice trial(s) with partner ${label}: ${done.map((a) => a.state).join(", ") || "none yet"}`),
+        h("p", {}, advanceButton(n === 1 ? "Competent: train the other controller" : "Competent: start block 1")));
+    }
+
+    function blockPanel() {
+      const remaining = data.trials.filter((t) => t.block === data.block && t.status !== "completed");
+      const next = remaining.find((t) => t.status !== "running");
+      const running = data.running;
+      const runningTrial = running ? data.trials.find((t) => t.index === running.schedule_index) : null;
+      return h("div", {},
+        h("h2", {}, `Block ${data.block}: partner ${data.label}`),
+        h("div", { class: "now" },
+          h("div", {}, h("div", { class: "muted" }, running ? "Running" : "Next"), h("div", { class: "big", id: "next-trial" }, running ? (runningTrial ? trialLine(runningTrial) : running.trial_key) : next ? trialLine(next) : "block complete")),
+          h("div", {}, h("div", { class: "muted" }, "Left in this block"), h("div", { class: "big", id: "remaining" }, String(remaining.length)))),
+        startStop("Start trial", () => ({}), !next),
+        data.can_advance ? h("p", {}, advanceButton(`Block done: continue to ${data.next}`)) : null);
+    }
+
+    function surveyPanel() {
+      return h("div", {}, h("h2", {}, `Survey ${data.state.slice(-1)}`), h("p", {}, `Hand the tablet to the participant: the survey about partner ${data.label || ""} is open on their link (see "Participant's tablet").`), h("p", { class: "muted", id: "waiting" }, data.waiting_for ? `Waiting for: ${data.waiting_for}` : "Received."), data.can_advance ? advanceButton() : null);
+    }
+
+    function actionPanel() {
+      const st = data.state;
+      if (st === "consent") return consentForm();
+      if (st === "demographics") return demographicsForm();
+      if (st.startsWith("competency_")) return competencyPanel();
+      if (st.startsWith("block_")) return blockPanel();
+      if (st.startsWith("survey_")) return surveyPanel();
+      if (st === "complete") return h("div", {}, h("h2", {}, "Session complete"), h("p", {}, h("a", { href: `#/study/${data.study}` }, "Back to the study and its results")));
+      return h("div", {}, h("h2", {}, st), data.waiting_for ? h("p", { class: "muted" }, `Waiting for: ${data.waiting_for}`) : null, data.next ? advanceButton() : null);
+    }
+
+    function attemptsCell(t) {
+      return t.attempts.map((a) => h("span", { class: `pill ${a.state}`, title: a.reason || "" }, `a${a.attempt} ${a.state}`));
+    }
+
+    function invalidButton(t) {
+      const last = [...t.attempts].reverse().find((a) => a.state === "completed" || a.state === "running");
+      if (!last || (last.state === "completed" && t.block !== data.block)) return null;
+      const b = h("button", { type: "button", class: "danger small", dataset: { invalidate: String(t.index) } }, "Mark invalid and repeat");
+      b.addEventListener("click", () => {
+        const reason = h("input", { placeholder: "why", value: "", "aria-label": "reason" });
+        const ok = h("button", { type: "button", class: "danger small", dataset: { confirm: String(t.index) } }, "Confirm");
+        ok.addEventListener("click", async () => { await act("POST", `/api/trials/${last.id}/invalidate`, { reason: reason.value || "marked invalid by the operator" }, "Not marked invalid"); });
+        b.replaceWith(h("span", { class: "inline" }, reason, ok));
+        reason.focus();
+      });
+      return b;
+    }
+
+    function renderSchedule() {
+      const currentIndex = data.running ? data.running.schedule_index : (data.trials.find((t) => t.block === data.block && t.status !== "completed") || {}).index;
+      scheduleBody.replaceChildren(...data.trials.map((t) => h("tr", { class: t.index === currentIndex ? "current" : "", dataset: { index: String(t.index) } },
+        h("td", {}, String(t.index)), h("td", {}, String(t.block)), h("td", {}, t.label, h("span", { class: "muted" }, ` ${t.controller}`)), h("td", {}, t.task), h("td", {}, t.direction), h("td", {}, `${t.repetition}${t.analysed ? " ★" : ""}`),
+        h("td", {}, h("span", { class: `pill ${t.status === "to do" ? "" : t.status}` }, t.status)), h("td", { class: "attempts" }, attemptsCell(t)), h("td", {}, invalidButton(t)))));
+      practiceList.replaceChildren(data.practice.length ? h("p", { class: "muted" }, `Practice: ${data.practice.map((a) => `${a.spec.label} ${a.spec.task} ${a.spec.direction} (${a.state})`).join(" · ")}`) : "", h("p", { class: "muted" }, "★ analysed trial (the last two of each task type per controller)"));
+    }
+
+    async function renderTablet() {
+      if (!link) link = await call("GET", `/api/participants/${data.participant_id}/link`);
+      const survey = `${location.origin}${link.path}`;
+      tabletCard.replaceChildren(h("h2", {}, "Participant's tablet"),
+        h("div", { class: "grid2" },
+          h("div", { class: "qr" }, h("img", { src: `/api/participants/${data.participant_id}/link/qr.svg`, alt: "QR code of the participant's survey link", id: "qr" })),
+          h("div", {}, h("p", {}, "Survey: ", h("a", { href: survey, target: "_blank", id: "survey-link" }, "open")), h("p", {}, "Leader's instructions: ", h("a", { href: `${survey}/leader`, target: "_blank", id: "leader-link" }, "open")), h("p", { class: "muted" }, `Participant ${data.participant}. The link opens only this participant's survey and instructions.`))));
+    }
+
+    async function refresh() {
+      let notes, control;
+      try {
+        [data, notes, control] = await Promise.all([call("GET", `/api/sessions/${id}`), call("GET", `/api/sessions/${id}/notes`), call("GET", "/api/control")]);
+      } catch (err) {
+        if (err.status !== 401) show(`Cannot load session ${id}: ${err.message}`, "bad");
+        return;
+      }
+      head.replaceChildren(h("p", {}, h("a", { href: "#/" }, "Studies"), " / ", h("a", { href: `#/study/${data.study}` }, data.study), " / ", data.participant), h("h1", {}, `Session of ${data.participant}`));
+      const at = data.states.indexOf(data.state);
+      steps.replaceChildren(...data.states.map((x, i) => h("span", { class: `pill ${i < at ? "done" : i === at ? "current" : ""}` }, x)));
+      const signature = JSON.stringify([data.state, data.running && data.running.id, data.can_advance, data.waiting_for, data.trials.map((t) => t.status + t.attempts.length), data.practice.length]);
+      if (signature !== lastSignature) { lastSignature = signature; action.replaceChildren(actionPanel()); }
+      renderSchedule();
+      if (!tabletCard.childElementCount) renderTablet().catch(() => {});
+      notesList.replaceChildren(...notes.slice().reverse().map((n) => h("li", {}, h("span", { class: "muted" }, `${n.at.slice(11, 19)} ${n.by}${n.trial_key ? ` during ${n.trial_key}` : ""}: `), n.text)));
+      controlEl.textContent = control.running ? `control: ${control.state || "starting"}${control.controller ? ` · ${control.controller}` : ""}` : "control process not running";
+      setViser(control.viser_port);
+      if (!data.running) modeEl.textContent = "–";
+    }
+
+    function onTelemetry(d) {
+      // This session's trials only (keys are "<study>-<participant>-..."); a fast simulated trial
+      // can stream before this page has re-read the session and seen it running.
+      if (!data || !d.trial_id || !d.trial_id.startsWith(`${data.study}-${data.participant}-`)) return;
+      if (telemetryTrial !== d.trial_id) { telemetryTrial = d.trial_id; tauChart.clear(); twistChart.clear(); }
+      modeEl.textContent = d.mode;
+      timerEl.textContent = `${d.t.toFixed(1)} s`;
+      if (d.wrench.length === 6) tauChart.push(d.t, [d.wrench[5], d.wrench[3]]);
+      if (d.board_twist.length === 6) twistChart.push(d.t, [d.board_twist[0], d.board_twist[1], d.board_twist[5]]);
+    }
+
+    function onHello(d) {
+      if (d.thresholds) tauChart.setThresholds([{ value: d.thresholds.tau_z_nm, color: "#b42318" }, { value: d.thresholds.tau_x_nm, color: "#1f5fa8" }]);
+      if (d.control) setViser(d.control.viser_port);
+    }
+
+    // The wall-clock fallback of the trial timer (before telemetry arrives, or without it).
+    const tick = setInterval(() => {
+      if (!document.body.contains(timerEl)) { clearInterval(tick); return; }
+      if (data && data.running && telemetryTrial !== data.running.trial_key && data.running.started_at) {
+        const iso = /Z|[+-]\d\d:\d\d$/.test(data.running.started_at) ? data.running.started_at : `${data.running.started_at}Z`;
+        timerEl.textContent = `${Math.max(0, (Date.now() - Date.parse(iso)) / 1000).toFixed(1)} s`;
+      }
+    }, 200);
+
+    refresh();
+    return { refresh, onTelemetry, onHello };
+  }
+
+  // -- router -------------------------------------------------------------------------------
+  async function route() {
+    const [path, query] = (location.hash.slice(1) || "/").split("?");
+    const params = new URLSearchParams(query || "");
+    const parts = path.split("/").filter(Boolean);
+    hideBanner();
+    if (parts[0] === "login") { state.view = loginView(params); return; }
+    if (!state.me && !(await whoami())) { toLogin(); return; }
+    openStream();
+    if (parts[0] === "study" && parts[1]) state.view = studyView(decodeURIComponent(parts[1]));
+    else if (parts[0] === "session" && /^\d+$/.test(parts[1] || "")) state.view = sessionView(Number(parts[1]));
+    else state.view = studiesView();
+  }
+  window.addEventListener("hashchange", route);
+  route();
+})();
