@@ -5,6 +5,10 @@ comanip bench sim --seconds 20 --json
 comanip bench console --browsers 10 --json
 comanip serve --host 127.0.0.1 --port 8000
 comanip export hri --format csv --out exports/
+comanip metrics data/trials/TRIAL.arrows --json
+comanip metrics --csv trial.csv --task translation --json
+comanip report hri --out reports/hri
+comanip triggers --simulate 10 --out reports/triggers --json
 comanip operator add alice --password-stdin
 """
 
@@ -27,6 +31,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks (JSON with --json)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     control_cli.register_bench(bench_sub)
+    analysis = bench_sub.add_parser("analysis", help="the time to analyse a study (per-trial metrics and every table)")
+    analysis.add_argument("--trials", type=int, default=400)
+    analysis.add_argument("--files", action="store_true", help="write the trials as trial files first and time reading them back")
+    analysis.add_argument("--json", action="store_true")
+    analysis.set_defaults(handler=bench_analysis_command)
     console = bench_sub.add_parser("console", help="the console's responsiveness with many browsers on one session (needs Chromium)")
     console.add_argument("--browsers", type=int, default=10)
     console.add_argument("--samples", type=int, default=200, help="API requests timed with and without the browsers")
@@ -48,6 +57,25 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--personal", action="store_true", help="include demographics and consent (personal data)")
     export.add_argument("--json", action="store_true", help="print what was written as JSON")
     export.set_defaults(handler=export_command)
+    metrics = sub.add_parser("metrics", help="the paper's per-trial metrics of a recorded trial or a CSV")
+    metrics.add_argument("trial_file", nargs="?", help="a recorded trial (.arrows)")
+    metrics.add_argument("--csv", help="a CSV with t, x, y, theta_z, fx, fy, fz, tx, ty, tz (see server/analysis/series.py)")
+    metrics.add_argument("--task", choices=("translation", "rotation"), help="the CSV's task (a trial file knows its own)")
+    metrics.add_argument("--json", action="store_true")
+    metrics.set_defaults(handler=metrics_command)
+    report = sub.add_parser("report", help="a study's analysis as an HTML report with tables and plots")
+    report.add_argument("study", help="study key (hri, ...)")
+    report.add_argument("--out", required=True, help="directory to write into")
+    report.add_argument("--all-trials", action="store_true", help="every completed trial, not only the analysed ones")
+    report.add_argument("--json", action="store_true")
+    report.set_defaults(handler=report_command)
+    triggers = sub.add_parser("triggers", help="torque-trigger analysis of human-human trials; EVIC thresholds from data")
+    source = triggers.add_mutually_exclusive_group(required=True)
+    source.add_argument("--simulate", type=int, metavar="DYADS", help="simulate this many blind dyads per task direction in the lab")
+    source.add_argument("--trials", nargs="+", metavar="FILE", help="recorded human-human trial files (.arrows; the leader's sensors)")
+    triggers.add_argument("--out", required=True, help="directory for triggers.json, triggers.png and evic_thresholds.toml")
+    triggers.add_argument("--json", action="store_true")
+    triggers.set_defaults(handler=triggers_command)
     operator = sub.add_parser("operator", help="operator accounts")
     op_sub = operator.add_subparsers(dest="operator_command", required=True)
     add = op_sub.add_parser("add", help="create an operator (password read from stdin)")
@@ -55,6 +83,14 @@ def build_parser() -> argparse.ArgumentParser:
     add.add_argument("--password-stdin", action="store_true", required=True, help="read the password from standard input")
     add.set_defaults(handler=operator_add_command)
     return parser
+
+
+def bench_analysis_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.analysis.bench import bench_analysis
+
+    if args.trials < 4:
+        raise ComanipError("--trials must be at least 4 (two controllers x two tasks)")
+    return bench_analysis(args.trials, files=args.files)
 
 
 def bench_console_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -105,6 +141,66 @@ def export_command(args: argparse.Namespace) -> dict[str, Any]:
     except ProtocolViolation as exc:
         raise ComanipError(str(exc)) from None
     return written
+
+
+def metrics_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.analysis.metrics import trial_metrics
+    from server.analysis.series import AnalysisError, load
+
+    if bool(args.trial_file) == bool(args.csv):
+        raise ComanipError("give a trial file or --csv FILE (one of them)")
+    try:
+        series = load(args.csv or args.trial_file, args.task)
+    except AnalysisError as exc:
+        raise ComanipError(str(exc)) from None
+    return trial_metrics(series)
+
+
+def report_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.analysis.report import write_report
+    from server.analysis.study import analyse
+    from server.crud import studies
+    from server.crud.errors import ProtocolViolation
+
+    _, database = _database()
+    try:
+        with database.session() as db:
+            study = studies.get(db, args.study)
+            analysis = analyse(db, study, analysed_only=not args.all_trials)
+            title = study.name
+    except ProtocolViolation as exc:
+        raise ComanipError(str(exc)) from None
+    return write_report(analysis, args.out, title=title)
+
+
+def triggers_command(args: argparse.Namespace) -> dict[str, Any]:
+    from pathlib import Path
+
+    from server.analysis import triggers
+    from server.analysis.series import AnalysisError, from_trial_file
+
+    try:
+        if args.simulate is not None:
+            if args.simulate < 2:
+                raise ComanipError("--simulate needs at least 2 dyads (the t-tests need 2 trials a group)")
+            traces = triggers.simulate(args.simulate)
+            source = f"{args.simulate} simulated blind dyads per task direction"
+        else:
+            traces = []
+            for name in args.trials:
+                series = from_trial_file(name)
+                traces.append(triggers.trace(series, str(series.meta.get("direction")), trial=name))
+            source = f"{len(traces)} recorded trials"
+        found = triggers.analyse(traces)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        triggers.plot(found, traces, out / "triggers.png")
+        (out / "evic_thresholds.toml").write_text(triggers.evic_config_toml(found, source))
+    except AnalysisError as exc:
+        raise ComanipError(str(exc)) from None
+    result = {"source": source, "trials": len(traces), **triggers.to_json(found), "files": [str(out / n) for n in ("triggers.json", "triggers.png", "evic_thresholds.toml")]}
+    (out / "triggers.json").write_text(json.dumps(result, indent=1))
+    return result
 
 
 def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:

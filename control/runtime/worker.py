@@ -207,6 +207,9 @@ class ControlWorker:
             "start_pose": task.start,
             "goal_pose": task.goal,
             "dt_s": dt,
+            # Where the recorded F/T sensors hold the board (board frame), for the analysis.
+            "sensor_points_b": {name: [float(v) for v in p] for name, p in backend.lab.sensor_points_b.items()},
+            "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
             **spec.metadata,
         }
         recorder = TrialRecorder(path, metadata, cfg.flush_interval_s)

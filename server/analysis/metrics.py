@@ -1,20 +1,59 @@
-"""Trial metrics as the paper defines them (section "Results and Discussion", Metrics).
+"""Trial metrics as the paper defines them (sections "Metric Observations", "Minimum-Jerk",
+"Interaction Forces" and "Results and Discussion: Metrics").
 
-Only what the lab needs so far lives here; the full set arrives with the analysis package.
+Where the paper is ambiguous, this module decides, and says so:
+
+* **Start and end values** of a trial are its own first and last samples of the task's
+  coordinate (``y`` for a translation, ``theta_z`` unwrapped for a rotation), as the paper's
+  "distance between the starting and ending y or theta_z positions".
+* **Completion time**: from the first crossing of 5 % of that distance to the time the motion
+  settles beyond 95 % (and stays there), plus 0.5 s. Crossing times are interpolated between
+  samples. Not computable when the board never passes 5 %, or has not settled when the data
+  ends (it passes 95 % only at the last sample, or still moves over the last 0.25 s at more
+  than a tenth of its mean speed).
+* **The MJ reference** (Eq. calc_min_jerk) runs between the start and end values over the
+  interval ``[t0, tf]`` whose 5 % and 95 % crossings coincide with the trial's own: for a trial
+  that *is* a minimum-jerk movement this recovers its ``t0`` and ``tf`` exactly.
+* **MJE** (Eq. mje): the sum, over the samples in ``[t0, tf]``, of the *absolute* residuals
+  ``|x_mj - x_a|`` (the printed sum is signed, but signed residuals cancel, and the paper's
+  values, e.g. 149.91 for translations, are large and positive). Its unit is metres (radians
+  for a rotation) times samples, so it depends on the sample rate (the paper's: 200 Hz);
+  ``mje_mean`` (the mean absolute residual) does not. ``mje_signed`` is the printed sum.
+* **MTM** (Eq. mtm) on tau_z: ``sum_k (tau'_k^2 + tau'_{k+1}^2)`` over the samples of the
+  completion window, ``tau'`` the time derivative (N·m/s) after the paper's 20 Hz low-pass.
+* **Torque change** (Ivaldi et al.; the paper's tables use tau_z): ``integral tau_z'^2 dt`` over
+  the completion window, (N·m/s)^2·s.
+* **Interaction force** (Eqs. ftot, fext): ``F_e = m a`` with ``a`` from the motion capture
+  differentiated twice and rotated into the board frame, ``F_i = F_t - F_e`` with ``F_t`` the
+  measured force; ``avg_interaction_force_x_n`` is the signed mean of ``F_i,x`` (+: towards the
+  follower's end) and ``interaction_ratio`` is ``mean |F_i| / mean |F_e|`` in the plane.
+* **t90**: from the 5 % crossing to the first 90 % crossing, actual (``t90_s``) and for the MJ
+  reference (``t90_mj_s``).
+* Velocities and forces are averaged over the completion window; speeds are magnitudes.
+
+A metric that cannot be computed is ``None`` with its reason in ``not_computable``: never a
+silent zero.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import brentq
 from scipy.signal import butter, filtfilt
+
+if TYPE_CHECKING:
+    from server.analysis.series import TrialSeries
 
 FloatArray = NDArray[np.float64]
 COMPLETION_BUFFER_S = 0.5
 START_FRACTION = 0.05
 END_FRACTION = 0.95
+SETTLE_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -27,29 +66,50 @@ class CompletionWindow:
 
 
 def completion_window(t: FloatArray, main: FloatArray) -> CompletionWindow | None:
-    """Completion time: from the first sample beyond 5% of the start-to-end distance to the time
-    the motion settles beyond 95% of it (and stays there), plus 0.5 s.
+    """Completion time: from the first crossing of 5% of the start-to-end distance to the time
+    the motion settles beyond 95% of it (and stays there), plus 0.5 s; ``None`` when it cannot
+    be computed (:func:`completion_window_or_reason` says why).
 
     ``main`` is y (translation) or theta_z unwrapped (rotation). The start and end values are
-    the trial's own first and last samples, as the paper uses. Returns ``None`` when the board
-    never moved beyond 5%.
+    the trial's own first and last samples, as the paper uses; crossing times are interpolated.
     """
+    return completion_window_or_reason(t, main)[0]
+
+
+def completion_window_or_reason(t: FloatArray, main: FloatArray) -> tuple[CompletionWindow | None, str]:
     if t.size < 2:
-        return None
+        return None, "fewer than 2 samples"
     start, end = float(main[0]), float(main[-1])
     span = end - start
     if abs(span) < 1e-9:
-        return None
+        return None, "the board ends where it starts: no start-to-end distance"
     frac = (main - start) / span
     beyond = np.nonzero(frac > START_FRACTION)[0]
     if beyond.size == 0:
-        return None
-    i_start = int(beyond[0])
+        return None, "the board never moved beyond 5 % of the start-to-end distance"
     below = np.nonzero(frac < END_FRACTION)[0]
     i_end = int(below[-1]) + 1 if below.size else 0
-    i_end = min(max(i_end, i_start), t.size - 1)
-    t0, t1 = float(t[i_start]), float(t[i_end])
-    return CompletionWindow(t_start=t0, t_end=t1, completion_time_s=t1 - t0 + COMPLETION_BUFFER_S)
+    if i_end >= t.size - 1:
+        return None, "the board had not settled beyond 95 % of the distance when the data ends"
+    t0 = _crossing(t, frac, START_FRACTION, int(beyond[0]))
+    t1 = max(t0, _crossing(t, frac, END_FRACTION, i_end))
+    # Settled: over the data's last SETTLE_S the task coordinate moves at under a tenth of the
+    # trial's mean speed between 5 % and 95 % (else the data ends mid-movement).
+    tail = np.nonzero(t >= t[-1] - SETTLE_S)[0]
+    if tail.size >= 2 and t1 > t0:
+        tail_speed = abs(float(main[-1] - main[tail[0]])) / max(float(t[-1] - t[tail[0]]), 1e-9)
+        if tail_speed > 0.1 * abs(span) * (END_FRACTION - START_FRACTION) / (t1 - t0):
+            return None, "the board was still moving when the data ends (not settled)"
+    return CompletionWindow(t_start=t0, t_end=t1, completion_time_s=t1 - t0 + COMPLETION_BUFFER_S), ""
+
+
+def _crossing(t: FloatArray, frac: FloatArray, level: float, i: int) -> float:
+    """Interpolated time at which ``frac`` passes ``level`` between samples i-1 and i."""
+    if i <= 0:
+        return float(t[0])
+    f0, f1 = float(frac[i - 1]), float(frac[i])
+    w = 0.0 if f1 == f0 else (level - f0) / (f1 - f0)
+    return float(t[i - 1] + min(max(w, 0.0), 1.0) * (t[i] - t[i - 1]))
 
 
 def smoothed_rate(t: FloatArray, x: FloatArray, cutoff_hz: float = 4.0) -> FloatArray:
@@ -72,3 +132,149 @@ def average_speeds(t: FloatArray, y: FloatArray, theta: FloatArray, window: Comp
         if not mask.any():
             mask = np.ones_like(t, dtype=bool)
     return float(np.mean(np.abs(vy[mask]))), float(np.mean(np.abs(wz[mask])))
+
+
+# -- the full per-trial set --------------------------------------------------------------------
+FORCE_CUTOFF_HZ = 20.0
+UNITS = {
+    "completion_time_s": "s",
+    "t_start_s": "s",
+    "t_end_s": "s",
+    "mje": "m·samples (rad·samples for a rotation)",
+    "mje_mean": "m (rad for a rotation)",
+    "mje_signed": "m·samples (rad·samples)",
+    "mtm": "(N·m/s)^2",
+    "torque_change": "(N·m/s)^2·s",
+    "t90_s": "s",
+    "t90_mj_s": "s",
+    "avg_velocity": "m/s",
+    "max_velocity": "m/s",
+    "avg_lateral_velocity": "m/s",
+    "avg_angular_velocity": "rad/s",
+    "max_angular_velocity": "rad/s",
+    "avg_force": "N",
+    "max_force": "N",
+    "avg_torque": "N·m",
+    "max_torque": "N·m",
+    "avg_interaction_force_x": "N",
+    "interaction_ratio": "1",
+}
+METRICS = tuple(UNITS)
+MOTION_METRICS = (
+    "completion_time_s",
+    "t_start_s",
+    "t_end_s",
+    "mje",
+    "mje_mean",
+    "mje_signed",
+    "t90_s",
+    "t90_mj_s",
+    "avg_velocity",
+    "max_velocity",
+    "avg_lateral_velocity",
+    "avg_angular_velocity",
+    "max_angular_velocity",
+)
+WRENCH_METRICS = tuple(k for k in METRICS if k not in MOTION_METRICS)
+
+
+def mj_shape(s: FloatArray | float) -> Any:
+    """Eq. calc_min_jerk's normalised position ``10 s^3 - 15 s^4 + 6 s^5``."""
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def mj_inverse(fraction: float) -> float:
+    """The normalised time at which the MJ movement has covered ``fraction`` of its distance."""
+    return float(brentq(lambda s: mj_shape(s) - fraction, 0.0, 1.0, xtol=1e-14))
+
+
+S05, S90, S95 = mj_inverse(START_FRACTION), mj_inverse(0.90), mj_inverse(END_FRACTION)
+
+
+def _lowpass(t: FloatArray, x: FloatArray, cutoff_hz: float) -> FloatArray:
+    rate = 1.0 / float(np.median(np.diff(t)))
+    if t.size < 16 or cutoff_hz >= rate / 2.0:
+        return x
+    b, a = butter(2, cutoff_hz / (rate / 2.0))
+    return np.asarray(filtfilt(b, a, x, axis=0))
+
+
+def _mean_max(values: FloatArray) -> tuple[float, float]:
+    return float(np.mean(values)), float(np.max(values))
+
+
+def trial_metrics(series: TrialSeries) -> dict[str, Any]:
+    """Every per-trial metric of the paper for one trial (see the module docstring)."""
+    t, main = series.t, series.main
+    out: dict[str, Any] = dict.fromkeys(METRICS)
+    why: dict[str, str] = {}
+
+    def cannot(names: tuple[str, ...] | list[str], reason: str) -> None:
+        for name in names:
+            if out.get(name) is None:
+                why.setdefault(name, reason)
+
+    start, end = float(main[0]), float(main[-1])
+    span = end - start
+    found, reason = completion_window_or_reason(t, main)
+    window = None
+    if found is None:
+        cannot(list(MOTION_METRICS) + list(WRENCH_METRICS), reason)
+    else:
+        t5, t95 = found.t_start, found.t_end
+        window = (t5, t95)
+        out["t_start_s"], out["t_end_s"], out["completion_time_s"] = t5, t95, found.completion_time_s
+        # The MJ reference through the trial's own 5 % and 95 % crossings.
+        duration = (t95 - t5) / (S95 - S05)
+        t0 = t5 - S05 * duration
+        ref_mask = (t >= t0) & (t <= t0 + duration)
+        s_hat = (t[ref_mask] - t0) / duration
+        residual = start + span * mj_shape(s_hat) - main[ref_mask]
+        out["mje"] = float(np.sum(np.abs(residual)))
+        out["mje_mean"] = float(np.mean(np.abs(residual)))
+        out["mje_signed"] = float(np.sum(residual))
+        frac = (main - start) / span
+        i90 = np.nonzero(frac >= 0.90)[0]
+        out["t90_s"] = _crossing(t, frac, 0.90, int(i90[0])) - t5
+        out["t90_mj_s"] = (S90 - S05) * duration
+    if window is None:
+        return _finish(series, out, why)
+    mask = (t >= window[0]) & (t <= window[1])
+    if np.count_nonzero(mask) < 3:
+        cannot(list(MOTION_METRICS) + list(WRENCH_METRICS), "the completion window holds fewer than 3 samples")
+        return _finish(series, out, why)
+    vx, vy, wz = (smoothed_rate(t, series.pose[:, k]) for k in range(3))
+    speed = np.hypot(vx, vy)
+    out["avg_velocity"], out["max_velocity"] = _mean_max(speed[mask])
+    out["avg_lateral_velocity"] = float(np.mean(np.abs(vy[mask])))
+    out["avg_angular_velocity"], out["max_angular_velocity"] = _mean_max(np.abs(wz[mask]))
+    if series.wrench is None:
+        cannot(WRENCH_METRICS, "the trial has no force data")
+        return _finish(series, out, why)
+    wrench = _lowpass(t, series.wrench, FORCE_CUTOFF_HZ)
+    force_xy = np.hypot(wrench[:, 0], wrench[:, 1])
+    out["avg_force"], out["max_force"] = _mean_max(force_xy[mask])
+    out["avg_torque"], out["max_torque"] = _mean_max(np.abs(wrench[mask, 5]))
+    tau_rate = np.gradient(wrench[:, 5], t)[mask]
+    out["mtm"] = float(np.sum(tau_rate[:-1] ** 2 + tau_rate[1:] ** 2))
+    out["torque_change"] = float(np.trapezoid(tau_rate**2, t[mask]))
+    # Eqs. ftot / fext in the board frame.
+    ax_w, ay_w = np.gradient(vx, t), np.gradient(vy, t)
+    c, s = np.cos(series.pose[:, 2]), np.sin(series.pose[:, 2])
+    fe = series.board_mass_kg * np.column_stack([c * ax_w + s * ay_w, -s * ax_w + c * ay_w])
+    fi = wrench[:, :2] - fe
+    out["avg_interaction_force_x"] = float(np.mean(fi[mask, 0]))
+    fe_mag = float(np.mean(np.hypot(fe[mask, 0], fe[mask, 1])))
+    if fe_mag < 1e-9:
+        cannot(["interaction_ratio"], "no external force (the board did not accelerate)")
+    else:
+        out["interaction_ratio"] = float(np.mean(np.hypot(fi[mask, 0], fi[mask, 1]))) / fe_mag
+    return _finish(series, out, why)
+
+
+def _finish(series: TrialSeries, values: dict[str, Any], why: dict[str, str]) -> dict[str, Any]:
+    for name, value in values.items():
+        if value is not None and not math.isfinite(value):
+            values[name] = None
+            why.setdefault(name, "not finite")
+    return {"task": series.task, "samples": int(series.t.size), **values, "units": UNITS, "not_computable": why}

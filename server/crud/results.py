@@ -2,7 +2,8 @@
 
 The summary uses the analysed trials only (the study's ``analysed_last_trials_per_task_type``:
 the paper keeps the last 2 of each task type per controller) and the metrics stored with each
-completed attempt. The paper's full metric set and its statistics are the analysis package's.
+completed attempt (the paper's, :mod:`server.analysis.metrics`, computed from the trial file
+when it ends). The statistics and the report are :mod:`server.analysis.study`'s.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from sqlalchemy.orm import Session as DBSession
 from server.crud import participants as parts
 from server.models import Participant, Session, Study, TrialAttempt
 
-RESULT_METRICS = ("completion_time_s", "avg_lateral_velocity_mps", "avg_angular_velocity_radps", "final_position_error_m", "final_angle_error_rad")
+RESULT_METRICS = ("completion_time_s", "mje", "torque_change", "avg_lateral_velocity", "avg_angular_velocity", "final_position_error_m")
 
 
 def _leads(db: DBSession, study: Study) -> list[tuple[Participant, Session]]:

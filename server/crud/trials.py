@@ -30,6 +30,26 @@ from server.runner import RunnerError, TrialOutcome, TrialRequest, TrialRunner
 log = logging.getLogger(__name__)
 
 
+def paper_metrics(path: str | None) -> dict[str, Any]:
+    """The paper's per-trial metrics of the recorded file (``not_computable`` says what is not)."""
+    if not path:
+        return {}
+    from server.analysis.metrics import trial_metrics
+    from server.analysis.series import AnalysisError, from_trial_file
+
+    try:
+        values = trial_metrics(from_trial_file(path))
+    except AnalysisError as exc:
+        return {"not_computable": {"all": str(exc)}}
+    except Exception:  # never lose a trial's end over its analysis
+        log.exception("the metrics of %s could not be computed", path)
+        return {"not_computable": {"all": "the analysis failed; see the server log"}}
+    values.pop("units", None)
+    values.pop("task", None)
+    values.pop("samples", None)
+    return values
+
+
 def trial_seed(study_seed: int, enrolment_index: int, schedule_index: int, attempt: int) -> int:
     return (study_seed * 1_000_003 + enrolment_index * 10_007 + (schedule_index + 3) * 101 + attempt) % (2**31 - 1)
 
@@ -198,7 +218,7 @@ class TrialService:
                 return
             a.trial_file = outcome.path or a.trial_file
             a.checksum = outcome.checksum or a.checksum
-            a.metrics = {**outcome.result, "samples": outcome.samples} if outcome.result or outcome.samples else a.metrics
+            a.metrics = {**outcome.result, "samples": outcome.samples, **paper_metrics(outcome.path)} if outcome.result or outcome.samples else a.metrics
             if a.state == "running":
                 state = "completed" if outcome.outcome == "completed" else "aborted"
                 before = a.state

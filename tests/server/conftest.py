@@ -117,11 +117,12 @@ class FakeControl:
             self.running = request.trial_key
             return f"/data/{request.trial_key}.arrow"
 
-    def finish(self, outcome: str = "completed", reason: str = "leader said done", result: dict[str, Any] | None = None) -> None:
+    def finish(self, outcome: str = "completed", reason: str = "leader said done", result: dict[str, Any] | None = None, path: str | None = None) -> None:
+        """End the running trial; ``path``: a real trial file (else a name that does not exist)."""
         key = self.running
         assert key is not None, "no trial is running"
         self.running = None
-        self.on_ended(TrialOutcome(key, outcome, reason, f"/data/{key}.arrow", "ab" * 32, result or {"completion_time_s": 7.5}, {"ft_left": 100}))
+        self.on_ended(TrialOutcome(key, outcome, reason, path or f"/data/{key}.arrow", "ab" * 32, result or {"completion_time_s": 7.5}, {"ft_left": 100}))
 
     def stop_trial(self, trial_key: str, reason: str) -> bool:
         if self.running != trial_key:

@@ -41,6 +41,16 @@ def test_a_trial_started_through_the_api_runs_in_the_control_process_and_is_reco
         data = load_trial(Path(ended["trial_file"]))
         assert data.counts()["mocap"] > 100
         assert ended["metrics"]["samples"]["mocap"] == data.counts()["mocap"]
+        # the paper's metrics, computed from the recorded file when the trial ended
+        from server.analysis.metrics import trial_metrics
+        from server.analysis.series import from_trial_file
+
+        expected = trial_metrics(from_trial_file(ended["trial_file"]))
+        for name in ("completion_time_s", "mje", "torque_change", "avg_lateral_velocity"):
+            if expected[name] is None:
+                assert name in ended["metrics"]["not_computable"]
+            else:
+                assert ended["metrics"][name] == pytest.approx(expected[name])
         assert ended["spec"]["controller"] == api.session(sid)["trials"][0]["controller"]
         # the e-stop reaches the control process whatever state it is in
         assert api.estop("test")["sent"] is True

@@ -140,6 +140,18 @@
       enrol.disabled = false;
     });
     const chart = h("canvas", { class: "plot", id: "results-plot" });
+    const reportFrame = h("iframe", { class: "report hidden", id: "report-frame", title: "Analysis report" });
+    const reportLink = h("a", { class: "hidden", id: "report-link", target: "_blank", href: `/api/studies/${key}/report/index.html` }, "open the report in a new tab");
+    const reportButton = h("button", { type: "button", id: "build-report" }, "Build the analysis report");
+    const showReport = () => { reportFrame.src = `/api/studies/${key}/report/index.html?t=${Date.now()}`; reportFrame.classList.remove("hidden"); reportLink.classList.remove("hidden"); };
+    reportButton.addEventListener("click", async () => {
+      reportButton.disabled = true;
+      reportButton.textContent = "Building…";
+      try { await call("POST", `/api/studies/${key}/report`); showReport(); } catch (err) { show(`Report not built: ${err.message}`, "bad"); }
+      reportButton.disabled = false;
+      reportButton.textContent = "Rebuild the analysis report";
+    });
+    fetch(`/api/studies/${key}/report/index.html`, { method: "GET", credentials: "same-origin" }).then((r) => { if (r.ok) { showReport(); reportButton.textContent = "Rebuild the analysis report"; } }).catch(() => {});
     app.replaceChildren(
       head,
       h("div", { class: "grid2" },
@@ -147,6 +159,7 @@
         h("div", {},
           h("div", { class: "card" }, h("h2", {}, "Counterbalancing"), balance),
           h("div", { class: "card" }, h("h2", {}, "Export"), exports, h("label", {}, personal, " include personal data (demographics, consent; audited)")))),
+      h("div", { class: "card" }, h("h2", {}, "Analysis report"), h("p", { class: "muted" }, "The paper's metrics and statistics for the analysed trials: tables, t-tests, correlations, surveys and plots; every number traceable to its trials."), h("p", {}, reportButton, " ", reportLink), reportFrame),
       h("div", { class: "card" }, h("h2", {}, "Results"), h("p", { class: "muted" }, "Analysed trials only (the last trials of each task type per controller), completed attempts. Mean ± std over trials."), h("h3", {}, "Completion time (s) per controller and task"), chart, results),
     );
 
@@ -164,7 +177,7 @@
         h("table", { id: "balance" }, h("thead", {}, h("tr", {}, h("th", {}, study.kind === "hri" ? "Controller order / task order" : "Cell"), h("th", {}, "Sessions"))), h("tbody", {}, Object.entries(bal.cells).map(([cell, n]) => h("tr", {}, h("td", {}, cell), h("td", {}, String(n)))))),
         h("p", { class: bal.spread > 1 ? "error" : "muted" }, `Spread between the fullest and emptiest cell: ${bal.spread}`),
       );
-      const LABELS = { completion_time_s: "Completion time (s)", avg_lateral_velocity_mps: "Lateral speed (m/s)", avg_angular_velocity_radps: "Angular speed (rad/s)", final_position_error_m: "Final position error (m)", final_angle_error_rad: "Final angle error (rad)" };
+      const LABELS = { completion_time_s: "Completion time (s)", mje: "MJ error", torque_change: "Torque change", avg_lateral_velocity: "Lateral speed (m/s)", avg_angular_velocity: "Angular speed (rad/s)", final_position_error_m: "Final position error (m)" };
       const cell = (x) => (x.n ? (x.n > 1 ? `${fmt(x.mean, 3)} ± ${fmt(x.std, 3)}` : fmt(x.mean, 3)) : "–");
       const row = (r, withCode) => h("tr", {}, withCode ? h("td", {}, r.participant) : null, h("td", {}, `${r.label} (${r.controller})`), h("td", {}, r.task), h("td", {}, String(r.trials)), ...res.metrics.map((m) => h("td", {}, cell(r[m]))));
       const headRow = (withCode) => h("thead", {}, h("tr", {}, withCode ? h("th", {}, "Participant") : null, h("th", {}, "Controller"), h("th", {}, "Task"), h("th", {}, "n"), ...res.metrics.map((m) => h("th", {}, LABELS[m] || m))));

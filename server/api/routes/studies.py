@@ -5,8 +5,8 @@ from __future__ import annotations
 import io
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Path, Query
-from fastapi.responses import Response
+from fastapi import APIRouter, HTTPException, Path, Query, Request
+from fastapi.responses import FileResponse, Response
 from sqlalchemy import select
 
 from server.api.deps import DB, CurrentOperator
@@ -52,6 +52,37 @@ def balance(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
 def study_results(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """Analysed trials' metrics, per participant and per controller and task type (mean, std, n)."""
     return results.summary(db, studies.get(db, key))
+
+
+@router.get("/studies/{key}/statistics")
+def statistics(key: StudyKey, operator: CurrentOperator, db: DB, all_trials: bool = False) -> dict[str, Any]:
+    """Every table of the analysis (avg_std, controllers vs humans, t-tests, correlations, surveys),
+    with the per-trial rows they are computed from."""
+    from server.analysis.study import analyse
+
+    return analyse(db, studies.get(db, key), analysed_only=not all_trials)
+
+
+@router.post("/studies/{key}/report")
+def build_report(key: StudyKey, request: Request, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """Write the HTML report (tables and plots) into the data directory; read it from ``/report/index.html``."""
+    from server.analysis.report import write_report
+    from server.analysis.study import analyse
+
+    study = studies.get(db, key)
+    out = request.app.state.settings.data_dir / "reports" / key
+    written = write_report(analyse(db, study), out, title=study.name)
+    audit.record(db, operator.username, "report.build", "study", study.id, None, {"trials": written["trials"]})
+    db.commit()
+    return {**{k: v for k, v in written.items() if k not in ("out", "html")}, "url": f"/api/studies/{key}/report/index.html"}
+
+
+@router.get("/studies/{key}/report/{name}", response_class=FileResponse)
+def report_file(key: StudyKey, name: Annotated[str, Path(pattern=r"^[a-z0-9_-]{1,40}\.(html|png|csv|css|json)$")], request: Request, operator: CurrentOperator) -> FileResponse:
+    path = request.app.state.settings.data_dir / "reports" / key / name
+    if not path.is_file():
+        raise HTTPException(404, f"no report file {name!r} for study {key!r}; build the report first (POST /api/studies/{key}/report)")
+    return FileResponse(path, headers={"Cache-Control": "no-store"})
 
 
 @router.get("/studies/{key}/export/{table}", response_model=None)

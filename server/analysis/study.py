@@ -1,0 +1,134 @@
+"""A study's analysis: per-trial metric rows from the database, and every table of the paper.
+
+Rows are the *analysed* trials (the study's ``analysed_last_trials_per_task_type``: the paper
+keeps the last 2 of each task type per controller), completed attempts only, each with its trial
+key, file and checksum so that every number in a table can be traced back to its trials.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session as DBSession
+
+from server.analysis import stats
+from server.models import Participant, Session, Study, SurveyResponse, TrialAttempt
+from server.protocol.bundled import bundled_toml
+
+# The metrics of the paper's tables (avg_std, trans/rot correlations, the controllers' table).
+TABLE_METRICS = ("mje", "completion_time_s", "avg_lateral_velocity", "avg_angular_velocity", "torque_change")
+EXTRA_METRICS = (
+    "mtm",
+    "t90_s",
+    "t90_mj_s",
+    "avg_velocity",
+    "max_velocity",
+    "max_angular_velocity",
+    "avg_force",
+    "max_force",
+    "avg_torque",
+    "max_torque",
+    "avg_interaction_force_x",
+    "interaction_ratio",
+)
+TASKS = ("translation", "rotation")
+
+
+def references() -> dict[str, Any]:
+    """The configured human-human reference values (``experiments/analysis/reference_hhi.toml``)."""
+    raw = bundled_toml("analysis", "reference_hhi", "reference")
+    out: dict[str, Any] = {"source": raw.get("source", "")}
+    for condition in ("blind", "sighted"):
+        for task, values in (raw.get(condition) or {}).items():
+            n = int(values.get("n", 0))
+            out.setdefault(condition, {})[task] = {m: {"n": n, "mean": float(v[0]), "std": float(v[1])} for m, v in values.items() if m != "n"}
+    return out
+
+
+def trial_rows(db: DBSession, study: Study, *, analysed_only: bool = True) -> list[dict[str, Any]]:
+    q = (
+        select(Participant, TrialAttempt)
+        .join(Session, Session.participant_id == Participant.id)
+        .join(TrialAttempt, TrialAttempt.session_id == Session.id)
+        .where(Participant.study_id == study.id, TrialAttempt.state == "completed", TrialAttempt.schedule_index >= 0)
+        .order_by(TrialAttempt.id)
+    )
+    rows = []
+    for p, a in db.execute(q).all():
+        if analysed_only and not a.spec.get("analysed"):
+            continue
+        metrics = a.metrics or {}
+        condition = a.spec.get("controller") if study.kind == "hri" else ("sighted" if a.spec.get("sighted") else "blind")
+        row: dict[str, Any] = {
+            "trial_key": a.trial_key,
+            "participant": p.code,
+            "label": a.spec.get("label"),
+            "controller": a.spec.get("controller"),
+            "condition": condition,
+            "task": a.spec.get("task"),
+            "direction": a.spec.get("direction"),
+            "trial_file": a.trial_file,
+            "checksum": a.checksum,
+        }
+        for m in (*TABLE_METRICS, *EXTRA_METRICS, "t_start_s", "t_end_s"):
+            row[m] = metrics.get(m)
+        row["not_computable"] = metrics.get("not_computable") or {}
+        rows.append(row)
+    return rows
+
+
+def survey_rows(db: DBSession, study: Study) -> list[dict[str, Any]]:
+    q = select(SurveyResponse, Participant).join(Participant, Participant.id == SurveyResponse.participant_id).where(Participant.study_id == study.id).order_by(SurveyResponse.id)
+    return [{"participant": p.code, "label": r.label, "item": item, "answer": value} for r, p in db.execute(q).all() for item, value in r.answers.items()]
+
+
+def tables(rows: list[dict[str, Any]], surveys: list[dict[str, Any]], refs: dict[str, Any], *, labels: dict[str, str] | None = None, human_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Every table: avg_std, controllers versus humans with t-tests, correlations, surveys."""
+    metrics = TABLE_METRICS + EXTRA_METRICS
+    conditions = sorted({str(r["condition"]) for r in rows})
+    humans = {c: [r for r in (human_rows or []) if r["condition"] == c] for c in ("blind", "sighted")}
+    versus: list[dict[str, Any]] = []
+    significance: list[dict[str, Any]] = []
+    for task in TASKS:
+        mine = [r for r in rows if r["task"] == task]
+        for m in TABLE_METRICS:
+            entry: dict[str, Any] = {"task": task, "metric": m}
+            for c in conditions:
+                entry[c] = stats.describe(r[m] for r in mine if r["condition"] == c)
+            for human in ("blind", "sighted"):
+                raw = [r[m] for r in humans[human] if r["task"] == task]
+                entry[f"hhi_{human}"] = stats.describe(raw) if raw else (refs.get(human, {}).get(task, {}).get(m) or {"n": 0, "mean": None, "std": None})
+            versus.append(entry)
+            for c in conditions:
+                values = [r[m] for r in mine if r["condition"] == c]
+                for human in ("blind", "sighted"):
+                    raw = [r[m] for r in humans[human] if r["task"] == task]
+                    ref = entry[f"hhi_{human}"]
+                    if not ref.get("n"):
+                        continue
+                    test = stats.ttest(values, raw) if raw else stats.ttest_from_stats(stats.describe(values), ref)
+                    significance.append({"task": task, "metric": m, "a": c, "b": f"hhi_{human}", **test})
+            if len(conditions) >= 2:
+                a, b = conditions[0], conditions[1]
+                xa = [r[m] for r in mine if r["condition"] == a]
+                xb = [r[m] for r in mine if r["condition"] == b]
+                significance.append({"task": task, "metric": m, "a": a, "b": b, **stats.ttest(xa, xb), "ranksum": stats.ranksum(xa, xb)})
+    survey_labels = sorted({str(r["label"]) for r in surveys if r.get("label")})
+    return {
+        "conditions": conditions,
+        "labels": labels or {},
+        "avg_std": stats.avg_std_table(rows, metrics),
+        "versus_humans": versus,
+        "significance": significance,
+        "correlations": {task: stats.correlation_matrix([r for r in rows if r["task"] == task], TABLE_METRICS) for task in TASKS},
+        "surveys": stats.survey_statistics(surveys, survey_labels),
+        "survey_labels": survey_labels,
+        "references": refs.get("source", ""),
+    }
+
+
+def analyse(db: DBSession, study: Study, *, analysed_only: bool = True) -> dict[str, Any]:
+    rows = trial_rows(db, study, analysed_only=analysed_only)
+    labels = {label: controller for label, controller in (study.definition.get("controllers") or {}).items()}
+    return {"study": study.key, "trials": rows, **tables(rows, survey_rows(db, study), references(), labels=labels)}
