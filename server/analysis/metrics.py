@@ -10,7 +10,7 @@ Where the paper is ambiguous, this module decides, and says so:
   settles beyond 95 % (and stays there), plus 0.5 s. Crossing times are interpolated between
   samples. Not computable when the board never passes 5 %, or has not settled when the data
   ends (it passes 95 % only at the last sample, or still moves over the last 0.25 s at more
-  than a tenth of its mean speed).
+  than a quarter of its mean speed).
 * **The MJ reference** (Eq. calc_min_jerk) runs between the start and end values over the
   interval ``[t0, tf]`` whose 5 % and 95 % crossings coincide with the trial's own: for a trial
   that *is* a minimum-jerk movement this recovers its ``t0`` and ``tf`` exactly.
@@ -93,12 +93,12 @@ def completion_window_or_reason(t: FloatArray, main: FloatArray) -> tuple[Comple
         return None, "the board had not settled beyond 95 % of the distance when the data ends"
     t0 = _crossing(t, frac, START_FRACTION, int(beyond[0]))
     t1 = max(t0, _crossing(t, frac, END_FRACTION, i_end))
-    # Settled: over the data's last SETTLE_S the task coordinate moves at under a tenth of the
+    # Settled: over the data's last SETTLE_S the task coordinate moves at under a quarter of the
     # trial's mean speed between 5 % and 95 % (else the data ends mid-movement).
     tail = np.nonzero(t >= t[-1] - SETTLE_S)[0]
     if tail.size >= 2 and t1 > t0:
         tail_speed = abs(float(main[-1] - main[tail[0]])) / max(float(t[-1] - t[tail[0]]), 1e-9)
-        if tail_speed > 0.1 * abs(span) * (END_FRACTION - START_FRACTION) / (t1 - t0):
+        if tail_speed > 0.25 * abs(span) * (END_FRACTION - START_FRACTION) / (t1 - t0):
             return None, "the board was still moving when the data ends (not settled)"
     return CompletionWindow(t_start=t0, t_end=t1, completion_time_s=t1 - t0 + COMPLETION_BUFFER_S), ""
 

@@ -56,17 +56,18 @@ def trial_rows(db: DBSession, study: Study, *, analysed_only: bool = True) -> li
     )
     rows = []
     for p, a in db.execute(q).all():
-        if analysed_only and not a.spec.get("analysed"):
+        if analysed_only and study.kind == "hri" and not a.spec.get("analysed"):
             continue
         metrics = a.metrics or {}
-        condition = a.spec.get("controller") if study.kind == "hri" else ("sighted" if a.spec.get("sighted") else "blind")
+        # HRI: the controller; HHI: blind or sighted follower (every completed run counts).
+        condition = a.spec.get("controller") if study.kind == "hri" else ("blind" if a.spec.get("blind") else "sighted")
         row: dict[str, Any] = {
             "trial_key": a.trial_key,
             "participant": p.code,
             "label": a.spec.get("label"),
             "controller": a.spec.get("controller"),
             "condition": condition,
-            "task": a.spec.get("task"),
+            "task": a.spec.get("simulated_as") or a.spec.get("task"),
             "direction": a.spec.get("direction"),
             "trial_file": a.trial_file,
             "checksum": a.checksum,
@@ -129,6 +130,13 @@ def tables(rows: list[dict[str, Any]], surveys: list[dict[str, Any]], refs: dict
 
 
 def analyse(db: DBSession, study: Study, *, analysed_only: bool = True) -> dict[str, Any]:
+    """The study's tables. For a human-robot study the human-human columns come from the
+    human-human studies recorded in this database when they have trials, else from the
+    configured references."""
     rows = trial_rows(db, study, analysed_only=analysed_only)
-    labels = {label: controller for label, controller in (study.definition.get("controllers") or {}).items()}
-    return {"study": study.key, "trials": rows, **tables(rows, survey_rows(db, study), references(), labels=labels)}
+    labels = dict(study.definition.get("controllers") or {})
+    humans: list[dict[str, Any]] = []
+    if study.kind == "hri":
+        for other in db.scalars(select(Study).where(Study.kind == "hhi").order_by(Study.key)):
+            humans += trial_rows(db, other, analysed_only=False)
+    return {"study": study.key, "trials": rows, "human_trials": len(humans), **tables(rows, survey_rows(db, study), references(), labels=labels, human_rows=humans or None)}

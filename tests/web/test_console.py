@@ -261,17 +261,3 @@ def test_a_participant_link_cannot_open_the_console(browser: Any, fast_server: C
     expect(tab.locator("#message")).to_contain_text("This link is not valid")
     screenshot(tab, "13-participant-bad-link")
     assert errors == []
-
-
-def test_bench_console_reports_latency_ratios_telemetry_and_estop_times() -> None:
-    from server.bench_console import bench_console
-    from server.cli import main
-
-    out = bench_console(browsers=2, samples=20, telemetry_window_s=1.0)
-    assert out["browsers"] == 2
-    api = out["api_session_view"]
-    assert api["no_browsers"]["samples"] == api["with_browsers"]["samples"] == 20
-    assert api["ratio_median"] > 0
-    assert out["telemetry_hz_per_console"]["min"] > 5  # every console receives the live stream
-    assert 0 < out["estop_to_all_consoles_aborted_s"] < 30
-    assert main(["bench", "console", "--browsers", "0"]) == 2

@@ -1,0 +1,269 @@
+"""ATI Net F/T over RDT (UDP port 49152), as ATI's Net F/T manual describes it.
+
+Request (8 bytes, big-endian ``>HHI``): header 0x1234, command, sample count (0 = until told to
+stop). Commands: 0x0000 stop streaming, 0x0002 start high-speed real-time streaming, 0x0042 set
+the box's software bias. Each record (36 bytes, ``>IIIiiiiii``): RDT sequence, F/T sequence,
+status word, then Fx, Fy, Fz, Tx, Ty, Tz in counts; a datagram may carry several records (RDT
+buffering). Counts per force and per torque and their units come from the box's
+``/netftapi2.xml`` (``cfgcpf``, ``cfgcpt``, ``scfgfu``, ``scfgtu``), or from the configuration.
+
+What the driver guarantees: every record is timestamped on arrival with the caller's clock; a
+sequence gap counts as lost records, an older or repeated sequence as out of order (dropped,
+never passed on); a datagram whose size is not a multiple of 36 bytes or whose record is
+malformed is counted and dropped; a non-zero status word is counted and surfaced and its record
+is not passed on as fresh. When the box stops answering, the newest sample simply grows old, and
+the safety layer's stale-data rule stops the robot.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import struct
+import threading
+import time
+import urllib.error
+import urllib.request
+import xml.etree.ElementTree as ET
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from control.errors import ComanipError
+from control.types import WrenchSample
+
+RDT_PORT = 49152
+RDT_HEADER = 0x1234
+CMD_STOP = 0x0000
+CMD_START_REALTIME = 0x0002
+CMD_SET_SOFTWARE_BIAS = 0x0042
+REQUEST = struct.Struct(">HHI")
+RECORD = struct.Struct(">IIIiiiiii")
+# SI value of one unit, for the unit names the box reports in scfgfu / scfgtu.
+FORCE_UNITS = {"N": 1.0, "kN": 1000.0, "lbf": 4.4482216152605, "klbf": 4448.2216152605, "kgf": 9.80665, "gf": 0.00980665}
+TORQUE_UNITS = {"N-m": 1.0, "Nm": 1.0, "N-mm": 0.001, "kN-m": 1000.0, "lbf-in": 0.1129848290276167, "lbf-ft": 1.3558179483314004, "kgf-cm": 0.0980665, "gf-cm": 0.0000980665}
+
+
+class DeviceError(ComanipError):
+    """A device that cannot be used (unreachable, misconfigured, an unexpected answer)."""
+
+
+@dataclass(frozen=True)
+class NetFTCalibration:
+    counts_per_force: float
+    counts_per_torque: float
+    force_unit: str = "N"
+    torque_unit: str = "N-m"
+
+    def __post_init__(self) -> None:
+        if not self.counts_per_force > 0 or not self.counts_per_torque > 0:
+            raise DeviceError(f"counts per force and torque must be positive, got {self.counts_per_force} and {self.counts_per_torque}")
+        if self.force_unit not in FORCE_UNITS:
+            raise DeviceError(f"unknown force unit {self.force_unit!r}; known: {', '.join(FORCE_UNITS)}")
+        if self.torque_unit not in TORQUE_UNITS:
+            raise DeviceError(f"unknown torque unit {self.torque_unit!r}; known: {', '.join(TORQUE_UNITS)}")
+
+    @property
+    def newton_per_count(self) -> float:
+        return FORCE_UNITS[self.force_unit] / self.counts_per_force
+
+    @property
+    def newton_metre_per_count(self) -> float:
+        return TORQUE_UNITS[self.torque_unit] / self.counts_per_torque
+
+
+def parse_calibration_xml(text: str | bytes) -> NetFTCalibration:
+    """The active calibration from ``netftapi2.xml``; a missing or bad field is named."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise DeviceError(f"netftapi2.xml is not XML: {exc}") from None
+    found = {el.tag.rsplit("}", 1)[-1].lower(): (el.text or "").strip() for el in root.iter()}
+    missing = [k for k in ("cfgcpf", "cfgcpt") if not found.get(k)]
+    if missing:
+        raise DeviceError(f"netftapi2.xml lacks {', '.join(missing)} (counts per force / torque)")
+    try:
+        cpf, cpt = float(found["cfgcpf"]), float(found["cfgcpt"])
+    except ValueError:
+        raise DeviceError(f"netftapi2.xml: counts per force/torque are not numbers ({found['cfgcpf']!r}, {found['cfgcpt']!r})") from None
+    return NetFTCalibration(cpf, cpt, found.get("scfgfu") or "N", found.get("scfgtu") or "N-m")
+
+
+def fetch_calibration(host: str, http_port: int = 80, timeout_s: float = 2.0) -> NetFTCalibration:
+    url = f"http://{host}:{http_port}/netftapi2.xml"
+    try:
+        with urllib.request.urlopen(url, timeout=timeout_s) as response:
+            return parse_calibration_xml(response.read())
+    except (urllib.error.URLError, OSError, TimeoutError) as exc:
+        raise DeviceError(f"cannot read the calibration from {url}: {exc}; set counts_per_force/counts_per_torque in the configuration instead") from None
+
+
+@dataclass
+class NetFTStats:
+    received: int = 0
+    lost: int = 0
+    out_of_order: int = 0
+    malformed: int = 0
+    status_errors: int = 0
+    last_status: int = 0
+    datagrams: int = 0
+    first_t: float | None = None
+    last_t: float | None = None
+
+    def rate_hz(self) -> float:
+        if self.first_t is None or self.last_t is None or self.last_t <= self.first_t or self.received < 2:
+            return 0.0
+        return (self.received - 1) / (self.last_t - self.first_t)
+
+    def to_json(self) -> dict[str, Any]:
+        return {**asdict(self), "rate_hz": self.rate_hz(), "last_status_hex": f"0x{self.last_status:08x}"}
+
+
+@dataclass
+class NetFTDriver:
+    """One Net F/T box, streaming on its own receive thread.
+
+    Args:
+        name: the sensor's name in observations (``left``, ``right``).
+        host, port: the box's address (RDT on UDP 49152).
+        calibration: counts and units; ``None`` reads them from the box over HTTP.
+        clock: the backend's clock (seconds); samples are stamped with it on arrival.
+    """
+
+    name: str
+    host: str
+    port: int = RDT_PORT
+    calibration: NetFTCalibration | None = None
+    http_port: int = 80
+    clock: Callable[[], float] = time.monotonic
+    stats: NetFTStats = field(default_factory=NetFTStats)
+
+    def __post_init__(self) -> None:
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._lock = threading.Lock()
+        self._latest: WrenchSample | None = None
+        self._last_seq: int | None = None
+        self._history: deque[WrenchSample] = deque(maxlen=100_000)
+
+    def start(self) -> None:
+        if self.calibration is None:
+            self.calibration = fetch_calibration(self.host, self.http_port)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("", 0))
+        sock.settimeout(0.1)
+        sock.connect((self.host, self.port))
+        self._sock = sock
+        self._running = True
+        self._thread = threading.Thread(target=self._receive, name=f"netft-{self.name}", daemon=True)
+        self._thread.start()
+        self._request(CMD_START_REALTIME)
+
+    def _request(self, command: int, count: int = 0) -> None:
+        if self._sock is None:
+            raise DeviceError(f"Net F/T {self.name!r} is not started")
+        try:
+            self._sock.send(REQUEST.pack(RDT_HEADER, command, count))
+        except OSError as exc:
+            raise DeviceError(f"Net F/T {self.name!r} at {self.host}:{self.port}: {exc}") from None
+
+    def bias(self) -> None:
+        """Zero the box's output at the current load (its software bias)."""
+        self._request(CMD_SET_SOFTWARE_BIAS)
+
+    def stop(self) -> None:
+        if self._sock is not None:
+            with contextlib.suppress(DeviceError):
+                self._request(CMD_STOP)
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def latest(self) -> WrenchSample | None:
+        with self._lock:
+            return self._latest
+
+    def drain(self) -> list[WrenchSample]:
+        """Every sample received since the last call (the newest 100,000 at most)."""
+        with self._lock:
+            out = list(self._history)
+            self._history.clear()
+        return out
+
+    def _receive(self) -> None:
+        while self._running:
+            sock = self._sock
+            if sock is None:
+                return
+            try:
+                data = sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:  # e.g. ICMP port unreachable while the box is down; keep listening
+                time.sleep(0.01)
+                continue
+            self.feed(data, self.clock())
+
+    def feed(self, data: bytes, t: float) -> None:
+        """Parse one datagram received at ``t`` (the receive thread calls this)."""
+        stats = self.stats
+        stats.datagrams += 1
+        if not data or len(data) % RECORD.size:
+            stats.malformed += 1
+            return
+        cal = self.calibration
+        assert cal is not None
+        for offset in range(0, len(data), RECORD.size):
+            rdt_seq, _ft_seq, status, *counts = RECORD.unpack_from(data, offset)
+            last = self._last_seq
+            if last is not None:
+                if rdt_seq <= last:
+                    stats.out_of_order += 1
+                    continue
+                stats.lost += rdt_seq - last - 1
+            self._last_seq = rdt_seq
+            if status != 0:
+                stats.status_errors += 1
+                stats.last_status = status
+                continue
+            stats.received += 1
+            stats.first_t = t if stats.first_t is None else stats.first_t
+            stats.last_t = t
+            c = np.asarray(counts, dtype=float)
+            sample = WrenchSample(t=t, force_n=c[:3] * cal.newton_per_count, torque_nm=c[3:] * cal.newton_metre_per_count, seq=rdt_seq)
+            with self._lock:
+                self._latest = sample
+                self._history.append(sample)
+
+
+def read_samples(host: str, port: int, samples: int, *, calibration: NetFTCalibration | None = None, http_port: int = 80, timeout_s: float = 5.0) -> dict[str, Any]:
+    """``comanip hardware netft``: ``samples`` records from one box, with the sequence statistics."""
+    driver = NetFTDriver("netft", host, port, calibration=calibration, http_port=http_port)
+    got: list[WrenchSample] = []
+    driver.start()
+    try:
+        deadline = time.monotonic() + timeout_s
+        while len(got) < samples and time.monotonic() < deadline:
+            got += driver.drain()
+            time.sleep(0.002)
+    finally:
+        driver.stop()
+    got = got[:samples]
+    assert driver.calibration is not None
+    return {
+        "host": host,
+        "port": port,
+        "calibration": asdict(driver.calibration),
+        "requested": samples,
+        "samples": [{"t": s.t, "seq": s.seq, "force_n": s.force_n.round(6).tolist(), "torque_nm": s.torque_nm.round(6).tolist()} for s in got],
+        "stats": driver.stats.to_json(),
+        "timed_out": len(got) < samples,
+    }
