@@ -220,3 +220,70 @@ def bench_nnpc_command(args: argparse.Namespace) -> dict[str, Any]:
     from control.nnpc.model import shipped_model_path
 
     return bench_nnpc(args.model or shipped_model_path(), ticks=args.ticks)
+
+
+def register_hardware(sub: Any) -> None:
+    """``hardware check``, ``hardware netft``, ``hardware run``: the real lab's devices."""
+    hw = sub.add_parser("hardware", help="the lab's hardware: preflight, one Net F/T box, the control loop")
+    hw_sub = hw.add_subparsers(dest="hardware_command", required=True)
+    check = hw_sub.add_parser("check", help="preflight: connect every device read-only and report its status and rate")
+    check.add_argument("--config", required=True, help="hardware TOML (see control/backends/hardware/backend.py)")
+    check.add_argument("--seconds", type=float, default=2.0)
+    check.add_argument("--json", action="store_true")
+    check.set_defaults(handler=hardware_check_command)
+    netft = hw_sub.add_parser("netft", help="read samples from one ATI Net F/T box (RDT over UDP)")
+    netft.add_argument("--host", required=True)
+    netft.add_argument("--port", type=int, default=49152)
+    netft.add_argument("--samples", type=int, default=10)
+    netft.add_argument("--http-port", type=int, default=80, help="where the box serves netftapi2.xml")
+    netft.add_argument("--counts-per-force", type=float, default=None, help="override the box's calibration (with --counts-per-torque)")
+    netft.add_argument("--counts-per-torque", type=float, default=None)
+    netft.add_argument("--timeout", type=float, default=5.0)
+    netft.add_argument("--json", action="store_true")
+    netft.set_defaults(handler=hardware_netft_command)
+    run = hw_sub.add_parser("run", help="run a controller on the hardware for a while (--dry-run: read only)")
+    run.add_argument("--config", required=True)
+    run.add_argument("--controller", default="passive")
+    run.add_argument("--seconds", type=float, default=10.0)
+    run.add_argument("--rate", type=float, default=500.0)
+    run.add_argument("--dry-run", action="store_true", help="read every sensor, command nothing")
+    run.add_argument("--json", action="store_true")
+    run.set_defaults(handler=hardware_run_command)
+
+
+def hardware_check_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.backends.hardware.backend import load_hardware_config
+    from control.backends.hardware.loop import preflight
+
+    return preflight(load_hardware_config(args.config), args.seconds)
+
+
+def hardware_netft_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.backends.hardware.netft import NetFTCalibration, read_samples
+    from control.errors import ConfigError
+
+    if args.samples < 1:
+        raise ConfigError("--samples must be at least 1")
+    if (args.counts_per_force is None) != (args.counts_per_torque is None):
+        raise ConfigError("give both --counts-per-force and --counts-per-torque, or neither")
+    calibration = NetFTCalibration(args.counts_per_force, args.counts_per_torque) if args.counts_per_force is not None else None
+    return read_samples(args.host, args.port, args.samples, calibration=calibration, http_port=args.http_port, timeout_s=args.timeout)
+
+
+def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.backends.hardware.backend import HardwareBackend, load_hardware_config
+    from control.backends.hardware.loop import run_loop
+    from control.config import LabConfig
+    from control.controllers import make_controller
+    from control.controllers.base import ControllerContext
+    from control.pipeline import FollowerPipeline
+    from control.safety import SafetyLayer
+
+    lab = LabConfig()
+    backend = HardwareBackend(load_hardware_config(args.config), dry_run=args.dry_run or None)
+    pipeline = FollowerPipeline(make_controller(args.controller, ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)), SafetyLayer())
+    backend.connect()
+    try:
+        return run_loop(backend, pipeline, args.seconds, args.rate)
+    finally:
+        backend.disconnect()

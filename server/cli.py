@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     worker.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
     worker.set_defaults(handler=control_worker_command)
     control_cli.register_runtime(sub)
+    control_cli.register_hardware(sub)
     control_cli.register_nnpc(sub, bench_sub)
     serve = sub.add_parser("serve", help="start the web server")
     serve.add_argument("--host", default=None, help="default: COMANIP_HOST or 127.0.0.1")

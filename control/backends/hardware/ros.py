@@ -133,9 +133,13 @@ class BaxterBase:
         self._lock = threading.Lock()
         self.commands_sent = 0
 
-    def start(self) -> None:
+    def start(self, *, read_only: bool = False) -> None:
+        """Connect; ``read_only`` (dry run) subscribes to the joint states and sends nothing."""
         c = self.client
         c.connect()
+        if read_only:
+            c.subscribe("/robot/joint_states", "sensor_msgs/JointState", self._on_joint_states)
+            return
         for side in ("left", "right"):
             c.advertise(f"/robot/limb/{side}/joint_command", "baxter_core_msgs/JointCommand")
             c.advertise(f"/robot/limb/{side}/joint_command_timeout", "std_msgs/Float64")

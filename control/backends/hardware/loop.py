@@ -1,0 +1,101 @@
+"""The control loop on the hardware backend, and the preflight check.
+
+:func:`run_loop` ticks a follower pipeline (controller, then safety layer) at ``rate_hz`` in real
+time: read, decide, send. A device that fails hard (:class:`DeviceError`, e.g. rosbridge lost)
+trips the safety layer and the loop sends a zero twist if it still can, then ends. Stale F/T or
+motion-capture data is the safety layer's own rule (the drivers stamp samples on arrival).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from typing import Any
+
+from control.backends.hardware.backend import HardwareBackend, HardwareConfig
+from control.backends.hardware.netft import DeviceError
+from control.pipeline import FollowerPipeline
+from control.types import Command
+
+
+def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: float, rate_hz: float = 500.0, *, stop_on_safety: bool = True) -> dict[str, Any]:
+    dt = 1.0 / rate_hz
+    ticks = misses = 0
+    fault: str | None = None
+    pipeline.reset()
+    start = time.perf_counter()
+    next_tick = start
+    while time.perf_counter() - start < seconds:
+        try:
+            obs = backend.read()
+            backend.send(pipeline.tick(obs, dt))
+        except DeviceError as exc:
+            fault = str(exc)
+            pipeline.safety.trip(backend.clock(), "device", fault)
+            with contextlib.suppress(DeviceError):
+                backend.send(Command(mode="stopped"))
+            break
+        ticks += 1
+        if stop_on_safety and pipeline.safety.stopped:
+            with contextlib.suppress(DeviceError):
+                for _ in range(5):  # the safety layer ramps the twist down; hold zero a moment
+                    backend.send(pipeline.tick(backend.read(), dt))
+            break
+        next_tick += dt
+        delay = next_tick - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            misses += 1
+            next_tick = time.perf_counter()
+    elapsed = time.perf_counter() - start
+    return {
+        "ticks": ticks,
+        "elapsed_s": elapsed,
+        "rate_hz": ticks / elapsed if elapsed > 0 else 0.0,
+        "deadline_misses": misses,
+        "fault": fault,
+        "safety_events": [e.to_json() for e in pipeline.safety.events],
+        "devices": backend.status(),
+    }
+
+
+def preflight(config: HardwareConfig, seconds: float = 2.0) -> dict[str, Any]:
+    """``comanip hardware check``: connect in dry run, read every device for ``seconds``, report."""
+    backend = HardwareBackend(config, dry_run=True)
+    out: dict[str, Any] = {"ok": False, "seconds": seconds}
+    try:
+        backend.connect()
+    except DeviceError as exc:
+        out["error"] = str(exc)
+        with contextlib.suppress(Exception):
+            backend.disconnect()
+        return out
+    try:
+        end = time.monotonic() + seconds
+        joint_updates = 0
+        last_joint_t = None
+        while time.monotonic() < end:
+            obs = backend.read()
+            if obs.joints is not None and obs.joints.t != last_joint_t:
+                joint_updates += 1
+                last_joint_t = obs.joints.t
+            time.sleep(0.002)
+        obs = backend.read()
+    except DeviceError as exc:
+        out["error"] = str(exc)
+        obs = None
+    finally:
+        status = backend.status()
+        backend.disconnect()
+    now = backend.clock()
+    devices: dict[str, Any] = {}
+    for name, stats in status["netft"].items():
+        sample = obs.ft.get(name) if obs else None
+        devices[f"netft.{name}"] = {"ok": stats["rate_hz"] >= 95.0 and stats["status_errors"] == 0, "age_s": None if sample is None else now - sample.t, **stats}
+    mocap = status["mocap"]
+    devices["mocap"] = {"ok": mocap["rate_hz"] >= 190.0, "age_s": None if obs is None or obs.pose is None else now - obs.pose.t, **mocap}
+    devices["ros"] = {"ok": status["ros"]["joint_states"] >= 14 and "error" not in out, "joint_state_rate_hz": joint_updates / seconds, **status["ros"]}
+    out["devices"] = devices
+    out["ok"] = all(d["ok"] for d in devices.values()) and "error" not in out
+    return out

@@ -1,0 +1,319 @@
+"""The hardware backend against fakes of the real protocols on loopback."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from control.backends.hardware.backend import HardwareBackend, hardware_config, load_hardware_config
+from control.backends.hardware.loop import run_loop
+from control.backends.hardware.mocap import NatNetClient, parse_frame
+from control.backends.hardware.netft import FORCE_UNITS, TORQUE_UNITS, DeviceError, NetFTCalibration, NetFTDriver, parse_calibration_xml
+from control.backends.hardware.ros import BaxterBase
+from control.config import LabConfig
+from control.controllers import make_controller
+from control.controllers.base import ControllerContext
+from control.errors import ConfigError
+from control.pipeline import FollowerPipeline
+from control.safety import SafetyLayer
+from server.cli import main
+from tests.control.hardware_fakes import FakeNatNet, FakeNetFT, FakeRosbridge, natnet_frame
+
+
+def wait_for(predicate: Any, timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.005)
+
+
+# -- Net F/T -----------------------------------------------------------------------------------
+def test_the_calibration_comes_from_netftapi2_xml_and_a_bad_file_is_named() -> None:
+    cal = parse_calibration_xml("<netft><cfgcpf>1000000</cfgcpf><cfgcpt>1000</cfgcpt><scfgfu>lbf</scfgfu><scfgtu>lbf-in</scfgtu></netft>")
+    assert cal.newton_per_count == pytest.approx(FORCE_UNITS["lbf"] / 1e6)
+    assert cal.newton_metre_per_count == pytest.approx(TORQUE_UNITS["lbf-in"] / 1000)
+    with pytest.raises(DeviceError, match="lacks cfgcpt"):
+        parse_calibration_xml("<netft><cfgcpf>1000000</cfgcpf></netft>")
+    with pytest.raises(DeviceError, match="not XML"):
+        parse_calibration_xml("<netft>")
+    with pytest.raises(DeviceError, match="unknown force unit"):
+        parse_calibration_xml("<netft><cfgcpf>1</cfgcpf><cfgcpt>1</cfgcpt><scfgfu>furlong</scfgfu></netft>")
+
+
+@pytest.fixture
+def netft() -> Iterator[FakeNetFT]:
+    box = FakeNetFT(force_unit="lbf", torque_unit="N-mm", cpf=1_000_000, cpt=1_000)
+    yield box
+    box.close()
+
+
+def test_the_driver_streams_scaled_samples_and_counts_every_fault(netft: FakeNetFT) -> None:
+    netft.drop |= {20, 21, 22}  # 3 lost
+    netft.swap |= {40}  # 40 arrives after 41: one out of order, dropped
+    netft.bad_status |= {60}  # surfaced, not passed on
+    netft.garbage_after |= {70}  # one malformed datagram
+    driver = NetFTDriver("left", "127.0.0.1", netft.port, http_port=netft.http_port)
+    driver.start()
+    try:
+        driver.bias()
+        wait_for(lambda: driver.stats.received >= 150)
+        sample = driver.latest()
+        assert sample is not None
+        np.testing.assert_allclose(sample.force_n, np.array(netft.wrench[:3]) * FORCE_UNITS["lbf"], rtol=1e-6)  # counts / cpf in lbf, in N
+        np.testing.assert_allclose(sample.torque_nm, np.array(netft.wrench[3:]) * 0.001, rtol=1e-3)  # N-mm to N·m
+        seqs = [s.seq for s in driver.drain()]
+    finally:
+        driver.stop()
+    stats = driver.stats
+    assert stats.lost == 3 + 1  # the three dropped, and 40's slot once 41 came first
+    assert stats.out_of_order == 1
+    assert stats.status_errors == 1
+    assert stats.last_status == 0x80000000
+    assert stats.malformed == 1
+    assert 60 not in seqs
+    assert 40 not in seqs
+    assert seqs == sorted(seqs)  # never an older sample after a newer one
+    assert 0x0042 in netft.commands  # the software bias reached the box
+    assert netft.commands[-1] == 0x0000  # and streaming was stopped at the end
+
+
+def test_a_silent_box_leaves_its_last_sample_to_grow_old(netft: FakeNetFT) -> None:
+    clock = {"t": 0.0}
+    driver = NetFTDriver("left", "127.0.0.1", netft.port, http_port=netft.http_port, clock=lambda: clock["t"])
+    driver.start()
+    try:
+        clock["t"] = 1.0
+        wait_for(lambda: driver.latest() is not None)
+        netft.silent = True
+        time.sleep(0.05)
+        last = driver.latest()
+        assert last is not None
+        clock["t"] = 2.0
+        time.sleep(0.05)
+        assert driver.latest() == last  # nothing new, and the old one keeps its stamp
+        assert last.t == 1.0
+    finally:
+        driver.stop()
+
+
+def test_feeding_bad_datagrams_never_crashes_and_never_passes_them_on() -> None:
+    driver = NetFTDriver("x", "127.0.0.1", 1, calibration=NetFTCalibration(1e6, 1e6))
+    for junk in (b"", b"\x00" * 35, b"\xff" * 37, b"\x12\x34" * 100):
+        driver.feed(junk, 0.0)
+    assert driver.latest() is None
+    assert driver.stats.malformed == 4
+
+
+def test_hardware_netft_cli_reads_samples_with_sequence_statistics(netft: FakeNetFT, capsys: pytest.CaptureFixture[str]) -> None:
+    netft.drop |= {5}
+    assert main(["hardware", "netft", "--host", "127.0.0.1", "--port", str(netft.port), "--http-port", str(netft.http_port), "--samples", "50", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["samples"]) == 50
+    assert out["stats"]["lost"] >= 1
+    assert out["samples"][0]["force_n"][2] == pytest.approx(30.0 * FORCE_UNITS["lbf"], rel=1e-6)
+    assert out["calibration"]["force_unit"] == "lbf"
+    assert main(["hardware", "netft", "--host", "127.0.0.1", "--port", "9", "--http-port", "9", "--samples", "1"]) == 2  # no box there
+
+
+# -- NatNet ------------------------------------------------------------------------------------
+def test_natnet_frames_parse_and_bad_ones_are_refused() -> None:
+    frame, bodies = parse_frame(natnet_frame(12, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)]))
+    assert frame == 12
+    np.testing.assert_allclose(bodies[1][0], (1.0, 2.0, 3.0))
+    assert bodies[1][2] is True
+    packet = natnet_frame(12, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)])
+    for bad in (packet[:3], packet[:-5], b"\x07\x00\xff\xff" + packet[4:]):
+        with pytest.raises(ValueError, match=r"header|frame"):
+            parse_frame(bad)
+
+
+def test_natnet_client_tracks_the_board_detects_drops_and_converts_y_up() -> None:
+    server = FakeNatNet()
+    server.skip |= {30, 31}
+    server.untracked |= {50}
+    server.garbage |= {60}
+    client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=server.port)
+    client.start()
+    try:
+        wait_for(lambda: client.stats.frames >= 100)
+        pose = client.latest()
+    finally:
+        client.stop()
+        server.close()
+    assert pose is not None
+    np.testing.assert_allclose(pose.position_m, (0.5, 0.2, 0.85), atol=1e-6)  # (x, y, z)_Y-up -> (x, -z, y)
+    yaw = 2 * math.atan2(pose.quaternion_xyzw[2], pose.quaternion_xyzw[3])
+    assert yaw == pytest.approx(0.001 * pose.seq, abs=1e-4)  # a turn about Motive's up is a turn about Z
+    assert client.stats.dropped == 2 + 1  # 30, 31, and the garbled 60
+    assert client.stats.malformed == 1
+    assert client.stats.untracked == 1
+
+
+# -- rosbridge -----------------------------------------------------------------------------------
+def test_baxter_and_base_through_rosbridge_with_checked_messages() -> None:
+    ros = FakeRosbridge()
+    robot = BaxterBase(ros.url, base_topic="/mecanum/cmd_vel", joint_command_timeout_s=0.05)
+    robot.start()
+    try:
+        wait_for(lambda: robot.arm_state()[0] is not None)
+        _, states = robot.arm_state()
+        assert states is not None
+        assert len(states) == 14
+        robot.command_torques([0.1] * 14)
+        robot.command_twist(0.1, -0.2, 0.3)
+        wait_for(lambda: "/mecanum/cmd_vel" in ros.received)
+        with pytest.raises(DeviceError, match="14 joint torques"):
+            robot.command_torques([0.0] * 7)
+    finally:
+        robot.stop()
+    time.sleep(0.05)
+    ros.close()
+    assert ros.errors == []
+    assert [m["data"] for _, m in ros.received["/robot/limb/left/joint_command_timeout"]] == [0.05]
+    (_, left), *_ = ros.received["/robot/limb/left/joint_command"]
+    assert left["mode"] == 3
+    assert ros.received["/mecanum/cmd_vel"][0][1] == {"linear": {"x": 0.1, "y": -0.2, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.3}}
+    assert ros.received["/mecanum/cmd_vel"][-1][1]["linear"]["x"] == 0.0  # stop() sends a zero twist
+
+
+def test_rosbridge_refuses_to_connect_to_nothing() -> None:
+    with pytest.raises(DeviceError, match="cannot reach rosbridge"):
+        BaxterBase("ws://127.0.0.1:9").start()
+
+
+# -- the whole loop --------------------------------------------------------------------------------
+class Lab:
+    def __init__(self) -> None:
+        self.left, self.right = FakeNetFT(), FakeNetFT(wrench=(1.0, 2.0, 30.0, -0.1, 0.2, -0.05))
+        self.mocap = FakeNatNet()
+        self.ros = FakeRosbridge()
+
+    def config(self, **overrides: Any) -> dict[str, Any]:
+        return {
+            "netft": {
+                "left": {"host": "127.0.0.1", "port": self.left.port, "http_port": self.left.http_port, "position_b": [0.61, 0.184, 0.0]},
+                "right": {"host": "127.0.0.1", "port": self.right.port, "counts_per_force": 1_000_000, "counts_per_torque": 1_000_000, "position_b": [0.61, -0.184, 0.0]},
+            },
+            "mocap": {"system": "natnet", "host": "127.0.0.1", "command_port": self.mocap.port, "rigid_body_id": 1},
+            "ros": {"url": self.ros.url},
+            **overrides,
+        }
+
+    def close(self) -> None:
+        for device in (self.left, self.right, self.mocap, self.ros):
+            device.close()
+
+
+@pytest.fixture
+def lab() -> Iterator[Lab]:
+    devices = Lab()
+    yield devices
+    devices.close()
+
+
+def pipeline(controller: str = "evic") -> FollowerPipeline:
+    cfg = LabConfig()
+    return FollowerPipeline(make_controller(controller, ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)), SafetyLayer())
+
+
+def test_the_control_loop_runs_at_500_hz_on_the_hardware_backend(lab: Lab) -> None:
+    backend = HardwareBackend(hardware_config(lab.config()))
+    backend.connect()
+    try:
+        wait_for(lambda: backend.mocap.latest() is not None and all(s.latest() is not None for s in backend.sensors.values()) and backend.robot.arm_state()[0] is not None)
+        result = run_loop(backend, pipeline("evic"), seconds=1.5)
+    finally:
+        backend.disconnect()
+    time.sleep(0.05)
+    assert result["fault"] is None
+    assert result["safety_events"] == [], result["safety_events"]
+    assert result["rate_hz"] > 400
+    assert lab.ros.errors == []
+    for side in ("left", "right"):
+        assert lab.ros.rate(f"/robot/limb/{side}/joint_command") > 350  # torques at the loop's rate
+    twists = lab.ros.received["/cmd_vel"]
+    assert len(twists) > 500
+    assert twists[-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}
+    assert result["devices"]["netft"]["left"]["received"] > 1000
+
+
+def test_a_silent_sensor_stops_the_robot_through_the_safety_layer(lab: Lab) -> None:
+    backend = HardwareBackend(hardware_config(lab.config()))
+    backend.connect()
+    try:
+        wait_for(lambda: backend.mocap.latest() is not None and all(s.latest() is not None for s in backend.sensors.values()))
+        threading.Timer(0.5, lambda: setattr(lab.right, "silent", True)).start()
+        result = run_loop(backend, pipeline("evic"), seconds=5.0)
+    finally:
+        backend.disconnect()
+    rules = [e["rule"] for e in result["safety_events"]]
+    assert rules[0] == "stale_ft"
+    assert "right" in result["safety_events"][0]["detail"]
+    assert result["elapsed_s"] < 2.0  # stopped within the stale limit, not at the end of the run
+    assert lab.ros.received["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}
+
+
+def test_losing_rosbridge_stops_the_loop(lab: Lab) -> None:
+    backend = HardwareBackend(hardware_config(lab.config()))
+    backend.connect()
+    try:
+        wait_for(lambda: backend.robot.arm_state()[0] is not None)
+        threading.Timer(0.4, lab.ros.drop_connections).start()
+        result = run_loop(backend, pipeline("passive"), seconds=5.0)
+    finally:
+        backend.disconnect()
+    assert result["fault"] is not None
+    assert "rosbridge" in result["fault"]
+    assert result["safety_events"][0]["rule"] == "device"
+    assert result["elapsed_s"] < 2.0
+
+
+def test_dry_run_reads_every_sensor_and_commands_nothing(lab: Lab, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "hardware.toml"
+    cfg = lab.config()
+    lines = ["[hardware]", "dry_run = true"]
+    for name, values in cfg["netft"].items():
+        lines.append(f"[hardware.netft.{name}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
+    for section in ("mocap", "ros"):
+        lines.append(f"[hardware.{section}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in cfg[section].items()]
+    config.write_text("\n".join(lines) + "\n")
+    assert load_hardware_config(config).dry_run is True
+    assert main(["hardware", "run", "--config", str(config), "--controller", "evic", "--seconds", "0.5", "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    assert run["ticks"] > 100
+    time.sleep(0.05)
+    assert lab.ros.received == {}  # nothing was published
+    assert lab.ros.advertised == {}
+    assert main(["hardware", "check", "--config", str(config), "--seconds", "1.0", "--json"]) == 0
+    check = json.loads(capsys.readouterr().out)
+    assert check["ok"] is True, check
+    assert check["devices"]["netft.left"]["rate_hz"] > 500
+    assert check["devices"]["mocap"]["rate_hz"] > 190
+    assert check["devices"]["ros"]["joint_state_rate_hz"] > 50
+
+
+def test_hardware_config_errors_name_the_field(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="unknown key"):
+        hardware_config({"netft": {}, "bogus": 1})
+    with pytest.raises(ConfigError, match="configure the F/T boxes"):
+        hardware_config({"mocap": {}, "ros": {}})
+    base = {"netft": {"left": {"host": "h"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
+    with pytest.raises(ConfigError, match="rotation matrix"):
+        hardware_config({**base, "netft": {"left": {"host": "h", "rotation_b": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}}})
+    with pytest.raises(ConfigError, match=r"hardware.ros.url"):
+        hardware_config({**base, "ros": {}})
+    with pytest.raises(ConfigError, match="both counts_per_force and counts_per_torque"):
+        HardwareBackend(hardware_config({**base, "netft": {"left": {"host": "h", "counts_per_force": 1.0}}}))
+    (tmp_path / "bad.toml").write_text("[hardware\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_hardware_config(tmp_path / "bad.toml")
