@@ -77,6 +77,14 @@ def build_parser() -> argparse.ArgumentParser:
     triggers.add_argument("--out", required=True, help="directory for triggers.json, triggers.png and evic_thresholds.toml")
     triggers.add_argument("--json", action="store_true")
     triggers.set_defaults(handler=triggers_command)
+    virtual = sub.add_parser("virtual-study", help="simulated participants run the whole protocol through the REST API, then the report")
+    virtual.add_argument("--participants", type=int, default=16)
+    virtual.add_argument("--seed", type=int, default=1)
+    virtual.add_argument("--workers", type=int, default=2, help="parallel servers (each with its own simulated lab)")
+    virtual.add_argument("--study", choices=("hri", "hhi"), default="hri")
+    virtual.add_argument("--out", default=None, help="directory for the workers' data and the report (default: a new temporary one)")
+    virtual.add_argument("--json", action="store_true")
+    virtual.set_defaults(handler=virtual_study_command)
     operator = sub.add_parser("operator", help="operator accounts")
     op_sub = operator.add_subparsers(dest="operator_command", required=True)
     add = op_sub.add_parser("add", help="create an operator (password read from stdin)")
@@ -202,6 +210,12 @@ def triggers_command(args: argparse.Namespace) -> dict[str, Any]:
     result = {"source": source, "trials": len(traces), **triggers.to_json(found), "files": [str(out / n) for n in ("triggers.json", "triggers.png", "evic_thresholds.toml")]}
     (out / "triggers.json").write_text(json.dumps(result, indent=1))
     return result
+
+
+def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.virtual_study import run_virtual_study
+
+    return run_virtual_study(args.participants, args.seed, args.workers, study=args.study, out=args.out)
 
 
 def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:

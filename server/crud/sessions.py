@@ -48,8 +48,20 @@ def completed_indices(db: DBSession, session: Session) -> set[int]:
     return {a.schedule_index for a in attempts(db, session) if a.state == "completed"}
 
 
+def excluded_indices(db: DBSession, session: Session) -> set[int]:
+    """Trials excluded after the study's ``max_attempts_per_trial`` attempts that did not complete."""
+    cap = study_of(db, session).definition.get("max_attempts_per_trial")
+    if not cap:
+        return set()
+    failed: dict[int, int] = {}
+    for a in attempts(db, session):
+        if a.state == "aborted":
+            failed[a.schedule_index] = failed.get(a.schedule_index, 0) + 1
+    return {i for i, n in failed.items() if n >= cap} - completed_indices(db, session)
+
+
 def remaining_in_block(db: DBSession, session: Session, block: int) -> list[dict[str, Any]]:
-    done = completed_indices(db, session)
+    done = completed_indices(db, session) | excluded_indices(db, session)
     return [t for t in block_trials(parts.schedule_of(db, session), block) if t["index"] not in done]
 
 
@@ -107,6 +119,7 @@ def view(db: DBSession, session: Session, *, blinded: bool = False) -> dict[str,
     schedule = parts.schedule_of(db, session)
     by_index: dict[int, list[TrialAttempt]] = {}
     tried_all = attempts(db, session)
+    excluded = excluded_indices(db, session)
     for a in tried_all:
         by_index.setdefault(a.schedule_index, []).append(a)
     running = next((a for a in tried_all if a.state == "running"), None)
@@ -115,7 +128,7 @@ def view(db: DBSession, session: Session, *, blinded: bool = False) -> dict[str,
         tried = by_index.get(t["index"], [])
         entry = {k: v for k, v in t.items() if not (blinded and k == "controller")}
         entry["attempts"] = [attempt_view(a, blinded=blinded) for a in tried]
-        entry["status"] = "completed" if any(a.state == "completed" for a in tried) else ("running" if any(a.state == "running" for a in tried) else "to do")
+        entry["status"] = "completed" if any(a.state == "completed" for a in tried) else ("running" if any(a.state == "running" for a in tried) else "excluded" if t["index"] in excluded else "to do")
         trials.append(entry)
     nxt = next_session_state(session.state, seq)
     missing = _missing(db, session)

@@ -69,6 +69,9 @@ class HRIStudy(_Strict):
     competency_training: bool = True
     survey: Survey
     analysed_last_trials_per_task_type: Annotated[int, Field(ge=1)] = 2
+    max_attempts_per_trial: Annotated[int, Field(ge=1, le=100)] | None = Field(
+        default=None, description="after this many attempts that did not complete (aborted, timed out), a trial is excluded and the block goes on; none: repeat until it completes"
+    )
 
     @field_validator("controllers")
     @classmethod

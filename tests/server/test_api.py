@@ -344,3 +344,48 @@ def test_enrolment_codes_are_pseudonymous_and_indices_unique_under_concurrency(l
         t.join()
     assert sorted(p["enrolment_index"] for p in out) == list(range(6))
     assert all(p["code"].startswith("P-") and len(p["code"]) == 8 for p in out)
+
+
+CAPPED = """
+kind = "hri"
+name = "Capped repeats"
+seed = 3
+max_attempts_per_trial = 2
+
+[controllers]
+A = "nnpc"
+B = "evic"
+
+[[task_types]]
+name = "translation"
+first_direction = "left"
+trials_per_direction = 1
+
+[survey]
+instrument = "comanip-partner-12"
+"""
+
+
+def test_a_trial_that_fails_max_attempts_times_is_excluded_and_the_block_goes_on(tmp_path, db_url):
+    lab = Lab(tmp_path, db_url, studies={"capped": CAPPED})
+    try:
+        assert lab.control is not None
+        p = lab.api.enrol("capped")
+        lab.api.consent(p["id"], "v1")
+        lab.api.demographics(p["id"], **DEMOGRAPHICS)
+        sid = p["session_id"]
+        lab.api.advance(sid, "competency_2")
+        lab.api.advance(sid, "block_1")
+        for _ in range(2):
+            t = lab.api.start_trial(sid)
+            assert t["schedule_index"] == 0
+            lab.control.finish("timeout", "no 'done' within 40 s")
+        s = lab.api.session(sid)
+        assert s["trials"][0]["status"] == "excluded"
+        assert [a["state"] for a in s["trials"][0]["attempts"]] == ["aborted", "aborted"]
+        t = lab.api.start_trial(sid)
+        assert t["schedule_index"] == 1  # the block goes on with the next trial
+        lab.control.finish()
+        assert lab.api.session(sid)["can_advance"] is True
+    finally:
+        lab.close()

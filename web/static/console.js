@@ -326,7 +326,7 @@
     }
 
     function blockPanel() {
-      const remaining = data.trials.filter((t) => t.block === data.block && t.status !== "completed");
+      const remaining = data.trials.filter((t) => t.block === data.block && t.status !== "completed" && t.status !== "excluded");
       const next = remaining.find((t) => t.status !== "running");
       const running = data.running;
       const runningTrial = running ? data.trials.find((t) => t.index === running.schedule_index) : null;
@@ -373,7 +373,7 @@
     }
 
     function renderSchedule() {
-      const currentIndex = data.running ? data.running.schedule_index : (data.trials.find((t) => t.block === data.block && t.status !== "completed") || {}).index;
+      const currentIndex = data.running ? data.running.schedule_index : (data.trials.find((t) => t.block === data.block && t.status !== "completed" && t.status !== "excluded") || {}).index;
       scheduleBody.replaceChildren(...data.trials.map((t) => h("tr", { class: t.index === currentIndex ? "current" : "", dataset: { index: String(t.index) } },
         h("td", {}, String(t.index)), h("td", {}, String(t.block)), h("td", {}, t.label, h("span", { class: "muted" }, ` ${t.controller}`)), h("td", {}, t.task), h("td", {}, t.direction), h("td", {}, `${t.repetition}${t.analysed ? " ★" : ""}`),
         h("td", {}, h("span", { class: `pill ${t.status === "to do" ? "" : t.status}` }, t.status)), h("td", { class: "attempts" }, attemptsCell(t)), h("td", {}, invalidButton(t)))));
