@@ -45,7 +45,17 @@ RunnerFactory = Callable[[Settings, Callable[[TrialOutcome], None]], TrialRunner
 def default_runner(settings: Settings, on_ended: Callable[[TrialOutcome], None]) -> TrialRunner:
     if settings.control == "none":
         return NoRobot()
-    return SupervisedRunner(on_ended, backend=settings.control, out_dir=settings.trials_dir.resolve(), realtime=settings.realtime, viser=settings.viser, viser_port=settings.viser_port)
+    hardware = str(settings.hardware_config.resolve()) if settings.hardware_config else None
+    return SupervisedRunner(
+        on_ended,
+        backend=settings.control,
+        out_dir=settings.trials_dir.resolve(),
+        realtime=settings.realtime,
+        viser=settings.viser,
+        viser_port=settings.viser_port,
+        hardware_config=hardware,
+        dry_run=settings.hardware_dry_run,
+    )
 
 
 def ensure_admin(database: Database, settings: Settings) -> str | None:

@@ -83,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     virtual.add_argument("--workers", type=int, default=2, help="parallel servers (each with its own simulated lab)")
     virtual.add_argument("--study", choices=("hri", "hhi"), default="hri")
     virtual.add_argument("--out", default=None, help="directory for the workers' data and the report (default: a new temporary one)")
+    virtual.add_argument("--reference", default=None, help="human-human reference values (the reference.toml a --study hhi run writes); default: the paper's blind dyads")
     virtual.add_argument("--json", action="store_true")
     virtual.set_defaults(handler=virtual_study_command)
     operator = sub.add_parser("operator", help="operator accounts")
@@ -215,7 +216,7 @@ def triggers_command(args: argparse.Namespace) -> dict[str, Any]:
 def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.virtual_study import run_virtual_study
 
-    return run_virtual_study(args.participants, args.seed, args.workers, study=args.study, out=args.out)
+    return run_virtual_study(args.participants, args.seed, args.workers, study=args.study, out=args.out, reference=args.reference)
 
 
 def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:

@@ -32,6 +32,8 @@ class TrialRequest:
     leader: str = "simulated"
     participant_model: dict[str, Any] | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    follower: str = "robot"  # "human": a simulated human-human dyad (no robot, no controller)
+    sighted: bool = False
 
 
 @dataclass(frozen=True)
@@ -52,8 +54,9 @@ class TrialRunner(Protocol):
         """Start the trial; return its data file's path once the control process has started it."""
         ...
 
-    def stop_trial(self, trial_key: str, reason: str) -> bool:
-        """Ask the running trial to stop; False when that trial is not running there."""
+    def stop_trial(self, trial_key: str, reason: str, *, completed: bool = False) -> bool:
+        """Ask the running trial to stop (``completed``: the operator says the task is done);
+        False when that trial is not running there."""
         ...
 
     def estop(self, reason: str) -> None: ...
@@ -80,6 +83,8 @@ class SupervisedRunner:
         viser: bool = False,
         viser_port: int = 0,
         start_timeout_s: float = 60.0,
+        hardware_config: str | None = None,
+        dry_run: bool = False,
     ) -> None:
         from server.supervisor import Supervisor
 
@@ -90,6 +95,8 @@ class SupervisedRunner:
         self.viser = viser
         self.viser_port = viser_port
         self.start_timeout_s = start_timeout_s
+        self.hardware_config = hardware_config
+        self.dry_run = dry_run
         self.supervisor = Supervisor(on_event=self._on_event)
         self._lock = threading.Lock()
         self._listeners: list[Callable[[Any], None]] = []
@@ -115,6 +122,8 @@ class SupervisedRunner:
             out_dir=str(self.out_dir),
             viser=self.viser,
             viser_port=self.viser_port,
+            hardware_config=self.hardware_config,
+            dry_run=self.dry_run,
         )
         if isinstance(state, m.Error):
             self.supervisor.configuration = None  # not applied: the next trial configures again
@@ -127,8 +136,8 @@ class SupervisedRunner:
             if self.supervisor.current_trial is not None:
                 raise RunnerError(f"the control process is running trial {self.supervisor.current_trial.trial_id}")
             configured = self.supervisor.configuration
-            if configured is None or configured.controller != request.controller:
-                self._configure(request.controller)
+            if configured is None or (request.follower == "robot" and configured.controller != request.controller):
+                self._configure(request.controller if request.follower == "robot" else "passive")
             self.supervisor.start_trial(
                 trial_id=request.trial_key,
                 task=request.task,
@@ -138,6 +147,8 @@ class SupervisedRunner:
                 leader=request.leader,
                 timeout_s=request.timeout_s,
                 metadata=request.metadata,
+                follower=request.follower,
+                sighted=request.sighted,
             )
             try:
                 event = self.supervisor.wait_for(
@@ -150,11 +161,11 @@ class SupervisedRunner:
                 raise RunnerError(f"the control process refused the trial: {event.message}")
             return event.path or ""
 
-    def stop_trial(self, trial_key: str, reason: str) -> bool:
+    def stop_trial(self, trial_key: str, reason: str, *, completed: bool = False) -> bool:
         current = self.supervisor.current_trial
         if current is None or current.trial_id != trial_key:
             return False
-        self.supervisor.stop_trial(reason)
+        self.supervisor.stop_trial(reason, completed=completed)
         return True
 
     def estop(self, reason: str) -> None:
@@ -164,6 +175,7 @@ class SupervisedRunner:
         s = self.supervisor
         state = s.last_state
         return {
+            "backend": self.backend,
             "running": s.process is not None,
             "state": state.state if state else None,
             "controller": s.configuration.controller if s.configuration else None,
@@ -186,7 +198,7 @@ class NoRobot:
     def run_trial(self, request: TrialRequest) -> str:
         raise RunnerError("this server has no control process (COMANIP_CONTROL=none)")
 
-    def stop_trial(self, trial_key: str, reason: str) -> bool:
+    def stop_trial(self, trial_key: str, reason: str, *, completed: bool = False) -> bool:
         return False
 
     def estop(self, reason: str) -> None:

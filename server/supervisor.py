@@ -198,8 +198,8 @@ class Supervisor:
     def start_trial(self, **fields: Any) -> None:
         self.send(m.StartTrial(**fields))
 
-    def stop_trial(self, reason: str = "operator") -> None:
-        self.send(m.StopTrial(reason=reason))
+    def stop_trial(self, reason: str = "operator", *, completed: bool = False) -> None:
+        self.send(m.StopTrial(reason=reason, completed=completed))
 
     def estop(self, reason: str = "operator") -> None:
         self.send(m.EStop(reason=reason))

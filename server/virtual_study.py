@@ -91,6 +91,8 @@ def study_toml(kind: str) -> str:
     for k, v in raw.items():
         if isinstance(v, list):
             for item in v:
+                if kind == "hhi" and k == "tasks" and not item.get("simulated_as"):
+                    continue  # the lab simulates the planar tasks only
                 lines.append(f"[[{k}]]")
                 lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
     return "\n".join(lines) + "\n"
@@ -141,12 +143,18 @@ class VirtualParticipant:
 
 
 def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> dict[str, Any]:
-    """One participant's whole session through the REST API; returns what happened."""
+    """One participant's (or dyad's) whole session through the REST API; returns what happened."""
     p = api.enrol(study)
-    api.consent(p["id"], "virtual-1")
-    api.demographics(p["id"], **vp.demographics())
+    people = p["dyad"] or [p]
+    for member in people:
+        api.consent(member["id"], "virtual-1")
+    for member in people:
+        api.demographics(member["id"], **vp.demographics())
     sid = p["session_id"]
-    token = api.link(p["id"])
+    schedule = api.session(sid)["schedule"]
+    # The survey's respondent: the participant, or the dyad's leader (coin flip at enrolment).
+    respondent = people[1] if schedule.get("leader") == "participant_2" else people[0]
+    token = api.link(respondent["id"])
     model = vp.model()
     trials = 0
     while True:
@@ -197,11 +205,13 @@ def _worker(root: Path, kind: str, participants: list[VirtualParticipant]) -> di
     return {"root": str(root), "participants": done, "rows": analysis["trials"], "attempts": attempts, "surveys": surveys, "labels": labels, "start_s": started, "sessions_s": sessions_s}
 
 
-def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *, study: str = "hri", out: str | Path | None = None) -> dict[str, Any]:
+def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *, study: str = "hri", out: str | Path | None = None, reference: str | Path | None = None) -> dict[str, Any]:
+    """The virtual study; for ``hhi`` the participants are dyads, and ``reference.toml`` (their
+    blind and sighted summaries) is written for an ``hri`` run's ``reference``."""
     if participants < 1 or workers < 1:
         raise ComanipError("--participants and --workers must be at least 1")
-    if study != "hri":
-        raise ComanipError(f"unknown virtual study {study!r}")
+    if study not in ("hri", "hhi"):
+        raise ComanipError(f"unknown virtual study {study!r}; expected hri or hhi")
     t0 = time.perf_counter()
     root = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="comanip-virtual-"))
     root.mkdir(parents=True, exist_ok=True)
@@ -214,16 +224,24 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
     surveys = [s for res in results for s in res["surveys"]]
     labels = results[0]["labels"]
     t_report = time.perf_counter()
-    analysis = {"study": STUDY_KEY, "trials": rows, **study_analysis.tables(rows, surveys, study_analysis.references(), labels=labels)}
+    analysis = {"study": STUDY_KEY, "trials": rows, **study_analysis.tables(rows, surveys, study_analysis.references(reference), labels=labels)}
+    written_reference = None
+    if study == "hhi":
+        written_reference = root / "reference.toml"
+        written_reference.write_text(study_analysis.reference_toml(rows, f"virtual human-human study: {participants} simulated dyads (seed {seed})"))
     report = write_report(analysis, root / "report", title=f"Virtual study: {participants} simulated participants (seed {seed})")
     report_s = time.perf_counter() - t_report
     attempts = [a for res in results for a in res["attempts"] if a.get("schedule_index", 0) >= 0]
     summary: dict[str, Any] = {}
-    for controller in sorted({str(a["controller"]) for a in attempts}):
+
+    def condition_of(a: dict[str, Any]) -> str:
+        return str(a["condition"])
+
+    for controller in sorted({condition_of(a) for a in attempts}):
         summary[controller] = {}
         for task in study_analysis.TASKS:
-            mine = [a for a in attempts if a["controller"] == controller and a["task"] == task]
-            analysed = [r for r in rows if r["controller"] == controller and r["task"] == task]
+            mine = [a for a in attempts if condition_of(a) == controller and (a.get("simulated_as") or a["task"]) == task]
+            analysed = [r for r in rows if r["condition"] == controller and r["task"] == task]
 
             def mean(key: str, analysed: list[dict[str, Any]] = analysed) -> float | None:
                 values = [float(r[key]) for r in analysed if isinstance(r.get(key), (int, float))]
@@ -256,5 +274,6 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
             "per_worker_sessions": [r["sessions_s"] for r in results],
         },
         "report": report["html"],
+        "reference": str(written_reference) if written_reference else None,
         "out": str(root),
     }

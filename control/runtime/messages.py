@@ -38,6 +38,8 @@ class Configure(_Message):
     enforce_deadlines: bool | None = None
     miss_budget_per_s: int = Field(default=25, ge=0)
     flush_interval_s: float = Field(default=0.5, gt=0.0, le=1.0)
+    hardware_config: str | None = None
+    dry_run: bool = False
 
 
 class StartTrial(_Message):
@@ -49,6 +51,9 @@ class StartTrial(_Message):
     participant: dict[str, Any] | None = None
     leader: Literal["simulated", "interactive"] = "simulated"
     leader_strategy: Literal["natural", "trigger"] | None = None
+    follower: Literal["robot", "human"] = "robot"
+    sighted: bool = False
+    follower_participant: dict[str, Any] | None = None
     timeout_s: float = Field(default=40.0, gt=0.0, le=3600.0)
     metadata: dict[str, Any] = Field(default_factory=dict)
 
@@ -56,6 +61,7 @@ class StartTrial(_Message):
 class StopTrial(_Message):
     type: Literal["stop_trial"] = "stop_trial"
     reason: str = "operator"
+    completed: bool = False  # the operator says the task is done (a real or interactive leader)
 
 
 class EStop(_Message):

@@ -25,11 +25,13 @@ from typing import Any
 import numpy as np
 
 from control.backends.sim.backend import SimBackend
+from control.backends.sim.dyad import DyadBackend
 from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
 from control.errors import ComanipError
 from control.estimation.estimator import Estimator
+from control.humans.follower import HumanFollower
 from control.humans.interactive import InteractiveLeader, LeaderInput
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
@@ -71,12 +73,15 @@ class LineChannel:
             self.sock.sendall(data)
 
 
+HARDWARE_DT_S = 0.002  # the 500 Hz loop on hardware
+
+
 @dataclass
 class TrialRun:
     """One trial inside the worker."""
 
     spec: m.StartTrial
-    backend: SimBackend
+    backend: Any  # SimBackend, DyadBackend or HardwareBackend
     pipeline: FollowerPipeline
     recorder: TrialRecorder
     leader: Any
@@ -90,6 +95,23 @@ class TrialRun:
     # The console plots the board's twist and the partner's wrench whatever the controller: a
     # controller without an estimator of its own (the admittance stand-in) gets one for telemetry.
     telemetry_estimator: Estimator | None = None
+    complete_on_stop: bool = False
+    t0: float = 0.0  # the hardware clock at the trial's start
+
+    @property
+    def sim(self) -> Any:
+        """The simulated lab, or ``None`` on hardware."""
+        return getattr(self.backend, "lab", None)
+
+    def now(self) -> float:
+        """Trial time: the simulation's clock, or the hardware clock since the start."""
+        sim = self.sim
+        return float(sim.t) if sim is not None else float(self.backend.clock() - self.t0)
+
+    @property
+    def dt(self) -> float:
+        sim = self.sim
+        return float(sim.dt) if sim is not None else HARDWARE_DT_S
 
 
 class ControlWorker:
@@ -104,6 +126,8 @@ class ControlWorker:
         self.misses_window: list[float] = []
         self.shutdown = False
         self.view: Any = None
+        self.hardware: Any = None  # the connected HardwareBackend, kept across trials
+        self._hardware_key: tuple[str | None, bool] | None = None
         self.leader_input = LeaderInput()
         self._last_state = 0.0
         self._last_telemetry = 0.0
@@ -119,7 +143,7 @@ class ControlWorker:
             m.State(
                 state=self.state,
                 trial_id=run.spec.trial_id if run else None,
-                sim_time_s=run.backend.lab.t if run else 0.0,
+                sim_time_s=run.now() if run else 0.0,
                 ticks=self.ticks,
                 deadline_misses=self.deadline_misses,
                 viser_port=self.view.port if self.view else None,
@@ -149,9 +173,10 @@ class ControlWorker:
             if self.run is None:
                 raise ValueError("no trial is running")
             self.run.stop_reason = msg.reason
+            self.run.complete_on_stop = msg.completed
         elif isinstance(msg, m.EStop):
             if self.run is not None:
-                self.run.pipeline.safety.estop(self.run.backend.lab.t, msg.reason)
+                self.run.pipeline.safety.estop(self.run.now(), msg.reason)
                 self.run.stop_reason = f"e-stop: {msg.reason}"
             self.send_state()
         elif isinstance(msg, m.Shutdown):
@@ -160,10 +185,21 @@ class ControlWorker:
                 self.run.stop_reason = "shutdown"
 
     def _configure(self, msg: m.Configure) -> None:
-        if msg.backend != "sim":
-            raise ValueError(f"backend {msg.backend!r} is not available in this build (only 'sim')")
         make_controller(msg.controller)  # validates the name
         self.lab = load_lab_config(None, msg.lab_overrides)
+        if msg.backend == "hardware":
+            if not msg.hardware_config:
+                raise ValueError("the hardware backend needs hardware_config (COMANIP_HARDWARE_CONFIG: the lab's hardware TOML)")
+            from control.backends.hardware.backend import HardwareBackend, load_hardware_config
+
+            wanted = (msg.hardware_config, msg.dry_run)
+            if self.hardware is None or self._hardware_key != wanted:
+                if self.hardware is not None:
+                    self.hardware.disconnect()
+                    self.hardware = None
+                hardware = HardwareBackend(load_hardware_config(msg.hardware_config), dry_run=msg.dry_run or None)
+                hardware.connect()
+                self.hardware, self._hardware_key = hardware, wanted
         self.config = msg
         if msg.viser and self.view is None:
             from control.runtime.view import LabView
@@ -179,19 +215,30 @@ class ControlWorker:
             raise ValueError(f"trial {self.run.spec.trial_id!r} is still running")
         cfg, lab = self.config, self.lab
         task = make_task(spec.task, spec.direction, timeout_s=spec.timeout_s)
-        rng_leader, _, rng_noise, _, rng_sensors = _streams(spec.seed)
+        if cfg.backend == "hardware":
+            self._start_hardware(spec, task)
+            return
+        rng_leader, rng_follower, rng_noise, rng_noise_f, rng_sensors = _streams(spec.seed)
         params = ParticipantParams(**spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
-        backend = SimBackend(lab, seed=int(rng_sensors.integers(2**31)), start_pose=task.start)
+        dyad = spec.follower == "human"
+        if dyad and spec.leader != "simulated":
+            raise ValueError("a human-human trial needs the simulated leader")
+        backend: Any = (DyadBackend if dyad else SimBackend)(lab, seed=int(rng_sensors.integers(2**31)), start_pose=task.start)
         backend.connect()
         dt = lab.physics.dt_s
         if spec.leader == "interactive":
             leader: Any = InteractiveLeader(task, lab.board, backend.lab.height, dt, self.leader_input)
+        elif dyad:
+            leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, partner_sighted=spec.sighted)
+            follower_params = ParticipantParams(**spec.follower_participant) if spec.follower_participant else ParticipantParams.sample(rng_follower)
+            backend.follower = HumanFollower(follower_params, lab.board, backend.lab.height, rng_noise_f, dt, sighted=spec.sighted, task=task)
         else:
             strategy = spec.leader_strategy or LEADER_STRATEGY.get(cfg.controller, "natural")
             leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, strategy=strategy)
         backend.leader = leader
         context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
-        pipeline = FollowerPipeline(make_controller(cfg.controller, context), SafetyLayer())
+        # A dyad's "controller" is the passive one: the robot is not there; the human follower acts.
+        pipeline = FollowerPipeline(make_controller("passive" if dyad else cfg.controller, context), SafetyLayer())
         pipeline.reset()
         path = Path(cfg.out_dir) / f"{spec.trial_id}.arrows"
         metadata = {
@@ -199,7 +246,8 @@ class ControlWorker:
             "task": spec.task,
             "direction": spec.direction,
             "seed": spec.seed,
-            "controller": cfg.controller,
+            "controller": "human" if dyad else cfg.controller,
+            "follower": "human-sighted" if dyad and spec.sighted else "human-blind" if dyad else "robot",
             "backend": cfg.backend,
             "realtime": cfg.realtime,
             "leader": spec.leader,
@@ -208,7 +256,7 @@ class ControlWorker:
             "goal_pose": task.goal,
             "dt_s": dt,
             # Where the recorded F/T sensors hold the board (board frame), for the analysis.
-            "sensor_points_b": {name: [float(v) for v in p] for name, p in backend.lab.sensor_points_b.items()},
+            "sensor_points_b": {name: [float(v) for v in p] for name, p in (backend.sensor_points_b if dyad else backend.lab.sensor_points_b).items()},
             "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
             **spec.metadata,
         }
@@ -224,18 +272,68 @@ class ControlWorker:
         self.channel.send(m.TrialStarted(trial_id=spec.trial_id, path=str(path)))
         self.send_state()
 
+    def _start_hardware(self, spec: m.StartTrial, task: Any) -> None:
+        """A trial on the lab's hardware: a real person leads; the trial ends when the operator
+        says it is done (``StopTrial(completed=True)``), stops it, or at its timeout."""
+        cfg, lab, backend = self.config, self.lab, self.hardware
+        if cfg is None or lab is None or backend is None:
+            raise ValueError("configure the hardware backend before starting a trial")
+        if spec.leader != "simulated" or spec.follower != "robot":
+            raise ValueError("on hardware the leader is the participant and the follower the robot")
+        context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
+        pipeline = FollowerPipeline(make_controller(cfg.controller, context), SafetyLayer())
+        pipeline.reset()
+        path = Path(cfg.out_dir) / f"{spec.trial_id}.arrows"
+        metadata = {
+            "trial_id": spec.trial_id,
+            "task": spec.task,
+            "direction": spec.direction,
+            "seed": spec.seed,
+            "controller": cfg.controller,
+            "backend": "hardware",
+            "dry_run": backend.dry_run,
+            "realtime": True,
+            "leader": "participant",
+            "follower": "robot",
+            "start_pose": task.start,
+            "goal_pose": task.goal,
+            "dt_s": HARDWARE_DT_S,
+            "sensor_points_b": {name: [float(v) for v in p] for name, p in backend.sensor_positions_b.items()},
+            "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
+            **spec.metadata,
+        }
+        recorder = TrialRecorder(path, metadata, cfg.flush_interval_s)
+        own = getattr(pipeline.controller, "estimator", None)
+        watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
+        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=None, t_end=task.timeout_s, telemetry_estimator=watcher, t0=backend.clock())
+        self.deadline_misses = 0
+        self.misses_window.clear()
+        self.state = "running"
+        self.channel.send(m.TrialStarted(trial_id=spec.trial_id, path=str(path)))
+        self.send_state()
+
     # -- the loop ---------------------------------------------------------------------------
     def tick(self) -> None:
         run = self.run
         assert run is not None
-        backend, lab, rec = run.backend, run.backend.lab, run.recorder
-        dt = lab.dt
-        obs = backend.read()
+        backend, rec = run.backend, run.recorder
+        dt = run.dt
+        try:
+            obs = backend.read()
+        except ComanipError as exc:  # a device failed hard (hardware): stop, say why
+            run.pipeline.safety.trip(run.now(), "device", str(exc))
+            run.stop_reason = run.stop_reason or f"device: {exc}"
+            return
         command = run.pipeline.controller.step(obs, dt)
         if run.telemetry_estimator is not None:
             run.telemetry_estimator.update(obs)
         safe = run.pipeline.safety.filter(obs, command, dt)
-        sent = backend.send(safe)
+        try:
+            sent = backend.send(safe)
+        except ComanipError as exc:
+            run.pipeline.safety.trip(run.now(), "device", str(exc))
+            run.stop_reason = run.stop_reason or f"device: {exc}"
+            return
         t_rec = time.perf_counter()
         self._record(run, obs, command, sent)
         self.ticks += 1
@@ -244,13 +342,13 @@ class ControlWorker:
             rec.record("safety", event.t, (), text=f"{event.rule}: {event.detail} ({event.action})")
         run.events_sent = len(run.pipeline.safety.events)
         if run.pipeline.safety.stopped and run.stopped_at is None:
-            run.stopped_at = lab.t
+            run.stopped_at = run.now()
         rec.maybe_flush()
         self.record_seconds += time.perf_counter() - t_rec
         self._telemetry(run, obs, sent)
 
     def _record(self, run: TrialRun, obs: Observation, command: Command, sent: Command) -> None:
-        rec, lab = run.recorder, run.backend.lab
+        rec = run.recorder
         for name, sample in obs.ft.items():
             if run.last_seq.get(name) != sample.seq:
                 run.last_seq[name] = sample.seq
@@ -271,11 +369,11 @@ class ControlWorker:
             run.pipeline.mode_timeline.append((obs.t, sent.mode))
             rec.record("mode", obs.t, (), text=sent.mode)
         leader = run.leader
-        if self.ticks % leader.every == 0:  # the leader's "brain" rate (100 Hz)
+        if leader is not None and self.ticks % leader.every == 0:  # the simulated leader's "brain" rate (100 Hz)
             intent = leader.intent()
             rec.record(
                 "intent",
-                lab.t,
+                run.now(),
                 (
                     float(intent.get("phase", 0.0)),
                     float(intent.get("cue_level", 0.0)),
@@ -288,8 +386,8 @@ class ControlWorker:
     def _telemetry(self, run: TrialRun, obs: Observation, sent: Command) -> None:
         assert self.config is not None
         now = time.monotonic()
-        lab = run.backend.lab
-        if self.view is not None:
+        lab = run.sim
+        if self.view is not None and lab is not None:
             hands = lab.board_state.points_world(run.leader.points_b)
             self.view.update(
                 lab.board_state.position,
@@ -305,7 +403,7 @@ class ControlWorker:
         est_state = est.est if est is not None else None
         pose = obs.pose
         board_pose = [*pose.position_m.tolist(), *pose.quaternion_xyzw.tolist()] if pose is not None else []
-        intent = run.leader.intent()
+        intent = run.leader.intent() if run.leader is not None else {}
         self.channel.send(
             m.Telemetry(
                 trial_id=run.spec.trial_id,
@@ -322,34 +420,42 @@ class ControlWorker:
     def _check_end(self) -> tuple[str, str] | None:
         run = self.run
         assert run is not None
-        lab = run.backend.lab
+        now = run.now()
         if run.stop_reason is not None:
-            return ("aborted" if run.stop_reason.startswith("e-stop") else "stopped"), run.stop_reason
+            if run.complete_on_stop:
+                return "completed", run.stop_reason
+            return ("aborted" if run.stop_reason.startswith(("e-stop", "device")) else "stopped"), run.stop_reason
         if getattr(run.leader, "done", False):
             return "completed", "leader said done"
-        if run.stopped_at is not None and lab.t - run.stopped_at >= SAFETY_STOP_GRACE_S:
+        if run.stopped_at is not None and now - run.stopped_at >= SAFETY_STOP_GRACE_S:
             first = run.pipeline.safety.events[0] if run.pipeline.safety.events else None
             return "aborted", f"safety stop: {first.detail}" if first else "safety stop"
-        if lab.t >= run.t_end:
+        if now >= run.t_end:
             return "timeout", f"no 'done' within {run.t_end:.0f} s"
         return None
 
     def _finish(self, outcome: str, reason: str) -> None:
         run = self.run
         assert run is not None
-        lab = run.backend.lab
+        lab = run.sim
         rec = run.recorder
-        rec.record("mode", lab.t, (), text=f"end:{outcome}")
+        end_t = run.now()
+        if lab is None:  # hardware: hold the robot still; the devices stay connected for the next trial
+            with contextlib.suppress(ComanipError):
+                run.backend.send(Command(mode="stopped"))
+        rec.record("mode", end_t, (), text=f"end:{outcome}")
         checksum = rec.close()
-        run.backend.disconnect()
+        if lab is not None:
+            run.backend.disconnect()
         from control.trial import _result
 
-        extra: dict[str, Any] = {"controller": self.config.controller if self.config else None}
+        dyad = isinstance(run.backend, DyadBackend)
+        extra: dict[str, Any] = {"controller": "human" if dyad else self.config.controller if self.config else None}
         if outcome == "aborted":
             extra["abort_reason"] = reason
         result: dict[str, Any] = {}
         with contextlib.suppress(Exception):
-            if isinstance(run.leader, HumanLeader):
+            if isinstance(run.leader, HumanLeader) and lab is not None:
                 result = _result(run.leader.task, lab, run.leader, run.pipeline.mode_timeline, extra).to_json()
         self.channel.send(
             m.TrialEnded(
@@ -360,7 +466,7 @@ class ControlWorker:
                 checksum=checksum,
                 samples=dict(rec.counts),
                 deadline_misses=self.deadline_misses,
-                sim_time_s=lab.t,
+                sim_time_s=end_t,
                 result=result,
             )
         )
@@ -377,7 +483,7 @@ class ControlWorker:
         cfg = self.config
         enforce = cfg is not None and (cfg.enforce_deadlines if cfg.enforce_deadlines is not None else cfg.backend == "hardware")
         if enforce and cfg is not None and len(self.misses_window) > cfg.miss_budget_per_s and self.run is not None:
-            self.run.pipeline.safety.trip(self.run.backend.lab.t, "deadline_budget", f"{len(self.misses_window)} deadline misses in 1 s (budget {cfg.miss_budget_per_s})")
+            self.run.pipeline.safety.trip(self.run.now(), "deadline_budget", f"{len(self.misses_window)} deadline misses in 1 s (budget {cfg.miss_budget_per_s})")
 
     def serve(self) -> None:
         self.send_state()
@@ -393,7 +499,7 @@ class ControlWorker:
                 self._idle_wait()
                 next_deadline = time.perf_counter()
                 continue
-            realtime = self.config is not None and self.config.realtime
+            realtime = self.config is not None and (self.config.realtime or self.config.backend == "hardware")
             start = time.perf_counter()
             if self.record_tick_starts:
                 self.tick_starts.append(start)
@@ -408,6 +514,9 @@ class ControlWorker:
                 next_deadline = self._pace(next_deadline)
         if self.run is not None:
             self._finish("stopped", "shutdown")
+        if self.hardware is not None:
+            self.hardware.disconnect()  # a zero twist, then the devices are released
+            self.hardware = None
         if self.view is not None:
             self.view.stop()
 
@@ -425,13 +534,13 @@ class ControlWorker:
             if ended is not None:
                 self._finish(*ended)
                 break
-            if self.config is not None and self.config.realtime:
+            if self.config is not None and (self.config.realtime or self.config.backend == "hardware"):
                 next_deadline = self._pace(next_deadline)
 
     def _pace(self, next_deadline: float) -> float:
         """Sleep to the next 2 ms deadline; count a miss when already past it."""
         assert self.run is not None
-        dt = self.run.backend.lab.dt
+        dt = self.run.dt
         next_deadline += dt
         now = time.perf_counter()
         if now > next_deadline:

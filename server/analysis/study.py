@@ -7,11 +7,14 @@ key, file and checksum so that every number in a table can be traced back to its
 
 from __future__ import annotations
 
+import tomllib
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session as DBSession
 
+from control.errors import ConfigError
 from server.analysis import stats
 from server.models import Participant, Session, Study, SurveyResponse, TrialAttempt
 from server.protocol.bundled import bundled_toml
@@ -35,9 +38,17 @@ EXTRA_METRICS = (
 TASKS = ("translation", "rotation")
 
 
-def references() -> dict[str, Any]:
-    """The configured human-human reference values (``experiments/analysis/reference_hhi.toml``)."""
-    raw = bundled_toml("analysis", "reference_hhi", "reference")
+def references(path: str | Path | None = None) -> dict[str, Any]:
+    """Human-human reference values: the bundled ``experiments/analysis/reference_hhi.toml`` (the
+    paper's blind dyads), or a file of the same form (``comanip virtual-study --study hhi``
+    writes one with blind and sighted columns)."""
+    if path is None:
+        raw = bundled_toml("analysis", "reference_hhi", "reference")
+    else:
+        try:
+            raw = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"cannot read the reference values {path}: {exc}") from None
     out: dict[str, Any] = {"source": raw.get("source", "")}
     for condition in ("blind", "sighted"):
         for task, values in (raw.get(condition) or {}).items():
@@ -140,3 +151,20 @@ def analyse(db: DBSession, study: Study, *, analysed_only: bool = True) -> dict[
         for other in db.scalars(select(Study).where(Study.kind == "hhi").order_by(Study.key)):
             humans += trial_rows(db, other, analysed_only=False)
     return {"study": study.key, "trials": rows, "human_trials": len(humans), **tables(rows, survey_rows(db, study), references(), labels=labels, human_rows=humans or None)}
+
+
+def reference_toml(rows: list[dict[str, Any]], source: str) -> str:
+    """Blind and sighted summaries of human-human trial rows, in the reference file's form."""
+    lines = [f'source = "{source}"']
+    for condition in ("blind", "sighted"):
+        for task in TASKS:
+            mine = [r for r in rows if r["condition"] == condition and r["task"] == task]
+            if not mine:
+                continue
+            lines.append(f"\n[{condition}.{task}]")
+            lines.append(f"n = {len(mine)}")
+            for m in TABLE_METRICS:
+                d = stats.describe(r[m] for r in mine)
+                if d["n"] >= 2:
+                    lines.append(f"{m} = [{d['mean']!r}, {d['std']!r}]")
+    return "\n".join(lines) + "\n"

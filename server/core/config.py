@@ -27,6 +27,8 @@ class Settings(BaseSettings):
     realtime: bool = Field(default=False, description="run the control loop in real time (a person in the loop)")
     viser: bool = Field(default=True, description="serve the live 3D view from the control process")
     viser_port: int = Field(default=0, ge=0, le=65535)
+    hardware_config: Path | None = Field(default=None, description="the lab's hardware TOML (with control='hardware'); see control/backends/hardware/backend.py")
+    hardware_dry_run: bool = Field(default=False, description="on hardware: read every sensor, command nothing")
 
     @property
     def resolved_database_url(self) -> str:

@@ -119,13 +119,15 @@ class TrialService:
             request = TrialRequest(
                 trial_key=key,
                 controller=spec["controller"],
-                task=spec["task"],
+                task=spec.get("simulated_as") or spec["task"],
                 direction=spec["direction"],
                 seed=trial_seed(study.seed, lead.enrolment_index, index, attempt),
                 timeout_s=float(spec.get("timeout_s", 40.0)),
                 leader=leader,
                 participant_model=participant_model,
                 metadata={"study": study.key, "participant": lead.code, "label": spec.get("label"), "schedule_index": index, "attempt": attempt},
+                follower=spec.get("follower", "robot"),
+                sighted=bool(spec.get("sighted", False)),
             )
             return row.id, request
 
@@ -145,20 +147,30 @@ class TrialService:
         block = block_of_state(state)
         if block is None:
             raise Conflict(f"trials run in a block or in competency training; the session is in {state!r}", state=state)
-        if study.kind != "hri":
-            raise Conflict("the lab simulates the human-robot study; human-human runs are recorded with `comanip sim trial --follower human` or on hardware")
         remaining = sess.remaining_in_block(db, session, block)
         if not remaining:
             raise Conflict(f"every trial of block {block} is completed; advance the session", state=state)
         if schedule_index is None:
-            return dict(remaining[0])
-        chosen = [t for t in remaining if t["index"] == schedule_index]
-        if not chosen:
-            raise Conflict(f"trial {schedule_index} is not a trial still to run in block {block}; to run: {', '.join(str(t['index']) for t in remaining)}")
-        return dict(chosen[0])
+            chosen = remaining[:1]
+        else:
+            chosen = [t for t in remaining if t["index"] == schedule_index]
+            if not chosen:
+                raise Conflict(f"trial {schedule_index} is not a trial still to run in block {block}; to run: {', '.join(str(t['index']) for t in remaining)}")
+        spec = dict(chosen[0])
+        if study.kind == "hhi":
+            # A dyad's run: the lab simulates the planar tasks with two simulated people.
+            if not spec.get("simulated_as"):
+                raise Conflict(f"run {spec['index']} ({spec['task']}) is not a task the lab simulates; record it on hardware", index=spec["index"])
+            spec.update(controller="human", follower="human", sighted=not spec.get("blind", True), timeout_s=40.0)
+        return spec
 
     # -- stop, invalidate, e-stop ---------------------------------------------------------------
-    def stop(self, attempt_id: int, actor: str, reason: str = "operator") -> dict[str, Any]:
+    def complete(self, attempt_id: int, actor: str, reason: str = "the operator saw the task done") -> dict[str, Any]:
+        """End the running trial as completed: a real (hardware) or interactive leader has no
+        simulated "done"; the experimenter says when the board is at the goal."""
+        return self.stop(attempt_id, actor, reason, completed=True)
+
+    def stop(self, attempt_id: int, actor: str, reason: str = "operator", *, completed: bool = False) -> dict[str, Any]:
         with self.database.session() as db:
             a = db.get(TrialAttempt, attempt_id)
             if a is None:
@@ -166,8 +178,8 @@ class TrialService:
             if a.state != "running":
                 raise Conflict(f"trial {a.trial_key} is {a.state}, not running", state=a.state)
             key = a.trial_key
-            audit.record(db, actor, "trial.stop_requested", "trial", a.id, {"state": "running"}, {"reason": reason})
-        if not self.runner.stop_trial(key, reason):
+            audit.record(db, actor, "trial.complete_requested" if completed else "trial.stop_requested", "trial", a.id, {"state": "running"}, {"reason": reason})
+        if not self.runner.stop_trial(key, reason, completed=completed):
             # The control process does not run it (it crashed or restarted): end it here.
             self._end(attempt_id, "aborted", f"stopped ({reason}); the control process was not running it", actor=actor)
         with self.database.session() as db:

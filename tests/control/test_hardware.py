@@ -317,3 +317,73 @@ def test_hardware_config_errors_name_the_field(tmp_path: Path) -> None:
     (tmp_path / "bad.toml").write_text("[hardware\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_hardware_config(tmp_path / "bad.toml")
+
+
+def _write_toml(path: Path, cfg: dict[str, Any], *, dry_run: bool = False) -> Path:
+    lines = ["[hardware]", f"dry_run = {'true' if dry_run else 'false'}"]
+    for name, values in cfg["netft"].items():
+        lines.append(f"[hardware.netft.{name}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
+    for section in ("mocap", "ros"):
+        lines.append(f"[hardware.{section}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in cfg[section].items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_path: Path) -> None:
+    from control.runtime import messages as m
+    from control.runtime.recorder import load_trial
+    from server.supervisor import Supervisor
+
+    config = _write_toml(tmp_path / "hardware.toml", lab.config())
+    with Supervisor(heartbeat_timeout_s=10.0) as sup:
+        state = sup.configure(backend="hardware", hardware_config=str(config), controller="evic", out_dir=str(tmp_path))
+        assert not isinstance(state, m.Error), state
+        assert state.state == "configured"
+        sup.start_trial(trial_id="HW1", task="translation", direction="left", seed=1)
+        sup.wait_for(lambda e: isinstance(e, m.TrialStarted), 10.0)
+        telemetry = sup.wait_for(lambda e: isinstance(e, m.Telemetry) and bool(e.board_pose), 10.0)
+        assert len(telemetry.wrench) == 6
+        time.sleep(1.0)
+        sup.stop_trial("the participant reached the goal", completed=True)
+        ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 10.0)
+    assert ended.outcome == "completed", ended.reason
+    trial = load_trial(ended.path)
+    assert trial.metadata["backend"] == "hardware"
+    counts = trial.counts()
+    assert counts["ft_left"] > 300  # the newest sample of each 2 ms tick (the fake boxes stream at 1 kHz)
+    assert counts["mocap"] > 150
+    assert counts["joints"] > 50
+    assert counts["base_cmd"] > 400  # the loop at 500 Hz in real time
+    time.sleep(0.05)
+    assert lab.ros.errors == []
+    assert lab.ros.rate("/robot/limb/left/joint_command") > 300
+    assert lab.ros.received["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}  # held still at the end
+
+
+def test_the_server_runs_hardware_trials_when_configured_so(lab: Lab, tmp_path: Path) -> None:
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+    from server.client import ComanipClient
+    from server.core.config import Settings
+
+    config = _write_toml(tmp_path / "hardware.toml", lab.config())
+    settings = Settings(data_dir=tmp_path / "data", admin_password="hardware-test-pw", secret_key="k", control="hardware", hardware_config=config, viser=False)
+    with TestClient(create_app(settings)) as http:
+        api = ComanipClient.for_app(http)
+        api.login("admin", "hardware-test-pw")
+        wait_for(lambda: api.control()["state"] == "configured", 60.0)
+        assert api.control()["backend"] == "hardware"
+        p = api.enrol("hri")
+        api.consent(p["id"], "v1")
+        api.demographics(p["id"], age=30, gender="x", handedness="right", field_of_study="y", robot_familiarity=2)
+        t = api.start_trial(p["session_id"], task="rotation", direction="cw")
+        time.sleep(0.5)
+        done = api.request("POST", f"/api/trials/{t['id']}/complete", json={"reason": "at the goal"})
+        assert done["id"] == t["id"]
+        ended = api.wait_trial(t["id"], timeout_s=20)
+        assert ended["state"] == "completed"
+        assert ended["outcome"] == "completed"
+        assert ended["metrics"]["samples"]["ft_left"] > 100

@@ -124,10 +124,10 @@ class FakeControl:
         self.running = None
         self.on_ended(TrialOutcome(key, outcome, reason, path or f"/data/{key}.arrow", "ab" * 32, result or {"completion_time_s": 7.5}, {"ft_left": 100}))
 
-    def stop_trial(self, trial_key: str, reason: str) -> bool:
+    def stop_trial(self, trial_key: str, reason: str, *, completed: bool = False) -> bool:
         if self.running != trial_key:
             return False
-        self.finish("stopped", reason)
+        self.finish("completed" if completed else "stopped", reason)
         return True
 
     def estop(self, reason: str) -> None:

@@ -389,3 +389,30 @@ def test_a_trial_that_fails_max_attempts_times_is_excluded_and_the_block_goes_on
         assert lab.api.session(sid)["can_advance"] is True
     finally:
         lab.close()
+
+
+def test_a_dyads_planar_runs_go_to_the_lab_as_human_human_trials(lab: Lab):
+    assert lab.control is not None
+    d = lab.api.enrol("hhi")
+    for member in d["dyad"]:
+        lab.api.consent(member["id"], "v1")
+    for member in d["dyad"]:
+        lab.api.demographics(member["id"], **DEMOGRAPHICS)
+    sid = d["session_id"]
+    s = lab.api.session(sid)
+    assert s["state"] == "block_1"
+    runs = s["trials"]
+    planar = [t for t in runs if t["simulated_as"]]
+    other = next(t for t in runs if not t["simulated_as"])
+    with pytest.raises(ApiError) as refused:
+        lab.api.start_trial(sid, schedule_index=other["index"])
+    assert refused.value.status == 409
+    assert "not a task the lab simulates" in str(refused.value.detail)
+    started = lab.api.start_trial(sid, schedule_index=planar[0]["index"])
+    request = lab.control.requests[-1]
+    assert request.follower == "human"
+    assert request.sighted is (not planar[0]["blind"])
+    assert request.task == planar[0]["simulated_as"]
+    assert request.direction == planar[0]["direction"]
+    lab.control.finish()
+    assert lab.api.trial(started["id"])["state"] == "completed"

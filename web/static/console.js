@@ -269,7 +269,12 @@
         await act("POST", `/api/sessions/${id}/trials`, startBody(), "The trial did not start");
       });
       stop.addEventListener("click", async () => { stop.disabled = true; await act("POST", `/api/trials/${running.id}/stop`, { reason: "operator pressed Stop" }, "Stop failed"); });
-      return h("div", { class: "bigbuttons" }, start, stop);
+      // On hardware the participant, not a simulation, knows when the task is done: the
+      // experimenter ends the trial as completed when the board is at the goal.
+      const hardware = state.hello && state.hello.control && state.hello.control.backend === "hardware";
+      const done = hardware ? h("button", { class: "primary", id: "complete-trial", type: "button", disabled: !running }, "Trial done (at the goal)") : null;
+      if (done) done.addEventListener("click", async () => { done.disabled = true; await act("POST", `/api/trials/${running.id}/complete`, { reason: "the operator saw the board at the goal" }, "Not completed"); });
+      return h("div", { class: "bigbuttons" }, start, done, stop);
     }
 
     function advanceButton(label) {

@@ -122,6 +122,13 @@ def stop_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, servic
     return service.stop(attempt_id, operator.username, body.reason)
 
 
+@router.post("/trials/{attempt_id}/complete")
+def complete_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    """End the running trial as completed (the participant has reached the goal): for a real or
+    interactive leader, whom the lab cannot ask whether they are done."""
+    return service.complete(attempt_id, operator.username, body.reason)
+
+
 @router.post("/trials/{attempt_id}/invalidate")
 def invalidate_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
     """Mark an attempt invalid (it stays on record); the trial is then run again."""

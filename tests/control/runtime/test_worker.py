@@ -105,3 +105,27 @@ def test_estop_ends_a_running_trial_as_aborted(supervisor, tmp_path):
     ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 10.0)
     assert ended.outcome == "aborted"
     assert "e-stop" in ended.reason
+
+
+@pytest.mark.parametrize("sighted", [False, True])
+def test_a_human_human_dyad_runs_in_the_worker_and_its_file_has_the_leaders_wrench(supervisor, tmp_path, sighted):
+    from control.trial import run_sim_trial
+    from server.analysis.metrics import trial_metrics
+    from server.analysis.series import from_trial_file
+
+    supervisor.configure(controller="evic", out_dir=str(tmp_path))
+    supervisor.start_trial(trial_id=f"D{int(sighted)}", task="rotation", direction="ccw", seed=4, follower="human", sighted=sighted)
+    ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 120.0)
+    assert ended.outcome == "completed", ended.reason
+    assert ended.result["controller"] == "human"
+    trial = load_trial(ended.path)
+    assert trial.metadata["follower"] == ("human-sighted" if sighted else "human-blind")
+    assert "joints" not in trial.channels  # no robot
+    assert set(trial.metadata["sensor_points_b"]) == {"left", "right"}
+    assert trial.metadata["sensor_points_b"]["left"][0] < 0  # the leader's handles, at the -X end
+    # the same dyad as the lab's own trial runner (same seed): the same outcome
+    same = run_sim_trial("rotation", "ccw", seed=4, sighted=sighted)
+    assert ended.result["done_time_s"] == pytest.approx(same.done_time_s)
+    metrics = trial_metrics(from_trial_file(ended.path))
+    assert metrics["completion_time_s"] == pytest.approx(same.completion_time_s, abs=0.05)
+    assert metrics["avg_torque"] is not None
