@@ -51,6 +51,7 @@ from server.protocol.bundled import bundled_toml
 PASSWORD = "virtual-study-operator"
 STUDY_KEY = "virtual"
 MAX_ATTEMPTS = 2
+TRIAL_TIMEOUT_S = 25.0
 BASES = {"too_slow": 3.0, "confusing": 3.0, "safe": 4.3}
 SURVEY_WEIGHTS: dict[str, dict[str, float]] = {
     "helpful": {"slow": -0.5, "fail": -0.8, "confusion": -0.3},
@@ -77,10 +78,13 @@ def _toml_value(v: Any) -> str:
     return repr(v)
 
 
-def study_toml(kind: str) -> str:
-    """The paper's study definition as bundled, with a cap on repeats (a virtual participant
-    whose trials keep failing must not stall the study)."""
+def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S) -> str:
+    """The paper's study definition as bundled, with a cap on repeats and a trial timeout (a
+    virtual participant whose trials keep failing must not stall the study: the paper's dyads
+    took about 7 s a trial, so a simulated trial not done in 25 s has failed)."""
     raw = bundled_toml("studies", kind, "study")
+    for task_type in raw.get("task_types", []):
+        task_type["timeout_s"] = trial_timeout_s
     lines = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, (dict, list))]
     if kind == "hri":
         lines.append(f"max_attempts_per_trial = {MAX_ATTEMPTS}")
@@ -198,7 +202,7 @@ def _worker(root: Path, kind: str, participants: list[VirtualParticipant]) -> di
         analysis = api.request("GET", f"/api/studies/{STUDY_KEY}/statistics")
         attempts = api.export(STUDY_KEY, "trials")
         surveys = api.export(STUDY_KEY, "surveys")
-        labels = dict(api.request("GET", f"/api/studies/{STUDY_KEY}")["definition"]["controllers"])
+        labels = dict(api.request("GET", f"/api/studies/{STUDY_KEY}")["definition"].get("controllers") or {})
         api.close()
     finally:
         server.stop()

@@ -240,7 +240,6 @@ class ControlWorker:
         # A dyad's "controller" is the passive one: the robot is not there; the human follower acts.
         pipeline = FollowerPipeline(make_controller("passive" if dyad else cfg.controller, context), SafetyLayer())
         pipeline.reset()
-        path = Path(cfg.out_dir) / f"{spec.trial_id}.arrows"
         metadata = {
             "trial_id": spec.trial_id,
             "task": spec.task,
@@ -260,17 +259,7 @@ class ControlWorker:
             "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
             **spec.metadata,
         }
-        recorder = TrialRecorder(path, metadata, cfg.flush_interval_s)
-        own = getattr(pipeline.controller, "estimator", None)
-        watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
-        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher)
-        self.deadline_misses = 0
-        self.misses_window.clear()
-        self.state = "running"
-        if self.view is not None:
-            self.view.show_task(task)
-        self.channel.send(m.TrialStarted(trial_id=spec.trial_id, path=str(path)))
-        self.send_state()
+        self._open_run(spec, task, backend, pipeline, leader, metadata)
 
     def _start_hardware(self, spec: m.StartTrial, task: Any) -> None:
         """A trial on the lab's hardware: a real person leads; the trial ends when the operator
@@ -283,7 +272,6 @@ class ControlWorker:
         context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
         pipeline = FollowerPipeline(make_controller(cfg.controller, context), SafetyLayer())
         pipeline.reset()
-        path = Path(cfg.out_dir) / f"{spec.trial_id}.arrows"
         metadata = {
             "trial_id": spec.trial_id,
             "task": spec.task,
@@ -302,13 +290,23 @@ class ControlWorker:
             "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
             **spec.metadata,
         }
+        self._open_run(spec, task, backend, pipeline, None, metadata, t0=backend.clock())
+
+    def _open_run(self, spec: m.StartTrial, task: Any, backend: Any, pipeline: FollowerPipeline, leader: Any, metadata: dict[str, Any], t0: float = 0.0) -> None:
+        """The trial's recorder and state; tell the server it started."""
+        cfg, lab = self.config, self.lab
+        assert cfg is not None
+        assert lab is not None
+        path = Path(cfg.out_dir) / f"{spec.trial_id}.arrows"
         recorder = TrialRecorder(path, metadata, cfg.flush_interval_s)
         own = getattr(pipeline.controller, "estimator", None)
         watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
-        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=None, t_end=task.timeout_s, telemetry_estimator=watcher, t0=backend.clock())
+        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher, t0=t0)
         self.deadline_misses = 0
         self.misses_window.clear()
         self.state = "running"
+        if self.view is not None and self.run.sim is not None:
+            self.view.show_task(task)
         self.channel.send(m.TrialStarted(trial_id=spec.trial_id, path=str(path)))
         self.send_state()
 

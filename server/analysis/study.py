@@ -57,7 +57,8 @@ def references(path: str | Path | None = None) -> dict[str, Any]:
     return out
 
 
-def trial_rows(db: DBSession, study: Study, *, analysed_only: bool = True) -> list[dict[str, Any]]:
+def completed_attempts(db: DBSession, study: Study) -> list[tuple[Participant, TrialAttempt]]:
+    """Every completed scheduled attempt of the study (no practice), with its participant."""
     q = (
         select(Participant, TrialAttempt)
         .join(Session, Session.participant_id == Participant.id)
@@ -65,8 +66,12 @@ def trial_rows(db: DBSession, study: Study, *, analysed_only: bool = True) -> li
         .where(Participant.study_id == study.id, TrialAttempt.state == "completed", TrialAttempt.schedule_index >= 0)
         .order_by(TrialAttempt.id)
     )
+    return [(p, a) for p, a in db.execute(q).all()]
+
+
+def trial_rows(db: DBSession, study: Study, *, analysed_only: bool = True) -> list[dict[str, Any]]:
     rows = []
-    for p, a in db.execute(q).all():
+    for p, a in completed_attempts(db, study):
         if analysed_only and study.kind == "hri" and not a.spec.get("analysed"):
             continue
         metrics = a.metrics or {}
@@ -92,7 +97,7 @@ def trial_rows(db: DBSession, study: Study, *, analysed_only: bool = True) -> li
 
 def survey_rows(db: DBSession, study: Study) -> list[dict[str, Any]]:
     q = select(SurveyResponse, Participant).join(Participant, Participant.id == SurveyResponse.participant_id).where(Participant.study_id == study.id).order_by(SurveyResponse.id)
-    return [{"participant": p.code, "label": r.label, "item": item, "answer": value} for r, p in db.execute(q).all() for item, value in r.answers.items()]
+    return [{"participant": p.code, "label": r.label or "HHI", "item": item, "answer": value} for r, p in db.execute(q).all() for item, value in r.answers.items()]
 
 
 def tables(rows: list[dict[str, Any]], surveys: list[dict[str, Any]], refs: dict[str, Any], *, labels: dict[str, str] | None = None, human_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:

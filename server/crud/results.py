@@ -15,6 +15,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session as DBSession
 
+from server.analysis.study import completed_attempts
 from server.crud import participants as parts
 from server.models import Participant, Session, Study, TrialAttempt
 
@@ -43,14 +44,7 @@ def balance(db: DBSession, study: Study) -> dict[str, Any]:
 
 
 def _analysed(db: DBSession, study: Study) -> list[tuple[Participant, TrialAttempt]]:
-    q = (
-        select(Participant, TrialAttempt)
-        .join(Session, Session.participant_id == Participant.id)
-        .join(TrialAttempt, TrialAttempt.session_id == Session.id)
-        .where(Participant.study_id == study.id, TrialAttempt.state == "completed", TrialAttempt.schedule_index >= 0)
-        .order_by(TrialAttempt.id)
-    )
-    return [(p, a) for p, a in db.execute(q).all() if a.spec.get("analysed") and a.metrics]
+    return [(p, a) for p, a in completed_attempts(db, study) if a.spec.get("analysed") and a.metrics]
 
 
 def _stats(values: list[float]) -> dict[str, Any]:

@@ -277,16 +277,7 @@ def test_losing_rosbridge_stops_the_loop(lab: Lab) -> None:
 
 
 def test_dry_run_reads_every_sensor_and_commands_nothing(lab: Lab, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    config = tmp_path / "hardware.toml"
-    cfg = lab.config()
-    lines = ["[hardware]", "dry_run = true"]
-    for name, values in cfg["netft"].items():
-        lines.append(f"[hardware.netft.{name}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
-    for section in ("mocap", "ros"):
-        lines.append(f"[hardware.{section}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in cfg[section].items()]
-    config.write_text("\n".join(lines) + "\n")
+    config = _write_toml(tmp_path / "hardware.toml", lab.config(), dry_run=True)
     assert load_hardware_config(config).dry_run is True
     assert main(["hardware", "run", "--config", str(config), "--controller", "evic", "--seconds", "0.5", "--json"]) == 0
     run = json.loads(capsys.readouterr().out)

@@ -29,6 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from control.backends.hardware.netft import DeviceError
+from control.backends.hardware.udp import Receiver, rate_hz
 from control.types import PoseSample
 
 NAT_CONNECT = 0
@@ -63,9 +64,7 @@ class MocapStats:
     last_t: float | None = None
 
     def rate_hz(self) -> float:
-        if self.first_t is None or self.last_t is None or self.last_t <= self.first_t or self.frames < 2:
-            return 0.0
-        return (self.frames - 1) / (self.last_t - self.first_t)
+        return rate_hz(self.frames, self.first_t, self.last_t)
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -134,9 +133,7 @@ class NatNetClient:
     def __post_init__(self) -> None:
         if self.up_axis not in ("y", "z"):
             raise DeviceError(f"up_axis must be 'y' or 'z', not {self.up_axis!r}")
-        self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._running = False
+        self._receiver: Receiver | None = None
         self._lock = threading.Lock()
         self._latest: PoseSample | None = None
         self._last_frame: int | None = None
@@ -153,19 +150,12 @@ class NatNetClient:
             sock.bind(("", 0))
             payload = b"comanip\0".ljust(264, b"\0")
             sock.sendto(HEADER.pack(NAT_CONNECT, len(payload)) + payload, (self.host, self.command_port))
-        self._sock = sock
-        self._running = True
-        self._thread = threading.Thread(target=self._receive, name="natnet", daemon=True)
-        self._thread.start()
+        self._receiver = Receiver(sock, self.feed, self.clock, "natnet")
 
     def stop(self) -> None:
-        self._running = False
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        if self._receiver is not None:
+            self._receiver.stop()
+            self._receiver = None
 
     def latest(self) -> PoseSample | None:
         with self._lock:
@@ -173,20 +163,6 @@ class NatNetClient:
 
     def stats_json(self) -> dict[str, Any]:
         return {**asdict(self.stats), "rate_hz": self.stats.rate_hz()}
-
-    def _receive(self) -> None:
-        while self._running:
-            sock = self._sock
-            if sock is None:
-                return
-            try:
-                data = sock.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                time.sleep(0.01)
-                continue
-            self.feed(data, self.clock())
 
     def feed(self, data: bytes, t: float) -> None:
         stats = self.stats

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from control.backends.hardware.udp import Receiver, rate_hz
 from control.errors import ComanipError
 from control.types import WrenchSample
 
@@ -114,9 +115,7 @@ class NetFTStats:
     last_t: float | None = None
 
     def rate_hz(self) -> float:
-        if self.first_t is None or self.last_t is None or self.last_t <= self.first_t or self.received < 2:
-            return 0.0
-        return (self.received - 1) / (self.last_t - self.first_t)
+        return rate_hz(self.received, self.first_t, self.last_t)
 
     def to_json(self) -> dict[str, Any]:
         return {**asdict(self), "rate_hz": self.rate_hz(), "last_status_hex": f"0x{self.last_status:08x}"}
@@ -143,8 +142,7 @@ class NetFTDriver:
 
     def __post_init__(self) -> None:
         self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._running = False
+        self._receiver: Receiver | None = None
         self._lock = threading.Lock()
         self._latest: WrenchSample | None = None
         self._last_seq: int | None = None
@@ -158,9 +156,7 @@ class NetFTDriver:
         sock.settimeout(0.1)
         sock.connect((self.host, self.port))
         self._sock = sock
-        self._running = True
-        self._thread = threading.Thread(target=self._receive, name=f"netft-{self.name}", daemon=True)
-        self._thread.start()
+        self._receiver = Receiver(sock, self.feed, self.clock, f"netft-{self.name}")
         self._request(CMD_START_REALTIME)
 
     def _request(self, command: int, count: int = 0) -> None:
@@ -179,13 +175,10 @@ class NetFTDriver:
         if self._sock is not None:
             with contextlib.suppress(DeviceError):
                 self._request(CMD_STOP)
-        self._running = False
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        if self._receiver is not None:
+            self._receiver.stop()
+            self._receiver = None
+        self._sock = None
 
     def latest(self) -> WrenchSample | None:
         with self._lock:
@@ -197,20 +190,6 @@ class NetFTDriver:
             out = list(self._history)
             self._history.clear()
         return out
-
-    def _receive(self) -> None:
-        while self._running:
-            sock = self._sock
-            if sock is None:
-                return
-            try:
-                data = sock.recv(4096)
-            except TimeoutError:
-                continue
-            except OSError:  # e.g. ICMP port unreachable while the box is down; keep listening
-                time.sleep(0.01)
-                continue
-            self.feed(data, self.clock())
 
     def feed(self, data: bytes, t: float) -> None:
         """Parse one datagram received at ``t`` (the receive thread calls this)."""
