@@ -225,7 +225,7 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
         results = list(pool.map(lambda args: _worker(root / f"worker-{args[0]}", study, args[1]), enumerate(shares)))
     sessions_done = time.perf_counter() - t0
     rows = [r for res in results for r in res["rows"]]
-    surveys = [s for res in results for s in res["surveys"]]
+    surveys = [{**s, "label": s.get("label") or "HHI"} for res in results for s in res["surveys"]]  # a dyad study's survey has no controller label
     labels = results[0]["labels"]
     t_report = time.perf_counter()
     analysis = {"study": STUDY_KEY, "trials": rows, **study_analysis.tables(rows, surveys, study_analysis.references(reference), labels=labels)}
