@@ -31,8 +31,9 @@ from server.analysis.metrics import average_speeds, completion_window
 FOLLOWERS = ("human", "robot")
 SAFETY_STOP_GRACE_S = 1.0
 # Participants are trained on each controller before their trials (competency training): with
-# a trigger-based controller they learn to hold the cue while they want motion.
-LEADER_STRATEGY = {"evic": "trigger"}
+# a trigger-based controller they learn to hold the cue while they want motion; with NNPC, which
+# follows the board's motion, to hold the board firmly (control/humans/leader.py, FIRM_GAIN).
+LEADER_STRATEGY = {"evic": "trigger", "nnpc": "firm"}
 
 
 @dataclass

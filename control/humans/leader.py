@@ -57,7 +57,12 @@ GOAL_ANGLE_TOL_RAD = 0.06
 SETTLE_SPEED_MPS = 0.05
 SETTLE_RATE_RADPS = 0.08
 SETTLE_TIME_S = 0.4
-STRATEGIES = ("natural", "trigger")
+STRATEGIES = ("natural", "trigger", "firm")
+# A leader trained on NNPC (competency training) learns that the robot copies the board's motion
+# and holds the board firmly: the paper's participants rated NNPC lowest on "my partner did not
+# push or pull too hard" (2.81 against EVIC's 3.44). Firm hands: 8x the relaxed stiffness,
+# 1.6-2.7 kN/m, a co-contracted arm (relaxed arms are 0.2-0.34 kN/m here).
+FIRM_GAIN = 8.0
 TRIGGER_PUSH_N = 10.0
 TRIGGER_ROLL_DELAY_S = 0.2
 TRIGGER_COMPLIANCE = 0.5
@@ -106,7 +111,7 @@ class HumanLeader(TwoHandedBody):
             peak *= SIGHTED_SPEEDUP
         self.duration = MJ_PEAK_RATE * self.extent / peak
         self.t_cue = params.start_delay_s
-        hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted and strategy == "natural" else 0.0
+        hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted and strategy in ("natural", "firm") else 0.0
         self.t_plan = self.t_cue + hold
         self.roll_sign = ROLL_SIGN.get(task.algorithm1_label, 0.0)
         self.lateral_push = LATERAL_CUE_N * task.sign if task.kind == "translation" else 0.0
@@ -159,7 +164,7 @@ class HumanLeader(TwoHandedBody):
             self.corrections += 1
         elif self.correcting and off < 0.45:
             self.correcting = False
-        self.stiffness_scale = CORRECTION_GAIN if self.correcting else 1.0
+        self.stiffness_scale = (CORRECTION_GAIN if self.correcting else 1.0) * (FIRM_GAIN if self.strategy == "firm" else 1.0)
 
         pose, rate = self.reference()
         rot = rot_z(float(pose[2]))

@@ -50,7 +50,7 @@ class StartTrial(_Message):
     seed: int
     participant: dict[str, Any] | None = None
     leader: Literal["simulated", "interactive"] = "simulated"
-    leader_strategy: Literal["natural", "trigger"] | None = None
+    leader_strategy: Literal["natural", "trigger", "firm"] | None = None
     follower: Literal["robot", "human"] = "robot"
     sighted: bool = False
     follower_participant: dict[str, Any] | None = None

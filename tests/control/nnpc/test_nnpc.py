@@ -149,21 +149,21 @@ def test_the_shipped_model_loads_and_nnpc_uses_it():
 
 @pytest.mark.slow
 @pytest.mark.skipif(not shipped_model_path().exists(), reason="the shipped model is not in this checkout")
-def test_nnpc_with_the_shipped_model_completes_a_share_of_trials_in_closed_loop_and_never_misses_the_goal_when_done():
-    """A regression guard on 16 fixed participants (4 per task direction).
-
-    NNPC's closed loop is marginal (issue Order 4 stays open): which participants complete
-    depends on floating-point detail (BLAS, CPU), so the test asks for a share, measured at 7/16
-    on the development machine, and that every completed trial ends on target.
-    """
+def test_nnpc_with_the_shipped_model_completes_the_lab_tasks_in_closed_loop_and_never_misses_the_goal_when_done():
+    """16 fixed participants (4 per task direction) lead NNPC with the simulated leader trained on
+    it (firm hands, ``LEADER_STRATEGY``): measured 13/16 on the development machine (33/40 with
+    seeds 0-9). Which participants complete depends on floating-point detail (BLAS, CPU), so the
+    test asks for a share of each task type, and that every completed trial ends on target."""
     from control.trial import run_sim_trial
 
-    completed = 0
+    completed = {"translation": 0, "rotation": 0}
     for task, direction in (("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")):
         for seed in range(4):
             result = run_sim_trial(task, direction, seed=seed, follower="robot", controller="nnpc")
+            assert result.extra["leader_strategy"] == "firm"
             if result.status == "completed":
-                completed += 1
+                completed[task] += 1
                 assert result.final_position_error_m < 0.06
                 assert result.final_angle_error_rad < 0.07
-    assert completed >= 5
+    assert sum(completed.values()) >= 11, completed
+    assert min(completed.values()) >= 4, completed
