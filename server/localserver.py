@@ -3,17 +3,18 @@ console benchmark: its own data directory, its own control process, restartable 
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 from typing import Any
+
+import httpx
+
+from server.client import ApiError, ComanipClient
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,20 +63,17 @@ class LocalServer:
         raise RuntimeError(f"the server did not start its control process: {self.log.read_text()[-3000:]}")
 
     def api(self, method: str, path: str, body: Any = None, token: str | None = None) -> Any:
-        data = json.dumps(body).encode() if body is not None else None
-        request = urllib.request.Request(self.url + path, data=data, method=method, headers={"Content-Type": "application/json"})
-        if token:
-            request.add_header("Authorization", f"Bearer {token}")
-        with urllib.request.urlopen(request, timeout=10) as response:
-            return json.loads(response.read() or b"null")
+        with ComanipClient(self.url, token=token, timeout_s=10.0) as client:
+            return client.request(method, path, json=body)
 
     def token(self) -> str:
         return str(self.api("POST", "/api/auth/login", {"username": "admin", "password": self.password})["token"])
 
     def control_status(self) -> dict[str, Any] | None:
+        """``GET /api/control``, or ``None`` while the server is not answering yet."""
         try:
             return dict(self.api("GET", "/api/control", token=self.token()))
-        except (urllib.error.URLError, ConnectionError, OSError):
+        except (httpx.HTTPError, ApiError):
             return None
 
     def session_in_competency(self, study: str) -> dict[str, Any]:

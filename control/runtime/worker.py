@@ -236,30 +236,18 @@ class ControlWorker:
             strategy = spec.leader_strategy or LEADER_STRATEGY.get(cfg.controller, "natural")
             leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, strategy=strategy)
         backend.leader = leader
-        context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
-        # A dyad's "controller" is the passive one: the robot is not there; the human follower acts.
-        pipeline = FollowerPipeline(make_controller("passive" if dyad else cfg.controller, context), SafetyLayer())
-        pipeline.reset()
+        points = backend.sensor_points_b if dyad else backend.lab.sensor_points_b
         metadata = {
-            "trial_id": spec.trial_id,
-            "task": spec.task,
-            "direction": spec.direction,
-            "seed": spec.seed,
             "controller": "human" if dyad else cfg.controller,
             "follower": "human-sighted" if dyad and spec.sighted else "human-blind" if dyad else "robot",
             "backend": cfg.backend,
             "realtime": cfg.realtime,
             "leader": spec.leader,
             "participant": params.__dict__ if spec.leader == "simulated" else None,
-            "start_pose": task.start,
-            "goal_pose": task.goal,
             "dt_s": dt,
-            # Where the recorded F/T sensors hold the board (board frame), for the analysis.
-            "sensor_points_b": {name: [float(v) for v in p] for name, p in (backend.sensor_points_b if dyad else backend.lab.sensor_points_b).items()},
-            "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
-            **spec.metadata,
         }
-        self._open_run(spec, task, backend, pipeline, leader, metadata)
+        # A dyad's "controller" is the passive one: the robot is not there; the human follower acts.
+        self._open_run(spec, task, backend, "passive" if dyad else cfg.controller, leader, points, metadata)
 
     def _start_hardware(self, spec: m.StartTrial, task: Any) -> None:
         """A trial on the lab's hardware: a real person leads; the trial ends when the operator
@@ -269,34 +257,38 @@ class ControlWorker:
             raise ValueError("configure the hardware backend before starting a trial")
         if spec.leader != "simulated" or spec.follower != "robot":
             raise ValueError("on hardware the leader is the participant and the follower the robot")
-        context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
-        pipeline = FollowerPipeline(make_controller(cfg.controller, context), SafetyLayer())
-        pipeline.reset()
         metadata = {
-            "trial_id": spec.trial_id,
-            "task": spec.task,
-            "direction": spec.direction,
-            "seed": spec.seed,
             "controller": cfg.controller,
             "backend": "hardware",
             "dry_run": backend.dry_run,
             "realtime": True,
             "leader": "participant",
             "follower": "robot",
-            "start_pose": task.start,
-            "goal_pose": task.goal,
             "dt_s": HARDWARE_DT_S,
-            "sensor_points_b": {name: [float(v) for v in p] for name, p in backend.sensor_positions_b.items()},
-            "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
-            **spec.metadata,
         }
-        self._open_run(spec, task, backend, pipeline, None, metadata, t0=backend.clock())
+        self._open_run(spec, task, backend, cfg.controller, None, backend.sensor_positions_b, metadata, t0=backend.clock())
 
-    def _open_run(self, spec: m.StartTrial, task: Any, backend: Any, pipeline: FollowerPipeline, leader: Any, metadata: dict[str, Any], t0: float = 0.0) -> None:
-        """The trial's recorder and state; tell the server it started."""
+    def _open_run(self, spec: m.StartTrial, task: Any, backend: Any, controller: str, leader: Any, sensor_points_b: dict[str, Any], metadata: dict[str, Any], t0: float = 0.0) -> None:
+        """The trial's pipeline, recorder and state (its file's metadata: the trial's description,
+        ``metadata``, and where the recorded F/T sensors hold the board); tell the server."""
         cfg, lab = self.config, self.lab
         assert cfg is not None
         assert lab is not None
+        context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
+        pipeline = FollowerPipeline(make_controller(controller, context), SafetyLayer())
+        pipeline.reset()
+        metadata = {
+            "trial_id": spec.trial_id,
+            "task": spec.task,
+            "direction": spec.direction,
+            "seed": spec.seed,
+            "start_pose": task.start,
+            "goal_pose": task.goal,
+            **metadata,
+            "sensor_points_b": {name: [float(v) for v in p] for name, p in sensor_points_b.items()},
+            "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
+            **spec.metadata,
+        }
         path = Path(cfg.out_dir) / f"{spec.trial_id}.arrows"
         recorder = TrialRecorder(path, metadata, cfg.flush_interval_s)
         own = getattr(pipeline.controller, "estimator", None)

@@ -147,6 +147,7 @@ class HardwareBackend(Backend):
         self.kp = np.array(self.arm.kp_nm_per_rad * 2)
         self.kd = np.array(self.arm.kd_nms_per_rad * 2)
         self.last_twist = BaseTwist()
+        self._joints: JointSample | None = None
         self.connected = False
 
     def clock(self) -> float:
@@ -193,11 +194,12 @@ class HardwareBackend(Backend):
             if sample is not None:
                 ft[name] = self._ft(name, sample)
         pose = self.mocap.latest()
-        joints = None
         jt, states = self.robot.arm_state()
+        joints = None
         if jt is not None and states is not None:
             arr = np.array(states)
             joints = JointSample(t=jt, q_rad=arr[:, 0], qd_radps=arr[:, 1], tau_nm=arr[:, 2])
+        self._joints = joints  # send() commands the impedance from the same tick's joint states
         base = self._base_pose(pose)
         return Observation(
             t=self.clock(), ft=ft, sensor_positions_b=self.sensor_positions_b, pose=pose, joints=joints, base_twist=self.last_twist, base_pose_world=base if base is not None else np.full(3, np.nan)
@@ -215,12 +217,9 @@ class HardwareBackend(Backend):
         twist = command.twist
         if self.dry_run:
             return Command(twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=f"dry-run:{command.mode}")
-        jt, states = self.robot.arm_state()
-        if jt is not None and states is not None:
-            arr = np.array(states)
-            torques = self.arm_torques(JointSample(t=jt, q_rad=arr[:, 0], qd_radps=arr[:, 1], tau_nm=arr[:, 2]), self.q_cmd)
-            if torques is not None:
-                self.robot.command_torques(torques.tolist())
+        torques = self.arm_torques(self._joints, self.q_cmd)
+        if torques is not None:
+            self.robot.command_torques(torques.tolist())
         self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
         self.last_twist = twist
         return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
