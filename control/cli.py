@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from typing import Any
 
 from control.tasks import TASK_DIRECTIONS
@@ -241,14 +242,71 @@ def register_hardware(sub: Any) -> None:
     netft.add_argument("--timeout", type=float, default=5.0)
     netft.add_argument("--json", action="store_true")
     netft.set_defaults(handler=hardware_netft_command)
-    run = hw_sub.add_parser("run", help="run a controller on the hardware for a while (--dry-run: read only)")
-    run.add_argument("--config", required=True)
-    run.add_argument("--controller", default="passive")
-    run.add_argument("--seconds", type=float, default=10.0)
-    run.add_argument("--rate", type=float, default=500.0)
+    run = hw_sub.add_parser("run", help="one whole trial on the hardware (--task), or the loop for --seconds (--dry-run: read only)")
+    run.add_argument("--config", required=True, help="hardware TOML (comanip sitl writes one for its lab)")
+    run.add_argument("--controller", default=None, help="evic, nnpc, bmvic, passive, admittance (default: passive without --task, evic with it)")
+    run.add_argument("--task", default=None, help="translation or rotation: run one whole trial, shown on the leader's tablet")
+    run.add_argument("--direction", default=None, help="left/right (translation), cw/ccw (rotation)")
+    run.add_argument("--seed", type=int, default=0, help="the trial's seed (the SITL lab draws its simulated participant from it)")
+    run.add_argument("--timeout", type=float, default=40.0, help="the trial ends unfinished after this many seconds")
+    run.add_argument("--out", default=None, help="keep the trial file in this directory")
+    run.add_argument("--seconds", type=float, default=10.0, help="without --task: how long to run the loop")
+    run.add_argument("--rate", type=float, default=500.0, help="without --task: the loop's rate (Hz)")
     run.add_argument("--dry-run", action="store_true", help="read every sensor, command nothing")
     run.add_argument("--json", action="store_true")
     run.set_defaults(handler=hardware_run_command)
+    bench = hw_sub.add_parser("bench", help="same as `comanip bench hardware`")
+    _bench_hardware_args(bench)
+
+
+def _bench_hardware_args(parser: Any) -> None:
+    parser.add_argument("--config", required=True, help="hardware TOML (e.g. the SITL lab's)")
+    parser.add_argument("--seconds", type=float, default=5.0, help="wall seconds of each loop (hardware, then the simulated baseline)")
+    parser.add_argument("--controller", default="evic")
+    parser.add_argument("--json", action="store_true")
+    parser.set_defaults(handler=bench_hardware_command)
+
+
+def register_sitl(sub: Any, bench_sub: Any) -> None:
+    """``sitl``: the software-in-the-loop lab; ``bench hardware``: the loop through it."""
+    sitl = sub.add_parser("sitl", help="the software-in-the-loop lab: the pybullet lab behind Net F/T, NatNet and rosbridge on loopback")
+    sitl.add_argument("--out", required=True, help="directory for hardware.toml (point `hardware run` and `serve` at it) and sitl.json")
+    sitl.add_argument("--seed", type=int, default=0, help="seeds the lab (each trial's participant comes from the trial's seed)")
+    sitl.add_argument("--natnet-version", default="3.1", help="the NatNet layout Motive streams: 3.0, 3.1, 4.0, 4.1 ... 4.4")
+    sitl.add_argument("--fault", action="append", default=[], help="NAME[:ARG][@SECONDS] after the next trial starts (repeatable; list: control/sitl/lab.py)")
+    sitl.add_argument("--arm-start", default="paper", help="paper (arms at q_cmd, holding the board), neutral or random (arms free: soft-start checks)")
+    sitl.add_argument("--control-port", type=int, default=0, help="the control port (status, faults, tablet); 0 picks a free one")
+    sitl.add_argument("--server", default=None, help="a comanip server: the leader's 'done' goes to it as the operator's 'Trial done'")
+    sitl.add_argument("--username", default="admin", help="with --server: the operator who reports 'done'")
+    sitl.add_argument("--password-file", default="data/admin_password", help="with --server: that operator's password")
+    sitl.add_argument("--json", action="store_true", help="print the lab's addresses as JSON once it is up")
+    sitl.set_defaults(handler=sitl_command)
+    _bench_hardware_args(bench_sub.add_parser("hardware", help="the 500 Hz loop on the hardware backend (all devices live) against bench runtime on the sim backend"))
+
+
+def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
+    from control.backends.hardware.mocap import parse_version
+    from control.errors import ConfigError
+    from control.sitl.server import SitlServer
+    from control.validate import integer
+
+    integer("--seed", args.seed)
+    try:
+        version = parse_version(args.natnet_version)
+    except ValueError as exc:
+        raise ConfigError(f"--natnet-version: {exc}") from None
+    server = {"url": args.server, "username": args.username, "password_file": args.password_file} if args.server else None
+    sitl = SitlServer(args.out, faults=args.fault, control_port=args.control_port, seed=args.seed, natnet_version=version, arm_start=args.arm_start, server=server)
+    info = sitl.start()
+    print(json.dumps(info) if args.json else f"SITL lab up: {info['hardware_config']} (control {info['control_url']}); Ctrl-C stops it", flush=True)
+    sitl.serve()
+    return None
+
+
+def bench_hardware_command(args: argparse.Namespace) -> dict[str, Any]:
+    from control.backends.hardware.trial import bench_hardware
+
+    return bench_hardware(args.config, seconds=args.seconds, controller=args.controller)
 
 
 def hardware_check_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -271,6 +329,20 @@ def hardware_netft_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
+    if args.task is not None:
+        from control.backends.hardware.trial import run_hardware_trial
+        from control.errors import ConfigError
+        from control.tasks import TASK_DIRECTIONS
+        from control.validate import integer, positive
+
+        if args.task not in TASK_DIRECTIONS:
+            raise ConfigError(f"--task: unknown {args.task!r}; known: {', '.join(TASK_DIRECTIONS)}")
+        if args.direction is None:
+            raise ConfigError(f"--direction is required with --task ({' or '.join(TASK_DIRECTIONS[args.task])})")
+        integer("--seed", args.seed)
+        positive("--timeout", args.timeout)
+        return run_hardware_trial(args.config, controller=args.controller or "evic", task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout, out_dir=args.out, dry_run=args.dry_run)
+    args.controller = args.controller or "passive"
     from control.backends.hardware.backend import HardwareBackend, load_hardware_config
     from control.backends.hardware.loop import run_loop
     from control.config import LabConfig

@@ -36,6 +36,11 @@ SAFETY_STOP_GRACE_S = 1.0
 LEADER_STRATEGY = {"evic": "trigger", "nnpc": "firm"}
 
 
+def leader_strategy_for(controller: str) -> str:
+    """The simulated leader's strategy with ``controller`` (``natural`` for any other)."""
+    return LEADER_STRATEGY.get(controller, "natural")
+
+
 @dataclass
 class TrialResult:
     """What one trial produced. ``trajectory`` columns: t, x, y, theta_z (motion capture)."""
@@ -74,8 +79,11 @@ class TrialResult:
         }
 
 
-def _streams(seed: int) -> list[np.random.Generator]:
+def trial_streams(seed: int) -> list[np.random.Generator]:
+    """A trial's random streams from its seed: leader, follower, their noises, sensors."""
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5)]
+
+
 
 
 def run_sim_trial(
@@ -116,7 +124,7 @@ def run_sim_trial(
     choice("follower", follower, FOLLOWERS)
     the_task = make_task(task, direction, timeout_s=timeout_s)
     cfg = config or LabConfig()
-    rng_leader, rng_follower, rng_noise_l, rng_noise_f, rng_sensors = _streams(seed)
+    rng_leader, rng_follower, rng_noise_l, rng_noise_f, rng_sensors = trial_streams(seed)
     lp = leader_params or ParticipantParams.sample(rng_leader)
     fp = follower_params or ParticipantParams.sample(rng_follower)
     sensor_seed = int(rng_sensors.integers(2**31))
@@ -129,7 +137,7 @@ def run_sim_trial(
         backend = SimBackend(cfg, seed=sensor_seed, start_pose=the_task.start)
         backend.connect()
         lab = backend.lab
-        strategy = LEADER_STRATEGY.get(controller, "natural")
+        strategy = leader_strategy_for(controller)
         human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, strategy=strategy)
         backend.leader = human
         extra["leader_strategy"] = strategy
@@ -168,15 +176,32 @@ def run_sim_trial(
     return _result(the_task, lab, human, follower_modes, extra)
 
 
+def pose_summary(task: Task, t: FloatArray, xyz: FloatArray, quats: FloatArray) -> dict[str, Any]:
+    """What a trial's motion-capture poses say: completion time, final errors (last pose against
+    the goal), average speeds, and the trajectory (t, x, y, theta_z). Shared by the simulated and
+    the hardware paths, so their numbers mean the same."""
+    yaw = np.unwrap(np.arctan2(2 * (quats[:, 3] * quats[:, 2] + quats[:, 0] * quats[:, 1]), 1 - 2 * (quats[:, 1] ** 2 + quats[:, 2] ** 2)))
+    main = xyz[:, 1] if task.kind == "translation" else yaw if task.kind == "rotation" else xyz[:, 0]
+    window = completion_window(t, main)
+    v_lat, w_avg = average_speeds(t, xyz[:, 1], yaw, window)
+    goal = task.goal
+    final_yaw = float(yaw[-1]) if len(yaw) else math.nan
+    return {
+        "completion_time_s": None if window is None else window.completion_time_s,
+        "final_position_error_m": math.hypot(float(xyz[-1, 0]) - goal[0], float(xyz[-1, 1]) - goal[1]) if len(xyz) else math.nan,
+        "final_angle_error_rad": abs((final_yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi),
+        "avg_lateral_velocity_mps": v_lat,
+        "avg_angular_velocity_radps": w_avg,
+        "trajectory": np.column_stack([t, xyz[:, 0], xyz[:, 1], yaw]),
+    }
+
+
 def _result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[float, str]], extra: dict[str, Any]) -> TrialResult:
     poses = lab.channels.mocap
     t = np.array([p.t for p in poses])
     xyz = np.array([p.position_m for p in poses])
     quats = np.array([p.quaternion_xyzw for p in poses])
-    yaw = np.unwrap(np.arctan2(2 * (quats[:, 3] * quats[:, 2] + quats[:, 0] * quats[:, 1]), 1 - 2 * (quats[:, 1] ** 2 + quats[:, 2] ** 2)))
-    main = xyz[:, 1] if task.kind == "translation" else yaw if task.kind == "rotation" else xyz[:, 0]
-    window = completion_window(t, main)
-    v_lat, w_avg = average_speeds(t, xyz[:, 1], yaw, window)
+    summary = pose_summary(task, t, xyz, quats)
     board = lab.board_state
     goal = task.goal
     pos_err = math.hypot(board.position[0] - goal[0], board.position[1] - goal[1])
@@ -186,14 +211,14 @@ def _result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[floa
         status="completed" if leader.done else "aborted" if "abort_reason" in extra else "timeout",
         sim_time_s=lab.t,
         done_time_s=leader.done_t,
-        completion_time_s=None if window is None else window.completion_time_s,
+        completion_time_s=summary["completion_time_s"],
         final_position_error_m=pos_err,
         final_angle_error_rad=ang_err,
-        avg_lateral_velocity_mps=v_lat,
-        avg_angular_velocity_radps=w_avg,
+        avg_lateral_velocity_mps=summary["avg_lateral_velocity_mps"],
+        avg_angular_velocity_radps=summary["avg_angular_velocity_radps"],
         samples=lab.channels.counts(),
         leader_corrections=leader.corrections,
         follower_modes=modes,
-        trajectory=np.column_stack([t, xyz[:, 0], xyz[:, 1], yaw]),
+        trajectory=summary["trajectory"],
         extra=extra,
     )

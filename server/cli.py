@@ -47,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     control_cli.register_runtime(sub)
     control_cli.register_hardware(sub)
     control_cli.register_nnpc(sub, bench_sub)
+    control_cli.register_sitl(sub, bench_sub)
     serve = sub.add_parser("serve", help="start the web server")
     serve.add_argument("--host", default=None, help="default: COMANIP_HOST or 127.0.0.1")
     serve.add_argument("--port", type=int, default=None, help="default: COMANIP_PORT or 8000")

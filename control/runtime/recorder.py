@@ -36,6 +36,7 @@ CHANNELS: dict[str, tuple[str, ...]] = {
     "ft_right": ("fx", "fy", "fz", "tx", "ty", "tz"),
     "mocap": ("x", "y", "z", "qx", "qy", "qz", "qw"),
     "joints": tuple(f"q_{n}" for n in JOINT_NAMES) + tuple(f"qd_{n}" for n in JOINT_NAMES) + tuple(f"tau_{n}" for n in JOINT_NAMES),
+    "joint_cmd": tuple(f"cmd_{n}" for n in JOINT_NAMES),  # hardware: seq is the JointCommand mode (3 torque N·m, 1 hold rad)
     "controller_cmd": ("vx", "vy", "wz"),
     "base_cmd": ("vx", "vy", "wz"),
     "base_pose": ("x", "y", "yaw"),

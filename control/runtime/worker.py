@@ -41,7 +41,7 @@ from control.runtime import messages as m
 from control.runtime.recorder import TrialRecorder
 from control.safety import SafetyLayer
 from control.tasks import make_task
-from control.trial import LEADER_STRATEGY, SAFETY_STOP_GRACE_S, _streams
+from control.trial import SAFETY_STOP_GRACE_S, leader_strategy_for, trial_streams
 from control.types import Command, Observation
 
 
@@ -178,11 +178,23 @@ class ControlWorker:
             if self.run is not None:
                 self.run.pipeline.safety.estop(self.run.now(), msg.reason)
                 self.run.stop_reason = f"e-stop: {msg.reason}"
+                if self.run.sim is None:
+                    self._hold(self.run.backend)  # this instant, not at the next tick
+            elif self.hardware is not None:
+                self._hold(self.hardware)  # between trials too: arms in position hold, base at zero
             self.send_state()
         elif isinstance(msg, m.Shutdown):
             self.shutdown = True
             if self.run is not None:
                 self.run.stop_reason = "shutdown"
+
+    def _hold(self, backend: Any) -> None:
+        """Hardware: arms in position hold, the base at zero; a device that cannot be reached is
+        reported, and the robot's own timeouts hold it."""
+        try:
+            backend.hold()
+        except ComanipError as exc:
+            self.channel.send(m.Error(message=f"hold: {exc} (Baxter's joint command timeout and the base's watchdog stop the robot)"))
 
     def _configure(self, msg: m.Configure) -> None:
         make_controller(msg.controller)  # validates the name
@@ -218,7 +230,7 @@ class ControlWorker:
         if cfg.backend == "hardware":
             self._start_hardware(spec, task)
             return
-        rng_leader, rng_follower, rng_noise, rng_noise_f, rng_sensors = _streams(spec.seed)
+        rng_leader, rng_follower, rng_noise, rng_noise_f, rng_sensors = trial_streams(spec.seed)
         params = ParticipantParams(**spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
         dyad = spec.follower == "human"
         if dyad and spec.leader != "simulated":
@@ -233,7 +245,7 @@ class ControlWorker:
             follower_params = ParticipantParams(**spec.follower_participant) if spec.follower_participant else ParticipantParams.sample(rng_follower)
             backend.follower = HumanFollower(follower_params, lab.board, backend.lab.height, rng_noise_f, dt, sighted=spec.sighted, task=task)
         else:
-            strategy = spec.leader_strategy or LEADER_STRATEGY.get(cfg.controller, "natural")
+            strategy = spec.leader_strategy or leader_strategy_for(cfg.controller)
             leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, strategy=strategy)
         backend.leader = leader
         points = backend.sensor_points_b if dyad else backend.lab.sensor_points_b
@@ -265,7 +277,21 @@ class ControlWorker:
             "leader": "participant",
             "follower": "robot",
             "dt_s": HARDWARE_DT_S,
+            "raw_device_channels": True,
         }
+        backend.prepare(
+            {
+                "trial_id": spec.trial_id,
+                "task": spec.task,
+                "direction": spec.direction,
+                "seed": spec.seed,
+                "timeout_s": spec.timeout_s,
+                "participant": spec.participant,
+                "leader_strategy": spec.leader_strategy or leader_strategy_for(cfg.controller),
+                "metadata": spec.metadata,
+            }
+        )
+        backend.drain()  # what arrived before the trial is not the trial's
         self._open_run(spec, task, backend, cfg.controller, None, backend.sensor_positions_b, metadata, t0=backend.clock())
 
     def _open_run(self, spec: m.StartTrial, task: Any, backend: Any, controller: str, leader: Any, sensor_points_b: dict[str, Any], metadata: dict[str, Any], t0: float = 0.0) -> None:
@@ -313,6 +339,7 @@ class ControlWorker:
         except ComanipError as exc:  # a device failed hard (hardware): stop, say why
             run.pipeline.safety.trip(run.now(), "device", str(exc))
             run.stop_reason = run.stop_reason or f"device: {exc}"
+            self._hold(backend)
             return
         command = run.pipeline.controller.step(obs, dt)
         if run.telemetry_estimator is not None:
@@ -323,6 +350,8 @@ class ControlWorker:
         except ComanipError as exc:
             run.pipeline.safety.trip(run.now(), "device", str(exc))
             run.stop_reason = run.stop_reason or f"device: {exc}"
+            if run.sim is None:
+                self._hold(backend)
             return
         t_rec = time.perf_counter()
         self._record(run, obs, command, sent)
@@ -339,13 +368,26 @@ class ControlWorker:
 
     def _record(self, run: TrialRun, obs: Observation, command: Command, sent: Command) -> None:
         rec = run.recorder
-        for name, sample in obs.ft.items():
-            if run.last_seq.get(name) != sample.seq:
-                run.last_seq[name] = sample.seq
-                rec.record(f"ft_{name}", sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq)
-        if obs.pose is not None and run.last_seq.get("mocap") != obs.pose.seq:
-            run.last_seq["mocap"] = obs.pose.seq
-            rec.record("mocap", obs.pose.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq)
+        if run.sim is None:
+            # Hardware: every F/T and motion-capture sample at its device's own rate, and every
+            # joint command sent (mode 3 torques, or mode 1 hold angles).
+            for channel, samples in run.backend.drain().items():
+                for sample in samples:
+                    if channel == "mocap":
+                        rec.record("mocap", sample.t, np.concatenate([sample.position_m, sample.quaternion_xyzw]), sample.seq)
+                    else:
+                        rec.record(channel, sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq)
+            sent_joints = run.backend.last_joint_command
+            if sent_joints is not None:
+                rec.record("joint_cmd", obs.t, sent_joints[1], sent_joints[0])
+        else:
+            for name, sample in obs.ft.items():
+                if run.last_seq.get(name) != sample.seq:
+                    run.last_seq[name] = sample.seq
+                    rec.record(f"ft_{name}", sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq)
+            if obs.pose is not None and run.last_seq.get("mocap") != obs.pose.seq:
+                run.last_seq["mocap"] = obs.pose.seq
+                rec.record("mocap", obs.pose.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq)
         if obs.joints is not None:
             j = obs.joints
             rec.record("joints", j.t, np.concatenate([j.q_rad, j.qd_radps, j.tau_nm]), self.ticks)
@@ -431,8 +473,8 @@ class ControlWorker:
         rec = run.recorder
         end_t = run.now()
         if lab is None:  # hardware: hold the robot still; the devices stay connected for the next trial
-            with contextlib.suppress(ComanipError):
-                run.backend.send(Command(mode="stopped"))
+            self._hold(run.backend)
+            run.backend.end_trial()
         rec.record("mode", end_t, (), text=f"end:{outcome}")
         checksum = rec.close()
         if lab is not None:

@@ -1,12 +1,24 @@
 """The lab's hardware behind the same backend contract as the pybullet lab.
 
 Two Net F/T boxes (the robot's grips), the board's rigid body from motion capture, Baxter's arms
-and the base through rosbridge. ``read()`` gives the newest sample of every stream stamped on
-arrival with the backend's clock; ``send()`` commands the arms' joint impedance (Eq. torque_imp,
-``tau = Kp (q_cmd - q) - Kd qdot``; the Baxter SDK adds gravity compensation in torque mode) and
-the base twist. ``dry_run`` reads every sensor and commands nothing. A device that fails hard
-(rosbridge lost) raises :class:`DeviceError` from ``read``/``send``; :func:`run_loop` turns it
-into a safety stop.
+and the base through rosbridge, and optionally the leader's tablet. ``read()`` gives the newest
+sample of every stream stamped on arrival with the backend's clock; ``send()`` commands the arms'
+joint impedance (Eq. torque_imp through :class:`~control.backends.hardware.arms.ArmTorques`: soft
+start from the measured pose, Baxter's torque and torque-rate limits; the Baxter SDK adds gravity
+compensation in torque mode) and the base twist. ``dry_run`` reads every sensor and commands
+nothing.
+
+Stops: a command whose mode is a stop (the safety layer's ``safety_stop:*`` and ``estop``, the
+worker's ``stopped``) puts both arms in position hold at the angles measured when the stop
+began (POSITION_MODE) and sends the safety layer's twist, which reaches zero (at once for an
+e-stop, on a controlled deceleration for a sensor fault). :meth:`HardwareBackend.hold` does the
+same from outside the loop. A device that fails hard raises :class:`DeviceError` from
+``read``/``send``: rosbridge lost or refusing (a ``status`` error), an arm's joint state older than
+``stale_joints_s`` or not finite, Baxter disabled or stopped; the caller then calls ``hold()``,
+which sends the zero twist while the link is up. When the link itself is down nothing can be
+sent: the base's own command watchdog (required: every mobile-base driver comanip is used with
+must stop the base when its ``Twist`` commands stop, 0.25 s or less) and Baxter's joint command
+timeout (``joint_command_timeout_s``: the arm drops to position hold) stop the robot.
 
 Configuration (TOML, ``comanip hardware check --config FILE``)::
 
@@ -14,6 +26,8 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     dry_run = false
     base_offset_b = [1.05, 0.0, 0.0]    # base centre relative to the board centre, board frame (m)
     base_yaw_rel_rad = 3.14159           # Baxter faces the leader
+    stale_joints_s = 0.1                 # an arm's joint state older than this is a fault
+    bias_at_start = true                 # software-bias both F/T boxes before each trial
 
     [hardware.netft.left]                # and [hardware.netft.right]
     host = "192.168.1.10"
@@ -29,18 +43,33 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     host = "192.168.1.20"
     rigid_body_id = 1
     up_axis = "y"
+    natnet_version = "auto"              # or the version Motive must stream: 3.0 ... 4.4
+    # multicast_group = "239.255.42.99"; interface = "192.168.1.5"   (this computer on the lab network)
 
     [hardware.ros]
     url = "ws://192.168.1.30:9090"
     base_topic = "/cmd_vel"
     joint_command_timeout_s = 0.05
+
+    [hardware.arm_safety]                # see control/backends/hardware/arms.py
+    torque_limit_fraction = 1.0
+    torque_rate_per_s = 10.0
+    ramp_speed_radps = 0.4
+    min_ramp_s = 1.0
+
+    [hardware.tablet]                    # optional: the leader's tablet (task shown, "done")
+    url = "http://192.168.1.40:8100"
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 import time
 import tomllib
+import urllib.error
+import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,12 +77,101 @@ from typing import Any
 import numpy as np
 
 from control.backends.base import Backend
-from control.backends.hardware.mocap import MOTION_CAPTURE, MotionCapture
+from control.backends.hardware.arms import ArmSafetyConfig, ArmTorques
+from control.backends.hardware.mocap import MOTION_CAPTURE, MotionCapture, parse_version
 from control.backends.hardware.netft import DeviceError, NetFTCalibration, NetFTDriver
 from control.backends.hardware.ros import BaxterBase
 from control.config import ArmConfig
 from control.errors import ConfigError
 from control.types import BaseTwist, Command, FloatArray, JointSample, Observation, PoseSample, WrenchSample
+
+STOP_MODES = ("safety_stop", "estop", "stopped", "hold")
+REQUIRED = object()
+
+
+def _typed(section: str, values: Any, spec: dict[str, tuple[type | tuple[type, ...], Any]]) -> dict[str, Any]:
+    """``values`` checked against ``spec`` (field -> (types, default or REQUIRED)): unknown,
+    missing and wrong-typed fields are named."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{section} must be a table, got {type(values).__name__}")
+    unknown = sorted(set(values) - set(spec))
+    if unknown:
+        raise ConfigError(f"{section}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(spec))}")
+    out: dict[str, Any] = {}
+    for key, (types, default) in spec.items():
+        if key not in values:
+            if default is REQUIRED:
+                raise ConfigError(f"{section}.{key} is required")
+            out[key] = default
+            continue
+        value = values[key]
+        wanted = types if isinstance(types, tuple) else (types,)
+        ok = isinstance(value, wanted) and not (isinstance(value, bool) and bool not in wanted)
+        if not ok:
+            names = " or ".join(t.__name__ for t in wanted)
+            raise ConfigError(f"{section}.{key} must be {names}, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{section}.{key} must be finite, got {value!r}")
+        out[key] = value
+    return out
+
+
+def _vector(section: str, value: Any, n: int) -> tuple[float, ...]:
+    if not (isinstance(value, list | tuple) and len(value) == n and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
+        raise ConfigError(f"{section} must be {n} numbers, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+NUMBER = (int, float)
+NETFT_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "host": (str, REQUIRED),
+    "port": (int, 49152),
+    "http_port": (int, 80),
+    "counts_per_force": (NUMBER, None),
+    "counts_per_torque": (NUMBER, None),
+    "force_unit": (str, "N"),
+    "torque_unit": (str, "N-m"),
+    "position_b": (list, [0.61, 0.184, 0.0]),
+    "rotation_b": (list, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+    "sign": (NUMBER, 1.0),
+}
+MOCAP_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "system": (str, "natnet"),
+    "host": (str, REQUIRED),
+    "rigid_body_id": (int, REQUIRED),
+    "command_port": (int, 1510),
+    "data_port": (int, 1511),
+    "multicast_group": (str, None),
+    "interface": (str, "0.0.0.0"),
+    "natnet_version": (str, "auto"),
+    "up_axis": (str, "y"),
+    "keepalive_s": (NUMBER, 1.0),
+}
+ROS_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "url": (str, REQUIRED),
+    "base_topic": (str, "/cmd_vel"),
+    "joint_command_timeout_s": (NUMBER, 0.05),
+    "settle_s": (NUMBER, 0.3),
+}
+ARM_SAFETY_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "torque_limit_fraction": (NUMBER, 1.0),
+    "torque_rate_per_s": (NUMBER, 10.0),
+    "ramp_speed_radps": (NUMBER, 0.4),
+    "min_ramp_s": (NUMBER, 1.0),
+}
+TABLET_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"url": (str, REQUIRED), "ready_timeout_s": (NUMBER, 10.0)}
+HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "netft": (dict, REQUIRED),
+    "mocap": (dict, REQUIRED),
+    "ros": (dict, REQUIRED),
+    "arm_safety": (dict, {}),
+    "tablet": (dict, None),
+    "dry_run": (bool, False),
+    "base_offset_b": (list, [1.05, 0.0, 0.0]),
+    "base_yaw_rel_rad": (NUMBER, math.pi),
+    "stale_joints_s": (NUMBER, 0.1),
+    "bias_at_start": (bool, True),
+}
 
 
 @dataclass(frozen=True)
@@ -86,6 +204,10 @@ class HardwareConfig:
     base_offset_b: tuple[float, float, float] = (1.05, 0.0, 0.0)
     base_yaw_rel_rad: float = math.pi
     arm: ArmConfig = field(default_factory=ArmConfig)
+    arm_safety: ArmSafetyConfig = field(default_factory=ArmSafetyConfig)
+    tablet: dict[str, Any] | None = None
+    stale_joints_s: float = 0.1
+    bias_at_start: bool = True
 
 
 def load_hardware_config(path: str | Path) -> HardwareConfig:
@@ -99,35 +221,111 @@ def load_hardware_config(path: str | Path) -> HardwareConfig:
 
 
 def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
-    known = {"netft", "mocap", "ros", "dry_run", "base_offset_b", "base_yaw_rel_rad"}
-    unknown = sorted(set(hw) - known)
-    if unknown:
-        raise ConfigError(f"hardware: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-    sensors = hw.get("netft") or {}
-    if not sensors:
+    """The hardware TOML's ``[hardware]`` table, validated: every missing device, unknown key,
+    wrong type and unknown NatNet version is named before anything connects.
+
+    Raises:
+        ConfigError: naming the field.
+    """
+    if "netft" not in hw or not hw.get("netft"):
         raise ConfigError("hardware.netft: configure the F/T boxes ([hardware.netft.left], [hardware.netft.right])")
+    top = _typed("hardware", hw, HARDWARE_SPEC)
     netft = {}
-    for name, values in sensors.items():
-        try:
-            fields: dict[str, Any] = {k: tuple(map(tuple, v)) if k == "rotation_b" else tuple(v) if k == "position_b" else v for k, v in values.items()}
-            cfg = NetFTConfig(**fields)
-        except TypeError as exc:
-            raise ConfigError(f"hardware.netft.{name}: {exc}") from None
+    for name, values in top["netft"].items():
+        section = f"hardware.netft.{name}"
+        fields_ = _typed(section, values, NETFT_SPEC)
+        fields_["position_b"] = _vector(f"{section}.position_b", fields_["position_b"], 3)
+        rows = fields_["rotation_b"]
+        if not (isinstance(rows, list) and len(rows) == 3):
+            raise ConfigError(f"{section}.rotation_b must be a 3x3 rotation matrix, got {rows!r}")
+        fields_["rotation_b"] = tuple(_vector(f"{section}.rotation_b[{i}]", r, 3) for i, r in enumerate(rows))
+        for key in ("port", "http_port"):
+            if not 0 < fields_[key] < 65536:
+                raise ConfigError(f"{section}.{key} must be a port (1-65535), got {fields_[key]}")
+        cfg = NetFTConfig(**fields_)
         rot = np.asarray(cfg.rotation_b, dtype=float)
-        if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
-            raise ConfigError(f"hardware.netft.{name}.rotation_b must be a 3x3 rotation matrix")
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
+            raise ConfigError(f"{section}.rotation_b must be a 3x3 rotation matrix")
         netft[name] = cfg
-    mocap = dict(hw.get("mocap") or {})
-    if mocap.get("system", "natnet") not in MOTION_CAPTURE:
-        raise ConfigError(f"hardware.mocap.system: unknown {mocap.get('system')!r}; known: {', '.join(MOTION_CAPTURE)}")
-    for key in ("host", "rigid_body_id"):
-        if key not in mocap:
-            raise ConfigError(f"hardware.mocap.{key} is required")
-    ros = dict(hw.get("ros") or {})
-    if "url" not in ros:
-        raise ConfigError("hardware.ros.url is required (the rosbridge websocket, e.g. ws://baxter:9090)")
-    ox, oy, oz = (float(v) for v in hw.get("base_offset_b", (1.05, 0.0, 0.0)))
-    return HardwareConfig(netft=netft, mocap=mocap, ros=ros, dry_run=bool(hw.get("dry_run", False)), base_offset_b=(ox, oy, oz), base_yaw_rel_rad=float(hw.get("base_yaw_rel_rad", math.pi)))
+    missing = sorted({"left", "right"} - set(netft))
+    if missing:
+        raise ConfigError(f"hardware.netft: no [hardware.netft.{missing[0]}] (both grips, left and right, need a sensor)")
+    mocap = _typed("hardware.mocap", top["mocap"], MOCAP_SPEC)
+    if mocap["system"] not in MOTION_CAPTURE:
+        raise ConfigError(f"hardware.mocap.system: unknown {mocap['system']!r}; known: {', '.join(MOTION_CAPTURE)}")
+    if mocap["natnet_version"] != "auto":
+        try:
+            parse_version(mocap["natnet_version"])
+        except ValueError as exc:
+            raise ConfigError(f"hardware.mocap.natnet_version: {exc}") from None
+    if mocap["up_axis"] not in ("y", "z"):
+        raise ConfigError(f"hardware.mocap.up_axis must be 'y' or 'z', got {mocap['up_axis']!r}")
+    mocap = {k: v for k, v in mocap.items() if v is not None}
+    ros = _typed("hardware.ros", top["ros"], ROS_SPEC)
+    if not ros["url"].startswith(("ws://", "wss://")):
+        raise ConfigError(f"hardware.ros.url must be a websocket address (ws://host:9090), got {ros['url']!r}")
+    arm_values = _typed("hardware.arm_safety", top["arm_safety"], ARM_SAFETY_SPEC)
+    arm_safety = ArmSafetyConfig(**{k: float(v) for k, v in arm_values.items()})
+    tablet = None if top["tablet"] is None else _typed("hardware.tablet", top["tablet"], TABLET_SPEC)
+    ox, oy, oz = _vector("hardware.base_offset_b", top["base_offset_b"], 3)
+    stale = float(top["stale_joints_s"])
+    if not stale > 0:
+        raise ConfigError(f"hardware.stale_joints_s must be > 0, got {stale}")
+    return HardwareConfig(
+        netft=netft,
+        mocap=mocap,
+        ros=ros,
+        dry_run=top["dry_run"],
+        base_offset_b=(ox, oy, oz),
+        base_yaw_rel_rad=float(top["base_yaw_rel_rad"]),
+        arm_safety=arm_safety,
+        tablet=tablet,
+        stale_joints_s=stale,
+        bias_at_start=top["bias_at_start"],
+    )
+
+
+class Tablet:
+    """The leader's tablet over HTTP/JSON: ``PUT /task`` shows a trial's task (the tablet answers
+    ``ready`` once the leader is at the start), ``POST /task/go`` starts it, ``GET /task`` reports
+    ``done`` (the leader's "done"), ``DELETE /task`` clears it."""
+
+    def __init__(self, url: str, ready_timeout_s: float = 10.0) -> None:
+        self.url = url.rstrip("/")
+        self.ready_timeout_s = float(ready_timeout_s)
+
+    def _call(self, method: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
+        data = None if body is None else json.dumps(body).encode()
+        request = urllib.request.Request(self.url + path, data=data, method=method, headers={"Content-Type": "application/json"})
+        try:
+            with urllib.request.urlopen(request, timeout=2.0) as response:
+                text = response.read()
+        except (urllib.error.URLError, OSError, TimeoutError) as exc:
+            raise DeviceError(f"the leader's tablet at {self.url}: {exc}") from None
+        try:
+            out = json.loads(text or b"{}")
+        except ValueError:
+            raise DeviceError(f"the leader's tablet at {self.url} answered no JSON") from None
+        return out if isinstance(out, dict) else {}
+
+    def show(self, task: dict[str, Any]) -> None:
+        """Show the task and wait until the tablet says the leader is ready."""
+        self._call("PUT", "/task", task)
+        deadline = time.monotonic() + self.ready_timeout_s
+        while not self._call("GET", "/task").get("ready"):
+            if time.monotonic() > deadline:
+                raise DeviceError(f"the leader's tablet did not report ready within {self.ready_timeout_s} s")
+            time.sleep(0.02)
+
+    def go(self) -> None:
+        self._call("POST", "/task/go", {})
+
+    def done(self, trial_id: str) -> bool:
+        state = self._call("GET", "/task")
+        return bool(state.get("done")) and state.get("trial_id") == trial_id
+
+    def clear(self) -> None:
+        self._call("DELETE", "/task")
 
 
 class HardwareBackend(Backend):
@@ -142,27 +340,49 @@ class HardwareBackend(Backend):
         m = {k: v for k, v in config.mocap.items() if k != "system"}
         self.mocap: MotionCapture = MOTION_CAPTURE[config.mocap.get("system", "natnet")](clock=clock, **m)
         self.robot = BaxterBase(clock=clock, **config.ros)
+        self.tablet = Tablet(**config.tablet) if config.tablet else None
         self.arm = config.arm
         self.q_cmd = np.array(self.arm.q_cmd_left_rad + self.arm.q_cmd_right_rad)
-        self.kp = np.array(self.arm.kp_nm_per_rad * 2)
-        self.kd = np.array(self.arm.kd_nms_per_rad * 2)
+        self.arms = ArmTorques(np.array(self.arm.kp_nm_per_rad * 2), np.array(self.arm.kd_nms_per_rad * 2), self.q_cmd, config.arm_safety)
         self.last_twist = BaseTwist()
         self._joints: JointSample | None = None
+        self._good_joints: JointSample | None = None
+        self.q_hold: FloatArray | None = None
+        self.holding = False
+        self.last_joint_command: tuple[int, FloatArray] | None = None  # (mode, 14 values) sent this tick
         self.connected = False
+        self.read_started: float | None = None
 
     def clock(self) -> float:
         return time.monotonic() - self.t0
 
     def connect(self) -> None:
-        for sensor in self.sensors.values():
-            sensor.start()
-        self.mocap.start()
-        self.robot.start(read_only=self.dry_run)
+        """Open every device; on any failure release what was opened and re-raise."""
+        try:
+            for sensor in self.sensors.values():
+                sensor.start()
+            self.mocap.start()
+            self.robot.start(read_only=self.dry_run)
+        except Exception:
+            self._release()
+            raise
         self.connected = True
+
+    def _release(self) -> None:
+        with contextlib.suppress(Exception):
+            self.robot.client.close()
+        with contextlib.suppress(Exception):
+            self.mocap.stop()
+        for sensor in self.sensors.values():
+            with contextlib.suppress(Exception):
+                sensor.stop()
 
     def disconnect(self) -> None:
         if not self.connected:
             return
+        if not self.dry_run:
+            with contextlib.suppress(DeviceError):
+                self.hold()
         self.connected = False
         if self.dry_run:
             self.robot.client.close()
@@ -172,6 +392,39 @@ class HardwareBackend(Backend):
         for sensor in self.sensors.values():
             sensor.stop()
 
+    # -- a trial ---------------------------------------------------------------------------
+    def prepare(self, trial: dict[str, Any]) -> None:
+        """Before a trial: show it on the leader's tablet (and wait for the leader), software-bias
+        the F/T boxes at the resting load, and arm the soft start.
+
+        Raises:
+            DeviceError: a device that cannot do its part.
+        """
+        if self.tablet is not None:
+            self.tablet.show(trial)
+        if self.config.bias_at_start:
+            for sensor in self.sensors.values():
+                sensor.bias()
+        self.arms.reset()
+        self.holding = False
+        self.q_hold = None
+        self.read_started = None
+        if self.tablet is not None:
+            self.tablet.go()
+
+    def end_trial(self) -> None:
+        """After a trial: hold the robot and clear the tablet."""
+        with contextlib.suppress(DeviceError):
+            self.hold()
+        if self.tablet is not None:
+            with contextlib.suppress(DeviceError):
+                self.tablet.clear()
+
+    def leader_done(self, trial_id: str) -> bool:
+        """Whether the leader's tablet reports this trial done."""
+        return self.tablet is not None and self.tablet.done(trial_id)
+
+    # -- reading ---------------------------------------------------------------------------
     def _ft(self, name: str, sample: WrenchSample) -> WrenchSample:
         rot = self._rot[name]
         return WrenchSample(t=sample.t, force_n=rot @ sample.force_n, torque_nm=rot @ sample.torque_nm, seq=sample.seq)
@@ -185,31 +438,86 @@ class HardwareBackend(Backend):
         c, s = math.cos(yaw), math.sin(yaw)
         return np.array([pose.position_m[0] + c * ox - s * oy, pose.position_m[1] + s * ox + c * oy, yaw + self.config.base_yaw_rel_rad])
 
+    def _check_joints(self, now: float) -> JointSample | None:
+        """This tick's arm state; a stale (per arm, from arm joints only) state is a fault."""
+        jt, states, times = self.robot.arm_state()
+        limit = self.config.stale_joints_s
+        if self.read_started is None:
+            self.read_started = now
+        for side, t in times.items():
+            age = now - (t if t is not None else self.read_started)
+            if age > limit:
+                what = f"silent for {age:.3f} s" if t is not None else f"not reported within {limit} s"
+                raise DeviceError(f"stale joint states: Baxter's {side} arm {what} (limit {limit} s)")
+        if jt is None or states is None:
+            return None
+        arr = np.array(states)
+        return JointSample(t=jt, q_rad=arr[:, 0], qd_radps=arr[:, 1], tau_nm=arr[:, 2])
+
     def read(self) -> Observation:
-        if not self.robot.client.connected and self.connected:
-            raise DeviceError(self.robot.client.lost_reason or "rosbridge is not connected")
+        now = self.clock()
+        self._joints = None  # send() commands the impedance only from this tick's joint states
+        if self.connected:
+            self.robot.check()
         ft = {}
         for name, sensor in self.sensors.items():
             sample = sensor.latest()
             if sample is not None:
                 ft[name] = self._ft(name, sample)
         pose = self.mocap.latest()
-        jt, states = self.robot.arm_state()
-        joints = None
-        if jt is not None and states is not None:
-            arr = np.array(states)
-            joints = JointSample(t=jt, q_rad=arr[:, 0], qd_radps=arr[:, 1], tau_nm=arr[:, 2])
-        self._joints = joints  # send() commands the impedance from the same tick's joint states
+        joints = self._check_joints(now) if self.connected else None
+        self._joints = joints
+        if joints is not None and np.all(np.isfinite(joints.q_rad)):
+            self._good_joints = joints
         base = self._base_pose(pose)
         return Observation(
-            t=self.clock(), ft=ft, sensor_positions_b=self.sensor_positions_b, pose=pose, joints=joints, base_twist=self.last_twist, base_pose_world=base if base is not None else np.full(3, np.nan)
+            t=now, ft=ft, sensor_positions_b=self.sensor_positions_b, pose=pose, joints=joints, base_twist=self.last_twist, base_pose_world=base if base is not None else np.full(3, np.nan)
         )
 
+    def drain(self) -> dict[str, list[Any]]:
+        """Every F/T and motion-capture sample since the last call, at the devices' own rates
+        (F/T in the board frame): the trial file's raw channels."""
+        out: dict[str, list[Any]] = {f"ft_{name}": [self._ft(name, s) for s in sensor.drain()] for name, sensor in self.sensors.items()}
+        out["mocap"] = self.mocap.drain()
+        return out
+
+    # -- commanding ------------------------------------------------------------------------
     def arm_torques(self, joints: JointSample | None, q_cmd: FloatArray) -> FloatArray | None:
-        """Eq. torque_imp without the gravity term (the SDK adds it in torque mode)."""
-        if joints is None:
+        """Eq. torque_imp without the gravity term (the SDK adds it in torque mode), soft-started
+        and limited (:class:`ArmTorques`)."""
+        if joints is None or not (np.all(np.isfinite(joints.q_rad)) and np.all(np.isfinite(joints.qd_radps))):
             return None
-        return self.kp * (q_cmd - joints.q_rad) - self.kd * joints.qd_radps
+        now = self.clock()
+        self.arms.set_target(q_cmd, joints.q_rad, now)
+        return self.arms.torques(joints.q_rad, joints.qd_radps, now)
+
+    def hold(self, twist: BaseTwist | None = None) -> None:
+        """Arms in position hold at the angles measured when the stop began, and ``twist`` (zero
+        by default) to the base. Sends what the link allows; the first failure is raised."""
+        self.last_joint_command = None
+        if self.dry_run:
+            return
+        twist = twist or BaseTwist()
+        if not self.holding:
+            self.holding = True
+            good = self._good_joints
+            # Angles older than half a second are no place to hold: Baxter's own command timeout
+            # holds the arm where it is instead.
+            self.q_hold = good.q_rad.copy() if good is not None and self.clock() - good.t < 0.5 else None
+        error: DeviceError | None = None
+        try:
+            self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
+            self.last_twist = twist
+        except DeviceError as exc:
+            error = exc
+        if self.q_hold is not None:
+            try:
+                self.robot.hold_position(self.q_hold.tolist())
+                self.last_joint_command = (1, self.q_hold)
+            except DeviceError as exc:
+                error = error or exc
+        if error is not None:
+            raise error
 
     def send(self, command: Command) -> Command:
         if command.arm_q_cmd is not None:
@@ -217,23 +525,35 @@ class HardwareBackend(Backend):
         twist = command.twist
         if self.dry_run:
             return Command(twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=f"dry-run:{command.mode}")
+        if command.mode.startswith(STOP_MODES) or self.holding:
+            self.hold(twist)
+            return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
         torques = self.arm_torques(self._joints, self.q_cmd)
+        self.last_joint_command = None
         if torques is not None:
             self.robot.command_torques(torques.tolist())
+            self.last_joint_command = (3, torques)
         self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
         self.last_twist = twist
         return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
 
     def status(self) -> dict[str, Any]:
+        robot = self.robot
         return {
             "dry_run": self.dry_run,
             "netft": {name: s.stats.to_json() for name, s in self.sensors.items()},
             "mocap": self.mocap.stats_json(),
             "ros": {
-                "connected": self.robot.client.connected,
-                "lost_reason": self.robot.client.lost_reason,
-                "joint_states": len(self.robot.joint_states),
-                "commands_sent": self.robot.commands_sent,
-                "messages_sent": self.robot.client.sent,
+                "connected": robot.client.connected,
+                "lost_reason": robot.client.lost_reason,
+                "errors": list(robot.client.errors[:5]),
+                "joint_states": len(robot.joint_states),
+                "arm_messages": {side: a.messages for side, a in robot.arms.items()},
+                "other_joint_messages": robot.other_joint_messages,
+                "robot_state": robot.robot_state,
+                "commands_sent": robot.commands_sent,
+                "holds_sent": robot.holds_sent,
+                "messages_sent": robot.client.sent,
+                "max_abs_torque_nm": [round(float(v), 3) for v in self.arms.max_abs_tau],
             },
         }

@@ -2,7 +2,8 @@
 
 :func:`run_loop` ticks a follower pipeline (controller, then safety layer) at ``rate_hz`` in real
 time: read, decide, send. A device that fails hard (:class:`DeviceError`, e.g. rosbridge lost)
-trips the safety layer and the loop sends a zero twist if it still can, then ends. Stale F/T or
+trips the safety layer and the loop holds the robot (arms in position hold, zero twist) if it
+still can, then ends. Stale F/T or
 motion-capture data is the safety layer's own rule (the drivers stamp samples on arrival).
 """
 
@@ -15,7 +16,6 @@ from typing import Any
 from control.backends.hardware.backend import HardwareBackend, HardwareConfig
 from control.backends.hardware.netft import DeviceError
 from control.pipeline import FollowerPipeline
-from control.types import Command
 
 
 def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: float, rate_hz: float = 500.0, *, stop_on_safety: bool = True) -> dict[str, Any]:
@@ -33,7 +33,7 @@ def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: floa
             fault = str(exc)
             pipeline.safety.trip(backend.clock(), "device", fault)
             with contextlib.suppress(DeviceError):
-                backend.send(Command(mode="stopped"))
+                backend.hold()  # arms in position hold, zero twist while the link is up
             break
         ticks += 1
         if stop_on_safety and pipeline.safety.stopped:

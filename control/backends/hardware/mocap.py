@@ -1,27 +1,38 @@
 """Motion capture: OptiTrack NatNet (pure Python) for the board's rigid body, and the adapter
 point for other systems.
 
-NatNet: the client sends NAT_CONNECT (message 0) to Motive's command port (1510) and receives
-NAT_FRAMEOFDATA (message 7) packets on the same socket (unicast), or joins the multicast group
-(239.255.42.99, data port 1511). The parser reads the NatNet 3.x frame layout (Motive's
-"bitstream version" 3.0/3.1; set it in Motive's streaming pane): frame number, marker sets,
-legacy unlabeled markers, then rigid bodies (id, position, quaternion x y z w, mean error,
-params with bit 0 = tracked). Frame numbers that skip count as dropped frames; a rigid body
-reported untracked is not passed on (its last pose simply grows old: the safety layer's stale
-rule). Motive is Y-up by default: ``up_axis = "y"`` maps it to the lab's Z-up world.
+NatNet (NaturalPoint's ``NatNetClient.py`` and ``PacketClient.cpp``): the client sends NAT_CONNECT
+(message 0) to Motive's command port (1510); Motive answers NAT_SERVERINFO (message 1: its name,
+its version and the NatNet version it streams), which is where the frame layout comes from.
+Frames (NAT_FRAMEOFDATA, message 7) arrive on that same socket in unicast, or on the multicast
+group (239.255.42.99, data port 1511) joined on the lab's network interface (``interface``, the
+address of this computer on that network; ``0.0.0.0`` lets the system choose). In unicast the
+client sends NAT_KEEPALIVE (message 10) every ``keepalive_s`` so that Motive keeps streaming to it.
+
+The parser reads the frame prefix, marker sets, legacy unlabeled markers and rigid bodies (id,
+position, quaternion x y z w, mean error, params with bit 0 = tracked). NatNet 4.1 and later
+(Motive 3.1+) add a byte-count word after each section's count; 3.x and 4.0 do not. Frame numbers
+that skip count as dropped frames; a frame a few numbers behind the last is a reordered datagram
+(dropped); one far behind is a reset of Motive's frame counter (a new take, a restart: counted in
+``resets`` and followed). A rigid body reported untracked is not passed on (its last pose simply
+grows old: the safety layer's stale rule). Motive is Y-up by default: ``up_axis = "y"`` maps it to
+the lab's Z-up world.
 
 Other systems (Motion Analysis Cortex SDK, Vicon, VRPN): implement :class:`MotionCapture`
-(``start``, ``stop``, ``latest``, ``stats``) and register it in :data:`MOTION_CAPTURE`. The
-``motioncapture`` package (Vicon, Qualisys, OptiTrack, VRPN) fits behind that protocol where it
-is installed: poll its ``waitForNextFrame()`` on a thread and stamp each rigid body's pose.
+(``start``, ``stop``, ``latest``, ``drain``, ``stats_json``) and register it in
+:data:`MOTION_CAPTURE`. The ``motioncapture`` package (Vicon, Qualisys, OptiTrack, VRPN) fits
+behind that protocol where it is installed: poll its ``waitForNextFrame()`` on a thread and stamp
+each rigid body's pose.
 """
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
@@ -33,14 +44,37 @@ from control.backends.hardware.udp import Receiver, rate_hz
 from control.types import PoseSample
 
 NAT_CONNECT = 0
+NAT_SERVERINFO = 1
 NAT_FRAMEOFDATA = 7
+NAT_KEEPALIVE = 10
 COMMAND_PORT = 1510
 DATA_PORT = 1511
 MULTICAST_GROUP = "239.255.42.99"
 HEADER = struct.Struct("<HH")
+RIGID_BODY = struct.Struct("<i7ffh")
+# The NatNet versions whose frame layouts this parser reads (major, minor).
+NATNET_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2), (4, 3), (4, 4))
+# A frame number this many behind the last is a counter reset, not a reordered datagram.
+FRAME_RESET_BACK = 10
 # Y-up (Motive's default) to Z-up: x' = x, y' = -z, z' = y.
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 _Q_Y_UP_TO_Z_UP = np.array([np.sin(np.pi / 4), 0.0, 0.0, np.cos(np.pi / 4)])  # +90 deg about x, (x, y, z, w)
+
+
+def parse_version(text: str) -> tuple[int, int]:
+    """``"4.1"`` -> ``(4, 1)``; raises ``ValueError`` for a version this parser does not read."""
+    try:
+        major, minor = (int(part) for part in str(text).split(".")[:2])
+    except ValueError:
+        raise ValueError(f"not a NatNet version: {text!r} (expected e.g. 3.1 or 4.1)") from None
+    if (major, minor) not in NATNET_VERSIONS:
+        raise ValueError(f"NatNet {major}.{minor} is not supported; known: {', '.join(f'{a}.{b}' for a, b in NATNET_VERSIONS)}")
+    return major, minor
+
+
+def has_size_words(version: tuple[int, int]) -> bool:
+    """NatNet 4.1+ (Motive 3.1+) puts a byte count after each data section's count."""
+    return version >= (4, 1)
 
 
 class MotionCapture(Protocol):
@@ -50,6 +84,8 @@ class MotionCapture(Protocol):
 
     def latest(self) -> PoseSample | None: ...
 
+    def drain(self) -> list[PoseSample]: ...
+
     def stats_json(self) -> dict[str, Any]: ...
 
 
@@ -58,8 +94,11 @@ class MocapStats:
     frames: int = 0
     dropped: int = 0
     malformed: int = 0
+    reordered: int = 0
+    resets: int = 0
     untracked: int = 0
     missing_body: int = 0
+    keepalives: int = 0
     first_t: float | None = None
     last_t: float | None = None
 
@@ -73,9 +112,24 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
 
 
-def parse_frame(data: bytes) -> tuple[int, dict[int, tuple[np.ndarray, np.ndarray, bool]]]:
-    """A NatNet 3.x NAT_FRAMEOFDATA packet: frame number and rigid bodies by id
-    ``(position, quaternion_xyzw, tracked)``. Raises ``ValueError`` on a malformed packet."""
+def parse_server_info(data: bytes) -> tuple[str, tuple[int, int, int, int], tuple[int, int, int, int]]:
+    """NAT_SERVERINFO: ``(server name, app version, NatNet version)``. Raises ``ValueError``."""
+    if len(data) < HEADER.size + 264:
+        raise ValueError("shorter than a NatNet server-info packet")
+    message, _size = HEADER.unpack_from(data, 0)
+    if message != NAT_SERVERINFO:
+        raise ValueError(f"message {message} is not server info")
+    offset = HEADER.size
+    name = data[offset : offset + 256].split(b"\0", 1)[0].decode(errors="replace")
+    app = tuple(data[offset + 256 : offset + 260])
+    natnet = tuple(data[offset + 260 : offset + 264])
+    return name, (app[0], app[1], app[2], app[3]), (natnet[0], natnet[1], natnet[2], natnet[3])
+
+
+def parse_frame(data: bytes, version: tuple[int, int] = (3, 1)) -> tuple[int, dict[int, tuple[np.ndarray, np.ndarray, bool]]]:
+    """A NAT_FRAMEOFDATA packet in the layout of NatNet ``version``: frame number and rigid
+    bodies by id ``(position, quaternion_xyzw, tracked)``. Raises ``ValueError`` on a malformed
+    packet."""
     if len(data) < HEADER.size:
         raise ValueError("shorter than a NatNet header")
     message, size = HEADER.unpack_from(data, 0)
@@ -83,31 +137,43 @@ def parse_frame(data: bytes) -> tuple[int, dict[int, tuple[np.ndarray, np.ndarra
         raise ValueError(f"message {message} is not a frame of data")
     if size != len(data) - HEADER.size:
         raise ValueError(f"header says {size} bytes, the packet has {len(data) - HEADER.size}")
+    sized = has_size_words(version)
     offset = HEADER.size
+
+    def count() -> int:
+        nonlocal offset
+        (n,) = struct.unpack_from("<i", data, offset)
+        offset += 8 if sized else 4  # 4.1+: the section's byte count follows
+        if n < 0:
+            raise ValueError("negative count")
+        return int(n)
+
     try:
         (frame,) = struct.unpack_from("<i", data, offset)
         offset += 4
-        (sets,) = struct.unpack_from("<i", data, offset)
-        offset += 4
-        for _ in range(sets):
+        for _ in range(count()):
             end = data.index(b"\0", offset)
             offset = end + 1
             (markers,) = struct.unpack_from("<i", data, offset)
             offset += 4 + 12 * markers
-        (unlabeled,) = struct.unpack_from("<i", data, offset)
-        offset += 4 + 12 * unlabeled
-        (count,) = struct.unpack_from("<i", data, offset)
-        offset += 4
+        unlabeled = count()
+        offset += 12 * unlabeled
         bodies: dict[int, tuple[np.ndarray, np.ndarray, bool]] = {}
-        for _ in range(count):
-            body_id, x, y, z, qx, qy, qz, qw, _error, params = struct.unpack_from("<i7ffh", data, offset)
-            offset += 4 + 28 + 4 + 2
+        for _ in range(count()):
+            body_id, x, y, z, qx, qy, qz, qw, _error, params = RIGID_BODY.unpack_from(data, offset)
+            offset += RIGID_BODY.size
             bodies[body_id] = (np.array([x, y, z]), np.array([qx, qy, qz, qw]), bool(params & 0x01))
     except (struct.error, ValueError) as exc:
         raise ValueError(f"malformed frame: {exc}") from None
-    if min(sets, unlabeled, count) < 0:
-        raise ValueError("negative counts")
+    if offset > len(data):
+        raise ValueError("malformed frame: sections run past the packet")
     return frame, bodies
+
+
+def connect_packet() -> bytes:
+    """NAT_CONNECT as NatNetClient.py sends it (4.x: the client's NatNet version at byte 264)."""
+    payload = b"Ping".ljust(264, b"\0") + bytes((4, 1, 0, 0)) + b"\0\0"
+    return HEADER.pack(NAT_CONNECT, len(payload)) + payload
 
 
 @dataclass
@@ -115,10 +181,15 @@ class NatNetClient:
     """The board's rigid body from Motive over NatNet (unicast by default).
 
     Args:
-        host: Motive's address; command_port: its command port (unicast connect).
+        host: Motive's address; command_port: its command port.
         rigid_body_id: the board's rigid body (streaming id in Motive).
-        multicast_group: join this group on ``data_port`` instead of connecting by unicast.
+        multicast_group: join this group on ``data_port`` instead of streaming by unicast.
+        interface: this computer's address on the lab's network (the multicast join, and the
+            address commands are sent from); ``0.0.0.0`` lets the system choose.
+        natnet_version: ``auto`` (from Motive's server info) or the version Motive must stream.
         up_axis: ``"y"`` (Motive's default) or ``"z"``.
+        keepalive_s: unicast keep-alive period.
+        connect_attempts: NAT_CONNECT requests (``connect_wait_s`` apart) before giving up.
     """
 
     host: str
@@ -126,56 +197,139 @@ class NatNetClient:
     command_port: int = COMMAND_PORT
     data_port: int = DATA_PORT
     multicast_group: str | None = None
+    interface: str = "0.0.0.0"
+    natnet_version: str = "auto"
     up_axis: str = "y"
+    keepalive_s: float = 1.0
+    connect_attempts: int = 10
+    connect_wait_s: float = 0.2
     clock: Callable[[], float] = time.monotonic
     stats: MocapStats = field(default_factory=MocapStats)
 
     def __post_init__(self) -> None:
         if self.up_axis not in ("y", "z"):
             raise DeviceError(f"up_axis must be 'y' or 'z', not {self.up_axis!r}")
-        self._receiver: Receiver | None = None
+        self.required: tuple[int, int] | None = None
+        if self.natnet_version != "auto":
+            try:
+                self.required = parse_version(self.natnet_version)
+            except ValueError as exc:
+                raise DeviceError(f"natnet_version: {exc}") from None
+        self.version: tuple[int, int] = self.required or (3, 1)
+        self.server: dict[str, Any] = {}
+        self._receivers: list[Receiver] = []
         self._lock = threading.Lock()
         self._latest: PoseSample | None = None
         self._last_frame: int | None = None
+        self._history: deque[PoseSample] = deque(maxlen=100_000)
+        self._info = threading.Event()
+        self._stop = threading.Event()
+        self._command: socket.socket | None = None
 
     def start(self) -> None:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.settimeout(0.1)
+        """Connect, learn the NatNet version from Motive's server info, then stream.
+
+        Raises:
+            DeviceError: Motive does not answer, or streams a NatNet version other than required.
+        """
+        command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        command.settimeout(0.1)
+        try:
+            command.bind((self.interface, 0))
+        except OSError as exc:
+            command.close()
+            raise DeviceError(f"motion capture: cannot use interface {self.interface!r}: {exc.strerror}") from None
+        self._command = command
+        self._receivers.append(Receiver(command, self.feed, self.clock, "natnet-command"))
         if self.multicast_group:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind(("", self.data_port))
-            membership = socket.inet_aton(self.multicast_group) + socket.inet_aton("0.0.0.0")
-            sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+            data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            data.settimeout(0.1)
+            data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            data.bind(("", self.data_port))
+            membership = socket.inet_aton(self.multicast_group) + socket.inet_aton(self.interface)
+            try:
+                data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+            except OSError as exc:
+                data.close()
+                self.stop()
+                raise DeviceError(f"motion capture: cannot join {self.multicast_group} on interface {self.interface}: {exc.strerror}") from None
+            self._receivers.append(Receiver(data, self.feed, self.clock, "natnet-data"))
+        for _ in range(max(1, self.connect_attempts)):
+            self._send(connect_packet())
+            if self._info.wait(self.connect_wait_s):
+                break
         else:
-            sock.bind(("", 0))
-            payload = b"comanip\0".ljust(264, b"\0")
-            sock.sendto(HEADER.pack(NAT_CONNECT, len(payload)) + payload, (self.host, self.command_port))
-        self._receiver = Receiver(sock, self.feed, self.clock, "natnet")
+            self.stop()
+            raise DeviceError(f"Motive at {self.host}:{self.command_port} did not answer {self.connect_attempts} NatNet connect requests")
+        if self.required is not None and self.version != self.required:
+            got = self.version
+            self.stop()
+            raise DeviceError(f"Motive streams NatNet {got[0]}.{got[1]}, the configuration requires {self.required[0]}.{self.required[1]}")
+        if not self.multicast_group:
+            threading.Thread(target=self._keepalive, name="natnet-keepalive", daemon=True).start()
+
+    def _send(self, packet: bytes) -> None:
+        if self._command is None:
+            return
+        try:
+            self._command.sendto(packet, (self.host, self.command_port))
+        except OSError as exc:
+            raise DeviceError(f"motion capture: cannot reach {self.host}:{self.command_port}: {exc.strerror}") from None
+
+    def _keepalive(self) -> None:
+        while not self._stop.wait(self.keepalive_s):
+            with contextlib.suppress(DeviceError):
+                self._send(HEADER.pack(NAT_KEEPALIVE, 0))
+                self.stats.keepalives += 1
 
     def stop(self) -> None:
-        if self._receiver is not None:
-            self._receiver.stop()
-            self._receiver = None
+        self._stop.set()
+        for receiver in self._receivers:
+            receiver.stop()
+        self._receivers.clear()
+        self._command = None
 
     def latest(self) -> PoseSample | None:
         with self._lock:
             return self._latest
 
+    def drain(self) -> list[PoseSample]:
+        """Every pose passed on since the last call (the newest 100,000 at most)."""
+        with self._lock:
+            out = list(self._history)
+            self._history.clear()
+        return out
+
     def stats_json(self) -> dict[str, Any]:
-        return {**asdict(self.stats), "rate_hz": self.stats.rate_hz()}
+        return {**asdict(self.stats), "rate_hz": self.stats.rate_hz(), "natnet_version": f"{self.version[0]}.{self.version[1]}", "server": self.server}
 
     def feed(self, data: bytes, t: float) -> None:
         stats = self.stats
+        if len(data) >= HEADER.size and HEADER.unpack_from(data)[0] == NAT_SERVERINFO:
+            try:
+                name, app, natnet = parse_server_info(data)
+                version = parse_version(f"{natnet[0]}.{natnet[1]}")
+            except ValueError:
+                stats.malformed += 1
+                return
+            self.server = {"name": name, "app_version": ".".join(map(str, app)), "natnet_version": ".".join(map(str, natnet))}
+            self.version = version
+            self._info.set()
+            return
         try:
-            frame, bodies = parse_frame(data)
+            frame, bodies = parse_frame(data, self.version)
         except ValueError:
             stats.malformed += 1
             return
-        if self._last_frame is not None:
-            if frame <= self._last_frame:
-                stats.malformed += 1  # a replayed or reordered frame is never passed on
-                return
-            stats.dropped += frame - self._last_frame - 1
+        last = self._last_frame
+        if last is not None:
+            if frame <= last:
+                if last - frame < FRAME_RESET_BACK:
+                    stats.reordered += 1  # a reordered or repeated datagram is never passed on
+                    return
+                stats.resets += 1  # Motive's frame counter began again: follow it
+            else:
+                stats.dropped += frame - last - 1
         self._last_frame = frame
         stats.frames += 1
         stats.first_t = t if stats.first_t is None else stats.first_t
@@ -192,8 +346,10 @@ class NatNetClient:
             position = Y_UP_TO_Z_UP @ position
             # R' = C R C^T: the world and the body's own axes both become Z-up.
             quat = _qmul(_qmul(_Q_Y_UP_TO_Z_UP, quat), _Q_Y_UP_TO_Z_UP * np.array([-1.0, -1.0, -1.0, 1.0]))
+        sample = PoseSample(t=t, position_m=position, quaternion_xyzw=quat / np.linalg.norm(quat), seq=frame)
         with self._lock:
-            self._latest = PoseSample(t=t, position_m=position, quaternion_xyzw=quat / np.linalg.norm(quat), seq=frame)
+            self._latest = sample
+            self._history.append(sample)
 
 
 MOTION_CAPTURE: dict[str, Callable[..., MotionCapture]] = {"natnet": NatNetClient}

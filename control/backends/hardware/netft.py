@@ -7,12 +7,17 @@ status word, then Fx, Fy, Fz, Tx, Ty, Tz in counts; a datagram may carry several
 buffering). Counts per force and per torque and their units come from the box's
 ``/netftapi2.xml`` (``cfgcpf``, ``cfgcpt``, ``scfgfu``, ``scfgtu``), or from the configuration.
 
-What the driver guarantees: every record is timestamped on arrival with the caller's clock; a
-sequence gap counts as lost records, an older or repeated sequence as out of order (dropped,
-never passed on); a datagram whose size is not a multiple of 36 bytes or whose record is
-malformed is counted and dropped; a non-zero status word is counted and surfaced and its record
-is not passed on as fresh. When the box stops answering, the newest sample simply grows old, and
-the safety layer's stale-data rule stops the robot.
+What the driver guarantees: every record is timestamped on arrival with the caller's clock. RDT
+sequence numbers are uint32 that wrap and restart at 1 on each stream (ATI's manual; the ROS
+``netft_rdt_driver`` compares them modulo 2^32): a forward gap (mod 2^32) counts as lost records,
+an older or repeated sequence as out of order (dropped, never passed on), and a sequence back
+near 1 after a start request (or a box that restarted its stream) begins a new stream (counted in
+``restarts``). A start request that brings no data is sent again, ``start_attempts`` times in all
+(the ROS driver tries 10 times), before the box is reported unreachable. A datagram whose size is
+not a multiple of 36 bytes is counted and dropped; a non-zero status word is counted and surfaced
+and its record is not passed on as fresh. When the box stops answering, the newest sample simply
+grows old, and the safety layer's stale-data rule stops the robot. :meth:`NetFTDriver.bias` sets
+the box's software bias and waits for a biased sample.
 """
 
 from __future__ import annotations
@@ -42,6 +47,11 @@ CMD_STOP = 0x0000
 CMD_START_REALTIME = 0x0002
 CMD_SET_SOFTWARE_BIAS = 0x0042
 REQUEST = struct.Struct(">HHI")
+SEQ_MODULUS = 2**32
+# A sequence this small, arriving "behind" the last one, is a stream that began again at 1.
+RESTART_WINDOW = 1000
+# A forward jump larger than this (minutes of samples) with a small sequence is a restart, not a wrap.
+MAX_GAP = 1_000_000
 RECORD = struct.Struct(">IIIiiiiii")
 # SI value of one unit, for the unit names the box reports in scfgfu / scfgtu.
 FORCE_UNITS = {"N": 1.0, "kN": 1000.0, "lbf": 4.4482216152605, "klbf": 4448.2216152605, "kgf": 9.80665, "gf": 0.00980665}
@@ -109,6 +119,9 @@ class NetFTStats:
     out_of_order: int = 0
     malformed: int = 0
     status_errors: int = 0
+    restarts: int = 0
+    start_requests: int = 0
+    biases: int = 0
     last_status: int = 0
     datagrams: int = 0
     first_t: float | None = None
@@ -138,6 +151,8 @@ class NetFTDriver:
     calibration: NetFTCalibration | None = None
     http_port: int = 80
     clock: Callable[[], float] = time.monotonic
+    start_attempts: int = 10
+    start_wait_s: float = 0.1
     stats: NetFTStats = field(default_factory=NetFTStats)
 
     def __post_init__(self) -> None:
@@ -157,7 +172,19 @@ class NetFTDriver:
         sock.connect((self.host, self.port))
         self._sock = sock
         self._receiver = Receiver(sock, self.feed, self.clock, f"netft-{self.name}")
-        self._request(CMD_START_REALTIME)
+        for _ in range(max(1, self.start_attempts)):
+            before = self.stats.received + self.stats.status_errors
+            with self._lock:
+                self._last_seq = None  # a start request begins a new stream at sequence 1
+            self.stats.start_requests += 1
+            self._request(CMD_START_REALTIME)
+            deadline = time.monotonic() + self.start_wait_s
+            while time.monotonic() < deadline:
+                if self.stats.received + self.stats.status_errors > before:
+                    return
+                time.sleep(0.002)
+        self.stop()
+        raise DeviceError(f"Net F/T {self.name!r} at {self.host}:{self.port} sent no data after {self.start_attempts} start requests")
 
     def _request(self, command: int, count: int = 0) -> None:
         if self._sock is None:
@@ -167,9 +194,23 @@ class NetFTDriver:
         except OSError as exc:
             raise DeviceError(f"Net F/T {self.name!r} at {self.host}:{self.port}: {exc}") from None
 
-    def bias(self) -> None:
-        """Zero the box's output at the current load (its software bias)."""
+    def bias(self, timeout_s: float = 0.5) -> None:
+        """Zero the box's output at the current load (its software bias), then wait until two
+        samples newer than the request have arrived so that what follows is biased.
+
+        Raises:
+            DeviceError: the box sent nothing within ``timeout_s``.
+        """
+        received = self.stats.received
         self._request(CMD_SET_SOFTWARE_BIAS)
+        self.stats.biases += 1
+        deadline = time.monotonic() + timeout_s
+        while self.stats.received < received + 2:
+            if time.monotonic() > deadline:
+                raise DeviceError(f"Net F/T {self.name!r} sent no sample within {timeout_s} s of its bias request")
+            time.sleep(0.002)
+        with self._lock:
+            self._history.clear()
 
     def stop(self) -> None:
         if self._sock is not None:
@@ -204,10 +245,14 @@ class NetFTDriver:
             rdt_seq, _ft_seq, status, *counts = RECORD.unpack_from(data, offset)
             last = self._last_seq
             if last is not None:
-                if rdt_seq <= last:
+                ahead = (rdt_seq - last) % SEQ_MODULUS
+                if rdt_seq <= RESTART_WINDOW < last and (ahead >= SEQ_MODULUS // 2 or ahead > MAX_GAP):
+                    stats.restarts += 1  # the box began a new stream at 1
+                elif ahead == 0 or ahead >= SEQ_MODULUS // 2:
                     stats.out_of_order += 1
                     continue
-                stats.lost += rdt_seq - last - 1
+                else:
+                    stats.lost += ahead - 1
             self._last_seq = rdt_seq
             if status != 0:
                 stats.status_errors += 1

@@ -2,24 +2,35 @@
 websocket).
 
 A small client of our own on ``websockets`` rather than ``roslibpy``: the protocol is a handful
-of JSON operations (``advertise``, ``publish``, ``subscribe``), and roslibpy's Twisted reactor
-cannot be restarted within one process, which a supervised control process and its tests need.
+of JSON operations (``advertise``, ``publish``, ``subscribe``, ``status``), and roslibpy's Twisted
+reactor cannot be restarted within one process, which a supervised control process and its tests
+need.
 
 Baxter (the Baxter SDK's topics): joint states in from ``/robot/joint_states``
-(``sensor_msgs/JointState``); joint torques out on ``/robot/limb/<side>/joint_command``
-(``baxter_core_msgs/JointCommand``, ``mode = 3``, TORQUE_MODE) at the loop's rate, with
-``/robot/limb/<side>/joint_command_timeout`` (``std_msgs/Float64``) set so that the arms stop
-being driven when commands stop. Gravity: in torque mode the SDK adds its gravity compensation
-to the commanded torques; comanip leaves that on and sends only the impedance torques (publish to
-``/robot/limb/<side>/suppress_gravity_compensation`` to turn it off, which comanip never does).
-The base: ``geometry_msgs/Twist`` on a configurable topic (``/cmd_vel`` by default).
-Losing the connection stops the loop: the backend reports it and the safety layer stops.
+(``sensor_msgs/JointState``; the grippers and the head publish their own messages on it, so an
+arm counts as fresh only when a message carried all seven of its joints); Baxter's enable state
+from ``/robot/state`` (``baxter_core_msgs/AssemblyState``: ``enabled``, ``stopped``); joint torques
+out on ``/robot/limb/<side>/joint_command`` (``baxter_core_msgs/JointCommand``, ``mode = 3``,
+TORQUE_MODE) at the loop's rate, with ``/robot/limb/<side>/joint_command_timeout``
+(``std_msgs/Float64``) set so that the arm drops to position hold when commands stop; an explicit
+hold is a POSITION_MODE (``mode = 1``) command at the angles measured when the stop began.
+Gravity: in torque mode the SDK adds its gravity compensation to the commanded torques; comanip
+leaves that on and sends only the impedance torques (publishing
+``/robot/limb/<side>/suppress_gravity_compensation`` above 5 Hz would turn it off, which comanip
+never does). The base: ``geometry_msgs/Twist`` on a configurable topic (``/cmd_vel`` by default).
+
+Faults (each raised as :class:`DeviceError` by :meth:`BaxterBase.check`, which the backend calls
+every tick): the connection lost; a rosbridge ``status`` reply of level ``error`` (an unknown
+message type, a refused publish: rosbridge answers these and drops the message); a ``null`` or
+non-finite value in an arm's joint state (rosbridge sends NaN as ``null``); Baxter disabled or
+stopped. A joint state that stops arriving is the backend's stale-joints rule.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -29,7 +40,16 @@ from typing import Any
 from control.backends.hardware.netft import DeviceError
 
 TORQUE_MODE = 3
+POSITION_MODE = 1
 JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+SIDES = ("left", "right")
+
+
+def _number(value: Any) -> float:
+    """A JSON number, or NaN for rosbridge's ``null`` (its encoding of NaN) and anything else."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    return math.nan
 
 
 class RosbridgeClient:
@@ -47,6 +67,8 @@ class RosbridgeClient:
         self.sent = 0
         self.received = 0
         self._ids = 0
+        self.errors: list[str] = []
+        self.warnings = 0
 
     def connect(self) -> None:
         from websockets.sync.client import connect
@@ -70,10 +92,19 @@ class RosbridgeClient:
                     message = json.loads(raw)
                 except (TypeError, ValueError):
                     continue
+                if not isinstance(message, dict):
+                    continue
                 self.received += 1
-                if message.get("op") == "publish":
+                op = message.get("op")
+                if op == "publish":
                     for handler in self._handlers.get(str(message.get("topic")), []):
                         handler(message.get("msg") or {})
+                elif op == "status":
+                    level = str(message.get("level", ""))
+                    if level == "error":
+                        self.errors.append(f"rosbridge error{' (' + str(message['id']) + ')' if message.get('id') else ''}: {message.get('msg', '')}"[:300])
+                    elif level == "warning":
+                        self.warnings += 1
         except Exception as exc:  # the connection dropped
             self.lost_reason = f"rosbridge connection lost: {exc}"
         finally:
@@ -118,66 +149,151 @@ class RosbridgeClient:
 
 
 @dataclass
+class ArmState:
+    """One arm's newest joint state from messages that carried all seven of its joints."""
+
+    t: float | None = None
+    q: list[float] = field(default_factory=lambda: [math.nan] * 7)
+    qd: list[float] = field(default_factory=lambda: [math.nan] * 7)
+    effort: list[float] = field(default_factory=lambda: [math.nan] * 7)
+    messages: int = 0
+    non_finite: int = 0
+
+
+@dataclass
 class BaxterBase:
     """Baxter's two arms and the holonomic base on one rosbridge connection."""
 
     url: str
     base_topic: str = "/cmd_vel"
     joint_command_timeout_s: float = 0.05
+    settle_s: float = 0.3
     clock: Callable[[], float] = time.monotonic
-    joint_states: dict[str, tuple[float, float, float]] = field(default_factory=dict)
-    joint_t: float | None = None
 
     def __post_init__(self) -> None:
         self.client = RosbridgeClient(self.url)
         self._lock = threading.Lock()
+        self.arms = {side: ArmState() for side in SIDES}
+        self.other_joint_messages = 0
+        self.robot_state: dict[str, Any] | None = None
+        self.robot_state_t: float | None = None
         self.commands_sent = 0
+        self.holds_sent = 0
+        self.non_finite_detail: str | None = None
+        self.index = {side: [f"{side}_{j}" for j in JOINTS] for side in SIDES}
 
     def start(self, *, read_only: bool = False) -> None:
-        """Connect; ``read_only`` (dry run) subscribes to the joint states and sends nothing."""
+        """Connect, advertise and subscribe, then wait ``settle_s`` for rosbridge to refuse
+        anything (an unknown type answers with a status error); ``read_only`` (dry run)
+        subscribes only.
+
+        Raises:
+            DeviceError: no connection, or rosbridge refused a type or topic.
+        """
         c = self.client
         c.connect()
-        if read_only:
-            c.subscribe("/robot/joint_states", "sensor_msgs/JointState", self._on_joint_states)
-            return
-        for side in ("left", "right"):
-            c.advertise(f"/robot/limb/{side}/joint_command", "baxter_core_msgs/JointCommand")
-            c.advertise(f"/robot/limb/{side}/joint_command_timeout", "std_msgs/Float64")
-        c.advertise(self.base_topic, "geometry_msgs/Twist")
+        if not read_only:
+            for side in SIDES:
+                c.advertise(f"/robot/limb/{side}/joint_command", "baxter_core_msgs/JointCommand")
+                c.advertise(f"/robot/limb/{side}/joint_command_timeout", "std_msgs/Float64")
+            c.advertise(self.base_topic, "geometry_msgs/Twist")
         c.subscribe("/robot/joint_states", "sensor_msgs/JointState", self._on_joint_states)
-        for side in ("left", "right"):
-            c.publish(f"/robot/limb/{side}/joint_command_timeout", {"data": self.joint_command_timeout_s})
+        c.subscribe("/robot/state", "baxter_core_msgs/AssemblyState", self._on_robot_state)
+        if not read_only:
+            for side in SIDES:
+                c.publish(f"/robot/limb/{side}/joint_command_timeout", {"data": float(self.joint_command_timeout_s)})
+        deadline = time.monotonic() + self.settle_s
+        while time.monotonic() < deadline and not c.errors:
+            time.sleep(0.01)
+        if c.errors:
+            errors = list(c.errors)
+            c.close()
+            raise DeviceError(f"rosbridge refused the set-up: {errors[0]}")
 
     def _on_joint_states(self, msg: dict[str, Any]) -> None:
         names = msg.get("name") or []
         position, velocity, effort = msg.get("position") or [], msg.get("velocity") or [], msg.get("effort") or []
         t = self.clock()
+        where = {str(n): i for i, n in enumerate(names)}
+        touched = False
         with self._lock:
-            for i, name in enumerate(names):
-                if i < len(position):
-                    self.joint_states[str(name)] = (float(position[i]), float(velocity[i]) if i < len(velocity) else 0.0, float(effort[i]) if i < len(effort) else 0.0)
-            self.joint_t = t
+            for side in SIDES:
+                idx = [where.get(n) for n in self.index[side]]
+                if any(i is None for i in idx):
+                    continue  # a gripper-, head- or other-arm-only message says nothing of this arm
+                touched = True
+                arm = self.arms[side]
+                q = [_number(position[i]) if i < len(position) else math.nan for i in idx if i is not None]
+                qd = [_number(velocity[i]) if i < len(velocity) else 0.0 for i in idx if i is not None]
+                tau = [_number(effort[i]) if i < len(effort) else 0.0 for i in idx if i is not None]
+                arm.messages += 1
+                if not all(math.isfinite(v) for v in (*q, *qd, *tau)):
+                    arm.non_finite += 1
+                    self.non_finite_detail = self.non_finite_detail or f"{side} arm joint state has a null or non-finite value"
+                arm.t, arm.q, arm.qd, arm.effort = t, q, qd, tau
+            if not touched:
+                self.other_joint_messages += 1
+
+    def _on_robot_state(self, msg: dict[str, Any]) -> None:
+        with self._lock:
+            self.robot_state = {k: msg.get(k) for k in ("enabled", "stopped", "error", "estop_button", "estop_source")}
+            self.robot_state_t = self.clock()
 
     @property
     def healthy(self) -> bool:
         return self.client.connected
 
-    def arm_state(self) -> tuple[float | None, list[tuple[float, float, float]] | None]:
-        """``(t, [(q, qd, effort)] x 14)`` in the order left s0..w2, right s0..w2, or ``(None, None)``
-        until every joint has been reported."""
-        names = [f"{side}_{j}" for side in ("left", "right") for j in JOINTS]
+    @property
+    def joint_states(self) -> dict[str, tuple[float, float, float]]:
+        """The newest state of each arm joint by name (for status reports)."""
         with self._lock:
-            if self.joint_t is None or any(n not in self.joint_states for n in names):
-                return None, None
-            return self.joint_t, [self.joint_states[n] for n in names]
+            return {n: (a.q[k], a.qd[k], a.effort[k]) for side, a in self.arms.items() if a.t is not None for k, n in enumerate(self.index[side])}
+
+    def check(self) -> None:
+        """Raise the first fault rosbridge or Baxter reported (see the module docstring).
+
+        Raises:
+            DeviceError: lost connection, a status error, a non-finite joint state, Baxter
+                disabled or stopped.
+        """
+        c = self.client
+        if not c.connected:
+            raise DeviceError(c.lost_reason or "rosbridge is not connected")
+        if c.errors:
+            raise DeviceError(c.errors[0])
+        if self.non_finite_detail is not None:
+            raise DeviceError(self.non_finite_detail)
+        state = self.robot_state
+        if state is not None:
+            if state.get("stopped"):
+                raise DeviceError(f"Baxter is stopped (e-stop button {state.get('estop_button')}, source {state.get('estop_source')})")
+            if state.get("enabled") is False:
+                raise DeviceError("Baxter is disabled (enable the robot before a trial)")
+
+    def arm_state(self) -> tuple[float | None, list[tuple[float, float, float]] | None, dict[str, float | None]]:
+        """``(t, [(q, qd, effort)] x 14, {side: t})``: the older arm's time, the joints in the order
+        left s0..w2, right s0..w2, and each arm's own time; ``(None, None, ...)`` until both arms
+        have been reported."""
+        with self._lock:
+            times = {side: a.t for side, a in self.arms.items()}
+            if any(v is None for v in times.values()):
+                return None, None, times
+            rows = [(a.q[k], a.qd[k], a.effort[k]) for a in self.arms.values() for k in range(7)]
+            return min(v for v in times.values() if v is not None), rows, times
 
     def command_torques(self, torques: list[float]) -> None:
         """14 joint torques (N·m, left then right) in TORQUE_MODE."""
         if len(torques) != 14:
             raise DeviceError(f"expected 14 joint torques, got {len(torques)}")
-        for k, side in enumerate(("left", "right")):
-            self.client.publish(f"/robot/limb/{side}/joint_command", {"mode": TORQUE_MODE, "command": [float(v) for v in torques[7 * k : 7 * k + 7]], "names": [f"{side}_{j}" for j in JOINTS]})
+        for k, side in enumerate(SIDES):
+            self.client.publish(f"/robot/limb/{side}/joint_command", {"mode": TORQUE_MODE, "command": [float(v) for v in torques[7 * k : 7 * k + 7]], "names": self.index[side]})
         self.commands_sent += 1
+
+    def hold_position(self, q: list[float]) -> None:
+        """Both arms to POSITION_MODE at ``q`` (14 angles, left then right)."""
+        for k, side in enumerate(SIDES):
+            self.client.publish(f"/robot/limb/{side}/joint_command", {"mode": POSITION_MODE, "command": [float(v) for v in q[7 * k : 7 * k + 7]], "names": self.index[side]})
+        self.holds_sent += 1
 
     def command_twist(self, vx: float, vy: float, wz: float) -> None:
         self.client.publish(self.base_topic, {"linear": {"x": float(vx), "y": float(vy), "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": float(wz)}})

@@ -137,6 +137,9 @@ class SimLab:
         self.base_pose = np.zeros(3)
         self.joint_gate = RateGate(config.sensors.joint_rate_hz, self.dt, first_s=0.0)
         self.times: StepTimes | None = None
+        # The software-in-the-loop lab's Baxter: (q, qd, gravity torques) -> applied torques (14,)
+        # in place of the lab's own impedance (control/sitl/baxter.py).
+        self.arm_effort: Any = None
 
     # -- building ---------------------------------------------------------------------------
     def connect(self, start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
@@ -346,10 +349,14 @@ class SimLab:
         self.base_pose = np.array(q[:3])
         qa = np.array(q)[self.arm_index]
         qda = qd[self.arm_index]
-        tau = self.kp * (self.q_cmd - qa) - self.kd * qda  # Eq. torque_imp
-        if self.config.arm.gravity_compensation:
-            gravity = pb.calculateInverseDynamics(self.robot_id, q, self.zeros, self.zeros, physicsClientId=client)
-            tau += np.asarray(gravity)[self.arm_index]
+        if self.arm_effort is not None:
+            gravity = np.asarray(pb.calculateInverseDynamics(self.robot_id, q, self.zeros, self.zeros, physicsClientId=client))[self.arm_index]
+            tau = self.arm_effort(qa, qda, gravity)
+        else:
+            tau = self.kp * (self.q_cmd - qa) - self.kd * qda  # Eq. torque_imp
+            if self.config.arm.gravity_compensation:
+                gravity = pb.calculateInverseDynamics(self.robot_id, q, self.zeros, self.zeros, physicsClientId=client)
+                tau += np.asarray(gravity)[self.arm_index]
         pb.setJointMotorControlArray(self.robot_id, self.arm_joints, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=client)
         if self.joint_gate.due(self.t):
             noise = self.rng.normal(0.0, self.config.sensors.joint_position_noise_rad, 14)

@@ -1,0 +1,205 @@
+"""One whole trial through the hardware backend, from the shell, and the loop's benchmark.
+
+    comanip hardware run --config sitl/hardware.toml --controller evic --task translation --direction left --seed 1 --json
+
+The trial runs in the control worker's own loop (the same code the console's trials run in),
+in this process: the devices are connected, the trial is shown on the leader's tablet (when the
+hardware TOML has one), the F/T boxes are biased at the resting load, and the 500 Hz loop runs
+until the leader's tablet says "done" (forwarded to the worker as the operator's "Trial done"
+is), the operator's Ctrl-C, a fault, or the timeout. The result is computed from the trial file's
+motion capture with the same function as ``comanip sim trial`` (:func:`control.trial.pose_summary`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control.runtime import messages as m
+from control.runtime.recorder import load_trial
+from control.tasks import make_task
+from control.trial import pose_summary
+
+
+class _Events:
+    """The worker's events, read from its socket on a thread."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.items: list[Any] = []
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        with contextlib.suppress(OSError), self.sock.makefile("rb") as stream:
+            for line in stream:
+                with contextlib.suppress(m.ProtocolError):
+                    self.items.append(m.decode_event(line))
+
+    def send(self, message: Any) -> None:
+        with contextlib.suppress(OSError):
+            self.sock.sendall(m.encode(message))
+
+
+def _in_process_worker() -> tuple[Any, _Events, socket.socket]:
+    from control.runtime.worker import ControlWorker, LineChannel
+
+    ours, theirs = socket.socketpair()
+    return ControlWorker(LineChannel(ours)), _Events(theirs), ours
+
+
+def run_hardware_trial(config: str, *, controller: str, task: str, direction: str, seed: int, timeout_s: float = 40.0, out_dir: str | None = None, dry_run: bool = False) -> dict[str, Any]:
+    """Run one trial on the hardware described by ``config`` and report it like ``sim trial``.
+
+    Raises:
+        ComanipError: a bad configuration, or a device that cannot be used (before anything moves).
+    """
+    the_task = make_task(task, direction, timeout_s=timeout_s)
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)  # as the worker process does
+    worker, events, ours = _in_process_worker()
+    keep = out_dir is not None
+    out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="comanip-hw-"))
+    trial_id = f"hw-{task}-{direction}-s{seed}-{int(time.time())}"
+    stop = threading.Event()
+    try:
+        worker._configure(m.Configure(backend="hardware", controller=controller, realtime=True, out_dir=str(out), hardware_config=str(config), dry_run=dry_run))
+        worker._start(m.StartTrial(trial_id=trial_id, task=task, direction=direction, seed=seed, timeout_s=timeout_s))
+
+        def forward_done() -> None:
+            while not stop.wait(0.05):
+                hardware = worker.hardware
+                with contextlib.suppress(Exception):
+                    if hardware is not None and hardware.leader_done(trial_id):
+                        events.send(m.StopTrial(reason="the leader said done (tablet)", completed=True))
+                        return
+
+        threading.Thread(target=forward_done, daemon=True).start()
+        try:
+            worker.serve_until_idle()
+        except KeyboardInterrupt:
+            if worker.run is not None:
+                worker.run.stop_reason = "operator stop (Ctrl-C)"
+                worker._finish("stopped", "operator stop (Ctrl-C)")
+        stop.set()
+        deadline = time.monotonic() + 2.0
+        ended = None
+        while ended is None and time.monotonic() < deadline:
+            ended = next((e for e in events.items if isinstance(e, m.TrialEnded)), None)
+            time.sleep(0.01)
+        status = worker.hardware.status() if worker.hardware is not None else {}
+    finally:
+        stop.set()
+        if worker.hardware is not None:
+            worker.hardware.disconnect()
+            worker.hardware = None
+        ours.close()
+        events.sock.close()
+        sys.setswitchinterval(switch)
+    if ended is None:
+        raise RuntimeError("the worker ended no trial")
+    recorded = load_trial(ended.path) if ended.path else None
+    result: dict[str, Any] = {"task": task, "direction": direction, "controller": controller, "seed": seed, "backend": "hardware", "status": ended.outcome, "reason": ended.reason}
+    mocap = recorded.channels.get("mocap") if recorded else None
+    if mocap is not None and mocap["t"].size > 1:
+        t = mocap["t"] - mocap["t"][0]
+        summary = pose_summary(the_task, t, np.column_stack([mocap["x"], mocap["y"], mocap["z"]]), np.column_stack([mocap["qx"], mocap["qy"], mocap["qz"], mocap["qw"]]))
+        summary.pop("trajectory")
+        result.update(summary)
+        if ended.outcome != "completed":
+            result["completion_time_s"] = None
+    safety = recorded.texts.get("safety", []) if recorded else []
+    result["safety_events"] = [text for _, text in safety]
+    result["fault"] = ended.reason if ended.outcome == "aborted" else None
+    result["samples"] = ended.samples
+    result["deadline_misses"] = ended.deadline_misses
+    result["trial_s"] = ended.sim_time_s
+    result["path"] = ended.path if keep else None
+    result["devices"] = status
+    if not keep:
+        with contextlib.suppress(OSError):
+            for f in out.iterdir():
+                f.unlink()
+            out.rmdir()
+    return result
+
+
+def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic") -> dict[str, Any]:
+    """The worker's 500 Hz loop on the hardware backend with every device live (for the SITL lab:
+    its leader holds the board still on a task shown on its tablet), against ``bench runtime``
+    on the simulated backend in the same run."""
+    from control.bench import bench_runtime
+    from control.validate import positive
+
+    positive("seconds", seconds)
+    sim = bench_runtime(seconds, controller=controller)
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    worker, events, ours = _in_process_worker()
+    worker.record_tick_starts = True
+    out = tempfile.mkdtemp(prefix="comanip-bench-hw-")
+    try:
+        worker._configure(m.Configure(backend="hardware", controller=controller, realtime=True, out_dir=out, hardware_config=str(config)))
+        worker._start(m.StartTrial(trial_id="bench-hw", task="translation", direction="left", seed=0, timeout_s=seconds))
+        tick_s: list[float] = []
+        original = worker.tick
+
+        def timed() -> None:
+            t0 = time.perf_counter()
+            original()
+            tick_s.append(time.perf_counter() - t0)
+
+        worker.tick = timed  # type: ignore[method-assign]
+        worker.serve_until_idle()
+        starts = np.array(worker.tick_starts)
+        status = worker.hardware.status() if worker.hardware is not None else {}
+        misses = worker.deadline_misses
+        ticks = len(tick_s)
+    finally:
+        if worker.hardware is not None:
+            worker.hardware.disconnect()
+            worker.hardware = None
+        ours.close()
+        events.sock.close()
+        sys.setswitchinterval(switch)
+        for f in Path(out).iterdir():
+            f.unlink()
+        Path(out).rmdir()
+    elapsed = float(starts[-1] - starts[0]) if starts.size > 1 else 0.0
+    rate = (starts.size - 1) / elapsed if elapsed > 0 else 0.0
+    ticks_us = np.array(tick_s) * 1e6
+    periods = np.diff(starts) * 1e6
+    sim_rate = 1e6 / sim["tick_period_p50_us"] if sim.get("tick_period_p50_us") else 0.0
+    hw_p99 = float(np.percentile(periods, 99)) if periods.size else 0.0
+    return {
+        "benchmark": "hardware",
+        "seconds": seconds,
+        "controller": controller,
+        "hardware": {
+            "ticks": ticks,
+            "loop_rate_hz": rate,
+            "tick_time_p50_us": float(np.median(ticks_us)) if ticks_us.size else 0.0,
+            "tick_time_p99_us": float(np.percentile(ticks_us, 99)) if ticks_us.size else 0.0,
+            "tick_period_p50_us": float(np.median(periods)) if periods.size else 0.0,
+            "tick_period_p99_us": hw_p99,
+            "deadline_misses": misses,
+            "joint_commands_sent": status.get("ros", {}).get("commands_sent"),
+            "netft_rate_hz": {k: v.get("rate_hz") for k, v in status.get("netft", {}).items()},
+            "mocap_rate_hz": status.get("mocap", {}).get("rate_hz"),
+        },
+        "sim_runtime": {"loop_rate_hz": sim_rate, "tick_period_p99_us": sim["tick_period_p99_us"], "deadline_misses": sim["deadline_misses"], "ticks": sim["ticks"]},
+        "ratio": {
+            "loop_rate_hardware_over_sim": rate / sim_rate if sim_rate else None,
+            "tick_period_p99_hardware_over_sim": hw_p99 / sim["tick_period_p99_us"] if sim.get("tick_period_p99_us") else None,
+            "deadline_misses_hardware_minus_sim": misses - int(sim["deadline_misses"]),
+        },
+        "machine": sim.get("machine"),
+    }

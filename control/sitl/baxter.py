@@ -1,0 +1,184 @@
+"""What Baxter and the mecanum base do with the commands they receive, in the SITL lab.
+
+Baxter (the SDK's documented behaviour): each arm is in one of three states.
+
+* ``hold`` (position hold): at start, after its joint command timeout passes without a new
+  command, and while disabled or stopped. It holds the angles it had when it entered the state.
+* ``torque`` (TORQUE_MODE, ``mode = 3``): the commanded torques are applied as they are, plus the
+  SDK's gravity compensation unless ``suppress_gravity_compensation`` has been published within the
+  last 0.2 s (the SDK needs it above 5 Hz to stay off). A command not renewed within
+  ``joint_command_timeout`` (0.2 s by default; clients set it on
+  ``/robot/limb/<side>/joint_command_timeout``) drops the arm to ``hold``.
+* ``position`` (POSITION_MODE, ``mode = 1``): the arm servoes to the commanded angles.
+
+Position servoing and hold are a joint PD (3x the paper's stiffness, 2x its damping) with gravity
+compensation, within the effort limits; the SDK's own position controller is stiffer and not
+documented, so these gains are an assumption. Every applied torque is clamped to Baxter's effort
+limits (the motors can give no more); the largest *commanded* torque per joint is kept so a test
+can tell whether the client ever asked for more.
+
+The base: a ``geometry_msgs/Twist`` is followed until ``watchdog_s`` passes without a new one, then
+the base is commanded to zero (real base drivers have such a command timeout; comanip relies on it
+when the link to the robot is lost).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from control.backends.hardware.arms import BAXTER_EFFORT_LIMITS_NM
+from control.config import ArmConfig
+from control.types import BaseTwist, FloatArray
+
+SIDES = ("left", "right")
+DEFAULT_COMMAND_TIMEOUT_S = 0.2
+GRAVITY_SUPPRESS_WINDOW_S = 0.2
+TORQUE_MODE = 3
+POSITION_MODE = 1
+
+
+@dataclass
+class ArmSide:
+    mode: str = "hold"
+    target: FloatArray = field(default_factory=lambda: np.zeros(7))
+    torques: FloatArray = field(default_factory=lambda: np.zeros(7))
+    last_command_t: float = -1e9
+    timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S
+    suppress_t: float = -1e9
+    commands: int = 0
+    max_commanded: FloatArray = field(default_factory=lambda: np.zeros(7))
+    over_limit: int = 0
+
+
+class SitlBaxter:
+    """Both arms' command state; ``effort()`` is the lab's torque source (``SimLab.arm_effort``)."""
+
+    def __init__(self, arm: ArmConfig, clock: object) -> None:
+        self.clock = clock
+        self.lock = threading.Lock()
+        self.sides = {side: ArmSide() for side in SIDES}
+        self.limits = np.array(BAXTER_EFFORT_LIMITS_NM)
+        self.kp_hold = np.array(arm.kp_nm_per_rad) * 3.0
+        self.kd_hold = np.array(arm.kd_nms_per_rad) * 2.0
+        self.enabled = True
+        self.stopped = False
+        self.now = 0.0
+        self._needs_hold = True
+
+    def reset(self) -> None:
+        """A new world: both arms in hold where they are."""
+        with self.lock:
+            for side in self.sides.values():
+                side.mode = "hold"
+                side.last_command_t = -1e9
+            self._needs_hold = True
+
+    def command(self, side: str, mode: int, values: list[float], t: float) -> str | None:
+        """A JointCommand for one arm; returns an error text for a command Baxter rejects."""
+        if mode not in (TORQUE_MODE, POSITION_MODE):
+            return f"JointCommand mode {mode} is not simulated (TORQUE_MODE 3 and POSITION_MODE 1 are)"
+        if len(values) != 7 or not all(np.isfinite(values)):
+            return f"JointCommand for the {side} arm needs 7 finite values, got {values!r}"
+        with self.lock:
+            arm = self.sides[side]
+            arm.commands += 1
+            arm.last_command_t = t
+            v = np.asarray(values, dtype=float)
+            if mode == TORQUE_MODE:
+                arm.mode = "torque"
+                arm.torques = v
+                np.maximum(arm.max_commanded, np.abs(v), out=arm.max_commanded)
+                if np.any(np.abs(v) > self.limits + 1e-9):
+                    arm.over_limit += 1
+            else:
+                arm.mode = "position"
+                arm.target = v
+        return None
+
+    def set_timeout(self, side: str, seconds: float) -> None:
+        with self.lock:
+            self.sides[side].timeout_s = float(seconds)
+
+    def suppress_gravity(self, side: str, t: float) -> None:
+        with self.lock:
+            self.sides[side].suppress_t = t
+
+    def modes(self) -> dict[str, str]:
+        with self.lock:
+            return {name: side.mode for name, side in self.sides.items()}
+
+    def effort(self, q: FloatArray, qd: FloatArray, gravity: FloatArray) -> FloatArray:
+        """Applied torques for both arms (14,), at the lab's time ``self.now``."""
+        tau = np.empty(14)
+        t = self.now
+        with self.lock:
+            if self._needs_hold:
+                for k, side in enumerate(self.sides.values()):
+                    side.target = q[7 * k : 7 * k + 7].copy()
+                self._needs_hold = False
+            for k, side in enumerate(self.sides.values()):
+                sl = slice(7 * k, 7 * k + 7)
+                if not self.enabled or self.stopped:
+                    if side.mode != "hold":
+                        side.mode = "hold"
+                        side.target = q[sl].copy()
+                elif side.mode in ("torque", "position") and t - side.last_command_t > side.timeout_s:
+                    side.mode = "hold"  # the joint command timeout: position hold where it is
+                    side.target = q[sl].copy()
+                if side.mode == "torque":
+                    out = side.torques.copy()
+                    if t - side.suppress_t > GRAVITY_SUPPRESS_WINDOW_S:
+                        out += gravity[sl]
+                else:
+                    out = self.kp_hold * (side.target - q[sl]) - self.kd_hold * qd[sl] + gravity[sl]
+                tau[sl] = np.clip(out, -self.limits, self.limits)
+        return tau
+
+    def stats(self) -> dict[str, object]:
+        with self.lock:
+            return {
+                name: {
+                    "mode": side.mode,
+                    "commands": side.commands,
+                    "timeout_s": side.timeout_s,
+                    "max_commanded_torque_nm": [round(float(v), 3) for v in side.max_commanded],
+                    "commands_over_limit": side.over_limit,
+                }
+                for name, side in self.sides.items()
+            }
+
+    def clear_stats(self) -> None:
+        with self.lock:
+            for side in self.sides.values():
+                side.max_commanded = np.zeros(7)
+                side.over_limit = 0
+                side.commands = 0
+
+
+class SitlBase:
+    """The mecanum base's command watchdog."""
+
+    def __init__(self, watchdog_s: float = 0.25) -> None:
+        self.watchdog_s = watchdog_s
+        self.lock = threading.Lock()
+        self.twist = BaseTwist()
+        self.last_t = -1e9
+        self.commands = 0
+
+    def command(self, twist: BaseTwist, t: float) -> None:
+        with self.lock:
+            self.twist = twist
+            self.last_t = t
+            self.commands += 1
+
+    def reset(self) -> None:
+        with self.lock:
+            self.twist = BaseTwist()
+            self.last_t = -1e9
+
+    def current(self, t: float) -> BaseTwist:
+        with self.lock:
+            return self.twist if t - self.last_t <= self.watchdog_s else BaseTwist()

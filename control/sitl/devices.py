@@ -1,0 +1,395 @@
+"""The SITL lab's devices, speaking the real protocols on loopback.
+
+* :class:`NetFTBox`: an ATI Net F/T box. RDT over UDP (start ``0x0002``, stop ``0x0000``, software
+  bias ``0x0042``; 36-byte records ``>IIIiiiiii``: RDT sequence, F/T sequence, status, six counts),
+  a new stream starting at sequence 1 on every start request, and ``netftapi2.xml`` over HTTP
+  with the calibration and units. The box's unbiased zero offset is a few newtons, as a Mini45's is.
+* :class:`NatNetServer`: Motive. NAT_CONNECT answered with NAT_SERVERINFO (its NatNet version),
+  NAT_KEEPALIVE keeping a unicast client alive (dropped after ``client_timeout_s`` without one),
+  frames in the 3.x layout or the 4.1 one (a byte count after each section's count), by unicast
+  and by multicast on the loopback interface. Y-up, as Motive streams by default.
+* :class:`RosbridgeServer`: rosbridge v2 over a websocket: ``advertise``, ``unadvertise``,
+  ``subscribe``, ``unsubscribe``, ``publish``; a type it cannot load, a publish on a topic not
+  advertised or a malformed message answer ``{"op": "status", "level": "error", ...}`` and the
+  message is dropped, as rosbridge does. NaN is sent as ``null``.
+
+Each has fault switches that :mod:`control.sitl.lab` sets.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+import numpy as np
+
+from control.backends.hardware.mocap import HEADER, NAT_CONNECT, NAT_FRAMEOFDATA, NAT_KEEPALIVE, NAT_SERVERINFO, RIGID_BODY, has_size_words
+from control.backends.hardware.netft import CMD_SET_SOFTWARE_BIAS, CMD_START_REALTIME, CMD_STOP, RDT_HEADER, RECORD, REQUEST, SEQ_MODULUS
+
+LOOPBACK = "127.0.0.1"
+NETFT_XML = """<?xml version="1.0" encoding="utf-8"?>
+<netft><prodname>comanip SITL Net F/T ({name})</prodname><cfgcpf>{cpf}</cfgcpf><cfgcpt>{cpt}</cfgcpt><scfgfu>N</scfgfu><scfgtu>N-m</scfgtu><comrdtrate>{rate}</comrdtrate></netft>"""
+
+
+class NetFTBox:
+    """One Net F/T box. ``publish(wrench_sensor)`` sends one record to the streaming client."""
+
+    def __init__(self, name: str, *, rng: np.random.Generator, rate_hz: float, cpf: float = 1_000_000.0, cpt: float = 1_000_000.0) -> None:
+        self.name = name
+        self.cpf, self.cpt = cpf, cpt
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((LOOPBACK, 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.client: tuple[str, int] | None = None
+        self.seq = 0
+        self.ft_seq = 0
+        self.zero_offset = np.concatenate([rng.normal(0.0, 4.0, 3), rng.normal(0.0, 0.08, 3)])
+        self.bias = np.zeros(6)
+        self.last_raw = np.zeros(6)
+        self.lock = threading.Lock()
+        self.silent = False
+        self.ignore_starts = 0
+        self.sent = 0
+        self.requests: dict[str, int] = {"start": 0, "stop": 0, "bias": 0, "ignored": 0}
+        self.running = True
+        body = NETFT_XML.format(name=name, cpf=int(cpf), cpt=int(cpt), rate=int(rate_hz)).encode()
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_GET(self) -> None:
+                if self.path == "/netftapi2.xml":
+                    self.send_response(200)
+                    self.send_header("Content-Type", "text/xml")
+                    self.send_header("Content-Length", str(len(body)))
+                    self.end_headers()
+                    self.wfile.write(body)
+                else:
+                    self.send_response(404)
+                    self.end_headers()
+
+            def log_message(self, *args: Any) -> None:
+                return None
+
+        self.http = ThreadingHTTPServer((LOOPBACK, 0), Handler)
+        self.http_port = self.http.server_address[1]
+        self.threads = [threading.Thread(target=self._commands, name=f"sitl-netft-{name}", daemon=True), threading.Thread(target=self.http.serve_forever, name=f"sitl-netft-http-{name}", daemon=True)]
+        for t in self.threads:
+            t.start()
+
+    def _commands(self) -> None:
+        while self.running:
+            try:
+                data, addr = self.sock.recvfrom(64)
+            except (TimeoutError, OSError):
+                continue
+            if len(data) != REQUEST.size:
+                continue
+            header, command, _count = REQUEST.unpack(data)
+            if header != RDT_HEADER:
+                continue
+            with self.lock:
+                if command == CMD_START_REALTIME:
+                    self.requests["start"] += 1
+                    if self.ignore_starts > 0:
+                        self.ignore_starts -= 1
+                        self.requests["ignored"] += 1
+                        continue
+                    self.client, self.seq = addr, 0  # every stream starts at sequence 1
+                elif command == CMD_STOP:
+                    self.requests["stop"] += 1
+                    self.client = None
+                elif command == CMD_SET_SOFTWARE_BIAS:
+                    self.requests["bias"] += 1
+                    self.bias = self.last_raw.copy()
+
+    def publish(self, wrench: np.ndarray, status: int = 0) -> None:
+        """One measured wrench (sensor frame, N and N·m) as a record to the streaming client."""
+        raw = wrench + self.zero_offset
+        with self.lock:
+            self.last_raw = raw
+            client = self.client
+            if client is None or self.silent:
+                return
+            self.seq = (self.seq + 1) % SEQ_MODULUS
+            self.ft_seq = (self.ft_seq + 1) % SEQ_MODULUS
+            out = raw - self.bias
+            seq, ft_seq = self.seq, self.ft_seq
+        counts = [round(float(v) * self.cpf) for v in out[:3]] + [round(float(v) * self.cpt) for v in out[3:]]
+        with contextlib.suppress(OSError, struct.error):
+            self.sock.sendto(RECORD.pack(seq, ft_seq, status, *counts), client)
+            self.sent += 1
+
+    def jump_sequence(self, seq: int) -> None:
+        """The next record carries ``seq + 1`` (to wrap the uint32, or to restart at 1)."""
+        with self.lock:
+            self.seq = seq % SEQ_MODULUS
+
+    def stats(self) -> dict[str, Any]:
+        with self.lock:
+            return {"port": self.port, "streaming": self.client is not None, "seq": self.seq, "sent": self.sent, "silent": self.silent, **self.requests}
+
+    def close(self) -> None:
+        self.running = False
+        self.http.shutdown()
+        self.http.server_close()
+        self.threads[0].join(timeout=1.0)
+        self.sock.close()
+
+
+def _zup_to_yup(position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lab's Z-up world as Motive's Y-up: the inverse of the client's conversion."""
+    x, y, z = position
+    c = math.sqrt(0.5)
+    q_c = np.array([c, 0.0, 0.0, c])  # +90 deg about x
+    q_ci = np.array([-c, 0.0, 0.0, c])
+
+    def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        ax, ay, az, aw = a
+        bx, by, bz, bw = b
+        return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+    return np.array([x, z, -y]), mul(mul(q_ci, quat), q_c)
+
+
+def natnet_frame(frame: int, bodies: list[tuple[int, np.ndarray, np.ndarray, bool]], version: tuple[int, int]) -> bytes:
+    """A NAT_FRAMEOFDATA packet in the layout of NatNet ``version`` (one marker set, one legacy
+    marker, the rigid bodies, no skeletons)."""
+    sized = has_size_words(version)
+
+    def section(count: int, payload: bytes) -> bytes:
+        return struct.pack("<i", count) + (struct.pack("<i", len(payload)) if sized else b"") + payload
+
+    markers = b"board\0" + struct.pack("<i", 2) + struct.pack("<6f", 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+    body = struct.pack("<i", frame) + section(1, markers) + section(1, struct.pack("<3f", 9.0, 9.0, 9.0))
+    rigid = b"".join(RIGID_BODY.pack(bid, *pos, *quat, 0.0004, 1 if tracked else 0) for bid, pos, quat, tracked in bodies)
+    body += section(len(bodies), rigid) + section(0, b"")  # skeletons
+    return HEADER.pack(NAT_FRAMEOFDATA, len(body)) + body
+
+
+def server_info(version: tuple[int, int]) -> bytes:
+    payload = b"comanip SITL Motive".ljust(256, b"\0") + bytes((3, 1, 0, 0)) + bytes((version[0], version[1], 0, 0))
+    payload += struct.pack("<QHB4s", 10_000_000, 1511, 1, socket.inet_aton("239.255.42.99"))
+    return HEADER.pack(NAT_SERVERINFO, len(payload)) + payload
+
+
+class NatNetServer:
+    """Motive's NatNet streaming, unicast and multicast."""
+
+    def __init__(self, *, version: tuple[int, int], rigid_body_id: int = 1, multicast_group: str = "239.255.42.99", client_timeout_s: float = 3.0) -> None:
+        self.version = version
+        self.rigid_body_id = rigid_body_id
+        self.multicast_group = multicast_group
+        self.client_timeout_s = client_timeout_s
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((LOOPBACK, 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.mcast = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.mcast.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+        self.mcast.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        probe.bind((LOOPBACK, 0))
+        self.data_port = probe.getsockname()[1]  # a free port for the multicast data stream
+        probe.close()
+        self.clients: dict[tuple[str, int], float] = {}
+        self.lock = threading.Lock()
+        self.frame = 0
+        self.untracked = False
+        self.silent = False
+        self.sent = 0
+        self.keepalives = 0
+        self.connects = 0
+        self.running = True
+        self.thread = threading.Thread(target=self._commands, name="sitl-natnet", daemon=True)
+        self.thread.start()
+
+    def _commands(self) -> None:
+        info = server_info(self.version)
+        while self.running:
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except (TimeoutError, OSError):
+                continue
+            if len(data) < HEADER.size:
+                continue
+            message = HEADER.unpack_from(data)[0]
+            now = time.monotonic()
+            if message == NAT_CONNECT:
+                with self.lock:
+                    self.clients[addr] = now
+                    self.connects += 1
+                with contextlib.suppress(OSError):
+                    self.sock.sendto(info, addr)
+            elif message == NAT_KEEPALIVE:
+                with self.lock:
+                    if addr in self.clients:
+                        self.clients[addr] = now
+                    self.keepalives += 1
+
+    def publish(self, position: np.ndarray, quat: np.ndarray) -> None:
+        """One motion-capture frame of the board (Z-up world pose) to every live client."""
+        if self.silent:
+            return
+        with self.lock:
+            self.frame += 1
+            frame = self.frame
+            now = time.monotonic()
+            for addr in [a for a, seen in self.clients.items() if now - seen > self.client_timeout_s]:
+                del self.clients[addr]  # no keep-alive: Motive stops streaming to it
+            clients = list(self.clients)
+        pos, q = _zup_to_yup(position, quat)
+        packet = natnet_frame(frame, [(7, np.array([1.0, 1.0, 1.0]), np.array([0.0, 0.0, 0.0, 1.0]), True), (self.rigid_body_id, pos, q, not self.untracked)], self.version)
+        for addr in clients:
+            with contextlib.suppress(OSError):
+                self.sock.sendto(packet, addr)
+        with contextlib.suppress(OSError):
+            self.mcast.sendto(packet, (self.multicast_group, self.data_port))
+        self.sent += 1
+
+    def reset_frames(self) -> None:
+        with self.lock:
+            self.frame = 0
+
+    def stats(self) -> dict[str, Any]:
+        with self.lock:
+            return {"port": self.port, "data_port": self.data_port, "version": f"{self.version[0]}.{self.version[1]}", "frame": self.frame, "clients": len(self.clients), "sent": self.sent, "keepalives": self.keepalives, "connects": self.connects}
+
+    def close(self) -> None:
+        self.running = False
+        self.thread.join(timeout=1.0)
+        self.sock.close()
+        self.mcast.close()
+
+
+KNOWN_TYPES = {
+    "baxter_core_msgs/JointCommand",
+    "baxter_core_msgs/AssemblyState",
+    "std_msgs/Float64",
+    "std_msgs/Empty",
+    "geometry_msgs/Twist",
+    "sensor_msgs/JointState",
+}
+
+
+def _nan_to_null(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, list):
+        return [_nan_to_null(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _nan_to_null(v) for k, v in value.items()}
+    return value
+
+
+class RosbridgeServer:
+    """A rosbridge v2 websocket. ``on_publish(topic, type, msg)`` receives every accepted publish
+    and may return an error text (sent back as a status error); ``publish(topic, msg)`` goes to
+    the subscribers of ``topic``."""
+
+    def __init__(self, on_publish: Callable[[str, str, dict[str, Any]], str | None]) -> None:
+        from websockets.sync.server import serve
+
+        self.on_publish = on_publish
+        self.refused: set[str] = set()
+        self.lock = threading.Lock()
+        self.connections: dict[Any, dict[str, Any]] = {}
+        self.status_errors = 0
+        self.received = 0
+        self.server = serve(self._handle, LOOPBACK, 0, max_size=2**22)
+        self.port = self.server.socket.getsockname()[1]
+        self.url = f"ws://{LOOPBACK}:{self.port}"
+        self.thread = threading.Thread(target=self.server.serve_forever, name="sitl-rosbridge", daemon=True)
+        self.thread.start()
+
+    def _status(self, ws: Any, message: str, ident: Any = None) -> None:
+        self.status_errors += 1
+        reply: dict[str, Any] = {"op": "status", "level": "error", "msg": message}
+        if ident is not None:
+            reply["id"] = ident
+        with contextlib.suppress(Exception):
+            ws.send(json.dumps(reply))
+
+    def _handle(self, ws: Any) -> None:
+        state: dict[str, Any] = {"advertised": {}, "subscribed": {}}
+        with self.lock:
+            self.connections[ws] = state
+        try:
+            for raw in ws:
+                try:
+                    m = json.loads(raw)
+                except ValueError:
+                    self._status(ws, "Unable to load JSON message")
+                    continue
+                if not isinstance(m, dict):
+                    self._status(ws, "Received a message that is not a JSON object")
+                    continue
+                self.received += 1
+                op, topic, ident = m.get("op"), m.get("topic"), m.get("id")
+                kind = m.get("type")
+                if op in ("advertise", "subscribe"):
+                    if kind in self.refused or kind not in KNOWN_TYPES:
+                        package = str(kind).split("/")[0]
+                        self._status(ws, f"{op}: Unable to load the manifest for package {package}. Caused by: {package}", ident)
+                        continue
+                    state["advertised" if op == "advertise" else "subscribed"][topic] = kind
+                elif op == "unadvertise":
+                    state["advertised"].pop(topic, None)
+                elif op == "unsubscribe":
+                    state["subscribed"].pop(topic, None)
+                elif op == "publish":
+                    kind = state["advertised"].get(topic)
+                    if kind is None:
+                        self._status(ws, f"publish: Cannot infer topic type for topic {topic} as it is not yet advertised", ident)
+                        continue
+                    if kind in self.refused:
+                        self._status(ws, f"publish: Unable to load the manifest for package {kind.split('/')[0]}", ident)
+                        continue
+                    msg = m.get("msg")
+                    if not isinstance(msg, dict):
+                        self._status(ws, f"publish on {topic}: msg must be an object", ident)
+                        continue
+                    error = self.on_publish(str(topic), kind, msg)
+                    if error:
+                        self._status(ws, f"publish on {topic}: {error}", ident)
+                else:
+                    self._status(ws, f"Unknown operation {op!r}", ident)
+        except Exception:
+            return
+        finally:
+            with self.lock:
+                self.connections.pop(ws, None)
+
+    def publish(self, topic: str, msg: dict[str, Any]) -> None:
+        text: str | None = None
+        with self.lock:
+            targets = [ws for ws, state in self.connections.items() if topic in state["subscribed"]]
+        for ws in targets:
+            if text is None:
+                text = json.dumps({"op": "publish", "topic": topic, "msg": _nan_to_null(msg)})
+            with contextlib.suppress(Exception):
+                ws.send(text)
+
+    def drop_connections(self) -> int:
+        with self.lock:
+            conns = list(self.connections)
+        for ws in conns:
+            with contextlib.suppress(Exception):
+                ws.close()
+        return len(conns)
+
+    def stats(self) -> dict[str, Any]:
+        with self.lock:
+            return {"port": self.port, "connections": len(self.connections), "received": self.received, "status_errors": self.status_errors, "refused_types": sorted(self.refused)}
+
+    def close(self) -> None:
+        self.drop_connections()
+        self.server.shutdown()
+        self.thread.join(timeout=2.0)

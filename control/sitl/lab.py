@@ -1,0 +1,581 @@
+"""The software-in-the-loop lab: the pybullet lab behind the real devices' protocols.
+
+    comanip sitl --out sitl/ --seed 1 --natnet-version 4.1     # writes sitl/hardware.toml, serves until stopped
+
+Baxter on its base, the board and a simulated leader run in real time at 500 Hz; the hardware
+backend reaches them only through two Net F/T boxes, Motive's NatNet and rosbridge
+(:mod:`control.sitl.devices`), exactly as it reaches the lab's devices. What Baxter and the base do
+with commands is :mod:`control.sitl.baxter`.
+
+A trial, as the paper runs one ("PHRI Co-Manipulation Study"): between trials the board lies on
+its rest stand, the robot holding its end and the leader's hands off. The leader's tablet
+(``PUT /task`` on the control port) shows the next task: the lab is laid out anew with the board
+on the rest at the task's start (the leader's participant and the sensors' noise drawn from the
+trial's seed as in ``comanip sim trial``), and the tablet reports ``ready``; the hardware backend
+biases the F/T boxes at that resting load. ``POST /task/go`` starts it: the leader lifts (the
+rest's support fades over ``LIFT_S``) and performs the task, and says "done" when it sees the
+board settled at the goal. Its "done" shows on the tablet (``GET /task``), and, when the lab was
+given a server (``--server``), reaches it as the operator's "Trial done" does
+(``POST /api/trials/{id}/complete``). ``DELETE /task`` puts the board back on its rest.
+
+Faults (``--fault NAME[:ARG][@SECONDS]``, seconds after the next trial starts, or ``POST /fault``
+at once), each cleared by ``POST /clear``:
+
+    joint-states-stop     Baxter stops publishing the arms' joint states (head and grippers go on)
+    null-effort           the arms' joint states carry null efforts (rosbridge's NaN)
+    drop-websocket        every rosbridge connection is closed
+    refuse-type:TYPE      rosbridge cannot load TYPE (status errors; e.g. baxter_core_msgs/JointCommand)
+    silence-netft:SIDE    the F/T box of SIDE (left, right) stops sending
+    restart-rdt:SIDE      that box begins a new RDT stream at sequence 1
+    wrap-rdt              both boxes' RDT sequence numbers jump to 2^32 - 25 (then wrap)
+    ignore-start:N        each box ignores the next N start requests
+    lose-body             Motive reports the board's rigid body untracked
+    reset-frames          Motive's frame counter begins again at 1
+    robot-disable         Baxter is disabled (/robot/state enabled = false)
+    robot-estop           Baxter's e-stop button is pressed (/robot/state stopped = true)
+
+For each fault the lab measures how long after it the robot was safe: both arms in position hold
+and the base's achieved twist at zero (``GET /status``, ``faults``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control.backends.hardware.arms import BAXTER_JOINT_LIMITS_RAD, BAXTER_NEUTRAL_RAD, JOINTS
+from control.backends.hardware.netft import SEQ_MODULUS
+from control.backends.sim.lab import SimLab
+from control.config import GRAVITY_MPS2, LabConfig
+from control.errors import ConfigError
+from control.humans.leader import HumanLeader
+from control.humans.params import ParticipantParams
+from control.sitl.baxter import SIDES, SitlBase, SitlBaxter
+from control.sitl.devices import NatNetServer, NetFTBox, RosbridgeServer
+from control.tasks import Task, make_task
+from control.trial import leader_strategy_for, trial_streams
+from control.types import BaseTwist
+
+LIFT_S = 0.5
+SETTLE_S = 0.3
+REST_STIFFNESS_NPM = 20000.0
+REST_DAMPING_NSPM = 600.0
+JOINT_STATES_HZ = 100.0
+OTHER_JOINTS_HZ = 50.0
+ROBOT_STATE_HZ = 20.0
+FAULTS = (
+    "joint-states-stop",
+    "null-effort",
+    "drop-websocket",
+    "refuse-type",
+    "silence-netft",
+    "restart-rdt",
+    "wrap-rdt",
+    "ignore-start",
+    "lose-body",
+    "reset-frames",
+    "robot-disable",
+    "robot-estop",
+)
+ARM_STARTS = ("paper", "neutral", "random")
+# Sensor axes in the board frame (the backend's rotation_b): the right box is mounted upside
+# down, so the path through a rotated sensor frame is exercised on every trial.
+SENSOR_ROTATIONS = {"left": np.eye(3), "right": np.diag([1.0, -1.0, -1.0])}
+
+
+def parse_fault(text: str) -> tuple[str, str | None, float | None]:
+    """``NAME[:ARG][@SECONDS]`` -> (name, arg, seconds). Raises ConfigError naming the problem."""
+    at: float | None = None
+    if "@" in text:
+        text, _, when = text.partition("@")
+        try:
+            at = float(when)
+        except ValueError:
+            raise ConfigError(f"--fault: {when!r} is not a number of seconds") from None
+        if not math.isfinite(at) or at < 0:
+            raise ConfigError(f"--fault: the time must be >= 0 s, got {when}")
+    name, _, arg = text.partition(":")
+    if name not in FAULTS:
+        raise ConfigError(f"--fault: unknown fault {name!r}; known: {', '.join(FAULTS)}")
+    if name in ("refuse-type", "ignore-start") and not arg:
+        raise ConfigError(f"--fault {name} needs an argument ({name}:{'TYPE' if name == 'refuse-type' else 'N'})")
+    if name in ("silence-netft", "restart-rdt") and arg not in SIDES:
+        raise ConfigError(f"--fault {name} needs a side: {name}:left or {name}:right")
+    if name == "ignore-start" and not arg.isdigit():
+        raise ConfigError(f"--fault ignore-start:N needs a whole number, got {arg!r}")
+    return name, arg or None, at
+
+
+@dataclass
+class FaultRecord:
+    name: str
+    arg: str | None
+    t: float
+    arms_hold_after_s: float | None = None
+    base_zero_after_s: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        safe = None if self.arms_hold_after_s is None or self.base_zero_after_s is None else max(self.arms_hold_after_s, self.base_zero_after_s)
+        return {"name": self.name, "arg": self.arg, "t_monotonic": self.t, "arms_hold_after_s": self.arms_hold_after_s, "base_zero_after_s": self.base_zero_after_s, "safe_after_s": safe}
+
+
+@dataclass
+class TabletTask:
+    trial_id: str
+    task: Task
+    seed: int
+    participant: dict[str, Any] | None
+    leader_strategy: str
+    metadata: dict[str, Any] = field(default_factory=dict)
+    ready: bool = False
+    go_t: float | None = None
+    done: bool = False
+    done_t: float | None = None
+    reported: str | None = None
+    ready_at: float = math.inf
+    go_t_lab: float = 0.0
+
+
+class SitlLab:
+    """The world thread and every device; see the module docstring."""
+
+    def __init__(
+        self,
+        *,
+        seed: int = 0,
+        natnet_version: tuple[int, int] = (3, 1),
+        config: LabConfig | None = None,
+        arm_start: str = "paper",
+        server: dict[str, str] | None = None,
+        base_watchdog_s: float = 0.25,
+    ) -> None:
+        if arm_start not in ARM_STARTS:
+            raise ConfigError(f"--arm-start: unknown {arm_start!r}; known: {', '.join(ARM_STARTS)}")
+        self.config = config or LabConfig()
+        self.seed = seed
+        self.arm_start = arm_start
+        self.server = server
+        self.rng = np.random.default_rng(seed)
+        self.baxter = SitlBaxter(self.config.arm, time.monotonic)
+        self.base = SitlBase(base_watchdog_s)
+        rate = self.config.sensors.ft_rate_hz
+        self.boxes = {side: NetFTBox(side, rng=self.rng, rate_hz=rate) for side in SIDES}
+        self.natnet = NatNetServer(version=natnet_version)
+        self.ros = RosbridgeServer(self._on_publish)
+        self.lock = threading.RLock()
+        self.lab: SimLab | None = None
+        self.leader: HumanLeader | None = None
+        self.task: TabletTask | None = None
+        self.rest_level = 1.0
+        self.rest_target = 1.0
+        self.rest_height = 0.0
+        self.world_t = 0.0
+        self.pending: list[tuple[float | None, str, str | None]] = []  # (due monotonic or None = after go + s)
+        self.after_go: list[tuple[float, str, str | None]] = []
+        self.faults: list[FaultRecord] = []
+        self.flags: dict[str, Any] = {"joint_states_stop": False, "null_effort": False, "enabled": True, "stopped": False}
+        self.arms_hold_since: float | None = None
+        self.base_zero_since: float | None = None
+        self.overruns = 0
+        self.ticks = 0
+        self.running = False
+        self.thread: threading.Thread | None = None
+        self._rebuild: TabletTask | None = None
+        self._last_seq: dict[str, int] = {}
+        self.layout: dict[str, Any] = {}
+        self._build(None)
+
+    # -- the world -------------------------------------------------------------------------
+    def _build(self, trial: TabletTask | None) -> None:
+        """Lay the lab out anew: the board on its rest at the task's start, Baxter holding it."""
+        cfg = self.config
+        task = trial.task if trial else make_task("translation", "left")
+        seed = trial.seed if trial else self.seed
+        rng_leader, _rf, rng_noise_l, _rnf, rng_sensors = trial_streams(seed)
+        params = ParticipantParams(**trial.participant) if trial and trial.participant else ParticipantParams.sample(rng_leader)
+        sensor_seed = int(rng_sensors.integers(2**31))
+        old = self.lab
+        lab = SimLab(cfg, robot=True, seed=sensor_seed, grip_board=self.arm_start == "paper")
+        lab.connect(task.start)
+        if self.arm_start != "paper":
+            pb = lab._pb
+            if self.arm_start == "neutral":
+                q = np.array(BAXTER_NEUTRAL_RAD * 2)
+            else:
+                lo = np.array([lim[0] for lim in BAXTER_JOINT_LIMITS_RAD] * 2)
+                hi = np.array([lim[1] for lim in BAXTER_JOINT_LIMITS_RAD] * 2)
+                q = self.rng.uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo))
+            for j, v in zip(lab.arm_joints, q, strict=True):
+                pb.resetJointState(lab.robot_id, j, float(v), physicsClientId=lab.client)
+        lab.arm_effort = self.baxter.effort
+        self.baxter.reset()
+        self.base.reset()
+        if old is not None:
+            old.disconnect()
+        with self.lock:
+            self.lab = lab
+            self.leader = HumanLeader(task, params, cfg.board, lab.height, rng_noise_l, lab.dt, strategy=trial.leader_strategy) if trial else None
+            self.rest_level = self.rest_target = 1.0
+            self.rest_height = float(lab.board_state.position[2])
+            self.world_t = 0.0
+            self._last_seq = {}
+            base = lab.base_pose
+            board = lab.board_state
+            rt = board.rotation.T
+            offset = rt @ (np.array([base[0], base[1], board.position[2]]) - board.position)
+            self.layout = {
+                "sensor_points_b": {side: [float(v) for v in lab.sensor_points_b.get(side, np.zeros(3))] for side in SIDES},
+                "base_offset_b": [float(offset[0]), float(offset[1]), 0.0],
+                "base_yaw_rel_rad": float(base[2] - board.yaw),
+            }
+
+    def start(self) -> None:
+        self.running = True
+        self.thread = threading.Thread(target=self._run, name="sitl-world", daemon=True)
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.running = False
+        if self.thread is not None:
+            self.thread.join(timeout=2.0)
+        for box in self.boxes.values():
+            box.close()
+        self.natnet.close()
+        self.ros.close()
+        if self.lab is not None:
+            self.lab.disconnect()
+
+    def _run(self) -> None:
+        dt = self.config.physics.dt_s
+        next_t = time.perf_counter()
+        while self.running:
+            rebuild = self._rebuild
+            if rebuild is not None:
+                self._build(rebuild)
+                self._rebuild = None
+                rebuild.ready_at = time.monotonic() + SETTLE_S
+                next_t = time.perf_counter()
+            self._tick(dt)
+            next_t += dt
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.05:
+                self.overruns += 1
+                next_t = time.perf_counter()
+
+    def _tick(self, dt: float) -> None:
+        now = time.monotonic()
+        self._due_faults(now)
+        with self.lock:
+            lab, leader, trial = self.lab, self.leader, self.task
+        assert lab is not None
+        self.baxter.now = now
+        self.baxter.enabled = bool(self.flags["enabled"])
+        self.baxter.stopped = bool(self.flags["stopped"])
+        if trial is not None and not trial.ready and now >= trial.ready_at:
+            trial.ready = True
+        hands = []
+        if leader is not None and trial is not None and trial.go_t is not None:
+            hands.append(leader.step(lab.t - trial.go_t_lab, lab.board_state, lab.history))
+            if leader.done and not trial.done:
+                trial.done, trial.done_t = True, now
+                if self.server:
+                    threading.Thread(target=self._report_done, args=(trial,), daemon=True).start()
+        self._rest(lab, dt)
+        command = self.base.current(now) if self.baxter.enabled and not self.baxter.stopped else BaseTwist()
+        lab.step(hands, command)
+        self.ticks += 1
+        self._publish(lab)
+        self._track_safety(lab, now)
+
+    def _rest(self, lab: SimLab, dt: float) -> None:
+        """The rest stand under the board's centre: it carries the board's weight, fading out
+        over LIFT_S once the leader lifts and back in when the trial is over."""
+        step = dt / LIFT_S
+        self.rest_level = min(self.rest_target, self.rest_level + step) if self.rest_target > self.rest_level else max(self.rest_target, self.rest_level - step)
+        if self.rest_level <= 0.0:
+            return
+        board = lab.board_state
+        lift = self.rest_level * (lab.board_mass * GRAVITY_MPS2 + REST_STIFFNESS_NPM * (self.rest_height - board.position[2]) - REST_DAMPING_NSPM * board.velocity[2])
+        lab.apply_hand_forces(np.array([[0.0, 0.0, max(lift, 0.0)]]), board.position.reshape(1, 3))
+
+    def _publish(self, lab: SimLab) -> None:
+        for side, box in self.boxes.items():
+            sample = lab.last_ft.get(side)
+            if sample is not None and self._last_seq.get(side) != sample.seq:
+                self._last_seq[side] = sample.seq
+                wrench_b = np.concatenate([sample.force_n, sample.torque_nm])
+                rot = SENSOR_ROTATIONS[side]
+                box.publish(np.concatenate([rot.T @ wrench_b[:3], rot.T @ wrench_b[3:]]))
+        pose = lab.last_pose
+        if pose is not None and self._last_seq.get("mocap") != pose.seq:
+            self._last_seq["mocap"] = pose.seq
+            self.natnet.publish(pose.position_m, pose.quaternion_xyzw)
+        every = max(1, round(1.0 / (JOINT_STATES_HZ * lab.dt)))
+        if self.ticks % every == 0 and lab.last_joints is not None and not self.flags["joint_states_stop"]:
+            j = lab.last_joints
+            effort = [math.nan] * 14 if self.flags["null_effort"] else j.tau_nm.tolist()
+            names = [f"{side}_{n}" for side in SIDES for n in JOINTS]
+            self.ros.publish("/robot/joint_states", {"name": names, "position": j.q_rad.tolist(), "velocity": j.qd_radps.tolist(), "effort": effort})
+        other = max(1, round(1.0 / (OTHER_JOINTS_HZ * lab.dt)))
+        if self.ticks % other == 0:
+            self.ros.publish("/robot/joint_states", {"name": ["head_pan"], "position": [0.0], "velocity": [0.0], "effort": [0.0]})
+            for side in SIDES:
+                self.ros.publish("/robot/joint_states", {"name": [f"{side}_gripper"], "position": [0.02], "velocity": [0.0], "effort": [0.0]})
+        state_every = max(1, round(1.0 / (ROBOT_STATE_HZ * lab.dt)))
+        if self.ticks % state_every == 0:
+            stopped = bool(self.flags["stopped"])
+            self.ros.publish("/robot/state", {"enabled": bool(self.flags["enabled"]) and not stopped, "stopped": stopped, "error": False, "estop_button": 1 if stopped else 0, "estop_source": 0})
+
+    def _track_safety(self, lab: SimLab, now: float) -> None:
+        held = all(mode in ("hold", "position") for mode in self.baxter.modes().values())
+        still = float(np.linalg.norm(lab.base_twist.as_array())) < 1e-3
+        self.arms_hold_since = (self.arms_hold_since or now) if held else None
+        self.base_zero_since = (self.base_zero_since or now) if still else None
+        for fault in self.faults:
+            if fault.arms_hold_after_s is None and held:
+                fault.arms_hold_after_s = round(now - fault.t, 4)
+            if fault.base_zero_after_s is None and still:
+                fault.base_zero_after_s = round(now - fault.t, 4)
+
+    # -- commands from rosbridge -----------------------------------------------------------
+    def _on_publish(self, topic: str, kind: str, msg: dict[str, Any]) -> str | None:
+        now = time.monotonic()
+        parts = topic.split("/")
+        if kind == "baxter_core_msgs/JointCommand" and len(parts) == 5 and parts[1:3] == ["robot", "limb"] and parts[3] in SIDES and parts[4] == "joint_command":
+            side = parts[3]
+            names = msg.get("names")
+            if names != [f"{side}_{j}" for j in JOINTS]:
+                return f"names must be the {side} arm's seven joints in order, got {names!r}"
+            values = msg.get("command")
+            if not isinstance(values, list) or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+                return f"command must be 7 numbers, got {values!r}"
+            mode = msg.get("mode")
+            return self.baxter.command(side, int(mode) if isinstance(mode, int) else -1, [float(v) for v in values], now)
+        if kind == "std_msgs/Float64" and topic.endswith("/joint_command_timeout") and len(parts) == 5 and parts[3] in SIDES:
+            data = msg.get("data")
+            if not isinstance(data, int | float) or not data > 0:
+                return f"the timeout must be a positive number, got {data!r}"
+            self.baxter.set_timeout(parts[3], float(data))
+            return None
+        if topic.endswith("/suppress_gravity_compensation") and len(parts) == 5 and parts[3] in SIDES:
+            self.baxter.suppress_gravity(parts[3], now)
+            return None
+        if kind == "geometry_msgs/Twist":
+            lin, ang = msg.get("linear"), msg.get("angular")
+            try:
+                twist = BaseTwist(float(lin["x"]), float(lin["y"]), float(ang["z"]))  # type: ignore[index]
+            except (TypeError, KeyError, ValueError):
+                return f"a Twist needs linear {{x, y, z}} and angular {{x, y, z}}, got {msg!r}"
+            if not all(math.isfinite(v) for v in twist.as_array()):
+                return "a Twist with a non-finite value"
+            self.base.command(twist, now)
+            return None
+        return None
+
+    # -- the tablet ------------------------------------------------------------------------
+    def show_task(self, body: dict[str, Any]) -> dict[str, Any]:
+        try:
+            task = make_task(str(body["task"]), str(body["direction"]), timeout_s=float(body.get("timeout_s", 40.0)))
+            trial = TabletTask(
+                trial_id=str(body["trial_id"]),
+                task=task,
+                seed=int(body.get("seed", self.seed)),
+                participant=body.get("participant"),
+                leader_strategy=str(body.get("leader_strategy") or leader_strategy_for(str(body.get("controller", "")))),
+                metadata=dict(body.get("metadata") or {}),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"tablet: a task needs trial_id, task, direction (and may have seed, participant, timeout_s): {exc}") from None
+        with self.lock:
+            self.task = trial
+        self._rebuild = trial
+        return self.tablet_state()
+
+    def go(self) -> dict[str, Any]:
+        with self.lock:
+            trial, lab = self.task, self.lab
+            if trial is None or not trial.ready or lab is None:
+                raise ConfigError("tablet: no task is ready")
+            trial.go_t = time.monotonic()
+            trial.go_t_lab = lab.t
+            self.rest_target = 0.0
+            for delay, name, arg in self.after_go:
+                self.pending.append((trial.go_t + delay, name, arg))
+            self.after_go.clear()
+        return self.tablet_state()
+
+    def clear_task(self) -> dict[str, Any]:
+        with self.lock:
+            self.task = None
+            self.leader = None
+            self.rest_target = 1.0
+        return self.tablet_state()
+
+    def tablet_state(self) -> dict[str, Any]:
+        trial = self.task
+        if trial is None:
+            return {"trial_id": None, "ready": False, "running": False, "done": False}
+        return {
+            "trial_id": trial.trial_id,
+            "task": trial.task.kind,
+            "direction": trial.task.direction,
+            "ready": trial.ready,
+            "running": trial.go_t is not None and not trial.done,
+            "done": trial.done,
+            "done_after_s": None if trial.done_t is None or trial.go_t is None else round(trial.done_t - trial.go_t, 3),
+            "reported": trial.reported,
+        }
+
+    def _report_done(self, trial: TabletTask) -> None:
+        """The leader's "done" to the server, as the operator's "Trial done" reaches it."""
+        assert self.server is not None
+        url = self.server["url"].rstrip("/")
+        attempt = trial.metadata.get("attempt_id")
+        try:
+            password = Path(self.server["password_file"]).read_text().strip()
+            token = _post(f"{url}/api/auth/login", {"username": self.server.get("username", "admin"), "password": password})["token"]
+            if attempt is None:
+                raise ValueError("the trial's metadata has no attempt_id")
+            _post(f"{url}/api/trials/{attempt}/complete", {"reason": "the participant said done (SITL leader)"}, token)
+            trial.reported = "ok"
+        except Exception as exc:  # the report is best effort; the tablet still says done
+            trial.reported = f"failed: {exc}"
+
+    # -- faults ----------------------------------------------------------------------------
+    def inject(self, name: str, arg: str | None = None, after_s: float | None = None, *, after_go: bool = False) -> None:
+        if after_go:
+            self.after_go.append((after_s or 0.0, name, arg))
+        else:
+            self.pending.append((time.monotonic() + (after_s or 0.0), name, arg))
+
+    def _due_faults(self, now: float) -> None:
+        if not self.pending:
+            return
+        due = [p for p in self.pending if p[0] is not None and p[0] <= now]
+        if not due:
+            return
+        self.pending = [p for p in self.pending if p not in due]
+        for _, name, arg in due:
+            self._apply(name, arg, now)
+
+    def _apply(self, name: str, arg: str | None, now: float) -> None:
+        if name == "joint-states-stop":
+            self.flags["joint_states_stop"] = True
+        elif name == "null-effort":
+            self.flags["null_effort"] = True
+        elif name == "drop-websocket":
+            self.ros.drop_connections()
+        elif name == "refuse-type" and arg:
+            self.ros.refused.add(arg)
+        elif name == "silence-netft" and arg:
+            self.boxes[arg].silent = True
+        elif name == "restart-rdt" and arg:
+            self.boxes[arg].jump_sequence(0)
+        elif name == "wrap-rdt":
+            for box in self.boxes.values():
+                box.jump_sequence(SEQ_MODULUS - 25)
+        elif name == "ignore-start" and arg:
+            for box in self.boxes.values():
+                box.ignore_starts = int(arg)
+        elif name == "lose-body":
+            self.natnet.untracked = True
+        elif name == "reset-frames":
+            self.natnet.reset_frames()
+        elif name == "robot-disable":
+            self.flags["enabled"] = False
+        elif name == "robot-estop":
+            self.flags["stopped"] = True
+        self.faults.append(FaultRecord(name, arg, now))
+
+    def clear(self) -> None:
+        """Every fault off; the fault log and the arm statistics emptied."""
+        self.flags.update(joint_states_stop=False, null_effort=False, enabled=True, stopped=False)
+        self.ros.refused.clear()
+        for box in self.boxes.values():
+            box.silent = False
+            box.ignore_starts = 0
+        self.natnet.untracked = False
+        self.pending.clear()
+        self.after_go.clear()
+        self.faults.clear()
+        self.baxter.clear_stats()
+
+    def status(self) -> dict[str, Any]:
+        lab = self.lab
+        board = lab.board_state if lab else None
+        now = time.monotonic()
+        return {
+            "t_monotonic": now,
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "sim_time_s": lab.t if lab else 0.0,
+            "board": None if board is None else {"x": float(board.position[0]), "y": float(board.position[1]), "z": float(board.position[2]), "yaw": float(board.yaw)},
+            "base_twist": None if lab is None else lab.base_twist.as_array().tolist(),
+            "rest_level": self.rest_level,
+            "arms": self.baxter.stats(),
+            "arms_hold_since": self.arms_hold_since,
+            "base_zero_since": self.base_zero_since,
+            "robot": {"enabled": self.flags["enabled"], "stopped": self.flags["stopped"]},
+            "tablet": self.tablet_state(),
+            "faults": [f.to_json() for f in self.faults],
+            "devices": {"netft": {s: b.stats() for s, b in self.boxes.items()}, "natnet": self.natnet.stats(), "rosbridge": self.ros.stats(), "base_commands": self.base.commands},
+        }
+
+    def hardware_toml(self) -> str:
+        """The hardware description of this lab, as a lab writes one for its devices."""
+        lines = [
+            "# Written by `comanip sitl`: the software-in-the-loop lab on loopback.",
+            "[hardware]",
+            f"base_offset_b = {json.dumps(self.layout['base_offset_b'])}",
+            f"base_yaw_rel_rad = {self.layout['base_yaw_rel_rad']!r}",
+            "",
+        ]
+        for side, box in self.boxes.items():
+            rot = SENSOR_ROTATIONS[side]
+            lines += [
+                f"[hardware.netft.{side}]",
+                'host = "127.0.0.1"',
+                f"port = {box.port}",
+                f"http_port = {box.http_port}",
+                f"position_b = {json.dumps(self.layout['sensor_points_b'][side])}",
+                f"rotation_b = {json.dumps([[float(v) for v in row] for row in rot])}",
+                "",
+            ]
+        major, minor = self.natnet.version
+        lines += [
+            "[hardware.mocap]",
+            'system = "natnet"',
+            'host = "127.0.0.1"',
+            f"command_port = {self.natnet.port}",
+            f"data_port = {self.natnet.data_port}",
+            "rigid_body_id = 1",
+            'up_axis = "y"',
+            f'natnet_version = "{major}.{minor}"',
+            "",
+            "[hardware.ros]",
+            f'url = "{self.ros.url}"',
+            'base_topic = "/cmd_vel"',
+            "joint_command_timeout_s = 0.05",
+            "",
+        ]
+        return "\n".join(lines)
+
+
+def _post(url: str, body: dict[str, Any], token: str | None = None) -> dict[str, Any]:
+    headers = {"Content-Type": "application/json"}
+    if token:
+        headers["Authorization"] = f"Bearer {token}"
+    request = urllib.request.Request(url, data=json.dumps(body).encode(), headers=headers, method="POST")
+    with urllib.request.urlopen(request, timeout=5.0) as response:
+        out = json.loads(response.read() or b"{}")
+    return out if isinstance(out, dict) else {}
