@@ -37,6 +37,9 @@ class Configure(_Message):
     viser_port: int = Field(default=0, ge=0, le=65535)
     enforce_deadlines: bool | None = None
     miss_budget_per_s: int = Field(default=25, ge=0)
+    # A tick that begins later than this after its deadline is a deadline miss (a quarter of the
+    # 2 ms period: a 500 Hz impedance loop a few hundred microseconds late is not felt).
+    miss_tolerance_s: float = Field(default=0.0005, ge=0.0, le=0.002)
     flush_interval_s: float = Field(default=0.5, gt=0.0, le=1.0)
     hardware_config: str | None = None
     dry_run: bool = False

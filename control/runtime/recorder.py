@@ -90,6 +90,9 @@ class TrialRecorder:
         self.rows_written = 0
         self.closed = False
         self.error: Exception | None = None
+        # A first, empty batch now: Arrow's codec and list builders start up before the trial's
+        # loop runs, not in its first flush (a 10 ms stall of the 500 Hz loop).
+        self._write(([], [], [], ([], np.zeros(0)), []))
         self._queue: queue.Queue[Any] = queue.Queue()
         self._thread = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
         self._thread.start()
@@ -98,15 +101,30 @@ class TrialRecorder:
         self._channel: list[str] = []
         self._t: list[float] = []
         self._seq: list[int] = []
-        self._values: list[Any] = []
+        self._lengths: list[int] = []
         self._text: list[str | None] = []
+        # Every row's values go straight into one flat buffer: the writer thread then hands Arrow
+        # whole arrays and never touches a Python object per row (that held the GIL and made the
+        # 500 Hz loop late at every flush).
+        self._flat = np.empty(max(getattr(self, "_capacity", 0), 65536))
+        self._capacity = self._flat.size
+        self._used = 0
 
     def record(self, channel: str, t: float, values: FloatArray | list[float] | tuple[float, ...], seq: int = 0, text: str | None = None) -> None:
-        """Buffer one sample (cheap: a few list appends)."""
+        """Buffer one sample (cheap: a few list appends and one slice copy)."""
+        n = len(values)
+        end = self._used + n
+        if end > self._capacity:
+            grown = np.empty(max(2 * self._capacity, end))
+            grown[: self._used] = self._flat[: self._used]
+            self._flat, self._capacity = grown, grown.size
+        if n:
+            self._flat[self._used : end] = values
+        self._used = end
         self._channel.append(channel)
         self._t.append(t)
         self._seq.append(seq)
-        self._values.append(values)
+        self._lengths.append(n)
         self._text.append(text)
         self.counts[channel] = self.counts.get(channel, 0) + 1
 
@@ -122,7 +140,7 @@ class TrialRecorder:
         self._last_flush = monotonic()
         if not self._t:
             return
-        rows = (self._channel, self._t, self._seq, self._values, self._text)
+        rows = (self._channel, self._t, self._seq, (self._lengths, self._flat[: self._used].copy()), self._text)
         self._reset_buffers()
         self.rows_written += len(rows[1])
         self._queue.put(rows)
@@ -140,11 +158,13 @@ class TrialRecorder:
             except Exception as exc:
                 self.error = exc
 
-    def _write(self, rows: tuple[list[str], list[float], list[int], list[Any], list[str | None]]) -> None:
-        channel, t, seq, values, text = rows
-        listed = [v.tolist() if isinstance(v, np.ndarray) else list(v) for v in values]
+    def _write(self, rows: tuple[list[str], list[float], list[int], tuple[list[int], FloatArray], list[str | None]]) -> None:
+        channel, t, seq, (lengths, flat), text = rows
+        offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
+        np.cumsum(np.asarray(lengths, dtype=np.int32), out=offsets[1:])
+        listed = pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, pa.float64()))
         batch = pa.record_batch(
-            [pa.array(channel, pa.string()), pa.array(t, pa.float64()), pa.array(seq, pa.int64()), pa.array(listed, pa.list_(pa.float64())), pa.array(text, pa.string())],
+            [pa.array(channel, pa.string()), pa.array(np.asarray(t, dtype=np.float64)), pa.array(np.asarray(seq, dtype=np.int64)), listed, pa.array(text, pa.string())],
             schema=SCHEMA,
         )
         self._writer.write_batch(batch)

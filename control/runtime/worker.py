@@ -5,7 +5,7 @@
 Commands arrive as JSON lines on the socket (see :mod:`control.runtime.messages`); a reader
 thread queues them and the loop drains the queue between ticks, so a bad message is answered with
 an ``error`` event and never disturbs the loop. In real-time mode each tick has a 2 ms deadline
-(misses are counted; with ``enforce_deadlines`` more than ``miss_budget_per_s`` misses in one
+(a tick that starts more than ``miss_tolerance_s`` late is a miss; with ``enforce_deadlines`` more than ``miss_budget_per_s`` misses in one
 second is a safe stop); otherwise the loop runs as fast as it can (simulated participants).
 """
 
@@ -576,7 +576,9 @@ class ControlWorker:
         next_deadline += dt
         now = time.perf_counter()
         if now > next_deadline:
-            self._count_deadline(now - next_deadline, now)
+            tolerance = self.config.miss_tolerance_s if self.config is not None else 0.0
+            if now - next_deadline > tolerance:
+                self._count_deadline(now - next_deadline, now)
             if now - next_deadline > 10 * dt:
                 return now  # far behind: re-anchor instead of bursting
             return next_deadline

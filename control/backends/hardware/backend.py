@@ -86,6 +86,9 @@ from control.errors import ConfigError
 from control.types import BaseTwist, Command, FloatArray, JointSample, Observation, PoseSample, WrenchSample
 
 STOP_MODES = ("safety_stop", "estop", "stopped", "hold")
+# The base's Twist is sent when it changes and renewed at least this often (base drivers take
+# cmd_vel at 50-100 Hz; their watchdog is 0.25 s or less). The arms are commanded every tick.
+TWIST_RENEW_S = 0.01
 REQUIRED = object()
 
 
@@ -352,6 +355,7 @@ class HardwareBackend(Backend):
         self.last_joint_command: tuple[int, FloatArray] | None = None  # (mode, 14 values) sent this tick
         self.connected = False
         self.read_started: float | None = None
+        self._twist_sent_t = -1e9
 
     def clock(self) -> float:
         return time.monotonic() - self.t0
@@ -533,8 +537,10 @@ class HardwareBackend(Backend):
         if torques is not None:
             self.robot.command_torques(torques.tolist())
             self.last_joint_command = (3, torques)
-        self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
-        self.last_twist = twist
+        now = self.clock()
+        if twist != self.last_twist or now - self._twist_sent_t >= TWIST_RENEW_S:
+            self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
+            self.last_twist, self._twist_sent_t = twist, now
         return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
 
     def status(self) -> dict[str, Any]:

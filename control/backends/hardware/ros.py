@@ -33,6 +33,7 @@ import json
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,8 +53,13 @@ def _number(value: Any) -> float:
     return math.nan
 
 
+MAX_BACKLOG = 100  # messages queued and not yet on the wire: more is a link that cannot keep up
+
+
 class RosbridgeClient:
-    """One websocket to rosbridge; callbacks run on its receive thread."""
+    """One websocket to rosbridge; callbacks run on its receive thread, and messages go out on a
+    sender thread, so the 500 Hz loop never waits on the network: :meth:`send_text` queues a
+    serialized message (a backlog of ``MAX_BACKLOG`` is a fault, raised to the caller)."""
 
     def __init__(self, url: str, *, timeout_s: float = 3.0) -> None:
         self.url = url
@@ -69,12 +75,17 @@ class RosbridgeClient:
         self._ids = 0
         self.errors: list[str] = []
         self.warnings = 0
+        self._outbox: deque[str | None] = deque()
+        self._wake = threading.Condition()
+        self._sender: threading.Thread | None = None
 
     def connect(self) -> None:
         from websockets.sync.client import connect
 
         try:
-            self._ws = connect(self.url, open_timeout=self.timeout_s, close_timeout=1.0, max_size=2**22)
+            # No permessage-deflate: at 1,000+ small messages a second on a lab LAN it only costs time
+            # (and the receive thread holds the connection lock while it inflates).
+            self._ws = connect(self.url, open_timeout=self.timeout_s, close_timeout=1.0, max_size=2**22, compression=None)
         except (OSError, TimeoutError) as exc:
             raise DeviceError(f"cannot reach rosbridge at {self.url}: {exc}") from None
         except Exception as exc:  # websockets' handshake errors
@@ -83,6 +94,27 @@ class RosbridgeClient:
         self.lost_reason = None
         self._thread = threading.Thread(target=self._receive, name="rosbridge", daemon=True)
         self._thread.start()
+        self._outbox.clear()
+        self._sender = threading.Thread(target=self._send_loop, name="rosbridge-send", daemon=True)
+        self._sender.start()
+
+    def _send_loop(self) -> None:
+        ws = self._ws
+        while True:
+            with self._wake:
+                while not self._outbox:
+                    self._wake.wait()
+                text = self._outbox.popleft()
+            if text is None:
+                return
+            try:
+                ws.send(text)
+                self.sent += 1
+            except Exception as exc:
+                if self.connected:
+                    self.lost_reason = f"rosbridge connection lost: {exc}"
+                self.connected = False
+                return
 
     def _receive(self) -> None:
         ws = self._ws
@@ -112,17 +144,28 @@ class RosbridgeClient:
                 self.lost_reason = self.lost_reason or "rosbridge closed the connection"
             self.connected = False
 
-    def _send(self, message: dict[str, Any]) -> None:
+    def send_text(self, text: str) -> None:
+        """Queue one serialized message for the sender thread.
+
+        Raises:
+            DeviceError: the connection is lost, or the link has fallen ``MAX_BACKLOG`` behind.
+        """
         if not self.connected or self._ws is None:
             raise DeviceError(self.lost_reason or "rosbridge is not connected")
-        try:
-            with self._send_lock:
-                self._ws.send(json.dumps(message, separators=(",", ":")))
-            self.sent += 1
-        except Exception as exc:
-            self.connected = False
-            self.lost_reason = f"rosbridge connection lost: {exc}"
-            raise DeviceError(self.lost_reason) from None
+        if len(self._outbox) >= MAX_BACKLOG:
+            raise DeviceError(f"rosbridge cannot keep up: {len(self._outbox)} messages not yet sent")
+        with self._wake:
+            self._outbox.append(text)
+            self._wake.notify()
+
+    def _send(self, message: dict[str, Any]) -> None:
+        self.send_text(json.dumps(message, separators=(",", ":")))
+
+    def flush(self, timeout_s: float = 0.5) -> None:
+        """Wait until every queued message is on the wire (or the link is gone)."""
+        deadline = time.monotonic() + timeout_s
+        while self._outbox and self.connected and time.monotonic() < deadline:
+            time.sleep(0.001)
 
     def _id(self, op: str) -> str:
         self._ids += 1
@@ -139,7 +182,13 @@ class RosbridgeClient:
         self._send({"op": "subscribe", "id": self._id("subscribe"), "topic": topic, "type": msg_type})
 
     def close(self) -> None:
+        self.flush()
         self.connected = False
+        with self._wake:
+            self._outbox.append(None)
+            self._wake.notify()
+        if self._sender is not None:
+            self._sender.join(timeout=1.0)
         if self._ws is not None:
             with contextlib.suppress(Exception):
                 self._ws.close()
@@ -181,6 +230,13 @@ class BaxterBase:
         self.holds_sent = 0
         self.non_finite_detail: str | None = None
         self.index = {side: [f"{side}_{j}" for j in JOINTS] for side in SIDES}
+        # The fixed parts of each arm's JointCommand, serialized once: the loop only formats numbers.
+        self._command_head = {
+            (side, mode): '{"op":"publish","topic":"/robot/limb/%s/joint_command","msg":{"mode":%d,"names":%s,"command":[' % (side, mode, json.dumps(self.index[side], separators=(",", ":")))
+            for side in SIDES
+            for mode in (TORQUE_MODE, POSITION_MODE)
+        }
+        self._twist_head = '{"op":"publish","topic":%s,"msg":' % json.dumps(self.base_topic)
 
     def start(self, *, read_only: bool = False) -> None:
         """Connect, advertise and subscribe, then wait ``settle_s`` for rosbridge to refuse
@@ -281,22 +337,29 @@ class BaxterBase:
             rows = [(a.q[k], a.qd[k], a.effort[k]) for a in self.arms.values() for k in range(7)]
             return min(v for v in times.values() if v is not None), rows, times
 
+    def _joint_command(self, mode: int, values: list[float]) -> None:
+        if len(values) != 14:
+            raise DeviceError(f"expected 14 joint values, got {len(values)}")
+        if not all(math.isfinite(v) for v in values):
+            raise DeviceError(f"refusing to send a non-finite joint command: {values}")
+        for k, side in enumerate(SIDES):
+            self.client.send_text(self._command_head[(side, mode)] + ",".join(repr(float(v)) for v in values[7 * k : 7 * k + 7]) + "]}}")
+
     def command_torques(self, torques: list[float]) -> None:
         """14 joint torques (N·m, left then right) in TORQUE_MODE."""
-        if len(torques) != 14:
-            raise DeviceError(f"expected 14 joint torques, got {len(torques)}")
-        for k, side in enumerate(SIDES):
-            self.client.publish(f"/robot/limb/{side}/joint_command", {"mode": TORQUE_MODE, "command": [float(v) for v in torques[7 * k : 7 * k + 7]], "names": self.index[side]})
+        self._joint_command(TORQUE_MODE, torques)
         self.commands_sent += 1
 
     def hold_position(self, q: list[float]) -> None:
         """Both arms to POSITION_MODE at ``q`` (14 angles, left then right)."""
-        for k, side in enumerate(SIDES):
-            self.client.publish(f"/robot/limb/{side}/joint_command", {"mode": POSITION_MODE, "command": [float(v) for v in q[7 * k : 7 * k + 7]], "names": self.index[side]})
+        self._joint_command(POSITION_MODE, q)
         self.holds_sent += 1
 
     def command_twist(self, vx: float, vy: float, wz: float) -> None:
-        self.client.publish(self.base_topic, {"linear": {"x": float(vx), "y": float(vy), "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": float(wz)}})
+        v = [float(vx), float(vy), float(wz)]
+        if not all(math.isfinite(x) for x in v):
+            raise DeviceError(f"refusing to send a non-finite twist: {v}")
+        self.client.send_text(self._twist_head + '{"linear":{"x":%r,"y":%r,"z":0.0},"angular":{"x":0.0,"y":0.0,"z":%r}}}' % (v[0], v[1], v[2]))
 
     def stop(self) -> None:
         if self.client.connected:

@@ -75,7 +75,7 @@ def run_hardware_trial(config: str, *, controller: str, task: str, direction: st
         worker._start(m.StartTrial(trial_id=trial_id, task=task, direction=direction, seed=seed, timeout_s=timeout_s))
 
         def forward_done() -> None:
-            while not stop.wait(0.05):
+            while not stop.wait(0.1):
                 hardware = worker.hardware
                 with contextlib.suppress(Exception):
                     if hardware is not None and hardware.leader_done(trial_id):
