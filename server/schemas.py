@@ -69,6 +69,12 @@ class ReasonIn(_In):
     reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=500)] = "operator"
 
 
+class EstopResetIn(_In):
+    """Why the E-STOP may be released (required: what was wrong, and that it is safe now)."""
+
+    reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=3, max_length=500)]
+
+
 class NoteIn(_In):
     text: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=1, max_length=4000)]
 

@@ -12,6 +12,7 @@ second is a safe stop); otherwise the loop runs as fast as it can (simulated par
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import queue
 import socket
@@ -320,6 +321,10 @@ class ControlWorker:
         own = getattr(pipeline.controller, "estimator", None)
         watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
         self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher, t0=t0)
+        # Everything made so far (modules, models, the lab) moves out of the collector's sight: a
+        # full collection of a large heap would otherwise pause the 500 Hz loop for milliseconds.
+        gc.collect()
+        gc.freeze()
         self.deadline_misses = 0
         self.misses_window.clear()
         self.state = "running"
@@ -474,6 +479,9 @@ class ControlWorker:
         end_t = run.now()
         if lab is None:  # hardware: hold the robot still; the devices stay connected for the next trial
             self._hold(run.backend)
+            held = run.backend.last_joint_command
+            if held is not None:
+                rec.record("joint_cmd", run.backend.clock(), held[1], held[0])
             run.backend.end_trial()
         rec.record("mode", end_t, (), text=f"end:{outcome}")
         checksum = rec.close()

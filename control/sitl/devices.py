@@ -58,6 +58,7 @@ class NetFTBox:
         self.lock = threading.Lock()
         self.silent = False
         self.ignore_starts = 0
+        self.next_stream_seq = 0  # the sequence before a new stream's first record (0: it starts at 1)
         self.sent = 0
         self.requests: dict[str, int] = {"start": 0, "stop": 0, "bias": 0, "ignored": 0}
         self.running = True
@@ -102,7 +103,8 @@ class NetFTBox:
                         self.ignore_starts -= 1
                         self.requests["ignored"] += 1
                         continue
-                    self.client, self.seq = addr, 0  # every stream starts at sequence 1
+                    self.client, self.seq = addr, self.next_stream_seq  # a stream starts at sequence 1
+                    self.next_stream_seq = 0
                 elif command == CMD_STOP:
                     self.requests["stop"] += 1
                     self.client = None

@@ -27,7 +27,7 @@ at once), each cleared by ``POST /clear``:
     refuse-type:TYPE      rosbridge cannot load TYPE (status errors; e.g. baxter_core_msgs/JointCommand)
     silence-netft:SIDE    the F/T box of SIDE (left, right) stops sending
     restart-rdt:SIDE      that box begins a new RDT stream at sequence 1
-    wrap-rdt              both boxes' RDT sequence numbers jump to 2^32 - 25 (then wrap)
+    wrap-rdt              both boxes' next stream begins 25 records before the uint32 sequence wraps
     ignore-start:N        each box ignores the next N start requests
     lose-body             Motive reports the board's rigid body untracked
     reset-frames          Motive's frame counter begins again at 1
@@ -309,6 +309,11 @@ class SitlLab:
         lab.apply_hand_forces(np.array([[0.0, 0.0, max(lift, 0.0)]]), board.position.reshape(1, 3))
 
     def _publish(self, lab: SimLab) -> None:
+        if not lab.grips:  # arms free of the board (--arm-start neutral|random): the sensors read no load
+            for side, model in lab.ft_models.items():
+                sample = model.sample(lab.t, np.zeros(6))
+                if sample is not None:
+                    lab.last_ft[side] = sample
         for side, box in self.boxes.items():
             sample = lab.last_ft.get(side)
             if sample is not None and self._last_seq.get(side) != sample.seq:
@@ -483,7 +488,7 @@ class SitlLab:
             self.boxes[arg].jump_sequence(0)
         elif name == "wrap-rdt":
             for box in self.boxes.values():
-                box.jump_sequence(SEQ_MODULUS - 25)
+                box.next_stream_seq = SEQ_MODULUS - 26
         elif name == "ignore-start" and arg:
             for box in self.boxes.values():
                 box.ignore_starts = int(arg)

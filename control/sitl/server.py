@@ -4,7 +4,8 @@
 Control port (HTTP/JSON on loopback; its address is in ``DIR/sitl.json``)::
 
     GET    /status            the lab, Baxter's arm modes and largest commanded torques, devices, faults
-    POST   /fault             {"fault": "NAME[:ARG]", "after_s": 0}   inject (see control/sitl/lab.py)
+    POST   /fault             {"fault": "NAME[:ARG]", "after_s": 0, "after_go": false}   inject now, or after_s
+                              after the next trial starts (see control/sitl/lab.py)
     POST   /clear             every fault off, the fault log and arm statistics emptied
     PUT    /task              the tablet shows a task: {"trial_id", "task", "direction", "seed", ...}
     POST   /task/go           the trial starts: the leader lifts and performs it
@@ -67,7 +68,7 @@ def make_handler(lab: SitlLab) -> type[BaseHTTPRequestHandler]:
                     body = self._body()
                     name, arg, at = parse_fault(str(body.get("fault", "")))
                     after = body.get("after_s", at)
-                    lab.inject(name, arg, float(after) if after is not None else None)
+                    lab.inject(name, arg, float(after) if after is not None else None, after_go=bool(body.get("after_go", False)))
                     return self._reply(200, {"injected": name, "arg": arg})
                 if method == "POST" and path == "/clear":
                     lab.clear()

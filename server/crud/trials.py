@@ -22,7 +22,7 @@ from server.crud import audit
 from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud.errors import Conflict, NotFound, Unavailable
-from server.models import Participant, Session, Study, TrialAttempt
+from server.models import AuditEntry, Participant, Session, Study, TrialAttempt
 from server.protocol.session import IllegalTransition, block_of_state, check_trial_transition
 from server.protocol.studies import PLANAR_DIRECTIONS
 from server.runner import RunnerError, TrialOutcome, TrialRequest, TrialRunner
@@ -72,6 +72,9 @@ class TrialService:
         leader: str = "simulated",
         participant_model: dict[str, Any] | None = None,
     ) -> dict[str, Any]:
+        latch = self.estop_state()
+        if latch["latched"]:
+            raise Conflict(f"E-STOP is latched (at {latch['at']} by {latch['by']}: {latch['reason']}); an operator must reset it, with a reason, before a trial starts", estop=latch)
         if not self._start_lock.acquire(timeout=60.0):
             raise Conflict("another trial start is in progress")
         try:
@@ -125,7 +128,7 @@ class TrialService:
                 timeout_s=float(spec.get("timeout_s", 40.0)),
                 leader=leader,
                 participant_model=participant_model,
-                metadata={"study": study.key, "participant": lead.code, "label": spec.get("label"), "schedule_index": index, "attempt": attempt},
+                metadata={"study": study.key, "participant": lead.code, "label": spec.get("label"), "schedule_index": index, "attempt": attempt, "attempt_id": row.id},
                 follower=spec.get("follower", "robot"),
                 sighted=bool(spec.get("sighted", False)),
             )
@@ -188,7 +191,8 @@ class TrialService:
             return sess.attempt_view(a)
 
     def estop(self, actor: str, reason: str) -> dict[str, Any]:
-        """Never blocked by the start lock or the database: the message goes out first."""
+        """Never blocked by the start lock or the database: the message goes out first. The
+        E-STOP then latches: no trial starts until an operator resets it (:meth:`reset_estop`)."""
         error = None
         try:
             self.runner.estop(reason)
@@ -196,7 +200,26 @@ class TrialService:
             error = str(exc)
         with self.database.session() as db:
             audit.record(db, actor, "control.estop", "control", None, None, {"reason": reason, "error": error})
-        return {"sent": error is None, "error": error}
+        return {"sent": error is None, "error": error, "estop": self.estop_state()}
+
+    def estop_state(self) -> dict[str, Any]:
+        """Whether an E-STOP is latched: the newest E-STOP or reset in the audit log decides, so
+        the latch survives a server restart and every change of it is audited."""
+        with self.database.session() as db:
+            row = db.scalar(select(AuditEntry).where(AuditEntry.action.in_(("control.estop", "control.estop_reset"))).order_by(AuditEntry.id.desc()).limit(1))
+            if row is None:
+                return {"latched": False, "at": None, "by": None, "reason": None}
+            reason = (row.after or {}).get("reason")
+            at = row.at.isoformat() if row.at is not None else None
+            return {"latched": row.action == "control.estop", "at": at, "by": row.actor, "reason": reason}
+
+    def reset_estop(self, actor: str, reason: str) -> dict[str, Any]:
+        """An operator releases the latch, saying why (audited)."""
+        if not self.estop_state()["latched"]:
+            raise Conflict("no E-STOP is latched")
+        with self.database.session() as db:
+            audit.record(db, actor, "control.estop_reset", "control", None, None, {"reason": reason})
+        return self.estop_state()
 
     def invalidate(self, attempt_id: int, actor: str, reason: str) -> dict[str, Any]:
         with self.database.session() as db:

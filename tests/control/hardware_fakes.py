@@ -13,7 +13,7 @@ import time
 from http.server import BaseHTTPRequestHandler, HTTPServer
 from typing import Any
 
-from control.backends.hardware.mocap import HEADER, NAT_CONNECT, NAT_FRAMEOFDATA
+from control.backends.hardware.mocap import HEADER, NAT_CONNECT, NAT_FRAMEOFDATA, NAT_KEEPALIVE, NAT_SERVERINFO
 from control.backends.hardware.netft import CMD_START_REALTIME, CMD_STOP, RDT_HEADER, RECORD, REQUEST
 
 NETFT_XML = """<?xml version="1.0" encoding="utf-8"?>
@@ -137,17 +137,23 @@ class FakeNetFT:
         self.sock.close()
 
 
-def natnet_frame(frame: int, bodies: list[tuple[int, tuple[float, float, float], tuple[float, float, float, float], bool]], *, marker_sets: int = 1) -> bytes:
-    """A NatNet 3.x NAT_FRAMEOFDATA packet."""
-    body = struct.pack("<i", frame) + struct.pack("<i", marker_sets)
-    for k in range(marker_sets):
-        body += f"set{k}".encode() + b"\0" + struct.pack("<i", 2) + struct.pack("<6f", 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
-    body += struct.pack("<i", 1) + struct.pack("<3f", 9.0, 9.0, 9.0)
-    body += struct.pack("<i", len(bodies))
-    for body_id, pos, quat, tracked in bodies:
-        body += struct.pack("<i7ffh", body_id, *pos, *quat, 0.0004, 1 if tracked else 0)
-    body += struct.pack("<i", 0)  # skeletons (not read)
+def natnet_frame(frame: int, bodies: list[tuple[int, tuple[float, float, float], tuple[float, float, float, float], bool]], *, marker_sets: int = 1, sized: bool = False) -> bytes:
+    """A NAT_FRAMEOFDATA packet: NatNet 3.x, or 4.1+ (``sized``: a byte count after each count)."""
+
+    def count(n: int, payload: bytes) -> bytes:
+        return struct.pack("<i", n) + (struct.pack("<i", len(payload)) if sized else b"") + payload
+
+    sets = b"".join(f"set{k}".encode() + b"\0" + struct.pack("<i", 2) + struct.pack("<6f", 0.1, 0.2, 0.3, 0.4, 0.5, 0.6) for k in range(marker_sets))
+    body = struct.pack("<i", frame) + count(marker_sets, sets) + count(1, struct.pack("<3f", 9.0, 9.0, 9.0))
+    rigid = b"".join(struct.pack("<i7ffh", body_id, *pos, *quat, 0.0004, 1 if tracked else 0) for body_id, pos, quat, tracked in bodies)
+    body += count(len(bodies), rigid) + count(0, b"")  # skeletons (not read)
     return HEADER.pack(NAT_FRAMEOFDATA, len(body)) + body
+
+
+def natnet_server_info(major: int, minor: int) -> bytes:
+    """NAT_SERVERINFO as Motive sends it: name[256], app version[4], NatNet version[4], ..."""
+    payload = b"Motive".ljust(256, b"\0") + bytes((3, 1, 0, 0)) + bytes((major, minor, 0, 0)) + struct.pack("<QHB4s", 10_000_000, 1511, 1, bytes((239, 255, 42, 99)))
+    return HEADER.pack(NAT_SERVERINFO, len(payload)) + payload
 
 
 class FakeNatNet:
@@ -155,8 +161,10 @@ class FakeNatNet:
     the board (rigid body 1) turning slowly about the vertical; ``skip`` frame numbers are never
     sent, ``untracked`` ones report the body untracked, ``garbage`` ones are sent malformed."""
 
-    def __init__(self, rate_hz: float = 240.0) -> None:
+    def __init__(self, rate_hz: float = 240.0, version: tuple[int, int] = (3, 1)) -> None:
         self.rate_hz = rate_hz
+        self.version = version
+        self.keepalives = 0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.05)
@@ -183,6 +191,9 @@ class FakeNatNet:
                 continue
             if len(data) >= HEADER.size and HEADER.unpack_from(data)[0] == NAT_CONNECT:
                 self.client = addr
+                self.sock.sendto(natnet_server_info(*self.version), addr)
+            elif len(data) >= HEADER.size and HEADER.unpack_from(data)[0] == NAT_KEEPALIVE:
+                self.keepalives += 1
 
     def _stream(self) -> None:
         period = 1.0 / self.rate_hz
@@ -197,7 +208,7 @@ class FakeNatNet:
             if f in self.skip:
                 continue
             pos, quat = self.pose(f)
-            packet = natnet_frame(f, [(7, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 1.0), True), (1, pos, quat, f not in self.untracked)])
+            packet = natnet_frame(f, [(7, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 1.0), True), (1, pos, quat, f not in self.untracked)], sized=self.version >= (4, 1))
             if f in self.garbage:
                 packet = packet[:-9]
             try:
@@ -213,7 +224,7 @@ class FakeNatNet:
 
 
 JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
-TYPES = {"baxter_core_msgs/JointCommand", "std_msgs/Float64", "geometry_msgs/Twist", "sensor_msgs/JointState"}
+TYPES = {"baxter_core_msgs/JointCommand", "std_msgs/Float64", "geometry_msgs/Twist", "sensor_msgs/JointState", "baxter_core_msgs/AssemblyState"}
 
 
 class FakeRosbridge:
@@ -247,8 +258,8 @@ class FakeRosbridge:
             return
         if kind == "baxter_core_msgs/JointCommand":
             side = topic.split("/")[3]
-            if msg.get("mode") != 3:
-                self.errors.append(f"{topic}: mode {msg.get('mode')!r}, expected TORQUE_MODE (3)")
+            if msg.get("mode") not in (1, 3):
+                self.errors.append(f"{topic}: mode {msg.get('mode')!r}, expected TORQUE_MODE (3) or POSITION_MODE (1)")
             command, names = msg.get("command"), msg.get("names")
             if not (isinstance(command, list) and len(command) == 7 and all(isinstance(v, float) and math.isfinite(v) for v in command)):
                 self.errors.append(f"{topic}: command must be 7 finite floats, got {command!r}")

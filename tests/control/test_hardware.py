@@ -15,7 +15,7 @@ import pytest
 
 from control.backends.hardware.backend import HardwareBackend, hardware_config, load_hardware_config
 from control.backends.hardware.loop import run_loop
-from control.backends.hardware.mocap import NatNetClient, parse_frame
+from control.backends.hardware.mocap import NatNetClient, parse_frame, parse_server_info, parse_version
 from control.backends.hardware.netft import FORCE_UNITS, TORQUE_UNITS, DeviceError, NetFTCalibration, NetFTDriver, parse_calibration_xml
 from control.backends.hardware.ros import BaxterBase
 from control.config import LabConfig
@@ -25,7 +25,7 @@ from control.errors import ConfigError
 from control.pipeline import FollowerPipeline
 from control.safety import SafetyLayer
 from server.cli import main
-from tests.control.hardware_fakes import FakeNatNet, FakeNetFT, FakeRosbridge, natnet_frame
+from tests.control.hardware_fakes import FakeNatNet, FakeNetFT, FakeRosbridge, natnet_frame, natnet_server_info
 
 
 def wait_for(predicate: Any, timeout_s: float = 5.0) -> None:
@@ -88,10 +88,10 @@ def test_the_driver_streams_scaled_samples_and_counts_every_fault(netft: FakeNet
 def test_a_silent_box_leaves_its_last_sample_to_grow_old(netft: FakeNetFT) -> None:
     clock = {"t": 0.0}
     driver = NetFTDriver("left", "127.0.0.1", netft.port, http_port=netft.http_port, clock=lambda: clock["t"])
-    driver.start()
+    driver.start()  # returns once the box has answered (those samples are stamped 0.0)
     try:
         clock["t"] = 1.0
-        wait_for(lambda: driver.latest() is not None)
+        wait_for(lambda: (s := driver.latest()) is not None and s.t == 1.0)
         netft.silent = True
         time.sleep(0.05)
         last = driver.latest()
@@ -127,6 +127,16 @@ def test_hardware_netft_cli_reads_samples_with_sequence_statistics(netft: FakeNe
 def test_natnet_frames_parse_and_bad_ones_are_refused() -> None:
     frame, bodies = parse_frame(natnet_frame(12, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)]))
     assert frame == 12
+    # NatNet 4.1+ (Motive 3.1+): a byte count after each section's count; read with its version.
+    sized = natnet_frame(13, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)], sized=True)
+    frame, bodies41 = parse_frame(sized, (4, 1))
+    assert frame == 13
+    np.testing.assert_allclose(bodies41[1][0], (1.0, 2.0, 3.0))
+    with pytest.raises(ValueError):
+        parse_frame(sized, (3, 1))  # the 4.1 layout read as 3.x does not parse
+    with pytest.raises(ValueError, match="not supported"):
+        parse_version("5.0")
+    assert parse_server_info(natnet_server_info(4, 1))[2][:2] == (4, 1)
     np.testing.assert_allclose(bodies[1][0], (1.0, 2.0, 3.0))
     assert bodies[1][2] is True
     packet = natnet_frame(12, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)])
@@ -135,16 +145,19 @@ def test_natnet_frames_parse_and_bad_ones_are_refused() -> None:
             parse_frame(bad)
 
 
-def test_natnet_client_tracks_the_board_detects_drops_and_converts_y_up() -> None:
-    server = FakeNatNet()
+@pytest.mark.parametrize("version", [(3, 1), (4, 1)])
+def test_natnet_client_tracks_the_board_detects_drops_and_converts_y_up(version: tuple[int, int]) -> None:
+    server = FakeNatNet(version=version)
     server.skip |= {30, 31}
     server.untracked |= {50}
     server.garbage |= {60}
-    client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=server.port)
+    client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=server.port, keepalive_s=0.1)
     client.start()
     try:
         wait_for(lambda: client.stats.frames >= 100)
         pose = client.latest()
+        assert client.version == version  # from Motive's server info
+        assert server.keepalives >= 1  # unicast keep-alive
     finally:
         client.stop()
         server.close()
@@ -164,13 +177,13 @@ def test_baxter_and_base_through_rosbridge_with_checked_messages() -> None:
     robot.start()
     try:
         wait_for(lambda: robot.arm_state()[0] is not None)
-        _, states = robot.arm_state()
+        _, states, _ = robot.arm_state()
         assert states is not None
         assert len(states) == 14
         robot.command_torques([0.1] * 14)
         robot.command_twist(0.1, -0.2, 0.3)
         wait_for(lambda: "/mecanum/cmd_vel" in ros.received)
-        with pytest.raises(DeviceError, match="14 joint torques"):
+        with pytest.raises(DeviceError, match="14 joint values"):
             robot.command_torques([0.0] * 7)
     finally:
         robot.stop()
@@ -240,7 +253,7 @@ def test_the_control_loop_runs_at_500_hz_on_the_hardware_backend(lab: Lab) -> No
     for side in ("left", "right"):
         assert lab.ros.rate(f"/robot/limb/{side}/joint_command") > 350  # torques at the loop's rate
     twists = lab.ros.received["/cmd_vel"]
-    assert len(twists) > 500
+    assert len(twists) > 100  # renewed at 100 Hz (and at once on every change)
     assert twists[-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}
     assert result["devices"]["netft"]["left"]["received"] > 1000
 
@@ -294,20 +307,53 @@ def test_dry_run_reads_every_sensor_and_commands_nothing(lab: Lab, tmp_path: Pat
 
 
 def test_hardware_config_errors_name_the_field(tmp_path: Path) -> None:
+    two = {"left": {"host": "h"}, "right": {"host": "h"}}
+    base = {"netft": two, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
     with pytest.raises(ConfigError, match="unknown key"):
-        hardware_config({"netft": {}, "bogus": 1})
+        hardware_config({**base, "bogus": 1})
     with pytest.raises(ConfigError, match="configure the F/T boxes"):
         hardware_config({"mocap": {}, "ros": {}})
-    base = {"netft": {"left": {"host": "h"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
-    with pytest.raises(ConfigError, match="rotation matrix"):
-        hardware_config({**base, "netft": {"left": {"host": "h", "rotation_b": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}}})
-    with pytest.raises(ConfigError, match=r"hardware.ros.url"):
-        hardware_config({**base, "ros": {}})
+    cases = [
+        ({**base, "netft": {"left": {"host": "h"}}}, r"no \[hardware.netft.right\]"),  # a missing device
+        ({**base, "mocap": {"host": "m"}}, r"hardware.mocap.rigid_body_id is required"),
+        ({**base, "ros": {}}, r"hardware.ros.url is required"),
+        ({**base, "netft": {**two, "left": {"host": "h", "port": "49152"}}}, r"hardware.netft.left.port must be int, got '49152'"),  # a wrong type
+        ({**base, "netft": {**two, "left": {"host": "h", "position_b": [0.6, 0.2]}}}, r"hardware.netft.left.position_b must be 3 numbers"),
+        ({**base, "netft": {**two, "left": {"host": "h", "rotation_b": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}}}, "rotation matrix"),
+        ({**base, "mocap": {"host": "m", "rigid_body_id": 1, "natnet_version": "5.0"}}, r"hardware.mocap.natnet_version: NatNet 5.0 is not supported"),  # an unknown version
+        ({**base, "mocap": {"host": "m", "rigid_body_id": True}}, r"hardware.mocap.rigid_body_id must be int"),
+        ({**base, "ros": {"url": "http://r:9090"}}, r"hardware.ros.url must be a websocket address"),
+        ({**base, "dry_run": "yes"}, r"hardware.dry_run must be bool"),
+        ({**base, "arm_safety": {"torque_limit_fraction": 1.5}}, r"arm_safety.torque_limit_fraction must be in"),
+        ({**base, "tablet": {}}, r"hardware.tablet.url is required"),
+    ]
+    for raw, message in cases:
+        with pytest.raises(ConfigError, match=message):
+            hardware_config(raw)
     with pytest.raises(ConfigError, match="both counts_per_force and counts_per_torque"):
-        HardwareBackend(hardware_config({**base, "netft": {"left": {"host": "h", "counts_per_force": 1.0}}}))
+        HardwareBackend(hardware_config({**base, "netft": {**two, "left": {"host": "h", "counts_per_force": 1.0}}}))
     (tmp_path / "bad.toml").write_text("[hardware\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_hardware_config(tmp_path / "bad.toml")
+
+
+def test_an_unreachable_device_is_named_before_anything_is_commanded(lab: Lab) -> None:
+    """Connecting opens every device before the first command: an unreachable one fails the
+    connect with its address, and what was opened is released."""
+    cfg = lab.config()
+    lab.mocap.close()  # Motive is not there
+    backend = HardwareBackend(hardware_config({**cfg, "mocap": {**cfg["mocap"], "command_port": lab.mocap.port}}))
+    backend.mocap.connect_attempts = 3  # type: ignore[attr-defined]
+    with pytest.raises(DeviceError, match=rf"Motive at 127.0.0.1:{lab.mocap.port} did not answer"):
+        backend.connect()
+    assert lab.ros.advertised == {}  # rosbridge was never reached: nothing could have been commanded
+    lab.mocap = FakeNatNet()
+    gone = FakeNetFT()
+    port = gone.port
+    gone.close()  # no box at that port
+    driver = NetFTDriver("left", "127.0.0.1", port, calibration=NetFTCalibration(1e6, 1e6), start_attempts=3, start_wait_s=0.05)
+    with pytest.raises(DeviceError, match=rf"127.0.0.1:{port} sent no data after 3 start requests"):
+        driver.start()
 
 
 def _write_toml(path: Path, cfg: dict[str, Any], *, dry_run: bool = False) -> Path:
@@ -378,3 +424,31 @@ def test_the_server_runs_hardware_trials_when_configured_so(lab: Lab, tmp_path: 
         assert ended["state"] == "completed"
         assert ended["outcome"] == "completed"
         assert ended["metrics"]["samples"]["ft_left"] > 100
+
+
+# -- the arms' torque shaping (pure) ------------------------------------------------------------
+def test_the_soft_start_ramps_from_the_measured_pose_to_q_cmd_within_the_limits() -> None:
+    from control.backends.hardware.arms import BAXTER_EFFORT_LIMITS_NM, BAXTER_NEUTRAL_RAD, ArmSafetyConfig, ArmTorques
+    from control.config import PAPER_KD, PAPER_KP, PAPER_Q_CMD_LEFT, PAPER_Q_CMD_RIGHT
+
+    q_cmd = np.array(PAPER_Q_CMD_LEFT + PAPER_Q_CMD_RIGHT)
+    q0 = np.array(BAXTER_NEUTRAL_RAD * 2)
+    arms = ArmTorques(np.array(PAPER_KP * 2), np.array(PAPER_KD * 2), q_cmd, ArmSafetyConfig())
+    limits = np.array(BAXTER_EFFORT_LIMITS_NM * 2)
+    first = arms.torques(q0, np.zeros(14), 0.0)
+    assert np.all(np.abs(first) <= limits * 10.0 * 0.002 + 1e-12)  # one tick's worth from zero
+    # The ramp keeps every joint under 0.4 rad/s: w1 moves 2.48 rad, so 1.875 * 2.48 / 0.4 s.
+    assert arms.ramp_s == pytest.approx(1.875 * abs(PAPER_Q_CMD_LEFT[5] - BAXTER_NEUTRAL_RAD[5]) / 0.4)
+    np.testing.assert_allclose(arms.setpoint(0.0), q0)
+    np.testing.assert_allclose(arms.setpoint(arms.ramp_s / 2), (q0 + q_cmd) / 2)
+    np.testing.assert_allclose(arms.setpoint(arms.ramp_s + 1.0), q_cmd)
+    # Pushed far from the set-point, the torque climbs at the rate limit and stops at the effort limit.
+    held = ArmTorques(np.array(PAPER_KP * 2), np.array(PAPER_KD * 2), q_cmd, ArmSafetyConfig())
+    last, t = held.torques(q_cmd, np.zeros(14), 0.0), 0.0
+    for _ in range(500):
+        t += 0.002
+        tau = held.torques(q_cmd - 3.0, np.zeros(14), t)
+        assert np.all(np.abs(tau - last) <= limits * 10.0 * 0.002 + 1e-9)
+        assert np.all(np.abs(tau) <= limits + 1e-12)
+        last = tau
+    np.testing.assert_allclose(np.abs(last), np.minimum(limits, np.array(PAPER_KP * 2) * 3.0))  # Kp * 3 rad, clamped

@@ -6,7 +6,35 @@
   const app = document.getElementById("app");
   const banner = document.getElementById("banner");
   const conn = document.getElementById("connection");
-  const state = { me: null, hello: null, stream: null, view: null, telemetry: null };
+  const state = { me: null, hello: null, stream: null, view: null, telemetry: null, latch: null };
+  const latchBar = document.getElementById("latch");
+
+  // -- the E-STOP latch: shown on every page of every open console until an operator resets it --
+  async function refreshLatch() {
+    if (!state.me) { latchBar.classList.add("hidden"); return; }
+    let control;
+    try { control = await api("GET", "/api/control"); } catch (err) { return; }
+    const latch = control.estop || { latched: false };
+    const was = state.latch && state.latch.latched;
+    state.latch = latch;
+    latchBar.classList.toggle("hidden", !latch.latched);
+    if (latch.latched) {
+      const at = latch.at ? new Date(/Z|[+-]\d\d:\d\d$/.test(latch.at) ? latch.at : `${latch.at}Z`).toLocaleTimeString() : "";
+      document.getElementById("latch-text").textContent = `${at} by ${latch.by}: ${latch.reason || "no reason given"}.`;
+    }
+    if (was !== latch.latched && state.view && state.view.refresh) state.view.refresh();
+  }
+  document.getElementById("latch-reset").addEventListener("click", async () => {
+    const reason = window.prompt("Why is it safe to run trials again? (recorded in the audit log)");
+    if (reason === null) return;
+    try {
+      await api("POST", "/api/control/estop/reset", { reason });
+      show("E-STOP reset: trials can start again.", "warn");
+    } catch (err) {
+      show(`E-STOP not reset: ${err.message}`, "bad");
+    }
+    refreshLatch();
+  });
 
   // -- E-STOP: always visible, needs no sign-in ---------------------------------------------
   document.getElementById("estop").addEventListener("click", async () => {
@@ -17,6 +45,7 @@
       show(`E-STOP failed: ${err.message}. Use the hardware stop.`, "bad");
     }
     if (state.view && state.view.refresh) state.view.refresh();
+    refreshLatch();
   });
   document.getElementById("signout").addEventListener("click", async () => {
     try { await api("POST", "/api/auth/logout"); } catch (err) { /* signed out already */ }
@@ -70,7 +99,7 @@
       {
         hello: (d) => { state.hello = d; if (state.view && state.view.onHello) state.view.onHello(d); if (state.view && state.view.refresh) state.view.refresh(); },
         telemetry: (d) => { state.telemetry = d; if (state.view && state.view.onTelemetry) state.view.onTelemetry(d); },
-        changed: debounce(() => { if (state.view && state.view.refresh) state.view.refresh(); }, 120),
+        changed: debounce(() => { refreshLatch(); if (state.view && state.view.refresh) state.view.refresh(); }, 120),
         safety: (d) => show(`Safety: ${d.rule}: ${d.detail} (${d.action})`, "bad"),
       },
       setConnection,
@@ -260,7 +289,8 @@
 
     function startStop(startLabel, startBody, nothingToStart = false) {
       const running = data.running;
-      const start = h("button", { class: "start", id: "start-trial", type: "button", disabled: !!running || nothingToStart }, startLabel);
+      const latched = !!(state.latch && state.latch.latched);
+      const start = h("button", { class: "start", id: "start-trial", type: "button", disabled: !!running || nothingToStart || latched, title: latched ? "E-STOP is latched: reset it first" : "" }, startLabel);
       const stop = h("button", { class: "stop", id: "stop-trial", type: "button", disabled: !running }, "Stop trial");
       start.addEventListener("click", async () => {
         start.disabled = true;
@@ -405,7 +435,7 @@
       head.replaceChildren(h("p", {}, h("a", { href: "#/" }, "Studies"), " / ", h("a", { href: `#/study/${data.study}` }, data.study), " / ", data.participant), h("h1", {}, `Session of ${data.participant}`));
       const at = data.states.indexOf(data.state);
       steps.replaceChildren(...data.states.map((x, i) => h("span", { class: `pill ${i < at ? "done" : i === at ? "current" : ""}` }, x)));
-      const signature = JSON.stringify([data.state, data.running && data.running.id, data.can_advance, data.waiting_for, data.trials.map((t) => t.status + t.attempts.length), data.practice.length]);
+      const signature = JSON.stringify([data.state, data.running && data.running.id, data.can_advance, data.waiting_for, data.trials.map((t) => t.status + t.attempts.length), data.practice.length, !!(state.latch && state.latch.latched)]);
       if (signature !== lastSignature) { lastSignature = signature; action.replaceChildren(actionPanel()); }
       renderSchedule();
       if (!tabletCard.childElementCount) renderTablet().catch(() => {});
@@ -453,6 +483,7 @@
     if (parts[0] === "login") { state.view = loginView(params); return; }
     if (!state.me && !(await whoami())) { toLogin(); return; }
     openStream();
+    refreshLatch();
     if (parts[0] === "study" && parts[1]) state.view = studyView(decodeURIComponent(parts[1]));
     else if (parts[0] === "session" && /^\d+$/.test(parts[1] || "")) state.view = sessionView(Number(parts[1]));
     else state.view = studiesView();

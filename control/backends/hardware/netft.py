@@ -10,9 +10,9 @@ buffering). Counts per force and per torque and their units come from the box's
 What the driver guarantees: every record is timestamped on arrival with the caller's clock. RDT
 sequence numbers are uint32 that wrap and restart at 1 on each stream (ATI's manual; the ROS
 ``netft_rdt_driver`` compares them modulo 2^32): a forward gap (mod 2^32) counts as lost records,
-an older or repeated sequence as out of order (dropped, never passed on), and a sequence back
-near 1 after a start request (or a box that restarted its stream) begins a new stream (counted in
-``restarts``). A start request that brings no data is sent again, ``start_attempts`` times in all
+a repeated sequence or one at most ``REORDER_WINDOW`` behind as out of order (dropped, never
+passed on), and one further behind (or a jump forward of more than ``MAX_GAP``) as a new stream,
+as after a start request or from a box that restarted its stream (counted in ``restarts``). A start request that brings no data is sent again, ``start_attempts`` times in all
 (the ROS driver tries 10 times), before the box is reported unreachable. A datagram whose size is
 not a multiple of 36 bytes is counted and dropped; a non-zero status word is counted and surfaced
 and its record is not passed on as fresh. When the box stops answering, the newest sample simply
@@ -48,9 +48,10 @@ CMD_START_REALTIME = 0x0002
 CMD_SET_SOFTWARE_BIAS = 0x0042
 REQUEST = struct.Struct(">HHI")
 SEQ_MODULUS = 2**32
-# A sequence this small, arriving "behind" the last one, is a stream that began again at 1.
-RESTART_WINDOW = 1000
-# A forward jump larger than this (minutes of samples) with a small sequence is a restart, not a wrap.
+# A record at most this many behind the last is a reordered datagram (dropped); further behind,
+# the box began a new stream (at 1).
+REORDER_WINDOW = 32
+# A forward jump larger than this (minutes of samples at 7 kHz) is a new stream, not lost records.
 MAX_GAP = 1_000_000
 RECORD = struct.Struct(">IIIiiiiii")
 # SI value of one unit, for the unit names the box reports in scfgfu / scfgtu.
@@ -246,13 +247,13 @@ class NetFTDriver:
             last = self._last_seq
             if last is not None:
                 ahead = (rdt_seq - last) % SEQ_MODULUS
-                if rdt_seq <= RESTART_WINDOW < last and (ahead >= SEQ_MODULUS // 2 or ahead > MAX_GAP):
-                    stats.restarts += 1  # the box began a new stream at 1
-                elif ahead == 0 or ahead >= SEQ_MODULUS // 2:
-                    stats.out_of_order += 1
+                if 0 < ahead <= MAX_GAP:
+                    stats.lost += ahead - 1  # (mod 2^32: across a wrap too)
+                elif ahead == 0 or SEQ_MODULUS - ahead <= REORDER_WINDOW:
+                    stats.out_of_order += 1  # repeated or reordered: never passed on
                     continue
                 else:
-                    stats.lost += ahead - 1
+                    stats.restarts += 1  # the box began a new stream
             self._last_seq = rdt_seq
             if status != 0:
                 stats.status_errors += 1

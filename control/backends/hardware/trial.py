@@ -49,6 +49,14 @@ class _Events:
             self.sock.sendall(m.encode(message))
 
 
+def _close(*socks: socket.socket) -> None:
+    """Shut the socket pair down so that both reader threads end, then close it."""
+    for sock in socks:
+        with contextlib.suppress(OSError):
+            sock.shutdown(socket.SHUT_RDWR)
+        sock.close()
+
+
 def _in_process_worker() -> tuple[Any, _Events, socket.socket]:
     from control.runtime.worker import ControlWorker, LineChannel
 
@@ -56,8 +64,22 @@ def _in_process_worker() -> tuple[Any, _Events, socket.socket]:
     return ControlWorker(LineChannel(ours)), _Events(theirs), ours
 
 
-def run_hardware_trial(config: str, *, controller: str, task: str, direction: str, seed: int, timeout_s: float = 40.0, out_dir: str | None = None, dry_run: bool = False) -> dict[str, Any]:
+def run_hardware_trial(
+    config: str,
+    *,
+    controller: str,
+    task: str,
+    direction: str,
+    seed: int,
+    timeout_s: float = 40.0,
+    out_dir: str | None = None,
+    dry_run: bool = False,
+    actions: list[tuple[float, Any]] | None = None,
+) -> dict[str, Any]:
     """Run one trial on the hardware described by ``config`` and report it like ``sim trial``.
+
+    ``actions``: ``(seconds after the start, message)`` sent to the worker as the server would
+    (an ``EStop`` or ``StopTrial``); each one's wall time is reported in ``actions_sent``.
 
     Raises:
         ComanipError: a bad configuration, or a device that cannot be used (before anything moves).
@@ -70,6 +92,7 @@ def run_hardware_trial(config: str, *, controller: str, task: str, direction: st
     out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="comanip-hw-"))
     trial_id = f"hw-{task}-{direction}-s{seed}-{int(time.time())}"
     stop = threading.Event()
+    sent_at: list[dict[str, Any]] = []
     try:
         worker._configure(m.Configure(backend="hardware", controller=controller, realtime=True, out_dir=str(out), hardware_config=str(config), dry_run=dry_run))
         worker._start(m.StartTrial(trial_id=trial_id, task=task, direction=direction, seed=seed, timeout_s=timeout_s))
@@ -83,6 +106,16 @@ def run_hardware_trial(config: str, *, controller: str, task: str, direction: st
                         return
 
         threading.Thread(target=forward_done, daemon=True).start()
+        started = time.monotonic()
+
+        def act() -> None:
+            for delay, message in sorted(actions or [], key=lambda a: a[0]):
+                if stop.wait(max(0.0, started + delay - time.monotonic())):
+                    return
+                sent_at.append({"type": message.type, "t_monotonic": time.monotonic()})
+                events.send(message)
+
+        threading.Thread(target=act, daemon=True).start()
         try:
             worker.serve_until_idle()
         except KeyboardInterrupt:
@@ -101,8 +134,7 @@ def run_hardware_trial(config: str, *, controller: str, task: str, direction: st
         if worker.hardware is not None:
             worker.hardware.disconnect()
             worker.hardware = None
-        ours.close()
-        events.sock.close()
+        _close(ours, events.sock)
         sys.setswitchinterval(switch)
     if ended is None:
         raise RuntimeError("the worker ended no trial")
@@ -124,6 +156,8 @@ def run_hardware_trial(config: str, *, controller: str, task: str, direction: st
     result["trial_s"] = ended.sim_time_s
     result["path"] = ended.path if keep else None
     result["devices"] = status
+    if actions:
+        result["actions_sent"] = sent_at
     if not keep:
         with contextlib.suppress(OSError):
             for f in out.iterdir():
@@ -167,8 +201,7 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
         if worker.hardware is not None:
             worker.hardware.disconnect()
             worker.hardware = None
-        ours.close()
-        events.sock.close()
+        _close(ours, events.sock)
         sys.setswitchinterval(switch)
         for f in Path(out).iterdir():
             f.unlink()

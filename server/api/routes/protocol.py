@@ -13,7 +13,7 @@ from server.api.deps import DB, CurrentOperator, Id, Trials
 from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud import surveys, trials
-from server.schemas import ConsentIn, DemographicsIn, NoteIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
+from server.schemas import ConsentIn, DemographicsIn, EstopResetIn, NoteIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
 
 router = APIRouter(prefix="/api", tags=["protocol"])
 
@@ -137,7 +137,7 @@ def invalidate_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, 
 
 @router.get("/control")
 def control_status(operator: CurrentOperator, service: Trials) -> dict[str, Any]:
-    return service.runner.status()
+    return {**service.runner.status(), "estop": service.estop_state()}
 
 
 @router.post("/control/estop")
@@ -146,3 +146,9 @@ def estop(body: ReasonIn, request: Request, service: Trials) -> dict[str, Any]:
     expired session must never keep the experimenter from it. The caller is audited."""
     who = request.client.host if request.client else "unknown"
     return service.estop(f"estop@{who}", body.reason)
+
+
+@router.post("/control/estop/reset")
+def reset_estop(body: EstopResetIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    """Release a latched E-STOP so that trials can start again; the reason is audited."""
+    return service.reset_estop(operator.username, body.reason)

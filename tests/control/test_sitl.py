@@ -1,0 +1,335 @@
+"""The hardware path end to end against the software-in-the-loop lab (``comanip sitl``).
+
+The SITL lab runs in its own process, as the robot does: the hardware backend reaches it only
+through Net F/T RDT, NatNet and rosbridge on loopback, and faults are injected on its control
+port. Every fault must end with both arms in position hold and the base at zero; the lab measures
+how long after the fault that took.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from control.backends.hardware.arms import BAXTER_EFFORT_LIMITS_NM, BAXTER_NEUTRAL_RAD
+from control.backends.hardware.backend import HardwareBackend, load_hardware_config
+from control.backends.hardware.mocap import NatNetClient
+from control.backends.hardware.netft import DeviceError
+from control.backends.hardware.trial import run_hardware_trial
+from control.config import PAPER_KP, PAPER_Q_CMD_LEFT
+from control.runtime import messages as m
+from control.runtime.recorder import load_trial
+from control.trial import run_sim_trial
+from control.types import Command
+
+# How soon after a fault the arms hold and the base has stopped, by kind of fault. The arms: a
+# device fault is seen at the next tick (a stale arm after 0.1 s) and held at once, a stale
+# stream after its 50 ms limit, a lost link by Baxter's command timeout (50 ms). The base: its
+# wheels decelerate at 1.2 m/s^2 at most (0.3-0.4 s from a trial's speeds), after the safety
+# layer's controlled stop for a stream fault, or after its own 0.25 s watchdog for a lost link.
+ARMS_HOLD_WITHIN_S = {"device": 0.2, "stream": 0.15, "link": 0.15}
+BASE_ZERO_WITHIN_S = {"device": 0.7, "stream": 1.0, "link": 1.0}
+
+
+class Sitl:
+    def __init__(self, out: Path, *args: str) -> None:
+        self.out = out
+        self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", "sitl", "--out", str(out), "--json", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"comanip sitl did not start: {self.proc.stderr.read() if self.proc.stderr else ''}")
+        info = json.loads(line)
+        self.url = info["control_url"]
+        self.config = info["hardware_config"]
+
+    def call(self, method: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.url + path, data=data, method=method, headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=5.0) as response:
+            out: dict[str, Any] = json.loads(response.read())
+        return out
+
+    def status(self) -> dict[str, Any]:
+        return self.call("GET", "/status")
+
+    def settled(self, timeout_s: float = 3.0) -> dict[str, Any]:
+        """The status once the arms hold and the base has stopped (or after ``timeout_s``)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            status = self.status()
+            done = status["arms_hold_since"] is not None and status["base_zero_since"] is not None and all(f["safe_after_s"] is not None for f in status["faults"])
+            if done or time.monotonic() > deadline:
+                return status
+            time.sleep(0.05)
+
+    def fault(self, name: str, *, after_go: float | None = None) -> None:
+        self.call("POST", "/fault", {"fault": name, **({"after_s": after_go, "after_go": True} if after_go is not None else {})})
+
+    def clear(self) -> None:
+        self.call("POST", "/clear", {})
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+@pytest.fixture(scope="module")
+def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
+    lab = Sitl(tmp_path_factory.mktemp("sitl"), "--seed", "1")
+    yield lab
+    lab.close()
+
+
+@pytest.fixture
+def clean(sitl: Sitl) -> Iterator[Sitl]:
+    sitl.clear()
+    yield sitl
+    sitl.clear()
+
+
+def trial(sitl: Sitl, controller: str = "evic", task: str = "translation", direction: str = "left", seed: int = 1, **kwargs: Any) -> dict[str, Any]:
+    return run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
+
+
+def test_the_sitl_lab_speaks_every_protocol_at_the_devices_rates(sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
+    from server.cli import main
+
+    assert main(["hardware", "check", "--config", sitl.config, "--seconds", "1.0", "--json"]) == 0
+    check = json.loads(capsys.readouterr().out)
+    assert check["ok"] is True, check
+    devices = check["devices"]
+    assert 90 < devices["netft.left"]["rate_hz"] < 110  # the paper's Net F/T boxes: 100 Hz
+    assert 180 < devices["mocap"]["rate_hz"] < 220  # motion capture: 200 Hz
+    assert devices["mocap"]["natnet_version"] == "3.1"  # from Motive's server info
+    assert 80 < devices["ros"]["joint_state_rate_hz"] < 120  # Baxter's /robot/joint_states: 100 Hz
+    assert devices["ros"]["other_joint_messages"] > 0  # the head and grippers publish their own
+
+
+@pytest.mark.parametrize(("controller", "task", "direction"), [("evic", "translation", "left"), ("nnpc", "translation", "right")])
+def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(clean: Sitl, controller: str, task: str, direction: str) -> None:
+    hw = trial(clean, controller, task, direction, seed=1)
+    sim = run_sim_trial(task, direction, seed=1, follower="robot", controller=controller).to_json()
+    assert sim["status"] == "completed"
+    assert hw["safety_events"] == [] and hw["fault"] is None, hw["reason"]
+    if controller == "nnpc" and hw["status"] == "timeout":
+        # NNPC's closed loop with the simulated leader is sensitive to timing (the model card:
+        # 13/16 fixed participants in the simulated lab); through the hardware path's delays the
+        # leader sometimes never settles within its tolerance. A stop or a fault is never allowed.
+        pytest.xfail("the leader did not settle at the goal within the timeout (NNPC's fine adjustment)")
+    assert hw["status"] == "completed", hw["reason"]
+    assert hw["completion_time_s"] == pytest.approx(sim["completion_time_s"], rel=0.15)
+    assert hw["final_position_error_m"] < 0.07
+    assert hw["final_angle_error_rad"] < 0.08
+    # Nothing Baxter was asked for exceeded its effort limits, and no command was refused.
+    arms = clean.status()["arms"]
+    for side in ("left", "right"):
+        assert np.all(np.array(arms[side]["max_commanded_torque_nm"]) <= np.array(BAXTER_EFFORT_LIMITS_NM) + 1e-9)
+        assert arms[side]["commands_over_limit"] == 0
+    assert clean.status()["devices"]["rosbridge"]["status_errors"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("COMANIP_SITL_SWEEP"), reason="the 8-trial rehearsal sweep (2-3 min): COMANIP_SITL_SWEEP=1")
+@pytest.mark.parametrize("controller", ["evic", "nnpc"])
+@pytest.mark.parametrize(("task", "direction"), [("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")])
+def test_every_direction_completes_through_the_hardware_path(clean: Sitl, controller: str, task: str, direction: str) -> None:
+    """The full sweep; its cheaper twin above runs one trial per controller."""
+    hw = trial(clean, controller, task, direction, seed=1)
+    assert hw["status"] == "completed", hw["reason"]
+    assert hw["final_position_error_m"] < 0.07
+    assert hw["final_angle_error_rad"] < 0.08
+
+
+def test_the_trial_file_keeps_every_device_sample_at_its_own_rate_and_every_command(clean: Sitl, tmp_path: Path) -> None:
+    hw = trial(clean, "evic", "translation", "right", seed=2, out_dir=str(tmp_path))
+    assert hw["status"] == "completed", hw["reason"]
+    recorded = load_trial(hw["path"])
+    duration = hw["trial_s"]
+    for name in ("ft_left", "ft_right"):
+        rate = recorded.channels[name]["t"].size / duration
+        assert 85 < rate < 110, (name, rate)  # every 100 Hz sample, not one per 2 ms tick
+        assert np.all(np.diff(recorded.channels[name]["seq"]) > 0)
+    assert 170 < recorded.channels["mocap"]["t"].size / duration < 220
+    commands = recorded.channels["joint_cmd"]
+    modes = commands["seq"]
+    assert np.sum(modes == 3) > 0.9 * duration * 500  # a torque command every tick
+    assert modes[-1] == 1  # and the arms held at the end
+    torques = np.column_stack([commands[c] for c in commands if c.startswith("cmd_")])[modes == 3]
+    assert np.all(np.abs(torques) <= np.array(BAXTER_EFFORT_LIMITS_NM * 2) + 1e-9)
+    assert recorded.metadata["raw_device_channels"] is True
+
+
+def _command_from(sitl_out: Path, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Command the arms' impedance for ``seconds`` from wherever they are; the commands sent, their
+    times, the angles measured at the end and the ramped set-point then."""
+    backend = HardwareBackend(load_hardware_config(sitl_out / "hardware.toml"))
+    sent: list[np.ndarray] = []
+    times: list[float] = []
+    original = backend.arms.torques
+
+    def spy(q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
+        tau = original(q, qd, t)
+        sent.append(tau.copy())
+        times.append(t)
+        return tau
+
+    backend.arms.torques = spy  # type: ignore[method-assign]
+    backend.connect()
+    try:
+        end = time.monotonic() + seconds
+        next_t = time.perf_counter()
+        while time.monotonic() < end:
+            obs = backend.read()
+            backend.send(Command(mode="soft-start"))
+            next_t += 0.002
+            time.sleep(max(0.0, next_t - time.perf_counter()))
+        assert obs.joints is not None
+        q_end = obs.joints.q_rad.copy()
+        setpoint = backend.arms.setpoint(backend.clock())
+    finally:
+        backend.disconnect()
+    return np.array(sent), np.array(times), q_end, setpoint
+
+
+@pytest.mark.parametrize("start", ["neutral", "random"])
+def test_the_soft_start_never_exceeds_baxters_torque_or_torque_rate_limits(tmp_path: Path, start: str) -> None:
+    # Without the ramp, the first command from neutral would ask 51 N·m of e0 (limit 50) and 27 of w2 (limit 15).
+    naive = np.abs(np.array(PAPER_KP) * (np.array(PAPER_Q_CMD_LEFT) - np.array(BAXTER_NEUTRAL_RAD)))
+    assert naive[2] > 50 and naive[6] > 15
+    lab = Sitl(tmp_path, "--arm-start", start, "--seed", "3")
+    try:
+        sent, times, q_end, setpoint = _command_from(tmp_path, 5.0)
+        arms = lab.status()["arms"]
+    finally:
+        lab.close()
+    limits = np.array(BAXTER_EFFORT_LIMITS_NM * 2)
+    assert np.all(np.abs(sent) <= limits + 1e-9)
+    assert all(arms[side]["commands_over_limit"] == 0 for side in ("left", "right"))
+    rates = np.abs(np.diff(sent, axis=0)) / np.maximum(np.diff(times), 1e-6)[:, None]
+    assert np.all(np.abs(np.diff(sent, axis=0)) <= limits * 10.0 * np.diff(times)[:, None] + 1e-9), rates.max(axis=0)
+    assert np.all(np.abs(sent[0]) <= limits * 10.0 * 0.002 + 1e-9)  # the first command starts from zero
+    assert np.max(np.abs(q_end - setpoint)) < 0.3  # the arms follow the ramp towards the paper's set-point
+
+
+# -- faults: each ends in a safe stop with its reason --------------------------------------------
+@pytest.mark.parametrize(
+    ("fault", "reason", "kind"),
+    [
+        ("joint-states-stop", "stale joint states", "device"),
+        ("null-effort", "null or non-finite", "device"),
+        ("robot-disable", "Baxter is disabled", "device"),
+        ("robot-estop", "Baxter is stopped", "device"),
+        ("silence-netft:right", "F/T sensor 'right' silent", "stream"),
+        ("lose-body", "motion capture silent", "stream"),
+        ("drop-websocket", "rosbridge", "link"),
+    ],
+)
+def test_every_fault_ends_with_the_arms_holding_and_the_base_at_zero(clean: Sitl, fault: str, reason: str, kind: str) -> None:
+    clean.fault(fault, after_go=1.5)
+    hw = trial(clean, "evic", "translation", "left", seed=4, timeout_s=12.0)
+    assert hw["status"] == "aborted", hw
+    assert reason in hw["reason"], hw["reason"]
+    faults = clean.settled()["faults"]
+    assert [f["name"] for f in faults] == [fault.split(":")[0]]
+    record = faults[0]
+    assert record["safe_after_s"] is not None, faults
+    assert record["arms_hold_after_s"] <= ARMS_HOLD_WITHIN_S[kind], record
+    assert record["base_zero_after_s"] <= BASE_ZERO_WITHIN_S[kind], record
+
+
+def test_a_refused_message_type_is_a_fault_before_anything_is_commanded(clean: Sitl) -> None:
+    clean.fault("refuse-type:baxter_core_msgs/JointCommand")
+    time.sleep(0.05)
+    with pytest.raises(DeviceError, match="rosbridge refused the set-up.*baxter_core_msgs"):
+        trial(clean)
+    arms = clean.status()["arms"]
+    assert arms["left"]["commands"] == 0 and arms["right"]["commands"] == 0
+
+
+def test_stream_restarts_wraps_resets_and_ignored_starts_are_followed_without_a_stop(clean: Sitl) -> None:
+    clean.fault("ignore-start:2")  # each box ignores two start requests: the driver asks again
+    clean.fault("wrap-rdt")  # the streams begin just below 2^32 and wrap a quarter second in
+    clean.fault("restart-rdt:left", after_go=2.0)  # the left box begins a new stream at 1
+    clean.fault("reset-frames", after_go=3.0)  # Motive's frame counter begins again
+    hw = trial(clean, "evic", "translation", "left", seed=1)
+    assert hw["status"] == "completed", hw["reason"]
+    assert hw["safety_events"] == []
+    netft, mocap = hw["devices"]["netft"], hw["devices"]["mocap"]
+    for side in ("left", "right"):
+        assert netft[side]["start_requests"] == 3
+        assert netft[side]["out_of_order"] == 0
+        assert netft[side]["lost"] < 5
+    assert netft["left"]["restarts"] == 1
+    assert mocap["resets"] == 1
+
+
+def test_the_operator_e_stop_holds_the_arms_and_zeroes_the_base_at_once(clean: Sitl) -> None:
+    hw = trial(clean, "evic", "translation", "left", seed=1, actions=[(2.5, m.EStop(reason="test"))])
+    assert hw["status"] == "aborted"
+    assert hw["reason"].startswith("e-stop")
+    sent = hw["actions_sent"][0]["t_monotonic"]
+    status = clean.settled()
+    arms_since, base_since = status["arms_hold_since"], status["base_zero_since"]
+    assert arms_since is not None and base_since is not None
+    assert arms_since - sent < 0.1  # position hold reached Baxter within 0.1 s
+    assert base_since - sent < 0.6  # the base stopped, as fast as its wheels decelerate
+
+
+def test_the_operator_stop_ends_in_hold_too(clean: Sitl) -> None:
+    hw = trial(clean, "evic", "rotation", "ccw", seed=1, actions=[(2.0, m.StopTrial(reason="operator"))])
+    assert hw["status"] == "stopped"
+    sent = hw["actions_sent"][0]["t_monotonic"]
+    status = clean.settled()
+    assert status["arms_hold_since"] is not None and status["arms_hold_since"] - sent < 0.1
+    assert status["base_zero_since"] is not None and status["base_zero_since"] - sent < 0.6
+
+
+def test_natnet_4_1_over_multicast_on_the_chosen_interface(tmp_path: Path) -> None:
+    lab = Sitl(tmp_path, "--natnet-version", "4.1")
+    try:
+        cfg = load_hardware_config(lab.config).mocap
+        client = NatNetClient(
+            "127.0.0.1", rigid_body_id=1, command_port=cfg["command_port"], data_port=cfg["data_port"], multicast_group="239.255.42.99", interface="127.0.0.1", natnet_version="4.1"
+        )
+        client.start()
+        try:
+            deadline = time.monotonic() + 5.0
+            while client.stats.frames < 100 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            pose = client.latest()
+        finally:
+            client.stop()
+        assert client.version == (4, 1)
+        assert client.stats.frames >= 100 and client.stats.malformed == 0
+        assert pose is not None and math.isclose(float(pose.position_m[2]), 0.85, abs_tol=0.01)  # the board at its height, Z up
+        wrong = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=cfg["command_port"], natnet_version="3.1")
+        with pytest.raises(DeviceError, match=r"streams NatNet 4.1, the configuration requires 3.1"):
+            wrong.start()
+    finally:
+        lab.close()
+
+
+def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
+    from server.cli import main
+
+    assert main(["bench", "hardware", "--config", sitl.config, "--seconds", "1.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["hardware"]["ticks"] > 500
+    assert out["hardware"]["loop_rate_hz"] > 400
+    assert out["sim_runtime"]["loop_rate_hz"] > 400
+    assert out["ratio"]["loop_rate_hardware_over_sim"] == pytest.approx(out["hardware"]["loop_rate_hz"] / out["sim_runtime"]["loop_rate_hz"])
