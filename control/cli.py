@@ -341,7 +341,9 @@ def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
             raise ConfigError(f"--direction is required with --task ({' or '.join(TASK_DIRECTIONS[args.task])})")
         integer("--seed", args.seed)
         positive("--timeout", args.timeout)
-        return run_hardware_trial(args.config, controller=args.controller or "evic", task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout, out_dir=args.out, dry_run=args.dry_run)
+        return run_hardware_trial(
+            args.config, controller=args.controller or "evic", task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout, out_dir=args.out, dry_run=args.dry_run
+        )
     args.controller = args.controller or "passive"
     from control.backends.hardware.backend import HardwareBackend, load_hardware_config
     from control.backends.hardware.loop import run_loop

@@ -84,8 +84,6 @@ def trial_streams(seed: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5)]
 
 
-
-
 def run_sim_trial(
     task: str,
     direction: str,

@@ -262,7 +262,16 @@ class NatNetServer:
 
     def stats(self) -> dict[str, Any]:
         with self.lock:
-            return {"port": self.port, "data_port": self.data_port, "version": f"{self.version[0]}.{self.version[1]}", "frame": self.frame, "clients": len(self.clients), "sent": self.sent, "keepalives": self.keepalives, "connects": self.connects}
+            return {
+                "port": self.port,
+                "data_port": self.data_port,
+                "version": f"{self.version[0]}.{self.version[1]}",
+                "frame": self.frame,
+                "clients": len(self.clients),
+                "sent": self.sent,
+                "keepalives": self.keepalives,
+                "connects": self.connects,
+            }
 
     def close(self) -> None:
         self.running = False

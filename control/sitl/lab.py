@@ -186,6 +186,7 @@ class SitlLab:
         self.base_zero_since: float | None = None
         self.overruns = 0
         self.ticks = 0
+        self.last_report: str | None = None
         self.running = False
         self.thread: threading.Thread | None = None
         self._rebuild: TabletTask | None = None
@@ -429,7 +430,7 @@ class SitlLab:
     def tablet_state(self) -> dict[str, Any]:
         trial = self.task
         if trial is None:
-            return {"trial_id": None, "ready": False, "running": False, "done": False}
+            return {"trial_id": None, "ready": False, "running": False, "done": False, "reported": self.last_report}
         return {
             "trial_id": trial.trial_id,
             "task": trial.task.kind,
@@ -438,7 +439,7 @@ class SitlLab:
             "running": trial.go_t is not None and not trial.done,
             "done": trial.done,
             "done_after_s": None if trial.done_t is None or trial.go_t is None else round(trial.done_t - trial.go_t, 3),
-            "reported": trial.reported,
+            "reported": trial.reported or self.last_report,
         }
 
     def _report_done(self, trial: TabletTask) -> None:
@@ -455,6 +456,7 @@ class SitlLab:
             trial.reported = "ok"
         except Exception as exc:  # the report is best effort; the tablet still says done
             trial.reported = f"failed: {exc}"
+        self.last_report = f"{trial.trial_id}: {trial.reported}"
 
     # -- faults ----------------------------------------------------------------------------
     def inject(self, name: str, arg: str | None = None, after_s: float | None = None, *, after_go: bool = False) -> None:

@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from control.errors import ComanipError, ConfigError
-from control.sitl.lab import SitlLab, parse_fault
 from control.sitl.devices import LOOPBACK
+from control.sitl.lab import SitlLab, parse_fault
 
 
 def make_handler(lab: SitlLab) -> type[BaseHTTPRequestHandler]:

@@ -132,7 +132,7 @@ def test_natnet_frames_parse_and_bad_ones_are_refused() -> None:
     frame, bodies41 = parse_frame(sized, (4, 1))
     assert frame == 13
     np.testing.assert_allclose(bodies41[1][0], (1.0, 2.0, 3.0))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="malformed frame"):
         parse_frame(sized, (3, 1))  # the 4.1 layout read as 3.x does not parse
     with pytest.raises(ValueError, match="not supported"):
         parse_version("5.0")

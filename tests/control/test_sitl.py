@@ -125,7 +125,8 @@ def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(c
     hw = trial(clean, controller, task, direction, seed=1)
     sim = run_sim_trial(task, direction, seed=1, follower="robot", controller=controller).to_json()
     assert sim["status"] == "completed"
-    assert hw["safety_events"] == [] and hw["fault"] is None, hw["reason"]
+    assert hw["safety_events"] == [], hw["reason"]
+    assert hw["fault"] is None, hw["reason"]
     if controller == "nnpc" and hw["status"] == "timeout":
         # NNPC's closed loop with the simulated leader is sensitive to timing (the model card:
         # 13/16 fixed participants in the simulated lab); through the hardware path's delays the
@@ -210,7 +211,8 @@ def _command_from(sitl_out: Path, seconds: float) -> tuple[np.ndarray, np.ndarra
 def test_the_soft_start_never_exceeds_baxters_torque_or_torque_rate_limits(tmp_path: Path, start: str) -> None:
     # Without the ramp, the first command from neutral would ask 51 N·m of e0 (limit 50) and 27 of w2 (limit 15).
     naive = np.abs(np.array(PAPER_KP) * (np.array(PAPER_Q_CMD_LEFT) - np.array(BAXTER_NEUTRAL_RAD)))
-    assert naive[2] > 50 and naive[6] > 15
+    assert naive[2] > 50
+    assert naive[6] > 15
     lab = Sitl(tmp_path, "--arm-start", start, "--seed", "3")
     try:
         sent, times, q_end, setpoint = _command_from(tmp_path, 5.0)
@@ -255,10 +257,11 @@ def test_every_fault_ends_with_the_arms_holding_and_the_base_at_zero(clean: Sitl
 def test_a_refused_message_type_is_a_fault_before_anything_is_commanded(clean: Sitl) -> None:
     clean.fault("refuse-type:baxter_core_msgs/JointCommand")
     time.sleep(0.05)
-    with pytest.raises(DeviceError, match="rosbridge refused the set-up.*baxter_core_msgs"):
+    with pytest.raises(DeviceError, match=r"rosbridge refused the set-up.*baxter_core_msgs"):
         trial(clean)
     arms = clean.status()["arms"]
-    assert arms["left"]["commands"] == 0 and arms["right"]["commands"] == 0
+    assert arms["left"]["commands"] == 0
+    assert arms["right"]["commands"] == 0
 
 
 def test_stream_restarts_wraps_resets_and_ignored_starts_are_followed_without_a_stop(clean: Sitl) -> None:
@@ -285,7 +288,8 @@ def test_the_operator_e_stop_holds_the_arms_and_zeroes_the_base_at_once(clean: S
     sent = hw["actions_sent"][0]["t_monotonic"]
     status = clean.settled()
     arms_since, base_since = status["arms_hold_since"], status["base_zero_since"]
-    assert arms_since is not None and base_since is not None
+    assert arms_since is not None
+    assert base_since is not None
     assert arms_since - sent < 0.1  # position hold reached Baxter within 0.1 s
     assert base_since - sent < 0.6  # the base stopped, as fast as its wheels decelerate
 
@@ -295,17 +299,17 @@ def test_the_operator_stop_ends_in_hold_too(clean: Sitl) -> None:
     assert hw["status"] == "stopped"
     sent = hw["actions_sent"][0]["t_monotonic"]
     status = clean.settled()
-    assert status["arms_hold_since"] is not None and status["arms_hold_since"] - sent < 0.1
-    assert status["base_zero_since"] is not None and status["base_zero_since"] - sent < 0.6
+    assert status["arms_hold_since"] is not None
+    assert status["arms_hold_since"] - sent < 0.1
+    assert status["base_zero_since"] is not None
+    assert status["base_zero_since"] - sent < 0.6
 
 
 def test_natnet_4_1_over_multicast_on_the_chosen_interface(tmp_path: Path) -> None:
     lab = Sitl(tmp_path, "--natnet-version", "4.1")
     try:
         cfg = load_hardware_config(lab.config).mocap
-        client = NatNetClient(
-            "127.0.0.1", rigid_body_id=1, command_port=cfg["command_port"], data_port=cfg["data_port"], multicast_group="239.255.42.99", interface="127.0.0.1", natnet_version="4.1"
-        )
+        client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=cfg["command_port"], data_port=cfg["data_port"], multicast_group="239.255.42.99", interface="127.0.0.1", natnet_version="4.1")
         client.start()
         try:
             deadline = time.monotonic() + 5.0
@@ -315,8 +319,10 @@ def test_natnet_4_1_over_multicast_on_the_chosen_interface(tmp_path: Path) -> No
         finally:
             client.stop()
         assert client.version == (4, 1)
-        assert client.stats.frames >= 100 and client.stats.malformed == 0
-        assert pose is not None and math.isclose(float(pose.position_m[2]), 0.85, abs_tol=0.01)  # the board at its height, Z up
+        assert client.stats.frames >= 100
+        assert client.stats.malformed == 0
+        assert pose is not None
+        assert math.isclose(float(pose.position_m[2]), 0.85, abs_tol=0.01)
         wrong = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=cfg["command_port"], natnet_version="3.1")
         with pytest.raises(DeviceError, match=r"streams NatNet 4.1, the configuration requires 3.1"):
             wrong.start()
@@ -333,3 +339,39 @@ def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(sitl: Si
     assert out["hardware"]["loop_rate_hz"] > 400
     assert out["sim_runtime"]["loop_rate_hz"] > 400
     assert out["ratio"]["loop_rate_hardware_over_sim"] == pytest.approx(out["hardware"]["loop_rate_hz"] / out["sim_runtime"]["loop_rate_hz"])
+
+
+def test_a_session_runs_from_the_server_on_the_sitl_lab_and_the_leaders_done_reaches_it(tmp_path: Path) -> None:
+    """``COMANIP_CONTROL=hardware COMANIP_HARDWARE_CONFIG=DIR/hardware.toml comanip serve``: the
+    competency practice runs on the SITL lab; the leader learns the task from its tablet and its
+    "done" reaches the server as the operator's "Trial done" does."""
+    from server.localserver import LocalServer
+
+    server = LocalServer(tmp_path / "server", password="sitl-session-pw", realtime=True, viser=False)
+    password = tmp_path / "password"
+    password.write_text(server.password)
+    lab = Sitl(tmp_path / "sitl", "--seed", "2", "--server", server.url, "--password-file", str(password))
+    server.env.update(COMANIP_CONTROL="hardware", COMANIP_HARDWARE_CONFIG=lab.config)
+    try:
+        server.start()
+        assert server.control_status()["backend"] == "hardware"  # type: ignore[index]
+        p = server.session_in_competency("hri")
+        token = server.token()
+        started = server.api("POST", f"/api/sessions/{p['session_id']}/trials", {"task": "translation", "direction": "left"}, token=token)
+        deadline = time.monotonic() + 60.0
+        ended = started
+        while ended["state"] == "running" and time.monotonic() < deadline:
+            time.sleep(0.2)
+            ended = server.api("GET", f"/api/trials/{started['id']}", token=token)
+        tablet = lab.call("GET", "/task")
+    finally:
+        server.stop()
+        lab.close()
+    assert ended["state"] in ("completed", "timeout"), ended
+    if ended["state"] == "completed":
+        assert tablet["reported"] == f"{started['trial_key']}: ok"
+        assert "SITL leader" in ended["reason"]  # the complete route, called as the operator would
+        assert ended["metrics"]["completion_time_s"] is not None
+    else:  # NNPC's practice may not settle (see the trial test above); then the leader never said done
+        assert tablet["reported"] is None, tablet
+    assert ended["metrics"]["samples"]["ft_left"] > 100

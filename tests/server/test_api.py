@@ -74,6 +74,38 @@ def test_the_estop_works_without_signing_in_and_is_audited(lab: Lab):
     assert log[-1]["actor"].startswith("estop@")
 
 
+def test_an_estop_latches_until_an_operator_resets_it_with_a_reason(lab: Lab):
+    p = lab.api.enrol("hri")
+    lab.api.consent(p["id"], "v1")
+    lab.api.demographics(p["id"], age=30, gender="x", handedness="right", field_of_study="y", robot_familiarity=2)
+    assert lab.api.control()["estop"]["latched"] is False
+    pressed = TestClient(lab.app).post("/api/control/estop", json={"reason": "participant let go"}).json()
+    assert pressed["estop"]["latched"] is True
+    latch = lab.api.control()["estop"]
+    assert latch["latched"] is True
+    assert latch["reason"] == "participant let go"
+    assert latch["by"].startswith("estop@")
+    with pytest.raises(ApiError) as refused:
+        lab.api.start_trial(p["session_id"], task="translation", direction="left")
+    assert refused.value.status == 409
+    assert "E-STOP is latched" in str(refused.value)
+    with pytest.raises(ApiError) as unsaid:
+        lab.api.request("POST", "/api/control/estop/reset", json={})
+    assert unsaid.value.status == 422  # a reason is required
+    assert TestClient(lab.app).post("/api/control/estop/reset", json={"reason": "checked the robot"}).status_code == 401  # operators only
+    released = lab.api.request("POST", "/api/control/estop/reset", json={"reason": "participant rested, robot checked"})
+    assert released["latched"] is False
+    log = lab.api.request("GET", "/api/audit", params={"entity": "control"})
+    assert [e["action"] for e in log[-2:]] == ["control.estop", "control.estop_reset"]
+    assert log[-1]["actor"] == "admin"
+    assert log[-1]["after"]["reason"] == "participant rested, robot checked"
+    with pytest.raises(ApiError) as again:
+        lab.api.request("POST", "/api/control/estop/reset", json={"reason": "twice"})
+    assert again.value.status == 409  # nothing is latched now
+    t = lab.api.start_trial(p["session_id"], task="translation", direction="left")
+    assert t["state"] == "running"
+
+
 def test_signing_out_revokes_the_operators_tokens_and_new_operators_can_sign_in(lab: Lab):
     created = lab.api.request("POST", "/api/auth/operators", json={"username": "alice", "password": "correct horse battery"})
     assert created["username"] == "alice"

@@ -216,10 +216,20 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(brows
 
     pages[6].click("#estop")
     expect(pages[6].locator("#banner")).to_contain_text("E-STOP sent")
-    for page in pages:
+    for page in pages:  # the E-STOP latches on every open console: no trial can start
         expect(page.locator("#practice-summary")).to_contain_text("aborted", timeout=30_000)
-        expect(page.locator("#start-trial")).to_be_enabled()
+        expect(page.locator("#latch")).to_be_visible(timeout=30_000)
+        expect(page.locator("#latch-text")).to_contain_text("operator pressed E-STOP")
+        expect(page.locator("#start-trial")).to_be_disabled()
     screenshot(pages[6], "12-session-after-estop")
+    pages[2].once("dialog", lambda dialog: dialog.accept("participant rested, robot checked"))
+    pages[2].click("#latch-reset")
+    for page in pages:  # one operator's reset, with its reason, releases every console
+        expect(page.locator("#latch")).to_be_hidden(timeout=30_000)
+        expect(page.locator("#start-trial")).to_be_enabled()
+    screenshot(pages[2], "12b-session-after-estop-reset")
+    audit = realtime_server.api("GET", "/api/audit", token=realtime_server.token())
+    assert [e["action"] for e in audit if e["action"].startswith("control.estop")][-2:] == ["control.estop", "control.estop_reset"]
     session = realtime_server.api("GET", f"/api/sessions/{p['session_id']}", token=realtime_server.token())
     (attempt,) = session["practice"]
     assert attempt["state"] == "aborted"

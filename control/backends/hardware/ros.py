@@ -232,11 +232,11 @@ class BaxterBase:
         self.index = {side: [f"{side}_{j}" for j in JOINTS] for side in SIDES}
         # The fixed parts of each arm's JointCommand, serialized once: the loop only formats numbers.
         self._command_head = {
-            (side, mode): '{"op":"publish","topic":"/robot/limb/%s/joint_command","msg":{"mode":%d,"names":%s,"command":[' % (side, mode, json.dumps(self.index[side], separators=(",", ":")))
+            (side, mode): json.dumps({"op": "publish", "topic": f"/robot/limb/{side}/joint_command", "msg": {"mode": mode, "names": self.index[side]}}, separators=(",", ":"))[:-2] + ',"command":['
             for side in SIDES
             for mode in (TORQUE_MODE, POSITION_MODE)
         }
-        self._twist_head = '{"op":"publish","topic":%s,"msg":' % json.dumps(self.base_topic)
+        self._twist_head = f'{{"op":"publish","topic":{json.dumps(self.base_topic)},"msg":'
 
     def start(self, *, read_only: bool = False) -> None:
         """Connect, advertise and subscribe, then wait ``settle_s`` for rosbridge to refuse
@@ -359,7 +359,7 @@ class BaxterBase:
         v = [float(vx), float(vy), float(wz)]
         if not all(math.isfinite(x) for x in v):
             raise DeviceError(f"refusing to send a non-finite twist: {v}")
-        self.client.send_text(self._twist_head + '{"linear":{"x":%r,"y":%r,"z":0.0},"angular":{"x":0.0,"y":0.0,"z":%r}}}' % (v[0], v[1], v[2]))
+        self.client.send_text(self._twist_head + f'{{"linear":{{"x":{v[0]!r},"y":{v[1]!r},"z":0.0}},"angular":{{"x":0.0,"y":0.0,"z":{v[2]!r}}}}}}}')
 
     def stop(self) -> None:
         if self.client.connected:

@@ -191,7 +191,7 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
             original()
             tick_s.append(time.perf_counter() - t0)
 
-        worker.tick = timed  # type: ignore[method-assign]
+        worker.tick = timed
         worker.serve_until_idle()
         starts = np.array(worker.tick_starts)
         status = worker.hardware.status() if worker.hardware is not None else {}
