@@ -116,6 +116,9 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
             log.warning("created operator 'admin' with password %s (also in %s)", password, settings.data_dir / "admin_password")
         service = TrialService(database, NoRobot())
         recovered = service.recover()
+        latch = service.load_estop_latch()
+        if latch["latched"]:
+            log.warning("an E-STOP is latched (%s by %s: %s): no trial starts until an operator resets it", latch["at"], latch["by"], latch["reason"])
         if recovered:
             log.warning("marked %d trial(s) left running by the previous server as aborted", recovered)
 

@@ -5,8 +5,8 @@
 Commands arrive as JSON lines on the socket (see :mod:`control.runtime.messages`); a reader
 thread queues them and the loop drains the queue between ticks, so a bad message is answered with
 an ``error`` event and never disturbs the loop. In real-time mode each tick has a 2 ms deadline
-(a tick that starts more than ``miss_tolerance_s`` late is a miss; with ``enforce_deadlines`` more than ``miss_budget_per_s`` misses in one
-second is a safe stop); otherwise the loop runs as fast as it can (simulated participants).
+(a tick that starts more than ``miss_tolerance_s`` late is a miss; with ``enforce_deadlines``
+more than ``miss_budget_per_s`` misses in one second is a safe stop); otherwise the loop runs as fast as it can (simulated participants).
 """
 
 from __future__ import annotations
@@ -321,10 +321,12 @@ class ControlWorker:
         own = getattr(pipeline.controller, "estimator", None)
         watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
         self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher, t0=t0)
-        # Everything made so far (modules, models, the lab) moves out of the collector's sight: a
-        # full collection of a large heap would otherwise pause the 500 Hz loop for milliseconds.
-        gc.collect()
-        gc.freeze()
+        if cfg.realtime or cfg.backend == "hardware":
+            # Everything made so far (modules, models, the lab) moves out of the collector's sight:
+            # a full collection of a large heap would otherwise pause the 500 Hz loop for
+            # milliseconds. (Fast runs need no deadline, and skip the collection's cost.)
+            gc.collect()
+            gc.freeze()
         self.deadline_misses = 0
         self.misses_window.clear()
         self.state = "running"
@@ -485,6 +487,7 @@ class ControlWorker:
             run.backend.end_trial()
         rec.record("mode", end_t, (), text=f"end:{outcome}")
         checksum = rec.close()
+        gc.unfreeze()  # what the trial froze can be collected again once it is garbage
         if lab is not None:
             run.backend.disconnect()
         from control.trial import _result

@@ -40,6 +40,7 @@ and the base's achieved twist at zero (``GET /status``, ``faults``).
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import threading
@@ -221,6 +222,9 @@ class SitlLab:
         self.base.reset()
         if old is not None:
             old.disconnect()
+        # The world thread must not pause for a full collection of everything built so far.
+        gc.collect()
+        gc.freeze()
         with self.lock:
             self.lab = lab
             self.leader = HumanLeader(task, params, cfg.board, lab.height, rng_noise_l, lab.dt, strategy=trial.leader_strategy) if trial else None
@@ -481,7 +485,8 @@ class SitlLab:
         elif name == "null-effort":
             self.flags["null_effort"] = True
         elif name == "drop-websocket":
-            self.ros.drop_connections()
+            # Closing waits for each client's close frame: never in the world thread.
+            threading.Thread(target=self.ros.drop_connections, name="sitl-drop", daemon=True).start()
         elif name == "refuse-type" and arg:
             self.ros.refused.add(arg)
         elif name == "silence-netft" and arg:

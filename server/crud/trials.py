@@ -59,6 +59,7 @@ class TrialService:
         self.database = database
         self.runner = runner
         self._start_lock = threading.Lock()
+        self._latch: dict[str, Any] | None = None
 
     # -- start ------------------------------------------------------------------------------------
     def start(
@@ -198,20 +199,27 @@ class TrialService:
             self.runner.estop(reason)
         except Exception as exc:
             error = str(exc)
+        self._latch = {"latched": True, "at": datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
         with self.database.session() as db:
             audit.record(db, actor, "control.estop", "control", None, None, {"reason": reason, "error": error})
         return {"sent": error is None, "error": error, "estop": self.estop_state()}
 
-    def estop_state(self) -> dict[str, Any]:
-        """Whether an E-STOP is latched: the newest E-STOP or reset in the audit log decides, so
-        the latch survives a server restart and every change of it is audited."""
+    def load_estop_latch(self) -> dict[str, Any]:
+        """Read the latch from the audit log (at the server's start): the newest E-STOP or reset
+        decides, so a latch survives a restart and every change of it is audited."""
         with self.database.session() as db:
             row = db.scalar(select(AuditEntry).where(AuditEntry.action.in_(("control.estop", "control.estop_reset"))).order_by(AuditEntry.id.desc()).limit(1))
             if row is None:
-                return {"latched": False, "at": None, "by": None, "reason": None}
-            reason = (row.after or {}).get("reason")
-            at = row.at.isoformat() if row.at is not None else None
-            return {"latched": row.action == "control.estop", "at": at, "by": row.actor, "reason": reason}
+                self._latch = {"latched": False, "at": None, "by": None, "reason": None}
+            else:
+                at = row.at.isoformat() if row.at is not None else None
+                self._latch = {"latched": row.action == "control.estop", "at": at, "by": row.actor, "reason": (row.after or {}).get("reason")}
+        return dict(self._latch)
+
+    def estop_state(self) -> dict[str, Any]:
+        """Whether an E-STOP is latched; kept by the service (asking costs no database connection:
+        a request that opened a second one while holding its own could starve the pool)."""
+        return self.load_estop_latch() if self._latch is None else dict(self._latch)
 
     def reset_estop(self, actor: str, reason: str) -> dict[str, Any]:
         """An operator releases the latch, saying why (audited)."""
@@ -219,6 +227,7 @@ class TrialService:
             raise Conflict("no E-STOP is latched")
         with self.database.session() as db:
             audit.record(db, actor, "control.estop_reset", "control", None, None, {"reason": reason})
+        self._latch = {"latched": False, "at": datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
         return self.estop_state()
 
     def invalidate(self, attempt_id: int, actor: str, reason: str) -> dict[str, Any]:

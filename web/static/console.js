@@ -14,15 +14,18 @@
     if (!state.me) { latchBar.classList.add("hidden"); return; }
     let control;
     try { control = await api("GET", "/api/control"); } catch (err) { return; }
-    const latch = control.estop || { latched: false };
-    const was = state.latch && state.latch.latched;
+    applyLatch(control.estop);
+  }
+  function applyLatch(estop) {
+    const latch = estop || { latched: false };
+    const was = !!(state.latch && state.latch.latched);
     state.latch = latch;
     latchBar.classList.toggle("hidden", !latch.latched);
     if (latch.latched) {
       const at = latch.at ? new Date(/Z|[+-]\d\d:\d\d$/.test(latch.at) ? latch.at : `${latch.at}Z`).toLocaleTimeString() : "";
       document.getElementById("latch-text").textContent = `${at} by ${latch.by}: ${latch.reason || "no reason given"}.`;
     }
-    if (was !== latch.latched && state.view && state.view.refresh) state.view.refresh();
+    if (was !== !!latch.latched && state.view && state.view.refresh && !state.view.readsControl) state.view.refresh();
   }
   document.getElementById("latch-reset").addEventListener("click", async () => {
     const reason = window.prompt("Why is it safe to run trials again? (recorded in the audit log)");
@@ -99,7 +102,11 @@
       {
         hello: (d) => { state.hello = d; if (state.view && state.view.onHello) state.view.onHello(d); if (state.view && state.view.refresh) state.view.refresh(); },
         telemetry: (d) => { state.telemetry = d; if (state.view && state.view.onTelemetry) state.view.onTelemetry(d); },
-        changed: debounce(() => { refreshLatch(); if (state.view && state.view.refresh) state.view.refresh(); }, 120),
+        changed: debounce(() => {
+          // The session view reads the control status (and so the latch) itself.
+          if (!(state.view && state.view.readsControl)) refreshLatch();
+          if (state.view && state.view.refresh) state.view.refresh();
+        }, 120),
         safety: (d) => show(`Safety: ${d.rule}: ${d.detail} (${d.action})`, "bad"),
       },
       setConnection,
@@ -432,6 +439,7 @@
         if (err.status !== 401) show(`Cannot load session ${id}: ${err.message}`, "bad");
         return;
       }
+      applyLatch(control.estop);
       head.replaceChildren(h("p", {}, h("a", { href: "#/" }, "Studies"), " / ", h("a", { href: `#/study/${data.study}` }, data.study), " / ", data.participant), h("h1", {}, `Session of ${data.participant}`));
       const at = data.states.indexOf(data.state);
       steps.replaceChildren(...data.states.map((x, i) => h("span", { class: `pill ${i < at ? "done" : i === at ? "current" : ""}` }, x)));
@@ -471,7 +479,7 @@
     }, 200);
 
     refresh();
-    return { refresh, onTelemetry, onHello };
+    return { refresh, onTelemetry, onHello, readsControl: true };
   }
 
   // -- router -------------------------------------------------------------------------------
