@@ -228,6 +228,14 @@ class ControlWorker:
             raise ValueError(f"trial {self.run.spec.trial_id!r} is still running")
         cfg, lab = self.config, self.lab
         task = make_task(spec.task, spec.direction, timeout_s=spec.timeout_s)
+        if cfg.realtime or cfg.backend == "hardware":
+            # Everything made so far (modules, models) moves out of the collector's sight: a full
+            # collection of a large heap would otherwise pause the 500 Hz loop for milliseconds.
+            # Done before anything of the trial starts: on hardware the devices stream on, and a
+            # collection between the leader's "go" and the first tick made their data look stale.
+            # (Fast runs need no deadline, and skip the collection's cost.)
+            gc.collect()
+            gc.freeze()
         if cfg.backend == "hardware":
             self._start_hardware(spec, task)
             return
@@ -321,12 +329,6 @@ class ControlWorker:
         own = getattr(pipeline.controller, "estimator", None)
         watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
         self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher, t0=t0)
-        if cfg.realtime or cfg.backend == "hardware":
-            # Everything made so far (modules, models, the lab) moves out of the collector's sight:
-            # a full collection of a large heap would otherwise pause the 500 Hz loop for
-            # milliseconds. (Fast runs need no deadline, and skip the collection's cost.)
-            gc.collect()
-            gc.freeze()
         self.deadline_misses = 0
         self.misses_window.clear()
         self.state = "running"
