@@ -56,8 +56,7 @@ class ArmSide:
 class SitlBaxter:
     """Both arms' command state; ``effort()`` is the lab's torque source (``SimLab.arm_effort``)."""
 
-    def __init__(self, arm: ArmConfig, clock: object) -> None:
-        self.clock = clock
+    def __init__(self, arm: ArmConfig) -> None:
         self.lock = threading.Lock()
         self.sides = {side: ArmSide() for side in SIDES}
         self.limits = np.array(BAXTER_EFFORT_LIMITS_NM)

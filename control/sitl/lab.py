@@ -165,7 +165,7 @@ class SitlLab:
         self.arm_start = arm_start
         self.server = server
         self.rng = np.random.default_rng(seed)
-        self.baxter = SitlBaxter(self.config.arm, time.monotonic)
+        self.baxter = SitlBaxter(self.config.arm)
         self.base = SitlBase(base_watchdog_s)
         rate = self.config.sensors.ft_rate_hz
         self.boxes = {side: NetFTBox(side, rng=self.rng, rate_hz=rate) for side in SIDES}
