@@ -15,6 +15,7 @@ import numpy as np
 
 from control.backends.sim.backend import SimBackend
 from control.backends.sim.lab import SimLab
+from control.completion import average_speeds, completion_window
 from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
@@ -26,7 +27,6 @@ from control.safety import SafetyConfig, SafetyLayer
 from control.tasks import Task, make_task
 from control.types import FloatArray
 from control.validate import choice, integer
-from server.analysis.metrics import average_speeds, completion_window
 
 FOLLOWERS = ("human", "robot")
 SAFETY_STOP_GRACE_S = 1.0

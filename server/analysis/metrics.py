@@ -38,7 +38,6 @@ silent zero.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -50,89 +49,29 @@ if TYPE_CHECKING:
     from server.analysis.series import TrialSeries
 
 FloatArray = NDArray[np.float64]
-COMPLETION_BUFFER_S = 0.5
-START_FRACTION = 0.05
-END_FRACTION = 0.95
-SETTLE_S = 0.25
-
-
-@dataclass(frozen=True)
-class CompletionWindow:
-    """Start and end of the task in the paper's sense, and the completion time (s)."""
-
-    t_start: float
-    t_end: float
-    completion_time_s: float
-
-
-def completion_window(t: FloatArray, main: FloatArray) -> CompletionWindow | None:
-    """Completion time: from the first crossing of 5% of the start-to-end distance to the time
-    the motion settles beyond 95% of it (and stays there), plus 0.5 s; ``None`` when it cannot
-    be computed (:func:`completion_window_or_reason` says why).
-
-    ``main`` is y (translation) or theta_z unwrapped (rotation). The start and end values are
-    the trial's own first and last samples, as the paper uses; crossing times are interpolated.
-    """
-    return completion_window_or_reason(t, main)[0]
-
-
-def completion_window_or_reason(t: FloatArray, main: FloatArray) -> tuple[CompletionWindow | None, str]:
-    if t.size < 2:
-        return None, "fewer than 2 samples"
-    start, end = float(main[0]), float(main[-1])
-    span = end - start
-    if abs(span) < 1e-9:
-        return None, "the board ends where it starts: no start-to-end distance"
-    frac = (main - start) / span
-    beyond = np.nonzero(frac > START_FRACTION)[0]
-    if beyond.size == 0:
-        return None, "the board never moved beyond 5 % of the start-to-end distance"
-    below = np.nonzero(frac < END_FRACTION)[0]
-    i_end = int(below[-1]) + 1 if below.size else 0
-    if i_end >= t.size - 1:
-        return None, "the board had not settled beyond 95 % of the distance when the data ends"
-    t0 = _crossing(t, frac, START_FRACTION, int(beyond[0]))
-    t1 = max(t0, _crossing(t, frac, END_FRACTION, i_end))
-    # Settled: over the data's last SETTLE_S the task coordinate moves at under a quarter of the
-    # trial's mean speed between 5 % and 95 % (else the data ends mid-movement).
-    tail = np.nonzero(t >= t[-1] - SETTLE_S)[0]
-    if tail.size >= 2 and t1 > t0:
-        tail_speed = abs(float(main[-1] - main[tail[0]])) / max(float(t[-1] - t[tail[0]]), 1e-9)
-        if tail_speed > 0.25 * abs(span) * (END_FRACTION - START_FRACTION) / (t1 - t0):
-            return None, "the board was still moving when the data ends (not settled)"
-    return CompletionWindow(t_start=t0, t_end=t1, completion_time_s=t1 - t0 + COMPLETION_BUFFER_S), ""
-
-
-def _crossing(t: FloatArray, frac: FloatArray, level: float, i: int) -> float:
-    """Interpolated time at which ``frac`` passes ``level`` between samples i-1 and i."""
-    if i <= 0:
-        return float(t[0])
-    f0, f1 = float(frac[i - 1]), float(frac[i])
-    w = 0.0 if f1 == f0 else (level - f0) / (f1 - f0)
-    return float(t[i - 1] + min(max(w, 0.0), 1.0) * (t[i] - t[i - 1]))
-
-
-def smoothed_rate(t: FloatArray, x: FloatArray, cutoff_hz: float = 4.0) -> FloatArray:
-    """Time derivative of a sampled signal after a zero-phase 2nd-order Butterworth low-pass."""
-    if t.size < 16:
-        return np.gradient(x, t) if t.size > 1 else np.zeros_like(x)
-    rate = 1.0 / float(np.median(np.diff(t)))
-    b, a = butter(2, min(cutoff_hz / (rate / 2.0), 0.99))
-    return np.gradient(filtfilt(b, a, x), t)
-
-
-def average_speeds(t: FloatArray, y: FloatArray, theta: FloatArray, window: CompletionWindow | None) -> tuple[float, float]:
-    """Mean |v_y| (m/s) and mean |omega_z| (rad/s) over the completion window."""
-    vy = smoothed_rate(t, y)
-    wz = smoothed_rate(t, theta)
-    if window is None:
-        mask = np.ones_like(t, dtype=bool)
-    else:
-        mask = (t >= window.t_start) & (t <= window.t_end)
-        if not mask.any():
-            mask = np.ones_like(t, dtype=bool)
-    return float(np.mean(np.abs(vy[mask]))), float(np.mean(np.abs(wz[mask])))
-
+# The completion window lives in control/completion.py (the control process needs it too).
+from control.completion import (  # noqa: E402  (re-exported: analysis scripts import them from here)
+    COMPLETION_BUFFER_S as COMPLETION_BUFFER_S,
+)
+from control.completion import (  # noqa: E402
+    END_FRACTION,
+    START_FRACTION,
+    completion_window_or_reason,
+    crossing,
+    smoothed_rate,
+)
+from control.completion import (  # noqa: E402
+    SETTLE_S as SETTLE_S,
+)
+from control.completion import (  # noqa: E402
+    CompletionWindow as CompletionWindow,
+)
+from control.completion import (  # noqa: E402
+    average_speeds as average_speeds,
+)
+from control.completion import (  # noqa: E402
+    completion_window as completion_window,
+)
 
 # -- the full per-trial set --------------------------------------------------------------------
 FORCE_CUTOFF_HZ = 20.0
@@ -235,7 +174,7 @@ def trial_metrics(series: TrialSeries) -> dict[str, Any]:
         out["mje_signed"] = float(np.sum(residual))
         frac = (main - start) / span
         i90 = np.nonzero(frac >= 0.90)[0]
-        out["t90_s"] = _crossing(t, frac, 0.90, int(i90[0])) - t5
+        out["t90_s"] = crossing(t, frac, 0.90, int(i90[0])) - t5
         out["t90_mj_s"] = (S90 - S05) * duration
     if window is None:
         return _finish(series, out, why)
