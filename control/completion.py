@@ -85,7 +85,8 @@ def smoothed_rate(t: FloatArray, x: FloatArray, cutoff_hz: float = 4.0) -> Float
 
 
 def average_speeds(t: FloatArray, y: FloatArray, theta: FloatArray, window: CompletionWindow | None) -> tuple[float, float]:
-    """Mean |v_y| (m/s) and mean |omega_z| (rad/s) over the completion window."""
+    """|mean v_y| (m/s) and |mean omega_z| (rad/s) over the completion window: Table avg_std's
+    averages of the signed velocities (server/analysis/metrics.py says why)."""
     vy = smoothed_rate(t, y)
     wz = smoothed_rate(t, theta)
     if window is None:
@@ -94,4 +95,4 @@ def average_speeds(t: FloatArray, y: FloatArray, theta: FloatArray, window: Comp
         mask = (t >= window.t_start) & (t <= window.t_end)
         if not mask.any():
             mask = np.ones_like(t, dtype=bool)
-    return float(np.mean(np.abs(vy[mask]))), float(np.mean(np.abs(wz[mask])))
+    return abs(float(np.mean(vy[mask]))), abs(float(np.mean(wz[mask])))

@@ -30,15 +30,8 @@ from control.validate import choice, integer
 
 FOLLOWERS = ("human", "robot")
 SAFETY_STOP_GRACE_S = 1.0
-# Participants are trained on each controller before their trials (competency training): with
-# a trigger-based controller they learn to hold the cue while they want motion; with NNPC, which
-# follows the board's motion, to hold the board firmly (control/humans/leader.py, FIRM_GAIN).
-LEADER_STRATEGY = {"evic": "trigger", "nnpc": "firm"}
-
-
-def leader_strategy_for(controller: str) -> str:
-    """The simulated leader's strategy with ``controller`` (``natural`` for any other)."""
-    return LEADER_STRATEGY.get(controller, "natural")
+# One person model meets every partner: what a participant learned in practice arrives in its
+# parameters' learned fields (control/humans/adaptation.py), never as a strategy per controller.
 
 
 @dataclass
@@ -99,6 +92,7 @@ def run_sim_trial(
     follower_params: ParticipantParams | None = None,
     timeout_s: float = 40.0,
     capture: dict[str, Any] | None = None,
+    distance_m: float | None = None,
 ) -> TrialResult:
     """Run one trial in the lab and return its result.
 
@@ -113,6 +107,7 @@ def run_sim_trial(
         leader_params, follower_params: override the participants drawn from the seed.
         timeout_s: the trial ends unfinished after this much simulated time.
         capture: if given, receives the raw samples (``mocap``, ``ft``) of the trial.
+        distance_m: a translation's length (the study's by default).
 
     Raises:
         ConfigError: an unknown task, direction, role or controller, or a bad seed.
@@ -120,7 +115,7 @@ def run_sim_trial(
     integer("seed", seed)
     choice("leader", leader, ("human",))
     choice("follower", follower, FOLLOWERS)
-    the_task = make_task(task, direction, timeout_s=timeout_s)
+    the_task = make_task(task, direction, timeout_s=timeout_s, distance_m=distance_m)
     cfg = config or LabConfig()
     rng_leader, rng_follower, rng_noise_l, rng_noise_f, rng_sensors = trial_streams(seed)
     lp = leader_params or ParticipantParams.sample(rng_leader)
@@ -135,10 +130,8 @@ def run_sim_trial(
         backend = SimBackend(cfg, seed=sensor_seed, start_pose=the_task.start)
         backend.connect()
         lab = backend.lab
-        strategy = leader_strategy_for(controller)
-        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, strategy=strategy)
+        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt)
         backend.leader = human
-        extra["leader_strategy"] = strategy
         pipeline.reset()
         stopped_at: float | None = None
         try:
@@ -202,6 +195,8 @@ def _result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[floa
     summary = pose_summary(task, t, xyz, quats)
     board = lab.board_state
     goal = task.goal
+    p = leader.params
+    extra = {**extra, "leader_experience": leader.experience(), "leader_learned": {"cue_gain": p.cue_gain, "pace": p.pace, "firmness": p.firmness}}
     pos_err = math.hypot(board.position[0] - goal[0], board.position[1] - goal[1])
     ang_err = abs((board.yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi)
     return TrialResult(

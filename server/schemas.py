@@ -59,7 +59,7 @@ class TrialStartIn(_In):
         from control.humans.params import ParticipantParams
 
         try:
-            ParticipantParams(**value)  # type: ignore[arg-type]
+            ParticipantParams.from_dict(value)
         except (ConfigError, TypeError, ValueError) as exc:
             raise ValueError(f"participant_model: {exc}") from None
         return value

@@ -71,6 +71,61 @@ class OUNoise:
         return self.value
 
 
+class SmoothNoise:
+    """Slow fluctuations (std ``sigma``) with a bounded rate: two cascaded first-order stages of
+    time constant ``tau_s`` each. (A single Ornstein-Uhlenbeck stage has a white derivative: as a
+    hand force its rate, and so the MTM, would be set by the analysis' low-pass, not the person.)"""
+
+    def __init__(self, rng: np.random.Generator, sigma: float, tau_s: float, dt: float, shape: tuple[int, ...]) -> None:
+        self.rng = rng
+        self.a = math.exp(-dt / tau_s)
+        a = self.a
+        # Var(stage 2) = Var(stage 1) (1 + a^2) / (1 + a)^2 for identical stages.
+        var1 = sigma * sigma * (1.0 + a) ** 2 / (1.0 + a * a)
+        self.b = math.sqrt(var1 * (1.0 - a * a))
+        self.x = np.zeros(shape)
+        self.value = np.zeros(shape)
+
+    def step(self) -> FloatArray:
+        self.x *= self.a
+        self.x += self.b * self.rng.standard_normal(self.x.shape)
+        self.value *= self.a
+        self.value += (1.0 - self.a) * self.x
+        return self.value
+
+
+class HandNoise:
+    """The hands' force noise, band-limited as a person's is (an assumption in form and level; see
+    :mod:`control.humans.params`): physiological tremor, a resonance near 10 Hz (std
+    ``tremor_n``), plus slow postural drift below ~2 Hz (Ornstein-Uhlenbeck, 0.5 s, std
+    ``drift_n``). White noise at the brain's rate, as the previous model had, puts most of its
+    power in the torque *rate* and so in the MTM even while the board stands still."""
+
+    TREMOR_HZ = 10.0
+    TREMOR_DAMPING = 0.2
+    DRIFT_TAU_S = 0.25
+
+    def __init__(self, rng: np.random.Generator, tremor: float, drift: float, dt: float, shape: tuple[int, ...]) -> None:
+        self.rng = rng
+        w = 2.0 * math.pi * self.TREMOR_HZ * dt
+        r = math.exp(-self.TREMOR_DAMPING * 2.0 * math.pi * self.TREMOR_HZ * dt)
+        self.a1, self.a2 = 2.0 * r * math.cos(w * math.sqrt(max(1.0 - self.TREMOR_DAMPING**2, 0.0))), -r * r
+        # Stationary variance of the AR(2) per unit input variance.
+        gain = (1.0 - self.a2) / ((1.0 + self.a2) * ((1.0 - self.a2) ** 2 - self.a1**2))
+        self.b_tremor = tremor / math.sqrt(gain) if gain > 0 else 0.0
+        self.x1 = np.zeros(shape)
+        self.x2 = np.zeros(shape)
+        self.drift = SmoothNoise(rng, drift, self.DRIFT_TAU_S, dt, shape)
+        self.value = np.zeros(shape)
+
+    def step(self) -> FloatArray:
+        x = self.a1 * self.x1 + self.a2 * self.x2 + self.b_tremor * self.rng.standard_normal(self.x1.shape)
+        self.x2 = self.x1
+        self.x1 = x
+        np.add(x, self.drift.step(), out=self.value)
+        return self.value
+
+
 class TwoHandedBody:
     """The "muscle" side of a person holding one end of the board by two handles.
 
@@ -91,6 +146,8 @@ class TwoHandedBody:
         self.k = np.array([params.hand_stiffness_npm, params.hand_stiffness_npm, params.vertical_stiffness_npm])
         self.d = np.array([params.hand_damping_nspm, params.hand_damping_nspm, params.vertical_damping_nspm])
         self.stiffness_scale = 1.0
+        # A person pulls sideways only so hard, then waits (params.max_hand_force_n).
+        self.max_spring = params.max_hand_force_n
         self.targets = np.zeros((2, 3))
         self.target_velocity = np.zeros((2, 3))
         self.feedforward = np.zeros((2, 3))
@@ -108,6 +165,10 @@ class TwoHandedBody:
         points = board.points_world(self.points_b)
         velocities = board.point_velocities(points)
         spring = (self.k * self.stiffness_scale) * (self.targets - points)
+        lateral = math.hypot(spring[0, 0], spring[0, 1]), math.hypot(spring[1, 0], spring[1, 1])
+        for i in (0, 1):
+            if lateral[i] > self.max_spring:
+                spring[i, :2] *= self.max_spring / lateral[i]
         forces = spring + self.d * (self.target_velocity - velocities) + self.feedforward
         self.last_spring = spring
         self.last_forces = forces

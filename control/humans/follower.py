@@ -5,11 +5,20 @@ on what it believes the leader wants: ``+1`` to translate (its end goes the same
 rotate about the centre (its end goes the other way), ``0`` while it holds (the board then pivots
 about the follower: the translation-versus-rotation confusion the paper describes). On top of
 that it yields to the force it feels (an admittance: light sideways once it moves, heavy while it
-holds; forwards and backwards always).
+holds; forwards and backwards always), and like the leader it pulls the board towards itself
+(the anterior interaction force of section int_force).
 
-* A **blind** follower (forces only) infers the mode from the leader's torques about the board's
-  centre, which it feels through the board (Newton-Euler on its own hand forces), with its own
-  thresholds and a decision time, in the manner of Algorithm 1.
+* A **blind** follower (forces only) feels the leader's torques about the board's centre through
+  the board (Newton-Euler on its own hand forces) and *accumulates evidence* for each reading of
+  them (:func:`evidence`), deciding when one reading's evidence reaches its bound
+  (``decision_bound_s``): a strong cue decides fast, a faint one slowly, a brief one not at all.
+  What counts as evidence is what the paper found human leaders do (section lmsc): a sideways
+  push that agrees with the roll means "translate", a roll with little push, or a push against
+  the roll, "rotate"; a leader who resists the board's turning means "not a turn". How strongly
+  each counts is the person's own scale (``torque_scale_nm``, ``roll_scale_nm``, fitted to the
+  human-human data). This is not Algorithm 1: no threshold test on the instantaneous torques,
+  and no parameter of EVIC's. The evidence-accumulation form is an assumption (drift-diffusion
+  models of human choice), not something the paper reports.
 * A **sighted** follower also knows the task, so it has the right mode from the start and reacts
   sooner (it sees the leader move).
 """
@@ -21,8 +30,7 @@ import math
 import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
-from control.controllers.evic import algorithm1
-from control.humans.body import BoardHistory, BoardState, OUNoise, TwoHandedBody, moment_sum, rot_z, wrap_angle
+from control.humans.body import BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, moment_sum, rot_z, wrap_angle
 from control.humans.params import ParticipantParams
 from control.tasks import Task
 from control.types import FloatArray
@@ -30,40 +38,30 @@ from control.types import FloatArray
 MODE_SIGN = {"hold": 0.0, "translate": 1.0, "rotate": -1.0}
 SIGHTED_DELAY_FACTOR = 0.6
 RELEASE_AFTER_S = 0.8
+MODE_RAMP_S = 0.3
+EVIDENCE_LEAK_S = 1.0
+EVIDENCE_NOISE = 0.35
+TENSION_TAU_S = 0.4
 
 
-def interpret_torques(tau_z: float, tau_x: float, theta_off: float, omega_z: float, mode: str, tz: float, tx: float) -> str | None:
-    """What a blind follower makes of the leader's torques: ``translate``, ``rotate`` or ``None``.
+def evidence(tau_z: float, tau_x: float, omega_z: float, theta_off: float, mode: str, z_scale: float, x_scale: float) -> tuple[float, float]:
+    """Evidence per second for (translate, rotate) from the leader's felt torques (board frame).
 
-    ``None`` means "nothing new: keep doing what I do". ``theta_off`` is how far the board has
-    turned since the follower took up its current mode, ``omega_z`` how fast it turns now.
-
-    * Waiting (``hold``): Algorithm 1's rows (a large tau_z against a roll cue of the opposite
-      sign: translation; a roll cue with a small tau_z: rotation); a large tau_z of the roll cue's
-      own sign: rotation; a large tau_z that *resists* the board's turning: translation (the board
-      pivots about the follower and the leader fights it).
-    * Rotating: the leader resisting the turn early on (under 0.5 rad) means "not this way", and
-      Algorithm 1's translation row means translation; a late resistance is just the slow-down.
-    * Translating: only a large tau_z of the roll cue's sign that keeps turning the board further
-      means rotation; any other tau_z is the leader straightening the board.
+    ``theta_off`` is how far the board has turned since the follower took up its mode, ``omega_z``
+    how fast it turns now. Holding, both readings compete; once moving, only evidence against
+    the current mode counts (a rotating follower that feels the leader resist the turn early on;
+    a translating one that feels a strong twist with the roll that keeps turning the board).
     """
-    big_z = abs(tau_z) >= tz
-    big_x = abs(tau_x) >= tx
-    resisting = big_z and abs(omega_z) > 0.05 and tau_z * omega_z < 0.0
-    label = algorithm1(tau_z, tau_x, tz, tx)
+    roll = min(1.0, abs(tau_x) / x_scale)
+    s_x = 1.0 if tau_x > 0 else -1.0
+    agree = -tau_z * s_x / z_scale  # > 0: the push goes the way of the roll (a translation)
+    resist = max(0.0, -tau_z * omega_z) / (z_scale * 0.1) if abs(omega_z) > 0.05 else 0.0
     if mode == "translate":
-        if big_z and big_x and tau_z * tau_x > 0.0 and tau_z * theta_off > 0.0 and abs(theta_off) > 0.08:
-            return "rotate"
-        return None
+        twist = roll * max(0.0, -agree - 1.0) if tau_z * theta_off > 0.0 and abs(theta_off) > 0.08 else 0.0
+        return 0.0, twist
     if mode == "rotate":
-        if (resisting and abs(theta_off) < 0.5) or label.endswith("translation"):
-            return "translate"
-        return None
-    if resisting or label.endswith("translation"):
-        return "translate"
-    if label.endswith("rotation") or (big_z and big_x and tau_z * tau_x > 0.0):
-        return "rotate"
-    return None
+        return (min(3.0, resist) if abs(theta_off) < 0.5 else 0.0) + roll * max(0.0, agree - 1.0), 0.0
+    return roll * max(0.0, agree) + min(3.0, resist), roll * (max(0.0, 1.0 - abs(agree)) + max(0.0, -agree))
 
 
 class HumanFollower(TwoHandedBody):
@@ -90,11 +88,16 @@ class HumanFollower(TwoHandedBody):
         self.inertia = board.inertia_diag_kgm2()
         self.height = height_m
         self.weight_share = board.mass_kg * GRAVITY_MPS2 / 4.0
-        self.noise = OUNoise(rng, params.force_noise_n, 0.12, self.think_dt, (2, 3))
+        self.noise = HandNoise(rng, params.tremor_n, params.drift_n, self.think_dt, (2, 3))
+        self.tension = SmoothNoise(rng, params.tension_variability, TENSION_TAU_S, self.think_dt, (2,))
+        self.rng = rng
+        self.acc = np.zeros(2)  # accumulated evidence: translate, rotate
+        self.leak = math.exp(-self.think_dt / EVIDENCE_LEAK_S)
         self.delay = params.reaction_delay_s * (SIGHTED_DELAY_FACTOR if sighted else 1.0)
         self.mode = "hold"
         if sighted and task is not None:
             self.mode = "rotate" if task.kind == "rotation" else "translate"
+        self.sign = MODE_SIGN[self.mode]
         self.mode_changes: list[tuple[float, str]] = []
         self.candidate = self.mode
         self.candidate_since = 0.0
@@ -128,15 +131,17 @@ class HumanFollower(TwoHandedBody):
     def _decide(self, t: float, tau: FloatArray, yaw: float, omega_z: float, moving: bool) -> None:
         p = self.params
         theta_off = wrap_angle(yaw - self.mode_yaw)
-        wanted = interpret_torques(float(tau[2]), float(tau[0]), theta_off, omega_z, self.mode, p.trigger_tz_nm, p.trigger_tx_nm)
+        e = evidence(float(tau[2]), float(tau[0]), omega_z, theta_off, self.mode, p.torque_scale_nm, p.roll_scale_nm)
+        dt = self.think_dt
+        self.acc = self.acc * self.leak + np.asarray(e) * dt + EVIDENCE_NOISE * math.sqrt(dt) * self.rng.standard_normal(2) * (np.asarray(e) > 0)
+        np.maximum(self.acc, 0.0, out=self.acc)
+        wanted = None
+        if self.acc.max() >= p.decision_bound_s:
+            wanted = "translate" if self.acc[0] >= self.acc[1] else "rotate"
         if wanted is not None and wanted != self.mode:
-            if self.candidate != wanted:
-                self.candidate, self.candidate_since = wanted, t
-            elif t - self.candidate_since >= p.decision_time_s:
-                self._set_mode(t, wanted)
-        elif wanted is None or wanted == self.mode:
-            self.candidate = self.mode
-        if self.mode != "hold" and not moving and wanted is None:
+            self._set_mode(t, wanted)
+        quiet = e[0] < 0.05 and e[1] < 0.05
+        if self.mode != "hold" and not moving and quiet:
             if self.quiet_since is None:
                 self.quiet_since = t
             elif t - self.quiet_since >= RELEASE_AFTER_S:
@@ -145,6 +150,7 @@ class HumanFollower(TwoHandedBody):
             self.quiet_since = None
 
     def _set_mode(self, t: float, mode: str) -> None:
+        self.acc[:] = 0.0
         self.mode = mode
         self.mode_yaw = self.yaw_seen
         self.candidate = mode
@@ -166,11 +172,15 @@ class HumanFollower(TwoHandedBody):
         # What the person feels is the deflection of its hands, not its own damping effort.
         self.felt += self.felt_lp * (-self.last_spring.sum(axis=0) - self.felt)
         felt_b = self.felt @ board.rotation
-        lateral_yield = p.lateral_yield_nspm if self.mode == "translate" else p.hold_yield_nspm
+        # A person changes what it does over a moment, not in a step (MODE_RAMP_S).
+        target = MODE_SIGN[self.mode]
+        ramp = self.think_dt / MODE_RAMP_S
+        self.sign = min(target, self.sign + ramp) if target > self.sign else max(target, self.sign - ramp)
+        lateral_yield = p.hold_yield_nspm + (p.lateral_yield_nspm - p.hold_yield_nspm) * max(0.0, self.sign)
         v_ref_b = np.array(
             [
                 felt_b[0] / p.anterior_yield_nspm,
-                MODE_SIGN[self.mode] * leader_end_vy + felt_b[1] / lateral_yield,
+                self.sign * leader_end_vy + felt_b[1] / lateral_yield,
                 0.0,
             ]
         )
@@ -182,8 +192,13 @@ class HumanFollower(TwoHandedBody):
         self.targets[:, 2] = self.height + self.points_b[:, 2]
         self.target_velocity = np.broadcast_to(v_ref_w, (2, 3)).copy()
         self.end_ref += v_ref_w * self.think_dt
-        self.feedforward[:] = self.noise.step()
-        self.feedforward[:, 2] += self.weight_share
+        ff = self.feedforward
+        ff[:] = self.noise.step()
+        ff[:, 2] += self.weight_share
+        # The follower's own anterior pull towards itself (board +X at its end).
+        pull = p.tension_n * np.maximum(0.0, 1.0 + self.tension.step())
+        ff[:, 0] += board_rot[0, 0] * pull
+        ff[:, 1] += board_rot[1, 0] * pull
 
     def intent(self) -> dict[str, float | str | bool]:
         return {"mode": self.mode, "tau_z_est": float(self.tau_est[2]), "tau_x_est": float(self.tau_est[0])}

@@ -1,27 +1,35 @@
 """The simulated human leader: holds the board's -X end by two handles and wants a task done.
 
-Model (the "brain" runs at 100 Hz, the hands' impedance at the physics rate):
+One model for every partner: the leader knows the task, never the partner, and what it learned
+in practice comes in through three learned parameters (``cue_gain``, ``pace``, ``firmness``;
+:mod:`control.humans.adaptation`). The "brain" runs at 100 Hz, the hands' impedance at the
+physics rate.
 
-* **Plan.** The leader's intended board pose follows the minimum-jerk trajectory (Eq.
-  calc_min_jerk) from the task's start to its goal. The plan's duration sets the MJ peak speed
-  (``T = 1.875 D / v_peak``) to the person's preferred steady speed for long moves, less for
-  short ones; its phase advances more slowly while the board lags behind the plan (people wait
-  for a partner who is not keeping up).
-* **Hands.** Each hand is a Cartesian impedance towards where it would be if the board were on the
-  plan, plus a quarter of the board's weight and band-limited force noise.
-* **Cues** (section "Lateral and Rotation Movement Characteristics", Figs. ztorqs/xtorqs). At the
-  start the leader rolls the board (a differential vertical force between the hands gives an
-  x-torque whose sign follows Algorithm 1: + for a left translation or a right (ccw) rotation, -
-  otherwise). For a translation it also pushes sideways at once, so the z-torque grows quickly;
-  for a rotation it holds still for about a second first, so the z-torque hovers near zero.
-* **Reaction.** It sees the board with a reaction delay. When the board goes the wrong way (yaw
-  during a translation, sideways drift during a rotation) it corrects: it keeps the roll cue up,
-  pushes harder (stiffer hands) and flexes one arm, mostly the dominant one: a z-torque against
-  the wrong yaw of a translation, or driving the turn of a rotation.
-* **Sighted partner.** With a sighted follower the leader skips the rotation hold and moves
-  more boldly (a 25 % faster plan).
-* **Done.** Once the plan is over and it has seen the board settled at the goal for a moment, it
-  says "done".
+* **Plan** (section minjerk, Fig. cvel). The intended board pose follows the minimum-jerk
+  trajectory (Eq. calc_min_jerk) from the start to the goal for a move shorter than the
+  person's steady distance, with the peak speed ``v_pref sqrt(D / D_steady)``; a longer move
+  accelerates to the preferred steady speed, cruises there and slows down (the plateau of Fig.
+  cvel: a 2+ m move at ~0.35 m/s). The plan's phase advances more slowly, and stops, while the
+  board lags behind it: people wait for a partner who is not keeping up (how long they tolerate
+  a lag: ``hesitancy``, an assumption).
+* **Hands.** Each hand is a Cartesian impedance towards where it would be if the board were on
+  the plan, scaled by ``firmness``, with its sideways pull limited to ``max_hand_force_n``;
+  plus a quarter of the board's weight, an anterior pull towards the person (``tension_n``
+  per hand, each hand fluctuating slowly: the anterior interaction force of section int_force,
+  sized by F_i/F_e ~ 20) and the band-limited hand noise of :class:`~control.humans.body.HandNoise`.
+* **Cues** (section lmsc, Figs. ztorqs/xtorqs). At the start the leader rolls the board (a
+  differential vertical force between the hands, an x-torque whose sign the paper's data give:
+  + for a left translation or a right (ccw) rotation, - otherwise). For a translation it also
+  pushes sideways at once, so the z-torque grows quickly; for a rotation it holds still for about
+  a second first, so the z-torque hovers near zero (without a sighted partner).
+* **Signalling again** (the one rule, for every partner): whenever it sees the board not doing
+  what it wants, the leader cues again, as at the start: while the board lags the plan, or goes
+  the wrong way (yaw in a translation, drift in a rotation); for a wrong way it also pushes
+  harder and flexes one arm, mostly the dominant one (section lmsc: "the leader would flex their
+  arm on one side of the table").
+* **Fine adjustment** (the paper's 90 % analysis). Once the plan is over, a board that has
+  settled off the goal gets a short new plan from where it is to the goal, with its cue.
+* **Done.** Once it has seen the board settled at the goal for a moment, it says "done".
 """
 
 from __future__ import annotations
@@ -31,48 +39,44 @@ import math
 import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
-from control.humans.body import BoardHistory, BoardState, OUNoise, TwoHandedBody, rot_z, skew, smooth_window, wrap_angle
-from control.humans.minjerk import MJ_PEAK_RATE, min_jerk, min_jerk_rate
+from control.humans.body import BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, rot_z, skew, smooth_window, wrap_angle
+from control.humans.minjerk import PlanProfile
 from control.humans.params import ParticipantParams
 from control.tasks import Task
 from control.types import FloatArray
-from control.validate import choice
 
 # A move reaches the person's steady speed only when it is long enough (Fig. cvel: a 2+ m lateral
 # move reached 0.35 m/s); shorter moves peak lower, as sqrt(D / D_steady).
-STEADY_DISTANCE_M = 2.7
+STEADY_DISTANCE_M = 2.0
 STEADY_ANGLE_RAD = 2.3
 # With a partner who sees the task there is nothing to signal first and no confusion to wait
 # out: no rotation hold, and a bolder plan (the paper treats sighted dyads as the upper bound).
 SIGHTED_SPEEDUP = 1.25
-ROLL_CUE_NM = 2.6
-LATERAL_CUE_N = 6.0
 CUE_RAMP_S = 0.3
+ROLL_DELAY_S = 0.2
 CUE_HOLD_S = 1.75
 ROTATION_HOLD_S = 1.0
 CORRECTION_GAIN = 1.4
 FLEX_NM = 4.0
+# Lag of the board behind the plan (a fraction of the task) that the leader tolerates before it
+# slows down (x hesitancy), and at which it signals again.
+LAG_SLOW = 0.06
+LAG_STOP = 0.22
+LAG_CUE = 0.12
+TENSION_TAU_S = 0.4
 GOAL_POSITION_TOL_M = 0.05
 GOAL_ANGLE_TOL_RAD = 0.06
 SETTLE_SPEED_MPS = 0.05
 SETTLE_RATE_RADPS = 0.08
 SETTLE_TIME_S = 0.4
-STRATEGIES = ("natural", "trigger", "firm")
-# A leader trained on NNPC (competency training) learns that the robot copies the board's motion
-# and holds the board firmly: the paper's participants rated NNPC lowest on "my partner did not
-# push or pull too hard" (2.81 against EVIC's 3.44). Firm hands: 8x the relaxed stiffness,
-# 1.6-2.7 kN/m, a co-contracted arm (relaxed arms are 0.2-0.34 kN/m here).
-FIRM_GAIN = 8.0
-TRIGGER_PUSH_N = 10.0
-TRIGGER_ROLL_DELAY_S = 0.2
-TRIGGER_COMPLIANCE = 0.5
-TRIGGER_STOP_MARGIN = 0.07
-TRIGGER_PULSE_S = 0.35
+ADJUST_AFTER_S = 0.6
+MAX_ADJUSTMENTS = 4
+ADJUST_MIN_S = 1.2
 ROLL_SIGN = {"left_translation": 1.0, "right_rotation": 1.0, "left_rotation": -1.0, "right_translation": -1.0}
 
 
 class HumanLeader(TwoHandedBody):
-    """A leader who knows the task; see the module docstring for the model."""
+    """A leader who knows the task, not its partner; see the module docstring for the model."""
 
     role = "leader"
 
@@ -86,85 +90,112 @@ class HumanLeader(TwoHandedBody):
         dt: float,
         *,
         partner_sighted: bool = False,
-        strategy: str = "natural",
     ) -> None:
         super().__init__(params, board.handle_points_b(-1), dt)
         self.partner_sighted = partner_sighted
-        self.strategy = choice("strategy", strategy, STRATEGIES)
-        self.trigger_pulse_until = -1.0
-        self.pulse_label = task.algorithm1_label
-        self.settled_wrong_since: float | None = None
         self.task = task
         self.handle_y = board.handle_y_m
         self.height = height_m
         self.weight_share = board.mass_kg * GRAVITY_MPS2 / 4.0
-        self.noise = OUNoise(rng, params.force_noise_n, 0.12, self.think_dt, (2, 3))
-        self.start = np.array(task.start)
-        self.delta = np.array(task.delta)
-        if task.kind == "rotation":
-            self.extent = abs(float(self.delta[2]))
-            peak = params.preferred_angular_speed_radps * min(1.0, math.sqrt(self.extent / STEADY_ANGLE_RAD))
-        else:
-            self.extent = float(np.hypot(self.delta[0], self.delta[1]))
-            peak = params.preferred_speed_mps * min(1.0, math.sqrt(self.extent / STEADY_DISTANCE_M))
-        if partner_sighted:
-            peak *= SIGHTED_SPEEDUP
-        self.duration = MJ_PEAK_RATE * self.extent / peak
+        self.noise = HandNoise(rng, params.tremor_n, params.drift_n, self.think_dt, (2, 3))
+        self.tension = SmoothNoise(rng, params.tension_variability, TENSION_TAU_S, self.think_dt, (2,))
+        self.goal = np.array(task.goal)
         self.t_cue = params.start_delay_s
-        hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted and strategy in ("natural", "firm") else 0.0
-        self.t_plan = self.t_cue + hold
+        hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted else 0.0
+        self._new_plan(np.array(task.start), self.t_cue + hold, first=True)
         self.roll_sign = ROLL_SIGN.get(task.algorithm1_label, 0.0)
-        self.lateral_push = LATERAL_CUE_N * task.sign if task.kind == "translation" else 0.0
         # The dominant hand does most of the flexing: row 0 is the left hand (+Y), row 1 the right.
         self.flex_share = np.array([0.35, 0.65]) if params.handedness == "right" else np.array([0.65, 0.35])
-        self.s = 0.0
         self.correcting = False
         self.corrections = 0
+        self.adjustments = 0
         self.settled_since: float | None = None
+        self.settled_off_since: float | None = None
         self.done = False
         self.done_t: float | None = None
         self.cue_level = 0.0
+        self.push_level = 0.0
+        self.flex_level = 0.0
+        self.cue_since = self.t_cue
+        # What the person experiences, for its adaptation (control/humans/adaptation.py).
+        self.first_motion_t: float | None = None
+        self.lag_time_s = 0.0
+        self.ahead_time_s = 0.0
+        self.cue_time_s = 0.0
         self.targets = self.points_b + np.array([task.start[0], task.start[1], height_m])
         self.feedforward[:, 2] = self.weight_share
+
+    def _new_plan(self, start: FloatArray, t_plan: float, *, first: bool = False) -> None:
+        """A plan from ``start`` to the goal, beginning at ``t_plan``."""
+        p = self.params
+        self.start = start.copy()
+        self.delta = self.goal - self.start
+        self.delta[2] = wrap_angle(float(self.delta[2]))
+        kind = self.task.kind
+        if kind == "rotation" or (not first and abs(self.delta[2]) > 0.5 * math.hypot(self.delta[0], self.delta[1])):
+            self.extent = max(abs(float(self.delta[2])), 1e-6)
+            steady, speed = STEADY_ANGLE_RAD, p.preferred_angular_speed_radps
+        else:
+            self.extent = max(float(np.hypot(self.delta[0], self.delta[1])), 1e-6)
+            steady, speed = STEADY_DISTANCE_M, p.preferred_speed_mps
+        speed *= p.pace * (SIGHTED_SPEEDUP if self.partner_sighted else 1.0)
+        self.profile = PlanProfile(self.extent, speed, steady, min_duration_s=0.0 if first else ADJUST_MIN_S)
+        self.rotation_plan = kind == "rotation" if first else self.extent == abs(float(self.delta[2]))
+        self.t_plan = t_plan
+        self.s = 0.0
 
     # -- plan -------------------------------------------------------------------------------
     def reference(self) -> tuple[FloatArray, FloatArray]:
         """Planned board pose (x, y, theta) and its rate at the current phase."""
-        pose = self.start + self.delta * min_jerk(self.s)
-        rate = self.delta * (min_jerk_rate(self.s) / self.duration)
+        pose = self.start + self.delta * self.profile.position(self.s)
+        rate = self.delta * (self.profile.rate(self.s) / self.profile.duration_s)
         return pose, rate
 
     def progress(self, x: float, y: float, yaw: float) -> float:
-        """How far along the task the board is, 0 at the start and 1 at the goal."""
-        if self.task.kind == "rotation":
-            return wrap_angle(yaw - self.start[2]) / float(self.delta[2])
+        """How far along the current plan the board is, 0 at its start and 1 at the goal."""
+        if self.rotation_plan:
+            return wrap_angle(yaw - self.start[2]) / float(self.delta[2]) if abs(self.delta[2]) > 1e-9 else 1.0
         d = np.array([x, y]) - self.start[:2]
         return float(d @ self.delta[:2]) / (self.extent * self.extent)
 
     def off_axis(self, x: float, y: float, yaw: float) -> float:
         """Wrong-way motion relative to its tolerance: yaw in a translation, drift in a rotation."""
         if self.task.kind == "rotation":
-            return float(math.hypot(x - self.start[0], y - self.start[1])) / 0.08
-        return abs(wrap_angle(yaw - self.start[2])) / 0.07
+            return float(math.hypot(x - self.task.start[0], y - self.task.start[1])) / 0.08
+        return abs(wrap_angle(yaw - self.task.start[2])) / 0.07
 
     # -- brain --------------------------------------------------------------------------------
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
-        if self.strategy == "trigger":
-            self._think_trigger(t, board, history)
-            return
         p = self.params
         _, x, y, yaw, vx, vy, wz = history.delayed(p.reaction_delay_s)
+        dt = self.think_dt
+        progress = self.progress(x, y, yaw)
+        lag = 0.0
         if t >= self.t_plan and self.s < 1.0:
-            lag = max(0.0, self.s - self.progress(x, y, yaw))
-            speed = min(1.0, max(0.1, 1.0 - max(0.0, lag - 0.08) / 0.25))
-            self.s = min(1.0, self.s + speed * self.think_dt / self.duration)
+            planned = self.profile.position(self.s)
+            if progress > planned and self.s > 0.0 and progress < 1.0:
+                # A partner ahead of the plan is welcome up to where the plan would be soon: the
+                # leader moves its plan on (to at most LAG_CUE ahead), instead of holding it back.
+                self.s = min(self.profile.phase_of(min(progress, planned + LAG_CUE)), 1.0)
+                planned = self.profile.position(self.s)
+            lag = max(0.0, planned - progress)
+            slow, stop = LAG_SLOW * p.hesitancy, LAG_STOP * p.hesitancy
+            speed = 1.0 if lag <= slow else max(0.0, 1.0 - (lag - slow) / max(stop - slow, 1e-6))
+            self.s = min(1.0, self.s + speed * dt / self.profile.duration_s)
+            if lag > LAG_CUE:
+                self.lag_time_s += dt
+            if progress > planned + LAG_CUE:
+                self.ahead_time_s += dt
+        if self.first_motion_t is None and t >= self.t_cue and abs(self.progress(x, y, yaw)) > 0.05:
+            self.first_motion_t = t
         off = self.off_axis(x, y, yaw) if t >= self.t_cue else 0.0
         if not self.correcting and off > 1.0 and not self.done:
             self.correcting = True
             self.corrections += 1
         elif self.correcting and off < 0.45:
             self.correcting = False
-        self.stiffness_scale = (CORRECTION_GAIN if self.correcting else 1.0) * (FIRM_GAIN if self.strategy == "firm" else 1.0)
+        if self.s >= 1.0 and not self.done:
+            self._maybe_adjust(t, x, y, yaw, vx, vy, wz)
 
         pose, rate = self.reference()
         rot = rot_z(float(pose[2]))
@@ -175,32 +206,86 @@ class HumanLeader(TwoHandedBody):
         ff = self.feedforward
         ff[:] = self.noise.step()
         ff[:, 2] += self.weight_share
-        window = smooth_window(t, self.t_cue, self.t_cue + CUE_HOLD_S, CUE_RAMP_S)
-        level = max(window, 1.0 if self.correcting else 0.0)
-        self.cue_level = level if not self.done else 0.0
-        if self.cue_level > 0.0:
-            amplitude = ROLL_CUE_NM * p.cue_strength * level * self.roll_sign
+        # The anterior pull towards the person (board -X at the leader's end), per hand.
+        pull = -p.tension_n * np.maximum(0.0, 1.0 + self.tension.step())
+        c, s_ = math.cos(board.yaw), math.sin(board.yaw)
+        ff[:, 0] += c * pull
+        ff[:, 1] += s_ * pull
+        start_window = smooth_window(t, self.t_cue, self.t_cue + CUE_HOLD_S, CUE_RAMP_S)
+        again = 1.0 if (self.correcting or lag > LAG_CUE or (t >= self.t_plan and self.s < 1.0 and self.adjustments > 0 and lag > LAG_CUE / 2)) else 0.0
+        level = 0.0 if self.done else max(start_window, again)
+        # A cue fades in and out over CUE_RAMP_S, as a hand's effort does.
+        step = dt / CUE_RAMP_S
+        self.cue_level = min(level, self.cue_level + step) if level > self.cue_level else max(level, self.cue_level - step)
+        if self.cue_level <= 0.0:
+            self.cue_since = t
+        else:
+            self.cue_time_s += dt
+            gain = p.cue_gain * self.cue_level
+            sign = self._cue_sign(yaw)
+            # A translation's push comes first and its roll a moment later (Figs. ztorqs/xtorqs:
+            # the z-torque of translations rises at once; the x-torques divide later).
+            roll = 1.0 if self.rotation_plan else smooth_window(t - self.cue_since, ROLL_DELAY_S, math.inf, CUE_RAMP_S)
             # tau_x = h (F_left,z - F_right,z): each hand takes its share of the differential.
-            dfz = amplitude / self.handle_y
+            dfz = p.roll_cue_nm * gain * roll * sign / self.handle_y
             ff[0, 2] += dfz * self.flex_share[0]
             ff[1, 2] -= dfz * self.flex_share[1]
-            push = self.lateral_push * p.cue_strength * window / 2.0
-            ff[:, 0] += -math.sin(pose[2]) * push
-            ff[:, 1] += math.cos(pose[2]) * push
+            # The sideways push, while the board is not ahead of the plan; in the start cue the
+            # arms yield behind it (a signal, not a pull).
+            # (The push fades in and out with the cue's rate: a hand's effort does not step.)
+            want_push = 1.0 if (not self.rotation_plan and progress <= self.profile.position(self.s) + LAG_CUE / 2) else 0.0
+            self.push_level = min(want_push, self.push_level + step) if want_push > self.push_level else max(want_push, self.push_level - step)
+            if self.push_level > 0.0:
+                lateral = self._lateral_sign(pose)
+                push = p.push_cue_n * gain * self.push_level * lateral / 2.0
+                ny = np.array([-math.sin(pose[2]), math.cos(pose[2]), 0.0])
+                ff[:, 0] += ny[0] * push
+                ff[:, 1] += ny[1] * push
+                if start_window > 0.0 and self.adjustments == 0:
+                    self._yield_behind_push(board, ny * lateral, start_window)
             self._yield_in_roll(board)
-        if self.correcting and not self.done:
-            # "The leader would flex their arm on one side of the table": a z-torque from the
-            # anterior forces of the hands, against the wrong yaw of a translation, or driving the
-            # turn of a rotation. tau_z = h (F_right,x - F_left,x) in the board frame.
-            sign = float(np.sign(self.delta[2])) if self.task.kind == "rotation" else -float(np.sign(wrap_angle(yaw - self.start[2])))
-            dfx = sign * FLEX_NM * p.cue_strength / self.handle_y
+        flex_target = 1.0 if self.correcting and not self.done else 0.0
+        self.flex_level = min(flex_target, self.flex_level + step) if flex_target > self.flex_level else max(flex_target, self.flex_level - step)
+        self.stiffness_scale = (1.0 + (CORRECTION_GAIN - 1.0) * self.flex_level) * p.firmness
+        if self.flex_level > 0.0:
+            # A z-torque from the anterior forces of the hands, against the wrong yaw of a
+            # translation, or driving the turn of a rotation. tau_z = h (F_right,x - F_left,x).
+            sign = float(np.sign(self.delta[2])) if self.rotation_plan else -float(np.sign(wrap_angle(yaw - self.task.start[2])))
+            dfx = sign * FLEX_NM * p.cue_strength * p.cue_gain * self.flex_level / self.handle_y
             fx_left, fx_right = -dfx * self.flex_share[0], dfx * self.flex_share[1]
-            c, s_ = math.cos(board.yaw), math.sin(board.yaw)
             ff[0, 0] += c * fx_left
             ff[0, 1] += s_ * fx_left
             ff[1, 0] += c * fx_right
             ff[1, 1] += s_ * fx_right
         self._update_done(t, x, y, yaw, vx, vy, wz)
+
+    def _cue_sign(self, yaw: float) -> float:
+        """The roll's sign: the task's (Algorithm 1's observation); for a fine adjustment, that of
+        the small move it asks for."""
+        if self.adjustments == 0:
+            return self.roll_sign
+        if self.rotation_plan:
+            return 1.0 if self.delta[2] > 0 else -1.0  # ccw = "right rotation" = +
+        return 1.0 if self._lateral_sign(self.start) > 0 else -1.0
+
+    def _lateral_sign(self, pose: FloatArray) -> float:
+        """+1 when the plan's sideways motion is to the board's left (+Y of the board)."""
+        heading = float(pose[2])
+        lateral = -math.sin(heading) * float(self.delta[0]) + math.cos(heading) * float(self.delta[1])
+        return 1.0 if lateral > 0 else -1.0 if lateral < 0 else 0.0
+
+    def _yield_behind_push(self, board: BoardState, direction: FloatArray, weight: float) -> None:
+        """While pushing sideways to signal, the hands do not pull the board back against their
+        own push (a person pushes with a compliant arm): a target behind the handle in the push's
+        direction moves up to it (by ``weight``, which fades with the cue: no step at its end)."""
+        points = board.points_world(self.points_b)
+        behind = (self.targets - points) @ direction
+        slower = (self.target_velocity - board.point_velocities(points)) @ direction
+        for i in (0, 1):
+            if behind[i] < 0.0:
+                self.targets[i] -= weight * behind[i] * direction
+            if slower[i] < 0.0:
+                self.target_velocity[i] -= weight * slower[i] * direction
 
     def _yield_in_roll(self, board: BoardState) -> None:
         """While flexing for a roll cue the hands follow the board's roll instead of resisting it,
@@ -208,97 +293,24 @@ class HumanLeader(TwoHandedBody):
         z = board.points_world(self.points_b)[:, 2]
         self.targets[:, 2] = self.targets[:, 2].mean() + (z - z.mean())
 
-    def _think_trigger(self, t: float, board: BoardState, history: BoardHistory) -> None:
-        """A leader trained on a trigger-based controller (EVIC's competency training).
-
-        It asks for motion with the cue the controller reads (a sideways push, then a roll, for a
-        translation; a roll alone for a rotation) and holds the cue while the board is short of
-        the goal. Meanwhile it walks with the board in the task's DOF (resisting there would itself
-        read as a cue) and holds it on the task's line in the others, with softer hands. It stops
-        cueing just before the goal (the base needs room to slow down), then holds the goal, and
-        if the board settles off it, gives a brief corrective cue the right way.
-        """
-        p = self.params
-        _, x, y, yaw, vx, vy, wz = history.delayed(p.reaction_delay_s)
-        progress = self.progress(x, y, yaw)
+    def _maybe_adjust(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
+        """A settled board off the goal gets a short plan to it (the end-of-task fine adjustment)."""
         moving = math.hypot(vx, vy) > SETTLE_SPEED_MPS or abs(wz) > SETTLE_RATE_RADPS
-        level, label, since = 0.0, self.task.algorithm1_label, t - self.t_cue
-        cueing = t >= self.t_cue and not self.done and progress < 1.0 - TRIGGER_STOP_MARGIN and self.trigger_pulse_until < 0.0
-        self.stiffness_scale = TRIGGER_COMPLIANCE
-        if cueing:
-            # Walk with the board along the task (the hands yield in that DOF) and hold it on
-            # the task's line in the others.
-            pose = self.start.copy()
-            if self.task.kind == "rotation":
-                pose[2] = board.yaw
-            else:
-                along = self.delta[:2] / self.extent
-                pose[:2] += along * float(along @ (board.position[:2] - self.start[:2]))
-            self.s = min(max(self.s, progress), 1.0)
-        else:
-            if t >= self.t_cue:
-                self.s = 1.0
-            pose = np.array(self.task.goal) if self.s >= 1.0 else self.start.copy()
-        rot = rot_z(float(pose[2]))
-        self.targets = np.array([pose[0], pose[1], self.height]) + self.points_b @ rot.T
-        # Damp only the hands' motion relative to the board while walking with it.
-        self.target_velocity = board.point_velocities(board.points_world(self.points_b)) if cueing else np.zeros((2, 3))
-
-        if t >= self.t_cue and not self.done:
-            if cueing:
-                level = smooth_window(t, self.t_cue, math.inf, CUE_RAMP_S)
-            elif self.s >= 1.0:
-                self._maybe_pulse(t, np.array([x, y, yaw]), moving)
-                if t < self.trigger_pulse_until:
-                    level, label = 1.0, self.pulse_label
-                    since = t - (self.trigger_pulse_until - TRIGGER_PULSE_S)
-        self.cue_level = level
-        ff = self.feedforward
-        ff[:] = self.noise.step()
-        ff[:, 2] += self.weight_share
-        if level > 0.0:
-            push = {"left_translation": 1.0, "right_translation": -1.0}.get(label, 0.0) * TRIGGER_PUSH_N * p.cue_strength * level
-            # A trained user pushes first and rolls a moment later, so tau_z leads tau_x.
-            roll_level = level * (smooth_window(since, TRIGGER_ROLL_DELAY_S, math.inf, CUE_RAMP_S) if push else 1.0)
-            dfz = ROLL_SIGN.get(label, 0.0) * ROLL_CUE_NM * p.cue_strength * roll_level / self.handle_y
-            ff[0, 2] += dfz * self.flex_share[0]
-            ff[1, 2] -= dfz * self.flex_share[1]
-            if push:
-                heading = float(board.yaw)
-                ff[:, 0] += -math.sin(heading) * push / 2.0
-                ff[:, 1] += math.cos(heading) * push / 2.0
-            self._yield_in_roll(board)
-        self._update_done(t, x, y, yaw, vx, vy, wz)
-
-    def _maybe_pulse(self, t: float, seen: FloatArray, moving: bool) -> None:
-        """After stopping, correct a settled miss with a short cue towards the goal."""
-        if moving or t < self.trigger_pulse_until + 0.8:
-            self.settled_wrong_since = None
+        off = math.hypot(x - self.goal[0], y - self.goal[1]) > GOAL_POSITION_TOL_M or abs(wrap_angle(yaw - self.goal[2])) > GOAL_ANGLE_TOL_RAD
+        if moving or not off or self.adjustments >= MAX_ADJUSTMENTS:
+            self.settled_off_since = None
             return
-        goal = self.task.goal
-        heading = float(goal[2])
-        lateral = -math.sin(heading) * (goal[0] - seen[0]) + math.cos(heading) * (goal[1] - seen[1])
-        turn = wrap_angle(goal[2] - seen[2])
-        lateral_miss = abs(lateral) / GOAL_POSITION_TOL_M
-        turn_miss = abs(turn) / GOAL_ANGLE_TOL_RAD
-        if max(lateral_miss, turn_miss) < 0.8:
-            self.settled_wrong_since = None
-            return
-        if self.settled_wrong_since is None:
-            self.settled_wrong_since = t
-        elif t - self.settled_wrong_since > 0.5:
-            if lateral_miss >= turn_miss:
-                self.pulse_label = "left_translation" if lateral > 0 else "right_translation"
-            else:
-                self.pulse_label = "right_rotation" if turn > 0 else "left_rotation"
-            self.trigger_pulse_until = t + TRIGGER_PULSE_S
-            self.corrections += 1
-            self.settled_wrong_since = None
+        if self.settled_off_since is None:
+            self.settled_off_since = t
+        elif t - self.settled_off_since >= ADJUST_AFTER_S:
+            self.adjustments += 1
+            self.settled_off_since = None
+            self._new_plan(np.array([x, y, yaw]), t)
 
     def _update_done(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         if self.done or self.s < 1.0:
             return
-        goal = self.task.goal
+        goal = self.goal
         settled = (
             math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD and math.hypot(vx, vy) < SETTLE_SPEED_MPS and abs(wz) < SETTLE_RATE_RADPS
         )
@@ -309,6 +321,18 @@ class HumanLeader(TwoHandedBody):
         elif t - self.settled_since >= SETTLE_TIME_S:
             self.done = True
             self.done_t = t
+
+    def experience(self) -> dict[str, float | int | None]:
+        """What the person felt and saw in this trial (the inputs of its adaptation)."""
+        return {
+            "response_latency_s": None if self.first_motion_t is None else self.first_motion_t - self.t_cue,
+            "lag_time_s": self.lag_time_s,
+            "ahead_time_s": self.ahead_time_s,
+            "cue_time_s": self.cue_time_s,
+            "corrections": self.corrections,
+            "adjustments": self.adjustments,
+            "done": self.done,
+        }
 
     def intent(self) -> dict[str, float | str | bool]:
         """The leader's internal state, recorded alongside the trial in the sim."""

@@ -53,7 +53,6 @@ class StartTrial(_Message):
     seed: int
     participant: dict[str, Any] | None = None
     leader: Literal["simulated", "interactive"] = "simulated"
-    leader_strategy: Literal["natural", "trigger", "firm"] | None = None
     follower: Literal["robot", "human"] = "robot"
     sighted: bool = False
     follower_participant: dict[str, Any] | None = None

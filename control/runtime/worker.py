@@ -42,7 +42,7 @@ from control.runtime import messages as m
 from control.runtime.recorder import TrialRecorder
 from control.safety import SafetyLayer
 from control.tasks import make_task
-from control.trial import SAFETY_STOP_GRACE_S, leader_strategy_for, trial_streams
+from control.trial import SAFETY_STOP_GRACE_S, trial_streams
 from control.types import Command, Observation
 
 
@@ -240,7 +240,7 @@ class ControlWorker:
             self._start_hardware(spec, task)
             return
         rng_leader, rng_follower, rng_noise, rng_noise_f, rng_sensors = trial_streams(spec.seed)
-        params = ParticipantParams(**spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
+        params = ParticipantParams.from_dict(spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
         dyad = spec.follower == "human"
         if dyad and spec.leader != "simulated":
             raise ValueError("a human-human trial needs the simulated leader")
@@ -251,11 +251,10 @@ class ControlWorker:
             leader: Any = InteractiveLeader(task, lab.board, backend.lab.height, dt, self.leader_input)
         elif dyad:
             leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, partner_sighted=spec.sighted)
-            follower_params = ParticipantParams(**spec.follower_participant) if spec.follower_participant else ParticipantParams.sample(rng_follower)
+            follower_params = ParticipantParams.from_dict(spec.follower_participant) if spec.follower_participant else ParticipantParams.sample(rng_follower)
             backend.follower = HumanFollower(follower_params, lab.board, backend.lab.height, rng_noise_f, dt, sighted=spec.sighted, task=task)
         else:
-            strategy = spec.leader_strategy or leader_strategy_for(cfg.controller)
-            leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, strategy=strategy)
+            leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt)
         backend.leader = leader
         points = backend.sensor_points_b if dyad else backend.lab.sensor_points_b
         metadata = {
@@ -296,7 +295,6 @@ class ControlWorker:
                 "seed": spec.seed,
                 "timeout_s": spec.timeout_s,
                 "participant": spec.participant,
-                "leader_strategy": spec.leader_strategy or leader_strategy_for(cfg.controller),
                 "metadata": spec.metadata,
             }
         )

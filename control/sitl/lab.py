@@ -62,7 +62,7 @@ from control.humans.params import ParticipantParams
 from control.sitl.baxter import SIDES, SitlBase, SitlBaxter
 from control.sitl.devices import NatNetServer, NetFTBox, RosbridgeServer
 from control.tasks import Task, make_task
-from control.trial import leader_strategy_for, trial_streams
+from control.trial import trial_streams
 from control.types import BaseTwist
 
 LIFT_S = 0.5
@@ -134,7 +134,6 @@ class TabletTask:
     task: Task
     seed: int
     participant: dict[str, Any] | None
-    leader_strategy: str
     metadata: dict[str, Any] = field(default_factory=dict)
     ready: bool = False
     go_t: float | None = None
@@ -202,7 +201,7 @@ class SitlLab:
         task = trial.task if trial else make_task("translation", "left")
         seed = trial.seed if trial else self.seed
         rng_leader, _rf, rng_noise_l, _rnf, rng_sensors = trial_streams(seed)
-        params = ParticipantParams(**trial.participant) if trial and trial.participant else ParticipantParams.sample(rng_leader)
+        params = ParticipantParams.from_dict(trial.participant) if trial and trial.participant else ParticipantParams.sample(rng_leader)
         sensor_seed = int(rng_sensors.integers(2**31))
         old = self.lab
         lab = SimLab(cfg, robot=True, seed=sensor_seed, grip_board=self.arm_start == "paper")
@@ -227,7 +226,7 @@ class SitlLab:
         gc.freeze()
         with self.lock:
             self.lab = lab
-            self.leader = HumanLeader(task, params, cfg.board, lab.height, rng_noise_l, lab.dt, strategy=trial.leader_strategy) if trial else None
+            self.leader = HumanLeader(task, params, cfg.board, lab.height, rng_noise_l, lab.dt) if trial else None
             self.rest_level = self.rest_target = 1.0
             self.rest_height = float(lab.board_state.position[2])
             self.world_t = 0.0
@@ -401,7 +400,6 @@ class SitlLab:
                 task=task,
                 seed=int(body.get("seed", self.seed)),
                 participant=body.get("participant"),
-                leader_strategy=str(body.get("leader_strategy") or leader_strategy_for(str(body.get("controller", "")))),
                 metadata=dict(body.get("metadata") or {}),
             )
         except (KeyError, TypeError, ValueError) as exc:

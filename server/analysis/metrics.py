@@ -19,17 +19,36 @@ Where the paper is ambiguous, this module decides, and says so:
   values, e.g. 149.91 for translations, are large and positive). Its unit is metres (radians
   for a rotation) times samples, so it depends on the sample rate (the paper's: 200 Hz);
   ``mje_mean`` (the mean absolute residual) does not. ``mje_signed`` is the printed sum.
-* **MTM** (Eq. mtm) on tau_z: ``sum_k (tau'_k^2 + tau'_{k+1}^2)`` over the samples of the
-  completion window, ``tau'`` the time derivative (N·m/s) after the paper's 20 Hz low-pass.
-* **Torque change** (Ivaldi et al.; the paper's tables use tau_z): ``integral tau_z'^2 dt`` over
-  the completion window, (N·m/s)^2·s.
+* **MTM and the tables' torque change are one quantity** (Eq. mtm): ``sum_k (tau'_k^2 +
+  tau'_{k+1}^2)`` over the samples of the completion window on the 200 Hz motion-capture time
+  base, ``tau'`` the time derivative of tau_z at the board centre (N·m/s) after the paper's
+  20 Hz low-pass. The paper names Ivaldi's torque change ``integral (tau_1'^2 + tau_2'^2) dt``
+  for Tables trans/rot/avg_std (its column is ``Delta tau_z'``) and Eq. mtm for the controllers'
+  table; they are the same measure, and Table avg_std's numbers (387 937 for translations, 488
+  454 for rotations) can only be the sum: for a 7 s trial at 200 Hz they mean an rms tau_z' of
+  12-14 N·m/s, a plausible rate for hands that flex a 1.2 m board, whereas the same numbers as
+  ``integral ... dt`` would need an rms of 240 N·m/s (a torque swinging by 25 N·m ten times a
+  second). A sum depends on the sample rate: at the paper's 200 Hz it is comparable with the
+  table; at another rate multiply by 200 / rate. So the project computes one number, ``mtm``,
+  and compares it with the table's column (``experiments/analysis/reference_hhi.toml`` holds it
+  as ``mtm``). The former ``torque_change`` (the integral) is gone: with the table's values it
+  was ~300x too small and manufactured a "huge" difference between controllers and humans.
 * **Interaction force** (Eqs. ftot, fext): ``F_e = m a`` with ``a`` from the motion capture
   differentiated twice and rotated into the board frame, ``F_i = F_t - F_e`` with ``F_t`` the
   measured force; ``avg_interaction_force_x_n`` is the signed mean of ``F_i,x`` (+: towards the
   follower's end) and ``interaction_ratio`` is ``mean |F_i| / mean |F_e|`` in the plane.
 * **t90**: from the 5 % crossing to the first 90 % crossing, actual (``t90_s``) and for the MJ
   reference (``t90_mj_s``).
-* Velocities and forces are averaged over the completion window; speeds are magnitudes.
+* **Average lateral and angular velocity** (Table avg_std's v_y,avg and omega_z,avg): the
+  magnitude of the *mean signed* velocity over the completion window (world y, theta_z), not
+  the mean speed. The table leaves it open; its own numbers decide: a translation's
+  omega_z,avg of 0.004 +- 0.003 rad/s is a net heading change of ~0.03 rad over a trial, whereas
+  a mean |omega_z| that small would need a 1.2 m board carried by two walking people to wobble
+  by less than 0.3 degrees. And for monotonic moves the table's means satisfy
+  ``v_avg = 0.9 D / (t_c - 0.5 s)`` for both task types (control/tasks.py), which is the net
+  displacement over the window. ``avg_velocity``/``max_velocity`` and ``max_angular_velocity``
+  are speeds (magnitudes at each sample).
+* Forces are averaged over the completion window.
 
 A metric that cannot be computed is ``None`` with its reason in ``not_computable``: never a
 silent zero.
@@ -82,8 +101,7 @@ UNITS = {
     "mje": "m·samples (rad·samples for a rotation)",
     "mje_mean": "m (rad for a rotation)",
     "mje_signed": "m·samples (rad·samples)",
-    "mtm": "(N·m/s)^2",
-    "torque_change": "(N·m/s)^2·s",
+    "mtm": "(N·m/s)^2 (a sum over 200 Hz samples)",
     "t90_s": "s",
     "t90_mj_s": "s",
     "avg_velocity": "m/s",
@@ -138,6 +156,13 @@ def _lowpass(t: FloatArray, x: FloatArray, cutoff_hz: float) -> FloatArray:
     return np.asarray(filtfilt(b, a, x, axis=0))
 
 
+def mtm(t: FloatArray, tau_z: FloatArray, mask: NDArray[np.bool_]) -> float:
+    """Eq. mtm: ``sum_t (tau'_t^2 + tau'_{t+1}^2)`` over the masked samples (the table's
+    ``Delta tau_z'``), tau' the time derivative of the (low-passed) z-torque."""
+    rate = np.gradient(tau_z, t)[mask]
+    return float(np.sum(rate[:-1] ** 2 + rate[1:] ** 2))
+
+
 def _mean_max(values: FloatArray) -> tuple[float, float]:
     return float(np.mean(values)), float(np.max(values))
 
@@ -185,8 +210,10 @@ def trial_metrics(series: TrialSeries) -> dict[str, Any]:
     vx, vy, wz = (smoothed_rate(t, series.pose[:, k]) for k in range(3))
     speed = np.hypot(vx, vy)
     out["avg_velocity"], out["max_velocity"] = _mean_max(speed[mask])
-    out["avg_lateral_velocity"] = float(np.mean(np.abs(vy[mask])))
-    out["avg_angular_velocity"], out["max_angular_velocity"] = _mean_max(np.abs(wz[mask]))
+    # Table avg_std's averages are of the signed velocities (see the module docstring).
+    out["avg_lateral_velocity"] = abs(float(np.mean(vy[mask])))
+    out["avg_angular_velocity"] = abs(float(np.mean(wz[mask])))
+    out["max_angular_velocity"] = float(np.max(np.abs(wz[mask])))
     if series.wrench is None:
         cannot(WRENCH_METRICS, "the trial has no force data")
         return _finish(series, out, why)
@@ -194,9 +221,7 @@ def trial_metrics(series: TrialSeries) -> dict[str, Any]:
     force_xy = np.hypot(wrench[:, 0], wrench[:, 1])
     out["avg_force"], out["max_force"] = _mean_max(force_xy[mask])
     out["avg_torque"], out["max_torque"] = _mean_max(np.abs(wrench[mask, 5]))
-    tau_rate = np.gradient(wrench[:, 5], t)[mask]
-    out["mtm"] = float(np.sum(tau_rate[:-1] ** 2 + tau_rate[1:] ** 2))
-    out["torque_change"] = float(np.trapezoid(tau_rate**2, t[mask]))
+    out["mtm"] = mtm(t, wrench[:, 5], mask)
     # Eqs. ftot / fext in the board frame.
     ax_w, ay_w = np.gradient(vx, t), np.gradient(vy, t)
     c, s = np.cos(series.pose[:, 2]), np.sin(series.pose[:, 2])

@@ -20,9 +20,8 @@ from server.models import Participant, Session, Study, SurveyResponse, TrialAtte
 from server.protocol.bundled import bundled_toml
 
 # The metrics of the paper's tables (avg_std, trans/rot correlations, the controllers' table).
-TABLE_METRICS = ("mje", "completion_time_s", "avg_lateral_velocity", "avg_angular_velocity", "torque_change")
+TABLE_METRICS = ("mje", "completion_time_s", "avg_lateral_velocity", "avg_angular_velocity", "mtm")
 EXTRA_METRICS = (
-    "mtm",
     "t90_s",
     "t90_mj_s",
     "avg_velocity",

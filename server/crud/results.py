@@ -19,7 +19,7 @@ from server.analysis.study import completed_attempts
 from server.crud import participants as parts
 from server.models import Participant, Session, Study, TrialAttempt
 
-RESULT_METRICS = ("completion_time_s", "mje", "torque_change", "avg_lateral_velocity", "avg_angular_velocity", "final_position_error_m")
+RESULT_METRICS = ("completion_time_s", "mje", "mtm", "avg_lateral_velocity", "avg_angular_velocity", "final_position_error_m")
 
 
 def _leads(db: DBSession, study: Study) -> list[tuple[Participant, Session]]:

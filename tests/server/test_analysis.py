@@ -70,9 +70,9 @@ def test_torque_metrics_of_a_linear_torque_ramp() -> None:
     m = trial_metrics(series)
     window = (series.t >= m["t_start_s"]) & (series.t <= m["t_end_s"])
     n = int(np.count_nonzero(window))
-    # tau' = slope: MTM = sum (tau'_k^2 + tau'_{k+1}^2) = 2 slope^2 (n - 1); torque change = slope^2 T
+    # tau' = slope: MTM = sum (tau'_k^2 + tau'_{k+1}^2) = 2 slope^2 (n - 1)
     assert m["mtm"] == pytest.approx(2 * slope**2 * (n - 1), rel=1e-3)
-    assert m["torque_change"] == pytest.approx(slope**2 * (series.t[window][-1] - series.t[window][0]), rel=1e-3)
+    assert "torque_change" not in m  # the table's torque change *is* the MTM (one quantity)
     tau = 2.0 + slope * series.t[window]
     assert m["avg_torque"] == pytest.approx(float(np.mean(np.abs(tau))), rel=1e-3)
     assert m["max_torque"] == pytest.approx(float(np.max(tau)), rel=1e-3)
@@ -128,7 +128,7 @@ def test_metrics_cli_on_a_csv_and_on_a_trial_file(tmp_path: Path, capsys: pytest
     _write_csv(tmp_path / "trial.csv", series)
     assert main(["metrics", "--csv", str(tmp_path / "trial.csv"), "--task", "translation", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("completion_time_s", "mje", "mtm", "torque_change", "t90_s", "t90_mj_s", "avg_velocity", "avg_angular_velocity"):
+    for key in ("completion_time_s", "mje", "mtm", "t90_s", "t90_mj_s", "avg_velocity", "avg_angular_velocity"):
         assert key in out
     assert out["completion_time_s"] == pytest.approx((S95 - S05) * 6.0 + 0.5, abs=1e-3)
     write_trial_file(tmp_path / "trial.arrows", series, {"trial_id": "t1", "direction": "left"})
@@ -280,7 +280,7 @@ def test_a_report_for_a_small_study_traces_every_number_to_its_trials(lab: Lab, 
     analysis = lab.api.request("GET", "/api/studies/hri/statistics")
     rows: list[dict[str, Any]] = analysis["trials"]
     assert len(rows) == 16  # 2 participants x 2 controllers x 2 task types x the last 2 trials
-    assert all(r["mje"] is not None and r["torque_change"] is not None for r in rows)  # computed from the files at the trials' end
+    assert all(r["mje"] is not None and r["mtm"] is not None for r in rows)  # computed from the files at the trials' end
     assert set(analysis["conditions"]) == {"evic", "nnpc"}
     versus = {(r["task"], r["metric"]): r for r in analysis["versus_humans"]}
     assert versus[("translation", "completion_time_s")]["hhi_blind"] == {"n": 21, "mean": 7.18, "std": 1.62}

@@ -46,7 +46,7 @@ def test_a_trial_started_through_the_api_runs_in_the_control_process_and_is_reco
         from server.analysis.series import from_trial_file
 
         expected = trial_metrics(from_trial_file(ended["trial_file"]))
-        for name in ("completion_time_s", "mje", "torque_change", "avg_lateral_velocity"):
+        for name in ("completion_time_s", "mje", "mtm", "avg_lateral_velocity"):
             if expected[name] is None:
                 assert name in ended["metrics"]["not_computable"]
             else:

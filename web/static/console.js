@@ -213,7 +213,7 @@
         h("table", { id: "balance" }, h("thead", {}, h("tr", {}, h("th", {}, study.kind === "hri" ? "Controller order / task order" : "Cell"), h("th", {}, "Sessions"))), h("tbody", {}, Object.entries(bal.cells).map(([cell, n]) => h("tr", {}, h("td", {}, cell), h("td", {}, String(n)))))),
         h("p", { class: bal.spread > 1 ? "error" : "muted" }, `Spread between the fullest and emptiest cell: ${bal.spread}`),
       );
-      const LABELS = { completion_time_s: "Completion time (s)", mje: "MJ error", torque_change: "Torque change", avg_lateral_velocity: "Lateral speed (m/s)", avg_angular_velocity: "Angular speed (rad/s)", final_position_error_m: "Final position error (m)" };
+      const LABELS = { completion_time_s: "Completion time (s)", mje: "MJ error", mtm: "MTM (torque change)", avg_lateral_velocity: "Lateral speed (m/s)", avg_angular_velocity: "Angular speed (rad/s)", final_position_error_m: "Final position error (m)" };
       const cell = (x) => (x.n ? (x.n > 1 ? `${fmt(x.mean, 3)} ± ${fmt(x.std, 3)}` : fmt(x.mean, 3)) : "–");
       const row = (r, withCode) => h("tr", {}, withCode ? h("td", {}, r.participant) : null, h("td", {}, `${r.label} (${r.controller})`), h("td", {}, r.task), h("td", {}, String(r.trials)), ...res.metrics.map((m) => h("td", {}, cell(r[m]))));
       const headRow = (withCode) => h("thead", {}, h("tr", {}, withCode ? h("th", {}, "Participant") : null, h("th", {}, "Controller"), h("th", {}, "Task"), h("th", {}, "n"), ...res.metrics.map((m) => h("th", {}, LABELS[m] || m))));
