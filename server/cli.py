@@ -78,6 +78,17 @@ def build_parser() -> argparse.ArgumentParser:
     triggers.add_argument("--out", required=True, help="directory for triggers.json, triggers.png and evic_thresholds.toml")
     triggers.add_argument("--json", action="store_true")
     triggers.set_defaults(handler=triggers_command)
+    calibrate = sub.add_parser("calibrate", help="the simulated people against the paper's blind human-human data, cell by cell (--fit: fit their population)")
+    calibrate.add_argument("--dyads", type=int, default=16, help="blind dyad trials per task direction (default 16)")
+    calibrate.add_argument("--seed", type=int, default=1000, help="the first dyad's seed")
+    calibrate.add_argument("--targets", default=None, help="a calibration-targets TOML (default: experiments/analysis/calibration_targets.toml)")
+    calibrate.add_argument("--population", default=None, help="a population TOML to check (default: control/humans/population.toml)")
+    calibrate.add_argument("--fit", action="store_true", help="search the population's fitted parameters first (see experiments/analysis/calibrate_hhi.py)")
+    calibrate.add_argument("--fit-dyads", type=int, default=6, help="dyads per direction for each candidate of the fit")
+    calibrate.add_argument("--budget-s", type=float, default=1500.0, help="the fit's time budget")
+    calibrate.add_argument("--write", default=None, metavar="FILE", help="with --fit: write the fitted population here")
+    calibrate.add_argument("--json", action="store_true")
+    calibrate.set_defaults(handler=calibrate_command)
     virtual = sub.add_parser("virtual-study", help="simulated participants run the whole protocol through the REST API, then the report")
     virtual.add_argument("--participants", type=int, default=16)
     virtual.add_argument("--seed", type=int, default=1)
@@ -212,6 +223,29 @@ def triggers_command(args: argparse.Namespace) -> dict[str, Any]:
     result = {"source": source, "trials": len(traces), **triggers.to_json(found), "files": [str(out / n) for n in ("triggers.json", "triggers.png", "evic_thresholds.toml")]}
     (out / "triggers.json").write_text(json.dumps(result, indent=1))
     return result
+
+
+def calibrate_command(args: argparse.Namespace) -> dict[str, Any]:
+    from pathlib import Path
+
+    from control.humans.params import read_population
+    from experiments.analysis import calibrate_hhi as cal
+
+    if args.dyads < 2:
+        raise ComanipError("--dyads must be at least 2 (a std needs two trials)")
+    targets = cal.load_targets(args.targets)
+    population = read_population(args.population) if args.population else None
+    fitted = None
+    if args.fit:
+        fitted = cal.fit(args.fit_dyads, budget_s=args.budget_s, start=population)
+        population = fitted["population"]
+        if args.write:
+            note = f"Fitted by `comanip calibrate --fit` (J {fitted['objective_start']:.3f} -> {fitted['objective_end']:.3f}, {fitted['evaluations']} evaluations)."
+            Path(args.write).write_text(cal.population_toml(population, note))
+    out = cal.check(args.dyads, first_seed=args.seed, population=population, targets=targets)
+    if fitted is not None:
+        out["fit"] = {k: v for k, v in fitted.items() if k != "population"}
+    return out
 
 
 def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:

@@ -8,9 +8,21 @@ the participant's link, debrief. The workers run in parallel (``--workers``); th
 trials and surveys are then pooled into one analysis and one report.
 
 The participants: each has human-model parameters drawn from its seed
-(:class:`control.humans.params.ParticipantParams`), passed with every trial, and a survey model.
+(:class:`control.humans.params.ParticipantParams`, the population fitted to the paper's human
+data only), passed with every trial, and a survey model. The same person model meets every
+partner; what it learns is :mod:`control.humans.adaptation`'s one rule, fed after each attempt
+with what its leader felt and saw in it (the trial result's ``leader_experience``), per partner
+as the participant knows it (A or B; the human partner in a dyad study), from the competency
+practice and the first four trials of each task type. The habits it held are in each attempt's
+``participant_model`` and ``leader_learned``, and the JSON's ``learned`` says what each
+participant ended with per partner.
 
-**The survey model.** After a block the participant rates each statement from what it
+**Failures are counted, not hidden**: ``per_controller`` gives, per controller and task type,
+every attempt's outcome (completed, timed out, aborted, excluded) and the scheduled trials that
+reached the attempt cap without completing, beside the means of the analysed trials.
+
+**The survey is a model output** (``survey_model`` in the JSON says so, with its weights), not a
+measurement. After a block the participant rates each statement from what it
 experienced with that controller, as standardised deviations from a human partner:
 
 * ``slow``: the mean completion time of its completed trials, ``(t_c - 8 s) / 3 s``;
@@ -20,7 +32,7 @@ experienced with that controller, as standardised deviations from a human partne
   pushed back), ``(c - 1) / 1``;
 * ``jerk``: the mean deviation from the minimum-jerk movement (``mje_mean``), ``(e - 0.05) / 0.05``.
 
-A rating is ``round(base + leniency + sum_k w_k z_k + noise)`` clipped to 1..5, with the
+A rating is ``round(base + leniency + SURVEY_SCALE sum_k w_k z_k + noise)`` clipped to 1..5, with the
 statement's base (3.5; 3.0 for "too slow" and "confusion"; 4.3 for "safe"), the person's
 leniency ~ N(0, 0.4) and answer noise ~ N(0, 0.5); the weights ``w`` (:data:`SURVEY_WEIGHTS`)
 say which experience each statement is about (slow trials lower "fast enough" and raise "too
@@ -41,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from control.errors import ComanipError
+from control.humans.adaptation import Learner
 from control.humans.params import ParticipantParams
 from server.analysis import study as study_analysis
 from server.analysis.report import write_report
@@ -53,6 +66,12 @@ STUDY_KEY = "virtual"
 MAX_ATTEMPTS = 2
 TRIAL_TIMEOUT_S = 25.0
 BASES = {"too_slow": 3.0, "confusing": 3.0, "safe": 4.3}
+# The experience terms' overall weight: set so that the EVIC-NNPC effect sizes come out of the
+# paper's size (Table survey_stat_sig: "very small" to "medium", one p < 0.05 of 12) rather than
+# the several "huge" effects unscaled weights gave. A modelling choice, not a measurement.
+SURVEY_SCALE = 0.35
+LENIENCY_STD = 0.4
+ANSWER_NOISE_STD = 0.5
 SURVEY_WEIGHTS: dict[str, dict[str, float]] = {
     "helpful": {"slow": -0.5, "fail": -0.8, "confusion": -0.3},
     "fast_enough": {"slow": -0.8},
@@ -107,10 +126,18 @@ class VirtualParticipant:
         self.index = index
         self.rng = np.random.default_rng([seed, index])
         self.params = ParticipantParams.sample(self.rng)
-        self.leniency = float(self.rng.normal(0.0, 0.4))
+        self.leniency = float(self.rng.normal(0.0, LENIENCY_STD))
+        self.learner = Learner()
 
-    def model(self) -> dict[str, float | str]:
-        return {k: v for k, v in self.params.__dict__.items() if isinstance(v, (int, float, str))}
+    def model(self, partner: str | None = None) -> dict[str, float | str]:
+        """The person as it meets ``partner``: its drawn parameters and the habits learned with it."""
+        params = self.params.with_learned(**self.learner.current(partner)) if partner is not None else self.params
+        return {k: v for k, v in params.__dict__.items() if isinstance(v, (int, float, str))}
+
+    def learn(self, attempt: dict[str, Any], *, practice: bool) -> None:
+        spec = attempt.get("spec") or {}
+        metrics = attempt.get("metrics") or {}
+        self.learner.update(partner_of(spec), str(spec.get("simulated_as") or spec.get("task")), metrics.get("leader_experience"), practice=practice)
 
     def demographics(self) -> dict[str, Any]:
         return {
@@ -141,9 +168,18 @@ class VirtualParticipant:
         z = self.experience(attempts)
         out = {}
         for item in items:
-            score = BASES.get(item, 3.5) + self.leniency + sum(w * z[k] for k, w in SURVEY_WEIGHTS.get(item, {}).items()) + self.rng.normal(0.0, 0.5)
+            score = BASES.get(item, 3.5) + self.leniency + SURVEY_SCALE * sum(w * z[k] for k, w in SURVEY_WEIGHTS.get(item, {}).items()) + self.rng.normal(0.0, ANSWER_NOISE_STD)
             out[item] = int(min(5, max(1, round(score))))
         return out
+
+
+def partner_of(spec: dict[str, Any]) -> str:
+    """The partner as the participant knows it: the controller's label (A/B), or the human."""
+    if spec.get("label"):
+        return str(spec["label"])
+    if "blind" in spec:
+        return "human-blind" if spec["blind"] else "human-sighted"
+    return str(spec.get("controller") or "partner")
 
 
 def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> dict[str, Any]:
@@ -159,22 +195,23 @@ def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> d
     # The survey's respondent: the participant, or the dyad's leader (coin flip at enrolment).
     respondent = people[1] if schedule.get("leader") == "participant_2" else people[0]
     token = api.link(respondent["id"])
-    model = vp.model()
     trials = 0
     while True:
         s = api.session(sid)
         state = s["state"]
         if state.startswith("competency_"):
-            t = api.start_trial(sid, task="translation", direction="left", participant_model=model)
-            api.wait_trial(t["id"], timeout_s=900)
+            partner = _competency_partner(schedule, state)
+            t = api.start_trial(sid, task="translation", direction="left", participant_model=vp.model(partner))
+            vp.learn(api.wait_trial(t["id"], timeout_s=900), practice=True)
             trials += 1
             api.advance(sid, s["next"])
         elif state.startswith("block_"):
-            while not api.session(sid)["can_advance"]:
-                t = api.start_trial(sid, participant_model=model)
-                api.wait_trial(t["id"], timeout_s=900)
+            while not (s := api.session(sid))["can_advance"]:
+                upcoming = _next_trial(s)
+                t = api.start_trial(sid, participant_model=vp.model(partner_of(upcoming) if upcoming else None))
+                vp.learn(api.wait_trial(t["id"], timeout_s=900), practice=False)
                 trials += 1
-            api.advance(sid, api.session(sid)["next"])
+            api.advance(sid, s["next"])
         elif state.startswith("survey_"):
             index = int(state[-1])
             form = api.participant_survey(token)
@@ -182,11 +219,26 @@ def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> d
             attempts = [a for t in block for a in t["attempts"]]
             api.participant_submit(token, index, vp.answers([i["id"] for i in form["instrument"]["items"]], attempts))
         elif state == "complete":
-            return {"participant": p["code"], "trials": trials}
+            return {"participant": p["code"], "trials": trials, "learned": vp.learner.habits, "learning": vp.learner.history}
         elif s["next"] is not None:
             api.advance(sid, s["next"])
         else:
             raise ComanipError(f"session {sid} is stuck in {state!r}: {s['waiting_for']}")
+
+
+def _competency_partner(schedule: dict[str, Any], state: str) -> str | None:
+    order = schedule.get("competency_order") or []
+    i = int(state.rsplit("_", 1)[-1]) - 1
+    return str(order[i]) if 0 <= i < len(order) else None
+
+
+def _next_trial(session: dict[str, Any]) -> dict[str, Any] | None:
+    """The spec of the block's next trial to run (what the participant is about to meet)."""
+    block = int(session["state"].rsplit("_", 1)[-1])
+    for trial in session["trials"]:
+        if int(trial.get("block", 1)) == block and trial.get("status") == "to do":
+            return dict(trial)
+    return None
 
 
 def _worker(root: Path, kind: str, participants: list[VirtualParticipant]) -> dict[str, Any]:
@@ -235,30 +287,8 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
         written_reference.write_text(study_analysis.reference_toml(rows, f"virtual human-human study: {participants} simulated dyads (seed {seed})"))
     report = write_report(analysis, root / "report", title=f"Virtual study: {participants} simulated participants (seed {seed})")
     report_s = time.perf_counter() - t_report
-    attempts = [a for res in results for a in res["attempts"] if a.get("schedule_index", 0) >= 0]
-    summary: dict[str, Any] = {}
-
-    def condition_of(a: dict[str, Any]) -> str:
-        return str(a["condition"])
-
-    for controller in sorted({condition_of(a) for a in attempts}):
-        summary[controller] = {}
-        for task in study_analysis.TASKS:
-            mine = [a for a in attempts if condition_of(a) == controller and (a.get("simulated_as") or a["task"]) == task]
-            analysed = [r for r in rows if r["condition"] == controller and r["task"] == task]
-
-            def mean(key: str, analysed: list[dict[str, Any]] = analysed) -> float | None:
-                values = [float(r[key]) for r in analysed if isinstance(r.get(key), (int, float))]
-                return float(np.mean(values)) if values else None
-
-            summary[controller][task] = {
-                "completion_time_s": mean("completion_time_s"),
-                "mje": mean("mje"),
-                "mtm": mean("mtm"),
-                "analysed_trials": len(analysed),
-                "completed": sum(1 for a in mine if a["state"] == "completed"),
-                "aborted": sum(1 for a in mine if a["state"] == "aborted"),
-            }
+    all_attempts = [a for res in results for a in res["attempts"]]
+    summary = outcome_summary(all_attempts, rows)
     survey_means = {labels.get(s_label, s_label): {row["item"]: row[s_label]["mean"] for row in analysis["surveys"]} for s_label in analysis["survey_labels"]}
     wall = time.perf_counter() - t0
     return {
@@ -268,7 +298,17 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
         "workers": len(shares),
         "machine": {"cpus": os.cpu_count()},
         "per_controller": summary,
+        "findings": findings(analysis, summary, labels),
+        "learned": {p["participant"]: p.get("learned", {}) for res in results for p in res["participants"]},
         "survey_means": survey_means,
+        "survey_model": {
+            "what": "a model output, not a measurement: ratings computed from each participant's experience of the partner (server/virtual_study.py)",
+            "bases": BASES,
+            "weights": SURVEY_WEIGHTS,
+            "scale": SURVEY_SCALE,
+            "leniency_std": LENIENCY_STD,
+            "answer_noise_std": ANSWER_NOISE_STD,
+        },
         "trials_run": sum(p["trials"] for res in results for p in res["participants"]),
         "time_s": {
             "total": wall,
@@ -281,3 +321,155 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
         "reference": str(written_reference) if written_reference else None,
         "out": str(root),
     }
+
+
+def _mean(rows: list[dict[str, Any]], key: str) -> float | None:
+    values = [float(r[key]) for r in rows if isinstance(r.get(key), (int, float)) and math.isfinite(r[key])]
+    return float(np.mean(values)) if values else None
+
+
+def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per controller (or human condition) and task type: every attempt's outcome, the scheduled
+    trials that never completed, and beside them the means of the analysed trials."""
+    summary: dict[str, Any] = {}
+    for condition in sorted({str(a["condition"]) for a in attempts}):
+        summary[condition] = {}
+        for task in study_analysis.TASKS:
+            mine = [a for a in attempts if str(a["condition"]) == condition and (a.get("simulated_as") or a["task"]) == task]
+            scheduled = [a for a in mine if (a.get("schedule_index") or 0) >= 0 and not a.get("practice")]
+            practice = [a for a in mine if a not in scheduled]
+            analysed = [r for r in rows if r["condition"] == condition and r["task"] == task]
+            slots: dict[tuple[str, int], list[dict[str, Any]]] = {}
+            for a in scheduled:
+                slots.setdefault((str(a["participant"]), int(a["schedule_index"])), []).append(a)
+            never = sum(1 for tried in slots.values() if not any(a["state"] == "completed" for a in tried))
+            done = [a for a in scheduled if a["state"] == "completed"]
+            timeout = [a for a in scheduled if a.get("outcome") == "timeout"]
+            excluded = [a for a in scheduled if a["state"] == "invalid"]
+            aborted = [a for a in scheduled if a["state"] == "aborted" and a.get("outcome") != "timeout"]
+            span = [r for r in analysed if isinstance(r.get("t_end_s"), (int, float)) and isinstance(r.get("t_start_s"), (int, float)) and isinstance(r.get("t90_s"), (int, float))]
+            summary[condition][task] = {
+                "attempts": len(scheduled),
+                "completed": len(done),
+                "timed_out": len(timeout),
+                "aborted": len(aborted),
+                "excluded": len(excluded),
+                "failed_share": (len(scheduled) - len(done)) / len(scheduled) if scheduled else None,
+                "scheduled_trials": len(slots),
+                "never_completed": never,
+                "practice_attempts": len(practice),
+                "practice_completed": sum(1 for a in practice if a["state"] == "completed"),
+                "analysed_trials": len(analysed),
+                "analysed_directions": sorted({str(r.get("direction")) for r in analysed}),
+                "completion_time_s": _mean(analysed, "completion_time_s"),
+                "mje": _mean(analysed, "mje"),
+                "mtm": _mean(analysed, "mtm"),
+                "t90_s": _mean(analysed, "t90_s"),
+                "t90_mj_s": _mean(analysed, "t90_mj_s"),
+                # The paper's 90 % measure: the time the last 10 % (to the 95 % settle) took.
+                "after_90_s": float(np.mean([r["t_end_s"] - r["t_start_s"] - r["t90_s"] for r in span])) if span else None,
+            }
+    return summary
+
+
+# The paper's stated findings (sections "Discussion" and "Conclusion"), as tests on the virtual
+# study's tables. Each says what the paper found; "reproduced" is whether the virtual study finds
+# the same (None: the virtual study has too few trials to tell, with the reason).
+ALPHA = 0.05
+
+
+def _sig(analysis: dict[str, Any], task: str, metric: str, a: str, b: str) -> dict[str, Any] | None:
+    for row in analysis.get("significance", []):
+        if row["task"] == task and row["metric"] == metric and {row["a"], row["b"]} == {a, b}:
+            return row
+    return None
+
+
+def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str, str]) -> list[dict[str, Any]]:
+    """For each of the paper's findings: whether the virtual study reproduces it, with the numbers."""
+    controllers = [c for c in ("evic", "nnpc") if c in summary]
+    out: list[dict[str, Any]] = []
+
+    def add(finding: str, source: str, checks: list[tuple[bool | None, dict[str, Any]]]) -> None:
+        known = [ok for ok, _ in checks if ok is not None]
+        reproduced = None if not known or len(known) < len(checks) else all(known)
+        out.append({"finding": finding, "source": source, "reproduced": reproduced, "checks": [{"holds": ok, **numbers} for ok, numbers in checks]})
+
+    if len(controllers) == 2:
+        checks = []
+        for task in study_analysis.TASKS:
+            for metric in ("completion_time_s", "mje", "mtm"):
+                e, n = summary["evic"][task].get(metric), summary["nnpc"][task].get(metric)
+                checks.append((None if e is None or n is None else n < e, {"task": task, "metric": metric, "evic": e, "nnpc": n}))
+        add("NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)", "Conclusion", checks)
+        checks = []
+        for task in study_analysis.TASKS:
+            row = _sig(analysis, task, "mtm", "evic", "nnpc")
+            e, n = summary["evic"][task].get("mtm"), summary["nnpc"][task].get("mtm")
+            ok = None if row is None or row.get("p") is None or e is None or n is None else (n < e and row["p"] < ALPHA)
+            checks.append((ok, {"task": task, "evic_mtm": e, "nnpc_mtm": n, "p": None if row is None else row.get("p")}))
+        add("NNPC's partners experienced less force: lower MTM than EVIC, significantly", "Discussion", checks)
+        checks = []
+        for task in study_analysis.TASKS:
+            for metric, should_differ in (("mtm", True), ("mje", False), ("completion_time_s", False)):
+                row = _sig(analysis, task, metric, "evic", "nnpc")
+                p = None if row is None else row.get("p")
+                checks.append((None if p is None else (p < ALPHA) == should_differ, {"task": task, "metric": metric, "p": p, "paper": "different" if should_differ else "not different"}))
+        add("EVIC and NNPC were statistically different only in MTM (not in MJE or completion time)", "Discussion", checks)
+    for reference in ("hhi_blind", "hhi_sighted"):
+        checks = []
+        for c in controllers:
+            for task in study_analysis.TASKS:
+                row = _sig(analysis, task, "completion_time_s", c, reference)
+                p = None if row is None else row.get("p")
+                checks.append((None if p is None else p >= ALPHA, {"controller": c, "task": task, "p": p}))
+        if reference == "hhi_blind":
+            add("Both controllers were not statistically distinguishable from blind human-human dyads in completion time", "Discussion, Conclusion", checks)
+        checks = []
+        for c in controllers:
+            for task in study_analysis.TASKS:
+                for metric in ("mje", "mtm"):
+                    row = _sig(analysis, task, metric, c, reference)
+                    p = None if row is None else row.get("p")
+                    checks.append((None if p is None else p < ALPHA, {"controller": c, "task": task, "metric": metric, "p": p}))
+        name = "blind" if reference == "hhi_blind" else "sighted"
+        if checks and any(ok is not None for ok, _ in checks):
+            add(f"Both controllers differed statistically from {name} human-human dyads in MJE and MTM", "Discussion", checks)
+        elif reference == "hhi_sighted":
+            why = "no sighted human-human reference: run `comanip virtual-study --study hhi` and pass its reference.toml"
+            out.append({"finding": "Both controllers differed statistically from sighted human-human dyads in MJE and MTM", "source": "Discussion", "reproduced": None, "why": why})
+    if controllers:
+        checks = []
+        for c in controllers:
+            for task in study_analysis.TASKS:
+                after = summary[c][task].get("after_90_s")
+                blind = summary.get("blind", {}).get(task, {}).get("after_90_s")
+                checks.append((None if after is None or blind is None else after > blind, {"controller": c, "task": task, "after_90_s": after, "hhi_blind_after_90_s": blind}))
+        if any(ok is not None for ok, _ in checks):
+            add("The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads", "Discussion (Fig. fine)", checks)
+        else:
+            out.append(
+                {
+                    "finding": "The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads",
+                    "source": "Discussion (Fig. fine)",
+                    "reproduced": None,
+                    "why": "no human-human trials in this run to compare with (the paper's table has no 90 % measure)",
+                    "controllers_after_90_s": {c: {t: summary[c][t].get("after_90_s") for t in study_analysis.TASKS} for c in controllers},
+                }
+            )
+    surveys = {row["item"]: row for row in analysis.get("surveys", [])}
+    by_controller = {v: k for k, v in labels.items()}
+    la, lb = by_controller.get("evic"), by_controller.get("nnpc")
+    if la and lb and surveys:
+        paper = {"good_force_amount": ("evic", 3.44, 2.81), "helpful": (None, 3.88, 3.88), "predictable": ("evic", 3.63, 3.5), "fast_enough": ("nnpc", 3.38, 3.63), "too_slow": ("nnpc", 3.31, 2.94)}
+        checks = []
+        for item, (better, evic_paper, nnpc_paper) in paper.items():
+            row = surveys.get(item)
+            if row is None or better is None:
+                continue
+            e, n = (row.get(la) or {}).get("mean"), (row.get(lb) or {}).get("mean")
+            lower_is_better = item == "too_slow"
+            wins = None if e is None or n is None else ((e > n) != lower_is_better if better == "evic" else (n > e) != lower_is_better)
+            checks.append((wins, {"item": item, "evic": e, "nnpc": n, "paper_evic": evic_paper, "paper_nnpc": nnpc_paper}))
+        add("Participants preferred EVIC on force, predictability; NNPC on speed (a model output: the survey is simulated)", "Qualitative results, Discussion", checks)
+    return out

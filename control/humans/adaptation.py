@@ -35,8 +35,8 @@ LAG_S = 1.0
 CUE_MORE = 1.6
 PACE_SLOWER = 0.8
 PACE_FASTER = 1.15
-FIRMER = 1.6
-BOUNDS = {"cue_gain": (0.7, 1.8), "pace": (0.7, 1.3), "firmness": (0.7, 2.0)}
+FIRMER = 3.0
+BOUNDS = {"cue_gain": (0.7, 1.8), "pace": (0.7, 1.3), "firmness": (0.7, 3.5)}
 START = {"cue_gain": 1.0, "pace": 1.0, "firmness": 1.0}
 
 

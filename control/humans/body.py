@@ -10,6 +10,8 @@ from control.humans.params import ParticipantParams
 from control.types import FloatArray
 
 HISTORY_FIELDS = ("t", "x", "y", "yaw", "vx", "vy", "wz")
+# How much harder than it pulls a person holds against a motion it does not want (an assumption).
+RESIST_FACTOR = 2.5
 
 
 class BoardState:
@@ -165,10 +167,14 @@ class TwoHandedBody:
         points = board.points_world(self.points_b)
         velocities = board.point_velocities(points)
         spring = (self.k * self.stiffness_scale) * (self.targets - points)
-        lateral = math.hypot(spring[0, 0], spring[0, 1]), math.hypot(spring[1, 0], spring[1, 1])
+        # The limit is on pulling the board along where the person wants to go (beyond it the
+        # person waits); holding the board against a motion it does not want goes further.
+        tv = self.target_velocity
         for i in (0, 1):
-            if lateral[i] > self.max_spring:
-                spring[i, :2] *= self.max_spring / lateral[i]
+            limit = self.max_spring if spring[i, 0] * tv[i, 0] + spring[i, 1] * tv[i, 1] > 0.0 else RESIST_FACTOR * self.max_spring
+            lateral = math.hypot(spring[i, 0], spring[i, 1])
+            if lateral > limit:
+                spring[i, :2] *= limit / lateral
         forces = spring + self.d * (self.target_velocity - velocities) + self.feedforward
         self.last_spring = spring
         self.last_forces = forces

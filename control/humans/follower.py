@@ -42,6 +42,7 @@ MODE_RAMP_S = 0.3
 EVIDENCE_LEAK_S = 1.0
 EVIDENCE_NOISE = 0.35
 TENSION_TAU_S = 0.4
+TENSION_RISE_S = 1.0
 
 
 def evidence(tau_z: float, tau_x: float, omega_z: float, theta_off: float, mode: str, z_scale: float, x_scale: float) -> tuple[float, float]:
@@ -196,7 +197,7 @@ class HumanFollower(TwoHandedBody):
         ff[:] = self.noise.step()
         ff[:, 2] += self.weight_share
         # The follower's own anterior pull towards itself (board +X at its end).
-        pull = p.tension_n * np.maximum(0.0, 1.0 + self.tension.step())
+        pull = p.tension_n * min(1.0, t / TENSION_RISE_S) * np.maximum(0.0, 1.0 + self.tension.step())
         ff[:, 0] += board_rot[0, 0] * pull
         ff[:, 1] += board_rot[1, 0] * pull
 

@@ -16,20 +16,23 @@ physics rate.
   the plan, scaled by ``firmness``, with its sideways pull limited to ``max_hand_force_n``;
   plus a quarter of the board's weight, an anterior pull towards the person (``tension_n``
   per hand, each hand fluctuating slowly: the anterior interaction force of section int_force,
-  sized by F_i/F_e ~ 20) and the band-limited hand noise of :class:`~control.humans.body.HandNoise`.
+  sized by F_i/F_e ~ 20; it lets the pull go when the board comes towards it, as with a partner
+  who yields) and the band-limited hand noise of :class:`~control.humans.body.HandNoise`.
 * **Cues** (section lmsc, Figs. ztorqs/xtorqs). At the start the leader rolls the board (a
   differential vertical force between the hands, an x-torque whose sign the paper's data give:
   + for a left translation or a right (ccw) rotation, - otherwise). For a translation it also
   pushes sideways at once, so the z-torque grows quickly; for a rotation it holds still for about
   a second first, so the z-torque hovers near zero (without a sighted partner).
-* **Signalling again** (the one rule, for every partner): whenever it sees the board not doing
-  what it wants, the leader cues again, as at the start: while the board lags the plan, or goes
-  the wrong way (yaw in a translation, drift in a rotation); for a wrong way it also pushes
-  harder and flexes one arm, mostly the dominant one (section lmsc: "the leader would flex their
-  arm on one side of the table").
+* **Signalling again** (the one rule, for every partner): while it sees the board lag its plan,
+  the leader cues again, as at the start. When the board goes the wrong way (yaw in a
+  translation, drift in a rotation) it holds harder and flexes one arm, mostly the dominant one
+  (section lmsc: "the leader would flex their arm on one side of the table").
+* **Starting over.** A board that has not moved on for a while although the leader signals
+  and pulls: it lets go of the cue for a moment and starts over from where the board is.
 * **Fine adjustment** (the paper's 90 % analysis). Once the plan is over, a board that has
   settled off the goal gets a short new plan from where it is to the goal, with its cue.
-* **Done.** Once it has seen the board settled at the goal for a moment, it says "done".
+* **Done.** Once it has seen the board settled at the goal for a moment, it says "done"; each
+  fine adjustment it needed widens what it accepts as "at the goal" (:meth:`HumanLeader.tolerance_scale`).
 """
 
 from __future__ import annotations
@@ -63,7 +66,13 @@ FLEX_NM = 4.0
 LAG_SLOW = 0.06
 LAG_STOP = 0.22
 LAG_CUE = 0.12
+ACCEPT_AHEAD = 0.2
+# How far the leader lets the board turn in its hands while it signals a translation.
+PIVOT_YIELD_RAD = 0.15
 TENSION_TAU_S = 0.4
+# The pull is taken up over the first second (as the person lifts and settles the board).
+TENSION_RISE_S = 1.0
+TENSION_GIVE_M = 0.04
 GOAL_POSITION_TOL_M = 0.05
 GOAL_ANGLE_TOL_RAD = 0.06
 SETTLE_SPEED_MPS = 0.05
@@ -72,6 +81,9 @@ SETTLE_TIME_S = 0.4
 ADJUST_AFTER_S = 0.6
 MAX_ADJUSTMENTS = 4
 ADJUST_MIN_S = 1.2
+STUCK_S = 2.0
+RELAX_S = 0.6
+MAX_RESTARTS = 3
 ROLL_SIGN = {"left_translation": 1.0, "right_rotation": 1.0, "left_rotation": -1.0, "right_translation": -1.0}
 
 
@@ -100,7 +112,7 @@ class HumanLeader(TwoHandedBody):
         self.noise = HandNoise(rng, params.tremor_n, params.drift_n, self.think_dt, (2, 3))
         self.tension = SmoothNoise(rng, params.tension_variability, TENSION_TAU_S, self.think_dt, (2,))
         self.goal = np.array(task.goal)
-        self.t_cue = params.start_delay_s
+        self.t_cue = self.first_cue_t = params.start_delay_s
         hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted else 0.0
         self._new_plan(np.array(task.start), self.t_cue + hold, first=True)
         self.roll_sign = ROLL_SIGN.get(task.algorithm1_label, 0.0)
@@ -109,6 +121,8 @@ class HumanLeader(TwoHandedBody):
         self.correcting = False
         self.corrections = 0
         self.adjustments = 0
+        self.restarts = 0
+        self.stuck_progress, self.stuck_since = 0.0, self.t_plan
         self.settled_since: float | None = None
         self.settled_off_since: float | None = None
         self.done = False
@@ -116,6 +130,7 @@ class HumanLeader(TwoHandedBody):
         self.cue_level = 0.0
         self.push_level = 0.0
         self.flex_level = 0.0
+        self.tension_scale = 1.0
         self.cue_since = self.t_cue
         # What the person experiences, for its adaptation (control/humans/adaptation.py).
         self.first_motion_t: float | None = None
@@ -175,8 +190,8 @@ class HumanLeader(TwoHandedBody):
             planned = self.profile.position(self.s)
             if progress > planned and self.s > 0.0 and progress < 1.0:
                 # A partner ahead of the plan is welcome up to where the plan would be soon: the
-                # leader moves its plan on (to at most LAG_CUE ahead), instead of holding it back.
-                self.s = min(self.profile.phase_of(min(progress, planned + LAG_CUE)), 1.0)
+                # leader moves its plan on (to at most ACCEPT_AHEAD ahead), instead of holding it back.
+                self.s = min(self.profile.phase_of(min(progress, planned + ACCEPT_AHEAD)), 1.0)
                 planned = self.profile.position(self.s)
             lag = max(0.0, planned - progress)
             slow, stop = LAG_SLOW * p.hesitancy, LAG_STOP * p.hesitancy
@@ -186,9 +201,13 @@ class HumanLeader(TwoHandedBody):
                 self.lag_time_s += dt
             if progress > planned + LAG_CUE:
                 self.ahead_time_s += dt
-        if self.first_motion_t is None and t >= self.t_cue and abs(self.progress(x, y, yaw)) > 0.05:
+        elif self.s >= 1.0 and not self.done and progress > 1.0 + LAG_CUE:
+            self.ahead_time_s += dt  # the board goes on past the goal
+        if self.first_motion_t is None and t >= self.first_cue_t and abs(self.progress(x, y, yaw)) > 0.05:
             self.first_motion_t = t
-        off = self.off_axis(x, y, yaw) if t >= self.t_cue else 0.0
+        # A wrong way is judged once the start cue has had its effect: during it the board pivots
+        # about a partner who has not moved yet, which the leader expects.
+        off = self.off_axis(x, y, yaw) if t >= self.t_cue + CUE_HOLD_S / 2 else 0.0
         if not self.correcting and off > 1.0 and not self.done:
             self.correcting = True
             self.corrections += 1
@@ -196,9 +215,19 @@ class HumanLeader(TwoHandedBody):
             self.correcting = False
         if self.s >= 1.0 and not self.done:
             self._maybe_adjust(t, x, y, yaw, vx, vy, wz)
+        elif not self.done and t >= self.t_plan:
+            self._maybe_restart(t, progress, x, y, yaw)
 
         pose, rate = self.reference()
-        rot = rot_z(float(pose[2]))
+        start_window = smooth_window(t, self.t_cue, self.t_cue + CUE_HOLD_S, CUE_RAMP_S)
+        yaw_target = float(pose[2])
+        if not self.rotation_plan and self.adjustments == 0:
+            # While it pushes to signal a translation, the leader lets the board turn in its hands
+            # (it does not fight the pivot about a partner who has not moved yet: Fig. ztorqs'
+            # large early z-torques of translations).
+            give = PIVOT_YIELD_RAD / self.params.firmness  # a firmer hold lets it turn less
+            yaw_target += start_window * max(-give, min(give, wrap_angle(board.yaw - yaw_target)))
+        rot = rot_z(yaw_target)
         offsets = self.points_b @ rot.T
         self.targets = np.array([pose[0], pose[1], self.height]) + offsets
         self.target_velocity = np.array([rate[0], rate[1], 0.0]) + offsets @ skew(np.array([0.0, 0.0, rate[2]])).T
@@ -207,12 +236,18 @@ class HumanLeader(TwoHandedBody):
         ff[:] = self.noise.step()
         ff[:, 2] += self.weight_share
         # The anterior pull towards the person (board -X at the leader's end), per hand.
-        pull = -p.tension_n * np.maximum(0.0, 1.0 + self.tension.step())
         c, s_ = math.cos(board.yaw), math.sin(board.yaw)
+        # The pull holds the board taut against a partner who holds it; a board that comes towards
+        # the leader when it pulls (a yielding partner) makes it let go of the pull (feedback on what
+        # it feels, the same with any partner).
+        towards = max(0.0, -((board.position[0] - pose[0]) * c + (board.position[1] - pose[1]) * s_))
+        self.tension_scale += 0.1 * (max(0.0, 1.0 - towards / TENSION_GIVE_M) - self.tension_scale)
+        pull = -p.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.maximum(0.0, 1.0 + self.tension.step())
         ff[:, 0] += c * pull
         ff[:, 1] += s_ * pull
-        start_window = smooth_window(t, self.t_cue, self.t_cue + CUE_HOLD_S, CUE_RAMP_S)
-        again = 1.0 if (self.correcting or lag > LAG_CUE or (t >= self.t_plan and self.s < 1.0 and self.adjustments > 0 and lag > LAG_CUE / 2)) else 0.0
+        # Signal again only while the partner lags (not past the goal); a wrong way is corrected by
+        # flexing an arm (below), not by repeating the task's cue.
+        again = 1.0 if (lag > LAG_CUE and progress < 1.0) else 0.0
         level = 0.0 if self.done else max(start_window, again)
         # A cue fades in and out over CUE_RAMP_S, as a hand's effort does.
         step = dt / CUE_RAMP_S
@@ -293,10 +328,36 @@ class HumanLeader(TwoHandedBody):
         z = board.points_world(self.points_b)[:, 2]
         self.targets[:, 2] = self.targets[:, 2].mean() + (z - z.mean())
 
+    def _maybe_restart(self, t: float, progress: float, x: float, y: float, yaw: float) -> None:
+        """A board that has not moved on for STUCK_S while the leader signals and pulls: the leader
+        lets go of its cue and push for a moment and starts over from where the board is, with
+        the start cue (people try something else when more effort does not work, whoever the
+        partner; an assumption, as is its timing)."""
+        if abs(progress - self.stuck_progress) > 0.03:
+            self.stuck_progress, self.stuck_since = progress, t
+            return
+        if t - self.stuck_since < STUCK_S:
+            return
+        if self.adjustments > 0:
+            # A fine adjustment that does not move the board is given up (the next one, if any,
+            # accepts a little more).
+            self.s = 1.0
+            self.stuck_progress, self.stuck_since = 0.0, t
+            return
+        if self.restarts >= MAX_RESTARTS:
+            return
+        self.restarts += 1
+        self.correcting = False
+        self.t_cue = t + RELAX_S
+        hold = ROTATION_HOLD_S if self.task.kind == "rotation" and not self.partner_sighted else 0.0
+        self._new_plan(np.array([x, y, yaw]), self.t_cue + hold, first=True)
+        self.stuck_progress, self.stuck_since = 0.0, self.t_cue
+
     def _maybe_adjust(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         """A settled board off the goal gets a short plan to it (the end-of-task fine adjustment)."""
         moving = math.hypot(vx, vy) > SETTLE_SPEED_MPS or abs(wz) > SETTLE_RATE_RADPS
-        off = math.hypot(x - self.goal[0], y - self.goal[1]) > GOAL_POSITION_TOL_M or abs(wrap_angle(yaw - self.goal[2])) > GOAL_ANGLE_TOL_RAD
+        widen = self.tolerance_scale()
+        off = math.hypot(x - self.goal[0], y - self.goal[1]) > GOAL_POSITION_TOL_M * widen or abs(wrap_angle(yaw - self.goal[2])) > GOAL_ANGLE_TOL_RAD * widen
         if moving or not off or self.adjustments >= MAX_ADJUSTMENTS:
             self.settled_off_since = None
             return
@@ -307,12 +368,23 @@ class HumanLeader(TwoHandedBody):
             self.settled_off_since = None
             self._new_plan(np.array([x, y, yaw]), t)
 
+    def tolerance_scale(self) -> float:
+        """How close to the goal is close enough: each fine adjustment that was needed widens it
+        by half (up to 3x). People settle for "good enough" when the last bit keeps failing, with
+        any partner; the rule and its size are an assumption (the paper's participants simply
+        said when they were done)."""
+        return min(3.0, 1.0 + 0.5 * self.adjustments)
+
     def _update_done(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         if self.done or self.s < 1.0:
             return
         goal = self.goal
+        widen = self.tolerance_scale()
         settled = (
-            math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD and math.hypot(vx, vy) < SETTLE_SPEED_MPS and abs(wz) < SETTLE_RATE_RADPS
+            math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M * widen
+            and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD * widen
+            and math.hypot(vx, vy) < SETTLE_SPEED_MPS
+            and abs(wz) < SETTLE_RATE_RADPS
         )
         if not settled:
             self.settled_since = None
@@ -325,12 +397,13 @@ class HumanLeader(TwoHandedBody):
     def experience(self) -> dict[str, float | int | None]:
         """What the person felt and saw in this trial (the inputs of its adaptation)."""
         return {
-            "response_latency_s": None if self.first_motion_t is None else self.first_motion_t - self.t_cue,
+            "response_latency_s": None if self.first_motion_t is None else self.first_motion_t - self.first_cue_t,
             "lag_time_s": self.lag_time_s,
             "ahead_time_s": self.ahead_time_s,
             "cue_time_s": self.cue_time_s,
             "corrections": self.corrections,
             "adjustments": self.adjustments,
+            "restarts": self.restarts,
             "done": self.done,
         }
 

@@ -24,8 +24,9 @@ Where each field comes from:
   the hands' force noise (:class:`control.humans.body.HandNoise`); levels from motor-control
   literature (force tremor of ~0.05 N at light loads), an assumption, checked against the torque
   rates the paper's MTM implies (``comanip calibrate`` reports the still-board share).
-* ``max_hand_force_n``: the sideways force at which a person stops pulling harder and waits
-  instead (an assumption: the paper reports no such limit).
+* ``max_hand_force_n``: the sideways force at which a person stops pulling the board harder
+  along its plan and waits instead (it resists an unwanted motion up to 2.5 times that; an
+  assumption: the paper reports no such limit).
 
 The **learned** fields (``cue_gain``, ``pace``, ``firmness``) start at 1 and change only by
 :func:`control.humans.adaptation.adapt`, one rule for every partner (see there).

@@ -38,10 +38,8 @@ and after.
 
 from __future__ import annotations
 
-import argparse
 import concurrent.futures
 import copy
-import json
 import math
 import os
 import time
@@ -202,10 +200,10 @@ def compare(results: list[dict[str, Any]], targets: dict[str, Any]) -> dict[str,
         "tau_z_threshold_nm": float(th.get("tau_z_threshold_nm", math.nan)),
         "tau_x_threshold_nm": float(th.get("tau_x_threshold_nm", math.nan)),
     }
-    behaviours = [
-        {"cell": key, "paper": float(behaviour[key]), "sim": sim_behaviour[key], "ratio": sim_behaviour[key] / float(behaviour[key]), "within": abs(sim_behaviour[key] / float(behaviour[key]) - 1.0) <= MEAN_TOLERANCE}
-        for key in BEHAVIOUR
-    ]
+    behaviours = []
+    for key in BEHAVIOUR:
+        ratio = sim_behaviour[key] / float(behaviour[key])
+        behaviours.append({"cell": key, "paper": float(behaviour[key]), "sim": sim_behaviour[key], "ratio": ratio, "within": abs(ratio - 1.0) <= MEAN_TOLERANCE})
     still = [r["still_share"] for r in results if "still_share" in r]
     total = sum(f["trials"] for f in failures.values())
     not_done = sum(f["trials"] - f["completed"] for f in failures.values())
@@ -213,6 +211,7 @@ def compare(results: list[dict[str, Any]], targets: dict[str, Any]) -> dict[str,
         "table_avg_std": cells,
         "behaviour": behaviours,
         "tau_z_separates": bool(th.get("tau_z_separates", False)),
+        "torque_levels_nm": th.get("levels", {}),
         "failures": failures,
         "still_board_mtm_share": {"mean": float(np.mean(still)) if still else None, "max": float(np.max(still)) if still else None},
         "all_means_within": all(c["mean_within"] for c in cells),
@@ -237,12 +236,13 @@ def check(dyads: int = 16, *, first_seed: int = 1000, population: dict[str, Any]
     return out
 
 
-def fit(dyads: int = 6, *, budget_s: float = 1500.0, first_seed: int = 2000, workers: int | None = None) -> dict[str, Any]:
-    """The coordinate search of the module docstring; returns the best population and its path."""
+def fit(dyads: int = 6, *, budget_s: float = 1500.0, first_seed: int = 2000, workers: int | None = None, start: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The coordinate search of the module docstring, from ``start`` (the bundled population by
+    default); returns the best population, the objective before and after, and every step."""
     from control.humans.params import load_population, validate_population
 
     targets = load_targets()
-    best = load_population()
+    best = copy.deepcopy(start) if start is not None else load_population()
     t0 = time.perf_counter()
     best_j = check(dyads, first_seed=first_seed, population=best, targets=targets, workers=workers)["objective"]
     start_j = best_j
@@ -289,40 +289,10 @@ def population_toml(pop: dict[str, dict[str, Any]], note: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--dyads", type=int, default=16, help="trials per task direction for the check (default 16)")
-    parser.add_argument("--seed", type=int, default=1000, help="the first dyad's seed")
-    parser.add_argument("--fit", action="store_true", help="search the population's fitted parameters first")
-    parser.add_argument("--fit-dyads", type=int, default=6)
-    parser.add_argument("--budget-s", type=float, default=1500.0)
-    parser.add_argument("--write", action="store_true", help="with --fit: write the fitted population to control/humans/population.toml")
-    parser.add_argument("--targets", default=None, help="a calibration-targets TOML (default: the bundled one)")
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-    if args.dyads < 2:
-        raise ConfigError("--dyads must be at least 2 (a std needs two trials)")
-    targets = load_targets(args.targets)
-    population = None
-    fitted: dict[str, Any] | None = None
-    if args.fit:
-        fitted = fit(args.fit_dyads, budget_s=args.budget_s)
-        population = fitted["population"]
-        if args.write:
-            from control.humans.params import POPULATION_FILE
+    """``python -m experiments.analysis.calibrate_hhi ...`` is ``comanip calibrate ...``."""
+    from server.cli import main as comanip
 
-            POPULATION_FILE.write_text(population_toml(population, f"Fitted by `comanip calibrate --fit` (J {fitted['objective_start']:.3f} -> {fitted['objective_end']:.3f}, {fitted['evaluations']} evaluations)."))
-    out = check(args.dyads, first_seed=args.seed, population=population, targets=targets)
-    if fitted is not None:
-        out["fit"] = {k: v for k, v in fitted.items() if k != "population"}
-    if args.json:
-        print(json.dumps(out, indent=2, default=float))
-    else:
-        for c in out["table_avg_std"]:
-            print(f"{c['cell']:36s} paper {c['paper_mean']:>10.4g} ± {c['paper_std']:<9.4g} sim {c['sim_mean']:>10.4g} ± {c['sim_std']:<9.4g} ratio {c['ratio_mean']:.2f} / {c['ratio_std']:.2f}")
-        for b in out["behaviour"]:
-            print(f"{b['cell']:36s} paper {b['paper']:>10.4g}             sim {b['sim']:>10.4g}             ratio {b['ratio']:.2f}")
-        print(f"tau_z separates: {out['tau_z_separates']}; failures: {out['failures']}; objective {out['objective']:.3f}")
-    return 0
+    return comanip(["calibrate", *(argv if argv is not None else __import__("sys").argv[1:])])
 
 
 if __name__ == "__main__":

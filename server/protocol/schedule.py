@@ -41,7 +41,7 @@ def hri_schedule(study: HRIStudy, index: int) -> dict[str, Any]:
     for block_no, label in enumerate(controller_order, start=1):
         for kind in task_order:
             t = tasks[kind]
-            runs = [(d, r) for d in t.directions for r in range(1, t.trials_per_direction + 1)]
+            runs = t.runs()
             for k, (direction, repetition) in enumerate(runs):
                 trials.append(
                     {

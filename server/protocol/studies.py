@@ -25,11 +25,16 @@ class _Strict(BaseModel):
 
 
 class TaskType(_Strict):
-    """A task type run one direction then the other, ``trials_per_direction`` times each."""
+    """A task type run in both directions, ``trials_per_direction`` times each, in the order
+    ``direction_order`` says: ``alternate`` (first, other, first, other, ...: the paper's "ran
+    that task type one direction, and then ran the same task type, but in the other direction",
+    read as pairs; so the last trials analysed cover both directions) or ``blocked`` (all of
+    the first direction, then all of the other)."""
 
     name: Literal["translation", "rotation"]
     first_direction: str
     trials_per_direction: Annotated[int, Field(ge=1, le=20)] = 3
+    direction_order: Literal["alternate", "blocked"] = "alternate"
     timeout_s: Annotated[float, Field(gt=0, le=600)] = 40.0
 
     @model_validator(mode="after")
@@ -42,6 +47,14 @@ class TaskType(_Strict):
     def directions(self) -> tuple[str, str]:
         a, b = PLANAR_DIRECTIONS[self.name]
         return (a, b) if self.first_direction == a else (b, a)
+
+    def runs(self) -> list[tuple[str, int]]:
+        """(direction, repetition) of each trial of this task type, in order."""
+        first, other = self.directions
+        n = self.trials_per_direction
+        if self.direction_order == "blocked":
+            return [(first, r) for r in range(1, n + 1)] + [(other, r) for r in range(1, n + 1)]
+        return [(d, r) for r in range(1, n + 1) for d in (first, other)]
 
 
 class Survey(_Strict):

@@ -13,7 +13,7 @@ from control.humans.params import ParticipantParams
 from control.tasks import make_task
 from control.types import Command
 
-STILL = ParticipantParams(start_delay_s=1e3, force_noise_n=0.0)
+STILL = ParticipantParams(start_delay_s=1e3, tremor_n=0.0, drift_n=0.0, tension_n=0.0)
 
 
 def _robot_at_rest(config: LabConfig, seconds: float = 3.0) -> tuple[SimBackend, HumanLeader]:

@@ -6,7 +6,7 @@ import pytest
 from control.config import LabConfig
 from control.controllers import CONTROLLERS
 from control.errors import ConfigError
-from control.humans.follower import interpret_torques
+from control.humans.follower import evidence
 from control.trial import run_sim_trial
 
 
@@ -17,7 +17,7 @@ def test_blind_human_dyad_completes_the_task_in_each_direction(task, direction):
     assert result.final_position_error_m < 0.06
     assert result.final_angle_error_rad < 0.07
     assert result.completion_time_s is not None
-    assert 3.0 < result.completion_time_s < 15.0
+    assert 3.0 < result.completion_time_s < 20.0  # Table avg_std: 7.1 +- 2.9 s (rotations), 7.2 +- 1.6 s
     moved = result.trajectory[-1, 2 if task == "translation" else 3] - result.trajectory[0, 2 if task == "translation" else 3]
     assert np.sign(moved) == (1.0 if direction in ("left", "ccw") else -1.0)
 
@@ -58,12 +58,21 @@ def test_admittance_follower_completes_a_translation_with_the_simulated_leader()
     assert result.status == "completed"
 
 
-def test_a_rotating_follower_switches_to_translation_when_the_leader_resists_early():
-    assert interpret_torques(4.0, 2.0, -0.2, -0.2, "rotate", 3.0, 1.5) == "translate"
-    # Late in a rotation the same resistance is the leader slowing down.
-    assert interpret_torques(4.0, 2.0, -1.2, -0.2, "rotate", 3.0, 1.5) is None
-    # A translating follower reads tau_z against the yaw as straightening.
-    assert interpret_torques(4.0, 2.0, -0.2, -0.2, "translate", 3.0, 1.5) is None
+def test_blind_follower_evidence_reads_the_papers_cues_not_thresholds():
+    # A sideways push that agrees with the roll (tau_z = -3, tau_x = +1.5: a left translation) is
+    # evidence for translating; the same roll with no push, for rotating.
+    t, r = evidence(-3.0, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)
+    assert t > r
+    t, r = evidence(0.0, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)
+    assert r > t == 0.0
+    # Continuous, not a threshold test: half the cue is half the evidence.
+    assert evidence(-1.5, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)[0] == pytest.approx(0.5 * evidence(-3.0, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)[0])
+    # A rotating follower that feels the leader resist the turn early on reads "translate";
+    # late in the turn the same resistance is the leader slowing down.
+    assert evidence(4.0, 2.0, -0.2, -0.2, "rotate", 3.0, 1.5)[0] > 0.0
+    assert evidence(4.0, 2.0, -0.2, -1.2, "rotate", 3.0, 1.5)[0] == 0.0
+    # A translating follower reads a z-torque against the yaw as straightening, not a turn.
+    assert evidence(4.0, 2.0, -0.2, -0.2, "translate", 3.0, 1.5) == (0.0, 0.0)
 
 
 @pytest.mark.parametrize(

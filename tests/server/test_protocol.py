@@ -76,9 +76,11 @@ def test_hri_schedule_has_6_trials_per_task_type_per_controller_and_flags_the_la
         for task in ("translation", "rotation"):
             runs = [t for t in trials if t["label"] == label and t["task"] == task]
             assert len(runs) == 6
-            assert [t["direction"] for t in runs][:3] == [runs[0]["direction"]] * 3
-            assert {t["direction"] for t in runs[3:]} != {runs[0]["direction"]}
+            first, other = runs[0]["direction"], runs[1]["direction"]
+            assert first != other
+            assert [t["direction"] for t in runs] == [first, other] * 3  # alternating pairs
             assert [t["analysed"] for t in runs] == [False] * 4 + [True] * 2
+            assert {t["direction"] for t in runs if t["analysed"]} == {first, other}  # both directions reach the metrics
     assert {t["controller"] for t in trials} == {"nnpc", "evic"}
 
 
@@ -165,3 +167,13 @@ def test_the_dyad_session_runs_its_own_sequence():
         check_session_transition(state, HHI_SESSION_STATES[i + 1], states=HHI_SESSION_STATES)
     with pytest.raises(IllegalTransition, match="allowed next: block_1"):
         check_session_transition("demographics", "competency_1", states=HHI_SESSION_STATES)
+
+
+def test_blocked_direction_order_runs_three_one_way_then_three_the_other():
+    raw = hri_dict()
+    for t in raw["task_types"]:
+        t["direction_order"] = "blocked"
+    schedule = hri_schedule(parse_study(raw, "t"), 0)
+    runs = [t for t in schedule["trials"] if t["label"] == "A" and t["task"] == "translation"]
+    assert [t["direction"] for t in runs][:3] == [runs[0]["direction"]] * 3
+    assert len({t["direction"] for t in runs if t["analysed"]}) == 1

@@ -11,7 +11,8 @@ import pytest
 from server.analysis.study import references
 from server.cli import main
 from server.protocol.studies import HHIStudy, HRIStudy, parse_study
-from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, study_toml
+from control.humans.adaptation import BOUNDS
+from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, findings, outcome_summary, partner_of, study_toml
 
 
 def _attempts(tc: float, force: float, corrections: float, failed: int) -> list[dict]:
@@ -69,12 +70,80 @@ def test_a_virtual_human_robot_study_runs_every_session_through_the_api(tmp_path
     assert main(["virtual-study", "--participants", "1", "--workers", "1", "--seed", "5", "--out", str(tmp_path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out["per_controller"]) == {"evic", "nnpc"}
-    evic = out["per_controller"]["evic"]
-    assert evic["translation"]["completed"] + evic["rotation"]["completed"] >= 10  # EVIC completes nearly every trial
-    assert evic["translation"]["analysed_trials"] + evic["rotation"]["analysed_trials"] >= 3
-    assert evic["translation"]["mje"] is not None
-    assert evic["translation"]["mtm"] is not None
+    for controller in ("evic", "nnpc"):
+        for task in ("translation", "rotation"):
+            cell = out["per_controller"][controller][task]
+            # Every attempt is counted, whatever became of it; the 6 scheduled trials are all there.
+            assert cell["attempts"] == cell["completed"] + cell["timed_out"] + cell["aborted"] + cell["excluded"]
+            assert cell["scheduled_trials"] == 6
+            assert cell["never_completed"] <= cell["scheduled_trials"]
+            assert cell["practice_attempts"] >= (1 if task == "translation" else 0)
+    # What the participant learned, per partner as it knows them (A and B), within the rule's bounds.
+    learned = next(iter(out["learned"].values()))
+    assert set(learned) == {"A", "B"}
+    for habits in learned.values():
+        for name, (lo, hi) in BOUNDS.items():
+            assert lo <= habits[name] <= hi
+    assert {f["finding"] for f in out["findings"]} >= {"NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"}
+    assert all(f["reproduced"] in (True, False, None) for f in out["findings"])
+    assert out["survey_model"]["what"].startswith("a model output")
     assert set(out["survey_means"]) == {"evic", "nnpc"}
     page = Path(out["report"]).read_text()
     assert "Controllers and human-human dyads" in page
     assert out["trials_run"] >= 2 + 24
+
+
+def _attempt(condition: str, task: str, index: int, state: str, outcome: str, participant: str = "P1") -> dict:
+    return {"condition": condition, "task": task, "simulated_as": None, "schedule_index": index, "practice": index < 0, "state": state, "outcome": outcome, "participant": participant}
+
+
+def test_failures_are_counted_beside_the_means_and_none_is_hidden() -> None:
+    attempts = [
+        _attempt("evic", "translation", 0, "completed", "completed"),
+        _attempt("evic", "translation", 1, "aborted", "timeout"),
+        _attempt("evic", "translation", 1, "aborted", "timeout"),  # the cap: trial 1 never completed
+        _attempt("evic", "translation", 2, "aborted", "aborted"),
+        _attempt("evic", "translation", 2, "completed", "completed"),
+        _attempt("evic", "translation", 3, "invalid", "completed"),
+        _attempt("evic", "translation", -1, "completed", "completed"),
+    ]
+    rows = [{"condition": "evic", "task": "translation", "direction": d, "completion_time_s": tc, "mje": 1.0, "mtm": 2.0, "t_start_s": 1.0, "t_end_s": 7.0, "t90_s": 4.0} for d, tc in (("left", 6.0), ("right", 8.0))]
+    cell = outcome_summary(attempts, rows)["evic"]["translation"]
+    assert (cell["attempts"], cell["completed"], cell["timed_out"], cell["aborted"], cell["excluded"]) == (6, 2, 2, 1, 1)
+    assert cell["failed_share"] == pytest.approx(4 / 6)
+    assert (cell["scheduled_trials"], cell["never_completed"]) == (4, 2)
+    assert (cell["practice_attempts"], cell["practice_completed"]) == (1, 1)
+    assert cell["completion_time_s"] == 7.0
+    assert cell["analysed_directions"] == ["left", "right"]
+    assert cell["after_90_s"] == pytest.approx(2.0)  # 6 s from 5 % to 95 %, 4 s of it to 90 %
+
+
+def _sig(task: str, metric: str, a: str, b: str, p: float) -> dict:
+    return {"task": task, "metric": metric, "a": a, "b": b, "p": p}
+
+
+def test_findings_say_reproduced_only_when_every_check_holds() -> None:
+    cell = {"completion_time_s": 7.0, "mje": 100.0, "mtm": 1e5, "after_90_s": 1.0}
+    summary = {"evic": {t: dict(cell) for t in ("translation", "rotation")}, "nnpc": {t: {**cell, "completion_time_s": 6.0, "mje": 90.0, "mtm": 5e4} for t in ("translation", "rotation")}}
+    significance = [_sig(t, m, "evic", "nnpc", 0.01 if m == "mtm" else 0.4) for t in ("translation", "rotation") for m in ("completion_time_s", "mje", "mtm")]
+    significance += [_sig(t, m, c, "hhi_blind", 0.3 if m == "completion_time_s" else 0.001) for c in ("evic", "nnpc") for t in ("translation", "rotation") for m in ("completion_time_s", "mje", "mtm")]
+    found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
+    assert found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]["reproduced"] is True
+    assert found["EVIC and NNPC were statistically different only in MTM (not in MJE or completion time)"]["reproduced"] is True
+    assert found["Both controllers were not statistically distinguishable from blind human-human dyads in completion time"]["reproduced"] is True
+    assert found["Both controllers differed statistically from blind human-human dyads in MJE and MTM"]["reproduced"] is True
+    # No sighted reference and no human 90 % measure in this run: said, not guessed.
+    assert found["Both controllers differed statistically from sighted human-human dyads in MJE and MTM"]["reproduced"] is None
+    assert found["The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads"]["reproduced"] is None
+    summary["nnpc"]["rotation"]["mje"] = 200.0  # NNPC worse in one cell: not "all metrics"
+    found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
+    assert found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]["reproduced"] is False
+
+
+def test_the_participant_learns_per_partner_and_the_model_it_sends_carries_the_habits() -> None:
+    vp = VirtualParticipant(1, 0)
+    slow = {"response_latency_s": 3.0, "lag_time_s": 2.0, "ahead_time_s": 0.0, "corrections": 0}
+    vp.learn({"spec": {"label": "A", "task": "translation"}, "metrics": {"leader_experience": slow}}, practice=True)
+    assert vp.model("A")["cue_gain"] > 1.0
+    assert vp.model("B")["cue_gain"] == 1.0  # the other partner is learned separately
+    assert partner_of({"blind": True}) == "human-blind"

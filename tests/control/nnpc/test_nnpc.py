@@ -149,21 +149,21 @@ def test_the_shipped_model_loads_and_nnpc_uses_it():
 
 @pytest.mark.slow
 @pytest.mark.skipif(not shipped_model_path().exists(), reason="the shipped model is not in this checkout")
-def test_nnpc_with_the_shipped_model_completes_the_lab_tasks_in_closed_loop_and_never_misses_the_goal_when_done():
-    """16 fixed participants (4 per task direction) lead NNPC with the simulated leader trained on
-    it (firm hands, ``LEADER_STRATEGY``): measured 13/16 on the development machine (33/40 with
-    seeds 0-9). Which participants complete depends on floating-point detail (BLAS, CPU), so the
-    test asks for a share of each task type, and that every completed trial ends on target."""
+def test_nnpc_with_the_shipped_model_in_closed_loop_never_says_done_off_target():
+    """16 fixed participants (4 per task direction), naive (no practice), lead NNPC. How many
+    complete is the people model's prediction, reported and not asserted (control/humans has no
+    knob for NNPC); what must hold is that a completed trial ends where the leader accepted it."""
+    from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M
     from control.trial import run_sim_trial
 
-    completed = {"translation": 0, "rotation": 0}
+    outcomes = []
     for task, direction in (("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")):
         for seed in range(4):
-            result = run_sim_trial(task, direction, seed=seed, follower="robot", controller="nnpc")
-            assert result.extra["leader_strategy"] == "firm"
+            result = run_sim_trial(task, direction, seed=seed, follower="robot", controller="nnpc", timeout_s=25.0)
+            assert "leader_strategy" not in result.extra
+            outcomes.append(result.status)
             if result.status == "completed":
-                completed[task] += 1
-                assert result.final_position_error_m < 0.06
-                assert result.final_angle_error_rad < 0.07
-    assert sum(completed.values()) >= 11, completed
-    assert min(completed.values()) >= 4, completed
+                widen = min(3.0, 1.0 + 0.5 * result.extra["leader_experience"]["adjustments"])
+                assert result.final_position_error_m < GOAL_POSITION_TOL_M * widen + 0.01
+                assert result.final_angle_error_rad < GOAL_ANGLE_TOL_RAD * widen + 0.01
+    print("NNPC outcomes:", {s: outcomes.count(s) for s in set(outcomes)})

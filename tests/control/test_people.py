@@ -1,0 +1,143 @@
+"""The simulated people: one model for every partner, its population, noise, plan and learning."""
+
+from __future__ import annotations
+
+import ast
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from control.errors import ConfigError
+from control.humans import adaptation
+from control.humans.body import HandNoise, OUNoise, SmoothNoise
+from control.humans.minjerk import MJ_PEAK_RATE, PlanProfile
+from control.humans.params import LEARNED, ParticipantParams, load_population, read_population, validate_population
+
+HUMANS = Path(__file__).resolve().parents[2] / "control" / "humans"
+
+
+def test_the_person_model_knows_no_controller():
+    """Nothing under control/humans imports a controller or names one: the same person meets
+    EVIC, NNPC, BMVIC and a human partner."""
+    for path in HUMANS.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                assert not node.module.startswith("control.controllers"), f"{path.name} imports {node.module}"
+            if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                assert node.value.lower() not in ("evic", "nnpc", "bmvic", "trigger", "firm"), f"{path.name} names {node.value!r}"
+    import control.trial as trial
+
+    assert not hasattr(trial, "LEADER_STRATEGY")
+    from control.humans.leader import HumanLeader
+
+    assert "strategy" not in HumanLeader.__init__.__code__.co_varnames
+
+
+def test_the_learning_rule_gives_the_same_change_for_the_same_experience_with_any_partner():
+    slow = {"response_latency_s": 3.0, "lag_time_s": 2.5, "ahead_time_s": 0.0, "corrections": 0}
+    a, b = adaptation.Learner(), adaptation.Learner()
+    assert a.update("A", "translation", slow, practice=True) == b.update("B", "translation", slow, practice=True)
+    after = a.current("A")
+    assert after["cue_gain"] > 1.0 and after["pace"] < 1.0 and after["firmness"] == 1.0
+    ahead = {"response_latency_s": 0.5, "lag_time_s": 0.0, "ahead_time_s": 2.0, "corrections": 1}
+    assert adaptation.adapt(adaptation.START, ahead)["firmness"] > 1.0
+    assert adaptation.adapt(adaptation.START, ahead)["pace"] > 1.0
+
+
+def test_learning_stops_after_the_first_trials_of_a_type_but_practice_always_teaches():
+    slow = {"response_latency_s": None, "lag_time_s": 5.0}
+    learner = adaptation.Learner()
+    for _ in range(adaptation.LEARNING_TRIALS):
+        learner.update("A", "rotation", slow)
+    frozen = learner.current("A")
+    learner.update("A", "rotation", slow)
+    assert learner.current("A") == frozen
+    assert learner.update("A", "translation", slow) != frozen  # another task type still teaches
+    for _ in range(50):
+        learner.update("A", "translation", slow, practice=True)
+    for name, (lo, hi) in adaptation.BOUNDS.items():
+        assert lo <= learner.current("A")[name] <= hi
+
+
+def test_the_bundled_population_validates_and_draws_the_same_person_from_the_same_seed():
+    pop = load_population()
+    assert set(pop) == {f for f in ParticipantParams.__dataclass_fields__ if f not in LEARNED}
+    a = ParticipantParams.sample(np.random.default_rng(4))
+    b = ParticipantParams.sample(np.random.default_rng(4))
+    assert a == b
+    assert all(getattr(a, k) == 1.0 for k in LEARNED)
+
+
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        (lambda p: p.pop("tension_n"), "no distribution for tension_n"),
+        (lambda p: p.update(wingspan={"dist": "uniform", "lo": 1, "hi": 2}), "'wingspan' is not a drawn participant field"),
+        (lambda p: p["hesitancy"].update(dist="cauchy"), "hesitancy.dist must be one of"),
+        (lambda p: p["hesitancy"].pop("median"), "hesitancy.median"),
+        (lambda p: p["max_hand_force_n"].update(lo=30.0, hi=10.0), "max_hand_force_n.lo"),
+        (lambda p: p["reaction_delay_s"].update(lo="fast"), "reaction_delay_s.lo must be a number"),
+        (lambda p: p["reaction_delay_s"].update(lo=-3.0, hi=-2.0), "reaction_delay_s"),
+    ],
+)
+def test_a_population_that_does_not_validate_names_the_field(change, fragment):
+    pop = load_population()
+    change(pop)
+    with pytest.raises(ConfigError, match=fragment):
+        validate_population(pop)
+
+
+def test_a_population_file_that_is_not_toml_is_named(tmp_path):
+    bad = tmp_path / "p.toml"
+    bad.write_text("[x\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        read_population(bad)
+
+
+def test_an_unknown_participant_field_is_named():
+    with pytest.raises(ConfigError, match="unknown participant field.*trigger_tz_nm"):
+        ParticipantParams.from_dict({"trigger_tz_nm": 3.0})
+
+
+def test_hand_noise_has_its_stated_level_and_a_tremor_peak_near_10_hz():
+    dt = 0.01
+    noise = HandNoise(np.random.default_rng(1), 0.1, 0.0, dt, (1,))
+    x = np.array([float(noise.step()[0]) for _ in range(60_000)])
+    assert np.std(x) == pytest.approx(0.1, rel=0.1)
+    spectrum = np.abs(np.fft.rfft(x - x.mean())) ** 2
+    freqs = np.fft.rfftfreq(x.size, dt)
+    assert 8.0 < freqs[np.argmax(spectrum)] < 12.0
+
+
+def test_slow_noise_has_a_bounded_rate_where_a_single_ou_stage_does_not():
+    """The derivative of one OU stage grows as the sampling gets finer; two stages do not: the
+    torque rate (and so the MTM) must come from the person, not from the analysis' low-pass."""
+
+    def rate_std(make, dt):
+        n = make(dt)
+        x = np.array([float(n.step()[0]) for _ in range(int(200 / dt))])
+        return float(np.std(np.diff(x) / dt))
+
+    ou = [rate_std(lambda dt: OUNoise(np.random.default_rng(2), 1.0, 0.4, dt, (1,)), dt) for dt in (0.01, 0.0025)]
+    smooth = [rate_std(lambda dt: SmoothNoise(np.random.default_rng(2), 1.0, 0.4, dt, (1,)), dt) for dt in (0.01, 0.0025)]
+    assert ou[1] > 1.7 * ou[0]
+    assert smooth[1] == pytest.approx(smooth[0], rel=0.15)
+    s = SmoothNoise(np.random.default_rng(3), 2.0, 0.4, 0.01, (1,))
+    assert np.std([float(s.step()[0]) for _ in range(100_000)]) == pytest.approx(2.0, rel=0.15)
+
+
+def test_a_long_plan_cruises_at_the_steady_speed_and_a_short_one_is_minimum_jerk():
+    long = PlanProfile(3.0, 0.35, 2.0)
+    assert long.cruise
+    mid = [long.rate(s) * long.extent / long.duration_s for s in np.linspace(0.45, 0.55, 5)]
+    assert mid == pytest.approx([0.35] * 5, rel=1e-6)
+    assert long.position(1.0) == pytest.approx(1.0)
+    assert long.position(0.5) == pytest.approx(0.5)
+    short = PlanProfile(1.0, 0.35, 2.0)
+    assert not short.cruise
+    assert short.duration_s == pytest.approx(MJ_PEAK_RATE * 1.0 / (0.35 * math.sqrt(0.5)))
+    for frac in (0.05, 0.5, 0.9):
+        assert short.position(short.phase_of(frac)) == pytest.approx(frac, abs=1e-6)
