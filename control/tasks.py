@@ -38,6 +38,14 @@ class Task:
     start: tuple[float, float, float]
     goal: tuple[float, float, float]
     timeout_s: float = 40.0
+    # A rotation's pivot on the board's long axis (board-frame x, m): 0 turns the board about its
+    # centre (the human-robot study's crosses), +length/2 about the follower's end.
+    pivot_x_m: float = 0.0
+
+    def pivot_world(self) -> FloatArray:
+        """The pivot in the world (x, y) at the start."""
+        x0, y0, th0 = self.start
+        return np.array([x0 + math.cos(th0) * self.pivot_x_m, y0 + math.sin(th0) * self.pivot_x_m])
 
     @property
     def delta(self) -> FloatArray:
@@ -68,6 +76,7 @@ def make_task(
     angle_rad: float | None = None,
     start: tuple[float, float, float] = (0.0, 0.0, 0.0),
     timeout_s: float = 40.0,
+    pivot_x_m: float = 0.0,
 ) -> Task:
     """Build a task from its kind and direction.
 
@@ -84,7 +93,10 @@ def make_task(
     if kind == "rotation":
         angle = positive("angle_rad", DEFAULT_ANGLE_RAD if angle_rad is None else angle_rad)
         sgn = 1.0 if direction == "ccw" else -1.0
-        goal = (x0, y0, th0 + sgn * angle)
+        # The centre turns about the pivot (px, py) with the board.
+        px, py = x0 + c * pivot_x_m, y0 + s * pivot_x_m
+        ca, sa = math.cos(sgn * angle), math.sin(sgn * angle)
+        goal = (px + ca * (x0 - px) - sa * (y0 - py), py + sa * (x0 - px) + ca * (y0 - py), th0 + sgn * angle)
     else:
         dist = positive("distance_m", DEFAULT_DISTANCE_M[kind] if distance_m is None else distance_m)
         if kind == "translation":
@@ -93,4 +105,13 @@ def make_task(
         else:
             sgn = 1.0 if direction == "forward" else -1.0
             goal = (x0 + c * sgn * dist, y0 + s * sgn * dist, th0)
-    return Task(kind=kind, direction=direction, start=(x0, y0, th0), goal=goal, timeout_s=timeout_s)
+    return Task(kind=kind, direction=direction, start=(x0, y0, th0), goal=goal, timeout_s=timeout_s, pivot_x_m=pivot_x_m if kind == "rotation" else 0.0)
+
+
+def dyad_pivot_x_m(kind: str, board_length_m: float) -> float:
+    """Where two people turn the board: about the follower's end. Table avg_std gives the blind
+    dyads' rotations an average lateral velocity of 0.17 m/s (board frame), the centre moving at
+    omega_z,avg l / 2 = 0.26 x 0.61 = 0.16 m/s: a turn about one end; the blindfolded follower
+    turns in place while the leader walks round (an inference from the table: the paper does not
+    describe it). The human-robot study turns the board about its centre."""
+    return board_length_m / 2.0 if kind == "rotation" else 0.0

@@ -24,7 +24,7 @@ from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
 from control.pipeline import FollowerPipeline
 from control.safety import SafetyConfig, SafetyLayer
-from control.tasks import Task, make_task
+from control.tasks import Task, dyad_pivot_x_m, make_task
 from control.types import FloatArray
 from control.validate import choice, integer
 
@@ -115,8 +115,9 @@ def run_sim_trial(
     integer("seed", seed)
     choice("leader", leader, ("human",))
     choice("follower", follower, FOLLOWERS)
-    the_task = make_task(task, direction, timeout_s=timeout_s, distance_m=distance_m)
     cfg = config or LabConfig()
+    pivot = dyad_pivot_x_m(task, cfg.board.length_m) if follower == "human" else 0.0
+    the_task = make_task(task, direction, timeout_s=timeout_s, distance_m=distance_m, pivot_x_m=pivot)
     rng_leader, rng_follower, rng_noise_l, rng_noise_f, rng_sensors = trial_streams(seed)
     lp = leader_params or ParticipantParams.sample(rng_leader)
     fp = follower_params or ParticipantParams.sample(rng_follower)
@@ -174,7 +175,7 @@ def pose_summary(task: Task, t: FloatArray, xyz: FloatArray, quats: FloatArray) 
     yaw = np.unwrap(np.arctan2(2 * (quats[:, 3] * quats[:, 2] + quats[:, 0] * quats[:, 1]), 1 - 2 * (quats[:, 1] ** 2 + quats[:, 2] ** 2)))
     main = xyz[:, 1] if task.kind == "translation" else yaw if task.kind == "rotation" else xyz[:, 0]
     window = completion_window(t, main)
-    v_lat, w_avg = average_speeds(t, xyz[:, 1], yaw, window)
+    v_lat, w_avg = average_speeds(t, xyz[:, 0], xyz[:, 1], yaw, window)
     goal = task.goal
     final_yaw = float(yaw[-1]) if len(yaw) else math.nan
     return {

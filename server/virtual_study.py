@@ -285,10 +285,11 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
     if study == "hhi":
         written_reference = root / "reference.toml"
         written_reference.write_text(study_analysis.reference_toml(rows, f"virtual human-human study: {participants} simulated dyads (seed {seed})"))
-    report = write_report(analysis, root / "report", title=f"Virtual study: {participants} simulated participants (seed {seed})")
-    report_s = time.perf_counter() - t_report
     all_attempts = [a for res in results for a in res["attempts"]]
     summary = outcome_summary(all_attempts, rows)
+    found = findings(analysis, summary, labels)
+    report = write_report({**analysis, "outcomes": summary, "findings": found}, root / "report", title=f"Virtual study: {participants} simulated participants (seed {seed})")
+    report_s = time.perf_counter() - t_report
     survey_means = {labels.get(s_label, s_label): {row["item"]: row[s_label]["mean"] for row in analysis["surveys"]} for s_label in analysis["survey_labels"]}
     wall = time.perf_counter() - t0
     return {
@@ -298,7 +299,7 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
         "workers": len(shares),
         "machine": {"cpus": os.cpu_count()},
         "per_controller": summary,
-        "findings": findings(analysis, summary, labels),
+        "findings": found,
         "learned": {p["participant"]: p.get("learned", {}) for res in results for p in res["participants"]},
         "survey_means": survey_means,
         "survey_model": {

@@ -12,6 +12,7 @@ from control.types import FloatArray
 HISTORY_FIELDS = ("t", "x", "y", "yaw", "vx", "vy", "wz")
 # How much harder than it pulls a person holds against a motion it does not want (an assumption).
 RESIST_FACTOR = 2.5
+PLAN_SPEED_SCALE_MPS = 0.05
 
 
 class BoardState:
@@ -148,6 +149,10 @@ class TwoHandedBody:
         self.k = np.array([params.hand_stiffness_npm, params.hand_stiffness_npm, params.vertical_stiffness_npm])
         self.d = np.array([params.hand_damping_nspm, params.hand_damping_nspm, params.vertical_damping_nspm])
         self.stiffness_scale = 1.0
+        # How much of the hands' impedance along ``compliant_axis`` (a world unit vector) the
+        # person gives up (0: none; 1: all), e.g. an arm that pushes to signal and lets the board go.
+        self.compliance = 0.0
+        self.compliant_axis = np.array([0.0, 1.0, 0.0])
         # A person pulls sideways only so hard, then waits (params.max_hand_force_n).
         self.max_spring = params.max_hand_force_n
         self.targets = np.zeros((2, 3))
@@ -167,15 +172,25 @@ class TwoHandedBody:
         points = board.points_world(self.points_b)
         velocities = board.point_velocities(points)
         spring = (self.k * self.stiffness_scale) * (self.targets - points)
+        damping = self.d * (self.target_velocity - velocities)
+        if self.compliance > 0.0:
+            n = self.compliant_axis
+            spring -= self.compliance * np.outer(spring @ n, n)
+            damping -= self.compliance * np.outer(damping @ n, n)
         # The limit is on pulling the board along where the person wants to go (beyond it the
         # person waits); holding the board against a motion it does not want goes further.
+        # The limit moves smoothly between the two with the angle between the pull and the hand's
+        # planned motion (a step in it would be a step in force).
         tv = self.target_velocity
         for i in (0, 1):
-            limit = self.max_spring if spring[i, 0] * tv[i, 0] + spring[i, 1] * tv[i, 1] > 0.0 else RESIST_FACTOR * self.max_spring
             lateral = math.hypot(spring[i, 0], spring[i, 1])
+            if lateral <= self.max_spring:
+                continue
+            along = (spring[i, 0] * tv[i, 0] + spring[i, 1] * tv[i, 1]) / (lateral * (math.hypot(tv[i, 0], tv[i, 1]) + PLAN_SPEED_SCALE_MPS))
+            limit = self.max_spring * (1.0 + (RESIST_FACTOR - 1.0) * min(1.0, max(0.0, 0.5 - along)))
             if lateral > limit:
                 spring[i, :2] *= limit / lateral
-        forces = spring + self.d * (self.target_velocity - velocities) + self.feedforward
+        forces = spring + damping + self.feedforward
         self.last_spring = spring
         self.last_forces = forces
         self.targets += self.target_velocity * self.dt

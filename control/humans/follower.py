@@ -1,9 +1,10 @@
 """The simulated human follower: holds the board's +X end by two handles.
 
 A follower copies the lateral motion of the leader's end of the board, with a sign that depends
-on what it believes the leader wants: ``+1`` to translate (its end goes the same way), ``-1`` to
-rotate about the centre (its end goes the other way), ``0`` while it holds (the board then pivots
-about the follower: the translation-versus-rotation confusion the paper describes). On top of
+on what it believes the leader wants: ``+1`` to translate (its end goes the same way), ``0`` to
+rotate (it turns in place: the board pivots about its end while the leader walks round) and
+while it holds (the board pivots about the follower too: the translation-versus-rotation
+confusion the paper describes). On top of
 that it yields to the force it feels (an admittance: light sideways once it moves, heavy while it
 holds; forwards and backwards always), and like the leader it pulls the board towards itself
 (the anterior interaction force of section int_force).
@@ -35,7 +36,11 @@ from control.humans.params import ParticipantParams
 from control.tasks import Task
 from control.types import FloatArray
 
-MODE_SIGN = {"hold": 0.0, "translate": 1.0, "rotate": -1.0}
+# A follower who takes the leader to want a turn turns in place (its end stays; the leader walks
+# round: control.tasks.dyad_pivot_x_m); one who takes it to want a translation copies the
+# leader's end; one who waits holds its end too, so the board pivots about it either way, and
+# the difference is in how readily it then translates.
+MODE_SIGN = {"hold": 0.0, "translate": 1.0, "rotate": 0.0}
 SIGHTED_DELAY_FACTOR = 0.6
 RELEASE_AFTER_S = 0.8
 MODE_RAMP_S = 0.3

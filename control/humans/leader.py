@@ -67,8 +67,14 @@ LAG_SLOW = 0.06
 LAG_STOP = 0.22
 LAG_CUE = 0.12
 ACCEPT_AHEAD = 0.2
+AHEAD_OK = 0.02
 # How far the leader lets the board turn in its hands while it signals a translation.
 PIVOT_YIELD_RAD = 0.15
+# In the start cue the arms push with give: the share of their impedance along the push they
+# give up (a signal, not a pull), fading with the push.
+PUSH_COMPLIANCE = 0.8
+# The share of the task the board must have moved for the leader to take its push as answered.
+ANSWERED_FRACTION = 0.05
 TENSION_TAU_S = 0.4
 # The pull is taken up over the first second (as the person lifts and settles the board).
 TENSION_RISE_S = 1.0
@@ -156,15 +162,27 @@ class HumanLeader(TwoHandedBody):
         speed *= p.pace * (SIGHTED_SPEEDUP if self.partner_sighted else 1.0)
         self.profile = PlanProfile(self.extent, speed, steady, min_duration_s=0.0 if first else ADJUST_MIN_S)
         self.rotation_plan = kind == "rotation" if first else self.extent == abs(float(self.delta[2]))
+        # The task's own turn is about its pivot (a dyad's: the follower's end); a short plan of
+        # a fine adjustment or a new start goes straight from where the board is.
+        self.pivot = self.task.pivot_world() if (self.rotation_plan and self.task.pivot_x_m != 0.0 and np.allclose(self.start, self.task.start)) else None
         self.t_plan = t_plan
         self.s = 0.0
 
     # -- plan -------------------------------------------------------------------------------
     def reference(self) -> tuple[FloatArray, FloatArray]:
         """Planned board pose (x, y, theta) and its rate at the current phase."""
-        pose = self.start + self.delta * self.profile.position(self.s)
-        rate = self.delta * (self.profile.rate(self.s) / self.profile.duration_s)
-        return pose, rate
+        return self.pose_at(self.profile.position(self.s), self.profile.rate(self.s) / self.profile.duration_s)
+
+    def pose_at(self, fraction: float, fraction_rate: float = 0.0) -> tuple[FloatArray, FloatArray]:
+        """The plan's pose when ``fraction`` of it is done, and its rate for ``fraction_rate``."""
+        if self.pivot is None:
+            return self.start + self.delta * fraction, self.delta * fraction_rate
+        angle = float(self.delta[2]) * fraction
+        c, s = math.cos(angle), math.sin(angle)
+        r0 = self.start[:2] - self.pivot
+        r = np.array([c * r0[0] - s * r0[1], s * r0[0] + c * r0[1]])
+        w = float(self.delta[2]) * fraction_rate
+        return np.array([self.pivot[0] + r[0], self.pivot[1] + r[1], self.start[2] + angle]), np.array([-w * r[1], w * r[0], w])
 
     def progress(self, x: float, y: float, yaw: float) -> float:
         """How far along the current plan the board is, 0 at its start and 1 at the goal."""
@@ -176,7 +194,11 @@ class HumanLeader(TwoHandedBody):
     def off_axis(self, x: float, y: float, yaw: float) -> float:
         """Wrong-way motion relative to its tolerance: yaw in a translation, drift in a rotation."""
         if self.task.kind == "rotation":
-            return float(math.hypot(x - self.task.start[0], y - self.task.start[1])) / 0.08
+            # The centre's distance from where the plan puts it for the board's heading.
+            if not self.rotation_plan:
+                return float(math.hypot(x - self.start[0], y - self.start[1])) / 0.08
+            planned, _ = self.pose_at(min(max(self.progress(x, y, yaw), 0.0), 1.0))
+            return float(math.hypot(x - planned[0], y - planned[1])) / 0.08
         return abs(wrap_angle(yaw - self.task.start[2])) / 0.07
 
     # -- brain --------------------------------------------------------------------------------
@@ -188,14 +210,14 @@ class HumanLeader(TwoHandedBody):
         lag = 0.0
         if t >= self.t_plan and self.s < 1.0:
             planned = self.profile.position(self.s)
-            if progress > planned and self.s > 0.0 and progress < 1.0:
-                # A partner ahead of the plan is welcome up to where the plan would be soon: the
-                # leader moves its plan on (to at most ACCEPT_AHEAD ahead), instead of holding it back.
-                self.s = min(self.profile.phase_of(min(progress, planned + ACCEPT_AHEAD)), 1.0)
-                planned = self.profile.position(self.s)
             lag = max(0.0, planned - progress)
             slow, stop = LAG_SLOW * p.hesitancy, LAG_STOP * p.hesitancy
             speed = 1.0 if lag <= slow else max(0.0, 1.0 - (lag - slow) / max(stop - slow, 1e-6))
+            # A partner ahead of the plan is welcome: the plan moves on faster (up to twice its
+            # pace) instead of holding the board back; smoothly, so the hands do not jump.
+            ahead = progress - planned
+            if ahead > AHEAD_OK and progress < 1.0:
+                speed = 1.0 + min(1.0, (ahead - AHEAD_OK) / ACCEPT_AHEAD)
             self.s = min(1.0, self.s + speed * dt / self.profile.duration_s)
             if lag > LAG_CUE:
                 self.lag_time_s += dt
@@ -224,8 +246,8 @@ class HumanLeader(TwoHandedBody):
         if not self.rotation_plan and self.adjustments == 0:
             # While it pushes to signal a translation, the leader lets the board turn in its hands
             # (it does not fight the pivot about a partner who has not moved yet: Fig. ztorqs'
-            # large early z-torques of translations).
-            give = PIVOT_YIELD_RAD / self.params.firmness  # a firmer hold lets it turn less
+            # large early z-torques of translations); a firmer hold lets it turn less.
+            give = PIVOT_YIELD_RAD / self.params.firmness
             yaw_target += start_window * max(-give, min(give, wrap_angle(board.yaw - yaw_target)))
         rot = rot_z(yaw_target)
         offsets = self.points_b @ rot.T
@@ -235,6 +257,7 @@ class HumanLeader(TwoHandedBody):
         ff = self.feedforward
         ff[:] = self.noise.step()
         ff[:, 2] += self.weight_share
+        self.compliance = 0.0
         # The anterior pull towards the person (board -X at the leader's end), per hand.
         c, s_ = math.cos(board.yaw), math.sin(board.yaw)
         # The pull holds the board taut against a partner who holds it; a board that comes towards
@@ -268,7 +291,10 @@ class HumanLeader(TwoHandedBody):
             # The sideways push, while the board is not ahead of the plan; in the start cue the
             # arms yield behind it (a signal, not a pull).
             # (The push fades in and out with the cue's rate: a hand's effort does not step.)
-            want_push = 1.0 if (not self.rotation_plan and progress <= self.profile.position(self.s) + LAG_CUE / 2) else 0.0
+            # A push is a signal: it ends once the partner moves the board along (and comes back
+            # with a new cue while the partner lags).
+            answered = start_window > 0.0 and again == 0.0 and progress > ANSWERED_FRACTION
+            want_push = 1.0 if (not self.rotation_plan and not answered and progress <= self.profile.position(self.s) + LAG_CUE / 2) else 0.0
             self.push_level = min(want_push, self.push_level + step) if want_push > self.push_level else max(want_push, self.push_level - step)
             if self.push_level > 0.0:
                 lateral = self._lateral_sign(pose)
@@ -276,8 +302,9 @@ class HumanLeader(TwoHandedBody):
                 ny = np.array([-math.sin(pose[2]), math.cos(pose[2]), 0.0])
                 ff[:, 0] += ny[0] * push
                 ff[:, 1] += ny[1] * push
-                if start_window > 0.0 and self.adjustments == 0:
-                    self._yield_behind_push(board, ny * lateral, start_window)
+                if self.adjustments == 0:
+                    self.compliance = PUSH_COMPLIANCE * start_window * self.push_level
+                    self.compliant_axis = ny
             self._yield_in_roll(board)
         flex_target = 1.0 if self.correcting and not self.done else 0.0
         self.flex_level = min(flex_target, self.flex_level + step) if flex_target > self.flex_level else max(flex_target, self.flex_level - step)
@@ -308,19 +335,6 @@ class HumanLeader(TwoHandedBody):
         heading = float(pose[2])
         lateral = -math.sin(heading) * float(self.delta[0]) + math.cos(heading) * float(self.delta[1])
         return 1.0 if lateral > 0 else -1.0 if lateral < 0 else 0.0
-
-    def _yield_behind_push(self, board: BoardState, direction: FloatArray, weight: float) -> None:
-        """While pushing sideways to signal, the hands do not pull the board back against their
-        own push (a person pushes with a compliant arm): a target behind the handle in the push's
-        direction moves up to it (by ``weight``, which fades with the cue: no step at its end)."""
-        points = board.points_world(self.points_b)
-        behind = (self.targets - points) @ direction
-        slower = (self.target_velocity - board.point_velocities(points)) @ direction
-        for i in (0, 1):
-            if behind[i] < 0.0:
-                self.targets[i] -= weight * behind[i] * direction
-            if slower[i] < 0.0:
-                self.target_velocity[i] -= weight * slower[i] * direction
 
     def _yield_in_roll(self, board: BoardState) -> None:
         """While flexing for a roll cue the hands follow the board's roll instead of resisting it,

@@ -41,7 +41,7 @@ from control.pipeline import FollowerPipeline
 from control.runtime import messages as m
 from control.runtime.recorder import TrialRecorder
 from control.safety import SafetyLayer
-from control.tasks import make_task
+from control.tasks import dyad_pivot_x_m, make_task
 from control.trial import SAFETY_STOP_GRACE_S, trial_streams
 from control.types import Command, Observation
 
@@ -227,7 +227,8 @@ class ControlWorker:
         if self.run is not None:
             raise ValueError(f"trial {self.run.spec.trial_id!r} is still running")
         cfg, lab = self.config, self.lab
-        task = make_task(spec.task, spec.direction, timeout_s=spec.timeout_s)
+        pivot = dyad_pivot_x_m(spec.task, lab.board.length_m) if spec.follower == "human" else 0.0
+        task = make_task(spec.task, spec.direction, timeout_s=spec.timeout_s, pivot_x_m=pivot)
         if cfg.realtime or cfg.backend == "hardware":
             # Everything made so far (modules, models) moves out of the collector's sight: a full
             # collection of a large heap would otherwise pause the 500 Hz loop for milliseconds.

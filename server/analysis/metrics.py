@@ -40,8 +40,11 @@ Where the paper is ambiguous, this module decides, and says so:
 * **t90**: from the 5 % crossing to the first 90 % crossing, actual (``t90_s``) and for the MJ
   reference (``t90_mj_s``).
 * **Average lateral and angular velocity** (Table avg_std's v_y,avg and omega_z,avg): the
-  magnitude of the *mean signed* velocity over the completion window (world y, theta_z), not
-  the mean speed. The table leaves it open; its own numbers decide: a translation's
+  magnitude of the *mean signed* velocity over the completion window, not the mean speed; v_y
+  is the board centre's velocity along the board's own Y axis (the paper's axes are the
+  board's, Fig. tabdir: "Y is lateral"), which for a translation is the world's y and for a
+  turn about one end is omega l / 2 (the table's rotations: 0.17 m/s against 0.26 rad/s x
+  0.61 m; control.tasks.dyad_pivot_x_m). The table leaves it open; its own numbers decide: a translation's
   omega_z,avg of 0.004 +- 0.003 rad/s is a net heading change of ~0.03 rad over a trial, whereas
   a mean |omega_z| that small would need a 1.2 m board carried by two walking people to wobble
   by less than 0.3 degrees. And for monotonic moves the table's means satisfy
@@ -210,8 +213,11 @@ def trial_metrics(series: TrialSeries) -> dict[str, Any]:
     vx, vy, wz = (smoothed_rate(t, series.pose[:, k]) for k in range(3))
     speed = np.hypot(vx, vy)
     out["avg_velocity"], out["max_velocity"] = _mean_max(speed[mask])
-    # Table avg_std's averages are of the signed velocities (see the module docstring).
-    out["avg_lateral_velocity"] = abs(float(np.mean(vy[mask])))
+    # Table avg_std's averages are of the signed velocities, v_y in the board frame (see the
+    # module docstring).
+    theta = series.pose[:, 2]
+    lateral = -np.sin(theta) * vx + np.cos(theta) * vy
+    out["avg_lateral_velocity"] = abs(float(np.mean(lateral[mask])))
     out["avg_angular_velocity"] = abs(float(np.mean(wz[mask])))
     out["max_angular_velocity"] = float(np.max(np.abs(wz[mask])))
     if series.wrench is None:

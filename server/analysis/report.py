@@ -184,6 +184,17 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
         "from the trials listed in <a href='trials.csv'>trials.csv</a> (key, file, SHA-256, metrics)."
     )
     parts = [f"<h1>{html.escape(title)}</h1>", f"<p class='muted'>{intro}</p>"]
+    outcomes = analysis.get("outcomes")
+    if outcomes:
+        # Failures beside the means: every attempt's outcome, and the trials never completed.
+        parts.append("<h2>Attempts and their outcomes (every attempt counts)</h2>")
+        keys = ("attempts", "completed", "timed_out", "aborted", "excluded", "never_completed", "practice_attempts", "practice_completed", "analysed_trials")
+        table_rows = [[_fmt(c), _fmt(t), *[_fmt(cell.get(k)) for k in keys]] for c, by_task in outcomes.items() for t, cell in by_task.items()]
+        parts.append(_table(["condition", "task", *[k.replace("_", " ") for k in keys]], table_rows))
+    if analysis.get("findings"):
+        parts.append("<h2>The paper's findings, as the virtual study finds them</h2>")
+        verdict = {True: "reproduced", False: "not reproduced", None: "cannot tell"}
+        parts.append(_table(["finding", "source", "verdict"], [[_fmt(f["finding"]), _fmt(f.get("source")), verdict[f.get("reproduced")]] for f in analysis["findings"]]))
     parts.append("<h2>Mean and standard deviation per condition (Table avg_std)</h2>")
     parts.append(_table(["condition", "task", *metrics], [[_fmt(r["condition"]), _fmt(r["task"]), *[_ms(r[m]) for m in metrics]] for r in analysis["avg_std"]]))
     parts.append(f"<h2>Controllers and human-human dyads</h2><p class='muted'>Human references: {html.escape(analysis['references'])}.</p>")

@@ -41,7 +41,9 @@ def test_the_learning_rule_gives_the_same_change_for_the_same_experience_with_an
     a, b = adaptation.Learner(), adaptation.Learner()
     assert a.update("A", "translation", slow, practice=True) == b.update("B", "translation", slow, practice=True)
     after = a.current("A")
-    assert after["cue_gain"] > 1.0 and after["pace"] < 1.0 and after["firmness"] == 1.0
+    assert after["cue_gain"] > 1.0
+    assert after["pace"] < 1.0
+    assert after["firmness"] == 1.0
     ahead = {"response_latency_s": 0.5, "lag_time_s": 0.0, "ahead_time_s": 2.0, "corrections": 1}
     assert adaptation.adapt(adaptation.START, ahead)["firmness"] > 1.0
     assert adaptation.adapt(adaptation.START, ahead)["pace"] > 1.0
@@ -98,7 +100,7 @@ def test_a_population_file_that_is_not_toml_is_named(tmp_path):
 
 
 def test_an_unknown_participant_field_is_named():
-    with pytest.raises(ConfigError, match="unknown participant field.*trigger_tz_nm"):
+    with pytest.raises(ConfigError, match=r"unknown participant field.*trigger_tz_nm"):
         ParticipantParams.from_dict({"trigger_tz_nm": 3.0})
 
 

@@ -173,7 +173,9 @@ def test_blocked_direction_order_runs_three_one_way_then_three_the_other():
     raw = hri_dict()
     for t in raw["task_types"]:
         t["direction_order"] = "blocked"
-    schedule = hri_schedule(parse_study(raw, "t"), 0)
+    study = parse_study(raw, "t")
+    assert isinstance(study, HRIStudy)
+    schedule = hri_schedule(study, 0)
     runs = [t for t in schedule["trials"] if t["label"] == "A" and t["task"] == "translation"]
     assert [t["direction"] for t in runs][:3] == [runs[0]["direction"]] * 3
     assert len({t["direction"] for t in runs if t["analysed"]}) == 1

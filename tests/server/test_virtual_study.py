@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from control.humans.adaptation import BOUNDS
 from server.analysis.study import references
 from server.cli import main
 from server.protocol.studies import HHIStudy, HRIStudy, parse_study
-from control.humans.adaptation import BOUNDS
 from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, findings, outcome_summary, partner_of, study_toml
 
 
@@ -107,7 +107,8 @@ def test_failures_are_counted_beside_the_means_and_none_is_hidden() -> None:
         _attempt("evic", "translation", 3, "invalid", "completed"),
         _attempt("evic", "translation", -1, "completed", "completed"),
     ]
-    rows = [{"condition": "evic", "task": "translation", "direction": d, "completion_time_s": tc, "mje": 1.0, "mtm": 2.0, "t_start_s": 1.0, "t_end_s": 7.0, "t90_s": 4.0} for d, tc in (("left", 6.0), ("right", 8.0))]
+    base = {"condition": "evic", "task": "translation", "mje": 1.0, "mtm": 2.0, "t_start_s": 1.0, "t_end_s": 7.0, "t90_s": 4.0}
+    rows = [{**base, "direction": d, "completion_time_s": tc} for d, tc in (("left", 6.0), ("right", 8.0))]
     cell = outcome_summary(attempts, rows)["evic"]["translation"]
     assert (cell["attempts"], cell["completed"], cell["timed_out"], cell["aborted"], cell["excluded"]) == (6, 2, 2, 1, 1)
     assert cell["failed_share"] == pytest.approx(4 / 6)
@@ -144,6 +145,6 @@ def test_the_participant_learns_per_partner_and_the_model_it_sends_carries_the_h
     vp = VirtualParticipant(1, 0)
     slow = {"response_latency_s": 3.0, "lag_time_s": 2.0, "ahead_time_s": 0.0, "corrections": 0}
     vp.learn({"spec": {"label": "A", "task": "translation"}, "metrics": {"leader_experience": slow}}, practice=True)
-    assert vp.model("A")["cue_gain"] > 1.0
+    assert float(vp.model("A")["cue_gain"]) > 1.0
     assert vp.model("B")["cue_gain"] == 1.0  # the other partner is learned separately
     assert partner_of({"blind": True}) == "human-blind"
