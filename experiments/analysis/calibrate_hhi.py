@@ -275,7 +275,9 @@ def fit(dyads: int = 6, *, budget_s: float = 1500.0, first_seed: int = 2000, wor
 
 def population_toml(pop: dict[str, dict[str, Any]], note: str) -> str:
     lines = [
-        "# The population the simulated participants are drawn from (control/humans/params.py reads it).",
+        "# The population the simulated participants are drawn from (control/humans/params.py reads it;",
+        "# control/humans/params.py says where each field comes from). Fitted to the paper's blind",
+        "# human-human data only; the knobs and the objective are in experiments/analysis/calibrate_hhi.py.",
         f"# {note}",
         "# Each field: dist = uniform (lo, hi) | normal (mean, std, lo, hi) | lognormal (median, sigma, lo, hi) | bernoulli (p, yes, no).",
         "version = 1",
