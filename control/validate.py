@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import tomllib
 from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
 
 from control.errors import ConfigError
 
@@ -55,3 +58,14 @@ def choice(name: str, value: object, options: Iterable[str]) -> str:
     if value not in opts:
         raise ConfigError(f"unknown {name} {value!r}; expected one of: {', '.join(opts)}")
     return str(value)
+
+
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """A TOML file's contents; a missing or malformed file is a :class:`ConfigError` naming it."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot read the {what} {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None

@@ -34,7 +34,6 @@ The **learned** fields (``cue_gain``, ``pace``, ``firmness``) start at 1 and cha
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import asdict, dataclass, fields
 from functools import cache
 from pathlib import Path
@@ -43,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from control.errors import ConfigError
-from control.validate import choice, in_range, non_negative, positive
+from control.validate import choice, in_range, non_negative, positive, read_toml
 
 POPULATION_FILE = Path(__file__).with_name("population.toml")
 LEARNED = ("cue_gain", "pace", "firmness")
@@ -183,14 +182,7 @@ def validate_population(raw: dict[str, Any], source: str = "population") -> dict
 
 
 def read_population(path: str | Path) -> dict[str, dict[str, Any]]:
-    path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"cannot read the population file {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return validate_population(raw, str(path))
+    return validate_population(read_toml(path, "population file"), str(path))
 
 
 @cache

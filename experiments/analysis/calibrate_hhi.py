@@ -43,13 +43,13 @@ import copy
 import math
 import os
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from control.errors import ConfigError
+from control.validate import read_toml
 
 TARGETS_FILE = Path(__file__).with_name("calibration_targets.toml")
 TABLE_CELLS = ("mje", "completion_time_s", "avg_lateral_velocity", "avg_angular_velocity", "mtm")
@@ -78,12 +78,7 @@ FIT_KNOBS = (
 def load_targets(path: str | Path | None = None) -> dict[str, Any]:
     """The calibration targets; a missing cell is an error that names it."""
     path = Path(path) if path is not None else TARGETS_FILE
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"cannot read the calibration targets {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    raw = read_toml(path, "calibration targets")
     table = raw.get("table_avg_std") or {}
     for task in ("translation", "rotation"):
         cells = table.get(task)
