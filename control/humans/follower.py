@@ -105,8 +105,6 @@ class HumanFollower(TwoHandedBody):
             self.mode = "rotate" if task.kind == "rotation" else "translate"
         self.sign = MODE_SIGN[self.mode]
         self.mode_changes: list[tuple[float, str]] = []
-        self.candidate = self.mode
-        self.candidate_since = 0.0
         self.quiet_since: float | None = None
         self.yaw_seen = 0.0
         self.mode_yaw = 0.0
@@ -159,7 +157,6 @@ class HumanFollower(TwoHandedBody):
         self.acc[:] = 0.0
         self.mode = mode
         self.mode_yaw = self.yaw_seen
-        self.candidate = mode
         self.mode_changes.append((t, mode))
 
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:

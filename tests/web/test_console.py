@@ -37,9 +37,34 @@ def sign_in(page: Any) -> None:
     expect(page.locator("#who")).to_have_text("admin")
 
 
-def run_trial(page: Any, index: int) -> None:
-    page.click("#start-trial")
-    expect(page.locator(f'#schedule tr[data-index="{index}"] td:nth-child(7) .pill')).to_have_text("completed", timeout=TRIAL_S)
+# Whether a simulated participant completes a trial with EVIC is the people model's prediction,
+# so the console is driven as an operator would: a trial that did not complete is run again.
+TRIES = 4
+
+
+def run_trial(page: Any, index: int, first_attempt: int = 1) -> int:
+    """Run the schedule's trial ``index`` until an attempt completes; returns that attempt's number."""
+    row = page.locator(f'#schedule tr[data-index="{index}"]')
+    for attempt in range(first_attempt, first_attempt + TRIES):
+        page.click("#start-trial")
+        expect(row).to_contain_text(re.compile(rf"a{attempt} (completed|aborted|timeout)"), timeout=TRIAL_S)
+        if f"a{attempt} completed" in row.inner_text():
+            expect(row.locator("td:nth-child(7) .pill")).to_have_text("completed")
+            return attempt
+    raise AssertionError(f"trial {index}: no attempt completed in {TRIES}")
+
+
+def run_practice(page: Any) -> None:
+    """Practise until an attempt completes (as competency training does)."""
+    summary = page.locator("#practice-summary")
+    before = int((summary.inner_text().split(" ")[0]) or 0) if summary.count() else 0
+    for k in range(1, TRIES + 1):
+        page.click("#start-trial")
+        expect(summary).to_contain_text(f"{before + k} practice trial(s)", timeout=TRIAL_S)
+        expect(summary).not_to_contain_text("running", timeout=TRIAL_S)
+        if summary.inner_text().rstrip().endswith("completed"):
+            return
+    raise AssertionError(f"no practice attempt completed in {TRIES}")
 
 
 def answer_survey(tab: Any, value: int) -> None:
@@ -81,9 +106,13 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     for n in (1, 2):
         page.select_option("#practice-task", "translation")
         page.click("#start-trial")
-        expect(page.locator("#practice-summary")).to_contain_text("completed", timeout=TRIAL_S)
-        assert int(page.get_attribute("#plot-torque", "data-samples") or 0) > 0, "no live telemetry reached the torque plot"
-        assert int(page.get_attribute("#plot-twist", "data-samples") or 0) > 0
+        # Live telemetry reaches the plots while the trial runs (a fast simulated trial takes a
+        # few seconds of wall time, so this is checked as it streams, not after it ended).
+        expect(page.locator("#plot-torque")).not_to_have_attribute("data-samples", "0", timeout=TRIAL_S)
+        expect(page.locator("#plot-twist")).not_to_have_attribute("data-samples", "0", timeout=TRIAL_S)
+        expect(page.locator("#practice-summary")).not_to_contain_text("running", timeout=TRIAL_S)
+        if not page.locator("#practice-summary").inner_text().rstrip().endswith("completed"):
+            run_practice(page)
         if n == 1:
             screenshot(page, "04-session-competency")
         page.click("#advance")
@@ -91,13 +120,13 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     session_url = page.url
 
     # Block 1, with one trial marked invalid and repeated.
-    run_trial(page, 0)
+    done = run_trial(page, 0)
     page.click('[data-invalidate="0"]')
     page.fill('#schedule tr[data-index="0"] input', "participant stumbled")
     page.click('[data-confirm="0"]')
-    expect(page.locator('#schedule tr[data-index="0"]')).to_contain_text("a1 invalid")
-    run_trial(page, 0)
-    expect(page.locator('#schedule tr[data-index="0"]')).to_contain_text("a2 completed")
+    expect(page.locator('#schedule tr[data-index="0"]')).to_contain_text(f"a{done} invalid")
+    again = run_trial(page, 0, first_attempt=done + 1)
+    expect(page.locator('#schedule tr[data-index="0"]')).to_contain_text(f"a{again} completed")
     run_trial(page, 1)
     screenshot(page, "05-session-block")
     page.click("#advance")
@@ -171,9 +200,13 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     download.value.save_as(str(target))
     with target.open() as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 7  # 2 practice + 5 attempts (one invalid)
-    assert sorted(r["state"] for r in rows).count("invalid") == 1
-    assert not [r for r in rows if r["state"] not in ("completed", "invalid")]
+    # Every attempt is exported, whatever became of it: 2+ practice, 4 completed trials, the
+    # invalidated one, and any that did not complete (run again).
+    states = [r["state"] for r in rows]
+    assert states.count("invalid") == 1
+    assert sum(1 for r in rows if r["state"] == "completed" and int(r["schedule_index"]) >= 0) == 4
+    assert sum(1 for r in rows if int(r["schedule_index"]) < 0 and r["state"] == "completed") == 2
+    assert set(states) <= {"completed", "invalid", "aborted"}
 
     assert errors == []
     assert tab_errors == []
