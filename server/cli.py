@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     worker = sub.add_parser("control-worker", help="the 500 Hz control process (started by the supervisor)")
     worker.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
     worker.set_defaults(handler=control_worker_command)
-    control_cli.register_runtime(sub)
+    register_runtime(sub)
     control_cli.register_hardware(sub)
     control_cli.register_nnpc(sub, bench_sub)
     control_cli.register_sitl(sub, bench_sub)
@@ -105,6 +105,81 @@ def build_parser() -> argparse.ArgumentParser:
     add.add_argument("--password-stdin", action="store_true", required=True, help="read the password from standard input")
     add.set_defaults(handler=operator_add_command)
     return parser
+
+
+# run-trial starts a control worker through the server's supervisor, so it lives here:
+# control/ never imports server/.
+def register_runtime(sub: Any) -> None:
+    """``run-trial``: one trial through a real control-worker process."""
+    run = sub.add_parser("run-trial", help="run one trial through a real control worker process and record it")
+    run.add_argument("--backend", default="sim", help="sim (hardware arrives with the hardware backend)")
+    run.add_argument("--controller", default="evic")
+    run.add_argument("--task", required=True)
+    run.add_argument("--direction", required=True)
+    run.add_argument("--seed", type=int, required=True)
+    run.add_argument("--out", default="data/trials", help="folder for the trial file and its checksum")
+    run.add_argument("--trial-id", default=None)
+    run.add_argument("--realtime", action="store_true", help="pace the loop at 500 Hz of wall time")
+    run.add_argument("--timeout", type=float, default=40.0)
+    run.add_argument("--viser", action="store_true", help="serve the live 3D view (its address is printed on stderr)")
+    run.add_argument("--viser-port", type=int, default=0, help="port of the 3D view (0: any free port)")
+    run.add_argument("--leader", default="simulated", help="simulated (a participant model) or interactive (you drive the leader from the 3D view; implies --realtime --viser)")
+    run.add_argument("--json", action="store_true")
+    control_cli.add_lab_options(run)
+    run.set_defaults(handler=run_trial_via_worker)
+
+
+def run_trial_via_worker(args: argparse.Namespace) -> dict[str, Any]:
+    import sys
+
+    from control.errors import ComanipError
+    from control.runtime import messages as m
+    from control.tasks import make_task
+    from control.validate import choice
+    from server.supervisor import Supervisor
+
+    make_task(args.task, args.direction)  # fail fast on a bad task, before starting a process
+    choice("leader", args.leader, ("simulated", "interactive"))
+    if args.config:
+        raise ComanipError("run-trial takes --set overrides; --config files arrive with study configs")
+    interactive = args.leader == "interactive"
+    trial_id = args.trial_id or f"{args.controller}-{args.task}-{args.direction}-s{args.seed}"
+    with Supervisor() as sup:
+        state = sup.configure(
+            backend=args.backend,
+            controller=args.controller,
+            realtime=args.realtime or interactive,
+            out_dir=args.out,
+            lab_overrides=args.overrides,
+            viser=args.viser or interactive,
+            viser_port=args.viser_port,
+        )
+        if isinstance(state, m.Error):
+            raise ComanipError(state.message)
+        if state.viser_port:
+            print(f"3D view: http://127.0.0.1:{state.viser_port}", file=sys.stderr)
+        sup.start_trial(trial_id=trial_id, task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout, leader=args.leader)
+        try:
+            ended = sup.wait_for(lambda e: isinstance(e, (m.TrialEnded, m.Error)), args.timeout * 20 + 60)
+        except KeyboardInterrupt:
+            sup.stop_trial("operator pressed Ctrl-C")
+            ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 30.0)
+        if isinstance(ended, m.Error):
+            raise ComanipError(ended.message)
+    return {
+        "trial_id": ended.trial_id,
+        "outcome": ended.outcome,
+        "reason": ended.reason,
+        "path": ended.path,
+        "checksum": ended.checksum,
+        "samples": ended.samples,
+        "deadline_misses": ended.deadline_misses,
+        "sim_time_s": ended.sim_time_s,
+        "completion_time_s": ended.result.get("completion_time_s"),
+        "final_position_error_m": ended.result.get("final_position_error_m"),
+        "final_angle_error_rad": ended.result.get("final_angle_error_rad"),
+        "mode_timeline": ended.result.get("follower_mode_changes", []),
+    }
 
 
 def bench_analysis_command(args: argparse.Namespace) -> dict[str, Any]:
