@@ -35,8 +35,9 @@ system:
 		$$SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q --no-install-recommends $$PKGS; \
 	fi
 
+# The long runs (marked slow; each has a cheaper twin) are left to `.venv/bin/pytest -m slow`.
 unit: install system
-	$(BIN)/pytest
+	$(BIN)/pytest -m "not slow"
 
 test: lint types unit
 

@@ -23,9 +23,11 @@ import contextlib
 import json
 import threading
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Any
+
+from sse_starlette import EventSourceResponse, ServerSentEvent
 
 from control.runtime import messages as m
 
@@ -103,24 +105,27 @@ class LiveHub:
         with self._lock:
             self._subscribers.discard(sub)
 
-    async def stream(self, sub: Subscriber, hello: dict[str, Any], is_disconnected: Callable[[], Any]) -> AsyncIterator[str]:
-        """The SSE text of one subscription: ``hello`` first, then events, keep-alives between."""
+    async def stream(self, sub: Subscriber, hello: dict[str, Any]) -> AsyncIterator[ServerSentEvent]:
+        """The events of one subscription, ``hello`` first. The response
+        (:func:`event_stream`) sends the keep-alives, notices a browser that went away, and ends
+        every stream when the server shuts down (an open stream no longer holds a restart up)."""
         try:
             yield sse({"type": "hello", **hello}, retry_ms=1000)
             while True:
-                try:
-                    event = await asyncio.wait_for(sub.queue.get(), KEEPALIVE_S)
-                except TimeoutError:
-                    if await is_disconnected():
-                        return
-                    yield ": keep-alive\n\n"
-                    continue
-                yield sse(event)
+                yield sse(await sub.queue.get())
         finally:
             self.unsubscribe(sub)
 
 
-def sse(event: dict[str, Any], *, retry_ms: int | None = None) -> str:
-    """One Server-Sent Event (``event:`` is the event's ``type``)."""
-    head = f"retry: {retry_ms}\n" if retry_ms is not None else ""
-    return f"{head}event: {event.get('type', 'message')}\ndata: {json.dumps(event, separators=(',', ':'), default=str)}\n\n"
+SSE_HEADERS = {"Cache-Control": "no-store", "X-Accel-Buffering": "no"}
+
+
+def event_stream(events: AsyncIterator[ServerSentEvent]) -> EventSourceResponse:
+    """The SSE response of a stream: sse-starlette's, with comment keep-alives every
+    :data:`KEEPALIVE_S` and a prompt end on shutdown."""
+    return EventSourceResponse(events, headers=SSE_HEADERS, ping=KEEPALIVE_S, sep="\n", shutdown_grace_period=0.5)
+
+
+def sse(event: dict[str, Any], *, retry_ms: int | None = None) -> ServerSentEvent:
+    """One Server-Sent Event (``event:`` is the event's ``type``, ``data:`` its JSON)."""
+    return ServerSentEvent(data=json.dumps(event, separators=(",", ":"), default=str), event=str(event.get("type", "message")), retry=retry_ms, sep="\n")

@@ -97,13 +97,19 @@ def _toml_value(v: Any) -> str:
     return repr(v)
 
 
-def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S) -> str:
+def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int | None = None) -> str:
     """The paper's study definition as bundled, with a cap on repeats and a trial timeout (a
     virtual participant whose trials keep failing must not stall the study: the paper's dyads
-    took about 7 s a trial, so a simulated trial not done in 25 s has failed)."""
+    took about 7 s a trial, so a simulated trial not done in 25 s has failed). ``trials``: a
+    pilot with that many trials of each task type each way (``hri``; the paper: 3) or runs of
+    each task in each condition (``hhi``; the paper: 3)."""
     raw = bundled_toml("studies", kind, "study")
     for task_type in raw.get("task_types", []):
         task_type["timeout_s"] = trial_timeout_s
+        if trials is not None:
+            task_type["trials_per_direction"] = trials
+    if trials is not None and kind == "hhi":
+        raw["runs_per_task"] = 2 * trials
     lines = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, (dict, list))]
     if kind == "hri":
         lines.append(f"max_attempts_per_trial = {MAX_ATTEMPTS}")
@@ -241,9 +247,9 @@ def _next_trial(session: dict[str, Any]) -> dict[str, Any] | None:
     return None
 
 
-def _worker(root: Path, kind: str, participants: list[VirtualParticipant]) -> dict[str, Any]:
+def _worker(root: Path, kind: str, participants: list[VirtualParticipant], trials: int | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
-    server = LocalServer(root, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(kind)})
+    server = LocalServer(root, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(kind, trials=trials)})
     server.start()
     started = time.perf_counter() - t0
     try:
@@ -261,11 +267,16 @@ def _worker(root: Path, kind: str, participants: list[VirtualParticipant]) -> di
     return {"root": str(root), "participants": done, "rows": analysis["trials"], "attempts": attempts, "surveys": surveys, "labels": labels, "start_s": started, "sessions_s": sessions_s}
 
 
-def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *, study: str = "hri", out: str | Path | None = None, reference: str | Path | None = None) -> dict[str, Any]:
+def run_virtual_study(
+    participants: int = 16, seed: int = 1, workers: int = 2, *, study: str = "hri", out: str | Path | None = None, reference: str | Path | None = None, trials: int | None = None
+) -> dict[str, Any]:
     """The virtual study; for ``hhi`` the participants are dyads, and ``reference.toml`` (their
-    blind and sighted summaries) is written for an ``hri`` run's ``reference``."""
+    blind and sighted summaries) is written for an ``hri`` run's ``reference``. ``trials``: a
+    pilot with fewer trials (:func:`study_toml`); the paper's design by default."""
     if participants < 1 or workers < 1:
         raise ComanipError("--participants and --workers must be at least 1")
+    if trials is not None and trials < 1:
+        raise ComanipError("--trials must be at least 1")
     if study not in ("hri", "hhi"):
         raise ComanipError(f"unknown virtual study {study!r}; expected hri or hhi")
     t0 = time.perf_counter()
@@ -274,7 +285,7 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
     people = [VirtualParticipant(seed, i) for i in range(participants)]
     shares = [people[w::workers] for w in range(min(workers, participants))]
     with concurrent.futures.ThreadPoolExecutor(max_workers=len(shares)) as pool:
-        results = list(pool.map(lambda args: _worker(root / f"worker-{args[0]}", study, args[1]), enumerate(shares)))
+        results = list(pool.map(lambda args: _worker(root / f"worker-{args[0]}", study, args[1], trials), enumerate(shares)))
     sessions_done = time.perf_counter() - t0
     rows = [r for res in results for r in res["rows"]]
     surveys = [{**s, "label": s.get("label") or "HHI"} for res in results for s in res["surveys"]]  # a dyad study's survey has no controller label
@@ -297,6 +308,7 @@ def run_virtual_study(participants: int = 16, seed: int = 1, workers: int = 2, *
         "participants": participants,
         "seed": seed,
         "workers": len(shares),
+        "trials": trials,
         "machine": {"cpus": os.cpu_count()},
         "per_controller": summary,
         "findings": found,

@@ -28,6 +28,7 @@ from control.backends.hardware.mocap import NatNetClient
 from control.backends.hardware.netft import DeviceError
 from control.backends.hardware.trial import run_hardware_trial
 from control.config import PAPER_KP, PAPER_Q_CMD_LEFT
+from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial
 from control.trial import run_sim_trial
@@ -102,15 +103,20 @@ def clean(sitl: Sitl) -> Iterator[Sitl]:
     sitl.clear()
 
 
-# Participants who complete with EVIC in the simulated lab (seeds measured with the fitted
-# population; whether a participant completes is the people model's prediction, and these tests
-# are about the hardware path giving the same trial, not about the prediction).
-EVIC_LEFT_SEED = 0
-EVIC_RIGHT_SEED = 4
-NNPC_SEED = 0
+# The hardware path's fidelity is measured with the admittance controller: its closed loop with
+# a participant has no decision boundary, so the simulated backend's trial is reproduced to a few
+# percent (measured: completion 6.42/6.38 s through the SITL lab against 6.34 s simulated, left,
+# seed 0). EVIC's and NNPC's closed loops are: whether a participant's translation ends in a
+# misread rotation depends on milliseconds of timing (the same participant, EVIC, seed 3 right:
+# 5.4 s simulated under any motion-capture latency from 2 to 12 ms, a timeout through the SITL
+# lab; seed 4 right: 5.5 s one run, 11.3 s the next). For them the hardware path must never
+# fault and never end a trial off target; how the trial ends is the people model's prediction.
+FIDELITY_CONTROLLER = "admittance"
+FIDELITY_SEED = 0
+PREDICTION_TIMEOUT_S = 25.0  # as the virtual study's trials
 
 
-def trial(sitl: Sitl, controller: str = "evic", task: str = "translation", direction: str = "left", seed: int = EVIC_LEFT_SEED, **kwargs: Any) -> dict[str, Any]:
+def trial(sitl: Sitl, controller: str = FIDELITY_CONTROLLER, task: str = "translation", direction: str = "left", seed: int = FIDELITY_SEED, **kwargs: Any) -> dict[str, Any]:
     hw = run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
     if "deadline misses" in str(hw.get("reason") or ""):
         # The 500 Hz loop and the real-time lab share this machine's 2 cores: when the machine is
@@ -134,30 +140,45 @@ def test_the_sitl_lab_speaks_every_protocol_at_the_devices_rates(sitl: Sitl, cap
     assert devices["ros"]["other_joint_messages"] > 0  # the head and grippers publish their own
 
 
-@pytest.mark.parametrize(("controller", "task", "direction", "seed"), [("evic", "translation", "left", EVIC_LEFT_SEED), ("nnpc", "translation", "left", NNPC_SEED)])
-def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(clean: Sitl, controller: str, task: str, direction: str, seed: int) -> None:
-    hw = trial(clean, controller, task, direction, seed=seed)
-    sim = run_sim_trial(task, direction, seed=seed, follower="robot", controller=controller).to_json()
+@pytest.mark.parametrize("direction", ["left", "right"])
+def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(clean: Sitl, direction: str) -> None:
+    hw = trial(clean, FIDELITY_CONTROLLER, "translation", direction, seed=FIDELITY_SEED)
+    sim = run_sim_trial("translation", direction, seed=FIDELITY_SEED, follower="robot", controller=FIDELITY_CONTROLLER).to_json()
     assert sim["status"] == "completed"
-    assert hw["fault"] is None or hw["fault"].startswith("safety stop: F/T sensor"), hw["reason"]  # never a device fault
-    if controller == "nnpc" and (hw["status"] == "timeout" or hw["safety_events"]):
-        # NNPC's closed loop with a simulated participant is sensitive to timing (the model
-        # card: which participants complete in the simulated lab depends on floating-point
-        # detail). Through the hardware path's delays the leader sometimes does not settle within
-        # the timeout, or presses a grip past the 25 N·m wrench limit. Both are measured and
-        # reported; a device fault never is allowed.
-        assert all(e.startswith("wrench_limit") for e in hw["safety_events"]), hw["safety_events"]
-        pytest.xfail(f"NNPC through the hardware path: {hw['status']}, {hw['safety_events'] or hw['reason']}")
+    assert hw["fault"] is None, hw["reason"]
     assert hw["safety_events"] == [], hw["reason"]
     assert hw["status"] == "completed", hw["reason"]
-    if controller == "nnpc" and hw["completion_time_s"] is None:
-        # The leader said done, but the board's task coordinate had not settled past 95 % by the
-        # end of the data (a slow final creep under NNPC's motion following): measured, reported.
-        pytest.xfail("NNPC through the hardware path: done, but the board had not settled (no completion window)")
-    assert hw["completion_time_s"] == pytest.approx(sim["completion_time_s"], rel=0.15)
-    assert hw["final_position_error_m"] < 0.07
-    assert hw["final_angle_error_rad"] < 0.08
+    assert hw["completion_time_s"] == pytest.approx(sim["completion_time_s"], rel=0.1)
+    assert abs(hw["final_position_error_m"] - sim["final_position_error_m"]) < 0.03
+    assert abs(hw["final_angle_error_rad"] - sim["final_angle_error_rad"]) < 0.04
+    assert hw["avg_lateral_velocity_mps"] == pytest.approx(sim["avg_lateral_velocity_mps"], rel=0.15)
     # Nothing Baxter was asked for exceeded its effort limits, and no command was refused.
+    arms = clean.status()["arms"]
+    for side in ("left", "right"):
+        assert np.all(np.array(arms[side]["max_commanded_torque_nm"]) <= np.array(BAXTER_EFFORT_LIMITS_NM) + 1e-9)
+        assert arms[side]["commands_over_limit"] == 0
+    assert clean.status()["devices"]["rosbridge"]["status_errors"] == 0
+
+
+@pytest.mark.parametrize("controller", ["evic", "nnpc"])
+def test_the_papers_controllers_run_through_the_hardware_path_and_never_end_off_target(clean: Sitl, controller: str) -> None:
+    hw = trial(clean, controller, "translation", "left", seed=FIDELITY_SEED, timeout_s=PREDICTION_TIMEOUT_S)
+    sim = run_sim_trial("translation", "left", seed=FIDELITY_SEED, follower="robot", controller=controller, timeout_s=PREDICTION_TIMEOUT_S).to_json()
+    print(f"{controller}: hardware path {hw['status']} ({hw['reason']}), simulated backend {sim['status']}")
+    assert hw["status"] in ("completed", "timeout", "aborted")
+    if hw["status"] == "aborted":
+        # Only the wrench limit may stop it (a participant pressing a grip past 25 N·m is the
+        # safety layer's business); a device fault never is allowed.
+        assert hw["safety_events"], hw["reason"]
+        assert all(e.startswith("wrench_limit") for e in hw["safety_events"]), hw["reason"]
+    else:
+        assert hw["fault"] is None, hw["reason"]
+        assert hw["safety_events"] == [], hw["reason"]
+    if hw["status"] == "completed":
+        # The leader said done, so the board is within what a leader accepts (up to 3x the goal
+        # tolerance after fine adjustments that kept failing).
+        assert hw["final_position_error_m"] < 3 * GOAL_POSITION_TOL_M + 0.01
+        assert hw["final_angle_error_rad"] < 3 * GOAL_ANGLE_TOL_RAD + 0.01
     arms = clean.status()["arms"]
     for side in ("left", "right"):
         assert np.all(np.array(arms[side]["max_commanded_torque_nm"]) <= np.array(BAXTER_EFFORT_LIMITS_NM) + 1e-9)
@@ -183,7 +204,7 @@ def test_every_direction_completes_through_the_hardware_path(clean: Sitl, contro
 
 
 def test_the_trial_file_keeps_every_device_sample_at_its_own_rate_and_every_command(clean: Sitl, tmp_path: Path) -> None:
-    hw = trial(clean, "evic", "translation", "right", seed=EVIC_RIGHT_SEED, out_dir=str(tmp_path))
+    hw = trial(clean, FIDELITY_CONTROLLER, "translation", "right", seed=FIDELITY_SEED, out_dir=str(tmp_path))
     assert hw["status"] == "completed", hw["reason"]
     recorded = load_trial(hw["path"])
     duration = hw["trial_s"]
@@ -299,7 +320,7 @@ def test_stream_restarts_wraps_resets_and_ignored_starts_are_followed_without_a_
     clean.fault("wrap-rdt")  # the streams begin just below 2^32 and wrap a quarter second in
     clean.fault("restart-rdt:left", after_go=2.0)  # the left box begins a new stream at 1
     clean.fault("reset-frames", after_go=3.0)  # Motive's frame counter begins again
-    hw = trial(clean, "evic", "translation", "left", seed=EVIC_LEFT_SEED)
+    hw = trial(clean)
     assert hw["status"] == "completed", hw["reason"]
     assert hw["safety_events"] == []
     netft, mocap = hw["devices"]["netft"], hw["devices"]["mocap"]

@@ -103,8 +103,8 @@ def test_telemetry_is_thinned_to_the_hub_rate() -> None:
 
 
 def test_sse_frames_name_the_event_and_carry_json() -> None:
-    text = sse({"type": "changed", "session_id": 4}, retry_ms=1000)
-    assert text == 'retry: 1000\nevent: changed\ndata: {"type":"changed","session_id":4}\n\n'
+    text = sse({"type": "changed", "session_id": 4}, retry_ms=1000).encode().decode()
+    assert text == 'event: changed\ndata: {"type":"changed","session_id":4}\nretry: 1000\n\n'
 
 
 def test_the_live_streams_need_an_operator_or_a_valid_link(lab: Lab) -> None:

@@ -72,29 +72,28 @@ def browser() -> Iterator[Any]:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=[*CHROMIUM_ARGS, *OFFLINE_ARGS])
         yield b
         b.close()
 
 
+# Chromium resolves no host name but localhost: a page that tried to load anything from outside
+# this machine fails to, and the attempt is recorded (no request is intercepted: routing every
+# request through the test process stalled the live event stream).
+OFFLINE_ARGS = ["--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE localhost , EXCLUDE 127.0.0.1"]
+
+
 class Offline:
-    """Records every request a page makes that leaves this machine (there must be none) and
-    blocks it, so the pages are checked to work with no network beyond the server."""
+    """Records every request a page makes that leaves this machine (there must be none)."""
 
     def __init__(self) -> None:
         self.outside: list[str] = []
 
     def attach(self, context: Any) -> Any:
-        # Only what leaves the machine is routed: intercepting the pages' own requests would
-        # buffer the live event stream.
         def outside(url: str) -> bool:
             return not url.startswith(("data:", "blob:", "about:")) and (urlparse(url).hostname or "") not in ("127.0.0.1", "localhost", "::1")
 
-        def block(route: Any) -> None:
-            self.outside.append(route.request.url)
-            route.abort()
-
-        context.route(outside, block)
+        context.on("request", lambda request: self.outside.append(request.url) if outside(request.url) else None)
         return context
 
 

@@ -11,7 +11,6 @@ import pytest
 
 from tests.web.conftest import ADMIN_PASSWORD, ARTIFACTS, ConsoleServer, Offline, screenshot
 
-pytestmark = pytest.mark.slow
 TRIAL_S = 90_000  # ms: a simulated trial, including a control process busy on 2 cores
 
 
@@ -74,6 +73,7 @@ def answer_survey(tab: Any, value: int) -> None:
         items.nth(i).locator("label").nth(value - 1).click()
 
 
+@pytest.mark.slow
 def test_a_full_session_runs_through_the_console_and_the_participant_link(browser: Any, fast_server: ConsoleServer) -> None:
     offline = Offline()
     page, errors = new_page(browser, offline)
@@ -110,6 +110,9 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
         # few seconds of wall time, so this is checked as it streams, not after it ended).
         expect(page.locator("#plot-torque")).not_to_have_attribute("data-samples", "0", timeout=TRIAL_S)
         expect(page.locator("#plot-twist")).not_to_have_attribute("data-samples", "0", timeout=TRIAL_S)
+        # This partner's first attempt is on the page (the plots may still show the last
+        # partner's trial), and it has ended.
+        expect(page.locator("#practice-summary")).to_contain_text(re.compile(r"^1 practice trial\(s\)"), timeout=TRIAL_S)
         expect(page.locator("#practice-summary")).not_to_contain_text("running", timeout=TRIAL_S)
         if not page.locator("#practice-summary").inner_text().rstrip().endswith("completed"):
             run_practice(page)
@@ -213,6 +216,37 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     assert offline.outside == [], f"the pages reached outside this machine: {offline.outside[:5]}"
 
 
+def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(browser: Any, fast_server: ConsoleServer) -> None:
+    """The cheaper twin of the full session above (which is ``slow``): sign in, enrol, consent,
+    demographics, one practice trial with live telemetry and the 3D view, its outcome listed."""
+    offline = Offline()
+    page, errors = new_page(browser, offline)
+    page.goto(fast_server.url + "/")
+    sign_in(page)
+    page.click("text=Console test study")
+    page.click("#enrol")
+    page.check("#consent-signed")
+    page.click("#consent-form button[type=submit]")
+    page.fill("#age", "41")
+    page.fill("#gender", "male")
+    page.select_option("#handedness", "right")
+    page.fill("#field", "nursing")
+    page.click("#demographics-form button[type=submit]")
+    expect(page.locator("#practice-task")).to_be_visible()
+    expect(page.frame_locator("#viser").locator("canvas").first).to_be_attached(timeout=60_000)
+    page.select_option("#practice-task", "rotation")
+    page.select_option("#practice-direction", "ccw")
+    page.click("#start-trial")
+    expect(page.locator("#plot-torque")).not_to_have_attribute("data-samples", "0", timeout=TRIAL_S)
+    summary = page.locator("#practice-summary")
+    expect(summary).to_contain_text(re.compile(r"^1 practice trial\(s\)"), timeout=TRIAL_S)
+    expect(summary).not_to_contain_text("running", timeout=TRIAL_S)
+    expect(summary).to_contain_text(re.compile(r"(completed|aborted|timeout)$"))
+    expect(page.locator("#start-trial")).to_be_enabled()
+    assert errors == []
+    assert offline.outside == [], f"the pages reached outside this machine: {offline.outside[:5]}"
+
+
 def _items(server: ConsoleServer) -> list[str]:
     from server.protocol.instruments import bundled_instrument
 
@@ -238,8 +272,12 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(brows
         expect(page.locator("#practice-task")).to_be_visible()
         expect(page.locator("#connection")).to_have_text("live")
 
+    # The trial is led interactively (the operator drives the leader; nobody does here), so it
+    # runs until it is stopped: a simulated participant could finish before the tenth console
+    # on a busy machine had shown it running. Started through the API as a script would; every
+    # console learns of it from the server.
     t0 = time.monotonic()
-    first.click("#start-trial")
+    realtime_server.api("POST", f"/api/sessions/{p['session_id']}/trials", {"task": "translation", "direction": "left", "leader": "interactive"}, token=realtime_server.token())
     for page in pages:  # every console learns of the start and receives telemetry
         expect(page.locator("#stop-trial")).to_be_enabled(timeout=30_000)
         expect(page.locator("#plot-torque")).not_to_have_attribute("data-samples", "0", timeout=30_000)
@@ -304,3 +342,14 @@ def test_a_participant_link_cannot_open_the_console(browser: Any, fast_server: C
     expect(tab.locator("#message")).to_contain_text("This link is not valid")
     screenshot(tab, "13-participant-bad-link")
     assert errors == []
+
+
+def test_a_request_to_outside_this_machine_is_recorded_and_fails(browser: Any, fast_server: ConsoleServer) -> None:
+    """The check every page test ends with can fail: a fetch from outside is caught."""
+    offline = Offline()
+    page, _ = new_page(browser, offline)
+    from playwright.sync_api import Error
+
+    with pytest.raises(Error, match="ERR_NAME_NOT_RESOLVED"):
+        page.goto("https://cdn.example.org/lib.js")
+    assert offline.outside == ["https://cdn.example.org/lib.js"]

@@ -5,24 +5,22 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Request
-from fastapi.responses import StreamingResponse
+from sse_starlette import EventSourceResponse
 
 from control.controllers.evic import EVICConfig
 from server.api.deps import CurrentOperator, LinkParticipant, Trials
-from server.live import LiveHub
+from server.live import LiveHub, event_stream
 
 router = APIRouter(tags=["live"])
-SSE_HEADERS = {"Cache-Control": "no-store", "X-Accel-Buffering": "no"}
 
 
-def _stream(request: Request, audience: str, hello: dict[str, Any]) -> StreamingResponse:
+def _stream(request: Request, audience: str, hello: dict[str, Any]) -> EventSourceResponse:
     hub: LiveHub = request.app.state.hub
-    sub = hub.subscribe(audience)
-    return StreamingResponse(hub.stream(sub, hello, request.is_disconnected), media_type="text/event-stream", headers=SSE_HEADERS)
+    return event_stream(hub.stream(hub.subscribe(audience), hello))
 
 
-@router.get("/api/live", response_class=StreamingResponse)
-async def live(request: Request, operator: CurrentOperator, service: Trials) -> StreamingResponse:
+@router.get("/api/live", response_class=EventSourceResponse)
+async def live(request: Request, operator: CurrentOperator, service: Trials) -> EventSourceResponse:
     """The console's stream: ``hello``, then ``telemetry``, ``changed`` and ``safety`` events."""
     evic = EVICConfig()
     hello = {
@@ -33,7 +31,7 @@ async def live(request: Request, operator: CurrentOperator, service: Trials) -> 
     return _stream(request, "operator", hello)
 
 
-@router.get("/api/participant/{token}/live", response_class=StreamingResponse, tags=["participant"])
-async def participant_live(request: Request, participant: LinkParticipant) -> StreamingResponse:
+@router.get("/api/participant/{token}/live", response_class=EventSourceResponse, tags=["participant"])
+async def participant_live(request: Request, participant: LinkParticipant) -> EventSourceResponse:
     """A participant page's stream: ``changed`` events only (nothing about the robot)."""
     return _stream(request, "participant", {"participant": participant.code})
