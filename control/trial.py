@@ -26,7 +26,8 @@ from control.pipeline import FollowerPipeline
 from control.safety import SafetyConfig, SafetyLayer
 from control.tasks import Task, dyad_pivot_x_m, make_task
 from control.types import FloatArray
-from control.validate import choice, integer
+from control.validate import choice
+from control.validate import seed as validate_seed
 
 FOLLOWERS = ("human", "robot")
 SAFETY_STOP_GRACE_S = 1.0
@@ -112,7 +113,7 @@ def run_sim_trial(
     Raises:
         ConfigError: an unknown task, direction, role or controller, or a bad seed.
     """
-    integer("seed", seed)
+    validate_seed("seed", seed)
     choice("leader", leader, ("human",))
     choice("follower", follower, FOLLOWERS)
     cfg = config or LabConfig()

@@ -46,6 +46,13 @@ def integer(name: str, value: object) -> int:
     return value
 
 
+def seed(name: str, value: object) -> int:
+    """A random seed: a non-negative integer (numpy's generators take no other)."""
+    if integer(name, value) < 0:
+        raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
+    return int(value)  # type: ignore[call-overload]
+
+
 def vector(name: str, value: Iterable[object], length: int) -> tuple[float, ...]:
     items = tuple(value)
     if len(items) != length:

@@ -21,15 +21,21 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import select
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy.exc import TimeoutError as SQLTimeoutError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from control.errors import ConfigError
 from server import __version__
+from server.api.body_guard import BodyGuard
 from server.api.routes import auth, live, pages, participant, protocol, studies
+from server.core import datadir
 from server.core.config import Settings, get_settings
+from server.core.datadir import DataDirLock
 from server.core.db import Database
+from server.core.estop import EstopGate
 from server.core.security import Signer, hash_password, load_secret_key
+from server.core.throttle import SignInThrottle
 from server.crud import audit
 from server.crud import studies as study_crud
 from server.crud.errors import ProtocolViolation
@@ -107,13 +113,17 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        settings.data_dir.mkdir(parents=True, exist_ok=True)
-        database = Database(settings.resolved_database_url)
+        datadir.prepare(settings.data_dir)
+        lock = DataDirLock(settings.data_dir)
+        lock.acquire()  # before anything is read or written: a second server stops here
+        datadir.restrict_sqlite(settings.resolved_database_url)
+        database = Database(settings.resolved_database_url, pool_size=settings.db_pool_size, pool_timeout_s=settings.db_pool_timeout_s)
         with database.session() as db:
             study_crud.sync(db, settings.studies_dir)
         password = ensure_admin(database, settings)
         if password:
-            log.warning("created operator 'admin' with password %s (also in %s)", password, settings.data_dir / "admin_password")
+            # The password itself goes to the file only (readable by this account), never to a log.
+            log.warning("created operator 'admin'; its password is in %s (readable by you only)", settings.data_dir / "admin_password")
         service = TrialService(database, NoRobot())
         recovered = service.recover()
         latch = service.load_estop_latch()
@@ -149,10 +159,14 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
             starter.join(timeout=60.0)
             service.runner.shutdown()
             database.engine.dispose()
+            lock.release()
 
     app = FastAPI(title="comanip", version=__version__, lifespan=lifespan, description="The study-protocol server of comanip: participants, schedules, sessions, trials, surveys, audit, export.")
     app.state.hub = hub
+    app.state.estop_gate = EstopGate(settings.estop_networks, settings.trusted_proxies, settings.estop_rate)
+    app.state.sign_in_throttle = SignInThrottle(settings.login_rate_per_user, settings.login_rate_per_address)
     app.add_middleware(AnnounceChanges, hub=hub)
+    app.add_middleware(BodyGuard)  # outermost: nothing reads a body it has not bounded
 
     @app.exception_handler(ProtocolViolation)
     async def _protocol(request: Request, exc: ProtocolViolation) -> JSONResponse:
@@ -161,6 +175,15 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
     @app.exception_handler(ConfigError)
     async def _config(request: Request, exc: ConfigError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(SQLTimeoutError)
+    async def _pool(request: Request, exc: SQLTimeoutError) -> JSONResponse:
+        return JSONResponse({"detail": "the server is busy (no database connection free); retry"}, status_code=503, headers={"Retry-After": "1"})
+
+    @app.exception_handler(OperationalError)
+    async def _operational(request: Request, exc: OperationalError) -> JSONResponse:
+        log.error("database error on %s %s: %s", request.method, request.url.path, exc.orig)
+        return JSONResponse({"detail": "the database is busy or unreachable; retry"}, status_code=503, headers={"Retry-After": "1"})
 
     @app.exception_handler(IntegrityError)
     async def _integrity(request: Request, exc: IntegrityError) -> JSONResponse:

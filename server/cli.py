@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     control_cli.register_sitl(sub, bench_sub)
     serve = sub.add_parser("serve", help="start the web server")
     serve.add_argument("--host", default=None, help="default: COMANIP_HOST or 127.0.0.1")
-    serve.add_argument("--port", type=int, default=None, help="default: COMANIP_PORT or 8000")
+    serve.add_argument("--port", type=tcp_port, default=None, help="default: COMANIP_PORT or 8000")
     serve.set_defaults(handler=serve_command)
     export = sub.add_parser("export", help="export a study's participants, trials, metrics, surveys and audit log")
     export.add_argument("study", help="study key (hri, hhi, ...)")
@@ -212,7 +212,14 @@ def serve_command(args: argparse.Namespace) -> None:
     from server.core.config import get_settings
 
     settings = get_settings()
-    uvicorn.run(create_app(settings), host=args.host or settings.host, port=args.port or settings.port, log_level="info")
+    from server.core.datadir import DataDirLock
+
+    probe = DataDirLock(settings.data_dir)  # a clear one-line refusal before uvicorn starts
+    if settings.data_dir.exists():
+        probe.acquire()
+        probe.release()
+    # proxy_headers off: the caller is the TCP peer; X-Forwarded-For counts only from settings.trusted_proxies.
+    uvicorn.run(create_app(settings), host=args.host or settings.host, port=args.port or settings.port, log_level="info", proxy_headers=False)
 
 
 def _database() -> Any:
@@ -336,10 +343,10 @@ def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.core.security import hash_password
     from server.crud import audit
     from server.models import Operator
+    from server.schemas import OperatorIn
 
     password = sys.stdin.readline().rstrip("\n")
-    if len(password) < 8:
-        raise ComanipError("the password must have at least 8 characters")
+    OperatorIn(username=args.username, password=password)  # the API's rules, one validation for both (a ValidationError is one line)
     _, database = _database()
     with database.session() as db:
         if db.scalar(select(Operator).where(Operator.username == args.username)) is not None:
@@ -362,16 +369,52 @@ def _print_human(data: dict[str, Any], indent: str = "") -> None:
             print(f"{indent}{key}: {value}")
 
 
+def tcp_port(text: str) -> int:
+    """A TCP port for argparse (0: any free one)."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0-65535, got {port}")
+    return port
+
+
+def user_error(exc: BaseException) -> str | None:
+    """One line for a mistake in what the user gave (a value, a path, a database URL), naming
+    it; ``None`` for a bug (which keeps its traceback)."""
+    from pydantic import ValidationError
+    from sqlalchemy.exc import ArgumentError, OperationalError
+
+    if isinstance(exc, ComanipError):
+        return str(exc)
+    if isinstance(exc, ValidationError):
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "value"
+        secret = any(word in where for word in ("password", "secret", "token"))
+        return f"{where}: {first.get('msg')}" + ("" if secret else f" (got {first.get('input')!r})")
+    if isinstance(exc, OperationalError):
+        return f"cannot use the database: {str(exc.orig).splitlines()[0] if exc.orig else exc}"
+    if isinstance(exc, ArgumentError):
+        return f"not a database URL: {exc}"
+    if isinstance(exc, OSError) and exc.filename is not None:
+        return f"{exc.filename}: {exc.strerror or exc}"
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         result = args.handler(args)
-    except ComanipError as exc:
-        print(f"comanip: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:
+        message = user_error(exc)
+        if message is None:
+            raise
+        print(f"comanip: error: {message}", file=sys.stderr)
+        return 2
     if isinstance(result, dict):
         if getattr(args, "json", False):
             print(json.dumps(result, indent=2))

@@ -12,7 +12,8 @@ Event types (the ``type`` field; the SSE ``event:`` name is the same):
 * ``telemetry``: the running trial's board twist, partner wrench, base twist and mode, at most
   ``telemetry_hz`` per second per browser.
 * ``changed``: something was stored (a trial started or ended, a session advanced, a survey
-  arrived); ``session_id`` when known. The page re-reads what it shows.
+  arrived); ``session_id`` and ``trial_key`` when known. The page re-reads what it shows. A
+  participant's page gets the bare event: no other participant's trial key or session.
 * ``safety``: a safety event from the control process.
 """
 
@@ -73,11 +74,12 @@ class LiveHub:
         with self._lock:
             targets = list(self._subscribers)
         self.published += 1
+        bare = {"type": "changed"}  # what a participant's page is told: re-read, nothing else
         for sub in targets:
             if sub.audience == "participant" and event.get("type") != "changed":
                 continue
             with contextlib.suppress(RuntimeError):  # its loop has closed: it is going away
-                sub.loop.call_soon_threadsafe(sub.offer, event)
+                sub.loop.call_soon_threadsafe(sub.offer, bare if sub.audience == "participant" else event)
 
     def changed(self, **what: Any) -> None:
         self.publish({"type": "changed", **what})

@@ -9,6 +9,7 @@ file is given its checksum, and a fresh worker is started and configured as befo
 from __future__ import annotations
 
 import contextlib
+import logging
 import queue
 import socket
 import subprocess
@@ -22,6 +23,8 @@ from typing import Any
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial, write_checksum
 
+log = logging.getLogger(__name__)
+
 
 class SupervisorError(RuntimeError):
     pass
@@ -31,8 +34,8 @@ class Supervisor:
     """One control worker process, supervised.
 
     Args:
-        on_event: called (from the reader thread) with every event the worker sends, plus the
-            synthetic ``trial_ended`` of a crash.
+        on_event: called (from one dispatcher thread, in order) with every event the worker
+            sends, plus the synthetic ``trial_ended`` of a crash.
         heartbeat_timeout_s: no message for this long while alive counts as a hang.
         restart: start a new worker after a crash.
     """
@@ -56,6 +59,9 @@ class Supervisor:
         self._stopping = False
         self._ready = threading.Event()
         self._watchdog: threading.Thread | None = None
+        self._dispatch: queue.Queue[Any] = queue.Queue()
+        if on_event is not None:
+            threading.Thread(target=self._dispatcher, name="supervisor-dispatch", daemon=True).start()
 
     # -- process management -------------------------------------------------------------------
     def start(self, timeout_s: float = 60.0) -> None:
@@ -81,12 +87,18 @@ class Supervisor:
             self.send(self.configuration)
 
     def _read(self, sock: socket.socket, process: subprocess.Popen[bytes]) -> None:
+        """Read the worker's events; never blocked by what is done with them (the dispatcher
+        runs ``on_event``), so a slow database at a trial's end cannot stale the heartbeat."""
         with contextlib.suppress(OSError), sock.makefile("rb") as stream:
-            for line in stream:
+            for line in m.read_lines(stream):
                 try:
-                    event = m.decode_event(line)
+                    event = line if isinstance(line, m.ProtocolError) else m.decode_event(line)
                 except m.ProtocolError as exc:
-                    event = m.Error(message=f"bad event from worker: {exc}")
+                    event = exc
+                except Exception as exc:  # nothing a line holds may end the reader
+                    event = m.ProtocolError(f"{type(exc).__name__}: {exc}")
+                if isinstance(event, m.ProtocolError):
+                    event = m.Error(message=f"bad event from worker: {event}")
                 self.last_seen = time.monotonic()
                 self._on(event)
         if process.poll() is None:
@@ -111,7 +123,19 @@ class Supervisor:
                 with contextlib.suppress(queue.Empty):
                     self.events.get_nowait()
         if self.on_event is not None:
-            self.on_event(event)
+            self._dispatch.put(event)
+
+    def _dispatcher(self) -> None:
+        """Hand every event to ``on_event`` in order; a failing callback is logged, never fatal."""
+        while True:
+            event = self._dispatch.get()
+            if event is None:
+                return
+            try:
+                assert self.on_event is not None
+                self.on_event(event)
+            except Exception:
+                log.exception("handling the control worker's %s failed", getattr(event, "type", type(event).__name__))
 
     def _watch(self) -> None:
         while not self._stopping:
@@ -206,6 +230,9 @@ class Supervisor:
 
     def shutdown(self, timeout_s: float = 10.0) -> None:
         self._stopping = True
+        deadline = time.monotonic() + min(timeout_s, 5.0)
+        while not self._dispatch.empty() and time.monotonic() < deadline:  # a trial's end still being stored
+            time.sleep(0.01)
         proc = self.process
         with contextlib.suppress(SupervisorError):
             self.send(m.Shutdown())

@@ -1,6 +1,7 @@
 """The ``comanip`` console script: JSON contracts and user errors without tracebacks."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,8 +13,8 @@ from server.cli import main
 REQUIRED = {"completion_time_s", "final_position_error_m", "final_angle_error_rad", "status", "samples"}
 
 
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "server.cli", *args], capture_output=True, text=True, timeout=300, check=False)
+def run_cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "server.cli", *args], capture_output=True, text=True, timeout=300, check=False, env={**os.environ, **(env or {})})
 
 
 def test_sim_trial_prints_the_contracted_json():
@@ -86,3 +87,56 @@ def test_bench_controllers_reports_each_controllers_tick_cost():
     data = json.loads(proc.stdout)
     assert {"evic", "bmvic", "nnpc", "passive"} <= data["controllers"].keys()
     assert all(v["p99_us"] >= v["median_us"] > 0 for v in data["controllers"].values())
+
+
+@pytest.mark.parametrize(
+    ("args", "env", "fragment"),
+    [
+        (["sim", "trial", "--task", "translation", "--direction", "left", "--seed", "-1"], {}, "seed must be a non-negative integer, got -1"),
+        (["run-trial", "--task", "translation", "--direction", "left", "--seed", "1", "--backend", "nope"], {}, "backend: Input should be 'sim' or 'hardware' (got 'nope')"),
+        (["run-trial", "--task", "translation", "--direction", "left", "--seed", "1", "--trial-id", "../x"], {}, "trial_id: String should match pattern"),
+        (["serve", "--port", "99999"], {}, "a port is 0-65535, got 99999"),
+        (["export", "hri", "--out", "x"], {"COMANIP_DATABASE_URL": "garbage://"}, "not a database URL"),
+        (["export", "hri", "--out", "x"], {"COMANIP_DATABASE_URL": "postgresql://u:p@127.0.0.1:1/db"}, "cannot use the database: connection failed"),
+    ],
+)
+def test_every_user_error_of_the_outside_test_is_one_line_exit_2(tmp_path: Path, args, env, fragment):
+    """Issue 15's list of CLI tracebacks: each is now one line naming the value."""
+    proc = run_cli(*args, env={"COMANIP_DATA_DIR": str(tmp_path / "data"), **env})
+    assert proc.returncode == 2, proc.stderr
+    assert fragment in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) <= 3  # argparse's usage lines at most, then the one error
+
+
+def test_an_unwritable_export_path_is_named(tmp_path: Path, capsys):
+    from server.cli import user_error
+
+    try:
+        (tmp_path / "file").write_text("x")
+        (tmp_path / "file" / "sub").mkdir()
+    except OSError as exc:
+        message = user_error(exc)
+    assert message is not None
+    assert str(tmp_path / "file" / "sub") in message
+    assert user_error(RuntimeError("a bug")) is None  # a bug keeps its traceback
+
+
+def operator_add(data_dir: Path, name: str, password: str) -> subprocess.CompletedProcess[str]:
+    command = [sys.executable, "-m", "server.cli", "operator", "add", name, "--password-stdin"]
+    return subprocess.run(command, input=password + "\n", capture_output=True, text=True, timeout=120, env={**os.environ, "COMANIP_DATA_DIR": str(data_dir)})
+
+
+@pytest.mark.parametrize(("name", "fragment"), [("a", "username: String should have at least 2 characters"), ("bob smith", "username: String should match pattern"), ("x" * 65, "at most 64")])
+def test_operator_add_refuses_the_names_the_api_refuses(tmp_path: Path, name: str, fragment: str):
+    proc = operator_add(tmp_path, name, "long enough password")
+    assert proc.returncode == 2, proc.stderr
+    assert fragment in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_a_short_password_is_refused_without_being_echoed(tmp_path: Path):
+    proc = operator_add(tmp_path, "carol", "short7!")
+    assert proc.returncode == 2
+    assert "password: String should have at least 8 characters" in proc.stderr
+    assert "short7!" not in proc.stderr

@@ -8,6 +8,7 @@ nothing heavy (no pybullet, no torch): the server uses it too.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
@@ -159,12 +160,38 @@ def encode(message: BaseModel) -> bytes:
     return message.model_dump_json().encode() + b"\n"
 
 
+MAX_MESSAGE_BYTES = 4 * 1024 * 1024  # one line; a trial's end with its result is ~100 KB
+
+
+def read_lines(stream: Any, limit: int = MAX_MESSAGE_BYTES) -> Iterator[bytes | ProtocolError]:
+    """The lines of a byte stream, none longer than ``limit``: a longer one is skipped to its end
+    and given as a :class:`~control.runtime.messages.ProtocolError` (memory stays bounded)."""
+    while True:
+        line = stream.readline(limit + 1)
+        if not line:
+            return
+        if len(line) > limit and not line.endswith(b"\n"):
+            skipped = len(line)
+            while line and not line.endswith(b"\n"):
+                line = stream.readline(limit + 1)
+                skipped += len(line)
+            yield ProtocolError(f"message too long (over {limit} bytes; {skipped} skipped)")
+            continue
+        yield line
+
+
 def _decode(line: bytes | str, adapter: TypeAdapter[Any], kind: str) -> Any:
+    if len(line) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(f"message too long ({len(line)} bytes; at most {MAX_MESSAGE_BYTES})")
     text = line.decode(errors="replace") if isinstance(line, bytes) else line
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ProtocolError(f"malformed message (not JSON: {exc.msg} at column {exc.colno})") from None
+    except RecursionError:
+        raise ProtocolError("malformed message: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ProtocolError(f"malformed message: {exc}") from None
     if not isinstance(data, dict):
         raise ProtocolError(f"malformed message: expected a JSON object, got {type(data).__name__}")
     version = data.get("v")
@@ -172,6 +199,8 @@ def _decode(line: bytes | str, adapter: TypeAdapter[Any], kind: str) -> Any:
         raise ProtocolError(f"unsupported protocol version {version!r}; this side speaks v{PROTOCOL_VERSION}")
     try:
         return adapter.validate_python(data)
+    except RecursionError:
+        raise ProtocolError("malformed message: nested too deeply") from None
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first.get("loc", ())) or "message"

@@ -47,26 +47,41 @@ from control.types import Command, Observation
 
 
 class LineChannel:
-    """JSON lines over a stream socket: a reader thread queues parsed commands (or errors)."""
+    """JSON lines over a stream socket: a reader thread queues parsed commands (or errors).
+
+    The reader cannot die silently: whatever a line holds becomes a command or an error reply,
+    and if the reader itself ends for any reason the channel is closed, which the loop treats as
+    the server gone (a running trial stops, the robot holds, the worker exits). ``failure`` says
+    why it ended when that was not the socket closing."""
 
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
         self.inbox: queue.Queue[tuple[Any, str | None]] = queue.Queue()
         self._lock = threading.Lock()
         self.closed = threading.Event()
+        self.failure: str | None = None
         self._thread = threading.Thread(target=self._read, name="worker-reader", daemon=True)
         self._thread.start()
 
     def _read(self) -> None:
-        with contextlib.suppress(OSError), self.sock.makefile("rb") as stream:
-            for line in stream:
-                if not line.strip():
-                    continue
-                try:
-                    self.inbox.put((m.decode_command(line), None))
-                except m.ProtocolError as exc:
-                    self.inbox.put((exc, line.decode(errors="replace").strip()[:200]))
-        self.closed.set()
+        try:
+            with contextlib.suppress(OSError), self.sock.makefile("rb") as stream:
+                for line in m.read_lines(stream):
+                    if isinstance(line, m.ProtocolError):
+                        self.inbox.put((line, None))
+                        continue
+                    if not line.strip():
+                        continue
+                    try:
+                        self.inbox.put((m.decode_command(line), None))
+                    except m.ProtocolError as exc:
+                        self.inbox.put((exc, line[:200].decode(errors="replace").strip()))
+                    except Exception as exc:  # nothing a line holds may end the reader
+                        self.inbox.put((m.ProtocolError(f"unreadable message: {type(exc).__name__}: {exc}"), line[:200].decode(errors="replace").strip()))
+        except BaseException as exc:
+            self.failure = f"the command reader failed: {type(exc).__name__}: {exc}"
+        finally:
+            self.closed.set()
 
     def send(self, message: Any) -> None:
         data = m.encode(message)
@@ -118,6 +133,8 @@ class TrialRun:
 class ControlWorker:
     def __init__(self, channel: LineChannel) -> None:
         self.channel = channel
+        self.parent_pid = os.getppid()  # the server; when it is gone (re-parented) the worker ends
+        self._parent_checked = 0.0
         self.config: m.Configure | None = None
         self.lab: LabConfig | None = None
         self.run: TrialRun | None = None
@@ -464,7 +481,7 @@ class ControlWorker:
         if run.stop_reason is not None:
             if run.complete_on_stop:
                 return "completed", run.stop_reason
-            return ("aborted" if run.stop_reason.startswith(("e-stop", "device")) else "stopped"), run.stop_reason
+            return ("aborted" if run.stop_reason.startswith(("e-stop", "device", "the command reader failed", "the server process is gone")) else "stopped"), run.stop_reason
         if getattr(run.leader, "done", False):
             return "completed", "leader said done"
         if run.stopped_at is not None and now - run.stopped_at >= SAFETY_STOP_GRACE_S:
@@ -529,13 +546,26 @@ class ControlWorker:
         if enforce and cfg is not None and len(self.misses_window) > cfg.miss_budget_per_s and self.run is not None:
             self.run.pipeline.safety.trip(self.run.now(), "deadline_budget", f"{len(self.misses_window)} deadline misses in 1 s (budget {cfg.miss_budget_per_s})")
 
+    def server_gone(self) -> bool:
+        """The channel closed (or its reader failed), or the server process is gone (checked at
+        most every 0.2 s: a re-parented worker has lost its server even if the socket lingers)."""
+        if self.channel.closed.is_set() and self.channel.inbox.empty():
+            return True
+        now = time.monotonic()
+        if now - self._parent_checked >= 0.2:
+            self._parent_checked = now
+            if os.getppid() != self.parent_pid:
+                self.channel.failure = self.channel.failure or "the server process is gone"
+                return True
+        return False
+
     def serve(self) -> None:
         self.send_state()
         next_deadline = time.perf_counter()
         while not self.shutdown:
-            if self.channel.closed.is_set() and self.channel.inbox.empty():
+            if self.server_gone():
                 if self.run is not None:
-                    self.run.stop_reason = "server connection lost"
+                    self.run.stop_reason = self.channel.failure or "server connection lost"
                 else:
                     break
             self._drain()

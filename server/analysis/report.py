@@ -19,6 +19,7 @@ from server.analysis import study as study_analysis
 from server.analysis.metrics import S05, S95, mj_shape
 from server.analysis.series import AnalysisError, TrialSeries, from_trial_file
 from server.analysis.triggers import DIRECTION_GROUP, TorqueTrace, trace
+from server.crud.export import csv_row
 
 COLOURS = ("#1f5fa8", "#f08c28", "#1a7f37", "#8c50b4", "#b42318")
 CSS = """
@@ -175,7 +176,7 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
         writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
         for r in rows:
-            writer.writerow({**r, "not_computable": json.dumps(r.get("not_computable") or {})})
+            writer.writerow(csv_row({**r, "not_computable": json.dumps(r.get("not_computable") or {})}))
     (out / "analysis.json").write_text(json.dumps(analysis, indent=1, default=str))
     conditions = analysis["conditions"]
     metrics = [*study_analysis.TABLE_METRICS, *study_analysis.EXTRA_METRICS]

@@ -6,12 +6,14 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Annotated
+from urllib.parse import urlsplit
 
 from fastapi import Depends, HTTPException, Path, Request, status
 from sqlalchemy.orm import Session as DBSession
 
 from server.core.config import Settings
 from server.core.db import Database
+from server.core.estop import within
 from server.core.security import Signer
 from server.crud.trials import TrialService
 from server.models import Operator, Participant
@@ -36,20 +38,68 @@ class OperatorIdentity:
     username: str
 
 
-def get_operator(request: Request, db: DB) -> OperatorIdentity:
+SAFE_METHODS = ("GET", "HEAD", "OPTIONS")
+
+
+def over_tls(request: Request) -> bool:
+    """Whether the browser reached this server over TLS (directly, or through a trusted proxy
+    that says so in ``X-Forwarded-Proto``): then the sign-in cookie is ``Secure``."""
+    if request.url.scheme == "https":
+        return True
+    gate = request.app.state.estop_gate
+    peer = request.client.host if request.client else None
+    return within(peer, gate.trusted) and request.headers.get("x-forwarded-proto", "").lower() == "https"
+
+
+def same_origin(request: Request) -> bool:
+    """A cookie-authenticated write must come from this server's own pages: its ``Origin`` (or,
+    without one, its ``Referer``) is this server's scheme, host and port. ``SameSite=Strict``
+    does not cover a page on another port of the same host, which browsers count as same-site."""
+    origin = request.headers.get("origin") or request.headers.get("referer")
+    if not origin:
+        return False
+    parsed = urlsplit(origin)
+    own = urlsplit(str(request.base_url))
+    scheme = "https" if over_tls(request) else own.scheme
+    return (parsed.scheme, parsed.netloc.lower()) in {(scheme, own.netloc.lower()), (own.scheme, own.netloc.lower())}
+
+
+def _operator_payload(request: Request) -> dict[str, object] | None:
     signer: Signer = request.app.state.signer
     token = None
     header = request.headers.get("authorization", "")
     if header.lower().startswith("bearer "):
         token = header[7:].strip()
-    token = token or request.cookies.get(COOKIE)
+    elif request.cookies.get(COOKIE):
+        token = request.cookies.get(COOKIE)
+        if request.method not in SAFE_METHODS and not same_origin(request):
+            raise HTTPException(status.HTTP_403_FORBIDDEN, "a write signed in by cookie must come from this server's own pages (Origin); scripts use the Bearer token")
     payload = signer.unsign(token) if token else None
+    return payload if isinstance(payload, dict) else None
+
+
+def operator_token_valid(request: Request) -> bool:
+    """Whether the request carries an operator's token signed by this server (no database: the
+    E-STOP asks it, and must not wait for one)."""
+    try:
+        payload = _operator_payload(request)
+    except HTTPException:
+        return False
+    return payload is not None and payload.get("purpose") == "operator" and isinstance(payload.get("sub"), int)
+
+
+def get_operator(request: Request) -> OperatorIdentity:
+    """The signed-in operator, read in a session of its own that is closed before the route runs
+    (a request waiting for, e.g., the trial-start lock must not hold a pooled connection)."""
+    payload = _operator_payload(request)
     if payload is None or payload.get("purpose") != "operator" or not isinstance(payload.get("sub"), int):
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "sign in as an operator (POST /api/auth/login)", headers={"WWW-Authenticate": "Bearer"})
-    op = db.get(Operator, payload["sub"])
-    if op is None or payload.get("ver") != op.token_version:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this sign-in has ended; sign in again", headers={"WWW-Authenticate": "Bearer"})
-    return OperatorIdentity(op.id, op.username)
+    database: Database = request.app.state.database
+    with database.session() as db:
+        op = db.get(Operator, payload["sub"])
+        if op is None or payload.get("ver") != op.token_version:
+            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this sign-in has ended; sign in again", headers={"WWW-Authenticate": "Bearer"})
+        return OperatorIdentity(op.id, op.username)
 
 
 CurrentOperator = Annotated[OperatorIdentity, Depends(get_operator)]

@@ -6,7 +6,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -17,8 +17,10 @@ class Settings(BaseSettings):
 
     data_dir: Path = Field(default=Path("data"), description="trial files, the SQLite database, exports")
     database_url: str | None = Field(default=None, description="SQLAlchemy URL; default: SQLite in data_dir")
+    db_pool_size: int = Field(default=10, ge=1, le=200, description="database connections kept open (20 more may be opened under load)")
+    db_pool_timeout_s: float = Field(default=10.0, gt=0, le=120, description="how long a request waits for a connection before it is answered 503")
     host: str = "127.0.0.1"
-    port: int = 8000
+    port: int = Field(default=8000, ge=0, le=65535)
     studies_dir: Path | None = Field(default=None, description="extra study definitions (*.toml) besides the bundled ones")
     secret_key: str | None = Field(default=None, description="signs tokens and participant links; default: generated once in data_dir")
     admin_password: str | None = Field(default=None, description="password of the 'admin' operator created on first start; default: random, printed once")
@@ -29,6 +31,33 @@ class Settings(BaseSettings):
     viser_port: int = Field(default=0, ge=0, le=65535)
     hardware_config: Path | None = Field(default=None, description="the lab's hardware TOML (with control='hardware'); see control/backends/hardware/backend.py")
     hardware_dry_run: bool = Field(default=False, description="on hardware: read every sensor, command nothing")
+    estop_networks: list[str] = Field(
+        default=["127.0.0.0/8", "::1/128", "10.0.0.0/8", "172.16.0.0/12", "192.168.0.0/16", "169.254.0.0/16", "fc00::/7", "fe80::/10"],
+        description="who may press E-STOP without signing in (JSON list of CIDR blocks): loopback and the private networks a lab sits on; a signed-in operator may from anywhere",
+    )
+    trusted_proxies: list[str] = Field(default=[], description="reverse proxies whose X-Forwarded-For names the caller (JSON list of addresses or CIDR blocks); none by default")
+    login_rate_per_user: str = Field(default="5/minute", description="failed sign-ins allowed per username (a moving window); past it 429")
+    login_rate_per_address: str = Field(default="30/minute", description="failed sign-ins allowed per caller address; past it 429")
+    estop_rate: str = Field(default="10/second", description="how often one caller may press E-STOP (the limits library's notation, e.g. '10/second'); past it the robot still stops")
+
+    @field_validator("estop_networks", "trusted_proxies")
+    @classmethod
+    def _networks(cls, value: list[str]) -> list[str]:
+        from server.core.estop import networks
+
+        networks(value)
+        return value
+
+    @field_validator("estop_rate", "login_rate_per_user", "login_rate_per_address")
+    @classmethod
+    def _rate(cls, value: str) -> str:
+        from limits import parse
+
+        try:
+            parse(value)
+        except ValueError:
+            raise ValueError(f"not a rate: {value!r} (e.g. '10/second')") from None
+        return value
 
     @property
     def resolved_database_url(self) -> str:

@@ -14,11 +14,20 @@ from sqlalchemy.orm import Session, sessionmaker
 MIGRATIONS = Path(__file__).resolve().parent.parent / "migrations"
 
 
-def make_engine(url: str) -> Engine:
+POOL_SIZE = 10
+POOL_OVERFLOW = 20
+POOL_TIMEOUT_S = 10.0  # a request that cannot get a connection in this long is answered 503
+SQLITE_BUSY_S = 10.0  # ... as is one that waited this long for SQLite's write lock
+
+
+def make_engine(url: str, *, pool_size: int = POOL_SIZE, pool_timeout_s: float = POOL_TIMEOUT_S) -> Engine:
+    """The engine: a bounded pool (``pool_size`` + :data:`POOL_OVERFLOW` connections), bounded
+    waits (a full pool or a held SQLite lock is a 503 with Retry-After, never a 500)."""
     if url.startswith("sqlite:///"):
         Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     sqlite = url.startswith("sqlite")
-    engine = create_engine(url, connect_args={"timeout": 30} if sqlite else {}, pool_pre_ping=not sqlite)
+    pool = {} if url in ("sqlite://", "sqlite:///:memory:") else {"pool_size": pool_size, "max_overflow": POOL_OVERFLOW, "pool_timeout": pool_timeout_s}
+    engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_S} if sqlite else {}, pool_pre_ping=not sqlite, **pool)
     if sqlite:
 
         @event.listens_for(engine, "connect")
@@ -45,10 +54,10 @@ def migrate(url: str) -> None:
 
 
 class Database:
-    def __init__(self, url: str, *, apply_migrations: bool = True) -> None:
+    def __init__(self, url: str, *, apply_migrations: bool = True, pool_size: int = POOL_SIZE, pool_timeout_s: float = POOL_TIMEOUT_S) -> None:
         if apply_migrations:
             migrate(url)
-        self.engine = make_engine(url)
+        self.engine = make_engine(url, pool_size=pool_size, pool_timeout_s=pool_timeout_s)
         self.factory = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager

@@ -1,6 +1,8 @@
 """Passwords, operator tokens and participant links.
 
-Passwords are stored as scrypt hashes with a per-password salt. Operator tokens and participant
+Passwords are stored as argon2id hashes (argon2-cffi's defaults: 64 MiB, 3 passes); a hash of
+an older scheme (scrypt) or older parameters is still accepted and replaced at the next sign-in.
+Checking a password costs the same whether the operator exists or not. Operator tokens and participant
 links are HMAC-SHA256 signed with the server's secret key (from ``COMANIP_SECRET_KEY``, or
 generated once and kept in ``<data_dir>/secret_key`` with mode 0600). A participant link carries
 only the participant's id and a purpose, so it reaches that participant's own pages and nothing
@@ -19,23 +21,47 @@ import time
 from pathlib import Path
 from typing import Any
 
-SCRYPT = {"n": 2**14, "r": 8, "p": 1}
+from argon2 import PasswordHasher
+from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
+
+HASHER = PasswordHasher()  # argon2id
+_NOBODY = HASHER.hash(secrets.token_urlsafe(16))  # what an unknown username is checked against
 
 
 def hash_password(password: str) -> str:
-    salt = secrets.token_bytes(16)
-    digest = hashlib.scrypt(password.encode(), salt=salt, dklen=32, **SCRYPT)
-    return "scrypt${n}${r}${p}${salt}${digest}".format(**SCRYPT, salt=salt.hex(), digest=digest.hex())
+    return HASHER.hash(password)
+
+
+def check_password(password: str, stored: str | None) -> tuple[bool, bool]:
+    """``(matches, should_rehash)``. ``stored`` None (no such operator) does the same work
+    against a hash no password matches, so a wrong username takes as long as a wrong password."""
+    if stored is None or not stored.startswith("$argon2"):
+        _argon2_matches(password, _NOBODY)  # the same work, whatever is stored
+        if stored is not None and stored.startswith("scrypt$"):
+            return _scrypt_matches(password, stored), True
+        return False, False
+    ok = _argon2_matches(password, stored)
+    return ok, ok and HASHER.check_needs_rehash(stored)
 
 
 def verify_password(password: str, stored: str) -> bool:
+    return check_password(password, stored)[0]
+
+
+def _argon2_matches(password: str, stored: str) -> bool:
     try:
-        scheme, n, r, p, salt, digest = stored.split("$")
+        return HASHER.verify(stored, password)
+    except (VerifyMismatchError, VerificationError, InvalidHashError):
+        return False
+
+
+def _scrypt_matches(password: str, stored: str) -> bool:
+    """A hash of the scheme before argon2id (``scrypt$n$r$p$salt$digest``)."""
+    try:
+        _scheme, n, r, p, salt, digest = stored.split("$")
+        candidate = hashlib.scrypt(password.encode(), salt=bytes.fromhex(salt), dklen=32, n=int(n), r=int(r), p=int(p))
     except ValueError:
         return False
-    if scheme != "scrypt":
-        return False
-    candidate = hashlib.scrypt(password.encode(), salt=bytes.fromhex(salt), dklen=32, n=int(n), r=int(r), p=int(p))
     return hmac.compare_digest(candidate.hex(), digest)
 
 

@@ -156,11 +156,20 @@ def columns(rows: list[dict[str, Any]]) -> list[str]:
     return list(seen)
 
 
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_row(row: dict[str, Any]) -> dict[str, Any]:
+    """A row a spreadsheet opens as data: a text cell that starts like a formula (``=``, ``+``,
+    ``-``, ``@``, tab, carriage return) is prefixed with ``'`` (numbers are left as they are)."""
+    return {k: "'" + v if isinstance(v, str) and v.startswith(FORMULA_STARTS) else v for k, v in row.items()}
+
+
 def to_csv(rows: list[dict[str, Any]], path_or_stream: Any) -> None:
     cols = columns(rows)
     writer = csv.DictWriter(path_or_stream, fieldnames=cols, extrasaction="ignore")
     writer.writeheader()
-    writer.writerows(rows)
+    writer.writerows(csv_row(r) for r in rows)
 
 
 def write(db: DBSession, study: Study, out_dir: Path, fmt: str, *, personal: bool = False) -> dict[str, Any]:

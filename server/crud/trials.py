@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from datetime import UTC, datetime
 from typing import Any
 
@@ -28,6 +29,14 @@ from server.protocol.studies import PLANAR_DIRECTIONS
 from server.runner import RunnerError, TrialOutcome, TrialRequest, TrialRunner
 
 log = logging.getLogger(__name__)
+START_WAIT_S = 2.0  # how long a start waits for another start to finish
+END_RETRY_S = 2.0  # how often a trial's end that could not be stored is tried again
+REASON_CHARS = 500  # TrialAttempt.reason's column
+
+
+def fit(text: str, limit: int = REASON_CHARS) -> str:
+    """``text`` within a column of ``limit`` characters (cut with an ellipsis)."""
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 def paper_metrics(path: str | None) -> dict[str, Any]:
@@ -60,6 +69,9 @@ class TrialService:
         self.runner = runner
         self._start_lock = threading.Lock()
         self._latch: dict[str, Any] | None = None
+        self._pending: dict[str, tuple[TrialOutcome, str]] = {}
+        self._pending_lock = threading.Lock()
+        self._retrier: threading.Thread | None = None
 
     # -- start ------------------------------------------------------------------------------------
     def start(
@@ -76,7 +88,7 @@ class TrialService:
         latch = self.estop_state()
         if latch["latched"]:
             raise Conflict(f"E-STOP is latched (at {latch['at']} by {latch['by']}: {latch['reason']}); an operator must reset it, with a reason, before a trial starts", estop=latch)
-        if not self._start_lock.acquire(timeout=60.0):
+        if not self._start_lock.acquire(timeout=START_WAIT_S):  # one trial at a time: a concurrent start fails fast
             raise Conflict("another trial start is in progress")
         try:
             attempt_id, request = self._create(session_id, actor, schedule_index, task, direction, leader, participant_model)
@@ -192,13 +204,20 @@ class TrialService:
             return sess.attempt_view(a)
 
     def estop(self, actor: str, reason: str) -> dict[str, Any]:
-        """Never blocked by the start lock or the database: the message goes out first. The
-        E-STOP then latches: no trial starts until an operator resets it (:meth:`reset_estop`)."""
-        error = None
+        """Stop the robot, latch and audit (:meth:`send_estop`, then :meth:`record_estop`)."""
+        return self.record_estop(actor, reason, self.send_estop(reason))
+
+    def send_estop(self, reason: str) -> str | None:
+        """Tell the control process to stop, before anything else: no lock, no database (it must
+        work while either is busy). Returns why it could not be sent, if it could not."""
         try:
             self.runner.estop(reason)
         except Exception as exc:
-            error = str(exc)
+            return str(exc)
+        return None
+
+    def record_estop(self, actor: str, reason: str, error: str | None) -> dict[str, Any]:
+        """The E-STOP latches: no trial starts until an operator resets it (:meth:`reset_estop`)."""
         self._latch = {"latched": True, "at": datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
         with self.database.session() as db:
             audit.record(db, actor, "control.estop", "control", None, None, {"reason": reason, "error": error})
@@ -243,7 +262,7 @@ class TrialService:
             if a.state == "completed" and a.schedule_index >= 0 and block_of_state(session.state) != a.spec.get("block"):
                 raise Conflict(f"trial {a.trial_key} belongs to block {a.spec.get('block')}, which the session has left")
             before = a.state
-            a.state, a.outcome, a.reason = "invalid", a.outcome or "invalid", reason
+            a.state, a.outcome, a.reason = "invalid", a.outcome or "invalid", fit(reason)
             a.ended_at = a.ended_at or datetime.now(UTC)
             key, was_running = a.trial_key, before == "running"
             audit.record(db, actor, "trial.invalidate", "trial", a.id, {"state": before}, {"state": "invalid", "reason": reason})
@@ -254,7 +273,46 @@ class TrialService:
 
     # -- end --------------------------------------------------------------------------------------
     def on_ended(self, outcome: TrialOutcome) -> None:
-        """The control process reports a trial's end (from the supervisor's reader thread)."""
+        """The control process reports a trial's end (from the supervisor's dispatcher thread).
+
+        It is stored now if the database lets it; if not (a lock held, the pool exhausted, the
+        server unreachable), it is kept and retried in the background until it is, so the
+        worker's outcome is never lost and the attempt never stays "running" once the database
+        is back. ``pending_ends`` lists what waits (``/api/control`` shows it)."""
+        try:
+            self._store_end(outcome)
+        except Exception as exc:
+            log.error("storing the end of trial %s failed (%s); kept, and retried every %.0f s", outcome.trial_key, exc, END_RETRY_S)
+            with self._pending_lock:
+                self._pending[outcome.trial_key] = (outcome, str(exc))
+                if self._retrier is None or not self._retrier.is_alive():
+                    self._retrier = threading.Thread(target=self._retry_ends, name="trial-end-retry", daemon=True)
+                    self._retrier.start()
+
+    @property
+    def pending_ends(self) -> list[dict[str, str]]:
+        with self._pending_lock:
+            return [{"trial_key": key, "error": error} for key, (_o, error) in self._pending.items()]
+
+    def _retry_ends(self) -> None:
+        while True:
+            time.sleep(END_RETRY_S)
+            with self._pending_lock:
+                waiting = list(self._pending.values())
+            if not waiting:
+                return
+            for outcome, _error in waiting:
+                try:
+                    self._store_end(outcome)
+                except Exception as exc:
+                    with self._pending_lock:
+                        self._pending[outcome.trial_key] = (outcome, str(exc))
+                    continue
+                log.warning("the end of trial %s is stored now", outcome.trial_key)
+                with self._pending_lock:
+                    self._pending.pop(outcome.trial_key, None)
+
+    def _store_end(self, outcome: TrialOutcome) -> None:
         with self.database.session() as db:
             a = db.scalar(select(TrialAttempt).where(TrialAttempt.trial_key == outcome.trial_key))
             if a is None:
@@ -267,7 +325,7 @@ class TrialService:
                 state = "completed" if outcome.outcome == "completed" else "aborted"
                 before = a.state
                 a.state, a.outcome = state, outcome.outcome
-                a.reason = outcome.reason if state == "completed" else f"{outcome.outcome}: {outcome.reason}"
+                a.reason = fit(outcome.reason if state == "completed" else f"{outcome.outcome}: {outcome.reason}")
                 a.ended_at = datetime.now(UTC)
                 audit.record(db, "control", "trial.end", "trial", a.id, {"state": before}, {"state": state, "outcome": outcome.outcome, "reason": outcome.reason, "checksum": outcome.checksum})
 
@@ -276,7 +334,7 @@ class TrialService:
             a = db.get(TrialAttempt, attempt_id)
             if a is None or a.state != "running":
                 return
-            a.state, a.outcome, a.reason, a.ended_at = state, state, reason, datetime.now(UTC)
+            a.state, a.outcome, a.reason, a.ended_at = state, state, fit(reason), datetime.now(UTC)
             audit.record(db, actor, "trial.end", "trial", a.id, {"state": "running"}, {"state": state, "reason": reason})
 
     def recover(self) -> int:
@@ -286,8 +344,22 @@ class TrialService:
             for a in stale:
                 a.state, a.outcome, a.ended_at = "aborted", "aborted", datetime.now(UTC)
                 a.reason = "the server stopped while the trial was running"
+                a.checksum = a.checksum or _checksum_of(a.trial_file)
                 audit.record(db, "system", "trial.recover", "trial", a.id, {"state": "running"}, {"state": "aborted", "reason": a.reason})
             return len(stale)
+
+
+def _checksum_of(path: str | None) -> str | None:
+    """The SHA-256 of a trial file left by a server that stopped mid-trial (written beside it, as
+    the supervisor does after a worker's crash); None when there is no file to sum."""
+    if not path:
+        return None
+    from control.runtime.recorder import write_checksum
+
+    try:
+        return write_checksum(path)
+    except OSError:
+        return None
 
 
 def get(db: Any, attempt_id: int) -> TrialAttempt:

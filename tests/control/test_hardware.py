@@ -251,7 +251,12 @@ def test_the_control_loop_runs_at_500_hz_on_the_hardware_backend(lab: Lab) -> No
     assert result["rate_hz"] > 400
     assert lab.ros.errors == []
     for side in ("left", "right"):
-        assert lab.ros.rate(f"/robot/limb/{side}/joint_command") > 350  # torques at the loop's rate
+        # Every tick's torques are sent or replaced by the next tick's while unsent (the newest
+        # command wins: a burst of stale torques is worse than none), so how many reach Baxter
+        # depends on the link; what must hold is that no gap reaches Baxter's command timeout
+        # (50 ms), after which the arm would drop to position hold.
+        topic = f"/robot/limb/{side}/joint_command"
+        assert lab.ros.largest_gap_s(topic) < 0.05, (topic, lab.ros.largest_gap_s(topic), lab.ros.rate(topic))
     twists = lab.ros.received["/cmd_vel"]
     assert len(twists) > 100  # renewed at 100 Hz (and at once on every change)
     assert twists[-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}
@@ -395,7 +400,7 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
     assert counts["base_cmd"] > 400  # the loop at 500 Hz in real time
     time.sleep(0.05)
     assert lab.ros.errors == []
-    assert lab.ros.rate("/robot/limb/left/joint_command") > 300
+    assert lab.ros.largest_gap_s("/robot/limb/left/joint_command") < 0.05  # renewed within Baxter's command timeout
     assert lab.ros.received["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}  # held still at the end
 
 

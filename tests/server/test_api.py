@@ -63,15 +63,18 @@ def test_operator_routes_refuse_without_credentials(lab: Lab):
     assert anonymous.get("/api/studies", headers={"Authorization": "Bearer forged.token"}).status_code == 401
 
 
+LAB_CONSOLE = ("192.168.10.20", 50000)  # a console on the lab's network
+
+
 def test_the_estop_works_without_signing_in_and_is_audited(lab: Lab):
     assert lab.control is not None
-    response = TestClient(lab.app).post("/api/control/estop", json={"reason": "participant let go"})
+    response = TestClient(lab.app, client=LAB_CONSOLE).post("/api/control/estop", json={"reason": "participant let go"})
     assert response.status_code == 200
     assert response.json()["sent"] is True
     assert lab.control.estops == ["participant let go"]
     log = lab.api.request("GET", "/api/audit", params={"entity": "control"})
     assert log[-1]["action"] == "control.estop"
-    assert log[-1]["actor"].startswith("estop@")
+    assert log[-1]["actor"] == "estop@192.168.10.20"
 
 
 def test_an_estop_latches_until_an_operator_resets_it_with_a_reason(lab: Lab):
@@ -79,7 +82,7 @@ def test_an_estop_latches_until_an_operator_resets_it_with_a_reason(lab: Lab):
     lab.api.consent(p["id"], "v1")
     lab.api.demographics(p["id"], age=30, gender="x", handedness="right", field_of_study="y", robot_familiarity=2)
     assert lab.api.control()["estop"]["latched"] is False
-    pressed = TestClient(lab.app).post("/api/control/estop", json={"reason": "participant let go"}).json()
+    pressed = TestClient(lab.app, client=LAB_CONSOLE).post("/api/control/estop", json={"reason": "participant let go"}).json()
     assert pressed["estop"]["latched"] is True
     latch = lab.api.control()["estop"]
     assert latch["latched"] is True

@@ -202,3 +202,19 @@ def test_results_summarise_the_analysed_completed_trials(lab: Lab) -> None:
         assert r["trials"] == 2  # the study analyses the last 2 trials of each task type
         assert r["completion_time_s"] == {"n": 2, "mean": 7.5, "std": 0.0}
     assert [r["participant"] for r in per_participant] == [p["code"]] * 2
+
+
+def test_a_participant_stream_carries_no_other_participants_trial_keys() -> None:
+    import asyncio
+
+    async def run() -> tuple[dict, dict]:
+        hub = LiveHub()
+        participant = hub.subscribe("participant")
+        operator = hub.subscribe("operator")
+        hub.changed(trial_key="hri-P-OTHER-t03-a1", session_id=9)
+        await asyncio.sleep(0.01)
+        return participant.queue.get_nowait(), operator.queue.get_nowait()
+
+    seen_by_participant, seen_by_operator = asyncio.run(run())
+    assert seen_by_participant == {"type": "changed"}
+    assert seen_by_operator == {"type": "changed", "trial_key": "hri-P-OTHER-t03-a1", "session_id": 9}

@@ -96,3 +96,28 @@ def test_export_command_writes_every_table_as_csv_or_parquet(tmp_path: Path):
 def test_the_database_object_migrates_on_open(tmp_path: Path):
     db = Database(f"sqlite:///{tmp_path / 'fresh.sqlite3'}")
     assert "trial_attempts" in inspect(db.engine).get_table_names()
+
+
+def test_a_trial_left_running_by_a_stopped_server_gets_its_checksum_at_recovery(tmp_path: Path, db_url: str):
+    """Its checksum was null after crash recovery (issue 15)."""
+    import hashlib
+
+    from server.models import TrialAttempt
+
+    first = Lab(tmp_path, db_url)
+    p = enrolled_in_block_1(first)
+    running = first.api.start_trial(p["session_id"])
+    partial = tmp_path / "partial.arrows"
+    partial.write_bytes(b"the first half second of a trial")
+    with first.app.state.database.session() as db:
+        db.get(TrialAttempt, running["id"]).trial_file = str(partial)
+    first.close()
+
+    second = Lab(tmp_path, db_url)
+    try:
+        trial = second.api.trial(running["id"])
+        assert trial["state"] == "aborted"
+        assert trial["checksum"] == hashlib.sha256(partial.read_bytes()).hexdigest()
+        assert (tmp_path / "partial.arrows.sha256").read_text().startswith(trial["checksum"])
+    finally:
+        second.close()

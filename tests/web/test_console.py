@@ -66,6 +66,18 @@ def run_practice(page: Any) -> None:
     raise AssertionError(f"no practice attempt completed in {TRIES}")
 
 
+def consent_and_demographics(page: Any, *, age: int, gender: str, handedness: str, field: str) -> None:
+    """Tick the signed consent, then fill and save the demographics."""
+    page.check("#consent-signed")
+    page.click("#consent-form button[type=submit]")
+    expect(page.locator("#demographics-form")).to_be_visible()
+    page.fill("#age", str(age))
+    page.fill("#gender", gender)
+    page.select_option("#handedness", handedness)
+    page.fill("#field", field)
+    page.click("#demographics-form button[type=submit]")
+
+
 def answer_survey(tab: Any, value: int) -> None:
     items = tab.locator("fieldset.item")
     expect(items.first).to_be_visible()
@@ -91,14 +103,7 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     screenshot(page, "03-session-consent")
     page.click("#consent-form button[type=submit]")
     expect(page.locator("#banner")).to_contain_text("Tick")
-    page.check("#consent-signed")
-    page.click("#consent-form button[type=submit]")
-    expect(page.locator("#demographics-form")).to_be_visible()
-    page.fill("#age", "29")
-    page.fill("#gender", "female")
-    page.select_option("#handedness", "left")
-    page.fill("#field", "mechanical engineering")
-    page.click("#demographics-form button[type=submit]")
+    consent_and_demographics(page, age=29, gender="female", handedness="left", field="mechanical engineering")
 
     # Competency training on both controllers, on the simulated lab; the live 3D view is embedded.
     expect(page.locator("#practice-task")).to_be_visible()
@@ -225,13 +230,7 @@ def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(bro
     sign_in(page)
     page.click("text=Console test study")
     page.click("#enrol")
-    page.check("#consent-signed")
-    page.click("#consent-form button[type=submit]")
-    page.fill("#age", "41")
-    page.fill("#gender", "male")
-    page.select_option("#handedness", "right")
-    page.fill("#field", "nursing")
-    page.click("#demographics-form button[type=submit]")
+    consent_and_demographics(page, age=41, gender="male", handedness="right", field="nursing")
     expect(page.locator("#practice-task")).to_be_visible()
     expect(page.frame_locator("#viser").locator("canvas").first).to_be_attached(timeout=60_000)
     page.select_option("#practice-task", "rotation")

@@ -54,12 +54,17 @@ def _number(value: Any) -> float:
 
 
 MAX_BACKLOG = 100  # messages queued and not yet on the wire: more is a link that cannot keep up
+MAX_WAIT_S = 0.1  # a command not on the wire after this long (twice Baxter's command timeout) is a fault
 
 
 class RosbridgeClient:
     """One websocket to rosbridge; callbacks run on its receive thread, and messages go out on a
     sender thread, so the 500 Hz loop never waits on the network: :meth:`send_text` queues a
-    serialized message (a backlog of ``MAX_BACKLOG`` is a fault, raised to the caller)."""
+    serialized message. A command that only its newest value matters for (a joint command, a
+    base twist: ``latest_of`` its topic) replaces its own unsent predecessor instead of queueing
+    behind it: Baxter acts on the newest command, and a late burst of stale torques is worse than
+    none. A backlog of ``MAX_BACKLOG``, or a message waiting over ``MAX_WAIT_S``, is a fault,
+    raised to the caller."""
 
     def __init__(self, url: str, *, timeout_s: float = 3.0) -> None:
         self.url = url
@@ -75,7 +80,9 @@ class RosbridgeClient:
         self._ids = 0
         self.errors: list[str] = []
         self.warnings = 0
-        self._outbox: deque[str | None] = deque()
+        self._outbox: deque[list[Any] | None] = deque()  # [latest_of, text, queued at]
+        self._pending: dict[str, list[Any]] = {}
+        self.replaced = 0
         self._wake = threading.Condition()
         self._sender: threading.Thread | None = None
 
@@ -95,6 +102,7 @@ class RosbridgeClient:
         self._thread = threading.Thread(target=self._receive, name="rosbridge", daemon=True)
         self._thread.start()
         self._outbox.clear()
+        self._pending.clear()
         self._sender = threading.Thread(target=self._send_loop, name="rosbridge-send", daemon=True)
         self._sender.start()
 
@@ -104,11 +112,13 @@ class RosbridgeClient:
             with self._wake:
                 while not self._outbox:
                     self._wake.wait()
-                text = self._outbox.popleft()
-            if text is None:
+                item = self._outbox.popleft()
+                if item is not None and item[0] is not None:
+                    self._pending.pop(item[0], None)
+            if item is None:
                 return
             try:
-                ws.send(text)
+                ws.send(item[1])
                 self.sent += 1
             except Exception as exc:
                 if self.connected:
@@ -144,18 +154,33 @@ class RosbridgeClient:
                 self.lost_reason = self.lost_reason or "rosbridge closed the connection"
             self.connected = False
 
-    def send_text(self, text: str) -> None:
-        """Queue one serialized message for the sender thread.
+    def send_text(self, text: str, *, latest_of: str | None = None) -> None:
+        """Queue one serialized message for the sender thread; with ``latest_of`` (a topic), an
+        unsent message of that topic is replaced by this one.
 
         Raises:
-            DeviceError: the connection is lost, or the link has fallen ``MAX_BACKLOG`` behind.
+            DeviceError: the connection is lost, or the link has fallen ``MAX_BACKLOG`` messages
+                or ``MAX_WAIT_S`` behind.
         """
         if not self.connected or self._ws is None:
             raise DeviceError(self.lost_reason or "rosbridge is not connected")
-        if len(self._outbox) >= MAX_BACKLOG:
-            raise DeviceError(f"rosbridge cannot keep up: {len(self._outbox)} messages not yet sent")
+        now = time.monotonic()
         with self._wake:
-            self._outbox.append(text)
+            if self._outbox:
+                oldest = self._outbox[0]
+                if oldest is not None and now - oldest[2] > MAX_WAIT_S:
+                    raise DeviceError(f"rosbridge cannot keep up: a message has waited {1000 * (now - oldest[2]):.0f} ms to be sent")
+            queued = self._pending.get(latest_of) if latest_of is not None else None
+            if queued is not None:
+                queued[1] = text  # it keeps its place and its age
+                self.replaced += 1
+                return
+            if len(self._outbox) >= MAX_BACKLOG:
+                raise DeviceError(f"rosbridge cannot keep up: {len(self._outbox)} messages not yet sent")
+            item = [latest_of, text, now]
+            if latest_of is not None:
+                self._pending[latest_of] = item
+            self._outbox.append(item)
             self._wake.notify()
 
     def _send(self, message: dict[str, Any]) -> None:
@@ -236,6 +261,7 @@ class BaxterBase:
             for side in SIDES
             for mode in (TORQUE_MODE, POSITION_MODE)
         }
+        self._command_topic = {side: f"/robot/limb/{side}/joint_command" for side in SIDES}
         self._twist_head = f'{{"op":"publish","topic":{json.dumps(self.base_topic)},"msg":'
 
     def start(self, *, read_only: bool = False) -> None:
@@ -343,7 +369,7 @@ class BaxterBase:
         if not all(math.isfinite(v) for v in values):
             raise DeviceError(f"refusing to send a non-finite joint command: {values}")
         for k, side in enumerate(SIDES):
-            self.client.send_text(self._command_head[(side, mode)] + ",".join(repr(float(v)) for v in values[7 * k : 7 * k + 7]) + "]}}")
+            self.client.send_text(self._command_head[(side, mode)] + ",".join(repr(float(v)) for v in values[7 * k : 7 * k + 7]) + "]}}", latest_of=self._command_topic[side])
 
     def command_torques(self, torques: list[float]) -> None:
         """14 joint torques (N·m, left then right) in TORQUE_MODE."""
@@ -359,7 +385,7 @@ class BaxterBase:
         v = [float(vx), float(vy), float(wz)]
         if not all(math.isfinite(x) for x in v):
             raise DeviceError(f"refusing to send a non-finite twist: {v}")
-        self.client.send_text(self._twist_head + f'{{"linear":{{"x":{v[0]!r},"y":{v[1]!r},"z":0.0}},"angular":{{"x":0.0,"y":0.0,"z":{v[2]!r}}}}}}}')
+        self.client.send_text(self._twist_head + f'{{"linear":{{"x":{v[0]!r},"y":{v[1]!r},"z":0.0}},"angular":{{"x":0.0,"y":0.0,"z":{v[2]!r}}}}}}}', latest_of=self.base_topic)
 
     def stop(self) -> None:
         if self.client.connected:

@@ -7,8 +7,9 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from sqlalchemy import select
 
-from server.api.deps import COOKIE, DB, CurrentOperator
-from server.core.security import hash_password, verify_password
+from server.api.deps import COOKIE, DB, CurrentOperator, over_tls
+from server.core.security import check_password, hash_password
+from server.core.throttle import SignInThrottle
 from server.crud import audit
 from server.models import Operator
 from server.schemas import LoginIn, OperatorIn
@@ -16,16 +17,29 @@ from server.schemas import LoginIn, OperatorIn
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
 
-@router.post("/login")
+@router.post("/login", responses={429: {"description": "too many failed sign-ins for this username or from this address (Retry-After)"}})
 def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[str, Any]:
+    """Sign in. Failed attempts are throttled per username and per address
+    (``COMANIP_LOGIN_RATE_PER_USER``, ``COMANIP_LOGIN_RATE_PER_ADDRESS``); the cookie is
+    ``Secure`` when the server is reached over TLS."""
+    throttle: SignInThrottle = request.app.state.sign_in_throttle
+    address = request.app.state.estop_gate.caller(request.client.host if request.client else None, request.headers.get("x-forwarded-for"))
+    wait = throttle.retry_after_s(body.username, address)
+    if wait is not None:
+        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, f"too many failed sign-ins; try again in {wait} s", headers={"Retry-After": str(wait)})
     op = db.scalar(select(Operator).where(Operator.username == body.username))
-    if op is None or not verify_password(body.password, op.password_hash):
-        audit.record(db, body.username, "auth.login_failed", "operator", op.id if op else None)
+    ok, rehash = check_password(body.password, op.password_hash if op else None)
+    if op is None or not ok:
+        throttle.failed(body.username, address)
+        audit.record(db, body.username, "auth.login_failed", "operator", op.id if op else None, None, {"address": address})
         db.commit()
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password")
+    throttle.succeeded(body.username)
+    if rehash:
+        op.password_hash = hash_password(body.password)
     lifetime = request.app.state.settings.token_lifetime_s
     token = request.app.state.signer.operator_token(op.id, op.username, op.token_version, lifetime)
-    response.set_cookie(COOKIE, token, max_age=int(lifetime), httponly=True, samesite="strict")
+    response.set_cookie(COOKIE, token, max_age=int(lifetime), httponly=True, samesite="strict", secure=over_tls(request))
     audit.record(db, op.username, "auth.login", "operator", op.id)
     db.commit()
     return {"token": token, "username": op.username, "expires_in_s": lifetime}

@@ -7,12 +7,15 @@ from typing import Any
 
 import segno
 from fastapi import APIRouter, Request
-from fastapi.responses import Response
+from fastapi.responses import JSONResponse, Response
+from starlette.concurrency import run_in_threadpool
 
-from server.api.deps import DB, CurrentOperator, Id, Trials
+from server.api.deps import DB, CurrentOperator, Id, Trials, operator_token_valid
+from server.core.estop import EstopGate, read_some, reason_of
 from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud import surveys, trials
+from server.crud.trials import TrialService
 from server.schemas import ConsentIn, DemographicsIn, EstopResetIn, NoteIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
 
 router = APIRouter(prefix="/api", tags=["protocol"])
@@ -137,15 +140,32 @@ def invalidate_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, 
 
 @router.get("/control")
 def control_status(operator: CurrentOperator, service: Trials) -> dict[str, Any]:
-    return {**service.runner.status(), "estop": service.estop_state()}
+    return {**service.runner.status(), "estop": service.estop_state(), "trial_ends_pending": service.pending_ends}
 
 
-@router.post("/control/estop")
-def estop(body: ReasonIn, request: Request, service: Trials) -> dict[str, Any]:
-    """Stop the robot now. The one route that needs no sign-in: stopping is always safe, and an
-    expired session must never keep the experimenter from it. The caller is audited."""
-    who = request.client.host if request.client else "unknown"
-    return service.estop(f"estop@{who}", body.reason)
+ESTOP_BODY = {"content": {"application/json": {"schema": {"type": "object", "properties": {"reason": {"type": "string"}}}}, "text/plain": {"schema": {"type": "string"}}}, "required": False}
+
+
+@router.post("/control/estop", openapi_extra={"requestBody": ESTOP_BODY})
+async def estop(request: Request) -> JSONResponse:
+    """Stop the robot now. It accepts anything (no body, any content type, any reason, kept to
+    500 characters) and always stops. No sign-in is needed from the addresses in
+    ``estop_networks`` (loopback and the lab's private networks by default): an expired session
+    must never keep the experimenter from it; elsewhere an operator's token is. Each caller may
+    press it ``estop_rate`` times; past that the robot is still told to stop, but the press is
+    answered 429 and neither latched nor audited again. The caller (the TCP peer, or behind a trusted proxy the forwarded address) is
+    audited. See :mod:`server.core.estop`."""
+    gate: EstopGate = request.app.state.estop_gate
+    service: TrialService = request.app.state.trials
+    caller = gate.caller(request.client.host if request.client else None, request.headers.get("x-forwarded-for"))
+    if not gate.may_press(caller, signed_in=operator_token_valid(request)):
+        return JSONResponse({"detail": f"E-STOP without signing in is allowed from the lab's networks only (not {caller}): sign in, or add it to estop_networks"}, status_code=403)
+    reason = reason_of(await read_some(request.stream()), request.headers.get("content-type"))
+    error = service.send_estop(reason)  # first, on the event loop: nothing queues in front of it
+    if not gate.take(caller):  # stopped all the same; not latched and audited again
+        body = {"detail": f"too many E-STOPs from {caller}; the robot was told to stop", "sent": error is None, "error": error, "estop": service.estop_state()}
+        return JSONResponse(body, status_code=429, headers={"Retry-After": str(gate.retry_after_s(caller))})
+    return JSONResponse(await run_in_threadpool(service.record_estop, f"estop@{caller}", reason, error))
 
 
 @router.post("/control/estop/reset")

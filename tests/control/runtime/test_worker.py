@@ -9,14 +9,6 @@ from control.runtime.recorder import load_trial
 from server.supervisor import Supervisor
 
 
-@pytest.fixture
-def supervisor():
-    sup = Supervisor(heartbeat_timeout_s=10.0)
-    sup.start()
-    yield sup
-    sup.shutdown()
-
-
 def test_worker_answers_ping_and_rejects_bad_messages_without_stopping(supervisor):
     assert supervisor.ping() < 1.0
     supervisor.send_raw(b"this is not json\n")

@@ -1,0 +1,131 @@
+"""The worker's command channel cannot be made deaf (issue 15): an integer of 5,000 digits, JSON
+nested 1,200 deep or a line of 5 MB each killed its reader thread, after which it ignored stop
+and E-STOP and outlived its server. Each is now an error reply, and the E-STOP still works."""
+
+from __future__ import annotations
+
+import io
+import socket
+import time
+
+import pytest
+
+from control.runtime import messages as m
+from control.runtime.messages import read_lines
+from control.runtime.worker import ControlWorker, LineChannel
+from server.supervisor import Supervisor
+
+POISON = [
+    (b'{"type": "ping", "v": 1, "nonce": ' + b"9" * 5000 + b"}\n", "malformed message"),
+    (b'{"type": "ping", "v": 1, "x": ' + b"[" * 1200 + b"]" * 1200 + b"}\n", "nested too deeply"),
+    (b'{"type": "estop", "v": 1, "reason": "' + b"r" * (m.MAX_MESSAGE_BYTES + 10) + b'"}\n', "message too long"),
+    (b"\xff\xfe\x00garbage\n", "not JSON"),
+]
+
+
+def test_poisoned_lines_are_answered_with_errors_and_the_estop_still_stops_a_trial(supervisor: Supervisor, tmp_path) -> None:
+    for line, fragment in POISON:
+        supervisor.send_raw(line)
+        error = supervisor.wait_for(lambda e: isinstance(e, m.Error), 10.0)
+        assert fragment in error.message
+        assert supervisor.ping() < 2.0  # the reader lives on
+    state = supervisor.configure(controller="admittance", out_dir=str(tmp_path), realtime=True, viser=False)
+    assert state.state == "configured"
+    supervisor.start_trial(trial_id="poisoned", task="translation", direction="left", seed=1)
+    supervisor.wait_for(lambda e: isinstance(e, m.TrialStarted), 30.0)
+    supervisor.send_raw(POISON[1][0])  # mid-trial too
+    supervisor.estop("after poison")
+    ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 30.0)
+    assert ended.outcome == "aborted"
+    assert "after poison" in ended.reason
+
+
+def test_a_long_line_is_skipped_to_its_end_in_bounded_memory() -> None:
+    stream = io.BytesIO(b"a" * 50 + b"\n" + b"b" * 1000 + b"\nnext\n")
+    out = list(read_lines(stream, limit=100))
+    assert out[0] == b"a" * 50 + b"\n"
+    assert isinstance(out[1], m.ProtocolError)
+    assert "over 100 bytes" in str(out[1])
+    assert out[2] == b"next\n"
+
+
+def test_a_reader_that_fails_closes_the_channel_and_says_why(monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken(stream, limit=0):
+        raise MemoryError("no room")
+        yield b""  # pragma: no cover
+
+    monkeypatch.setattr(m, "read_lines", broken)
+    ours, theirs = socket.socketpair()
+    try:
+        channel = LineChannel(theirs)
+        assert channel.closed.wait(2.0)
+        assert channel.failure == "the command reader failed: MemoryError: no room"
+        worker = ControlWorker(channel)
+        assert worker.server_gone()
+    finally:
+        ours.close()
+        theirs.close()
+
+
+def test_a_worker_whose_server_process_is_gone_sees_it() -> None:
+    ours, theirs = socket.socketpair()
+    try:
+        worker = ControlWorker(LineChannel(theirs))
+        assert not worker.server_gone()
+        worker.parent_pid = -1  # as after re-parenting: the server that started it has exited
+        worker._parent_checked = 0.0
+        assert worker.server_gone()
+        assert worker.channel.failure == "the server process is gone"
+        worker.serve()  # returns at once: no trial, no server
+    finally:
+        ours.close()
+        theirs.close()
+
+
+def test_a_worker_stops_its_trial_when_its_server_dies(tmp_path) -> None:
+    """A real orphan: the server (here: a supervisor in a child process) is SIGKILLed mid-trial;
+    the worker ends within a second or two, its trial file readable."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    pids = ctx.Queue()
+    server = ctx.Process(target=_server_with_a_trial, args=(str(tmp_path), pids))
+    server.start()
+    worker_pid = pids.get(timeout=60)
+    server.kill()
+    server.join(5)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and _alive(worker_pid):
+        time.sleep(0.05)
+    assert not _alive(worker_pid), "the worker outlived its server"
+    files = list(tmp_path.glob("*.arrows"))
+    assert files
+    from control.runtime.recorder import load_trial
+
+    assert load_trial(str(files[0])).counts()["ft_left"] > 0
+
+
+def _server_with_a_trial(out_dir: str, pids) -> None:
+    sup = Supervisor(heartbeat_timeout_s=10.0)
+    sup.start()
+    sup.configure(controller="admittance", out_dir=out_dir, realtime=True, viser=False)
+    sup.start_trial(trial_id="orphan", task="translation", direction="left", seed=1)
+    sup.wait_for(lambda e: isinstance(e, m.TrialStarted), 30.0)
+    time.sleep(0.5)
+    assert sup.process is not None
+    pids.put(sup.process.pid)
+    time.sleep(60)
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped by its new parent) is gone too
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1][0] != "Z"
+    except OSError:
+        return False

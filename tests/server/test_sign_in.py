@@ -1,0 +1,106 @@
+"""Sign-in (issue 15): no throttling (21.6 guesses/s; the right password accepted after 494
+failures); usernames leaked by timing (an unknown one was not hashed); scrypt at N=2^14; the
+cookie lacked ``Secure`` over TLS; a page on another port of the same host could write with the
+operator's cookie."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.core import security
+from server.core.config import Settings
+from server.models import Operator
+
+PASSWORD = "correct horse battery"
+
+
+def app_with(tmp_path: Path, **settings: str) -> TestClient:
+    cfg = Settings(data_dir=tmp_path / "data", admin_password=PASSWORD, secret_key="k", control="none", **settings)  # type: ignore[arg-type]
+    return TestClient(create_app(cfg), client=("192.168.10.5", 40000))
+
+
+def login(client: TestClient, username: str = "admin", password: str = PASSWORD) -> int:
+    return client.post("/api/auth/login", json={"username": username, "password": password}).status_code
+
+
+def test_passwords_are_argon2id_and_an_old_scrypt_hash_is_replaced_at_sign_in(tmp_path: Path) -> None:
+    with app_with(tmp_path) as client:
+        database = client.app.state.database  # type: ignore[attr-defined]
+        with database.session() as db:
+            admin = db.query(Operator).filter_by(username="admin").one()
+            assert admin.password_hash.startswith("$argon2id$")
+            salt = b"0123456789abcdef"
+            digest = hashlib.scrypt(PASSWORD.encode(), salt=salt, dklen=32, n=2**14, r=8, p=1)
+            admin.password_hash = f"scrypt$16384$8$1${salt.hex()}${digest.hex()}"
+        assert login(client) == 200
+        with database.session() as db:
+            assert db.query(Operator).filter_by(username="admin").one().password_hash.startswith("$argon2id$")
+        assert login(client) == 200
+
+
+def test_an_unknown_username_costs_a_password_check_too(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[str] = []
+    real = security._argon2_matches
+
+    def counting(password: str, stored: str) -> bool:
+        calls.append(stored)
+        return real(password, stored)
+
+    with app_with(tmp_path) as client:
+        monkeypatch.setattr(security, "_argon2_matches", counting)
+        assert login(client, "nobody", "whatever-password") == 401
+        assert login(client, "admin", "wrong-password") == 401
+    assert len(calls) == 2  # the same argon2 work for both
+    assert calls[0].startswith("$argon2id$")
+
+
+def test_failed_sign_ins_are_throttled_per_user_and_the_right_password_waits_too(tmp_path: Path) -> None:
+    with app_with(tmp_path) as client:
+        codes = [login(client, "admin", f"guess {i}") for i in range(5)]
+        assert codes == [401] * 5
+        refused = client.post("/api/auth/login", json={"username": "admin", "password": PASSWORD})
+        assert refused.status_code == 429
+        assert int(refused.headers["Retry-After"]) >= 1
+        assert "too many failed sign-ins" in refused.json()["detail"]
+        other = TestClient(client.app, client=("192.168.10.6", 40000))
+        assert login(other, "admin", PASSWORD) == 429  # per username, whatever the address
+
+
+def test_failed_sign_ins_are_throttled_per_address(tmp_path: Path) -> None:
+    with app_with(tmp_path, login_rate_per_address="3/minute") as client:
+        assert [login(client, f"user{i}", "x-password") for i in range(3)] == [401] * 3
+        assert login(client, "admin", PASSWORD) == 429  # this address is over its limit
+        elsewhere = TestClient(client.app, client=("192.168.10.9", 40000))
+        assert login(elsewhere, "admin", PASSWORD) == 200
+
+
+def test_the_cookie_is_secure_over_tls(tmp_path: Path) -> None:
+    with app_with(tmp_path) as client:
+        plain = client.post("/api/auth/login", json={"username": "admin", "password": PASSWORD})
+        assert "secure" not in plain.headers["set-cookie"].lower()
+        tls = TestClient(client.app, base_url="https://testserver", client=("192.168.10.5", 40000))
+        secure = tls.post("/api/auth/login", json={"username": "admin", "password": PASSWORD})
+        assert "secure" in secure.headers["set-cookie"].lower()
+
+
+def test_a_cookie_signed_write_needs_this_servers_origin(tmp_path: Path) -> None:
+    with app_with(tmp_path) as client:
+        assert login(client) == 200  # the client now holds the cookie
+        body = {"username": "dave", "password": "long enough password"}
+        no_origin = client.post("/api/auth/operators", json=body)
+        assert no_origin.status_code == 403
+        assert "Origin" in no_origin.json()["detail"]
+        other_port = client.post("/api/auth/operators", json=body, headers={"Origin": "http://testserver:8081"})
+        assert other_port.status_code == 403
+        own = client.post("/api/auth/operators", json=body, headers={"Origin": "http://testserver"})
+        assert own.status_code in (200, 201), own.text
+        assert client.get("/api/auth/me").status_code == 200  # reads need no Origin
+        token = client.post("/api/auth/login", json={"username": "admin", "password": PASSWORD}).json()["token"]
+        script = TestClient(client.app, client=("192.168.10.5", 40000))
+        bearer = script.post("/api/auth/operators", json={"username": "erin", "password": "long enough password"}, headers={"Authorization": f"Bearer {token}"})
+        assert bearer.status_code in (200, 201)  # scripts with the token are not affected

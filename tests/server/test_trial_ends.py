@@ -1,0 +1,94 @@
+"""A trial's end is stored by a path that cannot be lost (issue 15): on PostgreSQL a 500-character
+stop reason overflowed its column once "stopped: " was prefixed, and any failed write at a trial's
+end left the attempt "running" for good, every later start refused."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+import server.crud.trials as trials_module
+from server.crud.trials import fit
+from tests.server.conftest import Lab
+from tests.server.test_api import enrolled_in_block_1
+
+
+def test_a_stop_reason_of_the_apis_maximum_length_is_stored_and_the_next_trial_starts(lab: Lab) -> None:
+    p = enrolled_in_block_1(lab)
+    first = lab.api.start_trial(p["session_id"])
+    lab.api.stop_trial(first["id"], "r" * 500)
+    stored = lab.api.request("GET", f"/api/trials/{first['id']}")
+    assert stored["state"] == "aborted"
+    assert stored["reason"].startswith("stopped: rrr")
+    assert len(stored["reason"]) == 500
+    assert stored["reason"].endswith("…")
+    assert lab.api.start_trial(p["session_id"])["state"] == "running"
+
+
+def test_a_trial_end_the_database_refuses_is_kept_and_stored_when_it_can_be(lab: Lab, monkeypatch: pytest.MonkeyPatch) -> None:
+    assert lab.control is not None
+    monkeypatch.setattr(trials_module, "END_RETRY_S", 0.05)
+    service = lab.app.state.trials
+    real = service._store_end
+    failures = {"left": 3}
+
+    def flaky(outcome):
+        if failures["left"] > 0:
+            failures["left"] -= 1
+            raise RuntimeError("database is locked")
+        real(outcome)
+
+    monkeypatch.setattr(service, "_store_end", flaky)
+    p = enrolled_in_block_1(lab)
+    started = lab.api.start_trial(p["session_id"])
+    lab.control.finish("completed", "leader said done")  # the first write fails: nothing raised to the reader
+    pending = lab.api.control()["trial_ends_pending"]
+    assert pending == [{"trial_key": started["trial_key"], "error": "database is locked"}]
+    deadline = time.monotonic() + 5.0
+    while lab.api.control()["trial_ends_pending"] and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert lab.api.control()["trial_ends_pending"] == []
+    stored = lab.api.request("GET", f"/api/trials/{started['id']}")
+    assert stored["state"] == "completed"
+    assert stored["checksum"] == "ab" * 32
+    assert lab.api.start_trial(p["session_id"])["state"] == "running"  # and nothing is stuck
+
+
+def test_fit_keeps_short_text_and_cuts_long_text() -> None:
+    assert fit("short") == "short"
+    assert fit("x" * 600) == "x" * 499 + "…"
+
+
+def test_twenty_simultaneous_starts_get_one_trial_and_no_server_error(tmp_path) -> None:
+    """16 or more simultaneous starts exhausted the connection pool (each waiting for the start
+    lock held a connection): 500s after ~30 s and the worker killed. Now each waiting start holds
+    none, a concurrent one fails fast with 409, and a full pool would be a 503."""
+    import concurrent.futures
+    import os
+
+    import httpx
+
+    from server.localserver import LocalServer
+
+    server = LocalServer(tmp_path, password="pool-test-password", realtime=True, viser=False)
+    server.env.update(COMANIP_DB_POOL_SIZE="2", COMANIP_DB_POOL_TIMEOUT_S="2")
+    with server:
+        p = server.session_in_competency("hri")
+        token = server.token()
+
+        def start(_: int) -> tuple[int, float]:
+            t0 = time.monotonic()
+            response = httpx.post(f"{server.url}/api/sessions/{p['session_id']}/trials", json={"task": "translation", "direction": "left"}, headers={"Authorization": f"Bearer {token}"}, timeout=60)
+            return response.status_code, time.monotonic() - t0
+
+        with concurrent.futures.ThreadPoolExecutor(20) as pool:
+            results = list(pool.map(start, range(20)))
+        codes = sorted(code for code, _ in results)
+        assert codes.count(201) == 1, codes
+        assert set(codes) <= {201, 409}, codes
+        assert max(s for _, s in results) < 15.0, results
+        control = server.api("GET", "/api/control", token=token)
+        assert control["running"] is True
+        assert control["crashes"] == []  # the worker was not killed
+        assert os.environ.get("COMANIP_DB_POOL_SIZE") is None
