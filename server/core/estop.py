@@ -24,6 +24,8 @@ from limits import parse as parse_rate
 from limits.storage import MemoryStorage
 from limits.strategies import MovingWindowRateLimiter
 
+from server.core.text import fit
+
 MAX_REASON = 500
 MAX_BODY = 64 * 1024  # what is read of a body; the rest is not needed to stop
 DEFAULT_REASON = "operator"
@@ -77,7 +79,7 @@ def clean(text: str) -> str:
     (but newlines and tabs) dropped, lone surrogates replaced."""
     text = text.encode("utf-8", "replace").decode("utf-8", "replace")
     text = "".join(c for c in text if c in "\n\t" or c.isprintable()).strip()
-    return text if len(text) <= MAX_REASON else text[: MAX_REASON - 1] + "…"
+    return fit(text, MAX_REASON)
 
 
 def reason_of(body: bytes, content_type: str | None) -> str:

@@ -19,6 +19,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
 from server.core.db import Database
+from server.core.text import fit as fit_text
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud import sessions as sess
@@ -35,8 +36,8 @@ REASON_CHARS = 500  # TrialAttempt.reason's column
 
 
 def fit(text: str, limit: int = REASON_CHARS) -> str:
-    """``text`` within a column of ``limit`` characters (cut with an ellipsis)."""
-    return text if len(text) <= limit else text[: limit - 1] + "…"
+    """``text`` within TrialAttempt.reason's column (:func:`server.core.text.fit`)."""
+    return fit_text(text, limit)
 
 
 def paper_metrics(path: str | None) -> dict[str, Any]:
