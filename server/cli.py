@@ -95,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     virtual.add_argument("--workers", type=int, default=2, help="parallel servers (each with its own simulated lab)")
     virtual.add_argument("--study", choices=("hri", "hhi"), default="hri")
     virtual.add_argument("--trials", type=int, default=None, metavar="N", help="a pilot: N trials of each task type each way (hri), N runs of each task in each condition (hhi); default: 3")
+    virtual.add_argument("--max-attempts", type=int, default=2, metavar="N", help="attempts at each scheduled trial (hri) before it is left as never completed; default: 2")
     virtual.add_argument("--out", default=None, help="directory for the workers' data and the report (default: a new temporary one)")
     virtual.add_argument("--reference", default=None, help="human-human reference values (the reference.toml a --study hhi run writes); default: the paper's blind dyads")
     virtual.add_argument("--json", action="store_true")
@@ -334,7 +335,7 @@ def calibrate_command(args: argparse.Namespace) -> dict[str, Any]:
 def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.virtual_study import run_virtual_study
 
-    return run_virtual_study(args.participants, args.seed, args.workers, study=args.study, out=args.out, reference=args.reference, trials=args.trials)
+    return run_virtual_study(args.participants, args.seed, args.workers, study=args.study, out=args.out, reference=args.reference, trials=args.trials, max_attempts=args.max_attempts)
 
 
 def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:

@@ -97,12 +97,13 @@ def _toml_value(v: Any) -> str:
     return repr(v)
 
 
-def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int | None = None) -> str:
+def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int | None = None, max_attempts: int = MAX_ATTEMPTS) -> str:
     """The paper's study definition as bundled, with a cap on repeats and a trial timeout (a
     virtual participant whose trials keep failing must not stall the study: the paper's dyads
     took about 7 s a trial, so a simulated trial not done in 25 s has failed). ``trials``: a
     pilot with that many trials of each task type each way (``hri``; the paper: 3) or runs of
-    each task in each condition (``hhi``; the paper: 3)."""
+    each task in each condition (``hhi``; the paper: 3). ``max_attempts``: the attempts at each
+    scheduled trial (``hri``) before it is left as never completed."""
     raw = bundled_toml("studies", kind, "study")
     for task_type in raw.get("task_types", []):
         task_type["timeout_s"] = trial_timeout_s
@@ -112,7 +113,7 @@ def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int 
         raw["runs_per_task"] = 2 * trials
     lines = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, (dict, list))]
     if kind == "hri":
-        lines.append(f"max_attempts_per_trial = {MAX_ATTEMPTS}")
+        lines.append(f"max_attempts_per_trial = {max_attempts}")
     for k, v in raw.items():
         if isinstance(v, dict):
             lines.append(f"[{k}]")
@@ -247,9 +248,9 @@ def _next_trial(session: dict[str, Any]) -> dict[str, Any] | None:
     return None
 
 
-def _worker(root: Path, kind: str, participants: list[VirtualParticipant], trials: int | None = None) -> dict[str, Any]:
+def _worker(root: Path, kind: str, participants: list[VirtualParticipant], trials: int | None = None, max_attempts: int = MAX_ATTEMPTS) -> dict[str, Any]:
     t0 = time.perf_counter()
-    server = LocalServer(root, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(kind, trials=trials)})
+    server = LocalServer(root, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(kind, trials=trials, max_attempts=max_attempts)})
     server.start()
     started = time.perf_counter() - t0
     try:
@@ -268,15 +269,26 @@ def _worker(root: Path, kind: str, participants: list[VirtualParticipant], trial
 
 
 def run_virtual_study(
-    participants: int = 16, seed: int = 1, workers: int = 2, *, study: str = "hri", out: str | Path | None = None, reference: str | Path | None = None, trials: int | None = None
+    participants: int = 16,
+    seed: int = 1,
+    workers: int = 2,
+    *,
+    study: str = "hri",
+    out: str | Path | None = None,
+    reference: str | Path | None = None,
+    trials: int | None = None,
+    max_attempts: int = MAX_ATTEMPTS,
 ) -> dict[str, Any]:
     """The virtual study; for ``hhi`` the participants are dyads, and ``reference.toml`` (their
     blind and sighted summaries) is written for an ``hri`` run's ``reference``. ``trials``: a
-    pilot with fewer trials (:func:`study_toml`); the paper's design by default."""
+    pilot with fewer trials (:func:`study_toml`); the paper's design by default. ``max_attempts``:
+    the attempts at each scheduled trial."""
     if participants < 1 or workers < 1:
         raise ComanipError("--participants and --workers must be at least 1")
     if trials is not None and trials < 1:
         raise ComanipError("--trials must be at least 1")
+    if max_attempts < 1:
+        raise ComanipError("--max-attempts must be at least 1")
     if study not in ("hri", "hhi"):
         raise ComanipError(f"unknown virtual study {study!r}; expected hri or hhi")
     t0 = time.perf_counter()
@@ -285,7 +297,7 @@ def run_virtual_study(
     people = [VirtualParticipant(seed, i) for i in range(participants)]
     shares = [people[w::workers] for w in range(min(workers, participants))]
     with concurrent.futures.ThreadPoolExecutor(max_workers=len(shares)) as pool:
-        results = list(pool.map(lambda args: _worker(root / f"worker-{args[0]}", study, args[1], trials), enumerate(shares)))
+        results = list(pool.map(lambda args: _worker(root / f"worker-{args[0]}", study, args[1], trials, max_attempts), enumerate(shares)))
     sessions_done = time.perf_counter() - t0
     rows = [r for res in results for r in res["rows"]]
     surveys = [{**s, "label": s.get("label") or "HHI"} for res in results for s in res["surveys"]]  # a dyad study's survey has no controller label
@@ -309,6 +321,7 @@ def run_virtual_study(
         "seed": seed,
         "workers": len(shares),
         "trials": trials,
+        "max_attempts": max_attempts,
         "machine": {"cpus": os.cpu_count()},
         "per_controller": summary,
         "findings": found,

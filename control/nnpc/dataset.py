@@ -49,15 +49,15 @@ def twist_from_mocap(poses: list[Any], config: LabConfig) -> tuple[np.ndarray, n
     return np.array(times), np.array(rows, dtype=np.float32)
 
 
-def _dyad(args: tuple[int, int, str]) -> dict[str, Any]:
-    dyad, seed, out = args
+def _dyad(args: tuple[int, int, str, list[tuple[str, str, bool]]]) -> dict[str, Any]:
+    dyad, seed, out, trials = args
     rng = np.random.default_rng([seed, dyad])
     leader = ParticipantParams.sample(rng)
     follower = ParticipantParams.sample(rng)
     config = LabConfig()
     arrays: dict[str, np.ndarray] = {}
     sequences = []
-    for k, (task, direction, sighted) in enumerate(TRIALS):
+    for k, (task, direction, sighted) in enumerate(trials):
         trial_seed = int(rng.integers(2**31))
         captured: dict[str, Any] = {}
         result = run_sim_trial(task, direction, seed=trial_seed, sighted=sighted, leader_params=leader, follower_params=follower, capture=captured)
@@ -87,17 +87,23 @@ def _dyad(args: tuple[int, int, str]) -> dict[str, Any]:
     return {"dyad": dyad, "file": name, "leader": asdict(leader), "follower": asdict(follower), "sequences": sequences}
 
 
-def generate_dataset(out: str | Path, steps: int, *, seed: int = 0, workers: int = 1) -> dict[str, Any]:
-    """Simulate dyads until about ``steps`` twist samples exist; write the files and the manifest."""
+def generate_dataset(out: str | Path, steps: int, *, seed: int = 0, workers: int = 1, trials: list[tuple[str, str, bool]] | None = None) -> dict[str, Any]:
+    """Simulate dyads until about ``steps`` twist samples exist; write the files and the manifest.
+    ``trials``: each dyad's (task, direction, sighted) trials, a subset of :data:`TRIALS` (all of
+    them by default: the paper's planar tasks both ways, blind and sighted)."""
     integer("steps", steps)
     positive("steps", steps)
     integer("workers", workers)
     positive("workers", workers)
+    chosen = list(TRIALS) if trials is None else [(str(t), str(d), bool(s)) for t, d, s in trials]
+    unknown = [t for t in chosen if t not in TRIALS]
+    if not chosen or unknown:
+        raise ValueError(f"trials must be a non-empty subset of {TRIALS}, got {unknown or 'none'}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    per_dyad = STEPS_PER_TRIAL_ESTIMATE * len(TRIALS)
+    per_dyad = STEPS_PER_TRIAL_ESTIMATE * len(chosen)
     dyads = max(4, int(np.ceil(steps / per_dyad)))
-    jobs = [(d, seed, str(out)) for d in range(dyads)]
+    jobs = [(d, seed, str(out), chosen) for d in range(dyads)]
     if workers > 1:
         with get_context("spawn").Pool(workers) as pool:
             records = pool.map(_dyad, jobs)

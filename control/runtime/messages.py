@@ -118,6 +118,7 @@ class TrialEnded(_Message):
     deadline_misses: int = 0
     sim_time_s: float = 0.0
     result: dict[str, Any] = Field(default_factory=dict)
+    devices: dict[str, Any] = Field(default_factory=dict)  # on hardware: each device's link over the trial
 
 
 class SafetyEventMsg(_Message):

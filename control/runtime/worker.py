@@ -497,7 +497,10 @@ class ControlWorker:
         lab = run.sim
         rec = run.recorder
         end_t = run.now()
+        devices: dict[str, Any] = {}
         if lab is None:  # hardware: hold the robot still; the devices stay connected for the next trial
+            with contextlib.suppress(Exception):
+                devices = run.backend.status()  # before the hold: the gaps are the trial's
             self._hold(run.backend)
             held = run.backend.last_joint_command
             if held is not None:
@@ -529,6 +532,7 @@ class ControlWorker:
                 deadline_misses=self.deadline_misses,
                 sim_time_s=end_t,
                 result=result,
+                devices=devices,
             )
         )
         self.run = None
@@ -612,17 +616,21 @@ class ControlWorker:
                 next_deadline = self._pace(next_deadline)
 
     def _pace(self, next_deadline: float) -> float:
-        """Sleep to the next 2 ms deadline; count a miss when already past it."""
+        """Sleep to the next 2 ms deadline; count a miss when already past it.
+
+        A tick that starts more than the tolerance late is one miss, and the schedule re-anchors
+        at it: the ticks are not run back to back to catch up (they would read the same device
+        data, and count one stall of the machine as a miss per tick of catch-up: a single 18 ms
+        pause was nine misses, three of them in a second a safety stop, where a 30 ms pause was
+        one). A loop that cannot keep 2 ms misses every tick and meets the budget within 0.1 s."""
         assert self.run is not None
-        dt = self.run.dt
-        next_deadline += dt
+        next_deadline += self.run.dt
         now = time.perf_counter()
         if now > next_deadline:
             tolerance = self.config.miss_tolerance_s if self.config is not None else 0.0
             if now - next_deadline > tolerance:
                 self._count_deadline(now - next_deadline, now)
-            if now - next_deadline > 10 * dt:
-                return now  # far behind: re-anchor instead of bursting
+                return now
             return next_deadline
         _sleep_until(next_deadline)
         return next_deadline

@@ -4,7 +4,6 @@ checks every message's type and fields."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import socket
@@ -332,11 +331,6 @@ class FakeRosbridge:
                 ws.close()
             except Exception:
                 continue
-
-    def largest_gap_s(self, topic: str) -> float:
-        """The longest time between two consecutive publishes on ``topic``."""
-        times = [t for t, _ in self.received.get(topic, [])]
-        return max((b - a for a, b in itertools.pairwise(times)), default=float("inf"))
 
     def rate(self, topic: str) -> float:
         times = [t for t, _ in self.received.get(topic, [])]

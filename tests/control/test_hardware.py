@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import threading
@@ -227,9 +228,17 @@ class Lab:
 
 @pytest.fixture
 def lab() -> Iterator[Lab]:
+    # The fake devices run on threads of this (large) process: a full collection here would
+    # silence them all at once, and the control process would rightly call their data stale.
+    collecting = gc.isenabled()
+    gc.disable()
     devices = Lab()
-    yield devices
-    devices.close()
+    try:
+        yield devices
+    finally:
+        devices.close()
+        if collecting:
+            gc.enable()
 
 
 def pipeline(controller: str = "evic") -> FollowerPipeline:
@@ -250,13 +259,16 @@ def test_the_control_loop_runs_at_500_hz_on_the_hardware_backend(lab: Lab) -> No
     assert result["safety_events"] == [], result["safety_events"]
     assert result["rate_hz"] > 400
     assert lab.ros.errors == []
+    sent = result["devices"]["ros"]["largest_send_gap_ms"]
     for side in ("left", "right"):
         # Every tick's torques are sent or replaced by the next tick's while unsent (the newest
         # command wins: a burst of stale torques is worse than none), so how many reach Baxter
-        # depends on the link; what must hold is that no gap reaches Baxter's command timeout
-        # (50 ms), after which the arm would drop to position hold.
+        # depends on the link; what must hold is that no gap on the wire reaches Baxter's
+        # command timeout (50 ms), after which the arm would drop to position hold. (Measured
+        # where they leave: when the fake receives them is also this process's scheduling.)
         topic = f"/robot/limb/{side}/joint_command"
-        assert lab.ros.largest_gap_s(topic) < 0.05, (topic, lab.ros.largest_gap_s(topic), lab.ros.rate(topic))
+        assert sent[topic] < 50.0, (topic, sent, result["longest_tick_gap_ms"])
+        assert len(lab.ros.received[topic]) > 30, lab.ros.rate(topic)  # and they arrive (1.5 s / 50 ms)
     twists = lab.ros.received["/cmd_vel"]
     assert len(twists) > 100  # renewed at 100 Hz (and at once on every change)
     assert twists[-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}
@@ -400,7 +412,8 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
     assert counts["base_cmd"] > 400  # the loop at 500 Hz in real time
     time.sleep(0.05)
     assert lab.ros.errors == []
-    assert lab.ros.largest_gap_s("/robot/limb/left/joint_command") < 0.05  # renewed within Baxter's command timeout
+    # Renewed within Baxter's command timeout over the whole trial, as the worker sent them.
+    assert ended.devices["ros"]["largest_send_gap_ms"]["/robot/limb/left/joint_command"] < 50.0, ended.devices["ros"]
     assert lab.ros.received["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}  # held still at the end
 
 

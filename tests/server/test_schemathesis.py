@@ -1,5 +1,7 @@
 """Every endpoint answers malformed input with 4xx and a message, never 5xx: schemathesis
-generates requests from the app's own OpenAPI spec (signed in, and anonymous)."""
+generates requests from the app's own OpenAPI spec (signed in, and anonymous). The suite tries
+20 generated requests per operation on SQLite; the ``slow`` runs, 100, and on PostgreSQL too
+(whose column limits SQLite does not enforce: test_trial_ends covers the one that bit)."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from tests.server.conftest import Lab
 from tests.server.test_api import enrolled_in_block_1
 
 
-@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+@pytest.fixture(scope="module", params=["sqlite", pytest.param("postgresql", marks=pytest.mark.slow)])
 def fuzz_lab(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
     tmp = tmp_path_factory.mktemp("fuzz")
     url = f"sqlite:///{tmp / 'fuzz.sqlite3'}" if request.param == "sqlite" else request.getfixturevalue("postgres").new_database()
@@ -30,7 +32,10 @@ def fuzz_lab(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     lab.close()
 
 
-def _fuzz(fuzz_lab: Lab, headers: dict[str, str]) -> list[str]:
+EXAMPLES = pytest.mark.parametrize("examples", [20, pytest.param(100, marks=pytest.mark.slow)])
+
+
+def _fuzz(fuzz_lab: Lab, headers: dict[str, str], examples: int) -> list[str]:
     schema = schemathesis.openapi.from_asgi("/openapi.json", fuzz_lab.app)
     failures: list[str] = []
     for result in schema.get_all_operations():
@@ -39,7 +44,7 @@ def _fuzz(fuzz_lab: Lab, headers: dict[str, str]) -> list[str]:
             continue  # event streams never end; their refusals are tested in test_console_api
 
         @given(case=operation.as_strategy())
-        @settings(max_examples=50, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True, database=None)
+        @settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True, database=None)
         def run(case: schemathesis.Case) -> None:
             response = case.call(headers=headers)
             if response.status_code >= 500:
@@ -51,13 +56,15 @@ def _fuzz(fuzz_lab: Lab, headers: dict[str, str]) -> list[str]:
     return failures
 
 
-def test_no_request_makes_the_server_fail_signed_in(fuzz_lab: Lab) -> None:
-    failures = _fuzz(fuzz_lab, {"Authorization": f"Bearer {fuzz_lab.api.token}"})
+@EXAMPLES
+def test_no_request_makes_the_server_fail_signed_in(fuzz_lab: Lab, examples: int) -> None:
+    failures = _fuzz(fuzz_lab, {"Authorization": f"Bearer {fuzz_lab.api.token}"}, examples)
     assert not failures, "\n".join(failures[:20])
 
 
-def test_no_request_makes_the_server_fail_anonymous(fuzz_lab: Lab) -> None:
-    failures = _fuzz(fuzz_lab, {})
+@EXAMPLES
+def test_no_request_makes_the_server_fail_anonymous(fuzz_lab: Lab, examples: int) -> None:
+    failures = _fuzz(fuzz_lab, {}, examples)
     assert not failures, "\n".join(failures[:20])
 
 

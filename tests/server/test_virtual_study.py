@@ -95,17 +95,20 @@ def test_a_virtual_human_robot_study_runs_every_session_through_the_api(tmp_path
 
 def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The cheaper twin of the two ``slow`` studies above: one participant, one trial of each
-    task type each way (``--trials 1``), through the same API, analysis and report."""
-    assert main(["virtual-study", "--participants", "1", "--workers", "1", "--seed", "5", "--trials", "1", "--out", str(tmp_path), "--json"]) == 0
+    task type each way (``--trials 1``), each attempted once (``--max-attempts 1``), through the
+    same API, analysis and report."""
+    assert main(["virtual-study", "--participants", "1", "--workers", "1", "--seed", "5", "--trials", "1", "--max-attempts", "1", "--out", str(tmp_path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["trials"] == 1
+    assert out["max_attempts"] == 1
     assert set(out["per_controller"]) == {"evic", "nnpc"}
     for controller in ("evic", "nnpc"):
         for task in ("translation", "rotation"):
             cell = out["per_controller"][controller][task]
             assert cell["scheduled_trials"] == 2
             assert cell["attempts"] == cell["completed"] + cell["timed_out"] + cell["aborted"] + cell["excluded"]
-            assert cell["attempts"] >= 2
+            assert cell["attempts"] == 2  # each scheduled trial once, whatever its outcome
+            assert cell["never_completed"] == 2 - cell["completed"]
     (learned,) = out["learned"].values()
     assert set(learned) == {"A", "B"}
     assert set(out["survey_means"]) == {"evic", "nnpc"}
@@ -115,6 +118,8 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
 def test_a_pilot_study_cannot_have_no_trials(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["virtual-study", "--participants", "1", "--trials", "0"]) == 2
     assert "--trials must be at least 1" in capsys.readouterr().err
+    assert main(["virtual-study", "--participants", "1", "--max-attempts", "0"]) == 2
+    assert "--max-attempts must be at least 1" in capsys.readouterr().err
 
 
 def _attempt(condition: str, task: str, index: int, state: str, outcome: str, participant: str = "P1") -> dict:

@@ -69,8 +69,12 @@ def browser() -> Iterator[Any]:
         if os.environ.get("CI"):
             pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium")
         pytest.skip(f"{CHROMIUM} is missing (`make test` installs Debian's chromium)")
-    from playwright.sync_api import sync_playwright
+    from playwright.sync_api import expect, sync_playwright
 
+    # What a page shows after an action, waited for up to 20 s (Playwright's default is 5 s): on
+    # a 2-core box the browser renders the live 3D view in software, on the cores the server
+    # and the control process also need, and one busy moment is not a failure of the page.
+    expect.set_options(timeout=20_000)
     with sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=CHROMIUM, args=[*CHROMIUM_ARGS, *OFFLINE_ARGS])
         yield b

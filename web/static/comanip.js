@@ -82,6 +82,22 @@ function debounce(fn, ms) {
   return (...args) => { clearTimeout(t); t = setTimeout(() => fn(...args), ms); };
 }
 
+// One load at a time, in order: a call while one runs asks for one more run after it, so an
+// older response can never land after (and overwrite) a newer one, and a burst of calls costs
+// at most two loads. Returns a promise of the run that will reflect this call.
+function serialized(load) {
+  let running = null, again = null;
+  const run = () => {
+    running = Promise.resolve().then(load).finally(() => { running = null; });
+    return running;
+  };
+  return () => {
+    if (!running) return run();
+    if (!again) again = running.catch(() => {}).then(() => { again = null; return run(); });
+    return again;
+  };
+}
+
 // The task diagram of the leader's tablet (the paper's Figs. AllStart/AllEnd): the arena seen
 // from above with the coloured walls as bars on three edges (green +X, orange +Y, purple -X),
 // the floor tape of the task, and the board at one pose (its leader end marked).

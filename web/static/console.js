@@ -139,7 +139,8 @@
   function studiesView() {
     const list = h("div", { id: "studies" });
     app.replaceChildren(h("h1", {}, "Studies"), list);
-    async function refresh() {
+    const refresh = serialized(load);
+    async function load() {
       const studies = await call("GET", "/api/studies");
       list.replaceChildren(...studies.map((st) => h("div", { class: "card" }, h("h2", {}, h("a", { href: `#/study/${st.key}` }, st.name)), h("p", { class: "muted" }, `${st.kind.toUpperCase()} study · key ${st.key} · ${st.enrolled} enrolled · seed ${st.seed}`))));
     }
@@ -199,7 +200,8 @@
       h("div", { class: "card" }, h("h2", {}, "Results"), h("p", { class: "muted" }, "Analysed trials only (the last trials of each task type per controller), completed attempts. Mean ± std over trials."), h("h3", {}, "Completion time (s) per controller and task"), chart, results),
     );
 
-    async function refresh() {
+    const refresh = serialized(load);
+    async function load() {
       const [study, list, bal, res] = await Promise.all([call("GET", `/api/studies/${key}`), call("GET", `/api/studies/${key}/participants`), call("GET", `/api/studies/${key}/balance`), call("GET", `/api/studies/${key}/results`)]);
       head.replaceChildren(h("p", {}, h("a", { href: "#/" }, "Studies"), " / ", study.key), h("h1", {}, study.name), h("p", { class: "muted" }, `${study.kind.toUpperCase()} · ${study.enrolled} enrolled · seed ${study.seed}`));
       const sessions = await Promise.all(list.map((p) => call("GET", `/api/sessions/${p.session_id}`)));
@@ -431,7 +433,8 @@
           h("div", {}, h("p", {}, "Survey: ", h("a", { href: survey, target: "_blank", id: "survey-link" }, "open")), h("p", {}, "Leader's instructions: ", h("a", { href: `${survey}/leader`, target: "_blank", id: "leader-link" }, "open")), h("p", { class: "muted" }, `Participant ${data.participant}. The link opens only this participant's survey and instructions.`))));
     }
 
-    async function refresh() {
+    const refresh = serialized(load);
+    async function load() {
       let notes, control;
       try {
         [data, notes, control] = await Promise.all([call("GET", `/api/sessions/${id}`), call("GET", `/api/sessions/${id}/notes`), call("GET", "/api/control")]);

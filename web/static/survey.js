@@ -83,6 +83,7 @@
     }
   }
 
-  load();
-  if (token) liveStream(`${base}/live`, { hello: load, changed: debounce(load, 200) });
+  const reload = serialized(load);
+  reload();
+  if (token) liveStream(`${base}/live`, { hello: reload, changed: debounce(reload, 200) });
 })();

@@ -413,6 +413,7 @@ class HardwareBackend(Backend):
         self.holding = False
         self.q_hold = None
         self.read_started = None
+        self.robot.client.reset_send_gaps()
         if self.tablet is not None:
             self.tablet.go()
 
@@ -560,6 +561,7 @@ class HardwareBackend(Backend):
                 "commands_sent": robot.commands_sent,
                 "holds_sent": robot.holds_sent,
                 "messages_sent": robot.client.sent,
+                "largest_send_gap_ms": {topic: round(1000 * gap, 1) for topic, gap in robot.client.largest_send_gap_s.items()},
                 "max_abs_torque_nm": [round(float(v), 3) for v in self.arms.max_abs_tau],
             },
         }

@@ -10,6 +10,7 @@ motion-capture data is the safety layer's own rule (the drivers stamp samples on
 from __future__ import annotations
 
 import contextlib
+import gc
 import time
 from typing import Any
 
@@ -20,12 +21,44 @@ from control.pipeline import FollowerPipeline
 
 def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: float, rate_hz: float = 500.0, *, stop_on_safety: bool = True) -> dict[str, Any]:
     dt = 1.0 / rate_hz
-    ticks = misses = 0
-    fault: str | None = None
     pipeline.reset()
+    backend.robot.client.reset_send_gaps()
+    # No collection while the loop runs: a full collection of a large heap (a process that has
+    # loaded torch and the lab) pauses every thread, the devices' receivers included, for long
+    # enough that their data looks stale. The loop's own garbage is freed by reference counting.
+    collecting = gc.isenabled()
+    gc.disable()
     start = time.perf_counter()
-    next_tick = start
-    while time.perf_counter() - start < seconds:
+    try:
+        ticks, misses, longest_s, fault = _tick_loop(backend, pipeline, seconds, dt, stop_on_safety)
+    finally:
+        if collecting:
+            gc.enable()
+    elapsed = time.perf_counter() - start
+    return {
+        "ticks": ticks,
+        "elapsed_s": elapsed,
+        "rate_hz": ticks / elapsed if elapsed > 0 else 0.0,
+        "deadline_misses": misses,
+        "longest_tick_gap_ms": round(1000 * longest_s, 2),
+        "fault": fault,
+        "safety_events": [e.to_json() for e in pipeline.safety.events],
+        "devices": backend.status(),
+    }
+
+
+def _tick_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: float, dt: float, stop_on_safety: bool) -> tuple[int, int, float, str | None]:
+    """Tick until ``seconds`` have passed, the safety layer stops, or a device fails; returns the
+    ticks, the deadline misses, the longest time between two ticks' starts, and the fault."""
+    ticks = misses = 0
+    longest = 0.0
+    fault: str | None = None
+    start = time.perf_counter()
+    next_tick = last = start
+    while (now := time.perf_counter()) - start < seconds:
+        if ticks:
+            longest = max(longest, now - last)
+        last = now
         try:
             obs = backend.read()
             backend.send(pipeline.tick(obs, dt))
@@ -48,16 +81,7 @@ def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: floa
         else:
             misses += 1
             next_tick = time.perf_counter()
-    elapsed = time.perf_counter() - start
-    return {
-        "ticks": ticks,
-        "elapsed_s": elapsed,
-        "rate_hz": ticks / elapsed if elapsed > 0 else 0.0,
-        "deadline_misses": misses,
-        "fault": fault,
-        "safety_events": [e.to_json() for e in pipeline.safety.events],
-        "devices": backend.status(),
-    }
+    return ticks, misses, longest, fault
 
 
 def preflight(config: HardwareConfig, seconds: float = 2.0) -> dict[str, Any]:

@@ -83,6 +83,10 @@ class RosbridgeClient:
         self._outbox: deque[list[Any] | None] = deque()  # [latest_of, text, queued at]
         self._pending: dict[str, list[Any]] = {}
         self.replaced = 0
+        # Per latest_of topic: when its last message went on the wire, and the longest time
+        # between two of them (what Baxter sees of its command timeout, less the network).
+        self._last_on_wire: dict[str, float] = {}
+        self.largest_send_gap_s: dict[str, float] = {}
         self._wake = threading.Condition()
         self._sender: threading.Thread | None = None
 
@@ -103,6 +107,7 @@ class RosbridgeClient:
         self._thread.start()
         self._outbox.clear()
         self._pending.clear()
+        self.reset_send_gaps()
         self._sender = threading.Thread(target=self._send_loop, name="rosbridge-send", daemon=True)
         self._sender.start()
 
@@ -120,11 +125,25 @@ class RosbridgeClient:
             try:
                 ws.send(item[1])
                 self.sent += 1
+                if item[0] is not None:
+                    self._note_on_wire(item[0], time.monotonic())
             except Exception as exc:
                 if self.connected:
                     self.lost_reason = f"rosbridge connection lost: {exc}"
                 self.connected = False
                 return
+
+    def reset_send_gaps(self) -> None:
+        """Start measuring the send gaps afresh (at a trial's start: between trials the arms are
+        in position hold and no command is due)."""
+        self._last_on_wire.clear()
+        self.largest_send_gap_s.clear()
+
+    def _note_on_wire(self, topic: str, now: float) -> None:
+        last = self._last_on_wire.get(topic)
+        self._last_on_wire[topic] = now
+        if last is not None and now - last > self.largest_send_gap_s.get(topic, 0.0):
+            self.largest_send_gap_s[topic] = now - last
 
     def _receive(self) -> None:
         ws = self._ws

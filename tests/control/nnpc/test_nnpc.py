@@ -15,6 +15,7 @@ from control.nnpc.model import ModelFileError, Standardisation, load_model, save
 from control.nnpc.predictor import LSTMPredictor
 from control.nnpc.torch_model import TwistLSTM, rollout, sliding_window_rollout, to_weights
 from control.nnpc.train import TrainConfig, train
+from tests.control.nnpc.conftest import TINY_TRIALS
 
 
 def _random_model(tmp_path, seed=0):
@@ -33,10 +34,10 @@ def test_dataset_is_split_by_dyad_with_a_manifest(tiny_dataset):
     assert manifest["rate_hz"] == 200.0
     for record in manifest["dyads"]:
         assert {"leader", "follower", "sequences", "file"} <= record.keys()
-        assert len({(s["task"], s["direction"], s["follower"]) for s in record["sequences"]}) == 8
+        assert [(s["task"], s["direction"], s["follower"] == "sighted") for s in record["sequences"]] == TINY_TRIALS
     train_seqs, val_seqs = load_sequences(tiny_dataset, "train"), load_sequences(tiny_dataset, "validation")
     assert all(s.shape[1] == 6 and s.dtype == np.float32 for s in train_seqs + val_seqs)
-    assert len(val_seqs) == 8 * sum(1 for v in splits.values() if v == "validation")
+    assert len(val_seqs) == len(TINY_TRIALS) * sum(1 for v in splits.values() if v == "validation")
     with np.load(tiny_dataset / manifest["dyads"][0]["file"]) as data:
         assert np.allclose(np.diff(data["t_0"]), 0.005)
         assert data["wrench_0"].shape[1] == 12

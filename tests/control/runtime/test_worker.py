@@ -121,3 +121,53 @@ def test_a_human_human_dyad_runs_in_the_worker_and_its_file_has_the_leaders_wren
     metrics = trial_metrics(from_trial_file(ended.path))
     assert metrics["completion_time_s"] == pytest.approx(same.completion_time_s, abs=0.05)
     assert metrics["avg_torque"] is not None
+
+
+def _paced_worker(budget: int = 25):
+    """A worker whose loop timing alone is under test: a 2 ms run and the hardware's rules."""
+    import socket
+    from types import SimpleNamespace
+
+    from control.runtime.worker import ControlWorker, LineChannel
+
+    ours, theirs = socket.socketpair()
+    worker = ControlWorker(LineChannel(ours))
+    trips: list[tuple[str, str]] = []
+    safety = SimpleNamespace(trip=lambda t, rule, detail: trips.append((rule, detail)))
+    worker.config = m.Configure(backend="hardware", controller="passive", hardware_config="unused.toml", miss_budget_per_s=budget)
+    worker.run = SimpleNamespace(dt=0.002, now=time.perf_counter, pipeline=SimpleNamespace(safety=safety))  # type: ignore[assignment]
+    return worker, trips, (ours, theirs)
+
+
+def test_one_stall_of_the_machine_is_one_deadline_miss_and_the_schedule_re_anchors():
+    worker, trips, socks = _paced_worker()
+    try:
+        deadline = time.perf_counter()
+        for k in range(60):
+            if k == 20:
+                time.sleep(0.018)  # one 18 ms pause (a busy machine), nine periods long
+            deadline = worker._pace(deadline)
+        # Counted once; the ticks after it were not run back to back to catch up (they were
+        # counted as nine misses before, so three such pauses in a second stopped a trial).
+        assert worker.deadline_misses == 1
+        assert trips == []
+    finally:
+        for s in socks:
+            s.close()
+
+
+def test_a_loop_that_cannot_keep_2_ms_is_stopped_by_the_deadline_budget_within_a_tenth_of_a_second():
+    worker, trips, socks = _paced_worker(budget=25)
+    try:
+        deadline = time.perf_counter()
+        start = time.perf_counter()
+        while not trips and time.perf_counter() - start < 1.0:
+            time.sleep(0.0026)  # every tick takes longer than its period
+            deadline = worker._pace(deadline)
+        assert trips, "the budget never stopped the loop"
+        assert trips[0][0] == "deadline_budget", trips
+        assert "26 deadline misses in 1 s (budget 25)" in trips[0][1]
+        assert worker.deadline_misses == 26  # one a tick: the budget is met in 26 ticks (~0.07 s)
+    finally:
+        for s in socks:
+            s.close()
