@@ -52,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--host", default=None, help="default: COMANIP_HOST or 127.0.0.1")
     serve.add_argument("--port", type=tcp_port, default=None, help="default: COMANIP_PORT or 8000")
     serve.set_defaults(handler=serve_command)
+    audit = sub.add_parser("audit", help="the audit log")
+    audit_sub = audit.add_subparsers(dest="audit_command", required=True)
+    verify = audit_sub.add_parser("verify", help="check the audit log's hash chain (exit 1 when a row was changed, removed or inserted)")
+    verify.add_argument("--json", action="store_true")
+    verify.set_defaults(handler=audit_verify_command, fails_when_not_ok=True)
     export = sub.add_parser("export", help="export a study's participants, trials, metrics, surveys and audit log")
     export.add_argument("study", help="study key (hri, hhi, ...)")
     export.add_argument("--format", choices=("csv", "parquet"), default="csv")
@@ -229,6 +234,17 @@ def _database() -> Any:
 
     settings = get_settings()
     return settings, Database(settings.resolved_database_url)
+
+
+def audit_verify_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.crud import audit
+
+    _, database = _database()
+    try:
+        with database.session() as db:
+            return audit.verify(db)
+    finally:
+        database.engine.dispose()
 
 
 def export_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -421,6 +437,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(json.dumps(result, indent=2))
         else:
             _print_human(result)
+        if getattr(args, "fails_when_not_ok", False) and result.get("ok") is False:
+            return 1
     return 0
 
 

@@ -84,6 +84,10 @@ class ComanipClient:
     def link(self, participant_id: int) -> str:
         return self.request("GET", f"/api/participants/{participant_id}/link")["token"]
 
+    def revoke_link(self, participant_id: int) -> str:
+        """Revoke the participant's link; returns the new one's token."""
+        return self.request("POST", f"/api/participants/{participant_id}/link/revoke")["token"]
+
     def session(self, session_id: int) -> dict[str, Any]:
         return self.request("GET", f"/api/sessions/{session_id}")
 

@@ -15,8 +15,11 @@ from server.core.config import Settings
 from server.core.db import Database
 from server.core.estop import within
 from server.core.security import Signer
+from server.crud import participants as parts
 from server.crud.trials import TrialService
 from server.models import Operator, Participant
+
+LINK_ENDS_AT = ("complete",)  # the session states in which a participant's link no longer opens
 
 COOKIE = "comanip_session"
 Id = Annotated[int, Path(ge=1, le=2_147_483_647)]
@@ -113,6 +116,10 @@ def get_link_participant(request: Request, db: DB, token: Annotated[str, Path(ma
     p = db.get(Participant, payload["sub"])
     if p is None:
         raise HTTPException(status.HTTP_403_FORBIDDEN, "this participant link is not valid")
+    if payload.get("ver", 0) != p.link_version:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "this participant link was replaced by a newer one; ask the experimenter for it")
+    if parts.session_of(db, p).state in LINK_ENDS_AT:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "this participant link has expired: the session has ended")
     return p
 
 

@@ -5,8 +5,9 @@ an older scheme (scrypt) or older parameters is still accepted and replaced at t
 Checking a password costs the same whether the operator exists or not. Operator tokens and participant
 links are HMAC-SHA256 signed with the server's secret key (from ``COMANIP_SECRET_KEY``, or
 generated once and kept in ``<data_dir>/secret_key`` with mode 0600). A participant link carries
-only the participant's id and a purpose, so it reaches that participant's own pages and nothing
-else; operator tokens expire, and signing out revokes all of that operator's tokens.
+only the participant's id, a purpose and the link's version, so it reaches that participant's own
+pages and nothing else, until the session ends or an operator issues a new link (which revokes
+the old); operator tokens expire, and signing out revokes all of that operator's tokens.
 """
 
 from __future__ import annotations
@@ -121,5 +122,5 @@ class Signer:
     def operator_token(self, operator_id: int, username: str, version: int, lifetime_s: float) -> str:
         return self.sign({"purpose": "operator", "sub": operator_id, "name": username, "ver": version, "exp": int(time.time() + lifetime_s)})
 
-    def participant_link(self, participant_id: int) -> str:
-        return self.sign({"purpose": "participant", "sub": participant_id})
+    def participant_link(self, participant_id: int, version: int = 0) -> str:
+        return self.sign({"purpose": "participant", "sub": participant_id, "ver": version})

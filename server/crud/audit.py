@@ -4,17 +4,38 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import select, text
 from sqlalchemy.orm import Session
 
+from server.core.auditchain import GENESIS, row_hash
+from server.core.auditchain import verify as verify_rows
 from server.models import AuditEntry
+from server.models.tables import utcnow
+
+AUDIT_LOCK = 0x636F6D61  # the PostgreSQL advisory lock that orders the chain's writers ("coma")
 
 
 def record(db: Session, actor: str, action: str, entity: str, entity_id: int | None, before: dict[str, Any] | None = None, after: dict[str, Any] | None = None) -> AuditEntry:
-    entry = AuditEntry(actor=actor, action=action, entity=entity, entity_id=entity_id, before=before, after=after)
+    """Append one row, chained to the last (:mod:`server.core.auditchain`). Writers take turns
+    until their transaction ends, so no two rows chain to the same predecessor: PostgreSQL by an
+    advisory lock, SQLite by its write lock (taken before the last row is read)."""
+    if db.get_bind().dialect.name == "postgresql":
+        db.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": AUDIT_LOCK})
+    else:
+        db.execute(text("UPDATE audit_log SET id = id WHERE 0"))  # begins the write: the newest state
+    last = db.execute(select(AuditEntry.id, AuditEntry.hash).order_by(AuditEntry.id.desc()).limit(1)).first()
+    prev_id, prev = (last[0], last[1]) if last is not None else (0, GENESIS)
+    at = utcnow()
+    digest = row_hash(prev, id=prev_id + 1, at=at, actor=actor, action=action, entity=entity, entity_id=entity_id, before=before, after=after)
+    entry = AuditEntry(id=prev_id + 1, at=at, actor=actor, action=action, entity=entity, entity_id=entity_id, before=before, after=after, hash=digest)
     db.add(entry)
     db.flush()
     return entry
+
+
+def verify(db: Session) -> dict[str, Any]:
+    """``comanip audit verify``: the whole log against its chain."""
+    return verify_rows(db.scalars(select(AuditEntry).order_by(AuditEntry.id)).yield_per(1000))
 
 
 def entries(db: Session, *, entity: str | None = None, entity_id: int | None = None, limit: int = 1000, after_id: int = 0) -> list[AuditEntry]:

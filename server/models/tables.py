@@ -51,6 +51,7 @@ class Participant(Base):
     member: Mapped[int] = mapped_column(Integer, default=0)  # 0 alone; 1 or 2 in a dyad
     dyad_id: Mapped[int | None] = mapped_column(ForeignKey("dyads.id"), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    link_version: Mapped[int] = mapped_column(Integer, default=0, server_default="0")  # a revoked link names an older one
     study: Mapped[Study] = relationship(back_populates="participants")
 
 
@@ -138,7 +139,9 @@ class SurveyResponse(Base):
 
 
 class AuditEntry(Base):
-    """Append-only: who did what, when, with the state before and after."""
+    """Append-only: who did what, when, with the state before and after; each row hash-chained to
+    the one before (:mod:`server.core.auditchain`), and the database refuses to change or remove
+    rows (triggers, migration 0003)."""
 
     __tablename__ = "audit_log"
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -149,6 +152,7 @@ class AuditEntry(Base):
     entity_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     before: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     after: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    hash: Mapped[str] = mapped_column(String(64))
 
 
 class Operator(Base):

@@ -161,6 +161,10 @@ def test_a_whole_session_runs_the_protocol_in_order(lab: Lab):
     done = lab.api.advance(sid, "complete")
     assert done["state"] == "complete"
     assert done["next"] is None
+    # The participant's link ends with the session.
+    ended = TestClient(lab.app).get(f"/api/participant/{token}")
+    assert ended.status_code == 403
+    assert "expired" in ended.json()["detail"]
     trials = lab.api.export("hri", "trials")
     assert sum(t["analysed"] for t in trials) == 2 * 2 * 2  # last 2 of each task type, per controller
 
@@ -267,6 +271,28 @@ def test_a_participant_link_reaches_only_that_participants_pages(lab: Lab):
     assert anonymous.get("/api/studies", headers={"Authorization": f"Bearer {token_a}"}).status_code == 401
     # and an operator token is not a participant link
     assert anonymous.get(f"/api/participant/{lab.api.token}").status_code == 403
+
+
+def test_a_participant_link_can_be_revoked_and_its_replacement_works_and_is_audited(lab: Lab):
+    a, b = lab.api.enrol("hri"), lab.api.enrol("hri")
+    old, other = lab.api.link(a["id"]), lab.api.link(b["id"])
+    anonymous = TestClient(lab.app)
+    assert anonymous.get(f"/api/participant/{old}").status_code == 200
+    new = lab.api.revoke_link(a["id"])
+    assert new != old
+    assert lab.api.link(a["id"]) == new  # the link the console shows from now on
+    refused = anonymous.get(f"/api/participant/{old}")
+    assert refused.status_code == 403
+    assert "replaced" in refused.json()["detail"]
+    assert anonymous.get(f"/api/participant/{old}/live").status_code == 403  # its live stream too
+    assert anonymous.get(f"/api/participant/{new}").json()["participant"] == a["code"]
+    assert anonymous.get(f"/api/participant/{other}").status_code == 200  # other participants' links stand
+    entries = lab.api.request("GET", "/api/audit", params={"entity": "participant"})
+    revoked = [e for e in entries if e["action"] == "participant.revoke_link"]
+    assert [(e["entity_id"], e["before"], e["after"]) for e in revoked] == [(a["id"], {"link_version": 0}, {"link_version": 1})]
+    with pytest.raises(ApiError) as err:
+        lab.api.revoke_link(99999)
+    assert err.value.status == 404
 
 
 def test_instructions_show_blinded_labels_not_controllers(lab: Lab):

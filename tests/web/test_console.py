@@ -343,6 +343,30 @@ def test_a_participant_link_cannot_open_the_console(browser: Any, fast_server: C
     assert errors == []
 
 
+def test_the_operator_issues_a_new_link_and_the_old_one_stops_opening(browser: Any, fast_server: ConsoleServer) -> None:
+    offline = Offline()
+    p = fast_server.session_in_competency("uitest")
+    old = fast_server.api("GET", f"/api/participants/{p['id']}/link", token=fast_server.token())
+    tab, tab_errors = new_page(browser, offline, tablet=True)
+    tab.goto(fast_server.url + old["path"])
+    expect(tab.locator("#message")).to_contain_text("Nothing to answer")
+    page, errors = new_page(browser, offline)
+    page.goto(f"{fast_server.url}/#/session/{p['session_id']}")
+    sign_in(page)
+    expect(page.locator("#survey-link")).to_have_attribute("href", fast_server.url + old["path"])
+    page.once("dialog", lambda dialog: dialog.accept())
+    page.click("#revoke-link")
+    expect(page.locator("#banner")).to_contain_text("New link issued")
+    expect(page.locator("#survey-link")).not_to_have_attribute("href", fast_server.url + old["path"])
+    tab.reload()
+    expect(tab.locator("#message")).to_contain_text("This link is not valid")
+    tab.goto(page.locator("#survey-link").get_attribute("href"))
+    expect(tab.locator("#message")).to_contain_text("Nothing to answer")
+    assert errors == []
+    assert tab_errors == []
+    assert offline.outside == []
+
+
 def test_a_request_to_outside_this_machine_is_recorded_and_fails(browser: Any, fast_server: ConsoleServer) -> None:
     """The check every page test ends with can fail: a fetch from outside is caught."""
     offline = Offline()

@@ -427,10 +427,19 @@
     async function renderTablet() {
       if (!link) link = await call("GET", `/api/participants/${data.participant_id}/link`);
       const survey = `${location.origin}${link.path}`;
+      const revoke = h("button", { type: "button", id: "revoke-link", title: "A lost or shared tablet: the old link stops working at once" }, "New link (revokes this one)");
+      revoke.addEventListener("click", async () => {
+        if (!window.confirm(`Issue a new link for ${data.participant}? The current one stops working.`)) return;
+        try {
+          link = await call("POST", `/api/participants/${data.participant_id}/link/revoke`);
+          show("New link issued: the old one no longer opens.", "warn");
+        } catch (err) { show(`Link not revoked: ${err.message}`, "bad"); return; }
+        renderTablet().catch(() => {});
+      });
       tabletCard.replaceChildren(h("h2", {}, "Participant's tablet"),
         h("div", { class: "grid2" },
-          h("div", { class: "qr" }, h("img", { src: `/api/participants/${data.participant_id}/link/qr.svg`, alt: "QR code of the participant's survey link", id: "qr" })),
-          h("div", {}, h("p", {}, "Survey: ", h("a", { href: survey, target: "_blank", id: "survey-link" }, "open")), h("p", {}, "Leader's instructions: ", h("a", { href: `${survey}/leader`, target: "_blank", id: "leader-link" }, "open")), h("p", { class: "muted" }, `Participant ${data.participant}. The link opens only this participant's survey and instructions.`))));
+          h("div", { class: "qr" }, h("img", { src: `/api/participants/${data.participant_id}/link/qr.svg?v=${link.version}`, alt: "QR code of the participant's survey link", id: "qr" })),
+          h("div", {}, h("p", {}, "Survey: ", h("a", { href: survey, target: "_blank", id: "survey-link" }, "open")), h("p", {}, "Leader's instructions: ", h("a", { href: `${survey}/leader`, target: "_blank", id: "leader-link" }, "open")), h("p", { class: "muted" }, `Participant ${data.participant}. The link opens only this participant's survey and instructions, until the session is complete.`), h("p", {}, revoke))));
     }
 
     const refresh = serialized(load);

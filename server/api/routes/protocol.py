@@ -12,9 +12,9 @@ from starlette.concurrency import run_in_threadpool
 
 from server.api.deps import DB, CurrentOperator, Id, Trials, operator_token_valid
 from server.core.estop import EstopGate, read_some, reason_of
+from server.crud import audit, surveys, trials
 from server.crud import participants as parts
 from server.crud import sessions as sess
-from server.crud import surveys, trials
 from server.crud.trials import TrialService
 from server.schemas import ConsentIn, DemographicsIn, EstopResetIn, NoteIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
 
@@ -26,12 +26,27 @@ def get_participant(participant_id: Id, operator: CurrentOperator, db: DB) -> di
     return parts.view(db, parts.get(db, participant_id))
 
 
+def _link(request: Request, p: Any) -> dict[str, Any]:
+    token = request.app.state.signer.participant_link(p.id, p.link_version)
+    return {"participant": p.code, "token": token, "path": f"/p/{token}", "version": p.link_version}
+
+
 @router.get("/participants/{participant_id}/link")
 def participant_link(participant_id: Id, request: Request, operator: CurrentOperator, db: DB) -> dict[str, Any]:
-    """The signed link that opens this participant's own survey and instruction pages."""
+    """The signed link that opens this participant's own survey and instruction pages (until
+    the session is complete, or a new link replaces it)."""
+    return _link(request, parts.get(db, participant_id))
+
+
+@router.post("/participants/{participant_id}/link/revoke")
+def revoke_participant_link(participant_id: Id, request: Request, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """Revoke the participant's link (a lost or shared tablet) and answer the new one."""
     p = parts.get(db, participant_id)
-    token = request.app.state.signer.participant_link(p.id)
-    return {"participant": p.code, "token": token, "path": f"/p/{token}"}
+    before = p.link_version
+    p.link_version = before + 1
+    audit.record(db, operator.username, "participant.revoke_link", "participant", p.id, {"link_version": before}, {"link_version": p.link_version})
+    db.commit()
+    return _link(request, p)
 
 
 @router.get("/participants/{participant_id}/link/qr.svg", response_class=Response, responses={200: {"content": {"image/svg+xml": {}}}})
@@ -41,7 +56,7 @@ def participant_link_qr(participant_id: Id, request: Request, operator: CurrentO
     The address is the one this request came to: serve on an address the tablet can reach
     (``COMANIP_HOST``) and open the console through it."""
     p = parts.get(db, participant_id)
-    url = str(request.base_url).rstrip("/") + "/p/" + request.app.state.signer.participant_link(p.id)
+    url = str(request.base_url).rstrip("/") + "/p/" + request.app.state.signer.participant_link(p.id, p.link_version)
     svg = io.BytesIO()
     segno.make(url, error="m").save(svg, kind="svg", scale=6, border=2, dark="#111", light="#fff", xmldecl=False, title=f"Survey link of {p.code}")
     return Response(svg.getvalue(), media_type="image/svg+xml", headers={"Cache-Control": "no-store"})
