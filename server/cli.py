@@ -253,11 +253,11 @@ def export_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.crud import audit, export, studies
     from server.crud.errors import ProtocolViolation
 
-    _, database = _database()
+    settings, database = _database()
     try:
         with database.session() as db:
             study = studies.get(db, args.study)
-            written = export.write(db, study, Path(args.out), args.format, personal=args.personal)
+            written = export.write(db, study, Path(args.out), args.format, personal=args.personal, data_dir=settings.data_dir)
             if args.personal:
                 audit.record(db, "cli", "export.personal", "study", study.id, None, {"out": str(args.out)})
     except ProtocolViolation as exc:

@@ -83,7 +83,7 @@ def test_the_driver_streams_scaled_samples_and_counts_every_fault(netft: FakeNet
     assert 40 not in seqs
     assert seqs == sorted(seqs)  # never an older sample after a newer one
     assert 0x0042 in netft.commands  # the software bias reached the box
-    assert netft.commands[-1] == 0x0000  # and streaming was stopped at the end
+    wait_for(lambda: netft.commands[-1] == 0x0000)  # and streaming was stopped at the end (a datagram: it arrives when it arrives)
 
 
 def test_a_silent_box_leaves_its_last_sample_to_grow_old(netft: FakeNetFT) -> None:

@@ -81,6 +81,17 @@ def browser() -> Iterator[Any]:
         b.close()
 
 
+@pytest.fixture(autouse=True)
+def _close_pages(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Each test's pages close when it ends: left open, a test's consoles (their live streams,
+    the 3D view rendering in software) would take the cores the next tests need, and hold the
+    servers' connections open at shutdown."""
+    yield
+    if "browser" in request.fixturenames:
+        for context in list(request.getfixturevalue("browser").contexts):
+            context.close()
+
+
 # Chromium resolves no host name but localhost: a page that tried to load anything from outside
 # this machine fails to, and the attempt is recorded (no request is intercepted: routing every
 # request through the test process stalled the live event stream).

@@ -89,20 +89,21 @@ def report_file(key: StudyKey, name: Annotated[str, Path(pattern=r"^[a-z0-9_-]{1
 def export_table(
     key: StudyKey,
     table: Literal["participants", "trials", "metrics", "surveys", "audit"],
+    request: Request,
     operator: CurrentOperator,
     db: DB,
     format: Literal["csv", "json"] = "json",
     personal: Annotated[bool, Query(description="include demographics and consent (personal data)")] = False,
 ) -> Response | list[dict[str, Any]]:
     study = studies.get(db, key)
-    rows = export.table(db, study, table, personal=personal)
+    rows = export.table(db, study, table, personal=personal, data_dir=request.app.state.settings.data_dir)
     if personal:
         audit.record(db, operator.username, "export.personal", "study", study.id, None, {"table": table})
         db.commit()
     if format == "json":
         return rows
     buffer = io.StringIO()
-    export.to_csv(rows, buffer)
+    export.to_csv(rows, buffer, export.schema(table, personal=personal))
     return Response(buffer.getvalue(), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{key}_{table}.csv"'})
 
 
