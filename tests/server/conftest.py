@@ -16,14 +16,32 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from argon2 import PasswordHasher
 from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.client import ComanipClient
+from server.core import security
 from server.core.config import Settings
 from server.runner import RunnerError, TrialOutcome, TrialRequest
 
 ADMIN_PASSWORD = "test-admin-password"
+
+
+# argon2id at the server's cost (64 MiB, 3 passes) is ~0.15 s a hash, and a test app creates its
+# admin and signs in: ~0.4 s of every one of the hundreds of labs below. In this process the same
+# algorithm runs at its smallest cost; the server's own parameters are asserted in test_sign_in
+# (against REAL_HASHER), and the servers the tests start as processes hash as deployed.
+REAL_HASHER = security.HASHER
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _cheap_password_hashing() -> Iterator[None]:
+    real, nobody = security.HASHER, security._NOBODY
+    security.HASHER = PasswordHasher(time_cost=1, memory_cost=8, parallelism=1)
+    security._NOBODY = security.HASHER.hash("nobody")
+    yield
+    security.HASHER, security._NOBODY = real, nobody
 
 
 def _pg_bin(name: str) -> str | None:

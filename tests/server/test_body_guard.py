@@ -53,7 +53,7 @@ def test_csv_cells_that_would_run_as_formulas_are_neutralised(lab: Lab) -> None:
     import csv
     import io
 
-    from server.crud.export import csv_row, to_csv
+    from server.crud.export import Col, csv_row, to_csv
 
     assert csv_row({"a": '=HYPERLINK("http://x")', "b": "+1", "c": "-2+3", "d": "@SUM(A1)", "e": "fine", "f": -2.5, "g": None}) == {
         "a": '\'=HYPERLINK("http://x")',
@@ -65,6 +65,6 @@ def test_csv_cells_that_would_run_as_formulas_are_neutralised(lab: Lab) -> None:
         "g": None,
     }
     out = io.StringIO()
-    to_csv([{"reason": "=cmd|' /C calc'!A0", "value": -1.0}], out)
+    to_csv([{"reason": "=cmd|' /C calc'!A0", "value": -1.0}], out, (Col("reason"), Col("value", "float")))
     (row,) = list(csv.DictReader(io.StringIO(out.getvalue())))
     assert row == {"reason": "'=cmd|' /C calc'!A0", "value": "-1.0"}

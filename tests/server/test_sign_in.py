@@ -104,3 +104,13 @@ def test_a_cookie_signed_write_needs_this_servers_origin(tmp_path: Path) -> None
         script = TestClient(client.app, client=("192.168.10.5", 40000))
         bearer = script.post("/api/auth/operators", json={"username": "erin", "password": "long enough password"}, headers={"Authorization": f"Bearer {token}"})
         assert bearer.status_code in (200, 201)  # scripts with the token are not affected
+
+
+def test_the_server_hashes_with_argon2id_at_its_full_cost() -> None:
+    from argon2 import Type
+
+    from tests.server.conftest import REAL_HASHER
+
+    assert REAL_HASHER.type is Type.ID
+    assert (REAL_HASHER.memory_cost, REAL_HASHER.time_cost) >= (65536, 3)  # 64 MiB, 3 passes (argon2-cffi's defaults)
+    assert REAL_HASHER.hash("x").startswith("$argon2id$v=19$m=65536,t=3,")
