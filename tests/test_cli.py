@@ -65,7 +65,8 @@ def test_unreadable_robot_model_is_reported_by_path(tmp_path: Path, capsys):
 
 
 def test_sim_trial_with_a_controller_reports_modes_and_safety_events():
-    proc = run_cli("sim", "trial", "--controller", "evic", "--task", "translation", "--direction", "left", "--seed", "1", "--json")
+    # 8 simulated seconds: the modes EVIC reads come in the first few (the whole trial ran 40).
+    proc = run_cli("sim", "trial", "--controller", "evic", "--task", "translation", "--direction", "left", "--seed", "1", "--timeout", "8", "--json")
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert data.keys() >= REQUIRED

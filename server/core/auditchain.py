@@ -28,7 +28,7 @@ def _instant(at: datetime) -> str:
 
 def row_hash(prev: str, *, id: int, at: datetime, actor: str, action: str, entity: str, entity_id: int | None, before: Any, after: Any) -> str:
     fields = [id, _instant(at), actor, action, entity, entity_id, before, after]
-    payload = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+    payload = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False)  # a NaN as Python writes it (NaN): as SQLite keeps it
     return hashlib.sha256(f"{prev}\n{payload}".encode()).hexdigest()
 
 

@@ -9,7 +9,10 @@ POSITION_TOL_M = 0.06
 ANGLE_TOL_RAD = 0.07
 
 
-@pytest.mark.parametrize(("task", "direction"), [("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")])
+# One direction of each task in the suite; the other two are its slow runs.
+@pytest.mark.parametrize(
+    ("task", "direction"), [("translation", "left"), pytest.param("translation", "right", marks=pytest.mark.slow), pytest.param("rotation", "cw", marks=pytest.mark.slow), ("rotation", "ccw")]
+)
 def test_evic_reads_the_simulated_leaders_cue_in_every_direction(task, direction):
     """Algorithm 1 finds the leader's intent from its cues (the leader knows nothing of EVIC).
     Whether the trial then completes is the people model's prediction, not asserted; a trial

@@ -254,7 +254,7 @@ def _command_from(sitl_out: Path, seconds: float) -> tuple[np.ndarray, np.ndarra
     return np.array(sent), np.array(times), q_end, setpoint
 
 
-@pytest.mark.parametrize("start", ["neutral", "random"])
+@pytest.mark.parametrize("start", ["neutral", pytest.param("random", marks=pytest.mark.slow)])  # neutral: the start that needs the ramp most
 def test_the_soft_start_never_exceeds_baxters_torque_or_torque_rate_limits(tmp_path: Path, start: str) -> None:
     # Without the ramp, the first command from neutral would ask 51 N·m of e0 (limit 50) and 27 of w2 (limit 15).
     naive = np.abs(np.array(PAPER_KP) * (np.array(PAPER_Q_CMD_LEFT) - np.array(BAXTER_NEUTRAL_RAD)))
@@ -392,6 +392,7 @@ def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(sitl: Si
     assert out["ratio"]["loop_rate_hardware_over_sim"] == pytest.approx(out["hardware"]["loop_rate_hz"] / out["sim_runtime"]["loop_rate_hz"])
 
 
+@pytest.mark.slow  # its cheaper twin: tests/control/test_hardware.py, the server running hardware trials on the fakes
 def test_a_session_runs_from_the_server_on_the_sitl_lab_and_the_leaders_done_reaches_it(tmp_path: Path) -> None:
     """``COMANIP_CONTROL=hardware COMANIP_HARDWARE_CONFIG=DIR/hardware.toml comanip serve``: the
     competency practice runs on the SITL lab; the leader learns the task from its tablet and its

@@ -22,6 +22,7 @@ def test_blind_human_dyad_completes_the_task_in_each_direction(task, direction):
     assert np.sign(moved) == (1.0 if direction in ("left", "ccw") else -1.0)
 
 
+@pytest.mark.slow  # six whole trials; each kind of dyad completing is the suite's (above, and test_worker)
 def test_sighted_dyad_is_not_slower_than_blind_on_average():
     blind = [run_sim_trial("translation", "left", seed=s).completion_time_s or np.inf for s in range(3)]
     sighted = [run_sim_trial("translation", "left", seed=s, sighted=True).completion_time_s or np.inf for s in range(3)]

@@ -326,13 +326,19 @@ def test_an_unauthenticated_visitor_is_sent_to_sign_in_and_then_back(browser: An
     assert errors == []
 
 
+def participant_tablet(browser: Any, offline: Offline, server: ConsoleServer) -> tuple[dict[str, Any], dict[str, Any], Any, list[str]]:
+    """A participant in competency training and their link open on a tablet: (participant, link, tab, page errors)."""
+    p = server.session_in_competency("uitest")
+    link = server.api("GET", f"/api/participants/{p['id']}/link", token=server.token())
+    tab, errors = new_page(browser, offline, tablet=True)
+    tab.goto(server.url + link["path"])
+    expect(tab.locator("#message")).to_contain_text("Nothing to answer")
+    return p, link, tab, errors
+
+
 def test_a_participant_link_cannot_open_the_console(browser: Any, fast_server: ConsoleServer) -> None:
     offline = Offline()
-    p = fast_server.session_in_competency("uitest")
-    link = fast_server.api("GET", f"/api/participants/{p['id']}/link", token=fast_server.token())
-    tab, errors = new_page(browser, offline, tablet=True)
-    tab.goto(fast_server.url + link["path"])
-    expect(tab.locator("#message")).to_contain_text("Nothing to answer")
+    p, link, tab, errors = participant_tablet(browser, offline, fast_server)
     tab.goto(f"{fast_server.url}/#/session/{p['session_id']}")
     expect(tab.locator("#login")).to_be_visible()
     for path in ("/api/studies", f"/api/sessions/{p['session_id']}", "/api/live"):
@@ -345,11 +351,7 @@ def test_a_participant_link_cannot_open_the_console(browser: Any, fast_server: C
 
 def test_the_operator_issues_a_new_link_and_the_old_one_stops_opening(browser: Any, fast_server: ConsoleServer) -> None:
     offline = Offline()
-    p = fast_server.session_in_competency("uitest")
-    old = fast_server.api("GET", f"/api/participants/{p['id']}/link", token=fast_server.token())
-    tab, tab_errors = new_page(browser, offline, tablet=True)
-    tab.goto(fast_server.url + old["path"])
-    expect(tab.locator("#message")).to_contain_text("Nothing to answer")
+    p, old, tab, tab_errors = participant_tablet(browser, offline, fast_server)
     page, errors = new_page(browser, offline)
     page.goto(f"{fast_server.url}/#/session/{p['session_id']}")
     sign_in(page)
