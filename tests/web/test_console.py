@@ -144,7 +144,8 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     link = page.get_attribute("#survey-link", "href")
     assert link
     assert "/p/" in link
-    expect(page.locator("#qr")).to_have_js_property("naturalWidth", 294)
+    expect(page.locator("#qr")).to_have_js_property("complete", True)
+    assert page.locator("#qr").evaluate("img => img.naturalWidth") >= 250  # the QR code drew (its size follows the link's length)
     tab, tab_errors = new_page(browser, offline, tablet=True)
     tab.goto(link)
     expect(tab.locator("#survey h1")).to_have_text("Your partner")
