@@ -124,7 +124,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         if password:
             # The password itself goes to the file only (readable by this account), never to a log.
             log.warning("created operator 'admin'; its password is in %s (readable by you only)", settings.data_dir / "admin_password")
-        service = TrialService(database, NoRobot())
+        service = TrialService(database, NoRobot(), site=settings.site)
         recovered = service.recover()
         latch = service.load_estop_latch()
         if latch["latched"]:

@@ -19,6 +19,11 @@ class Settings(BaseSettings):
     database_url: str | None = Field(default=None, description="SQLAlchemy URL; default: SQLite in data_dir")
     db_pool_size: int = Field(default=10, ge=1, le=200, description="database connections kept open (20 more may be opened under load)")
     db_pool_timeout_s: float = Field(default=10.0, gt=0, le=120, description="how long a request waits for a connection before it is answered 503")
+    site: str = Field(
+        default="main",
+        pattern=r"^[a-z0-9][a-z0-9_-]{0,31}$",
+        description="this server's site: several sites may share one PostgreSQL database; each runs its own trials (one at a time per site), recovers only its own and latches its own E-STOP",
+    )
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     studies_dir: Path | None = Field(default=None, description="extra study definitions (*.toml) besides the bundled ones")

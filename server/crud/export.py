@@ -94,6 +94,7 @@ SCHEMAS: dict[str, tuple[Col, ...]] = {
     "participants": _PARTICIPANT,
     "trials": (
         Col("trial_key"),
+        Col("site", about="the server (lab) that ran it: COMANIP_SITE"),
         Col("participant"),
         Col("schedule_index", "int", about="negative: competency practice"),
         Col("attempt", "int"),
@@ -206,6 +207,7 @@ def trials(db: DBSession, study: Study, data_dir: Path | None = None) -> list[di
         rows.append(
             {
                 "trial_key": a.trial_key,
+                "site": a.site,
                 "participant": p.code,
                 "schedule_index": a.schedule_index,
                 "attempt": a.attempt,

@@ -163,6 +163,7 @@ def attempt_view(a: TrialAttempt, *, blinded: bool = False) -> dict[str, Any]:
     spec = {k: v for k, v in a.spec.items() if not (blinded and k == "controller")}
     return {
         "id": a.id,
+        "site": a.site,
         "session_id": a.session_id,
         "schedule_index": a.schedule_index,
         "attempt": a.attempt,

@@ -65,9 +65,13 @@ def trial_seed(study_seed: int, enrolment_index: int, schedule_index: int, attem
 
 
 class TrialService:
-    def __init__(self, database: Database, runner: TrialRunner) -> None:
+    """Trials of one site (``Settings.site``): the site's robot runs one trial at a time; sites that
+    share a database start, stop, recover and latch their E-STOP each on their own."""
+
+    def __init__(self, database: Database, runner: TrialRunner, site: str = "main") -> None:
         self.database = database
         self.runner = runner
+        self.site = site
         self._start_lock = threading.Lock()
         self._latch: dict[str, Any] | None = None
         self._pending: dict[str, tuple[TrialOutcome, str]] = {}
@@ -112,9 +116,12 @@ class TrialService:
     ) -> tuple[int, TrialRequest]:
         with self.database.session() as db:
             session = sess.get(db, session_id, lock=True)
-            running = db.scalar(select(TrialAttempt).where(TrialAttempt.state == "running"))
+            running = db.scalar(select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.site == self.site))
             if running is not None:
                 raise Conflict(f"trial {running.trial_key} is running; stop it first", running=running.id)
+            elsewhere = db.scalar(select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.session_id == session.id))
+            if elsewhere is not None:
+                raise Conflict(f"this session's trial {elsewhere.trial_key} is running at site {elsewhere.site!r}", running=elsewhere.id, site=elsewhere.site)
             study = sess.study_of(db, session)
             lead = db.get(Participant, session.participant_id)
             assert lead is not None
@@ -125,7 +132,7 @@ class TrialService:
             slot = f"t{index:02d}" if index >= 0 else f"practice{-index}"
             key = f"{study.key}-{lead.code}-{slot}-a{attempt}"
             spec = {**spec, "leader": leader}
-            row = TrialAttempt(session_id=session.id, schedule_index=index, attempt=attempt, trial_key=key, spec=spec, state="running", started_at=datetime.now(UTC))
+            row = TrialAttempt(site=self.site, session_id=session.id, schedule_index=index, attempt=attempt, trial_key=key, spec=spec, state="running", started_at=datetime.now(UTC))
             try:
                 with db.begin_nested():
                     db.add(row)
@@ -194,6 +201,7 @@ class TrialService:
                 raise NotFound(f"no trial attempt {attempt_id}")
             if a.state != "running":
                 raise Conflict(f"trial {a.trial_key} is {a.state}, not running", state=a.state)
+            self._own(a)
             key = a.trial_key
             audit.record(db, actor, "trial.complete_requested" if completed else "trial.stop_requested", "trial", a.id, {"state": "running"}, {"reason": reason})
         if not self.runner.stop_trial(key, reason, completed=completed):
@@ -203,6 +211,11 @@ class TrialService:
             a = db.get(TrialAttempt, attempt_id)
             assert a is not None
             return sess.attempt_view(a)
+
+    def _own(self, a: TrialAttempt) -> None:
+        """A running trial is stopped by the site whose robot runs it."""
+        if a.site != self.site:
+            raise Conflict(f"trial {a.trial_key} runs at site {a.site!r}; stop it there (this is site {self.site!r})", site=a.site)
 
     def estop(self, actor: str, reason: str) -> dict[str, Any]:
         """Stop the robot, latch and audit (:meth:`send_estop`, then :meth:`record_estop`)."""
@@ -221,14 +234,16 @@ class TrialService:
         """The E-STOP latches: no trial starts until an operator resets it (:meth:`reset_estop`)."""
         self._latch = {"latched": True, "at": datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
         with self.database.session() as db:
-            audit.record(db, actor, "control.estop", "control", None, None, {"reason": reason, "error": error})
+            audit.record(db, actor, "control.estop", "control", None, None, {"reason": reason, "error": error, "site": self.site})
         return {"sent": error is None, "error": error, "estop": self.estop_state()}
 
     def load_estop_latch(self) -> dict[str, Any]:
-        """Read the latch from the audit log (at the server's start): the newest E-STOP or reset
-        decides, so a latch survives a restart and every change of it is audited."""
+        """Read the latch from the audit log (at the server's start): this site's newest E-STOP or
+        reset decides, so a latch survives a restart and every change of it is audited (entries
+        from before sites existed are the default site's)."""
         with self.database.session() as db:
-            row = db.scalar(select(AuditEntry).where(AuditEntry.action.in_(("control.estop", "control.estop_reset"))).order_by(AuditEntry.id.desc()).limit(1))
+            rows = db.scalars(select(AuditEntry).where(AuditEntry.action.in_(("control.estop", "control.estop_reset"))).order_by(AuditEntry.id.desc()).execution_options(yield_per=200))
+            row = next((r for r in rows if (r.after or {}).get("site", "main") == self.site), None)
             if row is None:
                 self._latch = {"latched": False, "at": None, "by": None, "reason": None}
             else:
@@ -246,7 +261,7 @@ class TrialService:
         if not self.estop_state()["latched"]:
             raise Conflict("no E-STOP is latched")
         with self.database.session() as db:
-            audit.record(db, actor, "control.estop_reset", "control", None, None, {"reason": reason})
+            audit.record(db, actor, "control.estop_reset", "control", None, None, {"reason": reason, "site": self.site})
         self._latch = {"latched": False, "at": datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
         return self.estop_state()
 
@@ -259,6 +274,8 @@ class TrialService:
                 check_trial_transition(a.state, "invalid")
             except IllegalTransition as exc:
                 raise Conflict(str(exc), allowed=list(exc.allowed)) from None
+            if a.state == "running":
+                self._own(a)
             session = sess.get(db, a.session_id)
             if a.state == "completed" and a.schedule_index >= 0 and block_of_state(session.state) != a.spec.get("block"):
                 raise Conflict(f"trial {a.trial_key} belongs to block {a.spec.get('block')}, which the session has left")
@@ -339,9 +356,10 @@ class TrialService:
             audit.record(db, actor, "trial.end", "trial", a.id, {"state": "running"}, {"state": state, "reason": reason})
 
     def recover(self) -> int:
-        """After a restart: every attempt still 'running' died with the old server; abort it."""
+        """After a restart: every attempt of this site still 'running' died with the old server;
+        abort it (another site's running trial is that site's)."""
         with self.database.session() as db:
-            stale = list(db.scalars(select(TrialAttempt).where(TrialAttempt.state == "running")))
+            stale = list(db.scalars(select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.site == self.site)))
             for a in stale:
                 a.state, a.outcome, a.ended_at = "aborted", "aborted", datetime.now(UTC)
                 a.reason = "the server stopped while the trial was running"

@@ -97,16 +97,18 @@ class Session(Base):
 class TrialAttempt(Base):
     """One attempt at one scheduled trial; repeats are new rows, nothing is deleted.
 
-    There is one robot: the partial unique index lets at most one attempt be ``running`` in the
-    whole database, whatever races the requests run.
+    There is one robot per site (``Settings.site``): the partial unique index lets at most one
+    attempt be ``running`` per site, whatever races the requests run, and sites sharing a
+    database run theirs side by side.
     """
 
     __tablename__ = "trial_attempts"
     __table_args__ = (
         UniqueConstraint("session_id", "schedule_index", "attempt"),
-        Index("one_running_trial", "state", unique=True, sqlite_where=text("state = 'running'"), postgresql_where=text("state = 'running'")),
+        Index("one_running_trial_per_site", "site", unique=True, sqlite_where=text("state = 'running'"), postgresql_where=text("state = 'running'")),
     )
     id: Mapped[int] = mapped_column(primary_key=True)
+    site: Mapped[str] = mapped_column(String(32), default="main", server_default="main")
     session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"))
     schedule_index: Mapped[int] = mapped_column(Integer)
     attempt: Mapped[int] = mapped_column(Integer, default=1)

@@ -164,14 +164,14 @@ class FakeControl:
 class Lab:
     """An app on a database, its fake control process and an operator client."""
 
-    def __init__(self, tmp_path: Path, url: str, studies: dict[str, str] | None = None) -> None:
+    def __init__(self, tmp_path: Path, url: str, studies: dict[str, str] | None = None, *, site: str = "main") -> None:
         studies_dir = None
         if studies:
             studies_dir = tmp_path / "studies"
             studies_dir.mkdir(exist_ok=True)
             for key, text in studies.items():
                 (studies_dir / f"{key}.toml").write_text(text)
-        self.settings = Settings(data_dir=tmp_path / "data", database_url=url, admin_password=ADMIN_PASSWORD, secret_key="test-secret", control="none", studies_dir=studies_dir)
+        self.settings = Settings(data_dir=tmp_path / "data", database_url=url, admin_password=ADMIN_PASSWORD, secret_key="test-secret", control="none", studies_dir=studies_dir, site=site)
         self.control: FakeControl | None = None
 
         def factory(settings: Settings, on_ended: Callable[[TrialOutcome], None]) -> FakeControl:

@@ -155,7 +155,7 @@ def invalidate_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, 
 
 @router.get("/control")
 def control_status(operator: CurrentOperator, service: Trials) -> dict[str, Any]:
-    return {**service.runner.status(), "estop": service.estop_state(), "trial_ends_pending": service.pending_ends}
+    return {**service.runner.status(), "site": service.site, "estop": service.estop_state(), "trial_ends_pending": service.pending_ends}
 
 
 ESTOP_BODY = {"content": {"application/json": {"schema": {"type": "object", "properties": {"reason": {"type": "string"}}}}, "text/plain": {"schema": {"type": "string"}}}, "required": False}
