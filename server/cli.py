@@ -41,6 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--samples", type=int, default=200, help="API requests timed with and without the browsers")
     console.add_argument("--json", action="store_true")
     console.set_defaults(handler=bench_console_command)
+    bserver = bench_sub.add_parser("server", help="many operators and participants against two sites on one database: p50/p99 per route, 5xx, lost writes, running trials per site")
+    bserver.add_argument("--clients", type=int, default=50, help="simulated users (a fifth of them operators)")
+    bserver.add_argument("--seconds", type=float, default=60.0, help="how long the clients run, per database")
+    bserver.add_argument("--database", choices=("sqlite", "postgresql", "both"), default="both", help="PostgreSQL: a temporary cluster the bench starts, unless --database-url")
+    bserver.add_argument("--database-url", default=None, help="a PostgreSQL URL to use instead (an empty database)")
+    bserver.add_argument("--seed", type=int, default=0, help="the clients' random choices")
+    bserver.add_argument("--json", action="store_true")
+    bserver.set_defaults(handler=bench_server_command, fails_when_not_ok=True)
     worker = sub.add_parser("control-worker", help="the 500 Hz control process (started by the supervisor)")
     worker.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
     worker.set_defaults(handler=control_worker_command)
@@ -195,6 +203,13 @@ def bench_analysis_command(args: argparse.Namespace) -> dict[str, Any]:
     if args.trials < 4:
         raise ComanipError("--trials must be at least 4 (two controllers x two tasks)")
     return bench_analysis(args.trials, files=args.files)
+
+
+def bench_server_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.bench_server import bench_server
+
+    databases = ("sqlite", "postgresql") if args.database == "both" else (args.database,)
+    return bench_server(args.clients, args.seconds, databases, database_url=args.database_url, seed=args.seed)
 
 
 def bench_console_command(args: argparse.Namespace) -> dict[str, Any]:

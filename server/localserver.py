@@ -28,7 +28,7 @@ def free_port() -> int:
 class LocalServer:
     """A server for one run. ``studies`` maps extra study keys to their TOML text."""
 
-    def __init__(self, root: Path, *, password: str, realtime: bool, viser: bool, studies: dict[str, str] | None = None) -> None:
+    def __init__(self, root: Path, *, password: str, realtime: bool, viser: bool, studies: dict[str, str] | None = None, database_url: str | None = None, site: str | None = None) -> None:
         self.root = root
         self.password = password
         self.port = free_port()
@@ -45,6 +45,10 @@ class LocalServer:
             "COMANIP_VISER": "true" if viser else "false",
             "COMANIP_CONTROL": "sim",
         }
+        if database_url is not None:
+            self.env["COMANIP_DATABASE_URL"] = database_url
+        if site is not None:
+            self.env["COMANIP_SITE"] = site
         self.process: subprocess.Popen[bytes] | None = None
         self.log = root / "server.log"
 

@@ -3,13 +3,6 @@ server started on loopback for the session), an app with a fake control process.
 
 from __future__ import annotations
 
-import glob
-import itertools
-import os
-import shutil
-import socket
-import subprocess
-import tempfile
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -19,10 +12,12 @@ import pytest
 from argon2 import PasswordHasher
 from fastapi.testclient import TestClient
 
+from control.errors import ComanipError
 from server.app import create_app
 from server.client import ComanipClient
 from server.core import security
 from server.core.config import Settings
+from server.core.pgtemp import PostgresServer
 from server.runner import RunnerError, TrialOutcome, TrialRequest
 
 ADMIN_PASSWORD = "test-admin-password"
@@ -44,59 +39,12 @@ def _cheap_password_hashing() -> Iterator[None]:
     security.HASHER, security._NOBODY = real, nobody
 
 
-def _pg_bin(name: str) -> str | None:
-    found = shutil.which(name)
-    if found:
-        return found
-    candidates = sorted(glob.glob(f"/usr/lib/postgresql/*/bin/{name}"))
-    return candidates[-1] if candidates else None
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class PostgresServer:
-    """A throwaway PostgreSQL cluster in a temp dir, listening on 127.0.0.1 only."""
-
-    def __init__(self) -> None:
-        initdb, pg_ctl = _pg_bin("initdb"), _pg_bin("pg_ctl")
-        if not initdb or not pg_ctl:
-            pytest.fail("PostgreSQL is not installed (make test installs it: apt-get install postgresql)")
-        self.root = Path(tempfile.mkdtemp(prefix="comanip-pg-"))
-        self.data = self.root / "data"
-        self.port = _free_port()
-        self.as_user: list[str] = []
-        if os.geteuid() == 0:  # initdb refuses to run as root
-            shutil.chown(self.root, "postgres")
-            self.as_user = ["runuser", "-u", "postgres", "--"]
-        subprocess.run([*self.as_user, initdb, "-D", str(self.data), "-A", "trust", "-U", "comanip", "--no-sync", "-E", "UTF8"], check=True, capture_output=True)
-        opts = f"-k {self.root} -p {self.port} -c listen_addresses=127.0.0.1 -c fsync=off -c full_page_writes=off"
-        subprocess.run([*self.as_user, pg_ctl, "-D", str(self.data), "-o", opts, "-l", str(self.root / "log"), "-w", "start"], check=True, capture_output=True)
-        self.pg_ctl = pg_ctl
-        self._counter = itertools.count()
-
-    def url(self, database: str) -> str:
-        return f"postgresql+psycopg://comanip@127.0.0.1:{self.port}/{database}"
-
-    def new_database(self) -> str:
-        import psycopg
-
-        name = f"t{os.getpid()}_{next(self._counter)}"
-        with psycopg.connect(f"host=127.0.0.1 port={self.port} user=comanip dbname=postgres", autocommit=True) as conn:
-            conn.execute(f'CREATE DATABASE "{name}"')
-        return self.url(name)
-
-    def stop(self) -> None:
-        subprocess.run([*self.as_user, self.pg_ctl, "-D", str(self.data), "-m", "immediate", "stop"], capture_output=True)
-        shutil.rmtree(self.root, ignore_errors=True)
-
-
 @pytest.fixture(scope="session")
 def postgres() -> Iterator[PostgresServer]:
-    server = PostgresServer()
+    try:
+        server = PostgresServer()
+    except ComanipError as exc:
+        pytest.fail(str(exc))
     yield server
     server.stop()
 

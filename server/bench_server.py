@@ -1,0 +1,254 @@
+"""``comanip bench server``: does the server hold under many operators and participants?
+
+Real servers (``comanip serve`` in subprocesses, each with its simulated lab, as fast as it can)
+on loopback, two sites on one database (SQLite file, or a PostgreSQL cluster the bench starts
+in a temporary directory; ``--database-url`` uses one you have), and ``clients`` simulated
+users for ``seconds``:
+
+* **operators** (a fifth of the clients, at least one per site): enrol a participant, record
+  consent and demographics, read the session, write a note, start a practice trial (409 while
+  their site's robot is busy: expected, counted), follow it, stop it after a moment, read the
+  control status and the study's participant list, and start over;
+* **participants** (the rest): each holds a participant link and reads its own view and its
+  survey page, as a tablet does.
+
+Every request's route (its path template), status and latency is kept. A monitor reads the
+database every 20 ms and records the most trials running at once per site. After the run every
+write the server acknowledged is looked for (participants, notes, trial attempts, and that no
+trial is left running). Reported per database: p50/p99 per route, the count of 5xx answers (503
+included), lost writes, and the most running trials per site (one at most is the rule).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import random
+import statistics
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from control.errors import ComanipError
+from server.localserver import LocalServer
+
+PASSWORD = "bench-server-password"
+SITES = ("site-a", "site-b")
+DEMOGRAPHICS = {"age": 30, "gender": "female", "handedness": "right", "field_of_study": "engineering", "robot_familiarity": 2}
+
+
+class Recorder:
+    """Latency and status per route, from every client thread."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.samples: dict[str, list[float]] = defaultdict(list)
+        self.statuses: dict[str, dict[int, int]] = defaultdict(lambda: defaultdict(int))
+        self.errors: list[str] = []
+
+    def call(self, http: httpx.Client, route: str, method: str, path: str, **kwargs: Any) -> httpx.Response | None:
+        t0 = time.perf_counter()
+        try:
+            response = http.request(method, path, **kwargs)
+        except httpx.HTTPError as exc:
+            with self.lock:
+                self.statuses[route][0] += 1  # no answer at all
+                self.errors.append(f"{route}: {type(exc).__name__}: {exc}")
+            return None
+        ms = (time.perf_counter() - t0) * 1000.0
+        with self.lock:
+            self.samples[route].append(ms)
+            self.statuses[route][response.status_code] += 1
+            if response.status_code >= 500 and len(self.errors) < 50:
+                self.errors.append(f"{route}: {response.status_code} {response.text[:200]}")
+        return response
+
+    def report(self) -> dict[str, Any]:
+        routes = {}
+        for route in sorted(self.samples.keys() | self.statuses.keys()):
+            ms = sorted(self.samples.get(route, []))
+            routes[route] = {
+                "requests": sum(self.statuses[route].values()),
+                "p50_ms": statistics.median(ms) if ms else None,
+                "p99_ms": ms[min(len(ms) - 1, int(0.99 * len(ms)))] if ms else None,
+                "statuses": {str(k): v for k, v in sorted(self.statuses[route].items())},
+            }
+        return routes
+
+
+class Writes:
+    """What the server acknowledged (to be found afterwards)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.participants: list[tuple[str, int]] = []
+        self.notes: list[tuple[str, int, int]] = []
+        self.trials: list[tuple[str, int]] = []
+
+    def add(self, kind: str, *row: Any) -> None:
+        with self.lock:
+            getattr(self, kind).append(tuple(row))
+
+
+def _operator(rec: Recorder, writes: Writes, base: str, site: str, token: str, stop_at: float, rng: random.Random) -> None:
+    with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=60.0) as http:
+        while time.monotonic() < stop_at:
+            r = rec.call(http, "POST /api/studies/{key}/participants", "POST", "/api/studies/hri/participants")
+            if r is None or r.status_code != 201:
+                time.sleep(0.2)
+                continue
+            p = r.json()
+            writes.add("participants", site, p["id"])
+            sid = p["session_id"]
+            rec.call(http, "POST /api/participants/{id}/consent", "POST", f"/api/participants/{p['id']}/consent", json={"version": "2024-01"})
+            rec.call(http, "POST /api/participants/{id}/demographics", "POST", f"/api/participants/{p['id']}/demographics", json=DEMOGRAPHICS)
+            rec.call(http, "GET /api/sessions/{id}", "GET", f"/api/sessions/{sid}")
+            r = rec.call(http, "POST /api/sessions/{id}/notes", "POST", f"/api/sessions/{sid}/notes", json={"text": f"bench note {rng.random():.6f}"})
+            if r is not None and r.status_code in (200, 201):
+                writes.add("notes", site, sid, r.json()["id"])
+            r = rec.call(http, "POST /api/sessions/{id}/trials", "POST", f"/api/sessions/{sid}/trials", json={})
+            if r is not None and r.status_code == 201:
+                trial = r.json()
+                writes.add("trials", site, trial["id"])
+                t_end = time.monotonic() + rng.uniform(0.5, 2.0)
+                state = "running"
+                while state == "running" and time.monotonic() < t_end:
+                    time.sleep(0.2)
+                    r = rec.call(http, "GET /api/trials/{id}", "GET", f"/api/trials/{trial['id']}")
+                    state = r.json()["state"] if r is not None and r.status_code == 200 else state
+                if state == "running":
+                    rec.call(http, "POST /api/trials/{id}/stop", "POST", f"/api/trials/{trial['id']}/stop", json={"reason": "bench"})
+            rec.call(http, "GET /api/control", "GET", "/api/control")
+            rec.call(http, "GET /api/studies/{key}/participants", "GET", "/api/studies/hri/participants")
+
+
+def _participant(rec: Recorder, base: str, link: str, stop_at: float, rng: random.Random) -> None:
+    with httpx.Client(base_url=base, timeout=60.0) as http:
+        while time.monotonic() < stop_at:
+            rec.call(http, "GET /api/participant/{token}", "GET", f"/api/participant/{link}")
+            rec.call(http, "GET /api/participant/{token}/survey", "GET", f"/api/participant/{link}/survey")
+            time.sleep(rng.uniform(0.2, 1.0))
+
+
+def _monitor(url: str, stop: threading.Event, most: dict[str, int]) -> None:
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(url)
+    try:
+        while not stop.is_set():
+            with contextlib.suppress(Exception), engine.connect() as conn:
+                for site, n in conn.execute(text("SELECT site, COUNT(*) FROM trial_attempts WHERE state = 'running' GROUP BY site")):
+                    most[site] = max(most.get(site, 0), int(n))
+            stop.wait(0.02)
+    finally:
+        engine.dispose()
+
+
+def _lost(writes: Writes, base: str, token: str) -> dict[str, Any]:
+    lost = {"participants": 0, "notes": 0, "trials": 0}
+    left_running = 0
+    with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=60.0) as http:
+        for _site, pid in writes.participants:
+            if http.get(f"/api/participants/{pid}").status_code != 200:
+                lost["participants"] += 1
+        sessions: dict[int, set[int]] = {}
+        for _site, sid, nid in writes.notes:
+            if sid not in sessions:
+                sessions[sid] = {n["id"] for n in http.get(f"/api/sessions/{sid}/notes").json()}
+            lost["notes"] += nid not in sessions[sid]
+        deadline = time.monotonic() + 30.0
+        for _site, tid in writes.trials:
+            r = http.get(f"/api/trials/{tid}")
+            while r.status_code == 200 and r.json()["state"] == "running" and time.monotonic() < deadline:
+                time.sleep(0.2)  # its stop was sent; the end is being stored
+                r = http.get(f"/api/trials/{tid}")
+            if r.status_code != 200:
+                lost["trials"] += 1
+            elif r.json()["state"] == "running":
+                left_running += 1
+    return {"lost_writes": lost, "acknowledged": {"participants": len(writes.participants), "notes": len(writes.notes), "trials": len(writes.trials)}, "trials_left_running": left_running}
+
+
+def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> dict[str, Any]:
+    servers = [LocalServer(root / site, password=PASSWORD, realtime=False, viser=False, database_url=url, site=site) for site in SITES]
+    for server in servers:
+        server.start()
+    try:
+        tokens = [server.token() for server in servers]
+        n_ops = max(len(SITES), clients // 5)
+        n_part = max(0, clients - n_ops)
+        # The participants' links, from enrolments made before the clock starts.
+        links = []
+        for i in range(n_part):
+            server, token = servers[i % len(servers)], tokens[i % len(servers)]
+            p = server.api("POST", "/api/studies/hri/participants", token=token)
+            links.append((server.url, server.api("GET", f"/api/participants/{p['id']}/link", token=token)["token"]))
+        rec, writes = Recorder(), Writes()
+        most: dict[str, int] = {}
+        stop = threading.Event()
+        monitor = threading.Thread(target=_monitor, args=(url, stop, most), daemon=True)
+        monitor.start()
+        stop_at = time.monotonic() + seconds
+        threads = [
+            threading.Thread(target=_operator, args=(rec, writes, servers[i % len(servers)].url, SITES[i % len(SITES)], tokens[i % len(servers)], stop_at, random.Random(seed * 1000 + i)), daemon=True)
+            for i in range(n_ops)
+        ]
+        threads += [threading.Thread(target=_participant, args=(rec, base, link, stop_at, random.Random(seed * 1000 + n_ops + i)), daemon=True) for i, (base, link) in enumerate(links)]
+        t0 = time.monotonic()
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        elapsed = time.monotonic() - t0
+        found = _lost(writes, servers[0].url, tokens[0])
+        stop.set()
+        monitor.join()
+        routes = rec.report()
+        fivexx = sum(n for r in routes.values() for code, n in r["statuses"].items() if int(code) >= 500)
+        no_answer = sum(r["statuses"].get("0", 0) for r in routes.values())
+        return {
+            "operators": n_ops,
+            "participants": n_part,
+            "seconds": elapsed,
+            "requests": sum(r["requests"] for r in routes.values()),
+            "requests_per_s": sum(r["requests"] for r in routes.values()) / elapsed,
+            "server_errors_5xx": fivexx,
+            "no_answer": no_answer,
+            "errors": rec.errors[:10],
+            **found,
+            "most_running_trials_per_site": {site: most.get(site, 0) for site in SITES},
+            "one_running_trial_per_site": all(most.get(site, 0) <= 1 for site in SITES),
+            "routes": routes,
+        }
+    finally:
+        for server in servers:
+            server.stop()
+
+
+def bench_server(clients: int = 50, seconds: float = 60.0, databases: tuple[str, ...] = ("sqlite", "postgresql"), database_url: str | None = None, seed: int = 0) -> dict[str, Any]:
+    if clients < len(SITES):
+        raise ComanipError(f"--clients must be at least {len(SITES)} (an operator per site)")
+    if seconds <= 0:
+        raise ComanipError("--seconds must be positive")
+    out: dict[str, Any] = {"clients": clients, "sites": list(SITES), "databases": {}}
+    with tempfile.TemporaryDirectory(prefix="comanip-bench-server-") as tmp:
+        root = Path(tmp)
+        for db in databases:
+            if db == "sqlite":
+                url = f"sqlite:///{root / 'sqlite' / 'comanip.sqlite3'}"
+                (root / "sqlite").mkdir()
+                out["databases"]["sqlite"] = run_one(url, clients, seconds, root / "sqlite", seed)
+            elif database_url is not None:
+                out["databases"]["postgresql"] = run_one(database_url, clients, seconds, root / "postgresql", seed)
+            else:
+                from server.core.pgtemp import PostgresServer
+
+                with PostgresServer() as pg:
+                    out["databases"]["postgresql"] = run_one(pg.new_database(), clients, seconds, root / "postgresql", seed)
+    results = out["databases"].values()
+    out["ok"] = all(r["server_errors_5xx"] == 0 and r["no_answer"] == 0 and not any(r["lost_writes"].values()) and r["trials_left_running"] == 0 and r["one_running_trial_per_site"] for r in results)
+    return out
