@@ -2,9 +2,12 @@
 
 One file per trial (``<trial_id>.arrows``) holds every channel at its native rate as rows of
 ``(channel, t, seq, values, text)``; the schema's metadata carries the trial's description and
-the channel layouts. Rows are buffered and written as one record batch per flush (every
-``flush_interval_s`` of wall time, at most 1 s), and the file is flushed to disk each time, so a
-worker killed with SIGKILL leaves a file readable up to its last batch. The batches are built and
+the channel layouts. The file is valid from its first byte on: the schema and an empty batch
+are on disk before the first sample. Rows are buffered and written as one record batch per
+flush (every ``flush_interval_s``, at most 1 s, of wall time *or* of trial time, whichever
+passes first: a trial run faster than real time is flushed as often, in trial time, as one in
+real time), and the file is flushed to disk each time, so a worker killed with SIGKILL leaves a
+file readable up to its last batch and loses at most ``flush_interval_s`` of the trial. The batches are built and
 written by a writer thread, so the control loop only appends to lists and swaps them. On a clean close the
 SHA-256 of the file is written beside it (``<trial_id>.arrows.sha256``, ``sha256sum`` format).
 
@@ -85,6 +88,7 @@ class TrialRecorder:
         self._writer = pa.ipc.new_stream(self._file, SCHEMA.with_metadata(meta), options=options)
         self.flush_interval_s = flush_interval_s
         self._last_flush = monotonic()
+        self._last_flush_t: float | None = None
         self._reset_buffers()
         self.counts: dict[str, int] = dict.fromkeys(CHANNELS, 0)
         self.rows_written = 0
@@ -128,10 +132,17 @@ class TrialRecorder:
         self._text.append(text)
         self.counts[channel] = self.counts.get(channel, 0) + 1
 
-    def maybe_flush(self) -> bool:
-        """Flush if the interval has passed; returns whether it did."""
-        if monotonic() - self._last_flush >= self.flush_interval_s:
+    def maybe_flush(self, t: float | None = None) -> bool:
+        """Flush if the interval has passed, in wall time or in trial time ``t`` (the newest
+        sample's time when not given); returns whether it did."""
+        if t is None and self._t:
+            t = self._t[-1]
+        if self._last_flush_t is None and t is not None:
+            self._last_flush_t = t
+        due_t = t is not None and self._last_flush_t is not None and t - self._last_flush_t >= self.flush_interval_s
+        if due_t or monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
+            self._last_flush_t = t
             return True
         return False
 
@@ -140,6 +151,7 @@ class TrialRecorder:
         self._last_flush = monotonic()
         if not self._t:
             return
+        self._last_flush_t = self._t[-1]
         rows = (self._channel, self._t, self._seq, (self._lengths, self._flat[: self._used].copy()), self._text)
         self._reset_buffers()
         self.rows_written += len(rows[1])

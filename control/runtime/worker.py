@@ -387,7 +387,7 @@ class ControlWorker:
         run.events_sent = len(run.pipeline.safety.events)
         if run.pipeline.safety.stopped and run.stopped_at is None:
             run.stopped_at = run.now()
-        rec.maybe_flush()
+        rec.maybe_flush(run.now())
         self.record_seconds += time.perf_counter() - t_rec
         self._telemetry(run, obs, sent)
 

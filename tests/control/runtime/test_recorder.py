@@ -52,3 +52,30 @@ def test_a_file_cut_mid_batch_is_readable_up_to_its_last_whole_batch(tmp_path):
 def test_flush_interval_is_at_most_one_second(tmp_path):
     with pytest.raises(ValueError, match="flush_interval_s"):
         TrialRecorder(tmp_path / "x.arrows", {}, flush_interval_s=2.0)
+
+
+def test_a_file_is_valid_before_its_first_sample(tmp_path):
+    """A worker killed in its first half second left a 0-byte trial file (issue 15)."""
+    path = tmp_path / "first.arrows"
+    rec = TrialRecorder(path, {"trial_id": "first"})
+    trial = load_trial(path)  # nothing recorded, nothing closed
+    assert trial.metadata == {"trial_id": "first"}
+    assert trial.counts() == {}
+    rec.close()
+
+
+def test_faster_than_real_time_a_crash_loses_at_most_the_flush_interval_of_trial_time(tmp_path):
+    """In fast mode the wall-time flush left up to ~1.2 s of the trial unwritten at a SIGKILL
+    (real time: 0.06-0.31 s); trial time now flushes as well (issue 15)."""
+    path = tmp_path / "fast.arrows"
+    rec = TrialRecorder(path, {"trial_id": "fast"}, flush_interval_s=0.25)
+    last = 0.0
+    for k in range(2000):  # 4 s of trial time in a few milliseconds of wall time
+        last = k / 500
+        rec.record("base_cmd", last, (0.1, 0.2, last))
+        rec.maybe_flush(last)
+    rec.wait()  # what the writer had been handed is on disk; the rest dies with the process
+    on_disk = load_trial(path).channels["base_cmd"]["t"]
+    assert last - on_disk[-1] <= 0.25
+    assert rec.flush_interval_s == 0.25
+    rec.close()
