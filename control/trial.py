@@ -78,6 +78,18 @@ def trial_streams(seed: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5)]
 
 
+def dyad(seed: int, population: dict[str, Any] | None = None) -> tuple[ParticipantParams, ParticipantParams]:
+    """The leader and follower a seed draws (as :func:`run_sim_trial` does from its own seed)."""
+    rng_leader, rng_follower, *_ = trial_streams(seed)
+    return ParticipantParams.sample(rng_leader, population), ParticipantParams.sample(rng_follower, population)
+
+
+def repeat_seed(dyad_seed: int, trial: int) -> int:
+    """The seed of a dyad's ``trial``-th trial when the same two people (``dyad(dyad_seed)``) do
+    several: their hands' noise and the sensors' are new each trial, as a real dyad's are."""
+    return (dyad_seed * 1_000_003 + 7919 * (trial + 1)) % (2**31 - 1)
+
+
 def run_sim_trial(
     task: str,
     direction: str,

@@ -20,6 +20,13 @@ holds; forwards and backwards always), and like the leader it pulls the board to
   human-human data). This is not Algorithm 1: no threshold test on the instantaneous torques,
   and no parameter of EVIC's. The evidence-accumulation form is an assumption (drift-diffusion
   models of human choice), not something the paper reports.
+* **Heading.** A follower who holds or translates keeps its torso facing the way it faced
+  before the task; while it holds, its arms let the board pivot in its hands (the
+  translation-versus-rotation confusion), and once it translates it squares the board to its
+  torso again, as stiffly as its hands hold (a person walking sideways with a board keeps it
+  across its chest). One who rotates turns its torso with the board. That a blind follower
+  squares the board this way is an assumption; the paper's translations end almost without a
+  net heading change (Table avg_std: omega_z,avg 0.004 rad/s).
 * A **sighted** follower also knows the task, so it has the right mode from the start and reacts
   sooner (it sees the leader move).
 """
@@ -109,6 +116,7 @@ class HumanFollower(TwoHandedBody):
         self.yaw_seen = 0.0
         self.mode_yaw = 0.0
         self.end_ref: FloatArray | None = None
+        self.torso_yaw: float | None = None
         self.last_omega = np.zeros(3)
         self.felt = np.zeros(3)
         self.felt_lp = 1.0 - math.exp(-self.think_dt * 2.0 * math.pi * 8.0)
@@ -164,6 +172,7 @@ class HumanFollower(TwoHandedBody):
         if self.end_ref is None:
             self.end_ref = board.points_world(self.points_b).mean(axis=0)
             self.end_ref[2] = self.height
+            self.torso_yaw = float(board.yaw)
         _, _, _, yaw, vx, vy, wz = history.delayed(self.delay)
         # Lateral (board Y) velocity of the leader's end as the follower perceives it.
         v_board = rot_z(yaw).T @ np.array([vx, vy, 0.0])
@@ -190,7 +199,13 @@ class HumanFollower(TwoHandedBody):
         np.clip(v_ref_b, -0.8, 0.8, out=v_ref_b)
         board_rot = rot_z(board.yaw)
         v_ref_w = board_rot @ v_ref_b
-        offsets = (self.points_b - self.points_b.mean(axis=0)) @ board_rot.T
+        # The torso turns with the board only in a turn; translating, the hands square the board
+        # to it (see the module docstring), fading in with the mode.
+        assert self.torso_yaw is not None
+        if self.mode == "rotate":
+            self.torso_yaw = float(board.yaw)
+        square = max(0.0, self.sign) * wrap_angle(self.torso_yaw - float(board.yaw))
+        offsets = (self.points_b - self.points_b.mean(axis=0)) @ rot_z(float(board.yaw) + square).T
         self.targets = self.end_ref + offsets
         self.targets[:, 2] = self.height + self.points_b[:, 2]
         self.target_velocity = np.broadcast_to(v_ref_w, (2, 3)).copy()

@@ -11,7 +11,9 @@ physics rate.
   accelerates to the preferred steady speed, cruises there and slows down (the plateau of Fig.
   cvel: a 2+ m move at ~0.35 m/s). The plan's phase advances more slowly, and stops, while the
   board lags behind it: people wait for a partner who is not keeping up (how long they tolerate
-  a lag: ``hesitancy``, an assumption).
+  a lag: ``hesitancy``, an assumption). In a translation the lag it watches is that of the
+  partner's end (a leader who sees its own end move while the far end stays waits; judged by
+  the board's centre it would drag its own end twice as far before it noticed).
 * **Hands.** Each hand is a Cartesian impedance towards where it would be if the board were on
   the plan, scaled by ``firmness``, with its sideways pull limited to ``max_hand_force_n``;
   plus a quarter of the board's weight, an anterior pull towards the person (``tension_n``
@@ -113,6 +115,7 @@ class HumanLeader(TwoHandedBody):
         self.partner_sighted = partner_sighted
         self.task = task
         self.handle_y = board.handle_y_m
+        self.half_length = board.length_m / 2.0
         self.height = height_m
         self.weight_share = board.mass_kg * GRAVITY_MPS2 / 4.0
         self.noise = HandNoise(rng, params.tremor_n, params.drift_n, self.think_dt, (2, 3))
@@ -191,6 +194,16 @@ class HumanLeader(TwoHandedBody):
         d = np.array([x, y]) - self.start[:2]
         return float(d @ self.delta[:2]) / (self.extent * self.extent)
 
+    def partner_progress(self, x: float, y: float, yaw: float) -> float:
+        """How far along a translation plan the partner's end of the board is (the leader sees
+        it; for a turn, the board's heading is what it watches: :meth:`progress`)."""
+        if self.rotation_plan:
+            return self.progress(x, y, yaw)
+        h = self.half_length
+        end = np.array([x + h * math.cos(yaw), y + h * math.sin(yaw)])
+        start = self.start[:2] + h * np.array([math.cos(self.start[2]), math.sin(self.start[2])])
+        return float((end - start) @ self.delta[:2]) / (self.extent * self.extent)
+
     def off_axis(self, x: float, y: float, yaw: float) -> float:
         """Wrong-way motion relative to its tolerance: yaw in a translation, drift in a rotation."""
         if self.task.kind == "rotation":
@@ -210,7 +223,8 @@ class HumanLeader(TwoHandedBody):
         lag = 0.0
         if t >= self.t_plan and self.s < 1.0:
             planned = self.profile.position(self.s)
-            lag = max(0.0, planned - progress)
+            # The leader waits for its partner: the lag it sees is that of the partner's end.
+            lag = max(0.0, planned - min(progress, self.partner_progress(x, y, yaw)))
             slow, stop = LAG_SLOW * p.hesitancy, LAG_STOP * p.hesitancy
             speed = 1.0 if lag <= slow else max(0.0, 1.0 - (lag - slow) / max(stop - slow, 1e-6))
             # A partner ahead of the plan is welcome: the plan moves on faster (up to twice its

@@ -5,7 +5,10 @@
     python -m experiments.analysis.calibrate_hhi --dyads 16 --json
 
 **The check** runs ``--dyads`` blind human-human trials of each task direction (the paper's
-tasks 3 and 4, blind follower) from the population in ``control/humans/population.toml``, computes
+tasks 3 and 4, blind follower) from the population in ``control/humans/population.toml``: each
+dyad (two people drawn from its seed) does each of the four task directions once, with new hand
+and sensor noise each trial (``control.trial.repeat_seed``; one noise realisation shared by the
+four made the groups' torque means move together, up to 1 N·m at 8 dyads). It computes
 each trial's metrics exactly as a recorded study does (:func:`server.analysis.metrics.trial_metrics`
 on the leader's two handle sensors and the motion capture), and compares, cell by cell:
 
@@ -97,24 +100,22 @@ def load_targets(path: str | Path | None = None) -> dict[str, Any]:
 
 
 def _one_trial(args: tuple[str, str, int, dict[str, Any] | None, float | None]) -> dict[str, Any]:
-    """One blind dyad trial, analysed as a recorded one (runs in a worker process)."""
+    """One blind dyad trial, analysed as a recorded one (runs in a worker process). The dyad
+    (``seed``) does each of the four task directions once, with new hand noise each time."""
     from control.config import BoardConfig
-    from control.humans.params import ParticipantParams
-    from control.trial import run_sim_trial, trial_streams
+    from control.trial import dyad, repeat_seed, run_sim_trial
     from server.analysis.metrics import trial_metrics
     from server.analysis.series import from_capture
     from server.analysis.triggers import trace
 
     task, direction, seed, population, distance = args
-    leader = follower = None
-    if population is not None:
-        rng_l, rng_f, *_ = trial_streams(seed)
-        leader, follower = ParticipantParams.sample(rng_l, population), ParticipantParams.sample(rng_f, population)
+    leader, follower = dyad(seed, population)
     capture: dict[str, Any] = {}
-    result = run_sim_trial(task, direction, seed=seed, capture=capture, leader_params=leader, follower_params=follower, timeout_s=TIMEOUT_S, distance_m=distance)
+    noise_seed = repeat_seed(seed, GROUPS.index((task, direction)))
+    result = run_sim_trial(task, direction, seed=noise_seed, capture=capture, leader_params=leader, follower_params=follower, timeout_s=TIMEOUT_S, distance_m=distance)
     board = BoardConfig()
     series = from_capture(capture, task, board.handle_points_b(-1))
-    out: dict[str, Any] = {"task": task, "direction": direction, "seed": seed, "status": result.status}
+    out: dict[str, Any] = {"task": task, "direction": direction, "seed": seed, "trial_seed": noise_seed, "status": result.status}
     if distance is not None:
         t, _, y, _ = result.trajectory.T
         from control.completion import smoothed_rate

@@ -161,18 +161,20 @@ def to_json(found: dict[str, Any]) -> dict[str, Any]:
 
 def simulate(dyads: int, *, first_seed: int = 5000, sighted: bool = False) -> list[TorqueTrace]:
     """Blind (or sighted) human-human trials in the lab, ``dyads`` per group: the leader's wrench
-    at the board centre from the two handle sensors."""
+    at the board centre from the two handle sensors. Each dyad does every task direction once
+    (the same two people, new hand noise each trial: ``control.trial.repeat_seed``)."""
     from control.config import BoardConfig
-    from control.trial import run_sim_trial
+    from control.trial import dyad, repeat_seed, run_sim_trial
     from server.analysis.series import from_capture
 
     out = []
     board = BoardConfig()
     for i in range(dyads):
-        for (task, direction), _group in DIRECTION_GROUP.items():
+        leader, follower = dyad(first_seed + i)
+        for k, (task, direction) in enumerate(DIRECTION_GROUP):
             capture: dict[str, Any] = {}
-            seed = first_seed + i
-            run_sim_trial(task, direction, seed=seed, sighted=sighted, capture=capture, timeout_s=8.0)
+            seed = repeat_seed(first_seed + i, k)
+            run_sim_trial(task, direction, seed=seed, sighted=sighted, capture=capture, timeout_s=8.0, leader_params=leader, follower_params=follower)
             series = from_capture(capture, task, board.handle_points_b(-1))
             out.append(trace(series, direction, trial=f"sim-{task}-{direction}-{seed}"))
     return out
