@@ -134,17 +134,45 @@ def record_demographics(db: DBSession, p: Participant, values: dict[str, Any], a
 def view(db: DBSession, p: Participant) -> dict[str, Any]:
     study = db.get(Study, p.study_id)
     assert study is not None
-    session = session_of(db, p)
+    return _view(p, study.key, members(db, p), session_of(db, p), has_consent(db, p), has_demographics(db, p))
+
+
+def views(db: DBSession, study: Study) -> list[dict[str, Any]]:
+    """Every participant of a study (a dyad listed by its first member), each as :func:`view`
+    gives it, in four queries however many there are (a query per participant and field made
+    the list take 1-2 s at 500 participants under load)."""
+    everyone = list(db.scalars(select(Participant).where(Participant.study_id == study.id).order_by(Participant.enrolment_index, Participant.member)))
+    dyads: dict[int, list[Participant]] = {}
+    for p in everyone:
+        if p.dyad_id is not None:
+            dyads.setdefault(p.dyad_id, []).append(p)
+    in_study = select(Participant.id).where(Participant.study_id == study.id)
+    sessions = {s.participant_id: s for s in db.scalars(select(Session).where(Session.participant_id.in_(in_study)))}
+    consented = set(db.scalars(select(Consent.participant_id).where(Consent.participant_id.in_(in_study))))
+    described = set(db.scalars(select(Demographics.participant_id).where(Demographics.participant_id.in_(in_study))))
+    out = []
+    for p in everyone:
+        if p.member > 1:
+            continue
+        group = dyads.get(p.dyad_id, [p]) if p.dyad_id is not None else [p]
+        session = sessions.get(group[0].id)
+        if session is None:
+            raise NotFound(f"participant {p.code} has no session")
+        out.append(_view(p, study.key, group, session, p.id in consented, p.id in described))
+    return out
+
+
+def _view(p: Participant, study_key: str, group: list[Participant], session: Session, consent: bool, demographics: bool) -> dict[str, Any]:
     return {
         "id": p.id,
         "code": p.code,
-        "study": study.key,
+        "study": study_key,
         "enrolment_index": p.enrolment_index,
         "member": p.member,
-        "dyad": [{"id": m.id, "code": m.code, "member": m.member} for m in members(db, p)] if p.dyad_id is not None else None,
+        "dyad": [{"id": m.id, "code": m.code, "member": m.member} for m in group] if p.dyad_id is not None else None,
         "session_id": session.id,
         "state": session.state,
-        "consent": has_consent(db, p),
-        "demographics": has_demographics(db, p),
+        "consent": consent,
+        "demographics": demographics,
         "created_at": p.created_at.isoformat() if p.created_at else None,
     }

@@ -477,3 +477,34 @@ def test_a_dyads_planar_runs_go_to_the_lab_as_human_human_trials(lab: Lab):
     assert request.direction == planar[0]["direction"]
     lab.control.finish()
     assert lab.api.trial(started["id"])["state"] == "completed"
+
+
+def test_a_study_s_participant_list_is_each_participant_s_view_in_a_fixed_number_of_queries(lab: Lab) -> None:
+    """The list made three queries per participant: 1-2 s at ~500 under load (bench server)."""
+    from sqlalchemy import event
+
+    enrolled_in_competency(lab)
+    lab.api.consent(lab.api.enrol("hri")["id"], "2024-01")
+    for _ in range(3):
+        lab.api.enrol("hri")
+    for _ in range(2):
+        lab.api.enrol("hhi")
+    engine = lab.app.state.database.engine
+    for key, n in (("hri", 5), ("hhi", 2)):
+        statements: list[str] = []
+
+        def count(conn: Any, cursor: Any, statement: str, *args: Any, seen: list[str] = statements) -> None:
+            seen.append(statement)
+
+        event.listen(engine, "before_cursor_execute", count)
+        try:
+            listed = lab.api.request("GET", f"/api/studies/{key}/participants")
+        finally:
+            event.remove(engine, "before_cursor_execute", count)
+        assert len(listed) == n
+        assert [p["id"] for p in listed] == sorted(p["id"] for p in listed)
+        for p in listed:
+            assert lab.api.request("GET", f"/api/participants/{p['id']}") == p
+        selects = [s for s in statements if s.lstrip().upper().startswith("SELECT")]
+        assert len(selects) <= 8, selects  # the operator, the study, then four for the list
+    assert [p["consent"] for p in lab.api.request("GET", "/api/studies/hri/participants")] == [True, True, False, False, False]

@@ -12,7 +12,7 @@ from sqlalchemy import select
 from server.api.deps import DB, CurrentOperator
 from server.crud import audit, export, results, studies
 from server.crud import participants as parts
-from server.models import Participant, Study
+from server.models import Study
 
 router = APIRouter(prefix="/api", tags=["studies"])
 StudyKey = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
@@ -37,9 +37,7 @@ def enrol(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
 
 @router.get("/studies/{key}/participants")
 def list_participants(key: StudyKey, operator: CurrentOperator, db: DB) -> list[dict[str, Any]]:
-    study = studies.get(db, key)
-    rows = db.scalars(select(Participant).where(Participant.study_id == study.id, Participant.member <= 1).order_by(Participant.enrolment_index))
-    return [parts.view(db, p) for p in rows]
+    return parts.views(db, studies.get(db, key))
 
 
 @router.get("/studies/{key}/balance")
