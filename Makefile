@@ -36,8 +36,11 @@ system:
 	fi
 
 # The long runs (marked slow; each has a cheaper twin) are left to `.venv/bin/pytest -m slow`.
+# Two passes: what does not keep real time on two processes at once, then alone what does
+# (marked realtime in tests/conftest.py).
 unit: install system
-	$(BIN)/pytest -m "not slow"
+	$(BIN)/pytest -m "not slow and not realtime" -n 2 --dist loadfile
+	$(BIN)/pytest -m "not slow and realtime"
 
 test: lint types unit
 
