@@ -20,13 +20,15 @@ holds; forwards and backwards always), and like the leader it pulls the board to
   human-human data). This is not Algorithm 1: no threshold test on the instantaneous torques,
   and no parameter of EVIC's. The evidence-accumulation form is an assumption (drift-diffusion
   models of human choice), not something the paper reports.
-* **Heading.** A follower who holds or translates keeps its torso facing the way it faced
-  before the task; while it holds, its arms let the board pivot in its hands (the
-  translation-versus-rotation confusion), and once it translates it squares the board to its
-  torso again, as stiffly as its hands hold (a person walking sideways with a board keeps it
-  across its chest). One who rotates turns its torso with the board. That a blind follower
-  squares the board this way is an assumption; the paper's translations end almost without a
-  net heading change (Table avg_std: omega_z,avg 0.004 rad/s).
+* **Heading.** While it holds, a follower's arms let the board pivot in its hands (the
+  translation-versus-rotation confusion). Once it translates it keeps the board at the heading
+  it had when it took up the translation, as stiffly as its hands hold (a person walking
+  sideways with a board keeps it across its chest; what straightens a board that pivoted
+  before is the leader's flexing and its fine adjustment). One who rotates turns with the
+  board. This is an assumption; the paper's translations end almost without a net heading
+  change over their completion window (Table avg_std: omega_z,avg 0.004 rad/s). (Squaring the
+  board back to the heading before the task instead fitted Table avg_std worse: objective 7.5
+  against 5.0 over 16 dyads.)
 * A **sighted** follower also knows the task, so it has the right mode from the start and reacts
   sooner (it sees the leader move).
 """
@@ -163,6 +165,8 @@ class HumanFollower(TwoHandedBody):
 
     def _set_mode(self, t: float, mode: str) -> None:
         self.acc[:] = 0.0
+        if mode == "translate":
+            self.torso_yaw = self.yaw_seen
         self.mode = mode
         self.mode_yaw = self.yaw_seen
         self.mode_changes.append((t, mode))
@@ -199,8 +203,8 @@ class HumanFollower(TwoHandedBody):
         np.clip(v_ref_b, -0.8, 0.8, out=v_ref_b)
         board_rot = rot_z(board.yaw)
         v_ref_w = board_rot @ v_ref_b
-        # The torso turns with the board only in a turn; translating, the hands square the board
-        # to it (see the module docstring), fading in with the mode.
+        # Translating, the hands keep the board at the heading it had when the translation was
+        # taken up (see the module docstring), fading in with the mode; turning, with the board.
         assert self.torso_yaw is not None
         if self.mode == "rotate":
             self.torso_yaw = float(board.yaw)
