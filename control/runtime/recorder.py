@@ -7,9 +7,10 @@ are on disk before the first sample. Rows are buffered and written as one record
 flush (every ``flush_interval_s``, at most 1 s, of wall time *or* of trial time, whichever
 passes first: a trial run faster than real time is flushed as often, in trial time, as one in
 real time), and the file is flushed to disk each time, so a worker killed with SIGKILL leaves a
-file readable up to its last batch and loses at most ``flush_interval_s`` of the trial. The batches are built and
-written by a writer thread, so the control loop only appends to lists and swaps them. On a clean close the
-SHA-256 of the file is written beside it (``<trial_id>.arrows.sha256``, ``sha256sum`` format).
+file readable up to its last batch and loses at most ``flush_interval_s`` of the trial. The
+batches are built and written by a writer thread, so the control loop only appends to lists
+and swaps them. On a clean close the SHA-256 of the file is written beside it
+(``<trial_id>.arrows.sha256``, ``sha256sum`` format).
 
     from control.runtime.recorder import load_trial
     trial = load_trial("data/trials/P01-T03.arrows")
@@ -137,10 +138,10 @@ class TrialRecorder:
         sample's time when not given); returns whether it did."""
         if t is None and self._t:
             t = self._t[-1]
-        if self._last_flush_t is None and t is not None:
+        if self._last_flush_t is None:
             self._last_flush_t = t
-        due_t = t is not None and self._last_flush_t is not None and t - self._last_flush_t >= self.flush_interval_s
-        if due_t or monotonic() - self._last_flush >= self.flush_interval_s:
+        trial_due = t is not None and self._last_flush_t is not None and t - self._last_flush_t >= self.flush_interval_s
+        if trial_due or monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
             self._last_flush_t = t
             return True

@@ -154,7 +154,7 @@ def views(db: DBSession, study: Study) -> list[dict[str, Any]]:
     for p in everyone:
         if p.member > 1:
             continue
-        group = dyads.get(p.dyad_id, [p]) if p.dyad_id is not None else [p]
+        group = dyads[p.dyad_id] if p.dyad_id is not None else [p]
         session = sessions.get(group[0].id)
         if session is None:
             raise NotFound(f"participant {p.code} has no session")

@@ -3,6 +3,7 @@ running-trial rule, its recovery and its E-STOP latch are its own."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,14 @@ from server.client import ApiError
 from server.core.config import Settings
 from tests.server.conftest import Lab
 from tests.server.test_api import enrolled_in_block_1
+
+
+def _refused(call: Callable[[], object], text: str) -> None:
+    """The call is answered 409 with ``text`` in its message."""
+    with pytest.raises(ApiError) as err:
+        call()
+    assert err.value.status == 409
+    assert text in str(err.value)
 
 
 def test_two_sites_on_one_database_run_trials_at_the_same_time_and_restart_independently(tmp_path: Path, db_url: str) -> None:
@@ -25,15 +34,9 @@ def test_two_sites_on_one_database_run_trials_at_the_same_time_and_restart_indep
         assert (tb["state"], tb["site"]) == ("running", "lab-b")
         # Each site still runs one trial at a time.
         second = enrolled_in_block_1(a)
-        with pytest.raises(ApiError) as busy:
-            a.api.start_trial(second["session_id"])
-        assert busy.value.status == 409
-        assert ta["trial_key"] in str(busy.value)
+        _refused(lambda: a.api.start_trial(second["session_id"]), ta["trial_key"])
         # A site does not stop the other's robot.
-        with pytest.raises(ApiError) as theirs:
-            b.api.stop_trial(ta["id"])
-        assert theirs.value.status == 409
-        assert "runs at site 'lab-a'" in str(theirs.value)
+        _refused(lambda: b.api.stop_trial(ta["id"]), "runs at site 'lab-a'")
 
         # Site B restarts: only its own trial died with it (recovery aborted every running trial).
         b.close()
@@ -41,10 +44,7 @@ def test_two_sites_on_one_database_run_trials_at_the_same_time_and_restart_indep
         assert b.api.trial(tb["id"])["state"] == "aborted"
         assert a.api.trial(ta["id"])["state"] == "running"
         assert b.api.trial(ta["id"])["state"] == "running"
-        with pytest.raises(ApiError) as twice:  # nor runs a session whose trial runs elsewhere
-            b.api.start_trial(pa["session_id"])
-        assert twice.value.status == 409
-        assert "running at site 'lab-a'" in str(twice.value)
+        _refused(lambda: b.api.start_trial(pa["session_id"]), "running at site 'lab-a'")  # nor runs a session whose trial runs elsewhere
         assert a.control is not None
         a.control.finish()
         assert a.api.trial(ta["id"])["state"] == "completed"  # stored as completed, not aborted by B's restart
@@ -56,10 +56,7 @@ def test_two_sites_on_one_database_run_trials_at_the_same_time_and_restart_indep
         again = a.api.start_trial(second["session_id"])
         assert again["state"] == "running"
         a.control.finish()
-        with pytest.raises(ApiError) as latched:
-            b.api.start_trial(pb["session_id"])
-        assert latched.value.status == 409
-        assert "E-STOP is latched" in str(latched.value)
+        _refused(lambda: b.api.start_trial(pb["session_id"]), "E-STOP is latched")
         a.close()
         a = Lab(tmp_path / "a", db_url, site="lab-a")
         assert a.api.control()["estop"]["latched"] is False
