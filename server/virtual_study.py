@@ -57,6 +57,7 @@ from control.humans.adaptation import Learner
 from control.humans.params import ParticipantParams
 from server.analysis import study as study_analysis
 from server.analysis.report import write_report
+from server.analysis.study import never_completed_slots, outcome_summary
 from server.client import ComanipClient
 from server.localserver import LocalServer
 from server.protocol.bundled import bundled_toml
@@ -111,9 +112,11 @@ def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int 
             task_type["trials_per_direction"] = trials
     if trials is not None and kind == "hhi":
         raw["runs_per_task"] = 2 * trials
-    lines = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, (dict, list))]
     if kind == "hri":
-        lines.append(f"max_attempts_per_trial = {max_attempts}")
+        raw["max_attempts_per_trial"] = max_attempts
+    else:
+        raw.pop("max_attempts_per_trial", None)  # a dyad's runs are repeated until they complete
+    lines = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, (dict, list))]
     for k, v in raw.items():
         if isinstance(v, dict):
             lines.append(f"[{k}]")
@@ -309,7 +312,9 @@ def run_virtual_study(
         written_reference = root / "reference.toml"
         written_reference.write_text(study_analysis.reference_toml(rows, f"virtual human-human study: {participants} simulated dyads (seed {seed})"))
     all_attempts = [a for res in results for a in res["attempts"]]
-    summary = outcome_summary(all_attempts, rows)
+    # Every session ran to its end, so each scheduled trial never completed was excluded (its
+    # attempts reached the study's limit).
+    summary = outcome_summary(all_attempts, rows, excluded=never_completed_slots(all_attempts))
     found = findings(analysis, summary, labels)
     report = write_report({**analysis, "outcomes": summary, "findings": found}, root / "report", title=f"Virtual study: {participants} simulated participants (seed {seed})")
     report_s = time.perf_counter() - t_report
@@ -347,55 +352,6 @@ def run_virtual_study(
         "reference": str(written_reference) if written_reference else None,
         "out": str(root),
     }
-
-
-def _mean(rows: list[dict[str, Any]], key: str) -> float | None:
-    values = [float(r[key]) for r in rows if isinstance(r.get(key), (int, float)) and math.isfinite(r[key])]
-    return float(np.mean(values)) if values else None
-
-
-def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per controller (or human condition) and task type: every attempt's outcome, the scheduled
-    trials that never completed, and beside them the means of the analysed trials."""
-    summary: dict[str, Any] = {}
-    for condition in sorted({str(a["condition"]) for a in attempts}):
-        summary[condition] = {}
-        for task in study_analysis.TASKS:
-            mine = [a for a in attempts if str(a["condition"]) == condition and (a.get("simulated_as") or a["task"]) == task]
-            scheduled = [a for a in mine if (a.get("schedule_index") or 0) >= 0 and not a.get("practice")]
-            practice = [a for a in mine if a not in scheduled]
-            analysed = [r for r in rows if r["condition"] == condition and r["task"] == task]
-            slots: dict[tuple[str, int], list[dict[str, Any]]] = {}
-            for a in scheduled:
-                slots.setdefault((str(a["participant"]), int(a["schedule_index"])), []).append(a)
-            never = sum(1 for tried in slots.values() if not any(a["state"] == "completed" for a in tried))
-            done = [a for a in scheduled if a["state"] == "completed"]
-            timeout = [a for a in scheduled if a.get("outcome") == "timeout"]
-            excluded = [a for a in scheduled if a["state"] == "invalid"]
-            aborted = [a for a in scheduled if a["state"] == "aborted" and a.get("outcome") != "timeout"]
-            span = [r for r in analysed if isinstance(r.get("t_end_s"), (int, float)) and isinstance(r.get("t_start_s"), (int, float)) and isinstance(r.get("t90_s"), (int, float))]
-            summary[condition][task] = {
-                "attempts": len(scheduled),
-                "completed": len(done),
-                "timed_out": len(timeout),
-                "aborted": len(aborted),
-                "excluded": len(excluded),
-                "failed_share": (len(scheduled) - len(done)) / len(scheduled) if scheduled else None,
-                "scheduled_trials": len(slots),
-                "never_completed": never,
-                "practice_attempts": len(practice),
-                "practice_completed": sum(1 for a in practice if a["state"] == "completed"),
-                "analysed_trials": len(analysed),
-                "analysed_directions": sorted({str(r.get("direction")) for r in analysed}),
-                "completion_time_s": _mean(analysed, "completion_time_s"),
-                "mje": _mean(analysed, "mje"),
-                "mtm": _mean(analysed, "mtm"),
-                "t90_s": _mean(analysed, "t90_s"),
-                "t90_mj_s": _mean(analysed, "t90_mj_s"),
-                # The paper's 90 % measure: the time the last 10 % (to the 95 % settle) took.
-                "after_90_s": float(np.mean([r["t_end_s"] - r["t_start_s"] - r["t90_s"] for r in span])) if span else None,
-            }
-    return summary
 
 
 # The paper's stated findings (sections "Discussion" and "Conclusion"), as tests on the virtual

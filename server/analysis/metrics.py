@@ -151,6 +151,18 @@ def mj_inverse(fraction: float) -> float:
 S05, S90, S95 = mj_inverse(START_FRACTION), mj_inverse(0.90), mj_inverse(END_FRACTION)
 
 
+def mj_reference(t: FloatArray, main: FloatArray, t5: float, t95: float) -> tuple[FloatArray, float, float]:
+    """The MJ reference (Eq. calc_min_jerk) from the trial's first to its last value of the task's
+    coordinate through the trial's own 5 % and 95 % crossings ``t5``, ``t95``: its value at each
+    time of ``t`` inside its interval (NaN outside), its start ``t0`` and its duration."""
+    duration = (t95 - t5) / (S95 - S05)
+    t0 = t5 - S05 * duration
+    inside = (t >= t0) & (t <= t0 + duration)
+    reference = np.full(t.shape, np.nan)
+    reference[inside] = float(main[0]) + (float(main[-1]) - float(main[0])) * mj_shape((t[inside] - t0) / duration)
+    return reference, t0, duration
+
+
 def _lowpass(t: FloatArray, x: FloatArray, cutoff_hz: float) -> FloatArray:
     rate = 1.0 / float(np.median(np.diff(t)))
     if t.size < 16 or cutoff_hz >= rate / 2.0:
@@ -191,12 +203,9 @@ def trial_metrics(series: TrialSeries) -> dict[str, Any]:
         t5, t95 = found.t_start, found.t_end
         window = (t5, t95)
         out["t_start_s"], out["t_end_s"], out["completion_time_s"] = t5, t95, found.completion_time_s
-        # The MJ reference through the trial's own 5 % and 95 % crossings.
-        duration = (t95 - t5) / (S95 - S05)
-        t0 = t5 - S05 * duration
-        ref_mask = (t >= t0) & (t <= t0 + duration)
-        s_hat = (t[ref_mask] - t0) / duration
-        residual = start + span * mj_shape(s_hat) - main[ref_mask]
+        reference, _t0, duration = mj_reference(t, main, t5, t95)
+        ref_mask = np.isfinite(reference)
+        residual = reference[ref_mask] - main[ref_mask]
         out["mje"] = float(np.sum(np.abs(residual)))
         out["mje_mean"] = float(np.mean(np.abs(residual)))
         out["mje_signed"] = float(np.sum(residual))

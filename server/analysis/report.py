@@ -189,7 +189,7 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
     if outcomes:
         # Failures beside the means: every attempt's outcome, and the trials never completed.
         parts.append("<h2>Attempts and their outcomes (every attempt counts)</h2>")
-        keys = ("attempts", "completed", "timed_out", "aborted", "excluded", "never_completed", "practice_attempts", "practice_completed", "analysed_trials")
+        keys = ("attempts", "completed", "timed_out", "aborted", "invalid", "excluded", "never_completed", "practice_attempts", "practice_completed", "analysed_trials")
         table_rows = [[_fmt(c), _fmt(t), *[_fmt(cell.get(k)) for k in keys]] for c, by_task in outcomes.items() for t, cell in by_task.items()]
         parts.append(_table(["condition", "task", *[k.replace("_", " ") for k in keys]], table_rows))
     if analysis.get("findings"):

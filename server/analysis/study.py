@@ -7,10 +7,12 @@ key, file and checksum so that every number in a table can be traced back to its
 
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session as DBSession
 
@@ -74,8 +76,7 @@ def trial_rows(db: DBSession, study: Study, *, analysed_only: bool = True) -> li
         if analysed_only and study.kind == "hri" and not a.spec.get("analysed"):
             continue
         metrics = a.metrics or {}
-        # HRI: the controller; HHI: blind or sighted follower (every completed run counts).
-        condition = a.spec.get("controller") if study.kind == "hri" else ("blind" if a.spec.get("blind") else "sighted")
+        condition = condition_of(study.kind, a.spec)  # HHI: every completed run counts
         row: dict[str, Any] = {
             "trial_key": a.trial_key,
             "participant": p.code,
@@ -154,7 +155,8 @@ def analyse(db: DBSession, study: Study, *, analysed_only: bool = True) -> dict[
     if study.kind == "hri":
         for other in db.scalars(select(Study).where(Study.kind == "hhi").order_by(Study.key)):
             humans += trial_rows(db, other, analysed_only=False)
-    return {"study": study.key, "trials": rows, "human_trials": len(humans), **tables(rows, survey_rows(db, study), references(), labels=labels, human_rows=humans or None)}
+    found = tables(rows, survey_rows(db, study), references(), labels=labels, human_rows=humans or None)
+    return {"study": study.key, "trials": rows, "human_trials": len(humans), "outcomes": outcomes(db, study), **found}
 
 
 def reference_toml(rows: list[dict[str, Any]], source: str) -> str:
@@ -172,3 +174,99 @@ def reference_toml(rows: list[dict[str, Any]], source: str) -> str:
                 if d["n"] >= 2:
                     lines.append(f"{m} = [{d['mean']!r}, {d['std']!r}]")
     return "\n".join(lines) + "\n"
+
+
+def _mean(rows: list[dict[str, Any]], key: str) -> float | None:
+    values = [float(r[key]) for r in rows if isinstance(r.get(key), (int, float)) and math.isfinite(r[key])]
+    return float(np.mean(values)) if values else None
+
+
+def never_completed_slots(attempts: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The scheduled trials none of whose attempts completed (participant, schedule index,
+    condition, task), from rows of the ``trials`` export."""
+    slots: dict[tuple[str, int], dict[str, Any]] = {}
+    done: set[tuple[str, int]] = set()
+    for a in attempts:
+        if (a.get("schedule_index") or 0) >= 0 and not a.get("practice"):
+            key = (str(a["participant"]), int(a["schedule_index"]))
+            slots.setdefault(key, {"participant": key[0], "schedule_index": key[1], "condition": a["condition"], "task": a.get("simulated_as") or a["task"]})
+            if a["state"] == "completed":
+                done.add(key)
+    return [v for k, v in slots.items() if k not in done]
+
+
+def condition_of(kind: str, spec: dict[str, Any]) -> Any:
+    """HRI: the controller; HHI: a blind or a sighted follower."""
+    return spec.get("controller") if kind == "hri" else ("blind" if spec.get("blind") else "sighted")
+
+
+def outcomes(db: DBSession, study: Study) -> dict[str, Any]:
+    """:func:`outcome_summary` of a stored study: every attempt, and the trials excluded (by an
+    operator, or by the study's attempt limit) whether or not they were ever tried."""
+    from server.crud import participants as parts
+    from server.crud import sessions as sess
+
+    q = select(Participant, Session).join(Session, Session.participant_id == Participant.id).where(Participant.study_id == study.id).order_by(Participant.enrolment_index)
+    attempts: list[dict[str, Any]] = []
+    excluded: list[dict[str, Any]] = []
+    for p, s in db.execute(q).all():
+        tried = sess.attempts(db, s)
+        for a in tried:
+            spec = a.spec
+            attempts.append(
+                {"participant": p.code, "condition": condition_of(study.kind, spec), "task": spec.get("task"), "simulated_as": spec.get("simulated_as"), "schedule_index": a.schedule_index}
+                | {"practice": a.schedule_index < 0, "state": a.state, "outcome": a.outcome}
+            )
+        gone = sess.exclusions(db, s, tried)
+        for t in parts.schedule_of(db, s)["trials"] if gone else ():
+            if t["index"] in gone:
+                excluded.append({"participant": p.code, "schedule_index": t["index"], "condition": condition_of(study.kind, t), "task": t.get("simulated_as") or t.get("task"), **gone[t["index"]]})
+    return outcome_summary(attempts, trial_rows(db, study), excluded)
+
+
+def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]], excluded: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Per controller (or human condition) and task type: every attempt's outcome (completed,
+    timed out, aborted, marked invalid), the scheduled trials excluded (``excluded``: their
+    condition and task) and those never completed, and beside them the means of the analysed
+    trials. ``attempts`` are rows of the ``trials`` export."""
+    excluded = excluded or []
+    summary: dict[str, Any] = {}
+    for condition in sorted({str(a["condition"]) for a in [*attempts, *excluded]}):
+        summary[condition] = {}
+        for task in TASKS:
+            mine = [a for a in attempts if str(a["condition"]) == condition and (a.get("simulated_as") or a["task"]) == task]
+            scheduled = [a for a in mine if (a.get("schedule_index") or 0) >= 0 and not a.get("practice")]
+            practice = [a for a in mine if a not in scheduled]
+            analysed = [r for r in rows if r["condition"] == condition and r["task"] == task]
+            slots: dict[tuple[str, int], list[dict[str, Any]]] = {}
+            for a in scheduled:
+                slots.setdefault((str(a["participant"]), int(a["schedule_index"])), []).append(a)
+            never = sum(1 for tried in slots.values() if not any(a["state"] == "completed" for a in tried))
+            done = [a for a in scheduled if a["state"] == "completed"]
+            timeout = [a for a in scheduled if a.get("outcome") == "timeout"]
+            invalid = [a for a in scheduled if a["state"] == "invalid"]
+            aborted = [a for a in scheduled if a["state"] == "aborted" and a.get("outcome") != "timeout"]
+            span = [r for r in analysed if isinstance(r.get("t_end_s"), (int, float)) and isinstance(r.get("t_start_s"), (int, float)) and isinstance(r.get("t90_s"), (int, float))]
+            summary[condition][task] = {
+                "attempts": len(scheduled),
+                "completed": len(done),
+                "timed_out": len(timeout),
+                "aborted": len(aborted),
+                "invalid": len(invalid),
+                "excluded": sum(1 for e in excluded if str(e["condition"]) == condition and e["task"] == task),
+                "failed_share": (len(scheduled) - len(done)) / len(scheduled) if scheduled else None,
+                "scheduled_trials": len(slots),
+                "never_completed": never,
+                "practice_attempts": len(practice),
+                "practice_completed": sum(1 for a in practice if a["state"] == "completed"),
+                "analysed_trials": len(analysed),
+                "analysed_directions": sorted({str(r.get("direction")) for r in analysed}),
+                "completion_time_s": _mean(analysed, "completion_time_s"),
+                "mje": _mean(analysed, "mje"),
+                "mtm": _mean(analysed, "mtm"),
+                "t90_s": _mean(analysed, "t90_s"),
+                "t90_mj_s": _mean(analysed, "t90_mj_s"),
+                # The paper's 90 % measure: the time the last 10 % (to the 95 % settle) took.
+                "after_90_s": float(np.mean([r["t_end_s"] - r["t_start_s"] - r["t90_s"] for r in span])) if span else None,
+            }
+    return summary

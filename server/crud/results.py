@@ -15,7 +15,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session as DBSession
 
-from server.analysis.study import completed_attempts
+from server.analysis.study import completed_attempts, outcomes
 from server.crud import participants as parts
 from server.models import Participant, Session, Study, TrialAttempt
 
@@ -75,10 +75,13 @@ def _group(rows: list[tuple[Participant, TrialAttempt]], by_participant: bool) -
 
 
 def summary(db: DBSession, study: Study) -> dict[str, Any]:
-    """Per participant and per controller (x task type): mean and std of the stored metrics."""
+    """Per participant and per controller (x task type): mean and std of the stored metrics; and
+    beside them, per condition and task type, what became of every attempt (``outcomes``:
+    completed, timed out, aborted, invalid; trials excluded and never completed)."""
     rows = _analysed(db, study)
     return {
         "metrics": list(RESULT_METRICS),
         "per_participant": _group(rows, by_participant=True),
         "study": _group(rows, by_participant=False),
+        "outcomes": outcomes(db, study),
     }

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session as DBSession
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud.errors import Conflict, NotFound
-from server.models import AuditEntry, Participant, Session, Study, SurveyResponse, TrialAttempt
+from server.models import AuditEntry, Participant, Session, Study, SurveyResponse, TrialAttempt, TrialExclusion
 from server.protocol.session import STATES_BY_KIND, IllegalTransition, block_of_state, check_session_transition, next_session_state
 
 
@@ -48,16 +48,31 @@ def completed_indices(db: DBSession, session: Session) -> set[int]:
     return {a.schedule_index for a in attempts(db, session) if a.state == "completed"}
 
 
-def excluded_indices(db: DBSession, session: Session) -> set[int]:
-    """Trials excluded after the study's ``max_attempts_per_trial`` attempts that did not complete."""
+def exclusions(db: DBSession, session: Session, tried: list[TrialAttempt] | None = None) -> dict[int, dict[str, Any]]:
+    """The session's excluded trials and why: the operator's (``by`` an operator, with the
+    reason given) and those that reached the study's ``max_attempts_per_trial`` attempts that
+    did not complete (``by`` "attempt limit"). A completed trial is never excluded."""
+    tried = attempts(db, session) if tried is None else tried
+    completed = {a.schedule_index for a in tried if a.state == "completed"}
+    out: dict[int, dict[str, Any]] = {}
     cap = study_of(db, session).definition.get("max_attempts_per_trial")
-    if not cap:
-        return set()
-    failed: dict[int, int] = {}
-    for a in attempts(db, session):
-        if a.state == "aborted":
-            failed[a.schedule_index] = failed.get(a.schedule_index, 0) + 1
-    return {i for i, n in failed.items() if n >= cap} - completed_indices(db, session)
+    if cap:
+        failed: dict[int, int] = {}
+        for a in tried:
+            if a.state == "aborted":
+                failed[a.schedule_index] = failed.get(a.schedule_index, 0) + 1
+        for i, n in failed.items():
+            if n >= cap and i not in completed:
+                out[i] = {"by": "attempt limit", "reason": f"{n} attempts did not complete (the study's limit: {cap})", "at": None}
+    for e in db.scalars(select(TrialExclusion).where(TrialExclusion.session_id == session.id)):
+        if e.schedule_index not in completed:
+            out[e.schedule_index] = {"by": e.actor, "reason": e.reason, "at": e.at.isoformat() if e.at else None}
+    return out
+
+
+def excluded_indices(db: DBSession, session: Session) -> set[int]:
+    """Trials the block goes on without (:func:`exclusions`)."""
+    return set(exclusions(db, session))
 
 
 def remaining_in_block(db: DBSession, session: Session, block: int) -> list[dict[str, Any]]:
@@ -119,7 +134,7 @@ def view(db: DBSession, session: Session, *, blinded: bool = False) -> dict[str,
     schedule = parts.schedule_of(db, session)
     by_index: dict[int, list[TrialAttempt]] = {}
     tried_all = attempts(db, session)
-    excluded = excluded_indices(db, session)
+    excluded = exclusions(db, session, tried_all)
     for a in tried_all:
         by_index.setdefault(a.schedule_index, []).append(a)
     running = next((a for a in tried_all if a.state == "running"), None)
@@ -129,6 +144,7 @@ def view(db: DBSession, session: Session, *, blinded: bool = False) -> dict[str,
         entry = {k: v for k, v in t.items() if not (blinded and k == "controller")}
         entry["attempts"] = [attempt_view(a, blinded=blinded) for a in tried]
         entry["status"] = "completed" if any(a.state == "completed" for a in tried) else ("running" if any(a.state == "running" for a in tried) else "excluded" if t["index"] in excluded else "to do")
+        entry["excluded"] = excluded.get(t["index"]) if entry["status"] == "excluded" else None
         trials.append(entry)
     nxt = next_session_state(session.state, seq)
     missing = _missing(db, session)

@@ -13,6 +13,7 @@ import logging
 import threading
 import time
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import func, select
@@ -23,8 +24,8 @@ from server.core.text import fit as fit_text
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud import sessions as sess
-from server.crud.errors import Conflict, NotFound, Unavailable
-from server.models import AuditEntry, Participant, Session, Study, TrialAttempt
+from server.crud.errors import Conflict, Invalid, NotFound, Unavailable
+from server.models import AuditEntry, Participant, Session, Study, TrialAttempt, TrialExclusion
 from server.protocol.session import IllegalTransition, block_of_state, check_trial_transition
 from server.protocol.studies import PLANAR_DIRECTIONS
 from server.runner import RunnerError, TrialOutcome, TrialRequest, TrialRunner
@@ -289,6 +290,34 @@ class TrialService:
             self.runner.stop_trial(key, f"invalidated: {reason}")
         return view
 
+    def exclude(self, session_id: int, schedule_index: int, actor: str, reason: str) -> dict[str, Any]:
+        """Leave a scheduled trial of the current block out, with a reason (audited): the block
+        goes on without it, and the results and reports count it as excluded. A running trial is
+        stopped first; a completed one is not excluded (mark its attempt invalid to run it again)."""
+        with self.database.session() as db:
+            session = sess.get(db, session_id, lock=True)
+            block = block_of_state(session.state)
+            if block is None:
+                raise Conflict(f"trials are excluded during a block; the session is in {session.state!r}", state=session.state)
+            trial = next((t for t in parts.schedule_of(db, session)["trials"] if t["index"] == schedule_index), None)
+            if trial is None:
+                raise NotFound(f"session {session_id} has no scheduled trial {schedule_index}")
+            if trial.get("block", 1) != block:
+                raise Conflict(f"trial {schedule_index} belongs to block {trial.get('block', 1)}, not the current block {block}")
+            tried = [a for a in sess.attempts(db, session) if a.schedule_index == schedule_index]
+            if any(a.state == "running" for a in tried):
+                raise Conflict(f"trial {schedule_index} is running; stop it first")
+            if any(a.state == "completed" for a in tried):
+                raise Conflict(f"trial {schedule_index} is completed; mark its attempt invalid first if it is to be left out")
+            if schedule_index in sess.exclusions(db, session):
+                raise Conflict(f"trial {schedule_index} is already excluded")
+            row = TrialExclusion(session_id=session.id, schedule_index=schedule_index, reason=fit(reason), actor=actor)
+            db.add(row)
+            db.flush()
+            after = {"schedule_index": schedule_index, "status": "excluded", "reason": reason, "attempts": len(tried)}
+            audit.record(db, actor, "trial.exclude", "session", session.id, {"schedule_index": schedule_index, "status": "to do"}, after)
+            return sess.view(db, session)
+
     # -- end --------------------------------------------------------------------------------------
     def on_ended(self, outcome: TrialOutcome) -> None:
         """The control process reports a trial's end (from the supervisor's dispatcher thread).
@@ -339,6 +368,11 @@ class TrialService:
             a.trial_file = outcome.path or a.trial_file
             a.checksum = outcome.checksum or a.checksum
             a.metrics = {**outcome.result, "samples": outcome.samples, **paper_metrics(outcome.path)} if outcome.result or outcome.samples else a.metrics
+            if a.metrics and outcome.outcome != "completed" and a.metrics.get("completion_time_s") is not None:
+                # No completion time for a trial the leader never called done (the board may have
+                # passed 95 % on its way elsewhere); the motion's own window stays in t_start/t_end.
+                why = {**(a.metrics.get("not_computable") or {}), "completion_time_s": f"the trial did not complete ({outcome.outcome})"}
+                a.metrics = {**a.metrics, "completion_time_s": None, "not_computable": why}
             if a.state == "running":
                 state = "completed" if outcome.outcome == "completed" else "aborted"
                 before = a.state
@@ -386,3 +420,38 @@ def get(db: Any, attempt_id: int) -> TrialAttempt:
     if a is None:
         raise NotFound(f"no trial attempt {attempt_id}")
     return a
+
+
+def recorded_file(a: TrialAttempt, data_dir: Path) -> Path:
+    """The attempt's trial file on this server's disk (a relative path is the data directory's);
+    :class:`NotFound` when the attempt recorded none or the file is gone."""
+    if not a.trial_file:
+        raise NotFound(f"trial {a.trial_key} has no recorded file ({a.state}: {a.reason or 'no reason given'})")
+    path = Path(a.trial_file)
+    path = path if path.is_absolute() else data_dir / path
+    if not path.is_file():
+        raise NotFound(f"the file of trial {a.trial_key} is missing: {path.name} is not in the data directory")
+    return path
+
+
+def file_view(a: TrialAttempt, data_dir: Path, points: int) -> dict[str, Any]:
+    """What the console's trial card and replay draw (:func:`server.analysis.trialfile.view`);
+    :class:`Invalid` for a file that cannot be read."""
+    from server.analysis.series import AnalysisError
+    from server.analysis.trialfile import view
+
+    try:
+        return {"trial_key": a.trial_key, "state": a.state, **view(recorded_file(a, data_dir), points=points)}
+    except AnalysisError as exc:
+        raise Invalid(f"trial {a.trial_key}: {exc}") from None
+
+
+def download(a: TrialAttempt, data_dir: Path, fmt: str) -> bytes:
+    """The trial file as one table with units in its column names, in ``fmt`` (arrow, csv, parquet)."""
+    from server.analysis.series import AnalysisError
+    from server.analysis.trialfile import encode, table
+
+    try:
+        return encode(table(recorded_file(a, data_dir)), fmt)
+    except AnalysisError as exc:
+        raise Invalid(f"trial {a.trial_key}: {exc}") from None

@@ -13,6 +13,7 @@ from server.models.tables import (
     Study,
     SurveyResponse,
     TrialAttempt,
+    TrialExclusion,
 )
 
-__all__ = ["AuditEntry", "Base", "Consent", "Demographics", "Dyad", "Operator", "Participant", "Schedule", "Session", "Study", "SurveyResponse", "TrialAttempt"]
+__all__ = ["AuditEntry", "Base", "Consent", "Demographics", "Dyad", "Operator", "Participant", "Schedule", "Session", "Study", "SurveyResponse", "TrialAttempt", "TrialExclusion"]

@@ -124,6 +124,20 @@ class TrialAttempt(Base):
     ended_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
 
 
+class TrialExclusion(Base):
+    """An operator's decision to leave a scheduled trial out, with the reason: the block goes on
+    without it, and results and reports count it. Immutable (a decision on record)."""
+
+    __tablename__ = "trial_exclusions"
+    __table_args__ = (UniqueConstraint("session_id", "schedule_index"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"))
+    schedule_index: Mapped[int] = mapped_column(Integer)
+    reason: Mapped[str] = mapped_column(String(500))
+    actor: Mapped[str] = mapped_column(String(64))
+    at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
 class SurveyResponse(Base):
     """One completed questionnaire; accepted once per (session, survey number)."""
 
@@ -173,6 +187,6 @@ def _forbid(mapper: Mapper[Any], connection: Any, target: Any) -> None:
     raise ImmutableRowError(f"{type(target).__name__} rows are immutable")
 
 
-for _model in (Schedule, AuditEntry, SurveyResponse):
+for _model in (Schedule, AuditEntry, SurveyResponse, TrialExclusion):
     event.listen(_model, "before_update", _forbid)
     event.listen(_model, "before_delete", _forbid)

@@ -71,6 +71,14 @@ class Survey(_Strict):
         return value
 
 
+# After this many attempts that did not complete (aborted, timed out), a trial is excluded and the
+# block goes on; none: repeated until it completes (an operator may still exclude it).
+MaxAttempts = Annotated[
+    int | None,
+    Field(ge=1, le=100, description="after this many attempts that did not complete (aborted, timed out), a trial is excluded and the block goes on; none: repeat until it completes"),
+]
+
+
 class HRIStudy(_Strict):
     """The paper's human-robot study."""
 
@@ -82,9 +90,7 @@ class HRIStudy(_Strict):
     competency_training: bool = True
     survey: Survey
     analysed_last_trials_per_task_type: Annotated[int, Field(ge=1)] = 2
-    max_attempts_per_trial: Annotated[int, Field(ge=1, le=100)] | None = Field(
-        default=None, description="after this many attempts that did not complete (aborted, timed out), a trial is excluded and the block goes on; none: repeat until it completes"
-    )
+    max_attempts_per_trial: MaxAttempts = None
 
     @field_validator("controllers")
     @classmethod
@@ -132,6 +138,7 @@ class HHIStudy(_Strict):
     blind_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
     leader_by_coin_flip: bool = True
     survey: Survey | None = None
+    max_attempts_per_trial: MaxAttempts = None
 
     @model_validator(mode="after")
     def _even(self) -> HHIStudy:

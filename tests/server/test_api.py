@@ -55,7 +55,7 @@ def test_operator_routes_refuse_without_credentials(lab: Lab):
             continue
         for method in operations:
             url = path.replace("{key}", "hri").replace("{table}", "trials")
-            url = url.replace("{participant_id}", "1").replace("{session_id}", "1").replace("{attempt_id}", "1")
+            url = url.replace("{participant_id}", "1").replace("{session_id}", "1").replace("{attempt_id}", "1").replace("{schedule_index}", "0")
             response = anonymous.request(method, url, json={})
             assert response.status_code == 401, (method, url, response.status_code)
             checked += 1
@@ -448,6 +448,63 @@ def test_a_trial_that_fails_max_attempts_times_is_excluded_and_the_block_goes_on
         assert t["schedule_index"] == 1  # the block goes on with the next trial
         lab.control.finish()
         assert lab.api.session(sid)["can_advance"] is True
+    finally:
+        lab.close()
+
+
+def test_an_operator_excludes_a_failing_trial_with_a_reason_and_it_is_counted(tmp_path, db_url):
+    lab = Lab(tmp_path, db_url, studies={"capped": CAPPED})
+    try:
+        assert lab.control is not None
+        p = lab.api.enrol("capped")
+        sid = p["session_id"]
+        with pytest.raises(ApiError) as outside:
+            lab.api.exclude_trial(sid, 0, "the controller keeps failing")
+        assert outside.value.status == 409
+        assert "during a block" in str(outside.value.detail)
+        lab.api.consent(p["id"], "v1")
+        lab.api.demographics(p["id"], **DEMOGRAPHICS)
+        lab.api.advance(sid, "competency_2")
+        lab.api.advance(sid, "block_1")
+        controller = lab.api.session(sid)["trials"][0]["controller"]
+        t = lab.api.start_trial(sid)
+        with pytest.raises(ApiError) as running:
+            lab.api.exclude_trial(sid, 0, "the controller keeps failing")
+        assert running.value.status == 409
+        assert "stop it first" in str(running.value.detail)
+        lab.control.finish("timeout", "no 'done' within 40 s")
+        # A timed-out attempt has no completion time, whatever the board's path did.
+        timed_out = lab.api.trial(t["id"])
+        assert timed_out["metrics"]["completion_time_s"] is None
+        assert "did not complete" in timed_out["metrics"]["not_computable"]["completion_time_s"]
+        for bad in ("", "  ", "x"):
+            r = lab.http.post(f"/api/sessions/{sid}/trials/0/exclude", json={"reason": bad}, headers={"Authorization": f"Bearer {lab.api.token}"})
+            assert r.status_code == 422, bad  # no exclusion without a reason
+        with pytest.raises(ApiError) as missing:
+            lab.api.exclude_trial(sid, 99, "no such trial")
+        assert missing.value.status == 404
+        s = lab.api.exclude_trial(sid, 0, "timed out again: the participant is tiring")
+        assert s["trials"][0]["status"] == "excluded"
+        assert s["trials"][0]["excluded"]["reason"] == "timed out again: the participant is tiring"
+        assert s["trials"][0]["excluded"]["by"] == "admin"
+        with pytest.raises(ApiError) as again:
+            lab.api.exclude_trial(sid, 0, "twice")
+        assert again.value.status == 409
+        entry = [e for e in lab.api.request("GET", "/api/audit", params={"entity": "session"}) if e["action"] == "trial.exclude"]
+        assert entry
+        assert entry[-1]["after"]["reason"] == "timed out again: the participant is tiring"
+        assert entry[-1]["actor"] == "admin"
+        t = lab.api.start_trial(sid)
+        assert t["schedule_index"] == 1  # the block goes on without it
+        lab.control.finish()
+        with pytest.raises(ApiError) as completed:
+            lab.api.exclude_trial(sid, 1, "it went well but")
+        assert completed.value.status == 409
+        assert "completed" in str(completed.value.detail)
+        assert lab.api.session(sid)["can_advance"] is True
+        cell = lab.api.results("capped")["outcomes"][controller]["translation"]
+        assert (cell["attempts"], cell["completed"], cell["timed_out"], cell["aborted"], cell["invalid"]) == (2, 1, 1, 0, 0)
+        assert (cell["excluded"], cell["never_completed"], cell["scheduled_trials"]) == (1, 1, 2)
     finally:
         lab.close()
 

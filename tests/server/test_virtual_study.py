@@ -74,7 +74,8 @@ def test_a_virtual_human_robot_study_runs_every_session_through_the_api(tmp_path
         for task in ("translation", "rotation"):
             cell = out["per_controller"][controller][task]
             # Every attempt is counted, whatever became of it; the 6 scheduled trials are all there.
-            assert cell["attempts"] == cell["completed"] + cell["timed_out"] + cell["aborted"] + cell["excluded"]
+            assert cell["attempts"] == cell["completed"] + cell["timed_out"] + cell["aborted"] + cell["invalid"]
+            assert cell["excluded"] == cell["never_completed"]  # the study's attempt limit left them out
             assert cell["scheduled_trials"] == 6
             assert cell["never_completed"] <= cell["scheduled_trials"]
             assert cell["practice_attempts"] >= (1 if task == "translation" else 0)
@@ -106,7 +107,8 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
         for task in ("translation", "rotation"):
             cell = out["per_controller"][controller][task]
             assert cell["scheduled_trials"] == 2
-            assert cell["attempts"] == cell["completed"] + cell["timed_out"] + cell["aborted"] + cell["excluded"]
+            assert cell["attempts"] == cell["completed"] + cell["timed_out"] + cell["aborted"] + cell["invalid"]
+            assert cell["excluded"] == cell["never_completed"]
             assert cell["attempts"] == 2  # each scheduled trial once, whatever its outcome
             assert cell["never_completed"] == 2 - cell["completed"]
     (learned,) = out["learned"].values()
@@ -138,8 +140,10 @@ def test_failures_are_counted_beside_the_means_and_none_is_hidden() -> None:
     ]
     base = {"condition": "evic", "task": "translation", "mje": 1.0, "mtm": 2.0, "t_start_s": 1.0, "t_end_s": 7.0, "t90_s": 4.0}
     rows = [{**base, "direction": d, "completion_time_s": tc} for d, tc in (("left", 6.0), ("right", 8.0))]
-    cell = outcome_summary(attempts, rows)["evic"]["translation"]
-    assert (cell["attempts"], cell["completed"], cell["timed_out"], cell["aborted"], cell["excluded"]) == (6, 2, 2, 1, 1)
+    excluded = [{"participant": "P1", "schedule_index": 1, "condition": "evic", "task": "translation"}, {"participant": "P1", "schedule_index": 4, "condition": "evic", "task": "translation"}]
+    cell = outcome_summary(attempts, rows, excluded)["evic"]["translation"]
+    assert (cell["attempts"], cell["completed"], cell["timed_out"], cell["aborted"], cell["invalid"]) == (6, 2, 2, 1, 1)
+    assert cell["excluded"] == 2  # trial 1 after its attempts, trial 4 before any (an operator's)
     assert cell["failed_share"] == pytest.approx(4 / 6)
     assert (cell["scheduled_trials"], cell["never_completed"]) == (4, 2)
     assert (cell["practice_attempts"], cell["practice_completed"]) == (1, 1)

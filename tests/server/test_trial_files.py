@@ -1,0 +1,99 @@
+"""A recorded trial after the trial: its card's series and its file downloaded with units."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pytest
+
+from server.analysis.synthetic import mj_trial, write_trial_file
+from server.analysis.trialfile import unit_name
+from tests.server.conftest import Lab
+from tests.server.test_api import enrolled_in_block_1
+
+SERIES = mj_trial("translation", t0=1.0, duration=6.0, interaction_x_n=2.0, tau_z=(0.0, 0.5))
+
+
+def _recorded(lab: Lab, tmp_path: Path) -> tuple[dict, Path]:
+    """A completed block trial whose file is a real recording of a minimum-jerk translation."""
+    assert lab.control is not None
+    p = enrolled_in_block_1(lab)
+    t = lab.api.start_trial(p["session_id"])
+    path = tmp_path / f"{t['trial_key']}.arrows"
+    write_trial_file(path, SERIES, {"trial_id": t["trial_key"], "direction": "left"})
+    lab.control.finish(path=str(path))
+    return lab.api.trial(t["id"]), path
+
+
+def test_a_trials_series_draws_its_path_against_the_minimum_jerk_reference(lab: Lab, tmp_path: Path) -> None:
+    trial, _ = _recorded(lab, tmp_path)
+    view = lab.api.request("GET", f"/api/trials/{trial['id']}/series", params={"points": 200})
+    assert view["task"] == "translation"
+    assert view["main_unit"] == "m"
+    assert 150 <= len(view["t_s"]) <= 200
+    n = len(view["t_s"])
+    for key in ("x_m", "y_m", "yaw_rad", "main", "mj_reference", "tau_z_nm", "tau_x_nm", "vx_mps", "vy_mps", "wz_radps"):
+        assert len(view[key]) == n, key
+    # The movement *is* minimum-jerk: inside its window the reference lies on it.
+    inside = [(m, r) for m, r in zip(view["main"], view["mj_reference"], strict=True) if r is not None]
+    assert len(inside) > n / 2
+    assert max(abs(m - r) for m, r in inside) < 1e-3
+    t0, t1 = view["window_s"]
+    assert t1 - t0 == pytest.approx(trial["metrics"]["t_end_s"] - trial["metrics"]["t_start_s"], abs=1e-6)
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet", "arrow"])
+def test_a_trial_file_downloads_with_units_in_its_columns_and_loads_in_pandas(lab: Lab, tmp_path: Path, fmt: str) -> None:
+    trial, _path = _recorded(lab, tmp_path)
+    r = lab.http.get(f"/api/trials/{trial['id']}/file", params={"format": fmt}, headers={"Authorization": f"Bearer {lab.api.token}"})
+    assert r.status_code == 200, r.text
+    assert r.headers["content-disposition"] == f'attachment; filename="{trial["trial_key"]}.{fmt}"'
+    raw = io.BytesIO(r.content)
+    df = pd.read_csv(raw) if fmt == "csv" else pd.read_parquet(raw) if fmt == "parquet" else pa.ipc.open_file(raw).read_pandas()
+    for column in ("channel", "t_s", "x_m", "y_m", "qz", "fx_n", "fy_n", "tz_nm"):
+        assert column in df.columns, column
+    mocap = df[df.channel == "mocap"]
+    ft = df[df.channel == "ft_left"]
+    assert len(mocap) == 1800
+    assert len(ft) == 900
+    assert ft["fx_n"].notna().all()
+    assert mocap["fx_n"].isna().all()
+    assert mocap["t_s"].is_monotonic_increasing
+    assert mocap["y_m"].to_numpy() == pytest.approx(SERIES.pose[:, 1])
+    assert ft["fx_n"].mean() == pytest.approx(2.0, abs=0.05)  # the synthetic trial's interaction force
+
+
+def test_a_missing_or_corrupt_trial_file_answers_what_is_wrong(lab: Lab, tmp_path: Path) -> None:
+    trial, path = _recorded(lab, tmp_path)
+    auth = {"Authorization": f"Bearer {lab.api.token}"}
+    path.write_bytes(b"not an arrow stream")
+    for url in (f"/api/trials/{trial['id']}/series", f"/api/trials/{trial['id']}/file?format=csv"):
+        r = lab.http.get(url, headers=auth)
+        assert r.status_code == 422, r.text
+        assert "cannot read trial file" in r.json()["detail"]
+    path.unlink()
+    for url in (f"/api/trials/{trial['id']}/series", f"/api/trials/{trial['id']}/file?format=csv"):
+        r = lab.http.get(url, headers=auth)
+        assert r.status_code == 404, r.text
+        assert "is missing" in r.json()["detail"]
+    assert lab.http.get(f"/api/trials/{trial['id']}/file?format=xlsx", headers=auth).status_code == 422
+
+
+def test_recorded_column_names_carry_their_units() -> None:
+    assert [unit_name(c) for c in ("fx", "tz", "x", "yaw", "vx", "wz", "qw", "q_left_s0", "qd_left_s0", "tau_right_w2", "cmd_left_e1", "phase")] == [
+        "fx_n",
+        "tz_nm",
+        "x_m",
+        "yaw_rad",
+        "vx_mps",
+        "wz_radps",
+        "qw",
+        "q_left_s0_rad",
+        "qd_left_s0_radps",
+        "tau_right_w2_nm",
+        "cmd_left_e1_nm_or_rad",
+        "phase",
+    ]
