@@ -13,8 +13,9 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The console on COMANIP_HOST:COMANIP_PORT (default 127.0.0.1:8000), the simulated lab in real time.
 run: install
-	$(BIN)/comanip serve --host 127.0.0.1 --port 8000
+	$(BIN)/comanip serve
 
 lint: install
 	$(BIN)/ruff check .

@@ -18,7 +18,7 @@ from importlib import resources
 from typing import Any
 
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError, OperationalError
@@ -107,6 +107,55 @@ class AnnounceChanges:
             self.hub.changed(path=scope["path"])
 
 
+API_DESCRIPTION = """The study-protocol server of comanip: participants, schedules, sessions, trials, surveys,
+audit, export.
+
+Sign in with `POST /api/auth/login` (`{"username", "password"}`) and send the `token` it answers
+as `Authorization: Bearer <token>`; `server/client.py` (`ComanipClient`) does this for Python
+scripts. Errors answer `{"detail": ...}`: 401 not signed in, 403 not allowed, 404 not found, 409
+not allowed by the protocol's state now (the detail says what is), 422 a malformed request."""
+
+
+def _api_docs(app: FastAPI) -> None:
+    """``/docs`` (Swagger UI) and ``/redoc`` from assets on this machine (fastapi-offline's copies
+    of Swagger UI and ReDoc), without web fonts."""
+    from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
+
+    assets = resources.files("fastapi_offline").joinpath("static")
+    app.mount("/static/api-docs", StaticFiles(directory=str(assets)), name="api-docs")
+
+    @app.get("/docs", include_in_schema=False)
+    def swagger() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="comanip API",
+            oauth2_redirect_url="/docs/oauth2-redirect",
+            swagger_js_url="/static/api-docs/swagger-ui-bundle.js",
+            swagger_css_url="/static/api-docs/swagger-ui.css",
+            swagger_favicon_url="/static/favicon.svg",
+            # validatorUrl: Swagger UI would load a badge from validator.swagger.io for a spec not on localhost.
+            swagger_ui_parameters={"persistAuthorization": True, "validatorUrl": None},
+        )
+
+    @app.get("/docs/oauth2-redirect", include_in_schema=False)
+    def swagger_redirect() -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
+
+    @app.get("/redoc", include_in_schema=False)
+    def redoc() -> HTMLResponse:
+        return get_redoc_html(openapi_url="/openapi.json", title="comanip API", redoc_js_url="/api-docs/redoc.js", redoc_favicon_url="/static/favicon.svg", with_google_fonts=False)
+
+    redoc_js: list[bytes] = []
+
+    @app.get("/api-docs/redoc.js", include_in_schema=False)
+    def redoc_bundle() -> Response:
+        # ReDoc's bundle draws its "powered by" logo from cdn.redoc.ly: this copy draws ours.
+        if not redoc_js:
+            text = assets.joinpath("redoc.standalone.js").read_text(encoding="utf-8")
+            redoc_js.append(text.replace("https://cdn.redoc.ly/redoc/logo-mini.svg", "/static/favicon.svg").encode())
+        return Response(redoc_js[0], media_type="text/javascript", headers={"Cache-Control": "max-age=3600"})
+
+
 def create_app(settings: Settings | None = None, runner_factory: RunnerFactory = default_runner) -> FastAPI:
     settings = settings or get_settings()
     hub = LiveHub()
@@ -161,7 +210,14 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
             database.engine.dispose()
             lock.release()
 
-    app = FastAPI(title="comanip", version=__version__, lifespan=lifespan, description="The study-protocol server of comanip: participants, schedules, sessions, trials, surveys, audit, export.")
+    app = FastAPI(
+        title="comanip",
+        version=__version__,
+        lifespan=lifespan,
+        description=API_DESCRIPTION,
+        docs_url=None,  # served below from local assets: nothing a page loads comes from outside the machine
+        redoc_url=None,
+    )
     app.state.hub = hub
     app.state.estop_gate = EstopGate(settings.estop_networks, settings.trusted_proxies, settings.estop_rate)
     app.state.sign_in_throttle = SignInThrottle(settings.login_rate_per_user, settings.login_rate_per_address)
@@ -195,5 +251,6 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
 
     for module in (auth, studies, protocol, participant, live, pages):
         app.include_router(module.router)
+    _api_docs(app)
     app.mount("/static", StaticFiles(directory=str(resources.files("web").joinpath("static"))), name="static")
     return app

@@ -59,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve = sub.add_parser("serve", help="start the web server")
     serve.add_argument("--host", default=None, help="default: COMANIP_HOST or 127.0.0.1")
     serve.add_argument("--port", type=tcp_port, default=None, help="default: COMANIP_PORT or 8000")
+    serve.add_argument("--fast", action="store_true", help="run the simulated lab as fast as it goes, not in real time (scripts; default: COMANIP_REALTIME or real time)")
     serve.set_defaults(handler=serve_command)
     audit = sub.add_parser("audit", help="the audit log")
     audit_sub = audit.add_subparsers(dest="audit_command", required=True)
@@ -119,7 +120,48 @@ def build_parser() -> argparse.ArgumentParser:
     add.add_argument("username")
     add.add_argument("--password-stdin", action="store_true", required=True, help="read the password from standard input")
     add.set_defaults(handler=operator_add_command)
+    _fill_help(parser)
     return parser
+
+
+# What the common options mean, where a command gives no help of its own (`comanip X --help`).
+OPTION_HELP = {
+    "json": "print the result as JSON",
+    "seed": "the seed everything random derives from (the same seed gives the same result)",
+    "controller": "the robot's controller (evic, bmvic, nnpc, passive, admittance)",
+    "task": "translation, rotation or anterior",
+    "direction": "left|right (translation), cw|ccw (rotation), forward|backward (anterior)",
+    "timeout": "seconds before it gives up",
+    "workers": "processes that run in parallel",
+    "trials": "how many trials",
+    "windows": "how many prediction windows to evaluate",
+    "ticks": "how many control ticks to time",
+    "samples": "how many samples to read",
+    "seconds": "how long to run, in seconds",
+    "participants": "how many simulated participants",
+    "browsers": "how many headless browsers",
+    "trial_id": "the trial's name (default: from the task, direction and seed)",
+    "out": "directory to write into",
+    "model": "the trained NNPC model file (.npz)",
+    "data": "the dataset directory",
+    "plot": "where to write the plot (PNG)",
+    "host": "the host name or address",
+    "port": "the TCP port",
+    "format": "the file format",
+    "study": "the study's key (hri, hhi, ...)",
+    "username": "the operator's user name",
+    "counts_per_torque": "the box's counts per N·m (default: read from the box)",
+}
+
+
+def _fill_help(parser: argparse.ArgumentParser) -> None:
+    """Give every option without help of its own the common meaning of its name."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                _fill_help(sub)
+        elif action.help is None and action.dest in OPTION_HELP:
+            action.help = OPTION_HELP[action.dest]
 
 
 # run-trial starts a control worker through the server's supervisor, so it lives here:
@@ -233,6 +275,8 @@ def serve_command(args: argparse.Namespace) -> None:
     from server.core.config import get_settings
 
     settings = get_settings()
+    if args.fast:
+        settings = settings.model_copy(update={"realtime": False})
     from server.core.datadir import DataDirLock
 
     probe = DataDirLock(settings.data_dir)  # a clear one-line refusal before uvicorn starts

@@ -1,21 +1,114 @@
-"""A small Python client of the REST API, for scripts and the virtual study.
+"""A small, typed Python client of the REST API, for scripts and the virtual study.
 
-from server.client import ComanipClient
-with ComanipClient("http://127.0.0.1:8000") as api:
-    api.login("admin", password)
-    p = api.enrol("hri")
-    api.consent(p["id"], "v1")
+    from server.client import ComanipClient
+    with ComanipClient("http://127.0.0.1:8000") as api:
+        api.login("admin", password)
+        p = api.enrol("hri")
+        api.consent(p["id"], "2024-01")
+        session = api.session(p["session_id"])
+
+Every method answers the API's JSON (typed below where the shape is fixed: an attempt, a
+session, an enrolment) and raises :class:`ApiError` with the HTTP status and the server's
+``detail`` for an error answer (401 not signed in, 403 not allowed, 404 not found, 409 not now:
+the detail says why and what is allowed, 422 a malformed request). ``/docs`` on the server
+lists every route. ``experiments/examples/one_session.py`` runs a whole session with it.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, TypedDict
 
 import httpx
 
 
+class Attempt(TypedDict):
+    """One attempt at a scheduled trial (``schedule_index`` >= 0) or a practice trial (< 0)."""
+
+    id: int
+    site: str
+    session_id: int
+    schedule_index: int
+    attempt: int
+    trial_key: str
+    state: str  # running, completed, aborted (timed out, stopped, failed), invalid
+    spec: dict[str, Any]  # what was run: label, controller (unless blinded), task, direction, ...
+    outcome: str | None  # completed, timeout, stopped, aborted, invalid
+    reason: str | None
+    trial_file: str | None
+    checksum: str | None
+    metrics: dict[str, Any] | None  # the paper's metrics (server/analysis/metrics.py) once it ended
+    started_at: str | None
+    ended_at: str | None
+
+
+class ScheduledTrial(TypedDict, total=False):
+    """One trial of a session's schedule, with its attempts and what became of it."""
+
+    index: int
+    block: int
+    label: str
+    controller: str
+    task: str
+    direction: str | None  # None for a dyad's run the lab does not simulate
+    repetition: int
+    analysed: bool
+    attempts: list[Attempt]
+    status: str  # to do, running, completed, excluded
+    excluded: dict[str, Any] | None  # by (an operator or "attempt limit"), reason, at
+    timeout_s: float
+    # A dyad study's runs: the task's number (``task`` is its name), the lab's planar task for
+    # it, and whether the follower is blindfolded.
+    task_number: int
+    simulated_as: str | None
+    blind: bool
+
+
+class SessionView(TypedDict):
+    """A session as the console shows it."""
+
+    id: int
+    participant: str
+    participant_id: int
+    study: str
+    state: str
+    states: list[str]
+    next: str | None
+    can_advance: bool
+    waiting_for: str | None  # why it cannot go on yet
+    block: int | None
+    label: str | None  # the partner's blinded label in a block or the survey after it
+    schedule: dict[str, Any]
+    trials: list[ScheduledTrial]
+    practice: list[Attempt]
+    running: Attempt | None
+
+
+class Enrolment(TypedDict, total=False):
+    """A participant (in a dyad study, its first member, with ``dyad``) and their session."""
+
+    id: int
+    code: str
+    study: str
+    enrolment_index: int
+    member: int
+    dyad: list[dict[str, Any]] | None
+    session_id: int
+    state: str  # the session's
+    consent: bool
+    demographics: bool
+    created_at: str | None
+
+
+class SignIn(TypedDict):
+    token: str
+    username: str
+    expires_in_s: float
+
+
 class ApiError(RuntimeError):
+    """An error answer of the API: ``status`` (HTTP) and the server's ``detail``."""
+
     def __init__(self, status: int, detail: Any) -> None:
         super().__init__(f"HTTP {status}: {detail}")
         self.status = status
@@ -23,6 +116,8 @@ class ApiError(RuntimeError):
 
 
 class ComanipClient:
+    """The REST API of one comanip server (``base_url``); :meth:`login` first."""
+
     def __init__(self, base_url: str = "http://127.0.0.1:8000", *, token: str | None = None, timeout_s: float = 60.0, transport: httpx.BaseTransport | None = None) -> None:
         self.http = httpx.Client(base_url=base_url, timeout=timeout_s, transport=transport)
         self.token = token
@@ -45,6 +140,7 @@ class ComanipClient:
         self.close()
 
     def request(self, method: str, path: str, **kwargs: Any) -> Any:
+        """Any route: the JSON answer (or the text of another kind); :class:`ApiError` for an error."""
         headers = kwargs.pop("headers", {})
         if self.token:
             headers["Authorization"] = f"Bearer {self.token}"
@@ -60,53 +156,81 @@ class ComanipClient:
         return response.text
 
     # -- auth and studies -------------------------------------------------------------------------
-    def login(self, username: str, password: str) -> dict[str, Any]:
-        out = self.request("POST", "/api/auth/login", json={"username": username, "password": password})
+    def login(self, username: str, password: str) -> SignIn:
+        """Sign in; the token is kept and sent with every later request."""
+        out: SignIn = self.request("POST", "/api/auth/login", json={"username": username, "password": password})
         self.token = out["token"]
         return out
 
     def studies(self) -> list[dict[str, Any]]:
+        """The registered studies (key, name, kind, seed, how many enrolled)."""
         return self.request("GET", "/api/studies")
 
-    def enrol(self, study: str) -> dict[str, Any]:
+    def enrol(self, study: str) -> Enrolment:
+        """Enrol a new participant (a dyad in a dyad study); their schedule is made once, now."""
         return self.request("POST", f"/api/studies/{study}/participants")
 
     def export(self, study: str, table: str, *, format: str = "json", personal: bool = False) -> Any:
+        """One table (participants, trials, metrics, surveys, audit): rows as JSON, or CSV text;
+        ``personal`` adds demographics and consent (audited)."""
         return self.request("GET", f"/api/studies/{study}/export/{table}", params={"format": format, "personal": str(personal).lower()})
 
     # -- participants and sessions -----------------------------------------------------------------
-    def consent(self, participant_id: int, version: str) -> dict[str, Any]:
+    def consent(self, participant_id: int, version: str) -> Enrolment:
+        """Record the participant's signed consent form (its ``version``)."""
         return self.request("POST", f"/api/participants/{participant_id}/consent", json={"version": version})
 
-    def demographics(self, participant_id: int, **values: Any) -> dict[str, Any]:
+    def demographics(self, participant_id: int, **values: Any) -> Enrolment:
+        """Record the demographics: age, gender, handedness, field_of_study, robot_familiarity (1-5)."""
         return self.request("POST", f"/api/participants/{participant_id}/demographics", json=values)
 
     def link(self, participant_id: int) -> str:
+        """The token of the participant's own link (``/p/<token>``: their survey and instructions)."""
         return self.request("GET", f"/api/participants/{participant_id}/link")["token"]
 
     def revoke_link(self, participant_id: int) -> str:
         """Revoke the participant's link; returns the new one's token."""
         return self.request("POST", f"/api/participants/{participant_id}/link/revoke")["token"]
 
-    def session(self, session_id: int) -> dict[str, Any]:
+    def session(self, session_id: int) -> SessionView:
+        """The session: its state, what it waits for, its schedule with every attempt."""
         return self.request("GET", f"/api/sessions/{session_id}")
 
-    def advance(self, session_id: int, to: str, note: str | None = None) -> dict[str, Any]:
+    def advance(self, session_id: int, to: str | None, note: str | None = None) -> SessionView:
+        """Move the session to its next state ``to`` (409 says what is allowed, and why not yet);
+        ``to`` may be a session view's ``next``, which is None only once it is complete."""
+        if to is None:
+            raise ValueError(f"session {session_id} has no next state: it is complete")
         return self.request("POST", f"/api/sessions/{session_id}/transition", json={"to": to, "note": note})
 
-    def start_trial(self, session_id: int, **body: Any) -> dict[str, Any]:
+    def start_trial(self, session_id: int, **body: Any) -> Attempt:
+        """Start the block's next trial (or ``schedule_index=``), or in competency training a
+        practice trial (``task=``, ``direction=``); answers the running attempt."""
         return self.request("POST", f"/api/sessions/{session_id}/trials", json=body)
 
-    def trial(self, attempt_id: int) -> dict[str, Any]:
+    def trial(self, attempt_id: int) -> Attempt:
+        """One attempt, with its metrics once it has ended."""
         return self.request("GET", f"/api/trials/{attempt_id}")
 
-    def stop_trial(self, attempt_id: int, reason: str = "operator") -> dict[str, Any]:
+    def stop_trial(self, attempt_id: int, reason: str = "operator") -> Attempt:
+        """Stop the running attempt (it ends as aborted, ``stopped``)."""
         return self.request("POST", f"/api/trials/{attempt_id}/stop", json={"reason": reason})
 
-    def invalidate(self, attempt_id: int, reason: str) -> dict[str, Any]:
+    def invalidate(self, attempt_id: int, reason: str) -> Attempt:
+        """Mark an attempt invalid (it stays on record; the trial is run again)."""
         return self.request("POST", f"/api/trials/{attempt_id}/invalidate", json={"reason": reason})
 
-    def wait_trial(self, attempt_id: int, timeout_s: float = 120.0, poll_s: float = 0.1) -> dict[str, Any]:
+    def exclude_trial(self, session_id: int, schedule_index: int, reason: str) -> SessionView:
+        """Leave scheduled trial ``schedule_index`` of the current block out, with a reason
+        (audited); answers the session. 409 while it runs or once it completed."""
+        return self.request("POST", f"/api/sessions/{session_id}/trials/{schedule_index}/exclude", json={"reason": reason})
+
+    def results(self, study: str) -> dict[str, Any]:
+        """The study's results: per-controller and per-participant means of the analysed trials,
+        and ``outcomes``, what became of every attempt and scheduled trial."""
+        return self.request("GET", f"/api/studies/{study}/results")
+
+    def wait_trial(self, attempt_id: int, timeout_s: float = 120.0, poll_s: float = 0.1) -> Attempt:
         """Poll until the attempt is no longer running."""
         deadline = time.monotonic() + timeout_s
         while True:
@@ -118,20 +242,27 @@ class ComanipClient:
             time.sleep(poll_s)
 
     def submit_survey(self, session_id: int, survey_index: int, answers: dict[str, int]) -> dict[str, Any]:
+        """Enter the participant's answers (statement id -> 1..5) to survey ``survey_index``."""
         return self.request("POST", f"/api/sessions/{session_id}/surveys", json={"survey_index": survey_index, "answers": answers})
 
     def control(self) -> dict[str, Any]:
+        """The control process: running, state, controller, 3D view port, site, E-STOP latch."""
         return self.request("GET", "/api/control")
 
     def estop(self, reason: str = "operator") -> dict[str, Any]:
+        """Stop the robot now (latches until an operator resets it)."""
         return self.request("POST", "/api/control/estop", json={"reason": reason})
 
     # -- a participant's link ----------------------------------------------------------------------
     def participant_survey(self, token: str) -> dict[str, Any]:
+        """What a participant's link shows: the survey due now (``survey_index``, ``label``,
+        ``instrument`` with its items), or ``survey_index`` None."""
         return self.request("GET", f"/api/participant/{token}/survey")
 
     def participant_submit(self, token: str, survey_index: int, answers: dict[str, int]) -> dict[str, Any]:
+        """Submit the answers through the participant's link, as their tablet does."""
         return self.request("POST", f"/api/participant/{token}/survey", json={"survey_index": survey_index, "answers": answers})
 
     def participant_instructions(self, token: str) -> dict[str, Any]:
+        """The leader's instructions for the next trial (task, start and goal poses)."""
         return self.request("GET", f"/api/participant/{token}/instructions")

@@ -69,6 +69,12 @@ class ReasonIn(_In):
     reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", min_length=1, max_length=500)] = "operator"
 
 
+class ExcludeIn(_In):
+    """Why a scheduled trial is left out (required; kept in the audit log and the exports)."""
+
+    reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=3, max_length=500)]
+
+
 class EstopResetIn(_In):
     """Why the E-STOP may be released (required: what was wrong, and that it is safe now)."""
 
@@ -82,3 +88,28 @@ class NoteIn(_In):
 class SurveyIn(_In):
     survey_index: Annotated[int, Field(ge=1, le=2)]
     answers: dict[Annotated[str, StringConstraints(max_length=64)], Any]
+
+
+class Problem(BaseModel):
+    """An error answer: ``detail`` says what is wrong and, where it helps, what is allowed next
+    (409s carry more fields, e.g. ``allowed``, ``state``, ``running``)."""
+
+    model_config = ConfigDict(extra="allow")
+    detail: Any
+
+
+def _problem(what: str) -> dict[str, Any]:
+    return {"model": Problem, "description": what}
+
+
+# The error answers of the operator's routes (each also answers 422 for a malformed request).
+OPERATOR_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: _problem("not signed in, or the sign-in has ended: POST /api/auth/login, then send `Authorization: Bearer <token>`"),
+    403: _problem("a write signed in by cookie from a page that is not this server's (scripts use the Bearer token)"),
+    404: _problem("no such study, participant, session or trial (or trial file)"),
+    409: _problem("the protocol's state does not allow it now; `detail` says why and what is allowed"),
+}
+PARTICIPANT_ERRORS: dict[int | str, dict[str, Any]] = {
+    403: _problem("the participant link is not valid, was replaced, or has expired with the session"),
+    409: _problem("nothing to answer now, or the survey was answered already"),
+}

@@ -47,6 +47,7 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -144,7 +145,7 @@ class VirtualParticipant:
         params = self.params.with_learned(**self.learner.current(partner)) if partner is not None else self.params
         return {k: v for k, v in params.__dict__.items() if isinstance(v, (int, float, str))}
 
-    def learn(self, attempt: dict[str, Any], *, practice: bool) -> None:
+    def learn(self, attempt: Mapping[str, Any], *, practice: bool) -> None:
         spec = attempt.get("spec") or {}
         metrics = attempt.get("metrics") or {}
         self.learner.update(partner_of(spec), str(spec.get("simulated_as") or spec.get("task")), metrics.get("leader_experience"), practice=practice)
@@ -158,7 +159,7 @@ class VirtualParticipant:
             "robot_familiarity": int(self.rng.integers(1, 4)),
         }
 
-    def experience(self, attempts: list[dict[str, Any]]) -> dict[str, float]:
+    def experience(self, attempts: Sequence[Mapping[str, Any]]) -> dict[str, float]:
         done = [a for a in attempts if a["state"] == "completed" and a.get("metrics")]
 
         def mean(key: str, default: float) -> float:
@@ -174,7 +175,7 @@ class VirtualParticipant:
             "jerk": (mean("mje_mean", 0.05) - 0.05) / 0.05,
         }
 
-    def answers(self, items: list[str], attempts: list[dict[str, Any]]) -> dict[str, int]:
+    def answers(self, items: list[str], attempts: Sequence[Mapping[str, Any]]) -> dict[str, int]:
         z = self.experience(attempts)
         out = {}
         for item in items:
@@ -183,7 +184,7 @@ class VirtualParticipant:
         return out
 
 
-def partner_of(spec: dict[str, Any]) -> str:
+def partner_of(spec: Mapping[str, Any]) -> str:
     """The partner as the participant knows it: the controller's label (A/B), or the human."""
     if spec.get("label"):
         return str(spec["label"])
@@ -195,7 +196,7 @@ def partner_of(spec: dict[str, Any]) -> str:
 def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> dict[str, Any]:
     """One participant's (or dyad's) whole session through the REST API; returns what happened."""
     p = api.enrol(study)
-    people = p["dyad"] or [p]
+    people: list[Mapping[str, Any]] = list(p.get("dyad") or []) or [p]
     for member in people:
         api.consent(member["id"], "virtual-1")
     for member in people:
@@ -242,7 +243,7 @@ def _competency_partner(schedule: dict[str, Any], state: str) -> str | None:
     return str(order[i]) if 0 <= i < len(order) else None
 
 
-def _next_trial(session: dict[str, Any]) -> dict[str, Any] | None:
+def _next_trial(session: Mapping[str, Any]) -> Mapping[str, Any] | None:
     """The spec of the block's next trial to run (what the participant is about to meet)."""
     block = int(session["state"].rsplit("_", 1)[-1])
     for trial in session["trials"]:

@@ -141,3 +141,22 @@ def test_a_short_password_is_refused_without_being_echoed(tmp_path: Path):
     assert proc.returncode == 2
     assert "password: String should have at least 8 characters" in proc.stderr
     assert "short7!" not in proc.stderr
+
+
+def test_every_option_of_every_command_says_what_it_does() -> None:
+    import argparse
+
+    from server.cli import build_parser
+
+    missing: list[str] = []
+
+    def walk(parser: argparse.ArgumentParser, path: str) -> None:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    walk(sub, f"{path} {name}")
+            elif not isinstance(action, argparse._HelpAction) and not action.help:
+                missing.append(f"{path} {'/'.join(action.option_strings) or action.dest}")
+
+    walk(build_parser(), "comanip")
+    assert missing == []

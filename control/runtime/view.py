@@ -20,6 +20,7 @@ from control.tasks import Task
 from control.types import FloatArray
 
 ARENA_M = (4.9, 5.1)
+STAND_BACK_M = 0.42
 WALL_COLOURS = {"green": (60, 170, 90), "orange": (240, 140, 40), "purple": (140, 80, 180)}
 
 
@@ -40,6 +41,9 @@ class LabView:
         self._last = -math.inf
         self.trail: deque[tuple[float, float, float]] = deque(maxlen=200)
         self.leader_input = leader_input or LeaderInput()
+        # Seen from the side, a little above: the leader on the left, Baxter on the right.
+        self.server.initial_camera.position = (0.3, 3.1, 2.9)
+        self.server.initial_camera.look_at = (0.3, 0.0, 0.75)
         scene = self.server.scene
         scene.add_grid("/floor", width=ARENA_M[0], height=ARENA_M[1], cell_size=0.25, section_size=1.0)
         half_x, half_y = ARENA_M[0] / 2, ARENA_M[1] / 2
@@ -50,6 +54,11 @@ class LabView:
         self.base_node = scene.add_box("/robot/base", color=(90, 90, 100), dimensions=(0.84, 0.62, 0.30), position=(1.5, 0.0, 0.15))
         self.torso_node = scene.add_box("/robot/torso", color=(170, 30, 30), dimensions=(0.3, 0.45, 0.5), position=(1.5, 0.0, 0.55))
         self.hand_nodes = [scene.add_icosphere(f"/human/hand_{i}", radius=0.05, color=(240, 200, 160), position=(0.0, 0.0, 0.8)) for i in range(2)]
+        # The leader as a figure behind its handles: torso, head, legs, and arms to the hands.
+        self.torso_human = scene.add_box("/human/torso", color=(60, 90, 150), dimensions=(0.22, 0.40, 0.58), position=(0.0, 0.0, 1.2))
+        self.head_human = scene.add_icosphere("/human/head", radius=0.11, color=(240, 200, 160), position=(0.0, 0.0, 1.65))
+        self.legs_human = scene.add_box("/human/legs", color=(50, 55, 70), dimensions=(0.18, 0.32, 0.88), position=(0.0, 0.0, 0.45))
+        self.arms_human: Any = None
         self.arm_node: Any = None
         self.trail_node: Any = None
         self.task_nodes: list[Any] = []
@@ -57,7 +66,9 @@ class LabView:
 
     def _add_gui(self) -> None:
         gui = self.server.gui
-        with gui.add_folder("Drive the leader (real-time sim)"):
+        # The console embeds this view: its panel starts small and closed, over the scene's corner.
+        gui.configure_theme(control_layout="floating", control_width="small", show_logo=False, show_share_button=False)
+        with gui.add_folder("Drive the leader (real-time sim)", expand_by_default=False):
             sliders = {
                 "lateral_push_n": gui.add_slider("Lateral push (N, + = left)", -40.0, 40.0, 0.5, 0.0),
                 "anterior_push_n": gui.add_slider("Anterior push (N)", -40.0, 40.0, 0.5, 0.0),
@@ -128,6 +139,7 @@ class LabView:
             if hands is not None:
                 for node, p in zip(self.hand_nodes, hands, strict=False):
                     node.position = np.asarray(p, dtype=float)
+                self._leader_figure(np.asarray(hands, dtype=float), 2.0 * math.atan2(qz, qw))
             if arm_points is not None and len(arm_points) >= 2:
                 segs = np.stack([arm_points[:-1], arm_points[1:]], axis=1)
                 if self.arm_node is None:
@@ -143,6 +155,28 @@ class LabView:
                 else:
                     self.trail_node.points = segs
         return True
+
+    def _leader_figure(self, hands: FloatArray, yaw: float) -> None:
+        """The person stands ``STAND_BACK_M`` behind the middle of its hands, facing the board."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        mid = hands.mean(axis=0)
+        x, y = float(mid[0]) - STAND_BACK_M * c, float(mid[1]) - STAND_BACK_M * s
+        facing = _wxyz_from_yaw(yaw)
+        for node, z in ((self.torso_human, 1.2), (self.head_human, 1.65), (self.legs_human, 0.45)):
+            node.position = (x, y, z)
+            node.wxyz = facing
+        # Shoulders at the torso's top corners (left first, as the handles are); each elbow below
+        # the middle of its arm.
+        shoulders = np.array([[x - s * 0.2, y + c * 0.2, 1.42], [x + s * 0.2, y - c * 0.2, 1.42]])
+        segs = []
+        for shoulder, hand in zip(shoulders, hands, strict=True):
+            elbow = (shoulder + hand) / 2.0 - np.array([0.0, 0.0, 0.12])
+            segs += [[shoulder, elbow], [elbow, hand]]
+        points = np.array(segs, dtype=float)
+        if self.arms_human is None:
+            self.arms_human = self.server.scene.add_line_segments("/human/arms", points=points, colors=(240, 200, 160), thickness=0.06)
+        else:
+            self.arms_human.points = points
 
     def stop(self) -> None:
         self.server.stop()

@@ -8,7 +8,9 @@ from dataclasses import dataclass
 from typing import Annotated
 from urllib.parse import urlsplit
 
-from fastapi import Depends, HTTPException, Path, Request, status
+from fastapi import Depends, HTTPException, Path, Request, Security, status
+from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy import select
 from sqlalchemy.orm import Session as DBSession
 
 from server.core.config import Settings
@@ -17,7 +19,7 @@ from server.core.estop import within
 from server.core.security import Signer
 from server.crud import participants as parts
 from server.crud.trials import TrialService
-from server.models import Operator, Participant
+from server.models import EndedSignIn, Operator, Participant
 
 LINK_ENDS_AT = ("complete",)  # the session states in which a participant's link no longer opens
 
@@ -39,6 +41,8 @@ DB = Annotated[DBSession, Depends(get_db)]
 class OperatorIdentity:
     id: int
     username: str
+    sid: str | None = None  # this sign-in (None for tokens from before sign-ins were named)
+    expires: int = 0  # when its token expires (Unix time)
 
 
 SAFE_METHODS = ("GET", "HEAD", "OPTIONS")
@@ -91,18 +95,32 @@ def operator_token_valid(request: Request) -> bool:
     return payload is not None and payload.get("purpose") == "operator" and isinstance(payload.get("sub"), int)
 
 
-def get_operator(request: Request) -> OperatorIdentity:
+# How an operator signs in, as the OpenAPI says it: a script sends the token that POST
+# /api/auth/login answers as a Bearer token; the console's pages carry it in a cookie. (Both are
+# read by get_operator itself; these only describe them.)
+BEARER = HTTPBearer(auto_error=False, scheme_name="bearer", description="the `token` of POST /api/auth/login, as `Authorization: Bearer <token>`")
+SESSION_COOKIE = APIKeyCookie(name=COOKIE, auto_error=False, scheme_name="console-cookie", description="the console's sign-in cookie (writes need this server's Origin)")
+
+
+def get_operator(
+    request: Request,
+    _bearer: Annotated[HTTPAuthorizationCredentials | None, Security(BEARER)] = None,
+    _cookie: Annotated[str | None, Security(SESSION_COOKIE)] = None,
+) -> OperatorIdentity:
     """The signed-in operator, read in a session of its own that is closed before the route runs
     (a request waiting for, e.g., the trial-start lock must not hold a pooled connection)."""
     payload = _operator_payload(request)
     if payload is None or payload.get("purpose") != "operator" or not isinstance(payload.get("sub"), int):
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "sign in as an operator (POST /api/auth/login)", headers={"WWW-Authenticate": "Bearer"})
     database: Database = request.app.state.database
+    sid = payload.get("sid")
     with database.session() as db:
         op = db.get(Operator, payload["sub"])
-        if op is None or payload.get("ver") != op.token_version:
+        ended = isinstance(sid, str) and db.scalar(select(EndedSignIn.id).where(EndedSignIn.sid == sid)) is not None
+        if op is None or payload.get("ver") != op.token_version or ended:
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this sign-in has ended; sign in again", headers={"WWW-Authenticate": "Bearer"})
-        return OperatorIdentity(op.id, op.username)
+        exp = payload.get("exp")
+        return OperatorIdentity(op.id, op.username, sid if isinstance(sid, str) else None, exp if isinstance(exp, int) else 0)
 
 
 CurrentOperator = Annotated[OperatorIdentity, Depends(get_operator)]

@@ -31,7 +31,13 @@ class Settings(BaseSettings):
     admin_password: str | None = Field(default=None, description="password of the 'admin' operator created on first start; default: random, printed once")
     token_lifetime_s: float = Field(default=12 * 3600.0, gt=0)
     control: Literal["sim", "hardware", "none"] = Field(default="sim", description="the control process the server supervises ('none': no robot)")
-    realtime: bool = Field(default=False, description="run the control loop in real time (a person in the loop)")
+    realtime: bool = Field(
+        default=True,
+        description=(
+            "run the simulated lab in real time, as a participant would feel it (what `make run` and `comanip serve` do); "
+            "false: as fast as the simulation goes, for scripts and the virtual study (`comanip serve --fast`). Hardware always runs in real time"
+        ),
+    )
     viser: bool = Field(default=True, description="serve the live 3D view from the control process")
     viser_port: int = Field(default=0, ge=0, le=65535)
     hardware_config: Path | None = Field(default=None, description="the lab's hardware TOML (with control='hardware'); see control/backends/hardware/backend.py")

@@ -6,6 +6,7 @@ from server.models.tables import (
     Consent,
     Demographics,
     Dyad,
+    EndedSignIn,
     Operator,
     Participant,
     Schedule,
@@ -16,4 +17,4 @@ from server.models.tables import (
     TrialExclusion,
 )
 
-__all__ = ["AuditEntry", "Base", "Consent", "Demographics", "Dyad", "Operator", "Participant", "Schedule", "Session", "Study", "SurveyResponse", "TrialAttempt", "TrialExclusion"]
+__all__ = ["AuditEntry", "Base", "Consent", "Demographics", "Dyad", "EndedSignIn", "Operator", "Participant", "Schedule", "Session", "Study", "SurveyResponse", "TrialAttempt", "TrialExclusion"]

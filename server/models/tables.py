@@ -179,6 +179,17 @@ class Operator(Base):
     token_version: Mapped[int] = mapped_column(Integer, default=0)  # signing out revokes every older token
 
 
+class EndedSignIn(Base):
+    """A sign-in that was signed out (its token's ``sid``): that token stops working, the
+    operator's other sign-ins (another browser, a script) do not."""
+
+    __tablename__ = "ended_sign_ins"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    sid: Mapped[str] = mapped_column(String(32), unique=True)
+    operator_id: Mapped[int] = mapped_column(ForeignKey("operators.id"))
+    expires_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
 class ImmutableRowError(RuntimeError):
     pass
 

@@ -35,3 +35,14 @@ def test_config_file_is_read_and_checked(tmp_path):
 
 def test_defaults_validate():
     LabConfig()
+
+
+def test_the_shipped_example_hardware_description_validates() -> None:
+    from control.backends.hardware.backend import load_hardware_config
+    from server.localserver import ROOT
+
+    cfg = load_hardware_config(ROOT / "experiments" / "hardware" / "example-lab.toml")
+    assert set(cfg.netft) == {"left", "right"}
+    assert cfg.mocap["natnet_version"] == "auto"
+    assert cfg.ros["url"].startswith("ws://")
+    assert cfg.dry_run is False

@@ -449,6 +449,7 @@ def test_the_server_runs_hardware_trials_when_configured_so(lab: Lab, tmp_path: 
         ended = api.wait_trial(t["id"], timeout_s=20)
         assert ended["state"] == "completed"
         assert ended["outcome"] == "completed"
+        assert ended["metrics"] is not None
         assert ended["metrics"]["samples"]["ft_left"] > 100
 
 

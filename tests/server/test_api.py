@@ -9,7 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from server.client import ApiError
+from server.client import ApiError, Enrolment
 from server.models import AuditEntry, TrialAttempt
 from server.models.tables import ImmutableRowError
 from tests.server.conftest import Lab
@@ -21,7 +21,7 @@ ANSWERS = {
 }
 
 
-def enrolled_in_competency(lab: Lab) -> dict[str, Any]:
+def enrolled_in_competency(lab: Lab) -> Enrolment:
     p = lab.api.enrol("hri")
     lab.api.consent(p["id"], "2024-01")
     p = lab.api.demographics(p["id"], **DEMOGRAPHICS)
@@ -29,7 +29,7 @@ def enrolled_in_competency(lab: Lab) -> dict[str, Any]:
     return p
 
 
-def enrolled_in_block_1(lab: Lab) -> dict[str, Any]:
+def enrolled_in_block_1(lab: Lab) -> Enrolment:
     p = enrolled_in_competency(lab)
     lab.api.advance(p["session_id"], "competency_2")
     lab.api.advance(p["session_id"], "block_1")
@@ -116,9 +116,16 @@ def test_signing_out_revokes_the_operators_tokens_and_new_operators_can_sign_in(
     token = alice.post("/api/auth/login", json={"username": "alice", "password": "correct horse battery"}).json()["token"]
     bearer = {"Authorization": f"Bearer {token}"}
     assert alice.get("/api/auth/me", headers=bearer).json()["username"] == "alice"
-    assert alice.post("/api/auth/logout", headers=bearer).status_code == 200
+    script = TestClient(lab.app).post("/api/auth/login", json={"username": "alice", "password": "correct horse battery"}).json()["token"]
+    script_bearer = {"Authorization": f"Bearer {script}"}
+    assert alice.post("/api/auth/logout", headers=bearer).json()["everywhere"] is False
     assert TestClient(lab.app).get("/api/auth/me", headers=bearer).status_code == 401
+    # Alice's other sign-in (a script) goes on; signing out everywhere ends it too.
+    assert TestClient(lab.app).get("/api/auth/me", headers=script_bearer).json()["username"] == "alice"
     assert lab.api.request("GET", "/api/auth/me")["username"] == "admin"  # other operators stay signed in
+    assert TestClient(lab.app).post("/api/auth/logout", params={"everywhere": "true"}, headers=script_bearer).json()["everywhere"] is True
+    assert TestClient(lab.app).get("/api/auth/me", headers=script_bearer).status_code == 401
+    assert lab.api.request("GET", "/api/auth/me")["username"] == "admin"
 
 
 def test_wrong_password_is_refused_and_audited(lab: Lab):
@@ -200,7 +207,7 @@ def test_an_aborted_or_invalid_trial_is_repeated_as_a_new_attempt(lab: Lab):
     lab.control.finish("aborted", "safety stop: wrench limit")
     t1 = lab.api.trial(t1["id"])
     assert t1["state"] == "aborted"
-    assert "wrench limit" in t1["reason"]
+    assert "wrench limit" in (t1["reason"] or "")
     t2 = lab.api.start_trial(sid)
     assert (t2["schedule_index"], t2["attempt"]) == (t1["schedule_index"], 2)
     lab.control.finish()
@@ -380,12 +387,14 @@ def test_personal_data_stays_out_of_exports_unless_asked(lab: Lab):
 
 def test_a_dyad_study_enrols_two_pseudonymous_participants_with_a_coin_flip_leader(lab: Lab):
     d = lab.api.enrol("hhi")
-    assert len(d["dyad"]) == 2
-    assert d["dyad"][0]["code"] != d["dyad"][1]["code"]
+    dyad = d["dyad"]
+    assert dyad is not None
+    assert len(dyad) == 2
+    assert dyad[0]["code"] != dyad[1]["code"]
     schedule = lab.api.session(d["session_id"])["schedule"]
     assert schedule["leader"] in ("participant_1", "participant_2")
     assert len(lab.api.session(d["session_id"])["trials"]) == 36
-    for member in d["dyad"]:
+    for member in dyad:
         lab.api.consent(member["id"], "v1")
     assert lab.api.session(d["session_id"])["state"] == "demographics"
 
@@ -474,9 +483,10 @@ def test_an_operator_excludes_a_failing_trial_with_a_reason_and_it_is_counted(tm
         assert "stop it first" in str(running.value.detail)
         lab.control.finish("timeout", "no 'done' within 40 s")
         # A timed-out attempt has no completion time, whatever the board's path did.
-        timed_out = lab.api.trial(t["id"])
-        assert timed_out["metrics"]["completion_time_s"] is None
-        assert "did not complete" in timed_out["metrics"]["not_computable"]["completion_time_s"]
+        metrics = lab.api.trial(t["id"])["metrics"]
+        assert metrics is not None
+        assert metrics["completion_time_s"] is None
+        assert "did not complete" in metrics["not_computable"]["completion_time_s"]
         for bad in ("", "  ", "x"):
             r = lab.http.post(f"/api/sessions/{sid}/trials/0/exclude", json={"reason": bad}, headers={"Authorization": f"Bearer {lab.api.token}"})
             assert r.status_code == 422, bad  # no exclusion without a reason
@@ -485,8 +495,10 @@ def test_an_operator_excludes_a_failing_trial_with_a_reason_and_it_is_counted(tm
         assert missing.value.status == 404
         s = lab.api.exclude_trial(sid, 0, "timed out again: the participant is tiring")
         assert s["trials"][0]["status"] == "excluded"
-        assert s["trials"][0]["excluded"]["reason"] == "timed out again: the participant is tiring"
-        assert s["trials"][0]["excluded"]["by"] == "admin"
+        excluded = s["trials"][0]["excluded"]
+        assert excluded is not None
+        assert excluded["reason"] == "timed out again: the participant is tiring"
+        assert excluded["by"] == "admin"
         with pytest.raises(ApiError) as again:
             lab.api.exclude_trial(sid, 0, "twice")
         assert again.value.status == 409
@@ -512,9 +524,10 @@ def test_an_operator_excludes_a_failing_trial_with_a_reason_and_it_is_counted(tm
 def test_a_dyads_planar_runs_go_to_the_lab_as_human_human_trials(lab: Lab):
     assert lab.control is not None
     d = lab.api.enrol("hhi")
-    for member in d["dyad"]:
+    members = d["dyad"] or []
+    for member in members:
         lab.api.consent(member["id"], "v1")
-    for member in d["dyad"]:
+    for member in members:
         lab.api.demographics(member["id"], **DEMOGRAPHICS)
     sid = d["session_id"]
     s = lab.api.session(sid)

@@ -137,6 +137,7 @@ def test_the_session_view_lists_practice_attempts_and_the_running_one(lab: Lab) 
     sid = p["session_id"]
     practice = lab.api.start_trial(sid, task="rotation", direction="cw")
     view = lab.api.session(sid)
+    assert view["running"] is not None
     assert view["running"]["id"] == practice["id"]
     assert [a["id"] for a in view["practice"]] == [practice["id"]]
     lab.control.finish()

@@ -18,7 +18,7 @@ from tests.server.test_api import DEMOGRAPHICS
 
 @pytest.mark.slow
 def test_a_trial_started_through_the_api_runs_in_the_control_process_and_is_recorded(tmp_path: Path):
-    settings = Settings(data_dir=tmp_path / "data", admin_password=ADMIN_PASSWORD, secret_key="s", control="sim", viser=False)
+    settings = Settings(data_dir=tmp_path / "data", admin_password=ADMIN_PASSWORD, secret_key="s", control="sim", viser=False, realtime=False)
     with TestClient(create_app(settings)) as http:
         api = ComanipClient.for_app(http)
         api.login("admin", ADMIN_PASSWORD)
@@ -37,20 +37,23 @@ def test_a_trial_started_through_the_api_runs_in_the_control_process_and_is_reco
         assert started["trial_file"]
         ended = api.wait_trial(started["id"], timeout_s=180)
         assert ended["state"] in ("completed", "aborted"), ended
-        assert ended["checksum"] == sha256_of(ended["trial_file"])
-        data = load_trial(Path(ended["trial_file"]))
+        path, metrics = ended["trial_file"], ended["metrics"]
+        assert path is not None
+        assert metrics is not None
+        assert ended["checksum"] == sha256_of(path)
+        data = load_trial(Path(path))
         assert data.counts()["mocap"] > 100
-        assert ended["metrics"]["samples"]["mocap"] == data.counts()["mocap"]
+        assert metrics["samples"]["mocap"] == data.counts()["mocap"]
         # the paper's metrics, computed from the recorded file when the trial ended
         from server.analysis.metrics import trial_metrics
         from server.analysis.series import from_trial_file
 
-        expected = trial_metrics(from_trial_file(ended["trial_file"]))
+        expected = trial_metrics(from_trial_file(path))
         for name in ("completion_time_s", "mje", "mtm", "avg_lateral_velocity"):
-            if expected[name] is None:
-                assert name in ended["metrics"]["not_computable"]
+            if expected[name] is None or (name == "completion_time_s" and ended["state"] != "completed"):
+                assert name in metrics["not_computable"]
             else:
-                assert ended["metrics"][name] == pytest.approx(expected[name])
+                assert metrics[name] == pytest.approx(expected[name])
         assert ended["spec"]["controller"] == api.session(sid)["trials"][0]["controller"]
         # the e-stop reaches the control process whatever state it is in
         assert api.estop("test")["sent"] is True

@@ -53,7 +53,7 @@ def test_after_a_restart_sessions_resume_and_a_running_trial_is_marked_aborted(t
         assert session["state"] == "block_1"
         trial = second.api.trial(running["id"])
         assert trial["state"] == "aborted"
-        assert "server stopped" in trial["reason"]
+        assert "server stopped" in (trial["reason"] or "")
         again = second.api.start_trial(sid)
         assert (again["schedule_index"], again["attempt"]) == (running["schedule_index"], 2)
         actions = [e["action"] for e in second.api.request("GET", "/api/audit", params={"entity": "trial"})]

@@ -11,13 +11,14 @@ import pytest
 
 from server.analysis.synthetic import mj_trial, write_trial_file
 from server.analysis.trialfile import unit_name
+from server.client import Attempt
 from tests.server.conftest import Lab
 from tests.server.test_api import enrolled_in_block_1
 
 SERIES = mj_trial("translation", t0=1.0, duration=6.0, interaction_x_n=2.0, tau_z=(0.0, 0.5))
 
 
-def _recorded(lab: Lab, tmp_path: Path) -> tuple[dict, Path]:
+def _recorded(lab: Lab, tmp_path: Path) -> tuple[Attempt, Path]:
     """A completed block trial whose file is a real recording of a minimum-jerk translation."""
     assert lab.control is not None
     p = enrolled_in_block_1(lab)
@@ -42,7 +43,9 @@ def test_a_trials_series_draws_its_path_against_the_minimum_jerk_reference(lab: 
     assert len(inside) > n / 2
     assert max(abs(m - r) for m, r in inside) < 1e-3
     t0, t1 = view["window_s"]
-    assert t1 - t0 == pytest.approx(trial["metrics"]["t_end_s"] - trial["metrics"]["t_start_s"], abs=1e-6)
+    metrics = trial["metrics"]
+    assert metrics is not None
+    assert t1 - t0 == pytest.approx(metrics["t_end_s"] - metrics["t_start_s"], abs=1e-6)
 
 
 @pytest.mark.parametrize("fmt", ["csv", "parquet", "arrow"])

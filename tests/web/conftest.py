@@ -44,8 +44,34 @@ after_each_controller = true
 """
 
 
+# A study whose block trials cannot complete (1.5 s to do a translation): the operator must be
+# able to get through it (an attempt limit of 2, and excluding a trial with a reason).
+FAILING_STUDY = """
+kind = "hri"
+name = "Failing controller study"
+seed = 12
+competency_training = true
+analysed_last_trials_per_task_type = 1
+max_attempts_per_trial = 2
+
+[controllers]
+A = "admittance"
+B = "evic"
+
+[[task_types]]
+name = "translation"
+first_direction = "left"
+trials_per_direction = 1
+timeout_s = 1.5
+
+[survey]
+instrument = "comanip-partner-12"
+after_each_controller = true
+"""
+
+
 def _server(tmp_path_factory: pytest.TempPathFactory, name: str, **kw: Any) -> Iterator[ConsoleServer]:
-    server = ConsoleServer(tmp_path_factory.mktemp(name), password=ADMIN_PASSWORD, studies={"uitest": UI_STUDY}, **kw)
+    server = ConsoleServer(tmp_path_factory.mktemp(name), password=ADMIN_PASSWORD, studies={"uitest": UI_STUDY, "uifail": FAILING_STUDY}, **kw)
     server.start()
     yield server
     server.stop()

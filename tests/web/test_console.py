@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import re
 import time
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -46,7 +47,7 @@ def run_trial(page: Any, index: int, first_attempt: int = 1) -> int:
     row = page.locator(f'#schedule tr[data-index="{index}"]')
     for attempt in range(first_attempt, first_attempt + TRIES):
         page.click("#start-trial")
-        expect(row).to_contain_text(re.compile(rf"a{attempt} (completed|aborted|timeout)"), timeout=TRIAL_S)
+        expect(row).to_contain_text(re.compile(rf"a{attempt} (completed|aborted|timed out)"), timeout=TRIAL_S)
         if f"a{attempt} completed" in row.inner_text():
             expect(row.locator("td:nth-child(7) .pill")).to_have_text("completed")
             return attempt
@@ -245,6 +246,136 @@ def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(bro
     expect(page.locator("#start-trial")).to_be_enabled()
     assert errors == []
     assert offline.outside == [], f"the pages reached outside this machine: {offline.outside[:5]}"
+
+
+def _card_number(page: Any, metric: str) -> str:
+    return page.locator(f'#card-numbers dd[data-metric="{metric}"]').inner_text().strip()
+
+
+def _shown(value: Any, digits: int, unit: str) -> str:
+    return "–" if value is None else f"{value:.{digits}f}{f' {unit}' if unit else ''}"
+
+
+def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_downloads(browser: Any, fast_server: ConsoleServer) -> None:
+    """A controller whose block trials cannot complete: each attempt's card says why it ended,
+    the operator excludes one trial with a reason and the attempt limit excludes the other, the
+    block ends, the outcomes count them; a trial replays (scrubbed to a time, the plots follow)
+    and its file downloads as a CSV with units; a missing file is said so, and nothing breaks."""
+    offline = Offline()
+    p = fast_server.session_in_competency("uifail")
+    token = fast_server.token()
+    page, errors = new_page(browser, offline)
+    page.goto(f"{fast_server.url}/#/session/{p['session_id']}")
+    sign_in(page)
+    expect(page.locator("#practice-task")).to_be_visible()
+    page.click("#start-trial")
+    summary = page.locator("#practice-summary")
+    expect(summary).to_contain_text(re.compile(r"^1 practice trial\(s\)"), timeout=TRIAL_S)
+    expect(summary).not_to_contain_text("running", timeout=TRIAL_S)
+
+    # The practice attempt's card: the numbers are the attempt's stored metrics.
+    practice = fast_server.api("GET", f"/api/sessions/{p['session_id']}", token=token)["practice"][0]
+    m = fast_server.api("GET", f"/api/trials/{practice['id']}", token=token)["metrics"]
+    expect(page.locator("#card-key")).to_have_text(practice["trial_key"])
+    expect(page.locator("#mode-timeline")).to_be_visible(timeout=TRIAL_S)
+    if practice["state"] == "completed":
+        assert _card_number(page, "completion_time_s") == _shown(m["completion_time_s"], 2, "s")
+    else:
+        assert _card_number(page, "completion_time_s") == "none: not completed"
+    assert _card_number(page, "mje") == _shown(m.get("mje"), 1, "")
+    assert _card_number(page, "mtm") == _shown(m.get("mtm"), 0, "")
+    assert _card_number(page, "final_position_error_m") == _shown(m["final_position_error_m"], 3, "m")
+    assert _card_number(page, "final_angle_error_rad") == _shown(m["final_angle_error_rad"], 3, "rad")
+    screenshot(page, "11-trial-card")
+
+    # Replay: scrubbed to 1.0 s, the clock, the plots and the mode follow.
+    expect(page.locator("#replay-scrub")).to_be_visible()
+    page.locator("#replay-scrub").evaluate("el => { el.value = '1.0'; el.dispatchEvent(new Event('input')); }")
+    expect(page.locator("#replay-time")).to_have_text("1.00 s")
+    expect(page.locator("#timer")).to_have_text("1.0 s")
+    expect(page.locator("#mode")).to_contain_text("(replay)")
+    samples = int(page.locator("#plot-torque").get_attribute("data-samples") or 0)
+    assert samples > 10  # the torques recorded in the first second, drawn
+    page.locator("#replay-scrub").evaluate("el => { el.value = '0.5'; el.dispatchEvent(new Event('input')); }")
+    expect(page.locator("#replay-time")).to_have_text("0.50 s")
+    assert int(page.locator("#plot-torque").get_attribute("data-samples") or 0) < samples
+    page.click("#replay-play")
+    expect(page.locator("#replay-play")).to_have_text("▶ Replay", timeout=TRIAL_S)  # played to its end
+    screenshot(page, "12-trial-replay")
+
+    # Its file, downloaded as a CSV: units in the column names.
+    with page.expect_download() as download:
+        page.click('#trial-card [data-download="csv"]')
+    target = ARTIFACTS / "exports" / f"{practice['trial_key']}.csv"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    download.value.save_as(str(target))
+    with target.open() as f:
+        rows = list(csv.DictReader(f))
+    assert {"channel", "t_s", "x_m", "y_m", "fx_n", "tz_nm"} <= set(rows[0])
+    assert {r["channel"] for r in rows} >= {"mocap", "ft_left", "ft_right"}
+
+    # Block 1: every trial times out. The first is excluded by the operator, with a reason.
+    page.click("#advance")
+    page.click("#advance")
+    expect(page.locator("#action h2")).to_contain_text("Block 1")
+    first = page.locator('#schedule tr[data-index="0"]')
+    page.click("#start-trial")
+    expect(first).to_contain_text("a1 timed out", timeout=TRIAL_S)
+    expect(page.locator("#card-status")).to_have_text("timed out")
+    expect(page.locator('#card-numbers dd[data-metric="completion_time_s"]')).to_have_text("none: not completed")
+    page.click('[data-exclude="0"]')
+    page.click('[data-confirm-exclude="0"]')  # no reason: refused
+    expect(page.locator("#banner")).to_contain_text("Not excluded")
+    page.click('[data-exclude="0"]')
+    page.fill('[data-exclude-reason="0"]', "the partner cannot finish in time")
+    page.click('[data-confirm-exclude="0"]')
+    expect(first.locator(".pill").first).to_have_text("excluded")
+    expect(first).to_contain_text("admin: the partner cannot finish in time")
+    # The second reaches the study's attempt limit (2) and is excluded; the block can end.
+    second = page.locator('#schedule tr[data-index="1"]')
+    for attempt in (1, 2):
+        page.click("#start-trial")
+        expect(second).to_contain_text(f"a{attempt} timed out", timeout=TRIAL_S)
+    expect(second).to_contain_text("attempt limit: 2 attempts did not complete")
+    expect(page.locator("#advance")).to_be_enabled()
+    screenshot(page, "13-excluded-trials")
+
+    # A trial whose file is gone: the card says so, the page goes on working.
+    attempts = fast_server.api("GET", f"/api/sessions/{p['session_id']}", token=token)["trials"][1]["attempts"]
+    gone = fast_server.api("GET", f"/api/trials/{attempts[0]['id']}", token=token)["trial_file"]
+    Path(gone).unlink()
+    page.click(f'#schedule [data-attempt="{attempts[0]["id"]}"]')
+    expect(page.locator("#card-error")).to_contain_text("is missing")
+    page.click(f'#schedule [data-attempt="{attempts[1]["id"]}"]')
+    expect(page.locator("#replay-scrub")).to_be_visible()
+
+    # The study's outcomes count every attempt and both exclusions.
+    page.goto(f"{fast_server.url}/#/study/uifail")
+    block = fast_server.api("GET", f"/api/sessions/{p['session_id']}", token=token)["trials"][0]["controller"]
+    row = page.locator(f'#outcomes tr[data-condition="{block}"][data-task="translation"]')
+    expect(row.locator('[data-key="attempts"]')).to_have_text("3")
+    expect(row.locator('[data-key="timed_out"]')).to_have_text("3")
+    expect(row.locator('[data-key="excluded"]')).to_have_text("2")
+    expect(row.locator('[data-key="completed"]')).to_have_text("0")
+    screenshot(page, "14-study-outcomes")
+    assert errors == []
+    assert offline.outside == [], f"the pages reached outside this machine: {offline.outside[:5]}"
+
+
+def test_the_api_docs_render_with_nothing_loaded_from_outside(browser: Any, fast_server: ConsoleServer) -> None:
+    """Swagger UI and ReDoc, from this server's own assets, on a machine with no way out."""
+    offline = Offline()
+    page, errors = new_page(browser, offline)
+    page.goto(fast_server.url + "/docs")
+    expect(page.locator(".swagger-ui .info .title")).to_contain_text("comanip")
+    expect(page.locator(".opblock-summary-path", has_text="/api/sessions/{session_id}/trials/{schedule_index}/exclude")).to_be_visible()
+    expect(page.locator(".btn.authorize")).to_be_visible()  # the bearer scheme
+    screenshot(page, "15-api-docs")
+    page.goto(fast_server.url + "/redoc")
+    expect(page.locator("h1", has_text="comanip")).to_be_visible()
+    screenshot(page, "16-api-redoc")
+    assert errors == []
+    assert offline.outside == [], f"the docs reached outside this machine: {offline.outside[:5]}"
 
 
 def _items(server: ConsoleServer) -> list[str]:

@@ -205,7 +205,8 @@
       const [study, list, bal, res] = await Promise.all([call("GET", `/api/studies/${key}`), call("GET", `/api/studies/${key}/participants`), call("GET", `/api/studies/${key}/balance`), call("GET", `/api/studies/${key}/results`)]);
       head.replaceChildren(h("p", {}, h("a", { href: "#/" }, "Studies"), " / ", study.key), h("h1", {}, study.name), h("p", { class: "muted" }, `${study.kind.toUpperCase()} · ${study.enrolled} enrolled · seed ${study.seed}`));
       const sessions = await Promise.all(list.map((p) => call("GET", `/api/sessions/${p.session_id}`)));
-      people.replaceChildren(...list.map((p, i) => {
+      if (!list.length) people.replaceChildren(h("tr", {}, h("td", { colspan: 5, class: "muted", id: "no-participants" }, "No participants yet. Enrol a participant to open their session: the schedule, counterbalancing and results appear as sessions run.")));
+      else people.replaceChildren(...list.map((p, i) => {
         const { total, done } = progressOf(sessions[i]);
         const bar = h("div", {});
         bar.style.width = `${total ? (100 * done) / total : 0}%`;
@@ -219,7 +220,13 @@
       const cell = (x) => (x.n ? (x.n > 1 ? `${fmt(x.mean, 3)} ± ${fmt(x.std, 3)}` : fmt(x.mean, 3)) : "–");
       const row = (r, withCode) => h("tr", {}, withCode ? h("td", {}, r.participant) : null, h("td", {}, `${r.label} (${r.controller})`), h("td", {}, r.task), h("td", {}, String(r.trials)), ...res.metrics.map((m) => h("td", {}, cell(r[m]))));
       const headRow = (withCode) => h("thead", {}, h("tr", {}, withCode ? h("th", {}, "Participant") : null, h("th", {}, "Controller"), h("th", {}, "Task"), h("th", {}, "n"), ...res.metrics.map((m) => h("th", {}, LABELS[m] || m))));
-      results.replaceChildren(h("h3", {}, "Study"), h("table", { id: "results-study" }, headRow(false), h("tbody", {}, res.study.map((r) => row(r, false)))), h("h3", {}, "Per participant"), h("table", { id: "results-participants" }, headRow(true), h("tbody", {}, res.per_participant.map((r) => row(r, true)))));
+      const OUTCOME_KEYS = [["attempts", "attempts"], ["completed", "completed"], ["timed_out", "timed out"], ["aborted", "aborted"], ["invalid", "invalid"], ["excluded", "trials excluded"], ["never_completed", "never completed"]];
+      const outcomeRows = Object.entries(res.outcomes || {}).flatMap(([condition, byTask]) => Object.entries(byTask).filter(([, c]) => c.attempts || c.excluded).map(([task, c]) => h("tr", { dataset: { condition, task } }, h("td", {}, condition), h("td", {}, task), ...OUTCOME_KEYS.map(([k]) => h("td", { dataset: { key: k } }, String(c[k] ?? 0))))));
+      results.replaceChildren(
+        h("h3", {}, "What became of every attempt"),
+        h("p", { class: "muted" }, "Every attempt counts here, whatever its outcome; a trial excluded (by an operator, or after the study's attempt limit) is left out of the means below."),
+        outcomeRows.length ? h("table", { class: "outcomes", id: "outcomes" }, h("thead", {}, h("tr", {}, h("th", {}, "Condition"), h("th", {}, "Task"), ...OUTCOME_KEYS.map(([, label]) => h("th", {}, label)))), h("tbody", {}, outcomeRows)) : h("p", { class: "muted" }, "No attempts yet."),
+        h("h3", {}, "Study"), h("table", { id: "results-study" }, headRow(false), h("tbody", {}, res.study.map((r) => row(r, false)))), h("h3", {}, "Per participant"), h("table", { id: "results-participants" }, headRow(true), h("tbody", {}, res.per_participant.map((r) => row(r, true)))));
       const colours = { A: "#1f5fa8", B: "#f08c28" };
       barChart(chart, res.study.map((r) => ({ name: `${r.label} ${r.task}`, mean: r.completion_time_s.mean, std: r.completion_time_s.std, n: r.completion_time_s.n, color: colours[r.label] })));
     }
@@ -241,14 +248,18 @@
     const modeEl = h("span", { class: "mode", id: "mode" }, "–");
     const timerEl = h("span", { class: "timer", id: "timer" }, "0.0 s");
     const controlEl = h("span", { class: "muted", id: "control" }, "");
+    const trialCard = h("div", { class: "card hidden", id: "trial-card" });
     const viserFrame = h("iframe", { class: "viser", id: "viser", title: "Live 3D view of the lab" });
     const viserNote = h("p", { class: "muted" }, "The 3D view appears when the control process serves it.");
+    const fullScreen = h("button", { type: "button", class: "small", id: "viser-fullscreen", title: "Show the 3D view on the whole screen (Esc to leave)" }, "Full screen");
+    fullScreen.addEventListener("click", () => { if (viserFrame.requestFullscreen) viserFrame.requestFullscreen().catch(() => {}); });
     const tauCanvas = h("canvas", { class: "plot", id: "plot-torque" });
     const twistCanvas = h("canvas", { class: "plot", id: "plot-twist" });
     const th = (state.hello && state.hello.thresholds) || { tau_z_nm: 3, tau_x_nm: 1.5 };
     const tauChart = new StripChart(tauCanvas, { series: [{ color: "#b42318" }, { color: "#1f5fa8" }], unit: "N·m", thresholds: [{ value: th.tau_z_nm, color: "#b42318" }, { value: th.tau_x_nm, color: "#1f5fa8" }] });
     const twistChart = new StripChart(twistCanvas, { series: [{ color: "#1a7f37" }, { color: "#f08c28" }, { color: "#8c50b4" }], unit: "m/s, rad/s" });
     let data = null, lastSignature = null, link = null, telemetryTrial = null, viserPort = null;
+    let chosenAttempt = null, shownAttempt = null, cardSignature = null, replay = null;
 
     noteButton.addEventListener("click", async () => {
       if (!noteText.value.trim()) return;
@@ -261,11 +272,12 @@
       h("div", { class: "runner" },
         h("div", {},
           action,
+          trialCard,
           h("div", { class: "card" }, h("h2", {}, "Schedule"), h("div", { class: "scroll" }, h("table", { class: "schedule", id: "schedule" }, h("thead", {}, h("tr", {}, ["#", "Block", "Label", "Task", "Direction", "Rep", "Status", "Attempts", ""].map((x) => h("th", {}, x)))), scheduleBody)), practiceList),
           tabletCard,
           h("div", { class: "card notes" }, h("h2", {}, "Notes"), noteText, h("p", {}, noteButton), notesList)),
         h("div", {},
-          h("div", { class: "card" }, h("div", { class: "now" }, h("span", {}, "Mode ", modeEl), h("span", {}, "Trial time ", timerEl), controlEl), viserFrame, viserNote),
+          h("div", { class: "card" }, h("div", { class: "now" }, h("span", {}, "Mode ", modeEl), h("span", {}, "Trial time ", timerEl), controlEl), viserFrame, h("p", { class: "inline muted" }, viserNote, " ", fullScreen)),
           h("div", { class: "card" },
             h("h3", {}, "Partner torques at the board centre"), tauCanvas,
             h("div", { class: "legend" }, h("i", { class: "l-tz" }), "τz", h("i", { class: "l-tx" }), "τx", " · dashed: EVIC's thresholds ±", String(th.tau_z_nm), " and ±", String(th.tau_x_nm), " N·m"),
@@ -275,6 +287,8 @@
     for (const [cls, colour] of [["l-tz", "#b42318"], ["l-tx", "#1f5fa8"], ["l-vx", "#1a7f37"], ["l-vy", "#f08c28"], ["l-wz", "#8c50b4"]]) for (const el of app.querySelectorAll(`i.${cls}`)) el.style.background = colour;
 
     function setViser(port) {
+      // A restarted control process serves on a new port: the view follows it (read with the
+      // control status on every refresh, and every few seconds: see `watchControl` below).
       if (!port || port === viserPort) return;
       viserPort = port;
       viserFrame.src = `${location.protocol}//${location.hostname}:${port}/`;
@@ -283,7 +297,9 @@
 
     async function act(method, path, body, what) {
       try {
-        return await call(method, path, body);
+        const out = await call(method, path, body);
+        hideBanner();  // what went wrong before no longer applies
+        return out;
       } catch (err) {
         show(`${what}: ${err.message}`, "bad");
         return null;
@@ -395,11 +411,35 @@
       if (st.startsWith("block_")) return blockPanel();
       if (st.startsWith("survey_")) return surveyPanel();
       if (st === "complete") return h("div", {}, h("h2", {}, "Session complete"), h("p", {}, h("a", { href: `#/study/${data.study}` }, "Back to the study and its results")));
+      if (st === "debrief") {
+        return h("div", { id: "debrief" }, h("h2", {}, "Debrief"),
+          h("p", {}, "Tell the participant what the study was about: the two partners A and B were two robot controllers, and which was which (the schedule shows it). Answer their questions; note anything they say about the session below."),
+          h("p", { class: "muted" }, "Their link stops opening when the session is complete."),
+          advanceButton("Debriefed: complete the session"));
+      }
       return h("div", {}, h("h2", {}, st), data.waiting_for ? h("p", { class: "muted" }, `Waiting for: ${data.waiting_for}`) : null, data.next ? advanceButton() : null);
     }
 
     function attemptsCell(t) {
-      return t.attempts.map((a) => h("span", { class: `pill ${a.state}`, title: a.reason || "" }, `a${a.attempt} ${a.state}`));
+      return t.attempts.map((a) => {
+        const pill = h("button", { type: "button", class: `pill ${a.state}${a.id === shownAttempt ? " shown" : ""}`, title: `${outcomeWords(a)}${a.reason ? `: ${a.reason}` : ""} (show its card)`, dataset: { attempt: String(a.id) } }, `a${a.attempt} ${outcomeWords(a)}`);
+        pill.addEventListener("click", () => { chosenAttempt = a.id; renderCard(); renderSchedule(); });
+        return pill;
+      });
+    }
+
+    function excludeButton(t) {
+      const failed = t.attempts.some((a) => a.state === "aborted" || a.state === "invalid");
+      if (t.block !== data.block || t.status !== "to do" || !failed) return null;
+      const b = h("button", { type: "button", class: "small", dataset: { exclude: String(t.index) } }, "Exclude trial…");
+      b.addEventListener("click", () => {
+        const reason = h("input", { placeholder: "why it is left out (required)", value: "", "aria-label": "reason for excluding", dataset: { excludeReason: String(t.index) } });
+        const ok = h("button", { type: "button", class: "danger small", dataset: { confirmExclude: String(t.index) } }, "Exclude");
+        ok.addEventListener("click", async () => { await act("POST", `/api/sessions/${id}/trials/${t.index}/exclude`, { reason: reason.value }, "Not excluded"); });
+        b.replaceWith(h("span", { class: "inline" }, reason, ok));
+        reason.focus();
+      });
+      return b;
     }
 
     function invalidButton(t) {
@@ -416,11 +456,85 @@
       return b;
     }
 
+    // -- the trial card: the chosen attempt, else the last one that ended ---------------------
+    function allAttempts() { return [...data.trials.flatMap((t) => t.attempts), ...data.practice]; }
+    function renderCard() {
+      const ended = allAttempts().filter((a) => a.state !== "running");
+      const a = ended.find((x) => x.id === chosenAttempt) || ended.reduce((best, x) => (!best || x.id > best.id ? x : best), null);
+      if (!a) { trialCard.classList.add("hidden"); return; }
+      const signature = `${a.id}:${a.state}:${a.metrics ? 1 : 0}`;
+      if (signature === cardSignature) return;
+      cardSignature = signature;
+      shownAttempt = a.id;
+      if (replay) { replay.pause(); replay = null; }
+      trialCard.classList.remove("hidden");
+      const m = a.metrics || {};
+      const why = m.not_computable || {};
+      const num = (key, digits, unit) => (m[key] === null || m[key] === undefined ? h("span", { class: "muted", title: why[key] || "not computed" }, "–") : `${fmt(m[key], digits)}${unit ? ` ${unit}` : ""}`);
+      const trialOf = data.trials.find((t) => t.index === a.schedule_index);
+      const what = trialOf ? trialLine(trialOf) : `practice: ${a.spec.task} ${a.spec.direction}`;
+      const body = h("div", { id: "trial-card-body" }, h("p", { class: "muted" }, "Loading the recorded trial…"));
+      const downloads = h("p", { class: "inline downloads" }, "Download: ", ...["csv", "parquet", "arrow"].map((f) => h("a", { class: "button small", href: `/api/trials/${a.id}/file?format=${f}`, download: `${a.trial_key}.${f}`, dataset: { download: f } }, f.toUpperCase())));
+      trialCard.replaceChildren(
+        h("h2", {}, "Trial ", h("span", { id: "card-key" }, a.trial_key)),
+        h("p", {}, h("span", { class: `pill ${a.state}`, id: "card-status" }, outcomeWords(a)), " ", what, a.reason ? h("span", { class: "why", id: "card-reason" }, ` — ${a.reason}`) : null),
+        h("dl", { class: "numbers", id: "card-numbers" },
+          h("dt", {}, "Completion time"), h("dd", { dataset: { metric: "completion_time_s" } }, a.state === "completed" ? num("completion_time_s", 2, "s") : h("span", { class: "muted" }, "none: not completed")),
+          h("dt", {}, "MJ error"), h("dd", { dataset: { metric: "mje" } }, num("mje", 1, "")),
+          h("dt", {}, "MTM"), h("dd", { dataset: { metric: "mtm" } }, num("mtm", 0, "")),
+          h("dt", {}, "Final position error"), h("dd", { dataset: { metric: "final_position_error_m" } }, num("final_position_error_m", 3, "m")),
+          h("dt", {}, "Final angle error"), h("dd", { dataset: { metric: "final_angle_error_rad" } }, num("final_angle_error_rad", 3, "rad"))),
+        body,
+        downloads);
+      showView(a, body).catch(() => {});
+    }
+
+    async function showView(a, body) {
+      let view;
+      try { view = await call("GET", `/api/trials/${a.id}/series?points=800`); } catch (err) { view = { error: err.message }; }
+      if (shownAttempt !== a.id) return;
+      if (view.error) { body.replaceChildren(h("p", { class: "error", id: "card-error", role: "alert" }, `No replay for this trial: ${view.error}`)); return; }
+      const path = h("canvas", { class: "plot", id: "trial-path" });
+      const top = h("canvas", { class: "topview", id: "replay-top" });
+      const play = h("button", { type: "button", id: "replay-play" }, "▶ Replay");
+      const scrub = h("input", { type: "range", id: "replay-scrub", min: 0, max: String(view.t_s[view.t_s.length - 1] || 0), step: "0.01", value: "0", "aria-label": "replay time" });
+      const speed = h("select", { id: "replay-speed", "aria-label": "replay speed" }, ["0.25", "0.5", "1", "2", "4"].map((x) => h("option", { value: x, selected: x === "1" }, `${x}×`)));
+      const clock = h("span", { class: "timer", id: "replay-time" }, "0.00 s");
+      body.replaceChildren(
+        h("h3", {}, "Controller modes"), modeBar(view),
+        h("h3", {}, view.task === "rotation" ? "Heading against its minimum-jerk reference (dashed)" : "Lateral position against its minimum-jerk reference (dashed)"), path,
+        h("div", { class: "replay" }, top, h("div", {}, h("p", { class: "inline" }, play, " ", speed, " ", clock), scrub, h("p", { class: "muted" }, "The replay draws the torque and twist plots (right) and this top view in step; the shaded band of the path is the completion window."))));
+      requestAnimationFrame(() => { pathPlot(path, view); topView(top, view, 0); });
+      const frame = (i, t) => {
+        clock.textContent = `${t.toFixed(2)} s`;
+        scrub.value = String(t);
+        pathPlot(path, view, t);
+        topView(top, view, i);
+        tauChart.clear(); twistChart.clear();
+        const from = replay ? replay.index(Math.max(0, t - tauChart.window)) : 0;
+        for (let k = from; k <= i; k++) {
+          if (view.tau_z_nm) tauChart.push(view.t_s[k], [view.tau_z_nm[k], view.tau_x_nm[k]]);
+          twistChart.push(view.t_s[k], [view.vx_mps[k], view.vy_mps[k], view.wz_radps[k]]);
+        }
+        const current = view.modes.filter((x) => x.t_s <= t && !String(x.mode).startsWith("end:")).pop();
+        modeEl.textContent = current ? `${current.mode} (replay)` : "– (replay)";
+        timerEl.textContent = `${t.toFixed(1)} s`;
+      };
+      replay = new Replay(view, frame);
+      replay.onEnd = () => { play.textContent = "▶ Replay"; };
+      play.addEventListener("click", () => {
+        if (replay.playing) { replay.pause(); play.textContent = "▶ Replay"; } else { replay.play(); play.textContent = "❚❚ Pause"; }
+      });
+      scrub.addEventListener("input", () => { replay.pause(); play.textContent = "▶ Replay"; replay.seek(Number(scrub.value)); });
+      speed.addEventListener("change", () => { replay.speed = Number(speed.value); });
+    }
+
     function renderSchedule() {
       const currentIndex = data.running ? data.running.schedule_index : (data.trials.find((t) => t.block === data.block && t.status !== "completed" && t.status !== "excluded") || {}).index;
       scheduleBody.replaceChildren(...data.trials.map((t) => h("tr", { class: t.index === currentIndex ? "current" : "", dataset: { index: String(t.index) } },
         h("td", {}, String(t.index)), h("td", {}, String(t.block)), h("td", {}, t.label, h("span", { class: "muted" }, ` ${t.controller}`)), h("td", {}, t.task), h("td", {}, t.direction), h("td", {}, `${t.repetition}${t.analysed ? " ★" : ""}`),
-        h("td", {}, h("span", { class: `pill ${t.status === "to do" ? "" : t.status}` }, t.status)), h("td", { class: "attempts" }, attemptsCell(t)), h("td", {}, invalidButton(t)))));
+        h("td", {}, h("span", { class: `pill ${t.status === "to do" ? "" : t.status}` }, t.status), t.excluded ? h("div", { class: "muted small why", title: t.excluded.by }, `${t.excluded.by}: ${t.excluded.reason}`) : null),
+        h("td", { class: "attempts" }, attemptsCell(t)), h("td", { class: "inline" }, invalidButton(t), excludeButton(t)))));
       practiceList.replaceChildren(data.practice.length ? h("p", { class: "muted" }, `Practice: ${data.practice.map((a) => `${a.spec.label} ${a.spec.task} ${a.spec.direction} (${a.state})`).join(" · ")}`) : "", h("p", { class: "muted" }, "★ analysed trial (the last two of each task type per controller)"));
     }
 
@@ -457,6 +571,7 @@
       steps.replaceChildren(...data.states.map((x, i) => h("span", { class: `pill ${i < at ? "done" : i === at ? "current" : ""}` }, x)));
       const signature = JSON.stringify([data.state, data.running && data.running.id, data.can_advance, data.waiting_for, data.trials.map((t) => t.status + t.attempts.length), data.practice.length, !!(state.latch && state.latch.latched)]);
       if (signature !== lastSignature) { lastSignature = signature; action.replaceChildren(actionPanel()); }
+      renderCard();
       renderSchedule();
       if (!tabletCard.childElementCount) renderTablet().catch(() => {});
       notesList.replaceChildren(...notes.slice().reverse().map((n) => h("li", {}, h("span", { class: "muted" }, `${n.at.slice(11, 19)} ${n.by}${n.trial_key ? ` during ${n.trial_key}` : ""}: `), n.text)));
@@ -469,6 +584,7 @@
       // This session's trials only (keys are "<study>-<participant>-..."); a fast simulated trial
       // can stream before this page has re-read the session and seen it running.
       if (!data || !d.trial_id || !d.trial_id.startsWith(`${data.study}-${data.participant}-`)) return;
+      if (replay && replay.playing) replay.pause();
       if (telemetryTrial !== d.trial_id) { telemetryTrial = d.trial_id; tauChart.clear(); twistChart.clear(); }
       modeEl.textContent = d.mode;
       timerEl.textContent = `${d.t.toFixed(1)} s`;
@@ -489,6 +605,13 @@
         timerEl.textContent = `${Math.max(0, (Date.now() - Date.parse(iso)) / 1000).toFixed(1)} s`;
       }
     }, 200);
+
+    // The control status (its 3D view's port, the latch) is read again every 5 s, so that a
+    // control process or server that restarted without any change to announce is followed.
+    const watchControl = setInterval(async () => {
+      if (!document.body.contains(viserFrame)) { clearInterval(watchControl); return; }
+      try { const control = await call("GET", "/api/control"); setViser(control.viser_port); applyLatch(control.estop); } catch (err) { /* shown by the connection badge */ }
+    }, 5000);
 
     refresh();
     return { refresh, onTelemetry, onHello, readsControl: true };

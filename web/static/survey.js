@@ -79,7 +79,8 @@
       }
       if (showing !== data.survey_index) { thanked = false; form(data); }
     } catch (err) {
-      message(err.status === 403 ? "This link is not valid" : "Cannot load the survey", err.status === 403 ? "Please ask the experimenter for a new one." : err.message, false);
+      if (err.status === 403 && /session has ended/.test(err.message)) message("Thank you for taking part", "The session has ended; this link no longer opens anything.", true);
+      else message(err.status === 403 ? "This link is not valid" : "Cannot load the survey", err.status === 403 ? "Please ask the experimenter for a new one." : err.message, false);
     }
   }
 

@@ -2,19 +2,27 @@
 
 from __future__ import annotations
 
+from datetime import UTC, datetime
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
-from sqlalchemy import select
+from sqlalchemy import delete, select
 
 from server.api.deps import COOKIE, DB, CurrentOperator, over_tls
 from server.core.security import check_password, hash_password
 from server.core.throttle import SignInThrottle
 from server.crud import audit
-from server.models import Operator
-from server.schemas import LoginIn, OperatorIn
+from server.models import EndedSignIn, Operator
+from server.schemas import LoginIn, OperatorIn, Problem
 
-router = APIRouter(prefix="/api/auth", tags=["auth"])
+router = APIRouter(
+    prefix="/api/auth",
+    tags=["auth"],
+    responses={
+        401: {"model": Problem, "description": "wrong username or password, or not signed in"},
+        429: {"model": Problem, "description": "too many sign-in attempts; retry after `Retry-After` seconds"},
+    },
+)
 
 
 @router.post("/login", responses={429: {"description": "too many failed sign-ins for this username or from this address (Retry-After)"}})
@@ -40,21 +48,26 @@ def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[s
     lifetime = request.app.state.settings.token_lifetime_s
     token = request.app.state.signer.operator_token(op.id, op.username, op.token_version, lifetime)
     response.set_cookie(COOKIE, token, max_age=int(lifetime), httponly=True, samesite="strict", secure=over_tls(request))
+    db.execute(delete(EndedSignIn).where(EndedSignIn.expires_at < datetime.now(UTC)))  # their tokens have expired anyway
     audit.record(db, op.username, "auth.login", "operator", op.id)
     db.commit()
     return {"token": token, "username": op.username, "expires_in_s": lifetime}
 
 
 @router.post("/logout")
-def logout(response: Response, operator: CurrentOperator, db: DB) -> dict[str, Any]:
-    """Sign out everywhere: every token this operator holds stops working."""
+def logout(response: Response, operator: CurrentOperator, db: DB, everywhere: bool = False) -> dict[str, Any]:
+    """Sign out: this sign-in's token stops working (the operator's other sign-ins, another
+    browser or a script, go on). ``?everywhere=true``: every token the operator holds stops."""
     response.delete_cookie(COOKIE)
-    op = db.get(Operator, operator.id)
-    assert op is not None
-    op.token_version += 1
-    audit.record(db, operator.username, "auth.logout", "operator", operator.id)
+    if everywhere or operator.sid is None:
+        op = db.get(Operator, operator.id)
+        assert op is not None
+        op.token_version += 1
+    else:
+        db.add(EndedSignIn(sid=operator.sid, operator_id=operator.id, expires_at=datetime.fromtimestamp(operator.expires, UTC)))
+    audit.record(db, operator.username, "auth.logout", "operator", operator.id, None, {"everywhere": everywhere or operator.sid is None})
     db.commit()
-    return {"signed_out": operator.username}
+    return {"signed_out": operator.username, "everywhere": everywhere or operator.sid is None}
 
 
 @router.get("/me")

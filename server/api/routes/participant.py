@@ -12,9 +12,9 @@ from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud import surveys
 from server.crud.errors import Conflict
-from server.schemas import SurveyIn
+from server.schemas import PARTICIPANT_ERRORS, SurveyIn
 
-router = APIRouter(prefix="/api/participant/{token}", tags=["participant"])
+router = APIRouter(prefix="/api/participant/{token}", tags=["participant"], responses=PARTICIPANT_ERRORS)
 
 
 @router.get("")

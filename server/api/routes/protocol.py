@@ -3,22 +3,23 @@
 from __future__ import annotations
 
 import io
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import segno
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Path, Query, Request
 from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
 
+from server.analysis.trialfile import FORMATS as FILE_FORMATS
 from server.api.deps import DB, CurrentOperator, Id, Trials, operator_token_valid
 from server.core.estop import EstopGate, read_some, reason_of
 from server.crud import audit, surveys, trials
 from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud.trials import TrialService
-from server.schemas import ConsentIn, DemographicsIn, EstopResetIn, NoteIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
+from server.schemas import OPERATOR_ERRORS, ConsentIn, DemographicsIn, EstopResetIn, ExcludeIn, NoteIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
 
-router = APIRouter(prefix="/api", tags=["protocol"])
+router = APIRouter(prefix="/api", tags=["protocol"], responses=OPERATOR_ERRORS)
 
 
 @router.get("/participants/{participant_id}")
@@ -121,6 +122,13 @@ def start_trial(session_id: Id, body: TrialStartIn, operator: CurrentOperator, s
     )
 
 
+@router.post("/sessions/{session_id}/trials/{schedule_index}/exclude")
+def exclude_trial(session_id: Id, schedule_index: Annotated[int, Path(ge=0, le=10_000)], body: ExcludeIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    """Leave a scheduled trial of the current block out, with a reason (audited): the block goes
+    on without it and the results count it as excluded. 409 while it runs or once it completed."""
+    return service.exclude(session_id, schedule_index, operator.username, body.reason)
+
+
 @router.post("/sessions/{session_id}/surveys", status_code=201)
 def submit_survey(session_id: Id, body: SurveyIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """Enter a survey for the participant (e.g. from paper); the participant's link does the same."""
@@ -133,6 +141,26 @@ def submit_survey(session_id: Id, body: SurveyIn, operator: CurrentOperator, db:
 @router.get("/trials/{attempt_id}")
 def get_trial(attempt_id: Id, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     return sess.attempt_view(trials.get(db, attempt_id))
+
+
+@router.get("/trials/{attempt_id}/series")
+def trial_series(attempt_id: Id, request: Request, operator: CurrentOperator, db: DB, points: Annotated[int, Query(ge=10, le=5000)] = 600) -> dict[str, Any]:
+    """The recorded trial as the console's card and replay draw it, thinned to about ``points``
+    samples: the board's pose, the task's coordinate against its minimum-jerk reference, the
+    partner's torques at the board centre, the board's twist and the controller's modes.
+    404 when the attempt recorded no file or it is gone; 422 when the file cannot be read."""
+    return trials.file_view(trials.get(db, attempt_id), request.app.state.settings.data_dir, points)
+
+
+@router.get("/trials/{attempt_id}/file", response_class=Response, responses={200: {"content": {media: {} for media, _ in FILE_FORMATS.values()}}})
+def trial_file(attempt_id: Id, request: Request, operator: CurrentOperator, db: DB, format: Literal["arrow", "csv", "parquet"] = "parquet") -> Response:
+    """The trial's recorded samples as one table with units in the column names (``t_s``,
+    ``fx_n``, ``tz_nm``, ...): an Arrow IPC file, a CSV or a Parquet file, each read by pandas in
+    one call (see :mod:`server.analysis.trialfile`)."""
+    a = trials.get(db, attempt_id)
+    data = trials.download(a, request.app.state.settings.data_dir, format)
+    media, ext = FILE_FORMATS[format]
+    return Response(data, media_type=media, headers={"Content-Disposition": f'attachment; filename="{a.trial_key}.{ext}"', "Cache-Control": "no-store"})
 
 
 @router.post("/trials/{attempt_id}/stop")

@@ -13,8 +13,9 @@ from server.api.deps import DB, CurrentOperator
 from server.crud import audit, export, results, studies
 from server.crud import participants as parts
 from server.models import Study
+from server.schemas import OPERATOR_ERRORS
 
-router = APIRouter(prefix="/api", tags=["studies"])
+router = APIRouter(prefix="/api", tags=["studies"], responses=OPERATOR_ERRORS)
 StudyKey = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
