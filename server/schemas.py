@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
+from typing_extensions import TypedDict
 
 from control.errors import ConfigError
 
@@ -113,3 +114,88 @@ PARTICIPANT_ERRORS: dict[int | str, dict[str, Any]] = {
     403: _problem("the participant link is not valid, was replaced, or has expired with the session"),
     409: _problem("nothing to answer now, or the survey was answered already"),
 }
+
+
+# -- answers (documented in the OpenAPI; the typed client returns them) ----------------------------
+class Attempt(TypedDict):
+    """One attempt at a scheduled trial (``schedule_index`` >= 0) or a practice trial (< 0)."""
+
+    id: int
+    site: str
+    session_id: int
+    schedule_index: int
+    attempt: int
+    trial_key: str
+    state: str  # running, completed, aborted (timed out, stopped, failed), invalid
+    spec: dict[str, Any]  # what was run: label, controller (unless blinded), task, direction, ...
+    outcome: str | None  # completed, timeout, stopped, aborted, invalid
+    reason: str | None
+    trial_file: str | None
+    checksum: str | None
+    metrics: dict[str, Any] | None  # the paper's metrics (server/analysis/metrics.py) once it ended
+    started_at: str | None
+    ended_at: str | None
+
+
+class ScheduledTrial(TypedDict, total=False):
+    """One trial of a session's schedule, with its attempts and what became of it."""
+
+    index: int
+    block: int
+    label: str
+    controller: str
+    task: str
+    direction: str | None  # None for a dyad's run the lab does not simulate
+    repetition: int
+    analysed: bool
+    attempts: list[Attempt]
+    status: str  # to do, running, completed, excluded
+    excluded: dict[str, Any] | None  # by (an operator or "attempt limit"), reason, at
+    timeout_s: float
+    # A dyad study's runs: the task's number (``task`` is its name), the lab's planar task for
+    # it, and whether the follower is blindfolded.
+    task_number: int
+    simulated_as: str | None
+    blind: bool
+
+
+class SessionView(TypedDict):
+    """A session as the console shows it."""
+
+    id: int
+    participant: str
+    participant_id: int
+    study: str
+    state: str
+    states: list[str]
+    next: str | None
+    can_advance: bool
+    waiting_for: str | None  # why it cannot go on yet
+    block: int | None
+    label: str | None  # the partner's blinded label in a block or the survey after it
+    schedule: dict[str, Any]
+    trials: list[ScheduledTrial]
+    practice: list[Attempt]
+    running: Attempt | None
+
+
+class Enrolment(TypedDict, total=False):
+    """A participant (in a dyad study, its first member, with ``dyad``) and their session."""
+
+    id: int
+    code: str
+    study: str
+    enrolment_index: int
+    member: int
+    dyad: list[dict[str, Any]] | None
+    session_id: int
+    state: str  # the session's
+    consent: bool
+    demographics: bool
+    created_at: str | None
+
+
+class SignIn(TypedDict):
+    token: str
+    username: str
+    expires_in_s: float

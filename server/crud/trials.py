@@ -292,8 +292,8 @@ class TrialService:
 
     def exclude(self, session_id: int, schedule_index: int, actor: str, reason: str) -> dict[str, Any]:
         """Leave a scheduled trial of the current block out, with a reason (audited): the block
-        goes on without it, and the results and reports count it as excluded. A running trial is
-        stopped first; a completed one is not excluded (mark its attempt invalid to run it again)."""
+        goes on without it, and the results and reports count it as excluded. A running trial must
+        be stopped first; a completed one is not excluded (mark its attempt invalid to leave it out)."""
         with self.database.session() as db:
             session = sess.get(db, session_id, lock=True)
             block = block_of_state(session.state)

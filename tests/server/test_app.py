@@ -29,6 +29,18 @@ def test_the_openapi_says_how_to_sign_in_and_what_each_error_means(lab: Lab) -> 
                 assert {"403", "404", "409"} <= set(op["responses"]), (method, path)
                 assert op["responses"]["409"]["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/Problem"}
     assert operator_operations >= 30
+    # The main answers are documented: an attempt, a session, an enrolment, a sign-in.
+    answers = {
+        ("/api/trials/{attempt_id}", "get", "200"): "Attempt",
+        ("/api/sessions/{session_id}/trials", "post", "201"): "Attempt",
+        ("/api/sessions/{session_id}", "get", "200"): "SessionView",
+        ("/api/sessions/{session_id}/trials/{schedule_index}/exclude", "post", "200"): "SessionView",
+        ("/api/studies/{key}/participants", "post", "201"): "Enrolment",
+        ("/api/auth/login", "post", "200"): "SignIn",
+    }
+    for (path, method, code), model in answers.items():
+        assert spec["paths"][path][method]["responses"][code]["content"]["application/json"]["schema"]["$ref"] == f"#/components/schemas/{model}", path
+    assert {"id", "state", "outcome", "reason", "metrics", "trial_file"} <= set(spec["components"]["schemas"]["Attempt"]["properties"])
     participant = spec["paths"]["/api/participant/{token}/survey"]["get"]
     assert "403" in participant["responses"]
     assert "security" not in participant

@@ -13,7 +13,7 @@ from server.core.security import check_password, hash_password
 from server.core.throttle import SignInThrottle
 from server.crud import audit
 from server.models import EndedSignIn, Operator
-from server.schemas import LoginIn, OperatorIn, Problem
+from server.schemas import LoginIn, OperatorIn, Problem, SignIn
 
 router = APIRouter(
     prefix="/api/auth",
@@ -25,7 +25,13 @@ router = APIRouter(
 )
 
 
-@router.post("/login", responses={429: {"description": "too many failed sign-ins for this username or from this address (Retry-After)"}})
+@router.post(
+    "/login",
+    responses={
+        200: {"model": SignIn, "description": "the token to send as `Authorization: Bearer <token>`"},
+        429: {"description": "too many failed sign-ins for this username or from this address (Retry-After)"},
+    },
+)
 def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[str, Any]:
     """Sign in. Failed attempts are throttled per username and per address
     (``COMANIP_LOGIN_RATE_PER_USER``, ``COMANIP_LOGIN_RATE_PER_ADDRESS``); the cookie is

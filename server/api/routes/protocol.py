@@ -17,12 +17,12 @@ from server.crud import audit, surveys, trials
 from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud.trials import TrialService
-from server.schemas import OPERATOR_ERRORS, ConsentIn, DemographicsIn, EstopResetIn, ExcludeIn, NoteIn, ReasonIn, SurveyIn, TransitionIn, TrialStartIn
+from server.schemas import OPERATOR_ERRORS, Attempt, ConsentIn, DemographicsIn, Enrolment, EstopResetIn, ExcludeIn, NoteIn, ReasonIn, SessionView, SurveyIn, TransitionIn, TrialStartIn
 
 router = APIRouter(prefix="/api", tags=["protocol"], responses=OPERATOR_ERRORS)
 
 
-@router.get("/participants/{participant_id}")
+@router.get("/participants/{participant_id}", responses={200: {"model": Enrolment, "description": "the participant and their session"}})
 def get_participant(participant_id: Id, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     return parts.view(db, parts.get(db, participant_id))
 
@@ -63,7 +63,7 @@ def participant_link_qr(participant_id: Id, request: Request, operator: CurrentO
     return Response(svg.getvalue(), media_type="image/svg+xml", headers={"Cache-Control": "no-store"})
 
 
-@router.post("/participants/{participant_id}/consent", status_code=201)
+@router.post("/participants/{participant_id}/consent", status_code=201, responses={201: {"model": Enrolment, "description": "the participant and their session"}})
 def consent(participant_id: Id, body: ConsentIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     p = parts.get(db, participant_id)
     parts.record_consent(db, p, body.version, operator.username)
@@ -72,7 +72,7 @@ def consent(participant_id: Id, body: ConsentIn, operator: CurrentOperator, db: 
     return parts.view(db, p)
 
 
-@router.post("/participants/{participant_id}/demographics", status_code=201)
+@router.post("/participants/{participant_id}/demographics", status_code=201, responses={201: {"model": Enrolment, "description": "the participant and their session"}})
 def demographics(participant_id: Id, body: DemographicsIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     p = parts.get(db, participant_id)
     parts.record_demographics(db, p, body.model_dump(), operator.username)
@@ -81,12 +81,12 @@ def demographics(participant_id: Id, body: DemographicsIn, operator: CurrentOper
     return parts.view(db, p)
 
 
-@router.get("/sessions/{session_id}")
+@router.get("/sessions/{session_id}", responses={200: {"model": SessionView, "description": "the session"}})
 def get_session(session_id: Id, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     return sess.view(db, sess.get(db, session_id))
 
 
-@router.post("/sessions/{session_id}/transition")
+@router.post("/sessions/{session_id}/transition", responses={200: {"model": SessionView, "description": "the session"}})
 def transition(session_id: Id, body: TransitionIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """Move the session to its next state; 409 says what is allowed next."""
     s = sess.get(db, session_id, lock=True)
@@ -108,7 +108,7 @@ def add_session_note(session_id: Id, body: NoteIn, operator: CurrentOperator, db
     return note
 
 
-@router.post("/sessions/{session_id}/trials", status_code=201)
+@router.post("/sessions/{session_id}/trials", status_code=201, responses={201: {"model": Attempt, "description": "the attempt"}})
 def start_trial(session_id: Id, body: TrialStartIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
     """Start the block's next trial (or ``schedule_index``), or a practice trial in competency training."""
     return service.start(
@@ -122,7 +122,7 @@ def start_trial(session_id: Id, body: TrialStartIn, operator: CurrentOperator, s
     )
 
 
-@router.post("/sessions/{session_id}/trials/{schedule_index}/exclude")
+@router.post("/sessions/{session_id}/trials/{schedule_index}/exclude", responses={200: {"model": SessionView, "description": "the session"}})
 def exclude_trial(session_id: Id, schedule_index: Annotated[int, Path(ge=0, le=10_000)], body: ExcludeIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
     """Leave a scheduled trial of the current block out, with a reason (audited): the block goes
     on without it and the results count it as excluded. 409 while it runs or once it completed."""
@@ -138,7 +138,7 @@ def submit_survey(session_id: Id, body: SurveyIn, operator: CurrentOperator, db:
     return surveys.view(row)
 
 
-@router.get("/trials/{attempt_id}")
+@router.get("/trials/{attempt_id}", responses={200: {"model": Attempt, "description": "the attempt"}})
 def get_trial(attempt_id: Id, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     return sess.attempt_view(trials.get(db, attempt_id))
 
@@ -163,19 +163,19 @@ def trial_file(attempt_id: Id, request: Request, operator: CurrentOperator, db: 
     return Response(data, media_type=media, headers={"Content-Disposition": f'attachment; filename="{a.trial_key}.{ext}"', "Cache-Control": "no-store"})
 
 
-@router.post("/trials/{attempt_id}/stop")
+@router.post("/trials/{attempt_id}/stop", responses={200: {"model": Attempt, "description": "the attempt"}})
 def stop_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
     return service.stop(attempt_id, operator.username, body.reason)
 
 
-@router.post("/trials/{attempt_id}/complete")
+@router.post("/trials/{attempt_id}/complete", responses={200: {"model": Attempt, "description": "the attempt"}})
 def complete_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
     """End the running trial as completed (the participant has reached the goal): for a real or
     interactive leader, whom the lab cannot ask whether they are done."""
     return service.complete(attempt_id, operator.username, body.reason)
 
 
-@router.post("/trials/{attempt_id}/invalidate")
+@router.post("/trials/{attempt_id}/invalidate", responses={200: {"model": Attempt, "description": "the attempt"}})
 def invalidate_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
     """Mark an attempt invalid (it stays on record); the trial is then run again."""
     return service.invalidate(attempt_id, operator.username, body.reason)

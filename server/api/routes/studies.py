@@ -13,7 +13,7 @@ from server.api.deps import DB, CurrentOperator
 from server.crud import audit, export, results, studies
 from server.crud import participants as parts
 from server.models import Study
-from server.schemas import OPERATOR_ERRORS
+from server.schemas import OPERATOR_ERRORS, Enrolment
 
 router = APIRouter(prefix="/api", tags=["studies"], responses=OPERATOR_ERRORS)
 StudyKey = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
@@ -29,7 +29,7 @@ def get_study(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any
     return studies.summary(db, studies.get(db, key))
 
 
-@router.post("/studies/{key}/participants", status_code=201)
+@router.post("/studies/{key}/participants", status_code=201, responses={201: {"model": Enrolment, "description": "the new participant (a dyad: its first member, with `dyad`) and their session"}})
 def enrol(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     p = parts.enrol(db, studies.get(db, key), operator.username)
     db.commit()
