@@ -61,6 +61,11 @@ class TrialRunner(Protocol):
 
     def estop(self, reason: str) -> None: ...
 
+    def show_pose(self, trial_key: str, t: float, board_pose: list[float], base_pose: list[float] | None) -> bool:
+        """Between trials, put the 3D view where a recorded trial was at ``t``; False when the
+        view cannot show it (no view, no control process, or a trial runs)."""
+        ...
+
     def subscribe(self, listener: Callable[[Any], None]) -> None:
         """Also give ``listener`` every event of the control process (telemetry, safety, ...)."""
         ...
@@ -171,6 +176,13 @@ class SupervisedRunner:
     def estop(self, reason: str) -> None:
         self.supervisor.estop(reason)
 
+    def show_pose(self, trial_key: str, t: float, board_pose: list[float], base_pose: list[float] | None) -> bool:
+        s = self.supervisor
+        if not self.viser or s.process is None or s.current_trial is not None:
+            return False
+        s.send(m.ShowPose(trial_id=trial_key, t=t, board_pose=board_pose, base_pose=base_pose))
+        return True
+
     def status(self) -> dict[str, Any]:
         s = self.supervisor
         state = s.last_state
@@ -203,6 +215,9 @@ class NoRobot:
 
     def estop(self, reason: str) -> None:
         return None
+
+    def show_pose(self, trial_key: str, t: float, board_pose: list[float], base_pose: list[float] | None) -> bool:
+        return False
 
     def subscribe(self, listener: Callable[[Any], None]) -> None:
         return None

@@ -76,6 +76,12 @@ class ExcludeIn(_In):
     reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=3, max_length=500)]
 
 
+class ViewAtIn(_In):
+    """A time of a recorded trial, from its first motion-capture sample (s)."""
+
+    t_s: Annotated[float, Field(ge=0.0, le=86400.0, allow_inf_nan=False)]
+
+
 class EstopResetIn(_In):
     """Why the E-STOP may be released (required: what was wrong, and that it is safe now)."""
 

@@ -72,6 +72,17 @@ class EStop(_Message):
     reason: str = "operator"
 
 
+class ShowPose(_Message):
+    """Between trials: put the 3D view's board (and base) where a recorded trial had them at
+    ``t`` (the console's replay); ignored while a trial runs (the view shows that one)."""
+
+    type: Literal["show_pose"] = "show_pose"
+    trial_id: str = Field(min_length=1, max_length=128)
+    t: float = Field(ge=0.0, le=86400.0)
+    board_pose: list[float] = Field(min_length=7, max_length=7)  # x, y, z, qx, qy, qz, qw (world)
+    base_pose: list[float] | None = Field(default=None, min_length=3, max_length=3)  # x, y, yaw
+
+
 class Shutdown(_Message):
     type: Literal["shutdown"] = "shutdown"
 
@@ -148,9 +159,9 @@ class Telemetry(_Message):
     leader_intent: dict[str, Any] | None = None
 
 
-Command = Annotated[Configure | StartTrial | StopTrial | EStop | Shutdown | Ping, Field(discriminator="type")]
+Command = Annotated[Configure | StartTrial | StopTrial | EStop | ShowPose | Shutdown | Ping, Field(discriminator="type")]
 Event = Annotated[State | Pong | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
-COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, Shutdown, Ping)
+COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, ShowPose, Shutdown, Ping)
 EVENT_TYPES = (State, Pong, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
 _commands: TypeAdapter[Any] = TypeAdapter(Command)
 _events: TypeAdapter[Any] = TypeAdapter(Event)

@@ -24,6 +24,17 @@ STAND_BACK_M = 0.42
 WALL_COLOURS = {"green": (60, 170, 90), "orange": (240, 140, 40), "purple": (140, 80, 180)}
 
 
+def _rotation_xyzw(x: float, y: float, z: float, w: float) -> FloatArray:
+    """The rotation matrix of a unit quaternion (x, y, z, w)."""
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def _wxyz_from_yaw(yaw: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
 
@@ -59,6 +70,9 @@ class LabView:
         self.head_human = scene.add_icosphere("/human/head", radius=0.11, color=(240, 200, 160), position=(0.0, 0.0, 1.65))
         self.legs_human = scene.add_box("/human/legs", color=(50, 55, 70), dimensions=(0.18, 0.32, 0.88), position=(0.0, 0.0, 0.45))
         self.arms_human: Any = None
+        self.replaying: tuple[str, float] | None = None  # (trial, time) the view shows, between trials
+        self.mesh_nodes: list[tuple[Any, int]] = []  # Baxter's meshes and their carrier link
+        self.mesh_carriers: list[str] = []
         self.arm_node: Any = None
         self.trail_node: Any = None
         self.task_nodes: list[Any] = []
@@ -119,6 +133,7 @@ class LabView:
         hands: FloatArray | None,
         arm_points: FloatArray | None = None,
         *,
+        link_frames: tuple[FloatArray, FloatArray] | None = None,
         force: bool = False,
     ) -> bool:
         """Move the scene to the newest state; returns whether it was sent (rate-limited)."""
@@ -140,12 +155,22 @@ class LabView:
                 for node, p in zip(self.hand_nodes, hands, strict=False):
                     node.position = np.asarray(p, dtype=float)
                 self._leader_figure(np.asarray(hands, dtype=float), 2.0 * math.atan2(qz, qw))
-            if arm_points is not None and len(arm_points) >= 2:
+            if link_frames is not None and self.mesh_nodes:
+                positions, quats = link_frames
+                for node, k in self.mesh_nodes:
+                    node.position = positions[k]
+                    x, y, z, w = (float(v) for v in quats[k])
+                    node.wxyz = (w, x, y, z)
+                    node.visible = True
+                self.replaying = None
+            elif arm_points is not None and len(arm_points) >= 2:
                 segs = np.stack([arm_points[:-1], arm_points[1:]], axis=1)
                 if self.arm_node is None:
                     self.arm_node = self.server.scene.add_line_segments("/robot/arms", points=segs, colors=(170, 30, 30), thickness=0.04)
                 else:
                     self.arm_node.points = segs
+                    self.arm_node.visible = True
+                self.replaying = None
             self.trail.append((float(board_position[0]), float(board_position[1]), 0.01))
             if len(self.trail) >= 2:
                 pts = np.array(self.trail)
@@ -155,6 +180,35 @@ class LabView:
                 else:
                     self.trail_node.points = segs
         return True
+
+    def set_robot_meshes(self, parts: list[Any]) -> None:
+        """Draw Baxter from its meshes (:func:`control.runtime.meshes.baxter_parts`), in place of
+        the torso box and the line arms; :meth:`update` moves them with ``link_frames``."""
+        if self.mesh_nodes or not parts:
+            return
+        scene = self.server.scene
+        self.mesh_carriers = sorted({p.link for p in parts})
+        for part in parts:
+            node = scene.add_mesh_simple(f"/robot/mesh/{part.name}", vertices=part.vertices, faces=part.faces, color=part.colour, flat_shading=False)
+            self.mesh_nodes.append((node, self.mesh_carriers.index(part.link)))
+        self.torso_node.visible = False
+        if self.arm_node is not None:
+            self.arm_node.visible = False
+
+    def show_replay(self, board_position: FloatArray, board_quat_xyzw: FloatArray, base_pose: FloatArray | None, trial_id: str, t: float) -> None:
+        """A recorded trial's pose at ``t`` (between trials): the board, the base and a torso box,
+        the leader's hands on the handles and its figure. Baxter's arms and meshes are hidden (the
+        file holds its joint angles, not where its links were); the next live update shows them."""
+        qx, qy, qz, qw = (float(v) for v in board_quat_xyzw)
+        rot = _rotation_xyzw(qx, qy, qz, qw)
+        hands = np.asarray(board_position, dtype=float) + self.board.handle_points_b(-1) @ rot.T
+        if self.arm_node is not None:
+            self.arm_node.visible = False
+        for node, _ in self.mesh_nodes:  # where Baxter's links were is not in the file
+            node.visible = False
+        self.torso_node.visible = True
+        self.replaying = (trial_id, t)
+        self.update(np.asarray(board_position, dtype=float), np.asarray(board_quat_xyzw, dtype=float), base_pose, hands, None, force=True)
 
     def _leader_figure(self, hands: FloatArray, yaw: float) -> None:
         """The person stands ``STAND_BACK_M`` behind the middle of its hands, facing the board."""

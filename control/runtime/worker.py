@@ -201,6 +201,9 @@ class ControlWorker:
             elif self.hardware is not None:
                 self._hold(self.hardware)  # between trials too: arms in position hold, base at zero
             self.send_state()
+        elif isinstance(msg, m.ShowPose):
+            if self.view is not None and self.run is None:
+                self.view.show_replay(np.asarray(msg.board_pose[:3]), np.asarray(msg.board_pose[3:]), None if msg.base_pose is None else np.asarray(msg.base_pose), msg.trial_id, msg.t)
         elif isinstance(msg, m.Shutdown):
             self.shutdown = True
             if self.run is not None:
@@ -350,6 +353,12 @@ class ControlWorker:
         self.state = "running"
         if self.view is not None and self.run.sim is not None:
             self.view.show_task(task)
+            if not self.view.mesh_nodes:
+                # Baxter's meshes, read once (about half a second) before the loop's first tick.
+                try:
+                    self.view.set_robot_meshes(self.run.sim.visual_parts())
+                except Exception as exc:  # the view is a view: the trial runs without them
+                    print(f"3D view: Baxter's meshes could not be read ({exc}); drawn as lines", file=sys.stderr, flush=True)
         self.channel.send(m.TrialStarted(trial_id=spec.trial_id, path=str(path)))
         self.send_state()
 
@@ -446,12 +455,15 @@ class ControlWorker:
         lab = run.sim
         if self.view is not None and lab is not None:
             hands = lab.board_state.points_world(run.leader.points_b)
+            due = now - self.view._last >= self.view.period
+            meshes = bool(self.view.mesh_nodes)
             self.view.update(
                 lab.board_state.position,
                 np.asarray(lab.board_quat),
                 lab.base_pose,
                 hands,
-                lab.arm_polyline() if now - self.view._last >= self.view.period else None,
+                lab.arm_polyline() if due and not meshes else None,
+                link_frames=lab.link_frames(self.view.mesh_carriers) if due and meshes else None,
             )
         if now - self._last_telemetry < 1.0 / self.config.telemetry_hz:
             return

@@ -19,6 +19,7 @@ schemas' metadata (``comanip.trial``) and, for CSV, not at all (see the trial vi
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
@@ -179,3 +180,37 @@ def view(path: str | Path, *, points: int = 600) -> dict[str, Any]:
         "wz_radps": _clean(wz[keep]),
         "modes": [{"t_s": round(m["t_s"] - t0, 3), "mode": m["mode"]} for m in modes],
     }
+
+
+@functools.lru_cache(maxsize=4)
+def _poses(path: str, modified_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """The trial's board poses (t, [x y z qx qy qz qw]) and base poses (t, [x y yaw]); kept for the
+    last few files a replay scrubs through (``modified_ns`` keys a file that changed)."""
+    trial = _load(path)
+    mocap = trial.channels.get("mocap")
+    if mocap is None or mocap["t"].size < 2:
+        raise AnalysisError(f"{path}: no motion-capture data to replay")
+    board = np.column_stack([mocap[k] for k in ("x", "y", "z", "qx", "qy", "qz", "qw")])
+    base = trial.channels.get("base_pose")
+    if base is None or base["t"].size < 2:
+        return np.asarray(mocap["t"], dtype=float), board, None, None
+    return np.asarray(mocap["t"], dtype=float), board, np.asarray(base["t"], dtype=float), np.column_stack([base[k] for k in ("x", "y", "yaw")])
+
+
+def pose_at(path: str | Path, t_s: float) -> dict[str, Any]:
+    """Where the board (and the base) were ``t_s`` seconds after the trial's first motion-capture
+    sample, interpolated (the replay's time base: :func:`view`'s ``t_s``)."""
+    p = Path(path)
+    try:
+        modified = p.stat().st_mtime_ns
+    except FileNotFoundError:
+        raise AnalysisError(f"no trial file {path}") from None
+    t, board, base_t, base = _poses(str(p), modified)
+    at = float(t[0]) + min(max(float(t_s), 0.0), float(t[-1] - t[0]))
+    pose = np.array([np.interp(at, t, board[:, k]) for k in range(7)])
+    pose[3:] /= max(float(np.linalg.norm(pose[3:])), 1e-12)
+    out: dict[str, Any] = {"t_s": at - float(t[0]), "board_pose": pose.tolist(), "base_pose": None}
+    if base_t is not None and base is not None:
+        yaw = np.unwrap(base[:, 2])
+        out["base_pose"] = [float(np.interp(at, base_t, base[:, 0])), float(np.interp(at, base_t, base[:, 1])), float(np.interp(at, base_t, yaw))]
+    return out

@@ -455,3 +455,16 @@ def download(a: TrialAttempt, data_dir: Path, fmt: str) -> bytes:
         return encode(table(recorded_file(a, data_dir)), fmt)
     except AnalysisError as exc:
         raise Invalid(f"trial {a.trial_key}: {exc}") from None
+
+
+def show_in_view(a: TrialAttempt, data_dir: Path, t_s: float, runner: TrialRunner) -> dict[str, Any]:
+    """Put the 3D view where the attempt's recording was at ``t_s`` (the console's replay)."""
+    from server.analysis.series import AnalysisError
+    from server.analysis.trialfile import pose_at
+
+    try:
+        pose = pose_at(recorded_file(a, data_dir), t_s)
+    except AnalysisError as exc:
+        raise Invalid(f"trial {a.trial_key}: {exc}") from None
+    shown = runner.show_pose(a.trial_key, pose["t_s"], pose["board_pose"], pose["base_pose"])
+    return {**pose, "shown": shown, "why": None if shown else "the 3D view shows the running trial, or there is none"}

@@ -66,6 +66,7 @@ class FakeControl:
         self.requests: list[TrialRequest] = []
         self.running: str | None = None
         self.estops: list[str] = []
+        self.shown: list[tuple[str, float, list[float], list[float] | None]] = []
         self.refuse: str | None = None
         self.lock = threading.Lock()
         self.listeners: list[Callable[[Any], None]] = []
@@ -98,6 +99,12 @@ class FakeControl:
 
     def estop(self, reason: str) -> None:
         self.estops.append(reason)
+
+    def show_pose(self, trial_key: str, t: float, board_pose: list[float], base_pose: list[float] | None) -> bool:
+        if self.running is not None:
+            return False
+        self.shown.append((trial_key, t, board_pose, base_pose))
+        return True
 
     def subscribe(self, listener: Callable[[Any], None]) -> None:
         self.listeners.append(listener)

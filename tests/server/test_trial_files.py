@@ -100,3 +100,29 @@ def test_recorded_column_names_carry_their_units() -> None:
         "cmd_left_e1_nm_or_rad",
         "phase",
     ]
+
+
+def test_the_3d_view_is_put_where_a_recorded_trial_was_between_trials(lab: Lab, tmp_path: Path) -> None:
+    assert lab.control is not None
+    trial, path = _recorded(lab, tmp_path)
+    shown = lab.api.request("POST", f"/api/trials/{trial['id']}/view", json={"t_s": 4.0})
+    assert shown["shown"] is True
+    key, t, board, base = lab.control.shown[-1]
+    assert key == trial["trial_key"]
+    assert t == pytest.approx(4.0)
+    i = round(4.0 * 200)  # the synthetic trial's motion capture: 200 Hz from t = 0
+    assert board[1] == pytest.approx(SERIES.pose[i, 1], abs=1e-6)
+    assert sum(v * v for v in board[3:]) == pytest.approx(1.0)
+    assert base is None  # the synthetic recording has no base poses
+    late = lab.api.request("POST", f"/api/trials/{trial['id']}/view", json={"t_s": 999.0})
+    assert late["t_s"] == pytest.approx(SERIES.t[-1])  # held at the end
+    r = lab.http.post(f"/api/trials/{trial['id']}/view", json={"t_s": -1}, headers={"Authorization": f"Bearer {lab.api.token}"})
+    assert r.status_code == 422
+    # While a trial runs, the view is that trial's.
+    running = lab.api.start_trial(lab.api.trial(trial["id"])["session_id"])
+    assert lab.api.request("POST", f"/api/trials/{trial['id']}/view", json={"t_s": 1.0})["shown"] is False
+    lab.control.finish()
+    path.unlink()
+    r = lab.http.post(f"/api/trials/{trial['id']}/view", json={"t_s": 1.0}, headers={"Authorization": f"Bearer {lab.api.token}"})
+    assert r.status_code == 404
+    assert running["state"] == "running"

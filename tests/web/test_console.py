@@ -294,6 +294,9 @@ def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_
     expect(page.locator("#replay-time")).to_have_text("1.00 s")
     expect(page.locator("#timer")).to_have_text("1.0 s")
     expect(page.locator("#mode")).to_contain_text("(replay)")
+    # The live 3D view follows the replay between trials.
+    page.locator("#replay-scrub").evaluate("el => el.dispatchEvent(new Event('change'))")
+    expect(page.locator("#viser + p, .card p.inline.muted").first).to_contain_text("at 1.0 s (replay)")
     samples = int(page.locator("#plot-torque").get_attribute("data-samples") or 0)
     assert samples > 10  # the torques recorded in the first second, drawn
     page.locator("#replay-scrub").evaluate("el => { el.value = '0.5'; el.dispatchEvent(new Event('input')); }")

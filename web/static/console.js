@@ -505,7 +505,16 @@
         h("h3", {}, view.task === "rotation" ? "Heading against its minimum-jerk reference (dashed)" : "Lateral position against its minimum-jerk reference (dashed)"), path,
         h("div", { class: "replay" }, top, h("div", {}, h("p", { class: "inline" }, play, " ", speed, " ", clock), scrub, h("p", { class: "muted" }, "The replay draws the torque and twist plots (right) and this top view in step; the shaded band of the path is the completion window."))));
       requestAnimationFrame(() => { pathPlot(path, view); topView(top, view, 0); });
+      // The live 3D view follows the replay between trials (the server puts its board where the
+      // recording had it; at most ~8 times a second, and once more where the replay stops).
+      let sentAt = 0, pending = null;
+      const toView = (t, now = false) => {
+        const go = () => { sentAt = performance.now(); pending = null; call("POST", `/api/trials/${a.id}/view`, { t_s: t }).then((r) => { if (r && r.shown) viserNote.textContent = `3D view: ${a.trial_key} at ${r.t_s.toFixed(1)} s (replay)`; }).catch(() => {}); };
+        clearTimeout(pending);
+        if (now || performance.now() - sentAt > 120) go(); else pending = setTimeout(go, 120);
+      };
       const frame = (i, t) => {
+        toView(t);
         clock.textContent = `${t.toFixed(2)} s`;
         scrub.value = String(t);
         pathPlot(path, view, t);
@@ -526,6 +535,7 @@
         if (replay.playing) { replay.pause(); play.textContent = "▶ Replay"; } else { replay.play(); play.textContent = "❚❚ Pause"; }
       });
       scrub.addEventListener("input", () => { replay.pause(); play.textContent = "▶ Replay"; replay.seek(Number(scrub.value)); });
+      scrub.addEventListener("change", () => toView(Number(scrub.value), true));
       speed.addEventListener("change", () => { replay.speed = Number(speed.value); });
     }
 
@@ -585,7 +595,10 @@
       // can stream before this page has re-read the session and seen it running.
       if (!data || !d.trial_id || !d.trial_id.startsWith(`${data.study}-${data.participant}-`)) return;
       if (replay && replay.playing) replay.pause();
-      if (telemetryTrial !== d.trial_id) { telemetryTrial = d.trial_id; tauChart.clear(); twistChart.clear(); }
+      if (telemetryTrial !== d.trial_id) {
+        telemetryTrial = d.trial_id; tauChart.clear(); twistChart.clear();
+        if (viserPort) viserNote.textContent = `viser on port ${viserPort}`;  // live again
+      }
       modeEl.textContent = d.mode;
       timerEl.textContent = `${d.t.toFixed(1)} s`;
       if (d.wrench.length === 6) tauChart.push(d.t, [d.wrench[5], d.wrench[3]]);

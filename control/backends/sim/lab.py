@@ -215,6 +215,9 @@ class SimLab:
         self.movable = sorted(self.base_joints + self.arm_joints)
         self.arm_index = np.array([self.movable.index(j) for j in self.arm_joints])
         self.wrist_links = {side: links[f"{side}_wrist"] for side in SIDES}
+        self.link_index = links  # the links pybullet keeps (fixed ones are merged into them)
+        self._visual_source = (source, share, torso)
+        self._visual_parts: list[Any] | None = None
         arm = cfg.arm
         self.q_cmd = np.array(arm.q_cmd_left_rad + arm.q_cmd_right_rad)
         self.kp = np.array(arm.kp_nm_per_rad * 2)
@@ -442,6 +445,25 @@ class SimLab:
             prof.physics += t2 - t1
             prof.sensors += t3 - t2
             prof.steps += 1
+
+    def visual_parts(self) -> list[Any]:
+        """Baxter's meshes for the 3D view, on the links this body keeps
+        (:func:`control.runtime.meshes.baxter_parts`; read once, a second or so)."""
+        if not self.with_robot:
+            return []
+        if self._visual_parts is None:
+            from control.runtime.meshes import baxter_parts
+
+            source, share, torso = self._visual_source
+            text = rewrite_baxter_urdf(source, share, keep_visuals=True, base=BaseGeometry(torso_height_m=torso))
+            self._visual_parts = baxter_parts(text, set(self.link_index))
+        return self._visual_parts
+
+    def link_frames(self, names: list[str]) -> tuple[FloatArray, FloatArray]:
+        """World positions (n, 3) and orientations (n, 4: x, y, z, w) of these kept links' frames."""
+        pb = self._pb
+        states = pb.getLinkStates(self.robot_id, [self.link_index[n] for n in names], computeForwardKinematics=True, physicsClientId=self.client)
+        return np.array([st[4] for st in states]), np.array([st[5] for st in states])
 
     def arm_polyline(self) -> FloatArray | None:
         """World positions along both arms (left gripper ... shoulders ... right gripper), for the 3D view."""

@@ -17,7 +17,7 @@ from server.crud import audit, surveys, trials
 from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud.trials import TrialService
-from server.schemas import OPERATOR_ERRORS, Attempt, ConsentIn, DemographicsIn, Enrolment, EstopResetIn, ExcludeIn, NoteIn, ReasonIn, SessionView, SurveyIn, TransitionIn, TrialStartIn
+from server.schemas import OPERATOR_ERRORS, Attempt, ConsentIn, DemographicsIn, Enrolment, EstopResetIn, ExcludeIn, NoteIn, ReasonIn, SessionView, SurveyIn, TransitionIn, TrialStartIn, ViewAtIn
 
 router = APIRouter(prefix="/api", tags=["protocol"], responses=OPERATOR_ERRORS)
 
@@ -150,6 +150,14 @@ def trial_series(attempt_id: Id, request: Request, operator: CurrentOperator, db
     partner's torques at the board centre, the board's twist and the controller's modes.
     404 when the attempt recorded no file or it is gone; 422 when the file cannot be read."""
     return trials.file_view(trials.get(db, attempt_id), request.app.state.settings.data_dir, points)
+
+
+@router.post("/trials/{attempt_id}/view")
+def trial_view(attempt_id: Id, body: ViewAtIn, request: Request, operator: CurrentOperator, service: Trials, db: DB) -> dict[str, Any]:
+    """Between trials, put the live 3D view where this recorded trial was at ``t_s`` (the
+    console's replay drives it): the board, the base, the leader's figure. ``shown`` is false
+    while a trial runs (the view shows that one) or without a 3D view."""
+    return trials.show_in_view(trials.get(db, attempt_id), request.app.state.settings.data_dir, body.t_s, service.runner)
 
 
 @router.get("/trials/{attempt_id}/file", response_class=Response, responses={200: {"content": {media: {} for media, _ in FILE_FORMATS.values()}}})

@@ -11,6 +11,7 @@ EXAMPLES = [
     m.StartTrial(trial_id="P01-T01", task="translation", direction="left", seed=3, participant={"reaction_delay_s": 0.2}, metadata={"block": 1}),
     m.StopTrial(reason="participant asked"),
     m.EStop(reason="button"),
+    m.ShowPose(trial_id="P01-T01", t=2.5, board_pose=[0.1, 0.2, 0.85, 0.0, 0.0, 0.0, 1.0], base_pose=[1.5, 0.0, 3.14]),
     m.Shutdown(),
     m.Ping(nonce=42),
     m.State(state="running", trial_id="P01-T01", sim_time_s=1.5, ticks=750, deadline_misses=2, viser_port=8081, pid=123),
