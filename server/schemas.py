@@ -205,3 +205,178 @@ class SignIn(TypedDict):
     token: str
     username: str
     expires_in_s: float
+
+
+class StudyInfo(TypedDict):
+    """A registered study: its key, name, kind (hri, hhi), seed, how many enrolled, its definition."""
+
+    key: str
+    name: str
+    kind: str
+    seed: int
+    enrolled: int
+    definition: dict[str, Any]
+
+
+class Note(TypedDict):
+    """An experimenter's note, with who, when, the session's state and the trial then running."""
+
+    id: int
+    at: str
+    by: str
+    text: str | None
+    state: str | None
+    trial_key: str | None
+
+
+class SurveyAnswer(TypedDict):
+    """A submitted survey: its answers (statement id -> 1..5) and scores."""
+
+    id: int
+    session_id: int
+    survey_index: int
+    instrument: str
+    label: str | None
+    answers: dict[str, int]
+    scores: dict[str, Any]
+    submitted_at: str | None
+
+
+class ParticipantLink(TypedDict):
+    """A participant's own link: ``/p/<token>`` opens their survey and the leader's instructions."""
+
+    participant: str
+    token: str
+    path: str
+    version: int
+
+
+class ControlStatus(TypedDict, total=False):
+    """The control process: whether it runs, its state, controller and trial, its 3D view's port,
+    deadline misses and crashes, this server's site, the E-STOP latch and trial ends waiting to
+    be stored."""
+
+    backend: str
+    running: bool
+    state: str | None
+    controller: str | None
+    trial: str | None
+    viser_port: int | None
+    deadline_misses: int
+    crashes: list[Any]
+    site: str
+    estop: dict[str, Any]
+    trial_ends_pending: list[dict[str, str]]
+
+
+class Results(TypedDict):
+    """A study's results: per condition x task the means and stds of the analysed trials
+    (``study``; ``per_participant``), and ``outcomes``: what became of every attempt and trial."""
+
+    metrics: list[str]
+    per_participant: list[dict[str, Any]]
+    study: list[dict[str, Any]]
+    outcomes: dict[str, dict[str, dict[str, Any]]]
+
+
+class AuditRow(TypedDict):
+    """One entry of the append-only audit log."""
+
+    id: int
+    at: str
+    actor: str
+    action: str
+    entity: str
+    entity_id: int | None
+    before: dict[str, Any] | None
+    after: dict[str, Any] | None
+
+
+class ViewShown(TypedDict):
+    """Where the 3D view was put (the recording's time, board and base poses) and whether it is shown."""
+
+    t_s: float
+    board_pose: list[float]
+    base_pose: list[float] | None
+    shown: bool
+    why: str | None
+
+
+class OperatorInfo(TypedDict):
+    id: int
+    username: str
+
+
+class SignedOut(TypedDict):
+    signed_out: str
+    everywhere: bool  # every sign-in of the operator ended, not only this one
+
+
+class EstopState(TypedDict):
+    """The E-STOP latch of this site: latched or not, when, by whom, why."""
+
+    latched: bool
+    at: str | None
+    by: str | None
+    reason: str | None
+
+
+class Balance(TypedDict):
+    """Sessions per counterbalancing cell, and the spread between the fullest and emptiest."""
+
+    cells: dict[str, int]
+    competency: dict[str, int]
+    sessions: int
+    spread: int
+
+
+class TrialSeriesView(TypedDict):
+    """A recorded trial as the console's card and replay draw it (server/analysis/trialfile.py):
+    arrays on one thinned time base, from the first motion-capture sample."""
+
+    trial_key: str
+    state: str
+    task: str
+    direction: str | None
+    start: list[float] | None
+    goal: list[float] | None
+    complete_file: bool
+    samples: int
+    t0_s: float
+    t_s: list[float | None]
+    x_m: list[float | None]
+    y_m: list[float | None]
+    yaw_rad: list[float | None]
+    main: list[float | None]
+    main_unit: str
+    mj_reference: list[float | None]
+    window_s: list[float] | None
+    tau_z_nm: list[float | None] | None
+    tau_x_nm: list[float | None] | None
+    vx_mps: list[float | None]
+    vy_mps: list[float | None]
+    wz_radps: list[float | None]
+    modes: list[dict[str, Any]]
+
+
+class ParticipantHome(TypedDict):
+    participant: str
+    state: str
+    survey_pending: int | None
+
+
+class SurveyForm(TypedDict):
+    """The survey a participant's link shows now (``survey_index`` None: nothing to answer)."""
+
+    survey_index: int | None
+    label: str | None
+    instrument: dict[str, Any]
+
+
+class LeaderInstructions(TypedDict):
+    """The leader's instruction: the trial running or next, with its blinded label, start and goal."""
+
+    participant: str
+    state: str
+    label: str | None
+    trial: dict[str, Any] | None

@@ -174,6 +174,11 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     fast_server.restart()
     expect(page.locator("#connection")).to_have_text("live", timeout=60_000)
     assert page.url == session_url
+    # The embedded 3D view follows the restarted control process to its new port.
+    status = fast_server.control_status()
+    assert status is not None
+    port = status["viser_port"]
+    expect(page.locator("#viser")).to_have_attribute("src", re.compile(rf":{port}/$"), timeout=30_000)
     expect(page.locator("#action h2")).to_contain_text("Block 2")
     expect(page.locator("#login")).to_have_count(0)
 
@@ -257,10 +262,11 @@ def _shown(value: Any, digits: int, unit: str) -> str:
 
 
 def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_downloads(browser: Any, fast_server: ConsoleServer) -> None:
-    """A controller whose block trials cannot complete: each attempt's card says why it ended,
-    the operator excludes one trial with a reason and the attempt limit excludes the other, the
-    block ends, the outcomes count them; a trial replays (scrubbed to a time, the plots follow)
-    and its file downloads as a CSV with units; a missing file is said so, and nothing breaks."""
+    """A controller whose block trials cannot complete, through the whole session: each
+    attempt's card says why it ended, the operator excludes one trial with a reason and the
+    attempt limit excludes the others, the blocks end, the outcomes count them; a trial replays
+    (scrubbed to a time, the plots and the 3D view follow) and its file downloads as a CSV with
+    units; a missing file is said so, and nothing breaks."""
     offline = Offline()
     p = fast_server.session_in_competency("uifail")
     token = fast_server.token()
@@ -352,14 +358,37 @@ def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_
     page.click(f'#schedule [data-attempt="{attempts[1]["id"]}"]')
     expect(page.locator("#replay-scrub")).to_be_visible()
 
+    # The whole session gets through: survey 1 (answered on the participant's link), block 2
+    # (every trial fails again, and the attempt limit excludes it), survey 2, debrief, complete.
+    link = fast_server.api("GET", f"/api/participants/{p['id']}/link", token=token)["token"]
+    items = [i["id"] for i in fast_server.api("GET", f"/api/participant/{link}/survey")["instrument"]["items"]]
+    for survey in (1, 2):
+        page.click("#advance")
+        expect(page.locator("#action h2")).to_contain_text(f"Survey {survey}")
+        fast_server.api("POST", f"/api/participant/{link}/survey", {"survey_index": survey, "answers": dict.fromkeys(items, 3)})
+        if survey == 2:
+            break
+        expect(page.locator("#action h2")).to_contain_text("Block 2")
+        for index in (2, 3):
+            row = page.locator(f'#schedule tr[data-index="{index}"]')
+            for attempt in (1, 2):
+                page.click("#start-trial")
+                expect(row).to_contain_text(f"a{attempt} timed out", timeout=TRIAL_S)
+        expect(page.locator("#advance")).to_be_enabled()
+    expect(page.locator("#debrief")).to_be_visible()
+    page.click("#advance")
+    expect(page.locator("#action h2")).to_have_text("Session complete")
+
     # The study's outcomes count every attempt and both exclusions.
     page.goto(f"{fast_server.url}/#/study/uifail")
-    block = fast_server.api("GET", f"/api/sessions/{p['session_id']}", token=token)["trials"][0]["controller"]
-    row = page.locator(f'#outcomes tr[data-condition="{block}"][data-task="translation"]')
-    expect(row.locator('[data-key="attempts"]')).to_have_text("3")
-    expect(row.locator('[data-key="timed_out"]')).to_have_text("3")
-    expect(row.locator('[data-key="excluded"]')).to_have_text("2")
-    expect(row.locator('[data-key="completed"]')).to_have_text("0")
+    trials = fast_server.api("GET", f"/api/sessions/{p['session_id']}", token=token)["trials"]
+    first, second = trials[0]["controller"], trials[2]["controller"]
+    for condition, attempts in ((first, "3"), (second, "4")):
+        row = page.locator(f'#outcomes tr[data-condition="{condition}"][data-task="translation"]')
+        expect(row.locator('[data-key="attempts"]')).to_have_text(attempts)
+        expect(row.locator('[data-key="timed_out"]')).to_have_text(attempts)
+        expect(row.locator('[data-key="excluded"]')).to_have_text("2")
+        expect(row.locator('[data-key="completed"]')).to_have_text("0")
     screenshot(page, "14-study-outcomes")
     assert errors == []
     assert offline.outside == [], f"the pages reached outside this machine: {offline.outside[:5]}"

@@ -13,7 +13,7 @@ from server.core.security import check_password, hash_password
 from server.core.throttle import SignInThrottle
 from server.crud import audit
 from server.models import EndedSignIn, Operator
-from server.schemas import LoginIn, OperatorIn, Problem, SignIn
+from server.schemas import LoginIn, OperatorIn, OperatorInfo, Problem, SignedOut, SignIn
 
 router = APIRouter(
     prefix="/api/auth",
@@ -60,7 +60,7 @@ def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[s
     return {"token": token, "username": op.username, "expires_in_s": lifetime}
 
 
-@router.post("/logout")
+@router.post("/logout", responses={200: {"model": SignedOut, "description": "signed out"}})
 def logout(response: Response, operator: CurrentOperator, db: DB, everywhere: bool = False) -> dict[str, Any]:
     """Sign out: this sign-in's token stops working (the operator's other sign-ins, another
     browser or a script, go on). ``?everywhere=true``: every token the operator holds stops."""
@@ -76,12 +76,12 @@ def logout(response: Response, operator: CurrentOperator, db: DB, everywhere: bo
     return {"signed_out": operator.username, "everywhere": everywhere or operator.sid is None}
 
 
-@router.get("/me")
+@router.get("/me", responses={200: {"model": OperatorInfo, "description": "the signed-in operator"}})
 def me(operator: CurrentOperator) -> dict[str, Any]:
     return {"id": operator.id, "username": operator.username}
 
 
-@router.post("/operators", status_code=201)
+@router.post("/operators", status_code=201, responses={201: {"model": OperatorInfo, "description": "the new operator"}})
 def add_operator(body: OperatorIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     if db.scalar(select(Operator).where(Operator.username == body.username)) is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"operator {body.username!r} exists")

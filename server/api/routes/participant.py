@@ -12,18 +12,18 @@ from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud import surveys
 from server.crud.errors import Conflict
-from server.schemas import PARTICIPANT_ERRORS, SurveyIn
+from server.schemas import PARTICIPANT_ERRORS, LeaderInstructions, ParticipantHome, SurveyAnswer, SurveyForm, SurveyIn
 
 router = APIRouter(prefix="/api/participant/{token}", tags=["participant"], responses=PARTICIPANT_ERRORS)
 
 
-@router.get("")
+@router.get("", responses={200: {"model": ParticipantHome, "description": "the participant's session state"}})
 def me(participant: LinkParticipant, db: DB) -> dict[str, Any]:
     s = parts.session_of(db, participant)
     return {"participant": participant.code, "state": s.state, "survey_pending": surveys.pending(db, s)}
 
 
-@router.get("/survey")
+@router.get("/survey", responses={200: {"model": SurveyForm, "description": "the survey due now, if any"}})
 def survey(participant: LinkParticipant, db: DB) -> dict[str, Any]:
     s = parts.session_of(db, participant)
     index = surveys.pending(db, s)
@@ -32,7 +32,7 @@ def survey(participant: LinkParticipant, db: DB) -> dict[str, Any]:
     return {"survey_index": index, "label": label, "instrument": instrument.public()}
 
 
-@router.post("/survey", status_code=201)
+@router.post("/survey", status_code=201, responses={201: {"model": SurveyAnswer, "description": "the answers as stored (created: false if they were already)"}})
 def submit(body: SurveyIn, participant: LinkParticipant, db: DB) -> dict[str, Any]:
     s = parts.session_of(db, participant)
     if surveys.respondent(db, s).id != participant.id:
@@ -42,7 +42,7 @@ def submit(body: SurveyIn, participant: LinkParticipant, db: DB) -> dict[str, An
     return {**surveys.view(row), "created": created}
 
 
-@router.get("/instructions")
+@router.get("/instructions", responses={200: {"model": LeaderInstructions, "description": "the leader's instruction"}})
 def instructions(participant: LinkParticipant, db: DB) -> dict[str, Any]:
     """The leader's instruction: the trial running or up next, with its blinded label only."""
     s = parts.session_of(db, participant)

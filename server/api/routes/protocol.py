@@ -17,7 +17,29 @@ from server.crud import audit, surveys, trials
 from server.crud import participants as parts
 from server.crud import sessions as sess
 from server.crud.trials import TrialService
-from server.schemas import OPERATOR_ERRORS, Attempt, ConsentIn, DemographicsIn, Enrolment, EstopResetIn, ExcludeIn, NoteIn, ReasonIn, SessionView, SurveyIn, TransitionIn, TrialStartIn, ViewAtIn
+from server.schemas import (
+    OPERATOR_ERRORS,
+    Attempt,
+    ConsentIn,
+    ControlStatus,
+    DemographicsIn,
+    Enrolment,
+    EstopResetIn,
+    EstopState,
+    ExcludeIn,
+    Note,
+    NoteIn,
+    ParticipantLink,
+    ReasonIn,
+    SessionView,
+    SurveyAnswer,
+    SurveyIn,
+    TransitionIn,
+    TrialSeriesView,
+    TrialStartIn,
+    ViewAtIn,
+    ViewShown,
+)
 
 router = APIRouter(prefix="/api", tags=["protocol"], responses=OPERATOR_ERRORS)
 
@@ -32,14 +54,14 @@ def _link(request: Request, p: Any) -> dict[str, Any]:
     return {"participant": p.code, "token": token, "path": f"/p/{token}", "version": p.link_version}
 
 
-@router.get("/participants/{participant_id}/link")
+@router.get("/participants/{participant_id}/link", responses={200: {"model": ParticipantLink, "description": "the participant's link"}})
 def participant_link(participant_id: Id, request: Request, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """The signed link that opens this participant's own survey and instruction pages (until
     the session is complete, or a new link replaces it)."""
     return _link(request, parts.get(db, participant_id))
 
 
-@router.post("/participants/{participant_id}/link/revoke")
+@router.post("/participants/{participant_id}/link/revoke", responses={200: {"model": ParticipantLink, "description": "the new link (the old one no longer opens)"}})
 def revoke_participant_link(participant_id: Id, request: Request, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """Revoke the participant's link (a lost or shared tablet) and answer the new one."""
     p = parts.get(db, participant_id)
@@ -95,12 +117,12 @@ def transition(session_id: Id, body: TransitionIn, operator: CurrentOperator, db
     return sess.view(db, s)
 
 
-@router.get("/sessions/{session_id}/notes")
+@router.get("/sessions/{session_id}/notes", responses={200: {"model": list[Note], "description": "the session's notes, oldest first"}})
 def session_notes(session_id: Id, operator: CurrentOperator, db: DB) -> list[dict[str, Any]]:
     return sess.notes(db, sess.get(db, session_id))
 
 
-@router.post("/sessions/{session_id}/notes", status_code=201)
+@router.post("/sessions/{session_id}/notes", status_code=201, responses={201: {"model": Note, "description": "the note as kept"}})
 def add_session_note(session_id: Id, body: NoteIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """The experimenter's note, stamped with who, when, the session's state and the running trial."""
     note = sess.add_note(db, sess.get(db, session_id), body.text, operator.username)
@@ -129,7 +151,7 @@ def exclude_trial(session_id: Id, schedule_index: Annotated[int, Path(ge=0, le=1
     return service.exclude(session_id, schedule_index, operator.username, body.reason)
 
 
-@router.post("/sessions/{session_id}/surveys", status_code=201)
+@router.post("/sessions/{session_id}/surveys", status_code=201, responses={201: {"model": SurveyAnswer, "description": "the survey as stored"}})
 def submit_survey(session_id: Id, body: SurveyIn, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """Enter a survey for the participant (e.g. from paper); the participant's link does the same."""
     s = sess.get(db, session_id, lock=True)
@@ -143,7 +165,7 @@ def get_trial(attempt_id: Id, operator: CurrentOperator, db: DB) -> dict[str, An
     return sess.attempt_view(trials.get(db, attempt_id))
 
 
-@router.get("/trials/{attempt_id}/series")
+@router.get("/trials/{attempt_id}/series", responses={200: {"model": TrialSeriesView, "description": "the trial's series"}})
 def trial_series(attempt_id: Id, request: Request, operator: CurrentOperator, db: DB, points: Annotated[int, Query(ge=10, le=5000)] = 600) -> dict[str, Any]:
     """The recorded trial as the console's card and replay draw it, thinned to about ``points``
     samples: the board's pose, the task's coordinate against its minimum-jerk reference, the
@@ -152,7 +174,7 @@ def trial_series(attempt_id: Id, request: Request, operator: CurrentOperator, db
     return trials.file_view(trials.get(db, attempt_id), request.app.state.settings.data_dir, points)
 
 
-@router.post("/trials/{attempt_id}/view")
+@router.post("/trials/{attempt_id}/view", responses={200: {"model": ViewShown, "description": "where the view was put"}})
 def trial_view(attempt_id: Id, body: ViewAtIn, request: Request, operator: CurrentOperator, service: Trials, db: DB) -> dict[str, Any]:
     """Between trials, put the live 3D view where this recorded trial was at ``t_s`` (the
     console's replay drives it): the board, the base, the leader's figure. ``shown`` is false
@@ -189,7 +211,7 @@ def invalidate_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, 
     return service.invalidate(attempt_id, operator.username, body.reason)
 
 
-@router.get("/control")
+@router.get("/control", responses={200: {"model": ControlStatus, "description": "the control process and the E-STOP latch"}})
 def control_status(operator: CurrentOperator, service: Trials) -> dict[str, Any]:
     return {**service.runner.status(), "site": service.site, "estop": service.estop_state(), "trial_ends_pending": service.pending_ends}
 
@@ -219,7 +241,7 @@ async def estop(request: Request) -> JSONResponse:
     return JSONResponse(await run_in_threadpool(service.record_estop, f"estop@{caller}", reason, error))
 
 
-@router.post("/control/estop/reset")
+@router.post("/control/estop/reset", responses={200: {"model": EstopState, "description": "the latch, released"}})
 def reset_estop(body: EstopResetIn, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
     """Release a latched E-STOP so that trials can start again; the reason is audited."""
     return service.reset_estop(operator.username, body.reason)

@@ -13,18 +13,18 @@ from server.api.deps import DB, CurrentOperator
 from server.crud import audit, export, results, studies
 from server.crud import participants as parts
 from server.models import Study
-from server.schemas import OPERATOR_ERRORS, Enrolment
+from server.schemas import OPERATOR_ERRORS, AuditRow, Balance, Enrolment, Results, StudyInfo
 
 router = APIRouter(prefix="/api", tags=["studies"], responses=OPERATOR_ERRORS)
 StudyKey = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
-@router.get("/studies")
+@router.get("/studies", responses={200: {"model": list[StudyInfo], "description": "the registered studies"}})
 def list_studies(operator: CurrentOperator, db: DB) -> list[dict[str, Any]]:
     return [studies.summary(db, row) for row in db.scalars(select(Study).order_by(Study.key))]
 
 
-@router.get("/studies/{key}")
+@router.get("/studies/{key}", responses={200: {"model": StudyInfo, "description": "the study"}})
 def get_study(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     return studies.summary(db, studies.get(db, key))
 
@@ -36,18 +36,18 @@ def enrol(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     return parts.view(db, p)
 
 
-@router.get("/studies/{key}/participants")
+@router.get("/studies/{key}/participants", responses={200: {"model": list[Enrolment], "description": "the study's participants (a dyad by its first member)"}})
 def list_participants(key: StudyKey, operator: CurrentOperator, db: DB) -> list[dict[str, Any]]:
     return parts.views(db, studies.get(db, key))
 
 
-@router.get("/studies/{key}/balance")
+@router.get("/studies/{key}/balance", responses={200: {"model": Balance, "description": "the counterbalancing cells"}})
 def balance(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """Enrolled sessions per counterbalancing cell, and the spread between the fullest and emptiest."""
     return results.balance(db, studies.get(db, key))
 
 
-@router.get("/studies/{key}/results")
+@router.get("/studies/{key}/results", responses={200: {"model": Results, "description": "the study's results and outcomes"}})
 def study_results(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """Analysed trials' metrics, per participant and per controller and task type (mean, std, n)."""
     return results.summary(db, studies.get(db, key))
@@ -106,7 +106,7 @@ def export_table(
     return Response(buffer.getvalue(), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{key}_{table}.csv"'})
 
 
-@router.get("/audit")
+@router.get("/audit", responses={200: {"model": list[AuditRow], "description": "audit entries after `after_id`"}})
 def audit_log(
     operator: CurrentOperator,
     db: DB,
