@@ -195,7 +195,7 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     tab.reload()
     expect(tab.locator("#message")).to_contain_text("Nothing to answer")
 
-    expect(page.locator("#action h2")).to_contain_text("debrief")
+    expect(page.locator("#action h2")).to_have_text("Debrief")
     page.click("#advance")
     expect(page.locator("#action h2")).to_have_text("Session complete")
     page.fill("#note", "Participant asked for a break after block 1.")
