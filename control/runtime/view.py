@@ -162,6 +162,7 @@ class LabView:
                     x, y, z, w = (float(v) for v in quats[k])
                     node.wxyz = (w, x, y, z)
                     node.visible = True
+                self.torso_node.visible = False  # the box stood in for the torso in a replay
                 self.replaying = None
             elif arm_points is not None and len(arm_points) >= 2:
                 segs = np.stack([arm_points[:-1], arm_points[1:]], axis=1)

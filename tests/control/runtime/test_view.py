@@ -72,5 +72,8 @@ def test_baxters_meshes_replace_its_boxes_and_lines_and_move_with_its_links():
         view.show_replay(np.array([0.0, 0.0, 0.85]), np.array([0.0, 0.0, 0.0, 1.0]), None, "t", 1.0)
         assert not wrist.visible  # where the links were is not in a trial file
         assert view.torso_node.visible
+        view.update(np.array([0.0, 0.0, 0.85]), np.array([0.0, 0.0, 0.0, 1.0]), None, np.zeros((2, 3)), None, link_frames=frames, force=True)
+        assert wrist.visible  # live again
+        assert not view.torso_node.visible
     finally:
         view.stop()
