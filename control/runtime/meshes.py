@@ -10,13 +10,13 @@ the fixed joints between them (:func:`control.backends.sim.baxter_urdf.fixed_cha
 from __future__ import annotations
 
 import functools
-import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from control.estimation.estimator import quat_to_matrix
 from control.types import FloatArray
 
 # The links drawn (the pedestal is the mecanum base's box; the grippers' fingers are left out).
@@ -140,24 +140,15 @@ def decimate(vertices: FloatArray, faces: np.ndarray, cell_m: float = CELL_M) ->
     return merged, f[np.sort(first)]
 
 
-def _rpy_matrix(roll: float, pitch: float, yaw: float) -> FloatArray:
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]])
-
-
-def _quat_matrix(x: float, y: float, z: float, w: float) -> FloatArray:
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+def _matrix(quat_xyzw: tuple[float, ...] | list[float]) -> FloatArray:
+    return quat_to_matrix(np.asarray(quat_xyzw, dtype=float), np.empty((3, 3)))
 
 
 def baxter_parts(urdf_text: str, kept_links: set[str], cell_m: float = CELL_M) -> list[MeshPart]:
     """Every drawn link's visual mesh of the (rewritten, visuals kept) URDF, in the frame of the
     kept link that carries it. Meshes that cannot be read are left out (the view draws the rest)."""
+    import pybullet as pb
+
     from control.backends.sim.baxter_urdf import fixed_chain_offset
 
     robot = ET.fromstring(urdf_text)
@@ -179,7 +170,7 @@ def baxter_parts(urdf_text: str, kept_links: set[str], cell_m: float = CELL_M) -
             continue
         (ox, oy, oz), (qx, qy, qz, qw) = fixed_chain_offset(urdf_text, carrier, name) if carrier != name else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
         link_in_carrier = np.eye(4)
-        link_in_carrier[:3, :3] = _quat_matrix(qx, qy, qz, qw)
+        link_in_carrier[:3, :3] = _matrix((qx, qy, qz, qw))
         link_in_carrier[:3, 3] = (ox, oy, oz)
         for k, visual in enumerate(link.findall("visual")):
             mesh = visual.find("geometry/mesh")
@@ -194,7 +185,7 @@ def baxter_parts(urdf_text: str, kept_links: set[str], cell_m: float = CELL_M) -
             rpy = [float(v) for v in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()]
             scale = [float(v) for v in mesh.get("scale", "1 1 1").split()]
             visual_in_link = np.eye(4)
-            visual_in_link[:3, :3] = _rpy_matrix(*rpy)
+            visual_in_link[:3, :3] = _matrix(pb.getQuaternionFromEuler(rpy))  # URDF's rpy, as pybullet reads it
             visual_in_link[:3, 3] = xyz
             m = link_in_carrier @ visual_in_link
             v = (vertices * np.asarray(scale)) @ m[:3, :3].T + m[:3, 3]

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from control.config import BoardConfig
+from control.estimation.estimator import quat_to_matrix
 from control.humans.interactive import LeaderInput
 from control.tasks import Task
 from control.types import FloatArray
@@ -22,17 +23,6 @@ from control.types import FloatArray
 ARENA_M = (4.9, 5.1)
 STAND_BACK_M = 0.42
 WALL_COLOURS = {"green": (60, 170, 90), "orange": (240, 140, 40), "purple": (140, 80, 180)}
-
-
-def _rotation_xyzw(x: float, y: float, z: float, w: float) -> FloatArray:
-    """The rotation matrix of a unit quaternion (x, y, z, w)."""
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def _wxyz_from_yaw(yaw: float) -> tuple[float, float, float, float]:
@@ -201,7 +191,7 @@ class LabView:
         the leader's hands on the handles and its figure. Baxter's arms and meshes are hidden (the
         file holds its joint angles, not where its links were); the next live update shows them."""
         qx, qy, qz, qw = (float(v) for v in board_quat_xyzw)
-        rot = _rotation_xyzw(qx, qy, qz, qw)
+        rot = quat_to_matrix(np.array([qx, qy, qz, qw]), np.empty((3, 3)))
         hands = np.asarray(board_position, dtype=float) + self.board.handle_points_b(-1) @ rot.T
         if self.arm_node is not None:
             self.arm_node.visible = False

@@ -106,6 +106,11 @@ def from_trial_file(path: str | Path) -> TrialSeries:
         raise AnalysisError(f"no trial file {path}") from None
     except Exception as exc:  # a truncated or foreign file: pyarrow raises several kinds
         raise AnalysisError(f"cannot read trial file {path}: {exc}") from None
+    return from_recorded(trial, path)
+
+
+def from_recorded(trial: Any, path: str | Path) -> TrialSeries:
+    """:func:`from_trial_file` of a file already loaded (``control.runtime.recorder.RecordedTrial``)."""
     meta = trial.metadata
     task = str(meta.get("task", ""))
     mocap = trial.channels.get("mocap")

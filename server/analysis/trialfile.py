@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from server.analysis.series import AnalysisError, TrialSeries, from_trial_file
+from server.analysis.series import AnalysisError, TrialSeries, from_recorded
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -145,8 +145,8 @@ def view(path: str | Path, *, points: int = 600) -> dict[str, Any]:
     from control.completion import completion_window
     from server.analysis.metrics import mj_reference, smoothed_rate
 
-    series: TrialSeries = from_trial_file(path)
     trial = _load(path)
+    series: TrialSeries = from_recorded(trial, path)
     t, pose = series.t, series.pose
     main = series.main
     window = completion_window(t, main)

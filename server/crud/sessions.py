@@ -44,10 +44,6 @@ def attempts(db: DBSession, session: Session) -> list[TrialAttempt]:
     return list(db.scalars(select(TrialAttempt).where(TrialAttempt.session_id == session.id).order_by(TrialAttempt.id)))
 
 
-def completed_indices(db: DBSession, session: Session) -> set[int]:
-    return {a.schedule_index for a in attempts(db, session) if a.state == "completed"}
-
-
 def exclusions(db: DBSession, session: Session, tried: list[TrialAttempt] | None = None) -> dict[int, dict[str, Any]]:
     """The session's excluded trials and why: the operator's (``by`` an operator, with the
     reason given) and those that reached the study's ``max_attempts_per_trial`` attempts that
@@ -70,13 +66,9 @@ def exclusions(db: DBSession, session: Session, tried: list[TrialAttempt] | None
     return out
 
 
-def excluded_indices(db: DBSession, session: Session) -> set[int]:
-    """Trials the block goes on without (:func:`exclusions`)."""
-    return set(exclusions(db, session))
-
-
 def remaining_in_block(db: DBSession, session: Session, block: int) -> list[dict[str, Any]]:
-    done = completed_indices(db, session) | excluded_indices(db, session)
+    tried = attempts(db, session)
+    done = {a.schedule_index for a in tried if a.state == "completed"} | set(exclusions(db, session, tried))
     return [t for t in block_trials(parts.schedule_of(db, session), block) if t["index"] not in done]
 
 
