@@ -1,36 +1,39 @@
 """The simulated human follower: holds the board's +X end by two handles.
 
-A follower copies the lateral motion of the leader's end of the board, with a sign that depends
-on what it believes the leader wants: ``+1`` to translate (its end goes the same way), ``0`` to
-rotate (it turns in place: the board pivots about its end while the leader walks round) and
-while it holds (the board pivots about the follower too: the translation-versus-rotation
-confusion the paper describes). On top of
-that it yields to the force it feels (an admittance: light sideways once it moves, heavy while it
-holds; forwards and backwards always), and like the leader it pulls the board towards itself
-(the anterior interaction force of section int_force).
+A **blind** follower moves its end only as the board's forces move it: an admittance that is
+heavy sideways while it holds or turns (its end stays) and light once it believes the leader
+wants a translation (``lateral_yield_nspm``; forwards and backwards always light). It does not
+copy the leader's motion: it is dragged along, so the leader feels its partner's lag as a
+sideways force, which is the z-torque of Fig. ztorqs (a left translation's push at the -X end
+is a negative tau_z about the centre). Like the leader it pulls the board towards itself (the
+anterior interaction force of section int_force).
 
-* A **blind** follower (forces only) feels the leader's torques about the board's centre through
-  the board (Newton-Euler on its own hand forces) and *accumulates evidence* for each reading of
-  them (:func:`evidence`), deciding when one reading's evidence reaches its bound
+* **Deciding** (blind: forces only). It feels the leader's torques about the board's centre
+  through the board (Newton-Euler on its own hand forces) and *accumulates evidence* for each
+  reading of them (:func:`evidence`), deciding when one reading's evidence reaches its bound
   (``decision_bound_s``): a strong cue decides fast, a faint one slowly, a brief one not at all.
-  What counts as evidence is what the paper found human leaders do (section lmsc): a sideways
-  push that agrees with the roll means "translate", a roll with little push, or a push against
-  the roll, "rotate"; a leader who resists the board's turning means "not a turn". How strongly
-  each counts is the person's own scale (``torque_scale_nm``, ``roll_scale_nm``, fitted to the
-  human-human data). This is not Algorithm 1: no threshold test on the instantaneous torques,
-  and no parameter of EVIC's. The evidence-accumulation form is an assumption (drift-diffusion
-  models of human choice), not something the paper reports.
-* **Heading.** While it holds, a follower's arms let the board pivot in its hands (the
-  translation-versus-rotation confusion). Once it translates it keeps the board at the heading
-  it had when it took up the translation, as stiffly as its hands hold (a person walking
-  sideways with a board keeps it across its chest; what straightens a board that pivoted
-  before is the leader's flexing and its fine adjustment). One who rotates turns with the
-  board. This is an assumption; the paper's translations end almost without a net heading
-  change over their completion window (Table avg_std: omega_z,avg 0.004 rad/s). (Squaring the
-  board back to the heading before the task instead fitted Table avg_std worse: objective 7.5
-  against 5.0 over 16 dyads.)
-* A **sighted** follower also knows the task, so it has the right mode from the start and reacts
-  sooner (it sees the leader move).
+  The evidence is noisy in proportion to its strength: without a cue there is nothing to
+  decide on. What counts as evidence is what the paper found human leaders do (section lmsc): a
+  sideways push that agrees with the roll means "translate", a roll with little push, or a push
+  against the roll, "rotate"; a leader who resists the board's turning means "not a turn". How
+  strongly each counts is the person's own scale (``torque_scale_nm``, ``roll_scale_nm``,
+  fitted to the human-human data). This is not Algorithm 1: no threshold test on the
+  instantaneous torques, and no parameter of EVIC's. The evidence-accumulation form is an
+  assumption (drift-diffusion models of human choice), not something the paper reports.
+* **Heading (bracing).** While it holds and while it translates, a follower keeps the board
+  square: its hands hold their heading and its body adds a z-torque towards it
+  (``BRACE_NM_PER_RAD``, at most ``BRACE_MAX_NM``), so a leader's sideways push turns the board
+  only a little and is felt as a torque. One who rotates lets the board turn in its hands; after
+  a turn it keeps the heading the board has then (the leader's flexing squares it), moving the
+  heading it holds on at most ``HEADING_RATE_RADPS``. Bracing and its size are assumptions,
+  chosen so that the leader's z-torque in the first seconds of a translation is of Fig.
+  ztorqs' size and the translations' net turn is Table avg_std's (omega_z,avg 0.004 rad/s).
+  (The earlier model, a follower that copied the leader end's sideways velocity and let the
+  board pivot in its hands while it held, gave a tau_z that did not separate the tasks and an
+  objective of 4.99 against 3.59 for this one over 16 dyads.)
+* A **sighted** follower also knows the task, so it has the right mode from the start, reacts
+  sooner and, seeing the leader move, also goes with the leader's end (its sideways velocity,
+  delayed), not only with the force.
 """
 
 from __future__ import annotations
@@ -46,9 +49,9 @@ from control.tasks import Task
 from control.types import FloatArray
 
 # A follower who takes the leader to want a turn turns in place (its end stays; the leader walks
-# round: control.tasks.dyad_pivot_x_m); one who takes it to want a translation copies the
-# leader's end; one who waits holds its end too, so the board pivots about it either way, and
-# the difference is in how readily it then translates.
+# round: control.tasks.dyad_pivot_x_m); one who takes it to want a translation yields sideways
+# (and, sighted, goes with the leader's end); one who waits holds its end too. The sign blends
+# the sideways yield between heavy (0) and light (1).
 MODE_SIGN = {"hold": 0.0, "translate": 1.0, "rotate": 0.0}
 SIGHTED_DELAY_FACTOR = 0.6
 RELEASE_AFTER_S = 0.8
@@ -57,6 +60,12 @@ EVIDENCE_LEAK_S = 1.0
 EVIDENCE_NOISE = 0.35
 TENSION_TAU_S = 0.4
 TENSION_RISE_S = 1.0
+# Bracing (see the module docstring): how stiffly a follower who holds or translates keeps the
+# board at its heading with its body, the most torque it puts into that, and how fast the heading
+# it holds moves on to a new one.
+BRACE_NM_PER_RAD = 150.0
+BRACE_MAX_NM = 6.0
+HEADING_RATE_RADPS = 0.25
 
 
 def evidence(tau_z: float, tau_x: float, omega_z: float, theta_off: float, mode: str, z_scale: float, x_scale: float) -> tuple[float, float]:
@@ -113,12 +122,14 @@ class HumanFollower(TwoHandedBody):
         if sighted and task is not None:
             self.mode = "rotate" if task.kind == "rotation" else "translate"
         self.sign = MODE_SIGN[self.mode]
+        self.heading_hold = 0.0 if self.mode == "rotate" else 1.0
         self.mode_changes: list[tuple[float, str]] = []
         self.quiet_since: float | None = None
         self.yaw_seen = 0.0
         self.mode_yaw = 0.0
         self.end_ref: FloatArray | None = None
         self.torso_yaw: float | None = None
+        self.held_yaw = 0.0
         self.last_omega = np.zeros(3)
         self.felt = np.zeros(3)
         self.felt_lp = 1.0 - math.exp(-self.think_dt * 2.0 * math.pi * 8.0)
@@ -147,7 +158,10 @@ class HumanFollower(TwoHandedBody):
         theta_off = wrap_angle(yaw - self.mode_yaw)
         e = evidence(float(tau[2]), float(tau[0]), omega_z, theta_off, self.mode, p.torque_scale_nm, p.roll_scale_nm)
         dt = self.think_dt
-        self.acc = self.acc * self.leak + np.asarray(e) * dt + EVIDENCE_NOISE * math.sqrt(dt) * self.rng.standard_normal(2) * (np.asarray(e) > 0)
+        ev = np.asarray(e)
+        # The noise of a reading grows with its evidence (none without a cue): no random decision
+        # on a still board, and a faint cue is read less reliably than a clear one is read fast.
+        self.acc = self.acc * self.leak + ev * dt + EVIDENCE_NOISE * math.sqrt(dt) * self.rng.standard_normal(2) * np.sqrt(np.minimum(ev, 1.0))
         np.maximum(self.acc, 0.0, out=self.acc)
         wanted = None
         if self.acc.max() >= p.decision_bound_s:
@@ -165,7 +179,8 @@ class HumanFollower(TwoHandedBody):
 
     def _set_mode(self, t: float, mode: str) -> None:
         self.acc[:] = 0.0
-        if mode == "translate":
+        if mode == "translate" and self.mode == "rotate":
+            # After a turn it keeps the heading the board has now (the leader's flexing squares it).
             self.torso_yaw = self.yaw_seen
         self.mode = mode
         self.mode_yaw = self.yaw_seen
@@ -177,6 +192,7 @@ class HumanFollower(TwoHandedBody):
             self.end_ref = board.points_world(self.points_b).mean(axis=0)
             self.end_ref[2] = self.height
             self.torso_yaw = float(board.yaw)
+            self.held_yaw = float(board.yaw)
         _, _, _, yaw, vx, vy, wz = history.delayed(self.delay)
         # Lateral (board Y) velocity of the leader's end as the follower perceives it.
         v_board = rot_z(yaw).T @ np.array([vx, vy, 0.0])
@@ -196,7 +212,7 @@ class HumanFollower(TwoHandedBody):
         v_ref_b = np.array(
             [
                 felt_b[0] / p.anterior_yield_nspm,
-                self.sign * leader_end_vy + felt_b[1] / lateral_yield,
+                (self.sign * leader_end_vy if self.sighted else 0.0) + felt_b[1] / lateral_yield,
                 0.0,
             ]
         )
@@ -208,7 +224,13 @@ class HumanFollower(TwoHandedBody):
         assert self.torso_yaw is not None
         if self.mode == "rotate":
             self.torso_yaw = float(board.yaw)
-        square = max(0.0, self.sign) * wrap_angle(self.torso_yaw - float(board.yaw))
+            self.held_yaw = float(board.yaw)
+        else:
+            turn = HEADING_RATE_RADPS * self.think_dt
+            self.held_yaw += max(-turn, min(turn, wrap_angle(self.torso_yaw - self.held_yaw)))
+        held = 0.0 if self.mode == "rotate" else 1.0
+        self.heading_hold = min(held, self.heading_hold + ramp) if held > self.heading_hold else max(held, self.heading_hold - ramp)
+        square = self.heading_hold * wrap_angle(self.held_yaw - float(board.yaw))
         offsets = (self.points_b - self.points_b.mean(axis=0)) @ rot_z(float(board.yaw) + square).T
         self.targets = self.end_ref + offsets
         self.targets[:, 2] = self.height + self.points_b[:, 2]
@@ -217,6 +239,13 @@ class HumanFollower(TwoHandedBody):
         ff = self.feedforward
         ff[:] = self.noise.step()
         ff[:, 2] += self.weight_share
+        # Bracing: a z-torque towards the heading it holds, from the anterior forces of its hands
+        # (tau_z = h (F_right,x - F_left,x)), limited to what a person puts into it.
+        brace = max(-BRACE_MAX_NM, min(BRACE_MAX_NM, BRACE_NM_PER_RAD * square)) / (2.0 * self.points_b[0, 1])
+        ff[0, 0] -= board_rot[0, 0] * brace
+        ff[0, 1] -= board_rot[1, 0] * brace
+        ff[1, 0] += board_rot[0, 0] * brace
+        ff[1, 1] += board_rot[1, 0] * brace
         # The follower's own anterior pull towards itself (board +X at its end).
         pull = p.tension_n * min(1.0, t / TENSION_RISE_S) * np.maximum(0.0, 1.0 + self.tension.step())
         ff[:, 0] += board_rot[0, 0] * pull
