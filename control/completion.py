@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import butter, filtfilt
 
 FloatArray = NDArray[np.float64]
 COMPLETION_BUFFER_S = 0.5
@@ -80,6 +79,8 @@ def smoothed_rate(t: FloatArray, x: FloatArray, cutoff_hz: float = 4.0) -> Float
     if t.size < 16:
         return np.gradient(x, t) if t.size > 1 else np.zeros_like(x)
     rate = 1.0 / float(np.median(np.diff(t)))
+    from scipy.signal import butter, filtfilt  # only where used (~1.5 s to import: not in the control process's start)
+
     b, a = butter(2, min(cutoff_hz / (rate / 2.0), 0.99))
     return np.gradient(filtfilt(b, a, x), t)
 

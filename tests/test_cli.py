@@ -160,3 +160,11 @@ def test_every_option_of_every_command_says_what_it_does() -> None:
 
     walk(build_parser(), "comanip")
     assert missing == []
+
+
+def test_the_server_and_the_control_process_start_without_importing_scipy():
+    """scipy (~3 s of imports on this machine) is imported where a test or a filter first runs,
+    not when the server or the 500 Hz control process starts."""
+    code = "import sys, server.app, server.cli, control.runtime.worker; print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'matplotlib', 'pandas'}))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -64,8 +64,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import brentq
-from scipy.signal import butter, filtfilt
 
 if TYPE_CHECKING:
     from server.analysis.series import TrialSeries
@@ -145,7 +143,11 @@ def mj_shape(s: FloatArray | float) -> Any:
 
 def mj_inverse(fraction: float) -> float:
     """The normalised time at which the MJ movement has covered ``fraction`` of its distance."""
-    return float(brentq(lambda s: mj_shape(s) - fraction, 0.0, 1.0, xtol=1e-14))
+    lo, hi = 0.0, 1.0  # the shape rises monotonically from 0 to 1: bisection to 1e-15
+    while hi - lo > 1e-15:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mj_shape(mid) < fraction else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 S05, S90, S95 = mj_inverse(START_FRACTION), mj_inverse(0.90), mj_inverse(END_FRACTION)
@@ -167,6 +169,8 @@ def _lowpass(t: FloatArray, x: FloatArray, cutoff_hz: float) -> FloatArray:
     rate = 1.0 / float(np.median(np.diff(t)))
     if t.size < 16 or cutoff_hz >= rate / 2.0:
         return x
+    from scipy.signal import butter, filtfilt  # only where used (~1.5 s to import)
+
     b, a = butter(2, cutoff_hz / (rate / 2.0))
     return np.asarray(filtfilt(b, a, x, axis=0))
 

@@ -14,11 +14,17 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 # Sawilowsky (2009), "New effect size rules of thumb": the label of |d| is the largest whose
 # lower bound it reaches.
 SAWILOWSKY = ((2.0, "huge"), (1.2, "very large"), (0.8, "large"), (0.5, "medium"), (0.2, "small"), (0.01, "very small"))
+
+
+def _scipy_stats() -> Any:
+    """scipy.stats, imported when a test first runs (~1.4 s: not at the server's start)."""
+    from scipy import stats
+
+    return stats
 
 
 def sawilowsky(d: float) -> str:
@@ -50,7 +56,7 @@ def ttest(a: Iterable[Any], b: Iterable[Any]) -> dict[str, Any]:
     x, y = finite(a), finite(b)
     if len(x) < 2 or len(y) < 2:
         return {"n_a": len(x), "n_b": len(y), "t": None, "p": None, "d": None, "effect": None, "not_computable": "fewer than 2 values on a side"}
-    result = stats.ttest_ind(x, y, equal_var=True, alternative="two-sided")
+    result = _scipy_stats().ttest_ind(x, y, equal_var=True, alternative="two-sided")
     d = cohens_d(x, y)
     return {"n_a": len(x), "n_b": len(y), "t": float(result.statistic), "p": float(result.pvalue), "d": d, "effect": sawilowsky(d)}
 
@@ -59,7 +65,7 @@ def ttest_from_stats(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     """The same test from means, stds and counts (a reference group known only by its summary)."""
     if not a.get("n") or not b.get("n") or a["n"] < 2 or b["n"] < 2 or a.get("std") is None or b.get("std") is None:
         return {"n_a": a.get("n", 0), "n_b": b.get("n", 0), "t": None, "p": None, "d": None, "effect": None, "not_computable": "fewer than 2 values on a side"}
-    result = stats.ttest_ind_from_stats(a["mean"], a["std"], a["n"], b["mean"], b["std"], b["n"], equal_var=True, alternative="two-sided")
+    result = _scipy_stats().ttest_ind_from_stats(a["mean"], a["std"], a["n"], b["mean"], b["std"], b["n"], equal_var=True, alternative="two-sided")
     pooled = math.sqrt(((a["n"] - 1) * a["std"] ** 2 + (b["n"] - 1) * b["std"] ** 2) / (a["n"] + b["n"] - 2))
     d = (a["mean"] - b["mean"]) / pooled if pooled > 0 else math.inf
     return {"n_a": a["n"], "n_b": b["n"], "t": float(result.statistic), "p": float(result.pvalue), "d": float(d), "effect": sawilowsky(d)}
@@ -70,7 +76,7 @@ def ranksum(a: Iterable[Any], b: Iterable[Any]) -> dict[str, Any]:
     x, y = finite(a), finite(b)
     if not x or not y:
         return {"n_a": len(x), "n_b": len(y), "statistic": None, "p": None, "not_computable": "no values on a side"}
-    result = stats.ranksums(x, y, alternative="two-sided")
+    result = _scipy_stats().ranksums(x, y, alternative="two-sided")
     return {"n_a": len(x), "n_b": len(y), "statistic": float(result.statistic), "p": float(result.pvalue)}
 
 
@@ -87,7 +93,7 @@ def correlation_matrix(rows: Sequence[dict[str, Any]], metrics: Sequence[str]) -
             if len(pairs) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
                 out["r"][key] = out["p"][key] = None
                 continue
-            result = stats.pearsonr(x, y, alternative="two-sided")
+            result = _scipy_stats().pearsonr(x, y, alternative="two-sided")
             out["r"][key], out["p"][key] = float(result.statistic), float(result.pvalue)
     return out
 

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import DateTime, String, cast, literal, null, select, union_all
 from sqlalchemy.orm import Session as DBSession
 
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud.errors import Conflict, NotFound
-from server.models import AuditEntry, Participant, Session, Study, SurveyResponse, TrialAttempt, TrialExclusion
+from server.models import AuditEntry, Consent, Demographics, Participant, Schedule, Session, Study, SurveyResponse, TrialAttempt, TrialExclusion
 from server.protocol.session import STATES_BY_KIND, IllegalTransition, block_of_state, check_session_transition, next_session_state
 
 
@@ -49,9 +50,13 @@ def exclusions(db: DBSession, session: Session, tried: list[TrialAttempt] | None
     reason given) and those that reached the study's ``max_attempts_per_trial`` attempts that
     did not complete (``by`` "attempt limit"). A completed trial is never excluded."""
     tried = attempts(db, session) if tried is None else tried
+    rows = [(e.schedule_index, e.actor, e.reason, e.at) for e in db.scalars(select(TrialExclusion).where(TrialExclusion.session_id == session.id))]
+    return _exclusions(study_of(db, session).definition.get("max_attempts_per_trial"), tried, rows)
+
+
+def _exclusions(cap: int | None, tried: list[TrialAttempt], rows: list[tuple[int, str, str, Any]]) -> dict[int, dict[str, Any]]:
     completed = {a.schedule_index for a in tried if a.state == "completed"}
     out: dict[int, dict[str, Any]] = {}
-    cap = study_of(db, session).definition.get("max_attempts_per_trial")
     if cap:
         failed: dict[int, int] = {}
         for a in tried:
@@ -60,9 +65,9 @@ def exclusions(db: DBSession, session: Session, tried: list[TrialAttempt] | None
         for i, n in failed.items():
             if n >= cap and i not in completed:
                 out[i] = {"by": "attempt limit", "reason": f"{n} attempts did not complete (the study's limit: {cap})", "at": None}
-    for e in db.scalars(select(TrialExclusion).where(TrialExclusion.session_id == session.id)):
-        if e.schedule_index not in completed:
-            out[e.schedule_index] = {"by": e.actor, "reason": e.reason, "at": e.at.isoformat() if e.at else None}
+    for index, actor, reason, at in rows:
+        if index not in completed:
+            out[index] = {"by": actor, "reason": reason, "at": at.isoformat() if at else None}
     return out
 
 
@@ -72,28 +77,95 @@ def remaining_in_block(db: DBSession, session: Session, block: int) -> list[dict
     return [t for t in block_trials(parts.schedule_of(db, session), block) if t["index"] not in done]
 
 
+@dataclass
+class Loaded:
+    """What a session's view and its checks read, in at most three statements (see :func:`load`)."""
+
+    session: Session
+    lead: Participant
+    study: Study
+    schedule: dict[str, Any]
+    tried: list[TrialAttempt]
+    excluded: dict[int, dict[str, Any]]
+    surveys: set[int]
+    # Before the trials: each member's code, and whether its consent and demographics are in.
+    members: list[tuple[str, bool, bool]]
+
+
+PRE_TRIAL_STATES = ("consent", "demographics")
+
+
+def load(db: DBSession, session: Session | int) -> Loaded:
+    """Everything :func:`view` and :func:`_missing` read. One statement for the session (when
+    given by id), its lead participant, study and schedule; then, before the trials, one for the
+    members' consent and demographics, and from the trials on one for the attempts and one for the
+    exclusions and submitted surveys together. (No trial is started and none excluded before the
+    competency states: the states only move forward.)"""
+    if isinstance(session, int):
+        row = db.execute(
+            select(Session, Participant, Study, Schedule)
+            .join(Participant, Participant.id == Session.participant_id)
+            .join(Study, Study.id == Participant.study_id)
+            .join(Schedule, Schedule.participant_id == Participant.id)
+            .where(Session.id == session)
+        ).first()
+        if row is None:
+            raise NotFound(f"no session {session}")
+        s, lead, study, schedule = row
+    else:
+        s = session
+        found = db.execute(
+            select(Participant, Study, Schedule).join(Study, Study.id == Participant.study_id).join(Schedule, Schedule.participant_id == Participant.id).where(Participant.id == s.participant_id)
+        ).first()
+        assert found is not None
+        lead, study, schedule = found
+    loaded = Loaded(s, lead, study, dict(schedule.content), [], {}, set(), [])
+    if s.state in PRE_TRIAL_STATES:
+        who = Participant.dyad_id == lead.dyad_id if lead.dyad_id is not None else Participant.id == lead.id
+        q = (
+            select(Participant.code, Consent.id, Demographics.participant_id)
+            .outerjoin(Consent, Consent.participant_id == Participant.id)
+            .outerjoin(Demographics, Demographics.participant_id == Participant.id)
+            .where(who)
+            .order_by(Participant.member)
+        )
+        loaded.members = [(code, consent is not None, demo is not None) for code, consent, demo in db.execute(q)]
+        return loaded
+    loaded.tried = list(db.scalars(select(TrialAttempt).where(TrialAttempt.session_id == s.id).order_by(TrialAttempt.id)))
+    excluded = select(
+        TrialExclusion.schedule_index.label("item"), TrialExclusion.actor.label("actor"), TrialExclusion.reason.label("reason"), TrialExclusion.at.label("at"), literal("exclusion").label("kind")
+    ).where(TrialExclusion.session_id == s.id)
+    surveyed = select(SurveyResponse.survey_index, cast(null(), String), cast(null(), String), cast(null(), DateTime(timezone=True)), literal("survey")).where(SurveyResponse.session_id == s.id)
+    rows = db.execute(union_all(excluded, surveyed)).all()
+    loaded.surveys = {int(r.item) for r in rows if r.kind == "survey"}
+    loaded.excluded = _exclusions(study.definition.get("max_attempts_per_trial"), loaded.tried, [(int(r.item), r.actor, r.reason, r.at) for r in rows if r.kind == "exclusion"])
+    return loaded
+
+
 def _missing(db: DBSession, session: Session) -> str | None:
     """Why the session cannot leave its state yet, or None."""
-    lead = db.get(Participant, session.participant_id)
-    assert lead is not None
-    members = parts.members(db, lead)
-    state = session.state
+    return missing_of(load(db, session))
+
+
+def missing_of(loaded: Loaded) -> str | None:
+    """Why the loaded session cannot leave its state yet, or None."""
+    state = loaded.session.state
     if state == "consent":
-        missing = [m.code for m in members if not parts.has_consent(db, m)]
+        missing = [code for code, consent, _ in loaded.members if not consent]
         return f"consent not yet recorded for {', '.join(missing)}" if missing else None
     if state == "demographics":
-        missing = [m.code for m in members if not parts.has_demographics(db, m)]
+        missing = [code for code, _, demo in loaded.members if not demo]
         return f"demographics not yet recorded for {', '.join(missing)}" if missing else None
     block = block_of_state(state)
     if block is not None:
-        if any(a.state == "running" for a in attempts(db, session)):
+        if any(a.state == "running" for a in loaded.tried):
             return "a trial is running"
-        left = remaining_in_block(db, session, block)
+        done = {a.schedule_index for a in loaded.tried if a.state == "completed"} | set(loaded.excluded)
+        left = [t for t in block_trials(loaded.schedule, block) if t["index"] not in done]
         return f"{len(left)} trial(s) of block {block} still to complete" if left else None
     if state.startswith("survey_"):
         index = int(state[-1])
-        done = db.scalar(select(SurveyResponse).where(SurveyResponse.session_id == session.id, SurveyResponse.survey_index == index))
-        return None if done else f"survey {index} not yet submitted"
+        return None if index in loaded.surveys else f"survey {index} not yet submitted"
     return None
 
 
@@ -120,16 +192,17 @@ def advance_if_ready(db: DBSession, session: Session, actor: str) -> None:
         advance(db, session, nxt, actor, "automatic: the state's data is complete")
 
 
-def view(db: DBSession, session: Session, *, blinded: bool = False) -> dict[str, Any]:
-    """The session as the console shows it; ``blinded`` leaves out which controller a label is."""
-    seq = states(db, session)
-    schedule = parts.schedule_of(db, session)
+def view(db: DBSession, session: Session | int, *, blinded: bool = False) -> dict[str, Any]:
+    """The session as the console shows it (``session``: the row, or its id: then the whole
+    view is three statements); ``blinded`` leaves out which controller a label is."""
+    loaded = load(db, session)
+    s, lead, schedule = loaded.session, loaded.lead, loaded.schedule
+    seq = STATES_BY_KIND[loaded.study.kind]
     by_index: dict[int, list[TrialAttempt]] = {}
-    tried_all = attempts(db, session)
-    excluded = exclusions(db, session, tried_all)
-    for a in tried_all:
+    excluded = loaded.excluded
+    for a in loaded.tried:
         by_index.setdefault(a.schedule_index, []).append(a)
-    running = next((a for a in tried_all if a.state == "running"), None)
+    running = next((a for a in loaded.tried if a.state == "running"), None)
     trials = []
     for t in schedule["trials"]:
         tried = by_index.get(t["index"], [])
@@ -138,27 +211,25 @@ def view(db: DBSession, session: Session, *, blinded: bool = False) -> dict[str,
         entry["status"] = "completed" if any(a.state == "completed" for a in tried) else ("running" if any(a.state == "running" for a in tried) else "excluded" if t["index"] in excluded else "to do")
         entry["excluded"] = excluded.get(t["index"]) if entry["status"] == "excluded" else None
         trials.append(entry)
-    nxt = next_session_state(session.state, seq)
-    missing = _missing(db, session)
-    lead = db.get(Participant, session.participant_id)
-    assert lead is not None
-    block = block_of_state(session.state)
+    nxt = next_session_state(s.state, seq)
+    missing = missing_of(loaded)
+    block = block_of_state(s.state)
     return {
-        "id": session.id,
+        "id": s.id,
         "participant": lead.code,
         "participant_id": lead.id,
-        "study": study_of(db, session).key,
-        "state": session.state,
+        "study": loaded.study.key,
+        "state": s.state,
         "states": list(seq),
         "next": nxt,
         "can_advance": nxt is not None and missing is None,
         "waiting_for": missing,
         "block": block,
         # In a block, its partner; in the survey after it, the partner the survey is about.
-        "label": _block_label(schedule, block) if block else _block_label(schedule, int(session.state[-1])) if session.state.startswith("survey_") else None,
+        "label": _block_label(schedule, block) if block else _block_label(schedule, int(s.state[-1])) if s.state.startswith("survey_") else None,
         "schedule": {k: v for k, v in schedule.items() if k != "trials" and not (blinded and k in ("controller_order",))},
         "trials": trials,
-        "practice": [attempt_view(a, blinded=blinded) for a in tried_all if a.schedule_index < 0],
+        "practice": [attempt_view(a, blinded=blinded) for a in loaded.tried if a.schedule_index < 0],
         "running": attempt_view(running, blinded=blinded) if running is not None else None,
     }
 

@@ -578,3 +578,64 @@ def test_a_study_s_participant_list_is_each_participant_s_view_in_a_fixed_number
         selects = [s for s in statements if s.lstrip().upper().startswith("SELECT")]
         assert len(selects) <= 8, selects  # the operator, the study, then four for the list
     assert [p["consent"] for p in lab.api.request("GET", "/api/studies/hri/participants")] == [True, True, False, False, False]
+
+
+def _view_statements(lab: Lab, sid: int) -> tuple[dict[str, Any], list[str]]:
+    """The session view and the SQL statements it took, less the sign-in check's."""
+    from sqlalchemy import event
+
+    engine = lab.app.state.database.engine
+    seen: list[str] = []
+
+    def count(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
+        seen.append(statement)
+
+    event.listen(engine, "before_cursor_execute", count)
+    try:
+        view = lab.api.session(sid)
+    finally:
+        event.remove(engine, "before_cursor_execute", count)
+    return view, [s for s in seen if "FROM operators" not in s and "FROM ended_sign_ins" not in s]
+
+
+def test_the_session_view_is_three_statements_in_every_state_and_says_what_it_waits_for(lab: Lab) -> None:
+    """It was 16 (the lead, its study and schedule read again by each helper: 11.8 ms p50 at one
+    client, 953 ms at 50 in bench server)."""
+    assert lab.control is not None
+    p = lab.api.enrol("hri")
+    sid = p["session_id"]
+    view, statements = _view_statements(lab, sid)
+    assert len(statements) <= 3, statements
+    assert view["waiting_for"] == f"consent not yet recorded for {p['code']}"
+    lab.api.consent(p["id"], "2024-01")
+    view, statements = _view_statements(lab, sid)
+    assert len(statements) <= 3, statements
+    assert view["state"] == "demographics"
+    assert view["waiting_for"] == f"demographics not yet recorded for {p['code']}"
+    lab.api.demographics(p["id"], **DEMOGRAPHICS)
+    lab.api.advance(sid, "competency_2")
+    lab.api.advance(sid, "block_1")
+    t = lab.api.start_trial(sid)
+    view, statements = _view_statements(lab, sid)
+    assert len(statements) <= 3, statements
+    assert view["waiting_for"] == "a trial is running"
+    assert view["running"]["id"] == t["id"]
+    lab.control.finish()
+    lab.api.exclude_trial(sid, 1, "the participant asked to skip it")
+    view, statements = _view_statements(lab, sid)
+    assert len(statements) <= 3, statements
+    assert [tr["status"] for tr in view["trials"][:3]] == ["completed", "excluded", "to do"]
+    assert view["trials"][1]["excluded"]["reason"] == "the participant asked to skip it"
+    assert view["waiting_for"] == "10 trial(s) of block 1 still to complete"
+    run_block(lab, sid)
+    lab.api.advance(sid, "survey_1")
+    view, statements = _view_statements(lab, sid)
+    assert len(statements) <= 3, statements
+    assert view["waiting_for"] == "survey 1 not yet submitted"
+    assert view["can_advance"] is False
+    assert view["trials"][1]["status"] == "excluded"
+    lab.api.submit_survey(sid, 1, ANSWERS)
+    view, statements = _view_statements(lab, sid)
+    assert len(statements) <= 3, statements
+    assert view["state"] == "block_2"
+    assert view["waiting_for"] == "12 trial(s) of block 2 still to complete"

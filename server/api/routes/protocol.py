@@ -105,7 +105,7 @@ def demographics(participant_id: Id, body: DemographicsIn, operator: CurrentOper
 
 @router.get("/sessions/{session_id}", responses={200: {"model": SessionView, "description": "the session"}})
 def get_session(session_id: Id, operator: CurrentOperator, db: DB) -> dict[str, Any]:
-    return sess.view(db, sess.get(db, session_id))
+    return sess.view(db, session_id)
 
 
 @router.post("/sessions/{session_id}/transition", responses={200: {"model": SessionView, "description": "the session"}})
