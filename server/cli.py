@@ -111,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     virtual.add_argument("--trials", type=int, default=None, metavar="N", help="a pilot: N trials of each task type each way (hri), N runs of each task in each condition (hhi); default: 3")
     virtual.add_argument("--max-attempts", type=int, default=2, metavar="N", help="attempts at each scheduled trial (hri) before it is left as never completed; default: 2")
     virtual.add_argument("--out", default=None, help="directory for the workers' data and the report (default: a new temporary one)")
+    virtual.add_argument("--resume", default=None, metavar="DIR", help="go on with the run in DIR (its --out): the participants it finished are kept, the others run")
     virtual.add_argument("--reference", default=None, help="human-human reference values (the reference.toml a --study hhi run writes); default: the paper's blind dyads")
     virtual.add_argument("--json", action="store_true")
     virtual.set_defaults(handler=virtual_study_command)
@@ -410,7 +411,10 @@ def calibrate_command(args: argparse.Namespace) -> dict[str, Any]:
 def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.virtual_study import run_virtual_study
 
-    return run_virtual_study(args.participants, args.seed, args.workers, study=args.study, out=args.out, reference=args.reference, trials=args.trials, max_attempts=args.max_attempts)
+    if args.resume is not None and args.out is not None:
+        raise ComanipError("--resume DIR goes on in DIR: leave out --out")
+    options = {"study": args.study, "out": args.out, "reference": args.reference, "trials": args.trials, "max_attempts": args.max_attempts, "resume": args.resume}
+    return run_virtual_study(args.participants, args.seed, args.workers, **options)
 
 
 def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:

@@ -86,9 +86,12 @@ class ComanipClient:
         """The registered studies (key, name, kind, seed, how many enrolled)."""
         return self.request("GET", "/api/studies")
 
-    def enrol(self, study: str) -> Enrolment:
-        """Enrol a new participant (a dyad in a dyad study); their schedule is made once, now."""
-        return self.request("POST", f"/api/studies/{study}/participants")
+    def enrol(self, study: str, *, enrolment_index: int | None = None) -> Enrolment:
+        """Enrol a new participant (a dyad in a dyad study); their schedule is made once, now.
+        ``enrolment_index``: take that index (409 if taken) instead of the next free one."""
+        if enrolment_index is None:
+            return self.request("POST", f"/api/studies/{study}/participants")
+        return self.request("POST", f"/api/studies/{study}/participants", json={"enrolment_index": enrolment_index})
 
     def export(self, study: str, table: str, *, format: str = "json", personal: bool = False) -> Any:
         """One table (participants, trials, metrics, surveys, audit): rows as JSON, or CSV text;

@@ -40,6 +40,14 @@ class DemographicsIn(_In):
     robot_familiarity: Annotated[int, Field(ge=1, le=5, description="1 (none) to 5 (expert)")]
 
 
+class EnrolIn(_In):
+    enrolment_index: Annotated[int, Field(ge=0, le=1_000_000)] | None = Field(
+        default=None,
+        description="the enrolment index to take (its schedule follows from it and the study's seed); default: the next free one. "
+        "A script that spreads one study's participants over several servers names each one's index (409 if taken).",
+    )
+
+
 class TransitionIn(_In):
     to: Annotated[str, StringConstraints(pattern=r"^[a-z0-9_]+$", max_length=32)]
     note: Text | None = None

@@ -4,8 +4,10 @@ Each worker is a real ``comanip serve`` (its own data directory, SQLite database
 sim control process); a virtual operator drives it exactly as a script would: enrol, consent,
 demographics, competency practice on both controllers, both blocks (every scheduled trial, run
 again when it aborts, up to the study's ``max_attempts_per_trial``), both surveys answered from
-the participant's link, debrief. The workers run in parallel (``--workers``); their analysed
-trials and surveys are then pooled into one analysis and one report.
+the participant's link, debrief. The workers run in parallel (``--workers``), each taking the
+next participant when it is free (:func:`dispatch`); every participant is enrolled at its own
+index, so the results follow from the seed alone, kept in ``OUT/participants/`` as each finishes
+(``--resume OUT`` goes on with a run), and pooled into one analysis and one report.
 
 The participants: each has human-model parameters drawn from its seed
 (:class:`control.humans.params.ParticipantParams`, the population fitted to the paper's human
@@ -43,9 +45,13 @@ force amount" and "safe"; ...). Statements the model does not know get ``base + 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
+import json
 import math
 import os
+import queue
 import tempfile
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -195,7 +201,7 @@ def partner_of(spec: Mapping[str, Any]) -> str:
 
 def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> dict[str, Any]:
     """One participant's (or dyad's) whole session through the REST API; returns what happened."""
-    p = api.enrol(study)
+    p = api.enrol(study, enrolment_index=vp.index)
     people: list[Mapping[str, Any]] = list(p.get("dyad") or []) or [p]
     for member in people:
         api.consent(member["id"], "virtual-1")
@@ -230,7 +236,7 @@ def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> d
             attempts = [a for t in block for a in t["attempts"]]
             api.participant_submit(token, index, vp.answers([i["id"] for i in form["instrument"]["items"]], attempts))
         elif state == "complete":
-            return {"participant": p["code"], "trials": trials, "learned": vp.learner.habits, "learning": vp.learner.history}
+            return {"participant": p["code"], "codes": [str(m["code"]) for m in people], "index": vp.index, "trials": trials, "learned": vp.learner.habits, "learning": vp.learner.history}
         elif s["next"] is not None:
             api.advance(sid, s["next"])
         else:
@@ -252,24 +258,126 @@ def _next_trial(session: Mapping[str, Any]) -> Mapping[str, Any] | None:
     return None
 
 
-def _worker(root: Path, kind: str, participants: list[VirtualParticipant], trials: int | None = None, max_attempts: int = MAX_ATTEMPTS) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    server = LocalServer(root, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(kind, trials=trials, max_attempts=max_attempts)})
-    server.start()
-    started = time.perf_counter() - t0
-    try:
-        api = ComanipClient(server.url)
-        api.login("admin", PASSWORD)
-        done = [run_participant(api, STUDY_KEY, vp) for vp in participants]
-        sessions_s = time.perf_counter() - t0 - started
-        analysis = api.request("GET", f"/api/studies/{STUDY_KEY}/statistics")
-        attempts = api.export(STUDY_KEY, "trials")
-        surveys = api.export(STUDY_KEY, "surveys")
+class _Worker:
+    """One worker: a real server (its own data directory, database and simulated lab) that runs
+    participants one at a time; after a failure its server is replaced by a fresh one."""
+
+    def __init__(self, root: Path, number: int, kind: str, trials: int | None, max_attempts: int) -> None:
+        self.root, self.number, self.kind, self.trials, self.max_attempts = root, number, kind, trials, max_attempts
+        self.server: LocalServer | None = None
+        self.api: ComanipClient | None = None
+        self.generation = 0
+        self.start_s: list[float] = []
+        self.busy_s = 0.0
+
+    def _start(self) -> ComanipClient:
+        if self.api is None:
+            t0 = time.perf_counter()
+            where = self.root / (f"worker-{self.number}" if self.generation == 0 else f"worker-{self.number}.{self.generation}")
+            self.server = LocalServer(where, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(self.kind, trials=self.trials, max_attempts=self.max_attempts)})
+            self.server.start()
+            self.api = ComanipClient(self.server.url)
+            self.api.login("admin", PASSWORD)
+            self.start_s.append(time.perf_counter() - t0)
+        return self.api
+
+    def run(self, vp: VirtualParticipant) -> dict[str, Any]:
+        """One participant's whole session, then what the pooled analysis needs of it."""
+        t0 = time.perf_counter()
+        api = self._start()
+        done = run_participant(api, STUDY_KEY, vp)
+        codes = set(done["codes"])
+        rows = [r for r in api.request("GET", f"/api/studies/{STUDY_KEY}/statistics")["trials"] if r.get("participant") in codes]
+        attempts = [a for a in api.export(STUDY_KEY, "trials") if a.get("participant") in codes]
+        surveys = [r for r in api.export(STUDY_KEY, "surveys") if r.get("participant") in codes]
         labels = dict(api.request("GET", f"/api/studies/{STUDY_KEY}")["definition"].get("controllers") or {})
-        api.close()
-    finally:
-        server.stop()
-    return {"root": str(root), "participants": done, "rows": analysis["trials"], "attempts": attempts, "surveys": surveys, "labels": labels, "start_s": started, "sessions_s": sessions_s}
+        self.busy_s += time.perf_counter() - t0
+        return {"index": vp.index, "participant": done, "rows": rows, "attempts": attempts, "surveys": surveys, "labels": labels, "worker": self.number, "seconds": time.perf_counter() - t0}
+
+    def discard(self) -> None:
+        """Stop the server (after a failure: the next participant gets a fresh one)."""
+        if self.api is not None:
+            with contextlib.suppress(Exception):
+                self.api.close()
+        if self.server is not None:
+            with contextlib.suppress(Exception):
+                self.server.stop()
+        self.server, self.api = None, None
+        self.generation += 1
+
+
+# A participant whose session fails is given to another worker (its server fresh) this many times
+# in all before the run gives up on it (a resumable run: --resume).
+TRIES = 2
+RECORDS = "participants"
+
+
+def dispatch(indices: Sequence[int], workers: Sequence[Any], run: Any, save: Any, tries: int = TRIES) -> dict[int, str]:
+    """Hand the participants ``indices`` to the workers as each becomes free (not split up
+    front): ``run(worker, index)`` runs one and returns its record, ``save(record)`` keeps it; a
+    participant whose run raises goes back to the queue for any worker, up to ``tries`` runs in
+    all, and that worker's ``discard()`` gives it a fresh server. Returns the errors of the
+    participants that failed every try (index -> error)."""
+    pending: queue.Queue[int] = queue.Queue()
+    for i in indices:
+        pending.put(i)
+    failures: dict[int, list[str]] = {}
+    lock = threading.Lock()
+
+    def loop(worker: Any) -> None:
+        while True:
+            try:
+                i = pending.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                record = run(worker, i)
+            except Exception as exc:  # a session that failed: another worker tries it again
+                worker.discard()
+                with lock:
+                    errors = failures.setdefault(i, [])
+                    errors.append(f"{type(exc).__name__}: {exc}")
+                    again = len(errors) < tries
+                if again:
+                    pending.put(i)
+                continue
+            with lock:
+                failures.pop(i, None)
+                save(record)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(workers))) as pool:
+        for f in [pool.submit(loop, w) for w in workers]:
+            f.result()
+    return {i: errors[-1] for i, errors in failures.items()}
+
+
+def _manifest(study: str, participants: int, seed: int, trials: int | None, max_attempts: int) -> dict[str, Any]:
+    return {"study": study, "seed": seed, "trials": trials, "max_attempts": max_attempts, "participants": participants, "version": 1}
+
+
+def _read_records(root: Path, manifest: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """The participants a run in ``root`` already finished (``--resume``); its settings must be
+    this run's, the number of participants aside."""
+    path = root / "manifest.json"
+    if not path.exists():
+        raise ComanipError(f"--resume {root}: no manifest.json there (not a virtual study's directory)")
+    before = json.loads(path.read_text())
+    for key in ("study", "seed", "trials", "max_attempts", "version"):
+        if before.get(key) != manifest.get(key):
+            raise ComanipError(f"--resume {root}: that run's {key} was {before.get(key)!r}, this one's is {manifest.get(key)!r}")
+    records = {}
+    for f in sorted((root / RECORDS).glob("*.json")):
+        record = json.loads(f.read_text())
+        records[int(record["index"])] = record
+    return records
+
+
+def _save_record(root: Path, record: dict[str, Any]) -> None:
+    folder = root / RECORDS
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{record['index']:05d}.json.tmp"
+    tmp.write_text(json.dumps(record, default=str))
+    os.replace(tmp, folder / f"{record['index']:05d}.json")
 
 
 def run_virtual_study(
@@ -282,11 +390,19 @@ def run_virtual_study(
     reference: str | Path | None = None,
     trials: int | None = None,
     max_attempts: int = MAX_ATTEMPTS,
+    resume: str | Path | None = None,
 ) -> dict[str, Any]:
     """The virtual study; for ``hhi`` the participants are dyads, and ``reference.toml`` (their
     blind and sighted summaries) is written for an ``hri`` run's ``reference``. ``trials``: a
     pilot with fewer trials (:func:`study_toml`); the paper's design by default. ``max_attempts``:
-    the attempts at each scheduled trial."""
+    the attempts at each scheduled trial. ``resume``: the directory of an earlier run with the
+    same settings; the participants it finished are kept and only the others run.
+
+    Participants go to the workers as each becomes free; each is enrolled at its own index, so
+    its schedule, its trials' seeds and its person follow from (seed, index) alone: the same
+    seed gives the same results whatever the number of workers, and a resumed run the same as
+    one that was never interrupted. Each finished participant is kept in ``participants/`` at
+    once; one whose session fails is run again by another worker on a fresh server."""
     if participants < 1 or workers < 1:
         raise ComanipError("--participants and --workers must be at least 1")
     if trials is not None and trials < 1:
@@ -296,13 +412,37 @@ def run_virtual_study(
     if study not in ("hri", "hhi"):
         raise ComanipError(f"unknown virtual study {study!r}; expected hri or hhi")
     t0 = time.perf_counter()
-    root = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="comanip-virtual-"))
+    root = Path(resume) if resume is not None else Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="comanip-virtual-"))
+    manifest = _manifest(study, participants, seed, trials, max_attempts)
+    records = _read_records(root, manifest) if resume is not None else {}
+    if resume is None and (root / "manifest.json").exists():
+        raise ComanipError(f"{root} holds a virtual study already: --resume {root} to go on with it, or another --out")
     root.mkdir(parents=True, exist_ok=True)
-    people = [VirtualParticipant(seed, i) for i in range(participants)]
-    shares = [people[w::workers] for w in range(min(workers, participants))]
-    with concurrent.futures.ThreadPoolExecutor(max_workers=len(shares)) as pool:
-        results = list(pool.map(lambda args: _worker(root / f"worker-{args[0]}", study, args[1], trials, max_attempts), enumerate(shares)))
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    reused = sorted(i for i in records if i < participants)
+    todo = [i for i in range(participants) if i not in records]
+    # New workers' directories never reuse an earlier run's (its databases hold its enrolments).
+    used = [int(d.name.split("-", 1)[1].split(".")[0]) for d in root.glob("worker-*") if d.name.split("-", 1)[1].split(".")[0].isdigit()]
+    first = max(used) + 1 if used else 0
+    pool = [_Worker(root, first + w, study, trials, max_attempts) for w in range(min(workers, max(1, len(todo))))]
+
+    def run(worker: _Worker, index: int) -> dict[str, Any]:
+        return worker.run(VirtualParticipant(seed, index))
+
+    def save(record: dict[str, Any]) -> None:
+        _save_record(root, record)
+        records[int(record["index"])] = record
+
+    try:
+        failed = dispatch(todo, pool, run, save)
+    finally:
+        for w in pool:
+            w.discard()
+    if failed:
+        detail = "; ".join(f"participant {i}: {e}" for i, e in sorted(failed.items()))
+        raise ComanipError(f"{len(failed)} participant(s) failed {TRIES} times ({detail}); the others are kept: --resume {root} runs the rest")
     sessions_done = time.perf_counter() - t0
+    results = [records[i] for i in range(participants)]
     rows = [r for res in results for r in res["rows"]]
     surveys = [{**s, "label": s.get("label") or "HHI"} for res in results for s in res["surveys"]]  # a dyad study's survey has no controller label
     labels = results[0]["labels"]
@@ -325,13 +465,14 @@ def run_virtual_study(
         "study": study,
         "participants": participants,
         "seed": seed,
-        "workers": len(shares),
+        "workers": len(pool),
+        "resumed": reused,
         "trials": trials,
         "max_attempts": max_attempts,
         "machine": {"cpus": os.cpu_count()},
         "per_controller": summary,
         "findings": found,
-        "learned": {p["participant"]: p.get("learned", {}) for res in results for p in res["participants"]},
+        "learned": {res["participant"]["participant"]: res["participant"].get("learned", {}) for res in results},
         "survey_means": survey_means,
         "survey_model": {
             "what": "a model output, not a measurement: ratings computed from each participant's experience of the partner (server/virtual_study.py)",
@@ -341,13 +482,14 @@ def run_virtual_study(
             "leniency_std": LENIENCY_STD,
             "answer_noise_std": ANSWER_NOISE_STD,
         },
-        "trials_run": sum(p["trials"] for res in results for p in res["participants"]),
+        "trials_run": sum(res["participant"]["trials"] for res in results),
         "time_s": {
             "total": wall,
             "sessions": sessions_done,
             "report": report_s,
-            "server_start_mean": float(np.mean([r["start_s"] for r in results])),
-            "per_worker_sessions": [r["sessions_s"] for r in results],
+            "server_start_mean": float(np.mean([s for w in pool for s in w.start_s])) if any(w.start_s for w in pool) else None,
+            "per_worker_sessions": [w.busy_s for w in pool],
+            "per_participant": [res["seconds"] for res in results],
         },
         "report": report["html"],
         "reference": str(written_reference) if written_reference else None,

@@ -21,16 +21,21 @@ def _code(prefix: str) -> str:
     return prefix + "-" + "".join(secrets.choice(CODE_ALPHABET) for _ in range(6))
 
 
-def enrol(db: DBSession, study_row: Study, actor: str) -> Participant:
+def enrol(db: DBSession, study_row: Study, actor: str, *, index: int | None = None) -> Participant:
     """Enrol the next participant (or dyad) of the study; returns the one whose session runs it.
 
     The enrolment index is the next free one; concurrent enrolments retry on the unique
-    constraint, so each index is used once and schedules stay counterbalanced.
+    constraint, so each index is used once and schedules stay counterbalanced. ``index`` takes
+    that one instead (a study spread over several servers: each participant's schedule and trial
+    seeds then follow from its own index, whichever server runs it); :class:`Conflict` if taken.
     """
     study = studies.definition(study_row)
-    for _ in range(20):
-        last = db.scalar(select(func.max(Participant.enrolment_index)).where(Participant.study_id == study_row.id))
-        index = 0 if last is None else last + 1
+    wanted = index
+    for _ in range(1 if wanted is not None else 20):
+        if wanted is None:
+            last = db.scalar(select(func.max(Participant.enrolment_index)).where(Participant.study_id == study_row.id))
+            index = 0 if last is None else last + 1
+        assert index is not None
         try:
             with db.begin_nested():
                 lead = _enrol_at(db, study_row, study.kind, index)
@@ -40,6 +45,8 @@ def enrol(db: DBSession, study_row: Study, actor: str) -> Participant:
                 db.add(session)
                 db.flush()
         except IntegrityError:
+            if wanted is not None:
+                raise Conflict(f"enrolment index {wanted} is taken in study {study_row.key}") from None
             continue
         audit.record(db, actor, "participant.enrol", "participant", lead.id, None, {"study": study_row.key, "code": lead.code, "enrolment_index": index, "session_id": session.id})
         return lead

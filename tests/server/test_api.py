@@ -639,3 +639,25 @@ def test_the_session_view_is_three_statements_in_every_state_and_says_what_it_wa
     assert len(statements) <= 3, statements
     assert view["state"] == "block_2"
     assert view["waiting_for"] == "12 trial(s) of block 2 still to complete"
+
+
+def test_a_participant_can_be_enrolled_at_a_named_index_with_that_index_s_schedule(lab: Lab) -> None:
+    """How one study spreads over several servers (the virtual study's workers): each
+    participant's schedule and trial seeds follow from its own index, whichever server runs it."""
+    auto = [lab.api.enrol("hri") for _ in range(4)]
+    assert [p["enrolment_index"] for p in auto] == [0, 1, 2, 3]
+    schedule_3 = lab.api.session(auto[3]["session_id"])["schedule"]
+    other = Lab(lab.settings.data_dir.parent / "other", f"sqlite:///{lab.settings.data_dir.parent}/other.sqlite")
+    try:
+        named = other.api.enrol("hri", enrolment_index=3)
+        assert named["enrolment_index"] == 3
+        assert other.api.session(named["session_id"])["schedule"] == schedule_3
+        with pytest.raises(ApiError) as taken:
+            other.api.enrol("hri", enrolment_index=3)
+        assert taken.value.status == 409
+        assert "enrolment index 3 is taken" in str(taken.value.detail)
+        assert other.api.enrol("hri")["enrolment_index"] == 4  # the next free one after it
+        r = other.http.post("/api/studies/hri/participants", json={"enrolment_index": -1}, headers={"Authorization": f"Bearer {other.api.token}"})
+        assert r.status_code == 422
+    finally:
+        other.close()

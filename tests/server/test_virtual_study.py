@@ -8,11 +8,12 @@ from pathlib import Path
 
 import pytest
 
+from control.errors import ComanipError
 from control.humans.adaptation import BOUNDS
 from server.analysis.study import references
 from server.cli import main
 from server.protocol.studies import HHIStudy, HRIStudy, parse_study
-from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, findings, outcome_summary, partner_of, study_toml
+from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, dispatch, findings, outcome_summary, partner_of, run_virtual_study, study_toml
 
 
 def _attempts(tc: float, force: float, corrections: float, failed: int) -> list[dict]:
@@ -115,6 +116,19 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
     assert set(learned) == {"A", "B"}
     assert set(out["survey_means"]) == {"evic", "nnpc"}
     assert "Controllers and human-human dyads" in Path(out["report"]).read_text()
+    assert out["resumed"] == []
+    assert (tmp_path / "participants" / "00000.json").exists()
+    # Resumed, the finished participant is kept (nothing runs again) and the results are the same.
+    again = run_virtual_study(1, 5, 1, trials=1, max_attempts=1, resume=tmp_path)
+    assert again["resumed"] == [0]
+    assert again["trials_run"] == out["trials_run"]
+    assert again["per_controller"] == out["per_controller"]
+    assert again["findings"] == out["findings"]
+    assert sorted(p.name for p in tmp_path.glob("worker-*")) == ["worker-0"]  # no server was started
+    with pytest.raises(ComanipError, match="that run's seed was 5"):
+        run_virtual_study(1, 6, 1, trials=1, max_attempts=1, resume=tmp_path)
+    with pytest.raises(ComanipError, match="holds a virtual study already"):
+        run_virtual_study(1, 5, 1, trials=1, max_attempts=1, out=tmp_path)
 
 
 def test_a_pilot_study_cannot_have_no_trials(capsys: pytest.CaptureFixture[str]) -> None:
@@ -181,3 +195,67 @@ def test_the_participant_learns_per_partner_and_the_model_it_sends_carries_the_h
     assert float(vp.model("A")["cue_gain"]) > 1.0
     assert vp.model("B")["cue_gain"] == 1.0  # the other partner is learned separately
     assert partner_of({"blind": True}) == "human-blind"
+
+
+class _FakeWorker:
+    def __init__(self, name: str) -> None:
+        self.name, self.servers, self.ran = name, 1, []
+
+    def discard(self) -> None:
+        self.servers += 1
+
+
+def test_participants_go_to_whichever_worker_is_free_and_a_failed_one_is_run_again_on_a_fresh_server() -> None:
+    import threading
+    import time
+
+    workers = [_FakeWorker("a"), _FakeWorker("b")]
+    saved: list[dict] = []
+    tried: dict[int, int] = {}
+    lock = threading.Lock()
+
+    def run(worker: _FakeWorker, index: int) -> dict:
+        with lock:
+            tried[index] = tried.get(index, 0) + 1
+            first = tried[index] == 1
+        worker.ran.append(index)
+        time.sleep(0.05 if index == 0 else 0.005)  # participant 0 is slow: its worker takes no more for a while
+        if index == 3 and first:
+            raise RuntimeError("the server went away")
+        return {"index": index, "server": (worker.name, worker.servers)}
+
+    failed = dispatch(range(8), workers, run, saved.append)
+    assert failed == {}
+    assert sorted(r["index"] for r in saved) == list(range(8))
+    assert tried[3] == 2
+    assert sum(w.servers - 1 for w in workers) == 1  # the worker that failed got a fresh server
+    retried = next(r for r in saved if r["index"] == 3)
+    assert retried["server"] != (next(w for w in workers if 3 in w.ran).name, 1)
+    slow = next(w for w in workers if 0 in w.ran)
+    assert len(slow.ran) < len(next(w for w in workers if w is not slow).ran)  # not split up front
+
+
+def test_a_participant_that_fails_every_try_is_reported_and_the_others_are_kept() -> None:
+    saved: list[dict] = []
+
+    def run(worker: _FakeWorker, index: int) -> dict:
+        if index == 1:
+            raise RuntimeError(f"session {index} is stuck")
+        return {"index": index}
+
+    failed = dispatch(range(3), [_FakeWorker("a")], run, saved.append, tries=2)
+    assert failed == {1: "RuntimeError: session 1 is stuck"}
+    assert sorted(r["index"] for r in saved) == [0, 2]
+
+
+@pytest.mark.slow
+def test_the_same_seed_gives_the_same_results_with_one_worker_or_two(tmp_path: Path) -> None:
+    """Each participant is enrolled at its own index, so its schedule, trial seeds and person follow
+    from (seed, index), not from which server ran it (round-robin shares gave each server its own
+    indices 0, 1, ...: the results depended on --workers)."""
+    one = run_virtual_study(2, 7, 1, trials=1, max_attempts=1, out=tmp_path / "one")
+    two = run_virtual_study(2, 7, 2, trials=1, max_attempts=1, out=tmp_path / "two")
+    assert one["per_controller"] == two["per_controller"]
+    assert one["findings"] == two["findings"]
+    assert one["survey_means"] == two["survey_means"]
+    assert list(one["learned"].values()) == list(two["learned"].values())

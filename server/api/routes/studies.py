@@ -13,7 +13,7 @@ from server.api.deps import DB, CurrentOperator
 from server.crud import audit, export, results, studies
 from server.crud import participants as parts
 from server.models import Study
-from server.schemas import OPERATOR_ERRORS, AuditRow, Balance, Enrolment, Results, StudyInfo
+from server.schemas import OPERATOR_ERRORS, AuditRow, Balance, EnrolIn, Enrolment, Results, StudyInfo
 
 router = APIRouter(prefix="/api", tags=["studies"], responses=OPERATOR_ERRORS)
 StudyKey = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
@@ -30,8 +30,8 @@ def get_study(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any
 
 
 @router.post("/studies/{key}/participants", status_code=201, responses={201: {"model": Enrolment, "description": "the new participant (a dyad: its first member, with `dyad`) and their session"}})
-def enrol(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
-    p = parts.enrol(db, studies.get(db, key), operator.username)
+def enrol(key: StudyKey, operator: CurrentOperator, db: DB, body: EnrolIn | None = None) -> dict[str, Any]:
+    p = parts.enrol(db, studies.get(db, key), operator.username, index=body.enrolment_index if body is not None else None)
     db.commit()
     return parts.view(db, p)
 
