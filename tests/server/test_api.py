@@ -9,7 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from server.client import ApiError, Enrolment
+from server.client import ApiError, Enrolment, SessionView
 from server.models import AuditEntry, TrialAttempt
 from server.models.tables import ImmutableRowError
 from tests.server.conftest import Lab
@@ -580,7 +580,7 @@ def test_a_study_s_participant_list_is_each_participant_s_view_in_a_fixed_number
     assert [p["consent"] for p in lab.api.request("GET", "/api/studies/hri/participants")] == [True, True, False, False, False]
 
 
-def _view_statements(lab: Lab, sid: int) -> tuple[dict[str, Any], list[str]]:
+def _view_statements(lab: Lab, sid: int) -> tuple[SessionView, list[str]]:
     """The session view and the SQL statements it took, less the sign-in check's."""
     from sqlalchemy import event
 
@@ -619,13 +619,17 @@ def test_the_session_view_is_three_statements_in_every_state_and_says_what_it_wa
     view, statements = _view_statements(lab, sid)
     assert len(statements) <= 3, statements
     assert view["waiting_for"] == "a trial is running"
-    assert view["running"]["id"] == t["id"]
+    running = view["running"]
+    assert running is not None
+    assert running["id"] == t["id"]
     lab.control.finish()
     lab.api.exclude_trial(sid, 1, "the participant asked to skip it")
     view, statements = _view_statements(lab, sid)
     assert len(statements) <= 3, statements
     assert [tr["status"] for tr in view["trials"][:3]] == ["completed", "excluded", "to do"]
-    assert view["trials"][1]["excluded"]["reason"] == "the participant asked to skip it"
+    excluded = view["trials"][1]["excluded"]
+    assert excluded is not None
+    assert excluded["reason"] == "the participant asked to skip it"
     assert view["waiting_for"] == "10 trial(s) of block 1 still to complete"
     run_block(lab, sid)
     lab.api.advance(sid, "survey_1")

@@ -199,7 +199,8 @@ def test_the_participant_learns_per_partner_and_the_model_it_sends_carries_the_h
 
 class _FakeWorker:
     def __init__(self, name: str) -> None:
-        self.name, self.servers, self.ran = name, 1, []
+        self.name, self.servers = name, 1
+        self.ran: list[int] = []
 
     def discard(self) -> None:
         self.servers += 1
