@@ -120,7 +120,7 @@ def plot_predictions(weights: Any, sequences: list[np.ndarray], path: str | Path
 
 def bench_nnpc(model_path: str | Path, *, ticks: int = 200, seed: int = 0) -> dict[str, Any]:
     """Per-tick cost on one thread: the paper's exact scheme (torch, 50 window re-runs of 150
-    steps) against the streaming numpy predictor (51 LSTM steps)."""
+    steps) against the streaming numpy predictor (the LSTM steps it takes per tick, counted)."""
     weights = load_model(model_path)
     torch.set_num_threads(1)
     model = from_weights(weights).eval()
@@ -136,6 +136,7 @@ def bench_nnpc(model_path: str | Path, *, ticks: int = 200, seed: int = 0) -> di
     for k in range(WINDOW):
         pred.push(history[k])
     fast_ms = []
+    steps_before = pred.steps_run
     for k in range(ticks):
         t0 = time.perf_counter()
         pred.push(history[WINDOW + k])
@@ -148,6 +149,6 @@ def bench_nnpc(model_path: str | Path, *, ticks: int = 200, seed: int = 0) -> di
         "exact_sliding_window_ms": {"median": float(np.median(ex)), "p99": float(np.percentile(ex, 99))},
         "streaming_numpy_ms": {"median": float(np.median(fa)), "p99": float(np.percentile(fa, 99))},
         "speedup_median": float(np.median(ex) / np.median(fa)),
-        "lstm_steps_per_tick": {"exact": WINDOW * HORIZON, "streaming": HORIZON + 1},
+        "lstm_steps_per_tick": {"exact": WINDOW * HORIZON, "streaming": (pred.steps_run - steps_before) / ticks},
         "target_ms": {"median": 2.0, "p99": 5.0},
     }

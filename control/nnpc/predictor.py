@@ -3,7 +3,8 @@
 The paper's exact scheme re-runs the network over the whole 150-step window for each of the 50
 predicted steps: 7,500 LSTM steps per tick. Here the LSTM's state is carried from one motion-
 capture sample to the next (one step per new sample), and the 50-step prediction continues from
-a copy of that state (50 more steps): 51 LSTM steps per tick. The cell is fused: one matrix-vector
+a copy of that state (the new sample's step gives the first predicted twist, 49 more give the
+rest): 50 LSTM steps per tick (``comanip bench nnpc`` counts them). The cell is fused: one matrix-vector
 product of ``[W_ih W_hh]`` with ``[x; h]`` per layer and step, gates reordered so the three
 sigmoids are one contiguous call. Everything is float32 and preallocated.
 
@@ -53,6 +54,7 @@ class LSTMPredictor(TwistPredictor):
         self._c2 = np.zeros_like(self.c)
         self.next = np.zeros(6, dtype=np.float32)
         self.steps = 0
+        self.steps_run = 0  # every LSTM step taken, pushes and predictions (for the benchmark)
         self.trajectory = np.zeros((HORIZON, 6), dtype=np.float32)
 
     @classmethod
@@ -68,6 +70,7 @@ class LSTMPredictor(TwistPredictor):
 
     def _step(self, x: F32, h: F32, c: F32, out: F32) -> F32:
         """One network step on standardised ``x``: updates ``h``, ``c`` in place; writes the next step."""
+        self.steps_run += 1
         hid = self.hidden
         z = self._z
         np.matmul(self.w_in, x, out=z)

@@ -136,7 +136,7 @@ def test_bench_nnpc_compares_the_two_schemes(tmp_path):
     _, _, path = _random_model(tmp_path)
     out = bench_nnpc(path, ticks=20)
     assert out["speedup_median"] > 1.0
-    assert out["lstm_steps_per_tick"] == {"exact": 7500, "streaming": 51}
+    assert out["lstm_steps_per_tick"] == {"exact": 7500, "streaming": 50}  # a push and 49 predicted steps, counted
 
 
 @pytest.mark.skipif(not shipped_model_path().exists(), reason="the shipped model is not in this checkout")
