@@ -15,12 +15,6 @@ RESIST_FACTOR = 2.5
 PLAN_SPEED_SCALE_MPS = 0.05
 
 
-# An arm that gives up its spring along an axis (``TwoHandedBody.compliance``) keeps half its
-# viscosity there: a person who pushes to signal lets the board go, but its arm's own damping
-# caps how fast its end runs ahead (push / damping: ~0.2 m/s). An assumption.
-COMPLIANT_DAMPING_SHARE = 0.5
-
-
 class BoardState:
     """The board's true state, updated in place by the lab each physics step (world frame)."""
 
@@ -182,7 +176,7 @@ class TwoHandedBody:
         if self.compliance > 0.0:
             n = self.compliant_axis
             spring -= self.compliance * np.outer(spring @ n, n)
-            damping -= self.compliance * COMPLIANT_DAMPING_SHARE * np.outer(damping @ n, n)
+            damping -= self.compliance * np.outer(damping @ n, n)
         # The limit is on pulling the board along where the person wants to go (beyond it the
         # person waits); holding the board against a motion it does not want goes further.
         # The limit moves smoothly between the two with the angle between the pull and the hand's

@@ -72,11 +72,9 @@ ACCEPT_AHEAD = 0.2
 AHEAD_OK = 0.02
 # How far the leader lets the board turn in its hands while it signals a translation.
 PIVOT_YIELD_RAD = 0.15
-# In the start cue the arms push with give: they give up their spring along the push (a signal,
-# not a pull; body.COMPLIANT_DAMPING_SHARE of their damping), fading with the push. Holding the
-# push back towards a plan that waits for the partner would cancel it: the leader's z-torque of
-# Fig. ztorqs is its push against a follower who has not moved yet.
-PUSH_COMPLIANCE = 1.0
+# In the start cue the arms push with give: the share of their impedance along the push they
+# give up (a signal, not a pull), fading with the push.
+PUSH_COMPLIANCE = 0.8
 # The share of the task the board must have moved for the leader to take its push as answered.
 ANSWERED_FRACTION = 0.05
 TENSION_TAU_S = 0.4
