@@ -30,7 +30,8 @@ anterior interaction force of section int_force).
   ztorqs' size and the translations' net turn is Table avg_std's (omega_z,avg 0.004 rad/s).
   (The earlier model, a follower that copied the leader end's sideways velocity and let the
   board pivot in its hands while it held, gave a tau_z that did not separate the tasks and an
-  objective of 4.99 against 3.62 for this one over 16 dyads.)
+  objective of 4.99 against 3.62 for this one over 16 dyads, both with the MJE of before
+  2026-12-20; with the MJE as the paper states it, 1.82.)
 * A **sighted** follower also knows the task, so it has the right mode from the start, reacts
   sooner and, seeing the leader move, also goes with the leader's end (its sideways velocity,
   delayed), not only with the force.

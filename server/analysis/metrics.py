@@ -11,9 +11,18 @@ Where the paper is ambiguous, this module decides, and says so:
   samples. Not computable when the board never passes 5 %, or has not settled when the data
   ends (it passes 95 % only at the last sample, or still moves over the last 0.25 s at more
   than a quarter of its mean speed).
-* **The MJ reference** (Eq. calc_min_jerk) runs between the start and end values over the
-  interval ``[t0, tf]`` whose 5 % and 95 % crossings coincide with the trial's own: for a trial
-  that *is* a minimum-jerk movement this recovers its ``t0`` and ``tf`` exactly.
+* **The MJ reference** (Eq. calc_min_jerk) runs from the start value to the end value over the
+  completion window itself, ``t_hat = (t - t0) / (tf - t0)`` with ``t0`` the task's start (the 5 %
+  crossing) and ``tf`` its end (settled beyond 95 %): the paper's words ("t_0 is the starting
+  time and t_f is the ending time", the start and end of the task as its completion time defines
+  them). Table avg_std's own numbers decide between this and a reference fitted through the
+  trial's crossings (which this module used before 2026-12-20): an exact MJ movement whose window
+  lasts the table's mean (6.68 s, 1.35 m) has, against this reference, an MJE of 157 at 200 Hz
+  (the mean residual is 8.7 % of the distance for any MJ movement: the reference starts at 0 %
+  where the movement is at 5 %), against the table's 149.91; against a fitted reference it has
+  0, and the table's value would need every human trial to stray by 8 % of the distance. It
+  also gives the paper's correlation of MJE with completion time (Figs. metcom/ang_mj_comp)
+  without further assumption: the sum grows with the window's samples.
 * **MJE** (Eq. mje): the sum, over the samples in ``[t0, tf]``, of the *absolute* residuals
   ``|x_mj - x_a|`` (the printed sum is signed, but signed residuals cancel, and the paper's
   values, e.g. 149.91 for translations, are large and positive). Its unit is metres (radians
@@ -38,7 +47,7 @@ Where the paper is ambiguous, this module decides, and says so:
   measured force; ``avg_interaction_force_x_n`` is the signed mean of ``F_i,x`` (+: towards the
   follower's end) and ``interaction_ratio`` is ``mean |F_i| / mean |F_e|`` in the plane.
 * **t90**: from the 5 % crossing to the first 90 % crossing, actual (``t90_s``) and for the MJ
-  reference (``t90_mj_s``).
+  reference over the same window (``t90_mj_s``).
 * **Average lateral and angular velocity** (Table avg_std's v_y,avg and omega_z,avg): the
   magnitude of the *mean signed* velocity over the completion window, not the mean speed; v_y
   is the board centre's velocity along the board's own Y axis (the paper's axes are the
@@ -154,15 +163,15 @@ S05, S90, S95 = mj_inverse(START_FRACTION), mj_inverse(0.90), mj_inverse(END_FRA
 
 
 def mj_reference(t: FloatArray, main: FloatArray, t5: float, t95: float) -> tuple[FloatArray, float, float]:
-    """The MJ reference (Eq. calc_min_jerk) from the trial's first to its last value of the task's
-    coordinate through the trial's own 5 % and 95 % crossings ``t5``, ``t95``: its value at each
-    time of ``t`` inside its interval (NaN outside), its start ``t0`` and its duration."""
-    duration = (t95 - t5) / (S95 - S05)
-    t0 = t5 - S05 * duration
-    inside = (t >= t0) & (t <= t0 + duration)
+    """The MJ reference (Eq. calc_min_jerk, as the paper states it): from the trial's first to
+    its last value of the task's coordinate, ``t_hat = (t - t0) / (tf - t0)`` with ``t0`` the
+    task's start (``t5``, the 5 % crossing) and ``tf`` its end (``t95``, settled beyond 95 %): its
+    value at each time of ``t`` inside ``[t0, tf]`` (NaN outside), ``t0`` and the duration."""
+    duration = t95 - t5
+    inside = (t >= t5) & (t <= t95)
     reference = np.full(t.shape, np.nan)
-    reference[inside] = float(main[0]) + (float(main[-1]) - float(main[0])) * mj_shape((t[inside] - t0) / duration)
-    return reference, t0, duration
+    reference[inside] = float(main[0]) + (float(main[-1]) - float(main[0])) * mj_shape((t[inside] - t5) / duration)
+    return reference, t5, duration
 
 
 def _lowpass(t: FloatArray, x: FloatArray, cutoff_hz: float) -> FloatArray:
@@ -216,7 +225,7 @@ def trial_metrics(series: TrialSeries) -> dict[str, Any]:
         frac = (main - start) / span
         i90 = np.nonzero(frac >= 0.90)[0]
         out["t90_s"] = crossing(t, frac, 0.90, int(i90[0])) - t5
-        out["t90_mj_s"] = (S90 - S05) * duration
+        out["t90_mj_s"] = S90 * duration
     if window is None:
         return _finish(series, out, why)
     mask = (t >= window[0]) & (t <= window[1])

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from server.analysis import study as study_analysis
-from server.analysis.metrics import S05, S95, mj_shape
+from server.analysis.metrics import mj_shape
 from server.analysis.series import AnalysisError, TrialSeries, from_trial_file
 from server.analysis.triggers import DIRECTION_GROUP, TorqueTrace, trace
 from server.crud.export import csv_row
@@ -85,16 +85,15 @@ def _plots(analysis: dict[str, Any], loaded: list[tuple[dict[str, Any], TrialSer
                 continue
             main = s.main
             span = float(main[-1] - main[0])
-            duration = (row["t_end_s"] - row["t_start_s"]) / (S95 - S05)
-            t0 = row["t_start_s"] - S05 * duration
-            t_hat = (s.t - t0) / duration
+            # Eq. calc_min_jerk's normalised time over the task's window (server/analysis/metrics.py)
+            t_hat = (s.t - row["t_start_s"]) / (row["t_end_s"] - row["t_start_s"])
             sel = (t_hat >= -0.1) & (t_hat <= 1.2)
             ax.plot(t_hat[sel], ((main - main[0]) / span)[sel], color=colour.get(row["condition"], "#999"), alpha=0.45, linewidth=0.9)
             shown += 1
         grid = np.linspace(0, 1, 101)
         ax.plot(grid, mj_shape(grid), color="black", linewidth=2.2, label="minimum jerk")
         ax.set_title(f"{task} ({shown} trials)")
-        ax.set_xlabel("normalised time (MJ fit)")
+        ax.set_xlabel("normalised time (t - t0) / (tf - t0)")
         ax.set_ylabel("fraction of the start-to-end distance")
         ax.grid(alpha=0.3)
     handles = [plt.Line2D([], [], color=colour[c], label=c) for c in conditions] + [plt.Line2D([], [], color="black", label="minimum jerk")]

@@ -139,8 +139,8 @@ def _clean(values: np.ndarray) -> list[float | None]:
 
 def view(path: str | Path, *, points: int = 600) -> dict[str, Any]:
     """What the trial card and the replay draw, thinned to about ``points`` samples: the board's
-    pose, the task's coordinate against its MJ reference (Eq. calc_min_jerk, through the trial's
-    own 5 % and 95 % crossings; null outside it), the partner's z and x torques at the board
+    pose, the task's coordinate against its MJ reference (Eq. calc_min_jerk over the task's
+    completion window, start value to end value; null outside it), the partner's z and x torques at the board
     centre, the board's twist (board frame) and the controller's mode changes."""
     from control.completion import completion_window
     from server.analysis.metrics import mj_reference, smoothed_rate

@@ -35,7 +35,7 @@ def test_mj_inverse_recovers_the_fractions_of_eq_calc_min_jerk() -> None:
 
 
 @pytest.mark.parametrize("task", ["translation", "rotation"])
-def test_an_exact_minimum_jerk_movement_has_no_mj_error_and_its_completion_time_in_closed_form(task: str) -> None:
+def test_an_exact_minimum_jerk_movement_has_the_mj_error_of_the_window_and_its_completion_time_in_closed_form(task: str) -> None:
     duration, distance = 6.0, 1.5
     m = trial_metrics(mj_trial(task, distance=distance, t0=1.0, duration=duration))
     # a turn about the centre does not accelerate the board: no F_e to compare F_i with
@@ -43,10 +43,17 @@ def test_an_exact_minimum_jerk_movement_has_no_mj_error_and_its_completion_time_
     # t_c = (s95 - s05) T + 0.5 s, and the window starts at t0 + s05 T
     assert m["completion_time_s"] == pytest.approx((S95 - S05) * duration + 0.5, abs=1e-4)
     assert m["t_start_s"] == pytest.approx(1.0 + S05 * duration, abs=1e-4)
-    assert m["mje_mean"] == pytest.approx(0.0, abs=1e-5)
-    assert m["mje"] < 1e-2 * distance  # a sum over ~1200 samples of residuals below 1e-5
-    assert m["t90_s"] == pytest.approx(m["t90_mj_s"], abs=1e-4)
-    assert m["t90_mj_s"] == pytest.approx((S90 - S05) * duration, abs=1e-4)
+    # The reference runs from 0 % to 100 % over the window in which the movement goes from 5 % to
+    # 95 % (Eq. calc_min_jerk with t0, tf the task's start and end): its mean residual is a fixed
+    # share of the distance for every MJ movement, here integrated independently of the module.
+    u = np.linspace(0.0, 1.0, 200_001)
+    share = float(np.mean(np.abs(mj_shape(u) - mj_shape(S05 + u * (S95 - S05)))))
+    assert share == pytest.approx(0.0870, abs=5e-4)
+    assert m["mje_mean"] == pytest.approx(share * distance, rel=2e-3)
+    samples = (S95 - S05) * duration * 200.0  # the trial's 200 Hz motion capture
+    assert m["mje"] == pytest.approx(share * distance * samples, rel=5e-3)
+    assert m["t90_mj_s"] == pytest.approx(S90 * (S95 - S05) * duration, abs=1e-4)
+    assert m["t90_s"] == pytest.approx((S90 - S05) * duration, abs=1e-4)
     # the mean speed over the window is the distance covered over the window's length
     expected = distance * (0.95 - 0.05) / ((S95 - S05) * duration)
     speed = m["avg_lateral_velocity"] if task == "translation" else m["avg_angular_velocity"]

@@ -38,11 +38,21 @@ def test_a_trials_series_draws_its_path_against_the_minimum_jerk_reference(lab: 
     n = len(view["t_s"])
     for key in ("x_m", "y_m", "yaw_rad", "main", "mj_reference", "tau_z_nm", "tau_x_nm", "vx_mps", "vy_mps", "wz_radps"):
         assert len(view[key]) == n, key
-    # The movement *is* minimum-jerk: inside its window the reference lies on it.
-    inside = [(m, r) for m, r in zip(view["main"], view["mj_reference"], strict=True) if r is not None]
-    assert len(inside) > n / 2
-    assert max(abs(m - r) for m, r in inside) < 1e-3
+    # The reference runs over the task's window from the start value to the end value (Eq.
+    # calc_min_jerk with t0, tf the task's start and end): it starts where the movement has
+    # moved 5 % and ends short of where it has moved 95 %, and crosses the movement half-way.
     t0, t1 = view["window_s"]
+    inside = [(t, m, r) for t, m, r in zip(view["t_s"], view["main"], view["mj_reference"], strict=True) if r is not None]
+    assert len(inside) > n / 4
+    assert all(t0 - 1e-9 <= t <= t1 + 1e-9 for t, _, _ in inside)
+    start, end = view["main"][0], view["main"][-1]
+    first, last = inside[0], inside[-1]
+    assert abs(first[2] - start) < 0.01 * abs(end - start)
+    assert abs(first[1] - start) == pytest.approx(0.05 * abs(end - start), rel=0.2)
+    assert abs(last[2] - end) < 0.01 * abs(end - start)
+    assert abs(last[1] - start) == pytest.approx(0.95 * abs(end - start), rel=0.02)
+    mid = min(inside, key=lambda row: abs(row[0] - (t0 + t1) / 2))
+    assert abs(mid[1] - mid[2]) < 0.01 * abs(end - start)
     metrics = trial["metrics"]
     assert metrics is not None
     assert t1 - t0 == pytest.approx(metrics["t_end_s"] - metrics["t_start_s"], abs=1e-6)
