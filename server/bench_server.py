@@ -15,8 +15,16 @@ users for ``seconds``:
 Every request's route (its path template), status and latency is kept. A monitor reads the
 database every 20 ms and records the most trials running at once per site. After the run every
 write the server acknowledged is looked for (participants, notes, trial attempts, and that no
-trial is left running). Reported per database: p50/p99 per route, the count of 5xx answers (503
-included), lost writes, and the most running trials per site (one at most is the rule).
+trial is left running). Reported per database and per number of clients (``clients``: one run
+each, on a fresh database): p50/p99 per route, the count of 5xx answers (503 included), lost
+writes, and the most running trials per site (one at most is the rule).
+
+**The anchor**, in the same run: after each project run, the same number of client threads, paced
+the same way (operators back to back, participants with the same pauses), call a bare FastAPI app
+(:mod:`server.bench_anchor`: one route, one SELECT by primary key on the same database through the
+same engine settings, uvicorn as ``comanip serve`` runs it). Each route's p50 and p99 are also
+given as a multiple of the anchor's (``p50_x_anchor``, ``p99_x_anchor``): what the project adds
+over the floor of this machine, database and HTTP stack.
 """
 
 from __future__ import annotations
@@ -24,6 +32,8 @@ from __future__ import annotations
 import contextlib
 import random
 import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -34,7 +44,8 @@ from typing import Any
 import httpx
 
 from control.errors import ComanipError
-from server.localserver import LocalServer
+from server.bench_anchor import ROUTE as ANCHOR_ROUTE
+from server.localserver import ROOT, LocalServer, free_port
 
 PASSWORD = "bench-server-password"
 SITES = ("site-a", "site-b")
@@ -179,13 +190,15 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> di
         server.start()
     try:
         tokens = [server.token() for server in servers]
-        n_ops = max(len(SITES), clients // 5)
+        n_ops = min(clients, max(len(SITES), clients // 5))
         n_part = max(0, clients - n_ops)
         # The participants' links, from enrolments made before the clock starts.
         links = []
+        enrolled: list[int] = []
         for i in range(n_part):
             server, token = servers[i % len(servers)], tokens[i % len(servers)]
             p = server.api("POST", "/api/studies/hri/participants", token=token)
+            enrolled.append(int(p["id"]))
             links.append((server.url, server.api("GET", f"/api/participants/{p['id']}/link", token=token)["token"]))
         rec, writes = Recorder(), Writes()
         most: dict[str, int] = {}
@@ -208,6 +221,12 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> di
         stop.set()
         monitor.join()
         routes = rec.report()
+        ids = enrolled + [pid for _site, pid in writes.participants]
+        anchor = _anchor(url, n_ops, n_part, seconds, ids or [1], root, seed)
+        for route in routes.values():
+            for q in ("p50", "p99"):
+                mine, floor = route[f"{q}_ms"], anchor[f"{q}_ms"]
+                route[f"{q}_x_anchor"] = mine / floor if mine is not None and floor else None
         fivexx = sum(n for r in routes.values() for code, n in r["statuses"].items() if int(code) >= 500)
         no_answer = sum(r["statuses"].get("0", 0) for r in routes.values())
         return {
@@ -223,32 +242,105 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> di
             "most_running_trials_per_site": {site: most.get(site, 0) for site in SITES},
             "one_running_trial_per_site": all(most.get(site, 0) <= 1 for site in SITES),
             "routes": routes,
+            "anchor": anchor,
         }
     finally:
         for server in servers:
             server.stop()
 
 
-def bench_server(clients: int = 50, seconds: float = 60.0, databases: tuple[str, ...] = ("sqlite", "postgresql"), database_url: str | None = None, seed: int = 0) -> dict[str, Any]:
-    if clients < len(SITES):
-        raise ComanipError(f"--clients must be at least {len(SITES)} (an operator per site)")
+def _clean(r: dict[str, Any]) -> bool:
+    served = r["server_errors_5xx"] == 0 and r["no_answer"] == 0 and not r["anchor"]["errors"]
+    return served and not any(r["lost_writes"].values()) and r["trials_left_running"] == 0 and bool(r["one_running_trial_per_site"])
+
+
+def _anchor(url: str, n_ops: int, n_part: int, seconds: float, ids: list[int], root: Path, seed: int) -> dict[str, Any]:
+    """The bare-FastAPI anchor on the same database, with the project run's clients and pacing."""
+    port = free_port()
+    log = root / "anchor.log"
+    with log.open("ab") as out:
+        process = subprocess.Popen([sys.executable, "-m", "server.bench_anchor", "--port", str(port), "--database-url", url], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60.0
+        while True:
+            if process.poll() is not None:
+                raise ComanipError(f"the anchor app exited: {log.read_text()[-2000:]}")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"{base}/anchor/health", timeout=2.0).status_code == 200:
+                    break
+            if time.monotonic() > deadline:
+                raise ComanipError("the anchor app did not start within 60 s")
+            time.sleep(0.1)
+        rec = Recorder()
+        stop_at = time.monotonic() + seconds
+
+        def client(i: int, paced: bool) -> None:
+            rng = random.Random(seed * 1000 + i)
+            with httpx.Client(base_url=base, timeout=60.0) as http:
+                while time.monotonic() < stop_at:
+                    for _ in range(2 if paced else 1):
+                        rec.call(http, ANCHOR_ROUTE, "GET", f"/anchor/participants/{rng.choice(ids)}")
+                    if paced:
+                        time.sleep(rng.uniform(0.2, 1.0))
+
+        threads = [threading.Thread(target=client, args=(i, i >= n_ops), daemon=True) for i in range(n_ops + n_part)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        route = rec.report()[ANCHOR_ROUTE]
+        return {"route": ANCHOR_ROUTE, **route, "errors": rec.errors[:5]}
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def bench_server(
+    clients: int | tuple[int, ...] = (1, 10, 50),
+    seconds: float = 60.0,
+    databases: tuple[str, ...] = ("sqlite", "postgresql"),
+    database_url: str | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """One run per database and per client count (each on a fresh database), each with its anchor.
+
+    ``database_url`` (PostgreSQL) is used as it is for a single client count; with several, the
+    bench needs a fresh database for each and starts its own cluster instead."""
+    levels = (clients,) if isinstance(clients, int) else tuple(clients)
+    if not levels or any(n < 1 for n in levels):
+        raise ComanipError("--clients must be one or more positive numbers (e.g. 1,10,50)")
     if seconds <= 0:
         raise ComanipError("--seconds must be positive")
-    out: dict[str, Any] = {"clients": clients, "sites": list(SITES), "databases": {}}
+    if database_url is not None and len(levels) > 1:
+        raise ComanipError("--database-url takes one --clients number (each run needs an empty database)")
+    out: dict[str, Any] = {"clients": list(levels), "sites": list(SITES), "databases": {}}
     with tempfile.TemporaryDirectory(prefix="comanip-bench-server-") as tmp:
         root = Path(tmp)
         for db in databases:
+            runs: dict[str, Any] = {}
             if db == "sqlite":
-                url = f"sqlite:///{root / 'sqlite' / 'comanip.sqlite3'}"
-                (root / "sqlite").mkdir()
-                out["databases"]["sqlite"] = run_one(url, clients, seconds, root / "sqlite", seed)
+                for n in levels:
+                    where = root / f"sqlite-{n}"
+                    where.mkdir()
+                    runs[str(n)] = run_one(f"sqlite:///{where / 'comanip.sqlite3'}", n, seconds, where, seed)
             elif database_url is not None:
-                out["databases"]["postgresql"] = run_one(database_url, clients, seconds, root / "postgresql", seed)
+                where = root / "postgresql"
+                where.mkdir()
+                runs[str(levels[0])] = run_one(database_url, levels[0], seconds, where, seed)
             else:
                 from server.core.pgtemp import PostgresServer
 
                 with PostgresServer() as pg:
-                    out["databases"]["postgresql"] = run_one(pg.new_database(), clients, seconds, root / "postgresql", seed)
-    results = out["databases"].values()
-    out["ok"] = all(r["server_errors_5xx"] == 0 and r["no_answer"] == 0 and not any(r["lost_writes"].values()) and r["trials_left_running"] == 0 and r["one_running_trial_per_site"] for r in results)
+                    for n in levels:
+                        where = root / f"postgresql-{n}"
+                        where.mkdir()
+                        runs[str(n)] = run_one(pg.new_database(), n, seconds, where, seed)
+            out["databases"][db] = runs
+    results = [r for runs in out["databases"].values() for r in runs.values()]
+    out["ok"] = all(_clean(r) for r in results)
     return out

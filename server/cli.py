@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--json", action="store_true")
     console.set_defaults(handler=bench_console_command)
     bserver = bench_sub.add_parser("server", help="many operators and participants against two sites on one database: p50/p99 per route, 5xx, lost writes, running trials per site")
-    bserver.add_argument("--clients", type=int, default=50, help="simulated users (a fifth of them operators)")
+    bserver.add_argument("--clients", type=_counts, default=(1, 10, 50), help="simulated users per run, comma-separated (default 1,10,50; a fifth operators); a run each, with its anchor")
     bserver.add_argument("--seconds", type=float, default=60.0, help="how long the clients run, per database")
     bserver.add_argument("--database", choices=("sqlite", "postgresql", "both"), default="both", help="PostgreSQL: a temporary cluster the bench starts, unless --database-url")
     bserver.add_argument("--database-url", default=None, help="a PostgreSQL URL to use instead (an empty database)")
@@ -246,6 +246,16 @@ def bench_analysis_command(args: argparse.Namespace) -> dict[str, Any]:
     if args.trials < 4:
         raise ComanipError("--trials must be at least 4 (two controllers x two tasks)")
     return bench_analysis(args.trials, files=args.files)
+
+
+def _counts(text: str) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
+    if not counts or any(n < 1 for n in counts):
+        raise argparse.ArgumentTypeError(f"expected one or more positive numbers, got {text!r}")
+    return counts
 
 
 def bench_server_command(args: argparse.Namespace) -> dict[str, Any]:
