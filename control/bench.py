@@ -158,6 +158,95 @@ def bench_controllers(seconds: float = 10.0, *, seed: int = 0, repeats: int = 3)
     }
 
 
+def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
+    """The trial file (format 2) against the same samples in format 1, its anchor (rows of a
+    float64 list, zstd: the layout before 2026-12-20): one fast-mode trial recorded in both at
+    once. Size per second of trial, the time to load each, and the largest relative difference
+    between what the two give back (float32 against float64)."""
+    import socket
+    import tempfile
+    import threading
+
+    import pyarrow as pa
+
+    from control.runtime import messages as msgs
+    from control.runtime import worker as worker_module
+    from control.runtime.recorder import TrialRecorder, load_trial
+
+    class Format1(TrialRecorder):
+        schema = pa.schema([("channel", pa.string()), ("t", pa.float64()), ("seq", pa.int64()), ("values", pa.list_(pa.float64())), ("text", pa.string())])
+        compression = "zstd"
+
+        def _write(self, rows: Any) -> None:
+            channel, t, seq, (lengths, flat), text = rows
+            offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
+            np.cumsum(np.asarray(lengths, dtype=np.int32), out=offsets[1:])
+            listed = pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, pa.float64()))
+            arrays = [pa.array(channel, pa.string()), pa.array(np.asarray(t, dtype=np.float64)), pa.array(np.asarray(seq, dtype=np.int64)), listed, pa.array(text, pa.string())]
+            self._writer.write_batch(pa.record_batch(arrays, schema=self._schema))
+            self._file.flush()
+
+    class Both(TrialRecorder):
+        def __init__(self, path: Any, metadata: dict[str, Any], flush_interval_s: float = 0.5) -> None:
+            super().__init__(path, metadata, flush_interval_s)
+            self.anchor = Format1(Path(path).with_name("format1.arrows"), metadata, flush_interval_s)
+
+        def record(self, channel: str, t: float, values: Any, seq: int = 0, text: str | None = None) -> None:
+            super().record(channel, t, values, seq, text)
+            self.anchor.record(channel, t, values, seq, text)
+
+        def flush(self) -> None:
+            super().flush()
+            self.anchor.flush()
+
+        def close(self) -> str:
+            self.anchor.close()
+            return super().close()
+
+    ours, theirs = socket.socketpair()
+
+    def drain() -> None:
+        with contextlib.suppress(OSError), theirs.makefile("rb") as stream:
+            for _ in stream:
+                pass
+
+    threading.Thread(target=drain, daemon=True).start()
+    original = worker_module.TrialRecorder
+    worker_module.TrialRecorder = Both  # type: ignore[misc]
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            worker = worker_module.ControlWorker(worker_module.LineChannel(ours))
+            worker.handle(msgs.Configure(controller=controller, realtime=False, out_dir=out, telemetry_hz=30.0), None)
+            worker.handle(msgs.StartTrial(trial_id="files", task="translation", direction="left", seed=seed, timeout_s=seconds), None)
+            worker.serve_until_idle()
+            new, old = Path(out) / "files.arrows", Path(out) / "format1.arrows"
+
+            def load_ms(p: Path) -> float:
+                load_trial(p)
+                t0 = perf_counter()
+                for _ in range(5):
+                    load_trial(p)
+                return (perf_counter() - t0) / 5 * 1000.0
+
+            a, b = load_trial(new), load_trial(old)
+            worst = max(float(np.max(np.abs(a.channels[c][k] - b.channels[c][k]) / np.maximum(np.abs(b.channels[c][k]), 1e-3))) for c in b.channels for k in b.channels[c])
+            size, size_old = new.stat().st_size, old.stat().st_size
+            return {
+                "kb_per_trial_s": size / 1000.0 / seconds,
+                "format1_kb_per_trial_s": size_old / 1000.0 / seconds,
+                "size_vs_format1": size / size_old,
+                "load_ms": load_ms(new),
+                "format1_load_ms": load_ms(old),
+                "load_vs_format1": load_ms(new) / load_ms(old),
+                "samples": sum(a.counts().values()),
+                "largest_relative_difference": worst,
+            }
+    finally:
+        worker_module.TrialRecorder = original  # type: ignore[misc]
+        ours.close()
+        theirs.close()
+
+
 def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int = 0) -> dict[str, Any]:
     """The worker's loop in real-time mode (jitter of the tick period), and the recorder.
 
@@ -218,6 +307,7 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
     ours.close()
     theirs.close()
     sys.setswitchinterval(switch)
+    files = _file_sizes(seconds, controller, seed)
     return {
         "benchmark": "runtime",
         "mode": "realtime",
@@ -231,5 +321,6 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
         "deadline_misses": misses,
         "recorder_cost_per_tick_us": record_us,
         "recording_throughput_samples_per_s": throughput,
+        "trial_file": files,
         "machine": machine(),
     }

@@ -1,20 +1,36 @@
 """Crash-safe trial recording in the Arrow IPC stream format, and loading it back.
 
-One file per trial (``<trial_id>.arrows``) holds every channel at its native rate as rows of
-``(channel, t, seq, values, text)``; the schema's metadata carries the trial's description and
-the channel layouts. The file is valid from its first byte on: the schema and an empty batch
-are on disk before the first sample. Rows are buffered and written as one record batch per
-flush (every ``flush_interval_s``, at most 1 s, of wall time *or* of trial time, whichever
-passes first: a trial run faster than real time is flushed as often, in trial time, as one in
-real time), and the file is flushed to disk each time, so a worker killed with SIGKILL leaves a
-file readable up to its last batch and loses at most ``flush_interval_s`` of the trial. The
-batches are built and written by a writer thread, so the control loop only appends to lists
-and swaps them. On a clean close the SHA-256 of the file is written beside it
-(``<trial_id>.arrows.sha256``, ``sha256sum`` format).
+One file per trial (``<trial_id>.arrows``) holds every channel at its native rate. **Format 2**
+(since 2026-12-20) is columnar: one row per sample, ``channel`` (string), ``t`` (float64 s),
+``seq`` (int64), ``text`` (string, null where none), then one **float32** column per value, named
+with its unit (``fx_n``, ``tz_nm``, ``x_m``, ``q_left_s0_rad``, ...: :func:`unit_name`; channels
+that measure the same thing share a column, e.g. ``ft_left`` and ``ft_right`` both fill
+``fx_n``) and null where the row's channel has no such value; each value field carries its unit
+in its Arrow field metadata (``unit``). float32 keeps 7 significant digits (0.1 µm on a metre,
+1e-6 N·m on a torque), far below every sensor's noise; time stays float64. The file reads in one
+call::
+
+    import pyarrow as pa
+    df = pa.ipc.open_stream("P01-T03.arrows").read_pandas()
+    ft = df[df.channel == "ft_left"][["t", "fx_n", "tz_nm"]]
+
+The schema's metadata carries the trial's description (``comanip.trial``), the channel layouts
+(``comanip.channels``), each channel's columns (``comanip.fields``) and ``comanip.format``.
+Files of **format 1** (rows of ``(channel, t, seq, values list<float64>, text)``) still load.
+
+The file is valid from its first byte on: the schema and an empty batch are on disk before the
+first sample. Rows are buffered and written as one record batch per flush (every
+``flush_interval_s``, at most 1 s, of wall time *or* of trial time, whichever passes first: a
+trial run faster than real time is flushed as often, in trial time, as one in real time), and
+the file is flushed to disk each time, so a worker killed with SIGKILL leaves a file readable up
+to its last batch and loses at most ``flush_interval_s`` of the trial. The batches are built and
+written by a writer thread, so the control loop only appends to lists and swaps them. On a clean
+close the SHA-256 of the file is written beside it (``<trial_id>.arrows.sha256``, ``sha256sum``
+format).
 
     from control.runtime.recorder import load_trial
     trial = load_trial("data/trials/P01-T03.arrows")
-    trial.channels["ft_left"]["fz"]          # numpy array at 100 Hz
+    trial.channels["ft_left"]["fz"]          # numpy array (float64) at 100 Hz
 """
 
 from __future__ import annotations
@@ -33,31 +49,21 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from control.runtime.channels import CHANNELS, FIELDS, FORMAT, JOINT_NAMES, VALUE_FIELDS, unit_name, unit_of
 from control.types import FloatArray
 
-JOINT_NAMES = tuple(f"{side}_{j}" for side in ("left", "right") for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2"))
-CHANNELS: dict[str, tuple[str, ...]] = {
-    "ft_left": ("fx", "fy", "fz", "tx", "ty", "tz"),
-    "ft_right": ("fx", "fy", "fz", "tx", "ty", "tz"),
-    "mocap": ("x", "y", "z", "qx", "qy", "qz", "qw"),
-    "joints": tuple(f"q_{n}" for n in JOINT_NAMES) + tuple(f"qd_{n}" for n in JOINT_NAMES) + tuple(f"tau_{n}" for n in JOINT_NAMES),
-    "joint_cmd": tuple(f"cmd_{n}" for n in JOINT_NAMES),  # hardware: seq is the JointCommand mode (3 torque N·m, 1 hold rad)
-    "controller_cmd": ("vx", "vy", "wz"),
-    "base_cmd": ("vx", "vy", "wz"),
-    "base_pose": ("x", "y", "yaw"),
-    "mode": (),
-    "safety": (),
-    "intent": ("phase", "cue_level", "correcting", "done"),
-}
+__all__ = ["CHANNELS", "FIELDS", "FORMAT", "JOINT_NAMES", "SCHEMA", "VALUE_FIELDS", "RecordedTrial", "TrialRecorder", "load_trial", "unit_name"]
+_CODE = {name: code for code, name in enumerate(CHANNELS)}
+_DICTIONARY = pa.array(list(CHANNELS), pa.string())
 SCHEMA = pa.schema(
-    [
-        pa.field("channel", pa.string()),
-        pa.field("t", pa.float64()),
-        pa.field("seq", pa.int64()),
-        pa.field("values", pa.list_(pa.float64())),
-        pa.field("text", pa.string()),
-    ]
+    [pa.field("channel", pa.dictionary(pa.int8(), pa.string())), pa.field("t", pa.float64()), pa.field("seq", pa.int64()), pa.field("text", pa.string())]
+    + [pa.field(name, pa.float32(), metadata={"unit": unit_of(name)}) for name in VALUE_FIELDS]
 )
+# LZ4 rather than zstd: format 2 has a buffer per value column and batch, and zstd's cost per
+# buffer made a 10 s simulated trial load in 43 ms against LZ4's 20 ms (format 1: 11-12 ms), for
+# 117 against 136 KB per second of trial (format 1: 232; comanip bench runtime, 2-core box).
+COMPRESSION = "lz4"
+_WIDTH = {name: len(cols) for name, cols in CHANNELS.items()}
 
 
 def sha256_of(path: str | Path) -> str:
@@ -79,15 +85,19 @@ def write_checksum(path: str | Path) -> str:
 class TrialRecorder:
     """Appends samples as they arrive; writes them out in batches; survives a crash."""
 
+    schema = SCHEMA
+    compression = COMPRESSION
+
     def __init__(self, path: str | Path, metadata: dict[str, Any], flush_interval_s: float = 0.5) -> None:
         if not 0.0 < flush_interval_s <= 1.0:
             raise ValueError(f"flush_interval_s must be in (0, 1], got {flush_interval_s}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"comanip.trial": json.dumps(metadata, default=str), "comanip.channels": json.dumps(CHANNELS)}
+        meta = {"comanip.trial": json.dumps(metadata, default=str), "comanip.channels": json.dumps(CHANNELS), "comanip.fields": json.dumps(FIELDS), "comanip.format": FORMAT}
         self._file = open(self.path, "wb")  # noqa: SIM115 - kept open for the trial's life
-        options = pa.ipc.IpcWriteOptions(compression="zstd")
-        self._writer = pa.ipc.new_stream(self._file, SCHEMA.with_metadata(meta), options=options)
+        options = pa.ipc.IpcWriteOptions(compression=self.compression)
+        self._schema = self.schema.with_metadata(meta)
+        self._writer = pa.ipc.new_stream(self._file, self._schema, options=options)
         self.flush_interval_s = flush_interval_s
         self._last_flush = monotonic()
         self._last_flush_t: float | None = None
@@ -117,8 +127,14 @@ class TrialRecorder:
         self._used = 0
 
     def record(self, channel: str, t: float, values: FloatArray | list[float] | tuple[float, ...], seq: int = 0, text: str | None = None) -> None:
-        """Buffer one sample (cheap: a few list appends and one slice copy)."""
+        """Buffer one sample (cheap: a few list appends and one slice copy).
+
+        Raises:
+            ValueError: a channel not in :data:`CHANNELS`, or a sample of another width than its layout.
+        """
         n = len(values)
+        if _WIDTH.get(channel, -1) != n:
+            raise ValueError(f"channel {channel!r} takes {_WIDTH[channel]} values, got {n}" if channel in _WIDTH else f"unknown channel {channel!r} (known: {', '.join(CHANNELS)})")
         end = self._used + n
         if end > self._capacity:
             grown = np.empty(max(2 * self._capacity, end))
@@ -174,14 +190,38 @@ class TrialRecorder:
 
     def _write(self, rows: tuple[list[str], list[float], list[int], tuple[list[int], FloatArray], list[str | None]]) -> None:
         channel, t, seq, (lengths, flat), text = rows
-        offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
-        np.cumsum(np.asarray(lengths, dtype=np.int32), out=offsets[1:])
-        listed = pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, pa.float64()))
-        batch = pa.record_batch(
-            [pa.array(channel, pa.string()), pa.array(np.asarray(t, dtype=np.float64)), pa.array(np.asarray(seq, dtype=np.int64)), listed, pa.array(text, pa.string())],
-            schema=SCHEMA,
-        )
-        self._writer.write_batch(batch)
+        n = len(t)
+        offsets = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.asarray(lengths, dtype=np.int64), out=offsets[1:])
+        # The batch's rows grouped by channel (time order kept within each): every value column is
+        # then one run of a channel's samples and runs of nulls, which compress to almost nothing.
+        codes = np.fromiter((_CODE[c] for c in channel), dtype=np.int8, count=n)
+        order = np.argsort(codes, kind="stable")
+        codes = codes[order]
+        starts = offsets[:-1][order]
+        bounds = np.searchsorted(codes, np.arange(len(CHANNELS) + 1))
+        filled: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for code, name in enumerate(CHANNELS):
+            lo, hi = int(bounds[code]), int(bounds[code + 1])
+            cols = FIELDS[name]
+            if hi == lo or not cols:
+                continue
+            block = flat[starts[lo:hi, None] + np.arange(len(cols))]
+            for j, col in enumerate(cols):
+                if col not in filled:
+                    filled[col] = (np.full(n, np.nan, dtype=np.float32), np.ones(n, dtype=bool))
+                values, missing = filled[col]
+                values[lo:hi] = block[:, j]
+                missing[lo:hi] = False
+        arrays = [
+            pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), _DICTIONARY),
+            pa.array(np.asarray(t, dtype=np.float64)[order]),
+            pa.array(np.asarray(seq, dtype=np.int64)[order]),
+            pa.array([text[i] for i in order], pa.string()),
+        ]
+        for col in VALUE_FIELDS:
+            arrays.append(pa.array(filled[col][0], type=pa.float32()) if col in filled else pa.array(np.full(n, np.nan, dtype=np.float32)))
+        self._writer.write_batch(pa.record_batch(arrays, schema=self._schema))
         self._file.flush()
         os.fsync(self._file.fileno())
 
@@ -250,33 +290,50 @@ def load_trial(path: str | Path) -> RecordedTrial:
     out = RecordedTrial(path=path, metadata=metadata, complete=complete, batches=len(tables))
     if not tables:
         return out
-    table = pa.Table.from_batches(tables).combine_chunks()
+    table = pa.Table.from_batches(tables)  # columns are joined only where read
     if table.num_rows == 0:
         return out
-    # Arrow-native: the channel names as dictionary codes, each row's values found through the
-    # list column's offsets in one flat array (no Python object per row: ~4x less CPU than
-    # decoding every row's list).
-    encoded = pc.dictionary_encode(table.column("channel")).combine_chunks()
+    # Arrow-native: the channel names as dictionary codes, and each channel's rows found by them
+    # (no Python object per row: ~4x less CPU than decoding every row's list).
+    channel = table.column("channel")
+    encoded = (channel if pa.types.is_dictionary(channel.type) else pc.dictionary_encode(channel)).combine_chunks()
     codes = encoded.indices.to_numpy(zero_copy_only=False)
     names = encoded.dictionary.to_pylist()
     t = table.column("t").to_numpy()
     seq = table.column("seq").to_numpy()
-    values = table.column("values").chunk(0)
-    offsets = values.offsets.to_numpy()
-    flat = values.values.to_numpy(zero_copy_only=False)
-    first = {code: int(np.argmax(codes == code)) for code in range(len(names))}
+    legacy = "values" in table.schema.names  # format 1: a list<float64> of values per row
+    if legacy:
+        values = pa.concat_arrays(table.column("values").chunks)
+        offsets = values.offsets.to_numpy()
+        flat = values.values.to_numpy(zero_copy_only=False)
+    else:
+        fields: dict[str, list[str]] = json.loads(meta.get(b"comanip.fields", b"{}"))
+        decoded: dict[str, np.ndarray] = {}
+
+        def column(name: str) -> np.ndarray:
+            # float32 as stored (a channel's own rows are never missing; the writer fills the
+            # other rows with NaN, so there is no null to handle)
+            if name not in decoded:
+                decoded[name] = table.column(name).to_numpy()
+            return decoded[name]
+
+    first = {int(code): int(np.argmax(codes == code)) for code in np.unique(codes)}
     for code in sorted(first, key=first.__getitem__):  # channels in the order they first appear
         name = names[code]
         idx = np.nonzero(codes == code)[0]
         columns = layouts.get(name, [])
         if columns:
-            lengths = offsets[idx + 1] - offsets[idx]
-            if np.any(lengths != len(columns)):
-                raise ValueError(f"{path}: channel {name!r} has rows of {sorted(set(lengths.tolist()))} values, its layout {len(columns)}")
-            block = flat[offsets[idx][:, None] + np.arange(len(columns))]
             cols: dict[str, np.ndarray] = {"t": t[idx], "seq": seq[idx]}
-            for j, col in enumerate(columns):
-                cols[col] = block[:, j]
+            if legacy:
+                lengths = offsets[idx + 1] - offsets[idx]
+                if np.any(lengths != len(columns)):
+                    raise ValueError(f"{path}: channel {name!r} has rows of {sorted(set(lengths.tolist()))} values, its layout {len(columns)}")
+                block = flat[offsets[idx][:, None] + np.arange(len(columns))]
+                for j, col in enumerate(columns):
+                    cols[col] = block[:, j]
+            else:
+                for col, stored in zip(columns, fields.get(name, [unit_name(c) for c in columns]), strict=True):
+                    cols[col] = column(stored)[idx].astype(np.float64)
             out.channels[name] = cols
         else:
             text = table.column("text").take(pa.array(idx)).to_pylist()

@@ -1,11 +1,13 @@
 """Trial recording: incremental, checksummed, readable after a crash."""
 
 import hashlib
+import json
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
-from control.runtime.recorder import TrialRecorder, load_trial
+from control.runtime.recorder import CHANNELS, TrialRecorder, load_trial
 
 
 def _fill(rec: TrialRecorder, seconds: float, t0: float = 0.0) -> None:
@@ -79,3 +81,69 @@ def test_faster_than_real_time_a_crash_loses_at_most_the_flush_interval_of_trial
     assert last - on_disk[-1] <= 0.25
     assert rec.flush_interval_s == 0.25
     rec.close()
+
+
+def test_the_file_is_columnar_float32_with_units_and_reads_in_one_call(tmp_path):
+    path = tmp_path / "cols.arrows"
+    rec = TrialRecorder(path, {"trial_id": "cols"})
+    _fill(rec, 1.0)
+    rec.record("ft_right", 0.5, np.arange(6.0) * 10.0, seq=7)
+    rec.close()
+    df = pa.ipc.open_stream(path).read_pandas()  # one call, no comanip needed
+    schema = pa.ipc.open_stream(path).schema
+    assert schema.field("t").type == pa.float64()
+    assert schema.field("fx_n").type == pa.float32()
+    assert schema.field("fx_n").metadata == {b"unit": b"N"}
+    assert schema.field("tz_nm").metadata == {b"unit": "N·m".encode()}
+    assert schema.field("q_left_s0_rad").metadata == {b"unit": b"rad"}
+    assert schema.field("qw").metadata == {b"unit": b""}
+    assert schema.metadata[b"comanip.format"] == b"2"
+    # ft_left and ft_right share their columns; a row leaves other channels' columns null
+    right = df[df.channel == "ft_right"]
+    assert right["fy_n"].tolist() == [10.0]
+    assert right["vx_mps"].isna().all()
+    base = df[df.channel == "base_cmd"]
+    assert len(base) == 500
+    assert base["fx_n"].isna().all()
+    np.testing.assert_allclose(base["wz_radps"], np.arange(500) / 500, rtol=1e-7)  # float32: 7 digits
+
+
+def test_a_sample_of_the_wrong_width_or_channel_is_refused_when_recorded(tmp_path):
+    rec = TrialRecorder(tmp_path / "w.arrows", {})
+    with pytest.raises(ValueError, match="'ft_left' takes 6 values, got 5"):
+        rec.record("ft_left", 0.0, np.zeros(5))
+    with pytest.raises(ValueError, match="unknown channel 'sonar'"):
+        rec.record("sonar", 0.0, (1.0,))
+    rec.close()
+
+
+def test_a_format_1_file_still_loads(tmp_path):
+    """Rows of (channel, t, seq, values list<float64>, text), as written before 2026-12-20."""
+    schema = pa.schema([("channel", pa.string()), ("t", pa.float64()), ("seq", pa.int64()), ("values", pa.list_(pa.float64())), ("text", pa.string())])
+    meta = {"comanip.trial": json.dumps({"trial_id": "old"}), "comanip.channels": json.dumps(CHANNELS)}
+    path = tmp_path / "old.arrows"
+    rows = [
+        ("ft_left", 0.0, 0, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0], None),
+        ("base_cmd", 0.002, 1, [0.1, 0.2, 0.3], None),
+        ("mode", 0.004, 0, [], "translate"),
+        ("ft_left", 0.01, 1, [7.0, 8.0, 9.0, 10.0, 11.0, 12.125], None),
+    ]
+    with open(path, "wb") as handle, pa.ipc.new_stream(handle, schema.with_metadata(meta), options=pa.ipc.IpcWriteOptions(compression="zstd")) as writer:
+        writer.write_batch(pa.record_batch([pa.array([r[i] for r in rows], type=schema.field(i).type) for i in range(5)], schema=schema))
+    trial = load_trial(path)
+    assert trial.metadata == {"trial_id": "old"}
+    assert trial.counts() == {"ft_left": 2, "base_cmd": 1, "mode": 1}
+    assert trial.channels["ft_left"]["tz"].tolist() == [6.0, 12.125]
+    assert trial.channels["base_cmd"]["vy"].tolist() == [0.2]
+    assert trial.texts["mode"] == [(0.004, "translate")]
+
+
+def test_a_simulated_trial_in_format_2_is_smaller_than_in_format_1_and_gives_back_the_same_samples():
+    """bench runtime's file figures: one fast-mode trial recorded in both layouts at once."""
+    from control.bench import _file_sizes
+
+    files = _file_sizes(1.0, "evic", 0)
+    assert files["samples"] > 2000  # 1 s: 500 Hz commands and joints, 200 Hz motion capture, ...
+    assert files["size_vs_format1"] < 0.8
+    assert files["kb_per_trial_s"] == pytest.approx(files["size_vs_format1"] * files["format1_kb_per_trial_s"])
+    assert 0.0 < files["largest_relative_difference"] < 1e-6  # float32: 7 significant digits
