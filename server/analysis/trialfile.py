@@ -28,28 +28,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from control.runtime.channels import unit_name
 from server.analysis.series import AnalysisError, TrialSeries, from_recorded
 
 if TYPE_CHECKING:
     import pyarrow as pa
 
 FORMATS = {"arrow": ("application/vnd.apache.arrow.file", "arrow"), "csv": ("text/csv", "csv"), "parquet": ("application/vnd.apache.parquet", "parquet")}
-_UNITS = {"fx": "n", "fy": "n", "fz": "n", "tx": "nm", "ty": "nm", "tz": "nm", "x": "m", "y": "m", "z": "m", "yaw": "rad", "vx": "mps", "vy": "mps", "wz": "radps"}
-_BARE = ("qx", "qy", "qz", "qw", "phase", "cue_level", "correcting", "done")
-
-
-def unit_name(column: str) -> str:
-    """A recorded column's name with its unit (``fx`` -> ``fx_n``, ``q_left_s0`` -> ``q_left_s0_rad``)."""
-    if column in _BARE:
-        return column
-    if column in _UNITS:
-        return f"{column}_{_UNITS[column]}"
-    for prefix, unit in (("qd_", "radps"), ("q_", "rad"), ("tau_", "nm"), ("cmd_", "nm_or_rad")):
-        if column.startswith(prefix):
-            return f"{column}_{unit}"
-    return column
-
-
 def _load(path: str | Path) -> Any:
     from control.runtime.recorder import load_trial
 
