@@ -16,6 +16,7 @@ lists every route. ``experiments/examples/one_session.py`` runs a whole session 
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
@@ -24,6 +25,11 @@ import httpx
 from server.schemas import Attempt, Enrolment, ScheduledTrial, SessionView, SignIn
 
 __all__ = ["ApiError", "Attempt", "ComanipClient", "Enrolment", "ScheduledTrial", "SessionView", "SignIn"]
+
+
+# How long a wait on the live stream goes without reading the attempt itself (the stream's
+# keep-alive comes every 15 s, so a quiet stream is rechecked at most that late).
+RECHECK_S = 5.0
 
 
 class ApiError(RuntimeError):
@@ -41,6 +47,8 @@ class ComanipClient:
     def __init__(self, base_url: str = "http://127.0.0.1:8000", *, token: str | None = None, timeout_s: float = 60.0, transport: httpx.BaseTransport | None = None) -> None:
         self.http = httpx.Client(base_url=base_url, timeout=timeout_s, transport=transport)
         self.token = token
+        # Whether waits may hold the server's live stream open (not through an in-process app).
+        self.live = transport is None
 
     @classmethod
     def for_app(cls, http: Any) -> ComanipClient:
@@ -48,6 +56,7 @@ class ComanipClient:
         client = cls.__new__(cls)
         client.http = http
         client.token = None
+        client.live = False
         return client
 
     def close(self) -> None:
@@ -153,16 +162,59 @@ class ComanipClient:
         and ``outcomes``, what became of every attempt and scheduled trial."""
         return self.request("GET", f"/api/studies/{study}/results")
 
-    def wait_trial(self, attempt_id: int, timeout_s: float = 120.0, poll_s: float = 0.1) -> Attempt:
-        """Poll until the attempt is no longer running."""
+    def wait_trial(self, attempt_id: int, timeout_s: float = 120.0, poll_s: float | None = None) -> Attempt:
+        """Wait until the attempt is no longer running, and return it.
+
+        The server says when: the wait holds its live stream open (``GET /api/live?events=changed``)
+        and reads the attempt when the stream opens, on each ``changed`` event about its trial,
+        and at least every :data:`RECHECK_S` (a lost event cannot hang it); no polling. With
+        ``poll_s``, or through an in-process app (:meth:`for_app`), or where the stream is refused,
+        it reads the attempt every ``poll_s`` (0.1 s) instead.
+        """
         deadline = time.monotonic() + timeout_s
+        t = self.trial(attempt_id)
+        if t["state"] != "running":
+            return t
+        if poll_s is None and self.live:
+            found = self._wait_live(attempt_id, str(t["trial_key"]), deadline)
+            if found is not None:
+                return found
         while True:
             t = self.trial(attempt_id)
             if t["state"] != "running":
                 return t
             if time.monotonic() > deadline:
                 raise TimeoutError(f"trial {t['trial_key']} still running after {timeout_s} s")
-            time.sleep(poll_s)
+            time.sleep(poll_s or 0.1)
+
+    def _wait_live(self, attempt_id: int, trial_key: str, deadline: float) -> Attempt | None:
+        """The live-stream wait of :meth:`wait_trial`: the ended attempt, or None to poll instead."""
+        headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
+        while True:
+            checked = time.monotonic()
+            try:
+                with self.http.stream("GET", "/api/live", params={"events": "changed"}, headers=headers, timeout=httpx.Timeout(10.0, read=RECHECK_S)) as response:
+                    if response.status_code != 200:
+                        return None  # an older server, or not signed in: poll
+                    event = ""
+                    for line in response.iter_lines():
+                        if line.startswith("event:"):
+                            event = line[6:].strip()
+                            continue
+                        about = line.startswith("data:") and (event == "hello" or json.loads(line[5:]).get("trial_key") == trial_key)
+                        if about or time.monotonic() - checked >= RECHECK_S:
+                            checked = time.monotonic()
+                            t = self.trial(attempt_id)
+                            if t["state"] != "running":
+                                return t
+                        if time.monotonic() > deadline:
+                            raise TimeoutError(f"trial {trial_key} still running")
+            except httpx.ReadTimeout:
+                pass  # a quiet stream: open it again (its hello makes the attempt be read)
+            except (httpx.RemoteProtocolError, httpx.ConnectError):
+                time.sleep(0.2)  # a dropped stream, a server restarting
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"trial {trial_key} still running")
 
     def submit_survey(self, session_id: int, survey_index: int, answers: dict[str, int]) -> dict[str, Any]:
         """Enter the participant's answers (statement id -> 1..5) to survey ``survey_index``."""

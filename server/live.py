@@ -15,6 +15,10 @@ Event types (the ``type`` field; the SSE ``event:`` name is the same):
   arrived); ``session_id`` and ``trial_key`` when known. The page re-reads what it shows. A
   participant's page gets the bare event: no other participant's trial key or session.
 * ``safety``: a safety event from the control process.
+
+A stream may ask for some types only (``GET /api/live?events=changed``: a script that waits for
+a trial's end, :meth:`server.client.ComanipClient.wait_trial`, gets no telemetry); ``hello`` is
+always sent.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from sse_starlette import EventSourceResponse, ServerSentEvent
 from control.runtime import messages as m
 
 KEEPALIVE_S = 15.0
+EVENT_TYPES = ("telemetry", "changed", "safety")
 
 
 @dataclass(eq=False)
@@ -41,6 +46,8 @@ class Subscriber:
 
     loop: asyncio.AbstractEventLoop
     audience: str = "operator"
+    # The event types it wants (None: all); a script waiting for a trial's end takes ``changed`` only.
+    types: frozenset[str] | None = None
     queue: asyncio.Queue[dict[str, Any]] = field(default_factory=lambda: asyncio.Queue(maxsize=256))
     dropped: int = 0
 
@@ -75,8 +82,9 @@ class LiveHub:
             targets = list(self._subscribers)
         self.published += 1
         bare = {"type": "changed"}  # what a participant's page is told: re-read, nothing else
+        kind = event.get("type")
         for sub in targets:
-            if sub.audience == "participant" and event.get("type") != "changed":
+            if (sub.audience == "participant" and kind != "changed") or (sub.types is not None and kind not in sub.types):
                 continue
             with contextlib.suppress(RuntimeError):  # its loop has closed: it is going away
                 sub.loop.call_soon_threadsafe(sub.offer, bare if sub.audience == "participant" else event)
@@ -97,8 +105,8 @@ class LiveHub:
         elif isinstance(event, (m.TrialStarted, m.TrialEnded)):
             self.changed(trial_key=event.trial_id)
 
-    def subscribe(self, audience: str = "operator") -> Subscriber:
-        sub = Subscriber(asyncio.get_running_loop(), audience)
+    def subscribe(self, audience: str = "operator", types: frozenset[str] | None = None) -> Subscriber:
+        sub = Subscriber(asyncio.get_running_loop(), audience, types)
         with self._lock:
             self._subscribers.add(sub)
         return sub

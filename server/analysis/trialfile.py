@@ -35,6 +35,8 @@ if TYPE_CHECKING:
     import pyarrow as pa
 
 FORMATS = {"arrow": ("application/vnd.apache.arrow.file", "arrow"), "csv": ("text/csv", "csv"), "parquet": ("application/vnd.apache.parquet", "parquet")}
+
+
 def _load(path: str | Path) -> Any:
     from control.runtime.recorder import load_trial
 

@@ -92,3 +92,36 @@ def test_twenty_simultaneous_starts_get_one_trial_and_no_server_error(tmp_path) 
         assert control["running"] is True
         assert control["crashes"] == []  # the worker was not killed
         assert os.environ.get("COMANIP_DB_POOL_SIZE") is None
+
+
+def test_a_script_waits_for_a_trials_end_on_the_live_stream_not_by_polling(tmp_path) -> None:
+    """wait_trial polled every 0.1 s (~90 reads a trial in a virtual study); it now holds
+    ``/api/live?events=changed`` open and reads the attempt when told it changed."""
+    import httpx
+
+    from server.client import ComanipClient
+    from server.localserver import LocalServer
+
+    server = LocalServer(tmp_path, password="live-wait-password", realtime=False, viser=False)
+    with server:
+        p = server.session_in_competency("hri")
+        reads: list[str] = []
+        with ComanipClient(server.url) as api:
+            api.login("admin", "live-wait-password")
+            api.http.event_hooks["request"] = [lambda request: reads.append(f"{request.method} {request.url.path}")]
+            started = api.start_trial(p["session_id"], task="translation", direction="left")
+            t0 = time.monotonic()
+            ended = api.wait_trial(started["id"], timeout_s=120)
+            waited = time.monotonic() - t0
+            assert ended["state"] in ("completed", "timeout", "aborted")
+            attempt_reads = reads.count(f"GET /api/trials/{started['id']}")
+            # the first read, one when the stream opens (again after each quiet 5 s), one for the
+            # trial's start and two for its end (ended, then stored): not one per 0.1 s
+            assert attempt_reads <= 4 + 2 * waited / 5.0, (attempt_reads, waited, reads)
+            assert attempt_reads < waited / 0.1 / 4
+            assert waited > 0.5  # a trial ran: polling would have read it every 0.1 s
+            assert reads.count("GET /api/live") >= 1
+            # the stream takes only known event types
+            r = httpx.get(f"{server.url}/api/live", params={"events": "changed,gossip"}, headers={"Authorization": f"Bearer {api.token}"}, timeout=10)
+            assert r.status_code == 422
+            assert "gossip" in r.text
