@@ -76,8 +76,11 @@ def bench_sim(seconds: float = 20.0, *, seed: int = 0, controller: str = "admitt
         "controller": controller_s * per,
     }
     split["other"] = max(0.0, wall * per - sum(split.values()))
+    anchor = bare_pybullet_anchor(steps, cfg, seed=seed)
     return {
         "benchmark": "sim",
+        "anchor": anchor,
+        "tick_cost_vs_anchor": wall * per / anchor["tick_cost_us"],
         "sim_seconds": steps * dt,
         "wall_seconds": wall,
         "cpu_seconds": cpu,
@@ -90,6 +93,62 @@ def bench_sim(seconds: float = 20.0, *, seed: int = 0, controller: str = "admitt
         "controller": controller,
         "leader_done": leader.done,
         "machine": machine(),
+    }
+
+
+def bare_pybullet_anchor(steps: int, config: LabConfig | None = None, *, seed: int = 0) -> dict[str, Any]:
+    """The lab-matched bare-pybullet anchor of ``bench sim``: the same world (the project's own
+    rewritten Baxter URDF on its base, the board, the grips' handles; built by
+    :class:`SimLab`), and each tick the same pybullet calls the lab makes for a robot trial (the
+    leader's two hand forces; the joint states, gravity torques by inverse dynamics and the arms'
+    torque command; both wrists' link states and rotation matrices, and the four grip forces and
+    torques; the step; the board's pose, velocity and rotation matrix), with no project Python
+    between them: constant forces that hold the board up (its weight shared by the four handles),
+    the gravity torques as the arms' command. What the lab costs beyond this is its own Python."""
+    cfg = config or LabConfig()
+    backend = SimBackend(cfg, seed=seed, start_pose=(0.0, 0.0, 0.0))
+    backend.connect()
+    lab = backend.lab
+    pb, client, robot, board = lab._pb, lab.client, lab.robot_id, lab.board_id
+    world = pb.WORLD_FRAME
+    share = [0.0, 0.0, cfg.board.mass_kg * 9.81 / 4.0]
+    zero3 = [0.0, 0.0, 0.0]
+    hand_points = [[float(v) for v in p] for p in lab.board_state.points_world(cfg.board.handle_points_b(-1))]
+    grips = list(lab.grips.values())
+    links = [g.link for g in grips]
+    grip_points = [[float(v) for v in p] for p in lab.board_state.points_world(np.array([g.point for g in grips]))]
+    movable, arm_joints, zeros = list(lab.movable), list(lab.arm_joints), list(lab.zeros)
+    arm_index = [int(i) for i in lab.arm_index]
+    torque = pb.TORQUE_CONTROL
+    t0, c0 = perf_counter(), process_time()
+    try:
+        for _ in range(steps):
+            pb.applyExternalForce(board, -1, share, hand_points[0], world, physicsClientId=client)
+            pb.applyExternalForce(board, -1, share, hand_points[1], world, physicsClientId=client)
+            q = [st[0] for st in pb.getJointStates(robot, movable, physicsClientId=client)]
+            gravity = pb.calculateInverseDynamics(robot, q, zeros, zeros, physicsClientId=client)
+            pb.setJointMotorControlArray(robot, arm_joints, torque, forces=[gravity[i] for i in arm_index], physicsClientId=client)
+            for link, point in zip(links, grip_points, strict=True):
+                state = pb.getLinkState(robot, link, computeLinkVelocity=1, physicsClientId=client)
+                pb.getMatrixFromQuaternion(state[1])
+                pb.applyExternalForce(board, -1, share, point, world, physicsClientId=client)
+                pb.applyExternalTorque(board, -1, zero3, world, physicsClientId=client)
+                pb.applyExternalForce(robot, link, zero3, point, world, physicsClientId=client)
+                pb.applyExternalTorque(robot, link, zero3, world, physicsClientId=client)
+            pb.stepSimulation(physicsClientId=client)
+            _, quat = pb.getBasePositionAndOrientation(board, physicsClientId=client)
+            pb.getBaseVelocity(board, physicsClientId=client)
+            pb.getMatrixFromQuaternion(quat)
+        wall, cpu = perf_counter() - t0, process_time() - c0
+    finally:
+        backend.disconnect()
+    dt = cfg.physics.dt_s
+    return {
+        "what": "the same world and pybullet calls per tick, no project Python",
+        "pybullet_calls_per_tick": 6 + 6 * len(grips) + 3,
+        "tick_cost_us": wall / steps * 1e6,
+        "cpu_tick_cost_us": cpu / steps * 1e6,
+        "real_time_factor": steps * dt / wall,
     }
 
 

@@ -33,6 +33,11 @@ def test_bench_sim_reports_real_time_factor_and_cost_split():
     data = json.loads(proc.stdout)
     assert data["real_time_factor"] > 0
     assert {"physics", "human_model", "sensors", "other"} <= data["tick_cost_split_us"].keys()
+    # the lab-matched bare-pybullet anchor ran in the same process, and the lab is its multiple
+    anchor = data["anchor"]
+    assert anchor["pybullet_calls_per_tick"] == 21
+    assert anchor["tick_cost_us"] > 0
+    assert data["tick_cost_vs_anchor"] == pytest.approx(data["tick_cost_us"] / anchor["tick_cost_us"])
 
 
 @pytest.mark.parametrize(

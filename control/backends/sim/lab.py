@@ -51,14 +51,14 @@ SIDES = ("left", "right")
 class Grip:
     """One wrist's hold on its handle: the grip frame in the wrist's inertial frame and on the board.
 
-    Stored as plain tuples (row-major rotations) for the per-tick float arithmetic.
+    Stored as plain tuples (quaternions x, y, z, w) for the per-tick float arithmetic.
     """
 
     link: int
     offset: tuple[float, ...]
-    rotation_com_flat: tuple[float, ...]
+    quat_com: tuple[float, ...]
     point: tuple[float, ...]
-    rotation_b_flat: tuple[float, ...]
+    quat_b: tuple[float, ...]
 
 
 def _add_cross(v: Any, w: Any, r: Any) -> tuple[float, float, float]:
@@ -66,14 +66,11 @@ def _add_cross(v: Any, w: Any, r: Any) -> tuple[float, float, float]:
     return (v[0] + w[1] * r[2] - w[2] * r[1], v[1] + w[2] * r[0] - w[0] * r[2], v[2] + w[0] * r[1] - w[1] * r[0])
 
 
-def _mat_mul(a: Any, b: Any) -> list[float]:
-    """Row-major 3x3 product of flat sequences."""
-    return [a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j] for i in range(3) for j in range(3)]
-
-
-def _mat_mul_t(a: Any, b: Any) -> list[float]:
-    """Row-major ``a @ b.T`` of flat 3x3 sequences."""
-    return [a[3 * i] * b[3 * j] + a[3 * i + 1] * b[3 * j + 1] + a[3 * i + 2] * b[3 * j + 2] for i in range(3) for j in range(3)]
+def _quat_mul(a: Any, b: Any) -> tuple[float, float, float, float]:
+    """Hamilton product of (x, y, z, w) quaternions: the rotation ``R(a) R(b)``."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
 
 
 @dataclass
@@ -251,12 +248,13 @@ class SimLab:
             self.grips[side] = Grip(
                 link=self.wrist_links[side],
                 offset=tuple(off_pos),
-                rotation_com_flat=tuple(pb.getMatrixFromQuaternion(off_quat)),
+                quat_com=tuple(off_quat),
                 point=tuple(child_pos),
-                rotation_b_flat=tuple(pb.getMatrixFromQuaternion(child_quat)),
+                quat_b=tuple(child_quat),
             )
             self.sensor_points_b[side] = np.array(child_pos)
         self.grip_wrench = {side: np.zeros(6) for side in self.grips}
+        self._grip_links = [grip.link for grip in self.grips.values()]
 
     def _gripper_reach(self, text: str) -> FloatArray:
         """Midpoint of both grippers at q_cmd in Baxter's base frame (loaded once, then dropped)."""
@@ -370,7 +368,9 @@ class SimLab:
         """Spring-damper grips: force and torque on the board at each handle, the opposite on the wrist.
 
         Written with plain floats: this runs twice every tick and numpy's per-call cost on
-        3-vectors would dominate it.
+        3-vectors would dominate it. The orientation error is that of ``R_grip R_handle^T``
+        (``R_grip = R_com R_off``, ``R_handle = R_board R_b``) as the vee of its skew part,
+        ``sin(angle) axis``, which for the error quaternion ``q_e = (v, w)`` is ``2 w v``.
         """
         pb, client, g = self._pb, self.client, self.config.grip
         board = self.board_state
@@ -378,9 +378,11 @@ class SimLab:
         bp = board.position.tolist()
         bv = board.velocity.tolist()
         bw = board.angular_velocity.tolist()
+        bq = self.board_quat
         k, c, kr, cr = g.stiffness_npm, g.damping_nspm, g.rotational_stiffness_nmprad, g.rotational_damping_nmsprad
-        for side, grip in self.grips.items():
-            state = pb.getLinkState(self.robot_id, grip.link, computeLinkVelocity=1, physicsClientId=client)
+        apply_force, apply_torque, world, board_id, robot_id = pb.applyExternalForce, pb.applyExternalTorque, pb.WORLD_FRAME, self.board_id, self.robot_id
+        states = pb.getLinkStates(robot_id, self._grip_links, computeLinkVelocity=1, physicsClientId=client)
+        for (side, grip), state in zip(self.grips.items(), states, strict=True):
             rc = pb.getMatrixFromQuaternion(state[1])
             o = grip.offset
             arm = (rc[0] * o[0] + rc[1] * o[1] + rc[2] * o[2], rc[3] * o[0] + rc[4] * o[1] + rc[5] * o[2], rc[6] * o[0] + rc[7] * o[1] + rc[8] * o[2])
@@ -391,15 +393,14 @@ class SimLab:
             lever = (rb[0][0] * q[0] + rb[0][1] * q[1] + rb[0][2] * q[2], rb[1][0] * q[0] + rb[1][1] * q[1] + rb[1][2] * q[2], rb[2][0] * q[0] + rb[2][1] * q[1] + rb[2][2] * q[2])
             p_handle = (bp[0] + lever[0], bp[1] + lever[1], bp[2] + lever[2])
             v_handle = _add_cross(bv, bw, lever)
-            force = [k * (p_grip[i] - p_handle[i]) + c * (v_grip[i] - v_handle[i]) for i in range(3)]
-            # Orientation error: R_grip R_handle^T, with R_grip = R_com R_off and R_handle = R_board R_b.
-            err = _mat_mul_t(_mat_mul(rc, grip.rotation_com_flat), _mat_mul(rb[0] + rb[1] + rb[2], grip.rotation_b_flat))
-            angle = (0.5 * (err[7] - err[5]), 0.5 * (err[2] - err[6]), 0.5 * (err[3] - err[1]))
-            torque = [kr * angle[i] + cr * (cw[i] - bw[i]) for i in range(3)]
-            pb.applyExternalForce(self.board_id, -1, force, p_handle, pb.WORLD_FRAME, physicsClientId=client)
-            pb.applyExternalTorque(self.board_id, -1, torque, pb.WORLD_FRAME, physicsClientId=client)
-            pb.applyExternalForce(self.robot_id, grip.link, [-f for f in force], p_grip, pb.WORLD_FRAME, physicsClientId=client)
-            pb.applyExternalTorque(self.robot_id, grip.link, [-t for t in torque], pb.WORLD_FRAME, physicsClientId=client)
+            force = [k * (p_grip[i] - p_handle[i]) + c * (v_grip[i] - v_handle[i]) for i in (0, 1, 2)]
+            hx, hy, hz, hw = _quat_mul(bq, grip.quat_b)
+            ex, ey, ez, ew = _quat_mul(_quat_mul(state[1], grip.quat_com), (-hx, -hy, -hz, hw))
+            torque = [2.0 * kr * ew * ex + cr * (cw[0] - bw[0]), 2.0 * kr * ew * ey + cr * (cw[1] - bw[1]), 2.0 * kr * ew * ez + cr * (cw[2] - bw[2])]
+            apply_force(board_id, -1, force, p_handle, world, physicsClientId=client)
+            apply_torque(board_id, -1, torque, world, physicsClientId=client)
+            apply_force(robot_id, grip.link, [-force[0], -force[1], -force[2]], p_grip, world, physicsClientId=client)
+            apply_torque(robot_id, grip.link, [-torque[0], -torque[1], -torque[2]], world, physicsClientId=client)
             wrench = self.grip_wrench[side]
             for i in range(3):  # into the board frame: R_board^T
                 wrench[i] = rb[0][i] * force[0] + rb[1][i] * force[1] + rb[2][i] * force[2]

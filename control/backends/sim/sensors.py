@@ -6,6 +6,8 @@ and stamps the sample with that clock. No wall clock is read anywhere.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from control.config import SensorConfig
@@ -85,34 +87,30 @@ class MocapModel:
             return None
         stamp = self.gate.scheduled
         target = stamp - self.config.mocap_latency_s
+        size = self.buffer.shape[0]
         newest = self.count - 1
-        oldest = max(0, self.count - self.buffer.shape[0])
-        back = int(np.ceil((self.buffer[newest % self.buffer.shape[0]][0] - target) / self.dt - 1e-9))
+        oldest = max(0, self.count - size)
+        back = math.ceil((float(self.buffer[newest % size, 0]) - target) / self.dt - 1e-9)
         k = min(max(newest - back, oldest), newest)
-        a = self.buffer[k % self.buffer.shape[0]]
-        b = self.buffer[min(k + 1, newest) % self.buffer.shape[0]]
+        # Plain floats from here (a 200 Hz sample of 8 numbers: numpy's per-call cost dominated it).
+        a = self.buffer[k % size].tolist()
+        b = self.buffer[min(k + 1, newest) % size].tolist()
         w = 0.0 if b[0] <= a[0] else min(max((target - a[0]) / (b[0] - a[0]), 0.0), 1.0)
-        position = a[1:4] + w * (b[1:4] - a[1:4])
-        qb = b[4:8] if float(np.dot(a[4:8], b[4:8])) >= 0.0 else -b[4:8]
-        quat = a[4:8] + w * (qb - a[4:8])
-        quat = quat / np.linalg.norm(quat)
-        position = position + self.rng.normal(0.0, self.config.mocap_position_noise_m, 3)
+        sign = 1.0 if a[4] * b[4] + a[5] * b[5] + a[6] * b[6] + a[7] * b[7] >= 0.0 else -1.0
+        q = [a[i] + w * (sign * b[i] - a[i]) for i in (4, 5, 6, 7)]
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        quat = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        noise = self.rng.normal(0.0, self.config.mocap_position_noise_m, 3).tolist()
+        position = np.array([a[i] + w * (b[i] - a[i]) + noise[i - 1] for i in (1, 2, 3)])
         if self.config.mocap_angle_noise_rad > 0.0:
-            half = 0.5 * self.rng.normal(0.0, self.config.mocap_angle_noise_rad, 3)
-            dq = np.array([half[0], half[1], half[2], 1.0])
-            quat = _quat_mul(quat, dq / np.linalg.norm(dq))
+            hx, hy, hz = (0.5 * self.rng.normal(0.0, self.config.mocap_angle_noise_rad, 3)).tolist()
+            n = math.sqrt(hx * hx + hy * hy + hz * hz + 1.0)
+            quat = _quat_mul_floats(quat, (hx / n, hy / n, hz / n, 1.0 / n))
         self.seq += 1
-        return PoseSample(t=stamp, position_m=position, quaternion_xyzw=quat, seq=self.seq)
+        return PoseSample(t=stamp, position_m=position, quaternion_xyzw=np.array(quat), seq=self.seq)
 
 
-def _quat_mul(a: FloatArray, b: FloatArray) -> FloatArray:
+def _quat_mul_floats(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
