@@ -115,6 +115,22 @@ def build_parser() -> argparse.ArgumentParser:
     virtual.add_argument("--reference", default=None, help="human-human reference values (the reference.toml a --study hhi run writes); default: the paper's blind dyads")
     virtual.add_argument("--json", action="store_true")
     virtual.set_defaults(handler=virtual_study_command)
+    pw = sub.add_parser("power", help="how many participants a comparison needs: the share of simulated studies in which the paper's test finds it, per number of participants")
+    pw.add_argument("--comparison", required=True, metavar="A-vs-B:METRIC:TASK", help="e.g. evic-vs-nnpc:mtm:translation, nnpc-vs-hhi_blind:completion_time_s:rotation")
+    pw.add_argument("--participants", type=_counts, default=(8, 12, 16, 24, 32), metavar="N,N,...", help="numbers of participants (default 8,12,16,24,32)")
+    pw.add_argument("--replicates", type=int, default=20, help="simulated studies per number of participants (default 20)")
+    pw.add_argument("--seed", type=int, default=1)
+    pw.add_argument("--workers", type=int, default=2, help="parallel servers of the virtual studies")
+    pw.add_argument("--pool", default=None, metavar="DIR", help="draw the replicates from this virtual study's participants (its --out) instead of running one")
+    pw.add_argument("--pool-participants", type=int, default=None, metavar="P", help="the size of the virtual study to draw from (default: the largest N)")
+    pw.add_argument("--fresh", action="store_true", help="a new virtual study for every replicate (no shared participants; costly)")
+    pw.add_argument("--alpha", type=float, default=0.05)
+    pw.add_argument("--reference", default=None, help="human-human reference values for hhi_blind / hhi_sighted (default: the paper's blind dyads)")
+    pw.add_argument("--trials", type=int, default=None, metavar="N", help="the virtual studies as a pilot (see virtual-study --trials)")
+    pw.add_argument("--max-attempts", type=int, default=None, metavar="N")
+    pw.add_argument("--out", default=None, help="directory for the studies, power.json, power.png and power.html (default: a new temporary one)")
+    pw.add_argument("--json", action="store_true")
+    pw.set_defaults(handler=power_command)
     operator = sub.add_parser("operator", help="operator accounts")
     op_sub = operator.add_subparsers(dest="operator_command", required=True)
     add = op_sub.add_parser("add", help="create an operator (password read from stdin)")
@@ -425,6 +441,26 @@ def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
         raise ComanipError("--resume DIR goes on in DIR: leave out --out")
     options = {"study": args.study, "out": args.out, "reference": args.reference, "trials": args.trials, "max_attempts": args.max_attempts, "resume": args.resume}
     return run_virtual_study(args.participants, args.seed, args.workers, **options)
+
+
+def power_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.power import power
+
+    return power(
+        args.comparison,
+        args.participants,
+        args.replicates,
+        seed=args.seed,
+        workers=args.workers,
+        pool=args.pool,
+        pool_participants=args.pool_participants,
+        fresh=args.fresh,
+        alpha=args.alpha,
+        out=args.out,
+        reference=args.reference,
+        trials=args.trials,
+        max_attempts=args.max_attempts,
+    )
 
 
 def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:

@@ -1,0 +1,269 @@
+"""``comanip power``: how many participants a study needs to find a difference, from virtual studies.
+
+    comanip power --comparison evic-vs-nnpc:mtm:translation --participants 8,12,16,24,32 --replicates 20 --json
+
+A **comparison** is ``A-vs-B:METRIC:TASK``: two of the study's conditions (its controllers, e.g.
+``evic``, ``nnpc``) or a condition and a human-human reference (``hhi_blind``, ``hhi_sighted``:
+the bundled reference of the paper's dyads, or ``--reference``), one of Table avg_std's metrics
+(``mje``, ``completion_time_s``, ``avg_lateral_velocity``, ``avg_angular_velocity``, ``mtm``) and
+a task type (``translation``, ``rotation``). The test is the one the study's analysis applies
+(:func:`server.analysis.study.tables`: an unpaired two-sided t-test over the analysed trials, the
+last two of each type per participant and controller; against a reference, the same test from its
+summary), at ``--alpha`` (0.05).
+
+For each number of participants N and each of ``--replicates`` replicates it forms a study of N
+simulated participants, applies the test and records whether it finds the difference (p < alpha)
+and the effect size (Cohen's d, A minus B). Reported per N: the **power** (the share of replicates
+that find it, with its 95 % Wilson interval; replicates in which the test is not computable are
+counted beside it, not in it), the effect sizes' distribution, and the median p. A plot of both
+(``power.png``) and a page (``power.html``) go to ``--out``.
+
+How the replicates are formed:
+
+* **Pool (default).** One virtual study of ``--pool-participants`` simulated participants (the
+  largest N by default; or an earlier run's directory, ``--pool DIR``) is the simulated
+  population; each replicate draws its N participants from it at random *with replacement* (a
+  bootstrap of that population). This costs one virtual study in all. It is the standard
+  simulation-based power estimate; its caveat is that replicates share participants, so for N
+  near the pool's size it can overstate how alike replicates are (a larger pool than the largest
+  N reduces that; the report gives the pool's size).
+* **Fresh** (``--fresh``). Each replicate is its own virtual study of N new participants (seeds
+  from ``--seed``, N and the replicate): no shared participants, at the cost of one virtual study
+  per (N, replicate).
+
+The simulated participants are the instrument here: what the power says is what a study would
+find *if real participants behaved like the people model* (control/humans/); the model is
+calibrated to the paper's human-human data only (``comanip calibrate``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control.errors import ComanipError
+from server.analysis import stats
+from server.analysis import study as study_analysis
+
+REFERENCES = ("hhi_blind", "hhi_sighted")
+
+
+@dataclass(frozen=True)
+class Comparison:
+    a: str
+    b: str
+    metric: str
+    task: str
+
+    def __str__(self) -> str:
+        return f"{self.a}-vs-{self.b}:{self.metric}:{self.task}"
+
+
+def parse_comparison(text: str) -> Comparison:
+    """``A-vs-B:METRIC:TASK`` (see the module docstring); a clear error naming the bad part."""
+    parts = text.split(":")
+    if len(parts) != 3 or "-vs-" not in parts[0]:
+        raise ComanipError(f"--comparison {text!r}: expected A-vs-B:METRIC:TASK, e.g. evic-vs-nnpc:mtm:translation")
+    a, b = parts[0].split("-vs-", 1)
+    metric, task = parts[1], parts[2]
+    if not a or not b or a == b:
+        raise ComanipError(f"--comparison {text!r}: two different conditions are needed on either side of -vs-")
+    if a in REFERENCES:
+        raise ComanipError(f"--comparison {text!r}: a reference ({a}) can only be the second side (B)")
+    if metric not in study_analysis.TABLE_METRICS:
+        raise ComanipError(f"--comparison {text!r}: unknown metric {metric!r}; expected one of {', '.join(study_analysis.TABLE_METRICS)}")
+    if task not in study_analysis.TASKS:
+        raise ComanipError(f"--comparison {text!r}: unknown task {task!r}; expected one of {', '.join(study_analysis.TASKS)}")
+    return Comparison(a, b, metric, task)
+
+
+def read_pool(directory: str | Path) -> list[list[dict[str, Any]]]:
+    """Each finished participant's analysed trial rows from a virtual study's directory."""
+    folder = Path(directory) / "participants"
+    files = sorted(folder.glob("*.json"))
+    if not files:
+        raise ComanipError(f"--pool {directory}: no participants/*.json there (the --out of a comanip virtual-study run)")
+    return [list(json.loads(f.read_text())["rows"]) for f in files]
+
+
+def apply_test(comparison: Comparison, rows: list[dict[str, Any]], refs: dict[str, Any]) -> dict[str, Any]:
+    """The study analysis's test of the comparison on these rows (p, Cohen's d, group sizes)."""
+    c = comparison
+    mine = [r for r in rows if r.get("task") == c.task]
+    xa = [r.get(c.metric) for r in mine if r.get("condition") == c.a]
+    if c.b in REFERENCES:
+        ref = refs.get(c.b.removeprefix("hhi_"), {}).get(c.task, {}).get(c.metric)
+        if not ref:
+            raise ComanipError(f"the reference has no {c.b} {c.task} {c.metric}")
+        return stats.ttest_from_stats(stats.describe(xa), ref)
+    xb = [r.get(c.metric) for r in mine if r.get("condition") == c.b]
+    return stats.ttest(xa, xb)
+
+
+def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float | None, float | None]:
+    """The 95 % Wilson score interval of a proportion."""
+    if n == 0:
+        return None, None
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))
+
+
+def summarise(n: int, results: list[dict[str, Any]], alpha: float) -> dict[str, Any]:
+    """One N's replicates: power with its interval, effect sizes, median p."""
+    done = [r for r in results if r.get("p") is not None]
+    found = sum(1 for r in done if r["p"] < alpha)
+    d = np.array([r["d"] for r in done if r.get("d") is not None and math.isfinite(r["d"])])
+    lo, hi = wilson(found, len(done))
+    return {
+        "participants": n,
+        "replicates": len(results),
+        "computable": len(done),
+        "not_computable": len(results) - len(done),
+        "found": found,
+        "power": found / len(done) if done else None,
+        "power_ci95": [lo, hi],
+        "effect_size_d": {"mean": float(d.mean()), "median": float(np.median(d)), "p05": float(np.percentile(d, 5)), "p95": float(np.percentile(d, 95))} if d.size else None,
+        "median_p": float(np.median([r["p"] for r in done])) if done else None,
+        "trials_per_side_median": [float(np.median([r["n_a"] for r in results])), float(np.median([r["n_b"] for r in results]))] if results else None,
+    }
+
+
+def power(
+    comparison: str | Comparison,
+    participants: tuple[int, ...] = (8, 12, 16, 24, 32),
+    replicates: int = 20,
+    *,
+    seed: int = 1,
+    workers: int = 2,
+    pool: str | Path | None = None,
+    pool_participants: int | None = None,
+    fresh: bool = False,
+    alpha: float = 0.05,
+    out: str | Path | None = None,
+    reference: str | Path | None = None,
+    trials: int | None = None,
+    max_attempts: int | None = None,
+) -> dict[str, Any]:
+    """The power of the comparison at each number of participants (see the module docstring)."""
+    import tempfile
+
+    from server.virtual_study import MAX_ATTEMPTS, run_virtual_study
+
+    c = comparison if isinstance(comparison, Comparison) else parse_comparison(comparison)
+    if not participants or any(n < 2 for n in participants):
+        raise ComanipError("--participants: each number must be at least 2")
+    if replicates < 1:
+        raise ComanipError("--replicates must be at least 1")
+    if not 0.0 < alpha < 1.0:
+        raise ComanipError("--alpha must be between 0 and 1")
+    if fresh and pool is not None:
+        raise ComanipError("--fresh runs a study per replicate; --pool gives one to draw from: not both")
+    root = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="comanip-power-"))
+    root.mkdir(parents=True, exist_ok=True)
+    refs = study_analysis.references(reference)
+    attempts = max_attempts or MAX_ATTEMPTS
+    by_n: dict[int, list[dict[str, Any]]] = {}
+    source: dict[str, Any]
+    if fresh:
+        studies = 0
+        for n in participants:
+            for r in range(replicates):
+                replicate_seed = int(np.random.SeedSequence([seed, n, r]).generate_state(1)[0] % (2**31))
+                run_virtual_study(n, replicate_seed, workers, out=root / f"fresh-n{n}-r{r}", trials=trials, max_attempts=attempts)
+                rows = [row for p in read_pool(root / f"fresh-n{n}-r{r}") for row in p]
+                by_n.setdefault(n, []).append(apply_test(c, rows, refs))
+                studies += 1
+        source = {"kind": "fresh", "virtual_studies": studies}
+    else:
+        if pool is None:
+            size = pool_participants or max(participants)
+            pool = root / "pool"
+            run_virtual_study(size, seed, workers, out=pool, trials=trials, max_attempts=attempts)
+        people = read_pool(pool)
+        rng = np.random.default_rng(seed)
+        for n in participants:
+            for _ in range(replicates):
+                chosen = rng.integers(0, len(people), n)
+                by_n.setdefault(n, []).append(apply_test(c, [row for i in chosen for row in people[int(i)]], refs))
+        source = {"kind": "pool", "pool": str(pool), "pool_participants": len(people), "drawn": "with replacement"}
+    table = [summarise(n, by_n[n], alpha) for n in participants]
+    result = {
+        "comparison": str(c),
+        "test": "unpaired two-sided t-test over the analysed trials (the study analysis's)",
+        "alpha": alpha,
+        "seed": seed,
+        "source": source,
+        "by_participants": table,
+        "out": str(root),
+    }
+    result["plot"] = _plot(result, root / "power.png")
+    result["report"] = _page(result, root / "power.html")
+    (root / "power.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def _plot(result: dict[str, Any], path: Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in result["by_participants"] if r["power"] is not None]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    ns = [r["participants"] for r in rows]
+    power = [r["power"] for r in rows]
+    lows = [max(0.0, r["power"] - r["power_ci95"][0]) for r in rows]
+    highs = [max(0.0, r["power_ci95"][1] - r["power"]) for r in rows]
+    left.errorbar(ns, power, yerr=[lows, highs], marker="o", capsize=4)
+    left.axhline(0.8, color="#888", linestyle="--", linewidth=1, label="0.8")
+    left.set_ylim(-0.02, 1.02)
+    left.set_xlabel("participants")
+    left.set_ylabel(f"power (p < {result['alpha']})")
+    left.set_title(result["comparison"])
+    left.legend()
+    left.grid(alpha=0.3)
+    with_d = [r for r in rows if r["effect_size_d"]]
+    median = [r["effect_size_d"]["median"] for r in with_d]
+    spread = [[m - r["effect_size_d"]["p05"] for m, r in zip(median, with_d, strict=True)], [r["effect_size_d"]["p95"] - m for m, r in zip(median, with_d, strict=True)]]
+    right.errorbar([r["participants"] for r in with_d], median, yerr=spread, marker="s", capsize=4, color="#b05")
+    right.axhline(0.0, color="#888", linewidth=1)
+    right.set_xlabel("participants")
+    right.set_ylabel("Cohen's d (median, 5-95 %)")
+    right.set_title("effect size")
+    right.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def _page(result: dict[str, Any], path: Path) -> str:
+    from html import escape
+
+    def cell(v: Any, digits: int = 2) -> str:
+        return "-" if v is None else f"{v:.{digits}f}" if isinstance(v, float) else escape(str(v))
+
+    rows = "".join(
+        f"<tr><td>{r['participants']}</td><td>{r['replicates']}</td><td>{r['not_computable']}</td><td>{cell(r['power'])}</td>"
+        f"<td>{cell(r['power_ci95'][0])}-{cell(r['power_ci95'][1])}</td><td>{cell((r['effect_size_d'] or {}).get('median'))}</td><td>{cell(r['median_p'], 4)}</td></tr>"
+        for r in result["by_participants"]
+    )
+    src = result["source"]
+    how = f"a pool of {src['pool_participants']} simulated participants, drawn with replacement" if src["kind"] == "pool" else f"{src['virtual_studies']} fresh virtual studies"
+    html = (
+        "<!doctype html><html><head><meta charset='utf-8'><title>Power</title>"
+        "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.3em .6em;text-align:right}</style></head><body>"
+        f"<h1>Power: {escape(result['comparison'])}</h1><p>{escape(result['test'])}, alpha {result['alpha']}; replicates from {escape(how)}. "
+        "A model output: what a study would find if participants behaved like the simulated people.</p>"
+        "<table><tr><th>participants</th><th>replicates</th><th>not computable</th><th>power</th><th>95 % interval</th><th>median d</th><th>median p</th></tr>"
+        f"{rows}</table><p><img src='power.png' alt='power and effect size against participants' width='100%'></p></body></html>"
+    )
+    path.write_text(html)
+    return str(path)
