@@ -140,7 +140,7 @@ def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int 
 
 class VirtualParticipant:
     def __init__(self, seed: int, index: int) -> None:
-        self.index = index
+        self.seed, self.index = seed, index
         self.rng = np.random.default_rng([seed, index])
         self.params = ParticipantParams.sample(self.rng)
         self.leniency = float(self.rng.normal(0.0, LENIENCY_STD))
@@ -306,6 +306,64 @@ class _Worker:
         self.generation += 1
 
 
+class _RayWorker:
+    """A worker whose server and simulated lab run in a Ray actor (on whichever node Ray puts it):
+    the same :class:`_Worker` there, driven from here through the same :func:`dispatch`."""
+
+    def __init__(self, actor: Any, number: int) -> None:
+        self.actor, self.number = actor, number
+        self.start_s: list[float] = []
+        self.busy_s = 0.0
+
+    def run(self, vp: VirtualParticipant) -> dict[str, Any]:
+        import ray
+
+        return dict(ray.get(self.actor.run.remote(vp.seed, vp.index)))
+
+    def discard(self) -> None:
+        import ray
+
+        with contextlib.suppress(Exception):
+            stats = ray.get(self.actor.discard.remote())
+            self.start_s, self.busy_s = list(stats["start_s"]), float(stats["busy_s"])
+
+
+def _ray_running() -> bool:
+    try:
+        import ray
+    except ImportError:
+        return False
+    return bool(ray.is_initialized())
+
+
+def _ray_pool(address: str | None, root: Path, first: int, workers: int, kind: str, trials: int | None, max_attempts: int) -> list[_RayWorker]:
+    """``workers`` actors on a Ray cluster (``address``) or a local Ray (None, ``workers`` CPUs).
+    Each keeps its data under ``root`` when that directory is on its node (a local Ray), else in
+    a temporary directory there; the records come back to this process either way."""
+    try:
+        import ray
+    except ImportError:
+        raise ComanipError("--ray needs Ray: pip install 'comanip[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+
+    @ray.remote(num_cpus=1)
+    class WorkerActor:
+        def __init__(self, root: str, number: int) -> None:
+            here = Path(root)
+            base = here if here.is_dir() and os.access(here, os.W_OK) else Path(tempfile.mkdtemp(prefix="comanip-ray-worker-"))
+            self.worker = _Worker(base, number, kind, trials, max_attempts)
+
+        def run(self, seed: int, index: int) -> dict[str, Any]:
+            return self.worker.run(VirtualParticipant(seed, index))
+
+        def discard(self) -> dict[str, Any]:
+            self.worker.discard()
+            return {"start_s": self.worker.start_s, "busy_s": self.worker.busy_s}
+
+    return [_RayWorker(WorkerActor.remote(str(root), first + w), first + w) for w in range(workers)]  # type: ignore[attr-defined]
+
+
 # A participant whose session fails is given to another worker (its server fresh) this many times
 # in all before the run gives up on it (a resumable run: --resume).
 TRIES = 2
@@ -391,12 +449,15 @@ def run_virtual_study(
     trials: int | None = None,
     max_attempts: int = MAX_ATTEMPTS,
     resume: str | Path | None = None,
+    ray: str | None = None,
 ) -> dict[str, Any]:
     """The virtual study; for ``hhi`` the participants are dyads, and ``reference.toml`` (their
     blind and sighted summaries) is written for an ``hri`` run's ``reference``. ``trials``: a
     pilot with fewer trials (:func:`study_toml`); the paper's design by default. ``max_attempts``:
     the attempts at each scheduled trial. ``resume``: the directory of an earlier run with the
-    same settings; the participants it finished are kept and only the others run.
+    same settings; the participants it finished are kept and only the others run. ``ray``: run
+    the workers as Ray actors, on the cluster at that address, or on a local Ray for ``"local"``
+    (``workers`` actors, one CPU each); the results are pooled here as without Ray.
 
     Participants go to the workers as each becomes free; each is enrolled at its own index, so
     its schedule, its trials' seeds and its person follow from (seed, index) alone: the same
@@ -424,10 +485,15 @@ def run_virtual_study(
     # New workers' directories never reuse an earlier run's (its databases hold its enrolments).
     used = [int(d.name.split("-", 1)[1].split(".")[0]) for d in root.glob("worker-*") if d.name.split("-", 1)[1].split(".")[0].isdigit()]
     first = max(used) + 1 if used else 0
-    pool = [_Worker(root, first + w, study, trials, max_attempts) for w in range(min(workers, max(1, len(todo))))]
+    count = min(workers, max(1, len(todo)))
+    ray_here = ray is not None and not _ray_running()
+    if ray is not None:
+        pool: list[Any] = _ray_pool(None if ray == "local" else ray, root, first, count, study, trials, max_attempts)
+    else:
+        pool = [_Worker(root, first + w, study, trials, max_attempts) for w in range(count)]
 
-    def run(worker: _Worker, index: int) -> dict[str, Any]:
-        return worker.run(VirtualParticipant(seed, index))
+    def run(worker: Any, index: int) -> dict[str, Any]:
+        return dict(worker.run(VirtualParticipant(seed, index)))
 
     def save(record: dict[str, Any]) -> None:
         _save_record(root, record)
@@ -438,6 +504,10 @@ def run_virtual_study(
     finally:
         for w in pool:
             w.discard()
+        if ray_here:
+            import ray as ray_module
+
+            ray_module.shutdown()
     if failed:
         detail = "; ".join(f"participant {i}: {e}" for i, e in sorted(failed.items()))
         raise ComanipError(f"{len(failed)} participant(s) failed {TRIES} times ({detail}); the others are kept: --resume {root} runs the rest")
@@ -466,6 +536,7 @@ def run_virtual_study(
         "participants": participants,
         "seed": seed,
         "workers": len(pool),
+        "ray": ray,
         "resumed": reused,
         "trials": trials,
         "max_attempts": max_attempts,

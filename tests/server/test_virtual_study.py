@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import sys
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -260,3 +262,61 @@ def test_the_same_seed_gives_the_same_results_with_one_worker_or_two(tmp_path: P
     assert one["findings"] == two["findings"]
     assert one["survey_means"] == two["survey_means"]
     assert list(one["learned"].values()) == list(two["learned"].values())
+
+
+def test_ray_workers_go_through_the_same_dispatch_and_report_their_times(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The cheaper twin of the local-Ray run below: the adapter between dispatch and a Ray actor,
+    with a stand-in for Ray (``ray.get`` of a call's handle gives its result)."""
+    import types
+
+    from server.virtual_study import _RayWorker
+
+    class Method:
+        def __init__(self, fn: Any) -> None:
+            self.remote = fn
+
+    class Actor:
+        def __init__(self) -> None:
+            self.ran: list[tuple[int, int]] = []
+            self.run = Method(self._run)
+            self.discard = Method(lambda: {"start_s": [1.5], "busy_s": float(len(self.ran))})
+
+        def _run(self, seed: int, index: int) -> dict[str, Any]:
+            self.ran.append((seed, index))
+            return {"index": index, "seed": seed}
+
+    monkeypatch.setitem(sys.modules, "ray", types.SimpleNamespace(get=lambda handle: handle))
+    actors = [Actor(), Actor()]
+    workers = [_RayWorker(a, n) for n, a in enumerate(actors)]
+    saved: list[dict[str, Any]] = []
+
+    def run(worker: Any, index: int) -> dict[str, Any]:
+        return dict(worker.run(VirtualParticipant(9, index)))
+
+    assert dispatch(range(5), workers, run, saved.append) == {}
+    assert sorted(r["index"] for r in saved) == [0, 1, 2, 3, 4]
+    assert all(r["seed"] == 9 for r in saved)
+    for w in workers:
+        w.discard()
+    assert sum(w.busy_s for w in workers) == 5.0
+    assert workers[0].start_s == [1.5]
+
+
+def test_ray_without_ray_installed_says_what_to_install(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    with pytest.raises(ComanipError, match=r"comanip\[ray\]"):
+        run_virtual_study(1, 1, 1, trials=1, max_attempts=1, out=tmp_path / "x", ray="local")
+
+
+@pytest.mark.slow
+def test_a_local_ray_gives_the_same_results_as_the_one_machine_path(tmp_path: Path) -> None:
+    """Two participants on a local Ray with 2 CPUs (each worker's server and lab in an actor)
+    against the same seed without Ray."""
+    plain = run_virtual_study(2, 7, 2, trials=1, max_attempts=1, out=tmp_path / "plain")
+    on_ray = run_virtual_study(2, 7, 2, trials=1, max_attempts=1, out=tmp_path / "ray", ray="local")
+    assert on_ray["ray"] == "local"
+    assert on_ray["per_controller"] == plain["per_controller"]
+    assert on_ray["findings"] == plain["findings"]
+    assert on_ray["survey_means"] == plain["survey_means"]
+    assert list(on_ray["learned"].values()) == list(plain["learned"].values())
+    assert sorted(p.name for p in (tmp_path / "ray" / "participants").glob("*.json")) == ["00000.json", "00001.json"]
