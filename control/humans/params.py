@@ -8,8 +8,11 @@ the human-robot results are then a prediction.
 
 Where each field comes from:
 
-* ``preferred_speed_mps`` 0.35 m/s and ``preferred_angular_speed_radps`` 0.4 rad/s: the steady
-  speeds of section lmsc (Fig. cvel) and EVIC's rotation speed "determined similarly".
+* ``preferred_speed_mps`` and ``preferred_angular_speed_radps``: the leader's *planned* steady
+  speeds (0.35 m/s and 0.4 rad/s by default: section lmsc's Fig. cvel and EVIC's rotation speed
+  "determined similarly"). The population's mean planned speed is fitted (0.42 m/s) so that the
+  dyad's *achieved* steady speed over a long move is Fig. cvel's 0.35 m/s: a blind follower is
+  dragged, and the board goes slower than the leader plans.
 * ``handedness``: 4 of the HHI study's 42 participants were left-handed.
 * ``reaction_delay_s``, hand impedance: the usual ranges of human arm studies (not in the paper;
   an assumption).
