@@ -27,8 +27,8 @@ from server.schemas import Attempt, Enrolment, ScheduledTrial, SessionView, Sign
 __all__ = ["ApiError", "Attempt", "ComanipClient", "Enrolment", "ScheduledTrial", "SessionView", "SignIn"]
 
 
-# How long a wait on the live stream goes without reading the attempt itself (the stream's
-# keep-alive comes every 15 s, so a quiet stream is rechecked at most that late).
+# How long a wait on the live stream goes without reading the attempt itself: a stream quiet for
+# this long is opened again, and its hello makes the attempt be read.
 RECHECK_S = 5.0
 
 

@@ -35,6 +35,7 @@ format).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -54,7 +55,15 @@ from control.types import FloatArray
 
 __all__ = ["CHANNELS", "FIELDS", "FORMAT", "JOINT_NAMES", "SCHEMA", "VALUE_FIELDS", "RecordedTrial", "TrialRecorder", "load_trial", "unit_name"]
 _CODE = {name: code for code, name in enumerate(CHANNELS)}
-_DICTIONARY = pa.array(list(CHANNELS), pa.string())
+
+
+@functools.cache
+def _dictionary() -> pa.Array:
+    """The channel names as Arrow strings (made on first use: converting a Python list makes
+    pyarrow import pandas, which the control process need not do when it starts)."""
+    return pa.array(list(CHANNELS), pa.string())
+
+
 SCHEMA = pa.schema(
     [pa.field("channel", pa.dictionary(pa.int8(), pa.string())), pa.field("t", pa.float64()), pa.field("seq", pa.int64()), pa.field("text", pa.string())]
     + [pa.field(name, pa.float32(), metadata={"unit": unit_of(name)}) for name in VALUE_FIELDS]
@@ -214,7 +223,7 @@ class TrialRecorder:
                 values[lo:hi] = block[:, j]
                 missing[lo:hi] = False
         arrays = [
-            pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), _DICTIONARY),
+            pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), _dictionary()),
             pa.array(np.asarray(t, dtype=np.float64)[order]),
             pa.array(np.asarray(seq, dtype=np.int64)[order]),
             pa.array([text[i] for i in order], pa.string()),

@@ -233,7 +233,8 @@ def test_participants_go_to_whichever_worker_is_free_and_a_failed_one_is_run_aga
     assert tried[3] == 2
     assert sum(w.servers - 1 for w in workers) == 1  # the worker that failed got a fresh server
     retried = next(r for r in saved if r["index"] == 3)
-    assert retried["server"] != (next(w for w in workers if 3 in w.ran).name, 1)
+    failed_on = next(w for w in workers if w.servers == 2)
+    assert retried["server"] != (failed_on.name, 1)  # not the server it failed on
     slow = next(w for w in workers if 0 in w.ran)
     assert len(slow.ran) < len(next(w for w in workers if w is not slow).ran)  # not split up front
 
