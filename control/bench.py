@@ -217,14 +217,29 @@ def bench_controllers(seconds: float = 10.0, *, seed: int = 0, repeats: int = 3)
     }
 
 
+def _drained_socketpair() -> tuple[Any, Any]:
+    """A socket pair for a worker run in this process: its events on ``theirs`` are read and
+    dropped by a thread."""
+    import socket
+    import threading
+
+    ours, theirs = socket.socketpair()
+
+    def drain() -> None:
+        with contextlib.suppress(OSError), theirs.makefile("rb") as stream:
+            for _ in stream:
+                pass
+
+    threading.Thread(target=drain, daemon=True).start()
+    return ours, theirs
+
+
 def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
     """The trial file (format 2) against the same samples in format 1, its anchor (rows of a
     float64 list, zstd: the layout before 2026-12-20): one fast-mode trial recorded in both at
     once. Size per second of trial, the time to load each, and the largest relative difference
     between what the two give back (float32 against float64)."""
-    import socket
     import tempfile
-    import threading
 
     import pyarrow as pa
 
@@ -262,14 +277,7 @@ def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
             self.anchor.close()
             return super().close()
 
-    ours, theirs = socket.socketpair()
-
-    def drain() -> None:
-        with contextlib.suppress(OSError), theirs.makefile("rb") as stream:
-            for _ in stream:
-                pass
-
-    threading.Thread(target=drain, daemon=True).start()
+    ours, theirs = _drained_socketpair()
     original = worker_module.TrialRecorder
     worker_module.TrialRecorder = Both  # type: ignore[misc]
     try:
@@ -312,9 +320,7 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
     The real-time run is the worker's own loop over a socket pair (its events are read and
     dropped by a thread), a simulated leader and the chosen controller, paced at 500 Hz.
     """
-    import socket
     import tempfile
-    import threading
 
     from control.runtime import messages as msgs
     from control.runtime.recorder import TrialRecorder
@@ -325,14 +331,7 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
 
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)  # as the worker process does
-    ours, theirs = socket.socketpair()
-
-    def drain() -> None:
-        with contextlib.suppress(OSError), theirs.makefile("rb") as stream:
-            for _ in stream:
-                pass
-
-    threading.Thread(target=drain, daemon=True).start()
+    ours, theirs = _drained_socketpair()
     worker = ControlWorker(LineChannel(ours))
     worker.record_tick_starts = True
     with tempfile.TemporaryDirectory() as out:
