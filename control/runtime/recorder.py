@@ -204,7 +204,11 @@ class TrialRecorder:
         np.cumsum(np.asarray(lengths, dtype=np.int64), out=offsets[1:])
         # The batch's rows grouped by channel (time order kept within each): every value column is
         # then one run of a channel's samples and runs of nulls, which compress to almost nothing.
-        codes = np.fromiter((_CODE[c] for c in channel), dtype=np.int8, count=n)
+        # (All in Arrow and numpy: no Python step per row, which would hold the GIL the 500 Hz
+        # loop needs; the channel names are the few of the dictionary, mapped to fixed codes.)
+        names = pc.dictionary_encode(pa.array(channel, pa.string()))
+        fixed = np.array([_CODE[name] for name in names.dictionary.to_pylist()], dtype=np.int8)
+        codes = fixed[names.indices.to_numpy(zero_copy_only=False)] if n else np.zeros(0, dtype=np.int8)
         order = np.argsort(codes, kind="stable")
         codes = codes[order]
         starts = offsets[:-1][order]
@@ -226,7 +230,7 @@ class TrialRecorder:
             pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), _dictionary()),
             pa.array(np.asarray(t, dtype=np.float64)[order]),
             pa.array(np.asarray(seq, dtype=np.int64)[order]),
-            pa.array([text[i] for i in order], pa.string()),
+            pa.array(text, pa.string()).take(pa.array(order)),
         ]
         for col in VALUE_FIELDS:
             arrays.append(pa.array(filled[col][0], type=pa.float32()) if col in filled else pa.array(np.full(n, np.nan, dtype=np.float32)))
