@@ -5,7 +5,8 @@ One file per trial (``<trial_id>.arrows``) holds every channel at its native rat
 ``seq`` (int64), ``text`` (string, null where none), then one **float32** column per value, named
 with its unit (``fx_n``, ``tz_nm``, ``x_m``, ``q_left_s0_rad``, ...: :func:`unit_name`; channels
 that measure the same thing share a column, e.g. ``ft_left`` and ``ft_right`` both fill
-``fx_n``) and null where the row's channel has no such value; each value field carries its unit
+``fx_n``) and NaN where the row's channel has no such value (no validity bitmaps: a buffer less
+per column and batch to decompress); each value field carries its unit
 in its Arrow field metadata (``unit``). float32 keeps 7 significant digits (0.1 µm on a metre,
 1e-6 N·m on a torque), far below every sensor's noise; time stays float64. The file reads in one
 call::
@@ -203,7 +204,7 @@ class TrialRecorder:
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(np.asarray(lengths, dtype=np.int64), out=offsets[1:])
         # The batch's rows grouped by channel (time order kept within each): every value column is
-        # then one run of a channel's samples and runs of nulls, which compress to almost nothing.
+        # then one run of a channel's samples and runs of NaN, which compress to almost nothing.
         # (All in Arrow and numpy: no Python step per row, which would hold the GIL the 500 Hz
         # loop needs; the channel names are the few of the dictionary, mapped to fixed codes.)
         names = pc.dictionary_encode(pa.array(channel, pa.string()))
@@ -213,7 +214,7 @@ class TrialRecorder:
         codes = codes[order]
         starts = offsets[:-1][order]
         bounds = np.searchsorted(codes, np.arange(len(CHANNELS) + 1))
-        filled: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        filled: dict[str, np.ndarray] = {}
         for code, name in enumerate(CHANNELS):
             lo, hi = int(bounds[code]), int(bounds[code + 1])
             cols = FIELDS[name]
@@ -222,10 +223,8 @@ class TrialRecorder:
             block = flat[starts[lo:hi, None] + np.arange(len(cols))]
             for j, col in enumerate(cols):
                 if col not in filled:
-                    filled[col] = (np.full(n, np.nan, dtype=np.float32), np.ones(n, dtype=bool))
-                values, missing = filled[col]
-                values[lo:hi] = block[:, j]
-                missing[lo:hi] = False
+                    filled[col] = np.full(n, np.nan, dtype=np.float32)
+                filled[col][lo:hi] = block[:, j]
         arrays = [
             pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), _dictionary()),
             pa.array(np.asarray(t, dtype=np.float64)[order]),
@@ -233,7 +232,7 @@ class TrialRecorder:
             pa.array(text, pa.string()).take(pa.array(order)),
         ]
         for col in VALUE_FIELDS:
-            arrays.append(pa.array(filled[col][0], type=pa.float32()) if col in filled else pa.array(np.full(n, np.nan, dtype=np.float32)))
+            arrays.append(pa.array(filled[col] if col in filled else np.full(n, np.nan, dtype=np.float32), type=pa.float32()))
         self._writer.write_batch(pa.record_batch(arrays, schema=self._schema))
         self._file.flush()
         os.fsync(self._file.fileno())
