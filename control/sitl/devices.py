@@ -161,9 +161,16 @@ def _zup_to_yup(position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.
     return np.array([x, z, -y]), mul(mul(q_ci, quat), q_c)
 
 
-def natnet_frame(frame: int, bodies: list[tuple[int, np.ndarray, np.ndarray, bool]], version: tuple[int, int]) -> bytes:
-    """A NAT_FRAMEOFDATA packet in the layout of NatNet ``version`` (one marker set, one legacy
-    marker, the rigid bodies, no skeletons)."""
+# Motive's high-resolution clock (ticks per second), as its server info announces it.
+HIGH_RES_CLOCK_HZ = 10_000_000
+
+
+def natnet_frame(frame: int, bodies: list[tuple[int, np.ndarray, np.ndarray, bool]], version: tuple[int, int], timestamp_s: float = 0.0) -> bytes:
+    """A NAT_FRAMEOFDATA packet in the layout of NatNet ``version``, whole as Motive sends it: one
+    marker set, one legacy marker, the rigid bodies, no skeletons (nor assets, 4.1+), a labeled
+    marker per rigid body, no force plates or devices, then the suffix: timecode, the frame's
+    ``timestamp_s`` on Motive's clock, its high-resolution stamps, (4.x) the precision
+    timestamp, the parameters and the end-of-data tag."""
     sized = has_size_words(version)
 
     def section(count: int, payload: bytes) -> bytes:
@@ -173,12 +180,21 @@ def natnet_frame(frame: int, bodies: list[tuple[int, np.ndarray, np.ndarray, boo
     body = struct.pack("<i", frame) + section(1, markers) + section(1, struct.pack("<3f", 9.0, 9.0, 9.0))
     rigid = b"".join(RIGID_BODY.pack(bid, *pos, *quat, 0.0004, 1 if tracked else 0) for bid, pos, quat, tracked in bodies)
     body += section(len(bodies), rigid) + section(0, b"")  # skeletons
+    if sized:
+        body += section(0, b"")  # assets (NatNet 4.1+)
+    labeled = b"".join(struct.pack("<i3ffhf", (bid << 16) | 1, *pos, 0.014, 0, 0.0002) for bid, pos, _quat, _tracked in bodies)
+    body += section(len(bodies), labeled) + section(0, b"") + section(0, b"")  # labeled markers, force plates, devices
+    ticks = int(timestamp_s * HIGH_RES_CLOCK_HZ)
+    body += struct.pack("<IId", 0, 0, timestamp_s) + struct.pack("<QQQ", ticks, ticks + 20_000, ticks + 30_000)
+    if version[0] >= 4:
+        body += struct.pack("<II", int(timestamp_s), int((timestamp_s % 1.0) * 1e9))
+    body += struct.pack("<hi", 0, 0)
     return HEADER.pack(NAT_FRAMEOFDATA, len(body)) + body
 
 
 def server_info(version: tuple[int, int]) -> bytes:
     payload = b"comanip SITL Motive".ljust(256, b"\0") + bytes((3, 1, 0, 0)) + bytes((version[0], version[1], 0, 0))
-    payload += struct.pack("<QHB4s", 10_000_000, 1511, 1, socket.inet_aton("239.255.42.99"))
+    payload += struct.pack("<QHB4s", HIGH_RES_CLOCK_HZ, 1511, 1, socket.inet_aton("239.255.42.99"))
     return HEADER.pack(NAT_SERVERINFO, len(payload)) + payload
 
 
@@ -236,8 +252,9 @@ class NatNetServer:
                         self.clients[addr] = now
                     self.keepalives += 1
 
-    def publish(self, position: np.ndarray, quat: np.ndarray) -> None:
-        """One motion-capture frame of the board (Z-up world pose) to every live client."""
+    def publish(self, position: np.ndarray, quat: np.ndarray, timestamp_s: float) -> None:
+        """One motion-capture frame of the board (Z-up world pose), taken at ``timestamp_s`` on
+        Motive's clock, to every live client."""
         if self.silent:
             return
         with self.lock:
@@ -248,7 +265,7 @@ class NatNetServer:
                 del self.clients[addr]  # no keep-alive: Motive stops streaming to it
             clients = list(self.clients)
         pos, q = _zup_to_yup(position, quat)
-        packet = natnet_frame(frame, [(7, np.array([1.0, 1.0, 1.0]), np.array([0.0, 0.0, 0.0, 1.0]), True), (self.rigid_body_id, pos, q, not self.untracked)], self.version)
+        packet = natnet_frame(frame, [(7, np.array([1.0, 1.0, 1.0]), np.array([0.0, 0.0, 0.0, 1.0]), True), (self.rigid_body_id, pos, q, not self.untracked)], self.version, timestamp_s)
         for addr in clients:
             with contextlib.suppress(OSError):
                 self.sock.sendto(packet, addr)

@@ -192,6 +192,10 @@ class SitlLab:
         self._rebuild: TabletTask | None = None
         self._last_seq: dict[str, int] = {}
         self.layout: dict[str, Any] = {}
+        # Motive's clock (its frames' timestamps): seconds since the lab started; each world built
+        # anew starts its physics time at the clock's reading then.
+        self._clock0 = time.monotonic()
+        self.motive_epoch_s = 0.0
         self._build(None)
 
     # -- the world -------------------------------------------------------------------------
@@ -231,6 +235,7 @@ class SitlLab:
             self.rest_height = float(lab.board_state.position[2])
             self.world_t = 0.0
             self._last_seq = {}
+            self.motive_epoch_s = time.monotonic() - self._clock0
             base = lab.base_pose
             board = lab.board_state
             rt = board.rotation.T
@@ -328,7 +333,7 @@ class SitlLab:
         pose = lab.last_pose
         if pose is not None and self._last_seq.get("mocap") != pose.seq:
             self._last_seq["mocap"] = pose.seq
-            self.natnet.publish(pose.position_m, pose.quaternion_xyzw)
+            self.natnet.publish(pose.position_m, pose.quaternion_xyzw, self.motive_epoch_s + pose.t)
         every = max(1, round(1.0 / (JOINT_STATES_HZ * lab.dt)))
         if self.ticks % every == 0 and lab.last_joints is not None and not self.flags["joint_states_stop"]:
             j = lab.last_joints

@@ -137,16 +137,48 @@ class FakeNetFT:
         self.sock.close()
 
 
-def natnet_frame(frame: int, bodies: list[tuple[int, tuple[float, float, float], tuple[float, float, float, float], bool]], *, marker_sets: int = 1, sized: bool = False) -> bytes:
-    """A NAT_FRAMEOFDATA packet: NatNet 3.x, or 4.1+ (``sized``: a byte count after each count)."""
+def natnet_frame(
+    frame: int,
+    bodies: list[tuple[int, tuple[float, float, float], tuple[float, float, float, float], bool]],
+    *,
+    marker_sets: int = 1,
+    sized: bool = False,
+    timestamp: float | None = None,
+    major: int = 3,
+    extras: bool = False,
+) -> bytes:
+    """A NAT_FRAMEOFDATA packet: NatNet 3.x, or 4.1+ (``sized``: a byte count after each count).
+    With ``timestamp``, the whole frame as Motive sends it: skeletons, assets (4.1+), labeled
+    markers, force plates, devices (``extras``: one skeleton of two bones, two labeled markers, a
+    force plate and a device with channels) and the suffix carrying ``timestamp``; without it the
+    packet ends after the skeletons' count."""
 
     def count(n: int, payload: bytes) -> bytes:
         return struct.pack("<i", n) + (struct.pack("<i", len(payload)) if sized else b"") + payload
 
+    def rigid(body_id: int, pos: tuple[float, float, float], quat: tuple[float, float, float, float], tracked: bool) -> bytes:
+        return struct.pack("<i7ffh", body_id, *pos, *quat, 0.0004, 1 if tracked else 0)
+
     sets = b"".join(f"set{k}".encode() + b"\0" + struct.pack("<i", 2) + struct.pack("<6f", 0.1, 0.2, 0.3, 0.4, 0.5, 0.6) for k in range(marker_sets))
     body = struct.pack("<i", frame) + count(marker_sets, sets) + count(1, struct.pack("<3f", 9.0, 9.0, 9.0))
-    rigid = b"".join(struct.pack("<i7ffh", body_id, *pos, *quat, 0.0004, 1 if tracked else 0) for body_id, pos, quat, tracked in bodies)
-    body += count(len(bodies), rigid) + count(0, b"")  # skeletons (not read)
+    body += count(len(bodies), b"".join(rigid(*b) for b in bodies))
+    if timestamp is None:
+        body += count(0, b"")  # skeletons, then nothing
+        return HEADER.pack(NAT_FRAMEOFDATA, len(body)) + body
+    bone = rigid(99, (0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0), True)
+    skeletons = struct.pack("<ii", 5, 2) + bone + bone if extras else b""
+    body += count(1 if extras else 0, skeletons)
+    if sized:
+        body += count(0, b"")  # assets
+    labeled = b"".join(struct.pack("<iffffhf", k, 0.1, 0.2, 0.3, 0.014, 0, 0.0001) for k in range(2)) if extras else b""
+    body += count(2 if extras else 0, labeled)
+    channels = struct.pack("<iii", 3, 2, 2) + struct.pack("<2f", 1.0, 2.0) + struct.pack("<i", 1) + struct.pack("<f", 3.0)  # id 3: 2 channels of 2 and 1 frames
+    body += count(1 if extras else 0, channels if extras else b"")  # force plates
+    body += count(1 if extras else 0, channels if extras else b"")  # devices
+    body += struct.pack("<IId", 0x01020304, 0, timestamp) + struct.pack("<QQQ", 1, 2, 3)
+    if major >= 4:
+        body += struct.pack("<II", int(timestamp), 0)
+    body += struct.pack("<hi", 0, 0)
     return HEADER.pack(NAT_FRAMEOFDATA, len(body)) + body
 
 
@@ -159,11 +191,14 @@ def natnet_server_info(major: int, minor: int) -> bytes:
 class FakeNatNet:
     """Motive's command port: a NAT_CONNECT starts a stream of frames to the client (Y-up), with
     the board (rigid body 1) turning slowly about the vertical; ``skip`` frame numbers are never
-    sent, ``untracked`` ones report the body untracked, ``garbage`` ones are sent malformed."""
+    sent, ``untracked`` ones report the body untracked, ``garbage`` ones are sent malformed. Each
+    frame carries its timestamp (frame number / rate); ``burst`` > 1 holds frames back and sends
+    them ``burst`` at a time, as a congested network or a busy sender delivers them."""
 
-    def __init__(self, rate_hz: float = 240.0, version: tuple[int, int] = (3, 1)) -> None:
+    def __init__(self, rate_hz: float = 240.0, version: tuple[int, int] = (3, 1), burst: int = 1) -> None:
         self.rate_hz = rate_hz
         self.version = version
+        self.burst = burst
         self.keepalives = 0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
@@ -198,6 +233,7 @@ class FakeNatNet:
     def _stream(self) -> None:
         period = 1.0 / self.rate_hz
         next_t = time.perf_counter()
+        held: list[bytes] = []
         while self.running:
             next_t += period
             time.sleep(max(0.0, next_t - time.perf_counter()))
@@ -208,13 +244,19 @@ class FakeNatNet:
             if f in self.skip:
                 continue
             pos, quat = self.pose(f)
-            packet = natnet_frame(f, [(7, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 1.0), True), (1, pos, quat, f not in self.untracked)], sized=self.version >= (4, 1))
+            bodies = [(7, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 1.0), True), (1, pos, quat, f not in self.untracked)]
+            packet = natnet_frame(f, bodies, sized=self.version >= (4, 1), timestamp=f / self.rate_hz, major=self.version[0], extras=f % 2 == 0)
             if f in self.garbage:
                 packet = packet[:-9]
-            try:
-                self.sock.sendto(packet, self.client)
-            except OSError:
+            held.append(packet)
+            if len(held) < self.burst:
                 continue
+            for one in held:
+                try:
+                    self.sock.sendto(one, self.client)
+                except OSError:
+                    continue
+            held.clear()
 
     def close(self) -> None:
         self.running = False

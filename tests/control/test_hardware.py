@@ -16,9 +16,10 @@ import pytest
 
 from control.backends.hardware.backend import HardwareBackend, hardware_config, load_hardware_config
 from control.backends.hardware.loop import run_loop
-from control.backends.hardware.mocap import NatNetClient, parse_frame, parse_server_info, parse_version
+from control.backends.hardware.mocap import HEADER, NAT_FRAMEOFDATA, NatNetClient, has_size_words, parse_frame, parse_server_info, parse_version
 from control.backends.hardware.netft import FORCE_UNITS, TORQUE_UNITS, DeviceError, NetFTCalibration, NetFTDriver, parse_calibration_xml
 from control.backends.hardware.ros import BaxterBase
+from control.backends.hardware.udp import DeviceClock
 from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
@@ -126,11 +127,12 @@ def test_hardware_netft_cli_reads_samples_with_sequence_statistics(netft: FakeNe
 
 # -- NatNet ------------------------------------------------------------------------------------
 def test_natnet_frames_parse_and_bad_ones_are_refused() -> None:
-    frame, bodies = parse_frame(natnet_frame(12, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)]))
+    frame, bodies, stamp = parse_frame(natnet_frame(12, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)]))
     assert frame == 12
+    assert stamp is None  # no frame suffix: stamped on arrival
     # NatNet 4.1+ (Motive 3.1+): a byte count after each section's count; read with its version.
     sized = natnet_frame(13, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)], sized=True)
-    frame, bodies41 = parse_frame(sized, (4, 1))
+    frame, bodies41, _ = parse_frame(sized, (4, 1))
     assert frame == 13
     np.testing.assert_allclose(bodies41[1][0], (1.0, 2.0, 3.0))
     with pytest.raises(ValueError, match="malformed frame"):
@@ -146,9 +148,47 @@ def test_natnet_frames_parse_and_bad_ones_are_refused() -> None:
             parse_frame(bad)
 
 
+@pytest.mark.parametrize("version", [(3, 0), (3, 1), (4, 0), (4, 1), (4, 2)])
+@pytest.mark.parametrize("extras", [False, True])
+def test_natnet_frames_carry_motives_timestamp_past_every_section(version: tuple[int, int], extras: bool) -> None:
+    """The timestamp is in the suffix, behind skeletons, assets (4.1+), labeled markers, force
+    plates and devices: walked in 3.x and 4.0, skipped by their byte counts from 4.1."""
+    bodies = [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True), (4, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), False)]
+    packet = natnet_frame(7, bodies, sized=has_size_words(version), timestamp=1234.56789, major=version[0], extras=extras)
+    frame, got, stamp = parse_frame(packet, version)
+    assert (frame, sorted(got)) == (7, [1, 4])
+    assert stamp == 1234.56789
+    # A suffix that does not read leaves the rigid bodies usable, stamped on arrival.
+    broken = packet[:-40]  # into the timestamp
+    assert parse_frame(HEADER.pack(NAT_FRAMEOFDATA, len(broken) - HEADER.size) + broken[HEADER.size :], version)[2] is None
+
+
+def test_the_device_clock_spaces_samples_by_their_own_times_and_never_stamps_after_arrival() -> None:
+    rng = np.random.default_rng(0)
+    clock = DeviceClock(window_s=2.0, gap_s=1.0)
+    device = np.arange(2000) / 200.0  # 10 s of 200 Hz frames on the device's clock
+    delay = 0.002 + rng.exponential(0.004, device.size)  # 2 ms at best, often far more
+    delay[500:520] += np.linspace(0.08, 0.0, 20)  # the receiver starved: a burst arrives together
+    arrival = 100.0 + device + delay
+    stamps = np.array([clock.stamp(d, a) for d, a in zip(device, arrival, strict=True)])
+    assert np.all(stamps <= arrival + 1e-12)  # never later than it came
+    assert np.all(np.diff(stamps) >= 0.0)
+    # From the first second on, 5 ms apart within the quickest delivery's spread, bursts or not.
+    np.testing.assert_allclose(np.diff(stamps[200:]), 0.005, atol=0.0015)
+    assert np.std(np.diff(arrival[200:])) > 5 * np.std(np.diff(stamps[200:]))
+    assert stamps[510] < arrival[510] - 0.03  # a sample held up is as old as it is
+    # A lasting change of delay (+60 ms) is followed within the window.
+    later = np.arange(2000, 3000) / 200.0
+    after = [clock.stamp(d, 100.0 + d + 0.062) for d in later]
+    assert after[-1] == pytest.approx(100.0 + later[-1] + 0.062, abs=1e-9)
+    # The device's clock starting again (a restart) starts afresh.
+    assert clock.stamp(0.0, 200.0) == 200.0
+    assert clock.restarts == 1
+
+
 @pytest.mark.parametrize("version", [(3, 1), (4, 1)])
 def test_natnet_client_tracks_the_board_detects_drops_and_converts_y_up(version: tuple[int, int]) -> None:
-    server = FakeNatNet(version=version)
+    server = FakeNatNet(version=version, burst=4)  # delivered four frames at a time
     server.skip |= {30, 31}
     server.untracked |= {50}
     server.garbage |= {60}
@@ -157,11 +197,21 @@ def test_natnet_client_tracks_the_board_detects_drops_and_converts_y_up(version:
     try:
         wait_for(lambda: client.stats.frames >= 100)
         pose = client.latest()
+        poses = client.drain()
+        stats = client.stats_json()
         assert client.version == version  # from Motive's server info
         assert server.keepalives >= 1  # unicast keep-alive
     finally:
         client.stop()
         server.close()
+    # Stamped by Motive's frame times, not by their bunched arrival: 240 Hz apart, per frame number.
+    seq = np.array([p.seq for p in poses])
+    t = np.array([p.t for p in poses])
+    steady = seq > 64  # past the first frames, while the quickest delivery is still being learnt
+    per_frame = np.diff(t[steady]) / np.diff(seq[steady])
+    np.testing.assert_allclose(per_frame, 1 / 240, atol=0.4e-3)
+    assert stats["stamped_by"] == "motive"
+    assert stats["unstamped"] == 0
     assert pose is not None
     np.testing.assert_allclose(pose.position_m, (0.5, 0.2, 0.85), atol=1e-6)  # (x, y, z)_Y-up -> (x, -z, y)
     yaw = 2 * math.atan2(pose.quaternion_xyzw[2], pose.quaternion_xyzw[3])

@@ -116,9 +116,15 @@ FIDELITY_SEED = 0
 PREDICTION_TIMEOUT_S = 25.0  # as the virtual study's trials
 
 
-def trial(sitl: Sitl, controller: str = FIDELITY_CONTROLLER, task: str = "translation", direction: str = "left", seed: int = FIDELITY_SEED, **kwargs: Any) -> dict[str, Any]:
+def trial(
+    sitl: Sitl, controller: str = FIDELITY_CONTROLLER, task: str = "translation", direction: str = "left", seed: int = FIDELITY_SEED, *, caused: str | None = None, **kwargs: Any
+) -> dict[str, Any]:
+    """One trial through the hardware path; ``caused``: the stop reason the test's own fault
+    brings about (never taken for the machine starving the process)."""
     hw = run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
     reason = str(hw.get("reason") or "")
+    if caused is not None and caused in reason:
+        return hw
     if "silent for" in reason and hw.get("deadline_misses", 0) >= 10:
         # A stream stale past its limit while the loop itself was missing its deadlines (ten or
         # more): the process was starved (the stale-data rule doing its job), not the path. (A
@@ -300,7 +306,7 @@ def test_the_soft_start_never_exceeds_baxters_torque_or_torque_rate_limits(tmp_p
 )
 def test_every_fault_ends_with_the_arms_holding_and_the_base_at_zero(clean: Sitl, fault: str, reason: str, kind: str) -> None:
     clean.fault(fault, after_go=1.5)
-    hw = trial(clean, "evic", "translation", "left", seed=4, timeout_s=12.0)
+    hw = trial(clean, "evic", "translation", "left", seed=4, timeout_s=12.0, caused=reason)
     assert hw["status"] == "aborted", hw
     assert reason in hw["reason"], hw["reason"]
     faults = clean.settled()["faults"]

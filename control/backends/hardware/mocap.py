@@ -18,6 +18,13 @@ that skip count as dropped frames; a frame a few numbers behind the last is a re
 grows old: the safety layer's stale rule). Motive is Y-up by default: ``up_axis = "y"`` maps it to
 the lab's Z-up world.
 
+Each pose is stamped by Motive's own timestamp of its frame (the frame suffix, past skeletons,
+assets, labeled markers, force plates and devices), carried onto this computer's clock by
+:class:`~control.backends.hardware.udp.DeviceClock`: frames Motive took 5 ms apart are 5 ms
+apart here however unevenly they arrived, and a frame held up in delivery is as old as it is.
+A frame whose suffix cannot be read (a sender that stops after the rigid bodies) is stamped on
+arrival and counted in ``unstamped``; ``hardware check`` reports ``stamped_by``.
+
 Other systems (Motion Analysis Cortex SDK, Vicon, VRPN): implement :class:`MotionCapture`
 (``start``, ``stop``, ``latest``, ``drain``, ``stats_json``) and register it in
 :data:`MOTION_CAPTURE`. The ``motioncapture`` package (Vicon, Qualisys, OptiTrack, VRPN) fits
@@ -40,7 +47,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from control.backends.hardware.netft import DeviceError
-from control.backends.hardware.udp import Receiver, rate_hz
+from control.backends.hardware.udp import DeviceClock, Receiver, rate_hz
 from control.types import PoseSample
 
 NAT_CONNECT = 0
@@ -52,6 +59,8 @@ DATA_PORT = 1511
 MULTICAST_GROUP = "239.255.42.99"
 HEADER = struct.Struct("<HH")
 RIGID_BODY = struct.Struct("<i7ffh")
+LABELED_MARKER_BYTES = 26  # id, x y z, size (floats), params (short), residual (float): NatNet 3.0+
+SUFFIX_TIMESTAMP = struct.Struct("<d")
 # The NatNet versions whose frame layouts this parser reads (major, minor).
 NATNET_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2), (4, 3), (4, 4))
 # A frame number this many behind the last is a counter reset, not a reordered datagram.
@@ -99,6 +108,7 @@ class MocapStats:
     untracked: int = 0
     missing_body: int = 0
     keepalives: int = 0
+    unstamped: int = 0
     first_t: float | None = None
     last_t: float | None = None
 
@@ -126,10 +136,12 @@ def parse_server_info(data: bytes) -> tuple[str, tuple[int, int, int, int], tupl
     return name, (app[0], app[1], app[2], app[3]), (natnet[0], natnet[1], natnet[2], natnet[3])
 
 
-def parse_frame(data: bytes, version: tuple[int, int] = (3, 1)) -> tuple[int, dict[int, tuple[np.ndarray, np.ndarray, bool]]]:
-    """A NAT_FRAMEOFDATA packet in the layout of NatNet ``version``: frame number and rigid
-    bodies by id ``(position, quaternion_xyzw, tracked)``. Raises ``ValueError`` on a malformed
-    packet."""
+def parse_frame(data: bytes, version: tuple[int, int] = (3, 1)) -> tuple[int, dict[int, tuple[np.ndarray, np.ndarray, bool]], float | None]:
+    """A NAT_FRAMEOFDATA packet in the layout of NatNet ``version``: frame number, rigid bodies by
+    id ``(position, quaternion_xyzw, tracked)``, and Motive's timestamp of the frame (seconds on
+    its own clock, from the frame suffix; ``None`` for a packet that ends before it or whose
+    later sections do not read: its rigid bodies still count). Raises ``ValueError`` on a
+    malformed packet."""
     if len(data) < HEADER.size:
         raise ValueError("shorter than a NatNet header")
     message, size = HEADER.unpack_from(data, 0)
@@ -167,7 +179,51 @@ def parse_frame(data: bytes, version: tuple[int, int] = (3, 1)) -> tuple[int, di
         raise ValueError(f"malformed frame: {exc}") from None
     if offset > len(data):
         raise ValueError("malformed frame: sections run past the packet")
-    return frame, bodies
+    try:
+        stamp: float | None = _frame_timestamp(data, offset, version)
+    except (struct.error, ValueError):
+        stamp = None  # a sender that stops after the rigid bodies, or a suffix that does not read
+    return frame, bodies, stamp
+
+
+def _frame_timestamp(data: bytes, offset: int, version: tuple[int, int]) -> float:
+    """Motive's timestamp from the frame suffix, past the sections that follow the rigid bodies
+    (NatNetClient.py's order): skeletons, assets (4.1+), labeled markers, force plates, devices,
+    then timecode, timecode sub-frame and the timestamp (a double). 4.1+ sections are skipped by
+    their byte counts; 3.x and 4.0 ones are walked."""
+    sized = has_size_words(version)
+    pos = offset
+
+    def read_int() -> int:
+        nonlocal pos
+        (value,) = struct.unpack_from("<i", data, pos)
+        pos += 4
+        if value < 0:
+            raise ValueError("negative count")
+        return int(value)
+
+    for name in ("skeletons", *(("assets",) if sized else ()), "labeled_markers", "force_plates", "devices"):
+        n = read_int()
+        if sized:
+            nbytes = read_int()  # the section's byte count (read first: it moves ``pos``)
+            pos += nbytes
+            continue
+        for _ in range(n):
+            if name == "skeletons":  # id, then its bones as rigid bodies
+                pos += 4
+                bones = read_int()
+                pos += bones * RIGID_BODY.size
+            elif name == "labeled_markers":  # id, position, size, params, residual
+                pos += LABELED_MARKER_BYTES
+            else:  # force plates and devices: id, channels, each with its frames of floats
+                pos += 4
+                for _channel in range(read_int()):
+                    frames = read_int()
+                    pos += 4 * frames
+    (stamp,) = SUFFIX_TIMESTAMP.unpack_from(data, pos + 8)  # after timecode and its sub-frame
+    if not np.isfinite(stamp):
+        raise ValueError("the frame's timestamp is not finite")
+    return float(stamp)
 
 
 def connect_packet() -> bytes:
@@ -225,6 +281,7 @@ class NatNetClient:
         self._info = threading.Event()
         self._stop = threading.Event()
         self._command: socket.socket | None = None
+        self.device_clock = DeviceClock()
 
     def start(self) -> None:
         """Connect, learn the NatNet version from Motive's server info, then stream.
@@ -301,7 +358,16 @@ class NatNetClient:
         return out
 
     def stats_json(self) -> dict[str, Any]:
-        return {**asdict(self.stats), "rate_hz": self.stats.rate_hz(), "natnet_version": f"{self.version[0]}.{self.version[1]}", "server": self.server}
+        clock = self.device_clock
+        return {
+            **asdict(self.stats),
+            "rate_hz": self.stats.rate_hz(),
+            "natnet_version": f"{self.version[0]}.{self.version[1]}",
+            "server": self.server,
+            "stamped_by": "motive" if self.stats.frames > self.stats.unstamped else "arrival" if self.stats.frames else None,
+            "delivery_delay_ms": clock.delay_ms(),
+            "clock_restarts": clock.restarts,
+        }
 
     def feed(self, data: bytes, t: float) -> None:
         stats = self.stats
@@ -317,7 +383,7 @@ class NatNetClient:
             self._info.set()
             return
         try:
-            frame, bodies = parse_frame(data, self.version)
+            frame, bodies, stamp = parse_frame(data, self.version)
         except ValueError:
             stats.malformed += 1
             return
@@ -331,6 +397,10 @@ class NatNetClient:
             else:
                 stats.dropped += frame - last - 1
         self._last_frame = frame
+        if stamp is None:
+            stats.unstamped += 1  # a sender without the frame suffix: its arrival time it is
+        else:
+            t = self.device_clock.stamp(stamp, t)
         stats.frames += 1
         stats.first_t = t if stats.first_t is None else stats.first_t
         stats.last_t = t
