@@ -3,6 +3,7 @@
 comanip sim trial --leader human --follower human --task translation --direction left --seed 1 --json
 comanip bench sim --seconds 20 --json
 comanip bench console --browsers 10 --json
+comanip bench study --participants 16 --workers 2 --json
 comanip serve --host 127.0.0.1 --port 8000
 comanip export hri --format csv --out exports/
 comanip metrics data/trials/TRIAL.arrows --json
@@ -49,6 +50,16 @@ def build_parser() -> argparse.ArgumentParser:
     bserver.add_argument("--seed", type=int, default=0, help="the clients' random choices")
     bserver.add_argument("--json", action="store_true")
     bserver.set_defaults(handler=bench_server_command, fails_when_not_ok=True)
+    bstudy = bench_sub.add_parser("study", help="a whole virtual study timed: wall, attempts/s, CPU per attempt and its split, against the bare-pybullet anchor")
+    bstudy.add_argument("--participants", type=int, default=16)
+    bstudy.add_argument("--workers", type=int, default=2)
+    bstudy.add_argument("--seed", type=int, default=1)
+    bstudy.add_argument("--trials", type=int, default=None, help="trials per session (a pilot; the paper's design by default)")
+    bstudy.add_argument("--max-attempts", type=int, default=None, help="attempts at each scheduled trial (default: the virtual study's)")
+    bstudy.add_argument("--out", default=None, help="keep the study's directory here (default: a temporary one, removed)")
+    bstudy.add_argument("--anchor-seconds", type=float, default=4.0, help="simulated seconds of the bare-pybullet anchor")
+    bstudy.add_argument("--json", action="store_true")
+    bstudy.set_defaults(handler=bench_study_command)
     worker = sub.add_parser("control-worker", help="the 500 Hz control process (started by the supervisor)")
     worker.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
     worker.set_defaults(handler=control_worker_command)
@@ -280,6 +291,12 @@ def bench_server_command(args: argparse.Namespace) -> dict[str, Any]:
 
     databases = ("sqlite", "postgresql") if args.database == "both" else (args.database,)
     return bench_server(args.clients, args.seconds, databases, database_url=args.database_url, seed=args.seed)
+
+
+def bench_study_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.bench_study import bench_study
+
+    return bench_study(args.participants, args.workers, args.seed, trials=args.trials, max_attempts=args.max_attempts, out=args.out, anchor_seconds=args.anchor_seconds)
 
 
 def bench_console_command(args: argparse.Namespace) -> dict[str, Any]:

@@ -213,20 +213,21 @@ def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> d
     respondent = people[1] if schedule.get("leader") == "participant_2" else people[0]
     token = api.link(respondent["id"])
     trials = 0
+    cpu: dict[str, float] = {}
     while True:
         s = api.session(sid)
         state = s["state"]
         if state.startswith("competency_"):
             partner = _competency_partner(schedule, state)
             t = api.start_trial(sid, task="translation", direction="left", participant_model=vp.model(partner))
-            vp.learn(api.wait_trial(t["id"], timeout_s=900), practice=True)
+            vp.learn(_tally(cpu, api.wait_trial(t["id"], timeout_s=900)), practice=True)
             trials += 1
             api.advance(sid, s["next"])
         elif state.startswith("block_"):
             while not (s := api.session(sid))["can_advance"]:
                 upcoming = _next_trial(s)
                 t = api.start_trial(sid, participant_model=vp.model(partner_of(upcoming) if upcoming else None))
-                vp.learn(api.wait_trial(t["id"], timeout_s=900), practice=False)
+                vp.learn(_tally(cpu, api.wait_trial(t["id"], timeout_s=900)), practice=False)
                 trials += 1
             api.advance(sid, s["next"])
         elif state.startswith("survey_"):
@@ -236,11 +237,22 @@ def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> d
             attempts = [a for t in block for a in t["attempts"]]
             api.participant_submit(token, index, vp.answers([i["id"] for i in form["instrument"]["items"]], attempts))
         elif state == "complete":
-            return {"participant": p["code"], "codes": [str(m["code"]) for m in people], "index": vp.index, "trials": trials, "learned": vp.learner.habits, "learning": vp.learner.history}
+            codes = [str(m["code"]) for m in people]
+            return {"participant": p["code"], "codes": codes, "index": vp.index, "trials": trials, "learned": vp.learner.habits, "learning": vp.learner.history, "cpu_s": cpu}
         elif s["next"] is not None:
             api.advance(sid, s["next"])
         else:
             raise ComanipError(f"session {sid} is stuck in {state!r}: {s['waiting_for']}")
+
+
+def _tally(cpu: dict[str, float], attempt: Mapping[str, Any]) -> Mapping[str, Any]:
+    """Add an ended attempt's CPU split (its ``metrics["cpu_s"]``) and simulated time to ``cpu``."""
+    metrics = attempt.get("metrics") or {}
+    for part, seconds in (metrics.get("cpu_s") or {}).items():
+        cpu[part] = cpu.get(part, 0.0) + float(seconds)
+    cpu["sim_time"] = cpu.get("sim_time", 0.0) + float(metrics.get("sim_time_s") or 0.0)
+    cpu["attempts"] = cpu.get("attempts", 0.0) + 1.0
+    return attempt
 
 
 def _competency_partner(schedule: dict[str, Any], state: str) -> str | None:

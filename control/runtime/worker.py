@@ -113,6 +113,27 @@ class TrialRun:
     telemetry_estimator: Estimator | None = None
     complete_on_stop: bool = False
     t0: float = 0.0  # the hardware clock at the trial's start
+    # Where the trial's time went (perf_counter seconds, the loop's own thread): reported with
+    # its end as ``result["cpu_s"]`` (``bench study`` splits a study's time by it).
+    controller_s: float = 0.0
+    send_s: float = 0.0
+    record_s: float = 0.0
+    telemetry_s: float = 0.0
+    cpu0: float = field(default_factory=time.process_time)
+
+    def cpu_split(self) -> dict[str, float]:
+        """The trial's CPU by part: ``controller`` (the follower's controller and the safety
+        layer), ``people`` (the simulated humans), ``physics`` (the lab's step without them),
+        ``recorder``, ``telemetry``, and ``process`` (the whole process, its threads included)."""
+        people = float(getattr(self.backend, "people_s", 0.0))
+        return {
+            "process": time.process_time() - self.cpu0,
+            "controller": self.controller_s,
+            "people": people,
+            "physics": max(0.0, self.send_s - people),
+            "recorder": self.record_s,
+            "telemetry": self.telemetry_s,
+        }
 
     @property
     def sim(self) -> Any:
@@ -375,10 +396,13 @@ class ControlWorker:
             run.stop_reason = run.stop_reason or f"device: {exc}"
             self._hold(backend)
             return
+        t_ctrl = time.perf_counter()
         command = run.pipeline.controller.step(obs, dt)
         if run.telemetry_estimator is not None:
             run.telemetry_estimator.update(obs)
         safe = run.pipeline.safety.filter(obs, command, dt)
+        t_send = time.perf_counter()
+        run.controller_s += t_send - t_ctrl
         try:
             sent = backend.send(safe)
         except ComanipError as exc:
@@ -388,6 +412,7 @@ class ControlWorker:
                 self._hold(backend)
             return
         t_rec = time.perf_counter()
+        run.send_s += t_rec - t_send
         self._record(run, obs, command, sent)
         self.ticks += 1
         for event in run.pipeline.safety.events[run.events_sent :]:
@@ -397,8 +422,11 @@ class ControlWorker:
         if run.pipeline.safety.stopped and run.stopped_at is None:
             run.stopped_at = run.now()
         rec.maybe_flush(run.now())
-        self.record_seconds += time.perf_counter() - t_rec
+        t_tel = time.perf_counter()
+        self.record_seconds += t_tel - t_rec
+        run.record_s += t_tel - t_rec
         self._telemetry(run, obs, sent)
+        run.telemetry_s += time.perf_counter() - t_tel
 
     def _record(self, run: TrialRun, obs: Observation, command: Command, sent: Command) -> None:
         rec = run.recorder
@@ -533,6 +561,7 @@ class ControlWorker:
         with contextlib.suppress(Exception):
             if isinstance(run.leader, HumanLeader) and lab is not None:
                 result = _result(run.leader.task, lab, run.leader, run.pipeline.mode_timeline, extra).to_json()
+                result["cpu_s"] = run.cpu_split()
         self.channel.send(
             m.TrialEnded(
                 trial_id=run.spec.trial_id,

@@ -192,10 +192,12 @@ class SitlLab:
         self._rebuild: TabletTask | None = None
         self._last_seq: dict[str, int] = {}
         self.layout: dict[str, Any] = {}
-        # Motive's clock (its frames' timestamps): seconds since the lab started; each world built
-        # anew starts its physics time at the clock's reading then.
-        self._clock0 = time.monotonic()
-        self.motive_epoch_s = 0.0
+        # Motive's clock (its frames' timestamps): the wall time each world tick was due, in
+        # seconds since the lab started, as a camera system's hardware-timed frames keep it. (Not
+        # the physics time: a starved lab that falls behind and re-anchors loses physics time,
+        # which a real Motive never does.)
+        self._clock0 = time.perf_counter()
+        self.tick_due_s = 0.0
         self._build(None)
 
     # -- the world -------------------------------------------------------------------------
@@ -235,7 +237,6 @@ class SitlLab:
             self.rest_height = float(lab.board_state.position[2])
             self.world_t = 0.0
             self._last_seq = {}
-            self.motive_epoch_s = time.monotonic() - self._clock0
             base = lab.base_pose
             board = lab.board_state
             rt = board.rotation.T
@@ -272,6 +273,7 @@ class SitlLab:
                 self._rebuild = None
                 rebuild.ready_at = time.monotonic() + SETTLE_S
                 next_t = time.perf_counter()
+            self.tick_due_s = next_t + dt - self._clock0  # when this tick's step ends, on schedule
             self._tick(dt)
             next_t += dt
             delay = next_t - time.perf_counter()
@@ -333,7 +335,7 @@ class SitlLab:
         pose = lab.last_pose
         if pose is not None and self._last_seq.get("mocap") != pose.seq:
             self._last_seq["mocap"] = pose.seq
-            self.natnet.publish(pose.position_m, pose.quaternion_xyzw, self.motive_epoch_s + pose.t)
+            self.natnet.publish(pose.position_m, pose.quaternion_xyzw, self.tick_due_s - (lab.t - pose.t))
         every = max(1, round(1.0 / (JOINT_STATES_HZ * lab.dt)))
         if self.ticks % every == 0 and lab.last_joints is not None and not self.flags["joint_states_stop"]:
             j = lab.last_joints

@@ -367,7 +367,13 @@ class TrialService:
                 return
             a.trial_file = outcome.path or a.trial_file
             a.checksum = outcome.checksum or a.checksum
-            a.metrics = {**outcome.result, "samples": outcome.samples, **paper_metrics(outcome.path)} if outcome.result or outcome.samples else a.metrics
+            if outcome.result or outcome.samples:
+                t_metrics = time.thread_time()
+                computed = paper_metrics(outcome.path)
+                result = dict(outcome.result)
+                if isinstance(result.get("cpu_s"), dict):  # where the trial's CPU went; the server adds its metrics' share
+                    result["cpu_s"] = {**result["cpu_s"], "metrics": time.thread_time() - t_metrics}
+                a.metrics = {**result, "samples": outcome.samples, **computed}
             if a.metrics and outcome.outcome != "completed" and a.metrics.get("completion_time_s") is not None:
                 # No completion time for a trial the leader never called done (the board may have
                 # passed 95 % on its way elsewhere); the motion's own window stays in t_start/t_end.

@@ -120,10 +120,11 @@ def trial(
     sitl: Sitl, controller: str = FIDELITY_CONTROLLER, task: str = "translation", direction: str = "left", seed: int = FIDELITY_SEED, *, caused: str | None = None, **kwargs: Any
 ) -> dict[str, Any]:
     """One trial through the hardware path; ``caused``: the stop reason the test's own fault
-    brings about (never taken for the machine starving the process)."""
+    brings about once the lab has injected it (then never taken for the machine starving the
+    process)."""
     hw = run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
     reason = str(hw.get("reason") or "")
-    if caused is not None and caused in reason:
+    if caused is not None and caused in reason and sitl.status()["faults"]:
         return hw
     if "silent for" in reason and hw.get("deadline_misses", 0) >= 10:
         # A stream stale past its limit while the loop itself was missing its deadlines (ten or
@@ -398,6 +399,10 @@ def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(sitl: Si
 
     assert main(["bench", "hardware", "--config", sitl.config, "--seconds", "1.5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
+    ended = out["hardware"]["ended"]
+    if ended["outcome"] != "timeout" and out["hardware"]["deadline_misses"] >= 10:
+        pytest.xfail(f"this machine starved the control process: {ended['reason']} ({out['hardware']['deadline_misses']} deadline misses)")
+    assert ended["outcome"] == "timeout", ended  # ran its whole time
     assert out["hardware"]["ticks"] > 500
     assert out["hardware"]["loop_rate_hz"] > 400
     assert out["sim_runtime"]["loop_rate_hz"] > 400

@@ -133,6 +133,22 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
         run_virtual_study(1, 5, 1, trials=1, max_attempts=1, out=tmp_path)
 
 
+def test_bench_study_splits_a_pilot_studys_cpu_and_measures_it_against_the_anchor(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "study", "--participants", "1", "--workers", "1", "--seed", "5", "--trials", "1", "--max-attempts", "1", "--anchor-seconds", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    cells = [cell for per_task in out["per_controller"].values() for cell in per_task.values()]
+    assert out["attempts"] >= sum(cell["attempts"] for cell in cells) + 2  # and the competency practice
+    split = out["cpu_split_s"]
+    for part in ("physics", "people", "controller", "recorder", "trial_metrics", "servers_beyond_trials", "participants_and_report"):
+        assert split[part] > 0.0, part
+    # The parts add up to the processes' CPU: nothing clipped, so the control processes' own
+    # CPU is within their servers' (getrusage of the finished children reaches them).
+    assert sum(split.values()) == pytest.approx(out["cpu_s"], rel=0.01)
+    assert out["sim_seconds"] > 10.0
+    assert out["anchor"]["cpu_s"] > 0.0
+    assert out["cpu_vs_anchor"] > 1.0  # the study costs more than its bare physics
+
+
 def test_a_pilot_study_cannot_have_no_trials(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["virtual-study", "--participants", "1", "--trials", "0"]) == 2
     assert "--trials must be at least 1" in capsys.readouterr().err

@@ -193,6 +193,11 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
 
         worker.tick = timed
         worker.serve_until_idle()
+        deadline = time.monotonic() + 2.0
+        ended = None
+        while ended is None and time.monotonic() < deadline:
+            ended = next((e for e in events.items if isinstance(e, m.TrialEnded)), None)
+            time.sleep(0.01)
         starts = np.array(worker.tick_starts)
         status = worker.hardware.status() if worker.hardware is not None else {}
         misses = worker.deadline_misses
@@ -224,6 +229,7 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
             "tick_period_p50_us": float(np.median(periods)) if periods.size else 0.0,
             "tick_period_p99_us": hw_p99,
             "deadline_misses": misses,
+            "ended": {"outcome": ended.outcome, "reason": ended.reason} if ended is not None else None,  # "timeout": it ran its whole time
             "joint_commands_sent": status.get("ros", {}).get("commands_sent"),
             "netft_rate_hz": {k: v.get("rate_hz") for k, v in status.get("netft", {}).items()},
             "mocap_rate_hz": status.get("mocap", {}).get("rate_hz"),

@@ -6,6 +6,8 @@ command within the wheels' limits, the arms hold their impedance, the physics st
 
 from __future__ import annotations
 
+from time import perf_counter
+
 from control.backends.base import Backend
 from control.backends.sim.lab import SimLab
 from control.config import LabConfig
@@ -36,6 +38,7 @@ class SimBackend(Backend):
         self.leader = leader
         self.start_pose = start_pose
         self.connected = False
+        self.people_s = 0.0  # seconds in the simulated leader's steps (the worker's CPU split)
 
     def connect(self) -> None:
         self.lab.connect(self.start_pose)
@@ -62,7 +65,9 @@ class SimBackend(Backend):
         lab = self.lab
         hands = []
         if self.leader is not None:
+            t0 = perf_counter()
             hands.append(self.leader.step(lab.t, lab.board_state, lab.history))
+            self.people_s += perf_counter() - t0
         if command.arm_q_cmd is not None:
             lab.set_arm_q_cmd(command.arm_q_cmd)
         lab.step(hands, command.twist)
