@@ -113,8 +113,8 @@ class TrialRun:
     telemetry_estimator: Estimator | None = None
     complete_on_stop: bool = False
     t0: float = 0.0  # the hardware clock at the trial's start
-    # Where the trial's time went (perf_counter seconds, the loop's own thread): reported with
-    # its end as ``result["cpu_s"]`` (``bench study`` splits a study's time by it).
+    # Where the trial's CPU went (the loop thread's CPU seconds, time.thread_time: ~0.9 us a call,
+    # four a tick): reported with its end as ``result["cpu_s"]`` (``bench study`` splits by it).
     controller_s: float = 0.0
     send_s: float = 0.0
     record_s: float = 0.0
@@ -124,7 +124,8 @@ class TrialRun:
     def cpu_split(self) -> dict[str, float]:
         """The trial's CPU by part: ``controller`` (the follower's controller and the safety
         layer), ``people`` (the simulated humans), ``physics`` (the lab's step without them),
-        ``recorder``, ``telemetry``, and ``process`` (the whole process, its threads included)."""
+        ``recorder``, ``telemetry``, and ``process`` (the whole process, its threads included:
+        the recorder's writer, the channel)."""
         people = float(getattr(self.backend, "people_s", 0.0))
         return {
             "process": time.process_time() - self.cpu0,
@@ -396,12 +397,12 @@ class ControlWorker:
             run.stop_reason = run.stop_reason or f"device: {exc}"
             self._hold(backend)
             return
-        t_ctrl = time.perf_counter()
+        t_ctrl = time.thread_time()
         command = run.pipeline.controller.step(obs, dt)
         if run.telemetry_estimator is not None:
             run.telemetry_estimator.update(obs)
         safe = run.pipeline.safety.filter(obs, command, dt)
-        t_send = time.perf_counter()
+        t_send = time.thread_time()
         run.controller_s += t_send - t_ctrl
         try:
             sent = backend.send(safe)
@@ -412,7 +413,8 @@ class ControlWorker:
                 self._hold(backend)
             return
         t_rec = time.perf_counter()
-        run.send_s += t_rec - t_send
+        t_rec_cpu = time.thread_time()
+        run.send_s += t_rec_cpu - t_send
         self._record(run, obs, command, sent)
         self.ticks += 1
         for event in run.pipeline.safety.events[run.events_sent :]:
@@ -422,11 +424,11 @@ class ControlWorker:
         if run.pipeline.safety.stopped and run.stopped_at is None:
             run.stopped_at = run.now()
         rec.maybe_flush(run.now())
-        t_tel = time.perf_counter()
-        self.record_seconds += t_tel - t_rec
-        run.record_s += t_tel - t_rec
+        self.record_seconds += time.perf_counter() - t_rec
+        t_tel = time.thread_time()
+        run.record_s += t_tel - t_rec_cpu
         self._telemetry(run, obs, sent)
-        run.telemetry_s += time.perf_counter() - t_tel
+        run.telemetry_s += time.thread_time() - t_tel
 
     def _record(self, run: TrialRun, obs: Observation, command: Command, sent: Command) -> None:
         rec = run.recorder

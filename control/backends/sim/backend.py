@@ -6,7 +6,7 @@ command within the wheels' limits, the arms hold their impedance, the physics st
 
 from __future__ import annotations
 
-from time import perf_counter
+from time import thread_time
 
 from control.backends.base import Backend
 from control.backends.sim.lab import SimLab
@@ -38,7 +38,7 @@ class SimBackend(Backend):
         self.leader = leader
         self.start_pose = start_pose
         self.connected = False
-        self.people_s = 0.0  # seconds in the simulated leader's steps (the worker's CPU split)
+        self.people_s = 0.0  # CPU seconds in the simulated leader's steps (the worker's split)
 
     def connect(self) -> None:
         self.lab.connect(self.start_pose)
@@ -65,9 +65,9 @@ class SimBackend(Backend):
         lab = self.lab
         hands = []
         if self.leader is not None:
-            t0 = perf_counter()
+            t0 = thread_time()
             hands.append(self.leader.step(lab.t, lab.board_state, lab.history))
-            self.people_s += perf_counter() - t0
+            self.people_s += thread_time() - t0
         if command.arm_q_cmd is not None:
             lab.set_arm_q_cmd(command.arm_q_cmd)
         lab.step(hands, command.twist)

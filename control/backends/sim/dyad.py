@@ -9,7 +9,7 @@ people's hands.
 
 from __future__ import annotations
 
-from time import perf_counter
+from time import thread_time
 
 import numpy as np
 
@@ -29,7 +29,7 @@ class DyadBackend(Backend):
         self.leader: HumanLeader | None = None
         self.follower: HumanFollower | None = None
         self.connected = False
-        self.people_s = 0.0  # seconds in the two people's steps (the worker's CPU split)
+        self.people_s = 0.0  # CPU seconds in the two people's steps (the worker's split)
         points = config.board.handle_points_b(-1)
         self.sensor_points_b: dict[str, FloatArray] = {"left": np.asarray(points[0], dtype=float), "right": np.asarray(points[1], dtype=float)}
 
@@ -50,8 +50,8 @@ class DyadBackend(Backend):
         lab = self.lab
         if self.leader is None or self.follower is None:
             raise RuntimeError("set the dyad's leader and follower before the first tick")
-        t0 = perf_counter()
+        t0 = thread_time()
         hands = [self.leader.step(lab.t, lab.board_state, lab.history), self.follower.step(lab.t, lab.board_state, lab.history)]
-        self.people_s += perf_counter() - t0
+        self.people_s += thread_time() - t0
         lab.step(hands)
         return Command(mode="dyad")
