@@ -26,7 +26,8 @@ from typing import Any
 
 from control.errors import ComanipError
 
-PARTS = ("physics", "people", "controller", "recorder", "telemetry")
+# The control process's parts, as each trial reports them (result["cpu_s"]), and their names here.
+PARTS = {"physics": "physics", "people": "people", "controller": "controllers", "recorder": "recorder", "telemetry": "telemetry"}
 
 
 def _cpu(usage: resource.struct_rusage) -> float:
@@ -37,7 +38,8 @@ def bench_study(
     participants: int = 16, workers: int = 2, seed: int = 1, *, trials: int | None = None, max_attempts: int | None = None, out: str | None = None, anchor_seconds: float = 4.0
 ) -> dict[str, Any]:
     """Run a virtual study of ``participants`` on ``workers`` and report its wall time, trials
-    per second, CPU per trial and the split, with the bare-pybullet anchor measured here."""
+    per second, CPU per trial (every attempt counts as a trial, failed ones and the competency
+    practice too) and the split, with the bare-pybullet anchor measured here."""
     from control.bench import bare_pybullet_anchor, machine
     from control.config import LabConfig
     from server.virtual_study import MAX_ATTEMPTS, run_virtual_study
@@ -60,13 +62,13 @@ def bench_study(
     for record in records:
         for part, seconds in (record["participant"].get("cpu_s") or {}).items():
             totals[part] = totals.get(part, 0.0) + float(seconds)
-    attempts = int(totals.get("attempts", 0))
+    trials = int(totals.get("attempts", 0))  # every attempt, failed ones and the practice included
     sim_seconds = totals.get("sim_time", 0.0)
     in_trials = totals.get("process", 0.0)
-    split = {part: totals.get(part, 0.0) for part in PARTS}
+    split = {name: totals.get(part, 0.0) for part, name in PARTS.items()}
     split["control_process_other"] = max(0.0, in_trials - sum(split.values()))  # its threads: the recorder's writer, the channel
-    split["trial_metrics"] = totals.get("metrics", 0.0)
-    split["servers_beyond_trials"] = max(0.0, children_cpu - in_trials - split["trial_metrics"])  # HTTP, database, supervision, start-up
+    split["metrics"] = totals.get("metrics", 0.0)  # the servers' trial-end metrics
+    split["http_and_server"] = max(0.0, children_cpu - in_trials - split["metrics"])  # HTTP, database, supervision, start-up
     split["participants_and_report"] = self_cpu
     total_cpu = children_cpu + self_cpu
     cfg = LabConfig()
@@ -80,11 +82,11 @@ def bench_study(
         "trials_per_session": trials,
         "max_attempts": max_attempts or MAX_ATTEMPTS,
         "wall_s": wall,
-        "attempts": attempts,
-        "attempts_per_s": attempts / wall if wall > 0 else 0.0,
+        "trials": trials,
+        "trials_per_s": trials / wall if wall > 0 else 0.0,
         "sim_seconds": sim_seconds,
         "cpu_s": total_cpu,
-        "cpu_per_attempt_s": total_cpu / attempts if attempts else None,
+        "cpu_per_trial_s": total_cpu / trials if trials else None,
         "cpu_split_s": {k: round(v, 3) for k, v in split.items()},
         "cpu_split_share": {k: round(v / total_cpu, 4) for k, v in split.items()} if total_cpu > 0 else {},
         "anchor": {**anchor, "what": "the study's simulated seconds at bench sim's bare-pybullet anchor: its physics with no project Python", "cpu_s": anchor_cpu},

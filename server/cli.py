@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     bserver.add_argument("--seed", type=int, default=0, help="the clients' random choices")
     bserver.add_argument("--json", action="store_true")
     bserver.set_defaults(handler=bench_server_command, fails_when_not_ok=True)
-    bstudy = bench_sub.add_parser("study", help="a whole virtual study timed: wall, attempts/s, CPU per attempt and its split, against the bare-pybullet anchor")
+    bstudy = bench_sub.add_parser("study", help="a whole virtual study timed: wall, trials/s, CPU per trial and its split, against the bare-pybullet anchor")
     bstudy.add_argument("--participants", type=int, default=16)
     bstudy.add_argument("--workers", type=int, default=2)
     bstudy.add_argument("--seed", type=int, default=1)

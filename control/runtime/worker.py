@@ -19,6 +19,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,10 @@ class LineChannel:
 HARDWARE_DT_S = 0.002  # the 500 Hz loop on hardware
 
 
+def _no_clock() -> float:
+    return 0.0
+
+
 @dataclass
 class TrialRun:
     """One trial inside the worker."""
@@ -113,8 +118,10 @@ class TrialRun:
     telemetry_estimator: Estimator | None = None
     complete_on_stop: bool = False
     t0: float = 0.0  # the hardware clock at the trial's start
-    # Where the trial's CPU went (the loop thread's CPU seconds, time.thread_time: ~0.9 us a call,
-    # four a tick): reported with its end as ``result["cpu_s"]`` (``bench study`` splits by it).
+    # Where a simulated trial's CPU went (the loop thread's CPU seconds, time.thread_time: ~0.9 us
+    # a call, four a tick): reported with its end as ``result["cpu_s"]`` (``bench study`` splits
+    # by it). A hardware trial reports no split, and its 500 Hz loop reads no CPU clock.
+    cpu_clock: Callable[[], float] = _no_clock
     controller_s: float = 0.0
     send_s: float = 0.0
     record_s: float = 0.0
@@ -299,6 +306,7 @@ class ControlWorker:
         else:
             leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt)
         backend.leader = leader
+        backend.people_clock = time.thread_time  # the people's share of the trial's CPU split
         points = backend.sensor_points_b if dyad else backend.lab.sensor_points_b
         metadata = {
             "controller": "human" if dyad else cfg.controller,
@@ -370,6 +378,8 @@ class ControlWorker:
         own = getattr(pipeline.controller, "estimator", None)
         watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
         self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher, t0=t0)
+        if self.run.sim is not None:
+            self.run.cpu_clock = time.thread_time
         self.deadline_misses = 0
         self.misses_window.clear()
         self.state = "running"
@@ -397,12 +407,13 @@ class ControlWorker:
             run.stop_reason = run.stop_reason or f"device: {exc}"
             self._hold(backend)
             return
-        t_ctrl = time.thread_time()
+        clock = run.cpu_clock
+        t_ctrl = clock()
         command = run.pipeline.controller.step(obs, dt)
         if run.telemetry_estimator is not None:
             run.telemetry_estimator.update(obs)
         safe = run.pipeline.safety.filter(obs, command, dt)
-        t_send = time.thread_time()
+        t_send = clock()
         run.controller_s += t_send - t_ctrl
         try:
             sent = backend.send(safe)
@@ -413,7 +424,7 @@ class ControlWorker:
                 self._hold(backend)
             return
         t_rec = time.perf_counter()
-        t_rec_cpu = time.thread_time()
+        t_rec_cpu = clock()
         run.send_s += t_rec_cpu - t_send
         self._record(run, obs, command, sent)
         self.ticks += 1
@@ -425,10 +436,10 @@ class ControlWorker:
             run.stopped_at = run.now()
         rec.maybe_flush(run.now())
         self.record_seconds += time.perf_counter() - t_rec
-        t_tel = time.thread_time()
+        t_tel = clock()
         run.record_s += t_tel - t_rec_cpu
         self._telemetry(run, obs, sent)
-        run.telemetry_s += time.thread_time() - t_tel
+        run.telemetry_s += clock() - t_tel
 
     def _record(self, run: TrialRun, obs: Observation, command: Command, sent: Command) -> None:
         rec = run.recorder

@@ -165,7 +165,7 @@ def _zup_to_yup(position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.
 HIGH_RES_CLOCK_HZ = 10_000_000
 
 
-def natnet_frame(frame: int, bodies: list[tuple[int, np.ndarray, np.ndarray, bool]], version: tuple[int, int], timestamp_s: float = 0.0) -> bytes:
+def natnet_frame(frame: int, bodies: list[tuple[int, np.ndarray, np.ndarray, bool]], version: tuple[int, int], timestamp_s: float) -> bytes:
     """A NAT_FRAMEOFDATA packet in the layout of NatNet ``version``, whole as Motive sends it: one
     marker set, one legacy marker, the rigid bodies, no skeletons (nor assets, 4.1+), a labeled
     marker per rigid body, no force plates or devices, then the suffix: timecode, the frame's

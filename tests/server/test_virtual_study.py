@@ -137,9 +137,9 @@ def test_bench_study_splits_a_pilot_studys_cpu_and_measures_it_against_the_ancho
     assert main(["bench", "study", "--participants", "1", "--workers", "1", "--seed", "5", "--trials", "1", "--max-attempts", "1", "--anchor-seconds", "1", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     cells = [cell for per_task in out["per_controller"].values() for cell in per_task.values()]
-    assert out["attempts"] >= sum(cell["attempts"] for cell in cells) + 2  # and the competency practice
+    assert out["trials"] >= sum(cell["attempts"] for cell in cells) + 2  # every attempt, and the competency practice
     split = out["cpu_split_s"]
-    for part in ("physics", "people", "controller", "recorder", "trial_metrics", "servers_beyond_trials", "participants_and_report"):
+    for part in ("physics", "people", "controllers", "recorder", "metrics", "http_and_server", "participants_and_report"):
         assert split[part] > 0.0, part
     # The parts add up to the processes' CPU: nothing clipped, so the control processes' own
     # CPU is within their servers' (getrusage of the finished children reaches them).

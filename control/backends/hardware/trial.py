@@ -64,6 +64,17 @@ def _in_process_worker() -> tuple[Any, _Events, socket.socket]:
     return ControlWorker(LineChannel(ours)), _Events(theirs), ours
 
 
+def _wait_ended(events: _Events, timeout_s: float = 2.0) -> m.TrialEnded | None:
+    """The worker's TrialEnded, once the events' reader has it (within ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ended = next((e for e in events.items if isinstance(e, m.TrialEnded)), None)
+        if ended is not None:
+            return ended
+        time.sleep(0.01)
+    return None
+
+
 def run_hardware_trial(
     config: str,
     *,
@@ -123,11 +134,7 @@ def run_hardware_trial(
                 worker.run.stop_reason = "operator stop (Ctrl-C)"
                 worker._finish("stopped", "operator stop (Ctrl-C)")
         stop.set()
-        deadline = time.monotonic() + 2.0
-        ended = None
-        while ended is None and time.monotonic() < deadline:
-            ended = next((e for e in events.items if isinstance(e, m.TrialEnded)), None)
-            time.sleep(0.01)
+        ended = _wait_ended(events)
         status = worker.hardware.status() if worker.hardware is not None else {}
     finally:
         stop.set()
@@ -193,11 +200,7 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
 
         worker.tick = timed
         worker.serve_until_idle()
-        deadline = time.monotonic() + 2.0
-        ended = None
-        while ended is None and time.monotonic() < deadline:
-            ended = next((e for e in events.items if isinstance(e, m.TrialEnded)), None)
-            time.sleep(0.01)
+        ended = _wait_ended(events)
         starts = np.array(worker.tick_starts)
         status = worker.hardware.status() if worker.hardware is not None else {}
         misses = worker.deadline_misses

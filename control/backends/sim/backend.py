@@ -6,7 +6,7 @@ command within the wheels' limits, the arms hold their impedance, the physics st
 
 from __future__ import annotations
 
-from time import thread_time
+from collections.abc import Callable
 
 from control.backends.base import Backend
 from control.backends.sim.lab import SimLab
@@ -38,7 +38,10 @@ class SimBackend(Backend):
         self.leader = leader
         self.start_pose = start_pose
         self.connected = False
-        self.people_s = 0.0  # CPU seconds in the simulated leader's steps (the worker's split)
+        # CPU seconds in the simulated leader's steps, counted when the control process sets a
+        # clock (the trial's CPU split); the in-process trials and benchmarks read none.
+        self.people_clock: Callable[[], float] | None = None
+        self.people_s = 0.0
 
     def connect(self) -> None:
         self.lab.connect(self.start_pose)
@@ -65,9 +68,13 @@ class SimBackend(Backend):
         lab = self.lab
         hands = []
         if self.leader is not None:
-            t0 = thread_time()
-            hands.append(self.leader.step(lab.t, lab.board_state, lab.history))
-            self.people_s += thread_time() - t0
+            clock = self.people_clock
+            if clock is None:
+                hands.append(self.leader.step(lab.t, lab.board_state, lab.history))
+            else:
+                t0 = clock()
+                hands.append(self.leader.step(lab.t, lab.board_state, lab.history))
+                self.people_s += clock() - t0
         if command.arm_q_cmd is not None:
             lab.set_arm_q_cmd(command.arm_q_cmd)
         lab.step(hands, command.twist)

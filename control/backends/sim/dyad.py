@@ -9,7 +9,7 @@ people's hands.
 
 from __future__ import annotations
 
-from time import thread_time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -29,7 +29,8 @@ class DyadBackend(Backend):
         self.leader: HumanLeader | None = None
         self.follower: HumanFollower | None = None
         self.connected = False
-        self.people_s = 0.0  # CPU seconds in the two people's steps (the worker's split)
+        self.people_clock: Callable[[], float] | None = None  # as SimBackend's: the people's CPU share
+        self.people_s = 0.0
         points = config.board.handle_points_b(-1)
         self.sensor_points_b: dict[str, FloatArray] = {"left": np.asarray(points[0], dtype=float), "right": np.asarray(points[1], dtype=float)}
 
@@ -50,8 +51,10 @@ class DyadBackend(Backend):
         lab = self.lab
         if self.leader is None or self.follower is None:
             raise RuntimeError("set the dyad's leader and follower before the first tick")
-        t0 = thread_time()
+        clock = self.people_clock
+        t0 = clock() if clock is not None else 0.0
         hands = [self.leader.step(lab.t, lab.board_state, lab.history), self.follower.step(lab.t, lab.board_state, lab.history)]
-        self.people_s += thread_time() - t0
+        if clock is not None:
+            self.people_s += clock() - t0
         lab.step(hands)
         return Command(mode="dyad")
