@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     triggers.add_argument("--json", action="store_true")
     triggers.set_defaults(handler=triggers_command)
     calibrate = sub.add_parser("calibrate", help="the simulated people against the paper's blind human-human data, cell by cell (--fit: fit their population)")
-    calibrate.add_argument("--dyads", type=int, default=16, help="blind dyad trials per task direction (default 16)")
+    calibrate.add_argument("--dyads", type=int, default=32, help="blind dyad trials per task direction (default 32)")
     calibrate.add_argument("--seed", type=int, default=1000, help="the first dyad's seed")
     calibrate.add_argument("--targets", default=None, help="a calibration-targets TOML (default: experiments/analysis/calibration_targets.toml)")
     calibrate.add_argument("--population", default=None, help="a population TOML to check (default: control/humans/population.toml)")

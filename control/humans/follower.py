@@ -15,8 +15,13 @@ anterior interaction force of section int_force).
   The evidence is noisy in proportion to its strength: without a cue there is nothing to
   decide on. What counts as evidence is what the paper found human leaders do (section lmsc): a
   sideways push that agrees with the roll means "translate", a roll with little push, or a push
-  against the roll, "rotate"; a leader who resists the board's turning means "not a turn". How
-  strongly each counts is the person's own scale (``torque_scale_nm``, ``roll_scale_nm``,
+  against the roll, "rotate"; a leader who resists the board's turning means "not a turn".
+  Once it moves, what counts is evidence against its mode: translating, a twist beyond its
+  scale that keeps turning the board away from the heading it translates at (unless a roll
+  that agrees with the translation explains it); turning, the leader resisting the turn, or
+  flexing the board back early in it (section lmsc: the follower who began to rotate in a
+  lateral move "would then commence moving in the correct manner" once the leader flexed an
+  arm). How strongly each counts is the person's own scale (``torque_scale_nm``, ``roll_scale_nm``,
   fitted to the human-human data). This is not Algorithm 1: no threshold test on the
   instantaneous torques, and no parameter of EVIC's. The evidence-accumulation form is an
   assumption (drift-diffusion models of human choice), not something the paper reports.
@@ -61,6 +66,9 @@ EVIDENCE_LEAK_S = 1.0
 EVIDENCE_NOISE = 0.35
 TENSION_TAU_S = 0.4
 TENSION_RISE_S = 1.0
+# A hand's pull fluctuates about the person's own, never beyond twice it (an assumption: without
+# a bound the widest fluctuations of the population, 0.8, swung one hand between pushing and 2.5x).
+PULL_MAX = 2.0
 # Bracing (see the module docstring): how stiffly a follower who holds or translates keeps the
 # board at its heading with its body, the most torque it puts into that, and how fast the heading
 # it holds moves on to a new one.
@@ -82,10 +90,22 @@ def evidence(tau_z: float, tau_x: float, omega_z: float, theta_off: float, mode:
     agree = -tau_z * s_x / z_scale  # > 0: the push goes the way of the roll (a translation)
     resist = max(0.0, -tau_z * omega_z) / (z_scale * 0.1) if abs(omega_z) > 0.05 else 0.0
     if mode == "translate":
-        twist = roll * max(0.0, -agree - 1.0) if tau_z * theta_off > 0.0 and abs(theta_off) > 0.08 else 0.0
+        # A twist beyond the person's scale that keeps turning the board away from the heading
+        # it translates at means a turn, unless a roll that agrees with the translation explains
+        # it (a translation's push pivots the board, with its roll). Without a roll the sign of
+        # tau_x is noise: the twist counts whole.
+        twist = 0.0
+        if tau_z * theta_off > 0.0 and abs(theta_off) > 0.08:
+            twist = max(0.0, abs(tau_z) / z_scale - 1.0) * ((1.0 - roll) if agree > 0.0 else 1.0)
         return 0.0, twist
     if mode == "rotate":
-        return (min(3.0, resist) if abs(theta_off) < 0.5 else 0.0) + roll * max(0.0, agree - 1.0), 0.0
+        # A leader who flexes against the turn the board has begun means "not a turn" (section
+        # lmsc: a follower who began to rotate in a lateral move, the leader flexed an arm, and
+        # the follower then moved the right way), whether or not the board still turns; late in a
+        # turn the same torque is the leader slowing down.
+        early = 0.08 < abs(theta_off) < 0.5
+        unturn = max(0.0, abs(tau_z) / z_scale - 1.0) if early and -tau_z * theta_off > 0.0 else 0.0
+        return (min(3.0, resist) if abs(theta_off) < 0.5 else 0.0) + roll * max(0.0, agree - 1.0) + unturn, 0.0
     return roll * max(0.0, agree) + min(3.0, resist), roll * (max(0.0, 1.0 - abs(agree)) + max(0.0, -agree))
 
 
@@ -225,7 +245,9 @@ class HumanFollower(TwoHandedBody):
         assert self.torso_yaw is not None
         if self.mode == "rotate":
             self.torso_yaw = float(board.yaw)
-            self.held_yaw = float(board.yaw)
+            # The heading it held lets go as the hold fades (MODE_RAMP_S), not in a step.
+            if self.heading_hold <= 0.0:
+                self.held_yaw = float(board.yaw)
         else:
             turn = HEADING_RATE_RADPS * self.think_dt
             self.held_yaw += max(-turn, min(turn, wrap_angle(self.torso_yaw - self.held_yaw)))
@@ -248,7 +270,7 @@ class HumanFollower(TwoHandedBody):
         ff[1, 0] += board_rot[0, 0] * brace
         ff[1, 1] += board_rot[1, 0] * brace
         # The follower's own anterior pull towards itself (board +X at its end).
-        pull = p.tension_n * min(1.0, t / TENSION_RISE_S) * np.maximum(0.0, 1.0 + self.tension.step())
+        pull = p.tension_n * min(1.0, t / TENSION_RISE_S) * np.clip(1.0 + self.tension.step(), 0.0, PULL_MAX)
         ff[:, 0] += board_rot[0, 0] * pull
         ff[:, 1] += board_rot[1, 0] * pull
 

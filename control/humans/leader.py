@@ -19,7 +19,8 @@ physics rate.
   plus a quarter of the board's weight, an anterior pull towards the person (``tension_n``
   per hand, each hand fluctuating slowly: the anterior interaction force of section int_force,
   sized by F_i/F_e ~ 20; it lets the pull go when the board comes towards it, as with a partner
-  who yields) and the band-limited hand noise of :class:`~control.humans.body.HandNoise`.
+  who yields; each hand's share fluctuates slowly and never beyond twice the person's pull,
+  ``PULL_MAX``, an assumption) and the band-limited hand noise of :class:`~control.humans.body.HandNoise`.
 * **Cues** (section lmsc, Figs. ztorqs/xtorqs). At the start the leader rolls the board (a
   differential vertical force between the hands, an x-torque whose sign the paper's data give:
   + for a left translation or a right (ccw) rotation, - otherwise). For a translation it also
@@ -31,10 +32,19 @@ physics rate.
   (section lmsc: "the leader would flex their arm on one side of the table").
 * **Starting over.** A board that has not moved on for a while although the leader signals
   and pulls: it lets go of the cue for a moment and starts over from where the board is.
-* **Fine adjustment** (the paper's 90 % analysis). Once the plan is over, a board that has
-  settled off the goal gets a short new plan from where it is to the goal, with its cue.
-* **Done.** Once it has seen the board settled at the goal for a moment, it says "done"; each
-  fine adjustment it needed widens what it accepts as "at the goal" (:meth:`HumanLeader.tolerance_scale`).
+* **Aim and fine adjustment** (the paper's 90 % analysis). The first move aims off the goal by a
+  share of the move drawn per trial (``aim_error_translation`` / ``aim_error_rotation``: an
+  endpoint error in proportion to the move, as aimed human movements have; an assumption whose
+  size is fitted). Once the plan is over, a board that has come to rest off the goal gets a short
+  new plan from where it is to the goal, with its cue (the corrective submovement).
+* **Done.** Once it has seen the board at rest at the goal for a moment, it says "done", whatever
+  its plan still says (a plan stalled on a lagging partner's end does not outlast a board that
+  rests at the goal); each fine adjustment it needed widens what it accepts as "at the goal"
+  (:meth:`HumanLeader.tolerance_scale`), and after the last one (``MAX_ADJUSTMENTS``) it takes
+  the board where it comes to rest. "At rest" is judged along the task (lateral motion, the
+  turn), as the completion time judges it, not by the give and take of the two pulls.
+* **Stuck** is judged by how far the board moved (at least 1 cm or 0.015 rad, or 3 % of the plan),
+  so that a short adjustment is not kept alive by the jitter of a still board.
 """
 
 from __future__ import annotations
@@ -80,17 +90,26 @@ ANSWERED_FRACTION = 0.05
 TENSION_TAU_S = 0.4
 # The pull is taken up over the first second (as the person lifts and settles the board).
 TENSION_RISE_S = 1.0
+# A hand's pull fluctuates about the person's own, never beyond twice it (an assumption: without
+# a bound the widest fluctuations of the population, 0.8, swung one hand between pushing and 2.5x).
+PULL_MAX = 2.0
 TENSION_GIVE_M = 0.04
 GOAL_POSITION_TOL_M = 0.05
 GOAL_ANGLE_TOL_RAD = 0.06
-SETTLE_SPEED_MPS = 0.05
-SETTLE_RATE_RADPS = 0.08
+SETTLE_SPEED_MPS = 0.03
+SETTLE_RATE_RADPS = 0.04
 SETTLE_TIME_S = 0.4
 ADJUST_AFTER_S = 0.6
 MAX_ADJUSTMENTS = 4
 ADJUST_MIN_S = 1.2
 STUCK_S = 2.0
+# The least motion that counts as "moving on" (a fraction of a short plan is within the board's
+# jitter: a fine adjustment of 5 cm would never look stuck).
+STUCK_MOVE_M = 0.01
+STUCK_MOVE_RAD = 0.015
 RELAX_S = 0.6
+# A new plan's start is reached from the last plan's aim over this long (no step in the hands).
+BLEND_S = 0.5
 MAX_RESTARTS = 3
 ROLL_SIGN = {"left_translation": 1.0, "right_rotation": 1.0, "left_rotation": -1.0, "right_translation": -1.0}
 
@@ -122,8 +141,14 @@ class HumanLeader(TwoHandedBody):
         self.tension = SmoothNoise(rng, params.tension_variability, TENSION_TAU_S, self.think_dt, (2,))
         self.goal = np.array(task.goal)
         self.t_cue = self.first_cue_t = params.start_delay_s
+        self.now = 0.0
+        self.blend, self.blend_v, self.blend_t = np.zeros(3), np.zeros(3), -math.inf
         hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted else 0.0
-        self._new_plan(np.array(task.start), self.t_cue + hold, first=True)
+        # The first move's aim: its end point off the goal by a share of the move (the
+        # corrective move that follows is the fine adjustment, :meth:`_maybe_adjust`).
+        sd = params.aim_error_rotation if task.kind == "rotation" else params.aim_error_translation
+        self.aim = float(np.clip(1.0 + rng.normal(0.0, sd), 1.0 - 3 * sd, 1.0 + 3 * sd)) if sd > 0 else 1.0
+        self._new_plan(np.array(task.start), self.t_cue + hold, first=True, aim=self.aim)
         self.roll_sign = ROLL_SIGN.get(task.algorithm1_label, 0.0)
         # The dominant hand does most of the flexing: row 0 is the left hand (+Y), row 1 the right.
         self.flex_share = np.array([0.35, 0.65]) if params.handedness == "right" else np.array([0.65, 0.35])
@@ -149,12 +174,22 @@ class HumanLeader(TwoHandedBody):
         self.targets = self.points_b + np.array([task.start[0], task.start[1], height_m])
         self.feedforward[:, 2] = self.weight_share
 
-    def _new_plan(self, start: FloatArray, t_plan: float, *, first: bool = False) -> None:
-        """A plan from ``start`` to the goal, beginning at ``t_plan``."""
+    def _new_plan(self, start: FloatArray, t_plan: float, *, first: bool = False, aim: float = 1.0) -> None:
+        """A plan from ``start`` to the goal (``aim`` times the way there), beginning at ``t_plan``."""
         p = self.params
+        if hasattr(self, "profile"):
+            # A new plan during the trial (a new start, a fine adjustment) begins where the board
+            # is; the hands go there from where they were aiming over BLEND_S, not in a step.
+            pose, rate = self.reference()
+            self.blend = pose + self.blend_offset() - start
+            self.blend[2] = wrap_angle(float(self.blend[2]))
+            # ... and the hands' motion eases from the old plan's into the new one's (at rest).
+            self.blend_v = rate + self._blend_rate()
+            self.blend_t = self.now
         self.start = start.copy()
         self.delta = self.goal - self.start
         self.delta[2] = wrap_angle(float(self.delta[2]))
+        self.delta *= aim
         kind = self.task.kind
         if kind == "rotation" or (not first and abs(self.delta[2]) > 0.5 * math.hypot(self.delta[0], self.delta[1])):
             self.extent = max(abs(float(self.delta[2])), 1e-6)
@@ -170,6 +205,18 @@ class HumanLeader(TwoHandedBody):
         self.pivot = self.task.pivot_world() if (self.rotation_plan and self.task.pivot_x_m != 0.0 and np.allclose(self.start, self.task.start)) else None
         self.t_plan = t_plan
         self.s = 0.0
+
+    def blend_offset(self) -> FloatArray:
+        """What is left of the step from the last plan's aim to the new plan's start."""
+        u = (self.now - self.blend_t) / BLEND_S
+        return self.blend * (0.5 + 0.5 * math.cos(math.pi * u)) if u < 1.0 else np.zeros(3)
+
+    def _blend_rate(self) -> FloatArray:
+        u = (self.now - self.blend_t) / BLEND_S
+        if not 0.0 <= u < 1.0:
+            return np.zeros(3)
+        w = 0.5 + 0.5 * math.cos(math.pi * u)
+        return self.blend * (-0.5 * math.pi * math.sin(math.pi * u) / BLEND_S) + self.blend_v * w
 
     # -- plan -------------------------------------------------------------------------------
     def reference(self) -> tuple[FloatArray, FloatArray]:
@@ -216,6 +263,7 @@ class HumanLeader(TwoHandedBody):
 
     # -- brain --------------------------------------------------------------------------------
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
+        self.now = t
         p = self.params
         _, x, y, yaw, vx, vy, wz = history.delayed(p.reaction_delay_s)
         dt = self.think_dt
@@ -255,6 +303,7 @@ class HumanLeader(TwoHandedBody):
             self._maybe_restart(t, progress, x, y, yaw)
 
         pose, rate = self.reference()
+        pose, rate = pose + self.blend_offset(), rate + self._blend_rate()
         start_window = smooth_window(t, self.t_cue, self.t_cue + CUE_HOLD_S, CUE_RAMP_S)
         yaw_target = float(pose[2])
         if not self.rotation_plan and self.adjustments == 0:
@@ -279,7 +328,7 @@ class HumanLeader(TwoHandedBody):
         # it feels, the same with any partner).
         towards = max(0.0, -((board.position[0] - pose[0]) * c + (board.position[1] - pose[1]) * s_))
         self.tension_scale += 0.1 * (max(0.0, 1.0 - towards / TENSION_GIVE_M) - self.tension_scale)
-        pull = -p.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.maximum(0.0, 1.0 + self.tension.step())
+        pull = -p.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.clip(1.0 + self.tension.step(), 0.0, PULL_MAX)
         ff[:, 0] += c * pull
         ff[:, 1] += s_ * pull
         # Signal again only while the partner lags (not past the goal); a wrong way is corrected by
@@ -361,14 +410,21 @@ class HumanLeader(TwoHandedBody):
         lets go of its cue and push for a moment and starts over from where the board is, with
         the start cue (people try something else when more effort does not work, whoever the
         partner; an assumption, as is its timing)."""
-        if abs(progress - self.stuck_progress) > 0.03:
+        least = max(0.03 * self.extent, STUCK_MOVE_RAD if self.rotation_plan else STUCK_MOVE_M)
+        if abs(progress - self.stuck_progress) * self.extent > least:
             self.stuck_progress, self.stuck_since = progress, t
             return
         if t - self.stuck_since < STUCK_S:
             return
         if self.adjustments > 0:
             # A fine adjustment that does not move the board is given up (the next one, if any,
-            # accepts a little more).
+            # accepts a little more): the hands stay where they aim now (ending the plan at its
+            # goal would be a step in force).
+            pose, rate = self.reference()
+            self.blend_v = rate + self._blend_rate()
+            self.blend = self.blend_offset()
+            self.blend_t = self.now
+            self.start, self.delta, self.pivot = pose.copy(), np.zeros(3), None
             self.s = 1.0
             self.stuck_progress, self.stuck_since = 0.0, t
             return
@@ -383,7 +439,7 @@ class HumanLeader(TwoHandedBody):
 
     def _maybe_adjust(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         """A settled board off the goal gets a short plan to it (the end-of-task fine adjustment)."""
-        moving = math.hypot(vx, vy) > SETTLE_SPEED_MPS or abs(wz) > SETTLE_RATE_RADPS
+        moving = not self._still(vx, vy, wz)
         widen = self.tolerance_scale()
         off = math.hypot(x - self.goal[0], y - self.goal[1]) > GOAL_POSITION_TOL_M * widen or abs(wrap_angle(yaw - self.goal[2])) > GOAL_ANGLE_TOL_RAD * widen
         if moving or not off or self.adjustments >= MAX_ADJUSTMENTS:
@@ -396,6 +452,13 @@ class HumanLeader(TwoHandedBody):
             self.settled_off_since = None
             self._new_plan(np.array([x, y, yaw]), t)
 
+    def _still(self, vx: float, vy: float, wz: float) -> bool:
+        """The board at rest along the task (its lateral motion for a translation, its turn for a
+        rotation, as the completion time judges it); the two people's anterior give and take
+        while they hold it taut is not motion along the task, up to a walking pace."""
+        along = abs(vy) if self.task.kind == "translation" else abs(wz) * self.half_length
+        return along < SETTLE_SPEED_MPS and abs(wz) < SETTLE_RATE_RADPS and math.hypot(vx, vy) < 4.0 * SETTLE_SPEED_MPS
+
     def tolerance_scale(self) -> float:
         """How close to the goal is close enough: each fine adjustment that was needed widens it
         by half (up to 3x). People settle for "good enough" when the last bit keeps failing, with
@@ -404,16 +467,17 @@ class HumanLeader(TwoHandedBody):
         return min(3.0, 1.0 + 0.5 * self.adjustments)
 
     def _update_done(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
-        if self.done or self.s < 1.0:
+        # A board settled at the goal is done whatever the plan still says (a fine adjustment
+        # whose plan stalled on the partner's end while the board came to rest at the goal).
+        if self.done or t < self.t_plan:
             return
         goal = self.goal
         widen = self.tolerance_scale()
-        settled = (
-            math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M * widen
-            and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD * widen
-            and math.hypot(vx, vy) < SETTLE_SPEED_MPS
-            and abs(wz) < SETTLE_RATE_RADPS
-        )
+        at_goal = math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M * widen and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD * widen
+        # After its last fine adjustment the person takes the board where it rests (the trial's
+        # final error says how far off that was).
+        given_up = self.adjustments >= MAX_ADJUSTMENTS and self.s >= 1.0
+        settled = (at_goal or given_up) and self._still(vx, vy, wz)
         if not settled:
             self.settled_since = None
         elif self.settled_since is None:

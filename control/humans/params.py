@@ -27,6 +27,13 @@ Where each field comes from:
   the hands' force noise (:class:`control.humans.body.HandNoise`); levels from motor-control
   literature (force tremor of ~0.05 N at light loads), an assumption, checked against the torque
   rates the paper's MTM implies (``comanip calibrate`` reports the still-board share).
+* ``aim_error_translation`` and ``aim_error_rotation``: the leader's first move ends off the goal
+  by a share of the move drawn per trial (sd), and a corrective move follows (the end-of-task
+  fine adjustment). An endpoint error proportional to the movement's size, corrected by a
+  secondary submovement, is the usual account of aimed human movements (Meyer et al.'s
+  optimized-submovement model); the paper reports no aim error, so its form is an assumption and
+  its two sizes are fitted to Table avg_std (MJE and completion time, above all the rotations':
+  their MJE, 393 +- 392, is about twice what a minimum-jerk turn of the table's duration gives).
 * ``max_hand_force_n``: the sideways force at which a person stops pulling the board harder
   along its plan and waits instead (it resists an unwanted motion up to 2.5 times that; an
   assumption: the paper reports no such limit).
@@ -49,7 +56,7 @@ from control.validate import choice, in_range, non_negative, positive, read_toml
 
 POPULATION_FILE = Path(__file__).with_name("population.toml")
 LEARNED = ("cue_gain", "pace", "firmness")
-NON_NEGATIVE = ("reaction_delay_s", "start_delay_s", "tremor_n", "drift_n", "tension_n", "tension_variability")
+NON_NEGATIVE = ("reaction_delay_s", "start_delay_s", "tremor_n", "drift_n", "tension_n", "tension_variability", "aim_error_translation", "aim_error_rotation")
 
 
 @dataclass(frozen=True)
@@ -81,6 +88,10 @@ class ParticipantParams:
     lateral_yield_nspm: float = 45.0
     hold_yield_nspm: float = 220.0
     anterior_yield_nspm: float = 60.0
+    # The first move's end point errs by this share of the move (sd, drawn per trial), then a
+    # corrective move (the fine adjustment) takes it to the goal.
+    aim_error_translation: float = 0.03
+    aim_error_rotation: float = 0.05
     # Learned in practice (control/humans/adaptation.py); 1 = as the person arrives.
     cue_gain: float = 1.0
     pace: float = 1.0
@@ -96,6 +107,8 @@ class ParticipantParams:
                 positive(name, value)
         in_range("reaction_delay_s", self.reaction_delay_s, 0.0, 2.0)
         in_range("tension_variability", self.tension_variability, 0.0, 2.0)
+        in_range("aim_error_translation", self.aim_error_translation, 0.0, 0.3)
+        in_range("aim_error_rotation", self.aim_error_rotation, 0.0, 0.3)
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> ParticipantParams:

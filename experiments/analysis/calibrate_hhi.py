@@ -16,14 +16,16 @@ on the leader's two handle sensors and the motion capture), and compares, cell b
   MTM (the table's Delta tau_z'), per task type, over the *completed* trials (how many did not
   complete is reported beside them);
 * Fig. cvel: the steady lateral speed of a long (3 m) translation, the median |v_y| over its
-  middle third;
+  middle third (twelve such moves, the median over the completed ones);
 * section int_force: F_i,avg / F_e,avg averaged over all trials;
 * Figs. ztorqs/xtorqs: the tau_z and tau_x thresholds ``comanip triggers`` derives from the
   trials' first 4 s (and whether tau_z separates translations from rotations);
 * the still-board share of the MTM: the torque rate while nobody has moved yet (the first
   0.25 s), as a share of the trial's mean per-sample MTM: the hands' noise, not the task.
 
-A mean is "within" when it is within 25 % of the paper's, a std when within a factor of 2.
+A mean is "within" when it is within 25 % of the paper's, a std when within a factor of 2; each
+cell also gives ``ratio_mean_se``, the standard error of the simulated mean on the ratio's scale
+(its own sampling error: with 32 dyads, 0.03-0.1 for most cells).
 
 **The fit** (``--fit``) searches a few population-level parameters (:data:`FIT_KNOBS`: medians
 or means of the distributions in the population file) to minimise the objective
@@ -75,6 +77,9 @@ FIT_KNOBS = (
     ("preferred_speed_mps", "mean"),
     ("preferred_angular_speed_radps", "mean"),
     ("torque_scale_nm", "hi"),
+    ("aim_error_translation", "median"),
+    ("aim_error_rotation", "median"),
+    ("drift_n", "hi"),
 )
 
 
@@ -145,7 +150,7 @@ def _one_trial(args: tuple[str, str, int, dict[str, Any] | None, float | None]) 
     return out
 
 
-def simulate(dyads: int, *, first_seed: int = 1000, population: dict[str, Any] | None = None, workers: int | None = None, long_moves: int = 4) -> list[dict[str, Any]]:
+def simulate(dyads: int, *, first_seed: int = 1000, population: dict[str, Any] | None = None, workers: int | None = None, long_moves: int = 12) -> list[dict[str, Any]]:
     jobs: list[tuple[str, str, int, dict[str, Any] | None, float | None]] = [(task, d, first_seed + i, population, None) for i in range(dyads) for task, d in GROUPS]
     jobs += [("translation", ("left", "right")[i % 2], first_seed + 10_000 + i, population, LONG_MOVE_M) for i in range(long_moves)]
     workers = workers or min(len(jobs), os.cpu_count() or 1)
@@ -176,6 +181,9 @@ def compare(results: list[dict[str, Any]], targets: dict[str, Any]) -> dict[str,
                     "paper_mean": paper_mean,
                     "sim_mean": sim_mean,
                     "ratio_mean": sim_mean / paper_mean,
+                    # The simulation's own sampling error, on the ratio's scale: how far the ratio
+                    # may move with other seeds.
+                    "ratio_mean_se": sim_std / math.sqrt(len(values)) / paper_mean if len(values) > 1 else math.nan,
                     "paper_std": paper_std,
                     "sim_std": sim_std,
                     "ratio_std": sim_std / paper_std,
@@ -223,7 +231,7 @@ def objective(cells: list[dict[str, Any]], behaviours: list[dict[str, Any]], fai
     return float(sum(sq(c["ratio_mean"]) + 0.5 * sq(c["ratio_std"]) for c in cells) + sum(sq(b["ratio"]) for b in behaviours) + 2.0 * failed_share)
 
 
-def check(dyads: int = 16, *, first_seed: int = 1000, population: dict[str, Any] | None = None, targets: dict[str, Any] | None = None, workers: int | None = None) -> dict[str, Any]:
+def check(dyads: int = 32, *, first_seed: int = 1000, population: dict[str, Any] | None = None, targets: dict[str, Any] | None = None, workers: int | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     targets = targets or load_targets()
     out = compare(simulate(dyads, first_seed=first_seed, population=population, workers=workers), targets)

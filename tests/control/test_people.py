@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -143,3 +144,111 @@ def test_a_long_plan_cruises_at_the_steady_speed_and_a_short_one_is_minimum_jerk
     assert short.duration_s == pytest.approx(MJ_PEAK_RATE * 1.0 / (0.35 * math.sqrt(0.5)))
     for frac in (0.05, 0.5, 0.9):
         assert short.position(short.phase_of(frac)) == pytest.approx(frac, abs=1e-6)
+
+
+def _leader(kind: str = "translation", direction: str = "left", **params: Any) -> Any:
+    from control.config import BoardConfig
+    from control.humans.body import BoardHistory, BoardState
+    from control.humans.leader import HumanLeader
+    from control.tasks import make_task
+
+    task = make_task(kind, direction)
+    leader = HumanLeader(task, ParticipantParams(**params), BoardConfig(), 0.8, np.random.default_rng(5), 0.002)
+    board, history = BoardState(), BoardHistory(0.002)
+    return leader, board, history
+
+
+def _hold(leader, board, history, pose, t0: float, seconds: float) -> float:
+    """The board held still at ``pose`` (x, y, yaw) while the leader thinks, from ``t0``."""
+    board.position[:] = (pose[0], pose[1], 0.8)
+    board.yaw = pose[2]
+    t = t0
+    while t < t0 + seconds and not leader.done:
+        board.t = t
+        for _ in range(5):
+            history.push(board)
+        leader.think(t, board, history)
+        t += leader.think_dt
+    return t
+
+
+def test_a_board_settled_at_the_goal_is_done_though_the_plan_is_not_over():
+    """A plan that stalled (a partner's end it waits for) does not keep a board that rests at
+    the goal from being done."""
+    leader, board, history = _leader(aim_error_translation=0.0)
+    t = _hold(leader, board, history, (0.0, 0.0, 0.0), 0.0, leader.t_plan + 0.2)
+    assert not leader.done
+    goal = leader.task.goal
+    _hold(leader, board, history, goal, t, 1.0)
+    assert leader.done
+    assert leader.s < 1.0
+
+
+def test_a_fine_adjustment_that_does_not_move_the_board_is_given_up():
+    """Stuck is judged by how far the board moved, not by a share of the plan: the jitter of a
+    still board is a large share of a 5 cm adjustment, and must not keep it alive."""
+    from control.humans.leader import STUCK_S
+
+    leader, _, _ = _leader(aim_error_translation=0.0)
+    goal = np.array(leader.task.goal)
+    leader.adjustments = 1
+    leader._new_plan(goal - np.array([0.0, 0.05, 0.0]), 0.0)
+    t, k = 0.0, 0
+    aim = np.zeros(3)
+    while t < STUCK_S + 1.0 and leader.s < 1.0:
+        jitter = 0.05 * (-1) ** k  # +-2.5 mm of a 5 cm plan
+        aim = leader.reference()[0] + leader.blend_offset()
+        leader._maybe_restart(t, jitter, 0.0, 0.0, 0.0)
+        t += 0.01
+        k += 1
+    assert leader.s == 1.0
+    # Given up, the hands stay where they aimed (not at the adjustment's end: a step in force).
+    np.testing.assert_allclose(leader.reference()[0] + leader.blend_offset(), aim, atol=1e-9)
+
+
+def test_the_first_move_aims_off_the_goal_by_the_persons_share_and_a_zero_share_aims_at_it():
+    exact, _, _ = _leader("rotation", "ccw", aim_error_rotation=0.0)
+    assert exact.aim == 1.0
+    goal_turn = float(exact.delta[2])
+    aims = []
+    for seed in range(200):
+        from control.config import BoardConfig
+        from control.humans.leader import HumanLeader
+        from control.tasks import make_task
+
+        leader = HumanLeader(make_task("rotation", "ccw"), ParticipantParams(aim_error_rotation=0.1), BoardConfig(), 0.8, np.random.default_rng(seed), 0.002)
+        aims.append(float(leader.delta[2]) / goal_turn)
+    assert np.std(aims) == pytest.approx(0.1, rel=0.2)
+    assert np.mean(aims) == pytest.approx(1.0, abs=0.03)
+
+
+def test_a_new_start_moves_the_hands_there_without_a_step_in_force():
+    """A leader whose partner does not move starts over from where the board is (STUCK_S); its
+    hands go from the stalled plan's aim to the new start over a moment (a step there was a
+    20-30 N step in force, and dominated a trial's MTM)."""
+    leader, board, history = _leader(aim_error_translation=0.0)
+    t, step = 0.0, 0.0
+    last: np.ndarray | None = None
+    board.position[:] = (0.0, 0.0, 0.8)
+    while t < 8.0 and leader.restarts == 0:
+        board.t = t
+        for _ in range(5):
+            history.push(board)
+        leader.think(t, board, history)
+        if last is not None:
+            step = max(step, float(np.abs(leader.targets - last).max()))
+        last = leader.targets.copy()
+        t += leader.think_dt
+    assert leader.restarts == 1
+    assert last is not None
+    gap = float(np.abs(last[:, :2].mean(axis=0) - board.position[:2]).max())
+    assert gap > 0.05  # the stalled plan's aim was well away from the board
+    for _ in range(100):
+        board.t = t
+        for _ in range(5):
+            history.push(board)
+        leader.think(t, board, history)
+        step = max(step, float(np.abs(leader.targets - last).max()))
+        last = leader.targets.copy()
+        t += leader.think_dt
+    assert step < 0.01  # m per 10 ms think

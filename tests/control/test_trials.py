@@ -76,6 +76,15 @@ def test_blind_follower_evidence_reads_the_papers_cues_not_thresholds():
     assert evidence(4.0, 2.0, -0.2, -1.2, "rotate", 3.0, 1.5)[0] == 0.0
     # A translating follower reads a z-torque against the yaw as straightening, not a turn.
     assert evidence(4.0, 2.0, -0.2, -0.2, "translate", 3.0, 1.5) == (0.0, 0.0)
+    # A twist beyond the person's scale that keeps turning the board from the heading it
+    # translates at is a turn, with no roll at all (the sign of a tau_x near zero is noise) ...
+    assert evidence(4.0, 0.0, 0.2, 0.2, "translate", 3.0, 1.5)[1] == pytest.approx(4.0 / 3.0 - 1.0)
+    # ... unless a roll that agrees with a translation explains it (a push pivots the board).
+    assert evidence(4.0, -1.5, 0.2, 0.2, "translate", 3.0, 1.5)[1] == 0.0
+    # A rotating follower whose board the leader flexes back early in the turn reads "not a
+    # turn" even when the board has stopped turning (section lmsc's flexed arm).
+    assert evidence(-4.0, 0.0, 0.0, 0.2, "rotate", 3.0, 1.5)[0] == pytest.approx(4.0 / 3.0 - 1.0)
+    assert evidence(-4.0, 0.0, 0.0, 0.8, "rotate", 3.0, 1.5)[0] == 0.0
 
 
 @pytest.mark.parametrize(

@@ -57,6 +57,7 @@ def test_every_cell_is_compared_with_its_ratio_and_failures_are_counted_not_aver
     assert mje["sim_mean"] == pytest.approx(150.0)
     assert mje["ratio_mean"] == pytest.approx(150.0 / 149.91)
     assert mje["sim_std"] == pytest.approx(float(np.std([135.0, 165.0], ddof=1)))
+    assert mje["ratio_mean_se"] == pytest.approx(mje["sim_std"] / np.sqrt(2) / 149.91)
     assert mje["mean_within"] is True
     assert cells["rotation.mje"]["mean_within"] is False  # 150 against the paper's 392.71
     assert out["failures"]["translation"] == {"trials": 3, "completed": 2, "timeout": 1, "aborted": 0}
@@ -66,12 +67,12 @@ def test_every_cell_is_compared_with_its_ratio_and_failures_are_counted_not_aver
 
 @pytest.mark.slow
 def test_comanip_calibrate_prints_every_cell_the_paper_the_simulation_and_the_ratio(capsys: pytest.CaptureFixture[str]):
-    """The cheap twin of `comanip calibrate --dyads 16` (2 dyads per direction)."""
+    """The cheap twin of `comanip calibrate` (32 dyads per direction; here 2)."""
     assert main(["calibrate", "--dyads", "2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert {c["cell"] for c in out["table_avg_std"]} == {f"{t}.{m}" for t in ("translation", "rotation") for m in cal.TABLE_CELLS}
     for c in out["table_avg_std"]:
-        assert {"paper_mean", "sim_mean", "ratio_mean", "paper_std", "sim_std", "ratio_std"} <= set(c)
+        assert {"paper_mean", "sim_mean", "ratio_mean", "ratio_mean_se", "paper_std", "sim_std", "ratio_std"} <= set(c)
     assert {b["cell"] for b in out["behaviour"]} == set(cal.BEHAVIOUR)
     assert out["failures"]["translation"]["trials"] == 4
 
