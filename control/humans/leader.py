@@ -177,15 +177,6 @@ class HumanLeader(TwoHandedBody):
     def _new_plan(self, start: FloatArray, t_plan: float, *, first: bool = False, aim: float = 1.0) -> None:
         """A plan from ``start`` to the goal (``aim`` times the way there), beginning at ``t_plan``."""
         p = self.params
-        if hasattr(self, "profile"):
-            # A new plan during the trial (a new start, a fine adjustment) begins where the board
-            # is; the hands go there from where they were aiming over BLEND_S, not in a step.
-            pose, rate = self.reference()
-            self.blend = pose + self.blend_offset() - start
-            self.blend[2] = wrap_angle(float(self.blend[2]))
-            # ... and the hands' motion eases from the old plan's into the new one's (at rest).
-            self.blend_v = rate + self._blend_rate()
-            self.blend_t = self.now
         self.start = start.copy()
         self.delta = self.goal - self.start
         self.delta[2] = wrap_angle(float(self.delta[2]))
@@ -205,6 +196,21 @@ class HumanLeader(TwoHandedBody):
         self.pivot = self.task.pivot_world() if (self.rotation_plan and self.task.pivot_x_m != 0.0 and np.allclose(self.start, self.task.start)) else None
         self.t_plan = t_plan
         self.s = 0.0
+
+    def _ease_from_aim(self, start: FloatArray | None) -> None:
+        """Before a plan that replaces the current one during the trial (a new start, a fine
+        adjustment; ``None``: one given up, which stays where the hands aim): its start is reached
+        from where the hands aim now over BLEND_S, and their motion eases from the old plan's
+        into the new one's, not in a step."""
+        pose, rate = self.reference()
+        velocity, offset = rate + self._blend_rate(), self.blend_offset()
+        if start is None:
+            self.blend = offset
+        else:
+            self.blend = pose + offset - start
+            self.blend[2] = wrap_angle(float(self.blend[2]))
+        self.blend_v = velocity
+        self.blend_t = self.now
 
     def blend_offset(self) -> FloatArray:
         """What is left of the step from the last plan's aim to the new plan's start."""
@@ -303,7 +309,8 @@ class HumanLeader(TwoHandedBody):
             self._maybe_restart(t, progress, x, y, yaw)
 
         pose, rate = self.reference()
-        pose, rate = pose + self.blend_offset(), rate + self._blend_rate()
+        if self.now - self.blend_t < BLEND_S:
+            pose, rate = pose + self.blend_offset(), rate + self._blend_rate()
         start_window = smooth_window(t, self.t_cue, self.t_cue + CUE_HOLD_S, CUE_RAMP_S)
         yaw_target = float(pose[2])
         if not self.rotation_plan and self.adjustments == 0:
@@ -420,10 +427,8 @@ class HumanLeader(TwoHandedBody):
             # A fine adjustment that does not move the board is given up (the next one, if any,
             # accepts a little more): the hands stay where they aim now (ending the plan at its
             # goal would be a step in force).
-            pose, rate = self.reference()
-            self.blend_v = rate + self._blend_rate()
-            self.blend = self.blend_offset()
-            self.blend_t = self.now
+            pose, _ = self.reference()
+            self._ease_from_aim(None)
             self.start, self.delta, self.pivot = pose.copy(), np.zeros(3), None
             self.s = 1.0
             self.stuck_progress, self.stuck_since = 0.0, t
@@ -434,6 +439,7 @@ class HumanLeader(TwoHandedBody):
         self.correcting = False
         self.t_cue = t + RELAX_S
         hold = ROTATION_HOLD_S if self.task.kind == "rotation" and not self.partner_sighted else 0.0
+        self._ease_from_aim(np.array([x, y, yaw]))
         self._new_plan(np.array([x, y, yaw]), self.t_cue + hold, first=True)
         self.stuck_progress, self.stuck_since = 0.0, self.t_cue
 
@@ -450,6 +456,7 @@ class HumanLeader(TwoHandedBody):
         elif t - self.settled_off_since >= ADJUST_AFTER_S:
             self.adjustments += 1
             self.settled_off_since = None
+            self._ease_from_aim(np.array([x, y, yaw]))
             self._new_plan(np.array([x, y, yaw]), t)
 
     def _still(self, vx: float, vy: float, wz: float) -> bool:
