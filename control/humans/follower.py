@@ -36,7 +36,19 @@ anterior interaction force of section int_force).
   (The earlier model, a follower that copied the leader end's sideways velocity and let the
   board pivot in its hands while it held, gave a tau_z that did not separate the tasks and an
   objective of 4.99 against 3.62 for this one over 16 dyads, both with the MJE of before
-  2026-12-20; with the MJE as the paper states it, 1.82.)
+  2026-12-20; with the MJE as the paper states it, 1.82.) Since 2026-12-22: 250 N m/rad up to
+  10 N m (was 150 up to 6), with a leader that holds the heading in its hands while it pushes:
+  the board turned less about a follower who had not yet moved, and the translations' omega_z,avg
+  went from 1.4x the table's to 1.0x (32 dyads, two seed sets). What decides that cell is the
+  heading at the 5 % crossing against the heading at the end (a pivot kept to the end costs
+  nothing); a follower who undid a short mistaken turn (back to the heading it held before)
+  squared the board better at the end and raised it to 1.6-2.1x over 16 dyads, so it does not.
+* **Pull** (section int_force). It pulls the board towards itself (``tension_n`` per hand,
+  fluctuating as the leader's does) and, as the leader does, lets the pull go while the board
+  comes towards it (by how far its end came within ``STANCE_TAU_S``; all of it at
+  ``TENSION_GIVE_M``): a partner who pulls less is yielded to, not walked away with. Without
+  it a follower pulling 30 N a hand against a leader's 10 N walked backwards with the board
+  for 2 m in a lateral task (dyad 1020, a timeout). The rule and its sizes are an assumption.
 * A **sighted** follower also knows the task, so it has the right mode from the start, reacts
   sooner and, seeing the leader move, also goes with the leader's end (its sideways velocity,
   delayed), not only with the force.
@@ -72,8 +84,13 @@ PULL_MAX = 2.0
 # Bracing (see the module docstring): how stiffly a follower who holds or translates keeps the
 # board at its heading with its body, the most torque it puts into that, and how fast the heading
 # it holds moves on to a new one.
-BRACE_NM_PER_RAD = 150.0
-BRACE_MAX_NM = 6.0
+# The pull lets go as the board comes towards the person (the leader's rule too; see the module
+# docstring): by how far its end came towards it within about STANCE_TAU_S, all of it at
+# TENSION_GIVE_M.
+STANCE_TAU_S = 1.5
+TENSION_GIVE_M = 0.04
+BRACE_NM_PER_RAD = 250.0
+BRACE_MAX_NM = 10.0
 HEADING_RATE_RADPS = 0.25
 
 
@@ -151,6 +168,8 @@ class HumanFollower(TwoHandedBody):
         self.end_ref: FloatArray | None = None
         self.torso_yaw: float | None = None
         self.held_yaw = 0.0
+        self.stance: FloatArray | None = None
+        self.tension_scale = 1.0
         self.last_omega = np.zeros(3)
         self.felt = np.zeros(3)
         self.felt_lp = 1.0 - math.exp(-self.think_dt * 2.0 * math.pi * 8.0)
@@ -269,8 +288,15 @@ class HumanFollower(TwoHandedBody):
         ff[0, 1] -= board_rot[1, 0] * brace
         ff[1, 0] += board_rot[0, 0] * brace
         ff[1, 1] += board_rot[1, 0] * brace
-        # The follower's own anterior pull towards itself (board +X at its end).
-        pull = p.tension_n * min(1.0, t / TENSION_RISE_S) * np.clip(1.0 + self.tension.step(), 0.0, PULL_MAX)
+        # The follower's own anterior pull towards itself (board +X at its end), let go while the
+        # board comes towards it (a leader who pulls less is not dragged away).
+        end = board.points_world(self.points_b).mean(axis=0)[:2]
+        if self.stance is None:
+            self.stance = end.copy()
+        self.stance += (self.think_dt / STANCE_TAU_S) * (end - self.stance)
+        towards = max(0.0, float((end - self.stance) @ board_rot[:2, 0]))
+        self.tension_scale += 0.1 * (max(0.0, 1.0 - towards / TENSION_GIVE_M) - self.tension_scale)
+        pull = p.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.clip(1.0 + self.tension.step(), 0.0, PULL_MAX)
         ff[:, 0] += board_rot[0, 0] * pull
         ff[:, 1] += board_rot[1, 0] * pull
 

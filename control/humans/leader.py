@@ -80,8 +80,6 @@ LAG_STOP = 0.22
 LAG_CUE = 0.12
 ACCEPT_AHEAD = 0.2
 AHEAD_OK = 0.02
-# How far the leader lets the board turn in its hands while it signals a translation.
-PIVOT_YIELD_RAD = 0.15
 # In the start cue the arms push with give: the share of their impedance along the push they
 # give up (a signal, not a pull), fading with the push.
 PUSH_COMPLIANCE = 0.8
@@ -312,14 +310,10 @@ class HumanLeader(TwoHandedBody):
         if self.now - self.blend_t < BLEND_S:
             pose, rate = pose + self.blend_offset(), rate + self._blend_rate()
         start_window = smooth_window(t, self.t_cue, self.t_cue + CUE_HOLD_S, CUE_RAMP_S)
-        yaw_target = float(pose[2])
-        if not self.rotation_plan and self.adjustments == 0:
-            # While it pushes to signal a translation, the leader lets the board turn in its hands
-            # (it does not fight the pivot about a partner who has not moved yet: Fig. ztorqs'
-            # large early z-torques of translations); a firmer hold lets it turn less.
-            give = PIVOT_YIELD_RAD / self.params.firmness
-            yaw_target += start_window * max(-give, min(give, wrap_angle(board.yaw - yaw_target)))
-        rot = rot_z(yaw_target)
+        # The hands hold the plan's heading, also while they push to signal a translation (a
+        # leader who let the board turn in its hands there, up to 0.15 rad, turned it about the
+        # partner's end before it moved: Table avg_std's omega_z,avg of translations 1.4x).
+        rot = rot_z(float(pose[2]))
         offsets = self.points_b @ rot.T
         self.targets = np.array([pose[0], pose[1], self.height]) + offsets
         self.target_velocity = np.array([rate[0], rate[1], 0.0]) + offsets @ skew(np.array([0.0, 0.0, rate[2]])).T
