@@ -38,11 +38,12 @@ anterior interaction force of section int_force).
   objective of 4.99 against 3.62 for this one over 16 dyads, both with the MJE of before
   2026-12-20; with the MJE as the paper states it, 1.82.) Since 2026-12-22: 250 N m/rad up to
   10 N m (was 150 up to 6), with a leader that holds the heading in its hands while it pushes:
-  the board turned less about a follower who had not yet moved, and the translations' omega_z,avg
-  went from 1.4x the table's to 1.0x (32 dyads, two seed sets). What decides that cell is the
-  heading at the 5 % crossing against the heading at the end (a pivot kept to the end costs
-  nothing); a follower who undid a short mistaken turn (back to the heading it held before)
-  squared the board better at the end and raised it to 1.6-2.1x over 16 dyads, so it does not.
+  the board turned less about a follower who had not yet moved, and the translations'
+  omega_z,avg went from 1.4x the table's to 0.85-1.06x (32 dyads, two seed sets). What decides
+  that cell is the heading at the 5 % crossing against the heading at the end (a pivot kept to
+  the end costs nothing); a follower who undid a short mistaken turn (back to the heading it
+  held before) squared the board better at the end and raised it to 1.6-2.1x over 16 dyads, so
+  it does not.
 * **Pull** (section int_force). It pulls the board towards itself (``tension_n`` per hand,
   fluctuating as the leader's does) and, as the leader does, lets the pull go while the board
   comes towards it (by how far its end came within ``STANCE_TAU_S``; all of it at
@@ -81,14 +82,14 @@ TENSION_RISE_S = 1.0
 # A hand's pull fluctuates about the person's own, never beyond twice it (an assumption: without
 # a bound the widest fluctuations of the population, 0.8, swung one hand between pushing and 2.5x).
 PULL_MAX = 2.0
-# Bracing (see the module docstring): how stiffly a follower who holds or translates keeps the
-# board at its heading with its body, the most torque it puts into that, and how fast the heading
-# it holds moves on to a new one.
 # The pull lets go as the board comes towards the person (the leader's rule too; see the module
 # docstring): by how far its end came towards it within about STANCE_TAU_S, all of it at
 # TENSION_GIVE_M.
 STANCE_TAU_S = 1.5
 TENSION_GIVE_M = 0.04
+# Bracing (see the module docstring): how stiffly a follower who holds or translates keeps the
+# board at its heading with its body, the most torque it puts into that, and how fast the heading
+# it holds moves on to a new one.
 BRACE_NM_PER_RAD = 250.0
 BRACE_MAX_NM = 10.0
 HEADING_RATE_RADPS = 0.25

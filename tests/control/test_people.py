@@ -252,3 +252,32 @@ def test_a_new_start_moves_the_hands_there_without_a_step_in_force():
         last = leader.targets.copy()
         t += leader.think_dt
     assert step < 0.01  # m per 10 ms think
+
+
+def test_a_follower_lets_its_pull_go_while_the_board_comes_towards_it():
+    """The leader's rule for its anterior pull, and the follower's too: a board that comes
+    towards the person makes it let go of its pull, so a partner who pulls less is yielded to
+    (a follower that kept pulling 30 N a hand against a leader's 10 N walked backwards with the
+    board for 2 m in a lateral task)."""
+    from control.config import BoardConfig
+    from control.humans.body import BoardHistory, BoardState
+    from control.humans.follower import HumanFollower
+
+    def pull_after(speed: float) -> float:
+        person = ParticipantParams(tension_n=30.0, tension_variability=0.0, tremor_n=0.0, drift_n=0.0)
+        follower = HumanFollower(person, BoardConfig(), 0.8, np.random.default_rng(3), 0.002, sighted=False)
+        board, history = BoardState(), BoardHistory(0.002)
+        t = 0.0
+        while t < 3.0:
+            board.t = t
+            board.position[:] = (speed * t, 0.0, 0.8)
+            board.velocity[:] = (speed, 0.0, 0.0)
+            for _ in range(5):
+                history.push(board)
+            follower.think(t, board, history)
+            t += follower.think_dt
+        return float(follower.feedforward[:, 0].sum())
+
+    still, coming = pull_after(0.0), pull_after(0.1)
+    assert still == pytest.approx(60.0, rel=0.02)
+    assert coming < 0.1 * still

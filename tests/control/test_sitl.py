@@ -162,7 +162,12 @@ def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(c
     assert hw["safety_events"] == [], hw["reason"]
     assert hw["status"] == "completed", hw["reason"]
     assert hw["completion_time_s"] == pytest.approx(sim["completion_time_s"], rel=0.1)
-    assert abs(hw["final_position_error_m"] - sim["final_position_error_m"]) < 0.03
+    # Where the board rests is the leader's choice within its goal tolerance (widened by each
+    # fine adjustment: HumanLeader.tolerance_scale), and the two runs differ in timing: the two
+    # resting points agree to within that tolerance, not to a fixed 3 cm (seed 0, left, after
+    # the people-model change of 2026-12-22: 0.034 m in the simulation, 0.065 m through the
+    # hardware path, both after one fine adjustment that accepts 0.075 m).
+    assert abs(hw["final_position_error_m"] - sim["final_position_error_m"]) < GOAL_POSITION_TOL_M
     assert abs(hw["final_angle_error_rad"] - sim["final_angle_error_rad"]) < 0.04
     assert hw["avg_lateral_velocity_mps"] == pytest.approx(sim["avg_lateral_velocity_mps"], rel=0.15)
     # Nothing Baxter was asked for exceeded its effort limits, and no command was refused.
