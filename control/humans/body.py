@@ -12,6 +12,16 @@ from control.types import FloatArray
 HISTORY_FIELDS = ("t", "x", "y", "yaw", "vx", "vy", "wz")
 # How much harder than it pulls a person holds against a motion it does not want (an assumption).
 RESIST_FACTOR = 2.5
+# The anterior pull each person puts on the board (section int_force), the same for both roles
+# (control/humans/leader.py and follower.py say more): each hand's share fluctuates slowly
+# (TENSION_TAU_S) and never beyond twice the person's pull (PULL_MAX, an assumption: without a
+# bound the widest fluctuations of the population, 0.8, swung one hand between pushing and
+# 2.5x); it is taken up over the first TENSION_RISE_S (as the person lifts and settles the
+# board), and let go as the board comes towards the person, all of it at TENSION_GIVE_M.
+TENSION_TAU_S = 0.4
+TENSION_RISE_S = 1.0
+PULL_MAX = 2.0
+TENSION_GIVE_M = 0.04
 PLAN_SPEED_SCALE_MPS = 0.05
 
 
@@ -160,9 +170,16 @@ class TwoHandedBody:
         self.feedforward = np.zeros((2, 3))
         self.last_spring = np.zeros((2, 3))
         self.last_forces = np.zeros((2, 3))
+        self.tension_scale = 1.0
 
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
         raise NotImplementedError
+
+    def anterior_pull(self, t: float, towards_m: float, tension: SmoothNoise) -> FloatArray:
+        """Each hand's pull towards the person (N, >= 0) at ``t``, with the board ``towards_m``
+        nearer the person than it expects: the more, the more of the pull it lets go."""
+        self.tension_scale += 0.1 * (max(0.0, 1.0 - towards_m / TENSION_GIVE_M) - self.tension_scale)
+        return self.params.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.clip(1.0 + tension.step(), 0.0, PULL_MAX)
 
     def step(self, t: float, board: BoardState, history: BoardHistory) -> tuple[FloatArray, FloatArray]:
         """Hand forces (2x3, world) and their points of application (2x3, world)."""

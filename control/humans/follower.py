@@ -62,7 +62,7 @@ import math
 import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
-from control.humans.body import BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, moment_sum, rot_z, wrap_angle
+from control.humans.body import TENSION_TAU_S, BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, moment_sum, rot_z, wrap_angle
 from control.humans.params import ParticipantParams
 from control.tasks import Task
 from control.types import FloatArray
@@ -77,16 +77,10 @@ RELEASE_AFTER_S = 0.8
 MODE_RAMP_S = 0.3
 EVIDENCE_LEAK_S = 1.0
 EVIDENCE_NOISE = 0.35
-TENSION_TAU_S = 0.4
-TENSION_RISE_S = 1.0
-# A hand's pull fluctuates about the person's own, never beyond twice it (an assumption: without
-# a bound the widest fluctuations of the population, 0.8, swung one hand between pushing and 2.5x).
-PULL_MAX = 2.0
 # The pull lets go as the board comes towards the person (the leader's rule too; see the module
-# docstring): by how far its end came towards it within about STANCE_TAU_S, all of it at
-# TENSION_GIVE_M.
+# docstring): by how far its end came towards it within about STANCE_TAU_S
+# (control.humans.body.TENSION_GIVE_M).
 STANCE_TAU_S = 1.5
-TENSION_GIVE_M = 0.04
 # Bracing (see the module docstring): how stiffly a follower who holds or translates keeps the
 # board at its heading with its body, the most torque it puts into that, and how fast the heading
 # it holds moves on to a new one.
@@ -170,7 +164,6 @@ class HumanFollower(TwoHandedBody):
         self.torso_yaw: float | None = None
         self.held_yaw = 0.0
         self.stance: FloatArray | None = None
-        self.tension_scale = 1.0
         self.last_omega = np.zeros(3)
         self.felt = np.zeros(3)
         self.felt_lp = 1.0 - math.exp(-self.think_dt * 2.0 * math.pi * 8.0)
@@ -296,8 +289,7 @@ class HumanFollower(TwoHandedBody):
             self.stance = end.copy()
         self.stance += (self.think_dt / STANCE_TAU_S) * (end - self.stance)
         towards = max(0.0, float((end - self.stance) @ board_rot[:2, 0]))
-        self.tension_scale += 0.1 * (max(0.0, 1.0 - towards / TENSION_GIVE_M) - self.tension_scale)
-        pull = p.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.clip(1.0 + self.tension.step(), 0.0, PULL_MAX)
+        pull = self.anterior_pull(t, towards, self.tension)
         ff[:, 0] += board_rot[0, 0] * pull
         ff[:, 1] += board_rot[1, 0] * pull
 

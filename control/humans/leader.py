@@ -54,7 +54,7 @@ import math
 import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
-from control.humans.body import BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, rot_z, skew, smooth_window, wrap_angle
+from control.humans.body import TENSION_TAU_S, BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, rot_z, skew, smooth_window, wrap_angle
 from control.humans.minjerk import PlanProfile
 from control.humans.params import ParticipantParams
 from control.tasks import Task
@@ -85,13 +85,6 @@ AHEAD_OK = 0.02
 PUSH_COMPLIANCE = 0.8
 # The share of the task the board must have moved for the leader to take its push as answered.
 ANSWERED_FRACTION = 0.05
-TENSION_TAU_S = 0.4
-# The pull is taken up over the first second (as the person lifts and settles the board).
-TENSION_RISE_S = 1.0
-# A hand's pull fluctuates about the person's own, never beyond twice it (an assumption: without
-# a bound the widest fluctuations of the population, 0.8, swung one hand between pushing and 2.5x).
-PULL_MAX = 2.0
-TENSION_GIVE_M = 0.04
 GOAL_POSITION_TOL_M = 0.05
 GOAL_ANGLE_TOL_RAD = 0.06
 SETTLE_SPEED_MPS = 0.03
@@ -162,7 +155,6 @@ class HumanLeader(TwoHandedBody):
         self.cue_level = 0.0
         self.push_level = 0.0
         self.flex_level = 0.0
-        self.tension_scale = 1.0
         self.cue_since = self.t_cue
         # What the person experiences, for its adaptation (control/humans/adaptation.py).
         self.first_motion_t: float | None = None
@@ -328,8 +320,7 @@ class HumanLeader(TwoHandedBody):
         # the leader when it pulls (a yielding partner) makes it let go of the pull (feedback on what
         # it feels, the same with any partner).
         towards = max(0.0, -((board.position[0] - pose[0]) * c + (board.position[1] - pose[1]) * s_))
-        self.tension_scale += 0.1 * (max(0.0, 1.0 - towards / TENSION_GIVE_M) - self.tension_scale)
-        pull = -p.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.clip(1.0 + self.tension.step(), 0.0, PULL_MAX)
+        pull = -self.anterior_pull(t, towards, self.tension)
         ff[:, 0] += c * pull
         ff[:, 1] += s_ * pull
         # Signal again only while the partner lags (not past the goal); a wrong way is corrected by
