@@ -40,7 +40,7 @@ physics rate.
 * **Done.** Once it has seen the board at rest at the goal for a moment, it says "done", whatever
   its plan still says (a plan stalled on a lagging partner's end does not outlast a board that
   rests at the goal); each fine adjustment it needed widens what it accepts as "at the goal"
-  (:meth:`HumanLeader.tolerance_scale`), and after the last one (``MAX_ADJUSTMENTS``) it takes
+  (:func:`tolerance_scale`), and after the last one (``MAX_ADJUSTMENTS``) it takes
   the board where it comes to rest. "At rest" is judged along the task (lateral motion, the
   turn), as the completion time judges it, not by the give and take of the two pulls.
 * **Stuck** is judged by how far the board moved (at least 1 cm or 0.015 rad, or 3 % of the plan),
@@ -103,6 +103,14 @@ RELAX_S = 0.6
 BLEND_S = 0.5
 MAX_RESTARTS = 3
 ROLL_SIGN = {"left_translation": 1.0, "right_rotation": 1.0, "left_rotation": -1.0, "right_translation": -1.0}
+
+
+def tolerance_scale(adjustments: int) -> float:
+    """How close to the goal is close enough: each fine adjustment that was needed widens it by
+    half (up to 3x). People settle for "good enough" when the last bit keeps failing, with any
+    partner; the rule and its size are an assumption (the paper's participants simply said when
+    they were done)."""
+    return min(3.0, 1.0 + 0.5 * adjustments)
 
 
 class HumanLeader(TwoHandedBody):
@@ -431,7 +439,7 @@ class HumanLeader(TwoHandedBody):
     def _maybe_adjust(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         """A settled board off the goal gets a short plan to it (the end-of-task fine adjustment)."""
         moving = not self._still(vx, vy, wz)
-        widen = self.tolerance_scale()
+        widen = tolerance_scale(self.adjustments)
         off = math.hypot(x - self.goal[0], y - self.goal[1]) > GOAL_POSITION_TOL_M * widen or abs(wrap_angle(yaw - self.goal[2])) > GOAL_ANGLE_TOL_RAD * widen
         if moving or not off or self.adjustments >= MAX_ADJUSTMENTS:
             self.settled_off_since = None
@@ -451,20 +459,13 @@ class HumanLeader(TwoHandedBody):
         along = abs(vy) if self.task.kind == "translation" else abs(wz) * self.half_length
         return along < SETTLE_SPEED_MPS and abs(wz) < SETTLE_RATE_RADPS and math.hypot(vx, vy) < 4.0 * SETTLE_SPEED_MPS
 
-    def tolerance_scale(self) -> float:
-        """How close to the goal is close enough: each fine adjustment that was needed widens it
-        by half (up to 3x). People settle for "good enough" when the last bit keeps failing, with
-        any partner; the rule and its size are an assumption (the paper's participants simply
-        said when they were done)."""
-        return min(3.0, 1.0 + 0.5 * self.adjustments)
-
     def _update_done(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         # A board settled at the goal is done whatever the plan still says (a fine adjustment
         # whose plan stalled on the partner's end while the board came to rest at the goal).
         if self.done or t < self.t_plan:
             return
         goal = self.goal
-        widen = self.tolerance_scale()
+        widen = tolerance_scale(self.adjustments)
         at_goal = math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M * widen and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD * widen
         # After its last fine adjustment the person takes the board where it rests (the trial's
         # final error says how far off that was).

@@ -187,6 +187,7 @@ class SitlLab:
         self.overruns = 0
         self.ticks = 0
         self.last_report: str | None = None
+        self.last_leader: dict[str, Any] | None = None  # the last trial's leader.experience()
         self.running = False
         self.thread: threading.Thread | None = None
         self._rebuild: TabletTask | None = None
@@ -431,6 +432,8 @@ class SitlLab:
 
     def clear_task(self) -> dict[str, Any]:
         with self.lock:
+            if self.leader is not None:
+                self.last_leader = self.leader.experience()
             self.task = None
             self.leader = None
             self.rest_target = 1.0
@@ -439,7 +442,7 @@ class SitlLab:
     def tablet_state(self) -> dict[str, Any]:
         trial = self.task
         if trial is None:
-            return {"trial_id": None, "ready": False, "running": False, "done": False, "reported": self.last_report}
+            return {"trial_id": None, "ready": False, "running": False, "done": False, "reported": self.last_report, "leader": self.last_leader}
         return {
             "trial_id": trial.trial_id,
             "task": trial.task.kind,
@@ -449,6 +452,9 @@ class SitlLab:
             "done": trial.done,
             "done_after_s": None if trial.done_t is None or trial.go_t is None else round(trial.done_t - trial.go_t, 3),
             "reported": trial.reported or self.last_report,
+            # What the simulated leader felt and did (its fine adjustments, whether it said done):
+            # the lab's own record, which the hardware path cannot see; kept after the trial.
+            "leader": None if self.leader is None else self.leader.experience(),
         }
 
     def _report_done(self, trial: TabletTask) -> None:
@@ -515,7 +521,8 @@ class SitlLab:
         self.faults.append(FaultRecord(name, arg, now))
 
     def clear(self) -> None:
-        """Every fault off; the fault log and the arm statistics emptied."""
+        """Every fault off; the fault log, the arm statistics and the last leader's record emptied."""
+        self.last_leader = None
         self.flags.update(joint_states_stop=False, null_effort=False, enabled=True, stopped=False)
         self.ros.refused.clear()
         for box in self.boxes.values():

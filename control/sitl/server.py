@@ -6,7 +6,7 @@ Control port (HTTP/JSON on loopback; its address is in ``DIR/sitl.json``)::
     GET    /status            the lab, Baxter's arm modes and largest commanded torques, devices, faults
     POST   /fault             {"fault": "NAME[:ARG]", "after_s": 0, "after_go": false}   inject now, or after_s
                               after the next trial starts (see control/sitl/lab.py)
-    POST   /clear             every fault off, the fault log and arm statistics emptied
+    POST   /clear             every fault off, the fault log, arm statistics and last leader emptied
     PUT    /task              the tablet shows a task: {"trial_id", "task", "direction", "seed", ...}
     POST   /task/go           the trial starts: the leader lifts and performs it
     GET    /task              {"trial_id", "ready", "running", "done", ...}

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from control.humans.leader import MAX_ADJUSTMENTS, tolerance_scale
 from control.trial import run_sim_trial
 
 POSITION_TOL_M = 0.06
@@ -22,9 +23,11 @@ def test_evic_reads_the_simulated_leaders_cue_in_every_direction(task, direction
     wanted = {"translation": {"left": "left_translation", "right": "right_translation"}, "rotation": {"cw": "left_rotation", "ccw": "right_rotation"}}
     assert wanted[task][direction] in modes  # (a first misreading is possible, as the paper saw)
     if result.status == "completed":
-        widen = min(3.0, 1.0 + 0.5 * result.extra["leader_experience"]["adjustments"])
-        assert result.final_position_error_m < POSITION_TOL_M * widen + 0.01
-        assert result.final_angle_error_rad < ANGLE_TOL_RAD * widen + 0.01
+        adjustments = result.extra["leader_experience"]["adjustments"]
+        if adjustments < MAX_ADJUSTMENTS:  # after its last one the leader takes the board where it rests
+            widen = tolerance_scale(adjustments)
+            assert result.final_position_error_m < POSITION_TOL_M * widen + 0.01
+            assert result.final_angle_error_rad < ANGLE_TOL_RAD * widen + 0.01
 
 
 def test_bmvic_rotates_the_board_on_a_lateral_push_meant_as_translation():

@@ -184,6 +184,30 @@ def test_a_board_settled_at_the_goal_is_done_though_the_plan_is_not_over():
     assert leader.s < 1.0
 
 
+def test_a_board_off_the_goal_is_done_only_within_the_widened_tolerance_or_after_the_last_adjustment():
+    """Each fine adjustment widens what the leader accepts (tolerance_scale); after the last one
+    (MAX_ADJUSTMENTS) it takes the board where it rests, however far off (the final error says
+    how far)."""
+    from control.humans.leader import GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, tolerance_scale
+
+    assert [tolerance_scale(n) for n in range(6)] == [1.0, 1.5, 2.0, 2.5, 3.0, 3.0]
+    goal = np.array(_leader(aim_error_translation=0.0)[0].task.goal)
+    off = goal - np.array([0.0, 0.2, 0.0])  # 4x the goal tolerance
+    assert tolerance_scale(MAX_ADJUSTMENTS) * GOAL_POSITION_TOL_M < 0.2
+    for adjustments, done in ((MAX_ADJUSTMENTS - 1, False), (MAX_ADJUSTMENTS, True)):
+        leader, _, _ = _leader(aim_error_translation=0.0)
+        leader.adjustments, leader.s = adjustments, 1.0  # its last plan over, the board at rest
+        for k in range(300):  # 3 s
+            leader._update_done(leader.t_plan + 0.01 * k, off[0], off[1], off[2], 0.0, 0.0, 0.0)
+        assert leader.done is done, adjustments
+        near = goal - np.array([0.0, 0.9 * tolerance_scale(adjustments) * GOAL_POSITION_TOL_M, 0.0])
+        leader, _, _ = _leader(aim_error_translation=0.0)
+        leader.adjustments, leader.s = adjustments, 1.0
+        for k in range(300):
+            leader._update_done(leader.t_plan + 0.01 * k, near[0], near[1], near[2], 0.0, 0.0, 0.0)
+        assert leader.done, adjustments
+
+
 def test_a_fine_adjustment_that_does_not_move_the_board_is_given_up():
     """Stuck is judged by how far the board moved, not by a share of the plan: the jitter of a
     still board is a large share of a 5 cm adjustment, and must not keep it alive."""
