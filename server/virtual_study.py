@@ -599,9 +599,15 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
     out: list[dict[str, Any]] = []
 
     def add(finding: str, source: str, checks: list[tuple[bool | None, dict[str, Any]]]) -> None:
+        # Each finding holds for all its checks: one check that fails refutes it, even where
+        # others cannot be judged (a group without completed trials); it is reproduced only when
+        # every check can be judged and holds.
         known = [ok for ok, _ in checks if ok is not None]
-        reproduced = None if not known or len(known) < len(checks) else all(known)
-        out.append({"finding": finding, "source": source, "reproduced": reproduced, "checks": [{"holds": ok, **numbers} for ok, numbers in checks]})
+        reproduced = False if not all(known) else None if len(known) < len(checks) else True
+        entry: dict[str, Any] = {"finding": finding, "source": source, "reproduced": reproduced, "checks_judged": len(known), "checks_held": sum(known), "checks_total": len(checks)}
+        if len(known) < len(checks):
+            entry["why"] = f"{len(checks) - len(known)} of {len(checks)} checks cannot be judged (a group with too few completed trials, or no p-value)"
+        out.append({**entry, "checks": [{"holds": ok, **numbers} for ok, numbers in checks]})
 
     if len(controllers) == 2:
         checks = []

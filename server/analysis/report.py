@@ -194,7 +194,11 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
     if analysis.get("findings"):
         parts.append("<h2>The paper's findings, as the virtual study finds them</h2>")
         verdict = {True: "reproduced", False: "not reproduced", None: "cannot tell"}
-        parts.append(_table(["finding", "source", "verdict"], [[_fmt(f["finding"]), _fmt(f.get("source")), verdict[f.get("reproduced")]] for f in analysis["findings"]]))
+        rows = []
+        for f in analysis["findings"]:
+            judged = f"{f['checks_held']} of {f['checks_judged']} held ({f['checks_total']} checks)" if "checks_total" in f else ""
+            rows.append([_fmt(f["finding"]), _fmt(f.get("source")), verdict[f.get("reproduced")], judged])
+        parts.append(_table(["finding", "source", "verdict", "checks judged"], rows))
     parts.append("<h2>Mean and standard deviation per condition (Table avg_std)</h2>")
     parts.append(_table(["condition", "task", *metrics], [[_fmt(r["condition"]), _fmt(r["task"]), *[_ms(r[m]) for m in metrics]] for r in analysis["avg_std"]]))
     parts.append(f"<h2>Controllers and human-human dyads</h2><p class='muted'>Human references: {html.escape(analysis['references'])}.</p>")

@@ -188,9 +188,12 @@ def _sig(task: str, metric: str, a: str, b: str, p: float) -> dict:
     return {"task": task, "metric": metric, "a": a, "b": b, "p": p}
 
 
-def test_findings_say_reproduced_only_when_every_check_holds() -> None:
-    cell = {"completion_time_s": 7.0, "mje": 100.0, "mtm": 1e5, "after_90_s": 1.0}
-    summary = {"evic": {t: dict(cell) for t in ("translation", "rotation")}, "nnpc": {t: {**cell, "completion_time_s": 6.0, "mje": 90.0, "mtm": 5e4} for t in ("translation", "rotation")}}
+def test_findings_say_reproduced_only_when_every_check_holds_and_refuted_by_any_that_fails() -> None:
+    cell: dict[str, float | None] = {"completion_time_s": 7.0, "mje": 100.0, "mtm": 1e5, "after_90_s": 1.0}
+    summary: dict[str, dict[str, dict[str, float | None]]] = {
+        "evic": {t: dict(cell) for t in ("translation", "rotation")},
+        "nnpc": {t: {**cell, "completion_time_s": 6.0, "mje": 90.0, "mtm": 5e4} for t in ("translation", "rotation")},
+    }
     significance = [_sig(t, m, "evic", "nnpc", 0.01 if m == "mtm" else 0.4) for t in ("translation", "rotation") for m in ("completion_time_s", "mje", "mtm")]
     significance += [_sig(t, m, c, "hhi_blind", 0.3 if m == "completion_time_s" else 0.001) for c in ("evic", "nnpc") for t in ("translation", "rotation") for m in ("completion_time_s", "mje", "mtm")]
     found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
@@ -204,6 +207,20 @@ def test_findings_say_reproduced_only_when_every_check_holds() -> None:
     summary["nnpc"]["rotation"]["mje"] = 200.0  # NNPC worse in one cell: not "all metrics"
     found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
     assert found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]["reproduced"] is False
+    # A group without completed rotations: its cells cannot be judged. What can be judged and
+    # holds leaves the finding undecided (with its count); one that fails refutes it.
+    for metric in ("completion_time_s", "mje", "mtm"):
+        summary["evic"]["rotation"][metric] = None
+    found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
+    outperformed = found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]
+    assert outperformed["reproduced"] is None
+    assert (outperformed["checks_judged"], outperformed["checks_held"], outperformed["checks_total"]) == (3, 3, 6)
+    assert "3 of 6 checks cannot be judged" in outperformed["why"]
+    summary["nnpc"]["translation"]["mje"] = 200.0
+    found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
+    outperformed = found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]
+    assert outperformed["reproduced"] is False
+    assert (outperformed["checks_judged"], outperformed["checks_held"]) == (3, 2)
 
 
 def test_the_participant_learns_per_partner_and_the_model_it_sends_carries_the_habits() -> None:
