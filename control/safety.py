@@ -21,6 +21,11 @@ from control.controllers.motion import saturate
 from control.types import BaseTwist, Command, Observation
 from control.validate import positive
 
+# The modes the safety layer puts in place of the controller's while it stops the robot.
+ESTOP_MODE = "estop"
+SAFETY_STOP_MODE = "safety_stop"  # followed by ":RULE"
+SAFETY_MODES = (ESTOP_MODE, SAFETY_STOP_MODE)
+
 
 @dataclass(frozen=True)
 class SafetyConfig:
@@ -130,7 +135,7 @@ class SafetyLayer:
         if self.estopped:
             self.v = [0.0, 0.0, 0.0]
             self.a = [0.0, 0.0, 0.0]
-            return Command(mode="estop")
+            return Command(mode=ESTOP_MODE)
         self._check(obs, command)
         if self.fault is not None:
             self.a = [0.0, 0.0, 0.0]
@@ -139,7 +144,7 @@ class SafetyLayer:
                 step = decel[i] * dt
                 v = self.v[i]
                 self.v[i] = v - step if v > step else v + step if v < -step else 0.0
-            return Command(twist=BaseTwist(*self.v), mode=f"safety_stop:{self.fault}")
+            return Command(twist=BaseTwist(*self.v), mode=f"{SAFETY_STOP_MODE}:{self.fault}")
         tw = command.twist
         target = (
             saturate(tw.vx_mps, c.max_linear_speed_mps),

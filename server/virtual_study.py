@@ -300,7 +300,9 @@ class _Worker:
         done = run_participant(api, STUDY_KEY, vp)
         codes = set(done["codes"])
         rows = [r for r in api.request("GET", f"/api/studies/{STUDY_KEY}/statistics")["trials"] if r.get("participant") in codes]
-        attempts = [a for a in api.export(STUDY_KEY, "trials") if a.get("participant") in codes]
+        # Each attempt with how its follower read the leader (the metrics export: failed attempts too).
+        reads = {m["trial_key"]: m for m in api.export(STUDY_KEY, "metrics") if m.get("participant") in codes}
+        attempts = [{**a, **{k: reads.get(a["trial_key"], {}).get(k) for k in ("sim_time_s", "follower_mode_changes")}} for a in api.export(STUDY_KEY, "trials") if a.get("participant") in codes]
         surveys = [r for r in api.export(STUDY_KEY, "surveys") if r.get("participant") in codes]
         labels = dict(api.request("GET", f"/api/studies/{STUDY_KEY}")["definition"].get("controllers") or {})
         self.busy_s += time.perf_counter() - t0

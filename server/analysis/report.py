@@ -191,6 +191,13 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
         keys = ("attempts", "completed", "timed_out", "aborted", "invalid", "excluded", "never_completed", "practice_attempts", "practice_completed", "analysed_trials")
         table_rows = [[_fmt(c), _fmt(t), *[_fmt(cell.get(k)) for k in keys]] for c, by_task in outcomes.items() for t, cell in by_task.items()]
         parts.append(_table(["condition", "task", *[k.replace("_", " ") for k in keys]], table_rows))
+        reads = [(c, t, cell["follower_reads"]) for c, by_task in outcomes.items() for t, cell in by_task.items() if cell.get("follower_reads")]
+        if reads:
+            # How an Algorithm 1 follower (EVIC) read the leader, over every attempt.
+            parts.append("<h2>How the follower read the leader (Algorithm 1's modes, every attempt)</h2>")
+            shares = ("task_mode", "other_motion", "stopped")
+            read_rows = [[_fmt(c), _fmt(t), _fmt(r["attempts"]), *[_fmt(r["share_of_time"][k]) for k in shares], _fmt(r["switches_per_attempt"]), _fmt(r["first_motion_right"])] for c, t, r in reads]
+            parts.append(_table(["condition", "task", "attempts", "share of time in the task's mode", "in another motion", "stopped", "mode switches per attempt", "first motion right"], read_rows))
     if analysis.get("findings"):
         parts.append("<h2>The paper's findings, as the virtual study finds them</h2>")
         verdict = {True: "reproduced", False: "not reproduced", None: "cannot tell"}

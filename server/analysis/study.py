@@ -7,6 +7,7 @@ key, file and checksum so that every number in a table can be traced back to its
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -16,7 +17,10 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session as DBSession
 
+from control.controllers.evic import MODES as ALGORITHM1_MODES
 from control.errors import ConfigError
+from control.safety import SAFETY_MODES
+from control.tasks import make_task
 from server.analysis import stats
 from server.models import Participant, Session, Study, SurveyResponse, TrialAttempt
 from server.protocol.bundled import bundled_toml
@@ -213,9 +217,11 @@ def outcomes(db: DBSession, study: Study) -> dict[str, Any]:
         tried = sess.attempts(db, s)
         for a in tried:
             spec = a.spec
+            metrics = a.metrics or {}
             attempts.append(
-                {"participant": p.code, "condition": condition_of(study.kind, spec), "task": spec.get("task"), "simulated_as": spec.get("simulated_as"), "schedule_index": a.schedule_index}
-                | {"practice": a.schedule_index < 0, "state": a.state, "outcome": a.outcome}
+                {"participant": p.code, "condition": condition_of(study.kind, spec), "task": spec.get("task"), "direction": spec.get("direction"), "simulated_as": spec.get("simulated_as")}
+                | {"schedule_index": a.schedule_index, "practice": a.schedule_index < 0, "state": a.state, "outcome": a.outcome}
+                | {"sim_time_s": metrics.get("sim_time_s"), "follower_mode_changes": metrics.get("follower_mode_changes")}
             )
         gone = sess.exclusions(db, s, tried)
         for t in parts.schedule_of(db, s)["trials"] if gone else ():
@@ -224,11 +230,62 @@ def outcomes(db: DBSession, study: Study) -> dict[str, Any]:
     return outcome_summary(attempts, trial_rows(db, study), excluded)
 
 
+def _number(value: Any) -> float | None:
+    """A number, or the text of one from an export; None when there is none."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        return None
+    return out if math.isfinite(out) else None
+
+
+def _mode_timeline(value: Any) -> list[tuple[float, str]]:
+    """An attempt's ``follower_mode_changes`` ([{t, mode}], or its JSON text from an export)."""
+    if isinstance(value, str):
+        value = json.loads(value)
+    return [(float(c["t"]), str(c["mode"])) for c in value or []]
+
+
+def follower_reads(attempts: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """How a follower that reads Algorithm 1's intents (EVIC) read the leader over the given
+    attempts (each with ``task``, ``direction``, ``sim_time_s`` and ``follower_mode_changes``): the
+    share of the trials' time it spent in the task's own mode, in another motion, and stopped;
+    its mode switches per attempt; and how many attempts its first motion was the task's. None
+    when no attempt reports Algorithm 1's modes (NNPC, a person)."""
+    shares = {"task_mode": 0.0, "other_motion": 0.0, "stopped": 0.0}
+    switches, first_right, counted = 0, 0, 0
+    for a in attempts:
+        # The safety layer's stop (a rule, an e-stop) is a stop, as Algorithm 1's own.
+        timeline = [(t, "stop" if m.startswith(SAFETY_MODES) else m) for t, m in _mode_timeline(a.get("follower_mode_changes")) if m != "waiting"]
+        end = _number(a.get("sim_time_s"))
+        if end is None or not timeline or not all(m in ALGORITHM1_MODES for _, m in timeline):
+            continue
+        wanted = make_task(str(a["task"]), str(a["direction"])).algorithm1_label
+        counted += 1
+        switches += len(timeline) - 1
+        motions = [m for _, m in timeline if m != "stop"]
+        first_right += bool(motions) and motions[0] == wanted
+        for (t, mode), (t_next, _) in zip(timeline, [*timeline[1:], (end, "")], strict=True):
+            key = "stopped" if mode == "stop" else "task_mode" if mode == wanted else "other_motion"
+            shares[key] += max(0.0, t_next - t)
+    if not counted:
+        return None
+    total = sum(shares.values())
+    return {
+        "attempts": counted,
+        "share_of_time": {k: v / total if total > 0 else None for k, v in shares.items()},
+        "switches_per_attempt": switches / counted,
+        "first_motion_right": first_right,
+    }
+
+
 def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]], excluded: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """Per controller (or human condition) and task type: every attempt's outcome (completed,
     timed out, aborted, marked invalid), the scheduled trials excluded (``excluded``: their
     condition and task) and those never completed, and beside them the means of the analysed
-    trials. ``attempts`` are rows of the ``trials`` export."""
+    trials, and (``follower_reads``) how an Algorithm 1 follower read the leader in all of them.
+    ``attempts`` are rows of the ``trials`` export, with ``sim_time_s`` and
+    ``follower_mode_changes`` of the ``metrics`` export where known."""
     excluded = excluded or []
     summary: dict[str, Any] = {}
     for condition in sorted({str(a["condition"]) for a in [*attempts, *excluded]}):
@@ -268,5 +325,7 @@ def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]], 
                 "t90_mj_s": _mean(analysed, "t90_mj_s"),
                 # The paper's 90 % measure: the time the last 10 % (to the 95 % settle) took.
                 "after_90_s": float(np.mean([r["t_end_s"] - r["t_start_s"] - r["t90_s"] for r in span])) if span else None,
+                # How an Algorithm 1 follower (EVIC) read the leader in every attempt, failed ones too.
+                "follower_reads": follower_reads(scheduled),
             }
     return summary

@@ -114,10 +114,18 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
             assert cell["excluded"] == cell["never_completed"]
             assert cell["attempts"] == 2  # each scheduled trial once, whatever its outcome
             assert cell["never_completed"] == 2 - cell["completed"]
+            reads = cell["follower_reads"]
+            if controller == "nnpc":
+                assert reads is None  # NNPC has no Algorithm 1 modes to read with
+            else:  # EVIC's reading of both attempts, failed ones too
+                assert reads["attempts"] == 2
+                assert sum(reads["share_of_time"].values()) == pytest.approx(1.0)
     (learned,) = out["learned"].values()
     assert set(learned) == {"A", "B"}
     assert set(out["survey_means"]) == {"evic", "nnpc"}
-    assert "Controllers and human-human dyads" in Path(out["report"]).read_text()
+    page = Path(out["report"]).read_text()
+    assert "Controllers and human-human dyads" in page
+    assert "How the follower read the leader" in page  # EVIC's reading, in the report too
     assert out["resumed"] == []
     assert (tmp_path / "participants" / "00000.json").exists()
     # Resumed, the finished participant is kept (nothing runs again) and the results are the same.
@@ -354,3 +362,30 @@ def test_a_local_ray_gives_the_same_results_as_the_one_machine_path(tmp_path: Pa
     assert on_ray["survey_means"] == plain["survey_means"]
     assert list(on_ray["learned"].values()) == list(plain["learned"].values())
     assert sorted(p.name for p in (tmp_path / "ray" / "participants").glob("*.json")) == ["00000.json", "00001.json"]
+
+
+def test_follower_reads_say_how_long_evic_was_in_the_tasks_mode_in_every_attempt() -> None:
+    from server.analysis.study import follower_reads
+
+    rotation = {"task": "rotation", "direction": "ccw", "sim_time_s": "10.0"}  # as the export gives it
+    attempts: list[dict[str, Any]] = [
+        # Stopped 1 s, the right rotation 1 s, misread as a translation 6 s, the rotation again 2 s.
+        {
+            **rotation,
+            "follower_mode_changes": json.dumps(
+                [{"t": 0.0, "mode": "waiting"}, {"t": 0.0, "mode": "stop"}, {"t": 1.0, "mode": "right_rotation"}, {"t": 2.0, "mode": "left_translation"}, {"t": 8.0, "mode": "right_rotation"}]
+            ),
+        },
+        # First moved the wrong way, then the safety layer stopped it.
+        {**rotation, "follower_mode_changes": [{"t": 0.0, "mode": "left_rotation"}, {"t": 5.0, "mode": "safety_stop:wrench_limit"}]},
+        {**rotation, "follower_mode_changes": [{"t": 0.0, "mode": "nnpc:lstm"}]},  # not Algorithm 1's: left out
+        {**rotation, "follower_mode_changes": [{"t": 0.0, "mode": "hold"}]},  # a person's: left out
+        {**rotation, "follower_mode_changes": None},
+    ]
+    reads = follower_reads(attempts)
+    assert reads is not None
+    assert reads["attempts"] == 2
+    assert reads["share_of_time"] == pytest.approx({"task_mode": 3.0 / 20.0, "other_motion": 11.0 / 20.0, "stopped": 6.0 / 20.0})
+    assert reads["switches_per_attempt"] == pytest.approx((3 + 1) / 2)
+    assert reads["first_motion_right"] == 1
+    assert follower_reads(attempts[2:]) is None
