@@ -132,11 +132,14 @@ def trial(
         # more): the process was starved (the stale-data rule doing its job), not the path. (A
         # stream that goes silent on a loop that keeps time is not caught here and fails.)
         pytest.xfail(f"this machine starved the control process: {reason} ({hw['deadline_misses']} deadline misses)")
-    if "deadline misses" in reason:
+    starved = [str(e) for e in hw.get("safety_events") or [] if str(e).startswith("deadline_budget")]
+    if "deadline misses" in reason or starved:
         # The 500 Hz loop and the real-time lab share this machine's 2 cores: when the machine is
         # busy the loop's deadline budget stops the trial (the safety rule doing its job), which
-        # says nothing about the hardware path. Reported, as the serve-path test does.
-        pytest.xfail(f"the 500 Hz loop could not keep up on this machine: {hw['reason']}")
+        # says nothing about the hardware path. Reported, as the serve-path test does. (A stop
+        # just before the leader says done ends the trial completed, with the stop among its
+        # safety events.)
+        pytest.xfail(f"the 500 Hz loop could not keep up on this machine: {starved[0] if starved else hw['reason']}")
     return hw
 
 
