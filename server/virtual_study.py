@@ -584,7 +584,8 @@ def run_virtual_study(
 
 # The paper's stated findings (sections "Discussion" and "Conclusion"), as tests on the virtual
 # study's tables. Each says what the paper found; "reproduced" is whether the virtual study finds
-# the same (None: the virtual study has too few trials to tell, with the reason).
+# the same in every check (False as soon as one check fails; None while some cannot be judged,
+# with the reason and how many could).
 ALPHA = 0.05
 
 
@@ -600,14 +601,16 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
     controllers = [c for c in ("evic", "nnpc") if c in summary]
     out: list[dict[str, Any]] = []
 
-    def add(finding: str, source: str, checks: list[tuple[bool | None, dict[str, Any]]]) -> None:
+    def add(finding: str, source: str, checks: list[tuple[bool | None, dict[str, Any]]], why_none: str | None = None) -> None:
         # Each finding holds for all its checks: one check that fails refutes it, even where
         # others cannot be judged (a group without completed trials); it is reproduced only when
-        # every check can be judged and holds.
+        # every check can be judged and holds. ``why_none``: the reason when none can be judged.
         known = [ok for ok, _ in checks if ok is not None]
         reproduced = False if not all(known) else None if len(known) < len(checks) else True
         entry: dict[str, Any] = {"finding": finding, "source": source, "reproduced": reproduced, "checks_judged": len(known), "checks_held": sum(known), "checks_total": len(checks)}
-        if len(known) < len(checks):
+        if not known and why_none:
+            entry["why"] = why_none
+        elif len(known) < len(checks):
             entry["why"] = f"{len(checks) - len(known)} of {len(checks)} checks cannot be judged (a group with too few completed trials, or no p-value)"
         out.append({**entry, "checks": [{"holds": ok, **numbers} for ok, numbers in checks]})
 
@@ -649,11 +652,9 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
                     p = None if row is None else row.get("p")
                     checks.append((None if p is None else p < ALPHA, {"controller": c, "task": task, "metric": metric, "p": p}))
         name = "blind" if reference == "hhi_blind" else "sighted"
-        if checks and any(ok is not None for ok, _ in checks):
-            add(f"Both controllers differed statistically from {name} human-human dyads in MJE and MTM", "Discussion", checks)
-        elif reference == "hhi_sighted":
-            why = "no sighted human-human reference: run `comanip virtual-study --study hhi` and pass its reference.toml"
-            out.append({"finding": "Both controllers differed statistically from sighted human-human dyads in MJE and MTM", "source": "Discussion", "reproduced": None, "why": why})
+        if checks:
+            why = "no sighted human-human reference: run `comanip virtual-study --study hhi` and pass its reference.toml" if reference == "hhi_sighted" else None
+            add(f"Both controllers differed statistically from {name} human-human dyads in MJE and MTM", "Discussion", checks, why)
     if controllers:
         checks = []
         for c in controllers:
@@ -661,18 +662,9 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
                 after = summary[c][task].get("after_90_s")
                 blind = summary.get("blind", {}).get(task, {}).get("after_90_s")
                 checks.append((None if after is None or blind is None else after > blind, {"controller": c, "task": task, "after_90_s": after, "hhi_blind_after_90_s": blind}))
-        if any(ok is not None for ok, _ in checks):
-            add("The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads", "Discussion (Fig. fine)", checks)
-        else:
-            out.append(
-                {
-                    "finding": "The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads",
-                    "source": "Discussion (Fig. fine)",
-                    "reproduced": None,
-                    "why": "no human-human trials in this run to compare with (the paper's table has no 90 % measure)",
-                    "controllers_after_90_s": {c: {t: summary[c][t].get("after_90_s") for t in study_analysis.TASKS} for c in controllers},
-                }
-            )
+        # (Each check carries the controller's after_90_s, also when there is no blind one.)
+        why = "no human-human trials in this run to compare with (the paper's table has no 90 % measure)"
+        add("The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads", "Discussion (Fig. fine)", checks, why)
     surveys = {row["item"]: row for row in analysis.get("surveys", [])}
     by_controller = {v: k for k, v in labels.items()}
     la, lb = by_controller.get("evic"), by_controller.get("nnpc")

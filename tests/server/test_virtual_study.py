@@ -210,8 +210,15 @@ def test_findings_say_reproduced_only_when_every_check_holds_and_refuted_by_any_
     assert found["Both controllers were not statistically distinguishable from blind human-human dyads in completion time"]["reproduced"] is True
     assert found["Both controllers differed statistically from blind human-human dyads in MJE and MTM"]["reproduced"] is True
     # No sighted reference and no human 90 % measure in this run: said, not guessed.
-    assert found["Both controllers differed statistically from sighted human-human dyads in MJE and MTM"]["reproduced"] is None
-    assert found["The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads"]["reproduced"] is None
+    sighted = found["Both controllers differed statistically from sighted human-human dyads in MJE and MTM"]
+    fine = found["The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads"]
+    assert sighted["reproduced"] is None
+    assert "no sighted human-human reference" in sighted["why"]
+    assert fine["reproduced"] is None
+    assert "no human-human trials" in fine["why"]
+    assert {c["after_90_s"] for c in fine["checks"]} == {1.0}  # the controllers' own measure, still reported
+    # Every finding says how many of its checks could be judged, and held.
+    assert all({"checks_judged", "checks_held", "checks_total"} <= set(f) for f in found.values())
     summary["nnpc"]["rotation"]["mje"] = 200.0  # NNPC worse in one cell: not "all metrics"
     found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
     assert found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]["reproduced"] is False
