@@ -439,9 +439,7 @@ class HumanLeader(TwoHandedBody):
     def _maybe_adjust(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         """A settled board off the goal gets a short plan to it (the end-of-task fine adjustment)."""
         moving = not self._still(vx, vy, wz)
-        widen = tolerance_scale(self.adjustments)
-        off = math.hypot(x - self.goal[0], y - self.goal[1]) > GOAL_POSITION_TOL_M * widen or abs(wrap_angle(yaw - self.goal[2])) > GOAL_ANGLE_TOL_RAD * widen
-        if moving or not off or self.adjustments >= MAX_ADJUSTMENTS:
+        if moving or self._at_goal(x, y, yaw) or self.adjustments >= MAX_ADJUSTMENTS:
             self.settled_off_since = None
             return
         if self.settled_off_since is None:
@@ -459,14 +457,19 @@ class HumanLeader(TwoHandedBody):
         along = abs(vy) if self.task.kind == "translation" else abs(wz) * self.half_length
         return along < SETTLE_SPEED_MPS and abs(wz) < SETTLE_RATE_RADPS and math.hypot(vx, vy) < 4.0 * SETTLE_SPEED_MPS
 
+    def _at_goal(self, x: float, y: float, yaw: float) -> bool:
+        """The board within what the leader accepts as at the goal, after this trial's fine
+        adjustments (:func:`tolerance_scale`)."""
+        widen = tolerance_scale(self.adjustments)
+        goal = self.goal
+        return math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M * widen and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD * widen
+
     def _update_done(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         # A board settled at the goal is done whatever the plan still says (a fine adjustment
         # whose plan stalled on the partner's end while the board came to rest at the goal).
         if self.done or t < self.t_plan:
             return
-        goal = self.goal
-        widen = tolerance_scale(self.adjustments)
-        at_goal = math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M * widen and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD * widen
+        at_goal = self._at_goal(x, y, yaw)
         # After its last fine adjustment the person takes the board where it rests (the trial's
         # final error says how far off that was).
         given_up = self.adjustments >= MAX_ADJUSTMENTS and self.s >= 1.0
