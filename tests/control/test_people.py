@@ -194,18 +194,19 @@ def test_a_board_off_the_goal_is_done_only_within_the_widened_tolerance_or_after
     goal = np.array(_leader(aim_error_translation=0.0)[0].task.goal)
     off = goal - np.array([0.0, 0.2, 0.0])  # 4x the goal tolerance
     assert tolerance_scale(MAX_ADJUSTMENTS) * GOAL_POSITION_TOL_M < 0.2
-    for adjustments, done in ((MAX_ADJUSTMENTS - 1, False), (MAX_ADJUSTMENTS, True)):
-        leader, _, _ = _leader(aim_error_translation=0.0)
-        leader.adjustments, leader.s = adjustments, 1.0  # its last plan over, the board at rest
-        for k in range(300):  # 3 s
-            leader._update_done(leader.t_plan + 0.01 * k, off[0], off[1], off[2], 0.0, 0.0, 0.0)
-        assert leader.done is done, adjustments
-        near = goal - np.array([0.0, 0.9 * tolerance_scale(adjustments) * GOAL_POSITION_TOL_M, 0.0])
+
+    def done_at_rest(adjustments: int, pose: np.ndarray) -> bool:
+        """Whether a leader whose last plan is over says done with the board at rest at ``pose`` for 3 s."""
         leader, _, _ = _leader(aim_error_translation=0.0)
         leader.adjustments, leader.s = adjustments, 1.0
         for k in range(300):
-            leader._update_done(leader.t_plan + 0.01 * k, near[0], near[1], near[2], 0.0, 0.0, 0.0)
-        assert leader.done, adjustments
+            leader._update_done(leader.t_plan + 0.01 * k, pose[0], pose[1], pose[2], 0.0, 0.0, 0.0)
+        return bool(leader.done)
+
+    for adjustments, done in ((MAX_ADJUSTMENTS - 1, False), (MAX_ADJUSTMENTS, True)):
+        assert done_at_rest(adjustments, off) is done, adjustments
+        near = goal - np.array([0.0, 0.9 * tolerance_scale(adjustments) * GOAL_POSITION_TOL_M, 0.0])
+        assert done_at_rest(adjustments, near), adjustments
 
 
 def test_a_fine_adjustment_that_does_not_move_the_board_is_given_up():

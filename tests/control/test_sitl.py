@@ -330,6 +330,7 @@ def test_every_fault_ends_with_the_arms_holding_and_the_base_at_zero(clean: Sitl
     assert [f["name"] for f in faults] == [fault.split(":")[0]]
     record = faults[0]
     assert record["safe_after_s"] is not None, faults
+    print(f"{fault}: arms held {record['arms_hold_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s after the fault")
     assert record["arms_hold_after_s"] <= ARMS_HOLD_WITHIN_S[kind], record
     assert record["base_zero_after_s"] <= BASE_ZERO_WITHIN_S[kind], record
 

@@ -83,9 +83,10 @@ from control.backends.hardware.netft import DeviceError, NetFTCalibration, NetFT
 from control.backends.hardware.ros import BaxterBase
 from control.config import ArmConfig
 from control.errors import ConfigError
+from control.safety import SAFETY_MODES
 from control.types import BaseTwist, Command, FloatArray, JointSample, Observation, PoseSample, WrenchSample
 
-STOP_MODES = ("safety_stop", "estop", "stopped", "hold")
+STOP_MODES = (*SAFETY_MODES, "stopped", "hold")  # the safety layer's, and a held robot
 # The base's Twist is sent when it changes and renewed at least this often (base drivers take
 # cmd_vel at 50-100 Hz; their watchdog is 0.25 s or less). The arms are commanded every tick.
 TWIST_RENEW_S = 0.01
