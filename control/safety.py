@@ -74,6 +74,11 @@ class SafetyLayer:
         self.v = [0.0, 0.0, 0.0]
         self.a = [0.0, 0.0, 0.0]
         self.started_at: float | None = None
+        # The samples whose values were last checked: a sensor's sample stays the newest for
+        # several ticks (F/T at 100 Hz, motion capture at 200 Hz, the loop at 500 Hz), and what
+        # it holds cannot change, so only its age is judged again.
+        self._checked_ft: dict[str, object] = {}
+        self._checked_pose: object = None
 
     @property
     def stopped(self) -> bool:
@@ -104,12 +109,16 @@ class SafetyLayer:
                 if t - self.started_at > c.stale_ft_s:
                     self._trip(t, "stale_ft", f"no sample from F/T sensor {name!r} within {c.stale_ft_s} s")
                 continue
+            checked = self._checked_ft.get(name) is sample
             f, tq = sample.force_n, sample.torque_nm
-            if not all(math.isfinite(float(x)) for x in (*f, *tq)):
+            if not checked and not all(math.isfinite(float(x)) for x in (*f, *tq)):
                 self._trip(t, "non_finite_sensor", f"F/T sensor {name!r} reported a non-finite value")
                 continue
             if t - sample.t > c.stale_ft_s:
                 self._trip(t, "stale_ft", f"F/T sensor {name!r} silent for {t - sample.t:.3f} s (limit {c.stale_ft_s} s)")
+            if checked:
+                continue
+            self._checked_ft[name] = sample
             force = math.sqrt(float(f[0]) ** 2 + float(f[1]) ** 2 + float(f[2]) ** 2)
             torque = math.sqrt(float(tq[0]) ** 2 + float(tq[1]) ** 2 + float(tq[2]) ** 2)
             if force > c.max_force_n:
@@ -121,10 +130,13 @@ class SafetyLayer:
             if t - self.started_at > c.stale_pose_s:
                 self._trip(t, "stale_pose", f"no motion-capture sample within {c.stale_pose_s} s")
         else:
-            if not all(math.isfinite(float(x)) for x in (*pose.position_m, *pose.quaternion_xyzw)):
+            finite = pose is self._checked_pose or all(math.isfinite(float(x)) for x in (*pose.position_m, *pose.quaternion_xyzw))
+            if not finite:
                 self._trip(t, "non_finite_sensor", "motion capture reported a non-finite pose")
-            elif t - pose.t > c.stale_pose_s:
-                self._trip(t, "stale_pose", f"motion capture silent for {t - pose.t:.3f} s (limit {c.stale_pose_s} s)")
+            else:
+                self._checked_pose = pose
+                if t - pose.t > c.stale_pose_s:
+                    self._trip(t, "stale_pose", f"motion capture silent for {t - pose.t:.3f} s (limit {c.stale_pose_s} s)")
         tw = command.twist
         if not (math.isfinite(tw.vx_mps) and math.isfinite(tw.vy_mps) and math.isfinite(tw.wz_radps)):
             self._trip(t, "non_finite_command", f"controller commanded {tw}")

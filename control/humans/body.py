@@ -179,7 +179,7 @@ class TwoHandedBody:
         """Each hand's pull towards the person (N, >= 0) at ``t``, with the board ``towards_m``
         nearer the person than it expects: the more, the more of the pull it lets go."""
         self.tension_scale += 0.1 * (max(0.0, 1.0 - towards_m / TENSION_GIVE_M) - self.tension_scale)
-        return self.params.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.clip(1.0 + tension.step(), 0.0, PULL_MAX)
+        return self.params.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.minimum(np.maximum(1.0 + tension.step(), 0.0), PULL_MAX)
 
     def step(self, t: float, board: BoardState, history: BoardHistory) -> tuple[FloatArray, FloatArray]:
         """Hand forces (2x3, world) and their points of application (2x3, world)."""

@@ -403,7 +403,9 @@ class HumanLeader(TwoHandedBody):
         """While flexing for a roll cue the hands follow the board's roll instead of resisting it,
         so the cue torque reaches the partner whole (the hands keep the mean height)."""
         z = board.points_world(self.points_b)[:, 2]
-        self.targets[:, 2] = self.targets[:, 2].mean() + (z - z.mean())
+        heights = self.targets[:, 2]
+        # The means of two numbers written out (ndarray.mean's dispatch cost more than the rest).
+        heights[:] = (heights[0] + heights[1]) / 2.0 + (z - (z[0] + z[1]) / 2.0)
 
     def _maybe_restart(self, t: float, progress: float, x: float, y: float, yaw: float) -> None:
         """A board that has not moved on for STUCK_S while the leader signals and pulls: the leader

@@ -6,7 +6,8 @@ capture sample to the next (one step per new sample), and the 50-step prediction
 a copy of that state (the new sample's step gives the first predicted twist, 49 more give the
 rest): 50 LSTM steps per tick (``comanip bench nnpc`` counts them). The cell is fused: one matrix-vector
 product of ``[W_ih W_hh]`` with ``[x; h]`` per layer and step, gates reordered so the three
-sigmoids are one contiguous call. Everything is float32 and preallocated.
+sigmoids are one contiguous call (their rows stored negated, so the exponential reads the
+product as it is). Everything is float32 and preallocated.
 
 Its accuracy against the exact scheme is measured by ``comanip nnpc eval``; its speed by
 ``comanip bench nnpc``.
@@ -25,6 +26,27 @@ from control.nnpc.model import HORIZON, NNPCWeights, load_model
 F32 = NDArray[np.float32]
 
 
+class _State:
+    """One copy of the network's state, laid out for the fused cell: per layer the vector
+    ``[x; h]`` its matrix-vector product reads (``h`` is its second half, written in place by the
+    step) and the cell ``c``; views of both made once."""
+
+    def __init__(self, layers: int, hidden: int) -> None:
+        self.xh = np.zeros((layers, 2 * hidden), dtype=np.float32)
+        self.c = np.zeros((layers, hidden), dtype=np.float32)
+        self.x_in = [self.xh[i, :hidden] for i in range(layers)]
+        self.h = [self.xh[i, hidden:] for i in range(layers)]
+        self.cl = [self.c[i] for i in range(layers)]
+
+    def copy_from(self, other: _State) -> None:
+        self.xh[:] = other.xh
+        self.c[:] = other.c
+
+    def zero(self) -> None:
+        self.xh[:] = 0.0
+        self.c[:] = 0.0
+
+
 class LSTMPredictor(TwistPredictor):
     """Streaming iterated prediction with the trained network (see the module docstring)."""
 
@@ -35,23 +57,26 @@ class LSTMPredictor(TwistPredictor):
         h = weights.hidden
         self.hidden = h
         self.layers = weights.layers
-        # Reorder torch's (i, f, g, o) gate rows to (i, f, o, g): one sigmoid over 3H rows.
+        # Reorder torch's (i, f, g, o) gate rows to (i, f, o, g): one exponential over 3H rows.
+        # The sigmoid rows are stored negated, so ``exp`` reads ``-(W [x; h] + b)`` straight from
+        # the product (negation is exact: the same numbers as negating after it).
         order = np.concatenate([np.arange(0, 2 * h), np.arange(3 * h, 4 * h), np.arange(2 * h, 3 * h)])
-        self.w = [np.ascontiguousarray(np.concatenate([weights.w_ih[i], weights.w_hh[i]], axis=1)[order]) for i in range(self.layers)]
-        self.b = [weights.b[i][order].copy() for i in range(self.layers)]
+        sign = np.ones(4 * h, dtype=np.float32)
+        sign[: 3 * h] = -1.0
+        self.w = [np.ascontiguousarray(np.concatenate([weights.w_ih[i], weights.w_hh[i]], axis=1)[order] * sign[:, None]) for i in range(self.layers)]
+        self.b = [(weights.b[i][order] * sign).astype(np.float32) for i in range(self.layers)]
         self.w_in = weights.w_in
         self.b_in = weights.b_in
         self.w_out = weights.w_out
         self.b_out = weights.b_out
         self.mean = weights.standardisation.mean.astype(np.float32)
         self.std = weights.standardisation.std.astype(np.float32)
-        self._xh = [np.zeros(2 * h, dtype=np.float32) for _ in range(self.layers)]
         self._gates = np.zeros(4 * h, dtype=np.float32)
-        self._z = np.zeros(h, dtype=np.float32)
-        self.h = np.zeros((self.layers, h), dtype=np.float32)
-        self.c = np.zeros((self.layers, h), dtype=np.float32)
-        self._h2 = np.zeros_like(self.h)
-        self._c2 = np.zeros_like(self.c)
+        g = self._gates
+        self._sig, self._i, self._f, self._o, self._g = g[: 3 * h], g[:h], g[h : 2 * h], g[2 * h : 3 * h], g[3 * h :]
+        self._ig = np.zeros(h, dtype=np.float32)
+        self.state = _State(self.layers, h)  # carried from one motion-capture sample to the next
+        self._rollout = _State(self.layers, h)  # the prediction's copy
         self.next = np.zeros(6, dtype=np.float32)
         self.steps = 0
         self.steps_run = 0  # every LSTM step taken, pushes and predictions (for the benchmark)
@@ -63,60 +88,53 @@ class LSTMPredictor(TwistPredictor):
         return cls(load_model(path))
 
     def reset(self) -> None:
-        self.h[:] = 0.0
-        self.c[:] = 0.0
+        self.state.zero()
         self.next[:] = 0.0
         self.steps = 0
 
-    def _step(self, x: F32, h: F32, c: F32, out: F32) -> F32:
-        """One network step on standardised ``x``: updates ``h``, ``c`` in place; writes the next step."""
+    def _step(self, x: F32, state: _State, out: F32) -> F32:
+        """One network step on standardised ``x``: updates ``state`` in place; writes the next step."""
         self.steps_run += 1
-        hid = self.hidden
-        z = self._z
+        z = state.x_in[0]
         np.matmul(self.w_in, x, out=z)
         z += self.b_in
         np.maximum(z, 0.0, out=z)
-        gates = self._gates
-        inp = z
+        gates, sig, gi, gf, go, gg, ig = self._gates, self._sig, self._i, self._f, self._o, self._g, self._ig
+        last = self.layers - 1
         for layer in range(self.layers):
-            xh = self._xh[layer]
-            xh[:hid] = inp
-            xh[hid:] = h[layer]
-            np.matmul(self.w[layer], xh, out=gates)
+            np.matmul(self.w[layer], state.xh[layer], out=gates)
             gates += self.b[layer]
-            sig = gates[: 3 * hid]
-            np.negative(sig, out=sig)
             np.exp(sig, out=sig)
             sig += 1.0
             np.reciprocal(sig, out=sig)
-            g = gates[3 * hid :]
-            np.tanh(g, out=g)
-            cl = c[layer]
-            cl *= sig[hid : 2 * hid]
-            cl += sig[:hid] * g
-            hl = h[layer]
+            np.tanh(gg, out=gg)
+            cl = state.cl[layer]
+            cl *= gf
+            np.multiply(gi, gg, out=ig)
+            cl += ig
+            hl = state.h[layer]
             np.tanh(cl, out=hl)
-            hl *= sig[2 * hid : 3 * hid]
-            inp = hl
-        np.matmul(self.w_out, inp, out=out)
+            hl *= go
+            if layer < last:
+                state.x_in[layer + 1][:] = hl
+        np.matmul(self.w_out, state.h[last], out=out)
         out += self.b_out
         out += x
         return out
 
     def push(self, twist: NDArray[np.floating]) -> None:
         x = ((np.asarray(twist, dtype=np.float32) - self.mean) / self.std).astype(np.float32)
-        self._step(x, self.h, self.c, self.next)
+        self._step(x, self.state, self.next)
         self.steps += 1
 
     def predict_all(self, horizon_steps: int = HORIZON) -> NDArray[np.float64]:
         """The next ``horizon`` twists (physical units), from a copy of the carried state."""
-        h2, c2 = self._h2, self._c2
-        h2[:] = self.h
-        c2[:] = self.c
+        rollout = self._rollout
+        rollout.copy_from(self.state)
         traj = self.trajectory
         traj[0] = self.next
         for k in range(1, horizon_steps):
-            self._step(traj[k - 1], h2, c2, traj[k])
+            self._step(traj[k - 1], rollout, traj[k])
         return (traj[:horizon_steps] * self.std + self.mean).astype(np.float64)
 
     def predict(self, horizon_steps: int) -> NDArray[np.float64]:

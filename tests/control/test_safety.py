@@ -106,3 +106,36 @@ def test_safety_parameters_are_validated_by_name():
 
     with pytest.raises(ConfigError, match=r"safety\.max_force_n"):
         SafetyConfig(max_force_n=0.0)
+
+
+def test_a_sample_held_over_several_ticks_is_judged_once_for_its_values_and_every_tick_for_its_age():
+    # A sensor's newest sample stays in the observation for several ticks (F/T 100 Hz, mocap
+    # 200 Hz, loop 500 Hz): the layer checks its values once, but its age on every tick, and
+    # judges it afresh after a reset.
+    cfg = SafetyConfig(max_force_n=100.0, stale_ft_s=0.05, stale_pose_s=0.05)
+    held = obs(0.0)
+    layer = SafetyLayer(cfg)
+    command = Command(twist=BaseTwist(0.2, 0.0, 0.0))
+    for k in range(20):  # 38 ms: still fresh
+        layer.filter(Observation(**{**held.__dict__, "t": k * DT}), command, DT)
+    assert layer.events == []
+    layer.filter(Observation(**{**held.__dict__, "t": 0.06}), command, DT)
+    assert layer.fault == "stale_ft"
+
+    strong = obs(0.0, force=(0.0, 0.0, 140.0))
+    layer = SafetyLayer(cfg)
+    layer.filter(strong, command, DT)
+    assert layer.fault == "wrench_limit"
+    layer.reset()
+    layer.filter(Observation(**{**strong.__dict__, "t": DT}), command, DT)
+    assert layer.fault == "wrench_limit"  # the same sample object, judged again after the reset
+    assert [e.rule for e in layer.events] == ["wrench_limit", "wrench_limit"]
+
+    # A pose held while its age grows trips on staleness, not before.
+    layer = SafetyLayer(SafetyConfig(stale_ft_s=1.0, stale_pose_s=0.05))
+    fresh_ft = {name: WrenchSample(t=0.0, force_n=np.array([0.0, 0.0, 20.0]), torque_nm=np.zeros(3), seq=1) for name in ("left", "right")}
+    for k in range(40):
+        t = k * DT
+        layer.filter(Observation(**{**held.__dict__, "t": t, "ft": fresh_ft}), command, DT)
+        assert layer.stopped == (t > 0.05)
+    assert layer.fault == "stale_pose"

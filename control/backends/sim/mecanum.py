@@ -56,17 +56,18 @@ class MecanumDrive:
         """
         r, k = self.r, self.k
         vx, vy, kw = command.vx_mps, command.vy_mps, k * command.wz_radps
-        target = [(vx - vy - kw) / r, (vx + vy + kw) / r, (vx + vy - kw) / r, (vx - vy + kw) / r]
-        peak = max(abs(w) for w in target)
+        t0, t1, t2, t3 = (vx - vy - kw) / r, (vx + vy + kw) / r, (vx + vy - kw) / r, (vx - vy + kw) / r
+        peak = max(abs(t0), abs(t1), abs(t2), abs(t3))
         if peak > self.max_speed:
             scale = self.max_speed / peak
-            target = [w * scale for w in target]
-        delta = [a - b for a, b in zip(target, self.wheels, strict=True)]
-        step = max(abs(d) for d in delta)
+            t0, t1, t2, t3 = t0 * scale, t1 * scale, t2 * scale, t3 * scale
+        w0, w1, w2, w3 = self.wheels
+        d0, d1, d2, d3 = t0 - w0, t1 - w1, t2 - w2, t3 - w3
+        step = max(abs(d0), abs(d1), abs(d2), abs(d3))
         limit = self.max_accel * dt
         if step > limit:
             scale = limit / step
-            delta = [d * scale for d in delta]
-        w = self.wheels = [a + b for a, b in zip(self.wheels, delta, strict=True)]
+            d0, d1, d2, d3 = d0 * scale, d1 * scale, d2 * scale, d3 * scale
+        w = self.wheels = [w0 + d0, w1 + d1, w2 + d2, w3 + d3]
         q = r / 4.0
         return BaseTwist(q * (w[0] + w[1] + w[2] + w[3]), q * (-w[0] + w[1] + w[2] - w[3]), q * (-w[0] + w[1] - w[2] + w[3]) / k)
