@@ -531,7 +531,8 @@ def run_virtual_study(
     surveys = [{**s, "label": s.get("label") or "HHI"} for res in results for s in res["surveys"]]  # a dyad study's survey has no controller label
     labels = results[0]["labels"]
     t_report = time.perf_counter()
-    analysis = {"study": STUDY_KEY, "trials": rows, **study_analysis.tables(rows, surveys, study_analysis.references(reference), labels=labels)}
+    refs = study_analysis.references(reference)
+    analysis = {"study": STUDY_KEY, "trials": rows, **study_analysis.tables(rows, surveys, refs, labels=labels)}
     written_reference = None
     if study == "hhi":
         written_reference = root / "reference.toml"
@@ -540,7 +541,7 @@ def run_virtual_study(
     # Every session ran to its end, so each scheduled trial never completed was excluded (its
     # attempts reached the study's limit).
     summary = outcome_summary(all_attempts, rows, excluded=never_completed_slots(all_attempts))
-    found = findings(analysis, summary, labels)
+    found = findings(analysis, summary, labels, refs)
     report = write_report({**analysis, "outcomes": summary, "findings": found}, root / "report", title=f"Virtual study: {participants} simulated participants (seed {seed})")
     report_s = time.perf_counter() - t_report
     survey_means = {labels.get(s_label, s_label): {row["item"]: row[s_label]["mean"] for row in analysis["surveys"]} for s_label in analysis["survey_labels"]}
@@ -596,8 +597,10 @@ def _sig(analysis: dict[str, Any], task: str, metric: str, a: str, b: str) -> di
     return None
 
 
-def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str, str]) -> list[dict[str, Any]]:
-    """For each of the paper's findings: whether the virtual study reproduces it, with the numbers."""
+def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str, str], refs: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
+    """For each of the paper's findings: whether the virtual study reproduces it, with the numbers.
+    ``refs``: the human-human reference values (:func:`server.analysis.study.references`), read
+    where this run has no dyads of its own (the 90 % measure of blind dyads)."""
     controllers = [c for c in ("evic", "nnpc") if c in summary]
     out: list[dict[str, Any]] = []
 
@@ -661,9 +664,14 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
             for task in study_analysis.TASKS:
                 after = summary[c][task].get("after_90_s")
                 blind = summary.get("blind", {}).get(task, {}).get("after_90_s")
-                checks.append((None if after is None or blind is None else after > blind, {"controller": c, "task": task, "after_90_s": after, "hhi_blind_after_90_s": blind}))
+                source = "this run"
+                if blind is None:
+                    blind = ((refs or {}).get("blind", {}).get(task, {}).get("after_90_s") or {}).get("mean")
+                    source = "reference"
+                numbers = {"controller": c, "task": task, "after_90_s": after, "hhi_blind_after_90_s": blind, "hhi_blind_from": source if blind is not None else None}
+                checks.append((None if after is None or blind is None else after > blind, numbers))
         # (Each check carries the controller's after_90_s, also when there is no blind one.)
-        why = "no human-human trials in this run to compare with (the paper's table has no 90 % measure)"
+        why = "no blind human-human 90 % measure: no dyads in this run and none in the reference (the paper withholds its own; run `comanip virtual-study --study hhi` and pass its reference.toml)"
         add("The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads", "Discussion (Fig. fine)", checks, why)
     surveys = {row["item"]: row for row in analysis.get("surveys", [])}
     by_controller = {v: k for k, v in labels.items()}

@@ -173,11 +173,25 @@ def reference_toml(rows: list[dict[str, Any]], source: str) -> str:
                 continue
             lines.append(f"\n[{condition}.{task}]")
             lines.append(f"n = {len(mine)}")
-            for m in TABLE_METRICS:
-                d = stats.describe(r[m] for r in mine)
+            columns = {m: [r[m] for r in mine] for m in TABLE_METRICS}
+            # The 90 % measure too (the paper withholds its own): the human-robot study's finding
+            # on fine adjustments is judged against these dyads' (``after_90_s``).
+            columns["after_90_s"] = [v for v in (after_90_s(r) for r in mine) if v is not None]
+            for m, values in columns.items():
+                d = stats.describe(values)
                 if d["n"] >= 2:
                     lines.append(f"{m} = [{d['mean']!r}, {d['std']!r}]")
     return "\n".join(lines) + "\n"
+
+
+def after_90_s(row: dict[str, Any]) -> float | None:
+    """The paper's 90 % measure of one trial: the time its last 10 % took, from the 90 % crossing
+    to the 95 % settle (``t_end_s - t_start_s - t90_s``); ``None`` where a time is missing."""
+    times = (row.get("t_end_s"), row.get("t_start_s"), row.get("t90_s"))
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in times):
+        return None
+    end, start, t90 = (float(v) for v in times)  # type: ignore[arg-type]
+    return end - start - t90
 
 
 def _mean(rows: list[dict[str, Any]], key: str) -> float | None:
@@ -303,7 +317,7 @@ def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]], 
             timeout = [a for a in scheduled if a.get("outcome") == "timeout"]
             invalid = [a for a in scheduled if a["state"] == "invalid"]
             aborted = [a for a in scheduled if a["state"] == "aborted" and a.get("outcome") != "timeout"]
-            span = [r for r in analysed if isinstance(r.get("t_end_s"), (int, float)) and isinstance(r.get("t_start_s"), (int, float)) and isinstance(r.get("t90_s"), (int, float))]
+            span = [v for v in (after_90_s(r) for r in analysed) if v is not None]
             summary[condition][task] = {
                 "attempts": len(scheduled),
                 "completed": len(done),
@@ -324,7 +338,7 @@ def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]], 
                 "t90_s": _mean(analysed, "t90_s"),
                 "t90_mj_s": _mean(analysed, "t90_mj_s"),
                 # The paper's 90 % measure: the time the last 10 % (to the 95 % settle) took.
-                "after_90_s": float(np.mean([r["t_end_s"] - r["t_start_s"] - r["t90_s"] for r in span])) if span else None,
+                "after_90_s": float(np.mean(span)) if span else None,
                 # How an Algorithm 1 follower (EVIC) read the leader in every attempt, failed ones too.
                 "follower_reads": follower_reads(scheduled),
             }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import tempfile
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,7 @@ import pytest
 
 from control.errors import ComanipError
 from control.humans.adaptation import BOUNDS
-from server.analysis.study import references
+from server.analysis.study import reference_toml, references
 from server.cli import main
 from server.protocol.studies import HHIStudy, HRIStudy, parse_study
 from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, dispatch, findings, outcome_summary, partner_of, run_virtual_study, study_toml
@@ -215,8 +216,23 @@ def test_findings_say_reproduced_only_when_every_check_holds_and_refuted_by_any_
     assert sighted["reproduced"] is None
     assert "no sighted human-human reference" in sighted["why"]
     assert fine["reproduced"] is None
-    assert "no human-human trials" in fine["why"]
+    assert "no blind human-human 90 % measure" in fine["why"]
     assert {c["after_90_s"] for c in fine["checks"]} == {1.0}  # the controllers' own measure, still reported
+    # The 90 % measure of simulated blind dyads, from the reference a `--study hhi` run writes.
+    dyad = {"condition": "blind", "mje": 1.0, "mtm": 2.0, "completion_time_s": 6.0, "avg_lateral_velocity": 0.1, "avg_angular_velocity": 0.1, "t_start_s": 1.0, "t_end_s": 7.0}
+    dyads = [{**dyad, "task": t, "t90_s": 5.0 + 0.2 * k} for t in ("translation", "rotation") for k in range(3)]
+    with tempfile.TemporaryDirectory() as where:
+        path = Path(where) / "reference.toml"
+        path.write_text(reference_toml(dyads, "test dyads"))
+        refs = references(path)
+    assert refs["blind"]["rotation"]["after_90_s"]["mean"] == pytest.approx(0.8)  # 6 s in all, 5.0-5.4 s to 90 %
+    fine = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"}, refs)}[fine["finding"]]
+    assert fine["reproduced"] is True  # the controllers' 1.0 s against the dyads' 0.8 s
+    assert [(c["hhi_blind_after_90_s"], c["hhi_blind_from"]) for c in fine["checks"]] == [(pytest.approx(0.8), "reference")] * 4
+    summary["evic"]["translation"]["after_90_s"] = 0.5  # one controller quicker in its last 10 %
+    fine = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"}, refs)}[fine["finding"]]
+    assert fine["reproduced"] is False
+    summary["evic"]["translation"]["after_90_s"] = 1.0
     # Every finding says how many of its checks could be judged, and held.
     assert all({"checks_judged", "checks_held", "checks_total"} <= set(f) for f in found.values())
     summary["nnpc"]["rotation"]["mje"] = 200.0  # NNPC worse in one cell: not "all metrics"
