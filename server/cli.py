@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     source = triggers.add_mutually_exclusive_group(required=True)
     source.add_argument("--simulate", type=int, metavar="DYADS", help="simulate this many blind dyads per task direction in the lab")
     source.add_argument("--trials", nargs="+", metavar="FILE", help="recorded human-human trial files (.arrows; the leader's sensors)")
-    triggers.add_argument("--out", required=True, help="directory for triggers.json, triggers.png and evic_thresholds.toml")
+    triggers.add_argument("--out", default="artifacts/triggers", help="directory for triggers.json, triggers.png and evic_thresholds.toml (default: artifacts/triggers)")
     triggers.add_argument("--json", action="store_true")
     triggers.set_defaults(handler=triggers_command)
     calibrate = sub.add_parser("calibrate", help="the simulated people against the paper's blind human-human data, cell by cell (--fit: fit their population)")

@@ -187,10 +187,9 @@ def reference_toml(rows: list[dict[str, Any]], source: str) -> str:
 def after_90_s(row: dict[str, Any]) -> float | None:
     """The paper's 90 % measure of one trial: the time its last 10 % took, from the 90 % crossing
     to the 95 % settle (``t_end_s - t_start_s - t90_s``); ``None`` where a time is missing."""
-    times = (row.get("t_end_s"), row.get("t_start_s"), row.get("t90_s"))
-    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in times):
+    end, start, t90 = (_number(row.get(k)) for k in ("t_end_s", "t_start_s", "t90_s"))
+    if end is None or start is None or t90 is None:
         return None
-    end, start, t90 = (float(v) for v in times)  # type: ignore[arg-type]
     return end - start - t90
 
 

@@ -244,14 +244,25 @@ def test_torque_triggers_give_group_means_window_tests_and_evic_thresholds(tmp_p
 
 
 @pytest.mark.slow
-def test_triggers_cli_on_simulated_blind_dyads(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["triggers", "--simulate", "2", "--out", str(tmp_path), "--json"]) == 0
+def test_triggers_cli_on_simulated_blind_dyads(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["triggers", "--simulate", "2", "--json"]) == 0  # as the issue writes it: --out has a default
     out = json.loads(capsys.readouterr().out)
     assert set(out["groups"]) == set(triggers.GROUPS)
     assert all(g["n"] == 2 for g in out["groups"].values())
-    EVICConfig(**tomllib.loads((tmp_path / "evic_thresholds.toml").read_text())["evic"])
-    assert (tmp_path / "triggers.png").exists()
+    written = tmp_path / "artifacts" / "triggers"
+    EVICConfig(**tomllib.loads((written / "evic_thresholds.toml").read_text())["evic"])
+    assert (written / "triggers.png").exists()
     assert main(["triggers", "--simulate", "1", "--out", str(tmp_path)]) == 2
+
+
+def test_triggers_needs_no_out_directory(capsys: pytest.CaptureFixture[str]) -> None:
+    # `comanip triggers --simulate N` runs as written (its files go to artifacts/triggers); what
+    # is refused here is one dyad, not a missing --out.
+    assert main(["triggers", "--simulate", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "--simulate needs at least 2 dyads" in err
+    assert "--out" not in err
 
 
 def test_bench_analysis_reports_its_time(capsys: pytest.CaptureFixture[str]) -> None:
