@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -25,16 +26,50 @@ TENSION_GIVE_M = 0.04
 PLAN_SPEED_SCALE_MPS = 0.05
 
 
+IDENTITY_3 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
 class BoardState:
-    """The board's true state, updated in place by the lab each physics step (world frame)."""
+    """The board's true state in the world frame, set by the lab each physics step (:meth:`set`).
+
+    It is kept as the plain float tuples pybullet gives (``p``; ``m``, the rotation matrix,
+    row-major; ``v``; ``w``), which the per-tick arithmetic of the hands and grips reads: on
+    3-vectors numpy's per-call cost would be most of it. The arrays (``position``, ``rotation``,
+    ``velocity``, ``angular_velocity``) are built from them when first read after a step.
+    """
+
+    __slots__ = ("_arrays", "m", "p", "t", "v", "w", "yaw")
 
     def __init__(self) -> None:
-        self.t = 0.0
-        self.position = np.zeros(3)
-        self.rotation = np.eye(3)
-        self.velocity = np.zeros(3)
-        self.angular_velocity = np.zeros(3)
-        self.yaw = 0.0
+        self.set(0.0, (0.0, 0.0, 0.0), IDENTITY_3, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+    def set(self, t: float, p: Sequence[float], m: Sequence[float], v: Sequence[float], w: Sequence[float]) -> None:
+        """The state at ``t``: position, rotation matrix (9, row-major), velocity, angular velocity."""
+        self.t = t
+        self.p, self.m, self.v, self.w = p, m, v, w
+        self.yaw = math.atan2(m[3], m[0])
+        self._arrays: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
+
+    def _built(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        if self._arrays is None:
+            self._arrays = (np.array(self.p, dtype=float), np.array(self.m, dtype=float).reshape(3, 3), np.array(self.v, dtype=float), np.array(self.w, dtype=float))
+        return self._arrays
+
+    @property
+    def position(self) -> FloatArray:
+        return self._built()[0]
+
+    @property
+    def rotation(self) -> FloatArray:
+        return self._built()[1]
+
+    @property
+    def velocity(self) -> FloatArray:
+        return self._built()[2]
+
+    @property
+    def angular_velocity(self) -> FloatArray:
+        return self._built()[3]
 
     def points_world(self, points_b: FloatArray) -> FloatArray:
         return self.position + points_b @ self.rotation.T
@@ -53,14 +88,8 @@ class BoardHistory:
         self.count = 0
 
     def push(self, board: BoardState) -> None:
-        row = self.rows[self.count % self.size]
-        row[0] = board.t
-        row[1] = board.position[0]
-        row[2] = board.position[1]
-        row[3] = board.yaw
-        row[4] = board.velocity[0]
-        row[5] = board.velocity[1]
-        row[6] = board.angular_velocity[2]
+        p, v = board.p, board.v
+        self.rows[self.count % self.size] = (board.t, p[0], p[1], board.yaw, v[0], v[1], board.w[2])
         self.count += 1
 
     def delayed(self, delay_s: float) -> FloatArray:
@@ -152,6 +181,7 @@ class TwoHandedBody:
     def __init__(self, params: ParticipantParams, points_b: FloatArray, dt: float, think_hz: float = 100.0) -> None:
         self.params = params
         self.points_b = points_b
+        self._points_b = [tuple(p) for p in np.asarray(points_b, dtype=float).tolist()]
         self.dt = dt
         self.every = max(1, round(1.0 / (think_hz * dt)))
         self.think_dt = self.every * dt
@@ -182,36 +212,51 @@ class TwoHandedBody:
         return self.params.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.minimum(np.maximum(1.0 + tension.step(), 0.0), PULL_MAX)
 
     def step(self, t: float, board: BoardState, history: BoardHistory) -> tuple[FloatArray, FloatArray]:
-        """Hand forces (2x3, world) and their points of application (2x3, world)."""
+        """Hand forces (2x3, world) and their points of application (2x3, world).
+
+        Plain floats on the board's tuples (:class:`BoardState`): this runs every 2 ms tick, and
+        on 3-vectors numpy's per-call cost would be most of it."""
         if self.tick % self.every == 0:
             self.think(t, board, history)
         self.tick += 1
-        points = board.points_world(self.points_b)
-        velocities = board.point_velocities(points)
-        spring = (self.k * self.stiffness_scale) * (self.targets - points)
-        damping = self.d * (self.target_velocity - velocities)
-        if self.compliance > 0.0:
-            n = self.compliant_axis
-            spring -= self.compliance * np.outer(spring @ n, n)
-            damping -= self.compliance * np.outer(damping @ n, n)
-        # The limit is on pulling the board along where the person wants to go (beyond it the
-        # person waits); holding the board against a motion it does not want goes further.
-        # The limit moves smoothly between the two with the angle between the pull and the hand's
-        # planned motion (a step in it would be a step in force).
-        tv = self.target_velocity
-        for i in (0, 1):
-            lateral = math.hypot(spring[i, 0], spring[i, 1])
-            if lateral <= self.max_spring:
-                continue
-            along = (spring[i, 0] * tv[i, 0] + spring[i, 1] * tv[i, 1]) / (lateral * (math.hypot(tv[i, 0], tv[i, 1]) + PLAN_SPEED_SCALE_MPS))
-            limit = self.max_spring * (1.0 + (RESIST_FACTOR - 1.0) * min(1.0, max(0.0, 0.5 - along)))
-            if lateral > limit:
-                spring[i, :2] *= limit / lateral
-        forces = spring + damping + self.feedforward
-        self.last_spring = spring
-        self.last_forces = forces
+        (px, py, pz), m, (vx, vy, vz), (wx, wy, wz) = board.p, board.m, board.v, board.w
+        scale = self.stiffness_scale
+        kx, ky, kz = self.k.tolist()
+        kx, ky, kz = kx * scale, ky * scale, kz * scale
+        dx, dy, dz = self.d.tolist()
+        compliance = self.compliance
+        nx, ny, nz = self.compliant_axis.tolist() if compliance > 0.0 else (0.0, 0.0, 0.0)
+        max_spring = self.max_spring
+        points, springs, forces = [], [], []
+        for b, target, tv, ff in zip(self._points_b, self.targets.tolist(), self.target_velocity.tolist(), self.feedforward.tolist(), strict=True):
+            # The handle in the world, and its velocity v + w x r.
+            rx, ry, rz = m[0] * b[0] + m[1] * b[1] + m[2] * b[2], m[3] * b[0] + m[4] * b[1] + m[5] * b[2], m[6] * b[0] + m[7] * b[1] + m[8] * b[2]
+            point = [px + rx, py + ry, pz + rz]
+            sx, sy, sz = kx * (target[0] - point[0]), ky * (target[1] - point[1]), kz * (target[2] - point[2])
+            ex = dx * (tv[0] - (vx + wy * rz - wz * ry))
+            ey = dy * (tv[1] - (vy + wz * rx - wx * rz))
+            ez = dz * (tv[2] - (vz + wx * ry - wy * rx))
+            if compliance > 0.0:
+                along_s, along_d = compliance * (sx * nx + sy * ny + sz * nz), compliance * (ex * nx + ey * ny + ez * nz)
+                sx, sy, sz = sx - along_s * nx, sy - along_s * ny, sz - along_s * nz
+                ex, ey, ez = ex - along_d * nx, ey - along_d * ny, ez - along_d * nz
+            # The limit is on pulling the board along where the person wants to go (beyond it the
+            # person waits); holding the board against a motion it does not want goes further.
+            # The limit moves smoothly between the two with the angle between the pull and the
+            # hand's planned motion (a step in it would be a step in force).
+            lateral = math.hypot(sx, sy)
+            if lateral > max_spring:
+                along = (sx * tv[0] + sy * tv[1]) / (lateral * (math.hypot(tv[0], tv[1]) + PLAN_SPEED_SCALE_MPS))
+                limit = max_spring * (1.0 + (RESIST_FACTOR - 1.0) * min(1.0, max(0.0, 0.5 - along)))
+                if lateral > limit:
+                    sx, sy = sx * (limit / lateral), sy * (limit / lateral)
+            points.append(point)
+            springs.append([sx, sy, sz])
+            forces.append([sx + ex + ff[0], sy + ey + ff[1], sz + ez + ff[2]])
+        self.last_spring = np.array(springs)
+        self.last_forces = out = np.array(forces)
         self.targets += self.target_velocity * self.dt
-        return forces, points
+        return out, np.array(points)
 
 
 def hand_impedance(

@@ -160,8 +160,8 @@ def _leader(kind: str = "translation", direction: str = "left", **params: Any) -
 
 def _hold(leader, board, history, pose, t0: float, seconds: float) -> float:
     """The board held still at ``pose`` (x, y, yaw) while the leader thinks, from ``t0``."""
-    board.position[:] = (pose[0], pose[1], 0.8)
-    board.yaw = pose[2]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    board.set(t0, (pose[0], pose[1], 0.8), (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     t = t0
     while t < t0 + seconds and not leader.done:
         board.t = t
@@ -254,7 +254,7 @@ def test_a_new_start_moves_the_hands_there_without_a_step_in_force():
     leader, board, history = _leader(aim_error_translation=0.0)
     t, step = 0.0, 0.0
     last: np.ndarray | None = None
-    board.position[:] = (0.0, 0.0, 0.8)
+    board.set(t, (0.0, 0.0, 0.8), board.m, board.v, board.w)
     while t < 8.0 and leader.restarts == 0:
         board.t = t
         for _ in range(5):
@@ -294,9 +294,7 @@ def test_a_follower_lets_its_pull_go_while_the_board_comes_towards_it():
         board, history = BoardState(), BoardHistory(0.002)
         t = 0.0
         while t < 3.0:
-            board.t = t
-            board.position[:] = (speed * t, 0.0, 0.8)
-            board.velocity[:] = (speed, 0.0, 0.0)
+            board.set(t, (speed * t, 0.0, 0.8), board.m, (speed, 0.0, 0.0), board.w)
             for _ in range(5):
                 history.push(board)
             follower.think(t, board, history)

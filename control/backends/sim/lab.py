@@ -61,11 +61,6 @@ class Grip:
     quat_b: tuple[float, ...]
 
 
-def _add_cross(v: Any, w: Any, r: Any) -> tuple[float, float, float]:
-    """``v + w x r`` for 3-sequences."""
-    return (v[0] + w[1] * r[2] - w[2] * r[1], v[1] + w[2] * r[0] - w[0] * r[2], v[2] + w[0] * r[1] - w[1] * r[0])
-
-
 def _quat_mul(a: Any, b: Any) -> tuple[float, float, float, float]:
     """Hamilton product of (x, y, z, w) quaternions: the rotation ``R(a) R(b)``."""
     ax, ay, az, aw = a
@@ -211,14 +206,15 @@ class SimLab:
         self.arm_joints = [joints[f"{side}_{n}"] for side in SIDES for n in ARM_JOINTS]
         self.movable = sorted(self.base_joints + self.arm_joints)
         self.arm_index = np.array([self.movable.index(j) for j in self.arm_joints])
+        self._arm_list = self.arm_index.tolist()
         self.wrist_links = {side: links[f"{side}_wrist"] for side in SIDES}
         self.link_index = links  # the links pybullet keeps (fixed ones are merged into them)
         self._visual_source = (source, share, torso)
         self._visual_parts: list[Any] | None = None
         arm = cfg.arm
-        self.q_cmd = np.array(arm.q_cmd_left_rad + arm.q_cmd_right_rad)
-        self.kp = np.array(arm.kp_nm_per_rad * 2)
-        self.kd = np.array(arm.kd_nms_per_rad * 2)
+        self.set_arm_q_cmd(np.array(arm.q_cmd_left_rad + arm.q_cmd_right_rad))
+        self.kp = [float(v) for v in arm.kp_nm_per_rad * 2]
+        self.kd = [float(v) for v in arm.kd_nms_per_rad * 2]
         self.zeros = [0.0] * len(self.movable)
 
         # Base so that the grippers' midpoint is at the board's +X end, facing the leader.
@@ -253,7 +249,7 @@ class SimLab:
                 quat_b=tuple(child_quat),
             )
             self.sensor_points_b[side] = np.array(child_pos)
-        self.grip_wrench = {side: np.zeros(6) for side in self.grips}
+        self.grip_wrench: dict[str, tuple[float, ...]] = {side: (0.0,) * 6 for side in self.grips}
         self._grip_links = [grip.link for grip in self.grips.values()]
 
     def _gripper_reach(self, text: str) -> FloatArray:
@@ -297,23 +293,17 @@ class SimLab:
 
     # -- stepping ---------------------------------------------------------------------------
     def _read_board(self) -> None:
-        pb, s = self._pb, self.board_state
-        pos, quat = pb.getBasePositionAndOrientation(self.board_id, physicsClientId=self.client)
-        lin, ang = pb.getBaseVelocity(self.board_id, physicsClientId=self.client)
-        m = pb.getMatrixFromQuaternion(quat)
-        s.t = self.t
-        s.position[:] = pos
-        s.rotation.flat[:] = m
-        s.velocity[:] = lin
-        s.angular_velocity[:] = ang
-        s.yaw = math.atan2(m[3], m[0])
+        pb, client = self._pb, self.client
+        pos, quat = pb.getBasePositionAndOrientation(self.board_id, physicsClientId=client)
+        lin, ang = pb.getBaseVelocity(self.board_id, physicsClientId=client)
+        self.board_state.set(self.t, pos, pb.getMatrixFromQuaternion(quat), lin, ang)
         self.board_quat = quat
 
     def apply_hand_forces(self, forces: FloatArray, points: FloatArray) -> None:
         """Apply a (2, 3) set of world-frame hand forces at world points for this step only."""
-        pb = self._pb
-        for i in range(forces.shape[0]):
-            pb.applyExternalForce(self.board_id, -1, forces[i].tolist(), points[i].tolist(), pb.WORLD_FRAME, physicsClientId=self.client)
+        pb, board, client, world = self._pb, self.board_id, self.client, self._pb.WORLD_FRAME
+        for force, point in zip(forces.tolist(), points.tolist(), strict=True):
+            pb.applyExternalForce(board, -1, force, point, world, physicsClientId=client)
 
     def record_leader_wrenches(self, forces: FloatArray, points: FloatArray) -> None:
         """Without a robot the F/T sensors sit under the leader's hands, as in the HHI study."""
@@ -335,6 +325,8 @@ class SimLab:
         self.channels.ft[side].append(sample)
 
     def _robot_pre_step(self, command: BaseTwist) -> None:
+        """The base's wheels, then the arms' torques: Eq. torque_imp plus gravity compensation,
+        in plain floats (14 joints are too few for numpy's per-call cost to pay off)."""
         pb, client = self._pb, self.client
         achieved = self.drive.step(command, self.dt)
         self.channels.base_cmd += 1
@@ -346,74 +338,79 @@ class SimLab:
         self.base_twist = achieved
         states = pb.getJointStates(self.robot_id, self.movable, physicsClientId=client)
         q = [st[0] for st in states]
-        qd = np.array([st[1] for st in states])
         self.base_pose = np.array(q[:3])
-        qa = np.array(q)[self.arm_index]
-        qda = qd[self.arm_index]
+        index = self._arm_list
+        qa = [q[i] for i in index]
+        qda = [states[i][1] for i in index]
         if self.arm_effort is not None:
             gravity = np.asarray(pb.calculateInverseDynamics(self.robot_id, q, self.zeros, self.zeros, physicsClientId=client))[self.arm_index]
-            tau = self.arm_effort(qa, qda, gravity)
+            tau = self.arm_effort(np.array(qa), np.array(qda), gravity).tolist()
         else:
-            tau = self.kp * (self.q_cmd - qa) - self.kd * qda  # Eq. torque_imp
+            tau = [kp * (qc - x) - kd * xd for kp, qc, x, kd, xd in zip(self.kp, self._q_cmd, qa, self.kd, qda, strict=True)]  # Eq. torque_imp
             if self.config.arm.gravity_compensation:
                 gravity = pb.calculateInverseDynamics(self.robot_id, q, self.zeros, self.zeros, physicsClientId=client)
-                tau += np.asarray(gravity)[self.arm_index]
-        pb.setJointMotorControlArray(self.robot_id, self.arm_joints, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=client)
+                tau = [x + gravity[i] for x, i in zip(tau, index, strict=True)]
+        pb.setJointMotorControlArray(self.robot_id, self.arm_joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=client)
         if self.joint_gate.due(self.t):
             noise = self.rng.normal(0.0, self.config.sensors.joint_position_noise_rad, 14)
-            self.last_joints = JointSample(t=self.t, q_rad=qa + noise, qd_radps=qda, tau_nm=tau)
+            self.last_joints = JointSample(t=self.t, q_rad=np.array(qa) + noise, qd_radps=np.array(qda), tau_nm=np.array(tau))
             self.channels.joints += 1
 
     def _apply_grips(self) -> None:
         """Spring-damper grips: force and torque on the board at each handle, the opposite on the wrist.
 
-        Written with plain floats: this runs twice every tick and numpy's per-call cost on
-        3-vectors would dominate it. The orientation error is that of ``R_grip R_handle^T``
-        (``R_grip = R_com R_off``, ``R_handle = R_board R_b``) as the vee of its skew part,
-        ``sin(angle) axis``, which for the error quaternion ``q_e = (v, w)`` is ``2 w v``.
+        Written with plain floats on the board's tuples: this runs twice every tick and numpy's
+        per-call cost on 3-vectors would dominate it. The orientation error is that of
+        ``R_grip R_handle^T`` (``R_grip = R_com R_off``, ``R_handle = R_board R_b``) as the vee of
+        its skew part, ``sin(angle) axis``, which for the error quaternion ``q_e = (v, w)`` is
+        ``2 w v``.
         """
         pb, client, g = self._pb, self.client, self.config.grip
         board = self.board_state
-        rb = board.rotation.tolist()
-        bp = board.position.tolist()
-        bv = board.velocity.tolist()
-        bw = board.angular_velocity.tolist()
+        (bx, by, bz), m, (bvx, bvy, bvz), (bwx, bwy, bwz) = board.p, board.m, board.v, board.w
         bq = self.board_quat
-        k, c, kr, cr = g.stiffness_npm, g.damping_nspm, g.rotational_stiffness_nmprad, g.rotational_damping_nmsprad
+        k, c, kr2, cr = g.stiffness_npm, g.damping_nspm, 2.0 * g.rotational_stiffness_nmprad, g.rotational_damping_nmsprad
         apply_force, apply_torque, world, board_id, robot_id = pb.applyExternalForce, pb.applyExternalTorque, pb.WORLD_FRAME, self.board_id, self.robot_id
         states = pb.getLinkStates(robot_id, self._grip_links, computeLinkVelocity=1, physicsClientId=client)
         for (side, grip), state in zip(self.grips.items(), states, strict=True):
-            rc = pb.getMatrixFromQuaternion(state[1])
-            o = grip.offset
-            arm = (rc[0] * o[0] + rc[1] * o[1] + rc[2] * o[2], rc[3] * o[0] + rc[4] * o[1] + rc[5] * o[2], rc[6] * o[0] + rc[7] * o[1] + rc[8] * o[2])
-            cp, cv, cw = state[0], state[6], state[7]
-            p_grip = (cp[0] + arm[0], cp[1] + arm[1], cp[2] + arm[2])
-            v_grip = _add_cross(cv, cw, arm)
-            q = grip.point
-            lever = (rb[0][0] * q[0] + rb[0][1] * q[1] + rb[0][2] * q[2], rb[1][0] * q[0] + rb[1][1] * q[1] + rb[1][2] * q[2], rb[2][0] * q[0] + rb[2][1] * q[1] + rb[2][2] * q[2])
-            p_handle = (bp[0] + lever[0], bp[1] + lever[1], bp[2] + lever[2])
-            v_handle = _add_cross(bv, bw, lever)
-            force = [k * (p_grip[i] - p_handle[i]) + c * (v_grip[i] - v_handle[i]) for i in (0, 1, 2)]
+            (cx, cy, cz), cq, (cvx, cvy, cvz), (cwx, cwy, cwz) = state[0], state[1], state[6], state[7]
+            rc = pb.getMatrixFromQuaternion(cq)
+            ox, oy, oz = grip.offset
+            ax, ay, az = rc[0] * ox + rc[1] * oy + rc[2] * oz, rc[3] * ox + rc[4] * oy + rc[5] * oz, rc[6] * ox + rc[7] * oy + rc[8] * oz
+            p_grip = [cx + ax, cy + ay, cz + az]
+            qx, qy, qz = grip.point
+            lx, ly, lz = m[0] * qx + m[1] * qy + m[2] * qz, m[3] * qx + m[4] * qy + m[5] * qz, m[6] * qx + m[7] * qy + m[8] * qz
+            p_handle = [bx + lx, by + ly, bz + lz]
+            # Spring on the offset, damper on the relative velocity of the two points (v + w x r).
+            fx = k * (p_grip[0] - p_handle[0]) + c * ((cvx + cwy * az - cwz * ay) - (bvx + bwy * lz - bwz * ly))
+            fy = k * (p_grip[1] - p_handle[1]) + c * ((cvy + cwz * ax - cwx * az) - (bvy + bwz * lx - bwx * lz))
+            fz = k * (p_grip[2] - p_handle[2]) + c * ((cvz + cwx * ay - cwy * ax) - (bvz + bwx * ly - bwy * lx))
             hx, hy, hz, hw = _quat_mul(bq, grip.quat_b)
-            ex, ey, ez, ew = _quat_mul(_quat_mul(state[1], grip.quat_com), (-hx, -hy, -hz, hw))
-            torque = [2.0 * kr * ew * ex + cr * (cw[0] - bw[0]), 2.0 * kr * ew * ey + cr * (cw[1] - bw[1]), 2.0 * kr * ew * ez + cr * (cw[2] - bw[2])]
-            apply_force(board_id, -1, force, p_handle, world, physicsClientId=client)
-            apply_torque(board_id, -1, torque, world, physicsClientId=client)
-            apply_force(robot_id, grip.link, [-force[0], -force[1], -force[2]], p_grip, world, physicsClientId=client)
-            apply_torque(robot_id, grip.link, [-torque[0], -torque[1], -torque[2]], world, physicsClientId=client)
-            wrench = self.grip_wrench[side]
-            for i in range(3):  # into the board frame: R_board^T
-                wrench[i] = rb[0][i] * force[0] + rb[1][i] * force[1] + rb[2][i] * force[2]
-                wrench[3 + i] = rb[0][i] * torque[0] + rb[1][i] * torque[1] + rb[2][i] * torque[2]
+            ex, ey, ez, ew = _quat_mul(_quat_mul(cq, grip.quat_com), (-hx, -hy, -hz, hw))
+            tx, ty, tz = kr2 * ew * ex + cr * (cwx - bwx), kr2 * ew * ey + cr * (cwy - bwy), kr2 * ew * ez + cr * (cwz - bwz)
+            apply_force(board_id, -1, [fx, fy, fz], p_handle, world, physicsClientId=client)
+            apply_torque(board_id, -1, [tx, ty, tz], world, physicsClientId=client)
+            apply_force(robot_id, grip.link, [-fx, -fy, -fz], p_grip, world, physicsClientId=client)
+            apply_torque(robot_id, grip.link, [-tx, -ty, -tz], world, physicsClientId=client)
+            # Into the board frame: R_board^T.
+            self.grip_wrench[side] = (
+                m[0] * fx + m[3] * fy + m[6] * fz,
+                m[1] * fx + m[4] * fy + m[7] * fz,
+                m[2] * fx + m[5] * fy + m[8] * fz,
+                m[0] * tx + m[3] * ty + m[6] * tz,
+                m[1] * tx + m[4] * ty + m[7] * tz,
+                m[2] * tx + m[5] * ty + m[8] * tz,
+            )
 
     def _robot_post_step(self) -> None:
         for side in self.grips:
             model = self.ft_models[side]
             if model.gate.due(self.t):
-                self._store_ft(side, model.measure(self.t, self.grip_wrench[side]))
+                self._store_ft(side, model.measure(self.t, np.array(self.grip_wrench[side])))
 
     def set_arm_q_cmd(self, q_cmd: FloatArray) -> None:
         self.q_cmd = np.array(q_cmd, dtype=float)
+        self._q_cmd = self.q_cmd.tolist()
 
     def step(self, hands: list[tuple[FloatArray, FloatArray]], command: BaseTwist | None = None) -> None:
         """Advance the world one tick with the given hand forces and base command."""
@@ -435,7 +432,7 @@ class SimLab:
         self.history.push(self.board_state)
         if self.with_robot:
             self._robot_post_step()
-        self.mocap.push(self.t, self.board_state.position, self.board_quat)
+        self.mocap.push(self.t, self.board_state.p, self.board_quat)
         pose = self.mocap.sample(self.t)
         if pose is not None:
             self.last_pose = pose

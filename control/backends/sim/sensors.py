@@ -7,6 +7,7 @@ and stamps the sample with that clock. No wall clock is read anywhere.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -57,23 +58,29 @@ class ForceTorqueModel:
 
 
 class MocapModel:
-    """Board pose from motion capture: delayed by a latency, with position and angle noise."""
+    """Board pose from motion capture: delayed by a latency, with position and angle noise.
+
+    The true poses of the last few steps are kept as plain float tuples (a ring of
+    ``(t, x, y, z, qx, qy, qz, qw)``): the lab pushes one every 2 ms tick, and a sample reads two.
+    """
 
     def __init__(self, config: SensorConfig, rng: np.random.Generator, dt: float) -> None:
         self.config = config
         self.rng = rng
         self.gate = RateGate(config.mocap_rate_hz, dt)
         self.dt = dt
-        size = round(config.mocap_latency_s / dt) + 2
-        self.buffer = np.zeros((size, 8))
+        self.size = round(config.mocap_latency_s / dt) + 2
+        self.buffer: list[tuple[float, ...]] = [(0.0,) * 8] * self.size
         self.count = 0
         self.seq = 0
+        # One draw of standard normals per sample, scaled: position noise, then (if any) half the
+        # angle noise (the same numbers as drawing each with its own ``normal`` call).
+        angle = config.mocap_angle_noise_rad
+        self._noise_scale = np.array([config.mocap_position_noise_m] * 3 + ([0.5 * angle] * 3 if angle > 0.0 else []))
 
-    def push(self, t: float, position: FloatArray, quaternion: FloatArray | tuple[float, ...]) -> None:
-        row = self.buffer[self.count % self.buffer.shape[0]]
-        row[0] = t
-        row[1:4] = position
-        row[4:8] = quaternion
+    def push(self, t: float, position: Sequence[float], quaternion: Sequence[float]) -> None:
+        """The board's true pose at ``t``: position and quaternion (x, y, z, w)."""
+        self.buffer[self.count % self.size] = (t, *position, *quaternion)
         self.count += 1
 
     def sample(self, t: float) -> PoseSample | None:
@@ -87,23 +94,23 @@ class MocapModel:
             return None
         stamp = self.gate.scheduled
         target = stamp - self.config.mocap_latency_s
-        size = self.buffer.shape[0]
+        size, buffer = self.size, self.buffer
         newest = self.count - 1
         oldest = max(0, self.count - size)
-        back = math.ceil((float(self.buffer[newest % size, 0]) - target) / self.dt - 1e-9)
+        back = math.ceil((buffer[newest % size][0] - target) / self.dt - 1e-9)
         k = min(max(newest - back, oldest), newest)
-        # Plain floats from here (a 200 Hz sample of 8 numbers: numpy's per-call cost dominated it).
-        a = self.buffer[k % size].tolist()
-        b = self.buffer[min(k + 1, newest) % size].tolist()
+        # Plain floats (a 200 Hz sample of 8 numbers: numpy's per-call cost dominated it).
+        a = buffer[k % size]
+        b = buffer[min(k + 1, newest) % size]
         w = 0.0 if b[0] <= a[0] else min(max((target - a[0]) / (b[0] - a[0]), 0.0), 1.0)
         sign = 1.0 if a[4] * b[4] + a[5] * b[5] + a[6] * b[6] + a[7] * b[7] >= 0.0 else -1.0
         q = [a[i] + w * (sign * b[i] - a[i]) for i in (4, 5, 6, 7)]
         norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         quat = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
-        noise = self.rng.normal(0.0, self.config.mocap_position_noise_m, 3).tolist()
+        noise = (self._noise_scale * self.rng.standard_normal(self._noise_scale.shape[0])).tolist()
         position = np.array([a[i] + w * (b[i] - a[i]) + noise[i - 1] for i in (1, 2, 3)])
-        if self.config.mocap_angle_noise_rad > 0.0:
-            hx, hy, hz = (0.5 * self.rng.normal(0.0, self.config.mocap_angle_noise_rad, 3)).tolist()
+        if len(noise) > 3:
+            hx, hy, hz = noise[3:]
             n = math.sqrt(hx * hx + hy * hy + hz * hz + 1.0)
             quat = _quat_mul_floats(quat, (hx / n, hy / n, hz / n, 1.0 / n))
         self.seq += 1
