@@ -5,9 +5,9 @@ predicted steps: 7,500 LSTM steps per tick. Here the LSTM's state is carried fro
 capture sample to the next (one step per new sample), and the 50-step prediction continues from
 a copy of that state (the new sample's step gives the first predicted twist, 49 more give the
 rest): 50 LSTM steps per tick (``comanip bench nnpc`` counts them). The cell is fused: one matrix-vector
-product of ``[W_ih W_hh]`` with ``[x; h]`` per layer and step, gates reordered so the three
-sigmoids are one contiguous call (their rows stored negated, so the exponential reads the
-product as it is). Everything is float32 and preallocated.
+product of ``[W_ih W_hh]`` with ``[x; h]`` per layer and step, read where the state lies (no
+vector is copied), and one tanh for all four gates (the sigmoids' rows stored halved:
+``sigmoid(z) = (1 + tanh(z / 2)) / 2``). Everything is float32 and preallocated.
 
 Its accuracy against the exact scheme is measured by ``comanip nnpc eval``; its speed by
 ``comanip bench nnpc``.
@@ -27,24 +27,33 @@ F32 = NDArray[np.float32]
 
 
 class _State:
-    """One copy of the network's state, laid out for the fused cell: per layer the vector
-    ``[x; h]`` its matrix-vector product reads (``h`` is its second half, written in place by the
-    step) and the cell ``c``; views of both made once."""
+    """One copy of the network's state, laid out so that no step copies a vector.
+
+    ``chain`` holds ``[x0; h0; h1; ...]``: layer ``k`` reads the window ``[h_{k-1}; h_k]`` (its
+    input and its own last output, ``x0`` for layer 0) as one contiguous vector, which is what the
+    fused ``[W_ih W_hh]`` product takes, and writes its new ``h_k`` in place. Per layer ``cell``
+    holds ``[c; g; f; i; o]``: the product writes the gates behind the carried cell ``c``, so that
+    ``[f; i] * [c; g]`` is one multiplication and ``c = f c + i g`` the sum of its halves."""
 
     def __init__(self, layers: int, hidden: int) -> None:
-        self.xh = np.zeros((layers, 2 * hidden), dtype=np.float32)
-        self.c = np.zeros((layers, hidden), dtype=np.float32)
-        self.x_in = [self.xh[i, :hidden] for i in range(layers)]
-        self.h = [self.xh[i, hidden:] for i in range(layers)]
-        self.cl = [self.c[i] for i in range(layers)]
+        h = hidden
+        self.chain = np.zeros((layers + 1) * h, dtype=np.float32)
+        self.cell = np.zeros((layers, 5 * h), dtype=np.float32)
+        self.x0 = self.chain[:h]
+        self.h_last = self.chain[layers * h :]
+        # Per layer: (window, gates, sigmoids, [f; i], [c; g], c, h, o).
+        self.views = [
+            (self.chain[k * h : (k + 2) * h], cell[h:], cell[2 * h :], cell[2 * h : 4 * h], cell[: 2 * h], cell[:h], self.chain[(k + 1) * h : (k + 2) * h], cell[4 * h :])
+            for k, cell in enumerate(self.cell)
+        ]
 
     def copy_from(self, other: _State) -> None:
-        self.xh[:] = other.xh
-        self.c[:] = other.c
+        self.chain[:] = other.chain
+        self.cell[:] = other.cell
 
     def zero(self) -> None:
-        self.xh[:] = 0.0
-        self.c[:] = 0.0
+        self.chain[:] = 0.0
+        self.cell[:] = 0.0
 
 
 class LSTMPredictor(TwistPredictor):
@@ -57,24 +66,25 @@ class LSTMPredictor(TwistPredictor):
         h = weights.hidden
         self.hidden = h
         self.layers = weights.layers
-        # Reorder torch's (i, f, g, o) gate rows to (i, f, o, g): one exponential over 3H rows.
-        # The sigmoid rows are stored negated, so ``exp`` reads ``-(W [x; h] + b)`` straight from
-        # the product (negation is exact: the same numbers as negating after it).
-        order = np.concatenate([np.arange(0, 2 * h), np.arange(3 * h, 4 * h), np.arange(2 * h, 3 * h)])
-        sign = np.ones(4 * h, dtype=np.float32)
-        sign[: 3 * h] = -1.0
-        self.w = [np.ascontiguousarray(np.concatenate([weights.w_ih[i], weights.w_hh[i]], axis=1)[order] * sign[:, None]) for i in range(self.layers)]
-        self.b = [(weights.b[i][order] * sign).astype(np.float32) for i in range(self.layers)]
+        # Reorder torch's (i, f, g, o) gate rows to (g, f, i, o) and halve the sigmoids' rows and
+        # biases (exact: a power of two), so that one tanh gives all four gates:
+        # sigmoid(z) = (1 + tanh(z / 2)) / 2.
+        order = np.concatenate([np.arange(2 * h, 3 * h), np.arange(h, 2 * h), np.arange(0, h), np.arange(3 * h, 4 * h)])
+        scale = np.full(4 * h, 0.5, dtype=np.float32)
+        scale[:h] = 1.0
+        self.w = [np.ascontiguousarray((np.concatenate([weights.w_ih[i], weights.w_hh[i]], axis=1)[order] * scale[:, None]).astype(np.float32)) for i in range(self.layers)]
+        self.b = [(weights.b[i][order] * scale).astype(np.float32) for i in range(self.layers)]
         self.w_in = weights.w_in
         self.b_in = weights.b_in
         self.w_out = weights.w_out
         self.b_out = weights.b_out
         self.mean = weights.standardisation.mean.astype(np.float32)
         self.std = weights.standardisation.std.astype(np.float32)
-        self._gates = np.zeros(4 * h, dtype=np.float32)
-        g = self._gates
-        self._sig, self._i, self._f, self._o, self._g = g[: 3 * h], g[:h], g[h : 2 * h], g[2 * h : 3 * h], g[3 * h :]
-        self._ig = np.zeros(h, dtype=np.float32)
+        # Constants as vectors: numpy takes a vector operand faster than a scalar one.
+        self._half = np.full(3 * h, 0.5, dtype=np.float32)
+        self._zero = np.zeros(h, dtype=np.float32)
+        self._product = np.zeros(2 * h, dtype=np.float32)
+        self._fc, self._ig = self._product[:h], self._product[h:]
         self.state = _State(self.layers, h)  # carried from one motion-capture sample to the next
         self._rollout = _State(self.layers, h)  # the prediction's copy
         self.next = np.zeros(6, dtype=np.float32)
@@ -95,29 +105,22 @@ class LSTMPredictor(TwistPredictor):
     def _step(self, x: F32, state: _State, out: F32) -> F32:
         """One network step on standardised ``x``: updates ``state`` in place; writes the next step."""
         self.steps_run += 1
-        z = state.x_in[0]
+        z = state.x0
         np.matmul(self.w_in, x, out=z)
         z += self.b_in
-        np.maximum(z, 0.0, out=z)
-        gates, sig, gi, gf, go, gg, ig = self._gates, self._sig, self._i, self._f, self._o, self._g, self._ig
-        last = self.layers - 1
-        for layer in range(self.layers):
-            np.matmul(self.w[layer], state.xh[layer], out=gates)
-            gates += self.b[layer]
-            np.exp(sig, out=sig)
-            sig += 1.0
-            np.reciprocal(sig, out=sig)
-            np.tanh(gg, out=gg)
-            cl = state.cl[layer]
-            cl *= gf
-            np.multiply(gi, gg, out=ig)
-            cl += ig
-            hl = state.h[layer]
-            np.tanh(cl, out=hl)
-            hl *= go
-            if layer < last:
-                state.x_in[layer + 1][:] = hl
-        np.matmul(self.w_out, state.h[last], out=out)
+        np.maximum(z, self._zero, out=z)
+        product, fc, ig, half = self._product, self._fc, self._ig, self._half
+        for w, b, (window, gates, sig, fi, cg, c, h, o) in zip(self.w, self.b, state.views, strict=True):
+            np.matmul(w, window, out=gates)
+            gates += b
+            np.tanh(gates, out=gates)
+            sig *= half
+            sig += half
+            np.multiply(fi, cg, out=product)
+            np.add(fc, ig, out=c)
+            np.tanh(c, out=h)
+            h *= o
+        np.matmul(self.w_out, state.h_last, out=out)
         out += self.b_out
         out += x
         return out
