@@ -92,10 +92,12 @@ class BoardHistory:
         self.rows[self.count % self.size] = (board.t, p[0], p[1], board.yaw, v[0], v[1], board.w[2])
         self.count += 1
 
-    def delayed(self, delay_s: float) -> FloatArray:
-        """The row recorded ``delay_s`` ago (the oldest one if the history is shorter)."""
+    def delayed(self, delay_s: float) -> list[float]:
+        """The row recorded ``delay_s`` ago (the oldest one if the history is shorter), as floats
+        (``HISTORY_FIELDS``: the arithmetic of a person's brain on numpy scalars cost it twice)."""
         back = min(round(delay_s / self.dt), self.count - 1, self.size - 1)
-        return self.rows[(self.count - 1 - back) % self.size]
+        row: list[float] = self.rows[(self.count - 1 - back) % self.size].tolist()
+        return row
 
 
 class OUNoise:
@@ -116,24 +118,36 @@ class OUNoise:
 class SmoothNoise:
     """Slow fluctuations (std ``sigma``) with a bounded rate: two cascaded first-order stages of
     time constant ``tau_s`` each. (A single Ornstein-Uhlenbeck stage has a white derivative: as a
-    hand force its rate, and so the MTM, would be set by the analysis' low-pass, not the person.)"""
+    hand force its rate, and so the MTM, would be set by the analysis' low-pass, not the person.)
+
+    Its state is plain floats (a person's brain steps it at 100 Hz on a few numbers, where numpy's
+    per-call cost was most of it); :meth:`step` gives an array of ``shape``, :meth:`values` the
+    same numbers flat."""
 
     def __init__(self, rng: np.random.Generator, sigma: float, tau_s: float, dt: float, shape: tuple[int, ...]) -> None:
         self.rng = rng
+        self.shape = shape
+        self.n = math.prod(shape)
         self.a = math.exp(-dt / tau_s)
         a = self.a
         # Var(stage 2) = Var(stage 1) (1 + a^2) / (1 + a)^2 for identical stages.
         var1 = sigma * sigma * (1.0 + a) ** 2 / (1.0 + a * a)
         self.b = math.sqrt(var1 * (1.0 - a * a))
-        self.x = np.zeros(shape)
-        self.value = np.zeros(shape)
+        self._x = [0.0] * self.n
+        self._value = [0.0] * self.n
+
+    def advance(self, z: list[float]) -> list[float]:
+        """One step driven by the standard normals ``z`` (flat, ``n`` of them)."""
+        a, b, c = self.a, self.b, 1.0 - self.a
+        x = self._x = [xi * a + b * zi for xi, zi in zip(self._x, z, strict=True)]
+        value = self._value = [vi * a + c * xi for vi, xi in zip(self._value, x, strict=True)]
+        return value
+
+    def values(self) -> list[float]:
+        return self.advance(self.rng.standard_normal(self.n).tolist())
 
     def step(self) -> FloatArray:
-        self.x *= self.a
-        self.x += self.b * self.rng.standard_normal(self.x.shape)
-        self.value *= self.a
-        self.value += (1.0 - self.a) * self.x
-        return self.value
+        return np.array(self.values()).reshape(self.shape)
 
 
 class HandNoise:
@@ -141,7 +155,10 @@ class HandNoise:
     :mod:`control.humans.params`): physiological tremor, a resonance near 10 Hz (std
     ``tremor_n``), plus slow postural drift below ~2 Hz (Ornstein-Uhlenbeck, 0.5 s, std
     ``drift_n``). White noise at the brain's rate, as the previous model had, puts most of its
-    power in the torque *rate* and so in the MTM even while the board stands still."""
+    power in the torque *rate* and so in the MTM even while the board stands still.
+
+    Plain floats, as :class:`SmoothNoise`; the tremor's and the drift's normals in one draw (the
+    same numbers, in the same order, as a draw for each)."""
 
     TREMOR_HZ = 10.0
     TREMOR_DAMPING = 0.2
@@ -149,23 +166,28 @@ class HandNoise:
 
     def __init__(self, rng: np.random.Generator, tremor: float, drift: float, dt: float, shape: tuple[int, ...]) -> None:
         self.rng = rng
+        self.shape = shape
+        self.n = math.prod(shape)
         w = 2.0 * math.pi * self.TREMOR_HZ * dt
         r = math.exp(-self.TREMOR_DAMPING * 2.0 * math.pi * self.TREMOR_HZ * dt)
         self.a1, self.a2 = 2.0 * r * math.cos(w * math.sqrt(max(1.0 - self.TREMOR_DAMPING**2, 0.0))), -r * r
         # Stationary variance of the AR(2) per unit input variance.
         gain = (1.0 - self.a2) / ((1.0 + self.a2) * ((1.0 - self.a2) ** 2 - self.a1**2))
         self.b_tremor = tremor / math.sqrt(gain) if gain > 0 else 0.0
-        self.x1 = np.zeros(shape)
-        self.x2 = np.zeros(shape)
+        self._x1 = [0.0] * self.n
+        self._x2 = [0.0] * self.n
         self.drift = SmoothNoise(rng, drift, self.DRIFT_TAU_S, dt, shape)
-        self.value = np.zeros(shape)
+
+    def values(self) -> list[float]:
+        """One step, flat (``n`` numbers)."""
+        n, a1, a2, b = self.n, self.a1, self.a2, self.b_tremor
+        z = self.rng.standard_normal(2 * n).tolist()
+        x = [a1 * p + a2 * q + b * zi for p, q, zi in zip(self._x1, self._x2, z[:n], strict=True)]
+        self._x2, self._x1 = self._x1, x
+        return [xi + di for xi, di in zip(x, self.drift.advance(z[n:]), strict=True)]
 
     def step(self) -> FloatArray:
-        x = self.a1 * self.x1 + self.a2 * self.x2 + self.b_tremor * self.rng.standard_normal(self.x1.shape)
-        self.x2 = self.x1
-        self.x1 = x
-        np.add(x, self.drift.step(), out=self.value)
-        return self.value
+        return np.array(self.values()).reshape(self.shape)
 
 
 class TwoHandedBody:
@@ -205,11 +227,12 @@ class TwoHandedBody:
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
         raise NotImplementedError
 
-    def anterior_pull(self, t: float, towards_m: float, tension: SmoothNoise) -> FloatArray:
+    def anterior_pull(self, t: float, towards_m: float, tension: SmoothNoise) -> list[float]:
         """Each hand's pull towards the person (N, >= 0) at ``t``, with the board ``towards_m``
         nearer the person than it expects: the more, the more of the pull it lets go."""
         self.tension_scale += 0.1 * (max(0.0, 1.0 - towards_m / TENSION_GIVE_M) - self.tension_scale)
-        return self.params.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S) * np.minimum(np.maximum(1.0 + tension.step(), 0.0), PULL_MAX)
+        k = self.params.tension_n * self.tension_scale * min(1.0, t / TENSION_RISE_S)
+        return [k * min(max(1.0 + v, 0.0), PULL_MAX) for v in tension.values()]
 
     def step(self, t: float, board: BoardState, history: BoardHistory) -> tuple[FloatArray, FloatArray]:
         """Hand forces (2x3, world) and their points of application (2x3, world).

@@ -289,7 +289,7 @@ class HumanFollower(TwoHandedBody):
             self.stance = end.copy()
         self.stance += (self.think_dt / STANCE_TAU_S) * (end - self.stance)
         towards = max(0.0, float((end - self.stance) @ board_rot[:2, 0]))
-        pull = self.anterior_pull(t, towards, self.tension)
+        pull = np.array(self.anterior_pull(t, towards, self.tension))
         ff[:, 0] += board_rot[0, 0] * pull
         ff[:, 1] += board_rot[1, 0] * pull
 

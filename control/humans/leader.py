@@ -54,7 +54,7 @@ import math
 import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
-from control.humans.body import TENSION_TAU_S, BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, rot_z, skew, smooth_window, wrap_angle
+from control.humans.body import TENSION_TAU_S, BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, smooth_window, wrap_angle
 from control.humans.minjerk import PlanProfile
 from control.humans.params import ParticipantParams
 from control.tasks import Task
@@ -242,8 +242,8 @@ class HumanLeader(TwoHandedBody):
         """How far along the current plan the board is, 0 at its start and 1 at the goal."""
         if self.rotation_plan:
             return wrap_angle(yaw - self.start[2]) / float(self.delta[2]) if abs(self.delta[2]) > 1e-9 else 1.0
-        d = np.array([x, y]) - self.start[:2]
-        return float(d @ self.delta[:2]) / (self.extent * self.extent)
+        (sx, sy, _), (dx, dy, _) = self.start.tolist(), self.delta.tolist()
+        return ((x - sx) * dx + (y - sy) * dy) / (self.extent * self.extent)
 
     def partner_progress(self, x: float, y: float, yaw: float) -> float:
         """How far along a translation plan the partner's end of the board is (the leader sees
@@ -251,9 +251,9 @@ class HumanLeader(TwoHandedBody):
         if self.rotation_plan:
             return self.progress(x, y, yaw)
         h = self.half_length
-        end = np.array([x + h * math.cos(yaw), y + h * math.sin(yaw)])
-        start = self.start[:2] + h * np.array([math.cos(self.start[2]), math.sin(self.start[2])])
-        return float((end - start) @ self.delta[:2]) / (self.extent * self.extent)
+        (sx, sy, syaw), (dx, dy, _) = self.start.tolist(), self.delta.tolist()
+        ex, ey = (x + h * math.cos(yaw)) - (sx + h * math.cos(syaw)), (y + h * math.sin(yaw)) - (sy + h * math.sin(syaw))
+        return (ex * dx + ey * dy) / (self.extent * self.extent)
 
     def off_axis(self, x: float, y: float, yaw: float) -> float:
         """Wrong-way motion relative to its tolerance: yaw in a translation, drift in a rotation."""
@@ -313,24 +313,33 @@ class HumanLeader(TwoHandedBody):
         # The hands hold the plan's heading, also while they push to signal a translation (a
         # leader who let the board turn in its hands there, up to 0.15 rad, turned it about the
         # partner's end before it moved: Table avg_std's omega_z,avg of translations 1.4x).
-        rot = rot_z(float(pose[2]))
-        offsets = self.points_b @ rot.T
-        self.targets = np.array([pose[0], pose[1], self.height]) + offsets
-        self.target_velocity = np.array([rate[0], rate[1], 0.0]) + offsets @ skew(np.array([0.0, 0.0, rate[2]])).T
+        # (Plain floats from here on: a hand's 3-vectors are too small for numpy's per-call cost.)
+        (px, py, pyaw), (vx_plan, vy_plan, wz_plan) = pose.tolist(), rate.tolist()
+        cp, sp = math.cos(pyaw), math.sin(pyaw)
+        targets, velocity = [], []
+        for bx, by, bz in self._points_b:
+            ox, oy = cp * bx - sp * by, sp * bx + cp * by
+            targets.append([px + ox, py + oy, self.height + bz])
+            velocity.append([vx_plan - wz_plan * oy, vy_plan + wz_plan * ox, 0.0])
+        self.targets = np.array(targets)
+        self.target_velocity = np.array(velocity)
 
-        ff = self.feedforward
-        ff[:] = self.noise.step()
-        ff[:, 2] += self.weight_share
+        noise = self.noise.values()
+        ff = [noise[:3], noise[3:]]
+        share = self.weight_share
+        ff[0][2] += share
+        ff[1][2] += share
         self.compliance = 0.0
         # The anterior pull towards the person (board -X at the leader's end), per hand.
         c, s_ = math.cos(board.yaw), math.sin(board.yaw)
         # The pull holds the board taut against a partner who holds it; a board that comes towards
         # the leader when it pulls (a yielding partner) makes it let go of the pull (feedback on what
         # it feels, the same with any partner).
-        towards = max(0.0, -((board.position[0] - pose[0]) * c + (board.position[1] - pose[1]) * s_))
-        pull = -self.anterior_pull(t, towards, self.tension)
-        ff[:, 0] += c * pull
-        ff[:, 1] += s_ * pull
+        bp = board.p
+        towards = max(0.0, -((bp[0] - px) * c + (bp[1] - py) * s_))
+        for hand, pull in zip(ff, self.anterior_pull(t, towards, self.tension), strict=True):
+            hand[0] += c * -pull
+            hand[1] += s_ * -pull
         # Signal again only while the partner lags (not past the goal); a wrong way is corrected by
         # flexing an arm (below), not by repeating the task's cue.
         again = 1.0 if (lag > LAG_CUE and progress < 1.0) else 0.0
@@ -349,8 +358,8 @@ class HumanLeader(TwoHandedBody):
             roll = 1.0 if self.rotation_plan else smooth_window(t - self.cue_since, ROLL_DELAY_S, math.inf, CUE_RAMP_S)
             # tau_x = h (F_left,z - F_right,z): each hand takes its share of the differential.
             dfz = p.roll_cue_nm * gain * roll * sign / self.handle_y
-            ff[0, 2] += dfz * self.flex_share[0]
-            ff[1, 2] -= dfz * self.flex_share[1]
+            ff[0][2] += dfz * self.flex_share[0]
+            ff[1][2] -= dfz * self.flex_share[1]
             # The sideways push, while the board is not ahead of the plan; in the start cue the
             # arms yield behind it (a signal, not a pull).
             # (The push fades in and out with the cue's rate: a hand's effort does not step.)
@@ -362,12 +371,13 @@ class HumanLeader(TwoHandedBody):
             if self.push_level > 0.0:
                 lateral = self._lateral_sign(pose)
                 push = p.push_cue_n * gain * self.push_level * lateral / 2.0
-                ny = np.array([-math.sin(pose[2]), math.cos(pose[2]), 0.0])
-                ff[:, 0] += ny[0] * push
-                ff[:, 1] += ny[1] * push
+                nx_, ny_ = -math.sin(pyaw), math.cos(pyaw)
+                for hand in ff:
+                    hand[0] += nx_ * push
+                    hand[1] += ny_ * push
                 if self.adjustments == 0:
                     self.compliance = PUSH_COMPLIANCE * start_window * self.push_level
-                    self.compliant_axis = ny
+                    self.compliant_axis = np.array([nx_, ny_, 0.0])
             self._yield_in_roll(board)
         flex_target = 1.0 if self.correcting and not self.done else 0.0
         self.flex_level = min(flex_target, self.flex_level + step) if flex_target > self.flex_level else max(flex_target, self.flex_level - step)
@@ -378,10 +388,11 @@ class HumanLeader(TwoHandedBody):
             sign = float(np.sign(self.delta[2])) if self.rotation_plan else -float(np.sign(wrap_angle(yaw - self.task.start[2])))
             dfx = sign * FLEX_NM * p.cue_strength * p.cue_gain * self.flex_level / self.handle_y
             fx_left, fx_right = -dfx * self.flex_share[0], dfx * self.flex_share[1]
-            ff[0, 0] += c * fx_left
-            ff[0, 1] += s_ * fx_left
-            ff[1, 0] += c * fx_right
-            ff[1, 1] += s_ * fx_right
+            ff[0][0] += c * fx_left
+            ff[0][1] += s_ * fx_left
+            ff[1][0] += c * fx_right
+            ff[1][1] += s_ * fx_right
+        self.feedforward[:] = ff
         self._update_done(t, x, y, yaw, vx, vy, wz)
 
     def _cue_sign(self, yaw: float) -> float:
@@ -402,10 +413,13 @@ class HumanLeader(TwoHandedBody):
     def _yield_in_roll(self, board: BoardState) -> None:
         """While flexing for a roll cue the hands follow the board's roll instead of resisting it,
         so the cue torque reaches the partner whole (the hands keep the mean height)."""
-        z = board.points_world(self.points_b)[:, 2]
-        heights = self.targets[:, 2]
-        # The means of two numbers written out (ndarray.mean's dispatch cost more than the rest).
-        heights[:] = (heights[0] + heights[1]) / 2.0 + (z - (z[0] + z[1]) / 2.0)
+        m, pz = board.m, board.p[2]
+        (ax, ay, az), (bx, by, bz) = self._points_b
+        z0, z1 = pz + (ax * m[6] + ay * m[7] + az * m[8]), pz + (bx * m[6] + by * m[7] + bz * m[8])
+        targets = self.targets
+        mean, mean_z = (float(targets[0, 2]) + float(targets[1, 2])) / 2.0, (z0 + z1) / 2.0
+        targets[0, 2] = mean + (z0 - mean_z)
+        targets[1, 2] = mean + (z1 - mean_z)
 
     def _maybe_restart(self, t: float, progress: float, x: float, y: float, yaw: float) -> None:
         """A board that has not moved on for STUCK_S while the leader signals and pulls: the leader
