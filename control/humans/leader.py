@@ -338,8 +338,8 @@ class HumanLeader(TwoHandedBody):
         bp = board.p
         towards = max(0.0, -((bp[0] - px) * c + (bp[1] - py) * s_))
         for hand, pull in zip(ff, self.anterior_pull(t, towards, self.tension), strict=True):
-            hand[0] += c * -pull
-            hand[1] += s_ * -pull
+            hand[0] -= c * pull
+            hand[1] -= s_ * pull
         # Signal again only while the partner lags (not past the goal); a wrong way is corrected by
         # flexing an arm (below), not by repeating the task's cue.
         again = 1.0 if (lag > LAG_CUE and progress < 1.0) else 0.0
