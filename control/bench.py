@@ -81,6 +81,9 @@ def bench_sim(seconds: float = 20.0, *, seed: int = 0, controller: str = "admitt
         "benchmark": "sim",
         "anchor": anchor,
         "tick_cost_vs_anchor": wall * per / anchor["tick_cost_us"],
+        # The lab and its person without the stand-in follower (the admittance controller is not
+        # part of the lab; bench controllers measures the paper's).
+        "lab_tick_cost_vs_anchor": (wall - controller_s) * per / anchor["tick_cost_us"],
         "sim_seconds": steps * dt,
         "wall_seconds": wall,
         "cpu_seconds": cpu,

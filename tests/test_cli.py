@@ -38,6 +38,8 @@ def test_bench_sim_reports_real_time_factor_and_cost_split():
     assert anchor["pybullet_calls_per_tick"] == 21
     assert anchor["tick_cost_us"] > 0
     assert data["tick_cost_vs_anchor"] == pytest.approx(data["tick_cost_us"] / anchor["tick_cost_us"])
+    lab = data["tick_cost_us"] - data["tick_cost_split_us"]["controller"]
+    assert data["lab_tick_cost_vs_anchor"] == pytest.approx(lab / anchor["tick_cost_us"], rel=1e-3)
 
 
 @pytest.mark.parametrize(
