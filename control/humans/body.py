@@ -208,8 +208,9 @@ class TwoHandedBody:
         self.every = max(1, round(1.0 / (think_hz * dt)))
         self.think_dt = self.every * dt
         self.tick = 0
-        self.k = np.array([params.hand_stiffness_npm, params.hand_stiffness_npm, params.vertical_stiffness_npm])
-        self.d = np.array([params.hand_damping_nspm, params.hand_damping_nspm, params.vertical_damping_nspm])
+        # The hands' stiffness and damping (x, y, z), as floats for the per-tick impedance.
+        self.k = (float(params.hand_stiffness_npm), float(params.hand_stiffness_npm), float(params.vertical_stiffness_npm))
+        self.d = (float(params.hand_damping_nspm), float(params.hand_damping_nspm), float(params.vertical_damping_nspm))
         self.stiffness_scale = 1.0
         # How much of the hands' impedance along ``compliant_axis`` (a world unit vector) the
         # person gives up (0: none; 1: all), e.g. an arm that pushes to signal and lets the board go.
@@ -244,9 +245,9 @@ class TwoHandedBody:
         self.tick += 1
         (px, py, pz), m, (vx, vy, vz), (wx, wy, wz) = board.p, board.m, board.v, board.w
         scale = self.stiffness_scale
-        kx, ky, kz = self.k.tolist()
+        kx, ky, kz = self.k
         kx, ky, kz = kx * scale, ky * scale, kz * scale
-        dx, dy, dz = self.d.tolist()
+        dx, dy, dz = self.d
         compliance = self.compliance
         nx, ny, nz = self.compliant_axis.tolist() if compliance > 0.0 else (0.0, 0.0, 0.0)
         max_spring = self.max_spring

@@ -50,7 +50,7 @@ class InteractiveLeader(TwoHandedBody):
         self.done = False
         self.done_t: float | None = None
         self.corrections = 0
-        self.k[:2] = 0.0  # no horizontal spring: the person pushes, the board goes
+        self.k = (0.0, 0.0, self.k[2])  # no horizontal spring: the person pushes, the board goes
 
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
         u = self.inputs.get()
