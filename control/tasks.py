@@ -21,12 +21,20 @@ TASK_DIRECTIONS: dict[str, tuple[str, ...]] = {
     "translation": ("left", "right"),
     "rotation": ("cw", "ccw"),
     "anterior": ("forward", "backward"),
+    # Competency training (the paper: "aligning the board with the tape lines on the ground,
+    # starting from a translated and rotated position"): the direction is the way the board
+    # must go sideways to the lines.
+    "competency": ("left", "right"),
 }
 # The paper gives no distances. Over the 5%-95% window of a monotonic move the mean speed is
 # 0.9 D / (t_c - 0.5 s), so Table avg_std's blind-HHI means imply D = 0.18 * 6.68 / 0.9 = 1.34 m
 # for the translation and 0.26 * 6.58 / 0.9 = 1.90 rad for the rotation; we use those.
 DEFAULT_DISTANCE_M = {"translation": 1.35, "anterior": 0.8}
 DEFAULT_ANGLE_RAD = 1.9
+# How far from the tape lines a competency task starts: sideways and turned (the paper gives no
+# sizes; about a third of the study's translation and a quarter of its rotation, an assumption).
+COMPETENCY_OFFSET_M = 0.45
+COMPETENCY_ANGLE_RAD = 0.45
 
 
 @dataclass(frozen=True)
@@ -90,6 +98,13 @@ def make_task(
     positive("timeout_s", timeout_s)
     x0, y0, th0 = start
     c, s = math.cos(th0), math.sin(th0)
+    if kind == "competency":
+        # ``start`` is where the lines are (the goal); the board starts beside them, turned.
+        sgn = 1.0 if direction == "left" else -1.0
+        dist = positive("distance_m", COMPETENCY_OFFSET_M if distance_m is None else distance_m)
+        angle = positive("angle_rad", COMPETENCY_ANGLE_RAD if angle_rad is None else angle_rad)
+        begin = (x0 + s * sgn * dist, y0 - c * sgn * dist, th0 - sgn * angle)
+        return Task(kind=kind, direction=direction, start=begin, goal=(x0, y0, th0), timeout_s=timeout_s)
     if kind == "rotation":
         angle = positive("angle_rad", DEFAULT_ANGLE_RAD if angle_rad is None else angle_rad)
         sgn = 1.0 if direction == "ccw" else -1.0

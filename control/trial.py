@@ -20,6 +20,7 @@ from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
 from control.humans.follower import HumanFollower
+from control.humans.instructions import UNINSTRUCTED, Reading
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
 from control.pipeline import FollowerPipeline
@@ -106,6 +107,7 @@ def run_sim_trial(
     timeout_s: float = 40.0,
     capture: dict[str, Any] | None = None,
     distance_m: float | None = None,
+    instructions: Reading | None = None,
 ) -> TrialResult:
     """Run one trial in the lab and return its result.
 
@@ -118,6 +120,8 @@ def run_sim_trial(
         controller: the robot's controller when ``follower == "robot"``.
         config: the lab; the paper's set-up by default.
         leader_params, follower_params: override the participants drawn from the seed.
+        instructions: how the leader reads the robot partner's operating instructions
+            (:mod:`control.humans.instructions`); none: as with a human partner.
         timeout_s: the trial ends unfinished after this much simulated time.
         capture: if given, receives the raw samples (``mocap``, ``ft``) of the trial.
         distance_m: a translation's length (the study's by default).
@@ -144,7 +148,7 @@ def run_sim_trial(
         backend = SimBackend(cfg, seed=sensor_seed, start_pose=the_task.start)
         backend.connect()
         lab = backend.lab
-        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt)
+        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, instructions=instructions or UNINSTRUCTED)
         backend.leader = human
         pipeline.reset()
         stopped_at: float | None = None

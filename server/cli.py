@@ -124,6 +124,12 @@ def build_parser() -> argparse.ArgumentParser:
     virtual.add_argument("--out", default=None, help="directory for the workers' data and the report (default: a new temporary one)")
     virtual.add_argument("--resume", default=None, metavar="DIR", help="go on with the run in DIR (its --out): the participants it finished are kept, the others run")
     virtual.add_argument("--reference", default=None, help="human-human reference values (the reference.toml a --study hhi run writes); default: the paper's blind dyads")
+    virtual.add_argument(
+        "--reading",
+        choices=("primary", "alternative"),
+        default="primary",
+        help="how the simulated participants read each controller's operating instructions: the study file's reading, or its second plausible one (the sensitivity run)",
+    )
     virtual.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS", help="the --workers as Ray actors: on the cluster at ADDRESS, or a local Ray (needs comanip[ray])")
     virtual.add_argument("--json", action="store_true")
     virtual.set_defaults(handler=virtual_study_command)
@@ -457,7 +463,16 @@ def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.resume is not None and args.out is not None:
         raise ComanipError("--resume DIR goes on in DIR: leave out --out")
-    options = {"study": args.study, "out": args.out, "reference": args.reference, "trials": args.trials, "max_attempts": args.max_attempts, "resume": args.resume, "ray": args.ray}
+    options = {
+        "study": args.study,
+        "out": args.out,
+        "reference": args.reference,
+        "trials": args.trials,
+        "max_attempts": args.max_attempts,
+        "resume": args.resume,
+        "ray": args.ray,
+        "reading": args.reading,
+    }
     return run_virtual_study(args.participants, args.seed, args.workers, **options)
 
 

@@ -31,6 +31,8 @@ class TrialRequest:
     timeout_s: float
     leader: str = "simulated"
     participant_model: dict[str, Any] | None = None
+    # How the simulated leader reads the partner's operating instructions (control.humans.instructions).
+    instructions: dict[str, Any] | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
     follower: str = "robot"  # "human": a simulated human-human dyad (no robot, no controller)
     sighted: bool = False
@@ -149,6 +151,7 @@ class SupervisedRunner:
                 direction=request.direction,
                 seed=request.seed,
                 participant=request.participant_model,
+                instructions=request.instructions,
                 leader=request.leader,
                 timeout_s=request.timeout_s,
                 metadata=request.metadata,

@@ -55,7 +55,9 @@ class TransitionIn(_In):
 
 class TrialStartIn(_In):
     schedule_index: Annotated[int, Field(ge=0, le=10_000)] | None = Field(default=None, description="default: the block's next trial to run")
-    task: Literal["translation", "rotation"] | None = Field(default=None, description="competency training only")
+    task: Literal["translation", "rotation", "competency"] | None = Field(
+        default=None, description="competency training only (competency: align the board with the tape from a translated and rotated start)"
+    )
     direction: Literal["left", "right", "cw", "ccw"] | None = Field(default=None, description="competency training only")
     leader: Literal["simulated", "interactive"] = "simulated"
     participant_model: dict[str, float | str] | None = Field(default=None, description="the simulated leader's parameters (control.humans.params.ParticipantParams)")
@@ -190,6 +192,7 @@ class SessionView(TypedDict):
     schedule: dict[str, Any]
     trials: list[ScheduledTrial]
     practice: list[Attempt]
+    instructions: dict[str, dict[str, str]]
     running: Attempt | None
 
 
@@ -382,9 +385,11 @@ class SurveyForm(TypedDict):
 
 
 class LeaderInstructions(TypedDict):
-    """The leader's instruction: the trial running or next, with its blinded label, start and goal."""
+    """The leader's instruction: the trial running or next, with its blinded label, start and goal,
+    and the partner's operating instructions (``translate``, ``rotate``; none if the study gives none)."""
 
     participant: str
     state: str
     label: str | None
     trial: dict[str, Any] | None
+    operating: dict[str, str] | None

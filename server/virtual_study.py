@@ -53,6 +53,7 @@ import queue
 import tempfile
 import threading
 import time
+import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -72,6 +73,9 @@ from server.protocol.bundled import bundled_toml
 PASSWORD = "virtual-study-operator"
 STUDY_KEY = "virtual"
 MAX_ATTEMPTS = 2
+# Competency practice with each partner ends once the competency task is done, or after this many
+# attempts (the paper: practice "until they were able to complete a competency task"; it gives no cap).
+COMPETENCY_ATTEMPTS = 6
 TRIAL_TIMEOUT_S = 25.0
 BASES = {"too_slow": 3.0, "confusing": 3.0, "safe": 4.3}
 # The experience terms' overall weight: set so that the EVIC-NNPC effect sizes come out of the
@@ -101,17 +105,42 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return f'"{v}"'
+        return json.dumps(v)  # a TOML basic string (JSON's escapes are TOML's)
     return repr(v)
 
 
-def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int | None = None, max_attempts: int = MAX_ATTEMPTS) -> str:
+def _toml_table(name: str, table: Mapping[str, Any], lines: list[str]) -> None:
+    """``table`` as TOML under ``[name]`` (the top level for ""): its values, then its sub-tables,
+    then its arrays of tables."""
+    if name:
+        lines.append(f"[{name}]")
+    for k, v in table.items():
+        if not isinstance(v, (dict, list)):
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in table.items():
+        if isinstance(v, dict):
+            _toml_table(f"{name}.{k}" if name else k, v, lines)
+    for k, v in table.items():
+        if isinstance(v, list):
+            for item in v:
+                lines.append(f"[[{name}.{k}]]" if name else f"[[{k}]]")
+                lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
+
+
+READINGS = ("primary", "alternative")
+
+
+def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int | None = None, max_attempts: int = MAX_ATTEMPTS, reading: str = "primary") -> str:
     """The paper's study definition as bundled, with a cap on repeats and a trial timeout (a
     virtual participant whose trials keep failing must not stall the study: the paper's dyads
     took about 7 s a trial, so a simulated trial not done in 25 s has failed). ``trials``: a
     pilot with that many trials of each task type each way (``hri``; the paper: 3) or runs of
     each task in each condition (``hhi``; the paper: 3). ``max_attempts``: the attempts at each
-    scheduled trial (``hri``) before it is left as never completed."""
+    scheduled trial (``hri``) before it is left as never completed. ``reading``: how the
+    simulated participants read the operating instructions, the study file's ``simulated``
+    reading (``primary``) or its ``simulated_alternative`` (``alternative``, the sensitivity run)."""
+    if reading not in READINGS:
+        raise ComanipError(f"unknown reading {reading!r}; expected one of: {', '.join(READINGS)}")
     raw = bundled_toml("studies", kind, "study")
     for task_type in raw.get("task_types", []):
         task_type["timeout_s"] = trial_timeout_s
@@ -123,19 +152,21 @@ def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int 
         raw["max_attempts_per_trial"] = max_attempts
     else:
         raw.pop("max_attempts_per_trial", None)  # a dyad's runs are repeated until they complete
-    lines = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, (dict, list))]
-    for k, v in raw.items():
-        if isinstance(v, dict):
-            lines.append(f"[{k}]")
-            lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
-    for k, v in raw.items():
-        if isinstance(v, list):
-            for item in v:
-                if kind == "hhi" and k == "tasks" and not item.get("simulated_as"):
-                    continue  # the lab simulates the planar tasks only
-                lines.append(f"[[{k}]]")
-                lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
+    if kind == "hhi":
+        raw["tasks"] = [t for t in raw.get("tasks", []) if t.get("simulated_as")]  # the lab simulates the planar tasks only
+    for given in (raw.get("instructions") or {}).values():
+        if reading == "alternative" and given.get("simulated_alternative") is not None:
+            given["simulated"] = given["simulated_alternative"]
+    lines: list[str] = []
+    _toml_table("", raw, lines)
     return "\n".join(lines) + "\n"
+
+
+def _readings(kind: str, reading: str) -> dict[str, Any]:
+    """Each blinded label's operating instructions as the simulated participants read them in
+    this run (the study file's words beside the reading)."""
+    given = tomllib.loads(study_toml(kind, reading=reading)).get("instructions") or {}
+    return {label: {"translate": v.get("translate"), "rotate": v.get("rotate"), "reading": v.get("simulated")} for label, v in given.items()}
 
 
 class VirtualParticipant:
@@ -190,6 +221,22 @@ class VirtualParticipant:
         return out
 
 
+def competency_summary(records: Sequence[Mapping[str, Mapping[str, Any]]], labels: Mapping[str, str]) -> dict[str, dict[str, Any]]:
+    """Per controller, how the participants' competency training went: how many became competent
+    within the attempt cap, and the attempts it took (``records``: each participant's per label)."""
+    out: dict[str, dict[str, Any]] = {}
+    for label in sorted({lab for r in records for lab in r}):
+        tried = [r[label] for r in records if label in r]
+        out[labels.get(label, label)] = {
+            "label": label,
+            "participants": len(tried),
+            "competent": sum(1 for x in tried if x.get("competent")),
+            "attempts_mean": float(np.mean([x.get("attempts", 0) for x in tried])) if tried else None,
+            "attempt_cap": COMPETENCY_ATTEMPTS,
+        }
+    return out
+
+
 def partner_of(spec: Mapping[str, Any]) -> str:
     """The partner as the participant knows it: the controller's label (A/B), or the human."""
     if spec.get("label"):
@@ -214,14 +261,24 @@ def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> d
     token = api.link(respondent["id"])
     trials = 0
     cpu: dict[str, float] = {}
+    competency: dict[str, dict[str, Any]] = {}
     while True:
         s = api.session(sid)
         state = s["state"]
         if state.startswith("competency_"):
+            # The paper's competency training: practice with the partner until the competency
+            # task (the board lined up with the tape from a translated and rotated start) is
+            # done, learning from every attempt; at most COMPETENCY_ATTEMPTS.
             partner = _competency_partner(schedule, state)
-            t = api.start_trial(sid, task="translation", direction="left", participant_model=vp.model(partner))
-            vp.learn(_tally(cpu, api.wait_trial(t["id"], timeout_s=900)), practice=True)
-            trials += 1
+            tries = competency.setdefault(str(partner), {"attempts": 0, "competent": False})
+            while tries["attempts"] < COMPETENCY_ATTEMPTS and not tries["competent"]:
+                direction = ("left", "right")[tries["attempts"] % 2]
+                t = api.start_trial(sid, task="competency", direction=direction, participant_model=vp.model(partner))
+                ended = api.wait_trial(t["id"], timeout_s=900)
+                vp.learn(_tally(cpu, ended), practice=True)
+                tries["attempts"] += 1
+                tries["competent"] = ended.get("state") == "completed"
+                trials += 1
             api.advance(sid, s["next"])
         elif state.startswith("block_"):
             while not (s := api.session(sid))["can_advance"]:
@@ -238,7 +295,7 @@ def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> d
             api.participant_submit(token, index, vp.answers([i["id"] for i in form["instrument"]["items"]], attempts))
         elif state == "complete":
             codes = [str(m["code"]) for m in people]
-            return {"participant": p["code"], "codes": codes, "index": vp.index, "trials": trials, "learned": vp.learner.habits, "learning": vp.learner.history, "cpu_s": cpu}
+            return {"participant": p["code"], "codes": codes, "index": vp.index, "trials": trials, "learned": vp.learner.habits, "learning": vp.learner.history, "competency": competency, "cpu_s": cpu}
         elif s["next"] is not None:
             api.advance(sid, s["next"])
         else:
@@ -274,8 +331,8 @@ class _Worker:
     """One worker: a real server (its own data directory, database and simulated lab) that runs
     participants one at a time; after a failure its server is replaced by a fresh one."""
 
-    def __init__(self, root: Path, number: int, kind: str, trials: int | None, max_attempts: int) -> None:
-        self.root, self.number, self.kind, self.trials, self.max_attempts = root, number, kind, trials, max_attempts
+    def __init__(self, root: Path, number: int, kind: str, trials: int | None, max_attempts: int, reading: str = "primary") -> None:
+        self.root, self.number, self.kind, self.trials, self.max_attempts, self.reading = root, number, kind, trials, max_attempts, reading
         self.server: LocalServer | None = None
         self.api: ComanipClient | None = None
         self.generation = 0
@@ -286,7 +343,9 @@ class _Worker:
         if self.api is None:
             t0 = time.perf_counter()
             where = self.root / (f"worker-{self.number}" if self.generation == 0 else f"worker-{self.number}.{self.generation}")
-            self.server = LocalServer(where, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(self.kind, trials=self.trials, max_attempts=self.max_attempts)})
+            self.server = LocalServer(
+                where, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(self.kind, trials=self.trials, max_attempts=self.max_attempts, reading=self.reading)}
+            )
             self.server.start()
             self.api = ComanipClient(self.server.url)
             self.api.login("admin", PASSWORD)
@@ -350,7 +409,7 @@ def _ray_running() -> bool:
     return bool(ray.is_initialized())
 
 
-def _ray_pool(address: str | None, root: Path, first: int, workers: int, kind: str, trials: int | None, max_attempts: int) -> list[_RayWorker]:
+def _ray_pool(address: str | None, root: Path, first: int, workers: int, kind: str, trials: int | None, max_attempts: int, reading: str) -> list[_RayWorker]:
     """``workers`` actors on a Ray cluster (``address``) or a local Ray (None, ``workers`` CPUs).
     Each keeps its data under ``root`` when that directory is on its node (a local Ray), else in
     a temporary directory there; the records come back to this process either way."""
@@ -366,7 +425,7 @@ def _ray_pool(address: str | None, root: Path, first: int, workers: int, kind: s
         def __init__(self, root: str, number: int) -> None:
             here = Path(root)
             base = here if here.is_dir() and os.access(here, os.W_OK) else Path(tempfile.mkdtemp(prefix="comanip-ray-worker-"))
-            self.worker = _Worker(base, number, kind, trials, max_attempts)
+            self.worker = _Worker(base, number, kind, trials, max_attempts, reading)
 
         def run(self, seed: int, index: int) -> dict[str, Any]:
             return self.worker.run(VirtualParticipant(seed, index))
@@ -423,8 +482,8 @@ def dispatch(indices: Sequence[int], workers: Sequence[Any], run: Any, save: Any
     return {i: errors[-1] for i, errors in failures.items()}
 
 
-def _manifest(study: str, participants: int, seed: int, trials: int | None, max_attempts: int) -> dict[str, Any]:
-    return {"study": study, "seed": seed, "trials": trials, "max_attempts": max_attempts, "participants": participants, "version": 1}
+def _manifest(study: str, participants: int, seed: int, trials: int | None, max_attempts: int, reading: str = "primary") -> dict[str, Any]:
+    return {"study": study, "seed": seed, "trials": trials, "max_attempts": max_attempts, "reading": reading, "participants": participants, "version": 1}
 
 
 def _read_records(root: Path, manifest: dict[str, Any]) -> dict[int, dict[str, Any]]:
@@ -434,7 +493,8 @@ def _read_records(root: Path, manifest: dict[str, Any]) -> dict[int, dict[str, A
     if not path.exists():
         raise ComanipError(f"--resume {root}: no manifest.json there (not a virtual study's directory)")
     before = json.loads(path.read_text())
-    for key in ("study", "seed", "trials", "max_attempts", "version"):
+    before.setdefault("reading", "primary")  # a run from before the readings existed
+    for key in ("study", "seed", "trials", "max_attempts", "reading", "version"):
         if before.get(key) != manifest.get(key):
             raise ComanipError(f"--resume {root}: that run's {key} was {before.get(key)!r}, this one's is {manifest.get(key)!r}")
     records = {}
@@ -464,6 +524,7 @@ def run_virtual_study(
     max_attempts: int = MAX_ATTEMPTS,
     resume: str | Path | None = None,
     ray: str | None = None,
+    reading: str = "primary",
 ) -> dict[str, Any]:
     """The virtual study; for ``hhi`` the participants are dyads, and ``reference.toml`` (their
     blind and sighted summaries) is written for an ``hri`` run's ``reference``. ``trials``: a
@@ -471,7 +532,10 @@ def run_virtual_study(
     the attempts at each scheduled trial. ``resume``: the directory of an earlier run with the
     same settings; the participants it finished are kept and only the others run. ``ray``: run
     the workers as Ray actors, on the cluster at that address, or on a local Ray for ``"local"``
-    (``workers`` actors, one CPU each); the results are pooled here as without Ray.
+    (``workers`` actors, one CPU each); the results are pooled here as without Ray. ``reading``:
+    how the simulated participants read each controller's operating instructions, the study
+    file's ``simulated`` reading (``primary``) or its second plausible one (``alternative``: the
+    sensitivity run, whose findings are to be reported beside the primary's).
 
     Participants go to the workers as each becomes free; each is enrolled at its own index, so
     its schedule, its trials' seeds and its person follow from (seed, index) alone: the same
@@ -488,7 +552,9 @@ def run_virtual_study(
         raise ComanipError(f"unknown virtual study {study!r}; expected hri or hhi")
     t0 = time.perf_counter()
     root = Path(resume) if resume is not None else Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="comanip-virtual-"))
-    manifest = _manifest(study, participants, seed, trials, max_attempts)
+    if reading not in READINGS:
+        raise ComanipError(f"unknown --reading {reading!r}; expected one of: {', '.join(READINGS)}")
+    manifest = _manifest(study, participants, seed, trials, max_attempts, reading)
     records = _read_records(root, manifest) if resume is not None else {}
     if resume is None and (root / "manifest.json").exists():
         raise ComanipError(f"{root} holds a virtual study already: --resume {root} to go on with it, or another --out")
@@ -502,9 +568,9 @@ def run_virtual_study(
     count = min(workers, max(1, len(todo)))
     ray_here = ray is not None and not _ray_running()
     if ray is not None:
-        pool: list[Any] = _ray_pool(None if ray == "local" else ray, root, first, count, study, trials, max_attempts)
+        pool: list[Any] = _ray_pool(None if ray == "local" else ray, root, first, count, study, trials, max_attempts, reading)
     else:
-        pool = [_Worker(root, first + w, study, trials, max_attempts) for w in range(count)]
+        pool = [_Worker(root, first + w, study, trials, max_attempts, reading) for w in range(count)]
 
     def run(worker: Any, index: int) -> dict[str, Any]:
         return dict(worker.run(VirtualParticipant(seed, index)))
@@ -555,10 +621,13 @@ def run_virtual_study(
         "resumed": reused,
         "trials": trials,
         "max_attempts": max_attempts,
+        "reading": reading,
+        "instructions": _readings(study, reading),
         "machine": {"cpus": os.cpu_count()},
         "per_controller": summary,
         "findings": found,
         "learned": {res["participant"]["participant"]: res["participant"].get("learned", {}) for res in results},
+        "competency": competency_summary([res["participant"].get("competency") or {} for res in results], labels),
         "survey_means": survey_means,
         "survey_model": {
             "what": "a model output, not a measurement: ratings computed from each participant's experience of the partner (server/virtual_study.py)",

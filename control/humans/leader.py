@@ -55,6 +55,7 @@ import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
 from control.humans.body import TENSION_TAU_S, BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, smooth_window, wrap_angle
+from control.humans.instructions import UNINSTRUCTED, Reading
 from control.humans.minjerk import PlanProfile
 from control.humans.params import ParticipantParams
 from control.tasks import Task
@@ -78,7 +79,6 @@ FLEX_NM = 4.0
 LAG_SLOW = 0.06
 LAG_STOP = 0.22
 LAG_CUE = 0.12
-ACCEPT_AHEAD = 0.2
 AHEAD_OK = 0.02
 # In the start cue the arms push with give: the share of their impedance along the push they
 # give up (a signal, not a pull), fading with the push.
@@ -102,6 +102,27 @@ RELAX_S = 0.6
 # A new plan's start is reached from the last plan's aim over this long (no step in the hands).
 BLEND_S = 0.5
 MAX_RESTARTS = 3
+# Going along (who drives, judged from what the leader feels): a board ahead of the plan and moving
+# on towards the goal is a partner who drives; the plan re-anchors to where the board is (the phase
+# follows the board's progress over GO_ALONG_S, the hands' motion takes up the board's), i.e. the
+# movement is re-planned from the current state, as in Hoff and Arbib's (1993) model of reaching,
+# whose minimum-jerk plan is recomputed from where the hand is. The person sees the board
+# ``reaction_delay_s`` late and extrapolates it by that much (a forward model of its own delay,
+# Miall and Wolpert 1996). Both are assumptions, the same for every partner.
+GO_ALONG_S = 0.15
+DRIVE_FELT_N = 1.0
+LED_FLOOR = 0.3
+# A cue held until the motion is nearly done is let go when the board would arrive within the
+# person's reaction time plus STOP_MARGIN_S (in time to stop); a roll cue is let go over
+# ROLL_RELEASE_S, and the hands follow the board's roll only up to ROLL_GIVE_RAD (a tilt with
+# impedance: against a compliant partner the cue limits itself). Assumptions.
+STOP_MARGIN_S = 0.5
+ROLL_RELEASE_S = 0.6
+ROLL_GIVE_RAD = 0.05
+# A rotation goes the wrong way when the board moves away from the goal: its distance to the goal,
+# heading error plus centre error over the board's half length (a metre at the end is a radian),
+# grown WRONG_TOL beyond the least it has been (against the goal, not one path's shape).
+WRONG_TOL = 0.12
 ROLL_SIGN = {"left_translation": 1.0, "right_rotation": 1.0, "left_rotation": -1.0, "right_translation": -1.0}
 
 
@@ -128,10 +149,16 @@ class HumanLeader(TwoHandedBody):
         dt: float,
         *,
         partner_sighted: bool = False,
+        instructions: Reading = UNINSTRUCTED,
     ) -> None:
         super().__init__(params, board.handle_points_b(-1), dt)
         self.partner_sighted = partner_sighted
         self.task = task
+        # How it gives its cues: the partner's operating instructions as the person read them
+        # (control/humans/instructions.py), as with a human partner when it has none; for each
+        # plan, those of moving or of turning (:meth:`_new_plan`).
+        self.reading = instructions
+        self.cues = instructions.for_task(task.kind)
         self.handle_y = board.handle_y_m
         self.half_length = board.length_m / 2.0
         self.height = height_m
@@ -142,12 +169,21 @@ class HumanLeader(TwoHandedBody):
         self.t_cue = self.first_cue_t = params.start_delay_s
         self.now = 0.0
         self.blend, self.blend_v, self.blend_t = np.zeros(3), np.zeros(3), -math.inf
-        hold = ROTATION_HOLD_S if task.kind == "rotation" and not partner_sighted else 0.0
+        # A competency task (lining the board up with the tape from a turned and shifted start) is
+        # done one motion at a time: first the turn to the lines' heading, then the move sideways
+        # onto them (an assumption: one motion at a time is what either controller reads best, and
+        # the paper does not say how its participants did it).
+        turns_first = task.kind in ("rotation", "competency")
+        self.stage_goal: FloatArray | None = np.array([task.start[0], task.start[1], task.goal[2]]) if task.kind == "competency" else None
+        hold = ROTATION_HOLD_S if turns_first and not partner_sighted else 0.0
         # The first move's aim: its end point off the goal by a share of the move (the
         # corrective move that follows is the fine adjustment, :meth:`_maybe_adjust`).
-        sd = params.aim_error_rotation if task.kind == "rotation" else params.aim_error_translation
+        sd = params.aim_error_rotation if turns_first else params.aim_error_translation
         self.aim = float(np.clip(1.0 + rng.normal(0.0, sd), 1.0 - 3 * sd, 1.0 + 3 * sd)) if sd > 0 else 1.0
-        self._new_plan(np.array(task.start), self.t_cue + hold, first=True, aim=self.aim)
+        self._new_plan(np.array(task.start), self.t_cue + hold, first=True, aim=self.aim, target=self.stage_goal)
+        # How long its own first plan takes from 5 % to 95 % of the move (against what the partner
+        # achieved: the pace it learns, control/humans/adaptation.py).
+        self.planned_5_95_s = (self.profile.phase_of(0.95) - self.profile.phase_of(ANSWERED_FRACTION)) * self.profile.duration_s
         self.roll_sign = ROLL_SIGN.get(task.algorithm1_label, 0.0)
         # The dominant hand does most of the flexing: row 0 is the left hand (+Y), row 1 the right.
         self.flex_share = np.array([0.35, 0.65]) if params.handedness == "right" else np.array([0.65, 0.35])
@@ -161,7 +197,18 @@ class HumanLeader(TwoHandedBody):
         self.done = False
         self.done_t: float | None = None
         self.cue_level = 0.0
+        self.roll_level = 0.0
         self.push_level = 0.0
+        self.follow_rate = 0.0
+        self.driving = False
+        self.gives_along = False
+        # The cues as signed efforts (their sign is the direction asked for), so that a sign that
+        # changes (a fine adjustment the other way) goes through zero instead of stepping.
+        self.roll_effort = 0.0
+        self.push_effort = 0.0
+        self.flex_effort = 0.0
+        self.driven_time_s = 0.0
+        self.t95: float | None = None
         self.flex_level = 0.0
         self.cue_since = self.t_cue
         # What the person experiences, for its adaptation (control/humans/adaptation.py).
@@ -172,14 +219,16 @@ class HumanLeader(TwoHandedBody):
         self.targets = self.points_b + np.array([task.start[0], task.start[1], height_m])
         self.feedforward[:, 2] = self.weight_share
 
-    def _new_plan(self, start: FloatArray, t_plan: float, *, first: bool = False, aim: float = 1.0) -> None:
-        """A plan from ``start`` to the goal (``aim`` times the way there), beginning at ``t_plan``."""
+    def _new_plan(self, start: FloatArray, t_plan: float, *, first: bool = False, aim: float = 1.0, target: FloatArray | None = None) -> None:
+        """A plan from ``start`` to the goal (or ``target``; ``aim`` times the way there),
+        beginning at ``t_plan``; a ``first`` plan is a move of the task's own kind."""
         p = self.params
         self.start = start.copy()
-        self.delta = self.goal - self.start
+        self.delta = (self.goal if target is None else target) - self.start
         self.delta[2] = wrap_angle(float(self.delta[2]))
         self.delta *= aim
         kind = self.task.kind
+        first = first and kind in ("translation", "rotation", "anterior")
         if kind == "rotation" or (not first and abs(self.delta[2]) > 0.5 * math.hypot(self.delta[0], self.delta[1])):
             self.extent = max(abs(float(self.delta[2])), 1e-6)
             steady, speed = STEADY_ANGLE_RAD, p.preferred_angular_speed_radps
@@ -189,11 +238,26 @@ class HumanLeader(TwoHandedBody):
         speed *= p.pace * (SIGHTED_SPEEDUP if self.partner_sighted else 1.0)
         self.profile = PlanProfile(self.extent, speed, steady, min_duration_s=0.0 if first else ADJUST_MIN_S)
         self.rotation_plan = kind == "rotation" if first else self.extent == abs(float(self.delta[2]))
+        self.cues = self.reading.for_task("rotation" if self.rotation_plan else "translation")
         # The task's own turn is about its pivot (a dyad's: the follower's end); a short plan of
         # a fine adjustment or a new start goes straight from where the board is.
         self.pivot = self.task.pivot_world() if (self.rotation_plan and self.task.pivot_x_m != 0.0 and np.allclose(self.start, self.task.start)) else None
         self.t_plan = t_plan
         self.s = 0.0
+        # How fast the phase goes now (1: the plan's own pace; less while it waits for a partner).
+        self.plan_speed = 1.0
+        self.partner_led = False
+        # Where this plan goes (the person's aim: it judges a wrong way against it, not the true
+        # goal it does not see it misses until the move is over).
+        self.aim_pose, _ = self.pose_at(1.0)
+        self.goal_distance_min = math.inf
+        # The direction the leader's own end goes in this plan (a partner's end that goes the same
+        # way in a turn makes a translation of it).
+        h = self.half_length
+        end, _ = self.pose_at(1.0)
+        chord = (end[0] - h * math.cos(end[2])) - (self.start[0] - h * math.cos(self.start[2])), (end[1] - h * math.sin(end[2])) - (self.start[1] - h * math.sin(self.start[2]))
+        norm = math.hypot(*chord)
+        self.leader_chord = (chord[0] / norm, chord[1] / norm) if norm > 1e-6 else (0.0, 0.0)
 
     def _ease_from_aim(self, start: FloatArray | None) -> None:
         """Before a plan that replaces the current one during the trial (a new start, a fine
@@ -224,8 +288,12 @@ class HumanLeader(TwoHandedBody):
 
     # -- plan -------------------------------------------------------------------------------
     def reference(self) -> tuple[FloatArray, FloatArray]:
-        """Planned board pose (x, y, theta) and its rate at the current phase."""
-        return self.pose_at(self.profile.position(self.s), self.profile.rate(self.s) / self.profile.duration_s)
+        """Planned board pose (x, y, theta) and its rate at the current phase (the board's own
+        rate while the partner drives and is faster than the plan: :data:`GO_ALONG_S`)."""
+        # The hands move at the plan's own pace, also while its phase waits for a lagging partner
+        # (they drag it), but at the pace the board goes once the partner has carried it.
+        pace = self.plan_speed if self.partner_led else 1.0
+        return self.pose_at(self.profile.position(self.s), max(pace * self.profile.rate(self.s) / self.profile.duration_s, self.follow_rate))
 
     def pose_at(self, fraction: float, fraction_rate: float = 0.0) -> tuple[FloatArray, FloatArray]:
         """The plan's pose when ``fraction`` of it is done, and its rate for ``fraction_rate``."""
@@ -255,44 +323,124 @@ class HumanLeader(TwoHandedBody):
         ex, ey = (x + h * math.cos(yaw)) - (sx + h * math.cos(syaw)), (y + h * math.sin(yaw)) - (sy + h * math.sin(syaw))
         return (ex * dx + ey * dy) / (self.extent * self.extent)
 
+    def _felt_along(self, fraction: float) -> float:
+        """The force (N) the hands put on the board along the plan's motion at ``fraction`` in
+        the last physics step (their impedance, cues and noise; the anterior pull and the weight
+        lie across that motion): positive while the person pushes or pulls the board along,
+        negative while the board goes ahead pulling its hands."""
+        _, unit = self.pose_at(fraction, 1.0)
+        ux, uy, uw = unit.tolist()
+        felt = 0.0
+        yaw = float(self.start[2]) + float(self.delta[2]) * fraction if self.pivot is not None or self.rotation_plan else float(self.start[2])
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        for (bx, by, _), force in zip(self._points_b, self.last_forces.tolist(), strict=True):
+            ox, oy = c * bx - s_ * by, s_ * bx + c * by
+            hx, hy = ux - uw * oy, uy + uw * ox
+            norm = math.hypot(hx, hy)
+            if norm > 1e-9:
+                felt += (force[0] * hx + force[1] * hy) / norm
+        return felt
+
+    def progress_rate(self, vx: float, vy: float, wz: float) -> float:
+        """How fast the board goes along the current plan (fraction of it per second)."""
+        if self.rotation_plan:
+            return wz / float(self.delta[2]) if abs(self.delta[2]) > 1e-9 else 0.0
+        dx, dy = float(self.delta[0]), float(self.delta[1])
+        return (vx * dx + vy * dy) / (self.extent * self.extent)
+
     def off_axis(self, x: float, y: float, yaw: float) -> float:
-        """Wrong-way motion relative to its tolerance: yaw in a translation, drift in a rotation."""
-        if self.task.kind == "rotation":
-            # The centre's distance from where the plan puts it for the board's heading.
-            if not self.rotation_plan:
-                return float(math.hypot(x - self.start[0], y - self.start[1])) / 0.08
-            planned, _ = self.pose_at(min(max(self.progress(x, y, yaw), 0.0), 1.0))
-            return float(math.hypot(x - planned[0], y - planned[1])) / 0.08
-        return abs(wrap_angle(yaw - self.task.start[2])) / 0.07
+        """Wrong-way motion relative to its tolerance, judged against the goal (will the board
+        get there), not against one path's shape. A translation: the heading turned off the
+        goal's (0.07 rad). A rotation: the board moved away from the goal (its goal distance,
+        heading error plus centre error over the half length, WRONG_TOL beyond the least it has
+        been: a turn the wrong way), or the partner's end went 8 cm the way the leader's own end
+        goes (a translation, not a turn; a partner's end that stays, a turn about it, is a
+        partner that lags, and the board still gets there)."""
+        if self.task.kind == "competency" and not self.rotation_plan:
+            return abs(wrap_angle(yaw - float(self.aim_pose[2]))) / 0.07
+        if self.task.kind != "rotation" and not (self.task.kind == "competency" and self.rotation_plan):
+            return abs(wrap_angle(yaw - self.task.start[2])) / 0.07
+        goal = self.aim_pose
+        distance = abs(wrap_angle(yaw - float(goal[2]))) + math.hypot(x - float(goal[0]), y - float(goal[1])) / self.half_length
+        self.goal_distance_min = min(self.goal_distance_min, distance)
+        away = (distance - self.goal_distance_min) / WRONG_TOL
+        h = self.half_length
+        sx, sy, syaw = self.start.tolist()
+        ex, ey = (x + h * math.cos(yaw)) - (sx + h * math.cos(syaw)), (y + h * math.sin(yaw)) - (sy + h * math.sin(syaw))
+        along = (ex * self.leader_chord[0] + ey * self.leader_chord[1]) / 0.08
+        return max(away, along)
 
     # -- brain --------------------------------------------------------------------------------
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
         self.now = t
         p = self.params
-        _, x, y, yaw, vx, vy, wz = history.delayed(p.reaction_delay_s)
+        delay = p.reaction_delay_s
+        _, x, y, yaw, vx, vy, wz = history.delayed(delay)
         dt = self.think_dt
         progress = self.progress(x, y, yaw)
+        # Where the board is now, by the person's forward model of its own delay.
+        rate_now = self.progress_rate(vx, vy, wz)
+        seen = min(self.progress(x + vx * delay, y + vy * delay, yaw + wz * delay), self.partner_progress(x + vx * delay, y + vy * delay, yaw + wz * delay))
         lag = 0.0
+        follow = 0.0
+        # A partner who moves the board the intended way (beyond the jitter of a still board)
+        # while the person waits to begin: no need to wait.
+        least = (STUCK_MOVE_RAD if self.rotation_plan else STUCK_MOVE_M) / self.extent
+        if t < self.t_plan and not self.done and t >= self.t_cue and seen > least and rate_now > 0.0:
+            self.t_plan = t
         if t >= self.t_plan and self.s < 1.0:
             planned = self.profile.position(self.s)
             # The leader waits for its partner: the lag it sees is that of the partner's end.
             lag = max(0.0, planned - min(progress, self.partner_progress(x, y, yaw)))
             slow, stop = LAG_SLOW * p.hesitancy, LAG_STOP * p.hesitancy
             speed = 1.0 if lag <= slow else max(0.0, 1.0 - (lag - slow) / max(stop - slow, 1e-6))
-            # A partner ahead of the plan is welcome: the plan moves on faster (up to twice its
-            # pace) instead of holding the board back; smoothly, so the hands do not jump.
-            ahead = progress - planned
-            if ahead > AHEAD_OK and progress < 1.0:
-                speed = 1.0 + min(1.0, (ahead - AHEAD_OK) / ACCEPT_AHEAD)
-            self.s = min(1.0, self.s + speed * dt / self.profile.duration_s)
+            # It waits for a partner who holds the board, not for one who comes along slowly: the
+            # plan keeps the pace at which the board moves on (the hands go on dragging it).
+            plan_rate = self.profile.rate(self.s) / self.profile.duration_s
+            if rate_now > 0.0 and speed < 1.0:
+                speed = max(speed, min(1.0, rate_now / max(plan_rate, 1e-6)))
+            # Who drives is felt: the hands' force along the plan's motion (its cues included). A
+            # person who does not push its end round (its hands give along the turn) takes any turn
+            # the intended way for its partner's doing.
+            felt = -math.inf if self.gives_along else self._felt_along(planned)
+            # A partner who has carried the board in this move is not dragged: while the hands
+            # pull it, the plan goes on no faster than the board does (down to LED_FLOOR of its
+            # own pace, so that a board that stops is still asked to go on).
+            if self.partner_led and felt > DRIVE_FELT_N:
+                speed = min(speed, max(LED_FLOOR, rate_now / max(plan_rate, 1e-6)))
+            # (The hands' motion follows the phase's pace over GO_ALONG_S: an effort does not step.)
+            self.plan_speed += (speed - self.plan_speed) * min(1.0, dt / GO_ALONG_S)
+            # A partner who moves the board on towards the goal, ahead of the plan, drives: the
+            # plan re-anchors to where the board is (its phase follows the board's over
+            # GO_ALONG_S instead of its own pace) and the hands take up the board's motion.
+            # (Once it goes along it keeps going along while the board stays up with the plan.)
+            # The partner drives when the board goes ahead of the plan while the hands hold it
+            # back (not a board that its own push sent ahead).
+            if self.driving:
+                self.driving = seen < 1.0 and rate_now > 0.0 and seen > planned - AHEAD_OK and felt < DRIVE_FELT_N
+            else:
+                self.driving = seen < 1.0 and rate_now > 0.0 and seen > planned + AHEAD_OK and felt < -DRIVE_FELT_N
+            if self.driving:
+                self.partner_led = True
+                self.s = min(1.0, self.s + (self.profile.phase_of(seen, 16) - self.s) * min(1.0, dt / GO_ALONG_S))
+                follow = rate_now
+                self.driven_time_s += dt
+            else:
+                self.s = min(1.0, self.s + speed * dt / self.profile.duration_s)
             if lag > LAG_CUE:
                 self.lag_time_s += dt
             if progress > planned + LAG_CUE:
                 self.ahead_time_s += dt
-        elif self.s >= 1.0 and not self.done and progress > 1.0 + LAG_CUE:
-            self.ahead_time_s += dt  # the board goes on past the goal
-        if self.first_motion_t is None and t >= self.first_cue_t and abs(self.progress(x, y, yaw)) > 0.05:
+        else:
+            self.driving = False
+            if self.s >= 1.0 and not self.done and progress > 1.0 + LAG_CUE:
+                self.ahead_time_s += dt  # the board goes on past the goal
+        # The hands take up the board's motion, and give it up, over GO_ALONG_S (no step).
+        self.follow_rate += (follow - self.follow_rate) * min(1.0, dt / GO_ALONG_S)
+        if self.first_motion_t is None and t >= self.first_cue_t and abs(progress) > ANSWERED_FRACTION:
             self.first_motion_t = t
+        if self.t95 is None and self.adjustments == 0 and self.restarts == 0 and progress > 0.95:
+            self.t95 = t
         # A wrong way is judged once the start cue has had its effect: during it the board pivots
         # about a partner who has not moved yet, which the leader expects.
         off = self.off_axis(x, y, yaw) if t >= self.t_cue + CUE_HOLD_S / 2 else 0.0
@@ -301,7 +449,9 @@ class HumanLeader(TwoHandedBody):
             self.corrections += 1
         elif self.correcting and off < 0.45:
             self.correcting = False
-        if self.s >= 1.0 and not self.done:
+        if self.s >= 1.0 and not self.done and self.stage_goal is not None:
+            self._maybe_next_stage(t, x, y, yaw, vx, vy, wz)
+        elif self.s >= 1.0 and not self.done:
             self._maybe_adjust(t, x, y, yaw, vx, vy, wz)
         elif not self.done and t >= self.t_plan:
             self._maybe_restart(t, progress, x, y, yaw)
@@ -343,50 +493,73 @@ class HumanLeader(TwoHandedBody):
         # Signal again only while the partner lags (not past the goal); a wrong way is corrected by
         # flexing an arm (below), not by repeating the task's cue.
         again = 1.0 if (lag > LAG_CUE and progress < 1.0) else 0.0
-        level = 0.0 if self.done else max(start_window, again)
-        # A cue fades in and out over CUE_RAMP_S, as a hand's effort does.
+        pulse = max(start_window, again)
+        # A held cue lasts while the intended motion is unfinished: until the board, at the rate it
+        # goes, would arrive within the person's reaction time plus STOP_MARGIN_S (let go in time
+        # to stop, with any partner).
+        unfinished = t >= self.t_cue and self.s < 1.0 and seen < 1.0 and (rate_now <= 0.0 or (1.0 - seen) / rate_now > delay + STOP_MARGIN_S)
+        held = max(pulse, 1.0 if unfinished else 0.0)
+        cues = self.cues
+        roll_want = 0.0 if self.done or cues.roll == "none" else held if cues.roll == "held" else pulse
+        # A roll rises as a hand's effort does (CUE_RAMP_S) and is let go over ROLL_RELEASE_S.
         step = dt / CUE_RAMP_S
-        self.cue_level = min(level, self.cue_level + step) if level > self.cue_level else max(level, self.cue_level - step)
+        self.roll_effort = _effort(self.roll_effort, roll_want * self._cue_sign(yaw), step, dt / ROLL_RELEASE_S)
+        self.roll_level = abs(self.roll_effort)
+        # The sideways push (translations): pulsed, it ends once the partner moves the board along
+        # (and comes back with a new cue while the partner lags); held, it lasts as a held roll
+        # does; never while the board is ahead of the plan.
+        answered = start_window > 0.0 and again == 0.0 and progress > ANSWERED_FRACTION
+        if self.done or self.rotation_plan or cues.push == "none" or progress > self.profile.position(self.s) + LAG_CUE / 2:
+            push_want = 0.0
+        elif cues.push == "held":
+            push_want = held
+        else:
+            push_want = 0.0 if answered else pulse
+        self.push_effort = _effort(self.push_effort, push_want * self._lateral_sign(pose), step, step)
+        self.push_level = abs(self.push_effort)
+        self.cue_level = max(self.roll_level, self.push_level)
         if self.cue_level <= 0.0:
             self.cue_since = t
         else:
             self.cue_time_s += dt
-            gain = p.cue_gain * self.cue_level
-            sign = self._cue_sign(yaw)
+        gain = p.cue_gain * cues.strength
+        if self.roll_level > 0.0:
             # A translation's push comes first and its roll a moment later (Figs. ztorqs/xtorqs:
             # the z-torque of translations rises at once; the x-torques divide later).
             roll = 1.0 if self.rotation_plan else smooth_window(t - self.cue_since, ROLL_DELAY_S, math.inf, CUE_RAMP_S)
             # tau_x = h (F_left,z - F_right,z): each hand takes its share of the differential.
-            dfz = p.roll_cue_nm * gain * roll * sign / self.handle_y
+            dfz = p.roll_cue_nm * gain * self.roll_effort * roll / self.handle_y
             ff[0][2] += dfz * self.flex_share[0]
             ff[1][2] -= dfz * self.flex_share[1]
-            # The sideways push, while the board is not ahead of the plan; in the start cue the
-            # arms yield behind it (a signal, not a pull).
-            # (The push fades in and out with the cue's rate: a hand's effort does not step.)
-            # A push is a signal: it ends once the partner moves the board along (and comes back
-            # with a new cue while the partner lags).
-            answered = start_window > 0.0 and again == 0.0 and progress > ANSWERED_FRACTION
-            want_push = 1.0 if (not self.rotation_plan and not answered and progress <= self.profile.position(self.s) + LAG_CUE / 2) else 0.0
-            self.push_level = min(want_push, self.push_level + step) if want_push > self.push_level else max(want_push, self.push_level - step)
-            if self.push_level > 0.0:
-                lateral = self._lateral_sign(pose)
-                push = p.push_cue_n * gain * self.push_level * lateral / 2.0
-                nx_, ny_ = -math.sin(pyaw), math.cos(pyaw)
-                for hand in ff:
-                    hand[0] += nx_ * push
-                    hand[1] += ny_ * push
-                if self.adjustments == 0:
-                    self.compliance = PUSH_COMPLIANCE * start_window * self.push_level
-                    self.compliant_axis = np.array([nx_, ny_, 0.0])
-            self._yield_in_roll(board)
-        flex_target = 1.0 if self.correcting and not self.done else 0.0
-        self.flex_level = min(flex_target, self.flex_level + step) if flex_target > self.flex_level else max(flex_target, self.flex_level - step)
+        if self.push_level > 0.0:
+            push = p.push_cue_n * gain * self.push_effort / 2.0
+            nx_, ny_ = -math.sin(pyaw), math.cos(pyaw)
+            for hand in ff:
+                hand[0] += nx_ * push
+                hand[1] += ny_ * push
+            # In the start cue the arms yield behind the push (a signal, not a pull).
+            if self.adjustments == 0:
+                self.compliance = PUSH_COMPLIANCE * start_window * self.push_level
+                self.compliant_axis = np.array([nx_, ny_, 0.0])
+        self.gives_along = self.rotation_plan and cues.push == "none" and not self.done
+        if self.gives_along:
+            # Told not to push its end round (only to tilt), it lets the partner turn the board:
+            # its hands give sideways along the board's end, as while it pushes to signal.
+            self.compliance = PUSH_COMPLIANCE
+            self.compliant_axis = np.array([-math.sin(board.yaw), math.cos(board.yaw), 0.0])
+        self._yield_in_roll(board)
+        flex_target = 0.0
+        if self.correcting and not self.done:
+            # A z-torque from the anterior forces of the hands, against the wrong yaw of a
+            # translation, or towards the goal's heading in a turn (the turn it wants, or back
+            # from one that went too far). tau_z = h (F_right,x - F_left,x).
+            square = float(self.aim_pose[2]) if self.task.kind == "competency" else self.task.start[2]
+            flex_target = float(np.sign(wrap_angle(float(self.aim_pose[2]) - yaw))) if self.rotation_plan else -float(np.sign(wrap_angle(yaw - square)))
+        self.flex_effort = _effort(self.flex_effort, flex_target, step, step)
+        self.flex_level = abs(self.flex_effort)
         self.stiffness_scale = (1.0 + (CORRECTION_GAIN - 1.0) * self.flex_level) * p.firmness
         if self.flex_level > 0.0:
-            # A z-torque from the anterior forces of the hands, against the wrong yaw of a
-            # translation, or driving the turn of a rotation. tau_z = h (F_right,x - F_left,x).
-            sign = float(np.sign(self.delta[2])) if self.rotation_plan else -float(np.sign(wrap_angle(yaw - self.task.start[2])))
-            dfx = sign * FLEX_NM * p.cue_strength * p.cue_gain * self.flex_level / self.handle_y
+            dfx = FLEX_NM * p.cue_strength * p.cue_gain * self.flex_effort / self.handle_y
             fx_left, fx_right = -dfx * self.flex_share[0], dfx * self.flex_share[1]
             ff[0][0] += c * fx_left
             ff[0][1] += s_ * fx_left
@@ -398,7 +571,7 @@ class HumanLeader(TwoHandedBody):
     def _cue_sign(self, yaw: float) -> float:
         """The roll's sign: the task's (Algorithm 1's observation); for a fine adjustment, that of
         the small move it asks for."""
-        if self.adjustments == 0:
+        if self.adjustments == 0 and self.roll_sign != 0.0:
             return self.roll_sign
         if self.rotation_plan:
             return 1.0 if self.delta[2] > 0 else -1.0  # ccw = "right rotation" = +
@@ -411,15 +584,22 @@ class HumanLeader(TwoHandedBody):
         return 1.0 if lateral > 0 else -1.0 if lateral < 0 else 0.0
 
     def _yield_in_roll(self, board: BoardState) -> None:
-        """While flexing for a roll cue the hands follow the board's roll instead of resisting it,
-        so the cue torque reaches the partner whole (the hands keep the mean height)."""
+        """While it rolls the board to cue, the hands follow the board's roll instead of resisting
+        it, so the cue torque reaches the partner whole (the hands keep the mean height), as far as
+        the roll cue goes (its level: no snap when it is let go) and only up to ROLL_GIVE_RAD of
+        roll (beyond it the hands hold: against a compliant partner the cue limits itself)."""
+        w = self.roll_level
+        if w <= 0.0:
+            return
         m, pz = board.m, board.p[2]
         (ax, ay, az), (bx, by, bz) = self._points_b
         z0, z1 = pz + (ax * m[6] + ay * m[7] + az * m[8]), pz + (bx * m[6] + by * m[7] + bz * m[8])
         targets = self.targets
-        mean, mean_z = (float(targets[0, 2]) + float(targets[1, 2])) / 2.0, (z0 + z1) / 2.0
-        targets[0, 2] = mean + (z0 - mean_z)
-        targets[1, 2] = mean + (z1 - mean_z)
+        mean, half = (float(targets[0, 2]) + float(targets[1, 2])) / 2.0, (z0 - z1) / 2.0
+        give = ROLL_GIVE_RAD * abs(ay - by) / 2.0
+        half = w * max(-give, min(give, half))
+        targets[0, 2] = mean + half
+        targets[1, 2] = mean - half
 
     def _maybe_restart(self, t: float, progress: float, x: float, y: float, yaw: float) -> None:
         """A board that has not moved on for STUCK_S while the leader signals and pulls: the leader
@@ -447,10 +627,26 @@ class HumanLeader(TwoHandedBody):
         self.restarts += 1
         self.correcting = False
         self.t_cue = t + RELAX_S
-        hold = ROTATION_HOLD_S if self.task.kind == "rotation" and not self.partner_sighted else 0.0
+        hold = ROTATION_HOLD_S if self.rotation_plan and self.task.kind != "translation" and not self.partner_sighted else 0.0
         self._ease_from_aim(np.array([x, y, yaw]))
-        self._new_plan(np.array([x, y, yaw]), self.t_cue + hold, first=True)
+        self._new_plan(np.array([x, y, yaw]), self.t_cue + hold, first=True, target=self.stage_goal)
         self.stuck_progress, self.stuck_since = 0.0, self.t_cue
+
+    def _maybe_next_stage(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
+        """A competency task's turn is over and the board at rest: the move sideways onto the
+        lines follows, with its own start cue (a new first move, not a fine adjustment)."""
+        if not self._still(vx, vy, wz):
+            self.settled_off_since = None
+            return
+        if self.settled_off_since is None:
+            self.settled_off_since = t
+        elif t - self.settled_off_since >= ADJUST_AFTER_S:
+            self.settled_off_since = None
+            self.stage_goal = None
+            self.t_cue = t
+            self._ease_from_aim(np.array([x, y, yaw]))
+            self._new_plan(np.array([x, y, yaw]), t)
+            self.stuck_progress, self.stuck_since = 0.0, t
 
     def _maybe_adjust(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         """A settled board off the goal gets a short plan to it (the end-of-task fine adjustment)."""
@@ -470,7 +666,8 @@ class HumanLeader(TwoHandedBody):
         """The board at rest along the task (its lateral motion for a translation, its turn for a
         rotation, as the completion time judges it); the two people's anterior give and take
         while they hold it taut is not motion along the task, up to a walking pace."""
-        along = abs(vy) if self.task.kind == "translation" else abs(wz) * self.half_length
+        turning = self.rotation_plan if self.task.kind == "competency" else self.task.kind != "translation"
+        along = abs(wz) * self.half_length if turning else abs(vy)
         return along < SETTLE_SPEED_MPS and abs(wz) < SETTLE_RATE_RADPS and math.hypot(vx, vy) < 4.0 * SETTLE_SPEED_MPS
 
     def _at_goal(self, x: float, y: float, yaw: float) -> bool:
@@ -508,6 +705,8 @@ class HumanLeader(TwoHandedBody):
             "corrections": self.corrections,
             "adjustments": self.adjustments,
             "restarts": self.restarts,
+            "driven_time_s": self.driven_time_s,
+            "speed_ratio": None if self.first_motion_t is None or self.t95 is None else self.planned_5_95_s / max(self.t95 - self.first_motion_t, 1e-3),
             "done": self.done,
         }
 
@@ -520,3 +719,12 @@ class HumanLeader(TwoHandedBody):
             "correcting": self.correcting,
             "done": self.done,
         }
+
+
+def _effort(value: float, target: float, rise: float, fall: float) -> float:
+    """A signed effort one brain step on towards ``target``: its size grows by at most ``rise``
+    and shrinks by at most ``fall`` a step, and a change of sign goes through zero."""
+    if value * target < 0.0 or abs(target) < abs(value):
+        toward = max(0.0, abs(value) - fall)
+        return math.copysign(toward, value) if toward > 0.0 or target == 0.0 else 0.0
+    return math.copysign(min(abs(target), abs(value) + rise), target) if target != 0.0 else 0.0

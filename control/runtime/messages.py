@@ -53,6 +53,9 @@ class StartTrial(_Message):
     direction: str
     seed: int
     participant: dict[str, Any] | None = None
+    # The simulated leader's reading of the partner's operating instructions
+    # (control.humans.instructions.Reading.from_dict); none: as with a human partner.
+    instructions: dict[str, Any] | None = None
     leader: Literal["simulated", "interactive"] = "simulated"
     follower: Literal["robot", "human"] = "robot"
     sighted: bool = False

@@ -34,6 +34,7 @@ from control.controllers.base import ControllerContext
 from control.errors import ComanipError
 from control.estimation.estimator import Estimator
 from control.humans.follower import HumanFollower
+from control.humans.instructions import Reading
 from control.humans.interactive import InteractiveLeader, LeaderInput
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
@@ -291,6 +292,7 @@ class ControlWorker:
             return
         rng_leader, rng_follower, rng_noise, rng_noise_f, rng_sensors = trial_streams(spec.seed)
         params = ParticipantParams.from_dict(spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
+        reading = Reading.from_dict(spec.instructions, "instructions")
         dyad = spec.follower == "human"
         if dyad and spec.leader != "simulated":
             raise ValueError("a human-human trial needs the simulated leader")
@@ -304,7 +306,7 @@ class ControlWorker:
             follower_params = ParticipantParams.from_dict(spec.follower_participant) if spec.follower_participant else ParticipantParams.sample(rng_follower)
             backend.follower = HumanFollower(follower_params, lab.board, backend.lab.height, rng_noise_f, dt, sighted=spec.sighted, task=task)
         else:
-            leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt)
+            leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, instructions=reading)
         backend.leader = leader
         backend.people_clock = time.thread_time  # the people's share of the trial's CPU split
         points = backend.sensor_points_b if dyad else backend.lab.sensor_points_b
@@ -315,6 +317,7 @@ class ControlWorker:
             "realtime": cfg.realtime,
             "leader": spec.leader,
             "participant": params.__dict__ if spec.leader == "simulated" else None,
+            "instructions": reading.to_dict() if spec.leader == "simulated" else None,
             "dt_s": dt,
         }
         # A dyad's "controller" is the passive one: the robot is not there; the human follower acts.

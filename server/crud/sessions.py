@@ -231,7 +231,15 @@ def view(db: DBSession, session: Session | int, *, blinded: bool = False) -> dic
         "trials": trials,
         "practice": [attempt_view(a, blinded=blinded) for a in loaded.tried if a.schedule_index < 0],
         "running": attempt_view(running, blinded=blinded) if running is not None else None,
+        "instructions": operating_instructions(loaded.study.definition),
     }
+
+
+def operating_instructions(definition: dict[str, Any]) -> dict[str, dict[str, str]]:
+    """What the experimenter tells the participant about operating each partner, by blinded label
+    (the study file's ``instructions``: how to translate, how to rotate)."""
+    given = definition.get("instructions") or {}
+    return {label: {k: str(v[k]) for k in ("translate", "rotate")} for label, v in given.items() if isinstance(v, dict)}
 
 
 def _block_label(schedule: dict[str, Any], block: int) -> str | None:

@@ -27,7 +27,7 @@ from server.crud import sessions as sess
 from server.crud.errors import Conflict, Invalid, NotFound, Unavailable
 from server.models import AuditEntry, Participant, Session, Study, TrialAttempt, TrialExclusion
 from server.protocol.session import IllegalTransition, block_of_state, check_trial_transition
-from server.protocol.studies import PLANAR_DIRECTIONS
+from server.protocol.studies import PRACTICE_DIRECTIONS
 from server.runner import RunnerError, TrialOutcome, TrialRequest, TrialRunner
 
 log = logging.getLogger(__name__)
@@ -150,6 +150,7 @@ class TrialService:
                 timeout_s=float(spec.get("timeout_s", 40.0)),
                 leader=leader,
                 participant_model=participant_model,
+                instructions=_reading(study.definition, spec.get("label")) if leader == "simulated" else None,
                 metadata={"study": study.key, "participant": lead.code, "label": spec.get("label"), "schedule_index": index, "attempt": attempt, "attempt_id": row.id},
                 follower=spec.get("follower", "robot"),
                 sighted=bool(spec.get("sighted", False)),
@@ -162,11 +163,11 @@ class TrialService:
             n = int(state[-1])
             label = schedule["competency_order"][n - 1]
             kind = task or "translation"
-            if kind not in PLANAR_DIRECTIONS:
-                raise Conflict(f"practice task must be one of {', '.join(PLANAR_DIRECTIONS)}")
-            d = direction or PLANAR_DIRECTIONS[kind][0]
-            if d not in PLANAR_DIRECTIONS[kind]:
-                raise Conflict(f"direction {d!r} is not a direction of {kind} ({', '.join(PLANAR_DIRECTIONS[kind])})")
+            if kind not in PRACTICE_DIRECTIONS:
+                raise Conflict(f"practice task must be one of {', '.join(PRACTICE_DIRECTIONS)}")
+            d = direction or PRACTICE_DIRECTIONS[kind][0]
+            if d not in PRACTICE_DIRECTIONS[kind]:
+                raise Conflict(f"direction {d!r} is not a direction of {kind} ({', '.join(PRACTICE_DIRECTIONS[kind])})")
             controllers = study.definition["controllers"]
             return {"index": -n, "practice": True, "block": 0, "label": label, "controller": controllers[label], "task": kind, "direction": d, "timeout_s": 40.0, "analysed": False}
         block = block_of_state(state)
@@ -474,3 +475,11 @@ def show_in_view(a: TrialAttempt, data_dir: Path, t_s: float, runner: TrialRunne
         raise Invalid(f"trial {a.trial_key}: {exc}") from None
     shown = runner.show_pose(a.trial_key, pose["t_s"], pose["board_pose"], pose["base_pose"])
     return {**pose, "shown": shown, "why": None if shown else "the 3D view shows the running trial, or there is none"}
+
+
+def _reading(definition: dict[str, Any], label: str | None) -> dict[str, Any] | None:
+    """How the simulated participant reads the operating instructions it was given for the
+    partner ``label`` (the study file's ``instructions.<label>.simulated``), or none."""
+    given = (definition.get("instructions") or {}).get(label) if label else None
+    reading = given.get("simulated") if isinstance(given, dict) else None
+    return dict(reading) if isinstance(reading, dict) else None

@@ -8,16 +8,20 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from control.errors import ConfigError
+from control.humans.instructions import Reading
 from server.protocol.bundled import bundled_toml
 from server.protocol.instruments import bundled_instrument
 
 KNOWN_CONTROLLERS = ("evic", "bmvic", "nnpc", "passive", "admittance")
 PLANAR_DIRECTIONS = {"translation": ("left", "right"), "rotation": ("cw", "ccw")}
+# What competency training may practise: the study's tasks, and the paper's competency task
+# (aligning the board with the tape lines from a translated and rotated start; control.tasks).
+PRACTICE_DIRECTIONS = {**PLANAR_DIRECTIONS, "competency": ("left", "right")}
 
 
 class _Strict(BaseModel):
@@ -71,6 +75,37 @@ class Survey(_Strict):
         return value
 
 
+class OperatingInstructions(_Strict):
+    """What the experimenter tells a participant about operating one partner (the paper: "basic
+    operating instructions ... how to translate in the anterior and lateral directions, and how
+    to rotate the board for each controller"), shown to the operator in competency training and
+    on the participant's page; and, for a simulated participant, how it reads them
+    (``simulated``: :class:`control.humans.instructions.Reading`, a choice within the person's own
+    repertoire) with a second plausible reading (``simulated_alternative``) for the virtual
+    study's sensitivity run (``comanip virtual-study --reading alternative``)."""
+
+    translate: Annotated[str, Field(min_length=1, max_length=1000)]
+    rotate: Annotated[str, Field(min_length=1, max_length=1000)]
+    simulated: dict[str, Any] | None = None
+    simulated_alternative: dict[str, Any] | None = None
+
+    @field_validator("simulated", "simulated_alternative")
+    @classmethod
+    def _reading(cls, value: dict[str, Any] | None) -> dict[str, Any] | None:
+        if value is None:
+            return None
+        try:
+            return Reading.from_dict(value, "reading").to_dict()
+        except ConfigError as exc:
+            raise ValueError(str(exc)) from None
+
+    def reading(self, which: str = "simulated") -> Reading:
+        """The simulated participant's reading (``simulated`` or ``simulated_alternative``; the
+        first where the second is not given)."""
+        raw = self.simulated_alternative if which == "simulated_alternative" and self.simulated_alternative is not None else self.simulated
+        return Reading.from_dict(raw)
+
+
 # After this many attempts that did not complete (aborted, timed out), a trial is excluded and the
 # block goes on; none: repeated until it completes (an operator may still exclude it).
 MaxAttempts = Annotated[
@@ -91,6 +126,7 @@ class HRIStudy(_Strict):
     survey: Survey
     analysed_last_trials_per_task_type: Annotated[int, Field(ge=1)] = 2
     max_attempts_per_trial: MaxAttempts = None
+    instructions: dict[str, OperatingInstructions] = Field(default_factory=dict, description="blinded label -> its operating instructions")
 
     @field_validator("controllers")
     @classmethod
@@ -108,6 +144,9 @@ class HRIStudy(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> HRIStudy:
+        unknown = sorted(set(self.instructions) - set(self.controllers))
+        if unknown:
+            raise ValueError(f"instructions: {', '.join(unknown)} is not a blinded label of controllers ({', '.join(sorted(self.controllers))})")
         names = [t.name for t in self.task_types]
         if len(names) != len(set(names)):
             raise ValueError("task_types: each task type appears once")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -38,20 +39,62 @@ def test_the_person_model_knows_no_controller():
 
 
 def test_the_learning_rule_gives_the_same_change_for_the_same_experience_with_any_partner():
-    slow = {"response_latency_s": 3.0, "lag_time_s": 2.5, "ahead_time_s": 0.0, "corrections": 0}
+    late = {"response_latency_s": 3.0, "speed_ratio": 0.8, "corrections": 0}
     a, b = adaptation.Learner(), adaptation.Learner()
-    assert a.update("A", "translation", slow, practice=True) == b.update("B", "translation", slow, practice=True)
+    assert a.update("A", "translation", late, practice=True) == b.update("B", "translation", late, practice=True)
     after = a.current("A")
     assert after["cue_gain"] > 1.0
     assert after["pace"] < 1.0
     assert after["firmness"] == 1.0
-    ahead = {"response_latency_s": 0.5, "lag_time_s": 0.0, "ahead_time_s": 2.0, "corrections": 1}
-    assert adaptation.adapt(adaptation.START, ahead)["firmness"] > 1.0
-    assert adaptation.adapt(adaptation.START, ahead)["pace"] > 1.0
+    # A partner who runs ahead towards the goal is gone along with: no firmer hold for it.
+    prompt_and_fast = {"response_latency_s": 0.4, "speed_ratio": 1.2, "corrections": 0, "ahead_time_s": 3.0}
+    learned = adaptation.adapt(adaptation.START, prompt_and_fast)
+    assert learned["firmness"] == 1.0
+    assert learned["cue_gain"] < 1.0
+    assert learned["pace"] > 1.0
+    # Only a board that went against the intent makes it hold harder.
+    assert adaptation.adapt(adaptation.START, {**prompt_and_fast, "corrections": 1})["firmness"] > 1.0
+
+
+def _practise(experience_of, attempts: int = 40) -> list[dict[str, float]]:
+    """The habits after each of ``attempts`` practice attempts with a partner whose answer to the
+    habits it meets is ``experience_of(habits)``."""
+    learner = adaptation.Learner()
+    out = []
+    for _ in range(attempts):
+        out.append(learner.update("A", "translation", experience_of(learner.current("A")), practice=True))
+    return out
+
+
+def test_learning_converges_with_a_partner_that_helps():
+    """A partner that answers at once and carries the board at its own speed (1.15 times what the
+    person plans at pace 1): cue strength falls, pace converges to the partner's speed, firmness
+    stays at 1; each habit's distance to its limit shrinks by 1 - RATE an attempt."""
+    own = 1.15
+    history = _practise(lambda habits: {"response_latency_s": 0.3, "corrections": 0, "speed_ratio": own / habits["pace"]})
+    last = history[-1]
+    assert last["cue_gain"] == pytest.approx(adaptation.CUE_LESS, abs=1e-4)
+    assert last["pace"] == pytest.approx(own, abs=1e-4)
+    assert last["firmness"] == 1.0
+    gaps = [abs(h["pace"] - own) for h in history[:8]]
+    assert all(b == pytest.approx((1.0 - adaptation.RATE) * a, rel=1e-9) for a, b in itertools.pairwise(gaps))
+
+
+def test_learning_converges_with_a_partner_that_resists():
+    """A partner that answers late and pushes the board the wrong way (the leader corrects): cue
+    strength and firmness rise to their targets and stop there, pace is left alone (a move that
+    never got to 95 % says nothing of speed)."""
+    history = _practise(lambda habits: {"response_latency_s": None, "corrections": 2, "speed_ratio": None})
+    last = history[-1]
+    assert last["cue_gain"] == pytest.approx(adaptation.CUE_MORE, abs=1e-4)
+    assert last["firmness"] == pytest.approx(adaptation.FIRMER, abs=1e-4)
+    assert last["pace"] == 1.0
+    steps = [abs(b["firmness"] - a["firmness"]) for a, b in itertools.pairwise(history)]
+    assert all(b <= a + 1e-12 for a, b in itertools.pairwise(steps))
 
 
 def test_learning_stops_after_the_first_trials_of_a_type_but_practice_always_teaches():
-    slow = {"response_latency_s": None, "lag_time_s": 5.0}
+    slow = {"response_latency_s": None, "speed_ratio": 0.8}
     learner = adaptation.Learner()
     for _ in range(adaptation.LEARNING_TRIALS):
         learner.update("A", "rotation", slow)

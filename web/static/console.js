@@ -366,11 +366,19 @@
       return f;
     }
 
+    // The operating instructions the study gives for a partner (what to tell the participant).
+    function operatingInstructions(label) {
+      const given = (data.instructions || {})[label];
+      if (!given) return h("p", { class: "muted", id: "operating" }, `The study gives no operating instructions for partner ${label}.`);
+      return h("div", { class: "operating", id: "operating" }, h("h3", {}, `Tell the participant how to work with partner ${label}`),
+        h("p", {}, h("strong", {}, "Moving: "), given.translate), h("p", {}, h("strong", {}, "Turning: "), given.rotate));
+    }
+
     function competencyPanel() {
       const n = Number(data.state.slice(-1));
       const label = data.schedule.competency_order[n - 1];
-      const task = h("select", { id: "practice-task" }, ["translation", "rotation"].map((x) => h("option", { value: x }, x)));
-      const dirs = { translation: ["left", "right"], rotation: ["cw", "ccw"] };
+      const task = h("select", { id: "practice-task" }, ["competency", "translation", "rotation"].map((x) => h("option", { value: x }, x === "competency" ? "competency task (align with the tape)" : x)));
+      const dirs = { competency: ["left", "right"], translation: ["left", "right"], rotation: ["cw", "ccw"] };
       const dir = h("select", { id: "practice-direction" });
       const fill = () => dir.replaceChildren(...dirs[task.value].map((x) => h("option", { value: x }, x)));
       task.addEventListener("change", fill);
@@ -379,6 +387,7 @@
       return h("div", {},
         h("h2", {}, `Competency training ${n} of 2: partner ${label}`),
         h("p", {}, "Practice until the participant can align the board with the tape from a translated and rotated position."),
+        operatingInstructions(label),
         h("p", { class: "inline" }, "Practice task ", task, " ", dir),
         startStop("Start practice", () => ({ task: task.value, direction: dir.value })),
         h("p", { class: "muted", id: "practice-summary" }, `${done.length} practice trial(s) with partner ${label}: ${done.map((a) => a.state).join(", ") || "none yet"}`),

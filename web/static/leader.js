@@ -17,8 +17,9 @@
       }
       app.replaceChildren(
         h("p", { class: "muted", id: "partner" }, `${t.practice ? "Practice with" : "Working with"} partner ${t.label}${t.repetition ? ` · trial ${t.repetition}` : ""}${t.status === "running" ? " · now" : " · next"}`),
-        h("div", { class: "instruction", id: "instruction" }, WORDS[t.direction] || `${t.task} ${t.direction}`),
+        h("div", { class: "instruction", id: "instruction" }, t.task === "competency" ? "Line the table up with the tape" : WORDS[t.direction] || `${t.task} ${t.direction}`),
         h("div", { class: "tablet" }, h("figure", { id: "start" }, h("figcaption", {}, "Start"), taskDiagram(t, "start")), h("figure", { id: "end" }, h("figcaption", {}, "End"), taskDiagram(t, "end"))),
+        data.operating ? h("div", { class: "operating", id: "operating" }, h("h2", {}, `How to work with partner ${t.label}`), h("p", {}, h("strong", {}, t.task === "rotation" ? "Turning: " : "Moving: "), t.task === "rotation" ? data.operating.rotate : data.operating.translate)) : null,
       );
     } catch (err) {
       app.replaceChildren(h("div", { class: "thanks" }, h("h1", {}, err.status === 403 ? "This link is not valid" : "Cannot load the task"), h("p", { class: "muted" }, err.message)));

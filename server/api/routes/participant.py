@@ -60,4 +60,7 @@ def instructions(participant: LinkParticipant, db: DB) -> dict[str, Any]:
         trial = {k: current[k] for k in ("index", "label", "task", "direction", "repetition", "status", "practice") if k in current}
         task = make_task(current["task"], current["direction"])
         trial["start"], trial["goal"] = list(task.start), list(task.goal)
-    return {"participant": participant.code, "state": s.state, "label": view["label"], "trial": trial}
+    # The partner's operating instructions (how to translate, how to rotate), as the experimenter gave them.
+    label = trial.get("label") if trial else view["label"]
+    operating = view["instructions"].get(label) if label else None
+    return {"participant": participant.code, "state": s.state, "label": view["label"], "trial": trial, "operating": operating}
