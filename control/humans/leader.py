@@ -111,6 +111,7 @@ MAX_RESTARTS = 3
 # Miall and Wolpert 1996). Both are assumptions, the same for every partner.
 GO_ALONG_S = 0.15
 DRIVE_FELT_N = 1.0
+DRIVE_KEEP_N = 3.0
 LED_FLOOR = 0.3
 # A cue held until the motion is nearly done is let go when the board would arrive within the
 # person's reaction time plus STOP_MARGIN_S (in time to stop); a roll cue is let go over
@@ -201,6 +202,7 @@ class HumanLeader(TwoHandedBody):
         self.push_level = 0.0
         self.follow_rate = 0.0
         self.driving = False
+        self.anchor_gap = 0.0
         self.gives_along = False
         # The cues as signed efforts (their sign is the direction asked for), so that a sign that
         # changes (a fine adjustment the other way) goes through zero instead of stepping.
@@ -353,9 +355,10 @@ class HumanLeader(TwoHandedBody):
         get there), not against one path's shape. A translation: the heading turned off the
         goal's (0.07 rad). A rotation: the board moved away from the goal (its goal distance,
         heading error plus centre error over the half length, WRONG_TOL beyond the least it has
-        been: a turn the wrong way), or the partner's end went 8 cm the way the leader's own end
-        goes (a translation, not a turn; a partner's end that stays, a turn about it, is a
-        partner that lags, and the board still gets there)."""
+        been: a turn the wrong way; the goal as it aims for it in this plan), or, in the task's
+        own turn, the partner's end went 8 cm the way the leader's own end goes (a translation,
+        not a turn; a partner's end that stays, a turn about it, is a partner that lags, and the
+        board still gets there)."""
         if self.task.kind == "competency" and not self.rotation_plan:
             return abs(wrap_angle(yaw - float(self.aim_pose[2]))) / 0.07
         if self.task.kind != "rotation" and not (self.task.kind == "competency" and self.rotation_plan):
@@ -368,7 +371,8 @@ class HumanLeader(TwoHandedBody):
         sx, sy, syaw = self.start.tolist()
         ex, ey = (x + h * math.cos(yaw)) - (sx + h * math.cos(syaw)), (y + h * math.sin(yaw)) - (sy + h * math.sin(syaw))
         along = (ex * self.leader_chord[0] + ey * self.leader_chord[1]) / 0.08
-        return max(away, along)
+        # (A fine adjustment, a few centimetres, is judged against its goal only.)
+        return away if self.adjustments > 0 else max(away, along)
 
     # -- brain --------------------------------------------------------------------------------
     def think(self, t: float, board: BoardState, history: BoardHistory) -> None:
@@ -411,18 +415,21 @@ class HumanLeader(TwoHandedBody):
             # (The hands' motion follows the phase's pace over GO_ALONG_S: an effort does not step.)
             self.plan_speed += (speed - self.plan_speed) * min(1.0, dt / GO_ALONG_S)
             # A partner who moves the board on towards the goal, ahead of the plan, drives: the
-            # plan re-anchors to where the board is (its phase follows the board's over
-            # GO_ALONG_S instead of its own pace) and the hands take up the board's motion.
-            # (Once it goes along it keeps going along while the board stays up with the plan.)
-            # The partner drives when the board goes ahead of the plan while the hands hold it
-            # back (not a board that its own push sent ahead).
+            # plan re-anchors to where the board is (its phase becomes the board's, not its own
+            # pace's: the gap between them closes over GO_ALONG_S, then the phase moves with the
+            # board) and the hands take up the board's motion. The partner drives when the board
+            # goes ahead of the plan while the hands hold it back (not a board that its own push
+            # sent ahead); the leader goes along while the board stays up with the plan and it
+            # does not have to pull it.
             if self.driving:
-                self.driving = seen < 1.0 and rate_now > 0.0 and seen > planned - AHEAD_OK and felt < DRIVE_FELT_N
+                self.driving = seen < 1.0 and rate_now > 0.0 and seen > planned - AHEAD_OK and felt < DRIVE_KEEP_N
+                self.anchor_gap *= math.exp(-dt / GO_ALONG_S)
             else:
                 self.driving = seen < 1.0 and rate_now > 0.0 and seen > planned + AHEAD_OK and felt < -DRIVE_FELT_N
+                self.anchor_gap = seen - planned
             if self.driving:
                 self.partner_led = True
-                self.s = min(1.0, self.s + (self.profile.phase_of(seen, 16) - self.s) * min(1.0, dt / GO_ALONG_S))
+                self.s = max(self.s, self.profile.phase_of(seen - self.anchor_gap, 16))
                 follow = rate_now
                 self.driven_time_s += dt
             else:

@@ -347,3 +347,128 @@ def test_a_follower_lets_its_pull_go_while_the_board_comes_towards_it():
     still, coming = pull_after(0.0), pull_after(0.1)
     assert still == pytest.approx(60.0, rel=0.02)
     assert coming < 0.1 * still
+
+
+QUIET = {"tremor_n": 0.0, "drift_n": 0.0, "tension_variability": 0.0, "aim_error_translation": 0.0, "aim_error_rotation": 0.0}
+
+
+def _leader_with(kind: str, direction: str, reading: dict[str, Any] | None = None, **params: Any) -> Any:
+    from control.config import BoardConfig
+    from control.humans.body import BoardHistory, BoardState
+    from control.humans.instructions import Reading
+    from control.humans.leader import HumanLeader
+    from control.tasks import make_task
+
+    leader = HumanLeader(make_task(kind, direction), ParticipantParams(**{**QUIET, **params}), BoardConfig(), 0.8, np.random.default_rng(5), 0.002, instructions=Reading.from_dict(reading))
+    return leader, BoardState(), BoardHistory(0.002)
+
+
+def _move(leader, board, history, pose_of, seconds: float, record=None) -> None:
+    """The board moved as ``pose_of(t) -> (x, y, yaw, vx, vy, wz)`` says (a partner that carries it
+    so, whatever the leader does) while the leader's hands act every physics step."""
+    t = 0.0
+    while t < seconds and not leader.done:
+        x, y, yaw, vx, vy, wz = pose_of(t)
+        c, s = math.cos(yaw), math.sin(yaw)
+        board.set(t, (x, y, 0.8), (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0), (vx, vy, 0.0), (0.0, 0.0, wz))
+        history.push(board)
+        forces, points = leader.step(t, board, history)
+        if record is not None:
+            record(t, forces, points)
+        t += leader.dt
+
+
+def _turning(rate: float, begin: float, end_angle: float):
+    def pose(t: float) -> tuple[float, ...]:
+        angle = min(max(0.0, t - begin) * abs(rate), end_angle) * math.copysign(1.0, rate)
+        moving = begin < t and abs(angle) < end_angle
+        return (0.0, 0.0, angle, 0.0, 0.0, rate if moving else 0.0)
+
+    return pose
+
+
+def _tau_z(forces, points, centre=(0.0, 0.0)) -> float:
+    return float(sum((p[0] - centre[0]) * f[1] - (p[1] - centre[1]) * f[0] for f, p in zip(forces, points, strict=True)))
+
+
+def test_a_leader_goes_along_with_a_partner_who_turns_the_board_towards_the_goal():
+    """A partner that turns the board the intended way at once, at its own 0.4 rad/s, while the
+    leader would still be waiting before its turn (as EVIC does): the leader stops waiting, goes
+    along (its plan re-anchored to the board), and does not resist the turn, judged from what it
+    feels; turned the other way, the same leader resists and corrects."""
+    from control.humans.leader import ROTATION_HOLD_S
+
+    leader, board, history = _leader_with("rotation", "ccw", start_delay_s=0.5)
+    torques: list[float] = []
+    _move(leader, board, history, _turning(0.4, 0.7, 1.9), 5.0, lambda t, f, p: torques.append(_tau_z(f, p)) if 1.5 < t < 5.0 else None)
+    assert leader.t_plan < 0.5 + ROTATION_HOLD_S
+    assert leader.driven_time_s > 2.0
+    assert leader.corrections == 0
+    # The leader's own torque about the centre while the board turns: no holding back.
+    assert min(torques) > -2.0
+
+    wrong, board, history = _leader_with("rotation", "ccw", start_delay_s=0.5)
+    against: list[float] = []
+    _move(wrong, board, history, _turning(-0.4, 0.7, 1.9), 5.0, lambda t, f, p: against.append(_tau_z(f, p)) if 1.5 < t < 5.0 else None)
+    assert wrong.driven_time_s == 0.0
+    assert wrong.corrections >= 1
+    assert max(against) > 5.0  # it pushes the turn back the way it wants
+
+
+def _roll_effort_log(reading: dict[str, Any] | None) -> tuple[Any, list[tuple[float, float]]]:
+    """A left translation carried at 0.3 m/s from 1 s to the goal; the leader's roll effort over time."""
+    leader, board, history = _leader_with("translation", "left", reading, start_delay_s=0.5)
+    goal = leader.task.goal[1]
+    log: list[tuple[float, float]] = []
+
+    def pose(t: float) -> tuple[float, ...]:
+        y = min(max(0.0, t - 1.0) * 0.3, goal)
+        return (0.0, y, 0.0, 0.0, 0.3 if 0.0 < y < goal else 0.0, 0.0)
+
+    _move(leader, board, history, pose, 8.0, lambda t, f, p: log.append((t, leader.roll_effort)))
+    return leader, log
+
+
+def test_a_held_roll_lasts_until_the_board_is_nearly_there_and_is_let_go_gradually():
+    """Told to keep the tilt (a held roll), the leader keeps it while the move is unfinished and
+    lets it go once the board would arrive within its reaction time and STOP_MARGIN_S, over
+    ROLL_RELEASE_S (no snap); a pulsed roll (as with a person) is over long before."""
+    from control.humans.leader import CUE_RAMP_S, ROLL_RELEASE_S, STOP_MARGIN_S
+
+    held_leader, held = _roll_effort_log({"translation": {"roll": "held", "push": "held"}})
+    arrive = 1.0 + held_leader.task.goal[1] / 0.3
+    let_go = arrive - (held_leader.params.reaction_delay_s + STOP_MARGIN_S)
+    assert all(abs(e) == pytest.approx(1.0) for t, e in held if 1.5 < t < let_go - 0.3)
+    assert all(e == 0.0 for t, e in held if t > let_go + ROLL_RELEASE_S + 0.2)
+    steps = [abs(b[1] - a[1]) for a, b in itertools.pairwise(held)]
+    assert max(steps) <= held_leader.think_dt / min(CUE_RAMP_S, ROLL_RELEASE_S) + 1e-9
+    _, pulsed = _roll_effort_log(None)
+    assert all(e == 0.0 for t, e in pulsed if 3.5 < t < let_go)
+
+
+def test_the_same_reading_gives_the_same_person_whoever_the_partner_is():
+    """The reading of the instructions is the only partner-specific input: the leader built from
+    the same parameters, reading and seed behaves identically against the same board (there is no
+    other way in), and a different reading changes what it does."""
+    runs = [_roll_effort_log({"translation": {"roll": "held", "push": "held"}})[1] for _ in range(2)]
+    assert runs[0] == runs[1]
+    assert runs[0] != _roll_effort_log({"translation": {"roll": "none", "push": "held"}})[1]
+
+
+def test_a_competency_task_is_a_turn_onto_the_lines_heading_then_a_move_onto_them():
+    """From a translated and rotated start (the paper's competency task) the leader turns the
+    board to the tape's heading first, then moves it sideways onto the lines, and says done there
+    (a partner that carries the board just as the leader plans it)."""
+    leader, board, history = _leader_with("competency", "left")
+    stages: list[bool] = []
+
+    def follow(t: float) -> tuple[float, ...]:
+        (x, y, yaw), (vx, vy, wz) = leader.reference()
+        if not stages or stages[-1] != leader.rotation_plan:
+            stages.append(leader.rotation_plan)
+        return (x, y, yaw, vx, vy, wz)
+
+    _move(leader, board, history, follow, 20.0)
+    assert leader.done
+    assert stages[:2] == [True, False]
+    assert leader._at_goal(*board.p[:2], board.yaw)

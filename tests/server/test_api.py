@@ -665,3 +665,33 @@ def test_a_participant_can_be_enrolled_at_a_named_index_with_that_index_s_schedu
         assert r.status_code == 422
     finally:
         other.close()
+
+
+def test_the_simulated_participant_gets_the_study_s_reading_of_its_partner_s_instructions(lab: Lab) -> None:
+    """What reaches the control process for a simulated leader is how it reads the operating
+    instructions of the partner it meets (by blinded label, from the study file): never the
+    controller; the operator's view and the participant's page show the words."""
+    from server.protocol.studies import bundled_study
+
+    assert lab.control is not None
+    study = bundled_study("hri")
+    p = enrolled_in_competency(lab)
+    sid = p["session_id"]
+    view = lab.api.session(sid)
+    label = view["schedule"]["competency_order"][0]
+    assert view["instructions"][label] == {"translate": study.instructions[label].translate, "rotate": study.instructions[label].rotate}
+    practice = lab.api.start_trial(sid, task="competency", direction="right")
+    assert practice["spec"]["task"] == "competency"
+    request = lab.control.requests[-1]
+    assert request.task == "competency"
+    assert request.instructions == study.instructions[label].simulated
+    token = lab.api.link(p["id"])
+    page = lab.api.participant_instructions(token)
+    assert page["trial"]["task"] == "competency"
+    assert page["operating"] == view["instructions"][label]
+    lab.control.finish()
+    lab.api.start_trial(sid, task="translation", direction="left", leader="interactive")
+    assert lab.control.requests[-1].instructions is None  # a real (interactive) leader reads them itself
+    lab.control.finish()
+    with pytest.raises(ApiError, match="direction 'cw' is not a direction of competency"):
+        lab.api.start_trial(sid, task="competency", direction="cw")

@@ -55,11 +55,32 @@ def test_the_papers_studies_load_and_match_the_paper():
         ({"task_types": [{"name": "translation", "first_direction": "left", "trials_per_direction": 0}]}, "task_types.0.trials_per_direction"),
         ({"surprise": 1}, "surprise"),
         ({"analysed_last_trials_per_task_type": 9}, "exceeds"),
+        ({"instructions": {"C": {"translate": "push", "rotate": "tilt"}}}, "instructions: C is not a blinded label"),
+        ({"instructions": {"A": {"translate": "push"}}}, "instructions.A.rotate"),
+        ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"rotation": {"roll": "firmly"}}}}}, "unknown roll 'firmly'"),
+        ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"twirl": {}}}}}, "unknown task kind"),
+        ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"rotation": {"strength": 9}}}}}, "strength"),
     ],
 )
 def test_bad_study_definitions_name_the_field(changes, fragment):
     with pytest.raises(ConfigError, match=fragment):
         parse_study(hri_dict(**changes), "t")
+
+
+def test_the_bundled_study_gives_operating_instructions_for_both_controllers_and_their_readings():
+    """The paper's participants were told how to translate and rotate with each controller; the
+    bundled study says it in words for each blinded label, with how a simulated participant reads
+    it (a choice of its own cues) and a second reading for the sensitivity run."""
+    hri = hri_study()
+    assert set(hri.instructions) == set(hri.controllers)
+    for given in hri.instructions.values():
+        assert given.translate
+        assert given.rotate
+        assert given.simulated is not None
+        assert given.simulated_alternative is not None
+        assert given.reading() != given.reading("simulated_alternative")
+    # EVIC (B) reads torques (Algorithm 1): its reading keeps the tilt until nearly there.
+    assert hri.instructions["B"].reading().rotation.roll == "held"
 
 
 def test_unknown_bundled_study_is_named():

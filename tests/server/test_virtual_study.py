@@ -15,8 +15,11 @@ from control.errors import ComanipError
 from control.humans.adaptation import BOUNDS
 from server.analysis.study import reference_toml, references
 from server.cli import main
-from server.protocol.studies import HHIStudy, HRIStudy, parse_study
+from server.protocol.studies import HHIStudy, HRIStudy, bundled_study, parse_study
 from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, dispatch, findings, outcome_summary, partner_of, run_virtual_study, study_toml
+
+HRI = bundled_study("hri")
+assert isinstance(HRI, HRIStudy)
 
 
 def _attempts(tc: float, force: float, corrections: float, failed: int) -> list[dict]:
@@ -52,6 +55,25 @@ def test_the_virtual_studies_are_the_papers_with_a_timeout_and_a_repeat_cap() ->
     assert [t.simulated_as for t in hhi.tasks] == ["translation", "rotation"]  # the planar tasks the lab simulates
 
 
+def test_the_sensitivity_run_gives_the_participants_the_study_s_second_reading_of_the_instructions(tmp_path: Path) -> None:
+    """--reading alternative: the same study and words, each controller's second plausible reading
+    in place of the first (what the participants are told does not change); a run cannot be
+    resumed under the other reading."""
+    primary = parse_study(tomllib.loads(study_toml("hri")), "virtual")
+    other = parse_study(tomllib.loads(study_toml("hri", reading="alternative")), "virtual")
+    assert isinstance(primary, HRIStudy)
+    assert isinstance(other, HRIStudy)
+    for label in ("A", "B"):
+        assert primary.instructions[label].simulated == HRI.instructions[label].simulated
+        assert other.instructions[label].simulated == HRI.instructions[label].simulated_alternative
+        assert other.instructions[label].translate == primary.instructions[label].translate
+    with pytest.raises(ComanipError, match="unknown reading"):
+        study_toml("hri", reading="literal")
+    (tmp_path / "manifest.json").write_text(json.dumps({"study": "hri", "seed": 1, "trials": 1, "max_attempts": 1, "participants": 1, "version": 1}))
+    with pytest.raises(ComanipError, match="that run's reading was 'primary'"):
+        run_virtual_study(1, 1, 1, trials=1, max_attempts=1, resume=tmp_path, reading="alternative")
+
+
 @pytest.mark.slow
 def test_a_virtual_human_human_study_writes_its_reference_and_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["virtual-study", "--study", "hhi", "--participants", "2", "--workers", "2", "--seed", "3", "--out", str(tmp_path), "--json"]) == 0
@@ -82,7 +104,8 @@ def test_a_virtual_human_robot_study_runs_every_session_through_the_api(tmp_path
             assert cell["excluded"] == cell["never_completed"]  # the study's attempt limit left them out
             assert cell["scheduled_trials"] == 6
             assert cell["never_completed"] <= cell["scheduled_trials"]
-            assert cell["practice_attempts"] >= (1 if task == "translation" else 0)
+            assert cell["practice_attempts"] == 0  # practice is the competency task (below)
+    _competency_trained(out)
     # What the participant learned, per partner as it knows them (A and B), within the rule's bounds.
     learned = next(iter(out["learned"].values()))
     assert set(learned) == {"A", "B"}
@@ -96,6 +119,19 @@ def test_a_virtual_human_robot_study_runs_every_session_through_the_api(tmp_path
     page = Path(out["report"]).read_text()
     assert "Controllers and human-human dyads" in page
     assert out["trials_run"] >= 2 + 24
+
+
+def _competency_trained(out: dict) -> None:
+    """Each participant practised the competency task with each controller until it was done, or
+    up to the cap; the attempts show in the competency summary."""
+    from server.virtual_study import COMPETENCY_ATTEMPTS
+
+    assert set(out["competency"]) == {"evic", "nnpc"}
+    for cell in out["competency"].values():
+        assert cell["participants"] == out["participants"]
+        assert 1 <= cell["attempts_mean"] <= COMPETENCY_ATTEMPTS
+        assert 0 <= cell["competent"] <= cell["participants"]
+        assert cell["competent"] == cell["participants"] or cell["attempts_mean"] > 1
 
 
 def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -123,6 +159,9 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
                 assert sum(reads["share_of_time"].values()) == pytest.approx(1.0)
     (learned,) = out["learned"].values()
     assert set(learned) == {"A", "B"}
+    _competency_trained(out)
+    assert out["reading"] == "primary"
+    assert {label: given["reading"] for label, given in out["instructions"].items()} == {label: HRI.instructions[label].simulated for label in ("A", "B")}
     assert set(out["survey_means"]) == {"evic", "nnpc"}
     page = Path(out["report"]).read_text()
     assert "Controllers and human-human dyads" in page
