@@ -10,11 +10,13 @@ start. The person model never learns the partner's name or parameters; the same 
 same behaviour with any partner (``tests/control/test_people.py``).
 
 * ``roll`` (the x-torque cue of Fig. xtorqs: the board tilted by lifting one handle) and ``push``
-  (the sideways push of Fig. ztorqs, translations only):
+  (in a translation the sideways push of Fig. ztorqs; in a turn, walking one's end round):
   ``pulsed`` is what a person does with a human partner (a cue at the start, given again while
   the partner lags, ended once the partner answers); ``held``: kept while the intended motion is
   unfinished and let go in time to stop (:data:`control.humans.leader.STOP_MARGIN_S`); ``none``:
-  not given (the board is simply moved).
+  not given (a translation's board is simply moved; in a turn the person does not walk its end
+  round but gives along the turn, leaving it to the partner). In a turn ``pulsed`` and ``held``
+  push alike: the person walks its end round as it plans.
 * ``strength``: how strong to start, a factor on the cues (the person's learned ``cue_gain``
   still adapts on top of it).
 

@@ -26,12 +26,30 @@ physics rate.
   + for a left translation or a right (ccw) rotation, - otherwise). For a translation it also
   pushes sideways at once, so the z-torque grows quickly; for a rotation it holds still for about
   a second first, so the z-torque hovers near zero (without a sighted partner).
+* **Who drives** (judged from what it feels, never from who the partner is). A board that goes
+  ahead of the plan towards the goal while the hands hold it back is a partner who drives: the
+  leader goes along (the plan re-anchors to the board's progress and the hands take up its motion,
+  Hoff and Arbib's re-planning from the current state; a partner's motion that begins while it
+  still waits to begin ends the wait), and once a partner has carried the board it is not dragged
+  faster than it goes. A partner who lags is dragged (the plan keeps the pace at which the board
+  moves on, and waits only for one who holds it). The person sees the board ``reaction_delay_s``
+  late and extrapolates it by that much (a forward model of its own delay).
+* **Cues as the partner's operating instructions say** (:mod:`control.humans.instructions`; as
+  with a person when there are none): each cue pulsed (the start cue and again while the partner
+  lags, as below), held (while the motion is unfinished, and let go once the board would arrive
+  within the reaction time and STOP_MARGIN_S, in time to stop) or not given. Cues rise and fall
+  as a hand's effort does (a roll is let go over ROLL_RELEASE_S; a change of sign goes through
+  zero), and the hands follow the board's roll only as far as the roll cue goes and up to
+  ROLL_GIVE_RAD (a tilt with impedance, limited against a compliant partner).
 * **Signalling again** (the one rule, for every partner): while it sees the board lag its plan,
   the leader cues again, as at the start. When the board goes the wrong way (yaw in a
-  translation, drift in a rotation) it holds harder and flexes one arm, mostly the dominant one
-  (section lmsc: "the leader would flex their arm on one side of the table").
+  translation, in a rotation a board that moves away from where it aims or a partner's end that
+  goes the leader's way) it holds harder and flexes one arm, mostly the dominant one (section
+  lmsc: "the leader would flex their arm on one side of the table").
 * **Starting over.** A board that has not moved on for a while although the leader signals
   and pulls: it lets go of the cue for a moment and starts over from where the board is.
+* **The competency task** (lining the board up with the tape from a shifted and turned start):
+  first the turn to the lines' heading, then the move sideways onto them, each with its start cue.
 * **Aim and fine adjustment** (the paper's 90 % analysis). The first move aims off the goal by a
   share of the move drawn per trial (``aim_error_translation`` / ``aim_error_rotation``: an
   endpoint error in proportion to the move, as aimed human movements have; an assumption whose
