@@ -41,6 +41,10 @@ trials_per_direction = 1
 [survey]
 instrument = "comanip-partner-12"
 after_each_controller = true
+
+[instructions.A]
+translate = "Push the table sideways and lift the handle on that side."
+rotate = "Lift the handle away from where you walk."
 """
 
 

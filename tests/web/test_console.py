@@ -239,6 +239,8 @@ def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(bro
     page.click("#enrol")
     consent_and_demographics(page, age=41, gender="male", handedness="right", field="nursing")
     expect(page.locator("#practice-task")).to_be_visible()
+    # The partner's operating instructions, as the study file words them, or that it gives none.
+    expect(page.locator("#operating")).to_contain_text(re.compile(r"Lift the handle away from where you walk|gives no operating instructions for partner B"))
     expect(page.frame_locator("#viser").locator("canvas").first).to_be_attached(timeout=60_000)
     page.select_option("#practice-task", "rotation")
     page.select_option("#practice-direction", "ccw")

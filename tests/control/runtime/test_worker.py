@@ -37,6 +37,21 @@ def test_a_trial_runs_end_to_end_and_its_file_matches_the_report(supervisor, tmp
     assert counts["base_cmd"] == pytest.approx(5 * counts["ft_left"], abs=6)
 
 
+def test_the_simulated_leader_runs_the_competency_task_with_the_reading_it_was_given(supervisor, tmp_path):
+    """StartTrial's ``instructions`` (how the simulated leader reads the partner's operating
+    instructions) reach the leader in the control process and are recorded with the trial."""
+    reading = {"translation": {"roll": "held", "push": "held", "strength": 1.0}, "rotation": {"roll": "held", "push": "none", "strength": 1.0}}
+    supervisor.configure(controller="evic", out_dir=str(tmp_path))
+    supervisor.start_trial(trial_id="C1", task="competency", direction="left", seed=2, instructions=reading, timeout_s=25.0)
+    ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 120.0)
+    assert ended.outcome in ("completed", "timeout")
+    assert load_trial(ended.path).metadata["instructions"] == reading
+    supervisor.start_trial(trial_id="C2", task="translation", direction="left", seed=2, instructions={"translation": {"roll": "firmly"}})
+    error = supervisor.wait_for(lambda e: isinstance(e, (m.Error, m.TrialEnded)), 30.0)
+    assert isinstance(error, m.Error)
+    assert "unknown roll 'firmly'" in error.message
+
+
 def test_sigkill_mid_trial_leaves_a_readable_file_and_the_supervisor_reports_and_restarts(tmp_path):
     sup = Supervisor(heartbeat_timeout_s=10.0)
     sup.start()
