@@ -30,9 +30,9 @@ physics rate.
   ahead of the plan towards the goal while the hands hold it back is a partner who drives: the
   leader goes along (the plan re-anchors to the board's progress and the hands take up its motion,
   Hoff and Arbib's re-planning from the current state; a partner's motion that begins while it
-  still waits to begin ends the wait), and once a partner has carried the board it is not dragged
-  faster than it goes. A partner who lags is dragged (the plan keeps the pace at which the board
-  moves on, and waits only for one who holds it). The person sees the board ``reaction_delay_s``
+  still waits to begin ends the wait), and once a partner has carried the board the hands move at
+  the plan's actual pace, not its nominal one. A partner who lags is dragged (the plan keeps the
+  pace at which the board moves on, and waits only for one who holds it). The person sees the board ``reaction_delay_s``
   late and extrapolates it by that much (a forward model of its own delay).
 * **Cues as the partner's operating instructions say** (:mod:`control.humans.instructions`; as
   with a person when there are none): each cue pulsed (the start cue and again while the partner
@@ -130,7 +130,6 @@ MAX_RESTARTS = 3
 GO_ALONG_S = 0.15
 DRIVE_FELT_N = 1.0
 DRIVE_KEEP_N = 3.0
-LED_FLOOR = 0.3
 # A cue held until the motion is nearly done is let go when the board would arrive within the
 # person's reaction time plus STOP_MARGIN_S (in time to stop); a roll cue is let go over
 # ROLL_RELEASE_S, and the hands follow the board's roll only up to ROLL_GIVE_RAD (a tilt with
@@ -425,11 +424,6 @@ class HumanLeader(TwoHandedBody):
             # person who does not push its end round (its hands give along the turn) takes any turn
             # the intended way for its partner's doing.
             felt = -math.inf if self.gives_along else self._felt_along(planned)
-            # A partner who has carried the board in this move is not dragged: while the hands
-            # pull it, the plan goes on no faster than the board does (down to LED_FLOOR of its
-            # own pace, so that a board that stops is still asked to go on).
-            if self.partner_led and felt > DRIVE_FELT_N:
-                speed = min(speed, max(LED_FLOOR, rate_now / max(plan_rate, 1e-6)))
             # (The hands' motion follows the phase's pace over GO_ALONG_S: an effort does not step.)
             self.plan_speed += (speed - self.plan_speed) * min(1.0, dt / GO_ALONG_S)
             # A partner who moves the board on towards the goal, ahead of the plan, drives: the
