@@ -671,10 +671,11 @@ def test_the_simulated_participant_gets_the_study_s_reading_of_its_partner_s_ins
     """What reaches the control process for a simulated leader is how it reads the operating
     instructions of the partner it meets (by blinded label, from the study file): never the
     controller; the operator's view and the participant's page show the words."""
-    from server.protocol.studies import bundled_study
+    from server.protocol.studies import HRIStudy, bundled_study
 
     assert lab.control is not None
     study = bundled_study("hri")
+    assert isinstance(study, HRIStudy)
     p = enrolled_in_competency(lab)
     sid = p["session_id"]
     view = lab.api.session(sid)

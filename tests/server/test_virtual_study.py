@@ -18,8 +18,14 @@ from server.cli import main
 from server.protocol.studies import HHIStudy, HRIStudy, bundled_study, parse_study
 from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, dispatch, findings, outcome_summary, partner_of, run_virtual_study, study_toml
 
-HRI = bundled_study("hri")
-assert isinstance(HRI, HRIStudy)
+
+def _bundled_hri() -> HRIStudy:
+    study = bundled_study("hri")
+    assert isinstance(study, HRIStudy)
+    return study
+
+
+HRI = _bundled_hri()
 
 
 def _attempts(tc: float, force: float, corrections: float, failed: int) -> list[dict]:
