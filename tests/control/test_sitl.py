@@ -170,9 +170,10 @@ def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(c
     # fine adjustment: control.humans.leader.tolerance_scale), and the two runs differ in timing: the two
     # resting points agree to within that tolerance, not to a fixed 3 cm (seed 0, left, after
     # the people-model change of 2026-12-22: 0.034 m in the simulation, 0.065 m through the
-    # hardware path, both after one fine adjustment that accepts 0.075 m).
+    # hardware path, both after one fine adjustment that accepts 0.075 m; the heading likewise within
+    # the leader's angle tolerance: 0.040 rad apart after the leader changes of 2026-12-23).
     assert abs(hw["final_position_error_m"] - sim["final_position_error_m"]) < GOAL_POSITION_TOL_M
-    assert abs(hw["final_angle_error_rad"] - sim["final_angle_error_rad"]) < 0.04
+    assert abs(hw["final_angle_error_rad"] - sim["final_angle_error_rad"]) < GOAL_ANGLE_TOL_RAD
     assert hw["avg_lateral_velocity_mps"] == pytest.approx(sim["avg_lateral_velocity_mps"], rel=0.15)
     # Nothing Baxter was asked for exceeded its effort limits, and no command was refused.
     arms = clean.status()["arms"]

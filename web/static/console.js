@@ -377,7 +377,7 @@
     function competencyPanel() {
       const n = Number(data.state.slice(-1));
       const label = data.schedule.competency_order[n - 1];
-      const task = h("select", { id: "practice-task" }, ["competency", "translation", "rotation"].map((x) => h("option", { value: x }, x === "competency" ? "competency task (align with the tape)" : x)));
+      const task = h("select", { id: "practice-task" }, ["translation", "rotation", "competency"].map((x) => h("option", { value: x }, x === "competency" ? "competency task (align with the tape)" : x)));
       const dirs = { competency: ["left", "right"], translation: ["left", "right"], rotation: ["cw", "ccw"] };
       const dir = h("select", { id: "practice-direction" });
       const fill = () => dir.replaceChildren(...dirs[task.value].map((x) => h("option", { value: x }, x)));
