@@ -401,7 +401,8 @@ class HumanLeader(TwoHandedBody):
         progress = self.progress(x, y, yaw)
         # Where the board is now, by the person's forward model of its own delay.
         rate_now = self.progress_rate(vx, vy, wz)
-        seen = min(self.progress(x + vx * delay, y + vy * delay, yaw + wz * delay), self.partner_progress(x + vx * delay, y + vy * delay, yaw + wz * delay))
+        xn, yn, yawn = x + vx * delay, y + vy * delay, yaw + wz * delay
+        seen = min(self.progress(xn, yn, yawn), self.partner_progress(xn, yn, yawn))
         lag = 0.0
         follow = 0.0
         # A partner who moves the board the intended way (beyond the jitter of a still board)
