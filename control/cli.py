@@ -186,6 +186,29 @@ def register_hardware(sub: Any) -> None:
     _bench_hardware_args(bench)
 
 
+def register_safety_monitor(sub: Any) -> None:
+    """``safety-monitor``: the process that stops the robot when the control process cannot."""
+    from control.backends.hardware.safety_monitor import add_arguments
+
+    monitor = sub.add_parser("safety-monitor", help="stop the robot (arms held, base at zero) when the control process dies or stalls (started by the hardware backend)")
+    add_arguments(monitor)
+    monitor.set_defaults(handler=safety_monitor_command)
+
+
+def safety_monitor_command(args: argparse.Namespace) -> None:
+    from control.backends.hardware.safety_monitor import run
+
+    if args.config:
+        from control.backends.hardware.backend import load_hardware_config
+
+        hw = load_hardware_config(args.config)
+        code = run(args, dict(hw.ros), hw.safety_monitor)
+    else:
+        code = run(args)
+    if code:
+        raise SystemExit(code)
+
+
 def _bench_hardware_args(parser: Any) -> None:
     parser.add_argument("--config", required=True, help="hardware TOML (e.g. the SITL lab's)")
     parser.add_argument("--seconds", type=float, default=5.0, help="wall seconds of each loop (hardware, then the simulated baseline)")
@@ -203,6 +226,7 @@ def register_sitl(sub: Any, bench_sub: Any) -> None:
     sitl.add_argument("--fault", action="append", default=[], help="NAME[:ARG][@SECONDS] after the next trial starts (repeatable; list: control/sitl/lab.py)")
     sitl.add_argument("--arm-start", default="paper", help="paper (arms at q_cmd, holding the board), neutral or random (arms free: soft-start checks)")
     sitl.add_argument("--control-port", type=int, default=0, help="the control port (status, faults, tablet); 0 picks a free one")
+    sitl.add_argument("--base-watchdog-s", type=float, default=0.5, help="the base driver's command watchdog: its last twist is followed this long (common drivers: 0.5-1.0 s)")
     sitl.add_argument("--server", default=None, help="a comanip server: the leader's 'done' goes to it as the operator's 'Trial done'")
     sitl.add_argument("--username", default="admin", help="with --server: the operator who reports 'done'")
     sitl.add_argument("--password-file", default="data/admin_password", help="with --server: that operator's password")
@@ -223,7 +247,11 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
     except ValueError as exc:
         raise ConfigError(f"--natnet-version: {exc}") from None
     server = {"url": args.server, "username": args.username, "password_file": args.password_file} if args.server else None
-    sitl = SitlServer(args.out, faults=args.fault, control_port=args.control_port, seed=args.seed, natnet_version=version, arm_start=args.arm_start, server=server)
+    if not 0.0 < args.base_watchdog_s <= 60.0:
+        raise ConfigError(f"--base-watchdog-s must be within 0-60 s, got {args.base_watchdog_s}")
+    sitl = SitlServer(
+        args.out, faults=args.fault, control_port=args.control_port, seed=args.seed, natnet_version=version, arm_start=args.arm_start, server=server, base_watchdog_s=args.base_watchdog_s
+    )
     info = sitl.start()
     print(json.dumps(info) if args.json else f"SITL lab up: {info['hardware_config']} (control {info['control_url']}); Ctrl-C stops it", flush=True)
     sitl.serve()
@@ -283,8 +311,11 @@ def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
     lab = LabConfig()
     backend = HardwareBackend(load_hardware_config(args.config), dry_run=args.dry_run or None)
     pipeline = FollowerPipeline(make_controller(args.controller, ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)), SafetyLayer())
+    from control.runtime.signals import stop_signals_as_interrupt
+
     backend.connect()
     try:
-        return run_loop(backend, pipeline, args.seconds, args.rate)
+        with stop_signals_as_interrupt():  # SIGTERM, SIGHUP: as Ctrl-C, the robot held on the way out
+            return run_loop(backend, pipeline, args.seconds, args.rate)
     finally:
         backend.disconnect()

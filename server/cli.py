@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     worker.set_defaults(handler=control_worker_command)
     register_runtime(sub)
     control_cli.register_hardware(sub)
+    control_cli.register_safety_monitor(sub)
     control_cli.register_nnpc(sub, bench_sub)
     control_cli.register_sitl(sub, bench_sub)
     serve = sub.add_parser("serve", help="start the web server")

@@ -42,6 +42,7 @@ from control.labconfig_io import load_lab_config
 from control.pipeline import FollowerPipeline
 from control.runtime import messages as m
 from control.runtime.recorder import TrialRecorder
+from control.runtime.signals import on_stop_signals
 from control.safety import SafetyLayer
 from control.tasks import dyad_pivot_x_m, make_task
 from control.trial import SAFETY_STOP_GRACE_S, trial_streams
@@ -238,6 +239,13 @@ class ControlWorker:
             self.shutdown = True
             if self.run is not None:
                 self.run.stop_reason = "shutdown"
+
+    def stop_signal(self, name: str) -> None:
+        """A stop signal (SIGTERM, SIGHUP, SIGINT): the loop ends the trial at its next tick, with
+        the robot held, and the process exits."""
+        self.shutdown = True
+        if self.run is not None and self.run.stop_reason is None:
+            self.run.stop_reason = f"the control process was told to stop ({name})"
 
     def _hold(self, backend: Any) -> None:
         """Hardware: arms in position hold, the base at zero; a device that cannot be reached is
@@ -648,7 +656,7 @@ class ControlWorker:
             if realtime:
                 next_deadline = self._pace(next_deadline)
         if self.run is not None:
-            self._finish("stopped", "shutdown")
+            self._finish("stopped", self.run.stop_reason or "shutdown")
         if self.hardware is not None:
             self.hardware.disconnect()  # a zero twist, then the devices are released
             self.hardware = None
@@ -724,6 +732,9 @@ def main(fd: int) -> int:
     sys.setswitchinterval(0.0005)
     sock = socket.socket(fileno=fd)
     worker = ControlWorker(LineChannel(sock))
+    # SIGTERM, SIGHUP and SIGINT end a running trial as the operator's stop does (the robot held,
+    # the trial file closed), then the process (control/runtime/signals.py).
+    on_stop_signals(worker.stop_signal)
     try:
         worker.serve()
     finally:

@@ -18,8 +18,10 @@ limits (the motors can give no more); the largest *commanded* torque per joint i
 can tell whether the client ever asked for more.
 
 The base: a ``geometry_msgs/Twist`` is followed until ``watchdog_s`` passes without a new one, then
-the base is commanded to zero (real base drivers have such a command timeout; comanip relies on it
-when the link to the robot is lost).
+the base is commanded to zero (real base drivers have such a command timeout: 0.5 s by default,
+as ``diff_drive_controller``'s ``cmd_vel_timeout``; mecanum controllers' default to 1.0 s;
+``comanip sitl --base-watchdog-s``). comanip relies on it only when rosbridge itself is lost: a
+control process that dies or stalls is covered by its safety monitor.
 """
 
 from __future__ import annotations
@@ -160,7 +162,7 @@ class SitlBaxter:
 class SitlBase:
     """The mecanum base's command watchdog."""
 
-    def __init__(self, watchdog_s: float = 0.25) -> None:
+    def __init__(self, watchdog_s: float = 0.5) -> None:
         self.watchdog_s = watchdog_s
         self.lock = threading.Lock()
         self.twist = BaseTwist()

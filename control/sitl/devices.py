@@ -331,6 +331,7 @@ class RosbridgeServer:
         self.connections: dict[Any, dict[str, Any]] = {}
         self.status_errors = 0
         self.received = 0
+        self.latched: dict[str, str] = {}
         self.server = serve(self._handle, LOOPBACK, 0, max_size=2**22)
         self.port = self.server.socket.getsockname()[1]
         self.url = f"ws://{LOOPBACK}:{self.port}"
@@ -368,6 +369,11 @@ class RosbridgeServer:
                         self._status(ws, f"{op}: Unable to load the manifest for package {package}. Caused by: {package}", ident)
                         continue
                     state["advertised" if op == "advertise" else "subscribed"][topic] = kind
+                    if op == "advertise" and m.get("latch"):
+                        state.setdefault("latched", set()).add(topic)
+                    if op == "subscribe" and topic in self.latched:
+                        with contextlib.suppress(Exception):
+                            ws.send(self.latched[topic])  # a latched topic's last message, as ROS gives a late subscriber
                 elif op == "unadvertise":
                     state["advertised"].pop(topic, None)
                 elif op == "unsubscribe":
@@ -387,6 +393,11 @@ class RosbridgeServer:
                     error = self.on_publish(str(topic), kind, msg)
                     if error:
                         self._status(ws, f"publish on {topic}: {error}", ident)
+                        continue
+                    # As on a ROS topic: every subscriber gets it, the publisher's own link too.
+                    if topic in state.get("latched", ()):
+                        self.latched[str(topic)] = json.dumps({"op": "publish", "topic": topic, "msg": msg})
+                    self.publish(str(topic), msg)
                 else:
                     self._status(ws, f"Unknown operation {op!r}", ident)
         except Exception:

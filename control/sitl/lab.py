@@ -155,7 +155,7 @@ class SitlLab:
         config: LabConfig | None = None,
         arm_start: str = "paper",
         server: dict[str, str] | None = None,
-        base_watchdog_s: float = 0.25,
+        base_watchdog_s: float = 0.5,
     ) -> None:
         if arm_start not in ARM_STARTS:
             raise ConfigError(f"--arm-start: unknown {arm_start!r}; known: {', '.join(ARM_STARTS)}")

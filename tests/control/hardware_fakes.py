@@ -4,6 +4,7 @@ checks every message's type and fields."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import socket
@@ -282,6 +283,7 @@ class FakeRosbridge:
         self.errors: list[str] = []
         self.received: dict[str, list[tuple[float, dict[str, Any]]]] = {}
         self.advertised: dict[str, str] = {}
+        self.advertise_ops: dict[str, dict[str, Any]] = {}
         self.subscribed: set[str] = set()
         self.connections: list[Any] = []
         self.lock = threading.Lock()
@@ -289,6 +291,9 @@ class FakeRosbridge:
         self.port = self.server.socket.getsockname()[1]
         self.url = f"ws://127.0.0.1:{self.port}"
         self.running = True
+        self.echo = True  # False: a publish never reaches the topic's subscribers
+        # Baxter's /robot/state (baxter_core_msgs/AssemblyState) at 20 Hz; None: not published.
+        self.robot_state: dict[str, Any] | None = {"enabled": True, "stopped": False, "error": False, "estop_button": 0, "estop_source": 0}
         self.threads = [threading.Thread(target=self.server.serve_forever, daemon=True), threading.Thread(target=self._publish_joints, daemon=True)]
         for t in self.threads:
             t.start()
@@ -327,6 +332,7 @@ class FakeRosbridge:
                     continue
                 op, topic = m.get("op"), m.get("topic")
                 if op == "advertise":
+                    self.advertise_ops[topic] = m
                     if m.get("type") not in TYPES:
                         self.errors.append(f"advertise {topic} with unknown type {m.get('type')!r}")
                     self.advertised[topic] = m.get("type")
@@ -337,6 +343,12 @@ class FakeRosbridge:
                 elif op == "publish":
                     self._check(topic, m.get("msg") or {})
                     self.received.setdefault(topic, []).append((time.monotonic(), m.get("msg") or {}))
+                    if topic in self.subscribed and self.echo:  # as on a ROS topic: subscribers get it
+                        with self.lock:
+                            conns = list(self.connections)
+                        for conn in conns:
+                            with contextlib.suppress(Exception):
+                                conn.send(json.dumps({"op": "publish", "topic": topic, "msg": m.get("msg") or {}}))
                 else:
                     self.errors.append(f"unexpected op {op!r}")
         except Exception:
@@ -355,14 +367,18 @@ class FakeRosbridge:
                 continue
             n += 1
             msg = {"name": names, "position": [0.01 * math.sin(0.01 * n)] * len(names), "velocity": [0.0] * len(names), "effort": [0.5] * len(names)}
-            text = json.dumps({"op": "publish", "topic": "/robot/joint_states", "msg": msg})
+            texts = [json.dumps({"op": "publish", "topic": "/robot/joint_states", "msg": msg})]
+            state = self.robot_state
+            if state is not None and n % max(1, round(self.joint_rate_hz / 20.0)) == 0:
+                texts.append(json.dumps({"op": "publish", "topic": "/robot/state", "msg": state}))
             with self.lock:
                 conns = list(self.connections)
             for ws in conns:
-                try:
-                    ws.send(text)
-                except Exception:
-                    continue
+                for text in texts:
+                    try:
+                        ws.send(text)
+                    except Exception:
+                        break
 
     def drop_connections(self) -> None:
         """The robot's network goes away: close every client connection."""

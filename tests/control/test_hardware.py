@@ -241,11 +241,99 @@ def test_baxter_and_base_through_rosbridge_with_checked_messages() -> None:
     time.sleep(0.05)
     ros.close()
     assert ros.errors == []
-    assert [m["data"] for _, m in ros.received["/robot/limb/left/joint_command_timeout"]] == [0.05]
+    # Set (latched) at the start, put back to Baxter's default 0.2 s on the way out.
+    assert [m["data"] for _, m in ros.received["/robot/limb/left/joint_command_timeout"]] == [0.05, 0.2]
+    assert ros.advertise_ops["/robot/limb/left/joint_command_timeout"]["latch"] is True
+    # No replay of stale commands from rosbridge's ROS publisher queue after a stall.
+    assert ros.advertise_ops["/robot/limb/left/joint_command"]["queue_size"] == 1
+    assert ros.advertise_ops["/mecanum/cmd_vel"]["queue_size"] == 1
     (_, left), *_ = ros.received["/robot/limb/left/joint_command"]
     assert left["mode"] == 3
     assert ros.received["/mecanum/cmd_vel"][0][1] == {"linear": {"x": 0.1, "y": -0.2, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.3}}
     assert ros.received["/mecanum/cmd_vel"][-1][1]["linear"]["x"] == 0.0  # stop() sends a zero twist
+
+
+def test_baxters_state_must_be_there_fresh_and_without_error_before_and_while_it_is_commanded() -> None:
+    ros = FakeRosbridge()
+    ros.robot_state = None  # a lab whose /robot/state never arrives
+    robot = BaxterBase(ros.url)
+    robot.start()
+    try:
+        with pytest.raises(DeviceError, match="no /robot/state"):
+            robot.wait_for_state(timeout_s=0.3)
+        with pytest.raises(DeviceError, match="no /robot/state"):
+            robot.check()
+        ros.robot_state = {"enabled": True, "stopped": False, "error": False, "estop_button": 0, "estop_source": 0}
+        robot.wait_for_state(timeout_s=2.0)
+        robot.check()
+        ros.robot_state = None  # it stops coming
+        time.sleep(0.3)
+        with pytest.raises(DeviceError, match=r"/robot/state is \d+ ms old \(limit 200 ms\)"):
+            robot.check()
+        ros.robot_state = {"enabled": True, "stopped": False, "error": True, "estop_button": 0, "estop_source": 0}
+        wait_for(lambda: bool(robot.robot_state and robot.robot_state["error"]))
+        with pytest.raises(DeviceError, match="Baxter reports an error"):
+            robot.check()
+    finally:
+        robot.stop()
+        ros.close()
+
+
+def test_the_joint_command_timeout_is_read_back_from_its_topic_before_torque_goes_out() -> None:
+    ros = FakeRosbridge()
+    robot = BaxterBase(ros.url, joint_command_timeout_s=0.05)
+    robot.start()
+    try:
+        robot.set_command_timeout()  # published and read back: each trial's start does this
+        assert robot.timeout_seen["left"][0] == 0.05
+        ros.echo = False  # published, but it never reaches the topic (a stale link, a dead rosbridge node)
+        with pytest.raises(DeviceError, match=r"joint_command_timeout .* was not read back"):
+            robot.set_command_timeout(verify_s=0.2)
+    finally:
+        robot.stop()
+        ros.close()
+
+
+def test_a_torque_command_is_never_sent_late_but_a_stop_always_is() -> None:
+    ros = FakeRosbridge()
+    robot = BaxterBase(ros.url)
+    robot.start()
+    try:
+        robot.client.max_age_s = 0.0  # as if the sender thread were always late
+        robot.command_torques([0.1] * 14)
+        time.sleep(0.05)  # its turn comes, and it is too old
+        robot.hold_position([0.0] * 14)
+        robot.command_twist(0.0, 0.0, 0.0)
+        wait_for(lambda: "/cmd_vel" in ros.received and "/robot/limb/right/joint_command" in ros.received)
+        time.sleep(0.05)
+        assert [m["mode"] for _, m in ros.received["/robot/limb/left/joint_command"]] == [1]  # the hold only
+        assert robot.client.stale_dropped == 2
+    finally:
+        robot.stop()
+        ros.close()
+
+
+def test_joint_commands_further_apart_than_baxters_timeout_less_a_margin_are_a_fault() -> None:
+    ros = FakeRosbridge()
+    robot = BaxterBase(ros.url, joint_command_timeout_s=0.05, gap_margin_s=0.01)
+    robot.start()
+    try:
+        wait_for(lambda: robot.robot_state is not None)
+        for _ in range(10):
+            robot.command_torques([0.0] * 14)
+            time.sleep(0.002)
+        robot.client.flush()
+        robot.check()
+        time.sleep(0.045)  # the loop stalls 45 ms: more than 50 - 10 ms
+        with pytest.raises(DeviceError, match=r"went out \d+ ms apart \(Baxter's joint_command_timeout 50 ms, less 10 ms margin\)"):
+            robot.check()
+        robot.client.reset_send_gaps()  # a new trial: between trials no command is due
+        robot.check()
+    finally:
+        robot.stop()
+        ros.close()
+    with pytest.raises(ConfigError, match="gap_margin_s"):
+        BaxterBase("ws://127.0.0.1:9", joint_command_timeout_s=0.05, gap_margin_s=0.06)
 
 
 def test_rosbridge_refuses_to_connect_to_nothing() -> None:
@@ -533,3 +621,38 @@ def test_the_soft_start_ramps_from_the_measured_pose_to_q_cmd_within_the_limits(
         assert np.all(np.abs(tau) <= limits + 1e-12)
         last = tau
     np.testing.assert_allclose(np.abs(last), np.minimum(limits, np.array(PAPER_KP * 2) * 3.0))  # Kp * 3 rad, clamped
+
+
+def test_a_hardware_trial_does_not_start_or_go_on_without_its_safety_monitor(lab: Lab) -> None:
+    backend = HardwareBackend(hardware_config({**lab.config(), "bias_at_start": False}))
+    backend.connect()
+    try:
+        assert backend.monitor is not None
+        assert backend.monitor.process is not None
+        monitor = backend.monitor.process
+        assert monitor.poll() is None  # its own process, with its own rosbridge link
+        backend.prepare({"trial_id": "t"})  # ready: the trial may start
+        wait_for(lambda: backend.mocap.latest() is not None and backend.robot.arm_state()[0] is not None)
+        monitor.kill()
+        monitor.wait()
+
+        def read_ticks() -> None:
+            for _ in range(100):  # the loop notices within 50 ticks
+                backend.read()
+
+        with pytest.raises(DeviceError, match="safety monitor"):
+            read_ticks()
+        with pytest.raises(DeviceError, match="safety monitor"):
+            backend.prepare({"trial_id": "t2"})
+    finally:
+        backend.disconnect()
+    assert backend.monitor is None
+
+
+def test_a_dry_run_needs_no_safety_monitor(lab: Lab) -> None:
+    backend = HardwareBackend(hardware_config(lab.config()), dry_run=True)
+    backend.connect()
+    try:
+        assert backend.monitor is None
+    finally:
+        backend.disconnect()

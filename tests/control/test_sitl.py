@@ -38,7 +38,8 @@ from control.types import Command
 # device fault is seen at the next tick (a stale arm after 0.1 s) and held at once, a stale
 # stream after its 50 ms limit, a lost link by Baxter's command timeout (50 ms). The base: its
 # wheels decelerate at 1.2 m/s^2 at most (0.3-0.4 s from a trial's speeds), after the safety
-# layer's controlled stop for a stream fault, or after its own 0.25 s watchdog for a lost link.
+# layer's controlled stop for a stream fault, or after its own 0.5 s watchdog (the SITL lab's
+# default, as common drivers') for a lost link.
 ARMS_HOLD_WITHIN_S = {"device": 0.2, "stream": 0.15, "link": 0.15}
 BASE_ZERO_WITHIN_S = {"device": 0.7, "stream": 1.0, "link": 1.0}
 
@@ -466,3 +467,117 @@ def test_a_session_runs_from_the_server_on_the_sitl_lab_and_the_leaders_done_rea
     else:  # NNPC's practice may not settle (see the trial test above); then the leader never said done
         assert tablet["reported"] is None, tablet
     assert ended["metrics"]["samples"]["ft_left"] > 100
+
+
+# -- the control process dies, is told to stop, or stalls ---------------------------------------
+# A base driver whose watchdog keeps the last twist for 5 s: only comanip can stop the base in time.
+LONG_WATCHDOG_S = 5.0
+
+
+@pytest.fixture(scope="module")
+def watchdog_sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
+    lab = Sitl(tmp_path_factory.mktemp("sitl-watchdog"), "--seed", "1", "--base-watchdog-s", str(LONG_WATCHDOG_S))
+    yield lab
+    lab.close()
+
+
+def _trial_process(sitl: Sitl) -> subprocess.Popen[str]:
+    """``comanip hardware run`` as its own process (its base moves at 0.15 m/s or more about 2 s in)."""
+    args = [
+        sys.executable,
+        "-m",
+        "server.cli",
+        "hardware",
+        "run",
+        "--config",
+        sitl.config,
+        "--controller",
+        "evic",
+        "--task",
+        "translation",
+        "--direction",
+        "left",
+        "--seed",
+        "4",
+        "--timeout",
+        "12",
+        "--json",
+    ]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _until_the_base_moves(sitl: Sitl, proc: subprocess.Popen[str], timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        twist = sitl.status()["base_twist"]
+        if twist is not None and float(np.linalg.norm(twist)) > 0.15:
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"the trial ended before the base moved: {proc.communicate()}")
+        time.sleep(0.02)
+    proc.kill()
+    pytest.fail("the base never moved")
+
+
+def _safe_after(sitl: Sitl, since: float) -> tuple[float, float]:
+    """How long after ``since`` the arms held and the base was at zero (and stayed so)."""
+    status = sitl.settled(timeout_s=LONG_WATCHDOG_S + 2.0)
+    arms, base = status["arms_hold_since"], status["base_zero_since"]
+    assert arms is not None, status
+    assert base is not None, status
+    return arms - since, base - since
+
+
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM", "SIGHUP"])
+def test_a_control_process_that_dies_or_is_told_to_stop_leaves_the_arms_holding_and_the_base_at_zero(watchdog_sitl: Sitl, sig: str) -> None:
+    import signal
+
+    watchdog_sitl.clear()
+    proc = _trial_process(watchdog_sitl)
+    try:
+        _until_the_base_moves(watchdog_sitl, proc)
+        sent = time.monotonic()
+        proc.send_signal(getattr(signal, sig))
+        arms_s, base_s = _safe_after(watchdog_sitl, sent)
+        out, _err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    print(f"{sig}: arms held {arms_s:.3f} s, base at zero {base_s:.3f} s after the signal")
+    # SIGKILL: the safety monitor sees the heartbeat stop (30 ms) and the process gone; SIGTERM and
+    # SIGHUP: the trial ends as on the operator's stop. Either way the base decelerates at its
+    # wheels' limit (0.3-0.4 s), long before the driver's own 5 s watchdog.
+    assert arms_s <= ARMS_HOLD_WITHIN_S["link"]
+    assert base_s <= BASE_ZERO_WITHIN_S["device"]
+    if sig == "SIGKILL":
+        assert proc.returncode == -9
+    else:
+        result = json.loads(out)
+        assert result["status"] == "stopped", result
+        assert f"told to stop ({sig})" in result["reason"]
+
+
+def test_a_stalled_control_process_is_stopped_by_its_safety_monitor_and_its_trial_ends_with_the_reason(watchdog_sitl: Sitl) -> None:
+    import signal
+
+    watchdog_sitl.clear()
+    proc = _trial_process(watchdog_sitl)
+    try:
+        _until_the_base_moves(watchdog_sitl, proc)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGSTOP)  # the loop stalls (a swapped-out or frozen process)
+        time.sleep(0.6)
+        arms_stalled, base_stalled = watchdog_sitl.status()["arms_hold_since"], watchdog_sitl.status()["base_zero_since"]
+        proc.send_signal(signal.SIGCONT)
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert arms_stalled is not None
+    assert base_stalled is not None
+    print(f"stall: arms held {arms_stalled - sent:.3f} s, base at zero {base_stalled - sent:.3f} s after it")
+    assert arms_stalled - sent <= ARMS_HOLD_WITHIN_S["link"]
+    assert base_stalled - sent <= 0.6
+    result = json.loads(out)
+    assert result["status"] == "aborted", result
+    assert "safety monitor stopped the robot: the control loop was silent" in result["reason"]

@@ -50,6 +50,9 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     url = "ws://192.168.1.30:9090"
     base_topic = "/cmd_vel"
     joint_command_timeout_s = 0.05
+    robot_state_max_age_s = 0.2          # /robot/state older than this (or never) is a fault
+    command_max_age_s = 0.002            # a torque command older than this is not sent
+    gap_margin_s = 0.01                  # commands further apart than the timeout less this: a fault
 
     [hardware.arm_safety]                # see control/backends/hardware/arms.py
     torque_limit_fraction = 1.0
@@ -59,6 +62,17 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
 
     [hardware.tablet]                    # optional: the leader's tablet (task shown, "done")
     url = "http://192.168.1.40:8100"
+
+    [hardware.safety_monitor]            # see control/backends/hardware/safety_monitor.py
+    required = true                      # no hardware trial without it
+    silence_s = 0.03                     # heartbeat silence that stops the robot
+    hold_s = 1.0                         # how long it then commands hold and a zero twist
+    rate_hz = 100.0
+
+Safety monitor: unless in dry run, :meth:`HardwareBackend.connect` starts ``comanip
+safety-monitor`` (its own process and rosbridge link) and every command of a trial is followed
+by a heartbeat to it; when the heartbeat stops (this process died or stalled) it holds the arms
+and zeroes the base itself. A monitor that stopped the robot, or died, is a device fault here.
 """
 
 from __future__ import annotations
@@ -81,6 +95,7 @@ from control.backends.hardware.arms import ArmSafetyConfig, ArmTorques
 from control.backends.hardware.mocap import MOTION_CAPTURE, MotionCapture, parse_version
 from control.backends.hardware.netft import DeviceError, NetFTCalibration, NetFTDriver
 from control.backends.hardware.ros import BaxterBase
+from control.backends.hardware.safety_monitor import MonitorLink, SafetyMonitorConfig, spawn
 from control.config import ArmConfig
 from control.errors import ConfigError
 from control.safety import SAFETY_MODES
@@ -156,6 +171,9 @@ ROS_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "base_topic": (str, "/cmd_vel"),
     "joint_command_timeout_s": (NUMBER, 0.05),
     "settle_s": (NUMBER, 0.3),
+    "robot_state_max_age_s": (NUMBER, 0.2),
+    "command_max_age_s": (NUMBER, 0.002),
+    "gap_margin_s": (NUMBER, 0.01),
 }
 ARM_SAFETY_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "torque_limit_fraction": (NUMBER, 1.0),
@@ -164,12 +182,20 @@ ARM_SAFETY_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "min_ramp_s": (NUMBER, 1.0),
 }
 TABLET_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"url": (str, REQUIRED), "ready_timeout_s": (NUMBER, 10.0)}
+MONITOR_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "required": (bool, True),
+    "silence_s": (NUMBER, 0.03),
+    "hold_s": (NUMBER, 1.0),
+    "rate_hz": (NUMBER, 100.0),
+    "ready_timeout_s": (NUMBER, 10.0),
+}
 HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "netft": (dict, REQUIRED),
     "mocap": (dict, REQUIRED),
     "ros": (dict, REQUIRED),
     "arm_safety": (dict, {}),
     "tablet": (dict, None),
+    "safety_monitor": (dict, {}),
     "dry_run": (bool, False),
     "base_offset_b": (list, [1.05, 0.0, 0.0]),
     "base_yaw_rel_rad": (NUMBER, math.pi),
@@ -212,6 +238,7 @@ class HardwareConfig:
     tablet: dict[str, Any] | None = None
     stale_joints_s: float = 0.1
     bias_at_start: bool = True
+    safety_monitor: SafetyMonitorConfig = field(default_factory=SafetyMonitorConfig)
 
 
 def load_hardware_config(path: str | Path) -> HardwareConfig:
@@ -271,6 +298,14 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
     arm_values = _typed("hardware.arm_safety", top["arm_safety"], ARM_SAFETY_SPEC)
     arm_safety = ArmSafetyConfig(**{k: float(v) for k, v in arm_values.items()})
     tablet = None if top["tablet"] is None else _typed("hardware.tablet", top["tablet"], TABLET_SPEC)
+    monitor_values = _typed("hardware.safety_monitor", top["safety_monitor"], MONITOR_SPEC)
+    monitor = SafetyMonitorConfig(
+        required=bool(monitor_values["required"]),
+        silence_s=float(monitor_values["silence_s"]),
+        hold_s=float(monitor_values["hold_s"]),
+        rate_hz=float(monitor_values["rate_hz"]),
+        ready_timeout_s=float(monitor_values["ready_timeout_s"]),
+    )
     ox, oy, oz = _vector("hardware.base_offset_b", top["base_offset_b"], 3)
     stale = float(top["stale_joints_s"])
     if not stale > 0:
@@ -286,6 +321,7 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         tablet=tablet,
         stale_joints_s=stale,
         bias_at_start=top["bias_at_start"],
+        safety_monitor=monitor,
     )
 
 
@@ -357,6 +393,7 @@ class HardwareBackend(Backend):
         self.connected = False
         self.read_started: float | None = None
         self._twist_sent_t = -1e9
+        self.monitor: MonitorLink | None = None
 
     def clock(self) -> float:
         return time.monotonic() - self.t0
@@ -368,12 +405,18 @@ class HardwareBackend(Backend):
                 sensor.start()
             self.mocap.start()
             self.robot.start(read_only=self.dry_run)
+            if not self.dry_run and self.config.safety_monitor.required:
+                self.monitor = spawn(self.config.ros, self.config.safety_monitor)
         except Exception:
             self._release()
             raise
         self.connected = True
 
     def _release(self) -> None:
+        if self.monitor is not None:
+            with contextlib.suppress(Exception):
+                self.monitor.close()
+            self.monitor = None
         with contextlib.suppress(Exception):
             self.robot.client.close()
         with contextlib.suppress(Exception):
@@ -396,20 +439,35 @@ class HardwareBackend(Backend):
         self.mocap.stop()
         for sensor in self.sensors.values():
             sensor.stop()
+        if self.monitor is not None:
+            self.monitor.close()  # after the hold and the zero twist: disarmed, then stopped
+            self.monitor = None
 
     # -- a trial ---------------------------------------------------------------------------
     def prepare(self, trial: dict[str, Any]) -> None:
         """Before a trial: show it on the leader's tablet (and wait for the leader), software-bias
-        the F/T boxes at the resting load, and arm the soft start.
+        the F/T boxes at the resting load, check Baxter's state, set and read back its command
+        timeout, check the safety monitor, and arm the soft start.
 
         Raises:
             DeviceError: a device that cannot do its part.
         """
+        self.robot.client.reset_send_gaps()  # between trials no command is due
         if self.tablet is not None:
             self.tablet.show(trial)
         if self.config.bias_at_start:
             for sensor in self.sensors.values():
                 sensor.bias()
+        # Right before anything moves: Baxter enabled, not e-stopped, no error, its state fresh;
+        # its command timeout set and read back; the safety monitor there and connected.
+        self.robot.wait_for_state()
+        self.robot.check()
+        if not self.dry_run:
+            self.robot.set_command_timeout()
+        if not self.dry_run and self.config.safety_monitor.required:
+            if self.monitor is None:
+                raise DeviceError("no safety monitor: a hardware trial does not start without it (connect() starts it)")
+            self.monitor.ready(min(2.0, self.config.safety_monitor.ready_timeout_s))
         self.arms.reset()
         self.holding = False
         self.q_hold = None
@@ -419,9 +477,15 @@ class HardwareBackend(Backend):
             self.tablet.go()
 
     def end_trial(self) -> None:
-        """After a trial: hold the robot and clear the tablet."""
-        with contextlib.suppress(DeviceError):
+        """After a trial: hold the robot (then the safety monitor stops watching; a hold that
+        could not be sent is the monitor's to do) and clear the tablet."""
+        try:
             self.hold()
+        except DeviceError:
+            pass  # hold() has asked the monitor
+        else:
+            if self.monitor is not None:
+                self.monitor.disarm()
         if self.tablet is not None:
             with contextlib.suppress(DeviceError):
                 self.tablet.clear()
@@ -464,6 +528,8 @@ class HardwareBackend(Backend):
         now = self.clock()
         self._joints = None  # send() commands the impedance only from this tick's joint states
         if self.connected:
+            if self.monitor is not None:
+                self.monitor.check()  # first: when it has stopped the robot, that is what happened
             self.robot.check()
         ft = {}
         for name, sensor in self.sensors.items():
@@ -523,6 +589,8 @@ class HardwareBackend(Backend):
             except DeviceError as exc:
                 error = error or exc
         if error is not None:
+            if self.monitor is not None:
+                self.monitor.request_stop(f"the control process could not hold the robot: {error}")
             raise error
 
     def send(self, command: Command) -> Command:
@@ -533,6 +601,8 @@ class HardwareBackend(Backend):
             return Command(twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=f"dry-run:{command.mode}")
         if command.mode.startswith(STOP_MODES) or self.holding:
             self.hold(twist)
+            if self.monitor is not None:
+                self.monitor.beat()
             return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
         torques = self.arm_torques(self._joints, self.q_cmd)
         self.last_joint_command = None
@@ -543,6 +613,8 @@ class HardwareBackend(Backend):
         if twist != self.last_twist or now - self._twist_sent_t >= TWIST_RENEW_S:
             self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
             self.last_twist, self._twist_sent_t = twist, now
+        if self.monitor is not None:
+            self.monitor.beat()  # the loop is alive: the monitor watches for its silence
         return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
 
     def status(self) -> dict[str, Any]:
@@ -551,6 +623,7 @@ class HardwareBackend(Backend):
             "dry_run": self.dry_run,
             "netft": {name: s.stats.to_json() for name, s in self.sensors.items()},
             "mocap": self.mocap.stats_json(),
+            "safety_monitor": None if self.monitor is None else {"address": list(self.monitor.address), "armed": self.monitor.armed, "fired": self.monitor.fired},
             "ros": {
                 "connected": robot.client.connected,
                 "lost_reason": robot.client.lost_reason,
@@ -562,6 +635,7 @@ class HardwareBackend(Backend):
                 "commands_sent": robot.commands_sent,
                 "holds_sent": robot.holds_sent,
                 "messages_sent": robot.client.sent,
+                "stale_commands_dropped": robot.client.stale_dropped,
                 "largest_send_gap_ms": {topic: round(1000 * gap, 1) for topic, gap in robot.client.largest_send_gap_s.items()},
                 "max_abs_torque_nm": [round(float(v), 3) for v in self.arms.max_abs_tau],
             },

@@ -22,13 +22,15 @@ never does). The base: ``geometry_msgs/Twist`` on a configurable topic (``/cmd_v
 Faults (each raised as :class:`DeviceError` by :meth:`BaxterBase.check`, which the backend calls
 every tick): the connection lost; a rosbridge ``status`` reply of level ``error`` (an unknown
 message type, a refused publish: rosbridge answers these and drops the message); a ``null`` or
-non-finite value in an arm's joint state (rosbridge sends NaN as ``null``); Baxter disabled or
-stopped. A joint state that stops arriving is the backend's stale-joints rule.
+non-finite value in an arm's joint state (rosbridge sends NaN as ``null``); Baxter disabled,
+stopped or reporting an error; ``/robot/state`` never received or older than
+``robot_state_max_age_s`` (0.2 s: without it, disabled and e-stopped cannot be told). A joint state that stops arriving is the backend's stale-joints rule.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import threading
@@ -39,9 +41,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from control.backends.hardware.netft import DeviceError
+from control.errors import ConfigError
 
 TORQUE_MODE = 3
 POSITION_MODE = 1
+# Baxter's own joint_command_timeout when no client has set it (baxter_interface's exit_control_mode).
+BAXTER_DEFAULT_COMMAND_TIMEOUT_S = 0.2
 JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 SIDES = ("left", "right")
 
@@ -80,7 +85,10 @@ class RosbridgeClient:
         self._ids = 0
         self.errors: list[str] = []
         self.warnings = 0
-        self._outbox: deque[list[Any] | None] = deque()  # [latest_of, text, queued at]
+        self._outbox: deque[list[Any] | None] = deque()  # [latest_of, text, queued at, text's time, expires]
+        # An expiring message (a torque) older than this when its turn comes is dropped, counted.
+        self.max_age_s: float | None = None
+        self.stale_dropped = 0
         self._pending: dict[str, list[Any]] = {}
         self.replaced = 0
         # Per latest_of topic: when its last message went on the wire, and the longest time
@@ -122,6 +130,9 @@ class RosbridgeClient:
                     self._pending.pop(item[0], None)
             if item is None:
                 return
+            if item[4] and self.max_age_s is not None and time.monotonic() - item[3] > self.max_age_s:
+                self.stale_dropped += 1  # a torque older than a tick is not sent (the next one is due)
+                continue
             try:
                 ws.send(item[1])
                 self.sent += 1
@@ -138,6 +149,14 @@ class RosbridgeClient:
         in position hold and no command is due)."""
         self._last_on_wire.clear()
         self.largest_send_gap_s.clear()
+
+    def send_gap(self, topic: str) -> float:
+        """The longest time between two of ``topic``'s messages on the wire since the gaps were
+        reset, counting the one going on now since the last (0 before the first)."""
+        last = self._last_on_wire.get(topic)
+        if last is None:
+            return 0.0
+        return max(self.largest_send_gap_s.get(topic, 0.0), time.monotonic() - last)
 
     def _note_on_wire(self, topic: str, now: float) -> None:
         last = self._last_on_wire.get(topic)
@@ -173,9 +192,10 @@ class RosbridgeClient:
                 self.lost_reason = self.lost_reason or "rosbridge closed the connection"
             self.connected = False
 
-    def send_text(self, text: str, *, latest_of: str | None = None) -> None:
+    def send_text(self, text: str, *, latest_of: str | None = None, expires: bool = False) -> None:
         """Queue one serialized message for the sender thread; with ``latest_of`` (a topic), an
-        unsent message of that topic is replaced by this one.
+        unsent message of that topic is replaced by this one; ``expires``: it is not sent once
+        older than ``max_age_s`` (a torque command: the next tick's is due; a stop never expires).
 
         Raises:
             DeviceError: the connection is lost, or the link has fallen ``MAX_BACKLOG`` messages
@@ -191,12 +211,12 @@ class RosbridgeClient:
                     raise DeviceError(f"rosbridge cannot keep up: a message has waited {1000 * (now - oldest[2]):.0f} ms to be sent")
             queued = self._pending.get(latest_of) if latest_of is not None else None
             if queued is not None:
-                queued[1] = text  # it keeps its place and its age
+                queued[1], queued[3], queued[4] = text, now, expires  # it keeps its place and its age in the queue
                 self.replaced += 1
                 return
             if len(self._outbox) >= MAX_BACKLOG:
                 raise DeviceError(f"rosbridge cannot keep up: {len(self._outbox)} messages not yet sent")
-            item = [latest_of, text, now]
+            item = [latest_of, text, now, now, expires]  # topic, text, queued at, this text's time, expires
             if latest_of is not None:
                 self._pending[latest_of] = item
             self._outbox.append(item)
@@ -215,8 +235,16 @@ class RosbridgeClient:
         self._ids += 1
         return f"{op}:{self._ids}"
 
-    def advertise(self, topic: str, msg_type: str) -> None:
-        self._send({"op": "advertise", "id": self._id("advertise"), "topic": topic, "type": msg_type})
+    def advertise(self, topic: str, msg_type: str, *, latch: bool = False, queue_size: int | None = None) -> None:
+        """``latch``: rosbridge's publisher keeps the last message for subscribers that come
+        later; ``queue_size``: how many messages its ROS publisher may queue (1 for a command
+        whose newest value is the only one that matters: no replay of stale ones after a stall)."""
+        message: dict[str, Any] = {"op": "advertise", "id": self._id("advertise"), "topic": topic, "type": msg_type}
+        if latch:
+            message["latch"] = True
+        if queue_size is not None:
+            message["queue_size"] = int(queue_size)
+        self._send(message)
 
     def publish(self, topic: str, msg: dict[str, Any]) -> None:
         self._send({"op": "publish", "topic": topic, "msg": msg})
@@ -261,10 +289,21 @@ class BaxterBase:
     base_topic: str = "/cmd_vel"
     joint_command_timeout_s: float = 0.05
     settle_s: float = 0.3
+    # Baxter's enable and e-stop state (/robot/state) must be this fresh before and during every
+    # commanded tick: a state that never came or stopped coming leaves both unknown.
+    robot_state_max_age_s: float = 0.2
+    # A torque command is never sent once older than this (one tick of the 500 Hz loop).
+    command_max_age_s: float = 0.002
+    # Two joint commands on the wire further apart than Baxter's timeout less this margin are a
+    # fault: the arm may have dropped to position hold and come back (a jerk the person feels).
+    gap_margin_s: float = 0.01
     clock: Callable[[], float] = time.monotonic
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.gap_margin_s < self.joint_command_timeout_s:
+            raise ConfigError(f"hardware.ros.gap_margin_s must be within 0 and joint_command_timeout_s ({self.joint_command_timeout_s}), got {self.gap_margin_s}")
         self.client = RosbridgeClient(self.url)
+        self.client.max_age_s = self.command_max_age_s
         self._lock = threading.Lock()
         self.arms = {side: ArmState() for side in SIDES}
         self.other_joint_messages = 0
@@ -281,12 +320,18 @@ class BaxterBase:
             for mode in (TORQUE_MODE, POSITION_MODE)
         }
         self._command_topic = {side: f"/robot/limb/{side}/joint_command" for side in SIDES}
+        self._timeout_topic = {side: f"/robot/limb/{side}/joint_command_timeout" for side in SIDES}
+        # Each arm's joint_command_timeout as read back from its topic (value, when), and whether
+        # this link set it (then it is put back to Baxter's default on the way out).
+        self.timeout_seen: dict[str, tuple[float, float]] = {}
+        self._timeout_set = False
         self._twist_head = f'{{"op":"publish","topic":{json.dumps(self.base_topic)},"msg":'
 
-    def start(self, *, read_only: bool = False) -> None:
+    def start(self, *, read_only: bool = False, set_timeout: bool = True) -> None:
         """Connect, advertise and subscribe, then wait ``settle_s`` for rosbridge to refuse
         anything (an unknown type answers with a status error); ``read_only`` (dry run)
-        subscribes only.
+        subscribes only; ``set_timeout``: publish the arms' ``joint_command_timeout`` (the
+        safety monitor, a second publisher, leaves it to the control process).
 
         Raises:
             DeviceError: no connection, or rosbridge refused a type or topic.
@@ -295,14 +340,18 @@ class BaxterBase:
         c.connect()
         if not read_only:
             for side in SIDES:
-                c.advertise(f"/robot/limb/{side}/joint_command", "baxter_core_msgs/JointCommand")
-                c.advertise(f"/robot/limb/{side}/joint_command_timeout", "std_msgs/Float64")
-            c.advertise(self.base_topic, "geometry_msgs/Twist")
+                c.advertise(f"/robot/limb/{side}/joint_command", "baxter_core_msgs/JointCommand", queue_size=1)
+                if set_timeout:
+                    c.advertise(self._timeout_topic[side], "std_msgs/Float64", latch=True)
+            c.advertise(self.base_topic, "geometry_msgs/Twist", queue_size=1)
         c.subscribe("/robot/joint_states", "sensor_msgs/JointState", self._on_joint_states)
         c.subscribe("/robot/state", "baxter_core_msgs/AssemblyState", self._on_robot_state)
-        if not read_only:
+        if not read_only and set_timeout:
             for side in SIDES:
-                c.publish(f"/robot/limb/{side}/joint_command_timeout", {"data": float(self.joint_command_timeout_s)})
+                c.subscribe(self._timeout_topic[side], "std_msgs/Float64", functools.partial(self._on_timeout, side))
+            self._timeout_set = not read_only
+            for side in SIDES:
+                c.publish(self._timeout_topic[side], {"data": float(self.joint_command_timeout_s)})
         deadline = time.monotonic() + self.settle_s
         while time.monotonic() < deadline and not c.errors:
             time.sleep(0.01)
@@ -335,6 +384,31 @@ class BaxterBase:
             if not touched:
                 self.other_joint_messages += 1
 
+    def _on_timeout(self, side: str, msg: dict[str, Any]) -> None:
+        with self._lock:
+            self.timeout_seen[side] = (_number(msg.get("data")), self.clock())
+
+    def set_command_timeout(self, timeout_s: float | None = None, *, verify_s: float = 1.0) -> None:
+        """Publish each arm's ``joint_command_timeout`` (latched) and read it back from its topic
+        (what Baxter's own subscriber gets) before torque goes out: at every trial's start.
+
+        Raises:
+            DeviceError: it did not come back within ``verify_s``.
+        """
+        value = float(self.joint_command_timeout_s if timeout_s is None else timeout_s)
+        sent = self.clock()
+        for side in SIDES:
+            self.client.publish(self._timeout_topic[side], {"data": value})
+        deadline = time.monotonic() + verify_s
+        while True:
+            with self._lock:
+                seen = {side: self.timeout_seen.get(side) for side in SIDES}
+            if all(v is not None and v[1] >= sent and abs(v[0] - value) < 1e-9 for v in seen.values()):
+                return
+            if time.monotonic() > deadline or not self.client.connected:
+                raise DeviceError(f"Baxter's joint_command_timeout ({value} s) was not read back from its topics within {verify_s} s (read: {seen}): without it an arm keeps its last torque 0.2 s")
+            time.sleep(0.005)
+
     def _on_robot_state(self, msg: dict[str, Any]) -> None:
         with self._lock:
             self.robot_state = {k: msg.get(k) for k in ("enabled", "stopped", "error", "estop_button", "estop_source")}
@@ -362,14 +436,40 @@ class BaxterBase:
             raise DeviceError(c.lost_reason or "rosbridge is not connected")
         if c.errors:
             raise DeviceError(c.errors[0])
+        limit = self.joint_command_timeout_s - self.gap_margin_s
+        for side, topic in self._command_topic.items():
+            gap = c.send_gap(topic)
+            if gap > limit:
+                raise DeviceError(
+                    f"{side} arm's joint commands went out {1000 * gap:.0f} ms apart (Baxter's joint_command_timeout {1000 * self.joint_command_timeout_s:.0f} ms, "
+                    f"less {1000 * self.gap_margin_s:.0f} ms margin): the arm may have dropped to position hold"
+                )
         if self.non_finite_detail is not None:
             raise DeviceError(self.non_finite_detail)
-        state = self.robot_state
-        if state is not None:
-            if state.get("stopped"):
-                raise DeviceError(f"Baxter is stopped (e-stop button {state.get('estop_button')}, source {state.get('estop_source')})")
-            if state.get("enabled") is False:
-                raise DeviceError("Baxter is disabled (enable the robot before a trial)")
+        state, since = self.robot_state, self.robot_state_t
+        if state is None or since is None:
+            raise DeviceError("no /robot/state from Baxter: whether it is enabled or e-stopped is unknown")
+        age = self.clock() - since
+        if age > self.robot_state_max_age_s:
+            raise DeviceError(f"/robot/state is {1000 * age:.0f} ms old (limit {1000 * self.robot_state_max_age_s:.0f} ms): whether Baxter is enabled or e-stopped is unknown")
+        if state.get("stopped"):
+            raise DeviceError(f"Baxter is stopped (e-stop button {state.get('estop_button')}, source {state.get('estop_source')})")
+        if state.get("enabled") is False:
+            raise DeviceError("Baxter is disabled (enable the robot before a trial)")
+        if state.get("error"):
+            raise DeviceError("Baxter reports an error (/robot/state error: true)")
+
+    def wait_for_state(self, timeout_s: float = 1.0) -> None:
+        """Until Baxter's first /robot/state arrives (then :meth:`check` judges it).
+
+        Raises:
+            DeviceError: none within ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        while self.robot_state_t is None and time.monotonic() < deadline and self.client.connected:
+            time.sleep(0.005)
+        if self.robot_state_t is None:
+            raise DeviceError(f"no /robot/state from Baxter within {timeout_s:.1f} s: whether it is enabled or e-stopped is unknown")
 
     def arm_state(self) -> tuple[float | None, list[tuple[float, float, float]] | None, dict[str, float | None]]:
         """``(t, [(q, qd, effort)] x 14, {side: t})``: the older arm's time, the joints in the order
@@ -388,7 +488,8 @@ class BaxterBase:
         if not all(math.isfinite(v) for v in values):
             raise DeviceError(f"refusing to send a non-finite joint command: {values}")
         for k, side in enumerate(SIDES):
-            self.client.send_text(self._command_head[(side, mode)] + ",".join(repr(float(v)) for v in values[7 * k : 7 * k + 7]) + "]}}", latest_of=self._command_topic[side])
+            text = self._command_head[(side, mode)] + ",".join(repr(float(v)) for v in values[7 * k : 7 * k + 7]) + "]}}"
+            self.client.send_text(text, latest_of=self._command_topic[side], expires=mode == TORQUE_MODE)
 
     def command_torques(self, torques: list[float]) -> None:
         """14 joint torques (N·m, left then right) in TORQUE_MODE."""
@@ -407,7 +508,13 @@ class BaxterBase:
         self.client.send_text(self._twist_head + f'{{"linear":{{"x":{v[0]!r},"y":{v[1]!r},"z":0.0}},"angular":{{"x":0.0,"y":0.0,"z":{v[2]!r}}}}}}}', latest_of=self.base_topic)
 
     def stop(self) -> None:
+        """A zero twist, Baxter's joint_command_timeout back to its default (as baxter_interface's
+        ``exit_control_mode`` does), then the link closed."""
         if self.client.connected:
             with contextlib.suppress(DeviceError):
                 self.command_twist(0.0, 0.0, 0.0)
+            if self._timeout_set:
+                with contextlib.suppress(DeviceError):
+                    for side in SIDES:
+                        self.client.publish(self._timeout_topic[side], {"data": BAXTER_DEFAULT_COMMAND_TIMEOUT_S})
         self.client.close()

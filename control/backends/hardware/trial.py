@@ -6,7 +6,7 @@ The trial runs in the control worker's own loop (the same code the console's tri
 in this process: the devices are connected, the trial is shown on the leader's tablet (when the
 hardware TOML has one), the F/T boxes are biased at the resting load, and the 500 Hz loop runs
 until the leader's tablet says "done" (forwarded to the worker as the operator's "Trial done"
-is), the operator's Ctrl-C, a fault, or the timeout. The result is computed from the trial file's
+is), the operator's Ctrl-C (or SIGTERM, SIGHUP), a fault, or the timeout. The result is computed from the trial file's
 motion capture with the same function as ``comanip sim trial`` (:func:`control.trial.pose_summary`).
 """
 
@@ -25,6 +25,7 @@ import numpy as np
 
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial
+from control.runtime.signals import stop_reason, stop_signals_as_interrupt
 from control.tasks import make_task
 from control.trial import pose_summary
 
@@ -128,11 +129,13 @@ def run_hardware_trial(
 
         threading.Thread(target=act, daemon=True).start()
         try:
-            worker.serve_until_idle()
-        except KeyboardInterrupt:
+            # SIGTERM and SIGHUP stop the trial as Ctrl-C does: the robot held, the file closed.
+            with stop_signals_as_interrupt():
+                worker.serve_until_idle()
+        except KeyboardInterrupt as exc:
             if worker.run is not None:
-                worker.run.stop_reason = "operator stop (Ctrl-C)"
-                worker._finish("stopped", "operator stop (Ctrl-C)")
+                worker.run.stop_reason = stop_reason(exc)
+                worker._finish("stopped", worker.run.stop_reason)
         stop.set()
         ended = _wait_ended(events)
         status = worker.hardware.status() if worker.hardware is not None else {}

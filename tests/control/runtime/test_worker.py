@@ -83,6 +83,31 @@ def test_sigkill_mid_trial_leaves_a_readable_file_and_the_supervisor_reports_and
         sup.shutdown()
 
 
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_sigterm_or_sighup_mid_trial_ends_it_as_a_stop_with_the_reason_and_the_worker_exits(tmp_path, sig):
+    """``systemctl stop``, ``kill`` and a closed terminal: the trial ends at the next tick, as on
+    the operator's stop (on hardware: the arms held, the base at zero), then the process exits."""
+    import signal
+
+    sup = Supervisor(heartbeat_timeout_s=10.0)
+    sup.start()
+    try:
+        sup.configure(controller="evic", out_dir=str(tmp_path), realtime=True)
+        sup.start_trial(trial_id="S1", task="translation", direction="left", seed=2, timeout_s=30.0)
+        sup.wait_for(lambda e: isinstance(e, m.TrialStarted), 30.0)
+        time.sleep(0.5)
+        proc = sup.process
+        assert proc is not None
+        proc.send_signal(getattr(signal, sig))
+        ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 30.0)
+        assert proc.wait(timeout=10) == 0
+        assert ended.outcome == "stopped"
+        assert ended.reason == f"the control process was told to stop ({sig})"
+        assert load_trial(ended.path).counts()["base_cmd"] > 0  # the file closed whole
+    finally:
+        sup.shutdown()
+
+
 def test_telemetry_arrives_at_the_configured_rate_in_real_time(supervisor, tmp_path):
     supervisor.configure(controller="nnpc", out_dir=str(tmp_path), realtime=True, telemetry_hz=20.0)
     supervisor.start_trial(trial_id="TEL", task="translation", direction="left", seed=5, timeout_s=3.0)
