@@ -415,9 +415,12 @@ def run(args: argparse.Namespace, ros: dict[str, Any] | None = None, config: Saf
             raise ConfigError("safety-monitor: give --config (a hardware TOML) or --url")
         ros = {"url": args.url, "base_topic": args.base_topic}
     config = config or SafetyMonitorConfig()
-    overrides = {k: float(v) for k, v in (("silence_s", args.silence_s), ("hold_s", args.hold_s), ("rate_hz", args.rate_hz)) if v is not None}
-    if overrides:
-        config = dataclasses.replace(config, **overrides)
+    config = dataclasses.replace(
+        config,
+        silence_s=config.silence_s if args.silence_s is None else float(args.silence_s),
+        hold_s=config.hold_s if args.hold_s is None else float(args.hold_s),
+        rate_hz=config.rate_hz if args.rate_hz is None else float(args.rate_hz),
+    )
     host, _, port = str(args.listen).rpartition(":")
     robot = BaxterBase(url=ros["url"], base_topic=ros.get("base_topic", "/cmd_vel"))
     monitor = SafetyMonitor(robot, config, address=(host or "127.0.0.1", int(port or 0)), parent_pid=args.parent_pid)
