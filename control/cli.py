@@ -156,7 +156,8 @@ def register_hardware(sub: Any) -> None:
     hw_sub = hw.add_subparsers(dest="hardware_command", required=True)
     check = hw_sub.add_parser("check", help="preflight: connect every device read-only and report its status and rate")
     check.add_argument("--config", required=True, help="hardware TOML (see control/backends/hardware/backend.py)")
-    check.add_argument("--seconds", type=float, default=2.0)
+    check.add_argument("--seconds", type=float, default=2.0, help="how long to read every device")
+    check.add_argument("--watchdog", action="store_true", help="instead: measure the base driver's own command watchdog from its odometry (moves the base ~2.5 cm forward; nobody at the board)")
     check.add_argument("--json", action="store_true")
     check.set_defaults(handler=hardware_check_command)
     netft = hw_sub.add_parser("netft", help="read samples from one ATI Net F/T box (RDT over UDP)")
@@ -268,7 +269,17 @@ def hardware_check_command(args: argparse.Namespace) -> dict[str, Any]:
     from control.backends.hardware.backend import load_hardware_config
     from control.backends.hardware.loop import preflight
 
-    return preflight(load_hardware_config(args.config), args.seconds)
+    config = load_hardware_config(args.config)
+    if args.watchdog:
+        from control.backends.hardware.watchdog import measure_base_watchdog, result_path
+
+        result = measure_base_watchdog(config.ros, config.odom_topic, limit_s=config.base_watchdog_max_s)
+        path = result_path(args.config)
+        path.write_text(json.dumps(result, indent=2) + "\n")
+        result["written"] = str(path)
+        args.fails_when_not_ok = True
+        return result
+    return preflight(config, args.seconds)
 
 
 def hardware_netft_command(args: argparse.Namespace) -> dict[str, Any]:

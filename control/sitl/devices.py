@@ -36,7 +36,7 @@ from control.backends.hardware.netft import CMD_SET_SOFTWARE_BIAS, CMD_START_REA
 
 LOOPBACK = "127.0.0.1"
 NETFT_XML = """<?xml version="1.0" encoding="utf-8"?>
-<netft><prodname>comanip SITL Net F/T ({name})</prodname><cfgcpf>{cpf}</cfgcpf><cfgcpt>{cpt}</cfgcpt><scfgfu>N</scfgfu><scfgtu>N-m</scfgtu><comrdtrate>{rate}</comrdtrate></netft>"""
+<netft><prodname>SITL Net F/T ({name})</prodname><setcfgsel>0</setcfgsel><cfgcpf>{cpf}</cfgcpf><cfgcpt>{cpt}</cfgcpt><scfgfu>N</scfgfu><scfgtu>N-m</scfgtu><comrdtrate>{rate}</comrdtrate></netft>"""
 
 
 class NetFTBox:
@@ -66,7 +66,7 @@ class NetFTBox:
 
         class Handler(BaseHTTPRequestHandler):
             def do_GET(self) -> None:
-                if self.path == "/netftapi2.xml":
+                if self.path in ("/netftapi2.xml", "/netftapi2.xml?index=0"):  # one configuration, the active one
                     self.send_response(200)
                     self.send_header("Content-Type", "text/xml")
                     self.send_header("Content-Length", str(len(body)))
@@ -303,6 +303,7 @@ KNOWN_TYPES = {
     "std_msgs/Float64",
     "std_msgs/Empty",
     "geometry_msgs/Twist",
+    "nav_msgs/Odometry",
     "sensor_msgs/JointState",
 }
 

@@ -21,6 +21,10 @@ given a server (``--server``), reaches it as the operator's "Trial done" does
 Faults (``--fault NAME[:ARG][@SECONDS]``, seconds after the next trial starts, or ``POST /fault``
 at once), each cleared by ``POST /clear``:
 
+    kill-worker           SIGKILL to the control process (the one that showed the task on the tablet)
+    term-worker           SIGTERM to it
+    stall-worker:SECONDS  SIGSTOP to it, SIGCONT SECONDS later (a frozen or swapped-out process)
+    starve-cpu:N          N busy processes beside it until cleared (a loaded machine)
     joint-states-stop     Baxter stops publishing the arms' joint states (head and grippers go on)
     null-effort           the arms' joint states carry null efforts (rosbridge's NaN)
     drop-websocket        every rosbridge connection is closed
@@ -40,9 +44,14 @@ and the base's achieved twist at zero (``GET /status``, ``faults``).
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 import urllib.request
@@ -72,6 +81,7 @@ REST_DAMPING_NSPM = 600.0
 JOINT_STATES_HZ = 100.0
 OTHER_JOINTS_HZ = 50.0
 ROBOT_STATE_HZ = 20.0
+ODOM_HZ = 50.0
 FAULTS = (
     "joint-states-stop",
     "null-effort",
@@ -85,11 +95,26 @@ FAULTS = (
     "reset-frames",
     "robot-disable",
     "robot-estop",
+    "kill-worker",
+    "term-worker",
+    "stall-worker",
+    "starve-cpu",
 )
+# The control process's faults act on the process that showed the trial on the tablet (its pid
+# comes with the task, ``control_pid``).
+PROCESS_FAULTS = ("kill-worker", "term-worker", "stall-worker")
 ARM_STARTS = ("paper", "neutral", "random")
 # Sensor axes in the board frame (the backend's rotation_b): the right box is mounted upside
 # down, so the path through a rotated sensor frame is exercised on every trial.
 SENSOR_ROTATIONS = {"left": np.eye(3), "right": np.diag([1.0, -1.0, -1.0])}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, PermissionError):
+        return False
+    return True
 
 
 def parse_fault(text: str) -> tuple[str, str | None, float | None]:
@@ -112,6 +137,15 @@ def parse_fault(text: str) -> tuple[str, str | None, float | None]:
         raise ConfigError(f"--fault {name} needs a side: {name}:left or {name}:right")
     if name == "ignore-start" and not arg.isdigit():
         raise ConfigError(f"--fault ignore-start:N needs a whole number, got {arg!r}")
+    if name == "starve-cpu" and not (arg.isdigit() and 1 <= int(arg) <= 64):
+        raise ConfigError(f"--fault starve-cpu:N needs a number of busy processes (1-64), got {arg!r}")
+    if name == "stall-worker":
+        try:
+            stall = float(arg)
+        except ValueError:
+            raise ConfigError(f"--fault stall-worker:SECONDS needs a number of seconds, got {arg!r}") from None
+        if not 0.0 < stall <= 60.0:
+            raise ConfigError(f"--fault stall-worker:SECONDS must be within 0-60 s, got {arg!r}")
     return name, arg or None, at
 
 
@@ -181,6 +215,8 @@ class SitlLab:
         self.pending: list[tuple[float | None, str, str | None]] = []  # (due monotonic or None = after go + s)
         self.after_go: list[tuple[float, str, str | None]] = []
         self.faults: list[FaultRecord] = []
+        self.control_pid: int | None = None
+        self.starvers: list[subprocess.Popen[bytes]] = []
         self.flags: dict[str, Any] = {"joint_states_stop": False, "null_effort": False, "enabled": True, "stopped": False}
         self.arms_hold_since: float | None = None
         self.base_zero_since: float | None = None
@@ -255,6 +291,7 @@ class SitlLab:
 
     def stop(self) -> None:
         self.running = False
+        self.stop_starving()
         if self.thread is not None:
             self.thread.join(timeout=2.0)
         for box in self.boxes.values():
@@ -348,6 +385,12 @@ class SitlLab:
             self.ros.publish("/robot/joint_states", {"name": ["head_pan"], "position": [0.0], "velocity": [0.0], "effort": [0.0]})
             for side in SIDES:
                 self.ros.publish("/robot/joint_states", {"name": [f"{side}_gripper"], "position": [0.02], "velocity": [0.0], "effort": [0.0]})
+        odom_every = max(1, round(1.0 / (ODOM_HZ * lab.dt)))
+        if self.ticks % odom_every == 0:
+            # The base driver's odometry (nav_msgs/Odometry): its achieved twist, in its own frame.
+            v = lab.base_twist
+            twist = {"linear": {"x": v.vx_mps, "y": v.vy_mps, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": v.wz_radps}}
+            self.ros.publish("/odom", {"header": {"frame_id": "odom"}, "child_frame_id": "base_link", "twist": {"twist": twist}})
         state_every = max(1, round(1.0 / (ROBOT_STATE_HZ * lab.dt)))
         if self.ticks % state_every == 0:
             stopped = bool(self.flags["stopped"])
@@ -410,10 +453,13 @@ class SitlLab:
                 participant=body.get("participant"),
                 metadata=dict(body.get("metadata") or {}),
             )
+            control_pid = None if body.get("control_pid") is None else int(body["control_pid"])
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"tablet: a task needs trial_id, task, direction (and may have seed, participant, timeout_s): {exc}") from None
         with self.lock:
             self.task = trial
+            if control_pid is not None:
+                self.control_pid = control_pid
         self._rebuild = trial
         return self.tablet_state()
 
@@ -518,7 +564,36 @@ class SitlLab:
             self.flags["enabled"] = False
         elif name == "robot-estop":
             self.flags["stopped"] = True
+        elif name in PROCESS_FAULTS:
+            self._signal_worker(name, arg)
+        elif name == "starve-cpu" and arg:
+            self._starve(int(arg))
         self.faults.append(FaultRecord(name, arg, now))
+
+    def _signal_worker(self, name: str, arg: str | None) -> None:
+        pid = self.control_pid
+        if pid is None:
+            return  # no control process has shown a task: nothing to act on
+        sig = {"kill-worker": signal.SIGKILL, "term-worker": signal.SIGTERM, "stall-worker": signal.SIGSTOP}[name]
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, sig)
+        if name == "stall-worker":
+            timer = threading.Timer(float(arg or 1.0), lambda: os.kill(pid, signal.SIGCONT) if _alive(pid) else None)
+            timer.daemon = True
+            timer.start()
+
+    def _starve(self, n: int) -> None:
+        """N busy processes (lowest priority is not asked for: they compete as other work does)."""
+        for _ in range(n):
+            self.starvers.append(subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
+    def stop_starving(self) -> None:
+        for proc in self.starvers:
+            proc.kill()
+        for proc in self.starvers:
+            with contextlib.suppress(Exception):
+                proc.wait(timeout=5)
+        self.starvers.clear()
 
     def clear(self) -> None:
         """Every fault off; the fault log, the arm statistics and the last leader's record emptied."""
@@ -533,6 +608,7 @@ class SitlLab:
         self.after_go.clear()
         self.faults.clear()
         self.baxter.clear_stats()
+        self.stop_starving()
 
     def status(self) -> dict[str, Any]:
         lab = self.lab

@@ -18,7 +18,7 @@ from control.backends.hardware.mocap import HEADER, NAT_CONNECT, NAT_FRAMEOFDATA
 from control.backends.hardware.netft import CMD_START_REALTIME, CMD_STOP, RDT_HEADER, RECORD, REQUEST
 
 NETFT_XML = """<?xml version="1.0" encoding="utf-8"?>
-<netft><prodname>Fake Net F/T</prodname><cfgcpf>{cpf}</cfgcpf><cfgcpt>{cpt}</cfgcpt><scfgfu>{fu}</scfgfu><scfgtu>{tu}</scfgtu><comrdtrate>{rate}</comrdtrate></netft>"""
+<netft><prodname>Fake Net F/T</prodname>{sel}<cfgcpf>{cpf}</cfgcpf><cfgcpt>{cpt}</cfgcpt><scfgfu>{fu}</scfgfu><scfgtu>{tu}</scfgtu><comrdtrate>{rate}</comrdtrate></netft>"""
 
 
 class FakeNetFT:
@@ -38,7 +38,12 @@ class FakeNetFT:
         torque_unit: str = "N-m",
         rate_hz: float = 1000.0,
         xml: str | None = None,
+        configurations: list[tuple[float, float, str, str]] | None = None,
+        active: int = 0,
     ) -> None:
+        """``configurations``: the box's calibration configurations (cpf, cpt, force unit,
+        torque unit) with ``active`` selected (``setcfgsel``); the unindexed netftapi2.xml
+        describes configuration 0, as a box can; the stream is in the active one's counts."""
         self.wrench = wrench
         self.cpf, self.cpt = cpf, cpt
         self.rate_hz = rate_hz
@@ -56,15 +61,27 @@ class FakeNetFT:
         self.streaming = False
         self.running = True
         self.seq = 0
-        body = (xml or NETFT_XML.format(cpf=cpf, cpt=cpt, fu=force_unit, tu=torque_unit, rate=int(rate_hz))).encode()
+        if configurations is None:
+            body = (xml or NETFT_XML.format(sel="", cpf=cpf, cpt=cpt, fu=force_unit, tu=torque_unit, rate=int(rate_hz))).encode()
+            pages = {"/netftapi2.xml": body}
+        else:
+            self.cpf, self.cpt = configurations[active][:2]
+            sel = f"<setcfgsel>{active}</setcfgsel>"
+            pages = {"/netftapi2.xml": NETFT_XML.format(sel=sel, cpf=configurations[0][0], cpt=configurations[0][1], fu=configurations[0][2], tu=configurations[0][3], rate=int(rate_hz)).encode()}
+            for k, (c_f, c_t, fu, tu) in enumerate(configurations):
+                pages[f"/netftapi2.xml?index={k}"] = NETFT_XML.format(sel=sel, cpf=c_f, cpt=c_t, fu=fu, tu=tu, rate=int(rate_hz)).encode()
+        self.pages_read: list[str] = []
+        box = self
 
         class Handler(BaseHTTPRequestHandler):
             def do_GET(self) -> None:
-                if self.path == "/netftapi2.xml":
+                page = pages.get(self.path)
+                box.pages_read.append(self.path)
+                if page is not None:
                     self.send_response(200)
                     self.send_header("Content-Type", "text/xml")
                     self.end_headers()
-                    self.wfile.write(body)
+                    self.wfile.write(page)
                 else:
                     self.send_response(404)
                     self.end_headers()

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from control.backends.hardware.arms import PERSON_TORQUE_CAP_NM
 from control.backends.hardware.backend import HardwareBackend, hardware_config, load_hardware_config
 from control.backends.hardware.loop import run_loop
 from control.backends.hardware.mocap import HEADER, NAT_FRAMEOFDATA, NatNetClient, has_size_words, parse_frame, parse_server_info, parse_version
@@ -48,6 +49,24 @@ def test_the_calibration_comes_from_netftapi2_xml_and_a_bad_file_is_named() -> N
         parse_calibration_xml("<netft>")
     with pytest.raises(DeviceError, match="unknown force unit"):
         parse_calibration_xml("<netft><cfgcpf>1</cfgcpf><cfgcpt>1</cfgcpt><scfgfu>furlong</scfgfu></netft>")
+
+
+def test_the_counts_per_unit_are_those_of_the_boxs_active_configuration() -> None:
+    """A box whose active configuration (setcfgsel) is its second, in lbf, while the unindexed
+    netftapi2.xml describes the first, in N: read as N, 44.5 N would be 10 N, and the 150 N
+    wrench stop would fire at 667 N."""
+    box = FakeNetFT(wrench=(0.0, 0.0, 10.0, 0.0, 0.0, 0.0), configurations=[(1e6, 1e6, "N", "N-m"), (1e6, 1e6, "lbf", "lbf-in")], active=1)
+    driver = NetFTDriver("left", "127.0.0.1", box.port, http_port=box.http_port)
+    driver.start()
+    try:
+        wait_for(lambda: driver.latest() is not None)
+        sample = driver.latest()
+        assert sample is not None
+        assert sample.force_n[2] == pytest.approx(10.0 * FORCE_UNITS["lbf"], rel=1e-6)
+    finally:
+        driver.stop()
+        box.close()
+    assert box.pages_read == ["/netftapi2.xml", "/netftapi2.xml?index=1"]
 
 
 @pytest.fixture
@@ -497,6 +516,17 @@ def test_hardware_config_errors_name_the_field(tmp_path: Path) -> None:
         load_hardware_config(tmp_path / "bad.toml")
 
 
+def test_motive_streaming_natnet_2_is_named_as_such_not_as_silence() -> None:
+    server = FakeNatNet(version=(2, 10))
+    client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=server.port, keepalive_s=0.1)
+    try:
+        with pytest.raises(DeviceError, match=r"NatNet 2\.10 is not supported.*Motive 3\.1\.0\.0 at 127\.0\.0\.1.*stream NatNet 3\.0 or later"):
+            client.start()
+    finally:
+        client.stop()
+        server.close()
+
+
 def test_an_unreachable_device_is_named_before_anything_is_commanded(lab: Lab) -> None:
     """Connecting opens every device before the first command: an unreachable one fails the
     connect with its address, and what was opened is released."""
@@ -603,7 +633,9 @@ def test_the_soft_start_ramps_from_the_measured_pose_to_q_cmd_within_the_limits(
     q_cmd = np.array(PAPER_Q_CMD_LEFT + PAPER_Q_CMD_RIGHT)
     q0 = np.array(BAXTER_NEUTRAL_RAD * 2)
     arms = ArmTorques(np.array(PAPER_KP * 2), np.array(PAPER_KD * 2), q_cmd, ArmSafetyConfig())
-    limits = np.array(BAXTER_EFFORT_LIMITS_NM * 2)
+    limits = ArmSafetyConfig().torque_limits()  # the caps chosen for a person, within Baxter's own
+    assert np.all(limits <= np.array(BAXTER_EFFORT_LIMITS_NM * 2))
+    np.testing.assert_allclose(limits[:7], PERSON_TORQUE_CAP_NM)
     first = arms.torques(q0, np.zeros(14), 0.0)
     assert np.all(np.abs(first) <= limits * 10.0 * 0.002 + 1e-12)  # one tick's worth from zero
     # The ramp keeps every joint under 0.4 rad/s: w1 moves 2.48 rad, so 1.875 * 2.48 / 0.4 s.
@@ -621,6 +653,41 @@ def test_the_soft_start_ramps_from_the_measured_pose_to_q_cmd_within_the_limits(
         assert np.all(np.abs(tau) <= limits + 1e-12)
         last = tau
     np.testing.assert_allclose(np.abs(last), np.minimum(limits, np.array(PAPER_KP * 2) * 3.0))  # Kp * 3 rad, clamped
+
+
+def test_an_arm_held_at_its_torque_cap_is_blocked_after_a_second() -> None:
+    from control.backends.hardware.arms import ArmSafetyConfig, ArmTorques
+    from control.config import PAPER_KD, PAPER_KP, PAPER_Q_CMD_LEFT, PAPER_Q_CMD_RIGHT
+
+    q_cmd = np.array(PAPER_Q_CMD_LEFT + PAPER_Q_CMD_RIGHT)
+    arms = ArmTorques(np.array(PAPER_KP * 2), np.array(PAPER_KD * 2), q_cmd, ArmSafetyConfig())
+    arms.torques(q_cmd, np.zeros(14), 0.0)
+    pushed = q_cmd.copy()
+    pushed[2] -= 0.5  # the person holds the left e0 0.5 rad off: 40 N·m/rad asks 20 N·m, the cap is 10
+    t, reached = 0.0, None
+    while t < 3.0:
+        t += 0.002
+        tau = arms.torques(pushed, np.zeros(14), t)
+        if reached is None and abs(tau[2]) >= 10.0 - 1e-9:
+            reached = t
+        if reached is not None and t - reached < 0.99:
+            assert arms.blocked(t) is None
+        if reached is not None and t - reached >= 1.0:
+            break
+    assert reached is not None
+    reason = arms.blocked(t)
+    assert reason is not None
+    assert reason.startswith("left arm's e0 has been at its 10 N·m cap for 1.0 s: the arm is blocked")
+    arms.torques(q_cmd, np.zeros(14), t + 0.002)  # let go: below the cap, not blocked
+    assert arms.blocked(t + 0.002) is None
+
+
+@pytest.mark.parametrize(("caps", "match"), [([22, 31, 10], "one cap per joint"), ([22, 31, 10, 15, 5, 9, 16], "w2 must be within 0 and Baxter's 15 N·m")])
+def test_torque_caps_are_checked_against_baxters_own_limits(caps: list[float], match: str) -> None:
+    from control.backends.hardware.arms import ArmSafetyConfig
+
+    with pytest.raises(ConfigError, match=match):
+        ArmSafetyConfig(torque_cap_nm=tuple(caps))
 
 
 def test_a_hardware_trial_does_not_start_or_go_on_without_its_safety_monitor(lab: Lab) -> None:
@@ -656,3 +723,16 @@ def test_a_dry_run_needs_no_safety_monitor(lab: Lab) -> None:
         assert backend.monitor is None
     finally:
         backend.disconnect()
+
+
+def test_a_measured_base_watchdog_above_the_limit_refuses_a_trial(tmp_path: Path) -> None:
+    from control.backends.hardware.watchdog import refusal, result_path
+
+    config = tmp_path / "hardware.toml"
+    assert refusal(config, 0.6) is None  # never measured: the status says so, the trial may start
+    result_path(config).write_text(json.dumps({"watchdog_s": 0.8, "measured_at": "then"}))
+    reason = refusal(config, 0.6)
+    assert reason is not None
+    assert reason.startswith("the base's command watchdog was measured at 0.80 s (limit 0.60 s")
+    result_path(config).write_text(json.dumps({"watchdog_s": 0.53, "measured_at": "then"}))
+    assert refusal(config, 0.6) is None

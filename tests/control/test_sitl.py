@@ -581,3 +581,72 @@ def test_a_stalled_control_process_is_stopped_by_its_safety_monitor_and_its_tria
     result = json.loads(out)
     assert result["status"] == "aborted", result
     assert "safety monitor stopped the robot: the control loop was silent" in result["reason"]
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("stall-worker", "needs a number of seconds"),
+        ("stall-worker:90", "within 0-60 s"),
+        ("starve-cpu:0", "1-64"),
+        ("starve-cpu:x", "1-64"),
+        ("kill-worker:now", None),
+        ("crash-robot", "unknown fault"),
+    ],
+)
+def test_the_fault_catalogue_checks_its_arguments(text: str, match: str | None) -> None:
+    from control.errors import ConfigError
+    from control.sitl.lab import parse_fault
+
+    if match is None:
+        assert parse_fault(text)[0] == text.split(":")[0]
+        return
+    with pytest.raises(ConfigError, match=match):
+        parse_fault(text)
+
+
+def test_the_sitl_lab_kills_the_control_process_that_showed_the_task_and_measures_the_stop(watchdog_sitl: Sitl) -> None:
+    """``--fault kill-worker@2.5``: the lab's own measurement of a SIGKILL mid-trial, with a base
+    driver that keeps its last twist 5 s."""
+    watchdog_sitl.clear()
+    watchdog_sitl.fault("kill-worker", after_go=2.5)
+    proc = _trial_process(watchdog_sitl)
+    try:
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -9
+    record = watchdog_sitl.settled(timeout_s=LONG_WATCHDOG_S + 2.0)["faults"][0]
+    assert record["name"] == "kill-worker"
+    print(f"kill-worker: arms held {record['arms_hold_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s after the fault")
+    assert record["arms_hold_after_s"] <= ARMS_HOLD_WITHIN_S["link"]
+    assert record["base_zero_after_s"] <= BASE_ZERO_WITHIN_S["device"]
+
+
+@pytest.mark.parametrize("which", ["default", "long"])
+def test_the_base_watchdog_is_measured_and_a_long_one_refuses_the_trial(sitl: Sitl, watchdog_sitl: Sitl, which: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from control.backends.hardware.watchdog import result_path
+    from server.cli import main
+
+    lab = sitl if which == "default" else watchdog_sitl
+    lab.clear()
+    written = result_path(lab.config)
+    try:
+        code = main(["hardware", "check", "--config", lab.config, "--watchdog", "--json"])
+        result = json.loads(capsys.readouterr().out)
+        print(f"{which}: watchdog measured {result['watchdog_s']} s")
+        assert written.exists()
+        if which == "default":  # the SITL lab's 0.5 s, plus the base's deceleration from 5 cm/s
+            assert code == 0
+            assert result["ok"]
+            assert 0.5 <= result["watchdog_s"] <= 0.5 + 0.1
+        else:  # 5 s: longer than the check waits (3 s)
+            assert code == 1
+            assert not result["ok"]
+            assert result["watchdog_s"] is None
+            with pytest.raises(DeviceError, match=r"the base did not stop by itself within 3\.0 s of its last command"):
+                run_hardware_trial(lab.config, controller="evic", task="translation", direction="left", seed=1, timeout_s=5.0)
+            assert lab.status()["arms"]["left"]["commands"] == 0  # refused before anything was commanded
+    finally:
+        written.unlink(missing_ok=True)

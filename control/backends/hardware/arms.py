@@ -8,8 +8,13 @@ SDK adds its gravity compensation). Three rules keep it within what the arm and 
   calc_min_jerk) whose duration keeps every joint under ``ramp_speed_radps`` at its peak, never
   shorter than ``min_ramp_s``. From Baxter's neutral pose a step to ``q_cmd`` would ask 51 N·m of
   e0 (its limit is 50) and 25-27 N·m of w1/w2 (limit 15).
-* **Torque limits.** Every joint's torque is clamped to Baxter's URDF effort limits (s0 50, s1 100,
-  e0 50, e1 50, w0-w2 15 N·m) times ``torque_limit_fraction``.
+* **Torque limits, chosen for a person.** Every joint's torque is clamped to ``torque_cap_nm``
+  (:data:`PERSON_TORQUE_CAP_NM` by default: twice the most that trials with a person needed), and
+  never above Baxter's URDF effort limits (s0 50, s1 100, e0 50, e1 50, w0-w2 15 N·m) times
+  ``torque_limit_fraction``.
+* **A blocked arm is a fault.** A joint whose torque stays at its cap for ``blocked_after_s``
+  (an arm pushing against a person or an obstacle, where the torque would otherwise build up
+  to the cap and stay there) stops the trial: :meth:`ArmTorques.blocked`.
 * **Torque-rate limits.** Between two commands a joint's torque changes by at most
   ``torque_rate_per_s`` times its limit per second (the first command starts from zero added torque,
   which is what the arm had in position hold).
@@ -23,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from control.errors import ConfigError
 from control.humans.minjerk import MJ_PEAK_RATE, min_jerk
 from control.types import FloatArray
 from control.validate import in_range, positive
@@ -34,6 +40,14 @@ BAXTER_EFFORT_LIMITS_NM = (50.0, 100.0, 50.0, 50.0, 15.0, 15.0, 15.0)
 BAXTER_NEUTRAL_RAD = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 # Baxter's joint limits (rad), from its URDF, per arm in JOINTS order (the right arm mirrors s0).
 BAXTER_JOINT_LIMITS_RAD = ((-1.7016, 1.7016), (-2.147, 1.047), (-3.0541, 3.0541), (-0.05, 2.618), (-3.059, 3.059), (-1.5707, 2.094), (-3.059, 3.059))
+# The joint-torque caps while a person is at the other end (N·m, per arm in JOINTS order): twice
+# the largest |torque| either arm needed in 12 SITL trials with the arms holding the board (EVIC
+# translations and rotations both ways, NNPC translation and rotation, seeds 1 and 2, timeouts
+# included; 2026-12-24): s0 10.7, s1 15.2, e0 5.0, e1 7.3, w0 2.5, w1 4.4, w2 2.7, rounded up.
+# A lab whose arms need more (gravity compensation that does not know its sensors and adapters)
+# raises them in [hardware.arm_safety] torque_cap_nm, from `comanip hardware run`'s
+# max_abs_torque_nm on its own trials.
+PERSON_TORQUE_CAP_NM = (22.0, 31.0, 10.0, 15.0, 5.0, 9.0, 6.0)
 
 
 @dataclass(frozen=True)
@@ -44,16 +58,25 @@ class ArmSafetyConfig:
     torque_rate_per_s: float = 10.0
     ramp_speed_radps: float = 0.4
     min_ramp_s: float = 1.0
+    torque_cap_nm: tuple[float, ...] = PERSON_TORQUE_CAP_NM
+    blocked_after_s: float = 1.0
 
     def __post_init__(self) -> None:
         in_range("arm_safety.torque_limit_fraction", self.torque_limit_fraction, 0.05, 1.0)
         positive("arm_safety.torque_rate_per_s", self.torque_rate_per_s)
         positive("arm_safety.ramp_speed_radps", self.ramp_speed_radps)
         positive("arm_safety.min_ramp_s", self.min_ramp_s)
+        in_range("arm_safety.blocked_after_s", self.blocked_after_s, 0.05, 10.0)
+        if len(self.torque_cap_nm) != len(JOINTS):
+            raise ConfigError(f"arm_safety.torque_cap_nm: one cap per joint ({', '.join(JOINTS)}), got {len(self.torque_cap_nm)}")
+        for joint, cap, limit in zip(JOINTS, self.torque_cap_nm, BAXTER_EFFORT_LIMITS_NM, strict=True):
+            if not 0.0 < cap <= limit:
+                raise ConfigError(f"arm_safety.torque_cap_nm: {joint} must be within 0 and Baxter's {limit:g} N·m, got {cap}")
 
     def torque_limits(self) -> FloatArray:
-        """Per joint, left arm then right (14,)."""
-        return np.array(BAXTER_EFFORT_LIMITS_NM * 2) * self.torque_limit_fraction
+        """Per joint, left arm then right (14,): the cap, never above the effort limit times
+        ``torque_limit_fraction``."""
+        return np.minimum(np.array(self.torque_cap_nm * 2), np.array(BAXTER_EFFORT_LIMITS_NM * 2) * self.torque_limit_fraction)
 
 
 class ArmTorques:
@@ -76,6 +99,7 @@ class ArmTorques:
         self.last_tau = np.zeros(14)
         self.last_t: float | None = None
         self.max_abs_tau = np.zeros(14)
+        self.at_cap_since: list[float | None] = [None] * 14
 
     def set_target(self, q_cmd: FloatArray, q_now: FloatArray | None = None, t: float | None = None) -> None:
         """A new set-point: ramp to it from where the set-point is now (or from ``q_now``)."""
@@ -125,4 +149,19 @@ class ArmTorques:
         self.last_tau = tau
         self.last_t = t
         np.maximum(self.max_abs_tau, np.abs(tau), out=self.max_abs_tau)
+        at_cap = np.abs(tau) >= self.limits * (1.0 - 1e-9)
+        since = self.at_cap_since
+        for j in range(14):
+            if not at_cap[j]:
+                since[j] = None
+            elif since[j] is None:
+                since[j] = t
         return tau
+
+    def blocked(self, t: float) -> str | None:
+        """Which joint has been at its cap for ``blocked_after_s`` at ``t`` (the first), else None."""
+        for j, since in enumerate(self.at_cap_since):
+            if since is not None and t - since >= self.config.blocked_after_s:
+                side = "left" if j < 7 else "right"
+                return f"{side} arm's {JOINTS[j % 7]} has been at its {self.limits[j]:g} N·m cap for {t - since:.1f} s: the arm is blocked (by the person, or by an obstacle)"
+        return None

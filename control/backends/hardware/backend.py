@@ -28,6 +28,8 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     base_yaw_rel_rad = 3.14159           # Baxter faces the leader
     stale_joints_s = 0.1                 # an arm's joint state older than this is a fault
     bias_at_start = true                 # software-bias both F/T boxes before each trial
+    odom_topic = "/odom"                 # the base driver's odometry (hardware check --watchdog)
+    base_watchdog_max_s = 0.6            # a base whose measured watchdog (0.5 s, plus its stop) is longer: no trial
 
     [hardware.netft.left]                # and [hardware.netft.right]
     host = "192.168.1.10"
@@ -55,6 +57,8 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     gap_margin_s = 0.01                  # commands further apart than the timeout less this: a fault
 
     [hardware.arm_safety]                # see control/backends/hardware/arms.py
+    torque_cap_nm = [22, 31, 10, 15, 5, 9, 6]   # s0 s1 e0 e1 w0 w1 w2: chosen for a person
+    blocked_after_s = 1.0                # a joint at its cap this long: the arm is blocked, a fault
     torque_limit_fraction = 1.0
     torque_rate_per_s = 10.0
     ramp_speed_radps = 0.4
@@ -78,8 +82,10 @@ and zeroes the base itself. A monitor that stopped the robot, or died, is a devi
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
+import os
 import time
 import tomllib
 import urllib.error
@@ -91,11 +97,13 @@ from typing import Any
 import numpy as np
 
 from control.backends.base import Backend
-from control.backends.hardware.arms import ArmSafetyConfig, ArmTorques
+from control.backends.hardware.arms import PERSON_TORQUE_CAP_NM, ArmSafetyConfig, ArmTorques
 from control.backends.hardware.mocap import MOTION_CAPTURE, MotionCapture, parse_version
 from control.backends.hardware.netft import DeviceError, NetFTCalibration, NetFTDriver
 from control.backends.hardware.ros import BaxterBase
 from control.backends.hardware.safety_monitor import MonitorLink, SafetyMonitorConfig, spawn
+from control.backends.hardware.watchdog import load_result as load_watchdog
+from control.backends.hardware.watchdog import refusal as watchdog_refusal
 from control.config import ArmConfig
 from control.errors import ConfigError
 from control.safety import SAFETY_MODES
@@ -180,6 +188,8 @@ ARM_SAFETY_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "torque_rate_per_s": (NUMBER, 10.0),
     "ramp_speed_radps": (NUMBER, 0.4),
     "min_ramp_s": (NUMBER, 1.0),
+    "torque_cap_nm": (list, list(PERSON_TORQUE_CAP_NM)),
+    "blocked_after_s": (NUMBER, 1.0),
 }
 TABLET_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"url": (str, REQUIRED), "ready_timeout_s": (NUMBER, 10.0)}
 MONITOR_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
@@ -201,6 +211,8 @@ HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "base_yaw_rel_rad": (NUMBER, math.pi),
     "stale_joints_s": (NUMBER, 0.1),
     "bias_at_start": (bool, True),
+    "odom_topic": (str, "/odom"),
+    "base_watchdog_max_s": (NUMBER, 0.6),
 }
 
 
@@ -239,6 +251,10 @@ class HardwareConfig:
     stale_joints_s: float = 0.1
     bias_at_start: bool = True
     safety_monitor: SafetyMonitorConfig = field(default_factory=SafetyMonitorConfig)
+    odom_topic: str = "/odom"
+    base_watchdog_max_s: float = 0.6
+    # The TOML this came from (its base watchdog measurement lies beside it).
+    source: str | None = None
 
 
 def load_hardware_config(path: str | Path) -> HardwareConfig:
@@ -248,7 +264,7 @@ def load_hardware_config(path: str | Path) -> HardwareConfig:
         raise ConfigError(f"cannot read {path}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    return hardware_config(raw.get("hardware", raw))
+    return dataclasses.replace(hardware_config(raw.get("hardware", raw)), source=str(path))
 
 
 def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
@@ -296,7 +312,8 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
     if not ros["url"].startswith(("ws://", "wss://")):
         raise ConfigError(f"hardware.ros.url must be a websocket address (ws://host:9090), got {ros['url']!r}")
     arm_values = _typed("hardware.arm_safety", top["arm_safety"], ARM_SAFETY_SPEC)
-    arm_safety = ArmSafetyConfig(**{k: float(v) for k, v in arm_values.items()})
+    caps = _vector("hardware.arm_safety.torque_cap_nm", arm_values.pop("torque_cap_nm"), 7)
+    arm_safety = ArmSafetyConfig(**{k: float(v) for k, v in arm_values.items()}, torque_cap_nm=caps)
     tablet = None if top["tablet"] is None else _typed("hardware.tablet", top["tablet"], TABLET_SPEC)
     monitor_values = _typed("hardware.safety_monitor", top["safety_monitor"], MONITOR_SPEC)
     monitor = SafetyMonitorConfig(
@@ -322,6 +339,8 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         stale_joints_s=stale,
         bias_at_start=top["bias_at_start"],
         safety_monitor=monitor,
+        odom_topic=top["odom_topic"],
+        base_watchdog_max_s=float(top["base_watchdog_max_s"]),
     )
 
 
@@ -454,7 +473,7 @@ class HardwareBackend(Backend):
         """
         self.robot.client.reset_send_gaps()  # between trials no command is due
         if self.tablet is not None:
-            self.tablet.show(trial)
+            self.tablet.show({**trial, "control_pid": os.getpid()})  # the SITL lab's process faults act on it
         if self.config.bias_at_start:
             for sensor in self.sensors.values():
                 sensor.bias()
@@ -464,6 +483,9 @@ class HardwareBackend(Backend):
         self.robot.check()
         if not self.dry_run:
             self.robot.set_command_timeout()
+        refused = watchdog_refusal(self.config.source, self.config.base_watchdog_max_s)
+        if refused is not None and not self.dry_run:
+            raise DeviceError(refused)
         if not self.dry_run and self.config.safety_monitor.required:
             if self.monitor is None:
                 raise DeviceError("no safety monitor: a hardware trial does not start without it (connect() starts it)")
@@ -561,7 +583,11 @@ class HardwareBackend(Backend):
             return None
         now = self.clock()
         self.arms.set_target(q_cmd, joints.q_rad, now)
-        return self.arms.torques(joints.q_rad, joints.qd_radps, now)
+        tau = self.arms.torques(joints.q_rad, joints.qd_radps, now)
+        blocked = self.arms.blocked(now)
+        if blocked is not None:
+            raise DeviceError(blocked)
+        return tau
 
     def hold(self, twist: BaseTwist | None = None) -> None:
         """Arms in position hold at the angles measured when the stop began, and ``twist`` (zero
@@ -624,6 +650,7 @@ class HardwareBackend(Backend):
             "netft": {name: s.stats.to_json() for name, s in self.sensors.items()},
             "mocap": self.mocap.stats_json(),
             "safety_monitor": None if self.monitor is None else {"address": list(self.monitor.address), "armed": self.monitor.armed, "fired": self.monitor.fired},
+            "base_watchdog": load_watchdog(self.config.source) or "unmeasured (comanip hardware check --watchdog)",
             "ros": {
                 "connected": robot.client.connected,
                 "lost_reason": robot.client.lost_reason,

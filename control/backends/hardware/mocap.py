@@ -273,6 +273,7 @@ class NatNetClient:
                 raise DeviceError(f"natnet_version: {exc}") from None
         self.version: tuple[int, int] = self.required or (3, 1)
         self.server: dict[str, Any] = {}
+        self.unsupported: str | None = None  # Motive answered in a NatNet version this parser does not read
         self._receivers: list[Receiver] = []
         self._lock = threading.Lock()
         self._latest: PoseSample | None = None
@@ -318,6 +319,9 @@ class NatNetClient:
         else:
             self.stop()
             raise DeviceError(f"Motive at {self.host}:{self.command_port} did not answer {self.connect_attempts} NatNet connect requests")
+        if self.unsupported is not None:
+            self.stop()
+            raise DeviceError(f"motion capture: {self.unsupported}")
         if self.required is not None and self.version != self.required:
             got = self.version
             self.stop()
@@ -374,12 +378,16 @@ class NatNetClient:
         if len(data) >= HEADER.size and HEADER.unpack_from(data)[0] == NAT_SERVERINFO:
             try:
                 name, app, natnet = parse_server_info(data)
-                version = parse_version(f"{natnet[0]}.{natnet[1]}")
             except ValueError:
                 stats.malformed += 1
                 return
             self.server = {"name": name, "app_version": ".".join(map(str, app)), "natnet_version": ".".join(map(str, natnet))}
-            self.version = version
+            try:
+                self.version = parse_version(f"{natnet[0]}.{natnet[1]}")
+            except ValueError as exc:
+                # Motive answered, in a version whose frames this parser cannot read (NatNet 2.x:
+                # Motive 1.x): said so at start(), not taken for silence.
+                self.unsupported = f"{exc} (Motive {self.server['app_version']} at {self.host}:{self.command_port}; stream NatNet 3.0 or later: Motive 2.0+)"
             self._info.set()
             return
         try:

@@ -4,8 +4,9 @@ Request (8 bytes, big-endian ``>HHI``): header 0x1234, command, sample count (0 
 stop). Commands: 0x0000 stop streaming, 0x0002 start high-speed real-time streaming, 0x0042 set
 the box's software bias. Each record (36 bytes, ``>IIIiiiiii``): RDT sequence, F/T sequence,
 status word, then Fx, Fy, Fz, Tx, Ty, Tz in counts; a datagram may carry several records (RDT
-buffering). Counts per force and per torque and their units come from the box's
-``/netftapi2.xml`` (``cfgcpf``, ``cfgcpt``, ``scfgfu``, ``scfgtu``), or from the configuration.
+buffering). Counts per force and per torque and their units come from the box's active
+calibration configuration (``setcfgsel`` in ``/netftapi2.xml``, then ``/netftapi2.xml?index=N``:
+``cfgcpf``, ``cfgcpt``, ``scfgfu``, ``scfgtu``), or from the configuration.
 
 What the driver guarantees: every record is timestamped on arrival with the caller's clock. RDT
 sequence numbers are uint32 that wrap and restart at 1 on each stream (ATI's manual; the ROS
@@ -104,9 +105,34 @@ def parse_calibration_xml(text: str | bytes) -> NetFTCalibration:
     return NetFTCalibration(cpf, cpt, found.get("scfgfu") or "N", found.get("scfgtu") or "N-m")
 
 
+def active_configuration(text: str | bytes) -> int | None:
+    """``setcfgsel`` of ``netftapi2.xml``: the index of the box's active calibration
+    configuration (None where the file does not say)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise DeviceError(f"netftapi2.xml is not XML: {exc}") from None
+    for el in root.iter():
+        if el.tag.rsplit("}", 1)[-1].lower() == "setcfgsel":
+            try:
+                return int((el.text or "").strip())
+            except ValueError:
+                raise DeviceError(f"netftapi2.xml: setcfgsel is not an index ({el.text!r})") from None
+    return None
+
+
 def fetch_calibration(host: str, http_port: int = 80, timeout_s: float = 2.0) -> NetFTCalibration:
+    """The counts per unit of the box's *active* configuration, as ATI's own demo reads them:
+    ``setcfgsel`` from ``netftapi2.xml``, then that configuration's ``netftapi2.xml?index=N``
+    (the unindexed file may describe another configuration: one in lbf read as N is 4.45x off)."""
     url = f"http://{host}:{http_port}/netftapi2.xml"
     try:
+        with urllib.request.urlopen(url, timeout=timeout_s) as response:
+            text = response.read()
+        index = active_configuration(text)
+        if index is None:
+            return parse_calibration_xml(text)
+        url = f"{url}?index={index}"
         with urllib.request.urlopen(url, timeout=timeout_s) as response:
             return parse_calibration_xml(response.read())
     except (urllib.error.URLError, OSError, TimeoutError) as exc:
