@@ -698,8 +698,8 @@ def test_a_hardware_trial_does_not_start_or_go_on_without_its_safety_monitor(lab
         assert backend.monitor.process is not None
         monitor = backend.monitor.process
         assert monitor.poll() is None  # its own process, with its own rosbridge link
-        backend.prepare({"trial_id": "t"})  # ready: the trial may start
         wait_for(lambda: backend.mocap.latest() is not None and backend.robot.arm_state()[0] is not None)
+        backend.prepare({"trial_id": "t"})  # ready: the trial may start
         monitor.kill()
         monitor.wait()
 
@@ -736,3 +736,24 @@ def test_a_measured_base_watchdog_above_the_limit_refuses_a_trial(tmp_path: Path
     assert reason.startswith("the base's command watchdog was measured at 0.80 s (limit 0.60 s")
     result_path(config).write_text(json.dumps({"watchdog_s": 0.53, "measured_at": "then"}))
     assert refusal(config, 0.6) is None
+
+
+@pytest.mark.parametrize(
+    ("position", "quaternion", "match"),
+    [
+        ((0.5, 0.2, 0.85), (0.0, 0.0, 0.0, 1.0), None),  # carried at hip height, level
+        ((0.5, 0.2, 0.85), (0.0, 0.0, math.sin(0.6), math.cos(0.6)), None),  # turned: still level
+        ((500.0, 200.0, 850.0), (0.0, 0.0, 0.0, 1.0), "850.000 m height"),  # millimetres read as metres
+        ((0.5, -0.85, 0.2), (math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)), "tilted 90 degrees"),  # Y-up read as Z-up
+    ],
+)
+def test_a_board_pose_that_cannot_be_the_board_names_the_units_or_the_up_axis(position: tuple[float, ...], quaternion: tuple[float, ...], match: str | None) -> None:
+    from control.backends.hardware.mocap import board_pose_problem
+    from control.types import PoseSample
+
+    problem = board_pose_problem(PoseSample(t=0.0, position_m=np.array(position), quaternion_xyzw=np.array(quaternion), seq=1))
+    if match is None:
+        assert problem is None
+    else:
+        assert problem is not None
+        assert match in problem

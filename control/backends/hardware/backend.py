@@ -98,7 +98,7 @@ import numpy as np
 
 from control.backends.base import Backend
 from control.backends.hardware.arms import PERSON_TORQUE_CAP_NM, ArmSafetyConfig, ArmTorques
-from control.backends.hardware.mocap import MOTION_CAPTURE, MotionCapture, parse_version
+from control.backends.hardware.mocap import MOTION_CAPTURE, MotionCapture, board_pose_problem, parse_version
 from control.backends.hardware.netft import DeviceError, NetFTCalibration, NetFTDriver
 from control.backends.hardware.ros import BaxterBase
 from control.backends.hardware.safety_monitor import MonitorLink, SafetyMonitorConfig, spawn
@@ -481,6 +481,9 @@ class HardwareBackend(Backend):
         # its command timeout set and read back; the safety monitor there and connected.
         self.robot.wait_for_state()
         self.robot.check()
+        pose_problem = board_pose_problem(self.mocap.latest())
+        if pose_problem is not None:
+            raise DeviceError(pose_problem)
         if not self.dry_run:
             self.robot.set_command_timeout()
         refused = watchdog_refusal(self.config.source, self.config.base_watchdog_max_s)

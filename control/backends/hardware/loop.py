@@ -15,6 +15,7 @@ import time
 from typing import Any
 
 from control.backends.hardware.backend import HardwareBackend, HardwareConfig
+from control.backends.hardware.mocap import board_pose_problem
 from control.backends.hardware.netft import DeviceError
 from control.pipeline import FollowerPipeline
 
@@ -118,7 +119,9 @@ def preflight(config: HardwareConfig, seconds: float = 2.0) -> dict[str, Any]:
         sample = obs.ft.get(name) if obs else None
         devices[f"netft.{name}"] = {"ok": stats["rate_hz"] >= 95.0 and stats["status_errors"] == 0, "age_s": None if sample is None else now - sample.t, **stats}
     mocap = status["mocap"]
-    devices["mocap"] = {"ok": mocap["rate_hz"] >= 190.0, "age_s": None if obs is None or obs.pose is None else now - obs.pose.t, **mocap}
+    pose_problem = board_pose_problem(obs.pose if obs else None)
+    age = None if obs is None or obs.pose is None else now - obs.pose.t
+    devices["mocap"] = {"ok": mocap["rate_hz"] >= 190.0 and pose_problem is None, "age_s": age, "board_pose": pose_problem or "plausible", **mocap}
     devices["ros"] = {"ok": status["ros"]["joint_states"] >= 14 and "error" not in out, "joint_state_rate_hz": joint_updates / seconds, **status["ros"]}
     out["devices"] = devices
     out["ok"] = all(d["ok"] for d in devices.values()) and "error" not in out

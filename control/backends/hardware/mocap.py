@@ -35,6 +35,7 @@ each rigid body's pose.
 from __future__ import annotations
 
 import contextlib
+import math
 import socket
 import struct
 import threading
@@ -431,3 +432,28 @@ class NatNetClient:
 
 
 MOTION_CAPTURE: dict[str, Callable[..., MotionCapture]] = {"natnet": NatNetClient}
+
+
+# The board as motion capture must see it in a co-manipulation lab: carried or on its rest at
+# hip height, about level. Outside these, the stream's up axis or units are wrong (a Y-up stream
+# read as Z-up puts the board on its side; millimetres read as metres put it 800 m up).
+BOARD_HEIGHT_RANGE_M = (0.2, 1.6)
+BOARD_MAX_TILT_RAD = 0.35
+
+
+def board_pose_problem(pose: PoseSample | None) -> str | None:
+    """Why ``pose`` cannot be the board in this lab (its height and tilt), else None."""
+    if pose is None:
+        return "motion capture reports no pose of the board"
+    z = float(pose.position_m[2])
+    qx, qy = float(pose.quaternion_xyzw[0]), float(pose.quaternion_xyzw[1])
+    # The board's own z axis in the world: the z of R(q)'s third column.
+    up_z = 1.0 - 2.0 * (qx * qx + qy * qy)
+    tilt = math.acos(max(-1.0, min(1.0, up_z)))
+    low, high = BOARD_HEIGHT_RANGE_M
+    if not low <= z <= high:
+        return f"motion capture puts the board at {z:.3f} m height (expected {low}-{high} m): check the stream's units and up axis ([hardware.mocap] up_axis)"
+    if tilt > BOARD_MAX_TILT_RAD:
+        limit = math.degrees(BOARD_MAX_TILT_RAD)
+        return f"motion capture sees the board tilted {math.degrees(tilt):.0f} degrees from level (expected under {limit:.0f}): check [hardware.mocap] up_axis and the rigid body in Motive"
+    return None
