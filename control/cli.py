@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from control.tasks import TASK_DIRECTIONS
@@ -158,6 +159,8 @@ def register_hardware(sub: Any) -> None:
     check.add_argument("--config", required=True, help="hardware TOML (see control/backends/hardware/backend.py)")
     check.add_argument("--seconds", type=float, default=2.0, help="how long to read every device")
     check.add_argument("--watchdog", action="store_true", help="instead: measure the base driver's own command watchdog from its odometry (moves the base ~2.5 cm forward; nobody at the board)")
+    check.add_argument("--frames", action="store_true", help="instead: check each F/T sensor's axes and signs while the operator pushes the board in named directions")
+    check.add_argument("--push-url", default=None, help="with --frames: the SITL lab's control URL, which pushes instead of a person")
     check.add_argument("--json", action="store_true")
     check.set_defaults(handler=hardware_check_command)
     netft = hw_sub.add_parser("netft", help="read samples from one ATI Net F/T box (RDT over UDP)")
@@ -270,6 +273,21 @@ def hardware_check_command(args: argparse.Namespace) -> dict[str, Any]:
     from control.backends.hardware.loop import preflight
 
     config = load_hardware_config(args.config)
+    if args.frames:
+        from control.backends.hardware.frames import check_frames
+
+        push = None
+        if args.push_url:
+            import urllib.request
+
+            def push(direction: tuple[float, float, float]) -> None:
+                body = json.dumps({"force_n": [20.0 * v for v in direction], "seconds": 1.5}).encode()
+                request = urllib.request.Request(args.push_url.rstrip("/") + "/push", data=body, method="POST", headers={"Content-Type": "application/json"})
+                with urllib.request.urlopen(request, timeout=5.0):
+                    pass
+
+        args.fails_when_not_ok = True
+        return check_frames(config, tell=lambda text: print(text, file=sys.stderr, flush=True), push=push)
     if args.watchdog:
         from control.backends.hardware.watchdog import measure_base_watchdog, result_path
 

@@ -216,6 +216,7 @@ class SitlLab:
         self.after_go: list[tuple[float, str, str | None]] = []
         self.faults: list[FaultRecord] = []
         self.control_pid: int | None = None
+        self.push: tuple[np.ndarray, float] | None = None  # (force at the leader's handles, board frame; until)
         self.starvers: list[subprocess.Popen[bytes]] = []
         self.flags: dict[str, Any] = {"joint_states_stop": False, "null_effort": False, "enabled": True, "stopped": False}
         self.arms_hold_since: float | None = None
@@ -339,6 +340,16 @@ class SitlLab:
                 trial.done, trial.done_t = True, now
                 if self.server:
                     threading.Thread(target=self._report_done, args=(trial,), daemon=True).start()
+        push = self.push
+        if push is not None and now < push[1] and leader is None:
+            # An operator's push at the leader's handles (comanip hardware check --frames).
+            m = lab.board_state.m
+            f = push[0]
+            world = np.array([m[0] * f[0] + m[1] * f[1] + m[2] * f[2], m[3] * f[0] + m[4] * f[1] + m[5] * f[2], m[6] * f[0] + m[7] * f[1] + m[8] * f[2]]) / 2.0
+            points = self.config.board.handle_points_b(-1)
+            p = lab.board_state.p
+            world_points = np.array([[p[0] + m[0] * b[0] + m[1] * b[1] + m[2] * b[2], p[1] + m[3] * b[0] + m[4] * b[1] + m[5] * b[2], p[2] + m[6] * b[0] + m[7] * b[1] + m[8] * b[2]] for b in points])
+            hands.append((np.array([world, world]), world_points))
         self._rest(lab, dt)
         command = self.base.current(now) if self.baxter.enabled and not self.baxter.stopped else BaseTwist()
         lab.step(hands, command)
@@ -475,6 +486,19 @@ class SitlLab:
                 self.pending.append((trial.go_t + delay, name, arg))
             self.after_go.clear()
         return self.tablet_state()
+
+    def push_board(self, body: dict[str, Any]) -> dict[str, Any]:
+        """``POST /push {"force_n": [fx, fy, fz], "seconds": S}``: an operator's push on the board at
+        the leader's handles, in the board's frame (between trials only)."""
+        try:
+            force = np.array([float(v) for v in body["force_n"]], dtype=float)
+            seconds = float(body.get("seconds", 2.0))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"push: needs force_n [fx, fy, fz] (N, board frame) and seconds: {exc}") from None
+        if force.shape != (3,) or not np.all(np.isfinite(force)) or float(np.linalg.norm(force)) > 100.0 or not 0.0 < seconds <= 10.0:
+            raise ConfigError("push: force_n must be 3 finite numbers of at most 100 N in all, seconds within 0-10")
+        self.push = (force, time.monotonic() + seconds)
+        return {"force_n": force.tolist(), "seconds": seconds}
 
     def clear_task(self) -> dict[str, Any]:
         with self.lock:

@@ -11,6 +11,7 @@ Control port (HTTP/JSON on loopback; its address is in ``DIR/sitl.json``)::
     POST   /task/go           the trial starts: the leader lifts and performs it
     GET    /task              {"trial_id", "ready", "running", "done", ...}
     DELETE /task              the trial is over: the board goes back on its rest
+    POST   /push              {"force_n": [fx, fy, fz], "seconds": S}: a push at the leader's handles (board frame)
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ def make_handler(lab: SitlLab) -> type[BaseHTTPRequestHandler]:
                     return self._reply(200, lab.go())
                 if method == "DELETE" and path == "/task":
                     return self._reply(200, lab.clear_task())
+                if method == "POST" and path == "/push":
+                    return self._reply(200, lab.push_board(self._body()))
                 if method == "POST" and path == "/fault":
                     body = self._body()
                     name, arg, at = parse_fault(str(body.get("fault", "")))

@@ -757,3 +757,9 @@ def test_a_board_pose_that_cannot_be_the_board_names_the_units_or_the_up_axis(po
     else:
         assert problem is not None
         assert match in problem
+
+
+def test_a_sensor_frame_that_is_a_reflection_is_refused() -> None:
+    raw = {"netft": {"left": {"host": "a", "rotation_b": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
+    with pytest.raises(ConfigError, match=r"hardware.netft.left.rotation_b is a reflection"):
+        hardware_config(raw)

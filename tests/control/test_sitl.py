@@ -650,3 +650,30 @@ def test_the_base_watchdog_is_measured_and_a_long_one_refuses_the_trial(sitl: Si
             assert lab.status()["arms"]["left"]["commands"] == 0  # refused before anything was commanded
     finally:
         written.unlink(missing_ok=True)
+
+
+@pytest.mark.parametrize("mount", ["as configured", "right sensor given as identity"])
+def test_the_frames_check_finds_a_sensor_frame_given_wrongly(sitl: Sitl, mount: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The SITL lab mounts the right box upside down (diag(1, -1, -1)); its own hardware.toml says
+    so. Given as identity, its y and z are flipped: a controller would follow the opposite cue."""
+    from server.cli import main
+
+    sitl.clear()
+    config = Path(sitl.config)
+    if mount != "as configured":
+        text = config.read_text()
+        wrong = text.replace("rotation_b = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]", "rotation_b = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]")
+        assert wrong != text
+        config = tmp_path / "hardware.toml"
+        config.write_text(wrong)
+    code = main(["hardware", "check", "--config", str(config), "--frames", "--push-url", sitl.url, "--json"])
+    result = json.loads(capsys.readouterr().out)
+    if mount == "as configured":
+        assert code == 0, result
+        assert result["ok"]
+        assert all(s["along_n"] > 0 for p in result["pushes"] for s in p["sensors"].values())
+    else:
+        assert code == 1
+        assert not result["ok"]
+        assert result["error"].startswith("right read -")
+        assert "left read" not in result["error"]

@@ -293,6 +293,8 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         rot = np.asarray(cfg.rotation_b, dtype=float)
         if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
             raise ConfigError(f"{section}.rotation_b must be a 3x3 rotation matrix")
+        if float(np.linalg.det(rot)) < 0.0:
+            raise ConfigError(f"{section}.rotation_b is a reflection (determinant -1), not a sensor's mounting: one axis is flipped (use sign = -1 for a sensor that reports the opposite wrench)")
         netft[name] = cfg
     missing = sorted({"left", "right"} - set(netft))
     if missing:
