@@ -217,6 +217,7 @@ def _bench_hardware_args(parser: Any) -> None:
     parser.add_argument("--config", required=True, help="hardware TOML (e.g. the SITL lab's)")
     parser.add_argument("--seconds", type=float, default=5.0, help="wall seconds of each loop (hardware, then the simulated baseline)")
     parser.add_argument("--controller", default="evic")
+    parser.add_argument("--load", type=int, default=0, help="N busy processes beside the loop; with N > 0 the hardware loop runs twice, at normal priority and with real-time scheduling")
     parser.add_argument("--json", action="store_true")
     parser.set_defaults(handler=bench_hardware_command)
 
@@ -265,7 +266,7 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
 def bench_hardware_command(args: argparse.Namespace) -> dict[str, Any]:
     from control.backends.hardware.trial import bench_hardware
 
-    return bench_hardware(args.config, seconds=args.seconds, controller=args.controller)
+    return bench_hardware(args.config, seconds=args.seconds, controller=args.controller, load=args.load)
 
 
 def hardware_check_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -326,7 +327,15 @@ def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
         integer("--seed", args.seed)
         positive("--timeout", args.timeout)
         return run_hardware_trial(
-            args.config, controller=args.controller or "evic", task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout, out_dir=args.out, dry_run=args.dry_run
+            args.config,
+            controller=args.controller or "evic",
+            task=args.task,
+            direction=args.direction,
+            seed=args.seed,
+            timeout_s=args.timeout,
+            out_dir=args.out,
+            dry_run=args.dry_run,
+            os_realtime=True,
         )
     args.controller = args.controller or "passive"
     from control.backends.hardware.backend import HardwareBackend, load_hardware_config

@@ -41,6 +41,7 @@ from control.humans.params import ParticipantParams
 from control.labconfig_io import load_lab_config
 from control.pipeline import FollowerPipeline
 from control.runtime import messages as m
+from control.runtime.realtime import request as request_realtime
 from control.runtime.recorder import TrialRecorder
 from control.runtime.signals import on_stop_signals
 from control.safety import SafetyLayer
@@ -174,6 +175,9 @@ class ControlWorker:
         self.deadline_misses = 0
         self.misses_window: list[float] = []
         self.shutdown = False
+        # Whether this process may ask the OS for real-time scheduling on hardware (the control
+        # process itself, not an in-process caller such as a test: control/runtime/realtime.py).
+        self.os_realtime = False
         self.view: Any = None
         self.hardware: Any = None  # the connected HardwareBackend, kept across trials
         self._hardware_key: tuple[str | None, bool] | None = None
@@ -268,7 +272,11 @@ class ControlWorker:
                 if self.hardware is not None:
                     self.hardware.disconnect()
                     self.hardware = None
-                hardware = HardwareBackend(load_hardware_config(msg.hardware_config), dry_run=msg.dry_run or None)
+                hw_config = load_hardware_config(msg.hardware_config)
+                hardware = HardwareBackend(hw_config, dry_run=msg.dry_run or None)
+                if self.os_realtime and not hardware.dry_run:
+                    # Before the devices start their threads: they inherit the scheduling.
+                    hardware.realtime = request_realtime(hw_config.realtime)
                 hardware.connect()
                 self.hardware, self._hardware_key = hardware, wanted
         self.config = msg
@@ -732,6 +740,7 @@ def main(fd: int) -> int:
     sys.setswitchinterval(0.0005)
     sock = socket.socket(fileno=fd)
     worker = ControlWorker(LineChannel(sock))
+    worker.os_realtime = True  # the control process itself: on hardware it asks for real-time scheduling
     # SIGTERM, SIGHUP and SIGINT end a running trial as the operator's stop does (the robot held,
     # the trial file closed), then the process (control/runtime/signals.py).
     on_stop_signals(worker.stop_signal)

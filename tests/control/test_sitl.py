@@ -428,6 +428,23 @@ def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(sitl: Si
     assert out["ratio"]["loop_rate_hardware_over_sim"] == pytest.approx(out["hardware"]["loop_rate_hz"] / out["sim_runtime"]["loop_rate_hz"])
 
 
+def test_bench_hardware_under_load_runs_the_loop_at_normal_priority_and_with_realtime_scheduling(sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
+    from server.cli import main
+
+    sitl.clear()
+    assert main(["bench", "hardware", "--config", sitl.config, "--seconds", "1.0", "--load", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["load"] == 1
+    normal, fast = out["hardware"], out["hardware_realtime"]
+    assert normal["scheduler"] == "normal (not asked)"
+    assert fast["scheduler"].startswith(("SCHED_FIFO", "nice", "normal"))  # what this process could get
+    for run in (normal, fast):
+        assert run["joint_command_timeout_ms"] == 50.0
+        assert 0.0 < run["wire_gap_p99_ms"] <= run["wire_gap_max_ms"]
+        assert run["ticks"] > 100
+    assert out["ratio"]["loop_rate_realtime_over_normal"] == pytest.approx(fast["loop_rate_hz"] / normal["loop_rate_hz"])
+
+
 @pytest.mark.slow  # its cheaper twin: tests/control/test_hardware.py, the server running hardware trials on the fakes
 def test_a_session_runs_from_the_server_on_the_sitl_lab_and_the_leaders_done_reaches_it(tmp_path: Path) -> None:
     """``COMANIP_CONTROL=hardware COMANIP_HARDWARE_CONFIG=DIR/hardware.toml comanip serve``: the
@@ -555,6 +572,10 @@ def test_a_control_process_that_dies_or_is_told_to_stop_leaves_the_arms_holding_
         result = json.loads(out)
         assert result["status"] == "stopped", result
         assert f"told to stop ({sig})" in result["reason"]
+        # `hardware run` is the control process: it asked for real-time scheduling and says what it got.
+        realtime = result["devices"]["realtime"]
+        assert realtime["asked"]["scheduler"] == "fifo"
+        assert realtime["scheduler"].startswith(("SCHED_FIFO", "nice", "normal"))
 
 
 def test_a_stalled_control_process_is_stopped_by_its_safety_monitor_and_its_trial_ends_with_the_reason(watchdog_sitl: Sitl) -> None:

@@ -67,6 +67,12 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     [hardware.tablet]                    # optional: the leader's tablet (task shown, "done")
     url = "http://192.168.1.40:8100"
 
+    [hardware.realtime]                  # see control/runtime/realtime.py
+    scheduler = "fifo"                   # or "nice" (the highest priority it may), "none"
+    priority = 40
+    lock_memory = true
+    cpu = -1                             # a core to pin the control process to; -1: none
+
     [hardware.safety_monitor]            # see control/backends/hardware/safety_monitor.py
     required = true                      # no hardware trial without it
     silence_s = 0.03                     # heartbeat silence that stops the robot
@@ -106,6 +112,7 @@ from control.backends.hardware.watchdog import load_result as load_watchdog
 from control.backends.hardware.watchdog import refusal as watchdog_refusal
 from control.config import ArmConfig
 from control.errors import ConfigError
+from control.runtime.realtime import RealtimeConfig
 from control.safety import SAFETY_MODES
 from control.types import BaseTwist, Command, FloatArray, JointSample, Observation, PoseSample, WrenchSample
 
@@ -199,6 +206,7 @@ MONITOR_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "rate_hz": (NUMBER, 100.0),
     "ready_timeout_s": (NUMBER, 10.0),
 }
+REALTIME_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"scheduler": (str, "fifo"), "priority": (int, 40), "lock_memory": (bool, True), "cpu": (int, -1)}
 HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "netft": (dict, REQUIRED),
     "mocap": (dict, REQUIRED),
@@ -206,6 +214,7 @@ HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "arm_safety": (dict, {}),
     "tablet": (dict, None),
     "safety_monitor": (dict, {}),
+    "realtime": (dict, {}),
     "dry_run": (bool, False),
     "base_offset_b": (list, [1.05, 0.0, 0.0]),
     "base_yaw_rel_rad": (NUMBER, math.pi),
@@ -253,6 +262,7 @@ class HardwareConfig:
     safety_monitor: SafetyMonitorConfig = field(default_factory=SafetyMonitorConfig)
     odom_topic: str = "/odom"
     base_watchdog_max_s: float = 0.6
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     # The TOML this came from (its base watchdog measurement lies beside it).
     source: str | None = None
 
@@ -343,6 +353,7 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         safety_monitor=monitor,
         odom_topic=top["odom_topic"],
         base_watchdog_max_s=float(top["base_watchdog_max_s"]),
+        realtime=RealtimeConfig(**_typed("hardware.realtime", top["realtime"], REALTIME_SPEC)),
     )
 
 
@@ -415,6 +426,8 @@ class HardwareBackend(Backend):
         self.read_started: float | None = None
         self._twist_sent_t = -1e9
         self.monitor: MonitorLink | None = None
+        # What the control process got of real-time scheduling (control/runtime/realtime.py).
+        self.realtime: dict[str, Any] = {"scheduler": "not asked (only the control process itself asks)"}
 
     def clock(self) -> float:
         return time.monotonic() - self.t0
@@ -656,6 +669,7 @@ class HardwareBackend(Backend):
             "mocap": self.mocap.stats_json(),
             "safety_monitor": None if self.monitor is None else {"address": list(self.monitor.address), "armed": self.monitor.armed, "fired": self.monitor.fired},
             "base_watchdog": load_watchdog(self.config.source) or "unmeasured (comanip hardware check --watchdog)",
+            "realtime": self.realtime,
             "ros": {
                 "connected": robot.client.connected,
                 "lost_reason": robot.client.lost_reason,

@@ -58,6 +58,7 @@ def _number(value: Any) -> float:
     return math.nan
 
 
+GAP_SAMPLES = 200_000  # the newest gaps kept per topic (7 min at 500 Hz)
 MAX_BACKLOG = 100  # messages queued and not yet on the wire: more is a link that cannot keep up
 MAX_WAIT_S = 0.1  # a command not on the wire after this long (twice Baxter's command timeout) is a fault
 
@@ -95,6 +96,7 @@ class RosbridgeClient:
         # between two of them (what Baxter sees of its command timeout, less the network).
         self._last_on_wire: dict[str, float] = {}
         self.largest_send_gap_s: dict[str, float] = {}
+        self.send_gaps: dict[str, deque[float]] = {}  # every gap since the reset (bench hardware's p99)
         self._wake = threading.Condition()
         self._sender: threading.Thread | None = None
 
@@ -149,6 +151,7 @@ class RosbridgeClient:
         in position hold and no command is due)."""
         self._last_on_wire.clear()
         self.largest_send_gap_s.clear()
+        self.send_gaps.clear()
 
     def send_gap(self, topic: str) -> float:
         """The longest time between two of ``topic``'s messages on the wire since the gaps were
@@ -161,6 +164,11 @@ class RosbridgeClient:
     def _note_on_wire(self, topic: str, now: float) -> None:
         last = self._last_on_wire.get(topic)
         self._last_on_wire[topic] = now
+        if last is not None:
+            gaps = self.send_gaps.get(topic)
+            if gaps is None:
+                gaps = self.send_gaps[topic] = deque(maxlen=GAP_SAMPLES)
+            gaps.append(now - last)
         if last is not None and now - last > self.largest_send_gap_s.get(topic, 0.0):
             self.largest_send_gap_s[topic] = now - last
 

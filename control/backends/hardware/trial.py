@@ -13,6 +13,7 @@ motion capture with the same function as ``comanip sim trial`` (:func:`control.t
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import socket
 import sys
 import tempfile
@@ -87,8 +88,12 @@ def run_hardware_trial(
     out_dir: str | None = None,
     dry_run: bool = False,
     actions: list[tuple[float, Any]] | None = None,
+    os_realtime: bool = False,
 ) -> dict[str, Any]:
     """Run one trial on the hardware described by ``config`` and report it like ``sim trial``.
+
+    ``os_realtime``: this process is the control process (``comanip hardware run``) and asks the
+    OS for real-time scheduling (``[hardware.realtime]``; what it got is in ``devices.realtime``).
 
     ``actions``: ``(seconds after the start, message)`` sent to the worker as the server would
     (an ``EStop`` or ``StopTrial``); each one's wall time is reported in ``actions_sent``.
@@ -100,6 +105,7 @@ def run_hardware_trial(
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)  # as the worker process does
     worker, events, ours = _in_process_worker()
+    worker.os_realtime = os_realtime
     keep = out_dir is not None
     out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="comanip-hw-"))
     trial_id = f"hw-{task}-{direction}-s{seed}-{int(time.time())}"
@@ -176,17 +182,66 @@ def run_hardware_trial(
     return result
 
 
-def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic") -> dict[str, Any]:
+def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic", load: int = 0) -> dict[str, Any]:
     """The worker's 500 Hz loop on the hardware backend with every device live (for the SITL lab:
     its leader holds the board still on a task shown on its tablet), against ``bench runtime``
-    on the simulated backend in the same run."""
+    on the simulated backend in the same run. ``load``: that many busy processes beside it, and
+    the hardware loop run twice, at normal priority and with the real-time scheduling this
+    process may get (``[hardware.realtime]``'s scheduler, memory not locked: the bench runs in
+    the caller's process)."""
+    import subprocess
+
     from control.bench import bench_runtime
-    from control.validate import positive
+    from control.validate import integer, positive
 
     positive("seconds", seconds)
-    sim = bench_runtime(seconds, controller=controller)
+    integer("load", load)
+    if not 0 <= load <= 64:
+        from control.errors import ConfigError
+
+        raise ConfigError(f"--load must be within 0-64 busy processes, got {load}")
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(load)]
+    try:
+        sim = bench_runtime(seconds, controller=controller)
+        normal = _bench_hardware_loop(config, seconds, controller, realtime=False)
+        fast = _bench_hardware_loop(config, seconds, controller, realtime=True) if load else None
+    finally:
+        for proc in busy:
+            proc.kill()
+        for proc in busy:
+            proc.wait()
+    sim_rate = 1e6 / sim["tick_period_p50_us"] if sim.get("tick_period_p50_us") else 0.0
+    rate, hw_p99 = normal["loop_rate_hz"], normal["tick_period_p99_us"]
+    out: dict[str, Any] = {
+        "benchmark": "hardware",
+        "seconds": seconds,
+        "controller": controller,
+        "load": load,
+        "hardware": normal,
+        "sim_runtime": {"loop_rate_hz": sim_rate, "tick_period_p99_us": sim["tick_period_p99_us"], "deadline_misses": sim["deadline_misses"], "ticks": sim["ticks"]},
+        "ratio": {
+            "loop_rate_hardware_over_sim": rate / sim_rate if sim_rate else None,
+            "tick_period_p99_hardware_over_sim": hw_p99 / sim["tick_period_p99_us"] if sim.get("tick_period_p99_us") else None,
+            "deadline_misses_hardware_minus_sim": normal["deadline_misses"] - int(sim["deadline_misses"]),
+        },
+        "machine": sim.get("machine"),
+    }
+    if fast is not None:
+        out["hardware_realtime"] = fast
+        out["ratio"]["loop_rate_realtime_over_normal"] = fast["loop_rate_hz"] / rate if rate else None
+        out["ratio"]["wire_gap_max_realtime_over_normal"] = fast["wire_gap_max_ms"] / normal["wire_gap_max_ms"] if normal["wire_gap_max_ms"] else None
+    return out
+
+
+def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realtime: bool) -> dict[str, Any]:
+    """One timed loop on the hardware backend; ``realtime``: under the scheduling
+    ``[hardware.realtime]`` asks for (given back afterwards)."""
+    from control.backends.hardware.backend import load_hardware_config
+    from control.runtime import realtime as rt
+
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
+    got = rt.request(dataclasses.replace(load_hardware_config(config).realtime, lock_memory=False)) if realtime else {"scheduler": "normal (not asked)"}
     worker, events, ours = _in_process_worker()
     worker.record_tick_starts = True
     out = tempfile.mkdtemp(prefix="comanip-bench-hw-")
@@ -205,7 +260,10 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
         worker.serve_until_idle()
         ended = _wait_ended(events)
         starts = np.array(worker.tick_starts)
-        status = worker.hardware.status() if worker.hardware is not None else {}
+        hardware = worker.hardware
+        status = hardware.status() if hardware is not None else {}
+        gaps = [] if hardware is None else [g for topic, values in hardware.robot.client.send_gaps.items() if topic.endswith("/joint_command") for g in values]
+        timeout_ms = 1000.0 * float(hardware.robot.joint_command_timeout_s) if hardware is not None else None
         misses = worker.deadline_misses
         ticks = len(tick_s)
     finally:
@@ -217,34 +275,26 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
         for f in Path(out).iterdir():
             f.unlink()
         Path(out).rmdir()
+        if realtime:
+            rt.release()
     elapsed = float(starts[-1] - starts[0]) if starts.size > 1 else 0.0
-    rate = (starts.size - 1) / elapsed if elapsed > 0 else 0.0
     ticks_us = np.array(tick_s) * 1e6
     periods = np.diff(starts) * 1e6
-    sim_rate = 1e6 / sim["tick_period_p50_us"] if sim.get("tick_period_p50_us") else 0.0
-    hw_p99 = float(np.percentile(periods, 99)) if periods.size else 0.0
+    gap_ms = np.array(gaps) * 1000.0
     return {
-        "benchmark": "hardware",
-        "seconds": seconds,
-        "controller": controller,
-        "hardware": {
-            "ticks": ticks,
-            "loop_rate_hz": rate,
-            "tick_time_p50_us": float(np.median(ticks_us)) if ticks_us.size else 0.0,
-            "tick_time_p99_us": float(np.percentile(ticks_us, 99)) if ticks_us.size else 0.0,
-            "tick_period_p50_us": float(np.median(periods)) if periods.size else 0.0,
-            "tick_period_p99_us": hw_p99,
-            "deadline_misses": misses,
-            "ended": {"outcome": ended.outcome, "reason": ended.reason} if ended is not None else None,  # "timeout": it ran its whole time
-            "joint_commands_sent": status.get("ros", {}).get("commands_sent"),
-            "netft_rate_hz": {k: v.get("rate_hz") for k, v in status.get("netft", {}).items()},
-            "mocap_rate_hz": status.get("mocap", {}).get("rate_hz"),
-        },
-        "sim_runtime": {"loop_rate_hz": sim_rate, "tick_period_p99_us": sim["tick_period_p99_us"], "deadline_misses": sim["deadline_misses"], "ticks": sim["ticks"]},
-        "ratio": {
-            "loop_rate_hardware_over_sim": rate / sim_rate if sim_rate else None,
-            "tick_period_p99_hardware_over_sim": hw_p99 / sim["tick_period_p99_us"] if sim.get("tick_period_p99_us") else None,
-            "deadline_misses_hardware_minus_sim": misses - int(sim["deadline_misses"]),
-        },
-        "machine": sim.get("machine"),
+        "scheduler": got.get("scheduler"),
+        "ticks": ticks,
+        "loop_rate_hz": (starts.size - 1) / elapsed if elapsed > 0 else 0.0,
+        "tick_time_p50_us": float(np.median(ticks_us)) if ticks_us.size else 0.0,
+        "tick_time_p99_us": float(np.percentile(ticks_us, 99)) if ticks_us.size else 0.0,
+        "tick_period_p50_us": float(np.median(periods)) if periods.size else 0.0,
+        "tick_period_p99_us": float(np.percentile(periods, 99)) if periods.size else 0.0,
+        "deadline_misses": misses,
+        "wire_gap_p99_ms": float(np.percentile(gap_ms, 99)) if gap_ms.size else 0.0,
+        "wire_gap_max_ms": float(gap_ms.max()) if gap_ms.size else 0.0,
+        "joint_command_timeout_ms": timeout_ms,
+        "ended": {"outcome": ended.outcome, "reason": ended.reason} if ended is not None else None,  # "timeout": it ran its whole time
+        "joint_commands_sent": status.get("ros", {}).get("commands_sent"),
+        "netft_rate_hz": {k: v.get("rate_hz") for k, v in status.get("netft", {}).items()},
+        "mocap_rate_hz": status.get("mocap", {}).get("rate_hz"),
     }
