@@ -281,8 +281,8 @@ def hardware_check_command(args: argparse.Namespace) -> dict[str, Any]:
         if args.push_url:
             import urllib.request
 
-            def push(direction: tuple[float, float, float]) -> None:
-                body = json.dumps({"force_n": [20.0 * v for v in direction], "seconds": 1.5}).encode()
+            def push(direction: tuple[float, float, float], where: str) -> None:
+                body = json.dumps({"force_n": [20.0 * v for v in direction], "seconds": 1.5, "at": where}).encode()
                 request = urllib.request.Request(args.push_url.rstrip("/") + "/push", data=body, method="POST", headers={"Content-Type": "application/json"})
                 with urllib.request.urlopen(request, timeout=5.0):
                     pass

@@ -1,9 +1,12 @@
 """What Baxter and the mecanum base do with the commands they receive, in the SITL lab.
 
-Baxter (the SDK's documented behaviour): each arm is in one of three states.
+Baxter (the SDK's documented behaviour): each arm is in one of four states.
 
 * ``hold`` (position hold): at start, after its joint command timeout passes without a new
-  command, and while disabled or stopped. It holds the angles it had when it entered the state.
+  command, and once enabled again. It holds the angles it had when it entered the state.
+* ``off``: while disabled (``/robot/state`` enabled false) or e-stopped: motor power off, as on
+  Baxter (the Rethink SDK wiki, "Robot State and EStop"): no torque and no gravity
+  compensation, joint commands ignored; the arm falls and the robot's end of the board drops.
 * ``torque`` (TORQUE_MODE, ``mode = 3``): the commanded torques are applied as they are, plus the
   SDK's gravity compensation unless ``suppress_gravity_compensation`` has been published within the
   last 0.2 s (the SDK needs it above 5 Hz to stay off). A command not renewed within
@@ -86,6 +89,8 @@ class SitlBaxter:
         with self.lock:
             arm = self.sides[side]
             arm.commands += 1
+            if arm.mode == "off":
+                return None  # motor power is off: Baxter ignores joint commands
             arm.last_command_t = t
             v = np.asarray(values, dtype=float)
             if mode == TORQUE_MODE:
@@ -123,9 +128,14 @@ class SitlBaxter:
             for k, side in enumerate(self.sides.values()):
                 sl = slice(7 * k, 7 * k + 7)
                 if not self.enabled or self.stopped:
-                    if side.mode != "hold":
-                        side.mode = "hold"
-                        side.target = q[sl].copy()
+                    # Motor power off (the Rethink SDK wiki, "Robot State and EStop"): no torque,
+                    # no gravity compensation, commands ignored; the arm falls.
+                    side.mode = "off"
+                    tau[sl] = 0.0
+                    continue
+                if side.mode == "off":  # enabled again: Baxter holds where the arm is
+                    side.mode = "hold"
+                    side.target = q[sl].copy()
                 elif side.mode in ("torque", "position") and t - side.last_command_t > side.timeout_s:
                     side.mode = "hold"  # the joint command timeout: position hold where it is
                     side.target = q[sl].copy()

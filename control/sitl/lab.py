@@ -39,7 +39,9 @@ at once), each cleared by ``POST /clear``:
     robot-estop           Baxter's e-stop button is pressed (/robot/state stopped = true)
 
 For each fault the lab measures how long after it the robot was safe: both arms in position hold
-and the base's achieved twist at zero (``GET /status``, ``faults``).
+and the base's achieved twist at zero (``GET /status``, ``faults``). ``robot-disable`` and
+``robot-estop`` power Baxter's motors off, as on the robot: the arms do not hold but fall
+(``arms_off_after_s``), and the robot's end of the board drops.
 """
 
 from __future__ import annotations
@@ -156,10 +158,21 @@ class FaultRecord:
     t: float
     arms_hold_after_s: float | None = None
     base_zero_after_s: float | None = None
+    # Baxter's motors powered off (disabled, e-stopped): the arms do not hold, they fall.
+    arms_off_after_s: float | None = None
 
     def to_json(self) -> dict[str, Any]:
-        safe = None if self.arms_hold_after_s is None or self.base_zero_after_s is None else max(self.arms_hold_after_s, self.base_zero_after_s)
-        return {"name": self.name, "arg": self.arg, "t_monotonic": self.t, "arms_hold_after_s": self.arms_hold_after_s, "base_zero_after_s": self.base_zero_after_s, "safe_after_s": safe}
+        arms = self.arms_hold_after_s if self.arms_hold_after_s is not None else self.arms_off_after_s
+        safe = None if arms is None or self.base_zero_after_s is None else max(arms, self.base_zero_after_s)
+        return {
+            "name": self.name,
+            "arg": self.arg,
+            "t_monotonic": self.t,
+            "arms_hold_after_s": self.arms_hold_after_s,
+            "arms_off_after_s": self.arms_off_after_s,
+            "base_zero_after_s": self.base_zero_after_s,
+            "safe_after_s": safe,
+        }
 
 
 @dataclass
@@ -216,10 +229,11 @@ class SitlLab:
         self.after_go: list[tuple[float, str, str | None]] = []
         self.faults: list[FaultRecord] = []
         self.control_pid: int | None = None
-        self.push: tuple[np.ndarray, float] | None = None  # (force at the leader's handles, board frame; until)
+        self.push: tuple[np.ndarray, float, str] | None = None  # (force in the board frame, until, where: handles | middle)
         self.starvers: list[subprocess.Popen[bytes]] = []
         self.flags: dict[str, Any] = {"joint_states_stop": False, "null_effort": False, "enabled": True, "stopped": False}
         self.arms_hold_since: float | None = None
+        self.arms_off_since: float | None = None
         self.base_zero_since: float | None = None
         self.overruns = 0
         self.ticks = 0
@@ -346,7 +360,7 @@ class SitlLab:
             m = lab.board_state.m
             f = push[0]
             world = np.array([m[0] * f[0] + m[1] * f[1] + m[2] * f[2], m[3] * f[0] + m[4] * f[1] + m[5] * f[2], m[6] * f[0] + m[7] * f[1] + m[8] * f[2]]) / 2.0
-            points = self.config.board.handle_points_b(-1)
+            points = self.config.board.handle_points_b(-1) if push[2] == "handles" else np.array([[0.0, 0.1, 0.0], [0.0, -0.1, 0.0]])
             p = lab.board_state.p
             world_points = np.array([[p[0] + m[0] * b[0] + m[1] * b[1] + m[2] * b[2], p[1] + m[3] * b[0] + m[4] * b[1] + m[5] * b[2], p[2] + m[6] * b[0] + m[7] * b[1] + m[8] * b[2]] for b in points])
             hands.append((np.array([world, world]), world_points))
@@ -408,13 +422,18 @@ class SitlLab:
             self.ros.publish("/robot/state", {"enabled": bool(self.flags["enabled"]) and not stopped, "stopped": stopped, "error": False, "estop_button": 1 if stopped else 0, "estop_source": 0})
 
     def _track_safety(self, lab: SimLab, now: float) -> None:
-        held = all(mode in ("hold", "position") for mode in self.baxter.modes().values())
+        modes = self.baxter.modes().values()
+        held = all(mode in ("hold", "position") for mode in modes)
+        off = all(mode == "off" for mode in modes)
         still = float(np.linalg.norm(lab.base_twist.as_array())) < 1e-3
         self.arms_hold_since = (self.arms_hold_since or now) if held else None
+        self.arms_off_since = (self.arms_off_since or now) if off else None
         self.base_zero_since = (self.base_zero_since or now) if still else None
         for fault in self.faults:
             if fault.arms_hold_after_s is None and held:
                 fault.arms_hold_after_s = round(now - fault.t, 4)
+            if fault.arms_off_after_s is None and off:
+                fault.arms_off_after_s = round(now - fault.t, 4)
             if fault.base_zero_after_s is None and still:
                 fault.base_zero_after_s = round(now - fault.t, 4)
 
@@ -488,17 +507,21 @@ class SitlLab:
         return self.tablet_state()
 
     def push_board(self, body: dict[str, Any]) -> dict[str, Any]:
-        """``POST /push {"force_n": [fx, fy, fz], "seconds": S}``: an operator's push on the board at
-        the leader's handles, in the board's frame (between trials only)."""
+        """``POST /push {"force_n": [fx, fy, fz], "seconds": S, "at": "handles" | "middle"}``: an
+        operator's push on the board, at the leader's handles or at the board's middle, in the
+        board's frame (between trials only)."""
         try:
             force = np.array([float(v) for v in body["force_n"]], dtype=float)
             seconds = float(body.get("seconds", 2.0))
+            at = str(body.get("at", "handles"))
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"push: needs force_n [fx, fy, fz] (N, board frame) and seconds: {exc}") from None
+        if at not in ("handles", "middle"):
+            raise ConfigError(f"push: at must be 'handles' (the leader's) or 'middle' (the board's), got {at!r}")
         if force.shape != (3,) or not np.all(np.isfinite(force)) or float(np.linalg.norm(force)) > 100.0 or not 0.0 < seconds <= 10.0:
             raise ConfigError("push: force_n must be 3 finite numbers of at most 100 N in all, seconds within 0-10")
-        self.push = (force, time.monotonic() + seconds)
-        return {"force_n": force.tolist(), "seconds": seconds}
+        self.push = (force, time.monotonic() + seconds, at)
+        return {"force_n": force.tolist(), "seconds": seconds, "at": at}
 
     def clear_task(self) -> dict[str, Any]:
         with self.lock:
@@ -648,6 +671,7 @@ class SitlLab:
             "rest_level": self.rest_level,
             "arms": self.baxter.stats(),
             "arms_hold_since": self.arms_hold_since,
+            "arms_off_since": self.arms_off_since,
             "base_zero_since": self.base_zero_since,
             "robot": {"enabled": self.flags["enabled"], "stopped": self.flags["stopped"]},
             "tablet": self.tablet_state(),

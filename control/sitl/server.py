@@ -11,7 +11,7 @@ Control port (HTTP/JSON on loopback; its address is in ``DIR/sitl.json``)::
     POST   /task/go           the trial starts: the leader lifts and performs it
     GET    /task              {"trial_id", "ready", "running", "done", ...}
     DELETE /task              the trial is over: the board goes back on its rest
-    POST   /push              {"force_n": [fx, fy, fz], "seconds": S}: a push at the leader's handles (board frame)
+    POST   /push              {"force_n": [fx, fy, fz], "seconds": S, "at": "handles"|"middle"}: an operator's push (board frame)
 """
 
 from __future__ import annotations

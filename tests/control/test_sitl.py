@@ -71,7 +71,8 @@ class Sitl:
         deadline = time.monotonic() + timeout_s
         while True:
             status = self.status()
-            done = status["arms_hold_since"] is not None and status["base_zero_since"] is not None and all(f["safe_after_s"] is not None for f in status["faults"])
+            arms = status["arms_hold_since"] is not None or status["arms_off_since"] is not None
+            done = arms and status["base_zero_since"] is not None and all(f["safe_after_s"] is not None for f in status["faults"])
             if done or time.monotonic() > deadline:
                 return status
             time.sleep(0.05)
@@ -316,8 +317,6 @@ def test_the_soft_start_never_exceeds_baxters_torque_or_torque_rate_limits(tmp_p
     [
         ("joint-states-stop", "stale joint states", "device"),
         ("null-effort", "null or non-finite", "device"),
-        ("robot-disable", "Baxter is disabled", "device"),
-        ("robot-estop", "Baxter is stopped", "device"),
         ("silence-netft:right", "F/T sensor 'right' silent", "stream"),
         ("lose-body", "motion capture silent", "stream"),
         ("drop-websocket", "rosbridge", "link"),
@@ -335,6 +334,25 @@ def test_every_fault_ends_with_the_arms_holding_and_the_base_at_zero(clean: Sitl
     print(f"{fault}: arms held {record['arms_hold_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s after the fault")
     assert record["arms_hold_after_s"] <= ARMS_HOLD_WITHIN_S[kind], record
     assert record["base_zero_after_s"] <= BASE_ZERO_WITHIN_S[kind], record
+
+
+@pytest.mark.parametrize(("fault", "reason"), [("robot-disable", "Baxter is disabled"), ("robot-estop", "Baxter is stopped")])
+def test_baxter_disabled_or_e_stopped_powers_its_motors_off_and_the_base_stops(clean: Sitl, fault: str, reason: str) -> None:
+    """On Baxter, disabled or e-stopped is motor power off: the arms do not hold, they fall, and
+    the robot's end of the board drops (docs/safety.md: what the person is told to do). comanip
+    ends the trial at its next tick and stops the base."""
+    clean.fault(fault, after_go=1.5)
+    hw = trial(clean, "evic", "translation", "left", seed=4, timeout_s=12.0, caused=reason)
+    assert hw["status"] == "aborted", hw
+    assert reason in hw["reason"], hw["reason"]
+    status = clean.settled()
+    record = status["faults"][0]
+    print(f"{fault}: motors off {record['arms_off_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s after the fault")
+    assert record["arms_hold_after_s"] is None  # never "held": the SITL lab no longer pretends it is
+    assert record["arms_off_after_s"] is not None
+    assert record["arms_off_after_s"] <= 0.01
+    assert record["base_zero_after_s"] <= BASE_ZERO_WITHIN_S["device"]
+    assert status["arms"]["left"]["mode"] == "off"
 
 
 def test_a_refused_message_type_is_a_fault_before_anything_is_commanded(clean: Sitl) -> None:
@@ -680,6 +698,13 @@ def test_the_frames_check_finds_a_sensor_frame_given_wrongly(sitl: Sitl, mount: 
     from server.cli import main
 
     sitl.clear()
+    # The lab laid out as at a trial's start (the arms at their working pose, holding the board on
+    # its rest), whatever the tests before left: the check is made before a session.
+    sitl.call("PUT", "/task", {"trial_id": "frames", "task": "translation", "direction": "left"})
+    deadline = time.monotonic() + 10.0
+    while not sitl.call("GET", "/task").get("ready") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sitl.call("DELETE", "/task")
     config = Path(sitl.config)
     if mount != "as configured":
         text = config.read_text()
@@ -696,5 +721,5 @@ def test_the_frames_check_finds_a_sensor_frame_given_wrongly(sitl: Sitl, mount: 
     else:
         assert code == 1
         assert not result["ok"]
-        assert result["error"].startswith("right read -")
+        assert result["error"].startswith("right read -"), result
         assert "left read" not in result["error"]

@@ -1,9 +1,9 @@
 """``comanip hardware check --frames``: each F/T sensor's axes and signs, checked by pushing.
 
 A sensor frame given wrongly in hardware.toml (``rotation_b``, ``sign``) makes the controllers
-follow the opposite cue, and the per-trial bias hides it. So the operator pushes the board, at
-the leader's handles, in two named directions (towards the robot, then to the operator's left),
-about 20 N each, and holds each push until told; the check reads both sensors in the board's
+follow the opposite cue, and the per-trial bias hides it. So the operator pushes the board in
+two named directions (at the handles towards the robot, then at its middle to the operator's
+left), about 20 N each, and holds each push until told; the check reads both sensors in the board's
 frame through the configuration, as the controllers do, and each must see the push along the
 named axis with the expected sign and a fair share of the push (``SHARE``). Two horizontal axes
 suffice: ``rotation_b`` must be a proper rotation (checked when the TOML is loaded), so with x
@@ -27,9 +27,12 @@ from control.backends.hardware.backend import HardwareBackend, HardwareConfig
 from control.backends.hardware.netft import DeviceError
 
 # (name, direction in the board frame, what the operator is told)
-PUSHES: tuple[tuple[str, tuple[float, float, float], str], ...] = (
-    ("+x", (1.0, 0.0, 0.0), "Push the board away from you, towards the robot, about 20 N, and hold it"),
-    ("+y", (0.0, 1.0, 0.0), "Push the board sideways to your left (the robot's right), about 20 N, and hold it"),
+# (name, direction in the board frame, where, what the operator is told). The sideways push is
+# at the board's middle: at the leader's end it would load the grips with a couple whose share
+# of each grip's sideways force depends on how square the board sits in them.
+PUSHES: tuple[tuple[str, tuple[float, float, float], str, str], ...] = (
+    ("+x", (1.0, 0.0, 0.0), "handles", "Push the board at your handles away from you, towards the robot, about 20 N, and hold it"),
+    ("+y", (0.0, 1.0, 0.0), "middle", "Push the middle of the board sideways to your left (the robot's right), about 20 N, and hold it"),
 )
 # A correctly configured backend reports the grips' wrench on the board (what the controllers
 # read as the partner's): - along the leader's push (measured on the SITL lab: a 20 N push
@@ -44,7 +47,7 @@ MIN_SHARE_N = 1.5
 
 
 def check_frames(
-    config: HardwareConfig, *, tell: Callable[[str], None], push: Callable[[tuple[float, float, float]], None] | None = None, wait_s: float = 15.0, poll_s: float = 0.01
+    config: HardwareConfig, *, tell: Callable[[str], None], push: Callable[[tuple[float, float, float], str], None] | None = None, wait_s: float = 15.0, poll_s: float = 0.01
 ) -> dict[str, Any]:
     """Bias at rest, then one push per :data:`PUSHES`; ``push`` (the SITL lab's) does the pushing
     instead of a person. ``ok`` only when every sensor agrees with every push."""
@@ -62,10 +65,10 @@ def check_frames(
         time.sleep(0.5)
         for sensor in backend.sensors.values():
             sensor.bias()
-        for name, direction, words in PUSHES:
+        for name, direction, where, words in PUSHES:
             tell(f"{words} until told to let go.")
             if push is not None:
-                push(direction)
+                push(direction, where)
             means = _held_push(backend, names, wait_s, poll_s)
             tell("Let go.")
             if means is None:
