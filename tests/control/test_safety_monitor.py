@@ -255,3 +255,35 @@ def test_the_command_says_when_it_cannot_reach_rosbridge() -> None:
     done = subprocess.run([sys.executable, "-m", "server.cli", "safety-monitor", "--url", "ws://127.0.0.1:9"], capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 2
     assert "cannot reach rosbridge at ws://127.0.0.1:9" in done.stderr
+
+
+def test_a_new_trial_waits_until_the_monitors_stop_has_run_its_course() -> None:
+    import threading
+
+    clock = Clock()
+    monitor, _robot, link = _pair(clock)  # the heartbeat stamped on the monitor's own clock
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            monitor.step(clock())
+            time.sleep(0.002)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        link.request_stop("test")
+        time.sleep(0.05)
+        assert monitor.core.state == "firing"
+        with pytest.raises(DeviceError, match="still holding the robot"):
+            link.ready(timeout_s=0.2)
+        clock.t = CONFIG.hold_s + 0.1  # the hold is over
+        assert link.ready(timeout_s=2.0) == "fired"
+        link.beat()  # the next trial arms it again
+        time.sleep(0.05)
+        assert monitor.core.state == "armed"
+    finally:
+        stop.set()
+        thread.join()
+        link.close()
+        monitor.sock.close()

@@ -507,7 +507,7 @@ class HardwareBackend(Backend):
         if not self.dry_run and self.config.safety_monitor.required:
             if self.monitor is None:
                 raise DeviceError("no safety monitor: a hardware trial does not start without it (connect() starts it)")
-            self.monitor.ready(min(2.0, self.config.safety_monitor.ready_timeout_s))
+            self.monitor.ready(self.config.safety_monitor.hold_s + 1.0)  # a stop under way runs its course first
         self.arms.reset()
         self.holding = False
         self.q_hold = None

@@ -277,10 +277,11 @@ class MonitorLink:
             self.sock.send(text.encode())
 
     def ready(self, timeout_s: float = 2.0) -> str:
-        """The monitor's state once it answers with its rosbridge link up.
+        """The monitor's state once it answers with its rosbridge link up and is not holding the
+        robot (a stop it is making runs its ``hold_s`` first).
 
         Raises:
-            DeviceError: no answer, or its rosbridge link is down, within ``timeout_s``.
+            DeviceError: no answer, its rosbridge link down, or still holding, within ``timeout_s``.
         """
         self._drain()
         deadline = time.monotonic() + timeout_s
@@ -294,8 +295,12 @@ class MonitorLink:
             with contextlib.suppress(OSError):
                 answer = self.sock.recv(512).decode(errors="replace").split()
             if answer and answer[0] == "ready" and answer[1:2] == ["1"]:
-                return answer[2] if len(answer) > 2 else "idle"
-        detail = "its rosbridge link is down" if answer else "it did not answer"
+                state = answer[2] if len(answer) > 2 else "idle"
+                if state != "firing":
+                    return state
+                time.sleep(0.05)
+        up = bool(answer) and answer is not None and answer[0] == "ready" and answer[1:2] == ["1"]
+        detail = "it is still holding the robot after a stop" if up else "its rosbridge link is down" if answer else "it did not answer"
         raise DeviceError(f"the safety monitor is not ready ({detail}): a hardware trial does not start without it")
 
     def _drain(self) -> list[str]:
