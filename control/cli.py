@@ -232,6 +232,7 @@ def register_sitl(sub: Any, bench_sub: Any) -> None:
     sitl.add_argument("--arm-start", default="paper", help="paper (arms at q_cmd, holding the board), neutral or random (arms free: soft-start checks)")
     sitl.add_argument("--control-port", type=int, default=0, help="the control port (status, faults, tablet); 0 picks a free one")
     sitl.add_argument("--base-watchdog-s", type=float, default=0.5, help="the base driver's command watchdog: its last twist is followed this long (common drivers: 0.5-1.0 s)")
+    sitl.add_argument("--gravity-error", type=float, default=0.0, help="the share of the arms' gravity torque Baxter's own gravity model misses (0-0.5; it knows nothing of the F/T sensors)")
     sitl.add_argument("--server", default=None, help="a comanip server: the leader's 'done' goes to it as the operator's 'Trial done'")
     sitl.add_argument("--username", default="admin", help="with --server: the operator who reports 'done'")
     sitl.add_argument("--password-file", default="data/admin_password", help="with --server: that operator's password")
@@ -255,7 +256,15 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
     if not 0.0 < args.base_watchdog_s <= 60.0:
         raise ConfigError(f"--base-watchdog-s must be within 0-60 s, got {args.base_watchdog_s}")
     sitl = SitlServer(
-        args.out, faults=args.fault, control_port=args.control_port, seed=args.seed, natnet_version=version, arm_start=args.arm_start, server=server, base_watchdog_s=args.base_watchdog_s
+        args.out,
+        faults=args.fault,
+        control_port=args.control_port,
+        seed=args.seed,
+        natnet_version=version,
+        arm_start=args.arm_start,
+        server=server,
+        base_watchdog_s=args.base_watchdog_s,
+        gravity_error=args.gravity_error,
     )
     info = sitl.start()
     print(json.dumps(info) if args.json else f"SITL lab up: {info['hardware_config']} (control {info['control_url']}); Ctrl-C stops it", flush=True)

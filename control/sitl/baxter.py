@@ -14,6 +14,9 @@ Baxter (the SDK's documented behaviour): each arm is in one of four states.
   ``/robot/limb/<side>/joint_command_timeout``) drops the arm to ``hold``.
 * ``position`` (POSITION_MODE, ``mode = 1``): the arm servoes to the commanded angles.
 
+Baxter's gravity compensation is a model: ``gravity_error`` (``comanip sitl --gravity-error``,
+0 by default) is the share of the true gravity torque it misses.
+
 Position servoing and hold are a joint PD (3x the paper's stiffness, 2x its damping) with gravity
 compensation, within the effort limits; the SDK's own position controller is stiffer and not
 documented, so these gains are an assumption. Every applied torque is clamped to Baxter's effort
@@ -61,8 +64,12 @@ class ArmSide:
 class SitlBaxter:
     """Both arms' command state; ``effort()`` is the lab's torque source (``SimLab.arm_effort``)."""
 
-    def __init__(self, arm: ArmConfig) -> None:
+    def __init__(self, arm: ArmConfig, gravity_error: float = 0.0) -> None:
+        """``gravity_error``: the share of the true gravity torque that Baxter's own gravity model
+        misses (its model knows nothing of the F/T sensors and adapters at the wrists); the
+        controller's torques must make it up."""
         self.lock = threading.Lock()
+        self.gravity_known = 1.0 - float(gravity_error)
         self.sides = {side: ArmSide() for side in SIDES}
         self.limits = np.array(BAXTER_EFFORT_LIMITS_NM)
         self.kp_hold = np.array(arm.kp_nm_per_rad) * 3.0
@@ -142,9 +149,9 @@ class SitlBaxter:
                 if side.mode == "torque":
                     out = side.torques.copy()
                     if t - side.suppress_t > GRAVITY_SUPPRESS_WINDOW_S:
-                        out += gravity[sl]
+                        out += self.gravity_known * gravity[sl]
                 else:
-                    out = self.kp_hold * (side.target - q[sl]) - self.kd_hold * qd[sl] + gravity[sl]
+                    out = self.kp_hold * (side.target - q[sl]) - self.kd_hold * qd[sl] + self.gravity_known * gravity[sl]
                 tau[sl] = np.clip(out, -self.limits, self.limits)
         return tau
 

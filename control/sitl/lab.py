@@ -203,6 +203,7 @@ class SitlLab:
         arm_start: str = "paper",
         server: dict[str, str] | None = None,
         base_watchdog_s: float = 0.5,
+        gravity_error: float = 0.0,
     ) -> None:
         if arm_start not in ARM_STARTS:
             raise ConfigError(f"--arm-start: unknown {arm_start!r}; known: {', '.join(ARM_STARTS)}")
@@ -211,7 +212,9 @@ class SitlLab:
         self.arm_start = arm_start
         self.server = server
         self.rng = np.random.default_rng(seed)
-        self.baxter = SitlBaxter(self.config.arm)
+        if not 0.0 <= gravity_error <= 0.5:
+            raise ConfigError(f"--gravity-error must be within 0-0.5 (a share of the gravity torque), got {gravity_error}")
+        self.baxter = SitlBaxter(self.config.arm, gravity_error)
         self.base = SitlBase(base_watchdog_s)
         rate = self.config.sensors.ft_rate_hz
         self.boxes = {side: NetFTBox(side, rng=self.rng, rate_hz=rate) for side in SIDES}

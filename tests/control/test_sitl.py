@@ -723,3 +723,25 @@ def test_the_frames_check_finds_a_sensor_frame_given_wrongly(sitl: Sitl, mount: 
         assert not result["ok"]
         assert result["error"].startswith("right read -"), result
         assert "left read" not in result["error"]
+
+
+def test_baxters_gravity_model_misses_what_the_lab_says_and_powered_off_arms_get_no_torque() -> None:
+    from control.config import ArmConfig
+    from control.sitl.baxter import SitlBaxter
+
+    gravity = np.linspace(1.0, 14.0, 14)
+    q, qd = np.zeros(14), np.zeros(14)
+    for error in (0.0, 0.2):
+        baxter = SitlBaxter(ArmConfig(), gravity_error=error)
+        baxter.effort(q, qd, gravity)  # the first call holds where the arms are
+        for side in ("left", "right"):
+            assert baxter.command(side, 3, [0.5] * 7, 0.0) is None
+        tau = baxter.effort(q, qd, gravity)
+        np.testing.assert_allclose(tau, np.clip(0.5 + (1.0 - error) * gravity, -np.array(BAXTER_EFFORT_LIMITS_NM * 2), np.array(BAXTER_EFFORT_LIMITS_NM * 2)))
+    baxter.enabled = False  # motor power off: nothing, not even gravity compensation
+    np.testing.assert_array_equal(baxter.effort(q, qd, gravity), np.zeros(14))
+    assert baxter.modes() == {"left": "off", "right": "off"}
+    assert baxter.command("left", 3, [0.5] * 7, 0.1) is None  # ignored while off
+    baxter.enabled = True  # enabled again: it holds where the arm is
+    baxter.effort(q, qd, gravity)
+    assert baxter.modes() == {"left": "hold", "right": "hold"}
