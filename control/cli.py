@@ -357,7 +357,7 @@ def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
 
     lab = LabConfig()
     backend = HardwareBackend(load_hardware_config(args.config), dry_run=args.dry_run or None)
-    pipeline = FollowerPipeline(make_controller(args.controller, ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)), SafetyLayer())
+    pipeline = FollowerPipeline(make_controller(args.controller, ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)), SafetyLayer(backend.safety_config()))
     from control.runtime.signals import stop_signals_as_interrupt
 
     backend.connect()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+from control.safety import SafetyConfig
 from control.types import Command, Observation
 
 
@@ -29,3 +30,8 @@ class Backend(ABC):
         Returns:
             The command as actually applied, after the backend's own clamping (wheel limits).
         """
+
+    def safety_config(self) -> SafetyConfig:
+        """The safety layer's limits for trials on this backend (the hardware's own, from its
+        configuration; the defaults elsewhere)."""
+        return SafetyConfig()

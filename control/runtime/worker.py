@@ -378,7 +378,7 @@ class ControlWorker:
         assert cfg is not None
         assert lab is not None
         context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
-        pipeline = FollowerPipeline(make_controller(controller, context), SafetyLayer())
+        pipeline = FollowerPipeline(make_controller(controller, context), SafetyLayer(backend.safety_config()))
         pipeline.reset()
         metadata = {
             "trial_id": spec.trial_id,

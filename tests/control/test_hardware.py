@@ -763,3 +763,33 @@ def test_a_sensor_frame_that_is_a_reflection_is_refused() -> None:
     raw = {"netft": {"left": {"host": "a", "rotation_b": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
     with pytest.raises(ConfigError, match=r"hardware.netft.left.rotation_b is a reflection"):
         hardware_config(raw)
+
+
+def test_the_grips_wrench_caps_are_the_hardware_trials_safety_limits() -> None:
+    raw = {"netft": {"left": {"host": "a"}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
+    backend = HardwareBackend(hardware_config({**raw, "arm_safety": {"grip_force_cap_n": 90.0}}))
+    limits = backend.safety_config()
+    assert limits.max_force_n == 90.0
+    assert limits.max_torque_nm == 25.0
+    assert HardwareBackend(hardware_config(raw)).safety_config().max_force_n == 120.0  # the default, chosen for a person
+    with pytest.raises(ConfigError, match="grip_force_cap_n"):
+        hardware_config({**raw, "arm_safety": {"grip_force_cap_n": 200.0}})
+
+
+def test_a_grip_pulled_beyond_its_cap_stops_the_trial() -> None:
+    from control.safety import SafetyLayer
+    from control.types import BaseTwist, Command, Observation, PoseSample, WrenchSample
+
+    raw = {"netft": {"left": {"host": "a"}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
+    safety = SafetyLayer(HardwareBackend(hardware_config(raw)).safety_config())
+    pose = PoseSample(t=0.0, position_m=np.array([0.0, 0.0, 0.85]), quaternion_xyzw=np.array([0.0, 0.0, 0.0, 1.0]), seq=1)
+
+    def obs(force: float, seq: int) -> Observation:
+        ft = {side: WrenchSample(t=0.0, force_n=np.array([force, 0.0, 0.0]), torque_nm=np.zeros(3), seq=seq) for side in ("left", "right")}
+        return Observation(t=0.0, ft=ft, sensor_positions_b={}, pose=pose, joints=None, base_twist=BaseTwist(), base_pose_world=np.zeros(3))
+
+    safety.filter(obs(119.0, 1), Command(), 0.002)
+    assert not safety.stopped
+    safety.filter(obs(121.0, 2), Command(), 0.002)
+    assert safety.stopped
+    assert "121.0 N > 120.0 N" in safety.events[0].detail

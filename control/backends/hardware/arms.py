@@ -12,6 +12,8 @@ SDK adds its gravity compensation). Three rules keep it within what the arm and 
   (:data:`PERSON_TORQUE_CAP_NM` by default: twice the most that trials with a person needed), and
   never above Baxter's URDF effort limits (s0 50, s1 100, e0 50, e1 50, w0-w2 15 N·m) times
   ``torque_limit_fraction``.
+* **The grips' wrench is capped** (``grip_force_cap_n``, ``grip_torque_cap_nm``): beyond it the
+  safety layer stops the trial (:meth:`HardwareBackend.safety_config`).
 * **A blocked arm is a fault.** A joint whose torque stays at its cap for ``blocked_after_s``
   (an arm pushing against a person or an obstacle, where the torque would otherwise build up
   to the cap and stay there) stops the trial: :meth:`ArmTorques.blocked`.
@@ -60,6 +62,12 @@ class ArmSafetyConfig:
     min_ramp_s: float = 1.0
     torque_cap_nm: tuple[float, ...] = PERSON_TORQUE_CAP_NM
     blocked_after_s: float = 1.0
+    # What one grip may apply at the board before the safety layer stops the trial (per F/T
+    # sensor): the same 12 SITL trials reached 94.4 N and 24.2 N·m at one grip (an EVIC rotation
+    # that timed out, a fight), so 120 N (1.27x) and 25 N·m (1.03x: a fight harder than that one
+    # is stopped). At most the safety layer's own 150 N and 25 N·m.
+    grip_force_cap_n: float = 120.0
+    grip_torque_cap_nm: float = 25.0
 
     def __post_init__(self) -> None:
         in_range("arm_safety.torque_limit_fraction", self.torque_limit_fraction, 0.05, 1.0)
@@ -67,6 +75,8 @@ class ArmSafetyConfig:
         positive("arm_safety.ramp_speed_radps", self.ramp_speed_radps)
         positive("arm_safety.min_ramp_s", self.min_ramp_s)
         in_range("arm_safety.blocked_after_s", self.blocked_after_s, 0.05, 10.0)
+        in_range("arm_safety.grip_force_cap_n", self.grip_force_cap_n, 1.0, 150.0)
+        in_range("arm_safety.grip_torque_cap_nm", self.grip_torque_cap_nm, 0.1, 25.0)
         if len(self.torque_cap_nm) != len(JOINTS):
             raise ConfigError(f"arm_safety.torque_cap_nm: one cap per joint ({', '.join(JOINTS)}), got {len(self.torque_cap_nm)}")
         for joint, cap, limit in zip(JOINTS, self.torque_cap_nm, BAXTER_EFFORT_LIMITS_NM, strict=True):

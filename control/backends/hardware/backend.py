@@ -59,6 +59,8 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     [hardware.arm_safety]                # see control/backends/hardware/arms.py
     torque_cap_nm = [22, 31, 10, 15, 5, 9, 6]   # s0 s1 e0 e1 w0 w1 w2: chosen for a person
     blocked_after_s = 1.0                # a joint at its cap this long: the arm is blocked, a fault
+    grip_force_cap_n = 120.0             # one grip's force on the board beyond this stops the trial
+    grip_torque_cap_nm = 25.0            # and its torque
     torque_limit_fraction = 1.0
     torque_rate_per_s = 10.0
     ramp_speed_radps = 0.4
@@ -113,7 +115,7 @@ from control.backends.hardware.watchdog import refusal as watchdog_refusal
 from control.config import ArmConfig
 from control.errors import ConfigError
 from control.runtime.realtime import RealtimeConfig
-from control.safety import SAFETY_MODES
+from control.safety import SAFETY_MODES, SafetyConfig
 from control.types import BaseTwist, Command, FloatArray, JointSample, Observation, PoseSample, WrenchSample
 
 STOP_MODES = (*SAFETY_MODES, "stopped", "hold")  # the safety layer's, and a held robot
@@ -197,6 +199,8 @@ ARM_SAFETY_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "min_ramp_s": (NUMBER, 1.0),
     "torque_cap_nm": (list, list(PERSON_TORQUE_CAP_NM)),
     "blocked_after_s": (NUMBER, 1.0),
+    "grip_force_cap_n": (NUMBER, 120.0),
+    "grip_torque_cap_nm": (NUMBER, 25.0),
 }
 TABLET_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"url": (str, REQUIRED), "ready_timeout_s": (NUMBER, 10.0)}
 MONITOR_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
@@ -431,6 +435,10 @@ class HardwareBackend(Backend):
 
     def clock(self) -> float:
         return time.monotonic() - self.t0
+
+    def safety_config(self) -> SafetyConfig:
+        """The safety layer's limits with this lab's grip caps (``[hardware.arm_safety]``)."""
+        return dataclasses.replace(SafetyConfig(), max_force_n=self.config.arm_safety.grip_force_cap_n, max_torque_nm=self.config.arm_safety.grip_torque_cap_nm)
 
     def connect(self) -> None:
         """Open every device; on any failure release what was opened and re-raise."""
