@@ -483,6 +483,21 @@ def test_dry_run_reads_every_sensor_and_commands_nothing(lab: Lab, tmp_path: Pat
     assert check["devices"]["netft.left"]["rate_hz"] > 500
     assert check["devices"]["mocap"]["rate_hz"] > 190
     assert check["devices"]["ros"]["joint_state_rate_hz"] > 50
+    loop = check["loop"]  # the rate this machine keeps now, at the loop's own 2 ms deadlines
+    assert 50 < loop["ticks"] <= 520  # a busy machine keeps fewer (that is what it reports)
+    assert loop["rate_hz"] == pytest.approx(loop["ticks"] / 1.0, abs=0.1)
+    assert loop["late_p99_ms"] <= loop["late_max_ms"]
+    assert loop["within_budget"] == (loop["misses_per_s"] <= 25)
+
+
+def test_loop_timing_counts_a_tick_over_half_a_millisecond_late_as_a_miss() -> None:
+    from control.backends.hardware.loop import loop_timing
+
+    timing = loop_timing([0.0001] * 480 + [0.0006] * 20, 1.0)
+    assert timing["misses"] == 20
+    assert timing["within_budget"] is True
+    assert loop_timing([0.0001] * 470 + [0.003] * 30, 1.0)["within_budget"] is False
+    assert loop_timing([], 1.0) == {"ticks": 0}
 
 
 def test_hardware_config_errors_name_the_field(tmp_path: Path) -> None:
