@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,11 +33,17 @@ WINDOW = 150
 HORIZON = 50
 
 
-def shipped_model_path() -> Path:
-    """The model trained for this release (``experiments/nnpc/nnpc_model.npz``)."""
-    import experiments
+# The model trained for this release, a data file beside the control package (the experiments'
+# folder is installed next to it: pyproject.toml's package-data), found by path: the control
+# process imports neither experiments nor the server. ``COMANIP_NNPC_MODEL`` points elsewhere.
+SHIPPED_MODEL = Path(__file__).resolve().parents[2] / "experiments" / "nnpc" / "nnpc_model.npz"
 
-    return Path(experiments.__file__).parent / "nnpc" / "nnpc_model.npz"
+
+def shipped_model_path() -> Path:
+    """The model trained for this release (``experiments/nnpc/nnpc_model.npz``), or
+    ``COMANIP_NNPC_MODEL``."""
+    override = os.environ.get("COMANIP_NNPC_MODEL")
+    return Path(override) if override else SHIPPED_MODEL
 
 
 class ModelFileError(ComanipError):
