@@ -3,9 +3,12 @@ fake robot (the monitor process against the SITL lab: tests/control/test_sitl.py
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
+import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -221,11 +224,9 @@ def test_the_link_says_when_the_monitor_is_not_there() -> None:
         MonitorLink(address).ready(timeout_s=0.2)
 
 
-def test_the_link_reports_ready_once_the_monitor_answers() -> None:
-    import threading
-
-    clock = Clock()
-    monitor, robot, link = _pair(clock)
+@contextlib.contextmanager
+def _serving(monitor: SafetyMonitor, clock: Clock) -> Iterator[None]:
+    """The monitor's loop on a thread (every 2 ms), as its process runs it; closed afterwards."""
     stop = threading.Event()
 
     def serve() -> None:
@@ -236,16 +237,23 @@ def test_the_link_reports_ready_once_the_monitor_answers() -> None:
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
     try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        monitor.sock.close()
+
+
+def test_the_link_reports_ready_once_the_monitor_answers() -> None:
+    clock = Clock()
+    monitor, robot, link = _pair(clock)
+    with _serving(monitor, clock):
         assert link.ready(timeout_s=2.0) == "idle"
         robot.client.connected = False
         monitor._last_reconnect = math.inf  # no reconnection in this test
         with pytest.raises(DeviceError, match="rosbridge link is down"):
             link.ready(timeout_s=0.3)
-    finally:
-        stop.set()
-        thread.join()
-        link.close()
-        monitor.sock.close()
+    link.close()
 
 
 def test_the_command_says_when_it_cannot_reach_rosbridge() -> None:
@@ -258,20 +266,9 @@ def test_the_command_says_when_it_cannot_reach_rosbridge() -> None:
 
 
 def test_a_new_trial_waits_until_the_monitors_stop_has_run_its_course() -> None:
-    import threading
-
     clock = Clock()
     monitor, _robot, link = _pair(clock)  # the heartbeat stamped on the monitor's own clock
-    stop = threading.Event()
-
-    def serve() -> None:
-        while not stop.is_set():
-            monitor.step(clock())
-            time.sleep(0.002)
-
-    thread = threading.Thread(target=serve, daemon=True)
-    thread.start()
-    try:
+    with _serving(monitor, clock):
         link.request_stop("test")
         time.sleep(0.05)
         assert monitor.core.state == "firing"
@@ -282,8 +279,4 @@ def test_a_new_trial_waits_until_the_monitors_stop_has_run_its_course() -> None:
         link.beat()  # the next trial arms it again
         time.sleep(0.05)
         assert monitor.core.state == "armed"
-    finally:
-        stop.set()
-        thread.join()
-        link.close()
-        monitor.sock.close()
+    link.close()
