@@ -228,6 +228,7 @@ def register_sitl(sub: Any, bench_sub: Any) -> None:
     sitl.add_argument("--out", required=True, help="directory for hardware.toml (point `hardware run` and `serve` at it) and sitl.json")
     sitl.add_argument("--seed", type=int, default=0, help="seeds the lab (each trial's participant comes from the trial's seed)")
     sitl.add_argument("--natnet-version", default="3.1", help="the NatNet layout Motive streams: 3.0, 3.1, 4.0, 4.1 ... 4.4")
+    sitl.add_argument("--mocap", default="natnet", choices=("natnet", "cortex"), help="the motion capture the lab serves: Motive's NatNet or Motion Analysis Cortex (the paper's)")
     sitl.add_argument("--fault", action="append", default=[], help="NAME[:ARG][@SECONDS] after the next trial starts (repeatable; list: control/sitl/lab.py)")
     sitl.add_argument("--arm-start", default="paper", help="paper (arms at q_cmd, holding the board), neutral or random (arms free: soft-start checks)")
     sitl.add_argument("--control-port", type=int, default=0, help="the control port (status, faults, tablet); 0 picks a free one")
@@ -261,6 +262,7 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
         control_port=args.control_port,
         seed=args.seed,
         natnet_version=version,
+        mocap=args.mocap,
         arm_start=args.arm_start,
         server=server,
         base_watchdog_s=args.base_watchdog_s,

@@ -1,9 +1,11 @@
 """The software-in-the-loop lab: the pybullet lab behind the real devices' protocols.
 
     comanip sitl --out sitl/ --seed 1 --natnet-version 4.1     # writes sitl/hardware.toml, serves until stopped
+    comanip sitl --out sitl/ --mocap cortex                     # Motion Analysis Cortex instead of Motive
 
 Baxter on its base, the board and a simulated leader run in real time at 500 Hz; the hardware
-backend reaches them only through two Net F/T boxes, Motive's NatNet and rosbridge
+backend reaches them only through two Net F/T boxes, motion capture (Motive's NatNet, or Motion
+Analysis Cortex with ``--mocap cortex``) and rosbridge
 (:mod:`control.sitl.devices`), exactly as it reaches the lab's devices. What Baxter and the base do
 with commands is :mod:`control.sitl.baxter`.
 
@@ -33,8 +35,8 @@ at once), each cleared by ``POST /clear``:
     restart-rdt:SIDE      that box begins a new RDT stream at sequence 1
     wrap-rdt              both boxes' next stream begins 25 records before the uint32 sequence wraps
     ignore-start:N        each box ignores the next N start requests
-    lose-body             Motive reports the board's rigid body untracked
-    reset-frames          Motive's frame counter begins again at 1
+    lose-body             motion capture loses the board (Motive: untracked; Cortex: no marker seen)
+    reset-frames          motion capture's frame counter begins again at 1
     robot-disable         Baxter is disabled (/robot/state enabled = false)
     robot-estop           Baxter's e-stop button is pressed (/robot/state stopped = true)
 
@@ -71,7 +73,7 @@ from control.errors import ConfigError
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
 from control.sitl.baxter import SIDES, SitlBase, SitlBaxter
-from control.sitl.devices import NatNetServer, NetFTBox, RosbridgeServer
+from control.sitl.devices import CortexServer, NatNetServer, NetFTBox, RosbridgeServer
 from control.tasks import Task, make_task
 from control.trial import trial_streams
 from control.types import BaseTwist
@@ -106,6 +108,7 @@ FAULTS = (
 # comes with the task, ``control_pid``).
 PROCESS_FAULTS = ("kill-worker", "term-worker", "stall-worker")
 ARM_STARTS = ("paper", "neutral", "random")
+MOCAP_SYSTEMS = ("natnet", "cortex")  # comanip sitl --mocap
 # Sensor axes in the board frame (the backend's rotation_b): the right box is mounted upside
 # down, so the path through a rotated sensor frame is exercised on every trial.
 SENSOR_ROTATIONS = {"left": np.eye(3), "right": np.diag([1.0, -1.0, -1.0])}
@@ -199,6 +202,7 @@ class SitlLab:
         *,
         seed: int = 0,
         natnet_version: tuple[int, int] = (3, 1),
+        mocap: str = "natnet",
         config: LabConfig | None = None,
         arm_start: str = "paper",
         server: dict[str, str] | None = None,
@@ -218,7 +222,9 @@ class SitlLab:
         self.base = SitlBase(base_watchdog_s)
         rate = self.config.sensors.ft_rate_hz
         self.boxes = {side: NetFTBox(side, rng=self.rng, rate_hz=rate) for side in SIDES}
-        self.natnet = NatNetServer(version=natnet_version)
+        if mocap not in MOCAP_SYSTEMS:
+            raise ConfigError(f"--mocap: unknown {mocap!r}; known: {', '.join(MOCAP_SYSTEMS)}")
+        self.mocap: NatNetServer | CortexServer = NatNetServer(version=natnet_version) if mocap == "natnet" else CortexServer()
         self.ros = RosbridgeServer(self._on_publish)
         self.lock = threading.RLock()
         self.lab: SimLab | None = None
@@ -314,7 +320,7 @@ class SitlLab:
             self.thread.join(timeout=2.0)
         for box in self.boxes.values():
             box.close()
-        self.natnet.close()
+        self.mocap.close()
         self.ros.close()
         if self.lab is not None:
             self.lab.disconnect()
@@ -401,7 +407,7 @@ class SitlLab:
         pose = lab.last_pose
         if pose is not None and self._last_seq.get("mocap") != pose.seq:
             self._last_seq["mocap"] = pose.seq
-            self.natnet.publish(pose.position_m, pose.quaternion_xyzw, self.tick_due_s - (lab.t - pose.t))
+            self.mocap.publish(pose.position_m, pose.quaternion_xyzw, self.tick_due_s - (lab.t - pose.t))
         every = max(1, round(1.0 / (JOINT_STATES_HZ * lab.dt)))
         if self.ticks % every == 0 and lab.last_joints is not None and not self.flags["joint_states_stop"]:
             j = lab.last_joints
@@ -607,9 +613,9 @@ class SitlLab:
             for box in self.boxes.values():
                 box.ignore_starts = int(arg)
         elif name == "lose-body":
-            self.natnet.untracked = True
+            self.mocap.untracked = True
         elif name == "reset-frames":
-            self.natnet.reset_frames()
+            self.mocap.reset_frames()
         elif name == "robot-disable":
             self.flags["enabled"] = False
         elif name == "robot-estop":
@@ -653,7 +659,7 @@ class SitlLab:
         for box in self.boxes.values():
             box.silent = False
             box.ignore_starts = 0
-        self.natnet.untracked = False
+        self.mocap.untracked = False
         self.pending.clear()
         self.after_go.clear()
         self.faults.clear()
@@ -679,7 +685,7 @@ class SitlLab:
             "robot": {"enabled": self.flags["enabled"], "stopped": self.flags["stopped"]},
             "tablet": self.tablet_state(),
             "faults": [f.to_json() for f in self.faults],
-            "devices": {"netft": {s: b.stats() for s, b in self.boxes.items()}, "natnet": self.natnet.stats(), "rosbridge": self.ros.stats(), "base_commands": self.base.commands},
+            "devices": {"netft": {s: b.stats() for s, b in self.boxes.items()}, "mocap": self.mocap.stats(), "rosbridge": self.ros.stats(), "base_commands": self.base.commands},
         }
 
     def hardware_toml(self) -> str:
@@ -702,16 +708,8 @@ class SitlLab:
                 f"rotation_b = {json.dumps([[float(v) for v in row] for row in rot])}",
                 "",
             ]
-        major, minor = self.natnet.version
         lines += [
-            "[hardware.mocap]",
-            'system = "natnet"',
-            'host = "127.0.0.1"',
-            f"command_port = {self.natnet.port}",
-            f"data_port = {self.natnet.data_port}",
-            "rigid_body_id = 1",
-            'up_axis = "y"',
-            f'natnet_version = "{major}.{minor}"',
+            *self.mocap.config_lines(),
             "",
             "[hardware.ros]",
             f'url = "{self.ros.url}"',

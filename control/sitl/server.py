@@ -124,7 +124,7 @@ class SitlServer:
         self._thread.start()
         config = self.out_dir / "hardware.toml"
         config.write_text(self.hardware_toml())
-        info = {"hardware_config": str(config.resolve()), "control_url": self.control_url, "pid": os.getpid(), "natnet_version": self.lab.natnet.stats()["version"]}
+        info = {"hardware_config": str(config.resolve()), "control_url": self.control_url, "pid": os.getpid(), "mocap": self.lab.mocap.stats()}
         (self.out_dir / "sitl.json").write_text(json.dumps(info, indent=2) + "\n")
         return info
 

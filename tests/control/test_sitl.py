@@ -431,6 +431,27 @@ def test_natnet_4_1_over_multicast_on_the_chosen_interface(tmp_path: Path) -> No
         lab.close()
 
 
+def test_a_trial_with_cortex_the_papers_motion_capture(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from server.cli import main
+
+    lab = Sitl(tmp_path, "--mocap", "cortex")
+    try:
+        assert load_hardware_config(lab.config).mocap["system"] == "cortex"
+        assert main(["hardware", "check", "--config", lab.config, "--seconds", "1.0", "--json"]) == 0
+        mocap = json.loads(capsys.readouterr().out)["devices"]["mocap"]
+        assert mocap["ok"] is True
+        assert mocap["board_pose"] == "plausible"
+        assert mocap["server"]["name"] == "comanip SITL Cortex"
+        assert mocap["malformed"] == mocap["poor_fit"] == mocap["untracked"] == 0
+        assert mocap["dof_bytes"] == 8
+        hw = trial(lab)
+        assert hw["status"] == "completed", hw["reason"]
+        assert hw["devices"]["mocap"]["system"] == "cortex"
+        assert hw["devices"]["mocap"]["frames"] > 500
+    finally:
+        lab.close()
+
+
 def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
     from server.cli import main
 

@@ -47,6 +47,10 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     up_axis = "y"
     natnet_version = "auto"              # or the version Motive must stream: 3.0 ... 4.4
     # multicast_group = "239.255.42.99"; interface = "192.168.1.5"   (this computer on the lab network)
+    # or Motion Analysis Cortex (the paper's): system = "cortex"; host = "192.168.1.20"; body = "board"
+    #   markers = { b1 = [0.55, 0.25, 0.02], b2 = [-0.55, 0.25, 0.02], b3 = [-0.55, -0.25, 0.02], b4 = [0.35, -0.25, 0.02] }
+    #   (each marker's place on the board, m); units = "mm"; up_axis = "z"; frame_rate_hz = 200
+    #   request_port = 1510; multicast_group = "225.1.1.1"; multicast_port = 1001; interface = "192.168.1.5"
 
     [hardware.ros]
     url = "ws://192.168.1.30:9090"
@@ -98,6 +102,7 @@ import time
 import tomllib
 import urllib.error
 import urllib.request
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -106,7 +111,8 @@ import numpy as np
 
 from control.backends.base import Backend
 from control.backends.hardware.arms import PERSON_TORQUE_CAP_NM, ArmSafetyConfig, ArmTorques
-from control.backends.hardware.mocap import MOTION_CAPTURE, MotionCapture, board_pose_problem, parse_version
+from control.backends.hardware.cortex import CortexClient, board_markers
+from control.backends.hardware.mocap import MotionCapture, NatNetClient, board_pose_problem, parse_version
 from control.backends.hardware.netft import DeviceError, NetFTCalibration, NetFTDriver
 from control.backends.hardware.ros import BaxterBase
 from control.backends.hardware.safety_monitor import MonitorLink, SafetyMonitorConfig, spawn
@@ -171,7 +177,7 @@ NETFT_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "rotation_b": (list, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
     "sign": (NUMBER, 1.0),
 }
-MOCAP_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+NATNET_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "system": (str, "natnet"),
     "host": (str, REQUIRED),
     "rigid_body_id": (int, REQUIRED),
@@ -182,6 +188,25 @@ MOCAP_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "natnet_version": (str, "auto"),
     "up_axis": (str, "y"),
     "keepalive_s": (NUMBER, 1.0),
+}
+CORTEX_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "system": (str, "cortex"),
+    "host": (str, REQUIRED),
+    "body": (str, REQUIRED),
+    "markers": (dict, REQUIRED),
+    "request_port": (int, 1510),
+    "multicast_group": (str, "225.1.1.1"),
+    "multicast_port": (int, 1001),
+    "interface": (str, "0.0.0.0"),
+    "units": (str, "mm"),
+    "up_axis": (str, "z"),
+    "frame_rate_hz": (NUMBER, 200.0),
+    "max_fit_residual_m": (NUMBER, 0.005),
+}
+# Motion capture systems by [hardware.mocap] system: the driver and its configuration's fields.
+MOTION_CAPTURE: dict[str, tuple[Callable[..., MotionCapture], dict[str, tuple[type | tuple[type, ...], Any]]]] = {
+    "natnet": (NatNetClient, NATNET_SPEC),
+    "cortex": (CortexClient, CORTEX_SPEC),
 }
 ROS_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "url": (str, REQUIRED),
@@ -281,6 +306,31 @@ def load_hardware_config(path: str | Path) -> HardwareConfig:
     return dataclasses.replace(hardware_config(raw.get("hardware", raw)), source=str(path))
 
 
+def _mocap_config(values: Any) -> dict[str, Any]:
+    """``[hardware.mocap]`` checked against its system's fields (NatNet's by default)."""
+    system = values.get("system", "natnet") if isinstance(values, dict) else "natnet"
+    if system not in MOTION_CAPTURE:
+        raise ConfigError(f"hardware.mocap.system: unknown {system!r}; known: {', '.join(MOTION_CAPTURE)}")
+    mocap = _typed("hardware.mocap", values, MOTION_CAPTURE[system][1])
+    if mocap.get("natnet_version", "auto") != "auto":
+        try:
+            parse_version(mocap["natnet_version"])
+        except ValueError as exc:
+            raise ConfigError(f"hardware.mocap.natnet_version: {exc}") from None
+    if mocap["up_axis"] not in ("y", "z"):
+        raise ConfigError(f"hardware.mocap.up_axis must be 'y' or 'z', got {mocap['up_axis']!r}")
+    if system == "cortex":
+        try:
+            board_markers(mocap["markers"])
+        except ValueError as exc:
+            raise ConfigError(f"hardware.mocap.markers: {exc}") from None
+        if mocap["units"] not in ("mm", "m"):
+            raise ConfigError(f"hardware.mocap.units must be 'mm' or 'm', got {mocap['units']!r}")
+        if not 50.0 <= float(mocap["frame_rate_hz"]) <= 2000.0:
+            raise ConfigError(f"hardware.mocap.frame_rate_hz must be Cortex's capture rate (50-2000 Hz), got {mocap['frame_rate_hz']}")
+    return {k: v for k, v in mocap.items() if v is not None}
+
+
 def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
     """The hardware TOML's ``[hardware]`` table, validated: every missing device, unknown key,
     wrong type and unknown NatNet version is named before anything connects.
@@ -313,17 +363,7 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
     missing = sorted({"left", "right"} - set(netft))
     if missing:
         raise ConfigError(f"hardware.netft: no [hardware.netft.{missing[0]}] (both grips, left and right, need a sensor)")
-    mocap = _typed("hardware.mocap", top["mocap"], MOCAP_SPEC)
-    if mocap["system"] not in MOTION_CAPTURE:
-        raise ConfigError(f"hardware.mocap.system: unknown {mocap['system']!r}; known: {', '.join(MOTION_CAPTURE)}")
-    if mocap["natnet_version"] != "auto":
-        try:
-            parse_version(mocap["natnet_version"])
-        except ValueError as exc:
-            raise ConfigError(f"hardware.mocap.natnet_version: {exc}") from None
-    if mocap["up_axis"] not in ("y", "z"):
-        raise ConfigError(f"hardware.mocap.up_axis must be 'y' or 'z', got {mocap['up_axis']!r}")
-    mocap = {k: v for k, v in mocap.items() if v is not None}
+    mocap = _mocap_config(top["mocap"])
     ros = _typed("hardware.ros", top["ros"], ROS_SPEC)
     if not ros["url"].startswith(("ws://", "wss://")):
         raise ConfigError(f"hardware.ros.url must be a websocket address (ws://host:9090), got {ros['url']!r}")
@@ -414,7 +454,7 @@ class HardwareBackend(Backend):
         self._rot = {name: np.asarray(c.rotation_b, dtype=float) * c.sign for name, c in config.netft.items()}
         self.sensor_positions_b: dict[str, FloatArray] = {name: np.asarray(c.position_b, dtype=float) for name, c in config.netft.items()}
         m = {k: v for k, v in config.mocap.items() if k != "system"}
-        self.mocap: MotionCapture = MOTION_CAPTURE[config.mocap.get("system", "natnet")](clock=clock, **m)
+        self.mocap: MotionCapture = MOTION_CAPTURE[config.mocap.get("system", "natnet")][0](clock=clock, **m)
         self.robot = BaxterBase(clock=clock, **config.ros)
         self.tablet = Tablet(**config.tablet) if config.tablet else None
         self.arm = config.arm

@@ -25,9 +25,10 @@ apart here however unevenly they arrived, and a frame held up in delivery is as 
 A frame whose suffix cannot be read (a sender that stops after the rigid bodies) is stamped on
 arrival and counted in ``unstamped``; ``hardware check`` reports ``stamped_by``.
 
-Other systems (Motion Analysis Cortex SDK, Vicon, VRPN): implement :class:`MotionCapture`
-(``start``, ``stop``, ``latest``, ``drain``, ``stats_json``) and register it in
-:data:`MOTION_CAPTURE`. The ``motioncapture`` package (Vicon, Qualisys, OptiTrack, VRPN) fits
+Motion Analysis Cortex (the paper's motion capture) is :mod:`control.backends.hardware.cortex`.
+Other systems (Vicon, VRPN): implement :class:`MotionCapture` (``start``, ``stop``, ``latest``,
+``drain``, ``stats_json``) and register it in ``MOTION_CAPTURE``
+(:mod:`control.backends.hardware.backend`), with its configuration's fields. The ``motioncapture`` package (Vicon, Qualisys, OptiTrack, VRPN) fits
 behind that protocol where it is installed: poll its ``waitForNextFrame()`` on a thread and stamp
 each rigid body's pose.
 """
@@ -115,6 +116,21 @@ class MocapStats:
 
     def rate_hz(self) -> float:
         return rate_hz(self.frames, self.first_t, self.last_t)
+
+
+def next_frame(stats: MocapStats, last: int | None, frame: int) -> bool:
+    """Whether ``frame`` (after ``last``) is passed on: frames that skip count as dropped, one a
+    few behind the last is a reordered or repeated datagram (not passed on), one far behind is a
+    reset of the system's frame counter (a new take, a restart: counted and followed)."""
+    if last is not None:
+        if frame <= last:
+            if last - frame < FRAME_RESET_BACK:
+                stats.reordered += 1
+                return False
+            stats.resets += 1
+        else:
+            stats.dropped += frame - last - 1
+    return True
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -396,15 +412,8 @@ class NatNetClient:
         except ValueError:
             stats.malformed += 1
             return
-        last = self._last_frame
-        if last is not None:
-            if frame <= last:
-                if last - frame < FRAME_RESET_BACK:
-                    stats.reordered += 1  # a reordered or repeated datagram is never passed on
-                    return
-                stats.resets += 1  # Motive's frame counter began again: follow it
-            else:
-                stats.dropped += frame - last - 1
+        if not next_frame(stats, self._last_frame, frame):
+            return
         self._last_frame = frame
         if stamp is None:
             stats.unstamped += 1  # a sender without the frame suffix: its arrival time it is
@@ -429,9 +438,6 @@ class NatNetClient:
         with self._lock:
             self._latest = sample
             self._history.append(sample)
-
-
-MOTION_CAPTURE: dict[str, Callable[..., MotionCapture]] = {"natnet": NatNetClient}
 
 
 # The board as motion capture must see it in a co-manipulation lab: carried or on its rest at
