@@ -14,6 +14,11 @@ Baxter (the SDK's documented behaviour): each arm is in one of four states.
   ``/robot/limb/<side>/joint_command_timeout``) drops the arm to ``hold``.
 * ``position`` (POSITION_MODE, ``mode = 1``): the arm servoes to the commanded angles.
 
+The timeout runs on the robot's own clock, the simulation's (``now``, and the time each command
+arrived on it): a lab that falls behind the wall clock never times a command out that arrived in
+time, and a control process that stops sending is timed out on schedule. It is checked every
+physics tick (2 ms); Baxter checks it in its 1 kHz loop.
+
 Baxter's gravity compensation is a model: ``gravity_error`` (``comanip sitl --gravity-error``,
 0 by default) is the share of the true gravity torque it misses.
 

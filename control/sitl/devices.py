@@ -27,7 +27,9 @@ import socket
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
@@ -455,26 +457,109 @@ def _nan_to_null(value: Any) -> Any:
     return value
 
 
+# rosbridge_library's default queue for a publisher advertised without ``queue_size``.
+ROSBRIDGE_DEFAULT_QUEUE = 100
+STALLED_S = 0.01  # a message delivered this much past its time was held by a stall
+
+
+@dataclass
+class _Delivery:
+    due: float
+    topic: str
+    msg: dict[str, Any]
+    ws: Any = None  # a client's publish (None: a message from the robot to its subscribers)
+    kind: str = ""
+    ident: Any = None
+    dropped: bool = False
+
+
 class RosbridgeServer:
     """A rosbridge v2 websocket. ``on_publish(topic, type, msg)`` receives every accepted publish
     and may return an error text (sent back as a status error); ``publish(topic, msg)`` goes to
-    the subscribers of ``topic``."""
+    the subscribers of ``topic``.
 
-    def __init__(self, on_publish: Callable[[str, str, dict[str, Any]], str | None]) -> None:
+    Between the websocket and the robot, messages queue as rospy's publisher queues them (the
+    publisher rosbridge makes for each advertised topic): each client topic keeps at most its
+    advertised ``queue_size`` undelivered messages (rosbridge's default 100), the oldest dropped
+    first, and every message, both ways, arrives ``latency_s`` late (``comanip sitl
+    --ros-latency-ms``: an assumption, 1 ms, for rosbridge's JSON and a ROS hop on one machine).
+    ``stall(seconds)`` holds every delivery that long (the robot's side of the link stalled): what
+    a topic queued meanwhile is then delivered at once, in order, as rospy replays it."""
+
+    def __init__(self, on_publish: Callable[[str, str, dict[str, Any]], str | None], *, latency_s: float = 0.001) -> None:
         from websockets.sync.server import serve
 
         self.on_publish = on_publish
+        self.latency_s = latency_s
         self.refused: set[str] = set()
         self.lock = threading.Lock()
         self.connections: dict[Any, dict[str, Any]] = {}
         self.status_errors = 0
         self.received = 0
         self.latched: dict[str, str] = {}
+        self.queue: deque[_Delivery] = deque()  # every message in flight, in order (one latency: due in order)
+        self.pending: dict[tuple[int, str], deque[_Delivery]] = {}  # a client topic's undelivered publishes
+        self.ready = threading.Condition(self.lock)
+        self.stalled_until = 0.0
+        self.dropped = 0
+        self.delivered = 0
+        self.burst = 0  # the most publishes of one topic delivered together after a stall
+        self.held: dict[tuple[int, str], int] = {}
         self.server = serve(self._handle, LOOPBACK, 0, max_size=2**22)
         self.port = self.server.socket.getsockname()[1]
         self.url = f"ws://{LOOPBACK}:{self.port}"
+        self.running = True
         self.thread = threading.Thread(target=self.server.serve_forever, name="sitl-rosbridge", daemon=True)
         self.thread.start()
+        self.delivery = threading.Thread(target=self._deliver, name="sitl-rosbridge-delivery", daemon=True)
+        self.delivery.start()
+
+    def _enqueue(self, item: _Delivery, queue_size: int | None = None) -> None:
+        with self.lock:
+            self.queue.append(item)
+            if item.ws is not None:
+                pending = self.pending.setdefault((id(item.ws), item.topic), deque())
+                pending.append(item)
+                while len(pending) > max(1, queue_size or ROSBRIDGE_DEFAULT_QUEUE):
+                    pending.popleft().dropped = True  # rospy drops the oldest of a full queue
+                    self.dropped += 1
+            self.ready.notify()
+
+    def _deliver(self) -> None:
+        while self.running:
+            with self.lock:
+                now = time.monotonic()
+                wait = max(self.queue[0].due - now, self.stalled_until - now) if self.queue else 0.05
+                if wait > 0 or not self.queue:
+                    self.ready.wait(min(wait, 0.05) if wait > 0 else 0.05)
+                    continue
+                item = self.queue.popleft()
+                if item.ws is not None and not item.dropped:
+                    key = (id(item.ws), item.topic)
+                    pending = self.pending.get(key)
+                    if pending:
+                        pending.popleft()
+                    # Held past its time by a stall: it comes out with the rest of its topic's queue.
+                    self.held[key] = self.held.get(key, 0) + 1 if now - item.due > STALLED_S else 0
+                    self.burst = max(self.burst, self.held[key])
+            if item.dropped:
+                continue
+            if item.ws is None:
+                self._send_out(item.topic, item.msg)
+                continue
+            self.delivered += 1
+            error = self.on_publish(item.topic, item.kind, item.msg)
+            if error:
+                self._status(item.ws, f"publish on {item.topic}: {error}", item.ident)
+                continue
+            state = self.connections.get(item.ws, {})
+            if item.topic in state.get("latched", ()):
+                self.latched[item.topic] = json.dumps({"op": "publish", "topic": item.topic, "msg": item.msg})
+            self._send_out(item.topic, item.msg)  # as on a ROS topic: every subscriber, the publisher's own link too
+
+    def stall(self, seconds: float) -> None:
+        with self.lock:
+            self.stalled_until = time.monotonic() + seconds
 
     def _status(self, ws: Any, message: str, ident: Any = None) -> None:
         self.status_errors += 1
@@ -507,6 +592,9 @@ class RosbridgeServer:
                         self._status(ws, f"{op}: Unable to load the manifest for package {package}. Caused by: {package}", ident)
                         continue
                     state["advertised" if op == "advertise" else "subscribed"][topic] = kind
+                    if op == "advertise":
+                        size = m.get("queue_size")
+                        state.setdefault("queue_size", {})[topic] = size if isinstance(size, int) and not isinstance(size, bool) and size > 0 else None
                     if op == "advertise" and m.get("latch"):
                         state.setdefault("latched", set()).add(topic)
                     if op == "subscribe" and topic in self.latched:
@@ -528,14 +616,8 @@ class RosbridgeServer:
                     if not isinstance(msg, dict):
                         self._status(ws, f"publish on {topic}: msg must be an object", ident)
                         continue
-                    error = self.on_publish(str(topic), kind, msg)
-                    if error:
-                        self._status(ws, f"publish on {topic}: {error}", ident)
-                        continue
-                    # As on a ROS topic: every subscriber gets it, the publisher's own link too.
-                    if topic in state.get("latched", ()):
-                        self.latched[str(topic)] = json.dumps({"op": "publish", "topic": topic, "msg": msg})
-                    self.publish(str(topic), msg)
+                    item = _Delivery(time.monotonic() + self.latency_s, str(topic), msg, ws, kind, ident)
+                    self._enqueue(item, state.get("queue_size", {}).get(topic))
                 else:
                     self._status(ws, f"Unknown operation {op!r}", ident)
         except Exception:
@@ -543,8 +625,15 @@ class RosbridgeServer:
         finally:
             with self.lock:
                 self.connections.pop(ws, None)
+                for key in [k for k in self.pending if k[0] == id(ws)]:
+                    del self.pending[key]
+                    self.held.pop(key, None)
 
     def publish(self, topic: str, msg: dict[str, Any]) -> None:
+        """A message from the robot to ``topic``'s subscribers (after the link's latency)."""
+        self._enqueue(_Delivery(time.monotonic() + self.latency_s, topic, msg))
+
+    def _send_out(self, topic: str, msg: dict[str, Any]) -> None:
         text: str | None = None
         with self.lock:
             targets = [ws for ws, state in self.connections.items() if topic in state["subscribed"]]
@@ -564,9 +653,20 @@ class RosbridgeServer:
 
     def stats(self) -> dict[str, Any]:
         with self.lock:
-            return {"port": self.port, "connections": len(self.connections), "received": self.received, "status_errors": self.status_errors, "refused_types": sorted(self.refused)}
+            return {
+                "port": self.port,
+                "connections": len(self.connections),
+                "received": self.received,
+                "status_errors": self.status_errors,
+                "refused_types": sorted(self.refused),
+                "latency_ms": 1e3 * self.latency_s,
+                "delivered": self.delivered,
+                "dropped_from_queues": self.dropped,
+                "largest_burst_after_stall": self.burst,
+            }
 
     def close(self) -> None:
+        self.running = False
         self.drop_connections()
         self.server.shutdown()
         self.thread.join(timeout=2.0)

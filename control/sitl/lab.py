@@ -27,6 +27,8 @@ at once), each cleared by ``POST /clear``:
     term-worker           SIGTERM to it
     stall-worker:SECONDS  SIGSTOP to it, SIGCONT SECONDS later (a frozen or swapped-out process)
     starve-cpu:N          N busy processes beside it until cleared (a loaded machine)
+    stall-rosbridge:SECONDS  rosbridge's link to the robot holds every message that long, then
+                          delivers what each topic queued (its advertised queue_size) at once
     joint-states-stop     Baxter stops publishing the arms' joint states (head and grippers go on)
     null-effort           the arms' joint states carry null efforts (rosbridge's NaN)
     drop-websocket        every rosbridge connection is closed
@@ -103,6 +105,7 @@ FAULTS = (
     "term-worker",
     "stall-worker",
     "starve-cpu",
+    "stall-rosbridge",
 )
 # The control process's faults act on the process that showed the trial on the tablet (its pid
 # comes with the task, ``control_pid``).
@@ -144,13 +147,13 @@ def parse_fault(text: str) -> tuple[str, str | None, float | None]:
         raise ConfigError(f"--fault ignore-start:N needs a whole number, got {arg!r}")
     if name == "starve-cpu" and not (arg.isdigit() and 1 <= int(arg) <= 64):
         raise ConfigError(f"--fault starve-cpu:N needs a number of busy processes (1-64), got {arg!r}")
-    if name == "stall-worker":
+    if name in ("stall-worker", "stall-rosbridge"):
         try:
             stall = float(arg)
         except ValueError:
-            raise ConfigError(f"--fault stall-worker:SECONDS needs a number of seconds, got {arg!r}") from None
+            raise ConfigError(f"--fault {name}:SECONDS needs a number of seconds, got {arg!r}") from None
         if not 0.0 < stall <= 60.0:
-            raise ConfigError(f"--fault stall-worker:SECONDS must be within 0-60 s, got {arg!r}")
+            raise ConfigError(f"--fault {name}:SECONDS must be within 0-60 s, got {arg!r}")
     return name, arg or None, at
 
 
@@ -208,6 +211,7 @@ class SitlLab:
         server: dict[str, str] | None = None,
         base_watchdog_s: float = 0.5,
         gravity_error: float = 0.0,
+        ros_latency_s: float = 0.001,
     ) -> None:
         if arm_start not in ARM_STARTS:
             raise ConfigError(f"--arm-start: unknown {arm_start!r}; known: {', '.join(ARM_STARTS)}")
@@ -225,7 +229,9 @@ class SitlLab:
         if mocap not in MOCAP_SYSTEMS:
             raise ConfigError(f"--mocap: unknown {mocap!r}; known: {', '.join(MOCAP_SYSTEMS)}")
         self.mocap: NatNetServer | CortexServer = NatNetServer(version=natnet_version) if mocap == "natnet" else CortexServer()
-        self.ros = RosbridgeServer(self._on_publish)
+        if not 0.0 <= ros_latency_s <= 0.1:
+            raise ConfigError(f"--ros-latency-ms must be within 0-100 ms, got {1e3 * ros_latency_s:g}")
+        self.ros = RosbridgeServer(self._on_publish, latency_s=ros_latency_s)
         self.lock = threading.RLock()
         self.lab: SimLab | None = None
         self.leader: HumanLeader | None = None
@@ -234,6 +240,7 @@ class SitlLab:
         self.rest_target = 1.0
         self.rest_height = 0.0
         self.world_t = 0.0
+        self.sim_clock_s = 0.0  # the robot's own clock: the simulation's time, never reset
         self.pending: list[tuple[float | None, str, str | None]] = []  # (due monotonic or None = after go + s)
         self.after_go: list[tuple[float, str, str | None]] = []
         self.faults: list[FaultRecord] = []
@@ -351,7 +358,8 @@ class SitlLab:
         with self.lock:
             lab, leader, trial = self.lab, self.leader, self.task
         assert lab is not None
-        self.baxter.now = now
+        self.sim_clock_s += dt
+        self.baxter.now = self.sim_clock_s
         self.baxter.enabled = bool(self.flags["enabled"])
         self.baxter.stopped = bool(self.flags["stopped"])
         if trial is not None and not trial.ready and now >= trial.ready_at:
@@ -374,7 +382,7 @@ class SitlLab:
             world_points = np.array([[p[0] + m[0] * b[0] + m[1] * b[1] + m[2] * b[2], p[1] + m[3] * b[0] + m[4] * b[1] + m[5] * b[2], p[2] + m[6] * b[0] + m[7] * b[1] + m[8] * b[2]] for b in points])
             hands.append((np.array([world, world]), world_points))
         self._rest(lab, dt)
-        command = self.base.current(now) if self.baxter.enabled and not self.baxter.stopped else BaseTwist()
+        command = self.base.current(self.sim_clock_s) if self.baxter.enabled and not self.baxter.stopped else BaseTwist()
         lab.step(hands, command)
         self.ticks += 1
         self._publish(lab)
@@ -448,7 +456,9 @@ class SitlLab:
 
     # -- commands from rosbridge -----------------------------------------------------------
     def _on_publish(self, topic: str, kind: str, msg: dict[str, Any]) -> str | None:
-        now = time.monotonic()
+        # Baxter's command timeout and the base's watchdog run on the robot's own clock: the
+        # simulation's (a lab that falls behind the wall clock does not time its commands out).
+        now = self.sim_clock_s
         parts = topic.split("/")
         if kind == "baxter_core_msgs/JointCommand" and len(parts) == 5 and parts[1:3] == ["robot", "limb"] and parts[3] in SIDES and parts[4] == "joint_command":
             side = parts[3]
@@ -624,6 +634,8 @@ class SitlLab:
             self._signal_worker(name, arg)
         elif name == "starve-cpu" and arg:
             self._starve(int(arg))
+        elif name == "stall-rosbridge":
+            self.ros.stall(float(arg or 0.5))
         self.faults.append(FaultRecord(name, arg, now))
 
     def _signal_worker(self, name: str, arg: str | None) -> None:
