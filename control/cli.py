@@ -234,6 +234,7 @@ def register_sitl(sub: Any, bench_sub: Any) -> None:
     sitl.add_argument("--control-port", type=int, default=0, help="the control port (status, faults, tablet); 0 picks a free one")
     sitl.add_argument("--base-watchdog-s", type=float, default=0.5, help="the base driver's command watchdog: its last twist is followed this long (common drivers: 0.5-1.0 s)")
     sitl.add_argument("--ros-latency-ms", type=float, default=1.0, help="rosbridge's delay each way between the websocket and the robot (an assumption: 1 ms on one machine)")
+    sitl.add_argument("--torque-bandwidth-hz", type=float, default=25.0, help="Baxter's series-elastic actuators deliver torque through this first-order lag (an assumption: 25 Hz; 0: instant)")
     sitl.add_argument("--gravity-error", type=float, default=0.0, help="the share of the arms' gravity torque Baxter's own gravity model misses (0-0.5; it knows nothing of the F/T sensors)")
     sitl.add_argument("--server", default=None, help="a comanip server: the leader's 'done' goes to it as the operator's 'Trial done'")
     sitl.add_argument("--username", default="admin", help="with --server: the operator who reports 'done'")
@@ -269,6 +270,7 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
         base_watchdog_s=args.base_watchdog_s,
         gravity_error=args.gravity_error,
         ros_latency_s=args.ros_latency_ms / 1000.0,
+        torque_bandwidth_hz=args.torque_bandwidth_hz,
     )
     info = sitl.start()
     print(json.dumps(info) if args.json else f"SITL lab up: {info['hardware_config']} (control {info['control_url']}); Ctrl-C stops it", flush=True)

@@ -22,11 +22,23 @@ physics tick (2 ms); Baxter checks it in its 1 kHz loop.
 Baxter's gravity compensation is a model: ``gravity_error`` (``comanip sitl --gravity-error``,
 0 by default) is the share of the true gravity torque it misses.
 
-Position servoing and hold are a joint PD (3x the paper's stiffness, 2x its damping) with gravity
-compensation, within the effort limits; the SDK's own position controller is stiffer and not
-documented, so these gains are an assumption. Every applied torque is clamped to Baxter's effort
-limits (the motors can give no more); the largest *commanded* torque per joint is kept so a test
-can tell whether the client ever asked for more.
+Position servoing and hold: the set point moves to the commanded (or held) angles no faster than
+the SDK's joint position speed ratio (``set_joint_position_speed``, 0.3 by default) times each
+joint's top speed (Baxter's hardware specification: 2.0 rad/s at s0-e1, 4.0 at the wrists), and a
+stiff joint PD (10x the paper's stiffness, 3x its damping) with gravity compensation tracks it.
+Rethink documents neither its position controller's gains nor its stiffness, so these gains are
+an assumption. Measured in the SITL lab: 20 N pushed along the resting board moves it 4.9 mm
+against the held arms (15.2 mm with the earlier 3x stiffness and 2x damping).
+
+The series-elastic actuators deliver torque through a spring and their own torque loop: the
+applied torque follows the arm's demand (commanded torques, the gravity model, the position
+servo) through a first-order lag of ``torque_bandwidth_hz`` (``comanip sitl
+--torque-bandwidth-hz``, 25 Hz by default; 0: instant). Rethink publishes no bandwidth for
+Baxter's SEAs; 25 Hz is an assumption within the 10-30 Hz that series-elastic torque loops of
+this kind reach. Baxter's own collision-safety reflexes, which modify commands on an impact, are
+not modelled. Every applied torque is clamped to Baxter's effort limits (the motors can give no
+more); the largest *commanded* torque per joint is kept so a test can tell whether the client
+ever asked for more.
 
 The base: a ``geometry_msgs/Twist`` is followed until ``watchdog_s`` passes without a new one, then
 the base is commanded to zero (real base drivers have such a command timeout: 0.5 s by default,
@@ -51,12 +63,21 @@ DEFAULT_COMMAND_TIMEOUT_S = 0.2
 GRAVITY_SUPPRESS_WINDOW_S = 0.2
 TORQUE_MODE = 3
 POSITION_MODE = 1
+# Baxter's top joint speeds (rad/s, s0 s1 e0 e1 w0 w1 w2; Rethink's hardware specification) and
+# the SDK's default joint position speed ratio.
+MAX_JOINT_SPEED_RADPS = (2.0, 2.0, 2.0, 2.0, 4.0, 4.0, 4.0)
+POSITION_SPEED_RATIO = 0.3
+HOLD_KP_SCALE = 10.0
+HOLD_KD_SCALE = 3.0
+DEFAULT_TORQUE_BANDWIDTH_HZ = 25.0
 
 
 @dataclass
 class ArmSide:
     mode: str = "hold"
-    target: FloatArray = field(default_factory=lambda: np.zeros(7))
+    target: FloatArray = field(default_factory=lambda: np.zeros(7))  # the commanded (or held) angles
+    setpoint: FloatArray = field(default_factory=lambda: np.zeros(7))  # where the servo is now, on its way there
+    applied: FloatArray = field(default_factory=lambda: np.zeros(7))  # the actuators' torque (the SEA lag's state)
     torques: FloatArray = field(default_factory=lambda: np.zeros(7))
     last_command_t: float = -1e9
     timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S
@@ -69,16 +90,21 @@ class ArmSide:
 class SitlBaxter:
     """Both arms' command state; ``effort()`` is the lab's torque source (``SimLab.arm_effort``)."""
 
-    def __init__(self, arm: ArmConfig, gravity_error: float = 0.0) -> None:
+    def __init__(self, arm: ArmConfig, gravity_error: float = 0.0, *, dt_s: float = 0.002, torque_bandwidth_hz: float = DEFAULT_TORQUE_BANDWIDTH_HZ) -> None:
         """``gravity_error``: the share of the true gravity torque that Baxter's own gravity model
         misses (its model knows nothing of the F/T sensors and adapters at the wrists); the
-        controller's torques must make it up."""
+        controller's torques must make it up. ``dt_s``: the physics step (one ``effort`` call);
+        ``torque_bandwidth_hz``: the SEAs' torque lag (0: none)."""
         self.lock = threading.Lock()
         self.gravity_known = 1.0 - float(gravity_error)
         self.sides = {side: ArmSide() for side in SIDES}
         self.limits = np.array(BAXTER_EFFORT_LIMITS_NM)
-        self.kp_hold = np.array(arm.kp_nm_per_rad) * 3.0
-        self.kd_hold = np.array(arm.kd_nms_per_rad) * 2.0
+        self.kp_hold = np.array(arm.kp_nm_per_rad) * HOLD_KP_SCALE
+        self.kd_hold = np.array(arm.kd_nms_per_rad) * HOLD_KD_SCALE
+        self.dt_s = dt_s
+        self.max_step = np.array(MAX_JOINT_SPEED_RADPS) * POSITION_SPEED_RATIO * dt_s
+        self.torque_bandwidth_hz = torque_bandwidth_hz
+        self.lag = 1.0 - float(np.exp(-2.0 * np.pi * torque_bandwidth_hz * dt_s)) if torque_bandwidth_hz > 0 else 1.0
         self.enabled = True
         self.stopped = False
         self.now = 0.0
@@ -136,6 +162,8 @@ class SitlBaxter:
             if self._needs_hold:
                 for k, side in enumerate(self.sides.values()):
                     side.target = q[7 * k : 7 * k + 7].copy()
+                    side.setpoint = side.target.copy()
+                    side.applied = np.zeros(7)
                 self._needs_hold = False
             for k, side in enumerate(self.sides.values()):
                 sl = slice(7 * k, 7 * k + 7)
@@ -143,21 +171,27 @@ class SitlBaxter:
                     # Motor power off (the Rethink SDK wiki, "Robot State and EStop"): no torque,
                     # no gravity compensation, commands ignored; the arm falls.
                     side.mode = "off"
+                    side.applied = np.zeros(7)
                     tau[sl] = 0.0
                     continue
                 if side.mode == "off":  # enabled again: Baxter holds where the arm is
                     side.mode = "hold"
                     side.target = q[sl].copy()
+                    side.setpoint = side.target.copy()
                 elif side.mode in ("torque", "position") and t - side.last_command_t > side.timeout_s:
                     side.mode = "hold"  # the joint command timeout: position hold where it is
                     side.target = q[sl].copy()
+                    side.setpoint = side.target.copy()
                 if side.mode == "torque":
-                    out = side.torques.copy()
+                    side.setpoint = q[sl].copy()  # a later position command starts from here
+                    demand = side.torques.copy()
                     if t - side.suppress_t > GRAVITY_SUPPRESS_WINDOW_S:
-                        out += self.gravity_known * gravity[sl]
+                        demand += self.gravity_known * gravity[sl]
                 else:
-                    out = self.kp_hold * (side.target - q[sl]) - self.kd_hold * qd[sl] + self.gravity_known * gravity[sl]
-                tau[sl] = np.clip(out, -self.limits, self.limits)
+                    side.setpoint = side.setpoint + np.clip(side.target - side.setpoint, -self.max_step, self.max_step)
+                    demand = self.kp_hold * (side.setpoint - q[sl]) - self.kd_hold * qd[sl] + self.gravity_known * gravity[sl]
+                side.applied = side.applied + self.lag * (np.clip(demand, -self.limits, self.limits) - side.applied)
+                tau[sl] = side.applied
         return tau
 
     def stats(self) -> dict[str, object]:

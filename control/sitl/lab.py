@@ -74,7 +74,7 @@ from control.config import GRAVITY_MPS2, LabConfig
 from control.errors import ConfigError
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
-from control.sitl.baxter import SIDES, SitlBase, SitlBaxter
+from control.sitl.baxter import DEFAULT_TORQUE_BANDWIDTH_HZ, SIDES, SitlBase, SitlBaxter
 from control.sitl.devices import CortexServer, NatNetServer, NetFTBox, RosbridgeServer
 from control.tasks import Task, make_task
 from control.trial import trial_streams
@@ -212,6 +212,7 @@ class SitlLab:
         base_watchdog_s: float = 0.5,
         gravity_error: float = 0.0,
         ros_latency_s: float = 0.001,
+        torque_bandwidth_hz: float = DEFAULT_TORQUE_BANDWIDTH_HZ,
     ) -> None:
         if arm_start not in ARM_STARTS:
             raise ConfigError(f"--arm-start: unknown {arm_start!r}; known: {', '.join(ARM_STARTS)}")
@@ -222,7 +223,9 @@ class SitlLab:
         self.rng = np.random.default_rng(seed)
         if not 0.0 <= gravity_error <= 0.5:
             raise ConfigError(f"--gravity-error must be within 0-0.5 (a share of the gravity torque), got {gravity_error}")
-        self.baxter = SitlBaxter(self.config.arm, gravity_error)
+        if not 0.0 <= torque_bandwidth_hz <= 1000.0:
+            raise ConfigError(f"--torque-bandwidth-hz must be within 0-1000 Hz (0: instant), got {torque_bandwidth_hz}")
+        self.baxter = SitlBaxter(self.config.arm, gravity_error, dt_s=self.config.physics.dt_s, torque_bandwidth_hz=torque_bandwidth_hz)
         self.base = SitlBase(base_watchdog_s)
         rate = self.config.sensors.ft_rate_hz
         self.boxes = {side: NetFTBox(side, rng=self.rng, rate_hz=rate) for side in SIDES}

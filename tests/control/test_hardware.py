@@ -375,6 +375,9 @@ class Lab:
             },
             "mocap": {"system": "natnet", "host": "127.0.0.1", "command_port": self.mocap.port, "rigid_body_id": 1},
             "ros": {"url": self.ros.url},
+            # No timing probe before a trial: its verdict on this machine is not these tests'
+            # subject (test_the_loops_timing_before_a_trial_sizes_the_timeout_or_refuses_it gives it timings).
+            "timing": {"probe_s": 0.0},
             **overrides,
         }
 
@@ -491,7 +494,7 @@ def test_dry_run_reads_every_sensor_and_commands_nothing(lab: Lab, tmp_path: Pat
 
 
 def test_loop_timing_counts_a_tick_over_half_a_millisecond_late_as_a_miss() -> None:
-    from control.backends.hardware.loop import loop_timing
+    from control.backends.hardware.timing import loop_timing
 
     timing = loop_timing([0.0001] * 480 + [0.0006] * 20, 1.0)
     assert timing["misses"] == 20
@@ -729,6 +732,34 @@ def test_a_hardware_trial_does_not_start_or_go_on_without_its_safety_monitor(lab
     finally:
         backend.disconnect()
     assert backend.monitor is None
+
+
+def test_the_loops_timing_before_a_trial_sizes_the_timeout_or_refuses_it(lab: Lab, monkeypatch: pytest.MonkeyPatch) -> None:
+    from control.backends.hardware import backend as hw
+
+    backend = HardwareBackend(hardware_config({**lab.config(), "bias_at_start": False, "timing": {"probe_s": 0.5, "timeout_missed_cycles": 25}}))
+    backend.connect()
+    try:
+        wait_for(lambda: backend.mocap.latest() is not None and backend.robot.arm_state()[0] is not None)
+        probed: list[float] = []
+        late = [0.0001] * 250  # 25 cycles of 2.1 ms: 52.5 ms
+        monkeypatch.setattr(hw, "probe_loop", lambda seconds: probed.append(seconds) or late)
+        backend.prepare({"trial_id": "t"})
+        assert probed == [0.5]
+        assert backend.robot.active_timeout_s == pytest.approx(0.0525)
+        late[:] = [0.0004] * 250  # a machine waking the loop 0.4 ms late (no miss): 25 cycles of 2.4 ms
+        backend.prepare({"trial_id": "t2"})
+        assert backend.robot.active_timeout_s == pytest.approx(0.06)
+        assert backend.robot.timeout_seen["left"][0] == pytest.approx(0.06)  # published and read back
+        assert backend.status()["timing_before_trial"]["joint_command_timeout_s"] == pytest.approx(0.06)
+        late[:] = [0.0001] * 235 + [0.004] * 15  # 30 misses a second, over the budget of 25
+        with pytest.raises(DeviceError, match=r"deadline misses a second, budget 25\): this machine cannot keep the loop now; no trial"):
+            backend.prepare({"trial_id": "t3"})
+        late[:] = [0.0] * 250
+        backend.prepare({"trial_id": "t4"})  # quiet again: 25 cycles of 2 ms, the 50 ms floor
+        assert backend.robot.active_timeout_s == pytest.approx(0.05)
+    finally:
+        backend.disconnect()
 
 
 def test_a_dry_run_needs_no_safety_monitor(lab: Lab) -> None:

@@ -63,7 +63,7 @@ def test_rosbridge_queues_each_topic_as_its_publisher_was_advertised_and_replays
 
 
 def test_baxters_command_timeout_runs_on_the_robots_clock() -> None:
-    baxter = SitlBaxter(ArmConfig())
+    baxter = SitlBaxter(ArmConfig(), torque_bandwidth_hz=0.0)
     baxter.set_timeout("left", 0.05)
     baxter.set_timeout("right", 0.05)
     q, qd, g = np.zeros(14), np.zeros(14), np.zeros(14)
@@ -106,3 +106,29 @@ def test_a_lab_that_falls_behind_the_wall_clock_does_not_time_out_a_command_that
         assert lab.baxter.modes() == {"left": "hold", "right": "hold"}
     finally:
         lab.stop()
+
+
+def test_baxters_actuators_lag_the_torque_demand_and_position_moves_keep_the_sdks_speed_ratio() -> None:
+    from control.sitl.baxter import MAX_JOINT_SPEED_RADPS, POSITION_MODE, POSITION_SPEED_RATIO
+
+    dt = 0.002
+    q, qd, g = np.zeros(14), np.zeros(14), np.zeros(14)
+    instant = SitlBaxter(ArmConfig(), dt_s=dt, torque_bandwidth_hz=0.0)
+    lagged = SitlBaxter(ArmConfig(), dt_s=dt, torque_bandwidth_hz=25.0)
+    for baxter in (instant, lagged):
+        baxter.now = 0.0
+        baxter.effort(q, qd, g)
+        baxter.command("left", TORQUE_MODE, [10.0] * 7, 0.0)
+    assert instant.effort(q, qd, g)[0] == 10.0
+    first = lagged.effort(q, qd, g)[0]
+    assert first == np.float64(10.0 * (1.0 - np.exp(-2.0 * np.pi * 25.0 * dt)))  # a first-order lag's first step
+    for _ in range(round(1.0 / (2.0 * np.pi * 25.0) / dt) - 1):  # one time constant (6.4 ms)
+        tau = lagged.effort(q, qd, g)[0]
+    assert 5.5 < tau < 7.0  # about 63 %
+    # A position command 0.5 rad away: the servo's set point moves at 0.3 x 2.0 rad/s.
+    instant.command("left", POSITION_MODE, [0.5] + [0.0] * 6, 0.0)
+    for _ in range(100):
+        instant.effort(q, qd, g)
+    step = MAX_JOINT_SPEED_RADPS[0] * POSITION_SPEED_RATIO * dt
+    np.testing.assert_allclose(instant.sides["left"].setpoint[0], 100 * step)
+    assert instant.sides["left"].setpoint[0] < 0.5

@@ -55,10 +55,15 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     [hardware.ros]
     url = "ws://192.168.1.30:9090"
     base_topic = "/cmd_vel"
-    joint_command_timeout_s = 0.05
+    joint_command_timeout_s = 0.05       # the floor: each trial's is sized from the loop's timing ([hardware.timing])
     robot_state_max_age_s = 0.2          # /robot/state older than this (or never) is a fault
     command_max_age_s = 0.002            # a torque command older than this is not sent
     gap_margin_s = 0.01                  # commands further apart than the timeout less this: a fault
+
+    [hardware.timing]                    # see control/backends/hardware/timing.py
+    probe_s = 0.5                        # 2 ms ticks paced before each trial: over the miss budget, no trial
+    timeout_missed_cycles = 10           # Baxter's timeout: this many of the loop's p99 cycles, at least the floor
+    timeout_max_s = 0.1                  # a machine that would need a longer timeout: no trial
 
     [hardware.arm_safety]                # see control/backends/hardware/arms.py
     torque_cap_nm = [22, 31, 10, 15, 5, 9, 6]   # s0 s1 e0 e1 w0 w1 w2: chosen for a person
@@ -116,6 +121,7 @@ from control.backends.hardware.mocap import MotionCapture, NatNetClient, board_p
 from control.backends.hardware.netft import DeviceError, NetFTCalibration, NetFTDriver
 from control.backends.hardware.ros import BaxterBase
 from control.backends.hardware.safety_monitor import MonitorLink, SafetyMonitorConfig, spawn
+from control.backends.hardware.timing import TimingConfig, command_timeout, loop_timing, probe_loop
 from control.backends.hardware.watchdog import load_result as load_watchdog
 from control.backends.hardware.watchdog import refusal as watchdog_refusal
 from control.config import ArmConfig
@@ -236,6 +242,7 @@ MONITOR_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "ready_timeout_s": (NUMBER, 10.0),
 }
 REALTIME_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"scheduler": (str, "fifo"), "priority": (int, 40), "lock_memory": (bool, True), "cpu": (int, -1)}
+TIMING_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"probe_s": (NUMBER, 0.5), "timeout_missed_cycles": (int, 10), "timeout_max_s": (NUMBER, 0.1)}
 HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "netft": (dict, REQUIRED),
     "mocap": (dict, REQUIRED),
@@ -244,6 +251,7 @@ HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "tablet": (dict, None),
     "safety_monitor": (dict, {}),
     "realtime": (dict, {}),
+    "timing": (dict, {}),
     "dry_run": (bool, False),
     "base_offset_b": (list, [1.05, 0.0, 0.0]),
     "base_yaw_rel_rad": (NUMBER, math.pi),
@@ -292,6 +300,7 @@ class HardwareConfig:
     odom_topic: str = "/odom"
     base_watchdog_max_s: float = 0.6
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
     # The TOML this came from (its base watchdog measurement lies beside it).
     source: str | None = None
 
@@ -379,6 +388,7 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         rate_hz=float(monitor_values["rate_hz"]),
         ready_timeout_s=float(monitor_values["ready_timeout_s"]),
     )
+    timing = _typed("hardware.timing", top["timing"], TIMING_SPEC)
     ox, oy, oz = _vector("hardware.base_offset_b", top["base_offset_b"], 3)
     stale = float(top["stale_joints_s"])
     if not stale > 0:
@@ -398,6 +408,7 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         odom_topic=top["odom_topic"],
         base_watchdog_max_s=float(top["base_watchdog_max_s"]),
         realtime=RealtimeConfig(**_typed("hardware.realtime", top["realtime"], REALTIME_SPEC)),
+        timing=TimingConfig(probe_s=float(timing["probe_s"]), timeout_missed_cycles=int(timing["timeout_missed_cycles"]), timeout_max_s=float(timing["timeout_max_s"])),
     )
 
 
@@ -472,6 +483,7 @@ class HardwareBackend(Backend):
         self.monitor: MonitorLink | None = None
         # What the control process got of real-time scheduling (control/runtime/realtime.py).
         self.realtime: dict[str, Any] = {"scheduler": "not asked (only the control process itself asks)"}
+        self.timing: dict[str, Any] | None = None  # the loop probe before the last trial, and the timeout it sized
 
     def clock(self) -> float:
         return time.monotonic() - self.t0
@@ -547,8 +559,14 @@ class HardwareBackend(Backend):
         pose_problem = board_pose_problem(self.mocap.latest())
         if pose_problem is not None:
             raise DeviceError(pose_problem)
+        # How well this machine keeps the 2 ms loop now, and Baxter's command timeout sized from it.
+        timing = loop_timing(probe_loop(self.config.timing.probe_s), self.config.timing.probe_s)
+        timeout, refused = command_timeout(timing, self.robot.joint_command_timeout_s, self.config.timing)
+        self.timing = {**timing, "joint_command_timeout_s": round(timeout, 4)}
+        if refused is not None:
+            raise DeviceError(refused)
         if not self.dry_run:
-            self.robot.set_command_timeout()
+            self.robot.set_command_timeout(timeout)
         refused = watchdog_refusal(self.config.source, self.config.base_watchdog_max_s)
         if refused is not None and not self.dry_run:
             raise DeviceError(refused)
@@ -718,6 +736,7 @@ class HardwareBackend(Backend):
             "safety_monitor": None if self.monitor is None else {"address": list(self.monitor.address), "armed": self.monitor.armed, "fired": self.monitor.fired},
             "base_watchdog": load_watchdog(self.config.source) or "unmeasured (comanip hardware check --watchdog)",
             "realtime": self.realtime,
+            "timing_before_trial": self.timing,
             "ros": {
                 "connected": robot.client.connected,
                 "lost_reason": robot.client.lost_reason,

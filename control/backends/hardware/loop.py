@@ -14,13 +14,11 @@ import gc
 import time
 from typing import Any
 
-import numpy as np
-
 from control.backends.hardware.backend import HardwareBackend, HardwareConfig
 from control.backends.hardware.mocap import board_pose_problem
 from control.backends.hardware.netft import DeviceError
+from control.backends.hardware.timing import Pacer, loop_timing
 from control.pipeline import FollowerPipeline
-from control.runtime import messages as m
 
 
 def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: float, rate_hz: float = 500.0, *, stop_on_safety: bool = True) -> dict[str, Any]:
@@ -88,32 +86,6 @@ def _tick_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: fl
     return ticks, misses, longest, fault
 
 
-# The control loop's period, the lateness that counts as a missed deadline, and the budget of
-# misses in a second beyond which a trial is stopped (as the worker's, control/runtime/worker.py).
-LOOP_DT_S = 0.002
-MISS_TOLERANCE_S = float(m.Configure.model_fields["miss_tolerance_s"].default)
-MISS_BUDGET_PER_S = int(m.Configure.model_fields["miss_budget_per_s"].default)
-
-
-def loop_timing(lateness: list[float], seconds: float) -> dict[str, Any]:
-    """What rate a 2 ms loop kept, from each tick's lateness past its deadline (s)."""
-    if not lateness or seconds <= 0:
-        return {"ticks": 0}
-    late = np.array(lateness)
-    misses = int(np.sum(late > MISS_TOLERANCE_S))
-    per_s = misses / seconds
-    return {
-        "ticks": int(late.size),
-        "rate_hz": round(late.size / seconds, 1),
-        "late_p99_ms": round(float(np.percentile(late, 99)) * 1000.0, 3),
-        "late_max_ms": round(float(late.max()) * 1000.0, 3),
-        "misses": misses,
-        "misses_per_s": round(per_s, 1),
-        "within_budget": per_s <= MISS_BUDGET_PER_S,
-        "note": f"a trial is stopped at more than {MISS_BUDGET_PER_S} misses (a tick over {1000 * MISS_TOLERANCE_S:g} ms late) in a second",
-    }
-
-
 def preflight(config: HardwareConfig, seconds: float = 2.0) -> dict[str, Any]:
     """``comanip hardware check``: connect in dry run, read every device for ``seconds``, report."""
     backend = HardwareBackend(config, dry_run=True)
@@ -132,20 +104,13 @@ def preflight(config: HardwareConfig, seconds: float = 2.0) -> dict[str, Any]:
         last_joint_t = None
         # Read at the loop's own 2 ms deadlines, so the check also says what rate this machine
         # keeps now (each tick's lateness, as the worker's deadline budget counts it).
-        deadline = time.perf_counter()
+        pacer = Pacer()
         while time.monotonic() < end:
             obs = backend.read()
             if obs.joints is not None and obs.joints.t != last_joint_t:
                 joint_updates += 1
                 last_joint_t = obs.joints.t
-            deadline += LOOP_DT_S
-            delay = deadline - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            late = time.perf_counter() - deadline
-            lateness.append(late)
-            if late > MISS_TOLERANCE_S:
-                deadline = time.perf_counter()  # re-anchored, as the worker does
+            lateness.append(pacer.tick())
         obs = backend.read()
     except DeviceError as exc:
         out["error"] = str(exc)

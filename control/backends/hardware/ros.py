@@ -333,6 +333,7 @@ class BaxterBase:
         # this link set it (then it is put back to Baxter's default on the way out).
         self.timeout_seen: dict[str, tuple[float, float]] = {}
         self._timeout_set = False
+        self.active_timeout_s = self.joint_command_timeout_s  # the timeout set for this trial (the floor until one is)
         self._twist_head = f'{{"op":"publish","topic":{json.dumps(self.base_topic)},"msg":'
 
     def start(self, *, read_only: bool = False, set_timeout: bool = True) -> None:
@@ -404,6 +405,7 @@ class BaxterBase:
             DeviceError: it did not come back within ``verify_s``.
         """
         value = float(self.joint_command_timeout_s if timeout_s is None else timeout_s)
+        self.active_timeout_s = value
         sent = self.clock()
         for side in SIDES:
             self.client.publish(self._timeout_topic[side], {"data": value})
@@ -444,12 +446,12 @@ class BaxterBase:
             raise DeviceError(c.lost_reason or "rosbridge is not connected")
         if c.errors:
             raise DeviceError(c.errors[0])
-        limit = self.joint_command_timeout_s - self.gap_margin_s
+        limit = self.active_timeout_s - self.gap_margin_s
         for side, topic in self._command_topic.items():
             gap = c.send_gap(topic)
             if gap > limit:
                 raise DeviceError(
-                    f"{side} arm's joint commands went out {1000 * gap:.0f} ms apart (Baxter's joint_command_timeout {1000 * self.joint_command_timeout_s:.0f} ms, "
+                    f"{side} arm's joint commands went out {1000 * gap:.0f} ms apart (Baxter's joint_command_timeout {1000 * self.active_timeout_s:.0f} ms, "
                     f"less {1000 * self.gap_margin_s:.0f} ms margin): the arm may have dropped to position hold"
                 )
         if self.non_finite_detail is not None:

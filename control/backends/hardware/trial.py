@@ -263,7 +263,7 @@ def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realti
         hardware = worker.hardware
         status = hardware.status() if hardware is not None else {}
         gaps = [] if hardware is None else [g for topic, values in hardware.robot.client.send_gaps.items() if topic.endswith("/joint_command") for g in values]
-        timeout_ms = 1000.0 * float(hardware.robot.joint_command_timeout_s) if hardware is not None else None
+        timeout_ms = 1000.0 * float(hardware.robot.active_timeout_s) if hardware is not None else None
         misses = worker.deadline_misses
         ticks = len(tick_s)
     finally:
