@@ -743,7 +743,12 @@ def test_the_loops_timing_before_a_trial_sizes_the_timeout_or_refuses_it(lab: La
         wait_for(lambda: backend.mocap.latest() is not None and backend.robot.arm_state()[0] is not None)
         probed: list[float] = []
         late = [0.0001] * 250  # 25 cycles of 2.1 ms: 52.5 ms
-        monkeypatch.setattr(hw, "probe_loop", lambda seconds: probed.append(seconds) or late)
+
+        def probe(seconds: float) -> list[float]:
+            probed.append(seconds)
+            return late
+
+        monkeypatch.setattr(hw, "probe_loop", probe)
         backend.prepare({"trial_id": "t"})
         assert probed == [0.5]
         assert backend.robot.active_timeout_s == pytest.approx(0.0525)
