@@ -758,7 +758,7 @@ def test_baxters_gravity_model_misses_what_the_lab_says_and_powered_off_arms_get
     gravity = np.linspace(1.0, 14.0, 14)
     q, qd = np.zeros(14), np.zeros(14)
     for error in (0.0, 0.2):
-        baxter = SitlBaxter(ArmConfig(), gravity_error=error)
+        baxter = SitlBaxter(ArmConfig(), gravity_error=error, torque_bandwidth_hz=0.0)  # the SEAs' lag: test_sitl_devices.py
         baxter.effort(q, qd, gravity)  # the first call holds where the arms are
         for side in ("left", "right"):
             assert baxter.command(side, 3, [0.5] * 7, 0.0) is None
