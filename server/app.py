@@ -28,18 +28,21 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from control.errors import ConfigError
 from server import __version__
 from server.api.body_guard import BodyGuard
+from server.api.deps import bearer_token_valid
 from server.api.routes import auth, live, pages, participant, protocol, studies
 from server.core import datadir
 from server.core.config import Settings, get_settings
 from server.core.datadir import DataDirLock
 from server.core.db import Database
 from server.core.estop import EstopGate
+from server.core.estop_journal import JOURNAL
 from server.core.security import Signer, hash_password, load_secret_key
 from server.core.throttle import SignInThrottle
 from server.crud import audit
 from server.crud import studies as study_crud
 from server.crud.errors import ProtocolViolation
 from server.crud.trials import TrialService
+from server.estop_listener import EstopListener
 from server.live import LiveHub
 from server.models import Operator
 from server.runner import NoRobot, SupervisedRunner, TrialOutcome, TrialRunner
@@ -174,8 +177,12 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
             # The password itself goes to the file only (readable by this account), never to a log.
             log.warning("created operator 'admin'; its password is in %s (readable by you only)", settings.data_dir / "admin_password")
         service = TrialService(database, NoRobot(), site=settings.site)
+        service.attach_journal(settings.data_dir / JOURNAL)
         recovered = service.recover()
         latch = service.load_estop_latch()
+        unaudited = service.reconcile_journal()
+        if unaudited:
+            log.warning("%d E-STOP journal entries had no audit row (the database could not take them before the last stop): audited now", unaudited)
         if latch["latched"]:
             log.warning("an E-STOP is latched (%s by %s: %s): no trial starts until an operator resets it", latch["at"], latch["by"], latch["reason"])
         if recovered:
@@ -200,13 +207,36 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
                 app.state.control_error = str(exc)
                 log.error("the control process did not start: %s", exc)
 
+        listener: EstopListener | None = None
+        if settings.estop_listener:
+            signer: Signer = app.state.signer
+
+            def record(actor: str, reason: str, error: str | None) -> dict[str, Any]:
+                answer = service.record_estop(actor, reason, error)
+                hub.changed()  # every open console shows the latch (as a write through the application does)
+                return answer
+
+            listener = EstopListener(
+                settings.host,
+                settings.estop_port,
+                gate=app.state.estop_gate,
+                send=service.send_estop,
+                record=record,
+                signed_in=lambda headers: bearer_token_valid(signer, headers),
+                console_ports=[settings.port],
+            )
+            app.state.estop_url = listener.start()
         starter = threading.Thread(target=start_control, name="control-start", daemon=True)
         starter.start()
         try:
             yield
         finally:
             starter.join(timeout=60.0)
+            if listener is not None:
+                listener.close()
             service.runner.shutdown()
+            if service.audits is not None:
+                service.audits.close()
             database.engine.dispose()
             lock.release()
 
@@ -219,7 +249,8 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         redoc_url=None,
     )
     app.state.hub = hub
-    app.state.estop_gate = EstopGate(settings.estop_networks, settings.trusted_proxies, settings.estop_rate)
+    app.state.estop_gate = EstopGate(settings.estop_networks, settings.trusted_proxies, settings.estop_rate, settings.estop_rate_total)
+    app.state.estop_url = None
     app.state.sign_in_throttle = SignInThrottle(settings.login_rate_per_user, settings.login_rate_per_address)
     app.add_middleware(AnnounceChanges, hub=hub)
     app.add_middleware(BodyGuard)  # outermost: nothing reads a body it has not bounded

@@ -327,6 +327,8 @@ def serve_command(args: argparse.Namespace) -> None:
     from server.core.config import get_settings
 
     settings = get_settings()
+    # Where it serves (the E-STOP listener sits on the same host and takes presses from these pages).
+    settings = settings.model_copy(update={"host": args.host or settings.host, "port": args.port or settings.port})
     if args.fast:
         settings = settings.model_copy(update={"realtime": False})
     from server.core.datadir import DataDirLock
@@ -336,7 +338,7 @@ def serve_command(args: argparse.Namespace) -> None:
         probe.acquire()
         probe.release()
     # proxy_headers off: the caller is the TCP peer; X-Forwarded-For counts only from settings.trusted_proxies.
-    uvicorn.run(create_app(settings), host=args.host or settings.host, port=args.port or settings.port, log_level="info", proxy_headers=False)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info", proxy_headers=False)
 
 
 def _database() -> Any:

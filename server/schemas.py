@@ -264,8 +264,8 @@ class ParticipantLink(TypedDict):
 
 class ControlStatus(TypedDict, total=False):
     """The control process: whether it runs, its state, controller and trial, its 3D view's port,
-    deadline misses and crashes, this server's site, the E-STOP latch and trial ends waiting to
-    be stored."""
+    deadline misses and crashes, this server's site, the E-STOP latch, the E-STOP listener's
+    address and trial ends waiting to be stored."""
 
     backend: str
     running: bool
@@ -277,6 +277,7 @@ class ControlStatus(TypedDict, total=False):
     crashes: list[Any]
     site: str
     estop: dict[str, Any]
+    estop_url: str | None
     trial_ends_pending: list[dict[str, str]]
 
 

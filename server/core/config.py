@@ -50,6 +50,9 @@ class Settings(BaseSettings):
     login_rate_per_user: str = Field(default="5/minute", description="failed sign-ins allowed per username (a moving window); past it 429")
     login_rate_per_address: str = Field(default="30/minute", description="failed sign-ins allowed per caller address; past it 429")
     estop_rate: str = Field(default="10/second", description="how often one caller may press E-STOP (the limits library's notation, e.g. '10/second'); past it the robot still stops")
+    estop_rate_total: str = Field(default="20/second", description="how often all callers together may press E-STOP (latched and audited); past it the robot still stops")
+    estop_listener: bool = Field(default=True, description="serve E-STOP on a listener of its own (threads beside the application: nothing the server does can slow it)")
+    estop_port: int = Field(default=0, ge=0, le=65535, description="the E-STOP listener's port on host (0: a free one, shown in GET /api/control as estop_url); fix it for a foot pedal or a script")
 
     @field_validator("estop_networks", "trusted_proxies")
     @classmethod
@@ -59,7 +62,7 @@ class Settings(BaseSettings):
         networks(value)
         return value
 
-    @field_validator("estop_rate", "login_rate_per_user", "login_rate_per_address")
+    @field_validator("estop_rate", "estop_rate_total", "login_rate_per_user", "login_rate_per_address")
     @classmethod
     def _rate(cls, value: str) -> str:
         from limits import parse

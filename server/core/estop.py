@@ -9,7 +9,9 @@ unless that peer is one of the ``trusted_proxies``, whose ``X-Forwarded-For`` is
 address just before the first trusted hop). Each caller may press it ``estop_rate`` times (for
 example ``10/second``); past that the robot is still told to stop (the message is small and
 stopping twice is stopping), but the press is answered 429 and not audited again (a flood must
-not fill the audit log).
+not fill the audit log); all callers together may press it ``estop_rate_total`` times. A press
+from a browser page (an ``Origin`` header) stops only from this server's own console
+(:func:`origin_allowed`).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import ipaddress
 import json
 import time
 from collections.abc import AsyncIterator, Sequence
-from urllib.parse import parse_qs
+from urllib.parse import parse_qs, urlsplit
 
 from limits import parse as parse_rate
 from limits.storage import MemoryStorage
@@ -113,13 +115,34 @@ async def read_some(chunks: AsyncIterator[bytes], limit: int = MAX_BODY) -> byte
     return bytes(out[:limit])
 
 
-class EstopGate:
-    """Who may press E-STOP without signing in, and how often each caller may."""
+def origin_allowed(origin: str | None, host_header: str | None, console_ports: Sequence[int]) -> bool:
+    """Whether a press carrying ``Origin`` may stop the robot: none (a hardware button, a script,
+    a foot pedal) or a page of this server's own console: the same host name as this request's
+    ``Host`` and one of the console's ports. Any other page the lab's browser shows is refused
+    (a ``no-cors`` fetch or a ``text/plain`` form from another origin would otherwise latch it)."""
+    if origin is None:
+        return True
+    parsed = urlsplit(origin.strip())
+    if parsed.scheme not in ("http", "https") or not parsed.hostname or not host_header:
+        return False
+    try:
+        port = parsed.port or (443 if parsed.scheme == "https" else 80)
+        host = urlsplit("//" + host_header.strip()).hostname
+    except ValueError:
+        return False
+    return host is not None and parsed.hostname.lower() == host.lower() and port in console_ports
 
-    def __init__(self, allowed: Sequence[str], trusted_proxies: Sequence[str], rate: str) -> None:
+
+class EstopGate:
+    """Who may press E-STOP without signing in, from which pages, and how often: each caller
+    ``rate``, and all callers together ``total_rate`` (presses past either still stop the robot;
+    they are answered 429 and neither latched nor audited again)."""
+
+    def __init__(self, allowed: Sequence[str], trusted_proxies: Sequence[str], rate: str, total_rate: str = "20/second") -> None:
         self.allowed = networks(allowed)
         self.trusted = networks(trusted_proxies)
         self.rate = parse_rate(rate)
+        self.total_rate = parse_rate(total_rate)
         self.limiter = MovingWindowRateLimiter(MemoryStorage())
 
     def caller(self, peer: str | None, forwarded_for: str | None) -> str:
@@ -129,9 +152,9 @@ class EstopGate:
         return signed_in or within(caller, self.allowed)
 
     def take(self, caller: str) -> bool:
-        """Count one press; False when the caller is over its rate."""
-        return bool(self.limiter.hit(self.rate, "estop", caller))
+        """Count one press; False when the caller, or all callers together, are over their rate."""
+        return bool(self.limiter.hit(self.rate, "estop", caller)) and bool(self.limiter.hit(self.total_rate, "estop-total"))
 
     def retry_after_s(self, caller: str) -> int:
-        reset, _remaining = self.limiter.get_window_stats(self.rate, "estop", caller)
+        reset = max(self.limiter.get_window_stats(self.rate, "estop", caller)[0], self.limiter.get_window_stats(self.total_rate, "estop-total")[0])
         return max(1, int(reset - time.time()) + 1)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import uuid
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
 from server.core.db import Database
+from server.core.estop_journal import AuditQueue, EstopJournal
 from server.core.text import fit as fit_text
 from server.crud import audit
 from server.crud import participants as parts
@@ -31,6 +33,7 @@ from server.protocol.studies import PRACTICE_DIRECTIONS
 from server.runner import RunnerError, TrialOutcome, TrialRequest, TrialRunner
 
 log = logging.getLogger(__name__)
+RESET_AUDIT_WAIT_S = 5.0  # a reset waits this long for the presses' audit rows to be written
 START_WAIT_S = 2.0  # how long a start waits for another start to finish
 END_RETRY_S = 2.0  # how often a trial's end that could not be stored is tried again
 REASON_CHARS = 500  # TrialAttempt.reason's column
@@ -78,6 +81,8 @@ class TrialService:
         self._pending: dict[str, tuple[TrialOutcome, str]] = {}
         self._pending_lock = threading.Lock()
         self._retrier: threading.Thread | None = None
+        self.journal: EstopJournal | None = None
+        self.audits: AuditQueue | None = None
 
     # -- start ------------------------------------------------------------------------------------
     def start(
@@ -232,17 +237,70 @@ class TrialService:
             return str(exc)
         return None
 
-    def record_estop(self, actor: str, reason: str, error: str | None) -> dict[str, Any]:
-        """The E-STOP latches: no trial starts until an operator resets it (:meth:`reset_estop`)."""
-        self._latch = {"latched": True, "at": datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
+    def attach_journal(self, path: Path) -> None:
+        """Keep the E-STOP latch in the journal at ``path`` and audit presses from their own
+        thread (:mod:`server.core.estop_journal`): a press then touches no database."""
+        self.journal = EstopJournal(path, self.site)
+        self.audits = AuditQueue(self._audit_row)
+
+    def _audit_row(self, row: dict[str, Any]) -> None:
         with self.database.session() as db:
-            audit.record(db, actor, "control.estop", "control", None, None, {"reason": reason, "error": error, "site": self.site})
-        return {"sent": error is None, "error": error, "estop": self.estop_state()}
+            audit.record(db, row["actor"], row["action"], "control", None, None, row["after"])
+
+    def record_estop(self, actor: str, reason: str, error: str | None) -> dict[str, Any]:
+        """The E-STOP latches: no trial starts until an operator resets it (:meth:`reset_estop`).
+        With a journal, the latch is on disk before this returns and the audit row follows from
+        its own thread; no database is waited for."""
+        after: dict[str, Any] = {"reason": reason, "error": error, "site": self.site}
+        at = datetime.now(UTC).isoformat()
+        journal: str = "none"
+        if self.journal is not None:
+            try:
+                entry = self.journal.append("estop", actor, reason, error=error)
+            except OSError as exc:
+                journal = f"not written: {exc.strerror or exc}"  # latched in memory all the same
+                log.error("the E-STOP journal %s could not be written: %s", self.journal.path, exc)
+            else:
+                at, journal = entry["at"], "written"
+                after["journal_id"] = entry["id"]
+        self._latch = {"latched": True, "at": at, "by": actor, "reason": reason}
+        if self.audits is not None:
+            self.audits.put({"actor": actor, "action": "control.estop", "after": after})
+            audited = "queued"
+        else:
+            with self.database.session() as db:
+                audit.record(db, actor, "control.estop", "control", None, None, after)
+            audited = "written"
+        return {"sent": error is None, "error": error, "estop": self.estop_state(), "journal": journal, "audit": audited}
+
+    def reconcile_journal(self) -> int:
+        """At start-up: audit every journal entry that has no audit row yet (a press answered
+        while the database was locked, then a restart); returns how many."""
+        if self.journal is None or self.audits is None:
+            return 0
+        entries = self.journal.entries()
+        if not entries:
+            return 0
+        with self.database.session() as db:
+            rows = db.scalars(select(AuditEntry).where(AuditEntry.action.in_(("control.estop", "control.estop_reset"))).execution_options(yield_per=200))
+            known = {(r.after or {}).get("journal_id") for r in rows}
+        missing = [e for e in entries if e["id"] not in known]
+        for e in missing:
+            action = "control.estop" if e["action"] == "estop" else "control.estop_reset"
+            after = {"reason": e.get("reason"), "error": e.get("error"), "site": self.site, "journal_id": e["id"], "at": e.get("at"), "recovered": True}
+            self.audits.put({"actor": e.get("by") or "unknown", "action": action, "after": after})
+        return len(missing)
 
     def load_estop_latch(self) -> dict[str, Any]:
-        """Read the latch from the audit log (at the server's start): this site's newest E-STOP or
-        reset decides, so a latch survives a restart and every change of it is audited (entries
-        from before sites existed are the default site's)."""
+        """Read the latch at the server's start: from the journal where it has this site's
+        entries, else from the audit log: this site's newest E-STOP or reset decides, so a latch
+        survives a restart and every change of it is audited (entries from before sites existed
+        are the default site's)."""
+        if self.journal is not None:
+            latch = self.journal.latch()
+            if latch is not None:
+                self._latch = latch
+                return dict(latch)
         with self.database.session() as db:
             rows = db.scalars(select(AuditEntry).where(AuditEntry.action.in_(("control.estop", "control.estop_reset"))).order_by(AuditEntry.id.desc()).execution_options(yield_per=200))
             row = next((r for r in rows if (r.after or {}).get("site", "main") == self.site), None)
@@ -262,9 +320,18 @@ class TrialService:
         """An operator releases the latch, saying why (audited)."""
         if not self.estop_state()["latched"]:
             raise Conflict("no E-STOP is latched")
+        if self.audits is not None and not self.audits.flush(RESET_AUDIT_WAIT_S):
+            # The presses' rows go first: the log keeps the order things happened in.
+            raise Unavailable(f"the E-STOP's audit rows still wait for the database ({self.audits.pending}); retry the reset when it is free")
+        # Audited first (a reset the database cannot record is refused), then the journal: a
+        # reset that did not reach the disk leaves the latch for the next start (the safe side).
+        journal_id = uuid.uuid4().hex
         with self.database.session() as db:
-            audit.record(db, actor, "control.estop_reset", "control", None, None, {"reason": reason, "site": self.site})
-        self._latch = {"latched": False, "at": datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
+            audit.record(db, actor, "control.estop_reset", "control", None, None, {"reason": reason, "site": self.site, **({"journal_id": journal_id} if self.journal else {})})
+        at = datetime.now(UTC).isoformat()
+        if self.journal is not None:
+            at = self.journal.append("reset", actor, reason, id=journal_id)["at"]
+        self._latch = {"latched": False, "at": at, "by": actor, "reason": reason}
         return self.estop_state()
 
     def invalidate(self, attempt_id: int, actor: str, reason: str) -> dict[str, Any]:

@@ -760,9 +760,14 @@ def test_the_loops_timing_before_a_trial_sizes_the_timeout_or_refuses_it(lab: La
         late[:] = [0.0001] * 235 + [0.004] * 15  # 30 misses a second, over the budget of 25
         with pytest.raises(DeviceError, match=r"deadline misses a second, budget 25\): this machine cannot keep the loop now; no trial"):
             backend.prepare({"trial_id": "t3"})
+        assert len(probed) == 2 + 3  # three probes, all over the budget, before the refusal
         late[:] = [0.0] * 250
         backend.prepare({"trial_id": "t4"})  # quiet again: 25 cycles of 2 ms, the 50 ms floor
         assert backend.robot.active_timeout_s == pytest.approx(0.05)
+        busy = [[0.0001] * 235 + [0.004] * 15, [0.0] * 250]  # one busy moment, then quiet: it passes
+        monkeypatch.setattr(hw, "probe_loop", lambda seconds: busy.pop(0))
+        backend.prepare({"trial_id": "t5"})
+        assert backend.status()["timing_before_trial"]["probes"] == 2
     finally:
         backend.disconnect()
 

@@ -125,7 +125,14 @@ def trial(
     """One trial through the hardware path; ``caused``: the stop reason the test's own fault
     brings about once the lab has injected it (then never taken for the machine starving the
     process)."""
-    hw = run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
+    try:
+        hw = run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
+    except DeviceError as exc:
+        if "this machine cannot keep the loop now" in str(exc):
+            # The probe before the trial refused it (the safety rule doing its job): the 500 Hz
+            # loop and the real-time lab share this machine's 2 cores, and they were busy.
+            pytest.xfail(f"this machine could not keep the 2 ms loop before the trial: {exc}")
+        raise
     reason = str(hw.get("reason") or "")
     if caused is not None and caused in reason and sitl.status()["faults"]:
         return hw

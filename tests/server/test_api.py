@@ -72,6 +72,7 @@ def test_the_estop_works_without_signing_in_and_is_audited(lab: Lab):
     assert response.status_code == 200
     assert response.json()["sent"] is True
     assert lab.control.estops == ["participant let go"]
+    assert lab.app.state.trials.audits.flush(10.0)  # the press's row comes from its own thread
     log = lab.api.request("GET", "/api/audit", params={"entity": "control"})
     assert log[-1]["action"] == "control.estop"
     assert log[-1]["actor"] == "estop@192.168.10.20"

@@ -20,6 +20,7 @@ OUTSIDE = ("203.0.113.7", 50000)  # TEST-NET-3: not the lab's
 
 
 def audit_rows(lab: Lab) -> list[dict[str, Any]]:
+    assert lab.app.state.trials.audits.flush(10.0)  # the presses' rows come from their own thread
     return [e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"]
 
 

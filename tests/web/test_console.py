@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
 from tests.web.conftest import ADMIN_PASSWORD, ARTIFACTS, ConsoleServer, Offline, screenshot
@@ -452,6 +453,8 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(brows
 
     pages[6].click("#estop")
     expect(pages[6].locator("#banner")).to_contain_text("E-STOP sent")
+    estop_url = realtime_server.api("GET", "/api/control", token=realtime_server.token())["estop_url"]
+    assert httpx.get(estop_url.replace("/estop", "/health")).json()["presses"] == 1  # through the E-STOP's own listener
     for page in pages:  # the E-STOP latches on every open console: no trial can start
         expect(page.locator("#practice-summary")).to_contain_text("aborted", timeout=30_000)
         expect(page.locator("#latch")).to_be_visible(timeout=30_000)

@@ -14,6 +14,10 @@
     if (!state.me) { latchBar.classList.add("hidden"); return; }
     let control;
     try { control = await api("GET", "/api/control"); } catch (err) { return; }
+    applyControl(control);
+  }
+  function applyControl(control) {
+    state.estopUrl = control.estop_url || null;  // the E-STOP's own listener
     applyLatch(control.estop);
   }
   function applyLatch(estop) {
@@ -40,9 +44,20 @@
   });
 
   // -- E-STOP: always visible, needs no sign-in ---------------------------------------------
+  // It presses the E-STOP's own listener first (threads of its own: nothing the server is busy
+  // with slows it), as a simple request (text/plain: no preflight), then the application's route.
+  async function pressEstop(reason) {
+    if (state.estopUrl) {
+      try {
+        const r = await fetch(state.estopUrl, { method: "POST", body: JSON.stringify({ reason }), headers: { "Content-Type": "text/plain" }, cache: "no-store" });
+        if (r.ok || r.status === 429) return await r.json();
+      } catch (err) { /* the listener unreachable: the application's route below */ }
+    }
+    return api("POST", "/api/control/estop", { reason });
+  }
   document.getElementById("estop").addEventListener("click", async () => {
     try {
-      const r = await api("POST", "/api/control/estop", { reason: "operator pressed E-STOP in the console" });
+      const r = await pressEstop("operator pressed E-STOP in the console");
       show(r.sent ? "E-STOP sent: the robot is stopping." : `E-STOP could not reach the control process: ${r.error}`, r.sent ? "warn" : "bad");
     } catch (err) {
       show(`E-STOP failed: ${err.message}. Use the hardware stop.`, "bad");
@@ -584,7 +599,7 @@
         if (err.status !== 401) show(`Cannot load session ${id}: ${err.message}`, "bad");
         return;
       }
-      applyLatch(control.estop);
+      applyControl(control);
       head.replaceChildren(h("p", {}, h("a", { href: "#/" }, "Studies"), " / ", h("a", { href: `#/study/${data.study}` }, data.study), " / ", data.participant), h("h1", {}, `Session of ${data.participant}`));
       const at = data.states.indexOf(data.state);
       steps.replaceChildren(...data.states.map((x, i) => h("span", { class: `pill ${i < at ? "done" : i === at ? "current" : ""}` }, x)));
@@ -632,7 +647,7 @@
     // control process or server that restarted without any change to announce is followed.
     const watchControl = setInterval(async () => {
       if (!document.body.contains(viserFrame)) { clearInterval(watchControl); return; }
-      try { const control = await call("GET", "/api/control"); setViser(control.viser_port); applyLatch(control.estop); } catch (err) { /* shown by the connection badge */ }
+      try { const control = await call("GET", "/api/control"); setViser(control.viser_port); applyControl(control); } catch (err) { /* shown by the connection badge */ }
     }, 5000);
 
     refresh();

@@ -62,6 +62,7 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
 
     [hardware.timing]                    # see control/backends/hardware/timing.py
     probe_s = 0.5                        # 2 ms ticks paced before each trial: over the miss budget, no trial
+    probe_tries = 3                      # ... in each of this many probes (a busy moment passes)
     timeout_missed_cycles = 10           # Baxter's timeout: this many of the loop's p99 cycles, at least the floor
     timeout_max_s = 0.1                  # a machine that would need a longer timeout: no trial
 
@@ -242,7 +243,7 @@ MONITOR_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "ready_timeout_s": (NUMBER, 10.0),
 }
 REALTIME_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"scheduler": (str, "fifo"), "priority": (int, 40), "lock_memory": (bool, True), "cpu": (int, -1)}
-TIMING_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"probe_s": (NUMBER, 0.5), "timeout_missed_cycles": (int, 10), "timeout_max_s": (NUMBER, 0.1)}
+TIMING_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"probe_s": (NUMBER, 0.5), "probe_tries": (int, 3), "timeout_missed_cycles": (int, 10), "timeout_max_s": (NUMBER, 0.1)}
 HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "netft": (dict, REQUIRED),
     "mocap": (dict, REQUIRED),
@@ -408,7 +409,9 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         odom_topic=top["odom_topic"],
         base_watchdog_max_s=float(top["base_watchdog_max_s"]),
         realtime=RealtimeConfig(**_typed("hardware.realtime", top["realtime"], REALTIME_SPEC)),
-        timing=TimingConfig(probe_s=float(timing["probe_s"]), timeout_missed_cycles=int(timing["timeout_missed_cycles"]), timeout_max_s=float(timing["timeout_max_s"])),
+        timing=TimingConfig(
+            probe_s=float(timing["probe_s"]), probe_tries=int(timing["probe_tries"]), timeout_missed_cycles=int(timing["timeout_missed_cycles"]), timeout_max_s=float(timing["timeout_max_s"])
+        ),
     )
 
 
@@ -560,9 +563,15 @@ class HardwareBackend(Backend):
         if pose_problem is not None:
             raise DeviceError(pose_problem)
         # How well this machine keeps the 2 ms loop now, and Baxter's command timeout sized from it.
-        timing = loop_timing(probe_loop(self.config.timing.probe_s), self.config.timing.probe_s)
-        timeout, refused = command_timeout(timing, self.robot.joint_command_timeout_s, self.config.timing)
-        self.timing = {**timing, "joint_command_timeout_s": round(timeout, 4)}
+        # A busy moment passes: it refuses only when every one of ``probe_tries`` probes does.
+        probes = 0
+        while True:
+            probes += 1
+            timing = loop_timing(probe_loop(self.config.timing.probe_s), self.config.timing.probe_s)
+            timeout, refused = command_timeout(timing, self.robot.joint_command_timeout_s, self.config.timing)
+            if refused is None or probes >= self.config.timing.probe_tries:
+                break
+        self.timing = {**timing, "probes": probes, "joint_command_timeout_s": round(timeout, 4)}
         if refused is not None:
             raise DeviceError(refused)
         if not self.dry_run:

@@ -4,7 +4,7 @@ Baxter's joint command timeout sized from that.
 Before every hardware trial the backend paces ``probe_s`` of empty 2 ms ticks on the thread that
 will run the loop (:func:`probe_loop`): a machine that misses more deadlines a second than the
 loop's budget (a tick more than 0.5 ms late is a miss; more than 25 in a second stops a trial)
-does not start the trial. The ticks do no work: what they measure is how late this machine wakes
+in each of ``probe_tries`` probes (a busy moment passes) does not start the trial. The ticks do no work: what they measure is how late this machine wakes
 the loop now (other load, scheduling), the part of a tick's lateness a trial cannot control.
 
 From the same ticks, Baxter's ``joint_command_timeout`` is sized in missed cycles
@@ -38,12 +38,15 @@ class TimingConfig:
     """``[hardware.timing]``."""
 
     probe_s: float = 0.5
+    probe_tries: int = 3
     timeout_missed_cycles: int = 10
     timeout_max_s: float = 0.1
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.probe_s <= 10.0:
             raise ConfigError(f"hardware.timing.probe_s must be within 0-10 s (0: no probe), got {self.probe_s}")
+        if not 1 <= self.probe_tries <= 10:
+            raise ConfigError(f"hardware.timing.probe_tries must be within 1-10, got {self.probe_tries}")
         if not 2 <= self.timeout_missed_cycles <= 100:
             raise ConfigError(f"hardware.timing.timeout_missed_cycles must be within 2-100, got {self.timeout_missed_cycles}")
         if not 0.02 <= self.timeout_max_s <= 0.2:

@@ -247,6 +247,8 @@ def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realti
     out = tempfile.mkdtemp(prefix="comanip-bench-hw-")
     try:
         worker._configure(m.Configure(backend="hardware", controller=controller, realtime=True, out_dir=out, hardware_config=str(config)))
+        if worker.hardware is not None:  # the bench measures the loop itself, under its load: no refusal before it
+            worker.hardware.config = dataclasses.replace(worker.hardware.config, timing=dataclasses.replace(worker.hardware.config.timing, probe_s=0.0))
         worker._start(m.StartTrial(trial_id="bench-hw", task="translation", direction="left", seed=0, timeout_s=seconds))
         tick_s: list[float] = []
         original = worker.tick

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 from importlib import resources
 from typing import Annotated
+from urllib.parse import urlsplit
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Request
 from fastapi.responses import HTMLResponse
 
 router = APIRouter(include_in_schema=False)
@@ -17,13 +18,21 @@ CSP = "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 's
 HEADERS = {"Cache-Control": "no-store", "Content-Security-Policy": CSP, "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer"}
 
 
-def page(name: str) -> HTMLResponse:
-    return HTMLResponse(resources.files("web").joinpath(f"static/{name}").read_text(), headers=HEADERS)
+def page(name: str, headers: dict[str, str] = HEADERS) -> HTMLResponse:
+    return HTMLResponse(resources.files("web").joinpath(f"static/{name}").read_text(), headers=headers)
+
+
+def console_headers(estop_url: str | None) -> dict[str, str]:
+    """The console may also reach the E-STOP's own listener (another port of this host)."""
+    port = urlsplit(estop_url).port if estop_url else None
+    if port is None:
+        return HEADERS
+    return {**HEADERS, "Content-Security-Policy": CSP.replace("connect-src 'self'", f"connect-src 'self' http://*:{port}")}
 
 
 @router.get("/")
-def console() -> HTMLResponse:
-    return page("console.html")
+def console(request: Request) -> HTMLResponse:
+    return page("console.html", console_headers(request.app.state.estop_url))
 
 
 @router.get("/p/{token}")

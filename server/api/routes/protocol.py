@@ -8,10 +8,9 @@ from typing import Annotated, Any, Literal
 import segno
 from fastapi import APIRouter, Path, Query, Request
 from fastapi.responses import JSONResponse, Response
-from starlette.concurrency import run_in_threadpool
 
 from server.analysis.trialfile import FORMATS as FILE_FORMATS
-from server.api.deps import DB, CurrentOperator, Id, Trials, operator_token_valid
+from server.api.deps import DB, CurrentOperator, Id, Trials, operator_token_valid, same_origin
 from server.core.estop import EstopGate, read_some, reason_of
 from server.crud import audit, surveys, trials
 from server.crud import participants as parts
@@ -212,8 +211,8 @@ def invalidate_trial(attempt_id: Id, body: ReasonIn, operator: CurrentOperator, 
 
 
 @router.get("/control", responses={200: {"model": ControlStatus, "description": "the control process and the E-STOP latch"}})
-def control_status(operator: CurrentOperator, service: Trials) -> dict[str, Any]:
-    return {**service.runner.status(), "site": service.site, "estop": service.estop_state(), "trial_ends_pending": service.pending_ends}
+def control_status(request: Request, operator: CurrentOperator, service: Trials) -> dict[str, Any]:
+    return {**service.runner.status(), "site": service.site, "estop": service.estop_state(), "estop_url": request.app.state.estop_url, "trial_ends_pending": service.pending_ends}
 
 
 ESTOP_BODY = {"content": {"application/json": {"schema": {"type": "object", "properties": {"reason": {"type": "string"}}}}, "text/plain": {"schema": {"type": "string"}}}, "required": False}
@@ -227,18 +226,25 @@ async def estop(request: Request) -> JSONResponse:
     must never keep the experimenter from it; elsewhere an operator's token is. Each caller may
     press it ``estop_rate`` times; past that the robot is still told to stop, but the press is
     answered 429 and neither latched nor audited again. The caller (the TCP peer, or behind a trusted proxy the forwarded address) is
-    audited. See :mod:`server.core.estop`."""
+    audited. From a browser page, only this server's console may press it. The answer does not
+    wait for the database: the latch is in the E-STOP journal and the audit row follows. The
+    E-STOP's own listener (``estop_url`` in ``GET /api/control``) does the same on threads of its
+    own. See :mod:`server.core.estop`."""
     gate: EstopGate = request.app.state.estop_gate
     service: TrialService = request.app.state.trials
+    origin = request.headers.get("origin")
+    if origin is not None and not same_origin(request):
+        return JSONResponse({"detail": f"an E-STOP from the page {origin} is refused: only this server's console (or a script, a button, a pedal) may press it"}, status_code=403)
     caller = gate.caller(request.client.host if request.client else None, request.headers.get("x-forwarded-for"))
     if not gate.may_press(caller, signed_in=operator_token_valid(request)):
         return JSONResponse({"detail": f"E-STOP without signing in is allowed from the lab's networks only (not {caller}): sign in, or add it to estop_networks"}, status_code=403)
     reason = reason_of(await read_some(request.stream()), request.headers.get("content-type"))
     error = service.send_estop(reason)  # first, on the event loop: nothing queues in front of it
     if not gate.take(caller):  # stopped all the same; not latched and audited again
-        body = {"detail": f"too many E-STOPs from {caller}; the robot was told to stop", "sent": error is None, "error": error, "estop": service.estop_state()}
+        body = {"detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop", "sent": error is None, "error": error, "estop": service.estop_state()}
         return JSONResponse(body, status_code=429, headers={"Retry-After": str(gate.retry_after_s(caller))})
-    return JSONResponse(await run_in_threadpool(service.record_estop, f"estop@{caller}", reason, error))
+    # The journal's fsync on the event loop (a few ms, only for a press): no thread pool to wait for.
+    return JSONResponse(service.record_estop(f"estop@{caller}", reason, error))
 
 
 @router.post("/control/estop/reset", responses={200: {"model": EstopState, "description": "the latch, released"}})
