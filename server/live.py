@@ -1,9 +1,12 @@
 """Live updates for the browser pages: one hub, fanned out to Server-Sent-Event streams.
 
 Publishers run on any thread (the supervisor's reader thread sends telemetry, request handlers
-announce changes); each subscriber is an asyncio queue on the server's event loop. A slow or
-stalled browser never slows anyone else: when its queue is full the oldest event is dropped
-(telemetry is a stream of snapshots, and a ``changed`` event only asks the page to re-read).
+announce changes); each event is encoded once and handed to the server's event loop once, which
+gives it to every subscriber. A slow or stalled browser never slows anyone else: it keeps only
+the newest telemetry snapshot it has not sent, and at most 64 other events (the oldest dropped: a
+``changed`` event only asks the page to re-read). Streams are capped per operator (16), per
+participant link (4) and in all (256), and hold no database connection; a revoked link's streams
+end at once.
 
 Event types (the ``type`` field; the SSE ``event:`` name is the same):
 
@@ -28,6 +31,7 @@ import contextlib
 import json
 import threading
 import time
+from collections import deque
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,27 +44,78 @@ KEEPALIVE_S = 15.0
 EVENT_TYPES = ("telemetry", "changed", "safety")
 
 
+# How many streams may be open at once: per operator, per participant link, and in all. A stream
+# past a cap is refused 429 (a tab left open per console is a handful; hundreds are an attack).
+MAX_STREAMS_PER_OPERATOR = 16
+MAX_STREAMS_PER_PARTICIPANT = 4
+MAX_STREAMS = 256
+PENDING = 64  # ``changed`` and ``safety`` events kept for a subscriber that has not read them
+
+
+class StreamLimit(Exception):
+    """Too many streams open for this caller, or for the server."""
+
+
 @dataclass(eq=False)
 class Subscriber:
-    """One browser's stream. ``audience`` ``participant`` receives only ``changed`` events."""
+    """One browser's stream. ``audience`` ``participant`` receives only ``changed`` events.
+
+    Telemetry is coalesced: a subscriber keeps only the newest snapshot it has not sent (a slow
+    reader gets fewer, never older ones); other events wait in order, the oldest dropped past
+    :data:`PENDING`. Nothing a subscriber does blocks the publisher or any other subscriber."""
 
     loop: asyncio.AbstractEventLoop
     audience: str = "operator"
     # The event types it wants (None: all); a script waiting for a trial's end takes ``changed`` only.
     types: frozenset[str] | None = None
-    queue: asyncio.Queue[dict[str, Any]] = field(default_factory=lambda: asyncio.Queue(maxsize=256))
+    owner: str = ""  # "operator:ID" or "participant:ID" (the stream caps and a revoked link's close)
+    pending: deque[tuple[dict[str, Any], ServerSentEvent]] = field(default_factory=lambda: deque(maxlen=PENDING))
+    telemetry: tuple[dict[str, Any], ServerSentEvent] | None = None
+    wake: asyncio.Event = field(default_factory=asyncio.Event)
+    closed: bool = False
     dropped: int = 0
 
-    def offer(self, event: dict[str, Any]) -> None:
+    def offer(self, event: dict[str, Any], encoded: ServerSentEvent) -> None:
         """Runs on the event loop."""
-        while True:
-            try:
-                self.queue.put_nowait(event)
-                return
-            except asyncio.QueueFull:
-                with contextlib.suppress(asyncio.QueueEmpty):
-                    self.queue.get_nowait()
-                    self.dropped += 1
+        if event.get("type") == "telemetry":
+            if self.telemetry is not None:
+                self.dropped += 1  # superseded by a newer snapshot
+            self.telemetry = (event, encoded)
+        else:
+            if len(self.pending) == self.pending.maxlen:
+                self.dropped += 1
+            self.pending.append((event, encoded))
+        self.wake.set()
+
+    def take(self) -> tuple[dict[str, Any], ServerSentEvent] | None:
+        """The next event to send, if one waits: changes first, then the newest telemetry."""
+        if self.pending:
+            return self.pending.popleft()
+        if self.telemetry is not None:
+            out, self.telemetry = self.telemetry, None
+            return out
+        return None
+
+    def drain(self) -> list[dict[str, Any]]:
+        """Every waiting event (tests and diagnostics)."""
+        out = []
+        while (item := self.take()) is not None:
+            out.append(item[0])
+        return out
+
+    def close(self) -> None:
+        """Runs on the event loop: the stream ends after what it is sending."""
+        self.closed = True
+        self.wake.set()
+
+    async def next(self) -> ServerSentEvent | None:
+        while not self.closed:
+            item = self.take()
+            if item is not None:
+                return item[1]
+            self.wake.clear()
+            await self.wake.wait()
+        return None
 
 
 class LiveHub:
@@ -77,17 +132,30 @@ class LiveHub:
             return len(self._subscribers)
 
     def publish(self, event: dict[str, Any]) -> None:
-        """Send an event to every subscriber; safe to call from any thread."""
+        """Send an event to every subscriber; safe to call from any thread. It is encoded once,
+        and each event loop is called once, whatever the number of subscribers."""
         with self._lock:
             targets = list(self._subscribers)
         self.published += 1
+        if not targets:
+            return
         bare = {"type": "changed"}  # what a participant's page is told: re-read, nothing else
-        kind = event.get("type")
+        encoded = (event, sse(event))
+        encoded_bare = (bare, sse(bare))
+        loops: dict[asyncio.AbstractEventLoop, list[Subscriber]] = {}
         for sub in targets:
+            loops.setdefault(sub.loop, []).append(sub)
+        for loop, subs in loops.items():
+            with contextlib.suppress(RuntimeError):  # its loop has closed: they are going away
+                loop.call_soon_threadsafe(self._fanout, subs, encoded, encoded_bare)
+
+    @staticmethod
+    def _fanout(subs: list[Subscriber], encoded: tuple[dict[str, Any], ServerSentEvent], encoded_bare: tuple[dict[str, Any], ServerSentEvent]) -> None:
+        kind = encoded[0].get("type")
+        for sub in subs:
             if (sub.audience == "participant" and kind != "changed") or (sub.types is not None and kind not in sub.types):
                 continue
-            with contextlib.suppress(RuntimeError):  # its loop has closed: it is going away
-                sub.loop.call_soon_threadsafe(sub.offer, bare if sub.audience == "participant" else event)
+            sub.offer(*(encoded_bare if sub.audience == "participant" else encoded))
 
     def changed(self, **what: Any) -> None:
         self.publish({"type": "changed", **what})
@@ -105,9 +173,19 @@ class LiveHub:
         elif isinstance(event, (m.TrialStarted, m.TrialEnded)):
             self.changed(trial_key=event.trial_id)
 
-    def subscribe(self, audience: str = "operator", types: frozenset[str] | None = None) -> Subscriber:
-        sub = Subscriber(asyncio.get_running_loop(), audience, types)
+    def subscribe(self, audience: str = "operator", types: frozenset[str] | None = None, owner: str = "") -> Subscriber:
+        """A new subscriber on the running event loop.
+
+        Raises:
+            StreamLimit: ``owner`` (or the server) has as many streams open as it may.
+        """
+        sub = Subscriber(asyncio.get_running_loop(), audience, types, owner)
+        cap = MAX_STREAMS_PER_PARTICIPANT if audience == "participant" else MAX_STREAMS_PER_OPERATOR
         with self._lock:
+            if len(self._subscribers) >= MAX_STREAMS:
+                raise StreamLimit(f"the server has {MAX_STREAMS} live streams open, as many as it serves; close some")
+            if owner and sum(1 for s in self._subscribers if s.owner == owner) >= cap:
+                raise StreamLimit(f"{cap} live streams are open for this {'link' if audience == 'participant' else 'operator'} already; close one (another tab or console)")
             self._subscribers.add(sub)
         return sub
 
@@ -115,14 +193,23 @@ class LiveHub:
         with self._lock:
             self._subscribers.discard(sub)
 
+    def close_owner(self, owner: str) -> int:
+        """End every stream of ``owner`` (a revoked participant link); safe from any thread."""
+        with self._lock:
+            subs = [s for s in self._subscribers if s.owner == owner]
+        for sub in subs:
+            with contextlib.suppress(RuntimeError):
+                sub.loop.call_soon_threadsafe(sub.close)
+        return len(subs)
+
     async def stream(self, sub: Subscriber, hello: dict[str, Any]) -> AsyncIterator[ServerSentEvent]:
         """The events of one subscription, ``hello`` first. The response
         (:func:`event_stream`) sends the keep-alives, notices a browser that went away, and ends
         every stream when the server shuts down (an open stream no longer holds a restart up)."""
         try:
             yield sse({"type": "hello", **hello}, retry_ms=1000)
-            while True:
-                yield sse(await sub.queue.get())
+            while (event := await sub.next()) is not None:
+                yield event
         finally:
             self.unsubscribe(sub)
 

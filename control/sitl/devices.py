@@ -470,6 +470,7 @@ class _Delivery:
     ws: Any = None  # a client's publish (None: a message from the robot to its subscribers)
     kind: str = ""
     ident: Any = None
+    queued: bool = False  # held in its topic's publisher queue (a stall)
     dropped: bool = False
 
 
@@ -478,13 +479,12 @@ class RosbridgeServer:
     and may return an error text (sent back as a status error); ``publish(topic, msg)`` goes to
     the subscribers of ``topic``.
 
-    Between the websocket and the robot, messages queue as rospy's publisher queues them (the
-    publisher rosbridge makes for each advertised topic): each client topic keeps at most its
-    advertised ``queue_size`` undelivered messages (rosbridge's default 100), the oldest dropped
-    first, and every message, both ways, arrives ``latency_s`` late (``comanip sitl
-    --ros-latency-ms``: an assumption, 1 ms, for rosbridge's JSON and a ROS hop on one machine).
-    ``stall(seconds)`` holds every delivery that long (the robot's side of the link stalled): what
-    a topic queued meanwhile is then delivered at once, in order, as rospy replays it."""
+    Every message, both ways, arrives ``latency_s`` late (``comanip sitl --ros-latency-ms``: an
+    assumption, 1 ms, for rosbridge's JSON and a ROS hop on one machine). ``stall(seconds)`` holds
+    every delivery that long (the robot's side of the link stalled); meanwhile a client's messages
+    queue as rospy's publisher (the one rosbridge makes for each advertised topic) queues them:
+    each topic keeps at most its advertised ``queue_size`` (rosbridge's default 100), the oldest
+    dropped first, and what it kept is delivered at once, in order, when the stall ends."""
 
     def __init__(self, on_publish: Callable[[str, str, dict[str, Any]], str | None], *, latency_s: float = 0.001) -> None:
         from websockets.sync.server import serve
@@ -517,9 +517,11 @@ class RosbridgeServer:
     def _enqueue(self, item: _Delivery, queue_size: int | None = None) -> None:
         with self.lock:
             self.queue.append(item)
-            if item.ws is not None:
+            if item.ws is not None and time.monotonic() < self.stalled_until:
+                # The robot's side is not taking messages: they wait in the publisher's queue.
                 pending = self.pending.setdefault((id(item.ws), item.topic), deque())
                 pending.append(item)
+                item.queued = True
                 while len(pending) > max(1, queue_size or ROSBRIDGE_DEFAULT_QUEUE):
                     pending.popleft().dropped = True  # rospy drops the oldest of a full queue
                     self.dropped += 1
@@ -537,8 +539,8 @@ class RosbridgeServer:
                 if item.ws is not None and not item.dropped:
                     key = (id(item.ws), item.topic)
                     pending = self.pending.get(key)
-                    if pending:
-                        pending.popleft()
+                    if item.queued and pending:
+                        pending.popleft()  # the oldest live message of its topic's queue: this one
                     # Held past its time by a stall: it comes out with the rest of its topic's queue.
                     self.held[key] = self.held.get(key, 0) + 1 if now - item.due > STALLED_S else 0
                     self.burst = max(self.burst, self.held[key])

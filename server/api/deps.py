@@ -135,7 +135,11 @@ CurrentOperator = Annotated[OperatorIdentity, Depends(get_operator)]
 
 
 def get_link_participant(request: Request, db: DB, token: Annotated[str, Path(max_length=400)]) -> Participant:
-    signer: Signer = request.app.state.signer
+    return check_link(request.app.state.signer, db, token)
+
+
+def check_link(signer: Signer, db: DBSession, token: str) -> Participant:
+    """The participant of a valid, current link (403 otherwise)."""
     payload = signer.unsign(token)
     if payload is None or payload.get("purpose") != "participant" or not isinstance(payload.get("sub"), int):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "this participant link is not valid")

@@ -9,7 +9,7 @@ from typing import Any
 from fastapi.testclient import TestClient
 
 from control.runtime import messages as m
-from server.live import LiveHub, sse
+from server.live import PENDING, LiveHub, sse
 from tests.server.conftest import Lab
 from tests.server.test_api import ANSWERS, enrolled_in_block_1, enrolled_in_competency, run_block
 
@@ -71,14 +71,18 @@ def test_the_hub_fans_out_from_other_threads_filters_participants_and_drops_the_
         await asyncio.sleep(0.05)
 
         def drain(sub: Any) -> list[str]:
-            return [sub.queue.get_nowait()["type"] for _ in range(sub.queue.qsize())]
+            return [e["type"] for e in sub.drain()]
 
         got: dict[str, Any] = {"operator": drain(operator), "participant": drain(participant)}
         for i in range(300):
             hub.changed(n=i)
+        for i in range(5):  # telemetry is coalesced: only the newest snapshot waits
+            hub.publish({"type": "telemetry", "n": i})
         await asyncio.sleep(0.05)
-        got["kept"] = operator.queue.qsize()
-        got["first_kept"] = operator.queue.get_nowait()["n"]
+        waiting = operator.drain()
+        got["kept"] = sum(1 for e in waiting if e["type"] == "changed")
+        got["first_kept"] = waiting[0]["n"]
+        got["telemetry"] = [e["n"] for e in waiting if e["type"] == "telemetry"]
         got["dropped"] = operator.dropped
         hub.unsubscribe(operator)
         hub.unsubscribe(participant)
@@ -86,11 +90,12 @@ def test_the_hub_fans_out_from_other_threads_filters_participants_and_drops_the_
         return got
 
     got = asyncio.run(scenario())
-    assert got["operator"] == ["telemetry", "changed"]
+    assert sorted(got["operator"]) == ["changed", "telemetry"]
     assert got["participant"] == ["changed"]  # a participant's page learns nothing about the robot
-    assert got["kept"] == 256
-    assert got["first_kept"] == 300 - 256
-    assert got["dropped"] == 300 - 256
+    assert got["kept"] == PENDING
+    assert got["first_kept"] == 300 - PENDING
+    assert got["telemetry"] == [4]  # the newest; the four before it were superseded
+    assert got["dropped"] == 300 - PENDING + 4
     assert got["left"] == 0
 
 
@@ -214,7 +219,7 @@ def test_a_participant_stream_carries_no_other_participants_trial_keys() -> None
         operator = hub.subscribe("operator")
         hub.changed(trial_key="hri-P-OTHER-t03-a1", session_id=9)
         await asyncio.sleep(0.01)
-        return participant.queue.get_nowait(), operator.queue.get_nowait()
+        return participant.drain()[0], operator.drain()[0]
 
     seen_by_participant, seen_by_operator = asyncio.run(run())
     assert seen_by_participant == {"type": "changed"}

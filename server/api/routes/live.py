@@ -2,22 +2,28 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Path, Query, Request
 from sse_starlette import EventSourceResponse
+from starlette.concurrency import run_in_threadpool
 
 from control.controllers.evic import EVICConfig
-from server.api.deps import CurrentOperator, LinkParticipant, Trials
-from server.live import EVENT_TYPES, LiveHub, event_stream
+from server.api.deps import CurrentOperator, Trials, check_link
+from server.core.db import Database
+from server.live import EVENT_TYPES, LiveHub, StreamLimit, event_stream
 from server.schemas import Problem
 
 router = APIRouter(tags=["live"])
 
 
-def _stream(request: Request, audience: str, hello: dict[str, Any], types: frozenset[str] | None = None) -> EventSourceResponse:
+def _stream(request: Request, audience: str, owner: str, hello: dict[str, Any], types: frozenset[str] | None = None) -> EventSourceResponse:
     hub: LiveHub = request.app.state.hub
-    return event_stream(hub.stream(hub.subscribe(audience, types), hello))
+    try:
+        sub = hub.subscribe(audience, types, owner)
+    except StreamLimit as exc:
+        raise HTTPException(429, str(exc), headers={"Retry-After": "5"}) from None
+    return event_stream(hub.stream(sub, hello))
 
 
 def _types(events: str | None) -> frozenset[str] | None:
@@ -46,10 +52,25 @@ async def live(
         "control": service.runner.status(),
         "thresholds": {"tau_z_nm": evic.tau_z_threshold_nm, "tau_x_nm": evic.tau_x_threshold_nm},
     }
-    return _stream(request, "operator", hello, types)
+    return _stream(request, "operator", f"operator:{operator.id}", hello, types)
 
 
-@router.get("/api/participant/{token}/live", response_class=EventSourceResponse, tags=["participant"], responses={403: {"model": Problem, "description": "the link is not valid"}})
-async def participant_live(request: Request, participant: LinkParticipant) -> EventSourceResponse:
-    """A participant page's stream: ``changed`` events only (nothing about the robot)."""
-    return _stream(request, "participant", {"participant": participant.code})
+@router.get(
+    "/api/participant/{token}/live",
+    response_class=EventSourceResponse,
+    tags=["participant"],
+    responses={403: {"model": Problem, "description": "the link is not valid"}, 429: {"model": Problem, "description": "too many streams open for this link"}},
+)
+async def participant_live(request: Request, token: Annotated[str, Path(max_length=400)]) -> EventSourceResponse:
+    """A participant page's stream: ``changed`` events only (nothing about the robot). The link
+    is checked in a database session closed before the stream starts (an open stream holds no
+    connection); revoking the link ends its streams."""
+
+    def identify() -> tuple[int, str]:
+        database: Database = request.app.state.database
+        with database.session() as db:
+            participant = check_link(request.app.state.signer, db, token)
+            return participant.id, participant.code
+
+    pid, code = await run_in_threadpool(identify)
+    return _stream(request, "participant", f"participant:{pid}", {"participant": code})

@@ -68,6 +68,7 @@ def revoke_participant_link(participant_id: Id, request: Request, operator: Curr
     p.link_version = before + 1
     audit.record(db, operator.username, "participant.revoke_link", "participant", p.id, {"link_version": before}, {"link_version": p.link_version})
     db.commit()
+    request.app.state.hub.close_owner(f"participant:{p.id}")  # the old link's open streams end now
     return _link(request, p)
 
 
