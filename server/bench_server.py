@@ -19,6 +19,13 @@ trial is left running). Reported per database and per number of clients (``clien
 each, on a fresh database): p50/p99 per route, the count of 5xx answers (503 included), lost
 writes, and the most running trials per site (one at most is the rule).
 
+**The E-STOP probe** (``estop_probe``): throughout the run the second site's E-STOP is pressed
+every 0.5 s, by turns at its own listener and at its application route, and reset through the API
+after each press; each press is timed to its answer (sent after the robot was told to stop), with
+``--streams N`` live streams held open on that site (its operator's and its participants' links;
+past the server's caps they are refused 429, counted in ``streams``). A press not answered, or
+answered without the stop sent, is ``lost``: the run is then not ok.
+
 **The anchor**, in the same run: after each project run, the same number of client threads, paced
 the same way (operators back to back, participants with the same pauses), call a bare FastAPI app
 (:mod:`server.bench_anchor`: one route, one SELECT by primary key on the same database through the
@@ -45,6 +52,7 @@ import httpx
 
 from control.errors import ComanipError
 from server.bench_anchor import ROUTE as ANCHOR_ROUTE
+from server.client import ApiError
 from server.localserver import ROOT, LocalServer, free_port
 
 PASSWORD = "bench-server-password"
@@ -184,7 +192,7 @@ def _lost(writes: Writes, base: str, token: str) -> dict[str, Any]:
     return {"lost_writes": lost, "acknowledged": {"participants": len(writes.participants), "notes": len(writes.notes), "trials": len(writes.trials)}, "trials_left_running": left_running}
 
 
-def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> dict[str, Any]:
+def run_one(url: str, clients: int, seconds: float, root: Path, seed: int, streams: int = 0) -> dict[str, Any]:
     servers = [LocalServer(root / site, password=PASSWORD, realtime=False, viser=False, database_url=url, site=site) for site in SITES]
     for server in servers:
         server.start()
@@ -205,7 +213,25 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> di
         stop = threading.Event()
         monitor = threading.Thread(target=_monitor, args=(url, stop, most), daemon=True)
         monitor.start()
+        # The E-STOP probe's site carries every live stream asked for: the operator's console
+        # streams and each participant link's, round-robin, as many as ``streams`` (past the
+        # server's caps they are refused 429, and counted).
+        probed, probe_token = servers[-1], tokens[-1]
+        stream_paths: list[tuple[str, dict[str, str]]] = []
+        probe_links = [link for base, link in links if base == probed.url]
+        for i in range(streams):
+            if probe_links and i % 2:
+                stream_paths.append((f"/api/participant/{probe_links[(i // 2) % len(probe_links)]}/live", {}))
+            else:
+                stream_paths.append(("/api/live", {"Authorization": f"Bearer {probe_token}"}))
+        stream_counts: dict[str, int] = {}
+        streamer = threading.Thread(target=_streams, args=(probed.url, stream_paths, stop, stream_counts), daemon=True)
+        if stream_paths:
+            streamer.start()
         stop_at = time.monotonic() + seconds
+        estop: dict[str, Any] = {}
+        prober = threading.Thread(target=_estop_probe, args=(probed, probe_token, stop_at, estop), daemon=True)
+        prober.start()
         threads = [
             threading.Thread(target=_operator, args=(rec, writes, servers[i % len(servers)].url, SITES[i % len(SITES)], tokens[i % len(servers)], stop_at, random.Random(seed * 1000 + i)), daemon=True)
             for i in range(n_ops)
@@ -216,10 +242,13 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> di
             th.start()
         for th in threads:
             th.join()
+        prober.join()
         elapsed = time.monotonic() - t0
         found = _lost(writes, servers[0].url, tokens[0])
         stop.set()
         monitor.join()
+        if stream_paths:
+            streamer.join(timeout=10.0)
         routes = rec.report()
         ids = enrolled + [pid for _site, pid in writes.participants]
         anchor = _anchor(url, n_ops, n_part, seconds, ids or [1], root, seed)
@@ -241,6 +270,7 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> di
             **found,
             "most_running_trials_per_site": {site: most.get(site, 0) for site in SITES},
             "one_running_trial_per_site": all(most.get(site, 0) <= 1 for site in SITES),
+            "estop_probe": {"site": SITES[-1], "streams_asked": streams, "streams": stream_counts, **estop},
             "routes": routes,
             "anchor": anchor,
         }
@@ -249,8 +279,76 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int) -> di
             server.stop()
 
 
+def _streams(base: str, paths: list[tuple[str, dict[str, str]]], stop: threading.Event, counts: dict[str, int]) -> None:
+    """Open every stream in ``paths`` at once and read them until ``stop`` (one thread, asyncio)."""
+    import asyncio
+
+    async def one(client: httpx.AsyncClient, path: str, headers: dict[str, str]) -> None:
+        try:
+            async with client.stream("GET", base + path, headers=headers) as response:
+                key = "open" if response.status_code == 200 else f"refused_{response.status_code}"
+                counts[key] = counts.get(key, 0) + 1
+                if response.status_code != 200:
+                    return
+                async for _line in response.aiter_lines():
+                    counts["lines"] = counts.get("lines", 0) + 1
+                    if stop.is_set():
+                        return
+        except (httpx.HTTPError, OSError):
+            counts["failed"] = counts.get("failed", 0) + 1
+
+    async def main() -> None:
+        limits = httpx.Limits(max_connections=len(paths) + 10, max_keepalive_connections=0)
+        async with httpx.AsyncClient(timeout=httpx.Timeout(10.0, read=None), limits=limits) as client:
+            tasks = [asyncio.create_task(one(client, path, headers)) for path, headers in paths]
+            while not stop.is_set():
+                await asyncio.sleep(0.1)
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+    asyncio.run(main())
+
+
+def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str, Any]) -> None:
+    """Press E-STOP every 0.5 s, by turns at the server's own E-STOP listener and at its
+    application route, reset it after each press (through the API, as an operator does), and
+    time each press to its answer (the answer comes after the robot was told to stop)."""
+    listener = server.api("GET", "/api/control", token=token)["estop_url"]
+    times: dict[str, list[float]] = {"listener": [], "route": []}
+    lost = 0
+    with httpx.Client(timeout=30.0) as http:
+        n = 0
+        while time.monotonic() < stop_at:
+            path = "listener" if n % 2 == 0 else "route"
+            url = listener if path == "listener" else server.url + "/api/control/estop"
+            t0 = time.perf_counter()
+            try:
+                response = http.post(url, content=b'{"reason": "bench probe"}', headers={"Content-Type": "application/json"})
+                ok = response.status_code in (200, 429) and response.json().get("sent") is True
+            except (httpx.HTTPError, ValueError):
+                ok = False
+            elapsed = time.perf_counter() - t0
+            if ok:
+                times[path].append(elapsed)
+            else:
+                lost += 1
+            with contextlib.suppress(httpx.HTTPError, ApiError):
+                server.api("POST", "/api/control/estop/reset", {"reason": "bench probe: reset"}, token=token)
+            n += 1
+            time.sleep(0.5)
+
+    def summary(values: list[float]) -> dict[str, Any]:
+        if not values:
+            return {"presses": 0}
+        ms = sorted(1000.0 * v for v in values)
+        return {"presses": len(ms), "p50_ms": round(ms[len(ms) // 2], 2), "p99_ms": round(ms[min(len(ms) - 1, int(0.99 * len(ms)))], 2), "max_ms": round(ms[-1], 2)}
+
+    out.update({"listener": summary(times["listener"]), "route": summary(times["route"]), "lost": lost})
+
+
 def _clean(r: dict[str, Any]) -> bool:
-    served = r["server_errors_5xx"] == 0 and r["no_answer"] == 0 and not r["anchor"]["errors"]
+    served = r["server_errors_5xx"] == 0 and r["no_answer"] == 0 and not r["anchor"]["errors"] and r["estop_probe"].get("lost", 0) == 0
     return served and not any(r["lost_writes"].values()) and r["trials_left_running"] == 0 and bool(r["one_running_trial_per_site"])
 
 
@@ -306,6 +404,7 @@ def bench_server(
     databases: tuple[str, ...] = ("sqlite", "postgresql"),
     database_url: str | None = None,
     seed: int = 0,
+    streams: int = 0,
 ) -> dict[str, Any]:
     """One run per database and per client count (each on a fresh database), each with its anchor.
 
@@ -327,11 +426,11 @@ def bench_server(
                 for n in levels:
                     where = root / f"sqlite-{n}"
                     where.mkdir()
-                    runs[str(n)] = run_one(f"sqlite:///{where / 'comanip.sqlite3'}", n, seconds, where, seed)
+                    runs[str(n)] = run_one(f"sqlite:///{where / 'comanip.sqlite3'}", n, seconds, where, seed, streams)
             elif database_url is not None:
                 where = root / "postgresql"
                 where.mkdir()
-                runs[str(levels[0])] = run_one(database_url, levels[0], seconds, where, seed)
+                runs[str(levels[0])] = run_one(database_url, levels[0], seconds, where, seed, streams)
             else:
                 from server.core.pgtemp import PostgresServer
 
@@ -339,7 +438,7 @@ def bench_server(
                     for n in levels:
                         where = root / f"postgresql-{n}"
                         where.mkdir()
-                        runs[str(n)] = run_one(pg.new_database(), n, seconds, where, seed)
+                        runs[str(n)] = run_one(pg.new_database(), n, seconds, where, seed, streams)
             out["databases"][db] = runs
     results = [r for runs in out["databases"].values() for r in runs.values()]
     out["ok"] = all(_clean(r) for r in results)

@@ -48,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     bserver.add_argument("--database", choices=("sqlite", "postgresql", "both"), default="both", help="PostgreSQL: a temporary cluster the bench starts, unless --database-url")
     bserver.add_argument("--database-url", default=None, help="a PostgreSQL URL to use instead (an empty database)")
     bserver.add_argument("--seed", type=int, default=0, help="the clients' random choices")
+    bserver.add_argument("--streams", type=int, default=0, help="live streams held open on the E-STOP probe's site (past the server's caps: refused 429, counted)")
     bserver.add_argument("--json", action="store_true")
     bserver.set_defaults(handler=bench_server_command, fails_when_not_ok=True)
     bstudy = bench_sub.add_parser("study", help="a whole virtual study timed: wall, trials/s, CPU per trial and its split, against the bare-pybullet anchor")
@@ -297,7 +298,7 @@ def bench_server_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.bench_server import bench_server
 
     databases = ("sqlite", "postgresql") if args.database == "both" else (args.database,)
-    return bench_server(args.clients, args.seconds, databases, database_url=args.database_url, seed=args.seed)
+    return bench_server(args.clients, args.seconds, databases, database_url=args.database_url, seed=args.seed, streams=args.streams)
 
 
 def bench_study_command(args: argparse.Namespace) -> dict[str, Any]:

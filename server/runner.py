@@ -106,6 +106,7 @@ class SupervisedRunner:
         self.dry_run = dry_run
         self.supervisor = Supervisor(on_event=self._on_event)
         self._lock = threading.Lock()
+        self._ready = threading.Event()  # started and configured: a trial may be sent
         self._listeners: list[Callable[[Any], None]] = []
 
     def _on_event(self, event: Any) -> None:
@@ -118,8 +119,11 @@ class SupervisedRunner:
         self._listeners.append(listener)
 
     def start(self) -> None:
-        self.supervisor.start(self.start_timeout_s)
-        self._configure("passive")
+        try:
+            self.supervisor.start(self.start_timeout_s)
+            self._configure("passive")
+        finally:
+            self._ready.set()  # tried: a start now finds it running (configured on demand) or not
 
     def _configure(self, controller: str) -> None:
         state = self.supervisor.configure(
@@ -137,6 +141,10 @@ class SupervisedRunner:
             raise RunnerError(f"the control process refused the configuration: {state.message}")
 
     def run_trial(self, request: TrialRequest) -> str:
+        # A start while the control process is still starting waits for it (it was refused by the
+        # worker before: "configure the worker before starting a trial").
+        if not self._ready.wait(self.start_timeout_s):
+            raise RunnerError(f"the control process did not become ready within {self.start_timeout_s:.0f} s")
         with self._lock:
             if self.supervisor.process is None:
                 raise RunnerError("the control process is not running")
@@ -158,11 +166,16 @@ class SupervisedRunner:
                 follower=request.follower,
                 sighted=request.sighted,
             )
+
+            def answers(e: Any) -> bool:
+                if isinstance(e, m.Error):  # only this start's refusal (not, e.g., a racing stop's)
+                    if e.about is None:  # a message the worker could not read: this start's, if it names it
+                        return e.received is not None and request.trial_key in e.received
+                    return e.about == "start_trial" and e.trial_id in (None, request.trial_key)
+                return isinstance(e, (m.TrialStarted, m.TrialEnded)) and e.trial_id == request.trial_key
+
             try:
-                event = self.supervisor.wait_for(
-                    lambda e: (isinstance(e, m.TrialStarted) and e.trial_id == request.trial_key) or isinstance(e, m.Error) or (isinstance(e, m.TrialEnded) and e.trial_id == request.trial_key),
-                    30.0,
-                )
+                event = self.supervisor.wait_for(answers, 30.0)
             except TimeoutError:
                 raise RunnerError("the control process did not start the trial within 30 s") from None
             if isinstance(event, m.Error):

@@ -148,6 +148,10 @@ class Error(_Message):
     type: Literal["error"] = "error"
     message: str
     received: str | None = None
+    # The message it answers (its ``type``) and, for a trial's messages, the trial: a waiter
+    # takes only its own errors (a stop refused while a start is awaited is not the start's).
+    about: str | None = None
+    trial_id: str | None = None
 
 
 class Telemetry(_Message):

@@ -211,7 +211,7 @@ class ControlWorker:
         try:
             self._dispatch(item)
         except (ComanipError, ValueError, KeyError) as exc:
-            self.channel.send(m.Error(message=f"{item.type}: {exc}"))
+            self.channel.send(m.Error(message=f"{item.type}: {exc}", about=item.type, trial_id=getattr(item, "trial_id", None)))
 
     def _dispatch(self, msg: Any) -> None:
         if isinstance(msg, m.Ping):
@@ -257,7 +257,7 @@ class ControlWorker:
         try:
             backend.hold()
         except ComanipError as exc:
-            self.channel.send(m.Error(message=f"hold: {exc} (Baxter's joint command timeout and the base's watchdog stop the robot)"))
+            self.channel.send(m.Error(message=f"hold: {exc} (Baxter's joint command timeout and the base's watchdog stop the robot)", about="hold"))
 
     def _configure(self, msg: m.Configure) -> None:
         make_controller(msg.controller)  # validates the name

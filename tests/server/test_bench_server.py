@@ -35,13 +35,21 @@ def _check(result: dict, database: str, clients: int) -> None:
     assert anchor["statuses"] == {"200": anchor["requests"]}
     assert route["p50_x_anchor"] == pytest.approx(route["p50_ms"] / anchor["p50_ms"])
     assert route["p99_x_anchor"] == pytest.approx(route["p99_ms"] / anchor["p99_ms"])
+    # The E-STOP probe: presses at the site's own listener and at its route, none lost.
+    probe = run["estop_probe"]
+    assert probe["lost"] == 0
+    assert probe["listener"]["presses"] >= 1
+    assert probe["route"]["presses"] >= 1
 
 
 def test_bench_server_on_sqlite_answers_every_route_and_loses_nothing_at_each_client_count() -> None:
-    result = bench_server(clients=(1, 5), seconds=3.0, databases=("sqlite",))
+    result = bench_server(clients=(1, 5), seconds=3.0, databases=("sqlite",), streams=40)
     assert result["clients"] == [1, 5]
     for n in (1, 5):
         _check(result, "sqlite", n)
+    streams = result["databases"]["sqlite"]["5"]["estop_probe"]["streams"]
+    assert streams["open"] + streams.get("refused_429", 0) == 40  # past the caps: refused, counted
+    assert streams.get("refused_429", 0) > 0
     one = result["databases"]["sqlite"]["1"]
     assert (one["operators"], one["participants"]) == (1, 0)
 
