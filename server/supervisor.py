@@ -57,6 +57,7 @@ class Supervisor:
         self.crashes: list[str] = []
         self._lock = threading.Lock()
         self._stopping = False
+        self._restart_pending = False
         self._ready = threading.Event()
         self._watchdog: threading.Thread | None = None
         self._dispatch: queue.Queue[Any] = queue.Queue()
@@ -141,7 +142,11 @@ class Supervisor:
         while not self._stopping:
             time.sleep(0.1)
             proc = self.process
-            if proc is None or self._stopping:
+            if self._stopping:
+                continue
+            if proc is None:
+                if self._restart_pending:
+                    self._restart()
                 continue
             code = proc.poll()
             hung = code is None and time.monotonic() - self.last_seen > self.heartbeat_timeout_s
@@ -153,7 +158,10 @@ class Supervisor:
                 reason = f"control process stopped answering for {self.heartbeat_timeout_s:.0f} s and was killed"
             else:
                 reason = f"control process exited unexpectedly (exit code {code})"
-            self._crashed(reason)
+            try:
+                self._crashed(reason)
+            except Exception:  # the watchdog must outlive whatever a crash brings (a full disk)
+                log.exception("recovering from the control process's crash failed; the watchdog tries again")
 
     def _crashed(self, reason: str) -> None:
         with self._lock:
@@ -163,8 +171,19 @@ class Supervisor:
             if trial is not None:
                 self._on(self._aborted(trial, reason))
             self.process = None
-            if self.restart and not self._stopping:
-                self.start()
+            self._restart_pending = self.restart and not self._stopping
+        if self._restart_pending:
+            self._restart()
+
+    def _restart(self) -> None:
+        """A fresh worker, configured as before; a start that fails is tried again each second."""
+        try:
+            self.start()
+        except Exception:
+            log.exception("the control process did not start again; retrying in 1 s")
+            time.sleep(1.0)
+            return
+        self._restart_pending = False
 
     @staticmethod
     def _aborted(trial: m.TrialStarted, reason: str) -> m.TrialEnded:
@@ -172,7 +191,8 @@ class Supervisor:
         checksum = None
         samples: dict[str, int] = {}
         if path.exists():
-            checksum = write_checksum(path)
+            with contextlib.suppress(OSError):  # a full disk: the trial still ends, without its checksum
+                checksum = write_checksum(path)
             with contextlib.suppress(Exception):
                 samples = load_trial(path).counts()
         return m.TrialEnded(trial_id=trial.trial_id, outcome="aborted", reason=reason, path=str(path), checksum=checksum, samples=samples)

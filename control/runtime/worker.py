@@ -554,6 +554,8 @@ class ControlWorker:
             if run.complete_on_stop:
                 return "completed", run.stop_reason
             return ("aborted" if run.stop_reason.startswith(("e-stop", "device", "the command reader failed", "the server process is gone")) else "stopped"), run.stop_reason
+        if run.recorder.error is not None:  # a full disk, a lost drive: the data cannot be kept
+            return "aborted", f"the trial file could not be written: {run.recorder.error}"
         if getattr(run.leader, "done", False):
             return "completed", "leader said done"
         if run.stopped_at is not None and now - run.stopped_at >= SAFETY_STOP_GRACE_S:
@@ -579,7 +581,14 @@ class ControlWorker:
                 rec.record("joint_cmd", run.backend.clock(), held[1], held[0])
             run.backend.end_trial()
         rec.record("mode", end_t, (), text=f"end:{outcome}")
-        checksum = rec.close()
+        checksum: str | None
+        try:
+            checksum = rec.close()
+        except OSError as exc:  # no space left, the drive gone: the trial ends aborted, the worker lives on
+            checksum = None
+            if outcome != "aborted" or "could not be written" not in reason:
+                reason = f"the trial file could not be written ({exc}); it ended {outcome}: {reason}"
+            outcome = "aborted"
         gc.unfreeze()  # what the trial froze can be collected again once it is garbage
         if lab is not None:
             run.backend.disconnect()

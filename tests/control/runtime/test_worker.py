@@ -218,3 +218,29 @@ def test_a_loop_that_cannot_keep_2_ms_is_stopped_by_the_deadline_budget_within_a
     finally:
         for s in socks:
             s.close()
+
+
+def test_a_trial_file_that_cannot_be_written_aborts_the_trial_and_the_worker_lives_on(tmp_path):
+    """A full disk (here: a 64-block file size limit on the worker, whose writes then fail as on
+    a full disk) used to kill the worker when it closed the file, and the supervisor's watchdog
+    with it. Now the trial ends aborted with the reason and the next trial can start."""
+    import os
+    import sys
+
+    wrapper = tmp_path / "python-with-a-small-disk"
+    wrapper.write_text(f"#!/bin/sh\ntrap '' XFSZ\nulimit -f 64\nexec {sys.executable} \"$@\"\n")
+    os.chmod(wrapper, 0o755)
+    sup = Supervisor(heartbeat_timeout_s=10.0, python=str(wrapper))
+    sup.start()
+    try:
+        sup.configure(controller="evic", out_dir=str(tmp_path / "trials"))
+        for trial_id in ("F1", "F2"):
+            sup.start_trial(trial_id=trial_id, task="translation", direction="left", seed=1, timeout_s=20.0)
+            ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 120.0)
+            assert ended.trial_id == trial_id
+            assert ended.outcome == "aborted"
+            assert "could not be written" in ended.reason
+        assert sup.crashes == []  # the worker never died
+        assert sup.ping() < 5.0
+    finally:
+        sup.shutdown()
