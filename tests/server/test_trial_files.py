@@ -77,6 +77,15 @@ def test_a_trial_file_downloads_with_units_in_its_columns_and_loads_in_pandas(la
     assert mocap["t_s"].is_monotonic_increasing
     assert mocap["y_m"].to_numpy() == pytest.approx(SERIES.pose[:, 1])
     assert ft["fx_n"].mean() == pytest.approx(2.0, abs=0.05)  # the synthetic trial's interaction force
+    if fmt == "arrow":  # compressed: it was 17 MB for a 1.9 MB trial file
+        table = pa.ipc.open_file(io.BytesIO(r.content)).read_all()
+        uncompressed = io.BytesIO()
+        with pa.ipc.new_file(uncompressed, table.schema) as writer:
+            writer.write_table(table)
+        assert len(r.content) < uncompressed.tell() / 3
+        assert len(pd.read_feather(io.BytesIO(r.content))) == len(df)
+    if fmt == "csv":  # text, compressed on the wire when the client takes gzip (httpx does)
+        assert r.headers["content-encoding"] == "gzip"
 
 
 def test_a_missing_or_corrupt_trial_file_answers_what_is_wrong(lab: Lab, tmp_path: Path) -> None:

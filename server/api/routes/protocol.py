@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import io
 from typing import Annotated, Any, Literal
 
@@ -190,7 +191,12 @@ def trial_file(attempt_id: Id, request: Request, operator: CurrentOperator, db: 
     a = trials.get(db, attempt_id)
     data = trials.download(a, request.app.state.settings.data_dir, format)
     media, ext = FILE_FORMATS[format]
-    return Response(data, media_type=media, headers={"Content-Disposition": f'attachment; filename="{a.trial_key}.{ext}"', "Cache-Control": "no-store"})
+    headers = {"Content-Disposition": f'attachment; filename="{a.trial_key}.{ext}"', "Cache-Control": "no-store"}
+    if format == "csv" and "gzip" in request.headers.get("accept-encoding", "").lower():
+        data = gzip.compress(data, compresslevel=5)  # CSV is text: compressed on the wire (Arrow and Parquet are in the file)
+        headers["Content-Encoding"] = "gzip"
+        headers["Vary"] = "Accept-Encoding"
+    return Response(data, media_type=media, headers=headers)
 
 
 @router.post("/trials/{attempt_id}/stop", responses={200: {"model": Attempt, "description": "the attempt"}})
