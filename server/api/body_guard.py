@@ -4,18 +4,22 @@ Every body under ``/api/`` is read up to :data:`MAX_BODY_BYTES` (a larger one is
 before a route sees it: eight 100 MB bodies made the whole API unresponsive); a JSON body must
 hold no ``NaN``/``Infinity`` (not JSON numbers, and nothing the study stores may be one) and no
 lone surrogate (text no database can store); either is answered 422 with where it was found.
+Any body that is JSON is checked, whatever its media type (``application/merge-patch+json``,
+any ``+json``, none); a body not all there within :data:`BODY_TIMEOUT_S` is answered 408.
 The E-STOP is exempt: it reads what it needs itself and accepts anything
 (:mod:`server.core.estop`).
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 MAX_BODY_BYTES = 1024 * 1024
+BODY_TIMEOUT_S = 30.0  # the whole body must have arrived by then (answered 408)
 EXEMPT = ("/api/control/estop",)
 
 
@@ -73,8 +77,13 @@ class BodyGuard:
             await _answer(send, 413, f"request body over {self.max_bytes} bytes")
             return
         body = bytearray()
+        deadline = asyncio.get_running_loop().time() + BODY_TIMEOUT_S
         while True:
-            message = await receive()
+            try:
+                message = await asyncio.wait_for(receive(), max(0.0, deadline - asyncio.get_running_loop().time()))
+            except TimeoutError:  # a body trickling in (or never coming) holds nothing of the server's
+                await _answer(send, 408, f"the request body did not arrive within {BODY_TIMEOUT_S:.0f} s")
+                return
             if message["type"] == "http.disconnect":
                 return
             body += message.get("body", b"")
@@ -83,7 +92,7 @@ class BodyGuard:
                 return
             if not message.get("more_body", False):
                 break
-        if headers.get("content-type", "").split(";")[0].strip().lower() in ("application/json", "") and body:
+        if body:  # whatever its media type says (application/merge-patch+json, any +json, none): JSON is checked
             try:
                 check_json(bytes(body))
             except BodyError as exc:

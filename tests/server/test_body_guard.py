@@ -68,3 +68,49 @@ def test_csv_cells_that_would_run_as_formulas_are_neutralised(lab: Lab) -> None:
     to_csv([{"reason": "=cmd|' /C calc'!A0", "value": -1.0}], out, (Col("reason"), Col("value", "float")))
     (row,) = list(csv.DictReader(io.StringIO(out.getvalue())))
     assert row == {"reason": "'=cmd|' /C calc'!A0", "value": "-1.0"}
+
+
+@pytest.mark.parametrize("media", ["application/merge-patch+json", "application/vnd.api+json", "text/plain", ""])
+def test_json_is_checked_whatever_media_type_it_is_sent_as(lab: Lab, media: str) -> None:
+    """NaN or a lone surrogate sent as ``application/merge-patch+json`` (or any ``+json``) was
+    still a 500, on the unauthenticated sign-in among others."""
+    for raw, fragment in ((b'{"username": "admin", "password": NaN}', "NaN is not a JSON number"), (b'{"username": "\\ud800", "password": "x"}', "lone surrogate")):
+        response = lab.http.post("/api/auth/login", content=raw, headers={"Content-Type": media} if media else {})
+        assert response.status_code == 422, (media, response.text)
+        assert fragment in response.json()["detail"]
+
+
+def test_a_body_that_never_arrives_is_answered_408_and_holds_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """1,000 slow-body connections stayed open: now the whole body must be there in time."""
+    import asyncio
+
+    from server.api import body_guard
+
+    monkeypatch.setattr(body_guard, "BODY_TIMEOUT_S", 0.2)
+    reached: list[str] = []
+
+    async def app(scope: object, receive: object, send: object) -> None:
+        reached.append("route")
+
+    sent: list[dict[str, object]] = []
+
+    async def run() -> None:
+        first = True
+
+        async def receive() -> dict[str, object]:
+            nonlocal first
+            if first:
+                first = False
+                return {"type": "http.request", "body": b'{"username": "adm', "more_body": True}
+            await asyncio.sleep(3600)  # the rest never comes
+            return {"type": "http.disconnect"}
+
+        async def send(message: dict[str, object]) -> None:
+            sent.append(message)
+
+        scope = {"type": "http", "method": "POST", "path": "/api/auth/login", "headers": [(b"content-type", b"application/json")]}
+        await body_guard.BodyGuard(app)(scope, receive, send)  # type: ignore[arg-type]
+
+    asyncio.run(run())
+    assert reached == []
+    assert sent[0]["status"] == 408
