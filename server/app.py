@@ -33,7 +33,7 @@ from server.api.routes import auth, live, pages, participant, protocol, studies
 from server.core import datadir
 from server.core.config import Settings, get_settings
 from server.core.datadir import DataDirLock
-from server.core.db import Database
+from server.core.db import Database, DatabaseFileGone
 from server.core.estop import EstopGate
 from server.core.estop_journal import JOURNAL
 from server.core.security import Signer, hash_password, load_secret_key
@@ -266,6 +266,11 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
     @app.exception_handler(SQLTimeoutError)
     async def _pool(request: Request, exc: SQLTimeoutError) -> JSONResponse:
         return JSONResponse({"detail": "the server is busy (no database connection free); retry"}, status_code=503, headers={"Retry-After": "1"})
+
+    @app.exception_handler(DatabaseFileGone)
+    async def _file_gone(request: Request, exc: DatabaseFileGone) -> JSONResponse:
+        log.error("%s", exc)
+        return JSONResponse({"detail": str(exc)}, status_code=503)
 
     @app.exception_handler(OperationalError)
     async def _operational(request: Request, exc: OperationalError) -> JSONResponse:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -28,6 +29,8 @@ def make_engine(url: str, *, pool_size: int = POOL_SIZE, pool_timeout_s: float =
     sqlite = url.startswith("sqlite")
     pool = {} if url in ("sqlite://", "sqlite:///:memory:") else {"pool_size": pool_size, "max_overflow": POOL_OVERFLOW, "pool_timeout": pool_timeout_s}
     engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_S} if sqlite else {}, pool_pre_ping=not sqlite, **pool)
+    if url.startswith("sqlite:///") and url != "sqlite:///:memory:":
+        _watch_file(engine, Path(url.removeprefix("sqlite:///")))
     if sqlite:
 
         @event.listens_for(engine, "connect")
@@ -39,6 +42,35 @@ def make_engine(url: str, *, pool_size: int = POOL_SIZE, pool_timeout_s: float =
             cursor.close()
 
     return engine
+
+
+class DatabaseFileGone(RuntimeError):
+    """The SQLite file was deleted or replaced under the running server."""
+
+
+def _watch_file(engine: Engine, path: Path) -> None:
+    """Each connection taken from the pool first checks that the database file is the one the
+    server opened (its device and inode): a file deleted under the running server went on taking
+    writes into the unlinked inode, and the next start found an empty database (9 participants, 0).
+    Now every request after the change is refused (503) until the server is restarted."""
+    opened: list[tuple[int, int] | None] = []
+
+    def identity() -> tuple[int, int] | None:
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            return None
+        return st.st_dev, st.st_ino
+
+    @event.listens_for(engine, "checkout")
+    def _same_file(_dbapi_connection, _record, _proxy):  # type: ignore[no-untyped-def]
+        now = identity()
+        if not opened:
+            opened.append(now)
+            return
+        if now != opened[0]:
+            what = "deleted" if now is None else "replaced by another file"
+            raise DatabaseFileGone(f"the database file {path} was {what} while the server ran: it takes no more requests; restore the file and restart the server")
 
 
 def alembic_config(url: str) -> Config:
