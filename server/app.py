@@ -251,7 +251,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
     app.state.hub = hub
     app.state.estop_gate = EstopGate(settings.estop_networks, settings.trusted_proxies, settings.estop_rate, settings.estop_rate_total)
     app.state.estop_url = None
-    app.state.sign_in_throttle = SignInThrottle(settings.login_rate_per_user, settings.login_rate_per_address)
+    app.state.sign_in_throttle = SignInThrottle(settings.login_rate_per_user, settings.login_rate_per_address, settings.login_rate_per_user_total)
     app.add_middleware(AnnounceChanges, hub=hub)
     app.add_middleware(BodyGuard)  # outermost: nothing reads a body it has not bounded
 

@@ -47,8 +47,9 @@ class Settings(BaseSettings):
         description="who may press E-STOP without signing in (JSON list of CIDR blocks): loopback and the private networks a lab sits on; a signed-in operator may from anywhere",
     )
     trusted_proxies: list[str] = Field(default=[], description="reverse proxies whose X-Forwarded-For names the caller (JSON list of addresses or CIDR blocks); none by default")
-    login_rate_per_user: str = Field(default="5/minute", description="failed sign-ins allowed per username (a moving window); past it 429")
-    login_rate_per_address: str = Field(default="30/minute", description="failed sign-ins allowed per caller address; past it 429")
+    login_rate_per_user: str = Field(default="5/minute", description="sign-in attempts allowed per username from one address (a moving window); past it 429")
+    login_rate_per_user_total: str = Field(default="100/hour", description="sign-in attempts allowed per username from all addresses together; past it 429 (an operator may unlock it)")
+    login_rate_per_address: str = Field(default="30/minute", description="sign-in attempts allowed per caller address; past it 429")
     estop_rate: str = Field(default="10/second", description="how often one caller may press E-STOP (the limits library's notation, e.g. '10/second'); past it the robot still stops")
     estop_rate_total: str = Field(default="20/second", description="how often all callers together may press E-STOP (latched and audited); past it the robot still stops")
     estop_listener: bool = Field(default=True, description="serve E-STOP on a listener of its own (threads beside the application: nothing the server does can slow it)")
@@ -62,7 +63,7 @@ class Settings(BaseSettings):
         networks(value)
         return value
 
-    @field_validator("estop_rate", "estop_rate_total", "login_rate_per_user", "login_rate_per_address")
+    @field_validator("estop_rate", "estop_rate_total", "login_rate_per_user", "login_rate_per_user_total", "login_rate_per_address")
     @classmethod
     def _rate(cls, value: str) -> str:
         from limits import parse

@@ -67,8 +67,45 @@ def test_failed_sign_ins_are_throttled_per_user_and_the_right_password_waits_too
         assert refused.status_code == 429
         assert int(refused.headers["Retry-After"]) >= 1
         assert "too many failed sign-ins" in refused.json()["detail"]
+        # Someone else's bad tries do not lock the operator out from their own console
+        # (anyone could keep admin locked out with 5 bad tries a minute).
         other = TestClient(client.app, client=("192.168.10.6", 40000))
-        assert login(other, "admin", PASSWORD) == 429  # per username, whatever the address
+        assert login(other, "admin", PASSWORD) == 200
+
+
+def test_guessing_from_many_addresses_meets_the_usernames_total_and_an_operator_unlocks_it(tmp_path: Path) -> None:
+    with app_with(tmp_path, login_rate_per_user_total="8/hour") as client:
+        codes = [login(TestClient(client.app, client=(f"192.168.20.{i}", 40000)), "admin", f"guess {i}") for i in range(10)]
+        assert codes == [401] * 8 + [429] * 2  # the backstop: 8 from all addresses together
+        console = TestClient(client.app, client=("192.168.10.5", 40000))
+        assert login(console, "admin", PASSWORD) == 429
+        with client.app.state.database.session() as db:  # type: ignore[attr-defined]
+            db.add(Operator(username="bob", password_hash=security.hash_password("bobs long password"), token_version=0))
+        token = TestClient(client.app, client=("192.168.10.7", 40000)).post("/api/auth/login", json={"username": "bob", "password": "bobs long password"}).json()["token"]
+        unlocked = console.post("/api/auth/operators/admin/unlock", headers={"Authorization": f"Bearer {token}"})
+        assert unlocked.status_code == 200
+        assert login(console, "admin", PASSWORD) == 200
+
+
+def test_parallel_sign_ins_are_counted_before_any_password_is_checked(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """40 parallel sign-ins checked 35 wrong passwords against a limit of 5 a minute."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from server.api.routes import auth
+
+    checked: list[str] = []
+    real = auth.check_password
+
+    def counting(password: str, stored: str | None) -> tuple[bool, bool]:
+        checked.append(password)
+        return real(password, stored)
+
+    with app_with(tmp_path) as client:
+        monkeypatch.setattr(auth, "check_password", counting)
+        with ThreadPoolExecutor(max_workers=40) as pool:
+            codes = list(pool.map(lambda i: login(client, "admin", f"guess {i}"), range(40)))
+    assert sorted(codes) == [401] * 5 + [429] * 35
+    assert len(checked) == 5
 
 
 def test_failed_sign_ins_are_throttled_per_address(tmp_path: Path) -> None:

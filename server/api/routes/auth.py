@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Request, Response, status
+from fastapi import APIRouter, HTTPException, Path, Request, Response, status
 from sqlalchemy import delete, select
 
 from server.api.deps import COOKIE, DB, CurrentOperator, over_tls
@@ -33,22 +33,23 @@ router = APIRouter(
     },
 )
 def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[str, Any]:
-    """Sign in. Failed attempts are throttled per username and per address
-    (``COMANIP_LOGIN_RATE_PER_USER``, ``COMANIP_LOGIN_RATE_PER_ADDRESS``); the cookie is
-    ``Secure`` when the server is reached over TLS."""
+    """Sign in. Attempts are throttled per username and address together, per address and per
+    username (``COMANIP_LOGIN_RATE_PER_USER``, ``COMANIP_LOGIN_RATE_PER_ADDRESS``,
+    ``COMANIP_LOGIN_RATE_PER_USER_TOTAL``), counted before the password is checked; a success
+    clears its username's counts. The cookie is ``Secure`` when the server is reached over TLS."""
     throttle: SignInThrottle = request.app.state.sign_in_throttle
     address = request.app.state.estop_gate.caller(request.client.host if request.client else None, request.headers.get("x-forwarded-for"))
-    wait = throttle.retry_after_s(body.username, address)
+    wait = throttle.take(body.username, address)  # counted before the password is checked
     if wait is not None:
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, f"too many failed sign-ins; try again in {wait} s", headers={"Retry-After": str(wait)})
     op = db.scalar(select(Operator).where(Operator.username == body.username))
     ok, rehash = check_password(body.password, op.password_hash if op else None)
     if op is None or not ok:
-        throttle.failed(body.username, address)
+        throttle.failed(address)
         audit.record(db, body.username, "auth.login_failed", "operator", op.id if op else None, None, {"address": address})
         db.commit()
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password")
-    throttle.succeeded(body.username)
+    throttle.succeeded(body.username, address)
     if rehash:
         op.password_hash = hash_password(body.password)
     lifetime = request.app.state.settings.token_lifetime_s
@@ -89,5 +90,21 @@ def add_operator(body: OperatorIn, operator: CurrentOperator, db: DB) -> dict[st
     db.add(op)
     db.flush()
     audit.record(db, operator.username, "operator.add", "operator", op.id, None, {"username": op.username})
+    db.commit()
+    return {"id": op.id, "username": op.username}
+
+
+@router.post(
+    "/operators/{username}/unlock",
+    responses={200: {"model": OperatorInfo, "description": "the operator whose sign-in count was cleared"}, 404: {"model": Problem, "description": "no such operator"}},
+)
+def unlock_operator(username: Annotated[str, Path(max_length=64)], request: Request, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+    """Clear another operator's count of sign-in attempts (someone else's bad tries locked them
+    out); audited."""
+    op = db.scalar(select(Operator).where(Operator.username == username))
+    if op is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no operator {username!r}")
+    request.app.state.sign_in_throttle.unlock(username)
+    audit.record(db, operator.username, "operator.unlock", "operator", op.id, None, {"username": op.username})
     db.commit()
     return {"id": op.id, "username": op.username}
