@@ -159,6 +159,9 @@ def _api_docs(app: FastAPI) -> None:
         return Response(redoc_js[0], media_type="text/javascript", headers={"Cache-Control": "max-age=3600"})
 
 
+AUDIT_FLUSH_AT_SHUTDOWN_S = 2.0  # how long a stopping server waits for E-STOP audit rows
+
+
 def create_app(settings: Settings | None = None, runner_factory: RunnerFactory = default_runner) -> FastAPI:
     settings = settings or get_settings()
     hub = LiveHub()
@@ -236,7 +239,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
                 listener.close()
             service.runner.shutdown()
             if service.audits is not None:
-                service.audits.close()
+                service.audits.close(AUDIT_FLUSH_AT_SHUTDOWN_S)  # what the database still cannot take is in the journal
             database.engine.dispose()
             lock.release()
 

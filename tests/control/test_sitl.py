@@ -166,7 +166,9 @@ def test_the_sitl_lab_speaks_every_protocol_at_the_devices_rates(sitl: Sitl, cap
     assert devices["ros"]["other_joint_messages"] > 0  # the head and grippers publish their own
 
 
-@pytest.mark.parametrize("direction", ["left", "right"])
+# The right-hand run (13 s) and NNPC's run (29 s) are the slow twins of the left-hand and EVIC
+# ones (`make test` must stay under 10 minutes on 2 cores; `pytest -m slow` runs them).
+@pytest.mark.parametrize("direction", ["left", pytest.param("right", marks=pytest.mark.slow)])
 def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(clean: Sitl, direction: str) -> None:
     hw = trial(clean, FIDELITY_CONTROLLER, "translation", direction, seed=FIDELITY_SEED)
     sim = run_sim_trial("translation", direction, seed=FIDELITY_SEED, follower="robot", controller=FIDELITY_CONTROLLER).to_json()
@@ -192,7 +194,7 @@ def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(c
     assert clean.status()["devices"]["rosbridge"]["status_errors"] == 0
 
 
-@pytest.mark.parametrize("controller", ["evic", "nnpc"])
+@pytest.mark.parametrize("controller", ["evic", pytest.param("nnpc", marks=pytest.mark.slow)])
 def test_the_papers_controllers_run_through_the_hardware_path_and_end_only_where_the_leader_accepts(clean: Sitl, controller: str) -> None:
     hw = trial(clean, controller, "translation", "left", seed=FIDELITY_SEED, timeout_s=PREDICTION_TIMEOUT_S)
     sim = run_sim_trial("translation", "left", seed=FIDELITY_SEED, follower="robot", controller=controller, timeout_s=PREDICTION_TIMEOUT_S).to_json()
@@ -438,25 +440,32 @@ def test_natnet_4_1_over_multicast_on_the_chosen_interface(tmp_path: Path) -> No
         lab.close()
 
 
-def test_a_trial_with_cortex_the_papers_motion_capture(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.fixture(scope="module")
+def cortex_sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
+    lab = Sitl(tmp_path_factory.mktemp("sitl-cortex"), "--mocap", "cortex")
+    yield lab
+    lab.close()
+
+
+def test_the_sitl_lab_serves_cortex_the_papers_motion_capture(cortex_sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
     from server.cli import main
 
-    lab = Sitl(tmp_path, "--mocap", "cortex")
-    try:
-        assert load_hardware_config(lab.config).mocap["system"] == "cortex"
-        assert main(["hardware", "check", "--config", lab.config, "--seconds", "1.0", "--json"]) == 0
-        mocap = json.loads(capsys.readouterr().out)["devices"]["mocap"]
-        assert mocap["ok"] is True
-        assert mocap["board_pose"] == "plausible"
-        assert mocap["server"]["name"] == "comanip SITL Cortex"
-        assert mocap["malformed"] == mocap["poor_fit"] == mocap["untracked"] == 0
-        assert mocap["dof_bytes"] == 8
-        hw = trial(lab)
-        assert hw["status"] == "completed", hw["reason"]
-        assert hw["devices"]["mocap"]["system"] == "cortex"
-        assert hw["devices"]["mocap"]["frames"] > 500
-    finally:
-        lab.close()
+    assert load_hardware_config(cortex_sitl.config).mocap["system"] == "cortex"
+    assert main(["hardware", "check", "--config", cortex_sitl.config, "--seconds", "1.0", "--json"]) == 0
+    mocap = json.loads(capsys.readouterr().out)["devices"]["mocap"]
+    assert mocap["ok"] is True
+    assert mocap["board_pose"] == "plausible"
+    assert mocap["server"]["name"] == "comanip SITL Cortex"
+    assert mocap["malformed"] == mocap["poor_fit"] == mocap["untracked"] == 0
+    assert mocap["dof_bytes"] == 8
+
+
+@pytest.mark.slow  # its cheaper twin: the hardware check above, and tests/control/test_cortex.py
+def test_a_whole_trial_with_cortex(cortex_sitl: Sitl) -> None:
+    hw = trial(cortex_sitl)
+    assert hw["status"] == "completed", hw["reason"]
+    assert hw["devices"]["mocap"]["system"] == "cortex"
+    assert hw["devices"]["mocap"]["frames"] > 500
 
 
 def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:

@@ -18,6 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import pytest
 import sqlalchemy
 from fastapi.testclient import TestClient
 from limits import parse as parse_rate
@@ -121,7 +122,10 @@ def test_with_the_database_locked_the_estop_answers_at_once_and_is_audited_when_
     assert [r["after"]["reason"] for r in estop_audit(lab)] == ["db locked, listener", "db locked, route"]
 
 
-def test_the_latch_and_its_unwritten_audit_survive_a_restart(tmp_path: Path, db_url: str) -> None:
+def test_the_latch_and_its_unwritten_audit_survive_a_restart(tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    from server import app
+
+    monkeypatch.setattr(app, "AUDIT_FLUSH_AT_SHUTDOWN_S", 0.1)  # the row cannot be written: no need to wait
     first = Lab(tmp_path, db_url)
     audits = first.app.state.trials.audits
 
