@@ -204,6 +204,22 @@ def server_info(version: tuple[int, int]) -> bytes:
     return HEADER.pack(NAT_SERVERINFO, len(payload)) + payload
 
 
+def _capture_sockets() -> tuple[socket.socket, int, socket.socket, int]:
+    """A motion-capture server's sockets on loopback: its command socket and port, a socket that
+    multicasts on the loopback interface, and a free port for the multicast data stream."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((LOOPBACK, 0))
+    sock.settimeout(0.05)
+    mcast = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mcast.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+    mcast.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind((LOOPBACK, 0))
+    data_port = probe.getsockname()[1]
+    probe.close()
+    return sock, sock.getsockname()[1], mcast, data_port
+
+
 class NatNetServer:
     """Motive's NatNet streaming, unicast and multicast."""
 
@@ -212,17 +228,7 @@ class NatNetServer:
         self.rigid_body_id = rigid_body_id
         self.multicast_group = multicast_group
         self.client_timeout_s = client_timeout_s
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((LOOPBACK, 0))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self.mcast = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.mcast.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
-        self.mcast.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind((LOOPBACK, 0))
-        self.data_port = probe.getsockname()[1]  # a free port for the multicast data stream
-        probe.close()
+        self.sock, self.port, self.mcast, self.data_port = _capture_sockets()
         self.clients: dict[tuple[str, int], float] = {}
         self.lock = threading.Lock()
         self.frame = 0
@@ -333,17 +339,7 @@ class CortexServer:
     def __init__(self, *, multicast_group: str = cortex.MULTICAST_GROUP, frame_rate_hz: float = 200.0) -> None:
         self.multicast_group = multicast_group
         self.frame_rate_hz = frame_rate_hz
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((LOOPBACK, 0))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self.mcast = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.mcast.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
-        self.mcast.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind((LOOPBACK, 0))
-        self.multicast_port = probe.getsockname()[1]  # a free port (Cortex's own, 1001, needs root)
-        probe.close()
+        self.sock, self.port, self.mcast, self.multicast_port = _capture_sockets()  # (Cortex's own port, 1001, needs root)
         self.places = np.array(list(CORTEX_BOARD_MARKERS.values()))
         defs = cortex.BodyDefs((cortex.BodyDef("wand", ("tip", "end"), (("shaft", -1),), ("pitch", "yaw")), cortex.BodyDef(CORTEX_BOARD_BODY, tuple(CORTEX_BOARD_MARKERS))))
         self.defs_packet = cortex.body_defs_packet(defs)

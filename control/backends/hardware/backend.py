@@ -210,11 +210,6 @@ CORTEX_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "frame_rate_hz": (NUMBER, 200.0),
     "max_fit_residual_m": (NUMBER, 0.005),
 }
-# Motion capture systems by [hardware.mocap] system: the driver and its configuration's fields.
-MOTION_CAPTURE: dict[str, tuple[Callable[..., MotionCapture], dict[str, tuple[type | tuple[type, ...], Any]]]] = {
-    "natnet": (NatNetClient, NATNET_SPEC),
-    "cortex": (CortexClient, CORTEX_SPEC),
-}
 ROS_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "url": (str, REQUIRED),
     "base_topic": (str, "/cmd_vel"),
@@ -321,24 +316,39 @@ def _mocap_config(values: Any) -> dict[str, Any]:
     system = values.get("system", "natnet") if isinstance(values, dict) else "natnet"
     if system not in MOTION_CAPTURE:
         raise ConfigError(f"hardware.mocap.system: unknown {system!r}; known: {', '.join(MOTION_CAPTURE)}")
-    mocap = _typed("hardware.mocap", values, MOTION_CAPTURE[system][1])
-    if mocap.get("natnet_version", "auto") != "auto":
+    _driver, spec, check = MOTION_CAPTURE[system]
+    mocap = _typed("hardware.mocap", values, spec)
+    if mocap["up_axis"] not in ("y", "z"):
+        raise ConfigError(f"hardware.mocap.up_axis must be 'y' or 'z', got {mocap['up_axis']!r}")
+    check(mocap)
+    return {k: v for k, v in mocap.items() if v is not None}
+
+
+def _check_natnet(mocap: dict[str, Any]) -> None:
+    if mocap["natnet_version"] != "auto":
         try:
             parse_version(mocap["natnet_version"])
         except ValueError as exc:
             raise ConfigError(f"hardware.mocap.natnet_version: {exc}") from None
-    if mocap["up_axis"] not in ("y", "z"):
-        raise ConfigError(f"hardware.mocap.up_axis must be 'y' or 'z', got {mocap['up_axis']!r}")
-    if system == "cortex":
-        try:
-            board_markers(mocap["markers"])
-        except ValueError as exc:
-            raise ConfigError(f"hardware.mocap.markers: {exc}") from None
-        if mocap["units"] not in ("mm", "m"):
-            raise ConfigError(f"hardware.mocap.units must be 'mm' or 'm', got {mocap['units']!r}")
-        if not 50.0 <= float(mocap["frame_rate_hz"]) <= 2000.0:
-            raise ConfigError(f"hardware.mocap.frame_rate_hz must be Cortex's capture rate (50-2000 Hz), got {mocap['frame_rate_hz']}")
-    return {k: v for k, v in mocap.items() if v is not None}
+
+
+def _check_cortex(mocap: dict[str, Any]) -> None:
+    try:
+        board_markers(mocap["markers"])
+    except ValueError as exc:
+        raise ConfigError(f"hardware.mocap.markers: {exc}") from None
+    if mocap["units"] not in ("mm", "m"):
+        raise ConfigError(f"hardware.mocap.units must be 'mm' or 'm', got {mocap['units']!r}")
+    if not 50.0 <= float(mocap["frame_rate_hz"]) <= 2000.0:
+        raise ConfigError(f"hardware.mocap.frame_rate_hz must be Cortex's capture rate (50-2000 Hz), got {mocap['frame_rate_hz']}")
+
+
+# Motion capture systems by [hardware.mocap] system: the driver, its configuration's fields and
+# the check of their values.
+MOTION_CAPTURE: dict[str, tuple[Callable[..., MotionCapture], dict[str, tuple[type | tuple[type, ...], Any]], Callable[[dict[str, Any]], None]]] = {
+    "natnet": (NatNetClient, NATNET_SPEC, _check_natnet),
+    "cortex": (CortexClient, CORTEX_SPEC, _check_cortex),
+}
 
 
 def hardware_config(hw: dict[str, Any]) -> HardwareConfig:

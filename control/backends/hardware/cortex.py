@@ -37,14 +37,13 @@ import socket
 import struct
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-from control.backends.hardware.mocap import Y_UP_TO_Z_UP, MocapStats, next_frame
+from control.backends.hardware.mocap import Y_UP_TO_Z_UP, MocapStats, PoseHistory, next_frame
 from control.backends.hardware.netft import DeviceError
 from control.backends.hardware.udp import DeviceClock, Receiver
 from control.types import PoseSample
@@ -347,10 +346,8 @@ class CortexClient:
         self._places = np.array(list(self.model.values()))
         self._scale = UNITS_M[self.units]
         self._receivers: list[Receiver] = []
-        self._lock = threading.Lock()
-        self._latest: PoseSample | None = None
+        self.poses = PoseHistory()
         self._last_frame: int | None = None
-        self._history: deque[PoseSample] = deque(maxlen=100_000)
         self._found = threading.Event()
         self._defined = threading.Event()
         self._request: socket.socket | None = None
@@ -429,15 +426,11 @@ class CortexClient:
         self._request = None
 
     def latest(self) -> PoseSample | None:
-        with self._lock:
-            return self._latest
+        return self.poses.latest()
 
     def drain(self) -> list[PoseSample]:
         """Every pose passed on since the last call (the newest 100,000 at most)."""
-        with self._lock:
-            out = list(self._history)
-            self._history.clear()
-        return out
+        return self.poses.drain()
 
     def stats_json(self) -> dict[str, Any]:
         return {
@@ -510,7 +503,4 @@ class CortexClient:
         if rms > self.max_fit_residual_m:
             stats.poor_fit += 1
             return
-        sample = PoseSample(t=t, position_m=position, quaternion_xyzw=matrix_to_quat(rot), seq=frame.number)
-        with self._lock:
-            self._latest = sample
-            self._history.append(sample)
+        self.poses.add(PoseSample(t=t, position_m=position, quaternion_xyzw=matrix_to_quat(rot), seq=frame.number))

@@ -249,6 +249,31 @@ def connect_packet() -> bytes:
     return HEADER.pack(NAT_CONNECT, len(payload)) + payload
 
 
+class PoseHistory:
+    """The newest pose of the board and every pose since the last :meth:`drain` (the newest
+    100,000 at most): written by a driver's receive thread, read by the loop."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._latest: PoseSample | None = None
+        self._history: deque[PoseSample] = deque(maxlen=100_000)
+
+    def add(self, sample: PoseSample) -> None:
+        with self._lock:
+            self._latest = sample
+            self._history.append(sample)
+
+    def latest(self) -> PoseSample | None:
+        with self._lock:
+            return self._latest
+
+    def drain(self) -> list[PoseSample]:
+        with self._lock:
+            out = list(self._history)
+            self._history.clear()
+        return out
+
+
 @dataclass
 class NatNetClient:
     """The board's rigid body from Motive over NatNet (unicast by default).
@@ -292,10 +317,8 @@ class NatNetClient:
         self.server: dict[str, Any] = {}
         self.unsupported: str | None = None  # Motive answered in a NatNet version this parser does not read
         self._receivers: list[Receiver] = []
-        self._lock = threading.Lock()
-        self._latest: PoseSample | None = None
+        self.poses = PoseHistory()
         self._last_frame: int | None = None
-        self._history: deque[PoseSample] = deque(maxlen=100_000)
         self._info = threading.Event()
         self._stop = threading.Event()
         self._command: socket.socket | None = None
@@ -368,15 +391,11 @@ class NatNetClient:
         self._command = None
 
     def latest(self) -> PoseSample | None:
-        with self._lock:
-            return self._latest
+        return self.poses.latest()
 
     def drain(self) -> list[PoseSample]:
         """Every pose passed on since the last call (the newest 100,000 at most)."""
-        with self._lock:
-            out = list(self._history)
-            self._history.clear()
-        return out
+        return self.poses.drain()
 
     def stats_json(self) -> dict[str, Any]:
         clock = self.device_clock
@@ -434,10 +453,7 @@ class NatNetClient:
             position = Y_UP_TO_Z_UP @ position
             # R' = C R C^T: the world and the body's own axes both become Z-up.
             quat = _qmul(_qmul(_Q_Y_UP_TO_Z_UP, quat), _Q_Y_UP_TO_Z_UP * np.array([-1.0, -1.0, -1.0, 1.0]))
-        sample = PoseSample(t=t, position_m=position, quaternion_xyzw=quat / np.linalg.norm(quat), seq=frame)
-        with self._lock:
-            self._latest = sample
-            self._history.append(sample)
+        self.poses.add(PoseSample(t=t, position_m=position, quaternion_xyzw=quat / np.linalg.norm(quat), seq=frame))
 
 
 # The board as motion capture must see it in a co-manipulation lab: carried or on its rest at
