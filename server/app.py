@@ -37,6 +37,7 @@ from server.core.db import Database, DatabaseFileGone
 from server.core.estop import EstopGate
 from server.core.estop_journal import JOURNAL
 from server.core.security import Signer, hash_password, load_secret_key
+from server.core.sitelease import Lease
 from server.core.throttle import SignInThrottle
 from server.crud import audit
 from server.crud import studies as study_crud
@@ -173,6 +174,13 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         lock.acquire()  # before anything is read or written: a second server stops here
         datadir.restrict_sqlite(settings.resolved_database_url)
         database = Database(settings.resolved_database_url, pool_size=settings.db_pool_size, pool_timeout_s=settings.db_pool_timeout_s)
+        lease = Lease(database, settings.site, settings.data_dir)
+        try:
+            lease.acquire()  # before anything of the site is recovered: a second server of it stops here
+        except Exception:
+            database.engine.dispose()
+            lock.release()
+            raise
         with database.session() as db:
             study_crud.sync(db, settings.studies_dir)
         password = ensure_admin(database, settings)
@@ -240,6 +248,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
             service.runner.shutdown()
             if service.audits is not None:
                 service.audits.close(AUDIT_FLUSH_AT_SHUTDOWN_S)  # what the database still cannot take is in the journal
+            lease.release()
             database.engine.dispose()
             lock.release()
 

@@ -11,10 +11,27 @@ from server.models.tables import (
     Participant,
     Schedule,
     Session,
+    SiteLease,
     Study,
     SurveyResponse,
     TrialAttempt,
     TrialExclusion,
 )
 
-__all__ = ["AuditEntry", "Base", "Consent", "Demographics", "Dyad", "EndedSignIn", "Operator", "Participant", "Schedule", "Session", "Study", "SurveyResponse", "TrialAttempt", "TrialExclusion"]
+__all__ = [
+    "AuditEntry",
+    "Base",
+    "Consent",
+    "Demographics",
+    "Dyad",
+    "EndedSignIn",
+    "Operator",
+    "Participant",
+    "Schedule",
+    "Session",
+    "SiteLease",
+    "Study",
+    "SurveyResponse",
+    "TrialAttempt",
+    "TrialExclusion",
+]

@@ -190,6 +190,18 @@ class EndedSignIn(Base):
     expires_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
 
+class SiteLease(Base):
+    """Which server runs a site's trials on a shared database (:mod:`server.core.sitelease`)."""
+
+    __tablename__ = "site_leases"
+    site: Mapped[str] = mapped_column(String(32), primary_key=True)
+    holder: Mapped[str] = mapped_column(String(64))
+    host: Mapped[str] = mapped_column(String(255))
+    pid: Mapped[int] = mapped_column(Integer)
+    data_dir: Mapped[str] = mapped_column(String(1024))
+    renewed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
 class ImmutableRowError(RuntimeError):
     pass
 
