@@ -17,6 +17,7 @@ import os
 import queue
 import socket
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -210,7 +211,7 @@ class ControlWorker:
             return
         try:
             self._dispatch(item)
-        except (ComanipError, ValueError, KeyError) as exc:
+        except (ComanipError, ValueError, KeyError, OSError) as exc:  # OSError: an unwritable out_dir, a full disk
             self.channel.send(m.Error(message=f"{item.type}: {exc}", about=item.type, trial_id=getattr(item, "trial_id", None)))
 
     def _dispatch(self, msg: Any) -> None:
@@ -261,6 +262,7 @@ class ControlWorker:
 
     def _configure(self, msg: m.Configure) -> None:
         make_controller(msg.controller)  # validates the name
+        _check_writable(msg.out_dir)
         self.lab = load_lab_config(None, msg.lab_overrides)
         if msg.backend == "hardware":
             if not msg.hardware_config:
@@ -734,6 +736,16 @@ class ControlWorker:
             self.handle(item, raw)
         if time.monotonic() - self._last_state >= 1.0:
             self.send_state()
+
+
+def _check_writable(out_dir: str) -> None:
+    """The trial files' folder can be made and written to (else a ``ValueError`` naming it)."""
+    try:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out_dir, prefix=".comanip-probe-"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"out_dir {out_dir}: the trial files cannot be written there ({exc.strerror or exc})") from None
 
 
 def _sleep_until(deadline: float) -> None:

@@ -129,3 +129,24 @@ def _alive(pid: int) -> bool:
             return f.read().split(") ", 1)[1][0] != "Z"
     except OSError:
         return False
+
+
+def test_an_unwritable_out_dir_is_an_error_answer_not_the_workers_death(supervisor: Supervisor, tmp_path) -> None:
+    """An unwritable ``out_dir`` killed the worker (exit 2), and ``run-trial --out /proc/nope``
+    then waited for a trial that never came."""
+    pid = supervisor.last_state.pid if supervisor.last_state else None
+    state = supervisor.configure(controller="evic", out_dir="/proc/nope")
+    assert isinstance(state, m.Error)
+    assert "out_dir /proc/nope: the trial files cannot be written there" in state.message
+    assert state.about == "configure"
+    assert supervisor.ping() < 5.0
+    assert supervisor.crashes == []
+    assert supervisor.last_state is not None and supervisor.last_state.pid == pid
+    assert supervisor.configure(controller="evic", out_dir=str(tmp_path)).state == "configured"
+
+
+def test_run_trial_with_an_unwritable_out_dir_fails_at_once_naming_it(capsys: pytest.CaptureFixture[str]) -> None:
+    from server.cli import main
+
+    assert main(["run-trial", "--task", "translation", "--direction", "left", "--seed", "1", "--out", "/proc/nope", "--json"]) != 0
+    assert "out_dir /proc/nope: the trial files cannot be written there" in capsys.readouterr().err
