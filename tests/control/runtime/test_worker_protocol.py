@@ -141,7 +141,8 @@ def test_an_unwritable_out_dir_is_an_error_answer_not_the_workers_death(supervis
     assert state.about == "configure"
     assert supervisor.ping() < 5.0
     assert supervisor.crashes == []
-    assert supervisor.last_state is not None and supervisor.last_state.pid == pid
+    assert supervisor.last_state is not None
+    assert supervisor.last_state.pid == pid
     assert supervisor.configure(controller="evic", out_dir=str(tmp_path)).state == "configured"
 
 
