@@ -31,6 +31,7 @@ from server.api.body_guard import BodyGuard
 from server.api.deps import bearer_token_valid
 from server.api.routes import auth, live, pages, participant, protocol, studies
 from server.core import datadir
+from server.core.audithead import HEAD, AuditHead, head_key
 from server.core.config import Settings, get_settings
 from server.core.datadir import DataDirLock
 from server.core.db import Database, DatabaseFileGone
@@ -174,10 +175,13 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         lock.acquire()  # before anything is read or written: a second server stops here
         datadir.restrict_sqlite(settings.resolved_database_url)
         database = Database(settings.resolved_database_url, pool_size=settings.db_pool_size, pool_timeout_s=settings.db_pool_timeout_s)
+        secret = load_secret_key(settings.secret_key, settings.data_dir)
+        audit.keep_head(database.engine, AuditHead(settings.data_dir / HEAD, head_key(secret)))  # the log's end, kept outside it
         lease = Lease(database, settings.site, settings.data_dir)
         try:
             lease.acquire()  # before anything of the site is recovered: a second server of it stops here
         except Exception:
+            audit.keep_head(database.engine, None)
             database.engine.dispose()
             lock.release()
             raise
@@ -207,7 +211,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         service.runner.subscribe(hub.on_control_event)
         app.state.settings = settings
         app.state.database = database
-        app.state.signer = Signer(load_secret_key(settings.secret_key, settings.data_dir))
+        app.state.signer = Signer(secret)
         app.state.trials = service
         app.state.control_error = None
 
@@ -249,6 +253,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
             if service.audits is not None:
                 service.audits.close(AUDIT_FLUSH_AT_SHUTDOWN_S)  # what the database still cannot take is in the journal
             lease.release()
+            audit.keep_head(database.engine, None)
             database.engine.dispose()
             lock.release()
 

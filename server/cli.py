@@ -351,12 +351,17 @@ def _database() -> Any:
 
 
 def audit_verify_command(args: argparse.Namespace) -> dict[str, Any]:
+    from server.core.audithead import HEAD, AuditHead, head_key
     from server.crud import audit
 
-    _, database = _database()
+    settings, database = _database()
+    secret = settings.secret_key.encode() if settings.secret_key else None
+    if secret is None and (settings.data_dir / "secret_key").exists():
+        secret = (settings.data_dir / "secret_key").read_bytes().strip()
+    head = AuditHead(settings.data_dir / HEAD, head_key(secret)) if secret is not None else None
     try:
         with database.session() as db:
-            return audit.verify(db)
+            return audit.verify(db, head)
     finally:
         database.engine.dispose()
 

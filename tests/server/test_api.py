@@ -343,6 +343,13 @@ def test_survey_responses_are_validated_accepted_once_and_idempotent(lab: Lab):
     again = lab.api.participant_submit(token, 1, {**ANSWERS, "too_slow": 2})
     assert again["created"] is False
     assert again["id"] == first["id"]
+    # The database itself refuses to change or remove a stored response (it had no trigger).
+    from sqlalchemy import text
+    from sqlalchemy.exc import DatabaseError
+
+    for statement in (f"UPDATE survey_responses SET answers = '{{}}' WHERE id = {first['id']}", f"DELETE FROM survey_responses WHERE id = {first['id']}"):
+        with lab.app.state.database.session() as db, pytest.raises(DatabaseError, match="survey responses are append-only"):
+            db.execute(text(statement))
     with pytest.raises(ApiError) as err:
         lab.api.participant_submit(token, 1, ANSWERS)
     assert err.value.status == 409

@@ -28,8 +28,8 @@ def _drop_the_triggers(db: object, dialect: str) -> None:
         db.execute(text("DROP TRIGGER audit_log_no_delete"))  # type: ignore[attr-defined]
 
 
-def _verify_cli(url: str, data_dir: Path) -> tuple[int, dict[str, object]]:
-    env = {"COMANIP_DATABASE_URL": url, "COMANIP_DATA_DIR": str(data_dir), "PATH": "/usr/bin:/bin"}
+def _verify_cli(url: str, data_dir: Path, **extra: str) -> tuple[int, dict[str, object]]:
+    env = {"COMANIP_DATABASE_URL": url, "COMANIP_DATA_DIR": str(data_dir), "PATH": "/usr/bin:/bin", **extra}
     done = subprocess.run([sys.executable, "-m", "server.cli", "audit", "verify", "--json"], env=env, capture_output=True, text=True)
     assert done.stderr == "" or "Traceback" not in done.stderr, done.stderr
     return done.returncode, json.loads(done.stdout)
@@ -79,6 +79,50 @@ def test_a_row_changed_or_removed_behind_the_triggers_is_named_by_audit_verify(l
     else:
         assert report["first_bad_id"] == 3
         assert "row 2 is missing" in str(report["reason"])
+
+
+@pytest.mark.parametrize("tampering", ["cut the tail", "rewrite with the hashes recomputed", "edit the head file"])
+def test_a_cut_tail_or_a_recomputed_rewrite_is_found_against_the_head_kept_outside_the_database(lab: Lab, tampering: str) -> None:
+    """``audit verify`` missed 5 rows deleted from the end (still "ok") and a rewrite with the
+    hashes recomputed (the chain has no secret)."""
+    from server.core.auditchain import hash_of
+    from server.models import AuditEntry
+
+    for _ in range(3):
+        lab.api.enrol("hri")
+    url, data_dir = lab.settings.resolved_database_url, lab.settings.data_dir
+    key = {"COMANIP_SECRET_KEY": "test-secret"}  # the Lab's
+    code, report = _verify_cli(url, data_dir, **key)
+    assert code == 0, report
+    head = report["head"]
+    assert isinstance(head, dict)
+    assert head["ok"] is True
+    last = int(head["id"])
+    with lab.app.state.database.session() as db:
+        _drop_the_triggers(db, db.get_bind().dialect.name)
+        if tampering == "cut the tail":
+            db.execute(text(f"DELETE FROM audit_log WHERE id > {last - 2}"))
+        elif tampering == "rewrite with the hashes recomputed":
+            db.execute(text("UPDATE audit_log SET actor = 'someone else' WHERE id = 2"))
+            prev = GENESIS
+            for row in db.query(AuditEntry).order_by(AuditEntry.id):
+                db.execute(text("UPDATE audit_log SET hash = :h WHERE id = :i"), {"h": hash_of(prev, row), "i": row.id})
+                prev = hash_of(prev, row)
+        db.commit()
+    if tampering == "edit the head file":
+        path = data_dir / "audit.head"
+        path.write_text(path.read_text().replace(f'"id": {last}', f'"id": {last - 1}'))
+    with lab.app.state.database.session() as db:
+        assert audit.verify(db)["ok"] is True  # the chain alone sees nothing wrong
+    code, report = _verify_cli(url, data_dir, **key)
+    assert code == 1
+    assert report["ok"] is False
+    expected = {
+        "cut the tail": f"rows were cut from the end of the log: row {last}, the last this server wrote, is gone",
+        "rewrite with the hashes recomputed": f"row {last} was rewritten",
+        "edit the head file": "was altered",
+    }[tampering]
+    assert expected in str(report["reason"])
 
 
 def test_writers_at_the_same_time_extend_one_chain(lab: Lab) -> None:
