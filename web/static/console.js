@@ -17,7 +17,11 @@
     applyControl(control);
   }
   function applyControl(control) {
-    state.estopUrl = control.estop_url || null;  // the E-STOP's own listener
+    // The E-STOP's own listener: its port, on the host this console was opened with (the
+    // server may listen on 0.0.0.0, which a browser must not be sent to).
+    let port = null;
+    try { port = control.estop_url ? new URL(control.estop_url).port : null; } catch (err) { port = null; }
+    state.estopUrl = port ? `http://${location.hostname}:${port}/estop` : null;
     applyLatch(control.estop);
   }
   function applyLatch(estop) {
