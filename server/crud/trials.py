@@ -442,11 +442,8 @@ class TrialService:
                 if isinstance(result.get("cpu_s"), dict):  # where the trial's CPU went; the server adds its metrics' share
                     result["cpu_s"] = {**result["cpu_s"], "metrics": time.thread_time() - t_metrics}
                 a.metrics = {**result, "samples": outcome.samples, **computed}
-            if a.metrics and outcome.outcome != "completed" and a.metrics.get("completion_time_s") is not None:
-                # No completion time for a trial the leader never called done (the board may have
-                # passed 95 % on its way elsewhere); the motion's own window stays in t_start/t_end.
-                why = {**(a.metrics.get("not_computable") or {}), "completion_time_s": f"the trial did not complete ({outcome.outcome})"}
-                a.metrics = {**a.metrics, "completion_time_s": None, "not_computable": why}
+            if a.metrics and outcome.outcome != "completed":
+                a.metrics = _not_completed(a.metrics, outcome.outcome)
             if a.state == "running":
                 state = "completed" if outcome.outcome == "completed" else "aborted"
                 before = a.state
@@ -472,8 +469,19 @@ class TrialService:
                 a.state, a.outcome, a.ended_at = "aborted", "aborted", datetime.now(UTC)
                 a.reason = "the server stopped while the trial was running"
                 a.checksum = a.checksum or _checksum_of(a.trial_file)
+                if a.trial_file and not a.metrics:  # what the partial file holds, as a crashed worker's trial gets
+                    a.metrics = _not_completed(paper_metrics(a.trial_file), "aborted")
                 audit.record(db, "system", "trial.recover", "trial", a.id, {"state": "running"}, {"state": "aborted", "reason": a.reason})
             return len(stale)
+
+
+def _not_completed(metrics: dict[str, Any], outcome: str) -> dict[str, Any]:
+    """No completion time for a trial the leader never called done (the board may have passed
+    95 % on its way elsewhere); the motion's own window stays in t_start/t_end."""
+    if metrics.get("completion_time_s") is None:
+        return metrics
+    why = {**(metrics.get("not_computable") or {}), "completion_time_s": f"the trial did not complete ({outcome})"}
+    return {**metrics, "completion_time_s": None, "not_computable": why}
 
 
 def _checksum_of(path: str | None) -> str | None:

@@ -119,5 +119,33 @@ def test_a_trial_left_running_by_a_stopped_server_gets_its_checksum_at_recovery(
         assert trial["state"] == "aborted"
         assert trial["checksum"] == hashlib.sha256(partial.read_bytes()).hexdigest()
         assert (tmp_path / "partial.arrows.sha256").read_text().startswith(trial["checksum"])
+        # Its metrics were computed from what the file holds (here: nothing readable, said so).
+        assert trial["metrics"] is not None
+        assert "all" in trial["metrics"]["not_computable"]
+    finally:
+        second.close()
+
+
+def test_a_recovered_trial_gets_the_metrics_of_its_partial_recording(tmp_path: Path, db_url: str):
+    """A trial left running by a killed server had a checksum but no metrics after recovery."""
+    from server.analysis.synthetic import mj_trial, write_trial_file
+    from server.models import TrialAttempt
+
+    first = Lab(tmp_path, db_url)
+    p = enrolled_in_block_1(first)
+    running = first.api.start_trial(p["session_id"])
+    partial = tmp_path / "partial.arrows"
+    write_trial_file(partial, mj_trial("translation", t0=1.0, duration=6.0, interaction_x_n=2.0, tau_z=(0.0, 0.5)), {"trial_id": running["trial_key"], "direction": "left"})
+    with first.app.state.database.session() as db:
+        db.get(TrialAttempt, running["id"]).trial_file = str(partial)
+    first.close()
+
+    second = Lab(tmp_path, db_url)
+    try:
+        metrics = second.api.trial(running["id"])["metrics"]
+        assert metrics is not None
+        assert metrics["mje"] is not None or metrics["mtm"] is not None
+        assert metrics["completion_time_s"] is None  # aborted: no completion time
+        assert "did not complete (aborted)" in metrics["not_computable"]["completion_time_s"]
     finally:
         second.close()
