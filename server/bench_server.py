@@ -21,7 +21,9 @@ writes, and the most running trials per site (one at most is the rule).
 
 **The E-STOP probe** (``estop_probe``): throughout the run the second site's E-STOP is pressed
 every 0.5 s, by turns at its own listener and at its application route, and reset through the API
-after each press; each press is timed to its answer (sent after the robot was told to stop), with
+after each press; each press is timed to its answer (sent after the robot was told to stop, and
+after the latch's fsync), and the server says how long after it read the request the stop went
+out (``stop_sent``: the listener's whole handling; the route's after it began to run), with
 ``--streams N`` live streams held open on that site (its operator's and its participants' links;
 past the server's caps they are refused 429, counted in ``streams``). A press not answered, or
 answered without the stop sent, is ``lost``: the run is then not ok.
@@ -316,6 +318,7 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
     time each press to its answer (the answer comes after the robot was told to stop)."""
     listener = server.api("GET", "/api/control", token=token)["estop_url"]
     times: dict[str, list[float]] = {"listener": [], "route": []}
+    sent: dict[str, list[float]] = {"listener": [], "route": []}  # the server's own: request read to stop sent
     lost = 0
     with httpx.Client(timeout=30.0) as http:
         n = 0
@@ -323,14 +326,18 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
             path = "listener" if n % 2 == 0 else "route"
             url = listener if path == "listener" else server.url + "/api/control/estop"
             t0 = time.perf_counter()
+            answer: dict[str, Any] = {}
             try:
                 response = http.post(url, content=b'{"reason": "bench probe"}', headers={"Content-Type": "application/json"})
-                ok = response.status_code in (200, 429) and response.json().get("sent") is True
+                answer = response.json()
+                ok = response.status_code in (200, 429) and answer.get("sent") is True
             except (httpx.HTTPError, ValueError):
                 ok = False
             elapsed = time.perf_counter() - t0
             if ok:
                 times[path].append(elapsed)
+                if isinstance(answer.get("stop_sent_ms"), int | float):
+                    sent[path].append(answer["stop_sent_ms"] / 1000.0)
             else:
                 lost += 1
             with contextlib.suppress(httpx.HTTPError, ApiError):
@@ -344,7 +351,7 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
         ms = sorted(1000.0 * v for v in values)
         return {"presses": len(ms), "p50_ms": round(ms[len(ms) // 2], 2), "p99_ms": round(ms[min(len(ms) - 1, int(0.99 * len(ms)))], 2), "max_ms": round(ms[-1], 2)}
 
-    out.update({"listener": summary(times["listener"]), "route": summary(times["route"]), "lost": lost})
+    out.update({"listener": summary(times["listener"]), "route": summary(times["route"]), "stop_sent": {path: summary(values) for path, values in sent.items()}, "lost": lost})
 
 
 def _clean(r: dict[str, Any]) -> bool:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable, Mapping
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
@@ -83,7 +84,9 @@ class EstopListener:
         self.thread.join(timeout=2.0)
 
     def press(self, peer: str | None, headers: Mapping[str, str], body: bytes) -> tuple[int, dict[str, Any], dict[str, str]]:
-        """One press: ``(status, answer, extra headers)``."""
+        """One press: ``(status, answer, extra headers)``; the answer says how long after the
+        request was read the stop went out (``stop_sent_ms``)."""
+        t0 = time.perf_counter()
         origin = headers.get("origin")
         if not origin_allowed(origin, headers.get("host"), self.console_ports):
             self.refused += 1
@@ -94,11 +97,12 @@ class EstopListener:
             return 403, {"detail": f"E-STOP without signing in is allowed from the lab's networks only (not {caller}): sign in, or add it to estop_networks"}, {}
         reason = reason_of(body, headers.get("content-type"))
         error = self.send(reason)  # first: nothing else is done before the robot is told
+        sent_ms = round(1000.0 * (time.perf_counter() - t0), 3)
         self.presses += 1
         if not self.gate.take(caller):
-            body_ = {"detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop", "sent": error is None, "error": error}
+            body_ = {"detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop", "sent": error is None, "error": error, "stop_sent_ms": sent_ms}
             return 429, body_, {"Retry-After": str(self.gate.retry_after_s(caller))}
-        return 200, self.record(f"estop@{caller}", reason, error), {}
+        return 200, {**self.record(f"estop@{caller}", reason, error), "stop_sent_ms": sent_ms}, {}
 
     def _handler(self) -> type[BaseHTTPRequestHandler]:
         listener = self

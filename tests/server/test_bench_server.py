@@ -40,6 +40,7 @@ def _check(result: dict, database: str, clients: int) -> None:
     assert probe["lost"] == 0
     assert probe["listener"]["presses"] >= 1
     assert probe["route"]["presses"] >= 1
+    assert probe["stop_sent"]["listener"]["presses"] == probe["listener"]["presses"]  # each answer said when the stop went out
 
 
 def test_bench_server_on_sqlite_answers_every_route_and_loses_nothing_at_each_client_count() -> None:

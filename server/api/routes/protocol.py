@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import io
+import time
 from typing import Annotated, Any, Literal
 
 import segno
@@ -237,6 +238,7 @@ async def estop(request: Request) -> JSONResponse:
     wait for the database: the latch is in the E-STOP journal and the audit row follows. The
     E-STOP's own listener (``estop_url`` in ``GET /api/control``) does the same on threads of its
     own. See :mod:`server.core.estop`."""
+    t0 = time.perf_counter()
     gate: EstopGate = request.app.state.estop_gate
     service: TrialService = request.app.state.trials
     origin = request.headers.get("origin")
@@ -247,11 +249,18 @@ async def estop(request: Request) -> JSONResponse:
         return JSONResponse({"detail": f"E-STOP without signing in is allowed from the lab's networks only (not {caller}): sign in, or add it to estop_networks"}, status_code=403)
     reason = reason_of(await read_some(request.stream()), request.headers.get("content-type"))
     error = service.send_estop(reason)  # first, on the event loop: nothing queues in front of it
+    sent_ms = round(1000.0 * (time.perf_counter() - t0), 3)  # after the route began (not its wait for the loop)
     if not gate.take(caller):  # stopped all the same; not latched and audited again
-        body = {"detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop", "sent": error is None, "error": error, "estop": service.estop_state()}
+        body = {
+            "detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop",
+            "sent": error is None,
+            "error": error,
+            "estop": service.estop_state(),
+            "stop_sent_ms": sent_ms,
+        }
         return JSONResponse(body, status_code=429, headers={"Retry-After": str(gate.retry_after_s(caller))})
     # The journal's fsync on the event loop (a few ms, only for a press): no thread pool to wait for.
-    return JSONResponse(service.record_estop(f"estop@{caller}", reason, error))
+    return JSONResponse({**service.record_estop(f"estop@{caller}", reason, error), "stop_sent_ms": sent_ms})
 
 
 @router.post("/control/estop/reset", responses={200: {"model": EstopState, "description": "the latch, released"}})
