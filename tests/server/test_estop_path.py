@@ -78,7 +78,7 @@ def test_the_listener_stops_the_robot_latches_on_disk_and_audits(lab: Lab) -> No
     assert lab.control.estops == ["pedal"]
     assert answer["estop"]["latched"] is True
     assert answer["journal"] == "written"
-    assert 0.0 <= answer["stop_sent_ms"]  # how long after the request was read the stop went out
+    assert answer["stop_sent_ms"] >= 0.0  # how long after the request was read the stop went out
     lines = [json.loads(line) for line in (lab.settings.data_dir / JOURNAL).read_text().splitlines()]
     assert [(e["action"], e["reason"], e["by"]) for e in lines] == [("estop", "pedal", "estop@127.0.0.1")]
     assert ((lab.settings.data_dir / JOURNAL).stat().st_mode & 0o777) == 0o600
