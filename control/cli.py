@@ -233,6 +233,7 @@ def register_sitl(sub: Any, bench_sub: Any) -> None:
     sitl.add_argument("--arm-start", default="paper", help="paper (arms at q_cmd, holding the board), neutral or random (arms free: soft-start checks)")
     sitl.add_argument("--control-port", type=int, default=0, help="the control port (status, faults, tablet); 0 picks a free one")
     sitl.add_argument("--base-watchdog-s", type=float, default=0.5, help="the base driver's command watchdog: its last twist is followed this long (common drivers: 0.5-1.0 s)")
+    sitl.add_argument("--timing-probe-s", type=float, default=0.5, help="[hardware.timing] probe_s of the hardware.toml it writes: the loop's timing paced before each trial (0: none)")
     sitl.add_argument("--ros-latency-ms", type=float, default=1.0, help="rosbridge's delay each way between the websocket and the robot (an assumption: 1 ms on one machine)")
     sitl.add_argument("--torque-bandwidth-hz", type=float, default=25.0, help="Baxter's series-elastic actuators deliver torque through this first-order lag (an assumption: 25 Hz; 0: instant)")
     sitl.add_argument("--gravity-error", type=float, default=0.0, help="the share of the arms' gravity torque Baxter's own gravity model misses (0-0.5; it knows nothing of the F/T sensors)")
@@ -270,6 +271,7 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
         base_watchdog_s=args.base_watchdog_s,
         gravity_error=args.gravity_error,
         ros_latency_s=args.ros_latency_ms / 1000.0,
+        timing_probe_s=args.timing_probe_s,
         torque_bandwidth_hz=args.torque_bandwidth_hz,
     )
     info = sitl.start()

@@ -212,6 +212,7 @@ class SitlLab:
         base_watchdog_s: float = 0.5,
         gravity_error: float = 0.0,
         ros_latency_s: float = 0.001,
+        timing_probe_s: float = 0.5,
         torque_bandwidth_hz: float = DEFAULT_TORQUE_BANDWIDTH_HZ,
     ) -> None:
         if arm_start not in ARM_STARTS:
@@ -235,6 +236,9 @@ class SitlLab:
         if not 0.0 <= ros_latency_s <= 0.1:
             raise ConfigError(f"--ros-latency-ms must be within 0-100 ms, got {1e3 * ros_latency_s:g}")
         self.ros = RosbridgeServer(self._on_publish, latency_s=ros_latency_s)
+        if not 0.0 <= timing_probe_s <= 10.0:
+            raise ConfigError(f"--timing-probe-s must be within 0-10 s (0: no probe), got {timing_probe_s}")
+        self.timing_probe_s = timing_probe_s  # written to [hardware.timing] probe_s
         self.lock = threading.RLock()
         self.lab: SimLab | None = None
         self.leader: HumanLeader | None = None
@@ -710,6 +714,9 @@ class SitlLab:
             "[hardware]",
             f"base_offset_b = {json.dumps(self.layout['base_offset_b'])}",
             f"base_yaw_rel_rad = {self.layout['base_yaw_rel_rad']!r}",
+            "",
+            "[hardware.timing]",
+            f"probe_s = {self.timing_probe_s!r}",
             "",
         ]
         for side, box in self.boxes.items():

@@ -47,7 +47,11 @@ BASE_ZERO_WITHIN_S = {"device": 0.7, "stream": 1.0, "link": 1.0}
 class Sitl:
     def __init__(self, out: Path, *args: str) -> None:
         self.out = out
-        self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", "sitl", "--out", str(out), "--json", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # No timing probe before the tests' trials: its verdict on this machine's speed is not
+        # theirs to give (tests/control/test_hardware.py and test_timing.py give it timings).
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "sitl", "--out", str(out), "--json", "--timing-probe-s", "0", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()
         if not line:
@@ -125,14 +129,7 @@ def trial(
     """One trial through the hardware path; ``caused``: the stop reason the test's own fault
     brings about once the lab has injected it (then never taken for the machine starving the
     process)."""
-    try:
-        hw = run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
-    except DeviceError as exc:
-        if "this machine cannot keep the loop now" in str(exc):
-            # The probe before the trial refused it (the safety rule doing its job): the 500 Hz
-            # loop and the real-time lab share this machine's 2 cores, and they were busy.
-            pytest.xfail(f"this machine could not keep the 2 ms loop before the trial: {exc}")
-        raise
+    hw = run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
     reason = str(hw.get("reason") or "")
     if caused is not None and caused in reason and sitl.status()["faults"]:
         return hw
