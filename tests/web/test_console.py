@@ -452,7 +452,9 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(brows
     screenshot(pages[0], "11-session-running-realtime")
 
     pages[6].click("#estop")
-    expect(pages[6].locator("#banner")).to_contain_text("E-STOP sent")
+    # The press's answer ("E-STOP sent") and the control process's safety event, which comes over
+    # the live stream, may reach the banner in either order: either says the robot was told.
+    expect(pages[6].locator("#banner")).to_contain_text(re.compile(r"E-STOP sent|Safety: estop: operator pressed E-STOP"))
     estop_url = realtime_server.api("GET", "/api/control", token=realtime_server.token())["estop_url"]
     assert httpx.get(estop_url.replace("/estop", "/health")).json()["presses"] == 1  # through the E-STOP's own listener
     for page in pages:  # the E-STOP latches on every open console: no trial can start
