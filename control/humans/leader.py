@@ -137,6 +137,13 @@ DRIVE_KEEP_N = 3.0
 STOP_MARGIN_S = 0.5
 ROLL_RELEASE_S = 0.6
 ROLL_GIVE_RAD = 0.05
+# While it pushes to signal a translation, the board may turn in the hands by up to YAW_GIVE_RAD
+# (x the push's level) about their midpoint: the two hands' anterior springs then do not build a
+# couple that cancels the push's z-torque at the board's centre (a partner who holds its end
+# turns the board a little). Without it the couple took 1.1-2.3 N m off the translations' mean
+# tau_z in the decision window (21 dyads). An assumption; its size was chosen with the population
+# (control/humans/population.toml, 2026-12-24).
+YAW_GIVE_RAD = 0.04
 # A rotation goes the wrong way when the board moves away from the goal: its distance to the goal,
 # heading error plus centre error over the board's half length (a metre at the end is a radian),
 # grown WRONG_TOL beyond the least it has been (against the goal, not one path's shape).
@@ -480,16 +487,23 @@ class HumanLeader(TwoHandedBody):
         if self.now - self.blend_t < BLEND_S:
             pose, rate = pose + self.blend_offset(), rate + self._blend_rate()
         start_window = smooth_window(t, self.t_cue, self.t_cue + CUE_HOLD_S, CUE_RAMP_S)
-        # The hands hold the plan's heading, also while they push to signal a translation (a
-        # leader who let the board turn in its hands there, up to 0.15 rad, turned it about the
-        # partner's end before it moved: Table avg_std's omega_z,avg of translations 1.4x).
+        # The hands hold the plan's heading, also while they push to signal a translation, but
+        # give to the board's turn by up to YAW_GIVE_RAD there (a leader who let the board turn in
+        # its hands up to 0.15 rad turned it about the partner's end before it moved: Table
+        # avg_std's omega_z,avg of translations 1.4x; one that gave nothing cancelled much of its
+        # push's z-torque with the couple of its two hands).
         # (Plain floats from here on: a hand's 3-vectors are too small for numpy's per-call cost.)
         (px, py, pyaw), (vx_plan, vy_plan, wz_plan) = pose.tolist(), rate.tolist()
         cp, sp = math.cos(pyaw), math.sin(pyaw)
+        give = self.push_level * max(-YAW_GIVE_RAD, min(YAW_GIVE_RAD, wrap_angle(board.yaw - pyaw)))
+        cg, sg = math.cos(pyaw + give), math.sin(pyaw + give)
+        end_x = self._points_b[0][0]
+        mx, my = px + cp * end_x, py + sp * end_x
         targets, velocity = [], []
         for bx, by, bz in self._points_b:
             ox, oy = cp * bx - sp * by, sp * bx + cp * by
-            targets.append([px + ox, py + oy, self.height + bz])
+            gx, gy = cg * (bx - end_x) - sg * by, sg * (bx - end_x) + cg * by
+            targets.append([mx + gx, my + gy, self.height + bz])
             velocity.append([vx_plan - wz_plan * oy, vy_plan + wz_plan * ox, 0.0])
         self.targets = np.array(targets)
         self.target_velocity = np.array(velocity)

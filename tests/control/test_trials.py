@@ -31,8 +31,8 @@ def test_sighted_dyad_is_not_slower_than_blind_on_average():
 
 def test_blind_follower_first_mistakes_a_translation_for_a_rotation_then_translates():
     # Section lmsc: "the follower often guessed the leader's intent incorrectly, and began to
-    # rotate"; here 4 of the blind right translations of seeds 0-19 begin so, seed 17 among them.
-    result = run_sim_trial("translation", "right", seed=17)
+    # rotate"; here 4 of the blind right translations of seeds 0-19 begin so, seed 5 among them.
+    result = run_sim_trial("translation", "right", seed=5)
     modes = [m for _, m in result.follower_modes]
     assert modes[0] == "rotate"
     assert "translate" in modes
