@@ -19,6 +19,11 @@ same behaviour with any partner (``tests/control/test_people.py``).
   push alike: the person walks its end round as it plans.
 * ``strength``: how strong to start, a factor on the cues (the person's learned ``cue_gain``
   still adapts on top of it).
+* ``lag``: what the person does while the partner lags behind its plan. ``wait`` is what it
+  does with a human partner (it slows its plan, and stops it, for a partner who does not keep up:
+  :data:`control.humans.leader.LAG_SLOW` x ``hesitancy``); ``go_on``: it keeps its plan's pace
+  and drags the board along (the hands still pull no harder than the person's limit), as a
+  person told that the partner picks the motion up and carries on with it would.
 
 Without instructions (a human partner) a person uses :data:`UNINSTRUCTED`.
 """
@@ -33,6 +38,8 @@ from control.errors import ConfigError
 from control.validate import choice, in_range
 
 CUE_MODES = ("pulsed", "held", "none")
+LAG_MODES = ("wait", "go_on")
+CHOICE_KEYS = ("roll", "push", "strength", "lag")
 TASK_KINDS = ("translation", "rotation")
 
 
@@ -43,11 +50,13 @@ class CueChoice:
     roll: str = "pulsed"
     push: str = "pulsed"
     strength: float = 1.0
+    lag: str = "wait"
 
     def __post_init__(self) -> None:
         choice("roll", self.roll, CUE_MODES)
         choice("push", self.push, CUE_MODES)
         in_range("strength", self.strength, 0.3, 3.0)
+        choice("lag", self.lag, LAG_MODES)
 
 
 @dataclass(frozen=True)
@@ -78,10 +87,10 @@ class Reading:
         for kind in TASK_KINDS:
             spec = raw.get(kind) or {}
             if not isinstance(spec, Mapping):
-                raise ConfigError(f"{source}.{kind}: must be a table with roll, push, strength")
-            extra = sorted(set(spec) - {"roll", "push", "strength"})
+                raise ConfigError(f"{source}.{kind}: must be a table with {', '.join(CHOICE_KEYS)}")
+            extra = sorted(set(spec) - set(CHOICE_KEYS))
             if extra:
-                raise ConfigError(f"{source}.{kind}: unknown key(s) {', '.join(extra)}; expected roll, push, strength")
+                raise ConfigError(f"{source}.{kind}: unknown key(s) {', '.join(extra)}; expected {', '.join(CHOICE_KEYS)}")
             try:
                 parts[kind] = CueChoice(**dict(spec))
             except (ConfigError, TypeError) as exc:

@@ -35,7 +35,8 @@ physics rate.
   pace at which the board moves on, and waits only for one who holds it). The person sees the board ``reaction_delay_s``
   late and extrapolates it by that much (a forward model of its own delay).
 * **Cues as the partner's operating instructions say** (:mod:`control.humans.instructions`; as
-  with a person when there are none): each cue pulsed (the start cue and again while the partner
+  with a person when there are none; the same reading also says whether it waits for a partner
+  who lags or keeps its pace, ``lag``): each cue pulsed (the start cue and again while the partner
   lags, as below), held (while the motion is unfinished, and let go once the board would arrive
   within the reaction time and STOP_MARGIN_S, in time to stop) or not given. Cues rise and fall
   as a hand's effort does (a roll is let go over ROLL_RELEASE_S; a change of sign goes through
@@ -422,7 +423,9 @@ class HumanLeader(TwoHandedBody):
             # The leader waits for its partner: the lag it sees is that of the partner's end.
             lag = max(0.0, planned - min(progress, self.partner_progress(x, y, yaw)))
             slow, stop = LAG_SLOW * p.hesitancy, LAG_STOP * p.hesitancy
-            speed = 1.0 if lag <= slow else max(0.0, 1.0 - (lag - slow) / max(stop - slow, 1e-6))
+            # (Told that the partner picks the motion up, the person keeps its pace: lag "go_on".)
+            waits = self.cues.lag == "wait"
+            speed = 1.0 if lag <= slow or not waits else max(0.0, 1.0 - (lag - slow) / max(stop - slow, 1e-6))
             # It waits for a partner who holds the board, not for one who comes along slowly: the
             # plan keeps the pace at which the board moves on (the hands go on dragging it).
             plan_rate = self.profile.rate(self.s) / self.profile.duration_s

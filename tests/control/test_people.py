@@ -14,6 +14,7 @@ import pytest
 from control.errors import ConfigError
 from control.humans import adaptation
 from control.humans.body import HandNoise, OUNoise, SmoothNoise
+from control.humans.instructions import Reading
 from control.humans.minjerk import MJ_PEAK_RATE, PlanProfile
 from control.humans.params import LEARNED, ParticipantParams, load_population, read_population, validate_population
 
@@ -453,6 +454,25 @@ def test_the_same_reading_gives_the_same_person_whoever_the_partner_is():
     runs = [_roll_effort_log({"translation": {"roll": "held", "push": "held"}})[1] for _ in range(2)]
     assert runs[0] == runs[1]
     assert runs[0] != _roll_effort_log({"translation": {"roll": "none", "push": "held"}})[1]
+
+
+def test_a_leader_told_the_partner_carries_on_keeps_its_pace_while_the_board_lags():
+    """A partner who carries the board slowly (0.04 m/s from 0.5 s): lag "wait" (as with a
+    person) slows the plan down to the board's pace; lag "go_on" (told that the partner picks the
+    motion up) keeps the plan's own pace, and the hands drag the board."""
+
+    def run(lag: str) -> Any:
+        leader, board, history = _leader_with("translation", "left", {"translation": {"roll": "none", "push": "held", "lag": lag}}, start_delay_s=0.3)
+        _move(leader, board, history, lambda t: (0.0, 0.04 * max(0.0, t - 0.5), 0.0, 0.0, 0.04 if t > 0.5 else 0.0, 0.0), 5.0)
+        assert leader.restarts == 0
+        return leader
+
+    waits, goes_on = run("wait"), run("go_on")
+    own_pace = (5.0 - goes_on.t_plan) / goes_on.profile.duration_s
+    assert goes_on.s == pytest.approx(own_pace, abs=0.01)
+    assert waits.s < own_pace - 0.1
+    with pytest.raises(ConfigError, match="lag"):
+        Reading.from_dict({"translation": {"lag": "sometimes"}})
 
 
 def test_a_competency_task_is_a_turn_onto_the_lines_heading_then_a_move_onto_them():

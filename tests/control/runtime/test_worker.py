@@ -40,7 +40,7 @@ def test_a_trial_runs_end_to_end_and_its_file_matches_the_report(supervisor, tmp
 def test_the_simulated_leader_runs_the_competency_task_with_the_reading_it_was_given(supervisor, tmp_path):
     """StartTrial's ``instructions`` (how the simulated leader reads the partner's operating
     instructions) reach the leader in the control process and are recorded with the trial."""
-    reading = {"translation": {"roll": "held", "push": "held", "strength": 1.0}, "rotation": {"roll": "held", "push": "none", "strength": 1.0}}
+    reading = {"translation": {"roll": "held", "push": "held", "strength": 1.0, "lag": "wait"}, "rotation": {"roll": "held", "push": "none", "strength": 1.0, "lag": "go_on"}}
     supervisor.configure(controller="evic", out_dir=str(tmp_path))
     supervisor.start_trial(trial_id="C1", task="competency", direction="left", seed=2, instructions=reading, timeout_s=25.0)
     ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 120.0)
