@@ -62,6 +62,7 @@ import numpy as np
 
 from control.errors import ComanipError
 from control.humans.adaptation import Learner
+from control.humans.instructions import Reading
 from control.humans.params import ParticipantParams
 from server.analysis import study as study_analysis
 from server.analysis.report import write_report
@@ -166,7 +167,8 @@ def _readings(kind: str, reading: str) -> dict[str, Any]:
     """Each blinded label's operating instructions as the simulated participants read them in
     this run (the study file's words beside the reading)."""
     given = tomllib.loads(study_toml(kind, reading=reading)).get("instructions") or {}
-    return {label: {"translate": v.get("translate"), "rotate": v.get("rotate"), "reading": v.get("simulated")} for label, v in given.items()}
+    # (Whole, as the person reads it: a choice the file leaves out is stated with its default.)
+    return {label: {"translate": v.get("translate"), "rotate": v.get("rotate"), "reading": Reading.from_dict(v["simulated"]).to_dict() if v.get("simulated") else None} for label, v in given.items()}
 
 
 class VirtualParticipant:
