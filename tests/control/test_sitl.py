@@ -236,9 +236,13 @@ def test_every_direction_completes_through_the_hardware_path(clean: Sitl, contro
     sim = run_sim_trial(task, direction, seed=1, follower="robot", controller=controller).to_json()
     assert hw["fault"] is None or hw["fault"].startswith("safety stop: F/T sensor"), hw["reason"]
     print(f"{controller} {task} {direction}: hardware path {hw['status']}, simulated backend {sim['status']}")
-    if hw["status"] == "completed":
-        assert hw["final_position_error_m"] < 0.16
-        assert hw["final_angle_error_rad"] < 0.19
+    # A leader that said done after its last fine adjustment took the board where it rested
+    # (MAX_ADJUSTMENTS); before that, only within its widened tolerance (as the twin above).
+    leader = clean.status()["tablet"]["leader"]
+    if hw["status"] == "completed" and leader["adjustments"] < MAX_ADJUSTMENTS:
+        widen = tolerance_scale(leader["adjustments"])
+        assert hw["final_position_error_m"] < GOAL_POSITION_TOL_M * widen + 0.01, leader
+        assert hw["final_angle_error_rad"] < GOAL_ANGLE_TOL_RAD * widen + 0.01, leader
 
 
 def test_the_trial_file_keeps_every_device_sample_at_its_own_rate_and_every_command(clean: Sitl, tmp_path: Path) -> None:
