@@ -59,9 +59,12 @@ physics rate.
 * **Done.** Once it has seen the board at rest at the goal for a moment, it says "done", whatever
   its plan still says (a plan stalled on a lagging partner's end does not outlast a board that
   rests at the goal); each fine adjustment it needed widens what it accepts as "at the goal"
-  (:func:`tolerance_scale`), and after the last one (``MAX_ADJUSTMENTS``) it takes
-  the board where it comes to rest. "At rest" is judged along the task (lateral motion, the
-  turn), as the completion time judges it, not by the give and take of the two pulls.
+  (:func:`tolerance_scale`), and after the last one (``MAX_ADJUSTMENTS``) it settles for the
+  board where it comes to rest if that is nearly there (:func:`settles_for`: the task's own
+  coordinate within a tenth of the move, the rest of the pose within twice the widest
+  tolerance); further off it does not call the task done, and the trial runs out of time. "At
+  rest" is judged along the task (lateral motion, the turn), as the completion time judges it,
+  not by the give and take of the two pulls.
 * **Stuck** is judged by how far the board moved (at least 1 cm or 0.015 rad, or 3 % of the plan),
   so that a short adjustment is not kept alive by the jitter of a still board.
 """
@@ -150,6 +153,46 @@ YAW_GIVE_RAD = 0.04
 # grown WRONG_TOL beyond the least it has been (against the goal, not one path's shape).
 WRONG_TOL = 0.12
 ROLL_SIGN = {"left_translation": 1.0, "right_rotation": 1.0, "left_rotation": -1.0, "right_translation": -1.0}
+
+
+# After its last fine adjustment a person settles for a board that is nearly there: the task's own
+# coordinate (the heading of a turn; otherwise the position along the move) within
+# NEARLY_THERE_SHARE of the move (the paper's 90 % analysis, its measure of a task nearly done),
+# the rest of the pose within SETTLE_SLACK times the widest tolerance. Before 2026-12-24 it took the
+# board wherever it rested: in the 16-participant study 9 of NNPC's 52 completed rotations ended
+# 0.5-1.6 rad short of the goal, "done" in name only. An assumption, the same for every partner.
+NEARLY_THERE_SHARE = 0.1
+SETTLE_SLACK = 2.0
+
+
+def _settle_slack() -> tuple[float, float]:
+    widest = SETTLE_SLACK * tolerance_scale(MAX_ADJUSTMENTS)
+    return widest * GOAL_POSITION_TOL_M, widest * GOAL_ANGLE_TOL_RAD
+
+
+def settle_bounds(task: Task) -> tuple[float, float]:
+    """The largest final position error (m, the centre's) and heading error (rad) of a board the
+    leader settles for after its last fine adjustment (:func:`settles_for`)."""
+    slack_m, slack_rad = _settle_slack()
+    dx, dy, dyaw = (float(v) for v in task.delta)
+    if task.kind == "rotation":
+        return slack_m, NEARLY_THERE_SHARE * abs(dyaw)
+    return math.hypot(NEARLY_THERE_SHARE * math.hypot(dx, dy), slack_m), slack_rad
+
+
+def settles_for(task: Task, x: float, y: float, yaw: float) -> bool:
+    """Whether a leader past its last fine adjustment takes the board at rest at (x, y, yaw) as
+    done: nearly there (NEARLY_THERE_SHARE, SETTLE_SLACK)."""
+    slack_m, slack_rad = _settle_slack()
+    gx, gy, gyaw = task.goal
+    dx, dy, dyaw = (float(v) for v in task.delta)
+    heading = abs(wrap_angle(yaw - gyaw))
+    if task.kind == "rotation":
+        return heading <= NEARLY_THERE_SHARE * abs(dyaw) and math.hypot(x - gx, y - gy) <= slack_m
+    move = math.hypot(dx, dy)
+    ux, uy = (dx / move, dy / move) if move > 1e-9 else (1.0, 0.0)
+    along, across = (x - gx) * ux + (y - gy) * uy, -(x - gx) * uy + (y - gy) * ux
+    return abs(along) <= NEARLY_THERE_SHARE * move and abs(across) <= slack_m and heading <= slack_rad
 
 
 def tolerance_scale(adjustments: int) -> float:
@@ -720,9 +763,9 @@ class HumanLeader(TwoHandedBody):
         if self.done or t < self.t_plan:
             return
         at_goal = self._at_goal(x, y, yaw)
-        # After its last fine adjustment the person takes the board where it rests (the trial's
-        # final error says how far off that was).
-        given_up = self.adjustments >= MAX_ADJUSTMENTS and self.s >= 1.0
+        # After its last fine adjustment the person settles for the board where it rests if it is
+        # nearly there (the trial's final error says how far off that was); further off, not.
+        given_up = self.adjustments >= MAX_ADJUSTMENTS and self.s >= 1.0 and settles_for(self.task, x, y, yaw)
         settled = (at_goal or given_up) and self._still(vx, vy, wz)
         if not settled:
             self.settled_since = None

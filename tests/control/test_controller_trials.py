@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from control.humans.leader import MAX_ADJUSTMENTS, tolerance_scale
+from control.humans.leader import MAX_ADJUSTMENTS, settle_bounds, tolerance_scale
 from control.trial import run_sim_trial
 
 POSITION_TOL_M = 0.06
@@ -24,10 +24,14 @@ def test_evic_reads_the_simulated_leaders_cue_in_every_direction(task, direction
     assert wanted[task][direction] in modes  # (a first misreading is possible, as the paper saw)
     if result.status == "completed":
         adjustments = result.extra["leader_experience"]["adjustments"]
-        if adjustments < MAX_ADJUSTMENTS:  # after its last one the leader takes the board where it rests
+        if adjustments < MAX_ADJUSTMENTS:
             widen = tolerance_scale(adjustments)
             assert result.final_position_error_m < POSITION_TOL_M * widen + 0.01
             assert result.final_angle_error_rad < ANGLE_TOL_RAD * widen + 0.01
+        else:  # after its last one the leader settles for a board that is nearly there
+            pos_max, ang_max = settle_bounds(result.task)
+            assert result.final_position_error_m < pos_max + 0.01
+            assert result.final_angle_error_rad < ang_max + 0.01
 
 
 def test_bmvic_rotates_the_board_on_a_lateral_push_meant_as_translation():

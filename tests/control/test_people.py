@@ -228,16 +228,23 @@ def test_a_board_settled_at_the_goal_is_done_though_the_plan_is_not_over():
     assert leader.s < 1.0
 
 
-def test_a_board_off_the_goal_is_done_only_within_the_widened_tolerance_or_after_the_last_adjustment():
+def test_a_board_off_the_goal_is_done_only_within_the_widened_tolerance_or_nearly_there_after_the_last_adjustment():
     """Each fine adjustment widens what the leader accepts (tolerance_scale); after the last one
-    (MAX_ADJUSTMENTS) it takes the board where it rests, however far off (the final error says
-    how far)."""
-    from control.humans.leader import GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, tolerance_scale
+    (MAX_ADJUSTMENTS) it settles for a board that is nearly there (within a tenth of the move),
+    never for one far off: a turn left a third short is not done, whoever the partner."""
+    from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, settle_bounds, settles_for, tolerance_scale
+    from control.tasks import make_task
 
     assert [tolerance_scale(n) for n in range(6)] == [1.0, 1.5, 2.0, 2.5, 3.0, 3.0]
-    goal = np.array(_leader(aim_error_translation=0.0)[0].task.goal)
-    off = goal - np.array([0.0, 0.2, 0.0])  # 4x the goal tolerance
-    assert tolerance_scale(MAX_ADJUSTMENTS) * GOAL_POSITION_TOL_M < 0.2
+    leader0 = _leader(aim_error_translation=0.0)[0]
+    goal = np.array(leader0.task.goal)
+    move = float(np.hypot(*leader0.task.delta[:2]))
+    # Nearly there (0.13 m short, within a tenth of the 1.35 m move) but turned 0.2 rad: beyond
+    # every widened tolerance, within the slack of one who settles.
+    off = goal - np.array([0.0, 0.13, 0.2])
+    far = goal - np.array([0.0, 0.3 * move, 0.0])  # a third of the move short
+    assert tolerance_scale(MAX_ADJUSTMENTS) * GOAL_ANGLE_TOL_RAD < 0.2
+    assert 0.1 * move > 0.13
 
     def done_at_rest(adjustments: int, pose: np.ndarray) -> bool:
         """Whether a leader whose last plan is over says done with the board at rest at ``pose`` for 3 s."""
@@ -249,8 +256,18 @@ def test_a_board_off_the_goal_is_done_only_within_the_widened_tolerance_or_after
 
     for adjustments, done in ((MAX_ADJUSTMENTS - 1, False), (MAX_ADJUSTMENTS, True)):
         assert done_at_rest(adjustments, off) is done, adjustments
+        assert not done_at_rest(adjustments, far), adjustments
         near = goal - np.array([0.0, 0.9 * tolerance_scale(adjustments) * GOAL_POSITION_TOL_M, 0.0])
         assert done_at_rest(adjustments, near), adjustments
+    # A turn: nearly there is a tenth of the turn, and the centre near its cross.
+    turn = make_task("rotation", "ccw")
+    gx, gy, gyaw = turn.goal
+    assert settles_for(turn, gx + 0.1, gy, gyaw - 0.15)
+    assert not settles_for(turn, gx, gy, gyaw - 0.5)
+    assert not settles_for(turn, gx + 0.8, gy, gyaw)  # turned, but about the far end: 0.8 m off
+    pos_max, ang_max = settle_bounds(turn)
+    assert settles_for(turn, gx + 0.99 * pos_max, gy, gyaw - 0.99 * ang_max)
+    assert not settles_for(turn, gx, gy, gyaw - 1.01 * ang_max)
 
 
 def test_a_fine_adjustment_that_does_not_move_the_board_is_given_up():

@@ -28,9 +28,10 @@ from control.backends.hardware.mocap import NatNetClient
 from control.backends.hardware.netft import DeviceError
 from control.backends.hardware.trial import run_hardware_trial
 from control.config import PAPER_KP, PAPER_Q_CMD_LEFT
-from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, tolerance_scale
+from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, settle_bounds, tolerance_scale
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial
+from control.tasks import make_task
 from control.trial import run_sim_trial
 from control.types import Command
 
@@ -123,6 +124,17 @@ FIDELITY_SEED = 0
 PREDICTION_TIMEOUT_S = 25.0  # as the virtual study's trials
 
 
+def assert_where_a_leader_accepts(hw: dict[str, Any], adjustments: int, task: str, direction: str) -> None:
+    """A completed trial's final errors: within the goal tolerance widened by the fine adjustments
+    the leader made, or, after its last one, within what it settles for (settle_bounds)."""
+    if adjustments < MAX_ADJUSTMENTS:
+        pos_max, ang_max = (GOAL_POSITION_TOL_M * tolerance_scale(adjustments), GOAL_ANGLE_TOL_RAD * tolerance_scale(adjustments))
+    else:
+        pos_max, ang_max = settle_bounds(make_task(task, direction))
+    assert hw["final_position_error_m"] < pos_max + 0.01, (hw["final_position_error_m"], adjustments)
+    assert hw["final_angle_error_rad"] < ang_max + 0.01, (hw["final_angle_error_rad"], adjustments)
+
+
 def trial(
     sitl: Sitl, controller: str = FIDELITY_CONTROLLER, task: str = "translation", direction: str = "left", seed: int = FIDELITY_SEED, *, caused: str | None = None, **kwargs: Any
 ) -> dict[str, Any]:
@@ -207,16 +219,13 @@ def test_the_papers_controllers_run_through_the_hardware_path_and_end_only_where
         assert hw["safety_events"] == [], hw["reason"]
     if hw["status"] == "completed":
         # The leader said done, so the board rests where a leader accepts it: within the goal
-        # tolerance widened by each fine adjustment (control.humans.leader.tolerance_scale), or anywhere
-        # after its last one (MAX_ADJUSTMENTS: it takes the board where it rests). The lab's
-        # own record of its leader says which.
+        # tolerance widened by each fine adjustment (control.humans.leader.tolerance_scale), or
+        # nearly there after its last one (MAX_ADJUSTMENTS, settle_bounds). The lab's own record
+        # of its leader says which.
         leader = clean.status()["tablet"]["leader"]
         assert leader is not None
         assert leader["done"], leader
-        if leader["adjustments"] < MAX_ADJUSTMENTS:
-            widen = tolerance_scale(leader["adjustments"])
-            assert hw["final_position_error_m"] < GOAL_POSITION_TOL_M * widen + 0.01, leader
-            assert hw["final_angle_error_rad"] < GOAL_ANGLE_TOL_RAD * widen + 0.01, leader
+        assert_where_a_leader_accepts(hw, leader["adjustments"], "translation", "left")
     arms = clean.status()["arms"]
     for side in ("left", "right"):
         assert np.all(np.array(arms[side]["max_commanded_torque_nm"]) <= np.array(BAXTER_EFFORT_LIMITS_NM) + 1e-9)
@@ -236,13 +245,11 @@ def test_every_direction_completes_through_the_hardware_path(clean: Sitl, contro
     sim = run_sim_trial(task, direction, seed=1, follower="robot", controller=controller).to_json()
     assert hw["fault"] is None or hw["fault"].startswith("safety stop: F/T sensor"), hw["reason"]
     print(f"{controller} {task} {direction}: hardware path {hw['status']}, simulated backend {sim['status']}")
-    # A leader that said done after its last fine adjustment took the board where it rested
-    # (MAX_ADJUSTMENTS); before that, only within its widened tolerance (as the twin above).
+    # A leader that said done did so within its widened tolerance, or nearly there after its last
+    # fine adjustment (as the twin above).
     leader = clean.status()["tablet"]["leader"]
-    if hw["status"] == "completed" and leader["adjustments"] < MAX_ADJUSTMENTS:
-        widen = tolerance_scale(leader["adjustments"])
-        assert hw["final_position_error_m"] < GOAL_POSITION_TOL_M * widen + 0.01, leader
-        assert hw["final_angle_error_rad"] < GOAL_ANGLE_TOL_RAD * widen + 0.01, leader
+    if hw["status"] == "completed":
+        assert_where_a_leader_accepts(hw, leader["adjustments"], task, direction)
 
 
 def test_the_trial_file_keeps_every_device_sample_at_its_own_rate_and_every_command(clean: Sitl, tmp_path: Path) -> None:

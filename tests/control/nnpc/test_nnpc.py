@@ -154,7 +154,7 @@ def test_nnpc_with_the_shipped_model_in_closed_loop_never_says_done_off_target()
     """16 fixed participants (4 per task direction), naive (no practice), lead NNPC. How many
     complete is the people model's prediction, reported and not asserted (control/humans has no
     knob for NNPC); what must hold is that a completed trial ends where the leader accepted it."""
-    from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, tolerance_scale
+    from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, settle_bounds, tolerance_scale
     from control.trial import run_sim_trial
 
     outcomes = []
@@ -165,8 +165,12 @@ def test_nnpc_with_the_shipped_model_in_closed_loop_never_says_done_off_target()
             outcomes.append(result.status)
             if result.status == "completed":
                 adjustments = result.extra["leader_experience"]["adjustments"]
-                if adjustments < MAX_ADJUSTMENTS:  # after its last one the leader takes the board where it rests
+                if adjustments < MAX_ADJUSTMENTS:
                     widen = tolerance_scale(adjustments)
                     assert result.final_position_error_m < GOAL_POSITION_TOL_M * widen + 0.01
                     assert result.final_angle_error_rad < GOAL_ANGLE_TOL_RAD * widen + 0.01
+                else:  # after its last one the leader settles for a board that is nearly there
+                    pos_max, ang_max = settle_bounds(result.task)
+                    assert result.final_position_error_m < pos_max + 0.01
+                    assert result.final_angle_error_rad < ang_max + 0.01
     print("NNPC outcomes:", {s: outcomes.count(s) for s in set(outcomes)})
