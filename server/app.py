@@ -28,7 +28,6 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from control.errors import ConfigError
 from server import __version__
 from server.api.body_guard import BodyGuard
-from server.api.deps import bearer_token_valid
 from server.api.routes import auth, live, pages, participant, protocol, studies
 from server.core import datadir
 from server.core.audithead import HEAD, AuditHead, head_key
@@ -44,7 +43,7 @@ from server.crud import audit
 from server.crud import studies as study_crud
 from server.crud.errors import ProtocolViolation
 from server.crud.trials import TrialService
-from server.estop_listener import EstopListener
+from server.estop_process import EstopProcess, EstopProcessError, ListenerConfig
 from server.live import LiveHub
 from server.models import Operator
 from server.runner import NoRobot, SupervisedRunner, TrialOutcome, TrialRunner
@@ -222,25 +221,36 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
                 app.state.control_error = str(exc)
                 log.error("the control process did not start: %s", exc)
 
-        listener: EstopListener | None = None
+        listener: EstopProcess | None = None
         if settings.estop_listener:
-            signer: Signer = app.state.signer
 
-            def record(actor: str, reason: str, error: str | None) -> dict[str, Any]:
-                answer = service.record_estop(actor, reason, error)
+            def pressed(entry: dict[str, Any], error: str | None, via: str, written: bool) -> None:
+                service.note_estop(entry, error, via, written=written)
                 hub.changed()  # every open console shows the latch (as a write through the application does)
-                return answer
 
-            listener = EstopListener(
-                settings.host,
-                settings.estop_port,
-                gate=app.state.estop_gate,
-                send=service.send_estop,
-                record=record,
-                signed_in=lambda headers: bearer_token_valid(signer, headers),
-                console_ports=[settings.port],
+            listener = EstopProcess(
+                ListenerConfig(
+                    host=settings.host,
+                    port=settings.estop_port,
+                    networks=list(settings.estop_networks),
+                    trusted_proxies=list(settings.trusted_proxies),
+                    rate=settings.estop_rate,
+                    rate_total=settings.estop_rate_total,
+                    console_ports=[settings.port],
+                    journal=str(settings.data_dir / JOURNAL),
+                    site=settings.site,
+                    secret_hex=secret.hex(),
+                ),
+                relay=service.send_estop,
+                pressed=pressed,
             )
-            app.state.estop_url = listener.start()
+            try:
+                app.state.estop_url = listener.start()
+            except EstopProcessError as exc:  # the console falls back to the application's route
+                log.error("the E-STOP listener process did not start (the console presses the application's route): %s", exc)
+                listener = None
+            else:
+                service.runner.on_stop_line(listener.attach_worker)  # each control worker's own line
         starter = threading.Thread(target=start_control, name="control-start", daemon=True)
         starter.start()
         try:

@@ -318,8 +318,11 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
     time each press to its answer (the answer comes after the robot was told to stop)."""
     listener = server.api("GET", "/api/control", token=token)["estop_url"]
     times: dict[str, list[float]] = {"listener": [], "route": []}
-    sent: dict[str, list[float]] = {"listener": [], "route": []}  # the server's own: request read to stop sent
+    # The server's own measure: for the listener, request read to the control process's
+    # acknowledgement (``stop_ms``); for the route, route running to the stop sent (``stop_sent_ms``).
+    sent: dict[str, list[float]] = {"listener": [], "route": []}
     lost = 0
+    via: list[Any] = []  # which way each listener press reached the robot
     with httpx.Client(timeout=30.0) as http:
         n = 0
         while time.monotonic() < stop_at:
@@ -336,8 +339,11 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
             elapsed = time.perf_counter() - t0
             if ok:
                 times[path].append(elapsed)
-                if isinstance(answer.get("stop_sent_ms"), int | float):
-                    sent[path].append(answer["stop_sent_ms"] / 1000.0)
+                if path == "listener":
+                    via.append(answer.get("via"))
+                told = answer.get("stop_ms", answer.get("stop_sent_ms"))
+                if isinstance(told, int | float):
+                    sent[path].append(told / 1000.0)
             else:
                 lost += 1
             with contextlib.suppress(httpx.HTTPError, ApiError):
@@ -351,7 +357,8 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
         ms = sorted(1000.0 * v for v in values)
         return {"presses": len(ms), "p50_ms": round(ms[len(ms) // 2], 2), "p99_ms": round(ms[min(len(ms) - 1, int(0.99 * len(ms)))], 2), "max_ms": round(ms[-1], 2)}
 
-    out.update({"listener": summary(times["listener"]), "route": summary(times["route"]), "stop_sent": {path: summary(values) for path, values in sent.items()}, "lost": lost})
+    vias = sorted({str(v) for v in via})
+    out.update({"listener": summary(times["listener"]), "route": summary(times["route"]), "stop_sent": {path: summary(values) for path, values in sent.items()}, "listener_via": vias, "lost": lost})
 
 
 def _clean(r: dict[str, Any]) -> bool:

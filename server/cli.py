@@ -63,7 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
     bstudy.set_defaults(handler=bench_study_command)
     worker = sub.add_parser("control-worker", help="the 500 Hz control process (started by the supervisor)")
     worker.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
+    worker.add_argument("--stop-fd", type=int, default=None, help="file descriptor of the E-STOP listener's own line (a datagram socket)")
     worker.set_defaults(handler=control_worker_command)
+    listener = sub.add_parser("estop-listener", help="the E-STOP's own listener process (started by the server)")
+    listener.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
+    listener.set_defaults(handler=estop_listener_command)
     register_runtime(sub)
     control_cli.register_hardware(sub)
     control_cli.register_safety_monitor(sub)
@@ -318,7 +322,13 @@ def bench_console_command(args: argparse.Namespace) -> dict[str, Any]:
 def control_worker_command(args: argparse.Namespace) -> None:
     from control.runtime.worker import main as worker_main
 
-    worker_main(args.fd)
+    worker_main(args.fd, args.stop_fd)
+
+
+def estop_listener_command(args: argparse.Namespace) -> None:
+    from server.estop_process import main as listener_main
+
+    raise SystemExit(listener_main(args.fd))
 
 
 def serve_command(args: argparse.Namespace) -> None:

@@ -1,12 +1,11 @@
-"""The E-STOP's own listener: an HTTP server on threads of its own, beside the application.
-
-Nothing the rest of the server does can slow it: not the event loop (live streams, downloads),
-not the database pool, not a locked database. Each connection has its own thread, reads at
+"""The E-STOP's own listener: an HTTP server on threads of its own, in a process of its own
+(server/estop_process.py runs it; nothing in the server process can slow it: not the event loop,
+the database pool, a locked database, or the interpreter lock). Each connection has its own thread, reads at
 most :data:`server.core.estop.MAX_BODY` bytes within :data:`READ_TIMEOUT_S`, then, in this order:
 checks the caller (:class:`server.core.estop.EstopGate`: the lab's networks, or an operator's
 Bearer token; from a browser page, only this server's console), tells the control process to
-stop, counts the press against the per-caller and total rates, and latches it in the journal
-(fsync'd) with its audit row queued (:mod:`server.core.estop_journal`). ::
+stop (and waits until it is told), counts the press against the per-caller and total rates, and
+latches it in the journal (fsync'd), the server auditing it (:mod:`server.core.estop_journal`). ::
 
     POST /estop   (or /api/control/estop)   any body: JSON {"reason": ...}, text, a form, nothing
     GET  /health
@@ -39,8 +38,8 @@ class EstopListener:
 
     Args:
         gate: who may press, from where, how often.
-        send: tells the control process to stop; returns why it could not, or None.
-        record: latches and audits a press: ``record(actor, reason, error)`` -> the answer.
+        send: tells the control process to stop: ``(why it could not or None, which way)``.
+        record: latches and audits a press: ``record(actor, reason, error, via)`` -> the answer.
         signed_in: whether a request's headers carry an operator's token (no database).
         console_ports: the ports of this server's console (the pages whose presses count).
     """
@@ -51,8 +50,8 @@ class EstopListener:
         port: int,
         *,
         gate: EstopGate,
-        send: Callable[[str], str | None],
-        record: Callable[[str, str, str | None], dict[str, Any]],
+        send: Callable[[str], tuple[str | None, str]],
+        record: Callable[[str, str, str | None, str], dict[str, Any]],
         signed_in: Callable[[Mapping[str, str]], bool],
         console_ports: list[int],
     ) -> None:
@@ -85,7 +84,8 @@ class EstopListener:
 
     def press(self, peer: str | None, headers: Mapping[str, str], body: bytes) -> tuple[int, dict[str, Any], dict[str, str]]:
         """One press: ``(status, answer, extra headers)``; the answer says how long after the
-        request was read the stop went out (``stop_sent_ms``)."""
+        request was read the robot was told to stop (``stop_ms``: the control process's
+        acknowledgement, or the server's when the stop went its way) and which way (``via``)."""
         t0 = time.perf_counter()
         origin = headers.get("origin")
         if not origin_allowed(origin, headers.get("host"), self.console_ports):
@@ -96,13 +96,13 @@ class EstopListener:
             self.refused += 1
             return 403, {"detail": f"E-STOP without signing in is allowed from the lab's networks only (not {caller}): sign in, or add it to estop_networks"}, {}
         reason = reason_of(body, headers.get("content-type"))
-        error = self.send(reason)  # first: nothing else is done before the robot is told
-        sent_ms = round(1000.0 * (time.perf_counter() - t0), 3)
+        error, via = self.send(reason)  # first: nothing else is done before the robot is told
+        stop_ms = round(1000.0 * (time.perf_counter() - t0), 3)
         self.presses += 1
         if not self.gate.take(caller):
-            body_ = {"detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop", "sent": error is None, "error": error, "stop_sent_ms": sent_ms}
+            body_ = {"detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop", "sent": error is None, "error": error, "via": via, "stop_ms": stop_ms}
             return 429, body_, {"Retry-After": str(self.gate.retry_after_s(caller))}
-        return 200, {**self.record(f"estop@{caller}", reason, error), "stop_sent_ms": sent_ms}, {}
+        return 200, {**self.record(f"estop@{caller}", reason, error, via), "stop_ms": stop_ms}, {}
 
     def _handler(self) -> type[BaseHTTPRequestHandler]:
         listener = self

@@ -8,6 +8,7 @@ process mid-trial (reported by the supervisor as ``aborted`` with the reason).
 
 from __future__ import annotations
 
+import socket
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -62,6 +63,11 @@ class TrialRunner(Protocol):
         ...
 
     def estop(self, reason: str) -> None: ...
+
+    def on_stop_line(self, callback: Callable[[socket.socket], None]) -> None:
+        """Give ``callback`` each control worker's own E-STOP line (server/estop_process.py) as
+        the worker starts (none: this runner has no worker)."""
+        ...
 
     def show_pose(self, trial_key: str, t: float, board_pose: list[float], base_pose: list[float] | None) -> bool:
         """Between trials, put the 3D view where a recorded trial was at ``t``; False when the
@@ -192,6 +198,11 @@ class SupervisedRunner:
     def estop(self, reason: str) -> None:
         self.supervisor.estop(reason)
 
+    def on_stop_line(self, callback: Callable[[socket.socket], None]) -> None:
+        self.supervisor.on_stop_line = callback
+        if self.supervisor.stop_line is not None:  # a worker already runs
+            callback(self.supervisor.stop_line)
+
     def show_pose(self, trial_key: str, t: float, board_pose: list[float], base_pose: list[float] | None) -> bool:
         s = self.supervisor
         if not self.viser or s.process is None or s.current_trial is not None:
@@ -230,6 +241,9 @@ class NoRobot:
         return False
 
     def estop(self, reason: str) -> None:
+        return None
+
+    def on_stop_line(self, callback: Callable[[socket.socket], None]) -> None:
         return None
 
     def show_pose(self, trial_key: str, t: float, board_pose: list[float], base_pose: list[float] | None) -> bool:

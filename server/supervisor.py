@@ -40,8 +40,21 @@ class Supervisor:
         restart: start a new worker after a crash.
     """
 
-    def __init__(self, *, on_event: Callable[[Any], None] | None = None, heartbeat_timeout_s: float = 5.0, restart: bool = True, python: str = sys.executable, event_queue_size: int = 10_000) -> None:
+    def __init__(
+        self,
+        *,
+        on_event: Callable[[Any], None] | None = None,
+        heartbeat_timeout_s: float = 5.0,
+        restart: bool = True,
+        python: str = sys.executable,
+        event_queue_size: int = 10_000,
+        on_stop_line: Callable[[socket.socket], None] | None = None,
+    ) -> None:
         self.on_event = on_event
+        # Each worker gets an E-STOP line of its own (control/runtime/stopline.py): the other end
+        # goes to ``on_stop_line`` (the E-STOP listener process) at each start.
+        self.on_stop_line = on_stop_line
+        self.stop_line: socket.socket | None = None
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.restart = restart
         self.python = python
@@ -67,16 +80,26 @@ class Supervisor:
     # -- process management -------------------------------------------------------------------
     def start(self, timeout_s: float = 60.0) -> None:
         parent, child = socket.socketpair()
+        stop_ours, stop_theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock = parent
         self._ready.clear()
         self.process = subprocess.Popen(
-            [self.python, "-m", "server.cli", "control-worker", "--fd", str(child.fileno())],
-            pass_fds=(child.fileno(),),
+            [self.python, "-m", "server.cli", "control-worker", "--fd", str(child.fileno()), "--stop-fd", str(stop_theirs.fileno())],
+            pass_fds=(child.fileno(), stop_theirs.fileno()),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=None,
         )
         child.close()
+        stop_theirs.close()
+        old_line, self.stop_line = self.stop_line, stop_ours
+        if old_line is not None:
+            old_line.close()
+        if self.on_stop_line is not None:
+            try:
+                self.on_stop_line(stop_ours)
+            except Exception:  # the worker runs all the same; the server's own path still stops it
+                log.exception("handing the control worker's E-STOP line to the listener")
         self.last_seen = time.monotonic()
         threading.Thread(target=self._read, args=(parent, self.process), name="supervisor-reader", daemon=True).start()
         if self._watchdog is None:
@@ -265,6 +288,9 @@ class Supervisor:
         if self.sock is not None:
             self.sock.close()
             self.sock = None
+        if self.stop_line is not None:
+            self.stop_line.close()
+            self.stop_line = None
 
     def kill(self) -> None:
         """SIGKILL the worker (tests of crash handling)."""

@@ -18,6 +18,7 @@ REALTIME = (
     "tests/control/test_hardware.py",
     "tests/control/runtime/test_worker.py",
     "tests/control/runtime/test_worker_protocol.py",
+    "tests/control/runtime/test_stopline.py",
     "tests/server/test_trial_ends.py",
     "tests/server/test_control_integration.py",
     "tests/web/",

@@ -73,6 +73,9 @@ class StopTrial(_Message):
 class EStop(_Message):
     type: Literal["estop"] = "estop"
     reason: str = "operator"
+    # Set by the E-STOP listener on the worker's own line (control/runtime/stopline.py): the
+    # worker acknowledges the press by this id (EStopAck) once the robot is told.
+    press_id: str | None = Field(default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")
 
 
 class ShowPose(_Message):
@@ -113,6 +116,14 @@ class State(_Message):
 class Pong(_Message):
     type: Literal["pong"] = "pong"
     nonce: int = 0
+
+
+class EStopAck(_Message):
+    """On the E-STOP line only: the press ``press_id`` reached the loop and the robot was told."""
+
+    type: Literal["estop_ack"] = "estop_ack"
+    press_id: str = Field(min_length=1, max_length=64)
+    state: WorkerState
 
 
 class TrialStarted(_Message):
@@ -167,7 +178,7 @@ class Telemetry(_Message):
 
 
 Command = Annotated[Configure | StartTrial | StopTrial | EStop | ShowPose | Shutdown | Ping, Field(discriminator="type")]
-Event = Annotated[State | Pong | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
+Event = Annotated[State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
 COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, ShowPose, Shutdown, Ping)
 EVENT_TYPES = (State, Pong, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
 _commands: TypeAdapter[Any] = TypeAdapter(Command)

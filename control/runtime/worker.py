@@ -45,6 +45,7 @@ from control.runtime import messages as m
 from control.runtime.realtime import request as request_realtime
 from control.runtime.recorder import TrialRecorder
 from control.runtime.signals import on_stop_signals
+from control.runtime.stopline import StopLine
 from control.safety import SafetyLayer
 from control.tasks import dyad_pivot_x_m, make_task
 from control.trial import SAFETY_STOP_GRACE_S, trial_streams
@@ -188,6 +189,8 @@ class ControlWorker:
         self.tick_starts: list[float] = []
         self.record_tick_starts = False
         self.record_seconds = 0.0
+        # The E-STOP listener's own line (control/runtime/stopline.py), when the supervisor gave one.
+        self.stop_line: StopLine | None = None
 
     # -- messages -------------------------------------------------------------------------
     def send_state(self) -> None:
@@ -236,6 +239,8 @@ class ControlWorker:
                     self._hold(self.run.backend)  # this instant, not at the next tick
             elif self.hardware is not None:
                 self._hold(self.hardware)  # between trials too: arms in position hold, base at zero
+            if msg.press_id is not None and self.stop_line is not None:
+                self.stop_line.ack(msg.press_id, self.state)  # the robot is told: the press is answered
             self.send_state()
         elif isinstance(msg, m.ShowPose):
             if self.view is not None and self.run is None:
@@ -756,11 +761,15 @@ def _sleep_until(deadline: float) -> None:
         pass
 
 
-def main(fd: int) -> int:
+def main(fd: int, stop_fd: int | None = None) -> int:
     # Hand the GIL back to the loop quickly when the recorder's writer thread or viser holds it.
     sys.setswitchinterval(0.0005)
     sock = socket.socket(fileno=fd)
-    worker = ControlWorker(LineChannel(sock))
+    channel = LineChannel(sock)
+    worker = ControlWorker(channel)
+    if stop_fd is not None:
+        # A press on its own line goes on the loop's inbox like a command, and is acted on at the next tick.
+        worker.stop_line = StopLine(socket.socket(fileno=stop_fd), lambda press: channel.inbox.put((press, None)))
     worker.os_realtime = True  # the control process itself: on hardware it asks for real-time scheduling
     # SIGTERM, SIGHUP and SIGINT end a running trial as the operator's stop does (the robot held,
     # the trial file closed), then the process (control/runtime/signals.py).
@@ -770,6 +779,8 @@ def main(fd: int) -> int:
     finally:
         with contextlib.suppress(OSError):
             sock.close()
+        if worker.stop_line is not None:
+            worker.stop_line.close()
     return 0
 
 

@@ -3,7 +3,7 @@ operator, the participant a link belongs to, the trial service."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Annotated
 from urllib.parse import urlsplit
@@ -93,14 +93,6 @@ def operator_token_valid(request: Request) -> bool:
     except HTTPException:
         return False
     return payload is not None and payload.get("purpose") == "operator" and isinstance(payload.get("sub"), int)
-
-
-def bearer_token_valid(signer: Signer, headers: Mapping[str, str]) -> bool:
-    """Whether ``headers`` carry an operator's Bearer token signed by ``signer`` (the E-STOP's
-    own listener asks; no database)."""
-    header = headers.get("authorization", "")
-    payload = signer.unsign(header[7:].strip()) if header.lower().startswith("bearer ") else None
-    return isinstance(payload, dict) and payload.get("purpose") == "operator" and isinstance(payload.get("sub"), int)
 
 
 # How an operator signs in, as the OpenAPI says it: a script sends the token that POST

@@ -52,7 +52,7 @@ class Settings(BaseSettings):
     login_rate_per_address: str = Field(default="30/minute", description="sign-in attempts allowed per caller address; past it 429")
     estop_rate: str = Field(default="10/second", description="how often one caller may press E-STOP (the limits library's notation, e.g. '10/second'); past it the robot still stops")
     estop_rate_total: str = Field(default="20/second", description="how often all callers together may press E-STOP (latched and audited); past it the robot still stops")
-    estop_listener: bool = Field(default=True, description="serve E-STOP on a listener of its own (threads beside the application: nothing the server does can slow it)")
+    estop_listener: bool = Field(default=True, description="serve E-STOP on a listener process of its own, with its own line to the control worker (nothing the server process does can slow it)")
     estop_port: int = Field(default=0, ge=0, le=65535, description="the E-STOP listener's port on host (0: a free one, shown in GET /api/control as estop_url); fix it for a foot pedal or a script")
 
     @field_validator("estop_networks", "trusted_proxies")

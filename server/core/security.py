@@ -19,6 +19,7 @@ import json
 import os
 import secrets
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -125,3 +126,11 @@ class Signer:
 
     def participant_link(self, participant_id: int, version: int = 0) -> str:
         return self.sign({"purpose": "participant", "sub": participant_id, "ver": version})
+
+
+def bearer_token_valid(signer: Signer, headers: Mapping[str, str]) -> bool:
+    """Whether ``headers`` carry an operator's Bearer token signed by ``signer`` (the E-STOP's
+    own listener asks; no database)."""
+    header = headers.get("authorization", "")
+    payload = signer.unsign(header[7:].strip()) if header.lower().startswith("bearer ") else None
+    return isinstance(payload, dict) and payload.get("purpose") == "operator" and isinstance(payload.get("sub"), int)

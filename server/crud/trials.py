@@ -273,6 +273,21 @@ class TrialService:
             audited = "written"
         return {"sent": error is None, "error": error, "estop": self.estop_state(), "journal": journal, "audit": audited}
 
+    def note_estop(self, entry: dict[str, Any], error: str | None, via: str, *, written: bool) -> None:
+        """A press the E-STOP listener process answered (server/estop_process.py): it told the
+        robot to stop and wrote ``entry`` to the journal (``written``); the latch is kept here
+        too (no trial starts) and the press is audited when the database can take it."""
+        actor, reason = str(entry.get("by") or "estop"), str(entry.get("reason") or "")
+        after: dict[str, Any] = {"reason": reason, "error": error, "site": self.site, "via": via}
+        if written:
+            after["journal_id"] = entry.get("id")
+        self._latch = {"latched": True, "at": entry.get("at") or datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
+        if self.audits is not None:
+            self.audits.put({"actor": actor, "action": "control.estop", "after": after})
+        else:
+            with self.database.session() as db:
+                audit.record(db, actor, "control.estop", "control", None, None, after)
+
     def reconcile_journal(self) -> int:
         """At start-up: audit every journal entry that has no audit row yet (a press answered
         while the database was locked, then a restart); returns how many."""

@@ -97,6 +97,9 @@ class FakeControl:
         self.finish("completed" if completed else "stopped", reason)
         return True
 
+    def on_stop_line(self, callback: Any) -> None:
+        return None  # no worker: the E-STOP listener relays presses to the server (which calls estop)
+
     def estop(self, reason: str) -> None:
         self.estops.append(reason)
 
@@ -119,14 +122,25 @@ class FakeControl:
 class Lab:
     """An app on a database, its fake control process and an operator client."""
 
-    def __init__(self, tmp_path: Path, url: str, studies: dict[str, str] | None = None, *, site: str = "main") -> None:
+    def __init__(self, tmp_path: Path, url: str, studies: dict[str, str] | None = None, *, site: str = "main", estop_listener: bool = False) -> None:
         studies_dir = None
         if studies:
             studies_dir = tmp_path / "studies"
             studies_dir.mkdir(exist_ok=True)
             for key, text in studies.items():
                 (studies_dir / f"{key}.toml").write_text(text)
-        self.settings = Settings(data_dir=tmp_path / "data", database_url=url, admin_password=ADMIN_PASSWORD, secret_key="test-secret", control="none", studies_dir=studies_dir, site=site)
+        self.settings = Settings(
+            data_dir=tmp_path / "data",
+            database_url=url,
+            admin_password=ADMIN_PASSWORD,
+            secret_key="test-secret",
+            control="none",
+            studies_dir=studies_dir,
+            site=site,
+            # The E-STOP listener is a process of its own (server/estop_process.py, about half a
+            # second to start): the tests that press it ask for it (the estop_lab fixture).
+            estop_listener=estop_listener,
+        )
         self.control: FakeControl | None = None
 
         def factory(settings: Settings, on_ended: Callable[[TrialOutcome], None]) -> FakeControl:
@@ -149,5 +163,13 @@ class Lab:
 @pytest.fixture
 def lab(tmp_path: Path, db_url: str) -> Iterator[Lab]:
     the_lab = Lab(tmp_path, db_url)
+    yield the_lab
+    the_lab.close()
+
+
+@pytest.fixture
+def estop_lab(tmp_path: Path, db_url: str) -> Iterator[Lab]:
+    """A Lab whose server runs its E-STOP listener process."""
+    the_lab = Lab(tmp_path, db_url, estop_listener=True)
     yield the_lab
     the_lab.close()

@@ -57,3 +57,48 @@ def test_a_trial_started_through_the_api_runs_in_the_control_process_and_is_reco
         assert ended["spec"]["controller"] == api.session(sid)["trials"][0]["controller"]
         # the e-stop reaches the control process whatever state it is in
         assert api.estop("test")["sent"] is True
+
+
+def test_the_estop_listener_stops_the_control_worker_while_the_server_process_is_frozen(tmp_path: Path) -> None:
+    """The E-STOP listener is a process of its own with its own line to the control worker
+    (server/estop_process.py, control/runtime/stopline.py): with the server process stopped dead
+    (SIGSTOP: no event loop, no thread, no interpreter lock of its runs) a press is still
+    answered, the worker having acknowledged it; the server latches and audits it once it runs
+    again."""
+    import os
+    import signal
+
+    import httpx
+
+    from server.localserver import LocalServer
+
+    with LocalServer(tmp_path, password=ADMIN_PASSWORD, realtime=False, viser=False) as server:
+        token = server.token()
+        deadline = time.monotonic() + 120
+        while (server.control_status() or {}).get("state") != "configured":
+            assert time.monotonic() < deadline, server.control_status()
+            time.sleep(0.2)
+        url = server.api("GET", "/api/control", token=token)["estop_url"]
+        assert server.process is not None
+        os.kill(server.process.pid, signal.SIGSTOP)
+        try:
+            answer = httpx.post(url, json={"reason": "server frozen"}, timeout=30.0).json()
+            with pytest.raises(httpx.TimeoutException):  # the server itself does not answer meanwhile
+                httpx.get(server.url + "/api/health", timeout=0.5)
+        finally:
+            os.kill(server.process.pid, signal.SIGCONT)
+        assert answer["sent"] is True, answer
+        assert answer["via"] == "control process"
+        assert answer["journal"] == "written"
+        deadline = time.monotonic() + 30
+        while not server.api("GET", "/api/control", token=token)["estop"]["latched"]:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        rows = [e for e in server.api("GET", "/api/audit?entity=control", token=token) if e["action"] == "control.estop"]
+        deadline = time.monotonic() + 30
+        while not rows:
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+            rows = [e for e in server.api("GET", "/api/audit?entity=control", token=token) if e["action"] == "control.estop"]
+        assert rows[-1]["after"]["via"] == "control process"
+        assert rows[-1]["after"]["reason"] == "server frozen"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import threading
+import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -64,31 +65,46 @@ def database_locked(lab: Lab) -> Iterator[None]:
         engine.dispose()
 
 
+def noted(lab: Lab, timeout_s: float = 30.0) -> None:
+    """Wait until the server has learnt of the listener process's press (it latches; the press
+    itself was answered without it)."""
+    deadline = time.monotonic() + timeout_s
+    while not lab.app.state.trials.estop_state()["latched"]:
+        assert time.monotonic() < deadline, "the server never learnt of the press"
+        time.sleep(0.02)
+
+
 def estop_audit(lab: Lab) -> list[dict[str, Any]]:
     assert lab.app.state.trials.audits.flush(30.0)
     return [e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"]
 
 
-def test_the_listener_stops_the_robot_latches_on_disk_and_audits(lab: Lab) -> None:
+def test_the_listener_stops_the_robot_latches_on_disk_and_audits(estop_lab: Lab) -> None:
+    lab = estop_lab
     assert lab.control is not None
     url = lab.api.control()["estop_url"]
     assert url.startswith("http://127.0.0.1:")
     status, answer, _ = press(url)
     assert status == 200
     assert lab.control.estops == ["pedal"]
+    noted(lab)
     assert answer["estop"]["latched"] is True
     assert answer["journal"] == "written"
-    assert answer["stop_sent_ms"] >= 0.0  # how long after the request was read the stop went out
+    assert answer["stop_ms"] >= 0.0  # how long after the request was read the robot was told
+    # This server has no control worker (a fake runner): the listener process had the server send it.
+    assert answer["via"] == "server (no control process line)"
     lines = [json.loads(line) for line in (lab.settings.data_dir / JOURNAL).read_text().splitlines()]
     assert [(e["action"], e["reason"], e["by"]) for e in lines] == [("estop", "pedal", "estop@127.0.0.1")]
     assert ((lab.settings.data_dir / JOURNAL).stat().st_mode & 0o777) == 0o600
     rows = estop_audit(lab)
     assert rows[-1]["after"]["journal_id"] == lines[0]["id"]
+    assert rows[-1]["after"]["via"] == answer["via"]
     assert lab.api.control()["estop"]["latched"] is True
     assert press(url.replace("/estop", "/nothing"))[0] == 404
 
 
-def test_browser_pages_other_than_the_console_cannot_press_it(lab: Lab) -> None:
+def test_browser_pages_other_than_the_console_cannot_press_it(estop_lab: Lab) -> None:
+    lab = estop_lab
     assert lab.control is not None
     url = lab.api.control()["estop_url"]
     listener_host = url.split("/")[2]
@@ -109,11 +125,13 @@ def test_browser_pages_other_than_the_console_cannot_press_it(lab: Lab) -> None:
     assert lab.control.estops == ["pedal", "console"]
 
 
-def test_with_the_database_locked_the_estop_answers_at_once_and_is_audited_when_it_frees(lab: Lab) -> None:
+def test_with_the_database_locked_the_estop_answers_at_once_and_is_audited_when_it_frees(estop_lab: Lab) -> None:
+    lab = estop_lab
     assert lab.control is not None
     url = lab.api.control()["estop_url"]
     with database_locked(lab):
         status, answer, _ = press(url, b'{"reason": "db locked, listener"}')
+        noted(lab)  # (its audit row is queued before the route's)
         route = TestClient(lab.app, client=LAB).post("/api/control/estop", json={"reason": "db locked, route"})
         assert status == 200
         assert route.status_code == 200  # was: 503 after 10.2 s, never audited
@@ -166,7 +184,8 @@ def test_all_callers_together_are_held_to_a_total_rate(lab: Lab) -> None:
     assert len(estop_audit(lab)) == 5
 
 
-def test_the_listener_answers_while_the_servers_event_loop_is_blocked(lab: Lab) -> None:
+def test_the_listener_answers_while_the_servers_event_loop_is_blocked(estop_lab: Lab) -> None:
+    lab = estop_lab
     assert lab.control is not None
     url = lab.api.control()["estop_url"]
     answered = threading.Event()

@@ -48,8 +48,9 @@
   });
 
   // -- E-STOP: always visible, needs no sign-in ---------------------------------------------
-  // It presses the E-STOP's own listener first (threads of its own: nothing the server is busy
-  // with slows it), as a simple request (text/plain: no preflight), then the application's route.
+  // It presses the E-STOP's own listener first (a process of its own with its own line to the
+  // control process: nothing the server is busy with slows it), as a simple request
+  // (text/plain: no preflight), then the application's route.
   async function pressEstop(reason) {
     if (state.estopUrl) {
       try {
@@ -62,7 +63,8 @@
   document.getElementById("estop").addEventListener("click", async () => {
     try {
       const r = await pressEstop("operator pressed E-STOP in the console");
-      show(r.sent ? "E-STOP sent: the robot is stopping." : `E-STOP could not reach the control process: ${r.error}`, r.sent ? "warn" : "bad");
+      const told = r.via === "control process" && typeof r.stop_ms === "number" ? ` (told in ${r.stop_ms.toFixed(0)} ms)` : "";
+      show(r.sent ? `E-STOP sent: the robot is stopping${told}.` : `E-STOP could not reach the control process: ${r.error}`, r.sent ? "warn" : "bad");
     } catch (err) {
       show(`E-STOP failed: ${err.message}. Use the hardware stop.`, "bad");
     }
