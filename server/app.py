@@ -251,6 +251,7 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
                 listener = None
             else:
                 service.runner.on_stop_line(listener.attach_worker)  # each control worker's own line
+                log.info("the E-STOP listener process serves %s (scheduling: %s)", app.state.estop_url, listener.scheduling)
         starter = threading.Thread(target=start_control, name="control-start", daemon=True)
         starter.start()
         try:

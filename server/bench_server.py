@@ -21,9 +21,11 @@ writes, and the most running trials per site (one at most is the rule).
 
 **The E-STOP probe** (``estop_probe``): throughout the run the second site's E-STOP is pressed
 every 0.5 s, by turns at its own listener and at its application route, and reset through the API
-after each press; each press is timed to its answer (sent after the robot was told to stop, and
-after the latch's fsync), and the server says how long after it read the request the stop went
-out (``stop_sent``: the listener's whole handling; the route's after it began to run), with
+after each press, from a process of its own (as a pedal or a script presses it); each press is
+timed to its answer (sent after the robot was told to stop, and after the latch's fsync), and the
+server says how long after it read the request the robot was told (``stop_sent``: for the
+listener until the control worker acknowledged; for the route after it began to run; which way
+the listener's presses went: ``listener_via``), with
 ``--streams N`` live streams held open on that site (its operator's and its participants' links;
 past the server's caps they are refused 429, counted in ``streams``). A press not answered, or
 answered without the stop sent, is ``lost``: the run is then not ok.
@@ -39,6 +41,8 @@ over the floor of this machine, database and HTTP stack.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
+import multiprocessing.queues
 import random
 import statistics
 import subprocess
@@ -54,7 +58,6 @@ import httpx
 
 from control.errors import ComanipError
 from server.bench_anchor import ROUTE as ANCHOR_ROUTE
-from server.client import ApiError
 from server.localserver import ROOT, LocalServer, free_port
 
 PASSWORD = "bench-server-password"
@@ -231,8 +234,11 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int, strea
         if stream_paths:
             streamer.start()
         stop_at = time.monotonic() + seconds
-        estop: dict[str, Any] = {}
-        prober = threading.Thread(target=_estop_probe, args=(probed, probe_token, stop_at, estop), daemon=True)
+        # The probe presses from a process of its own, as a pedal or a script would: timed in this
+        # process, its presses would wait on the clients' threads here.
+        listener_url = probed.api("GET", "/api/control", token=probe_token)["estop_url"]
+        probe_out: multiprocessing.queues.Queue[dict[str, Any]] = multiprocessing.get_context("spawn").Queue()
+        prober = multiprocessing.get_context("spawn").Process(target=_estop_probe, args=(listener_url, probed.url, probe_token, stop_at, probe_out), daemon=True)
         prober.start()
         threads = [
             threading.Thread(target=_operator, args=(rec, writes, servers[i % len(servers)].url, SITES[i % len(SITES)], tokens[i % len(servers)], stop_at, random.Random(seed * 1000 + i)), daemon=True)
@@ -244,7 +250,8 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int, strea
             th.start()
         for th in threads:
             th.join()
-        prober.join()
+        estop: dict[str, Any] = probe_out.get(timeout=120.0)
+        prober.join(timeout=30.0)
         elapsed = time.monotonic() - t0
         found = _lost(writes, servers[0].url, tokens[0])
         stop.set()
@@ -312,11 +319,12 @@ def _streams(base: str, paths: list[tuple[str, dict[str, str]]], stop: threading
     asyncio.run(main())
 
 
-def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str, Any]) -> None:
+def _estop_probe(listener: str, base_url: str, token: str, stop_at: float, out: Any) -> None:
     """Press E-STOP every 0.5 s, by turns at the server's own E-STOP listener and at its
     application route, reset it after each press (through the API, as an operator does), and
-    time each press to its answer (the answer comes after the robot was told to stop)."""
-    listener = server.api("GET", "/api/control", token=token)["estop_url"]
+    time each press to its answer (the answer comes after the robot was told to stop). Runs in
+    a process of its own; puts its summary on ``out`` (``stop_at``: ``time.monotonic()``, the
+    same clock in every process)."""
     times: dict[str, list[float]] = {"listener": [], "route": []}
     # The server's own measure: for the listener, request read to the control process's
     # acknowledgement (``stop_ms``); for the route, route running to the stop sent (``stop_sent_ms``).
@@ -327,7 +335,7 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
         n = 0
         while time.monotonic() < stop_at:
             path = "listener" if n % 2 == 0 else "route"
-            url = listener if path == "listener" else server.url + "/api/control/estop"
+            url = listener if path == "listener" else base_url + "/api/control/estop"
             t0 = time.perf_counter()
             answer: dict[str, Any] = {}
             try:
@@ -346,8 +354,8 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
                     sent[path].append(told / 1000.0)
             else:
                 lost += 1
-            with contextlib.suppress(httpx.HTTPError, ApiError):
-                server.api("POST", "/api/control/estop/reset", {"reason": "bench probe: reset"}, token=token)
+            with contextlib.suppress(httpx.HTTPError):
+                http.post(base_url + "/api/control/estop/reset", json={"reason": "bench probe: reset"}, headers={"Authorization": f"Bearer {token}"}, timeout=10.0)
             n += 1
             time.sleep(0.5)
 
@@ -358,7 +366,7 @@ def _estop_probe(server: LocalServer, token: str, stop_at: float, out: dict[str,
         return {"presses": len(ms), "p50_ms": round(ms[len(ms) // 2], 2), "p99_ms": round(ms[min(len(ms) - 1, int(0.99 * len(ms)))], 2), "max_ms": round(ms[-1], 2)}
 
     vias = sorted({str(v) for v in via})
-    out.update({"listener": summary(times["listener"]), "route": summary(times["route"]), "stop_sent": {path: summary(values) for path, values in sent.items()}, "listener_via": vias, "lost": lost})
+    out.put({"listener": summary(times["listener"]), "route": summary(times["route"]), "stop_sent": {path: summary(values) for path, values in sent.items()}, "listener_via": vias, "lost": lost})
 
 
 def _clean(r: dict[str, Any]) -> bool:

@@ -62,6 +62,7 @@ class EstopListener:
         self.console_ports = console_ports
         self.presses = 0
         self.refused = 0
+        self.health: dict[str, Any] = {}  # what GET /health adds (the listener process's scheduling)
         self.server = ThreadingHTTPServer((host, port), self._handler())
         self.server.daemon_threads = True
         self.host = host
@@ -137,7 +138,7 @@ class EstopListener:
 
             def do_GET(self) -> None:
                 if self.path.split("?")[0] == "/health":
-                    self._reply(200, {"status": "ok", "presses": listener.presses, "refused": listener.refused})
+                    self._reply(200, {"status": "ok", "presses": listener.presses, "refused": listener.refused, **listener.health})
                 else:
                     self._reply(404, {"detail": "E-STOP: POST /estop"})
 

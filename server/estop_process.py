@@ -43,6 +43,8 @@ from typing import Any
 
 log = logging.getLogger(__name__)
 
+# Below the control process's SCHED_FIFO 40 (control/runtime/realtime.py), above everything else.
+LISTENER_PRIORITY = 30
 ACK_WAIT_S = 0.25  # the worker acts at its next tick (2 ms); a worker that does not answer in this is stalled
 RELAY_WAIT_S = 2.0
 READY_TIMEOUT_S = 20.0
@@ -146,6 +148,7 @@ class EstopProcess:
         self.lines: Lines | None = None
         self.url: str | None = None
         self.presses = 0
+        self.scheduling: str | None = None  # what the OS gave the listener (e.g. "SCHED_FIFO 30")
         self._ready = threading.Event()
         self._reader: threading.Thread | None = None
         self._error: str | None = None
@@ -198,6 +201,7 @@ class EstopProcess:
                 op = message.get("op")
                 if op == "ready":
                     self.url = str(message["url"])
+                    self.scheduling = str(message.get("scheduling"))
                     self._ready.set()
                 elif op == "failed":
                     self._error = str(message.get("error"))
@@ -306,6 +310,7 @@ class ListenerProcess:
         self.lines = lines
         self.journal = EstopJournal(Path(config["journal"]), str(config["site"]))
         self.worker: WorkerLine | None = None
+        self.scheduling: dict[str, Any] = {}
         self._relays: dict[str, tuple[threading.Event, list[str | None]]] = {}
         self._lock = threading.Lock()
         signer = Signer(bytes.fromhex(str(config["secret_hex"])))
@@ -359,8 +364,16 @@ class ListenerProcess:
         return {"sent": error is None, "error": error, "via": via, "estop": latch, "journal": journal, "audit": "queued" if told else "from the journal at the server's next start"}
 
     def serve(self) -> int:
+        from control.runtime.realtime import RealtimeConfig, request
+
+        # Where the OS permits it, the listener runs before every ordinary process of the machine
+        # (the server, its database, a browser): SCHED_FIFO below the control loop's own priority
+        # (a flood of presses must not starve the loop that holds the arms), else the lowest nice
+        # value it may have; its memory locked (no page fault waits on the disk).
+        self.scheduling = request(RealtimeConfig(scheduler="fifo", priority=LISTENER_PRIORITY, lock_memory=True))
+        self.listener.health = {"scheduling": self.scheduling["scheduler"], "memory_locked": self.scheduling["memory_locked"]}
         url = self.listener.start()
-        self.lines.send({"op": "ready", "url": url, "pid": os.getpid()})
+        self.lines.send({"op": "ready", "url": url, "pid": os.getpid(), "scheduling": self.scheduling["scheduler"]})
         try:
             while True:
                 got = self.lines.read()

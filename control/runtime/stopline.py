@@ -8,12 +8,16 @@ zero; between trials the hardware is held at once) and answers with an
 :class:`~control.runtime.messages.EStopAck` on the same line. The line shares no queue, lock or
 socket with the server's command line, so nothing the server process does (its event loop, its
 database, its streams) stands between a press and the robot. A datagram that is not an E-STOP
-with an id is dropped. Only the two processes hold the pair's ends (no path, no port).
+with an id is dropped. Only the two processes hold the pair's ends (no path, no port). The
+reader thread alone runs at SCHED_FIFO where the OS permits it (READER_PRIORITY): a press wakes
+it before any ordinary process of the machine, though the loop that acts on it keeps its own
+scheduling (real-time on hardware, ordinary for a simulated lab).
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
 import threading
 from collections.abc import Callable
@@ -21,6 +25,20 @@ from collections.abc import Callable
 from control.runtime import messages as m
 
 MAX_DATAGRAM = 4096
+# The reader thread alone (not the loop: a simulated lab runs flat out) asks for SCHED_FIFO at
+# this priority where the OS permits it, so that a press wakes it before any ordinary process.
+READER_PRIORITY = 35
+
+
+def _raise_this_thread() -> str:
+    """SCHED_FIFO for the calling thread (Linux: a thread is scheduled on its own), where permitted."""
+    if not hasattr(os, "sched_setscheduler"):
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(READER_PRIORITY))
+    except (PermissionError, OSError):
+        return "normal"
+    return f"SCHED_FIFO {READER_PRIORITY}"
 
 
 class StopLine:
@@ -32,10 +50,12 @@ class StopLine:
         self.deliver = deliver
         self.received = 0
         self.dropped = 0
+        self.scheduling = "normal"  # what the OS gave the reader thread
         self._thread = threading.Thread(target=self._read, name="worker-stop-line", daemon=True)
         self._thread.start()
 
     def _read(self) -> None:
+        self.scheduling = _raise_this_thread()
         while True:
             try:
                 data = self.sock.recv(MAX_DATAGRAM)
