@@ -311,6 +311,7 @@ def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_
     page.locator("#replay-scrub").evaluate("el => { el.value = '0.5'; el.dispatchEvent(new Event('input')); }")
     expect(page.locator("#replay-time")).to_have_text("0.50 s")
     assert int(page.locator("#plot-torque").get_attribute("data-samples") or 0) < samples
+    page.select_option("#replay-speed", "4")  # four times as fast: the rest of the trial in a quarter of its time
     page.click("#replay-play")
     expect(page.locator("#replay-play")).to_have_text("▶ Replay", timeout=TRIAL_S)  # played to its end
     screenshot(page, "12-trial-replay")
