@@ -232,13 +232,10 @@ class EstopProcess:
         if self.lines is not None:
             with contextlib.suppress(OSError):
                 self.lines.send({"op": "close"})
-        proc = self.process
-        if proc is not None:
-            try:
-                proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        if self.process is not None:
+            from server.supervisor import wait_or_kill
+
+            wait_or_kill(self.process, timeout_s)
         if self.lines is not None:
             self.lines.close()
         if self._reader is not None:

@@ -280,11 +280,7 @@ class Supervisor:
         with contextlib.suppress(SupervisorError):
             self.send(m.Shutdown())
         if proc is not None:
-            try:
-                proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            wait_or_kill(proc, timeout_s)
         if self.sock is not None:
             self.sock.close()
             self.sock = None
@@ -303,3 +299,12 @@ class Supervisor:
 
     def __exit__(self, *exc: object) -> None:
         self.shutdown()
+
+
+def wait_or_kill(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    """Wait up to ``timeout_s`` for a child told to exit, then kill it."""
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

@@ -180,7 +180,7 @@ class Telemetry(_Message):
 Command = Annotated[Configure | StartTrial | StopTrial | EStop | ShowPose | Shutdown | Ping, Field(discriminator="type")]
 Event = Annotated[State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
 COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, ShowPose, Shutdown, Ping)
-EVENT_TYPES = (State, Pong, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
+EVENT_TYPES = (State, Pong, EStopAck, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
 _commands: TypeAdapter[Any] = TypeAdapter(Command)
 _events: TypeAdapter[Any] = TypeAdapter(Event)
 

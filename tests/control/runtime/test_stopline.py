@@ -41,7 +41,7 @@ def test_the_line_delivers_only_estops_with_an_id_and_acknowledges_them() -> Non
 
 def test_a_press_on_the_line_stops_a_running_trial_while_the_command_line_is_silent(tmp_path) -> None:
     """The worker acts on the datagram and acknowledges it; nothing goes over the supervisor's
-    command socket (the server process could be wedged)."""
+    command socket (the server process could be wedged). A fresh worker gets a fresh line."""
     lines: list[socket.socket] = []
     sup = Supervisor(heartbeat_timeout_s=10.0, on_stop_line=lines.append)
     sup.start()
@@ -67,24 +67,17 @@ def test_a_press_on_the_line_stops_a_running_trial_while_the_command_line_is_sil
         ack = m.decode_event(stop.recv(4096))
         assert isinstance(ack, m.EStopAck)
         assert ack.press_id == "def"
-    finally:
-        sup.shutdown()
-
-
-def test_a_fresh_worker_gets_a_fresh_line() -> None:
-    lines: list[socket.socket] = []
-    sup = Supervisor(heartbeat_timeout_s=10.0, on_stop_line=lines.append)
-    sup.start()
-    try:
+        # A fresh worker after a crash gets a fresh line, handed on as the first was.
         assert sup.last_state is not None
         first = sup.last_state.pid
         sup.kill()
         sup.wait_for(lambda e: isinstance(e, m.State) and e.pid != first, 60.0)
         assert len(lines) == 2
-        stop = lines[1]
-        stop.settimeout(5.0)
-        stop.send(m.encode(m.EStop(reason="after the crash", press_id="x")))
-        ack = m.decode_event(stop.recv(4096))
+        fresh = lines[1]
+        fresh.settimeout(5.0)
+        fresh.send(m.encode(m.EStop(reason="after the crash", press_id="x")))
+        ack = m.decode_event(fresh.recv(4096))
         assert isinstance(ack, m.EStopAck)
+        assert ack.press_id == "x"
     finally:
         sup.shutdown()
