@@ -8,6 +8,7 @@ how long after the fault that took.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -135,16 +136,29 @@ def assert_where_a_leader_accepts(hw: dict[str, Any], adjustments: int, task: st
     assert hw["final_angle_error_rad"] < ang_max + 0.01, (hw["final_angle_error_rad"], adjustments)
 
 
+def xfail_if_the_lab_fell_behind(sitl: Sitl, reason: str, overruns_before: int) -> None:
+    """A stream silent past its limit while the SITL lab itself fell more than 50 ms behind the
+    wall clock (its ``overruns``, counted by the lab): the machine starved the lab that plays the
+    devices, not the hardware path (2026-12-24: "motion capture silent for 0.052 s", the lab's
+    frames up to 470 ms late, on a box loaded from outside). A stream that goes silent while the
+    lab keeps time still fails."""
+    overruns = sitl.status()["overruns"] - overruns_before
+    if "silent for" in reason and overruns > 0:
+        pytest.xfail(f"this machine starved the SITL lab ({overruns} overrun(s) of 50 ms or more): {reason}")
+
+
 def trial(
     sitl: Sitl, controller: str = FIDELITY_CONTROLLER, task: str = "translation", direction: str = "left", seed: int = FIDELITY_SEED, *, caused: str | None = None, **kwargs: Any
 ) -> dict[str, Any]:
     """One trial through the hardware path; ``caused``: the stop reason the test's own fault
     brings about once the lab has injected it (then never taken for the machine starving the
     process)."""
+    overruns = sitl.status()["overruns"]
     hw = run_hardware_trial(sitl.config, controller=controller, task=task, direction=direction, seed=seed, **kwargs)
     reason = str(hw.get("reason") or "")
     if caused is not None and caused in reason and sitl.status()["faults"]:
         return hw
+    xfail_if_the_lab_fell_behind(sitl, reason, overruns)
     if "silent for" in reason and hw.get("deadline_misses", 0) >= 10:
         # A stream stale past its limit while the loop itself was missing its deadlines (ten or
         # more): the process was starved (the stale-data rule doing its job), not the path. (A
@@ -593,12 +607,16 @@ def _trial_process(sitl: Sitl) -> subprocess.Popen[str]:
 
 def _until_the_base_moves(sitl: Sitl, proc: subprocess.Popen[str], timeout_s: float = 15.0) -> None:
     deadline = time.monotonic() + timeout_s
+    overruns = sitl.status()["overruns"]
     while time.monotonic() < deadline:
         twist = sitl.status()["base_twist"]
         if twist is not None and float(np.linalg.norm(twist)) > 0.15:
             return
         if proc.poll() is not None:
-            pytest.fail(f"the trial ended before the base moved: {proc.communicate()}")
+            out, err = proc.communicate()
+            with contextlib.suppress(ValueError):
+                xfail_if_the_lab_fell_behind(sitl, str(json.loads(out).get("reason") or ""), overruns)
+            pytest.fail(f"the trial ended before the base moved: {(out, err)}")
         time.sleep(0.02)
     proc.kill()
     pytest.fail("the base never moved")
