@@ -244,16 +244,18 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
                 relay=service.send_estop,
                 pressed=pressed,
             )
+            service.runner.on_stop_line(listener.attach_worker)  # each control worker's own line
+        # The control worker and the E-STOP listener start side by side.
+        starter = threading.Thread(target=start_control, name="control-start", daemon=True)
+        starter.start()
+        if listener is not None:
             try:
                 app.state.estop_url = listener.start()
             except EstopProcessError as exc:  # the console falls back to the application's route
                 log.error("the E-STOP listener process did not start (the console presses the application's route): %s", exc)
                 listener = None
             else:
-                service.runner.on_stop_line(listener.attach_worker)  # each control worker's own line
                 log.info("the E-STOP listener process serves %s (scheduling: %s)", app.state.estop_url, listener.scheduling)
-        starter = threading.Thread(target=start_control, name="control-start", daemon=True)
-        starter.start()
         try:
             yield
         finally:

@@ -150,6 +150,8 @@ class EstopProcess:
         self.presses = 0
         self.scheduling: str | None = None  # what the OS gave the listener (e.g. "SCHED_FIFO 30")
         self._ready = threading.Event()
+        self._line: socket.socket | None = None  # the newest worker's line
+        self._line_lock = threading.Lock()
         self._reader: threading.Thread | None = None
         self._error: str | None = None
 
@@ -175,11 +177,21 @@ class EstopProcess:
         if not self._ready.wait(READY_TIMEOUT_S) or self.url is None:
             self.close()
             raise EstopProcessError(self._error or f"the E-STOP listener process did not start within {READY_TIMEOUT_S:.0f} s")
+        with self._line_lock:
+            if self._line is not None:
+                self._hand_over(self._line)
         return self.url
 
     def attach_worker(self, stop_line: socket.socket) -> None:
         """Hand the listener a new control worker's E-STOP line (the supervisor's end); the
-        process keeps its own copy, this one may be closed."""
+        process keeps its own copy. A line given before the listener is ready is handed over
+        once it is (the worker and the listener start side by side)."""
+        with self._line_lock:
+            self._line = stop_line
+            if self.url is not None:
+                self._hand_over(stop_line)
+
+    def _hand_over(self, stop_line: socket.socket) -> None:
         if self.lines is None:
             return
         try:

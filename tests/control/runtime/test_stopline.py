@@ -39,6 +39,15 @@ def test_the_line_delivers_only_estops_with_an_id_and_acknowledges_them() -> Non
         ours.close()
 
 
+def press(line: socket.socket, reason: str, press_id: str) -> m.EStopAck:
+    """One press on a worker's line, and its acknowledgement."""
+    line.settimeout(5.0)
+    line.send(m.encode(m.EStop(reason=reason, press_id=press_id)))
+    ack = m.decode_event(line.recv(4096))
+    assert isinstance(ack, m.EStopAck)
+    return ack
+
+
 def test_a_press_on_the_line_stops_a_running_trial_while_the_command_line_is_silent(tmp_path) -> None:
     """The worker acts on the datagram and acknowledges it; nothing goes over the supervisor's
     command socket (the server process could be wedged). A fresh worker gets a fresh line."""
@@ -51,33 +60,20 @@ def test_a_press_on_the_line_stops_a_running_trial_while_the_command_line_is_sil
         sup.start_trial(trial_id="SL", task="translation", direction="left", seed=1, timeout_s=30.0)
         sup.wait_for(lambda e: isinstance(e, m.TrialStarted), 30.0)
         time.sleep(0.3)
-        stop = lines[0]
-        stop.settimeout(5.0)
-        stop.send(m.encode(m.EStop(reason="pedal", press_id="abc")))
-        ack = m.decode_event(stop.recv(4096))
-        assert isinstance(ack, m.EStopAck)
-        assert ack.press_id == "abc"
+        assert press(lines[0], "pedal", "abc").press_id == "abc"
         event = sup.wait_for(lambda e: isinstance(e, m.SafetyEventMsg), 10.0)
         assert event.rule == "estop"
         ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 10.0)
         assert ended.outcome == "aborted"
         assert "e-stop: pedal" in ended.reason
         # Between trials a press is acknowledged too (on hardware the robot is held at once).
-        stop.send(m.encode(m.EStop(reason="again", press_id="def")))
-        ack = m.decode_event(stop.recv(4096))
-        assert isinstance(ack, m.EStopAck)
-        assert ack.press_id == "def"
+        assert press(lines[0], "again", "def").press_id == "def"
         # A fresh worker after a crash gets a fresh line, handed on as the first was.
         assert sup.last_state is not None
         first = sup.last_state.pid
         sup.kill()
         sup.wait_for(lambda e: isinstance(e, m.State) and e.pid != first, 60.0)
         assert len(lines) == 2
-        fresh = lines[1]
-        fresh.settimeout(5.0)
-        fresh.send(m.encode(m.EStop(reason="after the crash", press_id="x")))
-        ack = m.decode_event(fresh.recv(4096))
-        assert isinstance(ack, m.EStopAck)
-        assert ack.press_id == "x"
+        assert press(lines[1], "after the crash", "x").press_id == "x"
     finally:
         sup.shutdown()
