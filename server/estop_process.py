@@ -49,6 +49,7 @@ ACK_WAIT_S = 0.25  # the worker acts at its next tick (2 ms); a worker that does
 RELAY_WAIT_S = 2.0
 READY_TIMEOUT_S = 20.0
 MAX_PACKET = 256 * 1024
+HANDLER_STACK_BYTES = 1024 * 1024
 
 
 class EstopProcessError(RuntimeError):
@@ -380,6 +381,9 @@ class ListenerProcess:
         # (a flood of presses must not starve the loop that holds the arms), else the lowest nice
         # value it may have; its memory locked (no page fault waits on the disk).
         self.scheduling = request(RealtimeConfig(scheduler="fifo", priority=LISTENER_PRIORITY, lock_memory=True))
+        # Each connection's thread: a small stack (with the memory locked, each stack is faulted
+        # in whole; the handler's calls are shallow).
+        threading.stack_size(HANDLER_STACK_BYTES)
         self.listener.health = {"scheduling": self.scheduling["scheduler"], "memory_locked": self.scheduling["memory_locked"]}
         url = self.listener.start()
         self.lines.send({"op": "ready", "url": url, "pid": os.getpid(), "scheduling": self.scheduling["scheduler"]})
