@@ -43,15 +43,7 @@ unit: install system
 	$(BIN)/pytest -m "not slow and not realtime" -n 2 --dist loadfile
 	$(BIN)/pytest -m "not slow and realtime"
 
-# `make test`: lint; the types checked while the first pass runs (mypy takes one core for about
-# 30 s, in the background; its report follows the pass, and either failing fails the target);
-# then the real-time pass alone.
-test: lint system
-	@$(BIN)/mypy > $(VENV)/mypy.log 2>&1 & types=$$!; \
-	$(BIN)/pytest -m "not slow and not realtime" -n 2 --dist loadfile; first=$$?; \
-	wait $$types; checked=$$?; echo "$(BIN)/mypy:"; cat $(VENV)/mypy.log; \
-	if [ $$checked -ne 0 ] || [ $$first -ne 0 ]; then exit 1; fi
-	$(BIN)/pytest -m "not slow and realtime"
+test: lint types unit
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -379,12 +379,11 @@ class ListenerProcess:
         # Where the OS permits it, the listener runs before every ordinary process of the machine
         # (the server, its database, a browser): SCHED_FIFO below the control loop's own priority
         # (a flood of presses must not starve the loop that holds the arms), else the lowest nice
-        # value it may have; its memory locked (no page fault waits on the disk).
-        self.scheduling = request(RealtimeConfig(scheduler="fifo", priority=LISTENER_PRIORITY, lock_memory=True))
-        # Each connection's thread: a small stack (with the memory locked, each stack is faulted
-        # in whole; the handler's calls are shallow).
-        threading.stack_size(HANDLER_STACK_BYTES)
-        self.listener.health = {"scheduling": self.scheduling["scheduler"], "memory_locked": self.scheduling["memory_locked"]}
+        # value it may have. Its memory is not locked: locking it all at start is a burst of page
+        # faults at real-time priority that starves every ordinary process for a moment.
+        self.scheduling = request(RealtimeConfig(scheduler="fifo", priority=LISTENER_PRIORITY, lock_memory=False))
+        threading.stack_size(HANDLER_STACK_BYTES)  # each connection's thread (the handler's calls are shallow)
+        self.listener.health = {"scheduling": self.scheduling["scheduler"]}
         url = self.listener.start()
         self.lines.send({"op": "ready", "url": url, "pid": os.getpid(), "scheduling": self.scheduling["scheduler"]})
         try:
