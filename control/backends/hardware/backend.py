@@ -718,9 +718,21 @@ class HardwareBackend(Backend):
             except DeviceError as exc:
                 error = error or exc
         if error is not None:
+            error = self._first_cause(error)
             if self.monitor is not None:
                 self.monitor.request_stop(f"the control process could not hold the robot: {error}")
             raise error
+
+    def _first_cause(self, error: DeviceError) -> DeviceError:
+        """A link's error just after the safety monitor stopped the robot is the monitor's doing
+        (a stalled process resumes mid-tick and finds its messages waiting): its reason first,
+        as at the top of each tick (:meth:`read`)."""
+        if self.monitor is not None:
+            try:
+                self.monitor.check()
+            except DeviceError as fired:
+                return fired
+        return error
 
     def send(self, command: Command) -> Command:
         if command.arm_q_cmd is not None:
@@ -735,13 +747,16 @@ class HardwareBackend(Backend):
             return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
         torques = self.arm_torques(self._joints, self.q_cmd)
         self.last_joint_command = None
-        if torques is not None:
-            self.robot.command_torques(torques.tolist())
-            self.last_joint_command = (3, torques)
         now = self.clock()
-        if twist != self.last_twist or now - self._twist_sent_t >= TWIST_RENEW_S:
-            self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
-            self.last_twist, self._twist_sent_t = twist, now
+        try:
+            if torques is not None:
+                self.robot.command_torques(torques.tolist())
+                self.last_joint_command = (3, torques)
+            if twist != self.last_twist or now - self._twist_sent_t >= TWIST_RENEW_S:
+                self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
+                self.last_twist, self._twist_sent_t = twist, now
+        except DeviceError as exc:
+            raise self._first_cause(exc) from None
         if self.monitor is not None:
             self.monitor.beat()  # the loop is alive: the monitor watches for its silence
         return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
