@@ -24,7 +24,8 @@ def test_a_second_server_of_the_same_site_refuses_to_start_and_touches_nothing(t
         running = first.api.start_trial(p["session_id"], task="translation", direction="left")
         monkeypatch.setattr(sitelease, "PROCESS_HOLDER", "another-process")  # as a second process is
         monkeypatch.setattr(sitelease, "_HELD", {})
-        with pytest.raises(ComanipError, match=r"site 'main' is run by another server \(pid \d+ on .*, data directory .*a/data; its lease renewed \d+ s ago\)"):  # (how long ago depends on the machine's speed)
+        # (How long ago the lease was renewed depends on the machine's speed.)
+        with pytest.raises(ComanipError, match=r"site 'main' is run by another server \(pid \d+ on .*, data directory .*a/data; its lease renewed \d+ s ago\)"):
             Lab(tmp_path / "b", db_url)
         with first.app.state.database.session() as db:
             attempt = db.get(TrialAttempt, running["id"])
