@@ -41,6 +41,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from control.runtime import messages as m
+
 log = logging.getLogger(__name__)
 
 # Below the control process's SCHED_FIFO 40 (control/runtime/realtime.py), above everything else.
@@ -260,9 +262,6 @@ class WorkerLine:
     """The listener's end of one worker's E-STOP line: sends presses, collects acknowledgements."""
 
     def __init__(self, sock: socket.socket) -> None:
-        from control.runtime import messages as m
-
-        self.m = m
         self.sock = sock
         self._acks: dict[str, threading.Event] = {}
         self._lock = threading.Lock()
@@ -278,10 +277,10 @@ class WorkerLine:
             if not data:
                 break
             try:
-                event = self.m.decode_event(data)
-            except self.m.ProtocolError:
+                event = m.decode_event(data)
+            except m.ProtocolError:
                 continue
-            if isinstance(event, self.m.EStopAck):
+            if isinstance(event, m.EStopAck):
                 with self._lock:
                     waiter = self._acks.get(event.press_id)
                 if waiter is not None:
@@ -294,7 +293,7 @@ class WorkerLine:
         with self._lock:
             self._acks[press_id] = waiter
         try:
-            self.sock.send(self.m.encode(self.m.EStop(reason=reason, press_id=press_id)))
+            self.sock.send(m.encode(m.EStop(reason=reason, press_id=press_id)))
             return waiter.wait(wait_s)
         except OSError:
             return False
