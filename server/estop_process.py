@@ -322,6 +322,8 @@ class ListenerProcess:
         self.scheduling: dict[str, Any] = {}
         self._relays: dict[str, tuple[threading.Event, list[str | None]]] = {}
         self._lock = threading.Lock()
+        # The press each request's thread sent (``send_stop``), for its journal entry (``record``).
+        self._press = threading.local()
         signer = Signer(bytes.fromhex(str(config["secret_hex"])))
         self.listener = EstopListener(
             str(config["host"]),
@@ -336,6 +338,7 @@ class ListenerProcess:
     def send_stop(self, reason: str) -> tuple[str | None, str]:
         """The robot told to stop: ``(error, via)``; the worker's own line first."""
         press_id = uuid.uuid4().hex
+        self._press.id = press_id
         worker = self.worker
         if worker is not None and not worker.closed and worker.stop(press_id, reason, ACK_WAIT_S):
             return None, "control process"
@@ -357,12 +360,14 @@ class ListenerProcess:
         return (answer[0] if answer else None), f"server ({why})"
 
     def record(self, actor: str, reason: str, error: str | None, via: str) -> dict[str, Any]:
-        """Latch on disk, tell the server, answer."""
+        """Latch on disk, tell the server, answer. The entry names the press the worker got on its
+        line (``press_id``): the server releases it there when an operator resets the latch."""
+        press_id = getattr(self._press, "id", None)
         try:
-            entry = self.journal.append("estop", actor, reason, error=error)
+            entry = self.journal.append("estop", actor, reason, error=error, press_id=press_id)
             journal = "written"
         except OSError as exc:
-            entry = {"id": uuid.uuid4().hex, "action": "estop", "at": None, "by": actor, "reason": reason, "site": self.journal.site, "error": error}
+            entry = {"id": uuid.uuid4().hex, "action": "estop", "at": None, "by": actor, "reason": reason, "site": self.journal.site, "error": error, "press_id": press_id}
             journal = f"not written: {exc.strerror or exc}"
         told = True
         try:

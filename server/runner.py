@@ -19,7 +19,12 @@ from control.runtime import messages as m
 
 
 class RunnerError(RuntimeError):
-    """The control process could not run the request (not running, refused, timed out)."""
+    """The control process could not run the request (not running, refused, timed out).
+    ``held_presses``: it refused a start because it holds these E-STOP presses, not yet reset."""
+
+    def __init__(self, message: str, *, held_presses: list[str] | None = None) -> None:
+        super().__init__(message)
+        self.held_presses = list(held_presses or [])
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,11 @@ class TrialRunner(Protocol):
         ...
 
     def estop(self, reason: str) -> None: ...
+
+    def release_estop(self, press_ids: list[str]) -> None:
+        """An operator reset the E-STOP: the control worker forgets these presses from its own
+        line (until then it starts no trial)."""
+        ...
 
     def on_stop_line(self, callback: Callable[[socket.socket], None]) -> None:
         """Give ``callback`` each control worker's own E-STOP line (server/estop_process.py) as
@@ -185,7 +195,7 @@ class SupervisedRunner:
             except TimeoutError:
                 raise RunnerError("the control process did not start the trial within 30 s") from None
             if isinstance(event, m.Error):
-                raise RunnerError(f"the control process refused the trial: {event.message}")
+                raise RunnerError(f"the control process refused the trial: {event.message}", held_presses=event.press_ids if event.code == "estop_held" else None)
             return event.path or ""
 
     def stop_trial(self, trial_key: str, reason: str, *, completed: bool = False) -> bool:
@@ -197,6 +207,10 @@ class SupervisedRunner:
 
     def estop(self, reason: str) -> None:
         self.supervisor.estop(reason)
+
+    def release_estop(self, press_ids: list[str]) -> None:
+        if self.supervisor.process is not None:
+            self.supervisor.release_estop(press_ids)
 
     def on_stop_line(self, callback: Callable[[socket.socket], None]) -> None:
         self.supervisor.on_stop_line = callback
@@ -221,6 +235,7 @@ class SupervisedRunner:
             "trial": s.current_trial.trial_id if s.current_trial else None,
             "viser_port": state.viser_port if state else None,
             "deadline_misses": state.deadline_misses if state else 0,
+            "estop_held": state.estop_held if state else 0,
             "crashes": list(s.crashes),
         }
 
@@ -243,6 +258,9 @@ class NoRobot:
     def estop(self, reason: str) -> None:
         return None
 
+    def release_estop(self, press_ids: list[str]) -> None:
+        return None
+
     def on_stop_line(self, callback: Callable[[socket.socket], None]) -> None:
         return None
 
@@ -253,7 +271,7 @@ class NoRobot:
         return None
 
     def status(self) -> dict[str, Any]:
-        return {"running": False, "state": None, "controller": None, "trial": None, "viser_port": None, "deadline_misses": 0, "crashes": []}
+        return {"running": False, "state": None, "controller": None, "trial": None, "viser_port": None, "deadline_misses": 0, "estop_held": 0, "crashes": []}
 
     def shutdown(self) -> None:
         return None

@@ -264,8 +264,9 @@ class ParticipantLink(TypedDict):
 
 class ControlStatus(TypedDict, total=False):
     """The control process: whether it runs, its state, controller and trial, its 3D view's port,
-    deadline misses and crashes, this server's site, the E-STOP latch, the E-STOP listener's
-    address and trial ends waiting to be stored."""
+    deadline misses and crashes, this server's site, the E-STOP latch, the presses the control
+    process holds until a reset (``estop_held``: it starts no trial meanwhile), the E-STOP
+    listener's address and trial ends waiting to be stored."""
 
     backend: str
     running: bool
@@ -274,6 +275,7 @@ class ControlStatus(TypedDict, total=False):
     trial: str | None
     viser_port: int | None
     deadline_misses: int
+    estop_held: int
     crashes: list[Any]
     site: str
     estop: dict[str, Any]

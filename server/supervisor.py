@@ -271,6 +271,10 @@ class Supervisor:
     def estop(self, reason: str = "operator") -> None:
         self.send(m.EStop(reason=reason))
 
+    def release_estop(self, press_ids: list[str]) -> None:
+        """The worker forgets these presses from its own line (an operator reset the E-STOP)."""
+        self.send(m.ReleaseEStop(press_ids=press_ids[-m.MAX_RELEASED_PRESSES :]))
+
     def shutdown(self, timeout_s: float = 10.0) -> None:
         self._stopping = True
         deadline = time.monotonic() + min(timeout_s, 5.0)

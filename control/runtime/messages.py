@@ -70,12 +70,28 @@ class StopTrial(_Message):
     completed: bool = False  # the operator says the task is done (a real or interactive leader)
 
 
+# A press on the E-STOP listener's line into the worker (control/runtime/stopline.py).
+PressId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
+
+
 class EStop(_Message):
     type: Literal["estop"] = "estop"
     reason: str = "operator"
     # Set by the E-STOP listener on the worker's own line (control/runtime/stopline.py): the
     # worker acknowledges the press by this id (EStopAck) once the robot is told.
-    press_id: str | None = Field(default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")
+    press_id: PressId | None = None
+
+
+MAX_RELEASED_PRESSES = 4096  # the presses one reset releases (the listener's total rate bounds them)
+
+
+class ReleaseEStop(_Message):
+    """An operator reset the E-STOP: the worker forgets these presses from its own line (the
+    ones the server latched). A press the server has not latched stays, and the worker refuses
+    every trial start until a reset releases it (control/runtime/worker.py, ``PressLatch``)."""
+
+    type: Literal["release_estop"] = "release_estop"
+    press_ids: list[PressId] = Field(default_factory=list, max_length=MAX_RELEASED_PRESSES)
 
 
 class ShowPose(_Message):
@@ -111,6 +127,9 @@ class State(_Message):
     deadline_misses: int = 0
     viser_port: int | None = None
     pid: int | None = None
+    # E-STOP presses from the worker's own line that no reset has released: while any is held,
+    # the worker starts no trial.
+    estop_held: int = 0
 
 
 class Pong(_Message):
@@ -163,6 +182,10 @@ class Error(_Message):
     # takes only its own errors (a stop refused while a start is awaited is not the start's).
     about: str | None = None
     trial_id: str | None = None
+    # What kind of refusal, where the server answers it differently: ``estop_held``, a start
+    # refused because E-STOP presses on the worker's own line (``press_ids``) are not released.
+    code: Literal["estop_held"] | None = None
+    press_ids: list[PressId] = Field(default_factory=list, max_length=MAX_RELEASED_PRESSES)
 
 
 class Telemetry(_Message):
@@ -177,9 +200,9 @@ class Telemetry(_Message):
     leader_intent: dict[str, Any] | None = None
 
 
-Command = Annotated[Configure | StartTrial | StopTrial | EStop | ShowPose | Shutdown | Ping, Field(discriminator="type")]
+Command = Annotated[Configure | StartTrial | StopTrial | EStop | ReleaseEStop | ShowPose | Shutdown | Ping, Field(discriminator="type")]
 Event = Annotated[State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
-COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, ShowPose, Shutdown, Ping)
+COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, ReleaseEStop, ShowPose, Shutdown, Ping)
 EVENT_TYPES = (State, Pong, EStopAck, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
 _commands: TypeAdapter[Any] = TypeAdapter(Command)
 _events: TypeAdapter[Any] = TypeAdapter(Event)

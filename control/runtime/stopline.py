@@ -3,9 +3,20 @@
 The server's E-STOP listener, a process of its own (``server/estop_process.py``), holds one end,
 the worker the other (``comanip control-worker --stop-fd N``). A press is one datagram, an
 :class:`~control.runtime.messages.EStop` with a ``press_id``; the worker's reader thread puts it
-on the loop's inbox, the loop acts on it at its next tick (within 2 ms: the arms held, the base at
-zero; between trials the hardware is held at once) and answers with an
-:class:`~control.runtime.messages.EStopAck` on the same line. The line shares no queue, lock or
+in the worker's :class:`PressLatch`, which the loop reads before every tick and between trials,
+and the worker answers with an :class:`~control.runtime.messages.EStopAck` on the same line:
+
+- on hardware once the loop has acted on it (at its next tick, within 2 ms: the arms held, the
+  base at zero; between trials the hardware is held at once);
+- with a simulated lab (or none yet) as soon as the press is latched: the simulated robot moves
+  only in the loop's physics steps, and no step starts before the loop has taken the press, so
+  the answer waits neither for a loop that builds or closes a trial nor for one the machine
+  schedules late. (It still needs the interpreter: a lab run flat out, ``--fast``, which no
+  person stands beside, can hold it in pybullet's calls for tens of milliseconds.)
+
+A latched press also bars every trial start until an operator's reset releases it
+(:class:`~control.runtime.messages.ReleaseEStop`, sent by the server for the presses it latched):
+a start already on its way when the press came is refused, not run. The line shares no queue, lock or
 socket with the server's command line, so nothing the server process does (its event loop, its
 database, its streams) stands between a press and the robot. A datagram that is not an E-STOP
 with an id is dropped. Only the two processes hold the pair's ends (no path, no port). The
@@ -41,9 +52,53 @@ def _raise_this_thread() -> str:
     return f"SCHED_FIFO {READER_PRIORITY}"
 
 
+class PressLatch:
+    """The presses from the worker's own line, between its reader thread and its loop.
+
+    ``press`` (reader thread) adds one; ``take`` (the loop) returns those not yet acted on;
+    ``unreleased`` are the presses no reset has released yet, oldest first: while there is one,
+    the worker starts no trial."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._new: list[m.EStop] = []
+        self._unreleased: dict[str, None] = {}
+
+    def press(self, message: m.EStop) -> None:
+        with self._lock:
+            self._new.append(message)
+            if message.press_id is not None:
+                self._unreleased[message.press_id] = None
+
+    @property
+    def waiting(self) -> bool:
+        """A press not yet taken (one read of a list's length: no lock on the loop's path)."""
+        return bool(self._new)
+
+    def take(self) -> list[m.EStop]:
+        if not self._new:
+            return []
+        with self._lock:
+            new, self._new = self._new, []
+        return new
+
+    def release(self, press_ids: list[str]) -> int:
+        """Forget the presses ``press_ids`` (an operator reset them); returns how many were held."""
+        with self._lock:
+            held = [p for p in press_ids if p in self._unreleased]
+            for p in held:
+                del self._unreleased[p]
+        return len(held)
+
+    @property
+    def unreleased(self) -> list[str]:
+        with self._lock:
+            return list(self._unreleased)
+
+
 class StopLine:
-    """The worker's end: delivers each E-STOP datagram to ``deliver`` (the loop's inbox) from a
-    reader thread, and sends the acknowledgements."""
+    """The worker's end: delivers each E-STOP datagram to ``deliver`` from a reader thread (the
+    worker latches it: ``ControlWorker.on_press``), and sends the acknowledgements."""
 
     def __init__(self, sock: socket.socket, deliver: Callable[[m.EStop], None]) -> None:
         self.sock = sock

@@ -45,7 +45,7 @@ from control.runtime import messages as m
 from control.runtime.realtime import request as request_realtime
 from control.runtime.recorder import TrialRecorder
 from control.runtime.signals import on_stop_signals
-from control.runtime.stopline import StopLine
+from control.runtime.stopline import PressLatch, StopLine
 from control.safety import SafetyLayer
 from control.tasks import dyad_pivot_x_m, make_task
 from control.trial import SAFETY_STOP_GRACE_S, trial_streams
@@ -95,7 +95,19 @@ class LineChannel:
             self.sock.sendall(data)
 
 
+class EStopHeld(ValueError):
+    """A trial start refused: the worker holds E-STOP presses (``press_ids``) that no reset has
+    released."""
+
+    def __init__(self, message: str, press_ids: list[str]) -> None:
+        super().__init__(message)
+        self.press_ids = press_ids
+
+
 HARDWARE_DT_S = 0.002  # the 500 Hz loop on hardware
+# Put on the loop's inbox by the stop line's reader thread: wakes a loop that waits between trials
+# for the press it has just latched.
+WAKE = object()
 
 
 def _no_clock() -> float:
@@ -189,8 +201,10 @@ class ControlWorker:
         self.tick_starts: list[float] = []
         self.record_tick_starts = False
         self.record_seconds = 0.0
-        # The E-STOP listener's own line (control/runtime/stopline.py), when the supervisor gave one.
+        # The E-STOP listener's own line (control/runtime/stopline.py), when the supervisor gave
+        # one, and the presses that came on it.
         self.stop_line: StopLine | None = None
+        self.presses = PressLatch()
 
     # -- messages -------------------------------------------------------------------------
     def send_state(self) -> None:
@@ -205,17 +219,43 @@ class ControlWorker:
                 deadline_misses=self.deadline_misses,
                 viser_port=self.view.port if self.view else None,
                 pid=os.getpid(),
+                estop_held=len(self.presses.unreleased),
             )
         )
 
+    def on_press(self, press: m.EStop) -> None:
+        """A press on the worker's own line (its reader thread): latched for the loop, which takes
+        it before its next tick or at once between trials. With a simulated lab (or none yet)
+        the press is answered here: that robot moves only in the loop's physics steps, and no
+        step starts before the loop has taken the press. On hardware the loop answers once the
+        robot is held."""
+        self.presses.press(press)
+        if self.hardware is None and press.press_id is not None and self.stop_line is not None:
+            self.stop_line.ack(press.press_id, self.state)
+        self.channel.inbox.put((WAKE, None))
+
+    def _take_presses(self) -> None:
+        """Act on the presses latched since the last look (the loop's thread)."""
+        presses = self.presses.take()
+        for press in presses:
+            self._estop(press)
+            if self.hardware is not None and press.press_id is not None and self.stop_line is not None:
+                self.stop_line.ack(press.press_id, self.state)  # the robot is told: the press is answered
+        if presses:
+            self.send_state()
+
     def handle(self, item: Any, raw: str | None) -> None:
+        if item is WAKE:
+            self._take_presses()
+            return
         if isinstance(item, m.ProtocolError):
             self.channel.send(m.Error(message=str(item), received=raw))
             return
         try:
             self._dispatch(item)
         except (ComanipError, ValueError, KeyError, OSError) as exc:  # OSError: an unwritable out_dir, a full disk
-            self.channel.send(m.Error(message=f"{item.type}: {exc}", about=item.type, trial_id=getattr(item, "trial_id", None)))
+            held = exc.press_ids[-m.MAX_RELEASED_PRESSES :] if isinstance(exc, EStopHeld) else []
+            self.channel.send(m.Error(message=f"{item.type}: {exc}", about=item.type, trial_id=getattr(item, "trial_id", None), code="estop_held" if held else None, press_ids=held))
 
     def _dispatch(self, msg: Any) -> None:
         if isinstance(msg, m.Ping):
@@ -231,16 +271,13 @@ class ControlWorker:
                 raise ValueError("no trial is running")
             self.run.stop_reason = msg.reason
             self.run.complete_on_stop = msg.completed
-        elif isinstance(msg, m.EStop):
-            if self.run is not None:
-                self.run.pipeline.safety.estop(self.run.now(), msg.reason)
-                self.run.stop_reason = f"e-stop: {msg.reason}"
-                if self.run.sim is None:
-                    self._hold(self.run.backend)  # this instant, not at the next tick
-            elif self.hardware is not None:
-                self._hold(self.hardware)  # between trials too: arms in position hold, base at zero
+        elif isinstance(msg, m.EStop):  # the server's way (its route, or a press it relays)
+            self._estop(msg)
             if msg.press_id is not None and self.stop_line is not None:
-                self.stop_line.ack(msg.press_id, self.state)  # the robot is told: the press is answered
+                self.stop_line.ack(msg.press_id, self.state)
+            self.send_state()
+        elif isinstance(msg, m.ReleaseEStop):
+            self.presses.release(msg.press_ids)
             self.send_state()
         elif isinstance(msg, m.ShowPose):
             if self.view is not None and self.run is None:
@@ -249,6 +286,15 @@ class ControlWorker:
             self.shutdown = True
             if self.run is not None:
                 self.run.stop_reason = "shutdown"
+
+    def _estop(self, msg: m.EStop) -> None:
+        if self.run is not None:
+            self.run.pipeline.safety.estop(self.run.now(), msg.reason)
+            self.run.stop_reason = f"e-stop: {msg.reason}"
+            if self.run.sim is None:
+                self._hold(self.run.backend)  # this instant, not at the next tick
+        elif self.hardware is not None:
+            self._hold(self.hardware)  # between trials too: arms in position hold, base at zero
 
     def stop_signal(self, name: str) -> None:
         """A stop signal (SIGTERM, SIGHUP, SIGINT): the loop ends the trial at its next tick, with
@@ -299,6 +345,11 @@ class ControlWorker:
             raise ValueError("configure the worker before starting a trial")
         if self.run is not None:
             raise ValueError(f"trial {self.run.spec.trial_id!r} is still running")
+        held = self.presses.unreleased
+        if held:
+            # A start that was on its way when the E-STOP was pressed: the press wins.
+            message = f"the E-STOP was pressed ({len(held)} press(es) on the control process's own line, the last {held[-1]}) and no reset has released it"
+            raise EStopHeld(f"{message}: reset the E-STOP, then start again", held)
         cfg, lab = self.config, self.lab
         pivot = dyad_pivot_x_m(spec.task, lab.board.length_m) if spec.follower == "human" else 0.0
         task = make_task(spec.task, spec.direction, timeout_s=spec.timeout_s, pivot_x_m=pivot)
@@ -725,6 +776,8 @@ class ControlWorker:
         return next_deadline
 
     def _drain(self) -> None:
+        if self.presses.waiting:
+            self._take_presses()
         while True:
             try:
                 item, raw = self.channel.inbox.get_nowait()
@@ -768,8 +821,8 @@ def main(fd: int, stop_fd: int | None = None) -> int:
     channel = LineChannel(sock)
     worker = ControlWorker(channel)
     if stop_fd is not None:
-        # A press on its own line goes on the loop's inbox like a command, and is acted on at the next tick.
-        worker.stop_line = StopLine(socket.socket(fileno=stop_fd), lambda press: channel.inbox.put((press, None)))
+        # A press on its own line is latched for the loop, which acts on it before its next tick.
+        worker.stop_line = StopLine(socket.socket(fileno=stop_fd), worker.on_press)
     worker.os_realtime = True  # the control process itself: on hardware it asks for real-time scheduling
     # SIGTERM, SIGHUP and SIGINT end a running trial as the operator's stop does (the robot held,
     # the trial file closed), then the process (control/runtime/signals.py).

@@ -20,6 +20,7 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
+from control.runtime.messages import MAX_RELEASED_PRESSES
 from server.core.db import Database
 from server.core.estop_journal import AuditQueue, EstopJournal
 from server.core.text import fit as fit_text
@@ -78,6 +79,10 @@ class TrialService:
         self.site = site
         self._start_lock = threading.Lock()
         self._latch: dict[str, Any] | None = None
+        # The presses the E-STOP listener sent on the control worker's own line since the last
+        # reset: the reset releases them there (the worker refuses starts while one is held).
+        self._latched_presses: list[str] = []
+        self._presses_lock = threading.Lock()
         self._pending: dict[str, tuple[TrialOutcome, str]] = {}
         self._pending_lock = threading.Lock()
         self._retrier: threading.Thread | None = None
@@ -107,6 +112,9 @@ class TrialService:
                 path = self.runner.run_trial(request)
             except RunnerError as exc:
                 self._end(attempt_id, "aborted", f"the control process could not start it: {exc}", actor="system")
+                if exc.held_presses:  # pressed as the start was on its way: the press won
+                    self._note_held_presses(exc.held_presses, actor)
+                    raise Conflict(str(exc), estop=self.estop_state()) from None
                 raise Unavailable(str(exc)) from None
             with self.database.session() as db:
                 a = db.get(TrialAttempt, attempt_id)
@@ -278,6 +286,11 @@ class TrialService:
         robot to stop and wrote ``entry`` to the journal (``written``); the latch is kept here
         too (no trial starts) and the press is audited when the database can take it."""
         actor, reason = str(entry.get("by") or "estop"), str(entry.get("reason") or "")
+        press_id = entry.get("press_id")
+        if isinstance(press_id, str):
+            with self._presses_lock:
+                if len(self._latched_presses) < MAX_RELEASED_PRESSES:
+                    self._latched_presses.append(press_id)
         after: dict[str, Any] = {"reason": reason, "error": error, "site": self.site, "via": via}
         if written:
             after["journal_id"] = entry.get("id")
@@ -287,6 +300,21 @@ class TrialService:
         else:
             with self.database.session() as db:
                 audit.record(db, actor, "control.estop", "control", None, None, after)
+
+    def _note_held_presses(self, press_ids: list[str], actor: str) -> None:
+        """The control worker refused a start for presses it holds: any the server has not
+        heard of (the listener's word lost, or a press over its rate limit, which it does not
+        report) latch here now, and are audited, so that an operator's reset releases them."""
+        with self._presses_lock:
+            new = [p for p in press_ids if p not in self._latched_presses]
+            self._latched_presses.extend(new[: max(0, MAX_RELEASED_PRESSES - len(self._latched_presses))])
+        if not new:
+            return
+        reason = f"{len(new)} press(es) held by the control process that the server had not been told of"
+        if not self.estop_state()["latched"]:
+            self.record_estop(actor, reason, None)
+        elif self.audits is not None:
+            self.audits.put({"actor": actor, "action": "control.estop", "after": {"reason": reason, "error": None, "site": self.site, "via": "control process"}})
 
     def reconcile_journal(self) -> int:
         """At start-up: audit every journal entry that has no audit row yet (a press answered
@@ -347,6 +375,12 @@ class TrialService:
         if self.journal is not None:
             at = self.journal.append("reset", actor, reason, id=journal_id)["at"]
         self._latch = {"latched": False, "at": at, "by": actor, "reason": reason}
+        with self._presses_lock:
+            released, self._latched_presses = self._latched_presses, []
+        try:
+            self.runner.release_estop(released)  # the presses the control worker latched on its own line
+        except Exception as exc:  # no worker (a fresh one holds none), or it is gone: nothing is held there
+            log.warning("the E-STOP reset could not be sent to the control process (%s); a fresh one holds no press", exc)
         return self.estop_state()
 
     def invalidate(self, attempt_id: int, actor: str, reason: str) -> dict[str, Any]:

@@ -66,8 +66,9 @@ class FakeControl:
         self.requests: list[TrialRequest] = []
         self.running: str | None = None
         self.estops: list[str] = []
+        self.released: list[list[str]] = []
         self.shown: list[tuple[str, float, list[float], list[float] | None]] = []
-        self.refuse: str | None = None
+        self.refuse: str | RunnerError | None = None
         self.lock = threading.Lock()
         self.listeners: list[Callable[[Any], None]] = []
 
@@ -76,6 +77,8 @@ class FakeControl:
 
     def run_trial(self, request: TrialRequest) -> str:
         with self.lock:
+            if isinstance(self.refuse, RunnerError):
+                raise self.refuse
             if self.refuse:
                 raise RunnerError(self.refuse)
             if self.running is not None:
@@ -102,6 +105,9 @@ class FakeControl:
 
     def estop(self, reason: str) -> None:
         self.estops.append(reason)
+
+    def release_estop(self, press_ids: list[str]) -> None:
+        self.released.append(list(press_ids))
 
     def show_pose(self, trial_key: str, t: float, board_pose: list[float], base_pose: list[float] | None) -> bool:
         if self.running is not None:

@@ -12,6 +12,7 @@ from sqlalchemy import select
 from server.client import ApiError, Enrolment, SessionView
 from server.models import AuditEntry, TrialAttempt
 from server.models.tables import ImmutableRowError
+from server.runner import RunnerError
 from tests.server.conftest import Lab
 
 DEMOGRAPHICS = {"age": 27, "gender": "female", "handedness": "right", "field_of_study": "mechanical engineering", "robot_familiarity": 2}
@@ -127,6 +128,33 @@ def test_signing_out_revokes_the_operators_tokens_and_new_operators_can_sign_in(
     assert TestClient(lab.app).post("/api/auth/logout", params={"everywhere": "true"}, headers=script_bearer).json()["everywhere"] is True
     assert TestClient(lab.app).get("/api/auth/me", headers=script_bearer).status_code == 401
     assert lab.api.request("GET", "/api/auth/me")["username"] == "admin"
+
+
+def test_a_start_the_control_process_refuses_for_an_unreleased_estop_is_a_conflict(lab: Lab):
+    """Pressed while the start was on its way (the server had not yet learnt of the press): the
+    worker refuses the start (control/runtime/worker.py) and the operator is told 409, the
+    E-STOP, not 503, the control process unavailable; the attempt is kept as aborted. A press
+    the server had not heard of at all (the listener's word lost, or over its rate limit) is
+    latched and audited then, and the operator's reset releases it in the worker."""
+    assert lab.control is not None
+    sid = enrolled_in_competency(lab)["session_id"]
+    lab.control.refuse = RunnerError("the control process refused the trial: start_trial: the E-STOP was pressed", held_presses=["p1"])
+    with pytest.raises(ApiError) as refused:
+        lab.api.start_trial(sid, task="rotation", direction="ccw")
+    assert refused.value.status == 409
+    assert "E-STOP was pressed" in str(refused.value)
+    practice = lab.api.session(sid)["practice"]
+    assert [(a["state"], "E-STOP was pressed" in (a["reason"] or "")) for a in practice] == [("aborted", True)]
+    assert lab.api.control()["estop"]["latched"] is True
+    assert lab.app.state.trials.audits is None or lab.app.state.trials.audits.flush(10.0)
+    rows = [e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"]
+    assert "held by the control process" in rows[-1]["after"]["reason"]
+    lab.api.request("POST", "/api/control/estop/reset", json={"reason": "robot checked"})
+    assert lab.control.released == [["p1"]]
+    lab.control.refuse = "the control process is gone"
+    with pytest.raises(ApiError) as unavailable:
+        lab.api.start_trial(sid, task="rotation", direction="ccw")
+    assert unavailable.value.status == 503
 
 
 def test_wrong_password_is_refused_and_audited(lab: Lab):

@@ -76,7 +76,7 @@ def test_the_estop_listener_stops_the_control_worker_while_the_server_process_is
         token = server.token()
         deadline = time.monotonic() + 120
         while (server.control_status() or {}).get("state") != "configured":
-            assert time.monotonic() < deadline, server.control_status()
+            assert time.monotonic() < deadline
             time.sleep(0.2)
         url = server.api("GET", "/api/control", token=token)["estop_url"]
         assert server.process is not None
@@ -102,3 +102,13 @@ def test_the_estop_listener_stops_the_control_worker_while_the_server_process_is
             rows = [e for e in server.api("GET", "/api/audit?entity=control", token=token) if e["action"] == "control.estop"]
         assert rows[-1]["after"]["via"] == "control process"
         assert rows[-1]["after"]["reason"] == "server frozen"
+        # The worker holds the press (it would refuse a start that was on its way) until the
+        # operator's reset releases it there.
+        deadline = time.monotonic() + 30
+        while server.api("GET", "/api/control", token=token).get("estop_held") != 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        server.api("POST", "/api/control/estop/reset", {"reason": "robot checked"}, token=token)
+        while server.api("GET", "/api/control", token=token).get("estop_held") != 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)

@@ -101,6 +101,11 @@ def test_the_listener_stops_the_robot_latches_on_disk_and_audits(estop_lab: Lab)
     assert rows[-1]["after"]["via"] == answer["via"]
     assert lab.api.control()["estop"]["latched"] is True
     assert press(url.replace("/estop", "/nothing"))[0] == 404
+    # The reset releases, in the control worker, the very press the listener sent on its line
+    # (the worker refuses every start while it holds one: tests/control/runtime/test_stopline.py).
+    assert lines[0]["press_id"]
+    lab.api.request("POST", "/api/control/estop/reset", json={"reason": "robot checked"})
+    assert lab.control.released == [[lines[0]["press_id"]]]
 
 
 def test_browser_pages_other_than_the_console_cannot_press_it(estop_lab: Lab) -> None:

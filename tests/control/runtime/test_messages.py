@@ -12,6 +12,7 @@ EXAMPLES = [
     m.StopTrial(reason="participant asked"),
     m.EStop(reason="button"),
     m.EStop(reason="pedal", press_id="0f3a9c"),
+    m.ReleaseEStop(press_ids=["0f3a9c", "b7"]),
     m.ShowPose(trial_id="P01-T01", t=2.5, board_pose=[0.1, 0.2, 0.85, 0.0, 0.0, 0.0, 1.0], base_pose=[1.5, 0.0, 3.14]),
     m.Shutdown(),
     m.Ping(nonce=42),
@@ -22,6 +23,7 @@ EXAMPLES = [
     m.TrialEnded(trial_id="P01-T01", outcome="aborted", reason="control process crashed", samples={"mocap": 10}, result={"x": 1}),
     m.SafetyEventMsg(trial_id="P01-T01", t=1.0, rule="wrench_limit", detail="150 N", action="controlled_stop"),
     m.Error(message="nope", received="{"),
+    m.Error(message="start_trial: the E-STOP was pressed", about="start_trial", trial_id="P01-T01", code="estop_held", press_ids=["0f3a9c"]),
     m.Telemetry(
         trial_id=None,
         t=0.5,
