@@ -3,12 +3,12 @@
 The predictor sees the filtered board twist at the motion-capture rate (200 Hz) and predicts the
 twist ``horizon_steps`` ahead by iterated prediction; NNPC commands that predicted planar twist,
 each DOF saturated to ``[-v_max, v_max]`` (the paper: "v_max is determined empirically for each
-DOF"). Until the trained LSTM exists (Order 4), :class:`ConstantVelocityPredictor` stands in.
+DOF"). The predictors (the trained LSTM, and the constant-velocity stand-in used when no model
+file is there) are in :mod:`control.nnpc.predictor`.
 """
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,52 +16,10 @@ import numpy as np
 from control.controllers.base import BoardFollower, ControllerContext
 from control.controllers.motion import saturate
 from control.estimation.estimator import Estimate
-from control.types import FloatArray
+from control.nnpc.predictor import PREDICTORS, TwistPredictor, make_predictor
 from control.validate import choice, in_range, integer, positive
 
 PREDICTION_STEPS = 50
-
-
-class TwistPredictor(ABC):
-    """Predicts the board twist (vx, vy, vz, wx, wy, wz; board frame) from its history."""
-
-    name: str = ""
-
-    @abstractmethod
-    def reset(self) -> None: ...
-
-    @abstractmethod
-    def push(self, twist: FloatArray) -> None:
-        """Append one measured twist (called at the predictor's rate)."""
-
-    @abstractmethod
-    def predict(self, horizon_steps: int) -> FloatArray:
-        """The twist ``horizon_steps`` ahead (6,)."""
-
-    def predict_all(self, horizon_steps: int) -> FloatArray:
-        """The next ``horizon_steps`` twists, (horizon_steps, 6)."""
-        return np.stack([self.predict(k) for k in range(1, horizon_steps + 1)])
-
-
-class ConstantVelocityPredictor(TwistPredictor):
-    """The stand-in: the future twist equals the newest one."""
-
-    name = "constant-velocity"
-
-    def __init__(self) -> None:
-        self.last = np.zeros(6)
-
-    def reset(self) -> None:
-        self.last[:] = 0.0
-
-    def push(self, twist: FloatArray) -> None:
-        self.last[:] = twist
-
-    def predict(self, horizon_steps: int) -> FloatArray:
-        return self.last
-
-    def predict_all(self, horizon_steps: int) -> FloatArray:
-        return np.repeat(self.last[None], horizon_steps, axis=0)
 
 
 @dataclass(frozen=True)
@@ -85,25 +43,12 @@ class NNPCConfig:
     model_path: str | None = None
 
     def __post_init__(self) -> None:
-        choice("predictor", self.predictor, ("auto", "lstm", "constant-velocity"))
+        choice("predictor", self.predictor, PREDICTORS)
         integer("horizon_steps", self.horizon_steps)
         in_range("horizon_steps", self.horizon_steps, 1, PREDICTION_STEPS)
         positive("max_vx_mps", self.max_vx_mps)
         positive("max_vy_mps", self.max_vy_mps)
         positive("max_wz_radps", self.max_wz_radps)
-
-
-def make_predictor(config: NNPCConfig) -> TwistPredictor:
-    """The configured predictor; a model file is loaded and checked here, not at the first tick."""
-    if config.predictor == "constant-velocity":
-        return ConstantVelocityPredictor()
-    from control.nnpc.model import shipped_model_path
-    from control.nnpc.predictor import LSTMPredictor
-
-    path = config.model_path or shipped_model_path()
-    if config.predictor == "auto" and config.model_path is None and not shipped_model_path().exists():
-        return ConstantVelocityPredictor()
-    return LSTMPredictor.from_file(path)
 
 
 class NNPCController(BoardFollower):
@@ -112,7 +57,7 @@ class NNPCController(BoardFollower):
     def __init__(self, context: ControllerContext, config: NNPCConfig | None = None, predictor: TwistPredictor | None = None) -> None:
         super().__init__(context)
         self.config = config or NNPCConfig()
-        self.predictor = predictor or make_predictor(self.config)
+        self.predictor = predictor or make_predictor(self.config.predictor, self.config.model_path)
         self._pose_time = float("-inf")
         self._predicted = np.zeros(6)
 

@@ -15,15 +15,58 @@ Its accuracy against the exact scheme is measured by ``comanip nnpc eval``; its 
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from control.controllers.nnpc import TwistPredictor
-from control.nnpc.model import HORIZON, NNPCWeights, load_model
+from control.nnpc.model import HORIZON, NNPCWeights, load_model, shipped_model_path
+from control.types import FloatArray
 
 F32 = NDArray[np.float32]
+
+
+class TwistPredictor(ABC):
+    """Predicts the board twist (vx, vy, vz, wx, wy, wz; board frame) from its history."""
+
+    name: str = ""
+
+    @abstractmethod
+    def reset(self) -> None: ...
+
+    @abstractmethod
+    def push(self, twist: FloatArray) -> None:
+        """Append one measured twist (called at the predictor's rate)."""
+
+    @abstractmethod
+    def predict(self, horizon_steps: int) -> FloatArray:
+        """The twist ``horizon_steps`` ahead (6,)."""
+
+    def predict_all(self, horizon_steps: int) -> FloatArray:
+        """The next ``horizon_steps`` twists, (horizon_steps, 6)."""
+        return np.stack([self.predict(k) for k in range(1, horizon_steps + 1)])
+
+
+class ConstantVelocityPredictor(TwistPredictor):
+    """The stand-in: the future twist equals the newest one."""
+
+    name = "constant-velocity"
+
+    def __init__(self) -> None:
+        self.last = np.zeros(6)
+
+    def reset(self) -> None:
+        self.last[:] = 0.0
+
+    def push(self, twist: FloatArray) -> None:
+        self.last[:] = twist
+
+    def predict(self, horizon_steps: int) -> FloatArray:
+        return self.last
+
+    def predict_all(self, horizon_steps: int) -> FloatArray:
+        return np.repeat(self.last[None], horizon_steps, axis=0)
 
 
 class _State:
@@ -142,3 +185,17 @@ class LSTMPredictor(TwistPredictor):
 
     def predict(self, horizon_steps: int) -> NDArray[np.float64]:
         return self.predict_all(horizon_steps)[horizon_steps - 1]
+
+
+PREDICTORS = ("auto", "lstm", "constant-velocity")
+
+
+def make_predictor(kind: str = "auto", model_path: str | None = None) -> TwistPredictor:
+    """The predictor ``kind`` (:data:`PREDICTORS`): ``auto`` is the trained LSTM when its model
+    file is there, else the constant-velocity stand-in; ``model_path`` defaults to the shipped
+    model. A model file is loaded and checked here, not at the first tick."""
+    if kind == "constant-velocity":
+        return ConstantVelocityPredictor()
+    if kind == "auto" and model_path is None and not shipped_model_path().exists():
+        return ConstantVelocityPredictor()
+    return LSTMPredictor.from_file(model_path or shipped_model_path())

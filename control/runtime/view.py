@@ -173,7 +173,7 @@ class LabView:
         return True
 
     def set_robot_meshes(self, parts: list[Any]) -> None:
-        """Draw Baxter from its meshes (:func:`control.runtime.meshes.baxter_parts`), in place of
+        """Draw Baxter from its meshes (:func:`control.backends.sim.meshes.baxter_parts`), in place of
         the torso box and the line arms; :meth:`update` moves them with ``link_frames``."""
         if self.mesh_nodes or not parts:
             return

@@ -2,7 +2,7 @@
 
     comanip calibrate --json                       # every cell: the paper's value, the simulation's, the ratio
     comanip calibrate --fit --json                 # search the population's fitted parameters, then check
-    python -m experiments.analysis.calibrate_hhi --dyads 16 --json
+    comanip calibrate --dyads 16 --json
 
 **The check** runs ``--dyads`` blind human-human trials of each task direction (the paper's
 tasks 3 and 4, blind follower) from the population in ``control/humans/population.toml``: each
@@ -292,14 +292,3 @@ def population_toml(pop: dict[str, dict[str, Any]], note: str) -> str:
         for k, v in spec.items():
             lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {float(v):.6g}")
     return "\n".join(lines) + "\n"
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m experiments.analysis.calibrate_hhi ...`` is ``comanip calibrate ...``."""
-    from server.cli import main as comanip
-
-    return comanip(["calibrate", *(argv if argv is not None else __import__("sys").argv[1:])])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -10,10 +10,11 @@ from control.controllers.base import ControllerContext
 from control.controllers.bmvic import BMVICController
 from control.controllers.evic import EVICConfig, EVICController, algorithm1
 from control.controllers.motion import board_to_base_twist
-from control.controllers.nnpc import ConstantVelocityPredictor, NNPCConfig, NNPCController
+from control.controllers.nnpc import NNPCConfig, NNPCController
 from control.controllers.vic import vic_velocity_step
 from control.errors import ConfigError
 from control.estimation.estimator import Estimate
+from control.nnpc.predictor import ConstantVelocityPredictor
 
 
 def test_discrete_vic_matches_the_closed_form_step_response_without_alpha():

@@ -446,11 +446,11 @@ class SimLab:
 
     def visual_parts(self) -> list[Any]:
         """Baxter's meshes for the 3D view, on the links this body keeps
-        (:func:`control.runtime.meshes.baxter_parts`; read once, a second or so)."""
+        (:func:`control.backends.sim.meshes.baxter_parts`; read once, a second or so)."""
         if not self.with_robot:
             return []
         if self._visual_parts is None:
-            from control.runtime.meshes import baxter_parts
+            from control.backends.sim.meshes import baxter_parts
 
             source, share, torso = self._visual_source
             text = rewrite_baxter_urdf(source, share, keep_visuals=True, base=BaseGeometry(torso_height_m=torso))

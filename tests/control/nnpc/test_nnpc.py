@@ -8,11 +8,11 @@ import pytest
 import torch
 
 from control.controllers import make_controller
-from control.controllers.nnpc import ConstantVelocityPredictor, NNPCConfig, NNPCController, make_predictor
+from control.controllers.nnpc import NNPCController
 from control.nnpc.dataset import load_sequences
 from control.nnpc.evaluate import bench_nnpc, evaluate
 from control.nnpc.model import ModelFileError, Standardisation, load_model, save_model, shipped_model_path
-from control.nnpc.predictor import LSTMPredictor
+from control.nnpc.predictor import ConstantVelocityPredictor, LSTMPredictor, make_predictor
 from control.nnpc.torch_model import TwistLSTM, rollout, sliding_window_rollout, to_weights
 from control.nnpc.train import TrainConfig, train
 from tests.control.nnpc.conftest import TINY_TRIALS
@@ -72,8 +72,8 @@ def test_model_file_round_trips_and_bad_files_fail_at_load(tmp_path):
 
 def test_nnpc_with_a_bad_model_file_fails_when_built_not_at_the_first_tick(tmp_path):
     with pytest.raises(ModelFileError):
-        make_predictor(NNPCConfig(predictor="lstm", model_path=str(tmp_path / "none.npz")))
-    assert isinstance(make_predictor(NNPCConfig(predictor="constant-velocity")), ConstantVelocityPredictor)
+        make_predictor("lstm", str(tmp_path / "none.npz"))
+    assert isinstance(make_predictor("constant-velocity"), ConstantVelocityPredictor)
 
 
 def test_streaming_numpy_predictor_equals_the_torch_network_with_carried_state(tmp_path):

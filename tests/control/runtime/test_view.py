@@ -55,7 +55,7 @@ def test_a_replayed_pose_moves_the_board_and_the_leaders_hands_and_hides_the_arm
 
 
 def test_baxters_meshes_replace_its_boxes_and_lines_and_move_with_its_links():
-    from control.runtime.meshes import MeshPart
+    from control.backends.sim.meshes import MeshPart
 
     cube = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float32) * 0.1
     parts = [MeshPart("a", "left_wrist", cube, np.array([[0, 1, 2], [0, 1, 3]], dtype=np.int32), (200, 0, 0)), MeshPart("b", "base", cube, np.array([[0, 2, 3]], dtype=np.int32), (60, 60, 60))]

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from control.backends.sim.baxter_urdf import BaseGeometry, default_baxter_urdf, example_robot_data_share, rewrite_baxter_urdf
-from control.runtime.meshes import baxter_parts, decimate, read_collada
+from control.backends.sim.meshes import baxter_parts, decimate, read_collada
 
 # A unit square as one polygon (fanned into two triangles) and a triangle, the square's node
 # moved 2 m along x and scaled to centimetres by the file's unit.
