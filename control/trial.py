@@ -19,6 +19,7 @@ from control.completion import average_speeds, completion_window
 from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
+from control.geometry import yaws_of_quats
 from control.humans.follower import HumanFollower
 from control.humans.instructions import UNINSTRUCTED, Reading
 from control.humans.leader import HumanLeader
@@ -189,7 +190,7 @@ def pose_summary(task: Task, t: FloatArray, xyz: FloatArray, quats: FloatArray) 
     """What a trial's motion-capture poses say: completion time, final errors (last pose against
     the goal), average speeds, and the trajectory (t, x, y, theta_z). Shared by the simulated and
     the hardware paths, so their numbers mean the same."""
-    yaw = np.unwrap(np.arctan2(2 * (quats[:, 3] * quats[:, 2] + quats[:, 0] * quats[:, 1]), 1 - 2 * (quats[:, 1] ** 2 + quats[:, 2] ** 2)))
+    yaw = np.unwrap(yaws_of_quats(quats))
     main = xyz[:, 1] if task.kind == "translation" else yaw if task.kind == "rotation" else xyz[:, 0]
     window = completion_window(t, main)
     v_lat, w_avg = average_speeds(t, xyz[:, 0], xyz[:, 1], yaw, window)

@@ -14,7 +14,8 @@ import numpy as np
 from control.config import GRAVITY_MPS2, BoardConfig, SensorConfig
 from control.estimation.filters import LowPass2
 from control.estimation.wrench import external_wrench, wrench_at_centre
-from control.types import FloatArray, Observation
+from control.geometry import quat_to_matrix, wrap_angle
+from control.types import Observation
 from control.validate import positive
 
 
@@ -72,20 +73,6 @@ class Estimate:
         self.valid = False
 
 
-def quat_to_matrix(q: FloatArray, out: FloatArray) -> FloatArray:
-    x, y, z, w = q
-    out[0, 0] = 1 - 2 * (y * y + z * z)
-    out[0, 1] = 2 * (x * y - z * w)
-    out[0, 2] = 2 * (x * z + y * w)
-    out[1, 0] = 2 * (x * y + z * w)
-    out[1, 1] = 1 - 2 * (x * x + z * z)
-    out[1, 2] = 2 * (y * z - x * w)
-    out[2, 0] = 2 * (x * z - y * w)
-    out[2, 1] = 2 * (y * z + x * w)
-    out[2, 2] = 1 - 2 * (x * x + y * y)
-    return out
-
-
 class Estimator:
     """Streaming estimator for one trial; :meth:`update` once per tick."""
 
@@ -136,7 +123,7 @@ class Estimator:
             board_pos = self._prev_pos
             d = np.array([bx - board_pos[0], by - board_pos[1], 0.0])
             est.base_offset_b[:] = self._rot.T @ d
-            est.base_yaw_rel = math.atan2(math.sin(byaw - est.board_yaw), math.cos(byaw - est.board_yaw))
+            est.base_yaw_rel = wrap_angle(byaw - est.board_yaw)
         est.valid = self._poses >= 2 and all(s >= 0 for s in self._seq.values())
         return est
 

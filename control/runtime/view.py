@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from control.config import BoardConfig
-from control.estimation.estimator import quat_to_matrix
+from control.geometry import quat_from_yaw, quat_to_matrix, wxyz
 from control.humans.interactive import LeaderInput
 from control.tasks import Task
 from control.types import FloatArray
@@ -23,10 +23,6 @@ from control.types import FloatArray
 ARENA_M = (4.9, 5.1)
 STAND_BACK_M = 0.42
 WALL_COLOURS = {"green": (60, 170, 90), "orange": (240, 140, 40), "purple": (140, 80, 180)}
-
-
-def _wxyz_from_yaw(yaw: float) -> tuple[float, float, float, float]:
-    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
 
 
 class LabView:
@@ -138,9 +134,9 @@ class LabView:
             if base_pose is not None:
                 x, y, yaw = (float(v) for v in base_pose)
                 self.base_node.position = (x, y, 0.15)
-                self.base_node.wxyz = _wxyz_from_yaw(yaw)
+                self.base_node.wxyz = wxyz(quat_from_yaw(yaw))
                 self.torso_node.position = (x + 0.1 * math.cos(yaw), y + 0.1 * math.sin(yaw), 0.55)
-                self.torso_node.wxyz = _wxyz_from_yaw(yaw)
+                self.torso_node.wxyz = wxyz(quat_from_yaw(yaw))
             if hands is not None:
                 for node, p in zip(self.hand_nodes, hands, strict=False):
                     node.position = np.asarray(p, dtype=float)
@@ -191,7 +187,7 @@ class LabView:
         the leader's hands on the handles and its figure. Baxter's arms and meshes are hidden (the
         file holds its joint angles, not where its links were); the next live update shows them."""
         qx, qy, qz, qw = (float(v) for v in board_quat_xyzw)
-        rot = quat_to_matrix(np.array([qx, qy, qz, qw]), np.empty((3, 3)))
+        rot = quat_to_matrix((qx, qy, qz, qw))
         hands = np.asarray(board_position, dtype=float) + self.board.handle_points_b(-1) @ rot.T
         if self.arm_node is not None:
             self.arm_node.visible = False
@@ -206,7 +202,7 @@ class LabView:
         c, s = math.cos(yaw), math.sin(yaw)
         mid = hands.mean(axis=0)
         x, y = float(mid[0]) - STAND_BACK_M * c, float(mid[1]) - STAND_BACK_M * s
-        facing = _wxyz_from_yaw(yaw)
+        facing = wxyz(quat_from_yaw(yaw))
         for node, z in ((self.torso_human, 1.2), (self.head_human, 1.65), (self.legs_human, 0.45)):
             node.position = (x, y, z)
             node.wxyz = facing

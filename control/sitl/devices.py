@@ -38,7 +38,7 @@ import numpy as np
 from control.backends.hardware import cortex
 from control.backends.hardware.mocap import HEADER, NAT_CONNECT, NAT_FRAMEOFDATA, NAT_KEEPALIVE, NAT_SERVERINFO, RIGID_BODY, has_size_words
 from control.backends.hardware.netft import CMD_SET_SOFTWARE_BIAS, CMD_START_REALTIME, CMD_STOP, RDT_HEADER, RECORD, REQUEST, SEQ_MODULUS
-from control.estimation.estimator import quat_to_matrix
+from control.geometry import quat_mul, quat_to_matrix
 
 LOOPBACK = "127.0.0.1"
 NETFT_XML = """<?xml version="1.0" encoding="utf-8"?>
@@ -159,12 +159,7 @@ def _zup_to_yup(position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.
     q_c = np.array([c, 0.0, 0.0, c])  # +90 deg about x
     q_ci = np.array([-c, 0.0, 0.0, c])
 
-    def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        ax, ay, az, aw = a
-        bx, by, bz, bw = b
-        return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
-
-    return np.array([x, z, -y]), mul(mul(q_ci, quat), q_c)
+    return np.array([x, z, -y]), np.array(quat_mul(quat_mul(q_ci, quat), q_c))
 
 
 # Motive's high-resolution clock (ticks per second), as its server info announces it.
@@ -384,7 +379,7 @@ class CortexServer:
         """One frame of the board (Z-up world pose) taken at ``timestamp_s`` on Cortex's clock,
         multicast. Cortex's frames carry only their number, counted by its cameras' hardware-timed
         frames: the number is ``timestamp_s`` in frames (a frame the lab skipped is a dropped one)."""
-        rot = quat_to_matrix(np.asarray(quat, dtype=float), np.empty((3, 3)))
+        rot = quat_to_matrix(np.asarray(quat, dtype=float))
         board = (self.places @ rot.T + np.asarray(position, dtype=float)) * 1000.0
         if self.untracked:
             board[:] = np.nan

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.config import BoardConfig
+from control.geometry import yaws_of_quats
 
 FloatArray = NDArray[np.float64]
 CSV_COLUMNS = ("t", "x", "y", "theta_z", "fx", "fy", "fz", "tx", "ty", "tz")
@@ -92,8 +93,7 @@ def from_csv(path: str | Path, task: str) -> TrialSeries:
 
 
 def _yaw(q: FloatArray) -> FloatArray:
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return np.unwrap(yaws_of_quats(q))
 
 
 def from_trial_file(path: str | Path) -> TrialSeries:

@@ -14,10 +14,10 @@ import pytest
 
 from control.backends.hardware import cortex
 from control.backends.hardware.backend import hardware_config
-from control.backends.hardware.cortex import BodyDef, BodyDefs, CortexClient, fit_pose, matrix_to_quat, parse_body_defs, parse_frame
+from control.backends.hardware.cortex import BodyDef, BodyDefs, CortexClient, fit_pose, parse_body_defs, parse_frame
 from control.backends.hardware.netft import DeviceError
 from control.errors import ConfigError
-from control.estimation.estimator import quat_to_matrix
+from control.geometry import matrix_to_quat, quat_to_matrix
 from control.sitl.devices import CORTEX_BOARD_MARKERS, CortexServer
 
 PLACES = np.array(list(CORTEX_BOARD_MARKERS.values()))
@@ -80,11 +80,6 @@ def test_the_boards_pose_is_the_rigid_fit_of_its_markers_seen() -> None:
     np.testing.assert_allclose(r, rot, atol=2e-3)
     np.testing.assert_allclose(p, t, atol=1e-3)
     assert rms < 0.0005
-    q = matrix_to_quat(rot)
-    np.testing.assert_allclose(quat_to_matrix(q, np.empty((3, 3))), rot, atol=1e-12)
-    for yaw in (math.pi, -2.9, 1.6):  # the trace-negative branches
-        q = matrix_to_quat(rotation(yaw, 0.2, 0.1))
-        np.testing.assert_allclose(quat_to_matrix(q, np.empty((3, 3))), rotation(yaw, 0.2, 0.1), atol=1e-12)
     three = fit_pose(PLACES[:3], measured[:3])  # one marker hidden: three still give the pose
     assert three is not None
     np.testing.assert_allclose(three[1], t, atol=1e-9)

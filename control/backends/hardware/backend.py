@@ -127,6 +127,7 @@ from control.backends.hardware.watchdog import load_result as load_watchdog
 from control.backends.hardware.watchdog import refusal as watchdog_refusal
 from control.config import ArmConfig
 from control.errors import ConfigError
+from control.geometry import yaw_of_quat
 from control.runtime.realtime import RealtimeConfig
 from control.safety import SAFETY_MODES, SafetyConfig
 from control.types import BaseTwist, Command, FloatArray, JointSample, Observation, PoseSample, WrenchSample
@@ -627,8 +628,7 @@ class HardwareBackend(Backend):
     def _base_pose(self, pose: PoseSample | None) -> FloatArray | None:
         if pose is None:
             return None
-        x, y, z, w = pose.quaternion_xyzw
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        yaw = yaw_of_quat(pose.quaternion_xyzw)
         ox, oy, _ = self.config.base_offset_b
         c, s = math.cos(yaw), math.sin(yaw)
         return np.array([pose.position_m[0] + c * ox - s * oy, pose.position_m[1] + s * ox + c * oy, yaw + self.config.base_yaw_rel_rad])

@@ -46,6 +46,7 @@ import numpy as np
 from control.backends.hardware.mocap import Y_UP_TO_Z_UP, MocapStats, PoseHistory, next_frame
 from control.backends.hardware.netft import DeviceError
 from control.backends.hardware.udp import DeviceClock, Receiver
+from control.geometry import matrix_to_quat
 from control.types import PoseSample
 
 HELLO = 0
@@ -249,27 +250,6 @@ def fit_pose(model: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.nd
     t = cx - rot @ cm
     rms = float(np.sqrt(np.mean(np.sum((model @ rot.T + t - measured) ** 2, axis=1))))
     return rot, t, rms
-
-
-def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
-    """A rotation matrix as a unit quaternion ``(x, y, z, w)`` (Shepperd's method)."""
-    m = rot
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    out = np.array(q)
-    out /= np.linalg.norm(out)
-    return out if out[3] >= 0.0 else -out
 
 
 @dataclass

@@ -50,6 +50,7 @@ import numpy as np
 
 from control.backends.hardware.netft import DeviceError
 from control.backends.hardware.udp import DeviceClock, Receiver, rate_hz
+from control.geometry import quat_conj, quat_mul
 from control.types import PoseSample
 
 NAT_CONNECT = 0
@@ -131,12 +132,6 @@ def next_frame(stats: MocapStats, last: int | None, frame: int) -> bool:
         else:
             stats.dropped += frame - last - 1
     return True
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
 
 
 def parse_server_info(data: bytes) -> tuple[str, tuple[int, int, int, int], tuple[int, int, int, int]]:
@@ -452,7 +447,7 @@ class NatNetClient:
         if self.up_axis == "y":
             position = Y_UP_TO_Z_UP @ position
             # R' = C R C^T: the world and the body's own axes both become Z-up.
-            quat = _qmul(_qmul(_Q_Y_UP_TO_Z_UP, quat), _Q_Y_UP_TO_Z_UP * np.array([-1.0, -1.0, -1.0, 1.0]))
+            quat = np.array(quat_mul(quat_mul(_Q_Y_UP_TO_Z_UP, quat), quat_conj(_Q_Y_UP_TO_Z_UP)))
         self.poses.add(PoseSample(t=t, position_m=position, quaternion_xyzw=quat / np.linalg.norm(quat), seq=frame))
 
 

@@ -41,6 +41,7 @@ from control.backends.sim.mecanum import MecanumDrive
 from control.backends.sim.quiet import import_pybullet, quiet_native_output
 from control.backends.sim.sensors import ForceTorqueModel, MocapModel, RateGate
 from control.config import GRAVITY_MPS2, LabConfig
+from control.geometry import quat_mul
 from control.humans.body import BoardHistory, BoardState
 from control.types import BaseTwist, FloatArray, JointSample, PoseSample, WrenchSample
 
@@ -59,13 +60,6 @@ class Grip:
     quat_com: tuple[float, ...]
     point: tuple[float, ...]
     quat_b: tuple[float, ...]
-
-
-def _quat_mul(a: Any, b: Any) -> tuple[float, float, float, float]:
-    """Hamilton product of (x, y, z, w) quaternions: the rotation ``R(a) R(b)``."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
 
 
 @dataclass
@@ -385,8 +379,8 @@ class SimLab:
             fx = k * (p_grip[0] - p_handle[0]) + c * ((cvx + cwy * az - cwz * ay) - (bvx + bwy * lz - bwz * ly))
             fy = k * (p_grip[1] - p_handle[1]) + c * ((cvy + cwz * ax - cwx * az) - (bvy + bwz * lx - bwx * lz))
             fz = k * (p_grip[2] - p_handle[2]) + c * ((cvz + cwx * ay - cwy * ax) - (bvz + bwx * ly - bwy * lx))
-            hx, hy, hz, hw = _quat_mul(bq, grip.quat_b)
-            ex, ey, ez, ew = _quat_mul(_quat_mul(cq, grip.quat_com), (-hx, -hy, -hz, hw))
+            hx, hy, hz, hw = quat_mul(bq, grip.quat_b)
+            ex, ey, ez, ew = quat_mul(quat_mul(cq, grip.quat_com), (-hx, -hy, -hz, hw))
             tx, ty, tz = kr2 * ew * ex + cr * (cwx - bwx), kr2 * ew * ey + cr * (cwy - bwy), kr2 * ew * ez + cr * (cwz - bwz)
             apply_force(board_id, -1, [fx, fy, fz], p_handle, world, physicsClientId=client)
             apply_torque(board_id, -1, [tx, ty, tz], world, physicsClientId=client)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from control.estimation.estimator import quat_to_matrix
+from control.geometry import quat_to_matrix
 from control.types import FloatArray
 
 # The links drawn (the pedestal is the mecanum base's box; the grippers' fingers are left out).
@@ -141,7 +141,7 @@ def decimate(vertices: FloatArray, faces: np.ndarray, cell_m: float = CELL_M) ->
 
 
 def _matrix(quat_xyzw: tuple[float, ...] | list[float]) -> FloatArray:
-    return quat_to_matrix(np.asarray(quat_xyzw, dtype=float), np.empty((3, 3)))
+    return quat_to_matrix(quat_xyzw)
 
 
 def baxter_parts(urdf_text: str, kept_links: set[str], cell_m: float = CELL_M) -> list[MeshPart]:

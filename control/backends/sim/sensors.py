@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from control.config import SensorConfig
+from control.geometry import quat_mul
 from control.types import FloatArray, PoseSample, WrenchSample
 
 
@@ -112,12 +113,6 @@ class MocapModel:
         if len(noise) > 3:
             hx, hy, hz = noise[3:]
             n = math.sqrt(hx * hx + hy * hy + hz * hz + 1.0)
-            quat = _quat_mul_floats(quat, (hx / n, hy / n, hz / n, 1.0 / n))
+            quat = quat_mul(quat, (hx / n, hy / n, hz / n, 1.0 / n))
         self.seq += 1
         return PoseSample(t=stamp, position_m=position, quaternion_xyzw=np.array(quat), seq=self.seq)
-
-
-def _quat_mul_floats(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
