@@ -333,7 +333,9 @@ def _estop_probe(listener: str, base_url: str, token: str, stop_at: float, out: 
     via: list[Any] = []  # which way each listener press reached the robot
     with httpx.Client(timeout=30.0) as http:
         n = 0
-        while time.monotonic() < stop_at:
+        # Each way at least once, even when the run's time was up before this process had
+        # started (a loaded machine can take seconds to start it).
+        while time.monotonic() < stop_at or n < 2:
             path = "listener" if n % 2 == 0 else "route"
             url = listener if path == "listener" else base_url + "/api/control/estop"
             t0 = time.perf_counter()
