@@ -21,7 +21,9 @@ from control.controllers.motion import saturate
 from control.types import BaseTwist, Command, Observation
 from control.validate import positive
 
-# The modes the safety layer puts in place of the controller's while it stops the robot.
+# The names of the modes the safety layer puts in place of the controller's while it stops the
+# robot (its commands also say so in ``Command.stop``, which is what acts); recorded in trial
+# files, where the analysis reads them back (SAFETY_MODES: the prefixes of those names).
 ESTOP_MODE = "estop"
 SAFETY_STOP_MODE = "safety_stop"  # followed by ":RULE"
 SAFETY_MODES = (ESTOP_MODE, SAFETY_STOP_MODE)
@@ -147,7 +149,7 @@ class SafetyLayer:
         if self.estopped:
             self.v = [0.0, 0.0, 0.0]
             self.a = [0.0, 0.0, 0.0]
-            return Command(mode=ESTOP_MODE)
+            return Command(mode=ESTOP_MODE, stop="estop")
         self._check(obs, command)
         if self.fault is not None:
             self.a = [0.0, 0.0, 0.0]
@@ -156,7 +158,7 @@ class SafetyLayer:
                 step = decel[i] * dt
                 v = self.v[i]
                 self.v[i] = v - step if v > step else v + step if v < -step else 0.0
-            return Command(twist=BaseTwist(*self.v), mode=f"{SAFETY_STOP_MODE}:{self.fault}")
+            return Command(twist=BaseTwist(*self.v), mode=f"{SAFETY_STOP_MODE}:{self.fault}", stop="safety")
         tw = command.twist
         target = (
             saturate(tw.vx_mps, c.max_linear_speed_mps),

@@ -9,11 +9,15 @@ follower (human or robot) the +X end.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+# Why a command stops the robot (set by the safety layer alone): ``estop`` at once, ``safety`` by
+# a controlled deceleration to rest. On hardware either puts the arms in position hold.
+StopKind = Literal["estop", "safety"]
 
 
 @dataclass(frozen=True)
@@ -36,12 +40,16 @@ class Command:
         twist: base twist in the base frame.
         arm_q_cmd: optional joint set-points (left 7, right 7) for the arm impedance; ``None``
             keeps the configured ones.
-        mode: the controller's current mode, shown in the console (e.g. ``"left_translation"``).
+        mode: the controller's current mode, shown in the console and recorded (e.g.
+            ``"left_translation"``); a name only, never read for what the robot does.
+        stop: set when the command stops the robot (:data:`StopKind`); the hardware backend
+            then holds the arms, whatever the mode's name.
     """
 
     twist: BaseTwist = field(default_factory=BaseTwist)
     arm_q_cmd: FloatArray | None = None
     mode: str = "idle"
+    stop: StopKind | None = None
 
 
 @dataclass(frozen=True)

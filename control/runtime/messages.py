@@ -115,6 +115,9 @@ class Ping(_Message):
 
 
 # -- events (worker -> server) ----------------------------------------------------------------
+# How a trial ended: the leader's (or the operator's) "done", a fault or an E-STOP, its timeout,
+# or a stop that is neither (the operator's, a stop signal, the worker shutting down).
+Outcome = Literal["completed", "aborted", "timeout", "stopped"]
 WorkerState = Literal["starting", "idle", "configured", "running", "stopping"]
 
 
@@ -154,7 +157,7 @@ class TrialStarted(_Message):
 class TrialEnded(_Message):
     type: Literal["trial_ended"] = "trial_ended"
     trial_id: str
-    outcome: Literal["completed", "aborted", "timeout", "stopped"]
+    outcome: Outcome
     reason: str
     path: str | None = None
     checksum: str | None = None

@@ -126,14 +126,15 @@ class TrialRun:
     t_end: float
     started_wall: float = field(default_factory=time.monotonic)
     stopped_at: float | None = None
+    # A stop asked of the trial (its reason, and the outcome it ends with): see ``stop``.
     stop_reason: str | None = None
+    stop_outcome: m.Outcome = "stopped"
     last_mode: str = ""
     last_seq: dict[str, int] = field(default_factory=dict)
     events_sent: int = 0
     # The console plots the board's twist and the partner's wrench whatever the controller: a
     # controller without an estimator of its own (the admittance stand-in) gets one for telemetry.
     telemetry_estimator: Estimator | None = None
-    complete_on_stop: bool = False
     t0: float = 0.0  # the hardware clock at the trial's start
     # Where a simulated trial's CPU went (the loop thread's CPU seconds, time.thread_time: ~0.9 us
     # a call, four a tick): reported with its end as ``result["cpu_s"]`` (``bench study`` splits
@@ -144,6 +145,14 @@ class TrialRun:
     record_s: float = 0.0
     telemetry_s: float = 0.0
     cpu0: float = field(default_factory=time.process_time)
+
+    def stop(self, reason: str, outcome: m.Outcome, *, first: bool = False) -> None:
+        """End the trial at the loop's next check as ``outcome``, saying ``reason``. An abort is
+        never turned into a milder outcome by a stop that comes after it; ``first``: only when
+        no stop was asked yet (a cause that follows another is not the trial's)."""
+        if self.stop_reason is not None and (first or (self.stop_outcome == "aborted" and outcome != "aborted")):
+            return
+        self.stop_reason, self.stop_outcome = reason, outcome
 
     def cpu_split(self) -> dict[str, float]:
         """The trial's CPU by part: ``controller`` (the follower's controller and the safety
@@ -269,8 +278,7 @@ class ControlWorker:
         elif isinstance(msg, m.StopTrial):
             if self.run is None:
                 raise ValueError("no trial is running")
-            self.run.stop_reason = msg.reason
-            self.run.complete_on_stop = msg.completed
+            self.run.stop(msg.reason, "completed" if msg.completed else "stopped")
         elif isinstance(msg, m.EStop):  # the server's way (its route, or a press it relays)
             self._estop(msg)
             if msg.press_id is not None and self.stop_line is not None:
@@ -285,12 +293,12 @@ class ControlWorker:
         elif isinstance(msg, m.Shutdown):
             self.shutdown = True
             if self.run is not None:
-                self.run.stop_reason = "shutdown"
+                self.run.stop("shutdown", "stopped")
 
     def _estop(self, msg: m.EStop) -> None:
         if self.run is not None:
             self.run.pipeline.safety.estop(self.run.now(), msg.reason)
-            self.run.stop_reason = f"e-stop: {msg.reason}"
+            self.run.stop(f"e-stop: {msg.reason}", "aborted")
             if self.run.sim is None:
                 self._hold(self.run.backend)  # this instant, not at the next tick
         elif self.hardware is not None:
@@ -300,8 +308,8 @@ class ControlWorker:
         """A stop signal (SIGTERM, SIGHUP, SIGINT): the loop ends the trial at its next tick, with
         the robot held, and the process exits."""
         self.shutdown = True
-        if self.run is not None and self.run.stop_reason is None:
-            self.run.stop_reason = f"the control process was told to stop ({name})"
+        if self.run is not None:
+            self.run.stop(f"the control process was told to stop ({name})", "stopped", first=True)
 
     def _hold(self, backend: Any) -> None:
         """Hardware: arms in position hold, the base at zero; a device that cannot be reached is
@@ -481,7 +489,7 @@ class ControlWorker:
             obs = backend.read()
         except ComanipError as exc:  # a device failed hard (hardware): stop, say why
             run.pipeline.safety.trip(run.now(), "device", str(exc))
-            run.stop_reason = run.stop_reason or f"device: {exc}"
+            run.stop(f"device: {exc}", "aborted", first=True)
             self._hold(backend)
             return
         clock = run.cpu_clock
@@ -496,7 +504,7 @@ class ControlWorker:
             sent = backend.send(safe)
         except ComanipError as exc:
             run.pipeline.safety.trip(run.now(), "device", str(exc))
-            run.stop_reason = run.stop_reason or f"device: {exc}"
+            run.stop(f"device: {exc}", "aborted", first=True)
             if run.sim is None:
                 self._hold(backend)
             return
@@ -604,14 +612,12 @@ class ControlWorker:
             )
         )
 
-    def _check_end(self) -> tuple[str, str] | None:
+    def _check_end(self) -> tuple[m.Outcome, str] | None:
         run = self.run
         assert run is not None
         now = run.now()
         if run.stop_reason is not None:
-            if run.complete_on_stop:
-                return "completed", run.stop_reason
-            return ("aborted" if run.stop_reason.startswith(("e-stop", "device", "the command reader failed", "the server process is gone")) else "stopped"), run.stop_reason
+            return run.stop_outcome, run.stop_reason
         if run.recorder.error is not None:  # a full disk, a lost drive: the data cannot be kept
             return "aborted", f"the trial file could not be written: {run.recorder.error}"
         if getattr(run.leader, "done", False):
@@ -623,7 +629,7 @@ class ControlWorker:
             return "timeout", f"no 'done' within {run.t_end:.0f} s"
         return None
 
-    def _finish(self, outcome: str, reason: str) -> None:
+    def _finish(self, outcome: m.Outcome, reason: str) -> None:
         run = self.run
         assert run is not None
         lab = run.sim
@@ -664,7 +670,7 @@ class ControlWorker:
         self.channel.send(
             m.TrialEnded(
                 trial_id=run.spec.trial_id,
-                outcome=outcome,  # type: ignore[arg-type]
+                outcome=outcome,
                 reason=reason,
                 path=str(rec.path),
                 checksum=checksum,
@@ -709,7 +715,7 @@ class ControlWorker:
         while not self.shutdown:
             if self.server_gone():
                 if self.run is not None:
-                    self.run.stop_reason = self.channel.failure or "server connection lost"
+                    self.run.stop(self.channel.failure or "server connection lost", "aborted")
                 else:
                     break
             self._drain()
@@ -731,7 +737,8 @@ class ControlWorker:
             if realtime:
                 next_deadline = self._pace(next_deadline)
         if self.run is not None:
-            self._finish("stopped", self.run.stop_reason or "shutdown")
+            run = self.run
+            self._finish(run.stop_outcome if run.stop_reason is not None else "stopped", run.stop_reason or "shutdown")
         if self.hardware is not None:
             self.hardware.disconnect()  # a zero twist, then the devices are released
             self.hardware = None

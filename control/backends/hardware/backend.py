@@ -129,10 +129,9 @@ from control.config import ArmConfig
 from control.errors import ConfigError
 from control.geometry import yaw_of_quat
 from control.runtime.realtime import RealtimeConfig
-from control.safety import SAFETY_MODES, SafetyConfig
+from control.safety import SafetyConfig
 from control.types import BaseTwist, Command, FloatArray, JointSample, Observation, PoseSample, WrenchSample
 
-STOP_MODES = (*SAFETY_MODES, "stopped", "hold")  # the safety layer's, and a held robot
 # The base's Twist is sent when it changes and renewed at least this often (base drivers take
 # cmd_vel at 50-100 Hz; their watchdog is 0.25 s or less). The arms are commanded every tick.
 TWIST_RENEW_S = 0.01
@@ -739,12 +738,12 @@ class HardwareBackend(Backend):
             self.q_cmd = np.asarray(command.arm_q_cmd, dtype=float)
         twist = command.twist
         if self.dry_run:
-            return Command(twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=f"dry-run:{command.mode}")
-        if command.mode.startswith(STOP_MODES) or self.holding:
+            return Command(twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=f"dry-run:{command.mode}", stop=command.stop)
+        if command.stop is not None or self.holding:
             self.hold(twist)
             if self.monitor is not None:
                 self.monitor.beat()
-            return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
+            return Command(twist=twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode, stop=command.stop)
         torques = self.arm_torques(self._joints, self.q_cmd)
         self.last_joint_command = None
         now = self.clock()

@@ -140,8 +140,8 @@ def run_hardware_trial(
                 worker.serve_until_idle()
         except KeyboardInterrupt as exc:
             if worker.run is not None:
-                worker.run.stop_reason = stop_reason(exc)
-                worker._finish("stopped", worker.run.stop_reason)
+                worker.run.stop(stop_reason(exc), "stopped")
+                worker._finish(worker.run.stop_outcome, worker.run.stop_reason or stop_reason(exc))
         stop.set()
         ended = _wait_ended(events)
         status = worker.hardware.status() if worker.hardware is not None else {}

@@ -78,4 +78,4 @@ class SimBackend(Backend):
         if command.arm_q_cmd is not None:
             lab.set_arm_q_cmd(command.arm_q_cmd)
         lab.step(hands, command.twist)
-        return Command(twist=lab.base_twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode)
+        return Command(twist=lab.base_twist, arm_q_cmd=command.arm_q_cmd, mode=command.mode, stop=command.stop)

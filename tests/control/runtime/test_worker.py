@@ -244,3 +244,55 @@ def test_a_trial_file_that_cannot_be_written_aborts_the_trial_and_the_worker_liv
         assert sup.ping() < 5.0
     finally:
         sup.shutdown()
+
+
+def test_how_a_trial_ends_is_typed_where_the_stop_is_asked_and_an_abort_is_never_softened(tmp_path):
+    """The outcome comes with the stop (TrialRun.stop), not from its reason's words: an E-STOP
+    aborts; an operator's stop that comes after it does not turn it into "stopped"; a lost
+    server connection aborts as a lost server process does; the first device fault's reason
+    stays the trial's."""
+    import socket
+
+    from control.runtime.worker import ControlWorker, LineChannel
+
+    server_end, worker_end = socket.socketpair()
+    worker = ControlWorker(LineChannel(worker_end))
+    try:
+        worker._configure(m.Configure(controller="evic", out_dir=str(tmp_path)))
+
+        def start(trial_id: str):
+            worker._start(m.StartTrial(trial_id=trial_id, task="translation", direction="left", seed=1))
+            assert worker.run is not None
+            return worker.run
+
+        run = start("A")
+        worker.handle(m.StopTrial(reason="operator", completed=True), None)
+        assert worker._check_end() == ("completed", "operator")
+        worker.handle(m.EStop(reason="pedal"), None)
+        worker.handle(m.StopTrial(reason="operator"), None)
+        assert worker._check_end() == ("aborted", "e-stop: pedal")
+        worker._finish(*worker._check_end())
+        assert worker.run is None
+
+        run = start("B")
+        run.stop("device: the left F/T sensor is silent", "aborted", first=True)
+        run.stop("device: rosbridge is gone", "aborted", first=True)
+        worker.stop_signal("SIGTERM")
+        assert worker._check_end() == ("aborted", "device: the left F/T sensor is silent")
+        worker._finish(*worker._check_end())
+
+        worker.shutdown = False
+        start("C")
+        worker.handle(m.StopTrial(reason="operator"), None)
+        assert worker._check_end() == ("stopped", "operator")
+        # The server's end goes: the loop finds it at its next turn and aborts the trial.
+        ended: list[tuple[str, str]] = []
+        finish = worker._finish
+        worker._finish = lambda outcome, reason: (ended.append((outcome, reason)), finish(outcome, reason))  # type: ignore[method-assign]
+        server_end.close()
+        assert worker.channel.closed.wait(5.0)  # the worker's reader has seen it
+        worker.serve()
+        assert ended == [("aborted", "server connection lost")]
+    finally:
+        server_end.close()
+        worker_end.close()
