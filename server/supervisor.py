@@ -84,7 +84,7 @@ class Supervisor:
         self.sock = parent
         self._ready.clear()
         self.process = subprocess.Popen(
-            [self.python, "-m", "server.cli", "control-worker", "--fd", str(child.fileno()), "--stop-fd", str(stop_theirs.fileno())],
+            [self.python, "-m", "control.runtime.worker", "--fd", str(child.fileno()), "--stop-fd", str(stop_theirs.fileno())],
             pass_fds=(child.fileno(), stop_theirs.fileno()),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,

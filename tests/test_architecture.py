@@ -143,3 +143,25 @@ def test_the_graph_counts_lazy_imports_and_the_packages_above(tmp_path, monkeypa
     assert graph["server.api"] == {"control", "control.sub", "control.sub.leaf"}
     assert graph["control.sub.other"] == {"control.sub.leaf"}
     assert cycles(graph) == [["control.sub.leaf", "server.api"]]
+
+
+def test_the_control_process_boots_from_control_and_loads_nothing_of_the_server() -> None:
+    """The supervisor starts ``python -m control.runtime.worker``: its start-up imports no
+    module of ``server`` or ``experiments`` (before, it booted through ``server.cli``)."""
+    import subprocess
+
+    from server.supervisor import Supervisor
+
+    supervisor = Supervisor(heartbeat_timeout_s=30.0)
+    supervisor.start()
+    try:
+        assert supervisor.process is not None
+        command = Path(f"/proc/{supervisor.process.pid}/cmdline").read_bytes().split(b"\0")
+        assert command[1:3] == [b"-m", b"control.runtime.worker"]
+    finally:
+        supervisor.shutdown()
+    done = subprocess.run([sys.executable, "-X", "importtime", "-m", "control.runtime.worker", "--help"], capture_output=True, text=True, timeout=120, check=True, cwd=ROOT)
+    assert "--stop-fd" in done.stdout
+    loaded = [line.rsplit("|", 1)[-1].strip() for line in done.stderr.splitlines() if line.startswith("import time:")]
+    assert "control.runtime.worker" in loaded
+    assert [name for name in loaded if name.split(".")[0] in ("server", "experiments")] == []

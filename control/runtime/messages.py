@@ -203,12 +203,13 @@ class Telemetry(_Message):
     leader_intent: dict[str, Any] | None = None
 
 
-Command = Annotated[Configure | StartTrial | StopTrial | EStop | ReleaseEStop | ShowPose | Shutdown | Ping, Field(discriminator="type")]
-Event = Annotated[State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
+# What the server sends the worker, and what the worker sends back (one discriminated union each).
+WorkerCommand = Annotated[Configure | StartTrial | StopTrial | EStop | ReleaseEStop | ShowPose | Shutdown | Ping, Field(discriminator="type")]
+WorkerEvent = Annotated[State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
 COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, ReleaseEStop, ShowPose, Shutdown, Ping)
 EVENT_TYPES = (State, Pong, EStopAck, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
-_commands: TypeAdapter[Any] = TypeAdapter(Command)
-_events: TypeAdapter[Any] = TypeAdapter(Event)
+_commands: TypeAdapter[Any] = TypeAdapter(WorkerCommand)
+_events: TypeAdapter[Any] = TypeAdapter(WorkerEvent)
 
 
 def encode(message: BaseModel) -> bytes:

@@ -1,6 +1,6 @@
 """The control worker: one process that owns the backend and runs the 500 Hz loop.
 
-    comanip control-worker --fd 3     # started by the supervisor with one end of a socket pair
+    python -m control.runtime.worker --fd 3 --stop-fd 4   # as the supervisor starts it (comanip control-worker is the same)
 
 Commands arrive as JSON lines on the socket (see :mod:`control.runtime.messages`); a reader
 thread queues them and the loop drains the queue between ticks, so a bad message is answered with
@@ -214,6 +214,9 @@ class ControlWorker:
         # one, and the presses that came on it.
         self.stop_line: StopLine | None = None
         self.presses = PressLatch()
+        # The real-time pacing's clock and its sleep (tests give a clock of their own).
+        self.pace_clock: Callable[[], float] = time.perf_counter
+        self.pace_sleep: Callable[[float], None] = _sleep_until
 
     # -- messages -------------------------------------------------------------------------
     def send_state(self) -> None:
@@ -772,14 +775,14 @@ class ControlWorker:
         one). A loop that cannot keep 2 ms misses every tick and meets the budget within 0.1 s."""
         assert self.run is not None
         next_deadline += self.run.dt
-        now = time.perf_counter()
+        now = self.pace_clock()
         if now > next_deadline:
             tolerance = self.config.miss_tolerance_s if self.config is not None else 0.0
             if now - next_deadline > tolerance:
                 self._count_deadline(now - next_deadline, now)
                 return now
             return next_deadline
-        _sleep_until(next_deadline)
+        self.pace_sleep(next_deadline)
         return next_deadline
 
     def _drain(self) -> None:
@@ -844,5 +847,22 @@ def main(fd: int, stop_fd: int | None = None) -> int:
     return 0
 
 
+def cli(argv: list[str] | None = None) -> int:
+    """``python -m control.runtime.worker --fd N [--stop-fd M]``: how the supervisor starts the
+    control process (from ``control/``: it loads nothing of the server); ``comanip
+    control-worker`` is the same."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m control.runtime.worker", description="the 500 Hz control process (started by the supervisor)")
+    parser.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
+    parser.add_argument("--stop-fd", type=int, default=None, help="file descriptor of the E-STOP listener's own line (a datagram socket)")
+    args = parser.parse_args(argv)
+    return main(args.fd, args.stop_fd)
+
+
 if __name__ == "__main__":
-    sys.exit(main(int(sys.argv[1])))
+    # Run the module under its own name (not as ``__main__``): anything that imports it in this
+    # process then gets this same module, not a second copy with its own globals.
+    from control.runtime.worker import cli as _cli
+
+    sys.exit(_cli())

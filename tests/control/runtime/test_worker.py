@@ -170,8 +170,23 @@ def test_a_human_human_dyad_runs_in_the_worker_and_its_file_has_the_leaders_wren
     assert metrics["avg_torque"] is not None
 
 
+class _Clock:
+    """The pacing's clock in a test: time passes only when told (a tick's work, a stall) or
+    when the loop sleeps to its deadline."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep_until(self, deadline: float) -> None:
+        self.t = max(self.t, deadline)
+
+
 def _paced_worker(budget: int = 25):
-    """A worker whose loop timing alone is under test: a 2 ms run and the hardware's rules."""
+    """A worker whose loop timing alone is under test: a 2 ms run and the hardware's rules, on
+    a clock of the test's (the outcome cannot depend on how busy the machine is)."""
     import socket
     from types import SimpleNamespace
 
@@ -179,20 +194,23 @@ def _paced_worker(budget: int = 25):
 
     ours, theirs = socket.socketpair()
     worker = ControlWorker(LineChannel(ours))
+    clock = _Clock()
+    worker.pace_clock, worker.pace_sleep = clock, clock.sleep_until
     trips: list[tuple[str, str]] = []
     safety = SimpleNamespace(trip=lambda t, rule, detail: trips.append((rule, detail)))
     worker.config = m.Configure(backend="hardware", controller="passive", hardware_config="unused.toml", miss_budget_per_s=budget)
-    worker.run = SimpleNamespace(dt=0.002, now=time.perf_counter, pipeline=SimpleNamespace(safety=safety))  # type: ignore[assignment]
-    return worker, trips, (ours, theirs)
+    worker.run = SimpleNamespace(dt=0.002, now=clock, pipeline=SimpleNamespace(safety=safety))  # type: ignore[assignment]
+    return worker, trips, clock, (ours, theirs)
 
 
 def test_one_stall_of_the_machine_is_one_deadline_miss_and_the_schedule_re_anchors():
-    worker, trips, socks = _paced_worker()
+    worker, trips, clock, socks = _paced_worker()
     try:
-        deadline = time.perf_counter()
+        deadline = clock()
         for k in range(60):
+            clock.t += 0.0005  # the tick's own work
             if k == 20:
-                time.sleep(0.018)  # one 18 ms pause (a busy machine), nine periods long
+                clock.t += 0.018  # one 18 ms pause (a busy machine), nine periods long
             deadline = worker._pace(deadline)
         # Counted once; the ticks after it were not run back to back to catch up (they were
         # counted as nine misses before, so three such pauses in a second stopped a trial).
@@ -204,17 +222,18 @@ def test_one_stall_of_the_machine_is_one_deadline_miss_and_the_schedule_re_ancho
 
 
 def test_a_loop_that_cannot_keep_2_ms_is_stopped_by_the_deadline_budget_within_a_tenth_of_a_second():
-    worker, trips, socks = _paced_worker(budget=25)
+    worker, trips, clock, socks = _paced_worker(budget=25)
     try:
-        deadline = time.perf_counter()
-        start = time.perf_counter()
-        while not trips and time.perf_counter() - start < 1.0:
-            time.sleep(0.0026)  # every tick takes longer than its period
+        deadline = clock()
+        start = clock()
+        while not trips and clock() - start < 1.0:
+            clock.t += 0.0026  # every tick takes longer than its period
             deadline = worker._pace(deadline)
         assert trips, "the budget never stopped the loop"
         assert trips[0][0] == "deadline_budget", trips
         assert "26 deadline misses in 1 s (budget 25)" in trips[0][1]
         assert worker.deadline_misses == 26  # one a tick: the budget is met in 26 ticks (~0.07 s)
+        assert clock() - start < 0.1
     finally:
         for s in socks:
             s.close()
