@@ -1,4 +1,4 @@
-"""What the protocol server needs from the control process, and its implementation on Order 3's
+"""What the protocol server needs from the control process, and its implementation on the
 supervisor. The server never imports pybullet or torch: it sends typed messages.
 
 A :class:`TrialRunner` starts one trial at a time and reports every trial's end through the

@@ -1,4 +1,4 @@
-"""The audit log is hash-chained and append-only in the database itself (issue 15): raw SQL cannot
+"""The audit log is hash-chained and append-only in the database itself: raw SQL cannot
 change or remove a row while the triggers stand, and a change made without them is found by
 ``comanip audit verify``."""
 

@@ -1,4 +1,4 @@
-"""``comanip bench server`` (issue 15): many clients against two sites on one database. The suite
+"""``comanip bench server``: many clients against two sites on one database. The suite
 runs a short one on SQLite; the PostgreSQL run is the slow twin (the full 50 clients x 60 s is a
 measurement, reported in the notes, not a test)."""
 

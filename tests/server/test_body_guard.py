@@ -1,4 +1,4 @@
-"""Request bodies (issue 15): lone surrogates and NaN/Infinity gave 500 (login and E-STOP among
+"""Request bodies: lone surrogates and NaN/Infinity gave 500 (login and E-STOP among
 them), and there was no size limit (100 MB bodies were accepted and echoed back)."""
 
 from __future__ import annotations

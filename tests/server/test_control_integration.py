@@ -1,4 +1,4 @@
-"""The server drives the real control process (Order 3's supervisor and worker, the sim lab)."""
+"""The server drives the real control process (its supervisor and worker, the sim lab)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The data directory (issue 15): the SQLite database (password hashes, demographics, consent)
+"""The data directory: the SQLite database (password hashes, demographics, consent)
 was 0644 in a 0755 directory; the generated admin password also went to the server's log; a
 second ``comanip serve`` on the same directory marked the first one's running trial aborted."""
 

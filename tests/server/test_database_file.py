@@ -1,4 +1,4 @@
-"""A SQLite file deleted or replaced under the running server (issue Order 17): writes went on
+"""A SQLite file deleted or replaced under the running server: writes went on
 answering 201 into the unlinked file, and the next start found the database empty (9
 participants, then 0). Now every request after the change is refused 503, saying why."""
 

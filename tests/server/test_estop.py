@@ -1,6 +1,6 @@
 """The E-STOP route: whatever it is sent it stops; who may press it and how often; who pressed it.
 
-Each defect of the outside test (issue 15) is reproduced here: a 500+ character reason, an empty
+Each defect of the outside test is reproduced here: a 500+ character reason, an empty
 body, a non-JSON content type and a NaN were refused (422/500) and the trial kept running;
 anyone could press it at 300/s with one audit row each; ``X-Forwarded-For`` spoofed the caller.
 """

@@ -1,4 +1,4 @@
-"""The E-STOP path that nothing on the server can slow (issue Order 17): its own listener, a
+"""The E-STOP path that nothing on the server can slow: its own listener, a
 latch on disk, an audit that waits for the database instead of the press, and only the
 console's own pages among browser pages.
 

@@ -1,4 +1,4 @@
-"""Exports with explicit schemas (issue 15): the same columns in CSV, Parquet and JSON whatever the
+"""Exports with explicit schemas: the same columns in CSV, Parquet and JSON whatever the
 rows, units in the names, each metric once, times with their offset, trial files relative."""
 
 from __future__ import annotations

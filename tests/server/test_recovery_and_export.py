@@ -99,7 +99,7 @@ def test_the_database_object_migrates_on_open(tmp_path: Path):
 
 
 def test_a_trial_left_running_by_a_stopped_server_gets_its_checksum_at_recovery(tmp_path: Path, db_url: str):
-    """Its checksum was null after crash recovery (issue 15)."""
+    """Its checksum was null after crash recovery."""
     import hashlib
 
     from server.models import TrialAttempt

@@ -1,4 +1,4 @@
-"""The runner's races (issue Order 17): a start before the control process is ready, and an
+"""The runner's races: a start before the control process is ready, and an
 error that answers another message while a start is awaited.
 
 Reproduced first: a start sent before the worker was configured was refused by it ("start_trial:

@@ -1,4 +1,4 @@
-"""Sign-in (issue 15): no throttling (21.6 guesses/s; the right password accepted after 494
+"""Sign-in: no throttling (21.6 guesses/s; the right password accepted after 494
 failures); usernames leaked by timing (an unknown one was not hashed); scrypt at N=2^14; the
 cookie lacked ``Secure`` over TLS; a page on another port of the same host could write with the
 operator's cookie."""

@@ -1,4 +1,4 @@
-"""One server per site on a shared database (issue Order 17): two servers with the same site
+"""One server per site on a shared database: two servers with the same site
 name (both default to ``main``, different data directories) ran side by side, and the second's
 start-up marked the first's live trial aborted, then started its own trial."""
 

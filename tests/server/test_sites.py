@@ -1,4 +1,4 @@
-"""Several sites on one database (issue 15): a site is a named server (``COMANIP_SITE``); its
+"""Several sites on one database: a site is a named server (``COMANIP_SITE``); its
 running-trial rule, its recovery and its E-STOP latch are its own."""
 
 from __future__ import annotations

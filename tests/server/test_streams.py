@@ -1,4 +1,4 @@
-"""Live streams that cannot hurt the server (issue Order 17): no database connection held by a
+"""Live streams that cannot hurt the server: no database connection held by a
 stream, caps per operator and per participant link, a revoked link's streams ended at once.
 
 Reproduced first: 31 streams on one participant's link held the pool's 30 connections, and every

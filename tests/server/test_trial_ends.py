@@ -1,4 +1,4 @@
-"""A trial's end is stored by a path that cannot be lost (issue 15): on PostgreSQL a 500-character
+"""A trial's end is stored by a path that cannot be lost: on PostgreSQL a 500-character
 stop reason overflowed its column once "stopped: " was prefixed, and any failed write at a trial's
 end left the attempt "running" for good, every later start refused."""
 

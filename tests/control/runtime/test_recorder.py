@@ -57,7 +57,7 @@ def test_flush_interval_is_at_most_one_second(tmp_path):
 
 
 def test_a_file_is_valid_before_its_first_sample(tmp_path):
-    """A worker killed in its first half second left a 0-byte trial file (issue 15)."""
+    """A worker killed in its first half second left a 0-byte trial file."""
     path = tmp_path / "first.arrows"
     rec = TrialRecorder(path, {"trial_id": "first"})
     trial = load_trial(path)  # nothing recorded, nothing closed
@@ -68,7 +68,7 @@ def test_a_file_is_valid_before_its_first_sample(tmp_path):
 
 def test_faster_than_real_time_a_crash_loses_at_most_the_flush_interval_of_trial_time(tmp_path):
     """In fast mode the wall-time flush left up to ~1.2 s of the trial unwritten at a SIGKILL
-    (real time: 0.06-0.31 s); trial time now flushes as well (issue 15)."""
+    (real time: 0.06-0.31 s); trial time now flushes as well."""
     path = tmp_path / "fast.arrows"
     rec = TrialRecorder(path, {"trial_id": "fast"}, flush_interval_s=0.25)
     last = 0.0

@@ -1,4 +1,4 @@
-"""The worker's command channel cannot be made deaf (issue 15): an integer of 5,000 digits, JSON
+"""The worker's command channel cannot be made deaf: an integer of 5,000 digits, JSON
 nested 1,200 deep or a line of 5 MB each killed its reader thread, after which it ignored stop
 and E-STOP and outlived its server. Each is now an error reply, and the E-STOP still works."""
 
