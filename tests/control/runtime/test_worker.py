@@ -284,13 +284,13 @@ def test_how_a_trial_ends_is_typed_where_the_stop_is_asked_and_an_abort_is_never
             assert worker.run is not None
             return worker.run
 
-        run = start("A")
+        start("A")
         worker.handle(m.StopTrial(reason="operator", completed=True), None)
         assert worker._check_end() == ("completed", "operator")
         worker.handle(m.EStop(reason="pedal"), None)
         worker.handle(m.StopTrial(reason="operator"), None)
         assert worker._check_end() == ("aborted", "e-stop: pedal")
-        worker._finish(*worker._check_end())
+        worker._finish("aborted", "e-stop: pedal")
         assert worker.run is None
 
         run = start("B")
@@ -298,7 +298,7 @@ def test_how_a_trial_ends_is_typed_where_the_stop_is_asked_and_an_abort_is_never
         run.stop("device: rosbridge is gone", "aborted", first=True)
         worker.stop_signal("SIGTERM")
         assert worker._check_end() == ("aborted", "device: the left F/T sensor is silent")
-        worker._finish(*worker._check_end())
+        worker._finish("aborted", "device: the left F/T sensor is silent")
 
         worker.shutdown = False
         start("C")
@@ -307,7 +307,12 @@ def test_how_a_trial_ends_is_typed_where_the_stop_is_asked_and_an_abort_is_never
         # The server's end goes: the loop finds it at its next turn and aborts the trial.
         ended: list[tuple[str, str]] = []
         finish = worker._finish
-        worker._finish = lambda outcome, reason: (ended.append((outcome, reason)), finish(outcome, reason))  # type: ignore[method-assign]
+
+        def finish_and_note(outcome: m.Outcome, reason: str) -> None:
+            ended.append((outcome, reason))
+            finish(outcome, reason)
+
+        worker._finish = finish_and_note  # type: ignore[method-assign]
         server_end.close()
         assert worker.channel.closed.wait(5.0)  # the worker's reader has seen it
         worker.serve()
