@@ -7,27 +7,23 @@ Run one from the shell::
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from control.backends.sim.backend import SimBackend
+from control.backends.sim.backend import SimBackend, sim_result
 from control.backends.sim.lab import SimLab
-from control.completion import average_speeds, completion_window
 from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
-from control.geometry import yaws_of_quats
 from control.humans.follower import HumanFollower
 from control.humans.instructions import UNINSTRUCTED, Reading
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
 from control.pipeline import FollowerPipeline
+from control.results import TrialResult
 from control.safety import SafetyConfig, SafetyLayer
-from control.tasks import Task, dyad_pivot_x_m, make_task
-from control.types import FloatArray
+from control.tasks import dyad_pivot_x_m, make_task
 from control.validate import choice
 from control.validate import seed as validate_seed
 
@@ -35,44 +31,6 @@ FOLLOWERS = ("human", "robot")
 SAFETY_STOP_GRACE_S = 1.0
 # One person model meets every partner: what a participant learned in practice arrives in its
 # parameters' learned fields (control/humans/adaptation.py), never as a strategy per controller.
-
-
-@dataclass
-class TrialResult:
-    """What one trial produced. ``trajectory`` columns: t, x, y, theta_z (motion capture)."""
-
-    task: Task
-    status: str
-    sim_time_s: float
-    done_time_s: float | None
-    completion_time_s: float | None
-    final_position_error_m: float
-    final_angle_error_rad: float
-    avg_lateral_velocity_mps: float
-    avg_angular_velocity_radps: float
-    samples: dict[str, int]
-    leader_corrections: int
-    follower_modes: list[tuple[float, str]]
-    trajectory: FloatArray = field(repr=False)
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "task": self.task.kind,
-            "direction": self.task.direction,
-            "status": self.status,
-            "completion_time_s": self.completion_time_s,
-            "done_time_s": self.done_time_s,
-            "sim_time_s": self.sim_time_s,
-            "final_position_error_m": self.final_position_error_m,
-            "final_angle_error_rad": self.final_angle_error_rad,
-            "avg_lateral_velocity_mps": self.avg_lateral_velocity_mps,
-            "avg_angular_velocity_radps": self.avg_angular_velocity_radps,
-            "leader_corrections": self.leader_corrections,
-            "follower_mode_changes": [{"t": round(t, 3), "mode": m} for t, m in self.follower_modes],
-            "samples": self.samples,
-            **self.extra,
-        }
 
 
 def trial_streams(seed: int) -> list[np.random.Generator]:
@@ -183,54 +141,4 @@ def run_sim_trial(
     if capture is not None:
         capture["mocap"] = list(lab.channels.mocap)
         capture["ft"] = {k: list(v) for k, v in lab.channels.ft.items()}
-    return _result(the_task, lab, human, follower_modes, extra)
-
-
-def pose_summary(task: Task, t: FloatArray, xyz: FloatArray, quats: FloatArray) -> dict[str, Any]:
-    """What a trial's motion-capture poses say: completion time, final errors (last pose against
-    the goal), average speeds, and the trajectory (t, x, y, theta_z). Shared by the simulated and
-    the hardware paths, so their numbers mean the same."""
-    yaw = np.unwrap(yaws_of_quats(quats))
-    main = xyz[:, 1] if task.kind == "translation" else yaw if task.kind == "rotation" else xyz[:, 0]
-    window = completion_window(t, main)
-    v_lat, w_avg = average_speeds(t, xyz[:, 0], xyz[:, 1], yaw, window)
-    goal = task.goal
-    final_yaw = float(yaw[-1]) if len(yaw) else math.nan
-    return {
-        "completion_time_s": None if window is None else window.completion_time_s,
-        "final_position_error_m": math.hypot(float(xyz[-1, 0]) - goal[0], float(xyz[-1, 1]) - goal[1]) if len(xyz) else math.nan,
-        "final_angle_error_rad": abs((final_yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi),
-        "avg_lateral_velocity_mps": v_lat,
-        "avg_angular_velocity_radps": w_avg,
-        "trajectory": np.column_stack([t, xyz[:, 0], xyz[:, 1], yaw]),
-    }
-
-
-def _result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[float, str]], extra: dict[str, Any]) -> TrialResult:
-    poses = lab.channels.mocap
-    t = np.array([p.t for p in poses])
-    xyz = np.array([p.position_m for p in poses])
-    quats = np.array([p.quaternion_xyzw for p in poses])
-    summary = pose_summary(task, t, xyz, quats)
-    board = lab.board_state
-    goal = task.goal
-    p = leader.params
-    extra = {**extra, "leader_experience": leader.experience(), "leader_learned": {"cue_gain": p.cue_gain, "pace": p.pace, "firmness": p.firmness}}
-    pos_err = math.hypot(board.position[0] - goal[0], board.position[1] - goal[1])
-    ang_err = abs((board.yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi)
-    return TrialResult(
-        task=task,
-        status="completed" if leader.done else "aborted" if "abort_reason" in extra else "timeout",
-        sim_time_s=lab.t,
-        done_time_s=leader.done_t,
-        completion_time_s=summary["completion_time_s"],
-        final_position_error_m=pos_err,
-        final_angle_error_rad=ang_err,
-        avg_lateral_velocity_mps=summary["avg_lateral_velocity_mps"],
-        avg_angular_velocity_radps=summary["avg_angular_velocity_radps"],
-        samples=lab.channels.counts(),
-        leader_corrections=leader.corrections,
-        follower_modes=modes,
-        trajectory=summary["trajectory"],
-        extra=extra,
-    )
+    return sim_result(the_task, lab, human, follower_modes, extra)

@@ -111,6 +111,11 @@ class LabView:
                 segs = np.array([[[tail[0], tail[1], 0.005], [tip[0], tip[1], 0.005]], [[x - c * 0.6, y - s * 0.6, 0.005], [x + c * 0.6, y + s * 0.6, 0.005]]])
             self.task_nodes.append(scene.add_line_segments(f"/task/{name}", points=segs, colors=colour, thickness=0.03))
 
+    def due(self) -> bool:
+        """Whether the next :meth:`update` will be sent (it is rate-limited): the heavier parts
+        of the scene (the arms) are computed only then."""
+        return monotonic() - self._last >= self.period
+
     def update(
         self,
         board_position: FloatArray,

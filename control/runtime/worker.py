@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from control.backends.base import Backend
 from control.backends.sim.backend import SimBackend
 from control.backends.sim.dyad import DyadBackend
 from control.config import LabConfig
@@ -104,7 +105,6 @@ class EStopHeld(ValueError):
         self.press_ids = press_ids
 
 
-HARDWARE_DT_S = 0.002  # the 500 Hz loop on hardware
 # Put on the loop's inbox by the stop line's reader thread: wakes a loop that waits between trials
 # for the press it has just latched.
 WAKE = object()
@@ -119,7 +119,7 @@ class TrialRun:
     """One trial inside the worker."""
 
     spec: m.StartTrial
-    backend: Any  # SimBackend, DyadBackend or HardwareBackend
+    backend: Backend
     pipeline: FollowerPipeline
     recorder: TrialRecorder
     leader: Any
@@ -130,12 +130,10 @@ class TrialRun:
     stop_reason: str | None = None
     stop_outcome: m.Outcome = "stopped"
     last_mode: str = ""
-    last_seq: dict[str, int] = field(default_factory=dict)
     events_sent: int = 0
     # The console plots the board's twist and the partner's wrench whatever the controller: a
     # controller without an estimator of its own (the admittance stand-in) gets one for telemetry.
     telemetry_estimator: Estimator | None = None
-    t0: float = 0.0  # the hardware clock at the trial's start
     # Where a simulated trial's CPU went (the loop thread's CPU seconds, time.thread_time: ~0.9 us
     # a call, four a tick): reported with its end as ``result["cpu_s"]`` (``bench study`` splits
     # by it). A hardware trial reports no split, and its 500 Hz loop reads no CPU clock.
@@ -159,7 +157,7 @@ class TrialRun:
         layer), ``people`` (the simulated humans), ``physics`` (the lab's step without them),
         ``recorder``, ``telemetry``, and ``process`` (the whole process, its threads included:
         the recorder's writer, the channel)."""
-        people = float(getattr(self.backend, "people_s", 0.0))
+        people = float(self.backend.people_s)
         return {
             "process": time.process_time() - self.cpu0,
             "controller": self.controller_s,
@@ -169,20 +167,13 @@ class TrialRun:
             "telemetry": self.telemetry_s,
         }
 
-    @property
-    def sim(self) -> Any:
-        """The simulated lab, or ``None`` on hardware."""
-        return getattr(self.backend, "lab", None)
-
     def now(self) -> float:
-        """Trial time: the simulation's clock, or the hardware clock since the start."""
-        sim = self.sim
-        return float(sim.t) if sim is not None else float(self.backend.clock() - self.t0)
+        """Trial time (the backend's: the simulation's clock, or the hardware's since the start)."""
+        return self.backend.trial_time()
 
     @property
     def dt(self) -> float:
-        sim = self.sim
-        return float(sim.dt) if sim is not None else HARDWARE_DT_S
+        return self.backend.dt
 
 
 class ControlWorker:
@@ -302,8 +293,7 @@ class ControlWorker:
         if self.run is not None:
             self.run.pipeline.safety.estop(self.run.now(), msg.reason)
             self.run.stop(f"e-stop: {msg.reason}", "aborted")
-            if self.run.sim is None:
-                self._hold(self.run.backend)  # this instant, not at the next tick
+            self._hold(self.run.backend)  # this instant, not at the next tick
         elif self.hardware is not None:
             self._hold(self.hardware)  # between trials too: arms in position hold, base at zero
 
@@ -314,9 +304,10 @@ class ControlWorker:
         if self.run is not None:
             self.run.stop(f"the control process was told to stop ({name})", "stopped", first=True)
 
-    def _hold(self, backend: Any) -> None:
-        """Hardware: arms in position hold, the base at zero; a device that cannot be reached is
-        reported, and the robot's own timeouts hold it."""
+    def _hold(self, backend: Backend) -> None:
+        """Arms in position hold, the base at zero, this instant (a simulated robot stops at the
+        loop's next step); a device that cannot be reached is reported, and the robot's own
+        timeouts hold it."""
         try:
             backend.hold()
         except ComanipError as exc:
@@ -394,7 +385,6 @@ class ControlWorker:
             leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, instructions=reading)
         backend.leader = leader
         backend.people_clock = time.thread_time  # the people's share of the trial's CPU split
-        points = backend.sensor_points_b if dyad else backend.lab.sensor_points_b
         metadata = {
             "controller": "human" if dyad else cfg.controller,
             "follower": "human-sighted" if dyad and spec.sighted else "human-blind" if dyad else "robot",
@@ -406,7 +396,7 @@ class ControlWorker:
             "dt_s": dt,
         }
         # A dyad's "controller" is the passive one: the robot is not there; the human follower acts.
-        self._open_run(spec, task, backend, "passive" if dyad else cfg.controller, leader, points, metadata)
+        self._open_run(spec, task, backend, "passive" if dyad else cfg.controller, leader, metadata)
 
     def _start_hardware(self, spec: m.StartTrial, task: Any) -> None:
         """A trial on the lab's hardware: a real person leads; the trial ends when the operator
@@ -423,7 +413,7 @@ class ControlWorker:
             "realtime": True,
             "leader": "participant",
             "follower": "robot",
-            "dt_s": HARDWARE_DT_S,
+            "dt_s": backend.dt,
             "raw_device_channels": True,
         }
         backend.prepare(
@@ -438,9 +428,9 @@ class ControlWorker:
             }
         )
         backend.drain()  # what arrived before the trial is not the trial's
-        self._open_run(spec, task, backend, cfg.controller, None, backend.sensor_positions_b, metadata, t0=backend.clock())
+        self._open_run(spec, task, backend, cfg.controller, None, metadata)
 
-    def _open_run(self, spec: m.StartTrial, task: Any, backend: Any, controller: str, leader: Any, sensor_points_b: dict[str, Any], metadata: dict[str, Any], t0: float = 0.0) -> None:
+    def _open_run(self, spec: m.StartTrial, task: Any, backend: Backend, controller: str, leader: Any, metadata: dict[str, Any]) -> None:
         """The trial's pipeline, recorder and state (its file's metadata: the trial's description,
         ``metadata``, and where the recorded F/T sensors hold the board); tell the server."""
         cfg, lab = self.config, self.lab
@@ -457,7 +447,7 @@ class ControlWorker:
             "start_pose": task.start,
             "goal_pose": task.goal,
             **metadata,
-            "sensor_points_b": {name: [float(v) for v in p] for name, p in sensor_points_b.items()},
+            "sensor_points_b": {name: [float(v) for v in p] for name, p in backend.recorded_sensor_points_b.items()},
             "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
             **spec.metadata,
         }
@@ -465,20 +455,15 @@ class ControlWorker:
         recorder = TrialRecorder(path, metadata, cfg.flush_interval_s)
         own = getattr(pipeline.controller, "estimator", None)
         watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
-        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher, t0=t0)
-        if self.run.sim is not None:
+        backend.start_trial_clock()
+        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher)
+        if backend.splits_cpu:
             self.run.cpu_clock = time.thread_time
         self.deadline_misses = 0
         self.misses_window.clear()
         self.state = "running"
-        if self.view is not None and self.run.sim is not None:
-            self.view.show_task(task)
-            if not self.view.mesh_nodes:
-                # Baxter's meshes, read once (about half a second) before the loop's first tick.
-                try:
-                    self.view.set_robot_meshes(self.run.sim.visual_parts())
-                except Exception as exc:  # the view is a view: the trial runs without them
-                    print(f"3D view: Baxter's meshes could not be read ({exc}); drawn as lines", file=sys.stderr, flush=True)
+        if self.view is not None:
+            backend.attach_view(self.view, task)
         self.channel.send(m.TrialStarted(trial_id=spec.trial_id, path=str(path)))
         self.send_state()
 
@@ -508,8 +493,7 @@ class ControlWorker:
         except ComanipError as exc:
             run.pipeline.safety.trip(run.now(), "device", str(exc))
             run.stop(f"device: {exc}", "aborted", first=True)
-            if run.sim is None:
-                self._hold(backend)
+            self._hold(backend)
             return
         t_rec = time.perf_counter()
         t_rec_cpu = clock()
@@ -531,26 +515,8 @@ class ControlWorker:
 
     def _record(self, run: TrialRun, obs: Observation, command: Command, sent: Command) -> None:
         rec = run.recorder
-        if run.sim is None:
-            # Hardware: every F/T and motion-capture sample at its device's own rate, and every
-            # joint command sent (mode 3 torques, or mode 1 hold angles).
-            for channel, samples in run.backend.drain().items():
-                for sample in samples:
-                    if channel == "mocap":
-                        rec.record("mocap", sample.t, np.concatenate([sample.position_m, sample.quaternion_xyzw]), sample.seq)
-                    else:
-                        rec.record(channel, sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq)
-            sent_joints = run.backend.last_joint_command
-            if sent_joints is not None:
-                rec.record("joint_cmd", obs.t, sent_joints[1], sent_joints[0])
-        else:
-            for name, sample in obs.ft.items():
-                if run.last_seq.get(name) != sample.seq:
-                    run.last_seq[name] = sample.seq
-                    rec.record(f"ft_{name}", sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq)
-            if obs.pose is not None and run.last_seq.get("mocap") != obs.pose.seq:
-                run.last_seq["mocap"] = obs.pose.seq
-                rec.record("mocap", obs.pose.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq)
+        for channel, t, values, seq in run.backend.samples(obs):  # the devices, at their own rates
+            rec.record(channel, t, values, seq)
         if obs.joints is not None:
             j = obs.joints
             rec.record("joints", j.t, np.concatenate([j.q_rad, j.qd_radps, j.tau_nm]), self.ticks)
@@ -581,19 +547,8 @@ class ControlWorker:
     def _telemetry(self, run: TrialRun, obs: Observation, sent: Command) -> None:
         assert self.config is not None
         now = time.monotonic()
-        lab = run.sim
-        if self.view is not None and lab is not None:
-            hands = lab.board_state.points_world(run.leader.points_b)
-            due = now - self.view._last >= self.view.period
-            meshes = bool(self.view.mesh_nodes)
-            self.view.update(
-                lab.board_state.position,
-                np.asarray(lab.board_quat),
-                lab.base_pose,
-                hands,
-                lab.arm_polyline() if due and not meshes else None,
-                link_frames=lab.link_frames(self.view.mesh_carriers) if due and meshes else None,
-            )
+        if self.view is not None:
+            run.backend.draw(self.view, run.leader)
         if now - self._last_telemetry < 1.0 / self.config.telemetry_hz:
             return
         self._last_telemetry = now
@@ -635,18 +590,18 @@ class ControlWorker:
     def _finish(self, outcome: m.Outcome, reason: str) -> None:
         run = self.run
         assert run is not None
-        lab = run.sim
-        rec = run.recorder
+        backend, rec = run.backend, run.recorder
         end_t = run.now()
         devices: dict[str, Any] = {}
-        if lab is None:  # hardware: hold the robot still; the devices stay connected for the next trial
-            with contextlib.suppress(Exception):
-                devices = run.backend.status()  # before the hold: the gaps are the trial's
-            self._hold(run.backend)
-            held = run.backend.last_joint_command
-            if held is not None:
-                rec.record("joint_cmd", run.backend.clock(), held[1], held[0])
-            run.backend.end_trial()
+        try:
+            devices = backend.status()  # before the hold: the gaps are the trial's
+        except Exception as exc:  # a report, not the stop: the robot is held next all the same
+            devices = {"error": f"the devices' status could not be read: {exc}"}
+        self._hold(backend)  # the robot still (on hardware; the simulated one has stopped)
+        held = backend.last_joint_command
+        if held is not None:
+            rec.record("joint_cmd", backend.clock(), held[1], held[0])
+        backend.end_trial()  # hardware: the devices stay connected for the next trial; a lab is torn down
         rec.record("mode", end_t, (), text=f"end:{outcome}")
         checksum: str | None
         try:
@@ -657,19 +612,18 @@ class ControlWorker:
                 reason = f"the trial file could not be written ({exc}); it ended {outcome}: {reason}"
             outcome = "aborted"
         gc.unfreeze()  # what the trial froze can be collected again once it is garbage
-        if lab is not None:
-            run.backend.disconnect()
-        from control.trial import _result
-
-        dyad = isinstance(run.backend, DyadBackend)
+        dyad = run.spec.follower == "human"
         extra: dict[str, Any] = {"controller": "human" if dyad else self.config.controller if self.config else None}
         if outcome == "aborted":
             extra["abort_reason"] = reason
         result: dict[str, Any] = {}
-        with contextlib.suppress(Exception):
-            if isinstance(run.leader, HumanLeader) and lab is not None:
-                result = _result(run.leader.task, lab, run.leader, run.pipeline.mode_timeline, extra).to_json()
-                result["cpu_s"] = run.cpu_split()
+        try:
+            result = backend.result(run.leader, run.pipeline.mode_timeline, extra)
+        except Exception as exc:  # the trial and its file stand; its metrics are said to be missing, and why
+            print(f"trial {run.spec.trial_id}: its result could not be computed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            reason = f"{reason} (its result could not be computed: {type(exc).__name__}: {exc})"
+        if result and backend.splits_cpu:
+            result["cpu_s"] = run.cpu_split()
         self.channel.send(
             m.TrialEnded(
                 trial_id=run.spec.trial_id,

@@ -128,7 +128,7 @@ class FakeControl:
 class Lab:
     """An app on a database, its fake control process and an operator client."""
 
-    def __init__(self, tmp_path: Path, url: str, studies: dict[str, str] | None = None, *, site: str = "main", estop_listener: bool = False) -> None:
+    def __init__(self, tmp_path: Path, url: str, studies: dict[str, str] | None = None, *, site: str = "main", estop_listener: bool = False, **settings: Any) -> None:
         studies_dir = None
         if studies:
             studies_dir = tmp_path / "studies"
@@ -146,6 +146,7 @@ class Lab:
             # The E-STOP listener is a process of its own (server/estop_process.py, about half a
             # second to start): the tests that press it ask for it (the estop_lab fixture).
             estop_listener=estop_listener,
+            **settings,
         )
         self.control: FakeControl | None = None
 

@@ -7,6 +7,7 @@ anyone could press it at 300/s with one audit row each; ``X-Forwarded-For`` spoo
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -94,18 +95,27 @@ def test_forwarded_for_names_the_caller_only_behind_a_trusted_proxy(lab: Lab) ->
     assert caller_address("192.168.10.20", "not-an-ip", trusted) == "192.168.10.20"
 
 
-def test_a_flood_of_estops_still_stops_but_is_latched_and_audited_at_the_callers_rate(lab: Lab) -> None:
+def test_a_flood_of_estops_still_stops_but_is_latched_and_audited_at_the_callers_rate(tmp_path: Path, db_url: str) -> None:
+    # The rates per hour, not per second: however slowly this machine serves the 41 presses,
+    # they all fall in one window (the default is 10 per second per caller, 20 in total).
+    lab = Lab(tmp_path, db_url, estop_rate="10/hour", estop_rate_total="20/hour")
+    try:
+        _flood(lab)
+    finally:
+        lab.close()
+
+
+def _flood(lab: Lab) -> None:
     assert lab.control is not None
     flood = TestClient(lab.app, client=LAB)
     codes = [flood.post("/api/control/estop", json={"reason": f"press {i}"}).status_code for i in range(40)]
-    assert codes[:10] == [200] * 10  # the default rate: 10 per second per caller
-    assert 429 in codes[10:]
+    assert codes == [200] * 10 + [429] * 30  # the caller's rate, then refused (and still stopped)
     limited = flood.post("/api/control/estop", json={"reason": "again"})
     if limited.status_code == 429:
         assert int(limited.headers["Retry-After"]) >= 1
         assert limited.json()["sent"] is True
     assert len(lab.control.estops) == 41  # every press told the robot to stop
-    assert len(audit_rows(lab)) <= 12  # the audit log holds the rate, not the flood
+    assert len(audit_rows(lab)) == 10  # the audit log holds the rate, not the flood
     other = TestClient(lab.app, client=("192.168.10.21", 50000))
     assert other.post("/api/control/estop", json={"reason": "another console"}).status_code == 200  # per caller
 

@@ -108,14 +108,14 @@ import time
 import tomllib
 import urllib.error
 import urllib.request
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from control.backends.base import Backend
+from control.backends.base import Backend, Sample
 from control.backends.hardware.arms import PERSON_TORQUE_CAP_NM, ArmSafetyConfig, ArmTorques
 from control.backends.hardware.cortex import CortexClient, board_markers
 from control.backends.hardware.mocap import MotionCapture, NatNetClient, board_pose_problem, parse_version
@@ -669,6 +669,23 @@ class HardwareBackend(Backend):
         return Observation(
             t=now, ft=ft, sensor_positions_b=self.sensor_positions_b, pose=pose, joints=joints, base_twist=self.last_twist, base_pose_world=base if base is not None else np.full(3, np.nan)
         )
+
+    @property
+    def recorded_sensor_points_b(self) -> dict[str, FloatArray]:
+        return self.sensor_positions_b
+
+    def samples(self, obs: Observation) -> Iterator[Sample]:
+        """Every F/T and motion-capture sample at its device's own rate, and the joint command
+        sent this tick (mode 3 torques, or mode 1 hold angles)."""
+        for channel, items in self.drain().items():
+            for sample in items:
+                if channel == "mocap":
+                    yield "mocap", sample.t, np.concatenate([sample.position_m, sample.quaternion_xyzw]), sample.seq
+                else:
+                    yield channel, sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq
+        sent = self.last_joint_command
+        if sent is not None:
+            yield "joint_cmd", obs.t, sent[1], sent[0]
 
     def drain(self) -> dict[str, list[Any]]:
         """Every F/T and motion-capture sample since the last call, at the devices' own rates

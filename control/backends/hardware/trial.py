@@ -7,7 +7,7 @@ in this process: the devices are connected, the trial is shown on the leader's t
 hardware TOML has one), the F/T boxes are biased at the resting load, and the 500 Hz loop runs
 until the leader's tablet says "done" (forwarded to the worker as the operator's "Trial done"
 is), the operator's Ctrl-C (or SIGTERM, SIGHUP), a fault, or the timeout. The result is computed from the trial file's
-motion capture with the same function as ``comanip sim trial`` (:func:`control.trial.pose_summary`).
+motion capture with the same function as ``comanip sim trial`` (:func:`control.results.pose_summary`).
 """
 
 from __future__ import annotations
@@ -24,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
+from control.results import pose_summary
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial
 from control.runtime.signals import stop_reason, stop_signals_as_interrupt
 from control.tasks import make_task
-from control.trial import pose_summary
 
 
 class _Events:

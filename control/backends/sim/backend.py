@@ -6,16 +6,116 @@ command within the wheels' limits, the arms hold their impedance, the physics st
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+import sys
+from collections.abc import Callable, Iterator
+from typing import Any
 
-from control.backends.base import Backend
+import numpy as np
+
+from control.backends.base import Backend, Sample
 from control.backends.sim.lab import SimLab
 from control.config import LabConfig
 from control.humans.leader import HumanLeader
-from control.types import Command, Observation
+from control.results import TrialResult, pose_summary
+from control.tasks import Task
+from control.types import Command, FloatArray, Observation
 
 
-class SimBackend(Backend):
+def sim_result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[float, str]], extra: dict[str, Any]) -> TrialResult:
+    """A simulated trial's result from the lab's own record of it (its motion capture in memory)
+    and the simulated leader."""
+    poses = lab.channels.mocap
+    t = np.array([p.t for p in poses])
+    xyz = np.array([p.position_m for p in poses])
+    quats = np.array([p.quaternion_xyzw for p in poses])
+    summary = pose_summary(task, t, xyz, quats)
+    board = lab.board_state
+    goal = task.goal
+    p = leader.params
+    extra = {**extra, "leader_experience": leader.experience(), "leader_learned": {"cue_gain": p.cue_gain, "pace": p.pace, "firmness": p.firmness}}
+    pos_err = math.hypot(board.position[0] - goal[0], board.position[1] - goal[1])
+    ang_err = abs((board.yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi)
+    return TrialResult(
+        task=task,
+        status="completed" if leader.done else "aborted" if "abort_reason" in extra else "timeout",
+        sim_time_s=lab.t,
+        done_time_s=leader.done_t,
+        completion_time_s=summary["completion_time_s"],
+        final_position_error_m=pos_err,
+        final_angle_error_rad=ang_err,
+        avg_lateral_velocity_mps=summary["avg_lateral_velocity_mps"],
+        avg_angular_velocity_radps=summary["avg_angular_velocity_radps"],
+        samples=lab.channels.counts(),
+        leader_corrections=leader.corrections,
+        follower_modes=modes,
+        trajectory=summary["trajectory"],
+        extra=extra,
+    )
+
+
+class SimulatedLab(Backend):
+    """What the pybullet lab's backends share over a trial's life: the simulation's own clock
+    and step, its sensors recorded as each produces a new sample, the result from the lab's own
+    record, the 3D view drawn from the world. One trial per backend: its end tears the world
+    down."""
+
+    splits_cpu = True
+    lab: SimLab
+    last_seq: dict[str, int]  # the newest recorded sample of each sensor (each is recorded once)
+
+    @property
+    def dt(self) -> float:  # type: ignore[override]
+        return float(self.lab.dt)
+
+    def start_trial_clock(self) -> None:
+        return None  # the simulation's clock starts at 0 with the world
+
+    def trial_time(self) -> float:
+        return float(self.lab.t)
+
+    def samples(self, obs: Observation) -> Iterator[Sample]:
+        last = self.last_seq
+        for name, sample in obs.ft.items():
+            if last.get(name) != sample.seq:
+                last[name] = sample.seq
+                yield f"ft_{name}", sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq
+        if obs.pose is not None and last.get("mocap") != obs.pose.seq:
+            last["mocap"] = obs.pose.seq
+            yield "mocap", obs.pose.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq
+
+    def end_trial(self) -> None:
+        self.disconnect()
+
+    def result(self, leader: Any, modes: list[tuple[float, str]], extra: dict[str, Any]) -> dict[str, Any]:
+        if not isinstance(leader, HumanLeader):
+            return {}  # an interactive leader: no simulated "done" to measure from
+        return sim_result(leader.task, self.lab, leader, modes, extra).to_json()
+
+    def attach_view(self, view: Any, task: Any) -> None:
+        view.show_task(task)
+        if not view.mesh_nodes:
+            # Baxter's meshes, read once (about half a second) before the loop's first tick.
+            try:
+                view.set_robot_meshes(self.lab.visual_parts())
+            except Exception as exc:  # the view is a view: the trial runs without them
+                print(f"3D view: Baxter's meshes could not be read ({exc}); drawn as lines", file=sys.stderr, flush=True)
+
+    def draw(self, view: Any, leader: Any) -> None:
+        lab = self.lab
+        due = view.due()
+        meshes = bool(view.mesh_nodes)
+        view.update(
+            lab.board_state.position,
+            np.asarray(lab.board_quat),
+            lab.base_pose,
+            lab.board_state.points_world(leader.points_b),
+            lab.arm_polyline() if due and not meshes else None,
+            link_frames=lab.link_frames(view.mesh_carriers) if due and meshes else None,
+        )
+
+
+class SimBackend(SimulatedLab):
     """Baxter in the pybullet lab with a simulated human leader at the other end.
 
     Args:
@@ -42,6 +142,11 @@ class SimBackend(Backend):
         # clock (the trial's CPU split); the in-process trials and benchmarks read none.
         self.people_clock: Callable[[], float] | None = None
         self.people_s = 0.0
+        self.last_seq = {}
+
+    @property
+    def recorded_sensor_points_b(self) -> dict[str, FloatArray]:
+        return dict(self.lab.sensor_points_b)  # Baxter's wrists
 
     def connect(self) -> None:
         self.lab.connect(self.start_pose)

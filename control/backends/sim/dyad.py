@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from control.backends.base import Backend
+from control.backends.sim.backend import SimulatedLab
 from control.backends.sim.lab import SimLab
 from control.config import LabConfig
 from control.humans.follower import HumanFollower
@@ -21,7 +21,7 @@ from control.humans.leader import HumanLeader
 from control.types import BaseTwist, Command, FloatArray, Observation
 
 
-class DyadBackend(Backend):
+class DyadBackend(SimulatedLab):
     def __init__(self, config: LabConfig, *, seed: int, start_pose: tuple[float, float, float]) -> None:
         self.config = config
         self.lab = SimLab(config, robot=False, seed=seed)
@@ -31,8 +31,13 @@ class DyadBackend(Backend):
         self.connected = False
         self.people_clock: Callable[[], float] | None = None  # as SimBackend's: the people's CPU share
         self.people_s = 0.0
+        self.last_seq: dict[str, int] = {}
         points = config.board.handle_points_b(-1)
         self.sensor_points_b: dict[str, FloatArray] = {"left": np.asarray(points[0], dtype=float), "right": np.asarray(points[1], dtype=float)}
+
+    @property
+    def recorded_sensor_points_b(self) -> dict[str, FloatArray]:
+        return self.sensor_points_b  # the leader's handles
 
     def connect(self) -> None:
         self.lab.connect(self.start_pose)

@@ -1,11 +1,15 @@
 """The control worker through the supervisor: real processes, real sockets."""
 
 import time
+from collections.abc import Iterator
 
+import numpy as np
 import pytest
 
+from control.backends.base import Backend, Sample
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial
+from control.types import BaseTwist, Command, Observation, PoseSample, WrenchSample
 from server.supervisor import Supervisor
 
 
@@ -317,6 +321,87 @@ def test_how_a_trial_ends_is_typed_where_the_stop_is_asked_and_an_abort_is_never
         assert worker.channel.closed.wait(5.0)  # the worker's reader has seen it
         worker.serve()
         assert ended == [("aborted", "server connection lost")]
+    finally:
+        server_end.close()
+        worker_end.close()
+
+
+class _FakeBackend(Backend):
+    """A backend of the test's, behind the contract alone (control/backends/base.py): no
+    pybullet, no sockets. Its board rests at the start; it counts every hold."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.holds = 0
+        self.sent: list[Command] = []
+        self.ended = False
+
+    @property
+    def recorded_sensor_points_b(self) -> dict[str, np.ndarray]:
+        return {"left": np.array([1.0, 0.2, 0.0]), "right": np.array([1.0, -0.2, 0.0])}
+
+    def connect(self) -> None:
+        return None
+
+    def disconnect(self) -> None:
+        return None
+
+    def trial_time(self) -> float:
+        return self.t
+
+    def read(self) -> Observation:
+        seq = round(self.t / self.dt)
+        ft = {side: WrenchSample(self.t, np.array([0.0, 0.0, -50.0]), np.zeros(3), seq) for side in ("left", "right")}
+        pose = PoseSample(self.t, np.array([0.0, 0.0, 0.8]), np.array([0.0, 0.0, 0.0, 1.0]), seq)
+        return Observation(self.t, ft, self.recorded_sensor_points_b, pose, None, BaseTwist(), np.zeros(3))
+
+    def send(self, command: Command) -> Command:
+        self.sent.append(command)
+        self.t += self.dt
+        return command
+
+    def samples(self, obs: Observation) -> Iterator[Sample]:
+        assert obs.pose is not None
+        yield "mocap", obs.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq
+
+    def hold(self) -> None:
+        self.holds += 1
+
+    def end_trial(self) -> None:
+        self.ended = True
+
+
+def test_the_loop_runs_a_trial_on_any_backend_through_the_contract_alone(tmp_path):
+    """The worker's loop asks a backend nothing beyond the contract: a fake one runs a trial,
+    an E-STOP holds it at once (not at the next tick), and its end holds, ends and records."""
+    import socket
+
+    from control.runtime.worker import ControlWorker, LineChannel
+    from control.tasks import make_task
+
+    server_end, worker_end = socket.socketpair()
+    worker = ControlWorker(LineChannel(worker_end))
+    try:
+        worker._configure(m.Configure(controller="passive", out_dir=str(tmp_path)))
+        backend = _FakeBackend()
+        spec = m.StartTrial(trial_id="FAKE", task="translation", direction="left", seed=1, timeout_s=1.0)
+        worker._open_run(spec, make_task("translation", "left", timeout_s=1.0), backend, "passive", None, {})
+        for _ in range(10):
+            worker.tick()
+        assert len(backend.sent) == 10
+        worker.handle(m.EStop(reason="pedal"), None)
+        assert backend.holds == 1  # at once, before the next tick
+        worker.tick()
+        assert backend.sent[-1].stop == "estop"
+        ended = worker._check_end()
+        assert ended == ("aborted", "e-stop: pedal")
+        worker._finish(*ended)
+        assert backend.holds == 2
+        assert backend.ended
+        trial = load_trial(tmp_path / "FAKE.arrows")
+        assert trial.counts()["mocap"] == 11
+        assert trial.metadata["sensor_points_b"]["left"] == [1.0, 0.2, 0.0]
+        assert [text for _, text in trial.texts["mode"]][-1] == "end:aborted"
     finally:
         server_end.close()
         worker_end.close()
