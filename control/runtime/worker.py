@@ -27,9 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from control.backends import make_backend
 from control.backends.base import Backend
-from control.backends.sim.backend import SimBackend
-from control.backends.sim.dyad import DyadBackend
 from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
@@ -320,7 +319,7 @@ class ControlWorker:
         if msg.backend == "hardware":
             if not msg.hardware_config:
                 raise ValueError("the hardware backend needs hardware_config (COMANIP_HARDWARE_CONFIG: the lab's hardware TOML)")
-            from control.backends.hardware.backend import HardwareBackend, load_hardware_config
+            from control.backends.hardware.backend import load_hardware_config
 
             wanted = (msg.hardware_config, msg.dry_run)
             if self.hardware is None or self._hardware_key != wanted:
@@ -328,7 +327,7 @@ class ControlWorker:
                     self.hardware.disconnect()
                     self.hardware = None
                 hw_config = load_hardware_config(msg.hardware_config)
-                hardware = HardwareBackend(hw_config, dry_run=msg.dry_run or None)
+                hardware: Any = make_backend("hardware", hw_config, dry_run=msg.dry_run or None)
                 if self.os_realtime and not hardware.dry_run:
                     # Before the devices start their threads: they inherit the scheduling.
                     hardware.realtime = request_realtime(hw_config.realtime)
@@ -372,7 +371,7 @@ class ControlWorker:
         dyad = spec.follower == "human"
         if dyad and spec.leader != "simulated":
             raise ValueError("a human-human trial needs the simulated leader")
-        backend: Any = (DyadBackend if dyad else SimBackend)(lab, seed=int(rng_sensors.integers(2**31)), start_pose=task.start)
+        backend: Any = make_backend("dyad" if dyad else "sim", lab, seed=int(rng_sensors.integers(2**31)), start_pose=task.start)
         backend.connect()
         dt = lab.physics.dt_s
         if spec.leader == "interactive":
