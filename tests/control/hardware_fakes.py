@@ -21,7 +21,22 @@ NETFT_XML = """<?xml version="1.0" encoding="utf-8"?>
 <netft><prodname>Fake Net F/T</prodname>{sel}<cfgcpf>{cpf}</cfgcpf><cfgcpt>{cpt}</cfgcpt><scfgfu>{fu}</scfgfu><scfgtu>{tu}</scfgtu><comrdtrate>{rate}</comrdtrate></netft>"""
 
 
-class FakeNetFT:
+class _SendGaps:
+    """The longest time a fake went without sending while it streamed (``largest_send_gap_s``):
+    a fake on a thread of a busy test process can be starved, and a test then tells that from
+    a fault of the control process."""
+
+    largest_send_gap_s = 0.0
+    _last_send: float | None = None
+
+    def _sent_now(self) -> None:
+        now = time.perf_counter()
+        if self._last_send is not None:
+            self.largest_send_gap_s = max(self.largest_send_gap_s, now - self._last_send)
+        self._last_send = now
+
+
+class FakeNetFT(_SendGaps):
     """Streams RDT records of a constant wrench (in counts) to whoever sends the start command.
 
     Faults to inject (by RDT sequence number): ``drop`` (never sent), ``swap`` (sent after the
@@ -138,6 +153,7 @@ class FakeNetFT:
                     held = packet
                     continue
                 self.sock.sendto(packet, self.client)
+                self._sent_now()
                 if held is not None:
                     self.sock.sendto(held, self.client)
                     held = None
@@ -206,7 +222,7 @@ def natnet_server_info(major: int, minor: int) -> bytes:
     return HEADER.pack(NAT_SERVERINFO, len(payload)) + payload
 
 
-class FakeNatNet:
+class FakeNatNet(_SendGaps):
     """Motive's command port: a NAT_CONNECT starts a stream of frames to the client (Y-up), with
     the board (rigid body 1) turning slowly about the vertical; ``skip`` frame numbers are never
     sent, ``untracked`` ones report the body untracked, ``garbage`` ones are sent malformed. Each
@@ -274,6 +290,7 @@ class FakeNatNet:
                     self.sock.sendto(one, self.client)
                 except OSError:
                     continue
+            self._sent_now()
             held.clear()
 
     def close(self) -> None:
