@@ -33,6 +33,7 @@ class Backend(ABC):
     people_s: float = 0.0
     # The joint command sent this tick, (Baxter's mode, 14 values), where there is one to record.
     last_joint_command: tuple[int, FloatArray] | None = None
+    _trial_t0: float = 0.0  # the clock at the trial's start (start_trial_clock)
 
     @abstractmethod
     def connect(self) -> None:
@@ -74,7 +75,7 @@ class Backend(ABC):
 
     def trial_time(self) -> float:
         """Seconds since the trial started."""
-        return self.clock() - getattr(self, "_trial_t0", 0.0)
+        return self.clock() - self._trial_t0
 
     def hold(self) -> None:
         """Stop the robot this instant: arms in position hold, the base at zero. A simulated

@@ -288,9 +288,7 @@ class TrialService:
         actor, reason = str(entry.get("by") or "estop"), str(entry.get("reason") or "")
         press_id = entry.get("press_id")
         if isinstance(press_id, str):
-            with self._presses_lock:
-                if len(self._latched_presses) < MAX_RELEASED_PRESSES:
-                    self._latched_presses.append(press_id)
+            self._keep_presses([press_id])
         after: dict[str, Any] = {"reason": reason, "error": error, "site": self.site, "via": via}
         if written:
             after["journal_id"] = entry.get("id")
@@ -301,13 +299,19 @@ class TrialService:
             with self.database.session() as db:
                 audit.record(db, actor, "control.estop", "control", None, None, after)
 
+    def _keep_presses(self, press_ids: list[str]) -> list[str]:
+        """Keep these presses for the next reset to release in the control worker (bounded);
+        returns those that were new."""
+        with self._presses_lock:
+            new = [p for p in press_ids if p not in self._latched_presses]
+            self._latched_presses.extend(new[: max(0, MAX_RELEASED_PRESSES - len(self._latched_presses))])
+        return new
+
     def _note_held_presses(self, press_ids: list[str], actor: str) -> None:
         """The control worker refused a start for presses it holds: any the server has not
         heard of (the listener's word lost, or a press over its rate limit, which it does not
         report) latch here now, and are audited, so that an operator's reset releases them."""
-        with self._presses_lock:
-            new = [p for p in press_ids if p not in self._latched_presses]
-            self._latched_presses.extend(new[: max(0, MAX_RELEASED_PRESSES - len(self._latched_presses))])
+        new = self._keep_presses(press_ids)
         if not new:
             return
         reason = f"{len(new)} press(es) held by the control process that the server had not been told of"

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import socket
 import struct
 import threading
@@ -21,13 +22,24 @@ NETFT_XML = """<?xml version="1.0" encoding="utf-8"?>
 <netft><prodname>Fake Net F/T</prodname>{sel}<cfgcpf>{cpf}</cfgcpf><cfgcpt>{cpt}</cfgcpt><scfgfu>{fu}</scfgfu><scfgtu>{tu}</scfgtu><comrdtrate>{rate}</comrdtrate></netft>"""
 
 
-class _SendGaps:
-    """The longest time a fake went without sending while it streamed (``largest_send_gap_s``):
-    a fake on a thread of a busy test process can be starved, and a test then tells that from
-    a fault of the control process."""
+# The fakes stand for devices on machines of their own, which the control process cannot starve:
+# where the OS permits it their streaming threads run at SCHED_FIFO above the control loop's 40
+# (a 2-core box running the suite would otherwise let the loop's real-time threads silence them).
+STREAM_PRIORITY = 45
+
+
+class _Device:
+    """What the fakes' streams share: their real-time scheduling, and the longest time a stream
+    went without sending (``largest_send_gap_s``, reported with a failure)."""
 
     largest_send_gap_s = 0.0
     _last_send: float | None = None
+
+    @staticmethod
+    def _stream_scheduling() -> None:
+        if hasattr(os, "sched_setscheduler"):
+            with contextlib.suppress(PermissionError, OSError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(STREAM_PRIORITY))
 
     def _sent_now(self) -> None:
         now = time.perf_counter()
@@ -36,7 +48,7 @@ class _SendGaps:
         self._last_send = now
 
 
-class FakeNetFT(_SendGaps):
+class FakeNetFT(_Device):
     """Streams RDT records of a constant wrench (in counts) to whoever sends the start command.
 
     Faults to inject (by RDT sequence number): ``drop`` (never sent), ``swap`` (sent after the
@@ -135,6 +147,7 @@ class FakeNetFT(_SendGaps):
                 self.streaming = False
 
     def _stream(self) -> None:
+        self._stream_scheduling()
         period = 1.0 / self.rate_hz
         held: bytes | None = None
         next_t = time.perf_counter()
@@ -222,7 +235,7 @@ def natnet_server_info(major: int, minor: int) -> bytes:
     return HEADER.pack(NAT_SERVERINFO, len(payload)) + payload
 
 
-class FakeNatNet(_SendGaps):
+class FakeNatNet(_Device):
     """Motive's command port: a NAT_CONNECT starts a stream of frames to the client (Y-up), with
     the board (rigid body 1) turning slowly about the vertical; ``skip`` frame numbers are never
     sent, ``untracked`` ones report the body untracked, ``garbage`` ones are sent malformed. Each
@@ -265,6 +278,7 @@ class FakeNatNet(_SendGaps):
                 self.keepalives += 1
 
     def _stream(self) -> None:
+        self._stream_scheduling()
         period = 1.0 / self.rate_hz
         next_t = time.perf_counter()
         held: list[bytes] = []

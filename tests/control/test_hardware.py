@@ -606,16 +606,6 @@ def _write_toml(path: Path, cfg: dict[str, Any], *, dry_run: bool = False) -> Pa
     return path
 
 
-def _xfail_if_the_fakes_were_starved(lab: Lab, reason: str) -> None:
-    """A stream that went silent because this test process did not run its fake (a busy 2-core
-    box: the fakes are threads here, beside the control process's real-time loop) is the
-    harness's failure, not the control process's: the safety layer was right to stop."""
-    starved = {"motion capture silent": lab.mocap.largest_send_gap_s, "F/T sensor": max(lab.left.largest_send_gap_s, lab.right.largest_send_gap_s)}
-    for words, gap in starved.items():
-        if words in reason and gap >= 0.05:
-            pytest.xfail(f"this machine starved the fake device ({gap * 1000:.0f} ms without sending): {reason}")
-
-
 def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_path: Path) -> None:
     from control.runtime import messages as m
     from control.runtime.recorder import load_trial
@@ -633,8 +623,8 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
         time.sleep(1.0)
         sup.stop_trial("the participant reached the goal", completed=True)
         ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 10.0)
-    _xfail_if_the_fakes_were_starved(lab, ended.reason)
-    assert ended.outcome == "completed", ended.reason
+    gaps = {"mocap": lab.mocap.largest_send_gap_s, "ft_left": lab.left.largest_send_gap_s, "ft_right": lab.right.largest_send_gap_s}
+    assert ended.outcome == "completed", (ended.reason, "the fakes' longest gaps without sending (s):", gaps)
     trial = load_trial(ended.path)
     assert trial.metadata["backend"] == "hardware"
     counts = trial.counts()
