@@ -6,6 +6,7 @@ comanip bench sim --seconds 20 --json
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import platform
 from pathlib import Path
@@ -20,6 +21,9 @@ from control.config import LabConfig
 from control.controllers import make_controller
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
+from control.pipeline import FollowerPipeline
+from control.runtime.loop import TrialLoop
+from control.safety import SafetyLayer
 from control.tasks import make_task
 from control.validate import positive
 
@@ -40,40 +44,39 @@ def bench_sim(seconds: float = 20.0, *, seed: int = 0, controller: str = "admitt
     dt = cfg.physics.dt_s
     rng = np.random.default_rng(seed)
     task = make_task("translation", "left", timeout_s=seconds + 1.0)
-    ctrl = make_controller(controller)
     t_setup = perf_counter()
     backend = SimBackend(cfg, seed=seed, start_pose=task.start)
     backend.connect()
     lab = backend.lab
     leader = HumanLeader(task, ParticipantParams.sample(rng), cfg.board, lab.height, rng, dt)
+    backend.leader = leader
+    backend.people_clock = perf_counter
+    pipeline = FollowerPipeline(make_controller(controller), SafetyLayer())
+    pipeline.reset()
+    # The trial loop as every trial runs it (control/runtime/loop.py), timed by part, for a fixed
+    # time: its end is not the leader's "done" (the leader is the backend's, not the loop's), nor
+    # a safety stop.
+    loop = TrialLoop(backend=backend, pipeline=pipeline, t_end=seconds - dt / 2, stop_grace_s=math.inf, cpu_clock=perf_counter)
     setup_s = perf_counter() - t_setup
     times = StepTimes()
     lab.times = times
-    steps = round(seconds / dt)
-    human_s = 0.0
-    controller_s = 0.0
     wall0, cpu0 = perf_counter(), process_time()
     try:
-        for _ in range(steps):
-            a = perf_counter()
-            command = ctrl.step(backend.read(), dt)
-            b = perf_counter()
-            hands = leader.step(lab.t, lab.board_state, lab.history)
-            c = perf_counter()
-            lab.step([hands], command.twist)
-            controller_s += b - a
-            human_s += c - b
+        loop.run()
     finally:
         wall = perf_counter() - wall0
         cpu = process_time() - cpu0
         backend.disconnect()
+    steps = loop.ticks
+    human_s = backend.people_s
+    controller_s = loop.controller_s
     per = 1e6 / steps
     split = {
         "physics": times.physics * per,
         "human_model": human_s * per,
         "sensors": times.sensors * per,
         "robot_arms_and_base": times.robot * per,
-        "controller": controller_s * per,
+        "controller": controller_s * per,  # the pipeline: the controller and the safety layer
     }
     split["other"] = max(0.0, wall * per - sum(split.values()))
     anchor = bare_pybullet_anchor(steps, cfg, seed=seed)

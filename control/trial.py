@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from control.backends.sim.backend import SimBackend, sim_result
-from control.backends.sim.lab import SimLab
+from control.backends import make_backend
+from control.backends.sim.backend import sim_result
 from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
@@ -22,13 +22,13 @@ from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
 from control.pipeline import FollowerPipeline
 from control.results import TrialResult
+from control.runtime.loop import TrialLoop
 from control.safety import SafetyConfig, SafetyLayer
 from control.tasks import dyad_pivot_x_m, make_task
 from control.validate import choice
 from control.validate import seed as validate_seed
 
 FOLLOWERS = ("human", "robot")
-SAFETY_STOP_GRACE_S = 1.0
 # One person model meets every partner: what a participant learned in practice arrives in its
 # parameters' learned fields (control/humans/adaptation.py), never as a strategy per controller.
 
@@ -104,39 +104,35 @@ def run_sim_trial(
     if follower == "robot":
         context = ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)
         pipeline = FollowerPipeline(make_controller(controller, context), SafetyLayer(safety))
-        backend = SimBackend(cfg, seed=sensor_seed, start_pose=the_task.start)
-        backend.connect()
-        lab = backend.lab
+        backend: Any = make_backend("sim", cfg, seed=sensor_seed, start_pose=the_task.start)
+    else:
+        # The robot is not there: the human follower acts, and the pipeline's controller is the
+        # passive one (as in the control worker's human-human trials).
+        pipeline = FollowerPipeline(make_controller("passive"), SafetyLayer(safety))
+        backend = make_backend("dyad", cfg, seed=sensor_seed, start_pose=the_task.start)
+    backend.connect()
+    lab = backend.lab
+    if follower == "robot":
         human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, instructions=instructions or UNINSTRUCTED)
-        backend.leader = human
-        pipeline.reset()
-        stopped_at: float | None = None
-        try:
-            while lab.t < the_task.timeout_s and not human.done:
-                backend.send(pipeline.tick(backend.read(), dt))
-                if pipeline.safety.stopped and stopped_at is None:
-                    stopped_at = lab.t
-                if stopped_at is not None and lab.t - stopped_at >= SAFETY_STOP_GRACE_S:
-                    break
-        finally:
-            backend.disconnect()
+    else:
+        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, partner_sighted=sighted)
+        partner = HumanFollower(fp, cfg.board, lab.height, rng_noise_f, dt, sighted=sighted, task=the_task)
+        backend.follower = partner
+    backend.leader = human
+    pipeline.reset()
+    loop = TrialLoop(backend=backend, pipeline=pipeline, leader=human, t_end=the_task.timeout_s)
+    try:
+        outcome, _ = loop.run()
+    finally:
+        backend.disconnect()
+    if follower == "robot":
         extra["controller"] = controller
         extra["mode_timeline"] = [{"t": round(t, 3), "mode": m} for t, m in pipeline.mode_timeline]
         extra["safety_events"] = [e.to_json() for e in pipeline.safety.events]
         follower_modes = pipeline.mode_timeline
-        if stopped_at is not None and not human.done:
+        if outcome == "aborted":
             extra["abort_reason"] = pipeline.safety.events[0].detail if pipeline.safety.events else "safety stop"
     else:
-        lab = SimLab(cfg, robot=False, seed=sensor_seed)
-        lab.connect(the_task.start)
-        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, partner_sighted=sighted)
-        partner = HumanFollower(fp, cfg.board, lab.height, rng_noise_f, dt, sighted=sighted, task=the_task)
-        try:
-            while lab.t < the_task.timeout_s and not human.done:
-                hands = [human.step(lab.t, lab.board_state, lab.history), partner.step(lab.t, lab.board_state, lab.history)]
-                lab.step(hands)
-        finally:
-            lab.disconnect()
         follower_modes = partner.mode_changes
     if capture is not None:
         capture["mocap"] = list(lab.channels.mocap)

@@ -30,6 +30,9 @@ class Backend(ABC):
     # Where a trial's CPU went can be split (the simulated people's steps counted apart,
     # ``people_s``): the simulated labs only; a hardware loop reads no CPU clock.
     splits_cpu: bool = False
+    # A robot is there to stop: a safety stop ends the trial (a human-human dyad has none, and its
+    # trial is not ended by the robot's limits).
+    has_robot: bool = True
     people_s: float = 0.0
     # The joint command sent this tick, (Baxter's mode, 14 values), where there is one to record.
     last_joint_command: tuple[int, FloatArray] | None = None

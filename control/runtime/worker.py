@@ -42,13 +42,14 @@ from control.humans.params import ParticipantParams
 from control.labconfig_io import load_lab_config
 from control.pipeline import FollowerPipeline
 from control.runtime import messages as m
+from control.runtime.loop import DeadlinePacer, TrialLoop, sleep_until
 from control.runtime.realtime import request as request_realtime
 from control.runtime.recorder import TrialRecorder
 from control.runtime.signals import on_stop_signals
 from control.runtime.stopline import PressLatch, StopLine
-from control.safety import SafetyLayer
+from control.safety import SafetyEvent, SafetyLayer
 from control.tasks import dyad_pivot_x_m, make_task
-from control.trial import SAFETY_STOP_GRACE_S, trial_streams
+from control.trial import trial_streams
 from control.types import Command, Observation
 
 
@@ -109,70 +110,14 @@ class EStopHeld(ValueError):
 WAKE = object()
 
 
-def _no_clock() -> float:
-    return 0.0
-
-
-@dataclass
-class TrialRun:
-    """One trial inside the worker."""
+@dataclass(kw_only=True)
+class TrialRun(TrialLoop):
+    """One trial inside the worker: the trial loop (:mod:`control.runtime.loop`) and the start
+    it came from."""
 
     spec: m.StartTrial
-    backend: Backend
-    pipeline: FollowerPipeline
-    recorder: TrialRecorder
-    leader: Any
-    t_end: float
+    recorder: TrialRecorder  # every trial of the worker's is recorded
     started_wall: float = field(default_factory=time.monotonic)
-    stopped_at: float | None = None
-    # A stop asked of the trial (its reason, and the outcome it ends with): see ``stop``.
-    stop_reason: str | None = None
-    stop_outcome: m.Outcome = "stopped"
-    last_mode: str = ""
-    events_sent: int = 0
-    # The console plots the board's twist and the partner's wrench whatever the controller: a
-    # controller without an estimator of its own (the admittance stand-in) gets one for telemetry.
-    telemetry_estimator: Estimator | None = None
-    # Where a simulated trial's CPU went (the loop thread's CPU seconds, time.thread_time: ~0.9 us
-    # a call, four a tick): reported with its end as ``result["cpu_s"]`` (``bench study`` splits
-    # by it). A hardware trial reports no split, and its 500 Hz loop reads no CPU clock.
-    cpu_clock: Callable[[], float] = _no_clock
-    controller_s: float = 0.0
-    send_s: float = 0.0
-    record_s: float = 0.0
-    telemetry_s: float = 0.0
-    cpu0: float = field(default_factory=time.process_time)
-
-    def stop(self, reason: str, outcome: m.Outcome, *, first: bool = False) -> None:
-        """End the trial at the loop's next check as ``outcome``, saying ``reason``. An abort is
-        never turned into a milder outcome by a stop that comes after it; ``first``: only when
-        no stop was asked yet (a cause that follows another is not the trial's)."""
-        if self.stop_reason is not None and (first or (self.stop_outcome == "aborted" and outcome != "aborted")):
-            return
-        self.stop_reason, self.stop_outcome = reason, outcome
-
-    def cpu_split(self) -> dict[str, float]:
-        """The trial's CPU by part: ``controller`` (the follower's controller and the safety
-        layer), ``people`` (the simulated humans), ``physics`` (the lab's step without them),
-        ``recorder``, ``telemetry``, and ``process`` (the whole process, its threads included:
-        the recorder's writer, the channel)."""
-        people = float(self.backend.people_s)
-        return {
-            "process": time.process_time() - self.cpu0,
-            "controller": self.controller_s,
-            "people": people,
-            "physics": max(0.0, self.send_s - people),
-            "recorder": self.record_s,
-            "telemetry": self.telemetry_s,
-        }
-
-    def now(self) -> float:
-        """Trial time (the backend's: the simulation's clock, or the hardware's since the start)."""
-        return self.backend.trial_time()
-
-    @property
-    def dt(self) -> float:
-        return self.backend.dt
 
 
 class ControlWorker:
@@ -206,7 +151,7 @@ class ControlWorker:
         self.presses = PressLatch()
         # The real-time pacing's clock and its sleep (tests give a clock of their own).
         self.pace_clock: Callable[[], float] = time.perf_counter
-        self.pace_sleep: Callable[[float], None] = _sleep_until
+        self.pace_sleep: Callable[[float], None] = sleep_until
 
     # -- messages -------------------------------------------------------------------------
     def send_state(self) -> None:
@@ -310,7 +255,10 @@ class ControlWorker:
         try:
             backend.hold()
         except ComanipError as exc:
-            self.channel.send(m.Error(message=f"hold: {exc} (Baxter's joint command timeout and the base's watchdog stop the robot)", about="hold"))
+            self._hold_failed(exc)
+
+    def _hold_failed(self, exc: ComanipError) -> None:
+        self.channel.send(m.Error(message=f"hold: {exc} (Baxter's joint command timeout and the base's watchdog stop the robot)", about="hold"))
 
     def _configure(self, msg: m.Configure) -> None:
         make_controller(msg.controller)  # validates the name
@@ -455,9 +403,18 @@ class ControlWorker:
         own = getattr(pipeline.controller, "estimator", None)
         watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
         backend.start_trial_clock()
-        self.run = TrialRun(spec=spec, backend=backend, pipeline=pipeline, recorder=recorder, leader=leader, t_end=task.timeout_s, telemetry_estimator=watcher)
-        if backend.splits_cpu:
-            self.run.cpu_clock = time.thread_time
+        self.run = TrialRun(
+            spec=spec,
+            backend=backend,
+            pipeline=pipeline,
+            recorder=recorder,
+            leader=leader,
+            t_end=task.timeout_s,
+            telemetry_estimator=watcher,
+            on_safety_event=self._safety_event,
+            on_hold_failed=self._hold_failed,
+            cpu_clock=time.thread_time if backend.splits_cpu else TrialRun.cpu_clock,
+        )
         self.deadline_misses = 0
         self.misses_window.clear()
         self.state = "running"
@@ -468,80 +425,22 @@ class ControlWorker:
 
     # -- the loop ---------------------------------------------------------------------------
     def tick(self) -> None:
+        """One tick of the running trial (:meth:`TrialLoop.tick`), then its telemetry."""
         run = self.run
         assert run is not None
-        backend, rec = run.backend, run.recorder
-        dt = run.dt
-        try:
-            obs = backend.read()
-        except ComanipError as exc:  # a device failed hard (hardware): stop, say why
-            run.pipeline.safety.trip(run.now(), "device", str(exc))
-            run.stop(f"device: {exc}", "aborted", first=True)
-            self._hold(backend)
+        ticked = run.tick()
+        if ticked is None:  # a device failed: the loop held the robot; say so if it could not
             return
-        clock = run.cpu_clock
-        t_ctrl = clock()
-        command = run.pipeline.controller.step(obs, dt)
-        if run.telemetry_estimator is not None:
-            run.telemetry_estimator.update(obs)
-        safe = run.pipeline.safety.filter(obs, command, dt)
-        t_send = clock()
-        run.controller_s += t_send - t_ctrl
-        try:
-            sent = backend.send(safe)
-        except ComanipError as exc:
-            run.pipeline.safety.trip(run.now(), "device", str(exc))
-            run.stop(f"device: {exc}", "aborted", first=True)
-            self._hold(backend)
-            return
-        t_rec = time.perf_counter()
-        t_rec_cpu = clock()
-        run.send_s += t_rec_cpu - t_send
-        self._record(run, obs, command, sent)
         self.ticks += 1
-        for event in run.pipeline.safety.events[run.events_sent :]:
-            self.channel.send(m.SafetyEventMsg(trial_id=run.spec.trial_id, **event.to_json()))  # type: ignore[arg-type]
-            rec.record("safety", event.t, (), text=f"{event.rule}: {event.detail} ({event.action})")
-        run.events_sent = len(run.pipeline.safety.events)
-        if run.pipeline.safety.stopped and run.stopped_at is None:
-            run.stopped_at = run.now()
-        rec.maybe_flush(run.now())
-        self.record_seconds += time.perf_counter() - t_rec
+        clock = run.cpu_clock
         t_tel = clock()
-        run.record_s += t_tel - t_rec_cpu
-        self._telemetry(run, obs, sent)
+        self._telemetry(run, *ticked)
         run.telemetry_s += clock() - t_tel
 
-    def _record(self, run: TrialRun, obs: Observation, command: Command, sent: Command) -> None:
-        rec = run.recorder
-        for channel, t, values, seq in run.backend.samples(obs):  # the devices, at their own rates
-            rec.record(channel, t, values, seq)
-        if obs.joints is not None:
-            j = obs.joints
-            rec.record("joints", j.t, np.concatenate([j.q_rad, j.qd_radps, j.tau_nm]), self.ticks)
-        tw = command.twist
-        rec.record("controller_cmd", obs.t, (tw.vx_mps, tw.vy_mps, tw.wz_radps), self.ticks)
-        tw = sent.twist
-        rec.record("base_cmd", obs.t, (tw.vx_mps, tw.vy_mps, tw.wz_radps), self.ticks)
-        rec.record("base_pose", obs.t, obs.base_pose_world, self.ticks)
-        if sent.mode != run.last_mode:
-            run.last_mode = sent.mode
-            run.pipeline.mode_timeline.append((obs.t, sent.mode))
-            rec.record("mode", obs.t, (), text=sent.mode)
-        leader = run.leader
-        if leader is not None and self.ticks % leader.every == 0:  # the simulated leader's "brain" rate (100 Hz)
-            intent = leader.intent()
-            rec.record(
-                "intent",
-                run.now(),
-                (
-                    float(intent.get("phase", 0.0)),
-                    float(intent.get("cue_level", 0.0)),
-                    float(bool(intent.get("correcting", False))),
-                    float(bool(intent.get("done", False))),
-                ),
-                text=str(intent.get("task", "")),
-            )
+    def _safety_event(self, event: SafetyEvent) -> None:
+        run = self.run
+        assert run is not None
+        self.channel.send(m.SafetyEventMsg(trial_id=run.spec.trial_id, **event.to_json()))  # type: ignore[arg-type]
 
     def _telemetry(self, run: TrialRun, obs: Observation, sent: Command) -> None:
         assert self.config is not None
@@ -570,21 +469,8 @@ class ControlWorker:
         )
 
     def _check_end(self) -> tuple[m.Outcome, str] | None:
-        run = self.run
-        assert run is not None
-        now = run.now()
-        if run.stop_reason is not None:
-            return run.stop_outcome, run.stop_reason
-        if run.recorder.error is not None:  # a full disk, a lost drive: the data cannot be kept
-            return "aborted", f"the trial file could not be written: {run.recorder.error}"
-        if getattr(run.leader, "done", False):
-            return "completed", "leader said done"
-        if run.stopped_at is not None and now - run.stopped_at >= SAFETY_STOP_GRACE_S:
-            first = run.pipeline.safety.events[0] if run.pipeline.safety.events else None
-            return "aborted", f"safety stop: {first.detail}" if first else "safety stop"
-        if now >= run.t_end:
-            return "timeout", f"no 'done' within {run.t_end:.0f} s"
-        return None
+        assert self.run is not None
+        return self.run.check_end()
 
     def _finish(self, outcome: m.Outcome, reason: str) -> None:
         run = self.run
@@ -611,6 +497,7 @@ class ControlWorker:
                 reason = f"the trial file could not be written ({exc}); it ended {outcome}: {reason}"
             outcome = "aborted"
         gc.unfreeze()  # what the trial froze can be collected again once it is garbage
+        self.record_seconds += run.record_wall_s
         dyad = run.spec.follower == "human"
         extra: dict[str, Any] = {"controller": "human" if dyad else self.config.controller if self.config else None}
         if outcome == "aborted":
@@ -667,7 +554,7 @@ class ControlWorker:
 
     def serve(self) -> None:
         self.send_state()
-        next_deadline = time.perf_counter()
+        pacer: DeadlinePacer | None = None
         while not self.shutdown:
             if self.server_gone():
                 if self.run is not None:
@@ -676,22 +563,16 @@ class ControlWorker:
                     break
             self._drain()
             if self.run is None:
+                pacer = None
                 self._idle_wait()
-                next_deadline = time.perf_counter()
                 continue
-            realtime = self.config is not None and (self.config.realtime or self.config.backend == "hardware")
-            start = time.perf_counter()
-            if self.record_tick_starts:
-                self.tick_starts.append(start)
-            self.tick()
-            ended = self._check_end()
-            if ended is not None:
-                self._finish(*ended)
+            if pacer is None:
+                pacer = self._pacer()
+            if not self._step(pacer):
+                pacer = None
                 continue
             if time.monotonic() - self._last_state >= 1.0:
                 self.send_state()
-            if realtime:
-                next_deadline = self._pace(next_deadline)
         if self.run is not None:
             run = self.run
             self._finish(run.stop_outcome if run.stop_reason is not None else "stopped", run.stop_reason or "shutdown")
@@ -703,40 +584,36 @@ class ControlWorker:
 
     def serve_until_idle(self) -> None:
         """Run the loop until the current trial ends (benchmarks, in-process use)."""
-        next_deadline = time.perf_counter()
+        pacer = self._pacer()
         while self.run is not None:
             self._drain()
-            if self.run is None:
+            if self.run is None or not self._step(pacer):
                 break
-            if self.record_tick_starts:
-                self.tick_starts.append(time.perf_counter())
-            self.tick()
-            ended = self._check_end()
-            if ended is not None:
-                self._finish(*ended)
-                break
-            if self.config is not None and (self.config.realtime or self.config.backend == "hardware"):
-                next_deadline = self._pace(next_deadline)
 
-    def _pace(self, next_deadline: float) -> float:
-        """Sleep to the next 2 ms deadline; count a miss when already past it.
+    def _step(self, pacer: DeadlinePacer | None) -> bool:
+        """One tick of the running trial, then its end if it ended (False) or the wait for the
+        next deadline in real time."""
+        if self.record_tick_starts:
+            self.tick_starts.append(time.perf_counter())
+        self.tick()
+        ended = self._check_end()
+        if ended is not None:
+            self._finish(*ended)
+            return False
+        if pacer is not None:
+            pacer.wait()
+        return True
 
-        A tick that starts more than the tolerance late is one miss, and the schedule re-anchors
-        at it: the ticks are not run back to back to catch up (they would read the same device
-        data, and count one stall of the machine as a miss per tick of catch-up: a single 18 ms
-        pause was nine misses, three of them in a second a safety stop, where a 30 ms pause was
-        one). A loop that cannot keep 2 ms misses every tick and meets the budget within 0.1 s."""
-        assert self.run is not None
-        next_deadline += self.run.dt
-        now = self.pace_clock()
-        if now > next_deadline:
-            tolerance = self.config.miss_tolerance_s if self.config is not None else 0.0
-            if now - next_deadline > tolerance:
-                self._count_deadline(now - next_deadline, now)
-                return now
-            return next_deadline
-        self.pace_sleep(next_deadline)
-        return next_deadline
+    def _pacer(self) -> DeadlinePacer | None:
+        """The running trial's real-time pacing (a 2 ms deadline a tick; a miss is a tick that
+        starts more than ``miss_tolerance_s`` late, counted against the deadline budget), or
+        none: a fast run goes as fast as it can."""
+        cfg, run = self.config, self.run
+        if cfg is None or run is None or not (cfg.realtime or cfg.backend == "hardware"):
+            return None
+        pacer = DeadlinePacer(run.dt, cfg.miss_tolerance_s, clock=self.pace_clock, sleep=self.pace_sleep, on_miss=self._count_deadline)
+        pacer.start()
+        return pacer
 
     def _drain(self) -> None:
         if self.presses.waiting:
@@ -767,14 +644,6 @@ def _check_writable(out_dir: str) -> None:
             pass
     except OSError as exc:
         raise ValueError(f"out_dir {out_dir}: the trial files cannot be written there ({exc.strerror or exc})") from None
-
-
-def _sleep_until(deadline: float) -> None:
-    remaining = deadline - time.perf_counter()
-    if remaining > 0.0003:
-        time.sleep(remaining - 0.0002)
-    while time.perf_counter() < deadline:
-        pass
 
 
 def main(fd: int, stop_fd: int | None = None) -> int:

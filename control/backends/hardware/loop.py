@@ -1,16 +1,17 @@
 """The control loop on the hardware backend, and the preflight check.
 
-:func:`run_loop` ticks a follower pipeline (controller, then safety layer) at ``rate_hz`` in real
-time: read, decide, send. A device that fails hard (:class:`DeviceError`, e.g. rosbridge lost)
-trips the safety layer and the loop holds the robot (arms in position hold, zero twist) if it
-still can, then ends. Stale F/T or
-motion-capture data is the safety layer's own rule (the drivers stamp samples on arrival).
+:func:`run_loop` runs the trial loop (:mod:`control.runtime.loop`: read, decide, send) at
+``rate_hz`` in real time, with no trial. A device that fails hard (a :class:`DeviceError`, e.g.
+rosbridge lost) trips the safety layer and the loop holds the robot (arms in position hold, zero
+twist) if it still can, then ends. Stale F/T or motion-capture data is the safety layer's own
+rule (the drivers stamp samples on arrival).
 """
 
 from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import time
 from typing import Any
 
@@ -19,12 +20,19 @@ from control.backends.hardware.mocap import board_pose_problem
 from control.backends.hardware.netft import DeviceError
 from control.backends.hardware.timing import Pacer, loop_timing
 from control.pipeline import FollowerPipeline
+from control.runtime.loop import DeadlinePacer, TrialLoop
 
 
 def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: float, rate_hz: float = 500.0, *, stop_on_safety: bool = True) -> dict[str, Any]:
+    """``comanip hardware loop``: the trial loop (:mod:`control.runtime.loop`) with no trial,
+    paced at ``rate_hz`` for ``seconds``; a safety stop ends it five ticks on (the safety layer
+    ramps the twist down; ``stop_on_safety=False``: it goes on, holding)."""
     dt = 1.0 / rate_hz
     pipeline.reset()
     backend.robot.client.reset_send_gaps()
+    backend.start_trial_clock()
+    loop = TrialLoop(backend=backend, pipeline=pipeline, t_end=seconds, stop_grace_s=5 * dt if stop_on_safety else math.inf)
+    pacer = DeadlinePacer(dt)
     # No collection while the loop runs: a full collection of a large heap (a process that has
     # loaded torch and the lab) pauses every thread, the devices' receivers included, for long
     # enough that their data looks stale. The loop's own garbage is freed by reference counting.
@@ -32,58 +40,21 @@ def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: floa
     gc.disable()
     start = time.perf_counter()
     try:
-        ticks, misses, longest_s, fault = _tick_loop(backend, pipeline, seconds, dt, stop_on_safety)
+        loop.run(pacer)
     finally:
         if collecting:
             gc.enable()
     elapsed = time.perf_counter() - start
     return {
-        "ticks": ticks,
+        "ticks": loop.ticks,
         "elapsed_s": elapsed,
-        "rate_hz": ticks / elapsed if elapsed > 0 else 0.0,
-        "deadline_misses": misses,
-        "longest_tick_gap_ms": round(1000 * longest_s, 2),
-        "fault": fault,
+        "rate_hz": loop.ticks / elapsed if elapsed > 0 else 0.0,
+        "deadline_misses": pacer.misses,
+        "longest_tick_gap_ms": round(1000 * pacer.longest_gap_s, 2),
+        "fault": loop.fault,
         "safety_events": [e.to_json() for e in pipeline.safety.events],
         "devices": backend.status(),
     }
-
-
-def _tick_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: float, dt: float, stop_on_safety: bool) -> tuple[int, int, float, str | None]:
-    """Tick until ``seconds`` have passed, the safety layer stops, or a device fails; returns the
-    ticks, the deadline misses, the longest time between two ticks' starts, and the fault."""
-    ticks = misses = 0
-    longest = 0.0
-    fault: str | None = None
-    start = time.perf_counter()
-    next_tick = last = start
-    while (now := time.perf_counter()) - start < seconds:
-        if ticks:
-            longest = max(longest, now - last)
-        last = now
-        try:
-            obs = backend.read()
-            backend.send(pipeline.tick(obs, dt))
-        except DeviceError as exc:
-            fault = str(exc)
-            pipeline.safety.trip(backend.clock(), "device", fault)
-            with contextlib.suppress(DeviceError):
-                backend.hold()  # arms in position hold, zero twist while the link is up
-            break
-        ticks += 1
-        if stop_on_safety and pipeline.safety.stopped:
-            with contextlib.suppress(DeviceError):
-                for _ in range(5):  # the safety layer ramps the twist down; hold zero a moment
-                    backend.send(pipeline.tick(backend.read(), dt))
-            break
-        next_tick += dt
-        delay = next_tick - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
-        else:
-            misses += 1
-            next_tick = time.perf_counter()
-    return ticks, misses, longest, fault
 
 
 def preflight(config: HardwareConfig, seconds: float = 2.0) -> dict[str, Any]:

@@ -22,6 +22,8 @@ from control.types import BaseTwist, Command, FloatArray, Observation
 
 
 class DyadBackend(SimulatedLab):
+    has_robot = False
+
     def __init__(self, config: LabConfig, *, seed: int, start_pose: tuple[float, float, float]) -> None:
         self.config = config
         self.lab = SimLab(config, robot=False, seed=seed)

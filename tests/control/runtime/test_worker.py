@@ -1,16 +1,13 @@
 """The control worker through the supervisor: real processes, real sockets."""
 
 import time
-from collections.abc import Iterator
 
-import numpy as np
 import pytest
 
-from control.backends.base import Backend, Sample
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial
-from control.types import BaseTwist, Command, Observation, PoseSample, WrenchSample
 from server.supervisor import Supervisor
+from tests.control.runtime.fakes import FakeBackend
 
 
 def test_worker_answers_ping_and_rejects_bad_messages_without_stopping(supervisor):
@@ -204,18 +201,19 @@ def _paced_worker(budget: int = 25):
     safety = SimpleNamespace(trip=lambda t, rule, detail: trips.append((rule, detail)))
     worker.config = m.Configure(backend="hardware", controller="passive", hardware_config="unused.toml", miss_budget_per_s=budget)
     worker.run = SimpleNamespace(dt=0.002, now=clock, pipeline=SimpleNamespace(safety=safety))  # type: ignore[assignment]
-    return worker, trips, clock, (ours, theirs)
+    pacer = worker._pacer()
+    assert pacer is not None
+    return worker, pacer, trips, clock, (ours, theirs)
 
 
 def test_one_stall_of_the_machine_is_one_deadline_miss_and_the_schedule_re_anchors():
-    worker, trips, clock, socks = _paced_worker()
+    worker, pacer, trips, clock, socks = _paced_worker()
     try:
-        deadline = clock()
         for k in range(60):
             clock.t += 0.0005  # the tick's own work
             if k == 20:
                 clock.t += 0.018  # one 18 ms pause (a busy machine), nine periods long
-            deadline = worker._pace(deadline)
+            pacer.wait()
         # Counted once; the ticks after it were not run back to back to catch up (they were
         # counted as nine misses before, so three such pauses in a second stopped a trial).
         assert worker.deadline_misses == 1
@@ -226,13 +224,12 @@ def test_one_stall_of_the_machine_is_one_deadline_miss_and_the_schedule_re_ancho
 
 
 def test_a_loop_that_cannot_keep_2_ms_is_stopped_by_the_deadline_budget_within_a_tenth_of_a_second():
-    worker, trips, clock, socks = _paced_worker(budget=25)
+    worker, pacer, trips, clock, socks = _paced_worker(budget=25)
     try:
-        deadline = clock()
         start = clock()
         while not trips and clock() - start < 1.0:
             clock.t += 0.0026  # every tick takes longer than its period
-            deadline = worker._pace(deadline)
+            pacer.wait()
         assert trips, "the budget never stopped the loop"
         assert trips[0][0] == "deadline_budget", trips
         assert "26 deadline misses in 1 s (budget 25)" in trips[0][1]
@@ -326,51 +323,6 @@ def test_how_a_trial_ends_is_typed_where_the_stop_is_asked_and_an_abort_is_never
         worker_end.close()
 
 
-class _FakeBackend(Backend):
-    """A backend of the test's, behind the contract alone (control/backends/base.py): no
-    pybullet, no sockets. Its board rests at the start; it counts every hold."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-        self.holds = 0
-        self.sent: list[Command] = []
-        self.ended = False
-
-    @property
-    def recorded_sensor_points_b(self) -> dict[str, np.ndarray]:
-        return {"left": np.array([1.0, 0.2, 0.0]), "right": np.array([1.0, -0.2, 0.0])}
-
-    def connect(self) -> None:
-        return None
-
-    def disconnect(self) -> None:
-        return None
-
-    def trial_time(self) -> float:
-        return self.t
-
-    def read(self) -> Observation:
-        seq = round(self.t / self.dt)
-        ft = {side: WrenchSample(self.t, np.array([0.0, 0.0, -50.0]), np.zeros(3), seq) for side in ("left", "right")}
-        pose = PoseSample(self.t, np.array([0.0, 0.0, 0.8]), np.array([0.0, 0.0, 0.0, 1.0]), seq)
-        return Observation(self.t, ft, self.recorded_sensor_points_b, pose, None, BaseTwist(), np.zeros(3))
-
-    def send(self, command: Command) -> Command:
-        self.sent.append(command)
-        self.t += self.dt
-        return command
-
-    def samples(self, obs: Observation) -> Iterator[Sample]:
-        assert obs.pose is not None
-        yield "mocap", obs.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq
-
-    def hold(self) -> None:
-        self.holds += 1
-
-    def end_trial(self) -> None:
-        self.ended = True
-
-
 def test_the_loop_runs_a_trial_on_any_backend_through_the_contract_alone(tmp_path):
     """The worker's loop asks a backend nothing beyond the contract: a fake one runs a trial,
     an E-STOP holds it at once (not at the next tick), and its end holds, ends and records."""
@@ -383,7 +335,7 @@ def test_the_loop_runs_a_trial_on_any_backend_through_the_contract_alone(tmp_pat
     worker = ControlWorker(LineChannel(worker_end))
     try:
         worker._configure(m.Configure(controller="passive", out_dir=str(tmp_path)))
-        backend = _FakeBackend()
+        backend = FakeBackend()
         spec = m.StartTrial(trial_id="FAKE", task="translation", direction="left", seed=1, timeout_s=1.0)
         worker._open_run(spec, make_task("translation", "left", timeout_s=1.0), backend, "passive", None, {})
         for _ in range(10):
