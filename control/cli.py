@@ -237,9 +237,6 @@ def register_sitl(sub: Any, bench_sub: Any) -> None:
     sitl.add_argument("--ros-latency-ms", type=float, default=1.0, help="rosbridge's delay each way between the websocket and the robot (an assumption: 1 ms on one machine)")
     sitl.add_argument("--torque-bandwidth-hz", type=float, default=25.0, help="Baxter's series-elastic actuators deliver torque through this first-order lag (an assumption: 25 Hz; 0: instant)")
     sitl.add_argument("--gravity-error", type=float, default=0.0, help="the share of the arms' gravity torque Baxter's own gravity model misses (0-0.5; it knows nothing of the F/T sensors)")
-    sitl.add_argument("--server", default=None, help="a comanip server: the leader's 'done' goes to it as the operator's 'Trial done'")
-    sitl.add_argument("--username", default="admin", help="with --server: the operator who reports 'done'")
-    sitl.add_argument("--password-file", default="data/admin_password", help="with --server: that operator's password")
     sitl.add_argument("--json", action="store_true", help="print the lab's addresses as JSON once it is up")
     sitl.set_defaults(handler=sitl_command)
     _bench_hardware_args(bench_sub.add_parser("hardware", help="the 500 Hz loop on the hardware backend (all devices live) against bench runtime on the sim backend"))
@@ -256,7 +253,6 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
         version = parse_version(args.natnet_version)
     except ValueError as exc:
         raise ConfigError(f"--natnet-version: {exc}") from None
-    server = {"url": args.server, "username": args.username, "password_file": args.password_file} if args.server else None
     if not 0.0 < args.base_watchdog_s <= 60.0:
         raise ConfigError(f"--base-watchdog-s must be within 0-60 s, got {args.base_watchdog_s}")
     sitl = SitlServer(
@@ -267,7 +263,6 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
         natnet_version=version,
         mocap=args.mocap,
         arm_start=args.arm_start,
-        server=server,
         base_watchdog_s=args.base_watchdog_s,
         gravity_error=args.gravity_error,
         ros_latency_s=args.ros_latency_ms / 1000.0,

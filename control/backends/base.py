@@ -3,8 +3,8 @@ whole life of a trial: the control worker's loop (control/runtime/worker.py) ask
 a backend and never asks which kind it has.
 
 A trial on any backend: ``start_trial_clock()``; each tick ``read()``, ``send(command)`` and
-``samples(obs)`` (what the trial file records of the devices); to stop at once ``hold()``; at its
-end ``status()``, ``hold()``, ``end_trial()`` and ``result(...)``. ``connect()`` and
+``samples(obs)`` (what the trial file records of the devices) and ``leader_said_done()``; to stop
+at once ``hold()``; at its end ``status()``, ``hold()``, ``end_trial()`` and ``result(...)``. ``connect()`` and
 ``disconnect()`` bracket a backend's life (one trial for a simulated lab, many on hardware).
 """
 
@@ -94,6 +94,12 @@ class Backend(ABC):
     def end_trial(self) -> None:
         """After a trial (the robot was held): what the backend does between trials."""
         return None
+
+    def leader_said_done(self) -> bool:
+        """Whether the leader has said the trial is done on a device of the backend's (the
+        hardware's tablet). The loop asks every tick: it answers from what it already has. A
+        simulated leader's "done" is the loop's own to read (``TrialLoop.leader``)."""
+        return False
 
     def status(self) -> dict[str, Any]:
         """The devices' state and statistics at a trial's end (none for a simulated lab)."""

@@ -15,7 +15,8 @@ A tick (:meth:`TrialLoop.tick`)::
 A device that fails hard (a :class:`ComanipError` from ``read`` or ``send``) trips the safety
 layer, holds the robot at once and ends the trial aborted. The end (:meth:`TrialLoop.check_end`),
 in this order: a stop asked of the trial (the operator, an E-STOP, a signal), a trial file that
-cannot be written, the simulated leader's "done", a safety stop held for ``stop_grace_s`` (the
+cannot be written, the leader's "done" (the simulated leader's, or the one the backend heard: the
+hardware's tablet), a safety stop held for ``stop_grace_s`` (the
 robot ramps to zero first; a backend without a robot, a human-human dyad, is not stopped by the
 robot's limits), the timeout.
 
@@ -255,6 +256,8 @@ class TrialLoop:
             return "aborted", f"the trial file could not be written: {self.recorder.error}"
         if getattr(self.leader, "done", False):
             return "completed", "leader said done"
+        if self.backend.leader_said_done():
+            return "completed", "the leader said done (tablet)"
         now = self.now()
         if self.stopped_at is not None and self.backend.has_robot and now - self.stopped_at >= self.stop_grace_s:
             first = self.pipeline.safety.events[0] if self.pipeline.safety.events else None

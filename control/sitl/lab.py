@@ -16,9 +16,9 @@ on the rest at the task's start (the leader's participant and the sensors' noise
 trial's seed as in ``comanip sim trial``), and the tablet reports ``ready``; the hardware backend
 biases the F/T boxes at that resting load. ``POST /task/go`` starts it: the leader lifts (the
 rest's support fades over ``LIFT_S``) and performs the task, and says "done" when it sees the
-board settled at the goal. Its "done" shows on the tablet (``GET /task``), and, when the lab was
-given a server (``--server``), reaches it as the operator's "Trial done" does
-(``POST /api/trials/{id}/complete``). ``DELETE /task`` puts the board back on its rest.
+board settled at the goal. Its "done" shows on the tablet (``GET /task``), where the hardware
+backend reads it (under ``comanip serve`` and ``comanip hardware run`` alike). ``DELETE /task``
+puts the board back on its rest.
 
 Faults (``--fault NAME[:ARG][@SECONDS]``, seconds after the next trial starts, or ``POST /fault``
 at once), each cleared by ``POST /clear``:
@@ -60,9 +60,7 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.request
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -192,7 +190,6 @@ class TabletTask:
     go_t: float | None = None
     done: bool = False
     done_t: float | None = None
-    reported: str | None = None
     ready_at: float = math.inf
     go_t_lab: float = 0.0
 
@@ -208,7 +205,6 @@ class SitlLab:
         mocap: str = "natnet",
         config: LabConfig | None = None,
         arm_start: str = "paper",
-        server: dict[str, str] | None = None,
         base_watchdog_s: float = 0.5,
         gravity_error: float = 0.0,
         ros_latency_s: float = 0.001,
@@ -220,7 +216,6 @@ class SitlLab:
         self.config = config or LabConfig()
         self.seed = seed
         self.arm_start = arm_start
-        self.server = server
         self.rng = np.random.default_rng(seed)
         if not 0.0 <= gravity_error <= 0.5:
             raise ConfigError(f"--gravity-error must be within 0-0.5 (a share of the gravity torque), got {gravity_error}")
@@ -260,7 +255,6 @@ class SitlLab:
         self.base_zero_since: float | None = None
         self.overruns = 0
         self.ticks = 0
-        self.last_report: str | None = None
         self.last_leader: dict[str, Any] | None = None  # the last trial's leader.experience()
         self.running = False
         self.thread: threading.Thread | None = None
@@ -376,8 +370,6 @@ class SitlLab:
             hands.append(leader.step(lab.t - trial.go_t_lab, lab.board_state, lab.history))
             if leader.done and not trial.done:
                 trial.done, trial.done_t = True, now
-                if self.server:
-                    threading.Thread(target=self._report_done, args=(trial,), daemon=True).start()
         push = self.push
         if push is not None and now < push[1] and leader is None:
             # An operator's push at the leader's handles (comanip hardware check --frames).
@@ -561,7 +553,7 @@ class SitlLab:
     def tablet_state(self) -> dict[str, Any]:
         trial = self.task
         if trial is None:
-            return {"trial_id": None, "ready": False, "running": False, "done": False, "reported": self.last_report, "leader": self.last_leader}
+            return {"trial_id": None, "ready": False, "running": False, "done": False, "leader": self.last_leader}
         return {
             "trial_id": trial.trial_id,
             "task": trial.task.kind,
@@ -570,27 +562,10 @@ class SitlLab:
             "running": trial.go_t is not None and not trial.done,
             "done": trial.done,
             "done_after_s": None if trial.done_t is None or trial.go_t is None else round(trial.done_t - trial.go_t, 3),
-            "reported": trial.reported or self.last_report,
             # What the simulated leader felt and did (its fine adjustments, whether it said done):
             # the lab's own record, which the hardware path cannot see; kept after the trial.
             "leader": None if self.leader is None else self.leader.experience(),
         }
-
-    def _report_done(self, trial: TabletTask) -> None:
-        """The leader's "done" to the server, as the operator's "Trial done" reaches it."""
-        assert self.server is not None
-        url = self.server["url"].rstrip("/")
-        attempt = trial.metadata.get("attempt_id")
-        try:
-            password = Path(self.server["password_file"]).read_text().strip()
-            token = _post(f"{url}/api/auth/login", {"username": self.server.get("username", "admin"), "password": password})["token"]
-            if attempt is None:
-                raise ValueError("the trial's metadata has no attempt_id")
-            _post(f"{url}/api/trials/{attempt}/complete", {"reason": "the participant said done (SITL leader)"}, token)
-            trial.reported = "ok"
-        except Exception as exc:  # the report is best effort; the tablet still says done
-            trial.reported = f"failed: {exc}"
-        self.last_report = f"{trial.trial_id}: {trial.reported}"
 
     # -- faults ----------------------------------------------------------------------------
     def inject(self, name: str, arg: str | None = None, after_s: float | None = None, *, after_go: bool = False) -> None:
@@ -740,13 +715,3 @@ class SitlLab:
             "",
         ]
         return "\n".join(lines)
-
-
-def _post(url: str, body: dict[str, Any], token: str | None = None) -> dict[str, Any]:
-    headers = {"Content-Type": "application/json"}
-    if token:
-        headers["Authorization"] = f"Bearer {token}"
-    request = urllib.request.Request(url, data=json.dumps(body).encode(), headers=headers, method="POST")
-    with urllib.request.urlopen(request, timeout=5.0) as response:
-        out = json.loads(response.read() or b"{}")
-    return out if isinstance(out, dict) else {}

@@ -880,3 +880,42 @@ def test_a_grip_pulled_beyond_its_cap_stops_the_trial() -> None:
     safety.filter(obs(121.0, 2), Command(), 0.002)
     assert safety.stopped
     assert "121.0 N > 120.0 N" in safety.events[0].detail
+
+
+def test_the_leaders_tablet_is_asked_on_a_thread_of_its_own_until_it_says_this_trial_is_done() -> None:
+    """The backend's one way to hear the leader's "done" (under comanip serve as under comanip
+    hardware run): a thread asks the tablet, and the loop reads a flag. A tablet that does not
+    answer is asked again; a "done" of another trial is not this one's."""
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    from control.backends.hardware.backend import Tablet, _DoneWatch
+
+    answers = [None, {"trial_id": "OTHER", "done": True}, {"trial_id": "T1", "done": False}, {"trial_id": "T1", "done": True}]
+    asked: list[int] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            asked.append(1)
+            answer = answers[min(len(asked) - 1, len(answers) - 1)]
+            if answer is None:  # a tablet that fails once
+                self.send_error(500)
+                return
+            body = json.dumps(answer).encode()
+            self.send_response(200)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args: Any) -> None:
+            return None
+
+    http = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=http.serve_forever, daemon=True).start()
+    try:
+        watch = _DoneWatch(Tablet(f"http://127.0.0.1:{http.server_address[1]}"), "T1", every_s=0.01)
+        assert watch.said.wait(10.0)
+        watch.close()
+        assert len(asked) == 4  # it stopped asking once told
+    finally:
+        http.shutdown()
+        http.server_close()

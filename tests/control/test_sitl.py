@@ -525,14 +525,13 @@ def test_bench_hardware_under_load_runs_the_loop_at_normal_priority_and_with_rea
 @pytest.mark.slow  # its cheaper twin: tests/control/test_hardware.py, the server running hardware trials on the fakes
 def test_a_session_runs_from_the_server_on_the_sitl_lab_and_the_leaders_done_reaches_it(tmp_path: Path) -> None:
     """``COMANIP_CONTROL=hardware COMANIP_HARDWARE_CONFIG=DIR/hardware.toml comanip serve``: the
-    competency practice runs on the SITL lab; the leader learns the task from its tablet and its
-    "done" reaches the server as the operator's "Trial done" does."""
+    competency practice runs on the SITL lab; the leader learns the task from its tablet, and its
+    "done" there ends the trial: the hardware backend reads the tablet under ``comanip serve``
+    as under ``comanip hardware run``."""
     from server.localserver import LocalServer
 
     server = LocalServer(tmp_path / "server", password="sitl-session-pw", realtime=True, viser=False)
-    password = tmp_path / "password"
-    password.write_text(server.password)
-    lab = Sitl(tmp_path / "sitl", "--seed", "2", "--server", server.url, "--password-file", str(password))
+    lab = Sitl(tmp_path / "sitl", "--seed", "2")
     server.env.update(COMANIP_CONTROL="hardware", COMANIP_HARDWARE_CONFIG=lab.config)
     try:
         server.start()
@@ -555,11 +554,11 @@ def test_a_session_runs_from_the_server_on_the_sitl_lab_and_the_leaders_done_rea
         pytest.xfail(f"the 500 Hz loop could not keep up on this machine: {ended['reason']}")
     assert ended["state"] in ("completed", "timeout"), ended
     if ended["state"] == "completed":
-        assert tablet["reported"] == f"{started['trial_key']}: ok"
-        assert "SITL leader" in ended["reason"]  # the complete route, called as the operator would
+        assert tablet["leader"]["done"] is True
+        assert ended["reason"] == "the leader said done (tablet)"
         assert ended["metrics"]["completion_time_s"] is not None
     else:  # NNPC's practice may not settle (see the trial test above); then the leader never said done
-        assert tablet["reported"] is None, tablet
+        assert not tablet["leader"]["done"], tablet
     assert ended["metrics"]["samples"]["ft_left"] > 100
 
 

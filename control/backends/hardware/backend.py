@@ -104,6 +104,7 @@ import dataclasses
 import json
 import math
 import os
+import threading
 import time
 import tomllib
 import urllib.error
@@ -468,6 +469,30 @@ class Tablet:
         self._call("DELETE", "/task")
 
 
+class _DoneWatch:
+    """Asks the leader's tablet every ``every_s`` whether the trial is done, on a thread of its
+    own (an HTTP call is milliseconds: never in the 500 Hz loop); a tablet that does not answer
+    is asked again."""
+
+    def __init__(self, tablet: Tablet, trial_id: str, every_s: float = 0.1) -> None:
+        self.tablet, self.trial_id, self.every_s = tablet, trial_id, every_s
+        self.said = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="tablet-done", daemon=True)
+        self._thread.start()
+
+    def _watch(self) -> None:
+        while not self._stop.wait(self.every_s):
+            with contextlib.suppress(DeviceError):
+                if self.tablet.done(self.trial_id):
+                    self.said.set()
+                    return
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=3.0)
+
+
 class HardwareBackend(Backend):
     def __init__(self, config: HardwareConfig, *, dry_run: bool | None = None) -> None:
         self.config = config
@@ -481,6 +506,7 @@ class HardwareBackend(Backend):
         self.mocap: MotionCapture = MOTION_CAPTURE[config.mocap.get("system", "natnet")][0](clock=clock, **m)
         self.robot = BaxterBase(clock=clock, **config.ros)
         self.tablet = Tablet(**config.tablet) if config.tablet else None
+        self._done_watch: _DoneWatch | None = None
         self.arm = config.arm
         self.q_cmd = np.array(self.arm.q_cmd_left_rad + self.arm.q_cmd_right_rad)
         self.arms = ArmTorques(np.array(self.arm.kp_nm_per_rad * 2), np.array(self.arm.kd_nms_per_rad * 2), self.q_cmd, config.arm_safety)
@@ -600,6 +626,7 @@ class HardwareBackend(Backend):
         self.robot.client.reset_send_gaps()
         if self.tablet is not None:
             self.tablet.go()
+            self._done_watch = _DoneWatch(self.tablet, str(trial.get("trial_id", "")))
 
     def end_trial(self) -> None:
         """After a trial: hold the robot (then the safety monitor stops watching; a hold that
@@ -611,13 +638,18 @@ class HardwareBackend(Backend):
         else:
             if self.monitor is not None:
                 self.monitor.disarm()
+        if self._done_watch is not None:
+            self._done_watch.close()
+            self._done_watch = None
         if self.tablet is not None:
             with contextlib.suppress(DeviceError):
                 self.tablet.clear()
 
-    def leader_done(self, trial_id: str) -> bool:
-        """Whether the leader's tablet reports this trial done."""
-        return self.tablet is not None and self.tablet.done(trial_id)
+    def leader_said_done(self) -> bool:
+        """Whether the leader's tablet has reported this trial done (polled by its own thread,
+        :class:`_DoneWatch`: the loop reads a flag)."""
+        watch = self._done_watch
+        return watch is not None and watch.said.is_set()
 
     # -- reading ---------------------------------------------------------------------------
     def _ft(self, name: str, sample: WrenchSample) -> WrenchSample:

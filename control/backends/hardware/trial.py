@@ -5,8 +5,8 @@
 The trial runs in the control worker's own loop (the same code the console's trials run in),
 in this process: the devices are connected, the trial is shown on the leader's tablet (when the
 hardware TOML has one), the F/T boxes are biased at the resting load, and the 500 Hz loop runs
-until the leader's tablet says "done" (forwarded to the worker as the operator's "Trial done"
-is), the operator's Ctrl-C (or SIGTERM, SIGHUP), a fault, or the timeout. The result is computed from the trial file's
+until the leader's tablet says "done" (the backend asks it, and the trial loop ends the trial, as
+under ``comanip serve``), the operator's Ctrl-C (or SIGTERM, SIGHUP), a fault, or the timeout. The result is computed from the trial file's
 motion capture with the same function as ``comanip sim trial`` (:func:`control.results.pose_summary`).
 """
 
@@ -115,15 +115,6 @@ def run_hardware_trial(
         worker._configure(m.Configure(backend="hardware", controller=controller, realtime=True, out_dir=str(out), hardware_config=str(config), dry_run=dry_run))
         worker._start(m.StartTrial(trial_id=trial_id, task=task, direction=direction, seed=seed, timeout_s=timeout_s))
 
-        def forward_done() -> None:
-            while not stop.wait(0.1):
-                hardware = worker.hardware
-                with contextlib.suppress(Exception):
-                    if hardware is not None and hardware.leader_done(trial_id):
-                        events.send(m.StopTrial(reason="the leader said done (tablet)", completed=True))
-                        return
-
-        threading.Thread(target=forward_done, daemon=True).start()
         started = time.monotonic()
 
         def act() -> None:

@@ -165,3 +165,16 @@ def test_the_pacer_counts_a_stall_once_within_its_tolerance_and_keeps_the_longes
     assert pacer.misses == len(misses) == 1
     assert misses[0] == pytest.approx(0.0085, abs=1e-9)
     assert pacer.longest_gap_s == pytest.approx(0.0105, abs=1e-9)
+
+
+class _Tablet(FakeBackend):
+    """Its leader says done on a device of the backend's (as the hardware's tablet) at 0.05 s."""
+
+    def leader_said_done(self) -> bool:
+        return self.t >= 0.05
+
+
+def test_a_leaders_done_that_the_backend_heard_ends_the_trial_completed() -> None:
+    loop = TrialLoop(backend=_Tablet(), pipeline=_pipeline(), t_end=1.0)
+    assert loop.run() == ("completed", "the leader said done (tablet)")
+    assert loop.ticks == 25
