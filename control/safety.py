@@ -23,10 +23,20 @@ from control.validate import positive
 
 # The names of the modes the safety layer puts in place of the controller's while it stops the
 # robot (its commands also say so in ``Command.stop``, which is what acts); recorded in trial
-# files, where the analysis reads them back (SAFETY_MODES: the prefixes of those names).
+# files and results, where the analysis reads them back with :func:`is_stop_mode`.
 ESTOP_MODE = "estop"
 SAFETY_STOP_MODE = "safety_stop"  # followed by ":RULE"
-SAFETY_MODES = (ESTOP_MODE, SAFETY_STOP_MODE)
+
+
+def safety_stop_mode(rule: str) -> str:
+    """The recorded mode of the safety layer's stop for ``rule``."""
+    return f"{SAFETY_STOP_MODE}:{rule}"
+
+
+def is_stop_mode(mode: str) -> bool:
+    """Whether a recorded mode is the safety layer's stop (an E-STOP or a rule's), as
+    :data:`ESTOP_MODE` and :func:`safety_stop_mode` name them."""
+    return mode in (ESTOP_MODE, SAFETY_STOP_MODE) or mode.startswith(SAFETY_STOP_MODE + ":")
 
 
 @dataclass(frozen=True)
@@ -158,7 +168,7 @@ class SafetyLayer:
                 step = decel[i] * dt
                 v = self.v[i]
                 self.v[i] = v - step if v > step else v + step if v < -step else 0.0
-            return Command(twist=BaseTwist(*self.v), mode=f"{SAFETY_STOP_MODE}:{self.fault}", stop="safety")
+            return Command(twist=BaseTwist(*self.v), mode=safety_stop_mode(self.fault), stop="safety")
         tw = command.twist
         target = (
             saturate(tw.vx_mps, c.max_linear_speed_mps),

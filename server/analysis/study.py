@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session as DBSession
 
 from control.controllers.evic import MODES as ALGORITHM1_MODES
 from control.errors import ConfigError
-from control.safety import SAFETY_MODES
+from control.safety import is_stop_mode
 from control.tasks import make_task
 from server.analysis import stats
 from server.models import Participant, Session, Study, SurveyResponse, TrialAttempt
@@ -269,7 +269,7 @@ def follower_reads(attempts: list[dict[str, Any]]) -> dict[str, Any] | None:
     switches, first_right, counted = 0, 0, 0
     for a in attempts:
         # The safety layer's stop (a rule, an e-stop) is a stop, as Algorithm 1's own.
-        timeline = [(t, "stop" if m.startswith(SAFETY_MODES) else m) for t, m in _mode_timeline(a.get("follower_mode_changes")) if m != "waiting"]
+        timeline = [(t, "stop" if is_stop_mode(m) else m) for t, m in _mode_timeline(a.get("follower_mode_changes")) if m != "waiting"]
         end = _number(a.get("sim_time_s"))
         if end is None or not timeline or not all(m in ALGORITHM1_MODES for _, m in timeline):
             continue

@@ -12,12 +12,13 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from control.controllers import CONTROLLERS
 from control.errors import ConfigError
 from control.humans.instructions import Reading
 from server.protocol.bundled import bundled_toml
 from server.protocol.instruments import bundled_instrument
 
-KNOWN_CONTROLLERS = ("evic", "bmvic", "nnpc", "passive", "admittance")
+KNOWN_CONTROLLERS = tuple(CONTROLLERS)  # the control side's registry
 PLANAR_DIRECTIONS = {"translation": ("left", "right"), "rotation": ("cw", "ccw")}
 # What competency training may practise: the study's tasks, and the paper's competency task
 # (aligning the board with the tape lines from a translated and rotated start; control.tasks).

@@ -8,8 +8,8 @@ start from the measured pose, Baxter's torque and torque-rate limits; the Baxter
 compensation in torque mode) and the base twist. ``dry_run`` reads every sensor and commands
 nothing.
 
-Stops: a command whose mode is a stop (the safety layer's ``safety_stop:*`` and ``estop``, the
-worker's ``stopped``) puts both arms in position hold at the angles measured when the stop
+Stops: a command that stops (its typed ``Command.stop``: the safety layer's stop for a rule or
+an E-STOP; never its mode's name) puts both arms in position hold at the angles measured when the stop
 began (POSITION_MODE) and sends the safety layer's twist, which reaches zero (at once for an
 e-stop, on a controlled deceleration for a sensor fault). :meth:`HardwareBackend.hold` does the
 same from outside the loop. A device that fails hard raises :class:`DeviceError` from
@@ -787,7 +787,7 @@ class HardwareBackend(Backend):
             self.q_cmd = np.asarray(command.arm_q_cmd, dtype=float)
         twist = command.twist
         if self.dry_run:
-            return Command(twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=f"dry-run:{command.mode}", stop=command.stop)
+            return Command(twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=command.mode, stop=command.stop)  # the trial's metadata says dry_run
         if command.stop is not None or self.holding:
             self.hold(twist)
             if self.monitor is not None:
