@@ -28,6 +28,7 @@ def register(sub: Any) -> None:
     trial.add_argument("--direction", required=True, help="left|right (translation), cw|ccw (rotation), forward|backward (anterior)")
     trial.add_argument("--seed", type=int, required=True, help="integer seed: participants, noise and biases derive from it")
     trial.add_argument("--timeout", type=float, default=40.0, help="simulated seconds before the trial ends unfinished")
+    trial.add_argument("--param", dest="params", action="append", default=[], metavar="NAME=VALUE", help="a controller parameter over the paper's, e.g. tau_z_threshold_nm=2.5 (evic; repeatable)")
     trial.add_argument("--json", action="store_true", help="print JSON")
     add_lab_options(trial)
     trial.set_defaults(handler=run_trial_command)
@@ -53,10 +54,11 @@ def register_bench(bench_sub: Any) -> None:
 
 
 def run_trial_command(args: argparse.Namespace) -> dict[str, Any]:
-    from control.labconfig_io import load_lab_config
+    from control.labconfig_io import load_lab_config, parse_assignments
     from control.trial import run_sim_trial
 
     config = load_lab_config(args.config, args.overrides)
+    params = parse_assignments(args.params)
     follower = args.follower
     controller = args.controller or "admittance"
     if args.controller is not None and follower == "human":
@@ -71,6 +73,7 @@ def run_trial_command(args: argparse.Namespace) -> dict[str, Any]:
         controller=controller,
         config=config,
         timeout_s=args.timeout,
+        controller_params=params,
     )
     out = result.to_json()
     out["seed"] = args.seed

@@ -33,6 +33,18 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
     node[parts[-1]] = _parse_value(raw.strip())
 
 
+def parse_assignments(assignments: list[str], what: str = "parameter") -> dict[str, Any]:
+    """``NAME=VALUE`` pairs (``VALUE`` JSON or a bare string) as a mapping (``comanip sim trial
+    --param``)."""
+    out: dict[str, Any] = {}
+    for assignment in assignments:
+        key, sep, raw = assignment.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{what} {assignment!r} must look like name=value")
+        out[key.strip()] = _parse_value(raw.strip())
+    return out
+
+
 def load_lab_config(path: str | Path | None = None, overrides: list[str] | None = None) -> LabConfig:
     """Read a lab config (TOML, optional) and apply overrides; every value is validated.
 

@@ -67,6 +67,7 @@ def run_sim_trial(
     capture: dict[str, Any] | None = None,
     distance_m: float | None = None,
     instructions: Reading | None = None,
+    controller_params: dict[str, Any] | None = None,
 ) -> TrialResult:
     """Run one trial in the lab and return its result.
 
@@ -84,6 +85,8 @@ def run_sim_trial(
         timeout_s: the trial ends unfinished after this much simulated time.
         capture: if given, receives the raw samples (``mocap``, ``ft``) of the trial.
         distance_m: a translation's length (the study's by default).
+        controller_params: the robot controller's parameters over the paper's
+            (:func:`control.controllers.controller_config`).
 
     Raises:
         ConfigError: an unknown task, direction, role or controller, or a bad seed.
@@ -103,7 +106,7 @@ def run_sim_trial(
 
     if follower == "robot":
         context = ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)
-        pipeline = FollowerPipeline(make_controller(controller, context), SafetyLayer(safety))
+        pipeline = FollowerPipeline(make_controller(controller, context, controller_params), SafetyLayer(safety))
         backend: Any = make_backend("sim", cfg, seed=sensor_seed, start_pose=the_task.start)
     else:
         # The robot is not there: the human follower acts, and the pipeline's controller is the
@@ -127,6 +130,8 @@ def run_sim_trial(
         backend.disconnect()
     if follower == "robot":
         extra["controller"] = controller
+        if controller_params:
+            extra["controller_params"] = dict(controller_params)
         extra["mode_timeline"] = [{"t": round(t, 3), "mode": m} for t, m in pipeline.mode_timeline]
         extra["safety_events"] = [e.to_json() for e in pipeline.safety.events]
         follower_modes = pipeline.mode_timeline

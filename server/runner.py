@@ -42,6 +42,8 @@ class TrialRequest:
     metadata: dict[str, Any] = field(default_factory=dict)
     follower: str = "robot"  # "human": a simulated human-human dyad (no robot, no controller)
     sighted: bool = False
+    # The controller's parameters over the paper's (the study file's [parameters.LABEL]).
+    controller_params: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -141,10 +143,11 @@ class SupervisedRunner:
         finally:
             self._ready.set()  # tried: a start now finds it running (configured on demand) or not
 
-    def _configure(self, controller: str) -> None:
+    def _configure(self, controller: str, params: dict[str, Any] | None = None) -> None:
         state = self.supervisor.configure(
             backend=self.backend,
             controller=controller,
+            controller_params=dict(params or {}),
             realtime=self.realtime,
             out_dir=str(self.out_dir),
             viser=self.viser,
@@ -167,8 +170,9 @@ class SupervisedRunner:
             if self.supervisor.current_trial is not None:
                 raise RunnerError(f"the control process is running trial {self.supervisor.current_trial.trial_id}")
             configured = self.supervisor.configuration
-            if configured is None or (request.follower == "robot" and configured.controller != request.controller):
-                self._configure(request.controller if request.follower == "robot" else "passive")
+            robot = request.follower == "robot"
+            if configured is None or (robot and (configured.controller, configured.controller_params) != (request.controller, request.controller_params)):
+                self._configure(request.controller if robot else "passive", request.controller_params if robot else None)
             self.supervisor.start_trial(
                 trial_id=request.trial_key,
                 task=request.task,

@@ -30,6 +30,9 @@ class Configure(_Message):
     type: Literal["configure"] = "configure"
     backend: Literal["sim", "hardware"] = "sim"
     controller: str = "evic"
+    # The controller's parameters over the paper's (a study file's [parameters.LABEL]; checked by
+    # control.controllers.controller_config).
+    controller_params: dict[str, float | int | str | bool] = Field(default_factory=dict)
     realtime: bool = False
     telemetry_hz: float = Field(default=30.0, gt=0.0, le=500.0)
     out_dir: str = "data/trials"

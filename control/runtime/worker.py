@@ -261,7 +261,7 @@ class ControlWorker:
         self.channel.send(m.Error(message=f"hold: {exc} (Baxter's joint command timeout and the base's watchdog stop the robot)", about="hold"))
 
     def _configure(self, msg: m.Configure) -> None:
-        make_controller(msg.controller)  # validates the name
+        make_controller(msg.controller, params=msg.controller_params)  # validates the name and the parameters
         _check_writable(msg.out_dir)
         self.lab = load_lab_config(None, msg.lab_overrides)
         if msg.backend == "hardware":
@@ -384,7 +384,8 @@ class ControlWorker:
         assert cfg is not None
         assert lab is not None
         context = ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)
-        pipeline = FollowerPipeline(make_controller(controller, context), SafetyLayer(backend.safety_config()))
+        params = cfg.controller_params if controller == cfg.controller else {}  # (a dyad's passive one has none)
+        pipeline = FollowerPipeline(make_controller(controller, context, params), SafetyLayer(backend.safety_config()))
         pipeline.reset()
         metadata = {
             "trial_id": spec.trial_id,
@@ -394,6 +395,7 @@ class ControlWorker:
             "start_pose": task.start,
             "goal_pose": task.goal,
             **metadata,
+            "controller_params": dict(params),
             "sensor_points_b": {name: [float(v) for v in p] for name, p in backend.recorded_sensor_points_b.items()},
             "board": {"mass_kg": lab.board.mass_kg, "length_m": lab.board.length_m, "width_m": lab.board.width_m},
             **spec.metadata,

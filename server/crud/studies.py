@@ -31,6 +31,10 @@ def sync(db: Session, extra_dir: Path | None = None) -> list[str]:
     keys = []
     for key, study in definitions(extra_dir).items():
         data = study.model_dump(mode="json")
+        if not data.get("parameters"):
+            # No controller parameters set: stored as before the field existed (the definition
+            # of a study with enrolments stays equal, and is not reported as changed).
+            data.pop("parameters", None)
         row = db.scalar(select(Study).where(Study.key == key))
         if row is None:
             row = Study(key=key, name=study.name, kind=study.kind, seed=study.seed, definition=data)

@@ -146,6 +146,9 @@ class TrialService:
             slot = f"t{index:02d}" if index >= 0 else f"practice{-index}"
             key = f"{study.key}-{lead.code}-{slot}-a{attempt}"
             spec = {**spec, "leader": leader}
+            params = _parameters(study.definition, spec.get("label")) if spec.get("follower", "robot") == "robot" else {}
+            if params:
+                spec["controller_params"] = params  # in the attempt's record and audit, beside the controller
             row = TrialAttempt(site=self.site, session_id=session.id, schedule_index=index, attempt=attempt, trial_key=key, spec=spec, state="running", started_at=datetime.now(UTC))
             try:
                 with db.begin_nested():
@@ -167,6 +170,7 @@ class TrialService:
                 metadata={"study": study.key, "participant": lead.code, "label": spec.get("label"), "schedule_index": index, "attempt": attempt, "attempt_id": row.id},
                 follower=spec.get("follower", "robot"),
                 sighted=bool(spec.get("sighted", False)),
+                controller_params=params,
             )
             return row.id, request
 
@@ -603,6 +607,13 @@ def show_in_view(a: TrialAttempt, data_dir: Path, t_s: float, runner: TrialRunne
         raise Invalid(f"trial {a.trial_key}: {exc}") from None
     shown = runner.show_pose(a.trial_key, pose["t_s"], pose["board_pose"], pose["base_pose"])
     return {**pose, "shown": shown, "why": None if shown else "the 3D view shows the running trial, or there is none"}
+
+
+def _parameters(definition: dict[str, Any], label: str | None) -> dict[str, Any]:
+    """The controller parameters the study file sets for the partner ``label``
+    (``parameters.<label>``; checked when the study was loaded), or none."""
+    given = (definition.get("parameters") or {}).get(label) if label else None
+    return dict(given) if isinstance(given, dict) else {}
 
 
 def _reading(definition: dict[str, Any], label: str | None) -> dict[str, Any] | None:

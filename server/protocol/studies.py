@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from control.controllers import CONTROLLERS
+from control.controllers import CONTROLLERS, controller_config
 from control.errors import ConfigError
 from control.humans.instructions import Reading
 from server.protocol.bundled import bundled_toml
@@ -128,6 +128,10 @@ class HRIStudy(_Strict):
     analysed_last_trials_per_task_type: Annotated[int, Field(ge=1)] = 2
     max_attempts_per_trial: MaxAttempts = None
     instructions: dict[str, OperatingInstructions] = Field(default_factory=dict, description="blinded label -> its operating instructions")
+    parameters: dict[str, dict[str, float | int | str | bool]] = Field(
+        default_factory=dict,
+        description="blinded label -> its controller's parameters over the paper's (e.g. EVIC's torque thresholds for this lab's object: tau_z_threshold_nm)",
+    )
 
     @field_validator("controllers")
     @classmethod
@@ -145,9 +149,15 @@ class HRIStudy(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> HRIStudy:
-        unknown = sorted(set(self.instructions) - set(self.controllers))
-        if unknown:
-            raise ValueError(f"instructions: {', '.join(unknown)} is not a blinded label of controllers ({', '.join(sorted(self.controllers))})")
+        for what, given in (("instructions", self.instructions), ("parameters", self.parameters)):
+            unknown = sorted(set(given) - set(self.controllers))
+            if unknown:
+                raise ValueError(f"{what}: {', '.join(unknown)} is not a blinded label of controllers ({', '.join(sorted(self.controllers))})")
+        for label, params in self.parameters.items():
+            try:
+                controller_config(self.controllers[label], params)
+            except ConfigError as exc:
+                raise ValueError(f"parameters.{label}: {exc}") from None
         names = [t.name for t in self.task_types]
         if len(names) != len(set(names)):
             raise ValueError("task_types: each task type appears once")

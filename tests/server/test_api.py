@@ -732,3 +732,29 @@ def test_the_simulated_participant_gets_the_study_s_reading_of_its_partner_s_ins
     lab.control.finish()
     with pytest.raises(ApiError, match="direction 'cw' is not a direction of competency"):
         lab.api.start_trial(sid, task="competency", direction="cw")
+
+
+def test_the_studys_controller_parameters_reach_the_control_process_with_the_trial(tmp_path, db_url):
+    """A study file's [parameters.LABEL] go with every trial of that partner (never with the
+    other's, nor with a dyad's), and the attempt's record keeps them."""
+    study = CAPPED.replace("[[task_types]]", "[parameters.B]\ntau_z_threshold_nm = 2.5\n\n[[task_types]]", 1)
+    lab = Lab(tmp_path, db_url, studies={"tuned": study})
+    try:
+        assert lab.control is not None
+        p = lab.api.enrol("tuned")
+        lab.api.consent(p["id"], "v1")
+        lab.api.demographics(p["id"], **DEMOGRAPHICS)
+        sid = p["session_id"]
+        seen: dict[str, dict[str, object]] = {}
+        order = lab.api.session(sid)["schedule"]["competency_order"]
+        for k, label in enumerate(order):
+            if k:
+                lab.api.advance(sid, "competency_2")
+            t = lab.api.start_trial(sid, task="competency", direction="right")
+            request = lab.control.requests[-1]
+            seen[label] = request.controller_params
+            assert t["spec"].get("controller_params") == (request.controller_params or None)
+            lab.control.finish()
+        assert seen == {"A": {}, "B": {"tau_z_threshold_nm": 2.5}}
+    finally:
+        lab.close()

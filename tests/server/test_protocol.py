@@ -60,6 +60,11 @@ def test_the_papers_studies_load_and_match_the_paper():
         ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"rotation": {"roll": "firmly"}}}}}, "unknown roll 'firmly'"),
         ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"twirl": {}}}}}, "unknown task kind"),
         ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"rotation": {"strength": 9}}}}}, "strength"),
+        ({"parameters": {"C": {"tau_z_threshold_nm": 2.5}}}, "parameters: C is not a blinded label"),
+        ({"parameters": {"B": {"tau_z": 2.5}}}, "parameters.B: evic: unknown parameter 'tau_z'; expected one of: .*tau_z_threshold_nm"),
+        ({"parameters": {"B": {"tau_z_threshold_nm": "high"}}}, "parameters.B: evic.tau_z_threshold_nm: 'high' is not a float"),
+        ({"parameters": {"B": {"tau_z_threshold_nm": -1.0}}}, "parameters.B: evic: tau_z_threshold_nm must be >= 0"),
+        ({"parameters": {"A": {"horizon_steps": 2.5}}}, "parameters.A: nnpc.horizon_steps: 2.5 is not a int"),
     ],
 )
 def test_bad_study_definitions_name_the_field(changes, fragment):
@@ -200,3 +205,17 @@ def test_blocked_direction_order_runs_three_one_way_then_three_the_other():
     runs = [t for t in schedule["trials"] if t["label"] == "A" and t["task"] == "translation"]
     assert [t["direction"] for t in runs][:3] == [runs[0]["direction"]] * 3
     assert len({t["direction"] for t in runs if t["analysed"]}) == 1
+
+
+def test_a_study_sets_its_controllers_parameters_by_blinded_label_over_the_papers():
+    """A lab's own object may need its own thresholds (the paper: "different torque thresholds
+    may need to be set"): the study file sets them per label, checked against the controller."""
+    from control.controllers import make_controller
+
+    study = parse_study(hri_dict(parameters={"B": {"tau_z_threshold_nm": 2, "tau_x_threshold_nm": 1.2}}), "t")
+    assert isinstance(study, HRIStudy)
+    assert study.parameters == {"B": {"tau_z_threshold_nm": 2, "tau_x_threshold_nm": 1.2}}
+    evic = make_controller("evic", params=study.parameters["B"])
+    assert (evic.config.tau_z_threshold_nm, evic.config.tau_x_threshold_nm) == (2.0, 1.2)  # type: ignore[attr-defined]
+    assert make_controller("evic").config.tau_z_threshold_nm == 3.0  # type: ignore[attr-defined]
+    assert parse_study(hri_dict(), "t").parameters == {}  # type: ignore[union-attr]

@@ -357,3 +357,28 @@ def test_the_loop_runs_a_trial_on_any_backend_through_the_contract_alone(tmp_pat
     finally:
         server_end.close()
         worker_end.close()
+
+
+def test_the_controller_runs_with_the_parameters_it_was_configured_with_and_the_file_says_so(tmp_path):
+    """A study's parameters reach the controller (Configure.controller_params) and the trial
+    file's metadata; a wrong one is refused at configuration, before any trial."""
+    import socket
+
+    from control.runtime.worker import ControlWorker, LineChannel
+    from control.tasks import make_task
+
+    server_end, worker_end = socket.socketpair()
+    worker = ControlWorker(LineChannel(worker_end))
+    try:
+        with pytest.raises(ValueError, match="unknown parameter 'tau_z'"):
+            worker._configure(m.Configure(controller="evic", controller_params={"tau_z": 2.5}, out_dir=str(tmp_path)))
+        worker._configure(m.Configure(controller="evic", controller_params={"tau_z_threshold_nm": 2.5}, out_dir=str(tmp_path)))
+        spec = m.StartTrial(trial_id="TUNED", task="translation", direction="left", seed=1, timeout_s=0.02)
+        worker._open_run(spec, make_task("translation", "left", timeout_s=0.02), FakeBackend(), "evic", None, {})
+        assert worker.run is not None
+        assert worker.run.pipeline.controller.config.tau_z_threshold_nm == 2.5  # type: ignore[attr-defined]
+        worker.serve_until_idle()
+        assert load_trial(tmp_path / "TUNED.arrows").metadata["controller_params"] == {"tau_z_threshold_nm": 2.5}
+    finally:
+        server_end.close()
+        worker_end.close()
