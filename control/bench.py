@@ -9,6 +9,7 @@ import contextlib
 import math
 import os
 import platform
+from collections.abc import Iterator
 from pathlib import Path
 from time import perf_counter, process_time
 from typing import Any
@@ -320,35 +321,128 @@ def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
         theirs.close()
 
 
-def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int = 0) -> dict[str, Any]:
-    """The worker's loop in real-time mode (jitter of the tick period), and the recorder.
+@contextlib.contextmanager
+def busy_processes(count: int) -> Iterator[None]:
+    """``count`` processes that spin beside a benchmark (a loaded machine), stopped afterwards."""
+    import subprocess
+    import sys
 
-    The real-time run is the worker's own loop over a socket pair (its events are read and
-    dropped by a thread), a simulated leader and the chosen controller, paced at 500 Hz.
-    """
-    import tempfile
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(count)]
+    try:
+        yield
+    finally:
+        for proc in busy:
+            proc.kill()
+        for proc in busy:
+            proc.wait()
+
+
+def _worst_second(times: list[float]) -> int:
+    """The most of ``times`` (s) within any one second."""
+    worst, first = 0, 0
+    for last, t in enumerate(times):
+        while t - times[first] > 1.0:
+            first += 1
+        worst = max(worst, last - first + 1)
+    return worst
+
+
+def _realtime_loop(seconds: float, controller: str, seed: int, out: str, *, fifo: bool = False) -> dict[str, Any]:
+    """The worker's own real-time loop over a socket pair (its events read and dropped by a
+    thread), a simulated leader and ``controller``, paced at 500 Hz for ``seconds``; ``fifo``:
+    at SCHED_FIFO 40 (as the control process asks on hardware; given back afterwards). What the
+    deadline budget would have done is said, not done (a benchmark is not stopped by it)."""
+    import sys
 
     from control.runtime import messages as msgs
-    from control.runtime.recorder import TrialRecorder
+    from control.runtime import realtime as rt
     from control.runtime.worker import ControlWorker, LineChannel
-
-    positive("seconds", seconds)
-    import sys
 
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)  # as the worker process does
+    got = rt.request(rt.RealtimeConfig(scheduler="fifo", priority=40, lock_memory=False)) if fifo else {"scheduler": "normal (not asked)"}
     ours, theirs = _drained_socketpair()
     worker = ControlWorker(LineChannel(ours))
     worker.record_tick_starts = True
-    with tempfile.TemporaryDirectory() as out:
-        worker.handle(msgs.Configure(controller=controller, realtime=True, out_dir=out, telemetry_hz=30.0), None)
-        worker.handle(msgs.StartTrial(trial_id="bench", task="translation", direction="left", seed=seed, timeout_s=seconds), None)
+    miss_times: list[float] = []
+    count = worker._count_deadline
+
+    def counted(late_by: float, now: float) -> None:
+        miss_times.append(now)
+        count(late_by, now)
+
+    worker._count_deadline = counted  # type: ignore[method-assign]
+    try:
+        configure = msgs.Configure(controller=controller, realtime=True, out_dir=out, telemetry_hz=30.0)
+        worker.handle(configure, None)
+        worker.handle(msgs.StartTrial(trial_id=f"bench-{'fifo' if fifo else 'normal'}", task="translation", direction="left", seed=seed, timeout_s=seconds), None)
         worker.serve_until_idle()
-        starts = np.array(worker.tick_starts)
-        periods_us = np.diff(starts) * 1e6
-        ticks = worker.ticks
-        record_us = worker.record_seconds / max(ticks, 1) * 1e6
-        misses = worker.deadline_misses
+    finally:
+        ours.close()
+        theirs.close()
+        sys.setswitchinterval(switch)
+        if fifo:
+            rt.release()
+    starts = np.array(worker.tick_starts)
+    periods_us = np.diff(starts) * 1e6 if starts.size > 1 else np.zeros(1)
+    worst = _worst_second(miss_times)
+    return {
+        "scheduler": got.get("scheduler"),
+        "ticks": worker.ticks,
+        "tick_period_target_us": 2000.0,
+        "tick_period_p50_us": float(np.percentile(periods_us, 50)),
+        "tick_period_p99_us": float(np.percentile(periods_us, 99)),
+        "tick_period_max_us": float(periods_us.max()),
+        "jitter_p99_us": float(np.percentile(np.abs(periods_us - 2000.0), 99)),
+        "deadline_misses": worker.deadline_misses,
+        "deadline_misses_worst_second": worst,
+        # With enforce_deadlines (the hardware's default) more than this many misses in one
+        # second stop the trial safely.
+        "deadline_budget_per_s": configure.miss_budget_per_s,
+        "budget_would_stop": worst > configure.miss_budget_per_s,
+        "recorder_cost_per_tick_us": worker.record_seconds / max(worker.ticks, 1) * 1e6,
+    }
+
+
+def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int = 0, load: int = 0) -> dict[str, Any]:
+    """The worker's loop in real-time mode (jitter of the tick period, deadline misses), and the
+    recorder.
+
+    ``load``: that many busy processes beside it (a starved machine: what the suite's real-time
+    tests must not depend on), and the loop run twice under it, at normal priority and at
+    SCHED_FIFO 40 where this process may have it (``ratio``: each against the other). Without
+    load it also measures the recorder's throughput and the trial file's size.
+    """
+    import tempfile
+
+    from control.runtime.recorder import TrialRecorder
+    from control.validate import integer
+
+    positive("seconds", seconds)
+    integer("load", load)
+    if not 0 <= load <= 64:
+        from control.errors import ConfigError
+
+        raise ConfigError(f"--load must be within 0-64 busy processes, got {load}")
+    with tempfile.TemporaryDirectory() as out:
+        if load:
+            with busy_processes(load):
+                normal = _realtime_loop(seconds, controller, seed, out)
+                fifo = _realtime_loop(seconds, controller, seed, out, fifo=True)
+            return {
+                "benchmark": "runtime",
+                "mode": "realtime",
+                "controller": controller,
+                "load": load,
+                "normal": normal,
+                "fifo": fifo,
+                "ratio": {
+                    "tick_period_p99_fifo_over_normal": fifo["tick_period_p99_us"] / normal["tick_period_p99_us"] if normal["tick_period_p99_us"] else None,
+                    "deadline_misses_fifo_minus_normal": fifo["deadline_misses"] - normal["deadline_misses"],
+                },
+                "machine": machine(),
+            }
+        loop = _realtime_loop(seconds, controller, seed, out)
         # Recorder throughput on its own: the trial's channel mix, as fast as it goes.
         rec = TrialRecorder(Path(out) / "throughput.arrows", {"bench": True})
         n = 20000
@@ -368,22 +462,13 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
                 rec.flush()
         rec.close()
         throughput = samples / (perf_counter() - t0)
-    ours.close()
-    theirs.close()
-    sys.setswitchinterval(switch)
     files = _file_sizes(seconds, controller, seed)
     return {
         "benchmark": "runtime",
         "mode": "realtime",
         "controller": controller,
-        "ticks": ticks,
-        "tick_period_target_us": 2000.0,
-        "tick_period_p50_us": float(np.percentile(periods_us, 50)),
-        "tick_period_p99_us": float(np.percentile(periods_us, 99)),
-        "tick_period_max_us": float(periods_us.max()),
-        "jitter_p99_us": float(np.percentile(np.abs(periods_us - 2000.0), 99)),
-        "deadline_misses": misses,
-        "recorder_cost_per_tick_us": record_us,
+        "load": 0,
+        **{k: v for k, v in loop.items() if k != "scheduler"},
         "recording_throughput_samples_per_s": throughput,
         "trial_file": files,
         "machine": machine(),

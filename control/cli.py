@@ -49,6 +49,7 @@ def register_bench(bench_sub: Any) -> None:
     rt = bench_sub.add_parser("runtime", help="real-time loop jitter and the recorder's cost and throughput")
     rt.add_argument("--seconds", type=float, default=5.0, help="wall seconds of real-time loop")
     rt.add_argument("--controller", default="evic")
+    rt.add_argument("--load", type=int, default=0, help="busy processes beside it (a starved machine); the loop then runs at normal priority and at SCHED_FIFO")
     rt.add_argument("--json", action="store_true", help="print JSON")
     rt.set_defaults(handler=bench_runtime_command)
 
@@ -83,7 +84,7 @@ def run_trial_command(args: argparse.Namespace) -> dict[str, Any]:
 def bench_runtime_command(args: argparse.Namespace) -> dict[str, Any]:
     from control.bench import bench_runtime
 
-    return bench_runtime(args.seconds, controller=args.controller)
+    return bench_runtime(args.seconds, controller=args.controller, load=args.load)
 
 
 def bench_controllers_command(args: argparse.Namespace) -> dict[str, Any]:

@@ -97,6 +97,28 @@ def test_bench_controllers_reports_each_controllers_tick_cost():
     assert all(v["p99_us"] >= v["median_us"] > 0 for v in data["controllers"].values())
 
 
+def test_the_worst_second_of_deadline_misses_is_counted_on_their_own_times():
+    from control.bench import _worst_second
+
+    assert _worst_second([]) == 0
+    assert _worst_second([0.0, 0.5, 1.0, 1.2, 3.0]) == 3  # 0.0-1.0 (a window closed at both ends), then 0.5-1.2
+    assert _worst_second([0.1 * k for k in range(30)]) == 11
+
+
+@pytest.mark.realtime  # a busy process beside a paced loop: run alone, after the rest (what it asserts does not depend on speed)
+def test_bench_runtime_under_load_reports_both_schedulers_and_the_deadline_budgets_verdict():
+    proc = run_cli("bench", "runtime", "--seconds", "0.5", "--load", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["load"] == 1
+    for run in (data["normal"], data["fifo"]):
+        assert run["ticks"] > 0
+        assert run["deadline_misses_worst_second"] <= run["deadline_misses"]
+        assert run["budget_would_stop"] == (run["deadline_misses_worst_second"] > run["deadline_budget_per_s"])
+    assert data["normal"]["scheduler"] == "normal (not asked)"
+    assert data["ratio"]["deadline_misses_fifo_minus_normal"] == data["fifo"]["deadline_misses"] - data["normal"]["deadline_misses"]
+
+
 @pytest.mark.parametrize(
     ("args", "env", "fragment"),
     [

@@ -180,9 +180,8 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
     the hardware loop run twice, at normal priority and with the real-time scheduling this
     process may get (``[hardware.realtime]``'s scheduler, memory not locked: the bench runs in
     the caller's process)."""
-    import subprocess
 
-    from control.bench import bench_runtime
+    from control.bench import bench_runtime, busy_processes
     from control.validate import integer, positive
 
     positive("seconds", seconds)
@@ -191,16 +190,10 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
         from control.errors import ConfigError
 
         raise ConfigError(f"--load must be within 0-64 busy processes, got {load}")
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(load)]
-    try:
+    with busy_processes(load):
         sim = bench_runtime(seconds, controller=controller)
         normal = _bench_hardware_loop(config, seconds, controller, realtime=False)
         fast = _bench_hardware_loop(config, seconds, controller, realtime=True) if load else None
-    finally:
-        for proc in busy:
-            proc.kill()
-        for proc in busy:
-            proc.wait()
     sim_rate = 1e6 / sim["tick_period_p50_us"] if sim.get("tick_period_p50_us") else 0.0
     rate, hw_p99 = normal["loop_rate_hz"], normal["tick_period_p99_us"]
     out: dict[str, Any] = {
