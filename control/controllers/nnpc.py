@@ -33,6 +33,9 @@ class NNPCConfig:
     prediction only that far; the predictor gives all 50 steps on demand.
     ``predictor``: ``auto`` (the trained LSTM when its model file is there, else the stand-in),
     ``lstm`` or ``constant-velocity``; ``model_path`` defaults to the shipped model.
+    ``symmetric``: the LSTM's prediction made exactly mirror-symmetric (the mean of its own and
+    the mirror image of the mirrored history's; twice its cost): without it the shipped network's
+    small left-right bias, which NNPC keeps as motion, turned the board by itself.
     """
 
     horizon_steps: int = 5
@@ -41,6 +44,8 @@ class NNPCConfig:
     max_wz_radps: float = 0.6
     predictor: str = "auto"
     model_path: str | None = None
+    # The LSTM made exactly symmetric under the lab's mirror image (control.nnpc.predictor.MirrorSymmetric).
+    symmetric: bool = True
 
     def __post_init__(self) -> None:
         choice("predictor", self.predictor, PREDICTORS)
@@ -57,7 +62,7 @@ class NNPCController(BoardFollower):
     def __init__(self, context: ControllerContext, config: NNPCConfig | None = None, predictor: TwistPredictor | None = None) -> None:
         super().__init__(context)
         self.config = config or NNPCConfig()
-        self.predictor = predictor or make_predictor(self.config.predictor, self.config.model_path)
+        self.predictor = predictor or make_predictor(self.config.predictor, self.config.model_path, symmetric=self.config.symmetric)
         self._pose_time = float("-inf")
         self._predicted = np.zeros(6)
 

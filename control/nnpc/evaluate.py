@@ -15,7 +15,7 @@ import torch
 
 from control.nnpc.dataset import load_sequences
 from control.nnpc.model import HORIZON, WINDOW, load_model
-from control.nnpc.predictor import LSTMPredictor
+from control.nnpc.predictor import LSTMPredictor, MirrorSymmetric
 from control.nnpc.torch_model import from_weights, rollout, sliding_window_rollout
 
 DOF_NAMES = ("vx", "vy", "vz", "wx", "wy", "wz")
@@ -57,13 +57,17 @@ def evaluate(model_path: str | Path, data_dir: str | Path = "data/nnpc", *, wind
     constant = np.repeat(batch[:, WINDOW - 1 : WINDOW], HORIZON, axis=1)
     # The run-time predictor exactly as the controller runs it: numpy, state carried from the
     # start of the sequence, on a subset of the windows.
-    streamed = []
+    # Also made mirror-symmetric, as the NNPC controller runs it by default (MirrorSymmetric).
+    streamed, symmetric = [], []
     for i, start in where[:streaming_windows]:
         pred = LSTMPredictor(weights)
+        both = MirrorSymmetric(LSTMPredictor(weights))
         seq = sequences[i]
         for k in range(start + WINDOW):
             pred.push(seq[k])
+            both.push(seq[k])
         streamed.append(pred.predict_all(HORIZON).copy())
+        symmetric.append(both.predict_all(HORIZON).copy())
     stream_truth = truth[:streaming_windows]
     results = {
         "model": str(model_path),
@@ -73,6 +77,7 @@ def evaluate(model_path: str | Path, data_dir: str | Path = "data/nnpc", *, wind
         "rmse_streaming_runtime": {
             "windows": len(streamed),
             "model_streaming": _rmse(np.array(streamed), stream_truth),
+            "model_streaming_symmetric": _rmse(np.array(symmetric), stream_truth),
             "exact_sliding_window": _rmse(exact[:streaming_windows], stream_truth),
         },
         "units": "m/s and rad/s",
@@ -142,12 +147,23 @@ def bench_nnpc(model_path: str | Path, *, ticks: int = 200, seed: int = 0) -> di
         pred.push(history[WINDOW + k])
         pred.predict_all(HORIZON)
         fast_ms.append((time.perf_counter() - t0) * 1e3)
-    ex, fa = np.array(exact_ms), np.array(fast_ms)
+    both = MirrorSymmetric(LSTMPredictor(weights))
+    for k in range(WINDOW):
+        both.push(history[k])
+    symmetric_ms = []
+    for k in range(ticks):
+        t0 = time.perf_counter()
+        both.push(history[WINDOW + k])
+        both.predict_all(HORIZON)
+        symmetric_ms.append((time.perf_counter() - t0) * 1e3)
+    ex, fa, sy = np.array(exact_ms), np.array(fast_ms), np.array(symmetric_ms)
     return {
         "benchmark": "nnpc",
         "threads": 1,
         "exact_sliding_window_ms": {"median": float(np.median(ex)), "p99": float(np.percentile(ex, 99))},
         "streaming_numpy_ms": {"median": float(np.median(fa)), "p99": float(np.percentile(fa, 99))},
+        # The controller's default: the same, made mirror-symmetric (two states, one network).
+        "streaming_symmetric_ms": {"median": float(np.median(sy)), "p99": float(np.percentile(sy, 99))},
         "speedup_median": float(np.median(ex) / np.median(fa)),
         "lstm_steps_per_tick": {"exact": WINDOW * HORIZON, "streaming": (pred.steps_run - steps_before) / ticks},
         "target_ms": {"median": 2.0, "p99": 5.0},

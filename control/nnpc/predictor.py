@@ -186,16 +186,68 @@ class LSTMPredictor(TwistPredictor):
     def predict(self, horizon_steps: int) -> NDArray[np.float64]:
         return self.predict_all(horizon_steps)[horizon_steps - 1]
 
+    def twin(self) -> LSTMPredictor:
+        """A second predictor on the same network (its weights shared, not copied) with a state
+        of its own."""
+        twin = object.__new__(LSTMPredictor)
+        twin.__dict__.update(self.__dict__)
+        h = self.hidden
+        twin._product = np.zeros(2 * h, dtype=np.float32)
+        twin._fc, twin._ig = twin._product[:h], twin._product[h:]
+        twin.state = _State(self.layers, h)
+        twin._rollout = _State(self.layers, h)
+        twin.next = np.zeros(6, dtype=np.float32)
+        twin.trajectory = np.zeros((HORIZON, 6), dtype=np.float32)
+        twin.steps = twin.steps_run = 0
+        return twin
+
+
+# The lab's mirror image (y -> -y) acts on a board twist (vx, vy, vz, wx, wy, wz) by negating vy,
+# wx and wz: a left translation becomes a right one, a ccw turn a cw one.
+MIRROR = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+
+
+class MirrorSymmetric(TwistPredictor):
+    """A predictor made exactly symmetric under the lab's mirror image: the mean of its own
+    prediction and the mirror image of its prediction for the mirrored history (two states, one
+    network). The lab, its tasks and its people are mirror-symmetric; a trained network is not
+    quite, and NNPC, which keeps whatever twist it predicts, turns a spurious bias into motion:
+    the LSTM of 2026-12-24 yawed the board at about 0.01 rad/s by itself under a symmetric
+    anterior pull (one trained on mirrored data as well: 0.09 rad/s), and NNPC completed 0 of 96
+    counter-clockwise rotation attempts against 39 of 68 clockwise in the 16-participant virtual
+    study. Twice the network's cost."""
+
+    def __init__(self, direct: LSTMPredictor) -> None:
+        self.direct, self.mirrored = direct, direct.twin()
+        self.name = direct.name
+
+    def reset(self) -> None:
+        self.direct.reset()
+        self.mirrored.reset()
+
+    def push(self, twist: FloatArray) -> None:
+        self.direct.push(twist)
+        self.mirrored.push(np.asarray(twist) * MIRROR)
+
+    def predict_all(self, horizon_steps: int = HORIZON) -> FloatArray:
+        return (self.direct.predict_all(horizon_steps) + self.mirrored.predict_all(horizon_steps) * MIRROR) * 0.5
+
+    def predict(self, horizon_steps: int) -> FloatArray:
+        return self.predict_all(horizon_steps)[horizon_steps - 1]
+
 
 PREDICTORS = ("auto", "lstm", "constant-velocity")
 
 
-def make_predictor(kind: str = "auto", model_path: str | None = None) -> TwistPredictor:
+def make_predictor(kind: str = "auto", model_path: str | None = None, *, symmetric: bool = True) -> TwistPredictor:
     """The predictor ``kind`` (:data:`PREDICTORS`): ``auto`` is the trained LSTM when its model
-    file is there, else the constant-velocity stand-in; ``model_path`` defaults to the shipped
-    model. A model file is loaded and checked here, not at the first tick."""
+    file is there, else the constant-velocity stand-in (symmetric by construction);
+    ``model_path`` defaults to the shipped model; ``symmetric``: the LSTM made exactly
+    mirror-symmetric (:class:`MirrorSymmetric`). A model file is loaded and checked here, not
+    at the first tick."""
     if kind == "constant-velocity":
         return ConstantVelocityPredictor()
     if kind == "auto" and model_path is None and not shipped_model_path().exists():
         return ConstantVelocityPredictor()
-    return LSTMPredictor.from_file(model_path or shipped_model_path())
+    lstm = LSTMPredictor.from_file(model_path or shipped_model_path())
+    return MirrorSymmetric(lstm) if symmetric else lstm

@@ -31,6 +31,7 @@ import torch
 from control.errors import ConfigError
 from control.nnpc.dataset import generate_dataset, load_sequences
 from control.nnpc.model import WINDOW, Standardisation, save_model
+from control.nnpc.predictor import MIRROR
 from control.nnpc.torch_model import TwistLSTM, rollout, to_weights
 
 
@@ -55,6 +56,10 @@ class TrainConfig:
     threads: int = 2
     hidden: int = 100
     layers: int = 3
+    # Each sequence also in its mirror image (the lab's left and right swapped: vy, wx and wz
+    # negated): the lab, its tasks and its people are mirror-symmetric, so the predictor should be,
+    # and a finite sample of people is not (see mirrored()).
+    mirror: bool = True
 
     def __post_init__(self) -> None:
         if len(self.stages) != len(self.iterations_per_stage):
@@ -86,6 +91,13 @@ def load_train_config(path: str | Path) -> TrainConfig:
     if unknown:
         raise ConfigError(f"unknown training setting(s) in {path}: {', '.join(sorted(unknown))}")
     return TrainConfig(**flat)
+
+
+def mirrored(sequences: list[np.ndarray]) -> list[np.ndarray]:
+    """Each twist sequence in the lab's mirror image (:data:`control.nnpc.predictor.MIRROR`):
+    the training data as symmetric as the lab (the predictor is made exactly so at run time,
+    :class:`control.nnpc.predictor.MirrorSymmetric`)."""
+    return [(s * MIRROR).astype(np.float32) for s in sequences]
 
 
 class WindowSampler:
@@ -143,6 +155,8 @@ def train(config: TrainConfig, *, resume: bool = False, progress_bar: bool = Tru
         generate_dataset(data, config.data_steps, seed=config.data_seed, workers=config.data_workers)
     train_seqs = load_sequences(data, "train")
     val_seqs = load_sequences(data, "validation")
+    if config.mirror:
+        train_seqs, val_seqs = train_seqs + mirrored(train_seqs), val_seqs + mirrored(val_seqs)
     std = standardisation_of(train_seqs)
     norm = [((s - std.mean) / std.std).astype(np.float32) for s in train_seqs]
     val_norm = [((s - std.mean) / std.std).astype(np.float32) for s in val_seqs]

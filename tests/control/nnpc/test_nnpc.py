@@ -174,3 +174,88 @@ def test_nnpc_with_the_shipped_model_in_closed_loop_never_says_done_off_target()
                     assert result.final_position_error_m < pos_max + 0.01
                     assert result.final_angle_error_rad < ang_max + 0.01
     print("NNPC outcomes:", {s: outcomes.count(s) for s in set(outcomes)})
+
+
+def test_the_symmetric_predictor_is_exactly_mirror_symmetric_where_the_network_is_not(tmp_path):
+    """The lab's mirror image (vy, wx, wz negated) maps the symmetric predictor's prediction for
+    a history onto its prediction for the mirrored history, and a history without sideways motion
+    or turn gets none predicted; the bare network does neither (a random one here)."""
+    from control.nnpc.predictor import MIRROR, MirrorSymmetric
+
+    _, _, path = _random_model(tmp_path, seed=4)
+    seq = np.random.default_rng(1).normal(0, 0.1, (200, 6)).astype(np.float32)
+    direct, mirrored = MirrorSymmetric(LSTMPredictor.from_file(path)), MirrorSymmetric(LSTMPredictor.from_file(path))
+    for x in seq:
+        direct.push(x)
+        mirrored.push(x * MIRROR)
+    np.testing.assert_allclose(mirrored.predict_all(50), direct.predict_all(50) * MIRROR, atol=1e-6)
+    plain = seq * np.array([1, 0, 1, 0, 1, 0], dtype=np.float32)  # forwards, up and down, pitch only
+    symmetric, bare = MirrorSymmetric(LSTMPredictor.from_file(path)), LSTMPredictor.from_file(path)
+    for x in plain:
+        symmetric.push(x)
+        bare.push(x)
+    assert np.all(symmetric.predict_all(50)[:, [1, 3, 5]] == 0.0)
+    assert np.abs(bare.predict_all(50)[:, [1, 3, 5]]).max() > 1e-3
+    assert symmetric.mirrored.w[0] is symmetric.direct.w[0]  # one network, two states
+
+
+@pytest.mark.skipif(not shipped_model_path().exists(), reason="the shipped model is not in this checkout")
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_nnpc_does_not_turn_a_board_that_its_partner_pulls_straight(symmetric):
+    """A partner who only pulls the board towards itself, evenly with both hands, in a lab
+    without sensor noise: the board must not turn. The shipped network alone turned it
+    (0.013 rad in 2 s, always the same way, which cost every counter-clockwise rotation of the
+    16-participant virtual study); made symmetric it does not."""
+    import dataclasses
+    import math
+
+    from control.backends.sim.backend import SimBackend
+    from control.config import LabConfig
+    from control.controllers.base import ControllerContext
+    from control.controllers.nnpc import NNPCConfig
+    from control.pipeline import FollowerPipeline
+    from control.runtime.loop import TrialLoop
+    from control.safety import SafetyLayer
+
+    cfg = LabConfig()
+    quiet = {f.name: 0.0 for f in dataclasses.fields(cfg.sensors) if f.name.endswith(("noise_n", "noise_nm", "bias_n", "bias_nm", "noise_m", "noise_rad"))}
+    cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, **quiet))
+    points = cfg.board.handle_points_b(-1)
+    weight = cfg.board.mass_kg * 9.81 / 4
+
+    class Puller:
+        role = "leader"
+        every = 5
+        done = False
+
+        def __init__(self) -> None:
+            self.p0: np.ndarray | None = None
+
+        def step(self, t, board, history):
+            rot = np.array(board.m).reshape(3, 3)
+            where = np.array(board.p) + (rot @ points.T).T
+            if self.p0 is None:
+                self.p0 = where.copy()
+            v = np.array(board.v) + np.cross(np.array(board.w), (rot @ points.T).T)
+            forces = np.zeros((2, 3))
+            forces[:, 2] = 300.0 * (self.p0[:, 2] - where[:, 2]) - 40.0 * v[:, 2] + weight
+            forces[:, :2] = -20.0 * v[:, :2]
+            forces[:, 0] -= 6.0  # 12 N towards the partner, shared evenly
+            return forces, where
+
+    context = ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)
+    pipeline = FollowerPipeline(NNPCController(context, NNPCConfig(symmetric=symmetric)), SafetyLayer())
+    pipeline.reset()
+    backend = SimBackend(cfg, seed=0, start_pose=(0.0, 0.0, 0.0))
+    backend.connect()
+    backend.leader = Puller()  # type: ignore[assignment]
+    try:
+        TrialLoop(backend=backend, pipeline=pipeline, t_end=2.0).run()
+        b = backend.lab.board_state
+        yaw = math.atan2(b.m[3], b.m[0])
+    finally:
+        backend.disconnect()
+    if symmetric:
+        assert abs(yaw) < 1e-3
+    else:
+        assert abs(yaw) > 5e-3  # what the symmetric predictor removes (the test's own check)
