@@ -73,7 +73,7 @@ from control.errors import ConfigError
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
 from control.sitl.baxter import DEFAULT_TORQUE_BANDWIDTH_HZ, SIDES, SitlBase, SitlBaxter
-from control.sitl.devices import CortexServer, NatNetServer, NetFTBox, RosbridgeServer
+from control.sitl.devices import ROBOT_TOPICS, CortexServer, NatNetServer, NetFTBox, RosbridgeServer, check_robot_message
 from control.tasks import Task, make_task
 from control.trial import trial_streams
 from control.types import BaseTwist
@@ -230,7 +230,7 @@ class SitlLab:
         self.mocap: NatNetServer | CortexServer = NatNetServer(version=natnet_version) if mocap == "natnet" else CortexServer()
         if not 0.0 <= ros_latency_s <= 0.1:
             raise ConfigError(f"--ros-latency-ms must be within 0-100 ms, got {1e3 * ros_latency_s:g}")
-        self.ros = RosbridgeServer(self._on_publish, latency_s=ros_latency_s)
+        self.ros = RosbridgeServer(self._on_publish, latency_s=ros_latency_s, topic_types=ROBOT_TOPICS)
         if not 0.0 <= timing_probe_s <= 10.0:
             raise ConfigError(f"--timing-probe-s must be within 0-10 s (0: no probe), got {timing_probe_s}")
         self.timing_probe_s = timing_probe_s  # written to [hardware.timing] probe_s
@@ -458,35 +458,21 @@ class SitlLab:
         # Baxter's command timeout and the base's watchdog run on the robot's own clock: the
         # simulation's (a lab that falls behind the wall clock does not time its commands out).
         now = self.sim_clock_s
+        error = check_robot_message(topic, kind, msg)
+        if error is not None:
+            return error
         parts = topic.split("/")
-        if kind == "baxter_core_msgs/JointCommand" and len(parts) == 5 and parts[1:3] == ["robot", "limb"] and parts[3] in SIDES and parts[4] == "joint_command":
-            side = parts[3]
-            names = msg.get("names")
-            if names != [f"{side}_{j}" for j in JOINTS]:
-                return f"names must be the {side} arm's seven joints in order, got {names!r}"
-            values = msg.get("command")
-            if not isinstance(values, list) or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
-                return f"command must be 7 numbers, got {values!r}"
-            mode = msg.get("mode")
-            return self.baxter.command(side, int(mode) if isinstance(mode, int) else -1, [float(v) for v in values], now)
+        if kind == "baxter_core_msgs/JointCommand":
+            return self.baxter.command(parts[3], int(msg["mode"]), [float(v) for v in msg["command"]], now)
         if kind == "std_msgs/Float64" and topic.endswith("/joint_command_timeout") and len(parts) == 5 and parts[3] in SIDES:
-            data = msg.get("data")
-            if not isinstance(data, int | float) or not data > 0:
-                return f"the timeout must be a positive number, got {data!r}"
-            self.baxter.set_timeout(parts[3], float(data))
+            self.baxter.set_timeout(parts[3], float(msg["data"]))
             return None
         if topic.endswith("/suppress_gravity_compensation") and len(parts) == 5 and parts[3] in SIDES:
             self.baxter.suppress_gravity(parts[3], now)
             return None
         if kind == "geometry_msgs/Twist":
-            lin, ang = msg.get("linear"), msg.get("angular")
-            try:
-                twist = BaseTwist(float(lin["x"]), float(lin["y"]), float(ang["z"]))  # type: ignore[index]
-            except (TypeError, KeyError, ValueError):
-                return f"a Twist needs linear {{x, y, z}} and angular {{x, y, z}}, got {msg!r}"
-            if not all(math.isfinite(v) for v in twist.as_array()):
-                return "a Twist with a non-finite value"
-            self.base.command(twist, now)
+            lin, ang = msg["linear"], msg["angular"]
+            self.base.command(BaseTwist(float(lin["x"]), float(lin["y"]), float(ang["z"])), now)
             return None
         return None
 

@@ -1,4 +1,5 @@
-"""The hardware backend against fakes of the real protocols on loopback."""
+"""The hardware backend against the lab's devices emulated on loopback (``control.sitl.devices``),
+each streaming on its own clock."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import pytest
 from control.backends.hardware.arms import PERSON_TORQUE_CAP_NM
 from control.backends.hardware.backend import HardwareBackend, hardware_config, load_hardware_config
 from control.backends.hardware.loop import run_loop
-from control.backends.hardware.mocap import HEADER, NAT_FRAMEOFDATA, NatNetClient, has_size_words, parse_frame, parse_server_info, parse_version
+from control.backends.hardware.mocap import HEADER, NAT_FRAMEOFDATA, NatNetClient, parse_frame, parse_server_info, parse_version
 from control.backends.hardware.netft import FORCE_UNITS, TORQUE_UNITS, DeviceError, NetFTCalibration, NetFTDriver, parse_calibration_xml
 from control.backends.hardware.ros import BaxterBase
 from control.backends.hardware.udp import DeviceClock
@@ -27,9 +28,9 @@ from control.controllers.base import ControllerContext
 from control.errors import ConfigError
 from control.pipeline import FollowerPipeline
 from control.safety import SafetyLayer
+from control.sitl.devices import FreeRunningNatNet, FreeRunningNetFT, FreeRunningRobot, natnet_frame, server_info
 from control.types import BaseTwist, Command
 from server.cli import main
-from tests.control.hardware_fakes import FakeNatNet, FakeNetFT, FakeRosbridge, natnet_frame, natnet_server_info
 
 
 def wait_for(predicate: Any, timeout_s: float = 5.0) -> None:
@@ -56,7 +57,7 @@ def test_the_counts_per_unit_are_those_of_the_boxs_active_configuration() -> Non
     """A box whose active configuration (setcfgsel) is its second, in lbf, while the unindexed
     netftapi2.xml describes the first, in N: read as N, 44.5 N would be 10 N, and the 150 N
     wrench stop would fire at 667 N."""
-    box = FakeNetFT(wrench=(0.0, 0.0, 10.0, 0.0, 0.0, 0.0), configurations=[(1e6, 1e6, "N", "N-m"), (1e6, 1e6, "lbf", "lbf-in")], active=1)
+    box = FreeRunningNetFT(wrench=(0.0, 0.0, 10.0, 0.0, 0.0, 0.0), configurations=[(1e6, 1e6, "N", "N-m"), (1e6, 1e6, "lbf", "lbf-in")], active=1)
     driver = NetFTDriver("left", "127.0.0.1", box.port, http_port=box.http_port)
     driver.start()
     try:
@@ -71,26 +72,29 @@ def test_the_counts_per_unit_are_those_of_the_boxs_active_configuration() -> Non
 
 
 @pytest.fixture
-def netft() -> Iterator[FakeNetFT]:
-    box = FakeNetFT(force_unit="lbf", torque_unit="N-mm", cpf=1_000_000, cpt=1_000)
+def netft() -> Iterator[FreeRunningNetFT]:
+    box = FreeRunningNetFT(force_unit="lbf", torque_unit="N-mm", cpf=1_000_000, cpt=1_000)
     yield box
     box.close()
 
 
-def test_the_driver_streams_scaled_samples_and_counts_every_fault(netft: FakeNetFT) -> None:
+def test_the_driver_streams_scaled_samples_and_counts_every_fault(netft: FreeRunningNetFT) -> None:
     netft.drop |= {20, 21, 22}  # 3 lost
     netft.swap |= {40}  # 40 arrives after 41: one out of order, dropped
     netft.bad_status |= {60}  # surfaced, not passed on
     netft.garbage_after |= {70}  # one malformed datagram
     driver = NetFTDriver("left", "127.0.0.1", netft.port, http_port=netft.http_port)
+    load = np.array(netft.wrench)
     driver.start()
     try:
         driver.bias()
+        wait_for(lambda: netft.requests["bias"] == 1)  # the box zeroed its output at this load
+        netft.wrench = tuple(3.0 * load)  # then the load triples: the box reports the change
         wait_for(lambda: driver.stats.received >= 150)
         sample = driver.latest()
         assert sample is not None
-        np.testing.assert_allclose(sample.force_n, np.array(netft.wrench[:3]) * FORCE_UNITS["lbf"], rtol=1e-6)  # counts / cpf in lbf, in N
-        np.testing.assert_allclose(sample.torque_nm, np.array(netft.wrench[3:]) * 0.001, rtol=1e-3)  # N-mm to N·m
+        np.testing.assert_allclose(sample.force_n, 2.0 * load[:3] * FORCE_UNITS["lbf"], rtol=1e-6)  # counts / cpf in lbf, in N
+        np.testing.assert_allclose(sample.torque_nm, 2.0 * load[3:] * 0.001, rtol=1e-3)  # N-mm to N·m
         seqs = [s.seq for s in driver.drain()]
     finally:
         driver.stop()
@@ -107,7 +111,7 @@ def test_the_driver_streams_scaled_samples_and_counts_every_fault(netft: FakeNet
     wait_for(lambda: netft.commands[-1] == 0x0000)  # and streaming was stopped at the end (a datagram: it arrives when it arrives)
 
 
-def test_a_silent_box_leaves_its_last_sample_to_grow_old(netft: FakeNetFT) -> None:
+def test_a_silent_box_leaves_its_last_sample_to_grow_old(netft: FreeRunningNetFT) -> None:
     clock = {"t": 0.0}
     driver = NetFTDriver("left", "127.0.0.1", netft.port, http_port=netft.http_port, clock=lambda: clock["t"])
     driver.start()  # returns once the box has answered (those samples are stamped 0.0)
@@ -134,7 +138,7 @@ def test_feeding_bad_datagrams_never_crashes_and_never_passes_them_on() -> None:
     assert driver.stats.malformed == 4
 
 
-def test_hardware_netft_cli_reads_samples_with_sequence_statistics(netft: FakeNetFT, capsys: pytest.CaptureFixture[str]) -> None:
+def test_hardware_netft_cli_reads_samples_with_sequence_statistics(netft: FreeRunningNetFT, capsys: pytest.CaptureFixture[str]) -> None:
     netft.drop |= {5}
     assert main(["hardware", "netft", "--host", "127.0.0.1", "--port", str(netft.port), "--http-port", str(netft.http_port), "--samples", "50", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -151,7 +155,7 @@ def test_natnet_frames_parse_and_bad_ones_are_refused() -> None:
     assert frame == 12
     assert stamp is None  # no frame suffix: stamped on arrival
     # NatNet 4.1+ (Motive 3.1+): a byte count after each section's count; read with its version.
-    sized = natnet_frame(13, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)], sized=True)
+    sized = natnet_frame(13, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)], version=(4, 1))
     frame, bodies41, _ = parse_frame(sized, (4, 1))
     assert frame == 13
     np.testing.assert_allclose(bodies41[1][0], (1.0, 2.0, 3.0))
@@ -159,7 +163,7 @@ def test_natnet_frames_parse_and_bad_ones_are_refused() -> None:
         parse_frame(sized, (3, 1))  # the 4.1 layout read as 3.x does not parse
     with pytest.raises(ValueError, match="not supported"):
         parse_version("5.0")
-    assert parse_server_info(natnet_server_info(4, 1))[2][:2] == (4, 1)
+    assert parse_server_info(server_info((4, 1)))[2][:2] == (4, 1)
     np.testing.assert_allclose(bodies[1][0], (1.0, 2.0, 3.0))
     assert bodies[1][2] is True
     packet = natnet_frame(12, [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True)])
@@ -174,7 +178,7 @@ def test_natnet_frames_carry_motives_timestamp_past_every_section(version: tuple
     """The timestamp is in the suffix, behind skeletons, assets (4.1+), labeled markers, force
     plates and devices: walked in 3.x and 4.0, skipped by their byte counts from 4.1."""
     bodies = [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), True), (4, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), False)]
-    packet = natnet_frame(7, bodies, sized=has_size_words(version), timestamp=1234.56789, major=version[0], extras=extras)
+    packet = natnet_frame(7, bodies, version=version, timestamp_s=1234.56789, extras=extras)
     frame, got, stamp = parse_frame(packet, version)
     assert (frame, sorted(got)) == (7, [1, 4])
     assert stamp == 1234.56789
@@ -208,9 +212,9 @@ def test_the_device_clock_spaces_samples_by_their_own_times_and_never_stamps_aft
 
 @pytest.mark.parametrize("version", [(3, 1), (4, 1)])
 def test_natnet_client_tracks_the_board_detects_drops_and_converts_y_up(version: tuple[int, int]) -> None:
-    server = FakeNatNet(version=version, burst=4)  # delivered four frames at a time
+    server = FreeRunningNatNet(version=version, burst=4)  # delivered four frames at a time
     server.skip |= {30, 31}
-    server.untracked |= {50}
+    server.untracked_frames |= {50}
     server.garbage |= {60}
     client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=server.port, keepalive_s=0.1)
     client.start()
@@ -243,7 +247,7 @@ def test_natnet_client_tracks_the_board_detects_drops_and_converts_y_up(version:
 
 # -- rosbridge -----------------------------------------------------------------------------------
 def test_baxter_and_base_through_rosbridge_with_checked_messages() -> None:
-    ros = FakeRosbridge()
+    ros = FreeRunningRobot()
     robot = BaxterBase(ros.url, base_topic="/mecanum/cmd_vel", joint_command_timeout_s=0.05)
     robot.start()
     try:
@@ -253,7 +257,7 @@ def test_baxter_and_base_through_rosbridge_with_checked_messages() -> None:
         assert len(states) == 14
         robot.command_torques([0.1] * 14)
         robot.command_twist(0.1, -0.2, 0.3)
-        wait_for(lambda: "/mecanum/cmd_vel" in ros.received)
+        wait_for(lambda: "/mecanum/cmd_vel" in ros.published)
         with pytest.raises(DeviceError, match="14 joint values"):
             robot.command_torques([0.0] * 7)
     finally:
@@ -262,19 +266,19 @@ def test_baxter_and_base_through_rosbridge_with_checked_messages() -> None:
     ros.close()
     assert ros.errors == []
     # Set (latched) at the start, put back to Baxter's default 0.2 s on the way out.
-    assert [m["data"] for _, m in ros.received["/robot/limb/left/joint_command_timeout"]] == [0.05, 0.2]
+    assert [m["data"] for _, m in ros.published["/robot/limb/left/joint_command_timeout"]] == [0.05, 0.2]
     assert ros.advertise_ops["/robot/limb/left/joint_command_timeout"]["latch"] is True
     # No replay of stale commands from rosbridge's ROS publisher queue after a stall.
     assert ros.advertise_ops["/robot/limb/left/joint_command"]["queue_size"] == 1
     assert ros.advertise_ops["/mecanum/cmd_vel"]["queue_size"] == 1
-    (_, left), *_ = ros.received["/robot/limb/left/joint_command"]
+    (_, left), *_ = ros.published["/robot/limb/left/joint_command"]
     assert left["mode"] == 3
-    assert ros.received["/mecanum/cmd_vel"][0][1] == {"linear": {"x": 0.1, "y": -0.2, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.3}}
-    assert ros.received["/mecanum/cmd_vel"][-1][1]["linear"]["x"] == 0.0  # stop() sends a zero twist
+    assert ros.published["/mecanum/cmd_vel"][0][1] == {"linear": {"x": 0.1, "y": -0.2, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.3}}
+    assert ros.published["/mecanum/cmd_vel"][-1][1]["linear"]["x"] == 0.0  # stop() sends a zero twist
 
 
 def test_baxters_state_must_be_there_fresh_and_without_error_before_and_while_it_is_commanded() -> None:
-    ros = FakeRosbridge()
+    ros = FreeRunningRobot()
     ros.robot_state = None  # a lab whose /robot/state never arrives
     robot = BaxterBase(ros.url)
     robot.start()
@@ -300,7 +304,7 @@ def test_baxters_state_must_be_there_fresh_and_without_error_before_and_while_it
 
 
 def test_the_joint_command_timeout_is_read_back_from_its_topic_before_torque_goes_out() -> None:
-    ros = FakeRosbridge()
+    ros = FreeRunningRobot()
     robot = BaxterBase(ros.url, joint_command_timeout_s=0.05)
     robot.start()
     try:
@@ -315,7 +319,7 @@ def test_the_joint_command_timeout_is_read_back_from_its_topic_before_torque_goe
 
 
 def test_a_torque_command_is_never_sent_late_but_a_stop_always_is() -> None:
-    ros = FakeRosbridge()
+    ros = FreeRunningRobot()
     robot = BaxterBase(ros.url)
     robot.start()
     try:
@@ -324,9 +328,9 @@ def test_a_torque_command_is_never_sent_late_but_a_stop_always_is() -> None:
         time.sleep(0.05)  # its turn comes, and it is too old
         robot.hold_position([0.0] * 14)
         robot.command_twist(0.0, 0.0, 0.0)
-        wait_for(lambda: "/cmd_vel" in ros.received and "/robot/limb/right/joint_command" in ros.received)
+        wait_for(lambda: "/cmd_vel" in ros.published and "/robot/limb/right/joint_command" in ros.published)
         time.sleep(0.05)
-        assert [m["mode"] for _, m in ros.received["/robot/limb/left/joint_command"]] == [1]  # the hold only
+        assert [m["mode"] for _, m in ros.published["/robot/limb/left/joint_command"]] == [1]  # the hold only
         assert robot.client.stale_dropped == 2
     finally:
         robot.stop()
@@ -334,7 +338,7 @@ def test_a_torque_command_is_never_sent_late_but_a_stop_always_is() -> None:
 
 
 def test_joint_commands_further_apart_than_baxters_timeout_less_a_margin_are_a_fault() -> None:
-    ros = FakeRosbridge()
+    ros = FreeRunningRobot()
     robot = BaxterBase(ros.url, joint_command_timeout_s=0.05, gap_margin_s=0.01)
     robot.start()
     try:
@@ -364,9 +368,9 @@ def test_rosbridge_refuses_to_connect_to_nothing() -> None:
 # -- the whole loop --------------------------------------------------------------------------------
 class Lab:
     def __init__(self) -> None:
-        self.left, self.right = FakeNetFT(), FakeNetFT(wrench=(1.0, 2.0, 30.0, -0.1, 0.2, -0.05))
-        self.mocap = FakeNatNet()
-        self.ros = FakeRosbridge()
+        self.left, self.right = FreeRunningNetFT(), FreeRunningNetFT(wrench=(1.0, 2.0, 30.0, -0.1, 0.2, -0.05))
+        self.mocap = FreeRunningNatNet()
+        self.ros = FreeRunningRobot()
 
     def config(self, **overrides: Any) -> dict[str, Any]:
         return {
@@ -434,8 +438,8 @@ def test_the_control_loop_runs_at_500_hz_on_the_hardware_backend(lab: Lab) -> No
         # where they leave: when the fake receives them is also this process's scheduling.)
         topic = f"/robot/limb/{side}/joint_command"
         assert sent[topic] < 50.0, (topic, sent, result["longest_tick_gap_ms"])
-        assert len(lab.ros.received[topic]) > 30, lab.ros.rate(topic)  # and they arrive (1.5 s / 50 ms)
-    twists = lab.ros.received["/cmd_vel"]
+        assert len(lab.ros.published[topic]) > 30, lab.ros.rate(topic)  # and they arrive (1.5 s / 50 ms)
+    twists = lab.ros.published["/cmd_vel"]
     assert len(twists) > 100  # renewed at 100 Hz (and at once on every change)
     assert twists[-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}
     assert result["devices"]["netft"]["left"]["received"] > 1000
@@ -476,7 +480,7 @@ def test_a_silent_sensor_stops_the_robot_through_the_safety_layer(lab: Lab) -> N
     assert rules[0] == "stale_ft"
     assert "right" in result["safety_events"][0]["detail"]
     assert result["elapsed_s"] < 2.0  # stopped within the stale limit, not at the end of the run
-    assert lab.ros.received["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}
+    assert lab.ros.published["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}
 
 
 def test_losing_rosbridge_stops_the_loop(lab: Lab) -> None:
@@ -501,8 +505,8 @@ def test_dry_run_reads_every_sensor_and_commands_nothing(lab: Lab, tmp_path: Pat
     run = json.loads(capsys.readouterr().out)
     assert run["ticks"] > 100
     time.sleep(0.05)
-    assert lab.ros.received == {}  # nothing was published
-    assert lab.ros.advertised == {}
+    assert lab.ros.published == {}  # nothing was published
+    assert lab.ros.advertise_ops == {}
     assert main(["hardware", "check", "--config", str(config), "--seconds", "1.0", "--json"]) == 0
     check = json.loads(capsys.readouterr().out)
     # Each device's measured rate is reported, and judged against its floor (how high the rates
@@ -565,7 +569,7 @@ def test_hardware_config_errors_name_the_field(tmp_path: Path) -> None:
 
 
 def test_motive_streaming_natnet_2_is_named_as_such_not_as_silence() -> None:
-    server = FakeNatNet(version=(2, 10))
+    server = FreeRunningNatNet(version=(2, 10))
     client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=server.port, keepalive_s=0.1)
     try:
         with pytest.raises(DeviceError, match=r"NatNet 2\.10 is not supported.*Motive 3\.1\.0\.0 at 127\.0\.0\.1.*stream NatNet 3\.0 or later"):
@@ -584,9 +588,9 @@ def test_an_unreachable_device_is_named_before_anything_is_commanded(lab: Lab) -
     backend.mocap.connect_attempts = 3  # type: ignore[attr-defined]
     with pytest.raises(DeviceError, match=rf"Motive at 127.0.0.1:{lab.mocap.port} did not answer"):
         backend.connect()
-    assert lab.ros.advertised == {}  # rosbridge was never reached: nothing could have been commanded
-    lab.mocap = FakeNatNet()
-    gone = FakeNetFT()
+    assert lab.ros.advertise_ops == {}  # rosbridge was never reached: nothing could have been commanded
+    lab.mocap = FreeRunningNatNet()
+    gone = FreeRunningNetFT()
     port = gone.port
     gone.close()  # no box at that port
     driver = NetFTDriver("left", "127.0.0.1", port, calibration=NetFTCalibration(1e6, 1e6), start_attempts=3, start_wait_s=0.05)
@@ -643,7 +647,7 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
     if gap >= 50.0 and ended.deadline_misses >= 10:
         pytest.xfail(f"this machine stalled the process: a {gap:.0f} ms gap between joint commands, {ended.deadline_misses} deadline misses")
     assert gap < 50.0, ended.devices["ros"]
-    assert lab.ros.received["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}  # held still at the end
+    assert lab.ros.published["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}  # held still at the end
 
 
 def test_the_server_runs_hardware_trials_when_configured_so(lab: Lab, tmp_path: Path) -> None:

@@ -12,7 +12,7 @@ import numpy as np
 
 from control.config import ArmConfig
 from control.sitl.baxter import TORQUE_MODE, SitlBaxter
-from control.sitl.devices import RosbridgeServer
+from control.sitl.devices import ROBOT_TOPICS, RosbridgeServer, check_robot_message
 
 
 def _wait(predicate: Any, timeout_s: float = 5.0) -> bool:
@@ -58,6 +58,33 @@ def test_rosbridge_queues_each_topic_as_its_publisher_was_advertised_and_replays
         stats = ros.stats()
         assert stats["dropped_from_queues"] == 149 + 50
         assert stats["largest_burst_after_stall"] == 100
+    finally:
+        ros.close()
+
+
+def test_the_robots_side_refuses_malformed_commands_and_topics_of_another_type() -> None:
+    """One check for the SITL lab and the hardware tests: what Baxter and the base accept."""
+    from websockets.sync.client import connect
+
+    from control.backends.hardware.arms import JOINTS
+
+    names = [f"left_{j}" for j in JOINTS]
+    topic = "/robot/limb/left/joint_command"
+    assert check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names, "command": [0.0] * 7}) is None
+    assert "7 finite numbers" in str(check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names, "command": [None] + [0.0] * 6}))  # a NaN, as rosbridge sends it
+    assert "left arm's seven joints" in str(check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names[::-1], "command": [0.0] * 7}))
+    assert "Baxter's" in str(check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 7, "names": names, "command": [0.0] * 7}))
+    assert "positive" in str(check_robot_message("/robot/limb/left/joint_command_timeout", "std_msgs/Float64", {"data": 0.0}))
+    assert "Twist" in str(check_robot_message("/cmd_vel", "geometry_msgs/Twist", {"linear": {"x": 0.1, "y": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}))
+    assert check_robot_message("/cmd_vel", "geometry_msgs/Twist", {"linear": {"x": 0.1, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.3}}) is None
+
+    ros = RosbridgeServer(lambda topic, kind, msg: None, topic_types=ROBOT_TOPICS)
+    try:
+        with connect(ros.url) as ws:
+            ws.send(json.dumps({"op": "subscribe", "topic": "/robot/joint_states", "type": "std_msgs/Float64"}))
+            reply = json.loads(ws.recv(timeout=5.0))
+        assert (reply["op"], reply["level"]) == ("status", "error")
+        assert ros.errors == ["subscribe: /robot/joint_states is of type sensor_msgs/JointState, not std_msgs/Float64"]
     finally:
         ros.close()
 

@@ -813,7 +813,7 @@ class HardwareBackend(Backend):
         robot = self.robot
         return {
             "dry_run": self.dry_run,
-            "netft": {name: s.stats.to_json() for name, s in self.sensors.items()},
+            "netft": {name: s.stats_json() for name, s in self.sensors.items()},
             "mocap": self.mocap.stats_json(),
             "safety_monitor": None if self.monitor is None else {"address": list(self.monitor.address), "armed": self.monitor.armed, "fired": self.monitor.fired},
             "base_watchdog": load_watchdog(self.config.source) or "unmeasured (comanip hardware check --watchdog)",

@@ -26,8 +26,9 @@ A frame whose suffix cannot be read (a sender that stops after the rigid bodies)
 arrival and counted in ``unstamped``; ``hardware check`` reports ``stamped_by``.
 
 Motion Analysis Cortex (the paper's motion capture) is :mod:`control.backends.hardware.cortex`.
-Other systems (Vicon, VRPN): implement :class:`MotionCapture` (``start``, ``stop``, ``latest``,
-``drain``, ``stats_json``) and register it in ``MOTION_CAPTURE``
+Other systems (Vicon, VRPN): implement the device stream protocol
+(:class:`~control.backends.hardware.stream.DeviceStream`: ``start``, ``stop``, ``latest``,
+``drain``, ``stats_json``) for poses and register it in ``MOTION_CAPTURE``
 (:mod:`control.backends.hardware.backend`), with its configuration's fields. The ``motioncapture`` package (Vicon, Qualisys, OptiTrack, VRPN) fits
 behind that protocol where it is installed: poll its ``waitForNextFrame()`` on a thread and stamp
 each rigid body's pose.
@@ -44,11 +45,12 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from control.backends.hardware.netft import DeviceError
+from control.backends.hardware.stream import DeviceStream
 from control.backends.hardware.udp import DeviceClock, Receiver, rate_hz
 from control.geometry import quat_conj, quat_mul
 from control.types import PoseSample
@@ -89,16 +91,8 @@ def has_size_words(version: tuple[int, int]) -> bool:
     return version >= (4, 1)
 
 
-class MotionCapture(Protocol):
-    def start(self) -> None: ...
-
-    def stop(self) -> None: ...
-
-    def latest(self) -> PoseSample | None: ...
-
-    def drain(self) -> list[PoseSample]: ...
-
-    def stats_json(self) -> dict[str, Any]: ...
+# A motion-capture system's driver: a device stream of board poses.
+MotionCapture = DeviceStream[PoseSample]
 
 
 @dataclass

@@ -252,6 +252,9 @@ class NetFTDriver:
         with self._lock:
             return self._latest
 
+    def stats_json(self) -> dict[str, Any]:
+        return self.stats.to_json()
+
     def drain(self) -> list[WrenchSample]:
         """Every sample received since the last call (the newest 100,000 at most)."""
         with self._lock:
