@@ -30,10 +30,16 @@ from control.validate import positive
 
 
 def machine() -> dict[str, Any]:
-    return {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()}
+    return {
+        "python": platform.python_version(),
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+    }
 
 
-def bench_sim(seconds: float = 20.0, *, seed: int = 0, controller: str = "admittance", config: LabConfig | None = None) -> dict[str, Any]:
+def bench_sim(
+    seconds: float = 20.0, *, seed: int = 0, controller: str = "admittance", config: LabConfig | None = None
+) -> dict[str, Any]:
     """Run the full closed loop (Baxter, base, board, human leader, 500 Hz) for ``seconds``.
 
     The leader performs lateral translations; a stand-in follower controller drives the base.
@@ -57,7 +63,9 @@ def bench_sim(seconds: float = 20.0, *, seed: int = 0, controller: str = "admitt
     # The trial loop as every trial runs it (control/runtime/loop.py), timed by part, for a fixed
     # time: its end is not the leader's "done" (the leader is the backend's, not the loop's), nor
     # a safety stop.
-    loop = TrialLoop(backend=backend, pipeline=pipeline, t_end=seconds - dt / 2, stop_grace_s=math.inf, cpu_clock=perf_counter)
+    loop = TrialLoop(
+        backend=backend, pipeline=pipeline, t_end=seconds - dt / 2, stop_grace_s=math.inf, cpu_clock=perf_counter
+    )
     setup_s = perf_counter() - t_setup
     times = StepTimes()
     lab.times = times
@@ -134,7 +142,9 @@ def bare_pybullet_anchor(steps: int, config: LabConfig | None = None, *, seed: i
             pb.applyExternalForce(board, -1, share, hand_points[1], world, physicsClientId=client)
             q = [st[0] for st in pb.getJointStates(robot, movable, physicsClientId=client)]
             gravity = pb.calculateInverseDynamics(robot, q, zeros, zeros, physicsClientId=client)
-            pb.setJointMotorControlArray(robot, arm_joints, torque, forces=[gravity[i] for i in arm_index], physicsClientId=client)
+            pb.setJointMotorControlArray(
+                robot, arm_joints, torque, forces=[gravity[i] for i in arm_index], physicsClientId=client
+            )
             for link, point in zip(links, grip_points, strict=True):
                 state = pb.getLinkState(robot, link, computeLinkVelocity=1, physicsClientId=client)
                 pb.getMatrixFromQuaternion(state[1])
@@ -255,7 +265,15 @@ def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
     from control.runtime.recorder import TrialRecorder, load_trial
 
     class Format1(TrialRecorder):
-        schema = pa.schema([("channel", pa.string()), ("t", pa.float64()), ("seq", pa.int64()), ("values", pa.list_(pa.float64())), ("text", pa.string())])
+        schema = pa.schema(
+            [
+                ("channel", pa.string()),
+                ("t", pa.float64()),
+                ("seq", pa.int64()),
+                ("values", pa.list_(pa.float64())),
+                ("text", pa.string()),
+            ]
+        )
         compression = "zstd"
 
         def _write(self, rows: Any) -> None:
@@ -263,7 +281,13 @@ def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
             offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
             np.cumsum(np.asarray(lengths, dtype=np.int32), out=offsets[1:])
             listed = pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, pa.float64()))
-            arrays = [pa.array(channel, pa.string()), pa.array(np.asarray(t, dtype=np.float64)), pa.array(np.asarray(seq, dtype=np.int64)), listed, pa.array(text, pa.string())]
+            arrays = [
+                pa.array(channel, pa.string()),
+                pa.array(np.asarray(t, dtype=np.float64)),
+                pa.array(np.asarray(seq, dtype=np.int64)),
+                listed,
+                pa.array(text, pa.string()),
+            ]
             self._writer.write_batch(pa.record_batch(arrays, schema=self._schema))
             self._file.flush()
 
@@ -291,7 +315,10 @@ def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as out:
             worker = worker_module.ControlWorker(worker_module.LineChannel(ours))
             worker.handle(msgs.Configure(controller=controller, realtime=False, out_dir=out, telemetry_hz=30.0), None)
-            worker.handle(msgs.StartTrial(trial_id="files", task="translation", direction="left", seed=seed, timeout_s=seconds), None)
+            worker.handle(
+                msgs.StartTrial(trial_id="files", task="translation", direction="left", seed=seed, timeout_s=seconds),
+                None,
+            )
             worker.serve_until_idle()
             new, old = Path(out) / "files.arrows", Path(out) / "format1.arrows"
 
@@ -303,7 +330,11 @@ def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
                 return (perf_counter() - t0) / 5 * 1000.0
 
             a, b = load_trial(new), load_trial(old)
-            worst = max(float(np.max(np.abs(a.channels[c][k] - b.channels[c][k]) / np.maximum(np.abs(b.channels[c][k]), 1e-3))) for c in b.channels for k in b.channels[c])
+            worst = max(
+                float(np.max(np.abs(a.channels[c][k] - b.channels[c][k]) / np.maximum(np.abs(b.channels[c][k]), 1e-3)))
+                for c in b.channels
+                for k in b.channels[c]
+            )
             size, size_old = new.stat().st_size, old.stat().st_size
             return {
                 "kb_per_trial_s": size / 1000.0 / seconds,
@@ -327,7 +358,15 @@ def busy_processes(count: int) -> Iterator[None]:
     import subprocess
     import sys
 
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(count)]
+    busy = [
+        subprocess.Popen(
+            [sys.executable, "-c", "while True: pass"],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        for _ in range(count)
+    ]
     try:
         yield
     finally:
@@ -360,7 +399,11 @@ def _realtime_loop(seconds: float, controller: str, seed: int, out: str, *, fifo
 
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)  # as the worker process does
-    got = rt.request(rt.RealtimeConfig(scheduler="fifo", priority=40, lock_memory=False)) if fifo else {"scheduler": "normal (not asked)"}
+    got = (
+        rt.request(rt.RealtimeConfig(scheduler="fifo", priority=40, lock_memory=False))
+        if fifo
+        else {"scheduler": "normal (not asked)"}
+    )
     ours, theirs = _drained_socketpair()
     worker = ControlWorker(LineChannel(ours))
     worker.record_tick_starts = True
@@ -375,7 +418,16 @@ def _realtime_loop(seconds: float, controller: str, seed: int, out: str, *, fifo
     try:
         configure = msgs.Configure(controller=controller, realtime=True, out_dir=out, telemetry_hz=30.0)
         worker.handle(configure, None)
-        worker.handle(msgs.StartTrial(trial_id=f"bench-{'fifo' if fifo else 'normal'}", task="translation", direction="left", seed=seed, timeout_s=seconds), None)
+        worker.handle(
+            msgs.StartTrial(
+                trial_id=f"bench-{'fifo' if fifo else 'normal'}",
+                task="translation",
+                direction="left",
+                seed=seed,
+                timeout_s=seconds,
+            ),
+            None,
+        )
         worker.serve_until_idle()
     finally:
         ours.close()
@@ -437,7 +489,9 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
                 "normal": normal,
                 "fifo": fifo,
                 "ratio": {
-                    "tick_period_p99_fifo_over_normal": fifo["tick_period_p99_us"] / normal["tick_period_p99_us"] if normal["tick_period_p99_us"] else None,
+                    "tick_period_p99_fifo_over_normal": fifo["tick_period_p99_us"] / normal["tick_period_p99_us"]
+                    if normal["tick_period_p99_us"]
+                    else None,
                     "deadline_misses_fifo_minus_normal": fifo["deadline_misses"] - normal["deadline_misses"],
                 },
                 "machine": machine(),

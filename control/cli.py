@@ -12,7 +12,14 @@ from control.tasks import TASK_DIRECTIONS
 
 def add_lab_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="lab config file (TOML); defaults reproduce the paper's set-up")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override one lab setting, e.g. board.mass_kg=10.3 (repeatable)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one lab setting, e.g. board.mass_kg=10.3 (repeatable)",
+    )
 
 
 def register(sub: Any) -> None:
@@ -23,12 +30,27 @@ def register(sub: Any) -> None:
     trial.add_argument("--leader", default="human", help="who leads: human (the simulated participant)")
     trial.add_argument("--follower", default="human", help="who follows: human or robot")
     trial.add_argument("--sighted", action="store_true", help="a human follower who sees the task (default: blind)")
-    trial.add_argument("--controller", default=None, help="the robot follower's controller: evic, bmvic, nnpc, passive, admittance (implies --follower robot)")
+    trial.add_argument(
+        "--controller",
+        default=None,
+        help="the robot follower's controller: evic, bmvic, nnpc, passive, admittance (implies --follower robot)",
+    )
     trial.add_argument("--task", required=True, help=f"one of: {', '.join(TASK_DIRECTIONS)}")
-    trial.add_argument("--direction", required=True, help="left|right (translation), cw|ccw (rotation), forward|backward (anterior)")
-    trial.add_argument("--seed", type=int, required=True, help="integer seed: participants, noise and biases derive from it")
+    trial.add_argument(
+        "--direction", required=True, help="left|right (translation), cw|ccw (rotation), forward|backward (anterior)"
+    )
+    trial.add_argument(
+        "--seed", type=int, required=True, help="integer seed: participants, noise and biases derive from it"
+    )
     trial.add_argument("--timeout", type=float, default=40.0, help="simulated seconds before the trial ends unfinished")
-    trial.add_argument("--param", dest="params", action="append", default=[], metavar="NAME=VALUE", help="a controller parameter over the paper's, e.g. tau_z_threshold_nm=2.5 (evic; repeatable)")
+    trial.add_argument(
+        "--param",
+        dest="params",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a controller parameter over the paper's, e.g. tau_z_threshold_nm=2.5 (evic; repeatable)",
+    )
     trial.add_argument("--json", action="store_true", help="print JSON")
     add_lab_options(trial)
     trial.set_defaults(handler=run_trial_command)
@@ -42,14 +64,21 @@ def register_bench(bench_sub: Any) -> None:
     add_lab_options(sim)
     sim.set_defaults(handler=bench_sim_command)
     ctrl = bench_sub.add_parser("controllers", help="per-tick cost of each controller with estimation and safety")
-    ctrl.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of recorded observations to replay")
+    ctrl.add_argument(
+        "--seconds", type=float, default=10.0, help="simulated seconds of recorded observations to replay"
+    )
     ctrl.add_argument("--seed", type=int, default=0)
     ctrl.add_argument("--json", action="store_true", help="print JSON")
     ctrl.set_defaults(handler=bench_controllers_command)
     rt = bench_sub.add_parser("runtime", help="real-time loop jitter and the recorder's cost and throughput")
     rt.add_argument("--seconds", type=float, default=5.0, help="wall seconds of real-time loop")
     rt.add_argument("--controller", default="evic")
-    rt.add_argument("--load", type=int, default=0, help="busy processes beside it (a starved machine); the loop then runs at normal priority and at SCHED_FIFO")
+    rt.add_argument(
+        "--load",
+        type=int,
+        default=0,
+        help="busy processes beside it (a starved machine); the loop then runs at normal priority and at SCHED_FIFO",
+    )
     rt.add_argument("--json", action="store_true", help="print JSON")
     rt.set_defaults(handler=bench_runtime_command)
 
@@ -123,7 +152,9 @@ def register_nnpc(sub: Any, bench_sub: Any) -> None:
     ev.add_argument("--plot", default="artifacts/nnpc_predictions.png")
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(handler=nnpc_eval_command)
-    bn = bench_sub.add_parser("nnpc", help="per-tick cost of the exact sliding-window scheme and the streaming predictor")
+    bn = bench_sub.add_parser(
+        "nnpc", help="per-tick cost of the exact sliding-window scheme and the streaming predictor"
+    )
     bn.add_argument("--model", default=None, help="model file (default: the shipped one)")
     bn.add_argument("--ticks", type=int, default=400)
     bn.add_argument("--json", action="store_true")
@@ -162,9 +193,20 @@ def register_hardware(sub: Any) -> None:
     check = hw_sub.add_parser("check", help="preflight: connect every device read-only and report its status and rate")
     check.add_argument("--config", required=True, help="hardware TOML (see control/backends/hardware/backend.py)")
     check.add_argument("--seconds", type=float, default=2.0, help="how long to read every device")
-    check.add_argument("--watchdog", action="store_true", help="instead: measure the base driver's own command watchdog from its odometry (moves the base ~2.5 cm forward; nobody at the board)")
-    check.add_argument("--frames", action="store_true", help="instead: check each F/T sensor's axes and signs while the operator pushes the board in named directions")
-    check.add_argument("--push-url", default=None, help="with --frames: the SITL lab's control URL, which pushes instead of a person")
+    check.add_argument(
+        "--watchdog",
+        action="store_true",
+        help="instead: measure the base driver's own command watchdog from its odometry (moves the base ~2.5 cm "
+        "forward; nobody at the board)",
+    )
+    check.add_argument(
+        "--frames",
+        action="store_true",
+        help="instead: check each F/T sensor's axes and signs while the operator pushes the board in named directions",
+    )
+    check.add_argument(
+        "--push-url", default=None, help="with --frames: the SITL lab's control URL, which pushes instead of a person"
+    )
     check.add_argument("--json", action="store_true")
     check.set_defaults(handler=hardware_check_command)
     netft = hw_sub.add_parser("netft", help="read samples from one ATI Net F/T box (RDT over UDP)")
@@ -172,17 +214,29 @@ def register_hardware(sub: Any) -> None:
     netft.add_argument("--port", type=int, default=49152)
     netft.add_argument("--samples", type=int, default=10)
     netft.add_argument("--http-port", type=int, default=80, help="where the box serves netftapi2.xml")
-    netft.add_argument("--counts-per-force", type=float, default=None, help="override the box's calibration (with --counts-per-torque)")
+    netft.add_argument(
+        "--counts-per-force", type=float, default=None, help="override the box's calibration (with --counts-per-torque)"
+    )
     netft.add_argument("--counts-per-torque", type=float, default=None)
     netft.add_argument("--timeout", type=float, default=5.0)
     netft.add_argument("--json", action="store_true")
     netft.set_defaults(handler=hardware_netft_command)
-    run = hw_sub.add_parser("run", help="one whole trial on the hardware (--task), or the loop for --seconds (--dry-run: read only)")
+    run = hw_sub.add_parser(
+        "run", help="one whole trial on the hardware (--task), or the loop for --seconds (--dry-run: read only)"
+    )
     run.add_argument("--config", required=True, help="hardware TOML (comanip sitl writes one for its lab)")
-    run.add_argument("--controller", default=None, help="evic, nnpc, bmvic, passive, admittance (default: passive without --task, evic with it)")
-    run.add_argument("--task", default=None, help="translation or rotation: run one whole trial, shown on the leader's tablet")
+    run.add_argument(
+        "--controller",
+        default=None,
+        help="evic, nnpc, bmvic, passive, admittance (default: passive without --task, evic with it)",
+    )
+    run.add_argument(
+        "--task", default=None, help="translation or rotation: run one whole trial, shown on the leader's tablet"
+    )
     run.add_argument("--direction", default=None, help="left/right (translation), cw/ccw (rotation)")
-    run.add_argument("--seed", type=int, default=0, help="the trial's seed (the SITL lab draws its simulated participant from it)")
+    run.add_argument(
+        "--seed", type=int, default=0, help="the trial's seed (the SITL lab draws its simulated participant from it)"
+    )
     run.add_argument("--timeout", type=float, default=40.0, help="the trial ends unfinished after this many seconds")
     run.add_argument("--out", default=None, help="keep the trial file in this directory")
     run.add_argument("--seconds", type=float, default=10.0, help="without --task: how long to run the loop")
@@ -198,7 +252,11 @@ def register_safety_monitor(sub: Any) -> None:
     """``safety-monitor``: the process that stops the robot when the control process cannot."""
     from control.backends.hardware.safety_monitor import add_arguments
 
-    monitor = sub.add_parser("safety-monitor", help="stop the robot (arms held, base at zero) when the control process dies or stalls (started by the hardware backend)")
+    monitor = sub.add_parser(
+        "safety-monitor",
+        help="stop the robot (arms held, base at zero) when the control process dies or stalls (started by the "
+        "hardware backend)",
+    )
     add_arguments(monitor)
     monitor.set_defaults(handler=safety_monitor_command)
 
@@ -219,31 +277,98 @@ def safety_monitor_command(args: argparse.Namespace) -> None:
 
 def _bench_hardware_args(parser: Any) -> None:
     parser.add_argument("--config", required=True, help="hardware TOML (e.g. the SITL lab's)")
-    parser.add_argument("--seconds", type=float, default=5.0, help="wall seconds of each loop (hardware, then the simulated baseline)")
+    parser.add_argument(
+        "--seconds", type=float, default=5.0, help="wall seconds of each loop (hardware, then the simulated baseline)"
+    )
     parser.add_argument("--controller", default="evic")
-    parser.add_argument("--load", type=int, default=0, help="N busy processes beside the loop; with N > 0 the hardware loop runs twice, at normal priority and with real-time scheduling")
+    parser.add_argument(
+        "--load",
+        type=int,
+        default=0,
+        help="N busy processes beside the loop; with N > 0 the hardware loop runs twice, at normal priority and with "
+        "real-time scheduling",
+    )
     parser.add_argument("--json", action="store_true")
     parser.set_defaults(handler=bench_hardware_command)
 
 
 def register_sitl(sub: Any, bench_sub: Any) -> None:
     """``sitl``: the software-in-the-loop lab; ``bench hardware``: the loop through it."""
-    sitl = sub.add_parser("sitl", help="the software-in-the-loop lab: the pybullet lab behind Net F/T, NatNet and rosbridge on loopback")
-    sitl.add_argument("--out", required=True, help="directory for hardware.toml (point `hardware run` and `serve` at it) and sitl.json")
-    sitl.add_argument("--seed", type=int, default=0, help="seeds the lab (each trial's participant comes from the trial's seed)")
-    sitl.add_argument("--natnet-version", default="3.1", help="the NatNet layout Motive streams: 3.0, 3.1, 4.0, 4.1 ... 4.4")
-    sitl.add_argument("--mocap", default="natnet", choices=("natnet", "cortex"), help="the motion capture the lab serves: Motive's NatNet or Motion Analysis Cortex (the paper's)")
-    sitl.add_argument("--fault", action="append", default=[], help="NAME[:ARG][@SECONDS] after the next trial starts (repeatable; list: control/sitl/lab.py)")
-    sitl.add_argument("--arm-start", default="paper", help="paper (arms at q_cmd, holding the board), neutral or random (arms free: soft-start checks)")
-    sitl.add_argument("--control-port", type=int, default=0, help="the control port (status, faults, tablet); 0 picks a free one")
-    sitl.add_argument("--base-watchdog-s", type=float, default=0.5, help="the base driver's command watchdog: its last twist is followed this long (common drivers: 0.5-1.0 s)")
-    sitl.add_argument("--timing-probe-s", type=float, default=0.5, help="[hardware.timing] probe_s of the hardware.toml it writes: the loop's timing paced before each trial (0: none)")
-    sitl.add_argument("--ros-latency-ms", type=float, default=1.0, help="rosbridge's delay each way between the websocket and the robot (an assumption: 1 ms on one machine)")
-    sitl.add_argument("--torque-bandwidth-hz", type=float, default=25.0, help="Baxter's series-elastic actuators deliver torque through this first-order lag (an assumption: 25 Hz; 0: instant)")
-    sitl.add_argument("--gravity-error", type=float, default=0.0, help="the share of the arms' gravity torque Baxter's own gravity model misses (0-0.5; it knows nothing of the F/T sensors)")
+    sitl = sub.add_parser(
+        "sitl", help="the software-in-the-loop lab: the pybullet lab behind Net F/T, NatNet and rosbridge on loopback"
+    )
+    sitl.add_argument(
+        "--out",
+        required=True,
+        help="directory for hardware.toml (point `hardware run` and `serve` at it) and sitl.json",
+    )
+    sitl.add_argument(
+        "--seed", type=int, default=0, help="seeds the lab (each trial's participant comes from the trial's seed)"
+    )
+    sitl.add_argument(
+        "--natnet-version", default="3.1", help="the NatNet layout Motive streams: 3.0, 3.1, 4.0, 4.1 ... 4.4"
+    )
+    sitl.add_argument(
+        "--mocap",
+        default="natnet",
+        choices=("natnet", "cortex"),
+        help="the motion capture the lab serves: Motive's NatNet or Motion Analysis Cortex (the paper's)",
+    )
+    sitl.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        help="NAME[:ARG][@SECONDS] after the next trial starts (repeatable; list: control/sitl/lab.py)",
+    )
+    sitl.add_argument(
+        "--arm-start",
+        default="paper",
+        help="paper (arms at q_cmd, holding the board), neutral or random (arms free: soft-start checks)",
+    )
+    sitl.add_argument(
+        "--control-port", type=int, default=0, help="the control port (status, faults, tablet); 0 picks a free one"
+    )
+    sitl.add_argument(
+        "--base-watchdog-s",
+        type=float,
+        default=0.5,
+        help="the base driver's command watchdog: its last twist is followed this long (common drivers: 0.5-1.0 s)",
+    )
+    sitl.add_argument(
+        "--timing-probe-s",
+        type=float,
+        default=0.5,
+        help="[hardware.timing] probe_s of the hardware.toml it writes: the loop's timing paced before each trial (0: "
+        "none)",
+    )
+    sitl.add_argument(
+        "--ros-latency-ms",
+        type=float,
+        default=1.0,
+        help="rosbridge's delay each way between the websocket and the robot (an assumption: 1 ms on one machine)",
+    )
+    sitl.add_argument(
+        "--torque-bandwidth-hz",
+        type=float,
+        default=25.0,
+        help="Baxter's series-elastic actuators deliver torque through this first-order lag (an assumption: 25 Hz; 0: "
+        "instant)",
+    )
+    sitl.add_argument(
+        "--gravity-error",
+        type=float,
+        default=0.0,
+        help="the share of the arms' gravity torque Baxter's own gravity model misses (0-0.5; it knows nothing of the "
+        "F/T sensors)",
+    )
     sitl.add_argument("--json", action="store_true", help="print the lab's addresses as JSON once it is up")
     sitl.set_defaults(handler=sitl_command)
-    _bench_hardware_args(bench_sub.add_parser("hardware", help="the 500 Hz loop on the hardware backend (all devices live) against bench runtime on the sim backend"))
+    _bench_hardware_args(
+        bench_sub.add_parser(
+            "hardware",
+            help="the 500 Hz loop on the hardware backend (all devices live) against bench runtime on the sim backend",
+        )
+    )
 
 
 def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
@@ -274,7 +399,12 @@ def sitl_command(args: argparse.Namespace) -> dict[str, Any] | None:
         torque_bandwidth_hz=args.torque_bandwidth_hz,
     )
     info = sitl.start()
-    print(json.dumps(info) if args.json else f"SITL lab up: {info['hardware_config']} (control {info['control_url']}); Ctrl-C stops it", flush=True)
+    print(
+        json.dumps(info)
+        if args.json
+        else f"SITL lab up: {info['hardware_config']} (control {info['control_url']}); Ctrl-C stops it",
+        flush=True,
+    )
     sitl.serve()
     return None
 
@@ -299,7 +429,12 @@ def hardware_check_command(args: argparse.Namespace) -> dict[str, Any]:
 
             def push(direction: tuple[float, float, float], where: str) -> None:
                 body = json.dumps({"force_n": [20.0 * v for v in direction], "seconds": 1.5, "at": where}).encode()
-                request = urllib.request.Request(args.push_url.rstrip("/") + "/push", data=body, method="POST", headers={"Content-Type": "application/json"})
+                request = urllib.request.Request(
+                    args.push_url.rstrip("/") + "/push",
+                    data=body,
+                    method="POST",
+                    headers={"Content-Type": "application/json"},
+                )
                 with urllib.request.urlopen(request, timeout=5.0):
                     pass
 
@@ -325,8 +460,12 @@ def hardware_netft_command(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--samples must be at least 1")
     if (args.counts_per_force is None) != (args.counts_per_torque is None):
         raise ConfigError("give both --counts-per-force and --counts-per-torque, or neither")
-    calibration = NetFTCalibration(args.counts_per_force, args.counts_per_torque) if args.counts_per_force is not None else None
-    return read_samples(args.host, args.port, args.samples, calibration=calibration, http_port=args.http_port, timeout_s=args.timeout)
+    calibration = (
+        NetFTCalibration(args.counts_per_force, args.counts_per_torque) if args.counts_per_force is not None else None
+    )
+    return read_samples(
+        args.host, args.port, args.samples, calibration=calibration, http_port=args.http_port, timeout_s=args.timeout
+    )
 
 
 def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -364,7 +503,10 @@ def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
 
     lab = LabConfig()
     backend = HardwareBackend(load_hardware_config(args.config), dry_run=args.dry_run or None)
-    pipeline = FollowerPipeline(make_controller(args.controller, ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)), SafetyLayer(backend.safety_config()))
+    pipeline = FollowerPipeline(
+        make_controller(args.controller, ControllerContext(board=lab.board, sensors=lab.sensors, mecanum=lab.mecanum)),
+        SafetyLayer(backend.safety_config()),
+    )
     from control.runtime.signals import stop_signals_as_interrupt
 
     backend.connect()

@@ -85,7 +85,9 @@ def smoothed_rate(t: FloatArray, x: FloatArray, cutoff_hz: float = 4.0) -> Float
     return np.gradient(filtfilt(b, a, x), t)
 
 
-def average_speeds(t: FloatArray, x: FloatArray, y: FloatArray, theta: FloatArray, window: CompletionWindow | None) -> tuple[float, float]:
+def average_speeds(
+    t: FloatArray, x: FloatArray, y: FloatArray, theta: FloatArray, window: CompletionWindow | None
+) -> tuple[float, float]:
     """|mean v_y| (m/s, board frame) and |mean omega_z| (rad/s) over the completion window:
     Table avg_std's averages of the signed velocities (server/analysis/metrics.py says why)."""
     vy = -np.sin(theta) * smoothed_rate(t, x) + np.cos(theta) * smoothed_rate(t, y)

@@ -23,7 +23,12 @@ def quat_mul(a: QuatLike, b: QuatLike) -> Quat:
     """The Hamilton product of two ``(x, y, z, w)`` quaternions: the rotation ``R(a) R(b)``."""
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
 
 
 def quat_conj(q: QuatLike) -> Quat:

@@ -66,7 +66,9 @@ def pose_summary(task: Task, t: FloatArray, xyz: FloatArray, quats: FloatArray) 
     final_yaw = float(yaw[-1]) if len(yaw) else math.nan
     return {
         "completion_time_s": None if window is None else window.completion_time_s,
-        "final_position_error_m": math.hypot(float(xyz[-1, 0]) - goal[0], float(xyz[-1, 1]) - goal[1]) if len(xyz) else math.nan,
+        "final_position_error_m": math.hypot(float(xyz[-1, 0]) - goal[0], float(xyz[-1, 1]) - goal[1])
+        if len(xyz)
+        else math.nan,
         "final_angle_error_rad": abs((final_yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi),
         "avg_lateral_velocity_mps": v_lat,
         "avg_angular_velocity_radps": w_avg,

@@ -127,7 +127,9 @@ class SafetyLayer:
                 self._trip(t, "non_finite_sensor", f"F/T sensor {name!r} reported a non-finite value")
                 continue
             if t - sample.t > c.stale_ft_s:
-                self._trip(t, "stale_ft", f"F/T sensor {name!r} silent for {t - sample.t:.3f} s (limit {c.stale_ft_s} s)")
+                self._trip(
+                    t, "stale_ft", f"F/T sensor {name!r} silent for {t - sample.t:.3f} s (limit {c.stale_ft_s} s)"
+                )
             if checked:
                 continue
             self._checked_ft[name] = sample
@@ -142,13 +144,17 @@ class SafetyLayer:
             if t - self.started_at > c.stale_pose_s:
                 self._trip(t, "stale_pose", f"no motion-capture sample within {c.stale_pose_s} s")
         else:
-            finite = pose is self._checked_pose or all(math.isfinite(float(x)) for x in (*pose.position_m, *pose.quaternion_xyzw))
+            finite = pose is self._checked_pose or all(
+                math.isfinite(float(x)) for x in (*pose.position_m, *pose.quaternion_xyzw)
+            )
             if not finite:
                 self._trip(t, "non_finite_sensor", "motion capture reported a non-finite pose")
             else:
                 self._checked_pose = pose
                 if t - pose.t > c.stale_pose_s:
-                    self._trip(t, "stale_pose", f"motion capture silent for {t - pose.t:.3f} s (limit {c.stale_pose_s} s)")
+                    self._trip(
+                        t, "stale_pose", f"motion capture silent for {t - pose.t:.3f} s (limit {c.stale_pose_s} s)"
+                    )
         tw = command.twist
         if not (math.isfinite(tw.vx_mps) and math.isfinite(tw.vy_mps) and math.isfinite(tw.wz_radps)):
             self._trip(t, "non_finite_command", f"controller commanded {tw}")

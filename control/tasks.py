@@ -94,7 +94,9 @@ def make_task(
     if kind not in TASK_DIRECTIONS:
         raise ConfigError(f"unknown task {kind!r}; expected one of: {', '.join(TASK_DIRECTIONS)}")
     if direction not in TASK_DIRECTIONS[kind]:
-        raise ConfigError(f"unknown direction {direction!r} for task {kind!r}; expected one of: {', '.join(TASK_DIRECTIONS[kind])}")
+        raise ConfigError(
+            f"unknown direction {direction!r} for task {kind!r}; expected one of: {', '.join(TASK_DIRECTIONS[kind])}"
+        )
     positive("timeout_s", timeout_s)
     x0, y0, th0 = start
     c, s = math.cos(th0), math.sin(th0)
@@ -120,7 +122,14 @@ def make_task(
         else:
             sgn = 1.0 if direction == "forward" else -1.0
             goal = (x0 + c * sgn * dist, y0 + s * sgn * dist, th0)
-    return Task(kind=kind, direction=direction, start=(x0, y0, th0), goal=goal, timeout_s=timeout_s, pivot_x_m=pivot_x_m if kind == "rotation" else 0.0)
+    return Task(
+        kind=kind,
+        direction=direction,
+        start=(x0, y0, th0),
+        goal=goal,
+        timeout_s=timeout_s,
+        pivot_x_m=pivot_x_m if kind == "rotation" else 0.0,
+    )
 
 
 def dyad_pivot_x_m(kind: str, board_length_m: float) -> float:

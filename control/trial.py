@@ -102,7 +102,10 @@ def run_sim_trial(
     fp = follower_params or ParticipantParams.sample(rng_follower)
     sensor_seed = int(rng_sensors.integers(2**31))
     dt = cfg.physics.dt_s
-    extra: dict[str, Any] = {"leader": "human", "follower": follower if follower == "robot" else ("sighted" if sighted else "blind")}
+    extra: dict[str, Any] = {
+        "leader": "human",
+        "follower": follower if follower == "robot" else ("sighted" if sighted else "blind"),
+    }
 
     if follower == "robot":
         context = ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)
@@ -116,7 +119,9 @@ def run_sim_trial(
     backend.connect()
     lab = backend.lab
     if follower == "robot":
-        human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, instructions=instructions or UNINSTRUCTED)
+        human = HumanLeader(
+            the_task, lp, cfg.board, lab.height, rng_noise_l, dt, instructions=instructions or UNINSTRUCTED
+        )
     else:
         human = HumanLeader(the_task, lp, cfg.board, lab.height, rng_noise_l, dt, partner_sighted=sighted)
         partner = HumanFollower(fp, cfg.board, lab.height, rng_noise_f, dt, sighted=sighted, task=the_task)

@@ -95,7 +95,11 @@ class AnnounceChanges:
         self.hub = hub
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS") or not scope["path"].startswith("/api/"):
+        if (
+            scope["type"] != "http"
+            or scope["method"] in ("GET", "HEAD", "OPTIONS")
+            or not scope["path"].startswith("/api/")
+        ):
             await self.app(scope, receive, send)
             return
         status = 500
@@ -147,7 +151,13 @@ def _api_docs(app: FastAPI) -> None:
 
     @app.get("/redoc", include_in_schema=False)
     def redoc() -> HTMLResponse:
-        return get_redoc_html(openapi_url="/openapi.json", title="comanip API", redoc_js_url="/api-docs/redoc.js", redoc_favicon_url="/static/favicon.svg", with_google_fonts=False)
+        return get_redoc_html(
+            openapi_url="/openapi.json",
+            title="comanip API",
+            redoc_js_url="/api-docs/redoc.js",
+            redoc_favicon_url="/static/favicon.svg",
+            with_google_fonts=False,
+        )
 
     redoc_js: list[bytes] = []
 
@@ -173,9 +183,13 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         lock = DataDirLock(settings.data_dir)
         lock.acquire()  # before anything is read or written: a second server stops here
         datadir.restrict_sqlite(settings.resolved_database_url)
-        database = Database(settings.resolved_database_url, pool_size=settings.db_pool_size, pool_timeout_s=settings.db_pool_timeout_s)
+        database = Database(
+            settings.resolved_database_url, pool_size=settings.db_pool_size, pool_timeout_s=settings.db_pool_timeout_s
+        )
         secret = load_secret_key(settings.secret_key, settings.data_dir)
-        audit.keep_head(database.engine, AuditHead(settings.data_dir / HEAD, head_key(secret)))  # the log's end, kept outside it
+        audit.keep_head(
+            database.engine, AuditHead(settings.data_dir / HEAD, head_key(secret))
+        )  # the log's end, kept outside it
         lease = Lease(database, settings.site, settings.data_dir)
         try:
             lease.acquire()  # before anything of the site is recovered: a second server of it stops here
@@ -189,16 +203,28 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         password = ensure_admin(database, settings)
         if password:
             # The password itself goes to the file only (readable by this account), never to a log.
-            log.warning("created operator 'admin'; its password is in %s (readable by you only)", settings.data_dir / "admin_password")
+            log.warning(
+                "created operator 'admin'; its password is in %s (readable by you only)",
+                settings.data_dir / "admin_password",
+            )
         service = TrialService(database, NoRobot(), site=settings.site)
         service.attach_journal(settings.data_dir / JOURNAL)
         recovered = service.recover()
         latch = service.load_estop_latch()
         unaudited = service.reconcile_journal()
         if unaudited:
-            log.warning("%d E-STOP journal entries had no audit row (the database could not take them before the last stop): audited now", unaudited)
+            log.warning(
+                "%d E-STOP journal entries had no audit row (the database could not take them before the last stop): "
+                "audited now",
+                unaudited,
+            )
         if latch["latched"]:
-            log.warning("an E-STOP is latched (%s by %s: %s): no trial starts until an operator resets it", latch["at"], latch["by"], latch["reason"])
+            log.warning(
+                "an E-STOP is latched (%s by %s: %s): no trial starts until an operator resets it",
+                latch["at"],
+                latch["by"],
+                latch["reason"],
+            )
         if recovered:
             log.warning("marked %d trial(s) left running by the previous server as aborted", recovered)
 
@@ -252,10 +278,14 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
             try:
                 app.state.estop_url = listener.start()
             except EstopProcessError as exc:  # the console falls back to the application's route
-                log.error("the E-STOP listener process did not start (the console presses the application's route): %s", exc)
+                log.error(
+                    "the E-STOP listener process did not start (the console presses the application's route): %s", exc
+                )
                 listener = None
             else:
-                log.info("the E-STOP listener process serves %s (scheduling: %s)", app.state.estop_url, listener.scheduling)
+                log.info(
+                    "the E-STOP listener process serves %s (scheduling: %s)", app.state.estop_url, listener.scheduling
+                )
         try:
             yield
         finally:
@@ -279,9 +309,13 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
         redoc_url=None,
     )
     app.state.hub = hub
-    app.state.estop_gate = EstopGate(settings.estop_networks, settings.trusted_proxies, settings.estop_rate, settings.estop_rate_total)
+    app.state.estop_gate = EstopGate(
+        settings.estop_networks, settings.trusted_proxies, settings.estop_rate, settings.estop_rate_total
+    )
     app.state.estop_url = None
-    app.state.sign_in_throttle = SignInThrottle(settings.login_rate_per_user, settings.login_rate_per_address, settings.login_rate_per_user_total)
+    app.state.sign_in_throttle = SignInThrottle(
+        settings.login_rate_per_user, settings.login_rate_per_address, settings.login_rate_per_user_total
+    )
     app.add_middleware(AnnounceChanges, hub=hub)
     app.add_middleware(BodyGuard)  # outermost: nothing reads a body it has not bounded
 
@@ -295,7 +329,11 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
 
     @app.exception_handler(SQLTimeoutError)
     async def _pool(request: Request, exc: SQLTimeoutError) -> JSONResponse:
-        return JSONResponse({"detail": "the server is busy (no database connection free); retry"}, status_code=503, headers={"Retry-After": "1"})
+        return JSONResponse(
+            {"detail": "the server is busy (no database connection free); retry"},
+            status_code=503,
+            headers={"Retry-After": "1"},
+        )
 
     @app.exception_handler(DatabaseFileGone)
     async def _file_gone(request: Request, exc: DatabaseFileGone) -> JSONResponse:
@@ -305,11 +343,15 @@ def create_app(settings: Settings | None = None, runner_factory: RunnerFactory =
     @app.exception_handler(OperationalError)
     async def _operational(request: Request, exc: OperationalError) -> JSONResponse:
         log.error("database error on %s %s: %s", request.method, request.url.path, exc.orig)
-        return JSONResponse({"detail": "the database is busy or unreachable; retry"}, status_code=503, headers={"Retry-After": "1"})
+        return JSONResponse(
+            {"detail": "the database is busy or unreachable; retry"}, status_code=503, headers={"Retry-After": "1"}
+        )
 
     @app.exception_handler(IntegrityError)
     async def _integrity(request: Request, exc: IntegrityError) -> JSONResponse:
-        return JSONResponse({"detail": "the request conflicts with what is stored (a concurrent change); retry"}, status_code=409)
+        return JSONResponse(
+            {"detail": "the request conflicts with what is stored (a concurrent change); retry"}, status_code=409
+        )
 
     @app.get("/api/health", tags=["meta"])
     def health() -> dict[str, Any]:

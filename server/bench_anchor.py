@@ -49,7 +49,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--database-url", required=True)
     args = parser.parse_args(argv)
-    uvicorn.run(create_anchor_app(args.database_url), host="127.0.0.1", port=args.port, log_level="warning", proxy_headers=False)
+    uvicorn.run(
+        create_anchor_app(args.database_url), host="127.0.0.1", port=args.port, log_level="warning", proxy_headers=False
+    )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,15 @@ from control.errors import ComanipError
 from server.localserver import LocalServer
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 PASSWORD = "bench-console-password"
 
 
@@ -37,7 +45,11 @@ def _latency(server: LocalServer, path: str, token: str, samples: int) -> list[f
 
 def _summary(ms: list[float]) -> dict[str, float]:
     ordered = sorted(ms)
-    return {"median_ms": statistics.median(ordered), "p99_ms": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))], "samples": len(ordered)}
+    return {
+        "median_ms": statistics.median(ordered),
+        "p99_ms": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))],
+        "samples": len(ordered),
+    }
 
 
 def _wait(predicate: Any, timeout_s: float) -> float:
@@ -56,7 +68,10 @@ def bench_console(browsers: int = 10, samples: int = 200, telemetry_window_s: fl
         raise ComanipError("bench console needs playwright (a dev dependency: pip install -e '.[dev]')") from None
     if not Path(CHROMIUM).exists():
         raise ComanipError(f"bench console needs Debian's chromium at {CHROMIUM} (`make test` installs it)")
-    with tempfile.TemporaryDirectory(prefix="comanip-bench-console-") as tmp, LocalServer(Path(tmp), password=PASSWORD, realtime=True, viser=False) as server:
+    with (
+        tempfile.TemporaryDirectory(prefix="comanip-bench-console-") as tmp,
+        LocalServer(Path(tmp), password=PASSWORD, realtime=True, viser=False) as server,
+    ):
         token = server.token()
         p = server.session_in_competency("hri")
         sid = p["session_id"]
@@ -66,7 +81,9 @@ def bench_console(browsers: int = 10, samples: int = 200, telemetry_window_s: fl
             return server.api("GET", view, token=token)["running"]
 
         # Baseline: a trial running, no browser open.
-        first = server.api("POST", f"/api/sessions/{sid}/trials", {"task": "translation", "direction": "left"}, token=token)
+        first = server.api(
+            "POST", f"/api/sessions/{sid}/trials", {"task": "translation", "direction": "left"}, token=token
+        )
         baseline = _latency(server, view, token, samples)
         server.api("POST", f"/api/trials/{first['id']}/stop", {"reason": "bench: baseline done"}, token=token)
         _wait(lambda: running() is None, 30.0)
@@ -103,7 +120,11 @@ def bench_console(browsers: int = 10, samples: int = 200, telemetry_window_s: fl
             t0 = time.monotonic()
             pages[len(pages) // 2].click("#estop")
             for page in pages:
-                page.wait_for_function("(document.querySelector('#practice-summary') || {textContent: ''}).textContent.includes('aborted')", timeout=30_000)
+                page.wait_for_function(
+                    "(document.querySelector('#practice-summary') || {textContent: "
+                    "''}).textContent.includes('aborted')",
+                    timeout=30_000,
+                )
             estop_to_all = time.monotonic() - t0
             browser.close()
         base, with_browsers = _summary(baseline), _summary(loaded)

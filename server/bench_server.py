@@ -62,7 +62,13 @@ from server.localserver import ROOT, LocalServer, free_port
 
 PASSWORD = "bench-server-password"
 SITES = ("site-a", "site-b")
-DEMOGRAPHICS = {"age": 30, "gender": "female", "handedness": "right", "field_of_study": "engineering", "robot_familiarity": 2}
+DEMOGRAPHICS = {
+    "age": 30,
+    "gender": "female",
+    "handedness": "right",
+    "field_of_study": "engineering",
+    "robot_familiarity": 2,
+}
 
 
 class Recorder:
@@ -118,7 +124,9 @@ class Writes:
             getattr(self, kind).append(tuple(row))
 
 
-def _operator(rec: Recorder, writes: Writes, base: str, site: str, token: str, stop_at: float, rng: random.Random) -> None:
+def _operator(
+    rec: Recorder, writes: Writes, base: str, site: str, token: str, stop_at: float, rng: random.Random
+) -> None:
     with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=60.0) as http:
         while time.monotonic() < stop_at:
             r = rec.call(http, "POST /api/studies/{key}/participants", "POST", "/api/studies/hri/participants")
@@ -128,10 +136,28 @@ def _operator(rec: Recorder, writes: Writes, base: str, site: str, token: str, s
             p = r.json()
             writes.add("participants", site, p["id"])
             sid = p["session_id"]
-            rec.call(http, "POST /api/participants/{id}/consent", "POST", f"/api/participants/{p['id']}/consent", json={"version": "2024-01"})
-            rec.call(http, "POST /api/participants/{id}/demographics", "POST", f"/api/participants/{p['id']}/demographics", json=DEMOGRAPHICS)
+            rec.call(
+                http,
+                "POST /api/participants/{id}/consent",
+                "POST",
+                f"/api/participants/{p['id']}/consent",
+                json={"version": "2024-01"},
+            )
+            rec.call(
+                http,
+                "POST /api/participants/{id}/demographics",
+                "POST",
+                f"/api/participants/{p['id']}/demographics",
+                json=DEMOGRAPHICS,
+            )
             rec.call(http, "GET /api/sessions/{id}", "GET", f"/api/sessions/{sid}")
-            r = rec.call(http, "POST /api/sessions/{id}/notes", "POST", f"/api/sessions/{sid}/notes", json={"text": f"bench note {rng.random():.6f}"})
+            r = rec.call(
+                http,
+                "POST /api/sessions/{id}/notes",
+                "POST",
+                f"/api/sessions/{sid}/notes",
+                json={"text": f"bench note {rng.random():.6f}"},
+            )
             if r is not None and r.status_code in (200, 201):
                 writes.add("notes", site, sid, r.json()["id"])
             r = rec.call(http, "POST /api/sessions/{id}/trials", "POST", f"/api/sessions/{sid}/trials", json={})
@@ -145,7 +171,13 @@ def _operator(rec: Recorder, writes: Writes, base: str, site: str, token: str, s
                     r = rec.call(http, "GET /api/trials/{id}", "GET", f"/api/trials/{trial['id']}")
                     state = r.json()["state"] if r is not None and r.status_code == 200 else state
                 if state == "running":
-                    rec.call(http, "POST /api/trials/{id}/stop", "POST", f"/api/trials/{trial['id']}/stop", json={"reason": "bench"})
+                    rec.call(
+                        http,
+                        "POST /api/trials/{id}/stop",
+                        "POST",
+                        f"/api/trials/{trial['id']}/stop",
+                        json={"reason": "bench"},
+                    )
             rec.call(http, "GET /api/control", "GET", "/api/control")
             rec.call(http, "GET /api/studies/{key}/participants", "GET", "/api/studies/hri/participants")
 
@@ -165,7 +197,9 @@ def _monitor(url: str, stop: threading.Event, most: dict[str, int]) -> None:
     try:
         while not stop.is_set():
             with contextlib.suppress(Exception), engine.connect() as conn:
-                for site, n in conn.execute(text("SELECT site, COUNT(*) FROM trial_attempts WHERE state = 'running' GROUP BY site")):
+                for site, n in conn.execute(
+                    text("SELECT site, COUNT(*) FROM trial_attempts WHERE state = 'running' GROUP BY site")
+                ):
                     most[site] = max(most.get(site, 0), int(n))
             stop.wait(0.02)
     finally:
@@ -194,11 +228,22 @@ def _lost(writes: Writes, base: str, token: str) -> dict[str, Any]:
                 lost["trials"] += 1
             elif r.json()["state"] == "running":
                 left_running += 1
-    return {"lost_writes": lost, "acknowledged": {"participants": len(writes.participants), "notes": len(writes.notes), "trials": len(writes.trials)}, "trials_left_running": left_running}
+    return {
+        "lost_writes": lost,
+        "acknowledged": {
+            "participants": len(writes.participants),
+            "notes": len(writes.notes),
+            "trials": len(writes.trials),
+        },
+        "trials_left_running": left_running,
+    }
 
 
 def run_one(url: str, clients: int, seconds: float, root: Path, seed: int, streams: int = 0) -> dict[str, Any]:
-    servers = [LocalServer(root / site, password=PASSWORD, realtime=False, viser=False, database_url=url, site=site) for site in SITES]
+    servers = [
+        LocalServer(root / site, password=PASSWORD, realtime=False, viser=False, database_url=url, site=site)
+        for site in SITES
+    ]
     for server in servers:
         server.start()
     try:
@@ -238,13 +283,34 @@ def run_one(url: str, clients: int, seconds: float, root: Path, seed: int, strea
         # process, its presses would wait on the clients' threads here.
         listener_url = probed.api("GET", "/api/control", token=probe_token)["estop_url"]
         probe_out: multiprocessing.queues.Queue[dict[str, Any]] = multiprocessing.get_context("spawn").Queue()
-        prober = multiprocessing.get_context("spawn").Process(target=_estop_probe, args=(listener_url, probed.url, probe_token, stop_at, probe_out), daemon=True)
+        prober = multiprocessing.get_context("spawn").Process(
+            target=_estop_probe, args=(listener_url, probed.url, probe_token, stop_at, probe_out), daemon=True
+        )
         prober.start()
         threads = [
-            threading.Thread(target=_operator, args=(rec, writes, servers[i % len(servers)].url, SITES[i % len(SITES)], tokens[i % len(servers)], stop_at, random.Random(seed * 1000 + i)), daemon=True)
+            threading.Thread(
+                target=_operator,
+                args=(
+                    rec,
+                    writes,
+                    servers[i % len(servers)].url,
+                    SITES[i % len(SITES)],
+                    tokens[i % len(servers)],
+                    stop_at,
+                    random.Random(seed * 1000 + i),
+                ),
+                daemon=True,
+            )
             for i in range(n_ops)
         ]
-        threads += [threading.Thread(target=_participant, args=(rec, base, link, stop_at, random.Random(seed * 1000 + n_ops + i)), daemon=True) for i, (base, link) in enumerate(links)]
+        threads += [
+            threading.Thread(
+                target=_participant,
+                args=(rec, base, link, stop_at, random.Random(seed * 1000 + n_ops + i)),
+                daemon=True,
+            )
+            for i, (base, link) in enumerate(links)
+        ]
         t0 = time.monotonic()
         for th in threads:
             th.start()
@@ -341,7 +407,9 @@ def _estop_probe(listener: str, base_url: str, token: str, stop_at: float, out: 
             t0 = time.perf_counter()
             answer: dict[str, Any] = {}
             try:
-                response = http.post(url, content=b'{"reason": "bench probe"}', headers={"Content-Type": "application/json"})
+                response = http.post(
+                    url, content=b'{"reason": "bench probe"}', headers={"Content-Type": "application/json"}
+                )
                 answer = response.json()
                 ok = response.status_code in (200, 429) and answer.get("sent") is True
             except (httpx.HTTPError, ValueError):
@@ -357,7 +425,12 @@ def _estop_probe(listener: str, base_url: str, token: str, stop_at: float, out: 
             else:
                 lost += 1
             with contextlib.suppress(httpx.HTTPError):
-                http.post(base_url + "/api/control/estop/reset", json={"reason": "bench probe: reset"}, headers={"Authorization": f"Bearer {token}"}, timeout=10.0)
+                http.post(
+                    base_url + "/api/control/estop/reset",
+                    json={"reason": "bench probe: reset"},
+                    headers={"Authorization": f"Bearer {token}"},
+                    timeout=10.0,
+                )
             n += 1
             time.sleep(0.5)
 
@@ -365,15 +438,38 @@ def _estop_probe(listener: str, base_url: str, token: str, stop_at: float, out: 
         if not values:
             return {"presses": 0}
         ms = sorted(1000.0 * v for v in values)
-        return {"presses": len(ms), "p50_ms": round(ms[len(ms) // 2], 2), "p99_ms": round(ms[min(len(ms) - 1, int(0.99 * len(ms)))], 2), "max_ms": round(ms[-1], 2)}
+        return {
+            "presses": len(ms),
+            "p50_ms": round(ms[len(ms) // 2], 2),
+            "p99_ms": round(ms[min(len(ms) - 1, int(0.99 * len(ms)))], 2),
+            "max_ms": round(ms[-1], 2),
+        }
 
     vias = sorted({str(v) for v in via})
-    out.put({"listener": summary(times["listener"]), "route": summary(times["route"]), "stop_sent": {path: summary(values) for path, values in sent.items()}, "listener_via": vias, "lost": lost})
+    out.put(
+        {
+            "listener": summary(times["listener"]),
+            "route": summary(times["route"]),
+            "stop_sent": {path: summary(values) for path, values in sent.items()},
+            "listener_via": vias,
+            "lost": lost,
+        }
+    )
 
 
 def _clean(r: dict[str, Any]) -> bool:
-    served = r["server_errors_5xx"] == 0 and r["no_answer"] == 0 and not r["anchor"]["errors"] and r["estop_probe"].get("lost", 0) == 0
-    return served and not any(r["lost_writes"].values()) and r["trials_left_running"] == 0 and bool(r["one_running_trial_per_site"])
+    served = (
+        r["server_errors_5xx"] == 0
+        and r["no_answer"] == 0
+        and not r["anchor"]["errors"]
+        and r["estop_probe"].get("lost", 0) == 0
+    )
+    return (
+        served
+        and not any(r["lost_writes"].values())
+        and r["trials_left_running"] == 0
+        and bool(r["one_running_trial_per_site"])
+    )
 
 
 def _anchor(url: str, n_ops: int, n_part: int, seconds: float, ids: list[int], root: Path, seed: int) -> dict[str, Any]:
@@ -381,7 +477,12 @@ def _anchor(url: str, n_ops: int, n_part: int, seconds: float, ids: list[int], r
     port = free_port()
     log = root / "anchor.log"
     with log.open("ab") as out:
-        process = subprocess.Popen([sys.executable, "-m", "server.bench_anchor", "--port", str(port), "--database-url", url], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(
+            [sys.executable, "-m", "server.bench_anchor", "--port", str(port), "--database-url", url],
+            cwd=ROOT,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
     base = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 60.0

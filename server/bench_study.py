@@ -27,7 +27,13 @@ from typing import Any
 from control.errors import ComanipError
 
 # The control process's parts, as each trial reports them (result["cpu_s"]), and their names here.
-PARTS = {"physics": "physics", "people": "people", "controller": "controllers", "recorder": "recorder", "telemetry": "telemetry"}
+PARTS = {
+    "physics": "physics",
+    "people": "people",
+    "controller": "controllers",
+    "recorder": "recorder",
+    "telemetry": "telemetry",
+}
 
 
 def _cpu(usage: resource.struct_rusage) -> float:
@@ -35,7 +41,14 @@ def _cpu(usage: resource.struct_rusage) -> float:
 
 
 def bench_study(
-    participants: int = 16, workers: int = 2, seed: int = 1, *, trials: int | None = None, max_attempts: int | None = None, out: str | None = None, anchor_seconds: float = 4.0
+    participants: int = 16,
+    workers: int = 2,
+    seed: int = 1,
+    *,
+    trials: int | None = None,
+    max_attempts: int | None = None,
+    out: str | None = None,
+    anchor_seconds: float = 4.0,
 ) -> dict[str, Any]:
     """Run a virtual study of ``participants`` on ``workers`` and report its wall time, trials
     per second, CPU per trial (every attempt counts as a trial, failed ones and the competency
@@ -47,10 +60,15 @@ def bench_study(
     if anchor_seconds <= 0:
         raise ComanipError("--anchor-seconds must be > 0")
     root = Path(out) if out else Path(tempfile.mkdtemp(prefix="comanip-bench-study-"))
-    self0, children0 = _cpu(resource.getrusage(resource.RUSAGE_SELF)), _cpu(resource.getrusage(resource.RUSAGE_CHILDREN))
+    self0, children0 = (
+        _cpu(resource.getrusage(resource.RUSAGE_SELF)),
+        _cpu(resource.getrusage(resource.RUSAGE_CHILDREN)),
+    )
     t0 = time.perf_counter()
     try:
-        study = run_virtual_study(participants, seed, workers, out=root, trials=trials, max_attempts=max_attempts or MAX_ATTEMPTS)
+        study = run_virtual_study(
+            participants, seed, workers, out=root, trials=trials, max_attempts=max_attempts or MAX_ATTEMPTS
+        )
         wall = time.perf_counter() - t0
         self_cpu = _cpu(resource.getrusage(resource.RUSAGE_SELF)) - self0
         children_cpu = _cpu(resource.getrusage(resource.RUSAGE_CHILDREN)) - children0
@@ -66,9 +84,13 @@ def bench_study(
     sim_seconds = totals.get("sim_time", 0.0)
     in_trials = totals.get("process", 0.0)
     split = {name: totals.get(part, 0.0) for part, name in PARTS.items()}
-    split["control_process_other"] = max(0.0, in_trials - sum(split.values()))  # its threads: the recorder's writer, the channel
+    split["control_process_other"] = max(
+        0.0, in_trials - sum(split.values())
+    )  # its threads: the recorder's writer, the channel
     split["metrics"] = totals.get("metrics", 0.0)  # the servers' trial-end metrics
-    split["http_and_server"] = max(0.0, children_cpu - in_trials - split["metrics"])  # HTTP, database, supervision, start-up
+    split["http_and_server"] = max(
+        0.0, children_cpu - in_trials - split["metrics"]
+    )  # HTTP, database, supervision, start-up
     split["participants_and_report"] = self_cpu
     total_cpu = children_cpu + self_cpu
     cfg = LabConfig()
@@ -89,7 +111,12 @@ def bench_study(
         "cpu_per_trial_s": total_cpu / trials if trials else None,
         "cpu_split_s": {k: round(v, 3) for k, v in split.items()},
         "cpu_split_share": {k: round(v / total_cpu, 4) for k, v in split.items()} if total_cpu > 0 else {},
-        "anchor": {**anchor, "what": "the study's simulated seconds at bench sim's bare-pybullet anchor: its physics with no project Python", "cpu_s": anchor_cpu},
+        "anchor": {
+            **anchor,
+            "what": "the study's simulated seconds at bench sim's bare-pybullet anchor: its physics with no project "
+            "Python",
+            "cpu_s": anchor_cpu,
+        },
         "cpu_vs_anchor": total_cpu / anchor_cpu if anchor_cpu > 0 else None,
         "per_controller": study["per_controller"],
         "study_time_s": study["time_s"],

@@ -26,7 +26,9 @@ from control.errors import ComanipError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="comanip", description="Human-robot co-manipulation studies: lab, controllers, protocol.")
+    parser = argparse.ArgumentParser(
+        prog="comanip", description="Human-robot co-manipulation studies: lab, controllers, protocol."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     control_cli.register(sub)
     bench = sub.add_parser("bench", help="benchmarks (JSON with --json)")
@@ -34,36 +36,77 @@ def build_parser() -> argparse.ArgumentParser:
     control_cli.register_bench(bench_sub)
     analysis = bench_sub.add_parser("analysis", help="the time to analyse a study (per-trial metrics and every table)")
     analysis.add_argument("--trials", type=int, default=400)
-    analysis.add_argument("--files", action="store_true", help="write the trials as trial files first and time reading them back")
+    analysis.add_argument(
+        "--files", action="store_true", help="write the trials as trial files first and time reading them back"
+    )
     analysis.add_argument("--json", action="store_true")
     analysis.set_defaults(handler=bench_analysis_command)
-    console = bench_sub.add_parser("console", help="the console's responsiveness with many browsers on one session (needs Chromium)")
+    console = bench_sub.add_parser(
+        "console", help="the console's responsiveness with many browsers on one session (needs Chromium)"
+    )
     console.add_argument("--browsers", type=int, default=10)
     console.add_argument("--samples", type=int, default=200, help="API requests timed with and without the browsers")
     console.add_argument("--json", action="store_true")
     console.set_defaults(handler=bench_console_command)
-    bserver = bench_sub.add_parser("server", help="many operators and participants against two sites on one database: p50/p99 per route, 5xx, lost writes, running trials per site")
-    bserver.add_argument("--clients", type=_counts, default=(1, 10, 50), help="simulated users per run, comma-separated (default 1,10,50; a fifth operators); a run each, with its anchor")
+    bserver = bench_sub.add_parser(
+        "server",
+        help="many operators and participants against two sites on one database: p50/p99 per route, 5xx, lost writes, "
+        "running trials per site",
+    )
+    bserver.add_argument(
+        "--clients",
+        type=_counts,
+        default=(1, 10, 50),
+        help="simulated users per run, comma-separated (default 1,10,50; a fifth operators); a run each, with its "
+        "anchor",
+    )
     bserver.add_argument("--seconds", type=float, default=60.0, help="how long the clients run, per database")
-    bserver.add_argument("--database", choices=("sqlite", "postgresql", "both"), default="both", help="PostgreSQL: a temporary cluster the bench starts, unless --database-url")
+    bserver.add_argument(
+        "--database",
+        choices=("sqlite", "postgresql", "both"),
+        default="both",
+        help="PostgreSQL: a temporary cluster the bench starts, unless --database-url",
+    )
     bserver.add_argument("--database-url", default=None, help="a PostgreSQL URL to use instead (an empty database)")
     bserver.add_argument("--seed", type=int, default=0, help="the clients' random choices")
-    bserver.add_argument("--streams", type=int, default=0, help="live streams held open on the E-STOP probe's site (past the server's caps: refused 429, counted)")
+    bserver.add_argument(
+        "--streams",
+        type=int,
+        default=0,
+        help="live streams held open on the E-STOP probe's site (past the server's caps: refused 429, counted)",
+    )
     bserver.add_argument("--json", action="store_true")
     bserver.set_defaults(handler=bench_server_command, fails_when_not_ok=True)
-    bstudy = bench_sub.add_parser("study", help="a whole virtual study timed: wall, trials/s, CPU per trial and its split, against the bare-pybullet anchor")
+    bstudy = bench_sub.add_parser(
+        "study",
+        help="a whole virtual study timed: wall, trials/s, CPU per trial and its split, against the bare-pybullet "
+        "anchor",
+    )
     bstudy.add_argument("--participants", type=int, default=16)
     bstudy.add_argument("--workers", type=int, default=2)
     bstudy.add_argument("--seed", type=int, default=1)
-    bstudy.add_argument("--trials", type=int, default=None, help="trials per session (a pilot; the paper's design by default)")
-    bstudy.add_argument("--max-attempts", type=int, default=None, help="attempts at each scheduled trial (default: the virtual study's)")
-    bstudy.add_argument("--out", default=None, help="keep the study's directory here (default: a temporary one, removed)")
-    bstudy.add_argument("--anchor-seconds", type=float, default=4.0, help="simulated seconds of the bare-pybullet anchor")
+    bstudy.add_argument(
+        "--trials", type=int, default=None, help="trials per session (a pilot; the paper's design by default)"
+    )
+    bstudy.add_argument(
+        "--max-attempts", type=int, default=None, help="attempts at each scheduled trial (default: the virtual study's)"
+    )
+    bstudy.add_argument(
+        "--out", default=None, help="keep the study's directory here (default: a temporary one, removed)"
+    )
+    bstudy.add_argument(
+        "--anchor-seconds", type=float, default=4.0, help="simulated seconds of the bare-pybullet anchor"
+    )
     bstudy.add_argument("--json", action="store_true")
     bstudy.set_defaults(handler=bench_study_command)
     worker = sub.add_parser("control-worker", help="the 500 Hz control process (started by the supervisor)")
     worker.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
-    worker.add_argument("--stop-fd", type=int, default=None, help="file descriptor of the E-STOP listener's own line (a datagram socket)")
+    worker.add_argument(
+        "--stop-fd",
+        type=int,
+        default=None,
+        help="file descriptor of the E-STOP listener's own line (a datagram socket)",
+    )
     worker.set_defaults(handler=control_worker_command)
     listener = sub.add_parser("estop-listener", help="the E-STOP's own listener process (started by the server)")
     listener.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
@@ -76,11 +119,18 @@ def build_parser() -> argparse.ArgumentParser:
     serve = sub.add_parser("serve", help="start the web server")
     serve.add_argument("--host", default=None, help="default: COMANIP_HOST or 127.0.0.1")
     serve.add_argument("--port", type=tcp_port, default=None, help="default: COMANIP_PORT or 8000")
-    serve.add_argument("--fast", action="store_true", help="run the simulated lab as fast as it goes, not in real time (scripts; default: COMANIP_REALTIME or real time)")
+    serve.add_argument(
+        "--fast",
+        action="store_true",
+        help="run the simulated lab as fast as it goes, not in real time (scripts; default: COMANIP_REALTIME or real "
+        "time)",
+    )
     serve.set_defaults(handler=serve_command)
     audit = sub.add_parser("audit", help="the audit log")
     audit_sub = audit.add_subparsers(dest="audit_command", required=True)
-    verify = audit_sub.add_parser("verify", help="check the audit log's hash chain (exit 1 when a row was changed, removed or inserted)")
+    verify = audit_sub.add_parser(
+        "verify", help="check the audit log's hash chain (exit 1 when a row was changed, removed or inserted)"
+    )
     verify.add_argument("--json", action="store_true")
     verify.set_defaults(handler=audit_verify_command, fails_when_not_ok=True)
     export = sub.add_parser("export", help="export a study's participants, trials, metrics, surveys and audit log")
@@ -92,8 +142,12 @@ def build_parser() -> argparse.ArgumentParser:
     export.set_defaults(handler=export_command)
     metrics = sub.add_parser("metrics", help="the paper's per-trial metrics of a recorded trial or a CSV")
     metrics.add_argument("trial_file", nargs="?", help="a recorded trial (.arrows)")
-    metrics.add_argument("--csv", help="a CSV with t, x, y, theta_z, fx, fy, fz, tx, ty, tz (see server/analysis/series.py)")
-    metrics.add_argument("--task", choices=("translation", "rotation"), help="the CSV's task (a trial file knows its own)")
+    metrics.add_argument(
+        "--csv", help="a CSV with t, x, y, theta_z, fx, fy, fz, tx, ty, tz (see server/analysis/series.py)"
+    )
+    metrics.add_argument(
+        "--task", choices=("translation", "rotation"), help="the CSV's task (a trial file knows its own)"
+    )
     metrics.add_argument("--json", action="store_true")
     metrics.set_defaults(handler=metrics_command)
     report = sub.add_parser("report", help="a study's analysis as an HTML report with tables and plots")
@@ -102,64 +156,175 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--all-trials", action="store_true", help="every completed trial, not only the analysed ones")
     report.add_argument("--json", action="store_true")
     report.set_defaults(handler=report_command)
-    triggers = sub.add_parser("triggers", help="torque-trigger analysis of human-human trials; EVIC thresholds from data")
+    triggers = sub.add_parser(
+        "triggers", help="torque-trigger analysis of human-human trials; EVIC thresholds from data"
+    )
     source = triggers.add_mutually_exclusive_group(required=True)
-    source.add_argument("--simulate", type=int, metavar="DYADS", help="simulate this many blind dyads per task direction in the lab")
-    source.add_argument("--trials", nargs="+", metavar="FILE", help="recorded human-human trial files (.arrows; the leader's sensors)")
-    triggers.add_argument("--out", default="artifacts/triggers", help="directory for triggers.json, triggers.png and evic_thresholds.toml (default: artifacts/triggers)")
+    source.add_argument(
+        "--simulate", type=int, metavar="DYADS", help="simulate this many blind dyads per task direction in the lab"
+    )
+    source.add_argument(
+        "--trials", nargs="+", metavar="FILE", help="recorded human-human trial files (.arrows; the leader's sensors)"
+    )
+    triggers.add_argument(
+        "--out",
+        default="artifacts/triggers",
+        help="directory for triggers.json, triggers.png and evic_thresholds.toml (default: artifacts/triggers)",
+    )
     triggers.add_argument("--json", action="store_true")
     triggers.set_defaults(handler=triggers_command)
-    calibrate = sub.add_parser("calibrate", help="the simulated people against the paper's blind human-human data, cell by cell (--fit: fit their population)")
+    calibrate = sub.add_parser(
+        "calibrate",
+        help="the simulated people against the paper's blind human-human data, cell by cell (--fit: fit their "
+        "population)",
+    )
     calibrate.add_argument("--dyads", type=int, default=32, help="blind dyad trials per task direction (default 32)")
     calibrate.add_argument("--seed", type=int, default=1000, help="the first dyad's seed")
-    calibrate.add_argument("--targets", default=None, help="a calibration-targets TOML (default: experiments/analysis/calibration_targets.toml)")
-    calibrate.add_argument("--population", default=None, help="a population TOML to check (default: control/humans/population.toml)")
-    calibrate.add_argument("--fit", action="store_true", help="search the population's fitted parameters first (see experiments/analysis/calibrate_hhi.py)")
+    calibrate.add_argument(
+        "--targets",
+        default=None,
+        help="a calibration-targets TOML (default: experiments/analysis/calibration_targets.toml)",
+    )
+    calibrate.add_argument(
+        "--population", default=None, help="a population TOML to check (default: control/humans/population.toml)"
+    )
+    calibrate.add_argument(
+        "--fit",
+        action="store_true",
+        help="search the population's fitted parameters first (see experiments/analysis/calibrate_hhi.py)",
+    )
     calibrate.add_argument("--fit-dyads", type=int, default=6, help="dyads per direction for each candidate of the fit")
     calibrate.add_argument("--budget-s", type=float, default=1500.0, help="the fit's time budget")
     calibrate.add_argument("--write", default=None, metavar="FILE", help="with --fit: write the fitted population here")
     calibrate.add_argument("--json", action="store_true")
     calibrate.set_defaults(handler=calibrate_command)
-    virtual = sub.add_parser("virtual-study", help="simulated participants run the whole protocol through the REST API, then the report")
+    virtual = sub.add_parser(
+        "virtual-study", help="simulated participants run the whole protocol through the REST API, then the report"
+    )
     virtual.add_argument("--participants", type=int, default=16)
     virtual.add_argument("--seed", type=int, default=1)
     virtual.add_argument("--workers", type=int, default=2, help="parallel servers (each with its own simulated lab)")
     virtual.add_argument("--study", choices=("hri", "hhi"), default="hri")
-    virtual.add_argument("--trials", type=int, default=None, metavar="N", help="a pilot: N trials of each task type each way (hri), N runs of each task in each condition (hhi); default: 3")
-    virtual.add_argument("--max-attempts", type=int, default=2, metavar="N", help="attempts at each scheduled trial (hri) before it is left as never completed; default: 2")
-    virtual.add_argument("--out", default=None, help="directory for the workers' data and the report (default: a new temporary one)")
-    virtual.add_argument("--resume", default=None, metavar="DIR", help="go on with the run in DIR (its --out): the participants it finished are kept, the others run")
-    virtual.add_argument("--reference", default=None, help="human-human reference values (the reference.toml a --study hhi run writes); default: the paper's blind dyads")
+    virtual.add_argument(
+        "--trials",
+        type=int,
+        default=None,
+        metavar="N",
+        help="a pilot: N trials of each task type each way (hri), N runs of each task in each condition (hhi); "
+        "default: 3",
+    )
+    virtual.add_argument(
+        "--max-attempts",
+        type=int,
+        default=2,
+        metavar="N",
+        help="attempts at each scheduled trial (hri) before it is left as never completed; default: 2",
+    )
+    virtual.add_argument(
+        "--out", default=None, help="directory for the workers' data and the report (default: a new temporary one)"
+    )
+    virtual.add_argument(
+        "--resume",
+        default=None,
+        metavar="DIR",
+        help="go on with the run in DIR (its --out): the participants it finished are kept, the others run",
+    )
+    virtual.add_argument(
+        "--reference",
+        default=None,
+        help="human-human reference values (the reference.toml a --study hhi run writes); default: the paper's blind "
+        "dyads",
+    )
     virtual.add_argument(
         "--reading",
         choices=("primary", "alternative"),
         default="primary",
-        help="how the simulated participants read each controller's operating instructions: the study file's reading, or its second plausible one (the sensitivity run)",
+        help="how the simulated participants read each controller's operating instructions: the study file's reading, "
+        "or its second plausible one (the sensitivity run)",
     )
-    virtual.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS", help="the --workers as Ray actors: on the cluster at ADDRESS, or a local Ray (needs comanip[ray])")
+    virtual.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="the --workers as Ray actors: on the cluster at ADDRESS, or a local Ray (needs comanip[ray])",
+    )
     virtual.add_argument("--json", action="store_true")
     virtual.set_defaults(handler=virtual_study_command)
-    pw = sub.add_parser("power", help="how many participants a comparison needs: the share of simulated studies in which the paper's test finds it, per number of participants")
-    pw.add_argument("--comparison", required=True, metavar="A-vs-B:METRIC:TASK", help="e.g. evic-vs-nnpc:mtm:translation, nnpc-vs-hhi_blind:completion_time_s:rotation")
-    pw.add_argument("--participants", type=_counts, default=(8, 12, 16, 24, 32), metavar="N,N,...", help="numbers of participants (default 8,12,16,24,32)")
-    pw.add_argument("--replicates", type=int, default=20, help="simulated studies per number of participants (default 20)")
+    pw = sub.add_parser(
+        "power",
+        help="how many participants a comparison needs: the share of simulated studies in which the paper's test finds "
+        "it, per number of participants",
+    )
+    pw.add_argument(
+        "--comparison",
+        required=True,
+        metavar="A-vs-B:METRIC:TASK",
+        help="e.g. evic-vs-nnpc:mtm:translation, nnpc-vs-hhi_blind:completion_time_s:rotation",
+    )
+    pw.add_argument(
+        "--participants",
+        type=_counts,
+        default=(8, 12, 16, 24, 32),
+        metavar="N,N,...",
+        help="numbers of participants (default 8,12,16,24,32)",
+    )
+    pw.add_argument(
+        "--replicates", type=int, default=20, help="simulated studies per number of participants (default 20)"
+    )
     pw.add_argument("--seed", type=int, default=1)
     pw.add_argument("--workers", type=int, default=2, help="parallel servers of the virtual studies")
-    pw.add_argument("--pool", default=None, metavar="DIR", help="draw the replicates from this virtual study's participants (its --out) instead of running one")
-    pw.add_argument("--pool-participants", type=int, default=None, metavar="P", help="the size of the virtual study to draw from (default: the largest N)")
-    pw.add_argument("--fresh", action="store_true", help="a new virtual study for every replicate (no shared participants; costly)")
+    pw.add_argument(
+        "--pool",
+        default=None,
+        metavar="DIR",
+        help="draw the replicates from this virtual study's participants (its --out) instead of running one",
+    )
+    pw.add_argument(
+        "--pool-participants",
+        type=int,
+        default=None,
+        metavar="P",
+        help="the size of the virtual study to draw from (default: the largest N)",
+    )
+    pw.add_argument(
+        "--fresh", action="store_true", help="a new virtual study for every replicate (no shared participants; costly)"
+    )
     pw.add_argument("--alpha", type=float, default=0.05, help="the test's significance level (default 0.05)")
-    pw.add_argument("--reference", default=None, help="human-human reference values for hhi_blind / hhi_sighted (default: the paper's blind dyads)")
-    pw.add_argument("--trials", type=int, default=None, metavar="N", help="the virtual studies as a pilot (see virtual-study --trials)")
-    pw.add_argument("--max-attempts", type=int, default=None, metavar="N", help="attempts at each scheduled trial in the virtual studies (default 2)")
-    pw.add_argument("--out", default=None, help="directory for the studies, power.json, power.png and power.html (default: a new temporary one)")
+    pw.add_argument(
+        "--reference",
+        default=None,
+        help="human-human reference values for hhi_blind / hhi_sighted (default: the paper's blind dyads)",
+    )
+    pw.add_argument(
+        "--trials",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the virtual studies as a pilot (see virtual-study --trials)",
+    )
+    pw.add_argument(
+        "--max-attempts",
+        type=int,
+        default=None,
+        metavar="N",
+        help="attempts at each scheduled trial in the virtual studies (default 2)",
+    )
+    pw.add_argument(
+        "--out",
+        default=None,
+        help="directory for the studies, power.json, power.png and power.html (default: a new temporary one)",
+    )
     pw.add_argument("--json", action="store_true")
     pw.set_defaults(handler=power_command)
     operator = sub.add_parser("operator", help="operator accounts")
     op_sub = operator.add_subparsers(dest="operator_command", required=True)
     add = op_sub.add_parser("add", help="create an operator (password read from stdin)")
     add.add_argument("username")
-    add.add_argument("--password-stdin", action="store_true", required=True, help="read the password from standard input")
+    add.add_argument(
+        "--password-stdin", action="store_true", required=True, help="read the password from standard input"
+    )
     add.set_defaults(handler=operator_add_command)
     _fill_help(parser)
     return parser
@@ -221,7 +386,12 @@ def register_runtime(sub: Any) -> None:
     run.add_argument("--timeout", type=float, default=40.0)
     run.add_argument("--viser", action="store_true", help="serve the live 3D view (its address is printed on stderr)")
     run.add_argument("--viser-port", type=int, default=0, help="port of the 3D view (0: any free port)")
-    run.add_argument("--leader", default="simulated", help="simulated (a participant model) or interactive (you drive the leader from the 3D view; implies --realtime --viser)")
+    run.add_argument(
+        "--leader",
+        default="simulated",
+        help="simulated (a participant model) or interactive (you drive the leader from the 3D view; implies "
+        "--realtime --viser)",
+    )
     run.add_argument("--json", action="store_true")
     control_cli.add_lab_options(run)
     run.set_defaults(handler=run_trial_via_worker)
@@ -256,7 +426,14 @@ def run_trial_via_worker(args: argparse.Namespace) -> dict[str, Any]:
             raise ComanipError(state.message)
         if state.viser_port:
             print(f"3D view: http://127.0.0.1:{state.viser_port}", file=sys.stderr)
-        sup.start_trial(trial_id=trial_id, task=args.task, direction=args.direction, seed=args.seed, timeout_s=args.timeout, leader=args.leader)
+        sup.start_trial(
+            trial_id=trial_id,
+            task=args.task,
+            direction=args.direction,
+            seed=args.seed,
+            timeout_s=args.timeout,
+            leader=args.leader,
+        )
         try:
             ended = sup.wait_for(lambda e: isinstance(e, (m.TrialEnded, m.Error)), args.timeout * 20 + 60)
         except KeyboardInterrupt:
@@ -302,13 +479,23 @@ def bench_server_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.bench_server import bench_server
 
     databases = ("sqlite", "postgresql") if args.database == "both" else (args.database,)
-    return bench_server(args.clients, args.seconds, databases, database_url=args.database_url, seed=args.seed, streams=args.streams)
+    return bench_server(
+        args.clients, args.seconds, databases, database_url=args.database_url, seed=args.seed, streams=args.streams
+    )
 
 
 def bench_study_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.bench_study import bench_study
 
-    return bench_study(args.participants, args.workers, args.seed, trials=args.trials, max_attempts=args.max_attempts, out=args.out, anchor_seconds=args.anchor_seconds)
+    return bench_study(
+        args.participants,
+        args.workers,
+        args.seed,
+        trials=args.trials,
+        max_attempts=args.max_attempts,
+        out=args.out,
+        anchor_seconds=args.anchor_seconds,
+    )
 
 
 def bench_console_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -386,7 +573,9 @@ def export_command(args: argparse.Namespace) -> dict[str, Any]:
     try:
         with database.session() as db:
             study = studies.get(db, args.study)
-            written = export.write(db, study, Path(args.out), args.format, personal=args.personal, data_dir=settings.data_dir)
+            written = export.write(
+                db, study, Path(args.out), args.format, personal=args.personal, data_dir=settings.data_dir
+            )
             if args.personal:
                 audit.record(db, "cli", "export.personal", "study", study.id, None, {"out": str(args.out)})
     except ProtocolViolation as exc:
@@ -449,7 +638,12 @@ def triggers_command(args: argparse.Namespace) -> dict[str, Any]:
         (out / "evic_thresholds.toml").write_text(triggers.evic_config_toml(found, source))
     except AnalysisError as exc:
         raise ComanipError(str(exc)) from None
-    result = {"source": source, "trials": len(traces), **triggers.to_json(found), "files": [str(out / n) for n in ("triggers.json", "triggers.png", "evic_thresholds.toml")]}
+    result = {
+        "source": source,
+        "trials": len(traces),
+        **triggers.to_json(found),
+        "files": [str(out / n) for n in ("triggers.json", "triggers.png", "evic_thresholds.toml")],
+    }
     (out / "triggers.json").write_text(json.dumps(result, indent=1))
     return result
 
@@ -469,7 +663,10 @@ def calibrate_command(args: argparse.Namespace) -> dict[str, Any]:
         fitted = cal.fit(args.fit_dyads, budget_s=args.budget_s, start=population)
         population = fitted["population"]
         if args.write:
-            note = f"Fitted by `comanip calibrate --fit` (J {fitted['objective_start']:.3f} -> {fitted['objective_end']:.3f}, {fitted['evaluations']} evaluations)."
+            note = (
+                f"Fitted by `comanip calibrate --fit` (J {fitted['objective_start']:.3f} -> "
+                f"{fitted['objective_end']:.3f}, {fitted['evaluations']} evaluations)."
+            )
             Path(args.write).write_text(cal.population_toml(population, note))
     out = cal.check(args.dyads, first_seed=args.seed, population=population, targets=targets)
     if fitted is not None:
@@ -524,7 +721,9 @@ def operator_add_command(args: argparse.Namespace) -> dict[str, Any]:
     from server.schemas import OperatorIn
 
     password = sys.stdin.readline().rstrip("\n")
-    OperatorIn(username=args.username, password=password)  # the API's rules, one validation for both (a ValidationError is one line)
+    OperatorIn(
+        username=args.username, password=password
+    )  # the API's rules, one validation for both (a ValidationError is one line)
     _, database = _database()
     with database.session() as db:
         if db.scalar(select(Operator).where(Operator.username == args.username)) is not None:

@@ -44,7 +44,14 @@ class ApiError(RuntimeError):
 class ComanipClient:
     """The REST API of one comanip server (``base_url``); :meth:`login` first."""
 
-    def __init__(self, base_url: str = "http://127.0.0.1:8000", *, token: str | None = None, timeout_s: float = 60.0, transport: httpx.BaseTransport | None = None) -> None:
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        *,
+        token: str | None = None,
+        timeout_s: float = 60.0,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
         self.http = httpx.Client(base_url=base_url, timeout=timeout_s, transport=transport)
         self.token = token
         # Whether waits may hold the server's live stream open (not through an in-process app).
@@ -105,7 +112,9 @@ class ComanipClient:
     def export(self, study: str, table: str, *, format: str = "json", personal: bool = False) -> Any:
         """One table (participants, trials, metrics, surveys, audit): rows as JSON, or CSV text;
         ``personal`` adds demographics and consent (audited)."""
-        return self.request("GET", f"/api/studies/{study}/export/{table}", params={"format": format, "personal": str(personal).lower()})
+        return self.request(
+            "GET", f"/api/studies/{study}/export/{table}", params={"format": format, "personal": str(personal).lower()}
+        )
 
     # -- participants and sessions -----------------------------------------------------------------
     def consent(self, participant_id: int, version: str) -> Enrolment:
@@ -155,7 +164,9 @@ class ComanipClient:
     def exclude_trial(self, session_id: int, schedule_index: int, reason: str) -> SessionView:
         """Leave scheduled trial ``schedule_index`` of the current block out, with a reason
         (audited); answers the session. 409 while it runs or once it completed."""
-        return self.request("POST", f"/api/sessions/{session_id}/trials/{schedule_index}/exclude", json={"reason": reason})
+        return self.request(
+            "POST", f"/api/sessions/{session_id}/trials/{schedule_index}/exclude", json={"reason": reason}
+        )
 
     def results(self, study: str) -> dict[str, Any]:
         """The study's results: per-controller and per-participant means of the analysed trials,
@@ -193,7 +204,13 @@ class ComanipClient:
         while True:
             checked = time.monotonic()
             try:
-                with self.http.stream("GET", "/api/live", params={"events": "changed"}, headers=headers, timeout=httpx.Timeout(10.0, read=RECHECK_S)) as response:
+                with self.http.stream(
+                    "GET",
+                    "/api/live",
+                    params={"events": "changed"},
+                    headers=headers,
+                    timeout=httpx.Timeout(10.0, read=RECHECK_S),
+                ) as response:
                     if response.status_code != 200:
                         return None  # an older server, or not signed in: poll
                     event = ""
@@ -201,7 +218,9 @@ class ComanipClient:
                         if line.startswith("event:"):
                             event = line[6:].strip()
                             continue
-                        about = line.startswith("data:") and (event == "hello" or json.loads(line[5:]).get("trial_key") == trial_key)
+                        about = line.startswith("data:") and (
+                            event == "hello" or json.loads(line[5:]).get("trial_key") == trial_key
+                        )
                         if about or time.monotonic() - checked >= RECHECK_S:
                             checked = time.monotonic()
                             t = self.trial(attempt_id)
@@ -218,7 +237,9 @@ class ComanipClient:
 
     def submit_survey(self, session_id: int, survey_index: int, answers: dict[str, int]) -> dict[str, Any]:
         """Enter the participant's answers (statement id -> 1..5) to survey ``survey_index``."""
-        return self.request("POST", f"/api/sessions/{session_id}/surveys", json={"survey_index": survey_index, "answers": answers})
+        return self.request(
+            "POST", f"/api/sessions/{session_id}/surveys", json={"survey_index": survey_index, "answers": answers}
+        )
 
     def control(self) -> dict[str, Any]:
         """The control process: running, state, controller, 3D view port, site, E-STOP latch."""
@@ -236,7 +257,9 @@ class ComanipClient:
 
     def participant_submit(self, token: str, survey_index: int, answers: dict[str, int]) -> dict[str, Any]:
         """Submit the answers through the participant's link, as their tablet does."""
-        return self.request("POST", f"/api/participant/{token}/survey", json={"survey_index": survey_index, "answers": answers})
+        return self.request(
+            "POST", f"/api/participant/{token}/survey", json={"survey_index": survey_index, "answers": answers}
+        )
 
     def participant_instructions(self, token: str) -> dict[str, Any]:
         """The leader's instructions for the next trial (task, start and goal poses)."""

@@ -83,7 +83,9 @@ class EstopListener:
         self.server.server_close()
         self.thread.join(timeout=2.0)
 
-    def press(self, peer: str | None, headers: Mapping[str, str], body: bytes) -> tuple[int, dict[str, Any], dict[str, str]]:
+    def press(
+        self, peer: str | None, headers: Mapping[str, str], body: bytes
+    ) -> tuple[int, dict[str, Any], dict[str, str]]:
         """One press: ``(status, answer, extra headers)``; the answer says how long after the
         request was read the robot was told to stop (``stop_ms``: the control process's
         acknowledgement, or the server's when the stop went its way) and which way (``via``)."""
@@ -91,17 +93,37 @@ class EstopListener:
         origin = headers.get("origin")
         if not origin_allowed(origin, headers.get("host"), self.console_ports):
             self.refused += 1
-            return 403, {"detail": f"an E-STOP from the page {origin} is refused: only this server's console (or a script, a button, a pedal) may press it"}, {}
+            return (
+                403,
+                {
+                    "detail": f"an E-STOP from the page {origin} is refused: only this server's console (or a script, "
+                    "a button, a pedal) may press it"
+                },
+                {},
+            )
         caller = self.gate.caller(peer, headers.get("x-forwarded-for"))
         if not self.gate.may_press(caller, signed_in=self.signed_in(headers)):
             self.refused += 1
-            return 403, {"detail": f"E-STOP without signing in is allowed from the lab's networks only (not {caller}): sign in, or add it to estop_networks"}, {}
+            return (
+                403,
+                {
+                    "detail": f"E-STOP without signing in is allowed from the lab's networks only (not {caller}): sign "
+                    "in, or add it to estop_networks"
+                },
+                {},
+            )
         reason = reason_of(body, headers.get("content-type"))
         error, via = self.send(reason)  # first: nothing else is done before the robot is told
         stop_ms = round(1000.0 * (time.perf_counter() - t0), 3)
         self.presses += 1
         if not self.gate.take(caller):
-            body_ = {"detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop", "sent": error is None, "error": error, "via": via, "stop_ms": stop_ms}
+            body_ = {
+                "detail": f"too many E-STOPs (from {caller}, or from all callers together); the robot was told to stop",
+                "sent": error is None,
+                "error": error,
+                "via": via,
+                "stop_ms": stop_ms,
+            }
             return 429, body_, {"Retry-After": str(self.gate.retry_after_s(caller))}
         return 200, {**self.record(f"estop@{caller}", reason, error, via), "stop_ms": stop_ms}, {}
 
@@ -131,14 +153,28 @@ class EstopListener:
 
             def do_OPTIONS(self) -> None:  # the console's preflight
                 origin = self.headers.get("Origin")
-                if not origin_allowed(origin, self.headers.get("Host"), listener.console_ports) or self.path.split("?")[0] not in PATHS:
+                if (
+                    not origin_allowed(origin, self.headers.get("Host"), listener.console_ports)
+                    or self.path.split("?")[0] not in PATHS
+                ):
                     self._reply(403, {"detail": "not from this server's console"})
                     return
-                self._reply(204, {}, {"Access-Control-Allow-Methods": "POST", "Access-Control-Allow-Headers": "Content-Type, Authorization", "Access-Control-Max-Age": "600"})
+                self._reply(
+                    204,
+                    {},
+                    {
+                        "Access-Control-Allow-Methods": "POST",
+                        "Access-Control-Allow-Headers": "Content-Type, Authorization",
+                        "Access-Control-Max-Age": "600",
+                    },
+                )
 
             def do_GET(self) -> None:
                 if self.path.split("?")[0] == "/health":
-                    self._reply(200, {"status": "ok", "presses": listener.presses, "refused": listener.refused, **listener.health})
+                    self._reply(
+                        200,
+                        {"status": "ok", "presses": listener.presses, "refused": listener.refused, **listener.health},
+                    )
                 else:
                     self._reply(404, {"detail": "E-STOP: POST /estop"})
 

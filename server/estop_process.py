@@ -179,7 +179,9 @@ class EstopProcess:
         self._reader.start()
         if not self._ready.wait(READY_TIMEOUT_S) or self.url is None:
             self.close()
-            raise EstopProcessError(self._error or f"the E-STOP listener process did not start within {READY_TIMEOUT_S:.0f} s")
+            raise EstopProcessError(
+                self._error or f"the E-STOP listener process did not start within {READY_TIMEOUT_S:.0f} s"
+            )
         with self._line_lock:
             if self._line is not None:
                 self._hand_over(self._line)
@@ -222,11 +224,21 @@ class EstopProcess:
                     self._error = str(message.get("error"))
                     self._ready.set()
                 elif op == "relay":
-                    threading.Thread(target=self._relay, args=(str(message.get("id")), str(message.get("reason"))), name="estop-relay", daemon=True).start()
+                    threading.Thread(
+                        target=self._relay,
+                        args=(str(message.get("id")), str(message.get("reason"))),
+                        name="estop-relay",
+                        daemon=True,
+                    ).start()
                 elif op == "press":
                     self.presses += 1
                     try:
-                        self.pressed(message["entry"], message.get("error"), str(message.get("via")), message.get("journal") == "written")
+                        self.pressed(
+                            message["entry"],
+                            message.get("error"),
+                            str(message.get("via")),
+                            message.get("journal") == "written",
+                        )
                     except Exception:  # the server's bookkeeping must not end the reader
                         log.exception("recording an E-STOP press")
         except OSError:
@@ -328,7 +340,12 @@ class ListenerProcess:
         self.listener = EstopListener(
             str(config["host"]),
             int(config["port"]),
-            gate=EstopGate(list(config["networks"]), list(config["trusted_proxies"]), str(config["rate"]), str(config["rate_total"])),
+            gate=EstopGate(
+                list(config["networks"]),
+                list(config["trusted_proxies"]),
+                str(config["rate"]),
+                str(config["rate_total"]),
+            ),
             send=self.send_stop,
             record=self.record,
             signed_in=lambda headers: bearer_token_valid(signer, headers),
@@ -352,11 +369,18 @@ class ListenerProcess:
             return "neither the control process nor the server could be reached", "none"
         try:
             if not waiter.wait(RELAY_WAIT_S):
-                return f"neither the control process nor the server answered within {ACK_WAIT_S + RELAY_WAIT_S:.2f} s", "none"
+                return (
+                    f"neither the control process nor the server answered within {ACK_WAIT_S + RELAY_WAIT_S:.2f} s",
+                    "none",
+                )
         finally:
             with self._lock:
                 self._relays.pop(press_id, None)
-        why = "no control process line" if worker is None or worker.closed else f"the control process did not answer within {ACK_WAIT_S:.2f} s"
+        why = (
+            "no control process line"
+            if worker is None or worker.closed
+            else f"the control process did not answer within {ACK_WAIT_S:.2f} s"
+        )
         return (answer[0] if answer else None), f"server ({why})"
 
     def record(self, actor: str, reason: str, error: str | None, via: str) -> dict[str, Any]:
@@ -367,7 +391,16 @@ class ListenerProcess:
             entry = self.journal.append("estop", actor, reason, error=error, press_id=press_id)
             journal = "written"
         except OSError as exc:
-            entry = {"id": uuid.uuid4().hex, "action": "estop", "at": None, "by": actor, "reason": reason, "site": self.journal.site, "error": error, "press_id": press_id}
+            entry = {
+                "id": uuid.uuid4().hex,
+                "action": "estop",
+                "at": None,
+                "by": actor,
+                "reason": reason,
+                "site": self.journal.site,
+                "error": error,
+                "press_id": press_id,
+            }
             journal = f"not written: {exc.strerror or exc}"
         told = True
         try:
@@ -375,7 +408,14 @@ class ListenerProcess:
         except OSError:
             told = False
         latch = {"latched": True, "at": entry.get("at"), "by": actor, "reason": reason}
-        return {"sent": error is None, "error": error, "via": via, "estop": latch, "journal": journal, "audit": "queued" if told else "from the journal at the server's next start"}
+        return {
+            "sent": error is None,
+            "error": error,
+            "via": via,
+            "estop": latch,
+            "journal": journal,
+            "audit": "queued" if told else "from the journal at the server's next start",
+        }
 
     def serve(self) -> int:
         from control.runtime.realtime import RealtimeConfig, request

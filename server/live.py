@@ -150,10 +150,16 @@ class LiveHub:
                 loop.call_soon_threadsafe(self._fanout, subs, encoded, encoded_bare)
 
     @staticmethod
-    def _fanout(subs: list[Subscriber], encoded: tuple[dict[str, Any], ServerSentEvent], encoded_bare: tuple[dict[str, Any], ServerSentEvent]) -> None:
+    def _fanout(
+        subs: list[Subscriber],
+        encoded: tuple[dict[str, Any], ServerSentEvent],
+        encoded_bare: tuple[dict[str, Any], ServerSentEvent],
+    ) -> None:
         kind = encoded[0].get("type")
         for sub in subs:
-            if (sub.audience == "participant" and kind != "changed") or (sub.types is not None and kind not in sub.types):
+            if (sub.audience == "participant" and kind != "changed") or (
+                sub.types is not None and kind not in sub.types
+            ):
                 continue
             sub.offer(*(encoded_bare if sub.audience == "participant" else encoded))
 
@@ -185,7 +191,10 @@ class LiveHub:
             if len(self._subscribers) >= MAX_STREAMS:
                 raise StreamLimit(f"the server has {MAX_STREAMS} live streams open, as many as it serves; close some")
             if owner and sum(1 for s in self._subscribers if s.owner == owner) >= cap:
-                raise StreamLimit(f"{cap} live streams are open for this {'link' if audience == 'participant' else 'operator'} already; close one (another tab or console)")
+                raise StreamLimit(
+                    f"{cap} live streams are open for this {'link' if audience == 'participant' else 'operator'} "
+                    "already; close one (another tab or console)"
+                )
             self._subscribers.add(sub)
         return sub
 
@@ -225,4 +234,9 @@ def event_stream(events: AsyncIterator[ServerSentEvent]) -> EventSourceResponse:
 
 def sse(event: dict[str, Any], *, retry_ms: int | None = None) -> ServerSentEvent:
     """One Server-Sent Event (``event:`` is the event's ``type``, ``data:`` its JSON)."""
-    return ServerSentEvent(data=json.dumps(event, separators=(",", ":"), default=str), event=str(event.get("type", "message")), retry=retry_ms, sep="\n")
+    return ServerSentEvent(
+        data=json.dumps(event, separators=(",", ":"), default=str),
+        event=str(event.get("type", "message")),
+        retry=retry_ms,
+        sep="\n",
+    )

@@ -28,7 +28,17 @@ def free_port() -> int:
 class LocalServer:
     """A server for one run. ``studies`` maps extra study keys to their TOML text."""
 
-    def __init__(self, root: Path, *, password: str, realtime: bool, viser: bool, studies: dict[str, str] | None = None, database_url: str | None = None, site: str | None = None) -> None:
+    def __init__(
+        self,
+        root: Path,
+        *,
+        password: str,
+        realtime: bool,
+        viser: bool,
+        studies: dict[str, str] | None = None,
+        database_url: str | None = None,
+        site: str | None = None,
+    ) -> None:
         self.root = root
         self.password = password
         self.port = free_port()
@@ -85,7 +95,13 @@ class LocalServer:
         token = self.token()
         p = self.api("POST", f"/api/studies/{study}/participants", token=token)
         self.api("POST", f"/api/participants/{p['id']}/consent", {"version": "2024-01"}, token=token)
-        demographics = {"age": 30, "gender": "male", "handedness": "right", "field_of_study": "physics", "robot_familiarity": 3}
+        demographics = {
+            "age": 30,
+            "gender": "male",
+            "handedness": "right",
+            "field_of_study": "physics",
+            "robot_familiarity": 3,
+        }
         self.api("POST", f"/api/participants/{p['id']}/demographics", demographics, token=token)
         return dict(p)
 

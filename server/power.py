@@ -76,9 +76,14 @@ def parse_comparison(text: str) -> Comparison:
     if a in REFERENCES:
         raise ComanipError(f"--comparison {text!r}: a reference ({a}) can only be the second side (B)")
     if metric not in study_analysis.TABLE_METRICS:
-        raise ComanipError(f"--comparison {text!r}: unknown metric {metric!r}; expected one of {', '.join(study_analysis.TABLE_METRICS)}")
+        raise ComanipError(
+            f"--comparison {text!r}: unknown metric {metric!r}; expected one of "
+            f"{', '.join(study_analysis.TABLE_METRICS)}"
+        )
     if task not in study_analysis.TASKS:
-        raise ComanipError(f"--comparison {text!r}: unknown task {task!r}; expected one of {', '.join(study_analysis.TASKS)}")
+        raise ComanipError(
+            f"--comparison {text!r}: unknown task {task!r}; expected one of {', '.join(study_analysis.TASKS)}"
+        )
     return Comparison(a, b, metric, task)
 
 
@@ -87,7 +92,9 @@ def read_pool(directory: str | Path) -> list[list[dict[str, Any]]]:
     folder = Path(directory) / "participants"
     files = sorted(folder.glob("*.json"))
     if not files:
-        raise ComanipError(f"--pool {directory}: no participants/*.json there (the --out of a comanip virtual-study run)")
+        raise ComanipError(
+            f"--pool {directory}: no participants/*.json there (the --out of a comanip virtual-study run)"
+        )
     return [list(json.loads(f.read_text())["rows"]) for f in files]
 
 
@@ -129,9 +136,21 @@ def summarise(n: int, results: list[dict[str, Any]], alpha: float) -> dict[str, 
         "found": found,
         "power": found / len(done) if done else None,
         "power_ci95": [lo, hi],
-        "effect_size_d": {"mean": float(d.mean()), "median": float(np.median(d)), "p05": float(np.percentile(d, 5)), "p95": float(np.percentile(d, 95))} if d.size else None,
+        "effect_size_d": {
+            "mean": float(d.mean()),
+            "median": float(np.median(d)),
+            "p05": float(np.percentile(d, 5)),
+            "p95": float(np.percentile(d, 95)),
+        }
+        if d.size
+        else None,
         "median_p": float(np.median([r["p"] for r in done])) if done else None,
-        "trials_per_side_median": [float(np.median([r["n_a"] for r in results])), float(np.median([r["n_b"] for r in results]))] if results else None,
+        "trials_per_side_median": [
+            float(np.median([r["n_a"] for r in results])),
+            float(np.median([r["n_b"] for r in results])),
+        ]
+        if results
+        else None,
     }
 
 
@@ -176,7 +195,9 @@ def power(
         for n in participants:
             for r in range(replicates):
                 replicate_seed = int(np.random.SeedSequence([seed, n, r]).generate_state(1)[0] % (2**31))
-                run_virtual_study(n, replicate_seed, workers, out=root / f"fresh-n{n}-r{r}", trials=trials, max_attempts=attempts)
+                run_virtual_study(
+                    n, replicate_seed, workers, out=root / f"fresh-n{n}-r{r}", trials=trials, max_attempts=attempts
+                )
                 rows = [row for p in read_pool(root / f"fresh-n{n}-r{r}") for row in p]
                 by_n.setdefault(n, []).append(apply_test(c, rows, refs))
                 studies += 1
@@ -231,7 +252,10 @@ def _plot(result: dict[str, Any], path: Path) -> str:
     left.grid(alpha=0.3)
     with_d = [r for r in rows if r["effect_size_d"]]
     median = [r["effect_size_d"]["median"] for r in with_d]
-    spread = [[m - r["effect_size_d"]["p05"] for m, r in zip(median, with_d, strict=True)], [r["effect_size_d"]["p95"] - m for m, r in zip(median, with_d, strict=True)]]
+    spread = [
+        [m - r["effect_size_d"]["p05"] for m, r in zip(median, with_d, strict=True)],
+        [r["effect_size_d"]["p95"] - m for m, r in zip(median, with_d, strict=True)],
+    ]
     right.errorbar([r["participants"] for r in with_d], median, yerr=spread, marker="s", capsize=4, color="#b05")
     right.axhline(0.0, color="#888", linewidth=1)
     right.set_xlabel("participants")
@@ -252,18 +276,28 @@ def _page(result: dict[str, Any], path: Path) -> str:
 
     rows = "".join(
         f"<tr><td>{r['participants']}</td><td>{r['replicates']}</td><td>{r['not_computable']}</td><td>{cell(r['power'])}</td>"
-        f"<td>{cell(r['power_ci95'][0])}-{cell(r['power_ci95'][1])}</td><td>{cell((r['effect_size_d'] or {}).get('median'))}</td><td>{cell(r['median_p'], 4)}</td></tr>"
+        f"<td>{cell(r['power_ci95'][0])}-{cell(r['power_ci95'][1])}</td>"
+        f"<td>{cell((r['effect_size_d'] or {}).get('median'))}</td><td>{cell(r['median_p'], 4)}</td></tr>"
         for r in result["by_participants"]
     )
     src = result["source"]
-    how = f"a pool of {src['pool_participants']} simulated participants, drawn with replacement" if src["kind"] == "pool" else f"{src['virtual_studies']} fresh virtual studies"
+    how = (
+        f"a pool of {src['pool_participants']} simulated participants, drawn with replacement"
+        if src["kind"] == "pool"
+        else f"{src['virtual_studies']} fresh virtual studies"
+    )
     html = (
         "<!doctype html><html><head><meta charset='utf-8'><title>Power</title>"
-        "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.3em .6em;text-align:right}</style></head><body>"
-        f"<h1>Power: {escape(result['comparison'])}</h1><p>{escape(result['test'])}, alpha {result['alpha']}; replicates from {escape(how)}. "
+        "<style>body{font-family:sans-serif;max-width:60em;margin:2em "
+        "auto}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.3em "
+        ".6em;text-align:right}</style></head><body>"
+        f"<h1>Power: {escape(result['comparison'])}</h1><p>{escape(result['test'])}, alpha {result['alpha']}; "
+        f"replicates from {escape(how)}. "
         "A model output: what a study would find if participants behaved like the simulated people.</p>"
-        "<table><tr><th>participants</th><th>replicates</th><th>not computable</th><th>power</th><th>95 % interval</th><th>median d</th><th>median p</th></tr>"
-        f"{rows}</table><p><img src='power.png' alt='power and effect size against participants' width='100%'></p></body></html>"
+        "<table><tr><th>participants</th><th>replicates</th><th>not computable</th><th>power</th><th>95 % "
+        "interval</th><th>median d</th><th>median p</th></tr>"
+        f"{rows}</table><p><img src='power.png' alt='power and effect size against participants' "
+        "width='100%'></p></body></html>"
     )
     path.write_text(html)
     return str(path)

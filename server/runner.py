@@ -129,7 +129,11 @@ class SupervisedRunner:
 
     def _on_event(self, event: Any) -> None:
         if isinstance(event, m.TrialEnded):
-            self.on_ended(TrialOutcome(event.trial_id, event.outcome, event.reason, event.path, event.checksum, event.result, event.samples))
+            self.on_ended(
+                TrialOutcome(
+                    event.trial_id, event.outcome, event.reason, event.path, event.checksum, event.result, event.samples
+                )
+            )
         for listener in self._listeners:
             listener(event)
 
@@ -171,8 +175,14 @@ class SupervisedRunner:
                 raise RunnerError(f"the control process is running trial {self.supervisor.current_trial.trial_id}")
             configured = self.supervisor.configuration
             robot = request.follower == "robot"
-            if configured is None or (robot and (configured.controller, configured.controller_params) != (request.controller, request.controller_params)):
-                self._configure(request.controller if robot else "passive", request.controller_params if robot else None)
+            if configured is None or (
+                robot
+                and (configured.controller, configured.controller_params)
+                != (request.controller, request.controller_params)
+            ):
+                self._configure(
+                    request.controller if robot else "passive", request.controller_params if robot else None
+                )
             self.supervisor.start_trial(
                 trial_id=request.trial_key,
                 task=request.task,
@@ -199,7 +209,10 @@ class SupervisedRunner:
             except TimeoutError:
                 raise RunnerError("the control process did not start the trial within 30 s") from None
             if isinstance(event, m.Error):
-                raise RunnerError(f"the control process refused the trial: {event.message}", held_presses=event.press_ids if event.code == "estop_held" else None)
+                raise RunnerError(
+                    f"the control process refused the trial: {event.message}",
+                    held_presses=event.press_ids if event.code == "estop_held" else None,
+                )
             return event.path or ""
 
     def stop_trial(self, trial_key: str, reason: str, *, completed: bool = False) -> bool:
@@ -275,7 +288,16 @@ class NoRobot:
         return None
 
     def status(self) -> dict[str, Any]:
-        return {"running": False, "state": None, "controller": None, "trial": None, "viser_port": None, "deadline_misses": 0, "estop_held": 0, "crashes": []}
+        return {
+            "running": False,
+            "state": None,
+            "controller": None,
+            "trial": None,
+            "viser_port": None,
+            "deadline_misses": 0,
+            "estop_held": 0,
+            "crashes": [],
+        }
 
     def shutdown(self) -> None:
         return None

@@ -43,7 +43,8 @@ class DemographicsIn(_In):
 class EnrolIn(_In):
     enrolment_index: Annotated[int, Field(ge=0, le=1_000_000)] | None = Field(
         default=None,
-        description="the enrolment index to take (its schedule follows from it and the study's seed); default: the next free one. "
+        description="the enrolment index to take (its schedule follows from it and the study's seed); default: the "
+        "next free one. "
         "A script that spreads one study's participants over several servers names each one's index (409 if taken).",
     )
 
@@ -54,13 +55,21 @@ class TransitionIn(_In):
 
 
 class TrialStartIn(_In):
-    schedule_index: Annotated[int, Field(ge=0, le=10_000)] | None = Field(default=None, description="default: the block's next trial to run")
-    task: Literal["translation", "rotation", "competency"] | None = Field(
-        default=None, description="competency training only (competency: align the board with the tape from a translated and rotated start)"
+    schedule_index: Annotated[int, Field(ge=0, le=10_000)] | None = Field(
+        default=None, description="default: the block's next trial to run"
     )
-    direction: Literal["left", "right", "cw", "ccw"] | None = Field(default=None, description="competency training only")
+    task: Literal["translation", "rotation", "competency"] | None = Field(
+        default=None,
+        description="competency training only (competency: align the board with the tape from a translated and rotated "
+        "start)",
+    )
+    direction: Literal["left", "right", "cw", "ccw"] | None = Field(
+        default=None, description="competency training only"
+    )
     leader: Literal["simulated", "interactive"] = "simulated"
-    participant_model: dict[str, float | str] | None = Field(default=None, description="the simulated leader's parameters (control.humans.params.ParticipantParams)")
+    participant_model: dict[str, float | str] | None = Field(
+        default=None, description="the simulated leader's parameters (control.humans.params.ParticipantParams)"
+    )
 
     @field_validator("participant_model")
     @classmethod
@@ -83,7 +92,9 @@ class ReasonIn(_In):
 class ExcludeIn(_In):
     """Why a scheduled trial is left out (required; kept in the audit log and the exports)."""
 
-    reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=3, max_length=500)]
+    reason: Annotated[
+        str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=3, max_length=500)
+    ]
 
 
 class ViewAtIn(_In):
@@ -95,7 +106,9 @@ class ViewAtIn(_In):
 class EstopResetIn(_In):
     """Why the E-STOP may be released (required: what was wrong, and that it is safe now)."""
 
-    reason: Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=3, max_length=500)]
+    reason: Annotated[
+        str, StringConstraints(pattern=r"^[^\x00]*$", strip_whitespace=True, min_length=3, max_length=500)
+    ]
 
 
 class NoteIn(_In):
@@ -121,7 +134,9 @@ def _problem(what: str) -> dict[str, Any]:
 
 # The error answers of the operator's routes (each also answers 422 for a malformed request).
 OPERATOR_ERRORS: dict[int | str, dict[str, Any]] = {
-    401: _problem("not signed in, or the sign-in has ended: POST /api/auth/login, then send `Authorization: Bearer <token>`"),
+    401: _problem(
+        "not signed in, or the sign-in has ended: POST /api/auth/login, then send `Authorization: Bearer <token>`"
+    ),
     403: _problem("a write signed in by cookie from a page that is not this server's (scripts use the Bearer token)"),
     404: _problem("no such study, participant, session or trial (or trial file)"),
     409: _problem("the protocol's state does not allow it now; `detail` says why and what is allowed"),

@@ -84,7 +84,15 @@ class Supervisor:
         self.sock = parent
         self._ready.clear()
         self.process = subprocess.Popen(
-            [self.python, "-m", "control.runtime.worker", "--fd", str(child.fileno()), "--stop-fd", str(stop_theirs.fileno())],
+            [
+                self.python,
+                "-m",
+                "control.runtime.worker",
+                "--fd",
+                str(child.fileno()),
+                "--stop-fd",
+                str(stop_theirs.fileno()),
+            ],
             pass_fds=(child.fileno(), stop_theirs.fileno()),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
@@ -218,7 +226,14 @@ class Supervisor:
                 checksum = write_checksum(path)
             with contextlib.suppress(Exception):
                 samples = load_trial(path).counts()
-        return m.TrialEnded(trial_id=trial.trial_id, outcome="aborted", reason=reason, path=str(path), checksum=checksum, samples=samples)
+        return m.TrialEnded(
+            trial_id=trial.trial_id,
+            outcome="aborted",
+            reason=reason,
+            path=str(path),
+            checksum=checksum,
+            samples=samples,
+        )
 
     # -- commands ---------------------------------------------------------------------------------
     def send(self, message: Any) -> None:
@@ -260,7 +275,9 @@ class Supervisor:
 
     def configure(self, **fields: Any) -> m.State:
         self.send(m.Configure(**fields))
-        return self.wait_for(lambda e: isinstance(e, (m.State, m.Error)) and (isinstance(e, m.Error) or e.state == "configured"), 60.0)
+        return self.wait_for(
+            lambda e: isinstance(e, (m.State, m.Error)) and (isinstance(e, m.Error) or e.state == "configured"), 60.0
+        )
 
     def start_trial(self, **fields: Any) -> None:
         self.send(m.StartTrial(**fields))

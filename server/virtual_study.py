@@ -131,7 +131,13 @@ def _toml_table(name: str, table: Mapping[str, Any], lines: list[str]) -> None:
 READINGS = ("primary", "alternative")
 
 
-def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int | None = None, max_attempts: int = MAX_ATTEMPTS, reading: str = "primary") -> str:
+def study_toml(
+    kind: str,
+    trial_timeout_s: float = TRIAL_TIMEOUT_S,
+    trials: int | None = None,
+    max_attempts: int = MAX_ATTEMPTS,
+    reading: str = "primary",
+) -> str:
     """The paper's study definition as bundled, with a cap on repeats and a trial timeout (a
     virtual participant whose trials keep failing must not stall the study: the paper's dyads
     took about 7 s a trial, so a simulated trial not done in 25 s has failed). ``trials``: a
@@ -154,7 +160,9 @@ def study_toml(kind: str, trial_timeout_s: float = TRIAL_TIMEOUT_S, trials: int 
     else:
         raw.pop("max_attempts_per_trial", None)  # a dyad's runs are repeated until they complete
     if kind == "hhi":
-        raw["tasks"] = [t for t in raw.get("tasks", []) if t.get("simulated_as")]  # the lab simulates the planar tasks only
+        raw["tasks"] = [
+            t for t in raw.get("tasks", []) if t.get("simulated_as")
+        ]  # the lab simulates the planar tasks only
     for given in (raw.get("instructions") or {}).values():
         if reading == "alternative" and given.get("simulated_alternative") is not None:
             given["simulated"] = given["simulated_alternative"]
@@ -168,7 +176,14 @@ def _readings(kind: str, reading: str) -> dict[str, Any]:
     this run (the study file's words beside the reading)."""
     given = tomllib.loads(study_toml(kind, reading=reading)).get("instructions") or {}
     # (Whole, as the person reads it: a choice the file leaves out is stated with its default.)
-    return {label: {"translate": v.get("translate"), "rotate": v.get("rotate"), "reading": Reading.from_dict(v["simulated"]).to_dict() if v.get("simulated") else None} for label, v in given.items()}
+    return {
+        label: {
+            "translate": v.get("translate"),
+            "rotate": v.get("rotate"),
+            "reading": Reading.from_dict(v["simulated"]).to_dict() if v.get("simulated") else None,
+        }
+        for label, v in given.items()
+    }
 
 
 class VirtualParticipant:
@@ -187,7 +202,12 @@ class VirtualParticipant:
     def learn(self, attempt: Mapping[str, Any], *, practice: bool) -> None:
         spec = attempt.get("spec") or {}
         metrics = attempt.get("metrics") or {}
-        self.learner.update(partner_of(spec), str(spec.get("simulated_as") or spec.get("task")), metrics.get("leader_experience"), practice=practice)
+        self.learner.update(
+            partner_of(spec),
+            str(spec.get("simulated_as") or spec.get("task")),
+            metrics.get("leader_experience"),
+            practice=practice,
+        )
 
     def demographics(self) -> dict[str, Any]:
         return {
@@ -202,7 +222,11 @@ class VirtualParticipant:
         done = [a for a in attempts if a["state"] == "completed" and a.get("metrics")]
 
         def mean(key: str, default: float) -> float:
-            values = [float(a["metrics"][key]) for a in done if isinstance(a["metrics"].get(key), (int, float)) and math.isfinite(a["metrics"][key])]
+            values = [
+                float(a["metrics"][key])
+                for a in done
+                if isinstance(a["metrics"].get(key), (int, float)) and math.isfinite(a["metrics"][key])
+            ]
             return float(np.mean(values)) if values else default
 
         failed = sum(1 for a in attempts if a["state"] == "aborted")
@@ -218,12 +242,19 @@ class VirtualParticipant:
         z = self.experience(attempts)
         out = {}
         for item in items:
-            score = BASES.get(item, 3.5) + self.leniency + SURVEY_SCALE * sum(w * z[k] for k, w in SURVEY_WEIGHTS.get(item, {}).items()) + self.rng.normal(0.0, ANSWER_NOISE_STD)
+            score = (
+                BASES.get(item, 3.5)
+                + self.leniency
+                + SURVEY_SCALE * sum(w * z[k] for k, w in SURVEY_WEIGHTS.get(item, {}).items())
+                + self.rng.normal(0.0, ANSWER_NOISE_STD)
+            )
             out[item] = int(min(5, max(1, round(score))))
         return out
 
 
-def competency_summary(records: Sequence[Mapping[str, Mapping[str, Any]]], labels: Mapping[str, str]) -> dict[str, dict[str, Any]]:
+def competency_summary(
+    records: Sequence[Mapping[str, Mapping[str, Any]]], labels: Mapping[str, str]
+) -> dict[str, dict[str, Any]]:
     """Per controller, how the participants' competency training went: how many became competent
     within the attempt cap, and the attempts it took (``records``: each participant's per label)."""
     out: dict[str, dict[str, Any]] = {}
@@ -297,7 +328,16 @@ def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> d
             api.participant_submit(token, index, vp.answers([i["id"] for i in form["instrument"]["items"]], attempts))
         elif state == "complete":
             codes = [str(m["code"]) for m in people]
-            return {"participant": p["code"], "codes": codes, "index": vp.index, "trials": trials, "learned": vp.learner.habits, "learning": vp.learner.history, "competency": competency, "cpu_s": cpu}
+            return {
+                "participant": p["code"],
+                "codes": codes,
+                "index": vp.index,
+                "trials": trials,
+                "learned": vp.learner.habits,
+                "learning": vp.learner.history,
+                "competency": competency,
+                "cpu_s": cpu,
+            }
         elif s["next"] is not None:
             api.advance(sid, s["next"])
         else:
@@ -333,8 +373,17 @@ class _Worker:
     """One worker: a real server (its own data directory, database and simulated lab) that runs
     participants one at a time; after a failure its server is replaced by a fresh one."""
 
-    def __init__(self, root: Path, number: int, kind: str, trials: int | None, max_attempts: int, reading: str = "primary") -> None:
-        self.root, self.number, self.kind, self.trials, self.max_attempts, self.reading = root, number, kind, trials, max_attempts, reading
+    def __init__(
+        self, root: Path, number: int, kind: str, trials: int | None, max_attempts: int, reading: str = "primary"
+    ) -> None:
+        self.root, self.number, self.kind, self.trials, self.max_attempts, self.reading = (
+            root,
+            number,
+            kind,
+            trials,
+            max_attempts,
+            reading,
+        )
         self.server: LocalServer | None = None
         self.api: ComanipClient | None = None
         self.generation = 0
@@ -344,9 +393,19 @@ class _Worker:
     def _start(self) -> ComanipClient:
         if self.api is None:
             t0 = time.perf_counter()
-            where = self.root / (f"worker-{self.number}" if self.generation == 0 else f"worker-{self.number}.{self.generation}")
+            where = self.root / (
+                f"worker-{self.number}" if self.generation == 0 else f"worker-{self.number}.{self.generation}"
+            )
             self.server = LocalServer(
-                where, password=PASSWORD, realtime=False, viser=False, studies={STUDY_KEY: study_toml(self.kind, trials=self.trials, max_attempts=self.max_attempts, reading=self.reading)}
+                where,
+                password=PASSWORD,
+                realtime=False,
+                viser=False,
+                studies={
+                    STUDY_KEY: study_toml(
+                        self.kind, trials=self.trials, max_attempts=self.max_attempts, reading=self.reading
+                    )
+                },
             )
             self.server.start()
             self.api = ComanipClient(self.server.url)
@@ -360,14 +419,31 @@ class _Worker:
         api = self._start()
         done = run_participant(api, STUDY_KEY, vp)
         codes = set(done["codes"])
-        rows = [r for r in api.request("GET", f"/api/studies/{STUDY_KEY}/statistics")["trials"] if r.get("participant") in codes]
+        rows = [
+            r
+            for r in api.request("GET", f"/api/studies/{STUDY_KEY}/statistics")["trials"]
+            if r.get("participant") in codes
+        ]
         # Each attempt with how its follower read the leader (the metrics export: failed attempts too).
         reads = {m["trial_key"]: m for m in api.export(STUDY_KEY, "metrics") if m.get("participant") in codes}
-        attempts = [{**a, **{k: reads.get(a["trial_key"], {}).get(k) for k in ("sim_time_s", "follower_mode_changes")}} for a in api.export(STUDY_KEY, "trials") if a.get("participant") in codes]
+        attempts = [
+            {**a, **{k: reads.get(a["trial_key"], {}).get(k) for k in ("sim_time_s", "follower_mode_changes")}}
+            for a in api.export(STUDY_KEY, "trials")
+            if a.get("participant") in codes
+        ]
         surveys = [r for r in api.export(STUDY_KEY, "surveys") if r.get("participant") in codes]
         labels = dict(api.request("GET", f"/api/studies/{STUDY_KEY}")["definition"].get("controllers") or {})
         self.busy_s += time.perf_counter() - t0
-        return {"index": vp.index, "participant": done, "rows": rows, "attempts": attempts, "surveys": surveys, "labels": labels, "worker": self.number, "seconds": time.perf_counter() - t0}
+        return {
+            "index": vp.index,
+            "participant": done,
+            "rows": rows,
+            "attempts": attempts,
+            "surveys": surveys,
+            "labels": labels,
+            "worker": self.number,
+            "seconds": time.perf_counter() - t0,
+        }
 
     def discard(self) -> None:
         """Stop the server (after a failure: the next participant gets a fresh one)."""
@@ -411,7 +487,16 @@ def _ray_running() -> bool:
     return bool(ray.is_initialized())
 
 
-def _ray_pool(address: str | None, root: Path, first: int, workers: int, kind: str, trials: int | None, max_attempts: int, reading: str) -> list[_RayWorker]:
+def _ray_pool(
+    address: str | None,
+    root: Path,
+    first: int,
+    workers: int,
+    kind: str,
+    trials: int | None,
+    max_attempts: int,
+    reading: str,
+) -> list[_RayWorker]:
     """``workers`` actors on a Ray cluster (``address``) or a local Ray (None, ``workers`` CPUs).
     Each keeps its data under ``root`` when that directory is on its node (a local Ray), else in
     a temporary directory there; the records come back to this process either way."""
@@ -420,13 +505,23 @@ def _ray_pool(address: str | None, root: Path, first: int, workers: int, kind: s
     except ImportError:
         raise ComanipError("--ray needs Ray: pip install 'comanip[ray]'") from None
     if not ray.is_initialized():
-        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        ray.init(
+            address=address,
+            num_cpus=None if address else workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+        )
 
     @ray.remote(num_cpus=1)
     class WorkerActor:
         def __init__(self, root: str, number: int) -> None:
             here = Path(root)
-            base = here if here.is_dir() and os.access(here, os.W_OK) else Path(tempfile.mkdtemp(prefix="comanip-ray-worker-"))
+            base = (
+                here
+                if here.is_dir() and os.access(here, os.W_OK)
+                else Path(tempfile.mkdtemp(prefix="comanip-ray-worker-"))
+            )
             self.worker = _Worker(base, number, kind, trials, max_attempts, reading)
 
         def run(self, seed: int, index: int) -> dict[str, Any]:
@@ -484,8 +579,18 @@ def dispatch(indices: Sequence[int], workers: Sequence[Any], run: Any, save: Any
     return {i: errors[-1] for i, errors in failures.items()}
 
 
-def _manifest(study: str, participants: int, seed: int, trials: int | None, max_attempts: int, reading: str = "primary") -> dict[str, Any]:
-    return {"study": study, "seed": seed, "trials": trials, "max_attempts": max_attempts, "reading": reading, "participants": participants, "version": 1}
+def _manifest(
+    study: str, participants: int, seed: int, trials: int | None, max_attempts: int, reading: str = "primary"
+) -> dict[str, Any]:
+    return {
+        "study": study,
+        "seed": seed,
+        "trials": trials,
+        "max_attempts": max_attempts,
+        "reading": reading,
+        "participants": participants,
+        "version": 1,
+    }
 
 
 def _read_records(root: Path, manifest: dict[str, Any]) -> dict[int, dict[str, Any]]:
@@ -498,7 +603,9 @@ def _read_records(root: Path, manifest: dict[str, Any]) -> dict[int, dict[str, A
     before.setdefault("reading", "primary")  # a run from before the readings existed
     for key in ("study", "seed", "trials", "max_attempts", "reading", "version"):
         if before.get(key) != manifest.get(key):
-            raise ComanipError(f"--resume {root}: that run's {key} was {before.get(key)!r}, this one's is {manifest.get(key)!r}")
+            raise ComanipError(
+                f"--resume {root}: that run's {key} was {before.get(key)!r}, this one's is {manifest.get(key)!r}"
+            )
     records = {}
     for f in sorted((root / RECORDS).glob("*.json")):
         record = json.loads(f.read_text())
@@ -553,7 +660,13 @@ def run_virtual_study(
     if study not in ("hri", "hhi"):
         raise ComanipError(f"unknown virtual study {study!r}; expected hri or hhi")
     t0 = time.perf_counter()
-    root = Path(resume) if resume is not None else Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="comanip-virtual-"))
+    root = (
+        Path(resume)
+        if resume is not None
+        else Path(out)
+        if out is not None
+        else Path(tempfile.mkdtemp(prefix="comanip-virtual-"))
+    )
     if reading not in READINGS:
         raise ComanipError(f"unknown --reading {reading!r}; expected one of: {', '.join(READINGS)}")
     manifest = _manifest(study, participants, seed, trials, max_attempts, reading)
@@ -565,12 +678,18 @@ def run_virtual_study(
     reused = sorted(i for i in records if i < participants)
     todo = [i for i in range(participants) if i not in records]
     # New workers' directories never reuse an earlier run's (its databases hold its enrolments).
-    used = [int(d.name.split("-", 1)[1].split(".")[0]) for d in root.glob("worker-*") if d.name.split("-", 1)[1].split(".")[0].isdigit()]
+    used = [
+        int(d.name.split("-", 1)[1].split(".")[0])
+        for d in root.glob("worker-*")
+        if d.name.split("-", 1)[1].split(".")[0].isdigit()
+    ]
     first = max(used) + 1 if used else 0
     count = min(workers, max(1, len(todo)))
     ray_here = ray is not None and not _ray_running()
     if ray is not None:
-        pool: list[Any] = _ray_pool(None if ray == "local" else ray, root, first, count, study, trials, max_attempts, reading)
+        pool: list[Any] = _ray_pool(
+            None if ray == "local" else ray, root, first, count, study, trials, max_attempts, reading
+        )
     else:
         pool = [_Worker(root, first + w, study, trials, max_attempts, reading) for w in range(count)]
 
@@ -592,11 +711,16 @@ def run_virtual_study(
             ray_module.shutdown()
     if failed:
         detail = "; ".join(f"participant {i}: {e}" for i, e in sorted(failed.items()))
-        raise ComanipError(f"{len(failed)} participant(s) failed {TRIES} times ({detail}); the others are kept: --resume {root} runs the rest")
+        raise ComanipError(
+            f"{len(failed)} participant(s) failed {TRIES} times ({detail}); the others are kept: --resume {root} runs "
+            "the rest"
+        )
     sessions_done = time.perf_counter() - t0
     results = [records[i] for i in range(participants)]
     rows = [r for res in results for r in res["rows"]]
-    surveys = [{**s, "label": s.get("label") or "HHI"} for res in results for s in res["surveys"]]  # a dyad study's survey has no controller label
+    surveys = [
+        {**s, "label": s.get("label") or "HHI"} for res in results for s in res["surveys"]
+    ]  # a dyad study's survey has no controller label
     labels = results[0]["labels"]
     t_report = time.perf_counter()
     refs = study_analysis.references(reference)
@@ -604,15 +728,26 @@ def run_virtual_study(
     written_reference = None
     if study == "hhi":
         written_reference = root / "reference.toml"
-        written_reference.write_text(study_analysis.reference_toml(rows, f"virtual human-human study: {participants} simulated dyads (seed {seed})"))
+        written_reference.write_text(
+            study_analysis.reference_toml(
+                rows, f"virtual human-human study: {participants} simulated dyads (seed {seed})"
+            )
+        )
     all_attempts = [a for res in results for a in res["attempts"]]
     # Every session ran to its end, so each scheduled trial never completed was excluded (its
     # attempts reached the study's limit).
     summary = outcome_summary(all_attempts, rows, excluded=never_completed_slots(all_attempts))
     found = findings(analysis, summary, labels, refs)
-    report = write_report({**analysis, "outcomes": summary, "findings": found}, root / "report", title=f"Virtual study: {participants} simulated participants (seed {seed})")
+    report = write_report(
+        {**analysis, "outcomes": summary, "findings": found},
+        root / "report",
+        title=f"Virtual study: {participants} simulated participants (seed {seed})",
+    )
     report_s = time.perf_counter() - t_report
-    survey_means = {labels.get(s_label, s_label): {row["item"]: row[s_label]["mean"] for row in analysis["surveys"]} for s_label in analysis["survey_labels"]}
+    survey_means = {
+        labels.get(s_label, s_label): {row["item"]: row[s_label]["mean"] for row in analysis["surveys"]}
+        for s_label in analysis["survey_labels"]
+    }
     wall = time.perf_counter() - t0
     return {
         "study": study,
@@ -632,7 +767,8 @@ def run_virtual_study(
         "competency": competency_summary([res["participant"].get("competency") or {} for res in results], labels),
         "survey_means": survey_means,
         "survey_model": {
-            "what": "a model output, not a measurement: ratings computed from each participant's experience of the partner (server/virtual_study.py)",
+            "what": "a model output, not a measurement: ratings computed from each participant's experience of the "
+            "partner (server/virtual_study.py)",
             "bases": BASES,
             "weights": SURVEY_WEIGHTS,
             "scale": SURVEY_SCALE,
@@ -644,7 +780,9 @@ def run_virtual_study(
             "total": wall,
             "sessions": sessions_done,
             "report": report_s,
-            "server_start_mean": float(np.mean([s for w in pool for s in w.start_s])) if any(w.start_s for w in pool) else None,
+            "server_start_mean": float(np.mean([s for w in pool for s in w.start_s]))
+            if any(w.start_s for w in pool)
+            else None,
             "per_worker_sessions": [w.busy_s for w in pool],
             "per_participant": [res["seconds"] for res in results],
         },
@@ -668,24 +806,38 @@ def _sig(analysis: dict[str, Any], task: str, metric: str, a: str, b: str) -> di
     return None
 
 
-def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str, str], refs: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
+def findings(
+    analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str, str], refs: Mapping[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """For each of the paper's findings: whether the virtual study reproduces it, with the numbers.
     ``refs``: the human-human reference values (:func:`server.analysis.study.references`), read
     where this run has no dyads of its own (the 90 % measure of blind dyads)."""
     controllers = [c for c in ("evic", "nnpc") if c in summary]
     out: list[dict[str, Any]] = []
 
-    def add(finding: str, source: str, checks: list[tuple[bool | None, dict[str, Any]]], why_none: str | None = None) -> None:
+    def add(
+        finding: str, source: str, checks: list[tuple[bool | None, dict[str, Any]]], why_none: str | None = None
+    ) -> None:
         # Each finding holds for all its checks: one check that fails refutes it, even where
         # others cannot be judged (a group without completed trials); it is reproduced only when
         # every check can be judged and holds. ``why_none``: the reason when none can be judged.
         known = [ok for ok, _ in checks if ok is not None]
         reproduced = False if not all(known) else None if len(known) < len(checks) else True
-        entry: dict[str, Any] = {"finding": finding, "source": source, "reproduced": reproduced, "checks_judged": len(known), "checks_held": sum(known), "checks_total": len(checks)}
+        entry: dict[str, Any] = {
+            "finding": finding,
+            "source": source,
+            "reproduced": reproduced,
+            "checks_judged": len(known),
+            "checks_held": sum(known),
+            "checks_total": len(checks),
+        }
         if not known and why_none:
             entry["why"] = why_none
         elif len(known) < len(checks):
-            entry["why"] = f"{len(checks) - len(known)} of {len(checks)} checks cannot be judged (a group with too few completed trials, or no p-value)"
+            entry["why"] = (
+                f"{len(checks) - len(known)} of {len(checks)} checks cannot be judged (a group with too few completed "
+                "trials, or no p-value)"
+            )
         out.append({**entry, "checks": [{"holds": ok, **numbers} for ok, numbers in checks]})
 
     if len(controllers) == 2:
@@ -693,22 +845,44 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
         for task in study_analysis.TASKS:
             for metric in ("completion_time_s", "mje", "mtm"):
                 e, n = summary["evic"][task].get(metric), summary["nnpc"][task].get(metric)
-                checks.append((None if e is None or n is None else n < e, {"task": task, "metric": metric, "evic": e, "nnpc": n}))
-        add("NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)", "Conclusion", checks)
+                checks.append(
+                    (None if e is None or n is None else n < e, {"task": task, "metric": metric, "evic": e, "nnpc": n})
+                )
+        add(
+            "NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)",
+            "Conclusion",
+            checks,
+        )
         checks = []
         for task in study_analysis.TASKS:
             row = _sig(analysis, task, "mtm", "evic", "nnpc")
             e, n = summary["evic"][task].get("mtm"), summary["nnpc"][task].get("mtm")
             ok = None if row is None or row.get("p") is None or e is None or n is None else (n < e and row["p"] < ALPHA)
-            checks.append((ok, {"task": task, "evic_mtm": e, "nnpc_mtm": n, "p": None if row is None else row.get("p")}))
+            checks.append(
+                (ok, {"task": task, "evic_mtm": e, "nnpc_mtm": n, "p": None if row is None else row.get("p")})
+            )
         add("NNPC's partners experienced less force: lower MTM than EVIC, significantly", "Discussion", checks)
         checks = []
         for task in study_analysis.TASKS:
             for metric, should_differ in (("mtm", True), ("mje", False), ("completion_time_s", False)):
                 row = _sig(analysis, task, metric, "evic", "nnpc")
                 p = None if row is None else row.get("p")
-                checks.append((None if p is None else (p < ALPHA) == should_differ, {"task": task, "metric": metric, "p": p, "paper": "different" if should_differ else "not different"}))
-        add("EVIC and NNPC were statistically different only in MTM (not in MJE or completion time)", "Discussion", checks)
+                checks.append(
+                    (
+                        None if p is None else (p < ALPHA) == should_differ,
+                        {
+                            "task": task,
+                            "metric": metric,
+                            "p": p,
+                            "paper": "different" if should_differ else "not different",
+                        },
+                    )
+                )
+        add(
+            "EVIC and NNPC were statistically different only in MTM (not in MJE or completion time)",
+            "Discussion",
+            checks,
+        )
     for reference in ("hhi_blind", "hhi_sighted"):
         checks = []
         for c in controllers:
@@ -717,18 +891,34 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
                 p = None if row is None else row.get("p")
                 checks.append((None if p is None else p >= ALPHA, {"controller": c, "task": task, "p": p}))
         if reference == "hhi_blind":
-            add("Both controllers were not statistically distinguishable from blind human-human dyads in completion time", "Discussion, Conclusion", checks)
+            add(
+                "Both controllers were not statistically distinguishable from blind human-human dyads in completion "
+                "time",
+                "Discussion, Conclusion",
+                checks,
+            )
         checks = []
         for c in controllers:
             for task in study_analysis.TASKS:
                 for metric in ("mje", "mtm"):
                     row = _sig(analysis, task, metric, c, reference)
                     p = None if row is None else row.get("p")
-                    checks.append((None if p is None else p < ALPHA, {"controller": c, "task": task, "metric": metric, "p": p}))
+                    checks.append(
+                        (None if p is None else p < ALPHA, {"controller": c, "task": task, "metric": metric, "p": p})
+                    )
         name = "blind" if reference == "hhi_blind" else "sighted"
         if checks:
-            why = "no sighted human-human reference: run `comanip virtual-study --study hhi` and pass its reference.toml" if reference == "hhi_sighted" else None
-            add(f"Both controllers differed statistically from {name} human-human dyads in MJE and MTM", "Discussion", checks, why)
+            why = (
+                "no sighted human-human reference: run `comanip virtual-study --study hhi` and pass its reference.toml"
+                if reference == "hhi_sighted"
+                else None
+            )
+            add(
+                f"Both controllers differed statistically from {name} human-human dyads in MJE and MTM",
+                "Discussion",
+                checks,
+                why,
+            )
     if controllers:
         checks = []
         for c in controllers:
@@ -739,16 +929,36 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
                 if blind is None:
                     blind = ((refs or {}).get("blind", {}).get(task, {}).get("after_90_s") or {}).get("mean")
                     source = "reference"
-                numbers = {"controller": c, "task": task, "after_90_s": after, "hhi_blind_after_90_s": blind, "hhi_blind_from": source if blind is not None else None}
+                numbers = {
+                    "controller": c,
+                    "task": task,
+                    "after_90_s": after,
+                    "hhi_blind_after_90_s": blind,
+                    "hhi_blind_from": source if blind is not None else None,
+                }
                 checks.append((None if after is None or blind is None else after > blind, numbers))
         # (Each check carries the controller's after_90_s, also when there is no blind one.)
-        why = "no blind human-human 90 % measure: no dyads in this run and none in the reference (the paper withholds its own; run `comanip virtual-study --study hhi` and pass its reference.toml)"
-        add("The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads", "Discussion (Fig. fine)", checks, why)
+        why = (
+            "no blind human-human 90 % measure: no dyads in this run and none in the reference (the paper withholds "
+            "its own; run `comanip virtual-study --study hhi` and pass its reference.toml)"
+        )
+        add(
+            "The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads",
+            "Discussion (Fig. fine)",
+            checks,
+            why,
+        )
     surveys = {row["item"]: row for row in analysis.get("surveys", [])}
     by_controller = {v: k for k, v in labels.items()}
     la, lb = by_controller.get("evic"), by_controller.get("nnpc")
     if la and lb and surveys:
-        paper = {"good_force_amount": ("evic", 3.44, 2.81), "helpful": (None, 3.88, 3.88), "predictable": ("evic", 3.63, 3.5), "fast_enough": ("nnpc", 3.38, 3.63), "too_slow": ("nnpc", 3.31, 2.94)}
+        paper = {
+            "good_force_amount": ("evic", 3.44, 2.81),
+            "helpful": (None, 3.88, 3.88),
+            "predictable": ("evic", 3.63, 3.5),
+            "fast_enough": ("nnpc", 3.38, 3.63),
+            "too_slow": ("nnpc", 3.31, 2.94),
+        }
         checks = []
         for item, (better, evic_paper, nnpc_paper) in paper.items():
             row = surveys.get(item)
@@ -756,7 +966,18 @@ def findings(analysis: dict[str, Any], summary: dict[str, Any], labels: dict[str
                 continue
             e, n = (row.get(la) or {}).get("mean"), (row.get(lb) or {}).get("mean")
             lower_is_better = item == "too_slow"
-            wins = None if e is None or n is None else ((e > n) != lower_is_better if better == "evic" else (n > e) != lower_is_better)
-            checks.append((wins, {"item": item, "evic": e, "nnpc": n, "paper_evic": evic_paper, "paper_nnpc": nnpc_paper}))
-        add("Participants preferred EVIC on force, predictability; NNPC on speed (a model output: the survey is simulated)", "Qualitative results, Discussion", checks)
+            wins = (
+                None
+                if e is None or n is None
+                else ((e > n) != lower_is_better if better == "evic" else (n > e) != lower_is_better)
+            )
+            checks.append(
+                (wins, {"item": item, "evic": e, "nnpc": n, "paper_evic": evic_paper, "paper_nnpc": nnpc_paper})
+            )
+        add(
+            "Participants preferred EVIC on force, predictability; NNPC on speed (a model output: the survey is "
+            "simulated)",
+            "Qualitative results, Discussion",
+            checks,
+        )
     return out

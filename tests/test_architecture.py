@@ -112,7 +112,13 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_control_imports_neither_the_server_nor_experiments() -> None:
     graph = import_graph()
-    wrong = sorted(f"{name} -> {target}" for name, targets in graph.items() if name.split(".")[0] == "control" for target in targets if target.split(".")[0] in ("server", "experiments"))
+    wrong = sorted(
+        f"{name} -> {target}"
+        for name, targets in graph.items()
+        if name.split(".")[0] == "control"
+        for target in targets
+        if target.split(".")[0] in ("server", "experiments")
+    )
     assert wrong == []
 
 
@@ -160,7 +166,14 @@ def test_the_control_process_boots_from_control_and_loads_nothing_of_the_server(
         assert command[1:3] == [b"-m", b"control.runtime.worker"]
     finally:
         supervisor.shutdown()
-    done = subprocess.run([sys.executable, "-X", "importtime", "-m", "control.runtime.worker", "--help"], capture_output=True, text=True, timeout=120, check=True, cwd=ROOT)
+    done = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "control.runtime.worker", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        cwd=ROOT,
+    )
     assert "--stop-fd" in done.stdout
     loaded = [line.rsplit("|", 1)[-1].strip() for line in done.stderr.splitlines() if line.startswith("import time:")]
     assert "control.runtime.worker" in loaded

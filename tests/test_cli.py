@@ -14,11 +14,32 @@ REQUIRED = {"completion_time_s", "final_position_error_m", "final_angle_error_ra
 
 
 def run_cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "server.cli", *args], capture_output=True, text=True, timeout=300, check=False, env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [sys.executable, "-m", "server.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def test_sim_trial_prints_the_contracted_json():
-    proc = run_cli("sim", "trial", "--leader", "human", "--follower", "human", "--task", "translation", "--direction", "left", "--seed", "1", "--json")
+    proc = run_cli(
+        "sim",
+        "trial",
+        "--leader",
+        "human",
+        "--follower",
+        "human",
+        "--task",
+        "translation",
+        "--direction",
+        "left",
+        "--seed",
+        "1",
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert data.keys() >= REQUIRED
@@ -49,7 +70,10 @@ def test_bench_sim_reports_real_time_factor_and_cost_split():
         (["--task", "rotation", "--direction", "up", "--seed", "1"], "'up'"),
         (["--task", "translation", "--direction", "left", "--seed", "x1"], "invalid int value: 'x1'"),
         (["--task", "translation", "--direction", "left", "--seed", "1", "--set", "board.mass_kg=-2"], "board.mass_kg"),
-        (["--task", "translation", "--direction", "left", "--seed", "1", "--set", "board.length_m=0"], "board.length_m"),
+        (
+            ["--task", "translation", "--direction", "left", "--seed", "1", "--set", "board.length_m=0"],
+            "board.length_m",
+        ),
     ],
 )
 def test_user_errors_are_one_clear_line_without_traceback(args, fragment):
@@ -62,18 +86,62 @@ def test_user_errors_are_one_clear_line_without_traceback(args, fragment):
 def test_unreadable_robot_model_is_reported_by_path(tmp_path: Path, capsys):
     bad = tmp_path / "baxter.urdf"
     bad.write_text("<robot><link name='x'>")
-    code = main(["sim", "trial", "--follower", "robot", "--task", "translation", "--direction", "left", "--seed", "1", "--set", f"robot_urdf={bad}"])
+    code = main(
+        [
+            "sim",
+            "trial",
+            "--follower",
+            "robot",
+            "--task",
+            "translation",
+            "--direction",
+            "left",
+            "--seed",
+            "1",
+            "--set",
+            f"robot_urdf={bad}",
+        ]
+    )
     assert code == 2
     assert str(bad) in capsys.readouterr().err
     missing = tmp_path / "nothing.urdf"
-    code = main(["sim", "trial", "--follower", "robot", "--task", "translation", "--direction", "left", "--seed", "1", "--set", f"robot_urdf={missing}"])
+    code = main(
+        [
+            "sim",
+            "trial",
+            "--follower",
+            "robot",
+            "--task",
+            "translation",
+            "--direction",
+            "left",
+            "--seed",
+            "1",
+            "--set",
+            f"robot_urdf={missing}",
+        ]
+    )
     assert code == 2
     assert "not found" in capsys.readouterr().err
 
 
 def test_sim_trial_with_a_controller_reports_modes_and_safety_events():
     # 8 simulated seconds: the modes EVIC reads come in the first few (the whole trial ran 40).
-    proc = run_cli("sim", "trial", "--controller", "evic", "--task", "translation", "--direction", "left", "--seed", "1", "--timeout", "8", "--json")
+    proc = run_cli(
+        "sim",
+        "trial",
+        "--controller",
+        "evic",
+        "--task",
+        "translation",
+        "--direction",
+        "left",
+        "--seed",
+        "1",
+        "--timeout",
+        "8",
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert data.keys() >= REQUIRED
@@ -105,7 +173,8 @@ def test_the_worst_second_of_deadline_misses_is_counted_on_their_own_times():
     assert _worst_second([0.1 * k for k in range(30)]) == 11
 
 
-@pytest.mark.realtime  # a busy process beside a paced loop: run alone, after the rest (what it asserts does not depend on speed)
+# a busy process beside a paced loop: run alone, after the rest (what it asserts does not depend on speed)
+@pytest.mark.realtime
 def test_bench_runtime_under_load_reports_both_schedulers_and_the_deadline_budgets_verdict():
     proc = run_cli("bench", "runtime", "--seconds", "0.5", "--load", "1", "--json")
     assert proc.returncode == 0, proc.stderr
@@ -116,18 +185,37 @@ def test_bench_runtime_under_load_reports_both_schedulers_and_the_deadline_budge
         assert run["deadline_misses_worst_second"] <= run["deadline_misses"]
         assert run["budget_would_stop"] == (run["deadline_misses_worst_second"] > run["deadline_budget_per_s"])
     assert data["normal"]["scheduler"] == "normal (not asked)"
-    assert data["ratio"]["deadline_misses_fifo_minus_normal"] == data["fifo"]["deadline_misses"] - data["normal"]["deadline_misses"]
+    assert (
+        data["ratio"]["deadline_misses_fifo_minus_normal"]
+        == data["fifo"]["deadline_misses"] - data["normal"]["deadline_misses"]
+    )
 
 
 @pytest.mark.parametrize(
     ("args", "env", "fragment"),
     [
-        (["sim", "trial", "--task", "translation", "--direction", "left", "--seed", "-1"], {}, "seed must be a non-negative integer, got -1"),
-        (["run-trial", "--task", "translation", "--direction", "left", "--seed", "1", "--backend", "nope"], {}, "backend: Input should be 'sim' or 'hardware' (got 'nope')"),
-        (["run-trial", "--task", "translation", "--direction", "left", "--seed", "1", "--trial-id", "../x"], {}, "trial_id: String should match pattern"),
+        (
+            ["sim", "trial", "--task", "translation", "--direction", "left", "--seed", "-1"],
+            {},
+            "seed must be a non-negative integer, got -1",
+        ),
+        (
+            ["run-trial", "--task", "translation", "--direction", "left", "--seed", "1", "--backend", "nope"],
+            {},
+            "backend: Input should be 'sim' or 'hardware' (got 'nope')",
+        ),
+        (
+            ["run-trial", "--task", "translation", "--direction", "left", "--seed", "1", "--trial-id", "../x"],
+            {},
+            "trial_id: String should match pattern",
+        ),
         (["serve", "--port", "99999"], {}, "a port is 0-65535, got 99999"),
         (["export", "hri", "--out", "x"], {"COMANIP_DATABASE_URL": "garbage://"}, "not a database URL"),
-        (["export", "hri", "--out", "x"], {"COMANIP_DATABASE_URL": "postgresql://u:p@127.0.0.1:1/db"}, "cannot use the database: connection failed"),
+        (
+            ["export", "hri", "--out", "x"],
+            {"COMANIP_DATABASE_URL": "postgresql://u:p@127.0.0.1:1/db"},
+            "cannot use the database: connection failed",
+        ),
     ],
 )
 def test_every_user_error_of_the_outside_test_is_one_line_exit_2(tmp_path: Path, args, env, fragment):
@@ -154,10 +242,24 @@ def test_an_unwritable_export_path_is_named(tmp_path: Path, capsys):
 
 def operator_add(data_dir: Path, name: str, password: str) -> subprocess.CompletedProcess[str]:
     command = [sys.executable, "-m", "server.cli", "operator", "add", name, "--password-stdin"]
-    return subprocess.run(command, input=password + "\n", capture_output=True, text=True, timeout=120, env={**os.environ, "COMANIP_DATA_DIR": str(data_dir)})
+    return subprocess.run(
+        command,
+        input=password + "\n",
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "COMANIP_DATA_DIR": str(data_dir)},
+    )
 
 
-@pytest.mark.parametrize(("name", "fragment"), [("a", "username: String should have at least 2 characters"), ("bob smith", "username: String should match pattern"), ("x" * 65, "at most 64")])
+@pytest.mark.parametrize(
+    ("name", "fragment"),
+    [
+        ("a", "username: String should have at least 2 characters"),
+        ("bob smith", "username: String should match pattern"),
+        ("x" * 65, "at most 64"),
+    ],
+)
 def test_operator_add_refuses_the_names_the_api_refuses(tmp_path: Path, name: str, fragment: str):
     proc = operator_add(tmp_path, name, "long enough password")
     assert proc.returncode == 2, proc.stderr
@@ -194,6 +296,9 @@ def test_every_option_of_every_command_says_what_it_does() -> None:
 def test_the_server_and_the_control_process_start_without_importing_scipy():
     """scipy (~3 s of imports on this machine) is imported where a test or a filter first runs,
     not when the server or the 500 Hz control process starts."""
-    code = "import sys, server.app, server.cli, control.runtime.worker; print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'matplotlib', 'pandas'}))"
+    code = (
+        "import sys, server.app, server.cli, control.runtime.worker; print(sorted({m.split('.')[0] for m in "
+        "sys.modules} & {'scipy', 'matplotlib', 'pandas'}))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -73,7 +73,9 @@ def controller_config(name: str, params: Mapping[str, ParamValue] | None) -> Any
         else:  # a text parameter (str, or an optional path)
             ok = isinstance(value, str)
         if not ok:
-            raise ConfigError(f"{name}.{key}: {value!r} is not a {type(default).__name__ if default is not None else 'str'}")
+            raise ConfigError(
+                f"{name}.{key}: {value!r} is not a {type(default).__name__ if default is not None else 'str'}"
+            )
         values[key] = value
     try:
         return cls(**values)
@@ -81,7 +83,9 @@ def controller_config(name: str, params: Mapping[str, ParamValue] | None) -> Any
         raise ConfigError(f"{name}: {exc}") from None
 
 
-def make_controller(name: str, context: ControllerContext | None = None, params: Mapping[str, ParamValue] | None = None) -> Controller:
+def make_controller(
+    name: str, context: ControllerContext | None = None, params: Mapping[str, ParamValue] | None = None
+) -> Controller:
     """Build a registered controller with the paper's parameters, or ``params`` over them.
 
     Raises:

@@ -57,9 +57,13 @@ class BMVICController(BoardFollower):
         c = self.config
         w, wd = est.partner_wrench, est.partner_wrench_rate
         for axis in (0, 1):  # Eq. forcevic per planar axis
-            v = vic_velocity_step(self.v[axis], float(w[axis]), float(wd[axis]), c.virtual_mass_kg, c.damping_nspm, c.alpha, dt)
+            v = vic_velocity_step(
+                self.v[axis], float(w[axis]), float(wd[axis]), c.virtual_mass_kg, c.damping_nspm, c.alpha, dt
+            )
             self.v[axis] = saturate(v, c.max_speed_mps)
         # Eq. torquevic about the superior axis.
-        wz = vic_velocity_step(self.v[2], float(w[5]), float(wd[5]), c.virtual_inertia_kgm2, c.angular_damping_nmspr, c.beta, dt)
+        wz = vic_velocity_step(
+            self.v[2], float(w[5]), float(wd[5]), c.virtual_inertia_kgm2, c.angular_damping_nmspr, c.beta, dt
+        )
         self.v[2] = saturate(wz, c.max_angular_speed_radps)
         return self.v[0], self.v[1], self.v[2], "bmvic"

@@ -86,12 +86,24 @@ class EVICController(BoardFollower):
         # Eq. forcevic on the anterior axis, integrated from the board's measured velocity (the
         # law's p'), so the command cannot wind up beyond what the base achieves.
         self.vx = saturate(
-            vic_velocity_step(float(est.twist[0]), float(partner[0]), float(est.partner_wrench_rate[0]), c.virtual_mass_kg, c.damping_nspm, c.alpha, dt),
+            vic_velocity_step(
+                float(est.twist[0]),
+                float(partner[0]),
+                float(est.partner_wrench_rate[0]),
+                c.virtual_mass_kg,
+                c.damping_nspm,
+                c.alpha,
+                dt,
+            ),
             c.max_anterior_speed_mps,
         )
         self.mode = algorithm1(float(partner[5]), float(partner[3]), c.tau_z_threshold_nm, c.tau_x_threshold_nm)
-        vy_target = {"left_translation": c.lateral_speed_mps, "right_translation": -c.lateral_speed_mps}.get(self.mode, 0.0)
-        wz_target = {"right_rotation": c.angular_speed_radps, "left_rotation": -c.angular_speed_radps}.get(self.mode, 0.0)
+        vy_target = {"left_translation": c.lateral_speed_mps, "right_translation": -c.lateral_speed_mps}.get(
+            self.mode, 0.0
+        )
+        wz_target = {"right_rotation": c.angular_speed_radps, "left_rotation": -c.angular_speed_radps}.get(
+            self.mode, 0.0
+        )
         self.vy = ramp_towards(self.vy, vy_target, c.lateral_accel_mps2, dt)
         self.wz = ramp_towards(self.wz, wz_target, c.angular_accel_radps2, dt)
         return self.vx, self.vy, self.wz, self.mode

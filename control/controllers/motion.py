@@ -13,7 +13,9 @@ import math
 from control.types import BaseTwist, FloatArray
 
 
-def board_to_base_twist(vx_b: float, vy_b: float, wz: float, base_offset_b: FloatArray, base_yaw_rel: float) -> BaseTwist:
+def board_to_base_twist(
+    vx_b: float, vy_b: float, wz: float, base_offset_b: FloatArray, base_yaw_rel: float
+) -> BaseTwist:
     """Eq. transport_theorem: base twist (base frame) that moves the board with (vx_b, vy_b, wz).
 
     Args:

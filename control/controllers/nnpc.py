@@ -59,10 +59,14 @@ class NNPCConfig:
 class NNPCController(BoardFollower):
     name = "nnpc"
 
-    def __init__(self, context: ControllerContext, config: NNPCConfig | None = None, predictor: TwistPredictor | None = None) -> None:
+    def __init__(
+        self, context: ControllerContext, config: NNPCConfig | None = None, predictor: TwistPredictor | None = None
+    ) -> None:
         super().__init__(context)
         self.config = config or NNPCConfig()
-        self.predictor = predictor or make_predictor(self.config.predictor, self.config.model_path, symmetric=self.config.symmetric)
+        self.predictor = predictor or make_predictor(
+            self.config.predictor, self.config.model_path, symmetric=self.config.symmetric
+        )
         self._pose_time = float("-inf")
         self._predicted = np.zeros(6)
 

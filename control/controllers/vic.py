@@ -12,7 +12,9 @@ from __future__ import annotations
 import math
 
 
-def vic_velocity_step(v: float, force: float, force_rate: float, mass: float, damping: float, weight: float, dt: float) -> float:
+def vic_velocity_step(
+    v: float, force: float, force_rate: float, mass: float, damping: float, weight: float, dt: float
+) -> float:
     """One exact ZOH step of ``m v' = F - (c - alpha F') v``.
 
     ``c_eff = c - alpha F'`` is the effective damping over the step; for ``c_eff`` near zero the

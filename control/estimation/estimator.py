@@ -76,7 +76,13 @@ class Estimate:
 class Estimator:
     """Streaming estimator for one trial; :meth:`update` once per tick."""
 
-    def __init__(self, board: BoardConfig, sensors: SensorConfig, config: EstimatorConfig | None = None, sensor_names: tuple[str, ...] = ("left", "right")) -> None:
+    def __init__(
+        self,
+        board: BoardConfig,
+        sensors: SensorConfig,
+        config: EstimatorConfig | None = None,
+        sensor_names: tuple[str, ...] = ("left", "right"),
+    ) -> None:
         self.config = config or EstimatorConfig()
         self.board = board
         self.sensors = sensors
@@ -172,7 +178,9 @@ class Estimator:
         if not fresh or any(s < 0 for s in self._seq.values()):
             return
         est = self.est
-        wrench_at_centre(self._forces, self._torques, self._points, self._raw_wrench, sensor_torques=self.config.sensor_torques)
+        wrench_at_centre(
+            self._forces, self._torques, self._points, self._raw_wrench, sensor_torques=self.config.sensor_torques
+        )
         filtered = self.ft_lp.step(self._raw_wrench)
         rate_dt = self._ft_dt()
         np.subtract(filtered, self._prev_wrench, out=est.robot_wrench_rate)
@@ -181,7 +189,9 @@ class Estimator:
         est.robot_wrench[:] = filtered
         np.matmul(est.board_rotation.T, self._gravity_w, out=self._gravity_b)
         if self.config.inertial_partner_model:
-            external_wrench(self.mass, self.inertia, est.accel[:3], self._gravity_b, est.twist[3:], est.accel[3:], self._ext)
+            external_wrench(
+                self.mass, self.inertia, est.accel[:3], self._gravity_b, est.twist[3:], est.accel[3:], self._ext
+            )
         else:
             self._ext[:3] = -self.mass * self._gravity_b
             self._ext[3:] = 0.0

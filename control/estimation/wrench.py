@@ -21,7 +21,9 @@ import numpy as np
 from control.types import FloatArray
 
 
-def wrench_at_centre(forces: FloatArray, torques: FloatArray, points: FloatArray, out: FloatArray, *, sensor_torques: bool = True) -> FloatArray:
+def wrench_at_centre(
+    forces: FloatArray, torques: FloatArray, points: FloatArray, out: FloatArray, *, sensor_torques: bool = True
+) -> FloatArray:
     """Total wrench about the board centre, board frame: ``F = sum F_i``, ``tau = sum r_i x F_i (+ tau_i)``.
 
     Args:
@@ -44,7 +46,9 @@ def wrench_at_centre(forces: FloatArray, torques: FloatArray, points: FloatArray
     return out
 
 
-def paper_torque_on_board(f_left: FloatArray, f_right: FloatArray, length_m: float, width_m: float, depth_m: float) -> FloatArray:
+def paper_torque_on_board(
+    f_left: FloatArray, f_right: FloatArray, length_m: float, width_m: float, depth_m: float
+) -> FloatArray:
     """Eq. torque_on_board for sensors at ``(-l/2, +w/2, -d)`` (left) and ``(-l/2, -w/2, -d)`` (right).
 
     The tau_y line uses ``(F_r,x + F_l,x) d``, the physically correct lever arm, where the paper
@@ -57,7 +61,15 @@ def paper_torque_on_board(f_left: FloatArray, f_right: FloatArray, length_m: flo
     return np.array([tau_x, tau_y, tau_z])
 
 
-def external_wrench(mass_kg: float, inertia_diag: FloatArray, accel_b: FloatArray, gravity_b: FloatArray, omega_b: FloatArray, alpha_b: FloatArray, out: FloatArray) -> FloatArray:
+def external_wrench(
+    mass_kg: float,
+    inertia_diag: FloatArray,
+    accel_b: FloatArray,
+    gravity_b: FloatArray,
+    omega_b: FloatArray,
+    alpha_b: FloatArray,
+    out: FloatArray,
+) -> FloatArray:
     """The wrench that moves the board: Eq. fext ``F_e = m a`` (less gravity) and Eq. torque_eq.
 
     ``F_e = m (a - g)`` in the board frame (in Z, gravity "also caused a force"), and Euler's

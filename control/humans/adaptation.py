@@ -57,7 +57,9 @@ def targets(experience: Mapping[str, Any], learned: Mapping[str, float] | None =
     else:
         cue = float(now["cue_gain"])
     ratio = experience.get("speed_ratio")
-    pace = float(now["pace"]) if ratio is None else float(now["pace"]) * min(PACE_STEP[1], max(PACE_STEP[0], float(ratio)))
+    pace = (
+        float(now["pace"]) if ratio is None else float(now["pace"]) * min(PACE_STEP[1], max(PACE_STEP[0], float(ratio)))
+    )
     wrong_way = int(experience.get("corrections") or 0) > 0
     return {"cue_gain": cue, "pace": pace, "firmness": FIRMER if wrong_way else 1.0}
 
@@ -86,12 +88,22 @@ class Learner:
     def learns_from(self, partner: str, task: str, practice: bool) -> bool:
         return practice or self.seen.get((partner, task), 0) < LEARNING_TRIALS
 
-    def update(self, partner: str, task: str, experience: Mapping[str, Any] | None, *, practice: bool = False) -> dict[str, float]:
+    def update(
+        self, partner: str, task: str, experience: Mapping[str, Any] | None, *, practice: bool = False
+    ) -> dict[str, float]:
         """Count the attempt; learn from it if it is practice or among the first trials of its type."""
         learning = self.learns_from(partner, task, practice)
         if not practice:
             self.seen[(partner, task)] = self.seen.get((partner, task), 0) + 1
         if learning and experience is not None:
             self.habits[partner] = adapt(self.current(partner), experience)
-        self.history.append({"partner": partner, "task": task, "practice": practice, "learned": learning and experience is not None, **self.current(partner)})
+        self.history.append(
+            {
+                "partner": partner,
+                "task": task,
+                "practice": practice,
+                "learned": learning and experience is not None,
+                **self.current(partner),
+            }
+        )
         return self.current(partner)

@@ -52,7 +52,12 @@ class BoardState:
 
     def _built(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         if self._arrays is None:
-            self._arrays = (np.array(self.p, dtype=float), np.array(self.m, dtype=float).reshape(3, 3), np.array(self.v, dtype=float), np.array(self.w, dtype=float))
+            self._arrays = (
+                np.array(self.p, dtype=float),
+                np.array(self.m, dtype=float).reshape(3, 3),
+                np.array(self.v, dtype=float),
+                np.array(self.w, dtype=float),
+            )
         return self._arrays
 
     @property
@@ -164,7 +169,9 @@ class HandNoise:
     TREMOR_DAMPING = 0.2
     DRIFT_TAU_S = 0.25
 
-    def __init__(self, rng: np.random.Generator, tremor: float, drift: float, dt: float, shape: tuple[int, ...]) -> None:
+    def __init__(
+        self, rng: np.random.Generator, tremor: float, drift: float, dt: float, shape: tuple[int, ...]
+    ) -> None:
         self.rng = rng
         self.shape = shape
         self.n = math.prod(shape)
@@ -209,7 +216,11 @@ class TwoHandedBody:
         self.think_dt = self.every * dt
         self.tick = 0
         # The hands' stiffness and damping (x, y, z), as floats for the per-tick impedance.
-        self.k = (float(params.hand_stiffness_npm), float(params.hand_stiffness_npm), float(params.vertical_stiffness_npm))
+        self.k = (
+            float(params.hand_stiffness_npm),
+            float(params.hand_stiffness_npm),
+            float(params.vertical_stiffness_npm),
+        )
         self.d = (float(params.hand_damping_nspm), float(params.hand_damping_nspm), float(params.vertical_damping_nspm))
         self.stiffness_scale = 1.0
         # How much of the hands' impedance along ``compliant_axis`` (a world unit vector) the
@@ -252,16 +263,25 @@ class TwoHandedBody:
         nx, ny, nz = self.compliant_axis.tolist() if compliance > 0.0 else (0.0, 0.0, 0.0)
         max_spring = self.max_spring
         points, springs, forces = [], [], []
-        for b, target, tv, ff in zip(self._points_b, self.targets.tolist(), self.target_velocity.tolist(), self.feedforward.tolist(), strict=True):
+        for b, target, tv, ff in zip(
+            self._points_b, self.targets.tolist(), self.target_velocity.tolist(), self.feedforward.tolist(), strict=True
+        ):
             # The handle in the world, and its velocity v + w x r.
-            rx, ry, rz = m[0] * b[0] + m[1] * b[1] + m[2] * b[2], m[3] * b[0] + m[4] * b[1] + m[5] * b[2], m[6] * b[0] + m[7] * b[1] + m[8] * b[2]
+            rx, ry, rz = (
+                m[0] * b[0] + m[1] * b[1] + m[2] * b[2],
+                m[3] * b[0] + m[4] * b[1] + m[5] * b[2],
+                m[6] * b[0] + m[7] * b[1] + m[8] * b[2],
+            )
             point = [px + rx, py + ry, pz + rz]
             sx, sy, sz = kx * (target[0] - point[0]), ky * (target[1] - point[1]), kz * (target[2] - point[2])
             ex = dx * (tv[0] - (vx + wy * rz - wz * ry))
             ey = dy * (tv[1] - (vy + wz * rx - wx * rz))
             ez = dz * (tv[2] - (vz + wx * ry - wy * rx))
             if compliance > 0.0:
-                along_s, along_d = compliance * (sx * nx + sy * ny + sz * nz), compliance * (ex * nx + ey * ny + ez * nz)
+                along_s, along_d = (
+                    compliance * (sx * nx + sy * ny + sz * nz),
+                    compliance * (ex * nx + ey * ny + ez * nz),
+                )
                 sx, sy, sz = sx - along_s * nx, sy - along_s * ny, sz - along_s * nz
                 ex, ey, ez = ex - along_d * nx, ey - along_d * ny, ez - along_d * nz
             # The limit is on pulling the board along where the person wants to go (beyond it the
@@ -292,7 +312,10 @@ def hand_impedance(
     stiffness_scale: float = 1.0,
 ) -> FloatArray:
     """Cartesian impedance of two hands towards their targets: K (x* - x) + D (v* - v)."""
-    k = np.array([params.hand_stiffness_npm, params.hand_stiffness_npm, params.vertical_stiffness_npm]) * stiffness_scale
+    k = (
+        np.array([params.hand_stiffness_npm, params.hand_stiffness_npm, params.vertical_stiffness_npm])
+        * stiffness_scale
+    )
     d = np.array([params.hand_damping_nspm, params.hand_damping_nspm, params.vertical_damping_nspm])
     return k * (targets_w - points_w) + d * (target_velocity_w - velocities_w)
 
@@ -306,7 +329,9 @@ def moment_sum(points: FloatArray, forces: FloatArray) -> FloatArray:
     """Sum of ``r_i x F_i`` over rows (the torque of point forces about the origin)."""
     rx, ry, rz = points[:, 0], points[:, 1], points[:, 2]
     fx, fy, fz = forces[:, 0], forces[:, 1], forces[:, 2]
-    return np.array([float((ry * fz - rz * fy).sum()), float((rz * fx - rx * fz).sum()), float((rx * fy - ry * fx).sum())])
+    return np.array(
+        [float((ry * fz - rz * fy).sum()), float((rz * fx - rx * fz).sum()), float((rx * fy - ry * fx).sum())]
+    )
 
 
 def rot_z(theta: float) -> FloatArray:

@@ -62,7 +62,17 @@ import math
 import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
-from control.humans.body import TENSION_TAU_S, BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, moment_sum, rot_z, wrap_angle
+from control.humans.body import (
+    TENSION_TAU_S,
+    BoardHistory,
+    BoardState,
+    HandNoise,
+    SmoothNoise,
+    TwoHandedBody,
+    moment_sum,
+    rot_z,
+    wrap_angle,
+)
 from control.humans.params import ParticipantParams
 from control.tasks import Task
 from control.types import FloatArray
@@ -89,7 +99,9 @@ BRACE_MAX_NM = 10.0
 HEADING_RATE_RADPS = 0.25
 
 
-def evidence(tau_z: float, tau_x: float, omega_z: float, theta_off: float, mode: str, z_scale: float, x_scale: float) -> tuple[float, float]:
+def evidence(
+    tau_z: float, tau_x: float, omega_z: float, theta_off: float, mode: str, z_scale: float, x_scale: float
+) -> tuple[float, float]:
     """Evidence per second for (translate, rotate) from the leader's felt torques (board frame).
 
     ``theta_off`` is how far the board has turned since the follower took up its mode, ``omega_z``
@@ -195,7 +207,11 @@ class HumanFollower(TwoHandedBody):
         ev = np.asarray(e)
         # The noise of a reading grows with its evidence (none without a cue): no random decision
         # on a still board, and a faint cue is read less reliably than a clear one is read fast.
-        self.acc = self.acc * self.leak + ev * dt + EVIDENCE_NOISE * math.sqrt(dt) * self.rng.standard_normal(2) * np.sqrt(np.minimum(ev, 1.0))
+        self.acc = (
+            self.acc * self.leak
+            + ev * dt
+            + EVIDENCE_NOISE * math.sqrt(dt) * self.rng.standard_normal(2) * np.sqrt(np.minimum(ev, 1.0))
+        )
         np.maximum(self.acc, 0.0, out=self.acc)
         wanted = None
         if self.acc.max() >= p.decision_bound_s:
@@ -265,7 +281,9 @@ class HumanFollower(TwoHandedBody):
             turn = HEADING_RATE_RADPS * self.think_dt
             self.held_yaw += max(-turn, min(turn, wrap_angle(self.torso_yaw - self.held_yaw)))
         held = 0.0 if self.mode == "rotate" else 1.0
-        self.heading_hold = min(held, self.heading_hold + ramp) if held > self.heading_hold else max(held, self.heading_hold - ramp)
+        self.heading_hold = (
+            min(held, self.heading_hold + ramp) if held > self.heading_hold else max(held, self.heading_hold - ramp)
+        )
         square = self.heading_hold * wrap_angle(self.held_yaw - float(board.yaw))
         offsets = (self.points_b - self.points_b.mean(axis=0)) @ rot_z(float(board.yaw) + square).T
         self.targets = self.end_ref + offsets

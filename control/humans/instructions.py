@@ -90,7 +90,9 @@ class Reading:
                 raise ConfigError(f"{source}.{kind}: must be a table with {', '.join(CHOICE_KEYS)}")
             extra = sorted(set(spec) - set(CHOICE_KEYS))
             if extra:
-                raise ConfigError(f"{source}.{kind}: unknown key(s) {', '.join(extra)}; expected {', '.join(CHOICE_KEYS)}")
+                raise ConfigError(
+                    f"{source}.{kind}: unknown key(s) {', '.join(extra)}; expected {', '.join(CHOICE_KEYS)}"
+                )
             try:
                 parts[kind] = CueChoice(**dict(spec))
             except (ConfigError, TypeError) as exc:

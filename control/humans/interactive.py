@@ -41,7 +41,11 @@ class InteractiveLeader(TwoHandedBody):
     role = "leader"
 
     def __init__(self, task: Task, board: BoardConfig, height_m: float, dt: float, inputs: LeaderInput) -> None:
-        super().__init__(ParticipantParams(tremor_n=0.0, drift_n=0.0, tension_n=0.0, max_hand_force_n=1000.0), board.handle_points_b(-1), dt)
+        super().__init__(
+            ParticipantParams(tremor_n=0.0, drift_n=0.0, tension_n=0.0, max_hand_force_n=1000.0),
+            board.handle_points_b(-1),
+            dt,
+        )
         self.task = task
         self.inputs = inputs
         self.height = height_m

@@ -76,7 +76,16 @@ import math
 import numpy as np
 
 from control.config import GRAVITY_MPS2, BoardConfig
-from control.humans.body import TENSION_TAU_S, BoardHistory, BoardState, HandNoise, SmoothNoise, TwoHandedBody, smooth_window, wrap_angle
+from control.humans.body import (
+    TENSION_TAU_S,
+    BoardHistory,
+    BoardState,
+    HandNoise,
+    SmoothNoise,
+    TwoHandedBody,
+    smooth_window,
+    wrap_angle,
+)
 from control.humans.instructions import UNINSTRUCTED, Reading
 from control.humans.minjerk import PlanProfile
 from control.humans.params import ParticipantParams
@@ -243,7 +252,9 @@ class HumanLeader(TwoHandedBody):
         # onto them (an assumption: one motion at a time is what either controller reads best, and
         # the paper does not say how its participants did it).
         turns_first = task.kind in ("rotation", "competency")
-        self.stage_goal: FloatArray | None = np.array([task.start[0], task.start[1], task.goal[2]]) if task.kind == "competency" else None
+        self.stage_goal: FloatArray | None = (
+            np.array([task.start[0], task.start[1], task.goal[2]]) if task.kind == "competency" else None
+        )
         hold = ROTATION_HOLD_S if turns_first and not partner_sighted else 0.0
         # The first move's aim: its end point off the goal by a share of the move (the
         # corrective move that follows is the fine adjustment, :meth:`_maybe_adjust`).
@@ -252,7 +263,9 @@ class HumanLeader(TwoHandedBody):
         self._new_plan(np.array(task.start), self.t_cue + hold, first=True, aim=self.aim, target=self.stage_goal)
         # How long its own first plan takes from 5 % to 95 % of the move (against what the partner
         # achieved: the pace it learns, control/humans/adaptation.py).
-        self.planned_5_95_s = (self.profile.phase_of(0.95) - self.profile.phase_of(ANSWERED_FRACTION)) * self.profile.duration_s
+        self.planned_5_95_s = (
+            self.profile.phase_of(0.95) - self.profile.phase_of(ANSWERED_FRACTION)
+        ) * self.profile.duration_s
         self.roll_sign = ROLL_SIGN.get(task.algorithm1_label, 0.0)
         # The dominant hand does most of the flexing: row 0 is the left hand (+Y), row 1 the right.
         self.flex_share = np.array([0.35, 0.65]) if params.handedness == "right" else np.array([0.65, 0.35])
@@ -289,7 +302,15 @@ class HumanLeader(TwoHandedBody):
         self.targets = self.points_b + np.array([task.start[0], task.start[1], height_m])
         self.feedforward[:, 2] = self.weight_share
 
-    def _new_plan(self, start: FloatArray, t_plan: float, *, first: bool = False, aim: float = 1.0, target: FloatArray | None = None) -> None:
+    def _new_plan(
+        self,
+        start: FloatArray,
+        t_plan: float,
+        *,
+        first: bool = False,
+        aim: float = 1.0,
+        target: FloatArray | None = None,
+    ) -> None:
         """A plan from ``start`` to the goal (or ``target``; ``aim`` times the way there),
         beginning at ``t_plan``; a ``first`` plan is a move of the task's own kind."""
         p = self.params
@@ -311,7 +332,11 @@ class HumanLeader(TwoHandedBody):
         self.cues = self.reading.for_task("rotation" if self.rotation_plan else "translation")
         # The task's own turn is about its pivot (a dyad's: the follower's end); a short plan of
         # a fine adjustment or a new start goes straight from where the board is.
-        self.pivot = self.task.pivot_world() if (self.rotation_plan and self.task.pivot_x_m != 0.0 and np.allclose(self.start, self.task.start)) else None
+        self.pivot = (
+            self.task.pivot_world()
+            if (self.rotation_plan and self.task.pivot_x_m != 0.0 and np.allclose(self.start, self.task.start))
+            else None
+        )
         self.t_plan = t_plan
         self.s = 0.0
         # How fast the phase goes now (1: the plan's own pace; less while it waits for a partner).
@@ -325,7 +350,10 @@ class HumanLeader(TwoHandedBody):
         # way in a turn makes a translation of it).
         h = self.half_length
         end, _ = self.pose_at(1.0)
-        chord = (end[0] - h * math.cos(end[2])) - (self.start[0] - h * math.cos(self.start[2])), (end[1] - h * math.sin(end[2])) - (self.start[1] - h * math.sin(self.start[2]))
+        chord = (
+            (end[0] - h * math.cos(end[2])) - (self.start[0] - h * math.cos(self.start[2])),
+            (end[1] - h * math.sin(end[2])) - (self.start[1] - h * math.sin(self.start[2])),
+        )
         norm = math.hypot(*chord)
         self.leader_chord = (chord[0] / norm, chord[1] / norm) if norm > 1e-6 else (0.0, 0.0)
 
@@ -363,7 +391,10 @@ class HumanLeader(TwoHandedBody):
         # The hands move at the plan's own pace, also while its phase waits for a lagging partner
         # (they drag it), but at the pace the board goes once the partner has carried it.
         pace = self.plan_speed if self.partner_led else 1.0
-        return self.pose_at(self.profile.position(self.s), max(pace * self.profile.rate(self.s) / self.profile.duration_s, self.follow_rate))
+        return self.pose_at(
+            self.profile.position(self.s),
+            max(pace * self.profile.rate(self.s) / self.profile.duration_s, self.follow_rate),
+        )
 
     def pose_at(self, fraction: float, fraction_rate: float = 0.0) -> tuple[FloatArray, FloatArray]:
         """The plan's pose when ``fraction`` of it is done, and its rate for ``fraction_rate``."""
@@ -374,7 +405,9 @@ class HumanLeader(TwoHandedBody):
         r0 = self.start[:2] - self.pivot
         r = np.array([c * r0[0] - s * r0[1], s * r0[0] + c * r0[1]])
         w = float(self.delta[2]) * fraction_rate
-        return np.array([self.pivot[0] + r[0], self.pivot[1] + r[1], self.start[2] + angle]), np.array([-w * r[1], w * r[0], w])
+        return np.array([self.pivot[0] + r[0], self.pivot[1] + r[1], self.start[2] + angle]), np.array(
+            [-w * r[1], w * r[0], w]
+        )
 
     def progress(self, x: float, y: float, yaw: float) -> float:
         """How far along the current plan the board is, 0 at its start and 1 at the goal."""
@@ -390,7 +423,10 @@ class HumanLeader(TwoHandedBody):
             return self.progress(x, y, yaw)
         h = self.half_length
         (sx, sy, syaw), (dx, dy, _) = self.start.tolist(), self.delta.tolist()
-        ex, ey = (x + h * math.cos(yaw)) - (sx + h * math.cos(syaw)), (y + h * math.sin(yaw)) - (sy + h * math.sin(syaw))
+        ex, ey = (
+            (x + h * math.cos(yaw)) - (sx + h * math.cos(syaw)),
+            (y + h * math.sin(yaw)) - (sy + h * math.sin(syaw)),
+        )
         return (ex * dx + ey * dy) / (self.extent * self.extent)
 
     def _felt_along(self, fraction: float) -> float:
@@ -401,7 +437,11 @@ class HumanLeader(TwoHandedBody):
         _, unit = self.pose_at(fraction, 1.0)
         ux, uy, uw = unit.tolist()
         felt = 0.0
-        yaw = float(self.start[2]) + float(self.delta[2]) * fraction if self.pivot is not None or self.rotation_plan else float(self.start[2])
+        yaw = (
+            float(self.start[2]) + float(self.delta[2]) * fraction
+            if self.pivot is not None or self.rotation_plan
+            else float(self.start[2])
+        )
         c, s_ = math.cos(yaw), math.sin(yaw)
         for (bx, by, _), force in zip(self._points_b, self.last_forces.tolist(), strict=True):
             ox, oy = c * bx - s_ * by, s_ * bx + c * by
@@ -432,12 +472,18 @@ class HumanLeader(TwoHandedBody):
         if self.task.kind != "rotation" and not (self.task.kind == "competency" and self.rotation_plan):
             return abs(wrap_angle(yaw - self.task.start[2])) / 0.07
         goal = self.aim_pose
-        distance = abs(wrap_angle(yaw - float(goal[2]))) + math.hypot(x - float(goal[0]), y - float(goal[1])) / self.half_length
+        distance = (
+            abs(wrap_angle(yaw - float(goal[2])))
+            + math.hypot(x - float(goal[0]), y - float(goal[1])) / self.half_length
+        )
         self.goal_distance_min = min(self.goal_distance_min, distance)
         away = (distance - self.goal_distance_min) / WRONG_TOL
         h = self.half_length
         sx, sy, syaw = self.start.tolist()
-        ex, ey = (x + h * math.cos(yaw)) - (sx + h * math.cos(syaw)), (y + h * math.sin(yaw)) - (sy + h * math.sin(syaw))
+        ex, ey = (
+            (x + h * math.cos(yaw)) - (sx + h * math.cos(syaw)),
+            (y + h * math.sin(yaw)) - (sy + h * math.sin(syaw)),
+        )
         along = (ex * self.leader_chord[0] + ey * self.leader_chord[1]) / 0.08
         # (A fine adjustment, a few centimetres, is judged against its goal only.)
         return away if self.adjustments > 0 else max(away, along)
@@ -577,7 +623,12 @@ class HumanLeader(TwoHandedBody):
         # A held cue lasts while the intended motion is unfinished: until the board, at the rate it
         # goes, would arrive within the person's reaction time plus STOP_MARGIN_S (let go in time
         # to stop, with any partner).
-        unfinished = t >= self.t_cue and self.s < 1.0 and seen < 1.0 and (rate_now <= 0.0 or (1.0 - seen) / rate_now > delay + STOP_MARGIN_S)
+        unfinished = (
+            t >= self.t_cue
+            and self.s < 1.0
+            and seen < 1.0
+            and (rate_now <= 0.0 or (1.0 - seen) / rate_now > delay + STOP_MARGIN_S)
+        )
         held = max(pulse, 1.0 if unfinished else 0.0)
         cues = self.cues
         roll_want = 0.0 if self.done or cues.roll == "none" else held if cues.roll == "held" else pulse
@@ -589,7 +640,12 @@ class HumanLeader(TwoHandedBody):
         # (and comes back with a new cue while the partner lags); held, it lasts as a held roll
         # does; never while the board is ahead of the plan.
         answered = start_window > 0.0 and again == 0.0 and progress > ANSWERED_FRACTION
-        if self.done or self.rotation_plan or cues.push == "none" or progress > self.profile.position(self.s) + LAG_CUE / 2:
+        if (
+            self.done
+            or self.rotation_plan
+            or cues.push == "none"
+            or progress > self.profile.position(self.s) + LAG_CUE / 2
+        ):
             push_want = 0.0
         elif cues.push == "held":
             push_want = held
@@ -634,7 +690,11 @@ class HumanLeader(TwoHandedBody):
             # translation, or towards the goal's heading in a turn (the turn it wants, or back
             # from one that went too far). tau_z = h (F_right,x - F_left,x).
             square = float(self.aim_pose[2]) if self.task.kind == "competency" else self.task.start[2]
-            flex_target = float(np.sign(wrap_angle(float(self.aim_pose[2]) - yaw))) if self.rotation_plan else -float(np.sign(wrap_angle(yaw - square)))
+            flex_target = (
+                float(np.sign(wrap_angle(float(self.aim_pose[2]) - yaw)))
+                if self.rotation_plan
+                else -float(np.sign(wrap_angle(yaw - square)))
+            )
         self.flex_effort = _effort(self.flex_effort, flex_target, step, step)
         self.flex_level = abs(self.flex_effort)
         self.stiffness_scale = (1.0 + (CORRECTION_GAIN - 1.0) * self.flex_level) * p.firmness
@@ -707,7 +767,11 @@ class HumanLeader(TwoHandedBody):
         self.restarts += 1
         self.correcting = False
         self.t_cue = t + RELAX_S
-        hold = ROTATION_HOLD_S if self.rotation_plan and self.task.kind != "translation" and not self.partner_sighted else 0.0
+        hold = (
+            ROTATION_HOLD_S
+            if self.rotation_plan and self.task.kind != "translation" and not self.partner_sighted
+            else 0.0
+        )
         self._ease_from_aim(np.array([x, y, yaw]))
         self._new_plan(np.array([x, y, yaw]), self.t_cue + hold, first=True, target=self.stage_goal)
         self.stuck_progress, self.stuck_since = 0.0, self.t_cue
@@ -755,7 +819,10 @@ class HumanLeader(TwoHandedBody):
         adjustments (:func:`tolerance_scale`)."""
         widen = tolerance_scale(self.adjustments)
         goal = self.goal
-        return math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M * widen and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD * widen
+        return (
+            math.hypot(x - goal[0], y - goal[1]) < GOAL_POSITION_TOL_M * widen
+            and abs(wrap_angle(yaw - goal[2])) < GOAL_ANGLE_TOL_RAD * widen
+        )
 
     def _update_done(self, t: float, x: float, y: float, yaw: float, vx: float, vy: float, wz: float) -> None:
         # A board settled at the goal is done whatever the plan still says (a fine adjustment
@@ -786,7 +853,9 @@ class HumanLeader(TwoHandedBody):
             "adjustments": self.adjustments,
             "restarts": self.restarts,
             "driven_time_s": self.driven_time_s,
-            "speed_ratio": None if self.first_motion_t is None or self.t95 is None else self.planned_5_95_s / max(self.t95 - self.first_motion_t, 1e-3),
+            "speed_ratio": None
+            if self.first_motion_t is None or self.t95 is None
+            else self.planned_5_95_s / max(self.t95 - self.first_motion_t, 1e-3),
             "done": self.done,
         }
 

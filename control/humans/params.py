@@ -56,7 +56,16 @@ from control.validate import choice, in_range, non_negative, positive, read_toml
 
 POPULATION_FILE = Path(__file__).with_name("population.toml")
 LEARNED = ("cue_gain", "pace", "firmness")
-NON_NEGATIVE = ("reaction_delay_s", "start_delay_s", "tremor_n", "drift_n", "tension_n", "tension_variability", "aim_error_translation", "aim_error_rotation")
+NON_NEGATIVE = (
+    "reaction_delay_s",
+    "start_delay_s",
+    "tremor_n",
+    "drift_n",
+    "tension_n",
+    "tension_variability",
+    "aim_error_translation",
+    "aim_error_rotation",
+)
 
 
 @dataclass(frozen=True)
@@ -116,7 +125,9 @@ class ParticipantParams:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(raw) - known)
         if unknown:
-            raise ConfigError(f"unknown participant field(s): {', '.join(unknown)}; expected some of: {', '.join(sorted(known))}")
+            raise ConfigError(
+                f"unknown participant field(s): {', '.join(unknown)}; expected some of: {', '.join(sorted(known))}"
+            )
         try:
             return cls(**raw)
         except TypeError as exc:

@@ -32,7 +32,12 @@ from control.types import BaseTwist, Observation
 from control.validate import integer, positive
 
 DATASET_VERSION = 1
-TRIALS = [(task, direction, sighted) for sighted in (False, True) for task, dirs in (("translation", ("left", "right")), ("rotation", ("cw", "ccw"))) for direction in dirs]
+TRIALS = [
+    (task, direction, sighted)
+    for sighted in (False, True)
+    for task, dirs in (("translation", ("left", "right")), ("rotation", ("cw", "ccw")))
+    for direction in dirs
+]
 STEPS_PER_TRIAL_ESTIMATE = 2000
 VALIDATION_FRACTION = 0.25
 
@@ -42,7 +47,15 @@ def twist_from_mocap(poses: list[Any], config: LabConfig) -> tuple[np.ndarray, n
     est = Estimator(config.board, config.sensors)
     times, rows = [], []
     for pose in poses:
-        obs = Observation(t=pose.t, ft={}, sensor_positions_b={}, pose=pose, joints=None, base_twist=BaseTwist(), base_pose_world=np.zeros(3))
+        obs = Observation(
+            t=pose.t,
+            ft={},
+            sensor_positions_b={},
+            pose=pose,
+            joints=None,
+            base_twist=BaseTwist(),
+            base_pose_world=np.zeros(3),
+        )
         estimate = est.update(obs)
         times.append(pose.t)
         rows.append(estimate.twist.copy())
@@ -60,11 +73,25 @@ def _dyad(args: tuple[int, int, str, list[tuple[str, str, bool]]]) -> dict[str, 
     for k, (task, direction, sighted) in enumerate(trials):
         trial_seed = int(rng.integers(2**31))
         captured: dict[str, Any] = {}
-        result = run_sim_trial(task, direction, seed=trial_seed, sighted=sighted, leader_params=leader, follower_params=follower, capture=captured)
+        result = run_sim_trial(
+            task,
+            direction,
+            seed=trial_seed,
+            sighted=sighted,
+            leader_params=leader,
+            follower_params=follower,
+            capture=captured,
+        )
         t, twist = twist_from_mocap(captured["mocap"], config)
         ft = captured["ft"]
         wrench_t = np.array([s.t for s in ft["left"]])
-        wrench = np.array([np.concatenate([a.force_n, a.torque_nm, b.force_n, b.torque_nm]) for a, b in zip(ft["left"], ft["right"], strict=False)], dtype=np.float32)
+        wrench = np.array(
+            [
+                np.concatenate([a.force_n, a.torque_nm, b.force_n, b.torque_nm])
+                for a, b in zip(ft["left"], ft["right"], strict=False)
+            ],
+            dtype=np.float32,
+        )
         arrays[f"twist_{k}"] = twist
         arrays[f"t_{k}"] = t
         arrays[f"wrench_{k}"] = wrench.reshape(-1, 12)
@@ -87,7 +114,9 @@ def _dyad(args: tuple[int, int, str, list[tuple[str, str, bool]]]) -> dict[str, 
     return {"dyad": dyad, "file": name, "leader": asdict(leader), "follower": asdict(follower), "sequences": sequences}
 
 
-def generate_dataset(out: str | Path, steps: int, *, seed: int = 0, workers: int = 1, trials: list[tuple[str, str, bool]] | None = None) -> dict[str, Any]:
+def generate_dataset(
+    out: str | Path, steps: int, *, seed: int = 0, workers: int = 1, trials: list[tuple[str, str, bool]] | None = None
+) -> dict[str, Any]:
     """Simulate dyads until about ``steps`` twist samples exist; write the files and the manifest.
     ``trials``: each dyad's (task, direction, sighted) trials, a subset of :data:`TRIALS` (all of
     them by default: the paper's planar tasks both ways, blind and sighted)."""

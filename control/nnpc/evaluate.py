@@ -36,10 +36,21 @@ def _windows(sequences: list[np.ndarray], count: int, seed: int) -> tuple[np.nda
 
 def _rmse(pred: np.ndarray, truth: np.ndarray) -> dict[str, dict[str, float]]:
     err = pred - truth
-    return {f"h{h}": {dof: float(np.sqrt(np.mean(err[:, h - 1, j] ** 2))) for j, dof in enumerate(DOF_NAMES)} for h in HORIZONS}
+    return {
+        f"h{h}": {dof: float(np.sqrt(np.mean(err[:, h - 1, j] ** 2))) for j, dof in enumerate(DOF_NAMES)}
+        for h in HORIZONS
+    }
 
 
-def evaluate(model_path: str | Path, data_dir: str | Path = "data/nnpc", *, windows: int = 256, seed: int = 0, plot: str | Path | None = None, streaming_windows: int = 32) -> dict[str, Any]:
+def evaluate(
+    model_path: str | Path,
+    data_dir: str | Path = "data/nnpc",
+    *,
+    windows: int = 256,
+    seed: int = 0,
+    plot: str | Path | None = None,
+    streaming_windows: int = 32,
+) -> dict[str, Any]:
     """RMSE per horizon and DOF on held-out dyads: the model's fast scheme, the paper's exact
     sliding-window scheme, and constant-velocity extrapolation, on the same windows."""
     weights = load_model(model_path)
@@ -73,7 +84,11 @@ def evaluate(model_path: str | Path, data_dir: str | Path = "data/nnpc", *, wind
         "model": str(model_path),
         "windows": windows,
         "validation_sequences": len(sequences),
-        "rmse": {"model_fast": _rmse(carried, truth), "exact_sliding_window": _rmse(exact, truth), "constant_velocity": _rmse(constant, truth)},
+        "rmse": {
+            "model_fast": _rmse(carried, truth),
+            "exact_sliding_window": _rmse(exact, truth),
+            "constant_velocity": _rmse(constant, truth),
+        },
         "rmse_streaming_runtime": {
             "windows": len(streamed),
             "model_streaming": _rmse(np.array(streamed), stream_truth),
@@ -82,7 +97,9 @@ def evaluate(model_path: str | Path, data_dir: str | Path = "data/nnpc", *, wind
         },
         "units": "m/s and rad/s",
     }
-    results["fast_vs_exact_rmse_ratio_h50"] = float(np.sqrt(np.mean((carried[:, -1] - truth[:, -1]) ** 2)) / np.sqrt(np.mean((exact[:, -1] - truth[:, -1]) ** 2)))
+    results["fast_vs_exact_rmse_ratio_h50"] = float(
+        np.sqrt(np.mean((carried[:, -1] - truth[:, -1]) ** 2)) / np.sqrt(np.mean((exact[:, -1] - truth[:, -1]) ** 2))
+    )
     if plot is not None:
         results["plot"] = str(plot_predictions(weights, sequences, plot))
     return results
@@ -109,7 +126,13 @@ def plot_predictions(weights: Any, sequences: list[np.ndarray], path: str | Path
     for ax, j, name in ((axes[0], 0, "x velocity (m/s)"), (axes[1], 1, "y velocity (m/s)")):
         ax.plot(t, seq[:, j], color="tab:blue", label="actual")
         for n, (k, traj) in enumerate(starts):
-            ax.plot(t[k + 1 : k + 1 + HORIZON], traj[:, j], color="tab:red", lw=2, label="50-step prediction" if n == 0 else None)
+            ax.plot(
+                t[k + 1 : k + 1 + HORIZON],
+                traj[:, j],
+                color="tab:red",
+                lw=2,
+                label="50-step prediction" if n == 0 else None,
+            )
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right")
@@ -131,7 +154,9 @@ def bench_nnpc(model_path: str | Path, *, ticks: int = 200, seed: int = 0) -> di
     model = from_weights(weights).eval()
     rng = np.random.default_rng(seed)
     history = rng.normal(0.0, 1.0, (WINDOW + ticks, 6)).astype(np.float32) * 0.1
-    window = torch.from_numpy(((history[:WINDOW] - weights.standardisation.mean) / weights.standardisation.std).astype(np.float32))[None]
+    window = torch.from_numpy(
+        ((history[:WINDOW] - weights.standardisation.mean) / weights.standardisation.std).astype(np.float32)
+    )[None]
     exact_ms = []
     for _ in range(max(10, ticks // 10)):
         t0 = time.perf_counter()

@@ -83,7 +83,12 @@ class NNPCWeights:
 
 
 def save_model(path: str | Path, weights: NNPCWeights) -> None:
-    arrays: dict[str, np.ndarray] = {"w_in": weights.w_in, "b_in": weights.b_in, "w_out": weights.w_out, "b_out": weights.b_out}
+    arrays: dict[str, np.ndarray] = {
+        "w_in": weights.w_in,
+        "b_in": weights.b_in,
+        "w_out": weights.w_out,
+        "b_out": weights.b_out,
+    }
     for i in range(weights.layers):
         arrays[f"w_ih_{i}"] = weights.w_ih[i]
         arrays[f"w_hh_{i}"] = weights.w_hh[i]
@@ -132,7 +137,9 @@ def load_model(path: str | Path) -> NNPCWeights:
     if header.get("format") != MODEL_FORMAT:
         raise ModelFileError(f"{path} is not an NNPC model file (format {header.get('format')!r})")
     if header.get("version") != MODEL_VERSION:
-        raise ModelFileError(f"NNPC model file {path} has version {header.get('version')}; this comanip reads version {MODEL_VERSION}")
+        raise ModelFileError(
+            f"NNPC model file {path} has version {header.get('version')}; this comanip reads version {MODEL_VERSION}"
+        )
     try:
         layers, hidden = int(header["layers"]), int(header["hidden"])
         mean = np.asarray(arrays["mean"], dtype=np.float64)
@@ -160,7 +167,9 @@ def load_model(path: str | Path) -> NNPCWeights:
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std > 0)):
         raise ModelFileError(f"NNPC model file {path}: the standardisation is not finite and positive")
     if weights.standardisation.digest() != header.get("standardisation_digest"):
-        raise ModelFileError(f"NNPC model file {path}: the standardisation does not match the one the model was trained with")
+        raise ModelFileError(
+            f"NNPC model file {path}: the standardisation does not match the one the model was trained with"
+        )
     for name, arr in arrays.items():
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise ModelFileError(f"NNPC model file {path}: {name} holds non-finite values")

@@ -86,7 +86,16 @@ class _State:
         self.h_last = self.chain[layers * h :]
         # Per layer: (window, gates, sigmoids, [f; i], [c; g], c, h, o).
         self.views = [
-            (self.chain[k * h : (k + 2) * h], cell[h:], cell[2 * h :], cell[2 * h : 4 * h], cell[: 2 * h], cell[:h], self.chain[(k + 1) * h : (k + 2) * h], cell[4 * h :])
+            (
+                self.chain[k * h : (k + 2) * h],
+                cell[h:],
+                cell[2 * h :],
+                cell[2 * h : 4 * h],
+                cell[: 2 * h],
+                cell[:h],
+                self.chain[(k + 1) * h : (k + 2) * h],
+                cell[4 * h :],
+            )
             for k, cell in enumerate(self.cell)
         ]
 
@@ -115,7 +124,12 @@ class LSTMPredictor(TwistPredictor):
         order = np.concatenate([np.arange(2 * h, 3 * h), np.arange(h, 2 * h), np.arange(0, h), np.arange(3 * h, 4 * h)])
         scale = np.full(4 * h, 0.5, dtype=np.float32)
         scale[:h] = 1.0
-        self.w = [np.ascontiguousarray((np.concatenate([weights.w_ih[i], weights.w_hh[i]], axis=1)[order] * scale[:, None]).astype(np.float32)) for i in range(self.layers)]
+        self.w = [
+            np.ascontiguousarray(
+                (np.concatenate([weights.w_ih[i], weights.w_hh[i]], axis=1)[order] * scale[:, None]).astype(np.float32)
+            )
+            for i in range(self.layers)
+        ]
         self.b = [(weights.b[i][order] * scale).astype(np.float32) for i in range(self.layers)]
         self.w_in = weights.w_in
         self.b_in = weights.b_in

@@ -224,7 +224,15 @@ def train(config: TrainConfig, *, resume: bool = False, progress_bar: bool = Tru
                         best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
                     else:
                         prog.bad_evals += 1
-                    torch.save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "progress": asdict(prog), "rng": rng.bit_generator.state}, ckpt)
+                    torch.save(
+                        {
+                            "model": model.state_dict(),
+                            "optimiser": optimiser.state_dict(),
+                            "progress": asdict(prog),
+                            "rng": rng.bit_generator.state,
+                        },
+                        ckpt,
+                    )
                     if prog.bad_evals >= config.patience or prog.train_seconds > config.max_minutes * 60:
                         break
             model.load_state_dict(best_state)

@@ -8,8 +8,12 @@ CHANNELS: dict[str, tuple[str, ...]] = {
     "ft_left": ("fx", "fy", "fz", "tx", "ty", "tz"),
     "ft_right": ("fx", "fy", "fz", "tx", "ty", "tz"),
     "mocap": ("x", "y", "z", "qx", "qy", "qz", "qw"),
-    "joints": tuple(f"q_{n}" for n in JOINT_NAMES) + tuple(f"qd_{n}" for n in JOINT_NAMES) + tuple(f"tau_{n}" for n in JOINT_NAMES),
-    "joint_cmd": tuple(f"cmd_{n}" for n in JOINT_NAMES),  # hardware: seq is the JointCommand mode (3 torque N·m, 1 hold rad)
+    "joints": tuple(f"q_{n}" for n in JOINT_NAMES)
+    + tuple(f"qd_{n}" for n in JOINT_NAMES)
+    + tuple(f"tau_{n}" for n in JOINT_NAMES),
+    "joint_cmd": tuple(
+        f"cmd_{n}" for n in JOINT_NAMES
+    ),  # hardware: seq is the JointCommand mode (3 torque N·m, 1 hold rad)
     "controller_cmd": ("vx", "vy", "wz"),
     "base_cmd": ("vx", "vy", "wz"),
     "base_pose": ("x", "y", "yaw"),
@@ -19,10 +23,32 @@ CHANNELS: dict[str, tuple[str, ...]] = {
 }
 FORMAT = "2"
 # A value's unit, from its column name (format 2's field names; the downloads use the same).
-_UNITS = {"fx": "n", "fy": "n", "fz": "n", "tx": "nm", "ty": "nm", "tz": "nm", "x": "m", "y": "m", "z": "m", "yaw": "rad", "vx": "mps", "vy": "mps", "wz": "radps"}
+_UNITS = {
+    "fx": "n",
+    "fy": "n",
+    "fz": "n",
+    "tx": "nm",
+    "ty": "nm",
+    "tz": "nm",
+    "x": "m",
+    "y": "m",
+    "z": "m",
+    "yaw": "rad",
+    "vx": "mps",
+    "vy": "mps",
+    "wz": "radps",
+}
 _BARE = ("qx", "qy", "qz", "qw", "phase", "cue_level", "correcting", "done")
 _PREFIX_UNITS = (("qd_", "radps"), ("q_", "rad"), ("tau_", "nm"), ("cmd_", "nm_or_rad"))
-UNIT_TEXT = {"n": "N", "nm": "N·m", "m": "m", "rad": "rad", "mps": "m/s", "radps": "rad/s", "nm_or_rad": "N·m (torque mode) or rad (position hold)"}
+UNIT_TEXT = {
+    "n": "N",
+    "nm": "N·m",
+    "m": "m",
+    "rad": "rad",
+    "mps": "m/s",
+    "radps": "rad/s",
+    "nm_or_rad": "N·m (torque mode) or rad (position hold)",
+}
 
 
 def unit_name(column: str) -> str:

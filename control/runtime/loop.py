@@ -266,7 +266,9 @@ class TrialLoop:
             return "timeout", f"no 'done' within {self.t_end:.0f} s"
         return None
 
-    def run(self, pacer: DeadlinePacer | None = None, *, between: Callable[[], None] | None = None) -> tuple[Outcome, str]:
+    def run(
+        self, pacer: DeadlinePacer | None = None, *, between: Callable[[], None] | None = None
+    ) -> tuple[Outcome, str]:
         """Tick until the trial ends; its outcome and reason. ``pacer``: real time;
         ``between``: called before every tick (the worker takes its messages there)."""
         if pacer is not None:

@@ -207,8 +207,13 @@ class Telemetry(_Message):
 
 
 # What the server sends the worker, and what the worker sends back (one discriminated union each).
-WorkerCommand = Annotated[Configure | StartTrial | StopTrial | EStop | ReleaseEStop | ShowPose | Shutdown | Ping, Field(discriminator="type")]
-WorkerEvent = Annotated[State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry, Field(discriminator="type")]
+WorkerCommand = Annotated[
+    Configure | StartTrial | StopTrial | EStop | ReleaseEStop | ShowPose | Shutdown | Ping, Field(discriminator="type")
+]
+WorkerEvent = Annotated[
+    State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry,
+    Field(discriminator="type"),
+]
 COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, ReleaseEStop, ShowPose, Shutdown, Ping)
 EVENT_TYPES = (State, Pong, EStopAck, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
 _commands: TypeAdapter[Any] = TypeAdapter(WorkerCommand)

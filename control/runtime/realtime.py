@@ -39,7 +39,9 @@ class RealtimeConfig:
 
     def __post_init__(self) -> None:
         if self.scheduler not in SCHEDULERS:
-            raise ConfigError(f"hardware.realtime.scheduler: unknown {self.scheduler!r}; known: {', '.join(SCHEDULERS)}")
+            raise ConfigError(
+                f"hardware.realtime.scheduler: unknown {self.scheduler!r}; known: {', '.join(SCHEDULERS)}"
+            )
         if not 1 <= self.priority <= 98:
             raise ConfigError(f"hardware.realtime.priority must be within 1-98, got {self.priority}")
         if self.cpu < -1:
@@ -52,7 +54,14 @@ def _libc() -> Any:
 
 def request(config: RealtimeConfig) -> dict[str, Any]:
     """Ask for what ``config`` says; returns what this process got (never raises for a refusal)."""
-    got: dict[str, Any] = {"asked": {"scheduler": config.scheduler, "priority": config.priority, "lock_memory": config.lock_memory, "cpu": config.cpu}}
+    got: dict[str, Any] = {
+        "asked": {
+            "scheduler": config.scheduler,
+            "priority": config.priority,
+            "lock_memory": config.lock_memory,
+            "cpu": config.cpu,
+        }
+    }
     got["scheduler"] = "normal"
     if config.scheduler == "fifo" and hasattr(os, "sched_setscheduler"):
         try:

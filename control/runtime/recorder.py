@@ -54,7 +54,18 @@ import pyarrow.compute as pc
 from control.runtime.channels import CHANNELS, FIELDS, FORMAT, JOINT_NAMES, VALUE_FIELDS, unit_name, unit_of
 from control.types import FloatArray
 
-__all__ = ["CHANNELS", "FIELDS", "FORMAT", "JOINT_NAMES", "SCHEMA", "VALUE_FIELDS", "RecordedTrial", "TrialRecorder", "load_trial", "unit_name"]
+__all__ = [
+    "CHANNELS",
+    "FIELDS",
+    "FORMAT",
+    "JOINT_NAMES",
+    "SCHEMA",
+    "VALUE_FIELDS",
+    "RecordedTrial",
+    "TrialRecorder",
+    "load_trial",
+    "unit_name",
+]
 _CODE = {name: code for code, name in enumerate(CHANNELS)}
 
 
@@ -66,7 +77,12 @@ def _dictionary() -> pa.Array:
 
 
 SCHEMA = pa.schema(
-    [pa.field("channel", pa.dictionary(pa.int8(), pa.string())), pa.field("t", pa.float64()), pa.field("seq", pa.int64()), pa.field("text", pa.string())]
+    [
+        pa.field("channel", pa.dictionary(pa.int8(), pa.string())),
+        pa.field("t", pa.float64()),
+        pa.field("seq", pa.int64()),
+        pa.field("text", pa.string()),
+    ]
     + [pa.field(name, pa.float32(), metadata={"unit": unit_of(name)}) for name in VALUE_FIELDS]
 )
 # LZ4 rather than zstd: format 2 has a buffer per value column and batch, and zstd's cost per
@@ -103,7 +119,12 @@ class TrialRecorder:
             raise ValueError(f"flush_interval_s must be in (0, 1], got {flush_interval_s}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"comanip.trial": json.dumps(metadata, default=str), "comanip.channels": json.dumps(CHANNELS), "comanip.fields": json.dumps(FIELDS), "comanip.format": FORMAT}
+        meta = {
+            "comanip.trial": json.dumps(metadata, default=str),
+            "comanip.channels": json.dumps(CHANNELS),
+            "comanip.fields": json.dumps(FIELDS),
+            "comanip.format": FORMAT,
+        }
         self._file = open(self.path, "wb")  # noqa: SIM115 - kept open for the trial's life
         options = pa.ipc.IpcWriteOptions(compression=self.compression)
         self._schema = self.schema.with_metadata(meta)
@@ -136,7 +157,14 @@ class TrialRecorder:
         self._capacity = self._flat.size
         self._used = 0
 
-    def record(self, channel: str, t: float, values: FloatArray | list[float] | tuple[float, ...], seq: int = 0, text: str | None = None) -> None:
+    def record(
+        self,
+        channel: str,
+        t: float,
+        values: FloatArray | list[float] | tuple[float, ...],
+        seq: int = 0,
+        text: str | None = None,
+    ) -> None:
         """Buffer one sample (cheap: a few list appends and one slice copy).
 
         Raises:
@@ -144,7 +172,11 @@ class TrialRecorder:
         """
         n = len(values)
         if _WIDTH.get(channel, -1) != n:
-            raise ValueError(f"channel {channel!r} takes {_WIDTH[channel]} values, got {n}" if channel in _WIDTH else f"unknown channel {channel!r} (known: {', '.join(CHANNELS)})")
+            raise ValueError(
+                f"channel {channel!r} takes {_WIDTH[channel]} values, got {n}"
+                if channel in _WIDTH
+                else f"unknown channel {channel!r} (known: {', '.join(CHANNELS)})"
+            )
         end = self._used + n
         if end > self._capacity:
             grown = np.empty(max(2 * self._capacity, end))
@@ -198,7 +230,9 @@ class TrialRecorder:
             except Exception as exc:
                 self.error = exc
 
-    def _write(self, rows: tuple[list[str], list[float], list[int], tuple[list[int], FloatArray], list[str | None]]) -> None:
+    def _write(
+        self, rows: tuple[list[str], list[float], list[int], tuple[list[int], FloatArray], list[str | None]]
+    ) -> None:
         channel, t, seq, (lengths, flat), text = rows
         n = len(t)
         offsets = np.zeros(n + 1, dtype=np.int64)
@@ -232,7 +266,9 @@ class TrialRecorder:
             pa.array(text, pa.string()).take(pa.array(order)),
         ]
         for col in VALUE_FIELDS:
-            arrays.append(pa.array(filled[col] if col in filled else np.full(n, np.nan, dtype=np.float32), type=pa.float32()))
+            arrays.append(
+                pa.array(filled[col] if col in filled else np.full(n, np.nan, dtype=np.float32), type=pa.float32())
+            )
         self._writer.write_batch(pa.record_batch(arrays, schema=self._schema))
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -339,7 +375,10 @@ def load_trial(path: str | Path) -> RecordedTrial:
             if legacy:
                 lengths = offsets[idx + 1] - offsets[idx]
                 if np.any(lengths != len(columns)):
-                    raise ValueError(f"{path}: channel {name!r} has rows of {sorted(set(lengths.tolist()))} values, its layout {len(columns)}")
+                    raise ValueError(
+                        f"{path}: channel {name!r} has rows of {sorted(set(lengths.tolist()))} values, its layout "
+                        f"{len(columns)}"
+                    )
                 block = flat[offsets[idx][:, None] + np.arange(len(columns))]
                 for j, col in enumerate(columns):
                     cols[col] = block[:, j]

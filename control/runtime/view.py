@@ -28,7 +28,15 @@ WALL_COLOURS = {"green": (60, 170, 90), "orange": (240, 140, 40), "purple": (140
 class LabView:
     """A viser scene of the lab. ``port=0`` picks a free port; read it from :attr:`port`."""
 
-    def __init__(self, board: BoardConfig, *, host: str = "127.0.0.1", port: int = 0, max_hz: float = 30.0, leader_input: LeaderInput | None = None) -> None:
+    def __init__(
+        self,
+        board: BoardConfig,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        max_hz: float = 30.0,
+        leader_input: LeaderInput | None = None,
+    ) -> None:
         import viser
 
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
@@ -44,17 +52,41 @@ class LabView:
         scene = self.server.scene
         scene.add_grid("/floor", width=ARENA_M[0], height=ARENA_M[1], cell_size=0.25, section_size=1.0)
         half_x, half_y = ARENA_M[0] / 2, ARENA_M[1] / 2
-        walls = [("green", (half_x, 0.0), (0.05, ARENA_M[1])), ("orange", (0.0, half_y), (ARENA_M[0], 0.05)), ("purple", (-half_x, 0.0), (0.05, ARENA_M[1]))]
+        walls = [
+            ("green", (half_x, 0.0), (0.05, ARENA_M[1])),
+            ("orange", (0.0, half_y), (ARENA_M[0], 0.05)),
+            ("purple", (-half_x, 0.0), (0.05, ARENA_M[1])),
+        ]
         for colour, (x, y), (dx, dy) in walls:
-            scene.add_box(f"/arena/wall_{colour}", color=WALL_COLOURS[colour], dimensions=(dx, dy, 0.6), position=(x, y, 0.3))
-        self.board_node = scene.add_box("/board", color=(194, 153, 107), dimensions=(board.length_m, board.width_m, board.thickness_m), position=(0.0, 0.0, 0.85))
-        self.base_node = scene.add_box("/robot/base", color=(90, 90, 100), dimensions=(0.84, 0.62, 0.30), position=(1.5, 0.0, 0.15))
-        self.torso_node = scene.add_box("/robot/torso", color=(170, 30, 30), dimensions=(0.3, 0.45, 0.5), position=(1.5, 0.0, 0.55))
-        self.hand_nodes = [scene.add_icosphere(f"/human/hand_{i}", radius=0.05, color=(240, 200, 160), position=(0.0, 0.0, 0.8)) for i in range(2)]
+            scene.add_box(
+                f"/arena/wall_{colour}", color=WALL_COLOURS[colour], dimensions=(dx, dy, 0.6), position=(x, y, 0.3)
+            )
+        self.board_node = scene.add_box(
+            "/board",
+            color=(194, 153, 107),
+            dimensions=(board.length_m, board.width_m, board.thickness_m),
+            position=(0.0, 0.0, 0.85),
+        )
+        self.base_node = scene.add_box(
+            "/robot/base", color=(90, 90, 100), dimensions=(0.84, 0.62, 0.30), position=(1.5, 0.0, 0.15)
+        )
+        self.torso_node = scene.add_box(
+            "/robot/torso", color=(170, 30, 30), dimensions=(0.3, 0.45, 0.5), position=(1.5, 0.0, 0.55)
+        )
+        self.hand_nodes = [
+            scene.add_icosphere(f"/human/hand_{i}", radius=0.05, color=(240, 200, 160), position=(0.0, 0.0, 0.8))
+            for i in range(2)
+        ]
         # The leader as a figure behind its handles: torso, head, legs, and arms to the hands.
-        self.torso_human = scene.add_box("/human/torso", color=(60, 90, 150), dimensions=(0.22, 0.40, 0.58), position=(0.0, 0.0, 1.2))
-        self.head_human = scene.add_icosphere("/human/head", radius=0.11, color=(240, 200, 160), position=(0.0, 0.0, 1.65))
-        self.legs_human = scene.add_box("/human/legs", color=(50, 55, 70), dimensions=(0.18, 0.32, 0.88), position=(0.0, 0.0, 0.45))
+        self.torso_human = scene.add_box(
+            "/human/torso", color=(60, 90, 150), dimensions=(0.22, 0.40, 0.58), position=(0.0, 0.0, 1.2)
+        )
+        self.head_human = scene.add_icosphere(
+            "/human/head", radius=0.11, color=(240, 200, 160), position=(0.0, 0.0, 1.65)
+        )
+        self.legs_human = scene.add_box(
+            "/human/legs", color=(50, 55, 70), dimensions=(0.18, 0.32, 0.88), position=(0.0, 0.0, 0.45)
+        )
         self.arms_human: Any = None
         self.replaying: tuple[str, float] | None = None  # (trial, time) the view shows, between trials
         self.mesh_nodes: list[tuple[Any, int]] = []  # Baxter's meshes and their carrier link
@@ -103,12 +135,22 @@ class LabView:
             c, s = math.cos(yaw), math.sin(yaw)
             if task.kind == "rotation":
                 r = 0.3
-                segs = np.array([[[x - r * c, y - r * s, 0.005], [x + r * c, y + r * s, 0.005]], [[x + r * s, y - r * c, 0.005], [x - r * s, y + r * c, 0.005]]])
+                segs = np.array(
+                    [
+                        [[x - r * c, y - r * s, 0.005], [x + r * c, y + r * s, 0.005]],
+                        [[x + r * s, y - r * c, 0.005], [x - r * s, y + r * c, 0.005]],
+                    ]
+                )
             else:
                 half = self.board.width_m / 2
                 tip = (x - s * half, y + c * half)
                 tail = (x + s * half, y - c * half)
-                segs = np.array([[[tail[0], tail[1], 0.005], [tip[0], tip[1], 0.005]], [[x - c * 0.6, y - s * 0.6, 0.005], [x + c * 0.6, y + s * 0.6, 0.005]]])
+                segs = np.array(
+                    [
+                        [[tail[0], tail[1], 0.005], [tip[0], tip[1], 0.005]],
+                        [[x - c * 0.6, y - s * 0.6, 0.005], [x + c * 0.6, y + s * 0.6, 0.005]],
+                    ]
+                )
             self.task_nodes.append(scene.add_line_segments(f"/task/{name}", points=segs, colors=colour, thickness=0.03))
 
     def due(self) -> bool:
@@ -158,7 +200,9 @@ class LabView:
             elif arm_points is not None and len(arm_points) >= 2:
                 segs = np.stack([arm_points[:-1], arm_points[1:]], axis=1)
                 if self.arm_node is None:
-                    self.arm_node = self.server.scene.add_line_segments("/robot/arms", points=segs, colors=(170, 30, 30), thickness=0.04)
+                    self.arm_node = self.server.scene.add_line_segments(
+                        "/robot/arms", points=segs, colors=(170, 30, 30), thickness=0.04
+                    )
                 else:
                     self.arm_node.points = segs
                     self.arm_node.visible = True
@@ -168,7 +212,9 @@ class LabView:
                 pts = np.array(self.trail)
                 segs = np.stack([pts[:-1], pts[1:]], axis=1)
                 if self.trail_node is None:
-                    self.trail_node = self.server.scene.add_line_segments("/board_trail", points=segs, colors=(40, 120, 220), thickness=0.015)
+                    self.trail_node = self.server.scene.add_line_segments(
+                        "/board_trail", points=segs, colors=(40, 120, 220), thickness=0.015
+                    )
                 else:
                     self.trail_node.points = segs
         return True
@@ -181,13 +227,26 @@ class LabView:
         scene = self.server.scene
         self.mesh_carriers = sorted({p.link for p in parts})
         for part in parts:
-            node = scene.add_mesh_simple(f"/robot/mesh/{part.name}", vertices=part.vertices, faces=part.faces, color=part.colour, flat_shading=False)
+            node = scene.add_mesh_simple(
+                f"/robot/mesh/{part.name}",
+                vertices=part.vertices,
+                faces=part.faces,
+                color=part.colour,
+                flat_shading=False,
+            )
             self.mesh_nodes.append((node, self.mesh_carriers.index(part.link)))
         self.torso_node.visible = False
         if self.arm_node is not None:
             self.arm_node.visible = False
 
-    def show_replay(self, board_position: FloatArray, board_quat_xyzw: FloatArray, base_pose: FloatArray | None, trial_id: str, t: float) -> None:
+    def show_replay(
+        self,
+        board_position: FloatArray,
+        board_quat_xyzw: FloatArray,
+        base_pose: FloatArray | None,
+        trial_id: str,
+        t: float,
+    ) -> None:
         """A recorded trial's pose at ``t`` (between trials): the board, the base and a torso box,
         the leader's hands on the handles and its figure. Baxter's arms and meshes are hidden (the
         file holds its joint angles, not where its links were); the next live update shows them."""
@@ -200,7 +259,14 @@ class LabView:
             node.visible = False
         self.torso_node.visible = True
         self.replaying = (trial_id, t)
-        self.update(np.asarray(board_position, dtype=float), np.asarray(board_quat_xyzw, dtype=float), base_pose, hands, None, force=True)
+        self.update(
+            np.asarray(board_position, dtype=float),
+            np.asarray(board_quat_xyzw, dtype=float),
+            base_pose,
+            hands,
+            None,
+            force=True,
+        )
 
     def _leader_figure(self, hands: FloatArray, yaw: float) -> None:
         """The person stands ``STAND_BACK_M`` behind the middle of its hands, facing the board."""
@@ -220,7 +286,9 @@ class LabView:
             segs += [[shoulder, elbow], [elbow, hand]]
         points = np.array(segs, dtype=float)
         if self.arms_human is None:
-            self.arms_human = self.server.scene.add_line_segments("/human/arms", points=points, colors=(240, 200, 160), thickness=0.06)
+            self.arms_human = self.server.scene.add_line_segments(
+                "/human/arms", points=points, colors=(240, 200, 160), thickness=0.06
+            )
         else:
             self.arms_human.points = points
 

@@ -1,12 +1,14 @@
 """The control worker: one process that owns the backend and runs the 500 Hz loop.
 
-    python -m control.runtime.worker --fd 3 --stop-fd 4   # as the supervisor starts it (comanip control-worker is the same)
+    # as the supervisor starts it (comanip control-worker is the same)
+    python -m control.runtime.worker --fd 3 --stop-fd 4
 
 Commands arrive as JSON lines on the socket (see :mod:`control.runtime.messages`); a reader
 thread queues them and the loop drains the queue between ticks, so a bad message is answered with
 an ``error`` event and never disturbs the loop. In real-time mode each tick has a 2 ms deadline
 (a tick that starts more than ``miss_tolerance_s`` late is a miss; with ``enforce_deadlines``
-more than ``miss_budget_per_s`` misses in one second is a safe stop); otherwise the loop runs as fast as it can (simulated participants).
+more than ``miss_budget_per_s`` misses in one second is a safe stop); otherwise the loop runs as
+fast as it can (simulated participants).
 """
 
 from __future__ import annotations
@@ -84,7 +86,12 @@ class LineChannel:
                     except m.ProtocolError as exc:
                         self.inbox.put((exc, line[:200].decode(errors="replace").strip()))
                     except Exception as exc:  # nothing a line holds may end the reader
-                        self.inbox.put((m.ProtocolError(f"unreadable message: {type(exc).__name__}: {exc}"), line[:200].decode(errors="replace").strip()))
+                        self.inbox.put(
+                            (
+                                m.ProtocolError(f"unreadable message: {type(exc).__name__}: {exc}"),
+                                line[:200].decode(errors="replace").strip(),
+                            )
+                        )
         except BaseException as exc:
             self.failure = f"the command reader failed: {type(exc).__name__}: {exc}"
         finally:
@@ -202,7 +209,15 @@ class ControlWorker:
             self._dispatch(item)
         except (ComanipError, ValueError, KeyError, OSError) as exc:  # OSError: an unwritable out_dir, a full disk
             held = exc.press_ids[-m.MAX_RELEASED_PRESSES :] if isinstance(exc, EStopHeld) else []
-            self.channel.send(m.Error(message=f"{item.type}: {exc}", about=item.type, trial_id=getattr(item, "trial_id", None), code="estop_held" if held else None, press_ids=held))
+            self.channel.send(
+                m.Error(
+                    message=f"{item.type}: {exc}",
+                    about=item.type,
+                    trial_id=getattr(item, "trial_id", None),
+                    code="estop_held" if held else None,
+                    press_ids=held,
+                )
+            )
 
     def _dispatch(self, msg: Any) -> None:
         if isinstance(msg, m.Ping):
@@ -227,7 +242,13 @@ class ControlWorker:
             self.send_state()
         elif isinstance(msg, m.ShowPose):
             if self.view is not None and self.run is None:
-                self.view.show_replay(np.asarray(msg.board_pose[:3]), np.asarray(msg.board_pose[3:]), None if msg.base_pose is None else np.asarray(msg.base_pose), msg.trial_id, msg.t)
+                self.view.show_replay(
+                    np.asarray(msg.board_pose[:3]),
+                    np.asarray(msg.board_pose[3:]),
+                    None if msg.base_pose is None else np.asarray(msg.base_pose),
+                    msg.trial_id,
+                    msg.t,
+                )
         elif isinstance(msg, m.Shutdown):
             self.shutdown = True
             if self.run is not None:
@@ -258,7 +279,12 @@ class ControlWorker:
             self._hold_failed(exc)
 
     def _hold_failed(self, exc: ComanipError) -> None:
-        self.channel.send(m.Error(message=f"hold: {exc} (Baxter's joint command timeout and the base's watchdog stop the robot)", about="hold"))
+        self.channel.send(
+            m.Error(
+                message=f"hold: {exc} (Baxter's joint command timeout and the base's watchdog stop the robot)",
+                about="hold",
+            )
+        )
 
     def _configure(self, msg: m.Configure) -> None:
         make_controller(msg.controller, params=msg.controller_params)  # validates the name and the parameters
@@ -266,7 +292,9 @@ class ControlWorker:
         self.lab = load_lab_config(None, msg.lab_overrides)
         if msg.backend == "hardware":
             if not msg.hardware_config:
-                raise ValueError("the hardware backend needs hardware_config (COMANIP_HARDWARE_CONFIG: the lab's hardware TOML)")
+                raise ValueError(
+                    "the hardware backend needs hardware_config (COMANIP_HARDWARE_CONFIG: the lab's hardware TOML)"
+                )
             from control.backends.hardware.backend import load_hardware_config
 
             wanted = (msg.hardware_config, msg.dry_run)
@@ -297,7 +325,10 @@ class ControlWorker:
         held = self.presses.unreleased
         if held:
             # A start that was on its way when the E-STOP was pressed: the press wins.
-            message = f"the E-STOP was pressed ({len(held)} press(es) on the control process's own line, the last {held[-1]}) and no reset has released it"
+            message = (
+                f"the E-STOP was pressed ({len(held)} press(es) on the control process's own line, the last "
+                f"{held[-1]}) and no reset has released it"
+            )
             raise EStopHeld(f"{message}: reset the E-STOP, then start again", held)
         cfg, lab = self.config, self.lab
         pivot = dyad_pivot_x_m(spec.task, lab.board.length_m) if spec.follower == "human" else 0.0
@@ -314,20 +345,32 @@ class ControlWorker:
             self._start_hardware(spec, task)
             return
         rng_leader, rng_follower, rng_noise, rng_noise_f, rng_sensors = trial_streams(spec.seed)
-        params = ParticipantParams.from_dict(spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
+        params = (
+            ParticipantParams.from_dict(spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
+        )
         reading = Reading.from_dict(spec.instructions, "instructions")
         dyad = spec.follower == "human"
         if dyad and spec.leader != "simulated":
             raise ValueError("a human-human trial needs the simulated leader")
-        backend: Any = make_backend("dyad" if dyad else "sim", lab, seed=int(rng_sensors.integers(2**31)), start_pose=task.start)
+        backend: Any = make_backend(
+            "dyad" if dyad else "sim", lab, seed=int(rng_sensors.integers(2**31)), start_pose=task.start
+        )
         backend.connect()
         dt = lab.physics.dt_s
         if spec.leader == "interactive":
             leader: Any = InteractiveLeader(task, lab.board, backend.lab.height, dt, self.leader_input)
         elif dyad:
-            leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, partner_sighted=spec.sighted)
-            follower_params = ParticipantParams.from_dict(spec.follower_participant) if spec.follower_participant else ParticipantParams.sample(rng_follower)
-            backend.follower = HumanFollower(follower_params, lab.board, backend.lab.height, rng_noise_f, dt, sighted=spec.sighted, task=task)
+            leader = HumanLeader(
+                task, params, lab.board, backend.lab.height, rng_noise, dt, partner_sighted=spec.sighted
+            )
+            follower_params = (
+                ParticipantParams.from_dict(spec.follower_participant)
+                if spec.follower_participant
+                else ParticipantParams.sample(rng_follower)
+            )
+            backend.follower = HumanFollower(
+                follower_params, lab.board, backend.lab.height, rng_noise_f, dt, sighted=spec.sighted, task=task
+            )
         else:
             leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, instructions=reading)
         backend.leader = leader
@@ -377,7 +420,9 @@ class ControlWorker:
         backend.drain()  # what arrived before the trial is not the trial's
         self._open_run(spec, task, backend, cfg.controller, None, metadata)
 
-    def _open_run(self, spec: m.StartTrial, task: Any, backend: Backend, controller: str, leader: Any, metadata: dict[str, Any]) -> None:
+    def _open_run(
+        self, spec: m.StartTrial, task: Any, backend: Backend, controller: str, leader: Any, metadata: dict[str, Any]
+    ) -> None:
         """The trial's pipeline, recorder and state (its file's metadata: the trial's description,
         ``metadata``, and where the recorded F/T sensors hold the board); tell the server."""
         cfg, lab = self.config, self.lab
@@ -508,7 +553,11 @@ class ControlWorker:
         try:
             result = backend.result(run.leader, run.pipeline.mode_timeline, extra)
         except Exception as exc:  # the trial and its file stand; its metrics are said to be missing, and why
-            print(f"trial {run.spec.trial_id}: its result could not be computed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            print(
+                f"trial {run.spec.trial_id}: its result could not be computed: {type(exc).__name__}: {exc}",
+                file=sys.stderr,
+                flush=True,
+            )
             reason = f"{reason} (its result could not be computed: {type(exc).__name__}: {exc})"
         if result and backend.splits_cpu:
             result["cpu_s"] = run.cpu_split()
@@ -537,9 +586,15 @@ class ControlWorker:
         while self.misses_window and self.misses_window[0] < cutoff:
             self.misses_window.pop(0)
         cfg = self.config
-        enforce = cfg is not None and (cfg.enforce_deadlines if cfg.enforce_deadlines is not None else cfg.backend == "hardware")
+        enforce = cfg is not None and (
+            cfg.enforce_deadlines if cfg.enforce_deadlines is not None else cfg.backend == "hardware"
+        )
         if enforce and cfg is not None and len(self.misses_window) > cfg.miss_budget_per_s and self.run is not None:
-            self.run.pipeline.safety.trip(self.run.now(), "deadline_budget", f"{len(self.misses_window)} deadline misses in 1 s (budget {cfg.miss_budget_per_s})")
+            self.run.pipeline.safety.trip(
+                self.run.now(),
+                "deadline_budget",
+                f"{len(self.misses_window)} deadline misses in 1 s (budget {cfg.miss_budget_per_s})",
+            )
 
     def server_gone(self) -> bool:
         """The channel closed (or its reader failed), or the server process is gone (checked at
@@ -613,7 +668,9 @@ class ControlWorker:
         cfg, run = self.config, self.run
         if cfg is None or run is None or not (cfg.realtime or cfg.backend == "hardware"):
             return None
-        pacer = DeadlinePacer(run.dt, cfg.miss_tolerance_s, clock=self.pace_clock, sleep=self.pace_sleep, on_miss=self._count_deadline)
+        pacer = DeadlinePacer(
+            run.dt, cfg.miss_tolerance_s, clock=self.pace_clock, sleep=self.pace_sleep, on_miss=self._count_deadline
+        )
         pacer.start()
         return pacer
 
@@ -645,7 +702,9 @@ def _check_writable(out_dir: str) -> None:
         with tempfile.NamedTemporaryFile(dir=out_dir, prefix=".comanip-probe-"):
             pass
     except OSError as exc:
-        raise ValueError(f"out_dir {out_dir}: the trial files cannot be written there ({exc.strerror or exc})") from None
+        raise ValueError(
+            f"out_dir {out_dir}: the trial files cannot be written there ({exc.strerror or exc})"
+        ) from None
 
 
 def main(fd: int, stop_fd: int | None = None) -> int:
@@ -677,9 +736,16 @@ def cli(argv: list[str] | None = None) -> int:
     control-worker`` is the same."""
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m control.runtime.worker", description="the 500 Hz control process (started by the supervisor)")
+    parser = argparse.ArgumentParser(
+        prog="python -m control.runtime.worker", description="the 500 Hz control process (started by the supervisor)"
+    )
     parser.add_argument("--fd", type=int, required=True, help="file descriptor of the socket to the server")
-    parser.add_argument("--stop-fd", type=int, default=None, help="file descriptor of the E-STOP listener's own line (a datagram socket)")
+    parser.add_argument(
+        "--stop-fd",
+        type=int,
+        default=None,
+        help="file descriptor of the E-STOP listener's own line (a datagram socket)",
+    )
     args = parser.parse_args(argv)
     return main(args.fd, args.stop_fd)
 

@@ -90,7 +90,14 @@ class ArmSide:
 class SitlBaxter:
     """Both arms' command state; ``effort()`` is the lab's torque source (``SimLab.arm_effort``)."""
 
-    def __init__(self, arm: ArmConfig, gravity_error: float = 0.0, *, dt_s: float = 0.002, torque_bandwidth_hz: float = DEFAULT_TORQUE_BANDWIDTH_HZ) -> None:
+    def __init__(
+        self,
+        arm: ArmConfig,
+        gravity_error: float = 0.0,
+        *,
+        dt_s: float = 0.002,
+        torque_bandwidth_hz: float = DEFAULT_TORQUE_BANDWIDTH_HZ,
+    ) -> None:
         """``gravity_error``: the share of the true gravity torque that Baxter's own gravity model
         misses (its model knows nothing of the F/T sensors and adapters at the wrists); the
         controller's torques must make it up. ``dt_s``: the physics step (one ``effort`` call);
@@ -189,7 +196,11 @@ class SitlBaxter:
                         demand += self.gravity_known * gravity[sl]
                 else:
                     side.setpoint = side.setpoint + np.clip(side.target - side.setpoint, -self.max_step, self.max_step)
-                    demand = self.kp_hold * (side.setpoint - q[sl]) - self.kd_hold * qd[sl] + self.gravity_known * gravity[sl]
+                    demand = (
+                        self.kp_hold * (side.setpoint - q[sl])
+                        - self.kd_hold * qd[sl]
+                        + self.gravity_known * gravity[sl]
+                    )
                 side.applied = side.applied + self.lag * (np.clip(demand, -self.limits, self.limits) - side.applied)
                 tau[sl] = side.applied
         return tau

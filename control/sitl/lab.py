@@ -73,7 +73,14 @@ from control.errors import ConfigError
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
 from control.sitl.baxter import DEFAULT_TORQUE_BANDWIDTH_HZ, SIDES, SitlBase, SitlBaxter
-from control.sitl.devices import ROBOT_TOPICS, CortexServer, NatNetServer, NetFTBox, RosbridgeServer, check_robot_message
+from control.sitl.devices import (
+    ROBOT_TOPICS,
+    CortexServer,
+    NatNetServer,
+    NetFTBox,
+    RosbridgeServer,
+    check_robot_message,
+)
 from control.tasks import Task, make_task
 from control.trial import trial_streams
 from control.types import BaseTwist
@@ -218,16 +225,22 @@ class SitlLab:
         self.arm_start = arm_start
         self.rng = np.random.default_rng(seed)
         if not 0.0 <= gravity_error <= 0.5:
-            raise ConfigError(f"--gravity-error must be within 0-0.5 (a share of the gravity torque), got {gravity_error}")
+            raise ConfigError(
+                f"--gravity-error must be within 0-0.5 (a share of the gravity torque), got {gravity_error}"
+            )
         if not 0.0 <= torque_bandwidth_hz <= 1000.0:
             raise ConfigError(f"--torque-bandwidth-hz must be within 0-1000 Hz (0: instant), got {torque_bandwidth_hz}")
-        self.baxter = SitlBaxter(self.config.arm, gravity_error, dt_s=self.config.physics.dt_s, torque_bandwidth_hz=torque_bandwidth_hz)
+        self.baxter = SitlBaxter(
+            self.config.arm, gravity_error, dt_s=self.config.physics.dt_s, torque_bandwidth_hz=torque_bandwidth_hz
+        )
         self.base = SitlBase(base_watchdog_s)
         rate = self.config.sensors.ft_rate_hz
         self.boxes = {side: NetFTBox(side, rng=self.rng, rate_hz=rate) for side in SIDES}
         if mocap not in MOCAP_SYSTEMS:
             raise ConfigError(f"--mocap: unknown {mocap!r}; known: {', '.join(MOCAP_SYSTEMS)}")
-        self.mocap: NatNetServer | CortexServer = NatNetServer(version=natnet_version) if mocap == "natnet" else CortexServer()
+        self.mocap: NatNetServer | CortexServer = (
+            NatNetServer(version=natnet_version) if mocap == "natnet" else CortexServer()
+        )
         if not 0.0 <= ros_latency_s <= 0.1:
             raise ConfigError(f"--ros-latency-ms must be within 0-100 ms, got {1e3 * ros_latency_s:g}")
         self.ros = RosbridgeServer(self._on_publish, latency_s=ros_latency_s, topic_types=ROBOT_TOPICS)
@@ -247,9 +260,16 @@ class SitlLab:
         self.after_go: list[tuple[float, str, str | None]] = []
         self.faults: list[FaultRecord] = []
         self.control_pid: int | None = None
-        self.push: tuple[np.ndarray, float, str] | None = None  # (force in the board frame, until, where: handles | middle)
+        self.push: tuple[np.ndarray, float, str] | None = (
+            None  # (force in the board frame, until, where: handles | middle)
+        )
         self.starvers: list[subprocess.Popen[bytes]] = []
-        self.flags: dict[str, Any] = {"joint_states_stop": False, "null_effort": False, "enabled": True, "stopped": False}
+        self.flags: dict[str, Any] = {
+            "joint_states_stop": False,
+            "null_effort": False,
+            "enabled": True,
+            "stopped": False,
+        }
         self.arms_hold_since: float | None = None
         self.arms_off_since: float | None = None
         self.base_zero_since: float | None = None
@@ -276,7 +296,11 @@ class SitlLab:
         task = trial.task if trial else make_task("translation", "left")
         seed = trial.seed if trial else self.seed
         rng_leader, _rf, rng_noise_l, _rnf, rng_sensors = trial_streams(seed)
-        params = ParticipantParams.from_dict(trial.participant) if trial and trial.participant else ParticipantParams.sample(rng_leader)
+        params = (
+            ParticipantParams.from_dict(trial.participant)
+            if trial and trial.participant
+            else ParticipantParams.sample(rng_leader)
+        )
         sensor_seed = int(rng_sensors.integers(2**31))
         old = self.lab
         lab = SimLab(cfg, robot=True, seed=sensor_seed, grip_board=self.arm_start == "paper")
@@ -311,7 +335,9 @@ class SitlLab:
             rt = board.rotation.T
             offset = rt @ (np.array([base[0], base[1], board.position[2]]) - board.position)
             self.layout = {
-                "sensor_points_b": {side: [float(v) for v in lab.sensor_points_b.get(side, np.zeros(3))] for side in SIDES},
+                "sensor_points_b": {
+                    side: [float(v) for v in lab.sensor_points_b.get(side, np.zeros(3))] for side in SIDES
+                },
                 "base_offset_b": [float(offset[0]), float(offset[1]), 0.0],
                 "base_yaw_rel_rad": float(base[2] - board.yaw),
             }
@@ -375,13 +401,37 @@ class SitlLab:
             # An operator's push at the leader's handles (comanip hardware check --frames).
             m = lab.board_state.m
             f = push[0]
-            world = np.array([m[0] * f[0] + m[1] * f[1] + m[2] * f[2], m[3] * f[0] + m[4] * f[1] + m[5] * f[2], m[6] * f[0] + m[7] * f[1] + m[8] * f[2]]) / 2.0
-            points = self.config.board.handle_points_b(-1) if push[2] == "handles" else np.array([[0.0, 0.1, 0.0], [0.0, -0.1, 0.0]])
+            world = (
+                np.array(
+                    [
+                        m[0] * f[0] + m[1] * f[1] + m[2] * f[2],
+                        m[3] * f[0] + m[4] * f[1] + m[5] * f[2],
+                        m[6] * f[0] + m[7] * f[1] + m[8] * f[2],
+                    ]
+                )
+                / 2.0
+            )
+            points = (
+                self.config.board.handle_points_b(-1)
+                if push[2] == "handles"
+                else np.array([[0.0, 0.1, 0.0], [0.0, -0.1, 0.0]])
+            )
             p = lab.board_state.p
-            world_points = np.array([[p[0] + m[0] * b[0] + m[1] * b[1] + m[2] * b[2], p[1] + m[3] * b[0] + m[4] * b[1] + m[5] * b[2], p[2] + m[6] * b[0] + m[7] * b[1] + m[8] * b[2]] for b in points])
+            world_points = np.array(
+                [
+                    [
+                        p[0] + m[0] * b[0] + m[1] * b[1] + m[2] * b[2],
+                        p[1] + m[3] * b[0] + m[4] * b[1] + m[5] * b[2],
+                        p[2] + m[6] * b[0] + m[7] * b[1] + m[8] * b[2],
+                    ]
+                    for b in points
+                ]
+            )
             hands.append((np.array([world, world]), world_points))
         self._rest(lab, dt)
-        command = self.base.current(self.sim_clock_s) if self.baxter.enabled and not self.baxter.stopped else BaseTwist()
+        command = (
+            self.base.current(self.sim_clock_s) if self.baxter.enabled and not self.baxter.stopped else BaseTwist()
+        )
         lab.step(hands, command)
         self.ticks += 1
         self._publish(lab)
@@ -391,11 +441,19 @@ class SitlLab:
         """The rest stand under the board's centre: it carries the board's weight, fading out
         over LIFT_S once the leader lifts and back in when the trial is over."""
         step = dt / LIFT_S
-        self.rest_level = min(self.rest_target, self.rest_level + step) if self.rest_target > self.rest_level else max(self.rest_target, self.rest_level - step)
+        self.rest_level = (
+            min(self.rest_target, self.rest_level + step)
+            if self.rest_target > self.rest_level
+            else max(self.rest_target, self.rest_level - step)
+        )
         if self.rest_level <= 0.0:
             return
         board = lab.board_state
-        lift = self.rest_level * (lab.board_mass * GRAVITY_MPS2 + REST_STIFFNESS_NPM * (self.rest_height - board.position[2]) - REST_DAMPING_NSPM * board.velocity[2])
+        lift = self.rest_level * (
+            lab.board_mass * GRAVITY_MPS2
+            + REST_STIFFNESS_NPM * (self.rest_height - board.position[2])
+            - REST_DAMPING_NSPM * board.velocity[2]
+        )
         lab.apply_hand_forces(np.array([[0.0, 0.0, max(lift, 0.0)]]), board.position.reshape(1, 3))
 
     def _publish(self, lab: SimLab) -> None:
@@ -420,22 +478,44 @@ class SitlLab:
             j = lab.last_joints
             effort = [math.nan] * 14 if self.flags["null_effort"] else j.tau_nm.tolist()
             names = [f"{side}_{n}" for side in SIDES for n in JOINTS]
-            self.ros.publish("/robot/joint_states", {"name": names, "position": j.q_rad.tolist(), "velocity": j.qd_radps.tolist(), "effort": effort})
+            self.ros.publish(
+                "/robot/joint_states",
+                {"name": names, "position": j.q_rad.tolist(), "velocity": j.qd_radps.tolist(), "effort": effort},
+            )
         other = max(1, round(1.0 / (OTHER_JOINTS_HZ * lab.dt)))
         if self.ticks % other == 0:
-            self.ros.publish("/robot/joint_states", {"name": ["head_pan"], "position": [0.0], "velocity": [0.0], "effort": [0.0]})
+            self.ros.publish(
+                "/robot/joint_states", {"name": ["head_pan"], "position": [0.0], "velocity": [0.0], "effort": [0.0]}
+            )
             for side in SIDES:
-                self.ros.publish("/robot/joint_states", {"name": [f"{side}_gripper"], "position": [0.02], "velocity": [0.0], "effort": [0.0]})
+                self.ros.publish(
+                    "/robot/joint_states",
+                    {"name": [f"{side}_gripper"], "position": [0.02], "velocity": [0.0], "effort": [0.0]},
+                )
         odom_every = max(1, round(1.0 / (ODOM_HZ * lab.dt)))
         if self.ticks % odom_every == 0:
             # The base driver's odometry (nav_msgs/Odometry): its achieved twist, in its own frame.
             v = lab.base_twist
-            twist = {"linear": {"x": v.vx_mps, "y": v.vy_mps, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": v.wz_radps}}
-            self.ros.publish("/odom", {"header": {"frame_id": "odom"}, "child_frame_id": "base_link", "twist": {"twist": twist}})
+            twist = {
+                "linear": {"x": v.vx_mps, "y": v.vy_mps, "z": 0.0},
+                "angular": {"x": 0.0, "y": 0.0, "z": v.wz_radps},
+            }
+            self.ros.publish(
+                "/odom", {"header": {"frame_id": "odom"}, "child_frame_id": "base_link", "twist": {"twist": twist}}
+            )
         state_every = max(1, round(1.0 / (ROBOT_STATE_HZ * lab.dt)))
         if self.ticks % state_every == 0:
             stopped = bool(self.flags["stopped"])
-            self.ros.publish("/robot/state", {"enabled": bool(self.flags["enabled"]) and not stopped, "stopped": stopped, "error": False, "estop_button": 1 if stopped else 0, "estop_source": 0})
+            self.ros.publish(
+                "/robot/state",
+                {
+                    "enabled": bool(self.flags["enabled"]) and not stopped,
+                    "stopped": stopped,
+                    "error": False,
+                    "estop_button": 1 if stopped else 0,
+                    "estop_source": 0,
+                },
+            )
 
     def _track_safety(self, lab: SimLab, now: float) -> None:
         modes = self.baxter.modes().values()
@@ -464,7 +544,12 @@ class SitlLab:
         parts = topic.split("/")
         if kind == "baxter_core_msgs/JointCommand":
             return self.baxter.command(parts[3], int(msg["mode"]), [float(v) for v in msg["command"]], now)
-        if kind == "std_msgs/Float64" and topic.endswith("/joint_command_timeout") and len(parts) == 5 and parts[3] in SIDES:
+        if (
+            kind == "std_msgs/Float64"
+            and topic.endswith("/joint_command_timeout")
+            and len(parts) == 5
+            and parts[3] in SIDES
+        ):
             self.baxter.set_timeout(parts[3], float(msg["data"]))
             return None
         if topic.endswith("/suppress_gravity_compensation") and len(parts) == 5 and parts[3] in SIDES:
@@ -489,7 +574,9 @@ class SitlLab:
             )
             control_pid = None if body.get("control_pid") is None else int(body["control_pid"])
         except (KeyError, TypeError, ValueError) as exc:
-            raise ConfigError(f"tablet: a task needs trial_id, task, direction (and may have seed, participant, timeout_s): {exc}") from None
+            raise ConfigError(
+                f"tablet: a task needs trial_id, task, direction (and may have seed, participant, timeout_s): {exc}"
+            ) from None
         with self.lock:
             self.task = trial
             if control_pid is not None:
@@ -522,7 +609,12 @@ class SitlLab:
             raise ConfigError(f"push: needs force_n [fx, fy, fz] (N, board frame) and seconds: {exc}") from None
         if at not in ("handles", "middle"):
             raise ConfigError(f"push: at must be 'handles' (the leader's) or 'middle' (the board's), got {at!r}")
-        if force.shape != (3,) or not np.all(np.isfinite(force)) or float(np.linalg.norm(force)) > 100.0 or not 0.0 < seconds <= 10.0:
+        if (
+            force.shape != (3,)
+            or not np.all(np.isfinite(force))
+            or float(np.linalg.norm(force)) > 100.0
+            or not 0.0 < seconds <= 10.0
+        ):
             raise ConfigError("push: force_n must be 3 finite numbers of at most 100 N in all, seconds within 0-10")
         self.push = (force, time.monotonic() + seconds, at)
         return {"force_n": force.tolist(), "seconds": seconds, "at": at}
@@ -554,7 +646,9 @@ class SitlLab:
         }
 
     # -- faults ----------------------------------------------------------------------------
-    def inject(self, name: str, arg: str | None = None, after_s: float | None = None, *, after_go: bool = False) -> None:
+    def inject(
+        self, name: str, arg: str | None = None, after_s: float | None = None, *, after_go: bool = False
+    ) -> None:
         if after_go:
             self.after_go.append((after_s or 0.0, name, arg))
         else:
@@ -621,7 +715,14 @@ class SitlLab:
     def _starve(self, n: int) -> None:
         """N busy processes (lowest priority is not asked for: they compete as other work does)."""
         for _ in range(n):
-            self.starvers.append(subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            self.starvers.append(
+                subprocess.Popen(
+                    [sys.executable, "-c", "while True: pass"],
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
 
     def stop_starving(self) -> None:
         for proc in self.starvers:
@@ -655,7 +756,14 @@ class SitlLab:
             "ticks": self.ticks,
             "overruns": self.overruns,
             "sim_time_s": lab.t if lab else 0.0,
-            "board": None if board is None else {"x": float(board.position[0]), "y": float(board.position[1]), "z": float(board.position[2]), "yaw": float(board.yaw)},
+            "board": None
+            if board is None
+            else {
+                "x": float(board.position[0]),
+                "y": float(board.position[1]),
+                "z": float(board.position[2]),
+                "yaw": float(board.yaw),
+            },
             "base_twist": None if lab is None else lab.base_twist.as_array().tolist(),
             "rest_level": self.rest_level,
             "arms": self.baxter.stats(),
@@ -665,7 +773,12 @@ class SitlLab:
             "robot": {"enabled": self.flags["enabled"], "stopped": self.flags["stopped"]},
             "tablet": self.tablet_state(),
             "faults": [f.to_json() for f in self.faults],
-            "devices": {"netft": {s: b.stats() for s, b in self.boxes.items()}, "mocap": self.mocap.stats(), "rosbridge": self.ros.stats(), "base_commands": self.base.commands},
+            "devices": {
+                "netft": {s: b.stats() for s, b in self.boxes.items()},
+                "mocap": self.mocap.stats(),
+                "rosbridge": self.ros.stats(),
+                "base_commands": self.base.commands,
+            },
         }
 
     def hardware_toml(self) -> str:

@@ -11,7 +11,8 @@ Control port (HTTP/JSON on loopback; its address is in ``DIR/sitl.json``)::
     POST   /task/go           the trial starts: the leader lifts and performs it
     GET    /task              {"trial_id", "ready", "running", "done", ...}
     DELETE /task              the trial is over: the board goes back on its rest
-    POST   /push              {"force_n": [fx, fy, fz], "seconds": S, "at": "handles"|"middle"}: an operator's push (board frame)
+    POST   /push              an operator's push (board frame):
+                              {"force_n": [fx, fy, fz], "seconds": S, "at": "handles"|"middle"}
 """
 
 from __future__ import annotations
@@ -71,7 +72,12 @@ def make_handler(lab: SitlLab) -> type[BaseHTTPRequestHandler]:
                     body = self._body()
                     name, arg, at = parse_fault(str(body.get("fault", "")))
                     after = body.get("after_s", at)
-                    lab.inject(name, arg, float(after) if after is not None else None, after_go=bool(body.get("after_go", False)))
+                    lab.inject(
+                        name,
+                        arg,
+                        float(after) if after is not None else None,
+                        after_go=bool(body.get("after_go", False)),
+                    )
                     return self._reply(200, {"injected": name, "arg": arg})
                 if method == "POST" and path == "/clear":
                     lab.clear()
@@ -101,7 +107,9 @@ def make_handler(lab: SitlLab) -> type[BaseHTTPRequestHandler]:
 class SitlServer:
     """The lab, its control port and its files; ``start()`` then ``stop()``, or ``serve()``."""
 
-    def __init__(self, out_dir: str | Path, *, faults: list[str] | None = None, control_port: int = 0, **lab_options: Any) -> None:
+    def __init__(
+        self, out_dir: str | Path, *, faults: list[str] | None = None, control_port: int = 0, **lab_options: Any
+    ) -> None:
         self.out_dir = Path(out_dir)
         parsed = [parse_fault(f) for f in faults or []]
         try:
@@ -124,7 +132,12 @@ class SitlServer:
         self._thread.start()
         config = self.out_dir / "hardware.toml"
         config.write_text(self.hardware_toml())
-        info = {"hardware_config": str(config.resolve()), "control_url": self.control_url, "pid": os.getpid(), "mocap": self.lab.mocap.stats()}
+        info = {
+            "hardware_config": str(config.resolve()),
+            "control_url": self.control_url,
+            "pid": os.getpid(),
+            "mocap": self.lab.mocap.stats(),
+        }
         (self.out_dir / "sitl.json").write_text(json.dumps(info, indent=2) + "\n")
         return info
 

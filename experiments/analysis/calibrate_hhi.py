@@ -95,7 +95,9 @@ def load_targets(path: str | Path | None = None) -> dict[str, Any]:
         for cell in TABLE_CELLS:
             v = cells.get(cell)
             if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) and x > 0 for x in v)):
-                raise ConfigError(f"{path}: table_avg_std.{task}.{cell} must be [mean, std] (two positive numbers), got {v!r}")
+                raise ConfigError(
+                    f"{path}: table_avg_std.{task}.{cell} must be [mean, std] (two positive numbers), got {v!r}"
+                )
     behaviour = raw.get("behaviour") or {}
     for key in BEHAVIOUR:
         v = behaviour.get(key)
@@ -117,10 +119,25 @@ def _one_trial(args: tuple[str, str, int, dict[str, Any] | None, float | None]) 
     leader, follower = dyad(seed, population)
     capture: dict[str, Any] = {}
     noise_seed = repeat_seed(seed, GROUPS.index((task, direction)))
-    result = run_sim_trial(task, direction, seed=noise_seed, capture=capture, leader_params=leader, follower_params=follower, timeout_s=TIMEOUT_S, distance_m=distance)
+    result = run_sim_trial(
+        task,
+        direction,
+        seed=noise_seed,
+        capture=capture,
+        leader_params=leader,
+        follower_params=follower,
+        timeout_s=TIMEOUT_S,
+        distance_m=distance,
+    )
     board = BoardConfig()
     series = from_capture(capture, task, board.handle_points_b(-1))
-    out: dict[str, Any] = {"task": task, "direction": direction, "seed": seed, "trial_seed": noise_seed, "status": result.status}
+    out: dict[str, Any] = {
+        "task": task,
+        "direction": direction,
+        "seed": seed,
+        "trial_seed": noise_seed,
+        "status": result.status,
+    }
     if distance is not None:
         t, _, y, _ = result.trajectory.T
         from control.completion import smoothed_rate
@@ -150,9 +167,21 @@ def _one_trial(args: tuple[str, str, int, dict[str, Any] | None, float | None]) 
     return out
 
 
-def simulate(dyads: int, *, first_seed: int = 1000, population: dict[str, Any] | None = None, workers: int | None = None, long_moves: int = 12) -> list[dict[str, Any]]:
-    jobs: list[tuple[str, str, int, dict[str, Any] | None, float | None]] = [(task, d, first_seed + i, population, None) for i in range(dyads) for task, d in GROUPS]
-    jobs += [("translation", ("left", "right")[i % 2], first_seed + 10_000 + i, population, LONG_MOVE_M) for i in range(long_moves)]
+def simulate(
+    dyads: int,
+    *,
+    first_seed: int = 1000,
+    population: dict[str, Any] | None = None,
+    workers: int | None = None,
+    long_moves: int = 12,
+) -> list[dict[str, Any]]:
+    jobs: list[tuple[str, str, int, dict[str, Any] | None, float | None]] = [
+        (task, d, first_seed + i, population, None) for i in range(dyads) for task, d in GROUPS
+    ]
+    jobs += [
+        ("translation", ("left", "right")[i % 2], first_seed + 10_000 + i, population, LONG_MOVE_M)
+        for i in range(long_moves)
+    ]
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     if workers <= 1:
         return [_one_trial(j) for j in jobs]
@@ -169,7 +198,12 @@ def compare(results: list[dict[str, Any]], targets: dict[str, Any]) -> dict[str,
     for task in ("translation", "rotation"):
         mine = [r for r in results if r["task"] == task and "metrics" in r]
         done = [r for r in mine if r["status"] == "completed"]
-        failures[task] = {"trials": len(mine), "completed": len(done), "timeout": sum(r["status"] == "timeout" for r in mine), "aborted": sum(r["status"] == "aborted" for r in mine)}
+        failures[task] = {
+            "trials": len(mine),
+            "completed": len(done),
+            "timeout": sum(r["status"] == "timeout" for r in mine),
+            "aborted": sum(r["status"] == "aborted" for r in mine),
+        }
         for cell in TABLE_CELLS:
             values = [float(r["metrics"][cell]) for r in done if isinstance(r["metrics"].get(cell), (int, float))]
             paper_mean, paper_std = targets["table_avg_std"][task][cell]
@@ -194,8 +228,18 @@ def compare(results: list[dict[str, Any]], targets: dict[str, Any]) -> dict[str,
             )
     behaviour = targets["behaviour"]
     speeds = [r["steady_speed_mps"] for r in results if "steady_speed_mps" in r]
-    ratios = [float(r["metrics"]["interaction_ratio"]) for r in results if "metrics" in r and r["status"] == "completed" and isinstance(r["metrics"].get("interaction_ratio"), (int, float))]
-    traces = [triggers.TorqueTrace(r["trace"][0], np.asarray(r["trace"][1]), np.asarray(r["trace"][2])) for r in results if "trace" in r]
+    ratios = [
+        float(r["metrics"]["interaction_ratio"])
+        for r in results
+        if "metrics" in r
+        and r["status"] == "completed"
+        and isinstance(r["metrics"].get("interaction_ratio"), (int, float))
+    ]
+    traces = [
+        triggers.TorqueTrace(r["trace"][0], np.asarray(r["trace"][1]), np.asarray(r["trace"][2]))
+        for r in results
+        if "trace" in r
+    ]
     found = triggers.analyse(traces) if traces else {"thresholds": {}}
     th = found["thresholds"]
     sim_behaviour = {
@@ -207,7 +251,15 @@ def compare(results: list[dict[str, Any]], targets: dict[str, Any]) -> dict[str,
     behaviours = []
     for key in BEHAVIOUR:
         ratio = sim_behaviour[key] / float(behaviour[key])
-        behaviours.append({"cell": key, "paper": float(behaviour[key]), "sim": sim_behaviour[key], "ratio": ratio, "within": abs(ratio - 1.0) <= MEAN_TOLERANCE})
+        behaviours.append(
+            {
+                "cell": key,
+                "paper": float(behaviour[key]),
+                "sim": sim_behaviour[key],
+                "ratio": ratio,
+                "within": abs(ratio - 1.0) <= MEAN_TOLERANCE,
+            }
+        )
     still = [r["still_share"] for r in results if "still_share" in r]
     total = sum(f["trials"] for f in failures.values())
     not_done = sum(f["trials"] - f["completed"] for f in failures.values())
@@ -217,7 +269,10 @@ def compare(results: list[dict[str, Any]], targets: dict[str, Any]) -> dict[str,
         "tau_z_separates": bool(th.get("tau_z_separates", False)),
         "torque_levels_nm": th.get("levels", {}),
         "failures": failures,
-        "still_board_mtm_share": {"mean": float(np.mean(still)) if still else None, "max": float(np.max(still)) if still else None},
+        "still_board_mtm_share": {
+            "mean": float(np.mean(still)) if still else None,
+            "max": float(np.max(still)) if still else None,
+        },
         "all_means_within": all(c["mean_within"] for c in cells),
         "all_stds_within": all(c["std_within"] for c in cells),
         "objective": objective(cells, behaviours, not_done / max(total, 1)),
@@ -228,10 +283,21 @@ def objective(cells: list[dict[str, Any]], behaviours: list[dict[str, Any]], fai
     def sq(r: float) -> float:
         return math.log(r) ** 2 if r > 0 and math.isfinite(r) else 25.0
 
-    return float(sum(sq(c["ratio_mean"]) + 0.5 * sq(c["ratio_std"]) for c in cells) + sum(sq(b["ratio"]) for b in behaviours) + 2.0 * failed_share)
+    return float(
+        sum(sq(c["ratio_mean"]) + 0.5 * sq(c["ratio_std"]) for c in cells)
+        + sum(sq(b["ratio"]) for b in behaviours)
+        + 2.0 * failed_share
+    )
 
 
-def check(dyads: int = 32, *, first_seed: int = 1000, population: dict[str, Any] | None = None, targets: dict[str, Any] | None = None, workers: int | None = None) -> dict[str, Any]:
+def check(
+    dyads: int = 32,
+    *,
+    first_seed: int = 1000,
+    population: dict[str, Any] | None = None,
+    targets: dict[str, Any] | None = None,
+    workers: int | None = None,
+) -> dict[str, Any]:
     t0 = time.perf_counter()
     targets = targets or load_targets()
     out = compare(simulate(dyads, first_seed=first_seed, population=population, workers=workers), targets)
@@ -240,7 +306,14 @@ def check(dyads: int = 32, *, first_seed: int = 1000, population: dict[str, Any]
     return out
 
 
-def fit(dyads: int = 6, *, budget_s: float = 1500.0, first_seed: int = 2000, workers: int | None = None, start: dict[str, Any] | None = None) -> dict[str, Any]:
+def fit(
+    dyads: int = 6,
+    *,
+    budget_s: float = 1500.0,
+    first_seed: int = 2000,
+    workers: int | None = None,
+    start: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The coordinate search of the module docstring, from ``start`` (the bundled population by
     default); returns the best population, the objective before and after, and every step."""
     from control.humans.params import load_population, validate_population
@@ -274,7 +347,15 @@ def fit(dyads: int = 6, *, budget_s: float = 1500.0, first_seed: int = 2000, wor
                     break
         if not improved:
             factor = 1.0 + (factor - 1.0) * 0.4
-    return {"population": best, "objective_start": start_j, "objective_end": best_j, "evaluations": len(steps), "steps": steps, "seconds": time.perf_counter() - t0, "dyads_per_direction": dyads}
+    return {
+        "population": best,
+        "objective_start": start_j,
+        "objective_end": best_j,
+        "evaluations": len(steps),
+        "steps": steps,
+        "seconds": time.perf_counter() - t0,
+        "dyads_per_direction": dyads,
+    }
 
 
 def population_toml(pop: dict[str, dict[str, Any]], note: str) -> str:
@@ -283,7 +364,8 @@ def population_toml(pop: dict[str, dict[str, Any]], note: str) -> str:
         "# control/humans/params.py says where each field comes from). Fitted to the paper's blind",
         "# human-human data only; the knobs and the objective are in experiments/analysis/calibrate_hhi.py.",
         f"# {note}",
-        "# Each field: dist = uniform (lo, hi) | normal (mean, std, lo, hi) | lognormal (median, sigma, lo, hi) | bernoulli (p, yes, no).",
+        "# Each field: dist = uniform (lo, hi) | normal (mean, std, lo, hi) | lognormal (median, sigma, lo, hi) | "
+        "bernoulli (p, yes, no).",
         "version = 1",
     ]
     for name, spec in pop.items():

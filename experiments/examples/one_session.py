@@ -24,7 +24,13 @@ from typing import Any
 
 from server.client import ComanipClient, SessionView
 
-DEMOGRAPHICS = {"age": 30, "gender": "female", "handedness": "right", "field_of_study": "mechanical engineering", "robot_familiarity": 2}
+DEMOGRAPHICS = {
+    "age": 30,
+    "gender": "female",
+    "handedness": "right",
+    "field_of_study": "mechanical engineering",
+    "robot_familiarity": 2,
+}
 
 
 def run_session(api: ComanipClient, study: str, *, answer: int = 4, say: Any = print) -> SessionView:
@@ -50,7 +56,10 @@ def run_session(api: ComanipClient, study: str, *, answer: int = 4, say: Any = p
                 continue
             t = api.wait_trial(api.start_trial(sid)["id"])
             m = t["metrics"] or {}
-            say(f"trial {t['trial_key']}: {t['state']} ({t['reason']}); completion time {m.get('completion_time_s')}, MJE {m.get('mje')}, MTM {m.get('mtm')}")
+            say(
+                f"trial {t['trial_key']}: {t['state']} ({t['reason']}); completion time {m.get('completion_time_s')}, "
+                f"MJE {m.get('mje')}, MTM {m.get('mtm')}"
+            )
         elif state.startswith("survey_"):
             form = api.participant_survey(token)
             answers = {item["id"]: answer for item in form["instrument"]["items"]}
@@ -64,11 +73,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the server")
     parser.add_argument("--study", default="hri", help="the study's key")
-    parser.add_argument("--password", default=None, help="admin's password (default: COMANIP_ADMIN_PASSWORD or data/admin_password)")
-    parser.add_argument("--answer", type=int, default=4, choices=range(1, 6), help="the answer to every survey statement (1-5)")
+    parser.add_argument(
+        "--password", default=None, help="admin's password (default: COMANIP_ADMIN_PASSWORD or data/admin_password)"
+    )
+    parser.add_argument(
+        "--answer", type=int, default=4, choices=range(1, 6), help="the answer to every survey statement (1-5)"
+    )
     parser.add_argument("--json", action="store_true", help="print the study's outcome counts as JSON at the end")
     args = parser.parse_args(argv)
-    password = args.password or os.environ.get("COMANIP_ADMIN_PASSWORD") or Path("data/admin_password").read_text().strip()
+    password = (
+        args.password or os.environ.get("COMANIP_ADMIN_PASSWORD") or Path("data/admin_password").read_text().strip()
+    )
     with ComanipClient(args.url, timeout_s=120.0) as api:
         api.login("admin", password)
         run_session(api, args.study, answer=args.answer)

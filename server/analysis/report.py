@@ -46,7 +46,11 @@ def _fmt(value: Any, digits: int = 3) -> str:
 def _ms(d: dict[str, Any] | None) -> str:
     if not d or not d.get("n"):
         return "–"
-    return f"{_fmt(d['mean'])} ± {_fmt(d['std'])} (n={d['n']})" if d.get("std") is not None else f"{_fmt(d['mean'])} (n={d['n']})"
+    return (
+        f"{_fmt(d['mean'])} ± {_fmt(d['std'])} (n={d['n']})"
+        if d.get("std") is not None
+        else f"{_fmt(d['mean'])} (n={d['n']})"
+    )
 
 
 def _table(head: list[str], rows: list[list[str]]) -> str:
@@ -67,7 +71,9 @@ def _series(rows: list[dict[str, Any]]) -> list[tuple[dict[str, Any], TrialSerie
     return out
 
 
-def _plots(analysis: dict[str, Any], loaded: list[tuple[dict[str, Any], TrialSeries]], out: Path) -> list[tuple[str, str]]:
+def _plots(
+    analysis: dict[str, Any], loaded: list[tuple[dict[str, Any], TrialSeries]], out: Path
+) -> list[tuple[str, str]]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -88,7 +94,13 @@ def _plots(analysis: dict[str, Any], loaded: list[tuple[dict[str, Any], TrialSer
             # Eq. calc_min_jerk's normalised time over the task's window (server/analysis/metrics.py)
             t_hat = (s.t - row["t_start_s"]) / (row["t_end_s"] - row["t_start_s"])
             sel = (t_hat >= -0.1) & (t_hat <= 1.2)
-            ax.plot(t_hat[sel], ((main - main[0]) / span)[sel], color=colour.get(row["condition"], "#999"), alpha=0.45, linewidth=0.9)
+            ax.plot(
+                t_hat[sel],
+                ((main - main[0]) / span)[sel],
+                color=colour.get(row["condition"], "#999"),
+                alpha=0.45,
+                linewidth=0.9,
+            )
             shown += 1
         grid = np.linspace(0, 1, 101)
         ax.plot(grid, mj_shape(grid), color="black", linewidth=2.2, label="minimum jerk")
@@ -96,7 +108,9 @@ def _plots(analysis: dict[str, Any], loaded: list[tuple[dict[str, Any], TrialSer
         ax.set_xlabel("normalised time (t - t0) / (tf - t0)")
         ax.set_ylabel("fraction of the start-to-end distance")
         ax.grid(alpha=0.3)
-    handles = [plt.Line2D([], [], color=colour[c], label=c) for c in conditions] + [plt.Line2D([], [], color="black", label="minimum jerk")]
+    handles = [plt.Line2D([], [], color=colour[c], label=c) for c in conditions] + [
+        plt.Line2D([], [], color="black", label="minimum jerk")
+    ]
     axes[0].legend(handles=handles, fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "trajectories.png", dpi=100)
@@ -108,7 +122,14 @@ def _plots(analysis: dict[str, Any], loaded: list[tuple[dict[str, Any], TrialSer
     for i, task in enumerate(study_analysis.TASKS):
         for j, m in enumerate(metrics):
             ax = axes[i][j]
-            data = [[r[m] for r in analysis["trials"] if r["task"] == task and r["condition"] == c and isinstance(r.get(m), (int, float))] for c in conditions]
+            data = [
+                [
+                    r[m]
+                    for r in analysis["trials"]
+                    if r["task"] == task and r["condition"] == c and isinstance(r.get(m), (int, float))
+                ]
+                for c in conditions
+            ]
             if any(data):
                 ax.boxplot([d or [math.nan] for d in data], tick_labels=conditions)
             ax.set_title(f"{task}: {m}", fontsize=8)
@@ -129,7 +150,9 @@ def _plots(analysis: dict[str, Any], loaded: list[tuple[dict[str, Any], TrialSer
         from server.analysis.triggers import analyse, plot
 
         plot(analyse(traces), traces, out / "torques.png")
-        made.append(("torques.png", "z- and x-torque over the first 4 s per task direction (dashed: trials, bold: means)"))
+        made.append(
+            ("torques.png", "z- and x-torque over the first 4 s per task direction (dashed: trials, bold: means)")
+        )
     # Survey bars.
     if analysis["surveys"]:
         labels = analysis["survey_labels"]
@@ -138,7 +161,13 @@ def _plots(analysis: dict[str, Any], loaded: list[tuple[dict[str, Any], TrialSer
         width = 0.8 / max(1, len(labels))
         for k, label in enumerate(labels):
             means = [s[label]["mean"] if s[label]["mean"] is not None else 0.0 for s in analysis["surveys"]]
-            ax.bar(np.arange(len(items)) + k * width, means, width, label=f"{label} ({analysis['labels'].get(label, '?')})", color=COLOURS[k % len(COLOURS)])
+            ax.bar(
+                np.arange(len(items)) + k * width,
+                means,
+                width,
+                label=f"{label} ({analysis['labels'].get(label, '?')})",
+                color=COLOURS[k % len(COLOURS)],
+            )
         ax.set_xticks(np.arange(len(items)) + width * (len(labels) - 1) / 2, items, rotation=40, ha="right", fontsize=8)
         ax.set_ylim(0, 5)
         ax.set_ylabel("mean rating (1-5)")
@@ -188,34 +217,101 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
     if outcomes:
         # Failures beside the means: every attempt's outcome, and the trials never completed.
         parts.append("<h2>Attempts and their outcomes (every attempt counts)</h2>")
-        keys = ("attempts", "completed", "timed_out", "aborted", "invalid", "excluded", "never_completed", "practice_attempts", "practice_completed", "analysed_trials")
-        table_rows = [[_fmt(c), _fmt(t), *[_fmt(cell.get(k)) for k in keys]] for c, by_task in outcomes.items() for t, cell in by_task.items()]
+        keys = (
+            "attempts",
+            "completed",
+            "timed_out",
+            "aborted",
+            "invalid",
+            "excluded",
+            "never_completed",
+            "practice_attempts",
+            "practice_completed",
+            "analysed_trials",
+        )
+        table_rows = [
+            [_fmt(c), _fmt(t), *[_fmt(cell.get(k)) for k in keys]]
+            for c, by_task in outcomes.items()
+            for t, cell in by_task.items()
+        ]
         parts.append(_table(["condition", "task", *[k.replace("_", " ") for k in keys]], table_rows))
-        reads = [(c, t, cell["follower_reads"]) for c, by_task in outcomes.items() for t, cell in by_task.items() if cell.get("follower_reads")]
+        reads = [
+            (c, t, cell["follower_reads"])
+            for c, by_task in outcomes.items()
+            for t, cell in by_task.items()
+            if cell.get("follower_reads")
+        ]
         if reads:
             # How an Algorithm 1 follower (EVIC) read the leader, over every attempt.
             parts.append("<h2>How the follower read the leader (Algorithm 1's modes, every attempt)</h2>")
             shares = ("task_mode", "other_motion", "stopped")
-            read_rows = [[_fmt(c), _fmt(t), _fmt(r["attempts"]), *[_fmt(r["share_of_time"][k]) for k in shares], _fmt(r["switches_per_attempt"]), _fmt(r["first_motion_right"])] for c, t, r in reads]
-            parts.append(_table(["condition", "task", "attempts", "share of time in the task's mode", "in another motion", "stopped", "mode switches per attempt", "first motion right"], read_rows))
+            read_rows = [
+                [
+                    _fmt(c),
+                    _fmt(t),
+                    _fmt(r["attempts"]),
+                    *[_fmt(r["share_of_time"][k]) for k in shares],
+                    _fmt(r["switches_per_attempt"]),
+                    _fmt(r["first_motion_right"]),
+                ]
+                for c, t, r in reads
+            ]
+            parts.append(
+                _table(
+                    [
+                        "condition",
+                        "task",
+                        "attempts",
+                        "share of time in the task's mode",
+                        "in another motion",
+                        "stopped",
+                        "mode switches per attempt",
+                        "first motion right",
+                    ],
+                    read_rows,
+                )
+            )
     if analysis.get("findings"):
         parts.append("<h2>The paper's findings, as the virtual study finds them</h2>")
         verdict = {True: "reproduced", False: "not reproduced", None: "cannot tell"}
         rows = []
         for f in analysis["findings"]:
-            judged = f"{f['checks_held']} of {f['checks_judged']} held ({f['checks_total']} checks)" if "checks_total" in f else ""
+            judged = (
+                f"{f['checks_held']} of {f['checks_judged']} held ({f['checks_total']} checks)"
+                if "checks_total" in f
+                else ""
+            )
             rows.append([_fmt(f["finding"]), _fmt(f.get("source")), verdict[f.get("reproduced")], judged])
         parts.append(_table(["finding", "source", "verdict", "checks judged"], rows))
     parts.append("<h2>Mean and standard deviation per condition (Table avg_std)</h2>")
-    parts.append(_table(["condition", "task", *metrics], [[_fmt(r["condition"]), _fmt(r["task"]), *[_ms(r[m]) for m in metrics]] for r in analysis["avg_std"]]))
-    parts.append(f"<h2>Controllers and human-human dyads</h2><p class='muted'>Human references: {html.escape(analysis['references'])}.</p>")
+    parts.append(
+        _table(
+            ["condition", "task", *metrics],
+            [[_fmt(r["condition"]), _fmt(r["task"]), *[_ms(r[m]) for m in metrics]] for r in analysis["avg_std"]],
+        )
+    )
+    parts.append(
+        "<h2>Controllers and human-human dyads</h2><p class='muted'>Human references: "
+        f"{html.escape(analysis['references'])}.</p>"
+    )
     parts.append(
         _table(
             ["task", "metric", *conditions, "HHI blind", "HHI sighted"],
-            [[r["task"], r["metric"], *[_ms(r.get(c)) for c in conditions], _ms(r["hhi_blind"]), _ms(r["hhi_sighted"])] for r in analysis["versus_humans"]],
+            [
+                [
+                    r["task"],
+                    r["metric"],
+                    *[_ms(r.get(c)) for c in conditions],
+                    _ms(r["hhi_blind"]),
+                    _ms(r["hhi_sighted"]),
+                ]
+                for r in analysis["versus_humans"]
+            ],
         )
     )
-    parts.append("<h2>Significance (unpaired two-sided t-tests; Cohen's d with Sawilowsky's labels; Wilcoxon rank-sum)</h2>")
+    parts.append(
+        "<h2>Significance (unpaired two-sided t-tests; Cohen's d with Sawilowsky's labels; Wilcoxon rank-sum)</h2>"
+    )
     sig_rows = []
     for r in analysis["significance"]:
         rank = r.get("ranksum") or {}
@@ -236,19 +332,50 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
     for task, corr in analysis["correlations"].items():
         ms = corr["metrics"]
         parts.append(f"<h2>Pearson correlation, {task} (Tables trans / rot)</h2>")
-        parts.append(_table(["", *ms], [[a, *[(_fmt(corr["r"].get(f"{a}|{b}"), 2) + f" (n={corr['n'].get(f'{a}|{b}')})") if j > i else "–" for j, b in enumerate(ms)]] for i, a in enumerate(ms)]))
+        parts.append(
+            _table(
+                ["", *ms],
+                [
+                    [
+                        a,
+                        *[
+                            (_fmt(corr["r"].get(f"{a}|{b}"), 2) + f" (n={corr['n'].get(f'{a}|{b}')})") if j > i else "–"
+                            for j, b in enumerate(ms)
+                        ],
+                    ]
+                    for i, a in enumerate(ms)
+                ],
+            )
+        )
     if analysis["surveys"]:
         labels = analysis["survey_labels"]
         parts.append("<h2>Survey (mean ± std per statement; t-test between the controllers)</h2>")
         parts.append(
             _table(
                 ["statement", *[f"{lb} ({analysis['labels'].get(lb, '?')})" for lb in labels], "p", "d"],
-                [[s["item"], *[_ms(s[lb]) for lb in labels], _fmt((s.get("ttest") or {}).get("p")), _fmt((s.get("ttest") or {}).get("d"))] for s in analysis["surveys"]],
+                [
+                    [
+                        s["item"],
+                        *[_ms(s[lb]) for lb in labels],
+                        _fmt((s.get("ttest") or {}).get("p")),
+                        _fmt((s.get("ttest") or {}).get("d")),
+                    ]
+                    for s in analysis["surveys"]
+                ],
             )
         )
     for name, caption in plots:
         parts.append(f"<h2>{html.escape(caption)}</h2><img src='{name}' alt='{html.escape(caption)}'>")
     (out / "report.css").write_text(CSS)
-    page = f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title><link rel='stylesheet' href='report.css'></head><body>{''.join(parts)}</body></html>"
+    page = (
+        f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title><link "
+        f"rel='stylesheet' href='report.css'></head><body>{''.join(parts)}</body></html>"
+    )
     (out / "index.html").write_text(page)
-    return {"out": str(out), "html": str(out / "index.html"), "trials": len(rows), "trials_with_data": len(loaded), "plots": [p for p, _ in plots]}
+    return {
+        "out": str(out),
+        "html": str(out / "index.html"),
+        "trials": len(rows),
+        "trials_with_data": len(loaded),
+        "plots": [p for p, _ in plots],
+    }

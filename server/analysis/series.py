@@ -77,12 +77,17 @@ def from_csv(path: str | Path, task: str) -> TrialSeries:
             header = [h.strip() for h in (reader.fieldnames or [])]
             missing = [c for c in CSV_COLUMNS if c not in header]
             if missing:
-                raise AnalysisError(f"{path}: missing column(s) {', '.join(missing)}; expected {', '.join(CSV_COLUMNS)}")
+                raise AnalysisError(
+                    f"{path}: missing column(s) {', '.join(missing)}; expected {', '.join(CSV_COLUMNS)}"
+                )
             rows = [{k.strip(): v for k, v in row.items() if k is not None} for row in reader]
     except OSError as exc:
         raise AnalysisError(f"cannot read {path}: {exc.strerror}") from None
     try:
-        data = np.array([[float(row[c]) if row[c] not in (None, "") else math.nan for c in CSV_COLUMNS] for row in rows], dtype=float)
+        data = np.array(
+            [[float(row[c]) if row[c] not in (None, "") else math.nan for c in CSV_COLUMNS] for row in rows],
+            dtype=float,
+        )
     except ValueError as exc:
         raise AnalysisError(f"{path}: a value is not a number ({exc})") from None
     if data.size == 0:
@@ -115,32 +120,54 @@ def from_recorded(trial: Any, path: str | Path) -> TrialSeries:
     task = str(meta.get("task", ""))
     mocap = trial.channels.get("mocap")
     if mocap is None or mocap["t"].size < MIN_SAMPLES:
-        raise AnalysisError(f"{path}: too little motion-capture data to analyse ({0 if mocap is None else mocap['t'].size} samples)")
+        raise AnalysisError(
+            f"{path}: too little motion-capture data to analyse ({0 if mocap is None else mocap['t'].size} samples)"
+        )
     t = mocap["t"]
     quat = np.column_stack([mocap[k] for k in ("qx", "qy", "qz", "qw")])
     pose = np.column_stack([mocap["x"], mocap["y"], _yaw(quat)])
     board = meta.get("board") or {}
     wrench = _centre_wrench(trial.channels, meta, t, float(board.get("length_m", BoardConfig().length_m)))
-    return TrialSeries(task=task, t=t, pose=pose, wrench=wrench, board_mass_kg=float(board.get("mass_kg", BoardConfig().mass_kg)), source=str(path), meta=meta)
+    return TrialSeries(
+        task=task,
+        t=t,
+        pose=pose,
+        wrench=wrench,
+        board_mass_kg=float(board.get("mass_kg", BoardConfig().mass_kg)),
+        source=str(path),
+        meta=meta,
+    )
 
 
-def _centre_wrench(channels: dict[str, dict[str, FloatArray]], meta: dict[str, Any], t: FloatArray, length_m: float) -> FloatArray | None:
+def _centre_wrench(
+    channels: dict[str, dict[str, FloatArray]], meta: dict[str, Any], t: FloatArray, length_m: float
+) -> FloatArray | None:
     names = [n for n in ("left", "right") if f"ft_{n}" in channels and channels[f"ft_{n}"]["t"].size >= 2]
     if not names:
         return None
     points = meta.get("sensor_points_b") or {}
     default = {"left": [length_m / 2, 0.184, 0.0], "right": [length_m / 2, -0.184, 0.0]}
-    samples = {n: (channels[f"ft_{n}"]["t"], np.column_stack([channels[f"ft_{n}"][k] for k in ("fx", "fy", "fz", "tx", "ty", "tz")])) for n in names}
+    samples = {
+        n: (
+            channels[f"ft_{n}"]["t"],
+            np.column_stack([channels[f"ft_{n}"][k] for k in ("fx", "fy", "fz", "tx", "ty", "tz")]),
+        )
+        for n in names
+    }
     return centre_wrench(samples, {n: np.asarray(points.get(n, default[n]), dtype=float) for n in names}, t)
 
 
-def centre_wrench(samples: dict[str, tuple[FloatArray, FloatArray]], points: dict[str, FloatArray], t: FloatArray) -> FloatArray:
+def centre_wrench(
+    samples: dict[str, tuple[FloatArray, FloatArray]], points: dict[str, FloatArray], t: FloatArray
+) -> FloatArray:
     """The sensors' wrench about the board centre on the time base ``t``: each sensor's (n, 6)
     samples interpolated, then ``F = sum F_i`` and ``tau = sum (r_i x F_i + tau_i)`` (the same
     physics as ``control.estimation.wrench.wrench_at_centre``, over every sample at once)."""
     names = list(samples)
     p = np.stack([points[n] for n in names])  # (sensors, 3)
-    ft = np.stack([np.column_stack([np.interp(t, samples[n][0], samples[n][1][:, k]) for k in range(6)]) for n in names], axis=1)
+    ft = np.stack(
+        [np.column_stack([np.interp(t, samples[n][0], samples[n][1][:, k]) for k in range(6)]) for n in names], axis=1
+    )
     forces, torques = ft[:, :, :3], ft[:, :, 3:]
     return np.concatenate([forces.sum(axis=1), (np.cross(p[None, :, :], forces) + torques).sum(axis=1)], axis=1)
 
@@ -152,7 +179,11 @@ def from_capture(capture: dict[str, Any], task: str, handle_points_b: FloatArray
     t = np.array([p.t for p in poses])
     quat = np.array([p.quaternion_xyzw for p in poses])
     pose = np.column_stack([[p.position_m[0] for p in poses], [p.position_m[1] for p in poses], _yaw(quat)])
-    samples = {n: (np.array([w.t for w in rows]), np.array([np.concatenate([w.force_n, w.torque_nm]) for w in rows])) for n, rows in capture["ft"].items() if len(rows) >= 2}
+    samples = {
+        n: (np.array([w.t for w in rows]), np.array([np.concatenate([w.force_n, w.torque_nm]) for w in rows]))
+        for n, rows in capture["ft"].items()
+        if len(rows) >= 2
+    }
     points = {"left": np.asarray(handle_points_b[0], dtype=float), "right": np.asarray(handle_points_b[1], dtype=float)}
     wrench = centre_wrench(samples, points, t) if samples else None
     return TrialSeries(task=task, t=t, pose=pose, wrench=wrench, source="simulation")

@@ -55,20 +55,52 @@ def ttest(a: Iterable[Any], b: Iterable[Any]) -> dict[str, Any]:
     """Unpaired two-sided t-test of ``a`` against ``b`` with Cohen's d and its label."""
     x, y = finite(a), finite(b)
     if len(x) < 2 or len(y) < 2:
-        return {"n_a": len(x), "n_b": len(y), "t": None, "p": None, "d": None, "effect": None, "not_computable": "fewer than 2 values on a side"}
+        return {
+            "n_a": len(x),
+            "n_b": len(y),
+            "t": None,
+            "p": None,
+            "d": None,
+            "effect": None,
+            "not_computable": "fewer than 2 values on a side",
+        }
     result = _scipy_stats().ttest_ind(x, y, equal_var=True, alternative="two-sided")
     d = cohens_d(x, y)
-    return {"n_a": len(x), "n_b": len(y), "t": float(result.statistic), "p": float(result.pvalue), "d": d, "effect": sawilowsky(d)}
+    return {
+        "n_a": len(x),
+        "n_b": len(y),
+        "t": float(result.statistic),
+        "p": float(result.pvalue),
+        "d": d,
+        "effect": sawilowsky(d),
+    }
 
 
 def ttest_from_stats(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     """The same test from means, stds and counts (a reference group known only by its summary)."""
     if not a.get("n") or not b.get("n") or a["n"] < 2 or b["n"] < 2 or a.get("std") is None or b.get("std") is None:
-        return {"n_a": a.get("n", 0), "n_b": b.get("n", 0), "t": None, "p": None, "d": None, "effect": None, "not_computable": "fewer than 2 values on a side"}
-    result = _scipy_stats().ttest_ind_from_stats(a["mean"], a["std"], a["n"], b["mean"], b["std"], b["n"], equal_var=True, alternative="two-sided")
+        return {
+            "n_a": a.get("n", 0),
+            "n_b": b.get("n", 0),
+            "t": None,
+            "p": None,
+            "d": None,
+            "effect": None,
+            "not_computable": "fewer than 2 values on a side",
+        }
+    result = _scipy_stats().ttest_ind_from_stats(
+        a["mean"], a["std"], a["n"], b["mean"], b["std"], b["n"], equal_var=True, alternative="two-sided"
+    )
     pooled = math.sqrt(((a["n"] - 1) * a["std"] ** 2 + (b["n"] - 1) * b["std"] ** 2) / (a["n"] + b["n"] - 2))
     d = (a["mean"] - b["mean"]) / pooled if pooled > 0 else math.inf
-    return {"n_a": a["n"], "n_b": b["n"], "t": float(result.statistic), "p": float(result.pvalue), "d": float(d), "effect": sawilowsky(d)}
+    return {
+        "n_a": a["n"],
+        "n_b": b["n"],
+        "t": float(result.statistic),
+        "p": float(result.pvalue),
+        "d": float(d),
+        "effect": sawilowsky(d),
+    }
 
 
 def ranksum(a: Iterable[Any], b: Iterable[Any]) -> dict[str, Any]:
@@ -105,9 +137,14 @@ def by(rows: Iterable[dict[str, Any]], *keys: str) -> dict[tuple[Any, ...], list
     return dict(sorted(groups.items(), key=lambda kv: tuple(str(v) for v in kv[0])))
 
 
-def avg_std_table(rows: Sequence[dict[str, Any]], metrics: Sequence[str], keys: Sequence[str] = ("condition", "task")) -> list[dict[str, Any]]:
+def avg_std_table(
+    rows: Sequence[dict[str, Any]], metrics: Sequence[str], keys: Sequence[str] = ("condition", "task")
+) -> list[dict[str, Any]]:
     """Mean and std of every metric per condition (the form of Table avg_std)."""
-    return [{**dict(zip(keys, group, strict=True)), **{m: describe(r.get(m) for r in members) for m in metrics}} for group, members in by(rows, *keys).items()]
+    return [
+        {**dict(zip(keys, group, strict=True)), **{m: describe(r.get(m) for r in members) for m in metrics}}
+        for group, members in by(rows, *keys).items()
+    ]
 
 
 def survey_statistics(rows: Sequence[dict[str, Any]], labels: Sequence[str]) -> list[dict[str, Any]]:

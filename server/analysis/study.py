@@ -58,7 +58,9 @@ def references(path: str | Path | None = None) -> dict[str, Any]:
     for condition in ("blind", "sighted"):
         for task, values in (raw.get(condition) or {}).items():
             n = int(values.get("n", 0))
-            out.setdefault(condition, {})[task] = {m: {"n": n, "mean": float(v[0]), "std": float(v[1])} for m, v in values.items() if m != "n"}
+            out.setdefault(condition, {})[task] = {
+                m: {"n": n, "mean": float(v[0]), "std": float(v[1])} for m, v in values.items() if m != "n"
+            }
     return out
 
 
@@ -100,11 +102,27 @@ def trial_rows(db: DBSession, study: Study, *, analysed_only: bool = True) -> li
 
 
 def survey_rows(db: DBSession, study: Study) -> list[dict[str, Any]]:
-    q = select(SurveyResponse, Participant).join(Participant, Participant.id == SurveyResponse.participant_id).where(Participant.study_id == study.id).order_by(SurveyResponse.id)
-    return [{"participant": p.code, "label": r.label or "HHI", "item": item, "answer": value} for r, p in db.execute(q).all() for item, value in r.answers.items()]
+    q = (
+        select(SurveyResponse, Participant)
+        .join(Participant, Participant.id == SurveyResponse.participant_id)
+        .where(Participant.study_id == study.id)
+        .order_by(SurveyResponse.id)
+    )
+    return [
+        {"participant": p.code, "label": r.label or "HHI", "item": item, "answer": value}
+        for r, p in db.execute(q).all()
+        for item, value in r.answers.items()
+    ]
 
 
-def tables(rows: list[dict[str, Any]], surveys: list[dict[str, Any]], refs: dict[str, Any], *, labels: dict[str, str] | None = None, human_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+def tables(
+    rows: list[dict[str, Any]],
+    surveys: list[dict[str, Any]],
+    refs: dict[str, Any],
+    *,
+    labels: dict[str, str] | None = None,
+    human_rows: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
     """Every table: avg_std, controllers versus humans with t-tests, correlations, surveys."""
     metrics = TABLE_METRICS + EXTRA_METRICS
     conditions = sorted({str(r["condition"]) for r in rows})
@@ -119,7 +137,11 @@ def tables(rows: list[dict[str, Any]], surveys: list[dict[str, Any]], refs: dict
                 entry[c] = stats.describe(r[m] for r in mine if r["condition"] == c)
             for human in ("blind", "sighted"):
                 raw = [r[m] for r in humans[human] if r["task"] == task]
-                entry[f"hhi_{human}"] = stats.describe(raw) if raw else (refs.get(human, {}).get(task, {}).get(m) or {"n": 0, "mean": None, "std": None})
+                entry[f"hhi_{human}"] = (
+                    stats.describe(raw)
+                    if raw
+                    else (refs.get(human, {}).get(task, {}).get(m) or {"n": 0, "mean": None, "std": None})
+                )
             versus.append(entry)
             for c in conditions:
                 values = [r[m] for r in mine if r["condition"] == c]
@@ -134,7 +156,9 @@ def tables(rows: list[dict[str, Any]], surveys: list[dict[str, Any]], refs: dict
                 a, b = conditions[0], conditions[1]
                 xa = [r[m] for r in mine if r["condition"] == a]
                 xb = [r[m] for r in mine if r["condition"] == b]
-                significance.append({"task": task, "metric": m, "a": a, "b": b, **stats.ttest(xa, xb), "ranksum": stats.ranksum(xa, xb)})
+                significance.append(
+                    {"task": task, "metric": m, "a": a, "b": b, **stats.ttest(xa, xb), "ranksum": stats.ranksum(xa, xb)}
+                )
     survey_labels = sorted({str(r["label"]) for r in surveys if r.get("label")})
     return {
         "conditions": conditions,
@@ -142,7 +166,9 @@ def tables(rows: list[dict[str, Any]], surveys: list[dict[str, Any]], refs: dict
         "avg_std": stats.avg_std_table(rows, metrics),
         "versus_humans": versus,
         "significance": significance,
-        "correlations": {task: stats.correlation_matrix([r for r in rows if r["task"] == task], TABLE_METRICS) for task in TASKS},
+        "correlations": {
+            task: stats.correlation_matrix([r for r in rows if r["task"] == task], TABLE_METRICS) for task in TASKS
+        },
         "surveys": stats.survey_statistics(surveys, survey_labels),
         "survey_labels": survey_labels,
         "references": refs.get("source", ""),
@@ -206,7 +232,15 @@ def never_completed_slots(attempts: list[dict[str, Any]]) -> list[dict[str, Any]
     for a in attempts:
         if (a.get("schedule_index") or 0) >= 0 and not a.get("practice"):
             key = (str(a["participant"]), int(a["schedule_index"]))
-            slots.setdefault(key, {"participant": key[0], "schedule_index": key[1], "condition": a["condition"], "task": a.get("simulated_as") or a["task"]})
+            slots.setdefault(
+                key,
+                {
+                    "participant": key[0],
+                    "schedule_index": key[1],
+                    "condition": a["condition"],
+                    "task": a.get("simulated_as") or a["task"],
+                },
+            )
             if a["state"] == "completed":
                 done.add(key)
     return [v for k, v in slots.items() if k not in done]
@@ -223,7 +257,12 @@ def outcomes(db: DBSession, study: Study) -> dict[str, Any]:
     from server.crud import participants as parts
     from server.crud import sessions as sess
 
-    q = select(Participant, Session).join(Session, Session.participant_id == Participant.id).where(Participant.study_id == study.id).order_by(Participant.enrolment_index)
+    q = (
+        select(Participant, Session)
+        .join(Session, Session.participant_id == Participant.id)
+        .where(Participant.study_id == study.id)
+        .order_by(Participant.enrolment_index)
+    )
     attempts: list[dict[str, Any]] = []
     excluded: list[dict[str, Any]] = []
     for p, s in db.execute(q).all():
@@ -232,14 +271,36 @@ def outcomes(db: DBSession, study: Study) -> dict[str, Any]:
             spec = a.spec
             metrics = a.metrics or {}
             attempts.append(
-                {"participant": p.code, "condition": condition_of(study.kind, spec), "task": spec.get("task"), "direction": spec.get("direction"), "simulated_as": spec.get("simulated_as")}
-                | {"schedule_index": a.schedule_index, "practice": a.schedule_index < 0, "state": a.state, "outcome": a.outcome}
-                | {"sim_time_s": metrics.get("sim_time_s"), "follower_mode_changes": metrics.get("follower_mode_changes")}
+                {
+                    "participant": p.code,
+                    "condition": condition_of(study.kind, spec),
+                    "task": spec.get("task"),
+                    "direction": spec.get("direction"),
+                    "simulated_as": spec.get("simulated_as"),
+                }
+                | {
+                    "schedule_index": a.schedule_index,
+                    "practice": a.schedule_index < 0,
+                    "state": a.state,
+                    "outcome": a.outcome,
+                }
+                | {
+                    "sim_time_s": metrics.get("sim_time_s"),
+                    "follower_mode_changes": metrics.get("follower_mode_changes"),
+                }
             )
         gone = sess.exclusions(db, s, tried)
         for t in parts.schedule_of(db, s)["trials"] if gone else ():
             if t["index"] in gone:
-                excluded.append({"participant": p.code, "schedule_index": t["index"], "condition": condition_of(study.kind, t), "task": t.get("simulated_as") or t.get("task"), **gone[t["index"]]})
+                excluded.append(
+                    {
+                        "participant": p.code,
+                        "schedule_index": t["index"],
+                        "condition": condition_of(study.kind, t),
+                        "task": t.get("simulated_as") or t.get("task"),
+                        **gone[t["index"]],
+                    }
+                )
     return outcome_summary(attempts, trial_rows(db, study), excluded)
 
 
@@ -269,7 +330,11 @@ def follower_reads(attempts: list[dict[str, Any]]) -> dict[str, Any] | None:
     switches, first_right, counted = 0, 0, 0
     for a in attempts:
         # The safety layer's stop (a rule, an e-stop) is a stop, as Algorithm 1's own.
-        timeline = [(t, "stop" if is_stop_mode(m) else m) for t, m in _mode_timeline(a.get("follower_mode_changes")) if m != "waiting"]
+        timeline = [
+            (t, "stop" if is_stop_mode(m) else m)
+            for t, m in _mode_timeline(a.get("follower_mode_changes"))
+            if m != "waiting"
+        ]
         end = _number(a.get("sim_time_s"))
         if end is None or not timeline or not all(m in ALGORITHM1_MODES for _, m in timeline):
             continue
@@ -292,7 +357,9 @@ def follower_reads(attempts: list[dict[str, Any]]) -> dict[str, Any] | None:
     }
 
 
-def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]], excluded: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+def outcome_summary(
+    attempts: list[dict[str, Any]], rows: list[dict[str, Any]], excluded: list[dict[str, Any]] | None = None
+) -> dict[str, Any]:
     """Per controller (or human condition) and task type: every attempt's outcome (completed,
     timed out, aborted, marked invalid), the scheduled trials excluded (``excluded``: their
     condition and task) and those never completed, and beside them the means of the analysed
@@ -304,7 +371,9 @@ def outcome_summary(attempts: list[dict[str, Any]], rows: list[dict[str, Any]], 
     for condition in sorted({str(a["condition"]) for a in [*attempts, *excluded]}):
         summary[condition] = {}
         for task in TASKS:
-            mine = [a for a in attempts if str(a["condition"]) == condition and (a.get("simulated_as") or a["task"]) == task]
+            mine = [
+                a for a in attempts if str(a["condition"]) == condition and (a.get("simulated_as") or a["task"]) == task
+            ]
             scheduled = [a for a in mine if (a.get("schedule_index") or 0) >= 0 and not a.get("practice")]
             practice = [a for a in mine if a not in scheduled]
             analysed = [r for r in rows if r["condition"] == condition and r["task"] == task]

@@ -72,7 +72,19 @@ def study_rows(trials: int, seed: int = 0) -> list[tuple[dict[str, Any], TrialSe
             noise=0.0005,
             rng=rng,
         )
-        out.append(({"trial_key": f"synthetic-{i:04d}", "participant": f"P-{i // 8:04d}", "controller": controller, "condition": controller, "label": "AB"[i % 2], "task": task}, series))
+        out.append(
+            (
+                {
+                    "trial_key": f"synthetic-{i:04d}",
+                    "participant": f"P-{i // 8:04d}",
+                    "controller": controller,
+                    "condition": controller,
+                    "label": "AB"[i % 2],
+                    "task": task,
+                },
+                series,
+            )
+        )
     return out
 
 
@@ -82,7 +94,12 @@ def write_trial_file(path: str | Path, series: TrialSeries, metadata: dict[str, 
     from control.runtime.recorder import TrialRecorder, write_checksum
 
     half = np.zeros(3)
-    meta = {**metadata, "task": series.task, "sensor_points_b": {"left": half.tolist()}, "board": {"mass_kg": series.board_mass_kg, "length_m": BoardConfig().length_m}}
+    meta = {
+        **metadata,
+        "task": series.task,
+        "sensor_points_b": {"left": half.tolist()},
+        "board": {"mass_kg": series.board_mass_kg, "length_m": BoardConfig().length_m},
+    }
     recorder = TrialRecorder(path, meta)
     yaw = series.pose[:, 2]
     for i, t in enumerate(series.t):

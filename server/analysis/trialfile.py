@@ -34,7 +34,11 @@ from server.analysis.series import AnalysisError, TrialSeries, from_recorded
 if TYPE_CHECKING:
     import pyarrow as pa
 
-FORMATS = {"arrow": ("application/vnd.apache.arrow.file", "arrow"), "csv": ("text/csv", "csv"), "parquet": ("application/vnd.apache.parquet", "parquet")}
+FORMATS = {
+    "arrow": ("application/vnd.apache.arrow.file", "arrow"),
+    "csv": ("text/csv", "csv"),
+    "parquet": ("application/vnd.apache.parquet", "parquet"),
+}
 
 
 def _load(path: str | Path) -> Any:
@@ -82,7 +86,9 @@ def table(path: str | Path) -> pa.Table:
         "channel": pa.array(np.concatenate(parts_channel)[order] if parts_channel else [], type=pa.string()),
         "t_s": pa.array(t[order], type=pa.float64()),
         "seq": pa.array(np.concatenate(parts_seq)[order] if parts_seq else [], type=pa.int64()),
-        "text": pa.array(np.array([x for part in parts_text for x in part], dtype=object)[order] if total else [], type=pa.string()),
+        "text": pa.array(
+            np.array([x for part in parts_text for x in part], dtype=object)[order] if total else [], type=pa.string()
+        ),
     }
     for col, pieces in value_columns.items():
         full = np.full(total, np.nan)
@@ -91,7 +97,10 @@ def table(path: str | Path) -> pa.Table:
             full[start : start + values.size] = values
             mask[start : start + values.size] = False
         arrays[col] = pa.array(full[order], mask=mask[order], type=pa.float64())
-    meta = {b"comanip.trial": json.dumps(trial.metadata).encode(), b"comanip.complete": b"true" if trial.complete else b"false"}
+    meta = {
+        b"comanip.trial": json.dumps(trial.metadata).encode(),
+        b"comanip.complete": b"true" if trial.complete else b"false",
+    }
     return pa.table(arrays).replace_schema_metadata(meta)
 
 
@@ -138,7 +147,9 @@ def view(path: str | Path, *, points: int = 600) -> dict[str, Any]:
     t, pose = series.t, series.pose
     main = series.main
     window = completion_window(t, main)
-    reference = mj_reference(t, main, window.t_start, window.t_end)[0] if window is not None else np.full(t.shape, np.nan)
+    reference = (
+        mj_reference(t, main, window.t_start, window.t_end)[0] if window is not None else np.full(t.shape, np.nan)
+    )
     vx_w, vy_w, wz = (smoothed_rate(t, pose[:, k]) for k in range(3))
     c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     keep = _thin(t.size, points)
@@ -182,7 +193,12 @@ def _poses(path: str, modified_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndar
     base = trial.channels.get("base_pose")
     if base is None or base["t"].size < 2:
         return np.asarray(mocap["t"], dtype=float), board, None, None
-    return np.asarray(mocap["t"], dtype=float), board, np.asarray(base["t"], dtype=float), np.column_stack([base[k] for k in ("x", "y", "yaw")])
+    return (
+        np.asarray(mocap["t"], dtype=float),
+        board,
+        np.asarray(base["t"], dtype=float),
+        np.column_stack([base[k] for k in ("x", "y", "yaw")]),
+    )
 
 
 def pose_at(path: str | Path, t_s: float) -> dict[str, Any]:
@@ -200,5 +216,9 @@ def pose_at(path: str | Path, t_s: float) -> dict[str, Any]:
     out: dict[str, Any] = {"t_s": at - float(t[0]), "board_pose": pose.tolist(), "base_pose": None}
     if base_t is not None and base is not None:
         yaw = np.unwrap(base[:, 2])
-        out["base_pose"] = [float(np.interp(at, base_t, base[:, 0])), float(np.interp(at, base_t, base[:, 1])), float(np.interp(at, base_t, yaw))]
+        out["base_pose"] = [
+            float(np.interp(at, base_t, base[:, 0])),
+            float(np.interp(at, base_t, base[:, 1])),
+            float(np.interp(at, base_t, yaw)),
+        ]
     return out

@@ -27,7 +27,12 @@ from server.analysis import stats
 from server.analysis.series import AnalysisError, FloatArray, TrialSeries
 
 GROUPS = ("left_translation", "right_translation", "left_rotation", "right_rotation")
-DIRECTION_GROUP = {("translation", "left"): "left_translation", ("translation", "right"): "right_translation", ("rotation", "cw"): "left_rotation", ("rotation", "ccw"): "right_rotation"}
+DIRECTION_GROUP = {
+    ("translation", "left"): "left_translation",
+    ("translation", "right"): "right_translation",
+    ("rotation", "cw"): "left_rotation",
+    ("rotation", "ccw"): "right_rotation",
+}
 COMPARISONS = (
     ("left_rotation", "right_rotation", "tau_x"),
     ("left_translation", "left_rotation", "tau_x"),
@@ -58,7 +63,13 @@ def trace(series: TrialSeries, direction: str, horizon_s: float = 4.0, trial: st
     return TorqueTrace(group, np.interp(grid, t, series.wrench[:, 5]), np.interp(grid, t, series.wrench[:, 3]), trial)
 
 
-def analyse(traces: Sequence[TorqueTrace], *, horizon_s: float = 4.0, window_s: float = 0.25, decision: tuple[float, float] = (0.75, 1.75)) -> dict[str, Any]:
+def analyse(
+    traces: Sequence[TorqueTrace],
+    *,
+    horizon_s: float = 4.0,
+    window_s: float = 0.25,
+    decision: tuple[float, float] = (0.75, 1.75),
+) -> dict[str, Any]:
     grid = np.arange(0.0, horizon_s + 1e-9, 1.0 / GRID_HZ)
     groups: dict[str, dict[str, Any]] = {}
     for g in GROUPS:
@@ -81,13 +92,34 @@ def analyse(traces: Sequence[TorqueTrace], *, horizon_s: float = 4.0, window_s: 
             xa = [float(np.mean(getattr(tr, channel)[sel])) for tr in traces if tr.group == a]
             xb = [float(np.mean(getattr(tr, channel)[sel])) for tr in traces if tr.group == b]
             if xa and xb:
-                windows.append({"t0_s": float(start), "t1_s": float(start + window_s), "a": a, "b": b, "channel": channel, **stats.ttest(xa, xb)})
-    return {"grid_s": grid, "groups": groups, "windows": windows, "thresholds": thresholds(groups, grid, decision), "decision_window_s": list(decision)}
+                windows.append(
+                    {
+                        "t0_s": float(start),
+                        "t1_s": float(start + window_s),
+                        "a": a,
+                        "b": b,
+                        "channel": channel,
+                        **stats.ttest(xa, xb),
+                    }
+                )
+    return {
+        "grid_s": grid,
+        "groups": groups,
+        "windows": windows,
+        "thresholds": thresholds(groups, grid, decision),
+        "decision_window_s": list(decision),
+    }
 
 
 def thresholds(groups: dict[str, dict[str, Any]], grid: FloatArray, decision: tuple[float, float]) -> dict[str, Any]:
     sel = (grid >= decision[0]) & (grid <= decision[1])
-    level = {g: {"tau_z": float(np.mean(np.abs(v["tau_z_mean"][sel]))), "tau_x": float(np.mean(np.abs(v["tau_x_mean"][sel])))} for g, v in groups.items()}
+    level = {
+        g: {
+            "tau_z": float(np.mean(np.abs(v["tau_z_mean"][sel]))),
+            "tau_x": float(np.mean(np.abs(v["tau_x_mean"][sel]))),
+        }
+        for g, v in groups.items()
+    }
     trans = [level[g]["tau_z"] for g in ("left_translation", "right_translation") if g in level]
     rot = [level[g]["tau_z"] for g in ("left_rotation", "right_rotation") if g in level]
     out: dict[str, Any] = {"levels": level}
@@ -123,14 +155,21 @@ def plot(found: dict[str, Any], traces: Sequence[TorqueTrace], path: str | Path)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"left_translation": "#1f5fa8", "right_translation": "#6aa0e0", "left_rotation": "#b42318", "right_rotation": "#f08c28"}
+    colours = {
+        "left_translation": "#1f5fa8",
+        "right_translation": "#6aa0e0",
+        "left_rotation": "#b42318",
+        "right_rotation": "#f08c28",
+    }
     grid = found["grid_s"]
     fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
     for ax, channel, title in ((axes[0], "tau_z", "z-axis torque"), (axes[1], "tau_x", "x-axis torque")):
         for tr in traces:
             ax.plot(grid, getattr(tr, channel), "--", color=colours[tr.group], alpha=0.25, linewidth=0.7)
         for g, v in found["groups"].items():
-            ax.plot(grid, v[f"{channel}_mean"], color=colours[g], linewidth=2.4, label=f"{g.replace('_', ' ')} (n={v['n']})")
+            ax.plot(
+                grid, v[f"{channel}_mean"], color=colours[g], linewidth=2.4, label=f"{g.replace('_', ' ')} (n={v['n']})"
+            )
         th = found["thresholds"].get(f"{channel}_threshold_nm")
         if th is not None:
             for sign in (1, -1):
@@ -152,7 +191,12 @@ def to_json(found: dict[str, Any]) -> dict[str, Any]:
         "decision_window_s": found["decision_window_s"],
         "thresholds": found["thresholds"],
         "groups": {
-            g: {"n": v["n"], "t_s": grid[steps].round(2).tolist(), "tau_z_mean": v["tau_z_mean"][steps].round(4).tolist(), "tau_x_mean": v["tau_x_mean"][steps].round(4).tolist()}
+            g: {
+                "n": v["n"],
+                "t_s": grid[steps].round(2).tolist(),
+                "tau_z_mean": v["tau_z_mean"][steps].round(4).tolist(),
+                "tau_x_mean": v["tau_x_mean"][steps].round(4).tolist(),
+            }
             for g, v in found["groups"].items()
         },
         "windows": found["windows"],
@@ -174,7 +218,16 @@ def simulate(dyads: int, *, first_seed: int = 5000, sighted: bool = False) -> li
         for k, (task, direction) in enumerate(DIRECTION_GROUP):
             capture: dict[str, Any] = {}
             seed = repeat_seed(first_seed + i, k)
-            run_sim_trial(task, direction, seed=seed, sighted=sighted, capture=capture, timeout_s=8.0, leader_params=leader, follower_params=follower)
+            run_sim_trial(
+                task,
+                direction,
+                seed=seed,
+                sighted=sighted,
+                capture=capture,
+                timeout_s=8.0,
+                leader_params=leader,
+                follower_params=follower,
+            )
             series = from_capture(capture, task, board.handle_points_b(-1))
             out.append(trace(series, direction, trial=f"sim-{task}-{direction}-{seed}"))
     return out

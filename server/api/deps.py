@@ -80,7 +80,11 @@ def _operator_payload(request: Request) -> dict[str, object] | None:
     elif request.cookies.get(COOKIE):
         token = request.cookies.get(COOKIE)
         if request.method not in SAFE_METHODS and not same_origin(request):
-            raise HTTPException(status.HTTP_403_FORBIDDEN, "a write signed in by cookie must come from this server's own pages (Origin); scripts use the Bearer token")
+            raise HTTPException(
+                status.HTTP_403_FORBIDDEN,
+                "a write signed in by cookie must come from this server's own pages (Origin); scripts use the Bearer "
+                "token",
+            )
     payload = signer.unsign(token) if token else None
     return payload if isinstance(payload, dict) else None
 
@@ -98,8 +102,17 @@ def operator_token_valid(request: Request) -> bool:
 # How an operator signs in, as the OpenAPI says it: a script sends the token that POST
 # /api/auth/login answers as a Bearer token; the console's pages carry it in a cookie. (Both are
 # read by get_operator itself; these only describe them.)
-BEARER = HTTPBearer(auto_error=False, scheme_name="bearer", description="the `token` of POST /api/auth/login, as `Authorization: Bearer <token>`")
-SESSION_COOKIE = APIKeyCookie(name=COOKIE, auto_error=False, scheme_name="console-cookie", description="the console's sign-in cookie (writes need this server's Origin)")
+BEARER = HTTPBearer(
+    auto_error=False,
+    scheme_name="bearer",
+    description="the `token` of POST /api/auth/login, as `Authorization: Bearer <token>`",
+)
+SESSION_COOKIE = APIKeyCookie(
+    name=COOKIE,
+    auto_error=False,
+    scheme_name="console-cookie",
+    description="the console's sign-in cookie (writes need this server's Origin)",
+)
 
 
 def get_operator(
@@ -111,16 +124,26 @@ def get_operator(
     (a request waiting for, e.g., the trial-start lock must not hold a pooled connection)."""
     payload = _operator_payload(request)
     if payload is None or payload.get("purpose") != "operator" or not isinstance(payload.get("sub"), int):
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "sign in as an operator (POST /api/auth/login)", headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "sign in as an operator (POST /api/auth/login)",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
     database: Database = request.app.state.database
     sid = payload.get("sid")
     with database.session() as db:
         op = db.get(Operator, payload["sub"])
         ended = isinstance(sid, str) and db.scalar(select(EndedSignIn.id).where(EndedSignIn.sid == sid)) is not None
         if op is None or payload.get("ver") != op.token_version or ended:
-            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this sign-in has ended; sign in again", headers={"WWW-Authenticate": "Bearer"})
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                "this sign-in has ended; sign in again",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
         exp = payload.get("exp")
-        return OperatorIdentity(op.id, op.username, sid if isinstance(sid, str) else None, exp if isinstance(exp, int) else 0)
+        return OperatorIdentity(
+            op.id, op.username, sid if isinstance(sid, str) else None, exp if isinstance(exp, int) else 0
+        )
 
 
 CurrentOperator = Annotated[OperatorIdentity, Depends(get_operator)]
@@ -139,7 +162,9 @@ def check_link(signer: Signer, db: DBSession, token: str) -> Participant:
     if p is None:
         raise HTTPException(status.HTTP_403_FORBIDDEN, "this participant link is not valid")
     if payload.get("ver", 0) != p.link_version:
-        raise HTTPException(status.HTTP_403_FORBIDDEN, "this participant link was replaced by a newer one; ask the experimenter for it")
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN, "this participant link was replaced by a newer one; ask the experimenter for it"
+        )
     if parts.session_of(db, p).state in LINK_ENDS_AT:
         raise HTTPException(status.HTTP_403_FORBIDDEN, "this participant link has expired: the session has ended")
     return p

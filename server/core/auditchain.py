@@ -26,15 +26,38 @@ def _instant(at: datetime) -> str:
     return at.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
-def row_hash(prev: str, *, id: int, at: datetime, actor: str, action: str, entity: str, entity_id: int | None, before: Any, after: Any) -> str:
+def row_hash(
+    prev: str,
+    *,
+    id: int,
+    at: datetime,
+    actor: str,
+    action: str,
+    entity: str,
+    entity_id: int | None,
+    before: Any,
+    after: Any,
+) -> str:
     fields = [id, _instant(at), actor, action, entity, entity_id, before, after]
-    payload = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False)  # a NaN as Python writes it (NaN): as SQLite keeps it
+    payload = json.dumps(
+        fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False
+    )  # a NaN as Python writes it (NaN): as SQLite keeps it
     return hashlib.sha256(f"{prev}\n{payload}".encode()).hexdigest()
 
 
 def hash_of(prev: str, row: Any) -> str:
     """:func:`row_hash` of an :class:`~server.models.AuditEntry` (or a row with its fields)."""
-    return row_hash(prev, id=row.id, at=row.at, actor=row.actor, action=row.action, entity=row.entity, entity_id=row.entity_id, before=row.before, after=row.after)
+    return row_hash(
+        prev,
+        id=row.id,
+        at=row.at,
+        actor=row.actor,
+        action=row.action,
+        entity=row.entity,
+        entity_id=row.entity_id,
+        before=row.before,
+        after=row.after,
+    )
 
 
 def verify(rows: Iterable[Any]) -> dict[str, Any]:
@@ -43,8 +66,18 @@ def verify(rows: Iterable[Any]) -> dict[str, Any]:
     for row in rows:
         n += 1
         if expected_id is not None and row.id != expected_id:
-            return {"ok": False, "rows": n, "first_bad_id": row.id, "reason": f"row {expected_id} is missing (the log goes from {expected_id - 1} to {row.id})"}
+            return {
+                "ok": False,
+                "rows": n,
+                "first_bad_id": row.id,
+                "reason": f"row {expected_id} is missing (the log goes from {expected_id - 1} to {row.id})",
+            }
         if row.hash != hash_of(prev, row):
-            return {"ok": False, "rows": n, "first_bad_id": row.id, "reason": f"row {row.id} does not match its hash: it, or a row before it, was changed"}
+            return {
+                "ok": False,
+                "rows": n,
+                "first_bad_id": row.id,
+                "reason": f"row {row.id} does not match its hash: it, or a row before it, was changed",
+            }
         prev, expected_id = row.hash, row.id + 1
     return {"ok": True, "rows": n, "first_bad_id": None, "reason": None, "head": prev}

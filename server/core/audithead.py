@@ -66,7 +66,10 @@ class AuditHead:
         except (ValueError, KeyError, TypeError):
             return {"ok": False, "reason": f"the audit head {self.path} does not read"}
         if not hmac.compare_digest(mac, _mac(self.key, row_id, digest)):
-            return {"ok": False, "reason": f"the audit head {self.path} was altered (its MAC does not match the server's key)"}
+            return {
+                "ok": False,
+                "reason": f"the audit head {self.path} was altered (its MAC does not match the server's key)",
+            }
         return {"ok": True, "id": row_id, "hash": digest}
 
 
@@ -78,7 +81,17 @@ def check(head: dict[str, Any] | None, row_hash: str | None, last_id: int | None
         return {"ok": False, "reason": head["reason"]}
     row_id = head["id"]
     if row_hash is None:
-        return {"ok": False, "id": row_id, "reason": f"rows were cut from the end of the log: row {row_id}, the last this server wrote, is gone (the log now ends at row {last_id or 0})"}
+        return {
+            "ok": False,
+            "id": row_id,
+            "reason": f"rows were cut from the end of the log: row {row_id}, the last this server wrote, is gone (the "
+            f"log now ends at row {last_id or 0})",
+        }
     if row_hash != head["hash"]:
-        return {"ok": False, "id": row_id, "reason": f"row {row_id} was rewritten: its hash is not the one this server recorded (the log was rewritten with the hashes recomputed)"}
+        return {
+            "ok": False,
+            "id": row_id,
+            "reason": f"row {row_id} was rewritten: its hash is not the one this server recorded (the log was "
+            "rewritten with the hashes recomputed)",
+        }
     return {"ok": True, "id": row_id, "reason": None}

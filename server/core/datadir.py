@@ -70,7 +70,10 @@ class DataDirLock:
             except BlockingIOError:
                 holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
                 os.close(fd)
-                raise ComanipError(f"another comanip server (pid {holder}) is using the data directory {self.path.parent}; stop it first, or give this one its own COMANIP_DATA_DIR") from None
+                raise ComanipError(
+                    f"another comanip server (pid {holder}) is using the data directory {self.path.parent}; stop it "
+                    "first, or give this one its own COMANIP_DATA_DIR"
+                ) from None
             os.ftruncate(fd, 0)
             os.write(fd, f"{os.getpid()}\n".encode())
             _HELD[self.path] = (fd, 1)

@@ -27,8 +27,14 @@ def make_engine(url: str, *, pool_size: int = POOL_SIZE, pool_timeout_s: float =
     if url.startswith("sqlite:///"):
         Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     sqlite = url.startswith("sqlite")
-    pool = {} if url in ("sqlite://", "sqlite:///:memory:") else {"pool_size": pool_size, "max_overflow": POOL_OVERFLOW, "pool_timeout": pool_timeout_s}
-    engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_S} if sqlite else {}, pool_pre_ping=not sqlite, **pool)
+    pool = (
+        {}
+        if url in ("sqlite://", "sqlite:///:memory:")
+        else {"pool_size": pool_size, "max_overflow": POOL_OVERFLOW, "pool_timeout": pool_timeout_s}
+    )
+    engine = create_engine(
+        url, connect_args={"timeout": SQLITE_BUSY_S} if sqlite else {}, pool_pre_ping=not sqlite, **pool
+    )
     if url.startswith("sqlite:///") and url != "sqlite:///:memory:":
         _watch_file(engine, Path(url.removeprefix("sqlite:///")))
     if sqlite:
@@ -70,7 +76,10 @@ def _watch_file(engine: Engine, path: Path) -> None:
             return
         if now != opened[0]:
             what = "deleted" if now is None else "replaced by another file"
-            raise DatabaseFileGone(f"the database file {path} was {what} while the server ran: it takes no more requests; restore the file and restart the server")
+            raise DatabaseFileGone(
+                f"the database file {path} was {what} while the server ran: it takes no more requests; restore the "
+                "file and restart the server"
+            )
 
 
 def alembic_config(url: str) -> Config:
@@ -86,7 +95,14 @@ def migrate(url: str) -> None:
 
 
 class Database:
-    def __init__(self, url: str, *, apply_migrations: bool = True, pool_size: int = POOL_SIZE, pool_timeout_s: float = POOL_TIMEOUT_S) -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        apply_migrations: bool = True,
+        pool_size: int = POOL_SIZE,
+        pool_timeout_s: float = POOL_TIMEOUT_S,
+    ) -> None:
         if apply_migrations:
             migrate(url)
         self.engine = make_engine(url, pool_size=pool_size, pool_timeout_s=pool_timeout_s)

@@ -138,7 +138,9 @@ class EstopGate:
     ``rate``, and all callers together ``total_rate`` (presses past either still stop the robot;
     they are answered 429 and neither latched nor audited again)."""
 
-    def __init__(self, allowed: Sequence[str], trusted_proxies: Sequence[str], rate: str, total_rate: str = "20/second") -> None:
+    def __init__(
+        self, allowed: Sequence[str], trusted_proxies: Sequence[str], rate: str, total_rate: str = "20/second"
+    ) -> None:
         self.allowed = networks(allowed)
         self.trusted = networks(trusted_proxies)
         self.rate = parse_rate(rate)
@@ -153,8 +155,13 @@ class EstopGate:
 
     def take(self, caller: str) -> bool:
         """Count one press; False when the caller, or all callers together, are over their rate."""
-        return bool(self.limiter.hit(self.rate, "estop", caller)) and bool(self.limiter.hit(self.total_rate, "estop-total"))
+        return bool(self.limiter.hit(self.rate, "estop", caller)) and bool(
+            self.limiter.hit(self.total_rate, "estop-total")
+        )
 
     def retry_after_s(self, caller: str) -> int:
-        reset = max(self.limiter.get_window_stats(self.rate, "estop", caller)[0], self.limiter.get_window_stats(self.total_rate, "estop-total")[0])
+        reset = max(
+            self.limiter.get_window_stats(self.rate, "estop", caller)[0],
+            self.limiter.get_window_stats(self.total_rate, "estop-total")[0],
+        )
         return max(1, int(reset - time.time()) + 1)

@@ -41,7 +41,15 @@ class EstopJournal:
         Raises:
             OSError: the file cannot be written (the caller still stopped the robot).
         """
-        entry = {"id": uuid.uuid4().hex, "action": action, "at": datetime.now(UTC).isoformat(), "by": by, "reason": reason, "site": self.site, **extra}
+        entry = {
+            "id": uuid.uuid4().hex,
+            "action": action,
+            "at": datetime.now(UTC).isoformat(),
+            "by": by,
+            "reason": reason,
+            "site": self.site,
+            **extra,
+        }
         line = (json.dumps(entry, separators=(",", ":"), default=str) + "\n").encode()
         with self._lock:
             fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600)
@@ -74,7 +82,12 @@ class EstopJournal:
         if not entries:
             return None
         last = entries[-1]
-        return {"latched": last["action"] == "estop", "at": last.get("at"), "by": last.get("by"), "reason": last.get("reason")}
+        return {
+            "latched": last["action"] == "estop",
+            "at": last.get("at"),
+            "by": last.get("by"),
+            "reason": last.get("reason"),
+        }
 
 
 class AuditQueue:
@@ -119,7 +132,9 @@ class AuditQueue:
                 except Exception as exc:  # the database is locked, gone or full: keep the row, retry
                     self.failures += 1
                     if self.failures in (1, 10, 100) or self.failures % 1000 == 0:
-                        log.warning("an E-STOP's audit row waits for the database (%d tries so far): %s", self.failures, exc)
+                        log.warning(
+                            "an E-STOP's audit row waits for the database (%d tries so far): %s", self.failures, exc
+                        )
                     if self._stop.wait(self.retry_s):
                         return
 

@@ -44,9 +44,20 @@ class PostgresServer:
         if os.geteuid() == 0:
             shutil.chown(self.root, "postgres")
             self.as_user = ["runuser", "-u", "postgres", "--"]
-        subprocess.run([*self.as_user, initdb, "-D", str(self.data), "-A", "trust", "-U", "comanip", "--no-sync", "-E", "UTF8"], check=True, capture_output=True)
-        opts = f"-k {self.root} -p {self.port} -c listen_addresses=127.0.0.1 -c fsync=off -c full_page_writes=off -c max_connections=200"
-        subprocess.run([*self.as_user, pg_ctl, "-D", str(self.data), "-o", opts, "-l", str(self.root / "log"), "-w", "start"], check=True, capture_output=True)
+        subprocess.run(
+            [*self.as_user, initdb, "-D", str(self.data), "-A", "trust", "-U", "comanip", "--no-sync", "-E", "UTF8"],
+            check=True,
+            capture_output=True,
+        )
+        opts = (
+            f"-k {self.root} -p {self.port} -c listen_addresses=127.0.0.1 -c fsync=off -c full_page_writes=off -c "
+            "max_connections=200"
+        )
+        subprocess.run(
+            [*self.as_user, pg_ctl, "-D", str(self.data), "-o", opts, "-l", str(self.root / "log"), "-w", "start"],
+            check=True,
+            capture_output=True,
+        )
         self.pg_ctl = pg_ctl
         self._counter = itertools.count()
 
@@ -62,7 +73,9 @@ class PostgresServer:
         return self.url(name)
 
     def stop(self) -> None:
-        subprocess.run([*self.as_user, self.pg_ctl, "-D", str(self.data), "-m", "immediate", "stop"], capture_output=True)
+        subprocess.run(
+            [*self.as_user, self.pg_ctl, "-D", str(self.data), "-m", "immediate", "stop"], capture_output=True
+        )
         shutil.rmtree(self.root, ignore_errors=True)
 
     def __enter__(self) -> PostgresServer:

@@ -122,7 +122,16 @@ class Signer:
 
     def operator_token(self, operator_id: int, username: str, version: int, lifetime_s: float) -> str:
         """A sign-in's token; ``sid`` names this sign-in (signing out ends it alone)."""
-        return self.sign({"purpose": "operator", "sub": operator_id, "name": username, "ver": version, "exp": int(time.time() + lifetime_s), "sid": secrets.token_hex(8)})
+        return self.sign(
+            {
+                "purpose": "operator",
+                "sub": operator_id,
+                "name": username,
+                "ver": version,
+                "exp": int(time.time() + lifetime_s),
+                "sid": secrets.token_hex(8),
+            }
+        )
 
     def participant_link(self, participant_id: int, version: int = 0) -> str:
         return self.sign({"purpose": "participant", "sub": participant_id, "ver": version})

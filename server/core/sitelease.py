@@ -88,22 +88,50 @@ class Lease:
                 gone = row.host == host and not _alive(row.pid)
                 if age < LEASE_S and not gone:
                     raise ComanipError(
-                        f"site {self.site!r} is run by another server (pid {row.pid} on {row.host}, data directory {row.data_dir}; "
+                        f"site {self.site!r} is run by another server (pid {row.pid} on {row.host}, data directory "
+                        f"{row.data_dir}; "
                         f"its lease renewed {age:.0f} s ago): give this server its own COMANIP_SITE, or stop that one"
                     )
-                log.warning("taking over site %r from pid %d on %s (%s)", self.site, row.pid, row.host, "gone" if gone else f"silent for {age:.0f} s")
+                log.warning(
+                    "taking over site %r from pid %d on %s (%s)",
+                    self.site,
+                    row.pid,
+                    row.host,
+                    "gone" if gone else f"silent for {age:.0f} s",
+                )
             if row is None:
-                db.add(SiteLease(site=self.site, holder=self.holder, host=host, pid=os.getpid(), data_dir=self.data_dir, renewed_at=now))
+                db.add(
+                    SiteLease(
+                        site=self.site,
+                        holder=self.holder,
+                        host=host,
+                        pid=os.getpid(),
+                        data_dir=self.data_dir,
+                        renewed_at=now,
+                    )
+                )
             else:
-                row.holder, row.host, row.pid, row.data_dir, row.renewed_at = self.holder, host, os.getpid(), self.data_dir, now
+                row.holder, row.host, row.pid, row.data_dir, row.renewed_at = (
+                    self.holder,
+                    host,
+                    os.getpid(),
+                    self.data_dir,
+                    now,
+                )
 
     def _renew(self) -> None:
         while not self._stop.wait(RENEW_S):
             try:
                 with self.database.session() as db:
-                    done = db.execute(update(SiteLease).where(SiteLease.site == self.site, SiteLease.holder == self.holder).values(renewed_at=datetime.now(UTC)))
+                    done = db.execute(
+                        update(SiteLease)
+                        .where(SiteLease.site == self.site, SiteLease.holder == self.holder)
+                        .values(renewed_at=datetime.now(UTC))
+                    )
                 if done.rowcount == 0:  # type: ignore[attr-defined]
-                    log.error("site %r: this server's lease was taken over by another server; stop one of them", self.site)
+                    log.error(
+                        "site %r: this server's lease was taken over by another server; stop one of them", self.site
+                    )
             except Exception as exc:  # a busy database: the next renewal tries again
                 log.warning("site %r: the lease could not be renewed: %s", self.site, exc)
 
@@ -121,4 +149,6 @@ class Lease:
             with self.database.session() as db:
                 db.execute(delete(SiteLease).where(SiteLease.site == self.site, SiteLease.holder == self.holder))
         except Exception as exc:  # it expires by itself
-            log.warning("site %r: the lease could not be given back (it expires in %.0f s): %s", self.site, LEASE_S, exc)
+            log.warning(
+                "site %r: the lease could not be given back (it expires in %.0f s): %s", self.site, LEASE_S, exc
+            )

@@ -18,9 +18,10 @@ class SignInThrottle:
     attempts checked 35 wrong passwords against a limit of 5 when the count came after the
     check): per username and caller address together (``per_user``) and per username from all
     addresses (``per_user_total``: the backstop against guessing from many addresses); an
-    address's failed sign-ins, whatever the username, count against ``per_address``. Keyed so, one address's bad tries cannot lock the real
-    operator out from another; a successful sign-in clears its username's counts, and an operator
-    may clear another's (``POST /api/auth/operators/{username}/unlock``)."""
+    address's failed sign-ins, whatever the username, count against ``per_address``. Keyed so, one
+    address's bad tries cannot lock the real operator out from another; a successful sign-in clears
+    its username's counts, and an operator may clear another's (``POST
+    /api/auth/operators/{username}/unlock``)."""
 
     def __init__(self, per_user: str, per_address: str, per_user_total: str = "100/hour") -> None:
         self.per_user = parse(per_user)
@@ -38,7 +39,10 @@ class SignInThrottle:
         if not self.limiter.test(self.per_address, "login", "address", address):
             return self._wait(self.per_address, "address", address)
         user = username.casefold()
-        for item, kind, key in ((self.per_user, "user-address", f"{user}|{address}"), (self.per_user_total, "user", user)):
+        for item, kind, key in (
+            (self.per_user, "user-address", f"{user}|{address}"),
+            (self.per_user_total, "user", user),
+        ):
             if not self.limiter.hit(item, "login", kind, key):
                 return self._wait(item, kind, key)
         return None

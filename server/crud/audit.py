@@ -17,7 +17,15 @@ from server.models.tables import utcnow
 AUDIT_LOCK = 0x636F6D61  # the PostgreSQL advisory lock that orders the chain's writers ("coma")
 
 
-def record(db: Session, actor: str, action: str, entity: str, entity_id: int | None, before: dict[str, Any] | None = None, after: dict[str, Any] | None = None) -> AuditEntry:
+def record(
+    db: Session,
+    actor: str,
+    action: str,
+    entity: str,
+    entity_id: int | None,
+    before: dict[str, Any] | None = None,
+    after: dict[str, Any] | None = None,
+) -> AuditEntry:
     """Append one row, chained to the last (:mod:`server.core.auditchain`). Writers take turns
     until their transaction ends, so no two rows chain to the same predecessor: PostgreSQL by an
     advisory lock, SQLite by its write lock (taken before the last row is read)."""
@@ -28,8 +36,28 @@ def record(db: Session, actor: str, action: str, entity: str, entity_id: int | N
     last = db.execute(select(AuditEntry.id, AuditEntry.hash).order_by(AuditEntry.id.desc()).limit(1)).first()
     prev_id, prev = (last[0], last[1]) if last is not None else (0, GENESIS)
     at = utcnow()
-    digest = row_hash(prev, id=prev_id + 1, at=at, actor=actor, action=action, entity=entity, entity_id=entity_id, before=before, after=after)
-    entry = AuditEntry(id=prev_id + 1, at=at, actor=actor, action=action, entity=entity, entity_id=entity_id, before=before, after=after, hash=digest)
+    digest = row_hash(
+        prev,
+        id=prev_id + 1,
+        at=at,
+        actor=actor,
+        action=action,
+        entity=entity,
+        entity_id=entity_id,
+        before=before,
+        after=after,
+    )
+    entry = AuditEntry(
+        id=prev_id + 1,
+        at=at,
+        actor=actor,
+        action=action,
+        entity=entity,
+        entity_id=entity_id,
+        before=before,
+        after=after,
+        hash=digest,
+    )
     db.add(entry)
     db.flush()
     head = _HEAD.get(id(db.get_bind().engine))
@@ -57,7 +85,11 @@ def verify(db: Session, head: AuditHead | None = None) -> dict[str, Any]:
     if head is None:
         return result
     kept = head.read()
-    row_hash = None if kept is None or not kept.get("ok") else db.scalar(select(AuditEntry.hash).where(AuditEntry.id == kept["id"]))
+    row_hash = (
+        None
+        if kept is None or not kept.get("ok")
+        else db.scalar(select(AuditEntry.hash).where(AuditEntry.id == kept["id"]))
+    )
     last_id = db.scalar(select(AuditEntry.id).order_by(AuditEntry.id.desc()).limit(1))
     checked = check_head(kept, row_hash, last_id)
     out = {**result, "head": checked}
@@ -66,7 +98,9 @@ def verify(db: Session, head: AuditHead | None = None) -> dict[str, Any]:
     return out
 
 
-def entries(db: Session, *, entity: str | None = None, entity_id: int | None = None, limit: int = 1000, after_id: int = 0) -> list[AuditEntry]:
+def entries(
+    db: Session, *, entity: str | None = None, entity_id: int | None = None, limit: int = 1000, after_id: int = 0
+) -> list[AuditEntry]:
     q = select(AuditEntry).where(AuditEntry.id > after_id).order_by(AuditEntry.id).limit(limit)
     if entity is not None:
         q = q.where(AuditEntry.entity == entity)

@@ -63,10 +63,29 @@ METRIC_COLUMNS: tuple[tuple[Col, str], ...] = (
     (Col("t_end_s", "float", "s", "motion end in the trial"), "t_end_s"),
     (Col("t90_s", "float", "s", "time to 90 % of the task's displacement"), "t90_s"),
     (Col("t90_mj_s", "float", "s", "the minimum-jerk trajectory's time to 90 %"), "t90_mj_s"),
-    (Col("mje_m_samples", "float", "m·samples (rad·samples for a rotation)", "minimum-jerk error, summed over 200 Hz samples"), "mje"),
+    (
+        Col(
+            "mje_m_samples",
+            "float",
+            "m·samples (rad·samples for a rotation)",
+            "minimum-jerk error, summed over 200 Hz samples",
+        ),
+        "mje",
+    ),
     (Col("mje_mean_m", "float", "m (rad for a rotation)", "minimum-jerk error per sample"), "mje_mean"),
-    (Col("mje_signed_m_samples", "float", "m·samples (rad·samples for a rotation)", "signed minimum-jerk error"), "mje_signed"),
-    (Col("mtm_nm2_per_s2", "float", "(N·m/s)^2 summed over 200 Hz samples", "mean torque magnitude change (the paper's MTM)"), "mtm"),
+    (
+        Col("mje_signed_m_samples", "float", "m·samples (rad·samples for a rotation)", "signed minimum-jerk error"),
+        "mje_signed",
+    ),
+    (
+        Col(
+            "mtm_nm2_per_s2",
+            "float",
+            "(N·m/s)^2 summed over 200 Hz samples",
+            "mean torque magnitude change (the paper's MTM)",
+        ),
+        "mtm",
+    ),
     (Col("avg_velocity_mps", "float", "m/s"), "avg_velocity"),
     (Col("max_velocity_mps", "float", "m/s"), "max_velocity"),
     (Col("avg_lateral_velocity_mps", "float", "m/s"), "avg_lateral_velocity"),
@@ -76,10 +95,19 @@ METRIC_COLUMNS: tuple[tuple[Col, str], ...] = (
     (Col("max_force_n", "float", "N"), "max_force"),
     (Col("avg_torque_nm", "float", "N·m"), "avg_torque"),
     (Col("max_torque_nm", "float", "N·m"), "max_torque"),
-    (Col("avg_interaction_force_x_n", "float", "N", "mean interaction force along the board"), "avg_interaction_force_x"),
+    (
+        Col("avg_interaction_force_x_n", "float", "N", "mean interaction force along the board"),
+        "avg_interaction_force_x",
+    ),
     (Col("interaction_ratio", "float", "1"), "interaction_ratio"),
-    (Col("final_position_error_m", "float", "m", "board centre to goal at the end (control process)"), "final_position_error_m"),
-    (Col("final_angle_error_rad", "float", "rad", "board heading to goal at the end (control process)"), "final_angle_error_rad"),
+    (
+        Col("final_position_error_m", "float", "m", "board centre to goal at the end (control process)"),
+        "final_position_error_m",
+    ),
+    (
+        Col("final_angle_error_rad", "float", "rad", "board heading to goal at the end (control process)"),
+        "final_angle_error_rad",
+    ),
     (Col("done_time_s", "float", "s", "when the leader said done (control process)"), "done_time_s"),
     (Col("sim_time_s", "float", "s", "the trial's length in its own clock (control process)"), "sim_time_s"),
     (Col("leader_corrections", "int", "count"), "leader_corrections"),
@@ -88,7 +116,10 @@ METRIC_COLUMNS: tuple[tuple[Col, str], ...] = (
     (Col("not_computable", "json", about="the metrics the recording could not give, and why"), "not_computable"),
 )
 # What the control process also reports under another name, given once (the file's value first).
-_SAME_METRIC = {"avg_lateral_velocity": "avg_lateral_velocity_mps", "avg_angular_velocity": "avg_angular_velocity_radps"}
+_SAME_METRIC = {
+    "avg_lateral_velocity": "avg_lateral_velocity_mps",
+    "avg_angular_velocity": "avg_angular_velocity_radps",
+}
 _NOT_METRICS = {"task", "direction", "status", "controller", "units"}
 SCHEMAS: dict[str, tuple[Col, ...]] = {
     "participants": _PARTICIPANT,
@@ -115,7 +146,11 @@ SCHEMAS: dict[str, tuple[Col, ...]] = {
         Col("started_at", "time"),
         Col("ended_at", "time"),
     ),
-    "metrics": (*_ATTEMPT, *(c for c, _ in METRIC_COLUMNS), Col("other_json", "json", about="anything else the trial reported")),
+    "metrics": (
+        *_ATTEMPT,
+        *(c for c, _ in METRIC_COLUMNS),
+        Col("other_json", "json", about="anything else the trial reported"),
+    ),
     "surveys": (
         Col("participant"),
         Col("survey_index", "int"),
@@ -167,8 +202,18 @@ def _relative(path: str | None, data_dir: Path | None) -> str | None:
 
 def participants(db: DBSession, study: Study, *, personal: bool = False) -> list[dict[str, Any]]:
     rows = []
-    for p in db.scalars(select(Participant).where(Participant.study_id == study.id).order_by(Participant.enrolment_index, Participant.member)):
-        row: dict[str, Any] = {"participant": p.code, "enrolment_index": p.enrolment_index, "member": p.member, "dyad_id": p.dyad_id, "enrolled_at": _iso(p.created_at)}
+    for p in db.scalars(
+        select(Participant)
+        .where(Participant.study_id == study.id)
+        .order_by(Participant.enrolment_index, Participant.member)
+    ):
+        row: dict[str, Any] = {
+            "participant": p.code,
+            "enrolment_index": p.enrolment_index,
+            "member": p.member,
+            "dyad_id": p.dyad_id,
+            "enrolled_at": _iso(p.created_at),
+        }
         session = db.scalar(select(Session).where(Session.participant_id == p.id))
         row["session_state"] = session.state if session else None
         if personal:
@@ -261,7 +306,12 @@ def metrics(db: DBSession, study: Study) -> list[dict[str, Any]]:
 
 def surveys(db: DBSession, study: Study) -> list[dict[str, Any]]:
     rows = []
-    q = select(SurveyResponse, Participant).join(Participant, Participant.id == SurveyResponse.participant_id).where(Participant.study_id == study.id).order_by(SurveyResponse.id)
+    q = (
+        select(SurveyResponse, Participant)
+        .join(Participant, Participant.id == SurveyResponse.participant_id)
+        .where(Participant.study_id == study.id)
+        .order_by(SurveyResponse.id)
+    )
     for r, p in db.execute(q).all():
         for item, value in r.answers.items():
             rows.append(
@@ -282,12 +332,24 @@ def surveys(db: DBSession, study: Study) -> list[dict[str, Any]]:
 def audit(db: DBSession, study: Study) -> list[dict[str, Any]]:
     # The log is global (operators, the control process); exported whole.
     return [
-        {"id": e.id, "at": _iso(e.at), "actor": e.actor, "action": e.action, "entity": e.entity, "entity_id": e.entity_id, "before": _json(e.before), "after": _json(e.after), "hash": e.hash}
+        {
+            "id": e.id,
+            "at": _iso(e.at),
+            "actor": e.actor,
+            "action": e.action,
+            "entity": e.entity,
+            "entity_id": e.entity_id,
+            "before": _json(e.before),
+            "after": _json(e.after),
+            "hash": e.hash,
+        }
         for e in db.scalars(select(AuditEntry).order_by(AuditEntry.id))
     ]
 
 
-def table(db: DBSession, study: Study, name: str, *, personal: bool = False, data_dir: Path | None = None) -> list[dict[str, Any]]:
+def table(
+    db: DBSession, study: Study, name: str, *, personal: bool = False, data_dir: Path | None = None
+) -> list[dict[str, Any]]:
     """The rows of table ``name``, each with exactly its schema's columns, in order."""
     makers: dict[str, Callable[[], list[dict[str, Any]]]] = {
         "participants": lambda: participants(db, study, personal=personal),
@@ -317,20 +379,37 @@ def to_csv(rows: list[dict[str, Any]], path_or_stream: Any, columns: tuple[Col, 
     writer.writerows(csv_row(r) for r in rows)
 
 
-_ARROW_TYPES = {"string": "string", "json": "string", "time": "string", "int": "int64", "float": "float64", "bool": "bool_"}
+_ARROW_TYPES = {
+    "string": "string",
+    "json": "string",
+    "time": "string",
+    "int": "int64",
+    "float": "float64",
+    "bool": "bool_",
+}
 
 
 def to_parquet(rows: list[dict[str, Any]], path: Path, columns: tuple[Col, ...]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    fields = [pa.field(c.name, getattr(pa, _ARROW_TYPES[c.type])(), metadata={"unit": c.unit or "", "about": c.about}) for c in columns]
+    fields = [
+        pa.field(c.name, getattr(pa, _ARROW_TYPES[c.type])(), metadata={"unit": c.unit or "", "about": c.about})
+        for c in columns
+    ]
     cast: dict[str, Callable[[Any], Any]] = {"int": int, "float": float, "bool": bool}
-    data = {c.name: [None if r.get(c.name) is None or c.type not in cast else cast[c.type](r[c.name]) for r in rows] if c.type in cast else [r.get(c.name) for r in rows] for c in columns}
+    data = {
+        c.name: [None if r.get(c.name) is None or c.type not in cast else cast[c.type](r[c.name]) for r in rows]
+        if c.type in cast
+        else [r.get(c.name) for r in rows]
+        for c in columns
+    }
     pq.write_table(pa.table(data, schema=pa.schema(fields)), path)
 
 
-def write(db: DBSession, study: Study, out_dir: Path, fmt: str, *, personal: bool = False, data_dir: Path | None = None) -> dict[str, Any]:
+def write(
+    db: DBSession, study: Study, out_dir: Path, fmt: str, *, personal: bool = False, data_dir: Path | None = None
+) -> dict[str, Any]:
     """Write every table to ``out_dir``, and the schema beside them; returns the files and their
     row counts. ``data_dir``: trial files are given relative to it."""
     if fmt not in ("csv", "parquet"):
@@ -348,5 +427,11 @@ def write(db: DBSession, study: Study, out_dir: Path, fmt: str, *, personal: boo
             to_parquet(rows, path, cols)
         written[name] = {"path": str(path), "rows": len(rows)}
     schema_path = out_dir / f"{study.key}_schema.json"
-    schema_path.write_text(json.dumps({name: [asdict(c) for c in schema(name, personal=personal)] for name in TABLES}, indent=1, ensure_ascii=False))
+    schema_path.write_text(
+        json.dumps(
+            {name: [asdict(c) for c in schema(name, personal=personal)] for name in TABLES},
+            indent=1,
+            ensure_ascii=False,
+        )
+    )
     return {"study": study.key, "format": fmt, "personal": personal, "tables": written, "schema": str(schema_path)}

@@ -48,7 +48,15 @@ def enrol(db: DBSession, study_row: Study, actor: str, *, index: int | None = No
             if wanted is not None:
                 raise Conflict(f"enrolment index {wanted} is taken in study {study_row.key}") from None
             continue
-        audit.record(db, actor, "participant.enrol", "participant", lead.id, None, {"study": study_row.key, "code": lead.code, "enrolment_index": index, "session_id": session.id})
+        audit.record(
+            db,
+            actor,
+            "participant.enrol",
+            "participant",
+            lead.id,
+            None,
+            {"study": study_row.key, "code": lead.code, "enrolment_index": index, "session_id": session.id},
+        )
         return lead
     raise Conflict("could not allocate an enrolment index; retry")
 
@@ -58,7 +66,10 @@ def _enrol_at(db: DBSession, study_row: Study, kind: str, index: int) -> Partici
         dyad = Dyad(study_id=study_row.id, code=_code("D"), enrolment_index=index)
         db.add(dyad)
         db.flush()
-        members = [Participant(study_id=study_row.id, code=_code("P"), enrolment_index=index, member=k, dyad_id=dyad.id) for k in (1, 2)]
+        members = [
+            Participant(study_id=study_row.id, code=_code("P"), enrolment_index=index, member=k, dyad_id=dyad.id)
+            for k in (1, 2)
+        ]
         db.add_all(members)
         db.flush()
         return members[0]
@@ -148,7 +159,13 @@ def views(db: DBSession, study: Study) -> list[dict[str, Any]]:
     """Every participant of a study (a dyad listed by its first member), each as :func:`view`
     gives it, in four queries however many there are (a query per participant and field made
     the list take 1-2 s at 500 participants under load)."""
-    everyone = list(db.scalars(select(Participant).where(Participant.study_id == study.id).order_by(Participant.enrolment_index, Participant.member)))
+    everyone = list(
+        db.scalars(
+            select(Participant)
+            .where(Participant.study_id == study.id)
+            .order_by(Participant.enrolment_index, Participant.member)
+        )
+    )
     dyads: dict[int, list[Participant]] = {}
     for p in everyone:
         if p.dyad_id is not None:
@@ -169,7 +186,9 @@ def views(db: DBSession, study: Study) -> list[dict[str, Any]]:
     return out
 
 
-def _view(p: Participant, study_key: str, group: list[Participant], session: Session, consent: bool, demographics: bool) -> dict[str, Any]:
+def _view(
+    p: Participant, study_key: str, group: list[Participant], session: Session, consent: bool, demographics: bool
+) -> dict[str, Any]:
     return {
         "id": p.id,
         "code": p.code,

@@ -19,11 +19,23 @@ from server.analysis.study import completed_attempts, outcomes
 from server.crud import participants as parts
 from server.models import Participant, Session, Study, TrialAttempt
 
-RESULT_METRICS = ("completion_time_s", "mje", "mtm", "avg_lateral_velocity", "avg_angular_velocity", "final_position_error_m")
+RESULT_METRICS = (
+    "completion_time_s",
+    "mje",
+    "mtm",
+    "avg_lateral_velocity",
+    "avg_angular_velocity",
+    "final_position_error_m",
+)
 
 
 def _leads(db: DBSession, study: Study) -> list[tuple[Participant, Session]]:
-    q = select(Participant, Session).join(Session, Session.participant_id == Participant.id).where(Participant.study_id == study.id).order_by(Participant.enrolment_index)
+    q = (
+        select(Participant, Session)
+        .join(Session, Session.participant_id == Participant.id)
+        .where(Participant.study_id == study.id)
+        .order_by(Participant.enrolment_index)
+    )
     return [(p, s) for p, s in db.execute(q).all()]
 
 
@@ -40,7 +52,12 @@ def balance(db: DBSession, study: Study) -> dict[str, Any]:
         else:
             cells[f"leader: {schedule['leader']}"] += 1
     counts = list(cells.values())
-    return {"cells": dict(sorted(cells.items())), "competency": dict(sorted(competency.items())), "sessions": sum(counts), "spread": (max(counts) - min(counts)) if counts else 0}
+    return {
+        "cells": dict(sorted(cells.items())),
+        "competency": dict(sorted(competency.items())),
+        "sessions": sum(counts),
+        "spread": (max(counts) - min(counts)) if counts else 0,
+    }
 
 
 def _analysed(db: DBSession, study: Study) -> list[tuple[Participant, TrialAttempt]]:

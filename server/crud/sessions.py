@@ -11,8 +11,25 @@ from sqlalchemy.orm import Session as DBSession
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud.errors import Conflict, NotFound
-from server.models import AuditEntry, Consent, Demographics, Participant, Schedule, Session, Study, SurveyResponse, TrialAttempt, TrialExclusion
-from server.protocol.session import STATES_BY_KIND, IllegalTransition, block_of_state, check_session_transition, next_session_state
+from server.models import (
+    AuditEntry,
+    Consent,
+    Demographics,
+    Participant,
+    Schedule,
+    Session,
+    Study,
+    SurveyResponse,
+    TrialAttempt,
+    TrialExclusion,
+)
+from server.protocol.session import (
+    STATES_BY_KIND,
+    IllegalTransition,
+    block_of_state,
+    check_session_transition,
+    next_session_state,
+)
 
 
 def get(db: DBSession, session_id: int, *, lock: bool = False) -> Session:
@@ -50,11 +67,16 @@ def exclusions(db: DBSession, session: Session, tried: list[TrialAttempt] | None
     reason given) and those that reached the study's ``max_attempts_per_trial`` attempts that
     did not complete (``by`` "attempt limit"). A completed trial is never excluded."""
     tried = attempts(db, session) if tried is None else tried
-    rows = [(e.schedule_index, e.actor, e.reason, e.at) for e in db.scalars(select(TrialExclusion).where(TrialExclusion.session_id == session.id))]
+    rows = [
+        (e.schedule_index, e.actor, e.reason, e.at)
+        for e in db.scalars(select(TrialExclusion).where(TrialExclusion.session_id == session.id))
+    ]
     return _exclusions(study_of(db, session).definition.get("max_attempts_per_trial"), tried, rows)
 
 
-def _exclusions(cap: int | None, tried: list[TrialAttempt], rows: list[tuple[int, str, str, Any]]) -> dict[int, dict[str, Any]]:
+def _exclusions(
+    cap: int | None, tried: list[TrialAttempt], rows: list[tuple[int, str, str, Any]]
+) -> dict[int, dict[str, Any]]:
     completed = {a.schedule_index for a in tried if a.state == "completed"}
     out: dict[int, dict[str, Any]] = {}
     if cap:
@@ -64,7 +86,11 @@ def _exclusions(cap: int | None, tried: list[TrialAttempt], rows: list[tuple[int
                 failed[a.schedule_index] = failed.get(a.schedule_index, 0) + 1
         for i, n in failed.items():
             if n >= cap and i not in completed:
-                out[i] = {"by": "attempt limit", "reason": f"{n} attempts did not complete (the study's limit: {cap})", "at": None}
+                out[i] = {
+                    "by": "attempt limit",
+                    "reason": f"{n} attempts did not complete (the study's limit: {cap})",
+                    "at": None,
+                }
     for index, actor, reason, at in rows:
         if index not in completed:
             out[index] = {"by": actor, "reason": reason, "at": at.isoformat() if at else None}
@@ -115,7 +141,10 @@ def load(db: DBSession, session: Session | int) -> Loaded:
     else:
         s = session
         found = db.execute(
-            select(Participant, Study, Schedule).join(Study, Study.id == Participant.study_id).join(Schedule, Schedule.participant_id == Participant.id).where(Participant.id == s.participant_id)
+            select(Participant, Study, Schedule)
+            .join(Study, Study.id == Participant.study_id)
+            .join(Schedule, Schedule.participant_id == Participant.id)
+            .where(Participant.id == s.participant_id)
         ).first()
         assert found is not None
         lead, study, schedule = found
@@ -131,14 +160,30 @@ def load(db: DBSession, session: Session | int) -> Loaded:
         )
         loaded.members = [(code, consent is not None, demo is not None) for code, consent, demo in db.execute(q)]
         return loaded
-    loaded.tried = list(db.scalars(select(TrialAttempt).where(TrialAttempt.session_id == s.id).order_by(TrialAttempt.id)))
+    loaded.tried = list(
+        db.scalars(select(TrialAttempt).where(TrialAttempt.session_id == s.id).order_by(TrialAttempt.id))
+    )
     excluded = select(
-        TrialExclusion.schedule_index.label("item"), TrialExclusion.actor.label("actor"), TrialExclusion.reason.label("reason"), TrialExclusion.at.label("at"), literal("exclusion").label("kind")
+        TrialExclusion.schedule_index.label("item"),
+        TrialExclusion.actor.label("actor"),
+        TrialExclusion.reason.label("reason"),
+        TrialExclusion.at.label("at"),
+        literal("exclusion").label("kind"),
     ).where(TrialExclusion.session_id == s.id)
-    surveyed = select(SurveyResponse.survey_index, cast(null(), String), cast(null(), String), cast(null(), DateTime(timezone=True)), literal("survey")).where(SurveyResponse.session_id == s.id)
+    surveyed = select(
+        SurveyResponse.survey_index,
+        cast(null(), String),
+        cast(null(), String),
+        cast(null(), DateTime(timezone=True)),
+        literal("survey"),
+    ).where(SurveyResponse.session_id == s.id)
     rows = db.execute(union_all(excluded, surveyed)).all()
     loaded.surveys = {int(r.item) for r in rows if r.kind == "survey"}
-    loaded.excluded = _exclusions(study.definition.get("max_attempts_per_trial"), loaded.tried, [(int(r.item), r.actor, r.reason, r.at) for r in rows if r.kind == "exclusion"])
+    loaded.excluded = _exclusions(
+        study.definition.get("max_attempts_per_trial"),
+        loaded.tried,
+        [(int(r.item), r.actor, r.reason, r.at) for r in rows if r.kind == "exclusion"],
+    )
     return loaded
 
 
@@ -178,11 +223,24 @@ def advance(db: DBSession, session: Session, requested: str, actor: str, note: s
         raise Conflict(str(exc), current=exc.current, requested=exc.requested, allowed=list(exc.allowed)) from None
     missing = _missing(db, session)
     if missing:
-        raise Conflict(f"the session cannot go from {session.state!r} to {requested!r}: {missing}; allowed next: none until then", current=session.state, requested=requested, allowed=[])
+        raise Conflict(
+            f"the session cannot go from {session.state!r} to {requested!r}: {missing}; allowed next: none until then",
+            current=session.state,
+            requested=requested,
+            allowed=[],
+        )
     before = session.state
     session.state = requested
     db.flush()
-    audit.record(db, actor, "session.transition", "session", session.id, {"state": before}, {"state": requested, **({"note": note} if note else {})})
+    audit.record(
+        db,
+        actor,
+        "session.transition",
+        "session",
+        session.id,
+        {"state": before},
+        {"state": requested, **({"note": note} if note else {})},
+    )
     return session
 
 
@@ -208,7 +266,17 @@ def view(db: DBSession, session: Session | int, *, blinded: bool = False) -> dic
         tried = by_index.get(t["index"], [])
         entry = {k: v for k, v in t.items() if not (blinded and k == "controller")}
         entry["attempts"] = [attempt_view(a, blinded=blinded) for a in tried]
-        entry["status"] = "completed" if any(a.state == "completed" for a in tried) else ("running" if any(a.state == "running" for a in tried) else "excluded" if t["index"] in excluded else "to do")
+        entry["status"] = (
+            "completed"
+            if any(a.state == "completed" for a in tried)
+            else (
+                "running"
+                if any(a.state == "running" for a in tried)
+                else "excluded"
+                if t["index"] in excluded
+                else "to do"
+            )
+        )
         entry["excluded"] = excluded.get(t["index"]) if entry["status"] == "excluded" else None
         trials.append(entry)
     nxt = next_session_state(s.state, seq)
@@ -226,8 +294,14 @@ def view(db: DBSession, session: Session | int, *, blinded: bool = False) -> dic
         "waiting_for": missing,
         "block": block,
         # In a block, its partner; in the survey after it, the partner the survey is about.
-        "label": _block_label(schedule, block) if block else _block_label(schedule, int(s.state[-1])) if s.state.startswith("survey_") else None,
-        "schedule": {k: v for k, v in schedule.items() if k != "trials" and not (blinded and k in ("controller_order",))},
+        "label": _block_label(schedule, block)
+        if block
+        else _block_label(schedule, int(s.state[-1]))
+        if s.state.startswith("survey_")
+        else None,
+        "schedule": {
+            k: v for k, v in schedule.items() if k != "trials" and not (blinded and k in ("controller_order",))
+        },
         "trials": trials,
         "practice": [attempt_view(a, blinded=blinded) for a in loaded.tried if a.schedule_index < 0],
         "running": attempt_view(running, blinded=blinded) if running is not None else None,
@@ -270,15 +344,36 @@ def attempt_view(a: TrialAttempt, *, blinded: bool = False) -> dict[str, Any]:
 
 def add_note(db: DBSession, session: Session, text: str, actor: str) -> dict[str, Any]:
     """An experimenter's note on the session, kept in the append-only log (who, when, during what)."""
-    running = db.scalar(select(TrialAttempt).where(TrialAttempt.session_id == session.id, TrialAttempt.state == "running"))
-    entry = audit.record(db, actor, "session.note", "session", session.id, None, {"text": text, "state": session.state, "trial_key": running.trial_key if running else None})
+    running = db.scalar(
+        select(TrialAttempt).where(TrialAttempt.session_id == session.id, TrialAttempt.state == "running")
+    )
+    entry = audit.record(
+        db,
+        actor,
+        "session.note",
+        "session",
+        session.id,
+        None,
+        {"text": text, "state": session.state, "trial_key": running.trial_key if running else None},
+    )
     return note_view(entry)
 
 
 def notes(db: DBSession, session: Session) -> list[dict[str, Any]]:
-    return [note_view(e) for e in audit.entries(db, entity="session", entity_id=session.id, limit=5000) if e.action == "session.note"]
+    return [
+        note_view(e)
+        for e in audit.entries(db, entity="session", entity_id=session.id, limit=5000)
+        if e.action == "session.note"
+    ]
 
 
 def note_view(entry: AuditEntry) -> dict[str, Any]:
     after = entry.after or {}
-    return {"id": entry.id, "at": entry.at.isoformat(), "by": entry.actor, "text": after.get("text"), "state": after.get("state"), "trial_key": after.get("trial_key")}
+    return {
+        "id": entry.id,
+        "at": entry.at.isoformat(),
+        "by": entry.actor,
+        "text": after.get("text"),
+        "state": after.get("state"),
+        "trial_key": after.get("trial_key"),
+    }

@@ -44,7 +44,9 @@ def sync(db: Session, extra_dir: Path | None = None) -> list[str]:
         elif row.definition != data:
             enrolled = db.scalar(select(func.count()).select_from(Participant).where(Participant.study_id == row.id))
             if enrolled:
-                log.warning("study %s: its definition changed after %d enrolments; the stored definition stands", key, enrolled)
+                log.warning(
+                    "study %s: its definition changed after %d enrolments; the stored definition stands", key, enrolled
+                )
             else:
                 before = {"definition": row.definition}
                 row.name, row.kind, row.seed, row.definition = study.name, study.kind, study.seed, data
@@ -67,5 +69,15 @@ def definition(row: Study) -> HRIStudy | HHIStudy:
 
 def summary(db: Session, row: Study) -> dict[str, Any]:
     study = definition(row)
-    enrolled = db.scalar(select(func.count(func.distinct(Participant.enrolment_index))).where(Participant.study_id == row.id)) or 0
-    return {"key": row.key, "name": row.name, "kind": row.kind, "seed": row.seed, "enrolled": enrolled, "definition": study.model_dump(mode="json")}
+    enrolled = (
+        db.scalar(select(func.count(func.distinct(Participant.enrolment_index))).where(Participant.study_id == row.id))
+        or 0
+    )
+    return {
+        "key": row.key,
+        "name": row.name,
+        "kind": row.kind,
+        "seed": row.seed,
+        "enrolled": enrolled,
+        "definition": study.model_dump(mode="json"),
+    }

@@ -32,7 +32,9 @@ def pending(db: DBSession, session: Session) -> int | None:
     if not session.state.startswith("survey_"):
         return None
     index = int(session.state[-1])
-    done = db.scalar(select(SurveyResponse).where(SurveyResponse.session_id == session.id, SurveyResponse.survey_index == index))
+    done = db.scalar(
+        select(SurveyResponse).where(SurveyResponse.session_id == session.id, SurveyResponse.survey_index == index)
+    )
     return None if done else index
 
 
@@ -52,9 +54,15 @@ def _label(db: DBSession, session: Session, index: int) -> str | None:
     return trials[0].get("label") if trials else None
 
 
-def submit(db: DBSession, session: Session, survey_index: int, answers: dict[str, Any], actor: str) -> tuple[SurveyResponse, bool]:
+def submit(
+    db: DBSession, session: Session, survey_index: int, answers: dict[str, Any], actor: str
+) -> tuple[SurveyResponse, bool]:
     """Store a response; returns it and whether it is new."""
-    existing = db.scalar(select(SurveyResponse).where(SurveyResponse.session_id == session.id, SurveyResponse.survey_index == survey_index))
+    existing = db.scalar(
+        select(SurveyResponse).where(
+            SurveyResponse.session_id == session.id, SurveyResponse.survey_index == survey_index
+        )
+    )
     instrument = instrument_for(db, session)
     try:
         clean = instrument.validate_answers(answers)
@@ -78,7 +86,15 @@ def submit(db: DBSession, session: Session, survey_index: int, answers: dict[str
     )
     db.add(row)
     db.flush()
-    audit.record(db, actor, "survey.submit", "survey", row.id, None, {"session_id": session.id, "survey_index": survey_index, "instrument": instrument.key})
+    audit.record(
+        db,
+        actor,
+        "survey.submit",
+        "survey",
+        row.id,
+        None,
+        {"session_id": session.id, "survey_index": survey_index, "instrument": instrument.key},
+    )
     sess.advance_if_ready(db, session, actor)
     return row, True
 

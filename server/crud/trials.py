@@ -103,11 +103,17 @@ class TrialService:
     ) -> dict[str, Any]:
         latch = self.estop_state()
         if latch["latched"]:
-            raise Conflict(f"E-STOP is latched (at {latch['at']} by {latch['by']}: {latch['reason']}); an operator must reset it, with a reason, before a trial starts", estop=latch)
+            raise Conflict(
+                f"E-STOP is latched (at {latch['at']} by {latch['by']}: {latch['reason']}); an operator must reset it, "
+                "with a reason, before a trial starts",
+                estop=latch,
+            )
         if not self._start_lock.acquire(timeout=START_WAIT_S):  # one trial at a time: a concurrent start fails fast
             raise Conflict("another trial start is in progress")
         try:
-            attempt_id, request = self._create(session_id, actor, schedule_index, task, direction, leader, participant_model)
+            attempt_id, request = self._create(
+                session_id, actor, schedule_index, task, direction, leader, participant_model
+            )
             try:
                 path = self.runner.run_trial(request)
             except RunnerError as exc:
@@ -126,37 +132,78 @@ class TrialService:
             self._start_lock.release()
 
     def _create(
-        self, session_id: int, actor: str, schedule_index: int | None, task: str | None, direction: str | None, leader: str, participant_model: dict[str, Any] | None
+        self,
+        session_id: int,
+        actor: str,
+        schedule_index: int | None,
+        task: str | None,
+        direction: str | None,
+        leader: str,
+        participant_model: dict[str, Any] | None,
     ) -> tuple[int, TrialRequest]:
         with self.database.session() as db:
             session = sess.get(db, session_id, lock=True)
-            running = db.scalar(select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.site == self.site))
+            running = db.scalar(
+                select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.site == self.site)
+            )
             if running is not None:
                 raise Conflict(f"trial {running.trial_key} is running; stop it first", running=running.id)
-            elsewhere = db.scalar(select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.session_id == session.id))
+            elsewhere = db.scalar(
+                select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.session_id == session.id)
+            )
             if elsewhere is not None:
-                raise Conflict(f"this session's trial {elsewhere.trial_key} is running at site {elsewhere.site!r}", running=elsewhere.id, site=elsewhere.site)
+                raise Conflict(
+                    f"this session's trial {elsewhere.trial_key} is running at site {elsewhere.site!r}",
+                    running=elsewhere.id,
+                    site=elsewhere.site,
+                )
             study = sess.study_of(db, session)
             lead = db.get(Participant, session.participant_id)
             assert lead is not None
             schedule = parts.schedule_of(db, session)
             spec = self._choose(db, session, study, schedule, schedule_index, task, direction)
             index = int(spec["index"])
-            attempt = (db.scalar(select(func.max(TrialAttempt.attempt)).where(TrialAttempt.session_id == session.id, TrialAttempt.schedule_index == index)) or 0) + 1
+            attempt = (
+                db.scalar(
+                    select(func.max(TrialAttempt.attempt)).where(
+                        TrialAttempt.session_id == session.id, TrialAttempt.schedule_index == index
+                    )
+                )
+                or 0
+            ) + 1
             slot = f"t{index:02d}" if index >= 0 else f"practice{-index}"
             key = f"{study.key}-{lead.code}-{slot}-a{attempt}"
             spec = {**spec, "leader": leader}
-            params = _parameters(study.definition, spec.get("label")) if spec.get("follower", "robot") == "robot" else {}
+            params = (
+                _parameters(study.definition, spec.get("label")) if spec.get("follower", "robot") == "robot" else {}
+            )
             if params:
                 spec["controller_params"] = params  # in the attempt's record and audit, beside the controller
-            row = TrialAttempt(site=self.site, session_id=session.id, schedule_index=index, attempt=attempt, trial_key=key, spec=spec, state="running", started_at=datetime.now(UTC))
+            row = TrialAttempt(
+                site=self.site,
+                session_id=session.id,
+                schedule_index=index,
+                attempt=attempt,
+                trial_key=key,
+                spec=spec,
+                state="running",
+                started_at=datetime.now(UTC),
+            )
             try:
                 with db.begin_nested():
                     db.add(row)
                     db.flush()
             except IntegrityError:
                 raise Conflict("another trial is running or was started at the same moment") from None
-            audit.record(db, actor, "trial.start", "trial", row.id, None, {"trial_key": key, "session_id": session.id, "schedule_index": index, "attempt": attempt, "spec": spec})
+            audit.record(
+                db,
+                actor,
+                "trial.start",
+                "trial",
+                row.id,
+                None,
+                {"trial_key": key, "session_id": session.id, "schedule_index": index, "attempt": attempt, "spec": spec},
+            )
             request = TrialRequest(
                 trial_key=key,
                 controller=spec["controller"],
@@ -167,14 +214,30 @@ class TrialService:
                 leader=leader,
                 participant_model=participant_model,
                 instructions=_reading(study.definition, spec.get("label")) if leader == "simulated" else None,
-                metadata={"study": study.key, "participant": lead.code, "label": spec.get("label"), "schedule_index": index, "attempt": attempt, "attempt_id": row.id},
+                metadata={
+                    "study": study.key,
+                    "participant": lead.code,
+                    "label": spec.get("label"),
+                    "schedule_index": index,
+                    "attempt": attempt,
+                    "attempt_id": row.id,
+                },
                 follower=spec.get("follower", "robot"),
                 sighted=bool(spec.get("sighted", False)),
                 controller_params=params,
             )
             return row.id, request
 
-    def _choose(self, db: Any, session: Session, study: Study, schedule: dict[str, Any], schedule_index: int | None, task: str | None, direction: str | None) -> dict[str, Any]:
+    def _choose(
+        self,
+        db: Any,
+        session: Session,
+        study: Study,
+        schedule: dict[str, Any],
+        schedule_index: int | None,
+        task: str | None,
+        direction: str | None,
+    ) -> dict[str, Any]:
         state = session.state
         if state.startswith("competency_"):
             n = int(state[-1])
@@ -186,7 +249,17 @@ class TrialService:
             if d not in PRACTICE_DIRECTIONS[kind]:
                 raise Conflict(f"direction {d!r} is not a direction of {kind} ({', '.join(PRACTICE_DIRECTIONS[kind])})")
             controllers = study.definition["controllers"]
-            return {"index": -n, "practice": True, "block": 0, "label": label, "controller": controllers[label], "task": kind, "direction": d, "timeout_s": 40.0, "analysed": False}
+            return {
+                "index": -n,
+                "practice": True,
+                "block": 0,
+                "label": label,
+                "controller": controllers[label],
+                "task": kind,
+                "direction": d,
+                "timeout_s": 40.0,
+                "analysed": False,
+            }
         block = block_of_state(state)
         if block is None:
             raise Conflict(f"trials run in a block or in competency training; the session is in {state!r}", state=state)
@@ -198,12 +271,18 @@ class TrialService:
         else:
             chosen = [t for t in remaining if t["index"] == schedule_index]
             if not chosen:
-                raise Conflict(f"trial {schedule_index} is not a trial still to run in block {block}; to run: {', '.join(str(t['index']) for t in remaining)}")
+                raise Conflict(
+                    f"trial {schedule_index} is not a trial still to run in block {block}; to run: "
+                    f"{', '.join(str(t['index']) for t in remaining)}"
+                )
         spec = dict(chosen[0])
         if study.kind == "hhi":
             # A dyad's run: the lab simulates the planar tasks with two simulated people.
             if not spec.get("simulated_as"):
-                raise Conflict(f"run {spec['index']} ({spec['task']}) is not a task the lab simulates; record it on hardware", index=spec["index"])
+                raise Conflict(
+                    f"run {spec['index']} ({spec['task']}) is not a task the lab simulates; record it on hardware",
+                    index=spec["index"],
+                )
             spec.update(controller="human", follower="human", sighted=not spec.get("blind", True), timeout_s=40.0)
         return spec
 
@@ -222,7 +301,15 @@ class TrialService:
                 raise Conflict(f"trial {a.trial_key} is {a.state}, not running", state=a.state)
             self._own(a)
             key = a.trial_key
-            audit.record(db, actor, "trial.complete_requested" if completed else "trial.stop_requested", "trial", a.id, {"state": "running"}, {"reason": reason})
+            audit.record(
+                db,
+                actor,
+                "trial.complete_requested" if completed else "trial.stop_requested",
+                "trial",
+                a.id,
+                {"state": "running"},
+                {"reason": reason},
+            )
         if not self.runner.stop_trial(key, reason, completed=completed):
             # The control process does not run it (it crashed or restarted): end it here.
             self._end(attempt_id, "aborted", f"stopped ({reason}); the control process was not running it", actor=actor)
@@ -234,7 +321,9 @@ class TrialService:
     def _own(self, a: TrialAttempt) -> None:
         """A running trial is stopped by the site whose robot runs it."""
         if a.site != self.site:
-            raise Conflict(f"trial {a.trial_key} runs at site {a.site!r}; stop it there (this is site {self.site!r})", site=a.site)
+            raise Conflict(
+                f"trial {a.trial_key} runs at site {a.site!r}; stop it there (this is site {self.site!r})", site=a.site
+            )
 
     def estop(self, actor: str, reason: str) -> dict[str, Any]:
         """Stop the robot, latch and audit (:meth:`send_estop`, then :meth:`record_estop`)."""
@@ -283,7 +372,13 @@ class TrialService:
             with self.database.session() as db:
                 audit.record(db, actor, "control.estop", "control", None, None, after)
             audited = "written"
-        return {"sent": error is None, "error": error, "estop": self.estop_state(), "journal": journal, "audit": audited}
+        return {
+            "sent": error is None,
+            "error": error,
+            "estop": self.estop_state(),
+            "journal": journal,
+            "audit": audited,
+        }
 
     def note_estop(self, entry: dict[str, Any], error: str | None, via: str, *, written: bool) -> None:
         """A press the E-STOP listener process answered (server/estop_process.py): it told the
@@ -296,7 +391,12 @@ class TrialService:
         after: dict[str, Any] = {"reason": reason, "error": error, "site": self.site, "via": via}
         if written:
             after["journal_id"] = entry.get("id")
-        self._latch = {"latched": True, "at": entry.get("at") or datetime.now(UTC).isoformat(), "by": actor, "reason": reason}
+        self._latch = {
+            "latched": True,
+            "at": entry.get("at") or datetime.now(UTC).isoformat(),
+            "by": actor,
+            "reason": reason,
+        }
         if self.audits is not None:
             self.audits.put({"actor": actor, "action": "control.estop", "after": after})
         else:
@@ -322,7 +422,13 @@ class TrialService:
         if not self.estop_state()["latched"]:
             self.record_estop(actor, reason, None)
         elif self.audits is not None:
-            self.audits.put({"actor": actor, "action": "control.estop", "after": {"reason": reason, "error": None, "site": self.site, "via": "control process"}})
+            self.audits.put(
+                {
+                    "actor": actor,
+                    "action": "control.estop",
+                    "after": {"reason": reason, "error": None, "site": self.site, "via": "control process"},
+                }
+            )
 
     def reconcile_journal(self) -> int:
         """At start-up: audit every journal entry that has no audit row yet (a press answered
@@ -333,12 +439,23 @@ class TrialService:
         if not entries:
             return 0
         with self.database.session() as db:
-            rows = db.scalars(select(AuditEntry).where(AuditEntry.action.in_(("control.estop", "control.estop_reset"))).execution_options(yield_per=200))
+            rows = db.scalars(
+                select(AuditEntry)
+                .where(AuditEntry.action.in_(("control.estop", "control.estop_reset")))
+                .execution_options(yield_per=200)
+            )
             known = {(r.after or {}).get("journal_id") for r in rows}
         missing = [e for e in entries if e["id"] not in known]
         for e in missing:
             action = "control.estop" if e["action"] == "estop" else "control.estop_reset"
-            after = {"reason": e.get("reason"), "error": e.get("error"), "site": self.site, "journal_id": e["id"], "at": e.get("at"), "recovered": True}
+            after = {
+                "reason": e.get("reason"),
+                "error": e.get("error"),
+                "site": self.site,
+                "journal_id": e["id"],
+                "at": e.get("at"),
+                "recovered": True,
+            }
             self.audits.put({"actor": e.get("by") or "unknown", "action": action, "after": after})
         return len(missing)
 
@@ -353,13 +470,23 @@ class TrialService:
                 self._latch = latch
                 return dict(latch)
         with self.database.session() as db:
-            rows = db.scalars(select(AuditEntry).where(AuditEntry.action.in_(("control.estop", "control.estop_reset"))).order_by(AuditEntry.id.desc()).execution_options(yield_per=200))
+            rows = db.scalars(
+                select(AuditEntry)
+                .where(AuditEntry.action.in_(("control.estop", "control.estop_reset")))
+                .order_by(AuditEntry.id.desc())
+                .execution_options(yield_per=200)
+            )
             row = next((r for r in rows if (r.after or {}).get("site", "main") == self.site), None)
             if row is None:
                 self._latch = {"latched": False, "at": None, "by": None, "reason": None}
             else:
                 at = row.at.isoformat() if row.at is not None else None
-                self._latch = {"latched": row.action == "control.estop", "at": at, "by": row.actor, "reason": (row.after or {}).get("reason")}
+                self._latch = {
+                    "latched": row.action == "control.estop",
+                    "at": at,
+                    "by": row.actor,
+                    "reason": (row.after or {}).get("reason"),
+                }
         return dict(self._latch)
 
     def estop_state(self) -> dict[str, Any]:
@@ -373,12 +500,23 @@ class TrialService:
             raise Conflict("no E-STOP is latched")
         if self.audits is not None and not self.audits.flush(RESET_AUDIT_WAIT_S):
             # The presses' rows go first: the log keeps the order things happened in.
-            raise Unavailable(f"the E-STOP's audit rows still wait for the database ({self.audits.pending}); retry the reset when it is free")
+            raise Unavailable(
+                f"the E-STOP's audit rows still wait for the database ({self.audits.pending}); retry the reset when it "
+                "is free"
+            )
         # Audited first (a reset the database cannot record is refused), then the journal: a
         # reset that did not reach the disk leaves the latch for the next start (the safe side).
         journal_id = uuid.uuid4().hex
         with self.database.session() as db:
-            audit.record(db, actor, "control.estop_reset", "control", None, None, {"reason": reason, "site": self.site, **({"journal_id": journal_id} if self.journal else {})})
+            audit.record(
+                db,
+                actor,
+                "control.estop_reset",
+                "control",
+                None,
+                None,
+                {"reason": reason, "site": self.site, **({"journal_id": journal_id} if self.journal else {})},
+            )
         at = datetime.now(UTC).isoformat()
         if self.journal is not None:
             at = self.journal.append("reset", actor, reason, id=journal_id)["at"]
@@ -388,7 +526,9 @@ class TrialService:
         try:
             self.runner.release_estop(released)  # the presses the control worker latched on its own line
         except Exception as exc:  # no worker (a fresh one holds none), or it is gone: nothing is held there
-            log.warning("the E-STOP reset could not be sent to the control process (%s); a fresh one holds no press", exc)
+            log.warning(
+                "the E-STOP reset could not be sent to the control process (%s); a fresh one holds no press", exc
+            )
         return self.estop_state()
 
     def invalidate(self, attempt_id: int, actor: str, reason: str) -> dict[str, Any]:
@@ -403,13 +543,21 @@ class TrialService:
             if a.state == "running":
                 self._own(a)
             session = sess.get(db, a.session_id)
-            if a.state == "completed" and a.schedule_index >= 0 and block_of_state(session.state) != a.spec.get("block"):
-                raise Conflict(f"trial {a.trial_key} belongs to block {a.spec.get('block')}, which the session has left")
+            if (
+                a.state == "completed"
+                and a.schedule_index >= 0
+                and block_of_state(session.state) != a.spec.get("block")
+            ):
+                raise Conflict(
+                    f"trial {a.trial_key} belongs to block {a.spec.get('block')}, which the session has left"
+                )
             before = a.state
             a.state, a.outcome, a.reason = "invalid", a.outcome or "invalid", fit(reason)
             a.ended_at = a.ended_at or datetime.now(UTC)
             key, was_running = a.trial_key, before == "running"
-            audit.record(db, actor, "trial.invalidate", "trial", a.id, {"state": before}, {"state": "invalid", "reason": reason})
+            audit.record(
+                db, actor, "trial.invalidate", "trial", a.id, {"state": before}, {"state": "invalid", "reason": reason}
+            )
             view = sess.attempt_view(a)
         if was_running:
             self.runner.stop_trial(key, f"invalidated: {reason}")
@@ -423,24 +571,38 @@ class TrialService:
             session = sess.get(db, session_id, lock=True)
             block = block_of_state(session.state)
             if block is None:
-                raise Conflict(f"trials are excluded during a block; the session is in {session.state!r}", state=session.state)
+                raise Conflict(
+                    f"trials are excluded during a block; the session is in {session.state!r}", state=session.state
+                )
             trial = next((t for t in parts.schedule_of(db, session)["trials"] if t["index"] == schedule_index), None)
             if trial is None:
                 raise NotFound(f"session {session_id} has no scheduled trial {schedule_index}")
             if trial.get("block", 1) != block:
-                raise Conflict(f"trial {schedule_index} belongs to block {trial.get('block', 1)}, not the current block {block}")
+                raise Conflict(
+                    f"trial {schedule_index} belongs to block {trial.get('block', 1)}, not the current block {block}"
+                )
             tried = [a for a in sess.attempts(db, session) if a.schedule_index == schedule_index]
             if any(a.state == "running" for a in tried):
                 raise Conflict(f"trial {schedule_index} is running; stop it first")
             if any(a.state == "completed" for a in tried):
-                raise Conflict(f"trial {schedule_index} is completed; mark its attempt invalid first if it is to be left out")
+                raise Conflict(
+                    f"trial {schedule_index} is completed; mark its attempt invalid first if it is to be left out"
+                )
             if schedule_index in sess.exclusions(db, session):
                 raise Conflict(f"trial {schedule_index} is already excluded")
             row = TrialExclusion(session_id=session.id, schedule_index=schedule_index, reason=fit(reason), actor=actor)
             db.add(row)
             db.flush()
             after = {"schedule_index": schedule_index, "status": "excluded", "reason": reason, "attempts": len(tried)}
-            audit.record(db, actor, "trial.exclude", "session", session.id, {"schedule_index": schedule_index, "status": "to do"}, after)
+            audit.record(
+                db,
+                actor,
+                "trial.exclude",
+                "session",
+                session.id,
+                {"schedule_index": schedule_index, "status": "to do"},
+                after,
+            )
             return sess.view(db, session)
 
     # -- end --------------------------------------------------------------------------------------
@@ -454,7 +616,12 @@ class TrialService:
         try:
             self._store_end(outcome)
         except Exception as exc:
-            log.error("storing the end of trial %s failed (%s); kept, and retried every %.0f s", outcome.trial_key, exc, END_RETRY_S)
+            log.error(
+                "storing the end of trial %s failed (%s); kept, and retried every %.0f s",
+                outcome.trial_key,
+                exc,
+                END_RETRY_S,
+            )
             with self._pending_lock:
                 self._pending[outcome.trial_key] = (outcome, str(exc))
                 if self._retrier is None or not self._retrier.is_alive():
@@ -496,7 +663,9 @@ class TrialService:
                 t_metrics = time.thread_time()
                 computed = paper_metrics(outcome.path)
                 result = dict(outcome.result)
-                if isinstance(result.get("cpu_s"), dict):  # where the trial's CPU went; the server adds its metrics' share
+                if isinstance(
+                    result.get("cpu_s"), dict
+                ):  # where the trial's CPU went; the server adds its metrics' share
                     result["cpu_s"] = {**result["cpu_s"], "metrics": time.thread_time() - t_metrics}
                 a.metrics = {**result, "samples": outcome.samples, **computed}
             if a.metrics and outcome.outcome != "completed":
@@ -507,7 +676,20 @@ class TrialService:
                 a.state, a.outcome = state, outcome.outcome
                 a.reason = fit(outcome.reason if state == "completed" else f"{outcome.outcome}: {outcome.reason}")
                 a.ended_at = datetime.now(UTC)
-                audit.record(db, "control", "trial.end", "trial", a.id, {"state": before}, {"state": state, "outcome": outcome.outcome, "reason": outcome.reason, "checksum": outcome.checksum})
+                audit.record(
+                    db,
+                    "control",
+                    "trial.end",
+                    "trial",
+                    a.id,
+                    {"state": before},
+                    {
+                        "state": state,
+                        "outcome": outcome.outcome,
+                        "reason": outcome.reason,
+                        "checksum": outcome.checksum,
+                    },
+                )
 
     def _end(self, attempt_id: int, state: str, reason: str, *, actor: str) -> None:
         with self.database.session() as db:
@@ -515,20 +697,32 @@ class TrialService:
             if a is None or a.state != "running":
                 return
             a.state, a.outcome, a.reason, a.ended_at = state, state, fit(reason), datetime.now(UTC)
-            audit.record(db, actor, "trial.end", "trial", a.id, {"state": "running"}, {"state": state, "reason": reason})
+            audit.record(
+                db, actor, "trial.end", "trial", a.id, {"state": "running"}, {"state": state, "reason": reason}
+            )
 
     def recover(self) -> int:
         """After a restart: every attempt of this site still 'running' died with the old server;
         abort it (another site's running trial is that site's)."""
         with self.database.session() as db:
-            stale = list(db.scalars(select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.site == self.site)))
+            stale = list(
+                db.scalars(select(TrialAttempt).where(TrialAttempt.state == "running", TrialAttempt.site == self.site))
+            )
             for a in stale:
                 a.state, a.outcome, a.ended_at = "aborted", "aborted", datetime.now(UTC)
                 a.reason = "the server stopped while the trial was running"
                 a.checksum = a.checksum or _checksum_of(a.trial_file)
                 if a.trial_file and not a.metrics:  # what the partial file holds, as a crashed worker's trial gets
                     a.metrics = _not_completed(paper_metrics(a.trial_file), "aborted")
-                audit.record(db, "system", "trial.recover", "trial", a.id, {"state": "running"}, {"state": "aborted", "reason": a.reason})
+                audit.record(
+                    db,
+                    "system",
+                    "trial.recover",
+                    "trial",
+                    a.id,
+                    {"state": "running"},
+                    {"state": "aborted", "reason": a.reason},
+                )
             return len(stale)
 
 

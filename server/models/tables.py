@@ -51,7 +51,9 @@ class Participant(Base):
     member: Mapped[int] = mapped_column(Integer, default=0)  # 0 alone; 1 or 2 in a dyad
     dyad_id: Mapped[int | None] = mapped_column(ForeignKey("dyads.id"), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
-    link_version: Mapped[int] = mapped_column(Integer, default=0, server_default="0")  # a revoked link names an older one
+    link_version: Mapped[int] = mapped_column(
+        Integer, default=0, server_default="0"
+    )  # a revoked link names an older one
     study: Mapped[Study] = relationship(back_populates="participants")
 
 
@@ -105,7 +107,13 @@ class TrialAttempt(Base):
     __tablename__ = "trial_attempts"
     __table_args__ = (
         UniqueConstraint("session_id", "schedule_index", "attempt"),
-        Index("one_running_trial_per_site", "site", unique=True, sqlite_where=text("state = 'running'"), postgresql_where=text("state = 'running'")),
+        Index(
+            "one_running_trial_per_site",
+            "site",
+            unique=True,
+            sqlite_where=text("state = 'running'"),
+            postgresql_where=text("state = 'running'"),
+        ),
     )
     id: Mapped[int] = mapped_column(primary_key=True)
     site: Mapped[str] = mapped_column(String(32), default="main", server_default="main")

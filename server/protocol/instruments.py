@@ -99,7 +99,10 @@ class Instrument(_Strict):
             "kind": self.kind,
             "points": self.points,
             "anchors": list(self.anchors),
-            "items": [{k: v for k, v in i.model_dump(include={"id", "text", "left", "right"}).items() if v is not None} for i in self.items],
+            "items": [
+                {k: v for k, v in i.model_dump(include={"id", "text", "left", "right"}).items() if v is not None}
+                for i in self.items
+            ],
         }
 
 
@@ -107,7 +110,11 @@ def parse_instrument(data: dict[str, Any], name: str = "instrument") -> Instrume
     try:
         return Instrument.model_validate(data)
     except ValidationError as exc:
-        parts = [f"{'.'.join(str(p) for p in e.get('loc', ())) or 'instrument'}: {e.get('msg', '').removeprefix('Value error, ')}" for e in exc.errors()]
+        parts = [
+            f"{'.'.join(str(p) for p in e.get('loc', ())) or 'instrument'}: "
+            f"{e.get('msg', '').removeprefix('Value error, ')}"
+            for e in exc.errors()
+        ]
         raise ConfigError(f"instrument {name}: " + "; ".join(parts)) from None
 
 

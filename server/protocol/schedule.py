@@ -84,7 +84,15 @@ def hhi_schedule(study: HHIStudy, index: int) -> dict[str, Any]:
             if task.simulated_as is not None:
                 options = PLANAR_DIRECTIONS[task.simulated_as]
                 direction = options[int(rng.integers(len(options)))]
-            runs.append({"task_number": task.number, "task": task.name, "simulated_as": task.simulated_as, "direction": direction, "blind": blind})
+            runs.append(
+                {
+                    "task_number": task.number,
+                    "task": task.name,
+                    "simulated_as": task.simulated_as,
+                    "direction": direction,
+                    "blind": blind,
+                }
+            )
     order = rng.permutation(len(runs))
     trials = [dict(runs[int(i)], index=n) for n, i in enumerate(order)]
     return {"version": SCHEDULE_VERSION, "kind": "hhi", "enrolment_index": index, "leader": leader, "trials": trials}

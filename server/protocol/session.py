@@ -14,7 +14,18 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-SESSION_STATES = ("consent", "demographics", "competency_1", "competency_2", "block_1", "survey_1", "block_2", "survey_2", "debrief", "complete")
+SESSION_STATES = (
+    "consent",
+    "demographics",
+    "competency_1",
+    "competency_2",
+    "block_1",
+    "survey_1",
+    "block_2",
+    "survey_2",
+    "debrief",
+    "complete",
+)
 HHI_SESSION_STATES = ("consent", "demographics", "block_1", "survey_1", "debrief", "complete")
 STATES_BY_KIND = {"hri": SESSION_STATES, "hhi": HHI_SESSION_STATES}
 TRIAL_TRANSITIONS: dict[str, tuple[str, ...]] = {
@@ -44,14 +55,18 @@ def next_session_state(current: str, states: tuple[str, ...] = SESSION_STATES) -
     return states[i + 1] if i + 1 < len(states) else None
 
 
-def check_session_transition(current: str, requested: str, *, block_done: bool = True, states: tuple[str, ...] = SESSION_STATES) -> None:
+def check_session_transition(
+    current: str, requested: str, *, block_done: bool = True, states: tuple[str, ...] = SESSION_STATES
+) -> None:
     """Raise :class:`IllegalTransition` unless ``requested`` may follow ``current``.
 
     Args:
         block_done: whether every trial of the current block is completed (when leaving a block).
     """
     if requested not in states:
-        raise IllegalTransition("the session", current, requested, [s for s in [next_session_state(current, states)] if s], "unknown state")
+        raise IllegalTransition(
+            "the session", current, requested, [s for s in [next_session_state(current, states)] if s], "unknown state"
+        )
     nxt = next_session_state(current, states)
     if requested != nxt:
         raise IllegalTransition("the session", current, requested, [nxt] if nxt else [])

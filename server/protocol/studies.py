@@ -45,7 +45,10 @@ class TaskType(_Strict):
     @model_validator(mode="after")
     def _direction(self) -> TaskType:
         if self.first_direction not in PLANAR_DIRECTIONS[self.name]:
-            raise ValueError(f"first_direction {self.first_direction!r} is not a direction of {self.name} ({', '.join(PLANAR_DIRECTIONS[self.name])})")
+            raise ValueError(
+                f"first_direction {self.first_direction!r} is not a direction of {self.name} "
+                f"({', '.join(PLANAR_DIRECTIONS[self.name])})"
+            )
         return self
 
     @property
@@ -103,7 +106,11 @@ class OperatingInstructions(_Strict):
     def reading(self, which: str = "simulated") -> Reading:
         """The simulated participant's reading (``simulated`` or ``simulated_alternative``; the
         first where the second is not given)."""
-        raw = self.simulated_alternative if which == "simulated_alternative" and self.simulated_alternative is not None else self.simulated
+        raw = (
+            self.simulated_alternative
+            if which == "simulated_alternative" and self.simulated_alternative is not None
+            else self.simulated
+        )
         return Reading.from_dict(raw)
 
 
@@ -111,7 +118,12 @@ class OperatingInstructions(_Strict):
 # block goes on; none: repeated until it completes (an operator may still exclude it).
 MaxAttempts = Annotated[
     int | None,
-    Field(ge=1, le=100, description="after this many attempts that did not complete (aborted, timed out), a trial is excluded and the block goes on; none: repeat until it completes"),
+    Field(
+        ge=1,
+        le=100,
+        description="after this many attempts that did not complete (aborted, timed out), a trial is excluded and the "
+        "block goes on; none: repeat until it completes",
+    ),
 ]
 
 
@@ -127,10 +139,13 @@ class HRIStudy(_Strict):
     survey: Survey
     analysed_last_trials_per_task_type: Annotated[int, Field(ge=1)] = 2
     max_attempts_per_trial: MaxAttempts = None
-    instructions: dict[str, OperatingInstructions] = Field(default_factory=dict, description="blinded label -> its operating instructions")
+    instructions: dict[str, OperatingInstructions] = Field(
+        default_factory=dict, description="blinded label -> its operating instructions"
+    )
     parameters: dict[str, dict[str, float | int | str | bool]] = Field(
         default_factory=dict,
-        description="blinded label -> its controller's parameters over the paper's (e.g. EVIC's torque thresholds for this lab's object: tau_z_threshold_nm)",
+        description="blinded label -> its controller's parameters over the paper's (e.g. EVIC's torque thresholds for "
+        "this lab's object: tau_z_threshold_nm)",
     )
 
     @field_validator("controllers")
@@ -140,7 +155,9 @@ class HRIStudy(_Strict):
             raise ValueError(f"the study compares exactly two controllers, got {len(value)}")
         for label, name in value.items():
             if name not in KNOWN_CONTROLLERS:
-                raise ValueError(f"{label}: unknown controller {name!r}; expected one of: {', '.join(KNOWN_CONTROLLERS)}")
+                raise ValueError(
+                    f"{label}: unknown controller {name!r}; expected one of: {', '.join(KNOWN_CONTROLLERS)}"
+                )
             if not label.isalnum() or len(label) > 3:
                 raise ValueError(f"blinded label {label!r} must be a short alphanumeric code (like 'A')")
         if len(set(value.values())) != 2:
@@ -152,7 +169,10 @@ class HRIStudy(_Strict):
         for what, given in (("instructions", self.instructions), ("parameters", self.parameters)):
             unknown = sorted(set(given) - set(self.controllers))
             if unknown:
-                raise ValueError(f"{what}: {', '.join(unknown)} is not a blinded label of controllers ({', '.join(sorted(self.controllers))})")
+                raise ValueError(
+                    f"{what}: {', '.join(unknown)} is not a blinded label of controllers "
+                    f"({', '.join(sorted(self.controllers))})"
+                )
         for label, params in self.parameters.items():
             try:
                 controller_config(self.controllers[label], params)
@@ -163,7 +183,10 @@ class HRIStudy(_Strict):
             raise ValueError("task_types: each task type appears once")
         for t in self.task_types:
             if self.analysed_last_trials_per_task_type > 2 * t.trials_per_direction:
-                raise ValueError(f"analysed_last_trials_per_task_type={self.analysed_last_trials_per_task_type} exceeds the {2 * t.trials_per_direction} trials of {t.name}")
+                raise ValueError(
+                    f"analysed_last_trials_per_task_type={self.analysed_last_trials_per_task_type} exceeds the "
+                    f"{2 * t.trials_per_direction} trials of {t.name}"
+                )
         return self
 
     @property

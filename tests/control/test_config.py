@@ -7,7 +7,10 @@ from control.errors import ConfigError
 from control.labconfig_io import load_lab_config
 
 
-@pytest.mark.parametrize(("field", "value"), [("mass_kg", -1.0), ("mass_kg", 0.0), ("length_m", 0.0), ("width_m", -0.5), ("thickness_m", float("nan"))])
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("mass_kg", -1.0), ("mass_kg", 0.0), ("length_m", 0.0), ("width_m", -0.5), ("thickness_m", float("nan"))],
+)
 def test_non_positive_or_non_finite_board_values_are_rejected_by_name(field, value):
     with pytest.raises(ConfigError, match=rf"board\.{field}"):
         BoardConfig(**{field: value})

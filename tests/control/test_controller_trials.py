@@ -12,7 +12,13 @@ ANGLE_TOL_RAD = 0.07
 
 # One direction of each task in the suite; the other two are its slow runs.
 @pytest.mark.parametrize(
-    ("task", "direction"), [("translation", "left"), pytest.param("translation", "right", marks=pytest.mark.slow), pytest.param("rotation", "cw", marks=pytest.mark.slow), ("rotation", "ccw")]
+    ("task", "direction"),
+    [
+        ("translation", "left"),
+        pytest.param("translation", "right", marks=pytest.mark.slow),
+        pytest.param("rotation", "cw", marks=pytest.mark.slow),
+        ("rotation", "ccw"),
+    ],
 )
 def test_evic_reads_the_simulated_leaders_cue_in_every_direction(task, direction):
     """Algorithm 1 finds the leader's intent from its cues (the leader knows nothing of EVIC).
@@ -20,7 +26,10 @@ def test_evic_reads_the_simulated_leaders_cue_in_every_direction(task, direction
     that completes ends where the leader accepted it."""
     result = run_sim_trial(task, direction, seed=1, follower="robot", controller="evic", timeout_s=25.0)
     modes = [m for _, m in result.follower_modes]
-    wanted = {"translation": {"left": "left_translation", "right": "right_translation"}, "rotation": {"cw": "left_rotation", "ccw": "right_rotation"}}
+    wanted = {
+        "translation": {"left": "left_translation", "right": "right_translation"},
+        "rotation": {"cw": "left_rotation", "ccw": "right_rotation"},
+    }
     assert wanted[task][direction] in modes  # (a first misreading is possible, as the paper saw)
     if result.status == "completed":
         adjustments = result.extra["leader_experience"]["adjustments"]

@@ -122,7 +122,9 @@ def test_transport_theorem_against_a_hand_computed_case():
 
 
 def test_nnpc_commands_the_predicted_twist_saturated_per_dof():
-    nnpc = NNPCController(ControllerContext(), NNPCConfig(max_vx_mps=0.2, max_vy_mps=0.3, max_wz_radps=0.1, predictor="constant-velocity"))
+    nnpc = NNPCController(
+        ControllerContext(), NNPCConfig(max_vx_mps=0.2, max_vy_mps=0.3, max_wz_radps=0.1, predictor="constant-velocity")
+    )
     assert nnpc.predictor.name == "constant-velocity"
     est = _estimate()
     est.twist[:] = [0.5, -0.1, 0.0, 0.0, 0.0, 0.4]

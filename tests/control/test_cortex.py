@@ -24,7 +24,14 @@ PLACES = np.array(list(CORTEX_BOARD_MARKERS.values()))
 
 
 def rotation(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
-    cz, sz, cy, sy, cx, sx = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+    cz, sz, cy, sy, cx, sx = (
+        math.cos(yaw),
+        math.sin(yaw),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(roll),
+        math.sin(roll),
+    )
     rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
     ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
@@ -35,7 +42,9 @@ def test_a_frame_written_by_hand_reads_back_with_its_markers_unseen_ones_and_del
     # Written field by field from the protocol's description, independently of frame_packet.
     payload = struct.pack("<ii", 41, 2)
     payload += b"wand\0" + struct.pack("<i", 2) + struct.pack("<6f", 1.0, 2.0, 3.0, 9999999.0, 9999999.0, 9999999.0)
-    payload += struct.pack("<i", 1) + struct.pack("<7d", *range(7)) + struct.pack("<i", 2) + struct.pack("<2d", 10.0, 20.0)
+    payload += (
+        struct.pack("<i", 1) + struct.pack("<7d", *range(7)) + struct.pack("<i", 2) + struct.pack("<2d", 10.0, 20.0)
+    )
     payload += b"board\0" + struct.pack("<i", 1) + struct.pack("<3f", 400.0, 500.0, 850.0) + struct.pack("<ii", 0, 0)
     payload += struct.pack("<i", 1) + struct.pack("<3f", 7.0, 8.0, 9.0)  # one unidentified marker
     payload += struct.pack("<ii", 2, 3) + struct.pack("<6h", *range(6))  # two analog channels, three samples
@@ -57,11 +66,24 @@ def test_a_frame_written_by_hand_reads_back_with_its_markers_unseen_ones_and_del
 
 
 def test_frames_and_body_definitions_round_trip_in_either_width_of_degrees_of_freedom() -> None:
-    defs = BodyDefs((BodyDef("wand", ("tip", "end"), (("shaft", -1), ("cap", 0)), ("pitch",)), BodyDef("board", tuple(CORTEX_BOARD_MARKERS))), ("emg1",), 2)
+    defs = BodyDefs(
+        (
+            BodyDef("wand", ("tip", "end"), (("shaft", -1), ("cap", 0)), ("pitch",)),
+            BodyDef("board", tuple(CORTEX_BOARD_MARKERS)),
+        ),
+        ("emg1",),
+        2,
+    )
     assert parse_body_defs(cortex.body_defs_packet(defs)) == defs
     markers = np.array([[1.0, 2.0, 3.0], [np.nan, np.nan, np.nan]])
     for width in (8, 4):
-        data = cortex.frame_packet(9, [("wand", markers, 2, (0.5, 1.5)), ("board", PLACES * 1000.0, 0, ())], delay_s=0.002, unidentified=3, dof_bytes=width)
+        data = cortex.frame_packet(
+            9,
+            [("wand", markers, 2, (0.5, 1.5)), ("board", PLACES * 1000.0, 0, ())],
+            delay_s=0.002,
+            unidentified=3,
+            dof_bytes=width,
+        )
         frame = parse_frame(data, width)
         np.testing.assert_allclose(frame.markers["board"], PLACES * 1000.0, rtol=1e-6)
         assert np.isnan(frame.markers["wand"][1]).all()
@@ -102,7 +124,14 @@ def server() -> Iterator[CortexServer]:
 
 def client_for(srv: CortexServer, **kwargs: Any) -> CortexClient:
     markers = {k: list(v) for k, v in CORTEX_BOARD_MARKERS.items()}
-    options: dict[str, Any] = {"host": "127.0.0.1", "body": "board", "markers": markers, "request_port": srv.port, "multicast_port": srv.multicast_port, "interface": "127.0.0.1"}
+    options: dict[str, Any] = {
+        "host": "127.0.0.1",
+        "body": "board",
+        "markers": markers,
+        "request_port": srv.port,
+        "multicast_port": srv.multicast_port,
+        "interface": "127.0.0.1",
+    }
     options["connect_wait_s"] = 0.05
     return CortexClient(**{**options, **kwargs})
 
@@ -150,7 +179,16 @@ def test_a_wrong_body_or_marker_or_a_silent_host_is_named(server: CortexServer) 
     markers["corner"] = [0.0, 0.2, 0.015]
     with pytest.raises(DeviceError, match=r"has no marker 'corner' in body 'board'"):
         client_for(server, markers=markers).start()
-    silent = CortexClient(host="127.0.0.1", body="board", markers=markers, request_port=9, multicast_port=server.multicast_port, interface="127.0.0.1", connect_attempts=2, connect_wait_s=0.05)
+    silent = CortexClient(
+        host="127.0.0.1",
+        body="board",
+        markers=markers,
+        request_port=9,
+        multicast_port=server.multicast_port,
+        interface="127.0.0.1",
+        connect_attempts=2,
+        connect_wait_s=0.05,
+    )
     with pytest.raises(DeviceError, match=r"did not answer 2 hello requests"):
         silent.start()
     with pytest.raises(DeviceError, match="three markers at least"):
@@ -158,13 +196,28 @@ def test_a_wrong_body_or_marker_or_a_silent_host_is_named(server: CortexServer) 
 
 
 def test_a_y_up_stream_in_metres_and_a_sender_packing_float_dofs_are_read() -> None:
-    client = CortexClient(host="h", body="board", markers={k: list(v) for k, v in CORTEX_BOARD_MARKERS.items()}, units="m", up_axis="y", clock=lambda: 0.0)
-    client.feed(cortex.body_defs_packet(BodyDefs((BodyDef("wand", ("tip",), (), ("a", "b")), BodyDef("board", tuple(CORTEX_BOARD_MARKERS))))), 0.0)
+    client = CortexClient(
+        host="h",
+        body="board",
+        markers={k: list(v) for k, v in CORTEX_BOARD_MARKERS.items()},
+        units="m",
+        up_axis="y",
+        clock=lambda: 0.0,
+    )
+    client.feed(
+        cortex.body_defs_packet(
+            BodyDefs((BodyDef("wand", ("tip",), (), ("a", "b")), BodyDef("board", tuple(CORTEX_BOARD_MARKERS))))
+        ),
+        0.0,
+    )
     assert client._check_defs() is None
     world = PLACES + np.array([0.2, 0.3, 0.8])  # Z-up world, level board
     y_up = world @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]).T  # x, z, -y
     for n in range(1, 4):
-        client.feed(cortex.frame_packet(n, [("wand", np.ones((1, 3)), 0, (1.0, 2.0)), ("board", y_up, 0, ())], dof_bytes=4), n / 200.0)
+        client.feed(
+            cortex.frame_packet(n, [("wand", np.ones((1, 3)), 0, (1.0, 2.0)), ("board", y_up, 0, ())], dof_bytes=4),
+            n / 200.0,
+        )
     assert client.dof_bytes == 4
     assert client.stats.malformed == 0
     pose = client.latest()
@@ -173,7 +226,9 @@ def test_a_y_up_stream_in_metres_and_a_sender_packing_float_dofs_are_read() -> N
     np.testing.assert_allclose(pose.quaternion_xyzw, [0.0, 0.0, 0.0, 1.0], atol=1e-5)
     swapped = y_up.copy()
     swapped[[0, 3]] = swapped[[3, 0]]
-    client.feed(cortex.frame_packet(4, [("wand", np.ones((1, 3)), 0, (1.0, 2.0)), ("board", swapped, 0, ())], dof_bytes=4), 0.02)
+    client.feed(
+        cortex.frame_packet(4, [("wand", np.ones((1, 3)), 0, (1.0, 2.0)), ("board", swapped, 0, ())], dof_bytes=4), 0.02
+    )
     assert client.stats.poor_fit == 1  # a fit this poor is no pose of the board
     assert client.latest() is pose
 
@@ -191,11 +246,31 @@ def test_cortex_is_chosen_and_checked_in_hardware_toml() -> None:
     assert cfg.mocap["frame_rate_hz"] == 200.0
     cases: list[tuple[dict[str, Any], str]] = [
         ({"system": "cortex", "host": "h", "body": "board"}, r"hardware.mocap.markers is required"),
-        ({"system": "cortex", "host": "h", "body": "board", "markers": {"a": [0, 0, 0], "b": [1, 0, 0], "c": [2, 0, 0]}}, r"hardware.mocap.markers: the board needs three markers at least"),
-        ({"system": "cortex", "host": "h", "body": "board", "markers": {**markers, "x": [1, 2]}}, r"marker 'x' must be \[x, y, z\]"),
-        ({"system": "cortex", "host": "h", "body": "board", "markers": markers, "rigid_body_id": 1}, r"unknown key\(s\) rigid_body_id"),
-        ({"system": "cortex", "host": "h", "body": "board", "markers": markers, "units": "cm"}, r"units must be 'mm' or 'm'"),
-        ({"system": "cortex", "host": "h", "body": "board", "markers": markers, "frame_rate_hz": 20}, r"frame_rate_hz must be Cortex's capture rate"),
+        (
+            {
+                "system": "cortex",
+                "host": "h",
+                "body": "board",
+                "markers": {"a": [0, 0, 0], "b": [1, 0, 0], "c": [2, 0, 0]},
+            },
+            r"hardware.mocap.markers: the board needs three markers at least",
+        ),
+        (
+            {"system": "cortex", "host": "h", "body": "board", "markers": {**markers, "x": [1, 2]}},
+            r"marker 'x' must be \[x, y, z\]",
+        ),
+        (
+            {"system": "cortex", "host": "h", "body": "board", "markers": markers, "rigid_body_id": 1},
+            r"unknown key\(s\) rigid_body_id",
+        ),
+        (
+            {"system": "cortex", "host": "h", "body": "board", "markers": markers, "units": "cm"},
+            r"units must be 'mm' or 'm'",
+        ),
+        (
+            {"system": "cortex", "host": "h", "body": "board", "markers": markers, "frame_rate_hz": 20},
+            r"frame_rate_hz must be Cortex's capture rate",
+        ),
         ({"system": "vicon", "host": "h"}, r"unknown 'vicon'; known: natnet, cortex"),
     ]
     for mocap, message in cases:

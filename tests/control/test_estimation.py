@@ -65,7 +65,9 @@ def test_external_wrench_is_newton_and_euler_for_the_prism():
     inertia = BoardConfig().inertia_diag_kgm2()
     omega = np.array([0.1, -0.2, 0.5])
     alpha = np.array([0.3, 0.0, -1.0])
-    out = external_wrench(10.3, inertia, np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.0, -9.81]), omega, alpha, np.zeros(6))
+    out = external_wrench(
+        10.3, inertia, np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.0, -9.81]), omega, alpha, np.zeros(6)
+    )
     ixx, iyy, izz = inertia
     np.testing.assert_allclose(out[:3], [10.3 * 0.5, 0.0, 10.3 * 9.81])
     assert out[3] == pytest.approx(ixx * 0.3 - (iyy - izz) * (-0.2) * 0.5)
@@ -81,8 +83,21 @@ def test_board_twist_from_pose_converges_to_the_true_motion_in_the_board_frame()
     for k in range(400):
         t = k / sensors.mocap_rate_hz
         yaw = yaw0 + wz * t
-        pose = PoseSample(t=t, position_m=v_world * t, quaternion_xyzw=np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]), seq=k + 1)
-        obs = Observation(t=t, ft={}, sensor_positions_b={}, pose=pose, joints=None, base_twist=BaseTwist(), base_pose_world=np.zeros(3))
+        pose = PoseSample(
+            t=t,
+            position_m=v_world * t,
+            quaternion_xyzw=np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]),
+            seq=k + 1,
+        )
+        obs = Observation(
+            t=t,
+            ft={},
+            sensor_positions_b={},
+            pose=pose,
+            joints=None,
+            base_twist=BaseTwist(),
+            base_pose_world=np.zeros(3),
+        )
         estimate = est.update(obs)
     assert estimate is not None
     yaw = yaw0 + wz * (399 / sensors.mocap_rate_hz)

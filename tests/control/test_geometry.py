@@ -8,7 +8,17 @@ import math
 import numpy as np
 import pytest
 
-from control.geometry import matrix_to_quat, quat_conj, quat_from_yaw, quat_mul, quat_to_matrix, wrap_angle, wxyz, yaw_of_quat, yaws_of_quats
+from control.geometry import (
+    matrix_to_quat,
+    quat_conj,
+    quat_from_yaw,
+    quat_mul,
+    quat_to_matrix,
+    wrap_angle,
+    wxyz,
+    yaw_of_quat,
+    yaws_of_quats,
+)
 
 
 def _random_quats(n: int, seed: int = 0) -> np.ndarray:
@@ -54,7 +64,9 @@ def test_yaw_from_a_quaternion_alone_or_in_rows() -> None:
     for yaw in (0.0, 0.5, -1.2, 3.0, -3.1):
         assert yaw_of_quat(quat_from_yaw(yaw)) == pytest.approx(yaw)
     # A tilted board keeps its heading: roll and pitch after the yaw (ZYX) do not change it.
-    tilted = quat_mul(quat_mul(quat_from_yaw(0.8), _axis_angle((0.0, 1.0, 0.0), 0.2)), _axis_angle((1.0, 0.0, 0.0), -0.15))
+    tilted = quat_mul(
+        quat_mul(quat_from_yaw(0.8), _axis_angle((0.0, 1.0, 0.0), 0.2)), _axis_angle((1.0, 0.0, 0.0), -0.15)
+    )
     assert yaw_of_quat(tilted) == pytest.approx(0.8)
     rows = _random_quats(20, 4)
     np.testing.assert_allclose(yaws_of_quats(rows), [yaw_of_quat(q) for q in rows], atol=1e-12)

@@ -18,8 +18,22 @@ import pytest
 from control.backends.hardware.arms import PERSON_TORQUE_CAP_NM
 from control.backends.hardware.backend import HardwareBackend, hardware_config, load_hardware_config
 from control.backends.hardware.loop import run_loop
-from control.backends.hardware.mocap import HEADER, NAT_FRAMEOFDATA, NatNetClient, parse_frame, parse_server_info, parse_version
-from control.backends.hardware.netft import FORCE_UNITS, TORQUE_UNITS, DeviceError, NetFTCalibration, NetFTDriver, parse_calibration_xml
+from control.backends.hardware.mocap import (
+    HEADER,
+    NAT_FRAMEOFDATA,
+    NatNetClient,
+    parse_frame,
+    parse_server_info,
+    parse_version,
+)
+from control.backends.hardware.netft import (
+    FORCE_UNITS,
+    TORQUE_UNITS,
+    DeviceError,
+    NetFTCalibration,
+    NetFTDriver,
+    parse_calibration_xml,
+)
 from control.backends.hardware.ros import BaxterBase
 from control.backends.hardware.udp import DeviceClock
 from control.config import LabConfig
@@ -42,7 +56,9 @@ def wait_for(predicate: Any, timeout_s: float = 5.0) -> None:
 
 # -- Net F/T -----------------------------------------------------------------------------------
 def test_the_calibration_comes_from_netftapi2_xml_and_a_bad_file_is_named() -> None:
-    cal = parse_calibration_xml("<netft><cfgcpf>1000000</cfgcpf><cfgcpt>1000</cfgcpt><scfgfu>lbf</scfgfu><scfgtu>lbf-in</scfgtu></netft>")
+    cal = parse_calibration_xml(
+        "<netft><cfgcpf>1000000</cfgcpf><cfgcpt>1000</cfgcpt><scfgfu>lbf</scfgfu><scfgtu>lbf-in</scfgtu></netft>"
+    )
     assert cal.newton_per_count == pytest.approx(FORCE_UNITS["lbf"] / 1e6)
     assert cal.newton_metre_per_count == pytest.approx(TORQUE_UNITS["lbf-in"] / 1000)
     with pytest.raises(DeviceError, match="lacks cfgcpt"):
@@ -57,7 +73,11 @@ def test_the_counts_per_unit_are_those_of_the_boxs_active_configuration() -> Non
     """A box whose active configuration (setcfgsel) is its second, in lbf, while the unindexed
     netftapi2.xml describes the first, in N: read as N, 44.5 N would be 10 N, and the 150 N
     wrench stop would fire at 667 N."""
-    box = FreeRunningNetFT(wrench=(0.0, 0.0, 10.0, 0.0, 0.0, 0.0), configurations=[(1e6, 1e6, "N", "N-m"), (1e6, 1e6, "lbf", "lbf-in")], active=1)
+    box = FreeRunningNetFT(
+        wrench=(0.0, 0.0, 10.0, 0.0, 0.0, 0.0),
+        configurations=[(1e6, 1e6, "N", "N-m"), (1e6, 1e6, "lbf", "lbf-in")],
+        active=1,
+    )
     driver = NetFTDriver("left", "127.0.0.1", box.port, http_port=box.http_port)
     driver.start()
     try:
@@ -93,7 +113,9 @@ def test_the_driver_streams_scaled_samples_and_counts_every_fault(netft: FreeRun
         wait_for(lambda: driver.stats.received >= 150)
         sample = driver.latest()
         assert sample is not None
-        np.testing.assert_allclose(sample.force_n, 2.0 * load[:3] * FORCE_UNITS["lbf"], rtol=1e-6)  # counts / cpf in lbf, in N
+        np.testing.assert_allclose(
+            sample.force_n, 2.0 * load[:3] * FORCE_UNITS["lbf"], rtol=1e-6
+        )  # counts / cpf in lbf, in N
         np.testing.assert_allclose(sample.torque_nm, 2.0 * load[3:] * 0.001, rtol=1e-3)  # N-mm to N·m
         seqs = [s.seq for s in driver.drain()]
     finally:
@@ -108,7 +130,9 @@ def test_the_driver_streams_scaled_samples_and_counts_every_fault(netft: FreeRun
     assert 40 not in seqs
     assert seqs == sorted(seqs)  # never an older sample after a newer one
     assert 0x0042 in netft.commands  # the software bias reached the box
-    wait_for(lambda: netft.commands[-1] == 0x0000)  # and streaming was stopped at the end (a datagram: it arrives when it arrives)
+    wait_for(
+        lambda: netft.commands[-1] == 0x0000
+    )  # and streaming was stopped at the end (a datagram: it arrives when it arrives)
 
 
 def test_a_silent_box_leaves_its_last_sample_to_grow_old(netft: FreeRunningNetFT) -> None:
@@ -138,15 +162,36 @@ def test_feeding_bad_datagrams_never_crashes_and_never_passes_them_on() -> None:
     assert driver.stats.malformed == 4
 
 
-def test_hardware_netft_cli_reads_samples_with_sequence_statistics(netft: FreeRunningNetFT, capsys: pytest.CaptureFixture[str]) -> None:
+def test_hardware_netft_cli_reads_samples_with_sequence_statistics(
+    netft: FreeRunningNetFT, capsys: pytest.CaptureFixture[str]
+) -> None:
     netft.drop |= {5}
-    assert main(["hardware", "netft", "--host", "127.0.0.1", "--port", str(netft.port), "--http-port", str(netft.http_port), "--samples", "50", "--json"]) == 0
+    assert (
+        main(
+            [
+                "hardware",
+                "netft",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(netft.port),
+                "--http-port",
+                str(netft.http_port),
+                "--samples",
+                "50",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert len(out["samples"]) == 50
     assert out["stats"]["lost"] >= 1
     assert out["samples"][0]["force_n"][2] == pytest.approx(30.0 * FORCE_UNITS["lbf"], rel=1e-6)
     assert out["calibration"]["force_unit"] == "lbf"
-    assert main(["hardware", "netft", "--host", "127.0.0.1", "--port", "9", "--http-port", "9", "--samples", "1"]) == 2  # no box there
+    assert (
+        main(["hardware", "netft", "--host", "127.0.0.1", "--port", "9", "--http-port", "9", "--samples", "1"]) == 2
+    )  # no box there
 
 
 # -- NatNet ------------------------------------------------------------------------------------
@@ -184,7 +229,9 @@ def test_natnet_frames_carry_motives_timestamp_past_every_section(version: tuple
     assert stamp == 1234.56789
     # A suffix that does not read leaves the rigid bodies usable, stamped on arrival.
     broken = packet[:-40]  # into the timestamp
-    assert parse_frame(HEADER.pack(NAT_FRAMEOFDATA, len(broken) - HEADER.size) + broken[HEADER.size :], version)[2] is None
+    assert (
+        parse_frame(HEADER.pack(NAT_FRAMEOFDATA, len(broken) - HEADER.size) + broken[HEADER.size :], version)[2] is None
+    )
 
 
 def test_the_device_clock_spaces_samples_by_their_own_times_and_never_stamps_after_arrival() -> None:
@@ -273,7 +320,10 @@ def test_baxter_and_base_through_rosbridge_with_checked_messages() -> None:
     assert ros.advertise_ops["/mecanum/cmd_vel"]["queue_size"] == 1
     (_, left), *_ = ros.published["/robot/limb/left/joint_command"]
     assert left["mode"] == 3
-    assert ros.published["/mecanum/cmd_vel"][0][1] == {"linear": {"x": 0.1, "y": -0.2, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.3}}
+    assert ros.published["/mecanum/cmd_vel"][0][1] == {
+        "linear": {"x": 0.1, "y": -0.2, "z": 0.0},
+        "angular": {"x": 0.0, "y": 0.0, "z": 0.3},
+    }
     assert ros.published["/mecanum/cmd_vel"][-1][1]["linear"]["x"] == 0.0  # stop() sends a zero twist
 
 
@@ -349,7 +399,9 @@ def test_joint_commands_further_apart_than_baxters_timeout_less_a_margin_are_a_f
         robot.client.flush()
         robot.check()
         time.sleep(0.045)  # the loop stalls 45 ms: more than 50 - 10 ms
-        with pytest.raises(DeviceError, match=r"went out \d+ ms apart \(Baxter's joint_command_timeout 50 ms, less 10 ms margin\)"):
+        with pytest.raises(
+            DeviceError, match=r"went out \d+ ms apart \(Baxter's joint_command_timeout 50 ms, less 10 ms margin\)"
+        ):
             robot.check()
         robot.client.reset_send_gaps()  # a new trial: between trials no command is due
         robot.check()
@@ -375,8 +427,19 @@ class Lab:
     def config(self, **overrides: Any) -> dict[str, Any]:
         return {
             "netft": {
-                "left": {"host": "127.0.0.1", "port": self.left.port, "http_port": self.left.http_port, "position_b": [0.61, 0.184, 0.0]},
-                "right": {"host": "127.0.0.1", "port": self.right.port, "counts_per_force": 1_000_000, "counts_per_torque": 1_000_000, "position_b": [0.61, -0.184, 0.0]},
+                "left": {
+                    "host": "127.0.0.1",
+                    "port": self.left.port,
+                    "http_port": self.left.http_port,
+                    "position_b": [0.61, 0.184, 0.0],
+                },
+                "right": {
+                    "host": "127.0.0.1",
+                    "port": self.right.port,
+                    "counts_per_force": 1_000_000,
+                    "counts_per_torque": 1_000_000,
+                    "position_b": [0.61, -0.184, 0.0],
+                },
             },
             "mocap": {"system": "natnet", "host": "127.0.0.1", "command_port": self.mocap.port, "rigid_body_id": 1},
             "ros": {"url": self.ros.url},
@@ -408,14 +471,23 @@ def lab() -> Iterator[Lab]:
 
 def pipeline(controller: str = "evic") -> FollowerPipeline:
     cfg = LabConfig()
-    return FollowerPipeline(make_controller(controller, ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)), SafetyLayer())
+    return FollowerPipeline(
+        make_controller(controller, ControllerContext(board=cfg.board, sensors=cfg.sensors, mecanum=cfg.mecanum)),
+        SafetyLayer(),
+    )
 
 
 def test_the_control_loop_runs_at_500_hz_on_the_hardware_backend(lab: Lab) -> None:
     backend = HardwareBackend(hardware_config(lab.config()))
     backend.connect()
     try:
-        wait_for(lambda: backend.mocap.latest() is not None and all(s.latest() is not None for s in backend.sensors.values()) and backend.robot.arm_state()[0] is not None)
+        wait_for(
+            lambda: (
+                backend.mocap.latest() is not None
+                and all(s.latest() is not None for s in backend.sensors.values())
+                and backend.robot.arm_state()[0] is not None
+            )
+        )
         result = run_loop(backend, pipeline("evic"), seconds=1.5)
     finally:
         backend.disconnect()
@@ -452,7 +524,13 @@ def test_the_arms_hold_for_a_command_that_stops_not_for_a_mode_named_like_one(la
     backend = HardwareBackend(hardware_config(lab.config()))
     backend.connect()
     try:
-        wait_for(lambda: backend.mocap.latest() is not None and all(s.latest() is not None for s in backend.sensors.values()) and backend.robot.arm_state()[0] is not None)
+        wait_for(
+            lambda: (
+                backend.mocap.latest() is not None
+                and all(s.latest() is not None for s in backend.sensors.values())
+                and backend.robot.arm_state()[0] is not None
+            )
+        )
         backend.read()
         backend.send(Command(mode="estop"))
         assert not backend.holding
@@ -471,7 +549,9 @@ def test_a_silent_sensor_stops_the_robot_through_the_safety_layer(lab: Lab) -> N
     backend = HardwareBackend(hardware_config(lab.config()))
     backend.connect()
     try:
-        wait_for(lambda: backend.mocap.latest() is not None and all(s.latest() is not None for s in backend.sensors.values()))
+        wait_for(
+            lambda: backend.mocap.latest() is not None and all(s.latest() is not None for s in backend.sensors.values())
+        )
         threading.Timer(0.5, lambda: setattr(lab.right, "silent", True)).start()
         result = run_loop(backend, pipeline("evic"), seconds=5.0)
     finally:
@@ -498,7 +578,9 @@ def test_losing_rosbridge_stops_the_loop(lab: Lab) -> None:
     assert result["elapsed_s"] < 2.0
 
 
-def test_dry_run_reads_every_sensor_and_commands_nothing(lab: Lab, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_dry_run_reads_every_sensor_and_commands_nothing(
+    lab: Lab, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     config = _write_toml(tmp_path / "hardware.toml", lab.config(), dry_run=True)
     assert load_hardware_config(config).dry_run is True
     assert main(["hardware", "run", "--config", str(config), "--controller", "evic", "--seconds", "0.5", "--json"]) == 0
@@ -514,7 +596,9 @@ def test_dry_run_reads_every_sensor_and_commands_nothing(lab: Lab, tmp_path: Pat
     # may fall below a floor, which the check must then report, as it would a slow device).
     devices = check["devices"]
     assert devices["netft.left"]["rate_hz"] > 0
-    assert devices["netft.left"]["ok"] == (devices["netft.left"]["rate_hz"] >= 95.0 and devices["netft.left"]["status_errors"] == 0)
+    assert devices["netft.left"]["ok"] == (
+        devices["netft.left"]["rate_hz"] >= 95.0 and devices["netft.left"]["status_errors"] == 0
+    )
     assert devices["mocap"]["rate_hz"] > 0
     assert devices["mocap"]["board_pose"] == "plausible"
     assert devices["mocap"]["ok"] == (devices["mocap"]["rate_hz"] >= 190.0)
@@ -548,10 +632,22 @@ def test_hardware_config_errors_name_the_field(tmp_path: Path) -> None:
         ({**base, "netft": {"left": {"host": "h"}}}, r"no \[hardware.netft.right\]"),  # a missing device
         ({**base, "mocap": {"host": "m"}}, r"hardware.mocap.rigid_body_id is required"),
         ({**base, "ros": {}}, r"hardware.ros.url is required"),
-        ({**base, "netft": {**two, "left": {"host": "h", "port": "49152"}}}, r"hardware.netft.left.port must be int, got '49152'"),  # a wrong type
-        ({**base, "netft": {**two, "left": {"host": "h", "position_b": [0.6, 0.2]}}}, r"hardware.netft.left.position_b must be 3 numbers"),
-        ({**base, "netft": {**two, "left": {"host": "h", "rotation_b": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}}}, "rotation matrix"),
-        ({**base, "mocap": {"host": "m", "rigid_body_id": 1, "natnet_version": "5.0"}}, r"hardware.mocap.natnet_version: NatNet 5.0 is not supported"),  # an unknown version
+        (
+            {**base, "netft": {**two, "left": {"host": "h", "port": "49152"}}},
+            r"hardware.netft.left.port must be int, got '49152'",
+        ),  # a wrong type
+        (
+            {**base, "netft": {**two, "left": {"host": "h", "position_b": [0.6, 0.2]}}},
+            r"hardware.netft.left.position_b must be 3 numbers",
+        ),
+        (
+            {**base, "netft": {**two, "left": {"host": "h", "rotation_b": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}}},
+            "rotation matrix",
+        ),
+        (
+            {**base, "mocap": {"host": "m", "rigid_body_id": 1, "natnet_version": "5.0"}},
+            r"hardware.mocap.natnet_version: NatNet 5.0 is not supported",
+        ),  # an unknown version
         ({**base, "mocap": {"host": "m", "rigid_body_id": True}}, r"hardware.mocap.rigid_body_id must be int"),
         ({**base, "ros": {"url": "http://r:9090"}}, r"hardware.ros.url must be a websocket address"),
         ({**base, "dry_run": "yes"}, r"hardware.dry_run must be bool"),
@@ -572,7 +668,10 @@ def test_motive_streaming_natnet_2_is_named_as_such_not_as_silence() -> None:
     server = FreeRunningNatNet(version=(2, 10))
     client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=server.port, keepalive_s=0.1)
     try:
-        with pytest.raises(DeviceError, match=r"NatNet 2\.10 is not supported.*Motive 3\.1\.0\.0 at 127\.0\.0\.1.*stream NatNet 3\.0 or later"):
+        with pytest.raises(
+            DeviceError,
+            match=r"NatNet 2\.10 is not supported.*Motive 3\.1\.0\.0 at 127\.0\.0\.1.*stream NatNet 3\.0 or later",
+        ):
             client.start()
     finally:
         client.stop()
@@ -593,7 +692,9 @@ def test_an_unreachable_device_is_named_before_anything_is_commanded(lab: Lab) -
     gone = FreeRunningNetFT()
     port = gone.port
     gone.close()  # no box at that port
-    driver = NetFTDriver("left", "127.0.0.1", port, calibration=NetFTCalibration(1e6, 1e6), start_attempts=3, start_wait_s=0.05)
+    driver = NetFTDriver(
+        "left", "127.0.0.1", port, calibration=NetFTCalibration(1e6, 1e6), start_attempts=3, start_wait_s=0.05
+    )
     with pytest.raises(DeviceError, match=rf"127.0.0.1:{port} sent no data after 3 start requests"):
         driver.start()
 
@@ -627,7 +728,11 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
         time.sleep(1.0)
         sup.stop_trial("the participant reached the goal", completed=True)
         ended = sup.wait_for(lambda e: isinstance(e, m.TrialEnded), 10.0)
-    gaps = {"mocap": lab.mocap.largest_send_gap_s, "ft_left": lab.left.largest_send_gap_s, "ft_right": lab.right.largest_send_gap_s}
+    gaps = {
+        "mocap": lab.mocap.largest_send_gap_s,
+        "ft_left": lab.left.largest_send_gap_s,
+        "ft_right": lab.right.largest_send_gap_s,
+    }
     assert ended.outcome == "completed", (ended.reason, "the fakes' longest gaps without sending (s):", gaps)
     trial = load_trial(ended.path)
     assert trial.metadata["backend"] == "hardware"
@@ -645,7 +750,10 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
     # (unless the machine stalled the whole process: then the loop missed its deadlines too).
     gap = ended.devices["ros"]["largest_send_gap_ms"]["/robot/limb/left/joint_command"]
     if gap >= 50.0 and ended.deadline_misses >= 10:
-        pytest.xfail(f"this machine stalled the process: a {gap:.0f} ms gap between joint commands, {ended.deadline_misses} deadline misses")
+        pytest.xfail(
+            f"this machine stalled the process: a {gap:.0f} ms gap between joint commands, {ended.deadline_misses} "
+            "deadline misses"
+        )
     assert gap < 50.0, ended.devices["ros"]
     assert lab.ros.published["/cmd_vel"][-1][1]["linear"] == {"x": 0.0, "y": 0.0, "z": 0.0}  # held still at the end
 
@@ -658,7 +766,14 @@ def test_the_server_runs_hardware_trials_when_configured_so(lab: Lab, tmp_path: 
     from server.core.config import Settings
 
     config = _write_toml(tmp_path / "hardware.toml", lab.config())
-    settings = Settings(data_dir=tmp_path / "data", admin_password="hardware-test-pw", secret_key="k", control="hardware", hardware_config=config, viser=False)
+    settings = Settings(
+        data_dir=tmp_path / "data",
+        admin_password="hardware-test-pw",
+        secret_key="k",
+        control="hardware",
+        hardware_config=config,
+        viser=False,
+    )
     with TestClient(create_app(settings)) as http:
         api = ComanipClient.for_app(http)
         api.login("admin", "hardware-test-pw")
@@ -735,7 +850,10 @@ def test_an_arm_held_at_its_torque_cap_is_blocked_after_a_second() -> None:
     assert arms.blocked(t + 0.002) is None
 
 
-@pytest.mark.parametrize(("caps", "match"), [([22, 31, 10], "one cap per joint"), ([22, 31, 10, 15, 5, 9, 16], "w2 must be within 0 and Baxter's 15 N·m")])
+@pytest.mark.parametrize(
+    ("caps", "match"),
+    [([22, 31, 10], "one cap per joint"), ([22, 31, 10, 15, 5, 9, 16], "w2 must be within 0 and Baxter's 15 N·m")],
+)
 def test_torque_caps_are_checked_against_baxters_own_limits(caps: list[float], match: str) -> None:
     from control.backends.hardware.arms import ArmSafetyConfig
 
@@ -769,10 +887,16 @@ def test_a_hardware_trial_does_not_start_or_go_on_without_its_safety_monitor(lab
     assert backend.monitor is None
 
 
-def test_the_loops_timing_before_a_trial_sizes_the_timeout_or_refuses_it(lab: Lab, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_loops_timing_before_a_trial_sizes_the_timeout_or_refuses_it(
+    lab: Lab, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from control.backends.hardware import backend as hw
 
-    backend = HardwareBackend(hardware_config({**lab.config(), "bias_at_start": False, "timing": {"probe_s": 0.5, "timeout_missed_cycles": 25}}))
+    backend = HardwareBackend(
+        hardware_config(
+            {**lab.config(), "bias_at_start": False, "timing": {"probe_s": 0.5, "timeout_missed_cycles": 25}}
+        )
+    )
     backend.connect()
     try:
         wait_for(lambda: backend.mocap.latest() is not None and backend.robot.arm_state()[0] is not None)
@@ -793,7 +917,9 @@ def test_the_loops_timing_before_a_trial_sizes_the_timeout_or_refuses_it(lab: La
         assert backend.robot.timeout_seen["left"][0] == pytest.approx(0.06)  # published and read back
         assert backend.status()["timing_before_trial"]["joint_command_timeout_s"] == pytest.approx(0.06)
         late[:] = [0.0001] * 235 + [0.004] * 15  # 30 misses a second, over the budget of 25
-        with pytest.raises(DeviceError, match=r"deadline misses a second, budget 25\): this machine cannot keep the loop now; no trial"):
+        with pytest.raises(
+            DeviceError, match=r"deadline misses a second, budget 25\): this machine cannot keep the loop now; no trial"
+        ):
             backend.prepare({"trial_id": "t3"})
         assert len(probed) == 2 + 3  # three probes, all over the budget, before the refusal
         late[:] = [0.0] * 250
@@ -835,14 +961,22 @@ def test_a_measured_base_watchdog_above_the_limit_refuses_a_trial(tmp_path: Path
         ((0.5, 0.2, 0.85), (0.0, 0.0, 0.0, 1.0), None),  # carried at hip height, level
         ((0.5, 0.2, 0.85), (0.0, 0.0, math.sin(0.6), math.cos(0.6)), None),  # turned: still level
         ((500.0, 200.0, 850.0), (0.0, 0.0, 0.0, 1.0), "850.000 m height"),  # millimetres read as metres
-        ((0.5, -0.85, 0.2), (math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)), "tilted 90 degrees"),  # Y-up read as Z-up
+        (
+            (0.5, -0.85, 0.2),
+            (math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)),
+            "tilted 90 degrees",
+        ),  # Y-up read as Z-up
     ],
 )
-def test_a_board_pose_that_cannot_be_the_board_names_the_units_or_the_up_axis(position: tuple[float, ...], quaternion: tuple[float, ...], match: str | None) -> None:
+def test_a_board_pose_that_cannot_be_the_board_names_the_units_or_the_up_axis(
+    position: tuple[float, ...], quaternion: tuple[float, ...], match: str | None
+) -> None:
     from control.backends.hardware.mocap import board_pose_problem
     from control.types import PoseSample
 
-    problem = board_pose_problem(PoseSample(t=0.0, position_m=np.array(position), quaternion_xyzw=np.array(quaternion), seq=1))
+    problem = board_pose_problem(
+        PoseSample(t=0.0, position_m=np.array(position), quaternion_xyzw=np.array(quaternion), seq=1)
+    )
     if match is None:
         assert problem is None
     else:
@@ -851,18 +985,28 @@ def test_a_board_pose_that_cannot_be_the_board_names_the_units_or_the_up_axis(po
 
 
 def test_a_sensor_frame_that_is_a_reflection_is_refused() -> None:
-    raw = {"netft": {"left": {"host": "a", "rotation_b": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
+    raw = {
+        "netft": {"left": {"host": "a", "rotation_b": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}, "right": {"host": "b"}},
+        "mocap": {"host": "m", "rigid_body_id": 1},
+        "ros": {"url": "ws://r:9090"},
+    }
     with pytest.raises(ConfigError, match=r"hardware.netft.left.rotation_b is a reflection"):
         hardware_config(raw)
 
 
 def test_the_grips_wrench_caps_are_the_hardware_trials_safety_limits() -> None:
-    raw = {"netft": {"left": {"host": "a"}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
+    raw = {
+        "netft": {"left": {"host": "a"}, "right": {"host": "b"}},
+        "mocap": {"host": "m", "rigid_body_id": 1},
+        "ros": {"url": "ws://r:9090"},
+    }
     backend = HardwareBackend(hardware_config({**raw, "arm_safety": {"grip_force_cap_n": 90.0}}))
     limits = backend.safety_config()
     assert limits.max_force_n == 90.0
     assert limits.max_torque_nm == 25.0
-    assert HardwareBackend(hardware_config(raw)).safety_config().max_force_n == 120.0  # the default, chosen for a person
+    assert (
+        HardwareBackend(hardware_config(raw)).safety_config().max_force_n == 120.0
+    )  # the default, chosen for a person
     with pytest.raises(ConfigError, match="grip_force_cap_n"):
         hardware_config({**raw, "arm_safety": {"grip_force_cap_n": 200.0}})
 
@@ -871,13 +1015,30 @@ def test_a_grip_pulled_beyond_its_cap_stops_the_trial() -> None:
     from control.safety import SafetyLayer
     from control.types import BaseTwist, Command, Observation, PoseSample, WrenchSample
 
-    raw = {"netft": {"left": {"host": "a"}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
+    raw = {
+        "netft": {"left": {"host": "a"}, "right": {"host": "b"}},
+        "mocap": {"host": "m", "rigid_body_id": 1},
+        "ros": {"url": "ws://r:9090"},
+    }
     safety = SafetyLayer(HardwareBackend(hardware_config(raw)).safety_config())
-    pose = PoseSample(t=0.0, position_m=np.array([0.0, 0.0, 0.85]), quaternion_xyzw=np.array([0.0, 0.0, 0.0, 1.0]), seq=1)
+    pose = PoseSample(
+        t=0.0, position_m=np.array([0.0, 0.0, 0.85]), quaternion_xyzw=np.array([0.0, 0.0, 0.0, 1.0]), seq=1
+    )
 
     def obs(force: float, seq: int) -> Observation:
-        ft = {side: WrenchSample(t=0.0, force_n=np.array([force, 0.0, 0.0]), torque_nm=np.zeros(3), seq=seq) for side in ("left", "right")}
-        return Observation(t=0.0, ft=ft, sensor_positions_b={}, pose=pose, joints=None, base_twist=BaseTwist(), base_pose_world=np.zeros(3))
+        ft = {
+            side: WrenchSample(t=0.0, force_n=np.array([force, 0.0, 0.0]), torque_nm=np.zeros(3), seq=seq)
+            for side in ("left", "right")
+        }
+        return Observation(
+            t=0.0,
+            ft=ft,
+            sensor_positions_b={},
+            pose=pose,
+            joints=None,
+            base_twist=BaseTwist(),
+            base_pose_world=np.zeros(3),
+        )
 
     safety.filter(obs(119.0, 1), Command(), 0.002)
     assert not safety.stopped
@@ -894,7 +1055,12 @@ def test_the_leaders_tablet_is_asked_on_a_thread_of_its_own_until_it_says_this_t
 
     from control.backends.hardware.backend import Tablet, _DoneWatch
 
-    answers = [None, {"trial_id": "OTHER", "done": True}, {"trial_id": "T1", "done": False}, {"trial_id": "T1", "done": True}]
+    answers = [
+        None,
+        {"trial_id": "OTHER", "done": True},
+        {"trial_id": "T1", "done": False},
+        {"trial_id": "T1", "done": True},
+    ]
     asked: list[int] = []
 
     class Handler(BaseHTTPRequestHandler):

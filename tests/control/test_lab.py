@@ -19,7 +19,14 @@ STILL = ParticipantParams(start_delay_s=1e3, tremor_n=0.0, drift_n=0.0, tension_
 def _robot_at_rest(config: LabConfig, seconds: float = 3.0) -> tuple[SimBackend, HumanLeader]:
     backend = SimBackend(config, seed=3)
     backend.connect()
-    leader = HumanLeader(make_task("translation", "left"), STILL, config.board, backend.lab.height, np.random.default_rng(1), backend.lab.dt)
+    leader = HumanLeader(
+        make_task("translation", "left"),
+        STILL,
+        config.board,
+        backend.lab.height,
+        np.random.default_rng(1),
+        backend.lab.dt,
+    )
     backend.leader = leader
     for _ in range(int(seconds / backend.lab.dt)):
         backend.send(Command())
@@ -61,7 +68,9 @@ def test_sensor_torques_balance_the_leaders_about_the_board_centre(exact_sensors
         obs = backend.read()
         state = backend.lab.board_state
         rot = state.rotation
-        robot = np.sum([np.cross(obs.sensor_positions_b[n], s.force_n) + s.torque_nm for n, s in obs.ft.items()], axis=0)
+        robot = np.sum(
+            [np.cross(obs.sensor_positions_b[n], s.force_n) + s.torque_nm for n, s in obs.ft.items()], axis=0
+        )
         points_b = (state.points_world(leader.points_b) - state.position) @ rot
         human = moment_sum(points_b, leader.last_forces @ rot)
         total = robot + human
@@ -80,7 +89,9 @@ def test_two_humans_carry_the_board_weight_at_rest(exact_sensors):
     follower = HumanFollower(STILL, cfg.board, lab.height, np.random.default_rng(1), lab.dt, sighted=False)
     try:
         for _ in range(1000):
-            lab.step([leader.step(lab.t, lab.board_state, lab.history), follower.step(lab.t, lab.board_state, lab.history)])
+            lab.step(
+                [leader.step(lab.t, lab.board_state, lab.history), follower.step(lab.t, lab.board_state, lab.history)]
+            )
         leader_z = sum(s.force_n[2] for s in lab.last_ft.values())
         follower_z = follower.last_forces[:, 2].sum()
         assert leader_z + follower_z == pytest.approx(cfg.board.mass_kg * GRAVITY_MPS2, abs=0.05)
@@ -92,7 +103,9 @@ def test_two_humans_carry_the_board_weight_at_rest(exact_sensors):
 @pytest.mark.parametrize("compensate", [True, False])
 def test_arm_impedance_holds_q_cmd_under_gravity_only_with_compensation(compensate):
     cfg = LabConfig()
-    cfg = LabConfig(arm=type(cfg.arm)(gravity_compensation=compensate), sensors=SensorConfig(joint_position_noise_rad=0.0))
+    cfg = LabConfig(
+        arm=type(cfg.arm)(gravity_compensation=compensate), sensors=SensorConfig(joint_position_noise_rad=0.0)
+    )
     lab = SimLab(cfg, robot=True, seed=0, grip_board=False)
     lab.connect()
     try:
@@ -135,7 +148,9 @@ def test_ft_bias_is_constant_per_seed_and_noise_is_white():
 
 def test_motion_capture_runs_on_its_own_200_hz_clock_and_reports_the_pose_after_its_latency():
     latency = 0.01
-    cfg = LabConfig(sensors=SensorConfig(mocap_position_noise_m=0.0, mocap_angle_noise_rad=0.0, mocap_latency_s=latency))
+    cfg = LabConfig(
+        sensors=SensorConfig(mocap_position_noise_m=0.0, mocap_angle_noise_rad=0.0, mocap_latency_s=latency)
+    )
     lab = SimLab(cfg, robot=False, seed=0)
     lab.connect()
     try:

@@ -6,7 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-from control.backends.sim.baxter_urdf import BaseGeometry, default_baxter_urdf, example_robot_data_share, rewrite_baxter_urdf
+from control.backends.sim.baxter_urdf import (
+    BaseGeometry,
+    default_baxter_urdf,
+    example_robot_data_share,
+    rewrite_baxter_urdf,
+)
 from control.backends.sim.meshes import baxter_parts, decimate, read_collada
 
 # A unit square as one polygon (fanned into two triangles) and a triangle, the square's node
@@ -19,7 +24,8 @@ DAE = """<?xml version="1.0" encoding="utf-8"?>
       <source id="quad-pos"><float_array id="qa" count="12">0 0 0 100 0 0 100 100 0 0 100 0</float_array></source>
       <source id="quad-n"><float_array id="qn" count="3">0 0 1</float_array></source>
       <vertices id="quad-v"><input semantic="POSITION" source="#quad-pos"/></vertices>
-      <polylist count="1"><input semantic="VERTEX" source="#quad-v" offset="0"/><input semantic="NORMAL" source="#quad-n" offset="1"/>
+      <polylist count="1"><input semantic="VERTEX" source="#quad-v" offset="0"/><input
+      semantic="NORMAL" source="#quad-n" offset="1"/>
         <vcount>4</vcount><p>0 0 1 0 2 0 3 0</p></polylist>
     </mesh></geometry>
     <geometry id="tri"><mesh>
@@ -53,7 +59,9 @@ def test_a_collada_file_gives_its_triangles_in_metres_with_the_nodes_transforms(
 
 
 def test_baxters_meshes_are_on_the_links_pybullet_keeps_and_thinned_for_a_browser() -> None:
-    text = rewrite_baxter_urdf(default_baxter_urdf(), example_robot_data_share(), keep_visuals=True, base=BaseGeometry(torso_height_m=0.5))
+    text = rewrite_baxter_urdf(
+        default_baxter_urdf(), example_robot_data_share(), keep_visuals=True, base=BaseGeometry(torso_height_m=0.5)
+    )
     import xml.etree.ElementTree as ET
 
     links = {str(link.get("name")) for link in ET.fromstring(text).findall("link")}
@@ -61,7 +69,16 @@ def test_baxters_meshes_are_on_the_links_pybullet_keeps_and_thinned_for_a_browse
     parts = baxter_parts(text, kept)
     names = {p.name.rsplit("_", 1)[0] for p in parts}
     for side in ("left", "right"):
-        for link in ("upper_shoulder", "lower_shoulder", "upper_elbow", "lower_elbow", "upper_forearm", "lower_forearm", "wrist", "gripper_base_link"):
+        for link in (
+            "upper_shoulder",
+            "lower_shoulder",
+            "upper_elbow",
+            "lower_elbow",
+            "upper_forearm",
+            "lower_forearm",
+            "wrist",
+            "gripper_base_link",
+        ):
             assert f"{side}_{link}" in names
     torso = next(p for p in parts if p.name.startswith("torso"))
     assert torso.link not in ("torso",)  # carried by a kept ancestor, at the fixed joints' offset

@@ -31,7 +31,10 @@ def test_translation_follows_the_board_heading():
     assert task.goal == pytest.approx((3.0, 1.0, math.pi / 2))
 
 
-@pytest.mark.parametrize(("kind", "direction", "fragment"), [("jump", "left", "'jump'"), ("translation", "cw", "'cw'"), ("rotation", "up", "'up'")])
+@pytest.mark.parametrize(
+    ("kind", "direction", "fragment"),
+    [("jump", "left", "'jump'"), ("translation", "cw", "'cw'"), ("rotation", "up", "'up'")],
+)
 def test_unknown_task_or_direction_is_named_in_the_error(kind, direction, fragment):
     with pytest.raises(ConfigError, match=fragment):
         make_task(kind, direction)

@@ -30,7 +30,9 @@ def test_the_person_model_knows_no_controller():
             if isinstance(node, ast.ImportFrom) and node.module:
                 assert not node.module.startswith("control.controllers"), f"{path.name} imports {node.module}"
             if isinstance(node, ast.Constant) and isinstance(node.value, str):
-                assert node.value.lower() not in ("evic", "nnpc", "bmvic", "trigger", "firm"), f"{path.name} names {node.value!r}"
+                assert node.value.lower() not in ("evic", "nnpc", "bmvic", "trigger", "firm"), (
+                    f"{path.name} names {node.value!r}"
+                )
     import control.trial as trial
 
     assert not hasattr(trial, "LEADER_STRATEGY")
@@ -72,7 +74,9 @@ def test_learning_converges_with_a_partner_that_helps():
     person plans at pace 1): cue strength falls, pace converges to the partner's speed, firmness
     stays at 1; each habit's distance to its limit shrinks by 1 - RATE an attempt."""
     own = 1.15
-    history = _practise(lambda habits: {"response_latency_s": 0.3, "corrections": 0, "speed_ratio": own / habits["pace"]})
+    history = _practise(
+        lambda habits: {"response_latency_s": 0.3, "corrections": 0, "speed_ratio": own / habits["pace"]}
+    )
     last = history[-1]
     assert last["cue_gain"] == pytest.approx(adaptation.CUE_LESS, abs=1e-4)
     assert last["pace"] == pytest.approx(own, abs=1e-4)
@@ -122,7 +126,10 @@ def test_the_bundled_population_validates_and_draws_the_same_person_from_the_sam
     ("change", "fragment"),
     [
         (lambda p: p.pop("tension_n"), "no distribution for tension_n"),
-        (lambda p: p.update(wingspan={"dist": "uniform", "lo": 1, "hi": 2}), "'wingspan' is not a drawn participant field"),
+        (
+            lambda p: p.update(wingspan={"dist": "uniform", "lo": 1, "hi": 2}),
+            "'wingspan' is not a drawn participant field",
+        ),
         (lambda p: p["hesitancy"].update(dist="cauchy"), "hesitancy.dist must be one of"),
         (lambda p: p["hesitancy"].pop("median"), "hesitancy.median"),
         (lambda p: p["max_hand_force_n"].update(lo=30.0, hi=10.0), "max_hand_force_n.lo"),
@@ -169,7 +176,9 @@ def test_slow_noise_has_a_bounded_rate_where_a_single_ou_stage_does_not():
         return float(np.std(np.diff(x) / dt))
 
     ou = [rate_std(lambda dt: OUNoise(np.random.default_rng(2), 1.0, 0.4, dt, (1,)), dt) for dt in (0.01, 0.0025)]
-    smooth = [rate_std(lambda dt: SmoothNoise(np.random.default_rng(2), 1.0, 0.4, dt, (1,)), dt) for dt in (0.01, 0.0025)]
+    smooth = [
+        rate_std(lambda dt: SmoothNoise(np.random.default_rng(2), 1.0, 0.4, dt, (1,)), dt) for dt in (0.01, 0.0025)
+    ]
     assert ou[1] > 1.7 * ou[0]
     assert smooth[1] == pytest.approx(smooth[0], rel=0.15)
     s = SmoothNoise(np.random.default_rng(3), 2.0, 0.4, 0.01, (1,))
@@ -232,7 +241,14 @@ def test_a_board_off_the_goal_is_done_only_within_the_widened_tolerance_or_nearl
     """Each fine adjustment widens what the leader accepts (tolerance_scale); after the last one
     (MAX_ADJUSTMENTS) it settles for a board that is nearly there (within a tenth of the move),
     never for one far off: a turn left a third short is not done, whoever the partner."""
-    from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, settle_bounds, settles_for, tolerance_scale
+    from control.humans.leader import (
+        GOAL_ANGLE_TOL_RAD,
+        GOAL_POSITION_TOL_M,
+        MAX_ADJUSTMENTS,
+        settle_bounds,
+        settles_for,
+        tolerance_scale,
+    )
     from control.tasks import make_task
 
     assert [tolerance_scale(n) for n in range(6)] == [1.0, 1.5, 2.0, 2.5, 3.0, 3.0]
@@ -302,7 +318,14 @@ def test_the_first_move_aims_off_the_goal_by_the_persons_share_and_a_zero_share_
         from control.humans.leader import HumanLeader
         from control.tasks import make_task
 
-        leader = HumanLeader(make_task("rotation", "ccw"), ParticipantParams(aim_error_rotation=0.1), BoardConfig(), 0.8, np.random.default_rng(seed), 0.002)
+        leader = HumanLeader(
+            make_task("rotation", "ccw"),
+            ParticipantParams(aim_error_rotation=0.1),
+            BoardConfig(),
+            0.8,
+            np.random.default_rng(seed),
+            0.002,
+        )
         aims.append(float(leader.delta[2]) / goal_turn)
     assert np.std(aims) == pytest.approx(0.1, rel=0.2)
     assert np.mean(aims) == pytest.approx(1.0, abs=0.03)
@@ -367,7 +390,13 @@ def test_a_follower_lets_its_pull_go_while_the_board_comes_towards_it():
     assert coming < 0.1 * still
 
 
-QUIET = {"tremor_n": 0.0, "drift_n": 0.0, "tension_variability": 0.0, "aim_error_translation": 0.0, "aim_error_rotation": 0.0}
+QUIET = {
+    "tremor_n": 0.0,
+    "drift_n": 0.0,
+    "tension_variability": 0.0,
+    "aim_error_translation": 0.0,
+    "aim_error_rotation": 0.0,
+}
 
 
 def _leader_with(kind: str, direction: str, reading: dict[str, Any] | None = None, **params: Any) -> Any:
@@ -377,7 +406,15 @@ def _leader_with(kind: str, direction: str, reading: dict[str, Any] | None = Non
     from control.humans.leader import HumanLeader
     from control.tasks import make_task
 
-    leader = HumanLeader(make_task(kind, direction), ParticipantParams(**{**QUIET, **params}), BoardConfig(), 0.8, np.random.default_rng(5), 0.002, instructions=Reading.from_dict(reading))
+    leader = HumanLeader(
+        make_task(kind, direction),
+        ParticipantParams(**{**QUIET, **params}),
+        BoardConfig(),
+        0.8,
+        np.random.default_rng(5),
+        0.002,
+        instructions=Reading.from_dict(reading),
+    )
     return leader, BoardState(), BoardHistory(0.002)
 
 
@@ -406,7 +443,9 @@ def _turning(rate: float, begin: float, end_angle: float):
 
 
 def _tau_z(forces, points, centre=(0.0, 0.0)) -> float:
-    return float(sum((p[0] - centre[0]) * f[1] - (p[1] - centre[1]) * f[0] for f, p in zip(forces, points, strict=True)))
+    return float(
+        sum((p[0] - centre[0]) * f[1] - (p[1] - centre[1]) * f[0] for f, p in zip(forces, points, strict=True))
+    )
 
 
 def test_a_leader_goes_along_with_a_partner_who_turns_the_board_towards_the_goal():
@@ -418,7 +457,14 @@ def test_a_leader_goes_along_with_a_partner_who_turns_the_board_towards_the_goal
 
     leader, board, history = _leader_with("rotation", "ccw", start_delay_s=0.5)
     torques: list[float] = []
-    _move(leader, board, history, _turning(0.4, 0.7, 1.9), 5.0, lambda t, f, p: torques.append(_tau_z(f, p)) if 1.5 < t < 5.0 else None)
+    _move(
+        leader,
+        board,
+        history,
+        _turning(0.4, 0.7, 1.9),
+        5.0,
+        lambda t, f, p: torques.append(_tau_z(f, p)) if 1.5 < t < 5.0 else None,
+    )
     assert leader.t_plan < 0.5 + ROTATION_HOLD_S
     assert leader.driven_time_s > 2.0
     assert leader.corrections == 0
@@ -427,7 +473,14 @@ def test_a_leader_goes_along_with_a_partner_who_turns_the_board_towards_the_goal
 
     wrong, board, history = _leader_with("rotation", "ccw", start_delay_s=0.5)
     against: list[float] = []
-    _move(wrong, board, history, _turning(-0.4, 0.7, 1.9), 5.0, lambda t, f, p: against.append(_tau_z(f, p)) if 1.5 < t < 5.0 else None)
+    _move(
+        wrong,
+        board,
+        history,
+        _turning(-0.4, 0.7, 1.9),
+        5.0,
+        lambda t, f, p: against.append(_tau_z(f, p)) if 1.5 < t < 5.0 else None,
+    )
     assert wrong.driven_time_s == 0.0
     assert wrong.corrections >= 1
     assert max(against) > 5.0  # it pushes the turn back the way it wants
@@ -479,8 +532,16 @@ def test_a_leader_told_the_partner_carries_on_keeps_its_pace_while_the_board_lag
     motion up) keeps the plan's own pace, and the hands drag the board."""
 
     def run(lag: str) -> Any:
-        leader, board, history = _leader_with("translation", "left", {"translation": {"roll": "none", "push": "held", "lag": lag}}, start_delay_s=0.3)
-        _move(leader, board, history, lambda t: (0.0, 0.04 * max(0.0, t - 0.5), 0.0, 0.0, 0.04 if t > 0.5 else 0.0, 0.0), 5.0)
+        leader, board, history = _leader_with(
+            "translation", "left", {"translation": {"roll": "none", "push": "held", "lag": lag}}, start_delay_s=0.3
+        )
+        _move(
+            leader,
+            board,
+            history,
+            lambda t: (0.0, 0.04 * max(0.0, t - 0.5), 0.0, 0.0, 0.04 if t > 0.5 else 0.0, 0.0),
+            5.0,
+        )
         assert leader.restarts == 0
         return leader
 

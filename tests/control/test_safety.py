@@ -11,11 +11,23 @@ from control.types import BaseTwist, Command, Observation, PoseSample, WrenchSam
 DT = 0.002
 
 
-def obs(t: float, *, force=(0.0, 0.0, 20.0), ft_t: float | None = None, pose_t: float | None = None, pose_value=0.0) -> Observation:
+def obs(
+    t: float, *, force=(0.0, 0.0, 20.0), ft_t: float | None = None, pose_t: float | None = None, pose_value=0.0
+) -> Observation:
     ft_time = t if ft_t is None else ft_t
-    ft = {name: WrenchSample(t=ft_time, force_n=np.array(force, dtype=float), torque_nm=np.zeros(3), seq=1) for name in ("left", "right")}
-    pose = PoseSample(t=t if pose_t is None else pose_t, position_m=np.array([pose_value, 0.0, 0.85]), quaternion_xyzw=np.array([0.0, 0.0, 0.0, 1.0]), seq=1)
-    return Observation(t=t, ft=ft, sensor_positions_b={}, pose=pose, joints=None, base_twist=BaseTwist(), base_pose_world=np.zeros(3))
+    ft = {
+        name: WrenchSample(t=ft_time, force_n=np.array(force, dtype=float), torque_nm=np.zeros(3), seq=1)
+        for name in ("left", "right")
+    }
+    pose = PoseSample(
+        t=t if pose_t is None else pose_t,
+        position_m=np.array([pose_value, 0.0, 0.85]),
+        quaternion_xyzw=np.array([0.0, 0.0, 0.0, 1.0]),
+        seq=1,
+    )
+    return Observation(
+        t=t, ft=ft, sensor_positions_b={}, pose=pose, joints=None, base_twist=BaseTwist(), base_pose_world=np.zeros(3)
+    )
 
 
 def run(layer: SafetyLayer, command: Command, steps: int, **kw) -> Command:
@@ -133,7 +145,10 @@ def test_a_sample_held_over_several_ticks_is_judged_once_for_its_values_and_ever
 
     # A pose held while its age grows trips on staleness, not before.
     layer = SafetyLayer(SafetyConfig(stale_ft_s=1.0, stale_pose_s=0.05))
-    fresh_ft = {name: WrenchSample(t=0.0, force_n=np.array([0.0, 0.0, 20.0]), torque_nm=np.zeros(3), seq=1) for name in ("left", "right")}
+    fresh_ft = {
+        name: WrenchSample(t=0.0, force_n=np.array([0.0, 0.0, 20.0]), torque_nm=np.zeros(3), seq=1)
+        for name in ("left", "right")
+    }
     for k in range(40):
         t = k * DT
         layer.filter(Observation(**{**held.__dict__, "t": t, "ft": fresh_ft}), command, DT)

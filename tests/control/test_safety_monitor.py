@@ -73,16 +73,30 @@ def test_nothing_is_stopped_between_trials() -> None:
 
 @pytest.mark.parametrize(
     ("values", "match"),
-    [({"hold_s": 0.5}, "hold_s"), ({"silence_s": 0.001}, "silence_s"), ({"rate_hz": 5.0}, "rate_hz"), ({"silent_s": 0.03}, "unknown key")],
+    [
+        ({"hold_s": 0.5}, "hold_s"),
+        ({"silence_s": 0.001}, "silence_s"),
+        ({"rate_hz": 5.0}, "rate_hz"),
+        ({"silent_s": 0.03}, "unknown key"),
+    ],
 )
 def test_the_configuration_is_checked(values: dict[str, Any], match: str) -> None:
-    raw = {"netft": {"left": {"host": "a"}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}, "safety_monitor": values}
+    raw = {
+        "netft": {"left": {"host": "a"}, "right": {"host": "b"}},
+        "mocap": {"host": "m", "rigid_body_id": 1},
+        "ros": {"url": "ws://r:9090"},
+        "safety_monitor": values,
+    }
     with pytest.raises(ConfigError, match=match):
         hardware_config(raw)
 
 
 def test_the_defaults_watch_every_hardware_trial() -> None:
-    raw = {"netft": {"left": {"host": "a"}, "right": {"host": "b"}}, "mocap": {"host": "m", "rigid_body_id": 1}, "ros": {"url": "ws://r:9090"}}
+    raw = {
+        "netft": {"left": {"host": "a"}, "right": {"host": "b"}},
+        "mocap": {"host": "m", "rigid_body_id": 1},
+        "ros": {"url": "ws://r:9090"},
+    }
     monitor = hardware_config(raw).safety_monitor
     assert monitor.required
     assert monitor.silence_s == 0.03
@@ -260,7 +274,13 @@ def test_the_command_says_when_it_cannot_reach_rosbridge() -> None:
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, "-m", "server.cli", "safety-monitor", "--url", "ws://127.0.0.1:9"], capture_output=True, text=True, timeout=60, check=False)
+    done = subprocess.run(
+        [sys.executable, "-m", "server.cli", "safety-monitor", "--url", "ws://127.0.0.1:9"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert done.returncode == 2
     assert "cannot reach rosbridge at ws://127.0.0.1:9" in done.stderr
 

@@ -29,7 +29,13 @@ from control.backends.hardware.mocap import NatNetClient
 from control.backends.hardware.netft import DeviceError
 from control.backends.hardware.trial import run_hardware_trial
 from control.config import PAPER_KP, PAPER_Q_CMD_LEFT
-from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, settle_bounds, tolerance_scale
+from control.humans.leader import (
+    GOAL_ANGLE_TOL_RAD,
+    GOAL_POSITION_TOL_M,
+    MAX_ADJUSTMENTS,
+    settle_bounds,
+    tolerance_scale,
+)
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial
 from control.tasks import make_task
@@ -52,7 +58,10 @@ class Sitl:
         # No timing probe before the tests' trials: its verdict on this machine's speed is not
         # theirs to give (tests/control/test_hardware.py and test_timing.py give it timings).
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "sitl", "--out", str(out), "--json", "--timing-probe-s", "0", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            [sys.executable, "-m", "server.cli", "sitl", "--out", str(out), "--json", "--timing-probe-s", "0", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()
@@ -64,7 +73,9 @@ class Sitl:
 
     def call(self, method: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
         data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.url + path, data=data, method=method, headers={"Content-Type": "application/json"})
+        req = urllib.request.Request(
+            self.url + path, data=data, method=method, headers={"Content-Type": "application/json"}
+        )
         with urllib.request.urlopen(req, timeout=5.0) as response:
             out: dict[str, Any] = json.loads(response.read())
         return out
@@ -78,13 +89,21 @@ class Sitl:
         while True:
             status = self.status()
             arms = status["arms_hold_since"] is not None or status["arms_off_since"] is not None
-            done = arms and status["base_zero_since"] is not None and all(f["safe_after_s"] is not None for f in status["faults"])
+            done = (
+                arms
+                and status["base_zero_since"] is not None
+                and all(f["safe_after_s"] is not None for f in status["faults"])
+            )
             if done or time.monotonic() > deadline:
                 return status
             time.sleep(0.05)
 
     def fault(self, name: str, *, after_go: float | None = None) -> None:
-        self.call("POST", "/fault", {"fault": name, **({"after_s": after_go, "after_go": True} if after_go is not None else {})})
+        self.call(
+            "POST",
+            "/fault",
+            {"fault": name, **({"after_s": after_go, "after_go": True} if after_go is not None else {})},
+        )
 
     def clear(self) -> None:
         self.call("POST", "/clear", {})
@@ -129,7 +148,10 @@ def assert_where_a_leader_accepts(hw: dict[str, Any], adjustments: int, task: st
     """A completed trial's final errors: within the goal tolerance widened by the fine adjustments
     the leader made, or, after its last one, within what it settles for (settle_bounds)."""
     if adjustments < MAX_ADJUSTMENTS:
-        pos_max, ang_max = (GOAL_POSITION_TOL_M * tolerance_scale(adjustments), GOAL_ANGLE_TOL_RAD * tolerance_scale(adjustments))
+        pos_max, ang_max = (
+            GOAL_POSITION_TOL_M * tolerance_scale(adjustments),
+            GOAL_ANGLE_TOL_RAD * tolerance_scale(adjustments),
+        )
     else:
         pos_max, ang_max = settle_bounds(make_task(task, direction))
     assert hw["final_position_error_m"] < pos_max + 0.01, (hw["final_position_error_m"], adjustments)
@@ -148,7 +170,14 @@ def xfail_if_the_lab_fell_behind(sitl: Sitl, reason: str, overruns_before: int) 
 
 
 def trial(
-    sitl: Sitl, controller: str = FIDELITY_CONTROLLER, task: str = "translation", direction: str = "left", seed: int = FIDELITY_SEED, *, caused: str | None = None, **kwargs: Any
+    sitl: Sitl,
+    controller: str = FIDELITY_CONTROLLER,
+    task: str = "translation",
+    direction: str = "left",
+    seed: int = FIDELITY_SEED,
+    *,
+    caused: str | None = None,
+    **kwargs: Any,
 ) -> dict[str, Any]:
     """One trial through the hardware path; ``caused``: the stop reason the test's own fault
     brings about once the lab has injected it (then never taken for the machine starving the
@@ -175,7 +204,9 @@ def trial(
     return hw
 
 
-def test_the_sitl_lab_speaks_every_protocol_at_the_devices_rates(sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_sitl_lab_speaks_every_protocol_at_the_devices_rates(
+    sitl: Sitl, capsys: pytest.CaptureFixture[str]
+) -> None:
     from server.cli import main
 
     assert main(["hardware", "check", "--config", sitl.config, "--seconds", "1.0", "--json"]) == 0
@@ -194,7 +225,9 @@ def test_the_sitl_lab_speaks_every_protocol_at_the_devices_rates(sitl: Sitl, cap
 @pytest.mark.parametrize("direction", ["left", pytest.param("right", marks=pytest.mark.slow)])
 def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(clean: Sitl, direction: str) -> None:
     hw = trial(clean, FIDELITY_CONTROLLER, "translation", direction, seed=FIDELITY_SEED)
-    sim = run_sim_trial("translation", direction, seed=FIDELITY_SEED, follower="robot", controller=FIDELITY_CONTROLLER).to_json()
+    sim = run_sim_trial(
+        "translation", direction, seed=FIDELITY_SEED, follower="robot", controller=FIDELITY_CONTROLLER
+    ).to_json()
     assert sim["status"] == "completed"
     assert hw["fault"] is None, hw["reason"]
     assert hw["safety_events"] == [], hw["reason"]
@@ -218,9 +251,18 @@ def test_a_whole_trial_through_the_hardware_path_matches_the_simulated_backend(c
 
 
 @pytest.mark.parametrize("controller", ["evic", pytest.param("nnpc", marks=pytest.mark.slow)])
-def test_the_papers_controllers_run_through_the_hardware_path_and_end_only_where_the_leader_accepts(clean: Sitl, controller: str) -> None:
+def test_the_papers_controllers_run_through_the_hardware_path_and_end_only_where_the_leader_accepts(
+    clean: Sitl, controller: str
+) -> None:
     hw = trial(clean, controller, "translation", "left", seed=FIDELITY_SEED, timeout_s=PREDICTION_TIMEOUT_S)
-    sim = run_sim_trial("translation", "left", seed=FIDELITY_SEED, follower="robot", controller=controller, timeout_s=PREDICTION_TIMEOUT_S).to_json()
+    sim = run_sim_trial(
+        "translation",
+        "left",
+        seed=FIDELITY_SEED,
+        follower="robot",
+        controller=controller,
+        timeout_s=PREDICTION_TIMEOUT_S,
+    ).to_json()
     print(f"{controller}: hardware path {hw['status']} ({hw['reason']}), simulated backend {sim['status']}")
     assert hw["status"] in ("completed", "timeout", "aborted")
     if hw["status"] == "aborted":
@@ -248,10 +290,16 @@ def test_the_papers_controllers_run_through_the_hardware_path_and_end_only_where
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("COMANIP_SITL_SWEEP"), reason="the 8-trial rehearsal sweep (2-3 min): COMANIP_SITL_SWEEP=1")
+@pytest.mark.skipif(
+    not os.environ.get("COMANIP_SITL_SWEEP"), reason="the 8-trial rehearsal sweep (2-3 min): COMANIP_SITL_SWEEP=1"
+)
 @pytest.mark.parametrize("controller", ["evic", "nnpc"])
-@pytest.mark.parametrize(("task", "direction"), [("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")])
-def test_every_direction_completes_through_the_hardware_path(clean: Sitl, controller: str, task: str, direction: str) -> None:
+@pytest.mark.parametrize(
+    ("task", "direction"), [("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")]
+)
+def test_every_direction_completes_through_the_hardware_path(
+    clean: Sitl, controller: str, task: str, direction: str
+) -> None:
     """The full sweep; its cheaper twin above runs one trial per controller. Whether a naive
     participant completes is the people model's prediction: the sweep asks that the hardware
     path never faults and that it ends as the simulated backend does."""
@@ -266,7 +314,9 @@ def test_every_direction_completes_through_the_hardware_path(clean: Sitl, contro
         assert_where_a_leader_accepts(hw, leader["adjustments"], task, direction)
 
 
-def test_the_trial_file_keeps_every_device_sample_at_its_own_rate_and_every_command(clean: Sitl, tmp_path: Path) -> None:
+def test_the_trial_file_keeps_every_device_sample_at_its_own_rate_and_every_command(
+    clean: Sitl, tmp_path: Path
+) -> None:
     hw = trial(clean, FIDELITY_CONTROLLER, "translation", "right", seed=FIDELITY_SEED, out_dir=str(tmp_path))
     assert hw["status"] == "completed", hw["reason"]
     recorded = load_trial(hw["path"])
@@ -317,7 +367,9 @@ def _command_from(sitl_out: Path, seconds: float) -> tuple[np.ndarray, np.ndarra
     return np.array(sent), np.array(times), q_end, setpoint
 
 
-@pytest.mark.parametrize("start", ["neutral", pytest.param("random", marks=pytest.mark.slow)])  # neutral: the start that needs the ramp most
+@pytest.mark.parametrize(
+    "start", ["neutral", pytest.param("random", marks=pytest.mark.slow)]
+)  # neutral: the start that needs the ramp most
 def test_the_soft_start_never_exceeds_baxters_torque_or_torque_rate_limits(tmp_path: Path, start: str) -> None:
     # Without the ramp, the first command from neutral would ask 51 N·m of e0 (limit 50) and 27 of w2 (limit 15).
     naive = np.abs(np.array(PAPER_KP) * (np.array(PAPER_Q_CMD_LEFT) - np.array(BAXTER_NEUTRAL_RAD)))
@@ -353,7 +405,9 @@ def test_the_soft_start_never_exceeds_baxters_torque_or_torque_rate_limits(tmp_p
         ("drop-websocket", "rosbridge", "link"),
     ],
 )
-def test_every_fault_ends_with_the_arms_holding_and_the_base_at_zero(clean: Sitl, fault: str, reason: str, kind: str) -> None:
+def test_every_fault_ends_with_the_arms_holding_and_the_base_at_zero(
+    clean: Sitl, fault: str, reason: str, kind: str
+) -> None:
     clean.fault(fault, after_go=1.5)
     hw = trial(clean, "evic", "translation", "left", seed=4, timeout_s=12.0, caused=reason)
     assert hw["status"] == "aborted", hw
@@ -362,13 +416,20 @@ def test_every_fault_ends_with_the_arms_holding_and_the_base_at_zero(clean: Sitl
     assert [f["name"] for f in faults] == [fault.split(":")[0]]
     record = faults[0]
     assert record["safe_after_s"] is not None, faults
-    print(f"{fault}: arms held {record['arms_hold_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s after the fault")
+    print(
+        f"{fault}: arms held {record['arms_hold_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s "
+        "after the fault"
+    )
     assert record["arms_hold_after_s"] <= ARMS_HOLD_WITHIN_S[kind], record
     assert record["base_zero_after_s"] <= BASE_ZERO_WITHIN_S[kind], record
 
 
-@pytest.mark.parametrize(("fault", "reason"), [("robot-disable", "Baxter is disabled"), ("robot-estop", "Baxter is stopped")])
-def test_baxter_disabled_or_e_stopped_powers_its_motors_off_and_the_base_stops(clean: Sitl, fault: str, reason: str) -> None:
+@pytest.mark.parametrize(
+    ("fault", "reason"), [("robot-disable", "Baxter is disabled"), ("robot-estop", "Baxter is stopped")]
+)
+def test_baxter_disabled_or_e_stopped_powers_its_motors_off_and_the_base_stops(
+    clean: Sitl, fault: str, reason: str
+) -> None:
     """On Baxter, disabled or e-stopped is motor power off: the arms do not hold, they fall, and
     the robot's end of the board drops (docs/safety.md: what the person is told to do). comanip
     ends the trial at its next tick and stops the base."""
@@ -378,7 +439,10 @@ def test_baxter_disabled_or_e_stopped_powers_its_motors_off_and_the_base_stops(c
     assert reason in hw["reason"], hw["reason"]
     status = clean.settled()
     record = status["faults"][0]
-    print(f"{fault}: motors off {record['arms_off_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s after the fault")
+    print(
+        f"{fault}: motors off {record['arms_off_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s "
+        "after the fault"
+    )
     assert record["arms_hold_after_s"] is None  # never "held": the SITL lab no longer pretends it is
     assert record["arms_off_after_s"] is not None
     assert record["arms_off_after_s"] <= 0.5  # at the lab's next ticks (measured: 0.000 s)
@@ -441,7 +505,15 @@ def test_natnet_4_1_over_multicast_on_the_chosen_interface(tmp_path: Path) -> No
     lab = Sitl(tmp_path, "--natnet-version", "4.1")
     try:
         cfg = load_hardware_config(lab.config).mocap
-        client = NatNetClient("127.0.0.1", rigid_body_id=1, command_port=cfg["command_port"], data_port=cfg["data_port"], multicast_group="239.255.42.99", interface="127.0.0.1", natnet_version="4.1")
+        client = NatNetClient(
+            "127.0.0.1",
+            rigid_body_id=1,
+            command_port=cfg["command_port"],
+            data_port=cfg["data_port"],
+            multicast_group="239.255.42.99",
+            interface="127.0.0.1",
+            natnet_version="4.1",
+        )
         client.start()
         try:
             deadline = time.monotonic() + 5.0
@@ -469,7 +541,9 @@ def cortex_sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
     lab.close()
 
 
-def test_the_sitl_lab_serves_cortex_the_papers_motion_capture(cortex_sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_sitl_lab_serves_cortex_the_papers_motion_capture(
+    cortex_sitl: Sitl, capsys: pytest.CaptureFixture[str]
+) -> None:
     from server.cli import main
 
     assert load_hardware_config(cortex_sitl.config).mocap["system"] == "cortex"
@@ -490,22 +564,31 @@ def test_a_whole_trial_with_cortex(cortex_sitl: Sitl) -> None:
     assert hw["devices"]["mocap"]["frames"] > 500
 
 
-def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bench_hardware_reports_the_loop_against_the_simulated_baseline(
+    sitl: Sitl, capsys: pytest.CaptureFixture[str]
+) -> None:
     from server.cli import main
 
     assert main(["bench", "hardware", "--config", sitl.config, "--seconds", "1.5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     ended = out["hardware"]["ended"]
     if ended["outcome"] != "timeout" and out["hardware"]["deadline_misses"] >= 10:
-        pytest.xfail(f"this machine starved the control process: {ended['reason']} ({out['hardware']['deadline_misses']} deadline misses)")
+        pytest.xfail(
+            f"this machine starved the control process: {ended['reason']} ({out['hardware']['deadline_misses']} "
+            "deadline misses)"
+        )
     assert ended["outcome"] == "timeout", ended  # ran its whole time
     assert out["hardware"]["ticks"] > 500
     assert out["hardware"]["loop_rate_hz"] > 400
     assert out["sim_runtime"]["loop_rate_hz"] > 400
-    assert out["ratio"]["loop_rate_hardware_over_sim"] == pytest.approx(out["hardware"]["loop_rate_hz"] / out["sim_runtime"]["loop_rate_hz"])
+    assert out["ratio"]["loop_rate_hardware_over_sim"] == pytest.approx(
+        out["hardware"]["loop_rate_hz"] / out["sim_runtime"]["loop_rate_hz"]
+    )
 
 
-def test_bench_hardware_under_load_runs_the_loop_at_normal_priority_and_with_realtime_scheduling(sitl: Sitl, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bench_hardware_under_load_runs_the_loop_at_normal_priority_and_with_realtime_scheduling(
+    sitl: Sitl, capsys: pytest.CaptureFixture[str]
+) -> None:
     from server.cli import main
 
     sitl.clear()
@@ -519,7 +602,9 @@ def test_bench_hardware_under_load_runs_the_loop_at_normal_priority_and_with_rea
         assert run["joint_command_timeout_ms"] == 50.0
         assert 0.0 < run["wire_gap_p99_ms"] <= run["wire_gap_max_ms"]
         assert run["ticks"] > 100
-    assert out["ratio"]["loop_rate_realtime_over_normal"] == pytest.approx(fast["loop_rate_hz"] / normal["loop_rate_hz"])
+    assert out["ratio"]["loop_rate_realtime_over_normal"] == pytest.approx(
+        fast["loop_rate_hz"] / normal["loop_rate_hz"]
+    )
 
 
 @pytest.mark.slow  # its cheaper twin: tests/control/test_hardware.py, the server running hardware trials on the fakes
@@ -538,7 +623,9 @@ def test_a_session_runs_from_the_server_on_the_sitl_lab_and_the_leaders_done_rea
         assert server.control_status()["backend"] == "hardware"  # type: ignore[index]
         p = server.session_in_competency("hri")
         token = server.token()
-        started = server.api("POST", f"/api/sessions/{p['session_id']}/trials", {"task": "translation", "direction": "left"}, token=token)
+        started = server.api(
+            "POST", f"/api/sessions/{p['session_id']}/trials", {"task": "translation", "direction": "left"}, token=token
+        )
         deadline = time.monotonic() + 60.0
         ended = started
         while ended["state"] == "running" and time.monotonic() < deadline:
@@ -631,7 +718,9 @@ def _safe_after(sitl: Sitl, since: float) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM", "SIGHUP"])
-def test_a_control_process_that_dies_or_is_told_to_stop_leaves_the_arms_holding_and_the_base_at_zero(watchdog_sitl: Sitl, sig: str) -> None:
+def test_a_control_process_that_dies_or_is_told_to_stop_leaves_the_arms_holding_and_the_base_at_zero(
+    watchdog_sitl: Sitl, sig: str
+) -> None:
     import signal
 
     watchdog_sitl.clear()
@@ -663,7 +752,9 @@ def test_a_control_process_that_dies_or_is_told_to_stop_leaves_the_arms_holding_
         assert realtime["scheduler"].startswith(("SCHED_FIFO", "nice", "normal"))
 
 
-def test_a_stalled_control_process_is_stopped_by_its_safety_monitor_and_its_trial_ends_with_the_reason(watchdog_sitl: Sitl) -> None:
+def test_a_stalled_control_process_is_stopped_by_its_safety_monitor_and_its_trial_ends_with_the_reason(
+    watchdog_sitl: Sitl,
+) -> None:
     import signal
 
     watchdog_sitl.clear()
@@ -673,7 +764,10 @@ def test_a_stalled_control_process_is_stopped_by_its_safety_monitor_and_its_tria
         sent = time.monotonic()
         proc.send_signal(signal.SIGSTOP)  # the loop stalls (a swapped-out or frozen process)
         time.sleep(0.6)
-        arms_stalled, base_stalled = watchdog_sitl.status()["arms_hold_since"], watchdog_sitl.status()["base_zero_since"]
+        arms_stalled, base_stalled = (
+            watchdog_sitl.status()["arms_hold_since"],
+            watchdog_sitl.status()["base_zero_since"],
+        )
         proc.send_signal(signal.SIGCONT)
         out, _ = proc.communicate(timeout=20)
     finally:
@@ -725,13 +819,18 @@ def test_the_sitl_lab_kills_the_control_process_that_showed_the_task_and_measure
     assert proc.returncode == -9
     record = watchdog_sitl.settled(timeout_s=LONG_WATCHDOG_S + 2.0)["faults"][0]
     assert record["name"] == "kill-worker"
-    print(f"kill-worker: arms held {record['arms_hold_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s after the fault")
+    print(
+        f"kill-worker: arms held {record['arms_hold_after_s']:.3f} s, base at zero {record['base_zero_after_s']:.3f} s "
+        "after the fault"
+    )
     assert record["arms_hold_after_s"] <= ARMS_SAFE_WITHIN_S
     assert record["base_zero_after_s"] <= BASE_SAFE_WITHIN_S
 
 
 @pytest.mark.parametrize("which", ["default", "long"])
-def test_the_base_watchdog_is_measured_and_a_long_one_refuses_the_trial(sitl: Sitl, watchdog_sitl: Sitl, which: str, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_base_watchdog_is_measured_and_a_long_one_refuses_the_trial(
+    sitl: Sitl, watchdog_sitl: Sitl, which: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     from control.backends.hardware.watchdog import result_path
     from server.cli import main
 
@@ -752,14 +851,18 @@ def test_the_base_watchdog_is_measured_and_a_long_one_refuses_the_trial(sitl: Si
             assert not result["ok"]
             assert result["watchdog_s"] is None
             with pytest.raises(DeviceError, match=r"the base did not stop by itself within 3\.0 s of its last command"):
-                run_hardware_trial(lab.config, controller="evic", task="translation", direction="left", seed=1, timeout_s=5.0)
+                run_hardware_trial(
+                    lab.config, controller="evic", task="translation", direction="left", seed=1, timeout_s=5.0
+                )
             assert lab.status()["arms"]["left"]["commands"] == 0  # refused before anything was commanded
     finally:
         written.unlink(missing_ok=True)
 
 
 @pytest.mark.parametrize("mount", ["as configured", "right sensor given as identity"])
-def test_the_frames_check_finds_a_sensor_frame_given_wrongly(sitl: Sitl, mount: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_frames_check_finds_a_sensor_frame_given_wrongly(
+    sitl: Sitl, mount: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """The SITL lab mounts the right box upside down (diag(1, -1, -1)); its own hardware.toml says
     so. Given as identity, its y and z are flipped: a controller would follow the opposite cue."""
     from server.cli import main
@@ -775,7 +878,10 @@ def test_the_frames_check_finds_a_sensor_frame_given_wrongly(sitl: Sitl, mount: 
     config = Path(sitl.config)
     if mount != "as configured":
         text = config.read_text()
-        wrong = text.replace("rotation_b = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]", "rotation_b = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]")
+        wrong = text.replace(
+            "rotation_b = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]",
+            "rotation_b = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+        )
         assert wrong != text
         config = tmp_path / "hardware.toml"
         config.write_text(wrong)
@@ -799,12 +905,21 @@ def test_baxters_gravity_model_misses_what_the_lab_says_and_powered_off_arms_get
     gravity = np.linspace(1.0, 14.0, 14)
     q, qd = np.zeros(14), np.zeros(14)
     for error in (0.0, 0.2):
-        baxter = SitlBaxter(ArmConfig(), gravity_error=error, torque_bandwidth_hz=0.0)  # the SEAs' lag: test_sitl_devices.py
+        baxter = SitlBaxter(
+            ArmConfig(), gravity_error=error, torque_bandwidth_hz=0.0
+        )  # the SEAs' lag: test_sitl_devices.py
         baxter.effort(q, qd, gravity)  # the first call holds where the arms are
         for side in ("left", "right"):
             assert baxter.command(side, 3, [0.5] * 7, 0.0) is None
         tau = baxter.effort(q, qd, gravity)
-        np.testing.assert_allclose(tau, np.clip(0.5 + (1.0 - error) * gravity, -np.array(BAXTER_EFFORT_LIMITS_NM * 2), np.array(BAXTER_EFFORT_LIMITS_NM * 2)))
+        np.testing.assert_allclose(
+            tau,
+            np.clip(
+                0.5 + (1.0 - error) * gravity,
+                -np.array(BAXTER_EFFORT_LIMITS_NM * 2),
+                np.array(BAXTER_EFFORT_LIMITS_NM * 2),
+            ),
+        )
     baxter.enabled = False  # motor power off: nothing, not even gravity compensation
     np.testing.assert_array_equal(baxter.effort(q, qd, gravity), np.zeros(14))
     assert baxter.modes() == {"left": "off", "right": "off"}

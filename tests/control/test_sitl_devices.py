@@ -39,7 +39,9 @@ def test_rosbridge_queues_each_topic_as_its_publisher_was_advertised_and_replays
     try:
         with connect(ros.url) as ws:
             ws.send(json.dumps({"op": "advertise", "topic": "/newest", "type": "std_msgs/Float64", "queue_size": 1}))
-            ws.send(json.dumps({"op": "advertise", "topic": "/all", "type": "std_msgs/Float64"}))  # rosbridge's default: 100
+            ws.send(
+                json.dumps({"op": "advertise", "topic": "/all", "type": "std_msgs/Float64"})
+            )  # rosbridge's default: 100
             sent = time.monotonic()
             ws.send(json.dumps({"op": "publish", "topic": "/all", "msg": {"data": -1}}))
             assert _wait(lambda: len(got) == 1)
@@ -70,13 +72,41 @@ def test_the_robots_side_refuses_malformed_commands_and_topics_of_another_type()
 
     names = [f"left_{j}" for j in JOINTS]
     topic = "/robot/limb/left/joint_command"
-    assert check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names, "command": [0.0] * 7}) is None
-    assert "7 finite numbers" in str(check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names, "command": [None] + [0.0] * 6}))  # a NaN, as rosbridge sends it
-    assert "left arm's seven joints" in str(check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names[::-1], "command": [0.0] * 7}))
-    assert "Baxter's" in str(check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 7, "names": names, "command": [0.0] * 7}))
-    assert "positive" in str(check_robot_message("/robot/limb/left/joint_command_timeout", "std_msgs/Float64", {"data": 0.0}))
-    assert "Twist" in str(check_robot_message("/cmd_vel", "geometry_msgs/Twist", {"linear": {"x": 0.1, "y": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}))
-    assert check_robot_message("/cmd_vel", "geometry_msgs/Twist", {"linear": {"x": 0.1, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.3}}) is None
+    assert (
+        check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names, "command": [0.0] * 7})
+        is None
+    )
+    assert "7 finite numbers" in str(
+        check_robot_message(
+            topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names, "command": [None] + [0.0] * 6}
+        )
+    )  # a NaN, as rosbridge sends it
+    assert "left arm's seven joints" in str(
+        check_robot_message(
+            topic, "baxter_core_msgs/JointCommand", {"mode": 3, "names": names[::-1], "command": [0.0] * 7}
+        )
+    )
+    assert "Baxter's" in str(
+        check_robot_message(topic, "baxter_core_msgs/JointCommand", {"mode": 7, "names": names, "command": [0.0] * 7})
+    )
+    assert "positive" in str(
+        check_robot_message("/robot/limb/left/joint_command_timeout", "std_msgs/Float64", {"data": 0.0})
+    )
+    assert "Twist" in str(
+        check_robot_message(
+            "/cmd_vel",
+            "geometry_msgs/Twist",
+            {"linear": {"x": 0.1, "y": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
+        )
+    )
+    assert (
+        check_robot_message(
+            "/cmd_vel",
+            "geometry_msgs/Twist",
+            {"linear": {"x": 0.1, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.3}},
+        )
+        is None
+    )
 
     ros = RosbridgeServer(lambda topic, kind, msg: None, topic_types=ROBOT_TOPICS)
     try:
@@ -122,7 +152,9 @@ def test_a_lab_that_falls_behind_the_wall_clock_does_not_time_out_a_command_that
         lab.tick_due_s = 1.0
         tick()
         for side in ("left", "right"):
-            assert lab._on_publish(f"/robot/limb/{side}/joint_command_timeout", "std_msgs/Float64", {"data": 0.05}) is None
+            assert (
+                lab._on_publish(f"/robot/limb/{side}/joint_command_timeout", "std_msgs/Float64", {"data": 0.05}) is None
+            )
             msg = {"mode": TORQUE_MODE, "names": [f"{side}_{j}" for j in JOINTS], "command": [0.0] * 7}
             assert lab._on_publish(f"/robot/limb/{side}/joint_command", "baxter_core_msgs/JointCommand", msg) is None
         time.sleep(0.12)  # the world thread held up (a busy machine): 120 ms of wall time, one tick of the robot's

@@ -5,7 +5,14 @@ from __future__ import annotations
 
 import pytest
 
-from control.backends.hardware.timing import MISS_BUDGET_PER_S, Pacer, TimingConfig, command_timeout, loop_timing, probe_loop
+from control.backends.hardware.timing import (
+    MISS_BUDGET_PER_S,
+    Pacer,
+    TimingConfig,
+    command_timeout,
+    loop_timing,
+    probe_loop,
+)
 from control.errors import ConfigError
 
 

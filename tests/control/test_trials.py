@@ -10,7 +10,9 @@ from control.humans.follower import evidence
 from control.trial import run_sim_trial
 
 
-@pytest.mark.parametrize(("task", "direction"), [("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")])
+@pytest.mark.parametrize(
+    ("task", "direction"), [("translation", "left"), ("translation", "right"), ("rotation", "cw"), ("rotation", "ccw")]
+)
 def test_blind_human_dyad_completes_the_task_in_each_direction(task, direction):
     result = run_sim_trial(task, direction, seed=7)
     assert result.status == "completed"
@@ -18,7 +20,10 @@ def test_blind_human_dyad_completes_the_task_in_each_direction(task, direction):
     assert result.final_angle_error_rad < 0.07
     assert result.completion_time_s is not None
     assert 3.0 < result.completion_time_s < 20.0  # Table avg_std: 7.1 +- 2.9 s (rotations), 7.2 +- 1.6 s
-    moved = result.trajectory[-1, 2 if task == "translation" else 3] - result.trajectory[0, 2 if task == "translation" else 3]
+    moved = (
+        result.trajectory[-1, 2 if task == "translation" else 3]
+        - result.trajectory[0, 2 if task == "translation" else 3]
+    )
     assert np.sign(moved) == (1.0 if direction in ("left", "ccw") else -1.0)
 
 
@@ -69,7 +74,9 @@ def test_blind_follower_evidence_reads_the_papers_cues_not_thresholds():
     t, r = evidence(0.0, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)
     assert r > t == 0.0
     # Continuous, not a threshold test: half the cue is half the evidence.
-    assert evidence(-1.5, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)[0] == pytest.approx(0.5 * evidence(-3.0, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)[0])
+    assert evidence(-1.5, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)[0] == pytest.approx(
+        0.5 * evidence(-3.0, 1.5, 0.0, 0.0, "hold", 3.0, 1.5)[0]
+    )
     # A rotating follower that feels the leader resist the turn early on reads "translate";
     # late in the turn the same resistance is the leader slowing down.
     assert evidence(4.0, 2.0, -0.2, -0.2, "rotate", 3.0, 1.5)[0] > 0.0

@@ -87,12 +87,28 @@ class FakeControl:
             self.running = request.trial_key
             return f"/data/{request.trial_key}.arrow"
 
-    def finish(self, outcome: str = "completed", reason: str = "leader said done", result: dict[str, Any] | None = None, path: str | None = None) -> None:
+    def finish(
+        self,
+        outcome: str = "completed",
+        reason: str = "leader said done",
+        result: dict[str, Any] | None = None,
+        path: str | None = None,
+    ) -> None:
         """End the running trial; ``path``: a real trial file (else a name that does not exist)."""
         key = self.running
         assert key is not None, "no trial is running"
         self.running = None
-        self.on_ended(TrialOutcome(key, outcome, reason, path or f"/data/{key}.arrow", "ab" * 32, result or {"completion_time_s": 7.5}, {"ft_left": 100}))
+        self.on_ended(
+            TrialOutcome(
+                key,
+                outcome,
+                reason,
+                path or f"/data/{key}.arrow",
+                "ab" * 32,
+                result or {"completion_time_s": 7.5},
+                {"ft_left": 100},
+            )
+        )
 
     def stop_trial(self, trial_key: str, reason: str, *, completed: bool = False) -> bool:
         if self.running != trial_key:
@@ -128,7 +144,16 @@ class FakeControl:
 class Lab:
     """An app on a database, its fake control process and an operator client."""
 
-    def __init__(self, tmp_path: Path, url: str, studies: dict[str, str] | None = None, *, site: str = "main", estop_listener: bool = False, **settings: Any) -> None:
+    def __init__(
+        self,
+        tmp_path: Path,
+        url: str,
+        studies: dict[str, str] | None = None,
+        *,
+        site: str = "main",
+        estop_listener: bool = False,
+        **settings: Any,
+    ) -> None:
         studies_dir = None
         if studies:
             studies_dir = tmp_path / "studies"

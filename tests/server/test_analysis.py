@@ -35,11 +35,15 @@ def test_mj_inverse_recovers_the_fractions_of_eq_calc_min_jerk() -> None:
 
 
 @pytest.mark.parametrize("task", ["translation", "rotation"])
-def test_an_exact_minimum_jerk_movement_has_the_mj_error_of_the_window_and_its_completion_time_in_closed_form(task: str) -> None:
+def test_an_exact_minimum_jerk_movement_has_the_mj_error_of_the_window_and_its_completion_time_in_closed_form(
+    task: str,
+) -> None:
     duration, distance = 6.0, 1.5
     m = trial_metrics(mj_trial(task, distance=distance, t0=1.0, duration=duration))
     # a turn about the centre does not accelerate the board: no F_e to compare F_i with
-    assert m["not_computable"] == ({} if task == "translation" else {"interaction_ratio": "no external force (the board did not accelerate)"})
+    assert m["not_computable"] == (
+        {} if task == "translation" else {"interaction_ratio": "no external force (the board did not accelerate)"}
+    )
     # t_c = (s95 - s05) T + 0.5 s, and the window starts at t0 + s05 T
     assert m["completion_time_s"] == pytest.approx((S95 - S05) * duration + 0.5, abs=1e-4)
     assert m["t_start_s"] == pytest.approx(1.0 + S05 * duration, abs=1e-4)
@@ -206,7 +210,9 @@ def test_correlation_matrix_equals_pearson() -> None:
 
 
 def test_survey_statistics_per_statement() -> None:
-    rows = [{"item": "helpful", "label": "A", "answer": v} for v in (4, 5, 4, 3)] + [{"item": "helpful", "label": "B", "answer": v} for v in (2, 3, 2, 3)]
+    rows = [{"item": "helpful", "label": "A", "answer": v} for v in (4, 5, 4, 3)] + [
+        {"item": "helpful", "label": "B", "answer": v} for v in (2, 3, 2, 3)
+    ]
     (entry,) = stats.survey_statistics(rows, ["A", "B"])
     assert entry["A"]["mean"] == 4.0
     assert entry["B"]["mean"] == 2.5
@@ -217,11 +223,20 @@ def test_survey_statistics_per_statement() -> None:
 def _traces(rng: np.random.Generator) -> list[triggers.TorqueTrace]:
     grid = np.arange(0.0, 4.0 + 1e-9, 0.01)
     cue = np.clip((grid - 0.5) / 0.3, 0.0, 1.0)
-    levels = {"left_translation": (-4.0, 3.0), "right_translation": (4.0, -3.0), "left_rotation": (0.5, -2.0), "right_rotation": (-0.5, 2.0)}
+    levels = {
+        "left_translation": (-4.0, 3.0),
+        "right_translation": (4.0, -3.0),
+        "left_rotation": (0.5, -2.0),
+        "right_rotation": (-0.5, 2.0),
+    }
     out = []
     for group, (z, x) in levels.items():
         for _ in range(6):
-            out.append(triggers.TorqueTrace(group, z * cue + rng.normal(0, 0.3, grid.size), x * cue + rng.normal(0, 0.3, grid.size)))
+            out.append(
+                triggers.TorqueTrace(
+                    group, z * cue + rng.normal(0, 0.3, grid.size), x * cue + rng.normal(0, 0.3, grid.size)
+                )
+            )
     return out
 
 
@@ -232,8 +247,12 @@ def test_torque_triggers_give_group_means_window_tests_and_evic_thresholds(tmp_p
     assert th["tau_z_threshold_nm"] == pytest.approx((0.5 + 4.0) / 2, abs=0.1)
     assert th["tau_z_separates"] is True
     assert th["tau_x_threshold_nm"] == pytest.approx(2.0 / 2, abs=0.05)
-    late = [w for w in found["windows"] if w["a"] == "left_rotation" and w["b"] == "right_rotation" and w["t0_s"] >= 1.0]
-    early = [w for w in found["windows"] if w["a"] == "left_rotation" and w["b"] == "right_rotation" and w["t1_s"] <= 0.5]
+    late = [
+        w for w in found["windows"] if w["a"] == "left_rotation" and w["b"] == "right_rotation" and w["t0_s"] >= 1.0
+    ]
+    early = [
+        w for w in found["windows"] if w["a"] == "left_rotation" and w["b"] == "right_rotation" and w["t1_s"] <= 0.5
+    ]
     assert all(w["p"] < 1e-6 for w in late)
     assert all(w["p"] > 1e-3 for w in early)  # before the cue the groups do not differ
     config = tomllib.loads(triggers.evic_config_toml(found, "synthetic"))
@@ -244,7 +263,9 @@ def test_torque_triggers_give_group_means_window_tests_and_evic_thresholds(tmp_p
 
 
 @pytest.mark.slow
-def test_triggers_cli_on_simulated_blind_dyads(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+def test_triggers_cli_on_simulated_blind_dyads(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.chdir(tmp_path)
     assert main(["triggers", "--simulate", "2", "--json"]) == 0  # as the issue writes it: --out has a default
     out = json.loads(capsys.readouterr().out)
@@ -280,7 +301,15 @@ def _run_block_with_files(lab: Lab, session_id: int, tmp_path: Path, rng: np.ran
         t = lab.api.start_trial(session_id)
         spec = t["spec"]
         distance = 1.5 if spec["task"] == "translation" else 1.9
-        series = mj_trial(spec["task"], distance=distance, t0=rng.uniform(0.5, 1.5), duration=rng.uniform(5, 8), tau_z=(rng.normal(0, 2), rng.normal(0, 0.3)), noise=0.0005, rng=rng)
+        series = mj_trial(
+            spec["task"],
+            distance=distance,
+            t0=rng.uniform(0.5, 1.5),
+            duration=rng.uniform(5, 8),
+            tau_z=(rng.normal(0, 2), rng.normal(0, 0.3)),
+            noise=0.0005,
+            rng=rng,
+        )
         path = tmp_path / f"{t['trial_key']}.arrows"
         write_trial_file(path, series, {"trial_id": t["trial_key"], "direction": spec["direction"]})
         lab.control.finish(path=str(path))
@@ -298,11 +327,17 @@ def test_a_report_for_a_small_study_traces_every_number_to_its_trials(lab: Lab, 
     analysis = lab.api.request("GET", "/api/studies/hri/statistics")
     rows: list[dict[str, Any]] = analysis["trials"]
     assert len(rows) == 16  # 2 participants x 2 controllers x 2 task types x the last 2 trials
-    assert all(r["mje"] is not None and r["mtm"] is not None for r in rows)  # computed from the files at the trials' end
+    assert all(
+        r["mje"] is not None and r["mtm"] is not None for r in rows
+    )  # computed from the files at the trials' end
     assert set(analysis["conditions"]) == {"evic", "nnpc"}
     versus = {(r["task"], r["metric"]): r for r in analysis["versus_humans"]}
     assert versus[("translation", "completion_time_s")]["hhi_blind"] == {"n": 21, "mean": 7.18, "std": 1.62}
-    sig = [s for s in analysis["significance"] if s["a"] == "evic" and s["b"] == "nnpc" and s["task"] == "rotation" and s["metric"] == "mje"]
+    sig = [
+        s
+        for s in analysis["significance"]
+        if s["a"] == "evic" and s["b"] == "nnpc" and s["task"] == "rotation" and s["metric"] == "mje"
+    ]
     (test,) = sig
     evic = [r["mje"] for r in rows if r["condition"] == "evic" and r["task"] == "rotation"]
     nnpc = [r["mje"] for r in rows if r["condition"] == "nnpc" and r["task"] == "rotation"]

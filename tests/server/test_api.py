@@ -15,10 +15,29 @@ from server.models.tables import ImmutableRowError
 from server.runner import RunnerError
 from tests.server.conftest import Lab
 
-DEMOGRAPHICS = {"age": 27, "gender": "female", "handedness": "right", "field_of_study": "mechanical engineering", "robot_familiarity": 2}
+DEMOGRAPHICS = {
+    "age": 27,
+    "gender": "female",
+    "handedness": "right",
+    "field_of_study": "mechanical engineering",
+    "robot_familiarity": 2,
+}
 ANSWERS = {
     k: 4
-    for k in ("helpful", "fast_enough", "too_slow", "confusing", "correct_task", "safe", "correct_speed", "correct_direction", "good_force_amount", "predictable", "better_than_alone", "equal_share")
+    for k in (
+        "helpful",
+        "fast_enough",
+        "too_slow",
+        "confusing",
+        "correct_task",
+        "safe",
+        "correct_speed",
+        "correct_direction",
+        "good_force_amount",
+        "predictable",
+        "better_than_alone",
+        "equal_share",
+    )
 }
 
 
@@ -56,7 +75,12 @@ def test_operator_routes_refuse_without_credentials(lab: Lab):
             continue
         for method in operations:
             url = path.replace("{key}", "hri").replace("{table}", "trials")
-            url = url.replace("{participant_id}", "1").replace("{session_id}", "1").replace("{attempt_id}", "1").replace("{schedule_index}", "0")
+            url = (
+                url.replace("{participant_id}", "1")
+                .replace("{session_id}", "1")
+                .replace("{attempt_id}", "1")
+                .replace("{schedule_index}", "0")
+            )
             response = anonymous.request(method, url, json={})
             assert response.status_code == 401, (method, url, response.status_code)
             checked += 1
@@ -84,7 +108,9 @@ def test_an_estop_latches_until_an_operator_resets_it_with_a_reason(lab: Lab):
     lab.api.consent(p["id"], "v1")
     lab.api.demographics(p["id"], age=30, gender="x", handedness="right", field_of_study="y", robot_familiarity=2)
     assert lab.api.control()["estop"]["latched"] is False
-    pressed = TestClient(lab.app, client=LAB_CONSOLE).post("/api/control/estop", json={"reason": "participant let go"}).json()
+    pressed = (
+        TestClient(lab.app, client=LAB_CONSOLE).post("/api/control/estop", json={"reason": "participant let go"}).json()
+    )
     assert pressed["estop"]["latched"] is True
     latch = lab.api.control()["estop"]
     assert latch["latched"] is True
@@ -97,7 +123,9 @@ def test_an_estop_latches_until_an_operator_resets_it_with_a_reason(lab: Lab):
     with pytest.raises(ApiError) as unsaid:
         lab.api.request("POST", "/api/control/estop/reset", json={})
     assert unsaid.value.status == 422  # a reason is required
-    assert TestClient(lab.app).post("/api/control/estop/reset", json={"reason": "checked the robot"}).status_code == 401  # operators only
+    assert (
+        TestClient(lab.app).post("/api/control/estop/reset", json={"reason": "checked the robot"}).status_code == 401
+    )  # operators only
     released = lab.api.request("POST", "/api/control/estop/reset", json={"reason": "participant rested, robot checked"})
     assert released["latched"] is False
     log = lab.api.request("GET", "/api/audit", params={"entity": "control"})
@@ -112,20 +140,33 @@ def test_an_estop_latches_until_an_operator_resets_it_with_a_reason(lab: Lab):
 
 
 def test_signing_out_revokes_the_operators_tokens_and_new_operators_can_sign_in(lab: Lab):
-    created = lab.api.request("POST", "/api/auth/operators", json={"username": "alice", "password": "correct horse battery"})
+    created = lab.api.request(
+        "POST", "/api/auth/operators", json={"username": "alice", "password": "correct horse battery"}
+    )
     assert created["username"] == "alice"
     alice = TestClient(lab.app)
-    token = alice.post("/api/auth/login", json={"username": "alice", "password": "correct horse battery"}).json()["token"]
+    token = alice.post("/api/auth/login", json={"username": "alice", "password": "correct horse battery"}).json()[
+        "token"
+    ]
     bearer = {"Authorization": f"Bearer {token}"}
     assert alice.get("/api/auth/me", headers=bearer).json()["username"] == "alice"
-    script = TestClient(lab.app).post("/api/auth/login", json={"username": "alice", "password": "correct horse battery"}).json()["token"]
+    script = (
+        TestClient(lab.app)
+        .post("/api/auth/login", json={"username": "alice", "password": "correct horse battery"})
+        .json()["token"]
+    )
     script_bearer = {"Authorization": f"Bearer {script}"}
     assert alice.post("/api/auth/logout", headers=bearer).json()["everywhere"] is False
     assert TestClient(lab.app).get("/api/auth/me", headers=bearer).status_code == 401
     # Alice's other sign-in (a script) goes on; signing out everywhere ends it too.
     assert TestClient(lab.app).get("/api/auth/me", headers=script_bearer).json()["username"] == "alice"
     assert lab.api.request("GET", "/api/auth/me")["username"] == "admin"  # other operators stay signed in
-    assert TestClient(lab.app).post("/api/auth/logout", params={"everywhere": "true"}, headers=script_bearer).json()["everywhere"] is True
+    assert (
+        TestClient(lab.app)
+        .post("/api/auth/logout", params={"everywhere": "true"}, headers=script_bearer)
+        .json()["everywhere"]
+        is True
+    )
     assert TestClient(lab.app).get("/api/auth/me", headers=script_bearer).status_code == 401
     assert lab.api.request("GET", "/api/auth/me")["username"] == "admin"
 
@@ -138,7 +179,9 @@ def test_a_start_the_control_process_refuses_for_an_unreleased_estop_is_a_confli
     latched and audited then, and the operator's reset releases it in the worker."""
     assert lab.control is not None
     sid = enrolled_in_competency(lab)["session_id"]
-    lab.control.refuse = RunnerError("the control process refused the trial: start_trial: the E-STOP was pressed", held_presses=["p1"])
+    lab.control.refuse = RunnerError(
+        "the control process refused the trial: start_trial: the E-STOP was pressed", held_presses=["p1"]
+    )
     with pytest.raises(ApiError) as refused:
         lab.api.start_trial(sid, task="rotation", direction="ccw")
     assert refused.value.status == 409
@@ -147,7 +190,9 @@ def test_a_start_the_control_process_refuses_for_an_unreleased_estop_is_a_confli
     assert [(a["state"], "E-STOP was pressed" in (a["reason"] or "")) for a in practice] == [("aborted", True)]
     assert lab.api.control()["estop"]["latched"] is True
     assert lab.app.state.trials.audits is None or lab.app.state.trials.audits.flush(10.0)
-    rows = [e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"]
+    rows = [
+        e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"
+    ]
     assert "held by the control process" in rows[-1]["after"]["reason"]
     lab.api.request("POST", "/api/control/estop/reset", json={"reason": "robot checked"})
     assert lab.control.released == [["p1"]]
@@ -262,7 +307,9 @@ def test_concurrent_starts_and_stops_leave_exactly_one_running_trial(lab: Lab):
 
     def start(sid: int) -> None:
         barrier.wait()
-        response = lab.http.post(f"/api/sessions/{sid}/trials", json={}, headers={"Authorization": f"Bearer {lab.api.token}"})
+        response = lab.http.post(
+            f"/api/sessions/{sid}/trials", json={}, headers={"Authorization": f"Bearer {lab.api.token}"}
+        )
         results.append(response.status_code)
 
     threads = [threading.Thread(target=start, args=(sid,)) for sid in sessions for _ in range(3)]
@@ -280,7 +327,13 @@ def test_concurrent_starts_and_stops_leave_exactly_one_running_trial(lab: Lab):
 
     def stop() -> None:
         stop_barrier.wait()
-        codes.append(lab.http.post(f"/api/trials/{running[0].id}/stop", json={"reason": "test"}, headers={"Authorization": f"Bearer {lab.api.token}"}).status_code)
+        codes.append(
+            lab.http.post(
+                f"/api/trials/{running[0].id}/stop",
+                json={"reason": "test"},
+                headers={"Authorization": f"Bearer {lab.api.token}"},
+            ).status_code
+        )
 
     stoppers = [threading.Thread(target=stop) for _ in range(4)]
     for t in stoppers:
@@ -303,7 +356,9 @@ def test_a_participant_link_reaches_only_that_participants_pages(lab: Lab):
     forged = token_a[:-3] + ("AAA" if not token_a.endswith("AAA") else "BBB")
     assert anonymous.get(f"/api/participant/{forged}").status_code == 403
     # a participant link is not an operator credential
-    assert anonymous.get(f"/api/participants/{b['id']}", headers={"Authorization": f"Bearer {token_a}"}).status_code == 401
+    assert (
+        anonymous.get(f"/api/participants/{b['id']}", headers={"Authorization": f"Bearer {token_a}"}).status_code == 401
+    )
     assert anonymous.get("/api/studies", headers={"Authorization": f"Bearer {token_a}"}).status_code == 401
     # and an operator token is not a participant link
     assert anonymous.get(f"/api/participant/{lab.api.token}").status_code == 403
@@ -325,7 +380,9 @@ def test_a_participant_link_can_be_revoked_and_its_replacement_works_and_is_audi
     assert anonymous.get(f"/api/participant/{other}").status_code == 200  # other participants' links stand
     entries = lab.api.request("GET", "/api/audit", params={"entity": "participant"})
     revoked = [e for e in entries if e["action"] == "participant.revoke_link"]
-    assert [(e["entity_id"], e["before"], e["after"]) for e in revoked] == [(a["id"], {"link_version": 0}, {"link_version": 1})]
+    assert [(e["entity_id"], e["before"], e["after"]) for e in revoked] == [
+        (a["id"], {"link_version": 0}, {"link_version": 1})
+    ]
     with pytest.raises(ApiError) as err:
         lab.api.revoke_link(99999)
     assert err.value.status == 404
@@ -375,8 +432,14 @@ def test_survey_responses_are_validated_accepted_once_and_idempotent(lab: Lab):
     from sqlalchemy import text
     from sqlalchemy.exc import DatabaseError
 
-    for statement in (f"UPDATE survey_responses SET answers = '{{}}' WHERE id = {first['id']}", f"DELETE FROM survey_responses WHERE id = {first['id']}"):
-        with lab.app.state.database.session() as db, pytest.raises(DatabaseError, match="survey responses are append-only"):
+    for statement in (
+        f"UPDATE survey_responses SET answers = '{{}}' WHERE id = {first['id']}",
+        f"DELETE FROM survey_responses WHERE id = {first['id']}",
+    ):
+        with (
+            lab.app.state.database.session() as db,
+            pytest.raises(DatabaseError, match="survey responses are append-only"),
+        ):
             db.execute(text(statement))
     with pytest.raises(ApiError) as err:
         lab.api.participant_submit(token, 1, ANSWERS)
@@ -441,7 +504,9 @@ def test_enrolment_codes_are_pseudonymous_and_indices_unique_under_concurrency(l
 
     def enrol() -> None:
         barrier.wait()
-        out.append(lab.http.post("/api/studies/hri/participants", headers={"Authorization": f"Bearer {lab.api.token}"}).json())
+        out.append(
+            lab.http.post("/api/studies/hri/participants", headers={"Authorization": f"Bearer {lab.api.token}"}).json()
+        )
 
     threads = [threading.Thread(target=enrol) for _ in range(6)]
     for t in threads:
@@ -524,7 +589,11 @@ def test_an_operator_excludes_a_failing_trial_with_a_reason_and_it_is_counted(tm
         assert metrics["completion_time_s"] is None
         assert "did not complete" in metrics["not_computable"]["completion_time_s"]
         for bad in ("", "  ", "x"):
-            r = lab.http.post(f"/api/sessions/{sid}/trials/0/exclude", json={"reason": bad}, headers={"Authorization": f"Bearer {lab.api.token}"})
+            r = lab.http.post(
+                f"/api/sessions/{sid}/trials/0/exclude",
+                json={"reason": bad},
+                headers={"Authorization": f"Bearer {lab.api.token}"},
+            )
             assert r.status_code == 422, bad  # no exclusion without a reason
         with pytest.raises(ApiError) as missing:
             lab.api.exclude_trial(sid, 99, "no such trial")
@@ -538,7 +607,11 @@ def test_an_operator_excludes_a_failing_trial_with_a_reason_and_it_is_counted(tm
         with pytest.raises(ApiError) as again:
             lab.api.exclude_trial(sid, 0, "twice")
         assert again.value.status == 409
-        entry = [e for e in lab.api.request("GET", "/api/audit", params={"entity": "session"}) if e["action"] == "trial.exclude"]
+        entry = [
+            e
+            for e in lab.api.request("GET", "/api/audit", params={"entity": "session"})
+            if e["action"] == "trial.exclude"
+        ]
         assert entry
         assert entry[-1]["after"]["reason"] == "timed out again: the participant is tiring"
         assert entry[-1]["actor"] == "admin"
@@ -551,7 +624,13 @@ def test_an_operator_excludes_a_failing_trial_with_a_reason_and_it_is_counted(tm
         assert "completed" in str(completed.value.detail)
         assert lab.api.session(sid)["can_advance"] is True
         cell = lab.api.results("capped")["outcomes"][controller]["translation"]
-        assert (cell["attempts"], cell["completed"], cell["timed_out"], cell["aborted"], cell["invalid"]) == (2, 1, 1, 0, 0)
+        assert (cell["attempts"], cell["completed"], cell["timed_out"], cell["aborted"], cell["invalid"]) == (
+            2,
+            1,
+            1,
+            0,
+            0,
+        )
         assert (cell["excluded"], cell["never_completed"], cell["scheduled_trials"]) == (1, 1, 2)
     finally:
         lab.close()
@@ -613,7 +692,13 @@ def test_a_study_s_participant_list_is_each_participant_s_view_in_a_fixed_number
             assert lab.api.request("GET", f"/api/participants/{p['id']}") == p
         selects = [s for s in statements if s.lstrip().upper().startswith("SELECT")]
         assert len(selects) <= 8, selects  # the operator, the study, then four for the list
-    assert [p["consent"] for p in lab.api.request("GET", "/api/studies/hri/participants")] == [True, True, False, False, False]
+    assert [p["consent"] for p in lab.api.request("GET", "/api/studies/hri/participants")] == [
+        True,
+        True,
+        False,
+        False,
+        False,
+    ]
 
 
 def _view_statements(lab: Lab, sid: int) -> tuple[SessionView, list[str]]:
@@ -697,7 +782,11 @@ def test_a_participant_can_be_enrolled_at_a_named_index_with_that_index_s_schedu
         assert taken.value.status == 409
         assert "enrolment index 3 is taken" in str(taken.value.detail)
         assert other.api.enrol("hri")["enrolment_index"] == 4  # the next free one after it
-        r = other.http.post("/api/studies/hri/participants", json={"enrolment_index": -1}, headers={"Authorization": f"Bearer {other.api.token}"})
+        r = other.http.post(
+            "/api/studies/hri/participants",
+            json={"enrolment_index": -1},
+            headers={"Authorization": f"Bearer {other.api.token}"},
+        )
         assert r.status_code == 422
     finally:
         other.close()
@@ -716,7 +805,10 @@ def test_the_simulated_participant_gets_the_study_s_reading_of_its_partner_s_ins
     sid = p["session_id"]
     view = lab.api.session(sid)
     label = view["schedule"]["competency_order"][0]
-    assert view["instructions"][label] == {"translate": study.instructions[label].translate, "rotate": study.instructions[label].rotate}
+    assert view["instructions"][label] == {
+        "translate": study.instructions[label].translate,
+        "rotate": study.instructions[label].rotate,
+    }
     practice = lab.api.start_trial(sid, task="competency", direction="right")
     assert practice["spec"]["task"] == "competency"
     request = lab.control.requests[-1]

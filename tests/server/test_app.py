@@ -27,7 +27,9 @@ def test_the_openapi_says_how_to_sign_in_and_what_each_error_means(lab: Lab) -> 
             assert "401" in op["responses"], (method, path)
             if set(op["tags"]) & {"protocol", "studies"}:
                 assert {"403", "404", "409"} <= set(op["responses"]), (method, path)
-                assert op["responses"]["409"]["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/Problem"}
+                assert op["responses"]["409"]["content"]["application/json"]["schema"] == {
+                    "$ref": "#/components/schemas/Problem"
+                }
     assert operator_operations >= 30
     # The main answers are documented: an attempt, a session, an enrolment, a sign-in.
     answers = {
@@ -39,8 +41,13 @@ def test_the_openapi_says_how_to_sign_in_and_what_each_error_means(lab: Lab) -> 
         ("/api/auth/login", "post", "200"): "SignIn",
     }
     for (path, method, code), model in answers.items():
-        assert spec["paths"][path][method]["responses"][code]["content"]["application/json"]["schema"]["$ref"] == f"#/components/schemas/{model}", path
-    assert {"id", "state", "outcome", "reason", "metrics", "trial_file"} <= set(spec["components"]["schemas"]["Attempt"]["properties"])
+        assert (
+            spec["paths"][path][method]["responses"][code]["content"]["application/json"]["schema"]["$ref"]
+            == f"#/components/schemas/{model}"
+        ), path
+    assert {"id", "state", "outcome", "reason", "metrics", "trial_file"} <= set(
+        spec["components"]["schemas"]["Attempt"]["properties"]
+    )
     participant = spec["paths"]["/api/participant/{token}/survey"]["get"]
     assert "403" in participant["responses"]
     assert "security" not in participant

@@ -30,7 +30,9 @@ def _drop_the_triggers(db: object, dialect: str) -> None:
 
 def _verify_cli(url: str, data_dir: Path, **extra: str) -> tuple[int, dict[str, object]]:
     env = {"COMANIP_DATABASE_URL": url, "COMANIP_DATA_DIR": str(data_dir), "PATH": "/usr/bin:/bin", **extra}
-    done = subprocess.run([sys.executable, "-m", "server.cli", "audit", "verify", "--json"], env=env, capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "server.cli", "audit", "verify", "--json"], env=env, capture_output=True, text=True
+    )
     assert done.stderr == "" or "Traceback" not in done.stderr, done.stderr
     return done.returncode, json.loads(done.stdout)
 
@@ -57,7 +59,9 @@ def test_every_row_is_chained_and_raw_sql_cannot_change_or_remove_one(lab: Lab) 
 
 
 @pytest.mark.parametrize("tampering", ["change", "remove"])
-def test_a_row_changed_or_removed_behind_the_triggers_is_named_by_audit_verify(lab: Lab, tmp_path: Path, tampering: str) -> None:
+def test_a_row_changed_or_removed_behind_the_triggers_is_named_by_audit_verify(
+    lab: Lab, tmp_path: Path, tampering: str
+) -> None:
     for _ in range(3):
         lab.api.enrol("hri")
     url = lab.settings.resolved_database_url
@@ -82,7 +86,9 @@ def test_a_row_changed_or_removed_behind_the_triggers_is_named_by_audit_verify(l
 
 
 @pytest.mark.parametrize("tampering", ["cut the tail", "rewrite with the hashes recomputed", "edit the head file"])
-def test_a_cut_tail_or_a_recomputed_rewrite_is_found_against_the_head_kept_outside_the_database(lab: Lab, tampering: str) -> None:
+def test_a_cut_tail_or_a_recomputed_rewrite_is_found_against_the_head_kept_outside_the_database(
+    lab: Lab, tampering: str
+) -> None:
     """``audit verify`` missed 5 rows deleted from the end (still "ok") and a rewrite with the
     hashes recomputed (the chain has no secret)."""
     from server.core.auditchain import hash_of
@@ -164,8 +170,15 @@ def test_the_migration_chains_the_rows_already_there(db_url: str) -> None:
     with engine.begin() as conn:
         for i in range(3):
             conn.execute(
-                text("INSERT INTO audit_log (at, actor, action, entity, entity_id, before, after) VALUES (:at, 'admin', 'study.register', 'study', :i, NULL, :after)"),
-                {"at": datetime(2026, 12, 1, 9, 0, i, 250_000, tzinfo=UTC), "i": i, "after": json.dumps({"k": i, "name": "Zoë"})},
+                text(
+                    "INSERT INTO audit_log (at, actor, action, entity, entity_id, before, after) VALUES (:at, 'admin', "
+                    "'study.register', 'study', :i, NULL, :after)"
+                ),
+                {
+                    "at": datetime(2026, 12, 1, 9, 0, i, 250_000, tzinfo=UTC),
+                    "i": i,
+                    "after": json.dumps({"k": i, "name": "Zoë"}),
+                },
             )
     migrate(db_url)
     from sqlalchemy.orm import Session

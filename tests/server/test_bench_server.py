@@ -40,7 +40,9 @@ def _check(result: dict, database: str, clients: int) -> None:
     assert probe["lost"] == 0
     assert probe["listener"]["presses"] >= 1
     assert probe["route"]["presses"] >= 1
-    assert probe["stop_sent"]["listener"]["presses"] == probe["listener"]["presses"]  # each answer said when the stop went out
+    assert (
+        probe["stop_sent"]["listener"]["presses"] == probe["listener"]["presses"]
+    )  # each answer said when the stop went out
 
 
 def test_bench_server_on_sqlite_answers_every_route_and_loses_nothing_at_each_client_count() -> None:
@@ -64,4 +66,8 @@ def test_bench_server_refuses_bad_client_counts() -> None:
 
 @pytest.mark.slow
 def test_bench_server_on_postgresql(postgres: PostgresServer) -> None:
-    _check(bench_server(clients=10, seconds=10.0, databases=("postgresql",), database_url=postgres.new_database()), "postgresql", 10)
+    _check(
+        bench_server(clients=10, seconds=10.0, databases=("postgresql",), database_url=postgres.new_database()),
+        "postgresql",
+        10,
+    )

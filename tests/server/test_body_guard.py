@@ -19,7 +19,9 @@ from tests.server.conftest import Lab
         ("/api/studies/hri/participants", b'{"x": [1, -Infinity]}', "-Infinity is not a JSON number"),
     ],
 )
-def test_non_finite_numbers_and_lone_surrogates_are_refused_with_422(lab: Lab, path: str, raw: bytes, fragment: str) -> None:
+def test_non_finite_numbers_and_lone_surrogates_are_refused_with_422(
+    lab: Lab, path: str, raw: bytes, fragment: str
+) -> None:
     headers = {"Content-Type": "application/json", "Authorization": f"Bearer {lab.api.token}"}
     response = lab.http.post(path, content=raw, headers=headers)
     assert response.status_code == 422, response.text
@@ -42,9 +44,13 @@ def test_an_oversized_body_is_refused_before_any_route_reads_it(lab: Lab) -> Non
 
 def test_ordinary_requests_and_the_estop_pass_the_guard(lab: Lab) -> None:
     assert lab.http.post("/api/auth/login", json={"username": "admin", "password": "wrong"}).status_code == 401
-    huge_estop = TestClient(lab.app, client=("127.0.0.1", 1)).post("/api/control/estop", content=b"z" * (2 * MAX_BODY_BYTES), headers={"Content-Type": "text/plain"})
+    huge_estop = TestClient(lab.app, client=("127.0.0.1", 1)).post(
+        "/api/control/estop", content=b"z" * (2 * MAX_BODY_BYTES), headers={"Content-Type": "text/plain"}
+    )
     assert huge_estop.status_code == 200
-    nan_estop = TestClient(lab.app, client=("127.0.0.1", 1)).post("/api/control/estop", content=b'{"reason": NaN}', headers={"Content-Type": "application/json"})
+    nan_estop = TestClient(lab.app, client=("127.0.0.1", 1)).post(
+        "/api/control/estop", content=b'{"reason": NaN}', headers={"Content-Type": "application/json"}
+    )
     assert nan_estop.status_code == 200
 
 
@@ -55,7 +61,9 @@ def test_csv_cells_that_would_run_as_formulas_are_neutralised(lab: Lab) -> None:
 
     from server.crud.export import Col, csv_row, to_csv
 
-    assert csv_row({"a": '=HYPERLINK("http://x")', "b": "+1", "c": "-2+3", "d": "@SUM(A1)", "e": "fine", "f": -2.5, "g": None}) == {
+    assert csv_row(
+        {"a": '=HYPERLINK("http://x")', "b": "+1", "c": "-2+3", "d": "@SUM(A1)", "e": "fine", "f": -2.5, "g": None}
+    ) == {
         "a": '\'=HYPERLINK("http://x")',
         "b": "'+1",
         "c": "'-2+3",
@@ -74,7 +82,10 @@ def test_csv_cells_that_would_run_as_formulas_are_neutralised(lab: Lab) -> None:
 def test_json_is_checked_whatever_media_type_it_is_sent_as(lab: Lab, media: str) -> None:
     """NaN or a lone surrogate sent as ``application/merge-patch+json`` (or any ``+json``) was
     still a 500, on the unauthenticated sign-in among others."""
-    for raw, fragment in ((b'{"username": "admin", "password": NaN}', "NaN is not a JSON number"), (b'{"username": "\\ud800", "password": "x"}', "lone surrogate")):
+    for raw, fragment in (
+        (b'{"username": "admin", "password": NaN}', "NaN is not a JSON number"),
+        (b'{"username": "\\ud800", "password": "x"}', "lone surrogate"),
+    ):
         response = lab.http.post("/api/auth/login", content=raw, headers={"Content-Type": media} if media else {})
         assert response.status_code == 422, (media, response.text)
         assert fragment in response.json()["detail"]
@@ -108,7 +119,12 @@ def test_a_body_that_never_arrives_is_answered_408_and_holds_nothing(monkeypatch
         async def send(message: dict[str, object]) -> None:
             sent.append(message)
 
-        scope = {"type": "http", "method": "POST", "path": "/api/auth/login", "headers": [(b"content-type", b"application/json")]}
+        scope = {
+            "type": "http",
+            "method": "POST",
+            "path": "/api/auth/login",
+            "headers": [(b"content-type", b"application/json")],
+        }
         await body_guard.BodyGuard(app)(scope, receive, send)  # type: ignore[arg-type]
 
     asyncio.run(run())

@@ -46,7 +46,14 @@ def _result(task: str, status: str, **metrics: float) -> dict:
 
 def test_every_cell_is_compared_with_its_ratio_and_failures_are_counted_not_averaged():
     targets = cal.load_targets()
-    base = {"mje": 150.0, "completion_time_s": 7.0, "avg_lateral_velocity": 0.18, "avg_angular_velocity": 0.004, "mtm": 4e5, "interaction_ratio": 20.0}
+    base = {
+        "mje": 150.0,
+        "completion_time_s": 7.0,
+        "avg_lateral_velocity": 0.18,
+        "avg_angular_velocity": 0.004,
+        "mtm": 4e5,
+        "interaction_ratio": 20.0,
+    }
     results = [_result("translation", "completed", **{k: v * f for k, v in base.items()}) for f in (0.9, 1.1)]
     results += [_result("translation", "timeout", **{k: 1e9 for k in base})]  # never enters a mean
     results += [_result("rotation", "completed", **{k: v * f for k, v in base.items()}) for f in (0.5, 1.5)]
@@ -70,7 +77,9 @@ def test_comanip_calibrate_prints_every_cell_the_paper_the_simulation_and_the_ra
     """The cheap twin of `comanip calibrate` (32 dyads per direction; here 2)."""
     assert main(["calibrate", "--dyads", "2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert {c["cell"] for c in out["table_avg_std"]} == {f"{t}.{m}" for t in ("translation", "rotation") for m in cal.TABLE_CELLS}
+    assert {c["cell"] for c in out["table_avg_std"]} == {
+        f"{t}.{m}" for t in ("translation", "rotation") for m in cal.TABLE_CELLS
+    }
     for c in out["table_avg_std"]:
         assert {"paper_mean", "sim_mean", "ratio_mean", "ratio_mean_se", "paper_std", "sim_std", "ratio_std"} <= set(c)
     assert {b["cell"] for b in out["behaviour"]} == set(cal.BEHAVIOUR)

@@ -59,7 +59,15 @@ def test_the_hub_fans_out_from_other_threads_filters_participants_and_drops_the_
     async def scenario() -> dict[str, Any]:
         hub = LiveHub(telemetry_hz=1000.0)
         operator, participant = hub.subscribe("operator"), hub.subscribe("participant")
-        telemetry = m.Telemetry(trial_id="t1", t=0.5, board_pose=[], board_twist=[0.1] * 6, wrench=[0.0] * 6, base_twist=[0.0] * 3, mode="stop")
+        telemetry = m.Telemetry(
+            trial_id="t1",
+            t=0.5,
+            board_pose=[],
+            board_twist=[0.1] * 6,
+            wrench=[0.0] * 6,
+            base_twist=[0.0] * 3,
+            mode="stop",
+        )
 
         def send() -> None:
             hub.on_control_event(telemetry)

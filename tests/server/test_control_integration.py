@@ -18,7 +18,14 @@ from tests.server.test_api import DEMOGRAPHICS
 
 @pytest.mark.slow
 def test_a_trial_started_through_the_api_runs_in_the_control_process_and_is_recorded(tmp_path: Path):
-    settings = Settings(data_dir=tmp_path / "data", admin_password=ADMIN_PASSWORD, secret_key="s", control="sim", viser=False, realtime=False)
+    settings = Settings(
+        data_dir=tmp_path / "data",
+        admin_password=ADMIN_PASSWORD,
+        secret_key="s",
+        control="sim",
+        viser=False,
+        realtime=False,
+    )
     with TestClient(create_app(settings)) as http:
         api = ComanipClient.for_app(http)
         api.login("admin", ADMIN_PASSWORD)
@@ -94,12 +101,16 @@ def test_the_estop_listener_stops_the_control_worker_while_the_server_process_is
         while not server.api("GET", "/api/control", token=token)["estop"]["latched"]:
             assert time.monotonic() < deadline
             time.sleep(0.1)
-        rows = [e for e in server.api("GET", "/api/audit?entity=control", token=token) if e["action"] == "control.estop"]
+        rows = [
+            e for e in server.api("GET", "/api/audit?entity=control", token=token) if e["action"] == "control.estop"
+        ]
         deadline = time.monotonic() + 30
         while not rows:
             assert time.monotonic() < deadline
             time.sleep(0.2)
-            rows = [e for e in server.api("GET", "/api/audit?entity=control", token=token) if e["action"] == "control.estop"]
+            rows = [
+                e for e in server.api("GET", "/api/audit?entity=control", token=token) if e["action"] == "control.estop"
+            ]
         assert rows[-1]["after"]["via"] == "control process"
         assert rows[-1]["after"]["reason"] == "server frozen"
         # The worker holds the press (it would refuse a start that was on its way) until the

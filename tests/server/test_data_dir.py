@@ -48,7 +48,8 @@ def test_a_second_server_on_the_same_data_directory_refuses_before_touching_anyt
         "from fastapi.testclient import TestClient\n"
         "from server.app import create_app\n"
         "from server.core.config import Settings\n"
-        f"settings = Settings(data_dir={str(lab.settings.data_dir)!r}, database_url={lab.settings.resolved_database_url!r}, secret_key='k', control='none')\n"
+        f"settings = Settings(data_dir={str(lab.settings.data_dir)!r}, "
+        f"database_url={lab.settings.resolved_database_url!r}, secret_key='k', control='none')\n"
         "try:\n"
         "    with TestClient(create_app(settings)):\n"
         "        pass\n"
@@ -56,7 +57,13 @@ def test_a_second_server_on_the_same_data_directory_refuses_before_touching_anyt
         "    print(exc)\n"
         "    sys.exit(2)\n"
     )
-    second = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parents[2])
+    second = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parents[2],
+    )
     assert second.returncode == 2, second.stdout + second.stderr
     assert re.search(r"another comanip server \(pid \d+\) is using the data directory", second.stdout), second.stdout
     assert lab.api.request("GET", f"/api/trials/{running['id']}")["state"] == "running"  # not "recovered"
@@ -66,7 +73,14 @@ def test_serve_refuses_in_one_line_while_another_server_holds_the_directory(lab:
     import os
 
     env = {**os.environ, "COMANIP_DATA_DIR": str(lab.settings.data_dir), "COMANIP_CONTROL": "none"}
-    serve = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--port", "0"], capture_output=True, text=True, timeout=120, env=env, cwd=Path(__file__).resolve().parents[2])
+    serve = subprocess.run(
+        [sys.executable, "-m", "server.cli", "serve", "--port", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        cwd=Path(__file__).resolve().parents[2],
+    )
     assert serve.returncode == 2, serve.stderr[-2000:]
     assert "another comanip server" in serve.stderr
     assert "Traceback" not in serve.stderr

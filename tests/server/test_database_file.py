@@ -27,7 +27,9 @@ def test_a_deleted_or_replaced_database_file_stops_the_server_taking_requests(tm
         with pytest.raises(ApiError) as refused:
             lab.api.enrol("hri")
         assert refused.value.status == 503
-        assert f"was {'deleted' if how == 'deleted' else 'replaced by another file'} while the server ran" in str(refused.value)
+        assert f"was {'deleted' if how == 'deleted' else 'replaced by another file'} while the server ran" in str(
+            refused.value
+        )
         with pytest.raises(ApiError) as again:
             lab.api.login("admin", ADMIN_PASSWORD)
         assert again.value.status == 503

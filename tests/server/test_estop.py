@@ -22,7 +22,9 @@ OUTSIDE = ("203.0.113.7", 50000)  # TEST-NET-3: not the lab's
 
 def audit_rows(lab: Lab) -> list[dict[str, Any]]:
     assert lab.app.state.trials.audits.flush(10.0)  # the presses' rows come from their own thread
-    return [e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"]
+    return [
+        e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"
+    ]
 
 
 @pytest.mark.parametrize(
@@ -31,7 +33,10 @@ def audit_rows(lab: Lab) -> list[dict[str, Any]]:
         ({}, "operator"),  # no body at all
         ({"content": b"", "headers": {"Content-Type": "application/json"}}, "operator"),  # an empty JSON body
         ({"content": b"foot pedal", "headers": {"Content-Type": "text/plain"}}, "foot pedal"),
-        ({"content": b"reason=tablet+button", "headers": {"Content-Type": "application/x-www-form-urlencoded"}}, "tablet button"),
+        (
+            {"content": b"reason=tablet+button", "headers": {"Content-Type": "application/x-www-form-urlencoded"}},
+            "tablet button",
+        ),
         ({"content": b'{"reason": NaN}', "headers": {"Content-Type": "application/json"}}, "NaN"),
         ({"content": b'{"reason": 12}', "headers": {"Content-Type": "application/json"}}, "12"),
         ({"content": b'{"reason": "\\ud800 lone"}', "headers": {"Content-Type": "application/json"}}, "? lone"),
@@ -63,7 +68,9 @@ def test_a_reason_of_any_length_stops_and_is_kept_to_the_column(lab: Lab) -> Non
 
 def test_a_huge_body_is_not_read_whole_and_still_stops(lab: Lab) -> None:
     assert lab.control is not None
-    response = TestClient(lab.app, client=LAB).post("/api/control/estop", content=b"y" * (8 * 1024 * 1024), headers={"Content-Type": "text/plain"})
+    response = TestClient(lab.app, client=LAB).post(
+        "/api/control/estop", content=b"y" * (8 * 1024 * 1024), headers={"Content-Type": "text/plain"}
+    )
     assert response.status_code == 200
     assert len(lab.control.estops[0]) == MAX_REASON
 
@@ -75,17 +82,26 @@ def test_from_outside_the_lab_only_a_signed_in_operator_may_press_it(lab: Lab) -
     assert refused.status_code == 403
     assert "203.0.113.7" in refused.json()["detail"]
     assert lab.control.estops == []
-    assert outsider.post("/api/control/estop", json={"reason": "x"}, headers={"Authorization": "Bearer forged.token"}).status_code == 403
+    assert (
+        outsider.post(
+            "/api/control/estop", json={"reason": "x"}, headers={"Authorization": "Bearer forged.token"}
+        ).status_code
+        == 403
+    )
     token = lab.api.token
     assert token
-    allowed = outsider.post("/api/control/estop", json={"reason": "remote operator"}, headers={"Authorization": f"Bearer {token}"})
+    allowed = outsider.post(
+        "/api/control/estop", json={"reason": "remote operator"}, headers={"Authorization": f"Bearer {token}"}
+    )
     assert allowed.status_code == 200
     assert lab.control.estops == ["remote operator"]
     assert audit_rows(lab)[-1]["actor"] == "estop@203.0.113.7"
 
 
 def test_forwarded_for_names_the_caller_only_behind_a_trusted_proxy(lab: Lab) -> None:
-    spoofed = TestClient(lab.app, client=LAB).post("/api/control/estop", json={"reason": "r"}, headers={"X-Forwarded-For": "10.9.9.9"})
+    spoofed = TestClient(lab.app, client=LAB).post(
+        "/api/control/estop", json={"reason": "r"}, headers={"X-Forwarded-For": "10.9.9.9"}
+    )
     assert spoofed.status_code == 200
     assert audit_rows(lab)[-1]["actor"] == "estop@192.168.10.20"  # the header was not believed
     trusted = networks(["192.168.10.20"])
@@ -95,7 +111,9 @@ def test_forwarded_for_names_the_caller_only_behind_a_trusted_proxy(lab: Lab) ->
     assert caller_address("192.168.10.20", "not-an-ip", trusted) == "192.168.10.20"
 
 
-def test_a_flood_of_estops_still_stops_but_is_latched_and_audited_at_the_callers_rate(tmp_path: Path, db_url: str) -> None:
+def test_a_flood_of_estops_still_stops_but_is_latched_and_audited_at_the_callers_rate(
+    tmp_path: Path, db_url: str
+) -> None:
     # The rates per hour, not per second: however slowly this machine serves the 41 presses,
     # they all fall in one window (the default is 10 per second per caller, 20 in total).
     lab = Lab(tmp_path, db_url, estop_rate="10/hour", estop_rate_total="20/hour")

@@ -30,8 +30,12 @@ from tests.server.conftest import Lab
 LAB = ("192.168.10.20", 50000)
 
 
-def press(url: str, body: bytes = b'{"reason": "pedal"}', headers: dict[str, str] | None = None) -> tuple[int, dict[str, Any], dict[str, str]]:
-    request = urllib.request.Request(url, data=body, method="POST", headers={"Content-Type": "application/json", **(headers or {})})
+def press(
+    url: str, body: bytes = b'{"reason": "pedal"}', headers: dict[str, str] | None = None
+) -> tuple[int, dict[str, Any], dict[str, str]]:
+    request = urllib.request.Request(
+        url, data=body, method="POST", headers={"Content-Type": "application/json", **(headers or {})}
+    )
     try:
         with urllib.request.urlopen(request, timeout=30) as response:
             return response.status, json.loads(response.read()), dict(response.headers)
@@ -76,7 +80,9 @@ def noted(lab: Lab, timeout_s: float = 30.0) -> None:
 
 def estop_audit(lab: Lab) -> list[dict[str, Any]]:
     assert lab.app.state.trials.audits.flush(30.0)
-    return [e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"]
+    return [
+        e for e in lab.api.request("GET", "/api/audit", params={"entity": "control"}) if e["action"] == "control.estop"
+    ]
 
 
 def test_the_listener_stops_the_robot_latches_on_disk_and_audits(estop_lab: Lab) -> None:
@@ -118,14 +124,18 @@ def test_browser_pages_other_than_the_console_cannot_press_it(estop_lab: Lab) ->
         status, answer, _ = press(url, headers={"Origin": origin})
         assert status == 403, origin
         assert "refused" in answer["detail"]
-        refused = TestClient(lab.app, client=LAB).post("/api/control/estop", content=b"reason=prank", headers={"Origin": origin, "Content-Type": "text/plain"})
+        refused = TestClient(lab.app, client=LAB).post(
+            "/api/control/estop", content=b"reason=prank", headers={"Origin": origin, "Content-Type": "text/plain"}
+        )
         assert refused.status_code == 403, origin
     assert lab.control.estops == []  # nothing stopped, nothing latched
     assert lab.api.control()["estop"]["latched"] is False
     status, _answer, headers = press(url, headers={"Origin": console, "Host": listener_host})
     assert status == 200
     assert headers["Access-Control-Allow-Origin"] == console  # the console may read the answer
-    own = TestClient(lab.app, client=LAB).post("/api/control/estop", json={"reason": "console"}, headers={"Origin": "http://testserver"})
+    own = TestClient(lab.app, client=LAB).post(
+        "/api/control/estop", json={"reason": "console"}, headers={"Origin": "http://testserver"}
+    )
     assert own.status_code == 200
     assert lab.control.estops == ["pedal", "console"]
 
@@ -146,7 +156,9 @@ def test_with_the_database_locked_the_estop_answers_at_once_and_is_audited_when_
     assert [r["after"]["reason"] for r in estop_audit(lab)] == ["db locked, listener", "db locked, route"]
 
 
-def test_the_latch_and_its_unwritten_audit_survive_a_restart(tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_latch_and_its_unwritten_audit_survive_a_restart(
+    tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from server import app
 
     monkeypatch.setattr(app, "AUDIT_FLUSH_AT_SHUTDOWN_S", 0.1)  # the row cannot be written: no need to wait
@@ -158,7 +170,12 @@ def test_the_latch_and_its_unwritten_audit_survive_a_restart(tmp_path: Path, db_
 
     audits.write, audits.retry_s = unreachable, 0.05  # the database gone until the server stops
     try:
-        assert TestClient(first.app, client=LAB).post("/api/control/estop", json={"reason": "before the crash"}).status_code == 200
+        assert (
+            TestClient(first.app, client=LAB)
+            .post("/api/control/estop", json={"reason": "before the crash"})
+            .status_code
+            == 200
+        )
     finally:
         first.close()  # stops with the row unwritten: the journal has it
     assert audits.pending == 1
@@ -183,7 +200,12 @@ def test_the_latch_and_its_unwritten_audit_survive_a_restart(tmp_path: Path, db_
 def test_all_callers_together_are_held_to_a_total_rate(lab: Lab) -> None:
     assert lab.control is not None
     lab.app.state.estop_gate.total_rate = parse_rate("5/minute")
-    codes = [TestClient(lab.app, client=(f"192.168.10.{i}", 50000)).post("/api/control/estop", json={"reason": f"caller {i}"}).status_code for i in range(1, 9)]
+    codes = [
+        TestClient(lab.app, client=(f"192.168.10.{i}", 50000))
+        .post("/api/control/estop", json={"reason": f"caller {i}"})
+        .status_code
+        for i in range(1, 9)
+    ]
     assert codes == [200] * 5 + [429] * 3  # each caller under its own rate; together over theirs
     assert len(lab.control.estops) == 8  # every press stopped the robot
     assert len(estop_audit(lab)) == 5

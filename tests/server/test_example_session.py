@@ -23,7 +23,9 @@ def test_the_example_runs_a_whole_session_and_a_failing_trial_does_not_stop_it(t
             if control is not None and control.running is not None:
                 key = control.running
                 failing = "-t01-" in key
-                control.finish("timeout" if failing else "completed", "no 'done' within 40 s" if failing else "leader said done")
+                control.finish(
+                    "timeout" if failing else "completed", "no 'done' within 40 s" if failing else "leader said done"
+                )
                 ended.append(key)
             time.sleep(0.005)
 

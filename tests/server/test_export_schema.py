@@ -35,7 +35,13 @@ def test_every_metric_is_given_once_with_its_unit() -> None:
 
 def _export(url: str, data_dir: Path, out: Path, fmt: str) -> dict[str, object]:
     env = {"COMANIP_DATABASE_URL": url, "COMANIP_DATA_DIR": str(data_dir), "PATH": "/usr/bin:/bin"}
-    done = subprocess.run([sys.executable, "-m", "server.cli", "export", "hri", "--format", fmt, "--out", str(out), "--json"], env=env, capture_output=True, text=True, check=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "server.cli", "export", "hri", "--format", fmt, "--out", str(out), "--json"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return dict(json.loads(done.stdout))
 
 
@@ -50,7 +56,15 @@ def test_csv_and_parquet_have_the_schemas_columns_whatever_the_first_row(tmp_pat
     lab.control.finish("aborted", "the control process crashed", result={"controller": "evic"})
     lab.api.start_trial(p["session_id"])
     trial_file = lab.settings.data_dir / "trials" / "T2.arrows"
-    lab.control.finish(result={"completion_time_s": 6.25, "avg_lateral_velocity_mps": 0.2, "leader_corrections": 2, "follower_mode_changes": [{"t": 0.0, "mode": "idle"}]}, path=str(trial_file))
+    lab.control.finish(
+        result={
+            "completion_time_s": 6.25,
+            "avg_lateral_velocity_mps": 0.2,
+            "leader_corrections": 2,
+            "follower_mode_changes": [{"t": 0.0, "mode": "idle"}],
+        },
+        path=str(trial_file),
+    )
     lab.close()
     csv_report = _export(url, lab.settings.data_dir, tmp_path / "csv", "csv")
     _export(url, lab.settings.data_dir, tmp_path / "parquet", "parquet")
@@ -87,7 +101,11 @@ def test_the_api_export_answers_the_schema_too(lab: Lab) -> None:
     lab.api.enrol("hri")
     rows = lab.api.export("hri", "trials")
     assert rows == []
-    text = lab.http.get("/api/studies/hri/export/surveys", params={"format": "csv"}, headers={"Authorization": f"Bearer {lab.api.token}"}).text
+    text = lab.http.get(
+        "/api/studies/hri/export/surveys",
+        params={"format": "csv"},
+        headers={"Authorization": f"Bearer {lab.api.token}"},
+    ).text
     assert text.strip().split(",") == [c.name for c in SCHEMAS["surveys"]]
     (participant,) = lab.api.export("hri", "participants")
     assert list(participant) == [c.name for c in SCHEMAS["participants"]]

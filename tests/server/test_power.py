@@ -21,7 +21,11 @@ def _pool(root: Path, people: int, evic: float, nnpc: float, *, seed: int = 0) -
     folder = root / "participants"
     folder.mkdir(parents=True)
     for i in range(people):
-        rows = [{"condition": c, "task": "translation", "mtm": float(rng.normal(mean, 1.0))} for c, mean in (("evic", evic), ("nnpc", nnpc)) for _ in range(4)]
+        rows = [
+            {"condition": c, "task": "translation", "mtm": float(rng.normal(mean, 1.0))}
+            for c, mean in (("evic", evic), ("nnpc", nnpc))
+            for _ in range(4)
+        ]
         rows += [{"condition": "evic", "task": "rotation", "mtm": 100.0}] * 4
         (folder / f"{i:05d}.json").write_text(json.dumps({"index": i, "rows": rows}))
     return root
@@ -43,7 +47,13 @@ def test_a_bad_comparison_is_refused_naming_the_part(text: str, fragment: str) -
 
 
 def test_power_grows_with_participants_for_a_real_difference_and_stays_at_alpha_without_one(tmp_path: Path) -> None:
-    real = power("evic-vs-nnpc:mtm:translation", (2, 4, 16), 200, pool=_pool(tmp_path / "a", 60, 5.0, 4.4), out=tmp_path / "out-a")
+    real = power(
+        "evic-vs-nnpc:mtm:translation",
+        (2, 4, 16),
+        200,
+        pool=_pool(tmp_path / "a", 60, 5.0, 4.4),
+        out=tmp_path / "out-a",
+    )
     by = {r["participants"]: r for r in real["by_participants"]}
     assert by[2]["power"] < by[4]["power"] < by[16]["power"]
     assert by[16]["power"] > 0.9  # d ~ 0.6 with 64 trials a side
@@ -52,8 +62,19 @@ def test_power_grows_with_participants_for_a_real_difference_and_stays_at_alpha_
     assert by[16]["trials_per_side_median"] == [64.0, 64.0]  # the rotations are not in it
     lo, hi = by[16]["power_ci95"]
     assert lo <= by[16]["power"] <= hi
-    assert real["source"] == {"kind": "pool", "pool": str(tmp_path / "a"), "pool_participants": 60, "drawn": "with replacement"}
-    null = power("evic-vs-nnpc:mtm:translation", (8,), 300, pool=_pool(tmp_path / "b", 60, 5.0, 5.0, seed=1), out=tmp_path / "out-b")
+    assert real["source"] == {
+        "kind": "pool",
+        "pool": str(tmp_path / "a"),
+        "pool_participants": 60,
+        "drawn": "with replacement",
+    }
+    null = power(
+        "evic-vs-nnpc:mtm:translation",
+        (8,),
+        300,
+        pool=_pool(tmp_path / "b", 60, 5.0, 5.0, seed=1),
+        out=tmp_path / "out-b",
+    )
     assert null["by_participants"][0]["power"] < 0.12  # alpha 0.05, give or take the pool's own difference
     for name in ("power.png", "power.html", "power.json"):
         assert (tmp_path / "out-a" / name).stat().st_size > 500
@@ -61,7 +82,9 @@ def test_power_grows_with_participants_for_a_real_difference_and_stays_at_alpha_
 
 def test_a_comparison_with_the_human_reference_uses_its_summary(tmp_path: Path) -> None:
     # the bundled reference: the paper's blind dyads, translation MTM 387 937 +- 281 393
-    result = power("evic-vs-hhi_blind:mtm:translation", (4,), 20, pool=_pool(tmp_path / "p", 10, 387937.0, 0.0), out=tmp_path / "o")
+    result = power(
+        "evic-vs-hhi_blind:mtm:translation", (4,), 20, pool=_pool(tmp_path / "p", 10, 387937.0, 0.0), out=tmp_path / "o"
+    )
     row = result["by_participants"][0]
     assert row["computable"] == 20
     assert row["power"] < 0.3  # the same mean: rarely "found"
@@ -81,13 +104,34 @@ def test_power_refuses_what_it_cannot_do(tmp_path: Path) -> None:
 
 def test_the_power_command_prints_json(tmp_path: Path) -> None:
     pool = _pool(tmp_path / "pool", 12, 5.0, 3.0)
-    args = ["power", "--comparison", "evic-vs-nnpc:mtm:translation", "--participants", "3,6", "--replicates", "10", "--pool", str(pool), "--out", str(tmp_path / "o"), "--json"]
-    proc = subprocess.run([sys.executable, "-m", "server.cli", *args], capture_output=True, text=True, timeout=120, check=False)
+    args = [
+        "power",
+        "--comparison",
+        "evic-vs-nnpc:mtm:translation",
+        "--participants",
+        "3,6",
+        "--replicates",
+        "10",
+        "--pool",
+        str(pool),
+        "--out",
+        str(tmp_path / "o"),
+        "--json",
+    ]
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", *args], capture_output=True, text=True, timeout=120, check=False
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert [r["participants"] for r in data["by_participants"]] == [3, 6]
     assert data["by_participants"][1]["power"] == 1.0  # d ~ 2
-    bad = subprocess.run([sys.executable, "-m", "server.cli", *args[:2], "nnpc:mtm", *args[3:]], capture_output=True, text=True, timeout=120, check=False)
+    bad = subprocess.run(
+        [sys.executable, "-m", "server.cli", *args[:2], "nnpc:mtm", *args[3:]],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert bad.returncode != 0
     assert "A-vs-B:METRIC:TASK" in bad.stderr
 
@@ -95,7 +139,15 @@ def test_the_power_command_prints_json(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_power_from_a_real_virtual_study_pool(tmp_path: Path) -> None:
     """The whole path: a pilot virtual study of two participants as the pool."""
-    result = power("evic-vs-nnpc:completion_time_s:translation", (2,), 5, pool_participants=2, trials=1, max_attempts=1, out=tmp_path)
+    result = power(
+        "evic-vs-nnpc:completion_time_s:translation",
+        (2,),
+        5,
+        pool_participants=2,
+        trials=1,
+        max_attempts=1,
+        out=tmp_path,
+    )
     assert result["source"]["pool_participants"] == 2
     assert result["by_participants"][0]["replicates"] == 5
     assert (tmp_path / "pool" / "manifest.json").exists()

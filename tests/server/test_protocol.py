@@ -28,7 +28,10 @@ def hri_dict(**changes):
         "name": "t",
         "seed": 1,
         "controllers": {"A": "nnpc", "B": "evic"},
-        "task_types": [{"name": "translation", "first_direction": "left"}, {"name": "rotation", "first_direction": "cw"}],
+        "task_types": [
+            {"name": "translation", "first_direction": "left"},
+            {"name": "rotation", "first_direction": "cw"},
+        ],
         "survey": {"instrument": "comanip-partner-12"},
     }
     data.update(changes)
@@ -52,17 +55,43 @@ def test_the_papers_studies_load_and_match_the_paper():
         ({"controllers": {"A": "nnpc", "B": "pid"}}, "controllers: B: unknown controller 'pid'"),
         ({"controllers": {"A": "nnpc"}}, "exactly two controllers"),
         ({"task_types": [{"name": "translation", "first_direction": "cw"}]}, "first_direction 'cw'"),
-        ({"task_types": [{"name": "translation", "first_direction": "left", "trials_per_direction": 0}]}, "task_types.0.trials_per_direction"),
+        (
+            {"task_types": [{"name": "translation", "first_direction": "left", "trials_per_direction": 0}]},
+            "task_types.0.trials_per_direction",
+        ),
         ({"surprise": 1}, "surprise"),
         ({"analysed_last_trials_per_task_type": 9}, "exceeds"),
         ({"instructions": {"C": {"translate": "push", "rotate": "tilt"}}}, "instructions: C is not a blinded label"),
         ({"instructions": {"A": {"translate": "push"}}}, "instructions.A.rotate"),
-        ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"rotation": {"roll": "firmly"}}}}}, "unknown roll 'firmly'"),
-        ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"twirl": {}}}}}, "unknown task kind"),
-        ({"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"rotation": {"strength": 9}}}}}, "strength"),
+        (
+            {
+                "instructions": {
+                    "A": {"translate": "push", "rotate": "tilt", "simulated": {"rotation": {"roll": "firmly"}}}
+                }
+            },
+            "unknown roll 'firmly'",
+        ),
+        (
+            {"instructions": {"A": {"translate": "push", "rotate": "tilt", "simulated": {"twirl": {}}}}},
+            "unknown task kind",
+        ),
+        (
+            {
+                "instructions": {
+                    "A": {"translate": "push", "rotate": "tilt", "simulated": {"rotation": {"strength": 9}}}
+                }
+            },
+            "strength",
+        ),
         ({"parameters": {"C": {"tau_z_threshold_nm": 2.5}}}, "parameters: C is not a blinded label"),
-        ({"parameters": {"B": {"tau_z": 2.5}}}, "parameters.B: evic: unknown parameter 'tau_z'; expected one of: .*tau_z_threshold_nm"),
-        ({"parameters": {"B": {"tau_z_threshold_nm": "high"}}}, "parameters.B: evic.tau_z_threshold_nm: 'high' is not a float"),
+        (
+            {"parameters": {"B": {"tau_z": 2.5}}},
+            "parameters.B: evic: unknown parameter 'tau_z'; expected one of: .*tau_z_threshold_nm",
+        ),
+        (
+            {"parameters": {"B": {"tau_z_threshold_nm": "high"}}},
+            "parameters.B: evic.tau_z_threshold_nm: 'high' is not a float",
+        ),
         ({"parameters": {"B": {"tau_z_threshold_nm": -1.0}}}, "parameters.B: evic: tau_z_threshold_nm must be >= 0"),
         ({"parameters": {"A": {"horizon_steps": 2.5}}}, "parameters.A: nnpc.horizon_steps: 2.5 is not a int"),
     ],
@@ -106,7 +135,10 @@ def test_hri_schedule_has_6_trials_per_task_type_per_controller_and_flags_the_la
             assert first != other
             assert [t["direction"] for t in runs] == [first, other] * 3  # alternating pairs
             assert [t["analysed"] for t in runs] == [False] * 4 + [True] * 2
-            assert {t["direction"] for t in runs if t["analysed"]} == {first, other}  # both directions reach the metrics
+            assert {t["direction"] for t in runs if t["analysed"]} == {
+                first,
+                other,
+            }  # both directions reach the metrics
     assert {t["controller"] for t in trials} == {"nnpc", "evic"}
 
 
@@ -176,9 +208,26 @@ def test_a_semantic_differential_instrument_scores_subscales_from_config_alone()
     answers = {"like": 5, "friendly": 4, "kind": 3, "pleasant": 4, "nice": 4}
     assert godspeed.score(godspeed.validate_answers(answers))["subscales"] == {"likeability": 4.0}
     with pytest.raises(ConfigError, match="semantic-differential item needs left and right"):
-        parse_instrument({"key": "x", "title": "x", "kind": "semantic_differential", "points": 7, "items": [{"id": "a", "text": "no anchors"}]})
+        parse_instrument(
+            {
+                "key": "x",
+                "title": "x",
+                "kind": "semantic_differential",
+                "points": 7,
+                "items": [{"id": "a", "text": "no anchors"}],
+            }
+        )
     with pytest.raises(ConfigError, match="anchors: 2 anchors for a 5-point scale"):
-        parse_instrument({"key": "x", "title": "x", "kind": "likert", "points": 5, "anchors": ["a", "b"], "items": [{"id": "a", "text": "t"}]})
+        parse_instrument(
+            {
+                "key": "x",
+                "title": "x",
+                "kind": "likert",
+                "points": 5,
+                "anchors": ["a", "b"],
+                "items": [{"id": "a", "text": "t"}],
+            }
+        )
 
 
 def test_a_study_naming_an_unknown_instrument_is_refused_with_the_field():

@@ -73,7 +73,13 @@ def test_export_command_writes_every_table_as_csv_or_parquet(tmp_path: Path):
     env = {"COMANIP_DATABASE_URL": url, "COMANIP_DATA_DIR": str(tmp_path / "data"), "PATH": "/usr/bin:/bin"}
     for fmt in ("csv", "parquet"):
         out = tmp_path / fmt
-        done = subprocess.run([sys.executable, "-m", "server.cli", "export", "hri", "--format", fmt, "--out", str(out), "--json"], env=env, capture_output=True, text=True, check=True)
+        done = subprocess.run(
+            [sys.executable, "-m", "server.cli", "export", "hri", "--format", fmt, "--out", str(out), "--json"],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         report = json.loads(done.stdout)
         assert set(report["tables"]) == {"participants", "trials", "metrics", "surveys", "audit"}
         assert report["tables"]["trials"]["rows"] == 1
@@ -84,11 +90,22 @@ def test_export_command_writes_every_table_as_csv_or_parquet(tmp_path: Path):
     assert "age" not in rows[0]
     metrics = pq.read_table(tmp_path / "parquet" / "hri_metrics.parquet").to_pylist()
     assert metrics[0]["completion_time_s"] == 6.25
-    personal = subprocess.run([sys.executable, "-m", "server.cli", "export", "hri", "--out", str(tmp_path / "p"), "--personal"], env=env, capture_output=True, text=True, check=True)
+    personal = subprocess.run(
+        [sys.executable, "-m", "server.cli", "export", "hri", "--out", str(tmp_path / "p"), "--personal"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert personal.returncode == 0
     with (tmp_path / "p" / "hri_participants.csv").open() as f:
         assert next(csv.DictReader(f))["age"] == str(DEMOGRAPHICS["age"])
-    missing = subprocess.run([sys.executable, "-m", "server.cli", "export", "nope", "--out", str(tmp_path / "x")], env=env, capture_output=True, text=True)
+    missing = subprocess.run(
+        [sys.executable, "-m", "server.cli", "export", "nope", "--out", str(tmp_path / "x")],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert missing.returncode == 2
     assert "no study 'nope'" in missing.stderr
 
@@ -135,7 +152,11 @@ def test_a_recovered_trial_gets_the_metrics_of_its_partial_recording(tmp_path: P
     p = enrolled_in_block_1(first)
     running = first.api.start_trial(p["session_id"])
     partial = tmp_path / "partial.arrows"
-    write_trial_file(partial, mj_trial("translation", t0=1.0, duration=6.0, interaction_x_n=2.0, tau_z=(0.0, 0.5)), {"trial_id": running["trial_key"], "direction": "left"})
+    write_trial_file(
+        partial,
+        mj_trial("translation", t0=1.0, duration=6.0, interaction_x_n=2.0, tau_z=(0.0, 0.5)),
+        {"trial_id": running["trial_key"], "direction": "left"},
+    )
     with first.app.state.database.session() as db:
         db.get(TrialAttempt, running["id"]).trial_file = str(partial)
     first.close()

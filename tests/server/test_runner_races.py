@@ -18,7 +18,9 @@ import pytest
 from control.runtime import messages as m
 from server.runner import RunnerError, SupervisedRunner, TrialRequest
 
-REQUEST = TrialRequest(trial_key="hri-P-1-t01-a1", controller="evic", task="translation", direction="left", seed=1, timeout_s=40.0)
+REQUEST = TrialRequest(
+    trial_key="hri-P-1-t01-a1", controller="evic", task="translation", direction="left", seed=1, timeout_s=40.0
+)
 
 
 class FakeSupervisor:
@@ -41,7 +43,9 @@ class FakeSupervisor:
         raise TimeoutError
 
 
-def runner(tmp_path: Path, answers: list[Any], *, ready: bool = True, start_timeout_s: float = 60.0) -> SupervisedRunner:
+def runner(
+    tmp_path: Path, answers: list[Any], *, ready: bool = True, start_timeout_s: float = 60.0
+) -> SupervisedRunner:
     r = SupervisedRunner(lambda outcome: None, out_dir=tmp_path, start_timeout_s=start_timeout_s)
     r.supervisor = FakeSupervisor(answers)  # type: ignore[assignment]
     if ready:

@@ -19,7 +19,11 @@ from tests.server.test_api import enrolled_in_block_1
 @pytest.fixture(scope="module", params=["sqlite", pytest.param("postgresql", marks=pytest.mark.slow)])
 def fuzz_lab(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
     tmp = tmp_path_factory.mktemp("fuzz")
-    url = f"sqlite:///{tmp / 'fuzz.sqlite3'}" if request.param == "sqlite" else request.getfixturevalue("postgres").new_database()
+    url = (
+        f"sqlite:///{tmp / 'fuzz.sqlite3'}"
+        if request.param == "sqlite"
+        else request.getfixturevalue("postgres").new_database()
+    )
     lab = Lab(tmp, url)
     # Something to find: participants in several states, a trial on record.
     p = enrolled_in_block_1(lab)
@@ -44,11 +48,20 @@ def _fuzz(fuzz_lab: Lab, headers: dict[str, str], examples: int) -> list[str]:
             continue  # event streams never end; their refusals are tested in test_console_api
 
         @given(case=operation.as_strategy())
-        @settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True, database=None)
+        @settings(
+            max_examples=examples,
+            deadline=None,
+            suppress_health_check=list(HealthCheck),
+            derandomize=True,
+            database=None,
+        )
         def run(case: schemathesis.Case) -> None:
             response = case.call(headers=headers)
             if response.status_code >= 500:
-                failures.append(f"{case.method} {case.formatted_path} body={case.body!r} -> {response.status_code} {response.text[:200]}")
+                failures.append(
+                    f"{case.method} {case.formatted_path} body={case.body!r} -> {response.status_code} "
+                    f"{response.text[:200]}"
+                )
             elif response.status_code >= 400:
                 assert "detail" in response.json(), f"{case.method} {case.formatted_path}: a 4xx without a message"
 

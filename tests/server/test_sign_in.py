@@ -75,19 +75,29 @@ def test_failed_sign_ins_are_throttled_per_user_and_the_right_password_waits_too
 
 def test_guessing_from_many_addresses_meets_the_usernames_total_and_an_operator_unlocks_it(tmp_path: Path) -> None:
     with app_with(tmp_path, login_rate_per_user_total="8/hour") as client:
-        codes = [login(TestClient(client.app, client=(f"192.168.20.{i}", 40000)), "admin", f"guess {i}") for i in range(10)]
+        codes = [
+            login(TestClient(client.app, client=(f"192.168.20.{i}", 40000)), "admin", f"guess {i}") for i in range(10)
+        ]
         assert codes == [401] * 8 + [429] * 2  # the backstop: 8 from all addresses together
         console = TestClient(client.app, client=("192.168.10.5", 40000))
         assert login(console, "admin", PASSWORD) == 429
         with client.app.state.database.session() as db:  # type: ignore[attr-defined]
-            db.add(Operator(username="bob", password_hash=security.hash_password("bobs long password"), token_version=0))
-        token = TestClient(client.app, client=("192.168.10.7", 40000)).post("/api/auth/login", json={"username": "bob", "password": "bobs long password"}).json()["token"]
+            db.add(
+                Operator(username="bob", password_hash=security.hash_password("bobs long password"), token_version=0)
+            )
+        token = (
+            TestClient(client.app, client=("192.168.10.7", 40000))
+            .post("/api/auth/login", json={"username": "bob", "password": "bobs long password"})
+            .json()["token"]
+        )
         unlocked = console.post("/api/auth/operators/admin/unlock", headers={"Authorization": f"Bearer {token}"})
         assert unlocked.status_code == 200
         assert login(console, "admin", PASSWORD) == 200
 
 
-def test_parallel_sign_ins_are_counted_before_any_password_is_checked(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_parallel_sign_ins_are_counted_before_any_password_is_checked(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """40 parallel sign-ins checked 35 wrong passwords against a limit of 5 a minute."""
     from concurrent.futures import ThreadPoolExecutor
 
@@ -139,7 +149,11 @@ def test_a_cookie_signed_write_needs_this_servers_origin(tmp_path: Path) -> None
         assert client.get("/api/auth/me").status_code == 200  # reads need no Origin
         token = client.post("/api/auth/login", json={"username": "admin", "password": PASSWORD}).json()["token"]
         script = TestClient(client.app, client=("192.168.10.5", 40000))
-        bearer = script.post("/api/auth/operators", json={"username": "erin", "password": "long enough password"}, headers={"Authorization": f"Bearer {token}"})
+        bearer = script.post(
+            "/api/auth/operators",
+            json={"username": "erin", "password": "long enough password"},
+            headers={"Authorization": f"Bearer {token}"},
+        )
         assert bearer.status_code in (200, 201)  # scripts with the token are not affected
 
 

@@ -17,7 +17,9 @@ from tests.server.conftest import Lab
 from tests.server.test_api import enrolled_in_competency
 
 
-def test_a_second_server_of_the_same_site_refuses_to_start_and_touches_nothing(tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_second_server_of_the_same_site_refuses_to_start_and_touches_nothing(
+    tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     first = Lab(tmp_path / "a", db_url)
     try:
         p = enrolled_in_competency(first)
@@ -25,7 +27,11 @@ def test_a_second_server_of_the_same_site_refuses_to_start_and_touches_nothing(t
         monkeypatch.setattr(sitelease, "PROCESS_HOLDER", "another-process")  # as a second process is
         monkeypatch.setattr(sitelease, "_HELD", {})
         # (How long ago the lease was renewed depends on the machine's speed.)
-        with pytest.raises(ComanipError, match=r"site 'main' is run by another server \(pid \d+ on .*, data directory .*a/data; its lease renewed \d+ s ago\)"):
+        with pytest.raises(
+            ComanipError,
+            match=r"site 'main' is run by another server \(pid \d+ on .*, data directory .*a/data; its lease renewed "
+            r"\d+ s ago\)",
+        ):
             Lab(tmp_path / "b", db_url)
         with first.app.state.database.session() as db:
             attempt = db.get(TrialAttempt, running["id"])
@@ -37,13 +43,27 @@ def test_a_second_server_of_the_same_site_refuses_to_start_and_touches_nothing(t
         first.close()
 
 
-def test_a_lease_left_by_a_dead_or_long_silent_server_is_taken_over(tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_lease_left_by_a_dead_or_long_silent_server_is_taken_over(
+    tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     first = Lab(tmp_path / "a", db_url)
     database = first.app.state.database
     first.close()  # gave its lease back
-    for host, pid, age_s in ((socket.gethostname(), 2**22 + 12345, 1.0), ("another-machine", 1, sitelease.LEASE_S + 5.0)):
+    for host, pid, age_s in (
+        (socket.gethostname(), 2**22 + 12345, 1.0),
+        ("another-machine", 1, sitelease.LEASE_S + 5.0),
+    ):
         with database.session() as db:
-            db.merge(SiteLease(site="main", holder="a-dead-server", host=host, pid=pid, data_dir="/elsewhere", renewed_at=datetime.now(UTC) - timedelta(seconds=age_s)))
+            db.merge(
+                SiteLease(
+                    site="main",
+                    holder="a-dead-server",
+                    host=host,
+                    pid=pid,
+                    data_dir="/elsewhere",
+                    renewed_at=datetime.now(UTC) - timedelta(seconds=age_s),
+                )
+            )
         lab = Lab(tmp_path / "b", db_url)  # this machine's pid gone, or silent for longer than a lease
         try:
             with lab.app.state.database.session() as db:

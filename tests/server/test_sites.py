@@ -23,7 +23,9 @@ def _refused(call: Callable[[], object], text: str) -> None:
     assert text in str(err.value)
 
 
-def test_two_sites_on_one_database_run_trials_at_the_same_time_and_restart_independently(tmp_path: Path, db_url: str) -> None:
+def test_two_sites_on_one_database_run_trials_at_the_same_time_and_restart_independently(
+    tmp_path: Path, db_url: str
+) -> None:
     a = Lab(tmp_path / "a", db_url, site="lab-a")
     b = Lab(tmp_path / "b", db_url, site="lab-b")
     try:
@@ -44,7 +46,9 @@ def test_two_sites_on_one_database_run_trials_at_the_same_time_and_restart_indep
         assert b.api.trial(tb["id"])["state"] == "aborted"
         assert a.api.trial(ta["id"])["state"] == "running"
         assert b.api.trial(ta["id"])["state"] == "running"
-        _refused(lambda: b.api.start_trial(pa["session_id"]), "running at site 'lab-a'")  # nor runs a session whose trial runs elsewhere
+        _refused(
+            lambda: b.api.start_trial(pa["session_id"]), "running at site 'lab-a'"
+        )  # nor runs a session whose trial runs elsewhere
         assert a.control is not None
         a.control.finish()
         assert a.api.trial(ta["id"])["state"] == "completed"  # stored as completed, not aborted by B's restart

@@ -33,7 +33,9 @@ def test_participant_streams_hold_no_database_connection_are_capped_and_end_when
     token = lab.api.link(p["id"])
     pool = lab.app.state.database.engine.pool
     with ExitStack() as stack:
-        streams = [open_stream(stack, lab.http, f"/api/participant/{token}/live") for _ in range(MAX_STREAMS_PER_PARTICIPANT)]
+        streams = [
+            open_stream(stack, lab.http, f"/api/participant/{token}/live") for _ in range(MAX_STREAMS_PER_PARTICIPANT)
+        ]
         assert pool.checkedout() == 0  # was: one pooled connection per open stream
         refused = lab.http.get(f"/api/participant/{token}/live")
         assert refused.status_code == 429
@@ -49,7 +51,9 @@ def test_participant_streams_hold_no_database_connection_are_capped_and_end_when
 def test_an_operator_may_open_a_handful_of_streams_not_hundreds(lab: Lab) -> None:
     with ExitStack() as stack:
         for _ in range(MAX_STREAMS_PER_OPERATOR):
-            open_stream(stack, lab.http, "/api/live?events=changed", headers={"Authorization": f"Bearer {lab.api.token}"})
+            open_stream(
+                stack, lab.http, "/api/live?events=changed", headers={"Authorization": f"Bearer {lab.api.token}"}
+            )
         refused = lab.http.get("/api/live?events=changed", headers={"Authorization": f"Bearer {lab.api.token}"})
         assert refused.status_code == 429
         assert lab.app.state.hub.subscribers == MAX_STREAMS_PER_OPERATOR

@@ -26,7 +26,9 @@ def test_a_stop_reason_of_the_apis_maximum_length_is_stored_and_the_next_trial_s
     assert lab.api.start_trial(p["session_id"])["state"] == "running"
 
 
-def test_a_trial_end_the_database_refuses_is_kept_and_stored_when_it_can_be(lab: Lab, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_trial_end_the_database_refuses_is_kept_and_stored_when_it_can_be(
+    lab: Lab, monkeypatch: pytest.MonkeyPatch
+) -> None:
     assert lab.control is not None
     monkeypatch.setattr(trials_module, "END_RETRY_S", 0.05)
     service = lab.app.state.trials
@@ -79,7 +81,12 @@ def test_twenty_simultaneous_starts_get_one_trial_and_no_server_error(tmp_path) 
 
         def start(_: int) -> tuple[int, float]:
             t0 = time.monotonic()
-            response = httpx.post(f"{server.url}/api/sessions/{p['session_id']}/trials", json={"task": "translation", "direction": "left"}, headers={"Authorization": f"Bearer {token}"}, timeout=60)
+            response = httpx.post(
+                f"{server.url}/api/sessions/{p['session_id']}/trials",
+                json={"task": "translation", "direction": "left"},
+                headers={"Authorization": f"Bearer {token}"},
+                timeout=60,
+            )
             return response.status_code, time.monotonic() - t0
 
         with concurrent.futures.ThreadPoolExecutor(20) as pool:
@@ -122,6 +129,11 @@ def test_a_script_waits_for_a_trials_end_on_the_live_stream_not_by_polling(tmp_p
             assert waited > 0.5  # a trial ran: polling would have read it every 0.1 s
             assert reads.count("GET /api/live") >= 1
             # the stream takes only known event types
-            r = httpx.get(f"{server.url}/api/live", params={"events": "changed,gossip"}, headers={"Authorization": f"Bearer {api.token}"}, timeout=10)
+            r = httpx.get(
+                f"{server.url}/api/live",
+                params={"events": "changed,gossip"},
+                headers={"Authorization": f"Bearer {api.token}"},
+                timeout=10,
+            )
             assert r.status_code == 422
             assert "gossip" in r.text

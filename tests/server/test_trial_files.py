@@ -36,13 +36,26 @@ def test_a_trials_series_draws_its_path_against_the_minimum_jerk_reference(lab: 
     assert view["main_unit"] == "m"
     assert 150 <= len(view["t_s"]) <= 200
     n = len(view["t_s"])
-    for key in ("x_m", "y_m", "yaw_rad", "main", "mj_reference", "tau_z_nm", "tau_x_nm", "vx_mps", "vy_mps", "wz_radps"):
+    for key in (
+        "x_m",
+        "y_m",
+        "yaw_rad",
+        "main",
+        "mj_reference",
+        "tau_z_nm",
+        "tau_x_nm",
+        "vx_mps",
+        "vy_mps",
+        "wz_radps",
+    ):
         assert len(view[key]) == n, key
     # The reference runs over the task's window from the start value to the end value (Eq.
     # calc_min_jerk with t0, tf the task's start and end): it starts where the movement has
     # moved 5 % and ends short of where it has moved 95 %, and crosses the movement half-way.
     t0, t1 = view["window_s"]
-    inside = [(t, m, r) for t, m, r in zip(view["t_s"], view["main"], view["mj_reference"], strict=True) if r is not None]
+    inside = [
+        (t, m, r) for t, m, r in zip(view["t_s"], view["main"], view["mj_reference"], strict=True) if r is not None
+    ]
     assert len(inside) > n / 4
     assert all(t0 - 1e-9 <= t <= t1 + 1e-9 for t, _, _ in inside)
     start, end = view["main"][0], view["main"][-1]
@@ -59,13 +72,23 @@ def test_a_trials_series_draws_its_path_against_the_minimum_jerk_reference(lab: 
 
 
 @pytest.mark.parametrize("fmt", ["csv", "parquet", "arrow"])
-def test_a_trial_file_downloads_with_units_in_its_columns_and_loads_in_pandas(lab: Lab, tmp_path: Path, fmt: str) -> None:
+def test_a_trial_file_downloads_with_units_in_its_columns_and_loads_in_pandas(
+    lab: Lab, tmp_path: Path, fmt: str
+) -> None:
     trial, _path = _recorded(lab, tmp_path)
-    r = lab.http.get(f"/api/trials/{trial['id']}/file", params={"format": fmt}, headers={"Authorization": f"Bearer {lab.api.token}"})
+    r = lab.http.get(
+        f"/api/trials/{trial['id']}/file", params={"format": fmt}, headers={"Authorization": f"Bearer {lab.api.token}"}
+    )
     assert r.status_code == 200, r.text
     assert r.headers["content-disposition"] == f'attachment; filename="{trial["trial_key"]}.{fmt}"'
     raw = io.BytesIO(r.content)
-    df = pd.read_csv(raw) if fmt == "csv" else pd.read_parquet(raw) if fmt == "parquet" else pa.ipc.open_file(raw).read_pandas()
+    df = (
+        pd.read_csv(raw)
+        if fmt == "csv"
+        else pd.read_parquet(raw)
+        if fmt == "parquet"
+        else pa.ipc.open_file(raw).read_pandas()
+    )
     for column in ("channel", "t_s", "x_m", "y_m", "qz", "fx_n", "fy_n", "tz_nm"):
         assert column in df.columns, column
     mocap = df[df.channel == "mocap"]
@@ -105,7 +128,23 @@ def test_a_missing_or_corrupt_trial_file_answers_what_is_wrong(lab: Lab, tmp_pat
 
 
 def test_recorded_column_names_carry_their_units() -> None:
-    assert [unit_name(c) for c in ("fx", "tz", "x", "yaw", "vx", "wz", "qw", "q_left_s0", "qd_left_s0", "tau_right_w2", "cmd_left_e1", "phase")] == [
+    assert [
+        unit_name(c)
+        for c in (
+            "fx",
+            "tz",
+            "x",
+            "yaw",
+            "vx",
+            "wz",
+            "qw",
+            "q_left_s0",
+            "qd_left_s0",
+            "tau_right_w2",
+            "cmd_left_e1",
+            "phase",
+        )
+    ] == [
         "fx_n",
         "tz_nm",
         "x_m",
@@ -135,13 +174,17 @@ def test_the_3d_view_is_put_where_a_recorded_trial_was_between_trials(lab: Lab, 
     assert base is None  # the synthetic recording has no base poses
     late = lab.api.request("POST", f"/api/trials/{trial['id']}/view", json={"t_s": 999.0})
     assert late["t_s"] == pytest.approx(SERIES.t[-1])  # held at the end
-    r = lab.http.post(f"/api/trials/{trial['id']}/view", json={"t_s": -1}, headers={"Authorization": f"Bearer {lab.api.token}"})
+    r = lab.http.post(
+        f"/api/trials/{trial['id']}/view", json={"t_s": -1}, headers={"Authorization": f"Bearer {lab.api.token}"}
+    )
     assert r.status_code == 422
     # While a trial runs, the view is that trial's.
     running = lab.api.start_trial(lab.api.trial(trial["id"])["session_id"])
     assert lab.api.request("POST", f"/api/trials/{trial['id']}/view", json={"t_s": 1.0})["shown"] is False
     lab.control.finish()
     path.unlink()
-    r = lab.http.post(f"/api/trials/{trial['id']}/view", json={"t_s": 1.0}, headers={"Authorization": f"Bearer {lab.api.token}"})
+    r = lab.http.post(
+        f"/api/trials/{trial['id']}/view", json={"t_s": 1.0}, headers={"Authorization": f"Bearer {lab.api.token}"}
+    )
     assert r.status_code == 404
     assert running["state"] == "running"

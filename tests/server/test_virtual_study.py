@@ -16,7 +16,16 @@ from control.humans.adaptation import BOUNDS
 from server.analysis.study import reference_toml, references
 from server.cli import main
 from server.protocol.studies import HHIStudy, HRIStudy, bundled_study, parse_study
-from server.virtual_study import SURVEY_WEIGHTS, VirtualParticipant, dispatch, findings, outcome_summary, partner_of, run_virtual_study, study_toml
+from server.virtual_study import (
+    SURVEY_WEIGHTS,
+    VirtualParticipant,
+    dispatch,
+    findings,
+    outcome_summary,
+    partner_of,
+    run_virtual_study,
+    study_toml,
+)
 
 
 def _bundled_hri() -> HRIStudy:
@@ -29,7 +38,18 @@ HRI = _bundled_hri()
 
 
 def _attempts(tc: float, force: float, corrections: float, failed: int) -> list[dict]:
-    done = [{"state": "completed", "metrics": {"completion_time_s": tc, "avg_force": force, "leader_corrections": corrections, "mje_mean": 0.05}} for _ in range(6)]
+    done = [
+        {
+            "state": "completed",
+            "metrics": {
+                "completion_time_s": tc,
+                "avg_force": force,
+                "leader_corrections": corrections,
+                "mje_mean": 0.05,
+            },
+        }
+        for _ in range(6)
+    ]
     return done + [{"state": "aborted", "metrics": None} for _ in range(failed)]
 
 
@@ -61,7 +81,9 @@ def test_the_virtual_studies_are_the_papers_with_a_timeout_and_a_repeat_cap() ->
     assert [t.simulated_as for t in hhi.tasks] == ["translation", "rotation"]  # the planar tasks the lab simulates
 
 
-def test_the_sensitivity_run_gives_the_participants_the_study_s_second_reading_of_the_instructions(tmp_path: Path) -> None:
+def test_the_sensitivity_run_gives_the_participants_the_study_s_second_reading_of_the_instructions(
+    tmp_path: Path,
+) -> None:
     """--reading alternative: the same study and words, each controller's second plausible reading
     in place of the first (what the participants are told does not change); a run cannot be
     resumed under the other reading."""
@@ -75,14 +97,36 @@ def test_the_sensitivity_run_gives_the_participants_the_study_s_second_reading_o
         assert other.instructions[label].translate == primary.instructions[label].translate
     with pytest.raises(ComanipError, match="unknown reading"):
         study_toml("hri", reading="literal")
-    (tmp_path / "manifest.json").write_text(json.dumps({"study": "hri", "seed": 1, "trials": 1, "max_attempts": 1, "participants": 1, "version": 1}))
+    (tmp_path / "manifest.json").write_text(
+        json.dumps({"study": "hri", "seed": 1, "trials": 1, "max_attempts": 1, "participants": 1, "version": 1})
+    )
     with pytest.raises(ComanipError, match="that run's reading was 'primary'"):
         run_virtual_study(1, 1, 1, trials=1, max_attempts=1, resume=tmp_path, reading="alternative")
 
 
 @pytest.mark.slow
-def test_a_virtual_human_human_study_writes_its_reference_and_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["virtual-study", "--study", "hhi", "--participants", "2", "--workers", "2", "--seed", "3", "--out", str(tmp_path), "--json"]) == 0
+def test_a_virtual_human_human_study_writes_its_reference_and_report(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert (
+        main(
+            [
+                "virtual-study",
+                "--study",
+                "hhi",
+                "--participants",
+                "2",
+                "--workers",
+                "2",
+                "--seed",
+                "3",
+                "--out",
+                str(tmp_path),
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert set(out["per_controller"]) == {"blind", "sighted"}
     for condition in ("blind", "sighted"):
@@ -98,8 +142,15 @@ def test_a_virtual_human_human_study_writes_its_reference_and_report(tmp_path: P
 
 
 @pytest.mark.slow
-def test_a_virtual_human_robot_study_runs_every_session_through_the_api(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["virtual-study", "--participants", "1", "--workers", "1", "--seed", "5", "--out", str(tmp_path), "--json"]) == 0
+def test_a_virtual_human_robot_study_runs_every_session_through_the_api(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert (
+        main(
+            ["virtual-study", "--participants", "1", "--workers", "1", "--seed", "5", "--out", str(tmp_path), "--json"]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert set(out["per_controller"]) == {"evic", "nnpc"}
     for controller in ("evic", "nnpc"):
@@ -118,7 +169,9 @@ def test_a_virtual_human_robot_study_runs_every_session_through_the_api(tmp_path
     for habits in learned.values():
         for name, (lo, hi) in BOUNDS.items():
             assert lo <= habits[name] <= hi
-    assert {f["finding"] for f in out["findings"]} >= {"NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"}
+    assert {f["finding"] for f in out["findings"]} >= {
+        "NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"
+    }
     assert all(f["reproduced"] in (True, False, None) for f in out["findings"])
     assert out["survey_model"]["what"].startswith("a model output")
     assert set(out["survey_means"]) == {"evic", "nnpc"}
@@ -140,11 +193,33 @@ def _competency_trained(out: dict) -> None:
         assert cell["competent"] == cell["participants"] or cell["attempts_mean"] > 1
 
 
-def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """The cheaper twin of the two ``slow`` studies above: one participant, one trial of each
     task type each way (``--trials 1``), each attempted once (``--max-attempts 1``), through the
     same API, analysis and report."""
-    assert main(["virtual-study", "--participants", "1", "--workers", "1", "--seed", "5", "--trials", "1", "--max-attempts", "1", "--out", str(tmp_path), "--json"]) == 0
+    assert (
+        main(
+            [
+                "virtual-study",
+                "--participants",
+                "1",
+                "--workers",
+                "1",
+                "--seed",
+                "5",
+                "--trials",
+                "1",
+                "--max-attempts",
+                "1",
+                "--out",
+                str(tmp_path),
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["trials"] == 1
     assert out["max_attempts"] == 1
@@ -167,7 +242,9 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
     assert set(learned) == {"A", "B"}
     _competency_trained(out)
     assert out["reading"] == "primary"
-    assert {label: given["reading"] for label, given in out["instructions"].items()} == {label: HRI.instructions[label].simulated for label in ("A", "B")}
+    assert {label: given["reading"] for label, given in out["instructions"].items()} == {
+        label: HRI.instructions[label].simulated for label in ("A", "B")
+    }
     assert set(out["survey_means"]) == {"evic", "nnpc"}
     page = Path(out["report"]).read_text()
     assert "Controllers and human-human dyads" in page
@@ -187,13 +264,44 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
         run_virtual_study(1, 5, 1, trials=1, max_attempts=1, out=tmp_path)
 
 
-def test_bench_study_splits_a_pilot_studys_cpu_and_measures_it_against_the_anchor(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "study", "--participants", "1", "--workers", "1", "--seed", "5", "--trials", "1", "--max-attempts", "1", "--anchor-seconds", "1", "--json"]) == 0
+def test_bench_study_splits_a_pilot_studys_cpu_and_measures_it_against_the_anchor(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert (
+        main(
+            [
+                "bench",
+                "study",
+                "--participants",
+                "1",
+                "--workers",
+                "1",
+                "--seed",
+                "5",
+                "--trials",
+                "1",
+                "--max-attempts",
+                "1",
+                "--anchor-seconds",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     cells = [cell for per_task in out["per_controller"].values() for cell in per_task.values()]
     assert out["trials"] >= sum(cell["attempts"] for cell in cells) + 2  # every attempt, and the competency practice
     split = out["cpu_split_s"]
-    for part in ("physics", "people", "controllers", "recorder", "metrics", "http_and_server", "participants_and_report"):
+    for part in (
+        "physics",
+        "people",
+        "controllers",
+        "recorder",
+        "metrics",
+        "http_and_server",
+        "participants_and_report",
+    ):
         assert split[part] > 0.0, part
     # The parts add up to the processes' CPU: nothing clipped, so the control processes' own
     # CPU is within their servers' (getrusage of the finished children reaches them).
@@ -211,7 +319,16 @@ def test_a_pilot_study_cannot_have_no_trials(capsys: pytest.CaptureFixture[str])
 
 
 def _attempt(condition: str, task: str, index: int, state: str, outcome: str, participant: str = "P1") -> dict:
-    return {"condition": condition, "task": task, "simulated_as": None, "schedule_index": index, "practice": index < 0, "state": state, "outcome": outcome, "participant": participant}
+    return {
+        "condition": condition,
+        "task": task,
+        "simulated_as": None,
+        "schedule_index": index,
+        "practice": index < 0,
+        "state": state,
+        "outcome": outcome,
+        "participant": participant,
+    }
 
 
 def test_failures_are_counted_beside_the_means_and_none_is_hidden() -> None:
@@ -224,9 +341,20 @@ def test_failures_are_counted_beside_the_means_and_none_is_hidden() -> None:
         _attempt("evic", "translation", 3, "invalid", "completed"),
         _attempt("evic", "translation", -1, "completed", "completed"),
     ]
-    base = {"condition": "evic", "task": "translation", "mje": 1.0, "mtm": 2.0, "t_start_s": 1.0, "t_end_s": 7.0, "t90_s": 4.0}
+    base = {
+        "condition": "evic",
+        "task": "translation",
+        "mje": 1.0,
+        "mtm": 2.0,
+        "t_start_s": 1.0,
+        "t_end_s": 7.0,
+        "t90_s": 4.0,
+    }
     rows = [{**base, "direction": d, "completion_time_s": tc} for d, tc in (("left", 6.0), ("right", 8.0))]
-    excluded = [{"participant": "P1", "schedule_index": 1, "condition": "evic", "task": "translation"}, {"participant": "P1", "schedule_index": 4, "condition": "evic", "task": "translation"}]
+    excluded = [
+        {"participant": "P1", "schedule_index": 1, "condition": "evic", "task": "translation"},
+        {"participant": "P1", "schedule_index": 4, "condition": "evic", "task": "translation"},
+    ]
     cell = outcome_summary(attempts, rows, excluded)["evic"]["translation"]
     assert (cell["attempts"], cell["completed"], cell["timed_out"], cell["aborted"], cell["invalid"]) == (6, 2, 2, 1, 1)
     assert cell["excluded"] == 2  # trial 1 after its attempts, trial 4 before any (an operator's)
@@ -248,13 +376,39 @@ def test_findings_say_reproduced_only_when_every_check_holds_and_refuted_by_any_
         "evic": {t: dict(cell) for t in ("translation", "rotation")},
         "nnpc": {t: {**cell, "completion_time_s": 6.0, "mje": 90.0, "mtm": 5e4} for t in ("translation", "rotation")},
     }
-    significance = [_sig(t, m, "evic", "nnpc", 0.01 if m == "mtm" else 0.4) for t in ("translation", "rotation") for m in ("completion_time_s", "mje", "mtm")]
-    significance += [_sig(t, m, c, "hhi_blind", 0.3 if m == "completion_time_s" else 0.001) for c in ("evic", "nnpc") for t in ("translation", "rotation") for m in ("completion_time_s", "mje", "mtm")]
-    found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
-    assert found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]["reproduced"] is True
-    assert found["EVIC and NNPC were statistically different only in MTM (not in MJE or completion time)"]["reproduced"] is True
-    assert found["Both controllers were not statistically distinguishable from blind human-human dyads in completion time"]["reproduced"] is True
-    assert found["Both controllers differed statistically from blind human-human dyads in MJE and MTM"]["reproduced"] is True
+    significance = [
+        _sig(t, m, "evic", "nnpc", 0.01 if m == "mtm" else 0.4)
+        for t in ("translation", "rotation")
+        for m in ("completion_time_s", "mje", "mtm")
+    ]
+    significance += [
+        _sig(t, m, c, "hhi_blind", 0.3 if m == "completion_time_s" else 0.001)
+        for c in ("evic", "nnpc")
+        for t in ("translation", "rotation")
+        for m in ("completion_time_s", "mje", "mtm")
+    ]
+    found = {
+        f["finding"]: f
+        for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})
+    }
+    assert (
+        found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]["reproduced"]
+        is True
+    )
+    assert (
+        found["EVIC and NNPC were statistically different only in MTM (not in MJE or completion time)"]["reproduced"]
+        is True
+    )
+    assert (
+        found[
+            "Both controllers were not statistically distinguishable from blind human-human dyads in completion time"
+        ]["reproduced"]
+        is True
+    )
+    assert (
+        found["Both controllers differed statistically from blind human-human dyads in MJE and MTM"]["reproduced"]
+        is True
+    )
     # No sighted reference and no human 90 % measure in this run: said, not guessed.
     sighted = found["Both controllers differed statistically from sighted human-human dyads in MJE and MTM"]
     fine = found["The controllers are not suited to fine adjustments: the last 10 % takes them longer than blind dyads"]
@@ -264,36 +418,65 @@ def test_findings_say_reproduced_only_when_every_check_holds_and_refuted_by_any_
     assert "no blind human-human 90 % measure" in fine["why"]
     assert {c["after_90_s"] for c in fine["checks"]} == {1.0}  # the controllers' own measure, still reported
     # The 90 % measure of simulated blind dyads, from the reference a `--study hhi` run writes.
-    dyad = {"condition": "blind", "mje": 1.0, "mtm": 2.0, "completion_time_s": 6.0, "avg_lateral_velocity": 0.1, "avg_angular_velocity": 0.1, "t_start_s": 1.0, "t_end_s": 7.0}
+    dyad = {
+        "condition": "blind",
+        "mje": 1.0,
+        "mtm": 2.0,
+        "completion_time_s": 6.0,
+        "avg_lateral_velocity": 0.1,
+        "avg_angular_velocity": 0.1,
+        "t_start_s": 1.0,
+        "t_end_s": 7.0,
+    }
     dyads = [{**dyad, "task": t, "t90_s": 5.0 + 0.2 * k} for t in ("translation", "rotation") for k in range(3)]
     with tempfile.TemporaryDirectory() as where:
         path = Path(where) / "reference.toml"
         path.write_text(reference_toml(dyads, "test dyads"))
         refs = references(path)
     assert refs["blind"]["rotation"]["after_90_s"]["mean"] == pytest.approx(0.8)  # 6 s in all, 5.0-5.4 s to 90 %
-    fine = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"}, refs)}[fine["finding"]]
+    fine = {
+        f["finding"]: f
+        for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"}, refs)
+    }[fine["finding"]]
     assert fine["reproduced"] is True  # the controllers' 1.0 s against the dyads' 0.8 s
-    assert [(c["hhi_blind_after_90_s"], c["hhi_blind_from"]) for c in fine["checks"]] == [(pytest.approx(0.8), "reference")] * 4
+    assert [(c["hhi_blind_after_90_s"], c["hhi_blind_from"]) for c in fine["checks"]] == [
+        (pytest.approx(0.8), "reference")
+    ] * 4
     summary["evic"]["translation"]["after_90_s"] = 0.5  # one controller quicker in its last 10 %
-    fine = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"}, refs)}[fine["finding"]]
+    fine = {
+        f["finding"]: f
+        for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"}, refs)
+    }[fine["finding"]]
     assert fine["reproduced"] is False
     summary["evic"]["translation"]["after_90_s"] = 1.0
     # Every finding says how many of its checks could be judged, and held.
     assert all({"checks_judged", "checks_held", "checks_total"} <= set(f) for f in found.values())
     summary["nnpc"]["rotation"]["mje"] = 200.0  # NNPC worse in one cell: not "all metrics"
-    found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
-    assert found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]["reproduced"] is False
+    found = {
+        f["finding"]: f
+        for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})
+    }
+    assert (
+        found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]["reproduced"]
+        is False
+    )
     # A group without completed rotations: its cells cannot be judged. What can be judged and
     # holds leaves the finding undecided (with its count); one that fails refutes it.
     for metric in ("completion_time_s", "mje", "mtm"):
         summary["evic"]["rotation"][metric] = None
-    found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
+    found = {
+        f["finding"]: f
+        for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})
+    }
     outperformed = found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]
     assert outperformed["reproduced"] is None
     assert (outperformed["checks_judged"], outperformed["checks_held"], outperformed["checks_total"]) == (3, 3, 6)
     assert "3 of 6 checks cannot be judged" in outperformed["why"]
     summary["nnpc"]["translation"]["mje"] = 200.0
-    found = {f["finding"]: f for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})}
+    found = {
+        f["finding"]: f
+        for f in findings({"significance": significance, "surveys": []}, summary, {"A": "nnpc", "B": "evic"})
+    }
     outperformed = found["NNPC outperformed EVIC in all metrics considered (lower completion time, MJE and MTM)"]
     assert outperformed["reproduced"] is False
     assert (outperformed["checks_judged"], outperformed["checks_held"]) == (3, 2)
@@ -441,11 +624,23 @@ def test_follower_reads_say_how_long_evic_was_in_the_tasks_mode_in_every_attempt
         {
             **rotation,
             "follower_mode_changes": json.dumps(
-                [{"t": 0.0, "mode": "waiting"}, {"t": 0.0, "mode": "stop"}, {"t": 1.0, "mode": "right_rotation"}, {"t": 2.0, "mode": "left_translation"}, {"t": 8.0, "mode": "right_rotation"}]
+                [
+                    {"t": 0.0, "mode": "waiting"},
+                    {"t": 0.0, "mode": "stop"},
+                    {"t": 1.0, "mode": "right_rotation"},
+                    {"t": 2.0, "mode": "left_translation"},
+                    {"t": 8.0, "mode": "right_rotation"},
+                ]
             ),
         },
         # First moved the wrong way, then the safety layer stopped it.
-        {**rotation, "follower_mode_changes": [{"t": 0.0, "mode": "left_rotation"}, {"t": 5.0, "mode": "safety_stop:wrench_limit"}]},
+        {
+            **rotation,
+            "follower_mode_changes": [
+                {"t": 0.0, "mode": "left_rotation"},
+                {"t": 5.0, "mode": "safety_stop:wrench_limit"},
+            ],
+        },
         {**rotation, "follower_mode_changes": [{"t": 0.0, "mode": "nnpc:lstm"}]},  # not Algorithm 1's: left out
         {**rotation, "follower_mode_changes": [{"t": 0.0, "mode": "hold"}]},  # a person's: left out
         {**rotation, "follower_mode_changes": None},
@@ -453,7 +648,9 @@ def test_follower_reads_say_how_long_evic_was_in_the_tasks_mode_in_every_attempt
     reads = follower_reads(attempts)
     assert reads is not None
     assert reads["attempts"] == 2
-    assert reads["share_of_time"] == pytest.approx({"task_mode": 3.0 / 20.0, "other_motion": 11.0 / 20.0, "stopped": 6.0 / 20.0})
+    assert reads["share_of_time"] == pytest.approx(
+        {"task_mode": 3.0 / 20.0, "other_motion": 11.0 / 20.0, "stopped": 6.0 / 20.0}
+    )
     assert reads["switches_per_attempt"] == pytest.approx((3 + 1) / 2)
     assert reads["first_motion_right"] == 1
     assert follower_reads(attempts[2:]) is None

@@ -75,7 +75,12 @@ after_each_controller = true
 
 
 def _server(tmp_path_factory: pytest.TempPathFactory, name: str, **kw: Any) -> Iterator[ConsoleServer]:
-    server = ConsoleServer(tmp_path_factory.mktemp(name), password=ADMIN_PASSWORD, studies={"uitest": UI_STUDY, "uifail": FAILING_STUDY}, **kw)
+    server = ConsoleServer(
+        tmp_path_factory.mktemp(name),
+        password=ADMIN_PASSWORD,
+        studies={"uitest": UI_STUDY, "uifail": FAILING_STUDY},
+        **kw,
+    )
     server.start()
     yield server
     server.stop()
@@ -136,7 +141,11 @@ class Offline:
 
     def attach(self, context: Any) -> Any:
         def outside(url: str) -> bool:
-            return not url.startswith(("data:", "blob:", "about:")) and (urlparse(url).hostname or "") not in ("127.0.0.1", "localhost", "::1")
+            return not url.startswith(("data:", "blob:", "about:")) and (urlparse(url).hostname or "") not in (
+                "127.0.0.1",
+                "localhost",
+                "::1",
+            )
 
         context.on("request", lambda request: self.outside.append(request.url) if outside(request.url) else None)
         return context

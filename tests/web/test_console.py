@@ -88,7 +88,9 @@ def answer_survey(tab: Any, value: int) -> None:
 
 
 @pytest.mark.slow
-def test_a_full_session_runs_through_the_console_and_the_participant_link(browser: Any, fast_server: ConsoleServer) -> None:
+def test_a_full_session_runs_through_the_console_and_the_participant_link(
+    browser: Any, fast_server: ConsoleServer
+) -> None:
     offline = Offline()
     page, errors = new_page(browser, offline)
     page.goto(fast_server.url + "/")
@@ -119,7 +121,9 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
         expect(page.locator("#plot-twist")).not_to_have_attribute("data-samples", "0", timeout=TRIAL_S)
         # This partner's first attempt is on the page (the plots may still show the last
         # partner's trial), and it has ended.
-        expect(page.locator("#practice-summary")).to_contain_text(re.compile(r"^1 practice trial\(s\)"), timeout=TRIAL_S)
+        expect(page.locator("#practice-summary")).to_contain_text(
+            re.compile(r"^1 practice trial\(s\)"), timeout=TRIAL_S
+        )
         expect(page.locator("#practice-summary")).not_to_contain_text("running", timeout=TRIAL_S)
         if not page.locator("#practice-summary").inner_text().rstrip().endswith("completed"):
             run_practice(page)
@@ -147,7 +151,9 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     assert link
     assert "/p/" in link
     expect(page.locator("#qr")).to_have_js_property("complete", True)
-    assert page.locator("#qr").evaluate("img => img.naturalWidth") >= 250  # the QR code drew (its size follows the link's length)
+    assert (
+        page.locator("#qr").evaluate("img => img.naturalWidth") >= 250
+    )  # the QR code drew (its size follows the link's length)
     tab, tab_errors = new_page(browser, offline, tablet=True)
     tab.goto(link)
     expect(tab.locator("#survey h1")).to_have_text("Your partner")
@@ -229,7 +235,9 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(browse
     assert offline.outside == [], f"the pages reached outside this machine: {offline.outside[:5]}"
 
 
-def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(browser: Any, fast_server: ConsoleServer) -> None:
+def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(
+    browser: Any, fast_server: ConsoleServer
+) -> None:
     """The cheaper twin of the full session above (which is ``slow``): sign in, enrol, consent,
     demographics, one practice trial with live telemetry and the 3D view, its outcome listed."""
     offline = Offline()
@@ -241,7 +249,9 @@ def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(bro
     consent_and_demographics(page, age=41, gender="male", handedness="right", field="nursing")
     expect(page.locator("#practice-task")).to_be_visible()
     # The partner's operating instructions, as the study file words them, or that it gives none.
-    expect(page.locator("#operating")).to_contain_text(re.compile(r"Lift the handle away from where you walk|gives no operating instructions for partner B"))
+    expect(page.locator("#operating")).to_contain_text(
+        re.compile(r"Lift the handle away from where you walk|gives no operating instructions for partner B")
+    )
     expect(page.frame_locator("#viser").locator("canvas").first).to_be_attached(timeout=60_000)
     page.select_option("#practice-task", "rotation")
     page.select_option("#practice-direction", "ccw")
@@ -264,7 +274,9 @@ def _shown(value: Any, digits: int, unit: str) -> str:
     return "–" if value is None else f"{value:.{digits}f}{f' {unit}' if unit else ''}"
 
 
-def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_downloads(browser: Any, fast_server: ConsoleServer) -> None:
+def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_downloads(
+    browser: Any, fast_server: ConsoleServer
+) -> None:
     """A controller whose block trials cannot complete, through the whole session: each
     attempt's card says why it ended, the operator excludes one trial with a reason and the
     attempt limit excludes the others, the blocks end, the outcomes count them; a trial replays
@@ -369,7 +381,9 @@ def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_
     for survey in (1, 2):
         page.click("#advance")
         expect(page.locator("#action h2")).to_contain_text(f"Survey {survey}")
-        fast_server.api("POST", f"/api/participant/{link}/survey", {"survey_index": survey, "answers": dict.fromkeys(items, 3)})
+        fast_server.api(
+            "POST", f"/api/participant/{link}/survey", {"survey_index": survey, "answers": dict.fromkeys(items, 3)}
+        )
         if survey == 2:
             break
         expect(page.locator("#action h2")).to_contain_text("Block 2")
@@ -404,7 +418,9 @@ def test_the_api_docs_render_with_nothing_loaded_from_outside(browser: Any, fast
     page, errors = new_page(browser, offline)
     page.goto(fast_server.url + "/docs")
     expect(page.locator(".swagger-ui .info .title")).to_contain_text("comanip")
-    expect(page.locator(".opblock-summary-path", has_text="/api/sessions/{session_id}/trials/{schedule_index}/exclude")).to_be_visible()
+    expect(
+        page.locator(".opblock-summary-path", has_text="/api/sessions/{session_id}/trials/{schedule_index}/exclude")
+    ).to_be_visible()
     expect(page.locator(".btn.authorize")).to_be_visible()  # the bearer scheme
     screenshot(page, "15-api-docs")
     page.goto(fast_server.url + "/redoc")
@@ -420,7 +436,9 @@ def _items(server: ConsoleServer) -> list[str]:
     return [item.id for item in bundled_instrument("comanip-partner-12").items]
 
 
-def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(browser: Any, realtime_server: ConsoleServer) -> None:
+def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(
+    browser: Any, realtime_server: ConsoleServer
+) -> None:
     offline = Offline()
     p = realtime_server.session_in_competency("uitest")
     url = f"{realtime_server.url}/#/session/{p['session_id']}"
@@ -444,7 +462,12 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(brows
     # on a busy machine had shown it running. Started through the API as a script would; every
     # console learns of it from the server.
     t0 = time.monotonic()
-    realtime_server.api("POST", f"/api/sessions/{p['session_id']}/trials", {"task": "translation", "direction": "left", "leader": "interactive"}, token=realtime_server.token())
+    realtime_server.api(
+        "POST",
+        f"/api/sessions/{p['session_id']}/trials",
+        {"task": "translation", "direction": "left", "leader": "interactive"},
+        token=realtime_server.token(),
+    )
     for page in pages:  # every console learns of the start and receives telemetry
         expect(page.locator("#stop-trial")).to_be_enabled(timeout=30_000)
         expect(page.locator("#plot-torque")).not_to_have_attribute("data-samples", "0", timeout=30_000)
@@ -455,7 +478,9 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(brows
     pages[6].click("#estop")
     # The press's answer ("E-STOP sent") and the control process's safety event, which comes over
     # the live stream, may reach the banner in either order: either says the robot was told.
-    expect(pages[6].locator("#banner")).to_contain_text(re.compile(r"E-STOP sent|Safety: estop: operator pressed E-STOP"))
+    expect(pages[6].locator("#banner")).to_contain_text(
+        re.compile(r"E-STOP sent|Safety: estop: operator pressed E-STOP")
+    )
     estop_url = realtime_server.api("GET", "/api/control", token=realtime_server.token())["estop_url"]
     assert httpx.get(estop_url.replace("/estop", "/health")).json()["presses"] == 1  # through the E-STOP's own listener
     for page in pages:  # the E-STOP latches on every open console: no trial can start
@@ -471,7 +496,10 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(brows
         expect(page.locator("#start-trial")).to_be_enabled()
     screenshot(pages[2], "12b-session-after-estop-reset")
     audit = realtime_server.api("GET", "/api/audit", token=realtime_server.token())
-    assert [e["action"] for e in audit if e["action"].startswith("control.estop")][-2:] == ["control.estop", "control.estop_reset"]
+    assert [e["action"] for e in audit if e["action"].startswith("control.estop")][-2:] == [
+        "control.estop",
+        "control.estop_reset",
+    ]
     session = realtime_server.api("GET", f"/api/sessions/{p['session_id']}", token=realtime_server.token())
     (attempt,) = session["practice"]
     assert attempt["state"] == "aborted"
@@ -498,7 +526,9 @@ def test_an_unauthenticated_visitor_is_sent_to_sign_in_and_then_back(browser: An
     assert errors == []
 
 
-def participant_tablet(browser: Any, offline: Offline, server: ConsoleServer) -> tuple[dict[str, Any], dict[str, Any], Any, list[str]]:
+def participant_tablet(
+    browser: Any, offline: Offline, server: ConsoleServer
+) -> tuple[dict[str, Any], dict[str, Any], Any, list[str]]:
     """A participant in competency training and their link open on a tablet: (participant, link, tab, page errors)."""
     p = server.session_in_competency("uitest")
     link = server.api("GET", f"/api/participants/{p['id']}/link", token=server.token())
@@ -514,7 +544,9 @@ def test_a_participant_link_cannot_open_the_console(browser: Any, fast_server: C
     tab.goto(f"{fast_server.url}/#/session/{p['session_id']}")
     expect(tab.locator("#login")).to_be_visible()
     for path in ("/api/studies", f"/api/sessions/{p['session_id']}", "/api/live"):
-        assert tab.request.get(fast_server.url + path, headers={"Authorization": f"Bearer {link['token']}"}).status == 401
+        assert (
+            tab.request.get(fast_server.url + path, headers={"Authorization": f"Bearer {link['token']}"}).status == 401
+        )
     tab.goto(fast_server.url + "/p/not-a-real-token")
     expect(tab.locator("#message")).to_contain_text("This link is not valid")
     screenshot(tab, "13-participant-bad-link")

@@ -41,7 +41,15 @@ BAXTER_EFFORT_LIMITS_NM = (50.0, 100.0, 50.0, 50.0, 15.0, 15.0, 15.0)
 # baxter_interface Limb.move_to_neutral(): the same for both arms.
 BAXTER_NEUTRAL_RAD = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 # Baxter's joint limits (rad), from its URDF, per arm in JOINTS order (the right arm mirrors s0).
-BAXTER_JOINT_LIMITS_RAD = ((-1.7016, 1.7016), (-2.147, 1.047), (-3.0541, 3.0541), (-0.05, 2.618), (-3.059, 3.059), (-1.5707, 2.094), (-3.059, 3.059))
+BAXTER_JOINT_LIMITS_RAD = (
+    (-1.7016, 1.7016),
+    (-2.147, 1.047),
+    (-3.0541, 3.0541),
+    (-0.05, 2.618),
+    (-3.059, 3.059),
+    (-1.5707, 2.094),
+    (-3.059, 3.059),
+)
 # The joint-torque caps while a person is at the other end (N·m, per arm in JOINTS order): twice
 # the largest |torque| either arm needed in 12 SITL trials with the arms holding the board (EVIC
 # translations and rotations both ways, NNPC translation and rotation, seeds 1 and 2, timeouts
@@ -78,21 +86,29 @@ class ArmSafetyConfig:
         in_range("arm_safety.grip_force_cap_n", self.grip_force_cap_n, 1.0, 150.0)
         in_range("arm_safety.grip_torque_cap_nm", self.grip_torque_cap_nm, 0.1, 25.0)
         if len(self.torque_cap_nm) != len(JOINTS):
-            raise ConfigError(f"arm_safety.torque_cap_nm: one cap per joint ({', '.join(JOINTS)}), got {len(self.torque_cap_nm)}")
+            raise ConfigError(
+                f"arm_safety.torque_cap_nm: one cap per joint ({', '.join(JOINTS)}), got {len(self.torque_cap_nm)}"
+            )
         for joint, cap, limit in zip(JOINTS, self.torque_cap_nm, BAXTER_EFFORT_LIMITS_NM, strict=True):
             if not 0.0 < cap <= limit:
-                raise ConfigError(f"arm_safety.torque_cap_nm: {joint} must be within 0 and Baxter's {limit:g} N·m, got {cap}")
+                raise ConfigError(
+                    f"arm_safety.torque_cap_nm: {joint} must be within 0 and Baxter's {limit:g} N·m, got {cap}"
+                )
 
     def torque_limits(self) -> FloatArray:
         """Per joint, left arm then right (14,): the cap, never above the effort limit times
         ``torque_limit_fraction``."""
-        return np.minimum(np.array(self.torque_cap_nm * 2), np.array(BAXTER_EFFORT_LIMITS_NM * 2) * self.torque_limit_fraction)
+        return np.minimum(
+            np.array(self.torque_cap_nm * 2), np.array(BAXTER_EFFORT_LIMITS_NM * 2) * self.torque_limit_fraction
+        )
 
 
 class ArmTorques:
     """Soft-started, limited joint impedance for both arms (14 joints, left then right)."""
 
-    def __init__(self, kp: FloatArray, kd: FloatArray, q_cmd: FloatArray, config: ArmSafetyConfig | None = None) -> None:
+    def __init__(
+        self, kp: FloatArray, kd: FloatArray, q_cmd: FloatArray, config: ArmSafetyConfig | None = None
+    ) -> None:
         self.config = config or ArmSafetyConfig()
         self.kp = np.asarray(kp, dtype=float)
         self.kd = np.asarray(kd, dtype=float)
@@ -173,5 +189,8 @@ class ArmTorques:
         for j, since in enumerate(self.at_cap_since):
             if since is not None and t - since >= self.config.blocked_after_s:
                 side = "left" if j < 7 else "right"
-                return f"{side} arm's {JOINTS[j % 7]} has been at its {self.limits[j]:g} N·m cap for {t - since:.1f} s: the arm is blocked (by the person, or by an obstacle)"
+                return (
+                    f"{side} arm's {JOINTS[j % 7]} has been at its {self.limits[j]:g} N·m cap for {t - since:.1f} "
+                    "s: the arm is blocked (by the person, or by an obstacle)"
+                )
         return None

@@ -48,7 +48,8 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     natnet_version = "auto"              # or the version Motive must stream: 3.0 ... 4.4
     # multicast_group = "239.255.42.99"; interface = "192.168.1.5"   (this computer on the lab network)
     # or Motion Analysis Cortex (the paper's): system = "cortex"; host = "192.168.1.20"; body = "board"
-    #   markers = { b1 = [0.55, 0.25, 0.02], b2 = [-0.55, 0.25, 0.02], b3 = [-0.55, -0.25, 0.02], b4 = [0.35, -0.25, 0.02] }
+    #   markers = { b1 = [0.55, 0.25, 0.02], b2 = [-0.55, 0.25, 0.02],
+    #               b3 = [-0.55, -0.25, 0.02], b4 = [0.35, -0.25, 0.02] }
     #   (each marker's place on the board, m); units = "mm"; up_axis = "z"; frame_rate_hz = 200
     #   request_port = 1510; multicast_group = "225.1.1.1"; multicast_port = 1001; interface = "192.168.1.5"
 
@@ -167,7 +168,11 @@ def _typed(section: str, values: Any, spec: dict[str, tuple[type | tuple[type, .
 
 
 def _vector(section: str, value: Any, n: int) -> tuple[float, ...]:
-    if not (isinstance(value, list | tuple) and len(value) == n and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
+    if not (
+        isinstance(value, list | tuple)
+        and len(value) == n
+        and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+    ):
         raise ConfigError(f"{section} must be {n} numbers, got {value!r}")
     return tuple(float(v) for v in value)
 
@@ -230,7 +235,10 @@ ARM_SAFETY_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "grip_force_cap_n": (NUMBER, 120.0),
     "grip_torque_cap_nm": (NUMBER, 25.0),
 }
-TABLET_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"url": (str, REQUIRED), "ready_timeout_s": (NUMBER, 10.0)}
+TABLET_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "url": (str, REQUIRED),
+    "ready_timeout_s": (NUMBER, 10.0),
+}
 MONITOR_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "required": (bool, True),
     "silence_s": (NUMBER, 0.03),
@@ -238,8 +246,18 @@ MONITOR_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "rate_hz": (NUMBER, 100.0),
     "ready_timeout_s": (NUMBER, 10.0),
 }
-REALTIME_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"scheduler": (str, "fifo"), "priority": (int, 40), "lock_memory": (bool, True), "cpu": (int, -1)}
-TIMING_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {"probe_s": (NUMBER, 0.5), "probe_tries": (int, 3), "timeout_missed_cycles": (int, 10), "timeout_max_s": (NUMBER, 0.1)}
+REALTIME_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "scheduler": (str, "fifo"),
+    "priority": (int, 40),
+    "lock_memory": (bool, True),
+    "cpu": (int, -1),
+}
+TIMING_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "probe_s": (NUMBER, 0.5),
+    "probe_tries": (int, 3),
+    "timeout_missed_cycles": (int, 10),
+    "timeout_max_s": (NUMBER, 0.1),
+}
 HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "netft": (dict, REQUIRED),
     "mocap": (dict, REQUIRED),
@@ -341,12 +359,19 @@ def _check_cortex(mocap: dict[str, Any]) -> None:
     if mocap["units"] not in ("mm", "m"):
         raise ConfigError(f"hardware.mocap.units must be 'mm' or 'm', got {mocap['units']!r}")
     if not 50.0 <= float(mocap["frame_rate_hz"]) <= 2000.0:
-        raise ConfigError(f"hardware.mocap.frame_rate_hz must be Cortex's capture rate (50-2000 Hz), got {mocap['frame_rate_hz']}")
+        raise ConfigError(
+            f"hardware.mocap.frame_rate_hz must be Cortex's capture rate (50-2000 Hz), got {mocap['frame_rate_hz']}"
+        )
 
 
 # Motion capture systems by [hardware.mocap] system: the driver, its configuration's fields and
 # the check of their values.
-MOTION_CAPTURE: dict[str, tuple[Callable[..., MotionCapture], dict[str, tuple[type | tuple[type, ...], Any]], Callable[[dict[str, Any]], None]]] = {
+MOTION_CAPTURE: dict[
+    str,
+    tuple[
+        Callable[..., MotionCapture], dict[str, tuple[type | tuple[type, ...], Any]], Callable[[dict[str, Any]], None]
+    ],
+] = {
     "natnet": (NatNetClient, NATNET_SPEC, _check_natnet),
     "cortex": (CortexClient, CORTEX_SPEC, _check_cortex),
 }
@@ -379,11 +404,16 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
             raise ConfigError(f"{section}.rotation_b must be a 3x3 rotation matrix")
         if float(np.linalg.det(rot)) < 0.0:
-            raise ConfigError(f"{section}.rotation_b is a reflection (determinant -1), not a sensor's mounting: one axis is flipped (use sign = -1 for a sensor that reports the opposite wrench)")
+            raise ConfigError(
+                f"{section}.rotation_b is a reflection (determinant -1), not a sensor's mounting: one axis is flipped "
+                "(use sign = -1 for a sensor that reports the opposite wrench)"
+            )
         netft[name] = cfg
     missing = sorted({"left", "right"} - set(netft))
     if missing:
-        raise ConfigError(f"hardware.netft: no [hardware.netft.{missing[0]}] (both grips, left and right, need a sensor)")
+        raise ConfigError(
+            f"hardware.netft: no [hardware.netft.{missing[0]}] (both grips, left and right, need a sensor)"
+        )
     mocap = _mocap_config(top["mocap"])
     ros = _typed("hardware.ros", top["ros"], ROS_SPEC)
     if not ros["url"].startswith(("ws://", "wss://")):
@@ -421,7 +451,10 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         base_watchdog_max_s=float(top["base_watchdog_max_s"]),
         realtime=RealtimeConfig(**_typed("hardware.realtime", top["realtime"], REALTIME_SPEC)),
         timing=TimingConfig(
-            probe_s=float(timing["probe_s"]), probe_tries=int(timing["probe_tries"]), timeout_missed_cycles=int(timing["timeout_missed_cycles"]), timeout_max_s=float(timing["timeout_max_s"])
+            probe_s=float(timing["probe_s"]),
+            probe_tries=int(timing["probe_tries"]),
+            timeout_missed_cycles=int(timing["timeout_missed_cycles"]),
+            timeout_max_s=float(timing["timeout_max_s"]),
         ),
     )
 
@@ -437,7 +470,9 @@ class Tablet:
 
     def _call(self, method: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
         data = None if body is None else json.dumps(body).encode()
-        request = urllib.request.Request(self.url + path, data=data, method=method, headers={"Content-Type": "application/json"})
+        request = urllib.request.Request(
+            self.url + path, data=data, method=method, headers={"Content-Type": "application/json"}
+        )
         try:
             with urllib.request.urlopen(request, timeout=2.0) as response:
                 text = response.read()
@@ -499,9 +534,14 @@ class HardwareBackend(Backend):
         self.dry_run = config.dry_run if dry_run is None else dry_run
         self.t0 = time.monotonic()
         clock = self.clock
-        self.sensors = {name: NetFTDriver(name, c.host, c.port, calibration=c.calibration(), http_port=c.http_port, clock=clock) for name, c in config.netft.items()}
+        self.sensors = {
+            name: NetFTDriver(name, c.host, c.port, calibration=c.calibration(), http_port=c.http_port, clock=clock)
+            for name, c in config.netft.items()
+        }
         self._rot = {name: np.asarray(c.rotation_b, dtype=float) * c.sign for name, c in config.netft.items()}
-        self.sensor_positions_b: dict[str, FloatArray] = {name: np.asarray(c.position_b, dtype=float) for name, c in config.netft.items()}
+        self.sensor_positions_b: dict[str, FloatArray] = {
+            name: np.asarray(c.position_b, dtype=float) for name, c in config.netft.items()
+        }
         m = {k: v for k, v in config.mocap.items() if k != "system"}
         self.mocap: MotionCapture = MOTION_CAPTURE[config.mocap.get("system", "natnet")][0](clock=clock, **m)
         self.robot = BaxterBase(clock=clock, **config.ros)
@@ -509,7 +549,9 @@ class HardwareBackend(Backend):
         self._done_watch: _DoneWatch | None = None
         self.arm = config.arm
         self.q_cmd = np.array(self.arm.q_cmd_left_rad + self.arm.q_cmd_right_rad)
-        self.arms = ArmTorques(np.array(self.arm.kp_nm_per_rad * 2), np.array(self.arm.kd_nms_per_rad * 2), self.q_cmd, config.arm_safety)
+        self.arms = ArmTorques(
+            np.array(self.arm.kp_nm_per_rad * 2), np.array(self.arm.kd_nms_per_rad * 2), self.q_cmd, config.arm_safety
+        )
         self.last_twist = BaseTwist()
         self._joints: JointSample | None = None
         self._good_joints: JointSample | None = None
@@ -529,7 +571,11 @@ class HardwareBackend(Backend):
 
     def safety_config(self) -> SafetyConfig:
         """The safety layer's limits with this lab's grip caps (``[hardware.arm_safety]``)."""
-        return dataclasses.replace(SafetyConfig(), max_force_n=self.config.arm_safety.grip_force_cap_n, max_torque_nm=self.config.arm_safety.grip_torque_cap_nm)
+        return dataclasses.replace(
+            SafetyConfig(),
+            max_force_n=self.config.arm_safety.grip_force_cap_n,
+            max_torque_nm=self.config.arm_safety.grip_torque_cap_nm,
+        )
 
     def connect(self) -> None:
         """Open every device; on any failure release what was opened and re-raise."""
@@ -662,7 +708,13 @@ class HardwareBackend(Backend):
         yaw = yaw_of_quat(pose.quaternion_xyzw)
         ox, oy, _ = self.config.base_offset_b
         c, s = math.cos(yaw), math.sin(yaw)
-        return np.array([pose.position_m[0] + c * ox - s * oy, pose.position_m[1] + s * ox + c * oy, yaw + self.config.base_yaw_rel_rad])
+        return np.array(
+            [
+                pose.position_m[0] + c * ox - s * oy,
+                pose.position_m[1] + s * ox + c * oy,
+                yaw + self.config.base_yaw_rel_rad,
+            ]
+        )
 
     def _check_joints(self, now: float) -> JointSample | None:
         """This tick's arm state; a stale (per arm, from arm joints only) state is a fault."""
@@ -699,7 +751,13 @@ class HardwareBackend(Backend):
             self._good_joints = joints
         base = self._base_pose(pose)
         return Observation(
-            t=now, ft=ft, sensor_positions_b=self.sensor_positions_b, pose=pose, joints=joints, base_twist=self.last_twist, base_pose_world=base if base is not None else np.full(3, np.nan)
+            t=now,
+            ft=ft,
+            sensor_positions_b=self.sensor_positions_b,
+            pose=pose,
+            joints=joints,
+            base_twist=self.last_twist,
+            base_pose_world=base if base is not None else np.full(3, np.nan),
         )
 
     @property
@@ -722,7 +780,9 @@ class HardwareBackend(Backend):
     def drain(self) -> dict[str, list[Any]]:
         """Every F/T and motion-capture sample since the last call, at the devices' own rates
         (F/T in the board frame): the trial file's raw channels."""
-        out: dict[str, list[Any]] = {f"ft_{name}": [self._ft(name, s) for s in sensor.drain()] for name, sensor in self.sensors.items()}
+        out: dict[str, list[Any]] = {
+            f"ft_{name}": [self._ft(name, s) for s in sensor.drain()] for name, sensor in self.sensors.items()
+        }
         out["mocap"] = self.mocap.drain()
         return out
 
@@ -787,7 +847,9 @@ class HardwareBackend(Backend):
             self.q_cmd = np.asarray(command.arm_q_cmd, dtype=float)
         twist = command.twist
         if self.dry_run:
-            return Command(twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=command.mode, stop=command.stop)  # the trial's metadata says dry_run
+            return Command(
+                twist=BaseTwist(), arm_q_cmd=command.arm_q_cmd, mode=command.mode, stop=command.stop
+            )  # the trial's metadata says dry_run
         if command.stop is not None or self.holding:
             self.hold(twist)
             if self.monitor is not None:
@@ -815,7 +877,9 @@ class HardwareBackend(Backend):
             "dry_run": self.dry_run,
             "netft": {name: s.stats_json() for name, s in self.sensors.items()},
             "mocap": self.mocap.stats_json(),
-            "safety_monitor": None if self.monitor is None else {"address": list(self.monitor.address), "armed": self.monitor.armed, "fired": self.monitor.fired},
+            "safety_monitor": None
+            if self.monitor is None
+            else {"address": list(self.monitor.address), "armed": self.monitor.armed, "fired": self.monitor.fired},
             "base_watchdog": load_watchdog(self.config.source) or "unmeasured (comanip hardware check --watchdog)",
             "realtime": self.realtime,
             "timing_before_trial": self.timing,
@@ -831,7 +895,9 @@ class HardwareBackend(Backend):
                 "holds_sent": robot.holds_sent,
                 "messages_sent": robot.client.sent,
                 "stale_commands_dropped": robot.client.stale_dropped,
-                "largest_send_gap_ms": {topic: round(1000 * gap, 1) for topic, gap in robot.client.largest_send_gap_s.items()},
+                "largest_send_gap_ms": {
+                    topic: round(1000 * gap, 1) for topic, gap in robot.client.largest_send_gap_s.items()
+                },
                 "max_abs_torque_nm": [round(float(v), 3) for v in self.arms.max_abs_tau],
             },
         }

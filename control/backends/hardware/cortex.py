@@ -213,13 +213,26 @@ def body_defs_packet(defs: BodyDefs) -> bytes:
 
     for body in defs.bodies:
         out += [text(body.name), struct.pack("<i", len(body.markers)), *map(text, body.markers)]
-        out += [struct.pack("<i", len(body.segments))] + [text(s) + struct.pack("<i", parent) for s, parent in body.segments]
+        out += [struct.pack("<i", len(body.segments))] + [
+            text(s) + struct.pack("<i", parent) for s, parent in body.segments
+        ]
         out += [struct.pack("<i", len(body.dofs)), *map(text, body.dofs)]
-    out += [struct.pack("<i", len(defs.analog_channels)), *map(text, defs.analog_channels), struct.pack("<i", defs.force_plates)]
+    out += [
+        struct.pack("<i", len(defs.analog_channels)),
+        *map(text, defs.analog_channels),
+        struct.pack("<i", defs.force_plates),
+    ]
     return packet(BODYDEFS, b"".join(out))
 
 
-def frame_packet(number: int, bodies: Sequence[tuple[str, np.ndarray, int, Sequence[float]]], *, delay_s: float = 0.0, unidentified: int = 0, dof_bytes: int = 8) -> bytes:
+def frame_packet(
+    number: int,
+    bodies: Sequence[tuple[str, np.ndarray, int, Sequence[float]]],
+    *,
+    delay_s: float = 0.0,
+    unidentified: int = 0,
+    dof_bytes: int = 8,
+) -> bytes:
     """FRAME_OF_DATA: ``bodies`` as ``(name, markers (n, 3) with NaN for unseen, segments, dofs)``,
     ``unidentified`` stray markers, no analog or force-plate samples, then the tag and
     ``delay_s`` (the SITL lab's Cortex and the tests)."""
@@ -353,11 +366,18 @@ class CortexClient:
         data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             data.bind(("", self.multicast_port))
-            data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(self.multicast_group) + socket.inet_aton(self.interface))
+            data.setsockopt(
+                socket.IPPROTO_IP,
+                socket.IP_ADD_MEMBERSHIP,
+                socket.inet_aton(self.multicast_group) + socket.inet_aton(self.interface),
+            )
         except OSError as exc:
             data.close()
             self.stop()
-            raise DeviceError(f"motion capture: cannot join {self.multicast_group}:{self.multicast_port} on interface {self.interface}: {exc.strerror}") from None
+            raise DeviceError(
+                f"motion capture: cannot join {self.multicast_group}:{self.multicast_port} on interface "
+                f"{self.interface}: {exc.strerror}"
+            ) from None
         self._receivers.append(Receiver(data, self.feed, self.clock, "cortex-data"))
         where = f"Cortex at {self.host}:{self.request_port}"
         if not self._ask(me_packet(HELLO, "comanip"), self._found):
@@ -387,7 +407,10 @@ class CortexClient:
         body = defs.bodies[names.index(self.body)]
         missing = [m for m in self.model if m not in body.markers]
         if missing:
-            return f"has no marker {', '.join(map(repr, missing))} in body {self.body!r} (its markers: {', '.join(body.markers)})"
+            return (
+                f"has no marker {', '.join(map(repr, missing))} in body {self.body!r} (its markers: "
+                f"{', '.join(body.markers)})"
+            )
         self._index = np.array([body.markers.index(m) for m in self.model])
         return None
 

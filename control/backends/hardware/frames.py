@@ -31,8 +31,18 @@ from control.backends.hardware.netft import DeviceError
 # at the board's middle: at the leader's end it would load the grips with a couple whose share
 # of each grip's sideways force depends on how square the board sits in them.
 PUSHES: tuple[tuple[str, tuple[float, float, float], str, str], ...] = (
-    ("+x", (1.0, 0.0, 0.0), "handles", "Push the board at your handles away from you, towards the robot, about 20 N, and hold it"),
-    ("+y", (0.0, 1.0, 0.0), "middle", "Push the middle of the board sideways to your left (the robot's right), about 20 N, and hold it"),
+    (
+        "+x",
+        (1.0, 0.0, 0.0),
+        "handles",
+        "Push the board at your handles away from you, towards the robot, about 20 N, and hold it",
+    ),
+    (
+        "+y",
+        (0.0, 1.0, 0.0),
+        "middle",
+        "Push the middle of the board sideways to your left (the robot's right), about 20 N, and hold it",
+    ),
 )
 # A correctly configured backend reports the grips' wrench on the board (what the controllers
 # read as the partner's): - along the leader's push (measured on the SITL lab: a 20 N push
@@ -47,7 +57,12 @@ MIN_SHARE_N = 1.5
 
 
 def check_frames(
-    config: HardwareConfig, *, tell: Callable[[str], None], push: Callable[[tuple[float, float, float], str], None] | None = None, wait_s: float = 15.0, poll_s: float = 0.01
+    config: HardwareConfig,
+    *,
+    tell: Callable[[str], None],
+    push: Callable[[tuple[float, float, float], str], None] | None = None,
+    wait_s: float = 15.0,
+    poll_s: float = 0.01,
 ) -> dict[str, Any]:
     """Bias at rest, then one push per :data:`PUSHES`; ``push`` (the SITL lab's) does the pushing
     instead of a person. ``ok`` only when every sensor agrees with every push."""
@@ -83,12 +98,21 @@ def check_frames(
                 # sideways push at the leader's end also loads the grips with a couple along x).
                 along = float(force @ expected)
                 agrees = along >= max(MIN_SHARE_N, SHARE * abs(total) / len(means))
-                per_sensor[label] = {"force_n": [round(float(v), 2) for v in force], "along_n": round(along, 2), "agrees": agrees}
+                per_sensor[label] = {
+                    "force_n": [round(float(v), 2) for v in force],
+                    "along_n": round(along, 2),
+                    "agrees": agrees,
+                }
             out["pushes"].append({"push": name, "seen": True, "along_n": round(total, 2), "sensors": per_sensor})
             # Let the push end before the next one.
             time.sleep(1.0 if push is None else 0.0)
             _until_released(backend, names, wait_s, poll_s)
-        wrong = [f"{s} read {v['along_n']} N along the {p['push']} push (board frame: {v['force_n']})" for p in out["pushes"] for s, v in p["sensors"].items() if not v["agrees"]]
+        wrong = [
+            f"{s} read {v['along_n']} N along the {p['push']} push (board frame: {v['force_n']})"
+            for p in out["pushes"]
+            for s, v in p["sensors"].items()
+            if not v["agrees"]
+        ]
         out["ok"] = not wrong
         if wrong:
             out["error"] = "; ".join(wrong) + ": check rotation_b and sign of those sensors in hardware.toml"
@@ -105,7 +129,9 @@ def _forces(backend: HardwareBackend, names: list[str]) -> dict[str, np.ndarray]
     return {n: np.asarray(obs.ft[n].force_n, dtype=float) for n in names}
 
 
-def _held_push(backend: HardwareBackend, names: list[str], wait_s: float, poll_s: float) -> dict[str, np.ndarray] | None:
+def _held_push(
+    backend: HardwareBackend, names: list[str], wait_s: float, poll_s: float
+) -> dict[str, np.ndarray] | None:
     """Each sensor's mean force over the first HOLD_S in which their sum exceeded MIN_PUSH_N."""
     deadline = time.monotonic() + wait_s
     window: list[dict[str, np.ndarray]] = []

@@ -23,7 +23,14 @@ from control.pipeline import FollowerPipeline
 from control.runtime.loop import DeadlinePacer, TrialLoop
 
 
-def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: float, rate_hz: float = 500.0, *, stop_on_safety: bool = True) -> dict[str, Any]:
+def run_loop(
+    backend: HardwareBackend,
+    pipeline: FollowerPipeline,
+    seconds: float,
+    rate_hz: float = 500.0,
+    *,
+    stop_on_safety: bool = True,
+) -> dict[str, Any]:
     """``comanip hardware loop``: the trial loop (:mod:`control.runtime.loop`) with no trial,
     paced at ``rate_hz`` for ``seconds``; a safety stop ends it five ticks on (the safety layer
     ramps the twist down; ``stop_on_safety=False``: it goes on, holding)."""
@@ -31,7 +38,9 @@ def run_loop(backend: HardwareBackend, pipeline: FollowerPipeline, seconds: floa
     pipeline.reset()
     backend.robot.client.reset_send_gaps()
     backend.start_trial_clock()
-    loop = TrialLoop(backend=backend, pipeline=pipeline, t_end=seconds, stop_grace_s=5 * dt if stop_on_safety else math.inf)
+    loop = TrialLoop(
+        backend=backend, pipeline=pipeline, t_end=seconds, stop_grace_s=5 * dt if stop_on_safety else math.inf
+    )
     pacer = DeadlinePacer(dt)
     # No collection while the loop runs: a full collection of a large heap (a process that has
     # loaded torch and the lab) pauses every thread, the devices' receivers included, for long
@@ -93,12 +102,25 @@ def preflight(config: HardwareConfig, seconds: float = 2.0) -> dict[str, Any]:
     devices: dict[str, Any] = {}
     for name, stats in status["netft"].items():
         sample = obs.ft.get(name) if obs else None
-        devices[f"netft.{name}"] = {"ok": stats["rate_hz"] >= 95.0 and stats["status_errors"] == 0, "age_s": None if sample is None else now - sample.t, **stats}
+        devices[f"netft.{name}"] = {
+            "ok": stats["rate_hz"] >= 95.0 and stats["status_errors"] == 0,
+            "age_s": None if sample is None else now - sample.t,
+            **stats,
+        }
     mocap = status["mocap"]
     pose_problem = board_pose_problem(obs.pose if obs else None)
     age = None if obs is None or obs.pose is None else now - obs.pose.t
-    devices["mocap"] = {"ok": mocap["rate_hz"] >= 190.0 and pose_problem is None, "age_s": age, "board_pose": pose_problem or "plausible", **mocap}
-    devices["ros"] = {"ok": status["ros"]["joint_states"] >= 14 and "error" not in out, "joint_state_rate_hz": joint_updates / seconds, **status["ros"]}
+    devices["mocap"] = {
+        "ok": mocap["rate_hz"] >= 190.0 and pose_problem is None,
+        "age_s": age,
+        "board_pose": pose_problem or "plausible",
+        **mocap,
+    }
+    devices["ros"] = {
+        "ok": status["ros"]["joint_states"] >= 14 and "error" not in out,
+        "joint_state_rate_hz": joint_updates / seconds,
+        **status["ros"],
+    }
     out["devices"] = devices
     out["loop"] = loop_timing(lateness, seconds)
     out["ok"] = all(d["ok"] for d in devices.values()) and "error" not in out

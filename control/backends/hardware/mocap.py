@@ -29,9 +29,9 @@ Motion Analysis Cortex (the paper's motion capture) is :mod:`control.backends.ha
 Other systems (Vicon, VRPN): implement the device stream protocol
 (:class:`~control.backends.hardware.stream.DeviceStream`: ``start``, ``stop``, ``latest``,
 ``drain``, ``stats_json``) for poses and register it in ``MOTION_CAPTURE``
-(:mod:`control.backends.hardware.backend`), with its configuration's fields. The ``motioncapture`` package (Vicon, Qualisys, OptiTrack, VRPN) fits
-behind that protocol where it is installed: poll its ``waitForNextFrame()`` on a thread and stamp
-each rigid body's pose.
+(:mod:`control.backends.hardware.backend`), with its configuration's fields. The ``motioncapture``
+package (Vicon, Qualisys, OptiTrack, VRPN) fits behind that protocol where it is installed: poll its
+``waitForNextFrame()`` on a thread and stamp each rigid body's pose.
 """
 
 from __future__ import annotations
@@ -82,7 +82,9 @@ def parse_version(text: str) -> tuple[int, int]:
     except ValueError:
         raise ValueError(f"not a NatNet version: {text!r} (expected e.g. 3.1 or 4.1)") from None
     if (major, minor) not in NATNET_VERSIONS:
-        raise ValueError(f"NatNet {major}.{minor} is not supported; known: {', '.join(f'{a}.{b}' for a, b in NATNET_VERSIONS)}")
+        raise ValueError(
+            f"NatNet {major}.{minor} is not supported; known: {', '.join(f'{a}.{b}' for a, b in NATNET_VERSIONS)}"
+        )
     return major, minor
 
 
@@ -142,7 +144,9 @@ def parse_server_info(data: bytes) -> tuple[str, tuple[int, int, int, int], tupl
     return name, (app[0], app[1], app[2], app[3]), (natnet[0], natnet[1], natnet[2], natnet[3])
 
 
-def parse_frame(data: bytes, version: tuple[int, int] = (3, 1)) -> tuple[int, dict[int, tuple[np.ndarray, np.ndarray, bool]], float | None]:
+def parse_frame(
+    data: bytes, version: tuple[int, int] = (3, 1)
+) -> tuple[int, dict[int, tuple[np.ndarray, np.ndarray, bool]], float | None]:
     """A NAT_FRAMEOFDATA packet in the layout of NatNet ``version``: frame number, rigid bodies by
     id ``(position, quaternion_xyzw, tracked)``, and Motive's timestamp of the frame (seconds on
     its own clock, from the frame suffix; ``None`` for a packet that ends before it or whose
@@ -339,7 +343,9 @@ class NatNetClient:
             except OSError as exc:
                 data.close()
                 self.stop()
-                raise DeviceError(f"motion capture: cannot join {self.multicast_group} on interface {self.interface}: {exc.strerror}") from None
+                raise DeviceError(
+                    f"motion capture: cannot join {self.multicast_group} on interface {self.interface}: {exc.strerror}"
+                ) from None
             self._receivers.append(Receiver(data, self.feed, self.clock, "natnet-data"))
         for _ in range(max(1, self.connect_attempts)):
             self._send(connect_packet())
@@ -347,14 +353,20 @@ class NatNetClient:
                 break
         else:
             self.stop()
-            raise DeviceError(f"Motive at {self.host}:{self.command_port} did not answer {self.connect_attempts} NatNet connect requests")
+            raise DeviceError(
+                f"Motive at {self.host}:{self.command_port} did not answer {self.connect_attempts} NatNet connect "
+                "requests"
+            )
         if self.unsupported is not None:
             self.stop()
             raise DeviceError(f"motion capture: {self.unsupported}")
         if self.required is not None and self.version != self.required:
             got = self.version
             self.stop()
-            raise DeviceError(f"Motive streams NatNet {got[0]}.{got[1]}, the configuration requires {self.required[0]}.{self.required[1]}")
+            raise DeviceError(
+                f"Motive streams NatNet {got[0]}.{got[1]}, the configuration requires "
+                f"{self.required[0]}.{self.required[1]}"
+            )
         if not self.multicast_group:
             threading.Thread(target=self._keepalive, name="natnet-keepalive", daemon=True).start()
 
@@ -393,7 +405,11 @@ class NatNetClient:
             "rate_hz": self.stats.rate_hz(),
             "natnet_version": f"{self.version[0]}.{self.version[1]}",
             "server": self.server,
-            "stamped_by": "motive" if self.stats.frames > self.stats.unstamped else "arrival" if self.stats.frames else None,
+            "stamped_by": "motive"
+            if self.stats.frames > self.stats.unstamped
+            else "arrival"
+            if self.stats.frames
+            else None,
             "delivery_delay_ms": clock.delay_ms(),
             "clock_restarts": clock.restarts,
         }
@@ -406,13 +422,20 @@ class NatNetClient:
             except ValueError:
                 stats.malformed += 1
                 return
-            self.server = {"name": name, "app_version": ".".join(map(str, app)), "natnet_version": ".".join(map(str, natnet))}
+            self.server = {
+                "name": name,
+                "app_version": ".".join(map(str, app)),
+                "natnet_version": ".".join(map(str, natnet)),
+            }
             try:
                 self.version = parse_version(f"{natnet[0]}.{natnet[1]}")
             except ValueError as exc:
                 # Motive answered, in a version whose frames this parser cannot read (NatNet 2.x:
                 # Motive 1.x): said so at start(), not taken for silence.
-                self.unsupported = f"{exc} (Motive {self.server['app_version']} at {self.host}:{self.command_port}; stream NatNet 3.0 or later: Motive 2.0+)"
+                self.unsupported = (
+                    f"{exc} (Motive {self.server['app_version']} at {self.host}:{self.command_port}; "
+                    "stream NatNet 3.0 or later: Motive 2.0+)"
+                )
             self._info.set()
             return
         try:
@@ -463,8 +486,14 @@ def board_pose_problem(pose: PoseSample | None) -> str | None:
     tilt = math.acos(max(-1.0, min(1.0, up_z)))
     low, high = BOARD_HEIGHT_RANGE_M
     if not low <= z <= high:
-        return f"motion capture puts the board at {z:.3f} m height (expected {low}-{high} m): check the stream's units and up axis ([hardware.mocap] up_axis)"
+        return (
+            f"motion capture puts the board at {z:.3f} m height (expected {low}-{high} m): check the stream's "
+            "units and up axis ([hardware.mocap] up_axis)"
+        )
     if tilt > BOARD_MAX_TILT_RAD:
         limit = math.degrees(BOARD_MAX_TILT_RAD)
-        return f"motion capture sees the board tilted {math.degrees(tilt):.0f} degrees from level (expected under {limit:.0f}): check [hardware.mocap] up_axis and the rigid body in Motive"
+        return (
+            f"motion capture sees the board tilted {math.degrees(tilt):.0f} degrees from level (expected under "
+            f"{limit:.0f}): check [hardware.mocap] up_axis and the rigid body in Motive"
+        )
     return None

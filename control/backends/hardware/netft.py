@@ -13,12 +13,13 @@ sequence numbers are uint32 that wrap and restart at 1 on each stream (ATI's man
 ``netft_rdt_driver`` compares them modulo 2^32): a forward gap (mod 2^32) counts as lost records,
 a repeated sequence or one at most ``REORDER_WINDOW`` behind as out of order (dropped, never
 passed on), and one further behind (or a jump forward of more than ``MAX_GAP``) as a new stream,
-as after a start request or from a box that restarted its stream (counted in ``restarts``). A start request that brings no data is sent again, ``start_attempts`` times in all
-(the ROS driver tries 10 times), before the box is reported unreachable. A datagram whose size is
-not a multiple of 36 bytes is counted and dropped; a non-zero status word is counted and surfaced
-and its record is not passed on as fresh. When the box stops answering, the newest sample simply
-grows old, and the safety layer's stale-data rule stops the robot. :meth:`NetFTDriver.bias` sets
-the box's software bias and waits for a biased sample.
+as after a start request or from a box that restarted its stream (counted in ``restarts``). A start
+request that brings no data is sent again, ``start_attempts`` times in all (the ROS driver tries 10
+times), before the box is reported unreachable. A datagram whose size is not a multiple of 36 bytes
+is counted and dropped; a non-zero status word is counted and surfaced and its record is not passed
+on as fresh. When the box stops answering, the newest sample simply grows old, and the safety
+layer's stale-data rule stops the robot. :meth:`NetFTDriver.bias` sets the box's software bias and
+waits for a biased sample.
 """
 
 from __future__ import annotations
@@ -56,8 +57,24 @@ REORDER_WINDOW = 32
 MAX_GAP = 1_000_000
 RECORD = struct.Struct(">IIIiiiiii")
 # SI value of one unit, for the unit names the box reports in scfgfu / scfgtu.
-FORCE_UNITS = {"N": 1.0, "kN": 1000.0, "lbf": 4.4482216152605, "klbf": 4448.2216152605, "kgf": 9.80665, "gf": 0.00980665}
-TORQUE_UNITS = {"N-m": 1.0, "Nm": 1.0, "N-mm": 0.001, "kN-m": 1000.0, "lbf-in": 0.1129848290276167, "lbf-ft": 1.3558179483314004, "kgf-cm": 0.0980665, "gf-cm": 0.0000980665}
+FORCE_UNITS = {
+    "N": 1.0,
+    "kN": 1000.0,
+    "lbf": 4.4482216152605,
+    "klbf": 4448.2216152605,
+    "kgf": 9.80665,
+    "gf": 0.00980665,
+}
+TORQUE_UNITS = {
+    "N-m": 1.0,
+    "Nm": 1.0,
+    "N-mm": 0.001,
+    "kN-m": 1000.0,
+    "lbf-in": 0.1129848290276167,
+    "lbf-ft": 1.3558179483314004,
+    "kgf-cm": 0.0980665,
+    "gf-cm": 0.0000980665,
+}
 
 
 class DeviceError(ComanipError):
@@ -73,7 +90,10 @@ class NetFTCalibration:
 
     def __post_init__(self) -> None:
         if not self.counts_per_force > 0 or not self.counts_per_torque > 0:
-            raise DeviceError(f"counts per force and torque must be positive, got {self.counts_per_force} and {self.counts_per_torque}")
+            raise DeviceError(
+                f"counts per force and torque must be positive, got {self.counts_per_force} and "
+                f"{self.counts_per_torque}"
+            )
         if self.force_unit not in FORCE_UNITS:
             raise DeviceError(f"unknown force unit {self.force_unit!r}; known: {', '.join(FORCE_UNITS)}")
         if self.torque_unit not in TORQUE_UNITS:
@@ -101,7 +121,9 @@ def parse_calibration_xml(text: str | bytes) -> NetFTCalibration:
     try:
         cpf, cpt = float(found["cfgcpf"]), float(found["cfgcpt"])
     except ValueError:
-        raise DeviceError(f"netftapi2.xml: counts per force/torque are not numbers ({found['cfgcpf']!r}, {found['cfgcpt']!r})") from None
+        raise DeviceError(
+            f"netftapi2.xml: counts per force/torque are not numbers ({found['cfgcpf']!r}, {found['cfgcpt']!r})"
+        ) from None
     return NetFTCalibration(cpf, cpt, found.get("scfgfu") or "N", found.get("scfgtu") or "N-m")
 
 
@@ -136,7 +158,10 @@ def fetch_calibration(host: str, http_port: int = 80, timeout_s: float = 2.0) ->
         with urllib.request.urlopen(url, timeout=timeout_s) as response:
             return parse_calibration_xml(response.read())
     except (urllib.error.URLError, OSError, TimeoutError) as exc:
-        raise DeviceError(f"cannot read the calibration from {url}: {exc}; set counts_per_force/counts_per_torque in the configuration instead") from None
+        raise DeviceError(
+            f"cannot read the calibration from {url}: {exc}; set counts_per_force/counts_per_torque in the "
+            "configuration instead"
+        ) from None
 
 
 @dataclass
@@ -211,7 +236,9 @@ class NetFTDriver:
                     return
                 time.sleep(0.002)
         self.stop()
-        raise DeviceError(f"Net F/T {self.name!r} at {self.host}:{self.port} sent no data after {self.start_attempts} start requests")
+        raise DeviceError(
+            f"Net F/T {self.name!r} at {self.host}:{self.port} sent no data after {self.start_attempts} start requests"
+        )
 
     def _request(self, command: int, count: int = 0) -> None:
         if self._sock is None:
@@ -292,13 +319,23 @@ class NetFTDriver:
             stats.first_t = t if stats.first_t is None else stats.first_t
             stats.last_t = t
             c = np.asarray(counts, dtype=float)
-            sample = WrenchSample(t=t, force_n=c[:3] * cal.newton_per_count, torque_nm=c[3:] * cal.newton_metre_per_count, seq=rdt_seq)
+            sample = WrenchSample(
+                t=t, force_n=c[:3] * cal.newton_per_count, torque_nm=c[3:] * cal.newton_metre_per_count, seq=rdt_seq
+            )
             with self._lock:
                 self._latest = sample
                 self._history.append(sample)
 
 
-def read_samples(host: str, port: int, samples: int, *, calibration: NetFTCalibration | None = None, http_port: int = 80, timeout_s: float = 5.0) -> dict[str, Any]:
+def read_samples(
+    host: str,
+    port: int,
+    samples: int,
+    *,
+    calibration: NetFTCalibration | None = None,
+    http_port: int = 80,
+    timeout_s: float = 5.0,
+) -> dict[str, Any]:
     """``comanip hardware netft``: ``samples`` records from one box, with the sequence statistics."""
     driver = NetFTDriver("netft", host, port, calibration=calibration, http_port=http_port)
     got: list[WrenchSample] = []
@@ -317,7 +354,10 @@ def read_samples(host: str, port: int, samples: int, *, calibration: NetFTCalibr
         "port": port,
         "calibration": asdict(driver.calibration),
         "requested": samples,
-        "samples": [{"t": s.t, "seq": s.seq, "force_n": s.force_n.round(6).tolist(), "torque_nm": s.torque_nm.round(6).tolist()} for s in got],
+        "samples": [
+            {"t": s.t, "seq": s.seq, "force_n": s.force_n.round(6).tolist(), "torque_nm": s.torque_nm.round(6).tolist()}
+            for s in got
+        ],
         "stats": driver.stats.to_json(),
         "timed_out": len(got) < samples,
     }

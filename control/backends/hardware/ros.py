@@ -24,7 +24,8 @@ every tick): the connection lost; a rosbridge ``status`` reply of level ``error`
 message type, a refused publish: rosbridge answers these and drops the message); a ``null`` or
 non-finite value in an arm's joint state (rosbridge sends NaN as ``null``); Baxter disabled,
 stopped or reporting an error; ``/robot/state`` never received or older than
-``robot_state_max_age_s`` (0.2 s: without it, disabled and e-stopped cannot be told). A joint state that stops arriving is the backend's stale-joints rule.
+``robot_state_max_age_s`` (0.2 s: without it, disabled and e-stopped cannot be told). A joint state
+that stops arriving is the backend's stale-joints rule.
 """
 
 from __future__ import annotations
@@ -106,7 +107,9 @@ class RosbridgeClient:
         try:
             # No permessage-deflate: at 1,000+ small messages a second on a lab LAN it only costs time
             # (and the receive thread holds the connection lock while it inflates).
-            self._ws = connect(self.url, open_timeout=self.timeout_s, close_timeout=1.0, max_size=2**22, compression=None)
+            self._ws = connect(
+                self.url, open_timeout=self.timeout_s, close_timeout=1.0, max_size=2**22, compression=None
+            )
         except (OSError, TimeoutError) as exc:
             raise DeviceError(f"cannot reach rosbridge at {self.url}: {exc}") from None
         except Exception as exc:  # websockets' handshake errors
@@ -190,7 +193,10 @@ class RosbridgeClient:
                 elif op == "status":
                     level = str(message.get("level", ""))
                     if level == "error":
-                        self.errors.append(f"rosbridge error{' (' + str(message['id']) + ')' if message.get('id') else ''}: {message.get('msg', '')}"[:300])
+                        self.errors.append(
+                            f"rosbridge error{' (' + str(message['id']) + ')' if message.get('id') else ''}: "
+                            f"{message.get('msg', '')}"[:300]
+                        )
                     elif level == "warning":
                         self.warnings += 1
         except Exception as exc:  # the connection dropped
@@ -216,7 +222,9 @@ class RosbridgeClient:
             if self._outbox:
                 oldest = self._outbox[0]
                 if oldest is not None and now - oldest[2] > MAX_WAIT_S:
-                    raise DeviceError(f"rosbridge cannot keep up: a message has waited {1000 * (now - oldest[2]):.0f} ms to be sent")
+                    raise DeviceError(
+                        f"rosbridge cannot keep up: a message has waited {1000 * (now - oldest[2]):.0f} ms to be sent"
+                    )
             queued = self._pending.get(latest_of) if latest_of is not None else None
             if queued is not None:
                 queued[1], queued[3], queued[4] = text, now, expires  # it keeps its place and its age in the queue
@@ -309,7 +317,10 @@ class BaxterBase:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gap_margin_s < self.joint_command_timeout_s:
-            raise ConfigError(f"hardware.ros.gap_margin_s must be within 0 and joint_command_timeout_s ({self.joint_command_timeout_s}), got {self.gap_margin_s}")
+            raise ConfigError(
+                "hardware.ros.gap_margin_s must be within 0 and joint_command_timeout_s "
+                f"({self.joint_command_timeout_s}), got {self.gap_margin_s}"
+            )
         self.client = RosbridgeClient(self.url)
         self.client.max_age_s = self.command_max_age_s
         self._lock = threading.Lock()
@@ -323,7 +334,15 @@ class BaxterBase:
         self.index = {side: [f"{side}_{j}" for j in JOINTS] for side in SIDES}
         # The fixed parts of each arm's JointCommand, serialized once: the loop only formats numbers.
         self._command_head = {
-            (side, mode): json.dumps({"op": "publish", "topic": f"/robot/limb/{side}/joint_command", "msg": {"mode": mode, "names": self.index[side]}}, separators=(",", ":"))[:-2] + ',"command":['
+            (side, mode): json.dumps(
+                {
+                    "op": "publish",
+                    "topic": f"/robot/limb/{side}/joint_command",
+                    "msg": {"mode": mode, "names": self.index[side]},
+                },
+                separators=(",", ":"),
+            )[:-2]
+            + ',"command":['
             for side in SIDES
             for mode in (TORQUE_MODE, POSITION_MODE)
         }
@@ -388,7 +407,9 @@ class BaxterBase:
                 arm.messages += 1
                 if not all(math.isfinite(v) for v in (*q, *qd, *tau)):
                     arm.non_finite += 1
-                    self.non_finite_detail = self.non_finite_detail or f"{side} arm joint state has a null or non-finite value"
+                    self.non_finite_detail = (
+                        self.non_finite_detail or f"{side} arm joint state has a null or non-finite value"
+                    )
                 arm.t, arm.q, arm.qd, arm.effort = t, q, qd, tau
             if not touched:
                 self.other_joint_messages += 1
@@ -416,7 +437,10 @@ class BaxterBase:
             if all(v is not None and v[1] >= sent and abs(v[0] - value) < 1e-9 for v in seen.values()):
                 return
             if time.monotonic() > deadline or not self.client.connected:
-                raise DeviceError(f"Baxter's joint_command_timeout ({value} s) was not read back from its topics within {verify_s} s (read: {seen}): without it an arm keeps its last torque 0.2 s")
+                raise DeviceError(
+                    f"Baxter's joint_command_timeout ({value} s) was not read back from its topics within {verify_s} s "
+                    f"(read: {seen}): without it an arm keeps its last torque 0.2 s"
+                )
             time.sleep(0.005)
 
     def _on_robot_state(self, msg: dict[str, Any]) -> None:
@@ -432,7 +456,12 @@ class BaxterBase:
     def joint_states(self) -> dict[str, tuple[float, float, float]]:
         """The newest state of each arm joint by name (for status reports)."""
         with self._lock:
-            return {n: (a.q[k], a.qd[k], a.effort[k]) for side, a in self.arms.items() if a.t is not None for k, n in enumerate(self.index[side])}
+            return {
+                n: (a.q[k], a.qd[k], a.effort[k])
+                for side, a in self.arms.items()
+                if a.t is not None
+                for k, n in enumerate(self.index[side])
+            }
 
     def check(self) -> None:
         """Raise the first fault rosbridge or Baxter reported (see the module docstring).
@@ -451,7 +480,8 @@ class BaxterBase:
             gap = c.send_gap(topic)
             if gap > limit:
                 raise DeviceError(
-                    f"{side} arm's joint commands went out {1000 * gap:.0f} ms apart (Baxter's joint_command_timeout {1000 * self.active_timeout_s:.0f} ms, "
+                    f"{side} arm's joint commands went out {1000 * gap:.0f} ms apart (Baxter's joint_command_timeout "
+                    f"{1000 * self.active_timeout_s:.0f} ms, "
                     f"less {1000 * self.gap_margin_s:.0f} ms margin): the arm may have dropped to position hold"
                 )
         if self.non_finite_detail is not None:
@@ -461,9 +491,14 @@ class BaxterBase:
             raise DeviceError("no /robot/state from Baxter: whether it is enabled or e-stopped is unknown")
         age = self.clock() - since
         if age > self.robot_state_max_age_s:
-            raise DeviceError(f"/robot/state is {1000 * age:.0f} ms old (limit {1000 * self.robot_state_max_age_s:.0f} ms): whether Baxter is enabled or e-stopped is unknown")
+            raise DeviceError(
+                f"/robot/state is {1000 * age:.0f} ms old (limit {1000 * self.robot_state_max_age_s:.0f} ms): whether "
+                "Baxter is enabled or e-stopped is unknown"
+            )
         if state.get("stopped"):
-            raise DeviceError(f"Baxter is stopped (e-stop button {state.get('estop_button')}, source {state.get('estop_source')})")
+            raise DeviceError(
+                f"Baxter is stopped (e-stop button {state.get('estop_button')}, source {state.get('estop_source')})"
+            )
         if state.get("enabled") is False:
             raise DeviceError("Baxter is disabled (enable the robot before a trial)")
         if state.get("error"):
@@ -479,7 +514,9 @@ class BaxterBase:
         while self.robot_state_t is None and time.monotonic() < deadline and self.client.connected:
             time.sleep(0.005)
         if self.robot_state_t is None:
-            raise DeviceError(f"no /robot/state from Baxter within {timeout_s:.1f} s: whether it is enabled or e-stopped is unknown")
+            raise DeviceError(
+                f"no /robot/state from Baxter within {timeout_s:.1f} s: whether it is enabled or e-stopped is unknown"
+            )
 
     def arm_state(self) -> tuple[float | None, list[tuple[float, float, float]] | None, dict[str, float | None]]:
         """``(t, [(q, qd, effort)] x 14, {side: t})``: the older arm's time, the joints in the order
@@ -498,7 +535,9 @@ class BaxterBase:
         if not all(math.isfinite(v) for v in values):
             raise DeviceError(f"refusing to send a non-finite joint command: {values}")
         for k, side in enumerate(SIDES):
-            text = self._command_head[(side, mode)] + ",".join(repr(float(v)) for v in values[7 * k : 7 * k + 7]) + "]}}"
+            text = (
+                self._command_head[(side, mode)] + ",".join(repr(float(v)) for v in values[7 * k : 7 * k + 7]) + "]}}"
+            )
             self.client.send_text(text, latest_of=self._command_topic[side], expires=mode == TORQUE_MODE)
 
     def command_torques(self, torques: list[float]) -> None:
@@ -515,7 +554,11 @@ class BaxterBase:
         v = [float(vx), float(vy), float(wz)]
         if not all(math.isfinite(x) for x in v):
             raise DeviceError(f"refusing to send a non-finite twist: {v}")
-        self.client.send_text(self._twist_head + f'{{"linear":{{"x":{v[0]!r},"y":{v[1]!r},"z":0.0}},"angular":{{"x":0.0,"y":0.0,"z":{v[2]!r}}}}}}}', latest_of=self.base_topic)
+        self.client.send_text(
+            self._twist_head
+            + f'{{"linear":{{"x":{v[0]!r},"y":{v[1]!r},"z":0.0}},"angular":{{"x":0.0,"y":0.0,"z":{v[2]!r}}}}}}}',
+            latest_of=self.base_topic,
+        )
 
     def stop(self) -> None:
         """A zero twist, Baxter's joint_command_timeout back to its default (as baxter_interface's

@@ -65,7 +65,10 @@ class SafetyMonitorConfig:
         if not 0.004 <= self.silence_s <= 0.5:
             raise ConfigError(f"hardware.safety_monitor.silence_s must be within 0.004-0.5 s, got {self.silence_s}")
         if not 1.0 <= self.hold_s <= 60.0:
-            raise ConfigError(f"hardware.safety_monitor.hold_s must be within 1-60 s (at least a second of zero twist), got {self.hold_s}")
+            raise ConfigError(
+                "hardware.safety_monitor.hold_s must be within 1-60 s (at least a second of zero twist), got "
+                f"{self.hold_s}"
+            )
         if not 20.0 <= self.rate_hz <= 500.0:
             raise ConfigError(f"hardware.safety_monitor.rate_hz must be within 20-500 Hz, got {self.rate_hz}")
         if not self.ready_timeout_s > 0:
@@ -112,7 +115,11 @@ class MonitorCore:
             if not worker_alive:
                 self.fire(now, "the control process died")
             elif now - self.last_beat > self.config.silence_s:
-                self.fire(now, f"the control loop was silent for {1000 * (now - self.last_beat):.0f} ms (limit {1000 * self.config.silence_s:.0f} ms)")
+                self.fire(
+                    now,
+                    f"the control loop was silent for {1000 * (now - self.last_beat):.0f} ms (limit "
+                    f"{1000 * self.config.silence_s:.0f} ms)",
+                )
         if self.state == "firing":
             assert self.fired_at is not None
             if now - self.fired_at < self.config.hold_s:
@@ -125,7 +132,15 @@ class SafetyMonitor:
     """The monitor process: a UDP socket for the heartbeat, its own rosbridge link (``robot``, a
     :class:`~control.backends.hardware.ros.BaxterBase`), and :class:`MonitorCore`."""
 
-    def __init__(self, robot: Any, config: SafetyMonitorConfig, *, address: tuple[str, int] = ("127.0.0.1", 0), parent_pid: int | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        robot: Any,
+        config: SafetyMonitorConfig,
+        *,
+        address: tuple[str, int] = ("127.0.0.1", 0),
+        parent_pid: int | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.robot = robot
         self.config = config
         self.core = MonitorCore(config)
@@ -261,7 +276,13 @@ class SafetyMonitor:
 class MonitorLink:
     """The control process's side: the heartbeat and the monitor's answers."""
 
-    def __init__(self, address: tuple[str, int], process: subprocess.Popen[str] | None = None, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        address: tuple[str, int],
+        process: subprocess.Popen[str] | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.address = address
         self.process = process
         self.clock = clock  # the heartbeat's stamps: CLOCK_MONOTONIC, which the monitor's clock shares
@@ -300,7 +321,13 @@ class MonitorLink:
                     return state
                 time.sleep(0.05)
         up = bool(answer) and answer is not None and answer[0] == "ready" and answer[1:2] == ["1"]
-        detail = "it is still holding the robot after a stop" if up else "its rosbridge link is down" if answer else "it did not answer"
+        detail = (
+            "it is still holding the robot after a stop"
+            if up
+            else "its rosbridge link is down"
+            if answer
+            else "it did not answer"
+        )
         raise DeviceError(f"the safety monitor is not ready ({detail}): a hardware trial does not start without it")
 
     def _drain(self) -> list[str]:
@@ -370,8 +397,25 @@ def spawn(ros: dict[str, Any], config: SafetyMonitorConfig) -> MonitorLink:
     Raises:
         DeviceError: it did not come up (its error is quoted).
     """
-    args = [sys.executable, "-m", "control.backends.hardware.safety_monitor", "--url", str(ros["url"]), "--base-topic", str(ros.get("base_topic", "/cmd_vel"))]
-    args += ["--silence-s", repr(config.silence_s), "--hold-s", repr(config.hold_s), "--rate-hz", repr(config.rate_hz), "--parent-pid", str(os.getpid())]
+    args = [
+        sys.executable,
+        "-m",
+        "control.backends.hardware.safety_monitor",
+        "--url",
+        str(ros["url"]),
+        "--base-topic",
+        str(ros.get("base_topic", "/cmd_vel")),
+    ]
+    args += [
+        "--silence-s",
+        repr(config.silence_s),
+        "--hold-s",
+        repr(config.hold_s),
+        "--rate-hz",
+        repr(config.rate_hz),
+        "--parent-pid",
+        str(os.getpid()),
+    ]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     assert proc.stdout is not None
     ready, _, _ = select.select([proc.stdout], [], [], config.ready_timeout_s)
@@ -391,7 +435,9 @@ def spawn(ros: dict[str, Any], config: SafetyMonitorConfig) -> MonitorLink:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="comanip safety-monitor", description=__doc__.split("\n\n")[0] if __doc__ else None)
+    parser = argparse.ArgumentParser(
+        prog="comanip safety-monitor", description=__doc__.split("\n\n")[0] if __doc__ else None
+    )
     add_arguments(parser)
     args = parser.parse_args(argv)
     if args.config:
@@ -400,14 +446,29 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", default=None, help="hardware TOML: its [hardware.ros] and [hardware.safety_monitor] (comanip safety-monitor only)")
+    parser.add_argument(
+        "--config",
+        default=None,
+        help="hardware TOML: its [hardware.ros] and [hardware.safety_monitor] (comanip safety-monitor only)",
+    )
     parser.add_argument("--url", default=None, help="rosbridge (ws://host:9090), instead of --config")
     parser.add_argument("--base-topic", default="/cmd_vel", help="with --url: the base's geometry_msgs/Twist topic")
-    parser.add_argument("--silence-s", type=float, default=None, help="heartbeat silence that stops the robot (default 0.03 s)")
-    parser.add_argument("--hold-s", type=float, default=None, help="how long it then commands hold and a zero twist (default 1 s, at least 1)")
-    parser.add_argument("--rate-hz", type=float, default=None, help="how often it sends them meanwhile (default 100 Hz)")
+    parser.add_argument(
+        "--silence-s", type=float, default=None, help="heartbeat silence that stops the robot (default 0.03 s)"
+    )
+    parser.add_argument(
+        "--hold-s",
+        type=float,
+        default=None,
+        help="how long it then commands hold and a zero twist (default 1 s, at least 1)",
+    )
+    parser.add_argument(
+        "--rate-hz", type=float, default=None, help="how often it sends them meanwhile (default 100 Hz)"
+    )
     parser.add_argument("--listen", default="127.0.0.1:0", help="HOST:PORT for the heartbeat (0: a free port)")
-    parser.add_argument("--parent-pid", type=int, default=None, help="stop the robot, then exit, when this parent process is gone")
+    parser.add_argument(
+        "--parent-pid", type=int, default=None, help="stop the robot, then exit, when this parent process is gone"
+    )
 
 
 def run(args: argparse.Namespace, ros: dict[str, Any] | None = None, config: SafetyMonitorConfig | None = None) -> int:
@@ -440,7 +501,18 @@ def run(args: argparse.Namespace, ros: dict[str, Any] | None = None, config: Saf
     except DeviceError as exc:
         print(f"comanip safety-monitor: {exc}", file=sys.stderr, flush=True)
         return 2
-    print(json.dumps({"address": list(monitor.address), "pid": os.getpid(), "rosbridge": ros["url"], "silence_s": config.silence_s, "hold_s": config.hold_s}), flush=True)
+    print(
+        json.dumps(
+            {
+                "address": list(monitor.address),
+                "pid": os.getpid(),
+                "rosbridge": ros["url"],
+                "silence_s": config.silence_s,
+                "hold_s": config.hold_s,
+            }
+        ),
+        flush=True,
+    )
     monitor.serve()
     return 0
 

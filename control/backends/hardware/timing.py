@@ -4,8 +4,9 @@ Baxter's joint command timeout sized from that.
 Before every hardware trial the backend paces ``probe_s`` of empty 2 ms ticks on the thread that
 will run the loop (:func:`probe_loop`): a machine that misses more deadlines a second than the
 loop's budget (a tick more than 0.5 ms late is a miss; more than 25 in a second stops a trial)
-in each of ``probe_tries`` probes (a busy moment passes) does not start the trial. The ticks do no work: what they measure is how late this machine wakes
-the loop now (other load, scheduling), the part of a tick's lateness a trial cannot control.
+in each of ``probe_tries`` probes (a busy moment passes) does not start the trial. The ticks do no
+work: what they measure is how late this machine wakes the loop now (other load, scheduling), the
+part of a tick's lateness a trial cannot control.
 
 From the same ticks, Baxter's ``joint_command_timeout`` is sized in missed cycles
 (:func:`command_timeout`): ``timeout_missed_cycles`` ticks at the period the loop keeps (2 ms
@@ -48,16 +49,26 @@ class TimingConfig:
         if not 1 <= self.probe_tries <= 10:
             raise ConfigError(f"hardware.timing.probe_tries must be within 1-10, got {self.probe_tries}")
         if not 2 <= self.timeout_missed_cycles <= 100:
-            raise ConfigError(f"hardware.timing.timeout_missed_cycles must be within 2-100, got {self.timeout_missed_cycles}")
+            raise ConfigError(
+                f"hardware.timing.timeout_missed_cycles must be within 2-100, got {self.timeout_missed_cycles}"
+            )
         if not 0.02 <= self.timeout_max_s <= 0.2:
-            raise ConfigError(f"hardware.timing.timeout_max_s must be within 0.02-0.2 s (Baxter's own default is 0.2), got {self.timeout_max_s}")
+            raise ConfigError(
+                "hardware.timing.timeout_max_s must be within 0.02-0.2 s (Baxter's own default is 0.2), got "
+                f"{self.timeout_max_s}"
+            )
 
 
 class Pacer:
     """2 ms deadlines: :meth:`tick` sleeps to the next and returns how late it woke (s). A tick
     more than ``MISS_TOLERANCE_S`` late re-anchors the schedule, as the worker's loop does."""
 
-    def __init__(self, dt: float = LOOP_DT_S, clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(
+        self,
+        dt: float = LOOP_DT_S,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self.dt = dt
         self.clock = clock
         self.sleep = sleep
@@ -96,7 +107,8 @@ def loop_timing(lateness: list[float], seconds: float) -> dict[str, Any]:
         "misses": misses,
         "misses_per_s": round(per_s, 1),
         "within_budget": per_s <= MISS_BUDGET_PER_S,
-        "note": f"a trial is stopped at more than {MISS_BUDGET_PER_S} misses (a tick over {1000 * MISS_TOLERANCE_S:g} ms late) in a second",
+        "note": f"a trial is stopped at more than {MISS_BUDGET_PER_S} misses (a tick over {1000 * MISS_TOLERANCE_S:g} "
+        "ms late) in a second",
     }
 
 
@@ -111,12 +123,14 @@ def command_timeout(timing: dict[str, Any], floor_s: float, config: TimingConfig
     needed = config.timeout_missed_cycles * cycle_s
     if not timing["within_budget"]:
         return floor_s, (
-            f"the 2 ms loop missed {timing['misses']} deadlines in the last {timing['ticks'] * LOOP_DT_S:.1f} s before the trial ({timing['misses_per_s']:g} deadline misses a second, "
+            f"the 2 ms loop missed {timing['misses']} deadlines in the last {timing['ticks'] * LOOP_DT_S:.1f} s before "
+            f"the trial ({timing['misses_per_s']:g} deadline misses a second, "
             f"budget {MISS_BUDGET_PER_S}): this machine cannot keep the loop now; no trial"
         )
     if needed > config.timeout_max_s:
         return floor_s, (
-            f"the 2 ms loop ran {1000 * cycle_s:.1f} ms cycles before the trial (p99): {config.timeout_missed_cycles} missed cycles would need a {1000 * needed:.0f} ms joint command timeout, "
+            f"the 2 ms loop ran {1000 * cycle_s:.1f} ms cycles before the trial (p99): {config.timeout_missed_cycles} "
+            f"missed cycles would need a {1000 * needed:.0f} ms joint command timeout, "
             f"over the {1000 * config.timeout_max_s:.0f} ms limit; no trial"
         )
     return max(floor_s, needed), None

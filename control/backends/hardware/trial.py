@@ -1,13 +1,15 @@
 """One whole trial through the hardware backend, from the shell, and the loop's benchmark.
 
-    comanip hardware run --config sitl/hardware.toml --controller evic --task translation --direction left --seed 1 --json
+    comanip hardware run --config sitl/hardware.toml --controller evic \\
+        --task translation --direction left --seed 1 --json
 
 The trial runs in the control worker's own loop (the same code the console's trials run in),
 in this process: the devices are connected, the trial is shown on the leader's tablet (when the
 hardware TOML has one), the F/T boxes are biased at the resting load, and the 500 Hz loop runs
 until the leader's tablet says "done" (the backend asks it, and the trial loop ends the trial, as
-under ``comanip serve``), the operator's Ctrl-C (or SIGTERM, SIGHUP), a fault, or the timeout. The result is computed from the trial file's
-motion capture with the same function as ``comanip sim trial`` (:func:`control.results.pose_summary`).
+under ``comanip serve``), the operator's Ctrl-C (or SIGTERM, SIGHUP), a fault, or the timeout. The
+result is computed from the trial file's motion capture with the same function as ``comanip sim
+trial`` (:func:`control.results.pose_summary`).
 """
 
 from __future__ import annotations
@@ -112,7 +114,16 @@ def run_hardware_trial(
     stop = threading.Event()
     sent_at: list[dict[str, Any]] = []
     try:
-        worker._configure(m.Configure(backend="hardware", controller=controller, realtime=True, out_dir=str(out), hardware_config=str(config), dry_run=dry_run))
+        worker._configure(
+            m.Configure(
+                backend="hardware",
+                controller=controller,
+                realtime=True,
+                out_dir=str(out),
+                hardware_config=str(config),
+                dry_run=dry_run,
+            )
+        )
         worker._start(m.StartTrial(trial_id=trial_id, task=task, direction=direction, seed=seed, timeout_s=timeout_s))
 
         started = time.monotonic()
@@ -146,11 +157,24 @@ def run_hardware_trial(
     if ended is None:
         raise RuntimeError("the worker ended no trial")
     recorded = load_trial(ended.path) if ended.path else None
-    result: dict[str, Any] = {"task": task, "direction": direction, "controller": controller, "seed": seed, "backend": "hardware", "status": ended.outcome, "reason": ended.reason}
+    result: dict[str, Any] = {
+        "task": task,
+        "direction": direction,
+        "controller": controller,
+        "seed": seed,
+        "backend": "hardware",
+        "status": ended.outcome,
+        "reason": ended.reason,
+    }
     mocap = recorded.channels.get("mocap") if recorded else None
     if mocap is not None and mocap["t"].size > 1:
         t = mocap["t"] - mocap["t"][0]
-        summary = pose_summary(the_task, t, np.column_stack([mocap["x"], mocap["y"], mocap["z"]]), np.column_stack([mocap["qx"], mocap["qy"], mocap["qz"], mocap["qw"]]))
+        summary = pose_summary(
+            the_task,
+            t,
+            np.column_stack([mocap["x"], mocap["y"], mocap["z"]]),
+            np.column_stack([mocap["qx"], mocap["qy"], mocap["qz"], mocap["qw"]]),
+        )
         summary.pop("trajectory")
         result.update(summary)
         if ended.outcome != "completed":
@@ -202,10 +226,17 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
         "controller": controller,
         "load": load,
         "hardware": normal,
-        "sim_runtime": {"loop_rate_hz": sim_rate, "tick_period_p99_us": sim["tick_period_p99_us"], "deadline_misses": sim["deadline_misses"], "ticks": sim["ticks"]},
+        "sim_runtime": {
+            "loop_rate_hz": sim_rate,
+            "tick_period_p99_us": sim["tick_period_p99_us"],
+            "deadline_misses": sim["deadline_misses"],
+            "ticks": sim["ticks"],
+        },
         "ratio": {
             "loop_rate_hardware_over_sim": rate / sim_rate if sim_rate else None,
-            "tick_period_p99_hardware_over_sim": hw_p99 / sim["tick_period_p99_us"] if sim.get("tick_period_p99_us") else None,
+            "tick_period_p99_hardware_over_sim": hw_p99 / sim["tick_period_p99_us"]
+            if sim.get("tick_period_p99_us")
+            else None,
             "deadline_misses_hardware_minus_sim": normal["deadline_misses"] - int(sim["deadline_misses"]),
         },
         "machine": sim.get("machine"),
@@ -213,7 +244,9 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
     if fast is not None:
         out["hardware_realtime"] = fast
         out["ratio"]["loop_rate_realtime_over_normal"] = fast["loop_rate_hz"] / rate if rate else None
-        out["ratio"]["wire_gap_max_realtime_over_normal"] = fast["wire_gap_max_ms"] / normal["wire_gap_max_ms"] if normal["wire_gap_max_ms"] else None
+        out["ratio"]["wire_gap_max_realtime_over_normal"] = (
+            fast["wire_gap_max_ms"] / normal["wire_gap_max_ms"] if normal["wire_gap_max_ms"] else None
+        )
     return out
 
 
@@ -225,15 +258,27 @@ def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realti
 
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
-    got = rt.request(dataclasses.replace(load_hardware_config(config).realtime, lock_memory=False)) if realtime else {"scheduler": "normal (not asked)"}
+    got = (
+        rt.request(dataclasses.replace(load_hardware_config(config).realtime, lock_memory=False))
+        if realtime
+        else {"scheduler": "normal (not asked)"}
+    )
     worker, events, ours = _in_process_worker()
     worker.record_tick_starts = True
     out = tempfile.mkdtemp(prefix="comanip-bench-hw-")
     try:
-        worker._configure(m.Configure(backend="hardware", controller=controller, realtime=True, out_dir=out, hardware_config=str(config)))
+        worker._configure(
+            m.Configure(
+                backend="hardware", controller=controller, realtime=True, out_dir=out, hardware_config=str(config)
+            )
+        )
         if worker.hardware is not None:  # the bench measures the loop itself, under its load: no refusal before it
-            worker.hardware.config = dataclasses.replace(worker.hardware.config, timing=dataclasses.replace(worker.hardware.config.timing, probe_s=0.0))
-        worker._start(m.StartTrial(trial_id="bench-hw", task="translation", direction="left", seed=0, timeout_s=seconds))
+            worker.hardware.config = dataclasses.replace(
+                worker.hardware.config, timing=dataclasses.replace(worker.hardware.config.timing, probe_s=0.0)
+            )
+        worker._start(
+            m.StartTrial(trial_id="bench-hw", task="translation", direction="left", seed=0, timeout_s=seconds)
+        )
         tick_s: list[float] = []
         original = worker.tick
 
@@ -248,7 +293,16 @@ def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realti
         starts = np.array(worker.tick_starts)
         hardware = worker.hardware
         status = hardware.status() if hardware is not None else {}
-        gaps = [] if hardware is None else [g for topic, values in hardware.robot.client.send_gaps.items() if topic.endswith("/joint_command") for g in values]
+        gaps = (
+            []
+            if hardware is None
+            else [
+                g
+                for topic, values in hardware.robot.client.send_gaps.items()
+                if topic.endswith("/joint_command")
+                for g in values
+            ]
+        )
         timeout_ms = 1000.0 * float(hardware.robot.active_timeout_s) if hardware is not None else None
         misses = worker.deadline_misses
         ticks = len(tick_s)
@@ -279,7 +333,9 @@ def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realti
         "wire_gap_p99_ms": float(np.percentile(gap_ms, 99)) if gap_ms.size else 0.0,
         "wire_gap_max_ms": float(gap_ms.max()) if gap_ms.size else 0.0,
         "joint_command_timeout_ms": timeout_ms,
-        "ended": {"outcome": ended.outcome, "reason": ended.reason} if ended is not None else None,  # "timeout": it ran its whole time
+        "ended": {"outcome": ended.outcome, "reason": ended.reason}
+        if ended is not None
+        else None,  # "timeout": it ran its whole time
         "joint_commands_sent": status.get("ros", {}).get("commands_sent"),
         "netft_rate_hz": {k: v.get("rate_hz") for k, v in status.get("netft", {}).items()},
         "mocap_rate_hz": status.get("mocap", {}).get("rate_hz"),

@@ -23,7 +23,9 @@ class Receiver:
     stamped with ``clock()`` on arrival. Socket errors (an ICMP "port unreachable" while a
     device is down) are survived: the device may come back."""
 
-    def __init__(self, sock: socket.socket, feed: Callable[[bytes, float], None], clock: Callable[[], float], name: str) -> None:
+    def __init__(
+        self, sock: socket.socket, feed: Callable[[bytes, float], None], clock: Callable[[], float], name: str
+    ) -> None:
         self.sock = sock
         self.feed = feed
         self.clock = clock
@@ -101,4 +103,8 @@ class DeviceClock:
             return None
         values = sorted(self.delays_s)
         n = len(values)
-        return {"p50": round(1e3 * values[n // 2], 3), "p99": round(1e3 * values[min(n - 1, int(0.99 * n))], 3), "max": round(1e3 * values[-1], 3)}
+        return {
+            "p50": round(1e3 * values[n // 2], 3),
+            "p99": round(1e3 * values[min(n - 1, int(0.99 * n))], 3),
+            "max": round(1e3 * values[-1], 3),
+        }

@@ -56,13 +56,27 @@ def refusal(config_path: str | Path | None, limit_s: float) -> str | None:
     measured = result.get("watchdog_s")
     where = f"comanip hardware check --watchdog, {result.get('measured_at')}"
     if measured is None:
-        return f"the base did not stop by itself within {result.get('timeout_s')} s of its last command ({where}): set its driver's command timeout"
+        return (
+            f"the base did not stop by itself within {result.get('timeout_s')} s of its last command ({where}): "
+            "set its driver's command timeout"
+        )
     if float(measured) > limit_s:
-        return f"the base's command watchdog was measured at {float(measured):.2f} s (limit {limit_s:.2f} s; {where}): set its driver's command timeout lower"
+        return (
+            f"the base's command watchdog was measured at {float(measured):.2f} s (limit {limit_s:.2f} s; "
+            f"{where}): set its driver's command timeout lower"
+        )
     return None
 
 
-def measure_base_watchdog(ros: dict[str, Any], odom_topic: str = "/odom", *, probe_mps: float = 0.05, probe_s: float = 0.5, timeout_s: float = 3.0, limit_s: float = 0.6) -> dict[str, Any]:
+def measure_base_watchdog(
+    ros: dict[str, Any],
+    odom_topic: str = "/odom",
+    *,
+    probe_mps: float = 0.05,
+    probe_s: float = 0.5,
+    timeout_s: float = 3.0,
+    limit_s: float = 0.6,
+) -> dict[str, Any]:
     """Probe the base and time its watchdog (see the module docstring).
 
     Raises:
@@ -77,14 +91,18 @@ def measure_base_watchdog(ros: dict[str, Any], odom_topic: str = "/odom", *, pro
         twist = ((msg.get("twist") or {}).get("twist") or {}) if isinstance(msg, dict) else {}
         lin, ang = twist.get("linear") or {}, twist.get("angular") or {}
         try:
-            speed = math.hypot(float(lin.get("x") or 0.0), float(lin.get("y") or 0.0)) + 0.3 * abs(float(ang.get("z") or 0.0))
+            speed = math.hypot(float(lin.get("x") or 0.0), float(lin.get("y") or 0.0)) + 0.3 * abs(
+                float(ang.get("z") or 0.0)
+            )
         except (TypeError, ValueError):
             return
         with lock:
             samples.append((time.monotonic(), speed))
 
     def twist(vx: float) -> None:
-        client.publish(topic, {"linear": {"x": float(vx), "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}})
+        client.publish(
+            topic, {"linear": {"x": float(vx), "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}
+        )
 
     client.connect()
     try:
@@ -96,7 +114,10 @@ def measure_base_watchdog(ros: dict[str, Any], odom_topic: str = "/odom", *, pro
         if client.errors:
             raise DeviceError(client.errors[0])
         if not samples:
-            raise DeviceError(f"no odometry on {odom_topic} within 2 s: the watchdog is measured from the base driver's nav_msgs/Odometry")
+            raise DeviceError(
+                f"no odometry on {odom_topic} within 2 s: the watchdog is measured from the base driver's "
+                "nav_msgs/Odometry"
+            )
         end = time.monotonic() + probe_s
         while time.monotonic() < end:
             twist(probe_mps)
@@ -106,14 +127,21 @@ def measure_base_watchdog(ros: dict[str, Any], odom_topic: str = "/odom", *, pro
             moved = max((v for t, v in samples if t >= last_command - probe_s / 2), default=0.0)
         if moved < probe_mps / 2:
             twist(0.0)
-            raise DeviceError(f"the base did not move under a {probe_mps} m/s probe (its odometry read {moved:.3f} m/s): is it enabled?")
+            raise DeviceError(
+                f"the base did not move under a {probe_mps} m/s probe (its odometry read {moved:.3f} m/s): is it "
+                "enabled?"
+            )
         stopped_at = None
         while time.monotonic() < last_command + timeout_s:
             time.sleep(0.005)
             with lock:
                 after = [(t, v) for t, v in samples if t > last_command]
             if len(after) >= 2 and after[-1][1] < AT_REST_MPS and after[-2][1] < AT_REST_MPS:
-                stopped_at = next(t for k, (t, v) in enumerate(after) if v < AT_REST_MPS and all(w < AT_REST_MPS for _, w in after[k:]))
+                stopped_at = next(
+                    t
+                    for k, (t, v) in enumerate(after)
+                    if v < AT_REST_MPS and all(w < AT_REST_MPS for _, w in after[k:])
+                )
                 break
         twist(0.0)  # whatever the watchdog did, the base is told to stop now
         client.flush()
@@ -130,5 +158,6 @@ def measure_base_watchdog(ros: dict[str, Any], odom_topic: str = "/odom", *, pro
         "odom_topic": odom_topic,
         "base_topic": topic,
         "measured_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "note": "from the last command until the odometry read the base at rest: the watchdog plus the deceleration from the probe speed",
+        "note": "from the last command until the odometry read the base at rest: the watchdog plus the deceleration "
+        "from the probe speed",
     }

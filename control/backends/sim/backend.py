@@ -22,7 +22,9 @@ from control.tasks import Task
 from control.types import Command, FloatArray, Observation
 
 
-def sim_result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[float, str]], extra: dict[str, Any]) -> TrialResult:
+def sim_result(
+    task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[float, str]], extra: dict[str, Any]
+) -> TrialResult:
     """A simulated trial's result from the lab's own record of it (its motion capture in memory)
     and the simulated leader."""
     poses = lab.channels.mocap
@@ -33,7 +35,11 @@ def sim_result(task: Task, lab: SimLab, leader: HumanLeader, modes: list[tuple[f
     board = lab.board_state
     goal = task.goal
     p = leader.params
-    extra = {**extra, "leader_experience": leader.experience(), "leader_learned": {"cue_gain": p.cue_gain, "pace": p.pace, "firmness": p.firmness}}
+    extra = {
+        **extra,
+        "leader_experience": leader.experience(),
+        "leader_learned": {"cue_gain": p.cue_gain, "pace": p.pace, "firmness": p.firmness},
+    }
     pos_err = math.hypot(board.position[0] - goal[0], board.position[1] - goal[1])
     ang_err = abs((board.yaw - goal[2] + math.pi) % (2 * math.pi) - math.pi)
     return TrialResult(
@@ -99,7 +105,9 @@ class SimulatedLab(Backend):
             try:
                 view.set_robot_meshes(self.lab.visual_parts())
             except Exception as exc:  # the view is a view: the trial runs without them
-                print(f"3D view: Baxter's meshes could not be read ({exc}); drawn as lines", file=sys.stderr, flush=True)
+                print(
+                    f"3D view: Baxter's meshes could not be read ({exc}); drawn as lines", file=sys.stderr, flush=True
+                )
 
     def draw(self, view: Any, leader: Any) -> None:
         lab = self.lab

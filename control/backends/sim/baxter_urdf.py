@@ -84,7 +84,9 @@ def _link(robot: ET.Element, name: str, mass: float = 0.01, inertia: float = 1e-
     return link
 
 
-def _joint(robot: ET.Element, name: str, kind: str, parent: str, child: str, xyz: str = "0 0 0", axis: str | None = None) -> None:
+def _joint(
+    robot: ET.Element, name: str, kind: str, parent: str, child: str, xyz: str = "0 0 0", axis: str | None = None
+) -> None:
     joint = ET.SubElement(robot, "joint", name=name, type=kind)
     ET.SubElement(joint, "origin", xyz=xyz, rpy="0 0 0")
     ET.SubElement(joint, "parent", link=parent)
@@ -115,7 +117,9 @@ def rewrite_baxter_urdf(source: Path, share: Path, *, keep_visuals: bool, base: 
         raise RobotModelError(f"robot model {source} is unreadable: {exc}") from exc
     robot = tree.getroot()
     links = {link.get("name") for link in robot.findall("link")}
-    needed = {"base", "left_gripper", "right_gripper"} | {f"{s}_{j}" for s in ("left", "right") for j in ("upper_shoulder", "wrist")}
+    needed = {"base", "left_gripper", "right_gripper"} | {
+        f"{s}_{j}" for s in ("left", "right") for j in ("upper_shoulder", "wrist")
+    }
     missing = needed - links
     if robot.tag != "robot" or missing:
         raise RobotModelError(f"robot model {source} is not a Baxter description (missing links: {sorted(missing)})")

@@ -35,7 +35,10 @@ class DyadBackend(SimulatedLab):
         self.people_s = 0.0
         self.last_seq: dict[str, int] = {}
         points = config.board.handle_points_b(-1)
-        self.sensor_points_b: dict[str, FloatArray] = {"left": np.asarray(points[0], dtype=float), "right": np.asarray(points[1], dtype=float)}
+        self.sensor_points_b: dict[str, FloatArray] = {
+            "left": np.asarray(points[0], dtype=float),
+            "right": np.asarray(points[1], dtype=float),
+        }
 
     @property
     def recorded_sensor_points_b(self) -> dict[str, FloatArray]:
@@ -52,7 +55,15 @@ class DyadBackend(SimulatedLab):
 
     def read(self) -> Observation:
         lab = self.lab
-        return Observation(t=lab.t, ft=dict(lab.last_ft), sensor_positions_b=self.sensor_points_b, pose=lab.last_pose, joints=None, base_twist=BaseTwist(), base_pose_world=np.zeros(3))
+        return Observation(
+            t=lab.t,
+            ft=dict(lab.last_ft),
+            sensor_positions_b=self.sensor_points_b,
+            pose=lab.last_pose,
+            joints=None,
+            base_twist=BaseTwist(),
+            base_pose_world=np.zeros(3),
+        )
 
     def send(self, command: Command) -> Command:
         lab = self.lab
@@ -60,7 +71,10 @@ class DyadBackend(SimulatedLab):
             raise RuntimeError("set the dyad's leader and follower before the first tick")
         clock = self.people_clock
         t0 = clock() if clock is not None else 0.0
-        hands = [self.leader.step(lab.t, lab.board_state, lab.history), self.follower.step(lab.t, lab.board_state, lab.history)]
+        hands = [
+            self.leader.step(lab.t, lab.board_state, lab.history),
+            self.follower.step(lab.t, lab.board_state, lab.history),
+        ]
         if clock is not None:
             self.people_s += clock() - t0
         lab.step(hands)

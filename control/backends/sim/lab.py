@@ -140,7 +140,11 @@ class SimLab:
         self.client = pb.connect(pb.GUI if cfg.physics.gui else pb.DIRECT)
         pb.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=self.client)
         pb.setTimeStep(self.dt, physicsClientId=self.client)
-        pb.setPhysicsEngineParameter(numSolverIterations=cfg.physics.solver_iterations, deterministicOverlappingPairs=1, physicsClientId=self.client)
+        pb.setPhysicsEngineParameter(
+            numSolverIterations=cfg.physics.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=self.client,
+        )
         self.height = cfg.board_height_m
         x0, y0, th0 = start_pose
         self.board_id = self._make_board((x0, y0, self.height), th0)
@@ -158,11 +162,20 @@ class SimLab:
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
         visual = -1
         if self.config.physics.visuals or self.config.physics.gui:
-            visual = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.76, 0.6, 0.42, 1], physicsClientId=self.client)
+            visual = pb.createVisualShape(
+                pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.76, 0.6, 0.42, 1], physicsClientId=self.client
+            )
         quat = pb.getQuaternionFromEuler([0.0, 0.0, yaw])
         body = pb.createMultiBody(b.mass_kg, shape, visual, list(position), quat, physicsClientId=self.client)
         pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=self.client)
-        pb.changeDynamics(body, -1, localInertiaDiagonal=list(b.inertia_diag_kgm2()), linearDamping=0.0, angularDamping=0.0, physicsClientId=self.client)
+        pb.changeDynamics(
+            body,
+            -1,
+            localInertiaDiagonal=list(b.inertia_diag_kgm2()),
+            linearDamping=0.0,
+            angularDamping=0.0,
+            physicsClientId=self.client,
+        )
         return int(body)
 
     def _load_robot(self, start_pose: tuple[float, float, float]) -> None:
@@ -195,7 +208,9 @@ class SimLab:
             info = pb.getJointInfo(self.robot_id, j, physicsClientId=self.client)
             joints[info[1].decode()] = j
             links[info[12].decode()] = j
-            pb.changeDynamics(self.robot_id, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=self.client)
+            pb.changeDynamics(
+                self.robot_id, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=self.client
+            )
         self.base_joints = [joints[n] for n in BASE_JOINTS]
         self.arm_joints = [joints[f"{side}_{n}"] for side in SIDES for n in ARM_JOINTS]
         self.movable = sorted(self.base_joints + self.arm_joints)
@@ -220,9 +235,18 @@ class SimLab:
             pb.resetJointState(self.robot_id, j, float(v), physicsClientId=self.client)
         for j, v in zip(self.arm_joints, self.q_cmd, strict=True):
             pb.resetJointState(self.robot_id, j, float(v), physicsClientId=self.client)
-        pb.setJointMotorControlArray(self.robot_id, self.arm_joints, pb.VELOCITY_CONTROL, forces=[0.0] * 14, physicsClientId=self.client)
+        pb.setJointMotorControlArray(
+            self.robot_id, self.arm_joints, pb.VELOCITY_CONTROL, forces=[0.0] * 14, physicsClientId=self.client
+        )
         self.base_force = [1e6] * 3
-        pb.setJointMotorControlArray(self.robot_id, self.base_joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * 3, forces=self.base_force, physicsClientId=self.client)
+        pb.setJointMotorControlArray(
+            self.robot_id,
+            self.base_joints,
+            pb.VELOCITY_CONTROL,
+            targetVelocities=[0.0] * 3,
+            forces=self.base_force,
+            physicsClientId=self.client,
+        )
 
         # Grips: each wrist holds its handle through a stiff 6-axis spring-damper (the sensor and
         # its adapter); its wrench is exactly what the F/T sensor reads.
@@ -231,7 +255,9 @@ class SimLab:
         self.grips: dict[str, Grip] = {}
         for side in SIDES if self.grip_board else ():
             grip_pos, grip_quat = self._gripper_pose(side)
-            state = pb.getLinkState(self.robot_id, self.wrist_links[side], computeForwardKinematics=True, physicsClientId=self.client)
+            state = pb.getLinkState(
+                self.robot_id, self.wrist_links[side], computeForwardKinematics=True, physicsClientId=self.client
+            )
             inv_com = pb.invertTransform(state[0], state[1])
             off_pos, off_quat = pb.multiplyTransforms(inv_com[0], inv_com[1], grip_pos, grip_quat)
             child_pos, child_quat = pb.multiplyTransforms(inv_board[0], inv_board[1], grip_pos, grip_quat)
@@ -261,7 +287,10 @@ class SimLab:
         finally:
             Path(path).unlink(missing_ok=True)
         try:
-            names = {pb.getJointInfo(rid, j, physicsClientId=probe)[1].decode(): j for j in range(pb.getNumJoints(rid, physicsClientId=probe))}
+            names = {
+                pb.getJointInfo(rid, j, physicsClientId=probe)[1].decode(): j
+                for j in range(pb.getNumJoints(rid, physicsClientId=probe))
+            }
             q = cfg.arm.q_cmd_left_rad + cfg.arm.q_cmd_right_rad
             for (side, n), v in zip([(s, n) for s in SIDES for n in ARM_JOINTS], q, strict=True):
                 pb.resetJointState(rid, names[f"{side}_{n}"], v, physicsClientId=probe)
@@ -277,7 +306,9 @@ class SimLab:
 
     def _gripper_pose(self, side: str) -> tuple[Any, Any]:
         pb = self._pb
-        state = pb.getLinkState(self.robot_id, self.wrist_links[side], computeForwardKinematics=True, physicsClientId=self.client)
+        state = pb.getLinkState(
+            self.robot_id, self.wrist_links[side], computeForwardKinematics=True, physicsClientId=self.client
+        )
         return pb.multiplyTransforms(state[4], state[5], *self.gripper_offsets[side])
 
     def disconnect(self) -> None:
@@ -327,8 +358,19 @@ class SimLab:
         if achieved != self.base_twist:
             yaw = self.base_pose[2]
             c, s = math.cos(yaw), math.sin(yaw)
-            rates = [c * achieved.vx_mps - s * achieved.vy_mps, s * achieved.vx_mps + c * achieved.vy_mps, achieved.wz_radps]
-            pb.setJointMotorControlArray(self.robot_id, self.base_joints, pb.VELOCITY_CONTROL, targetVelocities=rates, forces=self.base_force, physicsClientId=client)
+            rates = [
+                c * achieved.vx_mps - s * achieved.vy_mps,
+                s * achieved.vx_mps + c * achieved.vy_mps,
+                achieved.wz_radps,
+            ]
+            pb.setJointMotorControlArray(
+                self.robot_id,
+                self.base_joints,
+                pb.VELOCITY_CONTROL,
+                targetVelocities=rates,
+                forces=self.base_force,
+                physicsClientId=client,
+            )
         self.base_twist = achieved
         states = pb.getJointStates(self.robot_id, self.movable, physicsClientId=client)
         q = [st[0] for st in states]
@@ -337,17 +379,26 @@ class SimLab:
         qa = [q[i] for i in index]
         qda = [states[i][1] for i in index]
         if self.arm_effort is not None:
-            gravity = np.asarray(pb.calculateInverseDynamics(self.robot_id, q, self.zeros, self.zeros, physicsClientId=client))[self.arm_index]
+            gravity = np.asarray(
+                pb.calculateInverseDynamics(self.robot_id, q, self.zeros, self.zeros, physicsClientId=client)
+            )[self.arm_index]
             tau = self.arm_effort(np.array(qa), np.array(qda), gravity).tolist()
         else:
-            tau = [kp * (qc - x) - kd * xd for kp, qc, x, kd, xd in zip(self.kp, self._q_cmd, qa, self.kd, qda, strict=True)]  # Eq. torque_imp
+            tau = [
+                kp * (qc - x) - kd * xd
+                for kp, qc, x, kd, xd in zip(self.kp, self._q_cmd, qa, self.kd, qda, strict=True)
+            ]  # Eq. torque_imp
             if self.config.arm.gravity_compensation:
                 gravity = pb.calculateInverseDynamics(self.robot_id, q, self.zeros, self.zeros, physicsClientId=client)
                 tau = [x + gravity[i] for x, i in zip(tau, index, strict=True)]
-        pb.setJointMotorControlArray(self.robot_id, self.arm_joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=client)
+        pb.setJointMotorControlArray(
+            self.robot_id, self.arm_joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=client
+        )
         if self.joint_gate.due(self.t):
             noise = self.rng.normal(0.0, self.config.sensors.joint_position_noise_rad, 14)
-            self.last_joints = JointSample(t=self.t, q_rad=np.array(qa) + noise, qd_radps=np.array(qda), tau_nm=np.array(tau))
+            self.last_joints = JointSample(
+                t=self.t, q_rad=np.array(qa) + noise, qd_radps=np.array(qda), tau_nm=np.array(tau)
+            )
             self.channels.joints += 1
 
     def _apply_grips(self) -> None:
@@ -363,17 +414,36 @@ class SimLab:
         board = self.board_state
         (bx, by, bz), m, (bvx, bvy, bvz), (bwx, bwy, bwz) = board.p, board.m, board.v, board.w
         bq = self.board_quat
-        k, c, kr2, cr = g.stiffness_npm, g.damping_nspm, 2.0 * g.rotational_stiffness_nmprad, g.rotational_damping_nmsprad
-        apply_force, apply_torque, world, board_id, robot_id = pb.applyExternalForce, pb.applyExternalTorque, pb.WORLD_FRAME, self.board_id, self.robot_id
+        k, c, kr2, cr = (
+            g.stiffness_npm,
+            g.damping_nspm,
+            2.0 * g.rotational_stiffness_nmprad,
+            g.rotational_damping_nmsprad,
+        )
+        apply_force, apply_torque, world, board_id, robot_id = (
+            pb.applyExternalForce,
+            pb.applyExternalTorque,
+            pb.WORLD_FRAME,
+            self.board_id,
+            self.robot_id,
+        )
         states = pb.getLinkStates(robot_id, self._grip_links, computeLinkVelocity=1, physicsClientId=client)
         for (side, grip), state in zip(self.grips.items(), states, strict=True):
             (cx, cy, cz), cq, (cvx, cvy, cvz), (cwx, cwy, cwz) = state[0], state[1], state[6], state[7]
             rc = pb.getMatrixFromQuaternion(cq)
             ox, oy, oz = grip.offset
-            ax, ay, az = rc[0] * ox + rc[1] * oy + rc[2] * oz, rc[3] * ox + rc[4] * oy + rc[5] * oz, rc[6] * ox + rc[7] * oy + rc[8] * oz
+            ax, ay, az = (
+                rc[0] * ox + rc[1] * oy + rc[2] * oz,
+                rc[3] * ox + rc[4] * oy + rc[5] * oz,
+                rc[6] * ox + rc[7] * oy + rc[8] * oz,
+            )
             p_grip = [cx + ax, cy + ay, cz + az]
             qx, qy, qz = grip.point
-            lx, ly, lz = m[0] * qx + m[1] * qy + m[2] * qz, m[3] * qx + m[4] * qy + m[5] * qz, m[6] * qx + m[7] * qy + m[8] * qz
+            lx, ly, lz = (
+                m[0] * qx + m[1] * qy + m[2] * qz,
+                m[3] * qx + m[4] * qy + m[5] * qz,
+                m[6] * qx + m[7] * qy + m[8] * qz,
+            )
             p_handle = [bx + lx, by + ly, bz + lz]
             # Spring on the offset, damper on the relative velocity of the two points (v + w x r).
             fx = k * (p_grip[0] - p_handle[0]) + c * ((cvx + cwy * az - cwz * ay) - (bvx + bwy * lz - bwz * ly))
@@ -381,7 +451,11 @@ class SimLab:
             fz = k * (p_grip[2] - p_handle[2]) + c * ((cvz + cwx * ay - cwy * ax) - (bvz + bwx * ly - bwy * lx))
             hx, hy, hz, hw = quat_mul(bq, grip.quat_b)
             ex, ey, ez, ew = quat_mul(quat_mul(cq, grip.quat_com), (-hx, -hy, -hz, hw))
-            tx, ty, tz = kr2 * ew * ex + cr * (cwx - bwx), kr2 * ew * ey + cr * (cwy - bwy), kr2 * ew * ez + cr * (cwz - bwz)
+            tx, ty, tz = (
+                kr2 * ew * ex + cr * (cwx - bwx),
+                kr2 * ew * ey + cr * (cwy - bwy),
+                kr2 * ew * ez + cr * (cwz - bwz),
+            )
             apply_force(board_id, -1, [fx, fy, fz], p_handle, world, physicsClientId=client)
             apply_torque(board_id, -1, [tx, ty, tz], world, physicsClientId=client)
             apply_force(robot_id, grip.link, [-fx, -fy, -fz], p_grip, world, physicsClientId=client)
@@ -454,7 +528,12 @@ class SimLab:
     def link_frames(self, names: list[str]) -> tuple[FloatArray, FloatArray]:
         """World positions (n, 3) and orientations (n, 4: x, y, z, w) of these kept links' frames."""
         pb = self._pb
-        states = pb.getLinkStates(self.robot_id, [self.link_index[n] for n in names], computeForwardKinematics=True, physicsClientId=self.client)
+        states = pb.getLinkStates(
+            self.robot_id,
+            [self.link_index[n] for n in names],
+            computeForwardKinematics=True,
+            physicsClientId=self.client,
+        )
         return np.array([st[4] for st in states]), np.array([st[5] for st in states])
 
     def arm_polyline(self) -> FloatArray | None:

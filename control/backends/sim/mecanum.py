@@ -20,7 +20,9 @@ class MecanumKinematics:
         # Inverse kinematics: wheel speeds (rad/s) = J @ (vx, vy, wz).
         self.jacobian = np.array([[1.0, -1.0, -k], [1.0, 1.0, k], [1.0, 1.0, -k], [1.0, -1.0, k]]) / r
         # Forward kinematics: the exact left inverse of J.
-        self.forward = np.array([[1.0, 1.0, 1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [-1.0 / k, 1.0 / k, -1.0 / k, 1.0 / k]]) * (r / 4.0)
+        self.forward = np.array(
+            [[1.0, 1.0, 1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [-1.0 / k, 1.0 / k, -1.0 / k, 1.0 / k]]
+        ) * (r / 4.0)
 
     def inverse(self, twist: FloatArray) -> FloatArray:
         """Wheel speeds (rad/s) for a base twist (vx, vy, wz)."""
@@ -70,4 +72,6 @@ class MecanumDrive:
             d0, d1, d2, d3 = d0 * scale, d1 * scale, d2 * scale, d3 * scale
         w = self.wheels = [w0 + d0, w1 + d1, w2 + d2, w3 + d3]
         q = r / 4.0
-        return BaseTwist(q * (w[0] + w[1] + w[2] + w[3]), q * (-w[0] + w[1] + w[2] - w[3]), q * (-w[0] + w[1] - w[2] + w[3]) / k)
+        return BaseTwist(
+            q * (w[0] + w[1] + w[2] + w[3]), q * (-w[0] + w[1] + w[2] - w[3]), q * (-w[0] + w[1] - w[2] + w[3]) / k
+        )

@@ -20,7 +20,19 @@ from control.geometry import quat_to_matrix
 from control.types import FloatArray
 
 # The links drawn (the pedestal is the mecanum base's box; the grippers' fingers are left out).
-DRAWN = ("torso", "head", "screen", "upper_shoulder", "lower_shoulder", "upper_elbow", "lower_elbow", "upper_forearm", "lower_forearm", "wrist", "gripper_base_link")
+DRAWN = (
+    "torso",
+    "head",
+    "screen",
+    "upper_shoulder",
+    "lower_shoulder",
+    "upper_elbow",
+    "lower_elbow",
+    "upper_forearm",
+    "lower_forearm",
+    "wrist",
+    "gripper_base_link",
+)
 CELL_M = 0.012  # the clustering grid: detail finer than this is not drawn
 COLOURS = {"torso": (60, 60, 66), "head": (60, 60, 66), "screen": (40, 40, 44), "gripper_base_link": (50, 50, 55)}
 ARM_COLOUR = (178, 34, 34)
@@ -56,7 +68,9 @@ def read_collada(path: str | Path) -> tuple[FloatArray, np.ndarray]:
         mesh = geometry.find(q("mesh"), ns)
         if mesh is None:
             continue
-        sources = {s.get("id"): _floats(s.findtext(q("float_array"), namespaces=ns)) for s in mesh.findall(q("source"), ns)}
+        sources = {
+            s.get("id"): _floats(s.findtext(q("float_array"), namespaces=ns)) for s in mesh.findall(q("source"), ns)
+        }
         vertices_el = mesh.find(q("vertices"), ns)
         if vertices_el is None:
             continue
@@ -168,7 +182,9 @@ def baxter_parts(urdf_text: str, kept_links: set[str], cell_m: float = CELL_M) -
             carrier = parent[carrier]
         if carrier not in kept_links:
             continue
-        (ox, oy, oz), (qx, qy, qz, qw) = fixed_chain_offset(urdf_text, carrier, name) if carrier != name else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        (ox, oy, oz), (qx, qy, qz, qw) = (
+            fixed_chain_offset(urdf_text, carrier, name) if carrier != name else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        )
         link_in_carrier = np.eye(4)
         link_in_carrier[:3, :3] = _matrix((qx, qy, qz, qw))
         link_in_carrier[:3, 3] = (ox, oy, oz)
@@ -189,7 +205,15 @@ def baxter_parts(urdf_text: str, kept_links: set[str], cell_m: float = CELL_M) -
             visual_in_link[:3, 3] = xyz
             m = link_in_carrier @ visual_in_link
             v = (vertices * np.asarray(scale)) @ m[:3, :3].T + m[:3, 3]
-            parts.append(MeshPart(f"{name}_{k}", carrier, v.astype(np.float32), faces.astype(np.int32), COLOURS.get(base_name, ARM_COLOUR)))
+            parts.append(
+                MeshPart(
+                    f"{name}_{k}",
+                    carrier,
+                    v.astype(np.float32),
+                    faces.astype(np.int32),
+                    COLOURS.get(base_name, ARM_COLOUR),
+                )
+            )
     return parts
 
 

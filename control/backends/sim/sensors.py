@@ -41,7 +41,9 @@ class ForceTorqueModel:
         self.config = config
         self.rng = rng
         self.gate = RateGate(config.ft_rate_hz, dt)
-        self.bias = np.concatenate([rng.normal(0.0, config.ft_force_bias_n, 3), rng.normal(0.0, config.ft_torque_bias_nm, 3)])
+        self.bias = np.concatenate(
+            [rng.normal(0.0, config.ft_force_bias_n, 3), rng.normal(0.0, config.ft_torque_bias_nm, 3)]
+        )
         self.noise_std = np.array([config.ft_force_noise_n] * 3 + [config.ft_torque_noise_nm] * 3)
         self.seq = 0
 

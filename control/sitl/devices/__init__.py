@@ -15,7 +15,13 @@ from control.sitl.devices.base import LOOPBACK, STREAM_PRIORITY, Streamer
 from control.sitl.devices.cortex import CORTEX_BOARD_BODY, CORTEX_BOARD_MARKERS, CortexServer
 from control.sitl.devices.natnet import FreeRunningNatNet, NatNetServer, natnet_frame, server_info
 from control.sitl.devices.netft import FreeRunningNetFT, NetFTBox
-from control.sitl.devices.rosbridge import KNOWN_TYPES, ROBOT_TOPICS, FreeRunningRobot, RosbridgeServer, check_robot_message
+from control.sitl.devices.rosbridge import (
+    KNOWN_TYPES,
+    ROBOT_TOPICS,
+    FreeRunningRobot,
+    RosbridgeServer,
+    check_robot_message,
+)
 
 __all__ = [
     "CORTEX_BOARD_BODY",

@@ -16,7 +16,12 @@ from control.sitl.devices.base import capture_sockets
 
 # The SITL board's Cortex markers: four on its top face, one corner set in so that the layout has
 # no symmetry (the board frame, m).
-CORTEX_BOARD_MARKERS = {"board_fl": (0.55, 0.25, 0.015), "board_rl": (-0.55, 0.25, 0.015), "board_rr": (-0.55, -0.25, 0.015), "board_fr": (0.35, -0.25, 0.015)}
+CORTEX_BOARD_MARKERS = {
+    "board_fl": (0.55, 0.25, 0.015),
+    "board_rl": (-0.55, 0.25, 0.015),
+    "board_rr": (-0.55, -0.25, 0.015),
+    "board_fr": (0.35, -0.25, 0.015),
+}
 CORTEX_BOARD_BODY = "board"
 
 
@@ -30,9 +35,16 @@ class CortexServer:
     def __init__(self, *, multicast_group: str = cortex.MULTICAST_GROUP, frame_rate_hz: float = 200.0) -> None:
         self.multicast_group = multicast_group
         self.frame_rate_hz = frame_rate_hz
-        self.sock, self.port, self.mcast, self.multicast_port = capture_sockets()  # (Cortex's own port, 1001, needs root)
+        self.sock, self.port, self.mcast, self.multicast_port = (
+            capture_sockets()
+        )  # (Cortex's own port, 1001, needs root)
         self.places = np.array(list(CORTEX_BOARD_MARKERS.values()))
-        defs = cortex.BodyDefs((cortex.BodyDef("wand", ("tip", "end"), (("shaft", -1),), ("pitch", "yaw")), cortex.BodyDef(CORTEX_BOARD_BODY, tuple(CORTEX_BOARD_MARKERS))))
+        defs = cortex.BodyDefs(
+            (
+                cortex.BodyDef("wand", ("tip", "end"), (("shaft", -1),), ("pitch", "yaw")),
+                cortex.BodyDef(CORTEX_BOARD_BODY, tuple(CORTEX_BOARD_MARKERS)),
+            )
+        )
         self.defs_packet = cortex.body_defs_packet(defs)
         self.lock = threading.Lock()
         self.latest = cortex.frame_packet(0, [])
@@ -83,7 +95,12 @@ class CortexServer:
         with self.lock:
             counted = round(timestamp_s * self.frame_rate_hz) - self._frame0
             self.frame = max(self.frame + 1, counted)
-            self.latest = cortex.frame_packet(self.frame, [("wand", wand, 1, (12.5, -3.0)), (CORTEX_BOARD_BODY, board, 0, ())], delay_s=0.004, unidentified=1)
+            self.latest = cortex.frame_packet(
+                self.frame,
+                [("wand", wand, 1, (12.5, -3.0)), (CORTEX_BOARD_BODY, board, 0, ())],
+                delay_s=0.004,
+                unidentified=1,
+            )
             data = self.latest
         with contextlib.suppress(OSError):
             self.mcast.sendto(data, (self.multicast_group, self.multicast_port))
@@ -96,7 +113,15 @@ class CortexServer:
 
     def stats(self) -> dict[str, Any]:
         with self.lock:
-            return {"system": "cortex", "port": self.port, "multicast_port": self.multicast_port, "frame": self.frame, "sent": self.sent, "hellos": self.hellos, "requests": self.requests}
+            return {
+                "system": "cortex",
+                "port": self.port,
+                "multicast_port": self.multicast_port,
+                "frame": self.frame,
+                "sent": self.sent,
+                "hellos": self.hellos,
+                "requests": self.requests,
+            }
 
     def config_lines(self) -> list[str]:
         """``[hardware.mocap]`` for this server."""

@@ -19,7 +19,15 @@ from typing import Any
 
 import numpy as np
 
-from control.backends.hardware.mocap import HEADER, NAT_CONNECT, NAT_FRAMEOFDATA, NAT_KEEPALIVE, NAT_SERVERINFO, RIGID_BODY, has_size_words
+from control.backends.hardware.mocap import (
+    HEADER,
+    NAT_CONNECT,
+    NAT_FRAMEOFDATA,
+    NAT_KEEPALIVE,
+    NAT_SERVERINFO,
+    RIGID_BODY,
+    has_size_words,
+)
 from control.geometry import quat_mul
 from control.sitl.devices.base import Streamer, capture_sockets
 
@@ -52,10 +60,18 @@ def natnet_frame(
     def section(count: int, payload: bytes) -> bytes:
         return struct.pack("<i", count) + (struct.pack("<i", len(payload)) if sized else b"") + payload
 
-    def rigid(body_id: int, pos: Sequence[float] | np.ndarray, quat: Sequence[float] | np.ndarray, tracked: bool) -> bytes:
+    def rigid(
+        body_id: int, pos: Sequence[float] | np.ndarray, quat: Sequence[float] | np.ndarray, tracked: bool
+    ) -> bytes:
         return RIGID_BODY.pack(body_id, *pos, *quat, 0.0004, 1 if tracked else 0)
 
-    sets = b"".join((b"board" if k == 0 else f"set{k}".encode()) + b"\0" + struct.pack("<i", 2) + struct.pack("<6f", 0.1, 0.2, 0.3, 0.4, 0.5, 0.6) for k in range(marker_sets))
+    sets = b"".join(
+        (b"board" if k == 0 else f"set{k}".encode())
+        + b"\0"
+        + struct.pack("<i", 2)
+        + struct.pack("<6f", 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+        for k in range(marker_sets)
+    )
     body = struct.pack("<i", frame) + section(marker_sets, sets) + section(1, struct.pack("<3f", 9.0, 9.0, 9.0))
     body += section(len(bodies), b"".join(rigid(*b) for b in bodies))
     if timestamp_s is None:
@@ -65,9 +81,13 @@ def natnet_frame(
     body += section(1, struct.pack("<ii", 5, 2) + bone + bone) if extras else section(0, b"")  # skeletons
     if sized:
         body += section(0, b"")  # assets (NatNet 4.1+)
-    labeled = b"".join(struct.pack("<i3ffhf", (bid << 16) | 1, *pos, 0.014, 0, 0.0002) for bid, pos, _quat, _tracked in bodies)
+    labeled = b"".join(
+        struct.pack("<i3ffhf", (bid << 16) | 1, *pos, 0.014, 0, 0.0002) for bid, pos, _quat, _tracked in bodies
+    )
     body += section(len(bodies), labeled)
-    channels = struct.pack("<iii", 3, 2, 2) + struct.pack("<2f", 1.0, 2.0) + struct.pack("<i", 1) + struct.pack("<f", 3.0)  # id 3: 2 channels of 2 and 1 frames
+    channels = (
+        struct.pack("<iii", 3, 2, 2) + struct.pack("<2f", 1.0, 2.0) + struct.pack("<i", 1) + struct.pack("<f", 3.0)
+    )  # id 3: 2 channels of 2 and 1 frames
     body += section(1, channels) if extras else section(0, b"")  # force plates
     body += section(1, channels) if extras else section(0, b"")  # devices
     ticks = int(timestamp_s * HIGH_RES_CLOCK_HZ)
@@ -103,7 +123,15 @@ class NatNetServer:
     short); ``burst`` > 1 holds frames back and sends them that many at a time, as a congested
     network or a busy sender delivers them."""
 
-    def __init__(self, *, version: tuple[int, int], rigid_body_id: int = 1, multicast_group: str = "239.255.42.99", client_timeout_s: float = 3.0, burst: int = 1) -> None:
+    def __init__(
+        self,
+        *,
+        version: tuple[int, int],
+        rigid_body_id: int = 1,
+        multicast_group: str = "239.255.42.99",
+        client_timeout_s: float = 3.0,
+        burst: int = 1,
+    ) -> None:
         self.version = version
         self.rigid_body_id = rigid_body_id
         self.multicast_group = multicast_group

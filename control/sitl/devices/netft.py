@@ -18,7 +18,15 @@ from typing import Any
 
 import numpy as np
 
-from control.backends.hardware.netft import CMD_SET_SOFTWARE_BIAS, CMD_START_REALTIME, CMD_STOP, RDT_HEADER, RECORD, REQUEST, SEQ_MODULUS
+from control.backends.hardware.netft import (
+    CMD_SET_SOFTWARE_BIAS,
+    CMD_START_REALTIME,
+    CMD_STOP,
+    RDT_HEADER,
+    RECORD,
+    REQUEST,
+    SEQ_MODULUS,
+)
 from control.sitl.devices.base import LOOPBACK, Streamer, udp_socket
 
 NETFT_XML = (
@@ -65,7 +73,9 @@ class NetFTBox:
         self.client: tuple[str, int] | None = None
         self.seq = 0
         self.ft_seq = 0
-        self.zero_offset = np.zeros(6) if rng is None else np.concatenate([rng.normal(0.0, 4.0, 3), rng.normal(0.0, 0.08, 3)])
+        self.zero_offset = (
+            np.zeros(6) if rng is None else np.concatenate([rng.normal(0.0, 4.0, 3), rng.normal(0.0, 0.08, 3)])
+        )
         self.bias = np.zeros(6)
         self.last_raw = np.zeros(6)
         self.lock = threading.Lock()
@@ -86,7 +96,9 @@ class NetFTBox:
 
         def page(k: int) -> bytes:
             c_f, c_t, fu, tu = configs[k]
-            return NETFT_XML.format(name=name, sel=sel, cpf=_count_text(c_f), cpt=_count_text(c_t), fu=fu, tu=tu, rate=int(rate_hz)).encode()
+            return NETFT_XML.format(
+                name=name, sel=sel, cpf=_count_text(c_f), cpt=_count_text(c_t), fu=fu, tu=tu, rate=int(rate_hz)
+            ).encode()
 
         pages = {"/netftapi2.xml": page(0)} | {f"/netftapi2.xml?index={k}": page(k) for k in range(len(configs))}
         box = self
@@ -184,7 +196,14 @@ class NetFTBox:
 
     def stats(self) -> dict[str, Any]:
         with self.lock:
-            return {"port": self.port, "streaming": self.client is not None, "seq": self.seq, "sent": self.sent, "silent": self.silent, **self.requests}
+            return {
+                "port": self.port,
+                "streaming": self.client is not None,
+                "seq": self.seq,
+                "sent": self.sent,
+                "silent": self.silent,
+                **self.requests,
+            }
 
     def close(self) -> None:
         self.running = False
@@ -197,7 +216,9 @@ class NetFTBox:
 class FreeRunningNetFT(NetFTBox):
     """A box on its own clock: a constant ``wrench`` (N, N·m; settable) at ``rate_hz``."""
 
-    def __init__(self, *, wrench: Sequence[float] = (1.0, -2.0, 30.0, 0.1, -0.2, 0.05), rate_hz: float = 1000.0, **box: Any) -> None:
+    def __init__(
+        self, *, wrench: Sequence[float] = (1.0, -2.0, 30.0, 0.1, -0.2, 0.05), rate_hz: float = 1000.0, **box: Any
+    ) -> None:
         super().__init__(rate_hz=rate_hz, **box)
         self.wrench = tuple(float(v) for v in wrench)
         self.streamer = Streamer(lambda: self.publish(np.array(self.wrench)), rate_hz, name=f"netft-stream-{self.name}")

@@ -205,7 +205,9 @@ class RosbridgeServer:
             if item.topic in state.get("latched", ()):
                 self.latched[item.topic] = json.dumps({"op": "publish", "topic": item.topic, "msg": item.msg})
             if self.echo:
-                self._send_out(item.topic, item.msg)  # as on a ROS topic: every subscriber, the publisher's own link too
+                self._send_out(
+                    item.topic, item.msg
+                )  # as on a ROS topic: every subscriber, the publisher's own link too
 
     def stall(self, seconds: float) -> None:
         with self.lock:
@@ -240,7 +242,9 @@ class RosbridgeServer:
                 if op in ("advertise", "subscribe"):
                     if kind in self.refused or kind not in KNOWN_TYPES:
                         package = str(kind).split("/")[0]
-                        self._status(ws, f"{op}: Unable to load the manifest for package {package}. Caused by: {package}", ident)
+                        self._status(
+                            ws, f"{op}: Unable to load the manifest for package {package}. Caused by: {package}", ident
+                        )
                         continue
                     known = self.topic_types.get(str(topic))
                     if known is not None and kind != known:
@@ -251,12 +255,16 @@ class RosbridgeServer:
                     state["advertised" if op == "advertise" else "subscribed"][topic] = kind
                     if op == "advertise":
                         size = m.get("queue_size")
-                        state.setdefault("queue_size", {})[topic] = size if isinstance(size, int) and not isinstance(size, bool) and size > 0 else None
+                        state.setdefault("queue_size", {})[topic] = (
+                            size if isinstance(size, int) and not isinstance(size, bool) and size > 0 else None
+                        )
                     if op == "advertise" and m.get("latch"):
                         state.setdefault("latched", set()).add(topic)
                     if op == "subscribe" and topic in self.latched:
                         with contextlib.suppress(Exception):
-                            ws.send(self.latched[topic])  # a latched topic's last message, as ROS gives a late subscriber
+                            ws.send(
+                                self.latched[topic]
+                            )  # a latched topic's last message, as ROS gives a late subscriber
                 elif op == "unadvertise":
                     state["advertised"].pop(topic, None)
                 elif op == "unsubscribe":
@@ -264,10 +272,14 @@ class RosbridgeServer:
                 elif op == "publish":
                     kind = state["advertised"].get(topic)
                     if kind is None:
-                        self._status(ws, f"publish: Cannot infer topic type for topic {topic} as it is not yet advertised", ident)
+                        self._status(
+                            ws, f"publish: Cannot infer topic type for topic {topic} as it is not yet advertised", ident
+                        )
                         continue
                     if kind in self.refused:
-                        self._status(ws, f"publish: Unable to load the manifest for package {kind.split('/')[0]}", ident)
+                        self._status(
+                            ws, f"publish: Unable to load the manifest for package {kind.split('/')[0]}", ident
+                        )
                         continue
                     msg = m.get("msg")
                     if not isinstance(msg, dict):
@@ -330,7 +342,11 @@ class RosbridgeServer:
 
 
 # The robot's own topics, as a Baxter on a mecanum base publishes them.
-ROBOT_TOPICS = {"/robot/joint_states": "sensor_msgs/JointState", "/robot/state": "baxter_core_msgs/AssemblyState", "/odom": "nav_msgs/Odometry"}
+ROBOT_TOPICS = {
+    "/robot/joint_states": "sensor_msgs/JointState",
+    "/robot/state": "baxter_core_msgs/AssemblyState",
+    "/odom": "nav_msgs/Odometry",
+}
 ROBOT_STATE_OK = {"enabled": True, "stopped": False, "error": False, "estop_button": 0, "estop_source": 0}
 
 
@@ -359,7 +375,15 @@ class FreeRunningRobot(RosbridgeServer):
     def _step(self) -> None:
         self._n += 1
         n = len(self._names)
-        self.publish("/robot/joint_states", {"name": self._names, "position": [0.01 * math.sin(0.01 * self._n)] * n, "velocity": [0.0] * n, "effort": [0.5] * n})
+        self.publish(
+            "/robot/joint_states",
+            {
+                "name": self._names,
+                "position": [0.01 * math.sin(0.01 * self._n)] * n,
+                "velocity": [0.0] * n,
+                "effort": [0.5] * n,
+            },
+        )
         state = self.robot_state
         if state is not None and self._n % self._state_every == 0:
             self.publish("/robot/state", dict(state))

@@ -38,15 +38,23 @@ def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[s
     ``COMANIP_LOGIN_RATE_PER_USER_TOTAL``), counted before the password is checked; a success
     clears its username's counts. The cookie is ``Secure`` when the server is reached over TLS."""
     throttle: SignInThrottle = request.app.state.sign_in_throttle
-    address = request.app.state.estop_gate.caller(request.client.host if request.client else None, request.headers.get("x-forwarded-for"))
+    address = request.app.state.estop_gate.caller(
+        request.client.host if request.client else None, request.headers.get("x-forwarded-for")
+    )
     wait = throttle.take(body.username, address)  # counted before the password is checked
     if wait is not None:
-        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, f"too many failed sign-ins; try again in {wait} s", headers={"Retry-After": str(wait)})
+        raise HTTPException(
+            status.HTTP_429_TOO_MANY_REQUESTS,
+            f"too many failed sign-ins; try again in {wait} s",
+            headers={"Retry-After": str(wait)},
+        )
     op = db.scalar(select(Operator).where(Operator.username == body.username))
     ok, rehash = check_password(body.password, op.password_hash if op else None)
     if op is None or not ok:
         throttle.failed(address)
-        audit.record(db, body.username, "auth.login_failed", "operator", op.id if op else None, None, {"address": address})
+        audit.record(
+            db, body.username, "auth.login_failed", "operator", op.id if op else None, None, {"address": address}
+        )
         db.commit()
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password")
     throttle.succeeded(body.username, address)
@@ -54,8 +62,12 @@ def login(body: LoginIn, request: Request, response: Response, db: DB) -> dict[s
         op.password_hash = hash_password(body.password)
     lifetime = request.app.state.settings.token_lifetime_s
     token = request.app.state.signer.operator_token(op.id, op.username, op.token_version, lifetime)
-    response.set_cookie(COOKIE, token, max_age=int(lifetime), httponly=True, samesite="strict", secure=over_tls(request))
-    db.execute(delete(EndedSignIn).where(EndedSignIn.expires_at < datetime.now(UTC)))  # their tokens have expired anyway
+    response.set_cookie(
+        COOKIE, token, max_age=int(lifetime), httponly=True, samesite="strict", secure=over_tls(request)
+    )
+    db.execute(
+        delete(EndedSignIn).where(EndedSignIn.expires_at < datetime.now(UTC))
+    )  # their tokens have expired anyway
     audit.record(db, op.username, "auth.login", "operator", op.id)
     db.commit()
     return {"token": token, "username": op.username, "expires_in_s": lifetime}
@@ -71,8 +83,20 @@ def logout(response: Response, operator: CurrentOperator, db: DB, everywhere: bo
         assert op is not None
         op.token_version += 1
     else:
-        db.add(EndedSignIn(sid=operator.sid, operator_id=operator.id, expires_at=datetime.fromtimestamp(operator.expires, UTC)))
-    audit.record(db, operator.username, "auth.logout", "operator", operator.id, None, {"everywhere": everywhere or operator.sid is None})
+        db.add(
+            EndedSignIn(
+                sid=operator.sid, operator_id=operator.id, expires_at=datetime.fromtimestamp(operator.expires, UTC)
+            )
+        )
+    audit.record(
+        db,
+        operator.username,
+        "auth.logout",
+        "operator",
+        operator.id,
+        None,
+        {"everywhere": everywhere or operator.sid is None},
+    )
     db.commit()
     return {"signed_out": operator.username, "everywhere": everywhere or operator.sid is None}
 
@@ -96,9 +120,14 @@ def add_operator(body: OperatorIn, operator: CurrentOperator, db: DB) -> dict[st
 
 @router.post(
     "/operators/{username}/unlock",
-    responses={200: {"model": OperatorInfo, "description": "the operator whose sign-in count was cleared"}, 404: {"model": Problem, "description": "no such operator"}},
+    responses={
+        200: {"model": OperatorInfo, "description": "the operator whose sign-in count was cleared"},
+        404: {"model": Problem, "description": "no such operator"},
+    },
 )
-def unlock_operator(username: Annotated[str, Path(max_length=64)], request: Request, operator: CurrentOperator, db: DB) -> dict[str, Any]:
+def unlock_operator(
+    username: Annotated[str, Path(max_length=64)], request: Request, operator: CurrentOperator, db: DB
+) -> dict[str, Any]:
     """Clear another operator's count of sign-in attempts (someone else's bad tries locked them
     out); audited."""
     op = db.scalar(select(Operator).where(Operator.username == username))

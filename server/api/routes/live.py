@@ -17,7 +17,9 @@ from server.schemas import Problem
 router = APIRouter(tags=["live"])
 
 
-def _stream(request: Request, audience: str, owner: str, hello: dict[str, Any], types: frozenset[str] | None = None) -> EventSourceResponse:
+def _stream(
+    request: Request, audience: str, owner: str, hello: dict[str, Any], types: frozenset[str] | None = None
+) -> EventSourceResponse:
     hub: LiveHub = request.app.state.hub
     try:
         sub = hub.subscribe(audience, types, owner)
@@ -32,16 +34,28 @@ def _types(events: str | None) -> frozenset[str] | None:
     wanted = frozenset(e.strip() for e in events.split(",") if e.strip())
     unknown = sorted(wanted - set(EVENT_TYPES))
     if unknown or not wanted:
-        raise HTTPException(422, f"events: unknown type(s) {', '.join(unknown) or '(none given)'}; known: {', '.join(EVENT_TYPES)}")
+        raise HTTPException(
+            422, f"events: unknown type(s) {', '.join(unknown) or '(none given)'}; known: {', '.join(EVENT_TYPES)}"
+        )
     return wanted
 
 
-@router.get("/api/live", response_class=EventSourceResponse, responses={401: {"model": Problem, "description": "not signed in"}, 422: {"model": Problem, "description": "an unknown event type"}})
+@router.get(
+    "/api/live",
+    response_class=EventSourceResponse,
+    responses={
+        401: {"model": Problem, "description": "not signed in"},
+        422: {"model": Problem, "description": "an unknown event type"},
+    },
+)
 async def live(
     request: Request,
     operator: CurrentOperator,
     service: Trials,
-    events: str | None = Query(None, description="comma-separated event types to receive (telemetry, changed, safety); all by default; hello always"),
+    events: str | None = Query(
+        None,
+        description="comma-separated event types to receive (telemetry, changed, safety); all by default; hello always",
+    ),
 ) -> EventSourceResponse:
     """The console's stream: ``hello``, then ``telemetry``, ``changed`` and ``safety`` events
     (``?events=changed``: only those; a script waiting for a trial's end needs no telemetry)."""
@@ -59,7 +73,10 @@ async def live(
     "/api/participant/{token}/live",
     response_class=EventSourceResponse,
     tags=["participant"],
-    responses={403: {"model": Problem, "description": "the link is not valid"}, 429: {"model": Problem, "description": "too many streams open for this link"}},
+    responses={
+        403: {"model": Problem, "description": "the link is not valid"},
+        429: {"model": Problem, "description": "too many streams open for this link"},
+    },
 )
 async def participant_live(request: Request, token: Annotated[str, Path(max_length=400)]) -> EventSourceResponse:
     """A participant page's stream: ``changed`` events only (nothing about the robot). The link

@@ -14,8 +14,16 @@ router = APIRouter(include_in_schema=False)
 Token = Annotated[str, Path(max_length=400)]
 # The pages load scripts and styles from this server only; the live 3D view is viser's own
 # server on another port of the same host, embedded as a frame.
-CSP = "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; connect-src 'self'; frame-src http: https:; frame-ancestors 'self'"
-HEADERS = {"Cache-Control": "no-store", "Content-Security-Policy": CSP, "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer"}
+CSP = (
+    "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; connect-src 'self'; frame-src "
+    "http: https:; frame-ancestors 'self'"
+)
+HEADERS = {
+    "Cache-Control": "no-store",
+    "Content-Security-Policy": CSP,
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+}
 
 
 def page(name: str, headers: dict[str, str] = HEADERS) -> HTMLResponse:
@@ -27,7 +35,10 @@ def console_headers(estop_url: str | None) -> dict[str, str]:
     port = urlsplit(estop_url).port if estop_url else None
     if port is None:
         return HEADERS
-    return {**HEADERS, "Content-Security-Policy": CSP.replace("connect-src 'self'", f"connect-src 'self' http://*:{port}")}
+    return {
+        **HEADERS,
+        "Content-Security-Policy": CSP.replace("connect-src 'self'", f"connect-src 'self' http://*:{port}"),
+    }
 
 
 @router.get("/")

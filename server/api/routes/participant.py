@@ -32,7 +32,13 @@ def survey(participant: LinkParticipant, db: DB) -> dict[str, Any]:
     return {"survey_index": index, "label": label, "instrument": instrument.public()}
 
 
-@router.post("/survey", status_code=201, responses={201: {"model": SurveyAnswer, "description": "the answers as stored (created: false if they were already)"}})
+@router.post(
+    "/survey",
+    status_code=201,
+    responses={
+        201: {"model": SurveyAnswer, "description": "the answers as stored (created: false if they were already)"}
+    },
+)
 def submit(body: SurveyIn, participant: LinkParticipant, db: DB) -> dict[str, Any]:
     s = parts.session_of(db, participant)
     if surveys.respondent(db, s).id != participant.id:
@@ -54,13 +60,28 @@ def instructions(participant: LinkParticipant, db: DB) -> dict[str, Any]:
     if current is None:
         practice = next((a for a in sess.attempts(db, s) if a.state == "running" and a.schedule_index < 0), None)
         if practice is not None:
-            current = {**{k: practice.spec[k] for k in ("label", "task", "direction")}, "index": practice.schedule_index, "status": "running", "practice": True}
+            current = {
+                **{k: practice.spec[k] for k in ("label", "task", "direction")},
+                "index": practice.schedule_index,
+                "status": "running",
+                "practice": True,
+            }
     trial = None
     if current is not None:
-        trial = {k: current[k] for k in ("index", "label", "task", "direction", "repetition", "status", "practice") if k in current}
+        trial = {
+            k: current[k]
+            for k in ("index", "label", "task", "direction", "repetition", "status", "practice")
+            if k in current
+        }
         task = make_task(current["task"], current["direction"])
         trial["start"], trial["goal"] = list(task.start), list(task.goal)
     # The partner's operating instructions (how to translate, how to rotate), as the experimenter gave them.
     label = trial.get("label") if trial else view["label"]
     operating = view["instructions"].get(label) if label else None
-    return {"participant": participant.code, "state": s.state, "label": view["label"], "trial": trial, "operating": operating}
+    return {
+        "participant": participant.code,
+        "state": s.state,
+        "label": view["label"],
+        "trial": trial,
+        "operating": operating,
+    }

@@ -29,14 +29,28 @@ def get_study(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any
     return studies.summary(db, studies.get(db, key))
 
 
-@router.post("/studies/{key}/participants", status_code=201, responses={201: {"model": Enrolment, "description": "the new participant (a dyad: its first member, with `dyad`) and their session"}})
+@router.post(
+    "/studies/{key}/participants",
+    status_code=201,
+    responses={
+        201: {
+            "model": Enrolment,
+            "description": "the new participant (a dyad: its first member, with `dyad`) and their session",
+        }
+    },
+)
 def enrol(key: StudyKey, operator: CurrentOperator, db: DB, body: EnrolIn | None = None) -> dict[str, Any]:
-    p = parts.enrol(db, studies.get(db, key), operator.username, index=body.enrolment_index if body is not None else None)
+    p = parts.enrol(
+        db, studies.get(db, key), operator.username, index=body.enrolment_index if body is not None else None
+    )
     db.commit()
     return parts.view(db, p)
 
 
-@router.get("/studies/{key}/participants", responses={200: {"model": list[Enrolment], "description": "the study's participants (a dyad by its first member)"}})
+@router.get(
+    "/studies/{key}/participants",
+    responses={200: {"model": list[Enrolment], "description": "the study's participants (a dyad by its first member)"}},
+)
 def list_participants(key: StudyKey, operator: CurrentOperator, db: DB) -> list[dict[str, Any]]:
     return parts.views(db, studies.get(db, key))
 
@@ -47,7 +61,9 @@ def balance(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     return results.balance(db, studies.get(db, key))
 
 
-@router.get("/studies/{key}/results", responses={200: {"model": Results, "description": "the study's results and outcomes"}})
+@router.get(
+    "/studies/{key}/results", responses={200: {"model": Results, "description": "the study's results and outcomes"}}
+)
 def study_results(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any]:
     """Analysed trials' metrics, per participant and per controller and task type (mean, std, n)."""
     return results.summary(db, studies.get(db, key))
@@ -73,14 +89,24 @@ def build_report(key: StudyKey, request: Request, operator: CurrentOperator, db:
     written = write_report(analyse(db, study), out, title=study.name)
     audit.record(db, operator.username, "report.build", "study", study.id, None, {"trials": written["trials"]})
     db.commit()
-    return {**{k: v for k, v in written.items() if k not in ("out", "html")}, "url": f"/api/studies/{key}/report/index.html"}
+    return {
+        **{k: v for k, v in written.items() if k not in ("out", "html")},
+        "url": f"/api/studies/{key}/report/index.html",
+    }
 
 
 @router.get("/studies/{key}/report/{name}", response_class=FileResponse)
-def report_file(key: StudyKey, name: Annotated[str, Path(pattern=r"^[a-z0-9_-]{1,40}\.(html|png|csv|css|json)$")], request: Request, operator: CurrentOperator) -> FileResponse:
+def report_file(
+    key: StudyKey,
+    name: Annotated[str, Path(pattern=r"^[a-z0-9_-]{1,40}\.(html|png|csv|css|json)$")],
+    request: Request,
+    operator: CurrentOperator,
+) -> FileResponse:
     path = request.app.state.settings.data_dir / "reports" / key / name
     if not path.is_file():
-        raise HTTPException(404, f"no report file {name!r} for study {key!r}; build the report first (POST /api/studies/{key}/report)")
+        raise HTTPException(
+            404, f"no report file {name!r} for study {key!r}; build the report first (POST /api/studies/{key}/report)"
+        )
     return FileResponse(path, headers={"Cache-Control": "no-store"})
 
 
@@ -103,7 +129,11 @@ def export_table(
         return rows
     buffer = io.StringIO()
     export.to_csv(rows, buffer, export.schema(table, personal=personal))
-    return Response(buffer.getvalue(), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{key}_{table}.csv"'})
+    return Response(
+        buffer.getvalue(),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="{key}_{table}.csv"'},
+    )
 
 
 @router.get("/audit", responses={200: {"model": list[AuditRow], "description": "audit entries after `after_id`"}})
@@ -115,6 +145,15 @@ def audit_log(
     entity: Annotated[str | None, Query(pattern=r"^[a-z_]{1,32}$")] = None,
 ) -> list[dict[str, Any]]:
     return [
-        {"id": e.id, "at": e.at.isoformat(), "actor": e.actor, "action": e.action, "entity": e.entity, "entity_id": e.entity_id, "before": e.before, "after": e.after}
+        {
+            "id": e.id,
+            "at": e.at.isoformat(),
+            "actor": e.actor,
+            "action": e.action,
+            "entity": e.entity,
+            "entity_id": e.entity_id,
+            "before": e.before,
+            "after": e.after,
+        }
         for e in audit.entries(db, entity=entity, limit=limit, after_id=after_id)
     ]

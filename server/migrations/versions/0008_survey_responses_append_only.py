@@ -19,12 +19,27 @@ REFUSAL = "survey responses are append-only"
 
 def upgrade() -> None:
     if op.get_bind().dialect.name == "postgresql":
-        op.execute(f"CREATE FUNCTION survey_responses_append_only() RETURNS trigger LANGUAGE plpgsql AS $$ BEGIN RAISE EXCEPTION '{REFUSAL}'; END $$")
-        op.execute("CREATE TRIGGER survey_responses_no_change BEFORE UPDATE OR DELETE ON survey_responses FOR EACH ROW EXECUTE FUNCTION survey_responses_append_only()")
-        op.execute("CREATE TRIGGER survey_responses_no_truncate BEFORE TRUNCATE ON survey_responses FOR EACH STATEMENT EXECUTE FUNCTION survey_responses_append_only()")
+        op.execute(
+            "CREATE FUNCTION survey_responses_append_only() RETURNS trigger LANGUAGE plpgsql AS $$ BEGIN RAISE "
+            f"EXCEPTION '{REFUSAL}'; END $$"
+        )
+        op.execute(
+            "CREATE TRIGGER survey_responses_no_change BEFORE UPDATE OR DELETE ON survey_responses FOR EACH ROW "
+            "EXECUTE FUNCTION survey_responses_append_only()"
+        )
+        op.execute(
+            "CREATE TRIGGER survey_responses_no_truncate BEFORE TRUNCATE ON survey_responses FOR EACH STATEMENT "
+            "EXECUTE FUNCTION survey_responses_append_only()"
+        )
     else:
-        op.execute(f"CREATE TRIGGER survey_responses_no_update BEFORE UPDATE ON survey_responses BEGIN SELECT RAISE(ABORT, '{REFUSAL}'); END")
-        op.execute(f"CREATE TRIGGER survey_responses_no_delete BEFORE DELETE ON survey_responses BEGIN SELECT RAISE(ABORT, '{REFUSAL}'); END")
+        op.execute(
+            "CREATE TRIGGER survey_responses_no_update BEFORE UPDATE ON survey_responses BEGIN SELECT RAISE(ABORT, "
+            f"'{REFUSAL}'); END"
+        )
+        op.execute(
+            "CREATE TRIGGER survey_responses_no_delete BEFORE DELETE ON survey_responses BEGIN SELECT RAISE(ABORT, "
+            f"'{REFUSAL}'); END"
+        )
 
 
 def downgrade() -> None:

@@ -154,7 +154,13 @@ def test_nnpc_with_the_shipped_model_in_closed_loop_never_says_done_off_target()
     """16 fixed participants (4 per task direction), naive (no practice), lead NNPC. How many
     complete is the people model's prediction, reported and not asserted (control/humans has no
     knob for NNPC); what must hold is that a completed trial ends where the leader accepted it."""
-    from control.humans.leader import GOAL_ANGLE_TOL_RAD, GOAL_POSITION_TOL_M, MAX_ADJUSTMENTS, settle_bounds, tolerance_scale
+    from control.humans.leader import (
+        GOAL_ANGLE_TOL_RAD,
+        GOAL_POSITION_TOL_M,
+        MAX_ADJUSTMENTS,
+        settle_bounds,
+        tolerance_scale,
+    )
     from control.trial import run_sim_trial
 
     outcomes = []
@@ -218,7 +224,11 @@ def test_nnpc_does_not_turn_a_board_that_its_partner_pulls_straight(symmetric):
     from control.safety import SafetyLayer
 
     cfg = LabConfig()
-    quiet = {f.name: 0.0 for f in dataclasses.fields(cfg.sensors) if f.name.endswith(("noise_n", "noise_nm", "bias_n", "bias_nm", "noise_m", "noise_rad"))}
+    quiet = {
+        f.name: 0.0
+        for f in dataclasses.fields(cfg.sensors)
+        if f.name.endswith(("noise_n", "noise_nm", "bias_n", "bias_nm", "noise_m", "noise_rad"))
+    }
     cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, **quiet))
     points = cfg.board.handle_points_b(-1)
     weight = cfg.board.mass_kg * 9.81 / 4

@@ -114,7 +114,9 @@ def test_a_device_that_fails_holds_the_robot_at_once_and_ends_the_trial_aborted(
 def test_a_hold_that_cannot_reach_the_robot_is_reported() -> None:
     backend = _Failing(fail_at_s=0.0, hold_fails=True)
     failed: list[str] = []
-    loop = TrialLoop(backend=backend, pipeline=_pipeline(), t_end=1.0, on_hold_failed=lambda exc: failed.append(str(exc)))
+    loop = TrialLoop(
+        backend=backend, pipeline=_pipeline(), t_end=1.0, on_hold_failed=lambda exc: failed.append(str(exc))
+    )
     assert loop.run()[0] == "aborted"
     assert failed == ["rosbridge: not connected"]
 
@@ -124,7 +126,12 @@ def test_a_safety_stop_ends_the_trial_after_its_grace_unless_no_robot_is_there(h
     backend = FakeBackend()
     backend.has_robot = has_robot
     events: list[str] = []
-    loop = TrialLoop(backend=backend, pipeline=_pipeline(), t_end=2.0 * SAFETY_STOP_GRACE_S, on_safety_event=lambda e: events.append(e.rule))
+    loop = TrialLoop(
+        backend=backend,
+        pipeline=_pipeline(),
+        t_end=2.0 * SAFETY_STOP_GRACE_S,
+        on_safety_event=lambda e: events.append(e.rule),
+    )
     for _ in range(5):
         loop.tick()
     loop.pipeline.safety.trip(backend.t, "max_torque", "left wrist 30 N m")
@@ -152,7 +159,9 @@ class _Clock:
 def test_the_pacer_counts_a_stall_once_within_its_tolerance_and_keeps_the_longest_gap() -> None:
     clock = _Clock()
     misses: list[float] = []
-    pacer = DeadlinePacer(0.002, tolerance_s=0.001, clock=clock, sleep=clock.sleep, on_miss=lambda late, now: misses.append(late))
+    pacer = DeadlinePacer(
+        0.002, tolerance_s=0.001, clock=clock, sleep=clock.sleep, on_miss=lambda late, now: misses.append(late)
+    )
     pacer.start()
     for k in range(40):
         pacer.tick_started()

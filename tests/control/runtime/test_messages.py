@@ -8,7 +8,14 @@ from control.runtime import messages as m
 
 EXAMPLES = [
     m.Configure(controller="nnpc", realtime=True, telemetry_hz=20.0, lab_overrides=["board.mass_kg=10.3"]),
-    m.StartTrial(trial_id="P01-T01", task="translation", direction="left", seed=3, participant={"reaction_delay_s": 0.2}, metadata={"block": 1}),
+    m.StartTrial(
+        trial_id="P01-T01",
+        task="translation",
+        direction="left",
+        seed=3,
+        participant={"reaction_delay_s": 0.2},
+        metadata={"block": 1},
+    ),
     m.StopTrial(reason="participant asked"),
     m.EStop(reason="button"),
     m.EStop(reason="pedal", press_id="0f3a9c"),
@@ -16,14 +23,24 @@ EXAMPLES = [
     m.ShowPose(trial_id="P01-T01", t=2.5, board_pose=[0.1, 0.2, 0.85, 0.0, 0.0, 0.0, 1.0], base_pose=[1.5, 0.0, 3.14]),
     m.Shutdown(),
     m.Ping(nonce=42),
-    m.State(state="running", trial_id="P01-T01", sim_time_s=1.5, ticks=750, deadline_misses=2, viser_port=8081, pid=123),
+    m.State(
+        state="running", trial_id="P01-T01", sim_time_s=1.5, ticks=750, deadline_misses=2, viser_port=8081, pid=123
+    ),
     m.Pong(nonce=42),
     m.EStopAck(press_id="0f3a9c", state="running"),
     m.TrialStarted(trial_id="P01-T01", path="/tmp/a.arrows"),
-    m.TrialEnded(trial_id="P01-T01", outcome="aborted", reason="control process crashed", samples={"mocap": 10}, result={"x": 1}),
+    m.TrialEnded(
+        trial_id="P01-T01", outcome="aborted", reason="control process crashed", samples={"mocap": 10}, result={"x": 1}
+    ),
     m.SafetyEventMsg(trial_id="P01-T01", t=1.0, rule="wrench_limit", detail="150 N", action="controlled_stop"),
     m.Error(message="nope", received="{"),
-    m.Error(message="start_trial: the E-STOP was pressed", about="start_trial", trial_id="P01-T01", code="estop_held", press_ids=["0f3a9c"]),
+    m.Error(
+        message="start_trial: the E-STOP was pressed",
+        about="start_trial",
+        trial_id="P01-T01",
+        code="estop_held",
+        press_ids=["0f3a9c"],
+    ),
     m.Telemetry(
         trial_id=None,
         t=0.5,

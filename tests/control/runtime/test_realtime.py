@@ -24,7 +24,13 @@ print(json.dumps(got))
 
 
 def _ask(config: dict[str, object]) -> dict[str, object]:
-    done = subprocess.run([sys.executable, "-c", ASK.format(config=json.dumps(config))], capture_output=True, text=True, timeout=60, check=True)
+    done = subprocess.run(
+        [sys.executable, "-c", ASK.format(config=json.dumps(config))],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     out: dict[str, object] = json.loads(done.stdout)
     return out
 
@@ -52,7 +58,10 @@ def test_none_asks_for_nothing() -> None:
     assert got["policy_now"] == os.SCHED_OTHER
 
 
-@pytest.mark.parametrize(("values", "match"), [({"scheduler": "rr"}, "unknown 'rr'"), ({"priority": 99}, "1-98"), ({"cpu": -2}, "core number")])
+@pytest.mark.parametrize(
+    ("values", "match"),
+    [({"scheduler": "rr"}, "unknown 'rr'"), ({"priority": 99}, "1-98"), ({"cpu": -2}, "core number")],
+)
 def test_the_realtime_configuration_is_checked(values: dict[str, object], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         RealtimeConfig(**values)  # type: ignore[arg-type]

@@ -119,7 +119,15 @@ def test_a_sample_of_the_wrong_width_or_channel_is_refused_when_recorded(tmp_pat
 
 def test_a_format_1_file_still_loads(tmp_path):
     """Rows of (channel, t, seq, values list<float64>, text), as written before 2026-12-20."""
-    schema = pa.schema([("channel", pa.string()), ("t", pa.float64()), ("seq", pa.int64()), ("values", pa.list_(pa.float64())), ("text", pa.string())])
+    schema = pa.schema(
+        [
+            ("channel", pa.string()),
+            ("t", pa.float64()),
+            ("seq", pa.int64()),
+            ("values", pa.list_(pa.float64())),
+            ("text", pa.string()),
+        ]
+    )
     meta = {"comanip.trial": json.dumps({"trial_id": "old"}), "comanip.channels": json.dumps(CHANNELS)}
     path = tmp_path / "old.arrows"
     rows = [
@@ -128,8 +136,17 @@ def test_a_format_1_file_still_loads(tmp_path):
         ("mode", 0.004, 0, [], "translate"),
         ("ft_left", 0.01, 1, [7.0, 8.0, 9.0, 10.0, 11.0, 12.125], None),
     ]
-    with open(path, "wb") as handle, pa.ipc.new_stream(handle, schema.with_metadata(meta), options=pa.ipc.IpcWriteOptions(compression="zstd")) as writer:
-        writer.write_batch(pa.record_batch([pa.array([r[i] for r in rows], type=schema.field(i).type) for i in range(5)], schema=schema))
+    with (
+        open(path, "wb") as handle,
+        pa.ipc.new_stream(
+            handle, schema.with_metadata(meta), options=pa.ipc.IpcWriteOptions(compression="zstd")
+        ) as writer,
+    ):
+        writer.write_batch(
+            pa.record_batch(
+                [pa.array([r[i] for r in rows], type=schema.field(i).type) for i in range(5)], schema=schema
+            )
+        )
     trial = load_trial(path)
     assert trial.metadata == {"trial_id": "old"}
     assert trial.counts() == {"ft_left": 2, "base_cmd": 1, "mode": 1}

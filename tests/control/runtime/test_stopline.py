@@ -108,7 +108,12 @@ def test_a_simulated_lab_answers_a_press_at_once_even_while_its_loop_is_busy(idl
     with server.makefile("rb") as replies:
         errors = (e for e in map(m.decode_event, replies) if isinstance(e, m.Error))
         refusal = next(errors)
-    assert (refusal.about, refusal.trial_id, refusal.code, refusal.press_ids) == ("start_trial", "T1", "estop_held", ["p1"])
+    assert (refusal.about, refusal.trial_id, refusal.code, refusal.press_ids) == (
+        "start_trial",
+        "T1",
+        "estop_held",
+        ["p1"],
+    )
     assert "no reset has released it" in refusal.message
     assert worker.run is None
     worker.handle(m.ReleaseEStop(press_ids=["another-press"]), None)

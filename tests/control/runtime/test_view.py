@@ -20,7 +20,14 @@ def test_viser_view_serves_its_page_and_its_scene_holds_the_board():
         view.show_task(make_task("translation", "left"))
         assert "/task/start" in nodes
         assert "/task/goal" in nodes
-        sent = view.update(np.array([0.1, 0.2, 0.85]), np.array([0.0, 0.0, 0.0, 1.0]), np.array([1.5, 0.0, np.pi]), np.zeros((2, 3)), np.zeros((4, 3)), force=True)
+        sent = view.update(
+            np.array([0.1, 0.2, 0.85]),
+            np.array([0.0, 0.0, 0.0, 1.0]),
+            np.array([1.5, 0.0, np.pi]),
+            np.zeros((2, 3)),
+            np.zeros((4, 3)),
+            force=True,
+        )
         assert sent
         np.testing.assert_allclose(view.board_node.position, (0.1, 0.2, 0.85))
         view.leader_input.set(roll_nm=2.0)
@@ -32,7 +39,14 @@ def test_viser_view_serves_its_page_and_its_scene_holds_the_board():
 def test_a_replayed_pose_moves_the_board_and_the_leaders_hands_and_hides_the_arms_until_live_again():
     view = LabView(BoardConfig(), port=0)
     try:
-        view.update(np.array([0.0, 0.0, 0.85]), np.array([0.0, 0.0, 0.0, 1.0]), np.array([1.5, 0.0, np.pi]), np.zeros((2, 3)), np.ones((4, 3)), force=True)
+        view.update(
+            np.array([0.0, 0.0, 0.85]),
+            np.array([0.0, 0.0, 0.0, 1.0]),
+            np.array([1.5, 0.0, np.pi]),
+            np.zeros((2, 3)),
+            np.ones((4, 3)),
+            force=True,
+        )
         assert view.arm_node.visible
         yaw = 0.3
         quat = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
@@ -47,7 +61,14 @@ def test_a_replayed_pose_moves_the_board_and_the_leaders_hands_and_hides_the_arm
         np.testing.assert_allclose(hands, expected, atol=1e-9)
         assert not view.arm_node.visible
         assert view.replaying == ("t1", 3.0)
-        view.update(np.array([0.0, 0.0, 0.85]), np.array([0.0, 0.0, 0.0, 1.0]), None, np.zeros((2, 3)), np.ones((4, 3)), force=True)
+        view.update(
+            np.array([0.0, 0.0, 0.85]),
+            np.array([0.0, 0.0, 0.0, 1.0]),
+            None,
+            np.zeros((2, 3)),
+            np.ones((4, 3)),
+            force=True,
+        )
         assert view.arm_node.visible
         assert view.replaying is None
     finally:
@@ -58,21 +79,40 @@ def test_baxters_meshes_replace_its_boxes_and_lines_and_move_with_its_links():
     from control.backends.sim.meshes import MeshPart
 
     cube = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float32) * 0.1
-    parts = [MeshPart("a", "left_wrist", cube, np.array([[0, 1, 2], [0, 1, 3]], dtype=np.int32), (200, 0, 0)), MeshPart("b", "base", cube, np.array([[0, 2, 3]], dtype=np.int32), (60, 60, 60))]
+    parts = [
+        MeshPart("a", "left_wrist", cube, np.array([[0, 1, 2], [0, 1, 3]], dtype=np.int32), (200, 0, 0)),
+        MeshPart("b", "base", cube, np.array([[0, 2, 3]], dtype=np.int32), (60, 60, 60)),
+    ]
     view = LabView(BoardConfig(), port=0)
     try:
         view.set_robot_meshes(parts)
         assert view.mesh_carriers == ["base", "left_wrist"]
         assert not view.torso_node.visible
         frames = (np.array([[1.0, 0.0, 0.0], [0.5, 0.2, 0.9]]), np.array([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 0.0]]))
-        view.update(np.array([0.0, 0.0, 0.85]), np.array([0.0, 0.0, 0.0, 1.0]), None, np.zeros((2, 3)), None, link_frames=frames, force=True)
+        view.update(
+            np.array([0.0, 0.0, 0.85]),
+            np.array([0.0, 0.0, 0.0, 1.0]),
+            None,
+            np.zeros((2, 3)),
+            None,
+            link_frames=frames,
+            force=True,
+        )
         wrist = next(node for node, k in view.mesh_nodes if view.mesh_carriers[k] == "left_wrist")
         np.testing.assert_allclose(wrist.position, (0.5, 0.2, 0.9))
         np.testing.assert_allclose(wrist.wxyz, (0.0, 0.0, 0.0, 1.0))
         view.show_replay(np.array([0.0, 0.0, 0.85]), np.array([0.0, 0.0, 0.0, 1.0]), None, "t", 1.0)
         assert not wrist.visible  # where the links were is not in a trial file
         assert view.torso_node.visible
-        view.update(np.array([0.0, 0.0, 0.85]), np.array([0.0, 0.0, 0.0, 1.0]), None, np.zeros((2, 3)), None, link_frames=frames, force=True)
+        view.update(
+            np.array([0.0, 0.0, 0.85]),
+            np.array([0.0, 0.0, 0.0, 1.0]),
+            None,
+            np.zeros((2, 3)),
+            None,
+            link_frames=frames,
+            force=True,
+        )
         assert wrist.visible  # live again
         assert not view.torso_node.visible
     finally:

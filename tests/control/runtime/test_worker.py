@@ -41,13 +41,20 @@ def test_a_trial_runs_end_to_end_and_its_file_matches_the_report(supervisor, tmp
 def test_the_simulated_leader_runs_the_competency_task_with_the_reading_it_was_given(supervisor, tmp_path):
     """StartTrial's ``instructions`` (how the simulated leader reads the partner's operating
     instructions) reach the leader in the control process and are recorded with the trial."""
-    reading = {"translation": {"roll": "held", "push": "held", "strength": 1.0, "lag": "wait"}, "rotation": {"roll": "held", "push": "none", "strength": 1.0, "lag": "go_on"}}
+    reading = {
+        "translation": {"roll": "held", "push": "held", "strength": 1.0, "lag": "wait"},
+        "rotation": {"roll": "held", "push": "none", "strength": 1.0, "lag": "go_on"},
+    }
     supervisor.configure(controller="evic", out_dir=str(tmp_path))
-    supervisor.start_trial(trial_id="C1", task="competency", direction="left", seed=2, instructions=reading, timeout_s=25.0)
+    supervisor.start_trial(
+        trial_id="C1", task="competency", direction="left", seed=2, instructions=reading, timeout_s=25.0
+    )
     ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 120.0)
     assert ended.outcome in ("completed", "timeout")
     assert load_trial(ended.path).metadata["instructions"] == reading
-    supervisor.start_trial(trial_id="C2", task="translation", direction="left", seed=2, instructions={"translation": {"roll": "firmly"}})
+    supervisor.start_trial(
+        trial_id="C2", task="translation", direction="left", seed=2, instructions={"translation": {"roll": "firmly"}}
+    )
     error = supervisor.wait_for(lambda e: isinstance(e, (m.Error, m.TrialEnded)), 30.0)
     assert isinstance(error, m.Error)
     assert "unknown roll 'firmly'" in error.message
@@ -155,7 +162,9 @@ def test_a_human_human_dyad_runs_in_the_worker_and_its_file_has_the_leaders_wren
     else:
         raise AssertionError("no measurable dyad among seeds 4-11")
     supervisor.configure(controller="evic", out_dir=str(tmp_path))
-    supervisor.start_trial(trial_id=f"D{int(sighted)}", task="rotation", direction="ccw", seed=seed, follower="human", sighted=sighted)
+    supervisor.start_trial(
+        trial_id=f"D{int(sighted)}", task="rotation", direction="ccw", seed=seed, follower="human", sighted=sighted
+    )
     ended = supervisor.wait_for(lambda e: isinstance(e, m.TrialEnded), 120.0)
     assert ended.outcome == "completed", ended.reason
     assert ended.result["controller"] == "human"
@@ -199,7 +208,9 @@ def _paced_worker(budget: int = 25):
     worker.pace_clock, worker.pace_sleep = clock, clock.sleep_until
     trips: list[tuple[str, str]] = []
     safety = SimpleNamespace(trip=lambda t, rule, detail: trips.append((rule, detail)))
-    worker.config = m.Configure(backend="hardware", controller="passive", hardware_config="unused.toml", miss_budget_per_s=budget)
+    worker.config = m.Configure(
+        backend="hardware", controller="passive", hardware_config="unused.toml", miss_budget_per_s=budget
+    )
     worker.run = SimpleNamespace(dt=0.002, now=clock, pipeline=SimpleNamespace(safety=safety))  # type: ignore[assignment]
     pacer = worker._pacer()
     assert pacer is not None
@@ -372,7 +383,9 @@ def test_the_controller_runs_with_the_parameters_it_was_configured_with_and_the_
     try:
         with pytest.raises(ValueError, match="unknown parameter 'tau_z'"):
             worker._configure(m.Configure(controller="evic", controller_params={"tau_z": 2.5}, out_dir=str(tmp_path)))
-        worker._configure(m.Configure(controller="evic", controller_params={"tau_z_threshold_nm": 2.5}, out_dir=str(tmp_path)))
+        worker._configure(
+            m.Configure(controller="evic", controller_params={"tau_z_threshold_nm": 2.5}, out_dir=str(tmp_path))
+        )
         spec = m.StartTrial(trial_id="TUNED", task="translation", direction="left", seed=1, timeout_s=0.02)
         worker._open_run(spec, make_task("translation", "left", timeout_s=0.02), FakeBackend(), "evic", None, {})
         assert worker.run is not None

@@ -23,7 +23,9 @@ POISON = [
 ]
 
 
-def test_poisoned_lines_are_answered_with_errors_and_the_estop_still_stops_a_trial(supervisor: Supervisor, tmp_path) -> None:
+def test_poisoned_lines_are_answered_with_errors_and_the_estop_still_stops_a_trial(
+    supervisor: Supervisor, tmp_path
+) -> None:
     for line, fragment in POISON:
         supervisor.send_raw(line)
         error = supervisor.wait_for(lambda e: isinstance(e, m.Error), 10.0)
@@ -149,5 +151,21 @@ def test_an_unwritable_out_dir_is_an_error_answer_not_the_workers_death(supervis
 def test_run_trial_with_an_unwritable_out_dir_fails_at_once_naming_it(capsys: pytest.CaptureFixture[str]) -> None:
     from server.cli import main
 
-    assert main(["run-trial", "--task", "translation", "--direction", "left", "--seed", "1", "--out", "/proc/nope", "--json"]) != 0
+    assert (
+        main(
+            [
+                "run-trial",
+                "--task",
+                "translation",
+                "--direction",
+                "left",
+                "--seed",
+                "1",
+                "--out",
+                "/proc/nope",
+                "--json",
+            ]
+        )
+        != 0
+    )
     assert "out_dir /proc/nope: the trial files cannot be written there" in capsys.readouterr().err
