@@ -29,29 +29,23 @@ from typing import Any
 
 import numpy as np
 
-from control.backends import make_backend
 from control.backends.base import Backend
 from control.config import LabConfig
 from control.controllers import make_controller
 from control.controllers.base import ControllerContext
 from control.errors import ComanipError
 from control.estimation.estimator import Estimator
-from control.humans.follower import HumanFollower
-from control.humans.instructions import Reading
-from control.humans.interactive import InteractiveLeader, LeaderInput
-from control.humans.leader import HumanLeader
-from control.humans.params import ParticipantParams
+from control.humans.interactive import LeaderInput
 from control.labconfig_io import load_lab_config
 from control.pipeline import FollowerPipeline
 from control.runtime import messages as m
 from control.runtime.loop import DeadlinePacer, TrialLoop, sleep_until
-from control.runtime.realtime import request as request_realtime
 from control.runtime.recorder import TrialRecorder
+from control.runtime.setups import TRIAL_SETUPS, SimulatedTrials, TrialSetup
 from control.runtime.signals import on_stop_signals
 from control.runtime.stopline import PressLatch, StopLine
 from control.safety import SafetyEvent, SafetyLayer
 from control.tasks import dyad_pivot_x_m, make_task
-from control.trial import trial_streams
 from control.types import Command, Observation
 
 
@@ -144,9 +138,10 @@ class ControlWorker:
         # process itself, not an in-process caller such as a test: control/runtime/realtime.py).
         self.os_realtime = False
         self.view: Any = None
-        self.hardware: Any = None  # the connected HardwareBackend, kept across trials
-        self._hardware_key: tuple[str | None, bool] | None = None
         self.leader_input = LeaderInput()
+        # How the configured backend kind's trials are set up (control/runtime/setups.py); the
+        # simulated lab's until a configuration says otherwise.
+        self.setup: TrialSetup = SimulatedTrials(self.leader_input)
         self._last_state = 0.0
         self._last_telemetry = 0.0
         self.tick_starts: list[float] = []
@@ -184,7 +179,7 @@ class ControlWorker:
         step starts before the loop has taken the press. On hardware the loop answers once the
         robot is held."""
         self.presses.press(press)
-        if self.hardware is None and press.press_id is not None and self.stop_line is not None:
+        if self.setup.session is None and press.press_id is not None and self.stop_line is not None:
             self.stop_line.ack(press.press_id, self.state)
         self.channel.inbox.put((WAKE, None))
 
@@ -193,7 +188,7 @@ class ControlWorker:
         presses = self.presses.take()
         for press in presses:
             self._estop(press)
-            if self.hardware is not None and press.press_id is not None and self.stop_line is not None:
+            if self.setup.session is not None and press.press_id is not None and self.stop_line is not None:
                 self.stop_line.ack(press.press_id, self.state)  # the robot is told: the press is answered
         if presses:
             self.send_state()
@@ -259,8 +254,8 @@ class ControlWorker:
             self.run.pipeline.safety.estop(self.run.now(), msg.reason)
             self.run.stop(f"e-stop: {msg.reason}", "aborted")
             self._hold(self.run.backend)  # this instant, not at the next tick
-        elif self.hardware is not None:
-            self._hold(self.hardware)  # between trials too: arms in position hold, base at zero
+        elif self.setup.session is not None:
+            self._hold(self.setup.session)  # between trials too: arms in position hold, base at zero
 
     def stop_signal(self, name: str) -> None:
         """A stop signal (SIGTERM, SIGHUP, SIGINT): the loop ends the trial at its next tick, with
@@ -290,25 +285,11 @@ class ControlWorker:
         make_controller(msg.controller, params=msg.controller_params)  # validates the name and the parameters
         _check_writable(msg.out_dir)
         self.lab = load_lab_config(None, msg.lab_overrides)
-        if msg.backend == "hardware":
-            if not msg.hardware_config:
-                raise ValueError(
-                    "the hardware backend needs hardware_config (COMANIP_HARDWARE_CONFIG: the lab's hardware TOML)"
-                )
-            from control.backends.hardware.backend import load_hardware_config
-
-            wanted = (msg.hardware_config, msg.dry_run)
-            if self.hardware is None or self._hardware_key != wanted:
-                if self.hardware is not None:
-                    self.hardware.disconnect()
-                    self.hardware = None
-                hw_config = load_hardware_config(msg.hardware_config)
-                hardware: Any = make_backend("hardware", hw_config, dry_run=msg.dry_run or None)
-                if self.os_realtime and not hardware.dry_run:
-                    # Before the devices start their threads: they inherit the scheduling.
-                    hardware.realtime = request_realtime(hw_config.realtime)
-                hardware.connect()
-                self.hardware, self._hardware_key = hardware, wanted
+        kind = TRIAL_SETUPS[msg.backend]
+        if not isinstance(self.setup, kind):
+            self.setup.close()
+            self.setup = kind(self.leader_input)
+        self.setup.configure(msg, self.lab, os_realtime=self.os_realtime)
         self.config = msg
         if msg.viser and self.view is None:
             from control.runtime.view import LabView
@@ -333,7 +314,7 @@ class ControlWorker:
         cfg, lab = self.config, self.lab
         pivot = dyad_pivot_x_m(spec.task, lab.board.length_m) if spec.follower == "human" else 0.0
         task = make_task(spec.task, spec.direction, timeout_s=spec.timeout_s, pivot_x_m=pivot)
-        if cfg.realtime or cfg.backend == "hardware":
+        if cfg.realtime or TRIAL_SETUPS[cfg.backend].always_realtime:
             # Everything made so far (modules, models) moves out of the collector's sight: a full
             # collection of a large heap would otherwise pause the 500 Hz loop for milliseconds.
             # Done before anything of the trial starts: on hardware the devices stream on, and a
@@ -341,84 +322,8 @@ class ControlWorker:
             # (Fast runs need no deadline, and skip the collection's cost.)
             gc.collect()
             gc.freeze()
-        if cfg.backend == "hardware":
-            self._start_hardware(spec, task)
-            return
-        rng_leader, rng_follower, rng_noise, rng_noise_f, rng_sensors = trial_streams(spec.seed)
-        params = (
-            ParticipantParams.from_dict(spec.participant) if spec.participant else ParticipantParams.sample(rng_leader)
-        )
-        reading = Reading.from_dict(spec.instructions, "instructions")
-        dyad = spec.follower == "human"
-        if dyad and spec.leader != "simulated":
-            raise ValueError("a human-human trial needs the simulated leader")
-        backend: Any = make_backend(
-            "dyad" if dyad else "sim", lab, seed=int(rng_sensors.integers(2**31)), start_pose=task.start
-        )
-        backend.connect()
-        dt = lab.physics.dt_s
-        if spec.leader == "interactive":
-            leader: Any = InteractiveLeader(task, lab.board, backend.lab.height, dt, self.leader_input)
-        elif dyad:
-            leader = HumanLeader(
-                task, params, lab.board, backend.lab.height, rng_noise, dt, partner_sighted=spec.sighted
-            )
-            follower_params = (
-                ParticipantParams.from_dict(spec.follower_participant)
-                if spec.follower_participant
-                else ParticipantParams.sample(rng_follower)
-            )
-            backend.follower = HumanFollower(
-                follower_params, lab.board, backend.lab.height, rng_noise_f, dt, sighted=spec.sighted, task=task
-            )
-        else:
-            leader = HumanLeader(task, params, lab.board, backend.lab.height, rng_noise, dt, instructions=reading)
-        backend.leader = leader
-        backend.people_clock = time.thread_time  # the people's share of the trial's CPU split
-        metadata = {
-            "controller": "human" if dyad else cfg.controller,
-            "follower": "human-sighted" if dyad and spec.sighted else "human-blind" if dyad else "robot",
-            "backend": cfg.backend,
-            "realtime": cfg.realtime,
-            "leader": spec.leader,
-            "participant": params.__dict__ if spec.leader == "simulated" else None,
-            "instructions": reading.to_dict() if spec.leader == "simulated" else None,
-            "dt_s": dt,
-        }
-        # A dyad's "controller" is the passive one: the robot is not there; the human follower acts.
-        self._open_run(spec, task, backend, "passive" if dyad else cfg.controller, leader, metadata)
-
-    def _start_hardware(self, spec: m.StartTrial, task: Any) -> None:
-        """A trial on the lab's hardware: a real person leads; the trial ends when the operator
-        says it is done (``StopTrial(completed=True)``), stops it, or at its timeout."""
-        cfg, lab, backend = self.config, self.lab, self.hardware
-        if cfg is None or lab is None or backend is None:
-            raise ValueError("configure the hardware backend before starting a trial")
-        if spec.leader != "simulated" or spec.follower != "robot":
-            raise ValueError("on hardware the leader is the participant and the follower the robot")
-        metadata = {
-            "controller": cfg.controller,
-            "backend": "hardware",
-            "dry_run": backend.dry_run,
-            "realtime": True,
-            "leader": "participant",
-            "follower": "robot",
-            "dt_s": backend.dt,
-            "raw_device_channels": True,
-        }
-        backend.prepare(
-            {
-                "trial_id": spec.trial_id,
-                "task": spec.task,
-                "direction": spec.direction,
-                "seed": spec.seed,
-                "timeout_s": spec.timeout_s,
-                "participant": spec.participant,
-                "metadata": spec.metadata,
-            }
-        )
-        backend.drain()  # what arrived before the trial is not the trial's
-        self._open_run(spec, task, backend, cfg.controller, None, metadata)
+        opened = self.setup.open(spec, task, cfg, lab)
+        self._open_run(spec, task, opened.backend, opened.controller, opened.leader, opened.metadata)
 
     def _open_run(
         self, spec: m.StartTrial, task: Any, backend: Backend, controller: str, leader: Any, metadata: dict[str, Any]
@@ -587,7 +492,7 @@ class ControlWorker:
             self.misses_window.pop(0)
         cfg = self.config
         enforce = cfg is not None and (
-            cfg.enforce_deadlines if cfg.enforce_deadlines is not None else cfg.backend == "hardware"
+            cfg.enforce_deadlines if cfg.enforce_deadlines is not None else TRIAL_SETUPS[cfg.backend].always_realtime
         )
         if enforce and cfg is not None and len(self.misses_window) > cfg.miss_budget_per_s and self.run is not None:
             self.run.pipeline.safety.trip(
@@ -633,9 +538,7 @@ class ControlWorker:
         if self.run is not None:
             run = self.run
             self._finish(run.stop_outcome if run.stop_reason is not None else "stopped", run.stop_reason or "shutdown")
-        if self.hardware is not None:
-            self.hardware.disconnect()  # a zero twist, then the devices are released
-            self.hardware = None
+        self.setup.close()  # on hardware: a zero twist, then the devices are released
         if self.view is not None:
             self.view.stop()
 
@@ -666,7 +569,7 @@ class ControlWorker:
         starts more than ``miss_tolerance_s`` late, counted against the deadline budget), or
         none: a fast run goes as fast as it can."""
         cfg, run = self.config, self.run
-        if cfg is None or run is None or not (cfg.realtime or cfg.backend == "hardware"):
+        if cfg is None or run is None or not (cfg.realtime or TRIAL_SETUPS[cfg.backend].always_realtime):
             return None
         pacer = DeadlinePacer(
             run.dt, cfg.miss_tolerance_s, clock=self.pace_clock, sleep=self.pace_sleep, on_miss=self._count_deadline

@@ -146,12 +146,11 @@ def run_hardware_trial(
                 worker._finish(worker.run.stop_outcome, worker.run.stop_reason or stop_reason(exc))
         stop.set()
         ended = _wait_ended(events)
-        status = worker.hardware.status() if worker.hardware is not None else {}
+        session = worker.setup.session
+        status = session.status() if session is not None else {}
     finally:
         stop.set()
-        if worker.hardware is not None:
-            worker.hardware.disconnect()
-            worker.hardware = None
+        worker.setup.close()
         _close(ours, events.sock)
         sys.setswitchinterval(switch)
     if ended is None:
@@ -272,9 +271,10 @@ def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realti
                 backend="hardware", controller=controller, realtime=True, out_dir=out, hardware_config=str(config)
             )
         )
-        if worker.hardware is not None:  # the bench measures the loop itself, under its load: no refusal before it
-            worker.hardware.config = dataclasses.replace(
-                worker.hardware.config, timing=dataclasses.replace(worker.hardware.config.timing, probe_s=0.0)
+        hardware: Any = worker.setup.session
+        if hardware is not None:  # the bench measures the loop itself, under its load: no refusal before it
+            hardware.config = dataclasses.replace(
+                hardware.config, timing=dataclasses.replace(hardware.config.timing, probe_s=0.0)
             )
         worker._start(
             m.StartTrial(trial_id="bench-hw", task="translation", direction="left", seed=0, timeout_s=seconds)
@@ -291,7 +291,6 @@ def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realti
         worker.serve_until_idle()
         ended = _wait_ended(events)
         starts = np.array(worker.tick_starts)
-        hardware = worker.hardware
         status = hardware.status() if hardware is not None else {}
         gaps = (
             []
@@ -307,9 +306,7 @@ def _bench_hardware_loop(config: str, seconds: float, controller: str, *, realti
         misses = worker.deadline_misses
         ticks = len(tick_s)
     finally:
-        if worker.hardware is not None:
-            worker.hardware.disconnect()
-            worker.hardware = None
+        worker.setup.close()
         _close(ours, events.sock)
         sys.setswitchinterval(switch)
         for f in Path(out).iterdir():

@@ -10,11 +10,12 @@ from control.types import BaseTwist, Command, Observation, PoseSample, WrenchSam
 
 class FakeBackend(Backend):
     """A backend of the test's, behind the contract alone (control/backends/base.py): no
-    pybullet, no sockets. Its board rests at the start; it counts every hold."""
+    pybullet, no sockets. Its board rests at the start; it counts every hold and disconnect."""
 
     def __init__(self) -> None:
         self.t = 0.0
         self.holds = 0
+        self.disconnects = 0
         self.sent: list[Command] = []
         self.ended = False
 
@@ -26,7 +27,7 @@ class FakeBackend(Backend):
         return None
 
     def disconnect(self) -> None:
-        return None
+        self.disconnects += 1
 
     def trial_time(self) -> float:
         return self.t

@@ -10,6 +10,7 @@ import time
 import pytest
 
 from control.runtime import messages as m
+from control.runtime.setups import HardwareTrials
 from control.runtime.stopline import PressLatch, StopLine
 from control.runtime.worker import ControlWorker, LineChannel
 from server.supervisor import Supervisor
@@ -129,7 +130,8 @@ def test_a_simulated_lab_answers_a_press_at_once_even_while_its_loop_is_busy(idl
 def test_on_hardware_the_press_is_answered_once_the_loop_has_held_the_robot(idle_worker) -> None:
     worker, line, _ = idle_worker
     hardware = _Hardware()
-    worker.hardware = hardware
+    worker.setup = HardwareTrials(worker.leader_input)
+    worker.setup.backend = hardware
     line.send(m.encode(m.EStop(reason="pedal", press_id="h1")))
     deadline = time.monotonic() + 5.0
     while not worker.presses.waiting and time.monotonic() < deadline:

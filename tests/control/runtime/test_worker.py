@@ -395,3 +395,32 @@ def test_the_controller_runs_with_the_parameters_it_was_configured_with_and_the_
     finally:
         server_end.close()
         worker_end.close()
+
+
+def test_the_robot_kept_across_trials_is_held_between_them_and_released_when_the_worker_is_set_up_for_sim(tmp_path):
+    """The configured backend kind's setup (control/runtime/setups.py): the hardware's robot is
+    kept across trials and held on an E-STOP between them; configured for the simulated lab, the
+    worker releases it (a zero twist, the devices let go) and has no robot to hold."""
+    import socket
+
+    from control.runtime.setups import HardwareTrials, SimulatedTrials
+    from control.runtime.worker import ControlWorker, LineChannel
+
+    server_end, worker_end = socket.socketpair()
+    worker = ControlWorker(LineChannel(worker_end))
+    try:
+        assert isinstance(worker.setup, SimulatedTrials)
+        assert worker.setup.session is None
+        robot = FakeBackend()
+        worker.setup = HardwareTrials(worker.leader_input)
+        worker.setup.backend = robot
+        worker.handle(m.EStop(reason="pedal"), None)
+        assert robot.holds == 1  # no trial: the robot held all the same
+        worker._configure(m.Configure(controller="passive", out_dir=str(tmp_path)))
+        assert isinstance(worker.setup, SimulatedTrials)
+        assert robot.disconnects == 1
+        worker.handle(m.EStop(reason="pedal"), None)
+        assert robot.holds == 1  # released: no longer the worker's to hold
+    finally:
+        server_end.close()
+        worker_end.close()
