@@ -56,6 +56,21 @@ class Streamer:
         self.thread.join(timeout=1.0)
 
 
+class OnItsOwnClock:
+    """What a device's free-running form adds to it: its :class:`Streamer` (made by the form),
+    the longest gap between its steps, and closing the streamer before the device."""
+
+    streamer: Streamer
+
+    @property
+    def largest_send_gap_s(self) -> float:
+        return self.streamer.largest_gap_s
+
+    def close(self) -> None:
+        self.streamer.close()
+        super().close()  # type: ignore[misc]
+
+
 def udp_socket() -> socket.socket:
     """A device's command socket on loopback (a free port; short timeouts for a clean close)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

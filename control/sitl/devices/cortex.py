@@ -146,14 +146,3 @@ class CortexServer:
         self.thread.join(timeout=1.0)
         self.sock.close()
         self.mcast.close()
-
-
-KNOWN_TYPES = {
-    "baxter_core_msgs/JointCommand",
-    "baxter_core_msgs/AssemblyState",
-    "std_msgs/Float64",
-    "std_msgs/Empty",
-    "geometry_msgs/Twist",
-    "nav_msgs/Odometry",
-    "sensor_msgs/JointState",
-}

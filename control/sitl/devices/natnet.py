@@ -29,7 +29,7 @@ from control.backends.hardware.mocap import (
     has_size_words,
 )
 from control.geometry import quat_mul
-from control.sitl.devices.base import Streamer, capture_sockets
+from control.sitl.devices.base import OnItsOwnClock, Streamer, capture_sockets
 
 # Motive's high-resolution clock (ticks per second), as its server info announces it.
 HIGH_RES_CLOCK_HZ = 10_000_000
@@ -248,7 +248,7 @@ class NatNetServer:
         self.mcast.close()
 
 
-class FreeRunningNatNet(NatNetServer):
+class FreeRunningNatNet(OnItsOwnClock, NatNetServer):
     """Motive on its own clock: once a client has connected, the board at (0.5, 0.2, 0.85) m
     (Z-up) turning slowly about the vertical (yaw 0.001 rad a frame), ``rate_hz`` frames a second,
     each stamped with its frame number / rate; every other frame has the extra sections."""
@@ -269,11 +269,3 @@ class FreeRunningNatNet(NatNetServer):
         frame = self.frame + 1  # the number publish gives this frame (only this thread publishes)
         position, quat = self.pose(frame)
         self.publish(position, quat, frame / self.rate_hz, extras=frame % 2 == 0)
-
-    @property
-    def largest_send_gap_s(self) -> float:
-        return self.streamer.largest_gap_s
-
-    def close(self) -> None:
-        self.streamer.close()
-        super().close()

@@ -27,7 +27,7 @@ from control.backends.hardware.netft import (
     REQUEST,
     SEQ_MODULUS,
 )
-from control.sitl.devices.base import LOOPBACK, Streamer, udp_socket
+from control.sitl.devices.base import LOOPBACK, OnItsOwnClock, Streamer, udp_socket
 
 NETFT_XML = (
     '<?xml version="1.0" encoding="utf-8"?>\n'
@@ -213,7 +213,7 @@ class NetFTBox:
         self.sock.close()
 
 
-class FreeRunningNetFT(NetFTBox):
+class FreeRunningNetFT(OnItsOwnClock, NetFTBox):
     """A box on its own clock: a constant ``wrench`` (N, N·m; settable) at ``rate_hz``."""
 
     def __init__(
@@ -222,14 +222,6 @@ class FreeRunningNetFT(NetFTBox):
         super().__init__(rate_hz=rate_hz, **box)
         self.wrench = tuple(float(v) for v in wrench)
         self.streamer = Streamer(lambda: self.publish(np.array(self.wrench)), rate_hz, name=f"netft-stream-{self.name}")
-
-    @property
-    def largest_send_gap_s(self) -> float:
-        return self.streamer.largest_gap_s
-
-    def close(self) -> None:
-        self.streamer.close()
-        super().close()
 
 
 def _count_text(value: float) -> str:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from control.backends.hardware.arms import JOINTS
-from control.sitl.devices.base import LOOPBACK, Streamer
+from control.sitl.devices.base import LOOPBACK, OnItsOwnClock, Streamer
 
 KNOWN_TYPES = {
     "baxter_core_msgs/JointCommand",
@@ -350,7 +350,7 @@ ROBOT_TOPICS = {
 ROBOT_STATE_OK = {"enabled": True, "stopped": False, "error": False, "estop_button": 0, "estop_source": 0}
 
 
-class FreeRunningRobot(RosbridgeServer):
+class FreeRunningRobot(OnItsOwnClock, RosbridgeServer):
     """A Baxter on a base behind rosbridge, on its own clock and with nothing to move: it
     publishes ``/robot/joint_states`` (14 arm joints and the head) at ``joint_rate_hz`` and
     ``/robot/state`` at 20 Hz (``robot_state``; None: never published), and accepts what
@@ -392,7 +392,3 @@ class FreeRunningRobot(RosbridgeServer):
         """The rate (Hz) at which ``topic``'s publishes arrived."""
         times = [t for t, _ in self.published.get(topic, [])]
         return (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 and times[-1] > times[0] else 0.0
-
-    def close(self) -> None:
-        self.streamer.close()
-        super().close()
