@@ -9,7 +9,7 @@ follower (human or robot) the +X end.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -80,6 +80,19 @@ class JointSample:
     q_rad: FloatArray
     qd_radps: FloatArray
     tau_nm: FloatArray
+
+
+class JointCommandSent(NamedTuple):
+    """Baxter's JointCommand as sent: its ``mode`` (3: torques in N·m; 1: position hold, angles in
+    rad), the 14 ``values`` (left arm, then right) and the trial's count of commands sent."""
+
+    mode: int
+    values: FloatArray
+    seq: int
+
+    def recorded(self) -> FloatArray:
+        """The trial file's ``joint_cmd`` row: the mode, then the values."""
+        return np.concatenate(([float(self.mode)], self.values))
 
 
 @dataclass(frozen=True)

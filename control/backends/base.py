@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from control.safety import SafetyConfig
-from control.types import Command, FloatArray, Observation
+from control.types import Command, FloatArray, JointCommandSent, Observation
 
 # One recorded sample: (channel, time, values, sequence number).
 Sample = tuple[str, float, Any, int]
@@ -34,8 +34,8 @@ class Backend(ABC):
     # trial is not ended by the robot's limits).
     has_robot: bool = True
     people_s: float = 0.0
-    # The joint command sent this tick, (Baxter's mode, 14 values), where there is one to record.
-    last_joint_command: tuple[int, FloatArray] | None = None
+    # The joint command sent this tick, where there is one to record.
+    last_joint_command: JointCommandSent | None = None
     _trial_t0: float = 0.0  # the clock at the trial's start (start_trial_clock)
 
     @abstractmethod

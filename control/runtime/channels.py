@@ -11,9 +11,10 @@ CHANNELS: dict[str, tuple[str, ...]] = {
     "joints": tuple(f"q_{n}" for n in JOINT_NAMES)
     + tuple(f"qd_{n}" for n in JOINT_NAMES)
     + tuple(f"tau_{n}" for n in JOINT_NAMES),
-    "joint_cmd": tuple(
-        f"cmd_{n}" for n in JOINT_NAMES
-    ),  # hardware: seq is the JointCommand mode (3 torque N·m, 1 hold rad)
+    # Hardware: Baxter's JointCommand as sent, its mode (3: torques in N·m; 1: position hold, in
+    # rad) and its 14 values. (Files written before 2026-12-24 carry the mode in ``seq``;
+    # ``load_trial`` gives them the column.)
+    "joint_cmd": ("baxter_mode", *(f"cmd_{n}" for n in JOINT_NAMES)),
     "controller_cmd": ("vx", "vy", "wz"),
     "base_cmd": ("vx", "vy", "wz"),
     "base_pose": ("x", "y", "yaw"),
@@ -38,7 +39,7 @@ _UNITS = {
     "vy": "mps",
     "wz": "radps",
 }
-_BARE = ("qx", "qy", "qz", "qw", "phase", "cue_level", "correcting", "done")
+_BARE = ("qx", "qy", "qz", "qw", "phase", "cue_level", "correcting", "done", "baxter_mode")
 _PREFIX_UNITS = (("qd_", "radps"), ("q_", "rad"), ("tau_", "nm"), ("cmd_", "nm_or_rad"))
 UNIT_TEXT = {
     "n": "N",

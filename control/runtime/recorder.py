@@ -385,6 +385,8 @@ def load_trial(path: str | Path) -> RecordedTrial:
             else:
                 for col, stored in zip(columns, fields.get(name, [unit_name(c) for c in columns]), strict=True):
                     cols[col] = column(stored)[idx].astype(np.float64)
+            if name == "joint_cmd" and "baxter_mode" not in cols:
+                cols["baxter_mode"] = cols["seq"].astype(np.float64)  # before 2026-12-24 the mode was the seq
             out.channels[name] = cols
         else:
             text = table.column("text").take(pa.array(idx)).to_pylist()

@@ -8,9 +8,10 @@ The download is *long*: one row per recorded sample of any channel (``channel``,
 channel has no such value. Units: ``_n`` newtons, ``_nm`` newton-metres, ``_m`` metres, ``_rad``
 radians, ``_mps`` m/s, ``_radps`` rad/s, ``_s`` seconds; quaternion components (``qx`` ... ``qw``)
 and the leader model's internal state (``phase``, ``cue_level``, ``correcting``, ``done``) have
-none. ``cmd_*_nm_or_rad`` is a joint command: N·m in torque mode (``seq`` 3), rad in position hold
-(``seq`` 1). The file's description (the trial's metadata) travels in the Arrow and Parquet
-schemas' metadata (``comanip.trial``) and, for CSV, not at all (see the trial view of the API).
+none. ``joint_cmd`` is Baxter's JointCommand as sent: ``baxter_mode`` (3: torque mode, 1: position
+hold) and ``cmd_*_nm_or_rad``, N·m in torque mode and rad in position hold. The file's
+description (the trial's metadata) travels in the Arrow and Parquet schemas' metadata
+(``comanip.trial``) and, for CSV, not at all (see the trial view of the API).
 
     import pandas as pd
     df = pd.read_parquet("P-1234-t03-a1.parquet")

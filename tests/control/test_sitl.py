@@ -327,7 +327,8 @@ def test_the_trial_file_keeps_every_device_sample_at_its_own_rate_and_every_comm
         assert np.all(np.diff(recorded.channels[name]["seq"]) > 0)
     assert 170 < recorded.channels["mocap"]["t"].size / duration < 220
     commands = recorded.channels["joint_cmd"]
-    modes = commands["seq"]
+    modes = commands["baxter_mode"]
+    assert np.all(np.diff(commands["seq"]) > 0)  # the trial's count of commands sent
     assert np.sum(modes == 3) > 0.9 * duration * 500  # a torque command every tick
     assert modes[-1] == 1  # and the arms held at the end
     torques = np.column_stack([commands[c] for c in commands if c.startswith("cmd_")])[modes == 3]

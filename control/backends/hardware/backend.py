@@ -122,7 +122,7 @@ from control.backends.hardware.arms import PERSON_TORQUE_CAP_NM, ArmSafetyConfig
 from control.backends.hardware.cortex import CortexClient, board_markers
 from control.backends.hardware.mocap import MotionCapture, NatNetClient, board_pose_problem, parse_version
 from control.backends.hardware.netft import DeviceError, NetFTCalibration, NetFTDriver
-from control.backends.hardware.ros import BaxterBase
+from control.backends.hardware.ros import POSITION_MODE, TORQUE_MODE, BaxterBase
 from control.backends.hardware.safety_monitor import MonitorLink, SafetyMonitorConfig, spawn
 from control.backends.hardware.timing import TimingConfig, command_timeout, loop_timing, probe_loop
 from control.backends.hardware.watchdog import load_result as load_watchdog
@@ -132,7 +132,16 @@ from control.errors import ConfigError
 from control.geometry import yaw_of_quat
 from control.runtime.realtime import RealtimeConfig
 from control.safety import SafetyConfig
-from control.types import BaseTwist, Command, FloatArray, JointSample, Observation, PoseSample, WrenchSample
+from control.types import (
+    BaseTwist,
+    Command,
+    FloatArray,
+    JointCommandSent,
+    JointSample,
+    Observation,
+    PoseSample,
+    WrenchSample,
+)
 
 # The base's Twist is sent when it changes and renewed at least this often (base drivers take
 # cmd_vel at 50-100 Hz; their watchdog is 0.25 s or less). The arms are commanded every tick.
@@ -557,7 +566,8 @@ class HardwareBackend(Backend):
         self._good_joints: JointSample | None = None
         self.q_hold: FloatArray | None = None
         self.holding = False
-        self.last_joint_command: tuple[int, FloatArray] | None = None  # (mode, 14 values) sent this tick
+        self.last_joint_command: JointCommandSent | None = None  # the joint command sent this tick
+        self.joint_commands_sent = 0  # this trial's
         self.connected = False
         self.read_started: float | None = None
         self._twist_sent_t = -1e9
@@ -632,6 +642,7 @@ class HardwareBackend(Backend):
             DeviceError: a device that cannot do its part.
         """
         self.robot.client.reset_send_gaps()  # between trials no command is due
+        self.joint_commands_sent = 0
         if self.tablet is not None:
             self.tablet.show({**trial, "control_pid": os.getpid()})  # the SITL lab's process faults act on it
         if self.config.bias_at_start:
@@ -766,7 +777,7 @@ class HardwareBackend(Backend):
 
     def samples(self, obs: Observation) -> Iterator[Sample]:
         """Every F/T and motion-capture sample at its device's own rate, and the joint command
-        sent this tick (mode 3 torques, or mode 1 hold angles)."""
+        sent this tick (its mode, then mode 3's torques or mode 1's hold angles)."""
         for channel, items in self.drain().items():
             for sample in items:
                 if channel == "mocap":
@@ -775,7 +786,7 @@ class HardwareBackend(Backend):
                     yield channel, sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq
         sent = self.last_joint_command
         if sent is not None:
-            yield "joint_cmd", obs.t, sent[1], sent[0]
+            yield "joint_cmd", obs.t, sent.recorded(), sent.seq
 
     def drain(self) -> dict[str, list[Any]]:
         """Every F/T and motion-capture sample since the last call, at the devices' own rates
@@ -800,6 +811,10 @@ class HardwareBackend(Backend):
             raise DeviceError(blocked)
         return tau
 
+    def _sent(self, mode: int, values: FloatArray) -> JointCommandSent:
+        self.joint_commands_sent += 1
+        return JointCommandSent(mode, values, self.joint_commands_sent)
+
     def hold(self, twist: BaseTwist | None = None) -> None:
         """Arms in position hold at the angles measured when the stop began, and ``twist`` (zero
         by default) to the base. Sends what the link allows; the first failure is raised."""
@@ -822,7 +837,7 @@ class HardwareBackend(Backend):
         if self.q_hold is not None:
             try:
                 self.robot.hold_position(self.q_hold.tolist())
-                self.last_joint_command = (1, self.q_hold)
+                self.last_joint_command = self._sent(POSITION_MODE, self.q_hold)
             except DeviceError as exc:
                 error = error or exc
         if error is not None:
@@ -861,7 +876,7 @@ class HardwareBackend(Backend):
         try:
             if torques is not None:
                 self.robot.command_torques(torques.tolist())
-                self.last_joint_command = (3, torques)
+                self.last_joint_command = self._sent(TORQUE_MODE, torques)
             if twist != self.last_twist or now - self._twist_sent_t >= TWIST_RENEW_S:
                 self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
                 self.last_twist, self._twist_sent_t = twist, now

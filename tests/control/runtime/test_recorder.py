@@ -164,3 +164,31 @@ def test_a_simulated_trial_in_format_2_is_smaller_than_in_format_1_and_gives_bac
     assert files["size_vs_format1"] < 0.8
     assert files["kb_per_trial_s"] == pytest.approx(files["size_vs_format1"] * files["format1_kb_per_trial_s"])
     assert 0.0 < files["largest_relative_difference"] < 1e-6  # float32: 7 significant digits
+
+
+def test_baxters_command_mode_is_its_own_column_and_older_files_get_it_from_their_seq(tmp_path):
+    """``joint_cmd`` records Baxter's mode in ``baxter_mode`` and the trial's count of commands in
+    ``seq``; a file written before that (its mode in ``seq``, 14 values) loads with the column."""
+    from control.runtime.channels import JOINT_NAMES
+    from control.types import JointCommandSent
+
+    rec = TrialRecorder(tmp_path / "new.arrows", {"trial_id": "new"})
+    for k, mode in enumerate((3, 3, 1), start=1):
+        rec.record("joint_cmd", 0.002 * k, JointCommandSent(mode, np.full(14, float(k)), k).recorded(), k)
+    rec.close()
+    cmd = load_trial(tmp_path / "new.arrows").channels["joint_cmd"]
+    assert cmd["baxter_mode"].tolist() == [3.0, 3.0, 1.0]
+    assert cmd["seq"].tolist() == [1, 2, 3]
+    assert cmd["cmd_right_w2"].tolist() == [1.0, 2.0, 3.0]
+
+    schema = pa.schema([("channel", pa.string()), ("t", pa.float64()), ("seq", pa.int64())])
+    schema = schema.append(pa.field("values", pa.list_(pa.float64()))).append(pa.field("text", pa.string()))
+    layout = {**CHANNELS, "joint_cmd": tuple(f"cmd_{n}" for n in JOINT_NAMES)}  # the layout before
+    meta = {"comanip.trial": json.dumps({"trial_id": "old"}), "comanip.channels": json.dumps(layout)}
+    rows = [("joint_cmd", 0.002, 3, [0.5] * 14, None), ("joint_cmd", 0.004, 1, [0.1] * 14, None)]
+    with open(tmp_path / "old.arrows", "wb") as handle, pa.ipc.new_stream(handle, schema.with_metadata(meta)) as w:
+        columns = [pa.array([r[i] for r in rows], type=schema.field(i).type) for i in range(5)]
+        w.write_batch(pa.record_batch(columns, schema=schema))
+    old = load_trial(tmp_path / "old.arrows").channels["joint_cmd"]
+    assert old["baxter_mode"].tolist() == [3.0, 1.0]
+    assert old["cmd_left_s0"].tolist() == [0.5, 0.1]
