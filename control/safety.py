@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from control.controllers.motion import saturate
 from control.types import BaseTwist, Command, Observation
 from control.validate import positive
+from control.vocabulary import StopRule
 
 # The names of the modes the safety layer puts in place of the controller's while it stops the
 # robot (its commands also say so in ``Command.stop``, which is what acts); recorded in trial
@@ -28,7 +29,7 @@ ESTOP_MODE = "estop"
 SAFETY_STOP_MODE = "safety_stop"  # followed by ":RULE"
 
 
-def safety_stop_mode(rule: str) -> str:
+def safety_stop_mode(rule: StopRule) -> str:
     """The recorded mode of the safety layer's stop for ``rule``."""
     return f"{SAFETY_STOP_MODE}:{rule}"
 
@@ -62,7 +63,7 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class SafetyEvent:
     t: float
-    rule: str
+    rule: StopRule
     detail: str
     action: str
 
@@ -81,7 +82,7 @@ class SafetyLayer:
 
     def reset(self) -> None:
         """Clear latched faults and e-stop; the next command starts from rest."""
-        self.fault: str | None = None
+        self.fault: StopRule | None = None
         self.estopped = False
         self.v = [0.0, 0.0, 0.0]
         self.a = [0.0, 0.0, 0.0]
@@ -101,11 +102,11 @@ class SafetyLayer:
             self.estopped = True
             self.events.append(SafetyEvent(t, "estop", reason, "immediate_stop"))
 
-    def trip(self, t: float, rule: str, detail: str) -> None:
+    def trip(self, t: float, rule: StopRule, detail: str) -> None:
         """Latch a fault from outside the layer (e.g. the runtime's deadline budget)."""
         self._trip(t, rule, detail)
 
-    def _trip(self, t: float, rule: str, detail: str) -> None:
+    def _trip(self, t: float, rule: StopRule, detail: str) -> None:
         if self.fault is None:
             self.fault = rule
             self.events.append(SafetyEvent(t, rule, detail, "controlled_stop"))

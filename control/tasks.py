@@ -16,16 +16,8 @@ import numpy as np
 from control.errors import ConfigError
 from control.types import FloatArray
 from control.validate import positive
+from control.vocabulary import TASK_DIRECTIONS
 
-TASK_DIRECTIONS: dict[str, tuple[str, ...]] = {
-    "translation": ("left", "right"),
-    "rotation": ("cw", "ccw"),
-    "anterior": ("forward", "backward"),
-    # Competency training (the paper: "aligning the board with the tape lines on the ground,
-    # starting from a translated and rotated position"): the direction is the way the board
-    # must go sideways to the lines.
-    "competency": ("left", "right"),
-}
 # The paper gives no distances. Over the 5%-95% window of a monotonic move the mean speed is
 # 0.9 D / (t_c - 0.5 s), so Table avg_std's blind-HHI means imply D = 0.18 * 6.68 / 0.9 = 1.34 m
 # for the translation and 0.26 * 6.58 / 0.9 = 1.90 rad for the rotation; we use those.

@@ -9,15 +9,16 @@ follower (human or robot) the +X end.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from control.vocabulary import StopKind
+
 FloatArray = NDArray[np.float64]
 # Why a command stops the robot (set by the safety layer alone): ``estop`` at once, ``safety`` by
 # a controlled deceleration to rest. On hardware either puts the arms in position hold.
-StopKind = Literal["estop", "safety"]
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from control.runtime import messages as m
+from control.vocabulary import Outcome
 
 
 class RunnerError(RuntimeError):
@@ -49,7 +50,7 @@ class TrialRequest:
 @dataclass(frozen=True)
 class TrialOutcome:
     trial_key: str
-    outcome: str
+    outcome: Outcome
     reason: str
     path: str | None
     checksum: str | None

@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_vali
 from typing_extensions import TypedDict
 
 from control.errors import ConfigError
+from control.vocabulary import LeaderKind
 
 # Every string the API takes: no NUL (PostgreSQL refuses it), bounded length.
 Text = Annotated[str, StringConstraints(pattern=r"^[^\x00]*$", max_length=500)]
@@ -66,7 +67,7 @@ class TrialStartIn(_In):
     direction: Literal["left", "right", "cw", "ccw"] | None = Field(
         default=None, description="competency training only"
     )
-    leader: Literal["simulated", "interactive"] = "simulated"
+    leader: LeaderKind = "simulated"
     participant_model: dict[str, float | str] | None = Field(
         default=None, description="the simulated leader's parameters (control.humans.params.ParticipantParams)"
     )

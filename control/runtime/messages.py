@@ -13,6 +13,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from control.vocabulary import BackendKind, FollowerKind, LeaderKind, Outcome
+
 PROTOCOL_VERSION = 1
 
 
@@ -28,7 +30,7 @@ class _Message(BaseModel):
 # -- commands (server -> worker) --------------------------------------------------------------
 class Configure(_Message):
     type: Literal["configure"] = "configure"
-    backend: Literal["sim", "hardware"] = "sim"
+    backend: BackendKind = "sim"
     controller: str = "evic"
     # The controller's parameters over the paper's (a study file's [parameters.LABEL]; checked by
     # control.controllers.controller_config).
@@ -59,8 +61,8 @@ class StartTrial(_Message):
     # The simulated leader's reading of the partner's operating instructions
     # (control.humans.instructions.Reading.from_dict); none: as with a human partner.
     instructions: dict[str, Any] | None = None
-    leader: Literal["simulated", "interactive"] = "simulated"
-    follower: Literal["robot", "human"] = "robot"
+    leader: LeaderKind = "simulated"
+    follower: FollowerKind = "robot"
     sighted: bool = False
     follower_participant: dict[str, Any] | None = None
     timeout_s: float = Field(default=40.0, gt=0.0, le=3600.0)
@@ -120,7 +122,6 @@ class Ping(_Message):
 # -- events (worker -> server) ----------------------------------------------------------------
 # How a trial ended: the leader's (or the operator's) "done", a fault or an E-STOP, its timeout,
 # or a stop that is neither (the operator's, a stop signal, the worker shutting down).
-Outcome = Literal["completed", "aborted", "timeout", "stopped"]
 WorkerState = Literal["starting", "idle", "configured", "running", "stopping"]
 
 

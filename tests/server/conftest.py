@@ -13,6 +13,7 @@ from argon2 import PasswordHasher
 from fastapi.testclient import TestClient
 
 from control.errors import ComanipError
+from control.vocabulary import Outcome
 from server.app import create_app
 from server.client import ComanipClient
 from server.core import security
@@ -89,7 +90,7 @@ class FakeControl:
 
     def finish(
         self,
-        outcome: str = "completed",
+        outcome: Outcome = "completed",
         reason: str = "leader said done",
         result: dict[str, Any] | None = None,
         path: str | None = None,

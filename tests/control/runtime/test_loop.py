@@ -134,9 +134,9 @@ def test_a_safety_stop_ends_the_trial_after_its_grace_unless_no_robot_is_there(h
     )
     for _ in range(5):
         loop.tick()
-    loop.pipeline.safety.trip(backend.t, "max_torque", "left wrist 30 N m")
+    loop.pipeline.safety.trip(backend.t, "wrench_limit", "left wrist 30 N m")
     outcome, reason = loop.run()
-    assert events == ["max_torque"]  # told once, as it happened
+    assert events == ["wrench_limit"]  # told once, as it happened
     if has_robot:
         assert (outcome, reason) == ("aborted", "safety stop: left wrist 30 N m")
         assert loop.stopped_at is not None
