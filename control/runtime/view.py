@@ -8,6 +8,7 @@ pose per node anyway).
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
 from time import monotonic
 from typing import Any
@@ -95,6 +96,16 @@ class LabView:
         self.trail_node: Any = None
         self.task_nodes: list[Any] = []
         self._add_gui()
+        # The live updates are drawn on a thread of the view's own: the loop hands over the newest
+        # state (the newest wins) and never waits for viser (about 0.9 ms a drawn frame, measured
+        # 2026-12-24, half of the 500 Hz loop's tick). The scene is changed under ``_lock`` alone.
+        self._lock = threading.RLock()
+        self._pending: tuple[Any, ...] | None = None
+        self._wake = threading.Event()
+        self._running = True
+        self.draw_errors = 0
+        self._drawer = threading.Thread(target=self._draw_loop, name="viser-view", daemon=True)
+        self._drawer.start()
 
     def _add_gui(self) -> None:
         gui = self.server.gui
@@ -125,33 +136,36 @@ class LabView:
 
     def show_task(self, task: Task) -> None:
         """Floor marks: arrows for a translation's start and end, crosses for a rotation's."""
-        for node in self.task_nodes:
-            node.remove()
-        self.task_nodes = []
-        self.trail.clear()
-        scene = self.server.scene
-        for name, pose, colour in (("start", task.start, (240, 140, 40)), ("goal", task.goal, (60, 170, 90))):
-            x, y, yaw = pose
-            c, s = math.cos(yaw), math.sin(yaw)
-            if task.kind == "rotation":
-                r = 0.3
-                segs = np.array(
-                    [
-                        [[x - r * c, y - r * s, 0.005], [x + r * c, y + r * s, 0.005]],
-                        [[x + r * s, y - r * c, 0.005], [x - r * s, y + r * c, 0.005]],
-                    ]
+        with self._lock:
+            for node in self.task_nodes:
+                node.remove()
+            self.task_nodes = []
+            self.trail.clear()
+            scene = self.server.scene
+            for name, pose, colour in (("start", task.start, (240, 140, 40)), ("goal", task.goal, (60, 170, 90))):
+                x, y, yaw = pose
+                c, s = math.cos(yaw), math.sin(yaw)
+                if task.kind == "rotation":
+                    r = 0.3
+                    segs = np.array(
+                        [
+                            [[x - r * c, y - r * s, 0.005], [x + r * c, y + r * s, 0.005]],
+                            [[x + r * s, y - r * c, 0.005], [x - r * s, y + r * c, 0.005]],
+                        ]
+                    )
+                else:
+                    half = self.board.width_m / 2
+                    tip = (x - s * half, y + c * half)
+                    tail = (x + s * half, y - c * half)
+                    segs = np.array(
+                        [
+                            [[tail[0], tail[1], 0.005], [tip[0], tip[1], 0.005]],
+                            [[x - c * 0.6, y - s * 0.6, 0.005], [x + c * 0.6, y + s * 0.6, 0.005]],
+                        ]
+                    )
+                self.task_nodes.append(
+                    scene.add_line_segments(f"/task/{name}", points=segs, colors=colour, thickness=0.03)
                 )
-            else:
-                half = self.board.width_m / 2
-                tip = (x - s * half, y + c * half)
-                tail = (x + s * half, y - c * half)
-                segs = np.array(
-                    [
-                        [[tail[0], tail[1], 0.005], [tip[0], tip[1], 0.005]],
-                        [[x - c * 0.6, y - s * 0.6, 0.005], [x + c * 0.6, y + s * 0.6, 0.005]],
-                    ]
-                )
-            self.task_nodes.append(scene.add_line_segments(f"/task/{name}", points=segs, colors=colour, thickness=0.03))
 
     def due(self) -> bool:
         """Whether the next :meth:`update` will be sent (it is rate-limited): the heavier parts
@@ -169,11 +183,54 @@ class LabView:
         link_frames: tuple[FloatArray, FloatArray] | None = None,
         force: bool = False,
     ) -> bool:
-        """Move the scene to the newest state; returns whether it was sent (rate-limited)."""
+        """Move the scene to the newest state; returns whether it was taken (rate-limited unless
+        ``force``). Taken live, it is drawn on the view's own thread; ``force`` (a replayed pose,
+        between trials) draws it before returning."""
         now = monotonic()
         if not force and now - self._last < self.period:
             return False
         self._last = now
+        snapshot = (
+            np.array(board_position, dtype=float),
+            np.array(board_quat_xyzw, dtype=float),
+            None if base_pose is None else np.array(base_pose, dtype=float),
+            None if hands is None else np.array(hands, dtype=float),
+            None if arm_points is None else np.array(arm_points, dtype=float),
+            None if link_frames is None else (np.array(link_frames[0]), np.array(link_frames[1])),
+        )
+        if force:
+            with self._lock:
+                self._pending = None
+                self._draw(*snapshot)
+        else:
+            self._pending = snapshot
+            self._wake.set()
+        return True
+
+    def _draw_loop(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if not self._running:
+                return
+            with self._lock:
+                snapshot, self._pending = self._pending, None
+                if snapshot is None:
+                    continue
+                try:
+                    self._draw(*snapshot)
+                except Exception:  # the view is a view: a frame it cannot draw is skipped, counted
+                    self.draw_errors += 1
+
+    def _draw(
+        self,
+        board_position: FloatArray,
+        board_quat_xyzw: FloatArray,
+        base_pose: FloatArray | None,
+        hands: FloatArray | None,
+        arm_points: FloatArray | None,
+        link_frames: tuple[FloatArray, FloatArray] | None,
+    ) -> None:
         qx, qy, qz, qw = (float(v) for v in board_quat_xyzw)
         with self.server.atomic():
             self.board_node.position = np.asarray(board_position, dtype=float)
@@ -217,27 +274,27 @@ class LabView:
                     )
                 else:
                     self.trail_node.points = segs
-        return True
 
     def set_robot_meshes(self, parts: list[Any]) -> None:
         """Draw Baxter from its meshes (:func:`control.backends.sim.meshes.baxter_parts`), in place of
         the torso box and the line arms; :meth:`update` moves them with ``link_frames``."""
-        if self.mesh_nodes or not parts:
-            return
-        scene = self.server.scene
-        self.mesh_carriers = sorted({p.link for p in parts})
-        for part in parts:
-            node = scene.add_mesh_simple(
-                f"/robot/mesh/{part.name}",
-                vertices=part.vertices,
-                faces=part.faces,
-                color=part.colour,
-                flat_shading=False,
-            )
-            self.mesh_nodes.append((node, self.mesh_carriers.index(part.link)))
-        self.torso_node.visible = False
-        if self.arm_node is not None:
-            self.arm_node.visible = False
+        with self._lock:
+            if self.mesh_nodes or not parts:
+                return
+            scene = self.server.scene
+            self.mesh_carriers = sorted({p.link for p in parts})
+            for part in parts:
+                node = scene.add_mesh_simple(
+                    f"/robot/mesh/{part.name}",
+                    vertices=part.vertices,
+                    faces=part.faces,
+                    color=part.colour,
+                    flat_shading=False,
+                )
+                self.mesh_nodes.append((node, self.mesh_carriers.index(part.link)))
+            self.torso_node.visible = False
+            if self.arm_node is not None:
+                self.arm_node.visible = False
 
     def show_replay(
         self,
@@ -250,23 +307,24 @@ class LabView:
         """A recorded trial's pose at ``t`` (between trials): the board, the base and a torso box,
         the leader's hands on the handles and its figure. Baxter's arms and meshes are hidden (the
         file holds its joint angles, not where its links were); the next live update shows them."""
-        qx, qy, qz, qw = (float(v) for v in board_quat_xyzw)
-        rot = quat_to_matrix((qx, qy, qz, qw))
-        hands = np.asarray(board_position, dtype=float) + self.board.handle_points_b(-1) @ rot.T
-        if self.arm_node is not None:
-            self.arm_node.visible = False
-        for node, _ in self.mesh_nodes:  # where Baxter's links were is not in the file
-            node.visible = False
-        self.torso_node.visible = True
-        self.replaying = (trial_id, t)
-        self.update(
-            np.asarray(board_position, dtype=float),
-            np.asarray(board_quat_xyzw, dtype=float),
-            base_pose,
-            hands,
-            None,
-            force=True,
-        )
+        with self._lock:
+            qx, qy, qz, qw = (float(v) for v in board_quat_xyzw)
+            rot = quat_to_matrix((qx, qy, qz, qw))
+            hands = np.asarray(board_position, dtype=float) + self.board.handle_points_b(-1) @ rot.T
+            if self.arm_node is not None:
+                self.arm_node.visible = False
+            for node, _ in self.mesh_nodes:  # where Baxter's links were is not in the file
+                node.visible = False
+            self.torso_node.visible = True
+            self.replaying = (trial_id, t)
+            self.update(
+                np.asarray(board_position, dtype=float),
+                np.asarray(board_quat_xyzw, dtype=float),
+                base_pose,
+                hands,
+                None,
+                force=True,
+            )
 
     def _leader_figure(self, hands: FloatArray, yaw: float) -> None:
         """The person stands ``STAND_BACK_M`` behind the middle of its hands, facing the board."""
@@ -293,4 +351,7 @@ class LabView:
             self.arms_human.points = points
 
     def stop(self) -> None:
+        self._running = False
+        self._wake.set()
+        self._drawer.join(timeout=2.0)
         self.server.stop()

@@ -117,3 +117,24 @@ def test_baxters_meshes_replace_its_boxes_and_lines_and_move_with_its_links():
         assert not view.torso_node.visible
     finally:
         view.stop()
+
+
+def test_a_live_update_is_drawn_on_the_views_own_thread_and_the_newest_state_wins():
+    """The loop hands the state over and goes on; the view's thread draws the newest it has."""
+    import time
+
+    view = LabView(BoardConfig(), port=0)
+    try:
+        quat = np.array([0.0, 0.0, 0.0, 1.0])
+        for k in range(5):
+            view._last = -np.inf  # each one due
+            assert view.update(np.array([0.1 * k, 0.0, 0.85]), quat, None, np.zeros((2, 3)))
+        deadline = time.monotonic() + 5.0
+        while tuple(view.board_node.position) != (0.4, 0.0, 0.85) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        np.testing.assert_allclose(view.board_node.position, (0.4, 0.0, 0.85))
+        assert view.draw_errors == 0
+        assert not view.update(np.array([9.0, 0.0, 0.85]), quat, None, None)  # within the rate limit: not taken
+    finally:
+        view.stop()
+    assert not view._drawer.is_alive()
