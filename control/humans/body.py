@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -352,3 +353,18 @@ def smooth_window(t: float, on: float, off: float, ramp: float) -> float:
 
 def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class Leader(Protocol):
+    """What the trial loop asks of a simulated leader (the person model,
+    :class:`control.humans.leader.HumanLeader`, or one driven from the 3D view's sliders): its
+    "done", and its intent at its brain's rate (every ``every`` ticks). The simulated lab also
+    steps its hands (:meth:`TwoHandedBody.step`)."""
+
+    @property
+    def every(self) -> int: ...
+
+    @property
+    def done(self) -> bool: ...
+
+    def intent(self) -> dict[str, float | str | bool]: ...

@@ -30,13 +30,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from control.backends.base import Backend
 from control.errors import ComanipError
 from control.estimation.estimator import Estimator
+from control.humans.body import Leader
 from control.pipeline import FollowerPipeline
 from control.runtime.messages import Outcome
 from control.runtime.recorder import TrialRecorder
@@ -118,7 +118,7 @@ class TrialLoop:
     t_end: float
     # The simulated leader (its "done" ends the trial, its intent is recorded); none on hardware,
     # where the operator (or the leader's tablet, through the worker) says when it is done.
-    leader: Any = None
+    leader: Leader | None = None
     recorder: TrialRecorder | None = None
     stop_grace_s: float = SAFETY_STOP_GRACE_S
     # The console plots the board's twist and the partner's wrench whatever the controller: a
@@ -254,7 +254,7 @@ class TrialLoop:
             return self.stop_outcome, self.stop_reason
         if self.recorder is not None and self.recorder.error is not None:  # a full disk, a lost drive
             return "aborted", f"the trial file could not be written: {self.recorder.error}"
-        if getattr(self.leader, "done", False):
+        if self.leader is not None and self.leader.done:
             return "completed", "leader said done"
         if self.backend.leader_said_done():
             return "completed", "the leader said done (tablet)"

@@ -21,6 +21,7 @@ from typing import Any, ClassVar, Protocol
 from control.backends import make_backend
 from control.backends.base import Backend
 from control.config import LabConfig
+from control.humans.body import Leader
 from control.humans.follower import HumanFollower
 from control.humans.instructions import Reading
 from control.humans.interactive import InteractiveLeader, LeaderInput
@@ -39,7 +40,7 @@ class OpenedTrial:
 
     backend: Backend
     controller: str
-    leader: Any
+    leader: Leader | None
     metadata: dict[str, Any]
 
 
@@ -89,7 +90,7 @@ class SimulatedTrials:
         backend.connect()
         dt = lab.physics.dt_s
         if spec.leader == "interactive":
-            leader: Any = InteractiveLeader(task, lab.board, backend.lab.height, dt, self.leader_input)
+            leader: Leader = InteractiveLeader(task, lab.board, backend.lab.height, dt, self.leader_input)
         elif dyad:
             leader = HumanLeader(
                 task, params, lab.board, backend.lab.height, rng_noise, dt, partner_sighted=spec.sighted

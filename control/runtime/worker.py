@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,6 +35,7 @@ from control.controllers import make_controller
 from control.controllers.base import ControllerContext
 from control.errors import ComanipError
 from control.estimation.estimator import Estimator
+from control.humans.body import Leader
 from control.humans.interactive import LeaderInput
 from control.labconfig_io import load_lab_config
 from control.pipeline import FollowerPipeline
@@ -45,8 +46,11 @@ from control.runtime.setups import TRIAL_SETUPS, SimulatedTrials, TrialSetup
 from control.runtime.signals import on_stop_signals
 from control.runtime.stopline import PressLatch, StopLine
 from control.safety import SafetyEvent, SafetyLayer
-from control.tasks import dyad_pivot_x_m, make_task
+from control.tasks import Task, dyad_pivot_x_m, make_task
 from control.types import Command, Observation
+
+if TYPE_CHECKING:
+    from control.runtime.view import LabView  # (viser is imported only when a view is asked for)
 
 
 class LineChannel:
@@ -137,7 +141,7 @@ class ControlWorker:
         # Whether this process may ask the OS for real-time scheduling on hardware (the control
         # process itself, not an in-process caller such as a test: control/runtime/realtime.py).
         self.os_realtime = False
-        self.view: Any = None
+        self.view: LabView | None = None
         self.leader_input = LeaderInput()
         # How the configured backend kind's trials are set up (control/runtime/setups.py); the
         # simulated lab's until a configuration says otherwise.
@@ -326,7 +330,13 @@ class ControlWorker:
         self._open_run(spec, task, opened.backend, opened.controller, opened.leader, opened.metadata)
 
     def _open_run(
-        self, spec: m.StartTrial, task: Any, backend: Backend, controller: str, leader: Any, metadata: dict[str, Any]
+        self,
+        spec: m.StartTrial,
+        task: Task,
+        backend: Backend,
+        controller: str,
+        leader: Leader | None,
+        metadata: dict[str, Any],
     ) -> None:
         """The trial's pipeline, recorder and state (its file's metadata: the trial's description,
         ``metadata``, and where the recorded F/T sensors hold the board); tell the server."""
