@@ -178,3 +178,20 @@ def test_the_control_process_boots_from_control_and_loads_nothing_of_the_server(
     loaded = [line.rsplit("|", 1)[-1].strip() for line in done.stderr.splitlines() if line.startswith("import time:")]
     assert "control.runtime.worker" in loaded
     assert [name for name in loaded if name.split(".")[0] in ("server", "experiments")] == []
+
+
+def test_every_page_the_readme_and_the_docs_link_to_exists() -> None:
+    """The README's and the docs pages' relative links (to files in the repository) resolve."""
+    import re
+
+    root = Path(__file__).resolve().parents[1]
+    pages = [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+    missing = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+            if "://" in target or target.startswith("mailto:"):
+                continue
+            if not (page.parent / target).exists():
+                missing.append(f"{page.relative_to(root)} -> {target}")
+    assert missing == []
+    assert len(pages) > 10
