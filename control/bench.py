@@ -9,7 +9,6 @@ import contextlib
 import math
 import os
 import platform
-from collections.abc import Iterator
 from pathlib import Path
 from time import perf_counter, process_time
 from typing import Any
@@ -22,6 +21,7 @@ from control.config import LabConfig
 from control.controllers import make_controller
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
+from control.load import busy
 from control.pipeline import FollowerPipeline
 from control.runtime.loop import TrialLoop
 from control.safety import SafetyLayer
@@ -352,30 +352,6 @@ def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
         theirs.close()
 
 
-@contextlib.contextmanager
-def busy_processes(count: int) -> Iterator[None]:
-    """``count`` processes that spin beside a benchmark (a loaded machine), stopped afterwards."""
-    import subprocess
-    import sys
-
-    busy = [
-        subprocess.Popen(
-            [sys.executable, "-c", "while True: pass"],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        for _ in range(count)
-    ]
-    try:
-        yield
-    finally:
-        for proc in busy:
-            proc.kill()
-        for proc in busy:
-            proc.wait()
-
-
 def _worst_second(times: list[float]) -> int:
     """The most of ``times`` (s) within any one second."""
     worst, first = 0, 0
@@ -478,7 +454,7 @@ def bench_runtime(seconds: float = 5.0, *, controller: str = "evic", seed: int =
         raise ConfigError(f"--load must be within 0-64 busy processes, got {load}")
     with tempfile.TemporaryDirectory() as out:
         if load:
-            with busy_processes(load):
+            with busy(load):
                 normal = _realtime_loop(seconds, controller, seed, out)
                 fifo = _realtime_loop(seconds, controller, seed, out, fifo=True)
             return {

@@ -57,7 +57,6 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -72,6 +71,7 @@ from control.config import GRAVITY_MPS2, LabConfig
 from control.errors import ConfigError
 from control.humans.leader import HumanLeader
 from control.humans.params import ParticipantParams
+from control.load import spin, stop
 from control.sitl.baxter import DEFAULT_TORQUE_BANDWIDTH_HZ, SIDES, SitlBase, SitlBaxter
 from control.sitl.devices import (
     ROBOT_TOPICS,
@@ -714,22 +714,10 @@ class SitlLab:
 
     def _starve(self, n: int) -> None:
         """N busy processes (lowest priority is not asked for: they compete as other work does)."""
-        for _ in range(n):
-            self.starvers.append(
-                subprocess.Popen(
-                    [sys.executable, "-c", "while True: pass"],
-                    stdin=subprocess.DEVNULL,
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL,
-                )
-            )
+        self.starvers += spin(n)
 
     def stop_starving(self) -> None:
-        for proc in self.starvers:
-            proc.kill()
-        for proc in self.starvers:
-            with contextlib.suppress(Exception):
-                proc.wait(timeout=5)
+        stop(self.starvers)
         self.starvers.clear()
 
     def clear(self) -> None:

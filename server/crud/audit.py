@@ -36,28 +36,18 @@ def record(
     last = db.execute(select(AuditEntry.id, AuditEntry.hash).order_by(AuditEntry.id.desc()).limit(1)).first()
     prev_id, prev = (last[0], last[1]) if last is not None else (0, GENESIS)
     at = utcnow()
-    digest = row_hash(
-        prev,
-        id=prev_id + 1,
-        at=at,
-        actor=actor,
-        action=action,
-        entity=entity,
-        entity_id=entity_id,
-        before=before,
-        after=after,
-    )
-    entry = AuditEntry(
-        id=prev_id + 1,
-        at=at,
-        actor=actor,
-        action=action,
-        entity=entity,
-        entity_id=entity_id,
-        before=before,
-        after=after,
-        hash=digest,
-    )
+    fields: dict[str, Any] = {
+        "id": prev_id + 1,
+        "at": at,
+        "actor": actor,
+        "action": action,
+        "entity": entity,
+        "entity_id": entity_id,
+        "before": before,
+        "after": after,
+    }
+    digest = row_hash(prev, **fields)
+    entry = AuditEntry(**fields, hash=digest)
     db.add(entry)
     db.flush()
     head = _HEAD.get(id(db.get_bind().engine))

@@ -204,7 +204,8 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
     process may get (``[hardware.realtime]``'s scheduler, memory not locked: the bench runs in
     the caller's process)."""
 
-    from control.bench import bench_runtime, busy_processes
+    from control.bench import bench_runtime
+    from control.load import busy
     from control.validate import integer, positive
 
     positive("seconds", seconds)
@@ -213,7 +214,7 @@ def bench_hardware(config: str, *, seconds: float = 5.0, controller: str = "evic
         from control.errors import ConfigError
 
         raise ConfigError(f"--load must be within 0-64 busy processes, got {load}")
-    with busy_processes(load):
+    with busy(load):
         sim = bench_runtime(seconds, controller=controller)
         normal = _bench_hardware_loop(config, seconds, controller, realtime=False)
         fast = _bench_hardware_loop(config, seconds, controller, realtime=True) if load else None
