@@ -700,15 +700,26 @@ def test_an_unreachable_device_is_named_before_anything_is_commanded(lab: Lab) -
 
 
 def _write_toml(path: Path, cfg: dict[str, Any], *, dry_run: bool = False) -> Path:
+    """``cfg`` (:meth:`Lab.config`) as the lab's hardware TOML: its top-level values, then each
+    table (the F/T boxes one table each)."""
     lines = ["[hardware]", f"dry_run = {'true' if dry_run else 'false'}"]
+    lines += [f"{k} = {json.dumps(v)}" for k, v in cfg.items() if not isinstance(v, dict)]
     for name, values in cfg["netft"].items():
         lines.append(f"[hardware.netft.{name}]")
         lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
-    for section in ("mocap", "ros"):
-        lines.append(f"[hardware.{section}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in cfg[section].items()]
+    for section, values in cfg.items():
+        if isinstance(values, dict) and section != "netft":
+            lines.append(f"[hardware.{section}]")
+            lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+# The end-to-end runs below are about the control process and the server running a hardware
+# trial, not about this machine's timing (the loop's limits are tested with injected clocks and
+# by `comanip bench hardware`): their safety monitor and stale-joint limits sit at the widest the
+# configuration allows, so a busy machine's pause is not mistaken for the robot's fault.
+UNHURRIED = {"safety_monitor": {"silence_s": 0.5}, "stale_joints_s": 0.5}
 
 
 def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_path: Path) -> None:
@@ -716,7 +727,7 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
     from control.runtime.recorder import load_trial
     from server.supervisor import Supervisor
 
-    config = _write_toml(tmp_path / "hardware.toml", lab.config())
+    config = _write_toml(tmp_path / "hardware.toml", lab.config(**UNHURRIED))
     with Supervisor(heartbeat_timeout_s=10.0) as sup:
         state = sup.configure(backend="hardware", hardware_config=str(config), controller="evic", out_dir=str(tmp_path))
         assert not isinstance(state, m.Error), state
@@ -765,7 +776,7 @@ def test_the_server_runs_hardware_trials_when_configured_so(lab: Lab, tmp_path: 
     from server.client import ComanipClient
     from server.core.config import Settings
 
-    config = _write_toml(tmp_path / "hardware.toml", lab.config())
+    config = _write_toml(tmp_path / "hardware.toml", lab.config(**UNHURRIED))
     settings = Settings(
         data_dir=tmp_path / "data",
         admin_password="hardware-test-pw",

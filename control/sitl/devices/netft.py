@@ -73,11 +73,11 @@ class NetFTBox:
         self.client: tuple[str, int] | None = None
         self.seq = 0
         self.ft_seq = 0
-        self.zero_offset = (
-            np.zeros(6) if rng is None else np.concatenate([rng.normal(0.0, 4.0, 3), rng.normal(0.0, 0.08, 3)])
-        )
-        self.bias = np.zeros(6)
-        self.last_raw = np.zeros(6)
+        zero = np.zeros(6) if rng is None else np.concatenate([rng.normal(0.0, 4.0, 3), rng.normal(0.0, 0.08, 3)])
+        # (Plain floats: a record is six numbers, 1000 times a second per box.)
+        self.zero_offset: list[float] = zero.tolist()
+        self.bias = [0.0] * 6
+        self.last_raw = [0.0] * 6
         self.lock = threading.Lock()
         self.silent = False
         self.ignore_starts = 0
@@ -155,15 +155,15 @@ class NetFTBox:
                     self.client = None
                 elif command == CMD_SET_SOFTWARE_BIAS:
                     self.requests["bias"] += 1
-                    self.bias = self.last_raw.copy()
+                    self.bias = list(self.last_raw)
 
     @property
     def streaming(self) -> bool:
         return self.client is not None
 
-    def publish(self, wrench: np.ndarray, status: int = 0) -> None:
+    def publish(self, wrench: np.ndarray | Sequence[float], status: int = 0) -> None:
         """One measured wrench (sensor frame, N and N·m) as a record to the streaming client."""
-        raw = np.asarray(wrench, dtype=float) + self.zero_offset
+        raw = [float(w) + z for w, z in zip(wrench, self.zero_offset, strict=True)]
         with self.lock:
             self.last_raw = raw
             client = self.client
@@ -171,11 +171,12 @@ class NetFTBox:
                 return
             self.seq = (self.seq + 1) % SEQ_MODULUS
             self.ft_seq = (self.ft_seq + 1) % SEQ_MODULUS
-            out = raw - self.bias
+            out = [r - b for r, b in zip(raw, self.bias, strict=True)]
             seq, ft_seq = self.seq, self.ft_seq
         if seq in self.drop:
             return
-        counts = [round(float(v) * self.cpf) for v in out[:3]] + [round(float(v) * self.cpt) for v in out[3:]]
+        cpf, cpt = self.cpf, self.cpt
+        counts = [round(v * cpf) for v in out[:3]] + [round(v * cpt) for v in out[3:]]
         packet = RECORD.pack(seq, ft_seq, status | (STATUS_FAULT if seq in self.bad_status else 0), *counts)
         if seq in self.swap:
             self._held = packet
@@ -221,7 +222,7 @@ class FreeRunningNetFT(OnItsOwnClock, NetFTBox):
     ) -> None:
         super().__init__(rate_hz=rate_hz, **box)
         self.wrench = tuple(float(v) for v in wrench)
-        self.streamer = Streamer(lambda: self.publish(np.array(self.wrench)), rate_hz, name=f"netft-stream-{self.name}")
+        self.streamer = Streamer(lambda: self.publish(self.wrench), rate_hz, name=f"netft-stream-{self.name}")
 
 
 def _count_text(value: float) -> str:
