@@ -717,9 +717,9 @@ def _write_toml(path: Path, cfg: dict[str, Any], *, dry_run: bool = False) -> Pa
 
 # The end-to-end runs below are about the control process and the server running a hardware
 # trial, not about this machine's timing (the loop's limits are tested with injected clocks and
-# by `comanip bench hardware`): their safety monitor and stale-joint limits sit at the widest the
+# by `comanip bench hardware`): their safety monitor and stale-data limits sit at the widest the
 # configuration allows, so a busy machine's pause is not mistaken for the robot's fault.
-UNHURRIED = {"safety_monitor": {"silence_s": 0.5}, "stale_joints_s": 0.5}
+UNHURRIED = {"safety_monitor": {"silence_s": 0.5}, "stale_joints_s": 0.5, "stale_ft_s": 0.5, "stale_pose_s": 0.5}
 
 
 def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_path: Path) -> None:
@@ -729,7 +729,13 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
 
     config = _write_toml(tmp_path / "hardware.toml", lab.config(**UNHURRIED))
     with Supervisor(heartbeat_timeout_s=10.0) as sup:
-        state = sup.configure(backend="hardware", hardware_config=str(config), controller="evic", out_dir=str(tmp_path))
+        state = sup.configure(
+            backend="hardware",
+            hardware_config=str(config),
+            controller="evic",
+            out_dir=str(tmp_path),
+            miss_budget_per_s=500,  # (the deadline budget is tested with an injected clock: test_worker)
+        )
         assert not isinstance(state, m.Error), state
         assert state.state == "configured"
         sup.start_trial(trial_id="HW1", task="translation", direction="left", seed=1)
@@ -1100,3 +1106,16 @@ def test_the_leaders_tablet_is_asked_on_a_thread_of_its_own_until_it_says_this_t
     finally:
         http.shutdown()
         http.server_close()
+
+
+def test_the_stale_data_limits_come_from_the_hardware_file_within_their_bounds(lab: Lab) -> None:
+    """``stale_ft_s`` and ``stale_pose_s`` (default 0.05 s) set the safety layer's stale-data stops,
+    from 5 ticks to half a second."""
+    assert HardwareBackend(hardware_config(lab.config())).safety_config().stale_pose_s == 0.05
+    backend = HardwareBackend(hardware_config(lab.config(stale_ft_s=0.02, stale_pose_s=0.1)))
+    safety = backend.safety_config()
+    assert (safety.stale_ft_s, safety.stale_pose_s) == (0.02, 0.1)
+    assert safety.max_force_n == backend.config.arm_safety.grip_force_cap_n  # the grip caps kept
+    for bad in ({"stale_ft_s": 0.001}, {"stale_pose_s": 2.0}):
+        with pytest.raises(ConfigError, match=r"within 0.01-0.5 s"):
+            hardware_config(lab.config(**bad))

@@ -27,6 +27,8 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     base_offset_b = [1.05, 0.0, 0.0]    # base centre relative to the board centre, board frame (m)
     base_yaw_rel_rad = 3.14159           # Baxter faces the leader
     stale_joints_s = 0.1                 # an arm's joint state older than this is a fault
+    stale_ft_s = 0.05                    # the safety layer's stop for an F/T box silent this long
+    stale_pose_s = 0.05                  # ... and for motion capture silent this long
     bias_at_start = true                 # software-bias both F/T boxes before each trial
     odom_topic = "/odom"                 # the base driver's odometry (hardware check --watchdog)
     base_watchdog_max_s = 0.6            # a base whose measured watchdog (0.5 s, plus its stop) is longer: no trial
@@ -267,6 +269,8 @@ TIMING_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "timeout_missed_cycles": (int, 10),
     "timeout_max_s": (NUMBER, 0.1),
 }
+# A stale-data limit is at least 5 of the 500 Hz loop's ticks and at most half a second.
+STALE_DATA_RANGE_S = (0.01, 0.5)
 HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "netft": (dict, REQUIRED),
     "mocap": (dict, REQUIRED),
@@ -280,6 +284,8 @@ HARDWARE_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "base_offset_b": (list, [1.05, 0.0, 0.0]),
     "base_yaw_rel_rad": (NUMBER, math.pi),
     "stale_joints_s": (NUMBER, 0.1),
+    "stale_ft_s": (NUMBER, 0.05),
+    "stale_pose_s": (NUMBER, 0.05),
     "bias_at_start": (bool, True),
     "odom_topic": (str, "/odom"),
     "base_watchdog_max_s": (NUMBER, 0.6),
@@ -319,6 +325,9 @@ class HardwareConfig:
     arm_safety: ArmSafetyConfig = field(default_factory=ArmSafetyConfig)
     tablet: dict[str, Any] | None = None
     stale_joints_s: float = 0.1
+    # The safety layer's stale-data limits (s): an F/T box or the motion capture silent longer stops the robot.
+    stale_ft_s: float = 0.05
+    stale_pose_s: float = 0.05
     bias_at_start: bool = True
     safety_monitor: SafetyMonitorConfig = field(default_factory=SafetyMonitorConfig)
     odom_topic: str = "/odom"
@@ -444,6 +453,10 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
     stale = float(top["stale_joints_s"])
     if not stale > 0:
         raise ConfigError(f"hardware.stale_joints_s must be > 0, got {stale}")
+    for name in ("stale_ft_s", "stale_pose_s"):
+        if not STALE_DATA_RANGE_S[0] <= float(top[name]) <= STALE_DATA_RANGE_S[1]:
+            low, high = STALE_DATA_RANGE_S
+            raise ConfigError(f"hardware.{name} must be within {low}-{high} s, got {top[name]}")
     return HardwareConfig(
         netft=netft,
         mocap=mocap,
@@ -454,6 +467,8 @@ def hardware_config(hw: dict[str, Any]) -> HardwareConfig:
         arm_safety=arm_safety,
         tablet=tablet,
         stale_joints_s=stale,
+        stale_ft_s=float(top["stale_ft_s"]),
+        stale_pose_s=float(top["stale_pose_s"]),
         bias_at_start=top["bias_at_start"],
         safety_monitor=monitor,
         odom_topic=top["odom_topic"],
@@ -580,11 +595,14 @@ class HardwareBackend(Backend):
         return time.monotonic() - self.t0
 
     def safety_config(self) -> SafetyConfig:
-        """The safety layer's limits with this lab's grip caps (``[hardware.arm_safety]``)."""
+        """The safety layer's limits with this lab's grip caps (``[hardware.arm_safety]``) and
+        stale-data limits (``stale_ft_s``, ``stale_pose_s``)."""
         return dataclasses.replace(
             SafetyConfig(),
             max_force_n=self.config.arm_safety.grip_force_cap_n,
             max_torque_nm=self.config.arm_safety.grip_torque_cap_nm,
+            stale_ft_s=self.config.stale_ft_s,
+            stale_pose_s=self.config.stale_pose_s,
         )
 
     def connect(self) -> None:
