@@ -717,9 +717,21 @@ def _write_toml(path: Path, cfg: dict[str, Any], *, dry_run: bool = False) -> Pa
 
 # The end-to-end runs below are about the control process and the server running a hardware
 # trial, not about this machine's timing (the loop's limits are tested with injected clocks and
-# by `comanip bench hardware`): their safety monitor and stale-data limits sit at the widest the
-# configuration allows, so a busy machine's pause is not mistaken for the robot's fault.
-UNHURRIED = {"safety_monitor": {"silence_s": 0.5}, "stale_joints_s": 0.5, "stale_ft_s": 0.5, "stale_pose_s": 0.5}
+# by `comanip bench hardware`): their timing-dependent limits sit at the widest the configuration
+# allows (:func:`unhurried`), so a busy machine's pause is not mistaken for the robot's fault.
+def unhurried(lab: Lab) -> dict[str, Any]:
+    """``lab``'s configuration with its timing-dependent limits at the widest allowed: the safety
+    monitor's silence, the stale-data limits, Baxter's command timeout (its default, 0.2 s, with
+    the wire's gap check under it) and the age of ``/robot/state``."""
+    cfg = lab.config()
+    return lab.config(
+        safety_monitor={"silence_s": 0.5},
+        stale_joints_s=0.5,
+        stale_ft_s=0.5,
+        stale_pose_s=0.5,
+        ros={**cfg["ros"], "joint_command_timeout_s": 0.2, "robot_state_max_age_s": 0.5},
+        timing={**cfg["timing"], "timeout_max_s": 0.2},
+    )
 
 
 def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_path: Path) -> None:
@@ -727,7 +739,7 @@ def test_the_control_process_runs_a_trial_on_the_hardware_backend(lab: Lab, tmp_
     from control.runtime.recorder import load_trial
     from server.supervisor import Supervisor
 
-    config = _write_toml(tmp_path / "hardware.toml", lab.config(**UNHURRIED))
+    config = _write_toml(tmp_path / "hardware.toml", unhurried(lab))
     with Supervisor(heartbeat_timeout_s=10.0) as sup:
         state = sup.configure(
             backend="hardware",
@@ -782,7 +794,7 @@ def test_the_server_runs_hardware_trials_when_configured_so(lab: Lab, tmp_path: 
     from server.client import ComanipClient
     from server.core.config import Settings
 
-    config = _write_toml(tmp_path / "hardware.toml", lab.config(**UNHURRIED))
+    config = _write_toml(tmp_path / "hardware.toml", unhurried(lab))
     settings = Settings(
         data_dir=tmp_path / "data",
         admin_password="hardware-test-pw",
