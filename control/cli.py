@@ -242,6 +242,12 @@ def register_hardware(sub: Any) -> None:
     run.add_argument("--seconds", type=float, default=10.0, help="without --task: how long to run the loop")
     run.add_argument("--rate", type=float, default=500.0, help="without --task: the loop's rate (Hz)")
     run.add_argument("--dry-run", action="store_true", help="read every sensor, command nothing")
+    run.add_argument(
+        "--miss-budget",
+        type=int,
+        default=None,
+        help="with --task: deadline misses in one second before a safe stop (default: the control process's, 25)",
+    )
     run.add_argument("--json", action="store_true")
     run.set_defaults(handler=hardware_run_command)
     bench = hw_sub.add_parser("bench", help="same as `comanip bench hardware`")
@@ -481,6 +487,8 @@ def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
             raise ConfigError(f"--direction is required with --task ({' or '.join(TASK_DIRECTIONS[args.task])})")
         integer("--seed", args.seed)
         positive("--timeout", args.timeout)
+        if args.miss_budget is not None and args.miss_budget < 0:
+            raise ConfigError(f"--miss-budget: a number of misses, 0 or more, got {args.miss_budget}")
         return run_hardware_trial(
             args.config,
             controller=args.controller or "evic",
@@ -491,6 +499,7 @@ def hardware_run_command(args: argparse.Namespace) -> dict[str, Any]:
             out_dir=args.out,
             dry_run=args.dry_run,
             os_realtime=True,
+            miss_budget_per_s=args.miss_budget,
         )
     args.controller = args.controller or "passive"
     from control.backends.hardware.backend import HardwareBackend, load_hardware_config

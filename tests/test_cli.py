@@ -83,6 +83,24 @@ def test_user_errors_are_one_clear_line_without_traceback(args, fragment):
     assert "Traceback" not in proc.stderr
 
 
+def test_hardware_runs_deadline_budget_is_a_number_of_misses(tmp_path: Path):
+    proc = run_cli(
+        "hardware",
+        "run",
+        "--config",
+        str(tmp_path / "absent.toml"),
+        "--task",
+        "translation",
+        "--direction",
+        "left",
+        "--miss-budget",
+        "-1",
+    )
+    assert proc.returncode == 2
+    assert "--miss-budget: a number of misses, 0 or more, got -1" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
 def test_unreadable_robot_model_is_reported_by_path(tmp_path: Path, capsys):
     bad = tmp_path / "baxter.urdf"
     bad.write_text("<robot><link name='x'>")

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from control.backends.hardware.timing import MISS_BUDGET_PER_S
 from control.results import pose_summary
 from control.runtime import messages as m
 from control.runtime.recorder import load_trial
@@ -91,8 +92,12 @@ def run_hardware_trial(
     dry_run: bool = False,
     actions: list[tuple[float, Any]] | None = None,
     os_realtime: bool = False,
+    miss_budget_per_s: int | None = None,
 ) -> dict[str, Any]:
     """Run one trial on the hardware described by ``config`` and report it like ``sim trial``.
+
+    ``miss_budget_per_s``: deadline misses in one second before a safe stop (default: the
+    control process's, :class:`control.runtime.messages.Configure`).
 
     ``os_realtime``: this process is the control process (``comanip hardware run``) and asks the
     OS for real-time scheduling (``[hardware.realtime]``; what it got is in ``devices.realtime``).
@@ -122,6 +127,7 @@ def run_hardware_trial(
                 out_dir=str(out),
                 hardware_config=str(config),
                 dry_run=dry_run,
+                miss_budget_per_s=MISS_BUDGET_PER_S if miss_budget_per_s is None else miss_budget_per_s,
             )
         )
         worker._start(m.StartTrial(trial_id=trial_id, task=task, direction=direction, seed=seed, timeout_s=timeout_s))
