@@ -39,7 +39,9 @@ class LocalServer:
         database_url: str | None = None,
         site: str | None = None,
     ) -> None:
-        self.root = root
+        # The server runs with its working directory at the repository: a relative root (a
+        # relative --out) would name another folder there.
+        self.root = root = Path(root).resolve()
         self.password = password
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"

@@ -654,3 +654,19 @@ def test_follower_reads_say_how_long_evic_was_in_the_tasks_mode_in_every_attempt
     assert reads["switches_per_attempt"] == pytest.approx((3 + 1) / 2)
     assert reads["first_motion_right"] == 1
     assert follower_reads(attempts[2:]) is None
+
+
+def test_a_relative_out_names_the_folder_where_the_run_was_started(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from server.localserver import LocalServer
+
+    # The server runs with its working directory at the repository: the folders it is given must
+    # not be relative to it.
+    monkeypatch.chdir(tmp_path)
+    server = LocalServer(Path("vs") / "server", password="relative-pw", realtime=False, viser=False)
+    assert server.root == tmp_path / "vs" / "server"
+    for name in ("COMANIP_DATA_DIR", "COMANIP_STUDIES_DIR"):
+        assert Path(server.env[name]).is_absolute(), server.env[name]
+        assert Path(server.env[name]).parent == tmp_path / "vs" / "server"
+    assert (tmp_path / "vs" / "server" / "studies").is_dir()
