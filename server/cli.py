@@ -140,6 +140,16 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--personal", action="store_true", help="include demographics and consent (personal data)")
     export.add_argument("--json", action="store_true", help="print what was written as JSON")
     export.set_defaults(handler=export_command)
+    export_trial = sub.add_parser(
+        "export-trial", help="one recorded trial file as MCAP (opens in Foxglove), Parquet, Arrow or CSV"
+    )
+    export_trial.add_argument("trial_file", help="the trial's .arrows file (in the data directory's trials/)")
+    export_trial.add_argument("--format", choices=("mcap", "parquet", "arrow", "csv"), default="mcap")
+    export_trial.add_argument(
+        "--out", default=None, help="the file to write (default: beside the trial file, the format's extension)"
+    )
+    export_trial.add_argument("--json", action="store_true", help="print what was written as JSON")
+    export_trial.set_defaults(handler=export_trial_command)
     metrics = sub.add_parser("metrics", help="the paper's per-trial metrics of a recorded trial or a CSV")
     metrics.add_argument("trial_file", nargs="?", help="a recorded trial (.arrows)")
     metrics.add_argument(
@@ -581,6 +591,28 @@ def export_command(args: argparse.Namespace) -> dict[str, Any]:
     except ProtocolViolation as exc:
         raise ComanipError(str(exc)) from None
     return written
+
+
+def export_trial_command(args: argparse.Namespace) -> dict[str, Any]:
+    """``export-trial``: a trial file as MCAP (its log times on the trial's own clock: the file
+    does not know the wall time it began; the server's download does) or as one table."""
+    from pathlib import Path
+
+    from server.analysis.series import AnalysisError
+    from server.analysis.trialfile import encode, table
+    from server.analysis.trialmcap import encode_mcap
+
+    source = Path(args.trial_file)
+    out = Path(args.out) if args.out else source.with_suffix(f".{args.format}")
+    try:
+        data = encode_mcap(source) if args.format == "mcap" else encode(table(source), args.format)
+    except AnalysisError as exc:
+        raise ComanipError(str(exc)) from None
+    try:
+        out.write_bytes(data)
+    except OSError as exc:
+        raise ComanipError(f"cannot write {out}: {exc.strerror or exc}") from None
+    return {"trial_file": str(source), "format": args.format, "path": str(out), "bytes": len(data)}
 
 
 def metrics_command(args: argparse.Namespace) -> dict[str, Any]:

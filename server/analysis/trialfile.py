@@ -39,10 +39,14 @@ FORMATS = {
     "arrow": ("application/vnd.apache.arrow.file", "arrow"),
     "csv": ("text/csv", "csv"),
     "parquet": ("application/vnd.apache.parquet", "parquet"),
+    # Not a table: the trial for Foxglove and the ROS tools (server.analysis.trialmcap).
+    "mcap": ("application/x-mcap", "mcap"),
 }
 
 
-def _load(path: str | Path) -> Any:
+def load_recorded(path: str | Path) -> Any:
+    """The trial file at ``path`` (:class:`control.runtime.recorder.RecordedTrial`), or an
+    :class:`AnalysisError` that says why it cannot be read."""
     from control.runtime.recorder import load_trial
 
     try:
@@ -57,7 +61,7 @@ def table(path: str | Path) -> pa.Table:
     """Every sample of the trial file as one long table (see the module docstring)."""
     import pyarrow as pa
 
-    trial = _load(path)
+    trial = load_recorded(path)
     value_columns: dict[str, list[tuple[int, np.ndarray]]] = {}
     parts_channel: list[np.ndarray] = []
     parts_t: list[np.ndarray] = []
@@ -143,7 +147,7 @@ def view(path: str | Path, *, points: int = 600) -> dict[str, Any]:
     from control.completion import completion_window
     from server.analysis.metrics import mj_reference, smoothed_rate
 
-    trial = _load(path)
+    trial = load_recorded(path)
     series: TrialSeries = from_recorded(trial, path)
     t, pose = series.t, series.pose
     main = series.main
@@ -186,7 +190,7 @@ def view(path: str | Path, *, points: int = 600) -> dict[str, Any]:
 def _poses(path: str, modified_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
     """The trial's board poses (t, [x y z qx qy qz qw]) and base poses (t, [x y yaw]); kept for the
     last few files a replay scrubs through (``modified_ns`` keys a file that changed)."""
-    trial = _load(path)
+    trial = load_recorded(path)
     mocap = trial.channels.get("mocap")
     if mocap is None or mocap["t"].size < 2:
         raise AnalysisError(f"{path}: no motion-capture data to replay")

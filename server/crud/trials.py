@@ -780,11 +780,20 @@ def file_view(a: TrialAttempt, data_dir: Path, points: int) -> dict[str, Any]:
 
 
 def download(a: TrialAttempt, data_dir: Path, fmt: str) -> bytes:
-    """The trial file as one table with units in its column names, in ``fmt`` (arrow, csv, parquet)."""
+    """The trial file as one table with units in its column names, in ``fmt`` (arrow, csv,
+    parquet), or as MCAP (``mcap``: its log times from the attempt's start, UTC)."""
     from server.analysis.series import AnalysisError
     from server.analysis.trialfile import encode, table
 
     try:
+        if fmt == "mcap":
+            from server.analysis.trialmcap import encode_mcap
+
+            started = a.started_at
+            if started is not None and started.tzinfo is None:
+                started = started.replace(tzinfo=UTC)  # (SQLite gives back naive UTC)
+            start_ns = 0 if started is None else round(started.timestamp() * 1e9)
+            return encode_mcap(recorded_file(a, data_dir), start_ns=start_ns)
         return encode(table(recorded_file(a, data_dir)), fmt)
     except AnalysisError as exc:
         raise Invalid(f"trial {a.trial_key}: {exc}") from None

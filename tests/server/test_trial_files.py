@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import io
+import json
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pytest
 
 from server.analysis.synthetic import mj_trial, write_trial_file
 from server.analysis.trialfile import unit_name
+from server.cli import main
 from server.client import Attempt
 from tests.server.conftest import Lab
 from tests.server.test_api import enrolled_in_block_1
@@ -109,6 +114,76 @@ def test_a_trial_file_downloads_with_units_in_its_columns_and_loads_in_pandas(
         assert len(pd.read_feather(io.BytesIO(r.content))) == len(df)
     if fmt == "csv":  # text, compressed on the wire when the client takes gzip (httpx does)
         assert r.headers["content-encoding"] == "gzip"
+
+
+def _mcap(data: bytes) -> tuple[dict[str, tuple[str, str, int]], dict[str, list[tuple[int, Any]]], dict[str, str]]:
+    """An MCAP file read back as Foxglove reads it: each topic's (encoding, schema, count), each
+    topic's (log time, decoded message), and the trial's metadata record."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    reader = make_reader(io.BytesIO(data), decoder_factories=[DecoderFactory()])
+    summary = reader.get_summary()
+    assert summary is not None
+    assert summary.statistics is not None
+    topics = {
+        c.topic: (c.message_encoding, summary.schemas[c.schema_id].name, summary.statistics.channel_message_counts[i])
+        for i, c in summary.channels.items()
+    }
+    messages: dict[str, list[tuple[int, Any]]] = {}
+    for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+        value = json.loads(message.data) if channel.message_encoding == "json" else decoded
+        messages.setdefault(channel.topic, []).append((message.log_time, value))
+    (meta,) = [m.metadata for m in reader.iter_metadata() if m.name == "comanip.trial"]
+    return topics, messages, meta
+
+
+def test_a_trial_downloads_as_mcap_with_foxglove_schemas_and_the_attempts_clock(lab: Lab, tmp_path: Path) -> None:
+    trial, _path = _recorded(lab, tmp_path)
+    r = lab.http.get(
+        f"/api/trials/{trial['id']}/file",
+        params={"format": "mcap"},
+        headers={"Authorization": f"Bearer {lab.api.token}"},
+    )
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "application/x-mcap"
+    assert r.headers["content-disposition"] == f'attachment; filename="{trial["trial_key"]}.mcap"'
+    topics, messages, meta = _mcap(r.content)
+    assert topics["/tf"] == ("protobuf", "foxglove.FrameTransform", 1800)  # one board frame a pose sample
+    assert topics["/board/pose"] == ("protobuf", "foxglove.PoseInFrame", 1800)
+    assert topics["/ft/left/force"] == ("protobuf", "foxglove.Vector3", 900)
+    assert topics["/ft/left/torque"] == ("protobuf", "foxglove.Vector3", 900)
+    tf = [m for _, m in messages["/tf"]]
+    assert {(m.parent_frame_id, m.child_frame_id) for m in tf} == {("world", "board")}
+    assert [m.translation.y for m in tf] == pytest.approx(SERIES.pose[:, 1])
+    forces = [m.x for _, m in messages["/ft/left/force"]]
+    assert np.mean(forces) == pytest.approx(2.0, abs=0.05)  # the synthetic trial's interaction force
+    # Log times: the attempt's start (UTC) plus each sample's time in the trial.
+    started = datetime.fromisoformat(str(lab.api.trial(trial["id"])["started_at"]))
+    started = started.replace(tzinfo=UTC) if started.tzinfo is None else started
+    first_ns = messages["/board/pose"][0][0]
+    assert first_ns == pytest.approx(started.timestamp() * 1e9 + SERIES.t[0] * 1e9, abs=1e6)
+    stamp = messages["/board/pose"][0][1].timestamp
+    assert stamp.seconds * 1_000_000_000 + stamp.nanos == first_ns
+    assert json.loads(meta["trial_id"]) == trial["trial_key"]
+
+
+def test_export_trial_writes_mcap_or_a_table_from_a_trial_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "t.arrows"
+    write_trial_file(path, SERIES, {"trial_id": "T1", "direction": "left"})
+    assert main(["export-trial", str(path), "--json"]) == 0
+    written = json.loads(capsys.readouterr().out)
+    assert written["path"] == str(tmp_path / "t.mcap")
+    topics, messages, meta = _mcap((tmp_path / "t.mcap").read_bytes())
+    assert topics["/board/pose"][2] == 1800
+    assert messages["/board/pose"][0][0] == round(SERIES.t[0] * 1e9)  # the trial's own clock
+    assert json.loads(meta["trial_id"]) == "T1"
+    assert main(["export-trial", str(path), "--format", "parquet", "--out", str(tmp_path / "t.parquet")]) == 0
+    assert len(pd.read_parquet(tmp_path / "t.parquet").query("channel == 'mocap'")) == 1800
+    assert main(["export-trial", str(tmp_path / "absent.arrows")]) == 2
+    assert "no trial file" in capsys.readouterr().err
 
 
 def test_a_missing_or_corrupt_trial_file_answers_what_is_wrong(lab: Lab, tmp_path: Path) -> None:

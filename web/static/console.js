@@ -504,7 +504,7 @@
       const trialOf = data.trials.find((t) => t.index === a.schedule_index);
       const what = trialOf ? trialLine(trialOf) : `practice: ${a.spec.task} ${a.spec.direction}`;
       const body = h("div", { id: "trial-card-body" }, h("p", { class: "muted" }, "Loading the recorded trial…"));
-      const downloads = h("p", { class: "inline downloads" }, "Download: ", ...["csv", "parquet", "arrow"].map((f) => h("a", { class: "button small", href: `/api/trials/${a.id}/file?format=${f}`, download: `${a.trial_key}.${f}`, dataset: { download: f } }, f.toUpperCase())));
+      const downloads = h("p", { class: "inline downloads" }, "Download: ", ...["csv", "parquet", "arrow", "mcap"].map((f) => h("a", { class: "button small", href: `/api/trials/${a.id}/file?format=${f}`, download: `${a.trial_key}.${f}`, dataset: { download: f } }, f.toUpperCase())));
       trialCard.replaceChildren(
         h("h2", {}, "Trial ", h("span", { id: "card-key" }, a.trial_key)),
         h("p", {}, h("span", { class: `pill ${a.state}`, id: "card-status" }, outcomeWords(a)), " ", what, a.reason ? h("span", { class: "why", id: "card-reason" }, ` — ${a.reason}`) : null),

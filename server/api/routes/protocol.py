@@ -259,11 +259,13 @@ def trial_file(
     request: Request,
     operator: CurrentOperator,
     db: DB,
-    format: Literal["arrow", "csv", "parquet"] = "parquet",
+    format: Literal["arrow", "csv", "parquet", "mcap"] = "parquet",
 ) -> Response:
     """The trial's recorded samples as one table with units in the column names (``t_s``,
     ``fx_n``, ``tz_nm``, ...): an Arrow IPC file, a CSV or a Parquet file, each read by pandas in
-    one call (see :mod:`server.analysis.trialfile`)."""
+    one call (see :mod:`server.analysis.trialfile`); or as MCAP with Foxglove's schemas (the
+    board's and the base's frames, the wrenches, the joint states, the modes as a log: see
+    :mod:`server.analysis.trialmcap`), which opens in Foxglove."""
     a = trials.get(db, attempt_id)
     data = trials.download(a, request.app.state.settings.data_dir, format)
     media, ext = FILE_FORMATS[format]
