@@ -486,7 +486,7 @@ def _counts(text: str) -> tuple[int, ...]:
 
 
 def bench_server_command(args: argparse.Namespace) -> dict[str, Any]:
-    from server.bench_server import bench_server
+    from experiments.bench.server import bench_server
 
     databases = ("sqlite", "postgresql") if args.database == "both" else (args.database,)
     return bench_server(
@@ -495,7 +495,7 @@ def bench_server_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def bench_study_command(args: argparse.Namespace) -> dict[str, Any]:
-    from server.bench_study import bench_study
+    from experiments.bench.study import bench_study
 
     return bench_study(
         args.participants,
@@ -509,7 +509,7 @@ def bench_study_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def bench_console_command(args: argparse.Namespace) -> dict[str, Any]:
-    from server.bench_console import bench_console
+    from experiments.bench.console import bench_console
 
     if args.browsers < 1 or args.samples < 1:
         raise ComanipError("--browsers and --samples must be at least 1")
@@ -707,7 +707,7 @@ def calibrate_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
-    from server.virtual_study import run_virtual_study
+    from experiments.virtual_study import run_virtual_study
 
     if args.resume is not None and args.out is not None:
         raise ComanipError("--resume DIR goes on in DIR: leave out --out")
@@ -725,7 +725,7 @@ def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def power_command(args: argparse.Namespace) -> dict[str, Any]:
-    from server.power import power
+    from experiments.power import power
 
     return power(
         args.comparison,

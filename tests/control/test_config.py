@@ -42,7 +42,7 @@ def test_defaults_validate():
 
 def test_the_shipped_example_hardware_description_validates() -> None:
     from control.backends.hardware.backend import load_hardware_config
-    from server.localserver import ROOT
+    from experiments.localserver import ROOT
 
     cfg = load_hardware_config(ROOT / "experiments" / "hardware" / "example-lab.toml")
     assert set(cfg.netft) == {"left", "right"}

@@ -629,7 +629,7 @@ def test_a_session_runs_from_the_server_on_the_sitl_lab_and_the_leaders_done_rea
     competency practice runs on the SITL lab; the leader learns the task from its tablet, and its
     "done" there ends the trial: the hardware backend reads the tablet under ``comanip serve``
     as under ``comanip hardware run``."""
-    from server.localserver import LocalServer
+    from experiments.localserver import LocalServer
 
     server = LocalServer(tmp_path / "server", password="sitl-session-pw", realtime=True, viser=False)
     lab = Sitl(tmp_path / "sitl", "--seed", "2")

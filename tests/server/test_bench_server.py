@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from control.errors import ComanipError
-from server.bench_server import bench_server
+from experiments.bench.server import bench_server
 from server.core.pgtemp import PostgresServer
 
 

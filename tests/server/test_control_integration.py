@@ -77,7 +77,7 @@ def test_the_estop_listener_stops_the_control_worker_while_the_server_process_is
 
     import httpx
 
-    from server.localserver import LocalServer
+    from experiments.localserver import LocalServer
 
     with LocalServer(tmp_path, password=ADMIN_PASSWORD, realtime=False, viser=False) as server:
         token = server.token()

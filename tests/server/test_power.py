@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from control.errors import ComanipError
-from server.power import parse_comparison, power, wilson
+from experiments.power import parse_comparison, power, wilson
 
 
 def _pool(root: Path, people: int, evic: float, nnpc: float, *, seed: int = 0) -> Path:

@@ -71,7 +71,7 @@ def test_twenty_simultaneous_starts_get_one_trial_and_no_server_error(tmp_path) 
 
     import httpx
 
-    from server.localserver import LocalServer
+    from experiments.localserver import LocalServer
 
     server = LocalServer(tmp_path, password="pool-test-password", realtime=True, viser=False)
     server.env.update(COMANIP_DB_POOL_SIZE="2", COMANIP_DB_POOL_TIMEOUT_S="2")
@@ -106,8 +106,8 @@ def test_a_script_waits_for_a_trials_end_on_the_live_stream_not_by_polling(tmp_p
     ``/api/live?events=changed`` open and reads the attempt when told it changed."""
     import httpx
 
+    from experiments.localserver import LocalServer
     from server.client import ComanipClient
-    from server.localserver import LocalServer
 
     server = LocalServer(tmp_path, password="live-wait-password", realtime=False, viser=False)
     with server:

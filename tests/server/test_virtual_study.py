@@ -13,10 +13,7 @@ import pytest
 
 from control.errors import ComanipError
 from control.humans.adaptation import BOUNDS
-from server.analysis.study import reference_toml, references
-from server.cli import main
-from server.protocol.studies import HHIStudy, HRIStudy, bundled_study, parse_study
-from server.virtual_study import (
+from experiments.virtual_study import (
     SURVEY_WEIGHTS,
     VirtualParticipant,
     dispatch,
@@ -26,6 +23,9 @@ from server.virtual_study import (
     run_virtual_study,
     study_toml,
 )
+from server.analysis.study import reference_toml, references
+from server.cli import main
+from server.protocol.studies import HHIStudy, HRIStudy, bundled_study, parse_study
 
 
 def _bundled_hri() -> HRIStudy:
@@ -183,7 +183,7 @@ def test_a_virtual_human_robot_study_runs_every_session_through_the_api(
 def _competency_trained(out: dict) -> None:
     """Each participant practised the competency task with each controller until it was done, or
     up to the cap; the attempts show in the competency summary."""
-    from server.virtual_study import COMPETENCY_ATTEMPTS
+    from experiments.virtual_study import COMPETENCY_ATTEMPTS
 
     assert set(out["competency"]) == {"evic", "nnpc"}
     for cell in out["competency"].values():
@@ -562,7 +562,7 @@ def test_ray_workers_go_through_the_same_dispatch_and_report_their_times(monkeyp
     with a stand-in for Ray (``ray.get`` of a call's handle gives its result)."""
     import types
 
-    from server.virtual_study import _RayWorker
+    from experiments.virtual_study import _RayWorker
 
     class Method:
         def __init__(self, fn: Any) -> None:
@@ -659,7 +659,7 @@ def test_follower_reads_say_how_long_evic_was_in_the_tasks_mode_in_every_attempt
 def test_a_relative_out_names_the_folder_where_the_run_was_started(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from server.localserver import LocalServer
+    from experiments.localserver import LocalServer
 
     # The server runs with its working directory at the repository: the folders it is given must
     # not be relative to it.

@@ -13,9 +13,9 @@ from urllib.parse import urlparse
 
 import pytest
 
-from server.bench_console import CHROMIUM, CHROMIUM_ARGS
-from server.localserver import ROOT
-from server.localserver import LocalServer as ConsoleServer
+from experiments.bench.console import CHROMIUM, CHROMIUM_ARGS
+from experiments.localserver import ROOT
+from experiments.localserver import LocalServer as ConsoleServer
 
 ADMIN_PASSWORD = "console-test-password"
 ARTIFACTS = Path(os.environ.get("COMANIP_TEST_ARTIFACTS", ROOT / "build" / "test-artifacts"))

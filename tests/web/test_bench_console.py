@@ -9,7 +9,7 @@ pytestmark = pytest.mark.slow
 
 
 def test_bench_console_reports_latency_ratios_telemetry_and_estop_times() -> None:
-    from server.bench_console import bench_console
+    from experiments.bench.console import bench_console
     from server.cli import main
 
     out = bench_console(browsers=2, samples=20, telemetry_window_s=1.0)

@@ -55,7 +55,7 @@ def bench_study(
     practice too) and the split, with the bare-pybullet anchor measured here."""
     from control.bench import bare_pybullet_anchor, machine
     from control.config import LabConfig
-    from server.virtual_study import MAX_ATTEMPTS, run_virtual_study
+    from experiments.virtual_study import MAX_ATTEMPTS, run_virtual_study
 
     if anchor_seconds <= 0:
         raise ComanipError("--anchor-seconds must be > 0")
@@ -125,6 +125,6 @@ def bench_study(
 
 
 def _records(root: Path) -> list[dict[str, Any]]:
-    from server.virtual_study import RECORDS
+    from experiments.virtual_study import RECORDS
 
     return [json.loads(f.read_text()) for f in sorted((root / RECORDS).glob("*.json"))]

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from control.errors import ComanipError
-from server.localserver import LocalServer
+from experiments.localserver import LocalServer
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [

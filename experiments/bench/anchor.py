@@ -1,6 +1,6 @@
 """The anchor of ``comanip bench server``: a bare FastAPI app with one route and one SELECT.
 
-    python -m server.bench_anchor --port 8123 --database-url sqlite:///.../comanip.sqlite3
+    python -m experiments.bench.anchor --port 8123 --database-url sqlite:///.../comanip.sqlite3
 
 ``GET /anchor/participants/{id}`` reads one participant row by its primary key through the same
 engine the project uses (:func:`server.core.db.make_engine`: the same pool and SQLite pragmas)

@@ -173,7 +173,7 @@ def power(
     """The power of the comparison at each number of participants (see the module docstring)."""
     import tempfile
 
-    from server.virtual_study import MAX_ATTEMPTS, run_virtual_study
+    from experiments.virtual_study import MAX_ATTEMPTS, run_virtual_study
 
     c = comparison if isinstance(comparison, Comparison) else parse_comparison(comparison)
     if not participants or any(n < 2 for n in participants):

@@ -32,7 +32,7 @@ answered without the stop sent, is ``lost``: the run is then not ok.
 
 **The anchor**, in the same run: after each project run, the same number of client threads, paced
 the same way (operators back to back, participants with the same pauses), call a bare FastAPI app
-(:mod:`server.bench_anchor`: one route, one SELECT by primary key on the same database through the
+(:mod:`experiments.bench.anchor`: one route, one SELECT by primary key on the same database through the
 same engine settings, uvicorn as ``comanip serve`` runs it). Each route's p50 and p99 are also
 given as a multiple of the anchor's (``p50_x_anchor``, ``p99_x_anchor``): what the project adds
 over the floor of this machine, database and HTTP stack.
@@ -57,8 +57,8 @@ from typing import Any
 import httpx
 
 from control.errors import ComanipError
-from server.bench_anchor import ROUTE as ANCHOR_ROUTE
-from server.localserver import ROOT, LocalServer, free_port
+from experiments.bench.anchor import ROUTE as ANCHOR_ROUTE
+from experiments.localserver import ROOT, LocalServer, free_port
 
 PASSWORD = "bench-server-password"
 SITES = ("site-a", "site-b")
@@ -478,7 +478,7 @@ def _anchor(url: str, n_ops: int, n_part: int, seconds: float, ids: list[int], r
     log = root / "anchor.log"
     with log.open("ab") as out:
         process = subprocess.Popen(
-            [sys.executable, "-m", "server.bench_anchor", "--port", str(port), "--database-url", url],
+            [sys.executable, "-m", "experiments.bench.anchor", "--port", str(port), "--database-url", url],
             cwd=ROOT,
             stdout=out,
             stderr=subprocess.STDOUT,

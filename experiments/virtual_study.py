@@ -64,11 +64,11 @@ from control.errors import ComanipError
 from control.humans.adaptation import Learner
 from control.humans.instructions import Reading
 from control.humans.params import ParticipantParams
+from experiments.localserver import LocalServer
 from server.analysis import study as study_analysis
 from server.analysis.report import write_report
 from server.analysis.study import never_completed_slots, outcome_summary
 from server.client import ComanipClient
-from server.localserver import LocalServer
 from server.protocol.bundled import bundled_toml
 
 PASSWORD = "virtual-study-operator"
@@ -768,7 +768,7 @@ def run_virtual_study(
         "survey_means": survey_means,
         "survey_model": {
             "what": "a model output, not a measurement: ratings computed from each participant's experience of the "
-            "partner (server/virtual_study.py)",
+            "partner (experiments/virtual_study.py)",
             "bases": BASES,
             "weights": SURVEY_WEIGHTS,
             "scale": SURVEY_SCALE,
