@@ -13,13 +13,14 @@ import csv
 import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session as DBSession
 
+from server.core.times import utc_iso
 from server.crud.errors import Invalid
 from server.models import AuditEntry, Consent, Demographics, Participant, Session, Study, SurveyResponse, TrialAttempt
 
@@ -182,9 +183,7 @@ def schema(name: str, *, personal: bool = False) -> tuple[Col, ...]:
 
 def _iso(value: Any) -> Any:
     """A time with its offset (SQLite gives times back without one: they are UTC)."""
-    if isinstance(value, datetime):
-        return (value if value.tzinfo is not None else value.replace(tzinfo=UTC)).isoformat()
-    return value
+    return utc_iso(value) if isinstance(value, datetime) else value
 
 
 def _json(value: Any) -> str | None:

@@ -9,6 +9,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session as DBSession
 
+from server.core.times import utc_iso
 from server.crud import audit, studies
 from server.crud.errors import Conflict, NotFound
 from server.models import Consent, Demographics, Dyad, Participant, Schedule, Session, Study
@@ -200,5 +201,5 @@ def _view(
         "state": session.state,
         "consent": consent,
         "demographics": demographics,
-        "created_at": p.created_at.isoformat() if p.created_at else None,
+        "created_at": utc_iso(p.created_at),
     }

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import DateTime, String, cast, literal, null, select, union_all
 from sqlalchemy.orm import Session as DBSession
 
+from server.core.times import as_utc, utc_iso
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud.errors import Conflict, NotFound
@@ -81,19 +83,24 @@ def _exclusions(
     out: dict[int, dict[str, Any]] = {}
     if cap:
         failed: dict[int, int] = {}
+        last_ended: dict[int, datetime | None] = {}
         for a in tried:
             if a.state == "aborted":
                 failed[a.schedule_index] = failed.get(a.schedule_index, 0) + 1
+                ended = last_ended.get(a.schedule_index)
+                if a.ended_at is not None and (ended is None or as_utc(a.ended_at) > as_utc(ended)):
+                    last_ended[a.schedule_index] = a.ended_at
         for i, n in failed.items():
             if n >= cap and i not in completed:
                 out[i] = {
                     "by": "attempt limit",
                     "reason": f"{n} attempts did not complete (the study's limit: {cap})",
-                    "at": None,
+                    # when the limit was reached: the end of the last attempt that did not complete
+                    "at": utc_iso(last_ended.get(i)),
                 }
     for index, actor, reason, at in rows:
         if index not in completed:
-            out[index] = {"by": actor, "reason": reason, "at": at.isoformat() if at else None}
+            out[index] = {"by": actor, "reason": reason, "at": utc_iso(at)}
     return out
 
 
@@ -337,8 +344,8 @@ def attempt_view(a: TrialAttempt, *, blinded: bool = False) -> dict[str, Any]:
         "trial_file": a.trial_file,
         "checksum": a.checksum,
         "metrics": a.metrics,
-        "started_at": a.started_at.isoformat() if a.started_at else None,
-        "ended_at": a.ended_at.isoformat() if a.ended_at else None,
+        "started_at": utc_iso(a.started_at),
+        "ended_at": utc_iso(a.ended_at),
     }
 
 
@@ -371,7 +378,7 @@ def note_view(entry: AuditEntry) -> dict[str, Any]:
     after = entry.after or {}
     return {
         "id": entry.id,
-        "at": entry.at.isoformat(),
+        "at": utc_iso(entry.at),
         "by": entry.actor,
         "text": after.get("text"),
         "state": after.get("state"),

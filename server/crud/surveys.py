@@ -11,6 +11,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session as DBSession
 
+from server.core.times import utc_iso
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud import sessions as sess
@@ -108,5 +109,5 @@ def view(row: SurveyResponse) -> dict[str, Any]:
         "label": row.label,
         "answers": row.answers,
         "scores": row.scores,
-        "submitted_at": row.submitted_at.isoformat() if row.submitted_at else None,
+        "submitted_at": utc_iso(row.submitted_at),
     }

@@ -24,6 +24,7 @@ from control.runtime.messages import MAX_RELEASED_PRESSES
 from server.core.db import Database
 from server.core.estop_journal import AuditQueue, EstopJournal
 from server.core.text import fit as fit_text
+from server.core.times import utc_iso
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud import sessions as sess
@@ -480,7 +481,7 @@ class TrialService:
             if row is None:
                 self._latch = {"latched": False, "at": None, "by": None, "reason": None}
             else:
-                at = row.at.isoformat() if row.at is not None else None
+                at = utc_iso(row.at)
                 self._latch = {
                     "latched": row.action == "control.estop",
                     "at": at,

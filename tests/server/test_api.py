@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from datetime import datetime, timedelta
 from typing import Any
 
 import pytest
@@ -553,7 +554,18 @@ def test_a_trial_that_fails_max_attempts_times_is_excluded_and_the_block_goes_on
             lab.control.finish("timeout", "no 'done' within 40 s")
         s = lab.api.session(sid)
         assert s["trials"][0]["status"] == "excluded"
-        assert [a["state"] for a in s["trials"][0]["attempts"]] == ["aborted", "aborted"]
+        attempts = s["trials"][0]["attempts"]
+        assert [a["state"] for a in attempts] == ["aborted", "aborted"]
+        # When the limit was reached: the end of the last attempt, a time with its UTC offset
+        # (as every time the API gives; SQLite gives them back without one).
+        excluded = s["trials"][0]["excluded"]
+        assert excluded is not None
+        assert excluded["by"] == "attempt limit"
+        last = lab.api.trial(attempts[-1]["id"])
+        assert excluded["at"] == last["ended_at"]
+        for at in (excluded["at"], last["started_at"], last["ended_at"], p["created_at"]):
+            assert at is not None
+            assert datetime.fromisoformat(at).utcoffset() == timedelta(0), at
         t = lab.api.start_trial(sid)
         assert t["schedule_index"] == 1  # the block goes on with the next trial
         lab.control.finish()

@@ -10,6 +10,7 @@ from fastapi.responses import FileResponse, Response
 from sqlalchemy import select
 
 from server.api.deps import DB, CurrentOperator
+from server.core.times import utc_iso
 from server.crud import audit, export, results, studies
 from server.crud import participants as parts
 from server.models import Study
@@ -147,7 +148,7 @@ def audit_log(
     return [
         {
             "id": e.id,
-            "at": e.at.isoformat(),
+            "at": utc_iso(e.at),
             "actor": e.actor,
             "action": e.action,
             "entity": e.entity,
