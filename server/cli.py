@@ -541,12 +541,60 @@ def serve_command(args: argparse.Namespace) -> None:
         settings = settings.model_copy(update={"realtime": False})
     from server.core.datadir import DataDirLock
 
-    probe = DataDirLock(settings.data_dir)  # a clear one-line refusal before uvicorn starts
-    if settings.data_dir.exists():
+    # Clear one-line refusals before uvicorn starts and before anything is created: the port
+    # (held from here on, so that nothing takes it in between), then the data directory.
+    sock = _listening_socket(settings.host, settings.port)
+    try:
+        _usable_data_dir(settings.data_dir)
+        probe = DataDirLock(settings.data_dir)
         probe.acquire()
         probe.release()
+    except BaseException:
+        sock.close()
+        raise
     # proxy_headers off: the caller is the TCP peer; X-Forwarded-For counts only from settings.trusted_proxies.
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info", proxy_headers=False)
+    config = uvicorn.Config(
+        create_app(settings), host=settings.host, port=settings.port, log_level="info", proxy_headers=False
+    )
+    try:
+        uvicorn.Server(config).run(sockets=[sock])
+    except KeyboardInterrupt:  # Ctrl-C once the server has shut down cleanly (uvicorn re-raises it)
+        pass
+    finally:
+        sock.close()
+
+
+def _listening_socket(host: str, port: int) -> Any:
+    """A socket listening on ``host:port`` for uvicorn, or a one-line error naming the port."""
+    import socket
+
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+        return socket.create_server((host, port), family=family, backlog=2048)
+    except socket.gaierror as exc:
+        raise ComanipError(f"cannot serve on {host!r}: {exc.strerror}") from None
+    except OSError as exc:
+        import errno
+
+        if exc.errno == errno.EADDRINUSE:
+            raise ComanipError(
+                f"port {port} on {host} is in use (another comanip serve?): choose another with --port or COMANIP_PORT"
+            ) from None
+        raise ComanipError(f"cannot serve on {host}:{port}: {exc.strerror or exc}") from None
+
+
+def _usable_data_dir(data_dir: Any) -> None:
+    """The data directory exists or can be made, and can be written, or a one-line error."""
+    import os
+
+    try:
+        data_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ComanipError(
+            f"cannot create the data directory {data_dir}: {exc.strerror or exc} (set COMANIP_DATA_DIR)"
+        ) from None
+    if not os.access(data_dir, os.W_OK | os.X_OK):
+        raise ComanipError(f"the data directory {data_dir} is not writable by this user (set COMANIP_DATA_DIR)")
 
 
 def _database() -> Any:

@@ -245,6 +245,29 @@ def test_every_user_error_of_the_outside_test_is_one_line_exit_2(tmp_path: Path,
     assert len(proc.stderr.strip().splitlines()) <= 3  # argparse's usage lines at most, then the one error
 
 
+def test_serve_refuses_a_port_in_use_before_it_creates_anything(tmp_path: Path):
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as held:
+        port = held.getsockname()[1]
+        proc = run_cli("serve", "--port", str(port), env={"COMANIP_DATA_DIR": str(tmp_path / "data")})
+    assert proc.returncode == 2, proc.stderr
+    assert f"port {port} on 127.0.0.1 is in use" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "data").exists()  # no data directory, no operator created
+
+
+def test_serve_names_a_data_directory_it_cannot_create_or_write(tmp_path: Path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    proc = run_cli("serve", "--port", "0", env={"COMANIP_DATA_DIR": str(blocker / "data")})
+    assert proc.returncode == 2, proc.stderr
+    assert f"cannot create the data directory {blocker / 'data'}" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
 def test_an_unwritable_export_path_is_named(tmp_path: Path, capsys):
     from server.cli import user_error
 
