@@ -2,26 +2,36 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed-stamp
+# `make run` installs what the console needs; `make test` adds the test tools, Ray (the virtual
+# study over many machines) and PyTorch (training and evaluating NNPC's predictor).
+RUN_STAMP := $(VENV)/.installed-run
+TEST_STAMP := $(VENV)/.installed-test
 
-.PHONY: run test install system lint types unit clean
+.PHONY: run test install install-test system lint types unit clean
 
-$(STAMP): pyproject.toml
+$(RUN_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev,ray]'
-	touch $(STAMP)
+	$(BIN)/python -m pip install --disable-pip-version-check -q -e .
+	touch $(RUN_STAMP)
 
-install: $(STAMP)
+$(TEST_STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev,ray,nnpc]'
+	touch $(TEST_STAMP)
+
+install: $(RUN_STAMP)
+
+install-test: $(TEST_STAMP)
 
 # The console on COMANIP_HOST:COMANIP_PORT (default 127.0.0.1:8000), the simulated lab in real time.
 run: install
 	$(BIN)/comanip serve
 
-lint: install
+lint: install-test
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-types: install
+types: install-test
 	$(BIN)/mypy
 
 # System packages the tests need: a PostgreSQL server (the tests start their own on loopback)
@@ -39,7 +49,7 @@ system:
 # The long runs (marked slow; each has a cheaper twin) are left to `.venv/bin/pytest -m slow`.
 # Two passes: what does not keep real time on two processes at once, then alone what does
 # (marked realtime in tests/conftest.py).
-unit: install system
+unit: install-test system
 	$(BIN)/pytest -m "not slow and not realtime" -n 2 --dist loadfile
 	$(BIN)/pytest -m "not slow and realtime"
 

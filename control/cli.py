@@ -167,19 +167,35 @@ def nnpc_dataset_command(args: argparse.Namespace) -> dict[str, Any]:
     return generate_dataset(args.out, args.steps, seed=args.seed, workers=args.workers)
 
 
+def _needs_torch(command: str) -> None:
+    """PyTorch is an extra (``nnpc``): the console and the 500 Hz loop run without it."""
+    import importlib.util
+
+    from control.errors import ComanipError
+
+    if importlib.util.find_spec("torch") is None:
+        raise ComanipError(
+            f"comanip {command} needs PyTorch, which the console does not install: "
+            ".venv/bin/pip install -e '.[nnpc]' (make test installs it)"
+        )
+
+
 def nnpc_train_command(args: argparse.Namespace) -> dict[str, Any]:
+    _needs_torch("nnpc train")
     from control.nnpc.train import load_train_config, train
 
     return train(load_train_config(args.config), resume=args.resume, progress_bar=True)
 
 
 def nnpc_eval_command(args: argparse.Namespace) -> dict[str, Any]:
+    _needs_torch("nnpc eval")
     from control.nnpc.evaluate import evaluate
 
     return evaluate(args.model, args.data, windows=args.windows, plot=args.plot)
 
 
 def bench_nnpc_command(args: argparse.Namespace) -> dict[str, Any]:
+    _needs_torch("bench nnpc")
     from control.nnpc.evaluate import bench_nnpc
     from control.nnpc.model import shipped_model_path
 

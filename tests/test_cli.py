@@ -334,12 +334,30 @@ def test_every_option_of_every_command_says_what_it_does() -> None:
     assert missing == []
 
 
+@pytest.mark.parametrize(
+    ("args", "command"),
+    [
+        (["nnpc", "train", "--config", "experiments/nnpc/train.toml"], "nnpc train"),
+        (["nnpc", "eval", "--model", "experiments/nnpc/nnpc_model.npz"], "nnpc eval"),
+        (["bench", "nnpc"], "bench nnpc"),
+    ],
+)
+def test_nnpcs_training_commands_name_the_pytorch_extra_when_it_is_missing(args, command):
+    # PyTorch hidden as if `make run` had installed the console alone.
+    code = f"import sys; sys.modules['torch'] = None; from server.cli import main; sys.exit(main({args!r}))"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert f"comanip {command} needs PyTorch" in proc.stderr
+    assert "pip install -e '.[nnpc]'" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
 def test_the_server_and_the_control_process_start_without_importing_scipy():
     """scipy (~3 s of imports on this machine) is imported where a test or a filter first runs,
     not when the server or the 500 Hz control process starts."""
     code = (
         "import sys, server.app, server.cli, control.runtime.worker; print(sorted({m.split('.')[0] for m in "
-        "sys.modules} & {'scipy', 'matplotlib', 'pandas'}))"
+        "sys.modules} & {'scipy', 'matplotlib', 'pandas', 'torch'}))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
