@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import hashlib
 import json
 import math
 import os
@@ -69,6 +70,7 @@ from server.analysis import study as study_analysis
 from server.analysis.report import write_report
 from server.analysis.study import never_completed_slots, outcome_summary
 from server.client import ComanipClient
+from server.crud.participants import CODE_ALPHABET
 from server.protocol.bundled import bundled_toml
 
 PASSWORD = "virtual-study-operator"
@@ -186,9 +188,18 @@ def _readings(kind: str, reading: str) -> dict[str, Any]:
     }
 
 
+def participant_code(seed: int, index: int) -> str:
+    """A virtual participant's code, from the run's seed and its index (``V-`` and six of the
+    server's code letters): the same seed gives the same codes, and so the same trial file names,
+    learned habits' keys and checksums."""
+    digest = hashlib.sha256(f"comanip-virtual:{seed}:{index}".encode()).digest()
+    return "V-" + "".join(CODE_ALPHABET[b % len(CODE_ALPHABET)] for b in digest[:6])
+
+
 class VirtualParticipant:
     def __init__(self, seed: int, index: int) -> None:
         self.seed, self.index = seed, index
+        self.code = participant_code(seed, index)
         self.rng = np.random.default_rng([seed, index])
         self.params = ParticipantParams.sample(self.rng)
         self.leniency = float(self.rng.normal(0.0, LENIENCY_STD))
@@ -281,7 +292,7 @@ def partner_of(spec: Mapping[str, Any]) -> str:
 
 def run_participant(api: ComanipClient, study: str, vp: VirtualParticipant) -> dict[str, Any]:
     """One participant's (or dyad's) whole session through the REST API; returns what happened."""
-    p = api.enrol(study, enrolment_index=vp.index)
+    p = api.enrol(study, enrolment_index=vp.index, code=vp.code)
     people: list[Mapping[str, Any]] = list(p.get("dyad") or []) or [p]
     for member in people:
         api.consent(member["id"], "virtual-1")

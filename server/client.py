@@ -102,12 +102,16 @@ class ComanipClient:
         """The registered studies (key, name, kind, seed, how many enrolled)."""
         return self.request("GET", "/api/studies")
 
-    def enrol(self, study: str, *, enrolment_index: int | None = None) -> Enrolment:
+    def enrol(self, study: str, *, enrolment_index: int | None = None, code: str | None = None) -> Enrolment:
         """Enrol a new participant (a dyad in a dyad study); their schedule is made once, now.
-        ``enrolment_index``: take that index (409 if taken) instead of the next free one."""
-        if enrolment_index is None:
+        ``enrolment_index``: take that index (409 if taken) instead of the next free one;
+        ``code``: the participant's code instead of a random one (409 if taken)."""
+        body = {
+            key: value for key, value in (("enrolment_index", enrolment_index), ("code", code)) if value is not None
+        }
+        if not body:
             return self.request("POST", f"/api/studies/{study}/participants")
-        return self.request("POST", f"/api/studies/{study}/participants", json={"enrolment_index": enrolment_index})
+        return self.request("POST", f"/api/studies/{study}/participants", json=body)
 
     def export(self, study: str, table: str, *, format: str = "json", personal: bool = False) -> Any:
         """One table (participants, trials, metrics, surveys, audit): rows as JSON, or CSV text;

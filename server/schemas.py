@@ -48,6 +48,12 @@ class EnrolIn(_In):
         "next free one. "
         "A script that spreads one study's participants over several servers names each one's index (409 if taken).",
     )
+    code: Annotated[str, StringConstraints(pattern=r"^[A-Z0-9][A-Z0-9-]{1,28}$")] | None = Field(
+        default=None,
+        description="the participant's pseudonymous code (capitals, digits and dashes; a dyad's members get -1 "
+        "and -2 after it); default: a random one, P-XXXXXX. For a lab's own scheme, or a virtual study whose codes "
+        "follow from its seed (409 if the study has it already).",
+    )
 
 
 class TransitionIn(_In):

@@ -22,14 +22,20 @@ def _code(prefix: str) -> str:
     return prefix + "-" + "".join(secrets.choice(CODE_ALPHABET) for _ in range(6))
 
 
-def enrol(db: DBSession, study_row: Study, actor: str, *, index: int | None = None) -> Participant:
+def enrol(
+    db: DBSession, study_row: Study, actor: str, *, index: int | None = None, code: str | None = None
+) -> Participant:
     """Enrol the next participant (or dyad) of the study; returns the one whose session runs it.
 
     The enrolment index is the next free one; concurrent enrolments retry on the unique
     constraint, so each index is used once and schedules stay counterbalanced. ``index`` takes
     that one instead (a study spread over several servers: each participant's schedule and trial
     seeds then follow from its own index, whichever server runs it); :class:`Conflict` if taken.
+    ``code``: the participant's code instead of a random one (a dyad's members get ``-1`` and
+    ``-2`` after it); :class:`Conflict` if the study has it.
     """
+    if code is not None and _code_taken(db, study_row, code):
+        raise Conflict(f"participant code {code} is taken in study {study_row.key}")
     study = studies.definition(study_row)
     wanted = index
     for _ in range(1 if wanted is not None else 20):
@@ -39,13 +45,15 @@ def enrol(db: DBSession, study_row: Study, actor: str, *, index: int | None = No
         assert index is not None
         try:
             with db.begin_nested():
-                lead = _enrol_at(db, study_row, study.kind, index)
+                lead = _enrol_at(db, study_row, study.kind, index, code)
                 schedule = make_schedule(study, index)
                 db.add(Schedule(participant_id=lead.id, version=schedule["version"], content=schedule))
                 session = Session(participant_id=lead.id, state="consent")
                 db.add(session)
                 db.flush()
         except IntegrityError:
+            if code is not None and _code_taken(db, study_row, code):
+                raise Conflict(f"participant code {code} is taken in study {study_row.key}") from None
             if wanted is not None:
                 raise Conflict(f"enrolment index {wanted} is taken in study {study_row.key}") from None
             continue
@@ -62,19 +70,34 @@ def enrol(db: DBSession, study_row: Study, actor: str, *, index: int | None = No
     raise Conflict("could not allocate an enrolment index; retry")
 
 
-def _enrol_at(db: DBSession, study_row: Study, kind: str, index: int) -> Participant:
+def _code_taken(db: DBSession, study_row: Study, code: str) -> bool:
+    """Whether the study has ``code`` already: as a participant's, a dyad's or a dyad member's."""
+    wanted = (code, f"{code}-1", f"{code}-2")
+    taken = db.scalar(
+        select(func.count()).where(Participant.study_id == study_row.id, Participant.code.in_(wanted))
+    ) or db.scalar(select(func.count()).where(Dyad.study_id == study_row.id, Dyad.code == code))
+    return bool(taken)
+
+
+def _enrol_at(db: DBSession, study_row: Study, kind: str, index: int, code: str | None = None) -> Participant:
     if kind == "hhi":
-        dyad = Dyad(study_id=study_row.id, code=_code("D"), enrolment_index=index)
+        dyad = Dyad(study_id=study_row.id, code=code or _code("D"), enrolment_index=index)
         db.add(dyad)
         db.flush()
         members = [
-            Participant(study_id=study_row.id, code=_code("P"), enrolment_index=index, member=k, dyad_id=dyad.id)
+            Participant(
+                study_id=study_row.id,
+                code=f"{code}-{k}" if code else _code("P"),
+                enrolment_index=index,
+                member=k,
+                dyad_id=dyad.id,
+            )
             for k in (1, 2)
         ]
         db.add_all(members)
         db.flush()
         return members[0]
-    p = Participant(study_id=study_row.id, code=_code("P"), enrolment_index=index, member=0)
+    p = Participant(study_id=study_row.id, code=code or _code("P"), enrolment_index=index, member=0)
     db.add(p)
     db.flush()
     return p

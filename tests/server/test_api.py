@@ -518,6 +518,23 @@ def test_enrolment_codes_are_pseudonymous_and_indices_unique_under_concurrency(l
     assert all(p["code"].startswith("P-") and len(p["code"]) == 8 for p in out)
 
 
+def test_an_enrolment_may_name_the_participants_code_once(lab: Lab) -> None:
+    p = lab.api.enrol("hri", code="LAB-0042")
+    assert p["code"] == "LAB-0042"
+    with pytest.raises(ApiError) as again:
+        lab.api.enrol("hri", code="LAB-0042")
+    assert again.value.status == 409
+    assert "participant code LAB-0042 is taken in study hri" in str(again.value.detail)
+    with pytest.raises(ApiError) as bad:
+        lab.api.enrol("hri", code="lab 42")
+    assert bad.value.status == 422
+    dyad = lab.api.enrol("hhi", code="D-0007")
+    assert [m["code"] for m in dyad["dyad"] or []] == ["D-0007-1", "D-0007-2"]
+    with pytest.raises(ApiError) as member:
+        lab.api.enrol("hhi", code="D-0007")
+    assert member.value.status == 409
+
+
 CAPPED = """
 kind = "hri"
 name = "Capped repeats"

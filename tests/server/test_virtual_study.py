@@ -19,6 +19,7 @@ from experiments.virtual_study import (
     dispatch,
     findings,
     outcome_summary,
+    participant_code,
     partner_of,
     run_virtual_study,
     study_toml,
@@ -238,6 +239,8 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
             else:  # EVIC's reading of both attempts, failed ones too
                 assert reads["attempts"] == 2
                 assert sum(reads["share_of_time"].values()) == pytest.approx(1.0)
+    # The participant's code follows from the seed (so do its trial files' names).
+    assert list(out["learned"]) == [participant_code(5, 0)]
     (learned,) = out["learned"].values()
     assert set(learned) == {"A", "B"}
     _competency_trained(out)
@@ -554,7 +557,7 @@ def test_the_same_seed_gives_the_same_results_with_one_worker_or_two(tmp_path: P
     assert one["per_controller"] == two["per_controller"]
     assert one["findings"] == two["findings"]
     assert one["survey_means"] == two["survey_means"]
-    assert list(one["learned"].values()) == list(two["learned"].values())
+    assert one["learned"] == two["learned"]  # the same participants' codes, and what they learned
 
 
 def test_ray_workers_go_through_the_same_dispatch_and_report_their_times(monkeypatch: pytest.MonkeyPatch) -> None:

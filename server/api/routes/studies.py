@@ -42,7 +42,11 @@ def get_study(key: StudyKey, operator: CurrentOperator, db: DB) -> dict[str, Any
 )
 def enrol(key: StudyKey, operator: CurrentOperator, db: DB, body: EnrolIn | None = None) -> dict[str, Any]:
     p = parts.enrol(
-        db, studies.get(db, key), operator.username, index=body.enrolment_index if body is not None else None
+        db,
+        studies.get(db, key),
+        operator.username,
+        index=body.enrolment_index if body is not None else None,
+        code=body.code if body is not None else None,
     )
     db.commit()
     return parts.view(db, p)
