@@ -6,10 +6,22 @@ A **comparison** is ``A-vs-B:METRIC:TASK``: two of the study's conditions (its c
 ``evic``, ``nnpc``) or a condition and a human-human reference (``hhi_blind``, ``hhi_sighted``:
 the bundled reference of the paper's dyads, or ``--reference``), one of Table avg_std's metrics
 (``mje``, ``completion_time_s``, ``avg_lateral_velocity``, ``avg_angular_velocity``, ``mtm``) and
-a task type (``translation``, ``rotation``). The test is the one the study's analysis applies
-(:func:`server.analysis.study.tables`: an unpaired two-sided t-test over the analysed trials, the
-last two of each type per participant and controller; against a reference, the same test from its
-summary), at ``--alpha`` (0.05).
+a task type (``translation``, ``rotation``). The test (``--test``, at ``--alpha``, 0.05):
+
+* ``paired`` (default): the within-subject paired two-sided t-test on each participant's mean
+  under A and under B. The design is within-subject (every participant meets both controllers),
+  so a participant's trials are not independent of one another: when participants differ in how
+  they respond to a controller, the paper's test below finds a difference that is not there
+  about twice as often as its alpha says, and the paired test does not
+  (tests/server/test_power.py measures both on synthetic studies whose answer is known).
+* ``paper``: the study analysis's, as the paper ran it (:func:`server.analysis.study.tables`: an
+  unpaired two-sided t-test over the analysed trials, the last two of each type per participant
+  and controller). Against a human-human reference, known by its summary only, this test is the
+  one there is.
+
+``--null`` swaps each participant's two conditions at random (labels permuted within
+participants): there is then no true difference, and the share of replicates that find one is
+the configuration's false-positive rate (it should be near alpha).
 
 For each number of participants N and each of ``--replicates`` replicates it forms a study of N
 simulated participants, applies the test and records whether it finds the difference (p < alpha)
@@ -24,9 +36,11 @@ How the replicates are formed:
   largest N by default; or an earlier run's directory, ``--pool DIR``) is the simulated
   population; each replicate draws its N participants from it at random *with replacement* (a
   bootstrap of that population). This costs one virtual study in all. It is the standard
-  simulation-based power estimate; its caveat is that replicates share participants, so for N
-  near the pool's size it can overstate how alike replicates are (a larger pool than the largest
-  N reduces that; the report gives the pool's size).
+  simulation-based power estimate; its caveat is that replicates share participants and the
+  pool's own chance difference, which it takes for the truth: for N near the pool's size it
+  overstates the power (and a ``--null`` rate), and the result says so in ``warnings`` when N
+  is more than half the pool. A pool several times the largest N reduces it; ``--fresh`` has
+  none of it.
 * **Fresh** (``--fresh``). Each replicate is its own virtual study of N new participants (seeds
   from ``--seed``, N and the replicate): no shared participants, at the cost of one virtual study
   per (N, replicate).
@@ -98,8 +112,16 @@ def read_pool(directory: str | Path) -> list[list[dict[str, Any]]]:
     return [list(json.loads(f.read_text())["rows"]) for f in files]
 
 
-def apply_test(comparison: Comparison, rows: list[dict[str, Any]], refs: dict[str, Any]) -> dict[str, Any]:
-    """The study analysis's test of the comparison on these rows (p, Cohen's d, group sizes)."""
+TESTS = ("paired", "paper")
+
+
+def apply_test(
+    comparison: Comparison, rows: list[dict[str, Any]], refs: dict[str, Any], test: str = "paired"
+) -> dict[str, Any]:
+    """The comparison's test on these rows (p, Cohen's d, group sizes): ``paired``, the
+    within-subject paired t-test on participants' means; ``paper``, the study analysis's (the
+    paper's) unpaired t-test over the analysed trials. Against a human-human reference, known
+    by its summary only, the paper's."""
     c = comparison
     mine = [r for r in rows if r.get("task") == c.task]
     xa = [r.get(c.metric) for r in mine if r.get("condition") == c.a]
@@ -108,8 +130,38 @@ def apply_test(comparison: Comparison, rows: list[dict[str, Any]], refs: dict[st
         if not ref:
             raise ComanipError(f"the reference has no {c.b} {c.task} {c.metric}")
         return stats.ttest_from_stats(stats.describe(xa), ref)
+    if test == "paired":
+        result = stats.paired_ttest(stats.participant_means(mine, c.metric, c.a, c.b))
+        return {**result, "n_a": result["n_pairs"], "n_b": result["n_pairs"]}
     xb = [r.get(c.metric) for r in mine if r.get("condition") == c.b]
     return stats.ttest(xa, xb)
+
+
+def swapped_at_random(
+    people: list[list[dict[str, Any]]], a: str, b: str, rng: np.random.Generator
+) -> list[list[dict[str, Any]]]:
+    """``--null``: each participant's rows with its conditions ``a`` and ``b`` swapped with
+    probability one half (the labels permuted within participants): whatever the conditions
+    do, the comparison then has no true difference."""
+    out = []
+    for rows in people:
+        if rng.random() < 0.5:
+            rows = [
+                {
+                    **r,
+                    "condition": b if r.get("condition") == a else a if r.get("condition") == b else r.get("condition"),
+                }
+                for r in rows
+            ]
+        out.append(rows)
+    return out
+
+
+def _drawn(people: list[list[dict[str, Any]]], chosen: np.ndarray) -> list[dict[str, Any]]:
+    """The rows of the participants drawn (with replacement), each draw a participant of its own."""
+    return [
+        {**row, "participant": f"{k}:{row.get('participant')}"} for k, i in enumerate(chosen) for row in people[int(i)]
+    ]
 
 
 def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float | None, float | None]:
@@ -169,6 +221,8 @@ def power(
     reference: str | Path | None = None,
     trials: int | None = None,
     max_attempts: int | None = None,
+    test: str = "paired",
+    null: bool = False,
 ) -> dict[str, Any]:
     """The power of the comparison at each number of participants (see the module docstring)."""
     import tempfile
@@ -184,6 +238,12 @@ def power(
         raise ComanipError("--alpha must be between 0 and 1")
     if fresh and pool is not None:
         raise ComanipError("--fresh runs a study per replicate; --pool gives one to draw from: not both")
+    if test not in TESTS:
+        raise ComanipError(f"--test must be one of {', '.join(TESTS)}, got {test!r}")
+    if null and c.b in REFERENCES:
+        raise ComanipError("--null swaps a participant's two conditions: it needs two conditions, not a reference")
+    against_reference = c.b in REFERENCES
+    null_rng = np.random.default_rng([seed, 7919])
     root = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="comanip-power-"))
     root.mkdir(parents=True, exist_ok=True)
     refs = study_analysis.references(reference)
@@ -198,8 +258,11 @@ def power(
                 run_virtual_study(
                     n, replicate_seed, workers, out=root / f"fresh-n{n}-r{r}", trials=trials, max_attempts=attempts
                 )
-                rows = [row for p in read_pool(root / f"fresh-n{n}-r{r}") for row in p]
-                by_n.setdefault(n, []).append(apply_test(c, rows, refs))
+                drawn = read_pool(root / f"fresh-n{n}-r{r}")
+                if null:
+                    drawn = swapped_at_random(drawn, c.a, c.b, null_rng)
+                rows = [row for p in drawn for row in p]
+                by_n.setdefault(n, []).append(apply_test(c, rows, refs, test))
                 studies += 1
         source = {"kind": "fresh", "virtual_studies": studies}
     else:
@@ -212,12 +275,31 @@ def power(
         for n in participants:
             for _ in range(replicates):
                 chosen = rng.integers(0, len(people), n)
-                by_n.setdefault(n, []).append(apply_test(c, [row for i in chosen for row in people[int(i)]], refs))
+                drawn = [people[int(i)] for i in chosen]
+                if null:
+                    drawn = swapped_at_random(drawn, c.a, c.b, null_rng)
+                by_n.setdefault(n, []).append(apply_test(c, _drawn(drawn, np.arange(len(drawn))), refs, test))
         source = {"kind": "pool", "pool": str(pool), "pool_participants": len(people), "drawn": "with replacement"}
     table = [summarise(n, by_n[n], alpha) for n in participants]
+    warnings = []
+    if source["kind"] == "pool" and max(participants) > len(people) / 2:
+        warnings.append(
+            f"N up to {max(participants)} drawn from a pool of {len(people)}: replicates share most of their "
+            "participants and the pool's own chance difference, so the power (and, with --null, the false-positive "
+            "rate) is overstated; use a pool several times the largest N, or --fresh"
+        )
+    used = (
+        "the paper's unpaired two-sided t-test against the reference's summary"
+        if against_reference
+        else "the within-subject paired two-sided t-test on participants' means"
+        if test == "paired"
+        else "the paper's unpaired two-sided t-test over the analysed trials (the study analysis's)"
+    )
     result = {
         "comparison": str(c),
-        "test": "unpaired two-sided t-test over the analysed trials (the study analysis's)",
+        "test": used,
+        "null": null,
+        "warnings": warnings,
         "alpha": alpha,
         "seed": seed,
         "source": source,

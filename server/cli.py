@@ -264,8 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     virtual.set_defaults(handler=virtual_study_command)
     pw = sub.add_parser(
         "power",
-        help="how many participants a comparison needs: the share of simulated studies in which the paper's test finds "
-        "it, per number of participants",
+        help="how many participants a comparison needs: the share of simulated studies in which the test finds it, "
+        "per number of participants",
     )
     pw.add_argument(
         "--comparison",
@@ -282,6 +282,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pw.add_argument(
         "--replicates", type=int, default=20, help="simulated studies per number of participants (default 20)"
+    )
+    pw.add_argument(
+        "--test",
+        choices=("paired", "paper"),
+        default="paired",
+        help="paired: the within-subject paired t-test on participants' means (holds its alpha); paper: the paper's "
+        "unpaired t-test over the analysed trials (default paired; against a human-human reference, the paper's)",
+    )
+    pw.add_argument(
+        "--null",
+        action="store_true",
+        help="each participant's two conditions swapped at random: no true difference, so the share found is the "
+        "configuration's false-positive rate",
     )
     pw.add_argument("--seed", type=int, default=1)
     pw.add_argument("--workers", type=int, default=2, help="parallel servers of the virtual studies")
@@ -789,6 +802,8 @@ def power_command(args: argparse.Namespace) -> dict[str, Any]:
         reference=args.reference,
         trials=args.trials,
         max_attempts=args.max_attempts,
+        test=args.test,
+        null=args.null,
     )
 
 

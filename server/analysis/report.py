@@ -310,11 +310,14 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
         )
     )
     parts.append(
-        "<h2>Significance (unpaired two-sided t-tests; Cohen's d with Sawilowsky's labels; Wilcoxon rank-sum)</h2>"
+        "<h2>Significance (the paper's: unpaired two-sided t-tests over the analysed trials; Cohen's d with "
+        "Sawilowsky's labels; Wilcoxon rank-sum; and, between the controllers, the within-subject paired t-test on "
+        "participants' means, which holds its alpha when participants differ in how they respond)</h2>"
     )
     sig_rows = []
     for r in analysis["significance"]:
         rank = r.get("ranksum") or {}
+        paired = r.get("paired") or {}
         sig_rows.append(
             [
                 r["task"],
@@ -326,9 +329,30 @@ def write_report(analysis: dict[str, Any], out_dir: str | Path, *, title: str) -
                 _fmt(r.get("d")),
                 _fmt(r.get("effect")),
                 _fmt(rank.get("p")),
+                _fmt(paired.get("n_pairs")),
+                _fmt(paired.get("p")),
+                _fmt(paired.get("d")),
             ]
         )
-    parts.append(_table(["task", "metric", "comparison", "n", "t", "p", "d", "effect", "rank-sum p"], sig_rows))
+    parts.append(
+        _table(
+            [
+                "task",
+                "metric",
+                "comparison",
+                "n",
+                "t",
+                "p",
+                "d",
+                "effect",
+                "rank-sum p",
+                "pairs",
+                "paired p",
+                "paired d_z",
+            ],
+            sig_rows,
+        )
+    )
     for task, corr in analysis["correlations"].items():
         ms = corr["metrics"]
         parts.append(f"<h2>Pearson correlation, {task} (Tables trans / rot)</h2>")

@@ -103,6 +103,44 @@ def ttest_from_stats(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def participant_means(
+    rows: Iterable[dict[str, Any]], metric: str, a: str, b: str, *, key: str = "condition"
+) -> list[tuple[float, float]]:
+    """Each participant's mean of ``metric`` under ``a`` and under ``b`` (``rows``' ``key``), for
+    the participants with a finite value under both, in the order they first appear."""
+    sums: dict[Any, dict[str, list[float]]] = {}
+    for r in rows:
+        value, side = r.get(metric), r.get(key)
+        if side not in (a, b) or value is None or not math.isfinite(float(value)):
+            continue
+        sums.setdefault(r.get("participant"), {a: [], b: []})[side].append(float(value))
+    return [(float(np.mean(v[a])), float(np.mean(v[b]))) for v in sums.values() if v[a] and v[b]]
+
+
+def paired_ttest(pairs: Sequence[tuple[float, float]]) -> dict[str, Any]:
+    """Two-sided paired t-test on participants' means (``(a, b)`` each): the within-subject test,
+    which holds its alpha when participants differ in level or in how they respond to a
+    condition (their trials are not independent of one another); Cohen's d_z (the mean
+    difference over its standard deviation) and its label."""
+    n = len(pairs)
+    if n < 2:
+        return {"n_pairs": n, "t": None, "p": None, "d": None, "effect": None, "not_computable": "fewer than 2 pairs"}
+    diff = np.array([x - y for x, y in pairs])
+    sd = float(np.std(diff, ddof=1))
+    if sd == 0.0:
+        return {
+            "n_pairs": n,
+            "t": None,
+            "p": None,
+            "d": None,
+            "effect": None,
+            "not_computable": "every participant's difference is the same",
+        }
+    result = _scipy_stats().ttest_1samp(diff, 0.0, alternative="two-sided")
+    d = float(diff.mean()) / sd
+    return {"n_pairs": n, "t": float(result.statistic), "p": float(result.pvalue), "d": d, "effect": sawilowsky(d)}
+
+
 def ranksum(a: Iterable[Any], b: Iterable[Any]) -> dict[str, Any]:
     """Wilcoxon rank-sum test (two-sided)."""
     x, y = finite(a), finite(b)

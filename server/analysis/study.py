@@ -157,7 +157,17 @@ def tables(
                 xa = [r[m] for r in mine if r["condition"] == a]
                 xb = [r[m] for r in mine if r["condition"] == b]
                 significance.append(
-                    {"task": task, "metric": m, "a": a, "b": b, **stats.ttest(xa, xb), "ranksum": stats.ranksum(xa, xb)}
+                    {
+                        "task": task,
+                        "metric": m,
+                        "a": a,
+                        "b": b,
+                        **stats.ttest(xa, xb),
+                        "ranksum": stats.ranksum(xa, xb),
+                        # The within-subject test beside the paper's (which treats a participant's
+                        # trials as independent): a paired t-test on participants' means.
+                        "paired": stats.paired_ttest(stats.participant_means(mine, m, a, b)),
+                    }
                 )
     survey_labels = sorted({str(r["label"]) for r in surveys if r.get("label")})
     return {

@@ -342,6 +342,19 @@ def test_a_report_for_a_small_study_traces_every_number_to_its_trials(lab: Lab, 
     evic = [r["mje"] for r in rows if r["condition"] == "evic" and r["task"] == "rotation"]
     nnpc = [r["mje"] for r in rows if r["condition"] == "nnpc" and r["task"] == "rotation"]
     assert test["p"] == pytest.approx(sps.ttest_ind(evic, nnpc).pvalue)
+    # Beside the paper's test, the within-subject one: a paired t-test on participants' means.
+    means = {
+        (who, c): np.mean(
+            [r["mje"] for r in rows if r["participant"] == who and r["condition"] == c and r["task"] == "rotation"]
+        )
+        for who in {r["participant"] for r in rows}
+        for c in ("evic", "nnpc")
+    }
+    people = sorted({who for who, _ in means})
+    assert test["paired"]["n_pairs"] == 2
+    assert test["paired"]["p"] == pytest.approx(
+        sps.ttest_rel([means[(w, "evic")] for w in people], [means[(w, "nnpc")] for w in people]).pvalue
+    )
     built = lab.api.request("POST", "/api/studies/hri/report")
     assert built["trials"] == 16
     assert built["trials_with_data"] == 16

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from control.errors import ComanipError
-from experiments.power import parse_comparison, power, wilson
+from experiments.power import apply_test, parse_comparison, power, wilson
 
 
 def _pool(root: Path, people: int, evic: float, nnpc: float, *, seed: int = 0) -> Path:
@@ -53,6 +53,7 @@ def test_power_grows_with_participants_for_a_real_difference_and_stays_at_alpha_
         200,
         pool=_pool(tmp_path / "a", 60, 5.0, 4.4),
         out=tmp_path / "out-a",
+        test="paper",
     )
     by = {r["participants"]: r for r in real["by_participants"]}
     assert by[2]["power"] < by[4]["power"] < by[16]["power"]
@@ -68,16 +69,80 @@ def test_power_grows_with_participants_for_a_real_difference_and_stays_at_alpha_
         "pool_participants": 60,
         "drawn": "with replacement",
     }
+    assert real["test"].startswith("the paper's unpaired")
     null = power(
         "evic-vs-nnpc:mtm:translation",
         (8,),
         300,
         pool=_pool(tmp_path / "b", 60, 5.0, 5.0, seed=1),
         out=tmp_path / "out-b",
+        test="paper",
     )
     assert null["by_participants"][0]["power"] < 0.12  # alpha 0.05, give or take the pool's own difference
     for name in ("power.png", "power.html", "power.json"):
         assert (tmp_path / "out-a" / name).stat().st_size > 500
+    # The default, the within-subject test: one pair of means a participant.
+    paired = power("evic-vs-nnpc:mtm:translation", (16,), 200, pool=tmp_path / "a", out=tmp_path / "out-c")
+    assert paired["test"] == "the within-subject paired two-sided t-test on participants' means"
+    row = paired["by_participants"][0]
+    assert row["trials_per_side_median"] == [16.0, 16.0]
+    assert row["power"] > 0.9
+    assert 0.5 < row["effect_size_d"]["median"] < 1.3  # d_z: 0.6 over the sd of a participant's difference, 0.71
+
+
+def _study(rng: np.random.Generator, participants: int) -> list[dict[str, object]]:
+    """One synthetic within-subject study with no true difference: each participant has its own
+    level (sd 0.5) and its own response to the controllers (sd 2: EVIC above NNPC by as much for
+    one as NNPC above EVIC for another), two analysed trials a side with noise sd 1."""
+    rows: list[dict[str, object]] = []
+    for i in range(participants):
+        level, response = rng.normal(0.0, 0.5), rng.normal(0.0, 2.0)
+        for condition, sign in (("evic", 0.5), ("nnpc", -0.5)):
+            rows += [
+                {
+                    "participant": f"p{i}",
+                    "condition": condition,
+                    "task": "translation",
+                    "mtm": 5 + level + sign * response + rng.normal(),
+                }
+                for _ in range(2)
+            ]
+    return rows
+
+
+def test_the_within_subject_test_holds_its_alpha_where_the_papers_does_not() -> None:
+    """The known answer: no difference between the controllers, participants who differ in how
+    they respond to one. 2,000 synthetic studies of 16 participants (seeded: 100 and 378 of them found one)."""
+    rng = np.random.default_rng(8)
+    comparison = parse_comparison("evic-vs-nnpc:mtm:translation")
+    found = {"paired": 0, "paper": 0}
+    studies = 2000
+    for _ in range(studies):
+        rows = _study(rng, 16)
+        for test in found:
+            found[test] += apply_test(comparison, rows, {}, test)["p"] < 0.05
+    lo, hi = wilson(found["paired"], studies)
+    assert lo is not None
+    assert hi is not None
+    assert lo <= 0.05 <= hi, found  # within its Monte-Carlo interval
+    low, _ = wilson(found["paper"], studies)
+    assert low is not None
+    assert low > 0.1, found  # a participant's trials taken as independent: "differences" 3-4x as often
+
+
+def test_null_gives_the_false_positive_rate_and_a_small_pool_is_warned_of(tmp_path: Path) -> None:
+    pool = _pool(tmp_path / "p", 60, 5.0, 4.4)  # a real difference, which --null takes away
+    null = power("evic-vs-nnpc:mtm:translation", (8, 16), 400, pool=pool, out=tmp_path / "o", null=True)
+    assert null["null"] is True
+    assert null["warnings"] == []
+    for row in null["by_participants"]:
+        assert row["power"] < 0.1, row  # near alpha (0.05), not the power to find 0.6
+    small = power(
+        "evic-vs-nnpc:mtm:translation", (16,), 20, pool=_pool(tmp_path / "s", 12, 5.0, 4.4), out=tmp_path / "o2"
+    )
+    assert "drawn from a pool of 12" in small["warnings"][0]
+    with pytest.raises(ComanipError, match="needs two conditions"):
+        power("evic-vs-hhi_blind:mtm:translation", (4,), 5, pool=pool, null=True)
 
 
 def test_a_comparison_with_the_human_reference_uses_its_summary(tmp_path: Path) -> None:
