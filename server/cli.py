@@ -888,10 +888,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"comanip: error: {message}", file=sys.stderr)
         return 2
     if isinstance(result, dict):
-        if getattr(args, "json", False):
-            print(json.dumps(result, indent=2))
-        else:
-            _print_human(result)
+        try:
+            if getattr(args, "json", False):
+                print(json.dumps(result, indent=2))
+            else:
+                _print_human(result)
+            sys.stdout.flush()
+        except BrokenPipeError:
+            # The reader went away (``comanip ... | head``): the command's work is done; say
+            # nothing more, and let the interpreter's last flush go to nowhere.
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         if getattr(args, "fails_when_not_ok", False) and result.get("ok") is False:
             return 1
     return 0

@@ -245,6 +245,36 @@ def test_every_user_error_of_the_outside_test_is_one_line_exit_2(tmp_path: Path,
     assert len(proc.stderr.strip().splitlines()) <= 3  # argparse's usage lines at most, then the one error
 
 
+def test_a_reader_that_goes_away_is_no_traceback():
+    """``comanip ... --json | head`` (or ``| true``): the pipe closed before the answer."""
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "sim",
+            "trial",
+            "--task",
+            "translation",
+            "--direction",
+            "left",
+            "--seed",
+            "1",
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    assert proc.stderr is not None
+    proc.stdout.close()  # the reader is gone before anything is written
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0, err
+    assert "Traceback" not in err
+    assert "BrokenPipeError" not in err
+
+
 def test_serve_refuses_a_port_in_use_before_it_creates_anything(tmp_path: Path):
     import socket
 
