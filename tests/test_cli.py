@@ -247,21 +247,9 @@ def test_every_user_error_of_the_outside_test_is_one_line_exit_2(tmp_path: Path,
 
 def test_a_reader_that_goes_away_is_no_traceback():
     """``comanip ... --json | head`` (or ``| true``): the pipe closed before the answer."""
+    trial = ("sim", "trial", "--task", "translation", "--direction", "left", "--seed", "1", "--json")
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "server.cli",
-            "sim",
-            "trial",
-            "--task",
-            "translation",
-            "--direction",
-            "left",
-            "--seed",
-            "1",
-            "--json",
-        ],
+        [sys.executable, "-m", "server.cli", *trial],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
