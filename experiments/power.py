@@ -12,8 +12,9 @@ a task type (``translation``, ``rotation``). The test (``--test``, at ``--alpha`
   under A and under B. The design is within-subject (every participant meets both controllers),
   so a participant's trials are not independent of one another: when participants differ in how
   they respond to a controller, the paper's test below finds a difference that is not there
-  about twice as often as its alpha says, and the paired test does not
-  (tests/server/test_power.py measures both on synthetic studies whose answer is known).
+  more often than its alpha says (2-4 times as often, by how much they differ), and the paired
+  test does not (tests/server/test_power.py measures both on synthetic studies whose answer is
+  known). Its effect size is Cohen's d_z (the mean difference over its standard deviation).
 * ``paper``: the study analysis's, as the paper ran it (:func:`server.analysis.study.tables`: an
   unpaired two-sided t-test over the analysed trials, the last two of each type per participant
   and controller). Against a human-human reference, known by its summary only, this test is the
