@@ -289,10 +289,14 @@ def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_
     page.goto(f"{fast_server.url}/#/session/{p['session_id']}")
     sign_in(page)
     expect(page.locator("#practice-task")).to_be_visible()
+    # "Competent" only after practice with the partner.
+    expect(page.locator("#advance")).to_be_disabled()
+    expect(page.locator("#advance-why")).to_contain_text("after a practice trial with partner")
     page.click("#start-trial")
     summary = page.locator("#practice-summary")
     expect(summary).to_contain_text(re.compile(r"^1 practice trial\(s\)"), timeout=TRIAL_S)
     expect(summary).not_to_contain_text("running", timeout=TRIAL_S)
+    expect(page.locator("#advance")).to_be_enabled()
 
     # The practice attempt's card: the numbers are the attempt's stored metrics.
     practice = fast_server.api("GET", f"/api/sessions/{p['session_id']}", token=token)["practice"][0]
@@ -341,6 +345,10 @@ def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_
 
     # Block 1: every trial times out. The first is excluded by the operator, with a reason.
     page.click("#advance")
+    expect(page.locator("#action h2")).to_contain_text("Competency training 2")
+    page.click("#start-trial")  # one practice trial with the other partner, whatever its outcome
+    expect(page.locator("#practice-summary")).to_contain_text(re.compile(r"^1 practice trial\(s\)"), timeout=TRIAL_S)
+    expect(page.locator("#practice-summary")).not_to_contain_text("running", timeout=TRIAL_S)
     page.click("#advance")
     expect(page.locator("#action h2")).to_contain_text("Block 1")
     first = page.locator('#schedule tr[data-index="0"]')

@@ -353,8 +353,8 @@
       return h("div", { class: "bigbuttons" }, start, done, stop);
     }
 
-    function advanceButton(label) {
-      const b = h("button", { class: "primary", id: "advance", type: "button", disabled: !data.can_advance }, label || `Continue to ${data.next}`);
+    function advanceButton(label, held = false) {
+      const b = h("button", { class: "primary", id: "advance", type: "button", disabled: !data.can_advance || held }, label || `Continue to ${data.next}`);
       b.addEventListener("click", async () => { b.disabled = true; await act("POST", `/api/sessions/${id}/transition`, { to: data.next }, "Cannot continue"); });
       return b;
     }
@@ -405,6 +405,8 @@
       task.addEventListener("change", fill);
       fill();
       const done = data.practice.filter((a) => a.schedule_index === -n);
+      // Competent only after practice: at least one practice trial with this partner has ended.
+      const practised = done.some((a) => a.state !== "running");
       return h("div", {},
         h("h2", {}, `Competency training ${n} of 2: partner ${label}`),
         h("p", {}, "Practice until the participant can align the board with the tape from a translated and rotated position."),
@@ -412,7 +414,8 @@
         h("p", { class: "inline" }, "Practice task ", task, " ", dir),
         startStop("Start practice", () => ({ task: task.value, direction: dir.value })),
         h("p", { class: "muted", id: "practice-summary" }, `${done.length} practice trial(s) with partner ${label}: ${done.map((a) => a.state).join(", ") || "none yet"}`),
-        h("p", {}, advanceButton(n === 1 ? "Competent: train the other controller" : "Competent: start block 1")));
+        h("p", {}, advanceButton(n === 1 ? "Competent: train the other controller" : "Competent: start block 1", !practised),
+          practised ? "" : h("span", { class: "muted", id: "advance-why" }, ` (after a practice trial with partner ${label})`)));
     }
 
     function blockPanel() {
