@@ -497,6 +497,13 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(
         expect(page.locator("#latch-text")).to_contain_text("operator pressed E-STOP")
         expect(page.locator("#start-trial")).to_be_disabled()
     screenshot(pages[6], "12-session-after-estop")
+    # The latch stays in sight however far the page is scrolled (a short window, scrolled to its end).
+    pages[1].set_viewport_size({"width": 900, "height": 320})
+    pages[1].evaluate("window.scrollTo(0, document.body.scrollHeight)")
+    assert pages[1].evaluate("window.scrollY") > 0  # the page did scroll
+    box = pages[1].locator("#latch").bounding_box()
+    assert box is not None
+    assert 0 <= box["y"] < 320, box
     pages[2].once("dialog", lambda dialog: dialog.accept("participant rested, robot checked"))
     pages[2].click("#latch-reset")
     for page in pages:  # one operator's reset, with its reason, releases every console
