@@ -307,8 +307,10 @@ def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_
         assert _card_number(page, "completion_time_s") == _shown(m["completion_time_s"], 2, "s")
     else:
         assert _card_number(page, "completion_time_s") == "none: not completed"
-    assert _card_number(page, "mje") == _shown(m.get("mje"), 1, "")
-    assert _card_number(page, "mtm") == _shown(m.get("mtm"), 0, "")
+    # The paper's sums with their units (a translation practised: metres).
+    assert practice["spec"]["task"] == "translation"
+    assert _card_number(page, "mje") == _shown(m.get("mje"), 1, "m × samples")
+    assert _card_number(page, "mtm") == _shown(m.get("mtm"), 0, "(N·m/s)² × samples")
     assert _card_number(page, "final_position_error_m") == _shown(m["final_position_error_m"], 3, "m")
     assert _card_number(page, "final_angle_error_rad") == _shown(m["final_angle_error_rad"], 3, "rad")
     screenshot(page, "11-trial-card")

@@ -353,6 +353,14 @@
       return h("div", { class: "bigbuttons" }, start, done, stop);
     }
 
+    // The paper's sums, with their units: MJE adds |x_mj - x| over the 200 Hz samples (metres, or
+    // radians for a turn: server/analysis/metrics.py); MTM adds tau_z'^2 over them.
+    const MTM_UNIT = "(N·m/s)² × samples";
+    function mjeUnit(a) {
+      const task = (a.spec || {}).task;
+      return task === "rotation" ? "rad × samples" : task === "translation" || task === "anterior" ? "m × samples" : "× samples";
+    }
+
     function advanceButton(label, held = false) {
       const b = h("button", { class: "primary", id: "advance", type: "button", disabled: !data.can_advance || held }, label || `Continue to ${data.next}`);
       b.addEventListener("click", async () => { b.disabled = true; await act("POST", `/api/sessions/${id}/transition`, { to: data.next }, "Cannot continue"); });
@@ -513,8 +521,8 @@
         h("p", {}, h("span", { class: `pill ${a.state}`, id: "card-status" }, outcomeWords(a)), " ", what, a.reason ? h("span", { class: "why", id: "card-reason" }, ` — ${a.reason}`) : null),
         h("dl", { class: "numbers", id: "card-numbers" },
           h("dt", {}, "Completion time"), h("dd", { dataset: { metric: "completion_time_s" } }, a.state === "completed" ? num("completion_time_s", 2, "s") : h("span", { class: "muted" }, "none: not completed")),
-          h("dt", {}, "MJ error"), h("dd", { dataset: { metric: "mje" } }, num("mje", 1, "")),
-          h("dt", {}, "MTM"), h("dd", { dataset: { metric: "mtm" } }, num("mtm", 0, "")),
+          h("dt", {}, "MJ error"), h("dd", { dataset: { metric: "mje" } }, num("mje", 1, mjeUnit(a))),
+          h("dt", {}, "MTM"), h("dd", { dataset: { metric: "mtm" } }, num("mtm", 0, MTM_UNIT)),
           h("dt", {}, "Final position error"), h("dd", { dataset: { metric: "final_position_error_m" } }, num("final_position_error_m", 3, "m")),
           h("dt", {}, "Final angle error"), h("dd", { dataset: { metric: "final_angle_error_rad" } }, num("final_angle_error_rad", 3, "rad"))),
         body,
