@@ -24,7 +24,7 @@ from control.runtime.messages import MAX_RELEASED_PRESSES
 from server.core.db import Database
 from server.core.estop_journal import AuditQueue, EstopJournal
 from server.core.text import fit as fit_text
-from server.core.times import utc_iso
+from server.core.times import as_utc, utc_iso
 from server.crud import audit
 from server.crud import participants as parts
 from server.crud import sessions as sess
@@ -790,10 +790,7 @@ def download(a: TrialAttempt, data_dir: Path, fmt: str) -> bytes:
         if fmt == "mcap":
             from server.analysis.trialmcap import encode_mcap
 
-            started = a.started_at
-            if started is not None and started.tzinfo is None:
-                started = started.replace(tzinfo=UTC)  # (SQLite gives back naive UTC)
-            start_ns = 0 if started is None else round(started.timestamp() * 1e9)
+            start_ns = 0 if a.started_at is None else round(as_utc(a.started_at).timestamp() * 1e9)
             return encode_mcap(recorded_file(a, data_dir), start_ns=start_ns)
         return encode(table(recorded_file(a, data_dir)), fmt)
     except AnalysisError as exc:
