@@ -221,7 +221,8 @@ class TrialService:
                     "label": spec.get("label"),
                     "schedule_index": index,
                     "attempt": attempt,
-                    "attempt_id": row.id,
+                    # No database id: the same participant (code, index, seed) gives the same
+                    # trial file on any server, whatever it ran before (a virtual study's checksums).
                 },
                 follower=spec.get("follower", "robot"),
                 sighted=bool(spec.get("sighted", False)),

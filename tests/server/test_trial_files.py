@@ -263,3 +263,34 @@ def test_the_3d_view_is_put_where_a_recorded_trial_was_between_trials(lab: Lab, 
     )
     assert r.status_code == 404
     assert running["state"] == "running"
+
+
+def test_a_participant_gets_the_same_trial_request_on_a_server_that_ran_others_first(tmp_path: Path) -> None:
+    """What the control process is told (and writes into the trial file's metadata) follows from
+    the participant's code, index and the study's seed, not from the server's database ids, so a
+    virtual study's trial files have the same checksums whichever worker ran the participant."""
+    from tests.server.test_api import DEMOGRAPHICS
+
+    def first_request(lab: Lab, others: int) -> Any:
+        assert lab.control is not None
+        for i in range(others):
+            o = lab.api.enrol("hri", enrolment_index=10 + i)
+            lab.api.consent(o["id"], "2024-01")
+            lab.api.demographics(o["id"], **DEMOGRAPHICS)
+            lab.api.start_trial(o["session_id"])
+            lab.control.finish()
+        p = lab.api.enrol("hri", enrolment_index=3, code="V-SAMEAB")
+        lab.api.consent(p["id"], "2024-01")
+        lab.api.demographics(p["id"], **DEMOGRAPHICS)
+        lab.api.start_trial(p["session_id"])
+        return lab.control.requests[-1]
+
+    labs = [Lab(tmp_path / name, f"sqlite:///{tmp_path / name}.sqlite3") for name in ("fresh", "used")]
+    try:
+        fresh, used = first_request(labs[0], 0), first_request(labs[1], 2)
+    finally:
+        for lab in labs:
+            lab.close()
+    assert fresh.trial_key == used.trial_key
+    assert fresh.seed == used.seed
+    assert fresh.metadata == used.metadata

@@ -496,7 +496,7 @@ def test_the_participant_learns_per_partner_and_the_model_it_sends_carries_the_h
 
 class _FakeWorker:
     def __init__(self, name: str) -> None:
-        self.name, self.servers = name, 1
+        self.name, self.servers, self.number = name, 1, ord(name[0])
         self.ran: list[int] = []
 
     def discard(self) -> None:
@@ -558,44 +558,12 @@ def test_the_same_seed_gives_the_same_results_with_one_worker_or_two(tmp_path: P
     assert one["findings"] == two["findings"]
     assert one["survey_means"] == two["survey_means"]
     assert one["learned"] == two["learned"]  # the same participants' codes, and what they learned
-
-
-def test_ray_workers_go_through_the_same_dispatch_and_report_their_times(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The cheaper twin of the local-Ray run below: the adapter between dispatch and a Ray actor,
-    with a stand-in for Ray (``ray.get`` of a call's handle gives its result)."""
-    import types
-
-    from experiments.virtual_study import _RayWorker
-
-    class Method:
-        def __init__(self, fn: Any) -> None:
-            self.remote = fn
-
-    class Actor:
-        def __init__(self) -> None:
-            self.ran: list[tuple[int, int]] = []
-            self.run = Method(self._run)
-            self.discard = Method(lambda: {"start_s": [1.5], "busy_s": float(len(self.ran))})
-
-        def _run(self, seed: int, index: int) -> dict[str, Any]:
-            self.ran.append((seed, index))
-            return {"index": index, "seed": seed}
-
-    monkeypatch.setitem(sys.modules, "ray", types.SimpleNamespace(get=lambda handle: handle))
-    actors = [Actor(), Actor()]
-    workers = [_RayWorker(a, n) for n, a in enumerate(actors)]
-    saved: list[dict[str, Any]] = []
-
-    def run(worker: Any, index: int) -> dict[str, Any]:
-        return dict(worker.run(VirtualParticipant(9, index)))
-
-    assert dispatch(range(5), workers, run, saved.append) == {}
-    assert sorted(r["index"] for r in saved) == [0, 1, 2, 3, 4]
-    assert all(r["seed"] == 9 for r in saved)
-    for w in workers:
-        w.discard()
-    assert sum(w.busy_s for w in workers) == 5.0
-    assert workers[0].start_s == [1.5]
+    for index in (0, 1):  # participant 1 ran second on one server, first on the other: the same bytes
+        files = [
+            json.loads((tmp_path / r / "participants" / f"{index:05d}.json").read_text())["files"]
+            for r in ("one", "two")
+        ]
+        assert sorted(files[0].values()) == sorted(files[1].values())
 
 
 def test_ray_without_ray_installed_says_what_to_install(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
