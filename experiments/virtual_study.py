@@ -50,11 +50,14 @@ import hashlib
 import json
 import math
 import os
-import queue
+import re
+import shutil
+import sys
 import tempfile
 import threading
 import time
 import tomllib
+import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -380,12 +383,37 @@ def _next_trial(session: Mapping[str, Any]) -> Mapping[str, Any] | None:
     return None
 
 
+class WorkerLost(Exception):
+    """A worker that can no longer run anything: its Ray actor or its node died, or Ray could not
+    place it. The participant it held goes back to the queue without losing a try."""
+
+
+def _home_path(path: str | Path | None, base: Path) -> str | None:
+    """``path`` (a file under a worker's ``base``) relative to ``base``, ``None`` if it is not there."""
+    if not path:
+        return None
+    try:
+        return Path(path).resolve().relative_to(base.resolve()).as_posix()
+    except ValueError:
+        return None
+
+
 class _Worker:
     """One worker: a real server (its own data directory, database and simulated lab) that runs
-    participants one at a time; after a failure its server is replaced by a fresh one."""
+    participants one at a time; after a failure its server is replaced by a fresh one. Its
+    servers live in ``root/NAME`` (``NAME``: ``worker-N``, then ``worker-N.1``, ... after each
+    failure)."""
 
     def __init__(
-        self, root: Path, number: int, kind: str, trials: int | None, max_attempts: int, reading: str = "primary"
+        self,
+        root: Path,
+        number: int,
+        kind: str,
+        trials: int | None,
+        max_attempts: int,
+        reading: str = "primary",
+        *,
+        name: str | None = None,
     ) -> None:
         self.root, self.number, self.kind, self.trials, self.max_attempts, self.reading = (
             root,
@@ -395,20 +423,23 @@ class _Worker:
             max_attempts,
             reading,
         )
+        self.name = name or f"worker-{number}"
         self.server: LocalServer | None = None
         self.api: ComanipClient | None = None
         self.generation = 0
         self.start_s: list[float] = []
         self.busy_s = 0.0
 
+    @property
+    def where(self) -> Path:
+        """The folder of the server this worker runs now (or will start next)."""
+        return self.root / (self.name if self.generation == 0 else f"{self.name}.{self.generation}")
+
     def _start(self) -> ComanipClient:
         if self.api is None:
             t0 = time.perf_counter()
-            where = self.root / (
-                f"worker-{self.number}" if self.generation == 0 else f"worker-{self.number}.{self.generation}"
-            )
             self.server = LocalServer(
-                where,
+                self.where,
                 password=PASSWORD,
                 realtime=False,
                 viser=False,
@@ -425,23 +456,32 @@ class _Worker:
         return self.api
 
     def run(self, vp: VirtualParticipant) -> dict[str, Any]:
-        """One participant's whole session, then what the pooled analysis needs of it."""
+        """One participant's whole session, then what the pooled analysis needs of it. Its trial
+        files are named in ``files`` (path under this worker's root -> SHA-256) and by each row's
+        and attempt's ``trial_path``."""
         t0 = time.perf_counter()
         api = self._start()
         done = run_participant(api, STUDY_KEY, vp)
         codes = set(done["codes"])
+        assert self.server is not None
+        base, data = self.root, self.server.root / "data"
         rows = [
-            r
+            {**r, "trial_path": _home_path(r.get("trial_file"), base)}
             for r in api.request("GET", f"/api/studies/{STUDY_KEY}/statistics")["trials"]
             if r.get("participant") in codes
         ]
         # Each attempt with how its follower read the leader (the metrics export: failed attempts too).
         reads = {m["trial_key"]: m for m in api.export(STUDY_KEY, "metrics") if m.get("participant") in codes}
         attempts = [
-            {**a, **{k: reads.get(a["trial_key"], {}).get(k) for k in ("sim_time_s", "follower_mode_changes")}}
+            {
+                **a,
+                **{k: reads.get(a["trial_key"], {}).get(k) for k in ("sim_time_s", "follower_mode_changes")},
+                "trial_path": _home_path(data / a["trial_file"], base) if a.get("trial_file") else None,
+            }
             for a in api.export(STUDY_KEY, "trials")
             if a.get("participant") in codes
         ]
+        files = {a["trial_path"]: a.get("checksum") for a in attempts if a["trial_path"]}
         surveys = [r for r in api.export(STUDY_KEY, "surveys") if r.get("participant") in codes]
         labels = dict(api.request("GET", f"/api/studies/{STUDY_KEY}")["definition"].get("controllers") or {})
         self.busy_s += time.perf_counter() - t0
@@ -452,9 +492,13 @@ class _Worker:
             "attempts": attempts,
             "surveys": surveys,
             "labels": labels,
+            "files": files,
             "worker": self.number,
             "seconds": time.perf_counter() - t0,
         }
+
+    def bring_home(self, record: dict[str, Any], root: Path) -> None:
+        """The record's trial files are in ``root`` already (this worker's root is the run's)."""
 
     def discard(self) -> None:
         """Stop the server (after a failure: the next participant gets a fresh one)."""
@@ -467,27 +511,170 @@ class _Worker:
         self.server, self.api = None, None
         self.generation += 1
 
+    def replace(self) -> None:
+        """A local worker is never lost (:class:`WorkerLost` is Ray's)."""
+        raise WorkerLost(f"worker {self.number} cannot be replaced")
+
+    def close(self) -> None:
+        self.discard()
+
+
+# Marks the run's --out; an actor that finds it (with the run's token) on its own node shares
+# --out with this process and writes there, any other keeps its data in a temporary folder and
+# its participants' trial files are copied home.
+OUT_MARKER = ".comanip-out"
+# How long Ray may take to place a worker's actor (one CPU) before the worker leaves the pool.
+PLACE_TIMEOUT_S = 120.0
+# How often a lost worker (its actor or node died) is replaced before it leaves the pool.
+REPLACEMENTS = 3
+
+
+def _ray_errors() -> tuple[type[BaseException], type[BaseException]]:
+    """Ray's base error and its error for an exception raised by the task itself (a
+    participant's failure, not the worker's)."""
+    import ray.exceptions
+
+    return ray.exceptions.RayError, ray.exceptions.RayTaskError
+
 
 class _RayWorker:
     """A worker whose server and simulated lab run in a Ray actor (on whichever node Ray puts it):
-    the same :class:`_Worker` there, driven from here through the same :func:`dispatch`."""
+    the same :class:`_Worker` there, driven from here through the same :func:`dispatch`.
 
-    def __init__(self, actor: Any, number: int) -> None:
-        self.actor, self.number = actor, number
-        self.start_s: list[float] = []
-        self.busy_s = 0.0
+    ``make(name)`` creates an actor. It is placed when first needed, within
+    ``place_timeout_s``; an actor that dies (its node lost) is replaced by a new one, up to
+    ``replacements`` times, before this worker leaves the pool (:class:`WorkerLost`)."""
+
+    def __init__(
+        self,
+        make: Any,
+        number: int,
+        *,
+        place_timeout_s: float = PLACE_TIMEOUT_S,
+        replacements: int = REPLACEMENTS,
+    ) -> None:
+        self.make, self.number = make, number
+        self.place_timeout_s, self.replacements = place_timeout_s, replacements
+        self.actor: Any = None
+        self.replaced = 0
+        self.shared = False
+        self.node: str | None = None
+        # Server start times and busy time: of the actors this worker had before (as last heard
+        # from them), and of the one it has now (its own running totals).
+        self.before: tuple[list[float], float] = ([], 0.0)
+        self.now: tuple[list[float], float] = ([], 0.0)
+
+    @property
+    def start_s(self) -> list[float]:
+        return self.before[0] + self.now[0]
+
+    @property
+    def busy_s(self) -> float:
+        return self.before[1] + self.now[1]
+
+    def _heard(self, stats: dict[str, Any]) -> None:
+        self.now = (list(stats["start_s"]), float(stats["busy_s"]))
+
+    @property
+    def name(self) -> str:
+        return f"worker-{self.number}" if self.replaced == 0 else f"worker-{self.number}r{self.replaced}"
+
+    def _call(self, method: str, *args: Any, timeout: float | None = None) -> Any:
+        import ray
+
+        error, task_error = _ray_errors()
+        try:
+            return ray.get(getattr(self.actor, method).remote(*args), timeout=timeout)
+        except task_error:
+            raise  # raised by the session itself: the participant's failure
+        except error as exc:
+            first = next(iter(str(exc).splitlines()), "")
+            raise WorkerLost(f"worker {self.number}: {type(exc).__name__}: {first}") from exc
+
+    def _place(self) -> None:
+        if self.actor is not None:
+            return
+        import ray
+
+        self.actor = self.make(self.name)
+        try:
+            info = self._call("ready", timeout=self.place_timeout_s)
+        except WorkerLost as exc:
+            self._kill()
+            if isinstance(exc.__cause__, ray.exceptions.GetTimeoutError):
+                raise WorkerLost(
+                    f"worker {self.number}: Ray did not place its actor (1 CPU) within {self.place_timeout_s:.0f} s: "
+                    "the cluster has fewer free CPUs than workers"
+                ) from None
+            raise
+        self.shared, self.node = bool(info["shared"]), str(info["node"])
+
+    def _kill(self) -> None:
+        import ray
+
+        if self.actor is not None:
+            with contextlib.suppress(Exception):
+                ray.kill(self.actor, no_restart=True)
+        self.actor = None
+        self.before, self.now = (self.start_s, self.busy_s), ([], 0.0)
 
     def run(self, vp: VirtualParticipant) -> dict[str, Any]:
-        import ray
+        self._place()
+        record = dict(self._call("run", vp.seed, vp.index))
+        return {**record, "node": self.node}
 
-        return dict(ray.get(self.actor.run.remote(vp.seed, vp.index)))
+    def bring_home(self, record: dict[str, Any], root: Path) -> None:
+        """Copy the record's trial files from the actor's node into ``root`` (each checked
+        against its SHA-256), unless the actor writes to ``root`` itself."""
+        if self.shared:
+            return
+        written: list[Path] = []
+        try:
+            for path, checksum in sorted(record.get("files", {}).items()):
+                data = bytes(self._call("read", path))
+                if checksum and hashlib.sha256(data).hexdigest() != checksum:
+                    raise RuntimeError(f"{path} came home with another checksum than its server gave it")
+                target = root / path
+                target.parent.mkdir(parents=True, exist_ok=True)
+                tmp = target.with_name(f".{target.name}.tmp")
+                tmp.write_bytes(data)
+                os.replace(tmp, target)
+                written.append(target)
+        except BaseException:
+            for f in written:  # the participant runs again elsewhere: no half of its files stays
+                with contextlib.suppress(OSError):
+                    f.unlink()
+            raise
 
     def discard(self) -> None:
+        """After a failed session: a fresh server in the same actor."""
+        if self.actor is None:
+            return
+        with contextlib.suppress(WorkerLost):
+            self._heard(self._call("discard", timeout=60.0))
+
+    def replace(self) -> None:
+        """The actor died: a new one, placed when next needed; or :class:`WorkerLost` when this
+        worker has been replaced too often or the cluster has no CPU free for it."""
         import ray
 
-        with contextlib.suppress(Exception):
-            stats = ray.get(self.actor.discard.remote())
-            self.start_s, self.busy_s = list(stats["start_s"]), float(stats["busy_s"])
+        self._kill()
+        if self.replaced >= self.replacements:
+            raise WorkerLost(f"worker {self.number}: lost {self.replaced + 1} times, taken out of the pool")
+        free = 1.0
+        with contextlib.suppress(Exception):  # the cluster's view; the placement's timeout decides otherwise
+            free = float(ray.available_resources().get("CPU", 0.0))
+        if free < 1.0:
+            raise WorkerLost(f"worker {self.number}: no CPU free on the nodes that remain, taken out of the pool")
+        self.replaced += 1
+
+    def close(self) -> None:
+        """At the end of the run: the actor's last statistics, its temporary folder removed."""
+        if self.actor is None:
+            return
+        with contextlib.suppress(WorkerLost):
+            self._heard(self._call("close", timeout=60.0))
+        self._kill()
 
 
 def _ray_running() -> bool:
@@ -501,21 +688,31 @@ def _ray_running() -> bool:
 def _ray_pool(
     address: str | None,
     root: Path,
+    token: str,
     first: int,
     workers: int,
     kind: str,
     trials: int | None,
     max_attempts: int,
     reading: str,
+    place_timeout_s: float = PLACE_TIMEOUT_S,
+    node_local: bool = False,
 ) -> list[_RayWorker]:
     """``workers`` actors on a Ray cluster (``address``) or a local Ray (None, ``workers`` CPUs).
-    Each keeps its data under ``root`` when that directory is on its node (a local Ray), else in
-    a temporary directory there; the records come back to this process either way."""
+    An actor whose node sees ``root`` with this run's ``token`` in it (a local Ray, or a shared
+    ``--out``) keeps its data there; any other keeps it in a temporary folder on its node, and
+    its participants' trial files are copied home (:meth:`_RayWorker.bring_home`); with
+    ``node_local`` every actor does so (a server's SQLite database on a shared filesystem is slow)."""
     try:
         import ray
     except ImportError:
         raise ComanipError("--ray needs Ray: pip install 'comanip[ray]'") from None
     if not ray.is_initialized():
+        if address is not None and address.startswith("ray://"):
+            import importlib.util
+
+            if importlib.util.find_spec("grpc") is None:  # Ray Client's transport: ray[client]
+                raise ComanipError(f"--ray {address} is Ray Client, which needs grpcio: pip install 'comanip[ray]'")
         ray.init(
             address=address,
             num_cpus=None if address else workers,
@@ -524,70 +721,236 @@ def _ray_pool(
             configure_logging=False,
         )
 
-    @ray.remote(num_cpus=1)
+    @ray.remote(num_cpus=1, max_restarts=0)
     class WorkerActor:
-        def __init__(self, root: str, number: int) -> None:
-            here = Path(root)
-            base = (
-                here
-                if here.is_dir() and os.access(here, os.W_OK)
-                else Path(tempfile.mkdtemp(prefix="comanip-ray-worker-"))
+        def __init__(self, root: str, token: str, name: str, number: int) -> None:
+            here, marker = Path(root), Path(root) / OUT_MARKER
+            shared = not node_local and marker.is_file() and marker.read_text().strip() == token
+            self.temp = None if shared else Path(tempfile.mkdtemp(prefix="comanip-ray-worker-"))
+            self.worker = _Worker(
+                here if self.temp is None else self.temp, number, kind, trials, max_attempts, reading, name=name
             )
-            self.worker = _Worker(base, number, kind, trials, max_attempts, reading)
+
+        def ready(self) -> dict[str, Any]:
+            return {"shared": self.temp is None, "node": ray.get_runtime_context().get_node_id()}
 
         def run(self, seed: int, index: int) -> dict[str, Any]:
             return self.worker.run(VirtualParticipant(seed, index))
+
+        def read(self, path: str) -> bytes:
+            target = (self.worker.root / path).resolve()
+            if not target.is_relative_to(self.worker.root.resolve()):
+                raise ValueError(f"{path} is not a trial file of this worker")
+            return target.read_bytes()
 
         def discard(self) -> dict[str, Any]:
             self.worker.discard()
             return {"start_s": self.worker.start_s, "busy_s": self.worker.busy_s}
 
-    return [_RayWorker(WorkerActor.remote(str(root), first + w), first + w) for w in range(workers)]  # type: ignore[attr-defined]
+        def close(self) -> dict[str, Any]:
+            stats = self.discard()
+            if self.temp is not None:  # the trial files went home with their records
+                shutil.rmtree(self.temp, ignore_errors=True)
+            return stats
+
+    def make(number: int) -> Any:
+        return lambda name: WorkerActor.remote(str(root), token, name, number)  # type: ignore[attr-defined]
+
+    return [_RayWorker(make(first + w), first + w, place_timeout_s=place_timeout_s) for w in range(workers)]
 
 
 # A participant whose session fails is given to another worker (its server fresh) this many times
-# in all before the run gives up on it (a resumable run: --resume).
+# in all before the run gives up on it (a resumable run: --resume). A lost worker costs no try.
 TRIES = 2
 RECORDS = "participants"
 
 
-def dispatch(indices: Sequence[int], workers: Sequence[Any], run: Any, save: Any, tries: int = TRIES) -> dict[int, str]:
+class Events:
+    """What :func:`dispatch` reports as it goes (the progress display's input); does nothing."""
+
+    def started(self, index: int, worker: int) -> None: ...
+
+    def finished(self, index: int, worker: int, seconds: float) -> None: ...
+
+    def failed(self, index: int, worker: int, error: str, again: bool) -> None: ...
+
+    def lost(self, worker: int, error: str, index: int | None) -> None: ...
+
+
+def dispatch(
+    indices: Sequence[int],
+    workers: Sequence[Any],
+    run: Any,
+    save: Any,
+    tries: int = TRIES,
+    events: Events | None = None,
+) -> dict[int, str]:
     """Hand the participants ``indices`` to the workers as each becomes free (not split up
-    front): ``run(worker, index)`` runs one and returns its record, ``save(record)`` keeps it; a
-    participant whose run raises goes back to the queue for any worker, up to ``tries`` runs in
-    all, and that worker's ``discard()`` gives it a fresh server. Returns the errors of the
-    participants that failed every try (index -> error)."""
-    pending: queue.Queue[int] = queue.Queue()
-    for i in indices:
-        pending.put(i)
+    front): ``run(worker, index)`` runs one and returns its record, ``save(record)`` keeps it.
+
+    - A participant whose run raises goes back to the queue for any worker, up to ``tries`` runs
+      in all, and that worker's ``discard()`` gives it a fresh server.
+    - A worker that is lost (:class:`WorkerLost`: its actor or node died) puts its participant
+      back without a try counted; ``replace()`` gives it a new actor, or it leaves the pool
+      (``replace()`` raises :class:`WorkerLost` too), and the others go on with the queue.
+
+    Returns the errors of the participants that failed every try, and of those left when no
+    worker remained (index -> error)."""
+    events = events or Events()
+    pending = list(indices)[::-1]  # popped from the end: in order
     failures: dict[int, list[str]] = {}
-    lock = threading.Lock()
+    gone: list[str] = []
+    cond = threading.Condition()
+    running = [0]
+
+    def take() -> int | None:
+        with cond:
+            while True:
+                if pending:
+                    running[0] += 1
+                    return pending.pop()
+                if running[0] == 0:
+                    return None
+                cond.wait()  # a participant in flight may come back to the queue
+
+    def settle(back: int | None = None) -> None:
+        with cond:
+            running[0] -= 1
+            if back is not None:
+                pending.append(back)
+            cond.notify_all()
 
     def loop(worker: Any) -> None:
-        while True:
-            try:
-                i = pending.get_nowait()
-            except queue.Empty:
-                return
+        while (i := take()) is not None:
+            events.started(i, worker.number)
+            t0 = time.perf_counter()
             try:
                 record = run(worker, i)
+            except WorkerLost as exc:
+                events.lost(worker.number, str(exc), i)
+                try:
+                    worker.replace()
+                except WorkerLost as out:
+                    with cond:
+                        gone.append(str(out))
+                    events.lost(worker.number, str(out), None)
+                    settle(back=i)
+                    return
+                settle(back=i)
+                continue
             except Exception as exc:  # a session that failed: another worker tries it again
                 worker.discard()
-                with lock:
+                with cond:
                     errors = failures.setdefault(i, [])
                     errors.append(f"{type(exc).__name__}: {exc}")
                     again = len(errors) < tries
-                if again:
-                    pending.put(i)
+                events.failed(i, worker.number, errors[-1], again)
+                settle(back=i if again else None)
                 continue
-            with lock:
+            with cond:
                 failures.pop(i, None)
                 save(record)
+            events.finished(i, worker.number, time.perf_counter() - t0)
+            settle()
 
     with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(workers))) as pool:
         for f in [pool.submit(loop, w) for w in workers]:
             f.result()
-    return {i: errors[-1] for i, errors in failures.items()}
+    result = {i: errors[-1] for i, errors in failures.items()}
+    for i in pending:  # no worker left to run them
+        result[i] = "no worker left to run it (" + "; ".join(gone) + ")"
+    return result
+
+
+def _clock(seconds: float) -> str:
+    s = round(seconds)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
+
+
+class Progress(Events):
+    """The run's progress on ``stream`` (stderr by default): participants done, running, retried
+    and failed, the time and about how long is left; a bar redrawn in place on a terminal, a line
+    per finished, failed or lost participant otherwise (a log)."""
+
+    def __init__(self, total: int, done: int = 0, stream: Any = None, clock: Any = time.monotonic) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.total, self.done, self.before = total, done, done
+        self.running = self.retried = self.gave_up = 0
+        self.clock, self.t0 = clock, clock()
+        self.lock = threading.Lock()
+
+    def status(self) -> str:
+        elapsed = self.clock() - self.t0
+        new, left = self.done - self.before, self.total - self.done - self.gave_up
+        eta = f", about {_clock(elapsed / new * left)} left" if new and left else ""
+        return (
+            f"{self.done}/{self.total} done, {self.running} running, {self.retried} retried, {self.gave_up} failed; "
+            f"{_clock(elapsed)}{eta}"
+        )
+
+    def _say(self, line: str | None = None) -> None:
+        if self.tty:
+            filled = round(24 * self.done / max(1, self.total))
+            if line:
+                self.stream.write(f"\r\x1b[K{line}\n")
+            self.stream.write(f"\r\x1b[Kvirtual study [{'#' * filled}{'.' * (24 - filled)}] {self.status()}")
+        elif line:
+            self.stream.write(f"{line} ({self.status()})\n")
+        self.stream.flush()
+
+    def started(self, index: int, worker: int) -> None:
+        with self.lock:
+            self.running += 1
+            self._say()
+
+    def finished(self, index: int, worker: int, seconds: float) -> None:
+        with self.lock:
+            self.running -= 1
+            self.done += 1
+            self._say(f"participant {index} done on worker {worker} in {_clock(seconds)}")
+
+    def failed(self, index: int, worker: int, error: str, again: bool) -> None:
+        with self.lock:
+            self.running -= 1
+            if again:
+                self.retried += 1
+            else:
+                self.gave_up += 1
+            what = "will run again" if again else "failed every try"
+            self._say(f"participant {index} failed on worker {worker}, {what}: {error[:200]}")
+
+    def lost(self, worker: int, error: str, index: int | None) -> None:
+        with self.lock:
+            if index is not None:
+                self.running -= 1
+            back = f" (participant {index} back in the queue, no try lost)" if index is not None else ""
+            self._say(f"{error[:300]}{back}")
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+class _Tee(Events):
+    """The events to the progress display (if any), the lost workers' messages kept in ``lost``."""
+
+    def __init__(self, shown: Events | None, lost: list[str]) -> None:
+        self.shown, self.kept = shown or Events(), lost
+
+    def started(self, index: int, worker: int) -> None:
+        self.shown.started(index, worker)
+
+    def finished(self, index: int, worker: int, seconds: float) -> None:
+        self.shown.finished(index, worker, seconds)
+
+    def failed(self, index: int, worker: int, error: str, again: bool) -> None:
+        self.shown.failed(index, worker, error, again)
+
+    def lost(self, worker: int, error: str, index: int | None) -> None:
+        self.kept.append(error)
+        self.shown.lost(worker, error, index)
 
 
 def _manifest(
@@ -645,6 +1008,9 @@ def run_virtual_study(
     resume: str | Path | None = None,
     ray: str | None = None,
     reading: str = "primary",
+    progress: bool = False,
+    place_timeout_s: float = PLACE_TIMEOUT_S,
+    node_local: bool = False,
 ) -> dict[str, Any]:
     """The virtual study; for ``hhi`` the participants are dyads, and ``reference.toml`` (their
     blind and sighted summaries) is written for an ``hri`` run's ``reference``. ``trials``: a
@@ -655,13 +1021,22 @@ def run_virtual_study(
     (``workers`` actors, one CPU each); the results are pooled here as without Ray. ``reading``:
     how the simulated participants read each controller's operating instructions, the study
     file's ``simulated`` reading (``primary``) or its second plausible one (``alternative``: the
-    sensitivity run, whose findings are to be reported beside the primary's).
+    sensitivity run, whose findings are to be reported beside the primary's). ``progress``: show
+    the run's progress on stderr (:class:`Progress`). ``place_timeout_s``: how long Ray may take
+    to place a worker's actor before that worker leaves the pool. ``node_local``: every Ray actor
+    keeps its servers' data on its own node and its participants' trial files are copied into
+    ``OUT``, even where it sees ``OUT`` itself.
 
     Participants go to the workers as each becomes free; each is enrolled at its own index, so
     its schedule, its trials' seeds and its person follow from (seed, index) alone: the same
     seed gives the same results whatever the number of workers, and a resumed run the same as
     one that was never interrupted. Each finished participant is kept in ``participants/`` at
-    once; one whose session fails is run again by another worker on a fresh server."""
+    once; one whose session fails is run again by another worker on a fresh server; one whose
+    worker is lost (its Ray node died) is run again without a try counted (:func:`dispatch`).
+    Every record's trial files are in ``OUT`` (``trial_path``, relative to it), whichever node
+    recorded them."""
+    if node_local and ray is None:
+        raise ComanipError("--node-local is for --ray: without it the workers' data is in --out already")
     if participants < 1 or workers < 1:
         raise ComanipError("--participants and --workers must be at least 1")
     if trials is not None and trials < 1:
@@ -671,13 +1046,14 @@ def run_virtual_study(
     if study not in ("hri", "hhi"):
         raise ComanipError(f"unknown virtual study {study!r}; expected hri or hhi")
     t0 = time.perf_counter()
+    # Resolved before anything starts: the servers and Ray's actors run elsewhere than here.
     root = (
         Path(resume)
         if resume is not None
         else Path(out)
         if out is not None
         else Path(tempfile.mkdtemp(prefix="comanip-virtual-"))
-    )
+    ).resolve()
     if reading not in READINGS:
         raise ComanipError(f"unknown --reading {reading!r}; expected one of: {', '.join(READINGS)}")
     manifest = _manifest(study, participants, seed, trials, max_attempts, reading)
@@ -689,33 +1065,54 @@ def run_virtual_study(
     reused = sorted(i for i in records if i < participants)
     todo = [i for i in range(participants) if i not in records]
     # New workers' directories never reuse an earlier run's (its databases hold its enrolments).
-    used = [
-        int(d.name.split("-", 1)[1].split(".")[0])
-        for d in root.glob("worker-*")
-        if d.name.split("-", 1)[1].split(".")[0].isdigit()
-    ]
+    used = [int(m.group(1)) for d in root.glob("worker-*") if (m := re.match(r"worker-(\d+)", d.name))]
     first = max(used) + 1 if used else 0
     count = min(workers, max(1, len(todo)))
     ray_here = ray is not None and not _ray_running()
     if ray is not None:
+        token = uuid.uuid4().hex
+        (root / OUT_MARKER).write_text(token)
         pool: list[Any] = _ray_pool(
-            None if ray == "local" else ray, root, first, count, study, trials, max_attempts, reading
+            None if ray == "local" else ray,
+            root,
+            token,
+            first,
+            count,
+            study,
+            trials,
+            max_attempts,
+            reading,
+            place_timeout_s=place_timeout_s,
+            node_local=node_local,
         )
     else:
         pool = [_Worker(root, first + w, study, trials, max_attempts, reading) for w in range(count)]
+    shown = Progress(participants, len(reused)) if progress else None
+    lost: list[str] = []
+
+    events = _Tee(shown, lost)
 
     def run(worker: Any, index: int) -> dict[str, Any]:
-        return dict(worker.run(VirtualParticipant(seed, index)))
+        record = dict(worker.run(VirtualParticipant(seed, index)))
+        worker.bring_home(record, root)
+        for r in record["rows"]:  # the report reads them: the copies here, not the node's
+            r["trial_file"] = str(root / r["trial_path"]) if r.get("trial_path") else None
+        missing = [f for f in record.get("files", {}) if not (root / f).is_file()]
+        if missing:
+            raise RuntimeError(f"{len(missing)} trial file(s) not in {root}, e.g. {missing[0]}")
+        return record
 
     def save(record: dict[str, Any]) -> None:
         _save_record(root, record)
         records[int(record["index"])] = record
 
     try:
-        failed = dispatch(todo, pool, run, save)
+        failed = dispatch(todo, pool, run, save, events=events)
     finally:
         for w in pool:
-            w.discard()
+            w.close()
+        if shown is not None:
+            shown.close()
         if ray_here:
             import ray as ray_module
 
@@ -766,6 +1163,7 @@ def run_virtual_study(
         "seed": seed,
         "workers": len(pool),
         "ray": ray,
+        "workers_lost": lost,
         "resumed": reused,
         "trials": trials,
         "max_attempts": max_attempts,

@@ -260,6 +260,25 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ADDRESS",
         help="the --workers as Ray actors: on the cluster at ADDRESS, or a local Ray (needs comanip[ray])",
     )
+    virtual.add_argument(
+        "--place-timeout",
+        type=float,
+        default=120.0,
+        metavar="S",
+        help="with --ray: how long Ray may take to place a worker's actor before the worker leaves the pool",
+    )
+    virtual.add_argument(
+        "--node-local",
+        action="store_true",
+        help="with --ray: each actor keeps its servers' data on its own node's disk, and its participants' trial "
+        "files are copied into --out (by default an actor that sees --out itself writes there)",
+    )
+    virtual.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="show participants done, running and failed on stderr while the study runs (a bar on a terminal)",
+    )
     virtual.add_argument("--json", action="store_true")
     virtual.set_defaults(handler=virtual_study_command)
     pw = sub.add_parser(
@@ -781,6 +800,9 @@ def virtual_study_command(args: argparse.Namespace) -> dict[str, Any]:
         "resume": args.resume,
         "ray": args.ray,
         "reading": args.reading,
+        "progress": args.progress,
+        "place_timeout_s": args.place_timeout,
+        "node_local": args.node_local,
     }
     return run_virtual_study(args.participants, args.seed, args.workers, **options)
 
