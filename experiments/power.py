@@ -41,7 +41,13 @@ How the replicates are formed:
   pool's own chance difference, which it takes for the truth: for N near the pool's size it
   overstates the power (and a ``--null`` rate), and the result says so in ``warnings`` when N
   is more than half the pool. A pool several times the largest N reduces it; ``--fresh`` has
-  none of it.
+  none of it. The bootstrap's interval counts its replicates only; how well the pool itself
+  knows the truth is in ``pool_model`` (the paired test): the pool's participants' differences
+  taken as normal, the power at each N from the noncentral t at the pool's d_z, and its 95 %
+  interval from d_z's exact interval (:func:`pool_model`). On synthetic pools of 16 whose true
+  power is known, that interval held it in 95 % of pools, the bootstrap's in 23-47 %
+  (tests/server/test_power.py). ``warnings`` says when the pool cannot tell the power within
+  0.5 at some N.
 * **Fresh** (``--fresh``). Each replicate is its own virtual study of N new participants (seeds
   from ``--seed``, N and the replicate): no shared participants, at the cost of one virtual study
   per (N, replicate).
@@ -165,6 +171,85 @@ def _drawn(people: list[list[dict[str, Any]]], chosen: np.ndarray) -> list[dict[
     ]
 
 
+def paired_power(n: int, d_z: float, alpha: float) -> float:
+    """The power of the two-sided paired t-test with ``n`` participants when the true effect is
+    ``d_z`` (the mean difference over its standard deviation, the differences normal): the
+    noncentral t with n - 1 degrees of freedom and noncentrality d_z sqrt(n)."""
+    from scipy import stats as t
+
+    df, crit, ncp = n - 1, float(t.t.ppf(1 - alpha / 2, n - 1)), abs(d_z) * math.sqrt(n)
+    # scipy's noncentral t is unreliable far in its tails (nan for a large noncentrality): there
+    # the far tail is taken as nothing and the near one from 1 - cdf, else from the normal.
+    upper = float(t.nct.sf(crit, df, ncp))
+    if not math.isfinite(upper):
+        upper = 1.0 - float(t.nct.cdf(crit, df, ncp))
+    if not math.isfinite(upper):
+        upper = float(t.norm.sf(crit - ncp))
+    lower = float(t.nct.cdf(-crit, df, ncp))
+    return min(1.0, max(0.0, upper + (lower if math.isfinite(lower) else 0.0)))
+
+
+def d_z_interval(d_z: float, n: int, level: float = 0.95) -> tuple[float, float]:
+    """The exact confidence interval of d_z from ``n`` pairs: the effects whose noncentral t puts
+    the observed t at the interval's two tails (inverting the noncentral t)."""
+    from scipy import optimize
+    from scipy import stats as t
+
+    df, observed = n - 1, d_z * math.sqrt(n)
+
+    def ncp_at(tail: float) -> float:
+        def f(ncp: float) -> float:
+            return float(t.nct.cdf(observed, df, ncp)) - tail
+
+        lo, hi, width = observed - 1.0, observed + 1.0, 1.0
+        while f(lo) < 0:  # the cdf falls as the noncentrality grows
+            width *= 2
+            lo = observed - width
+        while f(hi) > 0:
+            width *= 2
+            hi = observed + width
+        return float(optimize.brentq(f, lo, hi, xtol=1e-9))
+
+    return ncp_at((1 + level) / 2) / math.sqrt(n), ncp_at((1 - level) / 2) / math.sqrt(n)
+
+
+def pool_model(
+    comparison: Comparison, people: list[list[dict[str, Any]]], participants: tuple[int, ...], alpha: float
+) -> dict[str, Any]:
+    """The power of the paired test at each N from a model fitted to the pool, with the pool's
+    own uncertainty carried through: each participant's difference of means normal with the
+    pool's d_z, whose exact 95 % interval gives the power's interval (the power rises with |d_z|;
+    an interval of d_z that holds 0 puts the power's lower end at alpha). The bootstrap's Wilson
+    interval says only how many replicates were drawn, not how well the pool knows the truth."""
+    pairs = stats.participant_means(
+        [r for r in _drawn(people, np.arange(len(people))) if r.get("task") == comparison.task],
+        comparison.metric,
+        comparison.a,
+        comparison.b,
+    )
+    test = stats.paired_ttest(pairs)
+    if test.get("d") is None:
+        return {"not_computable": f"the pool's paired test: {test.get('not_computable')}"}
+    d, n = float(test["d"]), len(pairs)
+    lo, hi = d_z_interval(d, n)
+    near, far = (0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi))), max(abs(lo), abs(hi))
+    return {
+        "what": "the paired test's power from a normal model of the pool's participants' differences, the pool's "
+        "uncertainty about d_z carried through (its exact 95 % interval)",
+        "pairs": n,
+        "d_z": d,
+        "d_z_ci95": [lo, hi],
+        "by_participants": [
+            {
+                "participants": N,
+                "power": paired_power(N, d, alpha),
+                "power_ci95": [paired_power(N, near, alpha), paired_power(N, far, alpha)],
+            }
+            for N in participants
+        ],
+    }
+
+
 def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float | None, float | None]:
     """The 95 % Wilson score interval of a proportion."""
     if n == 0:
@@ -283,6 +368,23 @@ def power(
         source = {"kind": "pool", "pool": str(pool), "pool_participants": len(people), "drawn": "with replacement"}
     table = [summarise(n, by_n[n], alpha) for n in participants]
     warnings = []
+    model: dict[str, Any]
+    if source["kind"] != "pool":
+        model = {"not_computable": "fresh replicates share no pool: their interval is the replicates' own"}
+    elif null:
+        model = {"not_computable": "with --null there is no difference by construction: its interval is Wilson's"}
+    elif against_reference or test != "paired":
+        model = {"not_computable": "the pool's uncertainty is carried through for the paired test only"}
+    else:
+        model = pool_model(c, people, participants, alpha)
+        for row in model.get("by_participants", []):
+            lo, hi = row["power_ci95"]
+            if hi - lo > 0.5:
+                warnings.append(
+                    f"a pool of {model['pairs']} cannot tell the power at N = {row['participants']}: anywhere from "
+                    f"{lo:.2f} to {hi:.2f} (pool_model); a larger pool narrows it"
+                )
+                break
     if source["kind"] == "pool" and max(participants) > len(people) / 2:
         warnings.append(
             f"N up to {max(participants)} drawn from a pool of {len(people)}: replicates share most of their "
@@ -305,6 +407,7 @@ def power(
         "seed": seed,
         "source": source,
         "by_participants": table,
+        "pool_model": model,
         "out": str(root),
     }
     result["plot"] = _plot(result, root / "power.png")
@@ -357,12 +460,20 @@ def _page(result: dict[str, Any], path: Path) -> str:
     def cell(v: Any, digits: int = 2) -> str:
         return "-" if v is None else f"{v:.{digits}f}" if isinstance(v, float) else escape(str(v))
 
+    model = {m["participants"]: m for m in result["pool_model"].get("by_participants", [])}
     rows = "".join(
         f"<tr><td>{r['participants']}</td><td>{r['replicates']}</td><td>{r['not_computable']}</td><td>{cell(r['power'])}</td>"
         f"<td>{cell(r['power_ci95'][0])}-{cell(r['power_ci95'][1])}</td>"
-        f"<td>{cell((r['effect_size_d'] or {}).get('median'))}</td><td>{cell(r['median_p'], 4)}</td></tr>"
+        f"<td>{cell((r['effect_size_d'] or {}).get('median'))}</td><td>{cell(r['median_p'], 4)}</td>"
+        + (
+            f"<td>{cell(m['power'])} ({cell(m['power_ci95'][0])}-{cell(m['power_ci95'][1])})</td>"
+            if (m := model.get(r["participants"]))
+            else "<td>-</td>"
+        )
+        + "</tr>"
         for r in result["by_participants"]
     )
+    warned = "".join(f"<p><b>Warning:</b> {escape(w)}</p>" for w in result["warnings"])
     src = result["source"]
     how = (
         f"a pool of {src['pool_participants']} simulated participants, drawn with replacement"
@@ -378,8 +489,8 @@ def _page(result: dict[str, Any], path: Path) -> str:
         f"replicates from {escape(how)}. "
         "A model output: what a study would find if participants behaved like the simulated people.</p>"
         "<table><tr><th>participants</th><th>replicates</th><th>not computable</th><th>power</th><th>95 % "
-        "interval</th><th>median d</th><th>median p</th></tr>"
-        f"{rows}</table><p><img src='power.png' alt='power and effect size against participants' "
+        "interval</th><th>median d</th><th>median p</th><th>pool model: power (95 % interval)</th></tr>"
+        f"{rows}</table>{warned}<p><img src='power.png' alt='power and effect size against participants' "
         "width='100%'></p></body></html>"
     )
     path.write_text(html)

@@ -140,7 +140,7 @@ def test_null_gives_the_false_positive_rate_and_a_small_pool_is_warned_of(tmp_pa
     small = power(
         "evic-vs-nnpc:mtm:translation", (16,), 20, pool=_pool(tmp_path / "s", 12, 5.0, 4.4), out=tmp_path / "o2"
     )
-    assert "drawn from a pool of 12" in small["warnings"][0]
+    assert any("drawn from a pool of 12" in w for w in small["warnings"])
     with pytest.raises(ComanipError, match="needs two conditions"):
         power("evic-vs-hhi_blind:mtm:translation", (4,), 5, pool=pool, null=True)
 
@@ -216,3 +216,76 @@ def test_power_from_a_real_virtual_study_pool(tmp_path: Path) -> None:
     assert result["source"]["pool_participants"] == 2
     assert result["by_participants"][0]["replicates"] == 5
     assert (tmp_path / "pool" / "manifest.json").exists()
+
+
+def _person(rng: np.random.Generator, i: int, effect: float, response_sd: float) -> list[dict[str, object]]:
+    """A synthetic participant: its own level (sd 0.5) and response to the controllers (sd
+    ``response_sd``) around a true difference ``effect``, two trials a side with noise sd 1: its
+    difference of means is normal with sd sqrt(response_sd^2 + 1)."""
+    level, response = rng.normal(0.0, 0.5), rng.normal(0.0, response_sd)
+    return [
+        {
+            "participant": f"p{i}",
+            "condition": condition,
+            "task": "translation",
+            "mtm": 5 + level + sign * (effect + response) + rng.normal(),
+        }
+        for condition, sign in (("evic", 0.5), ("nnpc", -0.5))
+        for _ in range(2)
+    ]
+
+
+@pytest.mark.parametrize(("effect", "response_sd"), [(0.0, 2.0), (1.2, 1.0)])
+def test_the_pool_model_carries_the_pools_uncertainty_and_covers_the_true_power(
+    effect: float, response_sd: float
+) -> None:
+    """The known answer: the paired test's true power at N = 16 for these participants (noncentral
+    t). Over 300 synthetic pools of 16 the pool model's 95 % interval holds it about 95 % of the
+    time (seeded: 287 and 285 of 300); the bootstrap's interval, which only counts its replicates,
+    holds it far less often (seeded: 14 and 7 of 30 pools)."""
+    from experiments.power import _drawn, paired_power, pool_model
+
+    comparison = parse_comparison("evic-vs-nnpc:mtm:translation")
+    truth = paired_power(16, effect / np.sqrt(response_sd**2 + 1.0), 0.05)
+    rng = np.random.default_rng(3)
+    pools = [[_person(rng, i, effect, response_sd) for i in range(16)] for _ in range(300)]
+    covered = 0
+    for people in pools:
+        lo, hi = pool_model(comparison, people, (16,), 0.05)["by_participants"][0]["power_ci95"]
+        covered += lo <= truth <= hi
+    low, high = wilson(covered, len(pools))
+    assert low is not None
+    assert high is not None
+    assert low <= 0.95 <= high, covered
+    by_bootstrap = 0
+    for people in pools[:30]:
+        found = sum(
+            apply_test(comparison, _drawn(people, rng.integers(0, 16, 16)), {}, "paired")["p"] < 0.05 for _ in range(50)
+        )
+        b_lo, b_hi = wilson(found, 50)
+        assert b_lo is not None
+        assert b_hi is not None
+        by_bootstrap += b_lo <= truth <= b_hi
+    assert by_bootstrap / 30 < 0.6, by_bootstrap
+
+
+def test_power_reports_the_pool_model_and_warns_when_the_pool_cannot_tell(tmp_path: Path) -> None:
+    small = power("evic-vs-nnpc:mtm:translation", (8,), 50, pool=_pool(tmp_path / "s", 3, 5.0, 4.4), out=tmp_path / "o")
+    model = small["pool_model"]
+    assert model["pairs"] == 3
+    lo, hi = model["by_participants"][0]["power_ci95"]
+    assert lo == pytest.approx(0.05, abs=1e-6)  # three participants cannot exclude no difference
+    assert hi > 0.9
+    assert any("a pool of 3 cannot tell the power at N = 8" in w for w in small["warnings"])
+    page = (tmp_path / "o" / "power.html").read_text()
+    assert "pool model: power (95 % interval)" in page
+    assert "cannot tell the power at N = 8" in page
+    big = power(
+        "evic-vs-nnpc:mtm:translation", (16,), 50, pool=_pool(tmp_path / "b", 200, 5.0, 4.4), out=tmp_path / "o2"
+    )
+    row = big["pool_model"]["by_participants"][0]
+    assert row["power_ci95"][1] - row["power_ci95"][0] < 0.3
+    assert row["power_ci95"][0] <= row["power"] <= row["power_ci95"][1]
+    assert not any("cannot tell" in w for w in big["warnings"])
+    paper = power("evic-vs-nnpc:mtm:translation", (8,), 5, pool=tmp_path / "b", out=tmp_path / "o3", test="paper")
+    assert "paired test only" in paper["pool_model"]["not_computable"]
