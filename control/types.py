@@ -1,4 +1,9 @@
-"""Plain value types shared by backends, controllers and the runtime.
+"""Plain value types shared by backends, controllers and the runtime, and the data path's message
+set: each sample type the trial file records declares its channel (``CHANNEL``, or
+:meth:`WrenchSample.channel_of` for a sensor's), its value fields in the file's order
+(``FIELDS``: bare names whose units :func:`control.runtime.channels.unit_name` adds) and its row
+(``values()``); :meth:`control.runtime.recorder.TrialRecorder.take` records one
+(:mod:`control.runtime.channels` builds the file's layout from them).
 
 Frames: the *world* frame is the arena's (Z up). The *board* frame sits at the board's geometric
 centre with the paper's axes (Fig. tabdir): X anterior (from the leader's end towards the
@@ -8,8 +13,9 @@ follower (human or robot) the +X end.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,6 +23,23 @@ from numpy.typing import NDArray
 from control.vocabulary import StopKind
 
 FloatArray = NDArray[np.float64]
+JOINT_NAMES = tuple(f"{side}_{j}" for side in ("left", "right") for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2"))
+
+
+class Recorded(Protocol):
+    """A sample the trial file records: its time (s), sequence number and row of ``FIELDS``."""
+
+    FIELDS: ClassVar[tuple[str, ...]]
+
+    @property
+    def t(self) -> float: ...
+
+    @property
+    def seq(self) -> int: ...
+
+    def values(self) -> FloatArray: ...
+
+
 # Why a command stops the robot (set by the safety layer alone): ``estop`` at once, ``safety`` by
 # a controlled deceleration to rest. On hardware either puts the arms in position hold.
 
@@ -28,6 +51,9 @@ class BaseTwist:
     vx_mps: float = 0.0
     vy_mps: float = 0.0
     wz_radps: float = 0.0
+
+    # Recorded as a controller's command (``controller_cmd``) and as sent (``base_cmd``).
+    FIELDS: ClassVar[tuple[str, ...]] = ("vx", "vy", "wz")
 
     def as_array(self) -> FloatArray:
         return np.array([self.vx_mps, self.vy_mps, self.wz_radps])
@@ -55,22 +81,47 @@ class Command:
 
 @dataclass(frozen=True)
 class WrenchSample:
-    """One F/T sensor sample: wrench applied to the board at the sensor, in the board frame."""
+    """One F/T sensor sample: wrench applied to the board at the sensor, in the board frame.
+    Recorded in its sensor's channel (``ft_left``, ``ft_right``) at the sensor's own rate; ``t``
+    is when it arrived (an ATI Net F/T's RDT stream carries no clock, only its sequence)."""
 
     t: float
     force_n: FloatArray
     torque_nm: FloatArray
     seq: int
 
+    FIELDS: ClassVar[tuple[str, ...]] = ("fx", "fy", "fz", "tx", "ty", "tz")
+
+    @staticmethod
+    def channel_of(sensor: str) -> str:
+        return f"ft_{sensor}"
+
+    def values(self) -> FloatArray:
+        return np.concatenate([self.force_n, self.torque_nm])
+
 
 @dataclass(frozen=True)
 class PoseSample:
-    """One motion-capture sample of the board: position (m) and quaternion (x, y, z, w) in world."""
+    """One motion-capture sample of the board: position (m) and quaternion (x, y, z, w) in world.
+
+    ``t`` is when the frame was measured, on this computer's clock: where the system has a clock
+    of its own (NatNet's frame timestamp, Cortex's frame numbers) it is carried over from that
+    clock (:class:`~control.backends.hardware.udp.DeviceClock`), so frames taken 5 ms apart are
+    5 ms apart however unevenly they arrived. ``received_t`` is when it arrived here (``None``:
+    not known apart from ``t``); the trial file records the difference as ``latency_s``."""
 
     t: float
     position_m: FloatArray
     quaternion_xyzw: FloatArray
     seq: int
+    received_t: float | None = None
+
+    CHANNEL: ClassVar[str] = "mocap"
+    FIELDS: ClassVar[tuple[str, ...]] = ("x", "y", "z", "qx", "qy", "qz", "qw", "latency")
+
+    def values(self) -> FloatArray:
+        latency = math.nan if self.received_t is None else self.received_t - self.t
+        return np.concatenate([self.position_m, self.quaternion_xyzw, [latency]])
 
 
 @dataclass(frozen=True)
@@ -82,18 +133,32 @@ class JointSample:
     qd_radps: FloatArray
     tau_nm: FloatArray
 
+    CHANNEL: ClassVar[str] = "joints"
+    FIELDS: ClassVar[tuple[str, ...]] = tuple(f"{kind}_{n}" for kind in ("q", "qd", "tau") for n in JOINT_NAMES)
 
-class JointCommandSent(NamedTuple):
-    """Baxter's JointCommand as sent: its ``mode`` (3: torques in N·m; 1: position hold, angles in
-    rad), the 14 ``values`` (left arm, then right) and the trial's count of commands sent."""
+    def values(self) -> FloatArray:
+        return np.concatenate([self.q_rad, self.qd_radps, self.tau_nm])
 
+
+@dataclass(frozen=True)
+class JointCommandSent:
+    """Baxter's JointCommand as sent, at ``t``: its ``mode`` (3: torques in N·m; 1: position hold,
+    angles in rad), the 14 values of ``command`` (left arm, then right) and the trial's count of
+    commands sent (``seq``)."""
+
+    t: float
     mode: int
-    values: FloatArray
+    command: FloatArray
     seq: int
 
-    def recorded(self) -> FloatArray:
+    # Hardware: recorded in ``joint_cmd``, the mode and then the values. (Files written before
+    # 2026-12-24 carry the mode in ``seq``; ``load_trial`` gives them the column.)
+    CHANNEL: ClassVar[str] = "joint_cmd"
+    FIELDS: ClassVar[tuple[str, ...]] = ("baxter_mode", *(f"cmd_{n}" for n in JOINT_NAMES))
+
+    def values(self) -> FloatArray:
         """The trial file's ``joint_cmd`` row: the mode, then the values."""
-        return np.concatenate(([float(self.mode)], self.values))
+        return np.concatenate(([float(self.mode)], self.command))
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,11 @@ from collections.abc import Iterator
 from typing import Any
 
 from control.safety import SafetyConfig
-from control.types import Command, FloatArray, JointCommandSent, Observation
+from control.types import Command, FloatArray, JointCommandSent, Observation, Recorded
 
 # One recorded sample: (channel, time, values, sequence number).
-Sample = tuple[str, float, Any, int]
+# What the trial file records of a device: the channel and the sample (control/types.py's message set).
+Sample = tuple[str, Recorded]
 
 
 class Backend(ABC):

@@ -3,20 +3,21 @@ imports this at start; :mod:`control.runtime.recorder` writes and reads the file
 
 from __future__ import annotations
 
-JOINT_NAMES = tuple(f"{side}_{j}" for side in ("left", "right") for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2"))
+from control.types import JOINT_NAMES, BaseTwist, JointCommandSent, JointSample, PoseSample, WrenchSample
+
+__all__ = ["CHANNELS", "FIELDS", "FORMAT", "JOINT_NAMES", "UNIT_TEXT", "VALUE_FIELDS", "unit_name", "unit_of"]
+
+# The file's layout, from the message set (control/types.py): each recorded sample type declares
+# its channel and fields; the loop's own channels (the base's pose, modes, safety events, the
+# simulated leader's intent) are declared here.
 CHANNELS: dict[str, tuple[str, ...]] = {
-    "ft_left": ("fx", "fy", "fz", "tx", "ty", "tz"),
-    "ft_right": ("fx", "fy", "fz", "tx", "ty", "tz"),
-    "mocap": ("x", "y", "z", "qx", "qy", "qz", "qw"),
-    "joints": tuple(f"q_{n}" for n in JOINT_NAMES)
-    + tuple(f"qd_{n}" for n in JOINT_NAMES)
-    + tuple(f"tau_{n}" for n in JOINT_NAMES),
-    # Hardware: Baxter's JointCommand as sent, its mode (3: torques in N·m; 1: position hold, in
-    # rad) and its 14 values. (Files written before 2026-12-24 carry the mode in ``seq``;
-    # ``load_trial`` gives them the column.)
-    "joint_cmd": ("baxter_mode", *(f"cmd_{n}" for n in JOINT_NAMES)),
-    "controller_cmd": ("vx", "vy", "wz"),
-    "base_cmd": ("vx", "vy", "wz"),
+    WrenchSample.channel_of("left"): WrenchSample.FIELDS,
+    WrenchSample.channel_of("right"): WrenchSample.FIELDS,
+    PoseSample.CHANNEL: PoseSample.FIELDS,
+    JointSample.CHANNEL: JointSample.FIELDS,
+    JointCommandSent.CHANNEL: JointCommandSent.FIELDS,
+    "controller_cmd": BaseTwist.FIELDS,
+    "base_cmd": BaseTwist.FIELDS,
     "base_pose": ("x", "y", "yaw"),
     "mode": (),
     "safety": (),
@@ -38,6 +39,7 @@ _UNITS = {
     "vx": "mps",
     "vy": "mps",
     "wz": "radps",
+    "latency": "s",
 }
 _BARE = ("qx", "qy", "qz", "qw", "phase", "cue_level", "correcting", "done", "baxter_mode")
 _PREFIX_UNITS = (("qd_", "radps"), ("q_", "rad"), ("tau_", "nm"), ("cmd_", "nm_or_rad"))
@@ -49,6 +51,7 @@ UNIT_TEXT = {
     "mps": "m/s",
     "radps": "rad/s",
     "nm_or_rad": "N·m (torque mode) or rad (position hold)",
+    "s": "s",
 }
 
 

@@ -31,8 +31,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from control.backends.base import Backend
 from control.errors import ComanipError
 from control.estimation.estimator import Estimator
@@ -41,7 +39,7 @@ from control.pipeline import FollowerPipeline
 from control.runtime.messages import Outcome
 from control.runtime.recorder import TrialRecorder
 from control.safety import SafetyEvent
-from control.types import Command, Observation
+from control.types import Command, JointSample, Observation
 
 # A safety stop ends the trial once the robot has had this long to ramp to zero and hold.
 SAFETY_STOP_GRACE_S = 1.0
@@ -219,17 +217,14 @@ class TrialLoop:
 
     def _record(self, rec: TrialRecorder, obs: Observation, sent: Command, mode_changed: bool) -> None:
         n = self.ticks  # this tick's number in the trial, from 0: the sequence of the loop's own channels
-        for channel, t, values, seq in self.backend.samples(obs):  # the devices, at their own rates
-            rec.record(channel, t, values, seq)
+        for channel, sample in self.backend.samples(obs):  # the devices, at their own rates
+            rec.take(sample, channel)
         if obs.joints is not None:
-            j = obs.joints
-            rec.record("joints", j.t, np.concatenate([j.q_rad, j.qd_radps, j.tau_nm]), n)
+            rec.record(JointSample.CHANNEL, obs.joints.t, obs.joints.values(), n)  # the tick's number as its seq
         raw = self.pipeline.last_controller_command
         if raw is not None:
-            tw = raw.twist
-            rec.record("controller_cmd", obs.t, (tw.vx_mps, tw.vy_mps, tw.wz_radps), n)
-        tw = sent.twist
-        rec.record("base_cmd", obs.t, (tw.vx_mps, tw.vy_mps, tw.wz_radps), n)
+            rec.record("controller_cmd", obs.t, raw.twist.as_array(), n)
+        rec.record("base_cmd", obs.t, sent.twist.as_array(), n)
         rec.record("base_pose", obs.t, obs.base_pose_world, n)
         if mode_changed:
             rec.record("mode", obs.t, (), text=sent.mode)

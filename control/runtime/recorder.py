@@ -52,7 +52,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from control.runtime.channels import CHANNELS, FIELDS, FORMAT, JOINT_NAMES, VALUE_FIELDS, unit_name, unit_of
-from control.types import FloatArray
+from control.types import FloatArray, Recorded
 
 __all__ = [
     "CHANNELS",
@@ -191,6 +191,11 @@ class TrialRecorder:
         self._lengths.append(n)
         self._text.append(text)
         self.counts[channel] = self.counts.get(channel, 0) + 1
+
+    def take(self, sample: Recorded, channel: str | None = None) -> None:
+        """Buffer one sample of the message set (:mod:`control.types`): in its type's channel, or
+        ``channel`` where the type is recorded in more than one (a sensor's, a command's)."""
+        self.record(channel or sample.CHANNEL, sample.t, sample.values(), sample.seq)  # type: ignore[attr-defined]
 
     def maybe_flush(self, t: float | None = None) -> bool:
         """Flush if the interval has passed, in wall time or in trial time ``t`` (the newest

@@ -447,7 +447,7 @@ class ControlWorker:
         self._hold(backend)  # the robot still (on hardware; the simulated one has stopped)
         held = backend.last_joint_command
         if held is not None:
-            rec.record("joint_cmd", backend.clock(), held.recorded(), held.seq)
+            rec.take(held)
         backend.end_trial()  # hardware: the devices stay connected for the next trial; a lab is torn down
         rec.record("mode", end_t, (), text=f"end:{outcome}")
         checksum: str | None

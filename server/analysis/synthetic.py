@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from control.config import BoardConfig
+from control.types import PoseSample
 from server.analysis.series import TrialSeries
 
 RATE_HZ = 200.0
@@ -103,8 +104,8 @@ def write_trial_file(path: str | Path, series: TrialSeries, metadata: dict[str, 
     recorder = TrialRecorder(path, meta)
     yaw = series.pose[:, 2]
     for i, t in enumerate(series.t):
-        q = (0.0, 0.0, float(np.sin(yaw[i] / 2)), float(np.cos(yaw[i] / 2)))
-        recorder.record("mocap", float(t), (float(series.pose[i, 0]), float(series.pose[i, 1]), 0.85, *q), i)
+        q = np.array([0.0, 0.0, np.sin(yaw[i] / 2), np.cos(yaw[i] / 2)])
+        recorder.take(PoseSample(float(t), np.array([series.pose[i, 0], series.pose[i, 1], 0.85]), q, i))
         if series.wrench is not None and i % 2 == 0:
             recorder.record("ft_left", float(t), series.wrench[i], i // 2)
         recorder.maybe_flush()

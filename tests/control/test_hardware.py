@@ -282,6 +282,10 @@ def test_natnet_client_tracks_the_board_detects_drops_and_converts_y_up(version:
     steady = seq > 64  # past the first frames, while the quickest delivery is still being learnt
     per_frame = np.diff(t[steady]) / np.diff(seq[steady])
     np.testing.assert_allclose(per_frame, 1 / 240, atol=0.4e-3)
+    # When each arrived is kept apart from when it was measured: never before it, and bunched.
+    received = np.array([p.received_t for p in poses])
+    assert np.all(received >= t - 1e-12)
+    assert np.std(np.diff(received[steady])) > 3 * np.std(np.diff(t[steady]))
     assert stats["stamped_by"] == "motive"
     assert stats["unstamped"] == 0
     assert pose is not None
@@ -533,12 +537,12 @@ def test_the_arms_hold_for_a_command_that_stops_not_for_a_mode_named_like_one(la
         backend.send(Command(mode="estop"))
         assert not backend.holding
         assert backend.last_joint_command is not None
-        assert backend.last_joint_command[0] == 3  # torques
+        assert backend.last_joint_command.mode == 3  # torques
         sent = backend.send(Command(twist=BaseTwist(0.1, 0.0, 0.0), mode="left_translation", stop="safety"))
         assert backend.holding
         assert sent.stop == "safety"
         assert backend.last_joint_command is not None
-        assert backend.last_joint_command[0] == 1  # position hold
+        assert backend.last_joint_command.mode == 1  # position hold
     finally:
         backend.disconnect()
 

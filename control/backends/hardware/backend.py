@@ -798,21 +798,19 @@ class HardwareBackend(Backend):
         sent this tick (its mode, then mode 3's torques or mode 1's hold angles)."""
         for channel, items in self.drain().items():
             for sample in items:
-                if channel == "mocap":
-                    yield "mocap", sample.t, np.concatenate([sample.position_m, sample.quaternion_xyzw]), sample.seq
-                else:
-                    yield channel, sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq
+                yield channel, sample
         sent = self.last_joint_command
         if sent is not None:
-            yield "joint_cmd", obs.t, sent.recorded(), sent.seq
+            yield JointCommandSent.CHANNEL, sent
 
     def drain(self) -> dict[str, list[Any]]:
         """Every F/T and motion-capture sample since the last call, at the devices' own rates
         (F/T in the board frame): the trial file's raw channels."""
         out: dict[str, list[Any]] = {
-            f"ft_{name}": [self._ft(name, s) for s in sensor.drain()] for name, sensor in self.sensors.items()
+            WrenchSample.channel_of(name): [self._ft(name, s) for s in sensor.drain()]
+            for name, sensor in self.sensors.items()
         }
-        out["mocap"] = self.mocap.drain()
+        out[PoseSample.CHANNEL] = self.mocap.drain()
         return out
 
     # -- commanding ------------------------------------------------------------------------
@@ -829,9 +827,9 @@ class HardwareBackend(Backend):
             raise DeviceError(blocked)
         return tau
 
-    def _sent(self, mode: int, values: FloatArray) -> JointCommandSent:
+    def _sent(self, t: float, mode: int, values: FloatArray) -> JointCommandSent:
         self.joint_commands_sent += 1
-        return JointCommandSent(mode, values, self.joint_commands_sent)
+        return JointCommandSent(t, mode, values, self.joint_commands_sent)
 
     def hold(self, twist: BaseTwist | None = None) -> None:
         """Arms in position hold at the angles measured when the stop began, and ``twist`` (zero
@@ -855,7 +853,7 @@ class HardwareBackend(Backend):
         if self.q_hold is not None:
             try:
                 self.robot.hold_position(self.q_hold.tolist())
-                self.last_joint_command = self._sent(POSITION_MODE, self.q_hold)
+                self.last_joint_command = self._sent(self.clock(), POSITION_MODE, self.q_hold)
             except DeviceError as exc:
                 error = error or exc
         if error is not None:
@@ -894,7 +892,7 @@ class HardwareBackend(Backend):
         try:
             if torques is not None:
                 self.robot.command_torques(torques.tolist())
-                self.last_joint_command = self._sent(TORQUE_MODE, torques)
+                self.last_joint_command = self._sent(now, TORQUE_MODE, torques)
             if twist != self.last_twist or now - self._twist_sent_t >= TWIST_RENEW_S:
                 self.robot.command_twist(twist.vx_mps, twist.vy_mps, twist.wz_radps)
                 self.last_twist, self._twist_sent_t = twist, now

@@ -484,6 +484,7 @@ class CortexClient:
         if not next_frame(stats, self._last_frame, frame.number):
             return
         self._last_frame = frame.number
+        received = t
         captured = t - (frame.delay_s or 0.0)
         t = self.device_clock.stamp(frame.number / self.frame_rate_hz, captured)
         stats.frames += 1
@@ -506,4 +507,8 @@ class CortexClient:
         if rms > self.max_fit_residual_m:
             stats.poor_fit += 1
             return
-        self.poses.add(PoseSample(t=t, position_m=position, quaternion_xyzw=matrix_to_quat(rot), seq=frame.number))
+        self.poses.add(
+            PoseSample(
+                t=t, position_m=position, quaternion_xyzw=matrix_to_quat(rot), seq=frame.number, received_t=received
+            )
+        )

@@ -446,6 +446,7 @@ class NatNetClient:
         if not next_frame(stats, self._last_frame, frame):
             return
         self._last_frame = frame
+        received = t
         if stamp is None:
             stats.unstamped += 1  # a sender without the frame suffix: its arrival time it is
         else:
@@ -465,7 +466,11 @@ class NatNetClient:
             position = Y_UP_TO_Z_UP @ position
             # R' = C R C^T: the world and the body's own axes both become Z-up.
             quat = np.array(quat_mul(quat_mul(_Q_Y_UP_TO_Z_UP, quat), quat_conj(_Q_Y_UP_TO_Z_UP)))
-        self.poses.add(PoseSample(t=t, position_m=position, quaternion_xyzw=quat / np.linalg.norm(quat), seq=frame))
+        self.poses.add(
+            PoseSample(
+                t=t, position_m=position, quaternion_xyzw=quat / np.linalg.norm(quat), seq=frame, received_t=received
+            )
+        )
 
 
 # The board as motion capture must see it in a co-manipulation lab: carried or on its rest at

@@ -19,7 +19,7 @@ from control.config import LabConfig
 from control.humans.leader import HumanLeader
 from control.results import TrialResult, pose_summary
 from control.tasks import Task
-from control.types import Command, FloatArray, Observation
+from control.types import Command, FloatArray, Observation, PoseSample, WrenchSample
 
 
 def sim_result(
@@ -85,10 +85,10 @@ class SimulatedLab(Backend):
         for name, sample in obs.ft.items():
             if last.get(name) != sample.seq:
                 last[name] = sample.seq
-                yield f"ft_{name}", sample.t, np.concatenate([sample.force_n, sample.torque_nm]), sample.seq
+                yield WrenchSample.channel_of(name), sample
         if obs.pose is not None and last.get("mocap") != obs.pose.seq:
             last["mocap"] = obs.pose.seq
-            yield "mocap", obs.pose.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq
+            yield PoseSample.CHANNEL, obs.pose
 
     def end_trial(self) -> None:
         self.disconnect()

@@ -117,4 +117,4 @@ class MocapModel:
             n = math.sqrt(hx * hx + hy * hy + hz * hz + 1.0)
             quat = quat_mul(quat, (hx / n, hy / n, hz / n, 1.0 / n))
         self.seq += 1
-        return PoseSample(t=stamp, position_m=position, quaternion_xyzw=np.array(quat), seq=self.seq)
+        return PoseSample(t=stamp, position_m=position, quaternion_xyzw=np.array(quat), seq=self.seq, received_t=t)

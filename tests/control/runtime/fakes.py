@@ -45,7 +45,7 @@ class FakeBackend(Backend):
 
     def samples(self, obs: Observation) -> Iterator[Sample]:
         assert obs.pose is not None
-        yield "mocap", obs.t, np.concatenate([obs.pose.position_m, obs.pose.quaternion_xyzw]), obs.pose.seq
+        yield PoseSample.CHANNEL, obs.pose
 
     def hold(self) -> None:
         self.holds += 1

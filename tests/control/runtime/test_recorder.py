@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -174,7 +175,7 @@ def test_baxters_command_mode_is_its_own_column_and_older_files_get_it_from_thei
 
     rec = TrialRecorder(tmp_path / "new.arrows", {"trial_id": "new"})
     for k, mode in enumerate((3, 3, 1), start=1):
-        rec.record("joint_cmd", 0.002 * k, JointCommandSent(mode, np.full(14, float(k)), k).recorded(), k)
+        rec.take(JointCommandSent(0.002 * k, mode, np.full(14, float(k)), k))
     rec.close()
     cmd = load_trial(tmp_path / "new.arrows").channels["joint_cmd"]
     assert cmd["baxter_mode"].tolist() == [3.0, 3.0, 1.0]
@@ -192,3 +193,28 @@ def test_baxters_command_mode_is_its_own_column_and_older_files_get_it_from_thei
     old = load_trial(tmp_path / "old.arrows").channels["joint_cmd"]
     assert old["baxter_mode"].tolist() == [3.0, 1.0]
     assert old["cmd_left_s0"].tolist() == [0.5, 0.1]
+
+
+def test_each_sample_type_declares_its_channel_and_fields_and_the_recorder_takes_it(tmp_path: Path) -> None:
+    """The message set: the file's layout is the sample types' own (control/types.py), and a
+    motion-capture sample's arrival is kept apart from when it was measured (``latency_s``)."""
+    from control.runtime.channels import CHANNELS, FIELDS
+    from control.types import JointSample, PoseSample, WrenchSample
+
+    assert CHANNELS[PoseSample.CHANNEL] == PoseSample.FIELDS
+    assert CHANNELS[JointSample.CHANNEL] == JointSample.FIELDS
+    assert CHANNELS[WrenchSample.channel_of("left")] == CHANNELS["ft_right"] == WrenchSample.FIELDS
+    assert FIELDS["mocap"][-1] == "latency_s"
+    rec = TrialRecorder(tmp_path / "set.arrows", {"trial_id": "set"})
+    quat = np.array([0.0, 0.0, 0.0, 1.0])
+    rec.take(PoseSample(1.000, np.array([0.1, 0.2, 0.85]), quat, 1, received_t=1.004))
+    rec.take(PoseSample(1.005, np.array([0.1, 0.2, 0.85]), quat, 2))  # its arrival not known apart
+    rec.take(WrenchSample(1.002, np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3]), 9), "ft_left")
+    rec.close()
+    trial = load_trial(tmp_path / "set.arrows")
+    mocap = trial.channels["mocap"]
+    np.testing.assert_allclose(mocap["t"], [1.000, 1.005])
+    assert mocap["latency"][0] == pytest.approx(0.004, abs=1e-6)
+    assert np.isnan(mocap["latency"][1])
+    np.testing.assert_allclose(trial.channels["ft_left"]["tz"], [0.3], rtol=1e-6)
+    assert trial.channels["ft_left"]["seq"].tolist() == [9]
