@@ -22,7 +22,7 @@ from typing import Any
 
 import httpx
 
-from server.schemas import Attempt, Enrolment, ScheduledTrial, SessionView, SignIn
+from server.schemas import Attempt, Enrolment, EstopPressed, ScheduledTrial, SessionView, SignIn
 
 __all__ = ["ApiError", "Attempt", "ComanipClient", "Enrolment", "ScheduledTrial", "SessionView", "SignIn"]
 
@@ -249,7 +249,7 @@ class ComanipClient:
         """The control process: running, state, controller, 3D view port, site, E-STOP latch."""
         return self.request("GET", "/api/control")
 
-    def estop(self, reason: str = "operator") -> dict[str, Any]:
+    def estop(self, reason: str = "operator") -> EstopPressed:
         """Stop the robot now (latches until an operator resets it)."""
         return self.request("POST", "/api/control/estop", json={"reason": reason})
 

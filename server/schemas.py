@@ -357,6 +357,19 @@ class EstopState(TypedDict):
     reason: str | None
 
 
+class EstopPressed(TypedDict):
+    """What an E-STOP press answers: whether the stop was sent (and the error if not), the latch,
+    whether the journal and the audit have it, and how long after the route began the stop was
+    sent (ms)."""
+
+    sent: bool
+    error: str | None
+    estop: EstopState
+    journal: str
+    audit: str
+    stop_sent_ms: float
+
+
 class Balance(TypedDict):
     """Sessions per counterbalancing cell, and the spread between the fullest and emptiest."""
 

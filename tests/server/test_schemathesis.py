@@ -91,3 +91,22 @@ def test_the_spec_covers_the_protocol(fuzz_lab: Lab, tmp_path: Path) -> None:
         "/api/participant/{token}/survey",
     ):
         assert required in paths
+
+
+def test_every_route_declares_its_answer(fuzz_lab: Lab) -> None:
+    """Each operation's success says what it answers: a JSON schema, or the media types of a file,
+    an image or an event stream. (A script's typed client and the fuzzing above read them.)"""
+    undeclared = []
+    for path, operations in fuzz_lab.app.openapi()["paths"].items():
+        for method, op in operations.items():
+            if path in ("/", "/p/{token}", "/p/{token}/leader"):
+                continue  # the pages
+            success = {c: r for c, r in op["responses"].items() if c.startswith("2")}
+            declared = any(
+                media != "application/json" or bool(spec.get("schema"))
+                for r in success.values()
+                for media, spec in r.get("content", {}).items()
+            )
+            if not declared:
+                undeclared.append(f"{method.upper()} {path}")
+    assert not undeclared, undeclared

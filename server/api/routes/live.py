@@ -44,6 +44,7 @@ def _types(events: str | None) -> frozenset[str] | None:
     "/api/live",
     response_class=EventSourceResponse,
     responses={
+        200: {"description": "server-sent events, each a JSON object", "content": {"text/event-stream": {}}},
         401: {"model": Problem, "description": "not signed in"},
         422: {"model": Problem, "description": "an unknown event type"},
     },
@@ -74,6 +75,7 @@ async def live(
     response_class=EventSourceResponse,
     tags=["participant"],
     responses={
+        200: {"description": "server-sent events, each a JSON object", "content": {"text/event-stream": {}}},
         403: {"model": Problem, "description": "the link is not valid"},
         429: {"model": Problem, "description": "too many streams open for this link"},
     },

@@ -25,12 +25,14 @@ from server.schemas import (
     ControlStatus,
     DemographicsIn,
     Enrolment,
+    EstopPressed,
     EstopResetIn,
     EstopState,
     ExcludeIn,
     Note,
     NoteIn,
     ParticipantLink,
+    Problem,
     ReasonIn,
     SessionView,
     SurveyAnswer,
@@ -319,7 +321,19 @@ ESTOP_BODY = {
 }
 
 
-@router.post("/control/estop", openapi_extra={"requestBody": ESTOP_BODY})
+@router.post(
+    "/control/estop",
+    openapi_extra={"requestBody": ESTOP_BODY},
+    responses={
+        200: {"model": EstopPressed, "description": "the robot was told to stop; the latch is set"},
+        403: {"model": Problem, "description": "a page of another origin, or a caller outside estop_networks"},
+        429: {
+            "model": Problem,
+            "description": "the robot was told to stop all the same; this press is neither latched nor audited "
+            "(too many from this caller): detail, sent, error, estop, stop_sent_ms",
+        },
+    },
+)
 async def estop(request: Request) -> JSONResponse:
     """Stop the robot now. It accepts anything (no body, any content type, any reason, kept to
     500 characters) and always stops. No sign-in is needed from the addresses in

@@ -100,7 +100,22 @@ def build_report(key: StudyKey, request: Request, operator: CurrentOperator, db:
     }
 
 
-@router.get("/studies/{key}/report/{name}", response_class=FileResponse)
+@router.get(
+    "/studies/{key}/report/{name}",
+    response_class=FileResponse,
+    responses={
+        200: {
+            "description": "one file of the study's report, by its name's extension",
+            "content": {
+                "text/html": {},
+                "image/png": {},
+                "text/csv": {},
+                "text/css": {},
+                "application/json": {},
+            },
+        }
+    },
+)
 def report_file(
     key: StudyKey,
     name: Annotated[str, Path(pattern=r"^[a-z0-9_-]{1,40}\.(html|png|csv|css|json)$")],
@@ -115,7 +130,20 @@ def report_file(
     return FileResponse(path, headers={"Cache-Control": "no-store"})
 
 
-@router.get("/studies/{key}/export/{table}", response_model=None)
+@router.get(
+    "/studies/{key}/export/{table}",
+    response_model=None,
+    responses={
+        200: {
+            "description": "the table's rows: JSON objects, or CSV with a header (their columns, units and "
+            "meanings: the KEY_schema.json that comanip export writes beside the tables)",
+            "content": {
+                "application/json": {"schema": {"type": "array", "items": {"type": "object"}}},
+                "text/csv": {"schema": {"type": "string"}},
+            },
+        }
+    },
+)
 def export_table(
     key: StudyKey,
     table: Literal["participants", "trials", "metrics", "surveys", "audit"],
