@@ -540,6 +540,14 @@ def test_an_unauthenticated_visitor_is_sent_to_sign_in_and_then_back(browser: An
     sign_in(page)
     expect(page.locator("#enrol")).to_be_visible()
     assert page.url.endswith("#/study/uitest")
+    expect(page.locator("#who")).to_have_text("admin")
+    expect(page.locator("#connection")).to_have_text("live")
+    # Signing out leaves no operator, Sign out or "live" in the header.
+    page.click("#signout")
+    expect(page.locator("#login")).to_be_visible()
+    expect(page.locator("#who")).to_have_text("")
+    expect(page.locator("#signout")).to_be_hidden()
+    expect(page.locator("#connection")).to_have_text("signed out")
     assert errors == []
 
 

@@ -75,6 +75,7 @@
     try { await api("POST", "/api/auth/logout"); } catch (err) { /* signed out already */ }
     state.me = null;
     if (state.stream) { state.stream.close(); state.stream = null; }
+    showOperator();
     location.hash = "#/login";
   });
 
@@ -96,9 +97,19 @@
     } catch (err) {
       state.me = null;
     }
+    showOperator();
+    return state.me;
+  }
+
+  // The header's operator, Sign out and live indicator follow who is signed in (after signing out
+  // no stream is open: nothing is live).
+  function showOperator() {
     document.getElementById("who").textContent = state.me ? state.me.username : "";
     document.getElementById("signout").classList.toggle("hidden", !state.me);
-    return state.me;
+    if (!state.me && !state.stream) {
+      conn.className = "down";
+      conn.textContent = "signed out";
+    }
   }
 
   function toLogin() {
