@@ -280,6 +280,15 @@
     const modeEl = h("span", { class: "mode", id: "mode" }, "–");
     const timerEl = h("span", { class: "timer", id: "timer" }, "0.0 s");
     const controlEl = h("span", { class: "muted", id: "control" }, "");
+    // The controllers' real names stay hidden behind the blinded labels (A, B) unless the
+    // operator shows them: a participant may see this screen. Remembered in this browser.
+    const namesToggle = h("input", { type: "checkbox", id: "show-controllers" });
+    namesToggle.checked = localStorage.getItem("comanip.showControllers") === "1";
+    namesToggle.addEventListener("change", () => {
+      localStorage.setItem("comanip.showControllers", namesToggle.checked ? "1" : "0");
+      if (data) { renderSchedule(); renderControl(); }
+    });
+    let lastControl = null;
     const trialCard = h("div", { class: "card hidden", id: "trial-card" });
     const viserFrame = h("iframe", { class: "viser", id: "viser", title: "Live 3D view of the lab" });
     const viserNote = h("p", { class: "muted" }, "The 3D view appears when the control process serves it.");
@@ -305,7 +314,7 @@
         h("div", {},
           action,
           trialCard,
-          h("div", { class: "card" }, h("h2", {}, "Schedule"), h("div", { class: "scroll" }, h("table", { class: "schedule", id: "schedule" }, h("thead", {}, h("tr", {}, ["#", "Block", "Label", "Task", "Direction", "Rep", "Status", "Attempts", ""].map((x) => h("th", {}, x)))), scheduleBody)), practiceList),
+          h("div", { class: "card" }, h("h2", {}, "Schedule"), h("p", { class: "muted small" }, h("label", {}, namesToggle, " Show controller names (hidden: a participant may see this screen)")), h("div", { class: "scroll" }, h("table", { class: "schedule", id: "schedule" }, h("thead", {}, h("tr", {}, ["#", "Block", "Label", "Task", "Direction", "Rep", "Status", "Attempts", ""].map((x) => h("th", {}, x)))), scheduleBody)), practiceList),
           tabletCard,
           h("div", { class: "card notes" }, h("h2", {}, "Notes"), noteText, h("p", {}, noteButton), notesList)),
         h("div", {},
@@ -591,10 +600,19 @@
       speed.addEventListener("change", () => { replay.speed = Number(speed.value); });
     }
 
+    function renderControl() {
+      const control = lastControl;
+      if (!control) return;
+      // While a trial runs the process says "configured" (its state between trials): the trial it runs is what counts.
+      const now = control.trial ? "running a trial" : control.state || "starting";
+      const name = namesToggle.checked && control.controller ? ` · ${control.controller}` : "";
+      controlEl.textContent = control.running ? `control: ${now}${name}` : "control process not running";
+    }
+
     function renderSchedule() {
       const currentIndex = data.running ? data.running.schedule_index : (data.trials.find((t) => t.block === data.block && t.status !== "completed" && t.status !== "excluded") || {}).index;
       scheduleBody.replaceChildren(...data.trials.map((t) => h("tr", { class: t.index === currentIndex ? "current" : "", dataset: { index: String(t.index) } },
-        h("td", {}, String(t.index)), h("td", {}, String(t.block)), h("td", {}, t.label, h("span", { class: "muted" }, ` ${t.controller}`)), h("td", {}, t.task), h("td", {}, t.direction), h("td", {}, `${t.repetition}${t.analysed ? " ★" : ""}`),
+        h("td", {}, String(t.index)), h("td", {}, String(t.block)), h("td", {}, t.label, namesToggle.checked ? h("span", { class: "muted" }, ` ${t.controller}`) : null), h("td", {}, t.task), h("td", {}, t.direction), h("td", {}, `${t.repetition}${t.analysed ? " ★" : ""}`),
         h("td", {}, h("span", { class: `pill ${t.status === "to do" ? "" : t.status}` }, t.status), t.excluded ? h("div", { class: "muted small why", title: t.excluded.by }, `${t.excluded.by}: ${t.excluded.reason}`) : null),
         h("td", { class: "attempts" }, attemptsCell(t)), h("td", { class: "inline" }, invalidButton(t), excludeButton(t)))));
       practiceList.replaceChildren(data.practice.length ? h("p", { class: "muted" }, `Practice: ${data.practice.map((a) => `${a.spec.label} ${a.spec.task} ${a.spec.direction} (${a.state})`).join(" · ")}`) : "", h("p", { class: "muted" }, "★ analysed trial (the last two of each task type per controller)"));
@@ -637,7 +655,8 @@
       renderSchedule();
       if (!tabletCard.childElementCount) renderTablet().catch(() => {});
       notesList.replaceChildren(...notes.slice().reverse().map((n) => h("li", {}, h("span", { class: "muted" }, `${n.at.slice(11, 19)} ${n.by}${n.trial_key ? ` during ${n.trial_key}` : ""}: `), n.text)));
-      controlEl.textContent = control.running ? `control: ${control.state || "starting"}${control.controller ? ` · ${control.controller}` : ""}` : "control process not running";
+      lastControl = control;
+      renderControl();
       setViser(control.viser_port);
       if (!data.running) modeEl.textContent = "–";
     }
