@@ -248,6 +248,15 @@ def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(
     page.click("#enrol")
     consent_and_demographics(page, age=41, gender="male", handedness="right", field="nursing")
     expect(page.locator("#practice-task")).to_be_visible()
+    # The controllers' names are hidden behind the blinded labels until the operator shows them.
+    schedule = page.locator("#schedule")
+    expect(schedule).to_contain_text("A")
+    for hidden in (schedule, page.locator("#control")):
+        expect(hidden).not_to_contain_text(re.compile(r"evic|nnpc|bmvic|passive|admittance"))
+    page.check("#show-controllers")
+    expect(schedule).to_contain_text(re.compile(r"evic|nnpc|bmvic|passive|admittance"))
+    page.uncheck("#show-controllers")
+    expect(schedule).not_to_contain_text(re.compile(r"evic|nnpc|bmvic|passive|admittance"))
     # The partner's operating instructions, as the study file words them, or that it gives none.
     expect(page.locator("#operating")).to_contain_text(
         re.compile(r"Lift the handle away from where you walk|gives no operating instructions for partner B")
@@ -272,6 +281,9 @@ def _card_number(page: Any, metric: str) -> str:
 
 def _shown(value: Any, digits: int, unit: str) -> str:
     return "–" if value is None else f"{value:.{digits}f}{f' {unit}' if unit else ''}"
+
+
+REASON = "the partner cannot finish in time: the board stalled halfway twice and the participant asked to go on"
 
 
 def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_downloads(
@@ -362,10 +374,19 @@ def test_a_session_with_a_failing_controller_gets_through_with_cards_replay_and_
     page.click('[data-confirm-exclude="0"]')  # no reason: refused
     expect(page.locator("#banner")).to_contain_text("Not excluded")
     page.click('[data-exclude="0"]')
-    page.fill('[data-exclude-reason="0"]', "the partner cannot finish in time")
+    page.fill('[data-exclude-reason="0"]', REASON)
     page.click('[data-confirm-exclude="0"]')
     expect(first.locator(".pill").first).to_have_text("excluded")
-    expect(first).to_contain_text("admin: the partner cannot finish in time")
+    expect(first).to_contain_text(f"admin: {REASON}")
+    # On a lab PC's screen the row with its reason keeps its attempts in the card (on one line
+    # the reason pushed them out of it).
+    page.set_viewport_size({"width": 1280, "height": 800})
+    card = page.locator("#schedule").locator("xpath=..").bounding_box()
+    cell = first.locator("td.attempts").bounding_box()
+    assert card is not None
+    assert cell is not None
+    assert cell["x"] + cell["width"] <= card["x"] + card["width"] + 1, (cell, card)
+    page.set_viewport_size({"width": 1400, "height": 1000})
     # The second reaches the study's attempt limit (2) and is excluded; the block can end.
     second = page.locator('#schedule tr[data-index="1"]')
     for attempt in (1, 2):
