@@ -205,6 +205,11 @@ class Telemetry(_Message):
     base_twist: list[float]
     mode: str
     leader_intent: dict[str, Any] | None = None
+    # How the trial keeps up with the wall: its wall seconds so far (``t`` over it is the
+    # real-time factor), its deadline misses so far, and whether it is paced in real time.
+    wall_s: float = 0.0
+    deadline_misses: int = 0
+    realtime: bool = False
 
 
 # What the server sends the worker, and what the worker sends back (one discriminated union each).

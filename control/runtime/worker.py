@@ -157,6 +157,7 @@ class ControlWorker:
         self.presses = PressLatch()
         # The real-time pacing's clock and its sleep (tests give a clock of their own).
         self.pace_clock: Callable[[], float] = time.perf_counter
+        self._wall_t0 = 0.0  # the running trial's start on pace_clock
         self.pace_sleep: Callable[[float], None] = sleep_until
 
     # -- messages -------------------------------------------------------------------------
@@ -378,6 +379,7 @@ class ControlWorker:
             cpu_clock=time.thread_time if backend.splits_cpu else TrialRun.cpu_clock,
         )
         self.deadline_misses = 0
+        self._wall_t0 = self.pace_clock()  # the trial's wall time, beside its own (real time or not)
         self.misses_window.clear()
         self.state = "running"
         if self.view is not None:
@@ -427,8 +429,27 @@ class ControlWorker:
                 base_twist=[sent.twist.vx_mps, sent.twist.vy_mps, sent.twist.wz_radps],
                 mode=sent.mode,
                 leader_intent={k: v for k, v in intent.items() if isinstance(v, (int, float, str, bool))},
+                wall_s=self.pace_clock() - self._wall_t0,
+                deadline_misses=self.deadline_misses,
+                realtime=self._realtime(),
             )
         )
+
+    def _realtime(self) -> bool:
+        cfg = self.config
+        return cfg is not None and bool(cfg.realtime or TRIAL_SETUPS[cfg.backend].always_realtime)
+
+    def _timing(self, sim_s: float) -> dict[str, Any]:
+        """How the trial's own time kept up with the wall's: a real-time trial whose factor is
+        below 1 ran slower than real time (a starved machine), and its deadline misses say how
+        often a tick started late."""
+        wall = self.pace_clock() - self._wall_t0
+        return {
+            "realtime": self._realtime(),
+            "wall_time_s": wall,
+            "real_time_factor": sim_s / wall if wall > 0 else None,
+            "deadline_misses": self.deadline_misses,
+        }
 
     def _check_end(self) -> tuple[m.Outcome, str] | None:
         assert self.run is not None
@@ -476,6 +497,7 @@ class ControlWorker:
             reason = f"{reason} (its result could not be computed: {type(exc).__name__}: {exc})"
         if result and backend.splits_cpu:
             result["cpu_s"] = run.cpu_split()
+        result = {**result, **self._timing(end_t)}
         self.channel.send(
             m.TrialEnded(
                 trial_id=run.spec.trial_id,

@@ -111,6 +111,13 @@ METRIC_COLUMNS: tuple[tuple[Col, str], ...] = (
     ),
     (Col("done_time_s", "float", "s", "when the leader said done (control process)"), "done_time_s"),
     (Col("sim_time_s", "float", "s", "the trial's length in its own clock (control process)"), "sim_time_s"),
+    (Col("realtime", "bool", about="paced in real time (control process)"), "realtime"),
+    (Col("wall_time_s", "float", "s", "the trial's length in wall time (control process)"), "wall_time_s"),
+    (
+        Col("real_time_factor", "float", "1", "sim_time_s over wall_time_s: below 1, slower than real time"),
+        "real_time_factor",
+    ),
+    (Col("deadline_misses", "int", "count", "ticks that started late (real time)"), "deadline_misses"),
     (Col("leader_corrections", "int", "count"), "leader_corrections"),
     (Col("follower_mode_changes", "json", about="[{t (s), mode}] of the follower"), "follower_mode_changes"),
     (Col("samples", "json", about="samples recorded per channel"), "samples"),

@@ -271,6 +271,11 @@ def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(
     expect(summary).not_to_contain_text("running", timeout=TRIAL_S)
     expect(summary).to_contain_text(re.compile(r"(completed|aborted|timeout)$"))
     expect(page.locator("#start-trial")).to_be_enabled()
+    # How the trial kept up with the wall: this server runs its trials as fast as they go.
+    expect(page.locator("#real-time")).to_have_text("not paced (faster than real time)")
+    expect(page.locator('#card-numbers dd[data-metric="real_time_factor"]')).to_contain_text(
+        re.compile(r"^[0-9.]+× real time \(not paced\)$")
+    )
     assert errors == []
     assert offline.outside == [], f"the pages reached outside this machine: {offline.outside[:5]}"
 
@@ -504,6 +509,8 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(
         expect(page.locator("#plot-torque")).not_to_have_attribute("data-samples", "0", timeout=30_000)
     all_live_s = time.monotonic() - t0
     expect(pages[0].locator("#mode")).not_to_have_text("–")
+    # Paced in real time: its factor and deadline misses show live (their values are the machine's).
+    expect(pages[0].locator("#real-time")).to_contain_text(re.compile(r"× real time · \d+ deadline misses"))
     screenshot(pages[0], "11-session-running-realtime")
 
     pages[6].click("#estop")

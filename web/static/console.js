@@ -280,6 +280,7 @@
     const modeEl = h("span", { class: "mode", id: "mode" }, "–");
     const timerEl = h("span", { class: "timer", id: "timer" }, "0.0 s");
     const controlEl = h("span", { class: "muted", id: "control" }, "");
+    const realEl = h("span", { class: "muted", id: "real-time" }, "");
     // The controllers' real names stay hidden behind the blinded labels (A, B) unless the
     // operator shows them: a participant may see this screen. Remembered in this browser.
     const namesToggle = h("input", { type: "checkbox", id: "show-controllers" });
@@ -318,7 +319,7 @@
           tabletCard,
           h("div", { class: "card notes" }, h("h2", {}, "Notes"), noteText, h("p", {}, noteButton), notesList)),
         h("div", {},
-          h("div", { class: "card" }, h("div", { class: "now" }, h("span", {}, "Mode ", modeEl), h("span", {}, "Trial time ", timerEl), controlEl), viserFrame, h("p", { class: "inline muted" }, viserNote, " ", fullScreen)),
+          h("div", { class: "card" }, h("div", { class: "now" }, h("span", {}, "Mode ", modeEl), h("span", {}, "Trial time ", timerEl), realEl, controlEl), viserFrame, h("p", { class: "inline muted" }, viserNote, " ", fullScreen)),
           h("div", { class: "card" },
             h("h3", {}, "Partner torques at the board centre"), tauCanvas,
             h("div", { class: "legend" }, h("i", { class: "l-tz" }), "τz", h("i", { class: "l-tx" }), "τx", " · dashed: EVIC's thresholds ±", String(th.tau_z_nm), " and ±", String(th.tau_x_nm), " N·m"),
@@ -519,6 +520,16 @@
 
     // -- the trial card: the chosen attempt, else the last one that ended ---------------------
     function allAttempts() { return [...data.trials.flatMap((t) => t.attempts), ...data.practice]; }
+    // How a trial's own time kept up with the wall's: a real-time trial below 1x ran slower than
+    // real time (a starved machine; its deadline misses say how often a tick started late).
+    function timingWords(m) {
+      if (typeof m.real_time_factor !== "number") return h("span", { class: "muted" }, "–");
+      const misses = `${m.deadline_misses || 0} deadline miss${m.deadline_misses === 1 ? "" : "es"}`;
+      if (!m.realtime) return `${fmt(m.real_time_factor, 1)}× real time (not paced)`;
+      const slow = m.real_time_factor < 0.95;
+      return h("span", { class: slow ? "bad" : "", id: slow ? "card-slow" : null }, `${fmt(m.real_time_factor, 2)}× real time${slow ? ": slower than real time" : ""}, ${misses}`);
+    }
+
     function renderCard() {
       const ended = allAttempts().filter((a) => a.state !== "running");
       const a = ended.find((x) => x.id === chosenAttempt) || ended.reduce((best, x) => (!best || x.id > best.id ? x : best), null);
@@ -544,7 +555,8 @@
           h("dt", {}, "MJ error"), h("dd", { dataset: { metric: "mje" } }, num("mje", 1, mjeUnit(a))),
           h("dt", {}, "MTM"), h("dd", { dataset: { metric: "mtm" } }, num("mtm", 0, MTM_UNIT)),
           h("dt", {}, "Final position error"), h("dd", { dataset: { metric: "final_position_error_m" } }, num("final_position_error_m", 3, "m")),
-          h("dt", {}, "Final angle error"), h("dd", { dataset: { metric: "final_angle_error_rad" } }, num("final_angle_error_rad", 3, "rad"))),
+          h("dt", {}, "Final angle error"), h("dd", { dataset: { metric: "final_angle_error_rad" } }, num("final_angle_error_rad", 3, "rad")),
+          h("dt", {}, "Time"), h("dd", { dataset: { metric: "real_time_factor" } }, timingWords(m))),
         body,
         downloads);
       showView(a, body).catch(() => {});
@@ -672,6 +684,15 @@
       }
       modeEl.textContent = d.mode;
       timerEl.textContent = `${d.t.toFixed(1)} s`;
+      // Real time, honestly: the trial's time over the wall's, and its late ticks so far.
+      if (d.realtime && d.wall_s > 0.5) {
+        const factor = d.t / d.wall_s;
+        realEl.textContent = `${factor.toFixed(2)}× real time · ${d.deadline_misses} deadline misses`;
+        realEl.className = factor < 0.95 ? "bad" : "muted";
+      } else {
+        realEl.textContent = d.realtime ? "" : "not paced (faster than real time)";
+        realEl.className = "muted";
+      }
       if (d.wrench.length === 6) tauChart.push(d.t, [d.wrench[5], d.wrench[3]]);
       if (d.board_twist.length === 6) twistChart.push(d.t, [d.board_twist[0], d.board_twist[1], d.board_twist[5]]);
     }

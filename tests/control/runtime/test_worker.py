@@ -251,6 +251,27 @@ def test_a_loop_that_cannot_keep_2_ms_is_stopped_by_the_deadline_budget_within_a
             s.close()
 
 
+def test_a_trial_that_runs_slower_than_real_time_says_so_with_its_deadline_misses():
+    """Its result carries the trial's own time over the wall's (on the pacing's clock: the test's)
+    and the ticks that started late; the console's card and the metrics export show them."""
+    worker, pacer, trips, clock, socks = _paced_worker(budget=100_000)
+    try:
+        worker._wall_t0 = clock()
+        ticks = 500
+        for _ in range(ticks):
+            clock.t += 0.0025  # every tick takes 2.5 ms of a 2 ms period: 0.8x real time
+            pacer.wait()
+        timing = worker._timing(ticks * 0.002)
+        assert timing["realtime"] is True  # the hardware backend is always paced
+        assert timing["wall_time_s"] == pytest.approx(ticks * 0.0025, rel=1e-6)
+        assert timing["real_time_factor"] == pytest.approx(0.8, rel=1e-3)
+        assert timing["deadline_misses"] == worker.deadline_misses > 0
+        assert trips == []
+    finally:
+        for s in socks:
+            s.close()
+
+
 def test_a_trial_file_that_cannot_be_written_aborts_the_trial_and_the_worker_lives_on(tmp_path):
     """A full disk (here: a 64-block file size limit on the worker, whose writes then fail as on
     a full disk) used to kill the worker when it closed the file, and the supervisor's watchdog
