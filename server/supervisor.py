@@ -36,7 +36,10 @@ class Supervisor:
     Args:
         on_event: called (from one dispatcher thread, in order) with every event the worker
             sends, plus the synthetic ``trial_ended`` of a crash.
-        heartbeat_timeout_s: no message for this long while alive counts as a hang.
+        heartbeat_timeout_s: no message for this long while alive (not even the worker's heartbeat,
+            sent from a thread of its own) counts as a hang.
+        progress_timeout_s: heartbeats whose loop has not moved on for this long count as a hung
+            loop; a loop that moves on, however slowly (a starved machine), is never killed.
         restart: start a new worker after a crash.
     """
 
@@ -45,6 +48,7 @@ class Supervisor:
         *,
         on_event: Callable[[Any], None] | None = None,
         heartbeat_timeout_s: float = 5.0,
+        progress_timeout_s: float = 60.0,
         restart: bool = True,
         python: str = sys.executable,
         event_queue_size: int = 10_000,
@@ -56,6 +60,11 @@ class Supervisor:
         self.on_stop_line = on_stop_line
         self.stop_line: socket.socket | None = None
         self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.progress_timeout_s = progress_timeout_s
+        self.clock: Callable[[], float] = time.monotonic  # the watchdog's (a test gives its own)
+        # The loop's progress as the heartbeats report it, and when it last moved on.
+        self.loop_iterations: int | None = None
+        self.last_progress = 0.0
         self.restart = restart
         self.python = python
         # Bounded: a long-running server that never waits on events must not grow without end.
@@ -108,7 +117,8 @@ class Supervisor:
                 self.on_stop_line(stop_ours)
             except Exception:  # the worker runs all the same; the server's own path still stops it
                 log.exception("handing the control worker's E-STOP line to the listener")
-        self.last_seen = time.monotonic()
+        self.last_seen = self.last_progress = self.clock()
+        self.loop_iterations = None
         threading.Thread(target=self._read, args=(parent, self.process), name="supervisor-reader", daemon=True).start()
         if self._watchdog is None:
             self._watchdog = threading.Thread(target=self._watch, name="supervisor-watchdog", daemon=True)
@@ -131,13 +141,17 @@ class Supervisor:
                     event = m.ProtocolError(f"{type(exc).__name__}: {exc}")
                 if isinstance(event, m.ProtocolError):
                     event = m.Error(message=f"bad event from worker: {event}")
-                self.last_seen = time.monotonic()
+                self.last_seen = self.clock()
                 self._on(event)
         if process.poll() is None:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 process.wait(timeout=2.0)
 
     def _on(self, event: Any) -> None:
+        if isinstance(event, m.Heartbeat):
+            if event.loop_iterations != self.loop_iterations:
+                self.loop_iterations, self.last_progress = event.loop_iterations, self.clock()
+            return  # the watchdog's, nobody else's
         if isinstance(event, m.State):
             self.last_state = event
             self._ready.set()
@@ -180,19 +194,33 @@ class Supervisor:
                     self._restart()
                 continue
             code = proc.poll()
-            hung = code is None and time.monotonic() - self.last_seen > self.heartbeat_timeout_s
-            if code is None and not hung:
+            hung = self.hung(self.clock()) if code is None else None
+            if code is None and hung is None:
                 continue
-            if hung:
+            if hung is not None:
                 proc.kill()
                 proc.wait()
-                reason = f"control process stopped answering for {self.heartbeat_timeout_s:.0f} s and was killed"
+                reason = f"{hung} and was killed"
             else:
                 reason = f"control process exited unexpectedly (exit code {code})"
             try:
                 self._crashed(reason)
             except Exception:  # the watchdog must outlive whatever a crash brings (a full disk)
                 log.exception("recovering from the control process's crash failed; the watchdog tries again")
+
+    def hung(self, now: float) -> str | None:
+        """Why a running worker counts as hung at ``now``, or None: nothing at all came from it
+        (not even its heartbeat) for ``heartbeat_timeout_s``, or its heartbeats say its loop has
+        not moved on for ``progress_timeout_s`` (only a worker that beats is judged so). A loop
+        that moves on, however slowly, is not hung: a starved machine is not a reason to kill it."""
+        if now - self.last_seen > self.heartbeat_timeout_s:
+            return f"control process stopped answering for {self.heartbeat_timeout_s:.0f} s"
+        if self.loop_iterations is not None and now - self.last_progress > self.progress_timeout_s:
+            return (
+                f"control process's loop made no progress for {self.progress_timeout_s:.0f} s (its heartbeat "
+                "still came)"
+            )
+        return None
 
     def _crashed(self, reason: str) -> None:
         with self._lock:

@@ -216,12 +216,24 @@ class Telemetry(_Message):
 WorkerCommand = Annotated[
     Configure | StartTrial | StopTrial | EStop | ReleaseEStop | ShowPose | Shutdown | Ping, Field(discriminator="type")
 ]
+
+
+class Heartbeat(_Message):
+    """Sent from a thread of its own twice a second, whatever the loop does: the process is
+    alive; ``loop_iterations`` (the loop's passes since the worker started) says whether its loop
+    still moves on. A starved loop moves on slowly and is left alone; a hung one does not."""
+
+    type: Literal["heartbeat"] = "heartbeat"
+    loop_iterations: int
+    ticks: int = 0
+
+
 WorkerEvent = Annotated[
-    State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry,
+    State | Pong | EStopAck | TrialStarted | TrialEnded | SafetyEventMsg | Error | Telemetry | Heartbeat,
     Field(discriminator="type"),
 ]
 COMMAND_TYPES = (Configure, StartTrial, StopTrial, EStop, ReleaseEStop, ShowPose, Shutdown, Ping)
-EVENT_TYPES = (State, Pong, EStopAck, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry)
+EVENT_TYPES = (State, Pong, EStopAck, TrialStarted, TrialEnded, SafetyEventMsg, Error, Telemetry, Heartbeat)
 _commands: TypeAdapter[Any] = TypeAdapter(WorkerCommand)
 _events: TypeAdapter[Any] = TypeAdapter(WorkerEvent)
 

@@ -110,6 +110,8 @@ class EStopHeld(ValueError):
         self.press_ids = press_ids
 
 
+# How often the heartbeat thread tells the supervisor the process lives and how far its loop got.
+HEARTBEAT_S = 0.5
 # Put on the loop's inbox by the stop line's reader thread: wakes a loop that waits between trials
 # for the press it has just latched.
 WAKE = object()
@@ -157,6 +159,7 @@ class ControlWorker:
         self.presses = PressLatch()
         # The real-time pacing's clock and its sleep (tests give a clock of their own).
         self.pace_clock: Callable[[], float] = time.perf_counter
+        self.loop_iterations = 0  # the serve loop's passes (the heartbeat's measure of progress)
         self._wall_t0 = 0.0  # the running trial's start on pace_clock
         self.pace_sleep: Callable[[float], None] = sleep_until
 
@@ -546,10 +549,18 @@ class ControlWorker:
                 return True
         return False
 
+    def beat(self, period_s: float = HEARTBEAT_S) -> None:
+        """The heartbeat thread: a :class:`~control.runtime.messages.Heartbeat` every ``period_s``
+        with the loop's progress, until the worker shuts down or the server is gone."""
+        while not self.shutdown and not self.channel.closed.is_set():
+            self.channel.send(m.Heartbeat(loop_iterations=self.loop_iterations, ticks=self.ticks))
+            self.channel.closed.wait(period_s)
+
     def serve(self) -> None:
         self.send_state()
         pacer: DeadlinePacer | None = None
         while not self.shutdown:
+            self.loop_iterations += 1
             if self.server_gone():
                 if self.run is not None:
                     self.run.stop(self.channel.failure or "server connection lost", "aborted")
@@ -655,6 +666,7 @@ def main(fd: int, stop_fd: int | None = None) -> int:
     # SIGTERM, SIGHUP and SIGINT end a running trial as the operator's stop does (the robot held,
     # the trial file closed), then the process (control/runtime/signals.py).
     on_stop_signals(worker.stop_signal)
+    threading.Thread(target=worker.beat, name="worker-heartbeat", daemon=True).start()
     try:
         worker.serve()
     finally:

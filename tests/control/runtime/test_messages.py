@@ -50,7 +50,11 @@ EXAMPLES = [
         base_twist=[0, 0, 0],
         mode="stop",
         leader_intent={"phase": 0.1},
+        wall_s=0.52,
+        deadline_misses=1,
+        realtime=True,
     ),
+    m.Heartbeat(loop_iterations=1234, ticks=250),
 ]
 
 

@@ -169,3 +169,46 @@ def test_run_trial_with_an_unwritable_out_dir_fails_at_once_naming_it(capsys: py
         != 0
     )
     assert "out_dir /proc/nope: the trial files cannot be written there" in capsys.readouterr().err
+
+
+def test_a_starved_loop_is_left_alone_and_a_hung_one_is_told_from_it() -> None:
+    """The supervisor's verdict, on its own clock: heartbeats (sent from the worker's own
+    thread) whose loop moves on, however slowly, are a live worker; heartbeats whose loop stands
+    still past progress_timeout_s are a hung loop; nothing at all past heartbeat_timeout_s is a
+    process that stopped answering."""
+    sup = Supervisor(heartbeat_timeout_s=5.0, progress_timeout_s=60.0, restart=False)
+    now = [1000.0]
+    sup.clock = lambda: now[0]
+    sup.last_seen = sup.last_progress = now[0]
+    assert sup.hung(1004.0) is None
+    assert sup.hung(1006.0) == "control process stopped answering for 5 s"
+
+    def beats(seconds: float, every_pass_s: float | None) -> None:
+        """Heartbeats every half second for ``seconds``; the loop moves on once every
+        ``every_pass_s`` (None: never)."""
+        passes = sup.loop_iterations or 0
+        for k in range(1, round(seconds / 0.5) + 1):
+            now[0] += 0.5
+            if every_pass_s is not None and (k * 0.5) % every_pass_s == 0:
+                passes += 1
+            sup.last_seen = now[0]  # what the reader does with any message
+            sup._on(m.Heartbeat(loop_iterations=passes))
+            assert sup.hung(now[0]) is None or every_pass_s is None, now[0]
+
+    beats(300.0, 20.0)  # a starved loop: a pass every 20 s for 5 minutes, never killed
+    assert sup.hung(now[0]) is None
+    beats(59.0, None)  # then it hangs: the heartbeat goes on, the loop does not
+    assert sup.hung(now[0]) is None  # not yet: 59 s
+    beats(2.0, None)
+    assert sup.hung(now[0]) == "control process's loop made no progress for 60 s (its heartbeat still came)"
+
+
+def test_the_worker_process_beats_with_its_loops_progress(supervisor: Supervisor) -> None:
+    deadline = time.monotonic() + 30.0
+    seen: list[int] = []
+    while time.monotonic() < deadline and len(set(seen)) < 2:
+        if supervisor.loop_iterations is not None:
+            seen.append(supervisor.loop_iterations)
+        time.sleep(0.1)
+    assert len(set(seen)) >= 2, seen  # heartbeats came, and the idle loop moved on between them
+    assert supervisor.hung(time.monotonic()) is None
