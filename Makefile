@@ -16,7 +16,7 @@ $(RUN_STAMP): pyproject.toml
 
 $(TEST_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev,ray,nnpc]'
+	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev,ray,nnpc,lsl]'
 	touch $(TEST_STAMP)
 
 install: $(RUN_STAMP)

@@ -65,6 +65,7 @@ def default_runner(settings: Settings, on_ended: Callable[[TrialOutcome], None])
         viser_port=settings.viser_port,
         hardware_config=hardware,
         dry_run=settings.hardware_dry_run,
+        lsl=settings.lsl,
     )
 
 

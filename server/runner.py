@@ -111,6 +111,7 @@ class SupervisedRunner:
         start_timeout_s: float = 60.0,
         hardware_config: str | None = None,
         dry_run: bool = False,
+        lsl: bool = False,
     ) -> None:
         from server.supervisor import Supervisor
 
@@ -123,6 +124,7 @@ class SupervisedRunner:
         self.start_timeout_s = start_timeout_s
         self.hardware_config = hardware_config
         self.dry_run = dry_run
+        self.lsl = lsl
         self.supervisor = Supervisor(on_event=self._on_event)
         self._lock = threading.Lock()
         self._ready = threading.Event()  # started and configured: a trial may be sent
@@ -159,6 +161,7 @@ class SupervisedRunner:
             viser_port=self.viser_port,
             hardware_config=self.hardware_config,
             dry_run=self.dry_run,
+            lsl=self.lsl,
         )
         if isinstance(state, m.Error):
             self.supervisor.configuration = None  # not applied: the next trial configures again

@@ -36,6 +36,7 @@ from control.errors import ComanipError
 from control.estimation.estimator import Estimator
 from control.humans.body import Leader
 from control.pipeline import FollowerPipeline
+from control.runtime.lsl import LslStreams
 from control.runtime.messages import Outcome
 from control.runtime.recorder import TrialRecorder
 from control.safety import SafetyEvent
@@ -118,6 +119,9 @@ class TrialLoop:
     # where the operator (or the leader's tablet, through the worker) says when it is done.
     leader: Leader | None = None
     recorder: TrialRecorder | None = None
+    # The Lab Streaming Layer's outlets (control/runtime/lsl.py: COMANIP_LSL=1), fed with what is
+    # recorded; none by default.
+    streams: LslStreams | None = None
     stop_grace_s: float = SAFETY_STOP_GRACE_S
     # The console plots the board's twist and the partner's wrench whatever the controller: a
     # controller without an estimator of its own (the admittance stand-in) gets one for telemetry.
@@ -217,8 +221,13 @@ class TrialLoop:
 
     def _record(self, rec: TrialRecorder, obs: Observation, sent: Command, mode_changed: bool) -> None:
         n = self.ticks  # this tick's number in the trial, from 0: the sequence of the loop's own channels
+        streams = self.streams
+        if streams is not None and n == 0:
+            streams.anchor(obs.t)
         for channel, sample in self.backend.samples(obs):  # the devices, at their own rates
             rec.take(sample, channel)
+            if streams is not None:
+                streams.sample(channel, sample.t, sample.values())
         if obs.joints is not None:
             rec.record(JointSample.CHANNEL, obs.joints.t, obs.joints.values(), n)  # the tick's number as its seq
         raw = self.pipeline.last_controller_command
@@ -228,6 +237,8 @@ class TrialLoop:
         rec.record("base_pose", obs.t, obs.base_pose_world, n)
         if mode_changed:
             rec.record("mode", obs.t, (), text=sent.mode)
+            if streams is not None:
+                streams.marker("mode", obs.t, sent.mode)
         leader = self.leader
         if leader is not None and n % leader.every == 0:  # the simulated leader's "brain" rate (100 Hz)
             intent = leader.intent()

@@ -41,6 +41,9 @@ class Configure(_Message):
     lab_overrides: list[str] = Field(default_factory=list)
     viser: bool = False
     viser_port: int = Field(default=0, ge=0, le=65535)
+    # Stream the board's pose, the wrenches, the mode and trial markers to the Lab Streaming Layer
+    # (control/runtime/lsl.py; needs comanip[lsl]).
+    lsl: bool = False
     enforce_deadlines: bool | None = None
     miss_budget_per_s: int = Field(default=25, ge=0)
     # A tick that begins later than this after its deadline is a deadline miss (a quarter of the

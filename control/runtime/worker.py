@@ -160,6 +160,7 @@ class ControlWorker:
         # The real-time pacing's clock and its sleep (tests give a clock of their own).
         self.pace_clock: Callable[[], float] = time.perf_counter
         self.loop_iterations = 0  # the serve loop's passes (the heartbeat's measure of progress)
+        self.streams: Any = None  # the Lab Streaming Layer's outlets (Configure.lsl), kept across trials
         self._wall_t0 = 0.0  # the running trial's start on pace_clock
         self.pace_sleep: Callable[[float], None] = sleep_until
 
@@ -303,6 +304,10 @@ class ControlWorker:
             from control.runtime.view import LabView
 
             self.view = LabView(self.lab.board, port=msg.viser_port, leader_input=self.leader_input)
+        if msg.lsl and self.streams is None:
+            from control.runtime.lsl import LslStreams
+
+            self.streams = LslStreams()  # once: LabRecorder keeps recording the same outlets
         self.state = "configured"
         self.send_state()
 
@@ -380,7 +385,10 @@ class ControlWorker:
             on_safety_event=self._safety_event,
             on_hold_failed=self._hold_failed,
             cpu_clock=time.thread_time if backend.splits_cpu else TrialRun.cpu_clock,
+            streams=self.streams if self.config is not None and self.config.lsl else None,
         )
+        if self.run.streams is not None:
+            self.run.streams.marker("trial", None, f"start {spec.trial_id}")
         self.deadline_misses = 0
         self._wall_t0 = self.pace_clock()  # the trial's wall time, beside its own (real time or not)
         self.misses_window.clear()
@@ -474,6 +482,8 @@ class ControlWorker:
             rec.take(held)
         backend.end_trial()  # hardware: the devices stay connected for the next trial; a lab is torn down
         rec.record("mode", end_t, (), text=f"end:{outcome}")
+        if run.streams is not None:
+            run.streams.marker("trial", end_t, f"end {run.spec.trial_id} {outcome}")
         checksum: str | None
         try:
             checksum = rec.close()

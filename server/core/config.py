@@ -56,6 +56,11 @@ class Settings(BaseSettings):
     )
     viser: bool = Field(default=True, description="serve the live 3D view from the control process")
     viser_port: int = Field(default=0, ge=0, le=65535)
+    lsl: bool = Field(
+        default=False,
+        description="stream the board's pose, the wrenches, the mode and trial markers to the Lab Streaming Layer "
+        "from the control process (needs comanip[lsl]: control/runtime/lsl.py)",
+    )
     hardware_config: Path | None = Field(
         default=None,
         description="the lab's hardware TOML (with control='hardware'); see control/backends/hardware/backend.py",
