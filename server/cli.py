@@ -46,6 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     console.add_argument("--browsers", type=int, default=10)
     console.add_argument("--samples", type=int, default=200, help="API requests timed with and without the browsers")
+    console.add_argument(
+        "--view",
+        action="store_true",
+        help="instead: the click-to-next-step latency of the protocol's steps with the 3D view shown and hidden "
+        "(software WebGL)",
+    )
+    console.add_argument("--participants", type=int, default=3, help="with --view: sessions timed in each mode")
     console.add_argument("--json", action="store_true")
     console.set_defaults(handler=bench_console_command)
     bserver = bench_sub.add_parser(
@@ -541,10 +548,12 @@ def bench_study_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def bench_console_command(args: argparse.Namespace) -> dict[str, Any]:
-    from experiments.bench.console import bench_console
+    from experiments.bench.console import bench_console, bench_console_view
 
-    if args.browsers < 1 or args.samples < 1:
-        raise ComanipError("--browsers and --samples must be at least 1")
+    if args.browsers < 1 or args.samples < 1 or args.participants < 1:
+        raise ComanipError("--browsers, --samples and --participants must be at least 1")
+    if args.view:
+        return bench_console_view(args.participants)
     return bench_console(args.browsers, args.samples)
 
 

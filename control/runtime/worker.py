@@ -387,8 +387,9 @@ class ControlWorker:
             cpu_clock=time.thread_time if backend.splits_cpu else TrialRun.cpu_clock,
             streams=self.streams if self.config is not None and self.config.lsl else None,
         )
-        if self.run.streams is not None:
-            self.run.streams.marker("trial", None, f"start {spec.trial_id}")
+        if self.run.streams is not None:  # lined up with LSL's clock now, and again at the first tick
+            self.run.streams.anchor(self.run.now())
+            self.run.streams.marker("trial", self.run.now(), f"start {spec.trial_id}")
         self.deadline_misses = 0
         self._wall_t0 = self.pace_clock()  # the trial's wall time, beside its own (real time or not)
         self.misses_window.clear()

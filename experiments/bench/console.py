@@ -141,3 +141,71 @@ def bench_console(browsers: int = 10, samples: int = 200, telemetry_window_s: fl
             "telemetry_hz_per_console": {"min": min(rates), "median": statistics.median(rates)},
             "estop_to_all_consoles_aborted_s": estop_to_all,
         }
+
+
+def _step_s(page: Any, click: str, then: str) -> float:
+    t0 = time.perf_counter()
+    page.click(click)
+    page.wait_for_selector(then, state="visible", timeout=180_000)
+    return time.perf_counter() - t0
+
+
+def bench_console_view(participants: int = 3) -> dict[str, Any]:
+    """``comanip bench console --view``: the click-to-next-step latency of a session's protocol
+    steps (consent -> demographics, demographics -> competency training) in one headless
+    Chromium (software WebGL, as on a PC without a GPU) with the embedded 3D view shown and
+    hidden (the console's default where it detects a software renderer), on a real-time server
+    that serves the view. The goal: every step under 1 s with the default."""
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise ComanipError("bench console needs playwright (a dev dependency: pip install -e '.[dev]')") from None
+    if not Path(CHROMIUM).exists():
+        raise ComanipError(f"bench console needs Debian's chromium at {CHROMIUM} (`make test` installs it)")
+    steps: dict[str, list[float]] = {"hidden": [], "shown": []}
+    renderer = None
+    with (
+        tempfile.TemporaryDirectory(prefix="comanip-bench-view-") as tmp,
+        LocalServer(Path(tmp), password=PASSWORD, realtime=True, viser=True) as server,
+        sync_playwright() as pw,
+    ):
+        token = server.token()
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        for mode in ("hidden", "shown") * participants:
+            context = browser.new_context(viewport={"width": 1366, "height": 768})
+            context.add_init_script(f"localStorage.setItem('comanip.view3d', '{'on' if mode == 'shown' else 'off'}')")
+            page = context.new_page()
+            p = server.api("POST", "/api/studies/hri/participants", token=token)
+            page.goto(f"{server.url}/#/session/{p['session_id']}")
+            page.fill("#password", PASSWORD)
+            page.click("#login button[type=submit]")
+            page.wait_for_selector("#consent-signed", timeout=60_000)
+            if mode == "shown":  # the view loaded and rendering before the steps are timed
+                page.frame_locator("#viser").locator("canvas").first.wait_for(state="attached", timeout=120_000)
+                time.sleep(2.0)
+            renderer = renderer or page.evaluate(
+                "(() => { const gl = document.createElement('canvas').getContext('webgl'); if (!gl) return null; "
+                "const i = gl.getExtension('WEBGL_debug_renderer_info'); "
+                "return String(gl.getParameter(i ? i.UNMASKED_RENDERER_WEBGL : gl.RENDERER)); })()"
+            )
+            page.check("#consent-signed")
+            steps[mode].append(_step_s(page, "#consent-form button[type=submit]", "#demographics-form"))
+            page.fill("#age", "30")
+            page.fill("#gender", "female")
+            page.select_option("#handedness", "right")
+            page.fill("#field", "physics")
+            steps[mode].append(_step_s(page, "#demographics-form button[type=submit]", "#practice-task"))
+            context.close()
+        browser.close()
+    summary = {mode: {"median_s": statistics.median(v), "max_s": max(v), "steps": len(v)} for mode, v in steps.items()}
+    return {
+        "benchmark": "console view",
+        "renderer": renderer,
+        "steps": "consent -> demographics, demographics -> competency training",
+        "view_hidden": summary["hidden"],
+        "view_shown": summary["shown"],
+        "shown_over_hidden_median": summary["shown"]["median_s"] / summary["hidden"]["median_s"],
+        "goal_s": 1.0,
+        "default_within_goal": summary["hidden"]["max_s"] <= 1.0,
+        "machine": {"cpus": os.cpu_count()},
+    }

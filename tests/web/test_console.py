@@ -109,8 +109,10 @@ def test_a_full_session_runs_through_the_console_and_the_participant_link(
     expect(page.locator("#banner")).to_contain_text("Tick")
     consent_and_demographics(page, age=29, gender="female", handedness="left", field="mechanical engineering")
 
-    # Competency training on both controllers, on the simulated lab; the live 3D view is embedded.
+    # Competency training on both controllers, on the simulated lab; the live 3D view is embedded
+    # (shown with a click: this Chromium renders in software, where it starts hidden).
     expect(page.locator("#practice-task")).to_be_visible()
+    page.click("#viser-toggle")
     expect(page.frame_locator("#viser").locator("canvas").first).to_be_attached(timeout=60_000)
     for n in (1, 2):
         page.select_option("#practice-task", "translation")
@@ -261,7 +263,12 @@ def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(
     expect(page.locator("#operating")).to_contain_text(
         re.compile(r"Lift the handle away from where you walk|gives no operating instructions for partner B")
     )
-    expect(page.frame_locator("#viser").locator("canvas").first).to_be_attached(timeout=60_000)
+    # Headless Chromium renders WebGL in software: the 3D view starts hidden, not loaded, and the
+    # light 2D top view takes its place.
+    expect(page.locator("#live-top")).to_be_visible()
+    expect(page.locator("#viser")).to_be_hidden()
+    assert page.locator("#viser").get_attribute("src") is None
+    expect(page.locator("#viser-toggle")).to_contain_text("renders it in software")
     page.select_option("#practice-task", "rotation")
     page.select_option("#practice-direction", "ccw")
     page.click("#start-trial")
@@ -271,6 +278,11 @@ def test_a_session_starts_in_the_console_and_its_practice_trial_streams_live(
     expect(summary).not_to_contain_text("running", timeout=TRIAL_S)
     expect(summary).to_contain_text(re.compile(r"(completed|aborted|timeout)$"))
     expect(page.locator("#start-trial")).to_be_enabled()
+    assert int(page.locator("#live-top").get_attribute("data-points") or 0) > 0  # drawn from the telemetry
+    page.click("#viser-toggle")  # one click shows the 3D view
+    expect(page.frame_locator("#viser").locator("canvas").first).to_be_attached(timeout=60_000)
+    expect(page.locator("#live-top")).to_be_hidden()
+    page.click("#viser-toggle")  # and hides it again (for the next pages of this browser too)
     # How the trial kept up with the wall: this server runs its trials as fast as they go.
     expect(page.locator("#real-time")).to_have_text("not paced (faster than real time)")
     expect(page.locator('#card-numbers dd[data-metric="real_time_factor"]')).to_contain_text(
@@ -524,7 +536,7 @@ def test_estop_stops_a_running_trial_with_ten_consoles_open_on_the_session(
     for page in pages:  # the E-STOP latches on every open console: no trial can start
         expect(page.locator("#practice-summary")).to_contain_text("aborted", timeout=30_000)
         expect(page.locator("#latch")).to_be_visible(timeout=30_000)
-        expect(page.locator("#latch-text")).to_contain_text("operator pressed E-STOP")
+        expect(page.locator("#latch-text")).to_contain_text("operator pressed E-STOP in the console (signed in: admin)")
         expect(page.locator("#start-trial")).to_be_disabled()
     screenshot(pages[6], "12-session-after-estop")
     # The latch stays in sight however far the page is scrolled (a short window, scrolled to its end).

@@ -73,6 +73,22 @@ function liveStream(url, handlers, onState) {
   return { close() { closed = true; if (source) source.close(); } };
 }
 
+// Whether this browser renders WebGL in software (no GPU: SwiftShader, llvmpipe, ...), where an
+// embedded 3D view slows the whole page down.
+function softwareRenderer() {
+  try {
+    const gl = document.createElement("canvas").getContext("webgl");
+    if (!gl) return true;
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const renderer = String(info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER));
+    const lose = gl.getExtension("WEBGL_lose_context");
+    if (lose) lose.loseContext();
+    return /swiftshader|llvmpipe|softpipe|software|basic render/i.test(renderer);
+  } catch (err) {
+    return true;
+  }
+}
+
 function fmt(value, digits = 2) {
   return typeof value === "number" && Number.isFinite(value) ? value.toFixed(digits) : "–";
 }

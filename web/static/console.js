@@ -62,7 +62,10 @@
   }
   document.getElementById("estop").addEventListener("click", async () => {
     try {
-      const r = await pressEstop("operator pressed E-STOP in the console");
+      // The press is audited by its caller's address (it needs no sign-in); who was signed in at
+      // this console goes with its reason.
+      const who = state.me ? ` (signed in: ${state.me.username})` : "";
+      const r = await pressEstop(`operator pressed E-STOP in the console${who}`);
       const told = r.via === "control process" && typeof r.stop_ms === "number" ? ` (told in ${r.stop_ms.toFixed(0)} ms)` : "";
       show(r.sent ? `E-STOP sent: the robot is stopping${told}.` : `E-STOP could not reach the control process: ${r.error}`, r.sent ? "warn" : "bad");
     } catch (err) {
@@ -295,6 +298,19 @@
     const viserNote = h("p", { class: "muted" }, "The 3D view appears when the control process serves it.");
     const fullScreen = h("button", { type: "button", class: "small", id: "viser-fullscreen", title: "Show the 3D view on the whole screen (Esc to leave)" }, "Full screen");
     fullScreen.addEventListener("click", () => { if (viserFrame.requestFullscreen) viserFrame.requestFullscreen().catch(() => {}); });
+    // The 3D view costs what a browser pays to render it: on a PC without a GPU (a software
+    // WebGL renderer) it made every click of the console slow, so there it starts hidden, and a
+    // light 2D top view, drawn from the telemetry at most 10 times a second, takes its place.
+    // One click shows it; the choice is remembered in this browser. Hidden, the 3D view is not
+    // loaded at all (nothing renders).
+    const liveTop = h("canvas", { class: "topview live hidden", id: "live-top", dataset: { points: "0" } });
+    const viewToggle = h("button", { type: "button", class: "small", id: "viser-toggle" }, "");
+    const software = softwareRenderer();
+    const chosen = localStorage.getItem("comanip.view3d");
+    let view3d = chosen ? chosen === "on" : !software;
+    viewToggle.addEventListener("click", () => { view3d = !view3d; localStorage.setItem("comanip.view3d", view3d ? "on" : "off"); applyView(); });
+    const live = { x_m: [], y_m: [], yaw_rad: [] };
+    let liveDrawn = 0;
     const tauCanvas = h("canvas", { class: "plot", id: "plot-torque" });
     const twistCanvas = h("canvas", { class: "plot", id: "plot-twist" });
     const th = (state.hello && state.hello.thresholds) || { tau_z_nm: 3, tau_x_nm: 1.5 };
@@ -319,7 +335,7 @@
           tabletCard,
           h("div", { class: "card notes" }, h("h2", {}, "Notes"), noteText, h("p", {}, noteButton), notesList)),
         h("div", {},
-          h("div", { class: "card" }, h("div", { class: "now" }, h("span", {}, "Mode ", modeEl), h("span", {}, "Trial time ", timerEl), realEl, controlEl), viserFrame, h("p", { class: "inline muted" }, viserNote, " ", fullScreen)),
+          h("div", { class: "card" }, h("div", { class: "now" }, h("span", {}, "Mode ", modeEl), h("span", {}, "Trial time ", timerEl), realEl, controlEl), liveTop, viserFrame, h("p", { class: "inline muted" }, viserNote, " ", viewToggle, " ", fullScreen)),
           h("div", { class: "card" },
             h("h3", {}, "Partner torques at the board centre"), tauCanvas,
             h("div", { class: "legend" }, h("i", { class: "l-tz" }), "τz", h("i", { class: "l-tx" }), "τx", " · dashed: EVIC's thresholds ±", String(th.tau_z_nm), " and ±", String(th.tau_x_nm), " N·m"),
@@ -327,14 +343,41 @@
             h("div", { class: "legend" }, h("i", { class: "l-vx" }), "vx", h("i", { class: "l-vy" }), "vy", h("i", { class: "l-wz" }), "ωz")))),
     );
     for (const [cls, colour] of [["l-tz", "#b42318"], ["l-tx", "#1f5fa8"], ["l-vx", "#1a7f37"], ["l-vy", "#f08c28"], ["l-wz", "#8c50b4"]]) for (const el of app.querySelectorAll(`i.${cls}`)) el.style.background = colour;
+    applyView();
 
     function setViser(port) {
       // A restarted control process serves on a new port: the view follows it (read with the
       // control status on every refresh, and every few seconds: see `watchControl` below).
       if (!port || port === viserPort) return;
       viserPort = port;
-      viserFrame.src = `${location.protocol}//${location.hostname}:${port}/`;
       viserNote.textContent = `viser on port ${port}`;
+      applyView();
+    }
+
+    function applyView() {
+      const url = viserPort ? `${location.protocol}//${location.hostname}:${viserPort}/` : null;
+      if (view3d) {
+        if (url && viserFrame.getAttribute("src") !== url) viserFrame.src = url;
+        viserFrame.classList.remove("hidden");
+        liveTop.classList.add("hidden");
+        fullScreen.classList.remove("hidden");
+        viewToggle.textContent = "Hide the 3D view (2D top view)";
+      } else {
+        viserFrame.removeAttribute("src");  // not loaded: nothing renders
+        viserFrame.classList.add("hidden");
+        liveTop.classList.remove("hidden");
+        fullScreen.classList.add("hidden");
+        viewToggle.textContent = software && !localStorage.getItem("comanip.view3d") ? "Show the 3D view (this browser renders it in software: slow)" : "Show the 3D view";
+        drawLive(true);
+      }
+    }
+
+    function drawLive(now = false) {
+      if (view3d || !live.x_m.length) return;
+      if (!now && performance.now() - liveDrawn < 100) return;
+      liveDrawn = performance.now();
+      topView(liveTop, live, live.x_m.length - 1);
+      liveTop.dataset.points = String(live.x_m.length);
     }
 
     async function act(method, path, body, what) {
@@ -680,7 +723,13 @@
       if (replay && replay.playing) replay.pause();
       if (telemetryTrial !== d.trial_id) {
         telemetryTrial = d.trial_id; tauChart.clear(); twistChart.clear();
+        live.x_m = []; live.y_m = []; live.yaw_rad = [];
         if (viserPort) viserNote.textContent = `viser on port ${viserPort}`;  // live again
+      }
+      if (d.board_pose.length === 7 && live.x_m.length < 4000) {
+        live.x_m.push(d.board_pose[0]); live.y_m.push(d.board_pose[1]);
+        live.yaw_rad.push(2 * Math.atan2(d.board_pose[5], d.board_pose[6]));
+        drawLive();
       }
       modeEl.textContent = d.mode;
       timerEl.textContent = `${d.t.toFixed(1)} s`;
