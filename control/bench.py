@@ -296,8 +296,17 @@ def _file_sizes(seconds: float, controller: str, seed: int) -> dict[str, Any]:
             super().__init__(path, metadata, flush_interval_s)
             self.anchor = Format1(Path(path).with_name("format1.arrows"), metadata, flush_interval_s)
 
-        def record(self, channel: str, t: float, values: Any, seq: int = 0, text: str | None = None) -> None:
-            super().record(channel, t, values, seq, text)
+        def record(
+            self,
+            channel: str,
+            t: float,
+            values: Any,
+            seq: int = 0,
+            text: str | None = None,
+            *,
+            trial_time: bool = False,
+        ) -> None:
+            super().record(channel, t, values, seq, text, trial_time=trial_time)
             self.anchor.record(channel, t, values, seq, text)
 
         def flush(self) -> None:

@@ -81,6 +81,11 @@ class Backend(ABC):
         """Seconds since the trial started."""
         return self.clock() - self._trial_t0
 
+    def time_origin(self) -> float:
+        """Where the trial's start is on the clock the backend's samples and observations are
+        stamped with (here :meth:`clock`'s): the trial file records their times less this."""
+        return self._trial_t0
+
     def hold(self) -> None:
         """Stop the robot this instant: arms in position hold, the base at zero. A simulated
         robot needs nothing here: it moves only in the loop's steps, and the safety layer's stop

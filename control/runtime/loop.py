@@ -252,6 +252,7 @@ class TrialLoop:
                     float(bool(intent.get("done", False))),
                 ),
                 text=str(intent.get("task", "")),
+                trial_time=True,
             )
 
     def check_end(self) -> tuple[Outcome, str] | None:

@@ -130,6 +130,9 @@ class TrialRecorder:
         self._schema = self.schema.with_metadata(meta)
         self._writer = pa.ipc.new_stream(self._file, self._schema, options=options)
         self.flush_interval_s = flush_interval_s
+        # The devices' clock at the trial's start (control/backends/base.py: time_origin): the
+        # file's times are seconds into the trial on every backend.
+        self.t0 = 0.0
         self._last_flush = monotonic()
         self._last_flush_t: float | None = None
         self._reset_buffers()
@@ -164,8 +167,12 @@ class TrialRecorder:
         values: FloatArray | list[float] | tuple[float, ...],
         seq: int = 0,
         text: str | None = None,
+        *,
+        trial_time: bool = False,
     ) -> None:
-        """Buffer one sample (cheap: a few list appends and one slice copy).
+        """Buffer one sample (cheap: a few list appends and one slice copy). ``t`` is on the
+        devices' clock, recorded as seconds into the trial (less :attr:`t0`); ``trial_time``:
+        ``t`` is seconds into the trial already.
 
         Raises:
             ValueError: a channel not in :data:`CHANNELS`, or a sample of another width than its layout.
@@ -186,7 +193,7 @@ class TrialRecorder:
             self._flat[self._used : end] = values
         self._used = end
         self._channel.append(channel)
-        self._t.append(t)
+        self._t.append(t if trial_time else t - self.t0)
         self._seq.append(seq)
         self._lengths.append(n)
         self._text.append(text)

@@ -374,6 +374,7 @@ class ControlWorker:
         own = getattr(pipeline.controller, "estimator", None)
         watcher = None if isinstance(own, Estimator) else Estimator(lab.board, lab.sensors)
         backend.start_trial_clock()
+        recorder.t0 = backend.time_origin()
         self.run = TrialRun(
             spec=spec,
             backend=backend,
@@ -387,9 +388,8 @@ class ControlWorker:
             cpu_clock=time.thread_time if backend.splits_cpu else TrialRun.cpu_clock,
             streams=self.streams if self.config is not None and self.config.lsl else None,
         )
-        if self.run.streams is not None:  # lined up with LSL's clock now, and again at the first tick
-            self.run.streams.anchor(self.run.now())
-            self.run.streams.marker("trial", self.run.now(), f"start {spec.trial_id}")
+        if self.run.streams is not None:
+            self.run.streams.marker("trial", None, f"start {spec.trial_id}")
         self.deadline_misses = 0
         self._wall_t0 = self.pace_clock()  # the trial's wall time, beside its own (real time or not)
         self.misses_window.clear()
@@ -482,9 +482,9 @@ class ControlWorker:
         if held is not None:
             rec.take(held)
         backend.end_trial()  # hardware: the devices stay connected for the next trial; a lab is torn down
-        rec.record("mode", end_t, (), text=f"end:{outcome}")
+        rec.record("mode", end_t, (), text=f"end:{outcome}", trial_time=True)
         if run.streams is not None:
-            run.streams.marker("trial", end_t, f"end {run.spec.trial_id} {outcome}")
+            run.streams.marker("trial", None, f"end {run.spec.trial_id} {outcome}")
         checksum: str | None
         try:
             checksum = rec.close()

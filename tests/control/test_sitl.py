@@ -319,6 +319,12 @@ def test_the_trial_file_keeps_every_device_sample_at_its_own_rate_and_every_comm
     assert hw["status"] == "completed", hw["reason"]
     recorded = load_trial(hw["path"])
     duration = hw["trial_s"]
+    # Times are seconds into the trial, as on the simulated lab (they were the backend's clock,
+    # seconds since it connected: 2.8 s at this trial's first tick); the devices' backlog drained
+    # at the first tick lies before 0.
+    ticks = recorded.channels["base_cmd"]["t"]
+    assert 0.0 <= ticks[0] < 0.05, ticks[0]
+    assert ticks[-1] <= duration + 0.05, (ticks[-1], duration)
     for name in ("ft_left", "ft_right"):
         rate = recorded.channels[name]["t"].size / duration
         assert 85 < rate < 110, (name, rate)  # every 100 Hz sample, not one per 2 ms tick

@@ -80,6 +80,9 @@ class SimulatedLab(Backend):
     def trial_time(self) -> float:
         return float(self.lab.t)
 
+    def time_origin(self) -> float:
+        return 0.0  # the simulation stamps its samples with its own clock, from the trial's start
+
     def samples(self, obs: Observation) -> Iterator[Sample]:
         last = self.last_seq
         for name, sample in obs.ft.items():

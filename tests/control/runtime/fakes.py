@@ -32,6 +32,9 @@ class FakeBackend(Backend):
     def trial_time(self) -> float:
         return self.t
 
+    def time_origin(self) -> float:
+        return 0.0  # its samples carry the trial's time
+
     def read(self) -> Observation:
         seq = round(self.t / self.dt)
         ft = {side: WrenchSample(self.t, np.array([0.0, 0.0, -50.0]), np.zeros(3), seq) for side in ("left", "right")}
