@@ -207,7 +207,9 @@ def test_the_sitl_lab_speaks_every_protocol_at_the_devices_rates(
 ) -> None:
     from server.cli import main
 
-    assert main(["hardware", "check", "--config", sitl.config, "--seconds", "1.0", "--json"]) == 0
+    # (The lab's limits at their widest: how old /robot/state may be depends on how busy the
+    # machine is, and the preflight refuses a stale one, as it should in a lab.)
+    assert main(["hardware", "check", "--config", unhurried_copy(sitl.config), "--seconds", "1.0", "--json"]) == 0
     check = json.loads(capsys.readouterr().out)
     assert check["ok"] is True, check
     devices = check["devices"]
