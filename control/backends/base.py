@@ -18,7 +18,6 @@ from typing import Any
 from control.safety import SafetyConfig
 from control.types import Command, FloatArray, JointCommandSent, Observation, Recorded
 
-# One recorded sample: (channel, time, values, sequence number).
 # What the trial file records of a device: the channel and the sample (control/types.py's message set).
 Sample = tuple[str, Recorded]
 
