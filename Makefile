@@ -9,16 +9,14 @@ TEST_STAMP := $(VENV)/.installed-test
 
 .PHONY: run test install install-test system lint types unit clean
 
-# --no-compile: modules are compiled to bytecode when first imported, not all at install (30 s
-# less of a fresh install with the test extras on 2 cores).
 $(RUN_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --disable-pip-version-check -q --no-compile -e .
+	$(BIN)/python -m pip install --disable-pip-version-check -q -e .
 	touch $(RUN_STAMP)
 
 $(TEST_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --disable-pip-version-check -q --no-compile -e '.[dev,ray,nnpc,lsl]'
+	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev,ray,nnpc,lsl]'
 	touch $(TEST_STAMP)
 
 install: $(RUN_STAMP)
