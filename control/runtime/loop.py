@@ -225,15 +225,18 @@ class TrialLoop:
         if streams is not None and n == 0:
             streams.anchor(obs.t)
         for channel, sample in self.backend.samples(obs):  # the devices, at their own rates
-            rec.take(sample, channel)
+            values = sample.values()  # (once: the recorder copies it, the outlets' thread reads it)
+            rec.record(channel, sample.t, values, sample.seq)
             if streams is not None:
-                streams.sample(channel, sample.t, sample.values())
+                streams.sample(channel, sample.t, values)
         if obs.joints is not None:
             rec.record(JointSample.CHANNEL, obs.joints.t, obs.joints.values(), n)  # the tick's number as its seq
         raw = self.pipeline.last_controller_command
-        if raw is not None:
-            rec.record("controller_cmd", obs.t, raw.twist.as_array(), n)
-        rec.record("base_cmd", obs.t, sent.twist.as_array(), n)
+        if raw is not None:  # (plain tuples: no array made for three numbers a tick)
+            tw = raw.twist
+            rec.record("controller_cmd", obs.t, (tw.vx_mps, tw.vy_mps, tw.wz_radps), n)
+        tw = sent.twist
+        rec.record("base_cmd", obs.t, (tw.vx_mps, tw.vy_mps, tw.wz_radps), n)
         rec.record("base_pose", obs.t, obs.base_pose_world, n)
         if mode_changed:
             rec.record("mode", obs.t, (), text=sent.mode)
