@@ -870,9 +870,14 @@ def _clock(seconds: float) -> str:
 class Progress(Events):
     """The run's progress on ``stream`` (stderr by default): participants done, running, retried
     and failed, the time and about how long is left; a bar redrawn in place on a terminal, a line
-    per finished, failed or lost participant otherwise (a log)."""
+    per finished, failed or lost participant otherwise (a log); with ``show`` false, nothing.
+    ``lost`` keeps every lost worker's message either way (the result's ``workers_lost``)."""
 
-    def __init__(self, total: int, done: int = 0, stream: Any = None, clock: Any = time.monotonic) -> None:
+    def __init__(
+        self, total: int, done: int = 0, stream: Any = None, clock: Any = time.monotonic, *, show: bool = True
+    ) -> None:
+        self.show = show
+        self.lost_messages: list[str] = []
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.total, self.done, self.before = total, done, done
@@ -890,6 +895,8 @@ class Progress(Events):
         )
 
     def _say(self, line: str | None = None) -> None:
+        if not self.show:
+            return
         if self.tty:
             filled = round(24 * self.done / max(1, self.total))
             if line:
@@ -922,35 +929,16 @@ class Progress(Events):
 
     def lost(self, worker: int, error: str, index: int | None) -> None:
         with self.lock:
+            self.lost_messages.append(error)
             if index is not None:
                 self.running -= 1
             back = f" (participant {index} back in the queue, no try lost)" if index is not None else ""
             self._say(f"{error[:300]}{back}")
 
     def close(self) -> None:
-        if self.tty:
+        if self.show and self.tty:
             self.stream.write("\n")
             self.stream.flush()
-
-
-class _Tee(Events):
-    """The events to the progress display (if any), the lost workers' messages kept in ``lost``."""
-
-    def __init__(self, shown: Events | None, lost: list[str]) -> None:
-        self.shown, self.kept = shown or Events(), lost
-
-    def started(self, index: int, worker: int) -> None:
-        self.shown.started(index, worker)
-
-    def finished(self, index: int, worker: int, seconds: float) -> None:
-        self.shown.finished(index, worker, seconds)
-
-    def failed(self, index: int, worker: int, error: str, again: bool) -> None:
-        self.shown.failed(index, worker, error, again)
-
-    def lost(self, worker: int, error: str, index: int | None) -> None:
-        self.kept.append(error)
-        self.shown.lost(worker, error, index)
 
 
 def _manifest(
@@ -1087,10 +1075,7 @@ def run_virtual_study(
         )
     else:
         pool = [_Worker(root, first + w, study, trials, max_attempts, reading) for w in range(count)]
-    shown = Progress(participants, len(reused)) if progress else None
-    lost: list[str] = []
-
-    events = _Tee(shown, lost)
+    shown = Progress(participants, len(reused), show=progress)
 
     def run(worker: Any, index: int) -> dict[str, Any]:
         record = dict(worker.run(VirtualParticipant(seed, index)))
@@ -1107,12 +1092,11 @@ def run_virtual_study(
         records[int(record["index"])] = record
 
     try:
-        failed = dispatch(todo, pool, run, save, events=events)
+        failed = dispatch(todo, pool, run, save, events=shown)
     finally:
         for w in pool:
             w.close()
-        if shown is not None:
-            shown.close()
+        shown.close()
         if ray_here:
             import ray as ray_module
 
@@ -1163,7 +1147,7 @@ def run_virtual_study(
         "seed": seed,
         "workers": len(pool),
         "ray": ray,
-        "workers_lost": lost,
+        "workers_lost": shown.lost_messages,
         "resumed": reused,
         "trials": trials,
         "max_attempts": max_attempts,

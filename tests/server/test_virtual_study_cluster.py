@@ -379,3 +379,14 @@ def test_node_local_is_refused_without_ray(tmp_path: Path) -> None:
 
     with pytest.raises(ComanipError, match="--node-local is for --ray"):
         run_virtual_study(1, 1, 1, out=tmp_path / "x", node_local=True)
+
+
+def test_a_quiet_progress_prints_nothing_and_keeps_the_lost_workers_messages() -> None:
+    log = io.StringIO()
+    quiet = Progress(2, stream=log, show=False)
+    quiet.started(0, 0)
+    quiet.lost(0, "worker 0: ActorDiedError: the node died", 0)
+    quiet.finished(1, 1, 3.0)
+    quiet.close()
+    assert log.getvalue() == ""
+    assert quiet.lost_messages == ["worker 0: ActorDiedError: the node died"]
