@@ -24,14 +24,20 @@ UNHURRIED_MISS_BUDGET_PER_S = 500
 def unhurried(table: dict[str, Any], *, monitor: bool = True) -> dict[str, Any]:
     """``table`` (a ``[hardware]`` table) with its timing-dependent limits at the widest allowed:
     the stale-data limits, Baxter's command timeout (its default, 0.2 s, with the wire's gap
-    check under it), the age of ``/robot/state`` and, unless ``monitor`` is false (a test of the
-    monitor's own timing), the safety monitor's silence."""
+    check under it), the age of ``/robot/state``, how long a message may wait to be sent and,
+    unless ``monitor`` is false (a test of the monitor's own timing), the safety monitor's
+    silence."""
     out = {
         **table,
         "stale_joints_s": 0.5,
         "stale_ft_s": 0.5,
         "stale_pose_s": 0.5,
-        "ros": {**table.get("ros", {}), "joint_command_timeout_s": 0.2, "robot_state_max_age_s": 0.5},
+        "ros": {
+            **table.get("ros", {}),
+            "joint_command_timeout_s": 0.2,
+            "robot_state_max_age_s": 0.5,
+            "send_wait_max_s": 0.5,
+        },
         "timing": {**table.get("timing", {}), "timeout_max_s": 0.2},
     }
     if monitor:

@@ -62,6 +62,7 @@ Configuration (TOML, ``comanip hardware check --config FILE``)::
     robot_state_max_age_s = 0.2          # /robot/state older than this (or never) is a fault
     command_max_age_s = 0.002            # a torque command older than this is not sent
     gap_margin_s = 0.01                  # commands further apart than the timeout less this: a fault
+    send_wait_max_s = 0.1                # a message not on the wire after this long: a fault (at most 0.5)
 
     [hardware.timing]                    # see control/backends/hardware/timing.py
     probe_s = 0.5                        # 2 ms ticks paced before each trial: over the miss budget, no trial
@@ -235,6 +236,7 @@ ROS_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "robot_state_max_age_s": (NUMBER, 0.2),
     "command_max_age_s": (NUMBER, 0.002),
     "gap_margin_s": (NUMBER, 0.01),
+    "send_wait_max_s": (NUMBER, 0.1),
 }
 ARM_SAFETY_SPEC: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "torque_limit_fraction": (NUMBER, 1.0),

@@ -60,8 +60,11 @@ def _number(value: Any) -> float:
 
 
 GAP_SAMPLES = 200_000  # the newest gaps kept per topic (7 min at 500 Hz)
+# The widest send_wait_max_s allowed: a base twist this late is as long as common base drivers' own
+# command timeouts (0.5-1.0 s), which comanip does not rely on.
+MAX_SEND_WAIT_S = 0.5
 MAX_BACKLOG = 100  # messages queued and not yet on the wire: more is a link that cannot keep up
-MAX_WAIT_S = 0.1  # a command not on the wire after this long (twice Baxter's command timeout) is a fault
+MAX_WAIT_S = 0.1  # by default a message not on the wire after this long is a fault ([hardware.ros] send_wait_max_s)
 
 
 class RosbridgeClient:
@@ -70,7 +73,7 @@ class RosbridgeClient:
     serialized message. A command that only its newest value matters for (a joint command, a
     base twist: ``latest_of`` its topic) replaces its own unsent predecessor instead of queueing
     behind it: Baxter acts on the newest command, and a late burst of stale torques is worse than
-    none. A backlog of ``MAX_BACKLOG``, or a message waiting over ``MAX_WAIT_S``, is a fault,
+    none. A backlog of ``MAX_BACKLOG``, or a message waiting over ``max_wait_s``, is a fault,
     raised to the caller."""
 
     def __init__(self, url: str, *, timeout_s: float = 3.0) -> None:
@@ -90,6 +93,7 @@ class RosbridgeClient:
         self._outbox: deque[list[Any] | None] = deque()  # [latest_of, text, queued at, text's time, expires]
         # An expiring message (a torque) older than this when its turn comes is dropped, counted.
         self.max_age_s: float | None = None
+        self.max_wait_s = MAX_WAIT_S
         self.stale_dropped = 0
         self._pending: dict[str, list[Any]] = {}
         self.replaced = 0
@@ -213,7 +217,7 @@ class RosbridgeClient:
 
         Raises:
             DeviceError: the connection is lost, or the link has fallen ``MAX_BACKLOG`` messages
-                or ``MAX_WAIT_S`` behind.
+                or ``max_wait_s`` behind.
         """
         if not self.connected or self._ws is None:
             raise DeviceError(self.lost_reason or "rosbridge is not connected")
@@ -221,7 +225,7 @@ class RosbridgeClient:
         with self._wake:
             if self._outbox:
                 oldest = self._outbox[0]
-                if oldest is not None and now - oldest[2] > MAX_WAIT_S:
+                if oldest is not None and now - oldest[2] > self.max_wait_s:
                     raise DeviceError(
                         f"rosbridge cannot keep up: a message has waited {1000 * (now - oldest[2]):.0f} ms to be sent"
                     )
@@ -313,6 +317,8 @@ class BaxterBase:
     # Two joint commands on the wire further apart than Baxter's timeout less this margin are a
     # fault: the arm may have dropped to position hold and come back (a jerk the person feels).
     gap_margin_s: float = 0.01
+    # A message not yet on the wire after this long: the link cannot keep up, a fault.
+    send_wait_max_s: float = MAX_WAIT_S
     clock: Callable[[], float] = time.monotonic
 
     def __post_init__(self) -> None:
@@ -321,8 +327,13 @@ class BaxterBase:
                 "hardware.ros.gap_margin_s must be within 0 and joint_command_timeout_s "
                 f"({self.joint_command_timeout_s}), got {self.gap_margin_s}"
             )
+        if not 0.0 < self.send_wait_max_s <= MAX_SEND_WAIT_S:
+            raise ConfigError(
+                f"hardware.ros.send_wait_max_s must be within 0 and {MAX_SEND_WAIT_S} s, got {self.send_wait_max_s}"
+            )
         self.client = RosbridgeClient(self.url)
         self.client.max_age_s = self.command_max_age_s
+        self.client.max_wait_s = self.send_wait_max_s
         self._lock = threading.Lock()
         self.arms = {side: ArmState() for side in SIDES}
         self.other_joint_messages = 0
