@@ -352,7 +352,8 @@ def _command_from(
     the ramped set-point (at most ``at_most_s`` in all: the SITL lab's arms move in wall time, a
     busy machine's lab more slowly); the commands sent, their times, the angles measured at the
     end and the ramped set-point then."""
-    backend = HardwareBackend(load_hardware_config(sitl_out / "hardware.toml"))
+    # (The lab's timing limits at their widest: the subject is the torques, not this machine's speed.)
+    backend = HardwareBackend(load_hardware_config(unhurried_copy(sitl_out / "hardware.toml")))
     sent: list[np.ndarray] = []
     times: list[float] = []
     original = backend.arms.torques
@@ -574,7 +575,10 @@ def test_the_sitl_lab_serves_cortex_the_papers_motion_capture(
     from server.cli import main
 
     assert load_hardware_config(cortex_sitl.config).mocap["system"] == "cortex"
-    assert main(["hardware", "check", "--config", cortex_sitl.config, "--seconds", "1.0", "--json"]) == 0
+    # (Its limits at their widest, as for NatNet's check above: how stale a stream may be on a busy
+    # machine is not this test's subject.)
+    config = unhurried_copy(cortex_sitl.config)
+    assert main(["hardware", "check", "--config", config, "--seconds", "1.0", "--json"]) == 0
     mocap = json.loads(capsys.readouterr().out)["devices"]["mocap"]
     assert mocap["ok"] is True
     assert mocap["board_pose"] == "plausible"

@@ -194,34 +194,43 @@ def _competency_trained(out: dict) -> None:
         assert cell["competent"] == cell["participants"] or cell["attempts_mean"] > 1
 
 
-def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it(
+def test_a_pilot_virtual_study_runs_every_session_through_the_api_is_benched_and_reports_it(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """The cheaper twin of the two ``slow`` studies above: one participant, one trial of each
     task type each way (``--trials 1``), each attempted once (``--max-attempts 1``), through the
-    same API, analysis and report."""
-    assert (
-        main(
-            [
-                "virtual-study",
-                "--participants",
-                "1",
-                "--workers",
-                "1",
-                "--seed",
-                "5",
-                "--trials",
-                "1",
-                "--max-attempts",
-                "1",
-                "--out",
-                str(tmp_path),
-                "--json",
-            ]
-        )
-        == 0
-    )
+    same API, analysis and report; run once, timed by ``bench study`` (its CPU split and anchor),
+    and read back through ``virtual-study --resume`` (nothing runs again)."""
+    pilot = ["--participants", "1", "--workers", "1", "--seed", "5", "--trials", "1", "--max-attempts", "1"]
+    assert main(["bench", "study", *pilot, "--anchor-seconds", "1", "--out", str(tmp_path), "--json"]) == 0
+    bench = json.loads(capsys.readouterr().out)
+    cells = [cell for per_task in bench["per_controller"].values() for cell in per_task.values()]
+    assert bench["trials"] >= sum(cell["attempts"] for cell in cells) + 2  # every attempt, and the competency practice
+    split = bench["cpu_split_s"]
+    for part in (
+        "physics",
+        "people",
+        "controllers",
+        "recorder",
+        "metrics",
+        "http_and_server",
+        "participants_and_report",
+    ):
+        assert split[part] > 0.0, part
+    # The parts add up to the processes' CPU: nothing clipped, so the control processes' own
+    # CPU is within their servers' (getrusage of the finished children reaches them).
+    assert sum(split.values()) == pytest.approx(bench["cpu_s"], rel=0.01)
+    assert bench["sim_seconds"] > 10.0
+    assert bench["anchor"]["cpu_s"] > 0.0
+    assert bench["cpu_vs_anchor"] > 1.0  # the study costs more than its bare physics
+
+    # The same run through the study's own command: resumed, the finished participant is kept
+    # (nothing runs again) and the results are the study's.
+    assert main(["virtual-study", *pilot, "--resume", str(tmp_path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
+    assert out["resumed"] == [0]
+    assert out["per_controller"] == bench["per_controller"]
+    assert sorted(p.name for p in tmp_path.glob("worker-*")) == ["worker-0"]  # no server was started
     assert out["trials"] == 1
     assert out["max_attempts"] == 1
     assert set(out["per_controller"]) == {"evic", "nnpc"}
@@ -252,66 +261,14 @@ def test_a_pilot_virtual_study_runs_every_session_through_the_api_and_reports_it
     page = Path(out["report"]).read_text()
     assert "Controllers and human-human dyads" in page
     assert "How the follower read the leader" in page  # EVIC's reading, in the report too
-    assert out["resumed"] == []
     assert (tmp_path / "participants" / "00000.json").exists()
-    # Resumed, the finished participant is kept (nothing runs again) and the results are the same.
     again = run_virtual_study(1, 5, 1, trials=1, max_attempts=1, resume=tmp_path)
-    assert again["resumed"] == [0]
     assert again["trials_run"] == out["trials_run"]
-    assert again["per_controller"] == out["per_controller"]
     assert again["findings"] == out["findings"]
-    assert sorted(p.name for p in tmp_path.glob("worker-*")) == ["worker-0"]  # no server was started
     with pytest.raises(ComanipError, match="that run's seed was 5"):
         run_virtual_study(1, 6, 1, trials=1, max_attempts=1, resume=tmp_path)
     with pytest.raises(ComanipError, match="holds a virtual study already"):
         run_virtual_study(1, 5, 1, trials=1, max_attempts=1, out=tmp_path)
-
-
-def test_bench_study_splits_a_pilot_studys_cpu_and_measures_it_against_the_anchor(
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    assert (
-        main(
-            [
-                "bench",
-                "study",
-                "--participants",
-                "1",
-                "--workers",
-                "1",
-                "--seed",
-                "5",
-                "--trials",
-                "1",
-                "--max-attempts",
-                "1",
-                "--anchor-seconds",
-                "1",
-                "--json",
-            ]
-        )
-        == 0
-    )
-    out = json.loads(capsys.readouterr().out)
-    cells = [cell for per_task in out["per_controller"].values() for cell in per_task.values()]
-    assert out["trials"] >= sum(cell["attempts"] for cell in cells) + 2  # every attempt, and the competency practice
-    split = out["cpu_split_s"]
-    for part in (
-        "physics",
-        "people",
-        "controllers",
-        "recorder",
-        "metrics",
-        "http_and_server",
-        "participants_and_report",
-    ):
-        assert split[part] > 0.0, part
-    # The parts add up to the processes' CPU: nothing clipped, so the control processes' own
-    # CPU is within their servers' (getrusage of the finished children reaches them).
-    assert sum(split.values()) == pytest.approx(out["cpu_s"], rel=0.01)
-    assert out["sim_seconds"] > 10.0
-    assert out["anchor"]["cpu_s"] > 0.0
-    assert out["cpu_vs_anchor"] > 1.0  # the study costs more than its bare physics
 
 
 def test_a_pilot_study_cannot_have_no_trials(capsys: pytest.CaptureFixture[str]) -> None:
