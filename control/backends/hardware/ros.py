@@ -60,8 +60,8 @@ def _number(value: Any) -> float:
 
 
 GAP_SAMPLES = 200_000  # the newest gaps kept per topic (7 min at 500 Hz)
-# The widest send_wait_max_s allowed: a base twist this late is as long as common base drivers' own
-# command timeouts (0.5-1.0 s), which comanip does not rely on.
+# The widest send_wait_max_s allowed: a link this far behind delays every command by as much, a
+# stop included (the safety monitor has its own link); 0.5 s, the widest stale-data limit.
 MAX_SEND_WAIT_S = 0.5
 MAX_BACKLOG = 100  # messages queued and not yet on the wire: more is a link that cannot keep up
 MAX_WAIT_S = 0.1  # by default a message not on the wire after this long is a fault ([hardware.ros] send_wait_max_s)
